@@ -1,0 +1,245 @@
+"""Wind farm power-tracking controller of the reference study (paper.tex section 2.2).
+
+Pure core: no I/O, no clock. The caller passes the farm reference and the turbine statuses of
+tick k and gets the demanded powers for tick k back:
+
+    P_dem_i[k] = alpha_i r[k] + du_i[k],           sum(alpha_i) = 1
+    u[k]       = u[k-1] + K_I e[k] dt,             e[k] = r[k] - sum_i P_gen_i[k]
+    du_i[k]    = u[k] if turbine i is not saturated, else 0
+    K_I        = 1 / (N dt)                        (one-sample-delay plant, reference.md section 1)
+
+The integrator is held (anti-windup) while every turbine is saturated and reset to zero while
+none is. No gain scheduling on the number of saturated turbines: the study leaves it out on
+purpose, so with n_sat saturated turbines the error shrinks by a factor n_sat/N per tick
+instead of vanishing in one tick.
+
+Two comparison laws of the study's Table 3 share the interface: ``"open_loop"`` (case 0,
+``P_dem_i = alpha_i r``) and ``"greedy"`` (case 4, every turbine asked for its rated power).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from windfarm_apc.dtu10mw import RATED_POWER_W
+
+LAWS = ("closed_loop", "open_loop", "greedy")
+ALPHA_SUM_TOLERANCE = 1e-6
+
+
+def _validated_alpha(alpha: Sequence[float], n_turbines: int) -> tuple[float, ...]:
+    try:
+        values = tuple(float(a) for a in alpha)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"alpha must be a sequence of numbers, got {alpha!r}") from exc
+    if len(values) != n_turbines:
+        raise ValueError(
+            f"alpha must have n_turbines = {n_turbines} entries, got {len(values)}"
+        )
+    if not all(math.isfinite(a) for a in values):
+        raise ValueError(f"alpha must be finite, got {values}")
+    if any(a < 0.0 for a in values):
+        raise ValueError(f"alpha must be non-negative, got {values}")
+    total = math.fsum(values)
+    if abs(total - 1.0) > ALPHA_SUM_TOLERANCE:
+        raise ValueError(
+            f"alpha must sum to 1 (within {ALPHA_SUM_TOLERANCE:g}), it sums to {total:.9g}"
+        )
+    return values
+
+
+@dataclass(frozen=True)
+class FarmControllerParams:
+    """Farm controller settings; ``alpha=None`` means the uniform distribution 1/N."""
+
+    n_turbines: int
+    dt_s: float
+    alpha: tuple[float, ...] | None = None
+    integrator_gain_per_s: float | None = None  # None: K_I = 1 / (N dt)
+    rated_power_w: float = RATED_POWER_W  # per turbine; demands are clipped to [0, rated]
+    law: str = "closed_loop"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_turbines, bool) or not isinstance(self.n_turbines, int | np.integer):
+            raise ValueError(f"n_turbines must be an integer, got {self.n_turbines!r}")
+        if self.n_turbines < 1:
+            raise ValueError(f"n_turbines must be >= 1, got {self.n_turbines}")
+        object.__setattr__(self, "n_turbines", int(self.n_turbines))
+        if not _is_finite_number(self.dt_s) or self.dt_s <= 0.0:
+            raise ValueError(f"dt_s must be a finite number > 0, got {self.dt_s!r}")
+        if self.alpha is None:
+            alpha = tuple(1.0 / self.n_turbines for _ in range(self.n_turbines))
+        else:
+            alpha = _validated_alpha(self.alpha, self.n_turbines)
+        object.__setattr__(self, "alpha", alpha)
+        if self.integrator_gain_per_s is not None and (
+            not _is_finite_number(self.integrator_gain_per_s) or self.integrator_gain_per_s <= 0.0
+        ):
+            raise ValueError(
+                "integrator_gain_per_s must be None or a finite number > 0, "
+                f"got {self.integrator_gain_per_s!r}"
+            )
+        if not _is_finite_number(self.rated_power_w) or self.rated_power_w <= 0.0:
+            raise ValueError(f"rated_power_w must be a finite number > 0, got {self.rated_power_w!r}")
+        if self.law not in LAWS:
+            raise ValueError(f"law must be one of {', '.join(LAWS)}; got {self.law!r}")
+
+    @property
+    def k_i_per_s(self) -> float:
+        """Integrator gain K_I in 1/s (the study's 1/(N dt) unless set)."""
+        if self.integrator_gain_per_s is not None:
+            return float(self.integrator_gain_per_s)
+        return 1.0 / (self.n_turbines * self.dt_s)
+
+
+@dataclass(frozen=True)
+class FarmControllerOutput:
+    """Demands for tick k plus the terms worth plotting."""
+
+    p_dem_w: tuple[float, ...]
+    error_w: float  # e[k] = r[k] - sum P_gen[k]
+    integrator_w: float  # u[k] after this step
+    n_saturated: int
+    correction_w: tuple[float, ...]  # du given to each turbine (0 for saturated ones)
+    law: str
+    integrator_mode: str  # "integrating" | "held" (all saturated) | "reset" (none) | "off"
+    reference_w: float
+    p_farm_w: float  # sum P_gen[k]
+
+
+class FarmController:
+    """The study's farm controller; call :meth:`step` once per tick with that tick's dt."""
+
+    def __init__(self, params: FarmControllerParams) -> None:
+        if not isinstance(params, FarmControllerParams):
+            raise ValueError(f"params must be a FarmControllerParams, got {type(params).__name__}")
+        self._params = params
+        self._integrator_w = 0.0
+
+    @property
+    def params(self) -> FarmControllerParams:
+        return self._params
+
+    @property
+    def alpha(self) -> tuple[float, ...]:
+        return self._params.alpha  # type: ignore[return-value]
+
+    @property
+    def integrator_w(self) -> float:
+        """Integrator state u (W)."""
+        return self._integrator_w
+
+    def reset(self, integrator_w: float = 0.0) -> None:
+        """Set the integrator state, e.g. to resume a restarted controller where it was."""
+        if not _is_finite_number(integrator_w):
+            raise ValueError(f"integrator_w must be a finite number, got {integrator_w!r}")
+        self._integrator_w = float(integrator_w)
+
+    def set_alpha(self, alpha: Sequence[float]) -> None:
+        """Switch the nominal distribution bumplessly: the integrator state is kept."""
+        self._params = dataclasses.replace(self._params, alpha=tuple(alpha))
+
+    def step(
+        self,
+        reference_w: float,
+        p_gen_w: Sequence[float],
+        saturated: Sequence[bool],
+        dt_s: float | None = None,
+    ) -> FarmControllerOutput:
+        """One tick: the farm reference r[k] and the statuses of tick k -> P_dem[k].
+
+        ``dt_s`` overrides the nominal step for this tick (a late tick integrates longer);
+        K_I stays the one from the parameters.
+        """
+        p = self._params
+        n = p.n_turbines
+        if not _is_finite_number(reference_w) or reference_w < 0.0:
+            raise ValueError(f"reference_w must be a finite number >= 0, got {reference_w!r}")
+        if dt_s is None:
+            dt_s = p.dt_s
+        elif not _is_finite_number(dt_s) or dt_s <= 0.0:
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        p_gen = _finite_vector(p_gen_w, n, "p_gen_w")
+        sat = _bool_vector(saturated, n)
+
+        r = float(reference_w)
+        p_farm_w = math.fsum(p_gen)
+        error_w = r - p_farm_w
+        n_saturated = sum(sat)
+        alpha = p.alpha
+        assert alpha is not None
+
+        if p.law == "closed_loop":
+            if n_saturated == 0:
+                self._integrator_w = 0.0
+                mode = "reset"
+            elif n_saturated == n:
+                mode = "held"  # anti-windup: no turbine could take more anyway
+            else:
+                self._integrator_w += p.k_i_per_s * error_w * float(dt_s)
+                mode = "integrating"
+            u = self._integrator_w
+            correction = tuple(0.0 if s else u for s in sat)
+            raw = [a * r + du for a, du in zip(alpha, correction, strict=True)]
+        elif p.law == "open_loop":
+            mode = "off"
+            correction = (0.0,) * n
+            raw = [a * r for a in alpha]
+        else:  # greedy
+            mode = "off"
+            correction = (0.0,) * n
+            raw = [p.rated_power_w] * n
+
+        p_dem = tuple(min(max(x, 0.0), p.rated_power_w) for x in raw)
+        return FarmControllerOutput(
+            p_dem_w=p_dem,
+            error_w=error_w,
+            integrator_w=self._integrator_w,
+            n_saturated=n_saturated,
+            correction_w=correction,
+            law=p.law,
+            integrator_mode=mode,
+            reference_w=r,
+            p_farm_w=p_farm_w,
+        )
+
+
+def _is_finite_number(x: object) -> bool:
+    if isinstance(x, bool) or not isinstance(x, int | float | np.integer | np.floating):
+        return False
+    return math.isfinite(float(x))
+
+
+def _finite_vector(values: Sequence[float], n: int, name: str) -> tuple[float, ...]:
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a sequence of numbers, got {values!r}") from exc
+    if len(out) != n:
+        raise ValueError(f"{name} must have n_turbines = {n} entries, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be finite, got {out}")
+    return out
+
+
+def _bool_vector(values: Sequence[bool], n: int) -> tuple[bool, ...]:
+    try:
+        items = list(values)
+    except TypeError as exc:
+        raise ValueError(f"saturated must be a sequence of booleans, got {values!r}") from exc
+    if len(items) != n:
+        raise ValueError(f"saturated must have n_turbines = {n} entries, got {len(items)}")
+    out = []
+    for v in items:
+        if isinstance(v, bool | np.bool_):
+            out.append(bool(v))
+        elif isinstance(v, int | np.integer) and v in (0, 1):
+            out.append(bool(v))
+        else:
+            raise ValueError(f"saturated entries must be booleans, got {v!r}")
+    return tuple(out)
