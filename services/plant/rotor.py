@@ -1,0 +1,448 @@
+"""Rotor, drivetrain and actuator physics for a bank of N turbines (pure numpy core).
+
+One degree of freedom per turbine (reference.md section 3)::
+
+    J d(omega)/dt = T_aero - G tau_gen,   T_aero = 0.5 rho pi R^2 V^3 Cp(lambda, beta) / omega
+    lambda = omega R / V,                 F_thrust = 0.5 rho pi R^2 V^2 Ct(lambda, beta)
+    P_gen = tau_gen * omega_gen * eta,    omega_gen = G omega
+
+Everything is vectorised over the turbines (arrays of shape ``(N,)``). The pitch and the
+generator torque are first-order-free actuators: they move toward their commands at their rate
+limits and stay inside their position limits. No clocks, no I/O: ``step`` takes ``dt_s``.
+
+The aerodynamic torque is evaluated as ``0.5 rho pi R^3 V^2 Cp(lambda_c, beta) / lambda_c``
+with ``lambda_c`` the tip-speed ratio clamped to the table. Inside the table this is exactly the
+formula above; outside it keeps the torque finite at omega -> 0 (start-up: the torque of the
+lowest tabulated tip-speed ratio) and makes it vanish at V -> 0, and the ``out_of_table`` flag
+says that it happened.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from windfarm_apc import dtu10mw
+from windfarm_apc.dtu10mw import RotorPerformanceTables
+
+# Below this wind speed [m/s] the tip-speed ratio is computed with this floor (V -> 0 guard);
+# the aerodynamic torque and thrust still scale with the true V^2, so they go to zero.
+_MIN_WIND_SPEED_FOR_TSR_M_S = 1.0e-6
+
+
+class RotorCoefficients:
+    """Cp and Ct of a rotor, bilinear in (tip-speed ratio, pitch) on a regular grid.
+
+    Built from ``dtu10mw.rotor_performance_tables()`` by default. Outside the table the inputs
+    are clamped to its edge and flagged: nothing is extrapolated silently. Negative Cp (high
+    tip-speed ratio: the rotor brakes) is kept as tabulated.
+    """
+
+    def __init__(self, tables: RotorPerformanceTables | None = None) -> None:
+        if tables is None:
+            tables = dtu10mw.rotor_performance_tables()
+        tsr = np.asarray(tables.tip_speed_ratio, dtype=float)
+        pitch = np.asarray(tables.pitch_deg, dtype=float)
+        cp = np.asarray(tables.cp, dtype=float)
+        ct = np.asarray(tables.ct, dtype=float)
+        for name, axis in (("tip_speed_ratio", tsr), ("pitch_deg", pitch)):
+            if axis.ndim != 1 or axis.size < 2:
+                raise ValueError(f"tables.{name}: need a 1-D axis of at least 2 points")
+            steps = np.diff(axis)
+            if not (np.all(steps > 0) and np.allclose(steps, steps[0], rtol=1e-9, atol=1e-12)):
+                raise ValueError(f"tables.{name}: the axis must be increasing and evenly spaced")
+        for name, block in (("cp", cp), ("ct", ct)):
+            if block.shape != (tsr.size, pitch.size):
+                raise ValueError(
+                    f"tables.{name}: shape {block.shape}, expected {(tsr.size, pitch.size)}"
+                )
+            if not np.all(np.isfinite(block)):
+                raise ValueError(f"tables.{name}: non-finite entries")
+        self.tip_speed_ratio = tsr
+        self.pitch_deg = pitch
+        self.cp_table = cp
+        self.ct_table = ct
+        self._tsr0 = float(tsr[0])
+        self._pitch0 = float(pitch[0])
+        self._inv_dtsr = 1.0 / float(tsr[1] - tsr[0])
+        self._inv_dpitch = 1.0 / float(pitch[1] - pitch[0])
+        self._n_tsr = tsr.size
+        self._n_pitch = pitch.size
+        # Cp and Ct side by side, flattened over the grid: one gather per corner gives both.
+        self._cp_ct_flat = np.ascontiguousarray(np.stack([cp, ct], axis=-1).reshape(-1, 2))
+
+    @property
+    def tip_speed_ratio_range(self) -> tuple[float, float]:
+        return float(self.tip_speed_ratio[0]), float(self.tip_speed_ratio[-1])
+
+    @property
+    def pitch_range_deg(self) -> tuple[float, float]:
+        return float(self.pitch_deg[0]), float(self.pitch_deg[-1])
+
+    def lookup(self, tip_speed_ratio, pitch_deg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cp, ct, out_of_range) for arrays of tip-speed ratio and pitch [deg] (broadcast).
+
+        ``out_of_range`` is True where an input was outside the table and got clamped to it.
+        """
+        x = (np.asarray(tip_speed_ratio, dtype=float) - self._tsr0) * self._inv_dtsr
+        y = (np.asarray(pitch_deg, dtype=float) - self._pitch0) * self._inv_dpitch
+        x, y = np.broadcast_arrays(x, y)
+        x_max = self._n_tsr - 1
+        y_max = self._n_pitch - 1
+        out_of_range = (x < 0.0) | (x > x_max) | (y < 0.0) | (y > y_max)
+        x = np.clip(x, 0.0, x_max)
+        y = np.clip(y, 0.0, y_max)
+        # Cell index; the upper edge belongs to the last cell (fraction 1).
+        i = np.minimum(x.astype(np.intp), x_max - 1)
+        j = np.minimum(y.astype(np.intp), y_max - 1)
+        fx = (x - i)[..., None]
+        fy = (y - j)[..., None]
+        k = i * self._n_pitch + j
+        table = self._cp_ct_flat
+        c00 = table[k]
+        c01 = table[k + 1]
+        c10 = table[k + self._n_pitch]
+        c11 = table[k + self._n_pitch + 1]
+        low = c00 + (c01 - c00) * fy
+        high = c10 + (c11 - c10) * fy
+        c = low + (high - low) * fx
+        return c[..., 0], c[..., 1], out_of_range
+
+
+@dataclass(frozen=True)
+class RotorParams:
+    """Rotor, drivetrain and actuator parameters; DTU 10 MW defaults (``dtu10mw``).
+
+    ``inertia_kg_m2`` is the total drivetrain inertia on the low-speed shaft, 1.601e8 kg m^2
+    (DISCON.IN ``WE_Jtot``): the rotor's 1.5635e8 plus the generator's inertia seen through the
+    gearbox. The LES of the reference study used 1.41e8; set it to reproduce that.
+
+    ``max_pitch_rate_deg_s`` defaults to the study's table (10 deg/s); the authors' code used
+    2.5 deg/s (``dtu10mw.MAX_PITCH_RATE_CODE_DEG_S``). ``max_torque_rate_n_m_s`` and
+    ``max_generator_torque_n_m`` are on the generator (high-speed) side. ``substeps`` is the
+    number of RK2 (Heun) sub-steps per ``step`` call.
+    """
+
+    rotor_radius_m: float = dtu10mw.ROTOR_RADIUS_M
+    inertia_kg_m2: float = dtu10mw.DRIVETRAIN_INERTIA_KG_M2
+    air_density_kg_m3: float = dtu10mw.AIR_DENSITY_KG_M3
+    gearbox_ratio: float = dtu10mw.GEARBOX_RATIO
+    generator_efficiency: float = dtu10mw.GENERATOR_EFFICIENCY
+    max_pitch_rate_deg_s: float = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S
+    min_pitch_deg: float = 0.0
+    max_pitch_deg: float = dtu10mw.MAX_PITCH_DEG
+    max_torque_rate_n_m_s: float = dtu10mw.MAX_TORQUE_RATE_N_M_S
+    max_generator_torque_n_m: float = dtu10mw.MAX_GENERATOR_TORQUE_N_M
+    substeps: int = 2
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "substeps":
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                    raise ValueError(f"substeps must be an integer, got {value!r}")
+                if value < 1:
+                    raise ValueError(f"substeps must be >= 1, got {value}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise ValueError(f"{f.name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{f.name} must be finite, got {value}")
+        for name in (
+            "rotor_radius_m",
+            "inertia_kg_m2",
+            "air_density_kg_m3",
+            "gearbox_ratio",
+            "max_pitch_rate_deg_s",
+            "max_torque_rate_n_m_s",
+            "max_generator_torque_n_m",
+        ):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.generator_efficiency <= 1.0:
+            raise ValueError(
+                f"generator_efficiency must be in (0, 1], got {self.generator_efficiency}"
+            )
+        if not self.min_pitch_deg < self.max_pitch_deg:
+            raise ValueError(
+                f"min_pitch_deg ({self.min_pitch_deg}) must be < max_pitch_deg "
+                f"({self.max_pitch_deg})"
+            )
+
+
+@dataclass(frozen=True)
+class RotorOutputs:
+    """Rotor-bank quantities at one instant, arrays of shape (N,)."""
+
+    rotor_speed_rad_s: np.ndarray
+    generator_speed_rad_s: np.ndarray
+    pitch_deg: np.ndarray
+    generator_torque_n_m: np.ndarray
+    generator_power_w: np.ndarray
+    aero_torque_n_m: np.ndarray
+    aero_power_w: np.ndarray
+    thrust_n: np.ndarray
+    cp: np.ndarray
+    ct: np.ndarray
+    tip_speed_ratio: np.ndarray
+    out_of_table: np.ndarray
+
+
+@dataclass(frozen=True)
+class RotorState:
+    """The state of a rotor bank (copies, safe to keep)."""
+
+    rotor_speed_rad_s: np.ndarray
+    pitch_deg: np.ndarray
+    generator_torque_n_m: np.ndarray
+
+
+class RotorBank:
+    """N independent rotors with their drivetrains, pitch and torque actuators.
+
+    The initial state defaults to a parked rotor at the minimum pitch with no generator torque;
+    ``RotorBank.in_equilibrium`` builds one in steady operation at a given wind speed.
+    """
+
+    def __init__(
+        self,
+        n_turbines: int,
+        params: RotorParams = RotorParams(),
+        coefficients: RotorCoefficients | None = None,
+        rotor_speed_rad_s=0.0,
+        pitch_deg=None,
+        generator_torque_n_m=0.0,
+    ) -> None:
+        if isinstance(n_turbines, bool) or not isinstance(n_turbines, (int, np.integer)):
+            raise ValueError(f"n_turbines must be an integer, got {n_turbines!r}")
+        if n_turbines < 1:
+            raise ValueError(f"n_turbines must be >= 1, got {n_turbines}")
+        if not isinstance(params, RotorParams):
+            raise ValueError(f"params must be a RotorParams, got {type(params).__name__}")
+        self.n_turbines = int(n_turbines)
+        self.params = params
+        self.coefficients = coefficients if coefficients is not None else _default_coefficients()
+        p = params
+        # Constants of the hot path, computed once.
+        self._half_rho_area = 0.5 * p.air_density_kg_m3 * math.pi * p.rotor_radius_m**2
+        self._half_rho_area_radius = self._half_rho_area * p.rotor_radius_m
+        self._inv_inertia = 1.0 / p.inertia_kg_m2
+        self._omega = np.zeros(self.n_turbines)
+        self._pitch = np.zeros(self.n_turbines)
+        self._torque = np.zeros(self.n_turbines)
+        self.restore(
+            RotorState(
+                rotor_speed_rad_s=rotor_speed_rad_s,
+                pitch_deg=p.min_pitch_deg if pitch_deg is None else pitch_deg,
+                generator_torque_n_m=generator_torque_n_m,
+            )
+        )
+
+    @classmethod
+    def in_equilibrium(
+        cls,
+        n_turbines: int,
+        wind_speed_m_s,
+        tip_speed_ratio=8.0,
+        pitch_deg=dtu10mw.FINE_PITCH_DEG,
+        params: RotorParams = RotorParams(),
+        coefficients: RotorCoefficients | None = None,
+    ) -> RotorBank:
+        """A bank in steady state: rotor speed from the tip-speed ratio, generator torque such
+        that ``G tau_gen = T_aero`` (clipped to the torque limits, which would break the
+        balance: check ``outputs``)."""
+        bank = cls(n_turbines, params=params, coefficients=coefficients)
+        wind = bank._as_array(wind_speed_m_s, "wind_speed_m_s")
+        if np.any(wind <= 0.0):
+            raise ValueError("wind_speed_m_s must be > 0 for an equilibrium")
+        tsr = bank._as_array(tip_speed_ratio, "tip_speed_ratio")
+        omega = tsr * wind / params.rotor_radius_m
+        pitch = np.clip(bank._as_array(pitch_deg, "pitch_deg"), params.min_pitch_deg,
+                        params.max_pitch_deg)
+        aero_torque, _, _, _, _ = bank._aero(omega, pitch, wind)
+        torque = np.clip(aero_torque / params.gearbox_ratio, 0.0, params.max_generator_torque_n_m)
+        bank.restore(RotorState(omega, pitch, torque))
+        return bank
+
+    # --- state ---
+    @property
+    def rotor_speed_rad_s(self) -> np.ndarray:
+        return self._omega.copy()
+
+    @property
+    def pitch_deg(self) -> np.ndarray:
+        return self._pitch.copy()
+
+    @property
+    def generator_torque_n_m(self) -> np.ndarray:
+        return self._torque.copy()
+
+    @property
+    def state(self) -> RotorState:
+        return self.snapshot()
+
+    def snapshot(self) -> RotorState:
+        return RotorState(self._omega.copy(), self._pitch.copy(), self._torque.copy())
+
+    def restore(self, state: RotorState) -> None:
+        """Set the state (scalars broadcast); raises ValueError on values out of limits."""
+        p = self.params
+        omega = self._as_array(state.rotor_speed_rad_s, "rotor_speed_rad_s")
+        pitch = self._as_array(state.pitch_deg, "pitch_deg")
+        torque = self._as_array(state.generator_torque_n_m, "generator_torque_n_m")
+        if np.any(omega < 0.0):
+            raise ValueError("rotor_speed_rad_s must be >= 0")
+        if np.any((pitch < p.min_pitch_deg) | (pitch > p.max_pitch_deg)):
+            raise ValueError(
+                f"pitch_deg must be within [{p.min_pitch_deg}, {p.max_pitch_deg}] (params)"
+            )
+        if np.any((torque < 0.0) | (torque > p.max_generator_torque_n_m)):
+            raise ValueError(
+                f"generator_torque_n_m must be within [0, {p.max_generator_torque_n_m}] (params)"
+            )
+        self._omega = omega.copy()
+        self._pitch = pitch.copy()
+        self._torque = torque.copy()
+
+    def copy(self) -> RotorBank:
+        other = RotorBank.__new__(RotorBank)
+        other.__dict__.update(self.__dict__)
+        other._omega = self._omega.copy()
+        other._pitch = self._pitch.copy()
+        other._torque = self._torque.copy()
+        return other
+
+    # --- physics ---
+    def outputs(self, wind_speed_m_s) -> RotorOutputs:
+        """Outputs for the current state at this wind speed, without stepping."""
+        wind = self._as_array(wind_speed_m_s, "wind_speed_m_s")
+        if np.any(wind < 0.0):
+            raise ValueError("wind_speed_m_s must be >= 0")
+        return self._outputs(wind)
+
+    def step(
+        self, wind_speed_m_s, pitch_command_deg, generator_torque_command_n_m, dt_s: float
+    ) -> RotorOutputs:
+        """Advance by ``dt_s`` with the wind speed and the commands held over the step.
+
+        The actuators ramp toward the (position-limited) commands at their rate limits; the
+        drivetrain is integrated with ``params.substeps`` Heun (RK2) sub-steps, the actuator
+        positions taken at each sub-step's start and end time. Returns the outputs at the end
+        of the step.
+        """
+        if not (isinstance(dt_s, (int, float, np.number)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        p = self.params
+        wind = self._as_array(wind_speed_m_s, "wind_speed_m_s")
+        if np.any(wind < 0.0):
+            raise ValueError("wind_speed_m_s must be >= 0")
+        pitch_target = np.clip(
+            self._as_array(pitch_command_deg, "pitch_command_deg"), p.min_pitch_deg,
+            p.max_pitch_deg,
+        )
+        torque_target = np.clip(
+            self._as_array(generator_torque_command_n_m, "generator_torque_command_n_m"),
+            0.0, p.max_generator_torque_n_m,
+        )
+        pitch0 = self._pitch
+        torque0 = self._torque
+        pitch_delta = pitch_target - pitch0
+        torque_delta = torque_target - torque0
+        pitch_rate = p.max_pitch_rate_deg_s
+        torque_rate = p.max_torque_rate_n_m_s
+        gear = p.gearbox_ratio
+        inv_j = self._inv_inertia
+
+        n = p.substeps
+        h = dt_s / n
+        omega = self._omega
+        # Actuator positions are exact ramps in time: a0 + clip(target - a0, -rate t, rate t).
+        pitch_a = pitch0
+        torque_a = torque0
+        for s in range(1, n + 1):
+            t_b = s * h
+            pitch_b = pitch0 + np.clip(pitch_delta, -pitch_rate * t_b, pitch_rate * t_b)
+            torque_b = torque0 + np.clip(torque_delta, -torque_rate * t_b, torque_rate * t_b)
+            k1 = (self._aero_torque(omega, pitch_a, wind) - gear * torque_a) * inv_j
+            omega_pred = np.maximum(omega + h * k1, 0.0)
+            k2 = (self._aero_torque(omega_pred, pitch_b, wind) - gear * torque_b) * inv_j
+            # Never below zero: a stopped rotor stays stopped under generator torque.
+            omega = np.maximum(omega + (0.5 * h) * (k1 + k2), 0.0)
+            pitch_a = pitch_b
+            torque_a = torque_b
+
+        self._omega = omega
+        self._pitch = pitch_a
+        self._torque = torque_a
+        return self._outputs(wind)
+
+    # --- internals ---
+    def _as_array(self, value, name: str) -> np.ndarray:
+        try:
+            array = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be numeric, got {value!r}") from None
+        if array.shape != (self.n_turbines,):
+            if array.ndim == 0:
+                array = np.full(self.n_turbines, float(array))
+            else:
+                raise ValueError(
+                    f"{name} must be a scalar or have shape ({self.n_turbines},), "
+                    f"got {array.shape}"
+                )
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"{name} must be finite")
+        return array
+
+    def _tsr(self, omega: np.ndarray, wind: np.ndarray) -> np.ndarray:
+        return omega * self.params.rotor_radius_m / np.maximum(wind, _MIN_WIND_SPEED_FOR_TSR_M_S)
+
+    def _aero_torque(self, omega, pitch, wind) -> np.ndarray:
+        tsr = self._tsr(omega, wind)
+        cp, _, _ = self.coefficients.lookup(tsr, pitch)
+        tsr_lo, tsr_hi = self.coefficients.tip_speed_ratio_range
+        tsr_c = np.clip(tsr, tsr_lo, tsr_hi)
+        return self._half_rho_area_radius * wind * wind * cp / tsr_c
+
+    def _aero(self, omega, pitch, wind):
+        tsr = self._tsr(omega, wind)
+        cp, ct, out = self.coefficients.lookup(tsr, pitch)
+        tsr_lo, tsr_hi = self.coefficients.tip_speed_ratio_range
+        tsr_c = np.clip(tsr, tsr_lo, tsr_hi)
+        wind_sq = wind * wind
+        aero_torque = self._half_rho_area_radius * wind_sq * cp / tsr_c
+        return aero_torque, tsr, cp, ct, out
+
+    def _outputs(self, wind: np.ndarray) -> RotorOutputs:
+        p = self.params
+        omega = self._omega.copy()
+        pitch = self._pitch.copy()
+        torque = self._torque.copy()
+        aero_torque, tsr, cp, ct, out = self._aero(omega, pitch, wind)
+        generator_speed = p.gearbox_ratio * omega
+        return RotorOutputs(
+            rotor_speed_rad_s=omega,
+            generator_speed_rad_s=generator_speed,
+            pitch_deg=pitch,
+            generator_torque_n_m=torque,
+            generator_power_w=torque * generator_speed * p.generator_efficiency,
+            aero_torque_n_m=aero_torque,
+            aero_power_w=aero_torque * omega,
+            thrust_n=self._half_rho_area * wind * wind * ct,
+            cp=cp,
+            ct=ct,
+            tip_speed_ratio=tsr,
+            out_of_table=out,
+        )
+
+
+_DEFAULT_COEFFICIENTS: RotorCoefficients | None = None
+
+
+def _default_coefficients() -> RotorCoefficients:
+    global _DEFAULT_COEFFICIENTS
+    if _DEFAULT_COEFFICIENTS is None:
+        _DEFAULT_COEFFICIENTS = RotorCoefficients()
+    return _DEFAULT_COEFFICIENTS
