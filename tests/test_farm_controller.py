@@ -26,7 +26,8 @@ def test_defaults_uniform_alpha_k_i_and_rated_power():
     assert p.k_i_per_s == pytest.approx(1.0 / (3 * 0.1))
     assert p.rated_power_w == RATED_POWER_W == 10e6
     assert p.law == "closed_loop"
-    assert FarmControllerParams(n_turbines=2, dt_s=0.5, integrator_gain_per_s=0.25).k_i_per_s == 0.25
+    custom = FarmControllerParams(n_turbines=2, dt_s=0.5, integrator_gain_per_s=0.25)
+    assert custom.k_i_per_s == 0.25
 
 
 @pytest.mark.parametrize(

@@ -85,7 +85,9 @@ class FarmControllerParams:
                 f"got {self.integrator_gain_per_s!r}"
             )
         if not _is_finite_number(self.rated_power_w) or self.rated_power_w <= 0.0:
-            raise ValueError(f"rated_power_w must be a finite number > 0, got {self.rated_power_w!r}")
+            raise ValueError(
+                f"rated_power_w must be a finite number > 0, got {self.rated_power_w!r}"
+            )
         if self.law not in LAWS:
             raise ValueError(f"law must be one of {', '.join(LAWS)}; got {self.law!r}")
 
