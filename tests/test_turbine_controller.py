@@ -449,3 +449,27 @@ def test_default_params_are_the_study_table():
     )
     assert p.generator_speed_filter_corner_rad_s == pytest.approx(2 * math.pi * 0.1798, rel=1e-3)
     assert dataclasses.replace(p, torque_mode="I").torque_mode == "I"
+
+
+# --- speed-reference margin (our variant; 0 is the study) ---------------------------------
+
+
+def test_speed_reference_margin_raises_the_pitch_loop_reference_only():
+    speed = 35.0
+    plain = controller(speed, 5.0)
+    margin = controller(speed, 5.0, speed_reference_margin=0.05)
+    _, s0 = plain.step(meas(speed, 5.0), 4.0e6, DT)
+    _, s1 = margin.step(meas(speed, 5.0), 4.0e6, DT)
+    assert s1.rotor_speed_reference_rad_s == s0.rotor_speed_reference_rad_s
+    assert s1.pitch_rotor_speed_reference_rad_s == pytest.approx(
+        1.05 * s0.pitch_rotor_speed_reference_rad_s)
+    # a lower pitch-loop error, so the margin pitches less at the same speed
+    assert s1.speed_error_rad_s < s0.speed_error_rad_s
+
+
+def test_speed_reference_margin_is_capped_at_rated_speed_and_validated():
+    c = controller(46.0, 10.0, speed_reference_margin=0.05)
+    _, status = c.step(meas(46.0, 10.0), 10.0e6, DT)
+    assert status.pitch_rotor_speed_reference_rad_s == pytest.approx(c.rated_rotor_speed_rad_s)
+    with pytest.raises(ValueError, match="speed_reference_margin"):
+        ControllerParams(speed_reference_margin=0.5)

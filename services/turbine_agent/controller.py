@@ -197,6 +197,10 @@ class ControllerParams:
     speed_reference_table: str = "constt"
     torque_speed_signal: str = "measured"
     saturation_exit_margin: float = 0.005
+    # Fraction by which the pitch loop regulates above the table's speed reference (0 = the
+    # study). At 0 a derated turbine sits exactly on the greedy torque curve, so any speed dip
+    # clips its power; a few per cent of headroom keeps it inside the tracking region.
+    speed_reference_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.torque_mode not in TORQUE_MODES:
@@ -233,6 +237,9 @@ class ControllerParams:
                 "fine_pitch_deg <= switch_pitch_deg < max_pitch_deg must hold, got "
                 f"{fine}, {switch}, {top}"
             )
+        speed_margin = _require_finite("speed_reference_margin", self.speed_reference_margin)
+        if not 0.0 <= speed_margin < 0.2:
+            raise ValueError(f"speed_reference_margin must be in [0, 0.2), got {speed_margin!r}")
         margin = _require_finite("saturation_exit_margin", self.saturation_exit_margin)
         if not 0.0 <= margin < 0.5:
             raise ValueError(f"saturation_exit_margin must be in [0, 0.5), got {margin!r}")
@@ -465,7 +472,9 @@ class PowerTrackingController:
                          self._last_torque_n_m + step_n_m)
 
         # pitch PI on the filtered rotor-speed error
-        pi_ref = self.rated_rotor_speed_rad_s if self.saturated else rotor_ref
+        pi_ref = (self.rated_rotor_speed_rad_s if self.saturated
+                  else min(rotor_ref * (1.0 + p.speed_reference_margin),
+                           self.rated_rotor_speed_rad_s))
         error = self._speed_filtered_rad_s / p.gearbox_ratio - pi_ref
         kp, ki = self.pitch_gains(self._pitch_filtered_deg)
         p_term = math.degrees(kp * error)
