@@ -65,13 +65,19 @@ class RotorCoefficients:
         self.cp_table = cp
         self.ct_table = ct
         self._tsr0 = float(tsr[0])
-        self._pitch0 = float(pitch[0])
-        self._inv_dtsr = 1.0 / float(tsr[1] - tsr[0])
-        self._inv_dpitch = 1.0 / float(pitch[1] - pitch[0])
-        self._n_tsr = tsr.size
+        self._dtsr = float(tsr[1] - tsr[0])
         self._n_pitch = pitch.size
-        # Cp and Ct side by side, flattened over the grid: one gather per corner gives both.
-        self._cp_ct_flat = np.ascontiguousarray(np.stack([cp, ct], axis=-1).reshape(-1, 2))
+        # Grid coordinates of (tsr, pitch) as the two rows of one array: xy = v * scale - offset.
+        self._scale = np.array([[1.0 / self._dtsr], [1.0 / float(pitch[1] - pitch[0])]])
+        self._offset = np.array([[tsr[0]], [pitch[0]]]) * self._scale
+        self._upper = np.array([[tsr.size - 1.0], [pitch.size - 1.0]])
+        # Per-cell bilinear coefficients, value = a + b fx + c fy + d fx fy, on the grid padded
+        # by one edge-replicated row and column so that a point on the upper edge (fraction 0
+        # in the padded cell) needs no special case. Rows: flat cell index i * n_pitch + j.
+        self._cells_cp = _cell_coefficients(cp)
+        self._cells_cp_ct = np.ascontiguousarray(
+            np.concatenate([self._cells_cp, _cell_coefficients(ct)], axis=1)
+        )
 
     @property
     def tip_speed_ratio_range(self) -> tuple[float, float]:
@@ -86,29 +92,67 @@ class RotorCoefficients:
 
         ``out_of_range`` is True where an input was outside the table and got clamped to it.
         """
-        x = (np.asarray(tip_speed_ratio, dtype=float) - self._tsr0) * self._inv_dtsr
-        y = (np.asarray(pitch_deg, dtype=float) - self._pitch0) * self._inv_dpitch
-        x, y = np.broadcast_arrays(x, y)
-        x_max = self._n_tsr - 1
-        y_max = self._n_pitch - 1
-        out_of_range = (x < 0.0) | (x > x_max) | (y < 0.0) | (y > y_max)
-        x = np.clip(x, 0.0, x_max)
-        y = np.clip(y, 0.0, y_max)
-        # Cell index; the upper edge belongs to the last cell (fraction 1).
-        i = np.minimum(x.astype(np.intp), x_max - 1)
-        j = np.minimum(y.astype(np.intp), y_max - 1)
-        fx = (x - i)[..., None]
-        fy = (y - j)[..., None]
-        k = i * self._n_pitch + j
-        table = self._cp_ct_flat
-        c00 = table[k]
-        c01 = table[k + 1]
-        c10 = table[k + self._n_pitch]
-        c11 = table[k + self._n_pitch + 1]
-        low = c00 + (c01 - c00) * fy
-        high = c10 + (c11 - c10) * fy
-        c = low + (high - low) * fx
-        return c[..., 0], c[..., 1], out_of_range
+        tsr, pitch = np.broadcast_arrays(
+            np.asarray(tip_speed_ratio, dtype=float), np.asarray(pitch_deg, dtype=float)
+        )
+        if not (np.all(np.isfinite(tsr)) and np.all(np.isfinite(pitch))):
+            raise ValueError("tip_speed_ratio and pitch_deg must be finite")
+        shape = tsr.shape
+        cp, ct, _, out = self._cp_ct(tsr.reshape(-1), pitch.reshape(-1))
+        return cp.reshape(shape), ct.reshape(shape), out.reshape(shape)
+
+    # The two hot-path variants below take 1-D float arrays and avoid every avoidable numpy
+    # call (a 3-turbine plant step is dominated by per-call overhead, not by arithmetic).
+    def _cells(self, tsr: np.ndarray, pitch: np.ndarray, cells: np.ndarray, flag: bool):
+        xy = np.array((tsr, pitch))
+        xy *= self._scale
+        xy -= self._offset
+        out_of_range = ((xy < 0.0) | (xy > self._upper)).any(axis=0) if flag else None
+        np.maximum(xy, 0.0, out=xy)
+        np.minimum(xy, self._upper, out=xy)
+        ij = xy.astype(np.intp)
+        fraction = xy - ij
+        k = ij[0] * self._n_pitch
+        k += ij[1]
+        rows = cells.take(k, axis=0)
+        tsr_clamped = xy[0] * self._dtsr
+        tsr_clamped += self._tsr0
+        return rows, fraction[0], fraction[1], tsr_clamped, out_of_range
+
+    def _cp(self, tsr: np.ndarray, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cp, tip-speed ratio clamped to the table), no range flag."""
+        rows, fx, fy, tsr_clamped, _ = self._cells(tsr, pitch, self._cells_cp, False)
+        cp = rows[:, 3] * fy
+        cp += rows[:, 1]
+        cp *= fx
+        cp += rows[:, 0]
+        cp += rows[:, 2] * fy
+        return cp, tsr_clamped
+
+    def _cp_ct(self, tsr: np.ndarray, pitch: np.ndarray):
+        """(cp, ct, tip-speed ratio clamped to the table, out_of_range)."""
+        rows, fx, fy, tsr_clamped, out_of_range = self._cells(
+            tsr, pitch, self._cells_cp_ct, True
+        )
+        fx = fx[:, None]
+        fy = fy[:, None]
+        c = rows[:, 3::4] * fy
+        c += rows[:, 1::4]
+        c *= fx
+        c += rows[:, 0::4]
+        c += rows[:, 2::4] * fy
+        return c[:, 0], c[:, 1], tsr_clamped, out_of_range
+
+
+def _cell_coefficients(block: np.ndarray) -> np.ndarray:
+    """(n_tsr * n_pitch, 4) bilinear coefficients (a, b, c, d) of each padded grid cell."""
+    padded = np.pad(block, ((0, 1), (0, 1)), mode="edge")
+    v00 = padded[:-1, :-1]
+    v01 = padded[:-1, 1:]  # next pitch
+    v10 = padded[1:, :-1]  # next tip-speed ratio
+    v11 = padded[1:, 1:]
+    coefficients = np.stack([v00, v10 - v00, v01 - v00, v11 - v10 - v01 + v00], axis=-1)
+    return np.ascontiguousarray(coefficients.reshape(-1, 4))
 
 
 @dataclass(frozen=True)
@@ -135,7 +179,7 @@ class RotorParams:
     max_pitch_deg: float = dtu10mw.MAX_PITCH_DEG
     max_torque_rate_n_m_s: float = dtu10mw.MAX_TORQUE_RATE_N_M_S
     max_generator_torque_n_m: float = dtu10mw.MAX_GENERATOR_TORQUE_N_M
-    substeps: int = 2
+    substeps: int = 1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -222,6 +266,7 @@ class RotorBank:
         if not isinstance(params, RotorParams):
             raise ValueError(f"params must be a RotorParams, got {type(params).__name__}")
         self.n_turbines = int(n_turbines)
+        self._shape = (self.n_turbines,)
         self.params = params
         self.coefficients = coefficients if coefficients is not None else _default_coefficients()
         p = params
@@ -259,10 +304,13 @@ class RotorBank:
             raise ValueError("wind_speed_m_s must be > 0 for an equilibrium")
         tsr = bank._as_array(tip_speed_ratio, "tip_speed_ratio")
         omega = tsr * wind / params.rotor_radius_m
-        pitch = np.clip(bank._as_array(pitch_deg, "pitch_deg"), params.min_pitch_deg,
-                        params.max_pitch_deg)
+        pitch = np.clip(
+            bank._as_array(pitch_deg, "pitch_deg"), params.min_pitch_deg, params.max_pitch_deg
+        )
         aero_torque, _, _, _, _ = bank._aero(omega, pitch, wind)
-        torque = np.clip(aero_torque / params.gearbox_ratio, 0.0, params.max_generator_torque_n_m)
+        torque = np.clip(
+            aero_torque / params.gearbox_ratio, 0.0, params.max_generator_torque_n_m
+        )
         bank.restore(RotorState(omega, pitch, torque))
         return bank
 
@@ -338,38 +386,55 @@ class RotorBank:
         wind = self._as_array(wind_speed_m_s, "wind_speed_m_s")
         if np.any(wind < 0.0):
             raise ValueError("wind_speed_m_s must be >= 0")
-        pitch_target = np.clip(
-            self._as_array(pitch_command_deg, "pitch_command_deg"), p.min_pitch_deg,
+        # Position limits (new arrays: the caller's command arrays are never written to).
+        pitch_target = np.minimum(
+            np.maximum(self._as_array(pitch_command_deg, "pitch_command_deg"), p.min_pitch_deg),
             p.max_pitch_deg,
         )
-        torque_target = np.clip(
-            self._as_array(generator_torque_command_n_m, "generator_torque_command_n_m"),
-            0.0, p.max_generator_torque_n_m,
+        torque_target = np.minimum(
+            np.maximum(
+                self._as_array(generator_torque_command_n_m, "generator_torque_command_n_m"),
+                0.0,
+            ),
+            p.max_generator_torque_n_m,
         )
         pitch0 = self._pitch
         torque0 = self._torque
         pitch_delta = pitch_target - pitch0
         torque_delta = torque_target - torque0
-        pitch_rate = p.max_pitch_rate_deg_s
-        torque_rate = p.max_torque_rate_n_m_s
         gear = p.gearbox_ratio
         inv_j = self._inv_inertia
+        # Wind-dependent factors, constant over the step.
+        inv_wind = 1.0 / np.maximum(wind, _MIN_WIND_SPEED_FOR_TSR_M_S)
+        inv_wind *= p.rotor_radius_m  # omega * this = tip-speed ratio
+        torque_scale = wind * wind
+        torque_scale *= self._half_rho_area_radius  # T_aero = this * cp / tsr
 
         n = p.substeps
         h = dt_s / n
         omega = self._omega
-        # Actuator positions are exact ramps in time: a0 + clip(target - a0, -rate t, rate t).
         pitch_a = pitch0
         torque_a = torque0
+        lookup_cp = self.coefficients._cp
         for s in range(1, n + 1):
+            # Actuator positions are exact ramps in time: a0 + clip(target - a0, -rate t, rate t)
             t_b = s * h
-            pitch_b = pitch0 + np.clip(pitch_delta, -pitch_rate * t_b, pitch_rate * t_b)
-            torque_b = torque0 + np.clip(torque_delta, -torque_rate * t_b, torque_rate * t_b)
-            k1 = (self._aero_torque(omega, pitch_a, wind) - gear * torque_a) * inv_j
-            omega_pred = np.maximum(omega + h * k1, 0.0)
-            k2 = (self._aero_torque(omega_pred, pitch_b, wind) - gear * torque_b) * inv_j
+            pitch_step = p.max_pitch_rate_deg_s * t_b
+            torque_step = p.max_torque_rate_n_m_s * t_b
+            pitch_b = np.minimum(np.maximum(pitch_delta, -pitch_step), pitch_step)
+            pitch_b += pitch0
+            torque_b = np.minimum(np.maximum(torque_delta, -torque_step), torque_step)
+            torque_b += torque0
+            cp, tsr_c = lookup_cp(omega * inv_wind, pitch_a)
+            k1 = (torque_scale * cp / tsr_c - gear * torque_a) * inv_j
+            omega_pred = omega + h * k1
+            np.maximum(omega_pred, 0.0, out=omega_pred)
+            cp, tsr_c = lookup_cp(omega_pred * inv_wind, pitch_b)
+            k2 = (torque_scale * cp / tsr_c - gear * torque_b) * inv_j
+            k1 += k2
+            k1 *= 0.5 * h
             # Never below zero: a stopped rotor stays stopped under generator torque.
-            omega = np.maximum(omega + (0.5 * h) * (k1 + k2), 0.0)
+            omega = np.maximum(omega + k1, 0.0)
             pitch_a = pitch_b
             torque_a = torque_b
 
@@ -380,39 +445,29 @@ class RotorBank:
 
     # --- internals ---
     def _as_array(self, value, name: str) -> np.ndarray:
-        try:
-            array = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be numeric, got {value!r}") from None
-        if array.shape != (self.n_turbines,):
+        """``value`` as a finite float array of shape (N,); scalars broadcast."""
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == self._shape:
+            array = value  # fast path of the hot loop
+        else:
+            try:
+                array = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be numeric, got {value!r}") from None
             if array.ndim == 0:
-                array = np.full(self.n_turbines, float(array))
-            else:
+                array = np.full(self._shape, float(array))
+            elif array.shape != self._shape:
                 raise ValueError(
-                    f"{name} must be a scalar or have shape ({self.n_turbines},), "
-                    f"got {array.shape}"
+                    f"{name} must be a scalar or have shape {self._shape}, got {array.shape}"
                 )
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             raise ValueError(f"{name} must be finite")
         return array
 
-    def _tsr(self, omega: np.ndarray, wind: np.ndarray) -> np.ndarray:
-        return omega * self.params.rotor_radius_m / np.maximum(wind, _MIN_WIND_SPEED_FOR_TSR_M_S)
-
-    def _aero_torque(self, omega, pitch, wind) -> np.ndarray:
-        tsr = self._tsr(omega, wind)
-        cp, _, _ = self.coefficients.lookup(tsr, pitch)
-        tsr_lo, tsr_hi = self.coefficients.tip_speed_ratio_range
-        tsr_c = np.clip(tsr, tsr_lo, tsr_hi)
-        return self._half_rho_area_radius * wind * wind * cp / tsr_c
-
     def _aero(self, omega, pitch, wind):
-        tsr = self._tsr(omega, wind)
-        cp, ct, out = self.coefficients.lookup(tsr, pitch)
-        tsr_lo, tsr_hi = self.coefficients.tip_speed_ratio_range
-        tsr_c = np.clip(tsr, tsr_lo, tsr_hi)
-        wind_sq = wind * wind
-        aero_torque = self._half_rho_area_radius * wind_sq * cp / tsr_c
+        """(aero torque, tip-speed ratio, cp, ct, out_of_table)."""
+        tsr = omega * self.params.rotor_radius_m / np.maximum(wind, _MIN_WIND_SPEED_FOR_TSR_M_S)
+        cp, ct, tsr_clamped, out = self.coefficients._cp_ct(tsr, pitch)
+        aero_torque = self._half_rho_area_radius * wind * wind * cp / tsr_clamped
         return aero_torque, tsr, cp, ct, out
 
     def _outputs(self, wind: np.ndarray) -> RotorOutputs:
