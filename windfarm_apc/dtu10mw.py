@@ -150,3 +150,20 @@ def pitch_gain_schedule() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     kp = -GEARBOX_RATIO * data[:, 1]
     ki = -GEARBOX_RATIO * data[:, 2]
     return pitch_deg, kp, ki
+
+
+@lru_cache(maxsize=None)
+def greedy_power_curve() -> dict[str, np.ndarray]:
+    """The greedy steady states of our turbine under its own controller, 4-25 m/s.
+
+    Made by ``windfarm-apc power-curve`` (closed loop, not solved from the tables) and shipped
+    as ``data/greedy_power_curve.json``; a test checks it still matches a fresh run. Keys:
+    wind_speed_m_s, power_w, ct, pitch_deg, rotor_speed_rad_s, tip_speed_ratio,
+    generator_torque_n_m, thrust_n (arrays, increasing wind speed).
+    """
+    import json
+
+    points = json.loads((data_dir().parent / "greedy_power_curve.json").read_text())
+    keys = ("wind_speed_m_s", "power_w", "ct", "pitch_deg", "rotor_speed_rad_s",
+            "tip_speed_ratio", "generator_torque_n_m", "thrust_n")
+    return {key: np.array([p[key] for p in points], dtype=float) for key in keys}
