@@ -1,0 +1,614 @@
+"""Every message the farm's services exchange, and every key expression they use.
+
+The networked farm (issue 4) is a set of processes talking over Zenoh:
+
+    plant            --SensorReading-->    turbine agent   (plant/turbine/<id>/sensors)
+    turbine agent    --ActuatorCommand-->  plant           (plant/turbine/<id>/actuators)
+    turbine agent    --TurbineStatus-->    farm controller (turbine/<id>/status)
+    farm controller  --TurbineDemand-->    turbine agent   (turbine/<id>/demand)
+    TSO API          --ReferenceCommand--> farm controller (reference)
+    farm controller  --FarmState-->        everyone        (farm/state)
+    plant            --ClockTick-->        everyone        (clock)
+
+Every key sits under ``windfarm/<farm>/``; 1.x key expressions have no leading slash and
+wildcards appear only on the subscribing side (``*_key_all`` builders). Each message class
+holds its key layout once (``KEY_LAYOUT``); the plain builder functions below are derived from
+it, so no key string is typed twice.
+
+Wire format: the model's JSON (pydantic's serializer writes the shortest repr of each float, so
+floats round-trip exactly). A received payload goes through a :class:`Decoder`, which validates
+it strictly, checks the farm and turbine it claims against the key it arrived on, and counts and
+logs (rate-limited) whatever it rejects. The decoder never raises.
+
+No I/O and no clock here, except the monotonic clock the decoder uses to rate-limit its logs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal, NamedTuple, TypeVar
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+)
+
+__all__ = [
+    "ID_PATTERN",
+    "KEY_ROOT",
+    "MAX_PAYLOAD_BYTES",
+    "MESSAGE_TYPES",
+    "REJECT_REASONS",
+    "ActuatorCommand",
+    "ClockTick",
+    "Decoder",
+    "FarmState",
+    "KeyFields",
+    "Message",
+    "ReferenceCommand",
+    "SensorReading",
+    "TurbineDemand",
+    "TurbineStatus",
+    "TurbineSummary",
+    "actuators_key",
+    "actuators_key_all",
+    "alive_farm_controller_key",
+    "alive_key_all",
+    "alive_plant_key",
+    "alive_turbine_key",
+    "alive_turbine_key_all",
+    "clock_key",
+    "demand_key",
+    "demand_key_all",
+    "decode",
+    "encode",
+    "example_messages",
+    "farm_id_from_key",
+    "farm_key_all",
+    "farm_state_key",
+    "key_of",
+    "message_key",
+    "message_types_by_name",
+    "parse_key",
+    "reference_key",
+    "sensors_key",
+    "sensors_key_all",
+    "status_key",
+    "status_key_all",
+    "subscription_key",
+    "turbine_id_from_key",
+    "validate_id",
+]
+
+logger = logging.getLogger(__name__)
+
+KEY_ROOT = "windfarm"
+# Farm and turbine ids are single key-expression chunks: no '/', no wildcard or special chars.
+ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+_ID_RE = re.compile(ID_PATTERN)
+# A message is a few hundred bytes; FarmState of a few hundred turbines stays well under this.
+MAX_PAYLOAD_BYTES = 64 * 1024
+
+# Placeholders of KEY_LAYOUT; the farm chunk is implicit (KEY_ROOT/<farm>/<layout>).
+_TURBINE_PLACEHOLDER = "{turbine_id}"
+
+
+def validate_id(value: str, name: str = "id") -> str:
+    """Return ``value`` if it is a valid farm/turbine id, else raise ValueError naming ``name``."""
+    if not isinstance(value, str) or not _ID_RE.fullmatch(value):
+        raise ValueError(
+            f"{name} must be 1-64 characters of [A-Za-z0-9_-] (no '/', '*', '$', '?', '#'), "
+            f"got {value!r}"
+        )
+    return value
+
+
+def _check_id(value: str) -> str:
+    return validate_id(value, "id")
+
+
+Id = Annotated[str, StringConstraints(strict=True), AfterValidator(_check_id)]
+# Finite floats only: the model config forbids NaN and inf (allow_inf_nan=False).
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+NonNegativeInt = Annotated[int, Field(ge=0)]
+ShortText = Annotated[str, StringConstraints(min_length=1, max_length=64)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Message(_Strict):
+    """Fields every message carries.
+
+    ``sent_wall_time_s`` is the sender's wall clock (Unix time) when it published the message;
+    ``windfarm_apc.bus.Bus.publish`` stamps it, so a message built in a pure core may leave it
+    at 0. Simulated time is ``time_s`` at tick ``tick``.
+    """
+
+    # Key layout under windfarm/<farm>/, set by each concrete message class.
+    KEY_LAYOUT: ClassVar[str] = ""
+
+    farm_id: Id
+    tick: NonNegativeInt
+    time_s: NonNegativeFloat
+    sent_wall_time_s: NonNegativeFloat = 0.0
+
+
+class SensorReading(Message):
+    """What the plant measures on one turbine at tick k (plant -> agent)."""
+
+    KEY_LAYOUT: ClassVar[str] = "plant/turbine/{turbine_id}/sensors"
+
+    turbine_id: Id
+    rotor_wind_speed_m_s: NonNegativeFloat
+    rotor_speed_rad_s: float
+    generator_speed_rad_s: float
+    pitch_deg: float
+    generator_torque_n_m: float
+    generator_power_w: float
+    thrust_n: float
+    available_power_w: NonNegativeFloat
+    online: bool
+
+
+class ActuatorCommand(Message):
+    """The agent's set-points for one turbine, answering the sensors of the same tick."""
+
+    KEY_LAYOUT: ClassVar[str] = "plant/turbine/{turbine_id}/actuators"
+
+    turbine_id: Id
+    pitch_deg: float
+    generator_torque_n_m: float
+
+
+class TurbineStatus(Message):
+    """What the farm controller needs from one turbine (agent -> farm)."""
+
+    KEY_LAYOUT: ClassVar[str] = "turbine/{turbine_id}/status"
+
+    turbine_id: Id
+    p_gen_w: float
+    saturated: bool
+    mode: ShortText
+    p_dem_w: NonNegativeFloat  # the demand the turbine controller used this tick
+    available_power_w: NonNegativeFloat | None = None  # the agent's estimate, if it has one
+    pitch_deg: float
+    rotor_speed_rad_s: float
+    rotor_speed_reference_rad_s: float
+
+
+class TurbineDemand(Message):
+    """The power demanded of one turbine (farm -> agent)."""
+
+    KEY_LAYOUT: ClassVar[str] = "turbine/{turbine_id}/demand"
+
+    turbine_id: Id
+    p_dem_w: NonNegativeFloat
+
+
+class ReferenceCommand(Message):
+    """The farm's power reference set by the TSO (API -> farm controller).
+
+    Later issues add ramps and schedules as new optional fields; unknown fields stay rejected.
+    """
+
+    KEY_LAYOUT: ClassVar[str] = "reference"
+
+    reference_w: NonNegativeFloat
+    source: ShortText
+
+
+class TurbineSummary(_Strict):
+    """One turbine's line in :class:`FarmState`; ``last_seen_s`` is the simulated time of the
+    last status received from it."""
+
+    turbine_id: Id
+    p_gen_w: float
+    p_dem_w: NonNegativeFloat
+    saturated: bool
+    mode: ShortText
+    last_seen_s: NonNegativeFloat
+
+
+class FarmState(Message):
+    """The farm controller's view after tick k (farm -> everyone)."""
+
+    KEY_LAYOUT: ClassVar[str] = "farm/state"
+
+    reference_w: NonNegativeFloat
+    reference_source: ShortText
+    total_power_w: float
+    available_power_w: NonNegativeFloat | None = None
+    error_w: float
+    integrator_w: float
+    n_saturated: NonNegativeInt
+    live_turbines: tuple[Id, ...]
+    turbines: tuple[TurbineSummary, ...]
+
+
+class ClockTick(Message):
+    """The plant's clock: tick k starts at ``time_s`` and lasts ``dt_s``."""
+
+    KEY_LAYOUT: ClassVar[str] = "clock"
+
+    dt_s: Annotated[float, Field(gt=0.0)]
+    clock: Literal["lockstep", "realtime"]
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    SensorReading,
+    ActuatorCommand,
+    TurbineStatus,
+    TurbineDemand,
+    ReferenceCommand,
+    FarmState,
+    ClockTick,
+)
+
+M = TypeVar("M", bound=Message)
+
+
+# ---------------------------------------------------------------------------- key expressions
+
+
+def _farm_prefix(farm_id: str) -> str:
+    return f"{KEY_ROOT}/{validate_id(farm_id, 'farm_id')}"
+
+
+def _has_turbine(cls: type[Message]) -> bool:
+    return _TURBINE_PLACEHOLDER in cls.KEY_LAYOUT
+
+
+def message_key(cls: type[Message], farm_id: str, turbine_id: str | None = None) -> str:
+    """The key one message of ``cls`` is published on (turbine messages need ``turbine_id``)."""
+    if not cls.KEY_LAYOUT:
+        raise ValueError(f"cls must be a concrete message class, got {cls.__name__}")
+    layout = cls.KEY_LAYOUT
+    if _has_turbine(cls):
+        if turbine_id is None:
+            raise ValueError(f"turbine_id is required for {cls.__name__} keys")
+        layout = layout.replace(_TURBINE_PLACEHOLDER, validate_id(turbine_id, "turbine_id"))
+    elif turbine_id is not None:
+        raise ValueError(f"{cls.__name__} keys take no turbine_id, got {turbine_id!r}")
+    return f"{_farm_prefix(farm_id)}/{layout}"
+
+
+def subscription_key(cls: type[Message], farm_id: str) -> str:
+    """The key expression matching every message of ``cls`` in the farm (``*`` for the id)."""
+    if not cls.KEY_LAYOUT:
+        raise ValueError(f"cls must be a concrete message class, got {cls.__name__}")
+    return f"{_farm_prefix(farm_id)}/{cls.KEY_LAYOUT.replace(_TURBINE_PLACEHOLDER, '*')}"
+
+
+def key_of(message: Message) -> str:
+    """The key ``message`` is published on, from its own farm_id (and turbine_id)."""
+    cls = type(message)
+    return message_key(cls, message.farm_id, getattr(message, "turbine_id", None))
+
+
+class KeyFields(NamedTuple):
+    farm_id: str
+    turbine_id: str | None
+
+
+def parse_key(cls: type[Message], key: str) -> KeyFields | None:
+    """The farm and turbine ids of a concrete ``key`` of ``cls``, or None if it is not one."""
+    chunks = str(key).split("/")
+    layout = [KEY_ROOT, "{farm_id}", *cls.KEY_LAYOUT.split("/")]
+    if not cls.KEY_LAYOUT or len(chunks) != len(layout):
+        return None
+    farm_id = turbine_id = None
+    for chunk, expected in zip(chunks, layout):
+        if expected == "{farm_id}":
+            farm_id = chunk
+        elif expected == _TURBINE_PLACEHOLDER:
+            turbine_id = chunk
+        elif chunk != expected:
+            return None
+    if not _ID_RE.fullmatch(farm_id or ""):
+        return None
+    if turbine_id is not None and not _ID_RE.fullmatch(turbine_id):
+        return None
+    return KeyFields(farm_id, turbine_id)
+
+
+def farm_id_from_key(key: str) -> str | None:
+    """The farm id of any ``windfarm/<farm>/...`` key, or None."""
+    chunks = str(key).split("/")
+    if len(chunks) >= 2 and chunks[0] == KEY_ROOT and _ID_RE.fullmatch(chunks[1]):
+        return chunks[1]
+    return None
+
+
+def turbine_id_from_key(key: str) -> str | None:
+    """The turbine id of a ``windfarm/<farm>/.../turbine/<id>[/...]`` key (sensors, actuators,
+    status, demand, liveliness), or None for a key that names no turbine."""
+    chunks = str(key).split("/")
+    if farm_id_from_key(key) is None:
+        return None
+    for index in range(2, len(chunks) - 1):
+        if chunks[index] == "turbine":
+            candidate = chunks[index + 1]
+            return candidate if _ID_RE.fullmatch(candidate) else None
+    return None
+
+
+def sensors_key(farm_id: str, turbine_id: str) -> str:
+    return message_key(SensorReading, farm_id, turbine_id)
+
+
+def sensors_key_all(farm_id: str) -> str:
+    return subscription_key(SensorReading, farm_id)
+
+
+def actuators_key(farm_id: str, turbine_id: str) -> str:
+    return message_key(ActuatorCommand, farm_id, turbine_id)
+
+
+def actuators_key_all(farm_id: str) -> str:
+    return subscription_key(ActuatorCommand, farm_id)
+
+
+def status_key(farm_id: str, turbine_id: str) -> str:
+    return message_key(TurbineStatus, farm_id, turbine_id)
+
+
+def status_key_all(farm_id: str) -> str:
+    return subscription_key(TurbineStatus, farm_id)
+
+
+def demand_key(farm_id: str, turbine_id: str) -> str:
+    return message_key(TurbineDemand, farm_id, turbine_id)
+
+
+def demand_key_all(farm_id: str) -> str:
+    return subscription_key(TurbineDemand, farm_id)
+
+
+def reference_key(farm_id: str) -> str:
+    return message_key(ReferenceCommand, farm_id)
+
+
+def farm_state_key(farm_id: str) -> str:
+    return message_key(FarmState, farm_id)
+
+
+def clock_key(farm_id: str) -> str:
+    return message_key(ClockTick, farm_id)
+
+
+def farm_key_all(farm_id: str) -> str:
+    """Everything published in the farm (recorders, viewers)."""
+    return f"{_farm_prefix(farm_id)}/**"
+
+
+# Liveliness tokens: windfarm/<farm>/alive/turbine/<id>, .../alive/farm_controller, .../alive/plant
+def _alive_prefix(farm_id: str) -> str:
+    return f"{_farm_prefix(farm_id)}/alive"
+
+
+def alive_turbine_key(farm_id: str, turbine_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/turbine/{validate_id(turbine_id, 'turbine_id')}"
+
+
+def alive_turbine_key_all(farm_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/turbine/*"
+
+
+def alive_farm_controller_key(farm_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/farm_controller"
+
+
+def alive_plant_key(farm_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/plant"
+
+
+def alive_key_all(farm_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/**"
+
+
+# ---------------------------------------------------------------------------- encoding
+
+
+def encode(message: Message) -> bytes:
+    """The message's JSON bytes (floats written as their shortest round-trip repr)."""
+    return message.model_dump_json().encode("utf-8")
+
+
+def decode(cls: type[M], payload: bytes | bytearray | memoryview | str) -> M:
+    """Strictly validate ``payload`` as ``cls`` (raises pydantic.ValidationError).
+
+    No key checks: use :class:`Decoder` on received data.
+    """
+    return cls.model_validate_json(payload, strict=True)
+
+
+# Reasons a Decoder rejects a payload, in the order it checks them.
+REJECT_REASONS = (
+    "delete",  # a Zenoh DELETE sample on a message key: carries no message
+    "too_large",
+    "wrong_key",  # the key is not one of this message type's keys
+    "wrong_farm",  # the key, or the farm_id claimed in the payload, is another farm's
+    "not_json",
+    "invalid",  # JSON that is not a valid message: wrong fields, types, NaN/inf, ranges
+    "wrong_turbine",  # the payload claims another turbine than its key names
+)
+
+
+class Decoder:
+    """Validates received payloads for one farm; drops, counts and logs what is not valid.
+
+    ``decode`` returns the message or None, and never raises. Rejections are counted per reason
+    in ``rejected`` (a Counter over REJECT_REASONS) and logged with the key, at most once per
+    ``log_interval_s`` per reason (the log line says how many were suppressed in between).
+    """
+
+    def __init__(
+        self,
+        farm_id: str,
+        *,
+        max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+        log: logging.Logger | None = None,
+        log_interval_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.farm_id = validate_id(farm_id, "farm_id")
+        if not (isinstance(max_payload_bytes, int) and max_payload_bytes > 0):
+            raise ValueError(f"max_payload_bytes must be a positive int, got {max_payload_bytes!r}")
+        if not (math.isfinite(log_interval_s) and log_interval_s >= 0.0):
+            raise ValueError(f"log_interval_s must be finite and >= 0, got {log_interval_s!r}")
+        self.max_payload_bytes = max_payload_bytes
+        self.log = log if log is not None else logger
+        self.log_interval_s = float(log_interval_s)
+        self._clock = clock
+        self.accepted = 0
+        self.rejected: Counter[str] = Counter()
+        self._last_log_s: dict[str, float] = {}
+        self._suppressed: Counter[str] = Counter()
+
+    @property
+    def n_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+    def decode(self, cls: type[M], key: str, payload: Any) -> M | None:
+        """The message of type ``cls`` in ``payload`` received on ``key``, or None if rejected."""
+        try:
+            return self._decode(cls, str(key), payload)
+        except Exception as error:  # never raise into a service loop
+            self.reject("invalid", str(key), f"unexpected {type(error).__name__}: {error}")
+            return None
+
+    def _decode(self, cls: type[M], key: str, payload: Any) -> M | None:
+        if isinstance(payload, str):
+            payload = payload.encode("utf-8", errors="surrogateescape")
+        elif not isinstance(payload, bytes | bytearray):
+            payload = bytes(payload)
+        if len(payload) > self.max_payload_bytes:
+            return self.reject(
+                "too_large", key, f"{len(payload)} bytes > {self.max_payload_bytes} bytes"
+            )
+        fields = parse_key(cls, key)
+        if fields is None:
+            return self.reject("wrong_key", key, f"not a {cls.__name__} key")
+        if fields.farm_id != self.farm_id:
+            return self.reject("wrong_farm", key, f"key is farm {fields.farm_id!r}")
+        try:
+            message = decode(cls, payload)
+        except ValidationError as error:
+            reason = "not_json" if _is_json_error(error) else "invalid"
+            return self.reject(reason, key, _short_errors(error))
+        if message.farm_id != self.farm_id:
+            return self.reject("wrong_farm", key, f"payload claims farm {message.farm_id!r}")
+        claimed = getattr(message, "turbine_id", None)
+        if claimed != fields.turbine_id:
+            return self.reject("wrong_turbine", key, f"payload claims turbine {claimed!r}")
+        self.accepted += 1
+        return message
+
+    def reject(self, reason: str, key: str, detail: str = "") -> None:
+        """Count (and, rate-limited, log) one rejected payload; returns None for convenience."""
+        if reason not in REJECT_REASONS:
+            raise ValueError(f"reason must be one of {REJECT_REASONS}, got {reason!r}")
+        self.rejected[reason] += 1
+        now_s = self._clock()
+        last_s = self._last_log_s.get(reason)
+        if last_s is not None and now_s - last_s < self.log_interval_s:
+            self._suppressed[reason] += 1
+            return None
+        suppressed = self._suppressed.pop(reason, 0)
+        self._last_log_s[reason] = now_s
+        self.log.warning(
+            "dropped payload on %s: %s%s%s",
+            key,
+            reason,
+            f" ({detail})" if detail else "",
+            f" [{suppressed} more '{reason}' dropped since the last report]" if suppressed else "",
+        )
+        return None
+
+    def counts(self) -> dict[str, int]:
+        """Accepted and rejected counts, for a service's exit log or summary."""
+        return {"accepted": self.accepted, **{r: self.rejected[r] for r in REJECT_REASONS}}
+
+
+def _is_json_error(error: ValidationError) -> bool:
+    return any(item.get("type") == "json_invalid" for item in error.errors())
+
+
+def _short_errors(error: ValidationError, limit: int = 3) -> str:
+    items = error.errors(include_url=False, include_input=False)
+    parts = [f"{'.'.join(str(p) for p in item['loc']) or '<root>'}: {item['msg']}" for item in items]
+    extra = f"; +{len(parts) - limit} more" if len(parts) > limit else ""
+    return "; ".join(parts[:limit]) + extra
+
+
+def message_types_by_name() -> dict[str, type[Message]]:
+    """``{"SensorReading": SensorReading, ...}`` for tools that name a message type."""
+    return {cls.__name__: cls for cls in MESSAGE_TYPES}
+
+
+def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int = 3) -> list[Message]:
+    """One message of every type with plausible DTU 10 MW values (docs, tools, tests)."""
+    common = {"farm_id": farm_id, "tick": tick, "time_s": tick * 0.1}
+    return [
+        SensorReading(
+            **common,
+            turbine_id=turbine_id,
+            rotor_wind_speed_m_s=9.123456789,
+            rotor_speed_rad_s=0.8901,
+            generator_speed_rad_s=0.8901,
+            pitch_deg=-0.25,
+            generator_torque_n_m=8.1e6,
+            generator_power_w=6.5e6 + 0.1,
+            thrust_n=1.2e6,
+            available_power_w=7.7e6,
+            online=True,
+        ),
+        ActuatorCommand(**common, turbine_id=turbine_id, pitch_deg=2.5, generator_torque_n_m=7.9e6),
+        TurbineStatus(
+            **common,
+            turbine_id=turbine_id,
+            p_gen_w=6.4e6,
+            saturated=False,
+            mode="derated",
+            p_dem_w=6.5e6,
+            available_power_w=None,
+            pitch_deg=1.0,
+            rotor_speed_rad_s=0.85,
+            rotor_speed_reference_rad_s=0.86,
+        ),
+        TurbineDemand(**common, turbine_id=turbine_id, p_dem_w=5.5e6),
+        ReferenceCommand(**common, reference_w=2.0e7, source="tso-api"),
+        FarmState(
+            **common,
+            reference_w=2.0e7,
+            reference_source="tso-api",
+            total_power_w=1.95e7,
+            available_power_w=2.4e7,
+            error_w=5e5,
+            integrator_w=1.25e5,
+            n_saturated=1,
+            live_turbines=(turbine_id, "T2"),
+            turbines=(
+                TurbineSummary(
+                    turbine_id=turbine_id, p_gen_w=6.4e6, p_dem_w=6.5e6, saturated=True, mode="full",
+                    last_seen_s=0.2,
+                ),
+                TurbineSummary(
+                    turbine_id="T2", p_gen_w=6.1e6, p_dem_w=6.2e6, saturated=False, mode="derated",
+                    last_seen_s=0.2,
+                ),
+            ),
+        ),
+        ClockTick(**common, dt_s=0.1, clock="lockstep"),
+    ]
