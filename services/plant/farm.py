@@ -1,0 +1,667 @@
+"""The waked wind-farm plant: a bank of rotors coupled by dynamic wakes (pure numpy core).
+
+Two entry points:
+
+- ``steady_state_farm``: the settled wake field of a farm in greedy operation, solved turbine by
+  turbine from upstream to downstream like FLORIS's sequential solver. Used to initialise the
+  plant and by ``windfarm-apc steady-farm``.
+- ``FarmPlant``: the dynamic plant the controllers act on, stepped with an explicit ``dt_s``.
+
+How the dynamic plant works, per step of ``dt_s``:
+
+1. **Wakes from the actual rotors.** Each turbine emits, every tick, its *wake state*: its
+   thrust coefficient from its actual tip-speed ratio and pitch (``RotorOutputs.ct``, so pitching
+   to derate weakens its wake) and the turbulence intensity at its rotor (which sets how fast
+   its wake widens). The states go into a ring buffer, one row per tick.
+2. **Wake advection.** Turbine j sees turbine i's wake state of ``d_ij`` ticks ago, ``d_ij =
+   round(dx_ij / (c_adv U dt))`` (at least one tick), ``dx_ij`` the downstream distance and
+   ``c_adv`` the ``wake_advection_factor`` (default 1.0, FLORIDyn's published value; FAST.Farm
+   and other work advect slower, c_adv 0.6-0.8: a parameter). For 5 D at 9 m/s that is 99 s.
+   The steady wake model (``wake.py``) then turns those delayed states into each rotor's mean
+   inflow: deficits on a grid of points over the rotor, root-sum-square superposed, cubic mean.
+3. **Frozen turbulence (Taylor).** The rotor-effective ambient fluctuation is a Kaimal series
+   (``wind.unit_rotor_fluctuation`` times ``TI U``, as ``wind.rotor_effective_wind_speed``)
+   per *lane*; turbine j reads its lane's series
+   ``dx_j / U`` later than the most upstream position of the farm, so a downstream rotor sees the
+   fluctuations its upstream neighbour saw, one travel time later. Lanes: turbines whose
+   crosswind positions lie within ``lane_width_m`` (default half a rotor diameter) of their
+   neighbour share one series; distinct lanes get independent series. At 5 D lateral spacing
+   the IEC coherence is below 0.03 even at zero frequency (0.47 at 1 D), so independence is the
+   honest approximation for rows that are not aligned. On top, each waked rotor gets its own
+   wake-added fluctuation: an independent unit series per turbine, scaled by the wake-added
+   turbulence intensity ``sqrt(TI_rotor^2 - TI_amb^2)`` (of the free-stream speed) of the tick.
+4. **Rotors.** ``RotorBank.step`` integrates the drivetrains and actuators over the step with
+   the rotor-effective wind speed of the tick the step ends at (wakes arrive at least one tick
+   late and the turbulence is precomputed, so it is known); all readings of a tick are thus of
+   one instant: the new state at the new tick's wind speed.
+
+The series span ``duration_s`` plus the longest Taylor delay; beyond that they wrap around.
+A turbulence intensity of 0 gives no fluctuations (the wake model still floors the TI it uses,
+``WakeParams.ti_floor``, and wakes still add their own turbulence); ``fluctuations=False``
+switches all fluctuations off (a mean-flow plant).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+
+from services.plant import wake as wk
+from services.plant import wind
+from services.plant.rotor import RotorBank, RotorCoefficients, RotorOutputs, RotorParams, RotorState
+from services.plant.wake import WakeParams
+from windfarm_apc import dtu10mw
+
+GREEDY_CURVE_KEYS = (
+    "wind_speed_m_s",
+    "power_w",
+    "ct",
+    "pitch_deg",
+    "rotor_speed_rad_s",
+    "generator_torque_n_m",
+)
+
+
+# --- the greedy steady-state curve ---
+@dataclass(frozen=True)
+class GreedyCurve:
+    """The turbine's steady state in greedy operation under its own controller, vs wind speed.
+
+    Interpolated linearly. Below the first tabulated speed the power falls with the cube of the
+    wind speed (constant Cp) and everything else is held; above the last one everything is held
+    (the plant does not model a cut-out).
+    """
+
+    wind_speed_m_s: np.ndarray
+    power_w: np.ndarray
+    ct: np.ndarray
+    pitch_deg: np.ndarray
+    rotor_speed_rad_s: np.ndarray
+    generator_torque_n_m: np.ndarray
+
+    @classmethod
+    def from_mapping(cls, curve: Mapping[str, object]) -> GreedyCurve:
+        """From a dict like ``windfarm_apc.dtu10mw.greedy_power_curve()``; extra keys ignored."""
+        values = {}
+        for key in GREEDY_CURVE_KEYS:
+            if key not in curve:
+                raise ValueError(f"greedy curve: missing {key!r}")
+            array = np.array(curve[key], dtype=float)  # a copy: the loader caches its arrays
+            if array.ndim != 1 or not np.all(np.isfinite(array)):
+                raise ValueError(f"greedy curve: {key!r} must be a 1-D array of finite numbers")
+            values[key] = array
+        n = values["wind_speed_m_s"].size
+        if n < 2 or np.any(np.diff(values["wind_speed_m_s"]) <= 0.0):
+            raise ValueError("greedy curve: 'wind_speed_m_s' must increase, at least 2 points")
+        for key, array in values.items():
+            if array.size != n:
+                raise ValueError(f"greedy curve: {key!r} has {array.size} points, expected {n}")
+        return cls(**values)
+
+    def power_at(self, wind_speed_m_s) -> np.ndarray:
+        u = np.asarray(wind_speed_m_s, dtype=float)
+        u0 = self.wind_speed_m_s[0]
+        power = np.interp(u, self.wind_speed_m_s, self.power_w)
+        if np.any(u < u0):  # rare: keep the common path to one call
+            below = self.power_w[0] * np.power(np.clip(u, 0.0, u0) / u0, 3)
+            power = np.where(u < u0, below, power)
+        return power
+
+    def ct_at(self, wind_speed_m_s) -> np.ndarray:
+        return np.interp(wind_speed_m_s, self.wind_speed_m_s, self.ct)
+
+    def operating_point(self, wind_speed_m_s) -> RotorState:
+        """Rotor speed, pitch and generator torque of the greedy steady state."""
+        u = np.asarray(wind_speed_m_s, dtype=float)
+        return RotorState(
+            rotor_speed_rad_s=np.interp(u, self.wind_speed_m_s, self.rotor_speed_rad_s),
+            pitch_deg=np.interp(u, self.wind_speed_m_s, self.pitch_deg),
+            generator_torque_n_m=np.interp(u, self.wind_speed_m_s, self.generator_torque_n_m),
+        )
+
+
+_DEFAULT_GREEDY_CURVE: GreedyCurve | None = None
+
+
+def default_greedy_curve() -> GreedyCurve:
+    """The shipped curve, ``windfarm_apc.dtu10mw.greedy_power_curve()``."""
+    global _DEFAULT_GREEDY_CURVE
+    if _DEFAULT_GREEDY_CURVE is None:
+        _DEFAULT_GREEDY_CURVE = GreedyCurve.from_mapping(dtu10mw.greedy_power_curve())
+    return _DEFAULT_GREEDY_CURVE
+
+
+def as_greedy_curve(curve: GreedyCurve | Mapping[str, object] | None) -> GreedyCurve:
+    if curve is None:
+        return default_greedy_curve()
+    if isinstance(curve, GreedyCurve):
+        return curve
+    return GreedyCurve.from_mapping(curve)
+
+
+# --- input checks ---
+def _layout(x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        x = np.asarray(x_m, dtype=float).reshape(-1)
+        y = np.asarray(y_m, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError("x_m and y_m must be sequences of numbers") from None
+    if x.size == 0 or x.size != y.size:
+        raise ValueError(f"x_m and y_m must be non-empty and equally long, got {x.size}, {y.size}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError("x_m and y_m must be finite")
+    positions = np.stack([x, y], axis=1)
+    if np.unique(positions, axis=0).shape[0] != x.size:
+        raise ValueError("x_m, y_m: two turbines at the same position")
+    return x, y
+
+
+def _number(name: str, value, minimum: float | None = None, above: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    if above is not None and value <= above:
+        raise ValueError(f"{name} must be > {above}, got {value}")
+    return value
+
+
+# --- steady state ---
+@dataclass(frozen=True)
+class SteadyFarm:
+    """Settled greedy operation of a farm, per turbine (in the layout's order)."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    rotor_wind_speed_m_s: np.ndarray
+    power_w: np.ndarray
+    ct: np.ndarray
+    turbulence_intensity: np.ndarray  # at each rotor, ambient (floored) plus wake-added
+
+    @property
+    def total_power_w(self) -> float:
+        return float(np.sum(self.power_w))
+
+
+def steady_state_farm(
+    x_m,
+    y_m,
+    wind_speed_m_s: float,
+    turbulence_intensity: float,
+    wake: WakeParams | str = "study",
+    greedy_curve: GreedyCurve | Mapping[str, object] | None = None,
+    wind_direction_deg: float = 270.0,
+    rotor_diameter_m: float = dtu10mw.ROTOR_DIAMETER_M,
+) -> SteadyFarm:
+    """Each turbine's settled rotor-effective wind speed, power and Ct in greedy operation.
+
+    Sorted-sequential, as FLORIS's ``sequential_solver``: turbines are visited from upstream to
+    downstream; a turbine's inflow is final once every turbine upstream of it has been visited,
+    its Ct then follows from the greedy curve at its rotor-effective wind speed, and its wake
+    is added to every turbine downstream. Exact in one pass (no iteration needed).
+    """
+    params = wk.as_wake_params(wake)
+    curve = as_greedy_curve(greedy_curve)
+    x, y = _layout(x_m, y_m)
+    u_inf = _number("wind_speed_m_s", wind_speed_m_s, above=0.0)
+    ti = _number("turbulence_intensity", turbulence_intensity, minimum=0.0)
+    ti_amb = float(wk.floored_ti(ti, params))
+    _number("wind_direction_deg", wind_direction_deg)
+    d = _number("rotor_diameter_m", rotor_diameter_m, above=0.0)
+    downstream, crosswind = wk.wind_aligned_coordinates(x, y, wind_direction_deg)
+    grid_dy, grid_dz = wk.rotor_grid_offsets_m(d, params)
+    n = x.size
+    wake_sq = np.zeros((n, grid_dy.size))  # summed squared deficits [(m/s)^2] at rotor points
+    rotor_ti = np.full(n, ti_amb)
+    rotor_speed = np.empty(n)
+    ct = np.empty(n)
+    for i in np.argsort(downstream, kind="stable"):
+        rotor_speed[i] = wk.rotor_effective_wind_speed(u_inf - np.sqrt(wake_sq[i]))
+        ct[i] = curve.ct_at(rotor_speed[i])
+        dx = downstream - downstream[i]
+        dy = crosswind - crosswind[i]
+        deficit_m_s = u_inf * wk.gauss_velocity_deficit(
+            dx[:, None], dy[:, None] + grid_dy, grid_dz, ct[i], rotor_ti[i], d, params
+        )
+        wake_sq += deficit_m_s * deficit_m_s
+        added = wk.wake_added_ti(dx, dy, deficit_m_s, ct[i], ti_amb, d, params)
+        rotor_ti = np.maximum(rotor_ti, np.sqrt(added * added + ti_amb * ti_amb))
+    return SteadyFarm(
+        x_m=x,
+        y_m=y,
+        rotor_wind_speed_m_s=rotor_speed,
+        power_w=curve.power_at(rotor_speed),
+        ct=ct,
+        turbulence_intensity=rotor_ti,
+    )
+
+
+# --- the dynamic plant ---
+@dataclass(frozen=True)
+class FarmSensors:
+    """The plant's readings at one tick; arrays of shape (N,) in the layout's order.
+
+    ``available_power_w`` is ground truth, not a sensor a real turbine has: the greedy
+    steady-state power at the current rotor-effective wind speed.
+    """
+
+    tick: int
+    time_s: float
+    rotor_wind_speed_m_s: np.ndarray
+    rotor_speed_rad_s: np.ndarray
+    generator_speed_rad_s: np.ndarray
+    pitch_deg: np.ndarray
+    generator_torque_n_m: np.ndarray
+    generator_power_w: np.ndarray
+    thrust_n: np.ndarray
+    ct: np.ndarray
+    available_power_w: np.ndarray
+    out_of_table: np.ndarray
+
+
+def _lanes(crosswind_m: np.ndarray, lane_width_m: float) -> np.ndarray:
+    """Lane index per turbine: sorted crosswind positions split where the gap exceeds the
+    width."""
+    order = np.argsort(crosswind_m, kind="stable")
+    new_lane = np.concatenate(([0], np.diff(crosswind_m[order]) > lane_width_m))
+    lanes = np.empty(crosswind_m.size, dtype=np.intp)
+    lanes[order] = np.cumsum(new_lane)
+    return lanes
+
+
+class FarmPlant:
+    """N rotors in a farm, coupled by advected wakes; see the module docstring.
+
+    Parameters: the layout ``x_m``, ``y_m`` [m] (any positions), the free-stream
+    ``wind_speed_m_s``, ``wind_direction_deg`` (meteorological, 270 = from the west, blowing
+    towards +x), the ambient ``turbulence_intensity``, ``wake`` (``WakeParams`` or a preset
+    name), ``rotor_params``, ``dt_s``, ``duration_s`` and ``seed`` of the turbulence series,
+    ``wake_advection_factor`` (c_adv), ``greedy_curve`` (default: the shipped one), and the
+    initial state: each turbine starts in its greedy steady state at ``initial_wind_speed_m_s``
+    (default: the settled waked inflow of ``steady_state_farm``) with its wake history filled
+    with that state, as if it had run so forever.
+    """
+
+    def __init__(
+        self,
+        x_m,
+        y_m,
+        *,
+        wind_speed_m_s: float,
+        turbulence_intensity: float,
+        wind_direction_deg: float = 270.0,
+        wake: WakeParams | str = "study",
+        rotor_params: RotorParams = RotorParams(),
+        dt_s: float = 0.1,
+        duration_s: float = 600.0,
+        seed: int = 0,
+        wake_advection_factor: float = 1.0,
+        greedy_curve: GreedyCurve | Mapping[str, object] | None = None,
+        initial_wind_speed_m_s=None,
+        lane_width_m: float | None = None,
+        fluctuations: bool = True,
+        coefficients: RotorCoefficients | None = None,
+    ) -> None:
+        self.params = wk.as_wake_params(wake)
+        self.curve = as_greedy_curve(greedy_curve)
+        self.x_m, self.y_m = _layout(x_m, y_m)
+        self.n_turbines = n = self.x_m.size
+        self.wind_speed_m_s = u = _number("wind_speed_m_s", wind_speed_m_s, above=0.0)
+        self.turbulence_intensity = _number("turbulence_intensity", turbulence_intensity,
+                                            minimum=0.0)
+        self.wind_direction_deg = _number("wind_direction_deg", wind_direction_deg)
+        self.dt_s = dt = _number("dt_s", dt_s, above=0.0)
+        self.duration_s = _number("duration_s", duration_s, above=0.0)
+        self.wake_advection_factor = _number("wake_advection_factor", wake_advection_factor,
+                                             above=0.0)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed must be an integer, got {seed!r}")
+        if not isinstance(rotor_params, RotorParams):
+            raise ValueError(
+                f"rotor_params must be a RotorParams, got {type(rotor_params).__name__}"
+            )
+        self.rotor_params = rotor_params
+        d = 2.0 * rotor_params.rotor_radius_m
+        self.rotor_diameter_m = d
+        lane_width = (0.5 * d if lane_width_m is None
+                      else _number("lane_width_m", lane_width_m, minimum=0.0))
+        self._ti_amb = ti_amb = float(wk.floored_ti(self.turbulence_intensity, self.params))
+        self._free_speed = np.full(n, u)
+        self._free_ti = np.full(n, ti_amb)
+
+        # Geometry in the wind-aligned frame.
+        downstream, crosswind = wk.wind_aligned_coordinates(
+            self.x_m, self.y_m, self.wind_direction_deg
+        )
+        self._downstream_m = downstream
+        self._crosswind_m = crosswind
+        self._grid_dy, self._grid_dz = wk.rotor_grid_offsets_m(d, self.params)
+
+        # Source -> target pairs (target at least 0.1 m downstream), grouped by target.
+        tgt, src = np.nonzero(downstream[:, None] - downstream[None, :] > 0.1)
+        self._pair_src = src
+        self._pair_tgt = tgt
+        dx = downstream[tgt] - downstream[src]
+        dy = crosswind[tgt] - crosswind[src]
+        self._pair_dx_m = dx
+        self._pair_dy_m = dy
+        self._pair_r_sq = (dy[:, None] + self._grid_dy) ** 2 + self._grid_dz**2  # (pairs, points)
+        in_range = (dx <= self.params.added_ti_max_distance_d * d) & (
+            np.abs(dy) < self.params.added_ti_max_lateral_d * d
+        )
+        # Crespo-Hernandez without the induction factor, masked to its range.
+        self._pair_ti_factor = in_range * (
+            self.params.ti_constant * ti_amb**self.params.ti_initial
+            * np.power(dx / d, self.params.ti_downstream)
+        )
+        self._inv_points = 1.0 / self._grid_dy.size
+        self._waked, starts = np.unique(tgt, return_index=True)
+        self._starts = starts
+        delays = np.maximum(np.rint(dx / (self.wake_advection_factor * u * dt)), 1).astype(np.intp)
+        self.wake_delay_ticks = delays
+        # Ring buffer of the emitted wake states, stored twice over (rows t and t + L) so that
+        # reading "d ticks ago" is one add: row (tick mod L) + L - d, never negative.
+        self._history_len = int(delays.max()) + 1 if delays.size else 1
+        self._history_ct = np.empty(2 * self._history_len * n)
+        self._history_ti = np.empty(2 * self._history_len * n)
+        self._pair_read = src - delays * n
+
+        # Turbulence series.
+        taylor = np.rint((downstream - downstream.min()) / (u * dt)).astype(np.intp)
+        self.taylor_delay_ticks = taylor
+        n_samples = int(math.ceil(self.duration_s / dt)) + int(taylor.max()) + 1
+        self.lanes = _lanes(crosswind, lane_width)
+        self._series = None
+        if bool(fluctuations):
+            self._build_series(int(seed), n_samples, rotor_params.rotor_radius_m)
+
+        # Rotors in their initial greedy state, wake history as if it had always been so.
+        if initial_wind_speed_m_s is None:
+            steady = steady_state_farm(
+                self.x_m, self.y_m, u, self.turbulence_intensity, self.params, self.curve,
+                self.wind_direction_deg, d,
+            )
+            initial_speed = steady.rotor_wind_speed_m_s
+        else:
+            initial_speed = np.broadcast_to(np.asarray(initial_wind_speed_m_s, dtype=float), (n,))
+            if not np.all(np.isfinite(initial_speed)) or np.any(initial_speed <= 0.0):
+                raise ValueError("initial_wind_speed_m_s must be finite and > 0")
+        state = self.curve.operating_point(initial_speed)
+        pitch = np.clip(state.pitch_deg, rotor_params.min_pitch_deg, rotor_params.max_pitch_deg)
+        torque = np.clip(state.generator_torque_n_m, 0.0, rotor_params.max_generator_torque_n_m)
+        self._rotor = RotorBank(
+            n, params=rotor_params, coefficients=coefficients,
+            rotor_speed_rad_s=state.rotor_speed_rad_s, pitch_deg=pitch, generator_torque_n_m=torque,
+        )
+        ct0 = self._rotor.outputs(initial_speed).ct
+        self._history_ct[:] = np.tile(ct0, 2 * self._history_len)
+        rotor_ti = np.full(n, ti_amb)
+        for _ in range(n):  # a rotor's TI depends on its upstream wakes' widths: settle it
+            self._history_ti[:] = np.tile(rotor_ti, 2 * self._history_len)
+            _, new_ti = self._mean_inflow(0)
+            if np.array_equal(new_ti, rotor_ti):
+                break
+            rotor_ti = new_ti
+        self._history_ti[:] = np.tile(rotor_ti, 2 * self._history_len)
+        self.tick = 0
+        wind, mean_wind, rotor_ti = self._inflow(0)
+        self._record(self._rotor.outputs(wind), wind, mean_wind, rotor_ti)
+
+    # --- public ---
+    def sensors(self) -> FarmSensors:
+        """The readings of the current tick (no stepping)."""
+        return self._sensors
+
+    def step(self, pitch_command_deg, generator_torque_command_n_m) -> FarmSensors:
+        """Advance one ``dt_s`` with the commands held; returns the readings of the new tick.
+
+        The rotors integrate over the step with the wind speed of the tick the step ends at
+        (known beforehand: wakes arrive at least one tick late and the turbulence series is
+        precomputed), so that the readings are all of one instant.
+        """
+        tick = self.tick + 1
+        wind, mean_wind, rotor_ti = self._inflow(tick)
+        out = self._rotor.step(wind, pitch_command_deg, generator_torque_command_n_m, self.dt_s)
+        self.tick = tick
+        self._record(out, wind, mean_wind, rotor_ti)
+        return self._sensors
+
+    @property
+    def time_s(self) -> float:
+        return self.tick * self.dt_s
+
+    @property
+    def rotor_turbulence_intensity(self) -> np.ndarray:
+        """Turbulence intensity at each rotor (ambient, floored, plus wake-added) this tick."""
+        return self._rotor_ti.copy()
+
+    @property
+    def mean_rotor_wind_speed_m_s(self) -> np.ndarray:
+        """Each rotor's waked mean inflow this tick, without the turbulent fluctuations."""
+        return self._mean_wind.copy()
+
+    def wind_field(self, x_m, y_m) -> np.ndarray:
+        """Hub-height mean wind speed [m/s] at points (any matching shapes).
+
+        From every turbine's *current* wake state (Ct and rotor TI of this tick), not the
+        delayed one each rotor sees: a picture of the wakes as they would settle, for maps.
+        No turbulent fluctuations.
+        """
+        x = np.asarray(x_m, dtype=float)
+        y = np.asarray(y_m, dtype=float)
+        x, y = np.broadcast_arrays(x, y)
+        downstream, crosswind = wk.wind_aligned_coordinates(x.reshape(-1), y.reshape(-1),
+                                                            self.wind_direction_deg)
+        slot = (self.tick % self._history_len) * self.n_turbines
+        ct = np.clip(self._history_ct[slot:slot + self.n_turbines], 1e-4, 0.9999)
+        ti = self._history_ti[slot:slot + self.n_turbines]
+        dx = downstream[None, :] - self._downstream_m[:, None]
+        dy = crosswind[None, :] - self._crosswind_m[:, None]
+        deficit = wk.gauss_velocity_deficit(dx, dy, 0.0, ct[:, None], ti[:, None],
+                                            self.rotor_diameter_m, self.params)
+        total = self.wind_speed_m_s * (1.0 - np.sqrt(np.sum(deficit * deficit, axis=0)))
+        return total.reshape(x.shape)
+
+    # --- internals ---
+    def _build_series(self, seed: int, n_samples: int, rotor_radius_m: float) -> None:
+        """Unit rotor-effective fluctuations (point sigma 1 m/s): one per lane for the ambient
+        turbulence (scaled to TI U here), one per turbine for the wake-added part, from
+        separate seed streams.
+
+        Stored sample-major in one table, columns ``[lanes..., turbines...]``, padded at the
+        end with a wrapped copy of its start (the series are periodic), so that one ``take``
+        with precomputed indices fetches every turbine's two samples of a tick.
+        """
+        u = self.wind_speed_m_s
+        span_s = (n_samples - 1) * self.dt_s  # wind.* returns round(span / dt) + 1 samples
+        n_lanes = int(self.lanes.max()) + 1
+        ambient = wind.unit_rotor_fluctuation(
+            u, span_s, self.dt_s, seed, rotor_radius_m=rotor_radius_m, n_series=n_lanes
+        )
+        ambient -= ambient.mean(axis=1, keepdims=True)
+        ambient *= self.turbulence_intensity * u
+        wake_seed = int(np.random.SeedSequence([seed, 1]).generate_state(1)[0])
+        wake_unit = wind.unit_rotor_fluctuation(
+            u, span_s, self.dt_s, wake_seed, rotor_radius_m=rotor_radius_m,
+            n_series=self.n_turbines,
+        )
+        wake_unit -= wake_unit.mean(axis=1, keepdims=True)
+        table = np.concatenate([ambient, wake_unit], axis=0).T  # (samples, columns)
+        self._n_samples = table.shape[0]
+        max_offset = int(self.taylor_delay_ticks.max())
+        table = np.concatenate([table, table[:max_offset + 1]], axis=0)
+        self._series = np.ascontiguousarray(table).reshape(-1)
+        self._series_columns = n_columns = n_lanes + self.n_turbines
+        # turbine j reads sample (tick mod n) + max_offset - taylor_j of its columns
+        offset = (max_offset - self.taylor_delay_ticks) * n_columns
+        self._series_read = np.concatenate(
+            [offset + self.lanes, offset + n_lanes + np.arange(self.n_turbines)]
+        )
+
+    def _mean_inflow(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+        """(waked mean rotor-effective wind speed, rotor TI) of every turbine at ``tick`` from
+        the delayed wake states in the history (the hot path: few, fused numpy calls)."""
+        n = self.n_turbines
+        u = self.wind_speed_m_s
+        speed = self._free_speed.copy()
+        rotor_ti = self._free_ti.copy()
+        if self._pair_src.size == 0:
+            return speed, rotor_ti
+        p = self.params
+        rows = self._pair_read + ((tick % self._history_len) + self._history_len) * n
+        ct = self._history_ct.take(rows)
+        np.minimum(ct, 0.9999, out=ct)  # FLORIS's clip of Ct (the tables reach above 1)
+        np.maximum(ct, 1e-4, out=ct)
+        ti = self._history_ti.take(rows)
+        centre, sigma = wk.wake_shape_unchecked(self._pair_dx_m, ct, ti, self.rotor_diameter_m, p)
+        sigma *= sigma
+        deficit = self._pair_r_sq * (-0.5 / sigma)[:, None]
+        np.exp(deficit, out=deficit)
+        deficit *= (u * centre)[:, None]  # m/s, (pairs, points)
+        overlap = (deficit > p.overlap_threshold_m_s).sum(axis=1) * self._inv_points
+        deficit *= deficit
+        point_speed = np.sqrt(np.add.reduceat(deficit, self._starts, axis=0))
+        np.subtract(u, point_speed, out=point_speed)
+        cubed = point_speed * point_speed
+        cubed *= point_speed
+        speed[self._waked] = np.cbrt(cubed.sum(axis=1) * self._inv_points)
+        # Crespo-Hernandez with the induction a = (1 - sqrt(1 - Ct)) / 2; max rule per rotor
+        induction = np.sqrt(1.0 - ct)
+        np.subtract(1.0, induction, out=induction)
+        induction *= 0.5
+        added = np.power(induction, p.ti_ai, out=induction)
+        added *= overlap
+        added *= self._pair_ti_factor
+        added *= added
+        added += self._ti_amb * self._ti_amb
+        np.sqrt(added, out=added)
+        rotor_ti[self._waked] = np.maximum.reduceat(added, self._starts)
+        np.maximum(rotor_ti, self._ti_amb, out=rotor_ti)
+        return speed, rotor_ti
+
+    def _inflow(self, tick: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rotor-effective wind speed, its mean part, rotor TI) at ``tick``."""
+        mean_wind, rotor_ti = self._mean_inflow(tick)
+        if self._series is None:
+            return mean_wind, mean_wind, rotor_ti
+        n = self.n_turbines
+        samples = self._series.take(
+            self._series_read + (tick % self._n_samples) * self._series_columns
+        )
+        # wake-added part: sqrt(TI_rotor^2 - TI_amb^2) of the free-stream speed
+        added = rotor_ti * rotor_ti
+        added -= self._ti_amb * self._ti_amb
+        np.maximum(added, 0.0, out=added)
+        np.sqrt(added, out=added)
+        added *= self.wind_speed_m_s
+        speed = samples[n:] * added
+        speed += samples[:n]
+        speed += mean_wind
+        np.maximum(speed, 0.0, out=speed)
+        return speed, mean_wind, rotor_ti
+
+    def _record(self, out: RotorOutputs, wind, mean_wind, rotor_ti) -> None:
+        """Emit this tick's wake state into the history and build its readings."""
+        n = self.n_turbines
+        slot = (self.tick % self._history_len) * n
+        twin = slot + self._history_len * n
+        self._history_ct[slot:slot + n] = out.ct
+        self._history_ct[twin:twin + n] = out.ct
+        self._history_ti[slot:slot + n] = rotor_ti
+        self._history_ti[twin:twin + n] = rotor_ti
+        self._wind = wind
+        self._mean_wind = mean_wind
+        self._rotor_ti = rotor_ti
+        self._sensors = FarmSensors(
+            tick=self.tick,
+            time_s=self.tick * self.dt_s,
+            rotor_wind_speed_m_s=wind,
+            rotor_speed_rad_s=out.rotor_speed_rad_s,
+            generator_speed_rad_s=out.generator_speed_rad_s,
+            pitch_deg=out.pitch_deg,
+            generator_torque_n_m=out.generator_torque_n_m,
+            generator_power_w=out.generator_power_w,
+            thrust_n=out.thrust_n,
+            ct=out.ct,
+            available_power_w=self.curve.power_at(wind),
+            out_of_table=out.out_of_table,
+        )
+
+
+# --- calibration of the "study" wake preset ---
+#: The study's greedy case (Table 3, case 4): 3 turbines in a row at 5 D, 9 m/s, TI 5 %.
+STUDY_GREEDY_TOTAL_POWER_W = 9.834e6
+STUDY_GREEDY_MEAN_THRUST_N = (11.70e5, 5.01e5, 5.73e5)
+STUDY_SPACING_D = 5.0
+STUDY_WIND_SPEED_M_S = 9.0
+STUDY_TURBULENCE_INTENSITY = 0.05
+
+
+def study_row_layout(rotor_diameter_m: float = dtu10mw.ROTOR_DIAMETER_M) -> tuple[list, list]:
+    """The study's three turbines, west to east, 5 D apart."""
+    spacing_m = STUDY_SPACING_D * rotor_diameter_m
+    return [0.0, spacing_m, 2.0 * spacing_m], [0.0, 0.0, 0.0]
+
+
+def calibrate_study_wake(
+    greedy_curve: GreedyCurve | Mapping[str, object] | None = None,
+    base: WakeParams = wk.FLORIS_WAKE,
+    tolerance: float = 1e-9,
+) -> tuple[WakeParams, SteadyFarm]:
+    """Fit ``alpha`` (near-wake length) and ``ka`` (far-wake expansion) of ``base`` to the LES.
+
+    Two targets for the study's greedy case (Table 3, case 4, TI 5 %): the farm's total power,
+    9.834 MW, and the split between the two waked turbines, taken from their mean thrusts
+    (5.01 and 5.73 x 1e5 N): in region 2 both run at the same Ct, so thrust scales with U^2
+    and ``U3 / U2 = sqrt(5.73 / 5.01) = 1.069``. Damped Newton iterations on the two
+    residuals (total power in MW, speed ratio) with a finite-difference Jacobian, from
+    FLORIS's values; returns the fitted parameters and the fitted steady state.
+    """
+    curve = as_greedy_curve(greedy_curve)
+    x, y = study_row_layout()
+    ratio_target = math.sqrt(STUDY_GREEDY_MEAN_THRUST_N[2] / STUDY_GREEDY_MEAN_THRUST_N[1])
+
+    def solve(knobs: np.ndarray) -> SteadyFarm:
+        params = replace(base, alpha=float(knobs[0]), ka=float(knobs[1]))
+        return steady_state_farm(x, y, STUDY_WIND_SPEED_M_S, STUDY_TURBULENCE_INTENSITY,
+                                 params, curve)
+
+    def residual(knobs: np.ndarray) -> np.ndarray:
+        steady = solve(knobs)
+        u = steady.rotor_wind_speed_m_s
+        return np.array([
+            (steady.total_power_w - STUDY_GREEDY_TOTAL_POWER_W) / 1e6,
+            u[2] / u[1] - ratio_target,
+        ])
+
+    knobs = np.array([base.alpha, base.ka])
+    r = residual(knobs)
+    for _ in range(50):
+        if np.max(np.abs(r)) < tolerance:
+            break
+        jacobian = np.empty((2, 2))
+        for k in range(2):
+            h = 1e-6 * max(abs(knobs[k]), 1.0)
+            bumped = knobs.copy()
+            bumped[k] += h
+            jacobian[:, k] = (residual(bumped) - r) / h
+        step = np.linalg.solve(jacobian, -r)
+        scale = 1.0
+        while scale > 1e-3:  # halve the step until the residual falls and the knobs stay > 0
+            trial = knobs + scale * step
+            if np.all(trial > 0.0):
+                r_trial = residual(trial)
+                if np.max(np.abs(r_trial)) < np.max(np.abs(r)):
+                    break
+            scale *= 0.5
+        knobs, r = trial, r_trial
+    else:
+        raise ValueError("calibrate_study_wake: no convergence")
+    params = replace(base, alpha=float(knobs[0]), ka=float(knobs[1]))
+    return params, solve(knobs)
