@@ -15,6 +15,9 @@ import sys
 COMMAND_MODULES = [
     "power_curve",
     "step_test",
+    "steady_farm",
+    "simulate",
+    "paper",
 ]
 
 
