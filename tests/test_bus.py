@@ -296,13 +296,32 @@ def test_service_exits_0_within_5_s_of_a_signal(processes, router_endpoint, clie
         _wait_until_subscribed(tester, protocol.demand_key(farm_id, "T1"))
         for tick in range(5):  # subscribers, token, publisher all busy
             _echo(tester, farm_id, tick)
-        # keep it receiving while the signal arrives
-        for tick in range(5, 50):
-            tester.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0))
-        signalled_s = time.monotonic()
-        demo.send_signal(signum)
-        code = demo.wait(5.0)
-        exit_s = time.monotonic() - signalled_s
+        # keep it busy receiving while the signal arrives and while it shuts down: callbacks
+        # in flight at exit are what hangs a careless zenoh-python process
+        flooding = threading.Event()
+        flooding.set()
+
+        def flood() -> None:
+            tick = 5
+            while flooding.is_set():
+                tester.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0))
+                tick += 1
+                time.sleep(0.0002)
+
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        try:
+            time.sleep(0.3)
+            signalled_s = time.monotonic()
+            demo.send_signal(signum)
+            try:
+                code = demo.wait(5.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            exit_s = time.monotonic() - signalled_s
+        finally:
+            flooding.clear()
+            flooder.join()
     assert code == 0
     assert exit_s < 5.0
     stopped = processes.reader(demo).wait_for_event("stopped", 2.0)
