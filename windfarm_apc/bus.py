@@ -569,6 +569,7 @@ def run_demo(settings: DemoSettings, stop: threading.Event) -> int:
     with Bus(settings.zenoh_config(), farm_id) as bus:
         bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
+        # a liveliness subscriber too, so the shutdown tests cover every kind of declaration
         bus.track_liveliness(protocol.alive_key_all(farm_id))
         _emit("ready", turbine_id=turbine_id)
         while not stop.is_set():
