@@ -33,7 +33,27 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="override every scenario's duration [s] (for a quick look)")
+    parser.add_argument("--reference-mw", type=float, default=None, metavar="MW",
+                        help="replace the study's constant 10 MW reference (e.g. 9 MW, within "
+                        "what our plant can make)")
     parser.set_defaults(func=run)
+
+
+def paper_scenario(case: int, ti_pct: int, duration_s: float | None = None,
+                   reference_mw: float | None = None):
+    """Scenario ``paper-case<case>-ti<ti>``, optionally shorter or with another reference."""
+    from windfarm_apc.scenario import load_scenario, parse_scenario
+
+    scenario = load_scenario(f"paper-case{case}-ti{ti_pct}")
+    if duration_s is not None:
+        scenario = scenario.with_overrides(duration_s=duration_s)
+    if reference_mw is not None:
+        if not 0.0 <= reference_mw <= 30.0:
+            raise ValueError(f"--reference-mw must be in [0, 30] MW, got {reference_mw}")
+        data = scenario.model_dump()
+        data["reference"] = {"kind": "constant", "power_mw": reference_mw}
+        scenario = parse_scenario(data, f"{scenario.name} with --reference-mw")
+    return scenario
 
 
 def table3_entry(case: int, ti_pct: int, summary: dict, baseline_mw: float) -> dict:
@@ -54,12 +74,13 @@ def table3_entry(case: int, ti_pct: int, summary: dict, baseline_mw: float) -> d
     }
 
 
-def table3_markdown(entries: list[dict]) -> str:
+def table3_markdown(entries: list[dict], reference_mw: float = 10.0) -> str:
     lines = [
         "# Table 3: ours beside the study's",
         "",
-        "Constant 10 MW reference, 3 x DTU 10 MW at 5 D, 9 m/s. Ours: wake preset `study`, "
-        "statistics after the warm-up. The study's table gives one value per case (LES).",
+        f"Ours: constant {reference_mw:g} MW reference; the study's: 10 MW. 3 x DTU 10 MW at "
+        "5 D, 9 m/s, wake preset `study`, statistics after the warm-up. The study's table gives "
+        "one value per case (LES).",
         "",
         "| case | TI | alpha (%) | mean power (MW) ours / study | change ours / study | "
         "RMS error (MW) ours / study | mean thrust (1e5 N) ours | study | saturated (%) ours |",
@@ -85,16 +106,13 @@ def table3_markdown(entries: list[dict]) -> str:
 def run(args: argparse.Namespace) -> int:
     from windfarm_apc import trace
     from windfarm_apc.plotting import plt
-    from windfarm_apc.scenario import load_scenario
     from windfarm_apc.simulator import run_in_process
 
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for ti_pct in TURBULENCE_PCT:
         for case in CASES:
-            scenario = load_scenario(f"paper-case{case}-ti{ti_pct}")
-            if args.duration is not None:
-                scenario = scenario.with_overrides(duration_s=args.duration)
+            scenario = paper_scenario(case, ti_pct, args.duration, args.reference_mw)
             result = run_in_process(scenario)
             results[(case, ti_pct)] = result
             print(f"case {case} TI {ti_pct} %: {result.summary['mean_power_mw']:.3f} MW, "
@@ -106,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
         entries.extend(table3_entry(c, ti_pct, results[(c, ti_pct)].summary, baseline)
                        for c in CASES)
     (args.out / "table3.json").write_text(json.dumps(entries, indent=1))
-    (args.out / "table3.md").write_text(table3_markdown(entries))
+    reference_mw = args.reference_mw if args.reference_mw is not None else 10.0
+    (args.out / "table3.md").write_text(table3_markdown(entries, reference_mw))
 
     # Figure 8 of the study: farm power against the reference, per case.
     fig, axes = plt.subplots(len(TURBULENCE_PCT), 1, figsize=(11, 7), sharex=True)

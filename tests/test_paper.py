@@ -1,0 +1,95 @@
+"""The study's farm experiment on our plant: the findings that are robust, and the command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from windfarm_apc import trace
+from windfarm_apc.cli import main
+from windfarm_apc.commands.paper import paper_scenario
+from windfarm_apc.simulator import run_in_process
+
+# The scenarios' own 1200 s (wakes need ~100 s to cross 5 D at 9 m/s; statistics after 300 s):
+# shorter runs leave too few minutes of turbulence for stable means.
+
+
+def run(case: int, ti_pct: int, reference_mw: float | None = None) -> dict:
+    return run_in_process(paper_scenario(case, ti_pct, None, reference_mw)).summary
+
+
+@pytest.fixture(scope="module")
+def at_10_mw():
+    return {case: run(case, 5) for case in (0, 1, 2, 3, 4)}
+
+
+@pytest.fixture(scope="module")
+def at_9_mw():
+    return {case: run(case, 5, 9.0) for case in (0, 1, 2, 3)}
+
+
+def test_closed_loop_tracks_several_times_better_than_open_loop(at_9_mw, at_10_mw):
+    # within what the farm can make (9 MW, ~92 % of greedy): feedback removes most of the error
+    for case in (1, 2, 3):
+        assert at_9_mw[case]["rms_error_mw"] < at_9_mw[0]["rms_error_mw"] / 3.0
+    # at the study's 10 MW, above what our farm can make, still about twice better
+    for case in (1, 2, 3):
+        assert at_10_mw[case]["rms_error_mw"] < at_10_mw[0]["rms_error_mw"] / 1.8
+
+
+def test_closed_loop_makes_more_power_than_open_loop(at_10_mw):
+    for case in (1, 2, 3):
+        assert at_10_mw[case]["mean_power_mw"] > 1.05 * at_10_mw[0]["mean_power_mw"]
+
+
+def test_case_2_tracks_worst_of_the_closed_loop_cases(at_9_mw):
+    # the study: case 2 (alpha favouring the upstream turbine) is the worst closed-loop case
+    rms = {case: at_9_mw[case]["rms_error_mw"] for case in (1, 2, 3)}
+    assert rms[2] > rms[1] and rms[2] > rms[3]
+
+
+def test_greedy_case_makes_about_what_the_les_made(at_10_mw):
+    # the `study` wake preset is calibrated to the LES's 9.83 MW in greedy operation
+    assert at_10_mw[4]["mean_power_mw"] == pytest.approx(9.83, rel=0.02)
+    assert all(t["saturated_fraction"] == 1.0 for t in at_10_mw[4]["turbines"].values())
+
+
+@pytest.mark.xfail(strict=True, reason="not reproduced on our plant: in the Gaussian wake model "
+                   "derating the upstream turbine loses more power than the downstream ones gain, "
+                   "so case 3 ends as saturated as the others (README, 'Table 3')")
+def test_alpha_favouring_downstream_turbines_saturates_less_than_favouring_upstream(at_10_mw):
+    def saturated(case):
+        return np.mean([t["saturated_fraction"] for t in at_10_mw[case]["turbines"].values()])
+
+    assert saturated(3) < saturated(2)
+
+
+def test_paper_command_writes_table_and_figures(tmp_path):
+    assert main(["paper", "--out", str(tmp_path), "--duration", "400"]) == 0
+    entries = json.loads((tmp_path / "table3.json").read_text())
+    assert sorted((e["case"], e["ti"]) for e in entries) == sorted(
+        (c, ti) for c in range(5) for ti in (0.0, 0.05))
+    for e in entries:
+        assert len(e["mean_thrust_n"]) == 3 and len(e["saturated_fraction"]) == 3
+        assert np.isfinite(e["mean_power_mw"]) and e["rms_error_mw"] >= 0.0
+        if e["case"] == 0:
+            assert e["change_pct"] == 0.0
+    text = (tmp_path / "table3.md").read_text()
+    assert "8.654" in text and "9.980" in text  # the study's numbers beside ours
+    for name in ("total_power.png", "saturation.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_trace_has_one_row_per_turbine_per_tick_plus_a_farm_row():
+    result = run_in_process(paper_scenario(1, 5, 20.0))
+    table = result.trace
+    n_ticks = int(round(20.0 / 0.1))
+    assert table.num_rows == n_ticks * 4
+    assert trace.turbine_ids(table) == ["T1", "T2", "T3"]
+    ticks = trace.farm_series(table, "tick")
+    assert list(ticks) == list(range(n_ticks))
+    # the farm row's total is the sum of the turbines' powers at that tick
+    total = sum(trace.turbine_series(table, t, "p_gen_w") for t in ("T1", "T2", "T3"))
+    np.testing.assert_allclose(trace.farm_series(table, "p_gen_w"), total, rtol=1e-12)
