@@ -64,14 +64,23 @@ def test_mode_ii_tracks_demand_as_a_one_sample_delay_between_steps():
     assert not result.saturated[(t > 50) & (t < 99)].any()
 
 
-def test_ramp_rates_mode_i_faster_up_than_mode_ii_and_down_limited_by_torque_rate():
-    rotor = RotorParams()
-    up_ii = single_turbine.fastest_followed_ramp_kw_s(+1, ControllerParams(torque_mode="II"), rotor)
-    up_i = single_turbine.fastest_followed_ramp_kw_s(+1, ControllerParams(torque_mode="I"), rotor)
-    down_i = single_turbine.fastest_followed_ramp_kw_s(-1, ControllerParams(torque_mode="I"), rotor)
+def ramp(direction, mode, margin):
+    params = ControllerParams(torque_mode=mode, speed_reference_margin=margin)
+    return single_turbine.fastest_followed_ramp_kw_s(direction, params, RotorParams())
+
+
+def test_ramp_rates_with_the_studys_literal_law_mode_i_faster_up_than_mode_ii():
+    up_ii, up_i = ramp(+1, "II", 0.0), ramp(+1, "I", 0.0)
     assert 0 < up_ii < up_i
     # the torque rate limit, 15 kN m/s at about 36 rad/s, bounds the decrease near 540 kW/s
-    assert -800 < down_i < -400
+    assert -800 < ramp(-1, "I", 0.0) < -400
+
+
+def test_speed_margin_gives_mode_ii_the_studys_ramp_rates():
+    # the study measured +112 / -592 kW/s in mode II; without headroom ours follows far less
+    up, down = ramp(+1, "II", 0.05), ramp(-1, "II", 0.05)
+    assert up > 100 and down < -500
+    assert up > 3 * ramp(+1, "II", 0.0)
 
 
 def test_step_test_command_rejects_a_ti_the_study_did_not_run(capsys):

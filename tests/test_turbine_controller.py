@@ -22,7 +22,9 @@ RPM = dtu10mw.RPM_TO_RAD_S
 K = dtu10mw.K_GREEDY_N_M_S2
 DT = 0.1
 W405 = 405.0 * RPM
-NO_RATE_LIMITS = dict(max_torque_rate_n_m_s=None, max_pitch_rate_deg_s=None)
+# The study's law taken literally (no speed-reference margin), without rate limits.
+NO_RATE_LIMITS = dict(max_torque_rate_n_m_s=None, max_pitch_rate_deg_s=None,
+                      speed_reference_margin=0.0)
 
 
 def meas(speed_rad_s: float, pitch_deg: float) -> TurbineMeasurements:
@@ -369,8 +371,8 @@ def test_bumpless_start_at_greedy_steady_state():
     cmd, status = ctrl.step(meas(40.4, 0.75), 10e6, DT)
     assert cmd.generator_torque_n_m == pytest.approx(K * 40.4**2, rel=1e-12)
     assert cmd.pitch_deg == 0.75
-    # derated start at the reference speed: the pitch holds where it was
-    ctrl = PowerTrackingController()
+    # derated start at the reference speed (the study's law: no margin): the pitch holds
+    ctrl = PowerTrackingController(ControllerParams(speed_reference_margin=0.0))
     ref_gen = 50.0 * ctrl.rotor_speed_reference_rad_s(4e6)
     ctrl.reset(meas(ref_gen, 6.0), generator_torque_n_m=4e6 / ref_gen)
     cmd, status = ctrl.step(meas(ref_gen, 6.0), 4e6, DT)

@@ -50,6 +50,8 @@ class PlantSettings(_Strict):
 
 class TurbineControllerSettings(_Strict):
     torque_mode: Literal["I", "II"] = "II"
+    # see services.turbine_agent.controller.ControllerParams.speed_reference_margin
+    speed_reference_margin: Annotated[float, Field(ge=0.0, lt=0.2)] = 0.05
 
 
 class FarmControllerSettings(_Strict):

@@ -57,7 +57,11 @@ def build_plant(scenario: Scenario) -> FarmPlant:
 
 
 def turbine_controller_params(scenario: Scenario) -> ControllerParams:
-    return ControllerParams(torque_mode=scenario.turbine_controller.torque_mode)
+    return ControllerParams(
+        torque_mode=scenario.turbine_controller.torque_mode,
+        speed_reference_margin=scenario.turbine_controller.speed_reference_margin,
+        max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s,
+    )
 
 
 def build_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
@@ -126,8 +130,13 @@ class SimulationResult:
     summary: dict
 
 
-def run_in_process(scenario: Scenario) -> SimulationResult:
-    """Run the scenario in this process; returns the trace and its summary."""
+def run_in_process(scenario: Scenario, *, recorder=None) -> SimulationResult:
+    """Run the scenario in this process; returns the trace and its summary.
+
+    ``recorder`` (e.g. a ``recording.ChunkedTraceWriter``) gets each tick's rows as soon as
+    the tick is done (``recorder.add_tick(rows)``), so a crash keeps the ticks run so far;
+    finishing it is the caller's job.
+    """
     dt_s = scenario.plant.dt_s
     ids = scenario.turbine_ids
     wall_start = time.perf_counter()
@@ -148,6 +157,7 @@ def run_in_process(scenario: Scenario) -> SimulationResult:
     torque_cmd = np.empty(scenario.n_turbines)
     for tick in range(scenario.n_ticks):
         time_s = tick * dt_s
+        first_row = len(rows.rows)
         statuses = []
         for i, controller in enumerate(controllers):
             commands: TurbineCommands
@@ -159,6 +169,8 @@ def run_in_process(scenario: Scenario) -> SimulationResult:
         p_gen = [float(p) for p in sensors.generator_power_w]
         out = farm.step(float(reference[tick]), p_gen, [s.saturated for s in statuses], dt_s)
         rows.append(farm_trace_row(tick, time_s, sensors, statuses, out))
+        if recorder is not None:
+            recorder.add_tick(rows.rows[first_row:])
         demands = list(out.p_dem_w)
         sensors = plant.step(pitch_cmd, torque_cmd)
 

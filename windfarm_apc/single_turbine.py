@@ -195,7 +195,7 @@ def fastest_followed_ramp_kw_s(direction: int, controller_params: ControllerPara
 
 def step_test(torque_mode: str, turbulence_intensity: float, seed: int = 1,
               max_pitch_rate_deg_s: float = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S,
-              wind_speed_m_s: float = 9.0, speed_reference_margin: float = 0.0) -> StepTestResult:
+              wind_speed_m_s: float = 9.0, speed_reference_margin: float = 0.05) -> StepTestResult:
     controller_params = ControllerParams(torque_mode=torque_mode,
                                          max_pitch_rate_deg_s=max_pitch_rate_deg_s,
                                          speed_reference_margin=speed_reference_margin)

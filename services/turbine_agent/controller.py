@@ -198,9 +198,11 @@ class ControllerParams:
     torque_speed_signal: str = "measured"
     saturation_exit_margin: float = 0.005
     # Fraction by which the pitch loop regulates above the table's speed reference (0 = the
-    # study). At 0 a derated turbine sits exactly on the greedy torque curve, so any speed dip
-    # clips its power; a few per cent of headroom keeps it inside the tracking region.
-    speed_reference_margin: float = 0.0
+    # study's law taken literally). At 0 a derated turbine sits exactly on the greedy torque
+    # curve, so any speed dip clips its power (in 5 % turbulence it never follows a demand ramp
+    # within 0.5 % of rated); 5 % of headroom keeps it inside the tracking region and gives the
+    # study's measured ramp rates (README, "Turbine").
+    speed_reference_margin: float = 0.05
 
     def __post_init__(self) -> None:
         if self.torque_mode not in TORQUE_MODES:

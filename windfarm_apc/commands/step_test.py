@@ -29,9 +29,9 @@ def register(subparsers) -> None:
     parser.add_argument("--pitch-rate", type=float, default=10.0, metavar="DEG_S",
                         help="maximum pitch rate [deg/s]: 10 (study's table, default) or 2.5 "
                         "(the authors' code)")
-    parser.add_argument("--speed-margin", type=float, default=0.0, metavar="FRACTION",
+    parser.add_argument("--speed-margin", type=float, default=0.05, metavar="FRACTION",
                         help="pitch loop regulates this fraction above the table's speed "
-                        "reference (0 = the study, default; 0.05 = our variant with headroom)")
+                        "reference (default 0.05; 0 = the study's law taken literally)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.set_defaults(func=run)
 
