@@ -7,6 +7,11 @@ The networked farm (issue 4) is a set of processes talking over Zenoh:
     turbine agent    --TurbineStatus-->    farm controller (turbine/<id>/status)
     farm controller  --TurbineDemand-->    turbine agent   (turbine/<id>/demand)
     TSO API          --ReferenceCommand--> farm controller (reference)
+    TSO API          --SetpointCommand-->  farm controller (tso/setpoint)
+    TSO API          --ScheduleCommand-->  farm controller (tso/schedule)
+    TSO API          --FrequencyResponseCommand--> farm controller (tso/frequency_response)
+    TSO API          --TsoHeartbeat-->     farm controller (tso/heartbeat, 1 Hz)
+    TSO API, meter   --FrequencyMeasurement--> farm controller (grid/frequency)
     farm controller  --FarmState-->        everyone        (farm/state)
     plant            --ClockTick-->        everyone        (clock)
 
@@ -40,6 +45,7 @@ from pydantic import (
     Field,
     StringConstraints,
     ValidationError,
+    model_validator,
 )
 
 __all__ = [
@@ -48,8 +54,15 @@ __all__ = [
     "MAX_PAYLOAD_BYTES",
     "MESSAGE_TYPES",
     "REJECT_REASONS",
+    "MAX_SCHEDULE_POINTS",
+    "ActiveSource",
     "ActuatorCommand",
     "ClockTick",
+    "FrequencyMeasurement",
+    "FrequencyResponseCommand",
+    "ScheduleCommand",
+    "SetpointCommand",
+    "TsoHeartbeat",
     "Decoder",
     "FarmState",
     "KeyFields",
@@ -75,16 +88,21 @@ __all__ = [
     "farm_id_from_key",
     "farm_key_all",
     "farm_state_key",
+    "frequency_key",
+    "frequency_response_key",
     "key_of",
     "message_key",
     "message_types_by_name",
     "parse_key",
     "reference_key",
+    "schedule_key",
     "sensors_key",
     "sensors_key_all",
+    "setpoint_key",
     "status_key",
     "status_key_all",
     "subscription_key",
+    "tso_heartbeat_key",
     "turbine_id_from_key",
     "validate_id",
 ]
@@ -121,6 +139,12 @@ Id = Annotated[str, StringConstraints(strict=True), AfterValidator(_check_id)]
 NonNegativeFloat = Annotated[float, Field(ge=0.0)]
 NonNegativeInt = Annotated[int, Field(ge=0)]
 ShortText = Annotated[str, StringConstraints(min_length=1, max_length=64)]
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+# A TSO command's id: the farm state echoes the ids it applied, so the API can confirm them.
+CommandId = Annotated[str, StringConstraints(strict=True, pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+# Points of a schedule, samples of a regulation signal: 2048 keep a ScheduleCommand well
+# under MAX_PAYLOAD_BYTES (an hour of a 2 s signal is 1800).
+MAX_SCHEDULE_POINTS = 2048
 
 
 class _Strict(BaseModel):
@@ -220,10 +244,24 @@ class TurbineSummary(_Strict):
     last_seen_s: NonNegativeFloat
 
 
+class ActiveSource(_Strict):
+    """One grid-code source in force and the farm power it asks for (see FarmState)."""
+
+    source: ShortText
+    limit_w: NonNegativeFloat
+
+
 class FarmState(Message):
-    """The farm controller's view after tick k (farm -> everyone)."""
+    """The farm controller's view after tick k (farm -> everyone).
+
+    ``reference_source`` is the source that set ``reference_w`` (the winner of the
+    grid-code arbitration); ``active_sources`` lists every source in force with its limit;
+    ``frequency_hz`` is the grid frequency measurement in force; ``applied_command_ids`` the
+    ids of the last TSO commands applied (newest last), so the API can confirm a command.
+    """
 
     KEY_LAYOUT: ClassVar[str] = "farm/state"
+
 
     reference_w: NonNegativeFloat
     reference_source: ShortText
@@ -234,6 +272,9 @@ class FarmState(Message):
     n_saturated: NonNegativeInt
     live_turbines: tuple[Id, ...]
     turbines: tuple[TurbineSummary, ...]
+    active_sources: tuple[ActiveSource, ...] = ()
+    frequency_hz: PositiveFloat | None = None
+    applied_command_ids: Annotated[tuple[CommandId, ...], Field(max_length=16)] = ()
 
 
 class ClockTick(Message):
@@ -245,6 +286,159 @@ class ClockTick(Message):
     clock: Literal["lockstep", "realtime"]
 
 
+# ---------------------------------------------------------------------------- TSO commands
+# Units: W, W/s, s of farm time (the ``time_s`` of the farm's ticks, see FarmState). The
+# ``tick`` and ``time_s`` of a TSO message are the farm tick and time its sender last saw
+# (0 before it saw any); ``command_id`` is unique per command.
+
+SETPOINT_FUNCTIONS = ("absolute", "delta", "gradient", "stop")
+# Fields each setpoint function may carry (``action="set"``); the first ones are required.
+_SETPOINT_FIELDS = {
+    "absolute": (("power_w",), ("ramp_w_per_s", "start_s", "end_s")),
+    "delta": (("delta_w",), ("start_s", "end_s")),
+    "gradient": (("ramp_up_w_per_s",), ("ramp_down_w_per_s",)),
+    "stop": ((), ("ramp_w_per_s",)),
+}
+_SETPOINT_OPTIONAL = ("power_w", "delta_w", "ramp_w_per_s", "ramp_up_w_per_s", "ramp_down_w_per_s",
+                      "start_s", "end_s")
+
+
+class SetpointCommand(Message):
+    """A grid-code production constraint from the TSO (API -> farm controller).
+
+    ``function``: ``absolute`` (``power_w``, optional ``ramp_w_per_s``, ``start_s``,
+    ``end_s``), ``delta`` (reserve ``delta_w``, optional ``start_s``, ``end_s``), ``gradient``
+    (``ramp_up_w_per_s``, optional ``ramp_down_w_per_s``), ``stop`` (optional
+    ``ramp_w_per_s``). ``action="clear"`` takes the function out of force (releases a stop)
+    and carries no other field.
+    """
+
+    KEY_LAYOUT: ClassVar[str] = "tso/setpoint"
+
+    command_id: CommandId
+    source: ShortText = "tso"
+    function: Literal["absolute", "delta", "gradient", "stop"]
+    action: Literal["set", "clear"] = "set"
+    power_w: NonNegativeFloat | None = None
+    delta_w: NonNegativeFloat | None = None
+    ramp_w_per_s: PositiveFloat | None = None
+    ramp_up_w_per_s: PositiveFloat | None = None
+    ramp_down_w_per_s: PositiveFloat | None = None
+    start_s: NonNegativeFloat | None = None
+    end_s: NonNegativeFloat | None = None
+
+    @model_validator(mode="after")
+    def _fields_of_the_function(self) -> SetpointCommand:
+        required, optional = _SETPOINT_FIELDS[self.function]
+        allowed = () if self.action == "clear" else required + optional
+        for name in _SETPOINT_OPTIONAL:
+            given = getattr(self, name) is not None
+            if given and name not in allowed:
+                raise ValueError(f"{name} is not a field of {self.action} {self.function}")
+            if not given and self.action == "set" and name in required:
+                raise ValueError(f"{name} is required to set {self.function}")
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        return self
+
+
+class ScheduleCommand(Message):
+    """A reference schedule from the TSO (API -> farm controller).
+
+    ``kind="points"``: ``points`` of ``(offset_s, power_w)`` after ``start_s`` (strictly
+    increasing offsets), ``interpolation`` ``linear`` or ``hold``; ``kind="regulation"``:
+    ``r = base_point_w + regulation_capacity_w * s`` with ``signal`` values in [-1, 1] held
+    for ``signal_period_s`` each from ``start_s``. ``start_s`` None: when the farm applies it.
+    ``action="clear"`` ends the schedule in force.
+    """
+
+    KEY_LAYOUT: ClassVar[str] = "tso/schedule"
+
+    command_id: CommandId
+    source: ShortText = "tso"
+    action: Literal["set", "clear"] = "set"
+    kind: Literal["points", "regulation"] | None = None
+    start_s: NonNegativeFloat | None = None
+    interpolation: Literal["linear", "hold"] = "linear"
+    points: Annotated[
+        tuple[tuple[NonNegativeFloat, NonNegativeFloat], ...], Field(max_length=MAX_SCHEDULE_POINTS)
+    ] = ()
+    base_point_w: NonNegativeFloat | None = None
+    regulation_capacity_w: PositiveFloat | None = None
+    signal: Annotated[
+        tuple[Annotated[float, Field(ge=-1.0, le=1.0)], ...], Field(max_length=MAX_SCHEDULE_POINTS)
+    ] = ()
+    signal_period_s: PositiveFloat = 2.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ScheduleCommand:
+        if self.action == "clear":
+            if self.kind is not None or self.points or self.signal:
+                raise ValueError("a clear carries no kind, points or signal")
+            return self
+        if self.kind == "points":
+            if not self.points:
+                raise ValueError("points must hold at least one (offset_s, power_w) pair")
+            offsets = [t for t, _ in self.points]
+            if any(b <= a for a, b in zip(offsets, offsets[1:])):
+                raise ValueError("points: offsets must be strictly increasing")
+            if self.signal or self.base_point_w is not None or self.regulation_capacity_w is not None:
+                raise ValueError("a points schedule carries no signal, base_point_w or "
+                                 "regulation_capacity_w")
+        elif self.kind == "regulation":
+            if not self.signal:
+                raise ValueError("signal must hold at least one value")
+            if self.base_point_w is None or self.regulation_capacity_w is None:
+                raise ValueError("base_point_w and regulation_capacity_w are required")
+            if self.regulation_capacity_w > self.base_point_w:
+                raise ValueError("regulation_capacity_w must not exceed base_point_w")
+            if self.points:
+                raise ValueError("a regulation schedule carries no points")
+        else:
+            raise ValueError("kind is required to set a schedule ('points' or 'regulation')")
+        return self
+
+
+class FrequencyResponseCommand(Message):
+    """Frequency response settings (API -> farm controller): LFSM-O above
+    ``lfsm_o_threshold_hz``, LFSM-U below ``lfsm_u_threshold_hz``, FSM outside
+    ``fsm_deadband_hz``; droops as fractions (0.05 = 5 %)."""
+
+    KEY_LAYOUT: ClassVar[str] = "tso/frequency_response"
+
+    command_id: CommandId
+    source: ShortText = "tso"
+    nominal_frequency_hz: PositiveFloat = 50.0
+    lfsm_o_enabled: bool = True
+    lfsm_o_threshold_hz: PositiveFloat = 50.2
+    lfsm_o_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    lfsm_o_basis: Literal["reference", "rated"] = "reference"
+    lfsm_u_enabled: bool = True
+    lfsm_u_threshold_hz: PositiveFloat = 49.8
+    lfsm_u_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    fsm_enabled: bool = False
+    fsm_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    fsm_deadband_hz: NonNegativeFloat = 0.01
+    measurement_timeout_s: PositiveFloat = 10.0
+
+
+class FrequencyMeasurement(Message):
+    """A measured grid frequency (plant meter or API -> farm controller)."""
+
+    KEY_LAYOUT: ClassVar[str] = "grid/frequency"
+
+    frequency_hz: Annotated[float, Field(gt=0.0, lt=100.0)]
+    source: ShortText
+
+
+class TsoHeartbeat(Message):
+    """The API's sign of life (1 Hz), for the farm controller's communication-loss fallback."""
+
+    KEY_LAYOUT: ClassVar[str] = "tso/heartbeat"
+
+    source: ShortText
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SensorReading,
     ActuatorCommand,
@@ -253,6 +447,11 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ReferenceCommand,
     FarmState,
     ClockTick,
+    SetpointCommand,
+    ScheduleCommand,
+    FrequencyResponseCommand,
+    FrequencyMeasurement,
+    TsoHeartbeat,
 )
 
 M = TypeVar("M", bound=Message)
@@ -385,6 +584,26 @@ def farm_state_key(farm_id: str) -> str:
 
 def clock_key(farm_id: str) -> str:
     return message_key(ClockTick, farm_id)
+
+
+def setpoint_key(farm_id: str) -> str:
+    return message_key(SetpointCommand, farm_id)
+
+
+def schedule_key(farm_id: str) -> str:
+    return message_key(ScheduleCommand, farm_id)
+
+
+def frequency_response_key(farm_id: str) -> str:
+    return message_key(FrequencyResponseCommand, farm_id)
+
+
+def frequency_key(farm_id: str) -> str:
+    return message_key(FrequencyMeasurement, farm_id)
+
+
+def tso_heartbeat_key(farm_id: str) -> str:
+    return message_key(TsoHeartbeat, farm_id)
 
 
 def farm_key_all(farm_id: str) -> str:
@@ -592,7 +811,7 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
         FarmState(
             **common,
             reference_w=2.0e7,
-            reference_source="tso-api",
+            reference_source="absolute",
             total_power_w=1.95e7,
             available_power_w=2.4e7,
             error_w=5e5,
@@ -609,6 +828,21 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
                     last_seen_s=0.2,
                 ),
             ),
+            active_sources=(
+                ActiveSource(source="capacity", limit_w=2.0e7),
+                ActiveSource(source="absolute", limit_w=2.0e7),
+            ),
+            frequency_hz=50.01,
+            applied_command_ids=("c0ffee01",),
         ),
+
         ClockTick(**common, dt_s=0.1, clock="lockstep"),
+        SetpointCommand(**common, command_id="c0ffee01", function="absolute", power_w=1.2e7,
+                        ramp_w_per_s=1e5, start_s=10.0, end_s=610.0),
+        ScheduleCommand(**common, command_id="c0ffee02", kind="regulation", start_s=20.0,
+                        base_point_w=7e6, regulation_capacity_w=2e6,
+                        signal=(0.0, 0.25, -0.5, 1.0), signal_period_s=2.0),
+        FrequencyResponseCommand(**common, command_id="c0ffee03", fsm_enabled=True),
+        FrequencyMeasurement(**common, frequency_hz=50.25, source="meter"),
+        TsoHeartbeat(**common, source="tso-api"),
     ]

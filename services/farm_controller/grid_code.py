@@ -1,0 +1,658 @@
+"""Grid-code active power functions of the plant controller (reference.md section 5).
+
+Pure core: no I/O, no clock. The farm controller service calls :meth:`ReferenceManager.step`
+once per tick with that tick's time and ``dt_s``; it returns the farm reference ``r[k]`` the
+study's farm controller (``core.FarmController``) then tracks, with every source that set a
+limit and the one that won.
+
+Functions (Energinet TR 3.2.5 names), all powers in W, all rates in W/s, times in farm time
+(the simulated ``time_s`` of the farm's ticks):
+
+* absolute production constraint: the farm makes at most ``power_w``; with ``ramp_w_per_s``
+  the constraint moves from the reference in force when it starts to ``power_w`` at that rate;
+  optional ``start_s`` (None: when applied) and ``end_s`` (None: until cleared);
+* schedule: ``points`` ``(offset_s, power_w)`` after ``start_s``, interpolated ``linear`` or
+  held (``hold``, zero-order); or a normalised regulation signal, ``r = P_base + R s(t)`` with
+  ``s`` sampled every ``signal_period_s`` and held (as PJM sends it). Before its first point a
+  schedule sets no limit; after its last one it holds the last value (points) or the base
+  point (regulation) until cleared or replaced;
+* delta (reserve) constraint: ``r = P_available - delta_w`` (needs an available-power
+  estimate; without one it sets no limit and is reported in ``waiting``);
+* power gradient constraint: the reference in force moves at most ``ramp_up_w_per_s`` up and
+  ``ramp_down_w_per_s`` down (it does not slow the frequency functions, which grid codes want
+  fully active within seconds);
+* stop: ramp to zero at the stop's own rate, else the gradient constraint's down rate, else at
+  once; releasing it returns to the other limits (through the gradient constraint if set);
+* frequency response on the last measured grid frequency ``f`` (ignored once older than
+  ``measurement_timeout_s``), nominal ``f_n`` = 50 Hz:
+
+  - LFSM-O above ``f_o`` = 50.2 Hz: a limit ``P_ref (1 - (f - f_o) / f_n / droop)`` with
+    ``P_ref`` the pre-disturbance reference, frozen when ``f`` first exceeds ``f_o``
+    (``lfsm_o_basis="reference"``, the grid-code choice for a power park module), or the
+    installed capacity (``"rated"``);
+  - LFSM-U below ``f_u`` = 49.8 Hz: a raise ``P_installed (f_u - f) / f_n / droop`` (relative
+    to the maximum capacity, as RfG has it for LFSM-U), taken from the reserve: never above
+    the available power when it is known;
+  - FSM: ``-P_installed (f - f_n -+ deadband) / f_n / droop`` outside the deadband (both
+    directions), with the deviation clipped to the LFSM thresholds so that beyond them LFSM
+    adds its own part and nothing is counted twice.
+
+Arbitration: the *limits* (installed capacity, the scenario's reference, absolute, schedule,
+delta, communication-loss fallback, LFSM-O) are combined by the lowest wins; the scenario's
+reference is the default setpoint, in force only while the TSO sets neither an absolute
+constraint nor a schedule. Stage order: lowest limit (LFSM-O excepted) -> stop -> gradient ->
+LFSM-O -> FSM and LFSM-U -> clip to [0, installed]. The decision reports every active source
+with the value it asks for and the *winner*: the source whose stage set the final value.
+
+Communication-loss fallback (hook, off by default): after ``silence_s`` without any TSO
+message (``note_contact``), ``mode="default"`` replaces the TSO's absolute constraint and
+schedule by ``default_power_w`` (source ``fallback``); ``mode="last"`` keeps the last valid
+ones. Contact again ends the fallback.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Literal
+
+# Source names, as reported in decisions and in the farm state.
+SOURCE_CAPACITY = "capacity"
+SOURCE_SCENARIO = "scenario"
+SOURCE_ABSOLUTE = "absolute"
+SOURCE_SCHEDULE = "schedule"
+SOURCE_DELTA = "delta"
+SOURCE_FALLBACK = "fallback"
+SOURCE_STOP = "stop"
+SOURCE_GRADIENT = "gradient"
+SOURCE_LFSM_O = "lfsm_o"
+SOURCE_LFSM_U = "lfsm_u"
+SOURCE_FSM = "fsm"
+SOURCES = (
+    SOURCE_CAPACITY, SOURCE_SCENARIO, SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA,
+    SOURCE_FALLBACK, SOURCE_STOP, SOURCE_GRADIENT, SOURCE_LFSM_O, SOURCE_LFSM_U, SOURCE_FSM,
+)
+# Functions that can be cleared by name.
+CLEARABLE = (SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA, SOURCE_GRADIENT, SOURCE_STOP)
+# Ties between equal limits go to the first in this order (the most specific).
+_LIMIT_PRIORITY = (
+    SOURCE_FALLBACK, SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA, SOURCE_SCENARIO,
+    SOURCE_CAPACITY,
+)
+INTERPOLATIONS = ("linear", "hold")
+LFSM_O_BASES = ("reference", "rated")
+FALLBACK_MODES = ("default", "last")
+_EPS_S = 1e-9
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+def _finite(value: object, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def _non_negative(value: object, name: str) -> float:
+    value = _finite(value, name)
+    if value < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+def _positive(value: object, name: str) -> float:
+    value = _finite(value, name)
+    if value <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def _optional(check, value: object, name: str) -> float | None:
+    return None if value is None else check(value, name)
+
+
+def _check_window(start_s: float | None, end_s: float | None) -> None:
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise ValueError(f"end_s ({end_s!r}) must be after start_s ({start_s!r})")
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    object.__setattr__(obj, name, value)
+
+
+# ---------------------------------------------------------------------------- functions
+
+
+@dataclass(frozen=True)
+class AbsoluteConstraint:
+    """The farm makes at most ``power_w`` from ``start_s`` to ``end_s``."""
+
+    power_w: float
+    ramp_w_per_s: float | None = None  # None: at once
+    start_s: float | None = None  # None: from the tick it is applied at
+    end_s: float | None = None  # None: until cleared or replaced
+
+    def __post_init__(self) -> None:
+        _set(self, "power_w", _non_negative(self.power_w, "power_w"))
+        _set(self, "ramp_w_per_s", _optional(_positive, self.ramp_w_per_s, "ramp_w_per_s"))
+        _set(self, "start_s", _optional(_non_negative, self.start_s, "start_s"))
+        _set(self, "end_s", _optional(_non_negative, self.end_s, "end_s"))
+        _check_window(self.start_s, self.end_s)
+
+
+@dataclass(frozen=True)
+class PointSchedule:
+    """``points`` of ``(offset_s, power_w)`` after ``start_s``; strictly increasing offsets."""
+
+    points: tuple[tuple[float, float], ...]
+    interpolation: Literal["linear", "hold"] = "linear"
+    start_s: float | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            pairs = [tuple(p) for p in self.points]
+        except TypeError:
+            raise ValueError(f"points must be (offset_s, power_w) pairs, got {self.points!r}") from None
+        if not pairs:
+            raise ValueError("points must hold at least one (offset_s, power_w) pair")
+        checked = []
+        for i, pair in enumerate(pairs):
+            if len(pair) != 2:
+                raise ValueError(f"points[{i}] must be an (offset_s, power_w) pair, got {pair!r}")
+            checked.append(
+                (_non_negative(pair[0], f"points[{i}].offset_s"),
+                 _non_negative(pair[1], f"points[{i}].power_w"))
+            )
+        for i in range(1, len(checked)):
+            if checked[i][0] <= checked[i - 1][0]:
+                raise ValueError(
+                    f"points[{i}].offset_s must be after points[{i - 1}].offset_s "
+                    f"(strictly increasing), got {checked[i][0]!r} <= {checked[i - 1][0]!r}"
+                )
+        _set(self, "points", tuple(checked))
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(
+                f"interpolation must be one of {', '.join(INTERPOLATIONS)}; got {self.interpolation!r}"
+            )
+        _set(self, "start_s", _optional(_non_negative, self.start_s, "start_s"))
+
+    def value_w(self, offset_s: float) -> float | None:
+        """The scheduled power ``offset_s`` after the start; None before the first point."""
+        times = [t for t, _ in self.points]
+        if offset_s < times[0] - _EPS_S:
+            return None
+        i = bisect.bisect_right(times, offset_s + _EPS_S) - 1
+        if self.interpolation == "hold" or i >= len(times) - 1:
+            return self.points[i][1]
+        (t0, p0), (t1, p1) = self.points[i], self.points[i + 1]
+        return p0 + (p1 - p0) * (offset_s - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class RegulationSchedule:
+    """``r = base_point_w + capacity_w * s`` with ``s[j]`` (in [-1, 1]) held over
+    ``[start_s + j T, start_s + (j + 1) T)``, T = ``signal_period_s``."""
+
+    base_point_w: float
+    capacity_w: float
+    signal: tuple[float, ...]
+    signal_period_s: float = 2.0
+    start_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "base_point_w", _non_negative(self.base_point_w, "base_point_w"))
+        _set(self, "capacity_w", _positive(self.capacity_w, "capacity_w"))
+        try:
+            values = tuple(self.signal)
+        except TypeError:
+            raise ValueError(f"signal must be a sequence of numbers, got {self.signal!r}") from None
+        if not values:
+            raise ValueError("signal must hold at least one value")
+        checked = []
+        for j, s in enumerate(values):
+            s = _finite(s, f"signal[{j}]")
+            if not -1.0 <= s <= 1.0:
+                raise ValueError(f"signal[{j}] must be in [-1, 1], got {s!r}")
+            checked.append(s)
+        _set(self, "signal", tuple(checked))
+        _set(self, "signal_period_s", _positive(self.signal_period_s, "signal_period_s"))
+        _set(self, "start_s", _optional(_non_negative, self.start_s, "start_s"))
+        if self.base_point_w - self.capacity_w < 0.0:
+            raise ValueError(
+                f"base_point_w - capacity_w must be >= 0 (the signal's -1 asks for "
+                f"{self.base_point_w - self.capacity_w!r} W)"
+            )
+
+    def value_w(self, offset_s: float) -> float | None:
+        if offset_s < -_EPS_S:
+            return None
+        j = int(math.floor(offset_s / self.signal_period_s + 1e-9))
+        s = self.signal[j] if j < len(self.signal) else 0.0  # after the end: the base point
+        return self.base_point_w + self.capacity_w * s
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.signal) * self.signal_period_s
+
+
+Schedule = PointSchedule | RegulationSchedule
+
+
+@dataclass(frozen=True)
+class DeltaConstraint:
+    """Keep ``delta_w`` in reserve: ``r = P_available - delta_w``."""
+
+    delta_w: float
+    start_s: float | None = None
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "delta_w", _non_negative(self.delta_w, "delta_w"))
+        _set(self, "start_s", _optional(_non_negative, self.start_s, "start_s"))
+        _set(self, "end_s", _optional(_non_negative, self.end_s, "end_s"))
+        _check_window(self.start_s, self.end_s)
+
+
+@dataclass(frozen=True)
+class GradientConstraint:
+    """The reference in force changes at most this fast (down defaults to up)."""
+
+    ramp_up_w_per_s: float
+    ramp_down_w_per_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "ramp_up_w_per_s", _positive(self.ramp_up_w_per_s, "ramp_up_w_per_s"))
+        down = self.ramp_up_w_per_s if self.ramp_down_w_per_s is None else self.ramp_down_w_per_s
+        _set(self, "ramp_down_w_per_s", _positive(down, "ramp_down_w_per_s"))
+
+
+@dataclass(frozen=True)
+class StopCommand:
+    """Ramp the farm to zero at ``ramp_w_per_s`` (None: the gradient's down rate, else at once)."""
+
+    ramp_w_per_s: float | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "ramp_w_per_s", _optional(_positive, self.ramp_w_per_s, "ramp_w_per_s"))
+
+
+@dataclass(frozen=True)
+class FrequencyResponseSettings:
+    """LFSM-O, LFSM-U and FSM settings (defaults: reference.md section 5)."""
+
+    nominal_frequency_hz: float = 50.0
+    lfsm_o_enabled: bool = True
+    lfsm_o_threshold_hz: float = 50.2
+    lfsm_o_droop: float = 0.05
+    lfsm_o_basis: Literal["reference", "rated"] = "reference"
+    lfsm_u_enabled: bool = True
+    lfsm_u_threshold_hz: float = 49.8
+    lfsm_u_droop: float = 0.05
+    fsm_enabled: bool = False
+    fsm_droop: float = 0.05
+    fsm_deadband_hz: float = 0.01
+    measurement_timeout_s: float = 10.0  # an older frequency measurement is ignored
+
+    def __post_init__(self) -> None:
+        f_n = _positive(self.nominal_frequency_hz, "nominal_frequency_hz")
+        _set(self, "nominal_frequency_hz", f_n)
+        for name in ("lfsm_o_enabled", "lfsm_u_enabled", "fsm_enabled"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        f_o = _positive(self.lfsm_o_threshold_hz, "lfsm_o_threshold_hz")
+        f_u = _positive(self.lfsm_u_threshold_hz, "lfsm_u_threshold_hz")
+        if not f_o > f_n:
+            raise ValueError(f"lfsm_o_threshold_hz must be above nominal_frequency_hz, got {f_o!r}")
+        if not f_u < f_n:
+            raise ValueError(f"lfsm_u_threshold_hz must be below nominal_frequency_hz, got {f_u!r}")
+        _set(self, "lfsm_o_threshold_hz", f_o)
+        _set(self, "lfsm_u_threshold_hz", f_u)
+        for name in ("lfsm_o_droop", "lfsm_u_droop", "fsm_droop"):
+            droop = _positive(getattr(self, name), name)
+            if droop > 1.0:
+                raise ValueError(f"{name} is a fraction (0.05 = 5 %), must be <= 1, got {droop!r}")
+            _set(self, name, droop)
+        if self.lfsm_o_basis not in LFSM_O_BASES:
+            raise ValueError(
+                f"lfsm_o_basis must be one of {', '.join(LFSM_O_BASES)}; got {self.lfsm_o_basis!r}"
+            )
+        deadband = _non_negative(self.fsm_deadband_hz, "fsm_deadband_hz")
+        if deadband >= min(f_o - f_n, f_n - f_u):
+            raise ValueError(f"fsm_deadband_hz must be inside the LFSM thresholds, got {deadband!r}")
+        _set(self, "fsm_deadband_hz", deadband)
+        _set(self, "measurement_timeout_s", _positive(self.measurement_timeout_s, "measurement_timeout_s"))
+
+
+@dataclass(frozen=True)
+class FallbackSettings:
+    """What to do after ``silence_s`` without a TSO message (None: never fall back)."""
+
+    silence_s: float | None = None
+    mode: Literal["default", "last"] = "last"
+    default_power_w: float | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "silence_s", _optional(_positive, self.silence_s, "silence_s"))
+        if self.mode not in FALLBACK_MODES:
+            raise ValueError(f"mode must be one of {', '.join(FALLBACK_MODES)}; got {self.mode!r}")
+        _set(self, "default_power_w", _optional(_non_negative, self.default_power_w, "default_power_w"))
+        if self.mode == "default" and self.silence_s is not None and self.default_power_w is None:
+            raise ValueError("default_power_w is required with mode 'default'")
+
+
+GridCodeFunction = (
+    AbsoluteConstraint | PointSchedule | RegulationSchedule | DeltaConstraint
+    | GradientConstraint | StopCommand | FrequencyResponseSettings
+)
+
+
+# ---------------------------------------------------------------------------- decision
+
+
+@dataclass(frozen=True)
+class SourceLimit:
+    """One active source and the farm power it asks for [W]."""
+
+    source: str
+    limit_w: float
+
+
+@dataclass(frozen=True)
+class ReferenceDecision:
+    """The farm reference of one tick, and why."""
+
+    reference_w: float
+    winner: str
+    active_sources: tuple[SourceLimit, ...]
+    lowest_limit_w: float  # the lowest limit before stop, gradient and frequency
+    frequency_hz: float | None  # the measurement in force (None: none, or too old)
+    frequency_adjustment_w: float  # FSM + LFSM-U (additive part), after clipping
+    in_fallback: bool
+    waiting: tuple[str, ...] = ()  # functions set but unable to act (delta without P_available)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------------------- the manager
+
+
+class ReferenceManager:
+    """Holds the grid-code functions in force and arbitrates them into the farm reference.
+
+    Set functions with :meth:`apply` (or :meth:`clear` by name) at any time; they act from the
+    next :meth:`step`. ``installed_capacity_w`` (N x rated) is the top limit.
+    """
+
+    def __init__(
+        self,
+        installed_capacity_w: float,
+        *,
+        frequency_response: FrequencyResponseSettings | None = None,
+        fallback: FallbackSettings | None = None,
+    ) -> None:
+        self.installed_capacity_w = _positive(installed_capacity_w, "installed_capacity_w")
+        self.frequency_response = frequency_response or FrequencyResponseSettings()
+        if not isinstance(self.frequency_response, FrequencyResponseSettings):
+            raise ValueError("frequency_response must be a FrequencyResponseSettings")
+        self.fallback = fallback or FallbackSettings()
+        if not isinstance(self.fallback, FallbackSettings):
+            raise ValueError("fallback must be a FallbackSettings")
+        self.absolute: AbsoluteConstraint | None = None
+        self.schedule: Schedule | None = None
+        self.delta: DeltaConstraint | None = None
+        self.gradient: GradientConstraint | None = None
+        self.stop: StopCommand | None = None
+        self._absolute_value_w: float | None = None  # the ramping absolute constraint
+        self._gradient_state_w: float | None = None  # reference after the gradient stage
+        self._frequency_hz: float | None = None
+        self._frequency_time_s: float | None = None
+        self._lfsm_o_basis_w: float | None = None  # frozen pre-disturbance reference
+        self._last_contact_s: float | None = None
+        self._time_s: float | None = None  # time of the last step
+        self._pending_contact = False
+        self._pending_frequency: float | None = None
+
+    # -- setting functions
+    def apply(self, function: GridCodeFunction) -> None:
+        """Put a function in force (replacing the one of its kind)."""
+        if isinstance(function, AbsoluteConstraint):
+            self.absolute = function
+            self._absolute_value_w = None
+        elif isinstance(function, PointSchedule | RegulationSchedule):
+            self.schedule = function
+        elif isinstance(function, DeltaConstraint):
+            self.delta = function
+        elif isinstance(function, GradientConstraint):
+            self.gradient = function
+        elif isinstance(function, StopCommand):
+            self.stop = function
+        elif isinstance(function, FrequencyResponseSettings):
+            self.frequency_response = function
+            self._lfsm_o_basis_w = None
+        else:
+            raise ValueError(f"function must be a grid-code function, got {type(function).__name__}")
+
+    def clear(self, function: str) -> None:
+        """Take a function out of force: one of ``CLEARABLE`` ('stop' releases the stop)."""
+        if function not in CLEARABLE:
+            raise ValueError(f"function must be one of {', '.join(CLEARABLE)}; got {function!r}")
+        setattr(self, function, None)
+        if function == SOURCE_ABSOLUTE:
+            self._absolute_value_w = None
+
+    def measure_frequency(self, frequency_hz: float, time_s: float | None = None) -> None:
+        """A grid frequency measurement (taken at ``time_s``, default: the next step's time)."""
+        f = _positive(frequency_hz, "frequency_hz")
+        if time_s is None:
+            self._pending_frequency = f
+        else:
+            self._frequency_hz = f
+            self._frequency_time_s = _non_negative(time_s, "time_s")
+
+    def note_contact(self, time_s: float | None = None) -> None:
+        """A message from the TSO arrived (for the communication-loss fallback)."""
+        if time_s is None:
+            self._pending_contact = True
+        else:
+            self._last_contact_s = _non_negative(time_s, "time_s")
+
+    # -- the tick
+    def step(
+        self,
+        time_s: float,
+        dt_s: float,
+        available_power_w: float | None = None,
+        frequency_hz: float | None = None,
+        scenario_reference_w: float | None = None,
+    ) -> ReferenceDecision:
+        """The reference at ``time_s``; ``frequency_hz`` is a new measurement (None: none this
+        tick), ``scenario_reference_w`` the plant's own default setpoint (None: none)."""
+        time_s = _non_negative(time_s, "time_s")
+        dt_s = _positive(dt_s, "dt_s")
+        available = _optional(_non_negative, available_power_w, "available_power_w")
+        scenario_w = _optional(_non_negative, scenario_reference_w, "scenario_reference_w")
+        if frequency_hz is not None:
+            self.measure_frequency(frequency_hz, time_s)
+        elif self._pending_frequency is not None:
+            self.measure_frequency(self._pending_frequency, time_s)
+        self._pending_frequency = None
+        if self._pending_contact or self._last_contact_s is None:
+            self._last_contact_s = time_s
+            self._pending_contact = False
+        self._time_s = time_s
+        capacity = self.installed_capacity_w
+        previous_w = self._gradient_state_w
+
+        self._resolve_start_times(time_s)
+        self._expire(time_s)
+        in_fallback = self._in_fallback(time_s)
+        active: list[SourceLimit] = [SourceLimit(SOURCE_CAPACITY, capacity)]
+        waiting: list[str] = []
+
+        # 1. limits: lowest wins
+        tso_absolute = self.absolute is not None and self.absolute.start_s <= time_s + _EPS_S
+        schedule_w = self._schedule_value_w(time_s)
+        fallback_default = in_fallback and self.fallback.mode == "default"
+        if fallback_default:
+            active.append(SourceLimit(SOURCE_FALLBACK, min(self.fallback.default_power_w, capacity)))
+        else:
+            if tso_absolute:
+                active.append(SourceLimit(SOURCE_ABSOLUTE, self._absolute_step_w(previous_w, dt_s)))
+            if schedule_w is not None:
+                active.append(SourceLimit(SOURCE_SCHEDULE, schedule_w))
+        tso_sets_level = fallback_default or tso_absolute or schedule_w is not None
+        if scenario_w is not None and not tso_sets_level:
+            active.append(SourceLimit(SOURCE_SCENARIO, scenario_w))
+        if self.delta is not None and self.delta.start_s <= time_s + _EPS_S:
+            if available is None:
+                waiting.append(SOURCE_DELTA)
+            else:
+                active.append(SourceLimit(SOURCE_DELTA, max(available - self.delta.delta_w, 0.0)))
+        lowest = min(active, key=lambda s: (s.limit_w, _LIMIT_PRIORITY.index(s.source)))
+        reference_w, winner = lowest.limit_w, lowest.source
+
+        # 2. stop and 3. gradient act on the reference in force (previous tick's, after them)
+        if self.stop is not None:
+            rate = self.stop.ramp_w_per_s
+            if rate is None and self.gradient is not None:
+                rate = self.gradient.ramp_down_w_per_s
+            start_w = reference_w if previous_w is None else previous_w
+            reference_w = 0.0 if rate is None else max(start_w - rate * dt_s, 0.0)
+            winner = SOURCE_STOP
+            active.append(SourceLimit(SOURCE_STOP, reference_w))
+        elif self.gradient is not None and previous_w is not None:
+            change = reference_w - previous_w
+            limited = previous_w + min(
+                max(change, -self.gradient.ramp_down_w_per_s * dt_s),
+                self.gradient.ramp_up_w_per_s * dt_s,
+            )
+            active.append(SourceLimit(SOURCE_GRADIENT, limited))
+            if limited != reference_w:
+                reference_w, winner = limited, SOURCE_GRADIENT
+        self._gradient_state_w = reference_w
+
+        # 4. frequency response
+        frequency = self._frequency_in_force(time_s)
+        adjustment_w = 0.0
+        if self.stop is None and frequency is not None:
+            reference_w, winner, adjustment_w = self._frequency_response(
+                frequency, reference_w, winner, available, active
+            )
+        elif frequency is None or frequency <= self.frequency_response.lfsm_o_threshold_hz:
+            self._lfsm_o_basis_w = None
+
+        reference_w = min(max(reference_w, 0.0), capacity)
+        return ReferenceDecision(
+            reference_w=reference_w,
+            winner=winner,
+            active_sources=tuple(active),
+            lowest_limit_w=lowest.limit_w,
+            frequency_hz=frequency,
+            frequency_adjustment_w=adjustment_w,
+            in_fallback=in_fallback,
+            waiting=tuple(waiting),
+        )
+
+    # -- internals
+    def _resolve_start_times(self, time_s: float) -> None:
+        """A function sent without a start time starts at the first tick that sees it."""
+        for name in ("absolute", "schedule", "delta"):
+            function = getattr(self, name)
+            if function is not None and function.start_s is None:
+                end_s = getattr(function, "end_s", None)
+                if end_s is not None and end_s <= time_s + _EPS_S:
+                    self.clear(name)  # its end has already passed
+                else:
+                    setattr(self, name, dataclasses.replace(function, start_s=time_s))
+
+    def _expire(self, time_s: float) -> None:
+        if self.absolute is not None and self.absolute.end_s is not None and time_s >= self.absolute.end_s - _EPS_S:
+            self.clear(SOURCE_ABSOLUTE)
+        if self.delta is not None and self.delta.end_s is not None and time_s >= self.delta.end_s - _EPS_S:
+            self.delta = None
+
+    def _in_fallback(self, time_s: float) -> bool:
+        silence_s = self.fallback.silence_s
+        return silence_s is not None and time_s - self._last_contact_s >= silence_s - _EPS_S
+
+    def _schedule_value_w(self, time_s: float) -> float | None:
+        if self.schedule is None:
+            return None
+        value = self.schedule.value_w(time_s - self.schedule.start_s)
+        return None if value is None else max(value, 0.0)
+
+    def _absolute_step_w(self, previous_w: float | None, dt_s: float) -> float:
+        target = self.absolute.power_w
+        rate = self.absolute.ramp_w_per_s
+        if rate is None:
+            self._absolute_value_w = target
+        else:
+            value = self._absolute_value_w
+            if value is None:  # the ramp starts from the reference in force
+                value = target if previous_w is None else previous_w
+            step = rate * dt_s
+            self._absolute_value_w = value + min(max(target - value, -step), step)
+        return self._absolute_value_w
+
+    def _frequency_in_force(self, time_s: float) -> float | None:
+        if self._frequency_hz is None:
+            return None
+        if time_s - self._frequency_time_s > self.frequency_response.measurement_timeout_s + _EPS_S:
+            return None
+        return self._frequency_hz
+
+    def _frequency_response(self, f: float, reference_w: float, winner: str,
+                            available: float | None, active: list[SourceLimit]):
+        fr = self.frequency_response
+        f_n = fr.nominal_frequency_hz
+        capacity = self.installed_capacity_w
+        # LFSM-O: a limit relative to the frozen pre-disturbance reference
+        if fr.lfsm_o_enabled and f > fr.lfsm_o_threshold_hz:
+            if self._lfsm_o_basis_w is None:
+                self._lfsm_o_basis_w = reference_w if fr.lfsm_o_basis == "reference" else capacity
+            basis = self._lfsm_o_basis_w
+            limit = max(basis * (1.0 - (f - fr.lfsm_o_threshold_hz) / f_n / fr.lfsm_o_droop), 0.0)
+            active.append(SourceLimit(SOURCE_LFSM_O, limit))
+            if limit < reference_w:
+                reference_w, winner = limit, SOURCE_LFSM_O
+        else:
+            self._lfsm_o_basis_w = None
+        # FSM (deviation clipped at the LFSM thresholds) and LFSM-U: additive
+        adjustment_w = 0.0
+        fsm_w = 0.0
+        if fr.fsm_enabled:
+            deviation = min(max(f - f_n, fr.lfsm_u_threshold_hz - f_n), fr.lfsm_o_threshold_hz - f_n)
+            beyond = max(abs(deviation) - fr.fsm_deadband_hz, 0.0)
+            fsm_w = -math.copysign(beyond, deviation) * capacity / f_n / fr.fsm_droop
+        lfsm_u_w = 0.0
+        if fr.lfsm_u_enabled and f < fr.lfsm_u_threshold_hz:
+            lfsm_u_w = capacity * (fr.lfsm_u_threshold_hz - f) / f_n / fr.lfsm_u_droop
+        adjustment_w = fsm_w + lfsm_u_w
+        if adjustment_w != 0.0:
+            adjusted = reference_w + adjustment_w
+            if adjustment_w > 0.0 and available is not None:
+                adjusted = min(adjusted, max(reference_w, available))  # only from the reserve
+            adjusted = min(max(adjusted, 0.0), capacity)
+            adjustment_w = adjusted - reference_w
+            if fsm_w != 0.0:
+                active.append(SourceLimit(SOURCE_FSM, adjusted))
+            if lfsm_u_w != 0.0:
+                active.append(SourceLimit(SOURCE_LFSM_U, adjusted))
+            if adjustment_w != 0.0:
+                reference_w = adjusted
+                winner = SOURCE_LFSM_U if lfsm_u_w != 0.0 else SOURCE_FSM
+        return reference_w, winner, adjustment_w
+
+
+def mw_per_min_to_w_per_s(rate_mw_per_min: float) -> float:
+    """A ramp rate as grid codes write it (MW/min) in W/s."""
+    return float(rate_mw_per_min) * 1e6 / 60.0
+

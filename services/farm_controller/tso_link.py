@@ -1,0 +1,188 @@
+"""The farm controller's end of the TSO link: bus messages in, the grid-code reference out.
+
+The farm controller node subscribes to :data:`TSO_MESSAGE_TYPES`, hands every one it receives
+to :meth:`TsoLink.handle`, calls :meth:`TsoLink.step` once per tick instead of reading the
+reference straight from the scenario, and adds :meth:`TsoLink.farm_state_fields` to its
+``FarmState``::
+
+    link = TsoLink(installed_capacity_w=scenario.n_turbines * dtu10mw.RATED_POWER_W)
+    link.subscribe(bus)
+    ...
+    for message in bus.receive_all():
+        if not link.handle(message):
+            ...                                    # the node's own messages (statuses)
+    decision = link.step(time_s, dt_s, available_power_w, scenario_reference_w=r_scenario)
+    out = farm.step(decision.reference_w, p_gen, saturated, dt_s)
+    bus.publish(FarmState(..., **link.farm_state_fields(decision)))
+
+No I/O of its own (``subscribe`` only declares subscriptions on the bus it is given), no clock:
+the messages' effects are timed by the ticks they are applied at.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter, deque
+from typing import Any
+
+from services.farm_controller.grid_code import (
+    AbsoluteConstraint,
+    DeltaConstraint,
+    FallbackSettings,
+    FrequencyResponseSettings,
+    GradientConstraint,
+    PointSchedule,
+    ReferenceDecision,
+    ReferenceManager,
+    RegulationSchedule,
+    StopCommand,
+)
+from windfarm_apc.protocol import (
+    ActiveSource,
+    FrequencyMeasurement,
+    FrequencyResponseCommand,
+    Message,
+    ReferenceCommand,
+    ScheduleCommand,
+    SetpointCommand,
+    TsoHeartbeat,
+)
+
+__all__ = ["RECENT_COMMAND_IDS", "TSO_MESSAGE_TYPES", "TsoLink", "function_of"]
+
+logger = logging.getLogger(__name__)
+
+TSO_MESSAGE_TYPES: tuple[type[Message], ...] = (
+    SetpointCommand,
+    ScheduleCommand,
+    FrequencyResponseCommand,
+    FrequencyMeasurement,
+    TsoHeartbeat,
+    ReferenceCommand,
+)
+RECENT_COMMAND_IDS = 8  # how many applied command ids every FarmState echoes
+
+
+def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand):
+    """The grid-code function a TSO command sets, or None for a clear.
+
+    Raises ValueError (naming the field) for what the core refuses but the message allows.
+    """
+    if isinstance(message, SetpointCommand):
+        if message.action == "clear":
+            return None
+        if message.function == "absolute":
+            return AbsoluteConstraint(power_w=message.power_w, ramp_w_per_s=message.ramp_w_per_s,
+                                      start_s=message.start_s, end_s=message.end_s)
+        if message.function == "delta":
+            return DeltaConstraint(delta_w=message.delta_w, start_s=message.start_s,
+                                   end_s=message.end_s)
+        if message.function == "gradient":
+            return GradientConstraint(ramp_up_w_per_s=message.ramp_up_w_per_s,
+                                      ramp_down_w_per_s=message.ramp_down_w_per_s)
+        return StopCommand(ramp_w_per_s=message.ramp_w_per_s)
+    if isinstance(message, ScheduleCommand):
+        if message.action == "clear":
+            return None
+        if message.kind == "points":
+            return PointSchedule(points=message.points, interpolation=message.interpolation,
+                                 start_s=message.start_s)
+        return RegulationSchedule(base_point_w=message.base_point_w,
+                                  capacity_w=message.regulation_capacity_w, signal=message.signal,
+                                  signal_period_s=message.signal_period_s, start_s=message.start_s)
+    if isinstance(message, FrequencyResponseCommand):
+        fields = message.model_dump(exclude=set(_MESSAGE_FIELDS) | {"command_id", "source"})
+        return FrequencyResponseSettings(**fields)
+    raise ValueError(f"message must be a TSO command, got {type(message).__name__}")
+
+
+_MESSAGE_FIELDS = ("farm_id", "tick", "time_s", "sent_wall_time_s")
+
+
+class TsoLink:
+    """A :class:`ReferenceManager` fed by bus messages, with the ids of the commands applied."""
+
+    def __init__(
+        self,
+        installed_capacity_w: float,
+        *,
+        frequency_response: FrequencyResponseSettings | None = None,
+        fallback: FallbackSettings | None = None,
+    ) -> None:
+        self.manager = ReferenceManager(
+            installed_capacity_w, frequency_response=frequency_response, fallback=fallback
+        )
+        self.applied_command_ids: deque[str] = deque(maxlen=RECENT_COMMAND_IDS)
+        self.counts: Counter[str] = Counter()  # handled messages by type, and "refused"
+        self.last_decision: ReferenceDecision | None = None
+
+    def subscribe(self, bus: Any) -> None:
+        """Subscribe ``bus`` (a ``windfarm_apc.bus.Bus``) to every TSO message of its farm."""
+        for cls in TSO_MESSAGE_TYPES:
+            bus.subscribe(cls)
+
+    def handle(self, message: Message) -> bool:
+        """Apply ``message`` if it is a TSO message (True), else leave it to the caller (False).
+
+        A command the core refuses is logged and counted as ``refused``; nothing changes.
+        """
+        if not isinstance(message, TSO_MESSAGE_TYPES):
+            return False
+        name = type(message).__name__
+        self.counts[name] += 1
+        manager = self.manager
+        if isinstance(message, FrequencyMeasurement):
+            manager.measure_frequency(message.frequency_hz)
+            return True
+        manager.note_contact()
+        if isinstance(message, TsoHeartbeat):
+            return True
+        if isinstance(message, ReferenceCommand):  # issue 4's plain reference: an absolute constraint
+            manager.apply(AbsoluteConstraint(power_w=message.reference_w))
+            return True
+        try:
+            function = function_of(message)
+        except ValueError as error:
+            self.counts["refused"] += 1
+            logger.warning("refused %s %s: %s", name, message.command_id, error)
+            return True
+        if function is not None:
+            manager.apply(function)
+        elif isinstance(message, SetpointCommand):
+            manager.clear(message.function)
+        else:
+            manager.clear("schedule")
+        self.applied_command_ids.append(message.command_id)
+        logger.info("applied %s %s", name, message.command_id)
+        return True
+
+    def step(
+        self,
+        time_s: float,
+        dt_s: float,
+        available_power_w: float | None = None,
+        *,
+        scenario_reference_w: float | None = None,
+    ) -> ReferenceDecision:
+        """The farm reference of this tick (see ``ReferenceManager.step``)."""
+        self.last_decision = self.manager.step(
+            time_s, dt_s, available_power_w, None, scenario_reference_w
+        )
+        return self.last_decision
+
+    def farm_state_fields(self, decision: ReferenceDecision | None = None) -> dict[str, Any]:
+        """``FarmState`` fields from a decision: reference, its source, the active sources,
+        the frequency in force and the recently applied command ids."""
+        decision = decision or self.last_decision
+        if decision is None:
+            raise ValueError("decision is required before the first step")
+        return {
+            "reference_w": decision.reference_w,
+            "reference_source": decision.winner,
+            "active_sources": tuple(
+                ActiveSource(source=s.source, limit_w=max(s.limit_w, 0.0))
+                for s in decision.active_sources
+            ),
+            "frequency_hz": decision.frequency_hz,
+            "applied_command_ids": tuple(self.applied_command_ids),
+        }

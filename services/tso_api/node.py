@@ -1,0 +1,73 @@
+"""``python -m services.tso_api``: the TSO API under uvicorn.
+
+Settings from flags over ``WINDFARM_APC_*`` environment variables (``--help`` lists them); the
+token is best given as ``WINDFARM_APC_API_TOKEN`` (a flag shows in the process list). Prints one
+JSON line ``{"event": "ready", "url": ...}`` once it listens; SIGINT/SIGTERM stop it (uvicorn's
+graceful shutdown, open event streams end) with exit code 0.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+import uvicorn
+import zenoh
+
+from services.tso_api.app import TsoApiSettings, create_app, get_settings, resolved_farm_id
+from windfarm_apc.settings import settings_from_args
+
+__all__ = ["main", "serve"]
+
+logger = logging.getLogger(__name__)
+
+GRACEFUL_SHUTDOWN_S = 3.0
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, telling its parent when it listens."""
+
+    def __init__(self, config: uvicorn.Config, farm_id: str) -> None:
+        super().__init__(config)
+        self.farm_id = farm_id
+
+    async def startup(self, sockets=None) -> None:
+        await super().startup(sockets)
+        if self.started:
+            url = f"http://{self.config.host}:{self.config.port}"
+            print(json.dumps({"event": "ready", "url": url, "farm_id": self.farm_id}), flush=True)
+
+
+def serve(settings: TsoApiSettings) -> int:
+    """Run the API until SIGINT/SIGTERM; the exit code."""
+    app = create_app()
+    app.dependency_overrides[get_settings] = lambda: settings
+    config = uvicorn.Config(
+        app,
+        host=settings.api_host,
+        port=settings.api_port,
+        log_level=settings.log_level.lower(),
+        access_log=settings.access_log,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+        log_config=None,  # our logging format (configure_logging), not uvicorn's
+    )
+    server = _Server(config, resolved_farm_id(settings))
+    try:
+        server.run()
+    except (ConnectionError, ValueError) as error:
+        logger.error("tso-api: %s", error)
+        return 1
+    return 0 if server.started else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    settings = settings_from_args(TsoApiSettings, argv, prog="python -m services.tso_api")
+    settings.configure_logging("tso-api")
+    zenoh.try_init_log_from_env()
+    return serve(settings)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
