@@ -55,4 +55,10 @@ def summarise(table: pa.Table, scenario=None, warmup_s: float | None = None) -> 
             "seed": scenario.seed,
             **summary,
         }
+        # PJM performance score when the reference is a regulation signal
+        from windfarm_apc.commands.score import pjm_summary
+
+        pjm = pjm_summary(table, scenario, warmup_s)
+        if pjm is not None:
+            summary["pjm"] = pjm
     return summary
