@@ -1,0 +1,33 @@
+# The farm `windfarm-apc up` runs by default: the study's three DTU 10 MW turbines in a row at
+# 5 D, 9 m/s, TI 5 %, under the study's best closed loop (Table 3, case 3: alpha favouring the
+# downstream turbine), tracking a constant 9 MW, a little below what the waked farm can make in
+# greedy operation (9.83 MW in the study), so it is not power-limited.
+# In real time the services run until stopped: the duration here is the period of the
+# (periodic) turbulence series and of the reference; in lockstep it is the run's length.
+name: study-realtime
+description: "Study farm, closed loop case 3 alpha, constant 9 MW; the default of `windfarm-apc up`"
+farm_id: farm1
+turbines:
+  - {id: T1, x_m: 0.0, y_m: 0.0}
+  - {id: T2, x_m: 891.5, y_m: 0.0}
+  - {id: T3, x_m: 1783.0, y_m: 0.0}
+inflow:
+  wind_speed_m_s: 9.0
+  wind_direction_deg: 270.0
+  turbulence_intensity: 0.05
+plant:
+  dt_s: 0.1
+  wake_preset: study
+  wake_advection_factor: 1.0
+  max_pitch_rate_deg_s: 10.0
+turbine_controller:
+  torque_mode: II
+farm_controller:
+  law: closed_loop
+  alpha: [0.166666666667, 0.333333333333, 0.5]
+reference:
+  kind: constant
+  power_mw: 9.0
+duration_s: 3600.0
+warmup_s: 300.0
+seed: 1

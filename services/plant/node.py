@@ -1,0 +1,302 @@
+"""The plant service: steps the farm plant, publishes every turbine's sensors and the clock.
+
+``python -m services.plant --scenario NAME --clock lockstep|realtime``. It applies the latest
+``ActuatorCommand`` received from each turbine's agent and measures the loop latency: from the
+publish of a turbine's ``SensorReading`` k (its ``sent_wall_time_s``) to the arrival of that
+turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
+
+- **lockstep** (the plant is the clock): waits until every agent and the farm controller is live,
+  then per tick publishes the readings, waits for every command of the tick and steps (see
+  ``windfarm_apc.networked`` for the whole protocol). A participant that does not answer within
+  ``--lockstep-timeout-s`` is named and the plant exits 1.
+- **realtime**: steps every ``dt_s`` of wall time on an absolute schedule (tick k at
+  ``t0 + k dt``, no drift) with the latest commands, whatever has arrived. A turbine whose command
+  of tick k is not in when the plant steps tick k is a deadline miss (counted per turbine); the
+  plant then holds that turbine's last command. It runs until stopped (or ``--stop-after-ticks``):
+  ``FarmPlant`` steps past the scenario's duration because its turbulence series are periodic
+  (it wraps around after ``duration_s`` plus the longest Taylor delay) and its wake history is a
+  ring buffer, so the scenario's duration is only the period of the turbulence.
+
+On exit it prints one JSON line ``{"event": "finished", ...}`` with the tick count, wall time,
+deadline misses, overruns, loop latency (p50/p99/max in ms) and the decoder's counts.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+from pydantic import Field
+
+from windfarm_apc import protocol
+from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
+from windfarm_apc.networked import (
+    RESEND_INTERVAL_S,
+    FarmNodeSettings,
+    LockstepTimeout,
+    emit,
+    latency_summary_ms,
+    node_farm_id,
+    node_scenario,
+    participant_names,
+    wait_for_participants,
+)
+from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, SensorReading
+from windfarm_apc.simulator import build_plant
+
+logger = logging.getLogger("plant")
+
+
+class PlantSettings(FarmNodeSettings):
+    """Plant service: steps the farm plant and publishes every turbine's sensor readings."""
+
+    stop_after_ticks: int | None = Field(
+        None, gt=0, description="realtime: stop after this many ticks (default: run until stopped)"
+    )
+    startup_wait_s: float = Field(
+        10.0, ge=0.0, allow_inf_nan=False,
+        description="realtime: wait at most this long for every participant to be live before "
+        "the first tick (then start anyway)",
+    )
+
+
+class PlantNode:
+    """The plant core and the messages it sends; the loops below do the waiting."""
+
+    def __init__(self, scenario, farm_id: str, bus: Bus, clock: str) -> None:
+        self.scenario = scenario
+        self.farm_id = farm_id
+        self.bus = bus
+        self.clock = clock
+        self.ids = scenario.turbine_ids
+        self.index = {t: i for i, t in enumerate(self.ids)}
+        self.dt_s = scenario.plant.dt_s
+        self.plant = build_plant(scenario)
+        self.sensors = self.plant.sensors()
+        self.tick = 0
+        self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
+        self.latencies_s: list[float] = []
+
+    def readings(self) -> list[SensorReading]:
+        s = self.sensors
+        time_s = self.tick * self.dt_s
+        return [
+            SensorReading(
+                farm_id=self.farm_id, tick=self.tick, time_s=time_s, turbine_id=turbine_id,
+                rotor_wind_speed_m_s=float(s.rotor_wind_speed_m_s[i]),
+                rotor_speed_rad_s=float(s.rotor_speed_rad_s[i]),
+                generator_speed_rad_s=float(s.generator_speed_rad_s[i]),
+                pitch_deg=float(s.pitch_deg[i]),
+                generator_torque_n_m=float(s.generator_torque_n_m[i]),
+                generator_power_w=float(s.generator_power_w[i]),
+                thrust_n=float(s.thrust_n[i]),
+                available_power_w=float(s.available_power_w[i]),
+                online=True,
+            )
+            for i, turbine_id in enumerate(self.ids)
+        ]
+
+    def publish_tick(self, readings: Sequence[SensorReading] | None = None) -> None:
+        """Publish this tick's readings (stamping each) and its ClockTick."""
+        for i, reading in enumerate(readings or self.readings()):
+            sent = self.bus.publish(reading)
+            self.sent_s[i] = sent.sent_wall_time_s
+        self.bus.publish(ClockTick(farm_id=self.farm_id, tick=self.tick,
+                                   time_s=self.tick * self.dt_s, dt_s=self.dt_s, clock=self.clock))
+
+    def step(self, pitch_deg: np.ndarray, torque_n_m: np.ndarray) -> None:
+        self.sensors = self.plant.step(pitch_deg, torque_n_m)
+        self.tick += 1
+
+
+def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.Event) -> dict:
+    scenario = node.scenario
+    timeout_s = settings.lockstep_timeout_s
+    names = participant_names(node.farm_id, node.ids)
+    missing = wait_for_participants(alive, names, timeout_s, stop)
+    if stop.is_set():
+        return {"interrupted": True}
+    if missing:
+        raise LockstepTimeout("waiting for the participants to be live at start", missing, timeout_s)
+    logger.info("lockstep: every participant is live; %d ticks of %g s", scenario.n_ticks, node.dt_s)
+    n = len(node.ids)
+    pitch = np.empty(n)
+    torque = np.empty(n)
+    last_state_tick = -1
+    loop_start_s = time.perf_counter()
+    for tick in range(scenario.n_ticks):
+        if tick == scenario.n_ticks - 1:
+            # Only the last farm state ends the run; subscribing late keeps the per-tick
+            # states off this (critical-path) process. It cannot be published before the
+            # readings below, and the farm controller re-sends it until the plant leaves.
+            node.bus.subscribe(FarmState, protocol.farm_state_key(node.farm_id))
+        readings = node.readings()
+        node.publish_tick(readings)
+        arrived_s: dict[int, float] = {}
+        deadline_s = time.monotonic() + timeout_s
+        resend_s = time.monotonic() + RESEND_INTERVAL_S
+        while len(arrived_s) < n:
+            message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
+            if stop.is_set():
+                return {"interrupted": True, "ticks": tick}
+            if isinstance(message, ActuatorCommand):
+                i = node.index.get(message.turbine_id)
+                if i is not None and message.tick == tick and i not in arrived_s:
+                    arrived_s[i] = time.time()
+                    pitch[i] = message.pitch_deg
+                    torque[i] = message.generator_torque_n_m
+            elif isinstance(message, FarmState):
+                last_state_tick = max(last_state_tick, message.tick)
+            now_s = time.monotonic()
+            if len(arrived_s) < n:
+                gone = [names[k] for k in names if k not in alive.alive()]
+                if gone:
+                    raise LockstepTimeout(f"participants left at tick {tick}", gone, timeout_s)
+                if now_s > deadline_s:
+                    late = [f"turbine {t}" for i, t in enumerate(node.ids) if i not in arrived_s]
+                    raise LockstepTimeout(f"waiting for the actuator commands of tick {tick}",
+                                          late, timeout_s)
+                if now_s > resend_s:  # a reading lost while declarations propagated
+                    node.publish_tick(readings)
+                    resend_s = now_s + RESEND_INTERVAL_S
+        node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
+        if tick + 1 < scenario.n_ticks:  # the last step's readings would not be used
+            node.step(pitch, torque)
+    loop_wall_s = time.perf_counter() - loop_start_s
+    # The run ends with the farm controller's state of the last tick.
+    last_tick = scenario.n_ticks - 1
+    deadline_s = time.monotonic() + timeout_s
+    while last_state_tick < last_tick:
+        message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
+        if stop.is_set():
+            return {"interrupted": True, "ticks": scenario.n_ticks}
+        if isinstance(message, FarmState):
+            last_state_tick = max(last_state_tick, message.tick)
+        elif time.monotonic() > deadline_s:
+            raise LockstepTimeout(f"waiting for the farm state of tick {last_tick}",
+                                  ["farm controller"], timeout_s)
+    return {
+        "ticks": scenario.n_ticks,
+        "loop_wall_time_s": loop_wall_s,
+        "real_time_factor": scenario.n_ticks * node.dt_s / loop_wall_s if loop_wall_s > 0 else None,
+        "deadline_misses": {"total": 0, "per_turbine": {t: 0 for t in node.ids}},
+    }
+
+
+def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.Event) -> dict:
+    names = participant_names(node.farm_id, node.ids)
+    missing = wait_for_participants(alive, names, settings.startup_wait_s, stop)
+    if stop.is_set():
+        return {"interrupted": True, "ticks": 0}
+    if missing:
+        logger.warning("realtime: starting without %s", ", ".join(missing))
+    n = len(node.ids)
+    # Hold the plant's own operating point until a turbine's first command arrives.
+    pitch = np.array(node.sensors.pitch_deg, dtype=float)
+    torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
+    applied_tick = [-1] * n
+    misses = [0] * n
+    overruns = 0
+    max_lateness_s = 0.0
+    dt_s = node.dt_s
+    completed = 0
+    start_s = time.monotonic()
+    wall_start_s = time.perf_counter()
+    node.publish_tick()
+    while True:
+        tick = node.tick
+        due_s = start_s + (tick + 1) * dt_s  # absolute schedule: no drift
+        arrived = [False] * n
+        arrived_s = [0.0] * n
+
+        def take(message) -> None:
+            if isinstance(message, ActuatorCommand):
+                i = node.index.get(message.turbine_id)
+                if i is None or message.tick < applied_tick[i]:
+                    return
+                applied_tick[i] = message.tick
+                pitch[i] = message.pitch_deg
+                torque[i] = message.generator_torque_n_m
+                if message.tick == tick and not arrived[i]:
+                    arrived[i] = True
+                    arrived_s[i] = time.time()
+
+        while not stop.is_set():
+            remaining_s = due_s - time.monotonic()
+            if remaining_s <= 0.0:
+                break
+            take(node.bus.receive(timeout_s=min(remaining_s, DEFAULT_POLL_S)))
+        if stop.is_set():
+            break
+        for message in node.bus.receive_all():  # whatever landed up to now is in time
+            take(message)
+        lateness_s = time.monotonic() - due_s
+        max_lateness_s = max(max_lateness_s, lateness_s)
+        if lateness_s > dt_s:
+            overruns += 1
+        for i in range(n):
+            if not arrived[i]:
+                misses[i] += 1
+        if all(arrived):
+            node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
+        completed = tick + 1
+        if settings.stop_after_ticks is not None and completed >= settings.stop_after_ticks:
+            break
+        node.step(pitch, torque)
+        node.publish_tick()
+    wall_s = time.perf_counter() - wall_start_s
+    ticks = completed  # ticks whose deadline has passed
+    return {
+        "ticks": ticks,
+        "wall_time_s": wall_s,
+        "tick_rate_hz": ticks / wall_s if wall_s > 0 else None,
+        "deadline_misses": {"total": sum(misses),
+                            "per_turbine": dict(zip(node.ids, misses))},
+        "overruns": overruns,
+        "max_lateness_ms": max_lateness_s * 1e3,
+    }
+
+
+def run(settings: PlantSettings, stop: threading.Event) -> int:
+    scenario = node_scenario(settings)
+    farm_id = node_farm_id(settings, scenario)
+    with Bus(settings.zenoh_config(), farm_id) as bus:
+        bus.subscribe(ActuatorCommand)
+        alive = bus.track_liveliness(protocol.alive_key_all(farm_id))
+        bus.declare_token(protocol.alive_plant_key(farm_id))
+        node = PlantNode(scenario, farm_id, bus, settings.clock)
+        emit("ready", role="plant", farm_id=farm_id, clock=settings.clock, pid=os.getpid(),
+             turbines=node.ids, dt_s=node.dt_s)
+        code = 0
+        try:
+            if settings.clock == "lockstep":
+                stats = _lockstep(node, settings, alive, stop)
+            else:
+                stats = _realtime(node, settings, alive, stop)
+        except LockstepTimeout as error:
+            logger.error("%s", error)
+            emit("failed", reason=str(error), missing=error.missing, tick=node.tick)
+            stats, code = {"ticks": node.tick}, 1
+        stats.update(
+            clock=settings.clock,
+            dt_s=node.dt_s,
+            loop_latency_ms=latency_summary_ms(node.latencies_s),
+            decoder=bus.decoder.counts(),
+            queue_overflows=bus.n_queue_overflows,
+        )
+    logger.info("plant finished: %s", {k: v for k, v in stats.items() if k != "decoder"})
+    emit("finished", **stats)
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("plant", PlantSettings, run, argv, prog="python -m services.plant")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""The turbine agent service: one turbine's power-tracking controller over Zenoh.
+
+``python -m services.turbine_agent --turbine-id T1 --scenario NAME --clock lockstep|realtime``.
+On each of its turbine's ``SensorReading`` it steps ``PowerTrackingController`` with the demand
+in force and publishes an ``ActuatorCommand`` (to the plant) and a ``TurbineStatus`` (to the farm
+controller: the reading's generator power, saturated, mode, the demand used, ...). The
+controller is built, as in ``run_in_process``, from the first reading it gets (at start the
+plant's initial sensors), so it starts bumplessly at the plant's operating point.
+
+- **lockstep**: tick k waits for reading k and the demand for tick k (tick 0's is the farm
+  controller's feed-forward, published at its start); a missing one names the plant or the farm
+  controller and the agent exits 1. After the last tick it waits for the plant to leave, then
+  exits 0.
+- **realtime**: reacts to each reading with the latest demand received (the feed-forward share
+  until the first arrives); a demand that is not the one for the reading's tick is counted as
+  stale. Readings queued behind a newer one are skipped (counted). A reading whose tick is not
+  after the last one means the plant restarted: the controller is rebuilt from it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+from pydantic import Field, ValidationInfo, field_validator
+
+from services.turbine_agent.controller import TurbineMeasurements
+from windfarm_apc import protocol
+from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
+from windfarm_apc.networked import (
+    RESEND_INTERVAL_S,
+    FarmNodeSettings,
+    LockstepTimeout,
+    emit,
+    node_farm_id,
+    node_scenario,
+)
+from windfarm_apc.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.scenario import load_scenario
+from windfarm_apc.settings import TurbineId
+from windfarm_apc.simulator import build_turbine_controller, initial_demands_w, reference_series_w
+
+logger = logging.getLogger("turbine_agent")
+
+
+class TurbineAgentSettings(FarmNodeSettings):
+    """Turbine agent: the power-tracking controller of one turbine of the scenario."""
+
+    turbine_id: TurbineId = Field(..., description="id of the turbine this agent controls")
+
+    @field_validator("turbine_id")
+    @classmethod
+    def _in_scenario(cls, value: str, info: ValidationInfo) -> str:
+        name = info.data.get("scenario")
+        if name is not None:
+            ids = load_scenario(name).turbine_ids
+            if value not in ids:
+                raise ValueError(f"{value!r} is not a turbine of scenario {name!r} ({', '.join(ids)})")
+        return value
+
+
+class TurbineAgent:
+    """The controller of one turbine and the messages it answers a reading with."""
+
+    def __init__(self, scenario, farm_id: str, turbine_id: str) -> None:
+        self.scenario = scenario
+        self.farm_id = farm_id
+        self.turbine_id = turbine_id
+        self.index = scenario.turbine_ids.index(turbine_id)
+        self.dt_s = scenario.plant.dt_s
+        self.controller = None
+
+    def initial_demand_w(self) -> float:
+        reference = reference_series_w(self.scenario)
+        return initial_demands_w(self.scenario, float(reference[0]))[self.index]
+
+    def reset(self) -> None:
+        self.controller = None
+
+    def step(self, reading: SensorReading, p_dem_w: float) -> tuple[ActuatorCommand, TurbineStatus]:
+        if self.controller is None:  # bumpless start at the plant's operating point
+            self.controller = build_turbine_controller(
+                self.scenario, reading.generator_speed_rad_s, reading.pitch_deg
+            )
+        measured = TurbineMeasurements(
+            generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
+        )
+        commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
+        common = {"farm_id": self.farm_id, "tick": reading.tick, "time_s": reading.time_s,
+                  "turbine_id": self.turbine_id}
+        command = ActuatorCommand(
+            **common,
+            pitch_deg=float(commands.pitch_deg),
+            generator_torque_n_m=float(commands.generator_torque_n_m),
+        )
+        report = TurbineStatus(
+            **common,
+            p_gen_w=reading.generator_power_w,
+            saturated=bool(status.saturated),
+            mode=status.mode,
+            p_dem_w=float(status.p_dem_w),
+            available_power_w=None,  # the controller has no estimator of its own
+            pitch_deg=reading.pitch_deg,
+            rotor_speed_rad_s=reading.rotor_speed_rad_s,
+            rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s),
+        )
+        return command, report
+
+
+def _publish(bus: Bus, outputs) -> None:
+    command, report = outputs
+    bus.publish(command)  # the plant's loop first: it is what the next tick waits on
+    bus.publish(report)
+
+
+def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dict:
+    timeout_s = settings.lockstep_timeout_s
+    n_ticks = agent.scenario.n_ticks
+    readings: dict[int, SensorReading] = {}
+    demands: dict[int, TurbineDemand] = {}
+    last = None
+    plant_seen = False
+    for tick in range(n_ticks):
+        # Tick 0 also covers the plant's wait for every participant at start.
+        wait_s = 2 * timeout_s if tick == 0 else timeout_s
+        deadline_s = time.monotonic() + wait_s
+        resend_s = time.monotonic() + RESEND_INTERVAL_S
+        while tick not in readings or tick not in demands:
+            message = bus.receive(timeout_s=DEFAULT_POLL_S)
+            if stop.is_set():
+                return {"interrupted": True, "ticks": tick}
+            if isinstance(message, SensorReading):
+                if message.tick >= tick:
+                    readings.setdefault(message.tick, message)
+            elif isinstance(message, TurbineDemand):
+                if message.tick >= tick:
+                    demands.setdefault(message.tick, message)
+            if tick in readings and tick in demands:
+                break
+            plant_up = bool(plant_alive.alive())
+            plant_seen = plant_seen or plant_up
+            if plant_seen and not plant_up:
+                raise LockstepTimeout(f"the plant left before tick {tick}", ["plant"], timeout_s)
+            now_s = time.monotonic()
+            if now_s > deadline_s:
+                who = []
+                if tick not in readings:
+                    who.append("plant")
+                if tick not in demands:
+                    who.append("farm controller")
+                raise LockstepTimeout(f"waiting for the inputs of tick {tick}", who, wait_s)
+            if last is not None and now_s > resend_s:
+                _publish(bus, last)
+                resend_s = now_s + RESEND_INTERVAL_S
+        reading = readings.pop(tick)
+        demand = demands.pop(tick)
+        last = agent.step(reading, demand.p_dem_w)
+        _publish(bus, last)
+    # Done: stay until the plant has what it needs and leaves (re-sending if it still waits).
+    deadline_s = time.monotonic() + 2 * timeout_s
+    resend_s = time.monotonic() + RESEND_INTERVAL_S
+    while plant_alive.alive() and not stop.is_set() and time.monotonic() < deadline_s:
+        bus.receive(timeout_s=DEFAULT_POLL_S)
+        if last is not None and time.monotonic() > resend_s:
+            _publish(bus, last)
+            resend_s = time.monotonic() + RESEND_INTERVAL_S
+    return {"ticks": n_ticks}
+
+
+def _realtime(agent: TurbineAgent, bus: Bus, stop) -> dict:
+    p_dem_w = agent.initial_demand_w()
+    demand_tick = -1
+    last_tick = None
+    stale = skipped = restarts = steps = 0
+    while not stop.is_set():
+        first = bus.receive(timeout_s=DEFAULT_POLL_S)
+        if first is None:
+            continue
+        reading = None
+        for message in [first, *bus.receive_all()]:
+            if isinstance(message, TurbineDemand):
+                p_dem_w, demand_tick = message.p_dem_w, message.tick
+            elif isinstance(message, SensorReading):
+                if reading is not None:
+                    skipped += 1
+                reading = message
+        if reading is None:
+            continue
+        if last_tick is not None and reading.tick <= last_tick:
+            if reading.tick == last_tick:
+                continue  # a copy
+            logger.warning("tick went back from %d to %d: the plant restarted", last_tick, reading.tick)
+            agent.reset()
+            restarts += 1
+        if demand_tick != reading.tick:
+            stale += 1
+        _publish(bus, agent.step(reading, p_dem_w))
+        last_tick = reading.tick
+        steps += 1
+    return {"ticks": steps, "stale_demands": stale, "skipped_readings": skipped,
+            "plant_restarts": restarts}
+
+
+def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
+    scenario = node_scenario(settings)
+    farm_id = node_farm_id(settings, scenario)
+    turbine_id = settings.turbine_id
+    agent = TurbineAgent(scenario, farm_id, turbine_id)
+    with Bus(settings.zenoh_config(), farm_id) as bus:
+        bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
+        bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
+        plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
+        bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))  # after the subscribers
+        emit("ready", role="turbine_agent", farm_id=farm_id, turbine_id=turbine_id,
+             clock=settings.clock, pid=os.getpid())
+        code = 0
+        try:
+            if settings.clock == "lockstep":
+                stats = _lockstep(agent, bus, settings, plant_alive, stop)
+            else:
+                stats = _realtime(agent, bus, stop)
+        except LockstepTimeout as error:
+            logger.error("%s", error)
+            emit("failed", reason=str(error), missing=error.missing)
+            stats, code = {}, 1
+        stats.update(decoder=bus.decoder.counts(), queue_overflows=bus.n_queue_overflows)
+    logger.info("turbine agent %s finished: %s", turbine_id, stats)
+    emit("finished", turbine_id=turbine_id, **stats)
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_service("turbine_agent", TurbineAgentSettings, run, argv,
+                       prog="python -m services.turbine_agent")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

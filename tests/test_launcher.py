@@ -1,0 +1,145 @@
+"""``windfarm-apc up`` (run as ``python -m windfarm_apc.launcher``): starts the whole farm,
+supervises it, restarts a child that dies, stops everything on Ctrl-C; and its building blocks."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from windfarm_apc import dtu10mw, launcher
+from windfarm_apc.bus import free_tcp_port
+from windfarm_apc.scenario import load_scenario
+
+pytestmark = pytest.mark.usefixtures("no_leftover_children")
+
+PYTHON = sys.executable
+STARTED = re.compile(r"^up: started (\S+)\s+pid (\d+)")
+
+
+def _start_up(processes, *args: str) -> subprocess.Popen:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    return processes.python_module("windfarm_apc.launcher", "--router-listen", endpoint,
+                                   "--log-level", "WARNING", *args)
+
+
+def _wait_for_lines(processes, process, predicate, timeout_s: float = 20.0) -> list[str]:
+    reader = processes.reader(process)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        lines = list(reader.lines)
+        if predicate(lines):
+            return lines
+        if process.poll() is not None:
+            break
+        time.sleep(0.05)
+    raise AssertionError(f"launcher output never matched; got {reader.lines}")
+
+
+def _started(lines: list[str]) -> dict[str, list[int]]:
+    pids: dict[str, list[int]] = {}
+    for line in lines:
+        match = STARTED.match(line)
+        if match:
+            pids.setdefault(match.group(1), []).append(int(match.group(2)))
+    return pids
+
+
+def _ready_count(lines: list[str]) -> int:
+    return sum(1 for line in lines if line.startswith('{"event": "ready"'))
+
+
+def test_up_starts_the_farm_restarts_a_dead_child_and_ctrl_c_stops_everything(processes) -> None:
+    up = _start_up(processes, "--restart")
+    lines = _wait_for_lines(processes, up, lambda ls: _ready_count(ls) >= 5)
+    pids = _started(lines)
+    assert set(pids) == {"plant", "turbine-T1", "turbine-T2", "turbine-T3", "farm-controller"}
+    assert any("listening on tcp/127.0.0.1:" in line for line in lines)
+    children = {p.pid for p in psutil.Process(up.pid).children()}
+    assert {pid for [pid] in pids.values()} == children
+
+    # A child that dies is reported with its exit code and brought back.
+    dead = pids["turbine-T2"][0]
+    psutil.Process(dead).kill()
+    lines = _wait_for_lines(processes, up, lambda ls: len(_started(ls).get("turbine-T2", [])) == 2
+                            and _ready_count(ls) >= 6)
+    assert any(f"turbine-T2 (pid {dead}) exited with code -9" in line for line in lines)
+    assert any("restarting turbine-T2" in line for line in lines)
+    every_pid = [pid for group in _started(lines).values() for pid in group]
+
+    up.send_signal(signal.SIGINT)  # Ctrl-C
+    assert up.wait(15.0) == 0
+    lines = _wait_for_lines(processes, up, lambda ls: any("nothing left running" in l for l in ls))
+    for pid in every_pid:
+        alive = psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+        assert not alive, f"child {pid} survived the launcher"
+    assert sum("stopped with code 0" in line for line in lines) == 5
+
+
+def test_up_in_lockstep_runs_the_scenario_to_its_end_and_exits_0(processes) -> None:
+    up = _start_up(processes, "--lockstep", "--duration", "5", "--turbines", "2")
+    assert up.wait(60.0) == 0
+    lines = _wait_for_lines(processes, up, lambda ls: ls and ls[-1] == "")  # EOF
+    assert set(_started(lines)) == {"plant", "turbine-T1", "turbine-T2", "farm-controller"}
+    assert sum(" exited with code 0 " in line for line in lines) == 4
+    assert any("every service finished (exit 0)" in line for line in lines)
+    finished = [json.loads(line) for line in lines if line.startswith('{"event": "finished"')]
+    assert len(finished) == 4 and all(f["ticks"] == 50 for f in finished)  # 5 s of 0.1 s
+    plant = [f for f in finished if "loop_latency_ms" in f]
+    assert len(plant) == 1 and plant[0]["loop_latency_ms"]["count"] == 50
+
+
+def test_up_refuses_restart_in_lockstep_and_a_bad_scenario() -> None:
+    for args, said in ((["--lockstep", "--restart"], "real time only"),
+                       (["--scenario", "no-such-scenario"], "no-such-scenario")):
+        result = subprocess.run([PYTHON, "-m", "windfarm_apc.launcher", *args],
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2, result.stderr
+        assert said in result.stderr
+
+
+def test_row_scenario_puts_n_turbines_5_diameters_apart_downwind() -> None:
+    study = load_scenario("study-realtime")
+    row = launcher.row_scenario(study, 5)
+    assert row.turbine_ids == ["T1", "T2", "T3", "T4", "T5"]
+    spacing = 5 * dtu10mw.ROTOR_DIAMETER_M
+    assert [t.x_m for t in row.turbines] == pytest.approx([i * spacing for i in range(5)])
+    assert all(t.y_m == 0.0 for t in row.turbines)
+    assert row.alpha == pytest.approx((0.2,) * 5)  # case 3's three values do not fit five
+    assert row.inflow == study.inflow and row.reference == study.reference
+    same = launcher.row_scenario(study, 3)
+    assert same.alpha == study.alpha  # kept when it fits
+    assert [t.x_m for t in same.turbines] == pytest.approx([t.x_m for t in study.turbines])
+    north = study.model_copy(update={"inflow": study.inflow.model_copy(update={"wind_direction_deg": 0.0})})
+    column = launcher.row_scenario(north, 2)  # wind from the north blows towards -y
+    assert column.turbines[1].x_m == pytest.approx(0.0, abs=1e-6)
+    assert column.turbines[1].y_m == pytest.approx(-spacing)
+    with pytest.raises(ValueError, match="n_turbines"):
+        launcher.row_scenario(study, 0)
+
+
+def test_services_are_one_entry_each_and_share_the_plan() -> None:
+    plan = launcher.LaunchPlan(scenario="study-realtime", clock="lockstep",
+                               connect="tcp/127.0.0.1:7447", turbine_ids=("T1", "T2"),
+                               lockstep_timeout_s=3.0, extra_args=("--dt-s", "0.05"))
+    specs = launcher.farm_specs(plan)
+    assert [s.name for s in specs] == ["plant", "turbine-T1", "turbine-T2", "farm-controller"]
+    for spec in specs:
+        argv = spec.argv("python")
+        assert argv[:3] == ["python", "-m", spec.module]
+        assert argv[argv.index("--scenario") + 1] == "study-realtime"
+        assert argv[argv.index("--clock") + 1] == "lockstep"
+        assert argv[argv.index("--zenoh-connect") + 1] == "tcp/127.0.0.1:7447"
+        assert math.isclose(float(argv[argv.index("--lockstep-timeout-s") + 1]), 3.0)
+        assert argv[argv.index("--dt-s") + 1] == "0.05"
+    assert specs[2].args[-2:] == ("--turbine-id", "T2")
+    # A later service joins with one builder.
+    extra = [*launcher.SERVICES, lambda p: [launcher.ChildSpec("tso-api", "services.tso_api")]]
+    assert [s.name for s in launcher.farm_specs(plan, extra)][-1] == "tso-api"

@@ -1,0 +1,130 @@
+"""The networked farm end to end: the same trace as in process, value for value, in lockstep;
+a missing participant named within the timeout; real time at wall speed, misses counted."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from windfarm_apc import networked
+from windfarm_apc.networked import run_networked
+from windfarm_apc.scenario import load_scenario
+from windfarm_apc.simulator import run_in_process
+from windfarm_apc.trace import sort_trace
+
+pytestmark = pytest.mark.usefixtures("no_leftover_children")
+
+TURBINES = ("T1", "T2", "T3")
+
+
+def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> None:
+    # Case 3 at TI 5 %: turbulence, saturation changes and the integrator all take part.
+    scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=25.0, seed=3)
+    local = run_in_process(scenario)
+    remote = run_networked(scenario)
+    a, b = sort_trace(local.trace), sort_trace(remote.trace)
+    assert a.num_rows == b.num_rows == scenario.n_ticks * (scenario.n_turbines + 1)
+    for column in a.column_names:
+        assert a[column].equals(b[column]), f"column {column} differs"
+    assert a.equals(b)
+    # Not a trivially constant trace: the controllers act on a turbulent plant.
+    p_gen = [v for v in a["p_gen_w"].to_pylist() if v is not None]
+    assert max(p_gen) - min(p_gen) > 1e5
+    for key in ("mean_power_mw", "rms_error_mw", "turbines"):
+        assert remote.summary[key] == local.summary[key]
+    run = remote.summary["run"]
+    assert run["mode"] == "networked-lockstep"
+    assert run["wall_time_s"] > 0 and run["real_time_factor"] > 1.0
+    latency = run["loop_latency_ms"]
+    assert latency["count"] == scenario.n_ticks
+    assert 0.0 < latency["p50"] <= latency["p99"] <= latency["max"]
+    assert run["deadline_misses"] == {"total": 0, "per_turbine": dict.fromkeys(TURBINES, 0)}
+    assert run["recorder"]["decoder"]["accepted"] == scenario.n_ticks * (2 * scenario.n_turbines + 1)
+
+
+def _farm(processes, endpoint: str, farm_id: str, clock: str, turbines, *extra: str,
+          plant_args=()) -> dict:
+    args = ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--clock", clock,
+            "--zenoh-connect-timeout-ms", "5000", *extra]
+    started = {"plant": processes.python_module("services.plant", *args, *plant_args)}
+    for turbine_id in turbines:
+        started[turbine_id] = processes.python_module("services.turbine_agent", *args,
+                                                      "--turbine-id", turbine_id)
+    started["farm_controller"] = processes.python_module("services.farm_controller", *args)
+    return started
+
+
+def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
+    processes, router_endpoint, farm_id
+) -> None:
+    timeout_s = 2.0
+    farm = _farm(processes, router_endpoint, farm_id, "lockstep", ("T1", "T2"),
+                 "--lockstep-timeout-s", str(timeout_s))
+    for process in farm.values():
+        processes.reader(process).wait_for_event("ready", 15.0)
+    ready_s = time.monotonic()
+    plant_code = farm["plant"].wait(timeout_s + 5.0)
+    plant_exit_s = time.monotonic() - ready_s
+    assert plant_code == 1
+    assert plant_exit_s < timeout_s + 3.0
+    failed = processes.reader(farm["plant"]).wait_for_event("failed", 1.0)
+    assert failed["missing"] == ["turbine T3"]
+    assert "T3" in failed["reason"] and "2 s" in failed["reason"]
+    assert "turbine T3" in farm["plant"].stderr.read()
+    controller_code = farm["farm_controller"].wait(2 * timeout_s + 5.0)
+    assert controller_code == 1
+    # (by then T1 and T2 have left too: the controller names whoever is not live)
+    assert "turbine T3" in processes.reader(farm["farm_controller"]).wait_for_event("failed", 1.0)["missing"]
+    # The agents that were there notice the plant leave and fail too: nothing hangs.
+    for turbine_id in ("T1", "T2"):
+        assert farm[turbine_id].wait(2 * timeout_s + 5.0) == 1
+        assert processes.reader(farm[turbine_id]).wait_for_event("failed", 1.0)["missing"] == ["plant"]
+
+
+def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
+    processes, router_endpoint, farm_id
+) -> None:
+    dt_s, ticks = 0.05, 40
+    # The plant waits (up to --startup-wait-s) for everyone to be live, then keeps time.
+    farm = _farm(processes, router_endpoint, farm_id, "realtime", TURBINES, "--dt-s", str(dt_s),
+                 plant_args=("--stop-after-ticks", str(ticks)))
+    plant = farm["plant"]
+    assert plant.wait(30.0) == 0
+    finished = processes.reader(plant).wait_for_event("finished", 1.0)
+    assert finished["ticks"] == ticks
+    # Wall speed: 40 ticks of 50 ms take 2 s (loose bounds: the machine is shared).
+    assert finished["wall_time_s"] == pytest.approx(ticks * dt_s, rel=0.15)
+    assert finished["tick_rate_hz"] == pytest.approx(1.0 / dt_s, rel=0.15)
+    misses = finished["deadline_misses"]
+    assert set(misses["per_turbine"]) == set(TURBINES)
+    assert misses["total"] == sum(misses["per_turbine"].values())
+    assert 0 <= misses["total"] <= 3 * ticks
+    latency = finished["loop_latency_ms"]
+    assert latency["count"] + misses["total"] >= ticks  # a tick has a latency unless missed
+    assert latency["count"] > ticks // 2
+    assert latency["p50"] < dt_s * 1e3  # the loop closes well within a tick
+    assert finished["overruns"] >= 0
+
+
+def test_latency_summary_uses_nearest_rank_in_ms() -> None:
+    values_s = [i / 1000 for i in range(1, 101)]  # 1 .. 100 ms
+    summary = networked.latency_summary_ms(values_s)
+    assert summary["count"] == 100
+    assert math.isclose(summary["p50"], 50.0)
+    assert math.isclose(summary["p99"], 99.0)
+    assert math.isclose(summary["max"], 100.0)
+    assert networked.latency_summary_ms([])["p50"] is None
+
+
+def test_overrides_reach_the_scenario_and_survive_the_yaml_round_trip(tmp_path) -> None:
+    base = load_scenario("study-realtime")
+    changed = networked.apply_overrides(base, duration_s=12.0, seed=7, dt_s=0.02)
+    assert (changed.duration_s, changed.seed, changed.plant.dt_s) == (12.0, 7, 0.02)
+    assert changed.n_ticks == 600
+    path = tmp_path / "s.yaml"
+    path.write_text(networked.scenario_yaml(changed))
+    assert load_scenario(path) == changed
+    with pytest.raises(ValueError, match="dt_s"):
+        networked.apply_overrides(base, dt_s=2.0)

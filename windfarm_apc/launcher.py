@@ -1,0 +1,443 @@
+"""``windfarm-apc up``: the whole farm on one machine, supervised.
+
+An embedded Zenoh router (or ``--connect`` to an existing one), then one child process per
+service, each ``python -m services.<name> ...`` built from a :class:`ChildSpec`. The services are
+listed once, in ``SERVICES``: each entry is a function of the :class:`LaunchPlan` returning the
+specs of that service (one per turbine for the agents). A later service (TSO API, telemetry)
+joins by appending one function to ``SERVICES``; ``run_networked`` uses ``FARM_SERVICES`` only
+(the loop that makes the trace).
+
+The supervisor prints what runs where, reports a child that exits (with its code) and, with
+``restart``, starts it again after a back-off. On SIGINT/SIGTERM it stops every child:
+SIGTERM to all, wait up to ``STOP_GRACE_S``, SIGKILL whoever is left. Children run in their own
+session (a terminal's Ctrl-C reaches the launcher only, which then stops them in order) and, on
+Linux, get SIGTERM if the launcher itself dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from windfarm_apc import dtu10mw
+from windfarm_apc.networked import DEFAULT_LOCKSTEP_TIMEOUT_S, DEFAULT_SCENARIO, REPO_ROOT, scenario_yaml
+from windfarm_apc.scenario import Scenario, load_scenario
+
+__all__ = [
+    "FARM_SERVICES",
+    "SERVICES",
+    "STOP_GRACE_S",
+    "Child",
+    "ChildSpec",
+    "LaunchPlan",
+    "Supervisor",
+    "farm_specs",
+    "row_scenario",
+    "run_up",
+]
+
+logger = logging.getLogger(__name__)
+
+STOP_GRACE_S = 5.0  # a child gets this long after SIGTERM before SIGKILL
+RESTART_BACKOFF_S = (1.0, 2.0, 5.0, 10.0)  # delays before successive restarts of one child
+ROW_SPACING_D = 5.0  # --turbines N: a row at the study's spacing
+
+
+@dataclass(frozen=True)
+class LaunchPlan:
+    """What every child is told: which scenario, which clock, where the router is."""
+
+    scenario: str  # name or path, passed to every service as --scenario
+    clock: str  # "lockstep" | "realtime"
+    connect: str  # the Zenoh endpoint every child connects to
+    turbine_ids: tuple[str, ...]
+    farm_id: str | None = None
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S
+    log_level: str | None = None
+    extra_args: tuple[str, ...] = ()  # appended to every farm service's command (e.g. --dt-s)
+
+    def common_args(self) -> list[str]:
+        args = ["--scenario", self.scenario, "--clock", self.clock,
+                "--zenoh-connect", self.connect,
+                "--lockstep-timeout-s", repr(float(self.lockstep_timeout_s))]
+        if self.farm_id is not None:
+            args += ["--farm-id", self.farm_id]
+        if self.log_level is not None:
+            args += ["--log-level", self.log_level]
+        return args + list(self.extra_args)
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    """One child process: a name for the reports and the module with its arguments."""
+
+    name: str
+    module: str
+    args: tuple[str, ...] = ()
+
+    def argv(self, python: str = sys.executable) -> list[str]:
+        return [python, "-m", self.module, *self.args]
+
+
+def plant_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [ChildSpec("plant", "services.plant", tuple(plan.common_args()))]
+
+
+def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [
+        ChildSpec(f"turbine-{t}", "services.turbine_agent",
+                  tuple(plan.common_args() + ["--turbine-id", t]))
+        for t in plan.turbine_ids
+    ]
+
+
+def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [ChildSpec("farm-controller", "services.farm_controller", tuple(plan.common_args()))]
+
+
+SpecBuilder = Callable[[LaunchPlan], list[ChildSpec]]
+# The loop of the simulation: what run_networked starts.
+FARM_SERVICES: list[SpecBuilder] = [plant_specs, turbine_agent_specs, farm_controller_specs]
+# Everything `up` starts; later services append their builder here.
+SERVICES: list[SpecBuilder] = [*FARM_SERVICES]
+
+
+def farm_specs(plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES) -> list[ChildSpec]:
+    return [spec for build in builders for spec in build(plan)]
+
+
+# ---------------------------------------------------------------------------- children
+
+
+def _parent_death_signal() -> Callable[[], None] | None:
+    """A preexec function asking Linux to SIGTERM the child when this process dies."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not after fork
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig = 1
+    sigterm = int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(pr_set_pdeathsig, sigterm)
+
+    return preexec
+
+
+_PREEXEC = _parent_death_signal()
+
+
+@dataclass
+class Child:
+    """A running (or finished) child process of one spec."""
+
+    spec: ChildSpec
+    process: subprocess.Popen
+    stdout_path: Path | None = None
+    stderr_path: Path | None = None
+    started_s: float = field(default_factory=time.monotonic)
+    _files: list = field(default_factory=list, repr=False)
+
+    @classmethod
+    def start(cls, spec: ChildSpec, *, log_dir: Path | None = None, python: str = sys.executable,
+              own_session: bool = True) -> Child:
+        """Start ``spec``. With ``log_dir`` its stdout/stderr go to ``<name>.out``/``.err``
+        there; without, the child shares this process's stdout and stderr."""
+        files = []
+        stdout_path = stderr_path = None
+        stdout = stderr = None
+        if log_dir is not None:
+            stdout_path = Path(log_dir) / f"{spec.name}.out"
+            stderr_path = Path(log_dir) / f"{spec.name}.err"
+            stdout = open(stdout_path, "w")
+            stderr = open(stderr_path, "w")
+            files = [stdout, stderr]
+        process = subprocess.Popen(
+            spec.argv(python),
+            cwd=REPO_ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            stdin=subprocess.DEVNULL,
+            stdout=stdout,
+            stderr=stderr,
+            start_new_session=own_session,
+            preexec_fn=_PREEXEC,
+        )
+        return cls(spec, process, stdout_path, stderr_path, _files=files)
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def poll(self) -> int | None:
+        return self.process.poll()
+
+    def terminate(self) -> None:
+        if self.process.poll() is None:
+            try:
+                self.process.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> int:
+        """Terminate, wait, kill. Returns the exit code."""
+        self.terminate()
+        try:
+            self.process.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait(grace_s)
+        self.close_files()
+        return self.process.returncode
+
+    def close_files(self) -> None:
+        for handle in self._files:
+            handle.close()
+        self._files = []
+
+
+def stop_all(children: Sequence[Child], grace_s: float = STOP_GRACE_S) -> dict[str, int]:
+    """SIGTERM every child at once, wait for all up to ``grace_s``, SIGKILL the rest."""
+    for child in children:
+        child.terminate()
+    deadline = time.monotonic() + grace_s
+    for child in children:
+        try:
+            child.process.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    codes = {}
+    for child in children:
+        if child.process.poll() is None:
+            logger.warning("%s (pid %d) did not stop within %g s: killing it",
+                           child.spec.name, child.pid, grace_s)
+            child.process.kill()
+            child.process.wait(grace_s)
+        child.close_files()
+        codes[child.spec.name] = child.process.returncode
+    return codes
+
+
+# ---------------------------------------------------------------------------- scenarios
+
+
+def row_scenario(scenario: Scenario, n_turbines: int) -> Scenario:
+    """``scenario`` with its turbines replaced by a row of ``n_turbines`` (T1..TN).
+
+    The row starts at the first turbine of the scenario and runs downwind, 5 rotor diameters
+    apart (the study's spacing), so every turbine is waked by the one before it. The nominal
+    distribution ``alpha`` is kept if it has N entries, else it becomes uniform.
+    """
+    if not isinstance(n_turbines, int) or isinstance(n_turbines, bool) or n_turbines < 1:
+        raise ValueError(f"n_turbines must be an int >= 1, got {n_turbines!r}")
+    data = scenario.model_dump()
+    first = scenario.turbines[0]
+    # Meteorological direction: wind from 270 deg blows towards +x.
+    towards_rad = math.radians(270.0 - scenario.inflow.wind_direction_deg)
+    spacing_m = ROW_SPACING_D * dtu10mw.ROTOR_DIAMETER_M
+    data["turbines"] = [
+        {"id": f"T{i + 1}",
+         "x_m": round(first.x_m + i * spacing_m * math.cos(towards_rad), 6),
+         "y_m": round(first.y_m + i * spacing_m * math.sin(towards_rad), 6)}
+        for i in range(n_turbines)
+    ]
+    alpha = data["farm_controller"].get("alpha")
+    if alpha is not None and len(alpha) != n_turbines:
+        data["farm_controller"]["alpha"] = None
+    if n_turbines != scenario.n_turbines:
+        data["name"] = f"{scenario.name}-row{n_turbines}"[:64]
+    return Scenario.model_validate(data)
+
+
+# ---------------------------------------------------------------------------- supervisor
+
+
+class Supervisor:
+    """Starts the children, reports the ones that exit, restarts them if asked, stops them all."""
+
+    def __init__(self, specs: Sequence[ChildSpec], *, restart: bool = False,
+                 python: str = sys.executable, out=None) -> None:
+        self.specs = list(specs)
+        self.restart = restart
+        self.python = python
+        self.out = out if out is not None else sys.stdout
+        self.children: dict[str, Child] = {}
+        self.exit_codes: dict[str, int] = {}
+        self.restarts: dict[str, int] = {}
+        self._restart_at: dict[str, float] = {}
+
+    def say(self, text: str) -> None:
+        print(f"up: {text}", file=self.out, flush=True)
+
+    def start_all(self) -> None:
+        for spec in self.specs:
+            self._start(spec)
+
+    def _start(self, spec: ChildSpec) -> None:
+        child = Child.start(spec, python=self.python)
+        self.children[spec.name] = child
+        self.say(f"started {spec.name:<18} pid {child.pid:<7} {' '.join(spec.argv('python'))}")
+
+    def running(self) -> list[Child]:
+        return [c for c in self.children.values() if c.poll() is None]
+
+    def poll_once(self, stopping: bool = False) -> None:
+        """Report children that exited; schedule and perform restarts."""
+        now = time.monotonic()
+        for spec in self.specs:
+            child = self.children.get(spec.name)
+            if child is not None:
+                code = child.poll()
+                if code is None:
+                    continue
+                child.close_files()
+                del self.children[spec.name]
+                self.exit_codes[spec.name] = code
+                uptime_s = now - child.started_s
+                self.say(f"{spec.name} (pid {child.pid}) exited with code {code} "
+                         f"after {uptime_s:.1f} s")
+                if self.restart and not stopping:
+                    n = self.restarts.get(spec.name, 0)
+                    if uptime_s > 60.0:  # it ran fine for a while: start the back-off afresh
+                        n = 0
+                    delay_s = RESTART_BACKOFF_S[min(n, len(RESTART_BACKOFF_S) - 1)]
+                    self.restarts[spec.name] = n + 1
+                    self._restart_at[spec.name] = now + delay_s
+                    self.say(f"restarting {spec.name} in {delay_s:g} s")
+            elif spec.name in self._restart_at and not stopping and now >= self._restart_at[spec.name]:
+                del self._restart_at[spec.name]
+                self._start(spec)
+
+    def pending_restarts(self) -> bool:
+        return bool(self._restart_at)
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> dict[str, int]:
+        children = list(self.children.values())
+        self._restart_at.clear()
+        if children:
+            self.say(f"stopping {len(children)} children (SIGTERM, then SIGKILL after {grace_s:g} s)")
+        codes = stop_all(children, grace_s)
+        for name, code in codes.items():
+            self.exit_codes[name] = code
+            self.say(f"{name} stopped with code {code}")
+        self.children.clear()
+        return codes
+
+
+def run_up(
+    *,
+    scenario: str = DEFAULT_SCENARIO,
+    n_turbines: int | None = None,
+    clock: str = "realtime",
+    connect: str | None = None,
+    router_listen: str = "tcp/127.0.0.1:7447",
+    restart: bool = False,
+    duration_s: float | None = None,
+    dt_s: float | None = None,
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
+    log_level: str | None = None,
+    poll_s: float = 0.2,
+    out=None,
+) -> int:
+    """The ``up`` command: returns the exit code (0 after a clean stop or a finished lockstep run;
+    1 if a child failed and was not brought back)."""
+    from windfarm_apc.bus import ServiceRunner, run_router, wait_for_endpoint
+
+    out = out if out is not None else sys.stdout
+    if clock not in ("realtime", "lockstep"):
+        raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
+    if restart and clock == "lockstep":
+        raise ValueError("--restart works in real time only: a restarted service cannot rejoin "
+                         "a lockstep run")
+    loaded = load_scenario(scenario)  # fail early, naming the file
+    workdir = None
+    scenario_arg = scenario
+    if n_turbines is not None:
+        loaded = row_scenario(loaded, n_turbines)
+        workdir = tempfile.TemporaryDirectory(prefix="windfarm-up-")
+        path = Path(workdir.name) / f"{loaded.name}.yaml"
+        path.write_text(scenario_yaml(loaded))
+        scenario_arg = str(path)
+    extra: list[str] = []
+    if duration_s is not None:
+        extra += ["--duration", repr(float(duration_s))]
+    if dt_s is not None:
+        extra += ["--dt-s", repr(float(dt_s))]
+    endpoint = connect if connect is not None else router_listen
+    plan = LaunchPlan(
+        scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
+        lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
+    )
+    supervisor = Supervisor(farm_specs(plan, SERVICES), restart=restart, out=out)
+    say = supervisor.say
+    stop_reason = None
+    try:
+        with contextlib.ExitStack() as stack:
+            runner = stack.enter_context(ServiceRunner("up"))
+            if connect is None:
+                stack.enter_context(run_router(router_listen))
+                wait_for_endpoint(router_listen, 10.0)
+                say(f"zenoh router embedded in this process (pid {os.getpid()}), "
+                    f"listening on {router_listen}")
+            else:
+                say(f"every service connects to the zenoh router at {connect}")
+            say(f"scenario {loaded.name} ({scenario_arg}): {loaded.n_turbines} turbines "
+                f"{', '.join(loaded.turbine_ids)}, farm {loaded.farm_id}, clock {clock}, "
+                f"dt {dt_s or loaded.plant.dt_s:g} s")
+            stack.callback(supervisor.stop)  # before the router closes
+            supervisor.start_all()
+            say("running; Ctrl-C stops everything")
+            while not runner.stop_event.is_set():
+                supervisor.poll_once()
+                if not supervisor.running() and not supervisor.pending_restarts():
+                    break
+                runner.stop_event.wait(poll_s)
+            stop_reason = runner.stop_reason
+    except ConnectionError as error:
+        print(f"up: error: {error}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        supervisor.stop()
+        if workdir is not None:
+            workdir.cleanup()
+    if stop_reason is not None:
+        say(f"stopped ({stop_reason}); nothing left running")
+        return 0
+    failed = {name: code for name, code in supervisor.exit_codes.items() if code != 0}
+    if failed:
+        say(f"finished with failures: {failed}")
+        return 1
+    say("every service finished (exit 0)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m windfarm_apc.launcher [flags of windfarm-apc up]``."""
+    import argparse
+
+    from windfarm_apc.commands import up
+
+    parser = argparse.ArgumentParser(prog="python -m windfarm_apc.launcher")
+    up.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["up", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as error:
+        print(f"up: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
