@@ -14,6 +14,7 @@ The networked farm (issue 4) is a set of processes talking over Zenoh:
     TSO API, meter   --FrequencyMeasurement--> farm controller (grid/frequency)
     farm controller  --FarmState-->        everyone        (farm/state)
     plant            --ClockTick-->        everyone        (clock)
+    plant            --WindField-->        viewers         (plant/wind_field, about 1 Hz)
 
 Every key sits under ``windfarm/<farm>/``; 1.x key expressions have no leading slash and
 wildcards appear only on the subscribing side (``*_key_all`` builders). Each message class
@@ -30,6 +31,7 @@ No I/O and no clock here, except the monotonic clock the decoder uses to rate-li
 
 from __future__ import annotations
 
+import base64
 import logging
 import math
 import re
@@ -38,6 +40,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Annotated, Any, ClassVar, Literal, NamedTuple, TypeVar
 
+import numpy as np
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -52,6 +55,7 @@ __all__ = [
     "ID_PATTERN",
     "KEY_ROOT",
     "MAX_PAYLOAD_BYTES",
+    "MAX_WIND_FIELD_CELLS",
     "MESSAGE_TYPES",
     "REJECT_REASONS",
     "MAX_SCHEDULE_POINTS",
@@ -72,6 +76,7 @@ __all__ = [
     "TurbineDemand",
     "TurbineStatus",
     "TurbineSummary",
+    "WindField",
     "actuators_key",
     "actuators_key_all",
     "alive_farm_controller_key",
@@ -105,6 +110,8 @@ __all__ = [
     "tso_heartbeat_key",
     "turbine_id_from_key",
     "validate_id",
+    "wind_field_grid",
+    "wind_field_key",
 ]
 
 logger = logging.getLogger(__name__)
@@ -439,6 +446,119 @@ class TsoHeartbeat(Message):
     source: ShortText
 
 
+# A wind field of this many float32 cells is 4/3 * 4 * 8192 = 43,700 bytes of base64: the
+# message stays under MAX_PAYLOAD_BYTES with a few hundred turbines' positions beside it.
+MAX_WIND_FIELD_CELLS = 8192
+
+
+class WindField(Message):
+    """The plant's hub-height mean wind speed on a regular grid, for maps (plant -> viewers).
+
+    Published about once a second of wall time, never in the control loop's path. The grid is
+    ``nx`` columns from ``x0_m`` every ``dx_m`` by ``ny`` rows from ``y0_m`` every ``dy_m``
+    (metres, the scenario's frame); ``speed_m_s_f32`` is the base64 of the row-major
+    (ny, nx) float32 little-endian speeds. The turbines' ids and positions ride along so a
+    viewer needs no scenario file. Build one with :meth:`from_grid`, read it with
+    :meth:`speed_m_s`.
+    """
+
+    KEY_LAYOUT: ClassVar[str] = "plant/wind_field"
+
+    x0_m: float
+    y0_m: float
+    dx_m: Annotated[float, Field(gt=0.0)]
+    dy_m: Annotated[float, Field(gt=0.0)]
+    nx: Annotated[int, Field(ge=1)]
+    ny: Annotated[int, Field(ge=1)]
+    speed_m_s_f32: Annotated[str, StringConstraints(max_length=4 * MAX_WIND_FIELD_CELLS * 4 // 3 + 4)]
+    wind_direction_deg: float
+    turbine_ids: tuple[Id, ...]
+    turbine_x_m: tuple[float, ...]
+    turbine_y_m: tuple[float, ...]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> WindField:
+        if self.nx * self.ny > MAX_WIND_FIELD_CELLS:
+            raise ValueError(f"nx * ny must be <= {MAX_WIND_FIELD_CELLS}, got {self.nx * self.ny}")
+        if not (len(self.turbine_ids) == len(self.turbine_x_m) == len(self.turbine_y_m)):
+            raise ValueError("turbine_ids, turbine_x_m and turbine_y_m must have the same length")
+        try:
+            raw = base64.b64decode(self.speed_m_s_f32, validate=True)
+        except ValueError:
+            raise ValueError("speed_m_s_f32 is not valid base64") from None
+        if len(raw) != 4 * self.nx * self.ny:
+            raise ValueError(f"speed_m_s_f32 holds {len(raw)} bytes, nx * ny float32 are "
+                             f"{4 * self.nx * self.ny}")
+        speed = np.frombuffer(raw, dtype="<f4")
+        if not np.all(np.isfinite(speed)) or np.any(speed < 0.0):
+            raise ValueError("speed_m_s_f32: every speed must be finite and >= 0")
+        return self
+
+    @classmethod
+    def from_grid(cls, *, farm_id: str, tick: int, time_s: float, x_m, y_m, speed_m_s,
+                  wind_direction_deg: float, turbine_ids, turbine_x_m, turbine_y_m) -> WindField:
+        """A message from the grid's axes ``x_m`` (nx,) and ``y_m`` (ny,), evenly spaced, and
+        the speeds ``speed_m_s`` (ny, nx), e.g. ``plant.wind_field(*np.meshgrid(x_m, y_m))``."""
+        x = np.asarray(x_m, dtype=float).reshape(-1)
+        y = np.asarray(y_m, dtype=float).reshape(-1)
+        speed = np.asarray(speed_m_s, dtype=float)
+        if speed.shape != (y.size, x.size):
+            raise ValueError(f"speed_m_s must have shape (len(y_m), len(x_m)) = "
+                             f"{(y.size, x.size)}, got {speed.shape}")
+        return cls(
+            farm_id=farm_id, tick=tick, time_s=time_s,
+            x0_m=float(x[0]), y0_m=float(y[0]),
+            dx_m=float(x[1] - x[0]) if x.size > 1 else 1.0,
+            dy_m=float(y[1] - y[0]) if y.size > 1 else 1.0,
+            nx=int(x.size), ny=int(y.size),
+            speed_m_s_f32=base64.b64encode(speed.astype("<f4").tobytes()).decode("ascii"),
+            wind_direction_deg=float(wind_direction_deg),
+            turbine_ids=tuple(turbine_ids),
+            turbine_x_m=tuple(float(v) for v in turbine_x_m),
+            turbine_y_m=tuple(float(v) for v in turbine_y_m),
+        )
+
+    def speed_m_s(self) -> np.ndarray:
+        """The speeds as a float32 array of shape (ny, nx); row j is at ``y0_m + j dy_m``."""
+        raw = base64.b64decode(self.speed_m_s_f32)
+        return np.frombuffer(raw, dtype="<f4").reshape(self.ny, self.nx).copy()
+
+    def x_m(self) -> np.ndarray:
+        return self.x0_m + self.dx_m * np.arange(self.nx)
+
+    def y_m(self) -> np.ndarray:
+        return self.y0_m + self.dy_m * np.arange(self.ny)
+
+
+def wind_field_grid(turbine_x_m, turbine_y_m, rotor_diameter_m: float, *,
+                    margin_upstream_d: float = 2.0, margin_downstream_d: float = 6.0,
+                    margin_side_d: float = 2.0, spacing_d: float = 0.25,
+                    max_cells: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """Axes ``(x_m, y_m)`` of a map grid around the layout (wind from the west, +x downstream):
+    margins in rotor diameters, ``spacing_d`` widened as needed to keep ``nx * ny <= max_cells``."""
+    x = np.asarray(turbine_x_m, dtype=float).reshape(-1)
+    y = np.asarray(turbine_y_m, dtype=float).reshape(-1)
+    if x.size == 0 or x.size != y.size:
+        raise ValueError("turbine_x_m and turbine_y_m must be non-empty and of one length")
+    if not (math.isfinite(rotor_diameter_m) and rotor_diameter_m > 0.0):
+        raise ValueError(f"rotor_diameter_m must be finite and > 0, got {rotor_diameter_m!r}")
+    if not (isinstance(max_cells, int) and 4 <= max_cells <= MAX_WIND_FIELD_CELLS):
+        raise ValueError(f"max_cells must be an int in [4, {MAX_WIND_FIELD_CELLS}], got {max_cells!r}")
+    if not (spacing_d > 0.0):
+        raise ValueError(f"spacing_d must be > 0, got {spacing_d!r}")
+    d = float(rotor_diameter_m)
+    x_lo, x_hi = x.min() - margin_upstream_d * d, x.max() + margin_downstream_d * d
+    y_lo, y_hi = y.min() - margin_side_d * d, y.max() + margin_side_d * d
+    step = spacing_d * d
+    while True:
+        nx = int(math.floor((x_hi - x_lo) / step)) + 1
+        ny = int(math.floor((y_hi - y_lo) / step)) + 1
+        if nx * ny <= max_cells:
+            break
+        step *= 1.1
+    return x_lo + step * np.arange(nx), y_lo + step * np.arange(ny)
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SensorReading,
     ActuatorCommand,
@@ -447,6 +567,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ReferenceCommand,
     FarmState,
     ClockTick,
+    WindField,
     SetpointCommand,
     ScheduleCommand,
     FrequencyResponseCommand,
@@ -584,6 +705,10 @@ def farm_state_key(farm_id: str) -> str:
 
 def clock_key(farm_id: str) -> str:
     return message_key(ClockTick, farm_id)
+
+
+def wind_field_key(farm_id: str) -> str:
+    return message_key(WindField, farm_id)
 
 
 def setpoint_key(farm_id: str) -> str:
@@ -837,6 +962,16 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
         ),
 
         ClockTick(**common, dt_s=0.1, clock="lockstep"),
+        WindField.from_grid(
+            **common,
+            x_m=[-356.6, 0.0, 356.6],
+            y_m=[-178.3, 178.3],
+            speed_m_s=[[9.0, 6.1, 8.2], [9.0, 8.9, 9.0]],
+            wind_direction_deg=270.0,
+            turbine_ids=(turbine_id, "T2"),
+            turbine_x_m=(0.0, 891.5),
+            turbine_y_m=(0.0, 0.0),
+        ),
         SetpointCommand(**common, command_id="c0ffee01", function="absolute", power_w=1.2e7,
                         ramp_w_per_s=1e5, start_s=10.0, end_s=610.0),
         ScheduleCommand(**common, command_id="c0ffee02", kind="regulation", start_s=20.0,

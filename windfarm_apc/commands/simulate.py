@@ -26,7 +26,9 @@ def register(subparsers) -> None:
         "simulate",
         help="run a scenario (in process, or through the networked services)",
         description="Run SCENARIO (a name from scenarios/ or a YAML path) and write "
-        "DIR/summary.json and DIR/trace.parquet. --duration and --seed override the file.",
+        "DIR/summary.json and DIR/trace.parquet. While it runs, the trace is kept in "
+        "DIR/trace.parts/ (flushed every second), so a crash loses at most the last second. "
+        "--duration and --seed override the file.",
     )
     parser.add_argument("scenario", metavar="SCENARIO")
     parser.add_argument("--duration", type=positive_float, metavar="S",
@@ -40,6 +42,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from windfarm_apc.recording import ChunkedTraceWriter
     from windfarm_apc.scenario import load_scenario
     from windfarm_apc.trace import write_trace
 
@@ -49,12 +52,14 @@ def run(args: argparse.Namespace) -> int:
         from windfarm_apc.networked import run_networked
 
         result = run_networked(scenario)
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_trace(result.trace, args.out / "trace.parquet")
     else:
         from windfarm_apc.simulator import run_in_process
 
-        result = run_in_process(scenario)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_trace(result.trace, args.out / "trace.parquet")
+        recorder = ChunkedTraceWriter(args.out)
+        result = run_in_process(scenario, recorder=recorder)
+        recorder.finish()  # DIR/trace.parquet from the parts, which it removes
     (args.out / "summary.json").write_text(json.dumps(result.summary, indent=1))
     s = result.summary
     print(f"{scenario.name}: mean power {s['mean_power_mw']:.3f} MW (reference "

@@ -1,0 +1,207 @@
+"""Screenshot of the live viewer on the study's farm, taken with the project's own tools.
+
+    .venv/bin/python scripts/viewer_screenshot.py --out docs/img/viewer.png
+
+What it does, all on loopback:
+
+1. a Zenoh router in this process;
+2. the telemetry service as its own process (``python -m services.telemetry --viewer web``),
+   which serves rerun's web viewer and prints its URL;
+3. the study's farm (scenario ``paper-case1-ti5`` by default) stepped here with the project's
+   cores (the factories of ``windfarm_apc.simulator``), publishing the real messages over Zenoh
+   (SensorReading, TurbineStatus, FarmState each tick, the plant's WindField about once a
+   second of wall time) at ``--speed`` times real time;
+4. headless Chromium (Debian's ``chromium`` driven by the ``playwright`` package, software
+   WebGL) opens the URL, waits ``--wait`` seconds for the viewer to load and draw, and saves the
+   screenshot.
+
+Needs ``apt-get install chromium`` and ``pip install playwright`` (no browser download).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO_ROOT))
+
+from windfarm_apc import dtu10mw, protocol  # noqa: E402
+from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config  # noqa: E402
+from windfarm_apc.protocol import (  # noqa: E402
+    FarmState,
+    SensorReading,
+    TurbineStatus,
+    TurbineSummary,
+    WindField,
+)
+
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader", "--ignore-gpu-blocklist",
+]
+
+
+def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
+              field_interval_s: float = 1.0) -> int:
+    """Step the scenario's cores and publish its messages, ``speed`` x real time."""
+    from windfarm_apc import simulator
+
+    farm_id = bus.farm_id
+    ids = scenario.turbine_ids
+    dt_s = scenario.plant.dt_s
+    plant = simulator.build_plant(scenario)
+    sensors = plant.sensors()
+    controllers = [simulator.build_turbine_controller(
+        scenario, float(sensors.generator_speed_rad_s[i]), float(sensors.pitch_deg[i]))
+        for i in range(len(ids))]
+    farm = simulator.build_farm_controller(scenario)
+    reference = simulator.reference_series_w(scenario)
+    demands = simulator.initial_demands_w(scenario, float(reference[0]))
+    x_axis, y_axis = protocol.wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m,
+                                              spacing_d=0.2)
+    grid_x, grid_y = np.meshgrid(x_axis, y_axis)
+    last_field_s = -np.inf
+    pitch = np.empty(len(ids))
+    torque = np.empty(len(ids))
+    started = time.monotonic()
+    for tick in range(scenario.n_ticks):
+        if stop.is_set():
+            return tick
+        time_s = tick * dt_s
+        common = dict(farm_id=farm_id, tick=tick, time_s=time_s)
+        if time.monotonic() - last_field_s >= field_interval_s:
+            last_field_s = time.monotonic()
+            bus.publish(WindField.from_grid(
+                **common, x_m=x_axis, y_m=y_axis, speed_m_s=plant.wind_field(grid_x, grid_y),
+                wind_direction_deg=plant.wind_direction_deg, turbine_ids=ids,
+                turbine_x_m=plant.x_m, turbine_y_m=plant.y_m))
+        statuses = []
+        for i, turbine_id in enumerate(ids):
+            bus.publish(SensorReading(
+                **common, turbine_id=turbine_id,
+                rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
+                rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+                generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+                pitch_deg=float(sensors.pitch_deg[i]),
+                generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+                generator_power_w=float(sensors.generator_power_w[i]),
+                thrust_n=float(sensors.thrust_n[i]),
+                available_power_w=float(sensors.available_power_w[i]), online=True))
+            commands, status = controllers[i].step(simulator.measurements(sensors, i),
+                                                   demands[i], dt_s)
+            pitch[i], torque[i] = commands.pitch_deg, commands.generator_torque_n_m
+            statuses.append(status)
+            bus.publish(TurbineStatus(
+                **common, turbine_id=turbine_id, p_gen_w=float(sensors.generator_power_w[i]),
+                saturated=bool(status.saturated), mode=status.mode,
+                p_dem_w=float(status.p_dem_w), pitch_deg=float(sensors.pitch_deg[i]),
+                rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+                rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s)))
+        p_gen = [float(p) for p in sensors.generator_power_w]
+        out = farm.step(float(reference[tick]), p_gen, [s.saturated for s in statuses], dt_s)
+        bus.publish(FarmState(
+            **common, reference_w=out.reference_w, reference_source="scenario",
+            total_power_w=out.p_farm_w,
+            available_power_w=float(np.sum(sensors.available_power_w)),
+            error_w=out.error_w, integrator_w=out.integrator_w, n_saturated=out.n_saturated,
+            live_turbines=tuple(ids),
+            turbines=tuple(TurbineSummary(turbine_id=t, p_gen_w=p_gen[i],
+                                          p_dem_w=float(statuses[i].p_dem_w),
+                                          saturated=bool(statuses[i].saturated),
+                                          mode=statuses[i].mode, last_seen_s=time_s)
+                           for i, t in enumerate(ids))))
+        demands = list(out.p_dem_w)
+        sensors = plant.step(pitch, torque)
+        lag_s = started + (tick + 1) * dt_s / speed - time.monotonic()
+        if lag_s > 0:
+            time.sleep(lag_s)
+    return scenario.n_ticks
+
+
+def take_screenshot(url: str, out: Path, wait_s: float, width: int, height: int,
+                    chromium: str, *, load_s: float = 0.0, after_load=None,
+                    before_shot=None) -> None:
+    """Open ``url``, give it ``load_s`` to load, call ``after_load`` (e.g. start the feed),
+    wait ``wait_s``, call ``before_shot`` (e.g. stop the feed so the page settles: software
+    rendering on a small machine is slow), then shoot."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": width, "height": height})
+        page.goto(url)
+        page.wait_for_timeout(load_s * 1000.0)
+        if after_load is not None:
+            after_load()
+        page.wait_for_timeout(wait_s * 1000.0)
+        if before_shot is not None:
+            before_shot()
+            page.wait_for_timeout(8000.0)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(out), timeout=180_000.0)
+        browser.close()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "img" / "viewer.png")
+    parser.add_argument("--scenario", default="paper-case1-ti5")
+    parser.add_argument("--speed", type=float, default=10.0, help="x real time")
+    parser.add_argument("--load", type=float, default=20.0,
+                        help="seconds the page gets to load before the farm starts")
+    parser.add_argument("--wait", type=float, default=30.0,
+                        help="seconds of the farm running in the page before the shot")
+    parser.add_argument("--viewer-batch-s", type=float, default=3.0,
+                        help="the telemetry's batching (software rendering ingests few "
+                        "chunks per frame: large batches keep the page up to date)")
+    parser.add_argument("--width", type=int, default=1600)
+    parser.add_argument("--height", type=int, default=1000)
+    parser.add_argument("--chromium", default="/usr/bin/chromium")
+    args = parser.parse_args(argv)
+
+    from windfarm_apc.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    farm_id = scenario.farm_id
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    web_port, grpc_port = free_tcp_port(), free_tcp_port()
+    stop = threading.Event()
+    with run_router(endpoint):
+        telemetry = subprocess.Popen(
+            [sys.executable, "-m", "services.telemetry", "--farm-id", farm_id,
+             "--zenoh-connect", endpoint, "--viewer", "web", "--web-port", str(web_port),
+             "--grpc-port", str(grpc_port), "--no-trace", "--live-window-s", "120",
+             "--viewer-batch-s", str(args.viewer_batch_s)],
+            cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            ready = json.loads(telemetry.stdout.readline())
+            url = ready["url"]
+            print(f"viewer: {url}", flush=True)
+            with Bus(zenoh_config("client", connect=[endpoint]), farm_id) as bus:
+                time.sleep(1.0)  # let the telemetry's subscriptions reach the router
+                feeder = threading.Thread(target=feed_farm,
+                                          args=(bus, scenario, args.speed, stop), daemon=True)
+                take_screenshot(url, args.out, args.wait, args.width, args.height,
+                                args.chromium, load_s=args.load, after_load=feeder.start,
+                                before_shot=stop.set)
+                feeder.join(10.0)
+        finally:
+            telemetry.terminate()
+            telemetry.wait(15.0)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

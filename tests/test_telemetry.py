@@ -1,0 +1,385 @@
+"""Telemetry: the WindField message, the tick assembler, the viewer worker's bounded queue, and
+the real service fed by real Zenoh messages, recording a .rrd read back with rerun's reader
+and a Parquet trace equal to the in-process one."""
+
+from __future__ import annotations
+
+import base64
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from pydantic import ValidationError
+
+from windfarm_apc import dtu10mw, protocol, recording, trace
+from windfarm_apc.protocol import (
+    MAX_PAYLOAD_BYTES,
+    MAX_WIND_FIELD_CELLS,
+    FarmState,
+    SensorReading,
+    TurbineStatus,
+    TurbineSummary,
+    WindField,
+)
+
+FARM = "farm1"
+
+
+# ---------------------------------------------------------------------------- WindField
+
+
+def _field(**overrides) -> WindField:
+    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
+    speed = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
+    kwargs = dict(farm_id=FARM, tick=10, time_s=1.0, x_m=x, y_m=y, speed_m_s=speed,
+                  wind_direction_deg=270.0, turbine_ids=("T1", "T2", "T3"),
+                  turbine_x_m=(0.0, 891.5, 1783.0), turbine_y_m=(0.0, 0.0, 0.0))
+    kwargs.update(overrides)
+    return WindField.from_grid(**kwargs)
+
+
+def test_wind_field_round_trips_through_json_within_float32() -> None:
+    field = _field()
+    payload = protocol.encode(field)
+    back = protocol.decode(WindField, payload)
+    assert back == field
+    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
+    np.testing.assert_allclose(back.x_m(), x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back.y_m(), y, rtol=0, atol=1e-9)
+    expected = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
+    np.testing.assert_array_equal(back.speed_m_s(), expected.astype(np.float32))
+    assert protocol.key_of(field) == "windfarm/farm1/plant/wind_field" == protocol.wind_field_key(FARM)
+    assert field.nx * field.ny <= 4096
+    assert len(payload) < 16_000  # the study's farm: a few kB at about 1 Hz
+
+
+def test_wind_field_grid_covers_the_layout_with_its_margins_and_cell_limit() -> None:
+    d = 178.3
+    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], d)
+    assert x[0] == pytest.approx(-2 * d) and x[-1] <= 1783.0 + 6 * d + 1e-9
+    assert x[-1] > 1783.0 + 5.7 * d  # within one cell of the far margin
+    assert y[0] == pytest.approx(-2 * d) and y[-1] <= 2 * d + 1e-9
+    big_x = np.arange(20) * 5 * d
+    x, y = protocol.wind_field_grid(np.repeat(big_x, 20), np.tile(big_x, 20), d, max_cells=2000)
+    assert x.size * y.size <= 2000 and x.size > 10 and y.size > 10
+    with pytest.raises(ValueError, match="rotor_diameter_m"):
+        protocol.wind_field_grid([0.0], [0.0], 0.0)
+    with pytest.raises(ValueError, match="max_cells"):
+        protocol.wind_field_grid([0.0], [0.0], d, max_cells=MAX_WIND_FIELD_CELLS + 1)
+
+
+def test_the_largest_wind_field_fits_the_payload_limit_with_many_turbines() -> None:
+    n = 300
+    ids = tuple(f"WT{i:03d}" for i in range(n))
+    field = WindField.from_grid(
+        farm_id=FARM, tick=0, time_s=0.0, x_m=np.arange(128) * 50.0, y_m=np.arange(64) * 50.0,
+        speed_m_s=np.full((64, 128), 8.123456), wind_direction_deg=270.0, turbine_ids=ids,
+        turbine_x_m=np.arange(n) * 1234.5678901, turbine_y_m=np.arange(n) * 987.654321)
+    assert field.nx * field.ny == MAX_WIND_FIELD_CELLS
+    assert len(protocol.encode(field)) < MAX_PAYLOAD_BYTES
+
+
+def test_wind_field_refuses_bad_payloads() -> None:
+    good = _field()
+    data = good.model_dump()
+    with pytest.raises(ValidationError, match="bytes"):
+        WindField(**{**data, "nx": good.nx + 1})
+    with pytest.raises(ValidationError, match="base64"):
+        WindField(**{**data, "speed_m_s_f32": "not base64!"})
+    bad = np.full(good.nx * good.ny, 9.0, dtype="<f4")
+    bad[3] = np.nan
+    with pytest.raises(ValidationError, match="finite"):
+        WindField(**{**data, "speed_m_s_f32": base64.b64encode(bad.tobytes()).decode()})
+    with pytest.raises(ValidationError, match="same length"):
+        WindField(**{**data, "turbine_x_m": (0.0,)})
+    with pytest.raises(ValidationError, match="nx \\* ny"):
+        WindField(**{**data, "nx": 100, "ny": 100})
+    with pytest.raises(ValueError, match="shape"):
+        _field(speed_m_s=np.zeros((2, 2)))
+    assert any(isinstance(m, WindField) for m in protocol.example_messages())
+
+
+# ---------------------------------------------------------------------------- messages of a run
+
+
+def messages_of_tick(table_rows: list[dict], farm_id: str) -> list:
+    """The SensorReadings, TurbineStatuses and FarmState that yield these trace rows."""
+    farm_row = next(r for r in table_rows if r["turbine_id"] == trace.FARM_ROW_ID)
+    turbines = [r for r in table_rows if r["turbine_id"] != trace.FARM_ROW_ID]
+    common = dict(farm_id=farm_id, tick=farm_row["tick"], time_s=farm_row["time_s"])
+    messages = []
+    for r in turbines:
+        messages.append(SensorReading(
+            **common, turbine_id=r["turbine_id"], rotor_wind_speed_m_s=r["rotor_wind_speed_m_s"],
+            rotor_speed_rad_s=r["rotor_speed_rad_s"],
+            generator_speed_rad_s=r["rotor_speed_rad_s"] * dtu10mw.GEARBOX_RATIO,
+            pitch_deg=r["pitch_deg"], generator_torque_n_m=r["generator_torque_n_m"],
+            generator_power_w=r["p_gen_w"], thrust_n=r["thrust_n"],
+            available_power_w=r["available_power_w"], online=True))
+    for r in turbines:
+        messages.append(TurbineStatus(
+            **common, turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"], saturated=r["saturated"],
+            mode=r["mode"], p_dem_w=r["p_dem_w"], pitch_deg=r["pitch_deg"],
+            rotor_speed_rad_s=r["rotor_speed_rad_s"],
+            rotor_speed_reference_rad_s=r["rotor_speed_rad_s"]))
+    messages.append(FarmState(
+        **common, reference_w=farm_row["reference_w"], reference_source="scenario",
+        total_power_w=farm_row["p_gen_w"], available_power_w=farm_row["available_power_w"],
+        error_w=farm_row["error_w"], integrator_w=farm_row["integrator_w"],
+        n_saturated=farm_row["n_saturated"],
+        live_turbines=tuple(r["turbine_id"] for r in turbines),
+        turbines=tuple(TurbineSummary(turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"],
+                                      p_dem_w=r["p_dem_w"], saturated=r["saturated"],
+                                      mode=r["mode"], last_seen_s=farm_row["time_s"])
+                       for r in turbines)))
+    return messages
+
+
+def rows_by_tick(table: pa.Table) -> list[list[dict]]:
+    rows = trace.sort_trace(table).to_pylist()
+    ticks: dict[int, list[dict]] = {}
+    for row in rows:
+        ticks.setdefault(row["tick"], []).append(row)
+    return [ticks[k] for k in sorted(ticks)]
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.simulator import run_in_process
+
+    scenario = load_scenario("paper-case2-ti5").with_overrides(duration_s=20.0)
+    return scenario, run_in_process(scenario).trace
+
+
+# ---------------------------------------------------------------------------- assembler
+
+
+def test_assembler_rebuilds_the_in_process_trace_from_messages(short_run) -> None:
+    _, table = short_run
+    assembler = recording.TickAssembler()
+    rows = []
+    for tick_rows in rows_by_tick(table):
+        for message in messages_of_tick(tick_rows, FARM):
+            for done in assembler.add(message):
+                rows.extend(recording.tick_rows(done))
+    assert assembler.n_open == 0 and assembler.n_late == 0
+    buffer = trace.TraceBuffer()
+    buffer.extend(rows)
+    assert trace.sort_trace(buffer.table()).equals(trace.sort_trace(table))
+
+
+def test_assembler_waits_for_live_turbines_then_gives_up_after_the_lag(short_run) -> None:
+    _, table = short_run
+    ticks = [messages_of_tick(r, FARM) for r in rows_by_tick(table)[:5]]
+    assembler = recording.TickAssembler(lag_ticks=2)
+    # tick 0 without T2's status: not complete when its FarmState arrives
+    lost = [m for m in ticks[0] if not (isinstance(m, TurbineStatus) and m.turbine_id == "T2")]
+    assert [assembler.add(m) for m in lost][-1] == []
+    assert [d.tick for m in ticks[1] for d in assembler.add(m)] == []  # held behind tick 0
+    done = [d for m in ticks[2] for d in assembler.add(m)]  # FarmState 2 = 0 + lag
+    assert [d.tick for d in done] == [0, 1, 2]
+    assert "T2" not in done[0].statuses and "T2" in done[0].sensors
+    t2 = next(r for r in recording.tick_rows(done[0]) if r[2] == "T2")
+    assert t2[trace.COLUMNS.index("p_dem_w")] is None
+    assert t2[trace.COLUMNS.index("p_gen_w")] is not None
+    # a message of a tick already handed out is late and dropped
+    assert assembler.add(ticks[0][0]) == [] and assembler.n_late == 1
+    for m in ticks[3][:-1]:
+        assembler.add(m)
+    assert [d.tick for d in assembler.flush()] == [3]
+    with pytest.raises(ValueError, match="lag_ticks"):
+        recording.TickAssembler(lag_ticks=0)
+
+
+# ---------------------------------------------------------------------------- worker
+
+
+def test_worker_never_blocks_and_counts_what_it_drops() -> None:
+    from services.telemetry.node import ViewerWorker
+
+    release = threading.Event()
+    logged: list[int] = []
+
+    def slow_log(batch):  # rerun stuck until released
+        release.wait(5.0)
+        logged.extend(t.tick for t in batch)
+
+    worker = ViewerWorker(slow_log, lambda field: None, capacity=10, max_batch=4)
+    started = time.perf_counter()
+    for k in range(1000):
+        worker.offer_tick(recording.AssembledTick(k, k * 0.1))
+    offering_s = time.perf_counter() - started
+    assert offering_s < 0.1  # 1000 offers while the viewer is stuck
+    assert worker.n_dropped >= 1000 - 10 - 4
+    release.set()
+    worker.stop(timeout_s=5.0)
+    counts = worker.counts()
+    assert counts["ticks_logged"] + counts["ticks_dropped"] == counts["ticks_offered"] == 1000
+    assert logged == sorted(logged) and len(logged) == counts["ticks_logged"] >= 1
+
+
+def test_worker_keeps_only_the_newest_field_and_survives_a_failing_viewer() -> None:
+    from services.telemetry.node import ViewerWorker
+
+    fields = []
+    gate = threading.Event()
+
+    def log_field(field):
+        gate.wait(5.0)
+        fields.append(field.tick)
+
+    def broken(batch):
+        raise RuntimeError("viewer gone")
+
+    worker = ViewerWorker(broken, log_field, capacity=100)
+    worker.offer_field(_field(tick=1))
+    time.sleep(0.3)  # the worker is now stuck in log_field(1)
+    for tick in (2, 3, 4):
+        worker.offer_field(_field(tick=tick))
+    worker.offer_tick(recording.AssembledTick(0, 0.0))
+    gate.set()
+    worker.stop(timeout_s=5.0)
+    assert fields[0] == 1 and fields[-1] == 4 and 2 not in fields and 3 not in fields
+    assert worker.n_fields_replaced == 2
+    assert worker.n_errors >= 1
+
+
+# ---------------------------------------------------------------------------- the service
+
+
+def _wait_matching(bus, key: str, timeout_s: float = 10.0) -> None:
+    publisher = bus.publisher(key)
+    deadline = time.monotonic() + timeout_s
+    while not publisher.matching_status.matching:
+        assert time.monotonic() < deadline, f"no subscriber for {key}"
+        time.sleep(0.01)
+
+
+def _rrd_rows(path: Path) -> tuple[dict[str, int], dict[str, list], int]:
+    """Rows per entity (temporal data), the tick values of each, and the blueprint count."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    counts: dict[str, int] = {}
+    ticks: dict[str, list] = {}
+    for chunk in reader.stream().collect().stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+        if "tick" in batch.schema.names:
+            ticks.setdefault(chunk.entity_path, []).extend(batch.column("tick").to_pylist())
+    return counts, ticks, len(reader.blueprints())
+
+
+def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
+        processes, router_endpoint, client_config, farm_id, short_run, tmp_path,
+        no_leftover_children) -> None:
+    from windfarm_apc.bus import Bus
+
+    scenario, table = short_run
+    run_dir, rrd = tmp_path / "run", tmp_path / "live.rrd"
+    telemetry = processes.python_module(
+        "services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
+        "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir),
+        "--flush-interval-s", "0.2")
+    ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
+    assert ready["viewer"] == "none" and ready["run_dir"] == str(run_dir)
+
+    ticks = rows_by_tick(table)
+    ids = scenario.turbine_ids
+    with Bus(client_config(), farm_id) as bus:
+        for turbine_id in ids:
+            _wait_matching(bus, protocol.sensors_key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.status_key(farm_id, turbine_id))
+        _wait_matching(bus, protocol.farm_state_key(farm_id))
+        _wait_matching(bus, protocol.wind_field_key(farm_id))
+        started = time.perf_counter()
+        for k, tick_rows in enumerate(ticks):
+            if k % 50 == 0:
+                bus.publish(_field(farm_id=farm_id, tick=k, time_s=k * 0.1))
+            for message in messages_of_tick(tick_rows, farm_id):
+                bus.publish(message)
+        publish_s = time.perf_counter() - started
+        # the parts appear while it runs (flushed every 0.2 s)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            parts = recording.read_run_trace(run_dir / recording.PARTS_DIR) \
+                if any((run_dir / recording.PARTS_DIR).glob("part-*.parquet")) else None
+            if parts is not None and parts.num_rows == table.num_rows:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the telemetry's trace parts never held the whole run")
+    telemetry.terminate()
+    assert telemetry.wait(15.0) == 0
+    stopped = processes.reader(telemetry).wait_for_event("stopped", timeout_s=5.0)
+    assert stopped["ticks"] == len(ticks)
+    assert stopped["bus"]["queue_overflows"] == 0 and stopped["bus"]["invalid"] == 0
+    assert stopped["viewer"]["ticks_dropped"] == 0
+    assert stopped["viewer"]["ticks_logged"] == len(ticks)
+    print(f"published {len(ticks)} ticks in {publish_s:.2f} s; telemetry: {stopped}")
+
+    # the Parquet trace is the in-process trace, value for value
+    assert not (run_dir / recording.PARTS_DIR).exists()
+    assert recording.read_run_trace(run_dir).equals(trace.sort_trace(table))
+
+    # the .rrd holds every expected entity with one value per tick
+    counts, tick_values, n_blueprints = _rrd_rows(rrd)
+    n = len(ticks)
+    expected = ["/farm/power_mw", "/farm/tracking_error_mw", "/farm/integrator_mw",
+                "/farm/n_saturated", "/map/turbines"]
+    expected += [f"/turbines/{i}/{q}" for i in ids for q in
+                 ("power_mw", "saturated", "mode", "pitch_deg", "rotor_speed_rpm",
+                  "rotor_wind_speed_m_s", "thrust_kn")]
+    for entity in expected:
+        assert counts.get(entity) == n, (entity, counts.get(entity))
+        assert sorted(tick_values[entity]) == list(range(n)), entity
+    assert counts.get("/map/wind_speed", 0) >= 1
+    assert n_blueprints == 1
+
+
+def test_rrd_values_match_the_trace(tmp_path, short_run) -> None:
+    """What the viewer shows is the trace's numbers (power in MW, saturation as 0/1)."""
+    from rerun.chunk import RrdReader
+
+    from windfarm_apc import viewer
+
+    scenario, table = short_run
+    session = viewer.open_viewer("none", record_path=tmp_path / "t.rrd")
+    layout = {t.id: (t.x_m, t.y_m) for t in scenario.turbines}
+    viewer.log_trace(session.recording, table, layout=layout)
+    session.close()
+    values: dict[str, dict[int, list]] = {}
+    for chunk in RrdReader(tmp_path / "t.rrd").stream().collect().stream():
+        batch = chunk.to_record_batch()
+        if chunk.is_static or "Scalars:scalars" not in batch.schema.names:
+            continue
+        for tick, v in zip(batch.column("tick").to_pylist(),
+                           batch.column("Scalars:scalars").to_pylist()):
+            values.setdefault(chunk.entity_path, {})[tick] = v
+    farm_power = trace.farm_series(table, "p_gen_w")
+    reference = trace.farm_series(table, "reference_w")
+    got = np.array([values["/farm/power_mw"][k] for k in range(len(farm_power))])
+    np.testing.assert_allclose(got[:, 0], reference / 1e6, rtol=1e-12)
+    np.testing.assert_allclose(got[:, 1], farm_power / 1e6, rtol=1e-12)
+    sat = trace.turbine_series(table, "T1", "saturated").astype(float)
+    got_sat = np.array([values["/turbines/T1/saturated"][k][0] for k in range(len(sat))])
+    np.testing.assert_array_equal(got_sat, sat)
+    rpm = trace.turbine_series(table, "T3", "rotor_speed_rad_s") * 60 / (2 * math.pi)
+    got_rpm = np.array([values["/turbines/T3/rotor_speed_rpm"][k][0] for k in range(len(rpm))])
+    np.testing.assert_allclose(got_rpm, rpm, rtol=1e-12)
+
+
+def test_analytics_are_switched_off_unless_asked_for() -> None:
+    from windfarm_apc import viewer
+
+    env: dict[str, str] = {}
+    assert viewer.disable_rerun_analytics(env) and env["CI"] == "1"
+    env = {"WINDFARM_APC_RERUN_ANALYTICS": "1"}
+    assert not viewer.disable_rerun_analytics(env) and "CI" not in env
