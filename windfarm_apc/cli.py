@@ -18,6 +18,8 @@ COMMAND_MODULES = [
     "steady_farm",
     "simulate",
     "paper",
+    "score",
+    "up",
 ]
 
 
