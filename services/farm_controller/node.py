@@ -3,10 +3,13 @@
 ``python -m services.farm_controller --scenario NAME --clock lockstep|realtime``. On the
 ``TurbineStatus`` of every turbine for tick k and the reference in force it steps
 ``FarmController`` and publishes each turbine's ``TurbineDemand`` for tick k+1 (the tick at which
-the agents use it) and the ``FarmState`` of tick k. The reference in force is the scenario's
-reference series at tick k, until a ``ReferenceCommand`` arrives on the farm's reference key: from
-then on its ``reference_w`` (``reference_source`` = its ``source``). The live turbines come from
-a liveliness subscription with history.
+the agents use it) and the ``FarmState`` of tick k. The reference in force comes from the
+grid-code functions (``grid_code.ReferenceManager`` behind ``tso_link.TsoLink``): the scenario's
+reference series at tick k is the default setpoint; the TSO's commands (setpoints, schedules,
+reserve, ramp limits, stop, frequency response, and issue 4's plain ``ReferenceCommand``) arrive
+on their keys and the lowest limit wins. ``FarmState`` reports the winner as
+``reference_source``, every active source, the frequency in force and the ids of the commands
+applied. The live turbines come from a liveliness subscription with history.
 
 At start it publishes the feed-forward demands of tick 0 (``simulator.initial_demands_w``).
 
@@ -29,7 +32,8 @@ import threading
 import time
 from collections.abc import Sequence
 
-from windfarm_apc import protocol
+from services.farm_controller.tso_link import TsoLink
+from windfarm_apc import dtu10mw, protocol
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
@@ -53,8 +57,6 @@ from windfarm_apc.simulator import build_farm_controller, initial_demands_w, ref
 
 logger = logging.getLogger("farm_controller")
 
-SCENARIO_SOURCE = "scenario"
-
 
 class FarmControllerNodeSettings(FarmNodeSettings):
     """Farm controller: the farm control law on the turbines' statuses and the reference."""
@@ -72,19 +74,17 @@ class FarmControllerNode:
         self.dt_s = scenario.plant.dt_s
         self.farm = build_farm_controller(scenario)
         self.reference = reference_series_w(scenario)
-        self.override: ReferenceCommand | None = None
+        # the grid-code functions; the scenario's reference is their default setpoint
+        self.tso = TsoLink(scenario.n_turbines * dtu10mw.RATED_POWER_W)
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
 
     def take_reference(self, command: ReferenceCommand) -> None:
-        if self.override is None or command.reference_w != self.override.reference_w:
-            logger.info("reference %.6g W from %s", command.reference_w, command.source)
-        self.override = command
+        logger.info("reference %.6g W from %s", command.reference_w, command.source)
+        self.tso.handle(command)
 
-    def reference_at(self, tick: int) -> tuple[float, str]:
-        if self.override is not None:
-            return self.override.reference_w, self.override.source
-        return float(self.reference[tick % self.reference.size]), SCENARIO_SOURCE
+    def scenario_reference_w(self, tick: int) -> float:
+        return float(self.reference[tick % self.reference.size])
 
     def publish_demands(self, tick: int, demands_w: Sequence[float]) -> None:
         self.last_demands = [
@@ -99,25 +99,24 @@ class FarmControllerNode:
             self.bus.publish(demand)
 
     def publish_initial_demands(self) -> None:
-        reference0_w, _ = self.reference_at(0)
-        self.publish_demands(0, initial_demands_w(self.scenario, reference0_w))
+        self.publish_demands(0, initial_demands_w(self.scenario, self.scenario_reference_w(0)))
 
     def step(self, tick: int, statuses: Sequence[TurbineStatus], dt_s: float,
              publish_next: bool = True) -> None:
         """Step on the statuses of tick k (in turbine order); publish demands k+1 and state k."""
-        reference_w, source = self.reference_at(tick)
-        out = self.farm.step(reference_w, [s.p_gen_w for s in statuses],
+        available = [s.available_power_w for s in statuses]
+        available_w = math.fsum(available) if all(a is not None for a in available) else None
+        decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
+                                 scenario_reference_w=self.scenario_reference_w(tick))
+        out = self.farm.step(decision.reference_w, [s.p_gen_w for s in statuses],
                              [s.saturated for s in statuses], dt_s)
         if publish_next:
             self.publish_demands(tick + 1, out.p_dem_w)
-        available = [s.available_power_w for s in statuses]
         self.last_state = self.bus.publish(FarmState(
             farm_id=self.farm_id, tick=tick, time_s=tick * self.dt_s,
-            reference_w=out.reference_w,
-            reference_source=source,
+            **self.tso.farm_state_fields(decision),
             total_power_w=out.p_farm_w,
-            available_power_w=(math.fsum(available) if all(a is not None for a in available)
-                               else None),
+            available_power_w=available_w,
             error_w=out.error_w,
             integrator_w=out.integrator_w,
             n_saturated=out.n_saturated,
@@ -158,6 +157,8 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
                     continue
             elif isinstance(message, ReferenceCommand):
                 node.take_reference(message)
+            elif message is not None:
+                node.tso.handle(message)  # the TSO's commands, heartbeats, frequency
             plant_up = bool(plant_alive.alive())
             plant_seen = plant_seen or plant_up
             if plant_seen and not plant_up:
@@ -179,6 +180,8 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
         message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
         if isinstance(message, ReferenceCommand):
             node.take_reference(message)
+        elif message is not None:
+            node.tso.handle(message)
         if time.monotonic() > resend_s and node.last_state is not None:
             node.bus.publish(node.last_state)
             resend_s = time.monotonic() + RESEND_INTERVAL_S
@@ -222,6 +225,8 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
             continue
         if isinstance(message, ReferenceCommand):
             node.take_reference(message)
+        elif node.tso.handle(message):  # the TSO's commands, heartbeats, frequency
+            pass
         elif isinstance(message, TurbineStatus):
             if message.turbine_id not in misses:
                 continue
@@ -241,15 +246,15 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
             # Tick k started: every earlier tick still open is over, complete or not.
             for earlier in sorted(t for t in pending if last_stepped < t < message.tick):
                 step(earlier)
-    return {"ticks": steps, "missing_statuses": misses}
+    return {"ticks": steps, "missing_statuses": misses, "tso_messages": dict(node.tso.counts)}
 
 
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
     scenario = node_scenario(settings)
     farm_id = node_farm_id(settings, scenario)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+    with Bus(settings.zenoh_config(), farm_id, express=os.environ.get("XEXPRESS", "1") == "1") as bus:
         bus.subscribe(TurbineStatus)
-        bus.subscribe(ReferenceCommand, protocol.reference_key(farm_id))
+        TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":
             bus.subscribe(ClockTick, protocol.clock_key(farm_id))
         live_turbines = bus.track_liveliness(protocol.alive_turbine_key_all(farm_id))

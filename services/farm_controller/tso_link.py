@@ -116,8 +116,10 @@ class TsoLink:
         self.counts: Counter[str] = Counter()  # handled messages by type, and "refused"
         self.last_decision: ReferenceDecision | None = None
 
-    def subscribe(self, bus: Any) -> None:
-        """Subscribe ``bus`` (a ``windfarm_apc.bus.Bus``) to every TSO message of its farm."""
+    @staticmethod
+    def subscribe(bus: Any) -> None:
+        """Subscribe ``bus`` (a ``windfarm_apc.bus.Bus``) to every TSO message of its farm
+        (``ReferenceCommand`` included)."""
         for cls in TSO_MESSAGE_TYPES:
             bus.subscribe(cls)
 

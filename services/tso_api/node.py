@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -54,11 +55,27 @@ def serve(settings: TsoApiSettings) -> int:
         log_config=None,  # our logging format (configure_logging), not uvicorn's
     )
     server = _Server(config, resolved_farm_id(settings))
+    # uvicorn handles SIGINT/SIGTERM itself (graceful shutdown), then raises the signal again
+    # under the handlers it found: these record it, so the process exits 0 instead of dying.
+    received: list[str] = []
+
+    def record(signum: int, _frame: object) -> None:
+        received.append(signal.Signals(signum).name)
+
+    previous = {signum: signal.signal(signum, record) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
         server.run()
     except (ConnectionError, ValueError) as error:
         logger.error("tso-api: %s", error)
         return 1
+    except SystemExit as exit_:  # uvicorn exits 3 when the lifespan (the Zenoh session) fails
+        logger.error("tso-api: could not start (uvicorn exit %s)", exit_.code)
+        return 1
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if received:
+        logger.info("tso-api: stopped (%s)", ", ".join(received))
     return 0 if server.started else 1
 
 

@@ -103,7 +103,9 @@ class TurbineAgent:
             saturated=bool(status.saturated),
             mode=status.mode,
             p_dem_w=float(status.p_dem_w),
-            available_power_w=None,  # the controller has no estimator of its own
+            # the plant's available-power signal (from the rotor-effective wind speed), standing
+            # in for a turbine's own estimate: the farm's delta constraint needs it
+            available_power_w=reading.available_power_w,
             pitch_deg=reading.pitch_deg,
             rotor_speed_rad_s=reading.rotor_speed_rad_s,
             rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s),
@@ -210,7 +212,7 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
     farm_id = node_farm_id(settings, scenario)
     turbine_id = settings.turbine_id
     agent = TurbineAgent(scenario, farm_id, turbine_id)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+    with Bus(settings.zenoh_config(), farm_id, express=os.environ.get("XEXPRESS", "1") == "1") as bus:
         bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))

@@ -1,0 +1,378 @@
+"""The TSO API with the real farm: router, plant, three turbine agents and the farm controller
+as processes in real time, and the API under uvicorn on a free port. Every grid-code function
+goes through HTTP -> Zenoh -> farm controller -> turbine demands; the HTTP-to-demand latency
+is measured (print it with ``pytest -s``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import statistics
+import threading
+import time
+import uuid
+
+import httpx
+import pytest
+from conftest import Processes
+
+from windfarm_apc.bus import Bus, free_tcp_port, zenoh_config
+from windfarm_apc.protocol import FarmState, SetpointCommand, TurbineDemand
+
+TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
+ALPHA = (1 / 6, 1 / 3, 1 / 2)
+SCENARIO_MW = 9.0  # its constant reference
+DT_S = 0.1
+TOKEN = "sys-" + uuid.uuid4().hex
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+# HTTP -> demands: the command waits at most one control period for the next tick, plus
+# transport (loopback Zenoh, a few ms) and the HTTP request itself; generous for a shared CI box
+LATENCY_BOUND_S = DT_S + 0.15
+N_LATENCY_SAMPLES = 20
+
+
+class Watcher:
+    """Records every FarmState and TurbineDemand of the farm, with the wall time of arrival."""
+
+    def __init__(self, endpoint: str, farm_id: str) -> None:
+        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
+        self.states: list[tuple[float, FarmState]] = []
+        self.demands: dict[int, dict[str, tuple[float, TurbineDemand]]] = {}
+        self.commands: dict[str, tuple[float, SetpointCommand]] = {}
+        self._lock = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Watcher:
+        self.bus.open()
+        self.bus.subscribe(FarmState)
+        self.bus.subscribe(TurbineDemand)
+        self.bus.subscribe(SetpointCommand)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.bus.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            message = self.bus.receive(timeout_s=0.05)
+            if message is None:
+                continue
+            now = time.time()
+            with self._lock:
+                if isinstance(message, FarmState):
+                    self.states.append((now, message))
+                elif isinstance(message, SetpointCommand):
+                    self.commands[message.command_id] = (now, message)
+                elif isinstance(message, TurbineDemand):
+                    self.demands.setdefault(message.tick, {}).setdefault(message.turbine_id, (now, message))
+                self._lock.notify_all()
+
+    def wait(self, predicate, timeout_s: float = 10.0):
+        """The first value ``predicate()`` returns that is not None (called under the lock)."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                found = predicate()
+                if found is not None:
+                    return found
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise AssertionError(f"not seen within {timeout_s} s; last state "
+                                         f"{self.states[-1][1] if self.states else None}")
+                self._lock.wait(remaining)
+
+    def state_applying(self, command_id: str) -> FarmState:
+        return self.wait(lambda: next((s for _, s in self.states if command_id in s.applied_command_ids), None))
+
+    def latest(self) -> FarmState:
+        return self.wait(lambda: self.states[-1][1] if self.states else None)
+
+    def wait_settled(self, predicate, hold_s: float, timeout_s: float = 30.0) -> FarmState:
+        """The first state after which ``predicate`` has held for ``hold_s`` of farm time."""
+        start = len(self.states)
+
+        def settled():
+            since = None
+            for _, state in self.states[start:]:
+                if not predicate(state):
+                    since = None
+                elif since is None:
+                    since = state
+                elif state.time_s - since.time_s >= hold_s:
+                    return state
+            return None
+
+        return self.wait(settled, timeout_s)
+
+    def wait_state(self, predicate, timeout_s: float = 10.0) -> FarmState:
+        start = len(self.states)
+        return self.wait(lambda: next((s for _, s in self.states[start:] if predicate(s)), None), timeout_s)
+
+
+class LiveFarm:
+    def __init__(self, farm_id: str, url: str, http: httpx.Client, watcher: Watcher) -> None:
+        self.farm_id = farm_id
+        self.url = url
+        self.http = http
+        self.watcher = watcher
+
+    def write(self, method: str, path: str, body: dict | None = None) -> dict:
+        kwargs = {"headers": AUTH} if body is None else {"headers": AUTH, "json": body}
+        response = self.http.request(method, path, **kwargs)
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def reset(self) -> None:
+        for path in ("/v1/setpoints", "/v1/setpoints/delta", "/v1/setpoints/gradient",
+                     "/v1/setpoints/stop", "/v1/schedule"):
+            self.write("DELETE", path)
+        self.write("PUT", "/v1/frequency/response", {})
+        self.write("POST", "/v1/frequency", {"frequency_hz": 50.0})
+
+
+@pytest.fixture(scope="module")
+def live_farm(zenoh_router):
+    farm_id = "tsosys" + uuid.uuid4().hex[:10]
+    endpoint = zenoh_router.endpoint
+    tracker = Processes()
+    common = ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--zenoh-connect-timeout-ms", "5000",
+              "--scenario", "study-realtime"]
+    farm_args = [*common, "--clock", "realtime"]
+    port = free_tcp_port()
+    started = {"plant": tracker.python_module("services.plant", *farm_args)}
+    for turbine_id in TURBINES:
+        started[turbine_id] = tracker.python_module("services.turbine_agent", *farm_args,
+                                                    "--turbine-id", turbine_id)
+    started["farm_controller"] = tracker.python_module("services.farm_controller", *farm_args)
+    started["tso_api"] = tracker.python_module(
+        "services.tso_api", *common, "--api-port", str(port), "--ack-timeout-s", "3",
+        "--stream-period-s", "0.2", env={"WINDFARM_APC_API_TOKEN": TOKEN},
+    )
+    try:
+        for name, process in started.items():
+            tracker.reader(process).wait_for_event("ready", 30.0)
+        url = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=url, timeout=10.0) as http, Watcher(endpoint, farm_id) as watcher:
+            deadline = time.monotonic() + 30.0
+            while True:
+                response = http.get("/v1/farm")
+                if response.status_code == 200 and response.json()["live_turbines"] == 3:
+                    break
+                assert time.monotonic() < deadline, f"the farm never came up: {response.text}"
+                time.sleep(0.1)
+            yield LiveFarm(farm_id, url, http, watcher)
+    finally:
+        codes = tracker.stop_all()
+        stderr = {name: p.stderr.read() if p.stderr and not p.stderr.closed else "" for name, p in started.items()}
+    assert codes == [0] * len(codes), f"exit codes {codes}"
+    assert TOKEN not in "".join(stderr.values())
+
+
+@pytest.fixture
+def farm(live_farm) -> LiveFarm:
+    live_farm.reset()
+    live_farm.watcher.wait_state(lambda s: s.reference_source == "scenario")
+    return live_farm
+
+
+# ---------------------------------------------------------------------------- latency
+
+
+def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
+    w = farm.watcher
+    sent_latencies, received_latencies, http_s, to_bus, bus_to_demand, state_sent = [], [], [], [], [], []
+    phase = random.Random(5)
+    for k in range(N_LATENCY_SAMPLES + 1):
+        # posts at random phases of the control period (right after a step they would wait
+        # for almost a whole period, right before one hardly at all)
+        time.sleep(phase.uniform(0.0, DT_S))
+        target_mw = 6.0 if k % 2 == 0 else 7.0
+        reference_before_w = w.latest().reference_w
+        started = time.time()
+        answer = farm.write("POST", "/v1/setpoints", {"power_mw": target_mw})
+        http_s.append(time.time() - started)
+        assert answer["applied"] is True
+        assert answer["in_force"]["reference_mw"] == pytest.approx(target_mw)
+        state = w.state_applying(answer["command_id"])
+        assert state.reference_w == target_mw * 1e6 and state.reference_source == "absolute"
+        # the demands computed in the same step are those of the next tick
+        got = w.wait(lambda: w.demands.get(state.tick + 1) if len(w.demands.get(state.tick + 1, {})) == 3 else None)
+        before = w.wait(lambda: w.demands.get(state.tick) if len(w.demands.get(state.tick, {})) == 3 else None)
+        change_w = sum(got[t][1].p_dem_w for t in TURBINES) - sum(before[t][1].p_dem_w for t in TURBINES)
+        step_w = target_mw * 1e6 - reference_before_w
+        assert math.copysign(1.0, change_w) == math.copysign(1.0, step_w)
+        assert abs(change_w) >= 0.5 * abs(step_w)
+        if k == 0:
+            continue  # the first declares the API's publisher: not a steady-state sample
+        command = w.wait(lambda: w.commands.get(answer["command_id"]))[1]
+        to_bus.append(command.sent_wall_time_s - started)
+        bus_to_demand.append(max(got[t][1].sent_wall_time_s for t in TURBINES) - command.sent_wall_time_s)
+        state_sent.append(state.sent_wall_time_s - command.sent_wall_time_s)
+        sent_latencies.append(max(got[t][1].sent_wall_time_s for t in TURBINES) - started)
+        received_latencies.append(max(got[t][0] for t in TURBINES) - started)
+    report = {
+        "http_post_to_demand_published_ms": {"median": statistics.median(sent_latencies) * 1e3,
+                                             "max": max(sent_latencies) * 1e3},
+        "http_post_to_demand_received_ms": {"median": statistics.median(received_latencies) * 1e3,
+                                            "p90": sorted(received_latencies)[int(0.9 * len(received_latencies))] * 1e3,
+                                            "max": max(received_latencies) * 1e3},
+        "http_round_trip_with_confirmation_ms": {"median": statistics.median(http_s) * 1e3,
+                                                 "max": max(http_s) * 1e3},
+        "http_to_command_on_bus_ms": {"median": statistics.median(to_bus) * 1e3, "max": max(to_bus) * 1e3},
+        "command_on_bus_to_demand_published_ms": {"median": statistics.median(bus_to_demand) * 1e3,
+                                                  "max": max(bus_to_demand) * 1e3},
+        "command_to_state_ms": sorted(round(x * 1e3) for x in state_sent),
+        "control_period_ms": DT_S * 1e3,
+        "samples": len(sent_latencies),
+    }
+    print("\nTSO API latency:", json.dumps(report))
+    # within one control period plus transport: the median, and all but a rare scheduling hiccup
+    # of a shared machine
+    assert statistics.median(received_latencies) < LATENCY_BOUND_S, report
+    assert sorted(received_latencies)[int(0.9 * len(received_latencies))] < LATENCY_BOUND_S, report
+
+
+# ---------------------------------------------------------------------------- the functions
+
+
+def test_absolute_setpoint_the_farm_power_follows(farm):
+    # 4.5 MW: every turbine's share (alpha r = 0.75 / 1.5 / 2.25 MW) is below what it can make
+    farm.write("POST", "/v1/setpoints", {"power_mw": 4.5})
+    state = farm.watcher.wait_settled(
+        lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6, hold_s=1.0)
+    assert state.reference_source == "absolute"
+    view = farm.http.get("/v1/farm").json()
+    assert view["reference_mw"] == 4.5 and view["winner"] == "absolute"
+    assert view["power_mw"] == pytest.approx(4.5, abs=0.4)
+    # a saturated turbine makes less than its demand; none makes more
+    assert all(t["p_gen_mw"] <= t["p_dem_mw"] + 0.2 for t in view["turbines"])
+
+
+def test_absolute_setpoint_with_ramp(farm):
+    answer = farm.write("POST", "/v1/setpoints", {"power_mw": 5.0, "ramp_mw_per_min": 60.0})
+    first = farm.watcher.state_applying(answer["command_id"])
+    later = farm.watcher.wait_state(lambda s: s.tick >= first.tick + 10)
+    # 1 MW/s: 0.1 MW per tick from 9 MW
+    assert first.reference_w == pytest.approx(8.9e6)
+    assert later.reference_w == pytest.approx(first.reference_w - (later.tick - first.tick) * 0.1e6)
+    farm.watcher.wait_state(lambda s: s.reference_w == 5e6, timeout_s=10.0)
+
+
+def test_delta_constraint_keeps_a_reserve_below_the_available_power(farm):
+    farm.write("POST", "/v1/setpoints", {"power_mw": 30.0})
+    answer = farm.write("POST", "/v1/setpoints/delta", {"delta_mw": 4.0})
+    state = farm.watcher.state_applying(answer["command_id"])
+    assert state.available_power_w is not None, "the farm reports no available power"
+    assert state.reference_source == "delta"
+    assert state.reference_w == pytest.approx(state.available_power_w - 4e6)
+    limits = {s.source: s.limit_w for s in state.active_sources}
+    assert set(limits) == {"capacity", "absolute", "delta"}
+
+
+def test_gradient_constraint_limits_the_reference_rate(farm):
+    farm.write("POST", "/v1/setpoints/gradient", {"ramp_up_mw_per_min": 30.0})
+    answer = farm.write("POST", "/v1/setpoints", {"power_mw": 4.0})
+    first = farm.watcher.state_applying(answer["command_id"])
+    later = farm.watcher.wait_state(lambda s: s.tick >= first.tick + 10)
+    # 0.5 MW/s down (down defaults to up): 0.05 MW per tick
+    assert first.reference_source == "gradient"
+    assert first.reference_w == pytest.approx(8.95e6)
+    assert later.reference_w == pytest.approx(first.reference_w - (later.tick - first.tick) * 0.05e6)
+
+
+def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
+    answer = farm.write("POST", "/v1/setpoints/stop", {"ramp_mw_per_min": 600.0})  # 10 MW/s
+    assert answer["in_force"]["reference_source"] == "stop"
+    state = farm.watcher.wait_state(lambda s: s.reference_w == 0.0, timeout_s=5.0)
+    w = farm.watcher
+    demands = w.wait(lambda: w.demands.get(state.tick + 2) if len(w.demands.get(state.tick + 2, {})) == 3 else None)
+    assert all(demands[t][1].p_dem_w == 0.0 for t in TURBINES)
+    answer = farm.write("DELETE", "/v1/setpoints/stop")
+    assert answer["in_force"]["reference_mw"] == SCENARIO_MW
+
+
+def test_points_schedule(farm):
+    body = {"kind": "points", "interpolation": "hold",
+            "points": [{"offset_s": 0.0, "power_mw": 6.5}, {"offset_s": 1.0, "power_mw": 7.5}]}
+    answer = farm.write("POST", "/v1/schedule", body)
+    first = farm.watcher.state_applying(answer["command_id"])
+    assert (first.reference_w, first.reference_source) == (6.5e6, "schedule")
+    later = farm.watcher.wait_state(lambda s: s.tick >= first.tick + 10)
+    assert later.reference_w == 7.5e6  # 1 s = 10 ticks later: the second point
+
+
+def test_regulation_schedule(farm):
+    body = {"kind": "regulation", "base_mw": 7.0, "capacity_mw": 1.5, "signal_period_s": 1.0,
+            "signal": [1.0, -1.0]}
+    answer = farm.write("POST", "/v1/schedule", body)
+    first = farm.watcher.state_applying(answer["command_id"])
+    assert first.reference_w == 8.5e6
+    farm.watcher.wait_state(lambda s: s.reference_w == 5.5e6)
+    back = farm.watcher.wait_state(lambda s: s.reference_w == 7.0e6)  # the base point after it
+    assert back.reference_source == "schedule"
+
+
+def test_lfsm_o_on_a_posted_frequency(farm):
+    farm.write("POST", "/v1/frequency", {"frequency_hz": 50.5})
+    # 9 MW * (1 - (50.5 - 50.2) / 50 / 0.05) = 7.92 MW
+    state = farm.watcher.wait_state(lambda s: s.reference_source == "lfsm_o")
+    assert state.reference_w == pytest.approx(7.92e6)
+    assert state.frequency_hz == 50.5
+    farm.write("POST", "/v1/frequency", {"frequency_hz": 50.0})
+    farm.watcher.wait_state(lambda s: s.reference_source == "scenario")
+
+
+def test_fsm_after_enabling_it(farm):
+    answer = farm.write("PUT", "/v1/frequency/response", {"fsm_enabled": True, "fsm_droop": 0.1})
+    assert answer["applied"] is True
+    farm.write("POST", "/v1/frequency", {"frequency_hz": 49.91})
+    # +30 MW * (0.09 - 0.01) / 50 / 0.1 = +0.48 MW
+    state = farm.watcher.wait_state(lambda s: s.reference_source == "fsm")
+    assert state.reference_w == pytest.approx(9.48e6)
+
+
+# ---------------------------------------------------------------------------- reading, refusing
+
+
+def test_farm_view_stream_and_metrics_of_the_real_farm(farm):
+    view = farm.http.get("/v1/farm").json()
+    assert view["live_turbines"] == 3 and [t["id"] for t in view["turbines"]] == list(TURBINES)
+    assert 0.0 < view["power_mw"] < 30.0
+    events, started = [], time.monotonic()
+    with farm.http.stream("GET", "/v1/farm/stream", params={"limit": 3}) as response:
+        for line in response.iter_lines():
+            if line.startswith("data:"):
+                events.append(json.loads(line[5:]))
+    assert len(events) == 3 and time.monotonic() - started < 3.0
+    assert events[-1]["tick"] > events[0]["tick"]
+    metrics = farm.http.get("/metrics").text
+    assert "windfarm_apc_farm_live_turbines 3.0" in metrics
+
+
+def test_a_wrong_token_or_bad_input_changes_nothing_on_the_real_farm(farm):
+    before = farm.watcher.latest()
+    assert farm.http.post("/v1/setpoints", json={"power_mw": 2.0},
+                          headers={"Authorization": "Bearer nope"}).status_code == 401
+    assert farm.http.post("/v1/setpoints", json={"power_mw": 31.0}, headers=AUTH).status_code == 422
+    after = farm.watcher.wait_state(lambda s: s.tick >= before.tick + 5)
+    assert (after.reference_w, after.reference_source) == (SCENARIO_MW * 1e6, "scenario")
+
+
+def test_the_api_refuses_to_start_without_a_router(tmp_path):
+    tracker = Processes()
+    try:
+        process = tracker.python_module(
+            "services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
+            "--zenoh-connect-timeout-ms", "300", "--api-port", str(free_tcp_port()),
+            env={"WINDFARM_APC_API_TOKEN": TOKEN})
+        code = process.wait(30)
+        stderr = process.stderr.read()
+    finally:
+        tracker.stop_all()
+    assert code == 1, stderr
+    assert "cannot open a Zenoh session" in stderr, stderr
