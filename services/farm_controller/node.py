@@ -252,7 +252,7 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
     scenario = node_scenario(settings)
     farm_id = node_farm_id(settings, scenario)
-    with Bus(settings.zenoh_config(), farm_id, express=os.environ.get("XEXPRESS", "1") == "1") as bus:
+    with Bus(settings.zenoh_config(), farm_id) as bus:
         bus.subscribe(TurbineStatus)
         TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":

@@ -212,7 +212,7 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
     farm_id = node_farm_id(settings, scenario)
     turbine_id = settings.turbine_id
     agent = TurbineAgent(scenario, farm_id, turbine_id)
-    with Bus(settings.zenoh_config(), farm_id, express=os.environ.get("XEXPRESS", "1") == "1") as bus:
+    with Bus(settings.zenoh_config(), farm_id) as bus:
         bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
