@@ -7,15 +7,19 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
+import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
 import uuid
 
 import httpx
 import pytest
-from conftest import Processes
+from conftest import REPO_ROOT, Processes
 
 from windfarm_apc.bus import Bus, free_tcp_port, zenoh_config
 from windfarm_apc.protocol import FarmState, SetpointCommand, TurbineDemand
@@ -376,3 +380,58 @@ def test_the_api_refuses_to_start_without_a_router(tmp_path):
         tracker.stop_all()
     assert code == 1, stderr
     assert "cannot open a Zenoh session" in stderr, stderr
+
+
+# ---------------------------------------------------------------------------- windfarm-apc up
+
+
+def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works():
+    env = {k: v for k, v in os.environ.items() if k != "WINDFARM_APC_API_TOKEN"}
+    env["PYTHONUNBUFFERED"] = "1"
+    port = free_tcp_port()
+    up = subprocess.Popen(
+        [sys.executable, "-m", "windfarm_apc.launcher", "--router-listen",
+         f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
+    lines: list[str] = []
+    try:
+        reader = threading.Thread(target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 30.0
+        while not any(line.startswith("up: try: curl") for line in lines):
+            assert time.monotonic() < deadline and up.poll() is None, lines
+            time.sleep(0.05)
+        token_line = next(line for line in lines if "API token (generated" in line)
+        token = token_line.rsplit(": ", 1)[1].strip()
+        assert len(token) >= 24
+        curl = next(line for line in lines if line.startswith("up: try: curl")).removeprefix("up: try: ").strip()
+        assert f"http://127.0.0.1:{port}/v1/setpoints" in curl and token in curl
+        url = f"http://127.0.0.1:{port}"
+        with httpx.Client(base_url=url, timeout=5.0) as http:
+            while True:  # the farm controller's first state reaches the API
+                try:
+                    if http.get("/v1/farm").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                assert time.monotonic() < deadline + 30.0 and up.poll() is None, lines
+                time.sleep(0.1)
+            # the printed command, pasted into a shell
+            result = subprocess.run(["bash", "-c", curl + " --silent --show-error"],
+                                    capture_output=True, text=True, timeout=30)
+            assert result.returncode == 0, result.stderr
+            answer = json.loads(result.stdout)
+            assert answer["command"]["power_w"] == 8e6
+            assert answer["in_force"]["reference_mw"] == 8.0
+            assert http.post("/v1/setpoints", json={"power_mw": 5.0}).status_code == 401
+        up.send_signal(signal.SIGINT)
+        assert up.wait(20.0) == 0
+        reader.join(5.0)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait(5.0)
+        for stream in (up.stdout, up.stderr):
+            stream.close()
+    assert any("tso-api stopped with code 0" in line for line in lines), lines
+    assert sum("stopped with code 0" in line for line in lines) == 6, lines

@@ -5,7 +5,9 @@ service, each ``python -m services.<name> ...`` built from a :class:`ChildSpec`.
 listed once, in ``SERVICES``: each entry is a function of the :class:`LaunchPlan` returning the
 specs of that service (one per turbine for the agents). A later service (TSO API, telemetry)
 joins by appending one function to ``SERVICES``; ``run_networked`` uses ``FARM_SERVICES`` only
-(the loop that makes the trace).
+(the loop that makes the trace). The TSO API (real time only) gets the bearer token through its
+environment; ``up`` generates one when ``WINDFARM_APC_API_TOKEN`` is not set and prints it with
+a ``curl`` example.
 
 The supervisor prints what runs where, reports a child that exits (with its code) and, with
 ``restart``, starts it again after a back-off. On SIGINT/SIGTERM it stops every child:
@@ -21,6 +23,8 @@ import ctypes
 import logging
 import math
 import os
+import secrets
+import shlex
 import signal
 import subprocess
 import sys
@@ -66,6 +70,9 @@ class LaunchPlan:
     lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S
     log_level: str | None = None
     extra_args: tuple[str, ...] = ()  # appended to every farm service's command (e.g. --dt-s)
+    api_host: str = "127.0.0.1"
+    api_port: int | None = None  # the TSO API's port; None: no API
+    api_token: str | None = field(default=None, repr=False)  # given to the API's environment
 
     def common_args(self) -> list[str]:
         args = ["--scenario", self.scenario, "--clock", self.clock,
@@ -85,6 +92,7 @@ class ChildSpec:
     name: str
     module: str
     args: tuple[str, ...] = ()
+    env: tuple[tuple[str, str], ...] = field(default=(), repr=False)  # added to the child's
 
     def argv(self, python: str = sys.executable) -> list[str]:
         return [python, "-m", self.module, *self.args]
@@ -106,11 +114,25 @@ def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
     return [ChildSpec("farm-controller", "services.farm_controller", tuple(plan.common_args()))]
 
 
+def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    """The TSO API, in real time (a lockstep run ends; the API would not)."""
+    if plan.api_port is None or plan.clock != "realtime":
+        return []
+    args = ["--scenario", plan.scenario, "--zenoh-connect", plan.connect,
+            "--api-host", plan.api_host, "--api-port", str(plan.api_port)]
+    if plan.farm_id is not None:
+        args += ["--farm-id", plan.farm_id]
+    if plan.log_level is not None:
+        args += ["--log-level", plan.log_level]
+    env = (("WINDFARM_APC_API_TOKEN", plan.api_token),) if plan.api_token else ()
+    return [ChildSpec("tso-api", "services.tso_api", tuple(args), env)]
+
+
 SpecBuilder = Callable[[LaunchPlan], list[ChildSpec]]
 # The loop of the simulation: what run_networked starts.
 FARM_SERVICES: list[SpecBuilder] = [plant_specs, turbine_agent_specs, farm_controller_specs]
 # Everything `up` starts; later services append their builder here.
-SERVICES: list[SpecBuilder] = [*FARM_SERVICES]
+SERVICES: list[SpecBuilder] = [*FARM_SERVICES, tso_api_specs]
 
 
 def farm_specs(plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES) -> list[ChildSpec]:
@@ -168,7 +190,7 @@ class Child:
         process = subprocess.Popen(
             spec.argv(python),
             cwd=REPO_ROOT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **dict(spec.env)},
             stdin=subprocess.DEVNULL,
             stdout=stdout,
             stderr=stderr,
@@ -348,6 +370,8 @@ def run_up(
     dt_s: float | None = None,
     lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
     log_level: str | None = None,
+    api_host: str = "127.0.0.1",
+    api_port: int | None = 8000,
     poll_s: float = 0.2,
     out=None,
 ) -> int:
@@ -376,9 +400,14 @@ def run_up(
     if dt_s is not None:
         extra += ["--dt-s", repr(float(dt_s))]
     endpoint = connect if connect is not None else router_listen
+    api_token = os.environ.get("WINDFARM_APC_API_TOKEN") or None
+    token_generated = api_token is None
+    if token_generated:
+        api_token = secrets.token_urlsafe(24)
     plan = LaunchPlan(
         scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
         lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
+        api_host=api_host, api_port=api_port, api_token=api_token,
     )
     supervisor = Supervisor(farm_specs(plan, SERVICES), restart=restart, out=out)
     say = supervisor.say
@@ -398,6 +427,8 @@ def run_up(
                 f"dt {dt_s or loaded.plant.dt_s:g} s")
             stack.callback(supervisor.stop)  # before the router closes
             supervisor.start_all()
+            if tso_api_specs(plan):
+                _say_api(say, plan, token_generated)
             say("running; Ctrl-C stops everything")
             while not runner.stop_event.is_set():
                 supervisor.poll_once()
@@ -421,6 +452,20 @@ def run_up(
         return 1
     say("every service finished (exit 0)")
     return 0
+
+
+def _say_api(say: Callable[[str], None], plan: LaunchPlan, token_generated: bool) -> None:
+    """Where the TSO API listens, its token (when generated here) and a curl to paste."""
+    url = f"http://{plan.api_host}:{plan.api_port}"
+    say(f"TSO API on {url} (docs {url}/docs, state {url}/v1/farm)")
+    if token_generated:
+        say(f"API token (generated; set WINDFARM_APC_API_TOKEN to choose one): {plan.api_token}")
+        auth = shlex.quote(f"Authorization: Bearer {plan.api_token}")
+    else:
+        say("API token: the one in WINDFARM_APC_API_TOKEN")
+        auth = '"Authorization: Bearer $WINDFARM_APC_API_TOKEN"'
+    say(f"try: curl -X POST {url}/v1/setpoints -H {auth} "
+        f"-H 'Content-Type: application/json' -d '{{\"power_mw\": 8}}'")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -59,6 +59,13 @@ def register(subparsers) -> None:
                         f"and fails (default: {DEFAULT_LOCKSTEP_TIMEOUT_S:g})")
     parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
                         help="log level of every service")
+    parser.add_argument("--api-host", default="127.0.0.1", metavar="HOST",
+                        help="where the TSO API listens (default: 127.0.0.1)")
+    parser.add_argument("--api-port", type=positive_int, default=8000, metavar="PORT",
+                        help="TCP port of the TSO API (default: 8000); writes need the bearer "
+                        "token in WINDFARM_APC_API_TOKEN, generated and printed if not set")
+    parser.add_argument("--no-api", action="store_true",
+                        help="do not start the TSO API (lockstep runs never do)")
     parser.set_defaults(func=run)
 
 
@@ -76,4 +83,6 @@ def run(args: argparse.Namespace) -> int:
         dt_s=args.dt_s,
         lockstep_timeout_s=args.lockstep_timeout,
         log_level=args.log_level,
+        api_host=args.api_host,
+        api_port=None if args.no_api else args.api_port,
     )
