@@ -168,3 +168,90 @@ def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path)
     assert abs(farm - turbines).max() < 1e-6 * farm.max()
     print(f"killed after {n_ticks} ticks ({n_ticks * 0.1:.0f} s simulated) kept in "
           f"{len(list((out / recording.PARTS_DIR).glob('part-*.parquet')))} parts")
+
+
+class ListBus:
+    """A bus stand-in whose receive_all hands out messages fed by the test."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self._lock = threading.Lock()
+        self._pending: list = []
+
+    def feed(self, messages) -> None:
+        with self._lock:
+            self._pending.extend(messages)
+
+    def receive_all(self):
+        with self._lock:
+            taken, self._pending = self._pending, []
+        return taken
+
+
+def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> None:
+    from test_telemetry import messages_of_tick, rows_by_tick
+
+    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.simulator import run_in_process
+
+    scenario = load_scenario("paper-case1-ti5").with_overrides(duration_s=10.0)
+    table = run_in_process(scenario).trace
+    bus = ListBus()
+    drain = recording.BusTraceRecorder(bus, ChunkedTraceWriter(tmp_path, flush_interval_s=0.0),
+                                       poll_s=0.01)
+    ticks = rows_by_tick(table)
+    for rows in ticks[:50]:
+        bus.feed(messages_of_tick(rows, "farm1"))
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:  # every tick fed is complete: all on disk soon
+        if (tmp_path / recording.PARTS_DIR).exists() and any(
+                (tmp_path / recording.PARTS_DIR).glob("part-*.parquet")):
+            on_disk = read_run_trace(tmp_path)
+            if on_disk["tick"].to_pylist()[-1] == 49:
+                break
+        time.sleep(0.01)
+    else:
+        pytest.fail("the recorder did not write the ticks it had")
+    for rows in ticks[50:]:
+        bus.feed(messages_of_tick(rows, "farm1"))
+    messages = drain.stop()
+    assert len(messages) == len(ticks) * 7 and drain.error is None
+    drain.writer.finish()
+    assert read_run_trace(tmp_path).equals(trace.sort_trace(table))
+
+
+def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
+    """SIGKILL a real ``windfarm-apc simulate --networked``: its recorder's parts are complete."""
+    out = tmp_path / "net"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "windfarm_apc.cli", "simulate", "paper-case1-ti5", "--networked",
+         "--duration", "600", "--out", str(out)],
+        cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        parts_dir = out / recording.PARTS_DIR
+        deadline = time.monotonic() + 60.0
+        while len(list(parts_dir.glob("part-*.parquet"))) < 2:
+            assert process.poll() is None, "simulate --networked ended early"
+            assert time.monotonic() < deadline, "no trace parts after 60 s"
+            time.sleep(0.05)
+        process.send_signal(signal.SIGKILL)
+        process.wait(10.0)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(10.0)
+    table = read_run_trace(out)
+    gaps = trace_gaps(table, IDS)
+    assert gaps["first_tick"] == 0 and gaps["last_tick"] > 5
+    assert gaps["missing_ticks"] == [] and gaps["missing_turbine_rows"] == []
+    assert gaps["duplicate_rows"] == []
+    # the same numbers as the in-process run, as far as it got
+    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.simulator import run_in_process
+
+    local = trace.sort_trace(run_in_process(
+        load_scenario("paper-case1-ti5").with_overrides(duration_s=600.0)).trace)
+    assert local.slice(0, table.num_rows).equals(table)
+    print(f"networked run killed after {gaps['last_tick'] + 1} ticks")

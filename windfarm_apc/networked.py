@@ -260,6 +260,7 @@ def run_networked(
     python: str = sys.executable,
     log_dir: Path | None = None,
     extra_args: Sequence[str] = (),
+    trace_dir: Path | None = None,
 ):
     """Run ``scenario`` through the real services, in lockstep, over a Zenoh router on loopback.
 
@@ -272,7 +273,9 @@ def run_networked(
     the plant's loop latency and its deadline misses. Raises :class:`NetworkedRunError` naming the
     failing service (e.g. the turbine that did not answer) if the run fails; every child is
     stopped (terminate, wait, kill) whatever happens. ``log_dir`` keeps the children's output
-    (default: a temporary folder, removed).
+    (default: a temporary folder, removed). ``trace_dir``: keep the trace on disk while the run
+    goes (``trace_dir/trace.parts/``, flushed every second by ``recording.BusTraceRecorder``), so
+    a crash loses at most the last second; a finished run leaves ``trace_dir/trace.parquet``.
     """
     from windfarm_apc import launcher, trace
     from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config
@@ -302,6 +305,7 @@ def run_networked(
     specs = launcher.farm_specs(plan)
     expected = n_ticks * (2 * n + 1)
     children: list[launcher.Child] = []
+    drain = None
     try:
         with run_router(endpoint):
             config = zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000)
@@ -311,6 +315,10 @@ def run_networked(
                 recorder.subscribe(SensorReading)
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)
+                if trace_dir is not None:
+                    from windfarm_apc.recording import BusTraceRecorder, ChunkedTraceWriter
+
+                    drain = BusTraceRecorder(recorder, ChunkedTraceWriter(trace_dir))
                 wall_start = time.perf_counter()
                 for spec in specs:
                     children.append(launcher.Child.start(spec, log_dir=work, python=python))
@@ -320,7 +328,7 @@ def run_networked(
                     raise NetworkedRunError(_failure_message(failed, children))
                 # Everything was published before the plant finished; let the last samples land.
                 deadline = time.monotonic() + 5.0
-                messages = []
+                messages = drain.stop() if drain is not None else []
                 while time.monotonic() < deadline:
                     messages.extend(recorder.receive_all())
                     if len(messages) >= expected:
@@ -329,6 +337,8 @@ def run_networked(
                 rejected = recorder.decoder.counts()
                 overflows = recorder.n_queue_overflows
     finally:
+        if drain is not None:
+            drain.stop()
         for child in children:
             child.stop()
     plant_child = next(c for c in children if c.spec.name == "plant")
@@ -393,6 +403,8 @@ def run_networked(
             n_saturated=state.n_saturated,
         ))
     table = rows.table()
+    if drain is not None:
+        drain.writer.finish(table)
     summary = summarise(table, scenario)
     loop_wall_s = plant_stats.get("loop_wall_time_s")
     summary["run"] = {

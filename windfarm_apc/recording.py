@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ __all__ = [
     "PARTS_DIR",
     "TRACE_FILE",
     "AssembledTick",
+    "BusTraceRecorder",
     "ChunkedTraceWriter",
     "TickAssembler",
     "read_run_trace",
@@ -121,12 +123,16 @@ class ChunkedTraceWriter:
         os.replace(tmp, path)
         return path
 
-    def finish(self) -> Path:
-        """Flush, combine the parts into ``trace.parquet`` (canonical order), remove the parts."""
+    def finish(self, table: pa.Table | None = None) -> Path:
+        """Flush, combine the parts into ``trace.parquet`` (canonical order), remove the parts.
+
+        ``table``: write this trace instead of the parts' rows (a recorder that also builds
+        the authoritative trace in memory, e.g. ``run_networked``)."""
         if self.finished:
             return self.trace_path
         self.flush()
-        table = _read_parts(self.parts_dir)
+        if table is None:
+            table = _read_parts(self.parts_dir)
         tmp = self.trace_path.with_name(self.trace_path.name + ".tmp")
         trace.write_trace(table, tmp)
         os.replace(tmp, self.trace_path)
@@ -326,3 +332,49 @@ class TickAssembler:
     @property
     def n_open(self) -> int:
         return len(self._open)
+
+
+class BusTraceRecorder:
+    """Keeps a run's trace on disk while it goes: drains ``bus.receive_all()`` on a thread,
+    assembles ticks and writes them to ``writer`` (flushed every interval), and keeps every
+    message it took for the caller. ``stop()`` ends the thread and returns those messages; the
+    caller finishes the writer (``writer.finish(table)``). Nobody else may receive from the
+    bus while it runs."""
+
+    def __init__(self, bus, writer: ChunkedTraceWriter, *, poll_s: float = 0.05) -> None:
+        self.bus = bus
+        self.writer = writer
+        self.assembler = TickAssembler()
+        self.messages: list[Message] = []
+        self._poll_s = poll_s
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="trace-recorder", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        messages = self.bus.receive_all()
+        self.messages.extend(messages)
+        for message in messages:
+            for tick in self.assembler.add(message):
+                self.writer.add_tick(tick_rows(tick))
+        self.writer.poll()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._drain()
+                self._stop.wait(self._poll_s)
+            self._drain()
+        except BaseException as error:  # a full disk must not take the run down with it
+            self.error = error
+
+    def stop(self) -> list[Message]:
+        """Stop draining (safe to call twice) and return every message taken."""
+        self._stop.set()
+        self._thread.join()
+        if not self.writer.finished:
+            for tick in self.assembler.flush():
+                self.writer.add_tick(tick_rows(tick))
+            self.writer.flush()
+        return self.messages

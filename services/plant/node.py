@@ -46,10 +46,14 @@ from windfarm_apc.networked import (
     participant_names,
     wait_for_participants,
 )
-from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, SensorReading
+from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, SensorReading, WindField
 from windfarm_apc.simulator import build_plant
 
 logger = logging.getLogger("plant")
+
+# The hub-height wind field for viewers' maps goes out at most this often (wall time), after a
+# tick's readings: a fraction of a millisecond per second, off the control loop's path.
+WIND_FIELD_INTERVAL_S = 1.0
 
 
 class PlantSettings(FarmNodeSettings):
@@ -81,6 +85,11 @@ class PlantNode:
         self.tick = 0
         self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
         self.latencies_s: list[float] = []
+        self._field_axes = protocol.wind_field_grid(self.plant.x_m, self.plant.y_m,
+                                                    self.plant.rotor_diameter_m)
+        self._field_grid = np.meshgrid(*self._field_axes)
+        self._field_sent_s = -np.inf
+        self.n_wind_fields = 0
 
     def readings(self) -> list[SensorReading]:
         s = self.sensors
@@ -108,6 +117,22 @@ class PlantNode:
             self.sent_s[i] = sent.sent_wall_time_s
         self.bus.publish(ClockTick(farm_id=self.farm_id, tick=self.tick,
                                    time_s=self.tick * self.dt_s, dt_s=self.dt_s, clock=self.clock))
+        self.publish_wind_field()
+
+    def publish_wind_field(self) -> bool:
+        """Publish the hub-height wind field if ``WIND_FIELD_INTERVAL_S`` has passed."""
+        now_s = time.monotonic()
+        if now_s - self._field_sent_s < WIND_FIELD_INTERVAL_S:
+            return False
+        self._field_sent_s = now_s
+        x_axis, y_axis = self._field_axes
+        self.bus.publish(WindField.from_grid(
+            farm_id=self.farm_id, tick=self.tick, time_s=self.tick * self.dt_s,
+            x_m=x_axis, y_m=y_axis, speed_m_s=self.plant.wind_field(*self._field_grid),
+            wind_direction_deg=self.plant.wind_direction_deg, turbine_ids=self.ids,
+            turbine_x_m=self.plant.x_m, turbine_y_m=self.plant.y_m))
+        self.n_wind_fields += 1
+        return True
 
     def step(self, pitch_deg: np.ndarray, torque_n_m: np.ndarray) -> None:
         self.sensors = self.plant.step(pitch_deg, torque_n_m)

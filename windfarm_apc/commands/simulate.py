@@ -44,16 +44,13 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from windfarm_apc.recording import ChunkedTraceWriter
     from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.trace import write_trace
 
     scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration,
                                                            seed=args.seed)
     if args.networked:
         from windfarm_apc.networked import run_networked
 
-        result = run_networked(scenario)
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_trace(result.trace, args.out / "trace.parquet")
+        result = run_networked(scenario, trace_dir=args.out)  # DIR/trace.parquet
     else:
         from windfarm_apc.simulator import run_in_process
 
