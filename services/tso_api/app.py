@@ -30,14 +30,11 @@ import asyncio
 import hmac
 import json
 import logging
-import math
 import threading
-import time
 import uuid
 from collections import Counter
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Any, Literal
 
