@@ -434,4 +434,5 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works():
         for stream in (up.stdout, up.stderr):
             stream.close()
     assert any("tso-api stopped with code 0" in line for line in lines), lines
-    assert sum("stopped with code 0" in line for line in lines) == 6, lines
+    stopped = [line for line in lines if " stopped with code " in line]
+    assert len(stopped) >= 6 and all(line.endswith("stopped with code 0\n") for line in stopped), lines
