@@ -26,9 +26,11 @@ STARTED = re.compile(r"^up: started (\S+)\s+pid (\d+)")
 
 def _start_up(processes, *args: str) -> subprocess.Popen:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    # the TSO API has its own test of `up` (tests/test_tso_system.py)
+    # the TSO API and telemetry have their own tests of `up` (tests/test_tso_system.py,
+    # tests/test_telemetry.py)
     return processes.python_module("windfarm_apc.launcher", "--router-listen", endpoint,
-                                   "--log-level", "WARNING", "--no-api", *args)
+                                   "--log-level", "WARNING", "--no-api", "--no-telemetry",
+                                   *args)
 
 
 def _wait_for_lines(processes, process, predicate, timeout_s: float = 20.0) -> list[str]:

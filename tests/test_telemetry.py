@@ -5,6 +5,7 @@ and a Parquet trace equal to the in-process one."""
 from __future__ import annotations
 
 import base64
+import json
 import math
 import threading
 import time
@@ -383,3 +384,38 @@ def test_analytics_are_switched_off_unless_asked_for() -> None:
     assert viewer.disable_rerun_analytics(env) and env["CI"] == "1"
     env = {"WINDFARM_APC_RERUN_ANALYTICS": "1"}
     assert not viewer.disable_rerun_analytics(env) and "CI" not in env
+
+
+def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tmp_path) -> None:
+    """``windfarm-apc up --lockstep`` with the telemetry: the real networked farm, its trace in
+    the run folder (equal to the in-process run) and its .rrd read back with rerun's reader."""
+    from windfarm_apc.bus import free_tcp_port
+    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.simulator import run_in_process
+
+    run_dir, rrd = tmp_path / "run", tmp_path / "up.rrd"
+    up = processes.python_module(
+        "windfarm_apc.launcher", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--log-level", "WARNING", "--no-api", "--lockstep", "--duration", "8",
+        "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir))
+    assert up.wait(90.0) == 0
+    lines = processes.reader(up).lines
+    assert any("started telemetry" in line for line in lines), lines
+    assert any(f"every tick is kept in {run_dir}" in line for line in lines)
+    stopped = next(json.loads(line) for line in lines if line.startswith('{"event": "stopped"'))
+    n = 80
+    assert stopped["ticks"] == n and stopped["viewer"]["ticks_dropped"] == 0
+
+    # the run folder holds the finished trace: the in-process run's, value for value
+    assert not (run_dir / recording.PARTS_DIR).exists()
+    scenario = load_scenario("study-realtime").with_overrides(duration_s=8.0)
+    local = trace.sort_trace(run_in_process(scenario).trace)
+    assert recording.read_run_trace(run_dir).equals(local)
+
+    counts, tick_values, n_blueprints = _rrd_rows(rrd)
+    for entity in ("/farm/power_mw", "/map/turbines", "/turbines/T1/power_mw",
+                   "/turbines/T3/thrust_kn"):
+        assert counts.get(entity) == n, (entity, counts.get(entity))
+        assert sorted(tick_values[entity]) == list(range(n))
+    assert counts.get("/map/wind_speed", 0) >= 1  # the plant's field reached the map
+    assert n_blueprints == 1

@@ -73,6 +73,8 @@ class LaunchPlan:
     api_host: str = "127.0.0.1"
     api_port: int | None = None  # the TSO API's port; None: no API
     api_token: str | None = field(default=None, repr=False)  # given to the API's environment
+    # the telemetry service (live viewer and the run's trace); None: no telemetry
+    telemetry_args: tuple[str, ...] | None = None
 
     def common_args(self) -> list[str]:
         args = ["--scenario", self.scenario, "--clock", self.clock,
@@ -128,11 +130,24 @@ def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
     return [ChildSpec("tso-api", "services.tso_api", tuple(args), env)]
 
 
+def telemetry_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    """The telemetry service: keeps every tick in the run folder, feeds the live viewer."""
+    if plan.telemetry_args is None:
+        return []
+    farm_id = plan.farm_id or load_scenario(plan.scenario).farm_id
+    args = ["--farm-id", farm_id, "--zenoh-connect", plan.connect]
+    if plan.log_level is not None:
+        args += ["--log-level", plan.log_level]
+    if plan.clock == "lockstep":
+        args += ["--stop-when-plant-leaves"]  # the run ends: finish the trace and exit
+    return [ChildSpec("telemetry", "services.telemetry", tuple(args + list(plan.telemetry_args)))]
+
+
 SpecBuilder = Callable[[LaunchPlan], list[ChildSpec]]
 # The loop of the simulation: what run_networked starts.
 FARM_SERVICES: list[SpecBuilder] = [plant_specs, turbine_agent_specs, farm_controller_specs]
 # Everything `up` starts; later services append their builder here.
-SERVICES: list[SpecBuilder] = [*FARM_SERVICES, tso_api_specs]
+SERVICES: list[SpecBuilder] = [*FARM_SERVICES, tso_api_specs, telemetry_specs]
 
 
 def farm_specs(plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES) -> list[ChildSpec]:
@@ -304,8 +319,10 @@ class Supervisor:
         print(f"up: {text}", file=self.out, flush=True)
 
     def start_all(self) -> None:
+        """Start every spec not started yet."""
         for spec in self.specs:
-            self._start(spec)
+            if spec.name not in self.children:
+                self._start(spec)
 
     def _start(self, spec: ChildSpec) -> None:
         child = Child.start(spec, python=self.python)
@@ -372,6 +389,12 @@ def run_up(
     log_level: str | None = None,
     api_host: str = "127.0.0.1",
     api_port: int | None = 8000,
+    telemetry: bool = True,
+    viewer: str = "auto",
+    record: str | Path | None = None,
+    run_dir: str | Path | None = None,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
     poll_s: float = 0.2,
     out=None,
 ) -> int:
@@ -404,10 +427,26 @@ def run_up(
     token_generated = api_token is None
     if token_generated:
         api_token = secrets.token_urlsafe(24)
+    telemetry_args = None
+    if telemetry:
+        from services.telemetry.node import default_run_dir
+        from windfarm_apc.viewer import VIEWER_MODES, default_viewer_mode
+
+        if viewer not in VIEWER_MODES:
+            raise ValueError(f"viewer must be one of {VIEWER_MODES}, got {viewer!r}")
+        viewer = default_viewer_mode() if viewer == "auto" else viewer
+        # children run in the repository: their paths must not be relative to our cwd
+        run_dir = Path(run_dir or default_run_dir(loaded.farm_id)).resolve()
+        telemetry_args = ("--viewer", viewer, "--run-dir", str(run_dir),
+                          "--web-port", str(web_port), "--grpc-port", str(grpc_port))
+        if record is not None:
+            record = Path(record).resolve()
+            telemetry_args += ("--record", str(record))
     plan = LaunchPlan(
         scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
         lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
         api_host=api_host, api_port=api_port, api_token=api_token,
+        telemetry_args=telemetry_args,
     )
     supervisor = Supervisor(farm_specs(plan, SERVICES), restart=restart, out=out)
     say = supervisor.say
@@ -415,8 +454,9 @@ def run_up(
     try:
         with contextlib.ExitStack() as stack:
             runner = stack.enter_context(ServiceRunner("up"))
+            router = None
             if connect is None:
-                stack.enter_context(run_router(router_listen))
+                router = stack.enter_context(run_router(router_listen))
                 wait_for_endpoint(router_listen, 10.0)
                 say(f"zenoh router embedded in this process (pid {os.getpid()}), "
                     f"listening on {router_listen}")
@@ -426,9 +466,12 @@ def run_up(
                 f"{', '.join(loaded.turbine_ids)}, farm {loaded.farm_id}, clock {clock}, "
                 f"dt {dt_s or loaded.plant.dt_s:g} s")
             stack.callback(supervisor.stop)  # before the router closes
+            _start_telemetry_first(supervisor, endpoint, loaded.farm_id, router, say)
             supervisor.start_all()
             if tso_api_specs(plan):
                 _say_api(say, plan, token_generated)
+            if telemetry_args is not None:
+                _say_telemetry(say, viewer, run_dir, record, web_port, grpc_port)
             say("running; Ctrl-C stops everything")
             while not runner.stop_event.is_set():
                 supervisor.poll_once()
@@ -452,6 +495,49 @@ def run_up(
         return 1
     say("every service finished (exit 0)")
     return 0
+
+
+TELEMETRY_START_TIMEOUT_S = 30.0
+
+
+def _start_telemetry_first(supervisor: Supervisor, endpoint: str, farm_id: str, router,
+                           say: Callable[[str], None]) -> None:
+    """Start the telemetry and wait for its liveliness token (declared once it listens)
+    before the farm starts, so its trace holds the run from tick 0."""
+    spec = next((s for s in supervisor.specs if s.name == "telemetry"), None)
+    if spec is None:
+        return
+    from windfarm_apc import protocol
+    from windfarm_apc.bus import Bus, LivenessTracker, zenoh_config
+
+    supervisor._start(spec)
+    key = protocol.alive_telemetry_key(farm_id)
+    with contextlib.ExitStack() as stack:
+        if router is not None:
+            session = router
+        else:
+            config = zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000)
+            session = stack.enter_context(Bus(config, farm_id)).session
+        tracker = stack.enter_context(LivenessTracker(session, key))
+        if not tracker.wait_until(bool, TELEMETRY_START_TIMEOUT_S):
+            say(f"telemetry not listening after {TELEMETRY_START_TIMEOUT_S:g} s: the farm "
+                "starts anyway (its first ticks may be missing from the trace)")
+
+
+def _say_telemetry(say: Callable[[str], None], viewer: str, run_dir: Path, record: Path | None,
+                   web_port: int, grpc_port: int) -> None:
+    """Where the trace goes and how to open the live view."""
+    say(f"every tick is kept in {run_dir}/trace.parts/ (trace.parquet at a clean stop; "
+        f"`windfarm-apc report {run_dir} --out DIR` draws it)")
+    if viewer == "web":
+        say(f"live view: open http://127.0.0.1:{web_port}/?url=rerun+http://127.0.0.1:"
+            f"{grpc_port}/proxy in a browser")
+    elif viewer == "spawn":
+        say("live view: the native rerun viewer opens on this display")
+    else:
+        say("live view: none (--viewer none)")
+    if record is not None:
+        say(f"the live view is also saved to {record} (open it with `rerun {record}`)")
 
 
 def _say_api(say: Callable[[str], None], plan: LaunchPlan, token_generated: bool) -> None:

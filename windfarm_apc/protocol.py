@@ -82,6 +82,7 @@ __all__ = [
     "alive_farm_controller_key",
     "alive_key_all",
     "alive_plant_key",
+    "alive_telemetry_key",
     "alive_turbine_key",
     "alive_turbine_key_all",
     "clock_key",
@@ -755,6 +756,10 @@ def alive_farm_controller_key(farm_id: str) -> str:
 
 def alive_plant_key(farm_id: str) -> str:
     return f"{_alive_prefix(farm_id)}/plant"
+
+
+def alive_telemetry_key(farm_id: str) -> str:
+    return f"{_alive_prefix(farm_id)}/telemetry"
 
 
 def alive_key_all(farm_id: str) -> str:

@@ -54,6 +54,7 @@ __all__ = [
     "TIMELINE_TICK",
     "TIMELINE_WALL",
     "TURBINE_QUANTITIES",
+    "VIEWER_MODES",
     "FarmColumns",
     "MapBounds",
     "TurbineColumns",

@@ -32,7 +32,14 @@ import numpy as np
 from pydantic import Field
 
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
-from windfarm_apc.protocol import FarmState, SensorReading, TurbineStatus, WindField
+from windfarm_apc.protocol import (
+    FarmState,
+    SensorReading,
+    TurbineStatus,
+    WindField,
+    alive_plant_key,
+    alive_telemetry_key,
+)
 from windfarm_apc.recording import AssembledTick, ChunkedTraceWriter, TickAssembler, tick_rows
 from windfarm_apc.settings import ServiceSettings
 
@@ -47,6 +54,8 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+PLANT_LEFT_GRACE_S = 0.5
 
 
 class TelemetrySettings(ServiceSettings):
@@ -75,6 +84,9 @@ class TelemetrySettings(ServiceSettings):
         "chunks: a web viewer on a small machine falls behind on one chunk per tick)")
     flush_interval_s: float = Field(1.0, ge=0.0, allow_inf_nan=False,
                                     description="trace parts are written at least this often")
+    stop_when_plant_leaves: bool = Field(
+        False, description="stop (cleanly, trace finished) once the plant's liveliness token, "
+        "seen before, is gone: the end of a lockstep run")
     live_window_s: float = Field(
         120.0, ge=0.0, allow_inf_nan=False, description="the time series scroll over the last "
         "this many simulated seconds (0: they show the whole run)")
@@ -326,17 +338,30 @@ def _emit(event: str, **fields) -> None:
     print(json.dumps({"event": event, **fields}, default=str), flush=True)
 
 
+def _open_viewer(settings: TelemetrySettings):
+    """The rerun session, or None. A viewer that cannot start (port taken, no ``rerun``
+    binary) is logged and left out: the trace is kept all the same."""
+    if settings.viewer == "none" and settings.record is None:
+        return None
+    from windfarm_apc import viewer
+
+    recording_id = f"{settings.farm_id}-{uuid.uuid4().hex[:8]}"
+    try:
+        return viewer.open_viewer(
+            settings.viewer, record_path=settings.record, recording_id=recording_id,
+            web_port=settings.web_port, grpc_port=settings.grpc_port, bind_ip=settings.bind_ip,
+            spawn_port=settings.grpc_port)
+    except Exception as error:  # rerun raises RuntimeError/OSError/its own errors
+        logger.error("the %s viewer did not start (%s); going on without it", settings.viewer,
+                     error)
+        if settings.record is None:
+            return None
+        return viewer.open_viewer("none", record_path=settings.record, recording_id=recording_id)
+
+
 def run(settings: TelemetrySettings, stop: threading.Event) -> int:
     farm_id = settings.farm_id
-    session = None
-    if settings.viewer != "none" or settings.record is not None:
-        from windfarm_apc import viewer
-
-        session = viewer.open_viewer(
-            settings.viewer, record_path=settings.record,
-            recording_id=f"{farm_id}-{uuid.uuid4().hex[:8]}", web_port=settings.web_port,
-            grpc_port=settings.grpc_port, bind_ip=settings.bind_ip,
-            spawn_port=settings.grpc_port)
+    session = _open_viewer(settings)
 
     worker = None
     if session is not None:
@@ -388,6 +413,21 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
         with Bus(settings.zenoh_config(), farm_id) as bus:
             for cls in (SensorReading, TurbineStatus, FarmState, WindField):
                 bus.subscribe(cls)
+            plant_seen = threading.Event()
+            if settings.stop_when_plant_leaves:
+                def on_plant(key: str, alive: bool) -> None:
+                    if alive:
+                        plant_seen.set()
+                    elif plant_seen.is_set():
+                        logger.info("the plant left: stopping")
+                        # a moment for the last tick's farm state, still on its way
+                        timer = threading.Timer(PLANT_LEFT_GRACE_S, stop.set)
+                        timer.daemon = True
+                        timer.start()
+
+                bus.track_liveliness(alive_plant_key(farm_id), on_change=on_plant)
+            # after the subscriptions: whoever sees the token (``up``) knows nothing is missed
+            bus.declare_token(alive_telemetry_key(farm_id))
             _emit("ready", farm_id=farm_id, viewer=session.mode if session else "none",
                   url=session.url if session else None,
                   grpc_uri=session.grpc_uri if session else None,

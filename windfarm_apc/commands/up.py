@@ -20,10 +20,12 @@ def register(subparsers) -> None:
 
     parser = subparsers.add_parser(
         "up",
-        help="start the whole farm (router, plant, one agent per turbine, farm controller)",
+        help="start the whole farm (router, plant, one agent per turbine, farm controller, TSO "
+        "API, telemetry with the live viewer)",
         description="Start the farm on this machine: an embedded Zenoh router (or --connect to "
         "one), the plant, one turbine agent process per turbine and the farm controller, each "
-        "its own process. Prints what runs where, reports a service that exits (--restart "
+        "its own process, and the telemetry (every tick kept in a run folder, the live rerun view "
+        "per --viewer). Prints what runs where, reports a service that exits (--restart "
         "brings it back) and stops everything on Ctrl-C or SIGTERM. Real time by default (runs "
         "until stopped); --lockstep runs the scenario as fast as the messages allow and exits "
         "when it ends.",
@@ -66,6 +68,21 @@ def register(subparsers) -> None:
                         "token in WINDFARM_APC_API_TOKEN, generated and printed if not set")
     parser.add_argument("--no-api", action="store_true",
                         help="do not start the TSO API (lockstep runs never do)")
+    parser.add_argument("--viewer", choices=["auto", "spawn", "web", "none"], default="auto",
+                        help="the live rerun view: spawn the native viewer, serve the web viewer "
+                        "(prints its URL), or none; auto (default) = spawn where there is a "
+                        "display, web where there is none")
+    parser.add_argument("--record", metavar="FILE.rrd",
+                        help="also save the live view to this rerun recording")
+    parser.add_argument("--run-dir", metavar="DIR",
+                        help="where the telemetry keeps every tick (default: "
+                        "runs/<farm>-<UTC time>)")
+    parser.add_argument("--web-port", type=positive_int, default=9090, metavar="PORT",
+                        help="web viewer port (default: 9090)")
+    parser.add_argument("--grpc-port", type=positive_int, default=9876, metavar="PORT",
+                        help="rerun gRPC port the viewer reads from (default: 9876)")
+    parser.add_argument("--no-telemetry", action="store_true",
+                        help="do not start the telemetry service (no live view, no trace)")
     parser.set_defaults(func=run)
 
 
@@ -85,4 +102,10 @@ def run(args: argparse.Namespace) -> int:
         log_level=args.log_level,
         api_host=args.api_host,
         api_port=None if args.no_api else args.api_port,
+        telemetry=not args.no_telemetry,
+        viewer=args.viewer,
+        record=args.record,
+        run_dir=args.run_dir,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
     )
