@@ -4,16 +4,18 @@
 
 What it does, all on loopback:
 
-1. a Zenoh router in this process;
-2. the telemetry service as its own process (``python -m services.telemetry --viewer web``),
-   which serves rerun's web viewer and prints its URL;
-3. the study's farm (scenario ``paper-case1-ti5`` by default) stepped here with the project's
-   cores (the factories of ``windfarm_apc.simulator``), publishing the real messages over Zenoh
-   (SensorReading, TurbineStatus, FarmState each tick, the plant's WindField about once a
-   second of wall time) at ``--speed`` times real time;
-4. headless Chromium (Debian's ``chromium`` driven by the ``playwright`` package, software
-   WebGL) opens the URL, waits ``--wait`` seconds for the viewer to load and draw, and saves the
-   screenshot.
+- ``--source up`` (default): ``windfarm-apc up --viewer web`` runs the study's farm (scenario
+  ``paper-case1-ti5`` by default: 3 x DTU 10 MW at 5 D, 9 m/s, 10 MW reference) in real time,
+  every service its own process, the telemetry serving rerun's web viewer; the script reads
+  the viewer's URL from up's output;
+- ``--source feed``: a Zenoh router here, the telemetry service as its own process, and the
+  farm stepped here with the project's cores (the factories of ``windfarm_apc.simulator``),
+  publishing the real messages (SensorReading, TurbineStatus, FarmState each tick, the plant's
+  WindField about once a second) at ``--speed`` times real time: more simulated time in the
+  picture for the same wait;
+
+then headless Chromium (Debian's ``chromium`` driven by the ``playwright`` package, software
+WebGL) opens the URL, waits for the viewer to load and draw, and saves the screenshot.
 
 Needs ``apt-get install chromium`` and ``pip install playwright`` (no browser download).
 """
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -152,14 +155,48 @@ def take_screenshot(url: str, out: Path, wait_s: float, width: int, height: int,
         browser.close()
 
 
+def shoot_up(args) -> int:
+    """The real farm: ``windfarm-apc up --viewer web`` in real time, then the browser."""
+    import tempfile
+
+    web_port, grpc_port = free_tcp_port(), free_tcp_port()
+    with tempfile.TemporaryDirectory(prefix="viewer-shot-") as run_dir:
+        up = subprocess.Popen(
+            [sys.executable, "-m", "windfarm_apc.launcher", "--scenario", args.scenario,
+             "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-api",
+             "--log-level", "WARNING", "--viewer", "web", "--web-port", str(web_port),
+             "--grpc-port", str(grpc_port), "--run-dir", run_dir],
+            cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            url = None
+            for line in up.stdout:
+                print(line.rstrip(), flush=True)
+                if line.startswith("up: live view: open "):
+                    url = line.removeprefix("up: live view: open ").split()[0]
+                if line.startswith("up: running"):
+                    break
+            if url is None:
+                raise SystemExit("up did not print the viewer's URL")
+            threading.Thread(target=lambda: [None for _ in up.stdout], daemon=True).start()
+            take_screenshot(url, args.out, args.wait, args.width, args.height, args.chromium,
+                            load_s=args.load)
+        finally:
+            up.send_signal(signal.SIGINT)
+            up.wait(30.0)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "img" / "viewer.png")
+    parser.add_argument("--source", choices=("up", "feed"), default="up")
     parser.add_argument("--scenario", default="paper-case1-ti5")
     parser.add_argument("--speed", type=float, default=10.0, help="x real time")
     parser.add_argument("--load", type=float, default=20.0,
                         help="seconds the page gets to load before the farm starts")
-    parser.add_argument("--wait", type=float, default=30.0,
+    parser.add_argument("--wait", type=float, default=40.0,
                         help="seconds of the farm running in the page before the shot")
     parser.add_argument("--viewer-batch-s", type=float, default=3.0,
                         help="the telemetry's batching (software rendering ingests few "
@@ -168,6 +205,9 @@ def main(argv=None) -> int:
     parser.add_argument("--height", type=int, default=1000)
     parser.add_argument("--chromium", default="/usr/bin/chromium")
     args = parser.parse_args(argv)
+
+    if args.source == "up":
+        return shoot_up(args)
 
     from windfarm_apc.scenario import load_scenario
 

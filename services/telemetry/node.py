@@ -79,7 +79,7 @@ class TelemetrySettings(ServiceSettings):
                              "frames are dropped")
     max_batch: int = Field(1000, ge=1, description="most ticks logged to rerun in one batch")
     viewer_batch_s: float = Field(
-        0.5, ge=0.0, allow_inf_nan=False,
+        1.0, ge=0.0, allow_inf_nan=False,
         description="ticks are gathered this long before they go to rerun (fewer, larger "
         "chunks: a web viewer on a small machine falls behind on one chunk per tick)")
     flush_interval_s: float = Field(1.0, ge=0.0, allow_inf_nan=False,
