@@ -63,6 +63,7 @@ __all__ = [
     "node_farm_id",
     "node_scenario",
     "participant_names",
+    "read_json_events",
     "run_networked",
     "scenario_yaml",
 ]
@@ -238,7 +239,8 @@ def _error_lines(path: Path, limit: int = 5) -> list[str]:
     return (errors or lines)[-limit:]
 
 
-def _json_events(path: Path) -> list[dict]:
+def read_json_events(path: Path) -> list[dict]:
+    """The JSON event lines a service printed (its stdout file)."""
     events = []
     try:
         text = path.read_text(errors="replace")
@@ -342,10 +344,8 @@ def run_networked(
         for child in children:
             child.stop()
     plant_child = next(c for c in children if c.spec.name == "plant")
-    plant_stats = next(
-        (e for e in reversed(_json_events(plant_child.stdout_path)) if e.get("event") == "finished"),
-        {},
-    )
+    plant_events = read_json_events(plant_child.stdout_path)
+    plant_stats = next((e for e in reversed(plant_events) if e.get("event") == "finished"), {})
     if own_log_dir:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -440,9 +440,9 @@ def _wait_for_children(children, lockstep_timeout_s: float) -> list:
 def _failure_message(failed, children) -> str:
     parts = []
     for child in sorted(failed, key=lambda c: c.spec.name != "plant"):
-        said = "; ".join(
-            e.get("reason", "") for e in _json_events(child.stdout_path) if e.get("event") == "failed"
-        ) or " | ".join(_error_lines(child.stderr_path))
+        events = read_json_events(child.stdout_path)
+        said = "; ".join(e.get("reason", "") for e in events if e.get("event") == "failed")
+        said = said or " | ".join(_error_lines(child.stderr_path))
         parts.append(f"{child.spec.name} exited with {child.poll()}: {said}")
     return "networked run failed: " + " / ".join(parts)
 
