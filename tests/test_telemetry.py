@@ -419,3 +419,35 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
         assert sorted(tick_values[entity]) == list(range(n))
     assert counts.get("/map/wind_speed", 0) >= 1  # the plant's field reached the map
     assert n_blueprints == 1
+
+
+def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
+        processes, router_endpoint, client_config, farm_id, short_run, tmp_path) -> None:
+    import socket
+
+    from windfarm_apc.bus import Bus, free_tcp_port
+
+    _, table = short_run
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        telemetry = processes.python_module(
+            "services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
+            "--viewer", "web", "--web-port", str(free_tcp_port()),
+            "--grpc-port", str(taken.getsockname()[1]), "--run-dir", str(tmp_path / "run"))
+        ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
+    assert ready["viewer"] == "none" and ready["url"] is None
+    ticks = rows_by_tick(table)[:30]
+    with Bus(client_config(), farm_id) as bus:
+        _wait_matching(bus, protocol.farm_state_key(farm_id))
+        for turbine_id in ("T1", "T2", "T3"):
+            _wait_matching(bus, protocol.sensors_key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.status_key(farm_id, turbine_id))
+        for tick_rows in ticks:
+            for message in messages_of_tick(tick_rows, farm_id):
+                bus.publish(message)
+        time.sleep(0.5)
+    telemetry.terminate()
+    assert telemetry.wait(15.0) == 0
+    assert processes.reader(telemetry).wait_for_event("stopped")["ticks"] == 30
+    assert recording.read_run_trace(tmp_path / "run")["tick"].to_pylist()[-1] == 29

@@ -39,6 +39,15 @@ def test_web_mode_serves_the_viewer_page_and_the_grpc_stream(tmp_path) -> None:
     assert viewer.open_viewer("none") is None  # nothing to log to
 
 
+def test_a_taken_grpc_port_is_an_error_not_a_silent_viewer() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(OSError, match=f"gRPC port 127.0.0.1:{port} is taken"):
+            viewer.open_viewer("web", web_port=free_tcp_port(), grpc_port=port)
+
+
 def _browser_ready() -> str | None:
     if os.environ.get("WINDFARM_APC_BROWSER_TESTS") != "1":
         return "set WINDFARM_APC_BROWSER_TESTS=1 to run (about a minute of headless Chromium)"

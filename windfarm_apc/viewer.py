@@ -476,6 +476,17 @@ class ViewerSession:
             self.recording.disconnect()
 
 
+def _check_port_free(host: str, port: int) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError as error:
+            raise OSError(f"rerun gRPC port {host}:{port} is taken ({error})") from None
+
+
 def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
                 recording_id: str | None = None, web_port: int = 9090, grpc_port: int = 9876,
                 bind_ip: str = "127.0.0.1", server_memory_limit: str = "1GiB",
@@ -501,6 +512,7 @@ def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
     sinks: list = []
     url = grpc_uri = None
     if mode == "web":
+        _check_port_free(bind_ip, grpc_port)  # rerun would only log a taken port
         server = rr.GrpcServerSink(bind_ip, grpc_port, server_memory_limit=server_memory_limit)
         sinks.append(server)
         grpc_uri = server.uri
