@@ -78,3 +78,38 @@ def test_screenshot_of_the_live_viewer_shows_the_panels(tmp_path) -> None:
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 500
     yellow = (image[..., 0] > 230) & (image[..., 1] > 210) & (image[..., 2] < 80)
     assert yellow.mean() > 0.01
+
+
+def test_a_viewer_gone_does_not_block_logging_nor_lose_the_recording(tmp_path) -> None:
+    """Spawn mode whose viewer is gone (nobody on the port): logging returns at once, closing
+    does not raise, and the .rrd saved alongside is whole."""
+    import time
+
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    from windfarm_apc import trace
+
+    rows = trace.TraceBuffer()
+    for k in range(600):
+        rows.append(trace.turbine_row(k, k * 0.1, "T1", p_dem_w=5e6, p_gen_w=4.9e6 + k,
+                                      saturated=False, mode="tracking", pitch_deg=1.0,
+                                      rotor_speed_rad_s=0.9, rotor_wind_speed_m_s=9.0,
+                                      generator_torque_n_m=6e6, thrust_n=7e5,
+                                      available_power_w=6e6))
+        rows.append(trace.farm_row(k, k * 0.1, reference_w=5e6, total_p_dem_w=5e6,
+                                   total_p_gen_w=4.9e6 + k, total_available_power_w=6e6,
+                                   total_thrust_n=7e5, error_w=1e5 - k, integrator_w=0.0,
+                                   n_saturated=0))
+    path = tmp_path / "kept.rrd"
+    rec = rr.RecordingStream(viewer.APPLICATION_ID)
+    rec.set_sinks(rr.GrpcSink(f"rerun+http://127.0.0.1:{free_tcp_port()}/proxy"),
+                  rr.FileSink(str(path)))
+    session = viewer.ViewerSession(rec, "spawn", record_path=path)
+    started = time.perf_counter()
+    viewer.log_trace(rec, rows.table())
+    assert time.perf_counter() - started < 2.0
+    session.close()  # the gRPC flush fails after its timeout: logged, not raised
+    n = sum(c.num_rows for c in RrdReader(path).stream().collect().stream()
+            if c.entity_path == "/farm/power_mw" and not c.is_static)
+    assert n == 600

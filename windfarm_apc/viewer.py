@@ -28,6 +28,7 @@ project starts (the telemetry service and the viewer it spawns), unless the user
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -469,9 +470,12 @@ class ViewerSession:
     record_path: Path | None = None
 
     def close(self) -> None:
-        """Flush everything logged, then drop the sinks (a file sink writes its footer)."""
+        """Flush everything logged, then drop the sinks (a file sink writes its footer).
+        A viewer that is gone is logged, not raised: what was logged to a file is kept."""
         try:
-            self.recording.flush(timeout_sec=5.0)
+            self.recording.flush(timeout_sec=2.0)
+        except Exception as error:  # rerun raises RuntimeError for an unreachable viewer
+            logging.getLogger(__name__).warning("rerun flush at close failed: %s", error)
         finally:
             self.recording.disconnect()
 
