@@ -480,6 +480,18 @@ class ViewerSession:
             self.recording.disconnect()
 
 
+def rerun_executable() -> str | None:
+    """The native viewer: ``rerun`` on the PATH, else the one installed beside this Python
+    (a virtualenv that is not activated), else None (rerun's own lookup)."""
+    import shutil
+
+    found = shutil.which("rerun")
+    if found:
+        return found
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.is_file() else None
+
+
 def _check_port_free(host: str, port: int) -> None:
     import socket
 
@@ -521,7 +533,8 @@ def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
         sinks.append(server)
         grpc_uri = server.uri
     elif mode == "spawn":
-        rr.spawn(port=spawn_port, connect=False, hide_welcome_screen=True)
+        rr.spawn(port=spawn_port, connect=False, hide_welcome_screen=True, recording=rec,
+                 executable_path=rerun_executable())
         grpc_uri = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
         sinks.append(rr.GrpcSink(grpc_uri))
     if record_path is not None:
