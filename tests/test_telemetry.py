@@ -451,3 +451,44 @@ def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
     assert telemetry.wait(15.0) == 0
     assert processes.reader(telemetry).wait_for_event("stopped")["ticks"] == 30
     assert recording.read_run_trace(tmp_path / "run")["tick"].to_pylist()[-1] == 29
+
+
+def test_up_in_real_time_keeps_the_ticks_of_a_telemetry_killed_mid_run(processes, tmp_path) -> None:
+    """Real time: SIGKILL the telemetry of a running ``up``; its run folder still holds every
+    tick from 0 up to its last flush, each with all its rows."""
+    import re
+    import signal as signals
+
+    from windfarm_apc.bus import free_tcp_port
+
+    run_dir = tmp_path / "run"
+    up = processes.python_module(
+        "windfarm_apc.launcher", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--log-level", "WARNING", "--no-api", "--viewer", "none", "--run-dir", str(run_dir))
+    reader = processes.reader(up)
+    deadline = time.monotonic() + 40.0
+    pid = None
+    while pid is None:
+        assert time.monotonic() < deadline and up.poll() is None, reader.lines
+        for line in list(reader.lines):
+            match = re.match(r"^up: started telemetry\s+pid (\d+)", line)
+            if match:
+                pid = int(match.group(1))
+        time.sleep(0.05)
+    parts = run_dir / recording.PARTS_DIR
+    while len(list(parts.glob("part-*.parquet"))) < 3:  # about 3 s of real time kept
+        assert time.monotonic() < deadline, reader.lines
+        time.sleep(0.05)
+    import os
+
+    os.kill(pid, signals.SIGKILL)
+    time.sleep(0.3)
+    up.send_signal(signals.SIGINT)
+    assert up.wait(30.0) == 0
+    table = recording.read_run_trace(run_dir)
+    gaps = recording.trace_gaps(table, ["T1", "T2", "T3"])
+    assert gaps["first_tick"] == 0  # the farm started once the telemetry listened
+    assert gaps["last_tick"] >= 20  # at least 2 s at 10 ticks a second
+    assert gaps["missing_ticks"] == [] and gaps["missing_turbine_rows"] == []
+    assert gaps["duplicate_rows"] == []
+    assert not (run_dir / "trace.parquet").exists()  # killed: it never finished
