@@ -420,6 +420,15 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
     assert counts.get("/map/wind_speed", 0) >= 1  # the plant's field reached the map
     assert n_blueprints == 1
 
+    # the run folder is enough for a report: up left the scenario beside the trace
+    from windfarm_apc import report
+
+    metrics = report.write_report(run_dir, tmp_path / "report")
+    assert metrics["scenario"] == "study-realtime" and metrics["n_ticks"] == n
+    assert metrics["trace_check"]["complete"]
+    report_counts, _, _ = _rrd_rows(tmp_path / "report" / "trace.rrd")
+    assert report_counts["/map/turbines"] == n  # the layout came from scenario.yaml
+
 
 def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
         processes, router_endpoint, client_config, farm_id, short_run, tmp_path) -> None:

@@ -437,6 +437,12 @@ def run_up(
         viewer = default_viewer_mode() if viewer == "auto" else viewer
         # children run in the repository: their paths must not be relative to our cwd
         run_dir = Path(run_dir or default_run_dir(loaded.farm_id)).resolve()
+        # the run's scenario beside its trace: `report` takes the warm-up and layout from it
+        from windfarm_apc.networked import apply_overrides
+
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "scenario.yaml").write_text(
+            scenario_yaml(apply_overrides(loaded, duration_s=duration_s, dt_s=dt_s)))
         telemetry_args = ("--viewer", viewer, "--run-dir", str(run_dir),
                           "--web-port", str(web_port), "--grpc-port", str(grpc_port))
         if record is not None:

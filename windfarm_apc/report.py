@@ -13,8 +13,9 @@ same traces as a rerun recording.
 - ``saturation.png``: when each turbine is saturated, as the study's figure 9;
 - ``trace.rrd``: every series for rerun's viewer (``rerun trace.rrd``).
 
-A regulation reference is taken from the scenario when it is known (``--scenario``, or the
-``summary.json`` that ``simulate`` writes beside the trace names it); without one it is
+A regulation reference is taken from the scenario when it is known (``--scenario``, the
+``scenario.yaml`` that ``up`` writes in its run folder, or the scenario the ``summary.json`` of
+``simulate`` names); without one it is
 detected from the trace (a reference that moves on a quarter of its 2 s steps or more, over at
 least ten minutes, by at least 2 % of its magnitude)
 and its base point and capacity are estimated as the middle and half the span of its range.
@@ -58,13 +59,19 @@ REGULATION_MIN_SPAN = 0.02
 
 
 def scenario_for_trace(trace_path: Path, scenario: str | None = None):
-    """The scenario given by name or path, else the one ``summary.json`` beside the trace
-    names (if it loads), else None."""
+    """The scenario given by name or path, else the ``scenario.yaml`` beside the trace (``up``
+    writes it in its run folder), else the one ``summary.json`` there names (``simulate``), if
+    it loads; else None."""
     from windfarm_apc.scenario import load_scenario
 
     if scenario is not None:
         return load_scenario(scenario)
     folder = trace_path if trace_path.is_dir() else trace_path.parent
+    if (folder / "scenario.yaml").is_file():
+        try:
+            return load_scenario(folder / "scenario.yaml")
+        except ValueError:
+            pass
     summary = folder / "summary.json"
     if summary.is_file():
         try:
