@@ -550,6 +550,7 @@ service = APIRouter(tags=["service"])
 
 WRITE_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {"description": "sent; the farm did not confirm it within ack_timeout_s", "model": CommandResponse},
+    400: {"description": "the body cannot be read (not UTF-8) or a bad Content-Length: nothing changed"},
     401: {"description": "missing or wrong bearer token: nothing changed"},
     413: {"description": "request body too large: nothing changed"},
     422: {"description": "invalid input, the message names the field: nothing changed"},

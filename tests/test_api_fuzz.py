@@ -1,0 +1,270 @@
+"""The TSO API under property-based fuzzing (schemathesis, from the API's own OpenAPI schema),
+over real HTTP to the API process, with a farm loop on the other side of Zenoh.
+
+- With the valid token: no request, schema-valid or not (schemathesis' positive and negative
+  modes), gets a 5xx; a write publishes exactly one command to the farm when it is answered
+  2xx and none otherwise; schemathesis' response checks hold.
+- Without it (no header, a wrong token, another scheme): no write gets a 2xx, none publishes
+  anything, and the reference in force at the farm never changes.
+- Bodies are size-limited however they come: declared, or chunked (no Content-Length) over a
+  raw socket.
+
+Bounded: a fixed number of examples, derandomised (the same cases every run), no deadline.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import schemathesis
+from conftest import Processes
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+from schemathesis import GenerationMode
+from schemathesis.checks import positive_data_acceptance
+
+from services.farm_controller.tso_link import TsoLink
+from services.tso_api.app import create_app
+from windfarm_apc.bus import Bus, free_tcp_port, zenoh_config
+from windfarm_apc.protocol import FarmState, TurbineSummary
+
+MW = 1e6
+CAPACITY_MW = 30.0
+SCENARIO_REFERENCE_W = 10 * MW
+TURBINES = ("T1", "T2", "T3")
+DT_S = 0.05
+MAX_BODY_BYTES = 4096
+TOKEN = "fuzz-" + uuid.uuid4().hex
+WRITES = {"POST", "PUT", "DELETE"}
+BAD_AUTH = [
+    {},
+    {"Authorization": "Bearer wrong"},
+    {"Authorization": f"Bearer {TOKEN[:-1]}"},
+    {"Authorization": f"Bearer {TOKEN}x"},
+    {"Authorization": f"bearer{TOKEN}"},
+    {"Authorization": f"Basic {TOKEN}"},
+    {"Authorization": "Bearer "},
+    {"X-Api-Token": TOKEN},
+]
+# The event stream never ends without ?limit: tested in test_tso_api, not fuzzed.
+SCHEMA = schemathesis.openapi.from_dict(create_app().openapi()).exclude(path="/v1/farm/stream")
+WRITE_SCHEMA = SCHEMA.include(method=sorted(WRITES))
+# A body over the size limit is refused with 413 before it is parsed: a rejection too.
+_rejection = SCHEMA.config.checks.negative_data_rejection
+_rejection.expected_statuses = [*_rejection.expected_statuses, "413"]
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
+                phases=[Phase.explicit, Phase.generate],
+                suppress_health_check=list(HealthCheck))
+
+
+# status codes met, per test and operation (the last test checks the fuzzing was not vacuous)
+SEEN: dict[str, Counter[tuple[str, int]]] = {"no token": Counter(), "token": Counter()}
+
+
+def _cases(schema) -> st.SearchStrategy:
+    return st.one_of(schema.as_strategy(generation_mode=GenerationMode.POSITIVE),
+                     schema.as_strategy(generation_mode=GenerationMode.NEGATIVE))
+
+
+class LoopFarm:
+    """The farm controller's side without plant: TSO messages -> TsoLink -> FarmState at 20 Hz."""
+
+    def __init__(self, endpoint: str, farm_id: str) -> None:
+        self.farm_id = farm_id
+        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
+        self.link = TsoLink(CAPACITY_MW * MW)
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.reference_w = SCENARIO_REFERENCE_W
+        self.source = "scenario"
+
+    def __enter__(self) -> LoopFarm:
+        self.bus.open()
+        self.link.subscribe(self.bus)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(5.0)
+        self.bus.close()
+
+    def commands(self) -> int:
+        """TSO messages applied (heartbeats and frequency measurements left out)."""
+        with self.lock:
+            return sum(n for name, n in self.link.counts.items()
+                       if name not in ("TsoHeartbeat", "FrequencyMeasurement"))
+
+    def _run(self) -> None:
+        tick = 0
+        while not self.stop.is_set():
+            with self.lock:
+                for message in self.bus.receive_all():
+                    self.link.handle(message)
+                time_s = tick * DT_S
+                decision = self.link.step(time_s, DT_S, 24 * MW, scenario_reference_w=SCENARIO_REFERENCE_W)
+                fields = self.link.farm_state_fields(decision)
+                self.reference_w, self.source = decision.reference_w, fields["reference_source"]
+            p_w = decision.reference_w / len(TURBINES)
+            self.bus.publish(FarmState(
+                farm_id=self.farm_id, tick=tick, time_s=time_s, total_power_w=3 * p_w,
+                available_power_w=24 * MW, error_w=0.0, integrator_w=0.0, n_saturated=0,
+                live_turbines=TURBINES,
+                turbines=tuple(TurbineSummary(turbine_id=t, p_gen_w=p_w, p_dem_w=p_w, saturated=False,
+                                              mode="derated", last_seen_s=time_s) for t in TURBINES),
+                **fields))
+            tick += 1
+            self.stop.wait(DT_S)
+
+
+class Api:
+    def __init__(self, url: str, farm: LoopFarm) -> None:
+        self.url = url
+        self.farm = farm
+        self.http = httpx.Client(base_url=url, timeout=10.0)
+
+    def published(self) -> int:
+        """Commands the API published to the farm (its /metrics; heartbeats left out)."""
+        text = self.http.get("/metrics").text
+        pattern = r'^windfarm_apc_api_commands_published_total\{type="(\w+)"\} ([0-9.e+]+)$'
+        return sum(int(float(n)) for kind, n in re.findall(pattern, text, re.MULTILINE)
+                   if kind != "TsoHeartbeat")
+
+
+@pytest.fixture(scope="module")
+def api(zenoh_router) -> Iterator[Api]:
+    farm_id = "fuzz" + uuid.uuid4().hex[:10]
+    port = free_tcp_port()
+    tracker = Processes()
+    with LoopFarm(zenoh_router.endpoint, farm_id) as farm:
+        try:
+            process = tracker.python_module(
+                "services.tso_api", "--zenoh-connect", zenoh_router.endpoint, "--farm-id", farm_id,
+                "--installed-capacity-mw", str(CAPACITY_MW), "--api-port", str(port),
+                "--ack-timeout-s", "0", "--max-body-bytes", str(MAX_BODY_BYTES), "--no-access-log",
+                "--log-level", "WARNING", env={"WINDFARM_APC_API_TOKEN": TOKEN})
+            tracker.reader(process).wait_for_event("ready", 30.0)
+            api = Api(f"http://127.0.0.1:{port}", farm)
+            deadline = time.monotonic() + 10.0
+            while api.http.get("/v1/farm").status_code != 200:
+                assert time.monotonic() < deadline, "the API never saw the farm state"
+                time.sleep(0.05)
+            yield api
+            api.http.close()
+        finally:
+            codes = tracker.stop_all()
+    assert codes == [0], codes
+
+
+@FUZZ
+@given(case=_cases(WRITE_SCHEMA), auth=st.sampled_from(BAD_AUTH))
+def test_without_the_token_no_write_gets_through(api, case, auth) -> None:
+    before_published, before_applied = api.published(), api.farm.commands()
+    response = case.call(base_url=api.url, headers=auth, timeout=10)
+    SEEN["no token"][(f"{case.method.upper()} {case.path}", response.status_code)] += 1
+    # refused: 401, or already 400/413/422 for a body that cannot be read at all
+    assert 400 <= response.status_code < 500, (case.as_curl_command(), response.status_code)
+    assert api.published() == before_published
+    assert api.farm.commands() == before_applied
+
+
+def test_without_the_token_the_reference_in_force_never_changed(api) -> None:
+    """Runs after the fuzzing above: nothing of it reached the farm."""
+    time.sleep(3 * DT_S)
+    assert api.farm.commands() == 0
+    assert (api.farm.source, api.farm.reference_w) == ("scenario", SCENARIO_REFERENCE_W)
+    view = api.http.get("/v1/farm").json()
+    assert (view["reference_source"], view["reference_mw"]) == ("scenario", SCENARIO_REFERENCE_W / MW)
+
+
+@FUZZ
+@given(case=_cases(SCHEMA))
+def test_with_the_token_no_5xx_and_only_accepted_writes_publish(api, case) -> None:
+    before = api.published()
+    response = case.call(base_url=api.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10)
+    SEEN["token"][(f"{case.method.upper()} {case.path}", response.status_code)] += 1
+    assert response.status_code < 500, (case.as_curl_command(), response.text)
+    published = api.published() - before
+    accepted = case.method.upper() in WRITES and response.status_code in (200, 202)
+    assert published == (1 if accepted else 0), (case.as_curl_command(), response.status_code, published)
+    # schemathesis' checks (documented status codes, response schemas, content types, negative
+    # data rejected), but for positive_data_acceptance: limits that depend on the installed
+    # capacity (a setting) are not in the static schema, so a schema-valid 31 MW is a 422
+    case.validate_response(response, excluded_checks=[positive_data_acceptance])
+
+
+def test_the_fuzzing_was_not_vacuous(api) -> None:
+    """Both runs covered every write, the authorised one got writes accepted (and applied by
+    the farm) and writes refused, and the other was refused for the token."""
+    for name, seen in SEEN.items():
+        operations = {op for op, _ in seen}
+        assert {f"{m} {p}" for m, p in (op.split(" ") for op in operations)} >= {
+            "POST /v1/setpoints", "POST /v1/schedule", "PUT /v1/frequency/response"}, name
+    accepted = sum(n for (op, code), n in SEEN["token"].items() if code in (200, 202) and op[0] in "PD")
+    refused = sum(n for (_, code), n in SEEN["token"].items() if code in (400, 413, 422))
+    assert accepted >= 20 and refused >= 20, SEEN["token"]
+    assert sum(n for (_, code), n in SEEN["no token"].items() if code == 401) >= 50, SEEN["no token"]
+    assert api.farm.commands() >= 10  # what was accepted did reach the farm
+    print("\nfuzzing statuses:", {k: dict(v) for k, v in SEEN.items()})
+
+
+# ---------------------------------------------------------------------------- body size
+
+
+def _raw_request(port: int, head: str, chunks: list[bytes]) -> str:
+    """Send a request head and body chunks over a socket; the status line of the answer."""
+    with socket.create_connection(("127.0.0.1", port), timeout=5.0) as sock:
+        sock.sendall(head.encode())
+        try:
+            for chunk in chunks:
+                sock.sendall(chunk)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the server answered and closed before the whole body was sent
+        answer = b""
+        while b"\r\n" not in answer:
+            data = sock.recv(4096)
+            if not data:
+                break
+            answer += data
+    return answer.split(b"\r\n", 1)[0].decode()
+
+
+def _chunked(body: bytes, size: int = 1000) -> list[bytes]:
+    parts = [body[i:i + size] for i in range(0, len(body), size)]
+    return [b"%x\r\n%s\r\n" % (len(p), p) for p in parts] + [b"0\r\n\r\n"]
+
+
+def test_bodies_are_size_limited_declared_or_chunked(api) -> None:
+    port = int(api.url.rsplit(":", 1)[1])
+    points = ",".join(f'{{"offset_s": {i}, "power_mw": 5.0}}' for i in range(300))
+    big = f'{{"kind": "points", "points": [{points}]}}'.encode()
+    small = b'{"kind": "points", "points": [{"offset_s": 0, "power_mw": 5.0}]}'
+    assert len(big) > MAX_BODY_BYTES > len(small)
+    head = ("POST /v1/schedule HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+            f"Authorization: Bearer {TOKEN}\r\nConnection: close\r\n")
+    before = api.published()
+    # chunked (no Content-Length): refused while it streams in
+    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(big)) \
+        == "HTTP/1.1 413 Request Entity Too Large"
+    # a declared length over the limit: refused before the body is read
+    assert _raw_request(port, head + f"Content-Length: {len(big)}\r\n\r\n", [big]) \
+        == "HTTP/1.1 413 Request Entity Too Large"
+    # an endless chunked body is cut off too (the server does not wait for the end)
+    endless = [b"%x\r\n%s\r\n" % (1000, b" " * 1000)] * 1000
+    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", endless).endswith("413 Request Entity Too Large")
+    assert api.published() == before
+    # the same request under the limit, chunked, goes through
+    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(small, 16)) \
+        == "HTTP/1.1 202 Accepted"
+    assert api.published() == before + 1
+    # and the server still serves
+    assert api.http.get("/healthz").status_code == 200
