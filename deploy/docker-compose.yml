@@ -94,3 +94,45 @@ services:
       timeout: 10s
       retries: 3
       start_period: 20s
+
+  tso-api:
+    <<: *farm-service
+    # Inside the container the API listens on every interface so the published port reaches
+    # it; the host publishes it on loopback only. Set the token in the environment first:
+    #   WINDFARM_APC_API_TOKEN=$(openssl rand -hex 32) docker-compose -f deploy/docker-compose.yml up
+    command: ["python", "-m", "services.tso_api", "--api-host", "0.0.0.0", "--api-port", "8000"]
+    environment:
+      WINDFARM_APC_FARM_ID: farm1
+      WINDFARM_APC_ZENOH_CONFIG_FILE: /etc/windfarm-apc/zenoh/client.json5
+      WINDFARM_APC_LOG_LEVEL: INFO
+      WINDFARM_APC_API_TOKEN: ${WINDFARM_APC_API_TOKEN}
+    ports:
+      - "127.0.0.1:8000:8000/tcp"
+    healthcheck:
+      test: ["CMD", "python", "-m", "windfarm_apc.healthcheck", "http://127.0.0.1:8000/healthz"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 20s
+
+  telemetry:
+    <<: *farm-service
+    # Keeps every tick in /runs and serves rerun's web viewer (open the URL it prints,
+    # http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy).
+    command: ["python", "-m", "services.telemetry", "--viewer", "web", "--bind-ip", "0.0.0.0",
+              "--run-dir", "/runs/farm1"]
+    ports:
+      - "127.0.0.1:9090:9090/tcp"
+      - "127.0.0.1:9876:9876/tcp"
+    volumes:
+      - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
+      - runs:/runs
+    healthcheck:
+      test: ["CMD", "python", "-m", "windfarm_apc.healthcheck", "http://127.0.0.1:9090/"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
+
+volumes:
+  runs: {}  # the telemetry's traces, one folder per farm

@@ -51,10 +51,15 @@ def _host_path(volume: str) -> tuple[Path, str]:
     return (DEPLOY / host).resolve(), container
 
 
+def _bind_mounts(service: dict) -> list[str]:
+    """Volumes that mount a file of the repository (named volumes like ``runs:/runs`` are not)."""
+    return [v for v in service.get("volumes", []) if v.startswith((".", "/"))]
+
+
 def _help_env(service: dict) -> dict[str, str]:
     """The service's compose environment, with container paths of mounted files mapped to the
     repository's files, so the command runs here as it would in its container."""
-    mounts = {container: str(host) for host, container in (_host_path(v) for v in service.get("volumes", []))}
+    mounts = {container: str(host) for host, container in (_host_path(v) for v in _bind_mounts(service))}
     env = {k: str(v) for k, v in (service.get("environment") or {}).items()}
     env = {k: mounts.get(v, v) for k, v in env.items()}
     return {**os.environ, **env}
@@ -113,7 +118,8 @@ def test_router_is_the_official_image_pinned_to_the_python_package() -> None:
 def test_the_study_farm_is_deployed() -> None:
     commands = {name: _python_module_of(s["command"]) for name, s in _farm_services().items()}
     modules = sorted(module for module, _ in commands.values())
-    assert modules == ["services.farm_controller", "services.plant"] + ["services.turbine_agent"] * 3
+    assert modules == (["services.farm_controller", "services.plant", "services.telemetry",
+                        "services.tso_api"] + ["services.turbine_agent"] * 3)
     turbine_ids = sorted(args[args.index("--turbine-id") + 1] for module, args in commands.values() if module == "services.turbine_agent")
     assert turbine_ids == ["T1", "T2", "T3"]
     farm_ids = {s["environment"]["WINDFARM_APC_FARM_ID"] for s in _farm_services().values()}
@@ -129,7 +135,7 @@ def test_every_service_has_a_health_check_and_waits_for_the_router() -> None:
 
 def test_mounted_files_exist_and_the_config_file_is_mounted() -> None:
     for name, service in _services().items():
-        for volume in service.get("volumes", []):
+        for volume in _bind_mounts(service):
             host, _container = _host_path(volume)
             assert host.is_file(), f"{name} mounts {host}, which does not exist"
     for name, service in _farm_services().items():
@@ -188,7 +194,12 @@ def test_health_check_command_is_a_real_entry_point(name: str, service: dict) ->
     module, args = _python_module_of(test[1:])
     result = _run_help(module, args, _help_env(service))
     assert result.returncode == 0, result.stderr
-    assert "--role" in result.stdout
+    if module == "windfarm_apc.healthcheck":
+        # an HTTP service: the check fetches a port the service publishes
+        port = args[0].split(":")[2].split("/")[0]
+        assert any(p.split(":")[-1].split("/")[0] == port for p in service["ports"]), name
+    else:
+        assert "--role" in result.stdout
 
 
 # ---------------------------------------------------------------------------- Dockerfile
@@ -208,3 +219,21 @@ def test_dockerfile_installs_the_project_as_a_non_root_user() -> None:
     cmd = json.loads(next(line for line in instructions if line.startswith("CMD "))[4:])
     module, args = _python_module_of(cmd)
     assert _run_help(module, [a for a in args if a != "--help"], dict(os.environ)).returncode == 0
+
+
+def test_http_healthcheck_passes_on_2xx_and_fails_on_a_closed_port() -> None:
+    import http.server
+    import threading
+
+    from windfarm_apc import healthcheck
+    from windfarm_apc.bus import free_tcp_port
+
+    server = http.server.HTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        assert healthcheck.main([f"http://127.0.0.1:{server.server_port}/"]) == 0
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert healthcheck.main([f"http://127.0.0.1:{free_tcp_port()}/", "--timeout-s", "1"]) == 1
