@@ -59,7 +59,7 @@ def _farm(processes, endpoint: str, farm_id: str, clock: str, turbines, *extra: 
 def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
     processes, router_endpoint, farm_id
 ) -> None:
-    timeout_s = 2.0
+    timeout_s = 1.5
     farm = _farm(processes, router_endpoint, farm_id, "lockstep", ("T1", "T2"),
                  "--lockstep-timeout-s", str(timeout_s))
     for process in farm.values():
@@ -71,7 +71,7 @@ def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
     assert plant_exit_s < timeout_s + 3.0
     failed = processes.reader(farm["plant"]).wait_for_event("failed", 1.0)
     assert failed["missing"] == ["turbine T3"]
-    assert "T3" in failed["reason"] and "2 s" in failed["reason"]
+    assert "T3" in failed["reason"] and "1.5 s" in failed["reason"]
     assert "turbine T3" in farm["plant"].stderr.read()
     controller_code = farm["farm_controller"].wait(2 * timeout_s + 5.0)
     assert controller_code == 1
@@ -81,6 +81,29 @@ def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
     for turbine_id in ("T1", "T2"):
         assert farm[turbine_id].wait(2 * timeout_s + 5.0) == 1
         assert processes.reader(farm[turbine_id]).wait_for_event("failed", 1.0)["missing"] == ["plant"]
+
+
+def test_run_networked_fails_naming_the_turbine_that_never_answered() -> None:
+    from dataclasses import replace
+
+    from windfarm_apc import launcher
+
+    def two_of_three_agents(plan):
+        return launcher.turbine_agent_specs(replace(plan, turbine_ids=plan.turbine_ids[:2]))
+
+    services = launcher.FARM_SERVICES  # what run_networked starts (edited in place, restored)
+    index = services.index(launcher.turbine_agent_specs)
+    services[index] = two_of_three_agents
+    scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=5.0)
+    started_s = time.monotonic()
+    try:
+        with pytest.raises(networked.NetworkedRunError) as raised:
+            run_networked(scenario, lockstep_timeout_s=1.0)
+    finally:
+        services[index] = launcher.turbine_agent_specs
+    message = str(raised.value)
+    assert "plant exited with 1" in message and "turbine T3" in message
+    assert time.monotonic() - started_s < 20.0  # 1 s timeouts, a few process starts
 
 
 def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
