@@ -9,7 +9,13 @@ import os
 import pytest
 from pydantic import Field
 
-from windfarm_apc.settings import DEFAULT_ZENOH_CONNECT, ServiceSettings, TurbineId, settings_from_args
+from windfarm_apc.settings import (
+    DEFAULT_LEASE_MS,
+    DEFAULT_ZENOH_CONNECT,
+    ServiceSettings,
+    TurbineId,
+    settings_from_args,
+)
 
 
 class AgentLikeSettings(ServiceSettings):
@@ -32,7 +38,7 @@ def test_defaults() -> None:
     assert settings.zenoh_connect == [DEFAULT_ZENOH_CONNECT]
     assert settings.zenoh_mode == "client"
     assert settings.dt_s == 0.1
-    assert settings.lease_ms is None
+    assert settings.lease_ms == DEFAULT_LEASE_MS == 1500  # the farm network's lease (issue 7)
     assert settings.log_level == "INFO"
 
 

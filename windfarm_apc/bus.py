@@ -57,7 +57,7 @@ from windfarm_apc.protocol import (
     TurbineStatus,
     validate_id,
 )
-from windfarm_apc.settings import ServiceSettings, TurbineId, settings_from_args
+from windfarm_apc.settings import DEFAULT_LEASE_MS, ServiceSettings, TurbineId, settings_from_args
 
 __all__ = [
     "DEFAULT_POLL_S",
@@ -102,6 +102,7 @@ def zenoh_config(
     config_file: str | Path | None = None,
     connect_timeout_ms: int | None = None,
     lease_ms: int | None = None,
+    reconnect_ms: int | None = None,
     multicast_scouting: bool | None = False,
     extra_json5: Mapping[str, Any] | None = None,
 ) -> zenoh.Config:
@@ -112,6 +113,17 @@ def zenoh_config(
     from finding routers and peers of other processes on the machine: it talks only to the
     endpoints it is given. ``extra_json5`` maps config paths to values (JSON-encoded here),
     e.g. ``{"transport/link/tx/keep_alive": 4}``. A bad value raises ValueError naming the key.
+
+    ``lease_ms`` is the lease this session *announces* (``transport/link/tx/lease``): the other
+    end of each link closes it after that long without a message or keep-alive (sent every
+    lease / ``keep_alive`` = 4), and a router then drops the session's liveliness tokens. So
+    the router's lease bounds how fast its clients notice it is gone, and each client's lease
+    how fast the router (and everyone through it) notices that client is gone. A closed TCP
+    connection (a killed process) is noticed at once, whatever the lease.
+
+    ``reconnect_ms``: a client that loses its router keeps its session and every declaration
+    and retries (``connect/retry``) from every ``reconnect_ms``, doubling up to four times that;
+    on reconnection its subscribers and tokens are declared again by Zenoh itself.
     """
     if config_file is not None:
         path = Path(config_file)
@@ -139,6 +151,12 @@ def zenoh_config(
         if not (isinstance(lease_ms, int) and lease_ms >= 100):
             raise ValueError(f"lease_ms must be an int >= 100, got {lease_ms!r}")
         _insert(config, "transport/link/tx/lease", lease_ms)
+    if reconnect_ms is not None:
+        if not (isinstance(reconnect_ms, int) and reconnect_ms >= 10):
+            raise ValueError(f"reconnect_ms must be an int >= 10, got {reconnect_ms!r}")
+        _insert(config, "connect/retry", {"period_init_ms": reconnect_ms,
+                                          "period_max_ms": 4 * reconnect_ms,
+                                          "period_increase_factor": 2.0})
     if multicast_scouting is not None:
         _insert(config, "scouting/multicast/enabled", bool(multicast_scouting))
     for key, value in (extra_json5 or {}).items():
@@ -685,7 +703,9 @@ def _router_main(argv: Sequence[str]) -> int:
     )
     parser.add_argument("--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     parser.add_argument("--config-file", help="Zenoh JSON5 config file for the router")
-    parser.add_argument("--lease-ms", type=int, help="link lease (transport/link/tx/lease)")
+    parser.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
+                        help="link lease the router announces (transport/link/tx/lease): its "
+                        f"clients notice it is gone after this long (default {DEFAULT_LEASE_MS})")
     args = parser.parse_args(argv)
     listen = args.listen or ([] if args.config_file else ["tcp/127.0.0.1:7447"])
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")

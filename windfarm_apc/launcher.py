@@ -14,6 +14,12 @@ The supervisor prints what runs where, reports a child that exits (with its code
 SIGTERM to all, wait up to ``STOP_GRACE_S``, SIGKILL whoever is left. Children run in their own
 session (a terminal's Ctrl-C reaches the launcher only, which then stops them in order) and, on
 Linux, get SIGTERM if the launcher itself dies.
+
+Faults (issue 7): the embedded router announces the farm network's link lease
+(``settings.DEFAULT_LEASE_MS``, or ``WINDFARM_APC_LEASE_MS``), as every service does, so a
+service cut off is dropped within it. The farm controller keeps the last valid reference in
+``farm-controller-state.json`` in the run folder (``WINDFARM_APC_STATE_FILE`` chooses another
+file), so a farm controller restarted by ``--restart`` keeps it.
 """
 
 from __future__ import annotations
@@ -75,6 +81,8 @@ class LaunchPlan:
     api_token: str | None = field(default=None, repr=False)  # given to the API's environment
     # the telemetry service (live viewer and the run's trace); None: no telemetry
     telemetry_args: tuple[str, ...] | None = None
+    # appended to the farm controller's command (e.g. --state-file)
+    farm_controller_args: tuple[str, ...] = ()
 
     def common_args(self) -> list[str]:
         args = ["--scenario", self.scenario, "--clock", self.clock,
@@ -113,7 +121,8 @@ def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
 
 
 def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
-    return [ChildSpec("farm-controller", "services.farm_controller", tuple(plan.common_args()))]
+    return [ChildSpec("farm-controller", "services.farm_controller",
+                      tuple(plan.common_args() + list(plan.farm_controller_args)))]
 
 
 def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
@@ -423,6 +432,7 @@ def run_up(
     if dt_s is not None:
         extra += ["--dt-s", repr(float(dt_s))]
     endpoint = connect if connect is not None else router_listen
+    lease_ms = _lease_ms_from_env()
     api_token = os.environ.get("WINDFARM_APC_API_TOKEN") or None
     token_generated = api_token is None
     if token_generated:
@@ -448,11 +458,19 @@ def run_up(
         if record is not None:
             record = Path(record).resolve()
             telemetry_args += ("--record", str(record))
+    farm_controller_args: tuple[str, ...] = ()
+    if clock == "realtime" and not os.environ.get("WINDFARM_APC_STATE_FILE"):
+        if run_dir is None:  # no telemetry: the state lives as long as this launcher
+            workdir = workdir or tempfile.TemporaryDirectory(prefix="windfarm-up-")
+            state_dir = Path(workdir.name)
+        else:
+            state_dir = Path(run_dir)
+        farm_controller_args = ("--state-file", str(state_dir / "farm-controller-state.json"))
     plan = LaunchPlan(
         scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
         lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
         api_host=api_host, api_port=api_port, api_token=api_token,
-        telemetry_args=telemetry_args,
+        telemetry_args=telemetry_args, farm_controller_args=farm_controller_args,
     )
     supervisor = Supervisor(farm_specs(plan, SERVICES), restart=restart, out=out)
     say = supervisor.say
@@ -462,10 +480,10 @@ def run_up(
             runner = stack.enter_context(ServiceRunner("up"))
             router = None
             if connect is None:
-                router = stack.enter_context(run_router(router_listen))
+                router = stack.enter_context(run_router(router_listen, lease_ms=lease_ms))
                 wait_for_endpoint(router_listen, 10.0)
                 say(f"zenoh router embedded in this process (pid {os.getpid()}), "
-                    f"listening on {router_listen}")
+                    f"listening on {router_listen}, link lease {lease_ms} ms")
             else:
                 say(f"every service connects to the zenoh router at {connect}")
             say(f"scenario {loaded.name} ({scenario_arg}): {loaded.n_turbines} turbines "
@@ -504,6 +522,23 @@ def run_up(
 
 
 TELEMETRY_START_TIMEOUT_S = 30.0
+
+
+def _lease_ms_from_env() -> int:
+    """The embedded router's lease: ``WINDFARM_APC_LEASE_MS`` (as the services read it) or the
+    farm network's default."""
+    from windfarm_apc.settings import DEFAULT_LEASE_MS
+
+    text = os.environ.get("WINDFARM_APC_LEASE_MS", "").strip()
+    if not text:
+        return DEFAULT_LEASE_MS
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"WINDFARM_APC_LEASE_MS must be an integer of ms, got {text!r}") from None
+    if value < 100:
+        raise ValueError(f"WINDFARM_APC_LEASE_MS must be >= 100, got {value}")
+    return value
 
 
 def _start_telemetry_first(supervisor: Supervisor, endpoint: str, farm_id: str, router,

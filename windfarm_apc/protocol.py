@@ -217,6 +217,11 @@ class TurbineStatus(Message):
     pitch_deg: float
     rotor_speed_rad_s: float
     rotor_speed_reference_rad_s: float
+    # where p_dem_w came from: "farm" (a demand of the farm controller, fresh), "initial" (none
+    # received yet: the feed-forward share at tick 0, else the turbine's present power), "hold"
+    # (the last demand, older than a tick), "fallback-last" / "fallback-cap" / "fallback-greedy"
+    # (the farm controller silent for longer than the agent's hold time)
+    demand_source: ShortText | None = None
 
 
 class TurbineDemand(Message):
@@ -250,6 +255,9 @@ class TurbineSummary(_Strict):
     saturated: bool
     mode: ShortText
     last_seen_s: NonNegativeFloat
+    # False: the farm controller does not control it now (agent gone, or its status too old);
+    # p_gen_w is then the plant's measurement of it and p_dem_w what it is asked to hold
+    online: bool = True
 
 
 class ActiveSource(_Strict):
@@ -283,6 +291,16 @@ class FarmState(Message):
     active_sources: tuple[ActiveSource, ...] = ()
     frequency_hz: PositiveFloat | None = None
     applied_command_ids: Annotated[tuple[CommandId, ...], Field(max_length=16)] = ()
+    # Faults (issue 7). tso_link: "ok", or the communication-loss fallback in force
+    # ("fallback-default": the configured default setpoint; "fallback-last": the last valid
+    # reference kept). offline_turbines: the turbines out of the control loop (their share of
+    # alpha redistributed over the others). measurement_complete False: some turbine's power is
+    # unknown (no fresh status, no plant reading), so the integrator is frozen.
+    tso_link: ShortText | None = None
+    offline_turbines: tuple[Id, ...] = ()
+    measurement_complete: bool = True
+    integrator_mode: ShortText | None = None
+    alpha: tuple[NonNegativeFloat, ...] = ()
 
 
 class ClockTick(Message):

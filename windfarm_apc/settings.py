@@ -24,6 +24,8 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from windfarm_apc.protocol import validate_id
 
 __all__ = [
+    "DEFAULT_LEASE_MS",
+    "DEFAULT_RECONNECT_MS",
     "DEFAULT_ZENOH_CONNECT",
     "ENV_PREFIX",
     "FarmId",
@@ -36,6 +38,10 @@ __all__ = [
 
 ENV_PREFIX = "WINDFARM_APC_"
 DEFAULT_ZENOH_CONNECT = "tcp/127.0.0.1:7447"
+# The farm network's link lease: a turbine agent cut off is dropped within 1.5 s (Zenoh's
+# default is 10 s); keep-alives go 4 times per lease, so one late keep-alive is harmless.
+DEFAULT_LEASE_MS = 1500
+DEFAULT_RECONNECT_MS = 250
 # Link protocols a Zenoh endpoint may name (<protocol>/<address>[?metadata][#config]).
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
@@ -111,10 +117,17 @@ class ServiceSettings(BaseSettings):
         description="how long to keep trying to reach the endpoints at start (-1: forever)",
     )
     lease_ms: int | None = Field(
-        None,
+        DEFAULT_LEASE_MS,
         ge=100,
-        description="Zenoh link lease (transport/link/tx/lease); a lost peer is noticed "
-        "after it (Zenoh default 10000)",
+        description="Zenoh link lease (transport/link/tx/lease) this session announces: the "
+        "router drops its link, and its liveliness tokens, after this long without hearing "
+        "from it (keep-alives every lease/4); None: Zenoh's 10000",
+    )
+    zenoh_reconnect_ms: int | None = Field(
+        DEFAULT_RECONNECT_MS,
+        ge=10,
+        description="after losing its router the session retries every this many ms (doubling "
+        "up to 4 times as long; Zenoh's connect/retry); None: Zenoh's default (1000)",
     )
     dt_s: float = Field(0.1, gt=0.0, allow_inf_nan=False, description="control time step")
     log_level: Annotated[
@@ -141,7 +154,8 @@ class ServiceSettings(BaseSettings):
             "listen": chosen("zenoh_listen", self.zenoh_listen),
             "config_file": self.zenoh_config_file,
             "connect_timeout_ms": chosen("zenoh_connect_timeout_ms", self.zenoh_connect_timeout_ms),
-            "lease_ms": self.lease_ms,
+            "lease_ms": chosen("lease_ms", self.lease_ms),
+            "reconnect_ms": chosen("zenoh_reconnect_ms", self.zenoh_reconnect_ms),
             "multicast_scouting": None if from_file else False,
         }
         kwargs.update(overrides)

@@ -152,11 +152,15 @@ class FarmController:
         p_gen_w: Sequence[float],
         saturated: Sequence[bool],
         dt_s: float | None = None,
+        *,
+        freeze_integrator: bool = False,
     ) -> FarmControllerOutput:
         """One tick: the farm reference r[k] and the statuses of tick k -> P_dem[k].
 
         ``dt_s`` overrides the nominal step for this tick (a late tick integrates longer);
-        K_I stays the one from the parameters.
+        K_I stays the one from the parameters. ``freeze_integrator`` keeps u as it is this tick
+        (mode ``"frozen"``; the correction still applies): for a tick whose farm power
+        measurement is incomplete, so a missing turbine does not wind the integrator up.
         """
         p = self._params
         n = p.n_turbines
@@ -177,7 +181,9 @@ class FarmController:
         assert alpha is not None
 
         if p.law == "closed_loop":
-            if n_saturated == 0:
+            if freeze_integrator:
+                mode = "frozen"
+            elif n_saturated == 0:
                 self._integrator_w = 0.0
                 mode = "reset"
             elif n_saturated == n:
@@ -209,6 +215,123 @@ class FarmController:
             reference_w=r,
             p_farm_w=p_farm_w,
         )
+
+
+# ---------------------------------------------------------------------------- live set
+# When turbines leave or join the control loop (an agent lost or back, a controller restarted)
+# the distribution changes. Done naively this is a power jump: alpha_i r moves by MW at once.
+# ``bumpless_alpha`` finds the alpha and integrator that reproduce the demands in force, and
+# ``AlphaBlend`` moves alpha from there to the new target over a ramp while the integrator
+# keeps the farm on its reference.
+
+
+def target_alpha(nominal_alpha: Sequence[float], controlled: Sequence[bool]) -> tuple[float, ...]:
+    """The nominal distribution over the controlled turbines only: 0 for the others, the rest
+    renormalised to sum 1 (uniform over the controlled ones if their nominal shares are all 0;
+    the nominal one if none is controlled)."""
+    alpha = [float(a) for a in nominal_alpha]
+    mask = [bool(c) for c in controlled]
+    if len(mask) != len(alpha):
+        raise ValueError(f"controlled must have {len(alpha)} entries, got {len(mask)}")
+    if not any(mask):
+        return tuple(alpha)
+    kept = [a if c else 0.0 for a, c in zip(alpha, mask)]
+    total = math.fsum(kept)
+    if total <= 0.0:
+        share = 1.0 / sum(mask)
+        return tuple(share if c else 0.0 for c in mask)
+    return tuple(a / total for a in kept)
+
+
+def bumpless_alpha(
+    p_dem_w: Sequence[float],
+    saturated: Sequence[bool],
+    controlled: Sequence[bool],
+    reference_w: float,
+    integrator_w: float,
+) -> tuple[tuple[float, ...], float] | None:
+    """Alpha and integrator u under which the law reproduces the demands in force.
+
+    ``p_dem_w`` are the demands in force (the last ones sent); ``saturated`` the turbines' flags
+    (a turbine that is not ``controlled`` gets alpha 0 and counts as saturated: no correction);
+    ``reference_w`` the reference the controlled turbines share. Unsaturated turbines need
+    ``alpha_i r + u = P_dem_i``, saturated ones ``alpha_i r = P_dem_i``, and the alphas sum to 1:
+    ``u = (sum P_dem - r) / n_unsaturated``. When the law will reset u (no turbine saturated or
+    out of control), u = 0 and alpha is the demands' shares. Negative shares are clipped and
+    the rest renormalised (then not exactly bumpless). None when nothing can be solved (no
+    controlled turbine, r = 0, or no demand at all).
+    """
+    d = [float(x) for x in p_dem_w]
+    n = len(d)
+    sat = [bool(s) for s in saturated]
+    ctrl = [bool(c) for c in controlled]
+    if len(sat) != n or len(ctrl) != n:
+        raise ValueError(f"saturated and controlled must have {n} entries")
+    r = float(reference_w)
+    if not any(ctrl) or not (r > 0.0) or not math.isfinite(r):
+        return None
+    unsat = [i for i in range(n) if ctrl[i] and not sat[i]]
+    resets = len(unsat) == n  # every turbine controlled and none saturated
+    if resets:
+        u = 0.0
+    elif unsat:
+        u = (math.fsum(d[i] for i in range(n) if ctrl[i]) - r) / len(unsat)
+    else:
+        u = float(integrator_w)  # held: no turbine takes the correction anyway
+    alpha = []
+    for i in range(n):
+        if not ctrl[i]:
+            alpha.append(0.0)
+        elif sat[i] or resets:
+            alpha.append(max(d[i] / r, 0.0))
+        else:
+            alpha.append(max((d[i] - u) / r, 0.0))
+    total = math.fsum(alpha)
+    if total <= 0.0:
+        return None
+    return tuple(a / total for a in alpha), u
+
+
+class AlphaBlend:
+    """Moves alpha linearly from a start to a target over ``ramp_s`` (of farm time)."""
+
+    def __init__(self, alpha: Sequence[float]) -> None:
+        self._start = tuple(float(a) for a in alpha)
+        self._target = self._start
+        self._ramp_s = 0.0
+        self._elapsed_s = 0.0
+
+    @property
+    def target(self) -> tuple[float, ...]:
+        return self._target
+
+    @property
+    def active(self) -> bool:
+        return self._elapsed_s < self._ramp_s
+
+    def start(self, start: Sequence[float], target: Sequence[float], ramp_s: float) -> None:
+        if not _is_finite_number(ramp_s) or ramp_s < 0.0:
+            raise ValueError(f"ramp_s must be a finite number >= 0, got {ramp_s!r}")
+        self._start = tuple(float(a) for a in start)
+        self._target = tuple(float(a) for a in target)
+        if len(self._start) != len(self._target):
+            raise ValueError("start and target must have the same length")
+        self._ramp_s = float(ramp_s)
+        self._elapsed_s = 0.0
+
+    def value(self) -> tuple[float, ...]:
+        if self._ramp_s <= 0.0 or self._elapsed_s >= self._ramp_s:
+            return self._target
+        f = self._elapsed_s / self._ramp_s
+        blended = [a + (b - a) * f for a, b in zip(self._start, self._target)]
+        total = math.fsum(blended)
+        return tuple(x / total for x in blended)
+
+    def advance(self, dt_s: float) -> tuple[float, ...]:
+        """Alpha for this tick, then move on by ``dt_s``."""
+        alpha = self.value()
+        self._elapsed_s += float(dt_s)
+        return alpha
 
 
 def _is_finite_number(x: object) -> bool:

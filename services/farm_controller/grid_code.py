@@ -464,6 +464,73 @@ class ReferenceManager:
         else:
             self._last_contact_s = _non_negative(time_s, "time_s")
 
+    # -- persistence (the last valid reference survives a restart of the farm controller)
+    def snapshot(self) -> dict:
+        """The functions in force and the ramp states, as plain JSON-able data.
+
+        Start times are farm times (already resolved), so a restarted controller of a farm that
+        kept running resumes every window and schedule where it was. Frequency measurements
+        and the time of the last TSO contact are not kept: they are facts of the moment.
+        """
+        def function(value) -> dict | None:
+            if value is None:
+                return None
+            return {"type": type(value).__name__, **dataclasses.asdict(value)}
+
+        return {
+            "absolute": function(self.absolute),
+            "schedule": function(self.schedule),
+            "delta": function(self.delta),
+            "gradient": function(self.gradient),
+            "stop": function(self.stop),
+            "frequency_response": function(self.frequency_response),
+            "absolute_value_w": self._absolute_value_w,
+            "reference_in_force_w": self._gradient_state_w,
+        }
+
+    def restore(self, snapshot: dict) -> None:
+        """Put the functions of a :meth:`snapshot` back in force (ValueError, naming the entry,
+        for anything that is not a valid snapshot; nothing changes then)."""
+        if not isinstance(snapshot, dict):
+            raise ValueError("snapshot must be a dict")
+        types = {cls.__name__: cls for cls in (AbsoluteConstraint, PointSchedule,
+                                                RegulationSchedule, DeltaConstraint,
+                                                GradientConstraint, StopCommand,
+                                                FrequencyResponseSettings)}
+        allowed = {
+            "absolute": ("AbsoluteConstraint",), "schedule": ("PointSchedule", "RegulationSchedule"),
+            "delta": ("DeltaConstraint",), "gradient": ("GradientConstraint",),
+            "stop": ("StopCommand",), "frequency_response": ("FrequencyResponseSettings",),
+        }
+        restored: dict[str, object] = {}
+        for name, type_names in allowed.items():
+            entry = snapshot.get(name)
+            if entry is None:
+                restored[name] = None
+                continue
+            if not isinstance(entry, dict) or entry.get("type") not in type_names:
+                raise ValueError(f"snapshot {name} must be one of {type_names}, got {entry!r:.80}")
+            fields = {k: v for k, v in entry.items() if k != "type"}
+            for key in ("points",):  # JSON has lists where the functions hold tuples
+                if key in fields and isinstance(fields[key], list):
+                    fields[key] = tuple(tuple(p) if isinstance(p, list) else p for p in fields[key])
+            if "signal" in fields and isinstance(fields["signal"], list):
+                fields["signal"] = tuple(fields["signal"])
+            try:
+                restored[name] = types[entry["type"]](**fields)
+            except TypeError as error:
+                raise ValueError(f"snapshot {name}: {error}") from None
+        absolute_value = _optional(_non_negative, snapshot.get("absolute_value_w"), "absolute_value_w")
+        in_force = _optional(_non_negative, snapshot.get("reference_in_force_w"), "reference_in_force_w")
+        for name, value in restored.items():
+            if name == "frequency_response":
+                self.frequency_response = value or FrequencyResponseSettings()
+            else:
+                setattr(self, name, value)
+        self._absolute_value_w = absolute_value if self.absolute is not None else None
+        self._gradient_state_w = in_force
+        self._lfsm_o_basis_w = None
+
     # -- the tick
     def step(
         self,

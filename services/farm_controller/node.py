@@ -15,11 +15,32 @@ At start it publishes the feed-forward demands of tick 0 (``simulator.initial_de
 
 - **lockstep**: waits until every agent is live, then per tick waits for every status (a missing
   one is named, exit 1). Exits 0 after the last tick once the plant has left.
-- **realtime**: steps tick k as soon as every status of k is in, or, if one is missing, when
-  the plant's ``ClockTick`` of a later tick arrives; a missing turbine then counts with its last
-  status (a turbine never heard from: 0 W and saturated, so it gets no correction), and the miss
-  is counted per turbine. A skipped tick integrates over the ticks it spans (``dt`` override).
-  Beyond the scenario's duration the reference series repeats.
+- **realtime**: steps tick k as soon as every status of k expected is in (the turbines alive
+  with a recent status), or, if one is missing, when the plant's ``ClockTick`` of a later tick
+  arrives; the miss is counted per turbine. A skipped tick integrates over the ticks it spans
+  (``dt`` override). Beyond the scenario's duration the reference series repeats. The first
+  step waits one tick after the first ``ClockTick``, so that it sees every running agent.
+
+Faults (realtime; issue 7), each reported in ``FarmState``:
+
+- **The live set.** A turbine is *controlled* while its agent's liveliness token is alive and
+  its last status is at most ``--status-max-age-s`` old (a status of tick k is used for a later
+  tick only within that age: stale data is never used). The others are *offline*
+  (``offline_turbines``): their power is the plant's own measurement of them (``SensorReading``,
+  standing in for the farm's meter), they take no correction, their alpha is 0 and the
+  controlled turbines share ``r - P_offline``; their demand is their present power (so an agent
+  that comes back starts where its turbine is). When the set changes, ``core.bumpless_alpha``
+  sets alpha and the integrator so that every demand in force stays as it is, and alpha then
+  moves to the nominal shares renormalised over the controlled turbines in ``--alpha-ramp-s``
+  (``core.AlphaBlend``). A restarted controller does the same from the agents' statuses (the
+  demands they use), so it resumes without a power jump.
+- **An incomplete measurement** (a turbine with neither a fresh status nor a fresh plant
+  reading): the integrator is frozen (``measurement_complete: false``).
+- **The TSO silent** for ``--tso-silence-s``: ``--tso-fallback last`` keeps the reference in
+  force, ``default`` applies ``--tso-default-power-w``; ``tso_link`` says which.
+- **The last valid reference** (the grid-code functions in force) is kept in ``--state-file``
+  (atomic JSON, written when a command changes it and at most once a second while a ramp
+  moves it) and put back at start; a corrupt file is reported and ignored.
 """
 
 from __future__ import annotations
@@ -31,9 +52,16 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal
 
+from pydantic import Field, model_validator
+
+from services.farm_controller.core import AlphaBlend, bumpless_alpha, target_alpha
+from services.farm_controller.grid_code import FallbackSettings
 from services.farm_controller.tso_link import TsoLink
 from windfarm_apc import dtu10mw, protocol
+from windfarm_apc.persistence import StateFileError, read_json_state, write_json_atomic
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
@@ -49,6 +77,7 @@ from windfarm_apc.protocol import (
     ClockTick,
     FarmState,
     ReferenceCommand,
+    SensorReading,
     TurbineDemand,
     TurbineStatus,
     TurbineSummary,
@@ -58,14 +87,60 @@ from windfarm_apc.simulator import build_farm_controller, initial_demands_w, ref
 logger = logging.getLogger("farm_controller")
 
 
+STATE_FILE_KIND = "farm_controller"
+PERSIST_INTERVAL_S = 1.0  # a moving reference (a ramp) is saved at most this often
+TRANSITION_SHORTFALL_W = 0.02 * dtu10mw.RATED_POWER_W  # see step_realtime
+
+
 class FarmControllerNodeSettings(FarmNodeSettings):
     """Farm controller: the farm control law on the turbines' statuses and the reference."""
+
+    status_max_age_s: float = Field(
+        1.0, gt=0.0, allow_inf_nan=False,
+        description="realtime: a turbine's status older than this is not used; the turbine is "
+        "offline until a fresh one arrives",
+    )
+    alpha_ramp_s: float = Field(
+        10.0, ge=0.0, allow_inf_nan=False,
+        description="realtime: when turbines leave or join the control loop, alpha moves to its "
+        "new shares over this long (after a bumpless switch)",
+    )
+    tso_silence_s: float | None = Field(
+        30.0, gt=0.0, allow_inf_nan=False,
+        description="realtime: communication loss after this long without any TSO message "
+        "(the API's heartbeat is 1 Hz); None: never",
+    )
+    tso_fallback: Literal["last", "default"] = Field(
+        "last",
+        description="on communication loss: keep the last valid reference, or apply "
+        "tso_default_power_w",
+    )
+    tso_default_power_w: float | None = Field(
+        None, ge=0.0, allow_inf_nan=False,
+        description="the default setpoint [W] of tso_fallback default",
+    )
+    state_file: Path | None = Field(
+        None,
+        description="realtime: keep the grid-code functions in force (the last valid reference) "
+        "in this JSON file and restore them at start",
+    )
+
+    @model_validator(mode="after")
+    def _default_needs_a_power(self) -> FarmControllerNodeSettings:
+        if self.tso_fallback == "default" and self.tso_default_power_w is None:
+            raise ValueError("tso_default_power_w is required with tso_fallback default")
+        return self
+
+
+def _clip_demand_w(p_w: float) -> float:
+    return min(max(float(p_w), 0.0), dtu10mw.RATED_POWER_W)
 
 
 class FarmControllerNode:
     """The farm controller core, the reference in force and the messages it sends."""
 
-    def __init__(self, scenario, farm_id: str, bus: Bus, live_turbines) -> None:
+    def __init__(self, scenario, farm_id: str, bus: Bus, live_turbines,
+                 settings: FarmControllerNodeSettings | None = None) -> None:
         self.scenario = scenario
         self.farm_id = farm_id
         self.bus = bus
@@ -74,10 +149,29 @@ class FarmControllerNode:
         self.dt_s = scenario.plant.dt_s
         self.farm = build_farm_controller(scenario)
         self.reference = reference_series_w(scenario)
+        fallback = None
+        if settings is not None and settings.clock == "realtime":
+            fallback = FallbackSettings(silence_s=settings.tso_silence_s,
+                                        mode=settings.tso_fallback,
+                                        default_power_w=settings.tso_default_power_w)
         # the grid-code functions; the scenario's reference is their default setpoint
-        self.tso = TsoLink(scenario.n_turbines * dtu10mw.RATED_POWER_W)
+        self.tso = TsoLink(scenario.n_turbines * dtu10mw.RATED_POWER_W, fallback=fallback)
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
+        # realtime fault handling (see the module docstring)
+        self.max_age_ticks = (settings.status_max_age_s if settings else 1.0) / self.dt_s
+        self.alpha_ramp_s = settings.alpha_ramp_s if settings else 10.0
+        self.nominal_alpha = self.farm.alpha
+        self.blend = AlphaBlend(self.nominal_alpha)
+        self.controlled: tuple[bool, ...] | None = None
+        self.joining: set[str] = set()  # (re)joined, not yet at their demand
+        self.latest_status: dict[str, TurbineStatus] = {}
+        self.readings: dict[str, dict[int, SensorReading]] = {t: {} for t in self.ids}
+        self.n_live_set_changes = 0
+        self.frozen_ticks = 0
+        self.state_file = settings.state_file if settings is not None else None
+        self._persisted: dict | None = None
+        self._persisted_s = -math.inf
 
     def take_reference(self, command: ReferenceCommand) -> None:
         logger.info("reference %.6g W from %s", command.reference_w, command.source)
@@ -127,6 +221,215 @@ class FarmControllerNode:
                 for s in statuses
             ),
         ))
+
+
+    # -- realtime: the live set, stale data, the last valid reference
+
+    def take_reading(self, reading: SensorReading) -> None:
+        """Keep the plant's recent readings (its measurement of offline turbines)."""
+        kept = self.readings.get(reading.turbine_id)
+        if kept is None:
+            return
+        kept[reading.tick] = reading
+        if len(kept) > 2 * self.max_age_ticks + 4:
+            del kept[min(kept)]
+
+    def forget_ticks(self) -> None:
+        """The plant restarted (ticks went back): older statuses and readings mean nothing."""
+        self.latest_status.clear()
+        for kept in self.readings.values():
+            kept.clear()
+
+    def fresh(self, message_tick: int, tick: int) -> bool:
+        return tick - message_tick <= self.max_age_ticks + 1e-9
+
+    def expected(self, tick: int) -> set[str]:
+        """The turbines whose status of ``tick`` is waited for: alive, and heard from lately."""
+        live = self.live_turbines.turbine_ids()
+        return {t for t, s in self.latest_status.items() if t in live and self.fresh(s.tick, tick)}
+
+    def _reading_near(self, turbine_id: str, tick: int) -> SensorReading | None:
+        kept = self.readings.get(turbine_id, {})
+        if tick in kept:
+            return kept[tick]
+        older = [k for k in kept if k <= tick]
+        if not older:
+            return None
+        reading = kept[max(older)]
+        return reading if self.fresh(reading.tick, tick) else None
+
+    def step_realtime(self, tick: int, got: dict[str, TurbineStatus], dt_s: float) -> None:
+        """Step tick k on the statuses of k received (``got``), the latest fresh ones of the
+        others and the plant's readings of the offline ones; publish demands k+1 and state k."""
+        live = self.live_turbines.turbine_ids()
+        n = len(self.ids)
+        p_w, saturated, controlled, known, available = [], [], [], [], []
+        statuses: list[TurbineStatus | None] = []
+        for turbine_id in self.ids:
+            status = got.get(turbine_id)
+            if status is None:
+                latest = self.latest_status.get(turbine_id)
+                if latest is not None and latest.tick <= tick and self.fresh(latest.tick, tick):
+                    status = latest
+            statuses.append(status)
+            reading = self._reading_near(turbine_id, tick)
+            if status is not None and turbine_id in live:
+                controlled.append(True)
+                p_w.append(status.p_gen_w)
+                # A turbine that (re)joined counts as saturated while it is short of its
+                # demand, until alpha has reached its shares and it makes its demand (one
+                # spinning up after a stop is slow): the integrator hands its shortfall to the
+                # others instead of resetting (the law resets u when none is saturated).
+                short = False
+                if turbine_id in self.joining:
+                    short = status.p_gen_w < status.p_dem_w - TRANSITION_SHORTFALL_W
+                    if not short and not self.blend.active:
+                        self.joining.discard(turbine_id)
+                saturated.append(status.saturated or short)
+                known.append(True)
+                available.append(status.available_power_w)
+                continue
+            controlled.append(False)
+            saturated.append(True)  # out of the loop: no correction
+            if reading is not None:
+                p_w.append(reading.generator_power_w)
+                known.append(True)
+                available.append(reading.available_power_w)
+            elif status is not None:  # token just lost, status still fresh
+                p_w.append(status.p_gen_w)
+                known.append(True)
+                available.append(status.available_power_w)
+            else:
+                last = self.latest_status.get(turbine_id)
+                p_w.append(last.p_gen_w if last is not None else 0.0)
+                known.append(False)
+                available.append(None)
+        complete = all(known)
+        if not complete:
+            self.frozen_ticks += 1
+        available_w = math.fsum(available) if all(a is not None for a in available) else None
+        decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
+                                 scenario_reference_w=self.scenario_reference_w(tick))
+        reference_w = decision.reference_w
+        offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
+        reference_controlled_w = max(reference_w - offline_w, 0.0)
+        controlled_t = tuple(controlled)
+        if controlled_t != self.controlled:
+            self._switch_live_set(controlled_t, statuses, p_w, saturated, reference_controlled_w)
+        self.farm.set_alpha(self.blend.advance(dt_s))
+        out = self.farm.step(
+            reference_controlled_w,
+            [p if c else 0.0 for p, c in zip(p_w, controlled)],
+            saturated, dt_s, freeze_integrator=not complete)
+        demands_w = [out.p_dem_w[i] if controlled[i] else _clip_demand_w(p_w[i]) for i in range(n)]
+        self.publish_demands(tick + 1, demands_w)
+        total_w = math.fsum(p_w)
+        summaries = []
+        for i, turbine_id in enumerate(self.ids):
+            status = statuses[i] or self.latest_status.get(turbine_id)
+            summaries.append(TurbineSummary(
+                turbine_id=turbine_id, p_gen_w=p_w[i], p_dem_w=demands_w[i] if not controlled[i]
+                else (status.p_dem_w if status is not None else demands_w[i]),
+                saturated=bool(controlled[i] and saturated[i]),
+                mode=(status.mode if controlled[i] and status is not None else "offline"),
+                last_seen_s=status.time_s if status is not None else 0.0,
+                online=controlled[i]))
+        self.last_state = self.bus.publish(FarmState(
+            farm_id=self.farm_id, tick=tick, time_s=tick * self.dt_s,
+            **self.tso.farm_state_fields(decision),
+            total_power_w=total_w,
+            available_power_w=available_w,
+            error_w=reference_w - total_w,
+            integrator_w=out.integrator_w,
+            n_saturated=sum(1 for c, s in zip(controlled, saturated) if c and s),
+            live_turbines=tuple(sorted(live)),
+            turbines=tuple(summaries),
+            offline_turbines=tuple(t for t, c in zip(self.ids, controlled) if not c),
+            measurement_complete=complete,
+            integrator_mode=out.integrator_mode,
+            alpha=tuple(max(a, 0.0) for a in self.farm.alpha),
+        ))
+        self.persist()
+
+    def _switch_live_set(self, controlled, statuses, p_w, saturated, reference_w) -> None:
+        """Turbines left or joined the loop: keep every demand in force, then ramp alpha."""
+        before = self.controlled
+        self.controlled = controlled
+        self.n_live_set_changes += 1
+        self.joining |= {t for i, t in enumerate(self.ids)
+                         if controlled[i] and (before is None or not before[i])}
+        self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
+        in_force = {d.turbine_id: d.p_dem_w for d in self.last_demands}
+        demands_w = []
+        for i, turbine_id in enumerate(self.ids):
+            if turbine_id in in_force:
+                demands_w.append(in_force[turbine_id])
+            elif statuses[i] is not None:  # a restarted controller: what the agent uses
+                demands_w.append(statuses[i].p_dem_w)
+            else:
+                demands_w.append(_clip_demand_w(p_w[i]))
+        target = target_alpha(self.nominal_alpha, controlled)
+        solved = None
+        if self.farm.params.law == "closed_loop":
+            solved = bumpless_alpha(demands_w, saturated, controlled, reference_w,
+                                    self.farm.integrator_w)
+        if solved is None:
+            self.blend.start(self.farm.alpha if before is not None else target, target,
+                             self.alpha_ramp_s if before is not None else 0.0)
+        else:
+            start, integrator_w = solved
+            self.farm.reset(integrator_w)
+            self.blend.start(start, target, self.alpha_ramp_s)
+        offline = [t for t, c in zip(self.ids, controlled) if not c]
+        logger.warning("live set: controlling %s%s; alpha -> %s over %g s",
+                       ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
+                       f" (offline: {', '.join(offline)})" if offline else "",
+                       ", ".join(f"{a:.3f}" for a in target), self.alpha_ramp_s)
+
+    def restore_state(self) -> None:
+        """Put the last valid reference back from the state file (a bad file: reported, ignored)."""
+        if self.state_file is None:
+            return
+        try:
+            data = read_json_state(self.state_file, STATE_FILE_KIND)
+            if data is None:
+                logger.info("no state file %s yet: starting from the scenario", self.state_file)
+                return
+            if data.get("farm_id") != self.farm_id:
+                raise StateFileError(f"{self.state_file}: farm {data.get('farm_id')!r}, "
+                                     f"not {self.farm_id!r}")
+            self.tso.restore(data.get("tso"))
+        except (StateFileError, ValueError, TypeError) as error:
+            logger.error("state file ignored: %s", error)
+            emit("state_file_ignored", path=str(self.state_file), reason=str(error)[:500])
+            return
+        self._persisted = data.get("tso")
+        logger.warning("restored the reference in force from %s (last %s W, %s)", self.state_file,
+                       data["tso"].get("reference_w"), data["tso"].get("reference_source"))
+        emit("state_restored", path=str(self.state_file),
+             reference_w=data["tso"].get("reference_w"),
+             reference_source=data["tso"].get("reference_source"))
+
+    def persist(self) -> None:
+        """Save the grid-code state if it changed: at once after a command, else at most once
+        every ``PERSIST_INTERVAL_S`` (a ramp moving the reference)."""
+        if self.state_file is None:
+            return
+        now_s = time.monotonic()
+        changed = self.tso.functions_changed
+        if not changed and now_s - self._persisted_s < PERSIST_INTERVAL_S:
+            return
+        snapshot = self.tso.snapshot()
+        if snapshot == self._persisted:
+            self.tso.functions_changed = False
+            return
+        try:
+            write_json_atomic(self.state_file, STATE_FILE_KIND,
+                              {"farm_id": self.farm_id, "tso": snapshot})
+        except (OSError, ValueError) as error:  # a full disk must not stop the control loop
+            logger.error("cannot save the state file %s: %s", self.state_file, error)
+        self._persisted, self._persisted_s = snapshot, now_s
+        self.tso.functions_changed = False
 
 
 def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
@@ -190,30 +493,20 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
 
 def _realtime(node: FarmControllerNode, stop) -> dict:
     ids = node.ids
-    node.publish_initial_demands()
-    latest: dict[str, TurbineStatus] = {}
     pending: dict[int, dict[str, TurbineStatus]] = {}
     last_stepped = -1
+    first_clock_tick: int | None = None
     misses = dict.fromkeys(ids, 0)
     steps = 0
 
     def step(tick: int) -> None:
         nonlocal last_stepped, steps
         got = pending.get(tick, {})
-        statuses = []
-        for turbine_id in ids:
-            status = got.get(turbine_id)
-            if status is None:
+        for turbine_id in node.expected(tick):
+            if turbine_id not in got:
                 misses[turbine_id] += 1
-                status = latest.get(turbine_id) or TurbineStatus(
-                    farm_id=node.farm_id, tick=tick, time_s=tick * node.dt_s,
-                    turbine_id=turbine_id, p_gen_w=0.0, saturated=True, mode="unknown",
-                    p_dem_w=0.0, pitch_deg=0.0, rotor_speed_rad_s=0.0,
-                    rotor_speed_reference_rad_s=0.0,
-                )
-            statuses.append(status)
         span = tick - last_stepped if last_stepped >= 0 else 1
-        node.step(tick, statuses, span * node.dt_s)
+        node.step_realtime(tick, got, span * node.dt_s)
         last_stepped = tick
         steps += 1
         for old in [t for t in pending if t <= tick]:
@@ -225,28 +518,44 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
             continue
         if isinstance(message, ReferenceCommand):
             node.take_reference(message)
+            node.persist()
         elif node.tso.handle(message):  # the TSO's commands, heartbeats, frequency
-            pass
+            node.persist()
+        elif isinstance(message, SensorReading):
+            node.take_reading(message)
         elif isinstance(message, TurbineStatus):
             if message.turbine_id not in misses:
                 continue
-            latest[message.turbine_id] = message
+            previous = node.latest_status.get(message.turbine_id)
+            if previous is None or message.tick >= previous.tick:
+                node.latest_status[message.turbine_id] = message
             if message.tick > last_stepped:
                 got = pending.setdefault(message.tick, {})
                 got.setdefault(message.turbine_id, message)
-                if len(got) == len(ids):
+                if last_stepped >= 0 and node.expected(message.tick) <= set(got):
                     for earlier in sorted(t for t in pending if t < message.tick):
                         step(earlier)  # older incomplete ticks first, as they were
                     step(message.tick)
         elif isinstance(message, ClockTick):
-            if message.tick < last_stepped:
+            if message.tick < last_stepped or (first_clock_tick is not None
+                                                and message.tick < first_clock_tick):
                 logger.warning("the clock went back to tick %d: the plant restarted", message.tick)
-                last_stepped, pending = -1, {}
+                last_stepped, pending, first_clock_tick = -1, {}, message.tick
+                node.forget_ticks()
                 continue
+            if first_clock_tick is None:
+                first_clock_tick = message.tick  # listen one tick before the first step
+                continue
+            if last_stepped < 0:  # the first step: the tick just over, nothing older
+                for old in [t for t in pending if t < message.tick - 1]:
+                    del pending[old]
             # Tick k started: every earlier tick still open is over, complete or not.
             for earlier in sorted(t for t in pending if last_stepped < t < message.tick):
                 step(earlier)
-    return {"ticks": steps, "missing_statuses": misses, "tso_messages": dict(node.tso.counts)}
+            if last_stepped < message.tick - 1:  # a tick nobody reported: the farm still runs
+                step(message.tick - 1)
+    return {"ticks": steps, "missing_statuses": misses, "tso_messages": dict(node.tso.counts),
+            "live_set_changes": node.n_live_set_changes, "frozen_ticks": node.frozen_ticks}
 
 
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
@@ -257,10 +566,13 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":
             bus.subscribe(ClockTick, protocol.clock_key(farm_id))
+            bus.subscribe(SensorReading)  # the plant's measurement of offline turbines
         live_turbines = bus.track_liveliness(protocol.alive_turbine_key_all(farm_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
+        node = FarmControllerNode(scenario, farm_id, bus, live_turbines, settings)
+        if settings.clock == "realtime":
+            node.restore_state()
         bus.declare_token(protocol.alive_farm_controller_key(farm_id))
-        node = FarmControllerNode(scenario, farm_id, bus, live_turbines)
         emit("ready", role="farm_controller", farm_id=farm_id, clock=settings.clock,
              pid=os.getpid(), turbines=node.ids)
         code = 0

@@ -115,6 +115,8 @@ class TsoLink:
         self.applied_command_ids: deque[str] = deque(maxlen=RECENT_COMMAND_IDS)
         self.counts: Counter[str] = Counter()  # handled messages by type, and "refused"
         self.last_decision: ReferenceDecision | None = None
+        # set when a command changed the functions in force (the node persists them then)
+        self.functions_changed = False
 
     @staticmethod
     def subscribe(bus: Any) -> None:
@@ -141,6 +143,7 @@ class TsoLink:
             return True
         if isinstance(message, ReferenceCommand):  # issue 4's plain reference: an absolute constraint
             manager.apply(AbsoluteConstraint(power_w=message.reference_w))
+            self.functions_changed = True
             return True
         try:
             function = function_of(message)
@@ -155,8 +158,32 @@ class TsoLink:
         else:
             manager.clear("schedule")
         self.applied_command_ids.append(message.command_id)
+        self.functions_changed = True
         logger.info("applied %s %s", name, message.command_id)
         return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """What a restarted farm controller needs to keep the last valid reference: the
+        grid-code functions in force (``ReferenceManager.snapshot``), the reference of the last
+        tick and the recently applied command ids."""
+        decision = self.last_decision
+        return {
+            "functions": self.manager.snapshot(),
+            "reference_w": None if decision is None else decision.reference_w,
+            "reference_source": None if decision is None else decision.winner,
+            "applied_command_ids": list(self.applied_command_ids),
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Put a :meth:`snapshot` back (ValueError for an invalid one; nothing changes then)."""
+        if not isinstance(snapshot, dict):
+            raise ValueError("snapshot must be a dict")
+        ids = snapshot.get("applied_command_ids", [])
+        if not isinstance(ids, list) or not all(isinstance(i, str) and 0 < len(i) <= 64 for i in ids):
+            raise ValueError("snapshot applied_command_ids must be a list of command ids")
+        self.manager.restore(snapshot.get("functions"))
+        self.applied_command_ids.clear()
+        self.applied_command_ids.extend(ids[-RECENT_COMMAND_IDS:])
 
     def step(
         self,
@@ -187,4 +214,5 @@ class TsoLink:
             ),
             "frequency_hz": decision.frequency_hz,
             "applied_command_ids": tuple(self.applied_command_ids),
+            "tso_link": ("fallback-" + self.manager.fallback.mode) if decision.in_fallback else "ok",
         }

@@ -11,10 +11,22 @@ plant's initial sensors), so it starts bumplessly at the plant's operating point
   controller's feed-forward, published at its start); a missing one names the plant or the farm
   controller and the agent exits 1. After the last tick it waits for the plant to leave, then
   exits 0.
-- **realtime**: reacts to each reading with the latest demand received (the feed-forward share
-  until the first arrives); a demand that is not the one for the reading's tick is counted as
-  stale. Readings queued behind a newer one are skipped (counted). A reading whose tick is not
-  after the last one means the plant restarted: the controller is rebuilt from it.
+- **realtime**: reacts to each reading with the latest demand received; a demand that is not
+  the one for the reading's tick is counted as stale. Readings queued behind a newer one are
+  skipped (counted). A reading whose tick is not after the last one means the plant restarted:
+  the controller is rebuilt from it.
+
+Faults (realtime; issue 7):
+
+- **Before the first demand** the agent asks for the feed-forward share at tick 0 (a farm
+  starting), and otherwise for the turbine's present power (an agent joining a running farm:
+  restarted, or back from a partition), so it joins without a jump; its controller starts from
+  the reading (speed, pitch and torque). A gap of more than ``--rejoin-gap-s`` in the readings
+  (the link was down) restarts it the same way.
+- **The farm controller silent**: the last demand is held for ``--demand-hold-s``, then
+  ``--demand-fallback`` applies: ``last`` (default: keep the last valid demand), ``cap`` (at most
+  ``--demand-cap-w``) or ``greedy`` (rated power: the turbine makes what the wind gives). A
+  demand arriving ends it. ``TurbineStatus.demand_source`` says which is in force.
 """
 
 from __future__ import annotations
@@ -26,10 +38,12 @@ import threading
 import time
 from collections.abc import Sequence
 
+from typing import Literal
+
 from pydantic import Field, ValidationInfo, field_validator
 
-from services.turbine_agent.controller import TurbineMeasurements
-from windfarm_apc import protocol
+from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
+from windfarm_apc import dtu10mw, protocol
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
@@ -42,7 +56,12 @@ from windfarm_apc.networked import (
 from windfarm_apc.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
 from windfarm_apc.scenario import load_scenario
 from windfarm_apc.settings import TurbineId
-from windfarm_apc.simulator import build_turbine_controller, initial_demands_w, reference_series_w
+from windfarm_apc.simulator import (
+    build_turbine_controller,
+    initial_demands_w,
+    reference_series_w,
+    turbine_controller_params,
+)
 
 logger = logging.getLogger("turbine_agent")
 
@@ -51,6 +70,25 @@ class TurbineAgentSettings(FarmNodeSettings):
     """Turbine agent: the power-tracking controller of one turbine of the scenario."""
 
     turbine_id: TurbineId = Field(..., description="id of the turbine this agent controls")
+    demand_hold_s: float = Field(
+        5.0, gt=0.0, allow_inf_nan=False,
+        description="realtime: hold the last demand this long without a new one, then apply "
+        "demand_fallback",
+    )
+    demand_fallback: Literal["last", "cap", "greedy"] = Field(
+        "last",
+        description="realtime: after demand_hold_s without a demand: keep the last valid one, "
+        "cap it at demand_cap_w, or go greedy (rated power asked)",
+    )
+    demand_cap_w: float = Field(
+        0.5 * dtu10mw.RATED_POWER_W, ge=0.0, allow_inf_nan=False,
+        description="realtime: the safe cap of demand_fallback cap [W]",
+    )
+    rejoin_gap_s: float = Field(
+        1.0, gt=0.0, allow_inf_nan=False,
+        description="realtime: a gap this long between readings (a cut link) restarts the "
+        "controller bumplessly from the next reading",
+    )
 
     @field_validator("turbine_id")
     @classmethod
@@ -81,8 +119,17 @@ class TurbineAgent:
     def reset(self) -> None:
         self.controller = None
 
-    def step(self, reading: SensorReading, p_dem_w: float) -> tuple[ActuatorCommand, TurbineStatus]:
-        if self.controller is None:  # bumpless start at the plant's operating point
+    def step(self, reading: SensorReading, p_dem_w: float,
+             demand_source: str | None = None) -> tuple[ActuatorCommand, TurbineStatus]:
+        if self.controller is None and reading.tick > 0:
+            # joining a running farm: start from the turbine as it is, torque included
+            self.controller = PowerTrackingController(
+                turbine_controller_params(self.scenario),
+                initial_generator_speed_rad_s=reading.generator_speed_rad_s,
+                initial_pitch_deg=reading.pitch_deg,
+                initial_generator_torque_n_m=max(reading.generator_torque_n_m, 0.0),
+            )
+        elif self.controller is None:  # bumpless start at the plant's operating point
             self.controller = build_turbine_controller(
                 self.scenario, reading.generator_speed_rad_s, reading.pitch_deg
             )
@@ -109,6 +156,7 @@ class TurbineAgent:
             pitch_deg=reading.pitch_deg,
             rotor_speed_rad_s=reading.rotor_speed_rad_s,
             rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s),
+            demand_source=demand_source,
         )
         return command, report
 
@@ -173,11 +221,63 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     return {"ticks": n_ticks}
 
 
-def _realtime(agent: TurbineAgent, bus: Bus, stop) -> dict:
-    p_dem_w = agent.initial_demand_w()
-    demand_tick = -1
+class DemandInForce:
+    """The demand an agent uses: the farm controller's, held, or the fallback after silence."""
+
+    def __init__(self, settings: TurbineAgentSettings) -> None:
+        self.hold_s = settings.demand_hold_s
+        self.fallback = settings.demand_fallback
+        self.cap_w = settings.demand_cap_w
+        self.p_dem_w: float | None = None  # the last valid demand received
+        self.tick = -1
+        self.received_s = time.monotonic()  # the silence counts from the start
+        self.initial_w: float | None = None  # before any demand: set on the first reading
+        self.fallbacks = 0
+        self._in_fallback = False
+
+    def take(self, demand: TurbineDemand) -> None:
+        if self._in_fallback:
+            logger.warning("demand %.0f W from the farm controller again: fallback over",
+                           demand.p_dem_w)
+        self.p_dem_w, self.tick = demand.p_dem_w, demand.tick
+        self.received_s = time.monotonic()
+        self._in_fallback = False
+
+    def reset(self) -> None:
+        """Forget the demand (the link was down): the next reading sets a bumpless one, and
+        the farm controller gets the hold time again to send a fresh one."""
+        self.p_dem_w, self.tick, self.initial_w = None, -1, None
+        self.received_s = time.monotonic()
+        self._in_fallback = False
+
+    def for_reading(self, agent: TurbineAgent, reading: SensorReading) -> tuple[float, str]:
+        """(P_dem, source) for this reading."""
+        if self.p_dem_w is None:
+            if self.initial_w is None:
+                self.initial_w = (agent.initial_demand_w() if reading.tick == 0
+                                  else max(reading.generator_power_w, 0.0))
+            p_dem_w, source = self.initial_w, "initial"
+        else:
+            p_dem_w = self.p_dem_w
+            source = "farm" if self.tick == reading.tick else "hold"
+        if time.monotonic() - self.received_s <= self.hold_s:
+            return p_dem_w, source
+        if not self._in_fallback:
+            self._in_fallback = True
+            self.fallbacks += 1
+            logger.warning("no demand for %.3g s: fallback %s", self.hold_s, self.fallback)
+        if self.fallback == "cap":
+            return min(p_dem_w, self.cap_w), "fallback-cap"
+        if self.fallback == "greedy":
+            return dtu10mw.RATED_POWER_W, "fallback-greedy"
+        return p_dem_w, "fallback-last"
+
+
+def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, stop) -> dict:
+    demand = DemandInForce(settings)
     last_tick = None
-    stale = skipped = restarts = steps = 0
+    last_reading_s = None
+    stale = skipped = restarts = rejoins = steps = 0
     while not stop.is_set():
         first = bus.receive(timeout_s=DEFAULT_POLL_S)
         if first is None:
@@ -185,26 +285,36 @@ def _realtime(agent: TurbineAgent, bus: Bus, stop) -> dict:
         reading = None
         for message in [first, *bus.receive_all()]:
             if isinstance(message, TurbineDemand):
-                p_dem_w, demand_tick = message.p_dem_w, message.tick
+                demand.take(message)
             elif isinstance(message, SensorReading):
                 if reading is not None:
                     skipped += 1
                 reading = message
         if reading is None:
             continue
+        now_s = time.monotonic()
         if last_tick is not None and reading.tick <= last_tick:
             if reading.tick == last_tick:
                 continue  # a copy
             logger.warning("tick went back from %d to %d: the plant restarted", last_tick, reading.tick)
             agent.reset()
             restarts += 1
-        if demand_tick != reading.tick:
+        elif last_reading_s is not None and now_s - last_reading_s > settings.rejoin_gap_s:
+            logger.warning("no reading for %.2f s (ticks %d -> %d): rejoining from the present "
+                           "operating point", now_s - last_reading_s, last_tick, reading.tick)
+            agent.reset()
+            if demand.tick < reading.tick - 1:  # no demand since the gap: hold the present power
+                demand.reset()
+            rejoins += 1
+        last_reading_s = now_s
+        p_dem_w, source = demand.for_reading(agent, reading)
+        if source != "farm":
             stale += 1
-        _publish(bus, agent.step(reading, p_dem_w))
+        _publish(bus, agent.step(reading, p_dem_w, source))
         last_tick = reading.tick
         steps += 1
     return {"ticks": steps, "stale_demands": stale, "skipped_readings": skipped,
-            "plant_restarts": restarts}
+            "plant_restarts": restarts, "rejoins": rejoins, "demand_fallbacks": demand.fallbacks}
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
@@ -224,7 +334,7 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
             if settings.clock == "lockstep":
                 stats = _lockstep(agent, bus, settings, plant_alive, stop)
             else:
-                stats = _realtime(agent, bus, stop)
+                stats = _realtime(agent, bus, settings, stop)
         except LockstepTimeout as error:
             logger.error("%s", error)
             emit("failed", reason=str(error), missing=error.missing)
