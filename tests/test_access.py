@@ -553,3 +553,58 @@ def test_up_listens_on_loopback_only_and_never_prints_a_given_token(up_listeners
 def test_the_web_viewer_page_listens_on_loopback_only(up_listeners) -> None:
     found = {port: ip for sockets in up_listeners["listeners"].values() for ip, port in sockets}
     assert _loopback(found[up_listeners["ports"]["web"]])
+
+
+# ---------------------------------------------------------------------------- deployment and certificates
+
+
+def test_the_secure_compose_override_gives_every_service_its_own_certificate(pki) -> None:
+    import shutil
+
+    import yaml
+
+    compose = REPO_ROOT / "deploy" / "docker-compose.yml"
+    override = REPO_ROOT / "deploy" / "docker-compose.secure.yml"
+    binary = shutil.which("docker-compose")
+    if binary is None:
+        pytest.skip("docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)")
+    result = subprocess.run([binary, "-f", str(compose), "-f", str(override), "config"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    services = yaml.safe_load(result.stdout)["services"]
+    made = {path.name for path in pki.directory.iterdir()}  # what windfarm_apc.certs writes
+    identities = set(access.identities(TURBINES))
+    for name, service in services.items():
+        mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in service.get("volumes", [])
+                  if volume.split(":")[0].startswith("/")}
+        assert mounts["/etc/windfarm-apc/certs/ca.pem"].name == "ca.pem", name
+        if name == "router":
+            assert mounts["/etc/zenoh/router.json5"].name == "router-secure.json5"
+            assert {mounts[f"/etc/windfarm-apc/certs/router.{e}"].name for e in ("pem", "key")} <= made
+            continue
+        assert service["environment"]["WINDFARM_APC_ZENOH_CONFIG_FILE"] == \
+            "/etc/windfarm-apc/zenoh/client-secure.json5", name
+        assert mounts["/etc/windfarm-apc/zenoh/client-secure.json5"].name == "client-secure.json5"
+        certificate = mounts["/etc/windfarm-apc/certs/service.pem"]
+        key = mounts["/etc/windfarm-apc/certs/service.key"]
+        assert certificate.stem == key.stem and certificate.stem in identities, name
+        assert {certificate.name, key.name} <= made, name
+    # each service gets the identity of what it runs (the agent of T2 is turbine-T2)
+    agent = {v.split(":")[1]: v.split(":")[0] for v in services["turbine-t2"]["volumes"]}
+    assert agent["/etc/windfarm-apc/certs/service.pem"].endswith("/turbine-T2.pem")
+    assert "T2" in services["turbine-t2"]["command"]
+
+
+def test_make_certs_names_each_certificate_and_refuses_bad_names(pki, tmp_path) -> None:
+    text = subprocess.run(["openssl", "x509", "-in", str(pki.certificate("turbine-T1")), "-noout",
+                           "-subject", "-ext", "subjectAltName"], capture_output=True, text=True,
+                          check=True).stdout
+    assert "CN = turbine-T1" in text or "CN=turbine-T1" in text
+    assert "IP Address:127.0.0.1" in text and "DNS:localhost" in text
+    assert oct(pki.key("turbine-T1").stat().st_mode & 0o777) == "0o600"
+    with pytest.raises(ValueError, match="every name"):
+        make_certs(tmp_path, ["turbine/T1"])
+    with pytest.raises(ValueError, match="unique"):
+        make_certs(tmp_path, ["plant", "plant"])
+    with pytest.raises(ValueError, match="name must be one of"):
+        pki.certificate("nobody")
