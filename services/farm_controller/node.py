@@ -164,7 +164,7 @@ class FarmControllerNode:
         self.nominal_alpha = self.farm.alpha
         self.blend = AlphaBlend(self.nominal_alpha)
         self.controlled: tuple[bool, ...] | None = None
-        self.joining: set[str] = set()  # (re)joined, not yet at their demand
+        self.joining: set[str] = set()  # rejoined, not yet at their shares and demands
         self.latest_status: dict[str, TurbineStatus] = {}
         self.readings: dict[str, dict[int, SensorReading]] = {t: {} for t in self.ids}
         self.n_live_set_changes = 0
@@ -276,16 +276,7 @@ class FarmControllerNode:
             if status is not None and turbine_id in live:
                 controlled.append(True)
                 p_w.append(status.p_gen_w)
-                # A turbine that (re)joined counts as saturated while it is short of its
-                # demand, until alpha has reached its shares and it makes its demand (one
-                # spinning up after a stop is slow): the integrator hands its shortfall to the
-                # others instead of resetting (the law resets u when none is saturated).
-                short = False
-                if turbine_id in self.joining:
-                    short = status.p_gen_w < status.p_dem_w - TRANSITION_SHORTFALL_W
-                    if not short and not self.blend.active:
-                        self.joining.discard(turbine_id)
-                saturated.append(status.saturated or short)
+                saturated.append(status.saturated)
                 known.append(True)
                 available.append(status.available_power_w)
                 continue
@@ -310,11 +301,33 @@ class FarmControllerNode:
         available_w = math.fsum(available) if all(a is not None for a in available) else None
         decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
                                  scenario_reference_w=self.scenario_reference_w(tick))
+        self.persist()  # before the state goes out: what the farm reports is on disk
         reference_w = decision.reference_w
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
         reference_controlled_w = max(reference_w - offline_w, 0.0)
         controlled_t = tuple(controlled)
-        if controlled_t != self.controlled:
+        changed = controlled_t != self.controlled
+        if changed:
+            # A turbine that rejoins takes no correction (it counts as saturated) while alpha
+            # moves to its shares and until it makes its demand: one spinning up after a stop
+            # is slow, and the integrator hands its shortfall to the others (the law would
+            # reset u if no turbine were saturated). Then alpha is set bumplessly again.
+            if self.controlled is not None:
+                self.joining |= {t for i, t in enumerate(self.ids)
+                                 if controlled[i] and not self.controlled[i]}
+            self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
+        joined = False
+        for i, turbine_id in enumerate(self.ids):
+            if turbine_id not in self.joining:
+                continue
+            status = statuses[i]
+            if (not changed and not self.blend.active
+                    and status.p_gen_w >= status.p_dem_w - TRANSITION_SHORTFALL_W):
+                self.joining.discard(turbine_id)
+                joined = True
+            else:
+                saturated[i] = True
+        if changed or joined:
             self._switch_live_set(controlled_t, statuses, p_w, saturated, reference_controlled_w)
         self.farm.set_alpha(self.blend.advance(dt_s))
         out = self.farm.step(
@@ -349,16 +362,12 @@ class FarmControllerNode:
             integrator_mode=out.integrator_mode,
             alpha=tuple(max(a, 0.0) for a in self.farm.alpha),
         ))
-        self.persist()
 
     def _switch_live_set(self, controlled, statuses, p_w, saturated, reference_w) -> None:
         """Turbines left or joined the loop: keep every demand in force, then ramp alpha."""
         before = self.controlled
         self.controlled = controlled
         self.n_live_set_changes += 1
-        self.joining |= {t for i, t in enumerate(self.ids)
-                         if controlled[i] and (before is None or not before[i])}
-        self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
         in_force = {d.turbine_id: d.p_dem_w for d in self.last_demands}
         demands_w = []
         for i, turbine_id in enumerate(self.ids):
@@ -381,9 +390,10 @@ class FarmControllerNode:
             self.farm.reset(integrator_w)
             self.blend.start(start, target, self.alpha_ramp_s)
         offline = [t for t, c in zip(self.ids, controlled) if not c]
-        logger.warning("live set: controlling %s%s; alpha -> %s over %g s",
+        logger.warning("live set: controlling %s%s%s; alpha -> %s over %g s",
                        ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
                        f" (offline: {', '.join(offline)})" if offline else "",
+                       f" (joining: {', '.join(sorted(self.joining))})" if self.joining else "",
                        ", ".join(f"{a:.3f}" for a in target), self.alpha_ramp_s)
 
     def restore_state(self) -> None:
@@ -410,18 +420,20 @@ class FarmControllerNode:
              reference_w=data["tso"].get("reference_w"),
              reference_source=data["tso"].get("reference_source"))
 
-    def persist(self) -> None:
-        """Save the grid-code state if it changed: at once after a command, else at most once
-        every ``PERSIST_INTERVAL_S`` (a ramp moving the reference)."""
+    def persist(self, force: bool = False) -> None:
+        """Save the grid-code state if it changed: at once after a command or a change of the
+        source in force, else at most once every ``PERSIST_INTERVAL_S`` (a ramp moving the
+        reference); ``force``: now, if it changed at all."""
         if self.state_file is None:
             return
         now_s = time.monotonic()
-        changed = self.tso.functions_changed
-        if not changed and now_s - self._persisted_s < PERSIST_INTERVAL_S:
-            return
         snapshot = self.tso.snapshot()
         if snapshot == self._persisted:
             self.tso.functions_changed = False
+            return
+        at_once = (force or self.tso.functions_changed or self._persisted is None
+                   or snapshot["reference_source"] != self._persisted.get("reference_source"))
+        if not at_once and now_s - self._persisted_s < PERSIST_INTERVAL_S:
             return
         try:
             write_json_atomic(self.state_file, STATE_FILE_KIND,
@@ -554,6 +566,7 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
                 step(earlier)
             if last_stepped < message.tick - 1:  # a tick nobody reported: the farm still runs
                 step(message.tick - 1)
+    node.persist(force=True)
     return {"ticks": steps, "missing_statuses": misses, "tso_messages": dict(node.tso.counts),
             "live_set_changes": node.n_live_set_changes, "frozen_ticks": node.frozen_ticks}
 

@@ -1,0 +1,796 @@
+"""Faults and what the farm does (issue 7).
+
+Two layers:
+
+- the pieces, fast and deterministic: the bumpless switch of alpha (``core.bumpless_alpha``,
+  ``AlphaBlend``), the frozen integrator, the farm controller node's live set, stale data and
+  restart on a fake bus, the agent's hold and fallback, the plant's lost-agent policy, the
+  state file;
+- the faults produced for real on the real processes (router, plant, three agents, farm
+  controller) in real time: an agent SIGKILLed and started again, an agent frozen (SIGSTOP:
+  stale, then late data), the farm controller SIGKILLed and started again, the Zenoh router
+  killed and a new one started on its port, the TSO silent and the farm controller restarted
+  with its state file (and with a corrupt one).
+
+The system tests share one farm (module fixture), in file order; each leaves it tracking again.
+Run with ``-s`` to see the measured detection and recovery times (``FAULT FIGURE`` lines).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import Processes, stop_process
+
+from services.farm_controller import core
+from services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
+from services.farm_controller.grid_code import AbsoluteConstraint, GradientConstraint
+from services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
+from services.farm_controller.tso_link import TsoLink
+from windfarm_apc import dtu10mw, persistence, protocol
+from windfarm_apc.bus import Bus, free_tcp_port, wait_for_endpoint, zenoh_config
+from windfarm_apc.networked import scenario_yaml
+from windfarm_apc.protocol import (
+    FarmState,
+    SensorReading,
+    SetpointCommand,
+    TsoHeartbeat,
+    TurbineDemand,
+    TurbineStatus,
+)
+from windfarm_apc.scenario import Scenario, load_scenario
+
+MW = 1e6
+TURBINES = ("T1", "T2", "T3")
+REFERENCE_W = 4.5 * MW  # every turbine's share (0.75 / 1.5 / 2.25 MW) is within its reach
+# The grid code's setpoint accuracy: 0.5 % of the installed 30 MW (reference.md section 5).
+TRACKING_BOUND_W = 0.005 * 3 * dtu10mw.RATED_POWER_W
+LEASE_MS = 1500
+STATUS_MAX_AGE_S = 1.0
+DEMAND_HOLD_S = 2.0
+SETTLED_FOR_S = 3.0  # "back within the bound": and staying there this long (farm time)
+
+
+def faults_scenario(reference_w: float = REFERENCE_W) -> Scenario:
+    """The study farm (case 3 alpha, 9 m/s, TI 5 %) at a reference it can make."""
+    data = load_scenario("study-realtime").model_dump(mode="json")
+    data["name"] = "faults"
+    data["reference"] = {"kind": "constant", "power_mw": reference_w / MW}
+    return Scenario.model_validate(data)
+
+
+def figure(name: str, **values: float) -> None:
+    """One measured figure for the README (visible with pytest -s)."""
+    print("FAULT FIGURE " + json.dumps({"fault": name, **{k: round(v, 3) for k, v in values.items()}}))
+
+
+# ============================================================================ the pieces
+
+
+def test_bumpless_alpha_keeps_every_demand_in_force() -> None:
+    # T1 tracking, T2 and T3 saturated; r shared by the controlled turbines
+    demands = [1.4e6, 2.07e6, 3.0e6]
+    solved = core.bumpless_alpha(demands, [False, True, True], [True] * 3, 6e6, 0.4e6)
+    assert solved is not None
+    alpha, u = solved
+    assert math.fsum(alpha) == pytest.approx(1.0)
+    assert alpha[0] * 6e6 + u == pytest.approx(demands[0])  # unsaturated: alpha r + u
+    assert alpha[1] * 6e6 == pytest.approx(demands[1])  # saturated: alpha r
+    assert alpha[2] * 6e6 == pytest.approx(demands[2])
+    # the law itself, one step with no error, gives the same demands
+    farm = FarmController(FarmControllerParams(n_turbines=3, dt_s=0.1, alpha=alpha))
+    farm.reset(u)
+    out = farm.step(6e6, [6e6 - 5.07e6, 2.07e6, 3.0e6], [False, True, True])
+    assert out.p_dem_w == pytest.approx(tuple(demands))
+
+    # a turbine out of control: alpha 0, the others keep theirs
+    alpha, u = core.bumpless_alpha([0.8e6, 1.4e6, 2.3e6], [False, False, False],
+                                   [True, False, True], 3.1e6, 0.0)
+    assert alpha[1] == 0.0
+    assert alpha[0] * 3.1e6 + u == pytest.approx(0.8e6)
+    assert alpha[2] * 3.1e6 + u == pytest.approx(2.3e6)
+    # every turbine controlled, none saturated: the law resets u, so u = 0 and alpha = shares
+    alpha, u = core.bumpless_alpha([1e6, 1e6, 2e6], [False] * 3, [True] * 3, 4e6, 5e5)
+    assert u == 0.0 and alpha == pytest.approx((0.25, 0.25, 0.5))
+    assert core.bumpless_alpha([1e6] * 3, [False] * 3, [False] * 3, 3e6, 0.0) is None
+    assert core.bumpless_alpha([1e6] * 3, [False] * 3, [True] * 3, 0.0, 0.0) is None
+
+
+def test_target_alpha_and_the_blend_from_start_to_target() -> None:
+    nominal = (1 / 6, 1 / 3, 1 / 2)
+    assert core.target_alpha(nominal, [True, False, True]) == pytest.approx((0.25, 0.0, 0.75))
+    assert core.target_alpha(nominal, [False] * 3) == pytest.approx(nominal)
+    assert core.target_alpha((0.0, 0.0, 1.0), [True, True, False]) == pytest.approx((0.5, 0.5, 0.0))
+    blend = AlphaBlend(nominal)
+    blend.start((0.2, 0.3, 0.5), (0.25, 0.0, 0.75), ramp_s=1.0)
+    values = [blend.advance(0.1) for _ in range(12)]
+    assert values[0] == pytest.approx((0.2, 0.3, 0.5))
+    assert values[5] == pytest.approx((0.225, 0.15, 0.625))
+    assert values[-1] == pytest.approx((0.25, 0.0, 0.75)) and not blend.active
+    assert all(math.fsum(v) == pytest.approx(1.0) for v in values)
+    with pytest.raises(ValueError, match="ramp_s"):
+        blend.start(nominal, nominal, -1.0)
+
+
+def test_a_frozen_integrator_keeps_u_and_still_corrects() -> None:
+    farm = FarmController(FarmControllerParams(n_turbines=3, dt_s=0.1))
+    farm.reset(3e5)
+    out = farm.step(9e6, [2e6, 2e6, 2e6], [False, True, True], freeze_integrator=True)
+    assert out.integrator_mode == "frozen" and out.integrator_w == 3e5
+    assert out.p_dem_w[0] == pytest.approx(3e6 + 3e5)  # the correction still applies
+    out = farm.step(9e6, [2e6, 2e6, 2e6], [False, True, True])
+    assert out.integrator_mode == "integrating" and out.integrator_w > 3e5
+
+
+# ---------------------------------------------------------------------------- the node
+
+
+class FakeBus:
+    """Records what the node publishes (no Zenoh)."""
+
+    def __init__(self) -> None:
+        self.published: list = []
+
+    def publish(self, message):
+        self.published.append(message)
+        return message
+
+    def of(self, cls, tick=None) -> list:
+        return [m for m in self.published if isinstance(m, cls) and (tick is None or m.tick == tick)]
+
+
+class FakeLive:
+    def __init__(self, ids) -> None:
+        self.ids = set(ids)
+
+    def turbine_ids(self) -> frozenset[str]:
+        return frozenset(self.ids)
+
+
+def make_node(tmp_path: Path | None = None, **settings) -> tuple[FarmControllerNode, FakeBus, FakeLive]:
+    scenario = faults_scenario()
+    bus, live = FakeBus(), FakeLive(TURBINES)
+    options = FarmControllerNodeSettings(clock="realtime", status_max_age_s=STATUS_MAX_AGE_S,
+                                         alpha_ramp_s=2.0, **settings)
+    return FarmControllerNode(scenario, scenario.farm_id, bus, live, options), bus, live
+
+
+def status(tick: int, turbine_id: str, p_gen_w: float, p_dem_w: float,
+           saturated: bool = False) -> TurbineStatus:
+    return TurbineStatus(farm_id="farm1", tick=tick, time_s=tick * 0.1, turbine_id=turbine_id,
+                         p_gen_w=p_gen_w, saturated=saturated, mode="tracking",
+                         p_dem_w=max(p_dem_w, 0.0), pitch_deg=2.0, rotor_speed_rad_s=0.8,
+                         rotor_speed_reference_rad_s=0.8, demand_source="farm")
+
+
+def reading(tick: int, turbine_id: str, p_w: float) -> SensorReading:
+    return SensorReading(farm_id="farm1", tick=tick, time_s=tick * 0.1, turbine_id=turbine_id,
+                         rotor_wind_speed_m_s=8.0, rotor_speed_rad_s=0.8, generator_speed_rad_s=40.0,
+                         pitch_deg=2.0, generator_torque_n_m=5e4, generator_power_w=p_w,
+                         thrust_n=5e5, available_power_w=3e6, online=False)
+
+
+class IdealFarm:
+    """Turbines that make last tick's demand (P_gen[k] = P_dem[k-1]), each up to its cap."""
+
+    def __init__(self, node: FarmControllerNode, bus: FakeBus, caps_w=(5e6, 2e6, 2.5e6)) -> None:
+        self.node, self.bus, self.caps = node, bus, dict(zip(TURBINES, caps_w))
+        self.p_dem = dict(zip(TURBINES, (0.75e6, 1.5e6, 2.25e6)))  # the feed-forward shares
+        self.tick = 0
+
+    def run(self, ticks: int, *, reporting=TURBINES, plant_power=None) -> list[FarmState]:
+        states = []
+        for _ in range(ticks):
+            k = self.tick
+            got = {}
+            for t in reporting:
+                p = min(self.p_dem[t], self.caps[t])
+                got[t] = status(k, t, p, self.p_dem[t], saturated=self.p_dem[t] > self.caps[t])
+                self.node.latest_status[t] = got[t]
+            for t, p in (plant_power or {}).items():
+                self.node.take_reading(reading(k, t, p))
+            self.node.step_realtime(k, got, 0.1)
+            for d in self.bus.of(TurbineDemand, k + 1):
+                self.p_dem[d.turbine_id] = d.p_dem_w
+            states.append(self.bus.of(FarmState, k)[-1])
+            self.tick += 1
+        return states
+
+
+def test_an_agent_lost_goes_offline_its_share_moves_bumplessly_and_it_rejoins(tmp_path) -> None:
+    node, bus, live = make_node()
+    farm = IdealFarm(node, bus)
+    settled = farm.run(30)[-1]
+    assert settled.total_power_w == pytest.approx(REFERENCE_W, abs=1e3)
+    assert settled.alpha == pytest.approx((1 / 6, 1 / 3, 1 / 2))
+    before = dict(farm.p_dem)
+
+    live.ids.discard("T2")  # its token is gone; the plant still measures it (held at 1.5 MW)
+    held = {"T2": 1.5e6}
+    first = farm.run(1, reporting=("T1", "T3"), plant_power=held)[0]
+    assert first.offline_turbines == ("T2",)
+    assert [t.online for t in first.turbines] == [True, False, True]
+    assert first.measurement_complete and first.total_power_w == pytest.approx(REFERENCE_W, abs=1e3)
+    # nothing jumps: the demands in force are kept (the switch is bumpless)
+    for t in ("T1", "T3"):
+        assert farm.p_dem[t] == pytest.approx(before[t], abs=1e3)
+    assert farm.p_dem["T2"] == pytest.approx(1.5e6)  # asked to hold where it is
+    # then alpha moves to the nominal shares over the live turbines, the farm on its reference
+    states = farm.run(30, reporting=("T1", "T3"), plant_power=held)
+    assert states[-1].alpha == pytest.approx((0.25, 0.0, 0.75))
+    assert max(abs(s.error_w) for s in states) < 1e4
+
+    # T2's turbine stops (the plant's --lost-agent stop): the others make up its 1.5 MW
+    states = farm.run(60, reporting=("T1", "T3"), plant_power={"T2": 0.0})
+    assert states[-1].total_power_w == pytest.approx(REFERENCE_W, abs=1e4)
+    assert farm.p_dem["T3"] > 2.5e6  # T3 gives what it can (saturated at its 2.5 MW) ...
+    assert farm.p_dem["T1"] == pytest.approx(REFERENCE_W - 2.5e6, abs=2e4)  # ... T1 the rest
+
+    # the agent is back: it reports at its present power (0 W, "initial"), joins bumplessly
+    live.ids.add("T2")
+    farm.p_dem["T2"] = 0.0
+    before = dict(farm.p_dem)
+    first = farm.run(1)[0]
+    assert first.offline_turbines == ()
+    for t in TURBINES:
+        assert farm.p_dem[t] == pytest.approx(before[t], abs=2e4)
+    states = farm.run(40)
+    assert states[-1].alpha == pytest.approx((1 / 6, 1 / 3, 1 / 2))
+    assert states[-1].total_power_w == pytest.approx(REFERENCE_W, abs=1e4)
+
+
+def test_a_stale_status_is_not_used_and_a_missing_power_freezes_the_integrator() -> None:
+    node, bus, live = make_node()
+    farm = IdealFarm(node, bus, caps_w=(5e6, 1.2e6, 2.5e6))  # T2 saturated: u integrates
+    farm.run(30)
+    # T2's agent alive but silent: its last status is used while at most 1 s old ...
+    states = farm.run(10, reporting=("T1", "T3"))
+    assert all(s.offline_turbines == () for s in states)
+    # ... then it is out of the loop; without a plant reading its power is unknown:
+    # the measurement is incomplete and the integrator frozen
+    states = farm.run(5, reporting=("T1", "T3"))
+    assert all(s.offline_turbines == ("T2",) for s in states)
+    assert all(not s.measurement_complete and s.integrator_mode == "frozen" for s in states)
+    assert len({s.integrator_w for s in states}) == 1
+    # a plant reading of T2 completes the measurement: the integrator acts again
+    states = farm.run(3, reporting=("T1", "T3"), plant_power={"T2": 1.2e6})
+    assert states[-1].measurement_complete and states[-1].integrator_mode == "integrating"
+    # a status older than the age that arrives late is not used either
+    late = status(farm.tick - 20, "T2", 9e6, 9e6)
+    node.latest_status["T2"] = late
+    state = farm.run(1, reporting=("T1", "T3"), plant_power={"T2": 1.2e6})[0]
+    assert state.offline_turbines == ("T2",)
+    assert state.total_power_w < 5 * MW  # T2's 9 MW claim is not in the farm's power
+
+
+def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() -> None:
+    # The agents hold what the previous controller asked: T1 tracking with u = 1.2 MW,
+    # T2 and T3 saturated. A new node must ask the same, not alpha r.
+    node, bus, _ = make_node()
+    caps = {"T1": 5e6, "T2": 1.6e6, "T3": 2.2e6}
+    in_force = {"T1": 0.75e6 + 0.7e6, "T2": 1.5e6 + 0.7e6, "T3": 2.25e6}
+    got = {t: status(500, t, min(in_force[t], caps[t]), in_force[t], saturated=in_force[t] > caps[t])
+           for t in TURBINES}
+    node.latest_status.update(got)
+    node.step_realtime(500, got, 0.1)
+    demands = {d.turbine_id: d.p_dem_w for d in bus.of(TurbineDemand, 501)}
+    error_w = REFERENCE_W - sum(s.p_gen_w for s in got.values())
+    for t in TURBINES:  # the same demands, plus only this tick's integral action on T1
+        expected = in_force[t] + (error_w * 0.1 / (3 * 0.1) if not got[t].saturated else 0.0)
+        assert demands[t] == pytest.approx(expected, abs=1e3), t
+
+
+def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored(tmp_path) -> None:
+    state_file = tmp_path / "fc.json"
+    node, bus, _ = make_node(state_file=state_file)
+    farm = IdealFarm(node, bus)
+    farm.run(5)
+    node.tso.manager.apply(GradientConstraint(ramp_up_w_per_s=1e5))
+    node.tso.manager.apply(AbsoluteConstraint(power_w=2e6))
+    node.tso.functions_changed = True
+    states = farm.run(20)  # ramping down from 4.5 MW at 0.1 MW/s
+    assert states[-1].reference_source == "gradient"
+    ramp_w = states[-1].reference_w
+    assert ramp_w == pytest.approx(4.5e6 - 20 * 1e4)
+    node.persist(force=True)
+    assert not list(tmp_path.glob(".*tmp"))  # written atomically: no temporary left over
+
+    restarted, bus2, _ = make_node(state_file=state_file)
+    restarted.restore_state()
+    farm2 = IdealFarm(restarted, bus2)
+    farm2.tick = farm.tick
+    first = farm2.run(1)[0]
+    assert first.reference_w == pytest.approx(ramp_w - 1e4)  # the ramp goes on from there
+    assert first.reference_source == "gradient"
+
+    state_file.write_text('{"kind": "farm_controller", "version": 1, "data": {"farm_id": ')
+    with pytest.raises(persistence.StateFileError, match="not a JSON"):
+        persistence.read_json_state(state_file, "farm_controller")
+    fresh, bus3, _ = make_node(state_file=state_file)
+    fresh.restore_state()  # reported, not raised
+    assert IdealFarm(fresh, bus3).run(1)[0].reference_w == REFERENCE_W
+    persistence.write_json_atomic(state_file, "farm_controller", {"farm_id": "farm1", "tso": {
+        "functions": {"absolute": {"type": "AbsoluteConstraint", "power_w": -5}}}})
+    other, bus4, _ = make_node(state_file=state_file)
+    other.restore_state()  # a negative power: refused by the function itself, ignored
+    assert IdealFarm(other, bus4).run(1)[0].reference_w == REFERENCE_W
+
+
+def test_tso_link_snapshot_round_trip() -> None:
+    link = TsoLink(30e6)
+    link.handle(SetpointCommand(farm_id="farm1", tick=0, time_s=0.0, command_id="abc1",
+                                function="absolute", power_w=7e6, ramp_w_per_s=1e5))
+    for k in range(5):
+        link.step(k * 0.1, 0.1, scenario_reference_w=9e6)
+    copy = TsoLink(30e6)
+    copy.restore(json.loads(json.dumps(link.snapshot())))
+    assert copy.step(0.5, 0.1).reference_w == link.step(0.5, 0.1).reference_w
+    assert list(copy.applied_command_ids) == ["abc1"]
+    with pytest.raises(ValueError, match="absolute"):
+        copy.restore({"functions": {"absolute": {"type": "StopCommand"}}})
+
+
+# ---------------------------------------------------------------------------- agent, plant
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now_s = 1000.0
+
+    def monotonic(self) -> float:
+        return self.now_s
+
+    def time(self) -> float:
+        return self.now_s
+
+
+@pytest.mark.parametrize(("fallback", "after_w", "source"), [
+    ("last", 2.0e6, "fallback-last"), ("cap", 1.5e6, "fallback-cap"),
+    ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy")])
+def test_an_agent_holds_the_last_demand_then_applies_its_fallback(monkeypatch, fallback, after_w,
+                                                                  source) -> None:
+    from services.turbine_agent import node as agent_node
+
+    clock = Clock()
+    monkeypatch.setattr(agent_node, "time", clock)
+    settings = agent_node.TurbineAgentSettings(turbine_id="T2", clock="realtime",
+                                               demand_hold_s=2.0, demand_fallback=fallback,
+                                               demand_cap_w=1.5e6)
+    agent = agent_node.TurbineAgent(faults_scenario(), "farm1", "T2")
+    demand = agent_node.DemandInForce(settings)
+    first = reading(10, "T2", 1.3e6)
+    assert demand.for_reading(agent, first) == (1.3e6, "initial")  # joining: its present power
+    demand.take(TurbineDemand(farm_id="farm1", tick=11, time_s=1.1, turbine_id="T2", p_dem_w=2e6))
+    assert demand.for_reading(agent, reading(11, "T2", 1.3e6)) == (2e6, "farm")
+    clock.now_s += 1.9
+    assert demand.for_reading(agent, reading(30, "T2", 1.9e6)) == (2e6, "hold")
+    clock.now_s += 0.2
+    assert demand.for_reading(agent, reading(32, "T2", 1.9e6)) == (after_w, source)
+    assert demand.fallbacks == 1
+    demand.take(TurbineDemand(farm_id="farm1", tick=33, time_s=3.3, turbine_id="T2", p_dem_w=1.8e6))
+    assert demand.for_reading(agent, reading(33, "T2", 1.9e6)) == (1.8e6, "farm")
+    # a farm starting: the feed-forward share at tick 0
+    assert agent_node.DemandInForce(settings).for_reading(agent, reading(0, "T2", 2.07e6)) == (
+        pytest.approx(1.5e6), "initial")
+
+
+@pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
+def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(monkeypatch, policy) -> None:
+    import numpy as np
+
+    from services.plant import node as plant_node
+
+    clock = Clock()
+    monkeypatch.setattr(plant_node, "time", clock)
+    scenario = faults_scenario()
+    node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")
+    lost = plant_node.LostAgents(node, policy, timeout_s=1.0, hold_s=5.0)
+    keys = {protocol.alive_turbine_key("farm1", t) for t in TURBINES}
+    pitch = np.array(node.sensors.pitch_deg, dtype=float)
+    torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
+    lost.update(keys, pitch, torque)
+    assert node.online == [True] * 3
+    gone = keys - {protocol.alive_turbine_key("farm1", "T2")}
+    lost.update(gone, pitch, torque)  # the token is gone: offline at once, commands held
+    assert node.online == [True, False, True]
+    assert [r.online for r in node.readings()] == [True, False, True]
+    held = (pitch[1], torque[1])
+    p_before = float(node.sensors.generator_power_w[1])
+    for _ in range(40):  # 4 s: still within the hold time
+        clock.now_s += 0.1
+        lost.command_arrived(0, gone), lost.command_arrived(2, gone)
+        lost.update(gone, pitch, torque)
+        node.step(pitch, torque)
+    assert (pitch[1], torque[1]) == held
+    for _ in range(150):  # then the policy
+        clock.now_s += 0.1
+        lost.command_arrived(0, gone), lost.command_arrived(2, gone)
+        lost.update(gone, pitch, torque)
+        node.step(pitch, torque)
+    p_after = float(node.sensors.generator_power_w[1])
+    if policy == "hold":
+        assert (pitch[1], torque[1]) == held
+    elif policy == "stop":
+        assert p_after < 0.2 * p_before
+    else:
+        available_w = float(node.sensors.available_power_w[1])  # greedy: what the wind gives
+        assert p_after == pytest.approx(available_w, rel=0.15)
+    lost.command_arrived(1, keys)  # the agent is back
+    assert node.online == [True] * 3 and lost.went_offline == [0, 1, 0]
+
+
+# ============================================================================ the real farm
+
+
+class Watcher:
+    """Everything the farm publishes that the fault tests look at, with the wall time it came."""
+
+    def __init__(self, endpoint: str, farm_id: str) -> None:
+        config = zenoh_config("client", [endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS,
+                              reconnect_ms=250)
+        self.bus = Bus(config, farm_id)
+        self.states: list[tuple[float, FarmState]] = []
+        self.power: dict[int, dict[str, float]] = {}  # the plant's readings, per tick
+        self.offline_readings: dict[str, list[float]] = {t: [] for t in TURBINES}
+        self.statuses: list[tuple[float, TurbineStatus]] = []
+        self.demands: list[tuple[float, TurbineDemand]] = []
+        self._changed = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> Watcher:
+        self.bus.open()
+        for cls in (FarmState, SensorReading, TurbineStatus, TurbineDemand):
+            self.bus.subscribe(cls)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.bus.close()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            message = self.bus.receive(timeout_s=0.05)
+            if message is None:
+                continue
+            now = time.monotonic()
+            with self._changed:
+                if isinstance(message, FarmState):
+                    self.states.append((now, message))
+                    self._changed.notify_all()  # waits look again (the others: every 0.2 s)
+                elif isinstance(message, SensorReading):
+                    self.power.setdefault(message.tick, {})[message.turbine_id] = message.generator_power_w
+                    if not message.online:
+                        self.offline_readings[message.turbine_id].append(now)
+                elif isinstance(message, TurbineStatus):
+                    self.statuses.append((now, message))
+                else:
+                    self.demands.append((now, message))
+
+    def wait(self, predicate, timeout_s: float, what: str = "condition"):
+        """The first value of ``predicate()`` that is not None (called under the lock)."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while True:
+                found = predicate()
+                if found is not None:
+                    return found
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    last = self.states[-1][1] if self.states else None
+                    raise AssertionError(f"{what}: not seen within {timeout_s} s; last state {last}")
+                self._changed.wait(min(remaining, 0.2))
+
+    def state_after(self, t0: float, predicate, timeout_s: float, what: str) -> tuple[float, FarmState]:
+        return self.wait(lambda: next(((t, s) for t, s in self.states if t >= t0 and predicate(s)),
+                                      None), timeout_s, what)
+
+    def settled_after(self, t0: float, timeout_s: float, bound_w: float = TRACKING_BOUND_W,
+                      hold_s: float = SETTLED_FOR_S, what: str = "settled") -> float:
+        """Arrival time of the first state after ``t0`` from which |error| <= bound held for
+        ``hold_s`` of farm time (with every turbine reported)."""
+
+        def settled():
+            since = None
+            for t, s in self.states:
+                if t < t0:
+                    continue
+                if abs(s.error_w) > bound_w or not s.measurement_complete:
+                    since = None
+                elif since is None:
+                    since = (t, s)
+                elif s.time_s - since[1].time_s >= hold_s:
+                    return since[0]
+            return None
+
+        return self.wait(settled, timeout_s, what)
+
+    def states_between(self, t0: float, t1: float) -> list[FarmState]:
+        with self._changed:
+            return [s for t, s in self.states if t0 <= t <= t1]
+
+    def latest(self) -> FarmState:
+        return self.wait(lambda: self.states[-1][1] if self.states else None, 10.0, "a state")
+
+
+class RealFarm:
+    """Router, plant, three agents and the farm controller as processes, in real time."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.processes = Processes()
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.scenario = faults_scenario()
+        self.scenario_path = workdir / "faults.yaml"
+        self.scenario_path.write_text(scenario_yaml(self.scenario))
+        self.state_file = workdir / "farm-controller-state.json"
+        self.farm_id = "faults" + str(self.port)
+        self.children: dict[str, object] = {}
+        self.router = None
+
+    def common(self) -> list[str]:
+        return ["--scenario", str(self.scenario_path), "--clock", "realtime",
+                "--farm-id", self.farm_id, "--zenoh-connect", self.endpoint,
+                "--zenoh-connect-timeout-ms", "10000", "--lease-ms", str(LEASE_MS),
+                "--log-level", "WARNING"]  # stderr is a pipe nobody reads: keep it short
+
+    def start_router(self) -> None:
+        self.router = self.processes.python_module(
+            "windfarm_apc.bus", "router", "--listen", self.endpoint, "--lease-ms", str(LEASE_MS))
+        self.processes.reader(self.router).wait_for_event("ready", 15.0)
+        wait_for_endpoint(self.endpoint, 10.0)
+
+    def start(self, name: str, *extra: str, wait_ready: bool = True):
+        if name == "plant":
+            args = ["services.plant", *self.common(), "--lost-agent", "stop"]
+        elif name == "fc":
+            args = ["services.farm_controller", *self.common(), "--state-file", str(self.state_file),
+                    "--status-max-age-s", str(STATUS_MAX_AGE_S)]
+        else:
+            args = ["services.turbine_agent", *self.common(), "--turbine-id", name,
+                    "--demand-hold-s", str(DEMAND_HOLD_S)]
+        process = self.processes.python_module(*args, *extra)
+        self.children[name] = process
+        if wait_ready:
+            self.processes.reader(process).wait_for_event("ready", 20.0)
+        return process
+
+    def kill(self, name: str, signum: int = signal.SIGKILL) -> float:
+        process = self.children[name]
+        process.send_signal(signum)
+        if signum == signal.SIGKILL:
+            process.wait(5.0)
+        return time.monotonic()
+
+    def stop(self) -> dict[str, int]:
+        codes = {}
+        for name, process in list(self.children.items())[::-1]:
+            if process.poll() is None:
+                process.send_signal(signal.SIGCONT)
+            codes[name] = stop_process(process)
+        return codes
+
+
+@pytest.fixture(scope="module")
+def farm(tmp_path_factory):
+    real = RealFarm(tmp_path_factory.mktemp("faults"))
+    real.start_router()
+    try:
+        for name in ("plant", *TURBINES, "fc"):
+            real.start(name, wait_ready=False)
+        for process in real.children.values():
+            real.processes.reader(process).wait_for_event("ready", 30.0)
+        with Watcher(real.endpoint, real.farm_id) as watcher:
+            real.watcher = watcher
+            watcher.settled_after(0.0, 60.0, what="the farm settling at start")
+            yield real
+        codes = real.stop()
+        assert all(code == 0 for code in codes.values()), codes
+    finally:
+        real.stop()
+        real.processes.stop_all()
+
+
+def _max_abs_error_w(states) -> float:
+    return max(abs(s.error_w) for s in states)
+
+
+def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm) -> None:
+    w = farm.watcher
+    w.settled_after(time.monotonic(), 30.0)
+    t_kill = farm.kill("T2")
+    t_detect, state = w.state_after(t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline")
+    t_plant = w.wait(lambda: next((t for t in w.offline_readings["T2"] if t >= t_kill), None), 10.0,
+                     "the plant reporting T2 offline")
+    detection_s = t_detect - t_kill
+    assert detection_s < LEASE_MS / 1000 + 1.0, detection_s  # SIGKILL closes the link at once
+    assert t_plant - t_kill < 2.5
+    assert "T2" not in state.live_turbines
+    # the plant holds T2's commands 5 s, then stops it (--lost-agent stop): the others make it up
+    t_gone, _ = w.state_after(t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0,
+                              "T2 stopped by the plant")
+    t_back = w.settled_after(t_gone, 60.0, what="the farm back within its bound")
+    recovery_s = t_back - t_kill
+    settled_state = w.wait(lambda: next((s for t, s in w.states if t >= t_kill + 12.0
+                                         and s.alpha[1] == 0.0), None), 30.0, "alpha ramped")
+    assert settled_state.alpha == pytest.approx((0.25, 0.0, 0.75), abs=1e-3)
+    t2 = next(x for x in w.latest().turbines if x.turbine_id == "T2")
+    assert not t2.online and t2.p_gen_w < 0.05 * MW  # stopped by the plant's local controller
+    loss = w.states_between(t_kill, t_back)
+    assert _max_abs_error_w(loss) < 1.0 * MW  # never its whole share (1.5 MW)
+    figure("agent SIGKILL (plant --lost-agent stop after 5 s)", detection_s=detection_s,
+           plant_offline_s=t_plant - t_kill, turbine_stopped_s=t_gone - t_kill,
+           back_within_bound_s=recovery_s, max_error_mw=_max_abs_error_w(loss) / MW)
+
+    t_start = time.monotonic()
+    farm.start("T2")
+    t_join, _ = w.state_after(t_start, lambda s: s.offline_turbines == (), 30.0, "T2 rejoined")
+    first = w.wait(lambda: next((s for t, s in w.statuses if t >= t_start and s.turbine_id == "T2"),
+                                None), 5.0, "T2's first status")
+    assert first.demand_source == "initial"
+    assert first.p_dem_w == pytest.approx(max(first.p_gen_w, 0.0), abs=0.2 * MW)  # its present power
+    t_done = w.settled_after(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
+    rejoin = w.states_between(t_join, t_done)
+    assert _max_abs_error_w(rejoin) < 2 * TRACKING_BOUND_W  # no power jump while it spins up
+    assert w.latest().alpha == pytest.approx((1 / 6, 1 / 3, 1 / 2), abs=1e-3)
+    figure("agent restarted (from a stop)", rejoin_s=t_join - t_start,
+           max_error_mw=_max_abs_error_w(rejoin) / MW)
+
+
+def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> None:
+    w = farm.watcher
+    w.settled_after(time.monotonic(), 30.0)
+    t_stop = farm.kill("T3", signal.SIGSTOP)  # frozen: no status, no keep-alive
+    try:
+        t_detect, state = w.state_after(t_stop, lambda s: "T3" in s.offline_turbines, 10.0,
+                                        "T3 offline")
+        t_token, _ = w.state_after(t_stop, lambda s: "T3" not in s.live_turbines, 10.0,
+                                   "T3's token dropped")
+        t3 = next(x for x in state.turbines if x.turbine_id == "T3")
+        assert not t3.online and state.measurement_complete  # its power: the plant's reading
+        time.sleep(1.0)
+    finally:
+        t_cont = farm.kill("T3", signal.SIGCONT)
+    assert t_detect - t_stop < STATUS_MAX_AGE_S + 1.0
+    assert t_token - t_stop < LEASE_MS / 1000 + 1.5
+    t_join, _ = w.state_after(t_cont, lambda s: s.offline_turbines == (), 20.0, "T3 back")
+    t_done = w.settled_after(t_join, 40.0)
+    assert _max_abs_error_w(w.states_between(t_stop, t_done)) < 2 * TRACKING_BOUND_W
+    figure("agent frozen (SIGSTOP, stale status)", offline_s=t_detect - t_stop,
+           token_lost_s=t_token - t_stop, rejoin_after_sigcont_s=t_join - t_cont)
+
+
+def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) -> None:
+    w = farm.watcher
+    w.settled_after(time.monotonic(), 30.0)
+    last_state = w.latest()
+    t_kill = farm.kill("fc")
+    with w._changed:
+        last_demands = {d.turbine_id: d.p_dem_w for _, d in w.demands}
+    # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand
+    held = w.wait(lambda: next((s for t, s in w.statuses if t >= t_kill + DEMAND_HOLD_S + 0.5
+                                and s.demand_source == "fallback-last"), None), 10.0, "fallback")
+    assert held.p_dem_w == pytest.approx(last_demands[held.turbine_id])
+    time.sleep(1.0)
+    with w._changed:
+        ticks = sorted(k for k in w.power if len(w.power[k]) == 3)[-20:]
+        powers = [sum(w.power[k].values()) for k in ticks]
+    assert max(abs(p - REFERENCE_W) for p in powers) < TRACKING_BOUND_W  # still delivering
+
+    t_start = time.monotonic()
+    farm.start("fc")
+    t_first, first = w.state_after(t_start, lambda s: True, 30.0, "the new controller's state")
+    assert abs(first.total_power_w - last_state.total_power_w) < TRACKING_BOUND_W
+    def first_new_demands():
+        found: dict[str, float] = {}
+        for t, d in w.demands:
+            if t >= t_start:
+                found.setdefault(d.turbine_id, d.p_dem_w)
+        return found if len(found) == 3 else None
+
+    new_demands = w.wait(first_new_demands, 5.0, "new demands")
+    for t in TURBINES:  # resumed from the demands in force, not from the feed-forward
+        assert new_demands[t] == pytest.approx(last_demands[t], abs=0.1 * MW), t
+    t_done = w.settled_after(t_first, 30.0)
+    assert _max_abs_error_w(w.states_between(t_first, t_done + 2.0)) < TRACKING_BOUND_W
+    figure("farm controller SIGKILL and restart", agents_fallback_after_s=DEMAND_HOLD_S,
+           resumed_after_start_s=t_first - t_start,
+           first_state_power_change_mw=abs(first.total_power_w - last_state.total_power_w) / MW)
+
+
+def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
+    w = farm.watcher
+    w.settled_after(time.monotonic(), 30.0)
+    pids = {name: p.pid for name, p in farm.children.items()}
+    t_kill = time.monotonic()
+    farm.router.kill()
+    farm.router.wait(5.0)
+    farm.start_router()  # a new router process on the same port
+    t_up = time.monotonic()
+    t_first, _ = w.state_after(t_up, lambda s: True, 20.0, "a state through the new router")
+    t_back = w.settled_after(t_first, 30.0, what="tracking again")
+    assert t_back - t_kill < 15.0
+    for name, process in farm.children.items():
+        assert process.poll() is None, f"{name} exited with {process.poll()}"
+        assert process.pid == pids[name]  # nobody was restarted
+    assert w.latest().offline_turbines == ()
+    figure("router killed and restarted", router_down_s=t_up - t_kill,
+           first_state_after_restart_s=t_first - t_up, back_within_bound_s=t_back - t_kill)
+
+
+def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(farm) -> None:
+    w = farm.watcher
+    # the farm controller with a 3 s silence and the default setpoint 4 MW (a bumpless restart)
+    options = ("--tso-silence-s", "3", "--tso-fallback", "default", "--tso-default-power-w", "4e6")
+    farm.kill("fc")
+    farm.start("fc", *options)
+    beating = threading.Event()
+    beating.set()
+    done = threading.Event()
+    config = zenoh_config("client", [farm.endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS)
+    with Bus(config, farm.farm_id) as tso:
+        def heartbeat() -> None:
+            while not done.is_set():
+                if beating.is_set():
+                    tso.publish(TsoHeartbeat(farm_id=farm.farm_id, tick=0, time_s=0.0, source="test"))
+                done.wait(0.5)
+
+        thread = threading.Thread(target=heartbeat, daemon=True)
+        thread.start()
+        try:
+            t0 = time.monotonic()
+            w.state_after(t0, lambda s: s.tso_link == "ok", 20.0, "contact")
+            command = SetpointCommand(farm_id=farm.farm_id, tick=0, time_s=0.0, command_id="faults01",
+                                      function="absolute", power_w=3.5e6)
+            deadline = time.monotonic() + 10.0
+            while not any("faults01" in s.applied_command_ids for s in w.states_between(t0, 1e12)):
+                assert time.monotonic() < deadline, "setpoint never applied"
+                tso.publish(command)
+                time.sleep(0.3)
+            w.settled_after(time.monotonic(), 30.0, what="tracking 3.5 MW")
+            assert w.latest().reference_w == 3.5e6 and w.latest().reference_source == "absolute"
+
+            beating.clear()  # the operator goes silent
+            t_silent = time.monotonic()
+            t_fb, fb = w.state_after(t_silent, lambda s: s.tso_link == "fallback-default", 10.0,
+                                     "the fallback")
+            before = w.states_between(t_silent, t_fb - 0.3)
+            assert before and all(s.reference_w == 3.5e6 for s in before)  # kept until the timeout
+            assert fb.reference_w == 4e6 and fb.reference_source == "fallback"
+            assert 2.5 < t_fb - t_silent < 3.0 + 2.0
+            beating.set()
+            w.state_after(time.monotonic(), lambda s: s.tso_link == "ok" and s.reference_w == 3.5e6,
+                          10.0, "contact again")
+
+            # a restart keeps the last valid reference (the state file), not the scenario's
+            farm.kill("fc")
+            t_start = time.monotonic()
+            process = farm.start("fc", *options)
+            restored = farm.processes.reader(process).wait_for_event("state_restored", 5.0)
+            assert restored["reference_w"] == 3.5e6
+            _, first = w.state_after(t_start, lambda s: True, 20.0, "the restarted controller")
+            assert first.reference_w == 3.5e6 and first.reference_source == "absolute"
+            assert "faults01" in first.applied_command_ids
+            figure("TSO silent (3 s timeout, default 4 MW)", fallback_after_s=t_fb - t_silent,
+                   restart_reference_mw=first.reference_w / MW)
+
+            # a corrupt state file: reported, ignored; the controller runs on the scenario's
+            farm.kill("fc")
+            farm.state_file.write_bytes(b"\x00{not json")
+            t_start = time.monotonic()
+            process = farm.start("fc", *options)
+            ignored = farm.processes.reader(process).wait_for_event("state_file_ignored", 5.0)
+            assert "not a JSON" in ignored["reason"]
+            _, first = w.state_after(t_start, lambda s: True, 20.0, "a controller despite the file")
+            assert first.reference_w == REFERENCE_W and process.poll() is None
+        finally:
+            done.set()
+            thread.join(5.0)
