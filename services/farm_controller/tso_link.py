@@ -60,7 +60,7 @@ TSO_MESSAGE_TYPES: tuple[type[Message], ...] = (
     TsoHeartbeat,
     ReferenceCommand,
 )
-RECENT_COMMAND_IDS = 8  # how many applied command ids every FarmState echoes
+RECENT_COMMAND_IDS = 16  # applied command ids every FarmState echoes (the protocol's limit): 100 posts/s is 10 a tick
 
 
 def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand):
