@@ -375,6 +375,10 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(monkeypatch, f
     assert demand.fallbacks == 1
     demand.take(TurbineDemand(farm_id="farm1", tick=33, time_s=3.3, turbine_id="T2", p_dem_w=1.8e6))
     assert demand.for_reading(agent, reading(33, "T2", 1.9e6)) == (1.8e6, "farm")
+    # a late demand (older than the one in force) never replaces it
+    assert not demand.take(TurbineDemand(farm_id="farm1", tick=20, time_s=2.0, turbine_id="T2",
+                                         p_dem_w=0.1e6))
+    assert demand.p_dem_w == 1.8e6 and demand.late == 1
     # a farm starting: the feed-forward share at tick 0
     assert agent_node.DemandInForce(settings).for_reading(agent, reading(0, "T2", 2.07e6)) == (
         pytest.approx(1.5e6), "initial")
@@ -676,8 +680,10 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     with w._changed:
         last_demands = {d.turbine_id: d.p_dem_w for _, d in w.demands}
     # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand
-    held = w.wait(lambda: next((s for t, s in w.statuses if t >= t_kill + DEMAND_HOLD_S + 0.5
-                                and s.demand_source == "fallback-last"), None), 10.0, "fallback")
+    t_fallback, held = w.wait(lambda: next(((t, s) for t, s in w.statuses if t >= t_kill
+                                            and s.demand_source == "fallback-last"), None),
+                              10.0, "fallback")
+    assert DEMAND_HOLD_S - 0.3 < t_fallback - t_kill < DEMAND_HOLD_S + 1.0
     assert held.p_dem_w == pytest.approx(last_demands[held.turbine_id])
     time.sleep(1.0)
     with w._changed:
@@ -701,7 +707,7 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
         assert new_demands[t] == pytest.approx(last_demands[t], abs=0.1 * MW), t
     t_done = w.settled_after(t_first, 30.0)
     assert _max_abs_error_w(w.states_between(t_first, t_done + 2.0)) < TRACKING_BOUND_W
-    figure("farm controller SIGKILL and restart", agents_fallback_after_s=DEMAND_HOLD_S,
+    figure("farm controller SIGKILL and restart", agents_fallback_after_s=t_fallback - t_kill,
            resumed_after_start_s=t_first - t_start,
            first_state_power_change_mw=abs(first.total_power_w - last_state.total_power_w) / MW)
 

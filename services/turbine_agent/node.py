@@ -233,15 +233,26 @@ class DemandInForce:
         self.received_s = time.monotonic()  # the silence counts from the start
         self.initial_w: float | None = None  # before any demand: set on the first reading
         self.fallbacks = 0
+        self.late = 0  # demands older than the one in force, ignored
         self._in_fallback = False
 
-    def take(self, demand: TurbineDemand) -> None:
+    def take(self, demand: TurbineDemand) -> bool:
+        """Use ``demand`` from now on; False (ignored, counted) for one older than the demand
+        in force: late data never replaces newer."""
+        if demand.tick < self.tick:
+            self.late += 1
+            return False
         if self._in_fallback:
             logger.warning("demand %.0f W from the farm controller again: fallback over",
                            demand.p_dem_w)
         self.p_dem_w, self.tick = demand.p_dem_w, demand.tick
         self.received_s = time.monotonic()
         self._in_fallback = False
+        return True
+
+    def forget_tick(self) -> None:
+        """The plant restarted (its ticks begin again): the next demand is new whatever its tick."""
+        self.tick = -1
 
     def reset(self) -> None:
         """Forget the demand (the link was down): the next reading sets a bumpless one, and
@@ -298,6 +309,7 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
                 continue  # a copy
             logger.warning("tick went back from %d to %d: the plant restarted", last_tick, reading.tick)
             agent.reset()
+            demand.forget_tick()
             restarts += 1
         elif last_reading_s is not None and now_s - last_reading_s > settings.rejoin_gap_s:
             logger.warning("no reading for %.2f s (ticks %d -> %d): rejoining from the present "
@@ -314,7 +326,8 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         last_tick = reading.tick
         steps += 1
     return {"ticks": steps, "stale_demands": stale, "skipped_readings": skipped,
-            "plant_restarts": restarts, "rejoins": rejoins, "demand_fallbacks": demand.fallbacks}
+            "plant_restarts": restarts, "rejoins": rejoins, "demand_fallbacks": demand.fallbacks,
+            "late_demands": demand.late}
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
