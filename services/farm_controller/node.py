@@ -316,6 +316,8 @@ class FarmControllerNode:
                 self.joining |= {t for i, t in enumerate(self.ids)
                                  if controlled[i] and not self.controlled[i]}
             self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
+            if self.joining >= {t for i, t in enumerate(self.ids) if controlled[i]}:
+                self.joining.clear()  # all back at once (a router restart): nobody to hand to
         joined = False
         for i, turbine_id in enumerate(self.ids):
             if turbine_id not in self.joining:
