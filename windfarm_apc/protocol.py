@@ -278,7 +278,6 @@ class FarmState(Message):
 
     KEY_LAYOUT: ClassVar[str] = "farm/state"
 
-
     reference_w: NonNegativeFloat
     reference_source: ShortText
     total_power_w: float
@@ -983,7 +982,6 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
             frequency_hz=50.01,
             applied_command_ids=("c0ffee01",),
         ),
-
         ClockTick(**common, dt_s=0.1, clock="lockstep"),
         WindField.from_grid(
             **common,
