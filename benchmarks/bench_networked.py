@@ -145,6 +145,7 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         "wall_time_s": stats.get("wall_time_s"),
         "tick_rate_hz": stats.get("tick_rate_hz"),
         "deadline_misses": stats.get("deadline_misses"),
+        "missed_ticks": stats.get("missed_ticks"),
         "overruns": stats.get("overruns"),
         "max_lateness_ms": stats.get("max_lateness_ms"),
         "loop_latency_ms": stats.get("loop_latency_ms"),

@@ -26,12 +26,20 @@ Design choices (zenoh-python 1.10.2):
   the session (issues 412/434/624 in reference.md section 7).
 - Decoding (size limit, strict validation, farm/turbine checks) happens on the service thread
   through ``protocol.Decoder``; a bad payload is dropped, counted and logged, never raised.
+- A recorder that only drains now and then (``Bus(..., pull=True)``) keeps its samples in
+  Zenoh's own ring channels instead: no Python runs on Zenoh's thread for them, which matters
+  when that thread also routes for the router in the same process (``run_networked``).
+- Zenoh's link reader ("rx" runtime) runs on the application runtime's single worker thread
+  (``ZENOH_RUNTIME``, set below unless the environment sets it): one thread hand-off fewer per
+  sample. It roughly halved the CPU of a put + receive round trip here (benchmarks/README.md).
+  Zenoh reads the variable when it first starts its runtime, so it is set before any session.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -46,18 +54,28 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-import zenoh
-from pydantic import Field, model_validator
+# Before any Zenoh session starts its runtime (see the module docstring). Handing the
+# transmit runtime over too deadlocks a lockstep run (leases expire): only rx is handed over.
+ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), app: (worker_threads: 1))"
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
 
-from windfarm_apc import protocol
-from windfarm_apc.protocol import (
+import zenoh  # noqa: E402
+from pydantic import Field, model_validator  # noqa: E402
+
+from windfarm_apc import protocol  # noqa: E402
+from windfarm_apc.protocol import (  # noqa: E402
     Decoder,
     Message,
     TurbineDemand,
     TurbineStatus,
     validate_id,
 )
-from windfarm_apc.settings import DEFAULT_LEASE_MS, ServiceSettings, TurbineId, settings_from_args
+from windfarm_apc.settings import (  # noqa: E402
+    DEFAULT_LEASE_MS,
+    ServiceSettings,
+    TurbineId,
+    settings_from_args,
+)
 
 __all__ = [
     "DEFAULT_POLL_S",
@@ -65,6 +83,7 @@ __all__ = [
     "LivenessTracker",
     "ServiceRunner",
     "free_tcp_port",
+    "freeze_heap",
     "main",
     "parse_tcp_endpoint",
     "run_router",
@@ -322,6 +341,10 @@ class Bus:
     routes a message type's samples to one queue that ``receive`` drains on the caller's thread,
     decoded and validated by ``decoder``. Leaving the ``with`` block (or ``close``) undeclares
     everything, newest first, then closes the session.
+
+    ``pull=True`` (recorders): each subscription keeps up to ``queue_capacity`` samples in a
+    Zenoh ring channel (the oldest dropped beyond that, counted by nobody: size it for the run)
+    and ``receive_all`` drains them, ordered by tick; ``receive`` polls every ``DEFAULT_POLL_S``.
     """
 
     def __init__(
@@ -333,6 +356,7 @@ class Bus:
         queue_capacity: int = DEFAULT_QUEUE_CAPACITY,
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
         express: bool = True,
+        pull: bool = False,
     ) -> None:
         self.farm_id = validate_id(farm_id, "farm_id")
         self.decoder = decoder if decoder is not None else Decoder(self.farm_id)
@@ -346,6 +370,10 @@ class Bus:
         )
         self._congestion_control = congestion_control
         self._express = express
+        self.pull = bool(pull)
+        self._pending: list[Message] = []  # pull mode: drained, not yet handed out by receive
+        self._queue_capacity = queue_capacity
+        self._channels: list[tuple[type[Message], zenoh.Subscriber]] = []  # pull mode, oldest first
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []  # subscribers, tokens, trackers, publishers; newest last
@@ -365,6 +393,7 @@ class Bus:
             return
         declared, self._declared = self._declared, []
         self._publishers.clear()
+        self._channels.clear()
         for entity in reversed(declared):
             try:
                 entity.undeclare()
@@ -406,6 +435,12 @@ class Bus:
             self._declared.append(publisher)
         return publisher
 
+    def declare_publishers(self, *keys: str) -> None:
+        """Declare the publishers of ``keys`` now rather than on first use, so that the first
+        message of a real-time loop does not wait for its declaration."""
+        for key in keys:
+            self.publisher(key)
+
     def put_raw(self, key: str, payload: bytes) -> None:
         """Publish raw bytes (tests and tools: hostile payloads, foreign publishers)."""
         self.publisher(key).put(payload)
@@ -415,18 +450,17 @@ class Bus:
         """Route samples of ``cls`` on ``key_expr`` (default: every one in the farm) to
         ``receive``. Returns the key expression subscribed."""
         key_expr = key_expr or protocol.subscription_key(cls, self.farm_id)
-        max_bytes = self.decoder.max_payload_bytes
+        if self.pull:
+            subscriber = self.session.declare_subscriber(
+                key_expr, zenoh.handlers.RingChannel(self._queue_capacity)
+            )
+            self._declared.append(subscriber)
+            self._channels.append((cls, subscriber))
+            return key_expr
 
         def on_sample(sample: zenoh.Sample) -> None:  # Zenoh's thread: enqueue only
-            key = str(sample.key_expr)
-            if sample.kind != zenoh.SampleKind.PUT:
-                item = (cls, key, None, "delete")
-            elif len(sample.payload) > max_bytes:  # do not copy a huge payload
-                item = (cls, key, None, f"too_large:{len(sample.payload)}")
-            else:
-                item = (cls, key, sample.payload.to_bytes(), "")
             try:
-                self._queue.put_nowait(item)
+                self._queue.put_nowait(self._item(cls, sample))
             except queue.Full:
                 self.n_queue_overflows += 1
 
@@ -441,6 +475,8 @@ class Bus:
 
         Invalid payloads met on the way are dropped and counted by ``decoder``.
         """
+        if self.pull:
+            return self._receive_polling(timeout_s)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             try:
@@ -455,7 +491,12 @@ class Bus:
                 return message
 
     def receive_all(self, max_messages: int | None = None) -> list[Message]:
-        """Every valid message already received (no waiting), oldest first."""
+        """Every valid message already received (no waiting), oldest first (pull mode: by tick)."""
+        if self.pull:
+            self._pending.extend(self._drain_channels())
+            take = len(self._pending) if max_messages is None else max_messages
+            messages, self._pending = self._pending[:take], self._pending[take:]
+            return messages
         messages: list[Message] = []
         while max_messages is None or len(messages) < max_messages:
             try:
@@ -466,6 +507,38 @@ class Bus:
             if message is not None:
                 messages.append(message)
         return messages
+
+    def _drain_channels(self) -> list[Message]:
+        # Newest subscription first: what a later stage published (a farm state) is taken before
+        # what came before it (its sensors), so a drain never holds a tick's end without its start.
+        drained: list[tuple[int, int, Message]] = []
+        for order in reversed(range(len(self._channels))):
+            cls, subscriber = self._channels[order]
+            while (sample := subscriber.try_recv()) is not None:
+                message = self._decode(self._item(cls, sample))
+                if message is not None:
+                    drained.append((message.tick, order, message))
+        drained.sort(key=lambda entry: entry[:2])  # by tick, then subscription order; stable
+        return [message for _, _, message in drained]
+
+    def _receive_polling(self, timeout_s: float | None) -> Message | None:
+        deadline = time.monotonic() + (timeout_s or 0.0)
+        while not self._pending:
+            self._pending.extend(self._drain_channels())
+            remaining = deadline - time.monotonic()
+            if self._pending or remaining <= 0:
+                break
+            time.sleep(min(remaining, DEFAULT_POLL_S))
+        return self._pending.pop(0) if self._pending else None
+
+    def _item(self, cls: type[Message], sample: zenoh.Sample) -> tuple[type[Message], str, bytes | None, str]:
+        """What a subscription hands the service thread for one sample (decoded by ``_decode``)."""
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            return (cls, key, None, "delete")
+        if len(sample.payload) > self.decoder.max_payload_bytes:  # do not copy a huge payload
+            return (cls, key, None, f"too_large:{len(sample.payload)}")
+        return (cls, key, sample.payload.to_bytes(), "")
 
     def _decode(self, item: tuple[type[Message], str, bytes | None, str]) -> Message | None:
         cls, key, payload, problem = item
@@ -492,6 +565,23 @@ class Bus:
         tracker = LivenessTracker(self.session, key_expr, on_change=on_change)
         self._declared.append(tracker)
         return tracker
+
+
+# ---------------------------------------------------------------------------- heap
+
+
+def freeze_heap() -> int:
+    """Collect once, then move every object alive now out of the garbage collector's reach.
+
+    Called by a real-time service when its start-up is done: the imported libraries (numpy,
+    scipy, pydantic, zenoh) leave ~55,000 tracked objects, and a full collection over them took
+    ~20 ms here, which at dt 0.02 s is a deadline miss for every turbine. Frozen objects are
+    never scanned again (nor freed: they live as long as the process anyway). Returns how many
+    objects are frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 # ---------------------------------------------------------------------------- shutdown

@@ -311,7 +311,7 @@ def run_networked(
     try:
         with run_router(endpoint):
             config = zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000)
-            with Bus(config, farm_id, queue_capacity=expected + 1000) as recorder:
+            with Bus(config, farm_id, queue_capacity=expected + 1000, pull=True) as recorder:
                 # Subscribed before any service starts: the recorder misses nothing. The
                 # callbacks only queue the bytes; decoding waits for the end of the run.
                 recorder.subscribe(SensorReading)

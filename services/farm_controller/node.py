@@ -62,7 +62,7 @@ from services.farm_controller.grid_code import FallbackSettings
 from services.farm_controller.tso_link import TsoLink
 from windfarm_apc import dtu10mw, protocol
 from windfarm_apc.persistence import StateFileError, read_json_state, write_json_atomic
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
+from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
@@ -587,7 +587,10 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         node = FarmControllerNode(scenario, farm_id, bus, live_turbines, settings)
         if settings.clock == "realtime":
             node.restore_state()
+        bus.declare_publishers(*(protocol.demand_key(farm_id, t) for t in node.ids),
+                               protocol.farm_state_key(farm_id))
         bus.declare_token(protocol.alive_farm_controller_key(farm_id))
+        freeze_heap()  # start-up done: no full collection stalls the loop
         emit("ready", role="farm_controller", farm_id=farm_id, clock=settings.clock,
              pid=os.getpid(), turbines=node.ids)
         code = 0

@@ -45,7 +45,7 @@ import numpy as np
 from pydantic import Field
 
 from windfarm_apc import protocol
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
+from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
@@ -67,6 +67,7 @@ logger = logging.getLogger("plant")
 # The hub-height wind field for viewers' maps goes out at most this often (wall time), after a
 # tick's readings: a fraction of a millisecond per second, off the control loop's path.
 WIND_FIELD_INTERVAL_S = 1.0
+MISSED_TICKS_REPORTED = 20  # real time: the first ticks with a deadline miss, in the summary
 
 
 class PlantSettings(FarmNodeSettings):
@@ -316,6 +317,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
     applied_tick = [-1] * n
     misses = [0] * n
+    missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]) of the first few
     lost = LostAgents(node, settings.lost_agent, settings.agent_timeout_s,
                       settings.lost_agent_hold_s)
     overruns = 0
@@ -360,6 +362,8 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         for i in range(n):
             if not arrived[i]:
                 misses[i] += 1
+        if not all(arrived) and len(missed_ticks) < MISSED_TICKS_REPORTED:
+            missed_ticks.append((tick, round(lateness_s * 1e3, 2)))
         if all(arrived):
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
         completed = tick + 1
@@ -376,6 +380,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         "tick_rate_hz": ticks / wall_s if wall_s > 0 else None,
         "deadline_misses": {"total": sum(misses),
                             "per_turbine": dict(zip(node.ids, misses))},
+        "missed_ticks": missed_ticks,
         "overruns": overruns,
         "max_lateness_ms": max_lateness_s * 1e3,
         "lost_agent": settings.lost_agent,
@@ -389,8 +394,11 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
     with Bus(settings.zenoh_config(), farm_id) as bus:
         bus.subscribe(ActuatorCommand)
         alive = bus.track_liveliness(protocol.alive_key_all(farm_id))
+        bus.declare_publishers(*(protocol.sensors_key(farm_id, t) for t in scenario.turbine_ids),
+                               protocol.clock_key(farm_id), protocol.wind_field_key(farm_id))
         bus.declare_token(protocol.alive_plant_key(farm_id))
         node = PlantNode(scenario, farm_id, bus, settings.clock)
+        freeze_heap()  # start-up done: no full collection stalls the loop
         emit("ready", role="plant", farm_id=farm_id, clock=settings.clock, pid=os.getpid(),
              turbines=node.ids, dt_s=node.dt_s)
         code = 0

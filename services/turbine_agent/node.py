@@ -44,7 +44,7 @@ from pydantic import Field, ValidationInfo, field_validator
 
 from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
 from windfarm_apc import dtu10mw, protocol
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
+from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
@@ -339,7 +339,10 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
         bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
+        bus.declare_publishers(protocol.actuators_key(farm_id, turbine_id),
+                               protocol.status_key(farm_id, turbine_id))
         bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))  # after the subscribers
+        freeze_heap()  # start-up done: no full collection stalls the loop
         emit("ready", role="turbine_agent", farm_id=farm_id, turbine_id=turbine_id,
              clock=settings.clock, pid=os.getpid())
         code = 0
