@@ -1,5 +1,6 @@
 """Benchmark: one message round trip through a Zenoh router, with Zenoh's default runtime and
-with the one ``windfarm_apc.bus`` sets (``ZENOH_RUNTIME``: link reader on the application thread).
+with its link reader on the application thread (``ZENOH_RUNTIME``; not used by the services,
+see ``windfarm_apc/bus.py``).
 
 Three real processes per run: a router (``python -m windfarm_apc.bus router``), the demo echo
 service and the ping tool (``python -m windfarm_apc.bus demo|ping``). Reports the ping's round
@@ -25,10 +26,10 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc.bus import ZENOH_RUNTIME_DEFAULT, free_tcp_port, wait_for_endpoint  # noqa: E402
+from windfarm_apc.bus import free_tcp_port, wait_for_endpoint  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "bus.json"
-RUNTIMES = {"zenoh_default": "()", "windfarm_apc": ZENOH_RUNTIME_DEFAULT}
+RUNTIMES = {"zenoh_default": "()", "rx_on_app_thread": "(rx: (handover: app), app: (worker_threads: 1))"}
 
 
 def _cpu_s(process: psutil.Process) -> float:
@@ -89,7 +90,7 @@ def main() -> int:
             time.sleep(0.5)
     medians = {name: {key: statistics.median(r[key] for r in results) for key in results[0]}
                for name, results in runs.items()}
-    base, ours = medians["zenoh_default"], medians["windfarm_apc"]
+    base, ours = medians["zenoh_default"], medians["rx_on_app_thread"]
     results = {
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                     "load_at_end": [round(x, 2) for x in os.getloadavg()]},
@@ -97,12 +98,12 @@ def main() -> int:
         "runtimes": RUNTIMES,
         "count": args.count,
         "median": medians,
-        "ratio_windfarm_apc_to_default": {key: ours[key] / base[key] for key in base},
+        "ratio_rx_on_app_thread_to_default": {key: ours[key] / base[key] for key in base},
         "runs": runs,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
-    print(json.dumps(results["ratio_windfarm_apc_to_default"], indent=1))
+    print(json.dumps(results["ratio_rx_on_app_thread_to_default"], indent=1))
     print(f"wrote {args.out}")
     return 0
 

@@ -9,6 +9,10 @@ Checks the issue's targets and writes benchmarks/results/networked.json:
 - loop latency p99 under 5 ms (the plant's sensor publish to the commands' arrival back);
 - each agent process under 120 MB resident memory (psutil, sampled every second).
 
+Beside the figures: the CPU each process spends per lockstep tick (``CpuSampler``), and, in real
+time, the machine's own stalls (``stall_probe.py`` on every CPU) with each missed tick put down
+to one of them or not. ``BENCH_KEEP_LOGS=DIR`` keeps the real-time services' logs in DIR.
+
 Medians over repeats: these machines are shared and noisy, so read medians and ratios, and
 look at the load average recorded with the results.
 
@@ -24,8 +28,10 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -62,13 +68,69 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
+SERVICE_MODULES = {"services.plant": "plant", "services.turbine_agent": "agent",
+                   "services.farm_controller": "farm_controller"}
+
+
+class CpuSampler:
+    """CPU time of this process (router + recorder) and of every farm service over a window of
+    the lockstep loop (from ``start_s`` after the run starts, for ``window_s``), as CPU seconds
+    per wall second; one thread, psutil."""
+
+    def __init__(self, start_s: float = 2.0, window_s: float = 3.0) -> None:
+        self.start_s, self.window_s = start_s, window_s
+        self.result: dict[str, float] = {}
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _services() -> dict[int, tuple[str, psutil.Process]]:
+        found = {}
+        for process in psutil.process_iter(["cmdline"]):
+            command = " ".join(process.info["cmdline"] or [])
+            for module, name in SERVICE_MODULES.items():
+                if f"-m {module}" in command:
+                    found[process.pid] = (name, process)
+        return found
+
+    def _run(self) -> None:
+        time.sleep(self.start_s)
+        me = psutil.Process()
+        services = self._services()
+        try:
+            before = {pid: sum(p.cpu_times()[:2]) for pid, (_, p) in services.items()}
+            me_before, wall_before = sum(me.cpu_times()[:2]), time.perf_counter()
+            time.sleep(self.window_s)
+            after = {pid: sum(p.cpu_times()[:2]) for pid, (_, p) in services.items()}
+            me_after, wall = sum(me.cpu_times()[:2]), time.perf_counter() - wall_before
+        except psutil.Error:  # the run ended inside the window: no figure
+            return
+        shares: dict[str, list[float]] = {}
+        for pid, (name, _) in services.items():
+            shares.setdefault(name, []).append((after[pid] - before[pid]) / wall)
+        self.result = {name: round(statistics.mean(v), 3) for name, v in shares.items()}
+        self.result["router_and_recorder"] = round((me_after - me_before) / wall, 3)
+        total_s = sum(after.values()) - sum(before.values()) + me_after - me_before
+        self.result["total"] = round(total_s / wall, 3)
+
+    def join(self) -> dict[str, float]:
+        self._thread.join()
+        return self.result
+
+
 def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
     scenario = load_scenario(scenario_name).with_overrides(duration_s=duration_s)
     runs = []
     for _ in range(repeats):
         local = run_in_process(scenario).summary["run"]
+        sampler = CpuSampler()
         remote = run_networked(scenario).summary["run"]
+        cpu = sampler.join()
+        tick_s = scenario.plant.dt_s / remote["loop_real_time_factor"]  # wall time of one tick
         runs.append({
+            # CPU seconds per wall second (agent: the mean of the three); and per tick in ms
+            "cpu_fraction": cpu,
+            "cpu_ms_per_tick": {name: round(share * tick_s * 1e3, 3) for name, share in cpu.items()},
             "load_before": load(),
             "in_process_real_time_factor": local["real_time_factor"],
             "real_time_factor": remote["real_time_factor"],  # process start to end
@@ -94,6 +156,10 @@ def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
         "median_in_process_real_time_factor": median("in_process_real_time_factor"),
         "median_loop_latency_p50_ms": statistics.median(r["loop_latency_ms"]["p50"] for r in runs),
         "median_loop_latency_p99_ms": statistics.median(r["loop_latency_ms"]["p99"] for r in runs),
+        "median_cpu_ms_per_tick": {
+            name: statistics.median(r["cpu_ms_per_tick"].get(name, float("nan")) for r in runs)
+            for name in runs[0]["cpu_ms_per_tick"]
+        },
         "runs": runs,
     }
 
@@ -112,7 +178,13 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
     rss_mb: dict[str, list[float]] = {}
     cpu_s: dict[str, float] = {}
     load_before = load()
-    with tempfile.TemporaryDirectory(prefix="bench-networked-") as work, run_router(endpoint):
+    keep_logs = os.environ.get("BENCH_KEEP_LOGS")  # a folder to keep the services' logs in
+    with tempfile.TemporaryDirectory(prefix="bench-networked-") as tmp, run_router(endpoint):
+        work = keep_logs or tmp
+        probes = [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "stall_probe.py"),
+                                    "--cpu", str(cpu), "--duration", str(duration_s + 60.0)],
+                                   stdout=subprocess.PIPE, text=True)
+                  for cpu in sorted(os.sched_getaffinity(0))]
         children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
         try:
             watched = {c.spec.name: psutil.Process(c.pid) for c in children}
@@ -129,8 +201,12 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
                 time.sleep(1.0)
         finally:
             codes = launcher.stop_all(children)
+            for probe in probes:
+                probe.terminate()
+        stalls = [json.loads(line) for probe in probes for line in probe.communicate()[0].splitlines()]
         events = {c.spec.name: finished_events(c.stdout_path) for c in children}
     stats = events["plant"][-1] if events["plant"] else {}
+    attributed = attribute_misses(stats, stalls, dt_s)
     agents = {name: (evs[-1] if evs else {}) for name, evs in events.items()
               if name.startswith("turbine-")}
     agent_rss = {name: max(values) for name, values in rss_mb.items() if name.startswith("turbine-")}
@@ -146,6 +222,10 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         "tick_rate_hz": stats.get("tick_rate_hz"),
         "deadline_misses": stats.get("deadline_misses"),
         "missed_ticks": stats.get("missed_ticks"),
+        # every wake-up of a 1 ms sleeper pinned to each CPU that came > 15 ms late
+        "machine_stalls": stalls,
+        "missed_ticks_during_machine_stalls": attributed["explained"],
+        "missed_ticks_not_explained": attributed["unexplained"],
         "overruns": stats.get("overruns"),
         "max_lateness_ms": stats.get("max_lateness_ms"),
         "loop_latency_ms": stats.get("loop_latency_ms"),
@@ -156,10 +236,32 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         "agent_rss_mb_max": round(max(agent_rss.values()), 1) if agent_rss else None,
         "cpu_fraction": {name: round(cpu / duration_s, 3) for name, cpu in cpu_s.items()},
     }
+    print(f"machine stalls (> 15 ms, any CPU): {len(stalls)}; missed ticks during them "
+          f"{len(attributed['explained'])}, not explained {attributed['unexplained']}", flush=True)
     print(f"realtime dt {dt_s:g} s, {duration_s:g} s: {result['ticks']} ticks at "
           f"{result['tick_rate_hz']:.2f} Hz, misses {result['deadline_misses']}, latency "
           f"{result['loop_latency_ms']}, agent RSS max {result['agent_rss_mb_max']} MB", flush=True)
     return result
+
+
+# A missed tick is put down to the machine when a stall of the machine (stall_probe.py) ended
+# between ``STALL_WINDOW_S`` before the tick's readings went out and the tick's deadline: the
+# plant catches up on its fixed schedule, so a 70 ms stall at dt 0.02 s costs about 4 ticks.
+STALL_WINDOW_S = 0.2
+
+
+def attribute_misses(plant_stats: dict, stalls: list[dict], dt_s: float) -> dict:
+    """The plant's missed ticks split into those a machine stall explains and the others."""
+    start_s = plant_stats.get("start_wall_clock_s")
+    explained, unexplained = [], []
+    for tick, lateness_ms in plant_stats.get("missed_ticks") or []:
+        if start_s is None:
+            unexplained.append(tick)
+            continue
+        due_s = start_s + (tick + 1) * dt_s
+        hit = any(due_s - dt_s - STALL_WINDOW_S <= s["end_wall_s"] <= due_s + 0.05 for s in stalls)
+        (explained if hit else unexplained).append(tick)
+    return {"explained": explained, "unexplained": unexplained}
 
 
 def verdict(results: dict) -> dict:

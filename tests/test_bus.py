@@ -138,10 +138,11 @@ def test_subscribe_to_one_turbine_gets_only_its_messages(client_config, farm_id)
 
 def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(client_config, farm_id) -> None:
     # A recorder's bus: samples wait in Zenoh's ring channels, no Python on Zenoh's thread.
-    with Bus(client_config(), farm_id) as sender, \
+    with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as watcher, \
             Bus(client_config(), farm_id, pull=True, queue_capacity=100) as recorder:
-        recorder.subscribe(TurbineDemand)
-        recorder.subscribe(TurbineStatus)
+        for bus in (recorder, watcher):
+            bus.subscribe(TurbineDemand)
+            bus.subscribe(TurbineStatus)
         for key in (protocol.demand_key(farm_id, "T1"), protocol.status_key(farm_id, "T1")):
             _wait_until_subscribed(sender, key)
         example = protocol.example_messages(farm_id, "T1")
@@ -151,11 +152,9 @@ def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(c
             sender.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.1 * tick,
                                          turbine_id="T1", p_dem_w=1e6))
         sender.put_raw(protocol.demand_key(farm_id, "T1"), b"{not json")
-        got: list = []
-        deadline = time.monotonic() + 5.0
-        while len(got) < 6 and time.monotonic() < deadline:
-            got.extend(recorder.receive_all())
-            time.sleep(0.01)
+        assert len(_receive_n(watcher, 6)) == 6  # everything is through the router
+        time.sleep(0.2)
+        got = recorder.receive_all()  # one drain
         assert recorder.receive(timeout_s=0.05) is None  # nothing more, and receive() polls
         assert recorder.decoder.counts()["not_json"] == 1
     assert [m.tick for m in got] == [1, 1, 2, 2, 3, 3]
@@ -175,18 +174,6 @@ def test_pull_bus_receive_hands_out_one_message_at_a_time(client_config, farm_id
     assert [first.tick] + [m.tick for m in rest] == [0, 1, 2]
 
 
-def test_bus_sets_the_zenoh_runtime_unless_the_environment_does() -> None:
-    code = "import os, windfarm_apc.bus as b; print(os.environ['ZENOH_RUNTIME'])"
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    default = subprocess.run([PYTHON, "-c", code], env=env, capture_output=True, text=True,
-                             check=True, cwd=REPO_ROOT, timeout=60).stdout.strip()
-    assert default == bus_module.ZENOH_RUNTIME_DEFAULT
-    env["ZENOH_RUNTIME"] = "(app: (worker_threads: 2))"
-    chosen = subprocess.run([PYTHON, "-c", code], env=env, capture_output=True, text=True,
-                            check=True, cwd=REPO_ROOT, timeout=60).stdout.strip()
-    assert chosen == "(app: (worker_threads: 2))"
-
-
 def test_freeze_heap_leaves_a_full_collection_nothing_to_scan() -> None:
     # In a child process: freezing pytest's own heap would keep its garbage for good.
     code = ("import gc, time, services.plant.node, windfarm_apc.bus as b\n"
@@ -197,6 +184,19 @@ def test_freeze_heap_leaves_a_full_collection_nothing_to_scan() -> None:
     frozen, still_tracked = int(out[0]), int(out[1])
     assert frozen > 10_000  # numpy, scipy, pydantic, zenoh ...
     assert still_tracked < frozen / 100
+
+
+def test_slow_garbage_collections_are_logged(monkeypatch, caplog) -> None:
+    import gc
+
+    monkeypatch.setattr(bus_module, "SLOW_COLLECTION_S", -1.0)  # every collection is "slow"
+    gc.callbacks.append(bus_module._log_slow_collection)
+    try:
+        with caplog.at_level("WARNING", logger="windfarm_apc.bus"):
+            gc.collect()
+    finally:
+        gc.callbacks.remove(bus_module._log_slow_collection)
+    assert "garbage collection of generation 2 took" in caplog.text
 
 
 def test_bus_refuses_a_message_of_another_farm(client_config, farm_id) -> None:

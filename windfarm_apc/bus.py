@@ -27,12 +27,19 @@ Design choices (zenoh-python 1.10.2):
 - Decoding (size limit, strict validation, farm/turbine checks) happens on the service thread
   through ``protocol.Decoder``; a bad payload is dropped, counted and logged, never raised.
 - A recorder that only drains now and then (``Bus(..., pull=True)``) keeps its samples in
-  Zenoh's own ring channels instead: no Python runs on Zenoh's thread for them, which matters
-  when that thread also routes for the router in the same process (``run_networked``).
-- Zenoh's link reader ("rx" runtime) runs on the application runtime's single worker thread
-  (``ZENOH_RUNTIME``, set below unless the environment sets it): one thread hand-off fewer per
-  sample. It roughly halved the CPU of a put + receive round trip here (benchmarks/README.md).
-  Zenoh reads the variable when it first starts its runtime, so it is set before any session.
+  Zenoh's own ring channels instead: no Python runs on Zenoh's receive threads for them, and
+  those threads also route for a router in the same process (``run_networked``), so a
+  recorder waiting for the GIL never holds the farm's messages.
+- Zenoh keeps its default runtime. Running its link reader on the application thread
+  (``ZENOH_RUNTIME="(rx: (handover: app), app: (worker_threads: 1))"``) cut the CPU of a round
+  trip by 20 % (``benchmarks/bench_bus.py`` measures both), but with one thread a Python
+  callback waiting for the GIL holds every other sample and timer: the fault tests saw a
+  controller hang at exit after a router restart, and handing the transmit runtime over too
+  deadlocks a lockstep run. Not worth it.
+- Publishers are not ``express``: Zenoh may put messages published back to back (a plant's
+  readings of every turbine, a controller's demands) in one batch, one write and one wake-up
+  for the router instead of several. A message is held back only while its link is busy
+  (Zenoh's batching ``time_limit``); a lockstep run went 14 % faster.
 """
 
 from __future__ import annotations
@@ -54,28 +61,18 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-# Before any Zenoh session starts its runtime (see the module docstring). Handing the
-# transmit runtime over too deadlocks a lockstep run (leases expire): only rx is handed over.
-ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), app: (worker_threads: 1))"
-os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
+import zenoh
+from pydantic import Field, model_validator
 
-import zenoh  # noqa: E402
-from pydantic import Field, model_validator  # noqa: E402
-
-from windfarm_apc import protocol  # noqa: E402
-from windfarm_apc.protocol import (  # noqa: E402
+from windfarm_apc import protocol
+from windfarm_apc.protocol import (
     Decoder,
     Message,
     TurbineDemand,
     TurbineStatus,
     validate_id,
 )
-from windfarm_apc.settings import (  # noqa: E402
-    DEFAULT_LEASE_MS,
-    ServiceSettings,
-    TurbineId,
-    settings_from_args,
-)
+from windfarm_apc.settings import DEFAULT_LEASE_MS, ServiceSettings, TurbineId, settings_from_args
 
 __all__ = [
     "DEFAULT_POLL_S",
@@ -355,7 +352,7 @@ class Bus:
         decoder: Decoder | None = None,
         queue_capacity: int = DEFAULT_QUEUE_CAPACITY,
         congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
-        express: bool = True,
+        express: bool = False,
         pull: bool = False,
     ) -> None:
         self.farm_id = validate_id(farm_id, "farm_id")
@@ -576,12 +573,30 @@ def freeze_heap() -> int:
     Called by a real-time service when its start-up is done: the imported libraries (numpy,
     scipy, pydantic, zenoh) leave ~55,000 tracked objects, and a full collection over them took
     ~20 ms here, which at dt 0.02 s is a deadline miss for every turbine. Frozen objects are
-    never scanned again (nor freed: they live as long as the process anyway). Returns how many
-    objects are frozen.
+    never scanned again (nor freed: they live as long as the process anyway). From then on a
+    collection that takes longer than ``SLOW_COLLECTION_S`` is logged. Returns how many objects
+    are frozen.
     """
     gc.collect()
     gc.freeze()
+    if _log_slow_collection not in gc.callbacks:
+        gc.callbacks.append(_log_slow_collection)
     return gc.get_freeze_count()
+
+
+SLOW_COLLECTION_S = 0.005
+_collection_started_s = 0.0
+
+
+def _log_slow_collection(phase: str, info: dict) -> None:
+    global _collection_started_s
+    if phase == "start":
+        _collection_started_s = time.perf_counter()
+        return
+    took_s = time.perf_counter() - _collection_started_s
+    if took_s > SLOW_COLLECTION_S:
+        logger.warning("garbage collection of generation %d took %.1f ms (%d collected)",
+                       info.get("generation", -1), took_s * 1e3, info.get("collected", 0))
 
 
 # ---------------------------------------------------------------------------- shutdown

@@ -312,8 +312,9 @@ def run_networked(
         with run_router(endpoint):
             config = zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000)
             with Bus(config, farm_id, queue_capacity=expected + 1000, pull=True) as recorder:
-                # Subscribed before any service starts: the recorder misses nothing. The
-                # callbacks only queue the bytes; decoding waits for the end of the run.
+                # Subscribed before any service starts: the recorder misses nothing. Zenoh's
+                # ring channels hold the samples (no Python on the router's thread); decoding
+                # waits for the end of the run, or the trace drain below.
                 recorder.subscribe(SensorReading)
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)

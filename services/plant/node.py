@@ -64,10 +64,10 @@ from windfarm_apc.simulator import build_plant, turbine_controller_params
 
 logger = logging.getLogger("plant")
 
-# The hub-height wind field for viewers' maps goes out at most this often (wall time), after a
-# tick's readings: a fraction of a millisecond per second, off the control loop's path.
+# The hub-height wind field for viewers' maps goes out at most this often (wall time), once a
+# tick's commands are in (or at its deadline): ~0.6 ms of work kept off the control loop's path.
 WIND_FIELD_INTERVAL_S = 1.0
-MISSED_TICKS_REPORTED = 20  # real time: the first ticks with a deadline miss, in the summary
+MISSED_TICKS_REPORTED = 100  # real time: the first ticks with a deadline miss, in the summary
 
 
 class PlantSettings(FarmNodeSettings):
@@ -148,7 +148,6 @@ class PlantNode:
             self.sent_s[i] = sent.sent_wall_time_s
         self.bus.publish(ClockTick(farm_id=self.farm_id, tick=self.tick,
                                    time_s=self.tick * self.dt_s, dt_s=self.dt_s, clock=self.clock))
-        self.publish_wind_field()
 
     def publish_wind_field(self) -> bool:
         """Publish the hub-height wind field if ``WIND_FIELD_INTERVAL_S`` has passed."""
@@ -221,6 +220,7 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                     node.publish_tick(readings)
                     resend_s = now_s + RESEND_INTERVAL_S
         node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
+        node.publish_wind_field()
         if tick + 1 < scenario.n_ticks:  # the last step's readings would not be used
             node.step(pitch, torque)
     loop_wall_s = time.perf_counter() - loop_start_s
@@ -325,6 +325,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     dt_s = node.dt_s
     completed = 0
     start_s = time.monotonic()
+    start_wall_clock_s = time.time()  # tick k is due at this + (k + 1) dt
     wall_start_s = time.perf_counter()
     node.publish_tick()
     while True:
@@ -346,13 +347,19 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                     arrived[i] = True
                     arrived_s[i] = time.time()
 
+        field_sent = False
         while not stop.is_set():
             remaining_s = due_s - time.monotonic()
             if remaining_s <= 0.0:
                 break
             take(node.bus.receive(timeout_s=min(remaining_s, DEFAULT_POLL_S)))
+            if not field_sent and all(arrived):  # in the slack before the deadline
+                node.publish_wind_field()
+                field_sent = True
         if stop.is_set():
             break
+        if not field_sent:
+            node.publish_wind_field()
         for message in node.bus.receive_all():  # whatever landed up to now is in time
             take(message)
         lateness_s = time.monotonic() - due_s
@@ -364,6 +371,9 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                 misses[i] += 1
         if not all(arrived) and len(missed_ticks) < MISSED_TICKS_REPORTED:
             missed_ticks.append((tick, round(lateness_s * 1e3, 2)))
+            logger.warning("tick %d: deadline missed by %s (the plant %.1f ms late)", tick,
+                           ", ".join(t for t, a in zip(node.ids, arrived) if not a),
+                           lateness_s * 1e3)
         if all(arrived):
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
         completed = tick + 1
@@ -381,6 +391,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         "deadline_misses": {"total": sum(misses),
                             "per_turbine": dict(zip(node.ids, misses))},
         "missed_ticks": missed_ticks,
+        "start_wall_clock_s": start_wall_clock_s,
         "overruns": overruns,
         "max_lateness_ms": max_lateness_s * 1e3,
         "lost_agent": settings.lost_agent,

@@ -111,6 +111,9 @@ class TurbineAgent:
         self.index = scenario.turbine_ids.index(turbine_id)
         self.dt_s = scenario.plant.dt_s
         self.controller = None
+        # Once now: the first build loads and caches the controller's tables (~12 ms), which
+        # the first tick of a real-time run has no time for.
+        build_turbine_controller(scenario, 1.0, 0.0)
 
     def initial_demand_w(self) -> float:
         reference = reference_series_w(self.scenario)
