@@ -199,6 +199,17 @@ def test_slow_garbage_collections_are_logged(monkeypatch, caplog) -> None:
     assert "garbage collection of generation 2 took" in caplog.text
 
 
+def test_declared_publishers_are_matched_before_the_first_message(client_config, farm_id) -> None:
+    key = protocol.demand_key(farm_id, "T1")
+    with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as receiver:
+        receiver.subscribe(TurbineDemand, key)
+        sender.declare_publishers(key)
+        declared = sender.publisher(key)
+        _wait_until_subscribed(sender, key)  # the declared publisher sees the subscriber
+        assert sender.publisher(key) is declared  # publish() will use it, not declare anew
+        assert sender.n_published == 0
+
+
 def test_bus_refuses_a_message_of_another_farm(client_config, farm_id) -> None:
     with Bus(client_config(), farm_id) as sender:
         with pytest.raises(ValueError, match="farm"):

@@ -205,3 +205,8 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     misses = finished["deadline_misses"]["per_turbine"]
     assert set(misses) == set(TURBINES)
     assert all(count == finished["ticks"] for count in misses.values())
+    # ... and the summary lists them, tick by tick, up to its cap
+    from services.plant.node import MISSED_TICKS_REPORTED
+
+    listed = [tick for tick, _lateness_ms in finished["missed_ticks"]]
+    assert listed == list(range(min(finished["ticks"], MISSED_TICKS_REPORTED)))

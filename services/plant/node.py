@@ -317,7 +317,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
     applied_tick = [-1] * n
     misses = [0] * n
-    missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]) of the first few
+    missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]), the first ones
     lost = LostAgents(node, settings.lost_agent, settings.agent_timeout_s,
                       settings.lost_agent_hold_s)
     overruns = 0
