@@ -40,7 +40,7 @@ def test_defaults_uniform_alpha_k_i_and_rated_power():
         ({"dt_s": 0.0}, "dt_s"),
         ({"dt_s": float("inf")}, "dt_s"),
         ({"n_turbines": 0}, "n_turbines must be >= 1"),
-        ({"law": "pid"}, "closed_loop, open_loop, greedy"),
+        ({"law": "pid"}, "closed_loop, closed_loop_aw, open_loop, greedy"),
         ({"integrator_gain_per_s": -1.0}, "integrator_gain_per_s"),
         ({"rated_power_w": 0.0}, "rated_power_w"),
     ],

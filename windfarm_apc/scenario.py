@@ -55,7 +55,7 @@ class TurbineControllerSettings(_Strict):
 
 
 class FarmControllerSettings(_Strict):
-    law: Literal["closed_loop", "open_loop", "greedy"] = "closed_loop"
+    law: Literal["closed_loop", "closed_loop_aw", "open_loop", "greedy"] = "closed_loop"
     # Nominal power distribution; None means uniform.
     alpha: tuple[Annotated[float, Field(ge=0.0)], ...] | None = None
     # None means the study's K_I = 1 / (N dt).

@@ -3,17 +3,19 @@
 The factories below are the one place where a scenario becomes cores; the networked services
 call the same factories, so a lockstep run through Zenoh runs exactly the same arithmetic.
 
-Tick order (the lockstep contract, see README "Two clocks"): tick k's inputs are fixed by tick
-k-1's outputs.
+Tick order (the lockstep contract, see README "Two clocks"), the study's one-sample loop: the
+demand a turbine applies at tick k is computed from the statuses of tick k.
 
 1. the plant's sensor readings of tick k are known (the plant stepped with tick k-1's commands);
-2. each turbine controller steps on its readings and on the demand the farm controller computed
-   from the statuses of tick k-1, giving its actuator commands and status of tick k;
-3. the farm controller steps on the reference at t_k and the statuses of tick k, giving the
-   demands used at tick k+1;
+2. farm phase: each turbine's status of tick k is its measured power and its saturation flag as
+   its controller left it at tick k-1 (not saturated at tick 0); the farm controller steps on
+   the reference at t_k and these statuses, giving the demands of tick k;
+3. turbine phase: each turbine controller steps on its readings and its demand of tick k,
+   giving its actuator commands of tick k;
 4. the plant steps with the commands of tick k, giving the readings of tick k+1.
 
-Tick 0 uses the feed-forward demands ``initial_demands_w`` (no statuses exist yet).
+So ``P_gen[k+1]`` answers ``P_dem[k]`` (the torque law tracks in one sample), as the study's
+deadbeat gain ``K_I = 1/(N dt)`` assumes.
 """
 
 from __future__ import annotations
@@ -130,8 +132,11 @@ class SimulationResult:
     summary: dict
 
 
-def run_in_process(scenario: Scenario, *, recorder=None) -> SimulationResult:
+def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -> SimulationResult:
     """Run the scenario in this process; returns the trace and its summary.
+
+    ``farm_controller``: a farm law other than the scenario's (an object with
+    ``FarmController.step``'s signature and output), e.g. a peer's law in the control benchmark.
 
     ``recorder`` (e.g. a ``recording.ChunkedTraceWriter``) gets each tick's rows as soon as
     the tick is done (``recorder.add_tick(rows)``), so a crash keeps the ticks run so far;
@@ -148,9 +153,8 @@ def run_in_process(scenario: Scenario, *, recorder=None) -> SimulationResult:
                                  float(sensors.pitch_deg[i]))
         for i in range(scenario.n_turbines)
     ]
-    farm = build_farm_controller(scenario)
+    farm = build_farm_controller(scenario) if farm_controller is None else farm_controller
     reference = reference_series_w(scenario)
-    demands = initial_demands_w(scenario, float(reference[0]))
 
     rows = trace.TraceBuffer()
     pitch_cmd = np.empty(scenario.n_turbines)
@@ -158,6 +162,13 @@ def run_in_process(scenario: Scenario, *, recorder=None) -> SimulationResult:
     for tick in range(scenario.n_ticks):
         time_s = tick * dt_s
         first_row = len(rows.rows)
+        # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
+        p_gen = [float(p) for p in sensors.generator_power_w]
+        saturated = [c.saturated for c in controllers]
+        out = farm.step(float(reference[tick]), p_gen, saturated, dt_s,
+                        available_w=[float(a) for a in sensors.available_power_w])
+        demands = out.p_dem_w
+        # turbine phase: each controller applies its demand of tick k to the readings of tick k
         statuses = []
         for i, controller in enumerate(controllers):
             commands: TurbineCommands
@@ -166,12 +177,9 @@ def run_in_process(scenario: Scenario, *, recorder=None) -> SimulationResult:
             torque_cmd[i] = commands.generator_torque_n_m
             statuses.append(status)
             rows.append(turbine_trace_row(tick, time_s, ids[i], sensors, i, status))
-        p_gen = [float(p) for p in sensors.generator_power_w]
-        out = farm.step(float(reference[tick]), p_gen, [s.saturated for s in statuses], dt_s)
         rows.append(farm_trace_row(tick, time_s, sensors, statuses, out))
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
-        demands = list(out.p_dem_w)
         sensors = plant.step(pitch_cmd, torque_cmd)
 
     wall_s = time.perf_counter() - wall_start

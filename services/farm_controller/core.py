@@ -15,6 +15,23 @@ instead of vanishing in one tick.
 
 Two comparison laws of the study's Table 3 share the interface: ``"open_loop"`` (case 0,
 ``P_dem_i = alpha_i r``) and ``"greedy"`` (case 4, every turbine asked for its rated power).
+
+``"closed_loop_aw"`` is the farm's default law for operation (the study's structure, made safe
+against windup; docs/farm-control.md has the equations and why):
+
+- **Feed-forward that knows the limits.** The demands are ``d_i = clip(alpha_i lambda, lo_i,
+  hi_i)`` with one ``lambda`` chosen so that ``sum d_i = r + C`` (a water-fill): a turbine that
+  cannot take its share (saturated: at most its measured power; otherwise at most its available
+  power and rated) passes the rest to the others in the same tick, so a setpoint change is
+  carried by the feed-forward, not by the integrator.
+- **Rate bounds relative to the measured power.** ``lo_i = P_gen_i - R_down dt``, ``hi_i =
+  P_gen_i + R_up dt``: a demand never runs ahead of what its turbine makes by more than one
+  tick of ramp, so a rate-limited turbine, or one not yet following, cannot wind anything up,
+  and the start-up begins from the turbines' measured power (no jump).
+- **A conditioned integrator.** ``C[k] = C[k-1] + N K_I dt e[k]`` (deadbeat for ``K_I = 1/(N
+  dt)`` on the one-sample loop), then ``C = sum d_i - r`` whenever the bounds cut the fill: the
+  integrator holds exactly the correction that was delivered (conditioning technique), so it
+  is bounded by the installed capacity at all times.
 """
 
 from __future__ import annotations
@@ -28,7 +45,18 @@ import numpy as np
 
 from windfarm_apc.dtu10mw import RATED_POWER_W
 
-LAWS = ("closed_loop", "open_loop", "greedy")
+LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "greedy")
+#: ``closed_loop_aw`` asks an unsaturated turbine for at most this fraction below its available
+#: power while others have room, so a lull does not cut its output at once (section "Headroom"
+#: of docs/farm-control.md); the last fraction is used only when the farm needs it.
+DEFAULT_HEADROOM_FRACTION = 0.05
+#: ``closed_loop_aw``: an unsaturated turbine further than this from its last demand is still
+#: on its way there (its one-sample tracking error is a few kW).
+DEFAULT_LAG_TOLERANCE_W = 0.01 * RATED_POWER_W
+#: ``closed_loop_aw``: the demand ramps a DTU 10 MW follows sample by sample (README, step test:
+#: +138..147 / -657 kW/s in mode II), what the fill expects of a turbine on its way.
+DEFAULT_TURBINE_RAMP_UP_W_S = 140e3
+DEFAULT_TURBINE_RAMP_DOWN_W_S = 650e3
 ALPHA_SUM_TOLERANCE = 1e-6
 
 
@@ -63,6 +91,10 @@ class FarmControllerParams:
     integrator_gain_per_s: float | None = None  # None: K_I = 1 / (N dt)
     rated_power_w: float = RATED_POWER_W  # per turbine; demands are clipped to [0, rated]
     law: str = "closed_loop"
+    headroom_fraction: float = DEFAULT_HEADROOM_FRACTION  # closed_loop_aw: kept while others have room
+    lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: target - reach of a ramp
+    turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
+    turbine_ramp_down_w_s: float = DEFAULT_TURBINE_RAMP_DOWN_W_S  # closed_loop_aw
 
     def __post_init__(self) -> None:
         if isinstance(self.n_turbines, bool) or not isinstance(self.n_turbines, int | np.integer):
@@ -88,6 +120,14 @@ class FarmControllerParams:
             raise ValueError(
                 f"rated_power_w must be a finite number > 0, got {self.rated_power_w!r}"
             )
+        if not _is_finite_number(self.headroom_fraction) or not 0.0 <= self.headroom_fraction < 1.0:
+            raise ValueError(f"headroom_fraction must be in [0, 1), got {self.headroom_fraction!r}")
+        if not _is_finite_number(self.lag_tolerance_w) or self.lag_tolerance_w <= 0.0:
+            raise ValueError(f"lag_tolerance_w must be a finite number > 0, got {self.lag_tolerance_w!r}")
+        for name in ("turbine_ramp_up_w_s", "turbine_ramp_down_w_s"):
+            value = getattr(self, name)
+            if not _is_finite_number(value) or value <= 0.0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if self.law not in LAWS:
             raise ValueError(f"law must be one of {', '.join(LAWS)}; got {self.law!r}")
 
@@ -122,6 +162,11 @@ class FarmController:
             raise ValueError(f"params must be a FarmControllerParams, got {type(params).__name__}")
         self._params = params
         self._integrator_w = 0.0
+        # closed_loop_aw: what each turbine was expected to make by this tick, and whether it
+        # was saturated or ramping then
+        self._last_expected_w: np.ndarray | None = None
+        self._last_saturated: np.ndarray | None = None
+        self._last_ramping: np.ndarray | None = None
 
     @property
     def params(self) -> FarmControllerParams:
@@ -154,6 +199,7 @@ class FarmController:
         dt_s: float | None = None,
         *,
         freeze_integrator: bool = False,
+        available_w: Sequence[float | None] | None = None,
     ) -> FarmControllerOutput:
         """One tick: the farm reference r[k] and the statuses of tick k -> P_dem[k].
 
@@ -161,6 +207,8 @@ class FarmController:
         K_I stays the one from the parameters. ``freeze_integrator`` keeps u as it is this tick
         (mode ``"frozen"``; the correction still applies): for a tick whose farm power
         measurement is incomplete, so a missing turbine does not wind the integrator up.
+        ``available_w``: each turbine's available power (None where unknown: rated is assumed),
+        the cap ``closed_loop_aw`` gives an unsaturated turbine; the other laws ignore it.
         """
         p = self._params
         n = p.n_turbines
@@ -194,6 +242,9 @@ class FarmController:
             u = self._integrator_w
             correction = tuple(0.0 if s else u for s in sat)
             raw = [a * r + du for a, du in zip(alpha, correction, strict=True)]
+        elif p.law == "closed_loop_aw":
+            return self._step_anti_windup(r, p_gen, sat, float(dt_s), freeze_integrator,
+                                          _available_vector(available_w, n, p.rated_power_w))
         elif p.law == "open_loop":
             mode = "off"
             correction = (0.0,) * n
@@ -215,6 +266,139 @@ class FarmController:
             reference_w=r,
             p_farm_w=p_farm_w,
         )
+
+
+    def _step_anti_windup(self, r: float, p_gen: tuple[float, ...], sat: tuple[bool, ...],
+                          dt_s: float, freeze: bool,
+                          available: np.ndarray) -> FarmControllerOutput:
+        """``closed_loop_aw`` (module docstring): a feed-forward water-filled against what each
+        turbine can make, an integrator that leaves out what lagging turbines still owe and is
+        conditioned on what the farm can deliver."""
+        p = self._params
+        n = p.n_turbines
+        power = np.asarray(p_gen, dtype=float)
+        saturated = np.asarray(sat, dtype=bool)
+        alpha = np.asarray(p.alpha, dtype=float)
+        rated = p.rated_power_w
+        p_farm_w = math.fsum(p_gen)
+        error_w = r - p_farm_w
+        # What each turbine is expected to make next tick for a demand d: min(d, cap). A
+        # saturated turbine makes its present power; another one up to its available power,
+        # less a headroom fraction while the others have room.
+        available_cap = np.clip(available, 0.0, rated)
+        cap = np.where(saturated, np.clip(power, 0.0, rated), available_cap)
+        soft_cap = np.where(saturated, cap, cap * (1.0 - p.headroom_fraction))
+        # what each turbine can reach by the next tick: its power plus one tick of the ramp
+        # rates it follows (step test), within [0, cap]
+        reach_hi = np.minimum(power + p.turbine_ramp_up_w_s * dt_s, cap)
+        reach_lo = np.minimum(np.maximum(power - p.turbine_ramp_down_w_s * dt_s, 0.0), reach_hi)
+        n_saturated = int(saturated.sum())
+        # C estimates the disturbance: the gap between what the turbines that were following
+        # were expected to make (their part of the last fill, C included) and what they made,
+        # C[k] = C[k-1] + g (gap - C[k-1]), g = N K_I dt (1 with the study's K_I: a constant
+        # bias is gone in one tick). Left out: saturated turbines (the fill already uses their
+        # new power) and turbines that were ramping (the fill expected one tick of their ramp
+        # rate; the next fill starts from their new power). The reference is not in it: a
+        # setpoint change goes through the fill alone, with no integrator kick.
+        if freeze:
+            mode = "frozen"
+        elif self._last_expected_w is None:
+            mode = "starting"  # nothing expected yet: start from the measured state, C = 0
+        else:
+            following = ~saturated & ~self._last_saturated & ~self._last_ramping
+            gap_w = float(np.sum(self._last_expected_w[following]) - np.sum(power[following]))
+            self._integrator_w += n * p.k_i_per_s * dt_s * (gap_w - self._integrator_w)
+            mode = "integrating"
+        wanted_w = r + self._integrator_w
+        # where the farm settles: the reference shared by alpha up to what each can make
+        target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w, cap)
+        # what it makes next tick: the same share, each turbine within its reach
+        expected = water_fill(alpha, reach_lo, np.minimum(np.maximum(target, reach_lo), reach_hi),
+                              wanted_w, reach_hi)
+        reachable_w = float(np.sum(reach_hi))
+        if wanted_w > reachable_w or wanted_w < float(np.sum(reach_lo)):
+            # cut (the farm cannot make it, or not yet): keep what goes out, no windup
+            self._integrator_w = float(np.sum(expected)) - r
+            mode = "conditioned"
+        # The demand sent: what the turbine is expected to make, except for a turbine on its
+        # way (its reach binds): it gets its target, so it ramps as fast as it can. A
+        # saturated turbine keeps its share of the fill's level, up to its available power:
+        # it makes what it can, and leaves saturation as soon as that share falls below it.
+        ramping = ~saturated & (np.abs(target - expected) > p.lag_tolerance_w)
+        demand = np.where(ramping, target, expected)
+        level = _fill_level(alpha, target, cap)
+        demand = np.where(saturated, np.maximum(expected, np.minimum(alpha * level, available_cap)),
+                          demand)
+        demand = np.clip(demand, 0.0, rated)
+        self._last_expected_w = expected
+        self._last_saturated = saturated
+        self._last_ramping = ramping
+        correction = tuple(float(d - a * r) for d, a in zip(demand, alpha))
+        return FarmControllerOutput(
+            p_dem_w=tuple(float(d) for d in demand),
+            error_w=error_w,
+            integrator_w=self._integrator_w,
+            n_saturated=n_saturated,
+            correction_w=correction,
+            law=p.law,
+            integrator_mode=mode,
+            reference_w=r,
+            p_farm_w=p_farm_w,
+        )
+
+
+def _fill_level(alpha: np.ndarray, contribution: np.ndarray, cap: np.ndarray) -> float:
+    """The common level lambda of a fill: contribution / alpha on a turbine below its cap."""
+    free = (alpha > 0.0) & (contribution < cap - 1e-9)
+    if np.any(free):
+        return float(np.max(contribution[free] / alpha[free]))
+    positive = alpha > 0.0
+    return float(np.max(contribution[positive] / alpha[positive])) if np.any(positive) else 0.0
+
+
+def water_fill(weights, lo, hi, total_w: float, reserve_hi=None) -> np.ndarray:
+    """``x_i = clip(w_i lambda, lo_i, hi_i)`` with ``sum x = total_w`` (``lo <= hi``).
+
+    ``reserve_hi`` (>= ``hi``): a second ceiling used only when the first falls short: the
+    shortfall is filled again, by the same weights, between ``x`` and ``reserve_hi``.
+
+    ``lambda >= 0`` is found exactly on the piecewise-linear, non-decreasing ``sum x(lambda)``.
+    If even every turbine at ``hi`` falls short (or at ``lo`` overshoots) the bound is returned.
+    Turbines of weight 0 stay at ``lo`` unless the weighted ones are all at ``hi``; then the
+    remainder is spread evenly over the headroom that is left (a second fill, weights 1).
+    """
+    w = np.asarray(weights, dtype=float)
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    x = _fill(w, lo, hi, total_w)
+    if reserve_hi is not None and total_w > float(np.sum(x)):
+        hi = np.maximum(np.asarray(reserve_hi, dtype=float), x)
+        x = _fill(w, x, hi, total_w)
+    short_w = total_w - float(np.sum(x))
+    if short_w > 0.0 and np.any((w <= 0.0) & (hi > x)):
+        x = _fill(np.ones_like(w), x, hi, total_w)
+    return x
+
+
+def _fill(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total_w: float) -> np.ndarray:
+    def at(lam: float) -> np.ndarray:
+        return np.clip(w * lam, lo, hi)
+
+    if total_w <= float(np.sum(at(0.0))):
+        return at(0.0)
+    positive = w > 0.0
+    if not np.any(positive):
+        return at(0.0)
+    breaks = np.unique(np.concatenate([lo[positive] / w[positive], hi[positive] / w[positive]]))
+    breaks = breaks[breaks > 0.0]
+    sums = np.array([float(np.sum(at(b))) for b in breaks]) if breaks.size else np.array([])
+    if breaks.size == 0 or total_w >= sums[-1]:
+        return at(breaks[-1] if breaks.size else 0.0)
+    j = int(np.searchsorted(sums, total_w))  # sums[j-1] < total <= sums[j]
+    lam0, s0 = (0.0, float(np.sum(at(0.0)))) if j == 0 else (breaks[j - 1], sums[j - 1])
+    lam1, s1 = breaks[j], sums[j]
+    lam = lam1 if s1 <= s0 else lam0 + (lam1 - lam0) * (total_w - s0) / (s1 - s0)
+    return at(lam)
 
 
 # ---------------------------------------------------------------------------- live set
@@ -349,6 +533,24 @@ def _finite_vector(values: Sequence[float], n: int, name: str) -> tuple[float, .
         raise ValueError(f"{name} must have n_turbines = {n} entries, got {len(out)}")
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name} must be finite, got {out}")
+    return out
+
+
+def _available_vector(values, n: int, rated_w: float) -> np.ndarray:
+    """Each turbine's available power [W]; unknown (None, or no vector) is taken as rated."""
+    if values is None:
+        return np.full(n, float(rated_w))
+    items = list(values)
+    if len(items) != n:
+        raise ValueError(f"available_w must have n_turbines = {n} entries, got {len(items)}")
+    out = np.empty(n)
+    for i, v in enumerate(items):
+        if v is None:
+            out[i] = rated_w
+        elif _is_finite_number(v) and v >= 0.0:
+            out[i] = float(v)
+        else:
+            raise ValueError(f"available_w entries must be None or finite numbers >= 0, got {v!r}")
     return out
 
 
