@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "score",
     "report",
     "up",
+    "bench",
 ]
 
 
