@@ -50,9 +50,9 @@ LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "greedy")
 #: power while others have room, so a lull does not cut its output at once (section "Headroom"
 #: of docs/farm-control.md); the last fraction is used only when the farm needs it.
 DEFAULT_HEADROOM_FRACTION = 0.05
-#: ``closed_loop_aw``: an unsaturated turbine further than this from its last demand is still
-#: on its way there (its one-sample tracking error is a few kW).
-DEFAULT_LAG_TOLERANCE_W = 0.01 * RATED_POWER_W
+#: ``closed_loop_aw``: a turbine sent towards a target that has not moved towards it for this
+#: long is no longer taken to be on its way (a mode II rotor accelerating moves every tick).
+DEFAULT_STALL_TIME_S = 1.0
 #: ``closed_loop_aw``: the demand ramps a DTU 10 MW follows sample by sample (README, step test:
 #: +138..147 / -657 kW/s in mode II), what the fill expects of a turbine on its way.
 DEFAULT_TURBINE_RAMP_UP_W_S = 140e3
@@ -92,7 +92,7 @@ class FarmControllerParams:
     rated_power_w: float = RATED_POWER_W  # per turbine; demands are clipped to [0, rated]
     law: str = "closed_loop"
     headroom_fraction: float = DEFAULT_HEADROOM_FRACTION  # closed_loop_aw: kept while others have room
-    lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: target - reach of a ramp
+    stall_time_s: float = DEFAULT_STALL_TIME_S  # closed_loop_aw: a ramp that does not move
     turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
     turbine_ramp_down_w_s: float = DEFAULT_TURBINE_RAMP_DOWN_W_S  # closed_loop_aw
 
@@ -122,8 +122,8 @@ class FarmControllerParams:
             )
         if not _is_finite_number(self.headroom_fraction) or not 0.0 <= self.headroom_fraction < 1.0:
             raise ValueError(f"headroom_fraction must be in [0, 1), got {self.headroom_fraction!r}")
-        if not _is_finite_number(self.lag_tolerance_w) or self.lag_tolerance_w <= 0.0:
-            raise ValueError(f"lag_tolerance_w must be a finite number > 0, got {self.lag_tolerance_w!r}")
+        if not _is_finite_number(self.stall_time_s) or self.stall_time_s <= 0.0:
+            raise ValueError(f"stall_time_s must be a finite number > 0, got {self.stall_time_s!r}")
         for name in ("turbine_ramp_up_w_s", "turbine_ramp_down_w_s"):
             value = getattr(self, name)
             if not _is_finite_number(value) or value <= 0.0:
@@ -162,11 +162,14 @@ class FarmController:
             raise ValueError(f"params must be a FarmControllerParams, got {type(params).__name__}")
         self._params = params
         self._integrator_w = 0.0
-        # closed_loop_aw: what each turbine was expected to make by this tick, and whether it
-        # was saturated or ramping then
+        # closed_loop_aw: what each turbine was expected to make by this tick, whether it was
+        # saturated or ramping then, what it was sent, its power, how long it has not moved
         self._last_expected_w: np.ndarray | None = None
         self._last_saturated: np.ndarray | None = None
         self._last_ramping: np.ndarray | None = None
+        self._last_demand_w: np.ndarray | None = None
+        self._last_power_w: np.ndarray | None = None
+        self._stalled_ticks = np.zeros(params.n_turbines)
 
     @property
     def params(self) -> FarmControllerParams:
@@ -288,43 +291,58 @@ class FarmController:
         available_cap = np.clip(available, 0.0, rated)
         cap = np.where(saturated, np.clip(power, 0.0, rated), available_cap)
         soft_cap = np.where(saturated, cap, cap * (1.0 - p.headroom_fraction))
-        # what each turbine can reach by the next tick: its power plus one tick of the ramp
-        # rates it follows (step test), within [0, cap]
-        reach_hi = np.minimum(power + p.turbine_ramp_up_w_s * dt_s, cap)
-        reach_lo = np.minimum(np.maximum(power - p.turbine_ramp_down_w_s * dt_s, 0.0), reach_hi)
         n_saturated = int(saturated.sum())
         # C estimates the disturbance: the gap between what the turbines that were following
         # were expected to make (their part of the last fill, C included) and what they made,
         # C[k] = C[k-1] + g (gap - C[k-1]), g = N K_I dt (1 with the study's K_I: a constant
         # bias is gone in one tick). Left out: saturated turbines (the fill already uses their
         # new power) and turbines that were ramping (the fill expected one tick of their ramp
-        # rate; the next fill starts from their new power). The reference is not in it: a
-        # setpoint change goes through the fill alone, with no integrator kick.
+        # rate; the next fill starts from their new power), so a ramp winds nothing up. The
+        # reference is not in it: a setpoint change goes through the fill alone, no kick.
+        base = power.copy()  # where each turbine's reach for the next tick starts
         if freeze:
             mode = "frozen"
         elif self._last_expected_w is None:
             mode = "starting"  # nothing expected yet: start from the measured state, C = 0
         else:
-            following = ~saturated & ~self._last_saturated & ~self._last_ramping
-            gap_w = float(np.sum(self._last_expected_w[following]) - np.sum(power[following]))
+            # a turbine sent towards a target that has not moved towards it for a while is not
+            # on its way: it falls short (unflagged), and the others make up for it through C
+            last_demand = self._last_demand_w
+            moved = (power - self._last_power_w) * np.sign(last_demand - self._last_power_w)
+            progressing = moved > 0.25 * p.turbine_ramp_up_w_s * dt_s
+            self._stalled_ticks = np.where(self._last_ramping & ~progressing,
+                                           self._stalled_ticks + 1, 0)
+            stalled = self._stalled_ticks * dt_s >= p.stall_time_s
+            following = ~saturated & ~self._last_saturated & (~self._last_ramping | stalled)
+            asked = np.where(self._last_ramping, last_demand, self._last_expected_w)
+            gap_w = float(np.sum(asked[following]) - np.sum(power[following]))
             self._integrator_w += n * p.k_i_per_s * dt_s * (gap_w - self._integrator_w)
             mode = "integrating"
+            # a turbine that follows moves on from what it was asked (its power differs by the
+            # gap C makes up for); one on its way, from where it is
+            base[following] = asked[following]
+        # C tends to the gap it sees, never beyond it: it cannot wind up, and a capacity cut
+        # (r + C more than the farm can make) leaves it as it is; the fill gives the caps.
+        if r + self._integrator_w > float(np.sum(cap)):
+            mode = "capped"
+        installed_w = n * rated
+        self._integrator_w = min(max(self._integrator_w, -installed_w), installed_w)
         wanted_w = r + self._integrator_w
         # where the farm settles: the reference shared by alpha up to what each can make
         target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w, cap)
-        # what it makes next tick: the same share, each turbine within its reach
-        expected = water_fill(alpha, reach_lo, np.minimum(np.maximum(target, reach_lo), reach_hi),
-                              wanted_w, reach_hi)
-        reachable_w = float(np.sum(reach_hi))
-        if wanted_w > reachable_w or wanted_w < float(np.sum(reach_lo)):
-            # cut (the farm cannot make it, or not yet): keep what goes out, no windup
-            self._integrator_w = float(np.sum(expected)) - r
-            mode = "conditioned"
+        # What it makes next tick: the same share, each turbine within one tick of the ramp
+        # rates it follows (step test) from where it starts
+        reach_hi = np.minimum(base + p.turbine_ramp_up_w_s * dt_s, cap)
+        reach_lo = np.minimum(np.maximum(base - p.turbine_ramp_down_w_s * dt_s, 0.0), reach_hi)
+        expected = water_fill(alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w,
+                              reach_hi)
         # The demand sent: what the turbine is expected to make, except for a turbine on its
-        # way (its reach binds): it gets its target, so it ramps as fast as it can. A
-        # saturated turbine keeps its share of the fill's level, up to its available power:
-        # it makes what it can, and leaves saturation as soon as that share falls below it.
-        ramping = ~saturated & (np.abs(target - expected) > p.lag_tolerance_w)
+        # way (its reach binds towards its target): it gets the target, so it ramps as fast as
+        # it can. A saturated turbine keeps its share of the fill's level, up to its available
+        # power: it makes what it can, and leaves saturation once that share falls below it.
+        ramping = ~saturated & (
+            ((target > expected + 1.0) & (expected >= reach_hi - 1.0))
+            | ((target < expected - 1.0) & (expected <= reach_lo + 1.0)))
         demand = np.where(ramping, target, expected)
         level = _fill_level(alpha, target, cap)
         demand = np.where(saturated, np.maximum(expected, np.minimum(alpha * level, available_cap)),
@@ -333,6 +351,8 @@ class FarmController:
         self._last_expected_w = expected
         self._last_saturated = saturated
         self._last_ramping = ramping
+        self._last_demand_w = demand
+        self._last_power_w = power
         correction = tuple(float(d - a * r) for d, a in zip(demand, alpha))
         return FarmControllerOutput(
             p_dem_w=tuple(float(d) for d in demand),

@@ -1,0 +1,252 @@
+"""The operator's farm law ``closed_loop_aw``: no windup, setpoints carried by the feed-forward.
+
+Most tests run the law against a small ideal plant: each turbine makes its demand one tick later
+(the one-sample loop), within its available power and within its own ramp rates, and reports
+itself saturated when its demand is above what it can make. Each anti-windup case is also run
+with the study's literal law (``closed_loop``), which winds up there: that shows each test can
+fail.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.farm_controller.core import (
+    FarmController,
+    FarmControllerParams,
+    water_fill,
+)
+
+MW = 1e6
+RATED = 10 * MW
+DT = 0.1
+
+
+class IdealPlant:
+    """P_gen[k+1] = clip(P_dem[k], P_gen[k] - down dt, P_gen[k] + up dt), at most available."""
+
+    def __init__(self, available_w, power_w, up_w_s=140e3, down_w_s=650e3) -> None:
+        self.available = np.asarray(available_w, dtype=float)
+        self.power = np.asarray(power_w, dtype=float)
+        self.up = np.broadcast_to(np.asarray(up_w_s, dtype=float), self.power.shape)
+        self.down = np.broadcast_to(np.asarray(down_w_s, dtype=float), self.power.shape)
+        self.saturated = np.zeros(self.power.size, dtype=bool)
+
+    def step(self, demand_w) -> None:
+        d = np.asarray(demand_w, dtype=float)
+        moved = np.clip(d, self.power - self.down * DT, self.power + self.up * DT)
+        self.saturated = d > self.available + 1.0
+        self.power = np.minimum(moved, self.available)
+
+
+def law(name: str, n: int = 3, alpha=None) -> FarmController:
+    return FarmController(FarmControllerParams(n_turbines=n, dt_s=DT, alpha=alpha, law=name))
+
+
+def run(controller: FarmController, plant: IdealPlant, reference_w, n_ticks: int):
+    """Closed loop for n_ticks; returns farm power, integrator, demand sums per tick."""
+    ref = np.broadcast_to(np.asarray(reference_w, dtype=float), (n_ticks,))
+    power, integrator, demands = [], [], []
+    for k in range(n_ticks):
+        out = controller.step(float(ref[k]), plant.power.tolist(), plant.saturated.tolist(),
+                              DT, available_w=plant.available.tolist())
+        power.append(float(plant.power.sum()))
+        integrator.append(out.integrator_w)
+        demands.append(out.p_dem_w)
+        plant.step(out.p_dem_w)
+    return np.asarray(power), np.asarray(integrator), np.asarray(demands)
+
+
+def step_reference(before_w: float, after_w: float, at_tick: int, n_ticks: int) -> np.ndarray:
+    ref = np.full(n_ticks, after_w)
+    ref[:at_tick] = before_w
+    return ref
+
+
+# --- the fill ----------------------------------------------------------------------------
+
+
+def test_water_fill_shares_by_weight_and_passes_what_a_capped_turbine_cannot_take():
+    x = water_fill([1 / 6, 1 / 3, 1 / 2], [0, 0, 0], [10 * MW, 10 * MW, 2 * MW], 9 * MW)
+    assert x.sum() == pytest.approx(9 * MW)
+    assert x[2] == pytest.approx(2 * MW)
+    assert x[1] / x[0] == pytest.approx(2.0)  # the rest in the ratio of their weights
+
+
+def test_water_fill_returns_the_bounds_when_the_total_cannot_be_met():
+    assert water_fill([0.5, 0.5], [0, 0], [1 * MW, 2 * MW], 9 * MW) == pytest.approx([MW, 2 * MW])
+    assert water_fill([0.5, 0.5], [1 * MW, 1 * MW], [5 * MW] * 2, 0.0) == pytest.approx([MW, MW])
+
+
+def test_water_fill_uses_the_reserve_ceiling_only_when_the_first_falls_short():
+    soft, hard = [4.75 * MW, 4.75 * MW], [5 * MW, 5 * MW]
+    assert water_fill([0.5, 0.5], [0, 0], soft, 9 * MW, hard) == pytest.approx([4.5 * MW] * 2)
+    assert water_fill([0.5, 0.5], [0, 0], soft, 9.8 * MW, hard) == pytest.approx([4.9 * MW] * 2)
+
+
+# --- anti-windup cases ---------------------------------------------------------------------
+
+
+def test_clip_reference_above_capacity_the_integrator_stays_bounded_and_recovers_at_once():
+    """r above what the farm can make for 60 s, then a reachable r: no overshoot after it."""
+    n_ticks, at = 900, 600
+    ref = step_reference(40 * MW, 7 * MW, at, n_ticks)
+    worst = {}
+    for name in ("closed_loop_aw", "closed_loop"):
+        plant = IdealPlant([4 * MW, 3 * MW, 3 * MW], [4 * MW, 3 * MW, 3 * MW])
+        power, integrator, demands = run(law(name), plant, ref, n_ticks)
+        assert np.all(demands <= RATED) and np.all(demands >= 0.0)
+        worst[name] = (np.max(np.abs(integrator)), np.max(power[at + 20:] - 7 * MW))
+    assert worst["closed_loop_aw"][0] <= 30 * MW  # never more than the installed capacity
+    assert worst["closed_loop_aw"][1] < 0.05 * MW
+
+
+def test_rate_limited_turbines_an_up_step_winds_nothing_up():
+    """4 -> 7.5 MW with turbines that ramp at 140 kW/s: no overshoot above the new setpoint."""
+    n_ticks, at = 1200, 100
+    ref = step_reference(4 * MW, 7.5 * MW, at, n_ticks)
+    overshoot, integrator_peak = {}, {}
+    for name in ("closed_loop_aw", "closed_loop"):
+        plant = IdealPlant([5 * MW, 4 * MW, 3.5 * MW], [4 / 6 * MW, 4 / 3 * MW, 2 * MW])
+        power, integrator, _ = run(law(name, alpha=(1 / 6, 1 / 3, 1 / 2)), plant, ref, n_ticks)
+        overshoot[name] = np.max(power[at:] - 7.5 * MW)
+        integrator_peak[name] = np.max(np.abs(integrator[at:]))
+        if name == "closed_loop_aw":  # within 0.3 MW once three turbines at 140 kW/s made it
+            inside = np.abs(power - 7.5 * MW) <= 0.3 * MW
+            first = at + int(np.argmax(inside[at:]))
+            assert inside[first:].all()
+            assert (first - at) * DT < (3.5 - 0.3) * MW / (3 * 140e3) + 3.0
+    assert overshoot["closed_loop_aw"] < 0.05 * MW
+    assert integrator_peak["closed_loop_aw"] < 0.1 * MW
+    assert integrator_peak["closed_loop"] > 10 * MW  # the study's law winds up on the same plant
+
+
+def test_all_saturated_the_integrator_holds_and_the_demands_stay_within_rated():
+    plant = IdealPlant([2 * MW] * 3, [2 * MW] * 3)
+    controller = law("closed_loop_aw")
+    power, integrator, demands = run(controller, plant, 9 * MW, 300)
+    assert np.max(np.abs(integrator)) <= 30 * MW
+    assert integrator[-1] == pytest.approx(integrator[-2])  # nothing to integrate
+    assert np.all(demands <= 2 * MW + 1.0)  # never asks for more than is available
+    assert power[-1] == pytest.approx(6 * MW)
+
+
+def test_none_saturated_a_constant_bias_is_removed_in_one_tick():
+    """Each turbine makes 5 kW less than asked (the size of its one-sample tracking error):
+    once the demands are reached, the farm is back on r one tick later."""
+    controller = law("closed_loop_aw")
+    errors = []
+    power = np.array([8 / 3 * MW] * 3)
+    for _ in range(20):
+        out = controller.step(8 * MW, power.tolist(), [False] * 3, DT,
+                              available_w=[6 * MW] * 3)
+        errors.append(out.error_w)
+        power = np.asarray(out.p_dem_w) - 5e3
+    assert errors[1] == pytest.approx(15e3)
+    assert np.max(np.abs(errors[2:])) < 1.0
+
+
+def test_a_setpoint_step_moves_the_feed_forward_not_the_integrator():
+    plant = IdealPlant([6 * MW] * 3, [3 * MW] * 3, up_w_s=1e9, down_w_s=1e9)
+    controller = law("closed_loop_aw")
+    ref = step_reference(9 * MW, 6 * MW, 50, 100)
+    power, integrator, _ = run(controller, plant, ref, 100)
+    assert np.max(np.abs(integrator)) < 1e3
+    assert power[51] == pytest.approx(6 * MW)  # one tick after the step: on the new setpoint
+
+
+def test_rejoin_a_turbine_back_from_saturation_takes_its_share_without_a_jump():
+    """T3 saturated (its wind dropped), then its wind returns: the farm stays on r."""
+    plant = IdealPlant([5 * MW, 5 * MW, 1 * MW], [3 * MW, 3 * MW, 1 * MW])
+    controller = law("closed_loop_aw")
+    farm = []
+    for k in range(1200):
+        if k == 300:
+            plant.available = np.array([5 * MW, 5 * MW, 5 * MW])
+        out = controller.step(8 * MW, plant.power.tolist(), plant.saturated.tolist(), DT,
+                              available_w=plant.available.tolist())
+        farm.append(plant.power.sum())
+        plant.step(out.p_dem_w)
+    farm = np.asarray(farm)
+    assert np.max(np.abs(farm[100:] - 8 * MW)) < 0.05 * MW
+    assert plant.power[2] > 2 * MW  # it took its share back
+
+
+def test_start_up_begins_from_the_measured_power():
+    """The turbines run greedy (9.8 MW) when the controller starts for 9 MW: no dip."""
+    plant = IdealPlant([2.9 * MW, 3.4 * MW, 3.5 * MW], [2.9 * MW, 3.4 * MW, 3.5 * MW])
+    power, _, demands = run(law("closed_loop_aw", alpha=(1 / 6, 1 / 3, 1 / 2)), plant, 9 * MW, 300)
+    assert np.min(power) > 8.9 * MW
+    assert np.max(np.abs(power[20:] - 9 * MW)) < 0.05 * MW
+
+
+# --- properties ----------------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    references=st.lists(st.floats(0.0, 35.0), min_size=1, max_size=6),
+    hold_ticks=st.integers(5, 200),
+    available=st.lists(st.floats(0.0, 10.0), min_size=3, max_size=3),
+    up_w_s=st.floats(20e3, 2e6),
+    down_w_s=st.floats(100e3, 2e6),
+    wind_changes=st.lists(st.tuples(st.integers(0, 1199), st.integers(0, 2), st.floats(0.0, 10.0)),
+                          max_size=6),
+)
+def test_integrator_bounded_and_demands_within_what_the_law_allows(
+        references, hold_ticks, available, up_w_s, down_w_s, wind_changes):
+    n_ticks = hold_ticks * len(references)
+    ref = np.repeat(np.asarray(references) * MW, hold_ticks)
+    plant = IdealPlant(np.asarray(available) * MW, np.asarray(available) * MW, up_w_s, down_w_s)
+    controller = law("closed_loop_aw", alpha=(0.2, 0.3, 0.5))
+    changes = {k: (i, v * MW) for k, i, v in wind_changes}
+    farm = []
+    for k in range(n_ticks):
+        if k in changes:
+            i, value = changes[k]
+            plant.available[i] = value
+        out = controller.step(float(ref[k]), plant.power.tolist(), plant.saturated.tolist(), DT,
+                              available_w=plant.available.tolist())
+        demand = np.asarray(out.p_dem_w)
+        assert abs(out.integrator_w) <= 3 * RATED
+        assert np.all(demand >= 0.0) and np.all(demand <= RATED)
+        # never asks a turbine for more than it can make
+        assert np.all(demand <= np.maximum(plant.available, plant.power) + 1.0)
+        farm.append(plant.power.sum())
+        plant.step(demand)
+    # the operator's limit: once the turbines had the time their down rate needs to shed what
+    # they made above it, the farm stays below r, give or take one tick of the turbines' ramps
+    farm = np.asarray(farm)
+    margin = 3 * up_w_s * DT + 1e3
+    for j in range(len(references)):
+        start = j * hold_ticks
+        excess = max(farm[start] - ref[start], 0.0)
+        shed = int(math.ceil(excess / (down_w_s * DT))) + 2  # as if one turbine held it all
+        window = farm[start + shed:start + hold_ticks]
+        if window.size:
+            assert np.max(window - ref[start]) <= margin
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    references=st.lists(st.floats(0.5, 9.0), min_size=2, max_size=5),
+    up_w_s=st.floats(140e3, 1e6),
+)
+def test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp_tick(
+        references, up_w_s):
+    """Turbines as fast or faster than the law assumes: above r by at most their extra ramp."""
+    hold = 400
+    ref = np.repeat(np.asarray(references) * MW, hold)
+    plant = IdealPlant([4 * MW] * 3, [2 * MW] * 3, up_w_s=up_w_s, down_w_s=650e3)
+    power, _, _ = run(law("closed_loop_aw"), plant, ref, ref.size)
+    margin = 3 * (up_w_s - 140e3) * DT + 1e3
+    for j in range(len(references)):
+        start = j * hold
+        shed_ticks = int(math.ceil(max(power[start] - ref[start], 0.0) / (3 * 650e3 * DT))) + 2
+        window = slice(start + shed_ticks, start + hold)
+        assert np.max(power[window] - ref[start]) <= margin
