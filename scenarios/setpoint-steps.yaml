@@ -20,7 +20,7 @@ plant:
 turbine_controller:
   torque_mode: II
 farm_controller:
-  law: closed_loop
+  law: closed_loop_aw
   alpha: [0.166666666667, 0.333333333333, 0.5]
 reference:
   kind: steps

@@ -1,11 +1,12 @@
 # The farm `windfarm-apc up` runs by default: the study's three DTU 10 MW turbines in a row at
-# 5 D, 9 m/s, TI 5 %, under the study's best closed loop (Table 3, case 3: alpha favouring the
-# downstream turbine), tracking a constant 9 MW, a little below what the waked farm can make in
-# greedy operation (9.83 MW in the study), so it is not power-limited.
+# 5 D, 9 m/s, TI 5 %, with the alpha of the study's best closed loop (Table 3, case 3: favouring
+# the downstream turbine) under the farm law without windup (closed_loop_aw), tracking a constant
+# 9 MW, a little below what the waked farm can make in greedy operation (9.83 MW in the study),
+# so it is not power-limited.
 # In real time the services run until stopped: the duration here is the period of the
 # (periodic) turbulence series and of the reference; in lockstep it is the run's length.
 name: study-realtime
-description: "Study farm, closed loop case 3 alpha, constant 9 MW; the default of `windfarm-apc up`"
+description: "Study farm, closed_loop_aw (the operator law) with case 3 alpha, constant 9 MW; the default of `windfarm-apc up`"
 farm_id: farm1
 turbines:
   - {id: T1, x_m: 0.0, y_m: 0.0}
@@ -23,7 +24,7 @@ plant:
 turbine_controller:
   torque_mode: II
 farm_controller:
-  law: closed_loop
+  law: closed_loop_aw
   alpha: [0.166666666667, 0.333333333333, 0.5]
 reference:
   kind: constant

@@ -55,7 +55,8 @@ class TurbineControllerSettings(_Strict):
 
 
 class FarmControllerSettings(_Strict):
-    law: Literal["closed_loop", "closed_loop_aw", "open_loop", "greedy"] = "closed_loop"
+    # closed_loop_aw: the operator's law (no windup); closed_loop: the study's, taken literally
+    law: Literal["closed_loop", "closed_loop_aw", "open_loop", "greedy"] = "closed_loop_aw"
     # Nominal power distribution; None means uniform.
     alpha: tuple[Annotated[float, Field(ge=0.0)], ...] | None = None
     # None means the study's K_I = 1 / (N dt).
