@@ -196,7 +196,7 @@ class IdealFarm:
             for t, p in (plant_power or {}).items():
                 self.node.take_reading(reading(k, t, p))
             self.node.step_realtime(k, got, 0.1)
-            for d in self.bus.of(TurbineDemand, k + 1):
+            for d in self.bus.of(TurbineDemand, k):  # the demands of tick k, made at k+1
                 self.p_dem[d.turbine_id] = d.p_dem_w
             states.append(self.bus.of(FarmState, k)[-1])
             self.tick += 1
@@ -279,7 +279,7 @@ def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() ->
            for t in TURBINES}
     node.latest_status.update(got)
     node.step_realtime(500, got, 0.1)
-    demands = {d.turbine_id: d.p_dem_w for d in bus.of(TurbineDemand, 501)}
+    demands = {d.turbine_id: d.p_dem_w for d in bus.of(TurbineDemand, 500)}
     error_w = REFERENCE_W - sum(s.p_gen_w for s in got.values())
     for t in TURBINES:  # the same demands, plus only this tick's integral action on T1
         expected = in_force[t] + (error_w * 0.1 / (3 * 0.1) if not got[t].saturated else 0.0)

@@ -41,7 +41,9 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     assert latency["count"] == scenario.n_ticks
     assert 0.0 < latency["p50"] <= latency["p99"] <= latency["max"]
     assert run["deadline_misses"] == {"total": 0, "per_turbine": dict.fromkeys(TURBINES, 0)}
-    assert run["recorder"]["decoder"]["accepted"] == scenario.n_ticks * (2 * scenario.n_turbines + 1)
+    # readings and statuses of every tick and of the closing tick, a farm state per tick
+    n = scenario.n_turbines
+    assert run["recorder"]["decoder"]["accepted"] == (scenario.n_ticks + 1) * 2 * n + scenario.n_ticks
 
 
 def _farm(processes, endpoint: str, farm_id: str, clock: str, turbines, *extra: str,

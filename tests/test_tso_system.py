@@ -204,9 +204,9 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
         assert answer["in_force"]["reference_mw"] == pytest.approx(target_mw)
         state = w.state_applying(answer["command_id"])
         assert state.reference_w == target_mw * 1e6 and state.reference_source == "absolute"
-        # the demands computed in the same step are those of the next tick
-        got = w.wait(lambda: w.demands.get(state.tick + 1) if len(w.demands.get(state.tick + 1, {})) == 3 else None)
-        before = w.wait(lambda: w.demands.get(state.tick) if len(w.demands.get(state.tick, {})) == 3 else None)
+        # the demands computed in the same step carry the state's tick (applied at that tick)
+        got = w.wait(lambda: w.demands.get(state.tick) if len(w.demands.get(state.tick, {})) == 3 else None)
+        before = w.wait(lambda: w.demands.get(state.tick - 1) if len(w.demands.get(state.tick - 1, {})) == 3 else None)
         change_w = sum(got[t][1].p_dem_w for t in TURBINES) - sum(before[t][1].p_dem_w for t in TURBINES)
         step_w = target_mw * 1e6 - reference_before_w
         assert math.copysign(1.0, change_w) == math.copysign(1.0, step_w)

@@ -12,14 +12,20 @@ The lockstep protocol (the plant is the clock; the simulator's tick contract):
 
 - plant: waits until every agent and the farm controller is live (liveliness tokens), then for
   each tick k publishes every turbine's ``SensorReading`` k and a ``ClockTick`` k, waits for every
-  agent's ``ActuatorCommand`` k and steps. After the last tick it waits for the farm controller's
-  ``FarmState`` of that tick, then exits 0.
-- turbine agent: for each tick k waits for its ``SensorReading`` k and its ``TurbineDemand`` k
-  (tick 0's demand is the farm controller's feed-forward ``initial_demands_w``), steps its
-  controller and publishes ``ActuatorCommand`` k and ``TurbineStatus`` k.
-- farm controller: waits until every agent is live, publishes the demands of tick 0, then for
-  each tick k waits for every ``TurbineStatus`` k, steps and publishes the demands of tick k+1
-  and ``FarmState`` k.
+  agent's ``ActuatorCommand`` k and steps. After the last tick it publishes the closing readings
+  (tick n_ticks), waits for every agent's closing status and the farm controller's ``FarmState``
+  of the last tick, then exits 0.
+- turbine agent: for each tick k waits for its ``SensorReading`` k, publishes ``TurbineStatus`` k
+  (the reading's power, its controller's saturation latch as step k-1 left it), waits for its
+  ``TurbineDemand`` k, steps its controller and publishes ``ActuatorCommand`` k. It answers the
+  closing reading with a closing status only.
+- farm controller: waits until every agent is live, then for each tick k waits for every
+  ``TurbineStatus`` k, steps and publishes the demands of tick k and ``FarmState`` k.
+
+So within tick k: readings k -> statuses k -> demands k -> commands k -> the plant steps, the
+study's one-sample loop of ``simulator.run_in_process``. A status describes the controller as
+its last step left it, so the trace's controller columns of tick k (demand used, saturated,
+mode) come from the statuses of tick k+1; the closing statuses give the last tick's.
 
 Whoever waits longer than ``lockstep_timeout_s`` for a participant names it (turbine ids, "farm
 controller", "plant") and exits 1. A waiting participant re-publishes its last outputs every
@@ -305,7 +311,7 @@ def run_networked(
         extra_args=tuple(extra_args),
     )
     specs = launcher.farm_specs(plan)
-    expected = n_ticks * (2 * n + 1)
+    expected = (n_ticks + 1) * 2 * n + n_ticks  # readings and statuses up to the closing tick
     children: list[launcher.Child] = []
     drain = None
     try:
@@ -363,7 +369,7 @@ def run_networked(
     missing = [
         tick for tick in range(n_ticks)
         if tick not in states
-        or any((tick, t) not in sensors or (tick, t) not in statuses for t in ids)
+        or any((tick, t) not in sensors or (tick + 1, t) not in statuses for t in ids)
     ]
     if missing:
         raise NetworkedRunError(
@@ -376,7 +382,8 @@ def run_networked(
     for tick in range(n_ticks):
         time_s = tick * dt_s
         tick_sensors = [sensors[(tick, t)] for t in ids]
-        tick_statuses = [statuses[(tick, t)] for t in ids]
+        # the controllers as tick k left them: the statuses of tick k+1
+        tick_statuses = [statuses[(tick + 1, t)] for t in ids]
         for turbine_id, reading, status in zip(ids, tick_sensors, tick_statuses):
             rows.append(trace.turbine_row(
                 tick, time_s, turbine_id,

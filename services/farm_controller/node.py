@@ -1,27 +1,27 @@
 """The farm controller service: the study's farm control law over Zenoh.
 
 ``python -m services.farm_controller --scenario NAME --clock lockstep|realtime``. On the
-``TurbineStatus`` of every turbine for tick k and the reference in force it steps
-``FarmController`` and publishes each turbine's ``TurbineDemand`` for tick k+1 (the tick at which
-the agents use it) and the ``FarmState`` of tick k. The reference in force comes from the
+``TurbineStatus`` of every turbine for tick k (published by the agents on reading k, before
+their step) and the reference in force it steps ``FarmController`` and publishes each turbine's
+``TurbineDemand`` of tick k, which the agents apply to reading k (the study's one-sample loop,
+``windfarm_apc.simulator``), and the ``FarmState`` of tick k. The reference in force comes from the
 grid-code functions (``grid_code.ReferenceManager`` behind ``tso_link.TsoLink``): the scenario's
 reference series at tick k is the default setpoint; the TSO's commands (setpoints, schedules,
-reserve, ramp limits, stop, frequency response, and issue 4's plain ``ReferenceCommand``) arrive
+reserve, ramp limits, stop, frequency response, and the plain ``ReferenceCommand``) arrive
 on their keys and the lowest limit wins. ``FarmState`` reports the winner as
 ``reference_source``, every active source, the frequency in force and the ids of the commands
 applied. The live turbines come from a liveliness subscription with history.
 
-At start it publishes the feed-forward demands of tick 0 (``simulator.initial_demands_w``).
-
-- **lockstep**: waits until every agent is live, then per tick waits for every status (a missing
-  one is named, exit 1). Exits 0 after the last tick once the plant has left.
+- **lockstep**: waits until every agent is live, then per tick waits for every status of tick k
+  (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after the last tick once the plant has left.
 - **realtime**: steps tick k as soon as every status of k expected is in (the turbines alive
   with a recent status), or, if one is missing, when the plant's ``ClockTick`` of a later tick
-  arrives; the miss is counted per turbine. A skipped tick integrates over the ticks it spans
+  arrives; the miss is counted per turbine. Its demands carry tick k: the agents re-step tick k
+  on them if they arrive before reading k+1, else use them as the demand in force. A skipped tick integrates over the ticks it spans
   (``dt`` override). Beyond the scenario's duration the reference series repeats. The first
   step waits one tick after the first ``ClockTick``, so that it sees every running agent.
 
-Faults (realtime; issue 7), each reported in ``FarmState``:
+Faults (realtime), each reported in ``FarmState``:
 
 - **The live set.** A turbine is *controlled* while its agent's liveliness token is alive and
   its last status is at most ``--status-max-age-s`` old (a status of tick k is used for a later
@@ -82,7 +82,7 @@ from windfarm_apc.protocol import (
     TurbineStatus,
     TurbineSummary,
 )
-from windfarm_apc.simulator import build_farm_controller, initial_demands_w, reference_series_w
+from windfarm_apc.simulator import build_farm_controller, reference_series_w
 
 logger = logging.getLogger("farm_controller")
 
@@ -192,20 +192,15 @@ class FarmControllerNode:
         for demand in self.last_demands:
             self.bus.publish(demand)
 
-    def publish_initial_demands(self) -> None:
-        self.publish_demands(0, initial_demands_w(self.scenario, self.scenario_reference_w(0)))
-
-    def step(self, tick: int, statuses: Sequence[TurbineStatus], dt_s: float,
-             publish_next: bool = True) -> None:
-        """Step on the statuses of tick k (in turbine order); publish demands k+1 and state k."""
+    def step(self, tick: int, statuses: Sequence[TurbineStatus], dt_s: float) -> None:
+        """Step on the statuses of tick k (in turbine order); publish demands k and state k."""
         available = [s.available_power_w for s in statuses]
         available_w = math.fsum(available) if all(a is not None for a in available) else None
         decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
                                  scenario_reference_w=self.scenario_reference_w(tick))
         out = self.farm.step(decision.reference_w, [s.p_gen_w for s in statuses],
-                             [s.saturated for s in statuses], dt_s)
-        if publish_next:
-            self.publish_demands(tick + 1, out.p_dem_w)
+                             [s.saturated for s in statuses], dt_s, available_w=available)
+        self.publish_demands(tick, out.p_dem_w)  # the agents wait on these: before the state
         self.last_state = self.bus.publish(FarmState(
             farm_id=self.farm_id, tick=tick, time_s=tick * self.dt_s,
             **self.tso.farm_state_fields(decision),
@@ -260,7 +255,7 @@ class FarmControllerNode:
 
     def step_realtime(self, tick: int, got: dict[str, TurbineStatus], dt_s: float) -> None:
         """Step tick k on the statuses of k received (``got``), the latest fresh ones of the
-        others and the plant's readings of the offline ones; publish demands k+1 and state k."""
+        others and the plant's readings of the offline ones; publish demands k and state k."""
         live = self.live_turbines.turbine_ids()
         n = len(self.ids)
         p_w, saturated, controlled, known, available = [], [], [], [], []
@@ -335,9 +330,9 @@ class FarmControllerNode:
         out = self.farm.step(
             reference_controlled_w,
             [p if c else 0.0 for p, c in zip(p_w, controlled)],
-            saturated, dt_s, freeze_integrator=not complete)
+            saturated, dt_s, freeze_integrator=not complete, available_w=available)
         demands_w = [out.p_dem_w[i] if controlled[i] else _clip_demand_w(p_w[i]) for i in range(n)]
-        self.publish_demands(tick + 1, demands_w)
+        self.publish_demands(tick, demands_w)
         total_w = math.fsum(p_w)
         summaries = []
         for i, turbine_id in enumerate(self.ids):
@@ -456,7 +451,6 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     if missing:
         raise LockstepTimeout("waiting for the turbine agents to be live at start", missing,
                               2 * timeout_s)
-    node.publish_initial_demands()
     n_ticks = node.scenario.n_ticks
     pending: dict[int, dict[str, TurbineStatus]] = {}
     plant_seen = False
@@ -489,7 +483,7 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
                 node.resend_demands()
                 resend_s = now_s + RESEND_INTERVAL_S
         got = pending.pop(tick)
-        node.step(tick, [got[t] for t in node.ids], node.dt_s, publish_next=tick + 1 < n_ticks)
+        node.step(tick, [got[t] for t in node.ids], node.dt_s)
     # The plant leaves once it has the last farm state: re-send it until then.
     deadline_s = time.monotonic() + 2 * timeout_s
     resend_s = time.monotonic() + RESEND_INTERVAL_S

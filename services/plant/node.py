@@ -6,13 +6,19 @@ publish of a turbine's ``SensorReading`` k (its ``sent_wall_time_s``) to the arr
 turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
 
 - **lockstep** (the plant is the clock): waits until every agent and the farm controller is live,
-  then per tick publishes the readings, waits for every command of the tick and steps (see
-  ``windfarm_apc.networked`` for the whole protocol). A participant that does not answer within
-  ``--lockstep-timeout-s`` is named and the plant exits 1.
+  then per tick k publishes the readings k and waits for every command k (the agents send their
+  statuses k, the farm controller the demands of tick k, the agents their commands k) and steps.
+  After the last tick it publishes the closing readings (tick n_ticks: the plant as the run left
+  it, as ``run_in_process`` steps after its last tick too) and waits for the agents' closing
+  statuses and the farm state of the last tick (see ``windfarm_apc.networked`` for the whole
+  protocol). A participant that does not answer within ``--lockstep-timeout-s`` is named and the
+  plant exits 1.
 - **realtime**: steps every ``dt_s`` of wall time on an absolute schedule (tick k at
-  ``t0 + k dt``, no drift) with the latest commands, whatever has arrived. A turbine whose command
-  of tick k is not in when the plant steps tick k is a deadline miss (counted per turbine); the
-  plant then holds that turbine's last command. It runs until stopped (or ``--stop-after-ticks``):
+  ``t0 + k dt``, no drift) with the newest commands it holds for the tick: an agent answers
+  reading k at once with the demand in force, then re-issues commands k when the farm's demand
+  of tick k reaches it; the plant takes whichever is newest at the deadline. A turbine whose
+  command of tick k is not in when the plant steps tick k is a deadline miss (counted per
+  turbine); the plant then holds that turbine's last command. It runs until stopped (or ``--stop-after-ticks``):
   ``FarmPlant`` steps past the scenario's duration because its turbulence series are periodic
   (it wraps around after ``duration_s`` plus the longest Taylor delay) and its wake history is a
   ring buffer, so the scenario's duration is only the period of the turbulence.
@@ -27,7 +33,9 @@ power at the turbine's rate limits). The hold time rides out a router restart. T
 first command after it is back (token alive) makes the turbine online again.
 
 On exit it prints one JSON line ``{"event": "finished", ...}`` with the tick count, wall time,
-deadline misses, overruns, loop latency (p50/p99/max in ms) and the decoder's counts.
+deadline misses, overruns, loop latency (p50/p99/max in ms: to a tick's first command, and in
+real time also ``loop_latency_newest_ms``, to the newest command of the tick held at the
+deadline, i.e. through the farm controller's demand when it made it) and the decoder's counts.
 """
 
 from __future__ import annotations
@@ -57,7 +65,14 @@ from windfarm_apc.networked import (
     participant_names,
     wait_for_participants,
 )
-from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, SensorReading, WindField
+from windfarm_apc.protocol import (
+    ActuatorCommand,
+    ClockTick,
+    FarmState,
+    SensorReading,
+    TurbineStatus,
+    WindField,
+)
 from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
 from windfarm_apc import dtu10mw
 from windfarm_apc.simulator import build_plant, turbine_controller_params
@@ -114,7 +129,8 @@ class PlantNode:
         self.sensors = self.plant.sensors()
         self.tick = 0
         self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
-        self.latencies_s: list[float] = []
+        self.latencies_s: list[float] = []  # to each tick's first command (slowest turbine)
+        self.newest_latencies_s: list[float] = []  # real time: to the newest command held
         self._field_axes = protocol.wind_field_grid(self.plant.x_m, self.plant.y_m,
                                                     self.plant.rotor_diameter_m)
         self._field_grid = np.meshgrid(*self._field_axes)
@@ -186,10 +202,12 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     loop_start_s = time.perf_counter()
     for tick in range(scenario.n_ticks):
         if tick == scenario.n_ticks - 1:
-            # Only the last farm state ends the run; subscribing late keeps the per-tick
-            # states off this (critical-path) process. It cannot be published before the
-            # readings below, and the farm controller re-sends it until the plant leaves.
+            # Only the last farm state and the closing statuses end the run; subscribing late
+            # keeps the per-tick ones off this (critical-path) process. They cannot be
+            # published before the readings below, and their senders re-send them until the
+            # plant leaves.
             node.bus.subscribe(FarmState, protocol.farm_state_key(node.farm_id))
+            node.bus.subscribe(TurbineStatus, protocol.status_key_all(node.farm_id))
         readings = node.readings()
         node.publish_tick(readings)
         arrived_s: dict[int, float] = {}
@@ -221,21 +239,33 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                     resend_s = now_s + RESEND_INTERVAL_S
         node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
         node.publish_wind_field()
-        if tick + 1 < scenario.n_ticks:  # the last step's readings would not be used
-            node.step(pitch, torque)
+        node.step(pitch, torque)
     loop_wall_s = time.perf_counter() - loop_start_s
-    # The run ends with the farm controller's state of the last tick.
+    # The run ends with the farm controller's state of the last tick and every agent's closing
+    # status (its answer to the closing readings, which the recorder needs).
     last_tick = scenario.n_ticks - 1
+    readings = node.readings()
+    node.publish_tick(readings)
+    closed: set[str] = set()
     deadline_s = time.monotonic() + timeout_s
-    while last_state_tick < last_tick:
+    resend_s = time.monotonic() + RESEND_INTERVAL_S
+    while last_state_tick < last_tick or len(closed) < n:
         message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
         if stop.is_set():
             return {"interrupted": True, "ticks": scenario.n_ticks}
         if isinstance(message, FarmState):
             last_state_tick = max(last_state_tick, message.tick)
-        elif time.monotonic() > deadline_s:
-            raise LockstepTimeout(f"waiting for the farm state of tick {last_tick}",
-                                  ["farm controller"], timeout_s)
+        elif isinstance(message, TurbineStatus) and message.tick == node.tick:
+            closed.add(message.turbine_id)
+        now_s = time.monotonic()
+        if now_s > deadline_s:
+            who = ([] if last_state_tick >= last_tick else ["farm controller"]) + [
+                f"turbine {t}" for t in node.ids if t not in closed]
+            raise LockstepTimeout(f"waiting for the end of the run (tick {last_tick})", who,
+                                  timeout_s)
+        if now_s > resend_s and len(closed) < n:
+            node.publish_tick(readings)
+            resend_s = now_s + RESEND_INTERVAL_S
     return {
         "ticks": scenario.n_ticks,
         "loop_wall_time_s": loop_wall_s,
@@ -333,6 +363,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         due_s = start_s + (tick + 1) * dt_s  # absolute schedule: no drift
         arrived = [False] * n
         arrived_s = [0.0] * n
+        newest_s = [0.0] * n  # the arrival of the newest command of the tick (re-issued ones)
 
         def take(message) -> None:
             if isinstance(message, ActuatorCommand):
@@ -343,9 +374,11 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                 pitch[i] = message.pitch_deg
                 torque[i] = message.generator_torque_n_m
                 lost.command_arrived(i, alive.alive())
-                if message.tick == tick and not arrived[i]:
-                    arrived[i] = True
-                    arrived_s[i] = time.time()
+                if message.tick == tick:
+                    newest_s[i] = time.time()
+                    if not arrived[i]:
+                        arrived[i] = True
+                        arrived_s[i] = newest_s[i]
 
         field_sent = False
         while not stop.is_set():
@@ -376,6 +409,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                            lateness_s * 1e3)
         if all(arrived):
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
+            node.newest_latencies_s.append(max(newest_s[i] - node.sent_s[i] for i in range(n)))
         completed = tick + 1
         if settings.stop_after_ticks is not None and completed >= settings.stop_after_ticks:
             break
@@ -396,6 +430,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         "max_lateness_ms": max_lateness_s * 1e3,
         "lost_agent": settings.lost_agent,
         "went_offline": dict(zip(node.ids, lost.went_offline)),
+        "loop_latency_newest_ms": latency_summary_ms(node.newest_latencies_s),
     }
 
 

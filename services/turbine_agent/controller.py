@@ -411,6 +411,18 @@ class PowerTrackingController:
         self.saturated = bool(saturated)
         self._initialised = True
 
+    def snapshot(self) -> tuple:
+        """The controller's state, for ``restore``: a step can be redone with another demand
+        (the real-time agent re-steps a tick when the farm's demand of that tick arrives)."""
+        return (self._initialised, self.saturated, self._speed_filtered_rad_s,
+                self._pitch_filtered_deg, self._i_term_deg, self._last_pitch_deg,
+                self._last_torque_n_m)
+
+    def restore(self, state: tuple) -> None:
+        """Put back a state taken by ``snapshot``."""
+        (self._initialised, self.saturated, self._speed_filtered_rad_s, self._pitch_filtered_deg,
+         self._i_term_deg, self._last_pitch_deg, self._last_torque_n_m) = state
+
     # --- the control step ---
 
     def step(

@@ -1,22 +1,30 @@
 """The turbine agent service: one turbine's power-tracking controller over Zenoh.
 
 ``python -m services.turbine_agent --turbine-id T1 --scenario NAME --clock lockstep|realtime``.
-On each of its turbine's ``SensorReading`` it steps ``PowerTrackingController`` with the demand
-in force and publishes an ``ActuatorCommand`` (to the plant) and a ``TurbineStatus`` (to the farm
-controller: the reading's generator power, saturated, mode, the demand used, ...). The
-controller is built, as in ``run_in_process``, from the first reading it gets (at start the
-plant's initial sensors), so it starts bumplessly at the plant's operating point.
+Tick k, the study's one-sample loop (``windfarm_apc.simulator``): on its turbine's
+``SensorReading`` k the agent publishes its ``TurbineStatus`` k (to the farm controller: the
+reading's generator power and available power, the controller's saturation latch as its step
+of tick k-1 left it, and that step's demand and mode); the farm controller answers with the
+``TurbineDemand`` of tick k, and the agent steps ``PowerTrackingController`` on reading k and
+that demand and publishes the ``ActuatorCommand`` k (to the plant). The controller is built, as
+in ``run_in_process``, from the first reading it gets (at start the plant's initial sensors), so
+it starts bumplessly at the plant's operating point.
 
-- **lockstep**: tick k waits for reading k and the demand for tick k (tick 0's is the farm
-  controller's feed-forward, published at its start); a missing one names the plant or the farm
-  controller and the agent exits 1. After the last tick it waits for the plant to leave, then
-  exits 0.
-- **realtime**: reacts to each reading with the latest demand received; a demand that is not
-  the one for the reading's tick is counted as stale. Readings queued behind a newer one are
-  skipped (counted). A reading whose tick is not after the last one means the plant restarted:
-  the controller is rebuilt from it.
+- **lockstep**: tick k waits for reading k, publishes status k, waits for demand k, then steps
+  and publishes commands k; a missing input names the plant or the farm controller and the
+  agent exits 1. The plant's closing reading (tick n_ticks, after the last step) is answered
+  with a closing status (the controller as the run left it, for the recorder's last row); then
+  the agent waits for the plant to leave and exits 0.
+- **realtime**: a turbine is never without commands: on reading k the agent publishes status k,
+  steps at once with the demand in force (the last one received, usually tick k-1's) and
+  publishes commands k. When the demand of tick k arrives before reading k+1, it re-steps tick
+  k from the controller state it had before that tick's first step (``snapshot`` / ``restore``)
+  and re-issues commands k; the plant applies the newest it holds at its deadline. A tick that
+  never got its own demand is counted as stale. Readings queued behind a newer one are skipped
+  (counted). A reading whose tick is before the last one means the plant restarted: the
+  controller is rebuilt from it.
 
-Faults (realtime; issue 7):
+Faults (realtime):
 
 - **Before the first demand** the agent asks for the feed-forward share at tick 0 (a farm
   starting), and otherwise for the turbine's present power (an agent joining a running farm:
@@ -26,7 +34,7 @@ Faults (realtime; issue 7):
 - **The farm controller silent**: the last demand is held for ``--demand-hold-s``, then
   ``--demand-fallback`` applies: ``last`` (default: keep the last valid demand), ``cap`` (at most
   ``--demand-cap-w``) or ``greedy`` (rated power: the turbine makes what the wind gives). A
-  demand arriving ends it. ``TurbineStatus.demand_source`` says which is in force.
+  demand arriving ends it. ``TurbineStatus.demand_source`` says which the last step used.
 """
 
 from __future__ import annotations
@@ -102,7 +110,12 @@ class TurbineAgentSettings(FarmNodeSettings):
 
 
 class TurbineAgent:
-    """The controller of one turbine and the messages it answers a reading with."""
+    """The controller of one turbine and the messages it answers a reading with.
+
+    Per tick: ``status(reading)`` first (what the farm controller steps on: the reading's power
+    and the controller as its last step left it), then ``step(reading, demand)`` (the actuator
+    commands); ``restep(demand)`` redoes the tick's step from the state before it.
+    """
 
     def __init__(self, scenario, farm_id: str, turbine_id: str) -> None:
         self.scenario = scenario
@@ -111,6 +124,8 @@ class TurbineAgent:
         self.index = scenario.turbine_ids.index(turbine_id)
         self.dt_s = scenario.plant.dt_s
         self.controller = None
+        self._last_step = None  # (ControllerStatus, demand source) of the last step
+        self._before_step = None  # (reading, controller snapshot) of this tick's first step
         # Once now: the first build loads and caches the controller's tables (~12 ms), which
         # the first tick of a real-time run has no time for.
         build_turbine_controller(scenario, 1.0, 0.0)
@@ -121,9 +136,10 @@ class TurbineAgent:
 
     def reset(self) -> None:
         self.controller = None
+        self._last_step = None
+        self._before_step = None
 
-    def step(self, reading: SensorReading, p_dem_w: float,
-             demand_source: str | None = None) -> tuple[ActuatorCommand, TurbineStatus]:
+    def _ensure_controller(self, reading: SensorReading) -> PowerTrackingController:
         if self.controller is None and reading.tick > 0:
             # joining a running farm: start from the turbine as it is, torque included
             self.controller = PowerTrackingController(
@@ -136,63 +152,99 @@ class TurbineAgent:
             self.controller = build_turbine_controller(
                 self.scenario, reading.generator_speed_rad_s, reading.pitch_deg
             )
-        measured = TurbineMeasurements(
-            generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
-        )
-        commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
-        common = {"farm_id": self.farm_id, "tick": reading.tick, "time_s": reading.time_s,
-                  "turbine_id": self.turbine_id}
-        command = ActuatorCommand(
-            **common,
-            pitch_deg=float(commands.pitch_deg),
-            generator_torque_n_m=float(commands.generator_torque_n_m),
-        )
-        report = TurbineStatus(
-            **common,
+        return self.controller
+
+    def _common(self, reading: SensorReading) -> dict:
+        return {"farm_id": self.farm_id, "tick": reading.tick, "time_s": reading.time_s,
+                "turbine_id": self.turbine_id}
+
+    def status(self, reading: SensorReading, p_dem_in_force_w: float,
+               demand_source: str | None = None) -> TurbineStatus:
+        """The status of the reading's tick, before the tick's step: the measured power, the
+        saturation latch, the demand and mode of the last step (before any step: the demand in
+        force), so the farm controller steps on the statuses of the tick it computes for."""
+        controller = self._ensure_controller(reading)
+        if self._last_step is not None:
+            last, demand_source = self._last_step
+            p_dem_w, mode = float(last.p_dem_w), last.mode
+            speed_reference_rad_s = float(last.rotor_speed_reference_rad_s)
+        else:
+            p_dem_w = min(max(float(p_dem_in_force_w), 0.0), controller.params.rated_power_w)
+            mode = "saturated" if controller.saturated else "tracking"
+            speed_reference_rad_s = controller.rotor_speed_reference_rad_s(p_dem_w)
+        return TurbineStatus(
+            **self._common(reading),
             p_gen_w=reading.generator_power_w,
-            saturated=bool(status.saturated),
-            mode=status.mode,
-            p_dem_w=float(status.p_dem_w),
+            saturated=bool(controller.saturated),
+            mode=mode,
+            p_dem_w=p_dem_w,
             # the plant's available-power signal (from the rotor-effective wind speed), standing
             # in for a turbine's own estimate: the farm's delta constraint needs it
             available_power_w=reading.available_power_w,
             pitch_deg=reading.pitch_deg,
             rotor_speed_rad_s=reading.rotor_speed_rad_s,
-            rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s),
+            rotor_speed_reference_rad_s=speed_reference_rad_s,
             demand_source=demand_source,
         )
-        return command, report
 
+    def step(self, reading: SensorReading, p_dem_w: float,
+             demand_source: str | None = None) -> ActuatorCommand:
+        """The first step of the reading's tick (its state kept for ``restep``)."""
+        controller = self._ensure_controller(reading)
+        self._before_step = (reading, controller.snapshot())
+        return self._step(reading, p_dem_w, demand_source)
 
-def _publish(bus: Bus, outputs) -> None:
-    command, report = outputs
-    bus.publish(command)  # the plant's loop first: it is what the next tick waits on
-    bus.publish(report)
+    @property
+    def stepped_reading(self) -> SensorReading | None:
+        """The reading of the last tick stepped."""
+        return self._before_step[0] if self._before_step is not None else None
+
+    def restep(self, p_dem_w: float, demand_source: str | None = None) -> ActuatorCommand:
+        """Redo the last tick's step with another demand, from the state before it."""
+        reading, state = self._before_step
+        self.controller.restore(state)
+        return self._step(reading, p_dem_w, demand_source)
+
+    def _step(self, reading: SensorReading, p_dem_w: float,
+              demand_source: str | None) -> ActuatorCommand:
+        measured = TurbineMeasurements(
+            generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
+        )
+        commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
+        self._last_step = (status, demand_source)
+        return ActuatorCommand(
+            **self._common(reading),
+            pitch_deg=float(commands.pitch_deg),
+            generator_torque_n_m=float(commands.generator_torque_n_m),
+        )
 
 
 def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dict:
+    """Per tick k: reading k -> status k -> demand k -> commands k. After the last tick the
+    plant's closing reading (tick n_ticks) is answered with a closing status: the controller as
+    the run left it, which the recorder needs for the last tick's row."""
     timeout_s = settings.lockstep_timeout_s
     n_ticks = agent.scenario.n_ticks
     readings: dict[int, SensorReading] = {}
     demands: dict[int, TurbineDemand] = {}
-    last = None
+    last: list = []  # the outputs someone may still be waiting for, re-sent while we wait
     plant_seen = False
-    for tick in range(n_ticks):
-        # Tick 0 also covers the plant's wait for every participant at start.
-        wait_s = 2 * timeout_s if tick == 0 else timeout_s
+
+    def wait_for(tick: int, inbox: dict, who: str, wait_s: float):
+        nonlocal plant_seen
         deadline_s = time.monotonic() + wait_s
         resend_s = time.monotonic() + RESEND_INTERVAL_S
-        while tick not in readings or tick not in demands:
+        while tick not in inbox:
             message = bus.receive(timeout_s=DEFAULT_POLL_S)
             if stop.is_set():
-                return {"interrupted": True, "ticks": tick}
+                return None
             if isinstance(message, SensorReading):
                 if message.tick >= tick:
                     readings.setdefault(message.tick, message)
             elif isinstance(message, TurbineDemand):
                 if message.tick >= tick:
                     demands.setdefault(message.tick, message)
-            if tick in readings and tick in demands:
+            if tick in inbox:
                 break
             plant_up = bool(plant_alive.alive())
             plant_seen = plant_seen or plant_up
@@ -200,26 +252,34 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
                 raise LockstepTimeout(f"the plant left before tick {tick}", ["plant"], timeout_s)
             now_s = time.monotonic()
             if now_s > deadline_s:
-                who = []
-                if tick not in readings:
-                    who.append("plant")
-                if tick not in demands:
-                    who.append("farm controller")
-                raise LockstepTimeout(f"waiting for the inputs of tick {tick}", who, wait_s)
-            if last is not None and now_s > resend_s:
-                _publish(bus, last)
+                raise LockstepTimeout(f"waiting for the inputs of tick {tick}", [who], wait_s)
+            if now_s > resend_s:
+                for message in last:
+                    bus.publish(message)
                 resend_s = now_s + RESEND_INTERVAL_S
-        reading = readings.pop(tick)
-        demand = demands.pop(tick)
-        last = agent.step(reading, demand.p_dem_w)
-        _publish(bus, last)
+        return inbox.pop(tick)
+
+    for tick in range(n_ticks + 1):
+        # Tick 0 also covers the plant's and the farm controller's waits for everyone at start.
+        wait_s = 2 * timeout_s if tick == 0 else timeout_s
+        reading = wait_for(tick, readings, "plant", wait_s)
+        if reading is None:
+            return {"interrupted": True, "ticks": tick}
+        last = [bus.publish(agent.status(reading, agent.initial_demand_w(), "initial"))]
+        if tick == n_ticks:
+            break  # the closing status: nothing left to step
+        demand = wait_for(tick, demands, "farm controller", wait_s)
+        if demand is None:
+            return {"interrupted": True, "ticks": tick}
+        last = [bus.publish(agent.step(reading, demand.p_dem_w, "farm"))]
     # Done: stay until the plant has what it needs and leaves (re-sending if it still waits).
     deadline_s = time.monotonic() + 2 * timeout_s
     resend_s = time.monotonic() + RESEND_INTERVAL_S
     while plant_alive.alive() and not stop.is_set() and time.monotonic() < deadline_s:
         bus.receive(timeout_s=DEFAULT_POLL_S)
-        if last is not None and time.monotonic() > resend_s:
-            _publish(bus, last)
+        if time.monotonic() > resend_s:
+            for message in last:
+                bus.publish(message)
             resend_s = time.monotonic() + RESEND_INTERVAL_S
     return {"ticks": n_ticks}
 
@@ -288,28 +348,40 @@ class DemandInForce:
 
 
 def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, stop) -> dict:
+    """On reading k: status k at once, then commands k with the demand in force (a turbine is
+    never without commands); the farm's demand of tick k, arriving before reading k+1, re-steps
+    tick k from the state before its first step and re-issues commands k."""
     demand = DemandInForce(settings)
     last_tick = None
     last_reading_s = None
-    stale = skipped = restarts = rejoins = steps = 0
+    answered = True  # the last tick stepped has had its own demand from the farm
+    stale = skipped = restarts = rejoins = steps = resteps = 0
     while not stop.is_set():
         first = bus.receive(timeout_s=DEFAULT_POLL_S)
         if first is None:
             continue
         reading = None
+        new_demand = False
         for message in [first, *bus.receive_all()]:
             if isinstance(message, TurbineDemand):
-                demand.take(message)
+                new_demand = demand.take(message) or new_demand
             elif isinstance(message, SensorReading):
                 if reading is not None:
                     skipped += 1
                 reading = message
-        if reading is None:
+        if reading is None or (last_tick is not None and reading.tick == last_tick):
+            # no new tick (a copy of the reading at most): the demand of the tick stepped?
+            if (new_demand and not answered and last_tick is not None
+                    and demand.tick == last_tick):
+                p_dem_w, source = demand.for_reading(agent, agent.stepped_reading)
+                bus.publish(agent.restep(p_dem_w, source))
+                answered = True
+                resteps += 1
             continue
         now_s = time.monotonic()
-        if last_tick is not None and reading.tick <= last_tick:
-            if reading.tick == last_tick:
-                continue  # a copy
+        if not answered:
+            stale += 1  # the tick just over ran on a held or fallback demand
+        if last_tick is not None and reading.tick < last_tick:
             logger.warning("tick went back from %d to %d: the plant restarted", last_tick, reading.tick)
             agent.reset()
             demand.forget_tick()
@@ -323,14 +395,16 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
             rejoins += 1
         last_reading_s = now_s
         p_dem_w, source = demand.for_reading(agent, reading)
-        if source != "farm":
-            stale += 1
-        _publish(bus, agent.step(reading, p_dem_w, source))
+        bus.publish(agent.status(reading, p_dem_w, source))  # the farm controller's input first
+        bus.publish(agent.step(reading, p_dem_w, source))
+        answered = source == "farm"  # a demand of this very tick already in (e.g. re-sent)
         last_tick = reading.tick
         steps += 1
-    return {"ticks": steps, "stale_demands": stale, "skipped_readings": skipped,
-            "plant_restarts": restarts, "rejoins": rejoins, "demand_fallbacks": demand.fallbacks,
-            "late_demands": demand.late}
+    if not answered:
+        stale += 1
+    return {"ticks": steps, "stale_demands": stale, "resteps": resteps,
+            "skipped_readings": skipped, "plant_restarts": restarts, "rejoins": rejoins,
+            "demand_fallbacks": demand.fallbacks, "late_demands": demand.late}
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
