@@ -19,19 +19,17 @@ Two comparison laws of the study's Table 3 share the interface: ``"open_loop"`` 
 ``"closed_loop_aw"`` is the farm's default law for operation (the study's structure, made safe
 against windup; docs/farm-control.md has the equations and why):
 
-- **Feed-forward that knows the limits.** The demands are ``d_i = clip(alpha_i lambda, lo_i,
-  hi_i)`` with one ``lambda`` chosen so that ``sum d_i = r + C`` (a water-fill): a turbine that
-  cannot take its share (saturated: at most its measured power; otherwise at most its available
-  power and rated) passes the rest to the others in the same tick, so a setpoint change is
-  carried by the feed-forward, not by the integrator.
-- **Rate bounds relative to the measured power.** ``lo_i = P_gen_i - R_down dt``, ``hi_i =
-  P_gen_i + R_up dt``: a demand never runs ahead of what its turbine makes by more than one
-  tick of ramp, so a rate-limited turbine, or one not yet following, cannot wind anything up,
-  and the start-up begins from the turbines' measured power (no jump).
-- **A conditioned integrator.** ``C[k] = C[k-1] + N K_I dt e[k]`` (deadbeat for ``K_I = 1/(N
-  dt)`` on the one-sample loop), then ``C = sum d_i - r`` whenever the bounds cut the fill: the
-  integrator holds exactly the correction that was delivered (conditioning technique), so it
-  is bounded by the installed capacity at all times.
+- **Targets that know the limits.** ``T_i = clip(alpha_i lambda, 0, cap_i)`` with one
+  ``lambda`` such that ``sum T_i = r + C`` (a water-fill): a turbine that cannot take its share
+  (saturated: its measured power; otherwise its available power, less a headroom while others
+  have room) passes the rest to the others in the same tick, so a setpoint change is carried
+  by the feed-forward, not by an integrator.
+- **A transition within reach.** What each turbine makes next tick is the same fill within
+  one tick of the ramps it can follow; the others make up for a turbine still on its way,
+  which is sent its target so that it ramps as fast as it can.
+- **A disturbance observer for C.** ``C`` tends to the gap between what the following turbines
+  were asked and what they made (``C += g (gap - C)``, ``g = N K_I dt``): no reference kick,
+  no windup, bounded by the installed capacity; it starts at 0 from the measured state.
 """
 
 from __future__ import annotations
