@@ -190,7 +190,7 @@ class ListBus:
 
 
 def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> None:
-    from test_telemetry import messages_of_tick, rows_by_tick
+    from test_telemetry import messages_by_tick
 
     from windfarm_apc.scenario import load_scenario
     from windfarm_apc.simulator import run_in_process
@@ -200,23 +200,23 @@ def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> 
     bus = ListBus()
     drain = recording.BusTraceRecorder(bus, ChunkedTraceWriter(tmp_path, flush_interval_s=0.0),
                                        poll_s=0.01)
-    ticks = rows_by_tick(table)
-    for rows in ticks[:50]:
-        bus.feed(messages_of_tick(rows, "farm1"))
+    ticks = messages_by_tick(table, "farm1")
+    for messages in ticks[:50]:
+        bus.feed(messages)
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:  # every tick fed is complete: all on disk soon
         if (tmp_path / recording.PARTS_DIR).exists() and any(
                 (tmp_path / recording.PARTS_DIR).glob("part-*.parquet")):
             on_disk = read_run_trace(tmp_path)
-            if on_disk["tick"].to_pylist()[-1] == 49:
+            if on_disk["tick"].to_pylist()[-1] == 48:  # 49 waits for the statuses of 50
                 break
         time.sleep(0.01)
     else:
         pytest.fail("the recorder did not write the ticks it had")
-    for rows in ticks[50:]:
-        bus.feed(messages_of_tick(rows, "farm1"))
+    for messages in ticks[50:]:
+        bus.feed(messages)
     messages = drain.stop()
-    assert len(messages) == len(ticks) * 7 and drain.error is None
+    assert len(messages) == len(ticks) * 7 + 3 and drain.error is None  # + closing statuses
     drain.writer.finish()
     assert read_run_trace(tmp_path).equals(trace.sort_trace(table))
 

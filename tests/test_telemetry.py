@@ -107,8 +107,26 @@ def test_wind_field_refuses_bad_payloads() -> None:
 # ---------------------------------------------------------------------------- messages of a run
 
 
-def messages_of_tick(table_rows: list[dict], farm_id: str) -> list:
-    """The SensorReadings, TurbineStatuses and FarmState that yield these trace rows."""
+def status_messages(tick: int, time_s: float, controller_rows: list[dict], farm_id: str) -> list:
+    """The TurbineStatuses of ``tick``: the agents send them before their step, so they carry
+    each controller as the tick before left it (``controller_rows``: that tick's trace rows)."""
+    return [TurbineStatus(
+        farm_id=farm_id, tick=tick, time_s=time_s, turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"],
+        saturated=r["saturated"], mode=r["mode"], p_dem_w=r["p_dem_w"], pitch_deg=r["pitch_deg"],
+        rotor_speed_rad_s=r["rotor_speed_rad_s"], rotor_speed_reference_rad_s=r["rotor_speed_rad_s"])
+        for r in controller_rows if r["turbine_id"] != trace.FARM_ROW_ID]
+
+
+def closing_statuses(last_rows: list[dict], farm_id: str, dt_s: float = 0.1) -> list:
+    """The statuses after the last tick, which give its controller columns."""
+    farm_row = next(r for r in last_rows if r["turbine_id"] == trace.FARM_ROW_ID)
+    return status_messages(farm_row["tick"] + 1, farm_row["time_s"] + dt_s, last_rows, farm_id)
+
+
+def messages_of_tick(table_rows: list[dict], farm_id: str, before_rows: list[dict] | None = None) -> list:
+    """The SensorReadings, TurbineStatuses and FarmState of a tick whose trace rows are
+    ``table_rows``; the statuses carry ``before_rows``' controller columns (the tick before;
+    None: tick 0, any values) and the previous tick's rows come from the next tick's statuses."""
     farm_row = next(r for r in table_rows if r["turbine_id"] == trace.FARM_ROW_ID)
     turbines = [r for r in table_rows if r["turbine_id"] != trace.FARM_ROW_ID]
     common = dict(farm_id=farm_id, tick=farm_row["tick"], time_s=farm_row["time_s"])
@@ -121,12 +139,8 @@ def messages_of_tick(table_rows: list[dict], farm_id: str) -> list:
             pitch_deg=r["pitch_deg"], generator_torque_n_m=r["generator_torque_n_m"],
             generator_power_w=r["p_gen_w"], thrust_n=r["thrust_n"],
             available_power_w=r["available_power_w"], online=True))
-    for r in turbines:
-        messages.append(TurbineStatus(
-            **common, turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"], saturated=r["saturated"],
-            mode=r["mode"], p_dem_w=r["p_dem_w"], pitch_deg=r["pitch_deg"],
-            rotor_speed_rad_s=r["rotor_speed_rad_s"],
-            rotor_speed_reference_rad_s=r["rotor_speed_rad_s"]))
+    messages.extend(status_messages(common["tick"], common["time_s"], before_rows or table_rows,
+                                    farm_id))
     messages.append(FarmState(
         **common, reference_w=farm_row["reference_w"], reference_source="scenario",
         total_power_w=farm_row["p_gen_w"], available_power_w=farm_row["available_power_w"],
@@ -138,6 +152,15 @@ def messages_of_tick(table_rows: list[dict], farm_id: str) -> list:
                                       mode=r["mode"], last_seen_s=farm_row["time_s"])
                        for r in turbines)))
     return messages
+
+
+def messages_by_tick(table: pa.Table, farm_id: str) -> list[list]:
+    """Every tick's messages for this trace, the closing statuses after the last tick's."""
+    ticks = rows_by_tick(table)
+    out = [messages_of_tick(rows, farm_id, ticks[k - 1] if k else None)
+           for k, rows in enumerate(ticks)]
+    out[-1].extend(closing_statuses(ticks[-1], farm_id))
+    return out
 
 
 def rows_by_tick(table: pa.Table) -> list[list[dict]]:
@@ -164,11 +187,12 @@ def test_assembler_rebuilds_the_in_process_trace_from_messages(short_run) -> Non
     _, table = short_run
     assembler = recording.TickAssembler()
     rows = []
-    for tick_rows in rows_by_tick(table):
-        for message in messages_of_tick(tick_rows, FARM):
+    for messages in messages_by_tick(table, FARM):
+        for message in messages:
             for done in assembler.add(message):
                 rows.extend(recording.tick_rows(done))
-    assert assembler.n_open == 0 and assembler.n_late == 0
+    # only the closing tick is open (its statuses close the last tick); flush drops it
+    assert assembler.n_open == 1 and assembler.n_late == 0 and assembler.flush() == []
     buffer = trace.TraceBuffer()
     buffer.extend(rows)
     assert trace.sort_trace(buffer.table()).equals(trace.sort_trace(table))
@@ -176,22 +200,21 @@ def test_assembler_rebuilds_the_in_process_trace_from_messages(short_run) -> Non
 
 def test_assembler_waits_for_live_turbines_then_gives_up_after_the_lag(short_run) -> None:
     _, table = short_run
-    ticks = [messages_of_tick(r, FARM) for r in rows_by_tick(table)[:5]]
+    ticks = messages_by_tick(table, FARM)[:5]
     assembler = recording.TickAssembler(lag_ticks=2)
-    # tick 0 without T2's status: not complete when its FarmState arrives
-    lost = [m for m in ticks[0] if not (isinstance(m, TurbineStatus) and m.turbine_id == "T2")]
-    assert [assembler.add(m) for m in lost][-1] == []
-    assert [d.tick for m in ticks[1] for d in assembler.add(m)] == []  # held behind tick 0
+    # tick 0 without T2's status of tick 1 (its controller columns): not complete
+    lost = [m for m in ticks[1] if not (isinstance(m, TurbineStatus) and m.turbine_id == "T2")]
+    assert [d.tick for m in ticks[0] for d in assembler.add(m)] == []
+    assert [d.tick for m in lost for d in assembler.add(m)] == []
     done = [d for m in ticks[2] for d in assembler.add(m)]  # FarmState 2 = 0 + lag
-    assert [d.tick for d in done] == [0, 1, 2]
-    assert "T2" not in done[0].statuses and "T2" in done[0].sensors
+    assert [d.tick for d in done] == [0]
+    assert "T2" not in done[0].after and "T2" in done[0].sensors
     t2 = next(r for r in recording.tick_rows(done[0]) if r[2] == "T2")
     assert t2[trace.COLUMNS.index("p_dem_w")] is None
     assert t2[trace.COLUMNS.index("p_gen_w")] is not None
+    assert [d.tick for m in ticks[3] for d in assembler.add(m)] == [1, 2]  # 1 after the lag
     # a message of a tick already handed out is late and dropped
     assert assembler.add(ticks[0][0]) == [] and assembler.n_late == 1
-    for m in ticks[3][:-1]:
-        assembler.add(m)
     assert [d.tick for d in assembler.flush()] == [3]
     with pytest.raises(ValueError, match="lag_ticks"):
         recording.TickAssembler(lag_ticks=0)
@@ -292,7 +315,7 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
     ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
     assert ready["viewer"] == "none" and ready["run_dir"] == str(run_dir)
 
-    ticks = rows_by_tick(table)
+    ticks = messages_by_tick(table, farm_id)
     ids = scenario.turbine_ids
     with Bus(client_config(), farm_id) as bus:
         for turbine_id in ids:
@@ -301,10 +324,10 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
         _wait_matching(bus, protocol.farm_state_key(farm_id))
         _wait_matching(bus, protocol.wind_field_key(farm_id))
         started = time.perf_counter()
-        for k, tick_rows in enumerate(ticks):
+        for k, messages in enumerate(ticks):
             if k % 50 == 0:
                 bus.publish(_field(farm_id=farm_id, tick=k, time_s=k * 0.1))
-            for message in messages_of_tick(tick_rows, farm_id):
+            for message in messages:
                 bus.publish(message)
         publish_s = time.perf_counter() - started
         # the parts appear while it runs (flushed every 0.2 s)
@@ -446,14 +469,14 @@ def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
             "--grpc-port", str(taken.getsockname()[1]), "--run-dir", str(tmp_path / "run"))
         ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
     assert ready["viewer"] == "none" and ready["url"] is None
-    ticks = rows_by_tick(table)[:30]
+    ticks = messages_by_tick(table, farm_id)[:30]
     with Bus(client_config(), farm_id) as bus:
         _wait_matching(bus, protocol.farm_state_key(farm_id))
         for turbine_id in ("T1", "T2", "T3"):
             _wait_matching(bus, protocol.sensors_key(farm_id, turbine_id))
             _wait_matching(bus, protocol.status_key(farm_id, turbine_id))
-        for tick_rows in ticks:
-            for message in messages_of_tick(tick_rows, farm_id):
+        for messages in ticks:
+            for message in messages:
                 bus.publish(message)
         time.sleep(0.5)
     telemetry.terminate()

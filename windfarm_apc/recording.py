@@ -209,27 +209,33 @@ def trace_gaps(table: pa.Table, turbine_ids: Sequence[str] | None = None) -> dic
 
 @dataclass
 class AssembledTick:
-    """Everything heard about one tick: the farm's state and each turbine's messages."""
+    """Everything heard about one tick: the farm's state and each turbine's messages.
+
+    ``statuses`` are the tick's own (what the farm controller stepped on: sent on reading k,
+    before the agent's step); ``after`` are those of tick k+1, which describe each controller as
+    tick k left it (the demand it used, saturated, mode): the trace's controller columns."""
 
     tick: int
     time_s: float
     farm: FarmState | None = None
     sensors: dict[str, SensorReading] = field(default_factory=dict)
     statuses: dict[str, TurbineStatus] = field(default_factory=dict)
+    after: dict[str, TurbineStatus] = field(default_factory=dict)
 
     def turbine_ids(self) -> list[str]:
         """Turbines heard of this tick (sensors or status), in id order."""
-        return sorted(set(self.sensors) | set(self.statuses))
+        return sorted(set(self.sensors) | set(self.statuses) | set(self.after))
 
 
 def tick_rows(tick: AssembledTick) -> list[tuple]:
     """The trace rows of one assembled tick, defined exactly as the in-process simulator's
-    (``simulator.turbine_trace_row`` / ``farm_trace_row``). A turbine whose sensors or status
-    is missing gets None in the columns that would come from it; no FarmState, no farm row."""
+    (``simulator.turbine_trace_row`` / ``farm_trace_row``): the controller columns from the
+    statuses of tick k+1 (``after``). A turbine whose sensors or status is missing gets None in
+    the columns that would come from it; no FarmState, no farm row."""
     rows = []
     for turbine_id in tick.turbine_ids():
         sensor = tick.sensors.get(turbine_id)
-        status = tick.statuses.get(turbine_id)
+        status = tick.after.get(turbine_id)
         rows.append(trace.turbine_row(
             tick.tick, tick.time_s, turbine_id,
             p_dem_w=status.p_dem_w if status else None,
@@ -249,7 +255,7 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
         rows.append(trace.farm_row(
             tick.tick, tick.time_s,
             reference_w=farm.reference_w,
-            total_p_dem_w=math.fsum(s.p_dem_w for s in tick.statuses.values()),
+            total_p_dem_w=math.fsum(s.p_dem_w for s in tick.after.values()),
             total_p_gen_w=farm.total_power_w,
             total_available_power_w=math.fsum(s.available_power_w for s in sensors),
             total_thrust_n=math.fsum(s.thrust_n for s in sensors),
@@ -265,7 +271,7 @@ class TickAssembler:
 
     ``add(message)`` returns the ticks it completed, oldest first. Tick k is complete when its
     FarmState is in and every turbine the farm lists as live has sent its sensors and status
-    for k, or, so that a lost message never stalls the record, when a FarmState two or more
+    for k and its status for k+1 (which carries its controller as tick k left it), or, so that a lost message never stalls the record, when a FarmState two or more
     ticks newer arrives (the farm controller publishes after the statuses, so those are all in
     by then). ``flush()`` hands out whatever is left (at the end of a run). Messages of a tick
     already handed out are counted in ``n_late`` and dropped.
@@ -283,12 +289,18 @@ class TickAssembler:
 
     def add(self, message: Message) -> list[AssembledTick]:
         tick = message.tick
+        if isinstance(message, TurbineStatus) and tick - 1 > self._done_up_to:
+            before = self._open.get(tick - 1)
+            if before is None:  # its own messages not heard yet: their time comes with them
+                before = self._open[tick - 1] = AssembledTick(tick - 1, message.time_s)
+            before.after[message.turbine_id] = message
         if tick <= self._done_up_to:
             self.n_late += 1
             return []
         entry = self._open.get(tick)
         if entry is None:
             entry = self._open[tick] = AssembledTick(tick, message.time_s)
+        entry.time_s = message.time_s
         if isinstance(message, SensorReading):
             entry.sensors[message.turbine_id] = message
         elif isinstance(message, TurbineStatus):
@@ -304,7 +316,8 @@ class TickAssembler:
         if entry.farm is None:
             return False
         live = set(entry.farm.live_turbines) or {t.turbine_id for t in entry.farm.turbines}
-        return live <= set(entry.sensors) and live <= set(entry.statuses)
+        return (live <= set(entry.sensors) and live <= set(entry.statuses)
+                and live <= set(entry.after))
 
     def _complete(self) -> list[AssembledTick]:
         done = []
@@ -321,7 +334,10 @@ class TickAssembler:
         return done
 
     def flush(self) -> list[AssembledTick]:
-        """Every tick still open, oldest first (the end of a run)."""
+        """Every tick still open, oldest first (the end of a run), but for a newest one the farm
+        controller never stepped (lockstep's closing tick: its statuses close the tick before)."""
+        if self._open and self._open[max(self._open)].farm is None:
+            del self._open[max(self._open)]
         done = [self._open[t] for t in sorted(self._open)]
         self._open.clear()
         if done:
