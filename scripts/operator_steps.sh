@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Drive `windfarm-apc up` as an operator would: start the default farm in real time, post the
+# setpoints 6 -> 8 -> 4 -> 7.5 MW over the TSO API (45 s apart, the first after 75 s), stop with
+# Ctrl-C, then score each step from the run folder (scripts/operator_steps_report.py).
+# Usage: scripts/operator_steps.sh [OUT_DIR]   (about 5 minutes; loopback only)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-out/operator-steps}
+rm -rf "$OUT"; mkdir -p "$OUT"
+export WINDFARM_APC_API_TOKEN=${WINDFARM_APC_API_TOKEN:-operator-steps-token-0123456789abcdef}
+PORT=${API_PORT:-8765}
+.venv/bin/windfarm-apc up --viewer none --run-dir "$OUT/run" --api-port "$PORT" \
+    --router-listen tcp/127.0.0.1:7499 > "$OUT/up.log" 2>&1 &
+UP=$!
+trap 'kill -INT $UP 2>/dev/null || true' EXIT
+post() {
+    curl -s -X POST "http://127.0.0.1:$PORT/v1/setpoints" \
+        -H "Authorization: Bearer $WINDFARM_APC_API_TOKEN" -H 'Content-Type: application/json' \
+        -d "{\"power_mw\": $1}"; echo
+}
+sleep 75; post 6; sleep 45; post 8; sleep 45; post 4; sleep 40; post 7.5; sleep 45
+kill -INT $UP; wait $UP || true
+trap - EXIT
+.venv/bin/python scripts/operator_steps_report.py "$OUT/run" --out "$OUT"

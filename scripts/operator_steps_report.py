@@ -1,0 +1,69 @@
+"""Score the setpoint steps of a real-time run folder: settling, power above the setpoint, RMS.
+
+``python scripts/operator_steps_report.py RUN_DIR --out DIR`` writes DIR/operator_steps.json and
+DIR/operator_steps.png (farm power against the reference in force). A step settles when the
+farm power enters the +-0.3 MW band (1 % of the installed 30 MW) and stays in it for the rest of
+the segment; "after 15 s" statistics leave out the first 15 s of each segment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from windfarm_apc import trace
+from windfarm_apc.recording import read_run_trace
+
+BAND_MW = 0.3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir")
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args()
+    table = read_run_trace(args.run_dir)
+    t = trace.farm_series(table, "time_s")
+    p = trace.farm_series(table, "p_gen_w") / 1e6
+    r = trace.farm_series(table, "reference_w") / 1e6
+    edges = [0] + [i for i in range(1, r.size) if abs(r[i] - r[i - 1]) > 1e-9] + [r.size]
+    dt = float(t[1] - t[0])
+    segments = []
+    for a, b in zip(edges, edges[1:]):
+        e = p[a:b] - r[a]
+        outside = np.nonzero(np.abs(e) > BAND_MW)[0]
+        after = e[int(15.0 / dt):] if b - a > int(15.0 / dt) else e[-1:]
+        segments.append({
+            "time_s": float(t[a]), "reference_mw": float(r[a]),
+            "settling_s": float((outside[-1] + 1) * dt) if outside.size else 0.0,
+            "min_mw": float(p[a:b].min()), "max_mw": float(p[a:b].max()),
+            "max_above_after_15_s_mw": float(after.max()),
+            "rms_after_15_s_mw": float(np.sqrt(np.mean(after ** 2))),
+        })
+        print(f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {segments[-1]['settling_s']:5.1f} s"
+              f"  above r after 15 s {after.max():+.3f} MW  RMS {segments[-1]['rms_after_15_s_mw']:.3f}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "operator_steps.json").write_text(json.dumps({"band_mw": BAND_MW, "segments": segments},
+                                                         indent=2))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    ax.plot(t, p, label="farm power")
+    ax.plot(t, r, "k--", label="reference in force (TSO API)")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("MW")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "operator_steps.png", dpi=90)
+
+
+if __name__ == "__main__":
+    main()
