@@ -57,10 +57,12 @@ DEMAND_HOLD_S = 2.0
 SETTLED_FOR_S = 3.0  # "back within the bound": and staying there this long (farm time)
 
 
-def faults_scenario(reference_w: float = REFERENCE_W) -> Scenario:
+def faults_scenario(reference_w: float = REFERENCE_W, law: str | None = None) -> Scenario:
     """The study farm (case 3 alpha, 9 m/s, TI 5 %) at a reference it can make."""
     data = load_scenario("study-realtime").model_dump(mode="json")
     data["name"] = "faults"
+    if law is not None:
+        data["farm_controller"]["law"] = law
     data["reference"] = {"kind": "constant", "power_mw": reference_w / MW}
     return Scenario.model_validate(data)
 
@@ -153,8 +155,9 @@ class FakeLive:
         return frozenset(self.ids)
 
 
-def make_node(tmp_path: Path | None = None, **settings) -> tuple[FarmControllerNode, FakeBus, FakeLive]:
-    scenario = faults_scenario()
+def make_node(tmp_path: Path | None = None, law: str | None = None,
+              **settings) -> tuple[FarmControllerNode, FakeBus, FakeLive]:
+    scenario = faults_scenario(law=law)
     bus, live = FakeBus(), FakeLive(TURBINES)
     options = FarmControllerNodeSettings(clock="realtime", status_max_age_s=STATUS_MAX_AGE_S,
                                          alpha_ramp_s=2.0, **settings)
@@ -271,8 +274,9 @@ def test_a_stale_status_is_not_used_and_a_missing_power_freezes_the_integrator()
 
 def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() -> None:
     # The agents hold what the previous controller asked: T1 tracking with u = 1.2 MW,
-    # T2 and T3 saturated. A new node must ask the same, not alpha r.
-    node, bus, _ = make_node()
+    # T2 and T3 saturated. A new node running the study's law must ask the same, not alpha r
+    # (closed_loop_aw starts from the measured powers by construction: tests/test_farm_law_aw.py).
+    node, bus, _ = make_node(law="closed_loop")
     caps = {"T1": 5e6, "T2": 1.6e6, "T3": 2.2e6}
     in_force = {"T1": 0.75e6 + 0.7e6, "T2": 1.5e6 + 0.7e6, "T3": 2.25e6}
     got = {t: status(500, t, min(in_force[t], caps[t]), in_force[t], saturated=in_force[t] > caps[t])
