@@ -45,8 +45,8 @@ from windfarm_apc.dtu10mw import RATED_POWER_W
 
 LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "greedy")
 #: ``closed_loop_aw`` asks an unsaturated turbine for at most this fraction below its available
-#: power while others have room, so a lull does not cut its output at once (section "Headroom"
-#: of docs/farm-control.md); the last fraction is used only when the farm needs it.
+#: power while others have room, so a lull does not cut its output at once (docs/farm-control.md,
+#: "Targets"); the last fraction is used only when the farm needs it.
 DEFAULT_HEADROOM_FRACTION = 0.05
 #: ``closed_loop_aw``: a turbine sent towards a target that has not moved towards it for this
 #: long is no longer taken to be on its way (a mode II rotor accelerating moves every tick).
@@ -244,8 +244,10 @@ class FarmController:
             correction = tuple(0.0 if s else u for s in sat)
             raw = [a * r + du for a, du in zip(alpha, correction, strict=True)]
         elif p.law == "closed_loop_aw":
-            return self._step_anti_windup(r, p_gen, sat, float(dt_s), freeze_integrator,
-                                          _available_vector(available_w, n, p.rated_power_w))
+            raw, mode = self._step_anti_windup(
+                r, p_gen, sat, float(dt_s), freeze_integrator,
+                _available_vector(available_w, n, p.rated_power_w))
+            correction = tuple(d - a * r for d, a in zip(raw, alpha))
         elif p.law == "open_loop":
             mode = "off"
             correction = (0.0,) * n
@@ -268,28 +270,24 @@ class FarmController:
             p_farm_w=p_farm_w,
         )
 
-
     def _step_anti_windup(self, r: float, p_gen: tuple[float, ...], sat: tuple[bool, ...],
                           dt_s: float, freeze: bool,
-                          available: np.ndarray) -> FarmControllerOutput:
-        """``closed_loop_aw`` (module docstring): a feed-forward water-filled against what each
-        turbine can make, an integrator that leaves out what lagging turbines still owe and is
-        conditioned on what the farm can deliver."""
+                          available: np.ndarray) -> tuple[list[float], str]:
+        """``closed_loop_aw`` (module docstring): targets water-filled against what each turbine
+        can make, the next tick's fill within each turbine's reach, and the correction C as a
+        disturbance observer on the turbines that follow. Returns the demands and the mode."""
         p = self._params
         n = p.n_turbines
         power = np.asarray(p_gen, dtype=float)
         saturated = np.asarray(sat, dtype=bool)
         alpha = np.asarray(p.alpha, dtype=float)
         rated = p.rated_power_w
-        p_farm_w = math.fsum(p_gen)
-        error_w = r - p_farm_w
         # What each turbine is expected to make next tick for a demand d: min(d, cap). A
         # saturated turbine makes its present power; another one up to its available power,
         # less a headroom fraction while the others have room.
         available_cap = np.clip(available, 0.0, rated)
         cap = np.where(saturated, np.clip(power, 0.0, rated), available_cap)
         soft_cap = np.where(saturated, cap, cap * (1.0 - p.headroom_fraction))
-        n_saturated = int(saturated.sum())
         # C estimates the disturbance: the gap between what the turbines that were following
         # were expected to make (their part of the last fill, C included) and what they made,
         # C[k] = C[k-1] + g (gap - C[k-1]), g = N K_I dt (1 with the study's K_I: a constant
@@ -351,18 +349,7 @@ class FarmController:
         self._last_ramping = ramping
         self._last_demand_w = demand
         self._last_power_w = power
-        correction = tuple(float(d - a * r) for d, a in zip(demand, alpha))
-        return FarmControllerOutput(
-            p_dem_w=tuple(float(d) for d in demand),
-            error_w=error_w,
-            integrator_w=self._integrator_w,
-            n_saturated=n_saturated,
-            correction_w=correction,
-            law=p.law,
-            integrator_mode=mode,
-            reference_w=r,
-            p_farm_w=p_farm_w,
-        )
+        return demand.tolist(), mode
 
 
 def _fill_level(alpha: np.ndarray, contribution: np.ndarray, cap: np.ndarray) -> float:
@@ -409,7 +396,7 @@ def _fill(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total_w: float) -> np.n
         return at(0.0)
     breaks = np.unique(np.concatenate([lo[positive] / w[positive], hi[positive] / w[positive]]))
     breaks = breaks[breaks > 0.0]
-    sums = np.array([float(np.sum(at(b))) for b in breaks]) if breaks.size else np.array([])
+    sums = np.clip(w * breaks[:, None], lo, hi).sum(axis=1)  # sum x at every breakpoint
     if breaks.size == 0 or total_w >= sums[-1]:
         return at(breaks[-1] if breaks.size else 0.0)
     j = int(np.searchsorted(sums, total_w))  # sums[j-1] < total <= sums[j]

@@ -13,12 +13,13 @@ on their keys and the lowest limit wins. ``FarmState`` reports the winner as
 applied. The live turbines come from a liveliness subscription with history.
 
 - **lockstep**: waits until every agent is live, then per tick waits for every status of tick k
-  (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after the last tick once the plant has left.
+  (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after
+  the last tick once the plant has left.
 - **realtime**: steps tick k as soon as every status of k expected is in (the turbines alive
   with a recent status), or, if one is missing, when the plant's ``ClockTick`` of a later tick
   arrives; the miss is counted per turbine. Its demands carry tick k: the agents re-step tick k
-  on them if they arrive before reading k+1, else use them as the demand in force. A skipped tick integrates over the ticks it spans
-  (``dt`` override). Beyond the scenario's duration the reference series repeats. The first
+  on them if they arrive before reading k+1, else use them as the demand in force. A skipped
+  tick integrates over the ticks it spans (``dt`` override). Beyond the scenario's duration the reference series repeats. The first
   step waits one tick after the first ``ClockTick``, so that it sees every running agent.
 
 Faults (realtime), each reported in ``FarmState``:
