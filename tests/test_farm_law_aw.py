@@ -250,3 +250,24 @@ def test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp
         shed_ticks = int(math.ceil(max(power[start] - ref[start], 0.0) / (3 * 650e3 * DT))) + 2
         window = slice(start + shed_ticks, start + hold)
         assert np.max(power[window] - ref[start]) <= margin
+
+
+def test_a_status_used_again_shows_no_gap():
+    """A late agent's old status is used again: its repeated power is no disturbance."""
+    def run_with(new_status):
+        controller = law("closed_loop_aw")
+        plant = IdealPlant([6 * MW] * 3, [3 * MW] * 3)
+        reported = plant.power.copy()
+        for k in range(60):  # 9 MW, then 8 MW from tick 10; T1's status stops at tick 10
+            if k < 10:
+                reported = plant.power.copy()
+            else:
+                reported[1:] = plant.power[1:]  # T1's last status stays as it was
+            out = controller.step(9 * MW if k < 10 else 8 * MW, reported.tolist(), [False] * 3,
+                                  DT, available_w=[6 * MW] * 3,
+                                  new_status=None if k < 10 else new_status)
+            plant.step(out.p_dem_w)
+        return out.integrator_w
+
+    assert run_with([False, True, True]) == pytest.approx(0.0, abs=1.0)
+    assert abs(run_with(None)) > 0.1 * MW  # read as new, the repeated power winds C

@@ -536,7 +536,10 @@ class RealFarm:
         self.processes = Processes()
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.scenario = faults_scenario()
+        # The study's law: these tests pin the live-set machinery built for it (bumpless_alpha:
+        # a restarted controller asks each turbine what it used). closed_loop_aw restarts from
+        # the measured powers instead; tests/test_partition.py runs the default law.
+        self.scenario = faults_scenario(law="closed_loop")
         self.scenario_path = workdir / "faults.yaml"
         self.scenario_path.write_text(scenario_yaml(self.scenario))
         self.state_file = workdir / "farm-controller-state.json"

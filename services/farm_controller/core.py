@@ -51,6 +51,11 @@ DEFAULT_HEADROOM_FRACTION = 0.05
 #: ``closed_loop_aw``: a turbine sent towards a target that has not moved towards it for this
 #: long is no longer taken to be on its way (a mode II rotor accelerating moves every tick).
 DEFAULT_STALL_TIME_S = 1.0
+#: ``closed_loop_aw``: a turbine moving towards its last demand and further than this from it
+#: is on its way there (the noise floor of the power measurement).
+DEFAULT_LAG_TOLERANCE_W = 1e-4 * RATED_POWER_W
+#: ... and "no net way" is less than this fraction of the ramp rate it is expected to follow.
+STALL_RATE_FRACTION = 0.01
 #: ``closed_loop_aw``: the demand ramps a DTU 10 MW follows sample by sample (README, step test:
 #: +138..147 / -657 kW/s in mode II), what the fill expects of a turbine on its way.
 DEFAULT_TURBINE_RAMP_UP_W_S = 140e3
@@ -91,6 +96,7 @@ class FarmControllerParams:
     law: str = "closed_loop"
     headroom_fraction: float = DEFAULT_HEADROOM_FRACTION  # closed_loop_aw: kept while others have room
     stall_time_s: float = DEFAULT_STALL_TIME_S  # closed_loop_aw: a ramp that does not move
+    lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: |P_dem - P_gen| on the way
     turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
     turbine_ramp_down_w_s: float = DEFAULT_TURBINE_RAMP_DOWN_W_S  # closed_loop_aw
 
@@ -120,6 +126,8 @@ class FarmControllerParams:
             )
         if not _is_finite_number(self.headroom_fraction) or not 0.0 <= self.headroom_fraction < 1.0:
             raise ValueError(f"headroom_fraction must be in [0, 1), got {self.headroom_fraction!r}")
+        if not _is_finite_number(self.lag_tolerance_w) or self.lag_tolerance_w <= 0.0:
+            raise ValueError(f"lag_tolerance_w must be a finite number > 0, got {self.lag_tolerance_w!r}")
         if not _is_finite_number(self.stall_time_s) or self.stall_time_s <= 0.0:
             raise ValueError(f"stall_time_s must be a finite number > 0, got {self.stall_time_s!r}")
         for name in ("turbine_ramp_up_w_s", "turbine_ramp_down_w_s"):
@@ -160,14 +168,16 @@ class FarmController:
             raise ValueError(f"params must be a FarmControllerParams, got {type(params).__name__}")
         self._params = params
         self._integrator_w = 0.0
-        # closed_loop_aw: what each turbine was expected to make by this tick, whether it was
-        # saturated or ramping then, what it was sent, its power, how long it has not moved
-        self._last_expected_w: np.ndarray | None = None
+        # closed_loop_aw: whether each turbine was saturated or sent a target beyond its reach
+        # last tick, what it was sent, its power then
         self._last_saturated: np.ndarray | None = None
         self._last_ramping: np.ndarray | None = None
         self._last_demand_w: np.ndarray | None = None
         self._last_power_w: np.ndarray | None = None
-        self._stalled_ticks = np.zeros(params.n_turbines)
+        self._correction_w = np.zeros(params.n_turbines)  # c_i, C = sum c_i
+        self._lag_window_s = np.zeros(params.n_turbines)  # how long each has lagged so far
+        self._lag_start_w = np.zeros(params.n_turbines)  # its power when that window began
+        self._lag_direction = np.zeros(params.n_turbines)  # the side its demand was on
 
     @property
     def params(self) -> FarmControllerParams:
@@ -201,6 +211,7 @@ class FarmController:
         *,
         freeze_integrator: bool = False,
         available_w: Sequence[float | None] | None = None,
+        new_status: Sequence[bool] | None = None,
     ) -> FarmControllerOutput:
         """One tick: the farm reference r[k] and the statuses of tick k -> P_dem[k].
 
@@ -210,6 +221,8 @@ class FarmController:
         measurement is incomplete, so a missing turbine does not wind the integrator up.
         ``available_w``: each turbine's available power (None where unknown: rated is assumed),
         the cap ``closed_loop_aw`` gives an unsaturated turbine; the other laws ignore it.
+        ``new_status``: per turbine, whether its status is of this tick (False: an older one
+        used again, e.g. a late agent); ``closed_loop_aw`` reads no gap from a repeated power.
         """
         p = self._params
         n = p.n_turbines
@@ -244,9 +257,11 @@ class FarmController:
             correction = tuple(0.0 if s else u for s in sat)
             raw = [a * r + du for a, du in zip(alpha, correction, strict=True)]
         elif p.law == "closed_loop_aw":
+            new = (np.ones(n, dtype=bool) if new_status is None
+                   else np.asarray(_bool_vector(new_status, n, "new_status")))
             raw, mode = self._step_anti_windup(
                 r, p_gen, sat, float(dt_s), freeze_integrator,
-                _available_vector(available_w, n, p.rated_power_w))
+                _available_vector(available_w, n, p.rated_power_w), new)
             correction = tuple(d - a * r for d, a in zip(raw, alpha))
         elif p.law == "open_loop":
             mode = "off"
@@ -271,8 +286,8 @@ class FarmController:
         )
 
     def _step_anti_windup(self, r: float, p_gen: tuple[float, ...], sat: tuple[bool, ...],
-                          dt_s: float, freeze: bool,
-                          available: np.ndarray) -> tuple[list[float], str]:
+                          dt_s: float, freeze: bool, available: np.ndarray,
+                          new_status: np.ndarray) -> tuple[list[float], str]:
         """``closed_loop_aw`` (module docstring): targets water-filled against what each turbine
         can make, the next tick's fill within each turbine's reach, and the correction C as a
         disturbance observer on the turbines that follow. Returns the demands and the mode."""
@@ -288,35 +303,53 @@ class FarmController:
         available_cap = np.clip(available, 0.0, rated)
         cap = np.where(saturated, np.clip(power, 0.0, rated), available_cap)
         soft_cap = np.where(saturated, cap, cap * (1.0 - p.headroom_fraction))
-        # C estimates the disturbance: the gap between what the turbines that were following
-        # were expected to make (their part of the last fill, C included) and what they made,
-        # C[k] = C[k-1] + g (gap - C[k-1]), g = N K_I dt (1 with the study's K_I: a constant
-        # bias is gone in one tick). Left out: saturated turbines (the fill already uses their
-        # new power) and turbines that were ramping (the fill expected one tick of their ramp
-        # rate; the next fill starts from their new power), so a ramp winds nothing up. The
-        # reference is not in it: a setpoint change goes through the fill alone, no kick.
+        # C estimates the disturbance, turbine by turbine: c_i tends to the gap between what
+        # turbine i was asked and what it made, c_i[k] = c_i[k-1] + g (gap_i - c_i[k-1]),
+        # g = N K_I dt (1 with the study's K_I: a constant bias is gone in one tick), and
+        # C = sum c_i goes through the fill. c_i is held while the turbine is still on its
+        # way to its demand (a rate-limited or accelerating rotor owes the gap; it is no
+        # disturbance), unless it made no net way over stall_time_s (it falls short
+        # unflagged: the others make up for it), and while its status is an old one used
+        # again (a repeated power shows no gap); it is 0 while saturated (the fill uses its
+        # new power already). The reference is not in it: a setpoint change goes through the
+        # fill alone, no kick.
         base = power.copy()  # where each turbine's reach for the next tick starts
         if freeze:
             mode = "frozen"
-        elif self._last_expected_w is None:
+        elif self._last_demand_w is None:
             mode = "starting"  # nothing expected yet: start from the measured state, C = 0
         else:
-            # a turbine sent towards a target that has not moved towards it for a while is not
-            # on its way: it falls short (unflagged), and the others make up for it through C
             last_demand = self._last_demand_w
-            moved = (power - self._last_power_w) * np.sign(last_demand - self._last_power_w)
-            progressing = moved > 0.25 * p.turbine_ramp_up_w_s * dt_s
-            self._stalled_ticks = np.where(self._last_ramping & ~progressing,
-                                           self._stalled_ticks + 1, 0)
-            stalled = self._stalled_ticks * dt_s >= p.stall_time_s
-            following = ~saturated & ~self._last_saturated & (~self._last_ramping | stalled)
-            asked = np.where(self._last_ramping, last_demand, self._last_expected_w)
-            gap_w = float(np.sum(asked[following]) - np.sum(power[following]))
-            self._integrator_w += n * p.k_i_per_s * dt_s * (gap_w - self._integrator_w)
+            gap = last_demand - power
+            # on its way: sent a target beyond its reach last tick, or off its demand and moving
+            # towards it (however slowly: a turbine slower than the ramp rates assumed is still
+            # no disturbance); one that stays where it is shows its gap
+            moved_towards = (power - self._last_power_w) * np.sign(last_demand - self._last_power_w)
+            on_way = ~saturated & ~self._last_saturated & (
+                self._last_ramping | ((np.abs(gap) > p.lag_tolerance_w) & (moved_towards > 0.0)))
+            # how far each turbine on its way got towards its demand in the present window (a
+            # new window when it starts on its way, or its demand turns to the other side)
+            direction = np.sign(last_demand - self._last_power_w)
+            new_window = ~on_way | (self._lag_window_s <= 0.0) | (direction != self._lag_direction)
+            self._lag_window_s = np.where(new_window, dt_s, self._lag_window_s + dt_s)
+            self._lag_window_s[~on_way] = 0.0
+            self._lag_start_w = np.where(new_window, self._last_power_w, self._lag_start_w)
+            self._lag_direction = direction
+            net_w = (power - self._lag_start_w) * direction
+            window_over = self._lag_window_s >= p.stall_time_s - 1e-9
+            stalled = on_way & window_over & (
+                net_w < STALL_RATE_FRACTION * p.turbine_ramp_up_w_s * self._lag_window_s)
+            self._lag_window_s = np.where(window_over, 0.0, self._lag_window_s)  # judge anew
+            following = ~saturated & ~self._last_saturated & (~on_way | stalled) & new_status
+            g = n * p.k_i_per_s * dt_s
+            self._correction_w = np.where(
+                following, self._correction_w + g * (gap - self._correction_w),
+                np.where(saturated, 0.0, self._correction_w))
+            self._integrator_w = float(np.sum(self._correction_w))
             mode = "integrating"
-            # a turbine that follows moves on from what it was asked (its power differs by the
-            # gap C makes up for); one on its way, from where it is
-            base[following] = asked[following]
+            # a turbine that follows moves on from what it was asked (its power differs by
+            # its gap, which C makes up for); one on its way, from where it is
+            base[following] = last_demand[following]
         # C tends to the gap it sees, never beyond it: it cannot wind up, and a capacity cut
         # (r + C more than the farm can make) leaves it as it is; the fill gives the caps.
         if r + self._integrator_w > float(np.sum(cap)):
@@ -324,27 +357,32 @@ class FarmController:
         installed_w = n * rated
         self._integrator_w = min(max(self._integrator_w, -installed_w), installed_w)
         wanted_w = r + self._integrator_w
-        # where the farm settles: the reference shared by alpha up to what each can make
-        target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w, cap)
+        # where the farm settles: the reference shared by alpha up to what each can make,
+        # keeping the headroom unless the farm needs it
+        target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w)
+        needs_headroom = float(np.sum(target)) < wanted_w - 1.0
+        if needs_headroom:
+            target = water_fill(alpha, target, cap, wanted_w)
         # What it makes next tick: the same share, each turbine within one tick of the ramp
         # rates it follows (step test) from where it starts
         reach_hi = np.minimum(base + p.turbine_ramp_up_w_s * dt_s, cap)
         reach_lo = np.minimum(np.maximum(base - p.turbine_ramp_down_w_s * dt_s, 0.0), reach_hi)
         expected = water_fill(alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w,
                               reach_hi)
-        # The demand sent: what the turbine is expected to make, except for a turbine on its
-        # way (its reach binds towards its target): it gets the target, so it ramps as fast as
-        # it can. A saturated turbine keeps its share of the fill's level, up to its available
-        # power: it makes what it can, and leaves saturation once that share falls below it.
+        # The demand sent: what the turbine is expected to make, except for a turbine whose
+        # reach binds towards its target: it gets the target, so it ramps as fast as it can.
+        # A saturated turbine keeps its share of the fill's level, up to its available power
+        # (less the headroom, unless the farm needs it, as for the others): it makes what it
+        # can, and leaves saturation once that share falls below it.
         ramping = ~saturated & (
             ((target > expected + 1.0) & (expected >= reach_hi - 1.0))
             | ((target < expected - 1.0) & (expected <= reach_lo + 1.0)))
         demand = np.where(ramping, target, expected)
         level = _fill_level(alpha, target, cap)
-        demand = np.where(saturated, np.maximum(expected, np.minimum(alpha * level, available_cap)),
+        share_cap = available_cap if needs_headroom else available_cap * (1.0 - p.headroom_fraction)
+        demand = np.where(saturated, np.maximum(expected, np.minimum(alpha * level, share_cap)),
                           demand)
         demand = np.clip(demand, 0.0, rated)
-        self._last_expected_w = expected
         self._last_saturated = saturated
         self._last_ramping = ramping
         self._last_demand_w = demand
@@ -559,13 +597,13 @@ def _available_vector(values, n: int, rated_w: float) -> np.ndarray:
     return out
 
 
-def _bool_vector(values: Sequence[bool], n: int) -> tuple[bool, ...]:
+def _bool_vector(values: Sequence[bool], n: int, name: str = "saturated") -> tuple[bool, ...]:
     try:
         items = list(values)
     except TypeError as exc:
-        raise ValueError(f"saturated must be a sequence of booleans, got {values!r}") from exc
+        raise ValueError(f"{name} must be a sequence of booleans, got {values!r}") from exc
     if len(items) != n:
-        raise ValueError(f"saturated must have n_turbines = {n} entries, got {len(items)}")
+        raise ValueError(f"{name} must have n_turbines = {n} entries, got {len(items)}")
     out = []
     for v in items:
         if isinstance(v, bool | np.bool_):
@@ -573,5 +611,5 @@ def _bool_vector(values: Sequence[bool], n: int) -> tuple[bool, ...]:
         elif isinstance(v, int | np.integer) and v in (0, 1):
             out.append(bool(v))
         else:
-            raise ValueError(f"saturated entries must be booleans, got {v!r}")
+            raise ValueError(f"{name} entries must be booleans, got {v!r}")
     return tuple(out)

@@ -331,7 +331,8 @@ class FarmControllerNode:
         out = self.farm.step(
             reference_controlled_w,
             [p if c else 0.0 for p, c in zip(p_w, controlled)],
-            saturated, dt_s, freeze_integrator=not complete, available_w=available)
+            saturated, dt_s, freeze_integrator=not complete, available_w=available,
+            new_status=[t in got for t in self.ids])
         demands_w = [out.p_dem_w[i] if controlled[i] else _clip_demand_w(p_w[i]) for i in range(n)]
         self.publish_demands(tick, demands_w)
         total_w = math.fsum(p_w)
