@@ -27,9 +27,10 @@ against windup; docs/farm-control.md has the equations and why):
 - **A transition within reach.** What each turbine makes next tick is the same fill within
   one tick of the ramps it can follow; the others make up for a turbine still on its way,
   which is sent its target so that it ramps as fast as it can.
-- **A disturbance observer for C.** ``C`` tends to the gap between what the following turbines
-  were asked and what they made (``C += g (gap - C)``, ``g = N K_I dt``): no reference kick,
-  no windup, bounded by the installed capacity; it starts at 0 from the measured state.
+- **A disturbance observer for C.** ``C = sum c_i``; each ``c_i`` tends to the gap between
+  what turbine i was asked and what it made (``c_i += g (gap_i - c_i)``, ``g = N K_I dt``)
+  while it follows, held while it is on its way or its status is old: no reference kick, no
+  windup, bounded by the installed capacity; it starts at 0 from the measured state.
 """
 
 from __future__ import annotations
