@@ -322,12 +322,14 @@ class FarmController:
         else:
             last_demand = self._last_demand_w
             gap = last_demand - power
-            # on its way: sent a target beyond its reach last tick, or off its demand and moving
-            # towards it (however slowly: a turbine slower than the ramp rates assumed is still
-            # no disturbance); one that stays where it is shows its gap
+            # on its way: sent a target beyond its reach last tick, or off its demand by more
+            # than its known gap c_i and moving towards it (however slowly: a turbine slower
+            # than the ramp rates assumed is still no disturbance); one that stays where it is
+            # shows its gap
             moved_towards = (power - self._last_power_w) * np.sign(last_demand - self._last_power_w)
+            off_demand = np.abs(gap - self._correction_w) > p.lag_tolerance_w
             on_way = ~saturated & ~self._last_saturated & (
-                self._last_ramping | ((np.abs(gap) > p.lag_tolerance_w) & (moved_towards > 0.0)))
+                self._last_ramping | (off_demand & (moved_towards > 0.0)))
             # how far each turbine on its way got towards its demand in the present window (a
             # new window when it starts on its way, or its demand turns to the other side)
             direction = np.sign(last_demand - self._last_power_w)
@@ -343,9 +345,12 @@ class FarmController:
             self._lag_window_s = np.where(window_over, 0.0, self._lag_window_s)  # judge anew
             following = ~saturated & ~self._last_saturated & (~on_way | stalled) & new_status
             g = n * p.k_i_per_s * dt_s
+            # held ones fade out over stall_time_s: a gap seen once (a lull at the cap) must not
+            # stay in C while the turbine is on its way; a real bias is read again on arrival
+            fade = math.exp(-dt_s / p.stall_time_s)
             self._correction_w = np.where(
                 following, self._correction_w + g * (gap - self._correction_w),
-                np.where(saturated, 0.0, self._correction_w))
+                np.where(saturated, 0.0, self._correction_w * fade))
             self._integrator_w = float(np.sum(self._correction_w))
             mode = "integrating"
             # a turbine that follows moves on from what it was asked (its power differs by
@@ -365,9 +370,10 @@ class FarmController:
         if needs_headroom:
             target = water_fill(alpha, target, cap, wanted_w)
         # What it makes next tick: the same share, each turbine within one tick of the ramp
-        # rates it follows (step test) from where it starts
-        reach_hi = np.minimum(base + p.turbine_ramp_up_w_s * dt_s, cap)
-        reach_lo = np.minimum(np.maximum(base - p.turbine_ramp_down_w_s * dt_s, 0.0), reach_hi)
+        # rates it follows (step test) from where it starts; a turbine making more than its
+        # available power (its wind just dropped) still makes what its down rate leaves
+        reach_lo = np.maximum(base - p.turbine_ramp_down_w_s * dt_s, 0.0)
+        reach_hi = np.maximum(np.minimum(base + p.turbine_ramp_up_w_s * dt_s, cap), reach_lo)
         expected = water_fill(alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w,
                               reach_hi)
         # The demand sent: what the turbine is expected to make, except for a turbine whose
