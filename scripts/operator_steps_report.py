@@ -1,9 +1,10 @@
 """Score the setpoint steps of a real-time run folder: settling, power above the setpoint, RMS.
 
 ``python scripts/operator_steps_report.py RUN_DIR --out DIR`` writes DIR/operator_steps.json and
-DIR/operator_steps.png (farm power against the reference in force). A step settles when the
-farm power enters the +-0.3 MW band (1 % of the installed 30 MW) and stays in it for the rest of
-the segment; "after 15 s" statistics leave out the first 15 s of each segment.
+DIR/operator_steps.png (farm power against the reference in force). Settling as in
+``windfarm-apc bench control`` (``bench_control.settle_time``: inside the +-0.3 MW band, 1 % of
+the installed 30 MW, and staying there for 10 s); "after 15 s" statistics leave out the first
+15 s of each segment.
 """
 
 from __future__ import annotations
@@ -15,9 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from windfarm_apc import trace
+from windfarm_apc.commands.bench_control import SETTLE_BAND_W, SETTLE_HOLD_S, settle_time
 from windfarm_apc.recording import read_run_trace
-
-BAND_MW = 0.3
 
 
 def main() -> None:
@@ -34,21 +34,23 @@ def main() -> None:
     segments = []
     for a, b in zip(edges, edges[1:]):
         e = p[a:b] - r[a]
-        outside = np.nonzero(np.abs(e) > BAND_MW)[0]
         after = e[int(15.0 / dt):] if b - a > int(15.0 / dt) else e[-1:]
+        end_s = float(t[b]) if b < t.size else float(t[-1]) + dt
+        settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s)
         segments.append({
             "time_s": float(t[a]), "reference_mw": float(r[a]),
-            "settling_s": float((outside[-1] + 1) * dt) if outside.size else 0.0,
+            "settling_s": settled,
             "min_mw": float(p[a:b].min()), "max_mw": float(p[a:b].max()),
             "max_above_after_15_s_mw": float(after.max()),
             "rms_after_15_s_mw": float(np.sqrt(np.mean(after ** 2))),
         })
-        print(f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {segments[-1]['settling_s']:5.1f} s"
+        shown = "never" if settled is None else f"{settled:5.1f} s"
+        print(f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {shown}"
               f"  above r after 15 s {after.max():+.3f} MW  RMS {segments[-1]['rms_after_15_s_mw']:.3f}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "operator_steps.json").write_text(json.dumps({"band_mw": BAND_MW, "segments": segments},
-                                                         indent=2))
+    (out / "operator_steps.json").write_text(json.dumps(
+        {"band_mw": SETTLE_BAND_W / 1e6, "hold_s": SETTLE_HOLD_S, "segments": segments}, indent=2))
     import matplotlib
 
     matplotlib.use("Agg")
