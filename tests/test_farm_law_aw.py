@@ -271,3 +271,15 @@ def test_a_status_used_again_shows_no_gap():
 
     assert run_with([False, True, True]) == pytest.approx(0.0, abs=1.0)
     assert abs(run_with(None)) > 0.1 * MW  # read as new, the repeated power winds C
+
+
+def test_a_stop_asks_every_turbine_for_nothing():
+    """r = 0 with a correction in force and a saturated turbine: every demand is 0 at once."""
+    controller = law("closed_loop_aw")
+    for _ in range(30):  # T3 saturated at 2 MW; T1 and T2 stay short of their demands
+        out = controller.step(8 * MW, [2.95 * MW, 2.95 * MW, 2 * MW], [False, False, True], DT,
+                              available_w=[6 * MW, 6 * MW, 2 * MW])
+    assert out.integrator_w > 50e3  # a correction is in force
+    out = controller.step(0.0, [2.95 * MW, 2.95 * MW, 2 * MW], [False, False, True], DT,
+                          available_w=[6 * MW, 6 * MW, 2 * MW])
+    assert out.p_dem_w == (0.0, 0.0, 0.0)

@@ -247,8 +247,11 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
 def test_absolute_setpoint_the_farm_power_follows(farm):
     # 4.5 MW: every turbine's share (alpha r = 0.75 / 1.5 / 2.25 MW) is below what it can make
     farm.write("POST", "/v1/setpoints", {"power_mw": 4.5})
+    # settled: the farm on the setpoint and the turbines at their shares (the default law puts
+    # the total on the setpoint first and moves the shares at the turbines' own ramp rates)
     state = farm.watcher.wait_settled(
-        lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6, hold_s=1.0)
+        lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6
+        and all(t.p_gen_w <= t.p_dem_w + 0.2e6 for t in s.turbines), hold_s=1.0)
     assert state.reference_source == "absolute"
     view = farm.http.get("/v1/farm").json()
     assert view["reference_mw"] == 4.5 and view["winner"] == "absolute"

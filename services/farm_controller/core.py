@@ -315,6 +315,7 @@ class FarmController:
         # new power already). The reference is not in it: a setpoint change goes through the
         # fill alone, no kick.
         base = power.copy()  # where each turbine's reach for the next tick starts
+        on_way = np.zeros(n, dtype=bool)
         if freeze:
             mode = "frozen"
         elif self._last_demand_w is None:
@@ -362,7 +363,8 @@ class FarmController:
             mode = "capped"
         installed_w = n * rated
         self._integrator_w = min(max(self._integrator_w, -installed_w), installed_w)
-        wanted_w = r + self._integrator_w
+        # a zero reference (a stop) asks for nothing: no correction is owed below zero
+        wanted_w = r + self._integrator_w if r > 0.0 else 0.0
         # where the farm settles: the reference shared by alpha up to what each can make,
         # keeping the headroom unless the farm needs it
         target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w)
@@ -370,25 +372,35 @@ class FarmController:
         if needs_headroom:
             target = water_fill(alpha, target, cap, wanted_w)
         # What it makes next tick: the same share, each turbine within one tick of the ramp
-        # rates it follows (step test) from where it starts; a turbine making more than its
+        # rates it follows (step test) from where it starts, or, on its way, of the step it
+        # just took (slower or faster than those rates); a turbine making more than its
         # available power (its wind just dropped) still makes what its down rate leaves
-        reach_lo = np.maximum(base - p.turbine_ramp_down_w_s * dt_s, 0.0)
-        reach_hi = np.maximum(np.minimum(base + p.turbine_ramp_up_w_s * dt_s, cap), reach_lo)
+        up_w = np.full(n, p.turbine_ramp_up_w_s * dt_s)
+        down_w = np.full(n, p.turbine_ramp_down_w_s * dt_s)
+        if self._last_power_w is not None:
+            moved = power - self._last_power_w
+            rising = on_way & (moved > 0.0)
+            falling = on_way & (moved < 0.0)
+            up_w[rising] = moved[rising]
+            down_w[falling] = -moved[falling]
+        reach_lo = np.maximum(base - down_w, 0.0)
+        reach_hi = np.maximum(np.minimum(base + up_w, cap), reach_lo)
         expected = water_fill(alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w,
                               reach_hi)
         # The demand sent: what the turbine is expected to make, except for a turbine whose
         # reach binds towards its target: it gets the target, so it ramps as fast as it can.
-        # A saturated turbine keeps its share of the fill's level, up to its available power
-        # (less the headroom, unless the farm needs it, as for the others): it makes what it
-        # can, and leaves saturation once that share falls below it.
+        # A saturated turbine the farm needs all of keeps its share of the fill's level, up to
+        # its available power (less the headroom, unless the farm needs it, as for the others):
+        # it makes what it can, and leaves saturation once that share falls below it.
         ramping = ~saturated & (
             ((target > expected + 1.0) & (expected >= reach_hi - 1.0))
             | ((target < expected - 1.0) & (expected <= reach_lo + 1.0)))
         demand = np.where(ramping, target, expected)
         level = _fill_level(alpha, target, cap)
         share_cap = available_cap if needs_headroom else available_cap * (1.0 - p.headroom_fraction)
-        demand = np.where(saturated, np.maximum(expected, np.minimum(alpha * level, share_cap)),
-                          demand)
+        # One the farm needs less of than it makes is sent its target.
+        keep_share = np.maximum(target, np.minimum(alpha * level, share_cap))
+        demand = np.where(saturated, np.where(target < cap - 1.0, target, keep_share), demand)
         demand = np.clip(demand, 0.0, rated)
         self._last_saturated = saturated
         self._last_ramping = ramping
