@@ -354,37 +354,42 @@ class Clock:
         return self.now_s
 
 
+T0_S = 1000.0  # a start on some monotonic clock: the cores take the time, they read no clock
+
+
 @pytest.mark.parametrize(("fallback", "after_w", "source"), [
     ("last", 2.0e6, "fallback-last"), ("cap", 1.5e6, "fallback-cap"),
     ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy")])
-def test_an_agent_holds_the_last_demand_then_applies_its_fallback(monkeypatch, fallback, after_w,
+def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, after_w,
                                                                   source) -> None:
     from services.turbine_agent import node as agent_node
 
-    clock = Clock()
-    monkeypatch.setattr(agent_node, "time", clock)
     settings = agent_node.TurbineAgentSettings(turbine_id="T2", clock="realtime",
                                                demand_hold_s=2.0, demand_fallback=fallback,
                                                demand_cap_w=1.5e6)
     agent = agent_node.TurbineAgent(faults_scenario(), "farm1", "T2")
-    demand = agent_node.DemandInForce(settings)
+    demand = agent_node.demand_in_force(settings, agent, T0_S)
+
+    def for_reading(r: SensorReading, now_s: float) -> tuple[float, str]:
+        return demand.for_reading(r.tick, r.generator_power_w, now_s)
+
+    now_s = T0_S
     first = reading(10, "T2", 1.3e6)
-    assert demand.for_reading(agent, first) == (1.3e6, "initial")  # joining: its present power
-    demand.take(TurbineDemand(farm_id="farm1", tick=11, time_s=1.1, turbine_id="T2", p_dem_w=2e6))
-    assert demand.for_reading(agent, reading(11, "T2", 1.3e6)) == (2e6, "farm")
-    clock.now_s += 1.9
-    assert demand.for_reading(agent, reading(30, "T2", 1.9e6)) == (2e6, "hold")
-    clock.now_s += 0.2
-    assert demand.for_reading(agent, reading(32, "T2", 1.9e6)) == (after_w, source)
+    assert for_reading(first, now_s) == (1.3e6, "initial")  # joining: its present power
+    assert demand.take(11, 2e6, now_s)
+    assert for_reading(reading(11, "T2", 1.3e6), now_s) == (2e6, "farm")
+    now_s += 1.9
+    assert for_reading(reading(30, "T2", 1.9e6), now_s) == (2e6, "hold")
+    now_s += 0.2
+    assert for_reading(reading(32, "T2", 1.9e6), now_s) == (after_w, source)
     assert demand.fallbacks == 1
-    demand.take(TurbineDemand(farm_id="farm1", tick=33, time_s=3.3, turbine_id="T2", p_dem_w=1.8e6))
-    assert demand.for_reading(agent, reading(33, "T2", 1.9e6)) == (1.8e6, "farm")
+    demand.take(33, 1.8e6, now_s)
+    assert for_reading(reading(33, "T2", 1.9e6), now_s) == (1.8e6, "farm")
     # a late demand (older than the one in force) never replaces it
-    assert not demand.take(TurbineDemand(farm_id="farm1", tick=20, time_s=2.0, turbine_id="T2",
-                                         p_dem_w=0.1e6))
+    assert not demand.take(20, 0.1e6, now_s)
     assert demand.p_dem_w == 1.8e6 and demand.late == 1
     # a farm starting: the feed-forward share at tick 0
-    assert agent_node.DemandInForce(settings).for_reading(agent, reading(0, "T2", 2.07e6)) == (
+    assert agent_node.demand_in_force(settings, agent, T0_S).for_reading(0, 2.07e6, T0_S) == (
         pytest.approx(1.5e6), "initial")
 
 

@@ -26,15 +26,15 @@ it starts bumplessly at the plant's operating point.
 
 Faults (realtime):
 
-- **Before the first demand** the agent asks for the feed-forward share at tick 0 (a farm
-  starting), and otherwise for the turbine's present power (an agent joining a running farm:
-  restarted, or back from a partition), so it joins without a jump; its controller starts from
-  the reading (speed, pitch and torque). A gap of more than ``--rejoin-gap-s`` in the readings
-  (the link was down) restarts it the same way.
-- **The farm controller silent**: the last demand is held for ``--demand-hold-s``, then
-  ``--demand-fallback`` applies: ``last`` (default: keep the last valid demand), ``cap`` (at most
-  ``--demand-cap-w``) or ``greedy`` (rated power: the turbine makes what the wind gives). A
-  demand arriving ends it. ``TurbineStatus.demand_source`` says which the last step used.
+- **The demand in force** (``services.turbine_agent.demand.DemandInForce``): before the first
+  demand a bumpless one (the feed-forward share at tick 0, otherwise the turbine's present
+  power); the farm controller's, held for ``--demand-hold-s`` when it falls silent, then
+  ``--demand-fallback`` (``last``, ``cap`` at ``--demand-cap-w``, or ``greedy``) until a demand
+  arrives; late demands ignored. ``TurbineStatus.demand_source`` says which the last step used.
+- **Joining**: the controller of an agent joining a running farm (restarted, or back from a
+  partition) starts from the reading (speed, pitch and torque). A gap of more than
+  ``--rejoin-gap-s`` in the readings (the link was down) restarts it the same way, and, if no
+  demand came since the gap, resets the demand in force (a bumpless one again).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ from typing import Literal
 from pydantic import Field, ValidationInfo, field_validator
 
 from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
+from services.turbine_agent.demand import DemandInForce
 from windfarm_apc import dtu10mw, protocol
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
@@ -284,74 +285,28 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     return {"ticks": n_ticks}
 
 
-class DemandInForce:
-    """The demand an agent uses: the farm controller's, held, or the fallback after silence."""
+def demand_in_force(settings: TurbineAgentSettings, agent: TurbineAgent,
+                    start_s: float) -> DemandInForce:
+    """The agent's demand in force as its settings ask, started at ``start_s``."""
+    return DemandInForce(hold_s=settings.demand_hold_s, fallback=settings.demand_fallback,
+                         cap_w=settings.demand_cap_w, start_w=agent.initial_demand_w(),
+                         start_s=start_s, rated_w=dtu10mw.RATED_POWER_W)
 
-    def __init__(self, settings: TurbineAgentSettings) -> None:
-        self.hold_s = settings.demand_hold_s
-        self.fallback = settings.demand_fallback
-        self.cap_w = settings.demand_cap_w
-        self.p_dem_w: float | None = None  # the last valid demand received
-        self.tick = -1
-        self.received_s = time.monotonic()  # the silence counts from the start
-        self.initial_w: float | None = None  # before any demand: set on the first reading
-        self.fallbacks = 0
-        self.late = 0  # demands older than the one in force, ignored
-        self._in_fallback = False
 
-    def take(self, demand: TurbineDemand) -> bool:
-        """Use ``demand`` from now on; False (ignored, counted) for one older than the demand
-        in force: late data never replaces newer."""
-        if demand.tick < self.tick:
-            self.late += 1
-            return False
-        if self._in_fallback:
-            logger.warning("demand %.0f W from the farm controller again: fallback over",
-                           demand.p_dem_w)
-        self.p_dem_w, self.tick = demand.p_dem_w, demand.tick
-        self.received_s = time.monotonic()
-        self._in_fallback = False
-        return True
-
-    def forget_tick(self) -> None:
-        """The plant restarted (its ticks begin again): the next demand is new whatever its tick."""
-        self.tick = -1
-
-    def reset(self) -> None:
-        """Forget the demand (the link was down): the next reading sets a bumpless one, and
-        the farm controller gets the hold time again to send a fresh one."""
-        self.p_dem_w, self.tick, self.initial_w = None, -1, None
-        self.received_s = time.monotonic()
-        self._in_fallback = False
-
-    def for_reading(self, agent: TurbineAgent, reading: SensorReading) -> tuple[float, str]:
-        """(P_dem, source) for this reading."""
-        if self.p_dem_w is None:
-            if self.initial_w is None:
-                self.initial_w = (agent.initial_demand_w() if reading.tick == 0
-                                  else max(reading.generator_power_w, 0.0))
-            p_dem_w, source = self.initial_w, "initial"
+def _log_demand_events(demand: DemandInForce) -> None:
+    for event in demand.pop_events():
+        if event.kind == "fallback":
+            logger.warning("no demand for %.3g s: fallback %s", demand.hold_s, demand.fallback)
         else:
-            p_dem_w = self.p_dem_w
-            source = "farm" if self.tick == reading.tick else "hold"
-        if time.monotonic() - self.received_s <= self.hold_s:
-            return p_dem_w, source
-        if not self._in_fallback:
-            self._in_fallback = True
-            self.fallbacks += 1
-            logger.warning("no demand for %.3g s: fallback %s", self.hold_s, self.fallback)
-        if self.fallback == "cap":
-            return min(p_dem_w, self.cap_w), "fallback-cap"
-        if self.fallback == "greedy":
-            return dtu10mw.RATED_POWER_W, "fallback-greedy"
-        return p_dem_w, "fallback-last"
+            logger.warning("demand %.0f W from the farm controller again: fallback over",
+                           event.p_dem_w)
 
 
 def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, stop) -> dict:
     """On reading k: status k at once, then commands k with the demand in force (a turbine is
     never without commands); the farm's demand of tick k, arriving before reading k+1, re-steps
     tick k from the state before its first step and re-issues commands k."""
-    demand = DemandInForce(settings)
+    demand = demand_in_force(settings, agent, time.monotonic())
     last_tick = None
     last_reading_s = None
     answered = True  # the last tick stepped has had its own demand from the farm
@@ -364,7 +319,9 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         new_demand = False
         for message in [first, *bus.receive_all()]:
             if isinstance(message, TurbineDemand):
-                new_demand = demand.take(message) or new_demand
+                taken = demand.take(message.tick, message.p_dem_w, time.monotonic())
+                _log_demand_events(demand)
+                new_demand = taken or new_demand
             elif isinstance(message, SensorReading):
                 if reading is not None:
                     skipped += 1
@@ -373,7 +330,10 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
             # no new tick (a copy of the reading at most): the demand of the tick stepped?
             if (new_demand and not answered and last_tick is not None
                     and demand.tick == last_tick):
-                p_dem_w, source = demand.for_reading(agent, agent.stepped_reading)
+                stepped = agent.stepped_reading
+                p_dem_w, source = demand.for_reading(stepped.tick, stepped.generator_power_w,
+                                                     time.monotonic())
+                _log_demand_events(demand)
                 bus.publish(agent.restep(p_dem_w, source))
                 answered = True
                 resteps += 1
@@ -391,10 +351,12 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
                            "operating point", now_s - last_reading_s, last_tick, reading.tick)
             agent.reset()
             if demand.tick < reading.tick - 1:  # no demand since the gap: hold the present power
-                demand.reset()
+                demand.reset(now_s)
             rejoins += 1
         last_reading_s = now_s
-        p_dem_w, source = demand.for_reading(agent, reading)
+        p_dem_w, source = demand.for_reading(reading.tick, reading.generator_power_w,
+                                             time.monotonic())
+        _log_demand_events(demand)
         bus.publish(agent.status(reading, p_dem_w, source))  # the farm controller's input first
         bus.publish(agent.step(reading, p_dem_w, source))
         answered = source == "farm"  # a demand of this very tick already in (e.g. re-sent)

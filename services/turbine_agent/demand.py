@@ -1,0 +1,135 @@
+"""The demand a turbine agent steps on: the farm controller's, held, or a fallback (pure core).
+
+``DemandInForce`` decides, for each reading, the ``P_dem`` the agent's controller steps on and
+where it came from (``TurbineStatus.demand_source``):
+
+- **Before the first demand** (``"initial"``): at tick 0 the feed-forward share (a farm
+  starting: ``start_w``), otherwise the turbine's present power (an agent joining a running
+  farm: restarted, or back from a partition), so it joins without a jump. The value is fixed on
+  the first reading and kept until a demand arrives or ``reset``.
+- **A demand of the reading's tick** (``"farm"``), or the last one received for an earlier tick
+  (``"hold"``). A demand older (by tick) than the one in force is *late*: ignored and counted
+  (``late``); late data never replaces newer.
+- **The farm controller silent**: the demand in force (or the initial one) is held for
+  ``hold_s`` after the last demand received (at start: after ``start_s``), then ``fallback``
+  applies: ``last`` (keep the last valid demand, ``"fallback-last"``), ``cap`` (at most
+  ``cap_w``, ``"fallback-cap"``) or ``greedy`` (``rated_w``: the turbine makes what the wind
+  gives, ``"fallback-greedy"``). Each entry into the fallback is counted (``fallbacks``). A
+  demand arriving ends it.
+
+Time is passed in (``now_s``: any monotonic clock, in seconds); the core reads no clock and
+logs nothing: entering and leaving the fallback are returned as ``DemandEvent``s
+(``pop_events``) for the node to log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from windfarm_apc import dtu10mw
+
+FALLBACKS = ("last", "cap", "greedy")
+
+SOURCE_INITIAL = "initial"
+SOURCE_FARM = "farm"
+SOURCE_HOLD = "hold"
+
+
+@dataclass(frozen=True)
+class DemandEvent:
+    """The demand in force entered its fallback (``"fallback"``: ``p_dem_w`` the demand it
+    held) or a demand ended it (``"fallback-over"``: ``p_dem_w`` that demand), at ``time_s``."""
+
+    kind: Literal["fallback", "fallback-over"]
+    time_s: float
+    p_dem_w: float
+
+
+def _finite(name: str, value: float, *, minimum: float, strict: bool) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+        bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
+        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
+    return value
+
+
+class DemandInForce:
+    """The demand an agent uses: the farm controller's, held, or the fallback after silence.
+
+    ``take`` on every demand received, ``for_reading`` on every reading (and for a re-step);
+    ``forget_tick`` when the plant restarted, ``reset`` when the link was down.
+    """
+
+    def __init__(self, *, hold_s: float, fallback: str, cap_w: float, start_w: float,
+                 start_s: float, rated_w: float = dtu10mw.RATED_POWER_W) -> None:
+        if fallback not in FALLBACKS:
+            raise ValueError(f"fallback {fallback!r}: use one of {FALLBACKS}")
+        self.hold_s = _finite("hold_s", hold_s, minimum=0.0, strict=True)
+        self.fallback = fallback
+        self.cap_w = _finite("cap_w", cap_w, minimum=0.0, strict=False)
+        self.rated_w = _finite("rated_w", rated_w, minimum=0.0, strict=True)
+        self.start_w = _finite("start_w", start_w, minimum=0.0, strict=False)
+        self.p_dem_w: float | None = None  # the last valid demand received
+        self.tick = -1  # its tick
+        self.received_s = float(start_s)  # the silence counts from the start
+        self.initial_w: float | None = None  # before any demand: set on the first reading
+        self.fallbacks = 0
+        self.late = 0  # demands older than the one in force, ignored
+        self._in_fallback = False
+        self._events: list[DemandEvent] = []
+
+    @property
+    def in_fallback(self) -> bool:
+        return self._in_fallback
+
+    def pop_events(self) -> list[DemandEvent]:
+        """The fallback's entries and ends since the last call, oldest first."""
+        events, self._events = self._events, []
+        return events
+
+    def take(self, tick: int, p_dem_w: float, now_s: float) -> bool:
+        """Use the demand of ``tick`` from now on; False (ignored, counted in ``late``) for one
+        older than the demand in force."""
+        if tick < self.tick:
+            self.late += 1
+            return False
+        if self._in_fallback:
+            self._events.append(DemandEvent("fallback-over", now_s, float(p_dem_w)))
+        self.p_dem_w, self.tick = float(p_dem_w), int(tick)
+        self.received_s = float(now_s)
+        self._in_fallback = False
+        return True
+
+    def forget_tick(self) -> None:
+        """The plant restarted (its ticks begin again): the next demand is new whatever its tick."""
+        self.tick = -1
+
+    def reset(self, now_s: float) -> None:
+        """Forget the demand (the link was down): the next reading sets a bumpless one, and
+        the farm controller gets the hold time again to send a fresh one."""
+        self.p_dem_w, self.tick, self.initial_w = None, -1, None
+        self.received_s = float(now_s)
+        self._in_fallback = False
+
+    def for_reading(self, tick: int, p_gen_w: float, now_s: float) -> tuple[float, str]:
+        """(P_dem, source) for the reading of ``tick`` whose generator power is ``p_gen_w``."""
+        if self.p_dem_w is None:
+            if self.initial_w is None:
+                self.initial_w = self.start_w if tick == 0 else max(float(p_gen_w), 0.0)
+            p_dem_w, source = self.initial_w, SOURCE_INITIAL
+        else:
+            p_dem_w = self.p_dem_w
+            source = SOURCE_FARM if self.tick == tick else SOURCE_HOLD
+        if now_s - self.received_s <= self.hold_s:
+            return p_dem_w, source
+        if not self._in_fallback:
+            self._in_fallback = True
+            self.fallbacks += 1
+            self._events.append(DemandEvent("fallback", now_s, p_dem_w))
+        if self.fallback == "cap":
+            return min(p_dem_w, self.cap_w), "fallback-cap"
+        if self.fallback == "greedy":
+            return self.rated_w, "fallback-greedy"
+        return p_dem_w, "fallback-last"
