@@ -343,17 +343,6 @@ def test_tso_link_snapshot_round_trip() -> None:
 # ---------------------------------------------------------------------------- agent, plant
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now_s = 1000.0
-
-    def monotonic(self) -> float:
-        return self.now_s
-
-    def time(self) -> float:
-        return self.now_s
-
-
 T0_S = 1000.0  # a start on some monotonic clock: the cores take the time, they read no clock
 
 
@@ -394,37 +383,39 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, afte
 
 
 @pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
-def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(monkeypatch, policy) -> None:
+def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -> None:
     import numpy as np
 
     from services.plant import node as plant_node
+    from services.plant.lost_agents import LostAgents
+    from windfarm_apc.simulator import turbine_controller_params
 
-    clock = Clock()
-    monkeypatch.setattr(plant_node, "time", clock)
     scenario = faults_scenario()
     node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")
-    lost = plant_node.LostAgents(node, policy, timeout_s=1.0, hold_s=5.0)
-    keys = {protocol.alive_turbine_key("farm1", t) for t in TURBINES}
+    now_s = T0_S
+    lost = LostAgents(3, policy, timeout_s=1.0, hold_s=5.0,
+                      controller_params=turbine_controller_params(scenario), start_s=now_s)
+    node.lost_agents = lost  # the node's readings say which turbines are online
+    alive, gone = [True] * 3, [True, False, True]
     pitch = np.array(node.sensors.pitch_deg, dtype=float)
     torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
-    lost.update(keys, pitch, torque)
+    lost.step(now_s, node.dt_s, alive, node.sensors, pitch, torque)
     assert node.online == [True] * 3
-    gone = keys - {protocol.alive_turbine_key("farm1", "T2")}
-    lost.update(gone, pitch, torque)  # the token is gone: offline at once, commands held
-    assert node.online == [True, False, True]
+    lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)  # the token is gone:
+    assert node.online == [True, False, True]  # offline at once, commands held
     assert [r.online for r in node.readings()] == [True, False, True]
     held = (pitch[1], torque[1])
     p_before = float(node.sensors.generator_power_w[1])
     for _ in range(40):  # 4 s: still within the hold time
-        clock.now_s += 0.1
-        lost.command_arrived(0, gone), lost.command_arrived(2, gone)
-        lost.update(gone, pitch, torque)
+        now_s += 0.1
+        lost.command_arrived(0, True, now_s), lost.command_arrived(2, True, now_s)
+        lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)
         node.step(pitch, torque)
     assert (pitch[1], torque[1]) == held
     for _ in range(150):  # then the policy
-        clock.now_s += 0.1
-        lost.command_arrived(0, gone), lost.command_arrived(2, gone)
-        lost.update(gone, pitch, torque)
+        now_s += 0.1
+        lost.command_arrived(0, True, now_s), lost.command_arrived(2, True, now_s)
+        lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)
         node.step(pitch, torque)
     p_after = float(node.sensors.generator_power_w[1])
     if policy == "hold":
@@ -434,7 +425,7 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(monkeypat
     else:
         available_w = float(node.sensors.available_power_w[1])  # greedy: what the wind gives
         assert p_after == pytest.approx(available_w, rel=0.15)
-    lost.command_arrived(1, keys)  # the agent is back
+    lost.command_arrived(1, True, now_s)  # the agent is back
     assert node.online == [True] * 3 and lost.went_offline == [0, 1, 0]
 
 

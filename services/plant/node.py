@@ -23,14 +23,11 @@ turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
   (it wraps around after ``duration_s`` plus the longest Taylor delay) and its wake history is a
   ring buffer, so the scenario's duration is only the period of the turbulence.
 
-**A lost turbine agent** (realtime): a turbine whose agent's liveliness token is gone, or from
-which no command arrived for ``--agent-timeout-s``, is *offline*: its readings say
-``online: false`` and it holds its last commands (as a turbine whose controller link froze);
-after ``--lost-agent-hold-s`` it applies ``--lost-agent``: ``hold`` (default: keep holding),
-``greedy`` or ``stop`` (the turbine's own local controller takes over, started bumplessly from
-the present operating point, asking for rated power, or for zero: a controlled derate to zero
-power at the turbine's rate limits). The hold time rides out a router restart. The agent's
-first command after it is back (token alive) makes the turbine online again.
+**A lost turbine agent** (realtime; ``services.plant.lost_agents.LostAgents``): a turbine whose
+agent's liveliness token is gone, or that sent no command for ``--agent-timeout-s``, is offline
+(its readings say ``online: false``) and holds its last commands; after ``--lost-agent-hold-s``
+it applies ``--lost-agent`` (``hold``, ``greedy`` or ``stop``: its local controller takes over).
+Its agent's first command with the token alive makes it online again.
 
 On exit it prints one JSON line ``{"event": "finished", ...}`` with the tick count, wall time,
 deadline misses, overruns, loop latency (p50/p99/max in ms: to a tick's first command, and in
@@ -73,7 +70,12 @@ from windfarm_apc.protocol import (
     TurbineStatus,
     WindField,
 )
-from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
+from services.plant.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
 from windfarm_apc import dtu10mw
 from windfarm_apc.simulator import build_plant, turbine_controller_params
 
@@ -97,18 +99,18 @@ class PlantSettings(FarmNodeSettings):
         "the first tick (then start anyway)",
     )
     lost_agent: Literal["hold", "greedy", "stop"] = Field(
-        "hold",
+        LOST_AGENT_POLICY,
         description="realtime: what a turbine does while its agent is lost (token gone or no "
         "command for agent_timeout_s): hold its last commands, or run its local controller "
         "greedy (rated power asked) or to a stop (zero power asked)",
     )
     agent_timeout_s: float = Field(
-        1.0, gt=0.0, allow_inf_nan=False,
+        AGENT_TIMEOUT_S, gt=0.0, allow_inf_nan=False,
         description="realtime: a turbine without a command from its agent for this long is "
         "offline (a lost token makes it offline at once)",
     )
     lost_agent_hold_s: float = Field(
-        5.0, ge=0.0, allow_inf_nan=False,
+        LOST_AGENT_HOLD_S, ge=0.0, allow_inf_nan=False,
         description="realtime: an offline turbine holds its last commands this long before "
         "lost_agent applies",
     )
@@ -136,11 +138,19 @@ class PlantNode:
         self._field_grid = np.meshgrid(*self._field_axes)
         self._field_sent_s = -np.inf
         self.n_wind_fields = 0
-        self.online = [True] * len(self.ids)
+        self.lost_agents: LostAgents | None = None  # realtime: which turbines are online
+
+    @property
+    def online(self) -> list[bool]:
+        """Per turbine: its agent in control (always, but for the lost agents in real time)."""
+        if self.lost_agents is None:
+            return [True] * len(self.ids)
+        return self.lost_agents.online
 
     def readings(self) -> list[SensorReading]:
         s = self.sensors
         time_s = self.tick * self.dt_s
+        online = self.online
         return [
             SensorReading(
                 farm_id=self.farm_id, tick=self.tick, time_s=time_s, turbine_id=turbine_id,
@@ -152,7 +162,7 @@ class PlantNode:
                 generator_power_w=float(s.generator_power_w[i]),
                 thrust_n=float(s.thrust_n[i]),
                 available_power_w=float(s.available_power_w[i]),
-                online=self.online[i],
+                online=online[i],
             )
             for i, turbine_id in enumerate(self.ids)
         ]
@@ -274,64 +284,18 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     }
 
 
-class LostAgents:
-    """Which turbines have lost their agent, and what they do meanwhile (``--lost-agent``)."""
-
-    def __init__(self, node: PlantNode, policy: str, timeout_s: float, hold_s: float) -> None:
-        self.node = node
-        self.policy = policy
-        self.timeout_s = timeout_s
-        self.hold_s = hold_s
-        n = len(node.ids)
-        self.last_command_s = [time.monotonic()] * n  # the start counts as a command
-        self.offline_since_s = [0.0] * n
-        self.local: list[PowerTrackingController | None] = [None] * n
-        self.went_offline = [0] * n
-        self.keys = [protocol.alive_turbine_key(node.farm_id, t) for t in node.ids]
-
-    def command_arrived(self, i: int, alive_keys) -> None:
-        self.last_command_s[i] = time.monotonic()
-        if not self.node.online[i] and self.keys[i] in alive_keys:
-            self.node.online[i] = True
-            self.local[i] = None
-            logger.warning("turbine %s: its agent is back, online again", self.node.ids[i])
-
-    def update(self, alive_keys, pitch: np.ndarray, torque: np.ndarray) -> None:
-        """Mark the lost turbines offline and overwrite their commands per the policy."""
-        now_s = time.monotonic()
-        node = self.node
-        for i, turbine_id in enumerate(node.ids):
-            lost_token = self.keys[i] not in alive_keys
-            silent = now_s - self.last_command_s[i] > self.timeout_s
-            if node.online[i] and (lost_token or silent):
-                node.online[i] = False
-                self.went_offline[i] += 1
-                self.offline_since_s[i] = now_s
-                logger.warning("turbine %s: agent lost (%s), offline: holding its commands, "
-                               "then %s after %g s", turbine_id,
-                               "token gone" if lost_token else f"no command for {self.timeout_s:g} s",
-                               self.policy, self.hold_s)
-            if (not node.online[i] and self.policy != "hold" and self.local[i] is None
-                    and now_s - self.offline_since_s[i] >= self.hold_s):
-                logger.warning("turbine %s: still offline, its local controller goes %s",
-                               turbine_id, self.policy)
-                s = node.sensors
-                self.local[i] = PowerTrackingController(
-                    turbine_controller_params(node.scenario),
-                    initial_generator_speed_rad_s=float(s.generator_speed_rad_s[i]),
-                    initial_pitch_deg=float(s.pitch_deg[i]),
-                    initial_generator_torque_n_m=float(s.generator_torque_n_m[i]),
-                )
-            controller = self.local[i]
-            if not node.online[i] and controller is not None:
-                s = node.sensors
-                p_dem_w = dtu10mw.RATED_POWER_W if self.policy == "greedy" else 0.0
-                commands, _ = controller.step(
-                    TurbineMeasurements(generator_speed_rad_s=float(s.generator_speed_rad_s[i]),
-                                        pitch_deg=float(s.pitch_deg[i])),
-                    p_dem_w, node.dt_s)
-                pitch[i] = commands.pitch_deg
-                torque[i] = commands.generator_torque_n_m
+def _log_lost_agent_events(lost: LostAgents, ids: Sequence[str]) -> None:
+    for event in lost.pop_events():
+        turbine_id = ids[event.turbine]
+        if event.kind == "offline":
+            why = "token gone" if event.token_lost else f"no command for {lost.timeout_s:g} s"
+            logger.warning("turbine %s: agent lost (%s), offline: holding its commands, "
+                           "then %s after %g s", turbine_id, why, lost.policy, lost.hold_s)
+        elif event.kind == "local":
+            logger.warning("turbine %s: still offline, its local controller goes %s",
+                           turbine_id, lost.policy)
+        else:
+            logger.warning("turbine %s: its agent is back, online again", turbine_id)
 
 
 def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.Event) -> dict:
@@ -348,8 +312,12 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     applied_tick = [-1] * n
     misses = [0] * n
     missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]), the first ones
-    lost = LostAgents(node, settings.lost_agent, settings.agent_timeout_s,
-                      settings.lost_agent_hold_s)
+    lost = LostAgents(n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
+                      hold_s=settings.lost_agent_hold_s,
+                      controller_params=turbine_controller_params(node.scenario),
+                      start_s=time.monotonic(), greedy_power_w=dtu10mw.RATED_POWER_W)
+    node.lost_agents = lost
+    alive_keys = [protocol.alive_turbine_key(node.farm_id, t) for t in node.ids]
     overruns = 0
     max_lateness_s = 0.0
     dt_s = node.dt_s
@@ -373,7 +341,8 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                 applied_tick[i] = message.tick
                 pitch[i] = message.pitch_deg
                 torque[i] = message.generator_torque_n_m
-                lost.command_arrived(i, alive.alive())
+                lost.command_arrived(i, alive_keys[i] in alive.alive(), time.monotonic())
+                _log_lost_agent_events(lost, node.ids)
                 if message.tick == tick:
                     newest_s[i] = time.time()
                     if not arrived[i]:
@@ -413,7 +382,10 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         completed = tick + 1
         if settings.stop_after_ticks is not None and completed >= settings.stop_after_ticks:
             break
-        lost.update(alive.alive(), pitch, torque)
+        live = alive.alive()
+        lost.step(time.monotonic(), dt_s, [key in live for key in alive_keys], node.sensors,
+                  pitch, torque)
+        _log_lost_agent_events(lost, node.ids)
         node.step(pitch, torque)
         node.publish_tick()
     wall_s = time.perf_counter() - wall_start_s
