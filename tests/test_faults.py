@@ -33,7 +33,7 @@ from services.farm_controller.core import AlphaBlend, FarmController, FarmContro
 from services.farm_controller.grid_code import AbsoluteConstraint, GradientConstraint
 from services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
 from services.farm_controller.tso_link import TsoLink
-from windfarm_apc import dtu10mw, persistence, protocol
+from windfarm_apc import dtu10mw, persistence
 from windfarm_apc.bus import Bus, free_tcp_port, wait_for_endpoint, zenoh_config
 from windfarm_apc.networked import scenario_yaml
 from windfarm_apc.protocol import (
@@ -195,10 +195,9 @@ class IdealFarm:
             for t in reporting:
                 p = min(self.p_dem[t], self.caps[t])
                 got[t] = status(k, t, p, self.p_dem[t], saturated=self.p_dem[t] > self.caps[t])
-                self.node.latest_status[t] = got[t]
             for t, p in (plant_power or {}).items():
-                self.node.take_reading(reading(k, t, p))
-            self.node.step_realtime(k, got, 0.1)
+                self.node.core.take_reading(reading(k, t, p))
+            self.node.publish(self.node.core.step(k, got, self.node.live()))
             for d in self.bus.of(TurbineDemand, k):  # the demands of tick k, made at k+1
                 self.p_dem[d.turbine_id] = d.p_dem_w
             states.append(self.bus.of(FarmState, k)[-1])
@@ -266,7 +265,7 @@ def test_a_stale_status_is_not_used_and_a_missing_power_freezes_the_integrator()
     assert states[-1].measurement_complete and states[-1].integrator_mode == "integrating"
     # a status older than the age that arrives late is not used either
     late = status(farm.tick - 20, "T2", 9e6, 9e6)
-    node.latest_status["T2"] = late
+    node.core.latest_status["T2"] = late
     state = farm.run(1, reporting=("T1", "T3"), plant_power={"T2": 1.2e6})[0]
     assert state.offline_turbines == ("T2",)
     assert state.total_power_w < 5 * MW  # T2's 9 MW claim is not in the farm's power
@@ -281,8 +280,7 @@ def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() ->
     in_force = {"T1": 0.75e6 + 0.7e6, "T2": 1.5e6 + 0.7e6, "T3": 2.25e6}
     got = {t: status(500, t, min(in_force[t], caps[t]), in_force[t], saturated=in_force[t] > caps[t])
            for t in TURBINES}
-    node.latest_status.update(got)
-    node.step_realtime(500, got, 0.1)
+    node.publish(node.core.step(500, got, node.live()))
     demands = {d.turbine_id: d.p_dem_w for d in bus.of(TurbineDemand, 500)}
     error_w = REFERENCE_W - sum(s.p_gen_w for s in got.values())
     for t in TURBINES:  # the same demands, plus only this tick's integral action on T1
@@ -642,7 +640,10 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     t_join, _ = w.state_after(t_start, lambda s: s.offline_turbines == (), 30.0, "T2 rejoined")
     first = w.wait(lambda: next((s for t, s in w.statuses if t >= t_start and s.turbine_id == "T2"),
                                 None), 5.0, "T2's first status")
-    assert first.demand_source == "initial"
+    # Before any demand the new agent asks for its present power ("initial"); the farm
+    # controller asks an offline turbine for its present power too, and that demand may reach
+    # the agent before its first reading ("hold"). Either way: no jump.
+    assert first.demand_source in ("initial", "hold")
     assert first.p_dem_w == pytest.approx(max(first.p_gen_w, 0.0), abs=0.2 * MW)  # its present power
     t_done = w.settled_after(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
     rejoin = w.states_between(t_join, t_done)

@@ -27,7 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.farm_controller.core import FarmController, FarmControllerParams
+from services.farm_controller.grid_code import FallbackSettings
+from services.farm_controller.supervisor import FarmSupervisor
 from services.plant.farm import FarmPlant, FarmSensors
+from services.plant.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
 from services.plant.rotor import RotorParams
 from services.turbine_agent.controller import (
     ControllerParams,
@@ -37,6 +45,8 @@ from services.turbine_agent.controller import (
     TurbineMeasurements,
 )
 from windfarm_apc import dtu10mw, trace
+from windfarm_apc.events import ScriptedEvents
+from windfarm_apc.protocol import SensorReading, TurbineStatus
 from windfarm_apc.metrics import summarise
 from windfarm_apc.scenario import Scenario, reference_w
 
@@ -89,6 +99,18 @@ def build_farm_controller(scenario: Scenario) -> FarmController:
     )
 
 
+def build_farm_supervisor(scenario: Scenario, farm_id: str, *, farm: FarmController | None = None,
+                          status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
+                          fallback: FallbackSettings | None = None) -> FarmSupervisor:
+    """The farm controller's core (the law ``farm``, by default the scenario's, inside the live
+    set, stale-status and grid-code handling) that the networked node runs too."""
+    return FarmSupervisor(
+        farm_id, scenario.turbine_ids, scenario.plant.dt_s,
+        build_farm_controller(scenario) if farm is None else farm,
+        reference_series_w(scenario), status_max_age_s=status_max_age_s,
+        alpha_ramp_s=alpha_ramp_s, fallback=fallback)
+
+
 def initial_demands_w(scenario: Scenario, reference0_w: float) -> list[float]:
     """Tick 0's demands: the feed-forward share (rated power for the greedy law)."""
     if scenario.farm_controller.law == "greedy":
@@ -110,12 +132,24 @@ def measurements(sensors: FarmSensors, i: int) -> TurbineMeasurements:
 
 def turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
                       status: ControllerStatus) -> tuple:
+    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(status.p_dem_w),
+                        bool(status.saturated), status.mode)
+
+
+def offline_turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors,
+                              i: int, p_dem_w: float) -> tuple:
+    """The row of a turbine without an agent: mode ``offline``, the demand the farm sent it."""
+    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(p_dem_w), False, "offline")
+
+
+def _turbine_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
+                 p_dem_w: float, saturated: bool, mode: str) -> tuple:
     return trace.turbine_row(
         tick, time_s, turbine_id,
-        p_dem_w=float(status.p_dem_w),
+        p_dem_w=p_dem_w,
         p_gen_w=float(sensors.generator_power_w[i]),
-        saturated=bool(status.saturated),
-        mode=status.mode,
+        saturated=saturated,
+        mode=mode,
         pitch_deg=float(sensors.pitch_deg[i]),
         rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
         rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
@@ -153,31 +187,64 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
                                  float(sensors.pitch_deg[i]))
         for i in range(scenario.n_turbines)
     ]
-    farm = build_farm_controller(scenario) if farm_controller is None else farm_controller
-    reference = reference_series_w(scenario)
+    farm = build_farm_supervisor(scenario, scenario.farm_id, farm=farm_controller)
+    events = ScriptedEvents(scenario)
+    # the plant's handling of lost agents, on farm time (scripted faults only)
+    lost_agents = LostAgents(scenario.n_turbines, LOST_AGENT_POLICY,
+                             timeout_s=AGENT_TIMEOUT_S, hold_s=LOST_AGENT_HOLD_S,
+                             controller_params=turbine_controller_params(scenario), start_s=0.0)
+    # before a turbine's first step its status carries the demand in force (tick 0's share)
+    last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
+    in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
 
     rows = trace.TraceBuffer()
-    pitch_cmd = np.empty(scenario.n_turbines)
-    torque_cmd = np.empty(scenario.n_turbines)
+    # the commands a turbine holds before its agent's first one: its initial operating point
+    pitch_cmd = sensors.pitch_deg.astype(float).copy()
+    torque_cmd = sensors.generator_torque_n_m.astype(float).copy()
     for tick in range(scenario.n_ticks):
         time_s = tick * dt_s
         first_row = len(rows.rows)
+        live = events.live(ids, tick)
+        for i, turbine_id in enumerate(ids):
+            if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
+                controllers[i] = joining_turbine_controller(scenario, sensors, i)
+                last_steps[i] = None
+                in_force_w[i] = float(sensors.generator_power_w[i])
+        for command in events.commands(tick):
+            farm.tso.handle(command)
+        if events.any:  # the plant's readings: the farm's measurement of offline turbines
+            for i in range(scenario.n_turbines):
+                farm.take_reading(sensor_reading(scenario, tick, time_s, ids[i], sensors, i,
+                                                 lost_agents.online[i]))
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
-        p_gen = [float(p) for p in sensors.generator_power_w]
-        saturated = [c.saturated for c in controllers]
-        out = farm.step(float(reference[tick]), p_gen, saturated, dt_s,
-                        available_w=[float(a) for a in sensors.available_power_w])
-        demands = out.p_dem_w
+        got = {ids[i]: turbine_status(scenario, tick, time_s, ids[i], sensors, i, controllers[i],
+                                      last_steps[i], in_force_w[i])
+               for i in range(scenario.n_turbines) if events.status_reaches_farm(ids[i], tick)}
+        step = farm.step(tick, got, live)
         # turbine phase: each controller applies its demand of tick k to the readings of tick k
-        statuses = []
         for i, controller in enumerate(controllers):
+            if ids[i] not in live:
+                continue
             commands: TurbineCommands
-            commands, status = controller.step(measurements(sensors, i), demands[i], dt_s)
+            commands, status = controller.step(measurements(sensors, i), step.demands_w[i], dt_s)
             pitch_cmd[i] = commands.pitch_deg
             torque_cmd[i] = commands.generator_torque_n_m
-            statuses.append(status)
-            rows.append(turbine_trace_row(tick, time_s, ids[i], sensors, i, status))
-        rows.append(farm_trace_row(tick, time_s, sensors, statuses, out))
+            last_steps[i] = status
+            lost_agents.command_arrived(i, True, time_s)
+        if events.any:
+            lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd,
+                             torque_cmd)
+        applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
+        for i, turbine_id in enumerate(ids):
+            if turbine_id in live:
+                rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i,
+                                              last_steps[i]))
+                applied_w.append(float(last_steps[i].p_dem_w))
+            else:
+                applied_w.append(step.state.turbines[i].p_dem_w)
+                rows.append(offline_turbine_trace_row(tick, time_s, turbine_id, sensors, i,
+                                                      applied_w[-1]))
+        rows.append(farm_trace_row(tick, time_s, sensors, step.state, applied_w))
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
         sensors = plant.step(pitch_cmd, torque_cmd)
@@ -193,16 +260,76 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
     return SimulationResult(scenario=scenario, trace=table, summary=summary)
 
 
-def farm_trace_row(tick: int, time_s: float, sensors: FarmSensors, statuses, out) -> tuple:
-    """The farm row of tick k: the reference and the totals the farm controller acted on."""
+def joining_turbine_controller(scenario: Scenario, sensors: FarmSensors,
+                               i: int) -> PowerTrackingController:
+    """The controller of an agent joining a running farm: from the turbine as it is, torque
+    included (``TurbineAgent`` does the same on its first reading after tick 0)."""
+    return PowerTrackingController(
+        turbine_controller_params(scenario),
+        initial_generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+        initial_pitch_deg=float(sensors.pitch_deg[i]),
+        initial_generator_torque_n_m=max(float(sensors.generator_torque_n_m[i]), 0.0),
+    )
+
+
+def sensor_reading(scenario: Scenario, tick: int, time_s: float, turbine_id: str,
+                   sensors: FarmSensors, i: int, online: bool) -> SensorReading:
+    """Turbine i's ``SensorReading`` of tick k, as the plant publishes it."""
+    return SensorReading.model_construct(  # values from the plant: nothing to validate
+        farm_id=scenario.farm_id, tick=tick, time_s=time_s, sent_wall_time_s=0.0,
+        turbine_id=turbine_id,
+        rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
+        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+        generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+        pitch_deg=float(sensors.pitch_deg[i]),
+        generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+        generator_power_w=float(sensors.generator_power_w[i]),
+        thrust_n=float(sensors.thrust_n[i]),
+        available_power_w=float(sensors.available_power_w[i]),
+        online=online,
+    )
+
+
+def turbine_status(scenario: Scenario, tick: int, time_s: float, turbine_id: str,
+                   sensors: FarmSensors, i: int, controller: PowerTrackingController,
+                   last_step: ControllerStatus | None, in_force_w: float) -> TurbineStatus:
+    """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
+    measured power, the saturation latch, and the demand and mode of its last step (before any
+    step: the demand in force)."""
+    if last_step is not None:
+        p_dem_w, mode = float(last_step.p_dem_w), last_step.mode
+        speed_reference_rad_s = float(last_step.rotor_speed_reference_rad_s)
+    else:
+        p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
+        mode = "saturated" if controller.saturated else "tracking"
+        speed_reference_rad_s = controller.rotor_speed_reference_rad_s(p_dem_w)
+    return TurbineStatus.model_construct(  # values from the cores: nothing to validate
+        farm_id=scenario.farm_id, tick=tick, time_s=time_s, sent_wall_time_s=0.0,
+        turbine_id=turbine_id,
+        p_gen_w=float(sensors.generator_power_w[i]),
+        saturated=bool(controller.saturated),
+        mode=mode,
+        p_dem_w=p_dem_w,
+        available_power_w=float(sensors.available_power_w[i]),
+        pitch_deg=float(sensors.pitch_deg[i]),
+        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+        rotor_speed_reference_rad_s=speed_reference_rad_s,
+        demand_source=None,
+    )
+
+
+def farm_trace_row(tick: int, time_s: float, sensors: FarmSensors, state,
+                   p_dem_w: list[float]) -> tuple:
+    """The farm row of tick k: the reference and the totals the farm controller acted on
+    (``state``: the ``FarmState`` of tick k; ``p_dem_w``: the demands the turbines applied)."""
     return trace.farm_row(
         tick, time_s,
-        reference_w=out.reference_w,
-        total_p_dem_w=math.fsum(s.p_dem_w for s in statuses),
-        total_p_gen_w=out.p_farm_w,
+        reference_w=state.reference_w,
+        total_p_dem_w=math.fsum(p_dem_w),
+        total_p_gen_w=state.total_power_w,
         total_available_power_w=math.fsum(sensors.available_power_w.tolist()),
         total_thrust_n=math.fsum(sensors.thrust_n.tolist()),
-        error_w=out.error_w,
-        integrator_w=out.integrator_w,
-        n_saturated=out.n_saturated,
+        error_w=state.error_w,
+        integrator_w=state.integrator_w,
+        n_saturated=state.n_saturated,
     )

@@ -1,0 +1,366 @@
+"""What the farm controller decides each tick, as a pure core: no bus, no clock.
+
+``FarmSupervisor`` wraps the farm law (``core.FarmController``) and the grid-code functions
+(``tso_link.TsoLink``) with what a real farm needs around them, the same in every clock: the
+networked node (lockstep and real time) and the in-process simulator feed it the statuses
+they got and the turbines whose agents are alive, and publish or record what it returns.
+
+- **The live set.** A turbine is *controlled* while its agent is alive and its last status is at
+  most ``status_max_age_s`` old (a status of tick k is used for a later tick only within that
+  age: stale data is never used). The others are *offline*: their power is the plant's own
+  measurement of them (``SensorReading``, standing in for the farm's meter), they take no
+  correction, their alpha is 0 and the controlled turbines share ``r - P_offline``; their demand
+  is their present power (so an agent that comes back starts where its turbine is). When the
+  set changes, ``core.bumpless_alpha`` sets alpha and the integrator so that every demand in
+  force stays as it is (study law), and alpha then moves to the nominal shares renormalised over
+  the controlled turbines in ``alpha_ramp_s`` (``core.AlphaBlend``). A controller that starts
+  on a running farm does the same from the agents' statuses (the demands they use), so it
+  resumes without a power jump.
+- **Joining turbines.** A turbine that rejoins takes no correction (it counts as saturated)
+  while alpha moves to its shares and until it makes its demand: one spinning up after a stop
+  is slow, and the integrator hands its shortfall to the others.
+- **An incomplete measurement** (a turbine with neither a fresh status nor a fresh plant
+  reading): the integrator is frozen (``measurement_complete: false``).
+- **When a tick is stepped** (real time, ``take_status`` / ``take_clock``): as soon as every
+  status of tick k expected is in (the turbines alive with a recent status), or, if one is
+  missing, when the plant's clock tick of a later tick arrives; the miss is counted per
+  turbine. A skipped tick integrates over the ticks it spans. The first step waits one clock
+  tick, so that it sees every running agent. A clock that goes back means the plant restarted:
+  older statuses and readings mean nothing any more.
+
+Lockstep and the in-process simulator call :meth:`FarmSupervisor.step` once per tick with every
+status of that tick; real time calls ``take_status`` / ``take_clock`` as messages arrive.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.farm_controller.core import (
+    AlphaBlend,
+    FarmController,
+    FarmControllerOutput,
+    bumpless_alpha,
+    target_alpha,
+)
+from services.farm_controller.grid_code import FallbackSettings
+from services.farm_controller.tso_link import TsoLink
+from windfarm_apc import dtu10mw
+from windfarm_apc.protocol import FarmState, SensorReading, TurbineStatus, TurbineSummary
+
+logger = logging.getLogger("farm_controller")
+
+# A joining turbine is "at its demand" once within this of it (2 % of rated power).
+TRANSITION_SHORTFALL_W = 0.02 * dtu10mw.RATED_POWER_W
+
+
+def clip_demand_w(p_w: float) -> float:
+    return min(max(float(p_w), 0.0), dtu10mw.RATED_POWER_W)
+
+
+@dataclass(frozen=True)
+class FarmStep:
+    """What one step decided: each turbine's demand (in turbine order), the farm state to
+    publish, and the law's output (its terms, for the trace)."""
+
+    tick: int
+    demands_w: tuple[float, ...]
+    state: FarmState
+    law: FarmControllerOutput
+
+
+@dataclass
+class _Counters:
+    live_set_changes: int = 0
+    frozen_ticks: int = 0
+    missing_statuses: dict[str, int] = field(default_factory=dict)
+
+
+class FarmSupervisor:
+    """The farm controller's decisions: live set, joining turbines, bumpless alpha, stale or
+    missing statuses, frozen integrator, late-tick span, and when a tick is stepped."""
+
+    def __init__(self, farm_id: str, turbine_ids: Sequence[str], dt_s: float,
+                 farm, scenario_reference_w: np.ndarray, *,
+                 status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
+                 fallback: FallbackSettings | None = None) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        if not (math.isfinite(status_max_age_s) and status_max_age_s > 0.0):
+            raise ValueError(f"status_max_age_s must be a finite number > 0, got "
+                             f"{status_max_age_s!r}")
+        self.farm_id = farm_id
+        self.ids = tuple(turbine_ids)
+        self.dt_s = float(dt_s)
+        # the law: ours (``FarmController``, alpha and integrator handled here when the live
+        # set changes) or a peer's with the same ``step`` (it distributes by itself)
+        self.farm = farm
+        self.shares_alpha = isinstance(farm, FarmController)
+        self.reference = np.asarray(scenario_reference_w, dtype=float)
+        # the grid-code functions; the scenario's reference is their default setpoint
+        self.tso = TsoLink(len(self.ids) * dtu10mw.RATED_POWER_W, fallback=fallback)
+        self.max_age_ticks = status_max_age_s / self.dt_s
+        self.alpha_ramp_s = float(alpha_ramp_s)
+        n = len(self.ids)
+        self.nominal_alpha = farm.alpha if self.shares_alpha else (1.0 / n,) * n
+        self.blend = AlphaBlend(self.nominal_alpha)
+        self.controlled: tuple[bool, ...] | None = None
+        self.joining: set[str] = set()  # rejoined, not yet at their shares and demands
+        self.latest_status: dict[str, TurbineStatus] = {}
+        self.readings: dict[str, dict[int, SensorReading]] = {t: {} for t in self.ids}
+        self.last_demands_w: dict[str, float] = {}
+        self.counters = _Counters(missing_statuses=dict.fromkeys(self.ids, 0))
+        # real-time stepping: statuses by tick not yet stepped, the last tick stepped
+        self.pending: dict[int, dict[str, TurbineStatus]] = {}
+        self.last_stepped = -1
+        self.first_clock_tick: int | None = None
+
+    # -- inputs
+
+    def scenario_reference_w(self, tick: int) -> float:
+        """The scenario's reference at ``tick``; beyond its duration the series repeats."""
+        return float(self.reference[tick % self.reference.size])
+
+    def take_reading(self, reading: SensorReading) -> None:
+        """Keep the plant's recent readings (its measurement of offline turbines)."""
+        kept = self.readings.get(reading.turbine_id)
+        if kept is None:
+            return
+        kept[reading.tick] = reading
+        if len(kept) > 2 * self.max_age_ticks + 4:
+            del kept[min(kept)]
+
+    def forget_ticks(self) -> None:
+        """The plant restarted (ticks went back): older statuses and readings mean nothing."""
+        self.latest_status.clear()
+        for kept in self.readings.values():
+            kept.clear()
+        self.pending.clear()
+        self.last_stepped = -1
+
+    def fresh(self, message_tick: int, tick: int) -> bool:
+        return tick - message_tick <= self.max_age_ticks + 1e-9
+
+    def expected(self, tick: int, live: Collection[str]) -> set[str]:
+        """The turbines whose status of ``tick`` is waited for: alive, and heard from lately."""
+        return {t for t, s in self.latest_status.items() if t in live and self.fresh(s.tick, tick)}
+
+    # -- real time: when a tick is stepped
+
+    def take_status(self, status: TurbineStatus, live: Collection[str]) -> list[FarmStep]:
+        """A status arrived; returns the steps it completes (none, or older open ticks first)."""
+        if status.turbine_id not in self.readings:
+            return []
+        previous = self.latest_status.get(status.turbine_id)
+        if previous is None or status.tick >= previous.tick:
+            self.latest_status[status.turbine_id] = status
+        if status.tick <= self.last_stepped:
+            return []
+        got = self.pending.setdefault(status.tick, {})
+        got.setdefault(status.turbine_id, status)
+        if self.last_stepped < 0 or not self.expected(status.tick, live) <= set(got):
+            return []
+        steps = [self._step_pending(t, live) for t in sorted(self.pending) if t < status.tick]
+        steps.append(self._step_pending(status.tick, live))
+        return steps
+
+    def take_clock(self, tick: int, live: Collection[str]) -> list[FarmStep]:
+        """The plant's clock says tick ``tick`` started; returns the steps now due (every
+        earlier tick still open, complete or not, and the tick just over if nobody reported)."""
+        if tick < self.last_stepped or (self.first_clock_tick is not None
+                                        and tick < self.first_clock_tick):
+            logger.warning("the clock went back to tick %d: the plant restarted", tick)
+            self.forget_ticks()
+            self.first_clock_tick = tick
+            return []
+        if self.first_clock_tick is None:
+            self.first_clock_tick = tick  # listen one tick before the first step
+            return []
+        if self.last_stepped < 0:  # the first step: the tick just over, nothing older
+            for old in [t for t in self.pending if t < tick - 1]:
+                del self.pending[old]
+        steps = [self._step_pending(t, live)
+                 for t in sorted(t for t in self.pending if self.last_stepped < t < tick)]
+        if self.last_stepped < tick - 1:  # a tick nobody reported: the farm still runs
+            steps.append(self._step_pending(tick - 1, live))
+        return steps
+
+    def _step_pending(self, tick: int, live: Collection[str]) -> FarmStep:
+        got = self.pending.get(tick, {})
+        for turbine_id in self.expected(tick, live):
+            if turbine_id not in got:
+                self.counters.missing_statuses[turbine_id] += 1
+        step = self.step(tick, got, live)
+        for old in [t for t in self.pending if t <= tick]:
+            del self.pending[old]
+        return step
+
+    # -- the step
+
+    def step(self, tick: int, got: dict[str, TurbineStatus], live: Collection[str]) -> FarmStep:
+        """Step tick k on the statuses of k received (``got``), the latest fresh ones of the
+        others and the plant's readings of the offline ones. A tick after a gap integrates
+        over the ticks it spans."""
+        for status in got.values():
+            previous = self.latest_status.get(status.turbine_id)
+            if previous is None or status.tick >= previous.tick:
+                self.latest_status[status.turbine_id] = status
+        span = tick - self.last_stepped if self.last_stepped >= 0 else 1
+        dt_s = max(span, 1) * self.dt_s
+        self.last_stepped = tick
+        n = len(self.ids)
+        p_w, saturated, controlled, known, available = [], [], [], [], []
+        statuses: list[TurbineStatus | None] = []
+        for turbine_id in self.ids:
+            status = got.get(turbine_id)
+            if status is None:
+                latest = self.latest_status.get(turbine_id)
+                if latest is not None and latest.tick <= tick and self.fresh(latest.tick, tick):
+                    status = latest
+            statuses.append(status)
+            if status is not None and turbine_id in live:
+                controlled.append(True)
+                p_w.append(status.p_gen_w)
+                saturated.append(status.saturated)
+                known.append(True)
+                available.append(status.available_power_w)
+                continue
+            controlled.append(False)
+            saturated.append(True)  # out of the loop: no correction
+            reading = self._reading_near(turbine_id, tick)
+            if reading is not None:
+                p_w.append(reading.generator_power_w)
+                known.append(True)
+                available.append(reading.available_power_w)
+            elif status is not None:  # token just lost, status still fresh
+                p_w.append(status.p_gen_w)
+                known.append(True)
+                available.append(status.available_power_w)
+            else:
+                last = self.latest_status.get(turbine_id)
+                p_w.append(last.p_gen_w if last is not None else 0.0)
+                known.append(False)
+                available.append(None)
+        complete = all(known)
+        if not complete:
+            self.counters.frozen_ticks += 1
+        available_w = math.fsum(available) if all(a is not None for a in available) else None
+        decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
+                                 scenario_reference_w=self.scenario_reference_w(tick))
+        reference_w = decision.reference_w
+        offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
+        reference_controlled_w = max(reference_w - offline_w, 0.0)
+        self._update_live_set(tuple(controlled), statuses, p_w, saturated,
+                              reference_controlled_w)
+        alpha = self.blend.advance(dt_s)
+        if self.shares_alpha:
+            self.farm.set_alpha(alpha)
+        out = self.farm.step(
+            reference_controlled_w,
+            [p if c else 0.0 for p, c in zip(p_w, controlled)],
+            saturated, dt_s, freeze_integrator=not complete, available_w=available,
+            new_status=[t in got for t in self.ids])
+        demands_w = tuple(out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i])
+                          for i in range(n))
+        self.last_demands_w = dict(zip(self.ids, demands_w))
+        total_w = math.fsum(p_w)
+        summaries = []
+        for i, turbine_id in enumerate(self.ids):
+            status = statuses[i] or self.latest_status.get(turbine_id)
+            summaries.append(TurbineSummary(
+                turbine_id=turbine_id, p_gen_w=p_w[i], p_dem_w=demands_w[i] if not controlled[i]
+                else (status.p_dem_w if status is not None else demands_w[i]),
+                saturated=bool(controlled[i] and saturated[i]),
+                mode=(status.mode if controlled[i] and status is not None else "offline"),
+                last_seen_s=status.time_s if status is not None else 0.0,
+                online=controlled[i]))
+        state = FarmState(
+            farm_id=self.farm_id, tick=tick, time_s=tick * self.dt_s,
+            **self.tso.farm_state_fields(decision),
+            total_power_w=total_w,
+            available_power_w=available_w,
+            error_w=reference_w - total_w,
+            integrator_w=out.integrator_w,
+            n_saturated=sum(1 for c, s in zip(controlled, saturated) if c and s),
+            live_turbines=tuple(sorted(t for t in live if t in self.readings)),
+            turbines=tuple(summaries),
+            offline_turbines=tuple(t for t, c in zip(self.ids, controlled) if not c),
+            measurement_complete=complete,
+            integrator_mode=out.integrator_mode,
+            alpha=tuple(max(a, 0.0) for a in alpha),
+        )
+        return FarmStep(tick=tick, demands_w=demands_w, state=state, law=out)
+
+    def _reading_near(self, turbine_id: str, tick: int) -> SensorReading | None:
+        kept = self.readings.get(turbine_id, {})
+        if tick in kept:
+            return kept[tick]
+        older = [k for k in kept if k <= tick]
+        if not older:
+            return None
+        reading = kept[max(older)]
+        return reading if self.fresh(reading.tick, tick) else None
+
+    def _update_live_set(self, controlled: tuple[bool, ...], statuses, p_w, saturated,
+                         reference_w: float) -> None:
+        """Track who joins; mark joining turbines saturated (in place); switch on a change."""
+        changed = controlled != self.controlled
+        if changed:
+            if self.controlled is not None:
+                self.joining |= {t for i, t in enumerate(self.ids)
+                                 if controlled[i] and not self.controlled[i]}
+            self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
+            if self.joining >= {t for i, t in enumerate(self.ids) if controlled[i]}:
+                self.joining.clear()  # all back at once (a router restart): nobody to hand to
+        joined = False
+        for i, turbine_id in enumerate(self.ids):
+            if turbine_id not in self.joining:
+                continue
+            status = statuses[i]
+            if (not changed and not self.blend.active
+                    and status.p_gen_w >= status.p_dem_w - TRANSITION_SHORTFALL_W):
+                self.joining.discard(turbine_id)
+                joined = True
+            else:
+                saturated[i] = True
+        if changed or joined:
+            self._switch_live_set(controlled, statuses, p_w, saturated, reference_w)
+
+    def _switch_live_set(self, controlled, statuses, p_w, saturated, reference_w) -> None:
+        """Turbines left or joined the loop: keep every demand in force, then ramp alpha."""
+        before = self.controlled
+        self.controlled = controlled
+        self.counters.live_set_changes += 1
+        demands_w = []
+        for i, turbine_id in enumerate(self.ids):
+            if turbine_id in self.last_demands_w:
+                demands_w.append(self.last_demands_w[turbine_id])
+            elif statuses[i] is not None:  # a restarted controller: what the agent uses
+                demands_w.append(statuses[i].p_dem_w)
+            else:
+                demands_w.append(clip_demand_w(p_w[i]))
+        target = target_alpha(self.nominal_alpha, controlled)
+        solved = None
+        if self.shares_alpha and self.farm.params.law == "closed_loop":
+            solved = bumpless_alpha(demands_w, saturated, controlled, reference_w,
+                                    self.farm.integrator_w)
+        if solved is None:
+            self.blend.start(self.farm.alpha if before is not None else target, target,
+                             self.alpha_ramp_s if before is not None else 0.0)
+        else:
+            start, integrator_w = solved
+            self.farm.reset(integrator_w)  # type: ignore[union-attr]
+            self.blend.start(start, target, self.alpha_ramp_s)
+        offline = [t for t, c in zip(self.ids, controlled) if not c]
+        # the first live set of a run is news only when it is not the whole farm
+        level = logging.WARNING if before is not None or offline else logging.INFO
+        logger.log(level, "live set: controlling %s%s%s; alpha -> %s over %g s",
+                       ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
+                       f" (offline: {', '.join(offline)})" if offline else "",
+                       f" (joining: {', '.join(sorted(self.joining))})" if self.joining else "",
+                       ", ".join(f"{a:.3f}" for a in target), self.alpha_ramp_s)
