@@ -38,9 +38,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -53,6 +51,7 @@ import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from windfarm_apc import protocol
+from windfarm_apc.events import ScriptedEvents
 from windfarm_apc.scenario import Scenario, load_scenario
 from windfarm_apc.settings import FarmId, ServiceSettings
 
@@ -311,7 +310,11 @@ def run_networked(
         extra_args=tuple(extra_args),
     )
     specs = launcher.farm_specs(plan)
-    expected = (n_ticks + 1) * 2 * n + n_ticks  # readings and statuses up to the closing tick
+    # readings and statuses up to the closing tick (fewer of a scripted lost agent), farm states
+    events = ScriptedEvents(scenario)
+    silent = sum(not events.publishes_status(t, k) for t in ids for k in range(n_ticks + 1)
+                 ) if events.any else 0
+    expected = (n_ticks + 1) * 2 * n - silent + n_ticks
     children: list[launcher.Child] = []
     drain = None
     try:
@@ -369,7 +372,8 @@ def run_networked(
     missing = [
         tick for tick in range(n_ticks)
         if tick not in states
-        or any((tick, t) not in sensors or (tick + 1, t) not in statuses for t in ids)
+        or any((tick, t) not in sensors
+               or ((tick + 1, t) not in statuses and not events.agent_lost(t, tick)) for t in ids)
     ]
     if missing:
         raise NetworkedRunError(
@@ -382,15 +386,21 @@ def run_networked(
     for tick in range(n_ticks):
         time_s = tick * dt_s
         tick_sensors = [sensors[(tick, t)] for t in ids]
-        # the controllers as tick k left them: the statuses of tick k+1
-        tick_statuses = [statuses[(tick + 1, t)] for t in ids]
-        for turbine_id, reading, status in zip(ids, tick_sensors, tick_statuses):
+        state = states[tick]
+        applied_w = []  # the demand each controller used (the farm's, for a lost agent)
+        for i, (turbine_id, reading) in enumerate(zip(ids, tick_sensors)):
+            if events.agent_lost(turbine_id, tick):
+                p_dem_w, saturated, mode = state.turbines[i].p_dem_w, False, "offline"
+            else:  # the controller as tick k left it: its status of tick k+1
+                status = statuses[(tick + 1, turbine_id)]
+                p_dem_w, saturated, mode = status.p_dem_w, status.saturated, status.mode
+            applied_w.append(p_dem_w)
             rows.append(trace.turbine_row(
                 tick, time_s, turbine_id,
-                p_dem_w=status.p_dem_w,
+                p_dem_w=p_dem_w,
                 p_gen_w=reading.generator_power_w,
-                saturated=status.saturated,
-                mode=status.mode,
+                saturated=saturated,
+                mode=mode,
                 pitch_deg=reading.pitch_deg,
                 rotor_speed_rad_s=reading.rotor_speed_rad_s,
                 rotor_wind_speed_m_s=reading.rotor_wind_speed_m_s,
@@ -398,11 +408,10 @@ def run_networked(
                 thrust_n=reading.thrust_n,
                 available_power_w=reading.available_power_w,
             ))
-        state = states[tick]
         rows.append(trace.farm_row(
             tick, time_s,
             reference_w=state.reference_w,
-            total_p_dem_w=math.fsum(s.p_dem_w for s in tick_statuses),
+            total_p_dem_w=math.fsum(applied_w),
             total_p_gen_w=state.total_power_w,
             total_available_power_w=math.fsum(r.available_power_w for r in tick_sensors),
             total_thrust_n=math.fsum(r.thrust_n for r in tick_sensors),

@@ -18,6 +18,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from windfarm_apc import dtu10mw
+from windfarm_apc.protocol import SetpointCommand
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -100,6 +101,70 @@ Reference = Annotated[
 ]
 
 
+class _TimedEvent(_Strict):
+    at_s: Annotated[float, Field(ge=0.0)]
+
+
+class AgentLostEvent(_TimedEvent):
+    """A turbine's agent is gone from ``at_s`` (its process killed: no status, no commands; the
+    plant's lost-agent handling takes the turbine) and back at ``until_s`` (a fresh agent that
+    joins the running farm), or for good."""
+
+    kind: Literal["agent_lost"]
+    turbine: Annotated[str, Field(pattern=TURBINE_ID_PATTERN, max_length=32)]
+    until_s: Annotated[float, Field(gt=0.0)] | None = None
+
+
+class StatusFrozenEvent(_TimedEvent):
+    """A turbine's statuses stop reaching the farm controller from ``at_s`` to ``until_s`` (its
+    agent still runs and still gets its demands): the farm controller sees the last one age."""
+
+    kind: Literal["status_frozen"]
+    turbine: Annotated[str, Field(pattern=TURBINE_ID_PATTERN, max_length=32)]
+    until_s: Annotated[float, Field(gt=0.0)] | None = None
+
+
+class SetpointEvent(_TimedEvent):
+    """A TSO setpoint command arriving at ``at_s`` (as ``POST /v1/setpoints`` sends it)."""
+
+    kind: Literal["setpoint"]
+    function: Literal["absolute", "delta", "gradient", "stop"] = "absolute"
+    action: Literal["set", "clear"] = "set"
+    power_mw: Annotated[float, Field(ge=0.0)] | None = None
+    delta_mw: Annotated[float, Field(ge=0.0)] | None = None
+    ramp_mw_per_s: Annotated[float, Field(gt=0.0)] | None = None
+    ramp_up_mw_per_s: Annotated[float, Field(gt=0.0)] | None = None
+    ramp_down_mw_per_s: Annotated[float, Field(gt=0.0)] | None = None
+
+    @model_validator(mode="after")
+    def _a_valid_command(self) -> SetpointEvent:
+        try:
+            self.command("farm", 0, 1.0, "check")
+        except ValidationError as error:
+            problems = "; ".join(item["msg"] for item in error.errors())
+            for name in ("power", "delta", "ramp", "ramp_up", "ramp_down"):  # the event's units
+                problems = problems.replace(f"{name}_w", f"{name}_mw")
+            raise ValueError(f"not a valid {self.action} {self.function}: {problems}") from None
+        return self
+
+    def command(self, farm_id: str, tick: int, dt_s: float, command_id: str) -> SetpointCommand:
+        """The ``SetpointCommand`` this event sends at ``tick``."""
+        def w(value_mw):
+            return None if value_mw is None else value_mw * 1e6
+
+        return SetpointCommand(
+            farm_id=farm_id, tick=tick, time_s=tick * dt_s, command_id=command_id,
+            source="scenario", function=self.function, action=self.action,
+            power_w=w(self.power_mw), delta_w=w(self.delta_mw),
+            ramp_w_per_s=w(self.ramp_mw_per_s), ramp_up_w_per_s=w(self.ramp_up_mw_per_s),
+            ramp_down_w_per_s=w(self.ramp_down_mw_per_s))
+
+
+ScenarioEvent = Annotated[
+    Union[AgentLostEvent, StatusFrozenEvent, SetpointEvent], Field(discriminator="kind")
+]
+
+
 class Scenario(_Strict):
     name: Annotated[str, Field(min_length=1, max_length=64)]
     description: str = ""
@@ -113,6 +178,8 @@ class Scenario(_Strict):
     duration_s: Annotated[float, Field(gt=0.0, le=7 * 24 * 3600.0)]
     warmup_s: Annotated[float, Field(ge=0.0)] = 0.0
     seed: Annotated[int, Field(ge=0)] = 0
+    # scripted faults and TSO commands (``windfarm_apc.events``), in process and in lockstep
+    events: tuple[ScenarioEvent, ...] = ()
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -138,6 +205,17 @@ class Scenario(_Strict):
             )
         if self.duration_s < self.plant.dt_s:
             raise ValueError("duration_s: shorter than one time step")
+        for k, event in enumerate(self.events):
+            where = f"events.{k} ({event.kind})"
+            if event.at_s >= self.duration_s:
+                raise ValueError(f"{where}: at_s {event.at_s} is not before the end of the run "
+                                 f"({self.duration_s} s)")
+            if isinstance(event, (AgentLostEvent, StatusFrozenEvent)):
+                if event.turbine not in ids:
+                    raise ValueError(f"{where}: no turbine {event.turbine!r} (turbines: {ids})")
+                if event.until_s is not None and event.until_s <= event.at_s:
+                    raise ValueError(f"{where}: until_s ({event.until_s}) must be after at_s "
+                                     f"({event.at_s})")
         return self
 
     @property

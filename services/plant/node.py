@@ -50,6 +50,7 @@ import numpy as np
 from pydantic import Field
 
 from windfarm_apc import protocol
+from windfarm_apc.events import ScriptedEvents
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
@@ -206,11 +207,21 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         raise LockstepTimeout("waiting for the participants to be live at start", missing, timeout_s)
     logger.info("lockstep: every participant is live; %d ticks of %g s", scenario.n_ticks, node.dt_s)
     n = len(node.ids)
-    pitch = np.empty(n)
-    torque = np.empty(n)
+    # the commands a turbine holds before its agent's first one: its initial operating point
+    pitch = node.sensors.pitch_deg.astype(float).copy()
+    torque = node.sensors.generator_torque_n_m.astype(float).copy()
+    # scripted faults (the scenario's events): lost agents on farm time, as run_in_process does
+    events = ScriptedEvents(scenario, node.farm_id)
+    lost = None
+    if events.any:
+        lost = node.lost_agents = LostAgents(
+            n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
+            hold_s=settings.lost_agent_hold_s,
+            controller_params=turbine_controller_params(scenario), start_s=0.0)
     last_state_tick = -1
     loop_start_s = time.perf_counter()
     for tick in range(scenario.n_ticks):
+        commanding = [i for i, t in enumerate(node.ids) if not events.agent_lost(t, tick)]
         if tick == scenario.n_ticks - 1:
             # Only the last farm state and the closing statuses end the run; subscribing late
             # keeps the per-tick ones off this (critical-path) process. They cannot be
@@ -223,31 +234,40 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         arrived_s: dict[int, float] = {}
         deadline_s = time.monotonic() + timeout_s
         resend_s = time.monotonic() + RESEND_INTERVAL_S
-        while len(arrived_s) < n:
+        while len(arrived_s) < len(commanding):
             message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
             if stop.is_set():
                 return {"interrupted": True, "ticks": tick}
             if isinstance(message, ActuatorCommand):
                 i = node.index.get(message.turbine_id)
-                if i is not None and message.tick == tick and i not in arrived_s:
+                if (i is not None and message.tick == tick and i not in arrived_s
+                        and i in commanding):
                     arrived_s[i] = time.time()
                     pitch[i] = message.pitch_deg
                     torque[i] = message.generator_torque_n_m
             elif isinstance(message, FarmState):
                 last_state_tick = max(last_state_tick, message.tick)
             now_s = time.monotonic()
-            if len(arrived_s) < n:
+            if len(arrived_s) < len(commanding):
                 gone = [names[k] for k in names if k not in alive.alive()]
                 if gone:
                     raise LockstepTimeout(f"participants left at tick {tick}", gone, timeout_s)
                 if now_s > deadline_s:
-                    late = [f"turbine {t}" for i, t in enumerate(node.ids) if i not in arrived_s]
+                    late = [f"turbine {node.ids[i]}" for i in commanding if i not in arrived_s]
                     raise LockstepTimeout(f"waiting for the actuator commands of tick {tick}",
                                           late, timeout_s)
                 if now_s > resend_s:  # a reading lost while declarations propagated
                     node.publish_tick(readings)
                     resend_s = now_s + RESEND_INTERVAL_S
-        node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
+        if arrived_s:
+            node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in arrived_s))
+        if lost is not None:
+            time_s = tick * node.dt_s
+            for i in commanding:
+                lost.command_arrived(i, True, time_s)
+            lost.step(time_s, node.dt_s, [i in commanding for i in range(n)], node.sensors,
+                      pitch, torque)
+            _log_lost_agent_events(lost, node.ids)
         node.publish_wind_field()
         node.step(pitch, torque)
     loop_wall_s = time.perf_counter() - loop_start_s
@@ -259,7 +279,8 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     closed: set[str] = set()
     deadline_s = time.monotonic() + timeout_s
     resend_s = time.monotonic() + RESEND_INTERVAL_S
-    while last_state_tick < last_tick or len(closed) < n:
+    closing = {t for t in node.ids if not events.agent_lost(t, node.tick)}
+    while last_state_tick < last_tick or not closing <= closed:
         message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
         if stop.is_set():
             return {"interrupted": True, "ticks": scenario.n_ticks}
@@ -270,10 +291,10 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         now_s = time.monotonic()
         if now_s > deadline_s:
             who = ([] if last_state_tick >= last_tick else ["farm controller"]) + [
-                f"turbine {t}" for t in node.ids if t not in closed]
+                f"turbine {t}" for t in sorted(closing - closed)]
             raise LockstepTimeout(f"waiting for the end of the run (tick {last_tick})", who,
                                   timeout_s)
-        if now_s > resend_s and len(closed) < n:
+        if now_s > resend_s and not closing <= closed:
             node.publish_tick(readings)
             resend_s = now_s + RESEND_INTERVAL_S
     return {

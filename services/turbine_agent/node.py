@@ -53,6 +53,7 @@ from pydantic import Field, ValidationInfo, field_validator
 from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
 from services.turbine_agent.demand import DemandInForce
 from windfarm_apc import dtu10mw, protocol
+from windfarm_apc.events import ScriptedEvents
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (
     RESEND_INTERVAL_S,
@@ -226,6 +227,7 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     the run left it, which the recorder needs for the last tick's row."""
     timeout_s = settings.lockstep_timeout_s
     n_ticks = agent.scenario.n_ticks
+    events = ScriptedEvents(agent.scenario, agent.farm_id)
     readings: dict[int, SensorReading] = {}
     demands: dict[int, TurbineDemand] = {}
     last: list = []  # the outputs someone may still be waiting for, re-sent while we wait
@@ -266,7 +268,16 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
         reading = wait_for(tick, readings, "plant", wait_s)
         if reading is None:
             return {"interrupted": True, "ticks": tick}
-        last = [bus.publish(agent.status(reading, agent.initial_demand_w(), "initial"))]
+        if events.agent_lost(agent.turbine_id, tick):  # a scripted fault: this agent is gone
+            last = []
+            if events.publishes_status(agent.turbine_id, tick):  # its last words, for the record
+                bus.publish(agent.status(reading, agent.initial_demand_w(), "initial"))
+            continue
+        in_force_w = agent.initial_demand_w()
+        if events.agent_back(agent.turbine_id, tick):  # a fresh agent joins the running farm
+            agent.reset()
+            in_force_w = reading.generator_power_w
+        last = [bus.publish(agent.status(reading, in_force_w, "initial"))]
         if tick == n_ticks:
             break  # the closing status: nothing left to step
         demand = wait_for(tick, demands, "farm controller", wait_s)
