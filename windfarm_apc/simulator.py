@@ -46,7 +46,7 @@ from services.turbine_agent.controller import (
 )
 from windfarm_apc import dtu10mw, trace
 from windfarm_apc.events import ScriptedEvents
-from windfarm_apc.protocol import SensorReading, TurbineStatus
+from windfarm_apc.protocol import SensorReading
 from windfarm_apc.metrics import summarise
 from windfarm_apc.scenario import Scenario, reference_w
 
@@ -217,7 +217,7 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
                 farm.take_reading(sensor_reading(scenario, tick, time_s, ids[i], sensors, i,
                                                  lost_agents.online[i]))
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
-        got = {ids[i]: turbine_status(scenario, tick, time_s, ids[i], sensors, i, controllers[i],
+        got = {ids[i]: turbine_status(tick, time_s, ids[i], sensors, i, controllers[i],
                                       last_steps[i], in_force_w[i])
                for i in range(scenario.n_turbines) if events.status_reaches_farm(ids[i], tick)}
         step = farm.step(tick, got, live)
@@ -290,31 +290,40 @@ def sensor_reading(scenario: Scenario, tick: int, time_s: float, turbine_id: str
     )
 
 
-def turbine_status(scenario: Scenario, tick: int, time_s: float, turbine_id: str,
-                   sensors: FarmSensors, i: int, controller: PowerTrackingController,
-                   last_step: ControllerStatus | None, in_force_w: float) -> TurbineStatus:
+@dataclass(frozen=True, slots=True)
+class InProcessStatus:
+    """A turbine's status in process: the fields of ``protocol.TurbineStatus`` the farm
+    controller's core reads (a pydantic message per turbine and tick would cost a third of the
+    run)."""
+
+    tick: int
+    time_s: float
+    turbine_id: str
+    p_gen_w: float
+    saturated: bool
+    mode: str
+    p_dem_w: float
+    available_power_w: float
+
+
+def turbine_status(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
+                   controller: PowerTrackingController, last_step: ControllerStatus | None,
+                   in_force_w: float) -> InProcessStatus:
     """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
     measured power, the saturation latch, and the demand and mode of its last step (before any
     step: the demand in force)."""
     if last_step is not None:
         p_dem_w, mode = float(last_step.p_dem_w), last_step.mode
-        speed_reference_rad_s = float(last_step.rotor_speed_reference_rad_s)
     else:
         p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
         mode = "saturated" if controller.saturated else "tracking"
-        speed_reference_rad_s = controller.rotor_speed_reference_rad_s(p_dem_w)
-    return TurbineStatus.model_construct(  # values from the cores: nothing to validate
-        farm_id=scenario.farm_id, tick=tick, time_s=time_s, sent_wall_time_s=0.0,
-        turbine_id=turbine_id,
+    return InProcessStatus(
+        tick=tick, time_s=time_s, turbine_id=turbine_id,
         p_gen_w=float(sensors.generator_power_w[i]),
         saturated=bool(controller.saturated),
         mode=mode,
         p_dem_w=p_dem_w,
         available_power_w=float(sensors.available_power_w[i]),
-        pitch_deg=float(sensors.pitch_deg[i]),
-        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
-        rotor_speed_reference_rad_s=speed_reference_rad_s,
-        demand_source=None,
     )
 
 

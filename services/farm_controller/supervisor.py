@@ -258,7 +258,7 @@ class FarmSupervisor:
         self._update_live_set(tuple(controlled), statuses, p_w, saturated,
                               reference_controlled_w)
         alpha = self.blend.advance(dt_s)
-        if self.shares_alpha:
+        if self.shares_alpha and alpha != self.farm.alpha:
             self.farm.set_alpha(alpha)
         out = self.farm.step(
             reference_controlled_w,
