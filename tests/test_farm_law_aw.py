@@ -283,3 +283,45 @@ def test_a_stop_asks_every_turbine_for_nothing():
     out = controller.step(0.0, [2.95 * MW, 2.95 * MW, 2 * MW], [False, False, True], DT,
                           available_w=[6 * MW, 6 * MW, 2 * MW])
     assert out.p_dem_w == (0.0, 0.0, 0.0)
+
+
+def _status(tick, turbine_id, p_gen_w, p_dem_w, source="farm"):
+    from windfarm_apc.protocol import TurbineStatus
+
+    return TurbineStatus(farm_id="f", tick=tick, time_s=tick * DT, turbine_id=turbine_id,
+                         p_gen_w=p_gen_w, saturated=False, mode="tracking", p_dem_w=p_dem_w,
+                         available_power_w=6 * MW, pitch_deg=0.0, rotor_speed_rad_s=0.8,
+                         rotor_speed_reference_rad_s=0.8, demand_source=source)
+
+
+def _supervisor(law_name: str):
+    from services.farm_controller.supervisor import FarmSupervisor
+
+    return FarmSupervisor("f", ("T1", "T2", "T3"), DT, law(law_name, alpha=(1 / 6, 1 / 3, 1 / 2)),
+                          np.full(10, 4.5 * MW))
+
+
+def test_a_restarted_controller_asks_every_turbine_what_it_already_applies():
+    """The agents apply a previous controller's demands, each turbine short of its demand by a
+    steady gap (a bias the old controller had learnt): the new one starts from them. (The
+    study's law resets u when no turbine is saturated, so it cannot keep demands that sum to
+    more than r: tests/test_faults.py checks its restart with saturated turbines.)"""
+    law_name = "closed_loop_aw"
+    in_force = {"T1": 1.0 * MW, "T2": 1.6 * MW, "T3": 2.1 * MW}
+    gaps = {"T1": 0.05 * MW, "T2": 0.08 * MW, "T3": 0.02 * MW}
+    got = {t: _status(500, t, in_force[t] - gaps[t], in_force[t]) for t in in_force}
+    step = _supervisor(law_name).step(500, got, frozenset(in_force))
+    error_w = 4.5 * MW - sum(s.p_gen_w for s in got.values())
+    for t, demand_w in zip(("T1", "T2", "T3"), step.demands_w):
+        # the same demand, give or take this tick's integral action on the farm's error
+        assert demand_w == pytest.approx(in_force[t], abs=abs(error_w) + 1e3), t
+
+
+def test_a_fresh_start_is_not_a_resume():
+    """At a farm's start the agents ask for the feed-forward ("initial"): that is not a demand
+    in force to keep, so the law starts from the measured power (no gap read as a bias)."""
+    got = {t: _status(0, t, 0.5 * MW, p, source="initial")
+           for t, p in zip(("T1", "T2", "T3"), (0.75 * MW, 1.5 * MW, 2.25 * MW))}
+    supervisor = _supervisor("closed_loop_aw")
+    supervisor.step(0, got, frozenset(got))
+    assert supervisor.farm.integrator_w == 0.0

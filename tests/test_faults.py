@@ -274,7 +274,7 @@ def test_a_stale_status_is_not_used_and_a_missing_power_freezes_the_integrator()
 def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() -> None:
     # The agents hold what the previous controller asked: T1 tracking with u = 1.2 MW,
     # T2 and T3 saturated. A new node running the study's law must ask the same, not alpha r
-    # (closed_loop_aw starts from the measured powers by construction: tests/test_farm_law_aw.py).
+    # (closed_loop_aw's resume: tests/test_farm_law_aw.py).
     node, bus, _ = make_node(law="closed_loop")
     caps = {"T1": 5e6, "T2": 1.6e6, "T3": 2.2e6}
     in_force = {"T1": 0.75e6 + 0.7e6, "T2": 1.5e6 + 0.7e6, "T3": 2.25e6}
@@ -530,10 +530,7 @@ class RealFarm:
         self.processes = Processes()
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        # The study's law: these tests pin the live-set machinery built for it (bumpless_alpha:
-        # a restarted controller asks each turbine what it used). closed_loop_aw restarts from
-        # the measured powers instead; tests/test_partition.py runs the default law.
-        self.scenario = faults_scenario(law="closed_loop")
+        self.scenario = faults_scenario()  # the default law, closed_loop_aw
         self.scenario_path = workdir / "faults.yaml"
         self.scenario_path.write_text(scenario_yaml(self.scenario))
         self.state_file = workdir / "farm-controller-state.json"

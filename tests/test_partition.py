@@ -207,9 +207,6 @@ def _scenario_file(tmp_path: Path) -> Path:
 
     data = load_scenario("study-realtime").model_dump(mode="json")
     data["name"] = "partition"
-    # The study's law, as in tests/test_faults.py: these bounds were set for its live-set
-    # machinery; the default law has measured 0.16-0.19 MW here against the 0.15 MW bound.
-    data["farm_controller"]["law"] = "closed_loop"
     data["reference"] = {"kind": "constant", "power_mw": 4.5}
     path = tmp_path / "partition.yaml"
     path.write_text(scenario_yaml(Scenario.model_validate(data)))

@@ -81,3 +81,17 @@ def test_scripted_faults_lockstep_through_zenoh_gives_the_in_process_trace() -> 
     for column in a.column_names:
         assert a[column].equals(b[column]), f"column {column} differs"
     assert remote.summary["rms_error_mw"] == local.summary["rms_error_mw"]
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_default_law_rejoins_a_lost_agent_without_a_swing(seed) -> None:
+    """T2's agent lost for 30 s (its turbine held by the plant) and back as a fresh agent: the
+    farm stays within the grid code's 0.5 % of installed capacity (0.15 MW) throughout."""
+    data = load_scenario("scripted-faults").model_dump(mode="json")
+    data.update(seed=seed, duration_s=100.0)
+    data["reference"] = {"kind": "constant", "power_mw": 4.5}
+    data["events"] = [{"kind": "agent_lost", "turbine": "T2", "at_s": 40.0, "until_s": 70.0}]
+    farm = _turbine(run_in_process(parse_scenario(data)).trace, "farm")
+    time_s = farm["time_s"]
+    error_mw = np.abs(farm["p_gen_w"] - farm["reference_w"]) / 1e6
+    assert error_mw[time_s >= 30.0].max() < 0.15

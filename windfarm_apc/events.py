@@ -16,7 +16,13 @@ from __future__ import annotations
 import math
 
 from windfarm_apc.protocol import SetpointCommand
-from windfarm_apc.scenario import AgentLostEvent, Scenario, SetpointEvent, StatusFrozenEvent
+from windfarm_apc.scenario import (
+    AgentLostEvent,
+    LinkCutEvent,
+    Scenario,
+    SetpointEvent,
+    StatusFrozenEvent,
+)
 
 
 def _tick_at(time_s: float, dt_s: float) -> int:
@@ -30,7 +36,8 @@ class ScriptedEvents:
     def __init__(self, scenario: Scenario, farm_id: str | None = None) -> None:
         dt_s = scenario.plant.dt_s
         self.farm_id = scenario.farm_id if farm_id is None else farm_id
-        self._lost: list[tuple[str, int, float]] = []
+        # (turbine, first tick, end tick, first tick without its token)
+        self._lost: list[tuple[str, int, float, float]] = []
         self._frozen: list[tuple[str, int, float]] = []
         self._commands: dict[int, list[SetpointCommand]] = {}
         for k, event in enumerate(scenario.events):
@@ -40,23 +47,31 @@ class ScriptedEvents:
                     event.command(self.farm_id, start, dt_s, f"scenario-{k}"))
                 continue
             end = math.inf if event.until_s is None else _tick_at(event.until_s, dt_s)
-            window = (event.turbine, start, end)
             if isinstance(event, AgentLostEvent):
-                self._lost.append(window)
+                self._lost.append((event.turbine, start, end, start))
+            elif isinstance(event, LinkCutEvent):
+                token_gone = min(_tick_at(event.at_s + event.lease_s, dt_s), end)
+                self._lost.append((event.turbine, start, end, token_gone))
             elif isinstance(event, StatusFrozenEvent):
-                self._frozen.append(window)
+                self._frozen.append((event.turbine, start, end))
 
     @property
     def any(self) -> bool:
         return bool(self._lost or self._frozen or self._commands)
 
     def agent_lost(self, turbine_id: str, tick: int) -> bool:
-        return any(t == turbine_id and a <= tick < b for t, a, b in self._lost)
+        """Whether the agent is gone or cut off at ``tick``: it hears nothing, sends nothing."""
+        return any(t == turbine_id and a <= tick < b for t, a, b, _ in self._lost)
+
+    def token_alive(self, turbine_id: str, tick: int) -> bool:
+        """Whether its liveliness token is alive (a cut link's lives on for the lease)."""
+        return not any(t == turbine_id and g <= tick < b for t, _, b, g in self._lost)
 
     def agent_back(self, turbine_id: str, tick: int) -> bool:
-        """Whether a lost agent of this turbine comes back at ``tick`` (a fresh agent)."""
+        """Whether a lost agent of this turbine comes back at ``tick``: a fresh agent, or one
+        whose link is back (it restarts from the turbine as it is, as after a long gap)."""
         return (not self.agent_lost(turbine_id, tick)
-                and any(t == turbine_id and b == tick for t, _, b in self._lost))
+                and any(t == turbine_id and b == tick for t, _, b, _ in self._lost))
 
     def publishes_status(self, turbine_id: str, tick: int) -> bool:
         """Whether the agent publishes a status of ``tick``: while it runs, and at the tick it is
@@ -70,8 +85,8 @@ class ScriptedEvents:
         return any(t == turbine_id and a <= tick < b for t, a, b in self._frozen)
 
     def live(self, turbine_ids, tick: int) -> frozenset[str]:
-        """The turbines whose agent runs at ``tick``."""
-        return frozenset(t for t in turbine_ids if not self.agent_lost(t, tick))
+        """The turbines whose agent's liveliness token is alive at ``tick``."""
+        return frozenset(t for t in turbine_ids if self.token_alive(t, tick))
 
     def status_reaches_farm(self, turbine_id: str, tick: int) -> bool:
         return not (self.agent_lost(turbine_id, tick) or self.status_frozen(turbine_id, tick))

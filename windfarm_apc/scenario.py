@@ -115,6 +115,17 @@ class AgentLostEvent(_TimedEvent):
     until_s: Annotated[float, Field(gt=0.0)] | None = None
 
 
+class LinkCutEvent(_TimedEvent):
+    """A turbine's network link cut from ``at_s`` to ``until_s`` (no FIN, no RST: the packets
+    stop): its agent hears nothing and nobody hears it; its liveliness token lives on for
+    ``lease_s`` (the router's lease). Back, its agent restarts from the turbine as it is."""
+
+    kind: Literal["link_cut"]
+    turbine: Annotated[str, Field(pattern=TURBINE_ID_PATTERN, max_length=32)]
+    until_s: Annotated[float, Field(gt=0.0)] | None = None
+    lease_s: Annotated[float, Field(ge=0.0, le=60.0)] = 1.5
+
+
 class StatusFrozenEvent(_TimedEvent):
     """A turbine's statuses stop reaching the farm controller from ``at_s`` to ``until_s`` (its
     agent still runs and still gets its demands): the farm controller sees the last one age."""
@@ -161,7 +172,8 @@ class SetpointEvent(_TimedEvent):
 
 
 ScenarioEvent = Annotated[
-    Union[AgentLostEvent, StatusFrozenEvent, SetpointEvent], Field(discriminator="kind")
+    Union[AgentLostEvent, LinkCutEvent, StatusFrozenEvent, SetpointEvent],
+    Field(discriminator="kind")
 ]
 
 
@@ -210,7 +222,7 @@ class Scenario(_Strict):
             if event.at_s >= self.duration_s:
                 raise ValueError(f"{where}: at_s {event.at_s} is not before the end of the run "
                                  f"({self.duration_s} s)")
-            if isinstance(event, (AgentLostEvent, StatusFrozenEvent)):
+            if isinstance(event, (AgentLostEvent, LinkCutEvent, StatusFrozenEvent)):
                 if event.turbine not in ids:
                     raise ValueError(f"{where}: no turbine {event.turbine!r} (turbines: {ids})")
                 if event.until_s is not None and event.until_s <= event.at_s:

@@ -204,7 +204,8 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
     for tick in range(scenario.n_ticks):
         time_s = tick * dt_s
         first_row = len(rows.rows)
-        live = events.live(ids, tick)
+        live = events.live(ids, tick)  # their liveliness tokens
+        running = [not events.agent_lost(t, tick) for t in ids]  # heard and hearing
         for i, turbine_id in enumerate(ids):
             if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
                 controllers[i] = joining_turbine_controller(scenario, sensors, i)
@@ -223,7 +224,7 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
         step = farm.step(tick, got, live)
         # turbine phase: each controller applies its demand of tick k to the readings of tick k
         for i, controller in enumerate(controllers):
-            if ids[i] not in live:
+            if not running[i]:
                 continue
             commands: TurbineCommands
             commands, status = controller.step(measurements(sensors, i), step.demands_w[i], dt_s)
@@ -236,7 +237,7 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
                              torque_cmd)
         applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
         for i, turbine_id in enumerate(ids):
-            if turbine_id in live:
+            if running[i]:
                 rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i,
                                               last_steps[i]))
                 applied_w.append(float(last_steps[i].p_dem_w))

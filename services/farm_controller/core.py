@@ -199,6 +199,29 @@ class FarmController:
             raise ValueError(f"integrator_w must be a finite number, got {integrator_w!r}")
         self._integrator_w = float(integrator_w)
 
+    def resume(self, p_dem_w: Sequence[float], p_gen_w: Sequence[float],
+               saturated: Sequence[bool], following: Sequence[bool]) -> None:
+        """``closed_loop_aw`` taking over a running farm (a restarted controller): the demands
+        the turbines apply now are taken as this law's last ones, and each ``following``
+        turbine's gap between its demand and its power as the correction it needs, so the next
+        step asks the same of every turbine. The others start as on their way (no correction).
+        The other laws keep no such state (the study's resumes through ``bumpless_alpha``)."""
+        n = self._params.n_turbines
+        demand = np.clip(np.asarray(_finite_vector(p_dem_w, n, "p_dem_w")), 0.0,
+                         self._params.rated_power_w)
+        power = np.asarray(_finite_vector(p_gen_w, n, "p_gen_w"))
+        sat = np.asarray(_bool_vector(saturated, n))
+        follows = np.asarray(_bool_vector(following, n, "following")) & ~sat
+        self._last_demand_w = demand
+        self._last_power_w = power
+        self._last_saturated = sat
+        self._last_ramping = ~follows & ~sat
+        self._correction_w = np.where(follows, demand - power, 0.0)
+        self._integrator_w = float(np.sum(self._correction_w))
+        self._lag_window_s = np.zeros(n)
+        self._lag_start_w = power.copy()
+        self._lag_direction = np.zeros(n)
+
     def set_alpha(self, alpha: Sequence[float]) -> None:
         """Switch the nominal distribution bumplessly: the integrator state is kept."""
         self._params = dataclasses.replace(self._params, alpha=tuple(alpha))
@@ -213,6 +236,7 @@ class FarmController:
         freeze_integrator: bool = False,
         available_w: Sequence[float | None] | None = None,
         new_status: Sequence[bool] | None = None,
+        applied_w: Sequence[float | None] | None = None,
     ) -> FarmControllerOutput:
         """One tick: the farm reference r[k] and the statuses of tick k -> P_dem[k].
 
@@ -224,6 +248,11 @@ class FarmController:
         the cap ``closed_loop_aw`` gives an unsaturated turbine; the other laws ignore it.
         ``new_status``: per turbine, whether its status is of this tick (False: an older one
         used again, e.g. a late agent); ``closed_loop_aw`` reads no gap from a repeated power.
+        ``applied_w``: per turbine, the demand its controller applied last tick (its status's
+        ``p_dem_w``; None where unknown): ``closed_loop_aw`` reads each turbine's gap against
+        it rather than against what it sent, so a demand that came too late to be applied (a
+        real-time tick stepped on the clock) is not read as a disturbance. In the one-sample
+        loop the two are the same.
         """
         p = self._params
         n = p.n_turbines
@@ -262,7 +291,8 @@ class FarmController:
                    else np.asarray(_bool_vector(new_status, n, "new_status")))
             raw, mode = self._step_anti_windup(
                 r, p_gen, sat, float(dt_s), freeze_integrator,
-                _available_vector(available_w, n, p.rated_power_w), new)
+                _available_vector(available_w, n, p.rated_power_w), new,
+                _optional_vector(applied_w, n, "applied_w"))
             correction = tuple(d - a * r for d, a in zip(raw, alpha))
         elif p.law == "open_loop":
             mode = "off"
@@ -288,7 +318,8 @@ class FarmController:
 
     def _step_anti_windup(self, r: float, p_gen: tuple[float, ...], sat: tuple[bool, ...],
                           dt_s: float, freeze: bool, available: np.ndarray,
-                          new_status: np.ndarray) -> tuple[list[float], str]:
+                          new_status: np.ndarray,
+                          applied: np.ndarray | None = None) -> tuple[list[float], str]:
         """``closed_loop_aw`` (module docstring): targets water-filled against what each turbine
         can make, the next tick's fill within each turbine's reach, and the correction C as a
         disturbance observer on the turbines that follow. Returns the demands and the mode."""
@@ -322,6 +353,8 @@ class FarmController:
             mode = "starting"  # nothing expected yet: start from the measured state, C = 0
         else:
             last_demand = self._last_demand_w
+            if applied is not None:  # what each turbine did apply, where its status says
+                last_demand = np.where(np.isnan(applied), last_demand, applied)
             gap = last_demand - power
             # on its way: sent a target beyond its reach last tick, or off its demand by more
             # than its known gap c_i and moving towards it (however slowly: a turbine slower
@@ -613,6 +646,16 @@ def _available_vector(values, n: int, rated_w: float) -> np.ndarray:
             out[i] = float(v)
         else:
             raise ValueError(f"available_w entries must be None or finite numbers >= 0, got {v!r}")
+    return out
+
+
+def _optional_vector(values, n: int, name: str) -> np.ndarray | None:
+    """Finite numbers or None (-> NaN), n of them; None for no vector at all."""
+    if values is None:
+        return None
+    out = np.array([np.nan if v is None else v for v in values], dtype=float)
+    if out.shape != (n,) or np.any(np.isinf(out)):
+        raise ValueError(f"{name} must have {n} finite numbers or None, got {values!r}")
     return out
 
 

@@ -120,12 +120,13 @@ class PlantPIController:
         freeze_integrator: bool = False,
         available_w: Sequence[float | None] | None = None,
         new_status: Sequence[bool] | None = None,
+        applied_w: Sequence[float | None] | None = None,
     ) -> FarmControllerOutput:
         """One tick: the plant reference and the turbines' powers of tick k -> P_dem[k].
 
-        ``saturated``, ``available_w`` and ``new_status`` are not used (a plant controller sees
-        the power at the point of connection only); ``freeze_integrator`` holds I this tick (an incomplete
-        measurement), as the farm's own law does.
+        ``saturated``, ``available_w``, ``new_status`` and ``applied_w`` are not used (a plant
+        controller sees the power at the point of connection only); ``freeze_integrator`` holds
+        I this tick (an incomplete measurement), as the farm's own law does.
         """
         p = self._p
         n = p.n_turbines

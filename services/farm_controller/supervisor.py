@@ -264,7 +264,9 @@ class FarmSupervisor:
             reference_controlled_w,
             [p if c else 0.0 for p, c in zip(p_w, controlled)],
             saturated, dt_s, freeze_integrator=not complete, available_w=available,
-            new_status=[t in got for t in self.ids])
+            new_status=[t in got for t in self.ids],
+            applied_w=[s.p_dem_w if s is not None and c else None
+                       for s, c in zip(statuses, controlled)])
         demands_w = tuple(out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i])
                           for i in range(n))
         self.last_demands_w = dict(zip(self.ids, demands_w))
@@ -345,10 +347,27 @@ class FarmSupervisor:
             else:
                 demands_w.append(clip_demand_w(p_w[i]))
         target = target_alpha(self.nominal_alpha, controlled)
+        law = self.farm.params.law if self.shares_alpha else None
         solved = None
-        if self.shares_alpha and self.farm.params.law == "closed_loop":
+        # a controller starting on a running farm: the agents already apply a farm's demands
+        resuming = before is None and any(
+            getattr(s, "demand_source", None) not in (None, "initial") for s in statuses if s)
+        if law == "closed_loop":
             solved = bumpless_alpha(demands_w, saturated, controlled, reference_w,
                                     self.farm.integrator_w)
+        elif law == "closed_loop_aw" and (resuming or (before is not None
+                                                       and controlled != before)):
+            # the fill shares the reference in proportion to alpha: alpha at the shares of the
+            # demands in force keeps them (a rejoining turbine is not asked for nothing)
+            if resuming:
+                self.farm.resume([d if c else 0.0 for d, c in zip(demands_w, controlled)],
+                                 [p if c else 0.0 for p, c in zip(p_w, controlled)], saturated,
+                                 [s is not None and getattr(s, "demand_source", None)
+                                  not in (None, "initial") for s in statuses])
+            shares = [d if c else 0.0 for d, c in zip(demands_w, controlled)]
+            total = math.fsum(shares)
+            if total > 0.0:
+                solved = (tuple(x / total for x in shares), self.farm.integrator_w)
         if solved is None:
             self.blend.start(self.farm.alpha if before is not None else target, target,
                              self.alpha_ramp_s if before is not None else 0.0)

@@ -265,8 +265,8 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             time_s = tick * node.dt_s
             for i in commanding:
                 lost.command_arrived(i, True, time_s)
-            lost.step(time_s, node.dt_s, [i in commanding for i in range(n)], node.sensors,
-                      pitch, torque)
+            lost.step(time_s, node.dt_s, [events.token_alive(t, tick) for t in node.ids],
+                      node.sensors, pitch, torque)
             _log_lost_agent_events(lost, node.ids)
         node.publish_wind_field()
         node.step(pitch, torque)

@@ -105,9 +105,11 @@ class HyconPowerTracking:
     def step(self, reference_w: float, p_gen_w: Sequence[float], saturated: Sequence[bool],
              dt_s: float | None = None, *, freeze_integrator: bool = False,
              available_w: Sequence[float | None] | None = None,
-             new_status: Sequence[bool] | None = None) -> FarmControllerOutput:
-        """One tick through hycon; ``saturated``, ``available_w``, ``new_status`` and
-        ``freeze_integrator`` are not used (hycon's law has no integrator and no saturation input)."""
+             new_status: Sequence[bool] | None = None,
+             applied_w: Sequence[float | None] | None = None) -> FarmControllerOutput:
+        """One tick through hycon; ``saturated``, ``available_w``, ``new_status``,
+        ``applied_w`` and ``freeze_integrator`` are not used (hycon's law has no integrator
+        and no saturation input)."""
         if dt_s is not None and float(dt_s) != self.controller.dt:
             self.controller._s.dt = float(dt_s)  # hycon reads dt from its interface
         powers = [float(p) for p in p_gen_w]
