@@ -41,16 +41,23 @@ def test_scripted_faults_in_process_lose_an_agent_freeze_a_status_and_take_a_set
     # the setpoint reaches the farm at 55 s and the farm follows it
     assert np.all(farm["reference_w"][time_s < 55.0] == 9e6)
     assert np.all(farm["reference_w"][time_s >= 55.0] == 7e6)
-    assert error_mw[time_s >= 70.0].max() < 0.3
+    # T3's link cut: offline while cut (the trace has no status of it), the farm kept on 7 MW
+    t3 = _turbine(run.trace, "T3")
+    cut = (time_s >= 60.0) & (time_s < 64.0)
+    assert set(t3["mode"][cut]) == {"offline"} and "offline" not in set(t3["mode"][time_s >= 64.0])
+    assert error_mw[time_s >= 62.0].max() < 0.15
 
 
 def test_the_farm_state_shows_the_scripted_faults() -> None:
     """The farm controller's core, stepped in process: T2 offline while its agent is lost, T1
     offline once its frozen status is older than its age limit, the setpoint applied."""
-    scenario = load_scenario("scripted-faults").with_overrides(duration_s=60.0)
+    scenario = load_scenario("scripted-faults").with_overrides(duration_s=70.0)
     events = ScriptedEvents(scenario)
     dt_s = scenario.plant.dt_s
     assert events.live(scenario.turbine_ids, int(25.0 / dt_s)) == {"T1", "T3"}
+    # a cut link's token lives on for its lease, its agent is cut off at once
+    assert events.agent_lost("T3", int(60.5 / dt_s)) and events.token_alive("T3", int(60.5 / dt_s))
+    assert not events.token_alive("T3", int(62.0 / dt_s))
     assert events.agent_back("T2", int(35.0 / dt_s))
     assert not events.status_reaches_farm("T1", int(46.0 / dt_s))
     assert [c.power_w for c in events.commands(int(55.0 / dt_s))] == [7e6]
