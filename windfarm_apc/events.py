@@ -8,7 +8,9 @@ silent and joins again as a fresh agent, the farm controller leaves the turbine 
 set (and takes the plant's reading of it) or stops receiving its statuses, and the TSO's
 commands reach the farm controller at their tick. An event at ``at_s`` takes effect at the
 first tick at or after it; ``until_s`` ends it the same way. A lost agent dies after its status
-of its first lost tick, before its step.
+of its first lost tick, before its step. The plant's lost-agent handling runs on farm time with
+the plant's default settings in process (``services.plant.lost_agents``), and with its
+``--lost-agent`` settings in lockstep (the same unless changed).
 """
 
 from __future__ import annotations

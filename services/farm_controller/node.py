@@ -14,7 +14,9 @@ applied. The live turbines come from a liveliness subscription with history.
 
 - **lockstep**: waits until every agent is live, then per tick waits for every status of tick k
   (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after
-  the last tick once the plant has left.
+  the last tick once the plant has left. A scenario's scripted faults (``windfarm_apc.events``)
+  take a turbine's status out (lost agent, frozen status: the plant's reading of it is waited
+  for instead) or its token (the live set), and its TSO commands arrive at their tick.
 - **realtime**: steps tick k when ``supervisor.FarmSupervisor`` says it is due (every status of
   k expected is in, or the plant's ``ClockTick`` of a later tick arrived). Its demands carry
   tick k: the agents re-step tick k on them if they arrive before reading k+1, else use them as
@@ -47,9 +49,9 @@ from pydantic import Field, model_validator
 
 from services.farm_controller.grid_code import FallbackSettings
 from services.farm_controller.supervisor import FarmStep
-from windfarm_apc.events import ScriptedEvents
 from services.farm_controller.tso_link import TsoLink
 from windfarm_apc import protocol
+from windfarm_apc.events import ScriptedEvents
 from windfarm_apc.persistence import StateFileError, read_json_state, write_json_atomic
 from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
 from windfarm_apc.networked import (

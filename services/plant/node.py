@@ -101,18 +101,18 @@ class PlantSettings(FarmNodeSettings):
     )
     lost_agent: Literal["hold", "greedy", "stop"] = Field(
         LOST_AGENT_POLICY,
-        description="realtime: what a turbine does while its agent is lost (token gone or no "
+        description="realtime and scripted faults: what a turbine does while its agent is lost (token gone or no "
         "command for agent_timeout_s): hold its last commands, or run its local controller "
         "greedy (rated power asked) or to a stop (zero power asked)",
     )
     agent_timeout_s: float = Field(
         AGENT_TIMEOUT_S, gt=0.0, allow_inf_nan=False,
-        description="realtime: a turbine without a command from its agent for this long is "
+        description="realtime and scripted faults: a turbine without a command from its agent for this long is "
         "offline (a lost token makes it offline at once)",
     )
     lost_agent_hold_s: float = Field(
         LOST_AGENT_HOLD_S, ge=0.0, allow_inf_nan=False,
-        description="realtime: an offline turbine holds its last commands this long before "
+        description="realtime and scripted faults: an offline turbine holds its last commands this long before "
         "lost_agent applies",
     )
 
