@@ -256,8 +256,12 @@ def test_lfsm_o_is_not_slowed_by_the_gradient_constraint():
 
 def test_lfsm_u_raises_relative_to_installed_capacity_from_the_reserve_only():
     m = manager()
-    # 30 MW * (49.8 - 49.7) / 50 / 0.05 = 1.2 MW
+    # without a known available power there is no reserve to take it from: nothing
     d = m.step(0.0, 0.1, frequency_hz=49.7, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.frequency_adjustment_w) == (10 * MW, 0.0)
+    # 30 MW * (49.8 - 49.7) / 50 / 0.05 = 1.2 MW
+    d = m.step(0.05, 0.05, frequency_hz=49.7, available_power_w=20 * MW,
+               scenario_reference_w=10 * MW)
     assert (d.reference_w, d.winner) == (pytest.approx(11.2 * MW), "lfsm_u")
     assert d.frequency_adjustment_w == pytest.approx(1.2 * MW)
     d = m.step(0.1, 0.1, frequency_hz=49.7, available_power_w=10.5 * MW, scenario_reference_w=10 * MW)
@@ -275,7 +279,8 @@ def test_fsm_droop_and_deadband_both_directions():
         49.95: +0.48,  # +30 MW * (0.05 - 0.01) / 50 / 0.05
     }
     for k, (f, change_mw) in enumerate(cases.items()):
-        d = m.step(0.1 * k, 0.1, frequency_hz=f, scenario_reference_w=ref)
+        d = m.step(0.1 * k, 0.1, frequency_hz=f, scenario_reference_w=ref,
+                   available_power_w=25 * MW)  # the upward response needs a known reserve
         assert d.reference_w == pytest.approx(ref + change_mw * MW), f
         assert d.winner == ("scenario" if change_mw == 0.0 else "fsm")
     # beyond 50.2 Hz: FSM stays at its 50.2 Hz value (-2.28 MW), LFSM-O adds its own part:

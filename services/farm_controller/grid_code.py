@@ -86,6 +86,25 @@ INTERPOLATIONS = ("linear", "hold")
 LFSM_O_BASES = ("reference", "rated")
 FALLBACK_MODES = ("default", "last")
 _EPS_S = 1e-9
+# Functions with a window: one dated later than now waits beside the one in force.
+TIMED_FUNCTIONS = (SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA)
+MAX_WAITING_PER_KIND = 32  # a schedule of setpoints, not an unbounded queue
+# A frequency reading outside this band, or moving faster than this from the last plausible
+# one, is a faulty meter, not the grid (an islanded grid's worst rate of change of frequency
+# is a few Hz/s; the continental grid's under 1 Hz/s): rejected and counted.
+PLAUSIBLE_FREQUENCY_HZ = (47.0, 52.0)
+MAX_FREQUENCY_RATE_HZ_S = 5.0
+
+
+def _timed_kind(function: object) -> str | None:
+    """The kind of a function with a window (``TIMED_FUNCTIONS``), else None."""
+    if isinstance(function, AbsoluteConstraint):
+        return SOURCE_ABSOLUTE
+    if isinstance(function, PointSchedule | RegulationSchedule):
+        return SOURCE_SCHEDULE
+    if isinstance(function, DeltaConstraint):
+        return SOURCE_DELTA
+    return None
 
 
 # ---------------------------------------------------------------------------- validation
@@ -419,10 +438,35 @@ class ReferenceManager:
         self._time_s: float | None = None  # time of the last step
         self._pending_contact = False
         self._pending_frequency: float | None = None
+        # functions dated later than the last step, by kind, in start order, each with its place
+        # in the order of application, which settles equal starts (the later one wins); the
+        # place of the one in force of each kind
+        self.waiting: dict[str, list[tuple[int, object]]] = {k: [] for k in TIMED_FUNCTIONS}
+        self._n_applied = 0
+        # (the step it first acted at, its place) of the one in force of each kind
+        self._in_force_key: dict[str, tuple] = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
+        self.rejected_frequency_readings = 0
 
     # -- setting functions
     def apply(self, function: GridCodeFunction) -> None:
-        """Put a function in force (replacing the one of its kind)."""
+        """Put a function in force (replacing the one of its kind). One dated later than the
+        last step (``start_s`` ahead) waits beside the one in force and takes over at its start
+        (a later one of the same kind and start replaces it)."""
+        kind = _timed_kind(function)
+        start_s = getattr(function, "start_s", None)
+        now_s = self._time_s if self._time_s is not None else 0.0
+        if kind is not None:
+            self._n_applied += 1
+        if kind is not None and start_s is not None and start_s > now_s + _EPS_S:
+            queue = [(n, f) for n, f in self.waiting[kind] if abs(f.start_s - start_s) > _EPS_S]
+            if len(queue) >= MAX_WAITING_PER_KIND:
+                raise ValueError(f"at most {MAX_WAITING_PER_KIND} {kind} functions may wait")
+            queue.append((self._n_applied, function))
+            queue.sort(key=lambda entry: entry[1].start_s)
+            self.waiting[kind] = queue
+            return
+        if kind is not None:
+            self._in_force_key[kind] = (None, self._n_applied)  # None: the next step
         if isinstance(function, AbsoluteConstraint):
             self.absolute = function
             self._absolute_value_w = None
@@ -445,17 +489,32 @@ class ReferenceManager:
         if function not in CLEARABLE:
             raise ValueError(f"function must be one of {', '.join(CLEARABLE)}; got {function!r}")
         setattr(self, function, None)
+        if function in self.waiting:
+            self.waiting[function] = []  # the ones waiting go too
         if function == SOURCE_ABSOLUTE:
             self._absolute_value_w = None
 
     def measure_frequency(self, frequency_hz: float, time_s: float | None = None) -> None:
-        """A grid frequency measurement (taken at ``time_s``, default: the next step's time)."""
+        """A grid frequency measurement (taken at ``time_s``, default: the next step's time).
+        One outside ``PLAUSIBLE_FREQUENCY_HZ``, or moving faster than
+        ``MAX_FREQUENCY_RATE_HZ_S`` from the last plausible one, is rejected (counted in
+        ``rejected_frequency_readings``); the last plausible one stays in force."""
         f = _positive(frequency_hz, "frequency_hz")
         if time_s is None:
             self._pending_frequency = f
-        else:
-            self._frequency_hz = f
-            self._frequency_time_s = _non_negative(time_s, "time_s")
+            return
+        time_s = _non_negative(time_s, "time_s")
+        low, high = PLAUSIBLE_FREQUENCY_HZ
+        too_fast = False
+        if self._frequency_hz is not None and self._frequency_time_s is not None:
+            # two readings of one tick: judged over the tick they share at least
+            elapsed_s = max(time_s - self._frequency_time_s, 0.1)
+            too_fast = abs(f - self._frequency_hz) / elapsed_s > MAX_FREQUENCY_RATE_HZ_S
+        if not low <= f <= high or too_fast:
+            self.rejected_frequency_readings += 1
+            return
+        self._frequency_hz = f
+        self._frequency_time_s = time_s
 
     def note_contact(self, time_s: float | None = None) -> None:
         """A message from the TSO arrived (for the communication-loss fallback)."""
@@ -486,6 +545,7 @@ class ReferenceManager:
             "frequency_response": function(self.frequency_response),
             "absolute_value_w": self._absolute_value_w,
             "reference_in_force_w": self._gradient_state_w,
+            "waiting": {kind: [function(f) for _, f in queue] for kind, queue in self.waiting.items()},
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -502,12 +562,7 @@ class ReferenceManager:
             "delta": ("DeltaConstraint",), "gradient": ("GradientConstraint",),
             "stop": ("StopCommand",), "frequency_response": ("FrequencyResponseSettings",),
         }
-        restored: dict[str, object] = {}
-        for name, type_names in allowed.items():
-            entry = snapshot.get(name)
-            if entry is None:
-                restored[name] = None
-                continue
+        def parse(name: str, entry, type_names):
             if not isinstance(entry, dict) or entry.get("type") not in type_names:
                 raise ValueError(f"snapshot {name} must be one of {type_names}, got {entry!r:.80}")
             fields = {k: v for k, v in entry.items() if k != "type"}
@@ -517,9 +572,27 @@ class ReferenceManager:
             if "signal" in fields and isinstance(fields["signal"], list):
                 fields["signal"] = tuple(fields["signal"])
             try:
-                restored[name] = types[entry["type"]](**fields)
+                return types[entry["type"]](**fields)
             except TypeError as error:
                 raise ValueError(f"snapshot {name}: {error}") from None
+
+        restored: dict[str, object] = {}
+        for name, type_names in allowed.items():
+            entry = snapshot.get(name)
+            restored[name] = None if entry is None else parse(name, entry, type_names)
+        waiting_entry = snapshot.get("waiting") or {}
+        if not isinstance(waiting_entry, dict) or not set(waiting_entry) <= set(TIMED_FUNCTIONS):
+            raise ValueError(f"snapshot waiting must map {TIMED_FUNCTIONS} to lists")
+        waiting: dict[str, list] = {kind: [] for kind in TIMED_FUNCTIONS}
+        for kind, entries in waiting_entry.items():
+            if not isinstance(entries, list) or len(entries) > MAX_WAITING_PER_KIND:
+                raise ValueError(f"snapshot waiting {kind} must be a list of at most "
+                                 f"{MAX_WAITING_PER_KIND} functions")
+            functions = [parse(f"waiting {kind}", e, allowed[kind]) for e in entries]
+            if any(f.start_s is None for f in functions):
+                raise ValueError(f"snapshot waiting {kind}: every waiting function has a start_s")
+            # in the order they were saved, after the ones in force (which started before)
+            waiting[kind] = sorted(enumerate(functions, start=1), key=lambda e: e[1].start_s)
         absolute_value = _optional(_non_negative, snapshot.get("absolute_value_w"), "absolute_value_w")
         in_force = _optional(_non_negative, snapshot.get("reference_in_force_w"), "reference_in_force_w")
         for name, value in restored.items():
@@ -527,6 +600,9 @@ class ReferenceManager:
                 self.frequency_response = value or FrequencyResponseSettings()
             else:
                 setattr(self, name, value)
+        self.waiting = waiting
+        self._n_applied = sum(len(queue) for queue in waiting.values())
+        self._in_force_key = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
         self._absolute_value_w = absolute_value if self.absolute is not None else None
         self._gradient_state_w = in_force
         self._lfsm_o_basis_w = None
@@ -559,6 +635,7 @@ class ReferenceManager:
         previous_w = self._gradient_state_w
 
         self._resolve_start_times(time_s)
+        self._take_over_waiting(time_s)
         self._expire(time_s)
         in_fallback = self._in_fallback(time_s)
         active: list[SourceLimit] = [SourceLimit(SOURCE_CAPACITY, capacity)]
@@ -636,13 +713,33 @@ class ReferenceManager:
             if function is not None and function.start_s is None:
                 end_s = getattr(function, "end_s", None)
                 if end_s is not None and end_s <= time_s + _EPS_S:
-                    self.clear(name)  # its end has already passed
+                    setattr(self, name, None)  # its end has already passed
+                    if name == SOURCE_ABSOLUTE:
+                        self._absolute_value_w = None
                 else:
                     setattr(self, name, dataclasses.replace(function, start_s=time_s))
 
+    def _take_over_waiting(self, time_s: float) -> None:
+        """Waiting functions whose start has come replace the one in force: of those that
+        started, the one that started last (of equal starts, the one applied last) is in force."""
+        for kind, queue in self.waiting.items():
+            acted_s, order = self._in_force_key[kind]
+            if acted_s is None:  # applied since the last step: it acts from this one
+                self._in_force_key[kind] = acted_s, order = time_s, order
+            due = [(f.start_s, n, f) for n, f in queue if f.start_s <= time_s + _EPS_S]
+            if not due:
+                continue
+            self.waiting[kind] = [(n, f) for n, f in queue if f.start_s > time_s + _EPS_S]
+            start_s, newest_order, newest = max(due, key=lambda entry: entry[:2])
+            if getattr(self, kind) is None or (start_s, newest_order) > (acted_s, order):
+                setattr(self, kind, newest)
+                self._in_force_key[kind] = (start_s, newest_order)
+                if kind == SOURCE_ABSOLUTE:
+                    self._absolute_value_w = None
+
     def _expire(self, time_s: float) -> None:
         if self.absolute is not None and self.absolute.end_s is not None and time_s >= self.absolute.end_s - _EPS_S:
-            self.clear(SOURCE_ABSOLUTE)
+            self.absolute, self._absolute_value_w = None, None  # the waiting ones stay
         if self.delta is not None and self.delta.end_s is not None and time_s >= self.delta.end_s - _EPS_S:
             self.delta = None
 
@@ -705,8 +802,9 @@ class ReferenceManager:
         adjustment_w = fsm_w + lfsm_u_w
         if adjustment_w != 0.0:
             adjusted = reference_w + adjustment_w
-            if adjustment_w > 0.0 and available is not None:
-                adjusted = min(adjusted, max(reference_w, available))  # only from the reserve
+            if adjustment_w > 0.0:  # only from the reserve, which must be known
+                adjusted = min(adjusted, reference_w if available is None
+                               else max(reference_w, available))
             adjusted = min(max(adjusted, 0.0), capacity)
             adjustment_w = adjusted - reference_w
             if fsm_w != 0.0:

@@ -317,6 +317,7 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
     counters = core.counters
     return {"ticks": steps, "missing_statuses": counters.missing_statuses,
             "tso_messages": dict(node.tso.counts),
+            "frequency_readings_rejected": node.tso.manager.rejected_frequency_readings,
             "live_set_changes": counters.live_set_changes, "frozen_ticks": counters.frozen_ticks}
 
 

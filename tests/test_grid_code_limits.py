@@ -1,0 +1,194 @@
+"""The operator's limits hold against every input the grid-code core takes: functions dated in
+the future, implausible frequency readings. Each test failed on the core before its fix."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.farm_controller.grid_code import (
+    AbsoluteConstraint,
+    DeltaConstraint,
+    ReferenceManager,
+)
+
+MW = 1e6
+CAPACITY_W = 30 * MW
+
+
+def run(m: ReferenceManager, t0_s: float, t1_s: float, dt_s: float = 0.1, **step) -> list:
+    decisions, k = [], 0
+    while t0_s + k * dt_s < t1_s - 1e-9:
+        decisions.append(m.step(t0_s + k * dt_s, dt_s, **step))
+        k += 1
+    return decisions
+
+
+def test_a_future_setpoint_waits_beside_the_one_in_force_and_takes_over_at_its_start():
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(AbsoluteConstraint(power_w=5 * MW))
+    run(m, 0.0, 10.0, scenario_reference_w=9 * MW)
+    m.apply(AbsoluteConstraint(power_w=3 * MW, start_s=3600.0))  # 3 MW in an hour
+    before = run(m, 10.0, 20.0, scenario_reference_w=9 * MW)
+    assert {d.reference_w for d in before} == {5 * MW}  # the 5 MW stay in force meanwhile
+    assert m.step(3599.9, 0.1, scenario_reference_w=9 * MW).reference_w == 5 * MW
+    assert m.step(3600.0, 0.1, scenario_reference_w=9 * MW).reference_w == 3 * MW
+
+
+def test_several_future_setpoints_take_over_in_turn_and_survive_a_snapshot():
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(AbsoluteConstraint(power_w=8 * MW))
+    m.step(0.0, 0.1)
+    m.apply(AbsoluteConstraint(power_w=4 * MW, start_s=100.0, end_s=200.0))
+    m.apply(AbsoluteConstraint(power_w=6 * MW, start_s=50.0))
+    restored = ReferenceManager(CAPACITY_W)
+    restored.restore(m.snapshot())
+    for manager in (m, restored):
+        assert manager.step(10.0, 0.1).reference_w == 8 * MW
+        assert manager.step(50.0, 0.1).reference_w == 6 * MW
+        assert manager.step(100.0, 0.1).reference_w == 4 * MW
+        # the 4 MW window ends: nothing of the replaced ones comes back
+        assert manager.step(200.0, 0.1).reference_w == CAPACITY_W
+
+
+def test_a_future_reserve_waits_too_and_clearing_takes_out_the_waiting_ones():
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(DeltaConstraint(delta_w=1 * MW))
+    m.step(0.0, 0.1, available_power_w=10 * MW)
+    m.apply(DeltaConstraint(delta_w=3 * MW, start_s=60.0))
+    assert m.step(1.0, 0.1, available_power_w=10 * MW).reference_w == 9 * MW
+    assert m.step(60.0, 0.1, available_power_w=10 * MW).reference_w == 7 * MW
+    m.apply(AbsoluteConstraint(power_w=2 * MW, start_s=100.0))
+    m.clear("absolute")
+    assert m.step(100.0, 0.1, available_power_w=10 * MW).reference_w == 7 * MW
+
+
+@pytest.mark.parametrize("reading_hz", [40.5, 46.9, 52.1, 60.0])
+def test_an_implausible_frequency_reading_is_rejected_and_counted(reading_hz):
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(AbsoluteConstraint(power_w=5 * MW))
+    m.step(0.0, 0.1, frequency_hz=50.0, available_power_w=10.5 * MW)
+    d = m.step(0.1, 0.1, frequency_hz=reading_hz, available_power_w=10.5 * MW)
+    assert d.reference_w == 5 * MW
+    assert d.frequency_hz == 50.0  # the last plausible reading stays in force
+    assert m.rejected_frequency_readings == 1
+
+
+def test_a_frequency_jumping_faster_than_any_grid_is_rejected():
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(AbsoluteConstraint(power_w=5 * MW))
+    m.step(0.0, 0.1, frequency_hz=50.0, available_power_w=10 * MW)
+    d = m.step(0.1, 0.1, frequency_hz=48.0, available_power_w=10 * MW)  # 20 Hz/s
+    assert d.reference_w == 5 * MW and m.rejected_frequency_readings == 1
+    # a real under-frequency event (well below 1 Hz/s here) is followed
+    for k in range(2, 12):
+        d = m.step(0.1 * k, 0.1, frequency_hz=50.0 - 0.05 * (k - 1), available_power_w=10 * MW)
+    assert d.frequency_hz == pytest.approx(49.5) and d.reference_w > 5 * MW
+    assert m.rejected_frequency_readings == 1
+
+
+def test_lfsm_u_never_raises_the_reference_without_a_known_available_power():
+    m = ReferenceManager(CAPACITY_W)
+    m.apply(AbsoluteConstraint(power_w=5 * MW))
+    d = m.step(0.0, 0.1, frequency_hz=49.0)  # a plausible under-frequency, no available power
+    assert d.reference_w == 5 * MW
+    d = m.step(0.1, 0.1, frequency_hz=49.0, available_power_w=6 * MW)
+    assert 5 * MW < d.reference_w <= 6 * MW  # from the reserve, up to what the farm can make
+
+
+# ------------------------------------------------------------------ the limit as a property
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+DT_S = 0.5
+HORIZON_S = 60.0
+
+_times = st.floats(0.0, HORIZON_S, allow_nan=False).map(lambda t: round(t / DT_S) * DT_S)
+_power = st.floats(0.0, CAPACITY_W, allow_nan=False)
+_absolute = st.tuples(st.just("absolute"), _power, st.one_of(st.none(), _times),
+                      st.one_of(st.none(), st.floats(1.0, 30.0)))
+_delta = st.tuples(st.just("delta"), st.floats(0.0, 10 * MW), st.one_of(st.none(), _times),
+                   st.none())
+_clear = st.tuples(st.just("clear"), st.sampled_from(["absolute", "delta"]), st.none(),
+                   st.none())
+_frequency = st.tuples(st.just("frequency"), st.floats(30.0, 70.0), st.none(), st.none())
+_commands = st.lists(st.tuples(_times, st.one_of(_absolute, _delta, _clear, _frequency)),
+                     max_size=12)
+
+
+class Oracle:
+    """The functions in force, from the commands alone: of each kind, the one with the latest
+    effective start (its start_s, or when it was applied if that is later) that has come, unless
+    it has ended or a clear came after it; a later one replaces it even if it asks for more."""
+
+    def __init__(self) -> None:
+        self.applied: dict[str, list] = {"absolute": [], "delta": []}
+        self.n_applied = 0  # the order of application breaks ties
+
+    def apply(self, at_s, kind, value, start_s, duration_s) -> None:
+        effective = at_s if start_s is None or start_s <= at_s else start_s
+        end_s = None if duration_s is None else effective + duration_s
+        self.n_applied += 1
+        self.applied[kind].append((effective, self.n_applied, value, end_s))
+
+    def clear(self, at_s, kind) -> None:
+        self.applied[kind] = []  # the waiting ones too
+
+    def in_force(self, kind, t_s):
+        started = [a for a in self.applied[kind] if a[0] <= t_s + 1e-9]
+        if not started:
+            return None
+        latest = max(started, key=lambda a: (a[0], a[1]))
+        return None if latest[3] is not None and t_s >= latest[3] - 1e-9 else latest[2]
+
+
+@settings(max_examples=300, deadline=None)
+@given(commands=_commands, available_w=st.floats(1 * MW, 25 * MW),
+       scenario_w=st.floats(0.0, CAPACITY_W))
+def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, available_w, scenario_w):
+    """Random absolute setpoints (windows, future starts), reserves, clears and frequency
+    readings (plausible or not) on a clock, with a restart from the snapshot half way: the
+    reference never exceeds the lowest limit in force by more than the upward frequency
+    response allows (up to the available power, only with a plausible under-frequency)."""
+    m, oracle = ReferenceManager(CAPACITY_W), Oracle()
+    by_time: dict[float, list] = {}
+    for at_s, command in commands:
+        by_time.setdefault(at_s, []).append(command)
+    n_ticks = int(HORIZON_S / DT_S) + 20
+    for k in range(n_ticks):
+        t_s = k * DT_S
+        frequency = None
+        for kind, value, start_s, duration_s in by_time.get(t_s, []):
+            if kind == "clear":
+                m.clear(value)
+                oracle.clear(t_s, value)
+            elif kind == "frequency":
+                frequency = value
+            else:
+                start = None if start_s is None else start_s
+                end = None if duration_s is None else (max(start or t_s, t_s) + duration_s)
+                if kind == "absolute":
+                    m.apply(AbsoluteConstraint(power_w=value, start_s=start, end_s=end))
+                else:
+                    m.apply(DeltaConstraint(delta_w=value, start_s=start, end_s=end))
+                oracle.apply(t_s, kind, value, start_s, duration_s)
+        if k == n_ticks // 2:  # a restart of the farm controller: the snapshot is all it has
+            restored = ReferenceManager(CAPACITY_W)
+            restored.restore(m.snapshot())
+            m = restored
+        d = m.step(t_s, DT_S, available_power_w=available_w, frequency_hz=frequency,
+                   scenario_reference_w=scenario_w)
+        limit = CAPACITY_W
+        absolute = oracle.in_force("absolute", t_s)
+        if absolute is not None:
+            limit = min(limit, absolute)
+        else:
+            limit = min(limit, scenario_w)
+        delta = oracle.in_force("delta", t_s)
+        if delta is not None:
+            limit = min(limit, max(available_w - delta, 0.0))
+        allowed = limit
+        if d.frequency_hz is not None and d.frequency_hz < 50.0:
+            assert 47.0 <= d.frequency_hz  # an implausible reading never gets in force
+            allowed = max(limit, available_w)  # the upward response, from the reserve only
+        assert d.reference_w <= allowed + 1e-6, (t_s, d)
