@@ -197,8 +197,12 @@ def test_stop_ramps_to_zero_at_its_rate_and_release_ramps_back_at_the_gradient()
     assert seen[19].reference_w == 0.0 and seen[23].reference_w == 0.0
     m.apply(GradientConstraint(ramp_up_w_per_s=0.2 * MW))
     m.clear("stop")
+    # the release gradient (10 % of 30 MW a minute, 50 kW/s) is stricter than the gradient's
     d = m.step(12.5, 0.5, scenario_reference_w=10 * MW)
-    assert (d.reference_w, d.winner) == (pytest.approx(0.1 * MW), "gradient")
+    assert (d.reference_w, d.winner) == (pytest.approx(0.025 * MW), "release")
+    m.apply(GradientConstraint(ramp_up_w_per_s=0.01 * MW))  # now the gradient is stricter
+    d = m.step(13.0, 0.5, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.winner) == (pytest.approx(0.03 * MW), "gradient")
 
 
 def test_stop_uses_the_gradient_down_rate_else_stops_at_once():
@@ -326,8 +330,8 @@ def test_communication_loss_falls_back_to_the_default_setpoint_and_recovers():
     assert (d.reference_w, d.winner, d.in_fallback) == (4 * MW, "fallback", True)
     assert "absolute" not in limits(d)
     m.note_contact()  # a message (or heartbeat) from the TSO
-    d = m.step(5.1, 0.1)
-    assert (d.reference_w, d.winner, d.in_fallback) == (12 * MW, "absolute", False)
+    d = m.step(5.1, 0.1)  # back up to the absolute 12 MW at the release gradient (50 kW/s)
+    assert (d.reference_w, d.winner, d.in_fallback) == (4.005 * MW, "release", False)
 
 
 def test_communication_loss_in_last_mode_keeps_the_last_valid_setpoint():

@@ -1,5 +1,6 @@
 """The operator's limits hold against every input the grid-code core takes: functions dated in
-the future, implausible frequency readings. Each test failed on the core before its fix."""
+the future, implausible frequency readings, releases of a stop or of a fallback. Each test
+failed on the core before its fix."""
 
 from __future__ import annotations
 
@@ -112,7 +113,8 @@ _delta = st.tuples(st.just("delta"), st.floats(0.0, 10 * MW), st.one_of(st.none(
 _clear = st.tuples(st.just("clear"), st.sampled_from(["absolute", "delta"]), st.none(),
                    st.none())
 _frequency = st.tuples(st.just("frequency"), st.floats(30.0, 70.0), st.none(), st.none())
-_commands = st.lists(st.tuples(_times, st.one_of(_absolute, _delta, _clear, _frequency)),
+_stop = st.tuples(st.sampled_from(["stop", "release"]), st.none(), st.none(), st.none())
+_commands = st.lists(st.tuples(_times, st.one_of(_absolute, _delta, _clear, _frequency, _stop)),
                      max_size=12)
 
 
@@ -146,11 +148,16 @@ class Oracle:
 @given(commands=_commands, available_w=st.floats(1 * MW, 25 * MW),
        scenario_w=st.floats(0.0, CAPACITY_W))
 def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, available_w, scenario_w):
-    """Random absolute setpoints (windows, future starts), reserves, clears and frequency
-    readings (plausible or not) on a clock, with a restart from the snapshot half way: the
-    reference never exceeds the lowest limit in force by more than the upward frequency
-    response allows (up to the available power, only with a plausible under-frequency)."""
+    """Random absolute setpoints (windows, future starts), reserves, clears, stops and releases
+    and frequency readings (plausible or not) on a clock, with a restart from the snapshot half
+    way: the reference never exceeds the lowest limit in force by more than the upward
+    frequency response allows (up to the available power, only with a plausible
+    under-frequency), and after a release it rises no faster than the release gradient."""
+    from services.farm_controller.grid_code import StopCommand
+
     m, oracle = ReferenceManager(CAPACITY_W), Oracle()
+    release_step_w = m.release_gradient_w_per_s * DT_S
+    stopped, releasing, previous_w = False, False, None
     by_time: dict[float, list] = {}
     for at_s, command in commands:
         by_time.setdefault(at_s, []).append(command)
@@ -164,6 +171,12 @@ def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, availab
                 oracle.clear(t_s, value)
             elif kind == "frequency":
                 frequency = value
+            elif kind == "stop":
+                m.apply(StopCommand())
+                stopped = True
+            elif kind == "release":
+                m.clear("stop")
+                releasing, stopped = releasing or stopped, False
             else:
                 start = None if start_s is None else start_s
                 end = None if duration_s is None else (max(start or t_s, t_s) + duration_s)
@@ -187,8 +200,67 @@ def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, availab
         delta = oracle.in_force("delta", t_s)
         if delta is not None:
             limit = min(limit, max(available_w - delta, 0.0))
+        if stopped:
+            limit = 0.0  # a stop without a rate: at once
         allowed = limit
-        if d.frequency_hz is not None and d.frequency_hz < 50.0:
+        responding = d.frequency_hz is not None and d.frequency_hz < 50.0
+        if responding:
             assert 47.0 <= d.frequency_hz  # an implausible reading never gets in force
             allowed = max(limit, available_w)  # the upward response, from the reserve only
         assert d.reference_w <= allowed + 1e-6, (t_s, d)
+        # after a release the reference rises no faster than the release gradient (the
+        # frequency functions act after it, and are not slowed: ticks with one in force, or
+        # just after one, are not judged)
+        plain = d.frequency_hz is None
+        if releasing and plain and previous_w is not None:
+            assert d.reference_w - previous_w <= release_step_w + 1e-6, (t_s, d)
+            releasing = d.reference_w < limit - 1e-6
+        previous_w = d.reference_w if plain else None
+
+
+def test_releasing_a_stop_ramps_back_at_the_release_gradient():
+    from services.farm_controller.grid_code import StopCommand
+
+    m = ReferenceManager(CAPACITY_W)  # default: 10 % of 30 MW a minute = 50 kW/s
+    m.step(0.0, 0.1, scenario_reference_w=9 * MW)
+    m.apply(StopCommand())
+    assert m.step(0.1, 0.1, scenario_reference_w=9 * MW).reference_w == 0.0
+    m.clear("stop")
+    d = m.step(0.2, 0.1, scenario_reference_w=9 * MW)
+    assert (d.reference_w, d.winner) == (pytest.approx(5e3), "release")
+    # a restart in the middle keeps the ramp going
+    restored = ReferenceManager(CAPACITY_W)
+    restored.restore(m.snapshot())
+    levels = [restored.step(0.2 + 0.1 * k, 0.1, scenario_reference_w=9 * MW).reference_w
+              for k in range(1, 2000)]
+    steps = [b - a for a, b in zip(levels, levels[1:])]
+    assert max(steps) <= 5e3 + 1e-6  # never faster than the release gradient
+    assert levels[-1] == 9 * MW  # 180 s later: back at the reference, the release over
+    # going down is never slowed
+    assert restored.step(400.0, 0.1, scenario_reference_w=4 * MW).reference_w == 4 * MW
+
+
+def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramps_too():
+    from services.farm_controller.grid_code import (
+        FallbackSettings,
+        GradientConstraint,
+        StopCommand,
+    )
+
+    m = ReferenceManager(CAPACITY_W, release_gradient_w_per_s=1 * MW)
+    m.apply(StopCommand())  # at once
+    m.step(0.0, 0.1, scenario_reference_w=9 * MW)
+    m.apply(GradientConstraint(ramp_up_w_per_s=0.2 * MW))
+    m.clear("stop")
+    assert m.step(0.1, 0.1, scenario_reference_w=9 * MW).reference_w == pytest.approx(0.02 * MW)
+
+    f = ReferenceManager(CAPACITY_W, fallback=FallbackSettings(silence_s=5.0, mode="default",
+                                                                default_power_w=2 * MW))
+    f.apply(AbsoluteConstraint(power_w=8 * MW))
+    f.note_contact(0.0)
+    for k in range(100):  # 10 s without the TSO: the default 2 MW
+        d = f.step(0.1 * k, 0.1)
+    assert d.reference_w == 2 * MW
+    f.note_contact(10.0)  # the TSO is back: 8 MW again, rising at 50 kW/s
+    d = f.step(10.0, 0.1)
+    assert (d.reference_w, d.winner) == (pytest.approx(2 * MW + 5e3), "release")

@@ -277,7 +277,9 @@ def test_stop_and_release_through_the_api(client):
     assert answer["in_force"]["reference_source"] == "stop"
     wait_for_reference(client, lambda v: v["reference_mw"] == 0.0 and v["power_mw"] == 0.0)
     answer = client.delete("/v1/setpoints/stop", headers=AUTH).json()
-    assert answer["in_force"]["reference_mw"] == pytest.approx(10.0)  # no gradient: at once
+    # back towards the 10 MW at the release gradient (10 % of the installed capacity a minute)
+    assert answer["in_force"]["reference_source"] == "release"
+    assert 0.0 < answer["in_force"]["reference_mw"] < 1.0
     # a stop without a body, no gradient: at once
     answer = client.post("/v1/setpoints/stop", headers=AUTH).json()
     assert answer["in_force"]["reference_mw"] == 0.0

@@ -152,7 +152,9 @@ def live_farm(zenoh_router):
     for turbine_id in TURBINES:
         started[turbine_id] = tracker.python_module("services.turbine_agent", *farm_args,
                                                     "--turbine-id", turbine_id)
-    started["farm_controller"] = tracker.python_module("services.farm_controller", *farm_args)
+    # a release at 10 MW/s: the tests after a stop see the farm back within a second
+    started["farm_controller"] = tracker.python_module(
+        "services.farm_controller", *farm_args, "--release-gradient-mw-per-min", "600")
     started["tso_api"] = tracker.python_module(
         "services.tso_api", *common, "--api-port", str(port), "--ack-timeout-s", "3",
         "--stream-period-s", "0.2", env={"WINDFARM_APC_API_TOKEN": TOKEN},
@@ -300,7 +302,13 @@ def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
     demands = w.wait(lambda: w.demands.get(state.tick + 2) if len(w.demands.get(state.tick + 2, {})) == 3 else None)
     assert all(demands[t][1].p_dem_w == 0.0 for t in TURBINES)
     answer = farm.write("DELETE", "/v1/setpoints/stop")
-    assert answer["in_force"]["reference_mw"] == SCENARIO_MW
+    # back towards the scenario's reference at the release gradient (here 10 MW/s, 1 MW a tick)
+    assert answer["in_force"]["reference_source"] == "release"
+    assert 0.0 < answer["in_force"]["reference_mw"] <= 1.0 + 1e-9
+    back = farm.watcher.wait_state(lambda s: s.reference_w == SCENARIO_MW * 1e6)
+    with farm.watcher._lock:
+        rise = [s.reference_w for _, s in farm.watcher.states if state.tick <= s.tick <= back.tick]
+    assert max(b - a for a, b in zip(rise, rise[1:])) <= 1e6 + 1.0
 
 
 def test_points_schedule(farm):

@@ -101,14 +101,16 @@ def build_farm_controller(scenario: Scenario) -> FarmController:
 
 def build_farm_supervisor(scenario: Scenario, farm_id: str, *, farm: FarmController | None = None,
                           status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
-                          fallback: FallbackSettings | None = None) -> FarmSupervisor:
+                          fallback: FallbackSettings | None = None,
+                          release_gradient_w_per_s: float | None = None) -> FarmSupervisor:
     """The farm controller's core (the law ``farm``, by default the scenario's, inside the live
     set, stale-status and grid-code handling) that the networked node runs too."""
     return FarmSupervisor(
         farm_id, scenario.turbine_ids, scenario.plant.dt_s,
         build_farm_controller(scenario) if farm is None else farm,
         reference_series_w(scenario), status_max_age_s=status_max_age_s,
-        alpha_ramp_s=alpha_ramp_s, fallback=fallback)
+        alpha_ramp_s=alpha_ramp_s, fallback=fallback,
+        release_gradient_w_per_s=release_gradient_w_per_s)
 
 
 def initial_demands_w(scenario: Scenario, reference0_w: float) -> list[float]:

@@ -22,7 +22,12 @@ Functions (Energinet TR 3.2.5 names), all powers in W, all rates in W/s, times i
   ``ramp_down_w_per_s`` down (it does not slow the frequency functions, which grid codes want
   fully active within seconds);
 * stop: ramp to zero at the stop's own rate, else the gradient constraint's down rate, else at
-  once; releasing it returns to the other limits (through the gradient constraint if set);
+  once; releasing it returns to the other limits at the release gradient (source ``release``:
+  ``release_gradient_w_per_s``, default 10 % of the installed capacity per minute, or the
+  gradient constraint's up rate if that is stricter). A return from the communication-loss
+  fallback rises the same way; going down is never slowed by it;
+* a function dated in the future (``start_s`` ahead) waits beside the one in force and takes
+  over at its start;
 * frequency response on the last measured grid frequency ``f`` (ignored once older than
   ``measurement_timeout_s``), nominal ``f_n`` = 50 Hz:
 
@@ -71,10 +76,14 @@ SOURCE_GRADIENT = "gradient"
 SOURCE_LFSM_O = "lfsm_o"
 SOURCE_LFSM_U = "lfsm_u"
 SOURCE_FSM = "fsm"
+SOURCE_RELEASE = "release"
 SOURCES = (
     SOURCE_CAPACITY, SOURCE_SCENARIO, SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA,
     SOURCE_FALLBACK, SOURCE_STOP, SOURCE_GRADIENT, SOURCE_LFSM_O, SOURCE_LFSM_U, SOURCE_FSM,
+    SOURCE_RELEASE,
 )
+# The release gradient's default: 10 % of the installed capacity per minute.
+DEFAULT_RELEASE_FRACTION_PER_MIN = 0.10
 # Functions that can be cleared by name.
 CLEARABLE = (SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA, SOURCE_GRADIENT, SOURCE_STOP)
 # Ties between equal limits go to the first in this order (the most specific).
@@ -416,8 +425,15 @@ class ReferenceManager:
         *,
         frequency_response: FrequencyResponseSettings | None = None,
         fallback: FallbackSettings | None = None,
+        release_gradient_w_per_s: float | None = None,
     ) -> None:
         self.installed_capacity_w = _positive(installed_capacity_w, "installed_capacity_w")
+        self.release_gradient_w_per_s = (
+            self.installed_capacity_w * DEFAULT_RELEASE_FRACTION_PER_MIN / 60.0
+            if release_gradient_w_per_s is None
+            else _positive(release_gradient_w_per_s, "release_gradient_w_per_s"))
+        self._releasing = False  # after a stop or a fallback: rising at the release gradient
+        self._was_in_fallback = False
         self.frequency_response = frequency_response or FrequencyResponseSettings()
         if not isinstance(self.frequency_response, FrequencyResponseSettings):
             raise ValueError("frequency_response must be a FrequencyResponseSettings")
@@ -488,6 +504,8 @@ class ReferenceManager:
         """Take a function out of force: one of ``CLEARABLE`` ('stop' releases the stop)."""
         if function not in CLEARABLE:
             raise ValueError(f"function must be one of {', '.join(CLEARABLE)}; got {function!r}")
+        if function == SOURCE_STOP and self.stop is not None:
+            self._releasing = True
         setattr(self, function, None)
         if function in self.waiting:
             self.waiting[function] = []  # the ones waiting go too
@@ -546,6 +564,7 @@ class ReferenceManager:
             "absolute_value_w": self._absolute_value_w,
             "reference_in_force_w": self._gradient_state_w,
             "waiting": {kind: [function(f) for _, f in queue] for kind, queue in self.waiting.items()},
+            "releasing": self._releasing,
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -600,7 +619,11 @@ class ReferenceManager:
                 self.frequency_response = value or FrequencyResponseSettings()
             else:
                 setattr(self, name, value)
+        releasing = snapshot.get("releasing", False)
+        if not isinstance(releasing, bool):
+            raise ValueError(f"snapshot releasing must be a bool, got {releasing!r:.40}")
         self.waiting = waiting
+        self._releasing = releasing
         self._n_applied = sum(len(queue) for queue in waiting.values())
         self._in_force_key = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
         self._absolute_value_w = absolute_value if self.absolute is not None else None
@@ -638,6 +661,9 @@ class ReferenceManager:
         self._take_over_waiting(time_s)
         self._expire(time_s)
         in_fallback = self._in_fallback(time_s)
+        if self._was_in_fallback and not in_fallback:
+            self._releasing = True
+        self._was_in_fallback = in_fallback
         active: list[SourceLimit] = [SourceLimit(SOURCE_CAPACITY, capacity)]
         waiting: list[str] = []
 
@@ -681,6 +707,16 @@ class ReferenceManager:
             active.append(SourceLimit(SOURCE_GRADIENT, limited))
             if limited != reference_w:
                 reference_w, winner = limited, SOURCE_GRADIENT
+        if self._releasing and self.stop is None:
+            rate = self.release_gradient_w_per_s
+            if self.gradient is not None:
+                rate = min(rate, self.gradient.ramp_up_w_per_s)
+            ceiling = (previous_w if previous_w is not None else 0.0) + rate * dt_s
+            if reference_w > ceiling:
+                reference_w, winner = ceiling, SOURCE_RELEASE
+                active.append(SourceLimit(SOURCE_RELEASE, ceiling))
+            else:
+                self._releasing = False  # back at the limits in force
         self._gradient_state_w = reference_w
 
         # 4. frequency response

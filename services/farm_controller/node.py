@@ -108,6 +108,11 @@ class FarmControllerNodeSettings(FarmNodeSettings):
         None, ge=0.0, allow_inf_nan=False,
         description="the default setpoint [W] of tso_fallback default",
     )
+    release_gradient_mw_per_min: float | None = Field(
+        None, gt=0.0, allow_inf_nan=False,
+        description="how fast the reference may rise after a stop is released or the TSO "
+        "link comes back [MW/min]; None: 10 % of the installed capacity per minute",
+    )
     state_file: Path | None = Field(
         None,
         description="realtime: keep the grid-code functions in force (the last valid reference) "
@@ -143,7 +148,10 @@ class FarmControllerNode:
             scenario, farm_id,
             status_max_age_s=settings.status_max_age_s if settings else 1.0,
             alpha_ramp_s=settings.alpha_ramp_s if settings else 10.0,
-            fallback=fallback)
+            fallback=fallback,
+            release_gradient_w_per_s=(settings.release_gradient_mw_per_min * 1e6 / 60.0
+                                      if settings and settings.release_gradient_mw_per_min
+                                      else None))
         self.tso = self.core.tso
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None

@@ -88,7 +88,8 @@ class FarmSupervisor:
     def __init__(self, farm_id: str, turbine_ids: Sequence[str], dt_s: float,
                  farm, scenario_reference_w: np.ndarray, *,
                  status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
-                 fallback: FallbackSettings | None = None) -> None:
+                 fallback: FallbackSettings | None = None,
+                 release_gradient_w_per_s: float | None = None) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         if not (math.isfinite(status_max_age_s) and status_max_age_s > 0.0):
@@ -103,7 +104,8 @@ class FarmSupervisor:
         self.shares_alpha = isinstance(farm, FarmController)
         self.reference = np.asarray(scenario_reference_w, dtype=float)
         # the grid-code functions; the scenario's reference is their default setpoint
-        self.tso = TsoLink(len(self.ids) * dtu10mw.RATED_POWER_W, fallback=fallback)
+        self.tso = TsoLink(len(self.ids) * dtu10mw.RATED_POWER_W, fallback=fallback,
+                           release_gradient_w_per_s=release_gradient_w_per_s)
         self.max_age_ticks = status_max_age_s / self.dt_s
         self.alpha_ramp_s = float(alpha_ramp_s)
         n = len(self.ids)

@@ -108,9 +108,11 @@ class TsoLink:
         *,
         frequency_response: FrequencyResponseSettings | None = None,
         fallback: FallbackSettings | None = None,
+        release_gradient_w_per_s: float | None = None,
     ) -> None:
         self.manager = ReferenceManager(
-            installed_capacity_w, frequency_response=frequency_response, fallback=fallback
+            installed_capacity_w, frequency_response=frequency_response, fallback=fallback,
+            release_gradient_w_per_s=release_gradient_w_per_s,
         )
         self.applied_command_ids: deque[str] = deque(maxlen=RECENT_COMMAND_IDS)
         self.counts: Counter[str] = Counter()  # handled messages by type, and "refused"
