@@ -515,6 +515,16 @@ class Watcher:
 
         return self.wait(settled, timeout_s, what)
 
+    def whole_and_settled(self, timeout_s: float = 60.0) -> float:
+        """Wait for the whole farm: every turbine in the loop at its nominal share (a test's
+        fault starts from there, whatever the test before left), then settled."""
+        nominal = (1 / 6, 1 / 3, 1 / 2)
+        t0, _ = self.state_after(
+            time.monotonic(), lambda s: not s.offline_turbines and len(s.alpha) == 3
+            and max(abs(a - b) for a, b in zip(s.alpha, nominal)) < 1e-3, timeout_s,
+            "the whole farm in the loop at its nominal shares")
+        return self.settled_after(t0, timeout_s)
+
     def states_between(self, t0: float, t1: float) -> list[FarmState]:
         with self._changed:
             return [s for t, s in self.states if t0 <= t <= t1]
@@ -607,7 +617,7 @@ def _max_abs_error_w(states) -> float:
 
 def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm) -> None:
     w = farm.watcher
-    w.settled_after(time.monotonic(), 30.0)
+    w.whole_and_settled()
     t_kill = farm.kill("T2")
     t_detect, state = w.state_after(t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline")
     t_plant = w.wait(lambda: next((t for t in w.offline_readings["T2"] if t >= t_kill), None), 10.0,
@@ -639,8 +649,9 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
                                 None), 5.0, "T2's first status")
     # Before any demand the new agent asks for its present power ("initial"); the farm
     # controller asks an offline turbine for its present power too, and that demand may reach
-    # the agent before its first reading ("hold"). Either way: no jump.
-    assert first.demand_source in ("initial", "hold")
+    # the agent before its first reading ("hold", or "farm" if it is of the reading's tick).
+    # Either way: no jump.
+    assert first.demand_source in ("initial", "hold", "farm")
     assert first.p_dem_w == pytest.approx(max(first.p_gen_w, 0.0), abs=0.2 * MW)  # its present power
     t_done = w.settled_after(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
     rejoin = w.states_between(t_join, t_done)
@@ -652,7 +663,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
 
 def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> None:
     w = farm.watcher
-    w.settled_after(time.monotonic(), 30.0)
+    w.whole_and_settled()
     t_stop = farm.kill("T3", signal.SIGSTOP)  # frozen: no status, no keep-alive
     try:
         t_detect, state = w.state_after(t_stop, lambda s: "T3" in s.offline_turbines, 10.0,
@@ -675,7 +686,7 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
 
 def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) -> None:
     w = farm.watcher
-    w.settled_after(time.monotonic(), 30.0)
+    w.whole_and_settled()
     last_state = w.latest()
     t_kill = farm.kill("fc")
     with w._changed:
@@ -715,7 +726,7 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
 
 def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
     w = farm.watcher
-    w.settled_after(time.monotonic(), 30.0)
+    w.whole_and_settled()
     pids = {name: p.pid for name, p in farm.children.items()}
     t_kill = time.monotonic()
     farm.router.kill()

@@ -123,6 +123,16 @@ ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 _ID_RE = re.compile(ID_PATTERN)
 # A message is a few hundred bytes; FarmState of a few hundred turbines stays well under this.
 MAX_PAYLOAD_BYTES = 64 * 1024
+# A message of a tick further ahead of the receiver's clock (the plant's ticks as it last heard
+# them) is no message of this farm's present: rejected and counted, so that one well-formed
+# message with a huge tick cannot latch a service on a time that never comes.
+MAX_TICKS_AHEAD = 5
+
+
+def tick_too_far_ahead(message_tick: int, clock_tick: int | None) -> bool:
+    """Whether ``message_tick`` is more than ``MAX_TICKS_AHEAD`` ahead of ``clock_tick`` (a
+    receiver that has not heard the clock yet judges nothing)."""
+    return clock_tick is not None and message_tick > clock_tick + MAX_TICKS_AHEAD
 
 # Placeholders of KEY_LAYOUT; the farm chunk is implicit (KEY_ROOT/<farm>/<layout>).
 _TURBINE_PLACEHOLDER = "{turbine_id}"

@@ -326,7 +326,8 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
     return {"ticks": steps, "missing_statuses": counters.missing_statuses,
             "tso_messages": dict(node.tso.counts),
             "frequency_readings_rejected": node.tso.manager.rejected_frequency_readings,
-            "live_set_changes": counters.live_set_changes, "frozen_ticks": counters.frozen_ticks}
+            "live_set_changes": counters.live_set_changes, "frozen_ticks": counters.frozen_ticks,
+            "ticks_ahead_rejected": counters.ticks_ahead_rejected}
 
 
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:

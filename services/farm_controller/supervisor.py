@@ -24,9 +24,11 @@ they got and the turbines whose agents are alive, and publish or record what it 
 - **When a tick is stepped** (real time, ``take_status`` / ``take_clock``): as soon as every
   status of tick k expected is in (the turbines alive with a recent status), or, if one is
   missing, when the plant's clock tick of a later tick arrives; the miss is counted per
-  turbine. A skipped tick integrates over the ticks it spans. The first step waits one clock
-  tick, so that it sees every running agent. A clock that goes back means the plant restarted:
-  older statuses and readings mean nothing any more.
+  turbine. A skipped tick integrates over the ticks it spans, at most ``MAX_SPAN_TICKS``. The
+  first step waits one clock tick, so that it sees every running agent. A clock that goes back
+  means the plant restarted: older statuses and readings mean nothing any more. A status or a
+  clock tick further ahead of the plant's clock than ``protocol.MAX_TICKS_AHEAD`` is rejected
+  and counted: farm time advances only with the plant's clock, tick by tick.
 
 Lockstep and the in-process simulator call :meth:`FarmSupervisor.step` once per tick with every
 status of that tick; real time calls ``take_status`` / ``take_clock`` as messages arrive.
@@ -51,7 +53,14 @@ from services.farm_controller.core import (
 from services.farm_controller.grid_code import FallbackSettings
 from services.farm_controller.tso_link import TsoLink
 from windfarm_apc import dtu10mw
-from windfarm_apc.protocol import FarmState, SensorReading, TurbineStatus, TurbineSummary
+from windfarm_apc.protocol import (
+    MAX_TICKS_AHEAD,
+    FarmState,
+    SensorReading,
+    TurbineStatus,
+    TurbineSummary,
+    tick_too_far_ahead,
+)
 
 logger = logging.getLogger("farm_controller")
 
@@ -74,11 +83,18 @@ class FarmStep:
     law: FarmControllerOutput
 
 
+# A tick stepped after a gap integrates over at most this many ticks: a stall of the farm
+# controller is no reason for a larger integrator step than the loop was designed for.
+MAX_SPAN_TICKS = 2
+
+
 @dataclass
 class _Counters:
     live_set_changes: int = 0
     frozen_ticks: int = 0
     missing_statuses: dict[str, int] = field(default_factory=dict)
+    # statuses and clock ticks further ahead of the plant's clock than protocol.MAX_TICKS_AHEAD
+    ticks_ahead_rejected: int = 0
 
 
 class FarmSupervisor:
@@ -121,6 +137,8 @@ class FarmSupervisor:
         self.pending: dict[int, dict[str, TurbineStatus]] = {}
         self.last_stepped = -1
         self.first_clock_tick: int | None = None
+        self.clock_tick: int | None = None  # the plant's latest clock tick
+        self._clock_candidate: int | None = None  # a tick far ahead, waiting for a second
 
     # -- inputs
 
@@ -158,6 +176,11 @@ class FarmSupervisor:
         """A status arrived; returns the steps it completes (none, or older open ticks first)."""
         if status.turbine_id not in self.readings:
             return []
+        if self.first_clock_tick is None:
+            return []  # no clock heard yet: nothing to judge its tick by (the first step waits)
+        if tick_too_far_ahead(status.tick, self.clock_tick):
+            self.counters.ticks_ahead_rejected += 1
+            return []
         previous = self.latest_status.get(status.turbine_id)
         if previous is None or status.tick >= previous.tick:
             self.latest_status[status.turbine_id] = status
@@ -178,8 +201,18 @@ class FarmSupervisor:
                                         and tick < self.first_clock_tick):
             logger.warning("the clock went back to tick %d: the plant restarted", tick)
             self.forget_ticks()
-            self.first_clock_tick = tick
+            self.first_clock_tick = self.clock_tick = tick
             return []
+        if tick_too_far_ahead(tick, self.clock_tick):
+            # The plant steps tick by tick: one tick far ahead is no clock of this farm. Ticks
+            # lost meanwhile (a router restart) make the next ones jump too, but those follow
+            # each other: a second tick just after the first is taken as the clock again.
+            candidate, self._clock_candidate = self._clock_candidate, tick
+            if candidate is None or not candidate < tick <= candidate + MAX_TICKS_AHEAD:
+                self.counters.ticks_ahead_rejected += 1
+                return []
+        self._clock_candidate = None
+        self.clock_tick = tick
         if self.first_clock_tick is None:
             self.first_clock_tick = tick  # listen one tick before the first step
             return []
@@ -213,7 +246,7 @@ class FarmSupervisor:
             if previous is None or status.tick >= previous.tick:
                 self.latest_status[status.turbine_id] = status
         span = tick - self.last_stepped if self.last_stepped >= 0 else 1
-        dt_s = max(span, 1) * self.dt_s
+        dt_s = min(max(span, 1), MAX_SPAN_TICKS) * self.dt_s
         self.last_stepped = tick
         n = len(self.ids)
         p_w, saturated, controlled, known, available = [], [], [], [], []

@@ -331,6 +331,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     pitch = np.array(node.sensors.pitch_deg, dtype=float)
     torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
     applied_tick = [-1] * n
+    rejected_ahead = [0] * n  # commands of a tick too far ahead of the plant's
     misses = [0] * n
     missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]), the first ones
     lost = LostAgents(n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
@@ -358,6 +359,9 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             if isinstance(message, ActuatorCommand):
                 i = node.index.get(message.turbine_id)
                 if i is None or message.tick < applied_tick[i]:
+                    return
+                if protocol.tick_too_far_ahead(message.tick, tick):
+                    rejected_ahead[i] += 1  # it would hold this turbine's commands for good
                     return
                 applied_tick[i] = message.tick
                 pitch[i] = message.pitch_deg
@@ -423,6 +427,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         "max_lateness_ms": max_lateness_s * 1e3,
         "lost_agent": settings.lost_agent,
         "went_offline": dict(zip(node.ids, lost.went_offline)),
+        "commands_ahead_rejected": dict(zip(node.ids, rejected_ahead)),
         "loop_latency_newest_ms": latency_summary_ms(node.newest_latencies_s),
     }
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from windfarm_apc import dtu10mw
+from windfarm_apc.protocol import tick_too_far_ahead
 
 FALLBACKS = ("last", "cap", "greedy")
 
@@ -77,6 +78,7 @@ class DemandInForce:
         self.initial_w: float | None = None  # before any demand: set on the first reading
         self.fallbacks = 0
         self.late = 0  # demands older than the one in force, ignored
+        self.ahead = 0  # demands of a tick too far ahead of the agent's readings, ignored
         self._in_fallback = False
         self._events: list[DemandEvent] = []
 
@@ -89,9 +91,14 @@ class DemandInForce:
         events, self._events = self._events, []
         return events
 
-    def take(self, tick: int, p_dem_w: float, now_s: float) -> bool:
-        """Use the demand of ``tick`` from now on; False (ignored, counted in ``late``) for one
-        older than the demand in force."""
+    def take(self, tick: int, p_dem_w: float, now_s: float,
+             clock_tick: int | None = None) -> bool:
+        """Use the demand of ``tick`` from now on; False (ignored) for one older than the
+        demand in force (counted in ``late``) or further ahead of ``clock_tick`` (the agent's
+        last reading) than ``protocol.MAX_TICKS_AHEAD`` (counted in ``ahead``)."""
+        if tick_too_far_ahead(tick, clock_tick):
+            self.ahead += 1
+            return False
         if tick < self.tick:
             self.late += 1
             return False

@@ -330,7 +330,7 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         new_demand = False
         for message in [first, *bus.receive_all()]:
             if isinstance(message, TurbineDemand):
-                taken = demand.take(message.tick, message.p_dem_w, time.monotonic())
+                taken = demand.take(message.tick, message.p_dem_w, time.monotonic(), last_tick)
                 _log_demand_events(demand)
                 new_demand = taken or new_demand
             elif isinstance(message, SensorReading):
@@ -377,7 +377,8 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         stale += 1
     return {"ticks": steps, "stale_demands": stale, "resteps": resteps,
             "skipped_readings": skipped, "plant_restarts": restarts, "rejoins": rejoins,
-            "demand_fallbacks": demand.fallbacks, "late_demands": demand.late}
+            "demand_fallbacks": demand.fallbacks, "late_demands": demand.late,
+            "demands_ahead_rejected": demand.ahead}
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
