@@ -33,10 +33,12 @@ from services.farm_controller.core import AlphaBlend, FarmController, FarmContro
 from services.farm_controller.grid_code import AbsoluteConstraint, GradientConstraint
 from services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
 from services.farm_controller.tso_link import TsoLink
-from windfarm_apc import dtu10mw, persistence
+from windfarm_apc import dtu10mw, persistence, protocol
 from windfarm_apc.bus import Bus, free_tcp_port, wait_for_endpoint, zenoh_config
 from windfarm_apc.networked import scenario_yaml
 from windfarm_apc.protocol import (
+    ActuatorCommand,
+    ClockTick,
     FarmState,
     SensorReading,
     SetpointCommand,
@@ -722,6 +724,36 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     figure("farm controller SIGKILL and restart", agents_fallback_after_s=t_fallback - t_kill,
            resumed_after_start_s=t_first - t_start,
            first_state_power_change_mw=abs(first.total_power_w - last_state.total_power_w) / MW)
+
+
+def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
+    """Well-formed messages of a tick far in the future on the control keys (a feathering
+    command for T1, a zero demand for T2, a 9 MW status of T3, a clock tick): each service
+    rejects them (its clock is the plant's) and the farm goes on tracking."""
+    w = farm.watcher
+    w.whole_and_settled()
+    far = 10**9
+    config = zenoh_config("client", [farm.endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS)
+    with Bus(config, farm.farm_id) as intruder:
+        common = {"farm_id": farm.farm_id, "tick": far, "time_s": far * 0.1}
+        forged = [
+            ActuatorCommand(**common, turbine_id="T1", pitch_deg=90.0, generator_torque_n_m=0.0),
+            TurbineDemand(**common, turbine_id="T2", p_dem_w=0.0),
+            next(m for m in protocol.example_messages(farm.farm_id, "T3", tick=far)
+                 if isinstance(m, TurbineStatus)).model_copy(update={"p_gen_w": 9 * MW}),
+            ClockTick(**common, dt_s=0.1, clock="realtime"),
+        ]
+        time.sleep(0.5)  # the publishers' declarations reach the router
+        t_forged = time.monotonic()
+        for message in forged:
+            intruder.publish(message)
+    time.sleep(5.0)
+    after = w.states_between(t_forged, 1e12)
+    assert after and max(s.tick for s in after) < 10**6  # farm time is the plant's
+    assert _max_abs_error_w(after) < TRACKING_BOUND_W  # still tracking, T1 not feathered
+    with w._changed:
+        t2 = [s for t, s in w.statuses if t >= t_forged + 1.0 and s.turbine_id == "T2"]
+    assert t2 and all(s.demand_source == "farm" and s.p_dem_w > 0.5 * MW for s in t2)
 
 
 def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
