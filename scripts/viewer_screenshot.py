@@ -37,11 +37,10 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from windfarm_apc import dtu10mw, protocol  # noqa: E402
+from windfarm_apc import protocol  # noqa: E402
 from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config  # noqa: E402
 from windfarm_apc.protocol import (  # noqa: E402
     FarmState,
-    SensorReading,
     TurbineStatus,
     TurbineSummary,
     WindField,
@@ -90,16 +89,8 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
                 turbine_x_m=plant.x_m, turbine_y_m=plant.y_m))
         statuses = []
         for i, turbine_id in enumerate(ids):
-            bus.publish(SensorReading(
-                **common, turbine_id=turbine_id,
-                rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
-                rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
-                generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
-                pitch_deg=float(sensors.pitch_deg[i]),
-                generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
-                generator_power_w=float(sensors.generator_power_w[i]),
-                thrust_n=float(sensors.thrust_n[i]),
-                available_power_w=float(sensors.available_power_w[i]), online=True))
+            bus.publish(simulator.sensor_reading(common["farm_id"], common["tick"],
+                                                 common["time_s"], turbine_id, sensors, i, True))
             commands, status = controllers[i].step(simulator.measurements(sensors, i),
                                                    demands[i], dt_s)
             pitch[i], torque[i] = commands.pitch_deg, commands.generator_torque_n_m

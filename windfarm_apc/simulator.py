@@ -217,8 +217,9 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
             farm.tso.handle(command)
         if events.any:  # the plant's readings: the farm's measurement of offline turbines
             for i in range(scenario.n_turbines):
-                farm.take_reading(sensor_reading(scenario, tick, time_s, ids[i], sensors, i,
-                                                 lost_agents.online[i]))
+                farm.take_reading(sensor_reading(scenario.farm_id, tick, time_s, ids[i],
+                                                 sensors, i, lost_agents.online[i],
+                                                 validate=False))
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
         got = {ids[i]: turbine_status(tick, time_s, ids[i], sensors, i, controllers[i],
                                       last_steps[i], in_force_w[i])
@@ -275,12 +276,13 @@ def joining_turbine_controller(scenario: Scenario, sensors: FarmSensors,
     )
 
 
-def sensor_reading(scenario: Scenario, tick: int, time_s: float, turbine_id: str,
-                   sensors: FarmSensors, i: int, online: bool) -> SensorReading:
-    """Turbine i's ``SensorReading`` of tick k, as the plant publishes it."""
-    return SensorReading.model_construct(  # values from the plant: nothing to validate
-        farm_id=scenario.farm_id, tick=tick, time_s=time_s, sent_wall_time_s=0.0,
-        turbine_id=turbine_id,
+def sensor_reading(farm_id: str, tick: int, time_s: float, turbine_id: str,
+                   sensors: FarmSensors, i: int, online: bool, *,
+                   validate: bool = True) -> SensorReading:
+    """Turbine i's ``SensorReading`` of tick k, as the plant publishes it (``validate=False``:
+    values straight from the plant core, in process, where nothing needs checking)."""
+    fields = dict(
+        farm_id=farm_id, tick=tick, time_s=time_s, turbine_id=turbine_id,
         rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
         rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
         generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
@@ -291,6 +293,9 @@ def sensor_reading(scenario: Scenario, tick: int, time_s: float, turbine_id: str
         available_power_w=float(sensors.available_power_w[i]),
         online=online,
     )
+    if validate:
+        return SensorReading(**fields)
+    return SensorReading.model_construct(sent_wall_time_s=0.0, **fields)
 
 
 @dataclass(frozen=True, slots=True)

@@ -78,7 +78,7 @@ from services.plant.lost_agents import (
     LostAgents,
 )
 from windfarm_apc import dtu10mw
-from windfarm_apc.simulator import build_plant, turbine_controller_params
+from windfarm_apc.simulator import build_plant, sensor_reading, turbine_controller_params
 
 logger = logging.getLogger("plant")
 
@@ -149,24 +149,11 @@ class PlantNode:
         return self.lost_agents.online
 
     def readings(self) -> list[SensorReading]:
-        s = self.sensors
         time_s = self.tick * self.dt_s
         online = self.online
-        return [
-            SensorReading(
-                farm_id=self.farm_id, tick=self.tick, time_s=time_s, turbine_id=turbine_id,
-                rotor_wind_speed_m_s=float(s.rotor_wind_speed_m_s[i]),
-                rotor_speed_rad_s=float(s.rotor_speed_rad_s[i]),
-                generator_speed_rad_s=float(s.generator_speed_rad_s[i]),
-                pitch_deg=float(s.pitch_deg[i]),
-                generator_torque_n_m=float(s.generator_torque_n_m[i]),
-                generator_power_w=float(s.generator_power_w[i]),
-                thrust_n=float(s.thrust_n[i]),
-                available_power_w=float(s.available_power_w[i]),
-                online=online[i],
-            )
-            for i, turbine_id in enumerate(self.ids)
-        ]
+        return [sensor_reading(self.farm_id, self.tick, time_s, turbine_id, self.sensors, i,
+                               online[i])
+                for i, turbine_id in enumerate(self.ids)]
 
     def publish_tick(self, readings: Sequence[SensorReading] | None = None) -> None:
         """Publish this tick's readings (stamping each) and its ClockTick."""
