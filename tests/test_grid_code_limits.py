@@ -264,3 +264,20 @@ def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramp
     f.note_contact(10.0)  # the TSO is back: 8 MW again, rising at 50 kW/s
     d = f.step(10.0, 0.1)
     assert (d.reference_w, d.winner) == (pytest.approx(2 * MW + 5e3), "release")
+
+
+def test_one_waiting_function_too_many_is_refused_and_nothing_changes():
+    from services.farm_controller.tso_link import TsoLink
+    from windfarm_apc.protocol import SetpointCommand
+
+    link = TsoLink(CAPACITY_W)
+    link.step(0.0, 0.1)
+    for k in range(40):  # a schedule of setpoints, one a minute
+        link.handle(SetpointCommand(farm_id="f", tick=0, time_s=0.0, command_id=f"c{k}",
+                                    function="absolute", power_w=(1 + k % 5) * MW,
+                                    start_s=60.0 * (k + 1)))
+    from services.farm_controller.grid_code import MAX_WAITING_PER_KIND
+
+    assert len(link.manager.waiting["absolute"]) == MAX_WAITING_PER_KIND
+    assert link.counts["refused"] == 40 - MAX_WAITING_PER_KIND
+    assert link.step(60.0, 0.1).reference_w == 1 * MW

@@ -149,15 +149,15 @@ class TsoLink:
             return True
         try:
             function = function_of(message)
+            if function is not None:
+                manager.apply(function)  # refuses, e.g., one waiting function too many
         except ValueError as error:
             self.counts["refused"] += 1
             logger.warning("refused %s %s: %s", name, message.command_id, error)
             return True
-        if function is not None:
-            manager.apply(function)
-        elif isinstance(message, SetpointCommand):
+        if function is None and isinstance(message, SetpointCommand):
             manager.clear(message.function)
-        else:
+        elif function is None:
             manager.clear("schedule")
         self.applied_command_ids.append(message.command_id)
         self.functions_changed = True
