@@ -111,7 +111,7 @@ class FarmControllerNodeSettings(FarmNodeSettings):
     release_gradient_mw_per_min: float | None = Field(
         None, gt=0.0, allow_inf_nan=False,
         description="how fast the reference may rise after a stop is released or the TSO "
-        "link comes back [MW/min]; None: 10 % of the installed capacity per minute",
+        "link comes back [MW/min]; None: a tenth of the installed capacity per minute",
     )
     state_file: Path | None = Field(
         None,
