@@ -19,7 +19,10 @@ RUN pip install . && rm -rf build *.egg-info
 
 # Run as an unprivileged user; the services need no write access to the code. The working
 # directory stays here so scenario paths such as scenarios/paper-case1-ti0.yaml resolve.
-RUN useradd --system --create-home --uid 10001 windfarm
+RUN useradd --system --create-home --uid 10001 windfarm \
+    && mkdir -p /var/lib/windfarm-apc /runs \
+    && chown windfarm /var/lib/windfarm-apc /runs
+# (a new named volume takes the ownership of the folder it is mounted on: the service writes)
 USER windfarm
 
 # Zenoh settings come from the mounted config file (deploy/zenoh/client.json5).

@@ -57,7 +57,14 @@ services:
 
   farm-controller:
     <<: *farm-service
-    command: ["python", "-m", "services.farm_controller"]
+    # The grid-code functions in force (the TSO's curtailment) survive a restart of the
+    # container on the farm-controller-state volume; a state older than --state-max-age-s
+    # is refused at start.
+    command: ["python", "-m", "services.farm_controller",
+              "--state-file", "/var/lib/windfarm-apc/farm-controller.json"]
+    volumes:
+      - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
+      - farm-controller-state:/var/lib/windfarm-apc
     healthcheck:
       test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "farm_controller", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
@@ -136,3 +143,4 @@ services:
 
 volumes:
   runs: {}  # the telemetry's traces, one folder per farm
+  farm-controller-state: {}  # the grid-code functions in force

@@ -237,3 +237,16 @@ def test_http_healthcheck_passes_on_2xx_and_fails_on_a_closed_port() -> None:
         server.shutdown()
         server.server_close()
     assert healthcheck.main([f"http://127.0.0.1:{free_tcp_port()}/", "--timeout-s", "1"]) == 1
+
+
+def test_the_farm_controller_keeps_its_state_on_a_volume() -> None:
+    """A compose restart of the farm controller keeps the TSO's curtailment: its state file is
+    on a named volume (a folder of the image its user owns)."""
+    service = _services()["farm-controller"]
+    command = service["command"]
+    state_file = Path(command[command.index("--state-file") + 1])
+    mounts = dict(v.split(":")[:2][::-1] for v in service["volumes"])
+    volume = mounts.get(str(state_file.parent))
+    assert volume in yaml.safe_load(COMPOSE_FILE.read_text(encoding="utf-8"))["volumes"]
+    dockerfile = (DEPLOY / "Dockerfile").read_text(encoding="utf-8")
+    assert f"chown windfarm {state_file.parent}" in dockerfile

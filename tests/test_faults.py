@@ -326,6 +326,40 @@ def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored
     assert IdealFarm(other, bus4).run(1)[0].reference_w == REFERENCE_W
 
 
+def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) -> None:
+    """A farm controller restarted hours later must not put back a curtailment of then."""
+    state_file = tmp_path / "fc.json"
+    node, bus, _ = make_node(state_file=state_file, state_max_age_s=600.0)
+    farm = IdealFarm(node, bus)
+    farm.run(2)
+    node.tso.manager.apply(AbsoluteConstraint(power_w=2e6))
+    node.tso.functions_changed = True
+    farm.run(2)
+    node.persist(force=True)
+
+    def aged(seconds: float) -> None:
+        document = json.loads(state_file.read_text())
+        document["saved_wall_time_s"] = time.time() - seconds
+        state_file.write_text(json.dumps(document))
+
+    aged(300.0)  # five minutes: still the operator's last word
+    recent, bus2, _ = make_node(state_file=state_file, state_max_age_s=600.0)
+    recent.restore_state()
+    resumed = IdealFarm(recent, bus2)
+    resumed.tick = farm.tick  # the plant kept running
+    assert resumed.run(1)[0].reference_w == 2e6
+    aged(7200.0)  # two hours: refused, reported, the scenario's reference instead
+    stale, bus3, _ = make_node(state_file=state_file, state_max_age_s=600.0)
+    stale.restore_state()
+    resumed = IdealFarm(stale, bus3)
+    resumed.tick = farm.tick
+    assert resumed.run(1)[0].reference_w == REFERENCE_W
+    events = [json.loads(line) for line in capsys.readouterr().out.splitlines()
+              if line.startswith("{")]
+    ignored = [e for e in events if e.get("event") == "state_file_ignored"]
+    assert ignored and "more than the 600 s" in ignored[-1]["reason"]
+
+
 def test_tso_link_snapshot_round_trip() -> None:
     link = TsoLink(30e6)
     link.handle(SetpointCommand(farm_id="farm1", tick=0, time_s=0.0, command_id="abc1",

@@ -113,6 +113,11 @@ class FarmControllerNodeSettings(FarmNodeSettings):
         description="how fast the reference may rise after a stop is released or the TSO "
         "link comes back [MW/min]; None: a tenth of the installed capacity per minute",
     )
+    state_max_age_s: float = Field(
+        3600.0, gt=0.0, allow_inf_nan=False,
+        description="a state file saved longer ago than this is refused at start (reported): "
+        "the farm then starts from the scenario, not from a stale reference [s]",
+    )
     state_file: Path | None = Field(
         None,
         description="realtime: keep the grid-code functions in force (the last valid reference) "
@@ -156,6 +161,7 @@ class FarmControllerNode:
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
         self.state_file = settings.state_file if settings is not None else None
+        self.state_max_age_s = settings.state_max_age_s if settings is not None else 3600.0
         self._persisted: dict | None = None
         self._persisted_s = -math.inf
 
@@ -186,7 +192,8 @@ class FarmControllerNode:
         if self.state_file is None:
             return
         try:
-            data = read_json_state(self.state_file, STATE_FILE_KIND)
+            data = read_json_state(self.state_file, STATE_FILE_KIND,
+                                   max_age_s=self.state_max_age_s)
             if data is None:
                 logger.info("no state file %s yet: starting from the scenario", self.state_file)
                 return
