@@ -11,11 +11,12 @@ they got and the turbines whose agents are alive, and publish or record what it 
   measurement of them (``SensorReading``, standing in for the farm's meter), they take no
   correction, their alpha is 0 and the controlled turbines share ``r - P_offline``; their demand
   is their present power (so an agent that comes back starts where its turbine is). When the
-  set changes, ``core.bumpless_alpha`` sets alpha and the integrator so that every demand in
-  force stays as it is (study law), and alpha then moves to the nominal shares renormalised over
-  the controlled turbines in ``alpha_ramp_s`` (``core.AlphaBlend``). A controller that starts
-  on a running farm does the same from the agents' statuses (the demands they use), so it
-  resumes without a power jump.
+  set changes, alpha starts where every demand in force stays as it is (the study's law:
+  alpha and the integrator from ``core.bumpless_alpha``; ``closed_loop_aw``: alpha at the
+  shares of the demands in force) and then moves to the nominal shares renormalised over the
+  controlled turbines in ``alpha_ramp_s`` (``core.AlphaBlend``). A controller that starts on a
+  running farm (the agents' statuses say they apply a farm's demands) does the same from those
+  demands, and ``closed_loop_aw`` resumes them (``FarmController.resume``): no power jump.
 - **Joining turbines.** A turbine that rejoins takes no correction (it counts as saturated)
   while alpha moves to its shares and until it makes its demand: one spinning up after a stop
   is slow, and the integrator hands its shortfall to the others.
