@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 import uuid
@@ -485,3 +486,26 @@ def test_every_numeric_body_field_refuses_nan():
     for model in models:
         assert model.model_config["allow_inf_nan"] is False, model.__name__
         assert model.model_config["extra"] == "forbid", model.__name__
+
+
+@pytest.mark.parametrize("token", ["hunter2-hunter2", "q" * 23])
+def test_a_short_api_token_is_refused_at_start_naming_the_rule(token):
+    """The service exits with a message naming the rule, and never prints the token."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "WINDFARM_APC_API_TOKEN": token}
+    result = subprocess.run([sys.executable, "-m", "services.tso_api", "--scenario",
+                             "study-realtime"], env=env, capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2
+    assert "at least 24 are needed" in result.stderr
+    assert token not in result.stderr + result.stdout
+
+
+def test_up_refuses_a_short_token_before_starting_anything(monkeypatch):
+    from windfarm_apc.launcher import run_up
+
+    monkeypatch.setenv("WINDFARM_APC_API_TOKEN", "short")
+    with pytest.raises(ValueError, match="WINDFARM_APC_API_TOKEN: .* at least 24"):
+        run_up(viewer="none")

@@ -43,6 +43,7 @@ from pathlib import Path
 from windfarm_apc import dtu10mw
 from windfarm_apc.networked import DEFAULT_LOCKSTEP_TIMEOUT_S, DEFAULT_SCENARIO, REPO_ROOT, scenario_yaml
 from windfarm_apc.scenario import Scenario, load_scenario
+from windfarm_apc.settings import check_api_token
 
 __all__ = [
     "FARM_SERVICES",
@@ -434,6 +435,11 @@ def run_up(
     endpoint = connect if connect is not None else router_listen
     lease_ms = _lease_ms_from_env()
     api_token = os.environ.get("WINDFARM_APC_API_TOKEN") or None
+    if api_token is not None:
+        try:
+            check_api_token(api_token)
+        except ValueError as error:
+            raise ValueError(f"WINDFARM_APC_API_TOKEN: {error}") from None
     token_generated = api_token is None
     if token_generated:
         api_token = secrets.token_urlsafe(24)

@@ -42,6 +42,17 @@ DEFAULT_ZENOH_CONNECT = "tcp/127.0.0.1:7447"
 # default is 10 s); keep-alives go 4 times per lease, so one late keep-alive is harmless.
 DEFAULT_LEASE_MS = 1500
 DEFAULT_RECONNECT_MS = 250
+# The TSO API's bearer token: at least this long (``up`` generates 32 characters), so that it
+# cannot be guessed by trying; a shorter one is refused at start, naming the rule.
+MIN_API_TOKEN_CHARS = 24
+
+
+def check_api_token(token: str) -> str:
+    """``token`` if it is long enough, else ValueError saying why (never the token itself)."""
+    if len(token) < MIN_API_TOKEN_CHARS:
+        raise ValueError(f"the API token has {len(token)} characters; at least "
+                         f"{MIN_API_TOKEN_CHARS} are needed")
+    return token
 # Link protocols a Zenoh endpoint may name (<protocol>/<address>[?metadata][#config]).
 ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
 
@@ -250,7 +261,11 @@ def _format_errors(cls: type[ServiceSettings], error: ValidationError) -> str:
     for item in error.errors(include_url=False):
         name = str(item["loc"][0]) if item["loc"] else "<settings>"
         where = f"{_flag(name)} / {_env_name(cls, name)}" if name in cls.model_fields else name
-        given = f" (got {item['input']!r})" if item.get("type") != "missing" else ""
+        field = cls.model_fields.get(name)
+        secret = field is not None and "SecretStr" in str(field.annotation)
+        given = ("" if item.get("type") == "missing"
+                 else " (the value is not shown: it is a secret)" if secret
+                 else f" (got {item['input']!r})")
         lines.append(f"{name} ({where}): {item['msg']}{given}")
     return "invalid settings: " + "; ".join(lines)
 

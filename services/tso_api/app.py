@@ -57,7 +57,7 @@ from windfarm_apc.protocol import (
     ScheduleCommand,
     SetpointCommand,
 )
-from windfarm_apc.settings import FarmId, ServiceSettings
+from windfarm_apc.settings import FarmId, ServiceSettings, check_api_token
 
 __all__ = [
     "TsoApiSettings",
@@ -97,6 +97,13 @@ class TsoApiSettings(ServiceSettings):
         None, description="bearer token writes must carry (prefer the environment variable; "
         "without one every write is refused)",
     )
+    @field_validator("api_token")
+    @classmethod
+    def _long_enough(cls, token: SecretStr | None) -> SecretStr | None:
+        if token is not None:
+            check_api_token(token.get_secret_value())
+        return token
+
     max_body_bytes: int = Field(
         128 * 1024, ge=1024, le=1024 * 1024, description="largest request body accepted"
     )
