@@ -100,8 +100,9 @@ class TsoApiSettings(ServiceSettings):
     @field_validator("api_token")
     @classmethod
     def _long_enough(cls, token: SecretStr | None) -> SecretStr | None:
-        if token is not None:
-            check_api_token(token.get_secret_value())
+        if token is None or token.get_secret_value() == "":
+            return None  # an empty variable (compose without one) is no token: writes refused
+        check_api_token(token.get_secret_value())
         return token
 
     max_body_bytes: int = Field(
