@@ -222,3 +222,13 @@ def no_leftover_children() -> Iterator[None]:
         p.kill()
     assert not leftovers, f"test left processes running: {[p.cmdline() for p in leftovers]}"
 
+
+def assert_same_trace(local, remote, scenario) -> None:
+    """Two runs of ``scenario`` (``SimulationResult``) wrote the same trace, value for value."""
+    from windfarm_apc.trace import sort_trace
+
+    a, b = sort_trace(local.trace), sort_trace(remote.trace)
+    assert a.num_rows == b.num_rows == scenario.n_ticks * (scenario.n_turbines + 1)
+    for column in a.column_names:
+        assert a[column].equals(b[column]), f"column {column} differs"
+    assert a.equals(b)

@@ -7,6 +7,7 @@ import math
 import time
 
 import pytest
+from conftest import assert_same_trace
 
 from windfarm_apc import networked
 from windfarm_apc.networked import run_networked
@@ -24,13 +25,9 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=25.0, seed=3)
     local = run_in_process(scenario)
     remote = run_networked(scenario)
-    a, b = sort_trace(local.trace), sort_trace(remote.trace)
-    assert a.num_rows == b.num_rows == scenario.n_ticks * (scenario.n_turbines + 1)
-    for column in a.column_names:
-        assert a[column].equals(b[column]), f"column {column} differs"
-    assert a.equals(b)
+    assert_same_trace(local, remote, scenario)
     # Not a trivially constant trace: the controllers act on a turbulent plant.
-    p_gen = [v for v in a["p_gen_w"].to_pylist() if v is not None]
+    p_gen = [v for v in sort_trace(local.trace)["p_gen_w"].to_pylist() if v is not None]
     assert max(p_gen) - min(p_gen) > 1e5
     for key in ("mean_power_mw", "rms_error_mw", "turbines"):
         assert remote.summary[key] == local.summary[key]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import assert_same_trace
 
 from windfarm_apc.events import ScriptedEvents
 from windfarm_apc.networked import run_networked
@@ -83,10 +84,7 @@ def test_scripted_faults_lockstep_through_zenoh_gives_the_in_process_trace() -> 
     scenario = load_scenario("scripted-faults")
     local = run_in_process(scenario)
     remote = run_networked(scenario)
-    a, b = sort_trace(local.trace), sort_trace(remote.trace)
-    assert a.num_rows == b.num_rows == scenario.n_ticks * (scenario.n_turbines + 1)
-    for column in a.column_names:
-        assert a[column].equals(b[column]), f"column {column} differs"
+    assert_same_trace(local, remote, scenario)
     assert remote.summary["rms_error_mw"] == local.summary["rms_error_mw"]
 
 
