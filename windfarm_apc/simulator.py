@@ -192,9 +192,12 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
     farm = build_farm_supervisor(scenario, scenario.farm_id, farm=farm_controller)
     events = ScriptedEvents(scenario)
     # the plant's handling of lost agents, on farm time (scripted faults only)
-    lost_agents = LostAgents(scenario.n_turbines, LOST_AGENT_POLICY,
-                             timeout_s=AGENT_TIMEOUT_S, hold_s=LOST_AGENT_HOLD_S,
-                             controller_params=turbine_controller_params(scenario), start_s=0.0)
+    lost_agents = None
+    if events.any:
+        lost_agents = LostAgents(scenario.n_turbines, LOST_AGENT_POLICY,
+                                 timeout_s=AGENT_TIMEOUT_S, hold_s=LOST_AGENT_HOLD_S,
+                                 controller_params=turbine_controller_params(scenario),
+                                 start_s=0.0)
     # before a turbine's first step its status carries the demand in force (tick 0's share)
     last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
     in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
@@ -210,12 +213,14 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
         running = [not events.agent_lost(t, tick) for t in ids]  # heard and hearing
         for i, turbine_id in enumerate(ids):
             if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
-                controllers[i] = joining_turbine_controller(scenario, sensors, i)
+                controllers[i] = joining_turbine_controller(
+                    scenario, sensors.generator_speed_rad_s[i], sensors.pitch_deg[i],
+                    sensors.generator_torque_n_m[i])
                 last_steps[i] = None
                 in_force_w[i] = float(sensors.generator_power_w[i])
         for command in events.commands(tick):
             farm.tso.handle(command)
-        if events.any:  # the plant's readings: the farm's measurement of offline turbines
+        if lost_agents is not None:  # the plant's readings: the farm's measure of offline ones
             for i in range(scenario.n_turbines):
                 farm.take_reading(sensor_reading(scenario.farm_id, tick, time_s, ids[i],
                                                  sensors, i, lost_agents.online[i],
@@ -234,8 +239,9 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
             pitch_cmd[i] = commands.pitch_deg
             torque_cmd[i] = commands.generator_torque_n_m
             last_steps[i] = status
-            lost_agents.command_arrived(i, True, time_s)
-        if events.any:
+            if lost_agents is not None:
+                lost_agents.command_arrived(i, True, time_s)
+        if lost_agents is not None:
             lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd,
                              torque_cmd)
         applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
@@ -264,15 +270,17 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
     return SimulationResult(scenario=scenario, trace=table, summary=summary)
 
 
-def joining_turbine_controller(scenario: Scenario, sensors: FarmSensors,
-                               i: int) -> PowerTrackingController:
-    """The controller of an agent joining a running farm: from the turbine as it is, torque
-    included (``TurbineAgent`` does the same on its first reading after tick 0)."""
+def joining_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
+                               pitch_deg: float,
+                               generator_torque_n_m: float) -> PowerTrackingController:
+    """The controller of an agent joining a running farm (``TurbineAgent`` on its first reading
+    after tick 0, a scripted agent back in process): from the turbine as it is, torque
+    included."""
     return PowerTrackingController(
         turbine_controller_params(scenario),
-        initial_generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
-        initial_pitch_deg=float(sensors.pitch_deg[i]),
-        initial_generator_torque_n_m=max(float(sensors.generator_torque_n_m[i]), 0.0),
+        initial_generator_speed_rad_s=float(generator_speed_rad_s),
+        initial_pitch_deg=float(pitch_deg),
+        initial_generator_torque_n_m=max(float(generator_torque_n_m), 0.0),
     )
 
 
@@ -314,17 +322,27 @@ class InProcessStatus:
     available_power_w: float
 
 
+def status_demand_and_mode(controller: PowerTrackingController,
+                           last_step: ControllerStatus | None,
+                           in_force_w: float) -> tuple[float, str, float]:
+    """What a turbine's status says of its controller before the tick's step: the demand, mode
+    and rotor speed reference of its last step, or, before any step, the demand in force
+    (clipped to the turbine's range) with the mode and speed reference it gives."""
+    if last_step is not None:
+        return (float(last_step.p_dem_w), last_step.mode,
+                float(last_step.rotor_speed_reference_rad_s))
+    p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
+    mode = "saturated" if controller.saturated else "tracking"
+    return p_dem_w, mode, controller.rotor_speed_reference_rad_s(p_dem_w)
+
+
 def turbine_status(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
                    controller: PowerTrackingController, last_step: ControllerStatus | None,
                    in_force_w: float) -> InProcessStatus:
     """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
     measured power, the saturation latch, and the demand and mode of its last step (before any
     step: the demand in force)."""
-    if last_step is not None:
-        p_dem_w, mode = float(last_step.p_dem_w), last_step.mode
-    else:
-        p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
-        mode = "saturated" if controller.saturated else "tracking"
+    p_dem_w, mode, _ = status_demand_and_mode(controller, last_step, in_force_w)
     return InProcessStatus(
         tick=tick, time_s=time_s, turbine_id=turbine_id,
         p_gen_w=float(sensors.generator_power_w[i]),

@@ -47,7 +47,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from services.farm_controller.grid_code import FallbackSettings
+from services.farm_controller.grid_code import FallbackSettings, mw_per_min_to_w_per_s
 from services.farm_controller.supervisor import FarmStep
 from services.farm_controller.tso_link import TsoLink
 from windfarm_apc import protocol
@@ -154,9 +154,9 @@ class FarmControllerNode:
             status_max_age_s=settings.status_max_age_s if settings else 1.0,
             alpha_ramp_s=settings.alpha_ramp_s if settings else 10.0,
             fallback=fallback,
-            release_gradient_w_per_s=(settings.release_gradient_mw_per_min * 1e6 / 60.0
-                                      if settings and settings.release_gradient_mw_per_min
-                                      else None))
+            release_gradient_w_per_s=(
+                mw_per_min_to_w_per_s(settings.release_gradient_mw_per_min)
+                if settings and settings.release_gradient_mw_per_min else None))
         self.tso = self.core.tso
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None

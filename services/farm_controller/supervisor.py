@@ -73,6 +73,12 @@ def clip_demand_w(p_w: float) -> float:
     return min(max(float(p_w), 0.0), dtu10mw.RATED_POWER_W)
 
 
+def _applies_a_farm_demand(status) -> bool:
+    """Whether a status says its turbine applies a farm controller's demand (not the bumpless
+    one an agent asks for before any, ``initial``; an in-process status carries no source)."""
+    return status is not None and getattr(status, "demand_source", None) not in (None, "initial")
+
+
 @dataclass(frozen=True)
 class FarmStep:
     """What one step decided: each turbine's demand (in turbine order), the farm state to
@@ -182,9 +188,7 @@ class FarmSupervisor:
         if tick_too_far_ahead(status.tick, self.clock_tick):
             self.counters.ticks_ahead_rejected += 1
             return []
-        previous = self.latest_status.get(status.turbine_id)
-        if previous is None or status.tick >= previous.tick:
-            self.latest_status[status.turbine_id] = status
+        self._note_status(status)
         if status.tick <= self.last_stepped:
             return []
         got = self.pending.setdefault(status.tick, {})
@@ -243,9 +247,7 @@ class FarmSupervisor:
         others and the plant's readings of the offline ones. A tick after a gap integrates
         over the ticks it spans."""
         for status in got.values():
-            previous = self.latest_status.get(status.turbine_id)
-            if previous is None or status.tick >= previous.tick:
-                self.latest_status[status.turbine_id] = status
+            self._note_status(status)
         span = tick - self.last_stepped if self.last_stepped >= 0 else 1
         dt_s = min(max(span, 1), MAX_SPAN_TICKS) * self.dt_s
         self.last_stepped = tick
@@ -334,6 +336,12 @@ class FarmSupervisor:
         )
         return FarmStep(tick=tick, demands_w=demands_w, state=state, law=out)
 
+    def _note_status(self, status: TurbineStatus) -> None:
+        """Keep the newest status of each turbine (a late, older one never replaces it)."""
+        previous = self.latest_status.get(status.turbine_id)
+        if previous is None or status.tick >= previous.tick:
+            self.latest_status[status.turbine_id] = status
+
     def _reading_near(self, turbine_id: str, tick: int) -> SensorReading | None:
         kept = self.readings.get(turbine_id, {})
         if tick in kept:
@@ -386,8 +394,8 @@ class FarmSupervisor:
         law = self.farm.params.law if self.shares_alpha else None
         solved = None
         # a controller starting on a running farm: the agents already apply a farm's demands
-        resuming = before is None and any(
-            getattr(s, "demand_source", None) not in (None, "initial") for s in statuses if s)
+        applying = [_applies_a_farm_demand(s) for s in statuses]
+        resuming = before is None and any(applying)
         if law == "closed_loop":
             solved = bumpless_alpha(demands_w, saturated, controlled, reference_w,
                                     self.farm.integrator_w)
@@ -395,12 +403,10 @@ class FarmSupervisor:
                                                        and controlled != before)):
             # the fill shares the reference in proportion to alpha: alpha at the shares of the
             # demands in force keeps them (a rejoining turbine is not asked for nothing)
-            if resuming:
-                self.farm.resume([d if c else 0.0 for d, c in zip(demands_w, controlled)],
-                                 [p if c else 0.0 for p, c in zip(p_w, controlled)], saturated,
-                                 [s is not None and getattr(s, "demand_source", None)
-                                  not in (None, "initial") for s in statuses])
             shares = [d if c else 0.0 for d, c in zip(demands_w, controlled)]
+            if resuming:
+                self.farm.resume(shares, [p if c else 0.0 for p, c in zip(p_w, controlled)],
+                                 saturated, applying)
             total = math.fsum(shares)
             if total > 0.0:
                 solved = (tuple(x / total for x in shares), self.farm.integrator_w)

@@ -69,8 +69,9 @@ from windfarm_apc.settings import TurbineId
 from windfarm_apc.simulator import (
     build_turbine_controller,
     initial_demands_w,
+    joining_turbine_controller,
     reference_series_w,
-    turbine_controller_params,
+    status_demand_and_mode,
 )
 
 logger = logging.getLogger("turbine_agent")
@@ -144,12 +145,9 @@ class TurbineAgent:
     def _ensure_controller(self, reading: SensorReading) -> PowerTrackingController:
         if self.controller is None and reading.tick > 0:
             # joining a running farm: start from the turbine as it is, torque included
-            self.controller = PowerTrackingController(
-                turbine_controller_params(self.scenario),
-                initial_generator_speed_rad_s=reading.generator_speed_rad_s,
-                initial_pitch_deg=reading.pitch_deg,
-                initial_generator_torque_n_m=max(reading.generator_torque_n_m, 0.0),
-            )
+            self.controller = joining_turbine_controller(
+                self.scenario, reading.generator_speed_rad_s, reading.pitch_deg,
+                reading.generator_torque_n_m)
         elif self.controller is None:  # bumpless start at the plant's operating point
             self.controller = build_turbine_controller(
                 self.scenario, reading.generator_speed_rad_s, reading.pitch_deg
@@ -166,14 +164,11 @@ class TurbineAgent:
         saturation latch, the demand and mode of the last step (before any step: the demand in
         force), so the farm controller steps on the statuses of the tick it computes for."""
         controller = self._ensure_controller(reading)
+        last = None
         if self._last_step is not None:
             last, demand_source = self._last_step
-            p_dem_w, mode = float(last.p_dem_w), last.mode
-            speed_reference_rad_s = float(last.rotor_speed_reference_rad_s)
-        else:
-            p_dem_w = min(max(float(p_dem_in_force_w), 0.0), controller.params.rated_power_w)
-            mode = "saturated" if controller.saturated else "tracking"
-            speed_reference_rad_s = controller.rotor_speed_reference_rad_s(p_dem_w)
+        p_dem_w, mode, speed_reference_rad_s = status_demand_and_mode(
+            controller, last, p_dem_in_force_w)
         return TurbineStatus(
             **self._common(reading),
             p_gen_w=reading.generator_power_w,
