@@ -103,6 +103,7 @@ MAX_WAITING_PER_KIND = 32  # a schedule of setpoints, not an unbounded queue
 # is a few Hz/s; the continental grid's under 1 Hz/s): rejected and counted.
 PLAUSIBLE_FREQUENCY_HZ = (47.0, 52.0)
 MAX_FREQUENCY_RATE_HZ_S = 5.0
+FREQUENCY_READING_PERIOD_S = 0.1  # a grid meter's reporting period (10 Hz)
 
 
 def _timed_kind(function: object) -> str | None:
@@ -462,7 +463,6 @@ class ReferenceManager:
         # (the step it first acted at, its place) of the one in force of each kind
         self._in_force_key: dict[str, tuple] = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
         self.rejected_frequency_readings = 0
-        self._step_dt_s: float | None = None  # the tick of the last step
 
     # -- setting functions
     def apply(self, function: GridCodeFunction) -> None:
@@ -526,9 +526,9 @@ class ReferenceManager:
         low, high = PLAUSIBLE_FREQUENCY_HZ
         too_fast = False
         if self._frequency_hz is not None and self._frequency_time_s is not None:
-            # two readings of one tick are judged over that tick
-            elapsed_s = max(time_s - self._frequency_time_s, self._step_dt_s or 0.0)
-            too_fast = (abs(f - self._frequency_hz) > MAX_FREQUENCY_RATE_HZ_S * elapsed_s)
+            # readings closer together are judged over the meter's reporting period
+            elapsed_s = max(time_s - self._frequency_time_s, FREQUENCY_READING_PERIOD_S)
+            too_fast = abs(f - self._frequency_hz) / elapsed_s > MAX_FREQUENCY_RATE_HZ_S
         if not low <= f <= high or too_fast:
             self.rejected_frequency_readings += 1
             return
@@ -644,7 +644,6 @@ class ReferenceManager:
         tick), ``scenario_reference_w`` the plant's own default setpoint (None: none)."""
         time_s = _non_negative(time_s, "time_s")
         dt_s = _positive(dt_s, "dt_s")
-        self._step_dt_s = dt_s
         available = _optional(_non_negative, available_power_w, "available_power_w")
         scenario_w = _optional(_non_negative, scenario_reference_w, "scenario_reference_w")
         if frequency_hz is not None:
