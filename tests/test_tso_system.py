@@ -34,6 +34,7 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 # transport (loopback Zenoh, a few ms) and the HTTP request itself; generous for a shared CI box
 LATENCY_BOUND_S = DT_S + 0.15
 N_LATENCY_SAMPLES = 20
+SETTLED_W = 0.3e6  # the farm's power this close to its reference: at rest
 
 
 class Watcher:
@@ -194,6 +195,10 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
     sent_latencies, received_latencies, http_s, to_bus, bus_to_demand, state_sent = [], [], [], [], [], []
     phase = random.Random(5)
     for k in range(N_LATENCY_SAMPLES + 1):
+        # each step from a farm at its reference: a step that comes while the turbines are still
+        # ramping towards the last one moves the demands by less than the step (a turbine above
+        # its new target is sent what it makes next tick on its way down, not the target)
+        w.wait_state(lambda s: abs(s.total_power_w - s.reference_w) < SETTLED_W, timeout_s=20.0)
         # posts at random phases of the control period (right after a step they would wait
         # for almost a whole period, right before one hardly at all)
         time.sleep(phase.uniform(0.0, DT_S))
