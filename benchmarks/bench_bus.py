@@ -1,9 +1,9 @@
 """Benchmark: one message round trip through a Zenoh router, with Zenoh's default runtime and
 with its link reader on the application thread (``ZENOH_RUNTIME``; not used by the services,
-see ``windfarm_apc/bus.py``).
+see ``windfarm_apc/base/bus.py``).
 
-Three real processes per run: a router (``python -m windfarm_apc.bus router``), the demo echo
-service and the ping tool (``python -m windfarm_apc.bus demo|ping``). Reports the ping's round
+Three real processes per run: a router (``python -m windfarm_apc.tools.bus_tools router``), the demo echo
+service and the ping tool (``python -m windfarm_apc.tools.bus_tools demo|ping``). Reports the ping's round
 trip (p50, p99) and the CPU the echo service and the router spend per round trip (their CPU time
 over the ping's run / round trips), medians over alternating repeats. Writes
 benchmarks/results/bus.json. Run: ``.venv/bin/python benchmarks/bench_bus.py [--count N]``.
@@ -26,7 +26,7 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc.bus import free_tcp_port, wait_for_endpoint  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "bus.json"
 RUNTIMES = {"zenoh_default": "()", "rx_on_app_thread": "(rx: (handover: app), app: (worker_threads: 1))"}
@@ -41,7 +41,7 @@ def one_run(runtime: str, count: int) -> dict:
     env = {**os.environ, "ZENOH_RUNTIME": runtime}
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     common = ["--zenoh-connect", endpoint]
-    tool = [sys.executable, "-m", "windfarm_apc.bus"]
+    tool = [sys.executable, "-m", "windfarm_apc.tools.bus_tools"]
     started = []
     try:
         router = subprocess.Popen([*tool, "router", "--listen", endpoint], env=env, cwd=ROOT,

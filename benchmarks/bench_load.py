@@ -41,11 +41,12 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc import launcher  # noqa: E402
-from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config  # noqa: E402
-from windfarm_apc.networked import read_json_events  # noqa: E402
-from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, SetpointCommand  # noqa: E402
-from windfarm_apc.scenario import load_scenario  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
+from windfarm_apc.base.bus import Bus  # noqa: E402
+from windfarm_apc.tools.networked import read_json_events  # noqa: E402
+from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, SetpointCommand  # noqa: E402
+from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "load.json"
 SCENARIO = "study-realtime"

@@ -40,11 +40,11 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc import launcher  # noqa: E402
-from windfarm_apc.bus import free_tcp_port, run_router  # noqa: E402
-from windfarm_apc.networked import run_networked  # noqa: E402
-from windfarm_apc.scenario import load_scenario  # noqa: E402
-from windfarm_apc.simulator import run_in_process  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
+from windfarm_apc.tools.networked import run_networked  # noqa: E402
+from windfarm_apc.base.scenario import load_scenario  # noqa: E402
+from windfarm_apc.tools.simulator import run_in_process  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "networked.json"
 TARGETS = {
@@ -68,8 +68,8 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-SERVICE_MODULES = {"services.plant": "plant", "services.turbine_agent": "agent",
-                   "services.farm_controller": "farm_controller"}
+SERVICE_MODULES = {"windfarm_apc_services.plant": "plant", "windfarm_apc_services.turbine_agent": "agent",
+                   "windfarm_apc_services.farm_controller": "farm_controller"}
 
 
 class CpuSampler:

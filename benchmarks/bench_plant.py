@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from services.plant.farm import FarmPlant
-from windfarm_apc import dtu10mw
-from windfarm_apc.scenario import load_scenario
-from windfarm_apc.simulator import run_in_process
+from windfarm_apc_services.plant.farm import FarmPlant
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.tools.simulator import run_in_process
 
 RESULTS = Path(__file__).parent / "results" / "plant.json"
 D = dtu10mw.ROTOR_DIAMETER_M

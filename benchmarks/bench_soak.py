@@ -1,7 +1,7 @@
 """Benchmark: a real-time soak of the study's farm (default 30 minutes).
 
 The farm of ``windfarm-apc up`` (scenarios/study-realtime.yaml at dt 0.1 s) with every service
-its own process on 127.0.0.1: a Zenoh router (``python -m windfarm_apc.bus router``), the
+its own process on 127.0.0.1: a Zenoh router (``python -m windfarm_apc.tools.bus_tools router``), the
 plant, three turbine agents, the farm controller, the TSO API and the telemetry (trace kept,
 ``--viewer none``: a rerun viewer buffers what it is sent by design). For ``--duration``
 seconds it samples every process's resident memory (psutil RSS), open file descriptors and
@@ -43,11 +43,12 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc import launcher  # noqa: E402
-from windfarm_apc.bus import Bus, free_tcp_port, wait_for_endpoint, zenoh_config  # noqa: E402
-from windfarm_apc.networked import read_json_events  # noqa: E402
-from windfarm_apc.protocol import ActuatorCommand, ClockTick, FarmState, TurbineDemand  # noqa: E402
-from windfarm_apc.scenario import load_scenario  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint, zenoh_config
+from windfarm_apc.base.bus import Bus  # noqa: E402
+from windfarm_apc.tools.networked import read_json_events  # noqa: E402
+from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, TurbineDemand  # noqa: E402
+from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
 SCENARIO = "study-realtime"
@@ -177,7 +178,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as work:
         work_path = Path(work)
         router_log = open(work_path / "router.err", "w")
-        router = subprocess.Popen([sys.executable, "-m", "windfarm_apc.bus", "router", "--listen", endpoint],
+        router = subprocess.Popen([sys.executable, "-m", "windfarm_apc.tools.bus_tools", "router", "--listen", endpoint],
                                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=router_log)
         children: list[launcher.Child] = []
         try:

@@ -47,9 +47,9 @@ services:
 
   plant:
     <<: *farm-service
-    command: ["python", "-m", "services.plant"]
+    command: ["python", "-m", "windfarm_apc_services.plant"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "plant", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "plant", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -60,13 +60,13 @@ services:
     # The grid-code functions in force (the TSO's curtailment) survive a restart of the
     # container on the farm-controller-state volume; a state older than --state-max-age-s
     # is refused at start.
-    command: ["python", "-m", "services.farm_controller",
+    command: ["python", "-m", "windfarm_apc_services.farm_controller",
               "--state-file", "/var/lib/windfarm-apc/farm-controller.json"]
     volumes:
       - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
       - farm-controller-state:/var/lib/windfarm-apc
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "farm_controller", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "farm_controller", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -74,9 +74,9 @@ services:
 
   turbine-t1:
     <<: *farm-service
-    command: ["python", "-m", "services.turbine_agent", "--turbine-id", "T1"]
+    command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T1"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "turbine", "--turbine-id", "T1", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T1", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -84,9 +84,9 @@ services:
 
   turbine-t2:
     <<: *farm-service
-    command: ["python", "-m", "services.turbine_agent", "--turbine-id", "T2"]
+    command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T2"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "turbine", "--turbine-id", "T2", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T2", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -94,9 +94,9 @@ services:
 
   turbine-t3:
     <<: *farm-service
-    command: ["python", "-m", "services.turbine_agent", "--turbine-id", "T3"]
+    command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T3"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.bus", "alive", "--role", "turbine", "--turbine-id", "T3", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T3", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -107,7 +107,7 @@ services:
     # Inside the container the API listens on every interface so the published port reaches
     # it; the host publishes it on loopback only. Set the token in the environment first:
     #   WINDFARM_APC_API_TOKEN=$(openssl rand -hex 32) docker-compose -f deploy/docker-compose.yml up
-    command: ["python", "-m", "services.tso_api", "--api-host", "0.0.0.0", "--api-port", "8000"]
+    command: ["python", "-m", "windfarm_apc_services.tso_api", "--api-host", "0.0.0.0", "--api-port", "8000"]
     environment:
       WINDFARM_APC_FARM_ID: farm1
       WINDFARM_APC_ZENOH_CONFIG_FILE: /etc/windfarm-apc/zenoh/client.json5
@@ -116,7 +116,7 @@ services:
     ports:
       - "127.0.0.1:8000:8000/tcp"
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.healthcheck", "http://127.0.0.1:8000/healthz"]
+      test: ["CMD", "python", "-m", "windfarm_apc.base.healthcheck", "http://127.0.0.1:8000/healthz"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -126,7 +126,7 @@ services:
     <<: *farm-service
     # Keeps every tick in /runs and serves rerun's web viewer (open the URL it prints,
     # http://127.0.0.1:9090/?url=rerun+http://127.0.0.1:9876/proxy).
-    command: ["python", "-m", "services.telemetry", "--viewer", "web", "--bind-ip", "0.0.0.0",
+    command: ["python", "-m", "windfarm_apc_services.telemetry", "--viewer", "web", "--bind-ip", "0.0.0.0",
               "--run-dir", "/runs/farm1"]
     ports:
       - "127.0.0.1:9090:9090/tcp"
@@ -135,7 +135,7 @@ services:
       - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
       - runs:/runs
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.healthcheck", "http://127.0.0.1:9090/"]
+      test: ["CMD", "python", "-m", "windfarm_apc.base.healthcheck", "http://127.0.0.1:9090/"]
       interval: 15s
       timeout: 10s
       retries: 3

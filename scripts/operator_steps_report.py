@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from windfarm_apc import trace
-from windfarm_apc.commands.bench_control import SETTLE_BAND_W, SETTLE_HOLD_S, settle_time
-from windfarm_apc.recording import read_run_trace
+from windfarm_apc.base import trace
+from windfarm_apc.tools.commands.bench_control import SETTLE_BAND_W, SETTLE_HOLD_S, settle_time
+from windfarm_apc_services.telemetry.recording import read_run_trace
 
 
 def main() -> None:

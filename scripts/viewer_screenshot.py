@@ -9,7 +9,7 @@ What it does, all on loopback:
   every service its own process, the telemetry serving rerun's web viewer; the script reads
   the viewer's URL from up's output;
 - ``--source feed``: a Zenoh router here, the telemetry service as its own process, and the
-  farm stepped here with the project's cores (the factories of ``windfarm_apc.simulator``),
+  farm stepped here with the project's cores (the factories of ``windfarm_apc.tools.simulator``),
   publishing the real messages (SensorReading, TurbineStatus, FarmState each tick, the plant's
   WindField about once a second) at ``--speed`` times real time: more simulated time in the
   picture for the same wait;
@@ -37,9 +37,10 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from windfarm_apc import protocol  # noqa: E402
-from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config  # noqa: E402
-from windfarm_apc.protocol import (  # noqa: E402
+from windfarm_apc.base import protocol  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
+from windfarm_apc.base.bus import Bus  # noqa: E402
+from windfarm_apc.base.protocol import (  # noqa: E402
     FarmState,
     TurbineStatus,
     TurbineSummary,
@@ -56,19 +57,22 @@ CHROMIUM_ARGS = [
 def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
               field_interval_s: float = 1.0) -> int:
     """Step the scenario's cores and publish its messages, ``speed`` x real time."""
-    from windfarm_apc import simulator
+    from windfarm_apc.base import factories
+    from windfarm_apc_services.farm_controller.factories import build_farm_controller
+    from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+    from windfarm_apc.tools import simulator
 
     farm_id = bus.farm_id
     ids = scenario.turbine_ids
     dt_s = scenario.plant.dt_s
-    plant = simulator.build_plant(scenario)
+    plant = build_plant(scenario)
     sensors = plant.sensors()
-    controllers = [simulator.build_turbine_controller(
+    controllers = [factories.build_turbine_controller(
         scenario, float(sensors.generator_speed_rad_s[i]), float(sensors.pitch_deg[i]))
         for i in range(len(ids))]
-    farm = simulator.build_farm_controller(scenario)
-    reference = simulator.reference_series_w(scenario)
-    demands = simulator.initial_demands_w(scenario, float(reference[0]))
+    farm = build_farm_controller(scenario)
+    reference = factories.reference_series_w(scenario)
+    demands = factories.initial_demands_w(scenario, float(reference[0]))
     x_axis, y_axis = protocol.wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m,
                                               spacing_d=0.2)
     grid_x, grid_y = np.meshgrid(x_axis, y_axis)
@@ -89,7 +93,7 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
                 turbine_x_m=plant.x_m, turbine_y_m=plant.y_m))
         statuses = []
         for i, turbine_id in enumerate(ids):
-            bus.publish(simulator.sensor_reading(common["farm_id"], common["tick"],
+            bus.publish(sensor_reading(common["farm_id"], common["tick"],
                                                  common["time_s"], turbine_id, sensors, i, True))
             commands, status = controllers[i].step(simulator.measurements(sensors, i),
                                                    demands[i], dt_s)
@@ -153,7 +157,7 @@ def shoot_up(args) -> int:
     web_port, grpc_port = free_tcp_port(), free_tcp_port()
     with tempfile.TemporaryDirectory(prefix="viewer-shot-") as run_dir:
         up = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.launcher", "--scenario", args.scenario,
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--scenario", args.scenario,
              "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-api",
              "--log-level", "WARNING", "--viewer", "web", "--web-port", str(web_port),
              "--grpc-port", str(grpc_port), "--run-dir", run_dir],
@@ -200,7 +204,7 @@ def main(argv=None) -> int:
     if args.source == "up":
         return shoot_up(args)
 
-    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.base.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     farm_id = scenario.farm_id
@@ -209,7 +213,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     with run_router(endpoint):
         telemetry = subprocess.Popen(
-            [sys.executable, "-m", "services.telemetry", "--farm-id", farm_id,
+            [sys.executable, "-m", "windfarm_apc_services.telemetry", "--farm-id", farm_id,
              "--zenoh-connect", endpoint, "--viewer", "web", "--web-port", str(web_port),
              "--grpc-port", str(grpc_port), "--no-trace", "--live-window-s", "120",
              "--viewer-batch-s", str(args.viewer_batch_s)],

@@ -131,7 +131,7 @@ def processes() -> Iterator[Processes]:
 
 
 class Router:
-    """A Zenoh router in its own process (``python -m windfarm_apc.bus router``)."""
+    """A Zenoh router in its own process (``python -m windfarm_apc.tools.bus_tools router``)."""
 
     def __init__(self, process: subprocess.Popen, endpoint: str, port: int) -> None:
         self.process = process
@@ -140,14 +140,14 @@ class Router:
 
 
 def _start_router(tracker: Processes, *, lease_ms: int | None = None, timeout_s: float = 10.0) -> Router:
-    from windfarm_apc.bus import free_tcp_port, wait_for_endpoint
+    from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint
 
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     args = ["router", "--listen", endpoint]
     if lease_ms is not None:
         args += ["--lease-ms", str(lease_ms)]
-    process = tracker.python_module("windfarm_apc.bus", *args)
+    process = tracker.python_module("windfarm_apc.tools.bus_tools", *args)
     tracker.reader(process).wait_for_event("ready", timeout_s)
     wait_for_endpoint(endpoint, timeout_s)
     return Router(process, endpoint, port)
@@ -193,7 +193,7 @@ def farm_id() -> str:
 @pytest.fixture
 def client_config(router_endpoint: str) -> Callable[..., object]:
     """``client_config(**overrides)`` -> a client zenoh.Config connected to the test router."""
-    from windfarm_apc.bus import zenoh_config
+    from windfarm_apc.base.zenoh_config import zenoh_config
 
     def make(**overrides):
         kwargs = {"mode": "client", "connect": [router_endpoint], "connect_timeout_ms": 5000}
@@ -225,7 +225,7 @@ def no_leftover_children() -> Iterator[None]:
 
 def assert_same_trace(local, remote, scenario) -> None:
     """Two runs of ``scenario`` (``SimulationResult``) wrote the same trace, value for value."""
-    from windfarm_apc.trace import sort_trace
+    from windfarm_apc.base.trace import sort_trace
 
     a, b = sort_trace(local.trace), sort_trace(remote.trace)
     assert a.num_rows == b.num_rows == scenario.n_ticks * (scenario.n_turbines + 1)

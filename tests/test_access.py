@@ -2,7 +2,7 @@
 listeners on loopback.
 
 A router started from ``deploy/zenoh/router-secure.json5`` (mutual TLS, access control) with
-certificates made here by ``windfarm_apc.certs`` (a CA, the router, one per service identity,
+certificates made here by ``windfarm_apc.base.certs`` (a CA, the router, one per service identity,
 and a ``visitor`` the CA signed but the access control does not know); services connect with
 ``deploy/zenoh/client-secure.json5``. Only the certificate paths and the endpoints are
 changed for the test (written to JSON files in a temporary folder).
@@ -26,10 +26,11 @@ import pytest
 import zenoh
 from conftest import PYTHON, REPO_ROOT, LineReader, Processes, stop_process
 
-from windfarm_apc import access, protocol
-from windfarm_apc.bus import Bus, free_tcp_port
-from windfarm_apc.certs import CertificateSet, make_certs
-from windfarm_apc.protocol import FarmState, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base import access, protocol
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.certs import CertificateSet, make_certs
+from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineDemand, TurbineStatus
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -121,7 +122,7 @@ def pki(tmp_path_factory) -> CertificateSet:
 
 @pytest.fixture(scope="module")
 def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
-    """The secured router in its own process (``python -m windfarm_apc.bus router``)."""
+    """The secured router in its own process (``python -m windfarm_apc.tools.bus_tools router``)."""
     directory = tmp_path_factory.mktemp("zenoh")
     port = free_tcp_port()
     endpoint = f"tls/127.0.0.1:{port}"
@@ -129,7 +130,7 @@ def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
     config_file.write_text(json.dumps(router_config(pki, endpoint)))
     tracker = Processes()
     try:
-        router = tracker.python_module("windfarm_apc.bus", "router", "--config-file", str(config_file))
+        router = tracker.python_module("windfarm_apc.tools.bus_tools", "router", "--config-file", str(config_file))
         tracker.reader(router).wait_for_event("ready", 15.0)
         wait_for_port(port)
         yield SecureRouter(pki, directory, endpoint, port)
@@ -284,7 +285,7 @@ def test_a_client_without_a_certificate_of_the_farm_cannot_connect(secure_router
 
 def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
     """The other identity ``access_control`` supports: ``transport/auth/usrpwd`` users."""
-    from windfarm_apc.bus import run_router, zenoh_config
+    from windfarm_apc.base.zenoh_config import run_router, zenoh_config
 
     farm_id = "usr" + uuid.uuid4().hex[:8]
     passwords = {"farm-controller": uuid.uuid4().hex, "turbine-T1": uuid.uuid4().hex,
@@ -338,7 +339,7 @@ def _reading(farm_id: str, tick: int) -> SensorReading:
 def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, processes) -> None:
     farm_id = "agent" + uuid.uuid4().hex[:8]
     agent = processes.python_module(
-        "services.turbine_agent", "--zenoh-config-file", str(secure_router.client_file("turbine-T2")),
+        "windfarm_apc_services.turbine_agent", "--zenoh-config-file", str(secure_router.client_file("turbine-T2")),
         "--farm-id", farm_id, "--clock", "realtime", "--turbine-id", "T2",
         "--zenoh-connect-timeout-ms", "5000")
     processes.reader(agent).wait_for_event("ready", 20.0)
@@ -434,12 +435,12 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
         started[name] = spawn_logged(processes, logs / f"{name}.log", module, *extra, env=env)
 
     started: dict[str, subprocess.Popen] = {}
-    start("plant", "services.plant", *args("plant"), "--clock", "realtime")
+    start("plant", "windfarm_apc_services.plant", *args("plant"), "--clock", "realtime")
     for turbine_id in TURBINES:
-        start(turbine_id, "services.turbine_agent", *args(access.turbine_identity(turbine_id)),
+        start(turbine_id, "windfarm_apc_services.turbine_agent", *args(access.turbine_identity(turbine_id)),
               "--clock", "realtime", "--turbine-id", turbine_id)
-    start("farm_controller", "services.farm_controller", *args("farm-controller"), "--clock", "realtime")
-    start("tso_api", "services.tso_api", *args("tso-api"), "--scenario", "study-realtime",
+    start("farm_controller", "windfarm_apc_services.farm_controller", *args("farm-controller"), "--clock", "realtime")
+    start("tso_api", "windfarm_apc_services.tso_api", *args("tso-api"), "--scenario", "study-realtime",
           "--api-port", str(port), "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": token})
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 30.0)
@@ -497,7 +498,7 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
     env = {**os.environ, "WINDFARM_APC_API_TOKEN": token, "PYTHONUNBUFFERED": "1"}
     env.pop("DISPLAY", None)  # headless: the default viewer is the web viewer
     process = subprocess.Popen(
-        [PYTHON, "-m", "windfarm_apc.launcher", "--router-listen", f"tcp/127.0.0.1:{ports['router']}",
+        [PYTHON, "-m", "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{ports['router']}",
          "--api-port", str(ports["api"]), "--web-port", str(ports["web"]),
          "--grpc-port", str(ports["grpc"]), "--run-dir", str(run_dir)],
         cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
@@ -572,7 +573,7 @@ def test_the_secure_compose_override_gives_every_service_its_own_certificate(pki
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     services = yaml.safe_load(result.stdout)["services"]
-    made = {path.name for path in pki.directory.iterdir()}  # what windfarm_apc.certs writes
+    made = {path.name for path in pki.directory.iterdir()}  # what windfarm_apc.base.certs writes
     identities = set(access.identities(TURBINES))
     for name, service in services.items():
         mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in service.get("volumes", [])

@@ -1,4 +1,4 @@
-"""Unit tests of the turbine agent's demand in force (``services.turbine_agent.demand``).
+"""Unit tests of the turbine agent's demand in force (``windfarm_apc_services.turbine_agent.demand``).
 
 Explicit times, no clock: the bumpless demand before the first one, the farm controller's
 demand, held, then each fallback; a demand ending a fallback; late demands; reset and restart.
@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import pytest
 
-from services.turbine_agent.demand import DemandEvent, DemandInForce
-from services.turbine_agent.node import TurbineAgent
-from windfarm_apc import dtu10mw
-from windfarm_apc.scenario import load_scenario
+from windfarm_apc_services.turbine_agent.demand import DemandEvent, DemandInForce
+from windfarm_apc_services.turbine_agent.node import TurbineAgent
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.scenario import load_scenario
 
 T0 = 1000.0  # the agent's start on some monotonic clock
 HOLD_S = 2.0

@@ -31,10 +31,11 @@ from hypothesis import strategies as st
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
-from services.farm_controller.tso_link import TsoLink
-from services.tso_api.app import create_app
-from windfarm_apc.bus import Bus, free_tcp_port, zenoh_config
-from windfarm_apc.protocol import FarmState, TurbineSummary
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc_services.tso_api.app import create_app
+from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import FarmState, TurbineSummary
 
 MW = 1e6
 CAPACITY_MW = 30.0
@@ -148,7 +149,7 @@ def api(zenoh_router) -> Iterator[Api]:
     with LoopFarm(zenoh_router.endpoint, farm_id) as farm:
         try:
             process = tracker.python_module(
-                "services.tso_api", "--zenoh-connect", zenoh_router.endpoint, "--farm-id", farm_id,
+                "windfarm_apc_services.tso_api", "--zenoh-connect", zenoh_router.endpoint, "--farm-id", farm_id,
                 "--installed-capacity-mw", str(CAPACITY_MW), "--api-port", str(port),
                 "--ack-timeout-s", "0", "--max-body-bytes", str(MAX_BODY_BYTES), "--no-access-log",
                 "--log-level", "WARNING", env={"WINDFARM_APC_API_TOKEN": TOKEN})

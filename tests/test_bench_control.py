@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from services.farm_controller.plant_pi import PlantPIController, PlantPIParams
-from windfarm_apc.cli import main
-from windfarm_apc.commands.bench_control import (
+from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
+from windfarm_apc.tools.cli import main
+from windfarm_apc.tools.commands.bench_control import (
     LAWS, WORSE_HIGH, damage_equivalent_load, settle_time,
 )
 
@@ -94,7 +94,7 @@ def test_hycon_adapter_returns_hycons_own_setpoints():
     pytest.importorskip("hycon")
     from hycon.controllers.wind_farm_power_tracking_controller import WindFarmPowerTrackingController
 
-    from windfarm_apc.peers.hycon_adapter import (
+    from windfarm_apc.tools.peers.hycon_adapter import (
         CNAME, HyconPowerTracking, make_interface, measurements_dict,
     )
 

@@ -15,14 +15,17 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from windfarm_apc import bus as bus_module
-from windfarm_apc import protocol
-from windfarm_apc.bus import Bus, LivenessTracker, ServiceRunner, free_tcp_port, run_router, zenoh_config
-from windfarm_apc.protocol import MESSAGE_TYPES, TurbineDemand, TurbineStatus
+from windfarm_apc.base import runtime
+from windfarm_apc.base import zenoh_config as zenoh_config_module
+from windfarm_apc.base import protocol
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
+from windfarm_apc.base.runtime import ServiceRunner
+from windfarm_apc.base.bus import Bus, LivenessTracker
+from windfarm_apc.base.protocol import MESSAGE_TYPES, TurbineDemand, TurbineStatus
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
-DEMO = "windfarm_apc.bus"
+DEMO = "windfarm_apc.tools.bus_tools"
 PYTHON = sys.executable
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,13 +73,13 @@ def test_zenoh_config_names_what_is_wrong(tmp_path) -> None:
 
 
 def test_endpoint_helpers() -> None:
-    assert bus_module.parse_tcp_endpoint("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
-    assert bus_module.parse_tcp_endpoint("tcp/[::1]:7447#iface=lo") == ("::1", 7447)
+    assert zenoh_config_module.parse_tcp_endpoint("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+    assert zenoh_config_module.parse_tcp_endpoint("tcp/[::1]:7447#iface=lo") == ("::1", 7447)
     with pytest.raises(ValueError, match="endpoint"):
-        bus_module.parse_tcp_endpoint("udp/127.0.0.1:7447")
+        zenoh_config_module.parse_tcp_endpoint("udp/127.0.0.1:7447")
     port = free_tcp_port()
     with pytest.raises(TimeoutError, match=str(port)):
-        bus_module.wait_for_endpoint(f"tcp/127.0.0.1:{port}", timeout_s=0.2)
+        zenoh_config_module.wait_for_endpoint(f"tcp/127.0.0.1:{port}", timeout_s=0.2)
 
 
 def test_client_without_router_fails_with_connection_error() -> None:
@@ -176,8 +179,8 @@ def test_pull_bus_receive_hands_out_one_message_at_a_time(client_config, farm_id
 
 def test_freeze_heap_leaves_a_full_collection_nothing_to_scan() -> None:
     # In a child process: freezing pytest's own heap would keep its garbage for good.
-    code = ("import gc, time, services.plant.node, windfarm_apc.bus as b\n"
-            "n = b.freeze_heap()\n"
+    code = ("import gc, time, windfarm_apc_services.plant.node, windfarm_apc.base.runtime as r\n"
+            "n = r.freeze_heap()\n"
             "t = time.perf_counter(); gc.collect(); print(n, len(gc.get_objects()))\n")
     out = subprocess.run([PYTHON, "-c", code], capture_output=True, text=True, check=True,
                          cwd=REPO_ROOT, timeout=60).stdout.split()
@@ -189,13 +192,13 @@ def test_freeze_heap_leaves_a_full_collection_nothing_to_scan() -> None:
 def test_slow_garbage_collections_are_logged(monkeypatch, caplog) -> None:
     import gc
 
-    monkeypatch.setattr(bus_module, "SLOW_COLLECTION_S", -1.0)  # every collection is "slow"
-    gc.callbacks.append(bus_module._log_slow_collection)
+    monkeypatch.setattr(runtime, "SLOW_COLLECTION_S", -1.0)  # every collection is "slow"
+    gc.callbacks.append(runtime._log_slow_collection)
     try:
-        with caplog.at_level("WARNING", logger="windfarm_apc.bus"):
+        with caplog.at_level("WARNING", logger="windfarm_apc.base.runtime"):
             gc.collect()
     finally:
-        gc.callbacks.remove(bus_module._log_slow_collection)
+        gc.callbacks.remove(runtime._log_slow_collection)
     assert "garbage collection of generation 2 took" in caplog.text
 
 
@@ -470,7 +473,7 @@ def test_router_process_stops_cleanly_and_frees_its_port(start_router) -> None:
     deadline = time.monotonic() + 2.0
     while True:
         try:
-            bus_module.wait_for_endpoint(router.endpoint, timeout_s=0.05)
+            zenoh_config_module.wait_for_endpoint(router.endpoint, timeout_s=0.05)
         except TimeoutError:
             break  # nothing listens any more
         assert time.monotonic() < deadline, "router port still open"

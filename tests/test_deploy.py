@@ -21,9 +21,10 @@ import pytest
 import yaml
 import zenoh
 
-from windfarm_apc import protocol
-from windfarm_apc.bus import Bus, free_tcp_port, run_router, zenoh_config
-from windfarm_apc.protocol import TurbineDemand
+from windfarm_apc.base import protocol
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import TurbineDemand
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = REPO_ROOT / "deploy"
@@ -118,9 +119,9 @@ def test_router_is_the_official_image_pinned_to_the_python_package() -> None:
 def test_the_study_farm_is_deployed() -> None:
     commands = {name: _python_module_of(s["command"]) for name, s in _farm_services().items()}
     modules = sorted(module for module, _ in commands.values())
-    assert modules == (["services.farm_controller", "services.plant", "services.telemetry",
-                        "services.tso_api"] + ["services.turbine_agent"] * 3)
-    turbine_ids = sorted(args[args.index("--turbine-id") + 1] for module, args in commands.values() if module == "services.turbine_agent")
+    assert modules == (["windfarm_apc_services.farm_controller", "windfarm_apc_services.plant", "windfarm_apc_services.telemetry",
+                        "windfarm_apc_services.tso_api"] + ["windfarm_apc_services.turbine_agent"] * 3)
+    turbine_ids = sorted(args[args.index("--turbine-id") + 1] for module, args in commands.values() if module == "windfarm_apc_services.turbine_agent")
     assert turbine_ids == ["T1", "T2", "T3"]
     farm_ids = {s["environment"]["WINDFARM_APC_FARM_ID"] for s in _farm_services().values()}
     assert len(farm_ids) == 1 and protocol.validate_id(farm_ids.pop())
@@ -194,7 +195,7 @@ def test_health_check_command_is_a_real_entry_point(name: str, service: dict) ->
     module, args = _python_module_of(test[1:])
     result = _run_help(module, args, _help_env(service))
     assert result.returncode == 0, result.stderr
-    if module == "windfarm_apc.healthcheck":
+    if module == "windfarm_apc.base.healthcheck":
         # an HTTP service: the check fetches a port the service publishes
         port = args[0].split(":")[2].split("/")[0]
         assert any(p.split(":")[-1].split("/")[0] == port for p in service["ports"]), name
@@ -225,8 +226,8 @@ def test_http_healthcheck_passes_on_2xx_and_fails_on_a_closed_port() -> None:
     import http.server
     import threading
 
-    from windfarm_apc import healthcheck
-    from windfarm_apc.bus import free_tcp_port
+    from windfarm_apc.base import healthcheck
+    from windfarm_apc.base.zenoh_config import free_tcp_port
 
     server = http.server.HTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.farm_controller.core import (
+from windfarm_apc_services.farm_controller.core import (
     FarmController,
     FarmControllerParams,
     water_fill,
@@ -286,7 +286,7 @@ def test_a_stop_asks_every_turbine_for_nothing():
 
 
 def _status(tick, turbine_id, p_gen_w, p_dem_w, source="farm"):
-    from windfarm_apc.protocol import TurbineStatus
+    from windfarm_apc.base.protocol import TurbineStatus
 
     return TurbineStatus(farm_id="f", tick=tick, time_s=tick * DT, turbine_id=turbine_id,
                          p_gen_w=p_gen_w, saturated=False, mode="tracking", p_dem_w=p_dem_w,
@@ -295,7 +295,7 @@ def _status(tick, turbine_id, p_gen_w, p_dem_w, source="farm"):
 
 
 def _supervisor(law_name: str):
-    from services.farm_controller.supervisor import FarmSupervisor
+    from windfarm_apc_services.farm_controller.supervisor import FarmSupervisor
 
     return FarmSupervisor("f", ("T1", "T2", "T3"), DT, law(law_name, alpha=(1 / 6, 1 / 3, 1 / 2)),
                           np.full(10, 4.5 * MW))

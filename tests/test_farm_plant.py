@@ -10,22 +10,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.plant.farm import (
+from windfarm_apc_services.plant.farm import (
     FarmPlant,
     GreedyCurve,
     default_greedy_curve,
     steady_state_farm,
     study_row_layout,
 )
-from services.plant.wake import wake_params
-from services.turbine_agent.controller import (
+from windfarm_apc_services.plant.wake import wake_params
+from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
     TurbineMeasurements,
 )
-from windfarm_apc import cli
-from windfarm_apc.commands import steady_farm
-from windfarm_apc.dtu10mw import RATED_POWER_W, ROTOR_DIAMETER_M
+from windfarm_apc.tools import cli
+from windfarm_apc.tools.commands import steady_farm
+from windfarm_apc.base.dtu10mw import RATED_POWER_W, ROTOR_DIAMETER_M
 
 D = ROTOR_DIAMETER_M
 ROW_X, ROW_Y = study_row_layout()
@@ -228,7 +228,7 @@ def test_zero_turbulence_has_no_ambient_fluctuation():
 
 
 def test_wind_field_agrees_with_the_rotors_inflow():
-    from services.plant import wake as wk
+    from windfarm_apc_services.plant import wake as wk
 
     plant = mean_plant()
     dy, dz = wk.rotor_grid_offsets_m(D)

@@ -28,15 +28,16 @@ from pathlib import Path
 import pytest
 from conftest import Processes, stop_process
 
-from services.farm_controller import core
-from services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
-from services.farm_controller.grid_code import AbsoluteConstraint, GradientConstraint
-from services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
-from services.farm_controller.tso_link import TsoLink
-from windfarm_apc import dtu10mw, persistence, protocol
-from windfarm_apc.bus import Bus, free_tcp_port, wait_for_endpoint, zenoh_config
-from windfarm_apc.networked import scenario_yaml
-from windfarm_apc.protocol import (
+from windfarm_apc_services.farm_controller import core
+from windfarm_apc_services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
+from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
+from windfarm_apc_services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc.base import dtu10mw, persistence, protocol
+from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint, zenoh_config
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.runtime import scenario_yaml
+from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
     FarmState,
@@ -46,7 +47,7 @@ from windfarm_apc.protocol import (
     TurbineDemand,
     TurbineStatus,
 )
-from windfarm_apc.scenario import Scenario, load_scenario
+from windfarm_apc.base.scenario import Scenario, load_scenario
 
 MW = 1e6
 TURBINES = ("T1", "T2", "T3")
@@ -385,7 +386,7 @@ T0_S = 1000.0  # a start on some monotonic clock: the cores take the time, they 
     ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy")])
 def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, after_w,
                                                                   source) -> None:
-    from services.turbine_agent import node as agent_node
+    from windfarm_apc_services.turbine_agent import node as agent_node
 
     settings = agent_node.TurbineAgentSettings(turbine_id="T2", clock="realtime",
                                                demand_hold_s=2.0, demand_fallback=fallback,
@@ -420,9 +421,9 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, afte
 def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -> None:
     import numpy as np
 
-    from services.plant import node as plant_node
-    from services.plant.lost_agents import LostAgents
-    from windfarm_apc.simulator import turbine_controller_params
+    from windfarm_apc_services.plant import node as plant_node
+    from windfarm_apc_services.plant.lost_agents import LostAgents
+    from windfarm_apc.base.factories import turbine_controller_params
 
     scenario = faults_scenario()
     node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")
@@ -592,18 +593,18 @@ class RealFarm:
 
     def start_router(self) -> None:
         self.router = self.processes.python_module(
-            "windfarm_apc.bus", "router", "--listen", self.endpoint, "--lease-ms", str(LEASE_MS))
+            "windfarm_apc.tools.bus_tools", "router", "--listen", self.endpoint, "--lease-ms", str(LEASE_MS))
         self.processes.reader(self.router).wait_for_event("ready", 15.0)
         wait_for_endpoint(self.endpoint, 10.0)
 
     def start(self, name: str, *extra: str, wait_ready: bool = True):
         if name == "plant":
-            args = ["services.plant", *self.common(), "--lost-agent", "stop"]
+            args = ["windfarm_apc_services.plant", *self.common(), "--lost-agent", "stop"]
         elif name == "fc":
-            args = ["services.farm_controller", *self.common(), "--state-file", str(self.state_file),
+            args = ["windfarm_apc_services.farm_controller", *self.common(), "--state-file", str(self.state_file),
                     "--status-max-age-s", str(STATUS_MAX_AGE_S)]
         else:
-            args = ["services.turbine_agent", *self.common(), "--turbine-id", name,
+            args = ["windfarm_apc_services.turbine_agent", *self.common(), "--turbine-id", name,
                     "--demand-hold-s", str(DEMAND_HOLD_S)]
         process = self.processes.python_module(*args, *extra)
         self.children[name] = process

@@ -15,8 +15,8 @@ floris = pytest.importorskip("floris")
 from floris import FlorisModel  # noqa: E402
 from floris.turbine_library import build_cosine_loss_turbine_dict  # noqa: E402
 
-from services.plant.farm import default_greedy_curve, steady_state_farm  # noqa: E402
-from windfarm_apc.dtu10mw import AIR_DENSITY_KG_M3, HUB_HEIGHT_M, ROTOR_DIAMETER_M  # noqa: E402
+from windfarm_apc_services.plant.farm import default_greedy_curve, steady_state_farm  # noqa: E402
+from windfarm_apc.base.dtu10mw import AIR_DENSITY_KG_M3, HUB_HEIGHT_M, ROTOR_DIAMETER_M  # noqa: E402
 
 D = ROTOR_DIAMETER_M
 ROW_5D = ([0.0, 5 * D, 10 * D], [0.0, 0.0, 0.0])

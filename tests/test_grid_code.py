@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from services.farm_controller.grid_code import (
+from windfarm_apc.base.grid_code import (
     AbsoluteConstraint,
     DeltaConstraint,
     FallbackSettings,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.farm_controller.grid_code import (
+from windfarm_apc.base.grid_code import (
     AbsoluteConstraint,
     DeltaConstraint,
     ReferenceManager,
@@ -153,7 +153,7 @@ def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, availab
     way: the reference never exceeds the lowest limit in force by more than the upward
     frequency response allows (up to the available power, only with a plausible
     under-frequency), and after a release it rises no faster than the release gradient."""
-    from services.farm_controller.grid_code import StopCommand
+    from windfarm_apc.base.grid_code import StopCommand
 
     m, oracle = ReferenceManager(CAPACITY_W), Oracle()
     release_step_w = m.release_gradient_w_per_s * DT_S
@@ -219,7 +219,7 @@ def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, availab
 
 
 def test_releasing_a_stop_ramps_back_at_the_release_gradient():
-    from services.farm_controller.grid_code import StopCommand
+    from windfarm_apc.base.grid_code import StopCommand
 
     m = ReferenceManager(CAPACITY_W)  # default: 10 % of 30 MW a minute = 50 kW/s
     m.step(0.0, 0.1, scenario_reference_w=9 * MW)
@@ -241,7 +241,7 @@ def test_releasing_a_stop_ramps_back_at_the_release_gradient():
 
 
 def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramps_too():
-    from services.farm_controller.grid_code import (
+    from windfarm_apc.base.grid_code import (
         FallbackSettings,
         GradientConstraint,
         StopCommand,
@@ -267,8 +267,8 @@ def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramp
 
 
 def test_one_waiting_function_too_many_is_refused_and_nothing_changes():
-    from services.farm_controller.tso_link import TsoLink
-    from windfarm_apc.protocol import SetpointCommand
+    from windfarm_apc_services.farm_controller.tso_link import TsoLink
+    from windfarm_apc.base.protocol import SetpointCommand
 
     link = TsoLink(CAPACITY_W)
     link.step(0.0, 0.1)
@@ -276,7 +276,7 @@ def test_one_waiting_function_too_many_is_refused_and_nothing_changes():
         link.handle(SetpointCommand(farm_id="f", tick=0, time_s=0.0, command_id=f"c{k}",
                                     function="absolute", power_w=(1 + k % 5) * MW,
                                     start_s=60.0 * (k + 1)))
-    from services.farm_controller.grid_code import MAX_WAITING_PER_KIND
+    from windfarm_apc.base.grid_code import MAX_WAITING_PER_KIND
 
     assert len(link.manager.waiting["absolute"]) == MAX_WAITING_PER_KIND
     assert link.counts["refused"] == 40 - MAX_WAITING_PER_KIND

@@ -29,10 +29,11 @@ import httpx
 import pytest
 from conftest import PYTHON, REPO_ROOT, LineReader, Processes, stop_process
 
-from services.farm_controller.tso_link import TSO_MESSAGE_TYPES
-from windfarm_apc import protocol
-from windfarm_apc.bus import Bus, free_tcp_port
-from windfarm_apc.protocol import (
+from windfarm_apc_services.farm_controller.tso_link import TSO_MESSAGE_TYPES
+from windfarm_apc.base import protocol
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
     FarmState,
@@ -182,17 +183,17 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
     common = ["--zenoh-connect", router_endpoint, "--farm-id", farm_id, "--zenoh-connect-timeout-ms", "5000"]
     farm = [*common, "--clock", "realtime"]
     port = free_tcp_port()
-    started = {"plant": spawn_logged(processes, tmp_path / "plant.log", "services.plant", *farm)}
+    started = {"plant": spawn_logged(processes, tmp_path / "plant.log", "windfarm_apc_services.plant", *farm)}
     for turbine_id in TURBINES:
         started[f"agent-{turbine_id}"] = spawn_logged(
-            processes, tmp_path / f"agent-{turbine_id}.log", "services.turbine_agent", *farm,
+            processes, tmp_path / f"agent-{turbine_id}.log", "windfarm_apc_services.turbine_agent", *farm,
             "--turbine-id", turbine_id)
     started["farm_controller"] = spawn_logged(processes, tmp_path / "farm_controller.log",
-                                              "services.farm_controller", *farm)
-    started["tso_api"] = spawn_logged(processes, tmp_path / "tso_api.log", "services.tso_api", *common,
+                                              "windfarm_apc_services.farm_controller", *farm)
+    started["tso_api"] = spawn_logged(processes, tmp_path / "tso_api.log", "windfarm_apc_services.tso_api", *common,
                                       "--scenario", "study-realtime", "--api-port", str(port),
                                       "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": TOKEN})
-    started["telemetry"] = spawn_logged(processes, tmp_path / "telemetry.log", "services.telemetry",
+    started["telemetry"] = spawn_logged(processes, tmp_path / "telemetry.log", "windfarm_apc_services.telemetry",
                                         *common, "--viewer", "none", "--no-trace")
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 30.0)

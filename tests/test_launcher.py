@@ -1,4 +1,4 @@
-"""``windfarm-apc up`` (run as ``python -m windfarm_apc.launcher``): starts the whole farm,
+"""``windfarm-apc up`` (run as ``python -m windfarm_apc.tools.launcher``): starts the whole farm,
 supervises it, restarts a child that dies, stops everything on Ctrl-C; and its building blocks."""
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ import time
 import psutil
 import pytest
 
-from windfarm_apc import dtu10mw, launcher
-from windfarm_apc.bus import free_tcp_port
-from windfarm_apc.scenario import load_scenario
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.tools import launcher
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.base.scenario import load_scenario
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -28,7 +29,7 @@ def _start_up(processes, *args: str) -> subprocess.Popen:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     # the TSO API and telemetry have their own tests of `up` (tests/test_tso_system.py,
     # tests/test_telemetry.py)
-    return processes.python_module("windfarm_apc.launcher", "--router-listen", endpoint,
+    return processes.python_module("windfarm_apc.tools.cli", "up", "--router-listen", endpoint,
                                    "--log-level", "WARNING", "--no-api", "--no-telemetry",
                                    *args)
 
@@ -102,7 +103,7 @@ def test_up_in_lockstep_runs_the_scenario_to_its_end_and_exits_0(processes) -> N
 def test_up_refuses_restart_in_lockstep_and_a_bad_scenario() -> None:
     for args, said in ((["--lockstep", "--restart"], "real time only"),
                        (["--scenario", "no-such-scenario"], "no-such-scenario")):
-        result = subprocess.run([PYTHON, "-m", "windfarm_apc.launcher", *args],
+        result = subprocess.run([PYTHON, "-m", "windfarm_apc.tools.cli", "up", *args],
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2, result.stderr
         assert said in result.stderr
@@ -144,5 +145,5 @@ def test_services_are_one_entry_each_and_share_the_plan() -> None:
         assert argv[argv.index("--dt-s") + 1] == "0.05"
     assert specs[2].args[-2:] == ("--turbine-id", "T2")
     # A later service joins with one builder.
-    extra = [*launcher.SERVICES, lambda p: [launcher.ChildSpec("tso-api", "services.tso_api")]]
+    extra = [*launcher.SERVICES, lambda p: [launcher.ChildSpec("tso-api", "windfarm_apc_services.tso_api")]]
     assert [s.name for s in launcher.farm_specs(plan, extra)][-1] == "tso-api"

@@ -9,11 +9,12 @@ import time
 import pytest
 from conftest import assert_same_trace
 
-from windfarm_apc import networked
-from windfarm_apc.networked import run_networked
-from windfarm_apc.scenario import load_scenario
-from windfarm_apc.simulator import run_in_process
-from windfarm_apc.trace import sort_trace
+from windfarm_apc.base import runtime
+from windfarm_apc.tools import networked
+from windfarm_apc.tools.networked import run_networked
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.tools.simulator import run_in_process
+from windfarm_apc.base.trace import sort_trace
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -47,11 +48,11 @@ def _farm(processes, endpoint: str, farm_id: str, clock: str, turbines, *extra: 
           plant_args=()) -> dict:
     args = ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--clock", clock,
             "--zenoh-connect-timeout-ms", "5000", *extra]
-    started = {"plant": processes.python_module("services.plant", *args, *plant_args)}
+    started = {"plant": processes.python_module("windfarm_apc_services.plant", *args, *plant_args)}
     for turbine_id in turbines:
-        started[turbine_id] = processes.python_module("services.turbine_agent", *args,
+        started[turbine_id] = processes.python_module("windfarm_apc_services.turbine_agent", *args,
                                                       "--turbine-id", turbine_id)
-    started["farm_controller"] = processes.python_module("services.farm_controller", *args)
+    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *args)
     return started
 
 
@@ -85,7 +86,7 @@ def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
 def test_run_networked_fails_naming_the_turbine_that_never_answered() -> None:
     from dataclasses import replace
 
-    from windfarm_apc import launcher
+    from windfarm_apc.tools import launcher
 
     def two_of_three_agents(plan):
         return launcher.turbine_agent_specs(replace(plan, turbine_ids=plan.turbine_ids[:2]))
@@ -132,21 +133,21 @@ def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
 
 def test_latency_summary_uses_nearest_rank_in_ms() -> None:
     values_s = [i / 1000 for i in range(1, 101)]  # 1 .. 100 ms
-    summary = networked.latency_summary_ms(values_s)
+    summary = runtime.latency_summary_ms(values_s)
     assert summary["count"] == 100
     assert math.isclose(summary["p50"], 50.0)
     assert math.isclose(summary["p99"], 99.0)
     assert math.isclose(summary["max"], 100.0)
-    assert networked.latency_summary_ms([])["p50"] is None
+    assert runtime.latency_summary_ms([])["p50"] is None
 
 
 def test_overrides_reach_the_scenario_and_survive_the_yaml_round_trip(tmp_path) -> None:
     base = load_scenario("study-realtime")
-    changed = networked.apply_overrides(base, duration_s=12.0, seed=7, dt_s=0.02)
+    changed = runtime.apply_overrides(base, duration_s=12.0, seed=7, dt_s=0.02)
     assert (changed.duration_s, changed.seed, changed.plant.dt_s) == (12.0, 7, 0.02)
     assert changed.n_ticks == 600
     path = tmp_path / "s.yaml"
-    path.write_text(networked.scenario_yaml(changed))
+    path.write_text(runtime.scenario_yaml(changed))
     assert load_scenario(path) == changed
     with pytest.raises(ValueError, match="dt_s"):
-        networked.apply_overrides(base, dt_s=2.0)
+        runtime.apply_overrides(base, dt_s=2.0)

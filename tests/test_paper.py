@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from windfarm_apc import trace
-from windfarm_apc.cli import main
-from windfarm_apc.commands.paper import paper_scenario
-from windfarm_apc.simulator import run_in_process
+from windfarm_apc.base import trace
+from windfarm_apc.tools.cli import main
+from windfarm_apc.tools.commands.paper import paper_scenario
+from windfarm_apc.tools.simulator import run_in_process
 
 # The scenarios' own 1200 s (wakes need ~100 s to cross 5 D at 9 m/s; statistics after 300 s):
 # shorter runs leave too few minutes of turbulence for stable means.

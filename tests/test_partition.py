@@ -202,8 +202,8 @@ def hosts():
 
 
 def _scenario_file(tmp_path: Path) -> Path:
-    from windfarm_apc.networked import scenario_yaml
-    from windfarm_apc.scenario import Scenario, load_scenario
+    from windfarm_apc.base.runtime import scenario_yaml
+    from windfarm_apc.base.scenario import Scenario, load_scenario
 
     data = load_scenario("study-realtime").model_dump(mode="json")
     data["name"] = "partition"
@@ -239,15 +239,15 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
                      "--log-level", "WARNING", *extra)
 
     try:
-        router = start("router", "-m", "windfarm_apc.bus", "router", "--listen",
+        router = start("router", "-m", "windfarm_apc.tools.bus_tools", "router", "--listen",
                        f"tcp/0.0.0.0:{PORT}", "--lease-ms", str(LEASE_MS))
         router.wait_for(lambda r: r.get("event") == "ready", 15.0, "the router")
         watcher = start("router", __file__, "watch", hosts.endpoint("router"), farm_id)
-        plant = service("router", "services.plant")
-        agents = {t: service("agent" if t == "T2" else "router", "services.turbine_agent",
+        plant = service("router", "windfarm_apc_services.plant")
+        agents = {t: service("agent" if t == "T2" else "router", "windfarm_apc_services.turbine_agent",
                              "--turbine-id", t, "--demand-hold-s", str(DEMAND_HOLD_S))
                   for t in ("T1", "T2", "T3")}
-        fc = service("fc", "services.farm_controller", "--status-max-age-s", str(STATUS_MAX_AGE_S))
+        fc = service("fc", "windfarm_apc_services.farm_controller", "--status-max-age-s", str(STATUS_MAX_AGE_S))
         for child in (plant, *agents.values(), fc):
             child.wait_for(lambda r: r.get("event") == "ready", 30.0, "a service ready")
         _settled_after(watcher, 0.0, 60.0)
@@ -306,8 +306,10 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
 def _watch(endpoint: str, farm_id: str) -> int:
     """Print one JSON line per FarmState, and one per change of a turbine's demand source
     (run inside the router's namespace)."""
-    from windfarm_apc.bus import Bus, ServiceRunner, zenoh_config
-    from windfarm_apc.protocol import FarmState, TurbineStatus
+    from windfarm_apc.base.zenoh_config import zenoh_config
+    from windfarm_apc.base.runtime import ServiceRunner
+    from windfarm_apc.base.bus import Bus
+    from windfarm_apc.base.protocol import FarmState, TurbineStatus
 
     config = zenoh_config("client", [endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS)
     sources: dict[str, str | None] = {}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from windfarm_apc.pjm import load_rega_signal, pjm_performance_score, pjm_score_from_series
+from windfarm_apc.base.pjm import load_rega_signal, pjm_performance_score, pjm_score_from_series
 
 DT_S = 2.0
 PER_10S = 5  # 2 s samples per 10 s value

@@ -1,4 +1,4 @@
-"""Unit tests of the plant's lost-agent core (``services.plant.lost_agents``), time passed in.
+"""Unit tests of the plant's lost-agent core (``windfarm_apc_services.plant.lost_agents``), time passed in.
 
 Detection (a token gone vs an agent silent), the hold before the policy, the way back online,
 and the ``greedy`` / ``stop`` policies driving a real ``PowerTrackingController`` against the
@@ -10,16 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.plant.lost_agents import LostAgentEvent, LostAgents
-from services.turbine_agent.controller import PowerTrackingController
-from windfarm_apc import dtu10mw
-from windfarm_apc.scenario import load_scenario
-from windfarm_apc.simulator import (
-    build_plant,
-    build_turbine_controller,
-    measurements,
-    turbine_controller_params,
-)
+from windfarm_apc_services.plant.lost_agents import LostAgentEvent, LostAgents
+from windfarm_apc.base.turbine_controller import PowerTrackingController
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.factories import build_turbine_controller, turbine_controller_params
+from windfarm_apc_services.plant.factories import build_plant
+from windfarm_apc.tools.simulator import measurements
 
 START_S = 500.0  # any monotonic clock
 TIMEOUT_S = 1.0

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from windfarm_apc import protocol
-from windfarm_apc.protocol import (
+from windfarm_apc.base import protocol
+from windfarm_apc.base.protocol import (
     MESSAGE_TYPES,
     ActuatorCommand,
     ClockTick,

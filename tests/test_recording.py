@@ -14,8 +14,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from windfarm_apc import recording, trace
-from windfarm_apc.recording import ChunkedTraceWriter, read_run_trace, trace_gaps
+from windfarm_apc_services.telemetry import recording
+from windfarm_apc.base import trace
+from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter, read_run_trace, trace_gaps
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 IDS = ("T1", "T2", "T3")
@@ -118,8 +119,8 @@ def test_gaps_name_missing_ticks_and_turbine_rows() -> None:
 
 
 def test_in_process_run_with_a_recorder_writes_the_trace_it_returns(tmp_path) -> None:
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=30.0)
     writer = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)  # a part per tick
@@ -133,7 +134,7 @@ def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path)
     """SIGKILL a real ``windfarm-apc simulate``: what is on disk is complete up to a tick."""
     out = tmp_path / "run"
     process = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.cli", "simulate", "paper-case1-ti5",
+        [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5",
          "--duration", "3600", "--out", str(out)],
         cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -192,8 +193,8 @@ class ListBus:
 def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> None:
     from test_telemetry import messages_by_tick
 
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     scenario = load_scenario("paper-case1-ti5").with_overrides(duration_s=10.0)
     table = run_in_process(scenario).trace
@@ -225,7 +226,7 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     """SIGKILL a real ``windfarm-apc simulate --networked``: its recorder's parts are complete."""
     out = tmp_path / "net"
     process = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.cli", "simulate", "paper-case1-ti5", "--networked",
+        [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5", "--networked",
          "--duration", "600", "--out", str(out)],
         cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -248,8 +249,8 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     assert gaps["missing_ticks"] == [] and gaps["missing_turbine_rows"] == []
     assert gaps["duplicate_rows"] == []
     # the same numbers as the in-process run, as far as it got
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     local = trace.sort_trace(run_in_process(
         load_scenario("paper-case1-ti5").with_overrides(duration_s=600.0)).trace)

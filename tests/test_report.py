@@ -10,14 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from windfarm_apc import recording, report, trace
-from windfarm_apc.recording import ChunkedTraceWriter
+from windfarm_apc_services.telemetry import recording
+from windfarm_apc.tools import report
+from windfarm_apc.base import trace
+from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from windfarm_apc.commands import report as command
+    from windfarm_apc.tools.commands import report as command
 
     parser = argparse.ArgumentParser(prog="windfarm-apc")
     command.register(parser.add_subparsers(dest="command"))
@@ -32,8 +34,8 @@ def run_command(*argv: str) -> int:
 @pytest.fixture(scope="module")
 def simulated_run(tmp_path_factory) -> tuple[Path, object]:
     """A short case-2 run written as ``simulate`` writes it (trace + summary.json)."""
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     out = tmp_path_factory.mktemp("run")
     scenario = load_scenario("paper-case2-ti5").with_overrides(duration_s=60.0)
@@ -97,7 +99,7 @@ def test_report_of_a_crashed_run_reads_its_parts(simulated_run, tmp_path) -> Non
 
 def _regulation_trace(lag_s: float, duration_s: float = 720.0, dt_s: float = 0.1):
     """One turbine following a PJM RegA reference with a pure lag (a synthetic trace)."""
-    from windfarm_apc.pjm import load_rega_signal
+    from windfarm_apc.base.pjm import load_rega_signal
 
     _, signal = load_rega_signal("8/1/2017")
     signal = signal[11_000:]  # an active stretch (the day starts pinned at -1)
@@ -143,7 +145,7 @@ def test_pjm_score_of_a_detected_regulation_reference(tmp_path) -> None:
     assert 0.95 < pjm["composite"] < 0.995 and pjm["qualifies"]
     assert pjm["precision"] < 1.0 and pjm["accuracy"] < 1.0
     # given the true base and capacity, the score is that of the direct computation
-    from windfarm_apc.pjm import pjm_score_from_series
+    from windfarm_apc.base.pjm import pjm_score_from_series
 
     given = report.write_report(tmp_path / "trace.parquet", tmp_path / "out2", rrd=False,
                                 base_mw=base_w / 1e6, capacity_mw=capacity_w / 1e6)
@@ -158,7 +160,7 @@ def test_pjm_score_of_a_detected_regulation_reference(tmp_path) -> None:
 
 def test_constant_flat_or_short_references_are_not_scored(simulated_run, tmp_path) -> None:
     run_dir, _ = simulated_run
-    from windfarm_apc.pjm import load_rega_signal
+    from windfarm_apc.base.pjm import load_rega_signal
 
     _, signal = load_rega_signal("8/1/2017")
     t = np.arange(7200) * 0.1

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
-from services.plant.rotor import (
+from windfarm_apc_services.plant.rotor import (
     RotorBank,
     RotorCoefficients,
     RotorOutputs,
     RotorParams,
 )
-from windfarm_apc import dtu10mw
+from windfarm_apc.base import dtu10mw
 
 TABLES = dtu10mw.rotor_performance_tables()
 COEFFICIENTS = RotorCoefficients(TABLES)

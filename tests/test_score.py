@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from windfarm_apc import trace
-from windfarm_apc.commands import score
-from windfarm_apc.scenario import load_scenario
+from windfarm_apc.base import trace
+from windfarm_apc.base import pjm
+from windfarm_apc.tools.commands import score
+from windfarm_apc.base.scenario import load_scenario
 
 MW = 1e6
 DT_S = 0.1
@@ -47,7 +48,7 @@ def regulation_trace(offset_w: float = 0.0, lag_s: float = 0.0) -> "trace.pa.Tab
 
 
 def test_identical_response_scores_one():
-    result = score.score_trace(regulation_trace(), base_point_w=BASE_W, capacity_w=CAPACITY_W,
+    result = pjm.score_trace(regulation_trace(), base_point_w=BASE_W, capacity_w=CAPACITY_W,
                                warmup_s=WARMUP_S)
     assert result.n_windows == 7
     assert (result.accuracy, result.delay, result.precision) == pytest.approx((1.0, 1.0, 1.0), abs=1e-12)
@@ -55,7 +56,7 @@ def test_identical_response_scores_one():
 
 def test_a_constant_offset_lowers_only_precision_by_hand():
     # normalised: p = s + 0.1 with |s| = 0.5: precision = 1 - 0.1 / 0.5 = 0.8 in every window
-    result = score.score_trace(regulation_trace(offset_w=0.1 * CAPACITY_W), base_point_w=BASE_W,
+    result = pjm.score_trace(regulation_trace(offset_w=0.1 * CAPACITY_W), base_point_w=BASE_W,
                                capacity_w=CAPACITY_W, warmup_s=WARMUP_S)
     assert result.accuracy == pytest.approx(1.0, abs=1e-12)
     assert result.delay == pytest.approx(1.0, abs=1e-12)
@@ -65,7 +66,7 @@ def test_a_constant_offset_lowers_only_precision_by_hand():
 
 def test_a_pure_lag_of_30_s_gives_delay_score_0_9():
     # delta* = 30 s: Delay = |30 - 300| / 300 = 0.9; correlation 1 at that shift
-    result = score.score_trace(regulation_trace(lag_s=30.0), base_point_w=BASE_W,
+    result = pjm.score_trace(regulation_trace(lag_s=30.0), base_point_w=BASE_W,
                                capacity_w=CAPACITY_W, warmup_s=WARMUP_S)
     assert result.best_shift_s == (30.0,) * 7
     assert result.delay == pytest.approx(0.9, abs=1e-12)
@@ -74,7 +75,7 @@ def test_a_pure_lag_of_30_s_gives_delay_score_0_9():
 
 def test_the_warm_up_is_left_out_and_normalisation_matters():
     table = regulation_trace()
-    with_warmup = score.score_trace(table, base_point_w=BASE_W, capacity_w=CAPACITY_W, warmup_s=0.0)
+    with_warmup = pjm.score_trace(table, base_point_w=BASE_W, capacity_w=CAPACITY_W, warmup_s=0.0)
     # the zero response of the warm-up counts then: one more window, whose precision is 0
     # (normalised p = -3.5 against |s| = 0.5), so precision = 7/8 over 8 windows
     assert with_warmup.n_windows == 8
@@ -82,18 +83,18 @@ def test_the_warm_up_is_left_out_and_normalisation_matters():
     assert with_warmup.precision == pytest.approx(7 / 8, abs=1e-12)
     # unnormalised, |r| ~ 7 MW: the same offset costs far less precision than normalised
     offset = regulation_trace(offset_w=0.1 * CAPACITY_W)
-    raw = score.score_trace(offset, warmup_s=WARMUP_S)
+    raw = pjm.score_trace(offset, warmup_s=WARMUP_S)
     assert raw.precision > 0.95
 
 
 def test_score_refuses_what_it_cannot_score():
     table = regulation_trace()
     with pytest.raises(ValueError, match="column 'power' is not in the trace"):
-        score.score_trace(table, response_column="power")
+        pjm.score_trace(table, response_column="power")
     with pytest.raises(ValueError, match="give both or neither"):
-        score.score_trace(table, base_point_w=BASE_W)
+        pjm.score_trace(table, base_point_w=BASE_W)
     with pytest.raises(ValueError, match="too short"):
-        score.score_trace(table, warmup_s=WARMUP_S + TEST_S - 300.0)
+        pjm.score_trace(table, warmup_s=WARMUP_S + TEST_S - 300.0)
 
 
 def test_score_command_prints_and_writes_json(tmp_path, capsys):
@@ -112,9 +113,9 @@ def test_score_command_prints_and_writes_json(tmp_path, capsys):
 
 def test_pjm_summary_only_for_regulation_scenarios():
     table = regulation_trace()
-    assert score.pjm_summary(table, load_scenario("paper-case1-ti5")) is None
+    assert pjm.pjm_summary(table, load_scenario("paper-case1-ti5")) is None
     scenario = load_scenario("pjm-rega")
-    assert score.regulation_of(scenario) == (7 * MW, 2 * MW)
-    summary = score.pjm_summary(table, scenario, warmup_s=WARMUP_S)
+    assert pjm.regulation_of(scenario) == (7 * MW, 2 * MW)
+    summary = pjm.pjm_summary(table, scenario, warmup_s=WARMUP_S)
     assert summary["composite"] == pytest.approx(1.0)
     assert set(summary) >= {"accuracy", "delay", "precision", "composite"}

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import assert_same_trace
 
-from windfarm_apc.events import ScriptedEvents
-from windfarm_apc.networked import run_networked
-from windfarm_apc.scenario import load_scenario, parse_scenario
-from windfarm_apc.simulator import run_in_process
-from windfarm_apc.trace import sort_trace
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.tools.networked import run_networked
+from windfarm_apc.base.scenario import load_scenario, parse_scenario
+from windfarm_apc.tools.simulator import run_in_process
+from windfarm_apc.base.trace import sort_trace
 
 
 def _turbine(table, turbine_id: str) -> dict[str, np.ndarray]:

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from windfarm_apc import protocol
-from windfarm_apc.bus import Bus
-from windfarm_apc.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
+from windfarm_apc.base import protocol
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -32,12 +32,12 @@ def farm_args(endpoint: str, farm_id: str, clock: str, *extra: str) -> list[str]
 def start_farm(processes, endpoint: str, farm_id: str, clock: str, *extra: str) -> dict:
     """Plant, three agents and the farm controller of study-realtime; waits for each "ready"."""
     args = farm_args(endpoint, farm_id, clock, *extra)
-    started = {"plant": processes.python_module("services.plant", *args)}
+    started = {"plant": processes.python_module("windfarm_apc_services.plant", *args)}
     for turbine_id in TURBINES:
         started[turbine_id] = processes.python_module(
-            "services.turbine_agent", *args, "--turbine-id", turbine_id
+            "windfarm_apc_services.turbine_agent", *args, "--turbine-id", turbine_id
         )
-    started["farm_controller"] = processes.python_module("services.farm_controller", *args)
+    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *args)
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 15.0)
     return started
@@ -90,15 +90,15 @@ def test_every_service_exits_0_within_5_s_of_a_signal_while_running(
 
 
 WRONG_SETTINGS = [  # (module, args, env, the field the message must name)
-    ("services.plant", ["--lockstep-timeout-s", "-1"], {}, "lockstep_timeout_s"),
-    ("services.plant", ["--scenario", "no-such-scenario"], {}, "scenario"),
-    ("services.plant", [], {"WINDFARM_APC_STOP_AFTER_TICKS": "zero"}, "stop_after_ticks"),
-    ("services.turbine_agent", ["--turbine-id", "T9"], {}, "turbine_id"),
-    ("services.turbine_agent", [], {}, "turbine_id"),  # required
-    ("services.turbine_agent", ["--turbine-id", "T1"], {"WINDFARM_APC_CLOCK": "sometimes"}, "clock"),
-    ("services.farm_controller", ["--dt-s", "0"], {}, "dt_s"),
-    ("services.farm_controller", [], {"WINDFARM_APC_ZENOH_CONNECT": "nowhere"}, "zenoh_connect"),
-    ("services.farm_controller", ["--duration", "0.01"], {}, "duration"),  # shorter than dt
+    ("windfarm_apc_services.plant", ["--lockstep-timeout-s", "-1"], {}, "lockstep_timeout_s"),
+    ("windfarm_apc_services.plant", ["--scenario", "no-such-scenario"], {}, "scenario"),
+    ("windfarm_apc_services.plant", [], {"WINDFARM_APC_STOP_AFTER_TICKS": "zero"}, "stop_after_ticks"),
+    ("windfarm_apc_services.turbine_agent", ["--turbine-id", "T9"], {}, "turbine_id"),
+    ("windfarm_apc_services.turbine_agent", [], {}, "turbine_id"),  # required
+    ("windfarm_apc_services.turbine_agent", ["--turbine-id", "T1"], {"WINDFARM_APC_CLOCK": "sometimes"}, "clock"),
+    ("windfarm_apc_services.farm_controller", ["--dt-s", "0"], {}, "dt_s"),
+    ("windfarm_apc_services.farm_controller", [], {"WINDFARM_APC_ZENOH_CONNECT": "nowhere"}, "zenoh_connect"),
+    ("windfarm_apc_services.farm_controller", ["--duration", "0.01"], {}, "duration"),  # shorter than dt
 ]
 
 
@@ -132,7 +132,7 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
     processes, router_endpoint, client_config, farm_id
 ) -> None:
     agent = processes.python_module(
-        "services.turbine_agent", *farm_args(router_endpoint, farm_id, "realtime"),
+        "windfarm_apc_services.turbine_agent", *farm_args(router_endpoint, farm_id, "realtime"),
         "--turbine-id", "T2",
     )
     processes.reader(agent).wait_for_event("ready", 15.0)
@@ -183,7 +183,7 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     processes, router_endpoint, client_config, farm_id
 ) -> None:
     plant = processes.python_module(
-        "services.plant", *farm_args(router_endpoint, farm_id, "realtime", "--dt-s", "0.05",
+        "windfarm_apc_services.plant", *farm_args(router_endpoint, farm_id, "realtime", "--dt-s", "0.05",
                                      "--startup-wait-s", "0"),
     )
     processes.reader(plant).wait_for_event("ready", 15.0)
@@ -206,7 +206,7 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     assert set(misses) == set(TURBINES)
     assert all(count == finished["ticks"] for count in misses.values())
     # ... and the summary lists them, tick by tick, up to its cap
-    from services.plant.node import MISSED_TICKS_REPORTED
+    from windfarm_apc_services.plant.node import MISSED_TICKS_REPORTED
 
     listed = [tick for tick, _lateness_ms in finished["missed_ticks"]]
     assert listed == list(range(min(finished["ticks"], MISSED_TICKS_REPORTED)))

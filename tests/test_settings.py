@@ -9,7 +9,7 @@ import os
 import pytest
 from pydantic import Field
 
-from windfarm_apc.settings import (
+from windfarm_apc.base.settings import (
     DEFAULT_LEASE_MS,
     DEFAULT_ZENOH_CONNECT,
     ServiceSettings,

@@ -16,8 +16,9 @@ import pyarrow as pa
 import pytest
 from pydantic import ValidationError
 
-from windfarm_apc import dtu10mw, protocol, recording, trace
-from windfarm_apc.protocol import (
+from windfarm_apc.base import dtu10mw, protocol, trace
+from windfarm_apc_services.telemetry import recording
+from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     MAX_WIND_FIELD_CELLS,
     FarmState,
@@ -173,8 +174,8 @@ def rows_by_tick(table: pa.Table) -> list[list[dict]]:
 
 @pytest.fixture(scope="module")
 def short_run():
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     scenario = load_scenario("paper-case2-ti5").with_overrides(duration_s=20.0)
     return scenario, run_in_process(scenario).trace
@@ -224,7 +225,7 @@ def test_assembler_waits_for_live_turbines_then_gives_up_after_the_lag(short_run
 
 
 def test_worker_never_blocks_and_counts_what_it_drops() -> None:
-    from services.telemetry.node import ViewerWorker
+    from windfarm_apc_services.telemetry.node import ViewerWorker
 
     release = threading.Event()
     logged: list[int] = []
@@ -248,7 +249,7 @@ def test_worker_never_blocks_and_counts_what_it_drops() -> None:
 
 
 def test_worker_keeps_only_the_newest_field_and_survives_a_failing_viewer() -> None:
-    from services.telemetry.node import ViewerWorker
+    from windfarm_apc_services.telemetry.node import ViewerWorker
 
     fields = []
     gate = threading.Event()
@@ -304,12 +305,12 @@ def _rrd_rows(path: Path) -> tuple[dict[str, int], dict[str, list], int]:
 def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
         processes, router_endpoint, client_config, farm_id, short_run, tmp_path,
         no_leftover_children) -> None:
-    from windfarm_apc.bus import Bus
+    from windfarm_apc.base.bus import Bus
 
     scenario, table = short_run
     run_dir, rrd = tmp_path / "run", tmp_path / "live.rrd"
     telemetry = processes.python_module(
-        "services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
+        "windfarm_apc_services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
         "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir),
         "--flush-interval-s", "0.2")
     ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
@@ -372,7 +373,7 @@ def test_rrd_values_match_the_trace(tmp_path, short_run) -> None:
     """What the viewer shows is the trace's numbers (power in MW, saturation as 0/1)."""
     from rerun.chunk import RrdReader
 
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     scenario, table = short_run
     session = viewer.open_viewer("none", record_path=tmp_path / "t.rrd")
@@ -401,7 +402,7 @@ def test_rrd_values_match_the_trace(tmp_path, short_run) -> None:
 
 
 def test_analytics_are_switched_off_unless_asked_for() -> None:
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     env: dict[str, str] = {}
     assert viewer.disable_rerun_analytics(env) and env["CI"] == "1"
@@ -412,13 +413,13 @@ def test_analytics_are_switched_off_unless_asked_for() -> None:
 def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tmp_path) -> None:
     """``windfarm-apc up --lockstep`` with the telemetry: the real networked farm, its trace in
     the run folder (equal to the in-process run) and its .rrd read back with rerun's reader."""
-    from windfarm_apc.bus import free_tcp_port
-    from windfarm_apc.scenario import load_scenario
-    from windfarm_apc.simulator import run_in_process
+    from windfarm_apc.base.zenoh_config import free_tcp_port
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
 
     run_dir, rrd = tmp_path / "run", tmp_path / "up.rrd"
     up = processes.python_module(
-        "windfarm_apc.launcher", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
         "--log-level", "WARNING", "--no-api", "--lockstep", "--duration", "8",
         "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir))
     assert up.wait(90.0) == 0
@@ -444,7 +445,7 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
     assert n_blueprints == 1
 
     # the run folder is enough for a report: up left the scenario beside the trace
-    from windfarm_apc import report
+    from windfarm_apc.tools import report
 
     metrics = report.write_report(run_dir, tmp_path / "report")
     assert metrics["scenario"] == "study-realtime" and metrics["n_ticks"] == n
@@ -457,14 +458,15 @@ def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
         processes, router_endpoint, client_config, farm_id, short_run, tmp_path) -> None:
     import socket
 
-    from windfarm_apc.bus import Bus, free_tcp_port
+    from windfarm_apc.base.zenoh_config import free_tcp_port
+    from windfarm_apc.base.bus import Bus
 
     _, table = short_run
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         telemetry = processes.python_module(
-            "services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
+            "windfarm_apc_services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
             "--viewer", "web", "--web-port", str(free_tcp_port()),
             "--grpc-port", str(taken.getsockname()[1]), "--run-dir", str(tmp_path / "run"))
         ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
@@ -491,11 +493,11 @@ def test_up_in_real_time_keeps_the_ticks_of_a_telemetry_killed_mid_run(processes
     import re
     import signal as signals
 
-    from windfarm_apc.bus import free_tcp_port
+    from windfarm_apc.base.zenoh_config import free_tcp_port
 
     run_dir = tmp_path / "run"
     up = processes.python_module(
-        "windfarm_apc.launcher", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
         "--log-level", "WARNING", "--no-api", "--viewer", "none", "--run-dir", str(run_dir))
     reader = processes.reader(up)
     deadline = time.monotonic() + 40.0

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.farm_controller.core import FarmController, FarmControllerParams
-from services.farm_controller.supervisor import MAX_SPAN_TICKS, FarmSupervisor
-from services.turbine_agent.demand import DemandInForce
-from windfarm_apc.protocol import MAX_TICKS_AHEAD, TurbineStatus
+from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
+from windfarm_apc_services.farm_controller.supervisor import MAX_SPAN_TICKS, FarmSupervisor
+from windfarm_apc_services.turbine_agent.demand import DemandInForce
+from windfarm_apc.base.protocol import MAX_TICKS_AHEAD, TurbineStatus
 
 MW = 1e6
 IDS = ("T1", "T2", "T3")

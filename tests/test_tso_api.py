@@ -14,10 +14,11 @@ import uuid
 import pytest
 from fastapi.testclient import TestClient
 
-from services.farm_controller.tso_link import TsoLink
-from services.tso_api.app import TsoApiSettings, create_app, get_settings
-from windfarm_apc.bus import Bus, zenoh_config
-from windfarm_apc.protocol import FarmState, TurbineSummary
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc_services.tso_api.app import TsoApiSettings, create_app, get_settings
+from windfarm_apc.base.zenoh_config import zenoh_config
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import FarmState, TurbineSummary
 
 MW = 1e6
 TOKEN = "test-token-" + uuid.uuid4().hex
@@ -478,7 +479,7 @@ def test_a_body_over_the_size_limit_is_413_and_changes_nothing(client, farm):
 
 def test_every_numeric_body_field_refuses_nan():
     """No request field lets a NaN through: the models forbid inf/NaN everywhere."""
-    from services.tso_api import app as app_module
+    from windfarm_apc_services.tso_api import app as app_module
 
     models = [app_module.AbsoluteSetpointRequest, app_module.DeltaRequest, app_module.GradientRequest,
               app_module.StopRequest, app_module.SchedulePoint, app_module.RegulationScheduleRequest,
@@ -495,7 +496,7 @@ def test_a_short_api_token_is_refused_at_start_naming_the_rule(token):
     import sys
 
     env = {**os.environ, "WINDFARM_APC_API_TOKEN": token}
-    result = subprocess.run([sys.executable, "-m", "services.tso_api", "--scenario",
+    result = subprocess.run([sys.executable, "-m", "windfarm_apc_services.tso_api", "--scenario",
                              "study-realtime"], env=env, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2
@@ -504,7 +505,7 @@ def test_a_short_api_token_is_refused_at_start_naming_the_rule(token):
 
 
 def test_up_refuses_a_short_token_before_starting_anything(monkeypatch):
-    from windfarm_apc.launcher import run_up
+    from windfarm_apc.tools.launcher import run_up
 
     monkeypatch.setenv("WINDFARM_APC_API_TOKEN", "short")
     with pytest.raises(ValueError, match="WINDFARM_APC_API_TOKEN: .* at least 24"):

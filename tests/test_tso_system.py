@@ -21,8 +21,9 @@ import httpx
 import pytest
 from conftest import REPO_ROOT, Processes
 
-from windfarm_apc.bus import Bus, free_tcp_port, zenoh_config
-from windfarm_apc.protocol import FarmState, SetpointCommand, TurbineDemand
+from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import FarmState, SetpointCommand, TurbineDemand
 
 TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
 ALPHA = (1 / 6, 1 / 3, 1 / 2)
@@ -149,15 +150,15 @@ def live_farm(zenoh_router):
               "--scenario", "study-realtime"]
     farm_args = [*common, "--clock", "realtime"]
     port = free_tcp_port()
-    started = {"plant": tracker.python_module("services.plant", *farm_args)}
+    started = {"plant": tracker.python_module("windfarm_apc_services.plant", *farm_args)}
     for turbine_id in TURBINES:
-        started[turbine_id] = tracker.python_module("services.turbine_agent", *farm_args,
+        started[turbine_id] = tracker.python_module("windfarm_apc_services.turbine_agent", *farm_args,
                                                     "--turbine-id", turbine_id)
     # a release at 10 MW/s: the tests after a stop see the farm back within a second
     started["farm_controller"] = tracker.python_module(
-        "services.farm_controller", *farm_args, "--release-gradient-mw-per-min", "600")
+        "windfarm_apc_services.farm_controller", *farm_args, "--release-gradient-mw-per-min", "600")
     started["tso_api"] = tracker.python_module(
-        "services.tso_api", *common, "--api-port", str(port), "--ack-timeout-s", "3",
+        "windfarm_apc_services.tso_api", *common, "--api-port", str(port), "--ack-timeout-s", "3",
         "--stream-period-s", "0.2", env={"WINDFARM_APC_API_TOKEN": TOKEN},
     )
     try:
@@ -387,7 +388,7 @@ def test_the_api_refuses_to_start_without_a_router(tmp_path):
     tracker = Processes()
     try:
         process = tracker.python_module(
-            "services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
+            "windfarm_apc_services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
             "--zenoh-connect-timeout-ms", "300", "--api-port", str(free_tcp_port()),
             env={"WINDFARM_APC_API_TOKEN": TOKEN})
         code = process.wait(30)
@@ -406,7 +407,7 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works():
     env["PYTHONUNBUFFERED"] = "1"
     port = free_tcp_port()
     up = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.launcher", "--router-listen",
+        [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
          f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
     lines: list[str] = []

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from services.turbine_agent.controller import (
+from windfarm_apc.base.turbine_controller import (
     DTU10MW_GREEDY_TORQUE_LAW as LAW,
     ControllerParams,
     GreedyTorqueLaw,
@@ -16,7 +16,7 @@ from services.turbine_agent.controller import (
     TurbineMeasurements,
     greedy_generator_torque_n_m,
 )
-from windfarm_apc import dtu10mw
+from windfarm_apc.base import dtu10mw
 
 RPM = dtu10mw.RPM_TO_RAD_S
 K = dtu10mw.K_GREEDY_N_M_S2

@@ -13,8 +13,8 @@ import httpx
 import numpy as np
 import pytest
 
-from windfarm_apc import viewer
-from windfarm_apc.bus import free_tcp_port
+from windfarm_apc_services.telemetry import viewer
+from windfarm_apc.base.zenoh_config import free_tcp_port
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -88,7 +88,7 @@ def test_a_viewer_gone_does_not_block_logging_nor_lose_the_recording(tmp_path) -
     import rerun as rr
     from rerun.chunk import RrdReader
 
-    from windfarm_apc import trace
+    from windfarm_apc.base import trace
 
     rows = trace.TraceBuffer()
     for k in range(600):

@@ -8,15 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.plant import wake as wk
-from services.plant.farm import (
+from windfarm_apc_services.plant import wake as wk
+from windfarm_apc_services.plant.farm import (
     STUDY_GREEDY_MEAN_THRUST_N,
     STUDY_GREEDY_TOTAL_POWER_W,
     calibrate_study_wake,
     steady_state_farm,
     study_row_layout,
 )
-from windfarm_apc.dtu10mw import ROTOR_DIAMETER_M
+from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
 
 D = ROTOR_DIAMETER_M
 FLORIS = wk.wake_params("floris")

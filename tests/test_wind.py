@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import integrate, signal
 
-from services.plant.wind import (
+from windfarm_apc_services.plant.wind import (
     kaimal_spectrum,
     rotor_averaging_admittance,
     rotor_effective_sigma,
@@ -16,7 +16,7 @@ from services.plant.wind import (
     rotor_effective_wind_speed,
     unit_rotor_fluctuation,
 )
-from windfarm_apc.dtu10mw import ROTOR_RADIUS_M
+from windfarm_apc.base.dtu10mw import ROTOR_RADIUS_M
 
 U, TI = 9.0, 0.05
 SIGMA = U * TI

@@ -1,7 +1,7 @@
-"""``python -m services.farm_controller``: see ``services.farm_controller.node``."""
+"""``python -m windfarm_apc_services.farm_controller``: see ``windfarm_apc_services.farm_controller.node``."""
 
 import sys
 
-from services.farm_controller.node import main
+from windfarm_apc_services.farm_controller.node import main
 
 sys.exit(main())

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from windfarm_apc.dtu10mw import RATED_POWER_W
+from windfarm_apc.base.dtu10mw import RATED_POWER_W
 
 LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "greedy")
 #: ``closed_loop_aw`` asks an unsaturated turbine for at most this fraction below its available

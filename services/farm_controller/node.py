@@ -1,10 +1,10 @@
 """The farm controller service: the study's farm control law over Zenoh.
 
-``python -m services.farm_controller --scenario NAME --clock lockstep|realtime``. On the
+``python -m windfarm_apc_services.farm_controller --scenario NAME --clock lockstep|realtime``. On the
 ``TurbineStatus`` of every turbine for tick k (published by the agents on reading k, before
 their step) and the reference in force it steps ``FarmController`` and publishes each turbine's
 ``TurbineDemand`` of tick k, which the agents apply to reading k (the study's one-sample loop,
-``windfarm_apc.simulator``), and the ``FarmState`` of tick k. The reference in force comes from the
+``windfarm_apc.tools.simulator``), and the ``FarmState`` of tick k. The reference in force comes from the
 grid-code functions (``grid_code.ReferenceManager`` behind ``tso_link.TsoLink``): the scenario's
 reference series at tick k is the default setpoint; the TSO's commands (setpoints, schedules,
 reserve, ramp limits, stop, frequency response, and the plain ``ReferenceCommand``) arrive
@@ -14,7 +14,7 @@ applied. The live turbines come from a liveliness subscription with history.
 
 - **lockstep**: waits until every agent is live, then per tick waits for every status of tick k
   (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after
-  the last tick once the plant has left. A scenario's scripted faults (``windfarm_apc.events``)
+  the last tick once the plant has left. A scenario's scripted faults (``windfarm_apc.base.events``)
   take a turbine's status out (lost agent, frozen status: the plant's reading of it is waited
   for instead) or its token (the live set), and its TSO commands arrive at their tick.
 - **realtime**: steps tick k when ``supervisor.FarmSupervisor`` says it is due (every status of
@@ -47,14 +47,15 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from services.farm_controller.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from services.farm_controller.supervisor import FarmStep
-from services.farm_controller.tso_link import TsoLink
-from windfarm_apc import protocol
-from windfarm_apc.events import ScriptedEvents
-from windfarm_apc.persistence import StateFileError, read_json_state, write_json_atomic
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
-from windfarm_apc.networked import (
+from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
+from windfarm_apc_services.farm_controller.supervisor import FarmStep
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc.base import protocol
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
+from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
+from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
@@ -64,7 +65,7 @@ from windfarm_apc.networked import (
     participant_names,
     wait_for_participants,
 )
-from windfarm_apc.protocol import (
+from windfarm_apc.base.protocol import (
     ClockTick,
     FarmState,
     ReferenceCommand,
@@ -72,7 +73,7 @@ from windfarm_apc.protocol import (
     TurbineDemand,
     TurbineStatus,
 )
-from windfarm_apc.simulator import build_farm_supervisor
+from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
 
 logger = logging.getLogger("farm_controller")
 
@@ -376,7 +377,7 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     return run_service("farm_controller", FarmControllerNodeSettings, run, argv,
-                       prog="python -m services.farm_controller")
+                       prog="python -m windfarm_apc_services.farm_controller")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """A wind power plant (WPP) controller in the style of IEC 61400-27-1: a plant-level PI.
 
 Pure core: no I/O, no clock; ``dt_s`` is passed in. It has :class:`FarmController.step`'s
-interface and output (``services.farm_controller.core``), so the simulator and the control
+interface and output (``windfarm_apc_services.farm_controller.core``), so the simulator and the control
 benchmark (``windfarm-apc bench control``) can run it in place of the farm's own law.
 
 Structure. IEC 61400-27-1 (electrical simulation models of wind power generation) gives a
@@ -43,8 +43,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from services.farm_controller.core import FarmControllerOutput, _validated_alpha
-from windfarm_apc.dtu10mw import RATED_POWER_W
+from windfarm_apc_services.farm_controller.core import FarmControllerOutput, _validated_alpha
+from windfarm_apc.base.dtu10mw import RATED_POWER_W
 
 LAW_NAME = "plant_pi"
 DEFAULT_KP = 0.2  # [-]

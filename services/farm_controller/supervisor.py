@@ -44,17 +44,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.farm_controller.core import (
+from windfarm_apc_services.farm_controller.core import (
     AlphaBlend,
     FarmController,
     FarmControllerOutput,
     bumpless_alpha,
     target_alpha,
 )
-from services.farm_controller.grid_code import FallbackSettings
-from services.farm_controller.tso_link import TsoLink
-from windfarm_apc import dtu10mw
-from windfarm_apc.protocol import (
+from windfarm_apc.base.grid_code import FallbackSettings
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.protocol import (
     MAX_TICKS_AHEAD,
     FarmState,
     SensorReading,

@@ -25,7 +25,7 @@ import logging
 from collections import Counter, deque
 from typing import Any
 
-from services.farm_controller.grid_code import (
+from windfarm_apc.base.grid_code import (
     AbsoluteConstraint,
     DeltaConstraint,
     FallbackSettings,
@@ -37,7 +37,7 @@ from services.farm_controller.grid_code import (
     RegulationSchedule,
     StopCommand,
 )
-from windfarm_apc.protocol import (
+from windfarm_apc.base.protocol import (
     ActiveSource,
     FrequencyMeasurement,
     FrequencyResponseCommand,
@@ -122,7 +122,7 @@ class TsoLink:
 
     @staticmethod
     def subscribe(bus: Any) -> None:
-        """Subscribe ``bus`` (a ``windfarm_apc.bus.Bus``) to every TSO message of its farm
+        """Subscribe ``bus`` (a ``windfarm_apc.base.bus.Bus``) to every TSO message of its farm
         (``ReferenceCommand`` included)."""
         for cls in TSO_MESSAGE_TYPES:
             bus.subscribe(cls)

@@ -1,7 +1,7 @@
-"""``python -m services.plant``: see ``services.plant.node``."""
+"""``python -m windfarm_apc_services.plant``: see ``windfarm_apc_services.plant.node``."""
 
 import sys
 
-from services.plant.node import main
+from windfarm_apc_services.plant.node import main
 
 sys.exit(main())

@@ -49,11 +49,11 @@ from typing import Mapping
 
 import numpy as np
 
-from services.plant import wake as wk
-from services.plant import wind
-from services.plant.rotor import RotorBank, RotorCoefficients, RotorOutputs, RotorParams, RotorState
-from services.plant.wake import WakeParams
-from windfarm_apc import dtu10mw
+from windfarm_apc_services.plant import wake as wk
+from windfarm_apc_services.plant import wind
+from windfarm_apc_services.plant.rotor import RotorBank, RotorCoefficients, RotorOutputs, RotorParams, RotorState
+from windfarm_apc_services.plant.wake import WakeParams
+from windfarm_apc.base import dtu10mw
 
 GREEDY_CURVE_KEYS = (
     "wind_speed_m_s",
@@ -84,7 +84,7 @@ class GreedyCurve:
 
     @classmethod
     def from_mapping(cls, curve: Mapping[str, object]) -> GreedyCurve:
-        """From a dict like ``windfarm_apc.dtu10mw.greedy_power_curve()``; extra keys ignored."""
+        """From a dict like ``windfarm_apc.base.dtu10mw.greedy_power_curve()``; extra keys ignored."""
         values = {}
         for key in GREEDY_CURVE_KEYS:
             if key not in curve:
@@ -127,7 +127,7 @@ _DEFAULT_GREEDY_CURVE: GreedyCurve | None = None
 
 
 def default_greedy_curve() -> GreedyCurve:
-    """The shipped curve, ``windfarm_apc.dtu10mw.greedy_power_curve()``."""
+    """The shipped curve, ``windfarm_apc.base.dtu10mw.greedy_power_curve()``."""
     global _DEFAULT_GREEDY_CURVE
     if _DEFAULT_GREEDY_CURVE is None:
         _DEFAULT_GREEDY_CURVE = GreedyCurve.from_mapping(dtu10mw.greedy_power_curve())

@@ -29,15 +29,15 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from services.turbine_agent.controller import (
+from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
     TurbineMeasurements,
 )
-from windfarm_apc import dtu10mw
+from windfarm_apc.base import dtu10mw
 
 if TYPE_CHECKING:
-    from services.plant.farm import FarmSensors
+    from windfarm_apc_services.plant.farm import FarmSensors
 
 POLICIES = ("hold", "greedy", "stop")
 # The defaults (the plant's --lost-agent, --agent-timeout-s, --lost-agent-hold-s)

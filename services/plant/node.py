@@ -1,6 +1,6 @@
 """The plant service: steps the farm plant, publishes every turbine's sensors and the clock.
 
-``python -m services.plant --scenario NAME --clock lockstep|realtime``. It applies the latest
+``python -m windfarm_apc_services.plant --scenario NAME --clock lockstep|realtime``. It applies the latest
 ``ActuatorCommand`` received from each turbine's agent and measures the loop latency: from the
 publish of a turbine's ``SensorReading`` k (its ``sent_wall_time_s``) to the arrival of that
 turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
@@ -10,7 +10,7 @@ turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
   statuses k, the farm controller the demands of tick k, the agents their commands k) and steps.
   After the last tick it publishes the closing readings (tick n_ticks: the plant as the run left
   it, as ``run_in_process`` steps after its last tick too) and waits for the agents' closing
-  statuses and the farm state of the last tick (see ``windfarm_apc.networked`` for the whole
+  statuses and the farm state of the last tick (see ``windfarm_apc.tools.networked`` for the whole
   protocol). A participant that does not answer within ``--lockstep-timeout-s`` is named and the
   plant exits 1.
 - **realtime**: steps every ``dt_s`` of wall time on an absolute schedule (tick k at
@@ -23,7 +23,7 @@ turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
   (it wraps around after ``duration_s`` plus the longest Taylor delay) and its wake history is a
   ring buffer, so the scenario's duration is only the period of the turbulence.
 
-**A lost turbine agent** (realtime; ``services.plant.lost_agents.LostAgents``): a turbine whose
+**A lost turbine agent** (realtime; ``windfarm_apc_services.plant.lost_agents.LostAgents``): a turbine whose
 agent's liveliness token is gone, or that sent no command for ``--agent-timeout-s``, is offline
 (its readings say ``online: false``) and holds its last commands; after ``--lost-agent-hold-s``
 it applies ``--lost-agent`` (``hold``, ``greedy`` or ``stop``: its local controller takes over).
@@ -49,10 +49,11 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc import protocol
-from windfarm_apc.events import ScriptedEvents
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
-from windfarm_apc.networked import (
+from windfarm_apc.base import protocol
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
+from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
@@ -63,7 +64,7 @@ from windfarm_apc.networked import (
     participant_names,
     wait_for_participants,
 )
-from windfarm_apc.protocol import (
+from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
     FarmState,
@@ -71,14 +72,15 @@ from windfarm_apc.protocol import (
     TurbineStatus,
     WindField,
 )
-from services.plant.lost_agents import (
+from windfarm_apc_services.plant.lost_agents import (
     AGENT_TIMEOUT_S,
     LOST_AGENT_HOLD_S,
     LOST_AGENT_POLICY,
     LostAgents,
 )
-from windfarm_apc import dtu10mw
-from windfarm_apc.simulator import build_plant, sensor_reading, turbine_controller_params
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.factories import turbine_controller_params
+from windfarm_apc_services.plant.factories import build_plant, sensor_reading
 
 logger = logging.getLogger("plant")
 
@@ -455,7 +457,7 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("plant", PlantSettings, run, argv, prog="python -m services.plant")
+    return run_service("plant", PlantSettings, run, argv, prog="python -m windfarm_apc_services.plant")
 
 
 if __name__ == "__main__":

@@ -24,8 +24,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from windfarm_apc import dtu10mw
-from windfarm_apc.dtu10mw import RotorPerformanceTables
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.dtu10mw import RotorPerformanceTables
 
 # Below this wind speed [m/s] the tip-speed ratio is computed with this floor (V -> 0 guard);
 # the aerodynamic torque and thrust still scale with the true V^2, so they go to zero.

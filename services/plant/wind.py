@@ -29,7 +29,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from windfarm_apc.dtu10mw import ROTOR_RADIUS_M
+from windfarm_apc.base.dtu10mw import ROTOR_RADIUS_M
 
 KAIMAL_LENGTH_SCALE_M = 340.2  # IEC 61400-1: 8.1 * Lambda_1, Lambda_1 = 42 m above 60 m height
 COHERENCE_LENGTH_M = 340.2  # IEC 61400-1 exponential coherence scale L_c

@@ -1,6 +1,6 @@
 import sys
 
-from services.telemetry.node import main
+from windfarm_apc_services.telemetry.node import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -31,8 +31,9 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, run_service
-from windfarm_apc.protocol import (
+from windfarm_apc.base.runtime import run_service
+from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
+from windfarm_apc.base.protocol import (
     FarmState,
     SensorReading,
     TurbineStatus,
@@ -40,8 +41,8 @@ from windfarm_apc.protocol import (
     alive_plant_key,
     alive_telemetry_key,
 )
-from windfarm_apc.recording import AssembledTick, ChunkedTraceWriter, TickAssembler, tick_rows
-from windfarm_apc.settings import ServiceSettings
+from windfarm_apc_services.telemetry.recording import AssembledTick, ChunkedTraceWriter, TickAssembler, tick_rows
+from windfarm_apc.base.settings import ServiceSettings
 
 __all__ = [
     "TelemetrySettings",
@@ -101,7 +102,7 @@ def default_run_dir(farm_id: str, now: datetime | None = None) -> Path:
 
 
 def _state_of(tick: AssembledTick, turbine_id: str) -> int:
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     farm, sensor, status = tick.farm, tick.sensors.get(turbine_id), tick.statuses.get(turbine_id)
     offline = (status is None or sensor is None or not sensor.online
@@ -114,7 +115,7 @@ def _state_of(tick: AssembledTick, turbine_id: str) -> int:
 def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
               layout: dict[str, tuple[float, float]] | None) -> None:
     """Log a batch of assembled ticks (farm series, each turbine's series, map points)."""
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     nan = math.nan
     with_farm = [t for t in ticks if t.farm is not None]
@@ -180,7 +181,7 @@ def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
 
 
 def log_field(rec, field: WindField) -> None:
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     viewer.log_wind_field(
         rec, tick=field.tick, time_s=field.time_s, x0_m=field.x0_m, y0_m=field.y0_m,
@@ -343,7 +344,7 @@ def _open_viewer(settings: TelemetrySettings):
     binary) is logged and left out: the trace is kept all the same."""
     if settings.viewer == "none" and settings.record is None:
         return None
-    from windfarm_apc import viewer
+    from windfarm_apc_services.telemetry import viewer
 
     recording_id = f"{settings.farm_id}-{uuid.uuid4().hex[:8]}"
     try:
@@ -365,7 +366,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
 
     worker = None
     if session is not None:
-        from windfarm_apc import viewer
+        from windfarm_apc_services.telemetry import viewer
 
         rec = session.recording
         styled: set[str] = set()
@@ -377,7 +378,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
             bounds = None
             if layout:
                 known = [i for i in ids if i in layout]
-                from windfarm_apc import dtu10mw
+                from windfarm_apc.base import dtu10mw
 
                 bounds = viewer.map_bounds([layout[i][0] for i in known],
                                            [layout[i][1] for i in known],
@@ -468,4 +469,4 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     return run_service("telemetry", TelemetrySettings, run, argv,
-                       prog="python -m services.telemetry")
+                       prog="python -m windfarm_apc_services.telemetry")

@@ -1,7 +1,7 @@
-"""``python -m services.tso_api``: see :mod:`services.tso_api.node`."""
+"""``python -m windfarm_apc_services.tso_api``: see :mod:`windfarm_apc_services.tso_api.node`."""
 
 import sys
 
-from services.tso_api.node import main
+from windfarm_apc_services.tso_api.node import main
 
 sys.exit(main())

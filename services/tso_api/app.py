@@ -44,10 +44,10 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response, Streami
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationInfo, field_validator, model_validator
 
-from services.farm_controller.grid_code import FrequencyResponseSettings
-from services.tso_api.link import SOURCE_NAME, FarmLink, FarmSnapshot
-from windfarm_apc import dtu10mw, protocol
-from windfarm_apc.protocol import (
+from windfarm_apc.base.grid_code import FrequencyResponseSettings
+from windfarm_apc_services.tso_api.link import SOURCE_NAME, FarmLink, FarmSnapshot
+from windfarm_apc.base import dtu10mw, protocol
+from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     MAX_SCHEDULE_POINTS,
     FarmState,
@@ -57,7 +57,7 @@ from windfarm_apc.protocol import (
     ScheduleCommand,
     SetpointCommand,
 )
-from windfarm_apc.settings import FarmId, ServiceSettings, check_api_token
+from windfarm_apc.base.settings import FarmId, ServiceSettings, check_api_token
 
 __all__ = [
     "TsoApiSettings",
@@ -135,14 +135,14 @@ class TsoApiSettings(ServiceSettings):
 
 @lru_cache
 def get_settings() -> TsoApiSettings:
-    """The settings from the environment (tests and ``python -m services.tso_api`` override
+    """The settings from the environment (tests and ``python -m windfarm_apc_services.tso_api`` override
     this dependency with ``app.dependency_overrides``)."""
     return TsoApiSettings()
 
 
 @lru_cache(maxsize=16)
 def _scenario_facts(name: str) -> tuple[str, int]:
-    from windfarm_apc.scenario import load_scenario
+    from windfarm_apc.base.scenario import load_scenario
 
     scenario = load_scenario(name)
     return scenario.farm_id, scenario.n_turbines

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from windfarm_apc import protocol
-from windfarm_apc.bus import Bus
-from windfarm_apc.protocol import FarmState, Message, TsoHeartbeat
+from windfarm_apc.base import protocol
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import FarmState, Message, TsoHeartbeat
 
 __all__ = ["FarmLink", "FarmSnapshot", "SOURCE_NAME"]
 

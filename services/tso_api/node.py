@@ -1,4 +1,4 @@
-"""``python -m services.tso_api``: the TSO API under uvicorn.
+"""``python -m windfarm_apc_services.tso_api``: the TSO API under uvicorn.
 
 Settings from flags over ``WINDFARM_APC_*`` environment variables (``--help`` lists them); the
 token is best given as ``WINDFARM_APC_API_TOKEN`` (a flag shows in the process list). Prints one
@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import uvicorn
 import zenoh
 
-from services.tso_api.app import TsoApiSettings, create_app, get_settings, resolved_farm_id
-from windfarm_apc.settings import settings_from_args
+from windfarm_apc_services.tso_api.app import TsoApiSettings, create_app, get_settings, resolved_farm_id
+from windfarm_apc.base.settings import settings_from_args
 
 __all__ = ["main", "serve"]
 
@@ -80,7 +80,7 @@ def serve(settings: TsoApiSettings) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    settings = settings_from_args(TsoApiSettings, argv, prog="python -m services.tso_api")
+    settings = settings_from_args(TsoApiSettings, argv, prog="python -m windfarm_apc_services.tso_api")
     settings.configure_logging("tso-api")
     zenoh.try_init_log_from_env()
     return serve(settings)

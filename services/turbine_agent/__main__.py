@@ -1,7 +1,7 @@
-"""``python -m services.turbine_agent``: see ``services.turbine_agent.node``."""
+"""``python -m windfarm_apc_services.turbine_agent``: see ``windfarm_apc_services.turbine_agent.node``."""
 
 import sys
 
-from services.turbine_agent.node import main
+from windfarm_apc_services.turbine_agent.node import main
 
 sys.exit(main())

@@ -28,8 +28,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from windfarm_apc import dtu10mw
-from windfarm_apc.protocol import tick_too_far_ahead
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.protocol import tick_too_far_ahead
 
 FALLBACKS = ("last", "cap", "greedy")
 

@@ -1,7 +1,7 @@
 """The turbine agent service: one turbine's power-tracking controller over Zenoh.
 
-``python -m services.turbine_agent --turbine-id T1 --scenario NAME --clock lockstep|realtime``.
-Tick k, the study's one-sample loop (``windfarm_apc.simulator``): on its turbine's
+``python -m windfarm_apc_services.turbine_agent --turbine-id T1 --scenario NAME --clock lockstep|realtime``.
+Tick k, the study's one-sample loop (``windfarm_apc.tools.simulator``): on its turbine's
 ``SensorReading`` k the agent publishes its ``TurbineStatus`` k (to the farm controller: the
 reading's generator power and available power, the controller's saturation latch as its step
 of tick k-1 left it, and that step's demand and mode); the farm controller answers with the
@@ -26,7 +26,7 @@ it starts bumplessly at the plant's operating point.
 
 Faults (realtime):
 
-- **The demand in force** (``services.turbine_agent.demand.DemandInForce``): before the first
+- **The demand in force** (``windfarm_apc_services.turbine_agent.demand.DemandInForce``): before the first
   demand a bumpless one (the feed-forward share at tick 0, otherwise the turbine's present
   power); the farm controller's, held for ``--demand-hold-s`` when it falls silent, then
   ``--demand-fallback`` (``last``, ``cap`` at ``--demand-cap-w``, or ``greedy``) until a demand
@@ -50,12 +50,13 @@ from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from services.turbine_agent.controller import PowerTrackingController, TurbineMeasurements
-from services.turbine_agent.demand import DemandInForce
-from windfarm_apc import dtu10mw, protocol
-from windfarm_apc.events import ScriptedEvents
-from windfarm_apc.bus import DEFAULT_POLL_S, Bus, freeze_heap, run_service
-from windfarm_apc.networked import (
+from windfarm_apc.base.turbine_controller import PowerTrackingController, TurbineMeasurements
+from windfarm_apc_services.turbine_agent.demand import DemandInForce
+from windfarm_apc.base import dtu10mw, protocol
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
+from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
@@ -63,10 +64,10 @@ from windfarm_apc.networked import (
     node_farm_id,
     node_scenario,
 )
-from windfarm_apc.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
-from windfarm_apc.scenario import load_scenario
-from windfarm_apc.settings import TurbineId
-from windfarm_apc.simulator import (
+from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.settings import TurbineId
+from windfarm_apc.base.factories import (
     build_turbine_controller,
     initial_demands_w,
     joining_turbine_controller,
@@ -409,7 +410,7 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     return run_service("turbine_agent", TurbineAgentSettings, run, argv,
-                       prog="python -m services.turbine_agent")
+                       prog="python -m windfarm_apc_services.turbine_agent")
 
 
 if __name__ == "__main__":

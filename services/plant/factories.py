@@ -1,0 +1,48 @@
+"""Where a scenario becomes the plant's core, and the sensor reading the plant publishes (one
+home for both the plant service and the in-process simulator)."""
+
+from __future__ import annotations
+
+from windfarm_apc.base.protocol import SensorReading
+from windfarm_apc.base.scenario import Scenario
+from windfarm_apc_services.plant.farm import FarmPlant, FarmSensors
+from windfarm_apc_services.plant.rotor import RotorParams
+
+
+def build_plant(scenario: Scenario) -> FarmPlant:
+    rotor = RotorParams(max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s)
+    return FarmPlant(
+        x_m=[t.x_m for t in scenario.turbines],
+        y_m=[t.y_m for t in scenario.turbines],
+        wind_speed_m_s=scenario.inflow.wind_speed_m_s,
+        wind_direction_deg=scenario.inflow.wind_direction_deg,
+        turbulence_intensity=scenario.inflow.turbulence_intensity,
+        wake=scenario.plant.wake_preset,
+        rotor_params=rotor,
+        dt_s=scenario.plant.dt_s,
+        duration_s=scenario.duration_s,
+        seed=scenario.seed,
+        wake_advection_factor=scenario.plant.wake_advection_factor,
+    )
+
+
+def sensor_reading(farm_id: str, tick: int, time_s: float, turbine_id: str,
+                   sensors: FarmSensors, i: int, online: bool, *,
+                   validate: bool = True) -> SensorReading:
+    """Turbine i's ``SensorReading`` of tick k, as the plant publishes it (``validate=False``:
+    values straight from the plant core, in process, where nothing needs checking)."""
+    fields = dict(
+        farm_id=farm_id, tick=tick, time_s=time_s, turbine_id=turbine_id,
+        rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
+        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+        generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+        pitch_deg=float(sensors.pitch_deg[i]),
+        generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+        generator_power_w=float(sensors.generator_power_w[i]),
+        thrust_n=float(sensors.thrust_n[i]),
+        available_power_w=float(sensors.available_power_w[i]),
+        online=online,
+    )
+    if validate:
+        return SensorReading(**fields)
+    return SensorReading.model_construct(sent_wall_time_s=0.0, **fields)

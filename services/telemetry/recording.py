@@ -1,0 +1,396 @@
+"""Crash-safe traces: every tick of a run is kept, written in parts so a crash loses at most the
+last flush interval (one second of wall time by default).
+
+Layout of a run folder ``<out>/``:
+
+- while the run goes: ``<out>/trace.parts/part-000001.parquet``, ``part-000002.parquet``, ...
+  Each part holds whole ticks (the writer flushes between ticks only) and appears atomically
+  (written to ``*.tmp``, fsynced, then renamed), so a part on disk is always complete;
+- at a clean end: the parts are combined into ``<out>/trace.parquet`` (the schema of
+  ``windfarm_apc.base.trace``, canonical order) and the parts folder is removed.
+
+:func:`read_run_trace` reads either (a run folder, a ``trace.parts`` folder or a ``.parquet``
+file), so a report can be made of a crashed run too.
+
+:class:`TickAssembler` is the pure core of every recorder that listens to the bus (the
+telemetry service): it gathers the SensorReading and TurbineStatus of each turbine and the
+FarmState of a tick, and turns them into the same trace rows the in-process simulator writes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from windfarm_apc.base import trace
+from windfarm_apc.base.protocol import FarmState, Message, SensorReading, TurbineStatus
+
+__all__ = [
+    "PARTS_DIR",
+    "TRACE_FILE",
+    "AssembledTick",
+    "BusTraceRecorder",
+    "ChunkedTraceWriter",
+    "TickAssembler",
+    "read_run_trace",
+    "tick_rows",
+    "trace_gaps",
+]
+
+PARTS_DIR = "trace.parts"
+TRACE_FILE = "trace.parquet"
+_PART_GLOB = "part-*.parquet"
+
+
+# ---------------------------------------------------------------------------- writing
+
+
+class ChunkedTraceWriter:
+    """Writes a run's trace rows into ``<out_dir>/trace.parts/`` at least every
+    ``flush_interval_s`` of wall time, and combines them into ``<out_dir>/trace.parquet`` on
+    :meth:`finish`.
+
+    Give it one tick's rows at a time (:meth:`add_tick`): a flush happens only between ticks,
+    so every part holds whole ticks. ``clock`` is injectable for tests. Starting a writer on a
+    folder clears the trace of an earlier run there (parts and ``trace.parquet``).
+    """
+
+    def __init__(self, out_dir: str | Path, *, flush_interval_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic, fsync: bool = True) -> None:
+        if not (isinstance(flush_interval_s, int | float) and math.isfinite(flush_interval_s)
+                and flush_interval_s >= 0.0):
+            raise ValueError(f"flush_interval_s must be finite and >= 0, got {flush_interval_s!r}")
+        self.out_dir = Path(out_dir)
+        self.parts_dir = self.out_dir / PARTS_DIR
+        self.trace_path = self.out_dir / TRACE_FILE
+        self.flush_interval_s = float(flush_interval_s)
+        self._clock = clock
+        self._fsync = fsync
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if self.parts_dir.exists():
+            shutil.rmtree(self.parts_dir)
+        self.trace_path.unlink(missing_ok=True)
+        self.parts_dir.mkdir()
+        self._pending = trace.TraceBuffer()
+        self._last_flush_s = clock()
+        self.n_parts = 0
+        self.n_ticks = 0
+        self.n_rows = 0
+        self.finished = False
+
+    def add_tick(self, rows: Iterable[tuple]) -> None:
+        """Add the rows of one tick; flushes first if the interval has passed."""
+        if self.finished:
+            raise RuntimeError("the trace writer has finished")
+        rows = list(rows)
+        self._pending.extend(rows)
+        self.n_ticks += 1
+        self.n_rows += len(rows)
+        if self._clock() - self._last_flush_s >= self.flush_interval_s:
+            self.flush()
+
+    def poll(self) -> Path | None:
+        """Flush if the interval has passed (call it when no tick came for a while)."""
+        if self._pending.rows and self._clock() - self._last_flush_s >= self.flush_interval_s:
+            return self.flush()
+        return None
+
+    def flush(self) -> Path | None:
+        """Write the pending rows as the next part (atomically); returns its path, or None."""
+        self._last_flush_s = self._clock()
+        if not self._pending.rows:
+            return None
+        table = self._pending.table()
+        self._pending = trace.TraceBuffer()
+        self.n_parts += 1
+        path = self.parts_dir / f"part-{self.n_parts:06d}.parquet"
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            pq.write_table(table, f)
+            if self._fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return path
+
+    def finish(self, table: pa.Table | None = None) -> Path:
+        """Flush, combine the parts into ``trace.parquet`` (canonical order), remove the parts.
+
+        ``table``: write this trace instead of the parts' rows (a recorder that also builds
+        the authoritative trace in memory, e.g. ``run_networked``)."""
+        if self.finished:
+            return self.trace_path
+        self.flush()
+        if table is None:
+            table = _read_parts(self.parts_dir)
+        tmp = self.trace_path.with_name(self.trace_path.name + ".tmp")
+        trace.write_trace(table, tmp)
+        os.replace(tmp, self.trace_path)
+        shutil.rmtree(self.parts_dir)
+        self.finished = True
+        return self.trace_path
+
+    def __enter__(self) -> ChunkedTraceWriter:
+        return self
+
+    def __exit__(self, exc_type, *exc: object) -> None:
+        # A clean end combines the parts; after an error the parts stay for a post-mortem.
+        if exc_type is None:
+            self.finish()
+        else:
+            self.flush()
+
+
+# ---------------------------------------------------------------------------- reading
+
+
+def _read_parts(parts_dir: Path) -> pa.Table:
+    paths = sorted(parts_dir.glob(_PART_GLOB))  # *.tmp (an interrupted write) is not matched
+    if not paths:
+        return trace.TraceBuffer().table()
+    tables = [pq.read_table(p).cast(trace.TRACE_SCHEMA) for p in paths]
+    return pa.concat_tables(tables)
+
+
+def read_run_trace(path: str | Path) -> pa.Table:
+    """The trace at ``path``: a ``.parquet`` file, a ``trace.parts`` folder, or a run folder
+    (its parts if a run left them, i.e. it is running or crashed, else its ``trace.parquet``).
+    Canonical order (by tick, farm row first, turbines by id)."""
+    path = Path(path)
+    if path.is_file():
+        return trace.sort_trace(trace.read_trace(path))
+    if path.is_dir():
+        if path.name == PARTS_DIR or any(path.glob(_PART_GLOB)):
+            return trace.sort_trace(_read_parts(path))
+        parts = path / PARTS_DIR
+        if parts.is_dir() and any(parts.glob(_PART_GLOB)):
+            return trace.sort_trace(_read_parts(parts))
+        if (path / TRACE_FILE).is_file():
+            return trace.sort_trace(trace.read_trace(path / TRACE_FILE))
+    raise ValueError(f"{str(path)!r}: no trace there (a .parquet file, a run folder holding "
+                     f"{TRACE_FILE} or {PARTS_DIR}/, or a {PARTS_DIR}/ folder)")
+
+
+def trace_gaps(table: pa.Table, turbine_ids: Sequence[str] | None = None) -> dict:
+    """What a trace misses between its first and last tick: ticks without a farm row, and
+    (tick, turbine) pairs without a turbine row (``turbine_ids`` default: every id seen).
+    Also duplicated rows. Empty lists mean the trace is complete."""
+    ticks = table["tick"].to_numpy()
+    ids = table["turbine_id"].to_pylist()
+    expected = list(turbine_ids) if turbine_ids is not None else trace.turbine_ids(table)
+    if ticks.size == 0:
+        return {"first_tick": None, "last_tick": None, "n_ticks": 0, "missing_ticks": [],
+                "missing_turbine_rows": [], "duplicate_rows": []}
+    first, last = int(ticks.min()), int(ticks.max())
+    seen: dict[tuple[int, str], int] = {}
+    for tick, turbine_id in zip(ticks.tolist(), ids):
+        seen[(tick, turbine_id)] = seen.get((tick, turbine_id), 0) + 1
+    farm_ticks = {t for (t, i) in seen if i == trace.FARM_ROW_ID}
+    missing_ticks = [t for t in range(first, last + 1) if t not in farm_ticks]
+    missing_rows = [(t, i) for t in range(first, last + 1) for i in expected if (t, i) not in seen]
+    duplicates = sorted(k for k, n in seen.items() if n > 1)
+    return {"first_tick": first, "last_tick": last, "n_ticks": len(farm_ticks),
+            "missing_ticks": missing_ticks, "missing_turbine_rows": missing_rows,
+            "duplicate_rows": duplicates}
+
+
+# ---------------------------------------------------------------------------- from messages
+
+
+@dataclass
+class AssembledTick:
+    """Everything heard about one tick: the farm's state and each turbine's messages.
+
+    ``statuses`` are the tick's own (what the farm controller stepped on: sent on reading k,
+    before the agent's step); ``after`` are those of tick k+1, which describe each controller as
+    tick k left it (the demand it used, saturated, mode): the trace's controller columns."""
+
+    tick: int
+    time_s: float
+    farm: FarmState | None = None
+    sensors: dict[str, SensorReading] = field(default_factory=dict)
+    statuses: dict[str, TurbineStatus] = field(default_factory=dict)
+    after: dict[str, TurbineStatus] = field(default_factory=dict)
+
+    def turbine_ids(self) -> list[str]:
+        """Turbines heard of this tick (sensors or status), in id order."""
+        return sorted(set(self.sensors) | set(self.statuses) | set(self.after))
+
+
+def tick_rows(tick: AssembledTick) -> list[tuple]:
+    """The trace rows of one assembled tick, defined exactly as the in-process simulator's
+    (``simulator.turbine_trace_row`` / ``farm_trace_row``): the controller columns from the
+    statuses of tick k+1 (``after``). A turbine whose sensors or status is missing gets None in
+    the columns that would come from it; no FarmState, no farm row."""
+    rows = []
+    for turbine_id in tick.turbine_ids():
+        sensor = tick.sensors.get(turbine_id)
+        status = tick.after.get(turbine_id)
+        rows.append(trace.turbine_row(
+            tick.tick, tick.time_s, turbine_id,
+            p_dem_w=status.p_dem_w if status else None,
+            p_gen_w=sensor.generator_power_w if sensor else None,
+            saturated=status.saturated if status else None,
+            mode=status.mode if status else None,
+            pitch_deg=sensor.pitch_deg if sensor else None,
+            rotor_speed_rad_s=sensor.rotor_speed_rad_s if sensor else None,
+            rotor_wind_speed_m_s=sensor.rotor_wind_speed_m_s if sensor else None,
+            generator_torque_n_m=sensor.generator_torque_n_m if sensor else None,
+            thrust_n=sensor.thrust_n if sensor else None,
+            available_power_w=sensor.available_power_w if sensor else None,
+        ))
+    farm = tick.farm
+    if farm is not None:
+        sensors = [tick.sensors[i] for i in sorted(tick.sensors)]
+        rows.append(trace.farm_row(
+            tick.tick, tick.time_s,
+            reference_w=farm.reference_w,
+            total_p_dem_w=math.fsum(s.p_dem_w for s in tick.after.values()),
+            total_p_gen_w=farm.total_power_w,
+            total_available_power_w=math.fsum(s.available_power_w for s in sensors),
+            total_thrust_n=math.fsum(s.thrust_n for s in sensors),
+            error_w=farm.error_w,
+            integrator_w=farm.integrator_w,
+            n_saturated=farm.n_saturated,
+        ))
+    return rows
+
+
+class TickAssembler:
+    """Gathers messages into ticks; pure (no I/O, no clock).
+
+    ``add(message)`` returns the ticks it completed, oldest first. Tick k is complete when its
+    FarmState is in and every turbine the farm lists as live has sent its sensors and status
+    for k and its status for k+1 (which carries its controller as tick k left it), or, so that a lost message never stalls the record, when a FarmState two or more
+    ticks newer arrives (the farm controller publishes after the statuses, so those are all in
+    by then). ``flush()`` hands out whatever is left (at the end of a run). Messages of a tick
+    already handed out are counted in ``n_late`` and dropped.
+    """
+
+    def __init__(self, *, lag_ticks: int = 2) -> None:
+        if not (isinstance(lag_ticks, int) and lag_ticks >= 1):
+            raise ValueError(f"lag_ticks must be an int >= 1, got {lag_ticks!r}")
+        self.lag_ticks = lag_ticks
+        self._open: dict[int, AssembledTick] = {}
+        self._done_up_to = -1  # every tick <= this was handed out
+        self._newest_farm_tick = -1
+        self.n_late = 0
+        self.n_completed = 0
+
+    def add(self, message: Message) -> list[AssembledTick]:
+        tick = message.tick
+        if isinstance(message, TurbineStatus) and tick - 1 > self._done_up_to:
+            before = self._open.get(tick - 1)
+            if before is None:  # its own messages not heard yet: their time comes with them
+                before = self._open[tick - 1] = AssembledTick(tick - 1, message.time_s)
+            before.after[message.turbine_id] = message
+        if tick <= self._done_up_to:
+            self.n_late += 1
+            return []
+        entry = self._open.get(tick)
+        if entry is None:
+            entry = self._open[tick] = AssembledTick(tick, message.time_s)
+        entry.time_s = message.time_s
+        if isinstance(message, SensorReading):
+            entry.sensors[message.turbine_id] = message
+        elif isinstance(message, TurbineStatus):
+            entry.statuses[message.turbine_id] = message
+        elif isinstance(message, FarmState):
+            entry.farm = message
+            self._newest_farm_tick = max(self._newest_farm_tick, tick)
+        else:
+            return []
+        return self._complete()
+
+    def _is_complete(self, entry: AssembledTick) -> bool:
+        if entry.farm is None:
+            return False
+        live = set(entry.farm.live_turbines) or {t.turbine_id for t in entry.farm.turbines}
+        return (live <= set(entry.sensors) and live <= set(entry.statuses)
+                and live <= set(entry.after))
+
+    def _complete(self) -> list[AssembledTick]:
+        done = []
+        for tick in sorted(self._open):
+            entry = self._open[tick]
+            overdue = tick <= self._newest_farm_tick - self.lag_ticks
+            if not (overdue or self._is_complete(entry)):
+                break  # ticks are handed out in order
+            del self._open[tick]
+            self._done_up_to = tick
+            if entry.farm is not None or entry.sensors or entry.statuses:
+                done.append(entry)
+        self.n_completed += len(done)
+        return done
+
+    def flush(self) -> list[AssembledTick]:
+        """Every tick still open, oldest first (the end of a run), but for a newest one the farm
+        controller never stepped (lockstep's closing tick: its statuses close the tick before)."""
+        if self._open and self._open[max(self._open)].farm is None:
+            del self._open[max(self._open)]
+        done = [self._open[t] for t in sorted(self._open)]
+        self._open.clear()
+        if done:
+            self._done_up_to = max(self._done_up_to, done[-1].tick)
+        self.n_completed += len(done)
+        return done
+
+    @property
+    def n_open(self) -> int:
+        return len(self._open)
+
+
+class BusTraceRecorder:
+    """Keeps a run's trace on disk while it goes: drains ``bus.receive_all()`` on a thread,
+    assembles ticks and writes them to ``writer`` (flushed every interval), and keeps every
+    message it took for the caller. ``stop()`` ends the thread and returns those messages; the
+    caller finishes the writer (``writer.finish(table)``). Nobody else may receive from the
+    bus while it runs."""
+
+    def __init__(self, bus, writer: ChunkedTraceWriter, *, poll_s: float = 0.05) -> None:
+        self.bus = bus
+        self.writer = writer
+        self.assembler = TickAssembler()
+        self.messages: list[Message] = []
+        self._poll_s = poll_s
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="trace-recorder", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        messages = self.bus.receive_all()
+        self.messages.extend(messages)
+        for message in messages:
+            for tick in self.assembler.add(message):
+                self.writer.add_tick(tick_rows(tick))
+        self.writer.poll()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._drain()
+                self._stop.wait(self._poll_s)
+            self._drain()
+        except BaseException as error:  # a full disk must not take the run down with it
+            self.error = error
+
+    def stop(self) -> list[Message]:
+        """Stop draining (safe to call twice) and return every message taken."""
+        self._stop.set()
+        self._thread.join()
+        if not self.writer.finished:
+            for tick in self.assembler.flush():
+                self.writer.add_tick(tick_rows(tick))
+            self.writer.flush()
+        return self.messages

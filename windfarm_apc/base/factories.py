@@ -1,0 +1,78 @@
+"""Where a scenario becomes the turbine's cores: the turbine controller (the agent's, and the
+plant's local controller of a lost agent), the demands of tick 0 and the reference series.
+
+The services and the in-process simulator call these same factories, so a lockstep run through
+Zenoh runs exactly the arithmetic of ``windfarm_apc.tools.simulator.run_in_process``. The plant's
+and the farm controller's own factories live beside their cores
+(``windfarm_apc_services.plant.factories``, ``windfarm_apc_services.farm_controller.factories``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.scenario import Scenario, reference_w
+from windfarm_apc.base.turbine_controller import (
+    ControllerParams,
+    ControllerStatus,
+    PowerTrackingController,
+)
+
+
+def turbine_controller_params(scenario: Scenario) -> ControllerParams:
+    return ControllerParams(
+        torque_mode=scenario.turbine_controller.torque_mode,
+        speed_reference_margin=scenario.turbine_controller.speed_reference_margin,
+        max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s,
+    )
+
+
+def build_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
+                             pitch_deg: float) -> PowerTrackingController:
+    """A controller started bumplessly at the plant's initial operating point."""
+    return PowerTrackingController(
+        turbine_controller_params(scenario),
+        initial_generator_speed_rad_s=generator_speed_rad_s,
+        initial_pitch_deg=pitch_deg,
+    )
+
+
+def joining_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
+                               pitch_deg: float,
+                               generator_torque_n_m: float) -> PowerTrackingController:
+    """The controller of an agent joining a running farm (``TurbineAgent`` on its first reading
+    after tick 0, a scripted agent back in process): from the turbine as it is, torque
+    included."""
+    return PowerTrackingController(
+        turbine_controller_params(scenario),
+        initial_generator_speed_rad_s=float(generator_speed_rad_s),
+        initial_pitch_deg=float(pitch_deg),
+        initial_generator_torque_n_m=max(float(generator_torque_n_m), 0.0),
+    )
+
+
+def status_demand_and_mode(controller: PowerTrackingController,
+                           last_step: ControllerStatus | None,
+                           in_force_w: float) -> tuple[float, str, float]:
+    """What a turbine's status says of its controller before the tick's step: the demand, mode
+    and rotor speed reference of its last step, or, before any step, the demand in force
+    (clipped to the turbine's range) with the mode and speed reference it gives."""
+    if last_step is not None:
+        return (float(last_step.p_dem_w), last_step.mode,
+                float(last_step.rotor_speed_reference_rad_s))
+    p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
+    mode = "saturated" if controller.saturated else "tracking"
+    return p_dem_w, mode, controller.rotor_speed_reference_rad_s(p_dem_w)
+
+
+def initial_demands_w(scenario: Scenario, reference0_w: float) -> list[float]:
+    """Tick 0's demands: the feed-forward share (rated power for the greedy law)."""
+    if scenario.farm_controller.law == "greedy":
+        return [dtu10mw.RATED_POWER_W] * scenario.n_turbines
+    return [min(max(a * reference0_w, 0.0), dtu10mw.RATED_POWER_W) for a in scenario.alpha]
+
+
+def reference_series_w(scenario: Scenario) -> np.ndarray:
+    """The farm reference at every tick 0 .. n_ticks - 1."""
+    return reference_w(scenario.reference, np.arange(scenario.n_ticks) * scenario.plant.dt_s)

@@ -1,0 +1,163 @@
+"""The Zenoh configuration of a session or router, and the TCP endpoints they use.
+
+The one place a ``zenoh.Config`` is built: services (through
+``windfarm_apc.base.settings.ServiceSettings.zenoh_config``), the in-process router and the
+tests all take their config from :func:`zenoh_config`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+
+Mode = Literal["client", "peer", "router"]
+
+
+def _insert(config: zenoh.Config, key: str, value: Any) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as error:
+        raise ValueError(f"zenoh config {key} = {value!r} rejected: {error}") from None
+
+
+def zenoh_config(
+    mode: Mode | None = "client",
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    *,
+    config_file: str | Path | None = None,
+    connect_timeout_ms: int | None = None,
+    lease_ms: int | None = None,
+    reconnect_ms: int | None = None,
+    multicast_scouting: bool | None = False,
+    extra_json5: Mapping[str, Any] | None = None,
+) -> zenoh.Config:
+    """One Zenoh config builder for every service, router and test.
+
+    Starts from ``config_file`` (JSON5) if given, else Zenoh's defaults; then every argument
+    that is not None overrides it. ``multicast_scouting=False`` (the default) keeps a session
+    from finding routers and peers of other processes on the machine: it talks only to the
+    endpoints it is given. ``extra_json5`` maps config paths to values (JSON-encoded here),
+    e.g. ``{"transport/link/tx/keep_alive": 4}``. A bad value raises ValueError naming the key.
+
+    ``lease_ms`` is the lease this session *announces* (``transport/link/tx/lease``): the other
+    end of each link closes it after that long without a message or keep-alive (sent every
+    lease / ``keep_alive`` = 4), and a router then drops the session's liveliness tokens. So
+    the router's lease bounds how fast its clients notice it is gone, and each client's lease
+    how fast the router (and everyone through it) notices that client is gone. A closed TCP
+    connection (a killed process) is noticed at once, whatever the lease.
+
+    ``reconnect_ms``: a client that loses its router keeps its session and every declaration
+    and retries (``connect/retry``) from every ``reconnect_ms``, doubling up to four times that;
+    on reconnection its subscribers and tokens are declared again by Zenoh itself.
+    """
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ValueError(f"config_file {str(path)!r} does not exist")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as error:
+            raise ValueError(f"config_file {str(path)!r} is not a valid Zenoh config: {error}") from None
+    else:
+        config = zenoh.Config()
+    if mode is not None:
+        if mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode must be 'client', 'peer' or 'router', got {mode!r}")
+        _insert(config, "mode", mode)
+    if connect is not None:
+        _insert(config, "connect/endpoints", [str(e) for e in connect])
+    if listen is not None:
+        _insert(config, "listen/endpoints", [str(e) for e in listen])
+    if connect_timeout_ms is not None:
+        if not (isinstance(connect_timeout_ms, int) and connect_timeout_ms >= -1):
+            raise ValueError(f"connect_timeout_ms must be an int >= -1, got {connect_timeout_ms!r}")
+        _insert(config, "connect/timeout_ms", connect_timeout_ms)
+    if lease_ms is not None:
+        if not (isinstance(lease_ms, int) and lease_ms >= 100):
+            raise ValueError(f"lease_ms must be an int >= 100, got {lease_ms!r}")
+        _insert(config, "transport/link/tx/lease", lease_ms)
+    if reconnect_ms is not None:
+        if not (isinstance(reconnect_ms, int) and reconnect_ms >= 10):
+            raise ValueError(f"reconnect_ms must be an int >= 10, got {reconnect_ms!r}")
+        _insert(config, "connect/retry", {"period_init_ms": reconnect_ms,
+                                          "period_max_ms": 4 * reconnect_ms,
+                                          "period_increase_factor": 2.0})
+    if multicast_scouting is not None:
+        _insert(config, "scouting/multicast/enabled", bool(multicast_scouting))
+    for key, value in (extra_json5 or {}).items():
+        _insert(config, key, value)
+    return config
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now (the OS picks it; tiny race until it is used)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
+    """``"tcp/127.0.0.1:7447"`` -> ``("127.0.0.1", 7447)``; ValueError for anything else."""
+    protocol_name, _, address = str(endpoint).partition("/")
+    address = address.split("?", 1)[0].split("#", 1)[0]
+    host, _, port = address.rpartition(":")
+    if protocol_name != "tcp" or not host or not port.isdigit():
+        raise ValueError(f"endpoint must look like 'tcp/<host>:<port>', got {endpoint!r}")
+    return host.strip("[]"), int(port)
+
+
+def wait_for_endpoint(endpoint: str, timeout_s: float = 10.0) -> None:
+    """Block until something accepts TCP connections on ``endpoint``; TimeoutError if not."""
+    host, port = parse_tcp_endpoint(endpoint)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return
+        except OSError:
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"nothing listens on {endpoint} after {timeout_s:g} s") from None
+            time.sleep(0.02)
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        raise ConnectionError(f"cannot open a Zenoh session: {error}") from None
+
+
+@contextlib.contextmanager
+def run_router(
+    listen: str | Sequence[str] | None,
+    *,
+    config_file: str | Path | None = None,
+    lease_ms: int | None = None,
+    extra_json5: Mapping[str, Any] | None = None,
+) -> Iterator[zenoh.Session]:
+    """A Zenoh router inside this process (``"mode": "router"``), listening on ``listen``
+    (None: the config file's endpoints).
+
+    Services and tests connect to it as clients; leaving the block closes it.
+    """
+    endpoints = [listen] if isinstance(listen, str) else (None if listen is None else list(listen))
+    config = zenoh_config(
+        "router",
+        listen=endpoints,
+        config_file=config_file,
+        lease_ms=lease_ms,
+        extra_json5=extra_json5,
+    )
+    session = open_session(config)
+    try:
+        yield session
+    finally:
+        session.close()

@@ -1,0 +1,50 @@
+"""The ``windfarm-apc`` console command.
+
+Each subcommand lives in its own module under ``windfarm_apc/tools/commands`` and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` to a callable taking the
+parsed arguments and returning the exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Module names under windfarm_apc.tools.commands, in the order --help lists them.
+COMMAND_MODULES = [
+    "power_curve",
+    "step_test",
+    "steady_farm",
+    "simulate",
+    "paper",
+    "score",
+    "report",
+    "up",
+    "bench",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="windfarm-apc",
+        description="Active power control for wind farms: simulate, run and study the farm.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"windfarm_apc.tools.commands.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as error:  # bad input found after parsing: name it, no traceback
+        print(f"windfarm-apc {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""``windfarm-apc simulate``: run one scenario and write its summary and trace."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0.0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="run a scenario (in process, or through the networked services)",
+        description="Run SCENARIO (a name from scenarios/ or a YAML path) and write "
+        "DIR/summary.json and DIR/trace.parquet. While it runs, the trace is kept in "
+        "DIR/trace.parts/ (flushed every second), so a crash loses at most the last second. "
+        "--duration and --seed override the file.",
+    )
+    parser.add_argument("scenario", metavar="SCENARIO")
+    parser.add_argument("--duration", type=positive_float, metavar="S",
+                        help="simulated duration [s]")
+    parser.add_argument("--seed", type=non_negative_int, metavar="N", help="turbulence seed")
+    parser.add_argument("--networked", action="store_true",
+                        help="run the real services as separate processes over a Zenoh router "
+                        "on loopback, in lockstep")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
+    from windfarm_apc.base.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration,
+                                                           seed=args.seed)
+    if args.networked:
+        from windfarm_apc.tools.networked import run_networked
+
+        result = run_networked(scenario, trace_dir=args.out)  # DIR/trace.parquet
+    else:
+        from windfarm_apc.tools.simulator import run_in_process
+
+        recorder = ChunkedTraceWriter(args.out)
+        result = run_in_process(scenario, recorder=recorder)
+        recorder.finish()  # DIR/trace.parquet from the parts, which it removes
+    (args.out / "summary.json").write_text(json.dumps(result.summary, indent=1))
+    s = result.summary
+    print(f"{scenario.name}: mean power {s['mean_power_mw']:.3f} MW (reference "
+          f"{s['mean_reference_mw']:.3f}), RMS error {s['rms_error_mw']:.3f} MW, "
+          f"real-time factor {s['run']['real_time_factor']:.0f}; wrote {args.out}")
+    return 0

@@ -1,0 +1,76 @@
+"""``windfarm-apc step-test``: the study's section 3.2 single-turbine demand-step test."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _ti(text: str) -> float:
+    value = float(text)
+    if value not in (0.0, 0.05):
+        raise argparse.ArgumentTypeError(f"--ti must be 0 or 0.05 (the study's cases), got {text}")
+    return value
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "step-test",
+        help="the study's single-turbine demand-step test at 9 m/s",
+        description="Apply a sequence of demand steps (within and beyond what 9 m/s allows) to "
+        "one turbine under the power-tracking controller, and measure the fastest demand ramps "
+        "it follows as a pure one-sample delay. Writes DIR/step_test.json and DIR/step_test.png.",
+    )
+    parser.add_argument("--mode", choices=["I", "II"], required=True,
+                        help="torque mode: I = P_dem/omega, II = min(greedy, P_dem/omega)")
+    parser.add_argument("--ti", type=_ti, required=True, help="turbulence intensity: 0 or 0.05")
+    parser.add_argument("--seed", type=int, default=1, help="turbulence seed (default 1)")
+    parser.add_argument("--pitch-rate", type=float, default=10.0, metavar="DEG_S",
+                        help="maximum pitch rate [deg/s]: 10 (study's table, default) or 2.5 "
+                        "(the authors' code)")
+    parser.add_argument("--speed-margin", type=float, default=0.05, metavar="FRACTION",
+                        help="pitch loop regulates this fraction above the table's speed "
+                        "reference (default 0.05; 0 = the study's law taken literally)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from windfarm_apc.tools.plotting import plt, shade_true
+    from windfarm_apc.tools.single_turbine import step_test
+
+    if not 0.0 < args.pitch_rate <= 20.0:
+        raise ValueError(f"--pitch-rate must be in (0, 20] deg/s, got {args.pitch_rate}")
+    result = step_test(args.mode, args.ti, seed=args.seed, max_pitch_rate_deg_s=args.pitch_rate,
+                       speed_reference_margin=args.speed_margin)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "step_test.json").write_text(json.dumps(result.summary, indent=1))
+
+    t = result.time_s
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    axes[0].plot(t, result.p_dem_w / 1e6, label="P_dem", drawstyle="steps-post")
+    axes[0].plot(t, result.p_gen_w / 1e6, label="P_gen")
+    axes[0].set_ylabel("power [MW]")
+    axes[1].plot(t, result.generator_speed_rad_s * 60 / (2 * 3.141592653589793), color="tab:green")
+    axes[1].set_ylabel("generator speed [rpm]")
+    axes[2].plot(t, result.pitch_deg, color="tab:purple")
+    axes[2].set_ylabel("pitch [deg]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        shade_true(ax, t, result.saturated)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    fig.suptitle(f"Demand steps at 9 m/s, mode {args.mode}, TI {args.ti:.0%}")
+    fig.tight_layout()
+    fig.savefig(args.out / "step_test.png", dpi=110)
+    plt.close(fig)
+
+    s = result.summary
+    print(f"{'':18}{'ours':>10}{'study':>10}")
+    print(f"{'rate up [kW/s]':18}{s['rate_up_kw_s']:>10.0f}{s['study_rate_up_kw_s']:>10.0f}")
+    print(f"{'rate down [kW/s]':18}{s['rate_down_kw_s']:>10.0f}{s['study_rate_down_kw_s']:>10.0f}")
+    rms = s["delay_fit_rms_w"]
+    print(f"delay-fit RMS {rms / 1e3:.1f} kW, saturated {s['saturated_fraction']:.1%} of the time"
+          if rms is not None else "always saturated")
+    return 0

@@ -1,0 +1,249 @@
+"""The in-process simulator: plant, one turbine controller per turbine, and the farm controller.
+
+A scenario becomes cores through the factories the networked services call too
+(``windfarm_apc.base.factories`` and each service's ``factories`` module), so a lockstep run
+through Zenoh runs exactly the same arithmetic.
+
+Tick order (the lockstep contract, see README "Two clocks"), the study's one-sample loop: the
+demand a turbine applies at tick k is computed from the statuses of tick k.
+
+1. the plant's sensor readings of tick k are known (the plant stepped with tick k-1's commands);
+2. farm phase: each turbine's status of tick k is its measured power and its saturation flag as
+   its controller left it at tick k-1 (not saturated at tick 0); the farm controller steps on
+   the reference at t_k and these statuses, giving the demands of tick k;
+3. turbine phase: each turbine controller steps on its readings and its demand of tick k,
+   giving its actuator commands of tick k;
+4. the plant steps with the commands of tick k, giving the readings of tick k+1.
+
+So ``P_gen[k+1]`` answers ``P_dem[k]`` (the torque law tracks in one sample), as the study's
+deadbeat gain ``K_I = 1/(N dt)`` assumes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+
+from windfarm_apc_services.plant.farm import FarmSensors
+from windfarm_apc_services.plant.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
+from windfarm_apc.base.turbine_controller import (
+    ControllerStatus,
+    PowerTrackingController,
+    TurbineCommands,
+    TurbineMeasurements,
+)
+from windfarm_apc.base import trace
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.factories import (
+    build_turbine_controller,
+    initial_demands_w,
+    joining_turbine_controller,
+    status_demand_and_mode,
+    turbine_controller_params,
+)
+from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
+from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+from windfarm_apc.base.metrics import summarise
+from windfarm_apc.base.scenario import Scenario
+
+
+def measurements(sensors: FarmSensors, i: int) -> TurbineMeasurements:
+    return TurbineMeasurements(
+        generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+        pitch_deg=float(sensors.pitch_deg[i]),
+    )
+
+
+def turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
+                      status: ControllerStatus) -> tuple:
+    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(status.p_dem_w),
+                        bool(status.saturated), status.mode)
+
+
+def offline_turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors,
+                              i: int, p_dem_w: float) -> tuple:
+    """The row of a turbine without an agent: mode ``offline``, the demand the farm sent it."""
+    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(p_dem_w), False, "offline")
+
+
+def _turbine_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
+                 p_dem_w: float, saturated: bool, mode: str) -> tuple:
+    return trace.turbine_row(
+        tick, time_s, turbine_id,
+        p_dem_w=p_dem_w,
+        p_gen_w=float(sensors.generator_power_w[i]),
+        saturated=saturated,
+        mode=mode,
+        pitch_deg=float(sensors.pitch_deg[i]),
+        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+        rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
+        generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+        thrust_n=float(sensors.thrust_n[i]),
+        available_power_w=float(sensors.available_power_w[i]),
+    )
+
+
+@dataclass
+class SimulationResult:
+    scenario: Scenario
+    trace: "trace.pa.Table"
+    summary: dict
+
+
+def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -> SimulationResult:
+    """Run the scenario in this process; returns the trace and its summary.
+
+    ``farm_controller``: a farm law other than the scenario's (an object with
+    ``FarmController.step``'s signature and output), e.g. a peer's law in the control benchmark.
+
+    ``recorder`` (e.g. a ``recording.ChunkedTraceWriter``) gets each tick's rows as soon as
+    the tick is done (``recorder.add_tick(rows)``), so a crash keeps the ticks run so far;
+    finishing it is the caller's job.
+    """
+    dt_s = scenario.plant.dt_s
+    ids = scenario.turbine_ids
+    wall_start = time.perf_counter()
+
+    plant = build_plant(scenario)
+    sensors = plant.sensors()
+    controllers = [
+        build_turbine_controller(scenario, float(sensors.generator_speed_rad_s[i]),
+                                 float(sensors.pitch_deg[i]))
+        for i in range(scenario.n_turbines)
+    ]
+    farm = build_farm_supervisor(scenario, scenario.farm_id, farm=farm_controller)
+    events = ScriptedEvents(scenario)
+    # the plant's handling of lost agents, on farm time (scripted faults only)
+    lost_agents = None
+    if events.any:
+        lost_agents = LostAgents(scenario.n_turbines, LOST_AGENT_POLICY,
+                                 timeout_s=AGENT_TIMEOUT_S, hold_s=LOST_AGENT_HOLD_S,
+                                 controller_params=turbine_controller_params(scenario),
+                                 start_s=0.0)
+    # before a turbine's first step its status carries the demand in force (tick 0's share)
+    last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
+    in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
+
+    rows = trace.TraceBuffer()
+    # the commands a turbine holds before its agent's first one: its initial operating point
+    pitch_cmd = sensors.pitch_deg.astype(float).copy()
+    torque_cmd = sensors.generator_torque_n_m.astype(float).copy()
+    for tick in range(scenario.n_ticks):
+        time_s = tick * dt_s
+        first_row = len(rows.rows)
+        live = events.live(ids, tick)  # their liveliness tokens
+        running = [not events.agent_lost(t, tick) for t in ids]  # heard and hearing
+        for i, turbine_id in enumerate(ids):
+            if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
+                controllers[i] = joining_turbine_controller(
+                    scenario, sensors.generator_speed_rad_s[i], sensors.pitch_deg[i],
+                    sensors.generator_torque_n_m[i])
+                last_steps[i] = None
+                in_force_w[i] = float(sensors.generator_power_w[i])
+        for command in events.commands(tick):
+            farm.tso.handle(command)
+        if lost_agents is not None:  # the plant's readings: the farm's measure of offline ones
+            for i in range(scenario.n_turbines):
+                farm.take_reading(sensor_reading(scenario.farm_id, tick, time_s, ids[i],
+                                                 sensors, i, lost_agents.online[i],
+                                                 validate=False))
+        # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
+        got = {ids[i]: turbine_status(tick, time_s, ids[i], sensors, i, controllers[i],
+                                      last_steps[i], in_force_w[i])
+               for i in range(scenario.n_turbines) if events.status_reaches_farm(ids[i], tick)}
+        step = farm.step(tick, got, live)
+        # turbine phase: each controller applies its demand of tick k to the readings of tick k
+        for i, controller in enumerate(controllers):
+            if not running[i]:
+                continue
+            commands: TurbineCommands
+            commands, status = controller.step(measurements(sensors, i), step.demands_w[i], dt_s)
+            pitch_cmd[i] = commands.pitch_deg
+            torque_cmd[i] = commands.generator_torque_n_m
+            last_steps[i] = status
+            if lost_agents is not None:
+                lost_agents.command_arrived(i, True, time_s)
+        if lost_agents is not None:
+            lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd,
+                             torque_cmd)
+        applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
+        for i, turbine_id in enumerate(ids):
+            if running[i]:
+                rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i,
+                                              last_steps[i]))
+                applied_w.append(float(last_steps[i].p_dem_w))
+            else:
+                applied_w.append(step.state.turbines[i].p_dem_w)
+                rows.append(offline_turbine_trace_row(tick, time_s, turbine_id, sensors, i,
+                                                      applied_w[-1]))
+        rows.append(farm_trace_row(tick, time_s, sensors, step.state, applied_w))
+        if recorder is not None:
+            recorder.add_tick(rows.rows[first_row:])
+        sensors = plant.step(pitch_cmd, torque_cmd)
+
+    wall_s = time.perf_counter() - wall_start
+    table = rows.table()
+    summary = summarise(table, scenario)
+    summary["run"] = {
+        "mode": "in-process",
+        "wall_time_s": wall_s,
+        "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
+    }
+    return SimulationResult(scenario=scenario, trace=table, summary=summary)
+
+
+@dataclass(frozen=True, slots=True)
+class InProcessStatus:
+    """A turbine's status in process: the fields of ``protocol.TurbineStatus`` the farm
+    controller's core reads (a pydantic message per turbine and tick would cost a third of the
+    run)."""
+
+    tick: int
+    time_s: float
+    turbine_id: str
+    p_gen_w: float
+    saturated: bool
+    mode: str
+    p_dem_w: float
+    available_power_w: float
+
+
+def turbine_status(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
+                   controller: PowerTrackingController, last_step: ControllerStatus | None,
+                   in_force_w: float) -> InProcessStatus:
+    """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
+    measured power, the saturation latch, and the demand and mode of its last step (before any
+    step: the demand in force)."""
+    p_dem_w, mode, _ = status_demand_and_mode(controller, last_step, in_force_w)
+    return InProcessStatus(
+        tick=tick, time_s=time_s, turbine_id=turbine_id,
+        p_gen_w=float(sensors.generator_power_w[i]),
+        saturated=bool(controller.saturated),
+        mode=mode,
+        p_dem_w=p_dem_w,
+        available_power_w=float(sensors.available_power_w[i]),
+    )
+
+
+def farm_trace_row(tick: int, time_s: float, sensors: FarmSensors, state,
+                   p_dem_w: list[float]) -> tuple:
+    """The farm row of tick k: the reference and the totals the farm controller acted on
+    (``state``: the ``FarmState`` of tick k; ``p_dem_w``: the demands the turbines applied)."""
+    return trace.farm_row(
+        tick, time_s,
+        reference_w=state.reference_w,
+        total_p_dem_w=math.fsum(p_dem_w),
+        total_p_gen_w=state.total_power_w,
+        total_available_power_w=math.fsum(sensors.available_power_w.tolist()),
+        total_thrust_n=math.fsum(sensors.thrust_n.tolist()),
+        error_w=state.error_w,
+        integrator_w=state.integrator_w,
+        n_saturated=state.n_saturated,
+    )
