@@ -203,7 +203,9 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
         # posts at random phases of the control period (right after a step they would wait
         # for almost a whole period, right before one hardly at all)
         time.sleep(phase.uniform(0.0, DT_S))
-        target_mw = 6.0 if k % 2 == 0 else 7.0
+        # well inside what the turbines can make (T3, the most waked, makes about 2.6 MW): near
+        # it a saturated turbine keeps its share and the demands move by less than the step
+        target_mw = 4.0 if k % 2 == 0 else 5.0
         reference_before_w = w.latest().reference_w
         started = time.time()
         answer = farm.write("POST", "/v1/setpoints", {"power_mw": target_mw})
