@@ -21,6 +21,7 @@ run: $(STAMP)
 # pytest exits 5 when it collects no test: that is a failure here, not a pass.
 test: $(STAMP)
 	bash scripts/ensure_docker_compose.sh || true
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -ra $(PYTEST_ARGS)
 
 bench: $(STAMP)
