@@ -16,7 +16,6 @@ it listens and ``{"event": "stopped", ...}`` with its counts when it is done.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import queue
@@ -31,7 +30,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc.base.runtime import run_service
+from windfarm_apc.base.runtime import emit, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.protocol import (
     FarmState,
@@ -335,10 +334,6 @@ class ViewerWorker:
 # ---------------------------------------------------------------------------- the node
 
 
-def _emit(event: str, **fields) -> None:
-    print(json.dumps({"event": event, **fields}, default=str), flush=True)
-
-
 def _open_viewer(settings: TelemetrySettings):
     """The rerun session, or None. A viewer that cannot start (port taken, no ``rerun``
     binary) is logged and left out: the trace is kept all the same."""
@@ -429,7 +424,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
                 bus.track_liveliness(alive_plant_key(farm_id), on_change=on_plant)
             # after the subscriptions: whoever sees the token (``up``) knows nothing is missed
             bus.declare_token(alive_telemetry_key(farm_id))
-            _emit("ready", farm_id=farm_id, viewer=session.mode if session else "none",
+            emit("ready", farm_id=farm_id, viewer=session.mode if session else "none",
                   url=session.url if session else None,
                   grpc_uri=session.grpc_uri if session else None,
                   record=str(settings.record) if settings.record else None,
@@ -460,7 +455,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
         if session is not None:
             session.close()
     elapsed_s = time.monotonic() - started_s
-    _emit("stopped", ticks=n_ticks, late_messages=assembler.n_late,
+    emit("stopped", ticks=n_ticks, late_messages=assembler.n_late,
           trace=str(writer.trace_path) if writer else None,
           viewer=worker.counts() if worker else None, bus=bus_counts,
           ticks_per_s=n_ticks / elapsed_s if elapsed_s > 0 else None)

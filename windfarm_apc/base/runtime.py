@@ -183,11 +183,12 @@ def emit(event: str, **fields: Any) -> None:
 
     One ``write`` of the whole line: services sharing a pipe (``up``) never interleave lines.
     """
-    sys.stdout.write(json.dumps({"event": event, **fields}) + "\n")
+    sys.stdout.write(json.dumps({"event": event, **fields}, default=str) + "\n")
     sys.stdout.flush()
 
 
-def _nearest_rank(sorted_values: Sequence[float], q: float) -> float:
+def nearest_rank(sorted_values: Sequence[float], q: float) -> float:
+    """The nearest-rank q-th percentile (0 < q <= 100) of values sorted ascending."""
     rank = max(1, math.ceil(q / 100.0 * len(sorted_values)))
     return sorted_values[rank - 1]
 
@@ -199,8 +200,8 @@ def latency_summary_ms(latencies_s: Iterable[float]) -> dict[str, float | int | 
         return {"count": 0, "p50": None, "p99": None, "max": None}
     return {
         "count": len(ordered),
-        "p50": _nearest_rank(ordered, 50) * 1e3,
-        "p99": _nearest_rank(ordered, 99) * 1e3,
+        "p50": nearest_rank(ordered, 50) * 1e3,
+        "p99": nearest_rank(ordered, 99) * 1e3,
         "max": ordered[-1] * 1e3,
     }
 

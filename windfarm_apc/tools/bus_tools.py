@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import sys
 import threading
@@ -24,7 +23,7 @@ from pydantic import Field, model_validator
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.protocol import TurbineDemand, TurbineStatus
-from windfarm_apc.base.runtime import ServiceRunner, emit, run_service
+from windfarm_apc.base.runtime import ServiceRunner, emit, nearest_rank, run_service
 from windfarm_apc.base.settings import DEFAULT_LEASE_MS, ServiceSettings, TurbineId
 from windfarm_apc.base.zenoh_config import run_router
 
@@ -80,12 +79,6 @@ class PingSettings(ServiceSettings):
     timeout_s: float = Field(2.0, gt=0.0, description="give up on one round trip after this")
 
 
-def _percentile(sorted_values: Sequence[float], q: float) -> float:
-    """Nearest-rank percentile of already sorted values."""
-    rank = max(1, math.ceil(q / 100.0 * len(sorted_values)))
-    return sorted_values[rank - 1]
-
-
 def run_ping(settings: PingSettings, stop: threading.Event) -> int:
     farm_id, turbine_id = settings.farm_id, settings.turbine_id
     round_trips_s: list[float] = []
@@ -114,8 +107,8 @@ def run_ping(settings: PingSettings, stop: threading.Event) -> int:
     emit(
         "latency",
         count=len(ordered),
-        p50_ms=_percentile(ordered, 50) * 1e3,
-        p99_ms=_percentile(ordered, 99) * 1e3,
+        p50_ms=nearest_rank(ordered, 50) * 1e3,
+        p99_ms=nearest_rank(ordered, 99) * 1e3,
         max_ms=ordered[-1] * 1e3,
     )
     return 0
