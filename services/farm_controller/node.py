@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import sys
 import threading
 import time
@@ -53,15 +52,13 @@ from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import protocol
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
-from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
     emit,
-    node_farm_id,
-    node_scenario,
     participant_names,
     wait_for_participants,
 )
@@ -339,9 +336,7 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
 
 
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
-    scenario = node_scenario(settings)
-    farm_id = node_farm_id(settings, scenario)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+    def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(TurbineStatus)
         TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":
@@ -355,24 +350,14 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
             node.restore_state()
         bus.declare_publishers(*(protocol.demand_key(farm_id, t) for t in node.ids),
                                protocol.farm_state_key(farm_id))
-        bus.declare_token(protocol.alive_farm_controller_key(farm_id))
-        freeze_heap()  # start-up done: no full collection stalls the loop
-        emit("ready", role="farm_controller", farm_id=farm_id, clock=settings.clock,
-             pid=os.getpid(), turbines=node.ids)
-        code = 0
-        try:
-            if settings.clock == "lockstep":
-                stats = _lockstep(node, settings, plant_alive, stop)
-            else:
-                stats = _realtime(node, stop)
-        except LockstepTimeout as error:
-            logger.error("%s", error)
-            emit("failed", reason=str(error), missing=error.missing)
-            stats, code = {}, 1
-        stats.update(decoder=bus.decoder.counts(), queue_overflows=bus.n_queue_overflows)
-    logger.info("farm controller finished: %s", stats)
-    emit("finished", **stats)
-    return code
+        return FarmServiceLoops(
+            token_key=protocol.alive_farm_controller_key(farm_id),
+            lockstep=lambda stop: _lockstep(node, settings, plant_alive, stop),
+            realtime=lambda stop: _realtime(node, stop),
+            ready={"turbines": node.ids},
+        )
+
+    return run_farm_service("farm_controller", settings, stop, start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

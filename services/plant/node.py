@@ -38,7 +38,6 @@ deadline, i.e. through the farm controller's demand when it made it) and the dec
 from __future__ import annotations
 
 import logging
-import os
 import sys
 import threading
 import time
@@ -51,16 +50,13 @@ from pydantic import Field
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
-    emit,
     latency_summary_ms,
-    node_farm_id,
-    node_scenario,
     participant_names,
     wait_for_participants,
 )
@@ -422,38 +418,23 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
 
 
 def run(settings: PlantSettings, stop: threading.Event) -> int:
-    scenario = node_scenario(settings)
-    farm_id = node_farm_id(settings, scenario)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+    def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(ActuatorCommand)
         alive = bus.track_liveliness(protocol.alive_key_all(farm_id))
         bus.declare_publishers(*(protocol.sensors_key(farm_id, t) for t in scenario.turbine_ids),
                                protocol.clock_key(farm_id), protocol.wind_field_key(farm_id))
-        bus.declare_token(protocol.alive_plant_key(farm_id))
         node = PlantNode(scenario, farm_id, bus, settings.clock)
-        freeze_heap()  # start-up done: no full collection stalls the loop
-        emit("ready", role="plant", farm_id=farm_id, clock=settings.clock, pid=os.getpid(),
-             turbines=node.ids, dt_s=node.dt_s)
-        code = 0
-        try:
-            if settings.clock == "lockstep":
-                stats = _lockstep(node, settings, alive, stop)
-            else:
-                stats = _realtime(node, settings, alive, stop)
-        except LockstepTimeout as error:
-            logger.error("%s", error)
-            emit("failed", reason=str(error), missing=error.missing, tick=node.tick)
-            stats, code = {"ticks": node.tick}, 1
-        stats.update(
-            clock=settings.clock,
-            dt_s=node.dt_s,
-            loop_latency_ms=latency_summary_ms(node.latencies_s),
-            decoder=bus.decoder.counts(),
-            queue_overflows=bus.n_queue_overflows,
+        return FarmServiceLoops(
+            token_key=protocol.alive_plant_key(farm_id),
+            lockstep=lambda stop: _lockstep(node, settings, alive, stop),
+            realtime=lambda stop: _realtime(node, settings, alive, stop),
+            ready={"turbines": node.ids, "dt_s": node.dt_s},
+            progress=lambda: {"ticks": node.tick},
+            summary=lambda: {"dt_s": node.dt_s,
+                             "loop_latency_ms": latency_summary_ms(node.latencies_s)},
         )
-    logger.info("plant finished: %s", {k: v for k, v in stats.items() if k != "decoder"})
-    emit("finished", **stats)
-    return code
+
+    return run_farm_service("plant", settings, stop, start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -40,7 +40,6 @@ Faults (realtime):
 from __future__ import annotations
 
 import logging
-import os
 import sys
 import threading
 import time
@@ -54,15 +53,12 @@ from windfarm_apc.base.turbine_controller import PowerTrackingController, Turbin
 from windfarm_apc_services.turbine_agent.demand import DemandInForce
 from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import freeze_heap, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
     RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
-    emit,
-    node_farm_id,
-    node_scenario,
 )
 from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
 from windfarm_apc.base.scenario import load_scenario
@@ -378,34 +374,23 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
-    scenario = node_scenario(settings)
-    farm_id = node_farm_id(settings, scenario)
     turbine_id = settings.turbine_id
-    agent = TurbineAgent(scenario, farm_id, turbine_id)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+
+    def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
+        agent = TurbineAgent(scenario, farm_id, turbine_id)
         bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
         bus.declare_publishers(protocol.actuators_key(farm_id, turbine_id),
                                protocol.status_key(farm_id, turbine_id))
-        bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))  # after the subscribers
-        freeze_heap()  # start-up done: no full collection stalls the loop
-        emit("ready", role="turbine_agent", farm_id=farm_id, turbine_id=turbine_id,
-             clock=settings.clock, pid=os.getpid())
-        code = 0
-        try:
-            if settings.clock == "lockstep":
-                stats = _lockstep(agent, bus, settings, plant_alive, stop)
-            else:
-                stats = _realtime(agent, bus, settings, stop)
-        except LockstepTimeout as error:
-            logger.error("%s", error)
-            emit("failed", reason=str(error), missing=error.missing)
-            stats, code = {}, 1
-        stats.update(decoder=bus.decoder.counts(), queue_overflows=bus.n_queue_overflows)
-    logger.info("turbine agent %s finished: %s", turbine_id, stats)
-    emit("finished", turbine_id=turbine_id, **stats)
-    return code
+        return FarmServiceLoops(
+            token_key=protocol.alive_turbine_key(farm_id, turbine_id),  # after the subscribers
+            lockstep=lambda stop: _lockstep(agent, bus, settings, plant_alive, stop),
+            realtime=lambda stop: _realtime(agent, bus, settings, stop),
+            identity={"turbine_id": turbine_id},
+        )
+
+    return run_farm_service("turbine_agent", settings, stop, start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

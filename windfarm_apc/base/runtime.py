@@ -34,11 +34,13 @@ import gc
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
 import yaml
@@ -46,6 +48,7 @@ import zenoh
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from windfarm_apc.base import protocol
+from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.settings import FarmId, ServiceSettings, settings_from_args
 
@@ -204,6 +207,62 @@ def latency_summary_ms(latencies_s: Iterable[float]) -> dict[str, float | int | 
         "p99": nearest_rank(ordered, 99) * 1e3,
         "max": ordered[-1] * 1e3,
     }
+
+
+# ---------------------------------------------------------------------------- a farm service
+
+
+@dataclass
+class FarmServiceLoops:
+    """What a farm service's start-up hands the runtime (:func:`run_farm_service`).
+
+    ``token_key``: its liveliness key, declared once it has subscribed and declared its
+    publishers (a peer that sees the token can talk to it). ``lockstep`` / ``realtime``: its
+    loop for each clock, ``loop(stop) -> stats``. ``identity``: fields of each of its events
+    (a turbine agent's ``turbine_id``); ``ready``: more fields of its ``ready`` event.
+    ``progress``: fields saying how far it got, for the ``failed`` event and the stats of a
+    run a lockstep timeout ended. ``summary``: its closing numbers, added to the stats.
+    """
+
+    token_key: str
+    lockstep: Callable[[threading.Event], dict]
+    realtime: Callable[[threading.Event], dict]
+    identity: dict[str, Any] = field(default_factory=dict)
+    ready: dict[str, Any] = field(default_factory=dict)
+    progress: Callable[[], dict] = dict
+    summary: Callable[[], dict] = dict
+
+
+def run_farm_service(role: str, settings: FarmNodeSettings, stop: threading.Event,
+                     start: Callable[[Bus, Scenario, str], FarmServiceLoops]) -> int:
+    """The life of a farm service (plant, turbine agent, farm controller), the same for each:
+    its scenario and bus; ``start(bus, scenario, farm_id)`` subscribes, builds the node and
+    declares the publishers; then the liveliness token, the heap frozen, the ``ready`` event,
+    the loop of its clock, and the ``finished`` event with its stats. A lockstep timeout ends
+    the run with exit code 1 and a ``failed`` event naming who did not answer."""
+    scenario = node_scenario(settings)
+    farm_id = node_farm_id(settings, scenario)
+    with Bus(settings.zenoh_config(), farm_id) as bus:
+        loops = start(bus, scenario, farm_id)
+        bus.declare_token(loops.token_key)
+        freeze_heap()  # start-up done: no full collection stalls the loop
+        emit("ready", role=role, farm_id=farm_id, clock=settings.clock, pid=os.getpid(),
+             **loops.identity, **loops.ready)
+        loop = loops.lockstep if settings.clock == "lockstep" else loops.realtime
+        code = 0
+        try:
+            stats = loop(stop)
+        except LockstepTimeout as error:
+            logger.error("%s", error)
+            emit("failed", reason=str(error), missing=error.missing, **loops.identity,
+                 **loops.progress())
+            stats, code = loops.progress(), 1
+        stats.update(clock=settings.clock, **loops.summary(), decoder=bus.decoder.counts(),
+                     queue_overflows=bus.n_queue_overflows)
+    logger.info("%s finished: %s", role.replace("_", " "),
+                {k: v for k, v in stats.items() if k != "decoder"})
+    emit("finished", **loops.identity, **stats)
+    return code
 
 
 # ---------------------------------------------------------------------------- heap
