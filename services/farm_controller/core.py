@@ -1,4 +1,5 @@
-"""Wind farm power-tracking controller of the reference study (paper.tex section 2.2).
+"""Wind farm power-tracking controller of the reference study (its section 2.2; docs/physics.md,
+"Farm controller law").
 
 Pure core: no I/O, no clock. The caller passes the farm reference and the turbine statuses of
 tick k and gets the demanded powers for tick k back:
@@ -6,7 +7,7 @@ tick k and gets the demanded powers for tick k back:
     P_dem_i[k] = alpha_i r[k] + du_i[k],           sum(alpha_i) = 1
     u[k]       = u[k-1] + K_I e[k] dt,             e[k] = r[k] - sum_i P_gen_i[k]
     du_i[k]    = u[k] if turbine i is not saturated, else 0
-    K_I        = 1 / (N dt)                        (one-sample-delay plant, reference.md section 1)
+    K_I        = 1 / (N dt)                        (one-sample-delay plant, docs/physics.md)
 
 The integrator is held (anti-windup) while every turbine is saturated and reset to zero while
 none is. No gain scheduling on the number of saturated turbines: the study leaves it out on

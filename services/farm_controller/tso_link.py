@@ -23,32 +23,50 @@ from __future__ import annotations
 
 import logging
 from collections import Counter, deque
+from collections.abc import Callable
 from typing import Any
 
 from windfarm_apc.base.grid_code import (
+    CLEARABLE,
+    SOURCE_SCHEDULE,
     AbsoluteConstraint,
     DeltaConstraint,
     FallbackSettings,
+    FrequencyResponseFields,
     FrequencyResponseSettings,
     GradientConstraint,
+    GridCodeFunction,
     PointSchedule,
     ReferenceDecision,
     ReferenceManager,
     RegulationSchedule,
+    Schedule,
     StopCommand,
 )
 from windfarm_apc.base.protocol import (
+    SCHEDULE_KINDS,
+    SETPOINT_FUNCTIONS,
     ActiveSource,
     FrequencyMeasurement,
     FrequencyResponseCommand,
     Message,
     ReferenceCommand,
     ScheduleCommand,
+    ScheduleKind,
     SetpointCommand,
+    SetpointFunction,
     TsoHeartbeat,
 )
 
-__all__ = ["RECENT_COMMAND_IDS", "TSO_MESSAGE_TYPES", "TsoLink", "function_of"]
+__all__ = [
+    "RECENT_COMMAND_IDS",
+    "SCHEDULE_CONSTRUCTORS",
+    "SETPOINT_CONSTRUCTORS",
+    "TSO_MESSAGE_TYPES",
+    "TsoLink",
+    "cleared_function",
+    "function_of",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -63,7 +81,43 @@ TSO_MESSAGE_TYPES: tuple[type[Message], ...] = (
 RECENT_COMMAND_IDS = 16  # applied command ids every FarmState echoes (the protocol's limit): 100 posts/s is 10 a tick
 
 
-def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand):
+# The grid-code function each setpoint function sets, built from the command's fields:
+# one entry per protocol.SetpointFunction (checked below); the manager clears it by the same
+# name (grid_code.CLEARABLE).
+SETPOINT_CONSTRUCTORS: dict[SetpointFunction, Callable[[SetpointCommand], GridCodeFunction]] = {
+    "absolute": lambda m: AbsoluteConstraint(power_w=m.power_w, ramp_w_per_s=m.ramp_w_per_s,
+                                             start_s=m.start_s, end_s=m.end_s),
+    "delta": lambda m: DeltaConstraint(delta_w=m.delta_w, start_s=m.start_s, end_s=m.end_s),
+    "gradient": lambda m: GradientConstraint(ramp_up_w_per_s=m.ramp_up_w_per_s,
+                                             ramp_down_w_per_s=m.ramp_down_w_per_s),
+    "stop": lambda m: StopCommand(ramp_w_per_s=m.ramp_w_per_s),
+}
+# The schedule each protocol.ScheduleKind sets (cleared as grid_code.SOURCE_SCHEDULE).
+SCHEDULE_CONSTRUCTORS: dict[ScheduleKind, Callable[[ScheduleCommand], Schedule]] = {
+    "points": lambda m: PointSchedule(points=m.points, interpolation=m.interpolation,
+                                      start_s=m.start_s),
+    "regulation": lambda m: RegulationSchedule(
+        base_point_w=m.base_point_w, capacity_w=m.regulation_capacity_w, signal=m.signal,
+        signal_period_s=m.signal_period_s, start_s=m.start_s),
+}
+
+
+def _check_covers(table: dict[str, object], names: tuple[str, ...], allowed: tuple[str, ...],
+                  what: str) -> None:
+    """Fail at import when a table misses a name of the protocol (or maps one the grid code
+    cannot clear), not at the first command of that kind."""
+    missing, unknown = set(names) - set(table), set(table) - set(names)
+    if missing or unknown or not set(table) <= set(allowed):
+        raise TypeError(f"{what}: no grid-code function for {sorted(missing)}, "
+                        f"unknown {sorted(unknown)}, not clearable {sorted(set(table) - set(allowed))}")
+
+
+_check_covers(SETPOINT_CONSTRUCTORS, SETPOINT_FUNCTIONS, CLEARABLE, "setpoint functions")
+_check_covers(SCHEDULE_CONSTRUCTORS, SCHEDULE_KINDS, SCHEDULE_KINDS, "schedule kinds")
+
+
+def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand
+                ) -> GridCodeFunction | None:
     """The grid-code function a TSO command sets, or None for a clear.
 
     Raises ValueError (naming the field) for what the core refuses but the message allows.
@@ -71,32 +125,22 @@ def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCo
     if isinstance(message, SetpointCommand):
         if message.action == "clear":
             return None
-        if message.function == "absolute":
-            return AbsoluteConstraint(power_w=message.power_w, ramp_w_per_s=message.ramp_w_per_s,
-                                      start_s=message.start_s, end_s=message.end_s)
-        if message.function == "delta":
-            return DeltaConstraint(delta_w=message.delta_w, start_s=message.start_s,
-                                   end_s=message.end_s)
-        if message.function == "gradient":
-            return GradientConstraint(ramp_up_w_per_s=message.ramp_up_w_per_s,
-                                      ramp_down_w_per_s=message.ramp_down_w_per_s)
-        return StopCommand(ramp_w_per_s=message.ramp_w_per_s)
+        return SETPOINT_CONSTRUCTORS[message.function](message)
     if isinstance(message, ScheduleCommand):
         if message.action == "clear":
             return None
-        if message.kind == "points":
-            return PointSchedule(points=message.points, interpolation=message.interpolation,
-                                 start_s=message.start_s)
-        return RegulationSchedule(base_point_w=message.base_point_w,
-                                  capacity_w=message.regulation_capacity_w, signal=message.signal,
-                                  signal_period_s=message.signal_period_s, start_s=message.start_s)
+        return SCHEDULE_CONSTRUCTORS[message.kind](message)
     if isinstance(message, FrequencyResponseCommand):
-        fields = message.model_dump(exclude=set(_MESSAGE_FIELDS) | {"command_id", "source"})
-        return FrequencyResponseSettings(**fields)
+        # the message carries the settings' fields (FrequencyResponseFields); the core adds
+        # the rules between them
+        settings = message.model_dump(include=set(FrequencyResponseFields.model_fields))
+        return FrequencyResponseSettings(**settings)
     raise ValueError(f"message must be a TSO command, got {type(message).__name__}")
 
 
-_MESSAGE_FIELDS = ("farm_id", "tick", "time_s", "sent_wall_time_s")
+def cleared_function(message: SetpointCommand | ScheduleCommand) -> str:
+    """The name (``grid_code.CLEARABLE``) of the function a clear takes out of force."""
+    return message.function if isinstance(message, SetpointCommand) else SOURCE_SCHEDULE
 
 
 class TsoLink:
@@ -143,7 +187,7 @@ class TsoLink:
         manager.note_contact()
         if isinstance(message, TsoHeartbeat):
             return True
-        if isinstance(message, ReferenceCommand):  # issue 4's plain reference: an absolute constraint
+        if isinstance(message, ReferenceCommand):  # the plain farm reference: an absolute constraint
             manager.apply(AbsoluteConstraint(power_w=message.reference_w))
             self.functions_changed = True
             return True
@@ -155,10 +199,8 @@ class TsoLink:
             self.counts["refused"] += 1
             logger.warning("refused %s %s: %s", name, message.command_id, error)
             return True
-        if function is None and isinstance(message, SetpointCommand):
-            manager.clear(message.function)
-        elif function is None:
-            manager.clear("schedule")
+        if function is None:
+            manager.clear(cleared_function(message))
         self.applied_command_ids.append(message.command_id)
         self.functions_changed = True
         logger.info("applied %s %s", name, message.command_id)

@@ -1,6 +1,6 @@
 """Rotor, drivetrain and actuator physics for a bank of N turbines (pure numpy core).
 
-One degree of freedom per turbine (reference.md section 3)::
+One degree of freedom per turbine (docs/physics.md, "Rotor and drivetrain")::
 
     J d(omega)/dt = T_aero - G tau_gen,   T_aero = 0.5 rho pi R^2 V^3 Cp(lambda, beta) / omega
     lambda = omega R / V,                 F_thrust = 0.5 rho pi R^2 V^2 Ct(lambda, beta)

@@ -21,9 +21,9 @@ Design choices (zenoh-python 1.10.2):
   used because a signal does not interrupt it (the handler runs only when a sample arrives).
 - Callbacks run directly on Zenoh's receive thread (``indirect=False``): lower tail latency than
   one Python thread per sample, and a process whose callback subscriber was not undeclared
-  exits instead of hanging (zenoh-python issue 434 hangs with indirect callbacks).
+  exits instead of hanging (a known zenoh-python exit hang, docs/dependencies.md).
 - ``Bus.close`` undeclares every subscriber, token and publisher, newest first, before closing
-  the session (issues 412/434/624 in reference.md section 7).
+  the session (zenoh-python's exit hangs otherwise: docs/dependencies.md).
 - Decoding (size limit, strict validation, farm/turbine checks) happens on the service thread
   through ``protocol.Decoder``; a bad payload is dropped, counted and logged, never raised.
 - A recorder that only drains now and then (``Bus(..., pull=True)``) keeps its samples in

@@ -1,6 +1,7 @@
 """DTU 10 MW reference turbine: constants and the shipped data tables.
 
-One home for the turbine's numbers (reference.md section 2) and for loading the tables in
+One home for the turbine's numbers (docs/physics.md, "DTU 10 MW parameters") and for loading
+the tables in
 ``windfarm_apc/data/dtu10mw`` (provenance and licences in that folder's README.md). Everything
 here is plain data: no simulation, no I/O beyond reading the package's own files.
 """
@@ -31,18 +32,18 @@ AIR_DENSITY_KG_M3 = 1.225
 CUT_IN_WIND_SPEED_M_S = 4.0
 CUT_OUT_WIND_SPEED_M_S = 25.0
 
-# --- generator torque law (study's Table 2, WF_APC SSC.m) ---
+# --- generator torque law (study's Table 1, WF_APC SSC.m) ---
 K_GREEDY_N_M_S2 = 79.43986  # N m / (rad/s)^2, generator side
 REGION_1_5_START_RPM = 200.0
 REGION_2_START_RPM = 300.0
 REGION_2_5_START_RPM = 405.0
 REGION_2_5_SLIP_PCT = 10.0
 REGION_3_START_FRACTION = 0.95  # of the rated generator speed
-RATED_GENERATOR_SPEED_RPM = 445.67  # derived in SSC.m, see reference.md section 2
+RATED_GENERATOR_SPEED_RPM = 445.67  # derived in SSC.m, see docs/physics.md
 MAX_GENERATOR_TORQUE_N_M = 218_840.1472
 MAX_TORQUE_RATE_N_M_S = 15_000.0
 
-# --- pitch (study's Table 2 and DISCON.IN) ---
+# --- pitch (study's Table 1 and DISCON.IN) ---
 FINE_PITCH_DEG = 0.75
 SWITCH_PITCH_DEG = 1.0
 MAX_PITCH_DEG = 90.0

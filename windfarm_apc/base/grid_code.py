@@ -1,4 +1,4 @@
-"""Grid-code active power functions of the plant controller (reference.md section 5).
+"""Grid-code active power functions of the plant controller (docs/grid-code.md).
 
 Pure core: no I/O, no clock. The farm controller service calls :meth:`ReferenceManager.step`
 once per tick with that tick's time and ``dt_s``; it returns the farm reference ``r[k]`` the
@@ -62,7 +62,9 @@ import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 # Source names, as reported in decisions and in the farm state.
 SOURCE_CAPACITY = "capacity"
@@ -92,7 +94,8 @@ _LIMIT_PRIORITY = (
     SOURCE_CAPACITY,
 )
 INTERPOLATIONS = ("linear", "hold")
-LFSM_O_BASES = ("reference", "rated")
+LfsmOBasis = Literal["reference", "rated"]
+LFSM_O_BASES: tuple[str, ...] = get_args(LfsmOBasis)
 FALLBACK_MODES = ("default", "last")
 _EPS_S = 1e-9
 # Functions with a window: one dated later than now waits beside the one in force.
@@ -312,51 +315,53 @@ class StopCommand:
         _set(self, "ramp_w_per_s", _optional(_positive, self.ramp_w_per_s, "ramp_w_per_s"))
 
 
-@dataclass(frozen=True)
-class FrequencyResponseSettings:
-    """LFSM-O, LFSM-U and FSM settings (defaults: reference.md section 5)."""
+class FrequencyResponseFields(BaseModel):
+    """The frequency response settings' fields, declared once (defaults: docs/grid-code.md,
+    "Frequency response"): the core's :class:`FrequencyResponseSettings`, the bus message
+    (``protocol.FrequencyResponseCommand``) and the TSO API's body take them from here."""
 
-    nominal_frequency_hz: float = 50.0
-    lfsm_o_enabled: bool = True
-    lfsm_o_threshold_hz: float = 50.2
-    lfsm_o_droop: float = 0.05
-    lfsm_o_basis: Literal["reference", "rated"] = "reference"
-    lfsm_u_enabled: bool = True
-    lfsm_u_threshold_hz: float = 49.8
-    lfsm_u_droop: float = 0.05
-    fsm_enabled: bool = False
-    fsm_droop: float = 0.05
-    fsm_deadband_hz: float = 0.01
-    measurement_timeout_s: float = 10.0  # an older frequency measurement is ignored
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    def __post_init__(self) -> None:
-        f_n = _positive(self.nominal_frequency_hz, "nominal_frequency_hz")
-        _set(self, "nominal_frequency_hz", f_n)
-        for name in ("lfsm_o_enabled", "lfsm_u_enabled", "fsm_enabled"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        f_o = _positive(self.lfsm_o_threshold_hz, "lfsm_o_threshold_hz")
-        f_u = _positive(self.lfsm_u_threshold_hz, "lfsm_u_threshold_hz")
+    nominal_frequency_hz: float = Field(50.0, gt=0.0, description="nominal grid frequency f_n [Hz]")
+    lfsm_o_enabled: bool = Field(True, description="LFSM-O (over-frequency) on")
+    lfsm_o_threshold_hz: float = Field(
+        50.2, gt=0.0, description="LFSM-O acts above this frequency f_o [Hz], above f_n")
+    lfsm_o_droop: float = Field(
+        0.05, gt=0.0, le=1.0, description="LFSM-O droop, a fraction (0.05 = 5 %)")
+    lfsm_o_basis: LfsmOBasis = Field(
+        "reference", description="LFSM-O reduces relative to the pre-disturbance reference or "
+        "to the installed capacity")
+    lfsm_u_enabled: bool = Field(True, description="LFSM-U (under-frequency) on")
+    lfsm_u_threshold_hz: float = Field(
+        49.8, gt=0.0, description="LFSM-U acts below this frequency f_u [Hz], below f_n")
+    lfsm_u_droop: float = Field(
+        0.05, gt=0.0, le=1.0, description="LFSM-U droop, a fraction (0.05 = 5 %)")
+    fsm_enabled: bool = Field(False, description="FSM (both directions, outside the deadband) on")
+    fsm_droop: float = Field(0.05, gt=0.0, le=1.0, description="FSM droop, a fraction (0.05 = 5 %)")
+    fsm_deadband_hz: float = Field(
+        0.01, ge=0.0, description="FSM deadband around f_n [Hz], inside the LFSM thresholds")
+    measurement_timeout_s: float = Field(
+        10.0, gt=0.0, description="a frequency measurement older than this is ignored [s]")
+
+
+class FrequencyResponseSettings(FrequencyResponseFields):
+    """LFSM-O, LFSM-U and FSM settings in force: the fields of
+    :class:`FrequencyResponseFields` (strictly typed: a flag is a bool, a frequency a number)
+    and the rules between them. Invalid settings raise ``ValueError`` naming the field."""
+
+    model_config = ConfigDict(strict=True)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> FrequencyResponseSettings:
+        f_n, f_o, f_u = self.nominal_frequency_hz, self.lfsm_o_threshold_hz, self.lfsm_u_threshold_hz
         if not f_o > f_n:
             raise ValueError(f"lfsm_o_threshold_hz must be above nominal_frequency_hz, got {f_o!r}")
         if not f_u < f_n:
             raise ValueError(f"lfsm_u_threshold_hz must be below nominal_frequency_hz, got {f_u!r}")
-        _set(self, "lfsm_o_threshold_hz", f_o)
-        _set(self, "lfsm_u_threshold_hz", f_u)
-        for name in ("lfsm_o_droop", "lfsm_u_droop", "fsm_droop"):
-            droop = _positive(getattr(self, name), name)
-            if droop > 1.0:
-                raise ValueError(f"{name} is a fraction (0.05 = 5 %), must be <= 1, got {droop!r}")
-            _set(self, name, droop)
-        if self.lfsm_o_basis not in LFSM_O_BASES:
+        if self.fsm_deadband_hz >= min(f_o - f_n, f_n - f_u):
             raise ValueError(
-                f"lfsm_o_basis must be one of {', '.join(LFSM_O_BASES)}; got {self.lfsm_o_basis!r}"
-            )
-        deadband = _non_negative(self.fsm_deadband_hz, "fsm_deadband_hz")
-        if deadband >= min(f_o - f_n, f_n - f_u):
-            raise ValueError(f"fsm_deadband_hz must be inside the LFSM thresholds, got {deadband!r}")
-        _set(self, "fsm_deadband_hz", deadband)
-        _set(self, "measurement_timeout_s", _positive(self.measurement_timeout_s, "measurement_timeout_s"))
+                f"fsm_deadband_hz must be inside the LFSM thresholds, got {self.fsm_deadband_hz!r}")
+        return self
 
 
 @dataclass(frozen=True)
@@ -553,7 +558,8 @@ class ReferenceManager:
         def function(value) -> dict | None:
             if value is None:
                 return None
-            return {"type": type(value).__name__, **dataclasses.asdict(value)}
+            fields = value.model_dump() if isinstance(value, BaseModel) else dataclasses.asdict(value)
+            return {"type": type(value).__name__, **fields}
 
         return {
             "absolute": function(self.absolute),

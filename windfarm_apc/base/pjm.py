@@ -1,4 +1,4 @@
-"""PJM regulation performance score (reference.md section 4) and the shipped RegA signal.
+"""PJM regulation performance score (docs/grid-code.md) and the shipped RegA signal.
 
 Definition implemented here, exactly:
 

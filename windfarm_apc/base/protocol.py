@@ -1,6 +1,6 @@
 """Every message the farm's services exchange, and every key expression they use.
 
-The networked farm (issue 4) is a set of processes talking over Zenoh:
+The networked farm is a set of processes talking over Zenoh:
 
     plant            --SensorReading-->    turbine agent   (plant/turbine/<id>/sensors)
     turbine agent    --ActuatorCommand-->  plant           (plant/turbine/<id>/actuators)
@@ -38,7 +38,7 @@ import re
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Literal, NamedTuple, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, NamedTuple, TypeVar, get_args
 
 import numpy as np
 from pydantic import (
@@ -51,6 +51,8 @@ from pydantic import (
     model_validator,
 )
 
+from windfarm_apc.base.grid_code import FrequencyResponseFields
+
 __all__ = [
     "ID_PATTERN",
     "KEY_ROOT",
@@ -59,6 +61,11 @@ __all__ = [
     "MESSAGE_TYPES",
     "REJECT_REASONS",
     "MAX_SCHEDULE_POINTS",
+    "SCHEDULE_KINDS",
+    "SETPOINT_FUNCTIONS",
+    "ScheduleKind",
+    "SetpointFunction",
+    "TsoCommand",
     "ActiveSource",
     "ActuatorCommand",
     "ClockTick",
@@ -300,7 +307,8 @@ class FarmState(Message):
     active_sources: tuple[ActiveSource, ...] = ()
     frequency_hz: PositiveFloat | None = None
     applied_command_ids: Annotated[tuple[CommandId, ...], Field(max_length=16)] = ()
-    # Faults (issue 7). tso_link: "ok", or the communication-loss fallback in force
+    # Faults (a lost TSO link, agent or reading). tso_link: "ok", or the communication-loss
+    # fallback in force
     # ("fallback-default": the configured default setpoint; "fallback-last": the last valid
     # reference kept). offline_turbines: the turbines out of the control loop (their share of
     # alpha redistributed over the others). measurement_complete False: some turbine's power is
@@ -326,19 +334,35 @@ class ClockTick(Message):
 # ``tick`` and ``time_s`` of a TSO message are the farm tick and time its sender last saw
 # (0 before it saw any); ``command_id`` is unique per command.
 
-SETPOINT_FUNCTIONS = ("absolute", "delta", "gradient", "stop")
+class TsoCommand(Message):
+    """What every TSO command carries besides the farm's tick: its id, which the farm state
+    echoes once applied (``FarmState.applied_command_ids``), and who sent it."""
+
+    command_id: CommandId
+    source: ShortText = "tso"
+
+
+# The grid-code function a SetpointCommand sets (the farm controller maps each to its
+# grid-code constraint, the TSO API has one route per function).
+SetpointFunction = Literal["absolute", "delta", "gradient", "stop"]
+SETPOINT_FUNCTIONS: tuple[SetpointFunction, ...] = get_args(SetpointFunction)
+# What a ScheduleCommand with action "set" carries.
+ScheduleKind = Literal["points", "regulation"]
+SCHEDULE_KINDS: tuple[ScheduleKind, ...] = get_args(ScheduleKind)
+CommandAction = Literal["set", "clear"]
 # Fields each setpoint function may carry (``action="set"``); the first ones are required.
-_SETPOINT_FIELDS = {
+_SETPOINT_FIELDS: dict[SetpointFunction, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "absolute": (("power_w",), ("ramp_w_per_s", "start_s", "end_s")),
     "delta": (("delta_w",), ("start_s", "end_s")),
     "gradient": (("ramp_up_w_per_s",), ("ramp_down_w_per_s",)),
     "stop": ((), ("ramp_w_per_s",)),
 }
+assert set(_SETPOINT_FIELDS) == set(SETPOINT_FUNCTIONS), "a setpoint function without its fields"
 _SETPOINT_OPTIONAL = ("power_w", "delta_w", "ramp_w_per_s", "ramp_up_w_per_s", "ramp_down_w_per_s",
                       "start_s", "end_s")
 
 
-class SetpointCommand(Message):
+class SetpointCommand(TsoCommand):
     """A grid-code production constraint from the TSO (API -> farm controller).
 
     ``function``: ``absolute`` (``power_w``, optional ``ramp_w_per_s``, ``start_s``,
@@ -350,10 +374,8 @@ class SetpointCommand(Message):
 
     KEY_LAYOUT: ClassVar[str] = "tso/setpoint"
 
-    command_id: CommandId
-    source: ShortText = "tso"
-    function: Literal["absolute", "delta", "gradient", "stop"]
-    action: Literal["set", "clear"] = "set"
+    function: SetpointFunction
+    action: CommandAction = "set"
     power_w: NonNegativeFloat | None = None
     delta_w: NonNegativeFloat | None = None
     ramp_w_per_s: PositiveFloat | None = None
@@ -377,7 +399,7 @@ class SetpointCommand(Message):
         return self
 
 
-class ScheduleCommand(Message):
+class ScheduleCommand(TsoCommand):
     """A reference schedule from the TSO (API -> farm controller).
 
     ``kind="points"``: ``points`` of ``(offset_s, power_w)`` after ``start_s`` (strictly
@@ -389,10 +411,8 @@ class ScheduleCommand(Message):
 
     KEY_LAYOUT: ClassVar[str] = "tso/schedule"
 
-    command_id: CommandId
-    source: ShortText = "tso"
-    action: Literal["set", "clear"] = "set"
-    kind: Literal["points", "regulation"] | None = None
+    action: CommandAction = "set"
+    kind: ScheduleKind | None = None
     start_s: NonNegativeFloat | None = None
     interpolation: Literal["linear", "hold"] = "linear"
     points: Annotated[
@@ -434,27 +454,15 @@ class ScheduleCommand(Message):
         return self
 
 
-class FrequencyResponseCommand(Message):
+class FrequencyResponseCommand(FrequencyResponseFields, TsoCommand):
     """Frequency response settings (API -> farm controller): LFSM-O above
     ``lfsm_o_threshold_hz``, LFSM-U below ``lfsm_u_threshold_hz``, FSM outside
-    ``fsm_deadband_hz``; droops as fractions (0.05 = 5 %)."""
+    ``fsm_deadband_hz``; droops as fractions (0.05 = 5 %). The fields are
+    ``grid_code.FrequencyResponseFields``; the rules between them are the core's
+    (``grid_code.FrequencyResponseSettings``), applied where the farm controller takes the
+    settings in."""
 
     KEY_LAYOUT: ClassVar[str] = "tso/frequency_response"
-
-    command_id: CommandId
-    source: ShortText = "tso"
-    nominal_frequency_hz: PositiveFloat = 50.0
-    lfsm_o_enabled: bool = True
-    lfsm_o_threshold_hz: PositiveFloat = 50.2
-    lfsm_o_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
-    lfsm_o_basis: Literal["reference", "rated"] = "reference"
-    lfsm_u_enabled: bool = True
-    lfsm_u_threshold_hz: PositiveFloat = 49.8
-    lfsm_u_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
-    fsm_enabled: bool = False
-    fsm_droop: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
-    fsm_deadband_hz: NonNegativeFloat = 0.01
-    measurement_timeout_s: PositiveFloat = 10.0
 
 
 class FrequencyMeasurement(Message):

@@ -1,4 +1,4 @@
-"""Power-tracking turbine controller of the reference study (paper section 2.1), pure core.
+"""Power-tracking turbine controller of the reference study (its section 2.1), pure core.
 
 One controller per turbine. Each ``step`` takes the measurements, the demanded power and the
 time step, and returns the pitch and generator-torque commands plus the terms worth plotting.
@@ -13,8 +13,9 @@ No clock, no I/O: simulation and the real-time agent share this code path.
   turbine cannot make ``P_dem``; it then runs the classic greedy controller (greedy torque,
   pitch regulating to the rated speed, i.e. fine pitch below rated) and reports ``saturated``.
 
-Numbers and their reconciliation with the authors' code (WF_APC ``SSC.m``): reference.md
-sections 1-2. Constants live in ``windfarm_apc.base.dtu10mw``.
+Equations, numbers and their reconciliation with the authors' code (WF_APC ``SSC.m``):
+docs/physics.md, "Torque law" to "Saturation latch" and "DTU 10 MW parameters". Constants
+live in ``windfarm_apc.base.dtu10mw``.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def _require_positive(name: str, value: float) -> float:
 class GreedyTorqueLaw:
     """Five-region greedy generator-torque law (Jonkman 2009 / ROSCO, as in WF_APC ``SSC.m``).
 
-    Inputs are the study's Table 2 constants; the derived numbers (region 1.5 slope, region 2.5
+    Inputs are the study's Table 1 constants; the derived numbers (region 1.5 slope, region 2.5
     line, the region 2.5/3 point and the rated generator speed) are computed in
     ``__post_init__``, not typed in. ``rated_mechanical_power_w`` is the rated electrical power
     divided by the generator efficiency (``VS_RtPwr`` in SSC.m).
@@ -165,7 +166,7 @@ def greedy_generator_torque_n_m(generator_speed_rad_s: float) -> tuple[float, st
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """Validated turbine-controller settings; defaults are the study's Table 2 (DTU 10 MW).
+    """Validated turbine-controller settings; defaults are the study's Table 1 (DTU 10 MW).
 
     Rate limits: the study's table gives 10 deg/s for the pitch, the authors' code also uses
     2.5 deg/s; say which one a result used. ``None`` disables a rate limit.

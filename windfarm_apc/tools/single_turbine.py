@@ -118,7 +118,7 @@ STEP_SEQUENCE_MW = ((0.0, 4.0), (100.0, 2.5), (200.0, 4.0), (300.0, 3.0), (400.0
                     (500.0, 3.5), (600.0, 4.5))
 STEP_TEST_DURATION_S = 700.0
 # A turbine "follows as a pure delay" while |P_gen[k] - P_dem[k-1]| stays within 0.5 % of rated
-# power (the setpoint accuracy grid codes ask of a plant, reference.md section 5).
+# power (the setpoint accuracy grid codes ask of a plant: docs/grid-code.md, "Setpoint accuracy").
 DELAY_TOLERANCE_W = 0.005 * dtu10mw.RATED_POWER_W
 STUDY_RATES_KW_S = {"II": (112.0, -592.0), "I": (545.0, -593.0)}
 

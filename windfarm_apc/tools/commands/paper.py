@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-# The study's Table 3 (constant 10 MW reference; reference.md section 1).
+# The study's Table 3 (constant 10 MW reference; docs/physics.md, "The reference study in brief").
 STUDY_TABLE3 = {
     0: {"alpha": "33.3 / 33.3 / 33.3", "mean_power_mw": 8.654, "change_pct": None,
         "rms_error_mw": 1.48, "mean_thrust_1e5_n": (4.75, 7.44, 5.74)},

@@ -1,6 +1,6 @@
 """``windfarm-apc score``: the PJM regulation performance score of a trace.
 
-The score (``windfarm_apc.base.pjm``, reference.md section 4) is computed on the trace's farm rows:
+The score (``windfarm_apc.base.pjm``, docs/grid-code.md) is computed on the trace's farm rows:
 the signal (default ``reference_w``) and the response (default ``p_gen_w``, the farm's total)
 are averaged onto the 2 s grid PJM samples at, from the first tick after the warm-up, and both
 are normalised as ``(x - P_base) / R`` with the base point and regulation capacity given, or
