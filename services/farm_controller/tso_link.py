@@ -187,7 +187,7 @@ class TsoLink:
         manager.note_contact()
         if isinstance(message, TsoHeartbeat):
             return True
-        if isinstance(message, ReferenceCommand):  # the plain farm reference: an absolute constraint
+        if isinstance(message, ReferenceCommand):  # a plain farm reference: an absolute constraint
             manager.apply(AbsoluteConstraint(power_w=message.reference_w))
             self.functions_changed = True
             return True

@@ -1,4 +1,5 @@
-"""Seeded rotor-effective turbulent wind speed (pure numpy core; docs/physics.md, "Turbulent inflow").
+"""Seeded rotor-effective turbulent wind speed, pure numpy core (docs/physics.md, "Turbulent
+inflow").
 
 The longitudinal turbulence at a point follows the IEC 61400-1 Kaimal spectrum; a rotor
 averages it over its disk, which removes the small eddies. With the IEC exponential coherence

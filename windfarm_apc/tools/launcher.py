@@ -15,11 +15,12 @@ SIGTERM to all, wait up to ``STOP_GRACE_S``, SIGKILL whoever is left. Children r
 session (a terminal's Ctrl-C reaches the launcher only, which then stops them in order) and, on
 Linux, get SIGTERM if the launcher itself dies.
 
-Faults (a service cut off, a controller restarted): the embedded router announces the farm network's link lease
-(``settings.DEFAULT_LEASE_MS``, or ``WINDFARM_APC_LEASE_MS``), as every service does, so a
-service cut off is dropped within it. The farm controller keeps the last valid reference in
-``farm-controller-state.json`` in the run folder (``WINDFARM_APC_STATE_FILE`` chooses another
-file), so a farm controller restarted by ``--restart`` keeps it.
+Faults (a service cut off, a controller restarted): the embedded router announces the farm
+network's link lease (``settings.DEFAULT_LEASE_MS``, or ``WINDFARM_APC_LEASE_MS``), as every
+service does, so a service cut off is dropped within it. The farm controller keeps the last
+valid reference in ``farm-controller-state.json`` in the run folder
+(``WINDFARM_APC_STATE_FILE`` chooses another file), so a farm controller restarted by
+``--restart`` keeps it.
 """
 
 from __future__ import annotations
