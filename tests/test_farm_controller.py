@@ -1,4 +1,4 @@
-"""Unit tests of the farm controller core (the study's law, paper.tex section 2.2)."""
+"""Unit tests of the farm controller core (the study's law: docs/physics.md, "Farm controller law")."""
 
 from __future__ import annotations
 

@@ -79,7 +79,7 @@ def test_single_turbine_sees_the_free_stream_and_makes_the_greedy_power():
     assert steady.rotor_wind_speed_m_s[0] == 9.0
     assert steady.power_w[0] == pytest.approx(float(np.interp(9.0, curve.wind_speed_m_s,
                                                               curve.power_w)))
-    assert steady.power_w[0] == pytest.approx(5.24e6, rel=0.01)  # reference.md section 3
+    assert steady.power_w[0] == pytest.approx(5.24e6, rel=0.01)  # docs/physics.md, "Rotor and drivetrain"
     assert steady.ct[0] == pytest.approx(0.777, abs=0.005)
 
 
@@ -193,7 +193,7 @@ def test_frozen_turbulence_reaches_the_next_rotor_one_travel_time_later():
         fluctuation.append(s.rotor_wind_speed_m_s - plant.mean_rotor_wind_speed_m_s)
     fluctuation = np.array(fluctuation)
     np.testing.assert_allclose(fluctuation[lag:, 1], fluctuation[:-lag, 0], atol=1e-12)
-    assert fluctuation[:, 0].std() > 0.1  # about 0.27 m/s at 9 m/s and TI 5 % (reference.md)
+    assert fluctuation[:, 0].std() > 0.1  # about 0.27 m/s at 9 m/s and TI 5 % (docs/physics.md)
 
 
 def test_wake_added_fluctuation_and_independent_lanes():

@@ -1,4 +1,4 @@
-"""Faults and what the farm does (issue 7).
+"""Faults (a lost agent, link, TSO or reading; a restarted service) and what the farm does.
 
 Two layers:
 
@@ -52,7 +52,8 @@ from windfarm_apc.base.scenario import Scenario, load_scenario
 MW = 1e6
 TURBINES = ("T1", "T2", "T3")
 REFERENCE_W = 4.5 * MW  # every turbine's share (0.75 / 1.5 / 2.25 MW) is within its reach
-# The grid code's setpoint accuracy: 0.5 % of the installed 30 MW (reference.md section 5).
+# The grid code's setpoint accuracy: 0.5 % of the installed 30 MW (docs/grid-code.md,
+# "Setpoint accuracy").
 TRACKING_BOUND_W = 0.005 * 3 * dtu10mw.RATED_POWER_W
 LEASE_MS = 1500
 STATUS_MAX_AGE_S = 1.0

@@ -2,7 +2,7 @@
 operation, preset "floris", against ``FlorisModel("defaults")`` for the same turbine.
 
 FLORIS ships no DTU 10 MW: the turbine is built from our greedy power and thrust curves with
-``build_cosine_loss_turbine_dict`` (reference.md section 3).
+``build_cosine_loss_turbine_dict`` (docs/physics.md, "Cross-check against FLORIS").
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def test_same_equations_as_floris_without_its_transverse_velocity_models(turbine
 
 
 def test_floris_reference_numbers(turbine):
-    """reference.md: FLORIS defaults at 9 m/s, 5 D, TI 5 %: U2 5.56, U3 5.83 m/s."""
+    """FLORIS defaults at 9 m/s, 5 D, TI 5 %: U2 5.56, U3 5.83 m/s (docs/physics.md)."""
     reference = floris_speeds(turbine, ROW_5D, 9.0, 0.05)
     assert reference[1] == pytest.approx(5.56, abs=0.03)
     assert reference[2] == pytest.approx(5.83, abs=0.06)

@@ -141,7 +141,7 @@ def test_pjm_score_of_a_detected_regulation_reference(tmp_path) -> None:
     assert pjm["n_windows"] == 1
     shift = pjm["best_shift_s"][0]
     assert shift in (0.0, 10.0) and pjm["delay"] == pytest.approx(1.0 - shift / 300.0)
-    # a 10 s lag on RegA costs about 0.02 of composite score (reference.md section 4)
+    # a 10 s lag on RegA costs about 0.02 of composite score (docs/grid-code.md)
     assert 0.95 < pjm["composite"] < 0.995 and pjm["qualifies"]
     assert pjm["precision"] < 1.0 and pjm["accuracy"] < 1.0
     # given the true base and capacity, the score is that of the direct computation

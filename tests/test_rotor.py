@@ -214,7 +214,7 @@ def test_steady_state_stays_steady():
         out = bank.step(wind, pitch, tau, 0.1)
     assert abs(out.rotor_speed_rad_s[0] / omega - 1.0) < 1e-6
     assert out.generator_power_w[0] == pytest.approx(out.aero_power_w[0], rel=1e-6)
-    # reference.md section 3: greedy point at 9 m/s, omega 0.808 rad/s, P 5.24 MW, Ct 0.777
+    # greedy point at 9 m/s, omega 0.808 rad/s, P 5.24 MW, Ct 0.777 (docs/physics.md)
     assert omega == pytest.approx(0.808, abs=5e-4)
     assert out.generator_power_w[0] == pytest.approx(5.24e6, rel=5e-3)
     assert out.ct[0] == pytest.approx(0.777, abs=5e-4)

@@ -38,7 +38,7 @@ def test_defaults() -> None:
     assert settings.zenoh_connect == [DEFAULT_ZENOH_CONNECT]
     assert settings.zenoh_mode == "client"
     assert settings.dt_s == 0.1
-    assert settings.lease_ms == DEFAULT_LEASE_MS == 1500  # the farm network's lease (issue 7)
+    assert settings.lease_ms == DEFAULT_LEASE_MS == 1500  # the farm network's lease: an agent cut off is dropped within 1.5 s
     assert settings.log_level == "INFO"
 
 

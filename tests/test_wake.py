@@ -77,7 +77,7 @@ def test_rotor_grid_is_floris_3x3_over_half_the_radius():
 
 # --- the deficit ---
 def test_near_wake_length_matches_reference_numbers():
-    # reference.md section 3: at Ct 0.777, x0 ~ 5.3 D at TI 5 % and 12.8 D at TI 0
+    # docs/physics.md, "Wake model": at Ct 0.777, x0 ~ 5.3 D at TI 5 % and 12.8 D at TI 0
     assert wk.near_wake_length_m(0.777, 0.05, D) / D == pytest.approx(5.28, abs=0.01)
     assert wk.near_wake_length_m(0.777, 0.0, D) / D == pytest.approx(12.8, abs=0.05)
 

@@ -71,7 +71,7 @@ def test_rotor_effective_sigma_matches_the_reference_value():
         points=[0.001, 0.01, 0.1, 1],
     )
     assert sigma_rotor == pytest.approx(math.sqrt(variance), rel=1e-3)
-    # reference.md section 3: about 0.27 m/s at the rotor against 0.45 m/s at a point
+    # docs/physics.md, "Turbulent inflow": about 0.27 m/s at the rotor against 0.45 m/s at a point
     assert sigma_rotor == pytest.approx(0.27, rel=0.06)
     assert sigma_rotor < 0.7 * SIGMA
 
