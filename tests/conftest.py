@@ -7,23 +7,33 @@ never to another process's.
 
 from __future__ import annotations
 
-import json
-import os
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-PYTHON = sys.executable
-STOP_GRACE_S = 5.0  # a child gets this long to exit after SIGTERM before it is killed
+if str(REPO_ROOT) not in sys.path:  # ``tests.support`` whatever the directory pytest started in
+    sys.path.insert(0, str(REPO_ROOT))
+
+# the children's output goes to files (tests/support/processes.py); imported here for the tests
+# that take them from conftest
+from tests.support.processes import (
+    PYTHON,
+    STOP_GRACE_S,
+    LineReader,
+    LogReader,
+    Processes,
+    stop_process,
+)
+
+__all__ = ["PYTHON", "REPO_ROOT", "STOP_GRACE_S", "LineReader", "LogReader", "Processes",
+           "stop_process"]
 
 
 def _port_is_free(host: str, port: int) -> bool:
@@ -36,94 +46,12 @@ def _port_is_free(host: str, port: int) -> bool:
     return True
 
 
-def stop_process(process: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> int:
-    """Terminate, wait, then kill: the launcher's recipe. Returns the exit code."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(grace_s)
-    for stream in (process.stdout, process.stderr, process.stdin):
-        if stream is not None:
-            stream.close()
-    return process.returncode
-
-
-class LineReader:
-    """Reads a child's stdout on a thread, so a test can wait for a line without blocking."""
-
-    def __init__(self, stream) -> None:
-        self.lines: list[str] = []
-        self._changed = threading.Condition()
-        self._thread = threading.Thread(target=self._pump, args=(stream,), daemon=True)
-        self._thread.start()
-
-    def _pump(self, stream) -> None:
-        for line in iter(stream.readline, ""):
-            with self._changed:
-                self.lines.append(line.rstrip("\n"))
-                self._changed.notify_all()
-        with self._changed:
-            self.lines.append("")  # EOF marker
-            self._changed.notify_all()
-
-    def wait_for_event(self, event: str, timeout_s: float = 10.0) -> dict:
-        """The first JSON line ``{"event": event, ...}`` printed; TimeoutError if none."""
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while True:
-                for line in self.lines:
-                    if line.startswith("{"):
-                        record = json.loads(line)
-                        if record.get("event") == event:
-                            return record
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise TimeoutError(f"no {event!r} line within {timeout_s} s; got {self.lines}")
-                self._changed.wait(remaining)
-
-    def join(self, timeout_s: float = 5.0) -> None:
-        self._thread.join(timeout_s)
-
-
-class Processes:
-    """Children of one test; whatever is still running at the end is stopped."""
-
-    def __init__(self) -> None:
-        self.started: list[subprocess.Popen] = []
-        self.readers: dict[int, LineReader] = {}
-
-    def spawn(self, args: Sequence[str], *, env: dict[str, str] | None = None) -> subprocess.Popen:
-        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        process = subprocess.Popen(
-            list(args),
-            cwd=REPO_ROOT,
-            env=full_env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        self.started.append(process)
-        self.readers[process.pid] = LineReader(process.stdout)
-        return process
-
-    def python_module(self, module: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-        return self.spawn([PYTHON, "-m", module, *args], env=env)
-
-    def reader(self, process: subprocess.Popen) -> LineReader:
-        return self.readers[process.pid]
-
-    def stop_all(self) -> list[int]:
-        return [stop_process(p) for p in reversed(self.started)]
-
-
 @pytest.fixture
-def processes() -> Iterator[Processes]:
+def processes(tmp_path) -> Iterator[Processes]:
     """Start child processes with ``processes.spawn(...)``; whatever still runs after the test
-    is stopped (SIGTERM, wait, SIGKILL)."""
-    tracker = Processes()
+    is stopped (SIGTERM, wait, SIGKILL). Their stdout and stderr go to files in
+    ``tmp_path / "children"`` (``processes.stderr(process)`` reads one)."""
+    tracker = Processes(tmp_path / "children")
     try:
         yield tracker
     finally:
@@ -154,10 +82,10 @@ def _start_router(tracker: Processes, *, lease_ms: int | None = None, timeout_s:
 
 
 @pytest.fixture(scope="session")
-def zenoh_router() -> Iterator[Router]:
+def zenoh_router(tmp_path_factory) -> Iterator[Router]:
     """One router for the whole test session (tests keep apart by using their own farm id).
     On teardown the router is stopped and its port must be free again."""
-    tracker = Processes()
+    tracker = Processes(tmp_path_factory.mktemp("router"))
     router = _start_router(tracker)
     try:
         yield router

@@ -19,11 +19,12 @@ import uuid
 
 import httpx
 import pytest
-from conftest import REPO_ROOT, Processes
+from conftest import REPO_ROOT
 
-from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
-from windfarm_apc.base.bus import Bus
+from tests.support import BusWatcher, Farm
 from windfarm_apc.base.protocol import FarmState, SetpointCommand, TurbineDemand
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.tools.launcher import SERVICES, LaunchPlan
 
 TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
 ALPHA = (1 / 6, 1 / 3, 1 / 2)
@@ -38,90 +39,8 @@ N_LATENCY_SAMPLES = 20
 SETTLED_W = 0.3e6  # the farm's power this close to its reference: at rest
 
 
-class Watcher:
-    """Records every FarmState and TurbineDemand of the farm, with the wall time of arrival."""
-
-    def __init__(self, endpoint: str, farm_id: str) -> None:
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
-        self.states: list[tuple[float, FarmState]] = []
-        self.demands: dict[int, dict[str, tuple[float, TurbineDemand]]] = {}
-        self.commands: dict[str, tuple[float, SetpointCommand]] = {}
-        self._lock = threading.Condition()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> Watcher:
-        self.bus.open()
-        self.bus.subscribe(FarmState)
-        self.bus.subscribe(TurbineDemand)
-        self.bus.subscribe(SetpointCommand)
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self.bus.close()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            message = self.bus.receive(timeout_s=0.05)
-            if message is None:
-                continue
-            now = time.time()
-            with self._lock:
-                if isinstance(message, FarmState):
-                    self.states.append((now, message))
-                elif isinstance(message, SetpointCommand):
-                    self.commands[message.command_id] = (now, message)
-                elif isinstance(message, TurbineDemand):
-                    self.demands.setdefault(message.tick, {}).setdefault(message.turbine_id, (now, message))
-                self._lock.notify_all()
-
-    def wait(self, predicate, timeout_s: float = 10.0):
-        """The first value ``predicate()`` returns that is not None (called under the lock)."""
-        deadline = time.monotonic() + timeout_s
-        with self._lock:
-            while True:
-                found = predicate()
-                if found is not None:
-                    return found
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise AssertionError(f"not seen within {timeout_s} s; last state "
-                                         f"{self.states[-1][1] if self.states else None}")
-                self._lock.wait(remaining)
-
-    def state_applying(self, command_id: str) -> FarmState:
-        return self.wait(lambda: next((s for _, s in self.states if command_id in s.applied_command_ids), None))
-
-    def latest(self) -> FarmState:
-        return self.wait(lambda: self.states[-1][1] if self.states else None)
-
-    def wait_settled(self, predicate, hold_s: float, timeout_s: float = 30.0) -> FarmState:
-        """The first state after which ``predicate`` has held for ``hold_s`` of farm time."""
-        start = len(self.states)
-
-        def settled():
-            since = None
-            for _, state in self.states[start:]:
-                if not predicate(state):
-                    since = None
-                elif since is None:
-                    since = state
-                elif state.time_s - since.time_s >= hold_s:
-                    return state
-            return None
-
-        return self.wait(settled, timeout_s)
-
-    def wait_state(self, predicate, timeout_s: float = 10.0) -> FarmState:
-        start = len(self.states)
-        return self.wait(lambda: next((s for _, s in self.states[start:] if predicate(s)), None), timeout_s)
-
-
 class LiveFarm:
-    def __init__(self, farm_id: str, url: str, http: httpx.Client, watcher: Watcher) -> None:
+    def __init__(self, farm_id: str, url: str, http: httpx.Client, watcher: BusWatcher) -> None:
         self.farm_id = farm_id
         self.url = url
         self.http = http
@@ -141,31 +60,44 @@ class LiveFarm:
         self.write("POST", "/v1/frequency", {"frequency_hz": 50.0})
 
 
+def watcher(endpoint: str, farm_id: str) -> BusWatcher:
+    """Every FarmState, TurbineDemand and SetpointCommand of the farm, stamped with the wall
+    time of arrival (the latencies compare it with the messages' ``sent_wall_time_s``)."""
+    return BusWatcher(endpoint, farm_id, (FarmState, TurbineDemand, SetpointCommand), clock=time.time,
+                      connect_timeout_ms=5000)
+
+
+def live_farm_plan(endpoint: str, farm_id: str, api_port: int) -> tuple[LaunchPlan, dict]:
+    """What ``up`` would start for this farm (with the API), and the test's own arguments."""
+    plan = LaunchPlan(
+        scenario="study-realtime", clock="realtime", connect=endpoint, turbine_ids=TURBINES,
+        farm_id=farm_id, extra_args=("--zenoh-connect-timeout-ms", "5000"), api_port=api_port,
+        api_token=TOKEN,
+        # a release at 10 MW/s: the tests after a stop see the farm back within a second
+        farm_controller_args=("--release-gradient-mw-per-min", "600"))
+    extra = {"tso-api": ("--zenoh-connect-timeout-ms", "5000", "--ack-timeout-s", "3",
+                         "--stream-period-s", "0.2")}
+    return plan, extra
+
+
+def assert_no_log_holds(secret: str, logs: dict[str, str]) -> None:
+    """``secret`` in none of the children's log files (read after they exited)."""
+    assert logs, "no log file to look at"
+    leaked = sorted(name for name, text in logs.items() if secret in text)
+    assert not leaked, f"the API token is in {leaked}"
+
+
 @pytest.fixture(scope="module")
-def live_farm(zenoh_router):
+def live_farm(zenoh_router, tmp_path_factory):
     farm_id = "tsosys" + uuid.uuid4().hex[:10]
-    endpoint = zenoh_router.endpoint
-    tracker = Processes()
-    common = ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--zenoh-connect-timeout-ms", "5000",
-              "--scenario", "study-realtime"]
-    farm_args = [*common, "--clock", "realtime"]
     port = free_tcp_port()
-    started = {"plant": tracker.python_module("windfarm_apc_services.plant", *farm_args)}
-    for turbine_id in TURBINES:
-        started[turbine_id] = tracker.python_module("windfarm_apc_services.turbine_agent", *farm_args,
-                                                    "--turbine-id", turbine_id)
-    # a release at 10 MW/s: the tests after a stop see the farm back within a second
-    started["farm_controller"] = tracker.python_module(
-        "windfarm_apc_services.farm_controller", *farm_args, "--release-gradient-mw-per-min", "600")
-    started["tso_api"] = tracker.python_module(
-        "windfarm_apc_services.tso_api", *common, "--api-port", str(port), "--ack-timeout-s", "3",
-        "--stream-period-s", "0.2", env={"WINDFARM_APC_API_TOKEN": TOKEN},
-    )
+    plan, extra = live_farm_plan(zenoh_router.endpoint, farm_id, port)
+    farm = Farm(plan, tmp_path_factory.mktemp("tso-system-logs"), builders=SERVICES, extra_args=extra)
     try:
-        for name, process in started.items():
-            tracker.reader(process).wait_for_event("ready", 30.0)
+        farm.start_all()
         url = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=url, timeout=10.0) as http, Watcher(endpoint, farm_id) as watcher:
+        with httpx.Client(base_url=url, timeout=10.0) as http, \
+                watcher(zenoh_router.endpoint, farm_id) as watch:
             deadline = time.monotonic() + 30.0
             while True:
                 response = http.get("/v1/farm")
@@ -173,12 +105,14 @@ def live_farm(zenoh_router):
                     break
                 assert time.monotonic() < deadline, f"the farm never came up: {response.text}"
                 time.sleep(0.1)
-            yield LiveFarm(farm_id, url, http, watcher)
+            yield LiveFarm(farm_id, url, http, watch)
     finally:
-        codes = tracker.stop_all()
-        stderr = {name: p.stderr.read() if p.stderr and not p.stderr.closed else "" for name, p in started.items()}
-    assert codes == [0] * len(codes), f"exit codes {codes}"
-    assert TOKEN not in "".join(stderr.values())
+        codes = farm.stop()
+    assert codes == dict.fromkeys(codes, 0), f"exit codes {codes}"
+    logs = farm.logs()
+    # not vacuous: the API's log holds the requests the tests made (uvicorn's access log)
+    assert "POST /v1/setpoints" in logs["tso-api.err"], sorted(logs)
+    assert_no_log_holds(TOKEN, logs)
 
 
 @pytest.fixture
@@ -215,15 +149,15 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
         state = w.state_applying(answer["command_id"])
         assert state.reference_w == target_mw * 1e6 and state.reference_source == "absolute"
         # the demands computed in the same step carry the state's tick (applied at that tick)
-        got = w.wait(lambda: w.demands.get(state.tick) if len(w.demands.get(state.tick, {})) == 3 else None)
-        before = w.wait(lambda: w.demands.get(state.tick - 1) if len(w.demands.get(state.tick - 1, {})) == 3 else None)
+        got = w.demands_at(state.tick, 3)
+        before = w.demands_at(state.tick - 1, 3)
         change_w = sum(got[t][1].p_dem_w for t in TURBINES) - sum(before[t][1].p_dem_w for t in TURBINES)
         step_w = target_mw * 1e6 - reference_before_w
         assert math.copysign(1.0, change_w) == math.copysign(1.0, step_w)
         assert abs(change_w) >= 0.5 * abs(step_w)
         if k == 0:
             continue  # the first declares the API's publisher: not a steady-state sample
-        command = w.wait(lambda: w.commands.get(answer["command_id"]))[1]
+        command = w.command(answer["command_id"])[1]
         to_bus.append(command.sent_wall_time_s - started)
         bus_to_demand.append(max(got[t][1].sent_wall_time_s for t in TURBINES) - command.sent_wall_time_s)
         state_sent.append(state.sent_wall_time_s - command.sent_wall_time_s)
@@ -259,8 +193,8 @@ def test_absolute_setpoint_the_farm_power_follows(farm):
     farm.write("POST", "/v1/setpoints", {"power_mw": 4.5})
     # settled: the farm on the setpoint and the turbines at their shares (the default law puts
     # the total on the setpoint first and moves the shares at the turbines' own ramp rates)
-    state = farm.watcher.wait_settled(
-        lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6
+    _, state = farm.watcher.settled_after(
+        time.time(), lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6
         and all(t.p_gen_w <= t.p_dem_w + 0.2e6 for t in s.turbines), hold_s=1.0)
     assert state.reference_source == "absolute"
     view = farm.http.get("/v1/farm").json()
@@ -307,14 +241,14 @@ def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
     assert answer["in_force"]["reference_source"] == "stop"
     state = farm.watcher.wait_state(lambda s: s.reference_w == 0.0, timeout_s=5.0)
     w = farm.watcher
-    demands = w.wait(lambda: w.demands.get(state.tick + 2) if len(w.demands.get(state.tick + 2, {})) == 3 else None)
+    demands = w.demands_at(state.tick + 2, 3)
     assert all(demands[t][1].p_dem_w == 0.0 for t in TURBINES)
     answer = farm.write("DELETE", "/v1/setpoints/stop")
     # back towards the scenario's reference at the release gradient (here 10 MW/s, 1 MW a tick)
     assert answer["in_force"]["reference_source"] == "release"
     assert 0.0 < answer["in_force"]["reference_mw"] <= 1.0 + 1e-9
     back = farm.watcher.wait_state(lambda s: s.reference_w == SCENARIO_MW * 1e6)
-    with farm.watcher._lock:
+    with farm.watcher.lock:
         rise = [s.reference_w for _, s in farm.watcher.states if state.tick <= s.tick <= back.tick]
     assert max(b - a for a, b in zip(rise, rise[1:])) <= 1e6 + 1.0
 
@@ -386,17 +320,13 @@ def test_a_wrong_token_or_bad_input_changes_nothing_on_the_real_farm(farm):
     assert (after.reference_w, after.reference_source) == (SCENARIO_MW * 1e6, "scenario")
 
 
-def test_the_api_refuses_to_start_without_a_router(tmp_path):
-    tracker = Processes()
-    try:
-        process = tracker.python_module(
-            "windfarm_apc_services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
-            "--zenoh-connect-timeout-ms", "300", "--api-port", str(free_tcp_port()),
-            env={"WINDFARM_APC_API_TOKEN": TOKEN})
-        code = process.wait(30)
-        stderr = process.stderr.read()
-    finally:
-        tracker.stop_all()
+def test_the_api_refuses_to_start_without_a_router(processes):
+    process = processes.python_module(
+        "windfarm_apc_services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--zenoh-connect-timeout-ms", "300", "--api-port", str(free_tcp_port()),
+        env={"WINDFARM_APC_API_TOKEN": TOKEN})
+    code = process.wait(30)
+    stderr = processes.stderr(process)
     assert code == 1, stderr
     assert "cannot open a Zenoh session" in stderr, stderr
 
@@ -404,14 +334,17 @@ def test_the_api_refuses_to_start_without_a_router(tmp_path):
 # ---------------------------------------------------------------------------- windfarm-apc up
 
 
-def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works():
+def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "WINDFARM_APC_API_TOKEN"}
     env["PYTHONUNBUFFERED"] = "1"
     port = free_tcp_port()
-    up = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
-         f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO_ROOT)
+    # stdout read below; stderr (up's and its children's logs) to a file: a pipe nobody reads
+    # would block them once full
+    with open(tmp_path / "up.err", "w") as stderr:
+        up = subprocess.Popen(
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
+             f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
+            env=env, stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=REPO_ROOT)
     lines: list[str] = []
     try:
         reader = threading.Thread(target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True)
@@ -450,8 +383,7 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works():
         if up.poll() is None:
             up.kill()
             up.wait(5.0)
-        for stream in (up.stdout, up.stderr):
-            stream.close()
+        up.stdout.close()
     assert any("tso-api stopped with code 0" in line for line in lines), lines
     stopped = [line for line in lines if " stopped with code " in line]
     assert len(stopped) >= 6 and all(line.endswith("stopped with code 0\n") for line in stopped), lines
