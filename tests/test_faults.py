@@ -12,7 +12,9 @@ Two layers:
   killed and a new one started on its port, the TSO silent and the farm controller restarted
   with its state file (and with a corrupt one).
 
-The system tests share one farm (module fixture), in file order; each leaves it tracking again.
+The system tests share one farm (module fixture) and run in any order: each starts from the
+whole farm in the loop and settled (``whole_and_settled``), and the one that restarts the farm
+controller with other options starts it again with its own at the end.
 Run with ``-s`` to see the measured detection and recovery times (``FAULT FIGURE`` lines).
 """
 
@@ -26,7 +28,6 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import Processes, stop_process
 
 from windfarm_apc_services.farm_controller import core
 from windfarm_apc_services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
@@ -34,7 +35,7 @@ from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
 from windfarm_apc_services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import dtu10mw, persistence, protocol
-from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint, zenoh_config
+from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.runtime import scenario_yaml
 from windfarm_apc.base.protocol import (
@@ -48,6 +49,9 @@ from windfarm_apc.base.protocol import (
     TurbineStatus,
 )
 from windfarm_apc.base.scenario import Scenario, load_scenario
+from windfarm_apc.tools.launcher import LaunchPlan
+
+from tests.support import BusWatcher, Farm, router_spec
 
 MW = 1e6
 TURBINES = ("T1", "T2", "T3")
@@ -468,90 +472,25 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -
 # ============================================================================ the real farm
 
 
-class Watcher:
-    """Everything the farm publishes that the fault tests look at, with the wall time it came."""
+class Watcher(BusWatcher):
+    """Everything the farm publishes that the fault tests look at, with the monotonic time it
+    came, and the waits of these tests."""
 
     def __init__(self, endpoint: str, farm_id: str) -> None:
-        config = zenoh_config("client", [endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS,
-                              reconnect_ms=250)
-        self.bus = Bus(config, farm_id)
-        self.states: list[tuple[float, FarmState]] = []
-        self.power: dict[int, dict[str, float]] = {}  # the plant's readings, per tick
-        self.offline_readings: dict[str, list[float]] = {t: [] for t in TURBINES}
-        self.statuses: list[tuple[float, TurbineStatus]] = []
-        self.demands: list[tuple[float, TurbineDemand]] = []
-        self._changed = threading.Condition()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        super().__init__(endpoint, farm_id, (FarmState, SensorReading, TurbineStatus, TurbineDemand),
+                         lease_ms=LEASE_MS, reconnect_ms=250)
 
-    def __enter__(self) -> Watcher:
-        self.bus.open()
-        for cls in (FarmState, SensorReading, TurbineStatus, TurbineDemand):
-            self.bus.subscribe(cls)
-        self._thread.start()
-        return self
+    def offline_readings(self, turbine_id: str) -> list[float]:
+        """Arrival times of the plant's readings of ``turbine_id`` that say it is offline."""
+        return [t for t, r in self.readings if r.turbine_id == turbine_id and not r.online]
 
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self.bus.close()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            message = self.bus.receive(timeout_s=0.05)
-            if message is None:
-                continue
-            now = time.monotonic()
-            with self._changed:
-                if isinstance(message, FarmState):
-                    self.states.append((now, message))
-                    self._changed.notify_all()  # waits look again (the others: every 0.2 s)
-                elif isinstance(message, SensorReading):
-                    self.power.setdefault(message.tick, {})[message.turbine_id] = message.generator_power_w
-                    if not message.online:
-                        self.offline_readings[message.turbine_id].append(now)
-                elif isinstance(message, TurbineStatus):
-                    self.statuses.append((now, message))
-                else:
-                    self.demands.append((now, message))
-
-    def wait(self, predicate, timeout_s: float, what: str = "condition"):
-        """The first value of ``predicate()`` that is not None (called under the lock)."""
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while True:
-                found = predicate()
-                if found is not None:
-                    return found
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    last = self.states[-1][1] if self.states else None
-                    raise AssertionError(f"{what}: not seen within {timeout_s} s; last state {last}")
-                self._changed.wait(min(remaining, 0.2))
-
-    def state_after(self, t0: float, predicate, timeout_s: float, what: str) -> tuple[float, FarmState]:
-        return self.wait(lambda: next(((t, s) for t, s in self.states if t >= t0 and predicate(s)),
-                                      None), timeout_s, what)
-
-    def settled_after(self, t0: float, timeout_s: float, bound_w: float = TRACKING_BOUND_W,
-                      hold_s: float = SETTLED_FOR_S, what: str = "settled") -> float:
+    def settled(self, t0: float, timeout_s: float, bound_w: float = TRACKING_BOUND_W,
+                hold_s: float = SETTLED_FOR_S, what: str = "settled") -> float:
         """Arrival time of the first state after ``t0`` from which |error| <= bound held for
         ``hold_s`` of farm time (with every turbine reported)."""
-
-        def settled():
-            since = None
-            for t, s in self.states:
-                if t < t0:
-                    continue
-                if abs(s.error_w) > bound_w or not s.measurement_complete:
-                    since = None
-                elif since is None:
-                    since = (t, s)
-                elif s.time_s - since[1].time_s >= hold_s:
-                    return since[0]
-            return None
-
-        return self.wait(settled, timeout_s, what)
+        t, _ = self.settled_after(t0, lambda s: abs(s.error_w) <= bound_w and s.measurement_complete,
+                                  hold_s, timeout_s, what)
+        return t
 
     def whole_and_settled(self, timeout_s: float = 60.0) -> float:
         """Wait for the whole farm: every turbine in the loop at its nominal share (a test's
@@ -561,92 +500,49 @@ class Watcher:
             time.monotonic(), lambda s: not s.offline_turbines and len(s.alpha) == 3
             and max(abs(a - b) for a, b in zip(s.alpha, nominal)) < 1e-3, timeout_s,
             "the whole farm in the loop at its nominal shares")
-        return self.settled_after(t0, timeout_s)
-
-    def states_between(self, t0: float, t1: float) -> list[FarmState]:
-        with self._changed:
-            return [s for t, s in self.states if t0 <= t <= t1]
-
-    def latest(self) -> FarmState:
-        return self.wait(lambda: self.states[-1][1] if self.states else None, 10.0, "a state")
+        return self.settled(t0, timeout_s)
 
 
-class RealFarm:
-    """Router, plant, three agents and the farm controller as processes, in real time."""
+FC = "farm-controller"  # the launcher's names of the children
+AGENT = {t: f"turbine-{t}" for t in TURBINES}
+
+
+class RealFarm(Farm):
+    """Router, plant, three agents and the farm controller as processes, in real time: the
+    launcher's plan, with the fault tests' lease, hold and ages."""
 
     def __init__(self, workdir: Path) -> None:
-        self.processes = Processes()
-        self.port = free_tcp_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        port = free_tcp_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
         self.scenario = faults_scenario()  # the default law, closed_loop_aw
-        self.scenario_path = workdir / "faults.yaml"
-        self.scenario_path.write_text(scenario_yaml(self.scenario))
+        scenario_path = workdir / "faults.yaml"
+        scenario_path.write_text(scenario_yaml(self.scenario))
         self.state_file = workdir / "farm-controller-state.json"
-        self.farm_id = "faults" + str(self.port)
-        self.children: dict[str, object] = {}
-        self.router = None
-
-    def common(self) -> list[str]:
-        return ["--scenario", str(self.scenario_path), "--clock", "realtime",
-                "--farm-id", self.farm_id, "--zenoh-connect", self.endpoint,
-                "--zenoh-connect-timeout-ms", "10000", "--lease-ms", str(LEASE_MS),
-                "--log-level", "WARNING"]  # stderr is a pipe nobody reads: keep it short
-
-    def start_router(self) -> None:
-        self.router = self.processes.python_module(
-            "windfarm_apc.tools.bus_tools", "router", "--listen", self.endpoint, "--lease-ms", str(LEASE_MS))
-        self.processes.reader(self.router).wait_for_event("ready", 15.0)
-        wait_for_endpoint(self.endpoint, 10.0)
-
-    def start(self, name: str, *extra: str, wait_ready: bool = True):
-        if name == "plant":
-            args = ["windfarm_apc_services.plant", *self.common(), "--lost-agent", "stop"]
-        elif name == "fc":
-            args = ["windfarm_apc_services.farm_controller", *self.common(), "--state-file", str(self.state_file),
-                    "--status-max-age-s", str(STATUS_MAX_AGE_S)]
-        else:
-            args = ["windfarm_apc_services.turbine_agent", *self.common(), "--turbine-id", name,
-                    "--demand-hold-s", str(DEMAND_HOLD_S)]
-        process = self.processes.python_module(*args, *extra)
-        self.children[name] = process
-        if wait_ready:
-            self.processes.reader(process).wait_for_event("ready", 20.0)
-        return process
-
-    def kill(self, name: str, signum: int = signal.SIGKILL) -> float:
-        process = self.children[name]
-        process.send_signal(signum)
-        if signum == signal.SIGKILL:
-            process.wait(5.0)
-        return time.monotonic()
-
-    def stop(self) -> dict[str, int]:
-        codes = {}
-        for name, process in list(self.children.items())[::-1]:
-            if process.poll() is None:
-                process.send_signal(signal.SIGCONT)
-            codes[name] = stop_process(process)
-        return codes
+        plan = LaunchPlan(
+            scenario=str(scenario_path), clock="realtime", connect=endpoint, turbine_ids=TURBINES,
+            farm_id="faults" + str(port), log_level="WARNING",
+            extra_args=("--zenoh-connect-timeout-ms", "10000", "--lease-ms", str(LEASE_MS)),
+            farm_controller_args=("--state-file", str(self.state_file),
+                                  "--status-max-age-s", str(STATUS_MAX_AGE_S)))
+        super().__init__(plan, workdir / "logs", router=router_spec(endpoint, LEASE_MS), extra_args={
+            "plant": ("--lost-agent", "stop"),
+            "turbine-*": ("--demand-hold-s", str(DEMAND_HOLD_S)),
+        })
 
 
 @pytest.fixture(scope="module")
 def farm(tmp_path_factory):
     real = RealFarm(tmp_path_factory.mktemp("faults"))
-    real.start_router()
     try:
-        for name in ("plant", *TURBINES, "fc"):
-            real.start(name, wait_ready=False)
-        for process in real.children.values():
-            real.processes.reader(process).wait_for_event("ready", 30.0)
+        real.start_all()
         with Watcher(real.endpoint, real.farm_id) as watcher:
             real.watcher = watcher
-            watcher.settled_after(0.0, 60.0, what="the farm settling at start")
+            watcher.settled(0.0, 60.0, what="the farm settling at start")
             yield real
         codes = real.stop()
         assert all(code == 0 for code in codes.values()), codes
     finally:
         real.stop()
-        real.processes.stop_all()
 
 
 def _max_abs_error_w(states) -> float:
@@ -656,9 +552,9 @@ def _max_abs_error_w(states) -> float:
 def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm) -> None:
     w = farm.watcher
     w.whole_and_settled()
-    t_kill = farm.kill("T2")
+    t_kill = farm.kill(AGENT["T2"])
     t_detect, state = w.state_after(t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline")
-    t_plant = w.wait(lambda: next((t for t in w.offline_readings["T2"] if t >= t_kill), None), 10.0,
+    t_plant = w.wait(lambda: next((t for t in w.offline_readings("T2") if t >= t_kill), None), 10.0,
                      "the plant reporting T2 offline")
     detection_s = t_detect - t_kill
     assert detection_s < LEASE_MS / 1000 + 1.0, detection_s  # SIGKILL closes the link at once
@@ -667,7 +563,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     # the plant holds T2's commands 5 s, then stops it (--lost-agent stop): the others make it up
     t_gone, _ = w.state_after(t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0,
                               "T2 stopped by the plant")
-    t_back = w.settled_after(t_gone, 60.0, what="the farm back within its bound")
+    t_back = w.settled(t_gone, 60.0, what="the farm back within its bound")
     recovery_s = t_back - t_kill
     settled_state = w.wait(lambda: next((s for t, s in w.states if t >= t_kill + 12.0
                                          and s.alpha[1] == 0.0), None), 30.0, "alpha ramped")
@@ -681,7 +577,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
            back_within_bound_s=recovery_s, max_error_mw=_max_abs_error_w(loss) / MW)
 
     t_start = time.monotonic()
-    farm.start("T2")
+    farm.start(AGENT["T2"])
     t_join, _ = w.state_after(t_start, lambda s: s.offline_turbines == (), 30.0, "T2 rejoined")
     first = w.wait(lambda: next((s for t, s in w.statuses if t >= t_start and s.turbine_id == "T2"),
                                 None), 5.0, "T2's first status")
@@ -691,7 +587,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     # Either way: no jump.
     assert first.demand_source in ("initial", "hold", "farm")
     assert first.p_dem_w == pytest.approx(max(first.p_gen_w, 0.0), abs=0.2 * MW)  # its present power
-    t_done = w.settled_after(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
+    t_done = w.settled(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
     rejoin = w.states_between(t_join, t_done)
     assert _max_abs_error_w(rejoin) < 2 * TRACKING_BOUND_W  # no power jump while it spins up
     assert w.latest().alpha == pytest.approx((1 / 6, 1 / 3, 1 / 2), abs=1e-3)
@@ -702,7 +598,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
 def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> None:
     w = farm.watcher
     w.whole_and_settled()
-    t_stop = farm.kill("T3", signal.SIGSTOP)  # frozen: no status, no keep-alive
+    t_stop = farm.signal(AGENT["T3"], signal.SIGSTOP)  # frozen: no status, no keep-alive
     try:
         t_detect, state = w.state_after(t_stop, lambda s: "T3" in s.offline_turbines, 10.0,
                                         "T3 offline")
@@ -712,11 +608,11 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
         assert not t3.online and state.measurement_complete  # its power: the plant's reading
         time.sleep(1.0)
     finally:
-        t_cont = farm.kill("T3", signal.SIGCONT)
+        t_cont = farm.signal(AGENT["T3"], signal.SIGCONT)
     assert t_detect - t_stop < STATUS_MAX_AGE_S + 1.0
     assert t_token - t_stop < LEASE_MS / 1000 + 1.5
     t_join, _ = w.state_after(t_cont, lambda s: s.offline_turbines == (), 20.0, "T3 back")
-    t_done = w.settled_after(t_join, 40.0)
+    t_done = w.settled(t_join, 40.0)
     assert _max_abs_error_w(w.states_between(t_stop, t_done)) < 2 * TRACKING_BOUND_W
     figure("agent frozen (SIGSTOP, stale status)", offline_s=t_detect - t_stop,
            token_lost_s=t_token - t_stop, rejoin_after_sigcont_s=t_join - t_cont)
@@ -726,8 +622,8 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     w = farm.watcher
     w.whole_and_settled()
     last_state = w.latest()
-    t_kill = farm.kill("fc")
-    with w._changed:
+    t_kill = farm.kill(FC)
+    with w.lock:
         last_demands = {d.turbine_id: d.p_dem_w for _, d in w.demands}
     # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand
     t_fallback, held = w.wait(lambda: next(((t, s) for t, s in w.statuses if t >= t_kill
@@ -736,13 +632,14 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     assert DEMAND_HOLD_S - 0.3 < t_fallback - t_kill < DEMAND_HOLD_S + 1.0
     assert held.p_dem_w == pytest.approx(last_demands[held.turbine_id])
     time.sleep(1.0)
-    with w._changed:
-        ticks = sorted(k for k in w.power if len(w.power[k]) == 3)[-20:]
-        powers = [sum(w.power[k].values()) for k in ticks]
+    with w.lock:
+        readings = w.readings_by_tick
+        ticks = sorted(k for k in readings if len(readings[k]) == 3)[-20:]
+        powers = [sum(r.generator_power_w for r in readings[k].values()) for k in ticks]
     assert max(abs(p - REFERENCE_W) for p in powers) < TRACKING_BOUND_W  # still delivering
 
     t_start = time.monotonic()
-    farm.start("fc")
+    farm.start(FC)
     t_first, first = w.state_after(t_start, lambda s: True, 30.0, "the new controller's state")
     assert abs(first.total_power_w - last_state.total_power_w) < TRACKING_BOUND_W
     def first_new_demands():
@@ -755,7 +652,7 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     new_demands = w.wait(first_new_demands, 5.0, "new demands")
     for t in TURBINES:  # resumed from the demands in force, not from the feed-forward
         assert new_demands[t] == pytest.approx(last_demands[t], abs=0.1 * MW), t
-    t_done = w.settled_after(t_first, 30.0)
+    t_done = w.settled(t_first, 30.0)
     assert _max_abs_error_w(w.states_between(t_first, t_done + 2.0)) < TRACKING_BOUND_W
     figure("farm controller SIGKILL and restart", agents_fallback_after_s=t_fallback - t_kill,
            resumed_after_start_s=t_first - t_start,
@@ -787,7 +684,7 @@ def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
     after = w.states_between(t_forged, 1e12)
     assert after and max(s.tick for s in after) < 10**6  # farm time is the plant's
     assert _max_abs_error_w(after) < TRACKING_BOUND_W  # still tracking, T1 not feathered
-    with w._changed:
+    with w.lock:
         t2 = [s for t, s in w.statuses if t >= t_forged + 1.0 and s.turbine_id == "T2"]
     assert t2 and all(s.demand_source == "farm" and s.p_dem_w > 0.5 * MW for s in t2)
 
@@ -797,12 +694,12 @@ def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
     w.whole_and_settled()
     pids = {name: p.pid for name, p in farm.children.items()}
     t_kill = time.monotonic()
-    farm.router.kill()
-    farm.router.wait(5.0)
+    farm.router.process.kill()
+    farm.router.process.wait(5.0)
     farm.start_router()  # a new router process on the same port
     t_up = time.monotonic()
     t_first, _ = w.state_after(t_up, lambda s: True, 20.0, "a state through the new router")
-    t_back = w.settled_after(t_first, 30.0, what="tracking again")
+    t_back = w.settled(t_first, 30.0, what="tracking again")
     assert t_back - t_kill < 15.0
     for name, process in farm.children.items():
         assert process.poll() is None, f"{name} exited with {process.poll()}"
@@ -814,10 +711,11 @@ def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
 
 def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(farm) -> None:
     w = farm.watcher
+    w.whole_and_settled()
     # the farm controller with a 3 s silence and the default setpoint 4 MW (a bumpless restart)
     options = ("--tso-silence-s", "3", "--tso-fallback", "default", "--tso-default-power-w", "4e6")
-    farm.kill("fc")
-    farm.start("fc", *options)
+    farm.kill(FC)
+    farm.start(FC, *options)
     beating = threading.Event()
     beating.set()
     done = threading.Event()
@@ -841,7 +739,7 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
                 assert time.monotonic() < deadline, "setpoint never applied"
                 tso.publish(command)
                 time.sleep(0.3)
-            w.settled_after(time.monotonic(), 30.0, what="tracking 3.5 MW")
+            w.settled(time.monotonic(), 30.0, what="tracking 3.5 MW")
             assert w.latest().reference_w == 3.5e6 and w.latest().reference_source == "absolute"
 
             beating.clear()  # the operator goes silent
@@ -857,10 +755,10 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
                           10.0, "contact again")
 
             # a restart keeps the last valid reference (the state file), not the scenario's
-            farm.kill("fc")
+            farm.kill(FC)
             t_start = time.monotonic()
-            process = farm.start("fc", *options)
-            restored = farm.processes.reader(process).wait_for_event("state_restored", 5.0)
+            process = farm.start(FC, *options)
+            restored = farm.reader(FC).wait_for_event("state_restored", 5.0)
             assert restored["reference_w"] == 3.5e6
             _, first = w.state_after(t_start, lambda s: True, 20.0, "the restarted controller")
             assert first.reference_w == 3.5e6 and first.reference_source == "absolute"
@@ -869,14 +767,19 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
                    restart_reference_mw=first.reference_w / MW)
 
             # a corrupt state file: reported, ignored; the controller runs on the scenario's
-            farm.kill("fc")
+            farm.kill(FC)
             farm.state_file.write_bytes(b"\x00{not json")
             t_start = time.monotonic()
-            process = farm.start("fc", *options)
-            ignored = farm.processes.reader(process).wait_for_event("state_file_ignored", 5.0)
+            process = farm.start(FC, *options)
+            ignored = farm.reader(FC).wait_for_event("state_file_ignored", 5.0)
             assert "not a JSON" in ignored["reason"]
             _, first = w.state_after(t_start, lambda s: True, 20.0, "a controller despite the file")
             assert first.reference_w == REFERENCE_W and process.poll() is None
         finally:
             done.set()
             thread.join(5.0)
+            # the farm controller as the fixture started it (its options, the scenario's
+            # reference: no state file), whatever test runs next
+            farm.kill(FC)
+            farm.state_file.unlink(missing_ok=True)
+            farm.start(FC)
