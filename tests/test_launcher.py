@@ -28,10 +28,10 @@ STARTED = re.compile(r"^up: started (\S+)\s+pid (\d+)")
 def _start_up(processes, *args: str) -> subprocess.Popen:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     # the TSO API and telemetry have their own tests of `up` (tests/test_tso_system.py,
-    # tests/test_telemetry.py)
+    # tests/test_telemetry.py); the text format's (for people) are in tests/test_terminal.py
     return processes.python_module("windfarm_apc.tools.cli", "up", "--router-listen", endpoint,
                                    "--log-level", "WARNING", "--no-api", "--no-telemetry",
-                                   *args)
+                                   "--log-format", "json", *args)
 
 
 def _wait_for_lines(processes, process, predicate, timeout_s: float = 20.0) -> list[str]:

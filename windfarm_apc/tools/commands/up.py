@@ -25,8 +25,10 @@ def register(subparsers) -> None:
         description="Start the farm on this machine: an embedded Zenoh router (or --connect to "
         "one), the plant, one turbine agent process per turbine and the farm controller, each "
         "its own process, and the telemetry (every tick kept in a run folder, the live rerun view "
-        "per --viewer). Prints what runs where, reports a service that exits (--restart "
-        "brings it back) and stops everything on Ctrl-C or SIGTERM. Real time by default (runs "
+        "per --viewer). Prints what runs where, then a status line (farm time, reference, power, "
+        "saturated turbines, deadline misses, loop latency), reports a service that exits "
+        "(--restart brings it back), stops everything on Ctrl-C or SIGTERM and prints each "
+        "service's exit code and key numbers. Real time by default (runs "
         "until stopped); --lockstep runs the scenario as fast as the messages allow and exits "
         "when it ends.",
     )
@@ -83,6 +85,16 @@ def register(subparsers) -> None:
                         help="rerun gRPC port the viewer reads from (default: 9876)")
     parser.add_argument("--no-telemetry", action="store_true",
                         help="do not start the telemetry service (no live view, no trace)")
+    parser.add_argument("--log-format", choices=["text", "json"], default="text",
+                        help="text (default): a start-up block, a status line a second and a "
+                        "table at the stop, the services' events and logs in files in the run "
+                        "folder (logs/), their warnings and errors on stderr; json: every "
+                        "service's JSON event lines and logs on this stdout/stderr, with up's "
+                        "own 'up: ...' lines, for machines")
+    parser.add_argument("--status-interval", type=positive_float, default=10.0, metavar="S",
+                        help="text format, stdout not a terminal (a pipe, CI): one status line "
+                        "every S seconds (default: 10; on a terminal the line is rewritten "
+                        "every second)")
     parser.set_defaults(func=run)
 
 
@@ -108,4 +120,6 @@ def run(args: argparse.Namespace) -> int:
         run_dir=args.run_dir,
         web_port=args.web_port,
         grpc_port=args.grpc_port,
+        log_format=args.log_format,
+        status_interval_s=args.status_interval,
     )

@@ -1,0 +1,321 @@
+"""What ``up`` starts, decided before anything starts.
+
+The services are listed once, in ``SERVICES``: each entry is a function of the
+:class:`LaunchPlan` returning the specs of that service (one per turbine for the agents). A later
+service (TSO API, telemetry) joins by appending one function to ``SERVICES``; ``run_networked``
+uses ``FARM_SERVICES`` only (the loop that makes the trace). :func:`prepare_up` turns the
+arguments of ``up`` into an :class:`UpSetup`: the plan, the scenario as the services get it
+(``row_scenario`` for ``--turbines``), the API token and the run folder.
+
+The TSO API (real time only) gets the bearer token through its environment; ``up`` generates one
+when ``WINDFARM_APC_API_TOKEN`` is not set. The farm controller keeps the last valid reference in
+``farm-controller-state.json`` in the run folder (``WINDFARM_APC_STATE_FILE`` chooses another
+file), so a farm controller restarted by ``--restart`` keeps it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import secrets
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.runtime import DEFAULT_LOCKSTEP_TIMEOUT_S, DEFAULT_SCENARIO, scenario_yaml
+from windfarm_apc.base.scenario import Scenario, load_scenario
+from windfarm_apc.base.settings import check_api_token
+from windfarm_apc.tools.processes import ChildSpec
+
+__all__ = [
+    "FARM_SERVICES",
+    "LOG_FORMATS",
+    "SERVICES",
+    "LaunchPlan",
+    "UpSetup",
+    "farm_specs",
+    "lease_ms_from_env",
+    "prepare_up",
+    "row_scenario",
+]
+
+ROW_SPACING_D = 5.0  # --turbines N: a row at the study's spacing
+LOG_FORMATS = ("text", "json")  # up's terminal: for people, or today's JSON stream for machines
+LOGS_DIR = "logs"  # in the run folder: <service>.out (JSON events), <service>.err (its log)
+
+
+@dataclass(frozen=True)
+class LaunchPlan:
+    """What every child is told: which scenario, which clock, where the router is."""
+
+    scenario: str  # name or path, passed to every service as --scenario
+    clock: str  # "lockstep" | "realtime"
+    connect: str  # the Zenoh endpoint every child connects to
+    turbine_ids: tuple[str, ...]
+    farm_id: str | None = None
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S
+    log_level: str | None = None
+    extra_args: tuple[str, ...] = ()  # appended to every farm service's command (e.g. --dt-s)
+    api_host: str = "127.0.0.1"
+    api_port: int | None = None  # the TSO API's port; None: no API
+    api_token: str | None = field(default=None, repr=False)  # given to the API's environment
+    # the telemetry service (live viewer and the run's trace); None: no telemetry
+    telemetry_args: tuple[str, ...] | None = None
+    # appended to the farm controller's command (e.g. --state-file)
+    farm_controller_args: tuple[str, ...] = ()
+
+    def common_args(self) -> list[str]:
+        args = ["--scenario", self.scenario, "--clock", self.clock,
+                "--zenoh-connect", self.connect,
+                "--lockstep-timeout-s", repr(float(self.lockstep_timeout_s))]
+        if self.farm_id is not None:
+            args += ["--farm-id", self.farm_id]
+        if self.log_level is not None:
+            args += ["--log-level", self.log_level]
+        return args + list(self.extra_args)
+
+
+def plant_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [ChildSpec("plant", "windfarm_apc_services.plant", tuple(plan.common_args()))]
+
+
+def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [
+        ChildSpec(f"turbine-{t}", "windfarm_apc_services.turbine_agent",
+                  tuple(plan.common_args() + ["--turbine-id", t]))
+        for t in plan.turbine_ids
+    ]
+
+
+def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    return [ChildSpec("farm-controller", "windfarm_apc_services.farm_controller",
+                      tuple(plan.common_args() + list(plan.farm_controller_args)))]
+
+
+def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    """The TSO API, in real time (a lockstep run ends; the API would not)."""
+    if plan.api_port is None or plan.clock != "realtime":
+        return []
+    args = ["--scenario", plan.scenario, "--zenoh-connect", plan.connect,
+            "--api-host", plan.api_host, "--api-port", str(plan.api_port)]
+    if plan.farm_id is not None:
+        args += ["--farm-id", plan.farm_id]
+    if plan.log_level is not None:
+        args += ["--log-level", plan.log_level]
+    env = (("WINDFARM_APC_API_TOKEN", plan.api_token),) if plan.api_token else ()
+    return [ChildSpec("tso-api", "windfarm_apc_services.tso_api", tuple(args), env)]
+
+
+def telemetry_specs(plan: LaunchPlan) -> list[ChildSpec]:
+    """The telemetry service: keeps every tick in the run folder, feeds the live viewer."""
+    if plan.telemetry_args is None:
+        return []
+    farm_id = plan.farm_id or load_scenario(plan.scenario).farm_id
+    args = ["--farm-id", farm_id, "--zenoh-connect", plan.connect]
+    if plan.log_level is not None:
+        args += ["--log-level", plan.log_level]
+    if plan.clock == "lockstep":
+        args += ["--stop-when-plant-leaves"]  # the run ends: finish the trace and exit
+    return [ChildSpec("telemetry", "windfarm_apc_services.telemetry", tuple(args + list(plan.telemetry_args)))]
+
+
+SpecBuilder = Callable[[LaunchPlan], list[ChildSpec]]
+# The loop of the simulation: what run_networked starts.
+FARM_SERVICES: list[SpecBuilder] = [plant_specs, turbine_agent_specs, farm_controller_specs]
+# Everything `up` starts; later services append their builder here.
+SERVICES: list[SpecBuilder] = [*FARM_SERVICES, tso_api_specs, telemetry_specs]
+
+
+def farm_specs(plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES) -> list[ChildSpec]:
+    return [spec for build in builders for spec in build(plan)]
+
+
+# ---------------------------------------------------------------------------- scenarios
+
+
+def row_scenario(scenario: Scenario, n_turbines: int) -> Scenario:
+    """``scenario`` with its turbines replaced by a row of ``n_turbines`` (T1..TN).
+
+    The row starts at the first turbine of the scenario and runs downwind, 5 rotor diameters
+    apart (the study's spacing), so every turbine is waked by the one before it. The nominal
+    distribution ``alpha`` is kept if it has N entries, else it becomes uniform.
+    """
+    if not isinstance(n_turbines, int) or isinstance(n_turbines, bool) or n_turbines < 1:
+        raise ValueError(f"n_turbines must be an int >= 1, got {n_turbines!r}")
+    data = scenario.model_dump()
+    first = scenario.turbines[0]
+    # Meteorological direction: wind from 270 deg blows towards +x.
+    towards_rad = math.radians(270.0 - scenario.inflow.wind_direction_deg)
+    spacing_m = ROW_SPACING_D * dtu10mw.ROTOR_DIAMETER_M
+    data["turbines"] = [
+        {"id": f"T{i + 1}",
+         "x_m": round(first.x_m + i * spacing_m * math.cos(towards_rad), 6),
+         "y_m": round(first.y_m + i * spacing_m * math.sin(towards_rad), 6)}
+        for i in range(n_turbines)
+    ]
+    alpha = data["farm_controller"].get("alpha")
+    if alpha is not None and len(alpha) != n_turbines:
+        data["farm_controller"]["alpha"] = None
+    if n_turbines != scenario.n_turbines:
+        data["name"] = f"{scenario.name}-row{n_turbines}"[:64]
+    return Scenario.model_validate(data)
+
+
+# ---------------------------------------------------------------------------- up's setup
+
+
+def lease_ms_from_env() -> int:
+    """The embedded router's lease: ``WINDFARM_APC_LEASE_MS`` (as the services read it) or the
+    farm network's default."""
+    from windfarm_apc.base.settings import DEFAULT_LEASE_MS
+
+    text = os.environ.get("WINDFARM_APC_LEASE_MS", "").strip()
+    if not text:
+        return DEFAULT_LEASE_MS
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"WINDFARM_APC_LEASE_MS must be an integer of ms, got {text!r}") from None
+    if value < 100:
+        raise ValueError(f"WINDFARM_APC_LEASE_MS must be >= 100, got {value}")
+    return value
+
+
+@dataclass
+class UpSetup:
+    """Everything ``up`` decided before starting a process."""
+
+    plan: LaunchPlan
+    scenario: Scenario  # as the services run it (--turbines applied)
+    scenario_arg: str  # what they are given: a name, or the path of the edited file
+    connect: str | None  # --connect: the router used; None: one embedded here
+    router_listen: str
+    lease_ms: int
+    dt_s: float
+    restart: bool
+    token_generated: bool
+    viewer: str | None  # spawn | web | none; None: no telemetry
+    run_dir: Path | None  # the telemetry's folder (and the logs' in the text format)
+    record: Path | None
+    web_port: int
+    grpc_port: int
+    log_format: str
+    log_dir: Path | None  # text format: every service's stdout and stderr, as files
+    workdir: tempfile.TemporaryDirectory | None = None  # removed at the end of up
+
+    def cleanup(self) -> None:
+        if self.workdir is not None:
+            self.workdir.cleanup()
+            self.workdir = None
+
+
+def prepare_up(
+    *,
+    scenario: str = DEFAULT_SCENARIO,
+    n_turbines: int | None = None,
+    clock: str = "realtime",
+    connect: str | None = None,
+    router_listen: str = "tcp/127.0.0.1:7447",
+    restart: bool = False,
+    duration_s: float | None = None,
+    dt_s: float | None = None,
+    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
+    log_level: str | None = None,
+    api_host: str = "127.0.0.1",
+    api_port: int | None = 8000,
+    telemetry: bool = True,
+    viewer: str = "auto",
+    record: str | Path | None = None,
+    run_dir: str | Path | None = None,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    log_format: str = "text",
+) -> UpSetup:
+    """Check the arguments of ``up`` (a ValueError names the wrong one), write the files the
+    services read (an edited scenario, the run folder's scenario.yaml) and build the plan."""
+    if clock not in ("realtime", "lockstep"):
+        raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log_format must be one of {LOG_FORMATS}, got {log_format!r}")
+    if restart and clock == "lockstep":
+        raise ValueError("--restart works in real time only: a restarted service cannot rejoin "
+                         "a lockstep run")
+    loaded = load_scenario(scenario)  # fail early, naming the file
+    workdir = None
+    scenario_arg = scenario
+    if n_turbines is not None:
+        loaded = row_scenario(loaded, n_turbines)
+        workdir = tempfile.TemporaryDirectory(prefix="windfarm-up-")
+        path = Path(workdir.name) / f"{loaded.name}.yaml"
+        path.write_text(scenario_yaml(loaded))
+        scenario_arg = str(path)
+    extra: list[str] = []
+    if duration_s is not None:
+        extra += ["--duration", repr(float(duration_s))]
+    if dt_s is not None:
+        extra += ["--dt-s", repr(float(dt_s))]
+    endpoint = connect if connect is not None else router_listen
+    lease_ms = lease_ms_from_env()
+    api_token = os.environ.get("WINDFARM_APC_API_TOKEN") or None
+    if api_token is not None:
+        try:
+            check_api_token(api_token)
+        except ValueError as error:
+            raise ValueError(f"WINDFARM_APC_API_TOKEN: {error}") from None
+    token_generated = api_token is None
+    if token_generated:
+        api_token = secrets.token_urlsafe(24)
+    telemetry_args = None
+    viewer_mode = None
+    if telemetry:
+        from windfarm_apc_services.telemetry.node import default_run_dir
+        from windfarm_apc_services.telemetry.viewer import VIEWER_MODES, default_viewer_mode
+
+        if viewer not in VIEWER_MODES:
+            raise ValueError(f"viewer must be one of {VIEWER_MODES}, got {viewer!r}")
+        viewer_mode = default_viewer_mode() if viewer == "auto" else viewer
+        # children run in the repository: their paths must not be relative to our cwd
+        run_dir = Path(run_dir or default_run_dir(loaded.farm_id)).resolve()
+        # the run's scenario beside its trace: `report` takes the warm-up and layout from it
+        from windfarm_apc.base.runtime import apply_overrides
+
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "scenario.yaml").write_text(
+            scenario_yaml(apply_overrides(loaded, duration_s=duration_s, dt_s=dt_s)))
+        telemetry_args = ("--viewer", viewer_mode, "--run-dir", str(run_dir),
+                          "--web-port", str(web_port), "--grpc-port", str(grpc_port))
+        if record is not None:
+            record = Path(record).resolve()
+            telemetry_args += ("--record", str(record))
+    farm_controller_args: tuple[str, ...] = ()
+    if clock == "realtime" and not os.environ.get("WINDFARM_APC_STATE_FILE"):
+        if run_dir is None:  # no telemetry: the state lives as long as this launcher
+            workdir = workdir or tempfile.TemporaryDirectory(prefix="windfarm-up-")
+            state_dir = Path(workdir.name)
+        else:
+            state_dir = Path(run_dir)
+        farm_controller_args = ("--state-file", str(state_dir / "farm-controller-state.json"))
+    log_dir = None
+    if log_format == "text":  # a run folder for the logs, with or without the telemetry
+        from windfarm_apc_services.telemetry.node import default_run_dir
+
+        run_dir = Path(run_dir or default_run_dir(loaded.farm_id)).resolve()
+        log_dir = run_dir / LOGS_DIR
+        log_dir.mkdir(parents=True, exist_ok=True)
+    elif not telemetry:
+        run_dir = None
+    plan = LaunchPlan(
+        scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
+        lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
+        api_host=api_host, api_port=api_port, api_token=api_token,
+        telemetry_args=telemetry_args, farm_controller_args=farm_controller_args,
+    )
+    return UpSetup(
+        plan=plan, scenario=loaded, scenario_arg=scenario_arg, connect=connect,
+        router_listen=router_listen, lease_ms=lease_ms, dt_s=dt_s or loaded.plant.dt_s,
+        restart=restart, token_generated=token_generated, viewer=viewer_mode,
+        run_dir=Path(run_dir) if run_dir is not None else None,
+        record=Path(record) if record is not None else None, web_port=web_port,
+        grpc_port=grpc_port, log_format=log_format, log_dir=log_dir, workdir=workdir)
