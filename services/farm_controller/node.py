@@ -52,10 +52,9 @@ from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import protocol
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
-from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
-    RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
     emit,
@@ -246,63 +245,60 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
                               2 * timeout_s)
     n_ticks = node.scenario.n_ticks
     events = ScriptedEvents(node.scenario, node.farm_id)
+    wait = LockstepWait(node.bus, stop, timeout_s, plant_alive)
     pending: dict[int, dict[str, TurbineStatus]] = {}
     readings: dict[int, dict[str, SensorReading]] = {}
-    plant_seen = False
+
+    def take(message) -> None:
+        if isinstance(message, TurbineStatus):
+            if (message.turbine_id in node.ids
+                    and events.status_reaches_farm(message.turbine_id, message.tick)):
+                pending.setdefault(message.tick, {}).setdefault(message.turbine_id, message)
+        elif isinstance(message, SensorReading):
+            readings.setdefault(message.tick, {})[message.turbine_id] = message
+        else:
+            take_tso(message)
+
+    def take_tso(message) -> None:
+        if isinstance(message, ReferenceCommand):
+            node.take_reference(message)
+        elif not isinstance(message, (TurbineStatus, SensorReading)):
+            node.tso.handle(message)  # the TSO's commands, heartbeats, frequency
+
     for tick in range(n_ticks):
+        for done in [k for k in (*pending, *readings) if k < tick]:  # copies of ticks done
+            pending.pop(done, None)
+            readings.pop(done, None)
         # a scripted fault: the statuses that reach the farm, the plant's readings in their stead
         waited = [t for t in node.ids if events.status_reaches_farm(t, tick)]
         measured = [t for t in node.ids if t not in waited]
-        wait_s = 2 * timeout_s if tick == 0 else timeout_s
-        deadline_s = time.monotonic() + wait_s
-        resend_s = time.monotonic() + RESEND_INTERVAL_S
-        while (len(pending.get(tick, ())) < len(waited)
-               or any(t not in readings.get(tick, {}) for t in measured)):
-            message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
-            if stop.is_set():
-                return {"interrupted": True, "ticks": tick}
-            if isinstance(message, TurbineStatus):
-                if (message.tick >= tick and message.turbine_id in node.ids
-                        and events.status_reaches_farm(message.turbine_id, message.tick)):
-                    pending.setdefault(message.tick, {}).setdefault(message.turbine_id, message)
-                    continue
-            elif isinstance(message, SensorReading):
-                if message.tick >= tick:
-                    readings.setdefault(message.tick, {})[message.turbine_id] = message
-            elif isinstance(message, ReferenceCommand):
-                node.take_reference(message)
-            elif message is not None:
-                node.tso.handle(message)  # the TSO's commands, heartbeats, frequency
-            plant_up = bool(plant_alive.alive())
-            plant_seen = plant_seen or plant_up
-            if plant_seen and not plant_up:
-                raise LockstepTimeout(f"the plant left before tick {tick}", ["plant"], timeout_s)
-            now_s = time.monotonic()
-            if now_s > deadline_s:
-                got = pending.get(tick, {})
-                raise LockstepTimeout(f"waiting for the statuses of tick {tick}",
-                                      [f"turbine {t}" for t in waited if t not in got]
-                                      + (["plant"] if measured else []), wait_s)
-            if now_s > resend_s:  # a demand lost while declarations propagated
-                node.resend_demands()
-                resend_s = now_s + RESEND_INTERVAL_S
+
+        def arrived(tick=tick, waited=waited, measured=measured) -> bool:
+            return (len(pending.get(tick, ())) >= len(waited)
+                    and all(t in readings.get(tick, {}) for t in measured))
+
+        def late(tick=tick, waited=waited, measured=measured) -> list[str]:
+            got = pending.get(tick, {})
+            return ([f"turbine {t}" for t in waited if t not in got]
+                    + (["plant"] if measured else []))
+
+        # a demand lost while declarations propagated is re-sent
+        if not wait.until(arrived, take, what=f"waiting for the statuses of tick {tick}",
+                          missing=late, resend=node.resend_demands, tick=tick,
+                          wait_s=2 * timeout_s if tick == 0 else timeout_s):
+            return {"interrupted": True, "ticks": tick}
         for reading in readings.pop(tick, {}).values():
             node.core.take_reading(reading)
         for command in events.commands(tick):
             node.tso.handle(command)
         node.publish(node.core.step(tick, pending.pop(tick, {}), events.live(node.ids, tick)))
-    # The plant leaves once it has the last farm state: re-send it until then.
-    deadline_s = time.monotonic() + 2 * timeout_s
-    resend_s = time.monotonic() + RESEND_INTERVAL_S
-    while plant_alive.alive() and not stop.is_set() and time.monotonic() < deadline_s:
-        message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
-        if isinstance(message, ReferenceCommand):
-            node.take_reference(message)
-        elif message is not None:
-            node.tso.handle(message)
-        if time.monotonic() > resend_s and node.last_state is not None:
+
+    def resend_state() -> None:
+        if node.last_state is not None:
             node.bus.publish(node.last_state)
-            resend_s = time.monotonic() + RESEND_INTERVAL_S
+
+    # The plant leaves once it has the last farm state: re-send it until then.
+    wait.linger(take_tso, resend_state)
     return {"ticks": n_ticks}
 
 

@@ -50,10 +50,9 @@ from pydantic import Field
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
-    RESEND_INTERVAL_S,
     FarmNodeSettings,
     LockstepTimeout,
     latency_summary_ms,
@@ -203,8 +202,32 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
             hold_s=settings.lost_agent_hold_s,
             controller_params=turbine_controller_params(scenario), start_s=0.0)
+    wait = LockstepWait(node.bus, stop, timeout_s)
     last_state_tick = -1
+    arrived_s: dict[int, float] = {}
+    commanding: list[int] = []
+    tick = 0
+
+    def take(message) -> None:
+        nonlocal last_state_tick
+        if isinstance(message, ActuatorCommand):
+            i = node.index.get(message.turbine_id)
+            if i is not None and message.tick == tick and i not in arrived_s and i in commanding:
+                arrived_s[i] = time.time()
+                pitch[i] = message.pitch_deg
+                torque[i] = message.generator_torque_n_m
+        elif isinstance(message, FarmState):
+            last_state_tick = max(last_state_tick, message.tick)
+        elif isinstance(message, TurbineStatus) and message.tick == node.tick:
+            closed.add(message.turbine_id)
+
+    def participants_left() -> None:
+        gone = [names[k] for k in names if k not in alive.alive()]
+        if gone:
+            raise LockstepTimeout(f"participants left at tick {tick}", gone, timeout_s)
+
     loop_start_s = time.perf_counter()
+    closed: set[str] = set()
     for tick in range(scenario.n_ticks):
         commanding = [i for i, t in enumerate(node.ids) if not events.agent_lost(t, tick)]
         if tick == scenario.n_ticks - 1:
@@ -216,34 +239,14 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             node.bus.subscribe(TurbineStatus, protocol.status_key_all(node.farm_id))
         readings = node.readings()
         node.publish_tick(readings)
-        arrived_s: dict[int, float] = {}
-        deadline_s = time.monotonic() + timeout_s
-        resend_s = time.monotonic() + RESEND_INTERVAL_S
-        while len(arrived_s) < len(commanding):
-            message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
-            if stop.is_set():
-                return {"interrupted": True, "ticks": tick}
-            if isinstance(message, ActuatorCommand):
-                i = node.index.get(message.turbine_id)
-                if (i is not None and message.tick == tick and i not in arrived_s
-                        and i in commanding):
-                    arrived_s[i] = time.time()
-                    pitch[i] = message.pitch_deg
-                    torque[i] = message.generator_torque_n_m
-            elif isinstance(message, FarmState):
-                last_state_tick = max(last_state_tick, message.tick)
-            now_s = time.monotonic()
-            if len(arrived_s) < len(commanding):
-                gone = [names[k] for k in names if k not in alive.alive()]
-                if gone:
-                    raise LockstepTimeout(f"participants left at tick {tick}", gone, timeout_s)
-                if now_s > deadline_s:
-                    late = [f"turbine {node.ids[i]}" for i in commanding if i not in arrived_s]
-                    raise LockstepTimeout(f"waiting for the actuator commands of tick {tick}",
-                                          late, timeout_s)
-                if now_s > resend_s:  # a reading lost while declarations propagated
-                    node.publish_tick(readings)
-                    resend_s = now_s + RESEND_INTERVAL_S
+        arrived_s = {}
+        # a reading lost while declarations propagated is re-sent
+        if not wait.until(lambda: len(arrived_s) >= len(commanding), take,
+                          what=f"waiting for the actuator commands of tick {tick}",
+                          missing=lambda: [f"turbine {node.ids[i]}" for i in commanding
+                                           if i not in arrived_s],
+                          resend=lambda: node.publish_tick(readings), check=participants_left):
+            return {"interrupted": True, "ticks": tick}
         if arrived_s:
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in arrived_s))
         if lost is not None:
@@ -261,27 +264,18 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     last_tick = scenario.n_ticks - 1
     readings = node.readings()
     node.publish_tick(readings)
-    closed: set[str] = set()
-    deadline_s = time.monotonic() + timeout_s
-    resend_s = time.monotonic() + RESEND_INTERVAL_S
     closing = {t for t in node.ids if not events.agent_lost(t, node.tick)}
-    while last_state_tick < last_tick or not closing <= closed:
-        message = node.bus.receive(timeout_s=DEFAULT_POLL_S)
-        if stop.is_set():
-            return {"interrupted": True, "ticks": scenario.n_ticks}
-        if isinstance(message, FarmState):
-            last_state_tick = max(last_state_tick, message.tick)
-        elif isinstance(message, TurbineStatus) and message.tick == node.tick:
-            closed.add(message.turbine_id)
-        now_s = time.monotonic()
-        if now_s > deadline_s:
-            who = ([] if last_state_tick >= last_tick else ["farm controller"]) + [
-                f"turbine {t}" for t in sorted(closing - closed)]
-            raise LockstepTimeout(f"waiting for the end of the run (tick {last_tick})", who,
-                                  timeout_s)
-        if now_s > resend_s and not closing <= closed:
+
+    def resend_closing() -> None:
+        if not closing <= closed:
             node.publish_tick(readings)
-            resend_s = now_s + RESEND_INTERVAL_S
+
+    if not wait.until(lambda: last_state_tick >= last_tick and closing <= closed, take,
+                      what=f"waiting for the end of the run (tick {last_tick})",
+                      missing=lambda: ([] if last_state_tick >= last_tick else ["farm controller"])
+                      + [f"turbine {t}" for t in sorted(closing - closed)],
+                      resend=resend_closing):
+        return {"interrupted": True, "ticks": scenario.n_ticks}
     return {
         "ticks": scenario.n_ticks,
         "loop_wall_time_s": loop_wall_s,

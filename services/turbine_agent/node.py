@@ -53,12 +53,10 @@ from windfarm_apc.base.turbine_controller import PowerTrackingController, Turbin
 from windfarm_apc_services.turbine_agent.demand import DemandInForce
 from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import FarmServiceLoops, run_farm_service, run_service
+from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.runtime import (
-    RESEND_INTERVAL_S,
     FarmNodeSettings,
-    LockstepTimeout,
 )
 from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
 from windfarm_apc.base.scenario import load_scenario
@@ -217,46 +215,34 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     """Per tick k: reading k -> status k -> demand k -> commands k. After the last tick the
     plant's closing reading (tick n_ticks) is answered with a closing status: the controller as
     the run left it, which the recorder needs for the last tick's row."""
-    timeout_s = settings.lockstep_timeout_s
     n_ticks = agent.scenario.n_ticks
     events = ScriptedEvents(agent.scenario, agent.farm_id)
+    wait = LockstepWait(bus, stop, settings.lockstep_timeout_s, plant_alive)
     readings: dict[int, SensorReading] = {}
     demands: dict[int, TurbineDemand] = {}
     last: list = []  # the outputs someone may still be waiting for, re-sent while we wait
-    plant_seen = False
+
+    def take(message) -> None:
+        if isinstance(message, SensorReading):
+            readings.setdefault(message.tick, message)
+        elif isinstance(message, TurbineDemand):
+            demands.setdefault(message.tick, message)
+
+    def resend() -> None:
+        for message in last:
+            bus.publish(message)
 
     def wait_for(tick: int, inbox: dict, who: str, wait_s: float):
-        nonlocal plant_seen
-        deadline_s = time.monotonic() + wait_s
-        resend_s = time.monotonic() + RESEND_INTERVAL_S
-        while tick not in inbox:
-            message = bus.receive(timeout_s=DEFAULT_POLL_S)
-            if stop.is_set():
-                return None
-            if isinstance(message, SensorReading):
-                if message.tick >= tick:
-                    readings.setdefault(message.tick, message)
-            elif isinstance(message, TurbineDemand):
-                if message.tick >= tick:
-                    demands.setdefault(message.tick, message)
-            if tick in inbox:
-                break
-            plant_up = bool(plant_alive.alive())
-            plant_seen = plant_seen or plant_up
-            if plant_seen and not plant_up:
-                raise LockstepTimeout(f"the plant left before tick {tick}", ["plant"], timeout_s)
-            now_s = time.monotonic()
-            if now_s > deadline_s:
-                raise LockstepTimeout(f"waiting for the inputs of tick {tick}", [who], wait_s)
-            if now_s > resend_s:
-                for message in last:
-                    bus.publish(message)
-                resend_s = now_s + RESEND_INTERVAL_S
+        for old in [k for k in inbox if k < tick]:  # copies of ticks already done
+            del inbox[old]
+        if not wait.until(lambda: tick in inbox, take, what=f"waiting for the inputs of tick {tick}",
+                          missing=lambda: [who], resend=resend, tick=tick, wait_s=wait_s):
+            return None
         return inbox.pop(tick)
 
     for tick in range(n_ticks + 1):
         # Tick 0 also covers the plant's and the farm controller's waits for everyone at start.
-        wait_s = 2 * timeout_s if tick == 0 else timeout_s
+        wait_s = 2 * settings.lockstep_timeout_s if tick == 0 else settings.lockstep_timeout_s
         reading = wait_for(tick, readings, "plant", wait_s)
         if reading is None:
             return {"interrupted": True, "ticks": tick}
@@ -277,14 +263,7 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
             return {"interrupted": True, "ticks": tick}
         last = [bus.publish(agent.step(reading, demand.p_dem_w, "farm"))]
     # Done: stay until the plant has what it needs and leaves (re-sending if it still waits).
-    deadline_s = time.monotonic() + 2 * timeout_s
-    resend_s = time.monotonic() + RESEND_INTERVAL_S
-    while plant_alive.alive() and not stop.is_set() and time.monotonic() < deadline_s:
-        bus.receive(timeout_s=DEFAULT_POLL_S)
-        if time.monotonic() > resend_s:
-            for message in last:
-                bus.publish(message)
-            resend_s = time.monotonic() + RESEND_INTERVAL_S
+    wait.linger(lambda message: None, resend)
     return {"ticks": n_ticks}
 
 

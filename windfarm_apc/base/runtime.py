@@ -48,7 +48,7 @@ import zenoh
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from windfarm_apc.base import protocol
-from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.settings import FarmId, ServiceSettings, settings_from_args
 
@@ -179,6 +179,72 @@ def wait_for_participants(tracker, names: Mapping[str, str], timeout_s: float,
     tracker.wait_until(lambda alive: set(names) <= alive, timeout_s, stop)
     alive = tracker.alive()
     return [name for key, name in names.items() if key not in alive]
+
+
+class LockstepWait:
+    """The waits of a lockstep participant, one loop for all: receive and take messages until
+    what it waits for is there, re-publishing its last outputs every ``RESEND_INTERVAL_S``
+    (the module docstring says why), and fail naming who did not answer after the timeout.
+    With ``plant_alive`` (the plant's liveliness), a plant that was seen and then left ends
+    the wait at once: the run is over, nobody will answer."""
+
+    def __init__(self, bus, stop: threading.Event, timeout_s: float, plant_alive=None) -> None:
+        self.bus = bus
+        self.stop = stop
+        self.timeout_s = timeout_s
+        self.plant_alive = plant_alive
+        self._plant_seen = False
+
+    def until(self, done: Callable[[], bool], take: Callable[[Any], None], *, what: str,
+              missing: Callable[[], list[str]], resend: Callable[[], None] = lambda: None,
+              tick: int | None = None, wait_s: float | None = None,
+              check: Callable[[], None] | None = None) -> bool:
+        """Wait until ``done()``: each message received goes to ``take``; ``check`` (if given)
+        may raise after each; ``resend`` runs every ``RESEND_INTERVAL_S``. False if the
+        service was asked to stop; LockstepTimeout (``what``, ``missing()``) after ``wait_s``
+        (default: the timeout)."""
+        wait_s = self.timeout_s if wait_s is None else wait_s
+        now_s = time.monotonic()
+        deadline_s, resend_s = now_s + wait_s, now_s + RESEND_INTERVAL_S
+        while not done():
+            message = self.bus.receive(timeout_s=DEFAULT_POLL_S)
+            if self.stop.is_set():
+                return False
+            if message is not None:
+                take(message)
+            if done():
+                break
+            if check is not None:
+                check()
+            self._check_plant(tick)
+            now_s = time.monotonic()
+            if now_s > deadline_s:
+                raise LockstepTimeout(what, missing(), wait_s)
+            if now_s > resend_s:
+                resend()
+                resend_s = now_s + RESEND_INTERVAL_S
+        return True
+
+    def linger(self, take: Callable[[Any], None], resend: Callable[[], None]) -> None:
+        """After the last tick: stay while the plant is there (at most twice the timeout),
+        taking messages and re-sending the last outputs it may still wait for."""
+        now_s = time.monotonic()
+        deadline_s, resend_s = now_s + 2 * self.timeout_s, now_s + RESEND_INTERVAL_S
+        while self.plant_alive.alive() and not self.stop.is_set() and time.monotonic() < deadline_s:
+            message = self.bus.receive(timeout_s=DEFAULT_POLL_S)
+            if message is not None:
+                take(message)
+            if time.monotonic() > resend_s:
+                resend()
+                resend_s = time.monotonic() + RESEND_INTERVAL_S
+
+    def _check_plant(self, tick: int | None) -> None:
+        if self.plant_alive is None:
+            return
+        plant_up = bool(self.plant_alive.alive())
+        self._plant_seen = self._plant_seen or plant_up
+        if self._plant_seen and not plant_up:
+            raise LockstepTimeout(f"the plant left before tick {tick}", ["plant"], self.timeout_s)
 
 
 def emit(event: str, **fields: Any) -> None:
