@@ -15,9 +15,11 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,6 +28,7 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.support import Processes  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "bus.json"
@@ -42,30 +45,22 @@ def one_run(runtime: str, count: int) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     common = ["--zenoh-connect", endpoint]
     tool = [sys.executable, "-m", "windfarm_apc.tools.bus_tools"]
-    started = []
+    # the router and the echo service, their output drained to files (tests/support/processes.py)
+    children = Processes(tempfile.mkdtemp(prefix="bench-bus-"))
     try:
-        router = subprocess.Popen([*tool, "router", "--listen", endpoint], env=env, cwd=ROOT,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        started.append(router)
+        router = children.python_module("windfarm_apc.tools.bus_tools", "router", "--listen", endpoint,
+                                        env=env, name="router")
         wait_for_endpoint(endpoint, timeout_s=20.0)
-        echo = subprocess.Popen([*tool, "demo", *common], env=env, cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        started.append(echo)
-        assert '"ready"' in echo.stdout.readline(), "the demo service did not start"
+        echo = children.python_module("windfarm_apc.tools.bus_tools", "demo", *common, env=env, name="echo")
+        children.reader(echo).wait_for_event("ready", 20.0)
         echo_p, router_p = psutil.Process(echo.pid), psutil.Process(router.pid)
         echo_cpu0, router_cpu0 = _cpu_s(echo_p), _cpu_s(router_p)
         ping = subprocess.run([*tool, "ping", *common, "--count", str(count)], env=env, cwd=ROOT,
                               capture_output=True, text=True, timeout=300, check=True)
         echo_cpu_s, router_cpu_s = _cpu_s(echo_p) - echo_cpu0, _cpu_s(router_p) - router_cpu0
     finally:
-        for process in reversed(started):
-            process.terminate()
-        for process in reversed(started):
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+        children.stop_all()
+        shutil.rmtree(children.log_dir, ignore_errors=True)
     latency = next(json.loads(line) for line in ping.stdout.splitlines() if '"latency"' in line)
     # The ping's warm-up round trips count in the CPU too (a few percent of ``count``).
     return {

@@ -31,7 +31,6 @@ import platform
 import secrets
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -41,9 +40,9 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tests.support import BusWatcher  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
-from windfarm_apc.base.bus import Bus  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, SetpointCommand  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
@@ -66,54 +65,33 @@ def nearest_rank(values: list[float], q: float) -> float | None:
     return ordered[max(1, math.ceil(q / 100.0 * len(ordered))) - 1]
 
 
-class Watcher:
+class Watcher(BusWatcher):
     """Every clock tick, actuator command, setpoint command and farm state, stamped on arrival."""
 
     def __init__(self, endpoint: str, farm_id: str) -> None:
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=10_000), farm_id)
-        self.clock_s: dict[int, float] = {}
-        self.commands_s: dict[int, dict[str, float]] = {}
-        self.setpoints: list[SetpointCommand] = []
-        self.states: list[FarmState] = []
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
+        super().__init__(endpoint, farm_id, (ClockTick, ActuatorCommand, SetpointCommand, FarmState))
 
-    def __enter__(self) -> Watcher:
-        self.bus.open()
-        for cls in (ClockTick, ActuatorCommand, SetpointCommand, FarmState):
-            self.bus.subscribe(cls)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(5.0)
-        self.bus.close()
-
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            message = self.bus.receive(timeout_s=0.05)
-            if message is None:
-                continue
-            now_s = time.monotonic()
-            if isinstance(message, ClockTick):
-                self.clock_s.setdefault(message.tick, now_s)
-            elif isinstance(message, ActuatorCommand):
-                self.commands_s.setdefault(message.tick, {}).setdefault(message.turbine_id, now_s)
-            elif isinstance(message, SetpointCommand):
-                self.setpoints.append(message)
-            elif isinstance(message, FarmState):
-                self.states.append(message)
+    @property
+    def setpoints(self) -> list[SetpointCommand]:
+        with self.lock:
+            return [c for _, c in self.commands]
 
     def misses(self, start_s: float, end_s: float, turbines: tuple[str, ...]) -> dict:
         """Ticks k whose clock tick k+1 was seen in [start_s, end_s), and the turbines whose
         command of tick k came after it (or never)."""
+        clock_s: dict[int, float] = {}
+        commands_s: dict[int, dict[str, float]] = {}
+        with self.lock:
+            for arrival_s, tick in self.ticks:
+                clock_s.setdefault(tick.tick, arrival_s)
+            for arrival_s, command in self.actuator_commands:
+                commands_s.setdefault(command.tick, {}).setdefault(command.turbine_id, arrival_s)
         ticks = misses = 0
-        for tick, next_s in sorted((k - 1, s) for k, s in self.clock_s.items()):
-            if not (start_s <= next_s < end_s) or tick not in self.clock_s:
+        for tick, next_s in sorted((k - 1, s) for k, s in clock_s.items()):
+            if not (start_s <= next_s < end_s) or tick not in clock_s:
                 continue
             ticks += 1
-            got = self.commands_s.get(tick, {})
+            got = commands_s.get(tick, {})
             misses += sum(1 for t in turbines if got.get(t, math.inf) > next_s)
         return {"ticks": ticks, "turbine_misses": misses}
 
@@ -189,7 +167,7 @@ def order_checks(posts: list[dict], watcher: Watcher, final: dict) -> dict:
     # the farm's view: each state's newest applied id must not go back in the bus order
     seen_positions = []
     reference_matches = 0
-    for state in watcher.states:
+    for _, state in watcher.states:
         ids = [i for i in state.applied_command_ids if i in position]
         if not ids:
             continue

@@ -181,10 +181,15 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
     keep_logs = os.environ.get("BENCH_KEEP_LOGS")  # a folder to keep the services' logs in
     with tempfile.TemporaryDirectory(prefix="bench-networked-") as tmp, run_router(endpoint):
         work = keep_logs or tmp
-        probes = [subprocess.Popen([sys.executable, str(ROOT / "benchmarks" / "stall_probe.py"),
-                                    "--cpu", str(cpu), "--duration", str(duration_s + 60.0)],
-                                   stdout=subprocess.PIPE, text=True)
-                  for cpu in sorted(os.sched_getaffinity(0))]
+        # each probe's stalls to a file (read after it stopped): a pipe read only at the end
+        # could fill up on a stalling machine and block the probe
+        probe_paths = [Path(work) / f"stall-probe-{cpu}.out" for cpu in sorted(os.sched_getaffinity(0))]
+        probes = []
+        for cpu, path in zip(sorted(os.sched_getaffinity(0)), probe_paths):
+            with open(path, "w") as out:
+                probes.append(subprocess.Popen(
+                    [sys.executable, str(ROOT / "benchmarks" / "stall_probe.py"), "--cpu", str(cpu),
+                     "--duration", str(duration_s + 60.0)], stdout=out, text=True))
         children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
         try:
             watched = {c.spec.name: psutil.Process(c.pid) for c in children}
@@ -203,7 +208,9 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
             codes = launcher.stop_all(children)
             for probe in probes:
                 probe.terminate()
-        stalls = [json.loads(line) for probe in probes for line in probe.communicate()[0].splitlines()]
+        for probe in probes:
+            probe.wait()
+        stalls = [json.loads(line) for path in probe_paths for line in path.read_text().splitlines()]
         events = {c.spec.name: finished_events(c.stdout_path) for c in children}
     stats = events["plant"][-1] if events["plant"] else {}
     attributed = attribute_misses(stats, stalls, dt_s)

@@ -29,10 +29,8 @@ import math
 import os
 import platform
 import secrets
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -43,9 +41,9 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tests.support import BusWatcher, Farm, router_spec  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint, zenoh_config
-from windfarm_apc.base.bus import Bus  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, TurbineDemand  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
@@ -59,52 +57,32 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-class TickWatcher:
+class TickWatcher(BusWatcher):
     """Per tick: which control messages of the loop reached this session, and when.
 
     A tick k is complete when the clock tick k, every turbine's actuator command k, every
     turbine's demand k+1 and the farm state k arrived; a command k seen after clock tick k+1
-    is a (watched) deadline miss.
+    is a (watched) deadline miss. Only these per-tick marks are kept, not the messages: the
+    soak runs for half an hour.
     """
 
     def __init__(self, endpoint: str, farm_id: str, turbines: tuple[str, ...]) -> None:
+        super().__init__(endpoint, farm_id, (ClockTick, ActuatorCommand, TurbineDemand, FarmState))
         self.turbines = turbines
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=10_000), farm_id)
         self.clock_s: dict[int, float] = {}
-        self.commands: dict[int, dict[str, float]] = {}
-        self.demands: dict[int, set[str]] = {}
-        self.states: set[int] = set()
-        self.lock = threading.Lock()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.commands_s: dict[int, dict[str, float]] = {}
+        self.demand_turbines: dict[int, set[str]] = {}
+        self.state_ticks: set[int] = set()
 
-    def __enter__(self) -> TickWatcher:
-        self.bus.open()
-        for cls in (ClockTick, ActuatorCommand, TurbineDemand, FarmState):
-            self.bus.subscribe(cls)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(5.0)
-        self.bus.close()
-
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            message = self.bus.receive(timeout_s=0.05)
-            if message is None:
-                continue
-            now_s = time.monotonic()
-            with self.lock:
-                if isinstance(message, ClockTick):
-                    self.clock_s.setdefault(message.tick, now_s)
-                elif isinstance(message, ActuatorCommand):
-                    self.commands.setdefault(message.tick, {}).setdefault(message.turbine_id, now_s)
-                elif isinstance(message, TurbineDemand):
-                    self.demands.setdefault(message.tick, set()).add(message.turbine_id)
-                elif isinstance(message, FarmState):
-                    self.states.add(message.tick)
+    def on_message(self, arrival_s: float, message) -> None:
+        if isinstance(message, ClockTick):
+            self.clock_s.setdefault(message.tick, arrival_s)
+        elif isinstance(message, ActuatorCommand):
+            self.commands_s.setdefault(message.tick, {}).setdefault(message.turbine_id, arrival_s)
+        elif isinstance(message, TurbineDemand):
+            self.demand_turbines.setdefault(message.tick, set()).add(message.turbine_id)
+        elif isinstance(message, FarmState):
+            self.state_ticks.add(message.tick)
 
     def summary(self, first_tick: int, last_tick: int) -> dict:
         """Ticks first_tick .. last_tick (those with a successor clock tick seen)."""
@@ -112,11 +90,11 @@ class TickWatcher:
         with self.lock:
             ticks = [k for k in range(first_tick, last_tick + 1) if k + 1 in self.clock_s]
             no_clock = sum(1 for k in range(first_tick, last_tick + 1) if k not in self.clock_s)
-            missing_commands = sum(n - len(self.commands.get(k, {})) for k in ticks)
-            missing_demands = sum(n - len(self.demands.get(k + 1, set())) for k in ticks)
-            missing_states = sum(1 for k in ticks if k not in self.states)
+            missing_commands = sum(n - len(self.commands_s.get(k, {})) for k in ticks)
+            missing_demands = sum(n - len(self.demand_turbines.get(k + 1, set())) for k in ticks)
+            missing_states = sum(1 for k in ticks if k not in self.state_ticks)
             late = sum(1 for k in ticks for t in self.turbines
-                       if self.commands.get(k, {}).get(t, math.inf) > self.clock_s[k + 1])
+                       if self.commands_s.get(k, {}).get(t, math.inf) > self.clock_s[k + 1])
         return {"ticks": len(ticks), "clock_ticks_missing": no_clock,
                 "actuator_commands_missing": missing_commands,
                 "demands_missing": missing_demands, "farm_states_missing": missing_states,
@@ -177,20 +155,18 @@ def main() -> int:
     samples: dict[str, dict[str, list]] = {}
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as work:
         work_path = Path(work)
-        router_log = open(work_path / "router.err", "w")
-        router = subprocess.Popen([sys.executable, "-m", "windfarm_apc.tools.bus_tools", "router", "--listen", endpoint],
-                                  cwd=ROOT, stdout=subprocess.DEVNULL, stderr=router_log)
-        children: list[launcher.Child] = []
+        plan = launcher.LaunchPlan(
+            scenario=SCENARIO, clock="realtime", connect=endpoint, turbine_ids=turbines,
+            extra_args=("--dt-s", repr(args.dt)), api_port=api_port, api_token=secrets.token_urlsafe(24),
+            telemetry_args=("--viewer", "none", "--run-dir", str(work_path / "run")))
+        # the router (its own process), then every service of `up`; output to files in work_path
+        farm = Farm(plan, work_path, builders=launcher.SERVICES, router=router_spec(endpoint))
         try:
-            wait_for_endpoint(endpoint, 15.0)
-            plan = launcher.LaunchPlan(
-                scenario=SCENARIO, clock="realtime", connect=endpoint, turbine_ids=turbines,
-                extra_args=("--dt-s", repr(args.dt)), api_port=api_port, api_token=secrets.token_urlsafe(24),
-                telemetry_args=("--viewer", "none", "--run-dir", str(work_path / "run")))
+            farm.start_router()
             with TickWatcher(endpoint, scenario.farm_id, turbines) as watcher:
-                children = [launcher.Child.start(spec, log_dir=work_path)
-                            for spec in launcher.farm_specs(plan, launcher.SERVICES)]
-                watched = {"router": psutil.Process(router.pid),
+                farm.start_all(timeout_s=60.0)
+                children = list(farm.children.values())
+                watched = {"router": psutil.Process(farm.router.pid),
                            **{c.spec.name: psutil.Process(c.pid) for c in children}}
                 url = f"http://127.0.0.1:{api_port}"
                 with httpx.Client(base_url=url, timeout=5.0) as http:
@@ -241,19 +217,12 @@ def main() -> int:
                                   flush=True)
                         time.sleep(max(0.0, start_s + len(samples["plant"]["t_s"]) * sample_s - time.monotonic()))
                     last_tick = http.get("/v1/farm").json()["tick"] - 1
-                codes = launcher.stop_all(children)
+                codes = farm.stop(router=False)
                 time.sleep(0.5)  # the last messages reach the watcher
                 bus = watcher.summary(first_tick, last_tick)
         finally:
-            launcher.stop_all(children)
-            if router.poll() is None:
-                router.terminate()
-                try:
-                    router.wait(10.0)
-                except subprocess.TimeoutExpired:
-                    router.kill()
-            router_log.close()
-        events = {c.spec.name: read_json_events(c.stdout_path) for c in children}
+            farm.stop()
+        events = {c.spec.name: read_json_events(c.stdout_path) for c in farm.children.values()}
         trace_parts = len(list((work_path / "run").glob("trace.parts/*"))) if (work_path / "run").exists() else 0
     finished = {name: next((e for e in reversed(evs) if e.get("event") in ("finished", "stopped")), {})
                 for name, evs in events.items()}
@@ -269,7 +238,7 @@ def main() -> int:
     results.update({
         "complete": True,
         "elapsed_s": duration_s,
-        "exit_codes": {"router": router.returncode, **codes},
+        "exit_codes": {"router": farm.router.process.returncode, **codes},
         "memory": {n: growth(s["t_s"], s["rss_mb"], warmup_s) for n, s in samples.items() if s["rss_mb"]},
         "fds": {n: {"first": s["fds"][0], "last": s["fds"][-1], "max": max(s["fds"])}
                 for n, s in samples.items() if s["fds"]},

@@ -23,6 +23,7 @@ if str(REPO_ROOT) not in sys.path:  # ``tests.support`` whatever the directory p
 
 # the children's output goes to files (tests/support/processes.py); imported here for the tests
 # that take them from conftest
+from tests.support.farm import Farm
 from tests.support.processes import (
     PYTHON,
     STOP_GRACE_S,
@@ -32,7 +33,7 @@ from tests.support.processes import (
     stop_process,
 )
 
-__all__ = ["PYTHON", "REPO_ROOT", "STOP_GRACE_S", "LineReader", "LogReader", "Processes",
+__all__ = ["PYTHON", "REPO_ROOT", "Farm", "STOP_GRACE_S", "LineReader", "LogReader", "Processes",
            "stop_process"]
 
 
@@ -56,6 +57,24 @@ def processes(tmp_path) -> Iterator[Processes]:
         yield tracker
     finally:
         tracker.stop_all()
+
+
+@pytest.fixture
+def make_farm(tmp_path) -> Iterator[Callable[..., Farm]]:
+    """``make_farm(plan, **options)`` -> a :class:`tests.support.Farm` of the launcher's specs
+    for ``plan`` (not started yet), its logs in ``tmp_path``; stopped when the test ends."""
+    farms: list[Farm] = []
+
+    def make(plan, **options) -> Farm:
+        farm = Farm(plan, tmp_path / f"farm-{len(farms)}", **options)
+        farms.append(farm)
+        return farm
+
+    try:
+        yield make
+    finally:
+        for farm in farms:
+            farm.stop()
 
 
 class Router:

@@ -24,7 +24,7 @@ import httpx
 import psutil
 import pytest
 import zenoh
-from conftest import PYTHON, REPO_ROOT, LineReader, Processes, stop_process
+from conftest import PYTHON, REPO_ROOT, Processes, stop_process
 
 from windfarm_apc.base import access, protocol
 from windfarm_apc.base.zenoh_config import free_tcp_port
@@ -74,19 +74,6 @@ def open_session(config: dict) -> zenoh.Session:
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
 
 
-def spawn_logged(processes: Processes, log_path: Path, module: str, *args: str,
-                 env: dict[str, str] | None = None) -> subprocess.Popen:
-    """``python -m module args`` with stdout read by the test and stderr (the log) to a file,
-    so a chatty log never fills a pipe."""
-    with open(log_path, "w") as log:
-        process = subprocess.Popen([PYTHON, "-m", module, *args], cwd=REPO_ROOT,
-                                   env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-                                   stdout=subprocess.PIPE, stderr=log, text=True)
-    processes.started.append(process)
-    processes.readers[process.pid] = LineReader(process.stdout)
-    return process
-
-
 def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
@@ -128,7 +115,7 @@ def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
     endpoint = f"tls/127.0.0.1:{port}"
     config_file = directory / "router.json5"
     config_file.write_text(json.dumps(router_config(pki, endpoint)))
-    tracker = Processes()
+    tracker = Processes(directory / "children")
     try:
         router = tracker.python_module("windfarm_apc.tools.bus_tools", "router", "--config-file", str(config_file))
         tracker.reader(router).wait_for_event("ready", 15.0)
@@ -429,10 +416,9 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
         return ["--zenoh-config-file", str(secure_router.client_file(identity)), "--farm-id", farm_id,
                 "--zenoh-connect-timeout-ms", "5000", "--log-level", "DEBUG"]
 
-    logs = tmp_path
-
     def start(name: str, module: str, *extra: str, env: dict[str, str] | None = None) -> None:
-        started[name] = spawn_logged(processes, logs / f"{name}.log", module, *extra, env=env)
+        # stdout and stderr to files (tests/support/processes.py), read after the child exited
+        started[name] = processes.python_module(module, *extra, env=env, name=name)
 
     started: dict[str, subprocess.Popen] = {}
     start("plant", "windfarm_apc_services.plant", *args("plant"), "--clock", "realtime")
@@ -473,12 +459,11 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
     codes = {name: stop_process(process) for name, process in started.items()}
     assert all(code == 0 for code in codes.values()), codes
     for name, process in started.items():
-        reader = processes.reader(process)
-        reader.join()
-        output = "\n".join(reader.lines) + (logs / f"{name}.log").read_text()
+        processes.reader(process).join()
+        output = processes.stdout(process) + processes.stderr(process)
         assert token not in output, f"{name} wrote the API token"
     # the API's log does record the requests, with their headers' status (not vacuous)
-    api_log = (logs / "tso_api.log").read_text()
+    api_log = processes.stderr(started["tso_api"])
     assert api_log.count("POST /v1/setpoints") == 2 and " 401" in api_log
 
 

@@ -403,7 +403,7 @@ def test_service_exits_0_within_5_s_of_a_signal(processes, router_endpoint, clie
     assert exit_s < 5.0
     stopped = processes.reader(demo).wait_for_event("stopped", 2.0)
     assert stopped["accepted"] >= 5
-    assert signal.Signals(signum).name in demo.stderr.read()
+    assert signal.Signals(signum).name in processes.stderr(demo)
 
 
 def test_service_runner_turns_signals_into_a_stop_event() -> None:

@@ -15,19 +15,16 @@ every reason it met.
 from __future__ import annotations
 
 import json
-import os
 import random
 import re
-import subprocess
 import time
 import uuid
 from collections import Counter
 from collections.abc import Callable
-from pathlib import Path
 
 import httpx
 import pytest
-from conftest import PYTHON, REPO_ROOT, LineReader, Processes, stop_process
+from conftest import stop_process
 
 from windfarm_apc_services.farm_controller.tso_link import TSO_MESSAGE_TYPES
 from windfarm_apc.base import protocol
@@ -130,18 +127,6 @@ def test_the_hostile_payloads_are_what_they_claim() -> None:
 # ---------------------------------------------------------------------------- the farm
 
 
-def spawn_logged(processes: Processes, log_path: Path, module: str, *args: str,
-                 env: dict[str, str] | None = None) -> subprocess.Popen:
-    """``python -m module args``, stdout read by the test, stderr (the log) to a file."""
-    with open(log_path, "w") as log:
-        process = subprocess.Popen([PYTHON, "-m", module, *args], cwd=REPO_ROOT,
-                                   env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-                                   stdout=subprocess.PIPE, stderr=log, text=True)
-    processes.started.append(process)
-    processes.readers[process.pid] = LineReader(process.stdout)
-    return process
-
-
 class Watch:
     """Latest tick seen per stream (farm state, each turbine's status, the clock)."""
 
@@ -183,18 +168,19 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
     common = ["--zenoh-connect", router_endpoint, "--farm-id", farm_id, "--zenoh-connect-timeout-ms", "5000"]
     farm = [*common, "--clock", "realtime"]
     port = free_tcp_port()
-    started = {"plant": spawn_logged(processes, tmp_path / "plant.log", "windfarm_apc_services.plant", *farm)}
+    # stdout and stderr (the log) of each to files (tests/support/processes.py)
+    started = {"plant": processes.python_module("windfarm_apc_services.plant", *farm, name="plant")}
     for turbine_id in TURBINES:
-        started[f"agent-{turbine_id}"] = spawn_logged(
-            processes, tmp_path / f"agent-{turbine_id}.log", "windfarm_apc_services.turbine_agent", *farm,
-            "--turbine-id", turbine_id)
-    started["farm_controller"] = spawn_logged(processes, tmp_path / "farm_controller.log",
-                                              "windfarm_apc_services.farm_controller", *farm)
-    started["tso_api"] = spawn_logged(processes, tmp_path / "tso_api.log", "windfarm_apc_services.tso_api", *common,
-                                      "--scenario", "study-realtime", "--api-port", str(port),
-                                      "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": TOKEN})
-    started["telemetry"] = spawn_logged(processes, tmp_path / "telemetry.log", "windfarm_apc_services.telemetry",
-                                        *common, "--viewer", "none", "--no-trace")
+        started[f"agent-{turbine_id}"] = processes.python_module(
+            "windfarm_apc_services.turbine_agent", *farm, "--turbine-id", turbine_id, name=f"agent-{turbine_id}")
+    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *farm,
+                                                         name="farm_controller")
+    started["tso_api"] = processes.python_module("windfarm_apc_services.tso_api", *common,
+                                                 "--scenario", "study-realtime", "--api-port", str(port),
+                                                 "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": TOKEN},
+                                                 name="tso_api")
+    started["telemetry"] = processes.python_module("windfarm_apc_services.telemetry", *common,
+                                                   "--viewer", "none", "--no-trace", name="telemetry")
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 30.0)
 
@@ -257,7 +243,7 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
         rejected = {k: v for k, v in counts.items() if k not in ("accepted", "queue_overflows") and v}
         assert rejected == dict(expected[name]), name
         assert counts["accepted"] > 0, name
-        log = (tmp_path / f"{name}.log").read_text()
+        log = processes.stderr(process)
         for reason in expected[name]:
             assert re.search(rf"dropped payload on windfarm/{farm_id}/\S+: {reason}\b", log), (name, reason)
     assert not expected["agent-T1"]  # the control: nothing was sent to T1's keys

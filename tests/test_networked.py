@@ -15,6 +15,7 @@ from windfarm_apc.tools.networked import run_networked
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc.base.trace import sort_trace
+from windfarm_apc.tools.launcher import LaunchPlan
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -44,43 +45,44 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     assert run["recorder"]["decoder"]["accepted"] == (scenario.n_ticks + 1) * 2 * n + scenario.n_ticks
 
 
-def _farm(processes, endpoint: str, farm_id: str, clock: str, turbines, *extra: str,
-          plant_args=()) -> dict:
-    args = ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--clock", clock,
-            "--zenoh-connect-timeout-ms", "5000", *extra]
-    started = {"plant": processes.python_module("windfarm_apc_services.plant", *args, *plant_args)}
-    for turbine_id in turbines:
-        started[turbine_id] = processes.python_module("windfarm_apc_services.turbine_agent", *args,
-                                                      "--turbine-id", turbine_id)
-    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *args)
-    return started
+def _farm(make_farm, endpoint: str, farm_id: str, clock: str, turbines, *extra: str,
+          plant_args=(), **plan):
+    """The launcher's plant, agents of ``turbines`` and farm controller of the default scenario
+    (started, not waited for)."""
+    plan = LaunchPlan(scenario=runtime.DEFAULT_SCENARIO, clock=clock, connect=endpoint,
+                      turbine_ids=tuple(turbines), farm_id=farm_id,
+                      extra_args=("--zenoh-connect-timeout-ms", "5000", *extra), **plan)
+    farm = make_farm(plan, extra_args={"plant": plant_args})
+    for name in farm.specs:
+        farm.start(name, wait_ready=False)
+    return farm
 
 
 def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
-    processes, router_endpoint, farm_id
+    make_farm, router_endpoint, farm_id
 ) -> None:
     timeout_s = 1.5
-    farm = _farm(processes, router_endpoint, farm_id, "lockstep", ("T1", "T2"),
-                 "--lockstep-timeout-s", str(timeout_s))
-    for process in farm.values():
-        processes.reader(process).wait_for_event("ready", 15.0)
+    farm = _farm(make_farm, router_endpoint, farm_id, "lockstep", ("T1", "T2"),
+                 lockstep_timeout_s=timeout_s)
+    for name in farm.specs:
+        farm.reader(name).wait_for_event("ready", 15.0)
     ready_s = time.monotonic()
-    plant_code = farm["plant"].wait(timeout_s + 5.0)
+    plant_code = farm.process("plant").wait(timeout_s + 5.0)
     plant_exit_s = time.monotonic() - ready_s
     assert plant_code == 1
     assert plant_exit_s < timeout_s + 3.0
-    failed = processes.reader(farm["plant"]).wait_for_event("failed", 1.0)
+    failed = farm.reader("plant").wait_for_event("failed", 1.0)
     assert failed["missing"] == ["turbine T3"]
     assert "T3" in failed["reason"] and "1.5 s" in failed["reason"]
-    assert "turbine T3" in farm["plant"].stderr.read()
-    controller_code = farm["farm_controller"].wait(2 * timeout_s + 5.0)
+    assert "turbine T3" in farm.stderr("plant")
+    controller_code = farm.process("farm-controller").wait(2 * timeout_s + 5.0)
     assert controller_code == 1
     # (by then T1 and T2 have left too: the controller names whoever is not live)
-    assert "turbine T3" in processes.reader(farm["farm_controller"]).wait_for_event("failed", 1.0)["missing"]
+    assert "turbine T3" in farm.reader("farm-controller").wait_for_event("failed", 1.0)["missing"]
     # The agents that were there notice the plant leave and fail too: nothing hangs.
     for turbine_id in ("T1", "T2"):
-        assert farm[turbine_id].wait(2 * timeout_s + 5.0) == 1
-        assert processes.reader(farm[turbine_id]).wait_for_event("failed", 1.0)["missing"] == ["plant"]
+        assert farm.process(f"turbine-{turbine_id}").wait(2 * timeout_s + 5.0) == 1
+        assert farm.reader(f"turbine-{turbine_id}").wait_for_event("failed", 1.0)["missing"] == ["plant"]
 
 
 def test_run_networked_fails_naming_the_turbine_that_never_answered() -> None:
@@ -107,15 +109,14 @@ def test_run_networked_fails_naming_the_turbine_that_never_answered() -> None:
 
 
 def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
-    processes, router_endpoint, farm_id
+    make_farm, router_endpoint, farm_id
 ) -> None:
     dt_s, ticks = 0.05, 40
     # The plant waits (up to --startup-wait-s) for everyone to be live, then keeps time.
-    farm = _farm(processes, router_endpoint, farm_id, "realtime", TURBINES, "--dt-s", str(dt_s),
+    farm = _farm(make_farm, router_endpoint, farm_id, "realtime", TURBINES, "--dt-s", str(dt_s),
                  plant_args=("--stop-after-ticks", str(ticks)))
-    plant = farm["plant"]
-    assert plant.wait(30.0) == 0
-    finished = processes.reader(plant).wait_for_event("finished", 1.0)
+    assert farm.process("plant").wait(30.0) == 0
+    finished = farm.reader("plant").wait_for_event("finished", 1.0)
     assert finished["ticks"] == ticks
     # Wall speed: 40 ticks of 50 ms take 2 s (loose bounds: the machine is shared).
     assert finished["wall_time_s"] == pytest.approx(ticks * dt_s, rel=0.15)

@@ -133,16 +133,18 @@ def test_in_process_run_with_a_recorder_writes_the_trace_it_returns(tmp_path) ->
 def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path) -> None:
     """SIGKILL a real ``windfarm-apc simulate``: what is on disk is complete up to a tick."""
     out = tmp_path / "run"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5",
-         "--duration", "3600", "--out", str(out)],
-        cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    stderr_path = tmp_path / "simulate.err"  # a file: a pipe read only on failure could fill up
+    with open(stderr_path, "wb") as stderr:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5",
+             "--duration", "3600", "--out", str(out)],
+            cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=stderr,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         parts_dir = out / recording.PARTS_DIR
         deadline = time.monotonic() + 60.0
         while len(list(parts_dir.glob("part-*.parquet"))) < 3:
-            assert process.poll() is None, process.stderr.read().decode()
+            assert process.poll() is None, stderr_path.read_text()
             assert time.monotonic() < deadline, "no trace parts after 60 s"
             time.sleep(0.05)
         process.send_signal(signal.SIGKILL)
@@ -151,7 +153,6 @@ def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path)
         if process.poll() is None:
             process.kill()
             process.wait(10.0)
-        process.stderr.close()
     assert process.returncode == -signal.SIGKILL
     assert not (out / "trace.parquet").exists()  # it never finished
     table = read_run_trace(out)

@@ -16,6 +16,9 @@ import pytest
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
+from windfarm_apc.tools.launcher import LaunchPlan
+
+from tests.support import Farm
 from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
@@ -29,18 +32,14 @@ def farm_args(endpoint: str, farm_id: str, clock: str, *extra: str) -> list[str]
             "--zenoh-connect-timeout-ms", "5000", *extra]
 
 
-def start_farm(processes, endpoint: str, farm_id: str, clock: str, *extra: str) -> dict:
-    """Plant, three agents and the farm controller of study-realtime; waits for each "ready"."""
-    args = farm_args(endpoint, farm_id, clock, *extra)
-    started = {"plant": processes.python_module("windfarm_apc_services.plant", *args)}
-    for turbine_id in TURBINES:
-        started[turbine_id] = processes.python_module(
-            "windfarm_apc_services.turbine_agent", *args, "--turbine-id", turbine_id
-        )
-    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *args)
-    for process in started.values():
-        processes.reader(process).wait_for_event("ready", 15.0)
-    return started
+def start_farm(make_farm, endpoint: str, farm_id: str, clock: str, *extra: str) -> Farm:
+    """Plant, three agents and the farm controller of study-realtime, from the launcher's plan;
+    waits for each "ready"."""
+    plan = LaunchPlan(scenario="study-realtime", clock=clock, connect=endpoint, turbine_ids=TURBINES,
+                      farm_id=farm_id, extra_args=("--zenoh-connect-timeout-ms", "5000", *extra))
+    farm = make_farm(plan)
+    farm.start_all(timeout_s=15.0)
+    return farm
 
 
 def receive_until(bus: Bus, predicate, timeout_s: float = 10.0):
@@ -61,29 +60,29 @@ def receive_until(bus: Bus, predicate, timeout_s: float = 10.0):
     ids=["realtime-SIGINT", "realtime-SIGTERM", "lockstep-SIGTERM"],
 )
 def test_every_service_exits_0_within_5_s_of_a_signal_while_running(
-    processes, router_endpoint, client_config, farm_id, clock, signum
+    make_farm, router_endpoint, client_config, farm_id, clock, signum
 ) -> None:
     extra = ["--dt-s", "0.05"] if clock == "realtime" else ["--duration", "3000"]
     with Bus(client_config(), farm_id) as watcher:
         watcher.subscribe(FarmState)
-        farm = start_farm(processes, router_endpoint, farm_id, clock, *extra)
+        farm = start_farm(make_farm, router_endpoint, farm_id, clock, *extra)
         # The farm is running: states of several ticks come out of the whole loop.
         first = receive_until(watcher, lambda m: isinstance(m, FarmState))
         receive_until(watcher, lambda m: isinstance(m, FarmState) and m.tick >= first.tick + 5)
     signalled_s = time.monotonic()
-    for process in farm.values():
-        process.send_signal(signum)
-    for name, process in farm.items():
+    for child in farm.children.values():
+        child.process.send_signal(signum)
+    for name, child in farm.children.items():
         try:
-            code = process.wait(max(0.1, signalled_s + 5.0 - time.monotonic()))
+            code = child.process.wait(max(0.1, signalled_s + 5.0 - time.monotonic()))
         except subprocess.TimeoutExpired:
             code = None
         assert code == 0, f"{name} exited with {code} (None: still running 5 s after the signal)"
     assert time.monotonic() - signalled_s < 5.0
-    for name, process in farm.items():
-        finished = processes.reader(process).wait_for_event("finished", 2.0)
+    for name in farm.children:
+        finished = farm.reader(name).wait_for_event("finished", 2.0)
         assert finished["decoder"]["accepted"] > 0, name
-        assert signal.Signals(signum).name in process.stderr.read(), name
+        assert signal.Signals(signum).name in farm.stderr(name), name
 
 
 # ---------------------------------------------------------------------------- settings
@@ -176,7 +175,7 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
     assert decoder["too_large"] == 1
     assert finished["ticks"] == 3
     assert finished["stale_demands"] == 2  # readings 1 and 3 used the feed-forward demand
-    assert "dropped payload on " + key in agent.stderr.read()
+    assert "dropped payload on " + key in processes.stderr(agent)
 
 
 def test_the_plant_keeps_stepping_through_hostile_commands(

@@ -423,6 +423,7 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
         "--log-level", "WARNING", "--no-api", "--lockstep", "--duration", "8",
         "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir))
     assert up.wait(90.0) == 0
+    processes.reader(up).join()  # every line it printed
     lines = processes.reader(up).lines
     assert any("started telemetry" in line for line in lines), lines
     assert any(f"every tick is kept in {run_dir}" in line for line in lines)

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import statistics
 import subprocess
@@ -342,7 +343,7 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
     # would block them once full
     with open(tmp_path / "up.err", "w") as stderr:
         up = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--log-format", "json", "--router-listen",
              f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
             env=env, stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=REPO_ROOT)
     lines: list[str] = []
@@ -350,13 +351,14 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
         reader = threading.Thread(target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True)
         reader.start()
         deadline = time.monotonic() + 30.0
-        while not any(line.startswith("up: try: curl") for line in lines):
+        while not any(line.startswith("  try:") for line in lines):  # up's start-up block
             assert time.monotonic() < deadline and up.poll() is None, lines
             time.sleep(0.05)
-        token_line = next(line for line in lines if "API token (generated" in line)
-        token = token_line.rsplit(": ", 1)[1].strip()
+        token_line = next(line for line in lines if line.startswith("  API token:"))
+        assert "(generated; set WINDFARM_APC_API_TOKEN" in token_line
+        token = token_line.split(":", 1)[1].split()[0]
         assert len(token) >= 24
-        curl = next(line for line in lines if line.startswith("up: try: curl")).removeprefix("up: try: ").strip()
+        curl = next(line for line in lines if line.startswith("  try:")).split(":", 1)[1].strip()
         assert f"http://127.0.0.1:{port}/v1/setpoints" in curl and token in curl
         url = f"http://127.0.0.1:{port}"
         with httpx.Client(base_url=url, timeout=5.0) as http:
@@ -384,6 +386,7 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
             up.kill()
             up.wait(5.0)
         up.stdout.close()
-    assert any("tso-api stopped with code 0" in line for line in lines), lines
-    stopped = [line for line in lines if " stopped with code " in line]
-    assert len(stopped) >= 6 and all(line.endswith("stopped with code 0\n") for line in stopped), lines
+    # up's stop table: every service with its exit code
+    codes = {m.group(1): int(m.group(2)) for line in lines
+             if (m := re.match(r"^  (\S+) +(-?\d+)  ", line))}
+    assert codes.get("tso-api") == 0 and len(codes) >= 6 and set(codes.values()) == {0}, lines

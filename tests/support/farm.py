@@ -123,6 +123,14 @@ class Farm:
     def reader(self, name: str) -> LogReader:
         return self.readers[name]
 
+    def process(self, name: str):
+        """The ``subprocess.Popen`` of the child ``name`` (its last start)."""
+        return self.children[name].process
+
+    def stderr(self, name: str) -> str:
+        """What the child ``name`` (its last start) wrote to stderr so far: its log."""
+        return self.children[name].stderr_path.read_text(errors="replace")
+
     def signal(self, name: str, signum: int) -> float:
         """Send ``signum`` to ``name``; after a SIGKILL, once it is gone. Returns the monotonic time."""
         child = self.children[name]
@@ -135,14 +143,15 @@ class Farm:
     def kill(self, name: str) -> float:
         return self.signal(name, signal.SIGKILL)
 
-    def stop(self, grace_s: float = STOP_GRACE_S) -> dict[str, int]:
+    def stop(self, grace_s: float = STOP_GRACE_S, *, router: bool = True) -> dict[str, int]:
         """The launcher's stop: SIGTERM to every child, SIGKILL after ``grace_s``; the router
-        last. Returns the exit codes by name (a child stopped before keeps its code)."""
+        last (``router=False``: left running, for the last messages to arrive). Returns the
+        exit codes by name."""
         for child in self.children.values():
             if child.poll() is None:
                 child.process.send_signal(signal.SIGCONT)  # a frozen one must see its SIGTERM
         codes = stop_all(list(self.children.values()), grace_s)
-        if self.router is not None:
+        if router and self.router is not None:
             codes.update(stop_all([self.router], grace_s))
         for reader in self.readers.values():
             reader.join()

@@ -1,9 +1,11 @@
-"""Child processes of a test whose stdout and stderr go to files, never to pipes.
+"""Child processes of a test whose output is drained to files.
 
-A pipe nobody reads fills up (64 KiB on Linux) and then blocks the child on its next log line;
-a file never does, and it is still there to read after the child exited (the token-leak checks
-read them then). :class:`LogReader` follows a stdout file on a thread, so a test can wait for a
-JSON event line (``{"event": "ready", ...}``) as it did on a pipe.
+A pipe nobody reads fills up (64 KiB on Linux) and then blocks the child on its next log line.
+:class:`Processes` sends a child's stderr (its log) to a file and reads its stdout pipe on a
+thread (:class:`LineReader`, the JSON event lines a test waits for) that copies every line to a
+file too; both files are still there after the child exited, for the checks that read them then
+(a token that must not be in any log). :class:`LogReader` follows a stdout that is a file
+already (the launcher's ``Child.start(..., log_dir=...)``).
 """
 
 from __future__ import annotations
@@ -23,11 +25,14 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
 STOP_GRACE_S = 5.0  # a child gets this long to exit after SIGTERM before it is killed
-FOLLOW_PERIOD_S = 0.02  # how often a LogReader looks for new lines
+FOLLOW_PERIOD_S = 0.01  # how often a LogReader looks for new lines
 
 
 def stop_process(process: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> int:
-    """Terminate, wait, then kill: the launcher's recipe. Returns the exit code."""
+    """Terminate, wait, then kill: the launcher's recipe. Returns the exit code.
+
+    A stdout pipe is left to its :class:`LineReader`, which reads it to the end and closes it
+    (closed here, the lines still in the pipe would be lost)."""
     if process.poll() is None:
         process.send_signal(signal.SIGTERM)
         try:
@@ -35,7 +40,7 @@ def stop_process(process: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> in
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait(grace_s)
-    for stream in (process.stdout, process.stderr, process.stdin):
+    for stream in (process.stderr, process.stdin):
         if stream is not None:
             stream.close()
     return process.returncode
@@ -80,16 +85,28 @@ class _Lines:
 
 
 class LineReader(_Lines):
-    """Reads a child's stdout pipe on a thread (for a caller that made the pipe itself)."""
+    """Reads a child's stdout pipe on a thread, to its end; with ``copy_to``, writes every line
+    to that file as well."""
 
-    def __init__(self, stream) -> None:
+    def __init__(self, stream, copy_to: Path | None = None) -> None:
         super().__init__()
-        self._thread = threading.Thread(target=self._pump, args=(stream,), daemon=True)
+        self._thread = threading.Thread(target=self._pump, args=(stream, copy_to), daemon=True)
         self._thread.start()
 
-    def _pump(self, stream) -> None:
-        for line in iter(stream.readline, ""):
-            self._add([line.rstrip("\n")])
+    def _pump(self, stream, copy_to: Path | None) -> None:
+        copy = open(copy_to, "a") if copy_to is not None else None  # noqa: SIM115 (closed below)
+        try:
+            for line in iter(stream.readline, ""):
+                if copy is not None:
+                    copy.write(line)
+                    copy.flush()
+                self._add([line.rstrip("\n")])
+        except ValueError:  # the stream closed under us by its owner: the end as well
+            pass
+        finally:
+            if copy is not None:
+                copy.close()
+            stream.close()
         self._add([""])  # EOF marker
 
 
@@ -128,7 +145,8 @@ def _safe_name(text: str) -> str:
 class Processes:
     """Children of one test; whatever is still running at the end is stopped.
 
-    Each child's stdout and stderr go to ``<log_dir>/<n>-<name>.out`` and ``.err``."""
+    A child's stderr goes to ``<log_dir>/<n>-<name>.err``; its stdout is read as it comes
+    (``reader(process)``) and copied to ``<n>-<name>.out``."""
 
     def __init__(self, log_dir: str | Path | None = None) -> None:
         if log_dir is None:
@@ -144,13 +162,14 @@ class Processes:
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         base = self.log_dir / f"{len(self.started):02d}-{_safe_name(name or Path(args[-1]).name)}"
         out_path, err_path = base.with_suffix(".out"), base.with_suffix(".err")
-        # the child keeps its own copies of the descriptors: ours are closed at once
-        with open(out_path, "ab") as out, open(err_path, "ab") as err:
-            process = subprocess.Popen(list(args), cwd=REPO_ROOT, env=full_env,
-                                       stdin=subprocess.DEVNULL, stdout=out, stderr=err)
+        out_path.touch()
+        # the child keeps its own copy of the descriptor: ours is closed at once
+        with open(err_path, "ab") as err:
+            process = subprocess.Popen(list(args), cwd=REPO_ROOT, env=full_env, text=True,
+                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
         self.started.append(process)
         self.paths[process.pid] = (out_path, err_path)
-        self.readers[process.pid] = LogReader(out_path, process)
+        self.readers[process.pid] = LineReader(process.stdout, copy_to=out_path)
         return process
 
     def python_module(self, module: str, *args: str, env: dict[str, str] | None = None,
@@ -161,7 +180,9 @@ class Processes:
         return self.readers[process.pid]
 
     def stdout(self, process: subprocess.Popen) -> str:
-        """What the child wrote to stdout so far."""
+        """What the child wrote to stdout so far (all of it once it exited)."""
+        if process.poll() is not None:
+            self.readers[process.pid].join()
         return self.paths[process.pid][0].read_text(errors="replace")
 
     def stderr(self, process: subprocess.Popen) -> str:

@@ -77,13 +77,18 @@ class BusWatcher:
                 continue
             now = self.clock()
             with self.lock:
-                self.received[type(message)].append((now, message))
-                if isinstance(message, TurbineDemand):
-                    self.demands_by_tick.setdefault(message.tick, {}).setdefault(
-                        message.turbine_id, (now, message))
-                elif isinstance(message, SensorReading):
-                    self.readings_by_tick.setdefault(message.tick, {})[message.turbine_id] = message
+                self.on_message(now, message)
                 self.lock.notify_all()
+
+    def on_message(self, arrival_s: float, message) -> None:
+        """Keep ``message`` (called under the lock). A long run that needs only counts per tick
+        overrides it and keeps those instead."""
+        self.received[type(message)].append((arrival_s, message))
+        if isinstance(message, TurbineDemand):
+            self.demands_by_tick.setdefault(message.tick, {}).setdefault(
+                message.turbine_id, (arrival_s, message))
+        elif isinstance(message, SensorReading):
+            self.readings_by_tick.setdefault(message.tick, {})[message.turbine_id] = message
 
     # ------------------------------------------------------------------ waits
 
