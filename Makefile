@@ -22,7 +22,7 @@ run: $(STAMP)
 test: $(STAMP)
 	bash scripts/ensure_docker_compose.sh || true
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -ra $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -ra --durations=20 $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
