@@ -157,7 +157,8 @@ def shoot_up(args) -> int:
     web_port, grpc_port = free_tcp_port(), free_tcp_port()
     with tempfile.TemporaryDirectory(prefix="viewer-shot-") as run_dir:
         up = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--scenario", args.scenario,
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--log-format", "json",
+             "--scenario", args.scenario,
              "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-api",
              "--log-level", "WARNING", "--viewer", "web", "--web-port", str(web_port),
              "--grpc-port", str(grpc_port), "--run-dir", run_dir],

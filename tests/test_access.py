@@ -513,7 +513,7 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
         code = stop_process(process, grace_s=15.0)
         log.close()
     yield {"listeners": listeners, "ports": ports, "token": token, "code": code,
-           "output": log_path.read_text()}
+           "output": log_path.read_text(), "run_dir": run_dir}
 
 
 def _loopback(ip: str) -> bool:
@@ -529,8 +529,11 @@ def test_up_listens_on_loopback_only_and_never_prints_a_given_token(up_listeners
     assert exposed == {}, f"listening beyond loopback: {exposed}"
     assert up_listeners["code"] == 0
     output = up_listeners["output"]
-    assert "API token: the one in WINDFARM_APC_API_TOKEN" in output
-    assert up_listeners["token"] not in output
+    assert "API token:        the one in WINDFARM_APC_API_TOKEN" in output  # up's start-up block
+    # nor do the services' logs and events, kept in the run folder
+    logs = "".join(path.read_text() for path in (up_listeners["run_dir"] / "logs").iterdir())
+    assert "tso-api.err" in {path.name for path in (up_listeners["run_dir"] / "logs").iterdir()}
+    assert up_listeners["token"] not in output + logs
 
 
 @pytest.mark.xfail(strict=True, reason="rerun 0.41's serve_web_viewer binds 0.0.0.0 and takes no "

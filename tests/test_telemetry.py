@@ -419,7 +419,8 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
 
     run_dir, rrd = tmp_path / "run", tmp_path / "up.rrd"
     up = processes.python_module(
-        "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "windfarm_apc.tools.cli", "up", "--log-format", "json",  # the stream parsed below
+        "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
         "--log-level", "WARNING", "--no-api", "--lockstep", "--duration", "8",
         "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir))
     assert up.wait(90.0) == 0
@@ -498,7 +499,8 @@ def test_up_in_real_time_keeps_the_ticks_of_a_telemetry_killed_mid_run(processes
 
     run_dir = tmp_path / "run"
     up = processes.python_module(
-        "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+        "windfarm_apc.tools.cli", "up", "--log-format", "json",  # the stream parsed below
+        "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
         "--log-level", "WARNING", "--no-api", "--viewer", "none", "--run-dir", str(run_dir))
     reader = processes.reader(up)
     deadline = time.monotonic() + 40.0

@@ -343,7 +343,8 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
     # would block them once full
     with open(tmp_path / "up.err", "w") as stderr:
         up = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--log-format", "json", "--router-listen",
+            # the text format: the start-up block a person reads, the stop table
+            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
              f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
             env=env, stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=REPO_ROOT)
     lines: list[str] = []

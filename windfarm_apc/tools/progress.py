@@ -30,12 +30,14 @@ class LiveLine:
     """One status line on ``stream``: in place on a terminal, a line now and then elsewhere."""
 
     def __init__(self, stream=None, *, tty: bool | None = None, tty_interval_s: float = 1.0,
-                 log_interval_s: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 log_interval_s: float = 10.0, clock: Callable[[], float] = time.monotonic,
+                 first_at_once: bool = True) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = is_terminal(self.stream) if tty is None else bool(tty)
         self.interval_s = tty_interval_s if self.tty else log_interval_s
         self.clock = clock
-        self._shown_at: float | None = None
+        # first_at_once False: the first line waits one interval too (a short run shows none)
+        self._shown_at: float | None = None if first_at_once else clock()
         self._text = ""  # on a terminal: the line now shown (empty: none)
 
     def due(self) -> bool:
@@ -76,23 +78,25 @@ class Progress:
     """How far a long command is: ``step("case 3/10 ...")`` per unit of work, and
     :meth:`simulated` as the simulator's progress callback (simulated time / duration).
 
-    Writes to stderr (stdout keeps the command's results); use it as a context manager, or call
-    ``close`` at the end, so a terminal's last line is erased.
+    Writes to stderr (stdout keeps the command's results, printed through :meth:`print`); use it
+    as a context manager, or call ``close`` at the end, so a terminal's last line is erased.
     """
 
     def __init__(self, command: str, *, stream=None, tty: bool | None = None,
                  clock: Callable[[], float] = time.monotonic, **intervals: float) -> None:
         self.command = command
-        self.line = LiveLine(stream if stream is not None else sys.stderr, tty=tty, clock=clock,
-                             **intervals)
+        stream = stream if stream is not None else sys.stderr
+        tty = is_terminal(stream) if tty is None else bool(tty)
+        # in a log, nothing for a command done within the first interval
+        self.line = LiveLine(stream, tty=tty, clock=clock, first_at_once=tty, **intervals)
         self.clock = clock
         self.started_s = clock()
         self.label = ""
 
     def step(self, label: str) -> None:
-        """A new unit of work begins (shown at once on a terminal)."""
+        """A new unit of work begins (shown with the next line due)."""
         self.label = label
-        self.line.show(self._text(), force=self.line.tty)
+        self.line.show(self._text())
 
     def simulated(self, time_s: float, duration_s: float) -> None:
         """The simulator's callback: ``time_s`` of ``duration_s`` simulated so far."""
@@ -104,6 +108,12 @@ class Progress:
     def _text(self, detail: str = "") -> str:
         parts = [f"{self.command}:", self.label, detail, f"[{self.clock() - self.started_s:.0f} s]"]
         return " ".join(p for p in parts if p)
+
+    def print(self, text: str, file=None) -> None:
+        """A result line (stdout by default) that the progress line does not run into."""
+        self.line.clear()
+        print(text, file=file if file is not None else sys.stdout, flush=True)
+        self.line.restore()
 
     def close(self) -> None:
         self.line.close()

@@ -102,6 +102,7 @@ class ServiceOutput:
 
     def _take_log_line(self, line: str) -> list[LogLine]:
         classified = classify_log_line(line)
+        previous, self._last_level = self._last_level, None
         if classified is not None:
             self._in_traceback = False
             self._last_level = classified[0]
@@ -110,8 +111,8 @@ class ServiceOutput:
             return []
         if line.startswith("Traceback (most recent call last)"):
             self._in_traceback = True
-            # the traceback of a logged error (logger.exception): its ERROR line was shown
-            self._traceback_logged = self._last_level in ("ERROR", "CRITICAL")
+            # right after a logged error (logger.exception): its ERROR line was shown
+            self._traceback_logged = previous in ("ERROR", "CRITICAL")
             return []
         if self._in_traceback and line and not line[0].isspace():
             self._in_traceback = False  # the exception's line ends the traceback

@@ -97,7 +97,8 @@ class SimulationResult:
     summary: dict
 
 
-def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -> SimulationResult:
+def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
+                   progress=None) -> SimulationResult:
     """Run the scenario in this process; returns the trace and its summary.
 
     ``farm_controller``: a farm law other than the scenario's (an object with
@@ -106,6 +107,10 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
     ``recorder`` (e.g. a ``recording.ChunkedTraceWriter``) gets each tick's rows as soon as
     the tick is done (``recorder.add_tick(rows)``), so a crash keeps the ticks run so far;
     finishing it is the caller's job.
+
+    ``progress(time_s, duration_s)`` (e.g. ``windfarm_apc.tools.progress.Progress.simulated``)
+    is called after each tick with the simulated time done so far; the caller decides what to
+    show and how often.
     """
     dt_s = scenario.plant.dt_s
     ids = scenario.turbine_ids
@@ -187,6 +192,8 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None) -
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
         sensors = plant.step(pitch_cmd, torque_cmd)
+        if progress is not None:
+            progress((tick + 1) * dt_s, scenario.duration_s)
 
     wall_s = time.perf_counter() - wall_start
     table = rows.table()

@@ -484,6 +484,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         pool = multiprocessing.get_context("fork").Pool(args.workers)
         iterator = pool.imap_unordered(run_one, tasks)
+    from windfarm_apc.tools.progress import Progress
+
+    progress = Progress("bench control")  # on stderr: runs done / runs, wall time
+    progress.step(f"0/{len(tasks)} runs done")
     try:
         for done, res in enumerate(iterator, 1):
             results.append(res)
@@ -493,9 +497,11 @@ def run(args: argparse.Namespace) -> int:
                 f"{_fmt(m['above_limit_overall_mw'], 'above_limit_overall_mw')} MW, settling "
                 f"median {_fmt(m['settling_median_s'], 'settling_median_s')} s, thrust DEL "
                 f"{m['del_thrust_mean_kn']:.0f} kN ({m['wall_s']:.1f} s)")
-            print(f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed {res['seed']}: {detail}",
-                  flush=True)
+            progress.print(f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed "
+                           f"{res['seed']}: {detail}")
+            progress.step(f"{done}/{len(tasks)} runs done")
     finally:
+        progress.close()
         if pool is not None:
             pool.close()
             pool.join()

@@ -106,17 +106,20 @@ def table3_markdown(entries: list[dict], reference_mw: float = 10.0) -> str:
 def run(args: argparse.Namespace) -> int:
     from windfarm_apc.base import trace
     from windfarm_apc.tools.plotting import plt
+    from windfarm_apc.tools.progress import Progress
     from windfarm_apc.tools.simulator import run_in_process
 
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
-    for ti_pct in TURBULENCE_PCT:
-        for case in CASES:
+    runs = [(case, ti_pct) for ti_pct in TURBULENCE_PCT for case in CASES]
+    with Progress("paper") as progress:  # on stderr: "case 3/10 ..., 120/600 s simulated"
+        for n, (case, ti_pct) in enumerate(runs, 1):
             scenario = paper_scenario(case, ti_pct, args.duration, args.reference_mw)
-            result = run_in_process(scenario)
+            progress.step(f"case {n}/{len(runs)} (case {case}, TI {ti_pct} %)")
+            result = run_in_process(scenario, progress=progress.simulated)
             results[(case, ti_pct)] = result
-            print(f"case {case} TI {ti_pct} %: {result.summary['mean_power_mw']:.3f} MW, "
-                  f"RMS {result.summary['rms_error_mw']:.3f} MW", flush=True)
+            progress.print(f"case {case} TI {ti_pct} %: {result.summary['mean_power_mw']:.3f} MW, "
+                           f"RMS {result.summary['rms_error_mw']:.3f} MW")
 
     entries = []
     for ti_pct in TURBULENCE_PCT:

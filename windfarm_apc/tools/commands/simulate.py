@@ -45,18 +45,24 @@ def run(args: argparse.Namespace) -> int:
     from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
     from windfarm_apc.base.scenario import load_scenario
 
+    from windfarm_apc.tools.progress import Progress
+
     scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration,
                                                            seed=args.seed)
-    if args.networked:
-        from windfarm_apc.tools.networked import run_networked
+    # on stderr, for a long scenario: simulated time / duration (in process), or the wall time
+    with Progress("simulate") as progress:
+        if args.networked:
+            from windfarm_apc.tools.networked import run_networked
 
-        result = run_networked(scenario, trace_dir=args.out)  # DIR/trace.parquet
-    else:
-        from windfarm_apc.tools.simulator import run_in_process
+            progress.step(f"{scenario.name}, {scenario.duration_s:g} s through the services")
+            result = run_networked(scenario, trace_dir=args.out)  # DIR/trace.parquet
+        else:
+            from windfarm_apc.tools.simulator import run_in_process
 
-        recorder = ChunkedTraceWriter(args.out)
-        result = run_in_process(scenario, recorder=recorder)
-        recorder.finish()  # DIR/trace.parquet from the parts, which it removes
+            progress.step(scenario.name)
+            recorder = ChunkedTraceWriter(args.out)
+            result = run_in_process(scenario, recorder=recorder, progress=progress.simulated)
+            recorder.finish()  # DIR/trace.parquet from the parts, which it removes
     (args.out / "summary.json").write_text(json.dumps(result.summary, indent=1))
     s = result.summary
     print(f"{scenario.name}: mean power {s['mean_power_mw']:.3f} MW (reference "
