@@ -60,6 +60,7 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
     from windfarm_apc.base import factories
     from windfarm_apc_services.farm_controller.factories import build_farm_controller
     from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+    from windfarm_apc_services.plant.wind import wind_field_grid
     from windfarm_apc.tools import simulator
 
     farm_id = bus.farm_id
@@ -73,7 +74,7 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
     farm = build_farm_controller(scenario)
     reference = factories.reference_series_w(scenario)
     demands = factories.initial_demands_w(scenario, float(reference[0]))
-    x_axis, y_axis = protocol.wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m,
+    x_axis, y_axis = wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m,
                                               spacing_d=0.2)
     grid_x, grid_y = np.meshgrid(x_axis, y_axis)
     last_field_s = -np.inf

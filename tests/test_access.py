@@ -292,9 +292,9 @@ def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
         with Bus(client("turbine-T2", passwords["turbine-T2"]), farm_id) as agent, \
                 Bus(client("farm-controller", passwords["farm-controller"]), farm_id) as controller, \
                 Bus(client("turbine-T1", passwords["turbine-T1"]), farm_id) as neighbour:
-            agent.subscribe(TurbineDemand, protocol.demand_key(farm_id, "T2"))
+            agent.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, "T2"))
             for bus, p_dem_w in ((neighbour, 1e6), (controller, 2e6)):
-                publisher = bus.publisher(protocol.demand_key(farm_id, "T2"))
+                publisher = bus.publisher(protocol.TurbineDemand.key(farm_id, "T2"))
                 deadline = time.monotonic() + 2.0
                 while not publisher.matching_status.matching:
                     assert time.monotonic() < deadline
@@ -330,15 +330,15 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
         "--farm-id", farm_id, "--clock", "realtime", "--turbine-id", "T2",
         "--zenoh-connect-timeout-ms", "5000")
     processes.reader(agent).wait_for_event("ready", 20.0)
-    key = protocol.demand_key(farm_id, "T2")
+    key = protocol.TurbineDemand.key(farm_id, "T2")
     sessions = {who: secure_router.session(who) for who in ("plant", "farm-controller", "turbine-T1",
                                                               "tso-api", "visitor")}
     try:
         statuses: list[TurbineStatus] = []
         status_sub = sessions["farm-controller"].declare_subscriber(
-            protocol.status_key(farm_id, "T2"),
+            protocol.TurbineStatus.key(farm_id, "T2"),
             lambda s: statuses.append(protocol.decode(TurbineStatus, s.payload.to_bytes())))
-        sensors = sessions["plant"].declare_publisher(protocol.sensors_key(farm_id, "T2"))
+        sensors = sessions["plant"].declare_publisher(protocol.SensorReading.key(farm_id, "T2"))
         deadline = time.monotonic() + 5.0
         while not sensors.matching_status.matching:  # the agent's subscriber has propagated
             assert time.monotonic() < deadline, "the agent never subscribed"
@@ -433,7 +433,7 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
     watcher = secure_router.session("telemetry")
     states: list[FarmState] = []
     subscriber = watcher.declare_subscriber(
-        protocol.farm_state_key(farm_id),
+        protocol.FarmState.key(farm_id),
         lambda s: states.append(protocol.decode(FarmState, s.payload.to_bytes())))
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from tests.support.messages import example_messages
 from windfarm_apc.base import runtime
 from windfarm_apc.base import zenoh_config as zenoh_config_module
 from windfarm_apc.base import protocol
@@ -111,7 +112,7 @@ def _wait_until_subscribed(sender: Bus, key: str, timeout_s: float = 5.0) -> Non
 
 
 def test_every_message_type_round_trips_through_the_router(client_config, farm_id) -> None:
-    messages = protocol.example_messages(farm_id, "T2")
+    messages = example_messages(farm_id, "T2")
     with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as receiver:
         for cls in MESSAGE_TYPES:
             receiver.subscribe(cls)
@@ -129,8 +130,8 @@ def test_every_message_type_round_trips_through_the_router(client_config, farm_i
 
 def test_subscribe_to_one_turbine_gets_only_its_messages(client_config, farm_id) -> None:
     with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as receiver:
-        receiver.subscribe(TurbineDemand, protocol.demand_key(farm_id, "T2"))
-        _wait_until_subscribed(sender, protocol.demand_key(farm_id, "T2"))
+        receiver.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, "T2"))
+        _wait_until_subscribed(sender, protocol.TurbineDemand.key(farm_id, "T2"))
         for turbine_id in ("T1", "T2", "T3"):
             sender.publish(TurbineDemand(farm_id=farm_id, tick=1, time_s=0.1, turbine_id=turbine_id, p_dem_w=1e6))
         got = _receive_n(receiver, 1)
@@ -146,15 +147,15 @@ def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(c
         for bus in (recorder, watcher):
             bus.subscribe(TurbineDemand)
             bus.subscribe(TurbineStatus)
-        for key in (protocol.demand_key(farm_id, "T1"), protocol.status_key(farm_id, "T1")):
+        for key in (protocol.TurbineDemand.key(farm_id, "T1"), protocol.TurbineStatus.key(farm_id, "T1")):
             _wait_until_subscribed(sender, key)
-        example = protocol.example_messages(farm_id, "T1")
+        example = example_messages(farm_id, "T1")
         status = next(m for m in example if isinstance(m, TurbineStatus))
         for tick in (2, 1, 3):  # published out of tick order, statuses before demands
             sender.publish(status.model_copy(update={"tick": tick}))
             sender.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.1 * tick,
                                          turbine_id="T1", p_dem_w=1e6))
-        sender.put_raw(protocol.demand_key(farm_id, "T1"), b"{not json")
+        sender.put_raw(protocol.TurbineDemand.key(farm_id, "T1"), b"{not json")
         assert len(_receive_n(watcher, 6)) == 6  # everything is through the router
         time.sleep(0.2)
         got = recorder.receive_all()  # one drain
@@ -168,7 +169,7 @@ def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(c
 def test_pull_bus_receive_hands_out_one_message_at_a_time(client_config, farm_id) -> None:
     with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id, pull=True) as recorder:
         recorder.subscribe(TurbineDemand)
-        _wait_until_subscribed(sender, protocol.demand_key(farm_id, "T1"))
+        _wait_until_subscribed(sender, protocol.TurbineDemand.key(farm_id, "T1"))
         for tick in range(3):
             sender.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0))
         first = recorder.receive(timeout_s=5.0)
@@ -203,7 +204,7 @@ def test_slow_garbage_collections_are_logged(monkeypatch, caplog) -> None:
 
 
 def test_declared_publishers_are_matched_before_the_first_message(client_config, farm_id) -> None:
-    key = protocol.demand_key(farm_id, "T1")
+    key = protocol.TurbineDemand.key(farm_id, "T1")
     with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as receiver:
         receiver.subscribe(TurbineDemand, key)
         sender.declare_publishers(key)
@@ -225,7 +226,7 @@ def test_embedded_router_in_process() -> None:
     with run_router(endpoint):
         with Bus(config, "farm1") as a, Bus(config, "farm1") as b:
             b.subscribe(TurbineDemand)
-            key = protocol.demand_key("farm1", "T1")
+            key = protocol.TurbineDemand.key("farm1", "T1")
             _wait_until_subscribed(a, key)
             a.publish(TurbineDemand(farm_id="farm1", tick=7, time_s=0.7, turbine_id="T1", p_dem_w=2e6))
             [got] = _receive_n(b, 1)
@@ -238,7 +239,7 @@ def test_embedded_router_in_process() -> None:
 
 
 def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(client_config, farm_id) -> None:
-    t1, t2 = protocol.demand_key(farm_id, "T1"), protocol.demand_key(farm_id, "T2")
+    t1, t2 = protocol.TurbineDemand.key(farm_id, "T1"), protocol.TurbineDemand.key(farm_id, "T2")
 
     def demand(**changes) -> bytes:
         fields = {"farm_id": farm_id, "tick": 1, "time_s": 0.1, "turbine_id": "T1", "p_dem_w": 3e6, **changes}
@@ -297,10 +298,10 @@ def _echo(bus: Bus, farm_id: str, tick: int, timeout_s: float = 5.0) -> TurbineS
 def test_demo_service_survives_hostile_payloads_and_reports_them(processes, router_endpoint, client_config, farm_id) -> None:
     demo = _start_demo(processes, router_endpoint, farm_id)
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(TurbineStatus, protocol.status_key(farm_id, "T1"))
-        _wait_until_subscribed(tester, protocol.demand_key(farm_id, "T1"))
+        tester.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, "T1"))
+        _wait_until_subscribed(tester, protocol.TurbineDemand.key(farm_id, "T1"))
         assert _echo(tester, farm_id, 1).p_dem_w == 1e6 + 1
-        key = protocol.demand_key(farm_id, "T1")
+        key = protocol.TurbineDemand.key(farm_id, "T1")
         hostile = [b"\x00\xff" * 10, b"{}", b"[]", b"null", b'{"farm_id": NaN}', b"x" * 70_000]
         for payload in hostile:
             tester.put_raw(key, payload)
@@ -369,8 +370,8 @@ def test_liveness_tracker_wait_stops_on_stop_event(client_config, farm_id) -> No
 def test_service_exits_0_within_5_s_of_a_signal(processes, router_endpoint, client_config, farm_id, signum) -> None:
     demo = _start_demo(processes, router_endpoint, farm_id)
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(TurbineStatus, protocol.status_key(farm_id, "T1"))
-        _wait_until_subscribed(tester, protocol.demand_key(farm_id, "T1"))
+        tester.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, "T1"))
+        _wait_until_subscribed(tester, protocol.TurbineDemand.key(farm_id, "T1"))
         for tick in range(5):  # subscribers, token, publisher all busy
             _echo(tester, farm_id, tick)
         # keep it busy receiving while the signal arrives and while it shuts down: callbacks

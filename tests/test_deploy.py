@@ -161,7 +161,7 @@ def test_router_and_client_configs_work_together() -> None:
         assert str(router.info.zid())  # an open router session
         with Bus(client, "farm1") as sender, Bus(client, "farm1") as receiver:
             receiver.subscribe(TurbineDemand)
-            publisher = sender.publisher(protocol.demand_key("farm1", "T1"))
+            publisher = sender.publisher(protocol.TurbineDemand.key("farm1", "T1"))
             deadline = time.monotonic() + 5.0
             while not publisher.matching_status.matching:
                 assert time.monotonic() < deadline

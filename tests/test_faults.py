@@ -29,12 +29,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.messages import example_messages
 from windfarm_apc_services.farm_controller import core
 from windfarm_apc_services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
 from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
 from windfarm_apc_services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
-from windfarm_apc.base import dtu10mw, persistence, protocol
+from windfarm_apc.base import dtu10mw, persistence
 from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.runtime import scenario_yaml
@@ -672,7 +673,7 @@ def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
         forged = [
             ActuatorCommand(**common, turbine_id="T1", pitch_deg=90.0, generator_torque_n_m=0.0),
             TurbineDemand(**common, turbine_id="T2", p_dem_w=0.0),
-            next(m for m in protocol.example_messages(farm.farm_id, "T3", tick=far)
+            next(m for m in example_messages(farm.farm_id, "T3", tick=far)
                  if isinstance(m, TurbineStatus)).model_copy(update={"p_gen_w": 9 * MW}),
             ClockTick(**common, dt_s=0.1, clock="realtime"),
         ]

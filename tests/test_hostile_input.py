@@ -26,6 +26,7 @@ import httpx
 import pytest
 from conftest import stop_process
 
+from tests.support.messages import example_messages
 from windfarm_apc_services.farm_controller.tso_link import TSO_MESSAGE_TYPES
 from windfarm_apc.base import protocol
 from windfarm_apc.base.zenoh_config import free_tcp_port
@@ -66,7 +67,7 @@ SERVICES = ("plant", "agent-T1", "agent-T2", "agent-T3", "farm_controller", "tso
 
 
 def _example(cls: type[Message], farm_id: str, turbine_id: str | None) -> Message:
-    return next(m for m in protocol.example_messages(farm_id, turbine_id or "T1") if type(m) is cls)
+    return next(m for m in example_messages(farm_id, turbine_id or "T1") if type(m) is cls)
 
 
 def _number_field(data: dict) -> str:

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from windfarm_apc.base import protocol
+from tests.support.messages import example_messages
 from windfarm_apc.base.protocol import (
     MESSAGE_TYPES,
     ActuatorCommand,
@@ -31,24 +32,24 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_message_type_has_a_sample() -> None:
-    assert [type(m) for m in protocol.example_messages(FARM)] == list(MESSAGE_TYPES)
+    assert [type(m) for m in example_messages(FARM)] == list(MESSAGE_TYPES)
 
 
 # ---------------------------------------------------------------------------- keys
 
 
 def test_key_layout() -> None:
-    assert protocol.sensors_key(FARM, "T1") == "windfarm/farm1/plant/turbine/T1/sensors"
-    assert protocol.sensors_key_all(FARM) == "windfarm/farm1/plant/turbine/*/sensors"
-    assert protocol.actuators_key(FARM, "T2") == "windfarm/farm1/plant/turbine/T2/actuators"
-    assert protocol.actuators_key_all(FARM) == "windfarm/farm1/plant/turbine/*/actuators"
-    assert protocol.status_key(FARM, "T3") == "windfarm/farm1/turbine/T3/status"
-    assert protocol.status_key_all(FARM) == "windfarm/farm1/turbine/*/status"
-    assert protocol.demand_key(FARM, "T3") == "windfarm/farm1/turbine/T3/demand"
-    assert protocol.demand_key_all(FARM) == "windfarm/farm1/turbine/*/demand"
-    assert protocol.reference_key(FARM) == "windfarm/farm1/reference"
-    assert protocol.farm_state_key(FARM) == "windfarm/farm1/farm/state"
-    assert protocol.clock_key(FARM) == "windfarm/farm1/clock"
+    assert protocol.SensorReading.key(FARM, "T1") == "windfarm/farm1/plant/turbine/T1/sensors"
+    assert protocol.SensorReading.key_all(FARM) == "windfarm/farm1/plant/turbine/*/sensors"
+    assert protocol.ActuatorCommand.key(FARM, "T2") == "windfarm/farm1/plant/turbine/T2/actuators"
+    assert protocol.ActuatorCommand.key_all(FARM) == "windfarm/farm1/plant/turbine/*/actuators"
+    assert protocol.TurbineStatus.key(FARM, "T3") == "windfarm/farm1/turbine/T3/status"
+    assert protocol.TurbineStatus.key_all(FARM) == "windfarm/farm1/turbine/*/status"
+    assert protocol.TurbineDemand.key(FARM, "T3") == "windfarm/farm1/turbine/T3/demand"
+    assert protocol.TurbineDemand.key_all(FARM) == "windfarm/farm1/turbine/*/demand"
+    assert protocol.ReferenceCommand.key(FARM) == "windfarm/farm1/reference"
+    assert protocol.FarmState.key(FARM) == "windfarm/farm1/farm/state"
+    assert protocol.ClockTick.key(FARM) == "windfarm/farm1/clock"
     assert protocol.alive_turbine_key(FARM, "T1") == "windfarm/farm1/alive/turbine/T1"
     assert protocol.alive_turbine_key_all(FARM) == "windfarm/farm1/alive/turbine/*"
     assert protocol.alive_farm_controller_key(FARM) == "windfarm/farm1/alive/farm_controller"
@@ -57,7 +58,7 @@ def test_key_layout() -> None:
     assert protocol.farm_key_all(FARM) == "windfarm/farm1/**"
 
 
-@pytest.mark.parametrize("message", protocol.example_messages(FARM), ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("message", example_messages(FARM), ids=lambda m: type(m).__name__)
 def test_key_of_message_is_a_valid_key_matched_by_its_subscription(message) -> None:
     key = protocol.key_of(message)
     cls = type(message)
@@ -99,11 +100,11 @@ def test_ids_from_keys() -> None:
 @pytest.mark.parametrize("bad_id", ["", "a/b", "*", "T$1", "T?", "T#", "with space", "é", "x" * 65])
 def test_bad_ids_are_refused_by_every_builder(bad_id: str) -> None:
     with pytest.raises(ValueError, match="turbine_id"):
-        protocol.sensors_key(FARM, bad_id)
+        protocol.SensorReading.key(FARM, bad_id)
     with pytest.raises(ValueError, match="turbine_id"):
         protocol.alive_turbine_key(FARM, bad_id)
     with pytest.raises(ValueError, match="farm_id"):
-        protocol.reference_key(bad_id)
+        protocol.ReferenceCommand.key(bad_id)
     with pytest.raises(ValueError, match="farm_id"):
         protocol.alive_key_all(bad_id)
     with pytest.raises(ValidationError):
@@ -159,7 +160,7 @@ def test_models_are_strict_and_frozen() -> None:
         ReferenceCommand(farm_id=FARM, tick=0, time_s=0.0, reference_w=1.0, source="")
 
 
-@pytest.mark.parametrize("message", protocol.example_messages(FARM), ids=lambda m: type(m).__name__)
+@pytest.mark.parametrize("message", example_messages(FARM), ids=lambda m: type(m).__name__)
 def test_encode_decode_round_trip(message) -> None:
     payload = protocol.encode(message)
     assert isinstance(payload, bytes)
@@ -221,25 +222,25 @@ def _demand_payload(**changes) -> bytes:
 
 HOSTILE = [
     # (name, key, payload, expected reason)
-    ("random bytes", protocol.demand_key(FARM, "T1"), bytes(range(256)) * 3, "not_json"),
-    ("empty", protocol.demand_key(FARM, "T1"), b"", "not_json"),
-    ("truncated json", protocol.demand_key(FARM, "T1"), _demand_payload()[:-5], "not_json"),
-    ("json array", protocol.demand_key(FARM, "T1"), b"[1, 2, 3]", "invalid"),
-    ("string for float", protocol.demand_key(FARM, "T1"), _demand_payload(p_dem_w="3e6"), "invalid"),
-    ("bool for float", protocol.demand_key(FARM, "T1"), _demand_payload(p_dem_w=True), "invalid"),
-    ("float for int", protocol.demand_key(FARM, "T1"), _demand_payload(tick=4.0), "invalid"),
-    ("NaN", protocol.demand_key(FARM, "T1"), _demand_payload(p_dem_w=math.nan), "invalid"),
-    ("Infinity", protocol.demand_key(FARM, "T1"), _demand_payload(p_dem_w=math.inf), "invalid"),
-    ("overflow to inf", protocol.demand_key(FARM, "T1"), _demand_payload().replace(b"3000000.0", b"1e999"), "invalid"),
-    ("negative demand", protocol.demand_key(FARM, "T1"), _demand_payload(p_dem_w=-1.0), "invalid"),
-    ("missing field", protocol.demand_key(FARM, "T1"), json.dumps({"farm_id": FARM, "tick": 1}).encode(), "invalid"),
-    ("extra field", protocol.demand_key(FARM, "T1"), _demand_payload(evil=1), "invalid"),
-    ("huge", protocol.demand_key(FARM, "T1"), b" " * (protocol.MAX_PAYLOAD_BYTES + 1), "too_large"),
-    ("payload of another farm", protocol.demand_key(FARM, "T1"), _demand_payload(farm_id="farm2"), "wrong_farm"),
-    ("key of another farm", protocol.demand_key("farm2", "T1"), _demand_payload(), "wrong_farm"),
-    ("another turbine's id", protocol.demand_key(FARM, "T2"), _demand_payload(turbine_id="T1"), "wrong_turbine"),
-    ("status key", protocol.status_key(FARM, "T1"), _demand_payload(), "wrong_key"),
-    ("wildcard key", protocol.demand_key_all(FARM), _demand_payload(), "wrong_key"),
+    ("random bytes", protocol.TurbineDemand.key(FARM, "T1"), bytes(range(256)) * 3, "not_json"),
+    ("empty", protocol.TurbineDemand.key(FARM, "T1"), b"", "not_json"),
+    ("truncated json", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload()[:-5], "not_json"),
+    ("json array", protocol.TurbineDemand.key(FARM, "T1"), b"[1, 2, 3]", "invalid"),
+    ("string for float", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w="3e6"), "invalid"),
+    ("bool for float", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=True), "invalid"),
+    ("float for int", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(tick=4.0), "invalid"),
+    ("NaN", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=math.nan), "invalid"),
+    ("Infinity", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=math.inf), "invalid"),
+    ("overflow to inf", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload().replace(b"3000000.0", b"1e999"), "invalid"),
+    ("negative demand", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=-1.0), "invalid"),
+    ("missing field", protocol.TurbineDemand.key(FARM, "T1"), json.dumps({"farm_id": FARM, "tick": 1}).encode(), "invalid"),
+    ("extra field", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(evil=1), "invalid"),
+    ("huge", protocol.TurbineDemand.key(FARM, "T1"), b" " * (protocol.MAX_PAYLOAD_BYTES + 1), "too_large"),
+    ("payload of another farm", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(farm_id="farm2"), "wrong_farm"),
+    ("key of another farm", protocol.TurbineDemand.key("farm2", "T1"), _demand_payload(), "wrong_farm"),
+    ("another turbine's id", protocol.TurbineDemand.key(FARM, "T2"), _demand_payload(turbine_id="T1"), "wrong_turbine"),
+    ("status key", protocol.TurbineStatus.key(FARM, "T1"), _demand_payload(), "wrong_key"),
+    ("wildcard key", protocol.TurbineDemand.key_all(FARM), _demand_payload(), "wrong_key"),
 ]
 
 
@@ -249,7 +250,7 @@ def test_decoder_rejects_and_counts_hostile_payloads(name, key, payload, reason)
     assert decoder.decode(TurbineDemand, key, payload) is None
     assert decoder.rejected == {reason: 1}
     assert decoder.accepted == 0
-    good = decoder.decode(TurbineDemand, protocol.demand_key(FARM, "T1"), _demand_payload())
+    good = decoder.decode(TurbineDemand, protocol.TurbineDemand.key(FARM, "T1"), _demand_payload())
     assert good is not None and good.p_dem_w == 3e6 and decoder.accepted == 1
 
 
@@ -267,7 +268,7 @@ def test_decoder_counts_every_hostile_payload_by_reason() -> None:
 
 def test_decoder_never_raises_on_odd_input_types() -> None:
     decoder = Decoder(FARM)
-    key = protocol.demand_key(FARM, "T1")
+    key = protocol.TurbineDemand.key(FARM, "T1")
     for payload in (None, 12, object(), [1, 2], "\udcff"):
         assert decoder.decode(TurbineDemand, key, payload) is None
     assert decoder.n_rejected == 5
@@ -280,7 +281,7 @@ def test_decoder_never_raises_on_odd_input_types() -> None:
 @given(payload=st.binary(max_size=512))
 def test_decoder_never_raises_on_random_bytes(payload: bytes) -> None:
     decoder = Decoder(FARM)
-    result = decoder.decode(SensorReading, protocol.sensors_key(FARM, "T1"), payload)
+    result = decoder.decode(SensorReading, protocol.SensorReading.key(FARM, "T1"), payload)
     assert result is None
     assert decoder.n_rejected == 1
 
@@ -288,13 +289,13 @@ def test_decoder_never_raises_on_random_bytes(payload: bytes) -> None:
 def test_decoder_logs_with_the_key_and_rate_limits(caplog) -> None:
     now = [100.0]
     decoder = Decoder(FARM, log_interval_s=5.0, clock=lambda: now[0], log=logging.getLogger("t.decoder"))
-    key = protocol.demand_key(FARM, "T1")
+    key = protocol.TurbineDemand.key(FARM, "T1")
     with caplog.at_level(logging.WARNING, logger="t.decoder"):
         for _ in range(10):
             decoder.decode(TurbineDemand, key, b"garbage")
         assert len(caplog.records) == 1
         assert key in caplog.records[0].getMessage() and "not_json" in caplog.records[0].getMessage()
-        decoder.decode(TurbineDemand, protocol.demand_key(FARM, "T2"), _demand_payload())  # another reason: logged
+        decoder.decode(TurbineDemand, protocol.TurbineDemand.key(FARM, "T2"), _demand_payload())  # another reason: logged
         assert len(caplog.records) == 2
         now[0] += 5.0
         decoder.decode(TurbineDemand, key, b"garbage")

@@ -16,10 +16,10 @@ import pytest
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
 from windfarm_apc.tools.launcher import LaunchPlan
 
 from tests.support import Farm
-from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -135,9 +135,9 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
         "--turbine-id", "T2",
     )
     processes.reader(agent).wait_for_event("ready", 15.0)
-    key = protocol.sensors_key(farm_id, "T2")
+    key = protocol.SensorReading.key(farm_id, "T2")
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(ActuatorCommand, protocol.actuators_key(farm_id, "T2"))
+        tester.subscribe(ActuatorCommand, protocol.ActuatorCommand.key(farm_id, "T2"))
         publisher = tester.publisher(key)
         deadline = time.monotonic() + 5.0
         while not publisher.matching_status.matching:  # the agent's subscriber has propagated
@@ -160,7 +160,7 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
         later = receive_until(tester, lambda m: m.tick == 3)  # still serving
         assert later.turbine_id == "T2"
         # The demand key is subscribed too: a bad demand is dropped the same way.
-        tester.put_raw(protocol.demand_key(farm_id, "T2"), b'{"p_dem_w": -1}')
+        tester.put_raw(protocol.TurbineDemand.key(farm_id, "T2"), b'{"p_dem_w": -1}')
         tester.publish(TurbineDemand(farm_id=farm_id, tick=4, time_s=0.4, turbine_id="T2", p_dem_w=2e6))
         tester.publish(_reading(farm_id, 4))
         receive_until(tester, lambda m: m.tick == 4)
@@ -187,9 +187,9 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     )
     processes.reader(plant).wait_for_event("ready", 15.0)
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(SensorReading, protocol.sensors_key(farm_id, "T1"))
+        tester.subscribe(SensorReading, protocol.SensorReading.key(farm_id, "T1"))
         receive_until(tester, lambda m: True)
-        key = protocol.actuators_key(farm_id, "T1")
+        key = protocol.ActuatorCommand.key(farm_id, "T1")
         for payload in (b"garbage", json.dumps({"farm_id": farm_id, "tick": 1}).encode()):
             tester.put_raw(key, payload)
         before = receive_until(tester, lambda m: True).tick

@@ -16,6 +16,7 @@ import pyarrow as pa
 import pytest
 from pydantic import ValidationError
 
+from tests.support.messages import example_messages
 from windfarm_apc.base import dtu10mw, protocol, trace
 from windfarm_apc_services.telemetry import recording
 from windfarm_apc.base.protocol import (
@@ -27,6 +28,7 @@ from windfarm_apc.base.protocol import (
     TurbineSummary,
     WindField,
 )
+from windfarm_apc_services.plant.wind import wind_field_grid
 
 FARM = "farm1"
 
@@ -35,7 +37,7 @@ FARM = "farm1"
 
 
 def _field(**overrides) -> WindField:
-    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
+    x, y = wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
     speed = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
     kwargs = dict(farm_id=FARM, tick=10, time_s=1.0, x_m=x, y_m=y, speed_m_s=speed,
                   wind_direction_deg=270.0, turbine_ids=("T1", "T2", "T3"),
@@ -49,29 +51,29 @@ def test_wind_field_round_trips_through_json_within_float32() -> None:
     payload = protocol.encode(field)
     back = protocol.decode(WindField, payload)
     assert back == field
-    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
+    x, y = wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
     np.testing.assert_allclose(back.x_m(), x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(back.y_m(), y, rtol=0, atol=1e-9)
     expected = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
     np.testing.assert_array_equal(back.speed_m_s(), expected.astype(np.float32))
-    assert protocol.key_of(field) == "windfarm/farm1/plant/wind_field" == protocol.wind_field_key(FARM)
+    assert protocol.key_of(field) == "windfarm/farm1/plant/wind_field" == protocol.WindField.key(FARM)
     assert field.nx * field.ny <= 4096
     assert len(payload) < 16_000  # the study's farm: a few kB at about 1 Hz
 
 
 def test_wind_field_grid_covers_the_layout_with_its_margins_and_cell_limit() -> None:
     d = 178.3
-    x, y = protocol.wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], d)
+    x, y = wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], d)
     assert x[0] == pytest.approx(-2 * d) and x[-1] <= 1783.0 + 6 * d + 1e-9
     assert x[-1] > 1783.0 + 5.7 * d  # within one cell of the far margin
     assert y[0] == pytest.approx(-2 * d) and y[-1] <= 2 * d + 1e-9
     big_x = np.arange(20) * 5 * d
-    x, y = protocol.wind_field_grid(np.repeat(big_x, 20), np.tile(big_x, 20), d, max_cells=2000)
+    x, y = wind_field_grid(np.repeat(big_x, 20), np.tile(big_x, 20), d, max_cells=2000)
     assert x.size * y.size <= 2000 and x.size > 10 and y.size > 10
     with pytest.raises(ValueError, match="rotor_diameter_m"):
-        protocol.wind_field_grid([0.0], [0.0], 0.0)
+        wind_field_grid([0.0], [0.0], 0.0)
     with pytest.raises(ValueError, match="max_cells"):
-        protocol.wind_field_grid([0.0], [0.0], d, max_cells=MAX_WIND_FIELD_CELLS + 1)
+        wind_field_grid([0.0], [0.0], d, max_cells=MAX_WIND_FIELD_CELLS + 1)
 
 
 def test_the_largest_wind_field_fits_the_payload_limit_with_many_turbines() -> None:
@@ -102,7 +104,7 @@ def test_wind_field_refuses_bad_payloads() -> None:
         WindField(**{**data, "nx": 100, "ny": 100})
     with pytest.raises(ValueError, match="shape"):
         _field(speed_m_s=np.zeros((2, 2)))
-    assert any(isinstance(m, WindField) for m in protocol.example_messages())
+    assert any(isinstance(m, WindField) for m in example_messages())
 
 
 # ---------------------------------------------------------------------------- messages of a run
@@ -320,10 +322,10 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
     ids = scenario.turbine_ids
     with Bus(client_config(), farm_id) as bus:
         for turbine_id in ids:
-            _wait_matching(bus, protocol.sensors_key(farm_id, turbine_id))
-            _wait_matching(bus, protocol.status_key(farm_id, turbine_id))
-        _wait_matching(bus, protocol.farm_state_key(farm_id))
-        _wait_matching(bus, protocol.wind_field_key(farm_id))
+            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
+        _wait_matching(bus, protocol.FarmState.key(farm_id))
+        _wait_matching(bus, protocol.WindField.key(farm_id))
         started = time.perf_counter()
         for k, messages in enumerate(ticks):
             if k % 50 == 0:
@@ -475,10 +477,10 @@ def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
     assert ready["viewer"] == "none" and ready["url"] is None
     ticks = messages_by_tick(table, farm_id)[:30]
     with Bus(client_config(), farm_id) as bus:
-        _wait_matching(bus, protocol.farm_state_key(farm_id))
+        _wait_matching(bus, protocol.FarmState.key(farm_id))
         for turbine_id in ("T1", "T2", "T3"):
-            _wait_matching(bus, protocol.sensors_key(farm_id, turbine_id))
-            _wait_matching(bus, protocol.status_key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
         for messages in ticks:
             for message in messages:
                 bus.publish(message)

@@ -336,7 +336,7 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         bus.subscribe(TurbineStatus)
         TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":
-            bus.subscribe(ClockTick, protocol.clock_key(farm_id))
+            bus.subscribe(ClockTick, protocol.ClockTick.key(farm_id))
         if settings.clock == "realtime" or scenario.events:
             bus.subscribe(SensorReading)  # the plant's measurement of offline turbines
         live_turbines = bus.track_liveliness(protocol.alive_turbine_key_all(farm_id))
@@ -344,8 +344,8 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         node = FarmControllerNode(scenario, farm_id, bus, live_turbines, settings)
         if settings.clock == "realtime":
             node.restore_state()
-        bus.declare_publishers(*(protocol.demand_key(farm_id, t) for t in node.ids),
-                               protocol.farm_state_key(farm_id))
+        bus.declare_publishers(*(protocol.TurbineDemand.key(farm_id, t) for t in node.ids),
+                               protocol.FarmState.key(farm_id))
         return FarmServiceLoops(
             token_key=protocol.alive_farm_controller_key(farm_id),
             lockstep=lambda stop: _lockstep(node, settings, plant_alive, stop),

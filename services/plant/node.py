@@ -76,6 +76,7 @@ from windfarm_apc_services.plant.lost_agents import (
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import turbine_controller_params
 from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+from windfarm_apc_services.plant.wind import wind_field_grid
 
 logger = logging.getLogger("plant")
 
@@ -131,7 +132,7 @@ class PlantNode:
         self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
         self.latencies_s: list[float] = []  # to each tick's first command (slowest turbine)
         self.newest_latencies_s: list[float] = []  # real time: to the newest command held
-        self._field_axes = protocol.wind_field_grid(self.plant.x_m, self.plant.y_m,
+        self._field_axes = wind_field_grid(self.plant.x_m, self.plant.y_m,
                                                     self.plant.rotor_diameter_m)
         self._field_grid = np.meshgrid(*self._field_axes)
         self._field_sent_s = -np.inf
@@ -235,8 +236,8 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             # keeps the per-tick ones off this (critical-path) process. They cannot be
             # published before the readings below, and their senders re-send them until the
             # plant leaves.
-            node.bus.subscribe(FarmState, protocol.farm_state_key(node.farm_id))
-            node.bus.subscribe(TurbineStatus, protocol.status_key_all(node.farm_id))
+            node.bus.subscribe(FarmState, protocol.FarmState.key(node.farm_id))
+            node.bus.subscribe(TurbineStatus, protocol.TurbineStatus.key_all(node.farm_id))
         readings = node.readings()
         node.publish_tick(readings)
         arrived_s = {}
@@ -415,8 +416,8 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(ActuatorCommand)
         alive = bus.track_liveliness(protocol.alive_key_all(farm_id))
-        bus.declare_publishers(*(protocol.sensors_key(farm_id, t) for t in scenario.turbine_ids),
-                               protocol.clock_key(farm_id), protocol.wind_field_key(farm_id))
+        bus.declare_publishers(*(protocol.SensorReading.key(farm_id, t) for t in scenario.turbine_ids),
+                               protocol.ClockTick.key(farm_id), protocol.WindField.key(farm_id))
         node = PlantNode(scenario, farm_id, bus, settings.clock)
         return FarmServiceLoops(
             token_key=protocol.alive_plant_key(farm_id),

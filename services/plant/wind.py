@@ -31,6 +31,7 @@ from functools import lru_cache
 import numpy as np
 
 from windfarm_apc.base.dtu10mw import ROTOR_RADIUS_M
+from windfarm_apc.base.protocol import MAX_WIND_FIELD_CELLS
 
 KAIMAL_LENGTH_SCALE_M = 340.2  # IEC 61400-1: 8.1 * Lambda_1, Lambda_1 = 42 m above 60 m height
 COHERENCE_LENGTH_M = 340.2  # IEC 61400-1 exponential coherence scale L_c
@@ -256,3 +257,35 @@ def rotor_effective_wind_speed(
     # Remove the rounding residue of the mean so it is the requested one to the last bits.
     fluctuation -= fluctuation.mean(axis=1, keepdims=True)
     return mean + (ti * mean) * fluctuation
+
+
+# ---------------------------------------------------------------------------- the map's grid
+
+
+def wind_field_grid(turbine_x_m, turbine_y_m, rotor_diameter_m: float, *,
+                    margin_upstream_d: float = 2.0, margin_downstream_d: float = 6.0,
+                    margin_side_d: float = 2.0, spacing_d: float = 0.25,
+                    max_cells: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """Axes ``(x_m, y_m)`` of a map grid around the layout (wind from the west, +x downstream):
+    margins in rotor diameters, ``spacing_d`` widened as needed to keep ``nx * ny <= max_cells``."""
+    x = np.asarray(turbine_x_m, dtype=float).reshape(-1)
+    y = np.asarray(turbine_y_m, dtype=float).reshape(-1)
+    if x.size == 0 or x.size != y.size:
+        raise ValueError("turbine_x_m and turbine_y_m must be non-empty and of one length")
+    if not (math.isfinite(rotor_diameter_m) and rotor_diameter_m > 0.0):
+        raise ValueError(f"rotor_diameter_m must be finite and > 0, got {rotor_diameter_m!r}")
+    if not (isinstance(max_cells, int) and 4 <= max_cells <= MAX_WIND_FIELD_CELLS):
+        raise ValueError(f"max_cells must be an int in [4, {MAX_WIND_FIELD_CELLS}], got {max_cells!r}")
+    if not (spacing_d > 0.0):
+        raise ValueError(f"spacing_d must be > 0, got {spacing_d!r}")
+    d = float(rotor_diameter_m)
+    x_lo, x_hi = x.min() - margin_upstream_d * d, x.max() + margin_downstream_d * d
+    y_lo, y_hi = y.min() - margin_side_d * d, y.max() + margin_side_d * d
+    step = spacing_d * d
+    while True:
+        nx = int(math.floor((x_hi - x_lo) / step)) + 1
+        ny = int(math.floor((y_hi - y_lo) / step)) + 1
+        if nx * ny <= max_cells:
+            break
+        step *= 1.1
+    return x_lo + step * np.arange(nx), y_lo + step * np.arange(ny)

@@ -357,11 +357,11 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
 
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         agent = TurbineAgent(scenario, farm_id, turbine_id)
-        bus.subscribe(SensorReading, protocol.sensors_key(farm_id, turbine_id))
-        bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
+        bus.subscribe(SensorReading, protocol.SensorReading.key(farm_id, turbine_id))
+        bus.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
-        bus.declare_publishers(protocol.actuators_key(farm_id, turbine_id),
-                               protocol.status_key(farm_id, turbine_id))
+        bus.declare_publishers(protocol.ActuatorCommand.key(farm_id, turbine_id),
+                               protocol.TurbineStatus.key(farm_id, turbine_id))
         return FarmServiceLoops(
             token_key=protocol.alive_turbine_key(farm_id, turbine_id),  # after the subscribers
             lockstep=lambda stop: _lockstep(agent, bus, settings, plant_alive, stop),

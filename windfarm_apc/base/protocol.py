@@ -69,6 +69,7 @@ __all__ = [
     "ActiveSource",
     "ActuatorCommand",
     "ClockTick",
+    "CommandAction",
     "FrequencyMeasurement",
     "FrequencyResponseCommand",
     "ScheduleCommand",
@@ -84,42 +85,23 @@ __all__ = [
     "TurbineStatus",
     "TurbineSummary",
     "WindField",
-    "actuators_key",
-    "actuators_key_all",
     "alive_farm_controller_key",
     "alive_key_all",
     "alive_plant_key",
     "alive_telemetry_key",
     "alive_turbine_key",
     "alive_turbine_key_all",
-    "clock_key",
-    "demand_key",
-    "demand_key_all",
     "decode",
     "encode",
-    "example_messages",
     "farm_id_from_key",
     "farm_key_all",
-    "farm_state_key",
-    "frequency_key",
-    "frequency_response_key",
     "key_of",
     "message_key",
     "message_types_by_name",
     "parse_key",
-    "reference_key",
-    "schedule_key",
-    "sensors_key",
-    "sensors_key_all",
-    "setpoint_key",
-    "status_key",
-    "status_key_all",
     "subscription_key",
-    "tso_heartbeat_key",
     "turbine_id_from_key",
     "validate_id",
-    "wind_field_grid",
-    "wind_field_key",
 ]
 
 logger = logging.getLogger(__name__)
@@ -191,6 +173,16 @@ class Message(_Strict):
     tick: NonNegativeInt
     time_s: NonNegativeFloat
     sent_wall_time_s: NonNegativeFloat = 0.0
+
+    @classmethod
+    def key(cls, farm_id: str, turbine_id: str | None = None) -> str:
+        """The key one message of this class is published on (``message_key``)."""
+        return message_key(cls, farm_id, turbine_id)
+
+    @classmethod
+    def key_all(cls, farm_id: str) -> str:
+        """The key expression of every message of this class in the farm (``subscription_key``)."""
+        return subscription_key(cls, farm_id)
 
 
 class SensorReading(Message):
@@ -566,35 +558,6 @@ class WindField(Message):
         return self.y0_m + self.dy_m * np.arange(self.ny)
 
 
-def wind_field_grid(turbine_x_m, turbine_y_m, rotor_diameter_m: float, *,
-                    margin_upstream_d: float = 2.0, margin_downstream_d: float = 6.0,
-                    margin_side_d: float = 2.0, spacing_d: float = 0.25,
-                    max_cells: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """Axes ``(x_m, y_m)`` of a map grid around the layout (wind from the west, +x downstream):
-    margins in rotor diameters, ``spacing_d`` widened as needed to keep ``nx * ny <= max_cells``."""
-    x = np.asarray(turbine_x_m, dtype=float).reshape(-1)
-    y = np.asarray(turbine_y_m, dtype=float).reshape(-1)
-    if x.size == 0 or x.size != y.size:
-        raise ValueError("turbine_x_m and turbine_y_m must be non-empty and of one length")
-    if not (math.isfinite(rotor_diameter_m) and rotor_diameter_m > 0.0):
-        raise ValueError(f"rotor_diameter_m must be finite and > 0, got {rotor_diameter_m!r}")
-    if not (isinstance(max_cells, int) and 4 <= max_cells <= MAX_WIND_FIELD_CELLS):
-        raise ValueError(f"max_cells must be an int in [4, {MAX_WIND_FIELD_CELLS}], got {max_cells!r}")
-    if not (spacing_d > 0.0):
-        raise ValueError(f"spacing_d must be > 0, got {spacing_d!r}")
-    d = float(rotor_diameter_m)
-    x_lo, x_hi = x.min() - margin_upstream_d * d, x.max() + margin_downstream_d * d
-    y_lo, y_hi = y.min() - margin_side_d * d, y.max() + margin_side_d * d
-    step = spacing_d * d
-    while True:
-        nx = int(math.floor((x_hi - x_lo) / step)) + 1
-        ny = int(math.floor((y_hi - y_lo) / step)) + 1
-        if nx * ny <= max_cells:
-            break
-        step *= 1.1
-    return x_lo + step * np.arange(nx), y_lo + step * np.arange(ny)
-
-
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SensorReading,
     ActuatorCommand,
@@ -697,74 +660,6 @@ def turbine_id_from_key(key: str) -> str | None:
             candidate = chunks[index + 1]
             return candidate if _ID_RE.fullmatch(candidate) else None
     return None
-
-
-def sensors_key(farm_id: str, turbine_id: str) -> str:
-    return message_key(SensorReading, farm_id, turbine_id)
-
-
-def sensors_key_all(farm_id: str) -> str:
-    return subscription_key(SensorReading, farm_id)
-
-
-def actuators_key(farm_id: str, turbine_id: str) -> str:
-    return message_key(ActuatorCommand, farm_id, turbine_id)
-
-
-def actuators_key_all(farm_id: str) -> str:
-    return subscription_key(ActuatorCommand, farm_id)
-
-
-def status_key(farm_id: str, turbine_id: str) -> str:
-    return message_key(TurbineStatus, farm_id, turbine_id)
-
-
-def status_key_all(farm_id: str) -> str:
-    return subscription_key(TurbineStatus, farm_id)
-
-
-def demand_key(farm_id: str, turbine_id: str) -> str:
-    return message_key(TurbineDemand, farm_id, turbine_id)
-
-
-def demand_key_all(farm_id: str) -> str:
-    return subscription_key(TurbineDemand, farm_id)
-
-
-def reference_key(farm_id: str) -> str:
-    return message_key(ReferenceCommand, farm_id)
-
-
-def farm_state_key(farm_id: str) -> str:
-    return message_key(FarmState, farm_id)
-
-
-def clock_key(farm_id: str) -> str:
-    return message_key(ClockTick, farm_id)
-
-
-def wind_field_key(farm_id: str) -> str:
-    return message_key(WindField, farm_id)
-
-
-def setpoint_key(farm_id: str) -> str:
-    return message_key(SetpointCommand, farm_id)
-
-
-def schedule_key(farm_id: str) -> str:
-    return message_key(ScheduleCommand, farm_id)
-
-
-def frequency_response_key(farm_id: str) -> str:
-    return message_key(FrequencyResponseCommand, farm_id)
-
-
-def frequency_key(farm_id: str) -> str:
-    return message_key(FrequencyMeasurement, farm_id)
-
-
-def tso_heartbeat_key(farm_id: str) -> str:
-    return message_key(TsoHeartbeat, farm_id)
 
 
 def farm_key_all(farm_id: str) -> str:
@@ -941,82 +836,3 @@ def message_types_by_name() -> dict[str, type[Message]]:
     return {cls.__name__: cls for cls in MESSAGE_TYPES}
 
 
-def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int = 3) -> list[Message]:
-    """One message of every type with plausible DTU 10 MW values (docs, tools, tests)."""
-    common = {"farm_id": farm_id, "tick": tick, "time_s": tick * 0.1}
-    return [
-        SensorReading(
-            **common,
-            turbine_id=turbine_id,
-            rotor_wind_speed_m_s=9.123456789,
-            rotor_speed_rad_s=0.8901,
-            generator_speed_rad_s=0.8901,
-            pitch_deg=-0.25,
-            generator_torque_n_m=8.1e6,
-            generator_power_w=6.5e6 + 0.1,
-            thrust_n=1.2e6,
-            available_power_w=7.7e6,
-            online=True,
-        ),
-        ActuatorCommand(**common, turbine_id=turbine_id, pitch_deg=2.5, generator_torque_n_m=7.9e6),
-        TurbineStatus(
-            **common,
-            turbine_id=turbine_id,
-            p_gen_w=6.4e6,
-            saturated=False,
-            mode="derated",
-            p_dem_w=6.5e6,
-            available_power_w=None,
-            pitch_deg=1.0,
-            rotor_speed_rad_s=0.85,
-            rotor_speed_reference_rad_s=0.86,
-        ),
-        TurbineDemand(**common, turbine_id=turbine_id, p_dem_w=5.5e6),
-        ReferenceCommand(**common, reference_w=2.0e7, source="tso-api"),
-        FarmState(
-            **common,
-            reference_w=2.0e7,
-            reference_source="absolute",
-            total_power_w=1.95e7,
-            available_power_w=2.4e7,
-            error_w=5e5,
-            integrator_w=1.25e5,
-            n_saturated=1,
-            live_turbines=(turbine_id, "T2"),
-            turbines=(
-                TurbineSummary(
-                    turbine_id=turbine_id, p_gen_w=6.4e6, p_dem_w=6.5e6, saturated=True, mode="full",
-                    last_seen_s=0.2,
-                ),
-                TurbineSummary(
-                    turbine_id="T2", p_gen_w=6.1e6, p_dem_w=6.2e6, saturated=False, mode="derated",
-                    last_seen_s=0.2,
-                ),
-            ),
-            active_sources=(
-                ActiveSource(source="capacity", limit_w=2.0e7),
-                ActiveSource(source="absolute", limit_w=2.0e7),
-            ),
-            frequency_hz=50.01,
-            applied_command_ids=("c0ffee01",),
-        ),
-        ClockTick(**common, dt_s=0.1, clock="lockstep"),
-        WindField.from_grid(
-            **common,
-            x_m=[-356.6, 0.0, 356.6],
-            y_m=[-178.3, 178.3],
-            speed_m_s=[[9.0, 6.1, 8.2], [9.0, 8.9, 9.0]],
-            wind_direction_deg=270.0,
-            turbine_ids=(turbine_id, "T2"),
-            turbine_x_m=(0.0, 891.5),
-            turbine_y_m=(0.0, 0.0),
-        ),
-        SetpointCommand(**common, command_id="c0ffee01", function="absolute", power_w=1.2e7,
-                        ramp_w_per_s=1e5, start_s=10.0, end_s=610.0),
-        ScheduleCommand(**common, command_id="c0ffee02", kind="regulation", start_s=20.0,
-                        base_point_w=7e6, regulation_capacity_w=2e6,
-                        signal=(0.0, 0.25, -0.5, 1.0), signal_period_s=2.0),
-        FrequencyResponseCommand(**common, command_id="c0ffee03", fsm_enabled=True),
-        FrequencyMeasurement(**common, frequency_hz=50.25, source="meter"),
-        TsoHeartbeat(**common, source="tso-api"),
-    ]

@@ -41,7 +41,7 @@ def run_demo(settings: DemoSettings, stop: threading.Event) -> int:
     farm_id, turbine_id = settings.farm_id, settings.turbine_id
     with Bus(settings.zenoh_config(), farm_id) as bus:
         bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))
-        bus.subscribe(TurbineDemand, protocol.demand_key(farm_id, turbine_id))
+        bus.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, turbine_id))
         # a liveliness subscriber too, so the shutdown tests cover every kind of declaration
         bus.track_liveliness(protocol.alive_key_all(farm_id))
         emit("ready", turbine_id=turbine_id)
@@ -83,7 +83,7 @@ def run_ping(settings: PingSettings, stop: threading.Event) -> int:
     farm_id, turbine_id = settings.farm_id, settings.turbine_id
     round_trips_s: list[float] = []
     with Bus(settings.zenoh_config(), farm_id) as bus:
-        bus.subscribe(TurbineStatus, protocol.status_key(farm_id, turbine_id))
+        bus.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, turbine_id))
         tracker = bus.track_liveliness(protocol.alive_turbine_key(farm_id, turbine_id))
         if not tracker.wait_until(bool, settings.timeout_s * 5, stop):
             logger.error("no demo service alive for turbine %s", turbine_id)
