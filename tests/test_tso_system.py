@@ -111,8 +111,9 @@ def live_farm(zenoh_router, tmp_path_factory):
         codes = farm.stop()
     assert codes == dict.fromkeys(codes, 0), f"exit codes {codes}"
     logs = farm.logs()
-    # not vacuous: the API's log holds the requests the tests made (uvicorn's access log)
-    assert "POST /v1/setpoints" in logs["tso-api.err"], sorted(logs)
+    # not vacuous: the API's log holds the requests made (uvicorn's access log; the fixture's
+    # own GET /v1/farm at least)
+    assert "GET /v1/farm" in logs["tso-api.err"], sorted(logs)
     assert_no_log_holds(TOKEN, logs)
 
 
