@@ -15,7 +15,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
-from windfarm_apc_services.tso_api.app import TsoApiSettings, create_app, get_settings
+from windfarm_apc_services.tso_api.app import create_app
+from windfarm_apc_services.tso_api.settings import TsoApiSettings, get_settings
 from windfarm_apc.base.zenoh_config import zenoh_config
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import FarmState, TurbineSummary
@@ -479,11 +480,11 @@ def test_a_body_over_the_size_limit_is_413_and_changes_nothing(client, farm):
 
 def test_every_numeric_body_field_refuses_nan():
     """No request field lets a NaN through: the models forbid inf/NaN everywhere."""
-    from windfarm_apc_services.tso_api import app as app_module
+    from windfarm_apc_services.tso_api import schemas
 
-    models = [app_module.AbsoluteSetpointRequest, app_module.DeltaRequest, app_module.GradientRequest,
-              app_module.StopRequest, app_module.SchedulePoint, app_module.RegulationScheduleRequest,
-              app_module.FrequencyRequest, app_module.FrequencyResponseRequest]
+    models = [schemas.AbsoluteSetpointRequest, schemas.DeltaRequest, schemas.GradientRequest,
+              schemas.StopRequest, schemas.SchedulePoint, schemas.RegulationScheduleRequest,
+              schemas.FrequencyRequest, schemas.FrequencyResponseRequest]
     for model in models:
         assert model.model_config["allow_inf_nan"] is False, model.__name__
         assert model.model_config["extra"] == "forbid", model.__name__

@@ -16,8 +16,13 @@ from collections.abc import Sequence
 
 import uvicorn
 import zenoh
+from windfarm_apc_services.tso_api.app import create_app
+from windfarm_apc_services.tso_api.settings import (
+    TsoApiSettings,
+    get_settings,
+    resolved_farm_id,
+)
 
-from windfarm_apc_services.tso_api.app import TsoApiSettings, create_app, get_settings, resolved_farm_id
 from windfarm_apc.base.settings import settings_from_args
 
 __all__ = ["main", "serve"]

@@ -1,0 +1,283 @@
+"""The TSO API's request bodies (MW, MW/min, s of farm time; strict: no coercion, no NaN, no
+unknown field) with their OpenAPI examples, and the views it answers with."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from windfarm_apc_services.tso_api.link import FarmSnapshot
+from windfarm_apc_services.tso_api.settings import MW
+
+from windfarm_apc.base.grid_code import FrequencyResponseSettings
+from windfarm_apc.base.protocol import MAX_SCHEDULE_POINTS, FarmState
+
+__all__ = [
+    "ABSOLUTE_EXAMPLES",
+    "DELTA_EXAMPLES",
+    "FREQUENCY_EXAMPLES",
+    "FREQUENCY_RESPONSE_EXAMPLES",
+    "GRADIENT_EXAMPLES",
+    "SCHEDULE_EXAMPLES",
+    "STOP_EXAMPLES",
+    "AbsoluteSetpointRequest",
+    "CommandResponse",
+    "DeltaRequest",
+    "FarmView",
+    "FrequencyAccepted",
+    "FrequencyRequest",
+    "FrequencyResponseRequest",
+    "GradientRequest",
+    "InForce",
+    "PointsScheduleRequest",
+    "RegulationScheduleRequest",
+    "SchedulePoint",
+    "ScheduleRequest",
+    "SourceView",
+    "StopRequest",
+    "TurbineView",
+    "farm_view",
+    "in_force",
+]
+
+
+# ---------------------------------------------------------------------------- bodies
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+NonNegative = Annotated[float, Field(ge=0.0)]
+Positive = Annotated[float, Field(gt=0.0)]
+
+
+def _end_after_start(end_s: float | None, info: ValidationInfo) -> float | None:
+    start_s = info.data.get("start_s")
+    if end_s is not None and start_s is not None and end_s <= start_s:
+        raise ValueError(f"end_s must be after start_s ({start_s:g} s)")
+    return end_s
+
+
+class AbsoluteSetpointRequest(_Body):
+    """Absolute production constraint: the farm makes at most ``power_mw``."""
+
+    power_mw: NonNegative = Field(description="farm power limit [MW], at most the installed capacity")
+    ramp_mw_per_min: Positive | None = Field(
+        None, description="move to the new limit at this rate [MW/min] (default: at once)")
+    start_s: NonNegative | None = Field(None, description="farm time it starts [s] (default: now)")
+    end_s: NonNegative | None = Field(None, description="farm time it ends [s] (default: never)")
+
+    _end = field_validator("end_s")(_end_after_start)
+
+
+class DeltaRequest(_Body):
+    """Delta (reserve) constraint: ``r = P_available - delta_mw``."""
+
+    delta_mw: NonNegative = Field(description="reserve kept below the available power [MW]")
+    start_s: NonNegative | None = Field(None, description="farm time it starts [s] (default: now)")
+    end_s: NonNegative | None = Field(None, description="farm time it ends [s] (default: never)")
+
+    _end = field_validator("end_s")(_end_after_start)
+
+
+class GradientRequest(_Body):
+    """Power gradient constraint: the reference in force changes at most this fast."""
+
+    ramp_up_mw_per_min: Positive = Field(description="largest rise [MW/min]")
+    ramp_down_mw_per_min: Positive | None = Field(
+        None, description="largest fall [MW/min] (default: the rise)")
+
+
+class StopRequest(_Body):
+    """Stop: ramp the farm to zero."""
+
+    ramp_mw_per_min: Positive | None = Field(
+        None, description="rate [MW/min] (default: the gradient constraint's fall, else at once)")
+
+
+class SchedulePoint(_Body):
+    offset_s: NonNegative = Field(description="seconds after the schedule's start")
+    power_mw: NonNegative = Field(description="farm power [MW]")
+
+
+class PointsScheduleRequest(_Body):
+    """A reference as points ``(offset_s, power_mw)`` after ``start_s``."""
+
+    kind: Literal["points"]
+    start_s: NonNegative | None = Field(None, description="farm time of offset 0 [s] (default: now)")
+    interpolation: Literal["linear", "hold"] = Field(
+        "linear", description="linear between points, or hold each until the next")
+    points: list[SchedulePoint] = Field(
+        min_length=1, max_length=MAX_SCHEDULE_POINTS,
+        description="strictly increasing offsets; the last value holds after the last point")
+
+    @field_validator("points")
+    @classmethod
+    def _ordered(cls, points: list[SchedulePoint]) -> list[SchedulePoint]:
+        for i in range(1, len(points)):
+            if points[i].offset_s <= points[i - 1].offset_s:
+                raise ValueError(
+                    f"points must have strictly increasing offset_s: points[{i}].offset_s = "
+                    f"{points[i].offset_s:g} <= points[{i - 1}].offset_s = {points[i - 1].offset_s:g}"
+                )
+        return points
+
+
+class RegulationScheduleRequest(_Body):
+    """A normalised regulation signal: ``r = base_mw + capacity_mw * s(t)``."""
+
+    kind: Literal["regulation"]
+    start_s: NonNegative | None = Field(None, description="farm time of the first sample [s] (default: now)")
+    base_mw: NonNegative = Field(description="base point P_base [MW]")
+    capacity_mw: Positive = Field(description="regulation capacity R [MW], at most base_mw")
+    signal: list[Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
+        min_length=1, max_length=MAX_SCHEDULE_POINTS,
+        description="normalised signal s in [-1, 1], one value per signal_period_s (held); "
+        "after the last one the base point holds")
+    signal_period_s: Positive = Field(2.0, description="sample period of the signal [s]")
+
+    @field_validator("capacity_mw")
+    @classmethod
+    def _not_below_zero(cls, capacity_mw: float, info: ValidationInfo) -> float:
+        base_mw = info.data.get("base_mw")
+        if base_mw is not None and capacity_mw > base_mw:
+            raise ValueError(f"capacity_mw must be at most base_mw ({base_mw:g} MW): "
+                             "s = -1 would ask for negative power")
+        return capacity_mw
+
+
+ScheduleRequest = Annotated[PointsScheduleRequest | RegulationScheduleRequest, Field(discriminator="kind")]
+
+
+class FrequencyRequest(_Body):
+    """A measured grid frequency."""
+
+    frequency_hz: float = Field(gt=40.0, lt=70.0, description="grid frequency [Hz]")
+
+
+class FrequencyResponseRequest(FrequencyResponseSettings):
+    """Frequency response settings; droops are fractions (0.05 = 5 %)."""
+
+    # the core's fields and rules (grid_code.FrequencyResponseSettings), with a body's config
+    model_config = _Body.model_config
+
+
+def _examples(**examples: dict) -> dict[str, dict]:
+    return {name: {"summary": name.replace("_", " "), "value": value} for name, value in examples.items()}
+
+
+ABSOLUTE_EXAMPLES = _examples(
+    limit_now={"power_mw": 8.0},
+    ramped_window={"power_mw": 6.0, "ramp_mw_per_min": 3.0, "start_s": 600.0, "end_s": 1800.0},
+)
+DELTA_EXAMPLES = _examples(reserve={"delta_mw": 1.5})
+GRADIENT_EXAMPLES = _examples(symmetric={"ramp_up_mw_per_min": 2.0},
+                              asymmetric={"ramp_up_mw_per_min": 2.0, "ramp_down_mw_per_min": 6.0})
+STOP_EXAMPLES = _examples(at_gradient={}, ramped={"ramp_mw_per_min": 10.0})
+SCHEDULE_EXAMPLES = _examples(
+    points={"kind": "points", "interpolation": "linear",
+            "points": [{"offset_s": 0.0, "power_mw": 6.0}, {"offset_s": 300.0, "power_mw": 9.0}]},
+    regulation={"kind": "regulation", "base_mw": 7.0, "capacity_mw": 2.0, "signal_period_s": 2.0,
+                "signal": [0.0, 0.12, 0.25, 0.31, -0.2, -0.65]},
+)
+FREQUENCY_EXAMPLES = _examples(over_frequency={"frequency_hz": 50.35}, nominal={"frequency_hz": 50.0})
+FREQUENCY_RESPONSE_EXAMPLES = _examples(
+    lfsm_only={"lfsm_o_enabled": True, "lfsm_u_enabled": True, "fsm_enabled": False},
+    with_fsm={"fsm_enabled": True, "fsm_droop": 0.05, "fsm_deadband_hz": 0.01, "lfsm_o_droop": 0.05},
+)
+
+
+# ---------------------------------------------------------------------------- responses
+
+
+class SourceView(BaseModel):
+    source: str
+    limit_mw: float
+
+
+class TurbineView(BaseModel):
+    id: str
+    p_gen_mw: float
+    p_dem_mw: float
+    saturated: bool
+    mode: str
+    last_seen_s: float
+
+
+class FarmView(BaseModel):
+    """The farm as its controller last reported it."""
+
+    farm_id: str
+    tick: int
+    time_s: float = Field(description="farm time [s]: the clock start_s and end_s refer to")
+    age_s: float = Field(description="wall time since this state arrived [s]")
+    reference_mw: float
+    reference_source: str = Field(description="the source that set the reference (the winner)")
+    winner: str
+    active_sources: list[SourceView]
+    power_mw: float
+    available_mw: float | None
+    frequency_hz: float | None
+    saturated_turbines: int
+    live_turbines: int
+    live_turbine_ids: list[str]
+    installed_capacity_mw: float
+    turbines: list[TurbineView]
+
+
+class InForce(BaseModel):
+    time_s: float
+    reference_mw: float
+    reference_source: str
+    active_sources: list[SourceView]
+
+
+class CommandResponse(BaseModel):
+    command_id: str
+    applied: bool = Field(description="the farm state confirmed the command")
+    command: dict[str, Any] = Field(description="what was sent to the farm controller")
+    in_force: InForce | None = Field(
+        description="the reference in force after it was applied (or the latest, if unconfirmed)")
+
+
+def _sources(state: FarmState) -> list[SourceView]:
+    return [SourceView(source=s.source, limit_mw=s.limit_w / MW) for s in state.active_sources]
+
+
+def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
+    state = snapshot.state
+    return FarmView(
+        farm_id=state.farm_id,
+        tick=state.tick,
+        time_s=state.time_s,
+        age_s=snapshot.age_s(),
+        reference_mw=state.reference_w / MW,
+        reference_source=state.reference_source,
+        winner=state.reference_source,
+        active_sources=_sources(state),
+        power_mw=state.total_power_w / MW,
+        available_mw=None if state.available_power_w is None else state.available_power_w / MW,
+        frequency_hz=state.frequency_hz,
+        saturated_turbines=state.n_saturated,
+        live_turbines=len(state.live_turbines),
+        live_turbine_ids=list(state.live_turbines),
+        installed_capacity_mw=capacity_w / MW,
+        turbines=[
+            TurbineView(id=t.turbine_id, p_gen_mw=t.p_gen_w / MW, p_dem_mw=t.p_dem_w / MW,
+                        saturated=t.saturated, mode=t.mode, last_seen_s=t.last_seen_s)
+            for t in state.turbines
+        ],
+    )
+
+
+def in_force(state: FarmState | None) -> InForce | None:
+    if state is None:
+        return None
+    return InForce(time_s=state.time_s, reference_mw=state.reference_w / MW,
+                   reference_source=state.reference_source, active_sources=_sources(state))
+
+
+class FrequencyAccepted(BaseModel):
+    frequency_hz: float
+    sent: bool
