@@ -12,7 +12,10 @@ Two outputs (``--log-format``): ``text`` (default) prints a start-up block, a st
 table at the stop, while every service's JSON events and log go to ``<name>.out``/``.err`` in
 ``<run folder>/logs/`` (its warnings and errors also to stderr) and the launcher's own ``up: ...``
 lines to ``logs/up.log``; ``json`` keeps the stream of before for machines: every service shares
-stdout and stderr, with the launcher's ``up: ...`` lines between.
+stdout and stderr, with the launcher's ``up: ...`` lines between. One pair of files per service
+rather than one ``events.jsonl``: each service writes to its own files directly (no thread in
+the launcher copies lines, a slow or paused terminal never blocks a service, the files are whole
+even if the launcher dies) and a person reading one service's log reads only that service.
 
 Faults: the embedded router announces the farm network's link lease
 (``settings.DEFAULT_LEASE_MS``, or ``WINDFARM_APC_LEASE_MS``), as every service does, so a

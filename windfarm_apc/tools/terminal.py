@@ -265,6 +265,8 @@ class Terminal:
         self._follow_outputs()
         self.line.close()
         supervisor = self.supervisor
+        if not supervisor.pids:  # nothing started (the router did not open): no table
+            return
         rows = []
         for spec in supervisor.specs:
             output = self.outputs.get(spec.name)
