@@ -127,7 +127,9 @@ def test_mode_i_vs_mode_ii_torque(mode):
 
 
 def test_tracking_torque_uses_efficiency_and_cap():
-    ctrl = controller(40.0, 5.0, torque_mode="I", generator_efficiency=0.95)
+    # another efficiency needs the torque law of that efficiency (checked, never adjusted)
+    law = GreedyTorqueLaw(rated_mechanical_power_w=dtu10mw.RATED_POWER_W / 0.95)
+    ctrl = controller(40.0, 5.0, torque_mode="I", generator_efficiency=0.95, torque_law=law)
     cmd, status = ctrl.step(meas(40.0, 5.0), 3e6, DT)
     assert cmd.generator_torque_n_m == pytest.approx(3e6 / (40.0 * 0.95))
     ctrl = controller(1.0, 5.0, torque_mode="I")
@@ -430,13 +432,23 @@ def test_bad_step_inputs_rejected():
         ("speed_reference_table", "constq"),
         ("torque_speed_signal", "raw"),
         ("saturation_exit_margin", 0.6),
-        ("region_2_start_rpm", 150.0),
-        ("region_3_start_fraction", 1.2),
     ],
 )
 def test_bad_parameters_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         ControllerParams(**{field: value})
+
+
+@pytest.mark.parametrize(("field", "value"), [("region_2_start_rpm", 150.0),
+                                              ("region_3_start_fraction", 1.2)])
+def test_bad_torque_law_constants_rejected(field, value):
+    with pytest.raises(ValueError, match=field):
+        GreedyTorqueLaw(**{field: value})
+
+
+def test_a_torque_law_of_another_rating_is_refused():
+    with pytest.raises(ValueError, match="rated_power_w / generator_efficiency"):
+        ControllerParams(generator_efficiency=0.95)
 
 
 def test_unknown_torque_mode_lists_valid_ones():

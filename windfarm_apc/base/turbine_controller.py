@@ -181,13 +181,9 @@ class ControllerParams:
     rated_power_w: float = dtu10mw.RATED_POWER_W
     generator_efficiency: float = dtu10mw.GENERATOR_EFFICIENCY
     gearbox_ratio: float = dtu10mw.GEARBOX_RATIO
-    k_greedy_n_m_s2: float = dtu10mw.K_GREEDY_N_M_S2
-    region_1_5_start_rpm: float = dtu10mw.REGION_1_5_START_RPM
-    region_2_start_rpm: float = dtu10mw.REGION_2_START_RPM
-    region_2_5_start_rpm: float = dtu10mw.REGION_2_5_START_RPM
-    region_2_5_slip_pct: float = dtu10mw.REGION_2_5_SLIP_PCT
-    region_3_start_fraction: float = dtu10mw.REGION_3_START_FRACTION
-    max_generator_torque_n_m: float = dtu10mw.MAX_GENERATOR_TORQUE_N_M
+    # the greedy torque law's constants; its rated mechanical power must be rated_power_w /
+    # generator_efficiency (checked below)
+    torque_law: GreedyTorqueLaw = DTU10MW_GREEDY_TORQUE_LAW
     max_torque_rate_n_m_s: float | None = dtu10mw.MAX_TORQUE_RATE_N_M_S
     fine_pitch_deg: float = dtu10mw.FINE_PITCH_DEG
     switch_pitch_deg: float = dtu10mw.SWITCH_PITCH_DEG
@@ -221,7 +217,6 @@ class ControllerParams:
         for name in (
             "rated_power_w",
             "gearbox_ratio",
-            "max_generator_torque_n_m",
             "generator_speed_filter_corner_rad_s",
         ):
             _require_positive(name, getattr(self, name))
@@ -246,19 +241,13 @@ class ControllerParams:
         margin = _require_finite("saturation_exit_margin", self.saturation_exit_margin)
         if not 0.0 <= margin < 0.5:
             raise ValueError(f"saturation_exit_margin must be in [0, 0.5), got {margin!r}")
-        self.torque_law()  # validates the torque-law constants (raises naming the field)
-
-    def torque_law(self) -> GreedyTorqueLaw:
-        return GreedyTorqueLaw(
-            k_greedy_n_m_s2=self.k_greedy_n_m_s2,
-            region_1_5_start_rpm=self.region_1_5_start_rpm,
-            region_2_start_rpm=self.region_2_start_rpm,
-            region_2_5_start_rpm=self.region_2_5_start_rpm,
-            region_2_5_slip_pct=self.region_2_5_slip_pct,
-            region_3_start_fraction=self.region_3_start_fraction,
-            rated_mechanical_power_w=self.rated_power_w / self.generator_efficiency,
-            max_generator_torque_n_m=self.max_generator_torque_n_m,
-        )
+        if not isinstance(self.torque_law, GreedyTorqueLaw):
+            raise ValueError(f"torque_law must be a GreedyTorqueLaw, got {self.torque_law!r}")
+        mechanical_w = self.rated_power_w / eta
+        if not math.isclose(self.torque_law.rated_mechanical_power_w, mechanical_w, rel_tol=1e-12):
+            raise ValueError(
+                "torque_law.rated_mechanical_power_w must be rated_power_w / generator_efficiency "
+                f"= {mechanical_w:.6g} W, got {self.torque_law.rated_mechanical_power_w:.6g} W")
 
 
 @dataclass(frozen=True)
@@ -335,7 +324,7 @@ class PowerTrackingController:
         initial_generator_torque_n_m: float | None = None,
     ) -> None:
         self.params = params if params is not None else ControllerParams()
-        self.torque_law = self.params.torque_law()
+        self.torque_law = self.params.torque_law
         power_w, speed_rad_s = dtu10mw.rotor_speed_reference_table(
             self.params.speed_reference_table
         )
@@ -461,8 +450,8 @@ class PowerTrackingController:
         if speed_for_torque > _MIN_SPEED_FOR_TRACKING_RAD_S:
             torque_tracking = p_dem_w / (speed_for_torque * p.generator_efficiency)
         else:
-            torque_tracking = p.max_generator_torque_n_m if p_dem_w > 0.0 else 0.0
-        torque_tracking = min(torque_tracking, p.max_generator_torque_n_m)
+            torque_tracking = p.torque_law.max_generator_torque_n_m if p_dem_w > 0.0 else 0.0
+        torque_tracking = min(torque_tracking, p.torque_law.max_generator_torque_n_m)
 
         # saturation latch (see the class docstring for the hysteresis)
         if self.saturated:
@@ -480,7 +469,7 @@ class PowerTrackingController:
             torque = min(torque_greedy, torque_tracking)
         else:
             torque = torque_tracking
-        torque = min(max(torque, 0.0), p.max_generator_torque_n_m)
+        torque = min(max(torque, 0.0), p.torque_law.max_generator_torque_n_m)
         if p.max_torque_rate_n_m_s is not None:
             step_n_m = p.max_torque_rate_n_m_s * dt_s
             torque = min(max(torque, self._last_torque_n_m - step_n_m),
