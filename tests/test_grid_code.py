@@ -384,3 +384,51 @@ def test_communication_loss_in_last_mode_keeps_the_last_valid_setpoint():
 def test_bad_parameters_raise_value_error_naming_the_field(build, field):
     with pytest.raises(ValueError, match=field):
         build()
+
+
+def test_the_frequency_response_fields_are_declared_once():
+    """The bus message and the TSO API's body carry the core's fields, with its bounds; the
+    rules between them are the core's, and the API body keeps them."""
+    from windfarm_apc.base.grid_code import FrequencyResponseFields
+    from windfarm_apc.base.protocol import FrequencyResponseCommand
+    from windfarm_apc_services.tso_api.schemas import FrequencyResponseRequest
+
+    names = list(FrequencyResponseFields.model_fields)
+    assert len(names) == 12
+    for model in (FrequencyResponseSettings, FrequencyResponseCommand, FrequencyResponseRequest):
+        assert issubclass(model, FrequencyResponseFields)
+        assert [n for n in model.model_fields if n in names] == names
+    with pytest.raises(ValueError, match="lfsm_o_droop"):
+        FrequencyResponseCommand(farm_id="f", tick=0, time_s=0.0, command_id="c", lfsm_o_droop=2.0)
+    with pytest.raises(ValueError, match="lfsm_o_threshold_hz"):
+        FrequencyResponseRequest(lfsm_o_threshold_hz=49.9)
+
+
+def test_every_setpoint_function_and_schedule_kind_maps_to_its_grid_code_function():
+    from windfarm_apc.base.grid_code import CLEARABLE
+    from windfarm_apc.base.protocol import (
+        SCHEDULE_KINDS,
+        SETPOINT_FUNCTIONS,
+        ScheduleCommand,
+        SetpointCommand,
+    )
+    from windfarm_apc_services.farm_controller.tso_link import cleared_function, function_of
+
+    common = {"farm_id": "f", "tick": 0, "time_s": 0.0, "command_id": "c"}
+    required = {"absolute": {"power_w": 5 * MW}, "delta": {"delta_w": MW},
+                "gradient": {"ramp_up_w_per_s": 1e4}, "stop": {}}
+    expected = {"absolute": AbsoluteConstraint, "delta": DeltaConstraint,
+                "gradient": GradientConstraint, "stop": StopCommand}
+    assert set(required) == set(SETPOINT_FUNCTIONS)
+    for function in SETPOINT_FUNCTIONS:
+        command = SetpointCommand(**common, function=function, **required[function])
+        assert type(function_of(command)) is expected[function]
+        clear = SetpointCommand(**common, function=function, action="clear")
+        assert function_of(clear) is None and cleared_function(clear) in CLEARABLE
+    kinds = {"points": ({"points": ((0.0, MW),)}, PointSchedule),
+             "regulation": ({"base_point_w": 7 * MW, "regulation_capacity_w": MW, "signal": (0.5,)},
+                            RegulationSchedule)}
+    assert set(kinds) == set(SCHEDULE_KINDS)
+    for kind, (fields, cls) in kinds.items():
+        assert type(function_of(ScheduleCommand(**common, kind=kind, **fields))) is cls
+    assert cleared_function(ScheduleCommand(**common, action="clear")) in CLEARABLE
