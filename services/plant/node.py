@@ -230,7 +230,7 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     loop_start_s = time.perf_counter()
     closed: set[str] = set()
     for tick in range(scenario.n_ticks):
-        commanding = [i for i, t in enumerate(node.ids) if not events.agent_lost(t, tick)]
+        commanding[:] = [i for i, t in enumerate(node.ids) if not events.agent_lost(t, tick)]
         if tick == scenario.n_ticks - 1:
             # Only the last farm state and the closing statuses end the run; subscribing late
             # keeps the per-tick ones off this (critical-path) process. They cannot be
@@ -240,13 +240,14 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             node.bus.subscribe(TurbineStatus, protocol.TurbineStatus.key_all(node.farm_id))
         readings = node.readings()
         node.publish_tick(readings)
-        arrived_s = {}
+        arrived_s.clear()
         # a reading lost while declarations propagated is re-sent
         if not wait.until(lambda: len(arrived_s) >= len(commanding), take,
                           what=f"waiting for the actuator commands of tick {tick}",
                           missing=lambda: [f"turbine {node.ids[i]}" for i in commanding
                                            if i not in arrived_s],
-                          resend=lambda: node.publish_tick(readings), check=participants_left):
+                          resend=lambda readings=readings: node.publish_tick(readings),
+                          check=participants_left):
             return {"interrupted": True, "ticks": tick}
         if arrived_s:
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in arrived_s))
@@ -335,7 +336,9 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         arrived_s = [0.0] * n
         newest_s = [0.0] * n  # the arrival of the newest command of the tick (re-issued ones)
 
-        def take(message) -> None:
+        # (defined per tick, used within it: the tick's own lists are bound)
+        def take(message, tick=tick, arrived=arrived, arrived_s=arrived_s,
+                 newest_s=newest_s) -> None:
             if isinstance(message, ActuatorCommand):
                 i = node.index.get(message.turbine_id)
                 if i is None or message.tick < applied_tick[i]:

@@ -141,11 +141,11 @@ def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
         walls = [t.farm.sent_wall_time_s if t.farm else 0.0 for t in heard]
         turbine_wall = np.array(walls) if all(w > 0.0 for w in walls) else None
 
-        def status_value(t, name, default=nan):
+        def status_value(t, name, default=nan, turbine_id=turbine_id):
             status = t.statuses.get(turbine_id)
             return default if status is None else float(getattr(status, name))
 
-        def sensor_value(t, name):
+        def sensor_value(t, name, turbine_id=turbine_id):
             sensor = t.sensors.get(turbine_id)
             return nan if sensor is None else float(getattr(sensor, name))
 

@@ -1,6 +1,8 @@
-"""Zenoh plumbing shared by every service: config, session, publish/receive, liveliness, shutdown.
+"""The bus every service talks on: publish and receive validated messages, liveliness, over one
+Zenoh session (its config: ``windfarm_apc.base.zenoh_config``; a service's life around it:
+``windfarm_apc.base.runtime``).
 
-The shape every service node takes (see the demo service at the bottom)::
+The shape of a service node (the demo service of ``windfarm_apc.tools.bus_tools`` is one)::
 
     def run(settings, stop):                       # stop: threading.Event set by SIGINT/SIGTERM
         with Bus(settings.zenoh_config(), settings.farm_id) as bus:
@@ -61,20 +63,7 @@ from windfarm_apc.base.protocol import (
     validate_id,
 )
 
-__all__ = [
-    "DEFAULT_POLL_S",
-    "Bus",
-    "LivenessTracker",
-    "ServiceRunner",
-    "free_tcp_port",
-    "freeze_heap",
-    "main",
-    "parse_tcp_endpoint",
-    "run_router",
-    "run_service",
-    "wait_for_endpoint",
-    "zenoh_config",
-]
+__all__ = ["DEFAULT_POLL_S", "Bus", "LivenessTracker"]
 
 logger = logging.getLogger(__name__)
 
