@@ -2,8 +2,8 @@
 with its link reader on the application thread (``ZENOH_RUNTIME``; not used by the services,
 see ``windfarm_apc/base/bus.py``).
 
-Three real processes per run: a router (``python -m windfarm_apc.tools.bus_tools router``), the demo echo
-service and the ping tool (``python -m windfarm_apc.tools.bus_tools demo|ping``). Reports the ping's round
+Three real processes per run: a router (``windfarm-apc router``), the demo echo
+service and the ping tool (``windfarm-apc bus demo|ping``). Reports the ping's round
 trip (p50, p99) and the CPU the echo service and the router spend per round trip (their CPU time
 over the ping's run / round trips), medians over alternating repeats. Writes
 benchmarks/results/bus.json. Run: ``.venv/bin/python benchmarks/bench_bus.py [--count N]``.
@@ -44,14 +44,14 @@ def one_run(runtime: str, count: int) -> dict:
     env = {**os.environ, "ZENOH_RUNTIME": runtime}
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     common = ["--zenoh-connect", endpoint]
-    tool = [sys.executable, "-m", "windfarm_apc.tools.bus_tools"]
+    tool = [sys.executable, "-m", "windfarm_apc.tools.cli", "bus"]
     # the router and the echo service, their output drained to files (tests/support/processes.py)
     children = Processes(tempfile.mkdtemp(prefix="bench-bus-"))
     try:
-        router = children.python_module("windfarm_apc.tools.bus_tools", "router", "--listen", endpoint,
+        router = children.python_module("windfarm_apc.tools.cli", "router", "--listen", endpoint,
                                         env=env, name="router")
         wait_for_endpoint(endpoint, timeout_s=20.0)
-        echo = children.python_module("windfarm_apc.tools.bus_tools", "demo", *common, env=env, name="echo")
+        echo = children.python_module("windfarm_apc.tools.cli", "bus", "demo", *common, env=env, name="echo")
         children.reader(echo).wait_for_event("ready", 20.0)
         echo_p, router_p = psutil.Process(echo.pid), psutil.Process(router.pid)
         echo_cpu0, router_cpu0 = _cpu_s(echo_p), _cpu_s(router_p)

@@ -1,7 +1,7 @@
 """Benchmark: a real-time soak of the study's farm (default 30 minutes).
 
 The farm of ``windfarm-apc up`` (scenarios/study-realtime.yaml at dt 0.1 s) with every service
-its own process on 127.0.0.1: a Zenoh router (``python -m windfarm_apc.tools.bus_tools router``), the
+its own process on 127.0.0.1: a Zenoh router (``windfarm-apc router``), the
 plant, three turbine agents, the farm controller, the TSO API and the telemetry (trace kept,
 ``--viewer none``: a rerun viewer buffers what it is sent by design). For ``--duration``
 seconds it samples every process's resident memory (psutil RSS), open file descriptors and

@@ -29,4 +29,4 @@ USER windfarm
 ENV WINDFARM_APC_ZENOH_CONFIG_FILE=/etc/windfarm-apc/zenoh/client.json5
 
 # The compose file gives each container its command; this default just lists the tools.
-CMD ["python", "-m", "windfarm_apc.tools.bus_tools", "--help"]
+CMD ["python", "-m", "windfarm_apc.tools.cli", "--help"]

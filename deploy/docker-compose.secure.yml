@@ -2,7 +2,7 @@
 # (each service may publish only its own messages; see windfarm_apc/base/access.py). An override of
 # docker-compose.yml:
 #
-#   python -m windfarm_apc.base.certs --out deploy/certs --host router   # CA + router + one per service
+#   windfarm-apc certs --out deploy/certs --host router   # CA + router + one per service
 #   sudo chown -R 10001 deploy/certs    # the services run as uid 10001 and read their key
 #   docker-compose -f deploy/docker-compose.yml -f deploy/docker-compose.secure.yml up --build
 #

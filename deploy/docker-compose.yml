@@ -49,7 +49,7 @@ services:
     <<: *farm-service
     command: ["python", "-m", "windfarm_apc_services.plant"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "plant", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "bus", "alive", "--role", "plant", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -66,7 +66,7 @@ services:
       - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
       - farm-controller-state:/var/lib/windfarm-apc
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "farm_controller", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "bus", "alive", "--role", "farm_controller", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -76,7 +76,7 @@ services:
     <<: *farm-service
     command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T1"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T1", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "bus", "alive", "--role", "turbine", "--turbine-id", "T1", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -86,7 +86,7 @@ services:
     <<: *farm-service
     command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T2"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T2", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "bus", "alive", "--role", "turbine", "--turbine-id", "T2", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -96,7 +96,7 @@ services:
     <<: *farm-service
     command: ["python", "-m", "windfarm_apc_services.turbine_agent", "--turbine-id", "T3"]
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.tools.bus_tools", "alive", "--role", "turbine", "--turbine-id", "T3", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "bus", "alive", "--role", "turbine", "--turbine-id", "T3", "--timeout-s", "3", "--zenoh-connect-timeout-ms", "3000"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -116,7 +116,7 @@ services:
     ports:
       - "127.0.0.1:8000:8000/tcp"
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.base.healthcheck", "http://127.0.0.1:8000/healthz"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "healthcheck", "http://127.0.0.1:8000/healthz"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -135,7 +135,7 @@ services:
       - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
       - runs:/runs
     healthcheck:
-      test: ["CMD", "python", "-m", "windfarm_apc.base.healthcheck", "http://127.0.0.1:9090/"]
+      test: ["CMD", "python", "-m", "windfarm_apc.tools.cli", "healthcheck", "http://127.0.0.1:9090/"]
       interval: 15s
       timeout: 10s
       retries: 3

@@ -78,7 +78,7 @@ def make_farm(tmp_path) -> Iterator[Callable[..., Farm]]:
 
 
 class Router:
-    """A Zenoh router in its own process (``python -m windfarm_apc.tools.bus_tools router``)."""
+    """A Zenoh router in its own process (``windfarm-apc router``)."""
 
     def __init__(self, process: subprocess.Popen, endpoint: str, port: int) -> None:
         self.process = process
@@ -94,7 +94,7 @@ def _start_router(tracker: Processes, *, lease_ms: int | None = None, timeout_s:
     args = ["router", "--listen", endpoint]
     if lease_ms is not None:
         args += ["--lease-ms", str(lease_ms)]
-    process = tracker.python_module("windfarm_apc.tools.bus_tools", *args)
+    process = tracker.python_module("windfarm_apc.tools.cli", *args)
     tracker.reader(process).wait_for_event("ready", timeout_s)
     wait_for_endpoint(endpoint, timeout_s)
     return Router(process, endpoint, port)

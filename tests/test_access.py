@@ -2,7 +2,7 @@
 listeners on loopback.
 
 A router started from ``deploy/zenoh/router-secure.json5`` (mutual TLS, access control) with
-certificates made here by ``windfarm_apc.base.certs`` (a CA, the router, one per service identity,
+certificates made here by ``windfarm-apc certs`` (a CA, the router, one per service identity,
 and a ``visitor`` the CA signed but the access control does not know); services connect with
 ``deploy/zenoh/client-secure.json5``. Only the certificate paths and the endpoints are
 changed for the test (written to JSON files in a temporary folder).
@@ -109,7 +109,7 @@ def pki(tmp_path_factory) -> CertificateSet:
 
 @pytest.fixture(scope="module")
 def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
-    """The secured router in its own process (``python -m windfarm_apc.tools.bus_tools router``)."""
+    """The secured router in its own process (``windfarm-apc router``)."""
     directory = tmp_path_factory.mktemp("zenoh")
     port = free_tcp_port()
     endpoint = f"tls/127.0.0.1:{port}"
@@ -117,7 +117,7 @@ def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
     config_file.write_text(json.dumps(router_config(pki, endpoint)))
     tracker = Processes(directory / "children")
     try:
-        router = tracker.python_module("windfarm_apc.tools.bus_tools", "router", "--config-file", str(config_file))
+        router = tracker.python_module("windfarm_apc.tools.cli", "router", "--config-file", str(config_file))
         tracker.reader(router).wait_for_event("ready", 15.0)
         wait_for_port(port)
         yield SecureRouter(pki, directory, endpoint, port)
@@ -561,7 +561,7 @@ def test_the_secure_compose_override_gives_every_service_its_own_certificate(pki
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     services = yaml.safe_load(result.stdout)["services"]
-    made = {path.name for path in pki.directory.iterdir()}  # what windfarm_apc.base.certs writes
+    made = {path.name for path in pki.directory.iterdir()}  # what windfarm-apc certs writes
     identities = set(access.identities(TURBINES))
     for name, service in services.items():
         mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in service.get("volumes", [])

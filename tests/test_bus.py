@@ -26,7 +26,7 @@ from windfarm_apc.base.protocol import MESSAGE_TYPES, TurbineDemand, TurbineStat
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
-DEMO = "windfarm_apc.tools.bus_tools"
+DEMO = ["windfarm_apc.tools.cli", "bus"]  # windfarm-apc bus demo|ping|alive
 PYTHON = sys.executable
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -279,7 +279,7 @@ def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(client_con
 
 def _start_demo(processes, endpoint: str, farm_id: str, *extra: str, env=None) -> subprocess.Popen:
     process = processes.python_module(
-        DEMO, "demo", "--farm-id", farm_id, "--zenoh-connect", endpoint, "--turbine-id", "T1", *extra, env=env
+        *DEMO, "demo", "--farm-id", farm_id, "--zenoh-connect", endpoint, "--turbine-id", "T1", *extra, env=env
     )
     processes.reader(process).wait_for_event("ready", 10.0)
     return process
@@ -421,7 +421,7 @@ def test_service_runner_turns_signals_into_a_stop_event() -> None:
 
 def test_service_with_a_wrong_setting_fails_at_start_with_code_2() -> None:
     result = subprocess.run(
-        [PYTHON, "-m", DEMO, "demo", "--turbine-id", "T/1", "--dt-s", "0"],
+        [PYTHON, "-m", *DEMO, "demo", "--turbine-id", "T/1", "--dt-s", "0"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=20,
     )
     assert result.returncode == 2
@@ -431,7 +431,7 @@ def test_service_with_a_wrong_setting_fails_at_start_with_code_2() -> None:
 def test_service_without_router_exits_1_with_a_clear_message() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     result = subprocess.run(
-        [PYTHON, "-m", DEMO, "demo", "--zenoh-connect", endpoint, "--zenoh-connect-timeout-ms", "0"],
+        [PYTHON, "-m", *DEMO, "demo", "--zenoh-connect", endpoint, "--zenoh-connect-timeout-ms", "0"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=20,
     )
     assert result.returncode == 1
@@ -444,7 +444,7 @@ def test_service_without_router_exits_1_with_a_clear_message() -> None:
 def test_ping_measures_round_trips_through_the_router(processes, router_endpoint, farm_id) -> None:
     _start_demo(processes, router_endpoint, farm_id)
     result = subprocess.run(
-        [PYTHON, "-m", DEMO, "ping", "--farm-id", farm_id, "--zenoh-connect", router_endpoint, "--count", "50", "--warmup", "5"],
+        [PYTHON, "-m", *DEMO, "ping", "--farm-id", farm_id, "--zenoh-connect", router_endpoint, "--count", "50", "--warmup", "5"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=30,
     )
     assert result.returncode == 0, result.stderr
@@ -456,13 +456,13 @@ def test_ping_measures_round_trips_through_the_router(processes, router_endpoint
 def test_alive_health_check(processes, router_endpoint, farm_id) -> None:
     _start_demo(processes, router_endpoint, farm_id)
     common = ["--farm-id", farm_id, "--zenoh-connect", router_endpoint, "--timeout-s", "2"]
-    up = subprocess.run([PYTHON, "-m", DEMO, "alive", "--role", "turbine", "--turbine-id", "T1", *common],
+    up = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "turbine", "--turbine-id", "T1", *common],
                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
     assert up.returncode == 0 and "alive" in up.stdout
-    down = subprocess.run([PYTHON, "-m", DEMO, "alive", "--role", "plant", *common[:-1], "0.3"],
+    down = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "plant", *common[:-1], "0.3"],
                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
     assert down.returncode == 1 and "not alive" in down.stdout
-    missing_id = subprocess.run([PYTHON, "-m", DEMO, "alive", "--role", "turbine", *common],
+    missing_id = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "turbine", *common],
                                 cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
     assert missing_id.returncode == 2 and "turbine_id" in missing_id.stderr
 

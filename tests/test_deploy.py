@@ -195,9 +195,9 @@ def test_health_check_command_is_a_real_entry_point(name: str, service: dict) ->
     module, args = _python_module_of(test[1:])
     result = _run_help(module, args, _help_env(service))
     assert result.returncode == 0, result.stderr
-    if module == "windfarm_apc.base.healthcheck":
+    if args[0] == "healthcheck":
         # an HTTP service: the check fetches a port the service publishes
-        port = args[0].split(":")[2].split("/")[0]
+        port = args[1].split(":")[2].split("/")[0]
         assert any(p.split(":")[-1].split("/")[0] == port for p in service["ports"]), name
     else:
         assert "--role" in result.stdout
@@ -226,18 +226,18 @@ def test_http_healthcheck_passes_on_2xx_and_fails_on_a_closed_port() -> None:
     import http.server
     import threading
 
-    from windfarm_apc.base import healthcheck
     from windfarm_apc.base.zenoh_config import free_tcp_port
+    from windfarm_apc.tools.cli import main
 
     server = http.server.HTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
-        assert healthcheck.main([f"http://127.0.0.1:{server.server_port}/"]) == 0
+        assert main(["healthcheck", f"http://127.0.0.1:{server.server_port}/"]) == 0
     finally:
         server.shutdown()
         server.server_close()
-    assert healthcheck.main([f"http://127.0.0.1:{free_tcp_port()}/", "--timeout-s", "1"]) == 1
+    assert main(["healthcheck", f"http://127.0.0.1:{free_tcp_port()}/", "--timeout-s", "1"]) == 1
 
 
 def test_the_farm_controller_keeps_its_state_on_a_volume() -> None:

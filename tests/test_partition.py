@@ -239,7 +239,7 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
                      "--log-level", "WARNING", *extra)
 
     try:
-        router = start("router", "-m", "windfarm_apc.tools.bus_tools", "router", "--listen",
+        router = start("router", "-m", "windfarm_apc.tools.cli", "router", "--listen",
                        f"tcp/0.0.0.0:{PORT}", "--lease-ms", str(LEASE_MS))
         router.wait_for(lambda r: r.get("event") == "ready", 15.0, "the router")
         watcher = start("router", __file__, "watch", hosts.endpoint("router"), farm_id)

@@ -39,7 +39,7 @@ def router_spec(endpoint: str, lease_ms: int | None = None) -> ChildSpec:
     args = ["router", "--listen", endpoint]
     if lease_ms is not None:
         args += ["--lease-ms", str(lease_ms)]
-    return ChildSpec("router", "windfarm_apc.tools.bus_tools", tuple(args))
+    return ChildSpec("router", "windfarm_apc.tools.cli", tuple(args))
 
 
 class Farm:

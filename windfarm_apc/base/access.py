@@ -17,16 +17,14 @@ classes' ``KEY_LAYOUT`` and the liveliness key builders of ``windfarm_apc.base.p
 is typed twice; a message type nobody may publish fails ``access_control`` (a new message must
 be given a publisher here). Pure: no I/O.
 
-    python -m windfarm_apc.base.access --turbines T1 T2 T3 [--identify-by usernames]
+    windfarm-apc access --turbines T1 T2 T3 [--identify-by usernames]
 
 prints the JSON (valid JSON5) that ``deploy/zenoh/router-secure.json5`` holds.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -185,25 +183,3 @@ def render(section: dict[str, Any], indent: str = "  ") -> str:
             lines.append(f"{indent}{json.dumps(name)}: {json.dumps(value)},")
     lines[-1] = lines[-1].rstrip(",")
     return "\n".join([*lines, "}"])
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m windfarm_apc.base.access",
-        description="Print the Zenoh router's access_control section for the farm (JSON).")
-    parser.add_argument("--turbines", nargs="+", default=["T1", "T2", "T3"], metavar="ID")
-    parser.add_argument("--identify-by", choices=IDENTIFY_BY, default="cert_common_names",
-                        help="certificate common names (mutual TLS) or usrpwd user names")
-    parser.add_argument("--farm-id", default="*", help="the farm the rules cover (default: any)")
-    args = parser.parse_args(argv)
-    try:
-        section = access_control(args.turbines, identify_by=args.identify_by, farm_id=args.farm_id)
-    except ValueError as error:
-        print(f"access: error: {error}", file=sys.stderr)
-        return 2
-    print(render(section))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

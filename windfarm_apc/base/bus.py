@@ -2,7 +2,7 @@
 Zenoh session (its config: ``windfarm_apc.base.zenoh_config``; a service's life around it:
 ``windfarm_apc.base.runtime``).
 
-The shape of a service node (the demo service of ``windfarm_apc.tools.bus_tools`` is one)::
+The shape of a service node (``windfarm-apc bus demo`` in ``windfarm_apc.tools.bus_tools`` is one)::
 
     def run(settings, stop):                       # stop: threading.Event set by SIGINT/SIGTERM
         with Bus(settings.zenoh_config(), settings.farm_id) as bus:

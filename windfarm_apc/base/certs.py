@@ -8,7 +8,7 @@ the common name (CN) of the client certificate it presents with mutual TLS, so e
 gets its own certificate, named by its identity (``plant``, ``farm-controller``, ``tso-api``,
 ``telemetry``, ``turbine-T1`` ...).
 
-    python -m windfarm_apc.base.certs --out certs/ --turbines T1 T2 T3 [--host router]
+    windfarm-apc certs --out certs/ --turbines T1 T2 T3 [--host router]
 
 writes ``ca.pem`` (give it to every party), ``ca.key`` (keep it off the machines: it signs new
 identities), and ``<name>.pem`` / ``<name>.key`` for the router and every service. Keys are
@@ -17,12 +17,10 @@ ECDSA P-256, written with mode 0600. Tests use :func:`make_certs` with a tempora
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,7 +30,6 @@ __all__ = [
     "DEFAULT_HOSTS",
     "CertificateSet",
     "make_certs",
-    "main",
     "service_identities",
 ]
 
@@ -159,33 +156,3 @@ def make_certs(
     for key in [ca_key, *(out / f"{name}.key" for name in all_names)]:
         os.chmod(key, 0o600)
     return CertificateSet(out, all_names)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m windfarm_apc.base.certs",
-        description="Make a CA, the router's certificate and one client certificate per farm "
-        "service (CN = the identity the Zenoh access control knows it by).",
-    )
-    parser.add_argument("--out", required=True, help="folder for the .pem and .key files")
-    parser.add_argument("--turbines", nargs="+", default=["T1", "T2", "T3"], metavar="ID",
-                        help="turbine ids (one agent certificate each; default: T1 T2 T3)")
-    parser.add_argument("--host", action="append", default=[], metavar="HOST",
-                        help="another name or address clients use for the router (repeatable; "
-                        "127.0.0.1 and localhost are always included), e.g. router")
-    parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days")
-    args = parser.parse_args(argv)
-    try:
-        made = make_certs(args.out, service_identities(args.turbines),
-                          hosts=(*DEFAULT_HOSTS, *args.host), days=args.days)
-    except (ValueError, RuntimeError) as error:
-        print(f"certs: error: {error}", file=sys.stderr)
-        return 1
-    print(f"CA {made.ca_certificate} (keep {made.ca_key} off the farm's machines)")
-    for name in made.names:
-        print(f"{name}: {made.certificate(name)} {made.key(name)}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

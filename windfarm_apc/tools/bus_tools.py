@@ -1,4 +1,4 @@
-"""The bus's command-line tools: ``python -m windfarm_apc.tools.bus_tools {router,demo,ping,alive}``.
+"""The bus's command-line tools, run as ``windfarm-apc router`` and ``windfarm-apc bus {demo,ping,alive}``.
 
 - router: a Zenoh router in a Python process (tests, benchmarks, the compose router's stand-in);
 - demo: an echo service answering demands with statuses (shutdown and hostile-payload tests);
@@ -145,9 +145,9 @@ def run_alive(settings: AliveSettings, stop: threading.Event) -> int:
     return 0 if alive else 1
 
 
-def _router_main(argv: Sequence[str]) -> int:
+def router_main(argv: Sequence[str], prog: str = "windfarm-apc router") -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m windfarm_apc.tools.bus_tools router",
+        prog=prog,
         description="Run a Zenoh router in this Python process until SIGINT/SIGTERM.",
     )
     parser.add_argument("--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -177,26 +177,19 @@ _TOOLS: dict[str, tuple[type[ServiceSettings], Callable[[Any, threading.Event], 
 }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m windfarm_apc.tools.bus_tools {router,demo,ping,alive} [--help]``."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    usage = "usage: python -m windfarm_apc.tools.bus_tools {router,demo,ping,alive} [--help]"
+def main(argv: Sequence[str], prog: str = "windfarm-apc bus") -> int:
+    """``windfarm-apc bus {demo,ping,alive} [--help]``."""
+    args = list(argv)
+    usage = f"usage: {prog} {{demo,ping,alive}} [--help]"
     if not args or args[0] in ("-h", "--help"):
         print(usage)
-        print("  router  run a Zenoh router in a Python process")
         print("  demo    echo service: answers demands with statuses (shutdown and hostile-payload tests)")
         print("  ping    measure the round-trip latency to a demo service through the router")
         print("  alive   health check: is a service's liveliness token seen")
         return 0 if args else 2
     tool, rest = args[0], args[1:]
-    if tool == "router":
-        return _router_main(rest)
     if tool not in _TOOLS:
         print(f"{usage}\nerror: unknown tool {tool!r}", file=sys.stderr)
         return 2
     settings_cls, body = _TOOLS[tool]
-    return run_service(f"bus-{tool}", settings_cls, body, rest, prog=f"python -m windfarm_apc.tools.bus_tools {tool}")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return run_service(f"bus-{tool}", settings_cls, body, rest, prog=f"{prog} {tool}")

@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "report",
     "up",
     "bench",
+    "operations",
 ]
 
 
@@ -37,6 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    from windfarm_apc.tools.commands import operations
+
+    if argv and argv[0] in operations.TOOLS:  # parses its own arguments
+        return operations.run_tool(argv[0], argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -263,10 +263,3 @@ def _failure_message(failed, children) -> str:
         said = said or " | ".join(_error_lines(child.stderr_path))
         parts.append(f"{child.spec.name} exited with {child.poll()}: {said}")
     return "networked run failed: " + " / ".join(parts)
-
-
-if __name__ == "__main__":  # pragma: no cover - a quick manual check
-    from windfarm_apc.base.scenario import load_scenario as _load
-
-    result = run_networked(_load(sys.argv[1]).with_overrides(duration_s=float(sys.argv[2])))
-    print(json.dumps(result.summary["run"], indent=1))
