@@ -8,7 +8,6 @@ graceful shutdown, open event streams end) with exit code 0.
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import sys
@@ -23,6 +22,7 @@ from windfarm_apc_services.tso_api.settings import (
     resolved_farm_id,
 )
 
+from windfarm_apc.base.runtime import emit
 from windfarm_apc.base.settings import settings_from_args
 
 __all__ = ["main", "serve"]
@@ -43,7 +43,7 @@ class _Server(uvicorn.Server):
         await super().startup(sockets)
         if self.started:
             url = f"http://{self.config.host}:{self.config.port}"
-            print(json.dumps({"event": "ready", "url": url, "farm_id": self.farm_id}), flush=True)
+            emit("ready", url=url, farm_id=self.farm_id)
 
 
 def serve(settings: TsoApiSettings) -> int:
