@@ -27,9 +27,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from pathlib import Path
 
-from windfarm_apc.base.runtime import DEFAULT_LOCKSTEP_TIMEOUT_S, DEFAULT_SCENARIO
 from windfarm_apc.tools.launch_plan import (
     FARM_SERVICES,
     SERVICES,
@@ -72,39 +70,16 @@ __all__ = [
 
 def run_up(
     *,
-    scenario: str = DEFAULT_SCENARIO,
-    n_turbines: int | None = None,
-    clock: str = "realtime",
-    connect: str | None = None,
-    router_listen: str = "tcp/127.0.0.1:7447",
-    restart: bool = False,
-    duration_s: float | None = None,
-    dt_s: float | None = None,
-    lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
-    log_level: str | None = None,
-    api_host: str = "127.0.0.1",
-    api_port: int | None = 8000,
-    telemetry: bool = True,
-    viewer: str = "auto",
-    record: str | Path | None = None,
-    run_dir: str | Path | None = None,
-    web_port: int = 9090,
-    grpc_port: int = 9876,
-    log_format: str = "text",
     status_interval_s: float = 10.0,
     poll_s: float = 0.2,
     out=None,
+    **options,
 ) -> int:
     """The ``up`` command: returns the exit code (0 after a clean stop or a finished lockstep run;
-    1 if a child failed and was not brought back)."""
+    1 if a child failed and was not brought back). ``options``: those of ``prepare_up``."""
     from windfarm_apc.base.runtime import ServiceRunner
 
-    setup = prepare_up(
-        scenario=scenario, n_turbines=n_turbines, clock=clock, connect=connect,
-        router_listen=router_listen, restart=restart, duration_s=duration_s, dt_s=dt_s,
-        lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, api_host=api_host,
-        api_port=api_port, telemetry=telemetry, viewer=viewer, record=record, run_dir=run_dir,
-        web_port=web_port, grpc_port=grpc_port, log_format=log_format)
+    setup = prepare_up(**options)
     out = out if out is not None else sys.stdout
     terminal = None
     with contextlib.ExitStack() as files:
