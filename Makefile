@@ -22,6 +22,8 @@ run: $(STAMP)
 test: $(STAMP)
 	bash scripts/ensure_docker_compose.sh || true
 	$(BIN)/lint-imports
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -ra --durations=20 $(PYTEST_ARGS)
 
 bench: $(STAMP)

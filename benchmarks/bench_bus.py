@@ -32,7 +32,10 @@ from tests.support import Processes  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "bus.json"
-RUNTIMES = {"zenoh_default": "()", "rx_on_app_thread": "(rx: (handover: app), app: (worker_threads: 1))"}
+RUNTIMES = {
+    "zenoh_default": "()",
+    "rx_on_app_thread": "(rx: (handover: app), app: (worker_threads: 1))",
+}
 
 
 def _cpu_s(process: psutil.Process) -> float:
@@ -48,15 +51,25 @@ def one_run(runtime: str, count: int) -> dict:
     # the router and the echo service, their output drained to files (tests/support/processes.py)
     children = Processes(tempfile.mkdtemp(prefix="bench-bus-"))
     try:
-        router = children.python_module("windfarm_apc.tools.cli", "router", "--listen", endpoint,
-                                        env=env, name="router")
+        router = children.python_module(
+            "windfarm_apc.tools.cli", "router", "--listen", endpoint, env=env, name="router"
+        )
         wait_for_endpoint(endpoint, timeout_s=20.0)
-        echo = children.python_module("windfarm_apc.tools.cli", "bus", "demo", *common, env=env, name="echo")
+        echo = children.python_module(
+            "windfarm_apc.tools.cli", "bus", "demo", *common, env=env, name="echo"
+        )
         children.reader(echo).wait_for_event("ready", 20.0)
         echo_p, router_p = psutil.Process(echo.pid), psutil.Process(router.pid)
         echo_cpu0, router_cpu0 = _cpu_s(echo_p), _cpu_s(router_p)
-        ping = subprocess.run([*tool, "ping", *common, "--count", str(count)], env=env, cwd=ROOT,
-                              capture_output=True, text=True, timeout=300, check=True)
+        ping = subprocess.run(
+            [*tool, "ping", *common, "--count", str(count)],
+            env=env,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=True,
+        )
         echo_cpu_s, router_cpu_s = _cpu_s(echo_p) - echo_cpu0, _cpu_s(router_p) - router_cpu0
     finally:
         children.stop_all()
@@ -73,7 +86,9 @@ def one_run(runtime: str, count: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=3000, help="round trips per run (default 3000)")
+    parser.add_argument(
+        "--count", type=int, default=3000, help="round trips per run (default 3000)"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="runs per runtime (default 3)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -83,12 +98,17 @@ def main() -> int:
             runs[name].append(one_run(runtime, args.count))
             print(name, runs[name][-1], flush=True)
             time.sleep(0.5)
-    medians = {name: {key: statistics.median(r[key] for r in results) for key in results[0]}
-               for name, results in runs.items()}
+    medians = {
+        name: {key: statistics.median(r[key] for r in results) for key in results[0]}
+        for name, results in runs.items()
+    }
     base, ours = medians["zenoh_default"], medians["rx_on_app_thread"]
     results = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "load_at_end": [round(x, 2) for x in os.getloadavg()]},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "load_at_end": [round(x, 2) for x in os.getloadavg()],
+        },
         "command": " ".join(sys.argv),
         "runtimes": RUNTIMES,
         "count": args.count,

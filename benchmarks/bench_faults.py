@@ -38,8 +38,23 @@ MARK = "FAULT FIGURE "
 
 def run_once() -> tuple[list[dict], str]:
     """One pytest run of the fault system tests: (figures, pytest's summary line)."""
-    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-rs", "-p", "no:cacheprovider",
-                             *SYSTEM_TESTS], cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-s",
+            "-rs",
+            "-p",
+            "no:cacheprovider",
+            *SYSTEM_TESTS,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     figures = []
     for line in result.stdout.splitlines():
         if MARK in line:
@@ -74,8 +89,10 @@ def main(argv: list[str] | None = None) -> int:
         "load_average": os.getloadavg(),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "faults": {
-            fault: {key: {"median": statistics.median(v), "worst": max(v), "n": len(v)}
-                    for key, v in values.items()}
+            fault: {
+                key: {"median": statistics.median(v), "worst": max(v), "n": len(v)}
+                for key, v in values.items()
+            }
             for fault, values in collected.items()
         },
     }

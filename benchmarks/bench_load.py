@@ -41,11 +41,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher  # noqa: E402
-from windfarm_apc.tools import launcher  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
-from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, SetpointCommand  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "load.json"
 SCENARIO = "study-realtime"
@@ -69,7 +69,9 @@ class Watcher(BusWatcher):
     """Every clock tick, actuator command, setpoint command and farm state, stamped on arrival."""
 
     def __init__(self, endpoint: str, farm_id: str) -> None:
-        super().__init__(endpoint, farm_id, (ClockTick, ActuatorCommand, SetpointCommand, FarmState))
+        super().__init__(
+            endpoint, farm_id, (ClockTick, ActuatorCommand, SetpointCommand, FarmState)
+        )
 
     @property
     def setpoints(self) -> list[SetpointCommand]:
@@ -96,25 +98,43 @@ class Watcher(BusWatcher):
         return {"ticks": ticks, "turbine_misses": misses}
 
 
-async def post_setpoints(url: str, token: str, rate_hz: float, duration_s: float,
-                         step_mw: float) -> list[dict]:
+async def post_setpoints(
+    url: str, token: str, rate_hz: float, duration_s: float, step_mw: float
+) -> list[dict]:
     """Post ``rate_hz`` increasing setpoints per second on a fixed schedule; one record each."""
     records: list[dict] = []
     limits = httpx.Limits(max_connections=400, max_keepalive_connections=400)
     headers = {"Authorization": f"Bearer {token}"}
-    async with httpx.AsyncClient(base_url=url, timeout=30.0, limits=limits, headers=headers) as http:
+    async with httpx.AsyncClient(
+        base_url=url, timeout=30.0, limits=limits, headers=headers
+    ) as http:
+
         async def one(index: int) -> None:
             power_mw = round(BASE_MW + index * step_mw, 6)
             sent_s = time.monotonic()
             try:
                 response = await http.post("/v1/setpoints", json={"power_mw": power_mw})
                 body = response.json() if response.status_code in (200, 202) else {}
-                records.append({"index": index, "power_mw": power_mw, "status": response.status_code,
-                                "latency_s": time.monotonic() - sent_s,
-                                "command_id": body.get("command_id"), "applied": body.get("applied")})
+                records.append(
+                    {
+                        "index": index,
+                        "power_mw": power_mw,
+                        "status": response.status_code,
+                        "latency_s": time.monotonic() - sent_s,
+                        "command_id": body.get("command_id"),
+                        "applied": body.get("applied"),
+                    }
+                )
             except httpx.HTTPError as error:
-                records.append({"index": index, "power_mw": power_mw, "status": None,
-                                "latency_s": time.monotonic() - sent_s, "error": repr(error)})
+                records.append(
+                    {
+                        "index": index,
+                        "power_mw": power_mw,
+                        "status": None,
+                        "latency_s": time.monotonic() - sent_s,
+                        "error": repr(error),
+                    }
+                )
 
         tasks = []
         start_s = time.monotonic()
@@ -149,8 +169,9 @@ async def read_stream(url: str, duration_s: float) -> dict:
     return {"events": events, "max_gap_s": max(gaps) if gaps else None, "error": error}
 
 
-async def run_load(url: str, token: str, rate_hz: float, duration_s: float, readers: int,
-                   step_mw: float) -> tuple[list[dict], list[dict]]:
+async def run_load(
+    url: str, token: str, rate_hz: float, duration_s: float, readers: int, step_mw: float
+) -> tuple[list[dict], list[dict]]:
     streams = [asyncio.create_task(read_stream(url, duration_s)) for _ in range(readers)]
     await asyncio.sleep(0.5)  # the readers are connected before the posts start
     posts = await post_setpoints(url, token, rate_hz, duration_s, step_mw)
@@ -161,7 +182,9 @@ def order_checks(posts: list[dict], watcher: Watcher, final: dict) -> dict:
     """None lost, none reordered, the last accepted one in force."""
     accepted = [p for p in posts if p["status"] in (200, 202)]
     accepted_ids = {p["command_id"] for p in accepted}
-    on_bus = [c for c in watcher.setpoints if c.command_id in accepted_ids and c.function == "absolute"]
+    on_bus = [
+        c for c in watcher.setpoints if c.command_id in accepted_ids and c.function == "absolute"
+    ]
     bus_ids = [c.command_id for c in on_bus]
     position = {c.command_id: i for i, c in enumerate(on_bus)}
     # the farm's view: each state's newest applied id must not go back in the bus order
@@ -191,17 +214,27 @@ def order_checks(posts: list[dict], watcher: Watcher, final: dict) -> dict:
         "last_posted_power_mw": max((p["power_mw"] for p in accepted), default=None),
         "final_reference_mw": final.get("reference_mw"),
         "final_reference_source": final.get("reference_source"),
-        "last_accepted_in_force": (last is not None and final.get("reference_source") == "absolute"
-                                   and abs(final.get("reference_mw", -1) * 1e6 - last.power_w) < 1e-3),
+        "last_accepted_in_force": (
+            last is not None
+            and final.get("reference_source") == "absolute"
+            and abs(final.get("reference_mw", -1) * 1e6 - last.power_w) < 1e-3
+        ),
     }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="seconds of load (default 60; --quick 15)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds of load (default 60; --quick 15)",
+    )
     parser.add_argument("--rate", type=float, default=100.0, help="setpoint posts per second")
-    parser.add_argument("--readers", type=int, default=50, help="concurrent /v1/farm/stream readers")
+    parser.add_argument(
+        "--readers", type=int, default=50, help="concurrent /v1/farm/stream readers"
+    )
     parser.add_argument("--dt", type=float, default=0.1, help="the farm's time step [s]")
     parser.add_argument("--quick", action="store_true", help="15 s of load")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -215,19 +248,39 @@ def main() -> int:
     api_port = free_tcp_port()
     url = f"http://127.0.0.1:{api_port}"
     token = secrets.token_urlsafe(24)
-    plan = launcher.LaunchPlan(scenario=SCENARIO, clock="realtime", connect=endpoint, turbine_ids=turbines,
-                               extra_args=("--dt-s", repr(args.dt)), api_port=api_port, api_token=token)
+    plan = launcher.LaunchPlan(
+        scenario=SCENARIO,
+        clock="realtime",
+        connect=endpoint,
+        turbine_ids=turbines,
+        extra_args=("--dt-s", repr(args.dt)),
+        api_port=api_port,
+        api_token=token,
+    )
     specs = launcher.farm_specs(plan, launcher.SERVICES)
     results: dict = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "machine": platform.machine(), "load_at_start": load()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "machine": platform.machine(),
+            "load_at_start": load(),
+        },
         "command": " ".join(sys.argv),
-        "settings": {"scenario": SCENARIO, "dt_s": args.dt, "duration_s": duration_s,
-                     "rate_hz": args.rate, "readers": args.readers, "baseline_s": BASELINE_S},
+        "settings": {
+            "scenario": SCENARIO,
+            "dt_s": args.dt,
+            "duration_s": duration_s,
+            "rate_hz": args.rate,
+            "readers": args.readers,
+            "baseline_s": BASELINE_S,
+        },
     }
     rss_mb: dict[str, float] = {}
-    with tempfile.TemporaryDirectory(prefix="bench-load-") as work, run_router(endpoint), \
-            Watcher(endpoint, scenario.farm_id) as watcher:
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-load-") as work,
+        run_router(endpoint),
+        Watcher(endpoint, scenario.farm_id) as watcher,
+    ):
         children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
         try:
             with httpx.Client(base_url=url, timeout=5.0) as http:
@@ -235,7 +288,9 @@ def main() -> int:
                 while True:
                     try:
                         view = http.get("/v1/farm")
-                        if view.status_code == 200 and view.json()["live_turbines"] == len(turbines):
+                        if view.status_code == 200 and view.json()["live_turbines"] == len(
+                            turbines
+                        ):
                             break
                     except httpx.HTTPError:
                         pass
@@ -246,16 +301,22 @@ def main() -> int:
                 baseline_start_s = time.monotonic()
                 time.sleep(BASELINE_S)
                 load_start_s = time.monotonic()
-                print(f"load: {args.rate:g} posts/s and {args.readers} stream readers for "
-                      f"{duration_s:g} s", flush=True)
-                posts, streams = asyncio.run(run_load(url, token, args.rate, duration_s, args.readers,
-                                                      step_mw))
+                print(
+                    f"load: {args.rate:g} posts/s and {args.readers} stream readers for "
+                    f"{duration_s:g} s",
+                    flush=True,
+                )
+                posts, streams = asyncio.run(
+                    run_load(url, token, args.rate, duration_s, args.readers, step_mw)
+                )
                 load_end_s = time.monotonic()
                 time.sleep(TAIL_S)
                 final = http.get("/v1/farm").json()
                 for child in children:
                     try:
-                        rss_mb[child.spec.name] = round(psutil.Process(child.pid).memory_info().rss / 1e6, 1)
+                        rss_mb[child.spec.name] = round(
+                            psutil.Process(child.pid).memory_info().rss / 1e6, 1
+                        )
                     except psutil.Error:
                         pass
         finally:
@@ -264,43 +325,59 @@ def main() -> int:
         misses_baseline = watcher.misses(baseline_start_s, load_start_s, turbines)
         misses_load = watcher.misses(load_start_s, load_end_s + 0.2, turbines)
         checks = order_checks(posts, watcher, final)
-    finished = {name: next((e for e in reversed(evs) if e.get("event") == "finished"), {})
-                for name, evs in events.items()}
+    finished = {
+        name: next((e for e in reversed(evs) if e.get("event") == "finished"), {})
+        for name, evs in events.items()
+    }
     plant = finished.get("plant", {})
     controller = finished.get("farm-controller", {})
-    checks["applied_by_the_farm_controller"] = (controller.get("tso_messages") or {}).get("SetpointCommand")
+    checks["applied_by_the_farm_controller"] = (controller.get("tso_messages") or {}).get(
+        "SetpointCommand"
+    )
     latencies = [p["latency_s"] for p in posts if p["status"] is not None]
     statuses: dict[str, int] = {}
     for p in posts:
         statuses[str(p["status"])] = statuses.get(str(p["status"]), 0) + 1
-    results.update({
-        "exit_codes": codes,
-        "control_loop": {
-            "plant_ticks": plant.get("ticks"),
-            "plant_deadline_misses_whole_run": plant.get("deadline_misses"),
-            "plant_overruns": plant.get("overruns"),
-            "plant_max_lateness_ms": plant.get("max_lateness_ms"),
-            "plant_loop_latency_ms": plant.get("loop_latency_ms"),
-            "watched_misses_before_load": misses_baseline,
-            "watched_misses_during_load": misses_load,
-            "farm_controller_missing_statuses": controller.get("missing_statuses"),
-        },
-        "api": {
-            "post_statuses": statuses,
-            "post_latency_ms": {"p50": round(nearest_rank(latencies, 50) * 1e3, 1),
-                                "p99": round(nearest_rank(latencies, 99) * 1e3, 1),
-                                "max": round(max(latencies) * 1e3, 1)} if latencies else None,
-            "confirmed_applied": sum(1 for p in posts if p.get("applied")),
-            "achieved_post_rate_hz": round(len(posts) / duration_s, 1),
-            "stream_readers": len(streams),
-            "stream_events_per_reader": {"min": min(s["events"] for s in streams),
-                                         "max": max(s["events"] for s in streams)} if streams else None,
-            "stream_max_gap_s": max((s["max_gap_s"] or 0.0) for s in streams) if streams else None,
-            "stream_errors": sum(1 for s in streams if s["error"]),
-        },
-        "setpoints": checks,
-        "rss_mb_at_end": rss_mb,
-    })
+    results.update(
+        {
+            "exit_codes": codes,
+            "control_loop": {
+                "plant_ticks": plant.get("ticks"),
+                "plant_deadline_misses_whole_run": plant.get("deadline_misses"),
+                "plant_overruns": plant.get("overruns"),
+                "plant_max_lateness_ms": plant.get("max_lateness_ms"),
+                "plant_loop_latency_ms": plant.get("loop_latency_ms"),
+                "watched_misses_before_load": misses_baseline,
+                "watched_misses_during_load": misses_load,
+                "farm_controller_missing_statuses": controller.get("missing_statuses"),
+            },
+            "api": {
+                "post_statuses": statuses,
+                "post_latency_ms": {
+                    "p50": round(nearest_rank(latencies, 50) * 1e3, 1),
+                    "p99": round(nearest_rank(latencies, 99) * 1e3, 1),
+                    "max": round(max(latencies) * 1e3, 1),
+                }
+                if latencies
+                else None,
+                "confirmed_applied": sum(1 for p in posts if p.get("applied")),
+                "achieved_post_rate_hz": round(len(posts) / duration_s, 1),
+                "stream_readers": len(streams),
+                "stream_events_per_reader": {
+                    "min": min(s["events"] for s in streams),
+                    "max": max(s["events"] for s in streams),
+                }
+                if streams
+                else None,
+                "stream_max_gap_s": max((s["max_gap_s"] or 0.0) for s in streams)
+                if streams
+                else None,
+                "stream_errors": sum(1 for s in streams if s["error"]),
+            },
+            "setpoints": checks,
+            "rss_mb_at_end": rss_mb,
+        }
+    )
     results["machine"]["load_at_end"] = load()
     results["checks"] = {
         "no_deadline_miss_during_load": misses_load["turbine_misses"] == 0,
@@ -313,7 +390,11 @@ def main() -> int:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
-    print(json.dumps({k: results[k] for k in ("control_loop", "api", "setpoints", "checks")}, indent=1))
+    print(
+        json.dumps(
+            {k: results[k] for k in ("control_loop", "api", "setpoints", "checks")}, indent=1
+        )
+    )
     print(f"wrote {args.out}")
     return 0
 

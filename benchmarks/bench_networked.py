@@ -40,10 +40,10 @@ import psutil
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from windfarm_apc.tools import launcher  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
-from windfarm_apc.tools.networked import run_networked  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.networked import run_networked  # noqa: E402
 from windfarm_apc.tools.simulator import run_in_process  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "networked.json"
@@ -68,8 +68,11 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-SERVICE_MODULES = {"windfarm_apc_services.plant": "plant", "windfarm_apc_services.turbine_agent": "agent",
-                   "windfarm_apc_services.farm_controller": "farm_controller"}
+SERVICE_MODULES = {
+    "windfarm_apc_services.plant": "plant",
+    "windfarm_apc_services.turbine_agent": "agent",
+    "windfarm_apc_services.farm_controller": "farm_controller",
+}
 
 
 class CpuSampler:
@@ -127,21 +130,27 @@ def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
         remote = run_networked(scenario).summary["run"]
         cpu = sampler.join()
         tick_s = scenario.plant.dt_s / remote["loop_real_time_factor"]  # wall time of one tick
-        runs.append({
-            # CPU seconds per wall second (agent: the mean of the three); and per tick in ms
-            "cpu_fraction": cpu,
-            "cpu_ms_per_tick": {name: round(share * tick_s * 1e3, 3) for name, share in cpu.items()},
-            "load_before": load(),
-            "in_process_real_time_factor": local["real_time_factor"],
-            "real_time_factor": remote["real_time_factor"],  # process start to end
-            "loop_real_time_factor": remote["loop_real_time_factor"],  # tick 0 to the last
-            "wall_time_s": remote["wall_time_s"],
-            "loop_latency_ms": remote["loop_latency_ms"],
-        })
-        print(f"lockstep {duration_s:g} s: x{remote['real_time_factor']:.1f} overall, "
-              f"x{remote['loop_real_time_factor']:.1f} loop, in process "
-              f"x{local['real_time_factor']:.0f}, latency {remote['loop_latency_ms']}",
-              flush=True)
+        runs.append(
+            {
+                # CPU seconds per wall second (agent: the mean of the three); and per tick in ms
+                "cpu_fraction": cpu,
+                "cpu_ms_per_tick": {
+                    name: round(share * tick_s * 1e3, 3) for name, share in cpu.items()
+                },
+                "load_before": load(),
+                "in_process_real_time_factor": local["real_time_factor"],
+                "real_time_factor": remote["real_time_factor"],  # process start to end
+                "loop_real_time_factor": remote["loop_real_time_factor"],  # tick 0 to the last
+                "wall_time_s": remote["wall_time_s"],
+                "loop_latency_ms": remote["loop_latency_ms"],
+            }
+        )
+        print(
+            f"lockstep {duration_s:g} s: x{remote['real_time_factor']:.1f} overall, "
+            f"x{remote['loop_real_time_factor']:.1f} loop, in process "
+            f"x{local['real_time_factor']:.0f}, latency {remote['loop_latency_ms']}",
+            flush=True,
+        )
 
     def median(key: str) -> float:
         return statistics.median(r[key] for r in runs)
@@ -169,12 +178,17 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
     ticks = int(round(duration_s / dt_s))
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     scenario = load_scenario(scenario_name)
-    plan = launcher.LaunchPlan(scenario=scenario_name, clock="realtime", connect=endpoint,
-                               turbine_ids=tuple(scenario.turbine_ids),
-                               extra_args=("--dt-s", repr(dt_s)))
+    plan = launcher.LaunchPlan(
+        scenario=scenario_name,
+        clock="realtime",
+        connect=endpoint,
+        turbine_ids=tuple(scenario.turbine_ids),
+        extra_args=("--dt-s", repr(dt_s)),
+    )
     specs = launcher.farm_specs(plan)
-    specs[0] = launcher.ChildSpec(specs[0].name, specs[0].module,
-                                  specs[0].args + ("--stop-after-ticks", str(ticks)))
+    specs[0] = launcher.ChildSpec(
+        specs[0].name, specs[0].module, specs[0].args + ("--stop-after-ticks", str(ticks))
+    )
     rss_mb: dict[str, list[float]] = {}
     cpu_s: dict[str, float] = {}
     load_before = load()
@@ -183,13 +197,26 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         work = keep_logs or tmp
         # each probe's stalls to a file (read after it stopped): a pipe read only at the end
         # could fill up on a stalling machine and block the probe
-        probe_paths = [Path(work) / f"stall-probe-{cpu}.out" for cpu in sorted(os.sched_getaffinity(0))]
+        probe_paths = [
+            Path(work) / f"stall-probe-{cpu}.out" for cpu in sorted(os.sched_getaffinity(0))
+        ]
         probes = []
         for cpu, path in zip(sorted(os.sched_getaffinity(0)), probe_paths):
             with open(path, "w") as out:
-                probes.append(subprocess.Popen(
-                    [sys.executable, str(ROOT / "benchmarks" / "stall_probe.py"), "--cpu", str(cpu),
-                     "--duration", str(duration_s + 60.0)], stdout=out, text=True))
+                probes.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            str(ROOT / "benchmarks" / "stall_probe.py"),
+                            "--cpu",
+                            str(cpu),
+                            "--duration",
+                            str(duration_s + 60.0),
+                        ],
+                        stdout=out,
+                        text=True,
+                    )
+                )
         children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
         try:
             watched = {c.spec.name: psutil.Process(c.pid) for c in children}
@@ -210,13 +237,20 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
                 probe.terminate()
         for probe in probes:
             probe.wait()
-        stalls = [json.loads(line) for path in probe_paths for line in path.read_text().splitlines()]
+        stalls = [
+            json.loads(line) for path in probe_paths for line in path.read_text().splitlines()
+        ]
         events = {c.spec.name: finished_events(c.stdout_path) for c in children}
     stats = events["plant"][-1] if events["plant"] else {}
     attributed = attribute_misses(stats, stalls, dt_s)
-    agents = {name: (evs[-1] if evs else {}) for name, evs in events.items()
-              if name.startswith("turbine-")}
-    agent_rss = {name: max(values) for name, values in rss_mb.items() if name.startswith("turbine-")}
+    agents = {
+        name: (evs[-1] if evs else {})
+        for name, evs in events.items()
+        if name.startswith("turbine-")
+    }
+    agent_rss = {
+        name: max(values) for name, values in rss_mb.items() if name.startswith("turbine-")
+    }
     result = {
         "scenario": scenario_name,
         "dt_s": dt_s,
@@ -237,17 +271,26 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         "max_lateness_ms": stats.get("max_lateness_ms"),
         "loop_latency_ms": stats.get("loop_latency_ms"),
         "agent_stale_demands": {n: a.get("stale_demands") for n, a in agents.items()},
-        "farm_controller_missing_statuses": (events["farm-controller"][-1].get("missing_statuses")
-                                             if events["farm-controller"] else None),
+        "farm_controller_missing_statuses": (
+            events["farm-controller"][-1].get("missing_statuses")
+            if events["farm-controller"]
+            else None
+        ),
         "rss_mb_max": {name: round(max(values), 1) for name, values in rss_mb.items()},
         "agent_rss_mb_max": round(max(agent_rss.values()), 1) if agent_rss else None,
         "cpu_fraction": {name: round(cpu / duration_s, 3) for name, cpu in cpu_s.items()},
     }
-    print(f"machine stalls (> 15 ms, any CPU): {len(stalls)}; missed ticks during them "
-          f"{len(attributed['explained'])}, not explained {attributed['unexplained']}", flush=True)
-    print(f"realtime dt {dt_s:g} s, {duration_s:g} s: {result['ticks']} ticks at "
-          f"{result['tick_rate_hz']:.2f} Hz, misses {result['deadline_misses']}, latency "
-          f"{result['loop_latency_ms']}, agent RSS max {result['agent_rss_mb_max']} MB", flush=True)
+    print(
+        f"machine stalls (> 15 ms, any CPU): {len(stalls)}; missed ticks during them "
+        f"{len(attributed['explained'])}, not explained {attributed['unexplained']}",
+        flush=True,
+    )
+    print(
+        f"realtime dt {dt_s:g} s, {duration_s:g} s: {result['ticks']} ticks at "
+        f"{result['tick_rate_hz']:.2f} Hz, misses {result['deadline_misses']}, latency "
+        f"{result['loop_latency_ms']}, agent RSS max {result['agent_rss_mb_max']} MB",
+        flush=True,
+    )
     return result
 
 
@@ -261,7 +304,7 @@ def attribute_misses(plant_stats: dict, stalls: list[dict], dt_s: float) -> dict
     """The plant's missed ticks split into those a machine stall explains and the others."""
     start_s = plant_stats.get("start_wall_clock_s")
     explained, unexplained = [], []
-    for tick, lateness_ms in plant_stats.get("missed_ticks") or []:
+    for tick, _lateness_ms in plant_stats.get("missed_ticks") or []:
         if start_s is None:
             unexplained.append(tick)
             continue
@@ -275,7 +318,9 @@ def verdict(results: dict) -> dict:
     checks = {}
     lockstep = results.get("lockstep")
     if lockstep:
-        checks["lockstep_50x"] = lockstep["median_real_time_factor"] >= TARGETS["lockstep_real_time_factor_min"]
+        checks["lockstep_50x"] = (
+            lockstep["median_real_time_factor"] >= TARGETS["lockstep_real_time_factor_min"]
+        )
         checks["lockstep_50x_loop_only"] = (
             lockstep["median_loop_real_time_factor"] >= TARGETS["lockstep_real_time_factor_min"]
         )
@@ -296,18 +341,42 @@ def verdict(results: dict) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="short version: 60 s simulated x 2 in lockstep, 60 s per real-time run")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="short version: 60 s simulated x 2 in lockstep, 60 s per real-time run",
+    )
     parser.add_argument("--lockstep-scenario", default="paper-case3-ti5")
-    parser.add_argument("--lockstep-duration", type=float, default=None, metavar="S",
-                        help="simulated seconds per lockstep run (default 300; quick 60)")
-    parser.add_argument("--lockstep-repeats", type=int, default=None, metavar="N",
-                        help="lockstep runs (default 3; quick 2)")
+    parser.add_argument(
+        "--lockstep-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="simulated seconds per lockstep run (default 300; quick 60)",
+    )
+    parser.add_argument(
+        "--lockstep-repeats",
+        type=int,
+        default=None,
+        metavar="N",
+        help="lockstep runs (default 3; quick 2)",
+    )
     parser.add_argument("--realtime-scenario", default="study-realtime")
-    parser.add_argument("--realtime-duration", type=float, default=None, metavar="S",
-                        help="wall seconds per real-time run (default 600; quick 60)")
-    parser.add_argument("--dt", type=float, nargs="+", default=[0.1, 0.02], metavar="S",
-                        help="real-time steps to run (default 0.1 0.02)")
+    parser.add_argument(
+        "--realtime-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wall seconds per real-time run (default 600; quick 60)",
+    )
+    parser.add_argument(
+        "--dt",
+        type=float,
+        nargs="+",
+        default=[0.1, 0.02],
+        metavar="S",
+        help="real-time steps to run (default 0.1 0.02)",
+    )
     parser.add_argument("--skip-lockstep", action="store_true")
     parser.add_argument("--skip-realtime", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -317,16 +386,21 @@ def main() -> int:
     realtime_s = args.realtime_duration or (60.0 if args.quick else 600.0)
 
     results: dict = {
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "machine": platform.machine(), "load_at_start": load()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "machine": platform.machine(),
+            "load_at_start": load(),
+        },
         "targets": TARGETS,
         "command": " ".join(sys.argv),
     }
     if not args.skip_lockstep:
         results["lockstep"] = bench_lockstep(args.lockstep_scenario, lockstep_s, repeats)
     if not args.skip_realtime:
-        results["realtime"] = [bench_realtime(args.realtime_scenario, dt, realtime_s)
-                               for dt in args.dt]
+        results["realtime"] = [
+            bench_realtime(args.realtime_scenario, dt, realtime_s) for dt in args.dt
+        ]
     results["machine"]["load_at_end"] = load()
     results["checks"] = verdict(results)
     args.out.parent.mkdir(parents=True, exist_ok=True)

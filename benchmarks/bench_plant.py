@@ -15,18 +15,26 @@ from pathlib import Path
 
 import numpy as np
 
-from windfarm_apc_services.plant.farm import FarmPlant
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.tools.simulator import run_in_process
+from windfarm_apc_services.plant.farm import FarmPlant
 
 RESULTS = Path(__file__).parent / "results" / "plant.json"
 D = dtu10mw.ROTOR_DIAMETER_M
 
 
 def plant_step_us(x_m, y_m, n_steps: int, repeats: int) -> dict:
-    plant = FarmPlant(x_m, y_m, wind_speed_m_s=9.0, turbulence_intensity=0.05, wake="study",
-                      dt_s=0.1, duration_s=(n_steps * repeats + 10) * 0.1, seed=1)
+    plant = FarmPlant(
+        x_m,
+        y_m,
+        wind_speed_m_s=9.0,
+        turbulence_intensity=0.05,
+        wake="study",
+        dt_s=0.1,
+        duration_s=(n_steps * repeats + 10) * 0.1,
+        seed=1,
+    )
     s = plant.sensors()
     pitch, torque = s.pitch_deg.copy(), s.generator_torque_n_m.copy()
     per_step = []
@@ -35,8 +43,13 @@ def plant_step_us(x_m, y_m, n_steps: int, repeats: int) -> dict:
         for _ in range(n_steps):
             plant.step(pitch, torque)
         per_step.append((time.perf_counter() - start) / n_steps * 1e6)
-    return {"n_turbines": len(x_m), "median_us": statistics.median(per_step),
-            "min_us": min(per_step), "repeats": repeats, "steps_per_repeat": n_steps}
+    return {
+        "n_turbines": len(x_m),
+        "median_us": statistics.median(per_step),
+        "min_us": min(per_step),
+        "repeats": repeats,
+        "steps_per_repeat": n_steps,
+    }
 
 
 def main() -> int:
@@ -47,11 +60,15 @@ def main() -> int:
     row = [0.0, 5 * D, 10 * D], [0.0, 0.0, 0.0]
     gx, gy = np.meshgrid(np.arange(10) * 7 * D, np.arange(10) * 7 * D)
     results = {
-        "machine": {"python": platform.python_version(), "processor": platform.processor(),
-                    "machine": platform.machine()},
+        "machine": {
+            "python": platform.python_version(),
+            "processor": platform.processor(),
+            "machine": platform.machine(),
+        },
         "plant_step_3_turbines": plant_step_us(*row, n_steps=2000, repeats=repeats),
-        "plant_step_100_turbines_grid_7d": plant_step_us(gx.ravel(), gy.ravel(), n_steps=300,
-                                                         repeats=repeats),
+        "plant_step_100_turbines_grid_7d": plant_step_us(
+            gx.ravel(), gy.ravel(), n_steps=300, repeats=repeats
+        ),
     }
     factors = []
     for _ in range(3 if args.quick else 5):

@@ -42,11 +42,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher, Farm, router_spec  # noqa: E402
-from windfarm_apc.tools import launcher  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port  # noqa: E402
-from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, TurbineDemand  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
+from windfarm_apc.base.zenoh_config import free_tcp_port  # noqa: E402
+from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
 SCENARIO = "study-realtime"
@@ -93,12 +93,20 @@ class TickWatcher(BusWatcher):
             missing_commands = sum(n - len(self.commands_s.get(k, {})) for k in ticks)
             missing_demands = sum(n - len(self.demand_turbines.get(k + 1, set())) for k in ticks)
             missing_states = sum(1 for k in ticks if k not in self.state_ticks)
-            late = sum(1 for k in ticks for t in self.turbines
-                       if self.commands_s.get(k, {}).get(t, math.inf) > self.clock_s[k + 1])
-        return {"ticks": len(ticks), "clock_ticks_missing": no_clock,
-                "actuator_commands_missing": missing_commands,
-                "demands_missing": missing_demands, "farm_states_missing": missing_states,
-                "commands_after_the_next_tick": late}
+            late = sum(
+                1
+                for k in ticks
+                for t in self.turbines
+                if self.commands_s.get(k, {}).get(t, math.inf) > self.clock_s[k + 1]
+            )
+        return {
+            "ticks": len(ticks),
+            "clock_ticks_missing": no_clock,
+            "actuator_commands_missing": missing_commands,
+            "demands_missing": missing_demands,
+            "farm_states_missing": missing_states,
+            "commands_after_the_next_tick": late,
+        }
 
 
 def growth(times_s: list[float], rss_mb: list[float], warmup_s: float) -> dict:
@@ -106,27 +114,43 @@ def growth(times_s: list[float], rss_mb: list[float], warmup_s: float) -> dict:
     t = np.asarray(times_s)
     y = np.asarray(rss_mb)
     keep = t >= warmup_s
-    result = {"first_mb": round(float(y[0]), 1), "last_mb": round(float(y[-1]), 1),
-              "max_mb": round(float(y.max()), 1), "samples": int(y.size)}
+    result = {
+        "first_mb": round(float(y[0]), 1),
+        "last_mb": round(float(y[-1]), 1),
+        "max_mb": round(float(y.max()), 1),
+        "samples": int(y.size),
+    }
     if keep.sum() >= 3:
         slope_mb_s = float(np.polyfit(t[keep], y[keep], 1)[0])
         start_mb = float(y[keep][0])
-        result.update({
-            "after_warmup_first_mb": round(start_mb, 1),
-            "growth_mb": round(float(y[keep][-1] - start_mb), 2),
-            "slope_mb_per_h": round(slope_mb_s * 3600.0, 2),
-            "slope_percent_per_h": round(100.0 * slope_mb_s * 3600.0 / start_mb, 2),
-        })
+        result.update(
+            {
+                "after_warmup_first_mb": round(start_mb, 1),
+                "growth_mb": round(float(y[keep][-1] - start_mb), 2),
+                "slope_mb_per_h": round(slope_mb_s * 3600.0, 2),
+                "slope_percent_per_h": round(100.0 * slope_mb_s * 3600.0 / start_mb, 2),
+            }
+        )
     return result
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="seconds of soak (default 1800; --quick 180)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds of soak (default 1800; --quick 180)",
+    )
     parser.add_argument("--quick", action="store_true", help="3 minutes")
-    parser.add_argument("--sample-s", type=float, default=None, metavar="S",
-                        help="memory sampling period (default 10; 5 under 10 minutes)")
+    parser.add_argument(
+        "--sample-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="memory sampling period (default 10; 5 under 10 minutes)",
+    )
     parser.add_argument("--dt", type=float, default=0.1, help="the farm's time step [s]")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -139,11 +163,20 @@ def main() -> int:
     api_port = free_tcp_port()
     results: dict = {
         "complete": False,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "machine": platform.machine(), "load_at_start": load()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "machine": platform.machine(),
+            "load_at_start": load(),
+        },
         "command": " ".join(sys.argv),
-        "settings": {"scenario": SCENARIO, "dt_s": args.dt, "duration_s": duration_s,
-                     "sample_s": sample_s, "warmup_s": warmup_s},
+        "settings": {
+            "scenario": SCENARIO,
+            "dt_s": args.dt,
+            "duration_s": duration_s,
+            "sample_s": sample_s,
+            "warmup_s": warmup_s,
+        },
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
 
@@ -156,9 +189,15 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as work:
         work_path = Path(work)
         plan = launcher.LaunchPlan(
-            scenario=SCENARIO, clock="realtime", connect=endpoint, turbine_ids=turbines,
-            extra_args=("--dt-s", repr(args.dt)), api_port=api_port, api_token=secrets.token_urlsafe(24),
-            telemetry_args=("--viewer", "none", "--run-dir", str(work_path / "run")))
+            scenario=SCENARIO,
+            clock="realtime",
+            connect=endpoint,
+            turbine_ids=turbines,
+            extra_args=("--dt-s", repr(args.dt)),
+            api_port=api_port,
+            api_token=secrets.token_urlsafe(24),
+            telemetry_args=("--viewer", "none", "--run-dir", str(work_path / "run")),
+        )
         # the router (its own process), then every service of `up`; output to files in work_path
         farm = Farm(plan, work_path, builders=launcher.SERVICES, router=router_spec(endpoint))
         try:
@@ -166,15 +205,19 @@ def main() -> int:
             with TickWatcher(endpoint, scenario.farm_id, turbines) as watcher:
                 farm.start_all(timeout_s=60.0)
                 children = list(farm.children.values())
-                watched = {"router": psutil.Process(farm.router.pid),
-                           **{c.spec.name: psutil.Process(c.pid) for c in children}}
+                watched = {
+                    "router": psutil.Process(farm.router.pid),
+                    **{c.spec.name: psutil.Process(c.pid) for c in children},
+                }
                 url = f"http://127.0.0.1:{api_port}"
                 with httpx.Client(base_url=url, timeout=5.0) as http:
                     deadline = time.monotonic() + 60.0
                     while True:
                         try:
                             view = http.get("/v1/farm")
-                            if view.status_code == 200 and view.json()["live_turbines"] == len(turbines):
+                            if view.status_code == 200 and view.json()["live_turbines"] == len(
+                                turbines
+                            ):
                                 break
                         except httpx.HTTPError:
                             pass
@@ -182,15 +225,20 @@ def main() -> int:
                             raise RuntimeError("the farm did not come up within 60 s")
                         time.sleep(0.2)
                     first_tick = view.json()["tick"] + 1
-                    print(f"farm up at tick {first_tick}; soaking {duration_s:g} s, a sample every "
-                          f"{sample_s:g} s", flush=True)
+                    print(
+                        f"farm up at tick {first_tick}; soaking {duration_s:g} s, a sample every "
+                        f"{sample_s:g} s",
+                        flush=True,
+                    )
                     start_s = time.monotonic()
                     next_write_s = start_s + WRITE_EVERY_S
                     api_failures = 0
                     while True:
                         now_s = time.monotonic()
                         for name, process in watched.items():
-                            entry = samples.setdefault(name, {"t_s": [], "rss_mb": [], "fds": [], "threads": []})
+                            entry = samples.setdefault(
+                                name, {"t_s": [], "rss_mb": [], "fds": [], "threads": []}
+                            )
                             try:
                                 with process.oneshot():
                                     entry["rss_mb"].append(process.memory_info().rss / 1e6)
@@ -208,14 +256,28 @@ def main() -> int:
                             break
                         if now_s >= next_write_s:
                             results["elapsed_s"] = round(now_s - start_s, 1)
-                            results["memory"] = {n: growth(s["t_s"], s["rss_mb"], warmup_s)
-                                                 for n, s in samples.items() if s["rss_mb"]}
+                            results["memory"] = {
+                                n: growth(s["t_s"], s["rss_mb"], warmup_s)
+                                for n, s in samples.items()
+                                if s["rss_mb"]
+                            }
                             write()
                             next_write_s += WRITE_EVERY_S
-                            print(f"{now_s - start_s:.0f} s: RSS MB "
-                                  + ", ".join(f"{n} {s['rss_mb'][-1]:.0f}" for n, s in samples.items()),
-                                  flush=True)
-                        time.sleep(max(0.0, start_s + len(samples["plant"]["t_s"]) * sample_s - time.monotonic()))
+                            print(
+                                f"{now_s - start_s:.0f} s: RSS MB "
+                                + ", ".join(
+                                    f"{n} {s['rss_mb'][-1]:.0f}" for n, s in samples.items()
+                                ),
+                                flush=True,
+                            )
+                        time.sleep(
+                            max(
+                                0.0,
+                                start_s
+                                + len(samples["plant"]["t_s"]) * sample_s
+                                - time.monotonic(),
+                            )
+                        )
                     last_tick = http.get("/v1/farm").json()["tick"] - 1
                 codes = farm.stop(router=False)
                 time.sleep(0.5)  # the last messages reach the watcher
@@ -223,9 +285,15 @@ def main() -> int:
         finally:
             farm.stop()
         events = {c.spec.name: read_json_events(c.stdout_path) for c in farm.children.values()}
-        trace_parts = len(list((work_path / "run").glob("trace.parts/*"))) if (work_path / "run").exists() else 0
-    finished = {name: next((e for e in reversed(evs) if e.get("event") in ("finished", "stopped")), {})
-                for name, evs in events.items()}
+        trace_parts = (
+            len(list((work_path / "run").glob("trace.parts/*")))
+            if (work_path / "run").exists()
+            else 0
+        )
+    finished = {
+        name: next((e for e in reversed(evs) if e.get("event") in ("finished", "stopped")), {})
+        for name, evs in events.items()
+    }
     plant = finished.get("plant", {})
     controller = finished.get("farm-controller", {})
 
@@ -235,50 +303,80 @@ def main() -> int:
             return None
         return sum(v for k, v in counts.items() if k not in ("accepted", "queue_overflows"))
 
-    results.update({
-        "complete": True,
-        "elapsed_s": duration_s,
-        "exit_codes": {"router": farm.router.process.returncode, **codes},
-        "memory": {n: growth(s["t_s"], s["rss_mb"], warmup_s) for n, s in samples.items() if s["rss_mb"]},
-        "fds": {n: {"first": s["fds"][0], "last": s["fds"][-1], "max": max(s["fds"])}
-                for n, s in samples.items() if s["fds"]},
-        "threads": {n: {"first": s["threads"][0], "last": s["threads"][-1], "max": max(s["threads"])}
-                    for n, s in samples.items() if s["threads"]},
-        "control_loop": {
-            "plant_ticks": plant.get("ticks"),
-            "plant_deadline_misses": plant.get("deadline_misses"),
-            "plant_overruns": plant.get("overruns"),
-            "plant_max_lateness_ms": plant.get("max_lateness_ms"),
-            "plant_loop_latency_ms": plant.get("loop_latency_ms"),
-            "watched": bus,
-        },
-        "dropped": {
-            "queue_overflows": {n: e.get("queue_overflows", (e.get("bus") or {}).get("queue_overflows"))
-                                for n, e in finished.items()},
-            "decoder_rejects": {n: decoder_rejects(e) for n, e in finished.items()},
-            "farm_controller_missing_statuses": controller.get("missing_statuses"),
-            "agent_skipped_readings": {n: e.get("skipped_readings") for n, e in finished.items()
-                                       if n.startswith("turbine-")},
-            "telemetry_late_messages": finished.get("telemetry", {}).get("late_messages"),
-        },
-        "api_health_failures": api_failures,
-        "telemetry_trace_parts": trace_parts,
-        "samples": {n: {k: [round(v, 2) for v in vs] for k, vs in s.items()} for n, s in samples.items()},
-    })
+    results.update(
+        {
+            "complete": True,
+            "elapsed_s": duration_s,
+            "exit_codes": {"router": farm.router.process.returncode, **codes},
+            "memory": {
+                n: growth(s["t_s"], s["rss_mb"], warmup_s)
+                for n, s in samples.items()
+                if s["rss_mb"]
+            },
+            "fds": {
+                n: {"first": s["fds"][0], "last": s["fds"][-1], "max": max(s["fds"])}
+                for n, s in samples.items()
+                if s["fds"]
+            },
+            "threads": {
+                n: {"first": s["threads"][0], "last": s["threads"][-1], "max": max(s["threads"])}
+                for n, s in samples.items()
+                if s["threads"]
+            },
+            "control_loop": {
+                "plant_ticks": plant.get("ticks"),
+                "plant_deadline_misses": plant.get("deadline_misses"),
+                "plant_overruns": plant.get("overruns"),
+                "plant_max_lateness_ms": plant.get("max_lateness_ms"),
+                "plant_loop_latency_ms": plant.get("loop_latency_ms"),
+                "watched": bus,
+            },
+            "dropped": {
+                "queue_overflows": {
+                    n: e.get("queue_overflows", (e.get("bus") or {}).get("queue_overflows"))
+                    for n, e in finished.items()
+                },
+                "decoder_rejects": {n: decoder_rejects(e) for n, e in finished.items()},
+                "farm_controller_missing_statuses": controller.get("missing_statuses"),
+                "agent_skipped_readings": {
+                    n: e.get("skipped_readings")
+                    for n, e in finished.items()
+                    if n.startswith("turbine-")
+                },
+                "telemetry_late_messages": finished.get("telemetry", {}).get("late_messages"),
+            },
+            "api_health_failures": api_failures,
+            "telemetry_trace_parts": trace_parts,
+            "samples": {
+                n: {k: [round(v, 2) for v in vs] for k, vs in s.items()} for n, s in samples.items()
+            },
+        }
+    )
     results["machine"]["load_at_end"] = load()
     memory = results["memory"]
     results["checks"] = {
         "every_service_exited_0": all(code == 0 for code in results["exit_codes"].values()),
         "no_deadline_miss": (plant.get("deadline_misses") or {}).get("total") == 0,
-        "no_dropped_control_message": (bus["actuator_commands_missing"] == bus["demands_missing"]
-                                       == bus["farm_states_missing"] == bus["clock_ticks_missing"] == 0),
+        "no_dropped_control_message": (
+            bus["actuator_commands_missing"]
+            == bus["demands_missing"]
+            == bus["farm_states_missing"]
+            == bus["clock_ticks_missing"]
+            == 0
+        ),
         "no_queue_overflow": all(not v for v in results["dropped"]["queue_overflows"].values()),
         # flat: under 5 %/h growth after the warm-up, or under 5 MB in all
-        "memory_flat": all(m.get("slope_percent_per_h", 0.0) < 5.0 or m.get("growth_mb", 0.0) < 5.0
-                           for m in memory.values()),
+        "memory_flat": all(
+            m.get("slope_percent_per_h", 0.0) < 5.0 or m.get("growth_mb", 0.0) < 5.0
+            for m in memory.values()
+        ),
     }
     write()
-    print(json.dumps({k: results[k] for k in ("memory", "control_loop", "dropped", "checks")}, indent=1))
+    print(
+        json.dumps(
+            {k: results[k] for k in ("memory", "control_loop", "dropped", "checks")}, indent=1
+        )
+    )
     print(f"wrote {args.out}")
     return 0
 

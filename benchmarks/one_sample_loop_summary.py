@@ -1,6 +1,6 @@
 """Summarise benchmarks/results/one-sample-loop/run.sh: medians of each side and their ratio.
 
-    .venv/bin/python benchmarks/one_sample_loop_summary.py benchmarks/results/one-sample-loop
+.venv/bin/python benchmarks/one_sample_loop_summary.py benchmarks/results/one-sample-loop
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def main(folder: str) -> None:
     out_dir = Path(folder)
     summary: dict = {
         "what": "the study's one-sample loop against the two-sample loop before it (commit "
-                "f55d952), side by side on one machine, alternating",
+        "f55d952), side by side on one machine, alternating",
         "command": "bash benchmarks/results/one-sample-loop/run.sh",
     }
     for side in ("before", "after"):
@@ -36,8 +36,9 @@ def main(folder: str) -> None:
         summary[side] = runs
         summary[f"{side}_median"] = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     before, after = summary["before_median"], summary["after_median"]
-    summary["ratio_after_over_before"] = {k: after[k] / before[k] if before[k] else None
-                                          for k in before}
+    summary["ratio_after_over_before"] = {
+        k: after[k] / before[k] if before[k] else None for k in before
+    }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(json.dumps(summary["ratio_after_over_before"], indent=1))
 

@@ -21,12 +21,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cpu", type=int, required=True, help="the CPU to pin this sleeper to")
     parser.add_argument("--duration", type=float, required=True, help="seconds to watch")
-    parser.add_argument("--threshold-ms", type=float, default=15.0,
-                        help="report wake-ups later than this (default 15 ms)")
+    parser.add_argument(
+        "--threshold-ms",
+        type=float,
+        default=15.0,
+        help="report wake-ups later than this (default 15 ms)",
+    )
     args = parser.parse_args()
     if args.cpu not in os.sched_getaffinity(0):
-        parser.error(f"--cpu {args.cpu} is not one of this process's CPUs "
-                     f"{sorted(os.sched_getaffinity(0))}")
+        parser.error(
+            f"--cpu {args.cpu} is not one of this process's CPUs {sorted(os.sched_getaffinity(0))}"
+        )
     if args.duration <= 0 or args.threshold_ms <= 0:
         parser.error("--duration and --threshold-ms must be positive")
     os.sched_setaffinity(0, {args.cpu})
@@ -38,8 +43,16 @@ def main() -> int:
         time.sleep(0.001)
         now_s = time.monotonic()
         if now_s - last_s > threshold_s:
-            print(json.dumps({"cpu": args.cpu, "end_wall_s": time.time(),
-                              "gap_ms": round((now_s - last_s) * 1e3, 1)}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "cpu": args.cpu,
+                        "end_wall_s": time.time(),
+                        "gap_ms": round((now_s - last_s) * 1e3, 1),
+                    }
+                ),
+                flush=True,
+            )
         last_s = now_s
     return 0
 

@@ -34,23 +34,33 @@ def main() -> None:
     segments = []
     for a, b in zip(edges, edges[1:]):
         e = p[a:b] - r[a]
-        after = e[int(15.0 / dt):] if b - a > int(15.0 / dt) else e[-1:]
+        after = e[int(15.0 / dt) :] if b - a > int(15.0 / dt) else e[-1:]
         end_s = float(t[b]) if b < t.size else float(t[-1]) + dt
         settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s)
-        segments.append({
-            "time_s": float(t[a]), "reference_mw": float(r[a]),
-            "settling_s": settled,
-            "min_mw": float(p[a:b].min()), "max_mw": float(p[a:b].max()),
-            "max_above_after_15_s_mw": float(after.max()),
-            "rms_after_15_s_mw": float(np.sqrt(np.mean(after ** 2))),
-        })
+        segments.append(
+            {
+                "time_s": float(t[a]),
+                "reference_mw": float(r[a]),
+                "settling_s": settled,
+                "min_mw": float(p[a:b].min()),
+                "max_mw": float(p[a:b].max()),
+                "max_above_after_15_s_mw": float(after.max()),
+                "rms_after_15_s_mw": float(np.sqrt(np.mean(after**2))),
+            }
+        )
         shown = "never" if settled is None else f"{settled:5.1f} s"
-        print(f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {shown}"
-              f"  above r after 15 s {after.max():+.3f} MW  RMS {segments[-1]['rms_after_15_s_mw']:.3f}")
+        print(
+            f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {shown}"
+            f"  above r after 15 s {after.max():+.3f} MW  RMS {segments[-1]['rms_after_15_s_mw']:.3f}"
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "operator_steps.json").write_text(json.dumps(
-        {"band_mw": SETTLE_BAND_W / 1e6, "hold_s": SETTLE_HOLD_S, "segments": segments}, indent=2))
+    (out / "operator_steps.json").write_text(
+        json.dumps(
+            {"band_mw": SETTLE_BAND_W / 1e6, "hold_s": SETTLE_HOLD_S, "segments": segments},
+            indent=2,
+        )
+    )
     import matplotlib
 
     matplotlib.use("Agg")

@@ -37,8 +37,6 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO_ROOT))
 
-from windfarm_apc.base import protocol  # noqa: E402
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
 from windfarm_apc.base.bus import Bus  # noqa: E402
 from windfarm_apc.base.protocol import (  # noqa: E402
     FarmState,
@@ -46,36 +44,46 @@ from windfarm_apc.base.protocol import (  # noqa: E402
     TurbineSummary,
     WindField,
 )
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config  # noqa: E402
 
 CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
-    "--use-angle=swiftshader", "--ignore-gpu-blocklist",
+    "--no-sandbox",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--ignore-gpu-blocklist",
 ]
 
 
-def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
-              field_interval_s: float = 1.0) -> int:
+def feed_farm(
+    bus: Bus, scenario, speed: float, stop: threading.Event, field_interval_s: float = 1.0
+) -> int:
     """Step the scenario's cores and publish its messages, ``speed`` x real time."""
     from windfarm_apc.base import factories
+    from windfarm_apc.tools import simulator
     from windfarm_apc_services.farm_controller.factories import build_farm_controller
     from windfarm_apc_services.plant.factories import build_plant, sensor_reading
     from windfarm_apc_services.plant.wind import wind_field_grid
-    from windfarm_apc.tools import simulator
 
     farm_id = bus.farm_id
     ids = scenario.turbine_ids
     dt_s = scenario.plant.dt_s
     plant = build_plant(scenario)
     sensors = plant.sensors()
-    controllers = [factories.build_turbine_controller(
-        scenario, float(sensors.generator_speed_rad_s[i]), float(sensors.pitch_deg[i]))
-        for i in range(len(ids))]
+    controllers = [
+        factories.build_turbine_controller(
+            scenario, float(sensors.generator_speed_rad_s[i]), float(sensors.pitch_deg[i])
+        )
+        for i in range(len(ids))
+    ]
     farm = build_farm_controller(scenario)
     reference = factories.reference_series_w(scenario)
     demands = factories.initial_demands_w(scenario, float(reference[0]))
-    x_axis, y_axis = wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m,
-                                              spacing_d=0.2)
+    x_axis, y_axis = wind_field_grid(plant.x_m, plant.y_m, plant.rotor_diameter_m, spacing_d=0.2)
     grid_x, grid_y = np.meshgrid(x_axis, y_axis)
     last_field_s = -np.inf
     pitch = np.empty(len(ids))
@@ -88,37 +96,75 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
         common = dict(farm_id=farm_id, tick=tick, time_s=time_s)
         if time.monotonic() - last_field_s >= field_interval_s:
             last_field_s = time.monotonic()
-            bus.publish(WindField.from_grid(
-                **common, x_m=x_axis, y_m=y_axis, speed_m_s=plant.wind_field(grid_x, grid_y),
-                wind_direction_deg=plant.wind_direction_deg, turbine_ids=ids,
-                turbine_x_m=plant.x_m, turbine_y_m=plant.y_m))
+            bus.publish(
+                WindField.from_grid(
+                    **common,
+                    x_m=x_axis,
+                    y_m=y_axis,
+                    speed_m_s=plant.wind_field(grid_x, grid_y),
+                    wind_direction_deg=plant.wind_direction_deg,
+                    turbine_ids=ids,
+                    turbine_x_m=plant.x_m,
+                    turbine_y_m=plant.y_m,
+                )
+            )
         statuses = []
         for i, turbine_id in enumerate(ids):
-            bus.publish(sensor_reading(common["farm_id"], common["tick"],
-                                                 common["time_s"], turbine_id, sensors, i, True))
-            commands, status = controllers[i].step(simulator.measurements(sensors, i),
-                                                   demands[i], dt_s)
+            bus.publish(
+                sensor_reading(
+                    common["farm_id"],
+                    common["tick"],
+                    common["time_s"],
+                    turbine_id,
+                    sensors,
+                    i,
+                    True,
+                )
+            )
+            commands, status = controllers[i].step(
+                simulator.measurements(sensors, i), demands[i], dt_s
+            )
             pitch[i], torque[i] = commands.pitch_deg, commands.generator_torque_n_m
             statuses.append(status)
-            bus.publish(TurbineStatus(
-                **common, turbine_id=turbine_id, p_gen_w=float(sensors.generator_power_w[i]),
-                saturated=bool(status.saturated), mode=status.mode,
-                p_dem_w=float(status.p_dem_w), pitch_deg=float(sensors.pitch_deg[i]),
-                rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
-                rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s)))
+            bus.publish(
+                TurbineStatus(
+                    **common,
+                    turbine_id=turbine_id,
+                    p_gen_w=float(sensors.generator_power_w[i]),
+                    saturated=bool(status.saturated),
+                    mode=status.mode,
+                    p_dem_w=float(status.p_dem_w),
+                    pitch_deg=float(sensors.pitch_deg[i]),
+                    rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
+                    rotor_speed_reference_rad_s=float(status.rotor_speed_reference_rad_s),
+                )
+            )
         p_gen = [float(p) for p in sensors.generator_power_w]
         out = farm.step(float(reference[tick]), p_gen, [s.saturated for s in statuses], dt_s)
-        bus.publish(FarmState(
-            **common, reference_w=out.reference_w, reference_source="scenario",
-            total_power_w=out.p_farm_w,
-            available_power_w=float(np.sum(sensors.available_power_w)),
-            error_w=out.error_w, integrator_w=out.integrator_w, n_saturated=out.n_saturated,
-            live_turbines=tuple(ids),
-            turbines=tuple(TurbineSummary(turbine_id=t, p_gen_w=p_gen[i],
-                                          p_dem_w=float(statuses[i].p_dem_w),
-                                          saturated=bool(statuses[i].saturated),
-                                          mode=statuses[i].mode, last_seen_s=time_s)
-                           for i, t in enumerate(ids))))
+        bus.publish(
+            FarmState(
+                **common,
+                reference_w=out.reference_w,
+                reference_source="scenario",
+                total_power_w=out.p_farm_w,
+                available_power_w=float(np.sum(sensors.available_power_w)),
+                error_w=out.error_w,
+                integrator_w=out.integrator_w,
+                n_saturated=out.n_saturated,
+                live_turbines=tuple(ids),
+                turbines=tuple(
+                    TurbineSummary(
+                        turbine_id=t,
+                        p_gen_w=p_gen[i],
+                        p_dem_w=float(statuses[i].p_dem_w),
+                        saturated=bool(statuses[i].saturated),
+                        mode=statuses[i].mode,
+                        last_seen_s=time_s,
+                    )
+                    for i, t in enumerate(ids)
+                ),
+            )
+        )
         demands = list(out.p_dem_w)
         sensors = plant.step(pitch, torque)
         lag_s = started + (tick + 1) * dt_s / speed - time.monotonic()
@@ -127,9 +173,18 @@ def feed_farm(bus: Bus, scenario, speed: float, stop: threading.Event,
     return scenario.n_ticks
 
 
-def take_screenshot(url: str, out: Path, wait_s: float, width: int, height: int,
-                    chromium: str, *, load_s: float = 0.0, after_load=None,
-                    before_shot=None) -> None:
+def take_screenshot(
+    url: str,
+    out: Path,
+    wait_s: float,
+    width: int,
+    height: int,
+    chromium: str,
+    *,
+    load_s: float = 0.0,
+    after_load=None,
+    before_shot=None,
+) -> None:
     """Open ``url``, give it ``load_s`` to load, call ``after_load`` (e.g. start the feed),
     wait ``wait_s``, call ``before_shot`` (e.g. stop the feed so the page settles: software
     rendering on a small machine is slow), then shoot."""
@@ -158,13 +213,34 @@ def shoot_up(args) -> int:
     web_port, grpc_port = free_tcp_port(), free_tcp_port()
     with tempfile.TemporaryDirectory(prefix="viewer-shot-") as run_dir:
         up = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--log-format", "json",
-             "--scenario", args.scenario,
-             "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-api",
-             "--log-level", "WARNING", "--viewer", "web", "--web-port", str(web_port),
-             "--grpc-port", str(grpc_port), "--run-dir", run_dir],
-            cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [
+                sys.executable,
+                "-m",
+                "windfarm_apc.tools.cli",
+                "up",
+                "--log-format",
+                "json",
+                "--scenario",
+                args.scenario,
+                "--router-listen",
+                f"tcp/127.0.0.1:{free_tcp_port()}",
+                "--no-api",
+                "--log-level",
+                "WARNING",
+                "--viewer",
+                "web",
+                "--web-port",
+                str(web_port),
+                "--grpc-port",
+                str(grpc_port),
+                "--run-dir",
+                run_dir,
+            ],
+            cwd=REPO_ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         try:
             url = None
             for line in up.stdout:
@@ -176,8 +252,9 @@ def shoot_up(args) -> int:
             if url is None:
                 raise SystemExit("up did not print the viewer's URL")
             threading.Thread(target=lambda: [None for _ in up.stdout], daemon=True).start()
-            take_screenshot(url, args.out, args.wait, args.width, args.height, args.chromium,
-                            load_s=args.load)
+            take_screenshot(
+                url, args.out, args.wait, args.width, args.height, args.chromium, load_s=args.load
+            )
         finally:
             up.send_signal(signal.SIGINT)
             up.wait(30.0)
@@ -191,13 +268,25 @@ def main(argv=None) -> int:
     parser.add_argument("--source", choices=("up", "feed"), default="up")
     parser.add_argument("--scenario", default="paper-case1-ti5")
     parser.add_argument("--speed", type=float, default=10.0, help="x real time")
-    parser.add_argument("--load", type=float, default=20.0,
-                        help="seconds the page gets to load before the farm starts")
-    parser.add_argument("--wait", type=float, default=40.0,
-                        help="seconds of the farm running in the page before the shot")
-    parser.add_argument("--viewer-batch-s", type=float, default=3.0,
-                        help="the telemetry's batching (software rendering ingests few "
-                        "chunks per frame: large batches keep the page up to date)")
+    parser.add_argument(
+        "--load",
+        type=float,
+        default=20.0,
+        help="seconds the page gets to load before the farm starts",
+    )
+    parser.add_argument(
+        "--wait",
+        type=float,
+        default=40.0,
+        help="seconds of the farm running in the page before the shot",
+    )
+    parser.add_argument(
+        "--viewer-batch-s",
+        type=float,
+        default=3.0,
+        help="the telemetry's batching (software rendering ingests few "
+        "chunks per frame: large batches keep the page up to date)",
+    )
     parser.add_argument("--width", type=int, default=1600)
     parser.add_argument("--height", type=int, default=1000)
     parser.add_argument("--chromium", default="/usr/bin/chromium")
@@ -215,23 +304,51 @@ def main(argv=None) -> int:
     stop = threading.Event()
     with run_router(endpoint):
         telemetry = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc_services.telemetry", "--farm-id", farm_id,
-             "--zenoh-connect", endpoint, "--viewer", "web", "--web-port", str(web_port),
-             "--grpc-port", str(grpc_port), "--no-trace", "--live-window-s", "120",
-             "--viewer-batch-s", str(args.viewer_batch_s)],
-            cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [
+                sys.executable,
+                "-m",
+                "windfarm_apc_services.telemetry",
+                "--farm-id",
+                farm_id,
+                "--zenoh-connect",
+                endpoint,
+                "--viewer",
+                "web",
+                "--web-port",
+                str(web_port),
+                "--grpc-port",
+                str(grpc_port),
+                "--no-trace",
+                "--live-window-s",
+                "120",
+                "--viewer-batch-s",
+                str(args.viewer_batch_s),
+            ],
+            cwd=REPO_ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         try:
             ready = json.loads(telemetry.stdout.readline())
             url = ready["url"]
             print(f"viewer: {url}", flush=True)
             with Bus(zenoh_config("client", connect=[endpoint]), farm_id) as bus:
                 time.sleep(1.0)  # let the telemetry's subscriptions reach the router
-                feeder = threading.Thread(target=feed_farm,
-                                          args=(bus, scenario, args.speed, stop), daemon=True)
-                take_screenshot(url, args.out, args.wait, args.width, args.height,
-                                args.chromium, load_s=args.load, after_load=feeder.start,
-                                before_shot=stop.set)
+                feeder = threading.Thread(
+                    target=feed_farm, args=(bus, scenario, args.speed, stop), daemon=True
+                )
+                take_screenshot(
+                    url,
+                    args.out,
+                    args.wait,
+                    args.width,
+                    args.height,
+                    args.chromium,
+                    load_s=args.load,
+                    after_load=feeder.start,
+                    before_shot=stop.set,
+                )
                 feeder.join(10.0)
         finally:
             telemetry.terminate()

@@ -23,8 +23,8 @@ if str(REPO_ROOT) not in sys.path:  # ``tests.support`` whatever the directory p
 
 # the children's output goes to files (tests/support/processes.py); imported here for the tests
 # that take them from conftest
-from tests.support.farm import Farm
-from tests.support.processes import (
+from tests.support.farm import Farm  # noqa: E402
+from tests.support.processes import (  # noqa: E402
     PYTHON,
     STOP_GRACE_S,
     LineReader,
@@ -33,8 +33,16 @@ from tests.support.processes import (
     stop_process,
 )
 
-__all__ = ["PYTHON", "REPO_ROOT", "Farm", "STOP_GRACE_S", "LineReader", "LogReader", "Processes",
-           "stop_process"]
+__all__ = [
+    "PYTHON",
+    "REPO_ROOT",
+    "Farm",
+    "STOP_GRACE_S",
+    "LineReader",
+    "LogReader",
+    "Processes",
+    "stop_process",
+]
 
 
 def _port_is_free(host: str, port: int) -> bool:
@@ -86,7 +94,9 @@ class Router:
         self.port = port
 
 
-def _start_router(tracker: Processes, *, lease_ms: int | None = None, timeout_s: float = 10.0) -> Router:
+def _start_router(
+    tracker: Processes, *, lease_ms: int | None = None, timeout_s: float = 10.0
+) -> Router:
     from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint
 
     port = free_tcp_port()
@@ -160,7 +170,9 @@ def no_leftover_children() -> Iterator[None]:
     yield
     deadline = time.monotonic() + 2.0
     while True:
-        leftovers = [p for p in me.children(recursive=True) if p.pid not in before and p.is_running()]
+        leftovers = [
+            p for p in me.children(recursive=True) if p.pid not in before and p.is_running()
+        ]
         leftovers = [p for p in leftovers if p.status() != psutil.STATUS_ZOMBIE]
         if not leftovers or time.monotonic() > deadline:
             break

@@ -27,10 +27,10 @@ import zenoh
 from conftest import PYTHON, REPO_ROOT, Processes, stop_process
 
 from windfarm_apc.base import access, protocol
-from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.certs import CertificateSet, make_certs
 from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base.zenoh_config import free_tcp_port
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -58,7 +58,9 @@ def router_config(pki: CertificateSet, endpoint: str) -> dict:
     return data
 
 
-def client_config(pki: CertificateSet, identity: str, endpoint: str, timeout_ms: int = 5000) -> dict:
+def client_config(
+    pki: CertificateSet, identity: str, endpoint: str, timeout_ms: int = 5000
+) -> dict:
     data = _deploy_config("client-secure.json5")
     data["connect"]["endpoints"] = [endpoint]
     data["connect"]["timeout_ms"] = timeout_ms
@@ -104,7 +106,9 @@ class SecureRouter:
 
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory) -> CertificateSet:
-    return make_certs(tmp_path_factory.mktemp("pki"), [*access.identities(TURBINES), "visitor"], days=2)
+    return make_certs(
+        tmp_path_factory.mktemp("pki"), [*access.identities(TURBINES), "visitor"], days=2
+    )
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +121,9 @@ def secure_router(pki, tmp_path_factory) -> Iterator[SecureRouter]:
     config_file.write_text(json.dumps(router_config(pki, endpoint)))
     tracker = Processes(directory / "children")
     try:
-        router = tracker.python_module("windfarm_apc.tools.cli", "router", "--config-file", str(config_file))
+        router = tracker.python_module(
+            "windfarm_apc.tools.cli", "router", "--config-file", str(config_file)
+        )
         tracker.reader(router).wait_for_event("ready", 15.0)
         wait_for_port(port)
         yield SecureRouter(pki, directory, endpoint, port)
@@ -136,7 +142,9 @@ def _normalised(section: dict) -> dict:
 
 
 def test_the_deployed_router_holds_the_generated_access_control() -> None:
-    deployed = json.loads(zenoh.Config.from_file(str(DEPLOY / "router-secure.json5")).get_json("access_control"))
+    deployed = json.loads(
+        zenoh.Config.from_file(str(DEPLOY / "router-secure.json5")).get_json("access_control")
+    )
     assert deployed == _normalised(access.access_control(TURBINES))
     assert deployed["enabled"] is True and deployed["default_permission"] == "deny"
     # TLS only, with client certificates, on both ends
@@ -210,10 +218,18 @@ def test_each_identity_publishes_only_its_own_keys_and_tokens(secure_router) -> 
     reader = sessions["reader"] = secure_router.session("telemetry")
     declared = []
     try:
-        declared.append(reader.declare_subscriber(
-            f"{prefix}/**", lambda s: received.append((str(s.key_expr), s.payload.to_bytes()))))
-        declared.append(reader.liveliness().declare_subscriber(
-            f"{protocol.KEY_ROOT}/*/alive/**", lambda s: tokens.add(str(s.key_expr)), history=True))
+        declared.append(
+            reader.declare_subscriber(
+                f"{prefix}/**", lambda s: received.append((str(s.key_expr), s.payload.to_bytes()))
+            )
+        )
+        declared.append(
+            reader.liveliness().declare_subscriber(
+                f"{protocol.KEY_ROOT}/*/alive/**",
+                lambda s: tokens.add(str(s.key_expr)),
+                history=True,
+            )
+        )
         matching = {}
         for who, key, _ in PUBLICATIONS:
             publisher = sessions[who].declare_publisher(f"{prefix}/{key}")
@@ -226,7 +242,9 @@ def test_each_identity_publishes_only_its_own_keys_and_tokens(secure_router) -> 
             publisher.put(f"{who} -> {key}".encode())
         # one farm per token (the rules hold for any farm id), so a forged token never shares
         # its key with a genuine one
-        token_keys = [f"{protocol.KEY_ROOT}/{farm_id}t{i}/alive/{key}" for i, (_, key, _) in enumerate(TOKENS)]
+        token_keys = [
+            f"{protocol.KEY_ROOT}/{farm_id}t{i}/alive/{key}" for i, (_, key, _) in enumerate(TOKENS)
+        ]
         for (who, _, _), key in zip(TOKENS, token_keys):
             declared.append(sessions[who].liveliness().declare_token(key))
         time.sleep(SETTLE_S)
@@ -249,22 +267,32 @@ def test_each_identity_publishes_only_its_own_keys_and_tokens(secure_router) -> 
 
 
 def test_a_client_without_a_certificate_of_the_farm_cannot_connect(secure_router, tmp_path) -> None:
-    foreign = make_certs(tmp_path / "foreign", ["farm-controller"], ca_name="someone else's CA", days=2)
+    foreign = make_certs(
+        tmp_path / "foreign", ["farm-controller"], ca_name="someone else's CA", days=2
+    )
     # the farm controller's name, but a certificate the farm's CA did not sign
     config = client_config(foreign, "farm-controller", secure_router.endpoint, timeout_ms=600)
-    config["transport"]["link"]["tls"]["root_ca_certificate"] = str(secure_router.pki.ca_certificate)
+    config["transport"]["link"]["tls"]["root_ca_certificate"] = str(
+        secure_router.pki.ca_certificate
+    )
     with pytest.raises(zenoh.ZError):
         open_session(config)
     # TLS without a client certificate
-    config = client_config(secure_router.pki, "farm-controller", secure_router.endpoint, timeout_ms=600)
+    config = client_config(
+        secure_router.pki, "farm-controller", secure_router.endpoint, timeout_ms=600
+    )
     for name in ("connect_certificate", "connect_private_key"):
         config["transport"]["link"]["tls"][name] = None
     with pytest.raises(zenoh.ZError):
         open_session(config)
     # plain TCP to the TLS port
     plain = zenoh.Config()
-    for key, value in (("mode", "client"), ("connect/endpoints", [f"tcp/127.0.0.1:{secure_router.port}"]),
-                       ("connect/timeout_ms", 600), ("scouting/multicast/enabled", False)):
+    for key, value in (
+        ("mode", "client"),
+        ("connect/endpoints", [f"tcp/127.0.0.1:{secure_router.port}"]),
+        ("connect/timeout_ms", 600),
+        ("scouting/multicast/enabled", False),
+    ):
         plain.insert_json5(key, json.dumps(value))
     with pytest.raises(zenoh.ZError):
         zenoh.open(plain)
@@ -275,23 +303,40 @@ def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
     from windfarm_apc.base.zenoh_config import run_router, zenoh_config
 
     farm_id = "usr" + uuid.uuid4().hex[:8]
-    passwords = {"farm-controller": uuid.uuid4().hex, "turbine-T1": uuid.uuid4().hex,
-                 "turbine-T2": uuid.uuid4().hex}
+    passwords = {
+        "farm-controller": uuid.uuid4().hex,
+        "turbine-T1": uuid.uuid4().hex,
+        "turbine-T2": uuid.uuid4().hex,
+    }
     dictionary = tmp_path / "users.txt"
     dictionary.write_text("".join(f"{user}:{password}\n" for user, password in passwords.items()))
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
 
     def client(user: str, password: str) -> zenoh.Config:
-        return zenoh_config("client", [endpoint], connect_timeout_ms=600, extra_json5={
-            "transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password})
+        return zenoh_config(
+            "client",
+            [endpoint],
+            connect_timeout_ms=600,
+            extra_json5={
+                "transport/auth/usrpwd/user": user,
+                "transport/auth/usrpwd/password": password,
+            },
+        )
 
     acl = access.access_control(TURBINES, identify_by="usernames")
     got: list[TurbineDemand] = []
-    with run_router(endpoint, extra_json5={"transport/auth/usrpwd/dictionary_file": str(dictionary),
-                                           "access_control": acl}):
-        with Bus(client("turbine-T2", passwords["turbine-T2"]), farm_id) as agent, \
-                Bus(client("farm-controller", passwords["farm-controller"]), farm_id) as controller, \
-                Bus(client("turbine-T1", passwords["turbine-T1"]), farm_id) as neighbour:
+    with run_router(
+        endpoint,
+        extra_json5={
+            "transport/auth/usrpwd/dictionary_file": str(dictionary),
+            "access_control": acl,
+        },
+    ):
+        with (
+            Bus(client("turbine-T2", passwords["turbine-T2"]), farm_id) as agent,
+            Bus(client("farm-controller", passwords["farm-controller"]), farm_id) as controller,
+            Bus(client("turbine-T1", passwords["turbine-T1"]), farm_id) as neighbour,
+        ):
             agent.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, "T2"))
             for bus, p_dem_w in ((neighbour, 1e6), (controller, 2e6)):
                 publisher = bus.publisher(protocol.TurbineDemand.key(farm_id, "T2"))
@@ -299,8 +344,11 @@ def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
                 while not publisher.matching_status.matching:
                     assert time.monotonic() < deadline
                     time.sleep(0.01)
-                bus.publish(TurbineDemand(farm_id=farm_id, tick=1, time_s=0.1, turbine_id="T2",
-                                          p_dem_w=p_dem_w))
+                bus.publish(
+                    TurbineDemand(
+                        farm_id=farm_id, tick=1, time_s=0.1, turbine_id="T2", p_dem_w=p_dem_w
+                    )
+                )
             deadline = time.monotonic() + SETTLE_S
             while time.monotonic() < deadline:
                 message = agent.receive(timeout_s=0.05)
@@ -316,28 +364,49 @@ def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
 
 def _reading(farm_id: str, tick: int) -> SensorReading:
     return SensorReading(
-        farm_id=farm_id, tick=tick, time_s=tick * 0.1, turbine_id="T2",
-        rotor_wind_speed_m_s=6.6, rotor_speed_rad_s=0.65, generator_speed_rad_s=32.5,
-        pitch_deg=0.5, generator_torque_n_m=6.3e4, generator_power_w=2.0e6, thrust_n=5.0e5,
-        available_power_w=2.1e6, online=True,
+        farm_id=farm_id,
+        tick=tick,
+        time_s=tick * 0.1,
+        turbine_id="T2",
+        rotor_wind_speed_m_s=6.6,
+        rotor_speed_rad_s=0.65,
+        generator_speed_rad_s=32.5,
+        pitch_deg=0.5,
+        generator_torque_n_m=6.3e4,
+        generator_power_w=2.0e6,
+        thrust_n=5.0e5,
+        available_power_w=2.1e6,
+        online=True,
     )
 
 
 def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, processes) -> None:
     farm_id = "agent" + uuid.uuid4().hex[:8]
     agent = processes.python_module(
-        "windfarm_apc_services.turbine_agent", "--zenoh-config-file", str(secure_router.client_file("turbine-T2")),
-        "--farm-id", farm_id, "--clock", "realtime", "--turbine-id", "T2",
-        "--zenoh-connect-timeout-ms", "5000")
+        "windfarm_apc_services.turbine_agent",
+        "--zenoh-config-file",
+        str(secure_router.client_file("turbine-T2")),
+        "--farm-id",
+        farm_id,
+        "--clock",
+        "realtime",
+        "--turbine-id",
+        "T2",
+        "--zenoh-connect-timeout-ms",
+        "5000",
+    )
     processes.reader(agent).wait_for_event("ready", 20.0)
     key = protocol.TurbineDemand.key(farm_id, "T2")
-    sessions = {who: secure_router.session(who) for who in ("plant", "farm-controller", "turbine-T1",
-                                                              "tso-api", "visitor")}
+    sessions = {
+        who: secure_router.session(who)
+        for who in ("plant", "farm-controller", "turbine-T1", "tso-api", "visitor")
+    }
     try:
         statuses: list[TurbineStatus] = []
         status_sub = sessions["farm-controller"].declare_subscriber(
             protocol.TurbineStatus.key(farm_id, "T2"),
-            lambda s: statuses.append(protocol.decode(TurbineStatus, s.payload.to_bytes())))
+            lambda s: statuses.append(protocol.decode(TurbineStatus, s.payload.to_bytes())),
+        )
         sensors = sessions["plant"].declare_publisher(protocol.SensorReading.key(farm_id, "T2"))
         deadline = time.monotonic() + 5.0
         while not sensors.matching_status.matching:  # the agent's subscriber has propagated
@@ -373,8 +442,13 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
                 publisher = sessions[who].declare_publisher(key)
                 publishers.append(publisher)
                 time.sleep(0.05)
-                publisher.put(protocol.encode(TurbineDemand(farm_id=farm_id, tick=2, time_s=0.2,
-                                                            turbine_id="T2", p_dem_w=1.234e6)))
+                publisher.put(
+                    protocol.encode(
+                        TurbineDemand(
+                            farm_id=farm_id, tick=2, time_s=0.2, turbine_id="T2", p_dem_w=1.234e6
+                        )
+                    )
+                )
             time.sleep(SETTLE_S)
             forged_tick = sent["readings"]
             assert demand_used_after(forged_tick) == before_w != 1.234e6
@@ -382,8 +456,13 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
             allowed = sessions["farm-controller"].declare_publisher(key)
             publishers.append(allowed)
             time.sleep(0.05)
-            allowed.put(protocol.encode(TurbineDemand(farm_id=farm_id, tick=3, time_s=0.3,
-                                                      turbine_id="T2", p_dem_w=2.5e6)))
+            allowed.put(
+                protocol.encode(
+                    TurbineDemand(
+                        farm_id=farm_id, tick=3, time_s=0.3, turbine_id="T2", p_dem_w=2.5e6
+                    )
+                )
+            )
             time.sleep(SETTLE_S)
             assert demand_used_after(sent["readings"]) == 2.5e6
         finally:
@@ -413,8 +492,16 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
     port = free_tcp_port()
 
     def args(identity: str) -> list[str]:
-        return ["--zenoh-config-file", str(secure_router.client_file(identity)), "--farm-id", farm_id,
-                "--zenoh-connect-timeout-ms", "5000", "--log-level", "DEBUG"]
+        return [
+            "--zenoh-config-file",
+            str(secure_router.client_file(identity)),
+            "--farm-id",
+            farm_id,
+            "--zenoh-connect-timeout-ms",
+            "5000",
+            "--log-level",
+            "DEBUG",
+        ]
 
     def start(name: str, module: str, *extra: str, env: dict[str, str] | None = None) -> None:
         # stdout and stderr to files (tests/support/processes.py), read after the child exited
@@ -423,18 +510,42 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
     started: dict[str, subprocess.Popen] = {}
     start("plant", "windfarm_apc_services.plant", *args("plant"), "--clock", "realtime")
     for turbine_id in TURBINES:
-        start(turbine_id, "windfarm_apc_services.turbine_agent", *args(access.turbine_identity(turbine_id)),
-              "--clock", "realtime", "--turbine-id", turbine_id)
-    start("farm_controller", "windfarm_apc_services.farm_controller", *args("farm-controller"), "--clock", "realtime")
-    start("tso_api", "windfarm_apc_services.tso_api", *args("tso-api"), "--scenario", "study-realtime",
-          "--api-port", str(port), "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": token})
+        start(
+            turbine_id,
+            "windfarm_apc_services.turbine_agent",
+            *args(access.turbine_identity(turbine_id)),
+            "--clock",
+            "realtime",
+            "--turbine-id",
+            turbine_id,
+        )
+    start(
+        "farm_controller",
+        "windfarm_apc_services.farm_controller",
+        *args("farm-controller"),
+        "--clock",
+        "realtime",
+    )
+    start(
+        "tso_api",
+        "windfarm_apc_services.tso_api",
+        *args("tso-api"),
+        "--scenario",
+        "study-realtime",
+        "--api-port",
+        str(port),
+        "--ack-timeout-s",
+        "3",
+        env={"WINDFARM_APC_API_TOKEN": token},
+    )
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 30.0)
     watcher = secure_router.session("telemetry")
     states: list[FarmState] = []
     subscriber = watcher.declare_subscriber(
         protocol.FarmState.key(farm_id),
-        lambda s: states.append(protocol.decode(FarmState, s.payload.to_bytes())))
+        lambda s: states.append(protocol.decode(FarmState, s.payload.to_bytes())),
+    )
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http:
             deadline = time.monotonic() + 30.0
@@ -442,10 +553,19 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
                 assert time.monotonic() < deadline, f"the farm never ran over TLS: {states[-1:]}"
                 time.sleep(0.1)
             first = states[-1].tick
-            assert http.post("/v1/setpoints", json={"power_mw": 6.0},
-                             headers={"Authorization": "Bearer wrong"}).status_code == 401
-            answer = http.post("/v1/setpoints", json={"power_mw": 6.0},
-                               headers={"Authorization": f"Bearer {token}"})
+            assert (
+                http.post(
+                    "/v1/setpoints",
+                    json={"power_mw": 6.0},
+                    headers={"Authorization": "Bearer wrong"},
+                ).status_code
+                == 401
+            )
+            answer = http.post(
+                "/v1/setpoints",
+                json={"power_mw": 6.0},
+                headers={"Authorization": f"Bearer {token}"},
+            )
             assert answer.status_code == 200, answer.text
             assert answer.json()["applied"] is True
             assert answer.json()["in_force"]["reference_mw"] == pytest.approx(6.0)
@@ -474,8 +594,12 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
 def up_listeners(tmp_path_factory) -> Iterator[dict]:
     """``windfarm-apc up`` with its defaults (free ports, the token from the environment): every
     listening socket of it and its children, and what it printed."""
-    ports = {"router": free_tcp_port(), "api": free_tcp_port(), "web": free_tcp_port(),
-             "grpc": free_tcp_port()}
+    ports = {
+        "router": free_tcp_port(),
+        "api": free_tcp_port(),
+        "web": free_tcp_port(),
+        "grpc": free_tcp_port(),
+    }
     token = "up-" + uuid.uuid4().hex
     run_dir = tmp_path_factory.mktemp("up-run")
     log_path = run_dir / "up.log"
@@ -483,16 +607,37 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
     env = {**os.environ, "WINDFARM_APC_API_TOKEN": token, "PYTHONUNBUFFERED": "1"}
     env.pop("DISPLAY", None)  # headless: the default viewer is the web viewer
     process = subprocess.Popen(
-        [PYTHON, "-m", "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{ports['router']}",
-         "--api-port", str(ports["api"]), "--web-port", str(ports["web"]),
-         "--grpc-port", str(ports["grpc"]), "--run-dir", str(run_dir)],
-        cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
+        [
+            PYTHON,
+            "-m",
+            "windfarm_apc.tools.cli",
+            "up",
+            "--router-listen",
+            f"tcp/127.0.0.1:{ports['router']}",
+            "--api-port",
+            str(ports["api"]),
+            "--web-port",
+            str(ports["web"]),
+            "--grpc-port",
+            str(ports["grpc"]),
+            "--run-dir",
+            str(run_dir),
+        ],
+        cwd=REPO_ROOT,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     listeners: dict[int, list[tuple[str, int]]] = {}
     try:
         deadline = time.monotonic() + 60.0
         while True:
             try:
-                if httpx.get(f"http://127.0.0.1:{ports['api']}/v1/farm", timeout=1.0).status_code == 200:
+                if (
+                    httpx.get(f"http://127.0.0.1:{ports['api']}/v1/farm", timeout=1.0).status_code
+                    == 200
+                ):
                     break
             except httpx.HTTPError:
                 pass
@@ -506,14 +651,22 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
                 sockets = child.net_connections(kind="inet")
             except psutil.Error:
                 continue
-            listening = [(c.laddr.ip, c.laddr.port) for c in sockets if c.status == psutil.CONN_LISTEN]
+            listening = [
+                (c.laddr.ip, c.laddr.port) for c in sockets if c.status == psutil.CONN_LISTEN
+            ]
             if listening:
                 listeners[child.pid] = listening
     finally:
         code = stop_process(process, grace_s=15.0)
         log.close()
-    yield {"listeners": listeners, "ports": ports, "token": token, "code": code,
-           "output": log_path.read_text(), "run_dir": run_dir}
+    yield {
+        "listeners": listeners,
+        "ports": ports,
+        "token": token,
+        "code": code,
+        "output": log_path.read_text(),
+        "run_dir": run_dir,
+    }
 
 
 def _loopback(ip: str) -> bool:
@@ -536,9 +689,12 @@ def test_up_listens_on_loopback_only_and_never_prints_a_given_token(up_listeners
     assert up_listeners["token"] not in output + logs
 
 
-@pytest.mark.xfail(strict=True, reason="rerun 0.41's serve_web_viewer binds 0.0.0.0 and takes no "
-                   "address: the web viewer's page (static files; the data is on the loopback "
-                   "gRPC port) is reachable from the network")
+@pytest.mark.xfail(
+    strict=True,
+    reason="rerun 0.41's serve_web_viewer binds 0.0.0.0 and takes no "
+    "address: the web viewer's page (static files; the data is on the loopback "
+    "gRPC port) is reachable from the network",
+)
 def test_the_web_viewer_page_listens_on_loopback_only(up_listeners) -> None:
     found = {port: ip for sockets in up_listeners["listeners"].values() for ip, port in sockets}
     assert _loopback(found[up_listeners["ports"]["web"]])
@@ -556,23 +712,36 @@ def test_the_secure_compose_override_gives_every_service_its_own_certificate(pki
     override = REPO_ROOT / "deploy" / "docker-compose.secure.yml"
     binary = shutil.which("docker-compose")
     if binary is None:
-        pytest.skip("docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)")
-    result = subprocess.run([binary, "-f", str(compose), "-f", str(override), "config"],
-                            capture_output=True, text=True, timeout=60)
+        pytest.skip(
+            "docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)"
+        )
+    result = subprocess.run(
+        [binary, "-f", str(compose), "-f", str(override), "config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     services = yaml.safe_load(result.stdout)["services"]
     made = {path.name for path in pki.directory.iterdir()}  # what windfarm-apc certs writes
     identities = set(access.identities(TURBINES))
     for name, service in services.items():
-        mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in service.get("volumes", [])
-                  if volume.split(":")[0].startswith("/")}
+        mounts = {
+            volume.split(":")[1]: Path(volume.split(":")[0])
+            for volume in service.get("volumes", [])
+            if volume.split(":")[0].startswith("/")
+        }
         assert mounts["/etc/windfarm-apc/certs/ca.pem"].name == "ca.pem", name
         if name == "router":
             assert mounts["/etc/zenoh/router.json5"].name == "router-secure.json5"
-            assert {mounts[f"/etc/windfarm-apc/certs/router.{e}"].name for e in ("pem", "key")} <= made
+            assert {
+                mounts[f"/etc/windfarm-apc/certs/router.{e}"].name for e in ("pem", "key")
+            } <= made
             continue
-        assert service["environment"]["WINDFARM_APC_ZENOH_CONFIG_FILE"] == \
-            "/etc/windfarm-apc/zenoh/client-secure.json5", name
+        assert (
+            service["environment"]["WINDFARM_APC_ZENOH_CONFIG_FILE"]
+            == "/etc/windfarm-apc/zenoh/client-secure.json5"
+        ), name
         assert mounts["/etc/windfarm-apc/zenoh/client-secure.json5"].name == "client-secure.json5"
         certificate = mounts["/etc/windfarm-apc/certs/service.pem"]
         key = mounts["/etc/windfarm-apc/certs/service.key"]
@@ -585,9 +754,21 @@ def test_the_secure_compose_override_gives_every_service_its_own_certificate(pki
 
 
 def test_make_certs_names_each_certificate_and_refuses_bad_names(pki, tmp_path) -> None:
-    text = subprocess.run(["openssl", "x509", "-in", str(pki.certificate("turbine-T1")), "-noout",
-                           "-subject", "-ext", "subjectAltName"], capture_output=True, text=True,
-                          check=True).stdout
+    text = subprocess.run(
+        [
+            "openssl",
+            "x509",
+            "-in",
+            str(pki.certificate("turbine-T1")),
+            "-noout",
+            "-subject",
+            "-ext",
+            "subjectAltName",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "CN = turbine-T1" in text or "CN=turbine-T1" in text
     assert "IP Address:127.0.0.1" in text and "DNS:localhost" in text
     assert oct(pki.key("turbine-T1").stat().st_mode & 0o777) == "0o600"

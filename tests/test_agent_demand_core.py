@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import pytest
 
-from windfarm_apc_services.turbine_agent.demand import DemandEvent, DemandInForce
-from windfarm_apc_services.turbine_agent.node import TurbineAgent
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc_services.turbine_agent.demand import DemandEvent, DemandInForce
+from windfarm_apc_services.turbine_agent.node import TurbineAgent
 
 T0 = 1000.0  # the agent's start on some monotonic clock
 HOLD_S = 2.0
@@ -55,9 +55,14 @@ def test_the_silence_counts_from_the_start() -> None:
 # ---------------------------------------------------------------------------- hold and fallback
 
 
-@pytest.mark.parametrize(("fallback", "after_w", "source"), [
-    ("last", 2.0e6, "fallback-last"), ("cap", CAP_W, "fallback-cap"),
-    ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy")])
+@pytest.mark.parametrize(
+    ("fallback", "after_w", "source"),
+    [
+        ("last", 2.0e6, "fallback-last"),
+        ("cap", CAP_W, "fallback-cap"),
+        ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy"),
+    ],
+)
 def test_the_last_demand_is_held_then_the_fallback(fallback, after_w, source) -> None:
     demand = demand_in_force(fallback)
     assert demand.for_reading(10, 1.3e6, T0) == (1.3e6, "initial")

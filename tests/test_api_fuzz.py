@@ -31,11 +31,11 @@ from hypothesis import strategies as st
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
-from windfarm_apc_services.tso_api.app import create_app
-from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import FarmState, TurbineSummary
+from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from windfarm_apc_services.tso_api.app import create_app
 
 MW = 1e6
 CAPACITY_MW = 30.0
@@ -61,9 +61,14 @@ WRITE_SCHEMA = SCHEMA.include(method=sorted(WRITES))
 # A body over the size limit is refused with 413 before it is parsed: a rejection too.
 _rejection = SCHEMA.config.checks.negative_data_rejection
 _rejection.expected_statuses = [*_rejection.expected_statuses, "413"]
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
-                phases=[Phase.explicit, Phase.generate],
-                suppress_health_check=list(HealthCheck))
+FUZZ = settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    phases=[Phase.explicit, Phase.generate],
+    suppress_health_check=list(HealthCheck),
+)
 
 
 # status codes met, per test and operation (the last test checks the fuzzing was not vacuous)
@@ -71,8 +76,10 @@ SEEN: dict[str, Counter[tuple[str, int]]] = {"no token": Counter(), "token": Cou
 
 
 def _cases(schema) -> st.SearchStrategy:
-    return st.one_of(schema.as_strategy(generation_mode=GenerationMode.POSITIVE),
-                     schema.as_strategy(generation_mode=GenerationMode.NEGATIVE))
+    return st.one_of(
+        schema.as_strategy(generation_mode=GenerationMode.POSITIVE),
+        schema.as_strategy(generation_mode=GenerationMode.NEGATIVE),
+    )
 
 
 class LoopFarm:
@@ -102,8 +109,11 @@ class LoopFarm:
     def commands(self) -> int:
         """TSO messages applied (heartbeats and frequency measurements left out)."""
         with self.lock:
-            return sum(n for name, n in self.link.counts.items()
-                       if name not in ("TsoHeartbeat", "FrequencyMeasurement"))
+            return sum(
+                n
+                for name, n in self.link.counts.items()
+                if name not in ("TsoHeartbeat", "FrequencyMeasurement")
+            )
 
     def _run(self) -> None:
         tick = 0
@@ -112,17 +122,37 @@ class LoopFarm:
                 for message in self.bus.receive_all():
                     self.link.handle(message)
                 time_s = tick * DT_S
-                decision = self.link.step(time_s, DT_S, 24 * MW, scenario_reference_w=SCENARIO_REFERENCE_W)
+                decision = self.link.step(
+                    time_s, DT_S, 24 * MW, scenario_reference_w=SCENARIO_REFERENCE_W
+                )
                 fields = self.link.farm_state_fields(decision)
                 self.reference_w, self.source = decision.reference_w, fields["reference_source"]
             p_w = decision.reference_w / len(TURBINES)
-            self.bus.publish(FarmState(
-                farm_id=self.farm_id, tick=tick, time_s=time_s, total_power_w=3 * p_w,
-                available_power_w=24 * MW, error_w=0.0, integrator_w=0.0, n_saturated=0,
-                live_turbines=TURBINES,
-                turbines=tuple(TurbineSummary(turbine_id=t, p_gen_w=p_w, p_dem_w=p_w, saturated=False,
-                                              mode="derated", last_seen_s=time_s) for t in TURBINES),
-                **fields))
+            self.bus.publish(
+                FarmState(
+                    farm_id=self.farm_id,
+                    tick=tick,
+                    time_s=time_s,
+                    total_power_w=3 * p_w,
+                    available_power_w=24 * MW,
+                    error_w=0.0,
+                    integrator_w=0.0,
+                    n_saturated=0,
+                    live_turbines=TURBINES,
+                    turbines=tuple(
+                        TurbineSummary(
+                            turbine_id=t,
+                            p_gen_w=p_w,
+                            p_dem_w=p_w,
+                            saturated=False,
+                            mode="derated",
+                            last_seen_s=time_s,
+                        )
+                        for t in TURBINES
+                    ),
+                    **fields,
+                )
+            )
             tick += 1
             self.stop.wait(DT_S)
 
@@ -137,8 +167,11 @@ class Api:
         """Commands the API published to the farm (its /metrics; heartbeats left out)."""
         text = self.http.get("/metrics").text
         pattern = r'^windfarm_apc_api_commands_published_total\{type="(\w+)"\} ([0-9.e+]+)$'
-        return sum(int(float(n)) for kind, n in re.findall(pattern, text, re.MULTILINE)
-                   if kind != "TsoHeartbeat")
+        return sum(
+            int(float(n))
+            for kind, n in re.findall(pattern, text, re.MULTILINE)
+            if kind != "TsoHeartbeat"
+        )
 
 
 @pytest.fixture(scope="module")
@@ -149,10 +182,24 @@ def api(zenoh_router) -> Iterator[Api]:
     with LoopFarm(zenoh_router.endpoint, farm_id) as farm:
         try:
             process = tracker.python_module(
-                "windfarm_apc_services.tso_api", "--zenoh-connect", zenoh_router.endpoint, "--farm-id", farm_id,
-                "--installed-capacity-mw", str(CAPACITY_MW), "--api-port", str(port),
-                "--ack-timeout-s", "0", "--max-body-bytes", str(MAX_BODY_BYTES), "--no-access-log",
-                "--log-level", "WARNING", env={"WINDFARM_APC_API_TOKEN": TOKEN})
+                "windfarm_apc_services.tso_api",
+                "--zenoh-connect",
+                zenoh_router.endpoint,
+                "--farm-id",
+                farm_id,
+                "--installed-capacity-mw",
+                str(CAPACITY_MW),
+                "--api-port",
+                str(port),
+                "--ack-timeout-s",
+                "0",
+                "--max-body-bytes",
+                str(MAX_BODY_BYTES),
+                "--no-access-log",
+                "--log-level",
+                "WARNING",
+                env={"WINDFARM_APC_API_TOKEN": TOKEN},
+            )
             tracker.reader(process).wait_for_event("ready", 30.0)
             api = Api(f"http://127.0.0.1:{port}", farm)
             deadline = time.monotonic() + 10.0
@@ -184,7 +231,10 @@ def test_without_the_token_the_reference_in_force_never_changed(api) -> None:
     assert api.farm.commands() == 0
     assert (api.farm.source, api.farm.reference_w) == ("scenario", SCENARIO_REFERENCE_W)
     view = api.http.get("/v1/farm").json()
-    assert (view["reference_source"], view["reference_mw"]) == ("scenario", SCENARIO_REFERENCE_W / MW)
+    assert (view["reference_source"], view["reference_mw"]) == (
+        "scenario",
+        SCENARIO_REFERENCE_W / MW,
+    )
 
 
 @FUZZ
@@ -196,7 +246,11 @@ def test_with_the_token_no_5xx_and_only_accepted_writes_publish(api, case) -> No
     assert response.status_code < 500, (case.as_curl_command(), response.text)
     published = api.published() - before
     accepted = case.method.upper() in WRITES and response.status_code in (200, 202)
-    assert published == (1 if accepted else 0), (case.as_curl_command(), response.status_code, published)
+    assert published == (1 if accepted else 0), (
+        case.as_curl_command(),
+        response.status_code,
+        published,
+    )
     # schemathesis' checks (documented status codes, response schemas, content types, negative
     # data rejected), but for positive_data_acceptance: limits that depend on the installed
     # capacity (a setting) are not in the static schema, so a schema-valid 31 MW is a 422
@@ -209,11 +263,18 @@ def test_the_fuzzing_was_not_vacuous(api) -> None:
     for name, seen in SEEN.items():
         operations = {op for op, _ in seen}
         assert {f"{m} {p}" for m, p in (op.split(" ") for op in operations)} >= {
-            "POST /v1/setpoints", "POST /v1/schedule", "PUT /v1/frequency/response"}, name
-    accepted = sum(n for (op, code), n in SEEN["token"].items() if code in (200, 202) and op[0] in "PD")
+            "POST /v1/setpoints",
+            "POST /v1/schedule",
+            "PUT /v1/frequency/response",
+        }, name
+    accepted = sum(
+        n for (op, code), n in SEEN["token"].items() if code in (200, 202) and op[0] in "PD"
+    )
     refused = sum(n for (_, code), n in SEEN["token"].items() if code in (400, 413, 422))
     assert accepted >= 20 and refused >= 20, SEEN["token"]
-    assert sum(n for (_, code), n in SEEN["no token"].items() if code == 401) >= 50, SEEN["no token"]
+    assert sum(n for (_, code), n in SEEN["no token"].items() if code == 401) >= 50, SEEN[
+        "no token"
+    ]
     assert api.farm.commands() >= 10  # what was accepted did reach the farm
     print("\nfuzzing statuses:", {k: dict(v) for k, v in SEEN.items()})
 
@@ -240,7 +301,7 @@ def _raw_request(port: int, head: str, chunks: list[bytes]) -> str:
 
 
 def _chunked(body: bytes, size: int = 1000) -> list[bytes]:
-    parts = [body[i:i + size] for i in range(0, len(body), size)]
+    parts = [body[i : i + size] for i in range(0, len(body), size)]
     return [b"%x\r\n%s\r\n" % (len(p), p) for p in parts] + [b"0\r\n\r\n"]
 
 
@@ -250,22 +311,32 @@ def test_bodies_are_size_limited_declared_or_chunked(api) -> None:
     big = f'{{"kind": "points", "points": [{points}]}}'.encode()
     small = b'{"kind": "points", "points": [{"offset_s": 0, "power_mw": 5.0}]}'
     assert len(big) > MAX_BODY_BYTES > len(small)
-    head = ("POST /v1/schedule HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-            f"Authorization: Bearer {TOKEN}\r\nConnection: close\r\n")
+    head = (
+        "POST /v1/schedule HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        f"Authorization: Bearer {TOKEN}\r\nConnection: close\r\n"
+    )
     before = api.published()
     # chunked (no Content-Length): refused while it streams in
-    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(big)) \
+    assert (
+        _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(big))
         == "HTTP/1.1 413 Request Entity Too Large"
+    )
     # a declared length over the limit: refused before the body is read
-    assert _raw_request(port, head + f"Content-Length: {len(big)}\r\n\r\n", [big]) \
+    assert (
+        _raw_request(port, head + f"Content-Length: {len(big)}\r\n\r\n", [big])
         == "HTTP/1.1 413 Request Entity Too Large"
+    )
     # an endless chunked body is cut off too (the server does not wait for the end)
     endless = [b"%x\r\n%s\r\n" % (1000, b" " * 1000)] * 1000
-    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", endless).endswith("413 Request Entity Too Large")
+    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", endless).endswith(
+        "413 Request Entity Too Large"
+    )
     assert api.published() == before
     # the same request under the limit, chunked, goes through
-    assert _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(small, 16)) \
+    assert (
+        _raw_request(port, head + "Transfer-Encoding: chunked\r\n\r\n", _chunked(small, 16))
         == "HTTP/1.1 202 Accepted"
+    )
     assert api.published() == before + 1
     # and the server still serves
     assert api.http.get("/healthz").status_code == 200

@@ -8,11 +8,14 @@ import math
 
 import pytest
 
-from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
 from windfarm_apc.tools.cli import main
 from windfarm_apc.tools.commands.bench_control import (
-    LAWS, WORSE_HIGH, damage_equivalent_load, settle_time,
+    LAWS,
+    WORSE_HIGH,
+    damage_equivalent_load,
+    settle_time,
 )
+from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
 
 MW = 1e6
 
@@ -20,11 +23,33 @@ MW = 1e6
 def test_quick_run_writes_the_three_files(tmp_path):
     out = tmp_path / "bench"
     scenarios = "setpoint-steps,startup,pjm-rega"
-    assert main(["bench", "control", "--quick", "--seeds", "1", "--scenarios", scenarios,
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "control",
+                "--quick",
+                "--seeds",
+                "1",
+                "--scenarios",
+                scenarios,
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = json.loads((out / "control.json").read_text())
-    assert {"command", "laws", "seeds", "turbulence_intensity", "results", "definitions",
-            "hycon", "peer_wins"} <= report.keys()
+    assert {
+        "command",
+        "laws",
+        "seeds",
+        "turbulence_intensity",
+        "results",
+        "definitions",
+        "hycon",
+        "peer_wins",
+    } <= report.keys()
     assert report["seeds"] == [1] and report["quick"] is True
     assert report["command"].startswith("windfarm-apc bench control")
     assert "version" in report["hycon"], report["hycon"]
@@ -39,7 +64,9 @@ def test_quick_run_writes_the_three_files(tmp_path):
             assert all(v > 0 for v in seed["del_thrust_kn"].values())
     steps = report["results"]["setpoint-steps"]["closed_loop_aw"]["per_seed"]["1"]
     assert steps["n_steps"] == 2 and steps["settling_median_s"] is not None
-    assert report["results"]["startup"]["closed_loop_aw"]["median"]["startup_settling_s"] is not None
+    assert (
+        report["results"]["startup"]["closed_loop_aw"]["median"]["startup_settling_s"] is not None
+    )
     assert 0.0 < report["results"]["pjm-rega"]["closed_loop_aw"]["median"]["pjm_composite"] <= 1.0
     md = (out / "control.md").read_text()
     for key in scenarios.split(","):
@@ -52,9 +79,16 @@ def test_quick_run_writes_the_three_files(tmp_path):
 
 def _saturated_farm_run(freeze: bool) -> PlantPIController:
     """A farm stuck at 6 MW (it cannot make more) asked for 9 MW for 60 s."""
-    pi = PlantPIController(PlantPIParams(n_turbines=3, dt_s=0.1, freeze_at_limits=freeze,
-                                         ramp_up_w_s=math.inf, ramp_down_w_s=math.inf,
-                                         rated_power_w=5e6))  # installed 15 MW
+    pi = PlantPIController(
+        PlantPIParams(
+            n_turbines=3,
+            dt_s=0.1,
+            freeze_at_limits=freeze,
+            ramp_up_w_s=math.inf,
+            ramp_down_w_s=math.inf,
+            rated_power_w=5e6,
+        )
+    )  # installed 15 MW
     for _ in range(600):
         out = pi.step(9e6, [2e6, 2e6, 2e6], [True] * 3, 0.1)
     assert out.p_dem_w == (5e6, 5e6, 5e6)  # the output sits at its limit
@@ -76,8 +110,9 @@ def test_plant_pi_integrator_freezes_at_its_limits():
 
 
 def test_plant_pi_holds_at_the_lower_limit_and_ramps_the_reference():
-    pi = PlantPIController(PlantPIParams(n_turbines=2, dt_s=0.1, ramp_up_w_s=1e6,
-                                         ramp_down_w_s=1e6))
+    pi = PlantPIController(
+        PlantPIParams(n_turbines=2, dt_s=0.1, ramp_up_w_s=1e6, ramp_down_w_s=1e6)
+    )
     first = pi.step(8e6, [2e6, 2e6], [False, False], 0.1)
     assert pi.ramped_reference_w == pytest.approx(4e6 + 1e5)  # from the measured 4 MW, +1 MW/s
     assert first.integrator_mode == "integrating"
@@ -92,23 +127,39 @@ def test_plant_pi_holds_at_the_lower_limit_and_ramps_the_reference():
 
 def test_hycon_adapter_returns_hycons_own_setpoints():
     pytest.importorskip("hycon")
-    from hycon.controllers.wind_farm_power_tracking_controller import WindFarmPowerTrackingController
+    from hycon.controllers.wind_farm_power_tracking_controller import (
+        WindFarmPowerTrackingController,
+    )
 
     from windfarm_apc.tools.peers.hycon_adapter import (
-        CNAME, HyconPowerTracking, make_interface, measurements_dict,
+        CNAME,
+        HyconPowerTracking,
+        make_interface,
+        measurements_dict,
     )
 
     adapter = HyconPowerTracking(3, 0.1, proportional_gain=0.7, ramp_rate_limit_kw_s=300.0)
     direct = WindFarmPowerTrackingController(
-        make_interface(3, 0.1), CNAME,
-        controller_parameters={"proportional_gain": 0.7, "ramp_rate_limit": 300.0})
-    ticks = [(9e6, [3.1e6, 2.4e6, 2.9e6]), (6e6, [3.0e6, 2.5e6, 3.0e6]),
-             (6e6, [2.9e6, 2.5e6, 2.8e6]), (7.5e6, [2.2e6, 2.0e6, 2.1e6])]
+        make_interface(3, 0.1),
+        CNAME,
+        controller_parameters={"proportional_gain": 0.7, "ramp_rate_limit": 300.0},
+    )
+    ticks = [
+        (9e6, [3.1e6, 2.4e6, 2.9e6]),
+        (6e6, [3.0e6, 2.5e6, 3.0e6]),
+        (6e6, [2.9e6, 2.5e6, 2.8e6]),
+        (7.5e6, [2.2e6, 2.0e6, 2.1e6]),
+    ]
     for reference_w, powers in ticks:
         out = adapter.step(reference_w, powers, [False] * 3, 0.1)
         expected_kw = direct.compute_controls(
-            {CNAME: {"turbine_powers": [p / 1e3 for p in powers],
-                     "power_reference": reference_w / 1e3}})[CNAME]["power_setpoint"]
+            {
+                CNAME: {
+                    "turbine_powers": [p / 1e3 for p in powers],
+                    "power_reference": reference_w / 1e3,
+                }
+            }
+        )[CNAME]["power_setpoint"]
         assert out.p_dem_w == pytest.approx([x * 1e3 for x in expected_kw], rel=1e-12)
         assert adapter.last_hycon_setpoints_kw == pytest.approx(expected_kw, rel=1e-12)
     assert measurements_dict(9e6, [1e6])[CNAME] == {"turbine_powers": [1e3], "power_reference": 9e3}
@@ -116,7 +167,9 @@ def test_hycon_adapter_returns_hycons_own_setpoints():
     first = HyconPowerTracking(3, 0.1, proportional_gain=0.7)
     out = first.step(9e6, [3.1e6, 2.4e6, 2.9e6], [False] * 3, 0.1)
     e_kw = 9000.0 - 8400.0
-    assert out.p_dem_w == pytest.approx([(p + 0.7 / 3 * e_kw) * 1e3 for p in (3100.0, 2400.0, 2900.0)])
+    assert out.p_dem_w == pytest.approx(
+        [(p + 0.7 / 3 * e_kw) * 1e3 for p in (3100.0, 2400.0, 2900.0)]
+    )
 
 
 def test_damage_equivalent_load_by_hand():

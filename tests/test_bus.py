@@ -16,13 +16,12 @@ import pytest
 import zenoh
 
 from tests.support.messages import example_messages
-from windfarm_apc.base import runtime
+from windfarm_apc.base import protocol, runtime
 from windfarm_apc.base import zenoh_config as zenoh_config_module
-from windfarm_apc.base import protocol
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
-from windfarm_apc.base.runtime import ServiceRunner
 from windfarm_apc.base.bus import Bus, LivenessTracker
 from windfarm_apc.base.protocol import MESSAGE_TYPES, TurbineDemand, TurbineStatus
+from windfarm_apc.base.runtime import ServiceRunner
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -47,7 +46,9 @@ def test_zenoh_config_sets_what_it_is_given(tmp_path) -> None:
     assert _get(config, "scouting/multicast/enabled") is False
 
     config_file = tmp_path / "peer.json5"
-    config_file.write_text('{ mode: "peer", connect: { endpoints: ["tcp/10.0.0.1:7447"] }, // comment\n}')
+    config_file.write_text(
+        '{ mode: "peer", connect: { endpoints: ["tcp/10.0.0.1:7447"] }, // comment\n}'
+    )
     from_file = zenoh_config(None, config_file=config_file, multicast_scouting=None)
     assert _get(from_file, "mode") == "peer"
     assert _get(from_file, "connect/endpoints") == ["tcp/10.0.0.1:7447"]
@@ -133,28 +134,43 @@ def test_subscribe_to_one_turbine_gets_only_its_messages(client_config, farm_id)
         receiver.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, "T2"))
         _wait_until_subscribed(sender, protocol.TurbineDemand.key(farm_id, "T2"))
         for turbine_id in ("T1", "T2", "T3"):
-            sender.publish(TurbineDemand(farm_id=farm_id, tick=1, time_s=0.1, turbine_id=turbine_id, p_dem_w=1e6))
+            sender.publish(
+                TurbineDemand(
+                    farm_id=farm_id, tick=1, time_s=0.1, turbine_id=turbine_id, p_dem_w=1e6
+                )
+            )
         got = _receive_n(receiver, 1)
         time.sleep(0.1)
         assert receiver.receive_all() == []
     assert [m.turbine_id for m in got] == ["T2"]
 
 
-def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(client_config, farm_id) -> None:
+def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(
+    client_config, farm_id
+) -> None:
     # A recorder's bus: samples wait in Zenoh's ring channels, no Python on Zenoh's thread.
-    with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id) as watcher, \
-            Bus(client_config(), farm_id, pull=True, queue_capacity=100) as recorder:
+    with (
+        Bus(client_config(), farm_id) as sender,
+        Bus(client_config(), farm_id) as watcher,
+        Bus(client_config(), farm_id, pull=True, queue_capacity=100) as recorder,
+    ):
         for bus in (recorder, watcher):
             bus.subscribe(TurbineDemand)
             bus.subscribe(TurbineStatus)
-        for key in (protocol.TurbineDemand.key(farm_id, "T1"), protocol.TurbineStatus.key(farm_id, "T1")):
+        for key in (
+            protocol.TurbineDemand.key(farm_id, "T1"),
+            protocol.TurbineStatus.key(farm_id, "T1"),
+        ):
             _wait_until_subscribed(sender, key)
         example = example_messages(farm_id, "T1")
         status = next(m for m in example if isinstance(m, TurbineStatus))
         for tick in (2, 1, 3):  # published out of tick order, statuses before demands
             sender.publish(status.model_copy(update={"tick": tick}))
-            sender.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.1 * tick,
-                                         turbine_id="T1", p_dem_w=1e6))
+            sender.publish(
+                TurbineDemand(
+                    farm_id=farm_id, tick=tick, time_s=0.1 * tick, turbine_id="T1", p_dem_w=1e6
+                )
+            )
         sender.put_raw(protocol.TurbineDemand.key(farm_id, "T1"), b"{not json")
         assert len(_receive_n(watcher, 6)) == 6  # everything is through the router
         time.sleep(0.2)
@@ -167,11 +183,16 @@ def test_pull_bus_drains_zenoh_channels_by_tick_and_still_rejects_bad_payloads(c
 
 
 def test_pull_bus_receive_hands_out_one_message_at_a_time(client_config, farm_id) -> None:
-    with Bus(client_config(), farm_id) as sender, Bus(client_config(), farm_id, pull=True) as recorder:
+    with (
+        Bus(client_config(), farm_id) as sender,
+        Bus(client_config(), farm_id, pull=True) as recorder,
+    ):
         recorder.subscribe(TurbineDemand)
         _wait_until_subscribed(sender, protocol.TurbineDemand.key(farm_id, "T1"))
         for tick in range(3):
-            sender.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0))
+            sender.publish(
+                TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0)
+            )
         first = recorder.receive(timeout_s=5.0)
         time.sleep(0.2)
         rest = recorder.receive_all()  # what receive() drained but did not hand out is kept
@@ -180,11 +201,14 @@ def test_pull_bus_receive_hands_out_one_message_at_a_time(client_config, farm_id
 
 def test_freeze_heap_leaves_a_full_collection_nothing_to_scan() -> None:
     # In a child process: freezing pytest's own heap would keep its garbage for good.
-    code = ("import gc, time, windfarm_apc_services.plant.node, windfarm_apc.base.runtime as r\n"
-            "n = r.freeze_heap()\n"
-            "t = time.perf_counter(); gc.collect(); print(n, len(gc.get_objects()))\n")
-    out = subprocess.run([PYTHON, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=REPO_ROOT, timeout=60).stdout.split()
+    code = (
+        "import gc, time, windfarm_apc_services.plant.node, windfarm_apc.base.runtime as r\n"
+        "n = r.freeze_heap()\n"
+        "t = time.perf_counter(); gc.collect(); print(n, len(gc.get_objects()))\n"
+    )
+    out = subprocess.run(
+        [PYTHON, "-c", code], capture_output=True, text=True, check=True, cwd=REPO_ROOT, timeout=60
+    ).stdout.split()
     frozen, still_tracked = int(out[0]), int(out[1])
     assert frozen > 10_000  # numpy, scipy, pydantic, zenoh ...
     assert still_tracked < frozen / 100
@@ -217,7 +241,9 @@ def test_declared_publishers_are_matched_before_the_first_message(client_config,
 def test_bus_refuses_a_message_of_another_farm(client_config, farm_id) -> None:
     with Bus(client_config(), farm_id) as sender:
         with pytest.raises(ValueError, match="farm"):
-            sender.publish(TurbineDemand(farm_id="elsewhere", tick=0, time_s=0.0, turbine_id="T1", p_dem_w=0.0))
+            sender.publish(
+                TurbineDemand(farm_id="elsewhere", tick=0, time_s=0.0, turbine_id="T1", p_dem_w=0.0)
+            )
 
 
 def test_embedded_router_in_process() -> None:
@@ -228,7 +254,9 @@ def test_embedded_router_in_process() -> None:
             b.subscribe(TurbineDemand)
             key = protocol.TurbineDemand.key("farm1", "T1")
             _wait_until_subscribed(a, key)
-            a.publish(TurbineDemand(farm_id="farm1", tick=7, time_s=0.7, turbine_id="T1", p_dem_w=2e6))
+            a.publish(
+                TurbineDemand(farm_id="farm1", tick=7, time_s=0.7, turbine_id="T1", p_dem_w=2e6)
+            )
             [got] = _receive_n(b, 1)
     assert got.tick == 7 and got.p_dem_w == 2e6
     with pytest.raises(ConnectionError):  # the router is gone with the block
@@ -238,11 +266,20 @@ def test_embedded_router_in_process() -> None:
 # ---------------------------------------------------------------------------- hostile payloads
 
 
-def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(client_config, farm_id) -> None:
+def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(
+    client_config, farm_id
+) -> None:
     t1, t2 = protocol.TurbineDemand.key(farm_id, "T1"), protocol.TurbineDemand.key(farm_id, "T2")
 
     def demand(**changes) -> bytes:
-        fields = {"farm_id": farm_id, "tick": 1, "time_s": 0.1, "turbine_id": "T1", "p_dem_w": 3e6, **changes}
+        fields = {
+            "farm_id": farm_id,
+            "tick": 1,
+            "time_s": 0.1,
+            "turbine_id": "T1",
+            "p_dem_w": 3e6,
+            **changes,
+        }
         return json.dumps(fields).encode()
 
     hostile = [  # (key, payload, reason)
@@ -266,7 +303,9 @@ def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(client_con
         for key, payload, _reason in hostile:
             attacker.put_raw(key, payload)
         attacker.session.delete(t1)
-        sent = attacker.publish(TurbineDemand(farm_id=farm_id, tick=9, time_s=0.9, turbine_id="T1", p_dem_w=4e6))
+        sent = attacker.publish(
+            TurbineDemand(farm_id=farm_id, tick=9, time_s=0.9, turbine_id="T1", p_dem_w=4e6)
+        )
         got = _receive_n(service, 1)
         counts = service.decoder.counts()
     assert got == [sent]
@@ -279,14 +318,27 @@ def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(client_con
 
 def _start_demo(processes, endpoint: str, farm_id: str, *extra: str, env=None) -> subprocess.Popen:
     process = processes.python_module(
-        *DEMO, "demo", "--farm-id", farm_id, "--zenoh-connect", endpoint, "--turbine-id", "T1", *extra, env=env
+        *DEMO,
+        "demo",
+        "--farm-id",
+        farm_id,
+        "--zenoh-connect",
+        endpoint,
+        "--turbine-id",
+        "T1",
+        *extra,
+        env=env,
     )
     processes.reader(process).wait_for_event("ready", 10.0)
     return process
 
 
 def _echo(bus: Bus, farm_id: str, tick: int, timeout_s: float = 5.0) -> TurbineStatus:
-    bus.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=tick * 0.1, turbine_id="T1", p_dem_w=1e6 + tick))
+    bus.publish(
+        TurbineDemand(
+            farm_id=farm_id, tick=tick, time_s=tick * 0.1, turbine_id="T1", p_dem_w=1e6 + tick
+        )
+    )
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         reply = bus.receive(timeout_s=0.05)
@@ -295,7 +347,9 @@ def _echo(bus: Bus, farm_id: str, tick: int, timeout_s: float = 5.0) -> TurbineS
     raise AssertionError(f"no echo of tick {tick}")
 
 
-def test_demo_service_survives_hostile_payloads_and_reports_them(processes, router_endpoint, client_config, farm_id) -> None:
+def test_demo_service_survives_hostile_payloads_and_reports_them(
+    processes, router_endpoint, client_config, farm_id
+) -> None:
     demo = _start_demo(processes, router_endpoint, farm_id)
     with Bus(client_config(), farm_id) as tester:
         tester.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, "T1"))
@@ -305,7 +359,12 @@ def test_demo_service_survives_hostile_payloads_and_reports_them(processes, rout
         hostile = [b"\x00\xff" * 10, b"{}", b"[]", b"null", b'{"farm_id": NaN}', b"x" * 70_000]
         for payload in hostile:
             tester.put_raw(key, payload)
-        tester.put_raw(key, protocol.encode(TurbineDemand(farm_id=farm_id, tick=2, time_s=0.2, turbine_id="T1", p_dem_w=1.0)).replace(b'"T1"', b'"T9"'))
+        tester.put_raw(
+            key,
+            protocol.encode(
+                TurbineDemand(farm_id=farm_id, tick=2, time_s=0.2, turbine_id="T1", p_dem_w=1.0)
+            ).replace(b'"T1"', b'"T9"'),
+        )
         assert _echo(tester, farm_id, 3).p_dem_w == 1e6 + 3  # still serving
     demo.send_signal(signal.SIGINT)
     assert demo.wait(5.0) == 0
@@ -320,12 +379,16 @@ def test_demo_service_survives_hostile_payloads_and_reports_them(processes, rout
 # ---------------------------------------------------------------------------- liveliness
 
 
-def test_liveliness_put_then_delete_when_the_token_process_is_killed(processes, router_endpoint, client_config, farm_id) -> None:
+def test_liveliness_put_then_delete_when_the_token_process_is_killed(
+    processes, router_endpoint, client_config, farm_id
+) -> None:
     with Bus(client_config(), farm_id) as watcher:
         tracker = watcher.track_liveliness(protocol.alive_turbine_key_all(farm_id))
         assert tracker.alive() == frozenset()
         demo = _start_demo(processes, router_endpoint, farm_id, "--lease-ms", "500")
-        assert tracker.wait_until(lambda alive: protocol.alive_turbine_key(farm_id, "T1") in alive, 5.0)
+        assert tracker.wait_until(
+            lambda alive: protocol.alive_turbine_key(farm_id, "T1") in alive, 5.0
+        )
         assert tracker.turbine_ids() == {"T1"}
         # a tracker declared after the token sees it through history
         late = watcher.track_liveliness(protocol.alive_key_all(farm_id))
@@ -339,10 +402,14 @@ def test_liveliness_put_then_delete_when_the_token_process_is_killed(processes, 
     assert lost_after_s < 3.0
 
 
-def test_liveliness_delete_on_clean_exit(processes, router_endpoint, client_config, farm_id) -> None:
+def test_liveliness_delete_on_clean_exit(
+    processes, router_endpoint, client_config, farm_id
+) -> None:
     changes: list[tuple[str, bool]] = []
     with Bus(client_config(), farm_id) as watcher:
-        tracker = watcher.track_liveliness(protocol.alive_key_all(farm_id), on_change=lambda k, a: changes.append((k, a)))
+        tracker = watcher.track_liveliness(
+            protocol.alive_key_all(farm_id), on_change=lambda k, a: changes.append((k, a))
+        )
         demo = _start_demo(processes, router_endpoint, farm_id)
         assert tracker.wait_until(bool, 5.0)
         demo.send_signal(signal.SIGTERM)
@@ -367,7 +434,9 @@ def test_liveness_tracker_wait_stops_on_stop_event(client_config, farm_id) -> No
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_service_exits_0_within_5_s_of_a_signal(processes, router_endpoint, client_config, farm_id, signum) -> None:
+def test_service_exits_0_within_5_s_of_a_signal(
+    processes, router_endpoint, client_config, farm_id, signum
+) -> None:
     demo = _start_demo(processes, router_endpoint, farm_id)
     with Bus(client_config(), farm_id) as tester:
         tester.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, "T1"))
@@ -382,7 +451,11 @@ def test_service_exits_0_within_5_s_of_a_signal(processes, router_endpoint, clie
         def flood() -> None:
             tick = 5
             while flooding.is_set():
-                tester.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0))
+                tester.publish(
+                    TurbineDemand(
+                        farm_id=farm_id, tick=tick, time_s=0.0, turbine_id="T1", p_dem_w=1.0
+                    )
+                )
                 tick += 1
                 time.sleep(0.0002)
 
@@ -422,7 +495,10 @@ def test_service_runner_turns_signals_into_a_stop_event() -> None:
 def test_service_with_a_wrong_setting_fails_at_start_with_code_2() -> None:
     result = subprocess.run(
         [PYTHON, "-m", *DEMO, "demo", "--turbine-id", "T/1", "--dt-s", "0"],
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=20,
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
     )
     assert result.returncode == 2
     assert "turbine_id" in result.stderr and "dt_s" in result.stderr
@@ -431,11 +507,26 @@ def test_service_with_a_wrong_setting_fails_at_start_with_code_2() -> None:
 def test_service_without_router_exits_1_with_a_clear_message() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     result = subprocess.run(
-        [PYTHON, "-m", *DEMO, "demo", "--zenoh-connect", endpoint, "--zenoh-connect-timeout-ms", "0"],
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=20,
+        [
+            PYTHON,
+            "-m",
+            *DEMO,
+            "demo",
+            "--zenoh-connect",
+            endpoint,
+            "--zenoh-connect-timeout-ms",
+            "0",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
     )
     assert result.returncode == 1
-    assert "cannot open a Zenoh session" in result.stderr and endpoint.partition("/")[2] in result.stderr
+    assert (
+        "cannot open a Zenoh session" in result.stderr
+        and endpoint.partition("/")[2] in result.stderr
+    )
 
 
 # ---------------------------------------------------------------------------- tools
@@ -444,8 +535,24 @@ def test_service_without_router_exits_1_with_a_clear_message() -> None:
 def test_ping_measures_round_trips_through_the_router(processes, router_endpoint, farm_id) -> None:
     _start_demo(processes, router_endpoint, farm_id)
     result = subprocess.run(
-        [PYTHON, "-m", *DEMO, "ping", "--farm-id", farm_id, "--zenoh-connect", router_endpoint, "--count", "50", "--warmup", "5"],
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=30,
+        [
+            PYTHON,
+            "-m",
+            *DEMO,
+            "ping",
+            "--farm-id",
+            farm_id,
+            "--zenoh-connect",
+            router_endpoint,
+            "--count",
+            "50",
+            "--warmup",
+            "5",
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert result.returncode == 0, result.stderr
     latency = json.loads(result.stdout.strip().splitlines()[-1])
@@ -456,14 +563,29 @@ def test_ping_measures_round_trips_through_the_router(processes, router_endpoint
 def test_alive_health_check(processes, router_endpoint, farm_id) -> None:
     _start_demo(processes, router_endpoint, farm_id)
     common = ["--farm-id", farm_id, "--zenoh-connect", router_endpoint, "--timeout-s", "2"]
-    up = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "turbine", "--turbine-id", "T1", *common],
-                        cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
+    up = subprocess.run(
+        [PYTHON, "-m", *DEMO, "alive", "--role", "turbine", "--turbine-id", "T1", *common],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert up.returncode == 0 and "alive" in up.stdout
-    down = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "plant", *common[:-1], "0.3"],
-                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
+    down = subprocess.run(
+        [PYTHON, "-m", *DEMO, "alive", "--role", "plant", *common[:-1], "0.3"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert down.returncode == 1 and "not alive" in down.stdout
-    missing_id = subprocess.run([PYTHON, "-m", *DEMO, "alive", "--role", "turbine", *common],
-                                cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
+    missing_id = subprocess.run(
+        [PYTHON, "-m", *DEMO, "alive", "--role", "turbine", *common],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert missing_id.returncode == 2 and "turbine_id" in missing_id.stderr
 
 

@@ -22,9 +22,9 @@ import yaml
 import zenoh
 
 from windfarm_apc.base import protocol
-from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import TurbineDemand
+from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = REPO_ROOT / "deploy"
@@ -44,7 +44,11 @@ def _services() -> dict[str, dict]:
 
 
 def _farm_services() -> dict[str, dict]:
-    return {name: s for name, s in _services().items() if not s.get("image", "").startswith(ROUTER_IMAGE)}
+    return {
+        name: s
+        for name, s in _services().items()
+        if not s.get("image", "").startswith(ROUTER_IMAGE)
+    }
 
 
 def _host_path(volume: str) -> tuple[Path, str]:
@@ -60,14 +64,18 @@ def _bind_mounts(service: dict) -> list[str]:
 def _help_env(service: dict) -> dict[str, str]:
     """The service's compose environment, with container paths of mounted files mapped to the
     repository's files, so the command runs here as it would in its container."""
-    mounts = {container: str(host) for host, container in (_host_path(v) for v in _bind_mounts(service))}
+    mounts = {
+        container: str(host) for host, container in (_host_path(v) for v in _bind_mounts(service))
+    }
     env = {k: str(v) for k, v in (service.get("environment") or {}).items()}
     env = {k: mounts.get(v, v) for k, v in env.items()}
     return {**os.environ, **env}
 
 
 def _python_module_of(command: list[str]) -> tuple[str, list[str]]:
-    assert command[:2] == ["python", "-m"], f"command must be 'python -m <module> ...', got {command}"
+    assert command[:2] == ["python", "-m"], (
+        f"command must be 'python -m <module> ...', got {command}"
+    )
     return command[2], command[3:]
 
 
@@ -83,7 +91,11 @@ def _module_is_runnable(module: str) -> bool:
 def _run_help(module: str, args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
     return subprocess.run(
         [PYTHON, "-m", module, *args, "--help"],
-        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=60,
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
 
 
@@ -99,7 +111,9 @@ def test_ensure_docker_compose_script_is_valid_bash() -> None:
 def test_docker_compose_config_validates_the_file() -> None:
     binary = _compose_binary()
     if binary is None:
-        pytest.skip("docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)")
+        pytest.skip(
+            "docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)"
+        )
     result = subprocess.run(
         [binary, "-f", str(COMPOSE_FILE), "config"], capture_output=True, text=True, timeout=60
     )
@@ -113,15 +127,29 @@ def test_docker_compose_config_validates_the_file() -> None:
 def test_router_is_the_official_image_pinned_to_the_python_package() -> None:
     routers = {n: s for n, s in _services().items() if s.get("image", "").startswith(ROUTER_IMAGE)}
     assert list(routers) == ["router"]
-    assert routers["router"]["image"] == f"{ROUTER_IMAGE}:{importlib.metadata.version('eclipse-zenoh')}"
+    assert (
+        routers["router"]["image"]
+        == f"{ROUTER_IMAGE}:{importlib.metadata.version('eclipse-zenoh')}"
+    )
 
 
 def test_the_study_farm_is_deployed() -> None:
     commands = {name: _python_module_of(s["command"]) for name, s in _farm_services().items()}
     modules = sorted(module for module, _ in commands.values())
-    assert modules == (["windfarm_apc_services.farm_controller", "windfarm_apc_services.plant", "windfarm_apc_services.telemetry",
-                        "windfarm_apc_services.tso_api"] + ["windfarm_apc_services.turbine_agent"] * 3)
-    turbine_ids = sorted(args[args.index("--turbine-id") + 1] for module, args in commands.values() if module == "windfarm_apc_services.turbine_agent")
+    assert modules == (
+        [
+            "windfarm_apc_services.farm_controller",
+            "windfarm_apc_services.plant",
+            "windfarm_apc_services.telemetry",
+            "windfarm_apc_services.tso_api",
+        ]
+        + ["windfarm_apc_services.turbine_agent"] * 3
+    )
+    turbine_ids = sorted(
+        args[args.index("--turbine-id") + 1]
+        for module, args in commands.values()
+        if module == "windfarm_apc_services.turbine_agent"
+    )
     assert turbine_ids == ["T1", "T2", "T3"]
     farm_ids = {s["environment"]["WINDFARM_APC_FARM_ID"] for s in _farm_services().values()}
     assert len(farm_ids) == 1 and protocol.validate_id(farm_ids.pop())
@@ -141,10 +169,14 @@ def test_mounted_files_exist_and_the_config_file_is_mounted() -> None:
             assert host.is_file(), f"{name} mounts {host}, which does not exist"
     for name, service in _farm_services().items():
         mounted = {container for _host, container in (_host_path(v) for v in service["volumes"])}
-        assert service["environment"][CONFIG_ENV] in mounted, f"{name}: its Zenoh config is not mounted"
+        assert service["environment"][CONFIG_ENV] in mounted, (
+            f"{name}: its Zenoh config is not mounted"
+        )
 
 
-@pytest.mark.parametrize("config_file", sorted((DEPLOY / "zenoh").glob("*.json5")), ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "config_file", sorted((DEPLOY / "zenoh").glob("*.json5")), ids=lambda p: p.name
+)
 def test_zenoh_config_files_are_valid(config_file: Path) -> None:
     config = zenoh.Config.from_file(str(config_file))
     assert json.loads(config.get_json("mode")) in ("router", "client", "peer")
@@ -155,7 +187,9 @@ def test_router_and_client_configs_work_together() -> None:
     """The deploy router config runs as a router (on a free port here) and a client built
     from the deploy client config (endpoint overridden) talks through it."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    client = zenoh_config(None, [endpoint], config_file=DEPLOY / "zenoh" / "client.json5", connect_timeout_ms=5000)
+    client = zenoh_config(
+        None, [endpoint], config_file=DEPLOY / "zenoh" / "client.json5", connect_timeout_ms=5000
+    )
     assert json.loads(client.get_json("mode")) == "client"
     with run_router(endpoint, config_file=DEPLOY / "zenoh" / "router.json5") as router:
         assert str(router.info.zid())  # an open router session
@@ -166,7 +200,9 @@ def test_router_and_client_configs_work_together() -> None:
             while not publisher.matching_status.matching:
                 assert time.monotonic() < deadline
                 time.sleep(0.01)
-            sent = sender.publish(TurbineDemand(farm_id="farm1", tick=1, time_s=0.1, turbine_id="T1", p_dem_w=1.0))
+            sent = sender.publish(
+                TurbineDemand(farm_id="farm1", tick=1, time_s=0.1, turbine_id="T1", p_dem_w=1.0)
+            )
             assert receiver.receive(timeout_s=5.0) == sent
 
 
@@ -179,13 +215,19 @@ FARM_SERVICES = sorted(_farm_services().items())
 def test_service_command_is_a_real_entry_point(name: str, service: dict) -> None:
     module, args = _python_module_of(service["command"])
     if not _module_is_runnable(module):
-        pytest.skip(f"{module} has no runnable entry point yet (python -m {module}): written in a later phase")
+        pytest.skip(
+            f"{module} has no runnable entry point yet (python -m {module}): written in a later phase"
+        )
     result = _run_help(module, args, _help_env(service))
-    assert result.returncode == 0, f"python -m {module} {' '.join(args)} --help failed:\n{result.stderr}"
+    assert result.returncode == 0, (
+        f"python -m {module} {' '.join(args)} --help failed:\n{result.stderr}"
+    )
     assert "usage" in result.stdout.lower()
 
 
-@pytest.mark.parametrize("name,service", sorted(_services().items()), ids=[n for n in sorted(_services())])
+@pytest.mark.parametrize(
+    "name,service", sorted(_services().items()), ids=[n for n in sorted(_services())]
+)
 def test_health_check_command_is_a_real_entry_point(name: str, service: dict) -> None:
     test = service["healthcheck"]["test"]
     if test[0] == "CMD-SHELL":
@@ -213,7 +255,9 @@ def test_dockerfile_installs_the_project_as_a_non_root_user() -> None:
     copies = [line.split()[1:-1] for line in instructions if line.startswith("COPY ")]
     for sources in copies:
         for source in sources:
-            assert (REPO_ROOT / source).exists(), f"Dockerfile copies {source}, which does not exist"
+            assert (REPO_ROOT / source).exists(), (
+                f"Dockerfile copies {source}, which does not exist"
+            )
     assert any(line.startswith("RUN pip install .") for line in instructions)
     users = [line.split()[1] for line in instructions if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0")

@@ -21,8 +21,16 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SCANNED_DIRS = ("windfarm_apc", "services", "tests", "benchmarks", "scripts", "scenarios",
-                "deploy", "docs")
+SCANNED_DIRS = (
+    "windfarm_apc",
+    "services",
+    "tests",
+    "benchmarks",
+    "scripts",
+    "scenarios",
+    "deploy",
+    "docs",
+)
 TOP_LEVEL_FILES = ("pyproject.toml", "Makefile")
 SUFFIXES = {".py", ".md", ".yml", ".yaml", ".toml", ".sh", ".cfg", ".ini", ".txt"}
 SKIPPED_PARTS = {"__pycache__", ".venv", ".git", "results", "node_modules"}
@@ -31,17 +39,16 @@ THIS_FILE = Path(__file__).resolve()
 OUTSIDE_REFERENCES = re.compile(
     r"reference\.md|paper\.tex|shared/(?:seed|docs)|/work/shared", re.IGNORECASE
 )
-TICKET = re.compile(r"\bissues?\s*#?\s*\d+(?:\s*/\s*\d+)*|\bissues/\d+|(?<![\w&])#\d{1,5}\b",
-                    re.IGNORECASE)
+TICKET = re.compile(
+    r"\bissues?\s*#?\s*\d+(?:\s*/\s*\d+)*|\bissues/\d+|(?<![\w&])#\d{1,5}\b", re.IGNORECASE
+)
 # In docs/ an upstream issue is cited with its project: "eclipse-zenoh/zenoh-python issue 434".
 UPSTREAM_ISSUE = re.compile(r"[\w.-]+/[\w.-]+\s+issues?\s+\d+", re.IGNORECASE)
 
 DOCS_PATH = re.compile(r"docs/[\w./-]*[\w/]")
 # A docs page, then (after a comma, maybe a closing backtick and comment markers) a quoted
 # section name; further names may follow with "to", "and" or a comma.
-SECTION_CITATION = re.compile(
-    r"(docs/[\w./-]+\.md)`?,(?:\s|#:?)*[\"']([^\"']{1,80}?)[\"']"
-)
+SECTION_CITATION = re.compile(r"(docs/[\w./-]+\.md)`?,(?:\s|#:?)*[\"']([^\"']{1,80}?)[\"']")
 FURTHER_SECTION = re.compile(r"\s*(?:,|and|to)\s*[\"']([^\"']{1,80}?)[\"']")
 
 
@@ -86,7 +93,7 @@ def _relative(path: Path) -> str:
 def test_no_citation_outside_the_repository() -> None:
     found = []
     for path in _scanned_files():
-        for number, line in enumerate(_prose(path).splitlines(), 1):
+        for _number, line in enumerate(_prose(path).splitlines(), 1):
             for match in OUTSIDE_REFERENCES.finditer(line):
                 found.append(f"{_relative(path)}: {match.group(0)!r} in {line.strip()!r}")
     assert not found, "cite docs/ instead:\n" + "\n".join(found)
@@ -118,7 +125,8 @@ def _section_exists(name: str, names: list[str]) -> bool:
     wanted = re.sub(r"[`*]", "", name).strip().lower()
     # A bold lead may carry a number ("1. Targets: ...").
     return any(
-        heading == wanted or heading.startswith(wanted)
+        heading == wanted
+        or heading.startswith(wanted)
         or re.sub(r"^\d+\.\s*", "", heading).startswith(wanted)
         for heading in names
     )
@@ -145,7 +153,9 @@ def test_cited_docs_pages_and_sections_exist() -> None:
             if not (ROOT / cited).exists():
                 missing.append(f"{_relative(path)}: {cited} does not exist")
         for page, name in sections:
-            if (ROOT / page).is_file() and not _section_exists(name, _headings_and_leads(ROOT / page)):
+            if (ROOT / page).is_file() and not _section_exists(
+                name, _headings_and_leads(ROOT / page)
+            ):
                 missing.append(f"{_relative(path)}: {page} has no section {name!r}")
     assert not missing, "\n".join(missing)
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
+from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 
 MW = 1e6
 

@@ -53,8 +53,13 @@ def run(controller: FarmController, plant: IdealPlant, reference_w, n_ticks: int
     ref = np.broadcast_to(np.asarray(reference_w, dtype=float), (n_ticks,))
     power, integrator, demands = [], [], []
     for k in range(n_ticks):
-        out = controller.step(float(ref[k]), plant.power.tolist(), plant.saturated.tolist(),
-                              DT, available_w=plant.available.tolist())
+        out = controller.step(
+            float(ref[k]),
+            plant.power.tolist(),
+            plant.saturated.tolist(),
+            DT,
+            available_w=plant.available.tolist(),
+        )
         power.append(float(plant.power.sum()))
         integrator.append(out.integrator_w)
         demands.append(out.p_dem_w)
@@ -101,7 +106,7 @@ def test_clip_reference_above_capacity_the_integrator_stays_bounded_and_recovers
         plant = IdealPlant([4 * MW, 3 * MW, 3 * MW], [4 * MW, 3 * MW, 3 * MW])
         power, integrator, demands = run(law(name), plant, ref, n_ticks)
         assert np.all(demands <= RATED) and np.all(demands >= 0.0)
-        worst[name] = (np.max(np.abs(integrator)), np.max(power[at + 20:] - 7 * MW))
+        worst[name] = (np.max(np.abs(integrator)), np.max(power[at + 20 :] - 7 * MW))
     assert worst["closed_loop_aw"][0] <= 30 * MW  # never more than the installed capacity
     assert worst["closed_loop_aw"][1] < 0.05 * MW
 
@@ -143,8 +148,7 @@ def test_none_saturated_a_constant_bias_is_removed_in_one_tick():
     errors = []
     power = np.array([8 / 3 * MW] * 3)
     for _ in range(20):
-        out = controller.step(8 * MW, power.tolist(), [False] * 3, DT,
-                              available_w=[6 * MW] * 3)
+        out = controller.step(8 * MW, power.tolist(), [False] * 3, DT, available_w=[6 * MW] * 3)
         errors.append(out.error_w)
         power = np.asarray(out.p_dem_w) - 5e3
     assert errors[1] == pytest.approx(15e3)
@@ -168,8 +172,13 @@ def test_rejoin_a_turbine_back_from_saturation_takes_its_share_without_a_jump():
     for k in range(1200):
         if k == 300:
             plant.available = np.array([5 * MW, 5 * MW, 5 * MW])
-        out = controller.step(8 * MW, plant.power.tolist(), plant.saturated.tolist(), DT,
-                              available_w=plant.available.tolist())
+        out = controller.step(
+            8 * MW,
+            plant.power.tolist(),
+            plant.saturated.tolist(),
+            DT,
+            available_w=plant.available.tolist(),
+        )
         farm.append(plant.power.sum())
         plant.step(out.p_dem_w)
     farm = np.asarray(farm)
@@ -195,11 +204,13 @@ def test_start_up_begins_from_the_measured_power():
     available=st.lists(st.floats(0.0, 10.0), min_size=3, max_size=3),
     up_w_s=st.floats(20e3, 2e6),
     down_w_s=st.floats(100e3, 2e6),
-    wind_changes=st.lists(st.tuples(st.integers(0, 1199), st.integers(0, 2), st.floats(0.0, 10.0)),
-                          max_size=6),
+    wind_changes=st.lists(
+        st.tuples(st.integers(0, 1199), st.integers(0, 2), st.floats(0.0, 10.0)), max_size=6
+    ),
 )
 def test_integrator_bounded_and_demands_within_what_the_law_allows(
-        references, hold_ticks, available, up_w_s, down_w_s, wind_changes):
+    references, hold_ticks, available, up_w_s, down_w_s, wind_changes
+):
     n_ticks = hold_ticks * len(references)
     ref = np.repeat(np.asarray(references) * MW, hold_ticks)
     plant = IdealPlant(np.asarray(available) * MW, np.asarray(available) * MW, up_w_s, down_w_s)
@@ -210,8 +221,13 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
         if k in changes:
             i, value = changes[k]
             plant.available[i] = value
-        out = controller.step(float(ref[k]), plant.power.tolist(), plant.saturated.tolist(), DT,
-                              available_w=plant.available.tolist())
+        out = controller.step(
+            float(ref[k]),
+            plant.power.tolist(),
+            plant.saturated.tolist(),
+            DT,
+            available_w=plant.available.tolist(),
+        )
         demand = np.asarray(out.p_dem_w)
         assert abs(out.integrator_w) <= 3 * RATED
         assert np.all(demand >= 0.0) and np.all(demand <= RATED)
@@ -227,7 +243,7 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
         start = j * hold_ticks
         excess = max(farm[start] - ref[start], 0.0)
         shed = int(math.ceil(excess / (down_w_s * DT))) + 2  # as if one turbine held it all
-        window = farm[start + shed:start + hold_ticks]
+        window = farm[start + shed : start + hold_ticks]
         if window.size:
             assert np.max(window - ref[start]) <= margin
 
@@ -238,7 +254,8 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
     up_w_s=st.floats(140e3, 1e6),
 )
 def test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp_tick(
-        references, up_w_s):
+    references, up_w_s
+):
     """Turbines as fast or faster than the law assumes: above r by at most their extra ramp."""
     hold = 400
     ref = np.repeat(np.asarray(references) * MW, hold)
@@ -254,6 +271,7 @@ def test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp
 
 def test_a_status_used_again_shows_no_gap():
     """A late agent's old status is used again: its repeated power is no disturbance."""
+
     def run_with(new_status):
         controller = law("closed_loop_aw")
         plant = IdealPlant([6 * MW] * 3, [3 * MW] * 3)
@@ -263,9 +281,14 @@ def test_a_status_used_again_shows_no_gap():
                 reported = plant.power.copy()
             else:
                 reported[1:] = plant.power[1:]  # T1's last status stays as it was
-            out = controller.step(9 * MW if k < 10 else 8 * MW, reported.tolist(), [False] * 3,
-                                  DT, available_w=[6 * MW] * 3,
-                                  new_status=None if k < 10 else new_status)
+            out = controller.step(
+                9 * MW if k < 10 else 8 * MW,
+                reported.tolist(),
+                [False] * 3,
+                DT,
+                available_w=[6 * MW] * 3,
+                new_status=None if k < 10 else new_status,
+            )
             plant.step(out.p_dem_w)
         return out.integrator_w
 
@@ -277,28 +300,54 @@ def test_a_stop_asks_every_turbine_for_nothing():
     """r = 0 with a correction in force and a saturated turbine: every demand is 0 at once."""
     controller = law("closed_loop_aw")
     for _ in range(30):  # T3 saturated at 2 MW; T1 and T2 stay short of their demands
-        out = controller.step(8 * MW, [2.95 * MW, 2.95 * MW, 2 * MW], [False, False, True], DT,
-                              available_w=[6 * MW, 6 * MW, 2 * MW])
+        out = controller.step(
+            8 * MW,
+            [2.95 * MW, 2.95 * MW, 2 * MW],
+            [False, False, True],
+            DT,
+            available_w=[6 * MW, 6 * MW, 2 * MW],
+        )
     assert out.integrator_w > 50e3  # a correction is in force
-    out = controller.step(0.0, [2.95 * MW, 2.95 * MW, 2 * MW], [False, False, True], DT,
-                          available_w=[6 * MW, 6 * MW, 2 * MW])
+    out = controller.step(
+        0.0,
+        [2.95 * MW, 2.95 * MW, 2 * MW],
+        [False, False, True],
+        DT,
+        available_w=[6 * MW, 6 * MW, 2 * MW],
+    )
     assert out.p_dem_w == (0.0, 0.0, 0.0)
 
 
 def _status(tick, turbine_id, p_gen_w, p_dem_w, source="farm"):
     from windfarm_apc.base.protocol import TurbineStatus
 
-    return TurbineStatus(farm_id="f", tick=tick, time_s=tick * DT, turbine_id=turbine_id,
-                         p_gen_w=p_gen_w, saturated=False, mode="tracking", p_dem_w=p_dem_w,
-                         available_power_w=6 * MW, pitch_deg=0.0, rotor_speed_rad_s=0.8,
-                         rotor_speed_reference_rad_s=0.8, demand_source=source)
+    return TurbineStatus(
+        farm_id="f",
+        tick=tick,
+        time_s=tick * DT,
+        turbine_id=turbine_id,
+        p_gen_w=p_gen_w,
+        saturated=False,
+        mode="tracking",
+        p_dem_w=p_dem_w,
+        available_power_w=6 * MW,
+        pitch_deg=0.0,
+        rotor_speed_rad_s=0.8,
+        rotor_speed_reference_rad_s=0.8,
+        demand_source=source,
+    )
 
 
 def _supervisor(law_name: str):
     from windfarm_apc_services.farm_controller.supervisor import FarmSupervisor
 
-    return FarmSupervisor("f", ("T1", "T2", "T3"), DT, law(law_name, alpha=(1 / 6, 1 / 3, 1 / 2)),
-                          np.full(10, 4.5 * MW))
+    return FarmSupervisor(
+        "f",
+        ("T1", "T2", "T3"),
+        DT,
+        law(law_name, alpha=(1 / 6, 1 / 3, 1 / 2)),
+        np.full(10, 4.5 * MW),
+    )
 
 
 def test_a_restarted_controller_asks_every_turbine_what_it_already_applies():
@@ -320,8 +369,10 @@ def test_a_restarted_controller_asks_every_turbine_what_it_already_applies():
 def test_a_fresh_start_is_not_a_resume():
     """At a farm's start the agents ask for the feed-forward ("initial"): that is not a demand
     in force to keep, so the law starts from the measured power (no gap read as a bias)."""
-    got = {t: _status(0, t, 0.5 * MW, p, source="initial")
-           for t, p in zip(("T1", "T2", "T3"), (0.75 * MW, 1.5 * MW, 2.25 * MW))}
+    got = {
+        t: _status(0, t, 0.5 * MW, p, source="initial")
+        for t, p in zip(("T1", "T2", "T3"), (0.75 * MW, 1.5 * MW, 2.25 * MW))
+    }
     supervisor = _supervisor("closed_loop_aw")
     supervisor.step(0, got, frozenset(got))
     assert supervisor.farm.integrator_w == 0.0

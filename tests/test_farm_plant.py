@@ -10,6 +10,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from windfarm_apc.base.dtu10mw import RATED_POWER_W, ROTOR_DIAMETER_M
+from windfarm_apc.base.turbine_controller import (
+    ControllerParams,
+    PowerTrackingController,
+    TurbineMeasurements,
+)
+from windfarm_apc.tools import cli
+from windfarm_apc.tools.commands import steady_farm
 from windfarm_apc_services.plant.farm import (
     FarmPlant,
     GreedyCurve,
@@ -18,14 +26,6 @@ from windfarm_apc_services.plant.farm import (
     study_row_layout,
 )
 from windfarm_apc_services.plant.wake import wake_params
-from windfarm_apc.base.turbine_controller import (
-    ControllerParams,
-    PowerTrackingController,
-    TurbineMeasurements,
-)
-from windfarm_apc.tools import cli
-from windfarm_apc.tools.commands import steady_farm
-from windfarm_apc.base.dtu10mw import RATED_POWER_W, ROTOR_DIAMETER_M
 
 D = ROTOR_DIAMETER_M
 ROW_X, ROW_Y = study_row_layout()
@@ -33,8 +33,9 @@ ROW_X, ROW_Y = study_row_layout()
 
 def mean_plant(x=ROW_X, y=ROW_Y, **kwargs) -> FarmPlant:
     """A plant without turbulent fluctuations (mean flow), 9 m/s, TI 5 %, FLORIS wakes."""
-    settings = dict(wind_speed_m_s=9.0, turbulence_intensity=0.05, wake="floris",
-                    fluctuations=False)
+    settings = dict(
+        wind_speed_m_s=9.0, turbulence_intensity=0.05, wake="floris", fluctuations=False
+    )
     settings.update(kwargs)
     return FarmPlant(x, y, **settings)
 
@@ -64,7 +65,8 @@ def run_greedy(plant: FarmPlant, n_ticks: int):
         for i, controller in enumerate(controllers):
             commands, _ = controller.step(
                 TurbineMeasurements(float(s.generator_speed_rad_s[i]), float(s.pitch_deg[i])),
-                RATED_POWER_W, plant.dt_s,
+                RATED_POWER_W,
+                plant.dt_s,
             )
             pitch[i] = commands.pitch_deg
             torque[i] = commands.generator_torque_n_m
@@ -77,9 +79,12 @@ def test_single_turbine_sees_the_free_stream_and_makes_the_greedy_power():
     curve = default_greedy_curve()
     steady = steady_state_farm([0.0], [0.0], 9.0, 0.05, "floris")
     assert steady.rotor_wind_speed_m_s[0] == 9.0
-    assert steady.power_w[0] == pytest.approx(float(np.interp(9.0, curve.wind_speed_m_s,
-                                                              curve.power_w)))
-    assert steady.power_w[0] == pytest.approx(5.24e6, rel=0.01)  # docs/physics.md, "Rotor and drivetrain"
+    assert steady.power_w[0] == pytest.approx(
+        float(np.interp(9.0, curve.wind_speed_m_s, curve.power_w))
+    )
+    assert steady.power_w[0] == pytest.approx(
+        5.24e6, rel=0.01
+    )  # docs/physics.md, "Rotor and drivetrain"
     assert steady.ct[0] == pytest.approx(0.777, abs=0.005)
 
 
@@ -90,12 +95,14 @@ def test_steady_state_is_independent_of_the_wind_direction_frame():
     diag = np.asarray(ROW_X) / math.sqrt(2.0)
     along_diag = steady_state_farm(diag, diag, 9.0, 0.06, "study", wind_direction_deg=225.0)
     for other in (along_y, along_diag):
-        np.testing.assert_allclose(other.rotor_wind_speed_m_s, along_x.rotor_wind_speed_m_s,
-                                   rtol=1e-9)
+        np.testing.assert_allclose(
+            other.rotor_wind_speed_m_s, along_x.rotor_wind_speed_m_s, rtol=1e-9
+        )
     # reversed wind: the last turbine is now the free one
     reversed_row = steady_state_farm(ROW_X, ROW_Y, 9.0, 0.06, "study", wind_direction_deg=90.0)
-    np.testing.assert_allclose(reversed_row.rotor_wind_speed_m_s[::-1],
-                               along_x.rotor_wind_speed_m_s, rtol=1e-9)
+    np.testing.assert_allclose(
+        reversed_row.rotor_wind_speed_m_s[::-1], along_x.rotor_wind_speed_m_s, rtol=1e-9
+    )
     assert along_x.rotor_wind_speed_m_s[0] == 9.0
     assert along_x.rotor_wind_speed_m_s[1] < 7.0
 
@@ -135,8 +142,9 @@ def test_plant_starts_in_the_settled_steady_state():
     assert (s.tick, s.time_s) == (0, 0.0)
     np.testing.assert_allclose(s.rotor_wind_speed_m_s, steady.rotor_wind_speed_m_s, rtol=2e-3)
     np.testing.assert_allclose(s.generator_power_w, steady.power_w, rtol=1e-2)
-    np.testing.assert_allclose(s.available_power_w,
-                               default_greedy_curve().power_at(s.rotor_wind_speed_m_s))
+    np.testing.assert_allclose(
+        s.available_power_w, default_greedy_curve().power_at(s.rotor_wind_speed_m_s)
+    )
     # holding the greedy operating point changes little
     last = hold(plant, 50)[-1]
     assert last.tick == 50 and last.time_s == pytest.approx(5.0)
@@ -147,9 +155,11 @@ def test_plant_starts_in_the_settled_steady_state():
 def test_wake_delay_is_the_advection_time():
     assert mean_plant().wake_delay_ticks.tolist() == [991, 1981, 991]  # 5 D / 9 m/s = 99 s
     slow = mean_plant(wake_advection_factor=0.8)
-    assert slow.wake_delay_ticks.tolist() == [round(5 * D / (0.8 * 9.0 * 0.1)),
-                                              round(10 * D / (0.8 * 9.0 * 0.1)),
-                                              round(5 * D / (0.8 * 9.0 * 0.1))]
+    assert slow.wake_delay_ticks.tolist() == [
+        round(5 * D / (0.8 * 9.0 * 0.1)),
+        round(10 * D / (0.8 * 9.0 * 0.1)),
+        round(5 * D / (0.8 * 9.0 * 0.1)),
+    ]
 
 
 def test_derating_upstream_by_pitch_reaches_downstream_after_the_delay():
@@ -183,8 +193,15 @@ def test_settled_greedy_operation_matches_the_steady_solver():
 def test_frozen_turbulence_reaches_the_next_rotor_one_travel_time_later():
     # no wake-added turbulence: the downstream rotor's fluctuation is only the ambient one
     quiet_wakes = replace(wake_params("floris"), ti_constant=0.0)
-    plant = FarmPlant(ROW_X[:2], ROW_Y[:2], wind_speed_m_s=9.0, turbulence_intensity=0.06,
-                      wake=quiet_wakes, duration_s=300.0, seed=11)
+    plant = FarmPlant(
+        ROW_X[:2],
+        ROW_Y[:2],
+        wind_speed_m_s=9.0,
+        turbulence_intensity=0.06,
+        wake=quiet_wakes,
+        duration_s=300.0,
+        seed=11,
+    )
     lag = int(plant.taylor_delay_ticks[1])
     assert lag == round(5 * D / (9.0 * 0.1))
     fluctuation = []
@@ -197,8 +214,15 @@ def test_frozen_turbulence_reaches_the_next_rotor_one_travel_time_later():
 
 
 def test_wake_added_fluctuation_and_independent_lanes():
-    plant = FarmPlant([0.0, 5 * D, 0.0], [0.0, 0.0, 5 * D], wind_speed_m_s=9.0,
-                      turbulence_intensity=0.06, wake="floris", duration_s=600.0, seed=5)
+    plant = FarmPlant(
+        [0.0, 5 * D, 0.0],
+        [0.0, 0.0, 5 * D],
+        wind_speed_m_s=9.0,
+        turbulence_intensity=0.06,
+        wake="floris",
+        duration_s=600.0,
+        seed=5,
+    )
     assert plant.lanes.tolist() == [0, 0, 1]
     readings = hold(plant, 6000)
     wind = np.array([r.rotor_wind_speed_m_s for r in readings])
@@ -209,20 +233,22 @@ def test_wake_added_fluctuation_and_independent_lanes():
 
 
 def test_turbulence_is_seeded():
-    a = FarmPlant(ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=1,
-                  duration_s=60.0)
-    b = FarmPlant(ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=1,
-                  duration_s=60.0)
-    c = FarmPlant(ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=2,
-                  duration_s=60.0)
+    a = FarmPlant(
+        ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=1, duration_s=60.0
+    )
+    b = FarmPlant(
+        ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=1, duration_s=60.0
+    )
+    c = FarmPlant(
+        ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, seed=2, duration_s=60.0
+    )
     wa, wb, wc = (np.array([r.rotor_wind_speed_m_s for r in hold(p, 100)]) for p in (a, b, c))
     np.testing.assert_array_equal(wa, wb)
     assert not np.allclose(wa, wc)
 
 
 def test_zero_turbulence_has_no_ambient_fluctuation():
-    plant = FarmPlant([0.0], [0.0], wind_speed_m_s=9.0, turbulence_intensity=0.0,
-                      duration_s=60.0)
+    plant = FarmPlant([0.0], [0.0], wind_speed_m_s=9.0, turbulence_intensity=0.0, duration_s=60.0)
     wind = np.array([r.rotor_wind_speed_m_s[0] for r in hold(plant, 100)])
     np.testing.assert_array_equal(wind, 9.0)
 
@@ -242,7 +268,8 @@ def test_wind_field_agrees_with_the_rotors_inflow():
     r = np.hypot(dy, dz)
     points = plant.wind_field(np.full(r.size, 5 * D), r)
     assert wk.rotor_effective_wind_speed(points) == pytest.approx(
-        plant.sensors().rotor_wind_speed_m_s[1], rel=1e-9)
+        plant.sensors().rotor_wind_speed_m_s[1], rel=1e-9
+    )
     grid = plant.wind_field(*np.meshgrid(np.linspace(-D, 12 * D, 14), np.linspace(-D, D, 3)))
     assert grid.shape == (3, 14)
 
@@ -261,11 +288,19 @@ def test_plant_parameter_checks():
 def test_hundred_turbines_run():
     rng = np.random.default_rng(0)
     x, y = rng.uniform(0, 60 * D, 100), rng.uniform(0, 60 * D, 100)
-    plant = FarmPlant(x, y, wind_speed_m_s=10.0, wind_direction_deg=250.0,
-                      turbulence_intensity=0.08, wake="study", duration_s=20.0)
+    plant = FarmPlant(
+        x,
+        y,
+        wind_speed_m_s=10.0,
+        wind_direction_deg=250.0,
+        turbulence_intensity=0.08,
+        wake="study",
+        duration_s=20.0,
+    )
     steady = steady_state_farm(x, y, 10.0, 0.08, "study", wind_direction_deg=250.0)
-    np.testing.assert_allclose(plant.mean_rotor_wind_speed_m_s, steady.rotor_wind_speed_m_s,
-                               rtol=2e-3)
+    np.testing.assert_allclose(
+        plant.mean_rotor_wind_speed_m_s, steady.rotor_wind_speed_m_s, rtol=2e-3
+    )
     s = hold(plant, 20)[-1]
     assert s.rotor_wind_speed_m_s.shape == (100,) and np.all(np.isfinite(s.generator_power_w))
 
@@ -284,15 +319,29 @@ def test_steady_farm_command_writes_the_steady_state(tmp_path):
     layout = tmp_path / "row.csv"
     layout.write_text("x_m,y_m\n" + "".join(f"{x},{y}\n" for x, y in zip(ROW_X, ROW_Y)))
     out = tmp_path / "out"
-    code = _run_command(["steady-farm", "--layout", str(layout), "--wind-speed", "9",
-                         "--ti", "0.05", "--preset", "study", "--out", str(out)])
+    code = _run_command(
+        [
+            "steady-farm",
+            "--layout",
+            str(layout),
+            "--wind-speed",
+            "9",
+            "--ti",
+            "0.05",
+            "--preset",
+            "study",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     result = json.loads((out / "steady.json").read_text())
     steady = steady_state_farm(ROW_X, ROW_Y, 9.0, 0.05, "study")
     turbines = result["turbines"]
     assert [t["x_m"] for t in turbines] == pytest.approx(ROW_X)
     assert [t["rotor_wind_speed_m_s"] for t in turbines] == pytest.approx(
-        steady.rotor_wind_speed_m_s.tolist())
+        steady.rotor_wind_speed_m_s.tolist()
+    )
     assert [t["power_w"] for t in turbines] == pytest.approx(steady.power_w.tolist())
     assert [t["ct"] for t in turbines] == pytest.approx(steady.ct.tolist())
     assert result["total_power_w"] == pytest.approx(9.834e6, rel=2e-3)
@@ -327,6 +376,13 @@ def test_steady_farm_command_rejects_a_percent_ti(tmp_path):
     layout = tmp_path / "one.csv"
     layout.write_text("x_m,y_m\n0,0\n")
     with pytest.raises(ValueError, match="--ti"):
-        steady_farm.run(argparse.Namespace(layout=layout, wind_speed=9.0, ti=5.0,
-                                           wind_direction=270.0, preset="study",
-                                           out=tmp_path))
+        steady_farm.run(
+            argparse.Namespace(
+                layout=layout,
+                wind_speed=9.0,
+                ti=5.0,
+                wind_direction=270.0,
+                preset="study",
+                out=tmp_path,
+            )
+        )

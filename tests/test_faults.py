@@ -29,16 +29,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.support import BusWatcher, Farm, router_spec
 from tests.support.messages import example_messages
-from windfarm_apc_services.farm_controller import core
-from windfarm_apc_services.farm_controller.core import AlphaBlend, FarmController, FarmControllerParams
-from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
-from windfarm_apc_services.farm_controller.node import FarmControllerNode, FarmControllerNodeSettings
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import dtu10mw, persistence
-from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
 from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.runtime import scenario_yaml
+from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
 from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
@@ -49,10 +44,21 @@ from windfarm_apc.base.protocol import (
     TurbineDemand,
     TurbineStatus,
 )
+from windfarm_apc.base.runtime import scenario_yaml
 from windfarm_apc.base.scenario import Scenario, load_scenario
+from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
 from windfarm_apc.tools.launcher import LaunchPlan
-
-from tests.support import BusWatcher, Farm, router_spec
+from windfarm_apc_services.farm_controller import core
+from windfarm_apc_services.farm_controller.core import (
+    AlphaBlend,
+    FarmController,
+    FarmControllerParams,
+)
+from windfarm_apc_services.farm_controller.node import (
+    FarmControllerNode,
+    FarmControllerNodeSettings,
+)
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
 MW = 1e6
 TURBINES = ("T1", "T2", "T3")
@@ -78,7 +84,9 @@ def faults_scenario(reference_w: float = REFERENCE_W, law: str | None = None) ->
 
 def figure(name: str, **values: float) -> None:
     """One measured figure for the README (visible with pytest -s)."""
-    print("FAULT FIGURE " + json.dumps({"fault": name, **{k: round(v, 3) for k, v in values.items()}}))
+    print(
+        "FAULT FIGURE " + json.dumps({"fault": name, **{k: round(v, 3) for k, v in values.items()}})
+    )
 
 
 # ============================================================================ the pieces
@@ -101,8 +109,9 @@ def test_bumpless_alpha_keeps_every_demand_in_force() -> None:
     assert out.p_dem_w == pytest.approx(tuple(demands))
 
     # a turbine out of control: alpha 0, the others keep theirs
-    alpha, u = core.bumpless_alpha([0.8e6, 1.4e6, 2.3e6], [False, False, False],
-                                   [True, False, True], 3.1e6, 0.0)
+    alpha, u = core.bumpless_alpha(
+        [0.8e6, 1.4e6, 2.3e6], [False, False, False], [True, False, True], 3.1e6, 0.0
+    )
     assert alpha[1] == 0.0
     assert alpha[0] * 3.1e6 + u == pytest.approx(0.8e6)
     assert alpha[2] * 3.1e6 + u == pytest.approx(2.3e6)
@@ -153,7 +162,9 @@ class FakeBus:
         return message
 
     def of(self, cls, tick=None) -> list:
-        return [m for m in self.published if isinstance(m, cls) and (tick is None or m.tick == tick)]
+        return [
+            m for m in self.published if isinstance(m, cls) and (tick is None or m.tick == tick)
+        ]
 
 
 class FakeLive:
@@ -164,28 +175,52 @@ class FakeLive:
         return frozenset(self.ids)
 
 
-def make_node(tmp_path: Path | None = None, law: str | None = None,
-              **settings) -> tuple[FarmControllerNode, FakeBus, FakeLive]:
+def make_node(
+    tmp_path: Path | None = None, law: str | None = None, **settings
+) -> tuple[FarmControllerNode, FakeBus, FakeLive]:
     scenario = faults_scenario(law=law)
     bus, live = FakeBus(), FakeLive(TURBINES)
-    options = FarmControllerNodeSettings(clock="realtime", status_max_age_s=STATUS_MAX_AGE_S,
-                                         alpha_ramp_s=2.0, **settings)
+    options = FarmControllerNodeSettings(
+        clock="realtime", status_max_age_s=STATUS_MAX_AGE_S, alpha_ramp_s=2.0, **settings
+    )
     return FarmControllerNode(scenario, scenario.farm_id, bus, live, options), bus, live
 
 
-def status(tick: int, turbine_id: str, p_gen_w: float, p_dem_w: float,
-           saturated: bool = False) -> TurbineStatus:
-    return TurbineStatus(farm_id="farm1", tick=tick, time_s=tick * 0.1, turbine_id=turbine_id,
-                         p_gen_w=p_gen_w, saturated=saturated, mode="tracking",
-                         p_dem_w=max(p_dem_w, 0.0), pitch_deg=2.0, rotor_speed_rad_s=0.8,
-                         rotor_speed_reference_rad_s=0.8, demand_source="farm")
+def status(
+    tick: int, turbine_id: str, p_gen_w: float, p_dem_w: float, saturated: bool = False
+) -> TurbineStatus:
+    return TurbineStatus(
+        farm_id="farm1",
+        tick=tick,
+        time_s=tick * 0.1,
+        turbine_id=turbine_id,
+        p_gen_w=p_gen_w,
+        saturated=saturated,
+        mode="tracking",
+        p_dem_w=max(p_dem_w, 0.0),
+        pitch_deg=2.0,
+        rotor_speed_rad_s=0.8,
+        rotor_speed_reference_rad_s=0.8,
+        demand_source="farm",
+    )
 
 
 def reading(tick: int, turbine_id: str, p_w: float) -> SensorReading:
-    return SensorReading(farm_id="farm1", tick=tick, time_s=tick * 0.1, turbine_id=turbine_id,
-                         rotor_wind_speed_m_s=8.0, rotor_speed_rad_s=0.8, generator_speed_rad_s=40.0,
-                         pitch_deg=2.0, generator_torque_n_m=5e4, generator_power_w=p_w,
-                         thrust_n=5e5, available_power_w=3e6, online=False)
+    return SensorReading(
+        farm_id="farm1",
+        tick=tick,
+        time_s=tick * 0.1,
+        turbine_id=turbine_id,
+        rotor_wind_speed_m_s=8.0,
+        rotor_speed_rad_s=0.8,
+        generator_speed_rad_s=40.0,
+        pitch_deg=2.0,
+        generator_torque_n_m=5e4,
+        generator_power_w=p_w,
+        thrust_n=5e5,
+        available_power_w=3e6,
+        online=False,
+    )
 
 
 class IdealFarm:
@@ -287,8 +322,10 @@ def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() ->
     node, bus, _ = make_node(law="closed_loop")
     caps = {"T1": 5e6, "T2": 1.6e6, "T3": 2.2e6}
     in_force = {"T1": 0.75e6 + 0.7e6, "T2": 1.5e6 + 0.7e6, "T3": 2.25e6}
-    got = {t: status(500, t, min(in_force[t], caps[t]), in_force[t], saturated=in_force[t] > caps[t])
-           for t in TURBINES}
+    got = {
+        t: status(500, t, min(in_force[t], caps[t]), in_force[t], saturated=in_force[t] > caps[t])
+        for t in TURBINES
+    }
     node.publish(node.core.step(500, got, node.live()))
     demands = {d.turbine_id: d.p_dem_w for d in bus.of(TurbineDemand, 500)}
     error_w = REFERENCE_W - sum(s.p_gen_w for s in got.values())
@@ -326,8 +363,14 @@ def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored
     fresh, bus3, _ = make_node(state_file=state_file)
     fresh.restore_state()  # reported, not raised
     assert IdealFarm(fresh, bus3).run(1)[0].reference_w == REFERENCE_W
-    persistence.write_json_atomic(state_file, "farm_controller", {"farm_id": "farm1", "tso": {
-        "functions": {"absolute": {"type": "AbsoluteConstraint", "power_w": -5}}}})
+    persistence.write_json_atomic(
+        state_file,
+        "farm_controller",
+        {
+            "farm_id": "farm1",
+            "tso": {"functions": {"absolute": {"type": "AbsoluteConstraint", "power_w": -5}}},
+        },
+    )
     other, bus4, _ = make_node(state_file=state_file)
     other.restore_state()  # a negative power: refused by the function itself, ignored
     assert IdealFarm(other, bus4).run(1)[0].reference_w == REFERENCE_W
@@ -361,16 +404,26 @@ def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) 
     resumed = IdealFarm(stale, bus3)
     resumed.tick = farm.tick
     assert resumed.run(1)[0].reference_w == REFERENCE_W
-    events = [json.loads(line) for line in capsys.readouterr().out.splitlines()
-              if line.startswith("{")]
+    events = [
+        json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")
+    ]
     ignored = [e for e in events if e.get("event") == "state_file_ignored"]
     assert ignored and "more than the 600 s" in ignored[-1]["reason"]
 
 
 def test_tso_link_snapshot_round_trip() -> None:
     link = TsoLink(30e6)
-    link.handle(SetpointCommand(farm_id="farm1", tick=0, time_s=0.0, command_id="abc1",
-                                function="absolute", power_w=7e6, ramp_w_per_s=1e5))
+    link.handle(
+        SetpointCommand(
+            farm_id="farm1",
+            tick=0,
+            time_s=0.0,
+            command_id="abc1",
+            function="absolute",
+            power_w=7e6,
+            ramp_w_per_s=1e5,
+        )
+    )
     for k in range(5):
         link.step(k * 0.1, 0.1, scenario_reference_w=9e6)
     copy = TsoLink(30e6)
@@ -387,16 +440,26 @@ def test_tso_link_snapshot_round_trip() -> None:
 T0_S = 1000.0  # a start on some monotonic clock: the cores take the time, they read no clock
 
 
-@pytest.mark.parametrize(("fallback", "after_w", "source"), [
-    ("last", 2.0e6, "fallback-last"), ("cap", 1.5e6, "fallback-cap"),
-    ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy")])
-def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, after_w,
-                                                                  source) -> None:
+@pytest.mark.parametrize(
+    ("fallback", "after_w", "source"),
+    [
+        ("last", 2.0e6, "fallback-last"),
+        ("cap", 1.5e6, "fallback-cap"),
+        ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy"),
+    ],
+)
+def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
+    fallback, after_w, source
+) -> None:
     from windfarm_apc_services.turbine_agent import node as agent_node
 
-    settings = agent_node.TurbineAgentSettings(turbine_id="T2", clock="realtime",
-                                               demand_hold_s=2.0, demand_fallback=fallback,
-                                               demand_cap_w=1.5e6)
+    settings = agent_node.TurbineAgentSettings(
+        turbine_id="T2",
+        clock="realtime",
+        demand_hold_s=2.0,
+        demand_fallback=fallback,
+        demand_cap_w=1.5e6,
+    )
     agent = agent_node.TurbineAgent(faults_scenario(), "farm1", "T2")
     demand = agent_node.demand_in_force(settings, agent, T0_S)
 
@@ -420,22 +483,30 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(fallback, afte
     assert demand.p_dem_w == 1.8e6 and demand.late == 1
     # a farm starting: the feed-forward share at tick 0
     assert agent_node.demand_in_force(settings, agent, T0_S).for_reading(0, 2.07e6, T0_S) == (
-        pytest.approx(1.5e6), "initial")
+        pytest.approx(1.5e6),
+        "initial",
+    )
 
 
 @pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
 def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -> None:
     import numpy as np
 
+    from windfarm_apc.base.factories import turbine_controller_params
     from windfarm_apc_services.plant import node as plant_node
     from windfarm_apc_services.plant.lost_agents import LostAgents
-    from windfarm_apc.base.factories import turbine_controller_params
 
     scenario = faults_scenario()
     node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")
     now_s = T0_S
-    lost = LostAgents(3, policy, timeout_s=1.0, hold_s=5.0,
-                      controller_params=turbine_controller_params(scenario), start_s=now_s)
+    lost = LostAgents(
+        3,
+        policy,
+        timeout_s=1.0,
+        hold_s=5.0,
+        controller_params=turbine_controller_params(scenario),
+        start_s=now_s,
+    )
     node.lost_agents = lost  # the node's readings say which turbines are online
     alive, gone = [True] * 3, [True, False, True]
     pitch = np.array(node.sensors.pitch_deg, dtype=float)
@@ -478,19 +549,35 @@ class Watcher(BusWatcher):
     came, and the waits of these tests."""
 
     def __init__(self, endpoint: str, farm_id: str) -> None:
-        super().__init__(endpoint, farm_id, (FarmState, SensorReading, TurbineStatus, TurbineDemand),
-                         lease_ms=LEASE_MS, reconnect_ms=250)
+        super().__init__(
+            endpoint,
+            farm_id,
+            (FarmState, SensorReading, TurbineStatus, TurbineDemand),
+            lease_ms=LEASE_MS,
+            reconnect_ms=250,
+        )
 
     def offline_readings(self, turbine_id: str) -> list[float]:
         """Arrival times of the plant's readings of ``turbine_id`` that say it is offline."""
         return [t for t, r in self.readings if r.turbine_id == turbine_id and not r.online]
 
-    def settled(self, t0: float, timeout_s: float, bound_w: float = TRACKING_BOUND_W,
-                hold_s: float = SETTLED_FOR_S, what: str = "settled") -> float:
+    def settled(
+        self,
+        t0: float,
+        timeout_s: float,
+        bound_w: float = TRACKING_BOUND_W,
+        hold_s: float = SETTLED_FOR_S,
+        what: str = "settled",
+    ) -> float:
         """Arrival time of the first state after ``t0`` from which |error| <= bound held for
         ``hold_s`` of farm time (with every turbine reported)."""
-        t, _ = self.settled_after(t0, lambda s: abs(s.error_w) <= bound_w and s.measurement_complete,
-                                  hold_s, timeout_s, what)
+        t, _ = self.settled_after(
+            t0,
+            lambda s: abs(s.error_w) <= bound_w and s.measurement_complete,
+            hold_s,
+            timeout_s,
+            what,
+        )
         return t
 
     def whole_and_settled(self, timeout_s: float = 60.0) -> float:
@@ -498,9 +585,15 @@ class Watcher(BusWatcher):
         fault starts from there, whatever the test before left), then settled."""
         nominal = (1 / 6, 1 / 3, 1 / 2)
         t0, _ = self.state_after(
-            time.monotonic(), lambda s: not s.offline_turbines and len(s.alpha) == 3
-            and max(abs(a - b) for a, b in zip(s.alpha, nominal)) < 1e-3, timeout_s,
-            "the whole farm in the loop at its nominal shares")
+            time.monotonic(),
+            lambda s: (
+                not s.offline_turbines
+                and len(s.alpha) == 3
+                and max(abs(a - b) for a, b in zip(s.alpha, nominal)) < 1e-3
+            ),
+            timeout_s,
+            "the whole farm in the loop at its nominal shares",
+        )
         return self.settled(t0, timeout_s)
 
 
@@ -520,15 +613,29 @@ class RealFarm(Farm):
         scenario_path.write_text(scenario_yaml(self.scenario))
         self.state_file = workdir / "farm-controller-state.json"
         plan = LaunchPlan(
-            scenario=str(scenario_path), clock="realtime", connect=endpoint, turbine_ids=TURBINES,
-            farm_id="faults" + str(port), log_level="WARNING",
+            scenario=str(scenario_path),
+            clock="realtime",
+            connect=endpoint,
+            turbine_ids=TURBINES,
+            farm_id="faults" + str(port),
+            log_level="WARNING",
             extra_args=("--zenoh-connect-timeout-ms", "10000", "--lease-ms", str(LEASE_MS)),
-            farm_controller_args=("--state-file", str(self.state_file),
-                                  "--status-max-age-s", str(STATUS_MAX_AGE_S)))
-        super().__init__(plan, workdir / "logs", router=router_spec(endpoint, LEASE_MS), extra_args={
-            "plant": ("--lost-agent", "stop"),
-            "turbine-*": ("--demand-hold-s", str(DEMAND_HOLD_S)),
-        })
+            farm_controller_args=(
+                "--state-file",
+                str(self.state_file),
+                "--status-max-age-s",
+                str(STATUS_MAX_AGE_S),
+            ),
+        )
+        super().__init__(
+            plan,
+            workdir / "logs",
+            router=router_spec(endpoint, LEASE_MS),
+            extra_args={
+                "plant": ("--lost-agent", "stop"),
+                "turbine-*": ("--demand-hold-s", str(DEMAND_HOLD_S)),
+            },
+        )
 
 
 @pytest.fixture(scope="module")
@@ -554,46 +661,68 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     w = farm.watcher
     w.whole_and_settled()
     t_kill = farm.kill(AGENT["T2"])
-    t_detect, state = w.state_after(t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline")
-    t_plant = w.wait(lambda: next((t for t in w.offline_readings("T2") if t >= t_kill), None), 10.0,
-                     "the plant reporting T2 offline")
+    t_detect, state = w.state_after(
+        t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline"
+    )
+    t_plant = w.wait(
+        lambda: next((t for t in w.offline_readings("T2") if t >= t_kill), None),
+        10.0,
+        "the plant reporting T2 offline",
+    )
     detection_s = t_detect - t_kill
     assert detection_s < LEASE_MS / 1000 + 1.0, detection_s  # SIGKILL closes the link at once
     assert t_plant - t_kill < 2.5
     assert "T2" not in state.live_turbines
     # the plant holds T2's commands 5 s, then stops it (--lost-agent stop): the others make it up
-    t_gone, _ = w.state_after(t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0,
-                              "T2 stopped by the plant")
+    t_gone, _ = w.state_after(
+        t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0, "T2 stopped by the plant"
+    )
     t_back = w.settled(t_gone, 60.0, what="the farm back within its bound")
     recovery_s = t_back - t_kill
-    settled_state = w.wait(lambda: next((s for t, s in w.states if t >= t_kill + 12.0
-                                         and s.alpha[1] == 0.0), None), 30.0, "alpha ramped")
+    settled_state = w.wait(
+        lambda: next((s for t, s in w.states if t >= t_kill + 12.0 and s.alpha[1] == 0.0), None),
+        30.0,
+        "alpha ramped",
+    )
     assert settled_state.alpha == pytest.approx((0.25, 0.0, 0.75), abs=1e-3)
     t2 = next(x for x in w.latest().turbines if x.turbine_id == "T2")
     assert not t2.online and t2.p_gen_w < 0.05 * MW  # stopped by the plant's local controller
     loss = w.states_between(t_kill, t_back)
     assert _max_abs_error_w(loss) < 1.0 * MW  # never its whole share (1.5 MW)
-    figure("agent SIGKILL (plant --lost-agent stop after 5 s)", detection_s=detection_s,
-           plant_offline_s=t_plant - t_kill, turbine_stopped_s=t_gone - t_kill,
-           back_within_bound_s=recovery_s, max_error_mw=_max_abs_error_w(loss) / MW)
+    figure(
+        "agent SIGKILL (plant --lost-agent stop after 5 s)",
+        detection_s=detection_s,
+        plant_offline_s=t_plant - t_kill,
+        turbine_stopped_s=t_gone - t_kill,
+        back_within_bound_s=recovery_s,
+        max_error_mw=_max_abs_error_w(loss) / MW,
+    )
 
     t_start = time.monotonic()
     farm.start(AGENT["T2"])
     t_join, _ = w.state_after(t_start, lambda s: s.offline_turbines == (), 30.0, "T2 rejoined")
-    first = w.wait(lambda: next((s for t, s in w.statuses if t >= t_start and s.turbine_id == "T2"),
-                                None), 5.0, "T2's first status")
+    first = w.wait(
+        lambda: next((s for t, s in w.statuses if t >= t_start and s.turbine_id == "T2"), None),
+        5.0,
+        "T2's first status",
+    )
     # Before any demand the new agent asks for its present power ("initial"); the farm
     # controller asks an offline turbine for its present power too, and that demand may reach
     # the agent before its first reading ("hold", or "farm" if it is of the reading's tick).
     # Either way: no jump.
     assert first.demand_source in ("initial", "hold", "farm")
-    assert first.p_dem_w == pytest.approx(max(first.p_gen_w, 0.0), abs=0.2 * MW)  # its present power
+    assert first.p_dem_w == pytest.approx(
+        max(first.p_gen_w, 0.0), abs=0.2 * MW
+    )  # its present power
     t_done = w.settled(t_join + 12.0, 60.0, what="the farm settled after the rejoin")
     rejoin = w.states_between(t_join, t_done)
     assert _max_abs_error_w(rejoin) < 2 * TRACKING_BOUND_W  # no power jump while it spins up
     assert w.latest().alpha == pytest.approx((1 / 6, 1 / 3, 1 / 2), abs=1e-3)
-    figure("agent restarted (from a stop)", rejoin_s=t_join - t_start,
-           max_error_mw=_max_abs_error_w(rejoin) / MW)
+    figure(
+        "agent restarted (from a stop)",
+        rejoin_s=t_join - t_start,
+        max_error_mw=_max_abs_error_w(rejoin) / MW,
+    )
 
 
 def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> None:
@@ -601,10 +730,12 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
     w.whole_and_settled()
     t_stop = farm.signal(AGENT["T3"], signal.SIGSTOP)  # frozen: no status, no keep-alive
     try:
-        t_detect, state = w.state_after(t_stop, lambda s: "T3" in s.offline_turbines, 10.0,
-                                        "T3 offline")
-        t_token, _ = w.state_after(t_stop, lambda s: "T3" not in s.live_turbines, 10.0,
-                                   "T3's token dropped")
+        t_detect, state = w.state_after(
+            t_stop, lambda s: "T3" in s.offline_turbines, 10.0, "T3 offline"
+        )
+        t_token, _ = w.state_after(
+            t_stop, lambda s: "T3" not in s.live_turbines, 10.0, "T3's token dropped"
+        )
         t3 = next(x for x in state.turbines if x.turbine_id == "T3")
         assert not t3.online and state.measurement_complete  # its power: the plant's reading
         time.sleep(1.0)
@@ -615,8 +746,12 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
     t_join, _ = w.state_after(t_cont, lambda s: s.offline_turbines == (), 20.0, "T3 back")
     t_done = w.settled(t_join, 40.0)
     assert _max_abs_error_w(w.states_between(t_stop, t_done)) < 2 * TRACKING_BOUND_W
-    figure("agent frozen (SIGSTOP, stale status)", offline_s=t_detect - t_stop,
-           token_lost_s=t_token - t_stop, rejoin_after_sigcont_s=t_join - t_cont)
+    figure(
+        "agent frozen (SIGSTOP, stale status)",
+        offline_s=t_detect - t_stop,
+        token_lost_s=t_token - t_stop,
+        rejoin_after_sigcont_s=t_join - t_cont,
+    )
 
 
 def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) -> None:
@@ -627,9 +762,14 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     with w.lock:
         last_demands = {d.turbine_id: d.p_dem_w for _, d in w.demands}
     # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand
-    t_fallback, held = w.wait(lambda: next(((t, s) for t, s in w.statuses if t >= t_kill
-                                            and s.demand_source == "fallback-last"), None),
-                              10.0, "fallback")
+    t_fallback, held = w.wait(
+        lambda: next(
+            ((t, s) for t, s in w.statuses if t >= t_kill and s.demand_source == "fallback-last"),
+            None,
+        ),
+        10.0,
+        "fallback",
+    )
     assert DEMAND_HOLD_S - 0.3 < t_fallback - t_kill < DEMAND_HOLD_S + 1.0
     assert held.p_dem_w == pytest.approx(last_demands[held.turbine_id])
     time.sleep(1.0)
@@ -643,6 +783,7 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     farm.start(FC)
     t_first, first = w.state_after(t_start, lambda s: True, 30.0, "the new controller's state")
     assert abs(first.total_power_w - last_state.total_power_w) < TRACKING_BOUND_W
+
     def first_new_demands():
         found: dict[str, float] = {}
         for t, d in w.demands:
@@ -655,9 +796,12 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
         assert new_demands[t] == pytest.approx(last_demands[t], abs=0.1 * MW), t
     t_done = w.settled(t_first, 30.0)
     assert _max_abs_error_w(w.states_between(t_first, t_done + 2.0)) < TRACKING_BOUND_W
-    figure("farm controller SIGKILL and restart", agents_fallback_after_s=t_fallback - t_kill,
-           resumed_after_start_s=t_first - t_start,
-           first_state_power_change_mw=abs(first.total_power_w - last_state.total_power_w) / MW)
+    figure(
+        "farm controller SIGKILL and restart",
+        agents_fallback_after_s=t_fallback - t_kill,
+        resumed_after_start_s=t_first - t_start,
+        first_state_power_change_mw=abs(first.total_power_w - last_state.total_power_w) / MW,
+    )
 
 
 def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
@@ -673,8 +817,11 @@ def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
         forged = [
             ActuatorCommand(**common, turbine_id="T1", pitch_deg=90.0, generator_torque_n_m=0.0),
             TurbineDemand(**common, turbine_id="T2", p_dem_w=0.0),
-            next(m for m in example_messages(farm.farm_id, "T3", tick=far)
-                 if isinstance(m, TurbineStatus)).model_copy(update={"p_gen_w": 9 * MW}),
+            next(
+                m
+                for m in example_messages(farm.farm_id, "T3", tick=far)
+                if isinstance(m, TurbineStatus)
+            ).model_copy(update={"p_gen_w": 9 * MW}),
             ClockTick(**common, dt_s=0.1, clock="realtime"),
         ]
         time.sleep(0.5)  # the publishers' declarations reach the router
@@ -706,8 +853,12 @@ def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
         assert process.poll() is None, f"{name} exited with {process.poll()}"
         assert process.pid == pids[name]  # nobody was restarted
     assert w.latest().offline_turbines == ()
-    figure("router killed and restarted", router_down_s=t_up - t_kill,
-           first_state_after_restart_s=t_first - t_up, back_within_bound_s=t_back - t_kill)
+    figure(
+        "router killed and restarted",
+        router_down_s=t_up - t_kill,
+        first_state_after_restart_s=t_first - t_up,
+        back_within_bound_s=t_back - t_kill,
+    )
 
 
 def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(farm) -> None:
@@ -722,10 +873,13 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
     done = threading.Event()
     config = zenoh_config("client", [farm.endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS)
     with Bus(config, farm.farm_id) as tso:
+
         def heartbeat() -> None:
             while not done.is_set():
                 if beating.is_set():
-                    tso.publish(TsoHeartbeat(farm_id=farm.farm_id, tick=0, time_s=0.0, source="test"))
+                    tso.publish(
+                        TsoHeartbeat(farm_id=farm.farm_id, tick=0, time_s=0.0, source="test")
+                    )
                 done.wait(0.5)
 
         thread = threading.Thread(target=heartbeat, daemon=True)
@@ -733,8 +887,14 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
         try:
             t0 = time.monotonic()
             w.state_after(t0, lambda s: s.tso_link == "ok", 20.0, "contact")
-            command = SetpointCommand(farm_id=farm.farm_id, tick=0, time_s=0.0, command_id="faults01",
-                                      function="absolute", power_w=3.5e6)
+            command = SetpointCommand(
+                farm_id=farm.farm_id,
+                tick=0,
+                time_s=0.0,
+                command_id="faults01",
+                function="absolute",
+                power_w=3.5e6,
+            )
             deadline = time.monotonic() + 10.0
             while not any("faults01" in s.applied_command_ids for s in w.states_between(t0, 1e12)):
                 assert time.monotonic() < deadline, "setpoint never applied"
@@ -745,15 +905,20 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
 
             beating.clear()  # the operator goes silent
             t_silent = time.monotonic()
-            t_fb, fb = w.state_after(t_silent, lambda s: s.tso_link == "fallback-default", 10.0,
-                                     "the fallback")
+            t_fb, fb = w.state_after(
+                t_silent, lambda s: s.tso_link == "fallback-default", 10.0, "the fallback"
+            )
             before = w.states_between(t_silent, t_fb - 0.3)
             assert before and all(s.reference_w == 3.5e6 for s in before)  # kept until the timeout
             assert fb.reference_w == 4e6 and fb.reference_source == "fallback"
             assert 2.5 < t_fb - t_silent < 3.0 + 2.0
             beating.set()
-            w.state_after(time.monotonic(), lambda s: s.tso_link == "ok" and s.reference_w == 3.5e6,
-                          10.0, "contact again")
+            w.state_after(
+                time.monotonic(),
+                lambda s: s.tso_link == "ok" and s.reference_w == 3.5e6,
+                10.0,
+                "contact again",
+            )
 
             # a restart keeps the last valid reference (the state file), not the scenario's
             farm.kill(FC)
@@ -764,8 +929,11 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
             _, first = w.state_after(t_start, lambda s: True, 20.0, "the restarted controller")
             assert first.reference_w == 3.5e6 and first.reference_source == "absolute"
             assert "faults01" in first.applied_command_ids
-            figure("TSO silent (3 s timeout, default 4 MW)", fallback_after_s=t_fb - t_silent,
-                   restart_reference_mw=first.reference_w / MW)
+            figure(
+                "TSO silent (3 s timeout, default 4 MW)",
+                fallback_after_s=t_fb - t_silent,
+                restart_reference_mw=first.reference_w / MW,
+            )
 
             # a corrupt state file: reported, ignored; the controller runs on the scenario's
             farm.kill(FC)

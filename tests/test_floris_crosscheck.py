@@ -15,8 +15,8 @@ floris = pytest.importorskip("floris")
 from floris import FlorisModel  # noqa: E402
 from floris.turbine_library import build_cosine_loss_turbine_dict  # noqa: E402
 
-from windfarm_apc_services.plant.farm import default_greedy_curve, steady_state_farm  # noqa: E402
 from windfarm_apc.base.dtu10mw import AIR_DENSITY_KG_M3, HUB_HEIGHT_M, ROTOR_DIAMETER_M  # noqa: E402
+from windfarm_apc_services.plant.farm import default_greedy_curve, steady_state_farm  # noqa: E402
 
 D = ROTOR_DIAMETER_M
 ROW_5D = ([0.0, 5 * D, 10 * D], [0.0, 0.0, 0.0])
@@ -47,13 +47,23 @@ def floris_speeds(turbine, layout, wind_speed, ti, transverse_models=True) -> np
     fm = FlorisModel("defaults")
     if not transverse_models:
         config = fm.core.as_dict()
-        for key in ("enable_secondary_steering", "enable_yaw_added_recovery",
-                    "enable_transverse_velocities"):
+        for key in (
+            "enable_secondary_steering",
+            "enable_yaw_added_recovery",
+            "enable_transverse_velocities",
+        ):
             config["wake"][key] = False
         fm = FlorisModel(config)
-    fm.set(layout_x=layout[0], layout_y=layout[1], turbine_type=[turbine],
-           wind_speeds=[wind_speed], wind_directions=[270.0], turbulence_intensities=[ti],
-           reference_wind_height=HUB_HEIGHT_M, wind_shear=0.0)
+    fm.set(
+        layout_x=layout[0],
+        layout_y=layout[1],
+        turbine_type=[turbine],
+        wind_speeds=[wind_speed],
+        wind_directions=[270.0],
+        turbulence_intensities=[ti],
+        reference_wind_height=HUB_HEIGHT_M,
+        wind_shear=0.0,
+    )
     fm.run()
     return np.asarray(fm.turbine_average_velocities[0])
 

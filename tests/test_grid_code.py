@@ -106,7 +106,15 @@ def test_point_schedule_linear_and_hold():
     points = ((0.0, 10 * MW), (100.0, 20 * MW), (200.0, 5 * MW))
     linear = manager()
     linear.apply(PointSchedule(points, interpolation="linear", start_s=50.0))
-    expected = {40.0: 30.0, 50.0: 10.0, 100.0: 15.0, 150.0: 20.0, 200.0: 12.5, 250.0: 5.0, 900.0: 5.0}
+    expected = {
+        40.0: 30.0,
+        50.0: 10.0,
+        100.0: 15.0,
+        150.0: 20.0,
+        200.0: 12.5,
+        250.0: 5.0,
+        900.0: 5.0,
+    }
     for t, mw in expected.items():
         d = linear.step(t, 0.1)
         assert d.reference_w == pytest.approx(mw * MW), t
@@ -129,9 +137,25 @@ def test_point_schedule_sets_no_limit_before_its_first_point():
 
 def test_regulation_schedule_is_base_plus_capacity_times_held_signal():
     m = manager()
-    m.apply(RegulationSchedule(base_point_w=7 * MW, capacity_w=2 * MW, signal=(0.0, 0.5, -1.0),
-                               signal_period_s=2.0, start_s=10.0))
-    expected = {9.9: 30.0, 10.0: 7.0, 11.9: 7.0, 12.0: 8.0, 13.9: 8.0, 14.0: 5.0, 16.0: 7.0, 99.0: 7.0}
+    m.apply(
+        RegulationSchedule(
+            base_point_w=7 * MW,
+            capacity_w=2 * MW,
+            signal=(0.0, 0.5, -1.0),
+            signal_period_s=2.0,
+            start_s=10.0,
+        )
+    )
+    expected = {
+        9.9: 30.0,
+        10.0: 7.0,
+        11.9: 7.0,
+        12.0: 8.0,
+        13.9: 8.0,
+        14.0: 5.0,
+        16.0: 7.0,
+        99.0: 7.0,
+    }
     for t, mw in expected.items():
         assert m.step(t, 0.1).reference_w == pytest.approx(mw * MW), t
 
@@ -242,7 +266,9 @@ def test_lfsm_o_reduces_relative_to_the_frozen_pre_disturbance_reference():
 
 
 def test_lfsm_o_relative_to_rated_power():
-    m = manager(frequency_response=FrequencyResponseSettings(lfsm_o_basis="rated", lfsm_o_droop=0.04))
+    m = manager(
+        frequency_response=FrequencyResponseSettings(lfsm_o_basis="rated", lfsm_o_droop=0.04)
+    )
     m.apply(AbsoluteConstraint(power_w=20 * MW))
     # 30 MW * (1 - 0.4 / 50 / 0.04) = 30 * 0.8 = 24 MW: above 20 MW, no effect
     d = m.step(0.0, 0.1, frequency_hz=50.6)
@@ -255,7 +281,9 @@ def test_lfsm_o_is_not_slowed_by_the_gradient_constraint():
     m = manager()
     m.apply(GradientConstraint(ramp_up_w_per_s=0.01 * MW))
     m.step(0.0, 0.1, scenario_reference_w=20 * MW)
-    assert m.step(0.1, 0.1, frequency_hz=50.7, scenario_reference_w=20 * MW).reference_w == pytest.approx(16 * MW)
+    assert m.step(
+        0.1, 0.1, frequency_hz=50.7, scenario_reference_w=20 * MW
+    ).reference_w == pytest.approx(16 * MW)
 
 
 def test_lfsm_u_raises_relative_to_installed_capacity_from_the_reserve_only():
@@ -264,11 +292,14 @@ def test_lfsm_u_raises_relative_to_installed_capacity_from_the_reserve_only():
     d = m.step(0.0, 0.1, frequency_hz=49.7, scenario_reference_w=10 * MW)
     assert (d.reference_w, d.frequency_adjustment_w) == (10 * MW, 0.0)
     # 30 MW * (49.8 - 49.7) / 50 / 0.05 = 1.2 MW
-    d = m.step(0.05, 0.05, frequency_hz=49.7, available_power_w=20 * MW,
-               scenario_reference_w=10 * MW)
+    d = m.step(
+        0.05, 0.05, frequency_hz=49.7, available_power_w=20 * MW, scenario_reference_w=10 * MW
+    )
     assert (d.reference_w, d.winner) == (pytest.approx(11.2 * MW), "lfsm_u")
     assert d.frequency_adjustment_w == pytest.approx(1.2 * MW)
-    d = m.step(0.1, 0.1, frequency_hz=49.7, available_power_w=10.5 * MW, scenario_reference_w=10 * MW)
+    d = m.step(
+        0.1, 0.1, frequency_hz=49.7, available_power_w=10.5 * MW, scenario_reference_w=10 * MW
+    )
     assert d.reference_w == pytest.approx(10.5 * MW)
     d = m.step(0.2, 0.1, frequency_hz=49.7, available_power_w=9 * MW, scenario_reference_w=10 * MW)
     assert (d.reference_w, d.winner, d.frequency_adjustment_w) == (10 * MW, "scenario", 0.0)
@@ -283,8 +314,9 @@ def test_fsm_droop_and_deadband_both_directions():
         49.95: +0.48,  # +30 MW * (0.05 - 0.01) / 50 / 0.05
     }
     for k, (f, change_mw) in enumerate(cases.items()):
-        d = m.step(0.1 * k, 0.1, frequency_hz=f, scenario_reference_w=ref,
-                   available_power_w=25 * MW)  # the upward response needs a known reserve
+        d = m.step(
+            0.1 * k, 0.1, frequency_hz=f, scenario_reference_w=ref, available_power_w=25 * MW
+        )  # the upward response needs a known reserve
         assert d.reference_w == pytest.approx(ref + change_mw * MW), f
         assert d.winner == ("scenario" if change_mw == 0.0 else "fsm")
     # beyond 50.2 Hz: FSM stays at its 50.2 Hz value (-2.28 MW), LFSM-O adds its own part:
@@ -415,19 +447,31 @@ def test_every_setpoint_function_and_schedule_kind_maps_to_its_grid_code_functio
     from windfarm_apc_services.farm_controller.tso_link import cleared_function, function_of
 
     common = {"farm_id": "f", "tick": 0, "time_s": 0.0, "command_id": "c"}
-    required = {"absolute": {"power_w": 5 * MW}, "delta": {"delta_w": MW},
-                "gradient": {"ramp_up_w_per_s": 1e4}, "stop": {}}
-    expected = {"absolute": AbsoluteConstraint, "delta": DeltaConstraint,
-                "gradient": GradientConstraint, "stop": StopCommand}
+    required = {
+        "absolute": {"power_w": 5 * MW},
+        "delta": {"delta_w": MW},
+        "gradient": {"ramp_up_w_per_s": 1e4},
+        "stop": {},
+    }
+    expected = {
+        "absolute": AbsoluteConstraint,
+        "delta": DeltaConstraint,
+        "gradient": GradientConstraint,
+        "stop": StopCommand,
+    }
     assert set(required) == set(SETPOINT_FUNCTIONS)
     for function in SETPOINT_FUNCTIONS:
         command = SetpointCommand(**common, function=function, **required[function])
         assert type(function_of(command)) is expected[function]
         clear = SetpointCommand(**common, function=function, action="clear")
         assert function_of(clear) is None and cleared_function(clear) in CLEARABLE
-    kinds = {"points": ({"points": ((0.0, MW),)}, PointSchedule),
-             "regulation": ({"base_point_w": 7 * MW, "regulation_capacity_w": MW, "signal": (0.5,)},
-                            RegulationSchedule)}
+    kinds = {
+        "points": ({"points": ((0.0, MW),)}, PointSchedule),
+        "regulation": (
+            {"base_point_w": 7 * MW, "regulation_capacity_w": MW, "signal": (0.5,)},
+            RegulationSchedule,
+        ),
+    }
     assert set(kinds) == set(SCHEDULE_KINDS)
     for kind, (fields, cls) in kinds.items():
         assert type(function_of(ScheduleCommand(**common, kind=kind, **fields))) is cls

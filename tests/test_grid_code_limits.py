@@ -106,16 +106,21 @@ HORIZON_S = 60.0
 
 _times = st.floats(0.0, HORIZON_S, allow_nan=False).map(lambda t: round(t / DT_S) * DT_S)
 _power = st.floats(0.0, CAPACITY_W, allow_nan=False)
-_absolute = st.tuples(st.just("absolute"), _power, st.one_of(st.none(), _times),
-                      st.one_of(st.none(), st.floats(1.0, 30.0)))
-_delta = st.tuples(st.just("delta"), st.floats(0.0, 10 * MW), st.one_of(st.none(), _times),
-                   st.none())
-_clear = st.tuples(st.just("clear"), st.sampled_from(["absolute", "delta"]), st.none(),
-                   st.none())
+_absolute = st.tuples(
+    st.just("absolute"),
+    _power,
+    st.one_of(st.none(), _times),
+    st.one_of(st.none(), st.floats(1.0, 30.0)),
+)
+_delta = st.tuples(
+    st.just("delta"), st.floats(0.0, 10 * MW), st.one_of(st.none(), _times), st.none()
+)
+_clear = st.tuples(st.just("clear"), st.sampled_from(["absolute", "delta"]), st.none(), st.none())
 _frequency = st.tuples(st.just("frequency"), st.floats(30.0, 70.0), st.none(), st.none())
 _stop = st.tuples(st.sampled_from(["stop", "release"]), st.none(), st.none(), st.none())
-_commands = st.lists(st.tuples(_times, st.one_of(_absolute, _delta, _clear, _frequency, _stop)),
-                     max_size=12)
+_commands = st.lists(
+    st.tuples(_times, st.one_of(_absolute, _delta, _clear, _frequency, _stop)), max_size=12
+)
 
 
 class Oracle:
@@ -145,8 +150,11 @@ class Oracle:
 
 
 @settings(max_examples=300, deadline=None)
-@given(commands=_commands, available_w=st.floats(1 * MW, 25 * MW),
-       scenario_w=st.floats(0.0, CAPACITY_W))
+@given(
+    commands=_commands,
+    available_w=st.floats(1 * MW, 25 * MW),
+    scenario_w=st.floats(0.0, CAPACITY_W),
+)
 def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, available_w, scenario_w):
     """Random absolute setpoints (windows, future starts), reserves, clears, stops and releases
     and frequency readings (plausible or not) on a clock, with a restart from the snapshot half
@@ -189,8 +197,13 @@ def test_the_reference_never_exceeds_the_lowest_limit_in_force(commands, availab
             restored = ReferenceManager(CAPACITY_W)
             restored.restore(m.snapshot())
             m = restored
-        d = m.step(t_s, DT_S, available_power_w=available_w, frequency_hz=frequency,
-                   scenario_reference_w=scenario_w)
+        d = m.step(
+            t_s,
+            DT_S,
+            available_power_w=available_w,
+            frequency_hz=frequency,
+            scenario_reference_w=scenario_w,
+        )
         limit = CAPACITY_W
         absolute = oracle.in_force("absolute", t_s)
         if absolute is not None:
@@ -231,8 +244,10 @@ def test_releasing_a_stop_ramps_back_at_the_release_gradient():
     # a restart in the middle keeps the ramp going
     restored = ReferenceManager(CAPACITY_W)
     restored.restore(m.snapshot())
-    levels = [restored.step(0.2 + 0.1 * k, 0.1, scenario_reference_w=9 * MW).reference_w
-              for k in range(1, 2000)]
+    levels = [
+        restored.step(0.2 + 0.1 * k, 0.1, scenario_reference_w=9 * MW).reference_w
+        for k in range(1, 2000)
+    ]
     steps = [b - a for a, b in zip(levels, levels[1:])]
     assert max(steps) <= 5e3 + 1e-6  # never faster than the release gradient
     assert levels[-1] == 9 * MW  # 180 s later: back at the reference, the release over
@@ -254,8 +269,9 @@ def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramp
     m.clear("stop")
     assert m.step(0.1, 0.1, scenario_reference_w=9 * MW).reference_w == pytest.approx(0.02 * MW)
 
-    f = ReferenceManager(CAPACITY_W, fallback=FallbackSettings(silence_s=5.0, mode="default",
-                                                                default_power_w=2 * MW))
+    f = ReferenceManager(
+        CAPACITY_W, fallback=FallbackSettings(silence_s=5.0, mode="default", default_power_w=2 * MW)
+    )
     f.apply(AbsoluteConstraint(power_w=8 * MW))
     f.note_contact(0.0)
     for k in range(100):  # 10 s without the TSO: the default 2 MW
@@ -267,15 +283,23 @@ def test_the_release_follows_a_stricter_gradient_and_a_return_from_fallback_ramp
 
 
 def test_one_waiting_function_too_many_is_refused_and_nothing_changes():
-    from windfarm_apc_services.farm_controller.tso_link import TsoLink
     from windfarm_apc.base.protocol import SetpointCommand
+    from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
     link = TsoLink(CAPACITY_W)
     link.step(0.0, 0.1)
     for k in range(40):  # a schedule of setpoints, one a minute
-        link.handle(SetpointCommand(farm_id="f", tick=0, time_s=0.0, command_id=f"c{k}",
-                                    function="absolute", power_w=(1 + k % 5) * MW,
-                                    start_s=60.0 * (k + 1)))
+        link.handle(
+            SetpointCommand(
+                farm_id="f",
+                tick=0,
+                time_s=0.0,
+                command_id=f"c{k}",
+                function="absolute",
+                power_w=(1 + k % 5) * MW,
+                start_s=60.0 * (k + 1),
+            )
+        )
     from windfarm_apc.base.grid_code import MAX_WAITING_PER_KIND
 
     assert len(link.manager.waiting["absolute"]) == MAX_WAITING_PER_KIND

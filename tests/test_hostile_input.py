@@ -27,9 +27,7 @@ import pytest
 from conftest import stop_process
 
 from tests.support.messages import example_messages
-from windfarm_apc_services.farm_controller.tso_link import TSO_MESSAGE_TYPES
 from windfarm_apc.base import protocol
-from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import (
     ActuatorCommand,
@@ -41,6 +39,8 @@ from windfarm_apc.base.protocol import (
     TurbineStatus,
     WindField,
 )
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc_services.farm_controller.tso_link import TSO_MESSAGE_TYPES
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -80,8 +80,9 @@ def _with_token(data: dict, field: str, token: str) -> bytes:
     return json.dumps({**data, field: "@@"}).replace('"@@"', token).encode()
 
 
-def hostile_payloads(cls: type[Message], farm_id: str, turbine_id: str | None,
-                     rng: random.Random) -> list[tuple[str, bytes | None, str]]:
+def hostile_payloads(
+    cls: type[Message], farm_id: str, turbine_id: str | None, rng: random.Random
+) -> list[tuple[str, bytes | None, str]]:
     """``(kind, payload, reason the decoder must give)``; payload None is a Zenoh DELETE."""
     good_message = _example(cls, farm_id, turbine_id)
     good = protocol.encode(good_message)
@@ -98,22 +99,29 @@ def hostile_payloads(cls: type[Message], farm_id: str, turbine_id: str | None,
         ("-Infinity token", _with_token(data, field, "-Infinity"), "invalid"),
         ("1e999", _with_token(data, field, "1e999"), "invalid"),
         ("over the size limit", good[:-1] + b" " * protocol.MAX_PAYLOAD_BYTES + b"}", "too_large"),
-        ("another farm", protocol.encode(good_message.model_copy(update={"farm_id": "intruder"})),
-         "wrong_farm"),
+        (
+            "another farm",
+            protocol.encode(good_message.model_copy(update={"farm_id": "intruder"})),
+            "wrong_farm",
+        ),
         ("DELETE", None, "delete"),
     ]
     if turbine_id is not None:
         other = next(t for t in TURBINES if t != turbine_id)
-        payloads.append(("another turbine",
-                         protocol.encode(good_message.model_copy(update={"turbine_id": other})),
-                         "wrong_turbine"))
+        payloads.append(
+            (
+                "another turbine",
+                protocol.encode(good_message.model_copy(update={"turbine_id": other})),
+                "wrong_turbine",
+            )
+        )
     return payloads
 
 
 def test_the_hostile_payloads_are_what_they_claim() -> None:
     """Each payload, given to a Decoder, is rejected for the reason the system test expects."""
     rng = random.Random(7)
-    for (cls, turbine_id) in TARGETS:
+    for cls, turbine_id in TARGETS:
         decoder = protocol.Decoder("farmx", log_interval_s=1e9)
         key = protocol.message_key(cls, "farmx", turbine_id)
         for kind, payload, reason in hostile_payloads(cls, "farmx", turbine_id, rng):
@@ -122,7 +130,10 @@ def test_the_hostile_payloads_are_what_they_claim() -> None:
             before = decoder.rejected[reason]
             assert decoder.decode(cls, key, payload) is None, (cls.__name__, kind)
             assert decoder.rejected[reason] == before + 1, (cls.__name__, kind, decoder.counts())
-        assert decoder.decode(cls, key, protocol.encode(_example(cls, "farmx", turbine_id))) is not None
+        assert (
+            decoder.decode(cls, key, protocol.encode(_example(cls, "farmx", turbine_id)))
+            is not None
+        )
 
 
 # ---------------------------------------------------------------------------- the farm
@@ -151,7 +162,9 @@ class Watch:
             self.drain()
             if predicate():
                 return
-            assert time.monotonic() < deadline, f"{what}: not within {timeout_s} s; ticks {self.ticks}"
+            assert time.monotonic() < deadline, (
+                f"{what}: not within {timeout_s} s; ticks {self.ticks}"
+            )
             time.sleep(0.05)
 
 
@@ -166,37 +179,72 @@ def _metric_counts(text: str) -> dict[str, int]:
 def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
     processes, router_endpoint, client_config, farm_id, tmp_path
 ) -> None:
-    common = ["--zenoh-connect", router_endpoint, "--farm-id", farm_id, "--zenoh-connect-timeout-ms", "5000"]
+    common = [
+        "--zenoh-connect",
+        router_endpoint,
+        "--farm-id",
+        farm_id,
+        "--zenoh-connect-timeout-ms",
+        "5000",
+    ]
     farm = [*common, "--clock", "realtime"]
     port = free_tcp_port()
     # stdout and stderr (the log) of each to files (tests/support/processes.py)
     started = {"plant": processes.python_module("windfarm_apc_services.plant", *farm, name="plant")}
     for turbine_id in TURBINES:
         started[f"agent-{turbine_id}"] = processes.python_module(
-            "windfarm_apc_services.turbine_agent", *farm, "--turbine-id", turbine_id, name=f"agent-{turbine_id}")
-    started["farm_controller"] = processes.python_module("windfarm_apc_services.farm_controller", *farm,
-                                                         name="farm_controller")
-    started["tso_api"] = processes.python_module("windfarm_apc_services.tso_api", *common,
-                                                 "--scenario", "study-realtime", "--api-port", str(port),
-                                                 "--ack-timeout-s", "3", env={"WINDFARM_APC_API_TOKEN": TOKEN},
-                                                 name="tso_api")
-    started["telemetry"] = processes.python_module("windfarm_apc_services.telemetry", *common,
-                                                   "--viewer", "none", "--no-trace", name="telemetry")
+            "windfarm_apc_services.turbine_agent",
+            *farm,
+            "--turbine-id",
+            turbine_id,
+            name=f"agent-{turbine_id}",
+        )
+    started["farm_controller"] = processes.python_module(
+        "windfarm_apc_services.farm_controller", *farm, name="farm_controller"
+    )
+    started["tso_api"] = processes.python_module(
+        "windfarm_apc_services.tso_api",
+        *common,
+        "--scenario",
+        "study-realtime",
+        "--api-port",
+        str(port),
+        "--ack-timeout-s",
+        "3",
+        env={"WINDFARM_APC_API_TOKEN": TOKEN},
+        name="tso_api",
+    )
+    started["telemetry"] = processes.python_module(
+        "windfarm_apc_services.telemetry",
+        *common,
+        "--viewer",
+        "none",
+        "--no-trace",
+        name="telemetry",
+    )
     for process in started.values():
         processes.reader(process).wait_for_event("ready", 30.0)
 
     rng = random.Random(2024)
     expected: dict[str, Counter[str]] = {name: Counter() for name in SERVICES}
-    with Bus(client_config(), farm_id) as tester, httpx.Client(base_url=f"http://127.0.0.1:{port}",
-                                                              timeout=10.0) as http:
+    with (
+        Bus(client_config(), farm_id) as tester,
+        httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as http,
+    ):
         for cls in (FarmState, ClockTick, TurbineStatus):
             tester.subscribe(cls)
         watch = Watch(tester)
-        watch.wait(lambda: all(watch.ticks.get(s, -1) >= 10 for s in STREAMS)
-                   and len(watch.last_state.live_turbines) == 3, 40.0, "the farm running")
+        watch.wait(
+            lambda: (
+                all(watch.ticks.get(s, -1) >= 10 for s in STREAMS)
+                and len(watch.last_state.live_turbines) == 3
+            ),
+            40.0,
+            "the farm running",
+        )
         # every subscriber has propagated: each key's publisher sees its subscribers
         publishers = {}
-        for (cls, turbine_id) in TARGETS:
+        for cls, turbine_id in TARGETS:
             key = protocol.message_key(cls, farm_id, turbine_id)
             publishers[key] = tester.publisher(key)
         deadline = time.monotonic() + 10.0
@@ -217,8 +265,11 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
                     expected[name][reason] += 1
 
         # every loop goes on: 2 s more of farm states, clock ticks and each turbine's statuses
-        watch.wait(lambda: all(watch.ticks.get(s, -1) >= before[s] + 20 for s in STREAMS),
-                   20.0, "the farm after the hostile input")
+        watch.wait(
+            lambda: all(watch.ticks.get(s, -1) >= before[s] + 20 for s in STREAMS),
+            20.0,
+            "the farm after the hostile input",
+        )
         assert len(watch.last_state.live_turbines) == 3
         # valid messages are still accepted: a setpoint goes API -> farm controller -> FarmState
         answer = http.post("/v1/setpoints", json={"power_mw": 7.0}, headers=AUTH)
@@ -227,7 +278,9 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
         assert view["reference_source"] == "absolute" and view["tick"] > before["FarmState"]
         api_after = _metric_counts(http.get("/metrics").text)
     # the API's live counters: exactly the hostile farm states, by reason
-    api_delta = {k: api_after.get(k, 0) - api_before.get(k, 0) for k in api_after if k != "accepted"}
+    api_delta = {
+        k: api_after.get(k, 0) - api_before.get(k, 0) for k in api_after if k != "accepted"
+    }
     assert {k: v for k, v in api_delta.items() if v} == dict(expected["tso_api"])
     assert api_after["accepted"] > api_before["accepted"]
 
@@ -241,10 +294,15 @@ def test_every_service_drops_counts_and_logs_hostile_input_and_keeps_its_loop(
             continue  # counted live above
         final = next(e for e in events if e["event"] in ("finished", "stopped"))
         counts = final["bus"] if name == "telemetry" else final["decoder"]
-        rejected = {k: v for k, v in counts.items() if k not in ("accepted", "queue_overflows") and v}
+        rejected = {
+            k: v for k, v in counts.items() if k not in ("accepted", "queue_overflows") and v
+        }
         assert rejected == dict(expected[name]), name
         assert counts["accepted"] > 0, name
         log = processes.stderr(process)
         for reason in expected[name]:
-            assert re.search(rf"dropped payload on windfarm/{farm_id}/\S+: {reason}\b", log), (name, reason)
+            assert re.search(rf"dropped payload on windfarm/{farm_id}/\S+: {reason}\b", log), (
+                name,
+                reason,
+            )
     assert not expected["agent-T1"]  # the control: nothing was sent to T1's keys

@@ -15,9 +15,9 @@ import psutil
 import pytest
 
 from windfarm_apc.base import dtu10mw
-from windfarm_apc.tools import launcher
-from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.tools import launcher
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -29,9 +29,19 @@ def _start_up(processes, *args: str) -> subprocess.Popen:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     # the TSO API and telemetry have their own tests of `up` (tests/test_tso_system.py,
     # tests/test_telemetry.py); the text format's (for people) are in tests/test_terminal.py
-    return processes.python_module("windfarm_apc.tools.cli", "up", "--router-listen", endpoint,
-                                   "--log-level", "WARNING", "--no-api", "--no-telemetry",
-                                   "--log-format", "json", *args)
+    return processes.python_module(
+        "windfarm_apc.tools.cli",
+        "up",
+        "--router-listen",
+        endpoint,
+        "--log-level",
+        "WARNING",
+        "--no-api",
+        "--no-telemetry",
+        "--log-format",
+        "json",
+        *args,
+    )
 
 
 def _wait_for_lines(processes, process, predicate, timeout_s: float = 20.0) -> list[str]:
@@ -72,15 +82,20 @@ def test_up_starts_the_farm_restarts_a_dead_child_and_ctrl_c_stops_everything(pr
     # A child that dies is reported with its exit code and brought back.
     dead = pids["turbine-T2"][0]
     psutil.Process(dead).kill()
-    lines = _wait_for_lines(processes, up, lambda ls: len(_started(ls).get("turbine-T2", [])) == 2
-                            and _ready_count(ls) >= 6)
+    lines = _wait_for_lines(
+        processes,
+        up,
+        lambda ls: len(_started(ls).get("turbine-T2", [])) == 2 and _ready_count(ls) >= 6,
+    )
     assert any(f"turbine-T2 (pid {dead}) exited with code -9" in line for line in lines)
     assert any("restarting turbine-T2" in line for line in lines)
     every_pid = [pid for group in _started(lines).values() for pid in group]
 
     up.send_signal(signal.SIGINT)  # Ctrl-C
     assert up.wait(15.0) == 0
-    lines = _wait_for_lines(processes, up, lambda ls: any("nothing left running" in l for l in ls))
+    lines = _wait_for_lines(
+        processes, up, lambda ls: any("nothing left running" in line for line in ls)
+    )
     for pid in every_pid:
         alive = psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
         assert not alive, f"child {pid} survived the launcher"
@@ -101,10 +116,16 @@ def test_up_in_lockstep_runs_the_scenario_to_its_end_and_exits_0(processes) -> N
 
 
 def test_up_refuses_restart_in_lockstep_and_a_bad_scenario() -> None:
-    for args, said in ((["--lockstep", "--restart"], "real time only"),
-                       (["--scenario", "no-such-scenario"], "no-such-scenario")):
-        result = subprocess.run([PYTHON, "-m", "windfarm_apc.tools.cli", "up", *args],
-                                capture_output=True, text=True, timeout=60)
+    for args, said in (
+        (["--lockstep", "--restart"], "real time only"),
+        (["--scenario", "no-such-scenario"], "no-such-scenario"),
+    ):
+        result = subprocess.run(
+            [PYTHON, "-m", "windfarm_apc.tools.cli", "up", *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert result.returncode == 2, result.stderr
         assert said in result.stderr
 
@@ -121,7 +142,9 @@ def test_row_scenario_puts_n_turbines_5_diameters_apart_downwind() -> None:
     same = launcher.row_scenario(study, 3)
     assert same.alpha == study.alpha  # kept when it fits
     assert [t.x_m for t in same.turbines] == pytest.approx([t.x_m for t in study.turbines])
-    north = study.model_copy(update={"inflow": study.inflow.model_copy(update={"wind_direction_deg": 0.0})})
+    north = study.model_copy(
+        update={"inflow": study.inflow.model_copy(update={"wind_direction_deg": 0.0})}
+    )
     column = launcher.row_scenario(north, 2)  # wind from the north blows towards -y
     assert column.turbines[1].x_m == pytest.approx(0.0, abs=1e-6)
     assert column.turbines[1].y_m == pytest.approx(-spacing)
@@ -130,9 +153,14 @@ def test_row_scenario_puts_n_turbines_5_diameters_apart_downwind() -> None:
 
 
 def test_services_are_one_entry_each_and_share_the_plan() -> None:
-    plan = launcher.LaunchPlan(scenario="study-realtime", clock="lockstep",
-                               connect="tcp/127.0.0.1:7447", turbine_ids=("T1", "T2"),
-                               lockstep_timeout_s=3.0, extra_args=("--dt-s", "0.05"))
+    plan = launcher.LaunchPlan(
+        scenario="study-realtime",
+        clock="lockstep",
+        connect="tcp/127.0.0.1:7447",
+        turbine_ids=("T1", "T2"),
+        lockstep_timeout_s=3.0,
+        extra_args=("--dt-s", "0.05"),
+    )
     specs = launcher.farm_specs(plan)
     assert [s.name for s in specs] == ["plant", "turbine-T1", "turbine-T2", "farm-controller"]
     for spec in specs:
@@ -145,5 +173,8 @@ def test_services_are_one_entry_each_and_share_the_plan() -> None:
         assert argv[argv.index("--dt-s") + 1] == "0.05"
     assert specs[2].args[-2:] == ("--turbine-id", "T2")
     # A later service joins with one builder.
-    extra = [*launcher.SERVICES, lambda p: [launcher.ChildSpec("tso-api", "windfarm_apc_services.tso_api")]]
+    extra = [
+        *launcher.SERVICES,
+        lambda p: [launcher.ChildSpec("tso-api", "windfarm_apc_services.tso_api")],
+    ]
     assert [s.name for s in launcher.farm_specs(plan, extra)][-1] == "tso-api"

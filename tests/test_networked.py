@@ -10,12 +10,12 @@ import pytest
 from conftest import assert_same_trace
 
 from windfarm_apc.base import runtime
-from windfarm_apc.tools import networked
-from windfarm_apc.tools.networked import run_networked
 from windfarm_apc.base.scenario import load_scenario
-from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc.base.trace import sort_trace
+from windfarm_apc.tools import networked
 from windfarm_apc.tools.launcher import LaunchPlan
+from windfarm_apc.tools.networked import run_networked
+from windfarm_apc.tools.simulator import run_in_process
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -42,16 +42,25 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     assert run["deadline_misses"] == {"total": 0, "per_turbine": dict.fromkeys(TURBINES, 0)}
     # readings and statuses of every tick and of the closing tick, a farm state per tick
     n = scenario.n_turbines
-    assert run["recorder"]["decoder"]["accepted"] == (scenario.n_ticks + 1) * 2 * n + scenario.n_ticks
+    assert (
+        run["recorder"]["decoder"]["accepted"] == (scenario.n_ticks + 1) * 2 * n + scenario.n_ticks
+    )
 
 
-def _farm(make_farm, endpoint: str, farm_id: str, clock: str, turbines, *extra: str,
-          plant_args=(), **plan):
+def _farm(
+    make_farm, endpoint: str, farm_id: str, clock: str, turbines, *extra: str, plant_args=(), **plan
+):
     """The launcher's plant, agents of ``turbines`` and farm controller of the default scenario
     (started, not waited for)."""
-    plan = LaunchPlan(scenario=runtime.DEFAULT_SCENARIO, clock=clock, connect=endpoint,
-                      turbine_ids=tuple(turbines), farm_id=farm_id,
-                      extra_args=("--zenoh-connect-timeout-ms", "5000", *extra), **plan)
+    plan = LaunchPlan(
+        scenario=runtime.DEFAULT_SCENARIO,
+        clock=clock,
+        connect=endpoint,
+        turbine_ids=tuple(turbines),
+        farm_id=farm_id,
+        extra_args=("--zenoh-connect-timeout-ms", "5000", *extra),
+        **plan,
+    )
     farm = make_farm(plan, extra_args={"plant": plant_args})
     for name in farm.specs:
         farm.start(name, wait_ready=False)
@@ -62,8 +71,9 @@ def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
     make_farm, router_endpoint, farm_id
 ) -> None:
     timeout_s = 1.5
-    farm = _farm(make_farm, router_endpoint, farm_id, "lockstep", ("T1", "T2"),
-                 lockstep_timeout_s=timeout_s)
+    farm = _farm(
+        make_farm, router_endpoint, farm_id, "lockstep", ("T1", "T2"), lockstep_timeout_s=timeout_s
+    )
     for name in farm.specs:
         farm.reader(name).wait_for_event("ready", 15.0)
     ready_s = time.monotonic()
@@ -82,7 +92,9 @@ def test_lockstep_with_an_agent_missing_fails_within_the_timeout_naming_it(
     # The agents that were there notice the plant leave and fail too: nothing hangs.
     for turbine_id in ("T1", "T2"):
         assert farm.process(f"turbine-{turbine_id}").wait(2 * timeout_s + 5.0) == 1
-        assert farm.reader(f"turbine-{turbine_id}").wait_for_event("failed", 1.0)["missing"] == ["plant"]
+        assert farm.reader(f"turbine-{turbine_id}").wait_for_event("failed", 1.0)["missing"] == [
+            "plant"
+        ]
 
 
 def test_run_networked_fails_naming_the_turbine_that_never_answered() -> None:
@@ -113,8 +125,16 @@ def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
 ) -> None:
     dt_s, ticks = 0.05, 40
     # The plant waits (up to --startup-wait-s) for everyone to be live, then keeps time.
-    farm = _farm(make_farm, router_endpoint, farm_id, "realtime", TURBINES, "--dt-s", str(dt_s),
-                 plant_args=("--stop-after-ticks", str(ticks)))
+    farm = _farm(
+        make_farm,
+        router_endpoint,
+        farm_id,
+        "realtime",
+        TURBINES,
+        "--dt-s",
+        str(dt_s),
+        plant_args=("--stop-after-ticks", str(ticks)),
+    )
     assert farm.process("plant").wait(30.0) == 0
     finished = farm.reader("plant").wait_for_event("finished", 1.0)
     assert finished["ticks"] == ticks

@@ -56,9 +56,12 @@ def test_greedy_case_makes_about_what_the_les_made(at_10_mw):
     assert all(t["saturated_fraction"] == 1.0 for t in at_10_mw[4]["turbines"].values())
 
 
-@pytest.mark.xfail(strict=True, reason="not reproduced on our plant: in the Gaussian wake model "
-                   "derating the upstream turbine loses more power than the downstream ones gain, "
-                   "so case 3 ends as saturated as the others (README, 'Table 3')")
+@pytest.mark.xfail(
+    strict=True,
+    reason="not reproduced on our plant: in the Gaussian wake model "
+    "derating the upstream turbine loses more power than the downstream ones gain, "
+    "so case 3 ends as saturated as the others (README, 'Table 3')",
+)
 def test_alpha_favouring_downstream_turbines_saturates_less_than_favouring_upstream(at_10_mw):
     def saturated(case):
         return np.mean([t["saturated_fraction"] for t in at_10_mw[case]["turbines"].values()])
@@ -70,7 +73,8 @@ def test_paper_command_writes_table_and_figures(tmp_path):
     assert main(["paper", "--out", str(tmp_path), "--duration", "400"]) == 0
     entries = json.loads((tmp_path / "table3.json").read_text())
     assert sorted((e["case"], e["ti"]) for e in entries) == sorted(
-        (c, ti) for c in range(5) for ti in (0.0, 0.05))
+        (c, ti) for c in range(5) for ti in (0.0, 0.05)
+    )
     for e in entries:
         assert len(e["mean_thrust_n"]) == 3 and len(e["saturated_fraction"]) == 3
         assert np.isfinite(e["mean_power_mw"]) and e["rms_error_mw"] >= 0.0

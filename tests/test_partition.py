@@ -83,7 +83,9 @@ class Hosts:
         for role, (router_if, host_if, router_addr, host_addr) in self.links.items():
             host = self.ns[role]
             # the pair is made inside the router's namespace, one end moved to the host's
-            self.run(router, "ip", "link", "add", router_if, "type", "veth", "peer", "name", host_if)
+            self.run(
+                router, "ip", "link", "add", router_if, "type", "veth", "peer", "name", host_if
+            )
             self.run(router, "ip", "link", "set", host_if, "netns", host)
             self.run(router, "ip", "addr", "add", f"{router_addr}/24", "dev", router_if)
             self.run(router, "ip", "link", "set", router_if, "up")
@@ -91,8 +93,9 @@ class Hosts:
             self.run(host, "ip", "link", "set", host_if, "up")
 
     def run(self, ns: str, *command: str) -> None:
-        result = subprocess.run(["ip", "netns", "exec", ns, *command], capture_output=True,
-                                text=True, timeout=10)
+        result = subprocess.run(
+            ["ip", "netns", "exec", ns, *command], capture_output=True, text=True, timeout=10
+        )
         if result.returncode != 0:
             raise RuntimeError(f"in {ns}: {' '.join(command)}: {result.stderr.strip()}")
 
@@ -101,7 +104,9 @@ class Hosts:
         self.run(self.ns[role], "ip", "link", "set", self.links[role][1], "up" if up else "down")
 
     def endpoint(self, role: str) -> str:
-        return f"tcp/{self.links[role][2]}:{PORT}" if role in self.links else f"tcp/127.0.0.1:{PORT}"
+        return (
+            f"tcp/{self.links[role][2]}:{PORT}" if role in self.links else f"tcp/127.0.0.1:{PORT}"
+        )
 
     def remove(self) -> list[str]:
         problems = []
@@ -118,9 +123,14 @@ class Child:
 
     def __init__(self, ns: str, args: list[str]) -> None:
         self.process = subprocess.Popen(
-            ["ip", "netns", "exec", ns, PYTHON, *args], cwd=REPO_ROOT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            ["ip", "netns", "exec", ns, PYTHON, *args],
+            cwd=REPO_ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
         self.events: list[tuple[float, dict]] = []
         self._changed = threading.Condition()
         self._thread = threading.Thread(target=self._pump, daemon=True)
@@ -176,7 +186,11 @@ def _settled_after(watcher: Child, t0: float, timeout_s: float, hold_s: float = 
         for record in watcher.between(t0, 1e18):
             if "error_w" not in record:
                 continue
-            if abs(record["error_w"]) > TRACKING_BOUND_W or record["offline"] or not record["complete"]:
+            if (
+                abs(record["error_w"]) > TRACKING_BOUND_W
+                or record["offline"]
+                or not record["complete"]
+            ):
                 since = None
             elif since is None:
                 since = record
@@ -219,7 +233,9 @@ def states(records: list[dict]) -> list[dict]:
 
 
 def figure(name: str, **values: float) -> None:
-    print("FAULT FIGURE " + json.dumps({"fault": name, **{k: round(v, 3) for k, v in values.items()}}))
+    print(
+        "FAULT FIGURE " + json.dumps({"fault": name, **{k: round(v, 3) for k, v in values.items()}})
+    )
 
 
 def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_path) -> None:
@@ -233,21 +249,58 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
         return child
 
     def service(role: str, module: str, *extra: str) -> Child:
-        return start(role, "-m", module, "--scenario", str(scenario), "--clock", "realtime",
-                     "--farm-id", farm_id, "--zenoh-connect", hosts.endpoint(role),
-                     "--zenoh-connect-timeout-ms", "10000", "--lease-ms", str(LEASE_MS),
-                     "--log-level", "WARNING", *extra)
+        return start(
+            role,
+            "-m",
+            module,
+            "--scenario",
+            str(scenario),
+            "--clock",
+            "realtime",
+            "--farm-id",
+            farm_id,
+            "--zenoh-connect",
+            hosts.endpoint(role),
+            "--zenoh-connect-timeout-ms",
+            "10000",
+            "--lease-ms",
+            str(LEASE_MS),
+            "--log-level",
+            "WARNING",
+            *extra,
+        )
 
     try:
-        router = start("router", "-m", "windfarm_apc.tools.cli", "router", "--listen",
-                       f"tcp/0.0.0.0:{PORT}", "--lease-ms", str(LEASE_MS))
+        router = start(
+            "router",
+            "-m",
+            "windfarm_apc.tools.cli",
+            "router",
+            "--listen",
+            f"tcp/0.0.0.0:{PORT}",
+            "--lease-ms",
+            str(LEASE_MS),
+        )
         router.wait_for(lambda r: r.get("event") == "ready", 15.0, "the router")
         watcher = start("router", __file__, "watch", hosts.endpoint("router"), farm_id)
         plant = service("router", "windfarm_apc_services.plant")
-        agents = {t: service("agent" if t == "T2" else "router", "windfarm_apc_services.turbine_agent",
-                             "--turbine-id", t, "--demand-hold-s", str(DEMAND_HOLD_S))
-                  for t in ("T1", "T2", "T3")}
-        fc = service("fc", "windfarm_apc_services.farm_controller", "--status-max-age-s", str(STATUS_MAX_AGE_S))
+        agents = {
+            t: service(
+                "agent" if t == "T2" else "router",
+                "windfarm_apc_services.turbine_agent",
+                "--turbine-id",
+                t,
+                "--demand-hold-s",
+                str(DEMAND_HOLD_S),
+            )
+            for t in ("T1", "T2", "T3")
+        }
+        fc = service(
+            "fc",
+            "windfarm_apc_services.farm_controller",
+            "--status-max-age-s",
+            str(STATUS_MAX_AGE_S),
+        )
         for child in (plant, *agents.values(), fc):
             child.wait_for(lambda r: r.get("event") == "ready", 30.0, "a service ready")
         _settled_after(watcher, 0.0, 60.0)
@@ -255,10 +308,12 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
         # -- T2 cut off: no FIN, no RST; the statuses stop, then the lease expires
         t_cut = time.monotonic()
         hosts.set_link("agent", up=False)
-        t_off, _ = watcher.wait_for(lambda r: "T2" in r.get("offline", ()), 10.0, "T2 offline",
-                                    t_cut)
-        t_token, _ = watcher.wait_for(lambda r: "T2" not in r.get("live", ("T2",)), 10.0,
-                                      "T2's token gone", t_cut)
+        t_off, _ = watcher.wait_for(
+            lambda r: "T2" in r.get("offline", ()), 10.0, "T2 offline", t_cut
+        )
+        t_token, _ = watcher.wait_for(
+            lambda r: "T2" not in r.get("live", ("T2",)), 10.0, "T2's token gone", t_cut
+        )
         assert t_off - t_cut < STATUS_MAX_AGE_S + 1.0  # its status too old: out of the loop
         assert t_token - t_cut < LEASE_MS / 1000 + 1.5  # the router's lease on T2's link
         time.sleep(3.0)  # the plant holds T2's commands: the farm keeps its reference
@@ -272,29 +327,43 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
         rejoin = states(watcher.between(t_heal, t_settled))
         assert max(abs(r["error_w"]) for r in rejoin) < 2 * TRACKING_BOUND_W
         assert agents["T2"].process.poll() is None  # nobody restarted it
-        figure("agent link cut (veth down)", offline_s=t_off - t_cut, token_lost_s=t_token - t_cut,
-               rejoined_after_heal_s=t_back - t_heal, settled_after_heal_s=t_settled - t_heal)
+        figure(
+            "agent link cut (veth down)",
+            offline_s=t_off - t_cut,
+            token_lost_s=t_token - t_cut,
+            rejoined_after_heal_s=t_back - t_heal,
+            settled_after_heal_s=t_settled - t_heal,
+        )
 
         # -- the farm controller cut off: the agents hold, then the fallback; it resumes
         last = states(watcher.between(0.0, 1e18))[-1]
         t_cut = time.monotonic()
         hosts.set_link("fc", up=False)
-        t_fallback, _ = watcher.wait_for(lambda r: r.get("demand_source") == "fallback-last",
-                                            DEMAND_HOLD_S + 5.0, "the agents' fallback", t_cut)
+        t_fallback, _ = watcher.wait_for(
+            lambda r: r.get("demand_source") == "fallback-last",
+            DEMAND_HOLD_S + 5.0,
+            "the agents' fallback",
+            t_cut,
+        )
         assert DEMAND_HOLD_S - 0.5 < t_fallback - t_cut < DEMAND_HOLD_S + 2.0
         time.sleep(1.0)
         t_heal = time.monotonic()
         hosts.set_link("fc", up=True)
-        t_first, first = watcher.wait_for(lambda r: "error_w" in r, 20.0, "a state after the heal",
-                                          t_heal)
+        t_first, first = watcher.wait_for(
+            lambda r: "error_w" in r, 20.0, "a state after the heal", t_heal
+        )
         assert abs(first["total_w"] - last["total_w"]) < TRACKING_BOUND_W  # held meanwhile
         t_settled = _settled_after(watcher, t_first, 30.0)
         resumed = states(watcher.between(t_first, t_settled))
         assert max(abs(r["error_w"]) for r in resumed) < 2 * TRACKING_BOUND_W
         assert fc.process.poll() is None
-        figure("farm controller link cut (veth down)", cut_s=t_heal - t_cut,
-               agents_fallback_after_s=t_fallback - t_cut,
-               first_state_after_heal_s=t_first - t_heal, settled_after_heal_s=t_settled - t_heal)
+        figure(
+            "farm controller link cut (veth down)",
+            cut_s=t_heal - t_cut,
+            agents_fallback_after_s=t_fallback - t_cut,
+            first_state_after_heal_s=t_first - t_heal,
+            settled_after_heal_s=t_settled - t_heal,
+        )
     finally:
         for child in reversed(children):
             child.stop()
@@ -306,10 +375,10 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
 def _watch(endpoint: str, farm_id: str) -> int:
     """Print one JSON line per FarmState, and one per change of a turbine's demand source
     (run inside the router's namespace)."""
-    from windfarm_apc.base.zenoh_config import zenoh_config
-    from windfarm_apc.base.runtime import ServiceRunner
     from windfarm_apc.base.bus import Bus
     from windfarm_apc.base.protocol import FarmState, TurbineStatus
+    from windfarm_apc.base.runtime import ServiceRunner
+    from windfarm_apc.base.zenoh_config import zenoh_config
 
     config = zenoh_config("client", [endpoint], connect_timeout_ms=10_000, lease_ms=LEASE_MS)
     sources: dict[str, str | None] = {}
@@ -323,15 +392,34 @@ def _watch(endpoint: str, farm_id: str) -> int:
             if isinstance(state, TurbineStatus):
                 if sources.get(state.turbine_id, "") != state.demand_source:
                     sources[state.turbine_id] = state.demand_source
-                    print(json.dumps({"t": time.monotonic(), "turbine": state.turbine_id,
-                                      "demand_source": state.demand_source,
-                                      "p_dem_w": state.p_dem_w}), flush=True)
+                    print(
+                        json.dumps(
+                            {
+                                "t": time.monotonic(),
+                                "turbine": state.turbine_id,
+                                "demand_source": state.demand_source,
+                                "p_dem_w": state.p_dem_w,
+                            }
+                        ),
+                        flush=True,
+                    )
                 continue
-            print(json.dumps({"t": time.monotonic(), "tick": state.tick, "time_s": state.time_s,
-                              "error_w": state.error_w, "total_w": state.total_power_w,
-                              "reference_w": state.reference_w, "live": list(state.live_turbines),
-                              "offline": list(state.offline_turbines),
-                              "complete": state.measurement_complete}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "t": time.monotonic(),
+                        "tick": state.tick,
+                        "time_s": state.time_s,
+                        "error_w": state.error_w,
+                        "total_w": state.total_power_w,
+                        "reference_w": state.reference_w,
+                        "live": list(state.live_turbines),
+                        "offline": list(state.offline_turbines),
+                        "complete": state.measurement_complete,
+                    }
+                ),
+                flush=True,
+            )
     return 0
 
 

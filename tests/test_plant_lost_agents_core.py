@@ -10,13 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from windfarm_apc_services.plant.lost_agents import LostAgentEvent, LostAgents
-from windfarm_apc.base.turbine_controller import PowerTrackingController
 from windfarm_apc.base import dtu10mw
-from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.base.factories import build_turbine_controller, turbine_controller_params
-from windfarm_apc_services.plant.factories import build_plant
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.turbine_controller import PowerTrackingController
 from windfarm_apc.tools.simulator import measurements
+from windfarm_apc_services.plant.factories import build_plant
+from windfarm_apc_services.plant.lost_agents import LostAgentEvent, LostAgents
 
 START_S = 500.0  # any monotonic clock
 TIMEOUT_S = 1.0
@@ -31,8 +31,12 @@ def scenario():
 
 
 def lost_agents(scenario, policy: str = "hold", **overrides) -> LostAgents:
-    options = dict(timeout_s=TIMEOUT_S, hold_s=HOLD_S,
-                   controller_params=turbine_controller_params(scenario), start_s=START_S)
+    options = dict(
+        timeout_s=TIMEOUT_S,
+        hold_s=HOLD_S,
+        controller_params=turbine_controller_params(scenario),
+        start_s=START_S,
+    )
     return LostAgents(scenario.n_turbines, policy, **{**options, **overrides})
 
 
@@ -44,9 +48,12 @@ class Farm:
         self.plant = build_plant(scenario)
         self.dt_s = scenario.plant.dt_s
         self.sensors = self.plant.sensors()
-        self.agents = [build_turbine_controller(scenario, self.sensors.generator_speed_rad_s[i],
-                                                self.sensors.pitch_deg[i])
-                       for i in range(scenario.n_turbines)]
+        self.agents = [
+            build_turbine_controller(
+                scenario, self.sensors.generator_speed_rad_s[i], self.sensors.pitch_deg[i]
+            )
+            for i in range(scenario.n_turbines)
+        ]
         self.lost = lost
         self.p_dem_w = p_dem_w
         self.k = 0  # ticks since the start
@@ -72,8 +79,13 @@ class Farm:
         trace = []
         for _ in range(round(seconds / self.dt_s)):
             self.tick(**kwargs)
-            trace.append((float(self.pitch[0]), float(self.torque[0]),
-                          float(self.sensors.generator_power_w[0])))
+            trace.append(
+                (
+                    float(self.pitch[0]),
+                    float(self.torque[0]),
+                    float(self.sensors.generator_power_w[0]),
+                )
+            )
         return trace
 
 
@@ -96,7 +108,8 @@ def test_a_lost_token_takes_a_turbine_offline_at_once(scenario) -> None:
 
 
 def test_a_silent_agent_goes_offline_after_the_timeout_and_the_start_counts_as_a_command(
-        scenario) -> None:
+    scenario,
+) -> None:
     lost = lost_agents(scenario)
     sensors = build_plant(scenario).sensors()
     pitch, torque = np.full(3, 2.0), np.full(3, 5e4)
@@ -107,14 +120,16 @@ def test_a_silent_agent_goes_offline_after_the_timeout_and_the_start_counts_as_a
     assert lost.online == [True] * 3
     lost.step(START_S + TIMEOUT_S + 0.01, 0.1, ALIVE, sensors, pitch, torque)
     assert lost.online == [False, True, True]
-    assert lost.pop_events() == [LostAgentEvent("offline", 0, START_S + TIMEOUT_S + 0.01,
-                                                token_lost=False)]
+    assert lost.pop_events() == [
+        LostAgentEvent("offline", 0, START_S + TIMEOUT_S + 0.01, token_lost=False)
+    ]
     lost.step(START_S + 1.6, 0.1, ALIVE, sensors, pitch, torque)  # T2 silent since 0.5 s
     assert lost.online == [False, False, True] and lost.went_offline == [1, 1, 0]
 
 
 def test_the_turbine_comes_back_online_on_its_agents_first_command_with_a_live_token(
-        scenario) -> None:
+    scenario,
+) -> None:
     lost = lost_agents(scenario, "stop", hold_s=0.0)
     sensors = build_plant(scenario).sensors()
     pitch = np.array(sensors.pitch_deg, dtype=float)
@@ -149,8 +164,9 @@ def test_bad_arguments_name_the_field(scenario) -> None:
         lost_agents(scenario, hold_s=-1.0)
     lost = lost_agents(scenario)
     with pytest.raises(ValueError, match="agent_alive"):
-        lost.step(START_S, 0.1, [True, True], build_plant(scenario).sensors(), np.zeros(3),
-                  np.zeros(3))
+        lost.step(
+            START_S, 0.1, [True, True], build_plant(scenario).sensors(), np.zeros(3), np.zeros(3)
+        )
 
 
 # ---------------------------------------------------------------------------- policies
@@ -158,7 +174,8 @@ def test_bad_arguments_name_the_field(scenario) -> None:
 
 @pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
 def test_an_offline_turbine_holds_its_commands_for_the_hold_time_then_its_policy(
-        scenario, policy) -> None:
+    scenario, policy
+) -> None:
     hold_s = 5.05  # between two ticks: no rounding of the clock decides
     farm = Farm(scenario, lost_agents(scenario, policy, hold_s=hold_s), p_dem_w=3e6)
     farm.run(40.0)  # every agent tracking 3 MW

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from windfarm_apc.base import protocol
 from tests.support.messages import example_messages
+from windfarm_apc.base import protocol
 from windfarm_apc.base.protocol import (
     MESSAGE_TYPES,
     ActuatorCommand,
@@ -89,7 +89,9 @@ def test_ids_from_keys() -> None:
     assert protocol.turbine_id_from_key("windfarm/farm1/plant/turbine/T7/sensors") == "T7"
     assert protocol.turbine_id_from_key("windfarm/farm1/turbine/WT_10/status") == "WT_10"
     assert protocol.turbine_id_from_key("windfarm/farm1/alive/turbine/T2") == "T2"
-    assert protocol.turbine_id_from_key("windfarm/turbine/turbine/T2/demand") == "T2"  # farm named turbine
+    assert (
+        protocol.turbine_id_from_key("windfarm/turbine/turbine/T2/demand") == "T2"
+    )  # farm named turbine
     assert protocol.turbine_id_from_key("windfarm/farm1/farm/state") is None
     assert protocol.turbine_id_from_key("windfarm/farm1/alive/farm_controller") is None
     assert protocol.turbine_id_from_key("other/farm1/turbine/T1/status") is None
@@ -147,7 +149,14 @@ def test_models_are_strict_and_frozen() -> None:
         with pytest.raises(ValidationError, match="finite"):
             TurbineDemand(farm_id=FARM, tick=1, time_s=0.1, turbine_id="T1", p_dem_w=bad)
         with pytest.raises(ValidationError, match="finite"):
-            ActuatorCommand(farm_id=FARM, tick=1, time_s=0.1, turbine_id="T1", pitch_deg=bad, generator_torque_n_m=0.0)
+            ActuatorCommand(
+                farm_id=FARM,
+                tick=1,
+                time_s=0.1,
+                turbine_id="T1",
+                pitch_deg=bad,
+                generator_torque_n_m=0.0,
+            )
     with pytest.raises(ValidationError, match="greater than or equal"):
         TurbineDemand(farm_id=FARM, tick=-1, time_s=0.1, turbine_id="T1", p_dem_w=1.0)
     with pytest.raises(ValidationError, match="greater than or equal"):
@@ -187,7 +196,9 @@ non_negative = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
     tick=st.integers(min_value=0, max_value=2**53),
     time_s=non_negative,
 )
-def test_floats_round_trip_bit_for_bit(wind, rotor, pitch, torque, power, available, tick, time_s) -> None:
+def test_floats_round_trip_bit_for_bit(
+    wind, rotor, pitch, torque, power, available, tick, time_s
+) -> None:
     reading = SensorReading(
         farm_id=FARM,
         tick=tick,
@@ -215,7 +226,14 @@ def test_floats_round_trip_bit_for_bit(wind, rotor, pitch, torque, power, availa
 
 
 def _demand_payload(**changes) -> bytes:
-    fields = {"farm_id": FARM, "tick": 4, "time_s": 0.4, "sent_wall_time_s": 1.0, "turbine_id": "T1", "p_dem_w": 3e6}
+    fields = {
+        "farm_id": FARM,
+        "tick": 4,
+        "time_s": 0.4,
+        "sent_wall_time_s": 1.0,
+        "turbine_id": "T1",
+        "p_dem_w": 3e6,
+    }
     fields.update(changes)
     return json.dumps(fields).encode()
 
@@ -226,19 +244,69 @@ HOSTILE = [
     ("empty", protocol.TurbineDemand.key(FARM, "T1"), b"", "not_json"),
     ("truncated json", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload()[:-5], "not_json"),
     ("json array", protocol.TurbineDemand.key(FARM, "T1"), b"[1, 2, 3]", "invalid"),
-    ("string for float", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w="3e6"), "invalid"),
-    ("bool for float", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=True), "invalid"),
+    (
+        "string for float",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload(p_dem_w="3e6"),
+        "invalid",
+    ),
+    (
+        "bool for float",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload(p_dem_w=True),
+        "invalid",
+    ),
     ("float for int", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(tick=4.0), "invalid"),
     ("NaN", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=math.nan), "invalid"),
-    ("Infinity", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=math.inf), "invalid"),
-    ("overflow to inf", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload().replace(b"3000000.0", b"1e999"), "invalid"),
-    ("negative demand", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(p_dem_w=-1.0), "invalid"),
-    ("missing field", protocol.TurbineDemand.key(FARM, "T1"), json.dumps({"farm_id": FARM, "tick": 1}).encode(), "invalid"),
+    (
+        "Infinity",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload(p_dem_w=math.inf),
+        "invalid",
+    ),
+    (
+        "overflow to inf",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload().replace(b"3000000.0", b"1e999"),
+        "invalid",
+    ),
+    (
+        "negative demand",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload(p_dem_w=-1.0),
+        "invalid",
+    ),
+    (
+        "missing field",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        json.dumps({"farm_id": FARM, "tick": 1}).encode(),
+        "invalid",
+    ),
     ("extra field", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(evil=1), "invalid"),
-    ("huge", protocol.TurbineDemand.key(FARM, "T1"), b" " * (protocol.MAX_PAYLOAD_BYTES + 1), "too_large"),
-    ("payload of another farm", protocol.TurbineDemand.key(FARM, "T1"), _demand_payload(farm_id="farm2"), "wrong_farm"),
-    ("key of another farm", protocol.TurbineDemand.key("farm2", "T1"), _demand_payload(), "wrong_farm"),
-    ("another turbine's id", protocol.TurbineDemand.key(FARM, "T2"), _demand_payload(turbine_id="T1"), "wrong_turbine"),
+    (
+        "huge",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        b" " * (protocol.MAX_PAYLOAD_BYTES + 1),
+        "too_large",
+    ),
+    (
+        "payload of another farm",
+        protocol.TurbineDemand.key(FARM, "T1"),
+        _demand_payload(farm_id="farm2"),
+        "wrong_farm",
+    ),
+    (
+        "key of another farm",
+        protocol.TurbineDemand.key("farm2", "T1"),
+        _demand_payload(),
+        "wrong_farm",
+    ),
+    (
+        "another turbine's id",
+        protocol.TurbineDemand.key(FARM, "T2"),
+        _demand_payload(turbine_id="T1"),
+        "wrong_turbine",
+    ),
     ("status key", protocol.TurbineStatus.key(FARM, "T1"), _demand_payload(), "wrong_key"),
     ("wildcard key", protocol.TurbineDemand.key_all(FARM), _demand_payload(), "wrong_key"),
 ]
@@ -288,14 +356,20 @@ def test_decoder_never_raises_on_random_bytes(payload: bytes) -> None:
 
 def test_decoder_logs_with_the_key_and_rate_limits(caplog) -> None:
     now = [100.0]
-    decoder = Decoder(FARM, log_interval_s=5.0, clock=lambda: now[0], log=logging.getLogger("t.decoder"))
+    decoder = Decoder(
+        FARM, log_interval_s=5.0, clock=lambda: now[0], log=logging.getLogger("t.decoder")
+    )
     key = protocol.TurbineDemand.key(FARM, "T1")
     with caplog.at_level(logging.WARNING, logger="t.decoder"):
         for _ in range(10):
             decoder.decode(TurbineDemand, key, b"garbage")
         assert len(caplog.records) == 1
-        assert key in caplog.records[0].getMessage() and "not_json" in caplog.records[0].getMessage()
-        decoder.decode(TurbineDemand, protocol.TurbineDemand.key(FARM, "T2"), _demand_payload())  # another reason: logged
+        assert (
+            key in caplog.records[0].getMessage() and "not_json" in caplog.records[0].getMessage()
+        )
+        decoder.decode(
+            TurbineDemand, protocol.TurbineDemand.key(FARM, "T2"), _demand_payload()
+        )  # another reason: logged
         assert len(caplog.records) == 2
         now[0] += 5.0
         decoder.decode(TurbineDemand, key, b"garbage")

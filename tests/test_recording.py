@@ -14,8 +14,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from windfarm_apc_services.telemetry import recording
 from windfarm_apc.base import trace
+from windfarm_apc_services.telemetry import recording
 from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter, read_run_trace, trace_gaps
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -23,15 +23,38 @@ IDS = ("T1", "T2", "T3")
 
 
 def tick_rows(tick: int, ids=IDS) -> list[tuple]:
-    rows = [trace.turbine_row(tick, tick * 0.1, i, p_dem_w=1e6 * (k + 1), p_gen_w=1e6 * k + tick,
-                              saturated=bool(tick % 2), mode="tracking", pitch_deg=0.5,
-                              rotor_speed_rad_s=0.8, rotor_wind_speed_m_s=8.0 + k,
-                              generator_torque_n_m=5e6, thrust_n=6e5, available_power_w=4e6)
-            for k, i in enumerate(ids)]
-    rows.append(trace.farm_row(tick, tick * 0.1, reference_w=1e7, total_p_dem_w=6e6,
-                               total_p_gen_w=3e6 + 3 * tick, total_available_power_w=1.2e7,
-                               total_thrust_n=1.8e6, error_w=7e6, integrator_w=tick * 10.0,
-                               n_saturated=tick % 2 * 3))
+    rows = [
+        trace.turbine_row(
+            tick,
+            tick * 0.1,
+            i,
+            p_dem_w=1e6 * (k + 1),
+            p_gen_w=1e6 * k + tick,
+            saturated=bool(tick % 2),
+            mode="tracking",
+            pitch_deg=0.5,
+            rotor_speed_rad_s=0.8,
+            rotor_wind_speed_m_s=8.0 + k,
+            generator_torque_n_m=5e6,
+            thrust_n=6e5,
+            available_power_w=4e6,
+        )
+        for k, i in enumerate(ids)
+    ]
+    rows.append(
+        trace.farm_row(
+            tick,
+            tick * 0.1,
+            reference_w=1e7,
+            total_p_dem_w=6e6,
+            total_p_gen_w=3e6 + 3 * tick,
+            total_available_power_w=1.2e7,
+            total_thrust_n=1.8e6,
+            error_w=7e6,
+            integrator_w=tick * 10.0,
+            n_saturated=tick % 2 * 3,
+        )
+    )
     return rows
 
 
@@ -136,10 +159,22 @@ def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path)
     stderr_path = tmp_path / "simulate.err"  # a file: a pipe read only on failure could fill up
     with open(stderr_path, "wb") as stderr:
         process = subprocess.Popen(
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5",
-             "--duration", "3600", "--out", str(out)],
-            cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=stderr,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            [
+                sys.executable,
+                "-m",
+                "windfarm_apc.tools.cli",
+                "simulate",
+                "paper-case1-ti5",
+                "--duration",
+                "3600",
+                "--out",
+                str(out),
+            ],
+            cwd=REPO_ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
     try:
         parts_dir = out / recording.PARTS_DIR
         deadline = time.monotonic() + 60.0
@@ -168,8 +203,10 @@ def test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush(tmp_path)
     farm = trace.farm_series(table, "available_power_w")
     turbines = sum(trace.turbine_series(table, i, "available_power_w") for i in IDS)
     assert abs(farm - turbines).max() < 1e-6 * farm.max()
-    print(f"killed after {n_ticks} ticks ({n_ticks * 0.1:.0f} s simulated) kept in "
-          f"{len(list((out / recording.PARTS_DIR).glob('part-*.parquet')))} parts")
+    print(
+        f"killed after {n_ticks} ticks ({n_ticks * 0.1:.0f} s simulated) kept in "
+        f"{len(list((out / recording.PARTS_DIR).glob('part-*.parquet')))} parts"
+    )
 
 
 class ListBus:
@@ -200,15 +237,17 @@ def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> 
     scenario = load_scenario("paper-case1-ti5").with_overrides(duration_s=10.0)
     table = run_in_process(scenario).trace
     bus = ListBus()
-    drain = recording.BusTraceRecorder(bus, ChunkedTraceWriter(tmp_path, flush_interval_s=0.0),
-                                       poll_s=0.01)
+    drain = recording.BusTraceRecorder(
+        bus, ChunkedTraceWriter(tmp_path, flush_interval_s=0.0), poll_s=0.01
+    )
     ticks = messages_by_tick(table, "farm1")
     for messages in ticks[:50]:
         bus.feed(messages)
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:  # every tick fed is complete: all on disk soon
         if (tmp_path / recording.PARTS_DIR).exists() and any(
-                (tmp_path / recording.PARTS_DIR).glob("part-*.parquet")):
+            (tmp_path / recording.PARTS_DIR).glob("part-*.parquet")
+        ):
             on_disk = read_run_trace(tmp_path)
             if on_disk["tick"].to_pylist()[-1] == 48:  # 49 waits for the statuses of 50
                 break
@@ -227,10 +266,23 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     """SIGKILL a real ``windfarm-apc simulate --networked``: its recorder's parts are complete."""
     out = tmp_path / "net"
     process = subprocess.Popen(
-        [sys.executable, "-m", "windfarm_apc.tools.cli", "simulate", "paper-case1-ti5", "--networked",
-         "--duration", "600", "--out", str(out)],
-        cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            sys.executable,
+            "-m",
+            "windfarm_apc.tools.cli",
+            "simulate",
+            "paper-case1-ti5",
+            "--networked",
+            "--duration",
+            "600",
+            "--out",
+            str(out),
+        ],
+        cwd=REPO_ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         parts_dir = out / recording.PARTS_DIR
         deadline = time.monotonic() + 60.0
@@ -253,7 +305,8 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     from windfarm_apc.base.scenario import load_scenario
     from windfarm_apc.tools.simulator import run_in_process
 
-    local = trace.sort_trace(run_in_process(
-        load_scenario("paper-case1-ti5").with_overrides(duration_s=600.0)).trace)
+    local = trace.sort_trace(
+        run_in_process(load_scenario("paper-case1-ti5").with_overrides(duration_s=600.0)).trace
+    )
     assert local.slice(0, table.num_rows).equals(table)
     print(f"networked run killed after {gaps['last_tick'] + 1} ticks")

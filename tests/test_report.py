@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from windfarm_apc_services.telemetry import recording
-from windfarm_apc.tools import report
 from windfarm_apc.base import trace
+from windfarm_apc.tools import report
+from windfarm_apc_services.telemetry import recording
 from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -114,16 +114,37 @@ def _regulation_trace(lag_s: float, duration_s: float = 720.0, dt_s: float = 0.1
     response = reference_at(np.maximum(time_s - lag_s, 0.0))
     rows = trace.TraceBuffer()
     for k in range(n):
-        rows.append(trace.turbine_row(k, time_s[k], "T1", p_dem_w=reference[k],
-                                      p_gen_w=response[k], saturated=False, mode="tracking",
-                                      pitch_deg=1.0, rotor_speed_rad_s=0.9,
-                                      rotor_wind_speed_m_s=10.0, generator_torque_n_m=1e7,
-                                      thrust_n=8e5, available_power_w=1e7))
-        rows.append(trace.farm_row(k, time_s[k], reference_w=reference[k],
-                                   total_p_dem_w=reference[k], total_p_gen_w=response[k],
-                                   total_available_power_w=1e7, total_thrust_n=8e5,
-                                   error_w=reference[k] - response[k], integrator_w=0.0,
-                                   n_saturated=0))
+        rows.append(
+            trace.turbine_row(
+                k,
+                time_s[k],
+                "T1",
+                p_dem_w=reference[k],
+                p_gen_w=response[k],
+                saturated=False,
+                mode="tracking",
+                pitch_deg=1.0,
+                rotor_speed_rad_s=0.9,
+                rotor_wind_speed_m_s=10.0,
+                generator_torque_n_m=1e7,
+                thrust_n=8e5,
+                available_power_w=1e7,
+            )
+        )
+        rows.append(
+            trace.farm_row(
+                k,
+                time_s[k],
+                reference_w=reference[k],
+                total_p_dem_w=reference[k],
+                total_p_gen_w=response[k],
+                total_available_power_w=1e7,
+                total_thrust_n=8e5,
+                error_w=reference[k] - response[k],
+                integrator_w=0.0,
+                n_saturated=0,
+            )
+        )
     return rows.table(), base_w, capacity_w
 
 
@@ -147,11 +168,20 @@ def test_pjm_score_of_a_detected_regulation_reference(tmp_path) -> None:
     # given the true base and capacity, the score is that of the direct computation
     from windfarm_apc.base.pjm import pjm_score_from_series
 
-    given = report.write_report(tmp_path / "trace.parquet", tmp_path / "out2", rrd=False,
-                                base_mw=base_w / 1e6, capacity_mw=capacity_w / 1e6)
+    given = report.write_report(
+        tmp_path / "trace.parquet",
+        tmp_path / "out2",
+        rrd=False,
+        base_mw=base_w / 1e6,
+        capacity_mw=capacity_w / 1e6,
+    )
     direct = pjm_score_from_series(
-        trace.farm_series(table, "time_s"), trace.farm_series(table, "reference_w"),
-        trace.farm_series(table, "p_gen_w"), regulation_capacity=capacity_w, base_point=base_w)
+        trace.farm_series(table, "time_s"),
+        trace.farm_series(table, "reference_w"),
+        trace.farm_series(table, "p_gen_w"),
+        regulation_capacity=capacity_w,
+        base_point=base_w,
+    )
     assert given["pjm"]["composite"] == pytest.approx(direct.composite, abs=1e-12)
     assert given["regulation"]["source"] == "given"
     off = report.write_report(tmp_path / "trace.parquet", tmp_path / "out3", rrd=False, pjm="off")
@@ -168,8 +198,12 @@ def test_constant_flat_or_short_references_are_not_scored(simulated_run, tmp_pat
     assert np.ptp(pinned) < 0.01 * 6e6 and np.unique(pinned).size > 20
     assert report.detect_regulation(t, pinned) is None
     table, _, _ = _regulation_trace(lag_s=0.0, duration_s=300.0)
-    assert report.detect_regulation(trace.farm_series(table, "time_s"),
-                                    trace.farm_series(table, "reference_w")) is None  # < 10 min
+    assert (
+        report.detect_regulation(
+            trace.farm_series(table, "time_s"), trace.farm_series(table, "reference_w")
+        )
+        is None
+    )  # < 10 min
     with pytest.raises(ValueError, match="regulation"):
         report.write_report(run_dir, tmp_path, pjm="on", rrd=False)
     with pytest.raises(ValueError, match="both"):

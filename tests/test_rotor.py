@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
+from windfarm_apc.base import dtu10mw
 from windfarm_apc_services.plant.rotor import (
     RotorBank,
     RotorCoefficients,
     RotorOutputs,
     RotorParams,
 )
-from windfarm_apc.base import dtu10mw
 
 TABLES = dtu10mw.rotor_performance_tables()
 COEFFICIENTS = RotorCoefficients(TABLES)
@@ -105,7 +105,7 @@ def test_cp_max_at_design_point():
 
 
 def test_coefficients_reject_uneven_table():
-    bad = dataclasses.replace(TABLES, tip_speed_ratio=TABLES.tip_speed_ratio ** 1.01)
+    bad = dataclasses.replace(TABLES, tip_speed_ratio=TABLES.tip_speed_ratio**1.01)
     with pytest.raises(ValueError, match="tip_speed_ratio"):
         RotorCoefficients(bad)
     with pytest.raises(ValueError, match="cp"):
@@ -273,8 +273,9 @@ def test_dt_0_1_agrees_with_a_much_finer_reference():
 
 def test_pitch_rate_limit_both_settings():
     for rate in (10.0, 2.5):
-        bank = RotorBank(1, params=RotorParams(max_pitch_rate_deg_s=rate), rotor_speed_rad_s=0.8,
-                         pitch_deg=0.75)
+        bank = RotorBank(
+            1, params=RotorParams(max_pitch_rate_deg_s=rate), rotor_speed_rad_s=0.8, pitch_deg=0.75
+        )
         pitches = [bank.step(9.0, 20.0, 0.0, 0.1).pitch_deg[0] for _ in range(5)]
         np.testing.assert_allclose(np.diff([0.75] + pitches), rate * 0.1, rtol=1e-12)
         # and back down, at the same rate
@@ -297,8 +298,9 @@ def test_torque_rate_limit():
 
 
 def test_position_limits():
-    bank = RotorBank(2, rotor_speed_rad_s=0.8, pitch_deg=[89.5, 0.5],
-                     generator_torque_n_m=[218_000.0, 500.0])
+    bank = RotorBank(
+        2, rotor_speed_rad_s=0.8, pitch_deg=[89.5, 0.5], generator_torque_n_m=[218_000.0, 500.0]
+    )
     out = bank.step(9.0, [120.0, -10.0], [1.0e6, -5.0], 1.0)
     np.testing.assert_array_equal(out.pitch_deg, [90.0, 0.0])
     np.testing.assert_array_equal(out.generator_torque_n_m, [218_840.1472, 0.0])
@@ -345,8 +347,9 @@ def test_vectorised_bank_equals_single_turbine_banks():
         one = [s.step(wind[i], pitch_cmd[i], tau_cmd[i], 0.1) for i, s in enumerate(singles)]
         for field in dataclasses.fields(RotorOutputs):
             stacked = np.array([getattr(o, field.name)[0] for o in one])
-            np.testing.assert_allclose(getattr(many, field.name), stacked, rtol=1e-13,
-                                       atol=0, err_msg=field.name)
+            np.testing.assert_allclose(
+                getattr(many, field.name), stacked, rtol=1e-13, atol=0, err_msg=field.name
+            )
 
 
 def test_outputs_snapshot_and_copy_do_not_disturb_the_state():

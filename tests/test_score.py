@@ -8,10 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from windfarm_apc.base import trace
-from windfarm_apc.base import pjm
-from windfarm_apc.tools.commands import score
+from windfarm_apc.base import pjm, trace
 from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.tools.commands import score
 
 MW = 1e6
 DT_S = 0.1
@@ -25,39 +24,58 @@ def random_signs(n_values: int, seed: int = 3) -> np.ndarray:
     return np.where(np.random.default_rng(seed).random(n_values) < 0.5, -0.5, 0.5)
 
 
-def farm_trace(reference_w: np.ndarray, power_w: np.ndarray) -> "trace.pa.Table":
+def farm_trace(reference_w: np.ndarray, power_w: np.ndarray) -> trace.pa.Table:
     rows = trace.TraceBuffer()
     for tick, (r, p) in enumerate(zip(reference_w, power_w)):
-        rows.append(trace.farm_row(tick, tick * DT_S, reference_w=float(r), total_p_dem_w=float(r),
-                                   total_p_gen_w=float(p), total_available_power_w=10 * MW,
-                                   total_thrust_n=0.0, error_w=float(r - p), integrator_w=0.0,
-                                   n_saturated=0))
+        rows.append(
+            trace.farm_row(
+                tick,
+                tick * DT_S,
+                reference_w=float(r),
+                total_p_dem_w=float(r),
+                total_p_gen_w=float(p),
+                total_available_power_w=10 * MW,
+                total_thrust_n=0.0,
+                error_w=float(r - p),
+                integrator_w=0.0,
+                n_saturated=0,
+            )
+        )
     return rows.table()
 
 
-def regulation_trace(offset_w: float = 0.0, lag_s: float = 0.0) -> "trace.pa.Table":
+def regulation_trace(offset_w: float = 0.0, lag_s: float = 0.0) -> trace.pa.Table:
     """Warm-up (response 0, must not count), then 40 minutes of r = P_base + R s."""
     per_10s = int(round(10.0 / DT_S))
     s10 = random_signs(int((WARMUP_S + TEST_S) / 10.0) + 1)
     s = np.repeat(s10, per_10s)[: int((WARMUP_S + TEST_S) / DT_S)]
     reference = BASE_W + CAPACITY_W * s
     lag = int(round(lag_s / DT_S))
-    power = np.concatenate((np.full(lag, reference[0]), reference[: reference.size - lag])) + offset_w
+    power = (
+        np.concatenate((np.full(lag, reference[0]), reference[: reference.size - lag])) + offset_w
+    )
     power[: int(WARMUP_S / DT_S)] = 0.0
     return farm_trace(reference, power)
 
 
 def test_identical_response_scores_one():
-    result = pjm.score_trace(regulation_trace(), base_point_w=BASE_W, capacity_w=CAPACITY_W,
-                               warmup_s=WARMUP_S)
+    result = pjm.score_trace(
+        regulation_trace(), base_point_w=BASE_W, capacity_w=CAPACITY_W, warmup_s=WARMUP_S
+    )
     assert result.n_windows == 7
-    assert (result.accuracy, result.delay, result.precision) == pytest.approx((1.0, 1.0, 1.0), abs=1e-12)
+    assert (result.accuracy, result.delay, result.precision) == pytest.approx(
+        (1.0, 1.0, 1.0), abs=1e-12
+    )
 
 
 def test_a_constant_offset_lowers_only_precision_by_hand():
     # normalised: p = s + 0.1 with |s| = 0.5: precision = 1 - 0.1 / 0.5 = 0.8 in every window
-    result = pjm.score_trace(regulation_trace(offset_w=0.1 * CAPACITY_W), base_point_w=BASE_W,
-                               capacity_w=CAPACITY_W, warmup_s=WARMUP_S)
+    result = pjm.score_trace(
+        regulation_trace(offset_w=0.1 * CAPACITY_W),
+        base_point_w=BASE_W,
+        capacity_w=CAPACITY_W,
+        warmup_s=WARMUP_S,
+    )
     assert result.accuracy == pytest.approx(1.0, abs=1e-12)
     assert result.delay == pytest.approx(1.0, abs=1e-12)
     assert result.precision == pytest.approx(0.8, abs=1e-9)
@@ -66,8 +84,9 @@ def test_a_constant_offset_lowers_only_precision_by_hand():
 
 def test_a_pure_lag_of_30_s_gives_delay_score_0_9():
     # delta* = 30 s: Delay = |30 - 300| / 300 = 0.9; correlation 1 at that shift
-    result = pjm.score_trace(regulation_trace(lag_s=30.0), base_point_w=BASE_W,
-                               capacity_w=CAPACITY_W, warmup_s=WARMUP_S)
+    result = pjm.score_trace(
+        regulation_trace(lag_s=30.0), base_point_w=BASE_W, capacity_w=CAPACITY_W, warmup_s=WARMUP_S
+    )
     assert result.best_shift_s == (30.0,) * 7
     assert result.delay == pytest.approx(0.9, abs=1e-12)
     assert result.accuracy == pytest.approx(1.0, abs=1e-12)
@@ -102,8 +121,20 @@ def test_score_command_prints_and_writes_json(tmp_path, capsys):
     trace.write_trace(regulation_trace(offset_w=0.1 * CAPACITY_W), path)
     parser = argparse.ArgumentParser()
     score.register(parser.add_subparsers())
-    args = parser.parse_args(["score", str(path), "--base-mw", "7", "--capacity-mw", "2",
-                              "--warmup", str(WARMUP_S), "--json", str(tmp_path / "score.json")])
+    args = parser.parse_args(
+        [
+            "score",
+            str(path),
+            "--base-mw",
+            "7",
+            "--capacity-mw",
+            "2",
+            "--warmup",
+            str(WARMUP_S),
+            "--json",
+            str(tmp_path / "score.json"),
+        ]
+    )
     assert args.func(args) == 0
     assert "composite 0.933" in capsys.readouterr().out
     written = json.loads((tmp_path / "score.json").read_text())

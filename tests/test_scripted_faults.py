@@ -9,10 +9,10 @@ import pytest
 from conftest import assert_same_trace
 
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.tools.networked import run_networked
 from windfarm_apc.base.scenario import load_scenario, parse_scenario
-from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc.base.trace import sort_trace
+from windfarm_apc.tools.networked import run_networked
+from windfarm_apc.tools.simulator import run_in_process
 
 
 def _turbine(table, turbine_id: str) -> dict[str, np.ndarray]:
@@ -64,14 +64,17 @@ def test_the_farm_state_shows_the_scripted_faults() -> None:
     assert [c.power_w for c in events.commands(int(55.0 / dt_s))] == [7e6]
 
 
-@pytest.mark.parametrize(("event", "message"), [
-    ({"kind": "agent_lost", "turbine": "T9", "at_s": 1.0}, "no turbine 'T9'"),
-    ({"kind": "agent_lost", "turbine": "T1", "at_s": 5.0, "until_s": 2.0}, "must be after"),
-    ({"kind": "status_frozen", "turbine": "T1", "at_s": 500.0}, "not before the end"),
-    ({"kind": "setpoint", "at_s": 1.0, "function": "absolute"}, "power_mw is required"),
-    ({"kind": "setpoint", "at_s": 1.0, "power_mw": -1.0}, "power_mw"),
-    ({"kind": "meteor", "at_s": 1.0}, "events.0"),
-])
+@pytest.mark.parametrize(
+    ("event", "message"),
+    [
+        ({"kind": "agent_lost", "turbine": "T9", "at_s": 1.0}, "no turbine 'T9'"),
+        ({"kind": "agent_lost", "turbine": "T1", "at_s": 5.0, "until_s": 2.0}, "must be after"),
+        ({"kind": "status_frozen", "turbine": "T1", "at_s": 500.0}, "not before the end"),
+        ({"kind": "setpoint", "at_s": 1.0, "function": "absolute"}, "power_mw is required"),
+        ({"kind": "setpoint", "at_s": 1.0, "power_mw": -1.0}, "power_mw"),
+        ({"kind": "meteor", "at_s": 1.0}, "events.0"),
+    ],
+)
 def test_a_bad_event_is_refused_naming_it(event, message) -> None:
     data = load_scenario("scripted-faults").model_dump()
     data["events"] = [event]

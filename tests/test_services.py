@@ -14,12 +14,11 @@ import time
 
 import pytest
 
+from tests.support import Farm
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
 from windfarm_apc.tools.launcher import LaunchPlan
-
-from tests.support import Farm
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -28,15 +27,30 @@ TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
 
 
 def farm_args(endpoint: str, farm_id: str, clock: str, *extra: str) -> list[str]:
-    return ["--zenoh-connect", endpoint, "--farm-id", farm_id, "--clock", clock,
-            "--zenoh-connect-timeout-ms", "5000", *extra]
+    return [
+        "--zenoh-connect",
+        endpoint,
+        "--farm-id",
+        farm_id,
+        "--clock",
+        clock,
+        "--zenoh-connect-timeout-ms",
+        "5000",
+        *extra,
+    ]
 
 
 def start_farm(make_farm, endpoint: str, farm_id: str, clock: str, *extra: str) -> Farm:
     """Plant, three agents and the farm controller of study-realtime, from the launcher's plan;
     waits for each "ready"."""
-    plan = LaunchPlan(scenario="study-realtime", clock=clock, connect=endpoint, turbine_ids=TURBINES,
-                      farm_id=farm_id, extra_args=("--zenoh-connect-timeout-ms", "5000", *extra))
+    plan = LaunchPlan(
+        scenario="study-realtime",
+        clock=clock,
+        connect=endpoint,
+        turbine_ids=TURBINES,
+        farm_id=farm_id,
+        extra_args=("--zenoh-connect-timeout-ms", "5000", *extra),
+    )
     farm = make_farm(plan)
     farm.start_all(timeout_s=15.0)
     return farm
@@ -91,13 +105,33 @@ def test_every_service_exits_0_within_5_s_of_a_signal_while_running(
 WRONG_SETTINGS = [  # (module, args, env, the field the message must name)
     ("windfarm_apc_services.plant", ["--lockstep-timeout-s", "-1"], {}, "lockstep_timeout_s"),
     ("windfarm_apc_services.plant", ["--scenario", "no-such-scenario"], {}, "scenario"),
-    ("windfarm_apc_services.plant", [], {"WINDFARM_APC_STOP_AFTER_TICKS": "zero"}, "stop_after_ticks"),
+    (
+        "windfarm_apc_services.plant",
+        [],
+        {"WINDFARM_APC_STOP_AFTER_TICKS": "zero"},
+        "stop_after_ticks",
+    ),
     ("windfarm_apc_services.turbine_agent", ["--turbine-id", "T9"], {}, "turbine_id"),
     ("windfarm_apc_services.turbine_agent", [], {}, "turbine_id"),  # required
-    ("windfarm_apc_services.turbine_agent", ["--turbine-id", "T1"], {"WINDFARM_APC_CLOCK": "sometimes"}, "clock"),
+    (
+        "windfarm_apc_services.turbine_agent",
+        ["--turbine-id", "T1"],
+        {"WINDFARM_APC_CLOCK": "sometimes"},
+        "clock",
+    ),
     ("windfarm_apc_services.farm_controller", ["--dt-s", "0"], {}, "dt_s"),
-    ("windfarm_apc_services.farm_controller", [], {"WINDFARM_APC_ZENOH_CONNECT": "nowhere"}, "zenoh_connect"),
-    ("windfarm_apc_services.farm_controller", ["--duration", "0.01"], {}, "duration"),  # shorter than dt
+    (
+        "windfarm_apc_services.farm_controller",
+        [],
+        {"WINDFARM_APC_ZENOH_CONNECT": "nowhere"},
+        "zenoh_connect",
+    ),
+    (
+        "windfarm_apc_services.farm_controller",
+        ["--duration", "0.01"],
+        {},
+        "duration",
+    ),  # shorter than dt
 ]
 
 
@@ -105,8 +139,13 @@ def test_a_wrong_flag_or_env_value_fails_at_start_with_code_2_naming_the_field()
     import os
 
     runs = [  # started together: each is a Python start-up, nothing more
-        subprocess.Popen([PYTHON, "-m", module, *args], env={**os.environ, **env},
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            [PYTHON, "-m", module, *args],
+            env={**os.environ, **env},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         for module, args, env, _field in WRONG_SETTINGS
     ]
     for (module, args, env, field), process in zip(WRONG_SETTINGS, runs):
@@ -120,10 +159,19 @@ def test_a_wrong_flag_or_env_value_fails_at_start_with_code_2_naming_the_field()
 
 def _reading(farm_id: str, tick: int, turbine_id: str = "T2") -> SensorReading:
     return SensorReading(
-        farm_id=farm_id, tick=tick, time_s=tick * 0.1, turbine_id=turbine_id,
-        rotor_wind_speed_m_s=6.0, rotor_speed_rad_s=0.6, generator_speed_rad_s=30.0,
-        pitch_deg=0.8, generator_torque_n_m=6.9e4, generator_power_w=2.07e6, thrust_n=4.5e5,
-        available_power_w=1.5e6, online=True,
+        farm_id=farm_id,
+        tick=tick,
+        time_s=tick * 0.1,
+        turbine_id=turbine_id,
+        rotor_wind_speed_m_s=6.0,
+        rotor_speed_rad_s=0.6,
+        generator_speed_rad_s=30.0,
+        pitch_deg=0.8,
+        generator_torque_n_m=6.9e4,
+        generator_power_w=2.07e6,
+        thrust_n=4.5e5,
+        available_power_w=1.5e6,
+        online=True,
     )
 
 
@@ -131,8 +179,10 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
     processes, router_endpoint, client_config, farm_id
 ) -> None:
     agent = processes.python_module(
-        "windfarm_apc_services.turbine_agent", *farm_args(router_endpoint, farm_id, "realtime"),
-        "--turbine-id", "T2",
+        "windfarm_apc_services.turbine_agent",
+        *farm_args(router_endpoint, farm_id, "realtime"),
+        "--turbine-id",
+        "T2",
     )
     processes.reader(agent).wait_for_event("ready", 15.0)
     key = protocol.SensorReading.key(farm_id, "T2")
@@ -161,7 +211,9 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
         assert later.turbine_id == "T2"
         # The demand key is subscribed too: a bad demand is dropped the same way.
         tester.put_raw(protocol.TurbineDemand.key(farm_id, "T2"), b'{"p_dem_w": -1}')
-        tester.publish(TurbineDemand(farm_id=farm_id, tick=4, time_s=0.4, turbine_id="T2", p_dem_w=2e6))
+        tester.publish(
+            TurbineDemand(farm_id=farm_id, tick=4, time_s=0.4, turbine_id="T2", p_dem_w=2e6)
+        )
         tester.publish(_reading(farm_id, 4))
         receive_until(tester, lambda m: m.tick == 4)
     agent.send_signal(signal.SIGINT)
@@ -182,8 +234,8 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     processes, router_endpoint, client_config, farm_id
 ) -> None:
     plant = processes.python_module(
-        "windfarm_apc_services.plant", *farm_args(router_endpoint, farm_id, "realtime", "--dt-s", "0.05",
-                                     "--startup-wait-s", "0"),
+        "windfarm_apc_services.plant",
+        *farm_args(router_endpoint, farm_id, "realtime", "--dt-s", "0.05", "--startup-wait-s", "0"),
     )
     processes.reader(plant).wait_for_event("ready", 15.0)
     with Bus(client_config(), farm_id) as tester:

@@ -38,7 +38,9 @@ def test_defaults() -> None:
     assert settings.zenoh_connect == [DEFAULT_ZENOH_CONNECT]
     assert settings.zenoh_mode == "client"
     assert settings.dt_s == 0.1
-    assert settings.lease_ms == DEFAULT_LEASE_MS == 1500  # the farm network's lease: an agent cut off is dropped within 1.5 s
+    assert (
+        settings.lease_ms == DEFAULT_LEASE_MS == 1500
+    )  # the farm network's lease: an agent cut off is dropped within 1.5 s
     assert settings.log_level == "INFO"
 
 
@@ -52,7 +54,16 @@ def test_env_vars_apply_and_flags_win(monkeypatch) -> None:
     assert from_env.zenoh_connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
     flags = settings_from_args(
         ServiceSettings,
-        ["--farm-id", "south", "--zenoh-connect", "tcp/127.0.0.1:1", "--zenoh-connect", "tcp/127.0.0.1:2", "--lease-ms", "500"],
+        [
+            "--farm-id",
+            "south",
+            "--zenoh-connect",
+            "tcp/127.0.0.1:1",
+            "--zenoh-connect",
+            "tcp/127.0.0.1:2",
+            "--lease-ms",
+            "500",
+        ],
     )
     assert flags.farm_id == "south"
     assert flags.dt_s == 0.02  # from the env var: no flag given
@@ -126,20 +137,27 @@ def test_help_lists_every_field_with_its_env_var(capsys) -> None:
 
 
 def test_zenoh_config_from_settings(tmp_path) -> None:
-    settings = settings_from_args(ServiceSettings, ["--zenoh-connect", "tcp/127.0.0.1:9", "--lease-ms", "700"])
+    settings = settings_from_args(
+        ServiceSettings, ["--zenoh-connect", "tcp/127.0.0.1:9", "--lease-ms", "700"]
+    )
     config = settings.zenoh_config()
     assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:9"]
     assert json.loads(config.get_json("transport/link/tx/lease")) == 700
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
 
     config_file = tmp_path / "client.json5"
-    config_file.write_text('{ mode: "client", connect: { endpoints: ["tcp/router:7447"], timeout_ms: -1 } }')
-    from_file = settings_from_args(ServiceSettings, ["--zenoh-config-file", str(config_file)]).zenoh_config()
+    config_file.write_text(
+        '{ mode: "client", connect: { endpoints: ["tcp/router:7447"], timeout_ms: -1 } }'
+    )
+    from_file = settings_from_args(
+        ServiceSettings, ["--zenoh-config-file", str(config_file)]
+    ).zenoh_config()
     # defaults do not override the file...
     assert json.loads(from_file.get_json("connect/endpoints")) == ["tcp/router:7447"]
     assert json.loads(from_file.get_json("connect/timeout_ms")) == -1
     # ...what is given explicitly does
     explicit = settings_from_args(
-        ServiceSettings, ["--zenoh-config-file", str(config_file), "--zenoh-connect", "tcp/10.1.1.1:7447"]
+        ServiceSettings,
+        ["--zenoh-config-file", str(config_file), "--zenoh-connect", "tcp/10.1.1.1:7447"],
     ).zenoh_config()
     assert json.loads(explicit.get_json("connect/endpoints")) == ["tcp/10.1.1.1:7447"]

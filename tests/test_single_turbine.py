@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from windfarm_apc.base.turbine_controller import ControllerParams
-from windfarm_apc_services.plant.rotor import RotorParams
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.turbine_controller import ControllerParams
 from windfarm_apc.tools import single_turbine
 from windfarm_apc.tools.cli import main
+from windfarm_apc_services.plant.rotor import RotorParams
 
 
 def test_greedy_steady_state_at_9_m_s_is_the_studys_operating_point():
@@ -42,8 +42,7 @@ def test_shipped_greedy_curve_matches_a_fresh_closed_loop_run():
 def test_power_curve_command_writes_json_and_png(tmp_path, monkeypatch):
     # the full 43-point sweep is what the command runs; keep the test short with 3 points
     real = single_turbine.greedy_power_curve
-    monkeypatch.setattr(single_turbine, "greedy_power_curve",
-                        lambda: real([8.0, 9.0, 12.0]))
+    monkeypatch.setattr(single_turbine, "greedy_power_curve", lambda: real([8.0, 9.0, 12.0]))
     assert main(["power-curve", "--out", str(tmp_path)]) == 0
     curve = json.loads((tmp_path / "power_curve.json").read_text())
     assert [p["wind_speed_m_s"] for p in curve] == [8.0, 9.0, 12.0]

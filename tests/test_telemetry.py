@@ -18,7 +18,6 @@ from pydantic import ValidationError
 
 from tests.support.messages import example_messages
 from windfarm_apc.base import dtu10mw, protocol, trace
-from windfarm_apc_services.telemetry import recording
 from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     MAX_WIND_FIELD_CELLS,
@@ -29,6 +28,7 @@ from windfarm_apc.base.protocol import (
     WindField,
 )
 from windfarm_apc_services.plant.wind import wind_field_grid
+from windfarm_apc_services.telemetry import recording
 
 FARM = "farm1"
 
@@ -39,9 +39,18 @@ FARM = "farm1"
 def _field(**overrides) -> WindField:
     x, y = wind_field_grid([0.0, 891.5, 1783.0], [0.0, 0.0, 0.0], 178.3)
     speed = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
-    kwargs = dict(farm_id=FARM, tick=10, time_s=1.0, x_m=x, y_m=y, speed_m_s=speed,
-                  wind_direction_deg=270.0, turbine_ids=("T1", "T2", "T3"),
-                  turbine_x_m=(0.0, 891.5, 1783.0), turbine_y_m=(0.0, 0.0, 0.0))
+    kwargs = dict(
+        farm_id=FARM,
+        tick=10,
+        time_s=1.0,
+        x_m=x,
+        y_m=y,
+        speed_m_s=speed,
+        wind_direction_deg=270.0,
+        turbine_ids=("T1", "T2", "T3"),
+        turbine_x_m=(0.0, 891.5, 1783.0),
+        turbine_y_m=(0.0, 0.0, 0.0),
+    )
     kwargs.update(overrides)
     return WindField.from_grid(**kwargs)
 
@@ -56,7 +65,9 @@ def test_wind_field_round_trips_through_json_within_float32() -> None:
     np.testing.assert_allclose(back.y_m(), y, rtol=0, atol=1e-9)
     expected = 9.0 - 2.0 * np.exp(-((y[:, None] / 150.0) ** 2)) * (x[None, :] > 0)
     np.testing.assert_array_equal(back.speed_m_s(), expected.astype(np.float32))
-    assert protocol.key_of(field) == "windfarm/farm1/plant/wind_field" == protocol.WindField.key(FARM)
+    assert (
+        protocol.key_of(field) == "windfarm/farm1/plant/wind_field" == protocol.WindField.key(FARM)
+    )
     assert field.nx * field.ny <= 4096
     assert len(payload) < 16_000  # the study's farm: a few kB at about 1 Hz
 
@@ -80,9 +91,17 @@ def test_the_largest_wind_field_fits_the_payload_limit_with_many_turbines() -> N
     n = 300
     ids = tuple(f"WT{i:03d}" for i in range(n))
     field = WindField.from_grid(
-        farm_id=FARM, tick=0, time_s=0.0, x_m=np.arange(128) * 50.0, y_m=np.arange(64) * 50.0,
-        speed_m_s=np.full((64, 128), 8.123456), wind_direction_deg=270.0, turbine_ids=ids,
-        turbine_x_m=np.arange(n) * 1234.5678901, turbine_y_m=np.arange(n) * 987.654321)
+        farm_id=FARM,
+        tick=0,
+        time_s=0.0,
+        x_m=np.arange(128) * 50.0,
+        y_m=np.arange(64) * 50.0,
+        speed_m_s=np.full((64, 128), 8.123456),
+        wind_direction_deg=270.0,
+        turbine_ids=ids,
+        turbine_x_m=np.arange(n) * 1234.5678901,
+        turbine_y_m=np.arange(n) * 987.654321,
+    )
     assert field.nx * field.ny == MAX_WIND_FIELD_CELLS
     assert len(protocol.encode(field)) < MAX_PAYLOAD_BYTES
 
@@ -113,11 +132,23 @@ def test_wind_field_refuses_bad_payloads() -> None:
 def status_messages(tick: int, time_s: float, controller_rows: list[dict], farm_id: str) -> list:
     """The TurbineStatuses of ``tick``: the agents send them before their step, so they carry
     each controller as the tick before left it (``controller_rows``: that tick's trace rows)."""
-    return [TurbineStatus(
-        farm_id=farm_id, tick=tick, time_s=time_s, turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"],
-        saturated=r["saturated"], mode=r["mode"], p_dem_w=r["p_dem_w"], pitch_deg=r["pitch_deg"],
-        rotor_speed_rad_s=r["rotor_speed_rad_s"], rotor_speed_reference_rad_s=r["rotor_speed_rad_s"])
-        for r in controller_rows if r["turbine_id"] != trace.FARM_ROW_ID]
+    return [
+        TurbineStatus(
+            farm_id=farm_id,
+            tick=tick,
+            time_s=time_s,
+            turbine_id=r["turbine_id"],
+            p_gen_w=r["p_gen_w"],
+            saturated=r["saturated"],
+            mode=r["mode"],
+            p_dem_w=r["p_dem_w"],
+            pitch_deg=r["pitch_deg"],
+            rotor_speed_rad_s=r["rotor_speed_rad_s"],
+            rotor_speed_reference_rad_s=r["rotor_speed_rad_s"],
+        )
+        for r in controller_rows
+        if r["turbine_id"] != trace.FARM_ROW_ID
+    ]
 
 
 def closing_statuses(last_rows: list[dict], farm_id: str, dt_s: float = 0.1) -> list:
@@ -126,7 +157,9 @@ def closing_statuses(last_rows: list[dict], farm_id: str, dt_s: float = 0.1) -> 
     return status_messages(farm_row["tick"] + 1, farm_row["time_s"] + dt_s, last_rows, farm_id)
 
 
-def messages_of_tick(table_rows: list[dict], farm_id: str, before_rows: list[dict] | None = None) -> list:
+def messages_of_tick(
+    table_rows: list[dict], farm_id: str, before_rows: list[dict] | None = None
+) -> list:
     """The SensorReadings, TurbineStatuses and FarmState of a tick whose trace rows are
     ``table_rows``; the statuses carry ``before_rows``' controller columns (the tick before;
     None: tick 0, any values) and the previous tick's rows come from the next tick's statuses."""
@@ -135,33 +168,57 @@ def messages_of_tick(table_rows: list[dict], farm_id: str, before_rows: list[dic
     common = dict(farm_id=farm_id, tick=farm_row["tick"], time_s=farm_row["time_s"])
     messages = []
     for r in turbines:
-        messages.append(SensorReading(
-            **common, turbine_id=r["turbine_id"], rotor_wind_speed_m_s=r["rotor_wind_speed_m_s"],
-            rotor_speed_rad_s=r["rotor_speed_rad_s"],
-            generator_speed_rad_s=r["rotor_speed_rad_s"] * dtu10mw.GEARBOX_RATIO,
-            pitch_deg=r["pitch_deg"], generator_torque_n_m=r["generator_torque_n_m"],
-            generator_power_w=r["p_gen_w"], thrust_n=r["thrust_n"],
-            available_power_w=r["available_power_w"], online=True))
-    messages.extend(status_messages(common["tick"], common["time_s"], before_rows or table_rows,
-                                    farm_id))
-    messages.append(FarmState(
-        **common, reference_w=farm_row["reference_w"], reference_source="scenario",
-        total_power_w=farm_row["p_gen_w"], available_power_w=farm_row["available_power_w"],
-        error_w=farm_row["error_w"], integrator_w=farm_row["integrator_w"],
-        n_saturated=farm_row["n_saturated"],
-        live_turbines=tuple(r["turbine_id"] for r in turbines),
-        turbines=tuple(TurbineSummary(turbine_id=r["turbine_id"], p_gen_w=r["p_gen_w"],
-                                      p_dem_w=r["p_dem_w"], saturated=r["saturated"],
-                                      mode=r["mode"], last_seen_s=farm_row["time_s"])
-                       for r in turbines)))
+        messages.append(
+            SensorReading(
+                **common,
+                turbine_id=r["turbine_id"],
+                rotor_wind_speed_m_s=r["rotor_wind_speed_m_s"],
+                rotor_speed_rad_s=r["rotor_speed_rad_s"],
+                generator_speed_rad_s=r["rotor_speed_rad_s"] * dtu10mw.GEARBOX_RATIO,
+                pitch_deg=r["pitch_deg"],
+                generator_torque_n_m=r["generator_torque_n_m"],
+                generator_power_w=r["p_gen_w"],
+                thrust_n=r["thrust_n"],
+                available_power_w=r["available_power_w"],
+                online=True,
+            )
+        )
+    messages.extend(
+        status_messages(common["tick"], common["time_s"], before_rows or table_rows, farm_id)
+    )
+    messages.append(
+        FarmState(
+            **common,
+            reference_w=farm_row["reference_w"],
+            reference_source="scenario",
+            total_power_w=farm_row["p_gen_w"],
+            available_power_w=farm_row["available_power_w"],
+            error_w=farm_row["error_w"],
+            integrator_w=farm_row["integrator_w"],
+            n_saturated=farm_row["n_saturated"],
+            live_turbines=tuple(r["turbine_id"] for r in turbines),
+            turbines=tuple(
+                TurbineSummary(
+                    turbine_id=r["turbine_id"],
+                    p_gen_w=r["p_gen_w"],
+                    p_dem_w=r["p_dem_w"],
+                    saturated=r["saturated"],
+                    mode=r["mode"],
+                    last_seen_s=farm_row["time_s"],
+                )
+                for r in turbines
+            ),
+        )
+    )
     return messages
 
 
 def messages_by_tick(table: pa.Table, farm_id: str) -> list[list]:
     """Every tick's messages for this trace, the closing statuses after the last tick's."""
     ticks = rows_by_tick(table)
-    out = [messages_of_tick(rows, farm_id, ticks[k - 1] if k else None)
-           for k, rows in enumerate(ticks)]
+    out = [
+        messages_of_tick(rows, farm_id, ticks[k - 1] if k else None) for k, rows in enumerate(ticks)
+    ]
     out[-1].extend(closing_statuses(ticks[-1], farm_id))
     return out
 
@@ -305,16 +362,27 @@ def _rrd_rows(path: Path) -> tuple[dict[str, int], dict[str, list], int]:
 
 
 def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
-        processes, router_endpoint, client_config, farm_id, short_run, tmp_path,
-        no_leftover_children) -> None:
+    processes, router_endpoint, client_config, farm_id, short_run, tmp_path, no_leftover_children
+) -> None:
     from windfarm_apc.base.bus import Bus
 
     scenario, table = short_run
     run_dir, rrd = tmp_path / "run", tmp_path / "live.rrd"
     telemetry = processes.python_module(
-        "windfarm_apc_services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
-        "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir),
-        "--flush-interval-s", "0.2")
+        "windfarm_apc_services.telemetry",
+        "--farm-id",
+        farm_id,
+        "--zenoh-connect",
+        router_endpoint,
+        "--viewer",
+        "none",
+        "--record",
+        str(rrd),
+        "--run-dir",
+        str(run_dir),
+        "--flush-interval-s",
+        "0.2",
+    )
     ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
     assert ready["viewer"] == "none" and ready["run_dir"] == str(run_dir)
 
@@ -336,8 +404,11 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
         # the parts appear while it runs (flushed every 0.2 s)
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
-            parts = recording.read_run_trace(run_dir / recording.PARTS_DIR) \
-                if any((run_dir / recording.PARTS_DIR).glob("part-*.parquet")) else None
+            parts = (
+                recording.read_run_trace(run_dir / recording.PARTS_DIR)
+                if any((run_dir / recording.PARTS_DIR).glob("part-*.parquet"))
+                else None
+            )
             if parts is not None and parts.num_rows == table.num_rows:
                 break
             time.sleep(0.05)
@@ -359,11 +430,26 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
     # the .rrd holds every expected entity with one value per tick
     counts, tick_values, n_blueprints = _rrd_rows(rrd)
     n = len(ticks)
-    expected = ["/farm/power_mw", "/farm/tracking_error_mw", "/farm/integrator_mw",
-                "/farm/n_saturated", "/map/turbines"]
-    expected += [f"/turbines/{i}/{q}" for i in ids for q in
-                 ("power_mw", "saturated", "mode", "pitch_deg", "rotor_speed_rpm",
-                  "rotor_wind_speed_m_s", "thrust_kn")]
+    expected = [
+        "/farm/power_mw",
+        "/farm/tracking_error_mw",
+        "/farm/integrator_mw",
+        "/farm/n_saturated",
+        "/map/turbines",
+    ]
+    expected += [
+        f"/turbines/{i}/{q}"
+        for i in ids
+        for q in (
+            "power_mw",
+            "saturated",
+            "mode",
+            "pitch_deg",
+            "rotor_speed_rpm",
+            "rotor_wind_speed_m_s",
+            "thrust_kn",
+        )
+    ]
     for entity in expected:
         assert counts.get(entity) == n, (entity, counts.get(entity))
         assert sorted(tick_values[entity]) == list(range(n)), entity
@@ -387,8 +473,9 @@ def test_rrd_values_match_the_trace(tmp_path, short_run) -> None:
         batch = chunk.to_record_batch()
         if chunk.is_static or "Scalars:scalars" not in batch.schema.names:
             continue
-        for tick, v in zip(batch.column("tick").to_pylist(),
-                           batch.column("Scalars:scalars").to_pylist()):
+        for tick, v in zip(
+            batch.column("tick").to_pylist(), batch.column("Scalars:scalars").to_pylist()
+        ):
             values.setdefault(chunk.entity_path, {})[tick] = v
     farm_power = trace.farm_series(table, "p_gen_w")
     reference = trace.farm_series(table, "reference_w")
@@ -415,16 +502,31 @@ def test_analytics_are_switched_off_unless_asked_for() -> None:
 def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tmp_path) -> None:
     """``windfarm-apc up --lockstep`` with the telemetry: the real networked farm, its trace in
     the run folder (equal to the in-process run) and its .rrd read back with rerun's reader."""
-    from windfarm_apc.base.zenoh_config import free_tcp_port
     from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.base.zenoh_config import free_tcp_port
     from windfarm_apc.tools.simulator import run_in_process
 
     run_dir, rrd = tmp_path / "run", tmp_path / "up.rrd"
     up = processes.python_module(
-        "windfarm_apc.tools.cli", "up", "--log-format", "json",  # the stream parsed below
-        "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
-        "--log-level", "WARNING", "--no-api", "--lockstep", "--duration", "8",
-        "--viewer", "none", "--record", str(rrd), "--run-dir", str(run_dir))
+        "windfarm_apc.tools.cli",
+        "up",
+        "--log-format",
+        "json",  # the stream parsed below
+        "--router-listen",
+        f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--log-level",
+        "WARNING",
+        "--no-api",
+        "--lockstep",
+        "--duration",
+        "8",
+        "--viewer",
+        "none",
+        "--record",
+        str(rrd),
+        "--run-dir",
+        str(run_dir),
+    )
     assert up.wait(90.0) == 0
     processes.reader(up).join()  # every line it printed
     lines = processes.reader(up).lines
@@ -441,8 +543,12 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
     assert recording.read_run_trace(run_dir).equals(local)
 
     counts, tick_values, n_blueprints = _rrd_rows(rrd)
-    for entity in ("/farm/power_mw", "/map/turbines", "/turbines/T1/power_mw",
-                   "/turbines/T3/thrust_kn"):
+    for entity in (
+        "/farm/power_mw",
+        "/map/turbines",
+        "/turbines/T1/power_mw",
+        "/turbines/T3/thrust_kn",
+    ):
         assert counts.get(entity) == n, (entity, counts.get(entity))
         assert sorted(tick_values[entity]) == list(range(n))
     assert counts.get("/map/wind_speed", 0) >= 1  # the plant's field reached the map
@@ -459,20 +565,32 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
 
 
 def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
-        processes, router_endpoint, client_config, farm_id, short_run, tmp_path) -> None:
+    processes, router_endpoint, client_config, farm_id, short_run, tmp_path
+) -> None:
     import socket
 
-    from windfarm_apc.base.zenoh_config import free_tcp_port
     from windfarm_apc.base.bus import Bus
+    from windfarm_apc.base.zenoh_config import free_tcp_port
 
     _, table = short_run
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         telemetry = processes.python_module(
-            "windfarm_apc_services.telemetry", "--farm-id", farm_id, "--zenoh-connect", router_endpoint,
-            "--viewer", "web", "--web-port", str(free_tcp_port()),
-            "--grpc-port", str(taken.getsockname()[1]), "--run-dir", str(tmp_path / "run"))
+            "windfarm_apc_services.telemetry",
+            "--farm-id",
+            farm_id,
+            "--zenoh-connect",
+            router_endpoint,
+            "--viewer",
+            "web",
+            "--web-port",
+            str(free_tcp_port()),
+            "--grpc-port",
+            str(taken.getsockname()[1]),
+            "--run-dir",
+            str(tmp_path / "run"),
+        )
         ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
     assert ready["viewer"] == "none" and ready["url"] is None
     ticks = messages_by_tick(table, farm_id)[:30]
@@ -501,9 +619,20 @@ def test_up_in_real_time_keeps_the_ticks_of_a_telemetry_killed_mid_run(processes
 
     run_dir = tmp_path / "run"
     up = processes.python_module(
-        "windfarm_apc.tools.cli", "up", "--log-format", "json",  # the stream parsed below
-        "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
-        "--log-level", "WARNING", "--no-api", "--viewer", "none", "--run-dir", str(run_dir))
+        "windfarm_apc.tools.cli",
+        "up",
+        "--log-format",
+        "json",  # the stream parsed below
+        "--router-listen",
+        f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--log-level",
+        "WARNING",
+        "--no-api",
+        "--viewer",
+        "none",
+        "--run-dir",
+        str(run_dir),
+    )
     reader = processes.reader(up)
     deadline = time.monotonic() + 40.0
     pid = None

@@ -19,23 +19,33 @@ import time
 import psutil
 import pytest
 
-from windfarm_apc.tools import farm_watch, progress, service_output, terminal
 from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.tools import farm_watch, progress, service_output, terminal
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
 PYTHON = sys.executable
 STATUS = re.compile(
     r"^t +(\d+\.\d) s \| ref +(\d+\.\d\d) MW \| power +(-?\d+\.\d\d) MW \| saturated (\d+)/(\d+) "
-    r"\| deadline misses (\d+\+?|\?) \| (loop p50 \d+\.\d / p99 \d+\.\d ms|loop -|loop: lockstep)$")
+    r"\| deadline misses (\d+\+?|\?) \| (loop p50 \d+\.\d / p99 \d+\.\d ms|loop -|loop: lockstep)$"
+)
 TABLE_ROW = re.compile(r"^  (\S+) +(-?\d+|-)  (.*)$")
 BLOCK_PID = re.compile(r"^  (\S+): +pid (\d+)$")
 
 
 def _up(processes, run_dir, *args: str):
     return processes.python_module(
-        "windfarm_apc.tools.cli", "up", "--router-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
-        "--no-api", "--viewer", "none", "--run-dir", str(run_dir), *args)
+        "windfarm_apc.tools.cli",
+        "up",
+        "--router-listen",
+        f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--no-api",
+        "--viewer",
+        "none",
+        "--run-dir",
+        str(run_dir),
+        *args,
+    )
 
 
 def _wait(processes, process, predicate, timeout_s: float = 30.0) -> list[str]:
@@ -53,7 +63,7 @@ def _wait(processes, process, predicate, timeout_s: float = 30.0) -> list[str]:
 def _table(lines: list[str]) -> dict[str, tuple[str, str]]:
     start = next(i for i, line in enumerate(lines) if line.startswith("  service "))
     rows = {}
-    for line in lines[start + 1:]:
+    for line in lines[start + 1 :]:
         match = TABLE_ROW.match(line)
         if not match:
             break
@@ -65,11 +75,19 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
     run_dir = tmp_path / "run"
     up = _up(processes, run_dir, "--log-level", "WARNING", "--status-interval", "1")
     lines = _wait(processes, up, lambda ls: sum(bool(STATUS.match(line)) for line in ls) >= 3)
-    block = lines[:lines.index("Ctrl-C stops everything.") + 1]
+    block = lines[: lines.index("Ctrl-C stops everything.") + 1]
     assert block[0].startswith("up: study-realtime: 3 turbines (T1, T2, T3), farm ")
-    pids = {m.group(1).rstrip(":"): int(m.group(2)) for line in block if (m := BLOCK_PID.match(line))}
-    assert set(pids) == {"telemetry", "plant", "turbine-T1", "turbine-T2", "turbine-T3",
-                         "farm-controller"}
+    pids = {
+        m.group(1).rstrip(":"): int(m.group(2)) for line in block if (m := BLOCK_PID.match(line))
+    }
+    assert set(pids) == {
+        "telemetry",
+        "plant",
+        "turbine-T1",
+        "turbine-T2",
+        "turbine-T3",
+        "farm-controller",
+    }
     assert {p.pid for p in psutil.Process(up.pid).children()} == set(pids.values())
     assert any(line.startswith("  zenoh router:") and "embedded" in line for line in block)
     assert "  TSO API:          none (--no-api)" in block
@@ -114,8 +132,11 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
 
     # the run folder holds every service's events and log, and the launcher's own lines
     logs = run_dir / "logs"
-    finished = [json.loads(line) for line in (logs / "plant.out").read_text().splitlines()
-                if line.startswith('{"event": "finished"')]
+    finished = [
+        json.loads(line)
+        for line in (logs / "plant.out").read_text().splitlines()
+        if line.startswith('{"event": "finished"')
+    ]
     assert len(finished) == 1 and finished[0]["ticks"] > 0
     assert "up: started plant" in (logs / "up.log").read_text()
     assert (logs / "turbine-T1.err").exists()
@@ -123,8 +144,9 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
 
 def test_up_in_lockstep_ends_with_the_table_and_json_goes_to_the_files(processes, tmp_path) -> None:
     run_dir = tmp_path / "run"
-    up = _up(processes, run_dir, "--lockstep", "--duration", "5", "--turbines", "2",
-             "--no-telemetry")
+    up = _up(
+        processes, run_dir, "--lockstep", "--duration", "5", "--turbines", "2", "--no-telemetry"
+    )
     assert up.wait(60.0) == 0
     lines = _wait(processes, up, lambda ls: ls and ls[-1] == "")
     assert not any(line.startswith("{") for line in lines)
@@ -135,14 +157,26 @@ def test_up_in_lockstep_ends_with_the_table_and_json_goes_to_the_files(processes
     assert all(code == "0" and numbers.startswith("50 ticks") for code, numbers in table.values())
     assert lines[-2] == "up: every service finished (exit 0)"
     for name in table:
-        events = [json.loads(line) for line in (run_dir / "logs" / f"{name}.out").read_text().splitlines()]
+        events = [
+            json.loads(line) for line in (run_dir / "logs" / f"{name}.out").read_text().splitlines()
+        ]
         assert [e["event"] for e in events] == ["ready", "finished"]
 
 
 def test_up_log_format_json_keeps_the_stream_for_machines(processes, tmp_path) -> None:
     run_dir = tmp_path / "run"
-    up = _up(processes, run_dir, "--lockstep", "--duration", "2", "--turbines", "2",
-             "--no-telemetry", "--log-format", "json")
+    up = _up(
+        processes,
+        run_dir,
+        "--lockstep",
+        "--duration",
+        "2",
+        "--turbines",
+        "2",
+        "--no-telemetry",
+        "--log-format",
+        "json",
+    )
     assert up.wait(60.0) == 0
     lines = _wait(processes, up, lambda ls: ls and ls[-1] == "")
     events = [json.loads(line) for line in lines if line.startswith("{")]
@@ -155,11 +189,25 @@ def test_up_log_format_json_keeps_the_stream_for_machines(processes, tmp_path) -
 def test_up_in_a_terminal_rewrites_its_status_line_in_place(tmp_path) -> None:
     leader, follower = pty.openpty()
     up = subprocess.Popen(
-        [PYTHON, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
-         f"tcp/127.0.0.1:{free_tcp_port()}", "--no-api", "--no-telemetry", "--log-level",
-         "WARNING", "--run-dir", str(tmp_path / "run")],
-        stdout=follower, stderr=follower, stdin=subprocess.DEVNULL,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            PYTHON,
+            "-m",
+            "windfarm_apc.tools.cli",
+            "up",
+            "--router-listen",
+            f"tcp/127.0.0.1:{free_tcp_port()}",
+            "--no-api",
+            "--no-telemetry",
+            "--log-level",
+            "WARNING",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        stdout=follower,
+        stderr=follower,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     os.close(follower)
     seen = b""
     try:
@@ -198,49 +246,79 @@ def test_up_in_a_terminal_rewrites_its_status_line_in_place(tmp_path) -> None:
 
 
 def test_status_text_names_every_number() -> None:
-    status = farm_watch.FarmStatus(time_s=12.34, reference_mw=9.0, power_mw=8.987, n_saturated=1,
-                                   n_turbines=3, deadline_misses=2, latency_ms=(1.25, 7.5))
+    status = farm_watch.FarmStatus(
+        time_s=12.34,
+        reference_mw=9.0,
+        power_mw=8.987,
+        n_saturated=1,
+        n_turbines=3,
+        deadline_misses=2,
+        latency_ms=(1.25, 7.5),
+    )
     assert terminal.status_text(status) == (
         "t    12.3 s | ref   9.00 MW | power   8.99 MW | saturated 1/3 | deadline misses 2 | "
-        "loop p50 1.2 / p99 7.5 ms")
+        "loop p50 1.2 / p99 7.5 ms"
+    )
     waiting = terminal.status_text(farm_watch.FarmStatus(deadline_misses=None))
     assert waiting == "waiting for the farm's first state | deadline misses ? | loop -"
-    capped = farm_watch.FarmStatus(time_s=1.0, reference_mw=1.0, power_mw=1.0, n_saturated=0,
-                                   n_turbines=2, deadline_misses=100, misses_capped=True)
+    capped = farm_watch.FarmStatus(
+        time_s=1.0,
+        reference_mw=1.0,
+        power_mw=1.0,
+        n_saturated=0,
+        n_turbines=2,
+        deadline_misses=100,
+        misses_capped=True,
+    )
     assert "deadline misses 100+ | loop: lockstep" in terminal.status_text(capped, lockstep=True)
 
 
 def test_stop_table_gives_codes_key_numbers_and_the_logs() -> None:
-    plant = {"finished": {"ticks": 1200, "deadline_misses": {"total": 3, "per_turbine": {}},
-                          "loop_latency_ms": {"count": 1200, "p50": 2.04, "p99": 9.96},
-                          "overruns": 0}}
-    farm = {"finished": {"ticks": 1201, "missing_statuses": {"T1": 2, "T2": 0},
-                         "live_set_changes": 1}}
+    plant = {
+        "finished": {
+            "ticks": 1200,
+            "deadline_misses": {"total": 3, "per_turbine": {}},
+            "loop_latency_ms": {"count": 1200, "p50": 2.04, "p99": 9.96},
+            "overruns": 0,
+        }
+    }
+    farm = {
+        "finished": {"ticks": 1201, "missing_statuses": {"T1": 2, "T2": 0}, "live_set_changes": 1}
+    }
     agent = {"failed": {"reason": "lockstep: nobody answered"}, "finished": {}}
-    assert terminal.key_numbers(plant) == ("1 200 ticks, deadline misses 3, loop latency p50 2.0 "
-                                           "/ p99 10.0 ms")
+    assert terminal.key_numbers(plant) == (
+        "1 200 ticks, deadline misses 3, loop latency p50 2.0 / p99 10.0 ms"
+    )
     assert terminal.key_numbers(farm) == "1 201 ticks, missing statuses 2, live-set changes 1"
     assert terminal.key_numbers(agent) == "failed: lockstep: nobody answered"
     assert terminal.key_numbers({}) == "-"
-    lines = terminal.stop_table([("plant", 0, 0, "a"), ("turbine-T1", -9, 2, "b"),
-                                 ("tso-api", None, 0, "-")], None)
-    assert lines == ["  service     exit  key numbers", "  plant          0  a",
-                     "  turbine-T1    -9  b (restarted 2x)", "  tso-api        -  -"]
+    lines = terminal.stop_table(
+        [("plant", 0, 0, "a"), ("turbine-T1", -9, 2, "b"), ("tso-api", None, 0, "-")], None
+    )
+    assert lines == [
+        "  service     exit  key numbers",
+        "  plant          0  a",
+        "  turbine-T1    -9  b (restarted 2x)",
+        "  tso-api        -  -",
+    ]
 
 
 def test_service_output_shows_warnings_errors_and_crashes_once_each(tmp_path) -> None:
     out, err = tmp_path / "plant.out", tmp_path / "plant.err"
     out.write_text('{"event": "ready", "pid": 1}\n')
-    err.write_text("2026-01-01 10:00:00,000 plant INFO started\n"
-                   "2026-01-01 10:00:00,100 plant WARNING tick 7: deadline missed by T1, T3 "
-                   "(the plant 0.2 ms late)\n"
-                   "2026-01-01 10:00:00,200 plant ERROR plant: failed\n"
-                   "Traceback (most recent call last):\n  File \"x.py\", line 1\nValueError: logged\n")
+    err.write_text(
+        "2026-01-01 10:00:00,000 plant INFO started\n"
+        "2026-01-01 10:00:00,100 plant WARNING tick 7: deadline missed by T1, T3 "
+        "(the plant 0.2 ms late)\n"
+        "2026-01-01 10:00:00,200 plant ERROR plant: failed\n"
+        'Traceback (most recent call last):\n  File "x.py", line 1\nValueError: logged\n'
+    )
     output = service_output.ServiceOutput("plant", out, err)
     shown = output.poll()
     assert [(s.level, s.text) for s in shown] == [
         ("WARNING", "tick 7: deadline missed by T1, T3 (the plant 0.2 ms late)"),
-        ("ERROR", "plant: failed")]
+        ("ERROR", "plant: failed"),
+    ]
     assert farm_watch.deadline_misses_in(shown[0].text) == 2
     assert output.events["ready"]["pid"] == 1
     with open(err, "a") as handle:  # an uncaught crash: its exception's line; a half line waits

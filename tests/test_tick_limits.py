@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from windfarm_apc.base.protocol import MAX_TICKS_AHEAD, TurbineStatus
 from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 from windfarm_apc_services.farm_controller.supervisor import MAX_SPAN_TICKS, FarmSupervisor
 from windfarm_apc_services.turbine_agent.demand import DemandInForce
-from windfarm_apc.base.protocol import MAX_TICKS_AHEAD, TurbineStatus
 
 MW = 1e6
 IDS = ("T1", "T2", "T3")
@@ -27,11 +27,21 @@ def test_a_demand_far_ahead_is_rejected_and_the_real_ones_still_apply():
 
 
 def _status(tick, turbine_id, p_gen_w=1.5 * MW):
-    return TurbineStatus(farm_id="f", tick=tick, time_s=tick * DT, turbine_id=turbine_id,
-                         p_gen_w=p_gen_w, saturated=turbine_id == "T3", mode="tracking",
-                         p_dem_w=p_gen_w, available_power_w=5 * MW, pitch_deg=0.0,
-                         rotor_speed_rad_s=0.8, rotor_speed_reference_rad_s=0.8,
-                         demand_source="farm")
+    return TurbineStatus(
+        farm_id="f",
+        tick=tick,
+        time_s=tick * DT,
+        turbine_id=turbine_id,
+        p_gen_w=p_gen_w,
+        saturated=turbine_id == "T3",
+        mode="tracking",
+        p_dem_w=p_gen_w,
+        available_power_w=5 * MW,
+        pitch_deg=0.0,
+        rotor_speed_rad_s=0.8,
+        rotor_speed_reference_rad_s=0.8,
+        demand_source="farm",
+    )
 
 
 def _supervisor(law="closed_loop") -> FarmSupervisor:

@@ -14,12 +14,12 @@ import uuid
 import pytest
 from fastapi.testclient import TestClient
 
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.protocol import FarmState, TurbineSummary
+from windfarm_apc.base.zenoh_config import zenoh_config
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc_services.tso_api.app import create_app
 from windfarm_apc_services.tso_api.settings import TsoApiSettings, get_settings
-from windfarm_apc.base.zenoh_config import zenoh_config
-from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import FarmState, TurbineSummary
 
 MW = 1e6
 TOKEN = "test-token-" + uuid.uuid4().hex
@@ -67,21 +67,36 @@ class LoopFarm:
                 self._reset.clear()
                 self._reset_done.set()
             time_s = self.tick * DT_S
-            decision = self.link.step(time_s, DT_S, AVAILABLE_W, scenario_reference_w=SCENARIO_REFERENCE_W)
+            decision = self.link.step(
+                time_s, DT_S, AVAILABLE_W, scenario_reference_w=SCENARIO_REFERENCE_W
+            )
             p_dem = decision.reference_w / len(TURBINES)
             p_gen = min(p_dem, 8 * MW)
-            self.bus.publish(FarmState(
-                farm_id=self.farm_id, tick=self.tick, time_s=time_s,
-                total_power_w=p_gen * len(TURBINES), available_power_w=AVAILABLE_W,
-                error_w=decision.reference_w - p_gen * len(TURBINES), integrator_w=0.0,
-                n_saturated=int(p_gen < p_dem) * len(TURBINES), live_turbines=TURBINES,
-                turbines=tuple(
-                    TurbineSummary(turbine_id=t, p_gen_w=p_gen, p_dem_w=p_dem, saturated=p_gen < p_dem,
-                                   mode="derated", last_seen_s=time_s)
-                    for t in TURBINES
-                ),
-                **self.link.farm_state_fields(decision),
-            ))
+            self.bus.publish(
+                FarmState(
+                    farm_id=self.farm_id,
+                    tick=self.tick,
+                    time_s=time_s,
+                    total_power_w=p_gen * len(TURBINES),
+                    available_power_w=AVAILABLE_W,
+                    error_w=decision.reference_w - p_gen * len(TURBINES),
+                    integrator_w=0.0,
+                    n_saturated=int(p_gen < p_dem) * len(TURBINES),
+                    live_turbines=TURBINES,
+                    turbines=tuple(
+                        TurbineSummary(
+                            turbine_id=t,
+                            p_gen_w=p_gen,
+                            p_dem_w=p_dem,
+                            saturated=p_gen < p_dem,
+                            mode="derated",
+                            last_seen_s=time_s,
+                        )
+                        for t in TURBINES
+                    ),
+                    **self.link.farm_state_fields(decision),
+                )
+            )
             self.tick += 1
             self.stop.wait(DT_S)
 
@@ -96,9 +111,16 @@ class LoopFarm:
 
 
 def make_settings(endpoint: str, farm_id: str, **changes) -> TsoApiSettings:
-    values = dict(farm_id=farm_id, zenoh_connect=[endpoint], installed_capacity_mw=CAPACITY_MW,
-                  api_token=TOKEN, ack_timeout_s=2.0, heartbeat_period_s=0.2,
-                  max_body_bytes=MAX_BODY_BYTES, stream_period_s=0.1)
+    values = dict(
+        farm_id=farm_id,
+        zenoh_connect=[endpoint],
+        installed_capacity_mw=CAPACITY_MW,
+        api_token=TOKEN,
+        ack_timeout_s=2.0,
+        heartbeat_period_s=0.2,
+        max_body_bytes=MAX_BODY_BYTES,
+        stream_period_s=0.1,
+    )
     values.update(changes)
     return TsoApiSettings(**values)
 
@@ -157,8 +179,18 @@ def wait_for_reference(client, predicate, timeout_s: float = 5.0) -> dict:
 
 def test_get_farm_reports_reference_power_and_turbines(client):
     view = client.get("/v1/farm").json()
-    for name in ("reference_mw", "reference_source", "power_mw", "available_mw", "saturated_turbines",
-                 "live_turbines", "turbines", "active_sources", "winner", "time_s"):
+    for name in (
+        "reference_mw",
+        "reference_source",
+        "power_mw",
+        "available_mw",
+        "saturated_turbines",
+        "live_turbines",
+        "turbines",
+        "active_sources",
+        "winner",
+        "time_s",
+    ):
         assert name in view, name
     assert view["reference_mw"] == pytest.approx(10.0)
     assert view["reference_source"] == view["winner"] == "scenario"
@@ -170,7 +202,8 @@ def test_get_farm_reports_reference_power_and_turbines(client):
     assert set(t1) == {"id", "p_gen_mw", "p_dem_mw", "saturated", "mode", "last_seen_s"}
     assert t1["p_dem_mw"] == pytest.approx(10.0 / 3)
     assert {s["source"]: s["limit_mw"] for s in view["active_sources"]} == pytest.approx(
-        {"capacity": 30.0, "scenario": 10.0})
+        {"capacity": 30.0, "scenario": 10.0}
+    )
 
 
 def test_stream_pushes_farm_events_faster_than_1_hz(client):
@@ -203,8 +236,12 @@ def test_healthz_and_metrics(client):
     text = client.get("/metrics").text
     lines = text.splitlines()
     assert "# TYPE windfarm_apc_api_requests_total counter" in lines
-    assert any(line.startswith('windfarm_apc_api_requests_total{method="POST",route="/v1/setpoints",status="401"}')
-               for line in lines)
+    assert any(
+        line.startswith(
+            'windfarm_apc_api_requests_total{method="POST",route="/v1/setpoints",status="401"}'
+        )
+        for line in lines
+    )
     reference = [line for line in lines if line.startswith("windfarm_apc_farm_reference_watts{")]
     assert reference and float(reference[0].split()[-1]) == pytest.approx(10e6)
     failures = [line for line in lines if line.startswith("windfarm_apc_api_auth_failures_total ")]
@@ -241,14 +278,17 @@ def test_setpoint_is_applied_and_the_response_says_what_is_in_force(client, farm
     assert farm_reference(client) == (pytest.approx(8.0), "absolute")
     # above the scenario's 10 MW: a TSO setpoint replaces the scenario's reference
     assert client.post("/v1/setpoints", json={"power_mw": 12.5}, headers=AUTH).json()["in_force"][
-        "reference_mw"] == pytest.approx(12.5)
+        "reference_mw"
+    ] == pytest.approx(12.5)
 
 
 def test_setpoint_with_ramp_moves_at_the_rate(client):
     client.post("/v1/setpoints", json={"power_mw": 10.0}, headers=AUTH)
     # 180 MW/min = 3 MW/s = 0.15 MW per 50 ms tick: 10 -> 7 MW takes 1 s of farm time; the
     # state that confirms the command is the one of the tick that applied it: one step down
-    answer = client.post("/v1/setpoints", json={"power_mw": 7.0, "ramp_mw_per_min": 180.0}, headers=AUTH).json()
+    answer = client.post(
+        "/v1/setpoints", json={"power_mw": 7.0, "ramp_mw_per_min": 180.0}, headers=AUTH
+    ).json()
     assert answer["command"]["ramp_w_per_s"] == pytest.approx(3e6)
     assert answer["in_force"]["reference_mw"] == pytest.approx(9.85)
     view = wait_for_reference(client, lambda v: v["reference_mw"] < 9.0)
@@ -289,8 +329,11 @@ def test_stop_and_release_through_the_api(client):
 
 
 def test_points_schedule_through_the_api(client):
-    body = {"kind": "points", "interpolation": "hold",
-            "points": [{"offset_s": 0.0, "power_mw": 6.0}, {"offset_s": 0.5, "power_mw": 4.0}]}
+    body = {
+        "kind": "points",
+        "interpolation": "hold",
+        "points": [{"offset_s": 0.0, "power_mw": 6.0}, {"offset_s": 0.5, "power_mw": 4.0}],
+    }
     answer = client.post("/v1/schedule", json=body, headers=AUTH).json()
     assert answer["in_force"]["reference_mw"] == pytest.approx(6.0)
     assert answer["in_force"]["reference_source"] == "schedule"
@@ -298,8 +341,13 @@ def test_points_schedule_through_the_api(client):
 
 
 def test_regulation_schedule_through_the_api(client):
-    body = {"kind": "regulation", "base_mw": 7.0, "capacity_mw": 2.0, "signal_period_s": 0.5,
-            "signal": [0.5, -1.0, 1.0]}
+    body = {
+        "kind": "regulation",
+        "base_mw": 7.0,
+        "capacity_mw": 2.0,
+        "signal_period_s": 0.5,
+        "signal": [0.5, -1.0, 1.0],
+    }
     answer = client.post("/v1/schedule", json=body, headers=AUTH).json()
     assert answer["in_force"]["reference_mw"] == pytest.approx(8.0)  # 7 + 2 * 0.5
     seen = set()
@@ -312,7 +360,9 @@ def test_regulation_schedule_through_the_api(client):
 
 
 def test_frequency_lfsm_o_through_the_api(client):
-    assert client.post("/v1/frequency", json={"frequency_hz": 50.5}, headers=AUTH).status_code == 200
+    assert (
+        client.post("/v1/frequency", json={"frequency_hz": 50.5}, headers=AUTH).status_code == 200
+    )
     # 10 MW * (1 - (50.5 - 50.2) / 50 / 0.05) = 8.8 MW
     view = wait_for_reference(client, lambda v: v["reference_source"] == "lfsm_o")
     assert view["reference_mw"] == pytest.approx(8.8)
@@ -340,20 +390,27 @@ def test_frequency_response_settings_through_the_api(client):
 
 @pytest.mark.parametrize(
     "headers",
-    [{}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"},
-     {"Authorization": f"Bearer {TOKEN}x"}, {"Authorization": TOKEN}],
+    [
+        {},
+        {"Authorization": "Bearer wrong"},
+        {"Authorization": f"Basic {TOKEN}"},
+        {"Authorization": f"Bearer {TOKEN}x"},
+        {"Authorization": TOKEN},
+    ],
     ids=["none", "wrong", "basic-scheme", "longer", "no-scheme"],
 )
 def test_writes_without_the_right_token_are_401_and_change_nothing(client, farm, headers, caplog):
     before_published, before_handled = published(client), farm.commands_handled()
     before = farm_reference(client)
     caplog.set_level(logging.DEBUG)
-    for method, path, body in [("post", "/v1/setpoints", {"power_mw": 3.0}),
-                               ("delete", "/v1/setpoints", None),
-                               ("post", "/v1/setpoints/stop", {}),
-                               ("post", "/v1/schedule", {"kind": "points", "points": [{"offset_s": 0, "power_mw": 1}]}),
-                               ("post", "/v1/frequency", {"frequency_hz": 51.0}),
-                               ("put", "/v1/frequency/response", {})]:
+    for method, path, body in [
+        ("post", "/v1/setpoints", {"power_mw": 3.0}),
+        ("delete", "/v1/setpoints", None),
+        ("post", "/v1/setpoints/stop", {}),
+        ("post", "/v1/schedule", {"kind": "points", "points": [{"offset_s": 0, "power_mw": 1}]}),
+        ("post", "/v1/frequency", {"frequency_hz": 51.0}),
+        ("put", "/v1/frequency/response", {}),
+    ]:
         kwargs = {"headers": headers} if body is None else {"headers": headers, "json": body}
         response = getattr(client, method)(path, **kwargs)
         assert response.status_code == 401, (path, response.text)
@@ -372,7 +429,9 @@ def test_without_a_configured_token_every_write_is_refused(zenoh_router):
     settings = make_settings(zenoh_router.endpoint, "tsonotoken", api_token=None)
     app.dependency_overrides[get_settings] = lambda: settings
     with TestClient(app) as client:
-        response = client.post("/v1/setpoints", json={"power_mw": 3.0}, headers={"Authorization": "Bearer "})
+        response = client.post(
+            "/v1/setpoints", json={"power_mw": 3.0}, headers={"Authorization": "Bearer "}
+        )
         assert response.status_code == 401
         assert "no API token" in response.json()["detail"]
         assert published(client) == {}
@@ -380,7 +439,9 @@ def test_without_a_configured_token_every_write_is_refused(zenoh_router):
 
 def test_a_write_nobody_confirms_is_202_and_reading_without_a_farm_is_503(zenoh_router):
     app = create_app()
-    settings = make_settings(zenoh_router.endpoint, "tsonofarm" + uuid.uuid4().hex[:8], ack_timeout_s=0.2)
+    settings = make_settings(
+        zenoh_router.endpoint, "tsonofarm" + uuid.uuid4().hex[:8], ack_timeout_s=0.2
+    )
     app.dependency_overrides[get_settings] = lambda: settings
     with TestClient(app) as client:
         response = client.post("/v1/setpoints", json={"power_mw": 3.0}, headers=AUTH)
@@ -399,60 +460,167 @@ BAD_INPUTS = [
     ("nan", "post", "/v1/setpoints", '{"power_mw": NaN}', "power_mw"),
     ("infinity", "post", "/v1/setpoints", '{"power_mw": Infinity}', "power_mw"),
     ("overflow-to-inf", "post", "/v1/setpoints", '{"power_mw": 1e999}', "power_mw"),
-    ("nan-ramp", "post", "/v1/setpoints", '{"power_mw": 5, "ramp_mw_per_min": NaN}', "ramp_mw_per_min"),
+    (
+        "nan-ramp",
+        "post",
+        "/v1/setpoints",
+        '{"power_mw": 5, "ramp_mw_per_min": NaN}',
+        "ramp_mw_per_min",
+    ),
     ("negative-power", "post", "/v1/setpoints", '{"power_mw": -1.0}', "power_mw"),
     ("above-capacity", "post", "/v1/setpoints", '{"power_mw": 30.5}', "power_mw"),
     ("unknown-field", "post", "/v1/setpoints", '{"power_mw": 5, "power_kw": 1}', "power_kw"),
     ("missing-field", "post", "/v1/setpoints", '{"ramp_mw_per_min": 5}', "power_mw"),
     ("string-number", "post", "/v1/setpoints", '{"power_mw": "5"}', "power_mw"),
     ("bool-number", "post", "/v1/setpoints", '{"power_mw": true}', "power_mw"),
-    ("end-before-start", "post", "/v1/setpoints", '{"power_mw": 5, "start_s": 100, "end_s": 50}', "end_s"),
-    ("end-equals-start", "post", "/v1/setpoints/delta", '{"delta_mw": 1, "start_s": 100, "end_s": 100}', "end_s"),
+    (
+        "end-before-start",
+        "post",
+        "/v1/setpoints",
+        '{"power_mw": 5, "start_s": 100, "end_s": 50}',
+        "end_s",
+    ),
+    (
+        "end-equals-start",
+        "post",
+        "/v1/setpoints/delta",
+        '{"delta_mw": 1, "start_s": 100, "end_s": 100}',
+        "end_s",
+    ),
     ("end-in-the-past", "post", "/v1/setpoints", '{"power_mw": 5, "end_s": 0.001}', "end_s"),
-    ("zero-ramp", "post", "/v1/setpoints", '{"power_mw": 5, "ramp_mw_per_min": 0}', "ramp_mw_per_min"),
+    (
+        "zero-ramp",
+        "post",
+        "/v1/setpoints",
+        '{"power_mw": 5, "ramp_mw_per_min": 0}',
+        "ramp_mw_per_min",
+    ),
     ("not-json", "post", "/v1/setpoints", '{"power_mw": 5', "body"),
     ("negative-delta", "post", "/v1/setpoints/delta", '{"delta_mw": -2}', "delta_mw"),
     ("delta-above-capacity", "post", "/v1/setpoints/delta", '{"delta_mw": 31}', "delta_mw"),
-    ("negative-gradient", "post", "/v1/setpoints/gradient", '{"ramp_up_mw_per_min": -1}', "ramp_up_mw_per_min"),
-    ("gradient-unknown-field", "post", "/v1/setpoints/gradient", '{"ramp_up_mw_per_min": 1, "ramp": 2}', "ramp"),
+    (
+        "negative-gradient",
+        "post",
+        "/v1/setpoints/gradient",
+        '{"ramp_up_mw_per_min": -1}',
+        "ramp_up_mw_per_min",
+    ),
+    (
+        "gradient-unknown-field",
+        "post",
+        "/v1/setpoints/gradient",
+        '{"ramp_up_mw_per_min": 1, "ramp": 2}',
+        "ramp",
+    ),
     ("stop-nan", "post", "/v1/setpoints/stop", '{"ramp_mw_per_min": NaN}', "ramp_mw_per_min"),
     ("empty-schedule", "post", "/v1/schedule", '{"kind": "points", "points": []}', "points"),
-    ("unordered-schedule", "post", "/v1/schedule",
-     json.dumps({"kind": "points", "points": [POINT, {"offset_s": 60, "power_mw": 6}, {"offset_s": 30, "power_mw": 7}]}),
-     "points"),
-    ("repeated-offset", "post", "/v1/schedule",
-     json.dumps({"kind": "points", "points": [POINT, POINT]}), "points"),
-    ("schedule-above-capacity", "post", "/v1/schedule",
-     json.dumps({"kind": "points", "points": [POINT, {"offset_s": 60, "power_mw": 31}]}), "points.1.power_mw"),
-    ("schedule-negative-power", "post", "/v1/schedule",
-     json.dumps({"kind": "points", "points": [{"offset_s": 0, "power_mw": -3}]}), "power_mw"),
+    (
+        "unordered-schedule",
+        "post",
+        "/v1/schedule",
+        json.dumps(
+            {
+                "kind": "points",
+                "points": [POINT, {"offset_s": 60, "power_mw": 6}, {"offset_s": 30, "power_mw": 7}],
+            }
+        ),
+        "points",
+    ),
+    (
+        "repeated-offset",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "points", "points": [POINT, POINT]}),
+        "points",
+    ),
+    (
+        "schedule-above-capacity",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "points", "points": [POINT, {"offset_s": 60, "power_mw": 31}]}),
+        "points.1.power_mw",
+    ),
+    (
+        "schedule-negative-power",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "points", "points": [{"offset_s": 0, "power_mw": -3}]}),
+        "power_mw",
+    ),
     ("schedule-unknown-kind", "post", "/v1/schedule", '{"kind": "spline", "points": []}', "kind"),
-    ("signal-above-one", "post", "/v1/schedule",
-     json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [0.0, 1.2]}), "signal.1"),
-    ("signal-below-minus-one", "post", "/v1/schedule",
-     json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [-1.01]}), "signal.0"),
-    ("signal-nan", "post", "/v1/schedule",
-     '{"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [0.1, NaN]}', "signal.1"),
-    ("empty-signal", "post", "/v1/schedule",
-     json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": []}), "signal"),
-    ("regulation-above-capacity", "post", "/v1/schedule",
-     json.dumps({"kind": "regulation", "base_mw": 29, "capacity_mw": 2, "signal": [0.0]}), "base_mw"),
-    ("regulation-below-zero", "post", "/v1/schedule",
-     json.dumps({"kind": "regulation", "base_mw": 1, "capacity_mw": 2, "signal": [0.0]}), "capacity_mw"),
+    (
+        "signal-above-one",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [0.0, 1.2]}),
+        "signal.1",
+    ),
+    (
+        "signal-below-minus-one",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [-1.01]}),
+        "signal.0",
+    ),
+    (
+        "signal-nan",
+        "post",
+        "/v1/schedule",
+        '{"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": [0.1, NaN]}',
+        "signal.1",
+    ),
+    (
+        "empty-signal",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "regulation", "base_mw": 7, "capacity_mw": 2, "signal": []}),
+        "signal",
+    ),
+    (
+        "regulation-above-capacity",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "regulation", "base_mw": 29, "capacity_mw": 2, "signal": [0.0]}),
+        "base_mw",
+    ),
+    (
+        "regulation-below-zero",
+        "post",
+        "/v1/schedule",
+        json.dumps({"kind": "regulation", "base_mw": 1, "capacity_mw": 2, "signal": [0.0]}),
+        "capacity_mw",
+    ),
     ("frequency-nan", "post", "/v1/frequency", '{"frequency_hz": NaN}', "frequency_hz"),
     ("frequency-zero", "post", "/v1/frequency", '{"frequency_hz": 0}', "frequency_hz"),
-    ("frequency-unknown-field", "post", "/v1/frequency", '{"frequency_hz": 50, "phase": 1}', "phase"),
+    (
+        "frequency-unknown-field",
+        "post",
+        "/v1/frequency",
+        '{"frequency_hz": 50, "phase": 1}',
+        "phase",
+    ),
     ("droop-zero", "put", "/v1/frequency/response", '{"lfsm_o_droop": 0}', "lfsm_o_droop"),
-    ("deadband-too-wide", "put", "/v1/frequency/response", '{"fsm_deadband_hz": 0.3}', "fsm_deadband_hz"),
+    (
+        "deadband-too-wide",
+        "put",
+        "/v1/frequency/response",
+        '{"fsm_deadband_hz": 0.3}',
+        "fsm_deadband_hz",
+    ),
 ]
 
 
-@pytest.mark.parametrize("case, method, path, raw, field", BAD_INPUTS, ids=[b[0] for b in BAD_INPUTS])
-def test_bad_input_is_422_naming_the_field_and_changes_nothing(client, farm, case, method, path, raw, field):
+@pytest.mark.parametrize(
+    "case, method, path, raw, field", BAD_INPUTS, ids=[b[0] for b in BAD_INPUTS]
+)
+def test_bad_input_is_422_naming_the_field_and_changes_nothing(
+    client, farm, case, method, path, raw, field
+):
     before_published, before_handled = published(client), farm.commands_handled()
     before = farm_reference(client)
     response = getattr(client, method)(
-        path, content=raw, headers={**AUTH, "Content-Type": "application/json"})
+        path, content=raw, headers={**AUTH, "Content-Type": "application/json"}
+    )
     assert response.status_code == 422, response.text
     message = response.json()["message"]
     assert field in message, message
@@ -467,13 +635,19 @@ def test_a_body_over_the_size_limit_is_413_and_changes_nothing(client, farm):
     points = [{"offset_s": float(i), "power_mw": 5.0} for i in range(200)]
     raw = json.dumps({"kind": "points", "points": points})
     assert len(raw) > MAX_BODY_BYTES
-    response = client.post("/v1/schedule", content=raw, headers={**AUTH, "Content-Type": "application/json"})
+    response = client.post(
+        "/v1/schedule", content=raw, headers={**AUTH, "Content-Type": "application/json"}
+    )
     assert response.status_code == 413
+
     # the same without Content-Length (chunked): counted while it streams in
     def chunks():
         for i in range(0, len(raw), 1000):
-            yield raw[i:i + 1000].encode()
-    response = client.post("/v1/schedule", content=chunks(), headers={**AUTH, "Content-Type": "application/json"})
+            yield raw[i : i + 1000].encode()
+
+    response = client.post(
+        "/v1/schedule", content=chunks(), headers={**AUTH, "Content-Type": "application/json"}
+    )
     assert response.status_code == 413
     assert published(client) == before_published
 
@@ -482,9 +656,16 @@ def test_every_numeric_body_field_refuses_nan():
     """No request field lets a NaN through: the models forbid inf/NaN everywhere."""
     from windfarm_apc_services.tso_api import schemas
 
-    models = [schemas.AbsoluteSetpointRequest, schemas.DeltaRequest, schemas.GradientRequest,
-              schemas.StopRequest, schemas.SchedulePoint, schemas.RegulationScheduleRequest,
-              schemas.FrequencyRequest, schemas.FrequencyResponseRequest]
+    models = [
+        schemas.AbsoluteSetpointRequest,
+        schemas.DeltaRequest,
+        schemas.GradientRequest,
+        schemas.StopRequest,
+        schemas.SchedulePoint,
+        schemas.RegulationScheduleRequest,
+        schemas.FrequencyRequest,
+        schemas.FrequencyResponseRequest,
+    ]
     for model in models:
         assert model.model_config["allow_inf_nan"] is False, model.__name__
         assert model.model_config["extra"] == "forbid", model.__name__
@@ -497,9 +678,13 @@ def test_a_short_api_token_is_refused_at_start_naming_the_rule(token):
     import sys
 
     env = {**os.environ, "WINDFARM_APC_API_TOKEN": token}
-    result = subprocess.run([sys.executable, "-m", "windfarm_apc_services.tso_api", "--scenario",
-                             "study-realtime"], env=env, capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "windfarm_apc_services.tso_api", "--scenario", "study-realtime"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert "at least 24 are needed" in result.stderr
     assert token not in result.stderr + result.stdout

@@ -54,8 +54,13 @@ class LiveFarm:
         return response.json()
 
     def reset(self) -> None:
-        for path in ("/v1/setpoints", "/v1/setpoints/delta", "/v1/setpoints/gradient",
-                     "/v1/setpoints/stop", "/v1/schedule"):
+        for path in (
+            "/v1/setpoints",
+            "/v1/setpoints/delta",
+            "/v1/setpoints/gradient",
+            "/v1/setpoints/stop",
+            "/v1/schedule",
+        ):
             self.write("DELETE", path)
         self.write("PUT", "/v1/frequency/response", {})
         self.write("POST", "/v1/frequency", {"frequency_hz": 50.0})
@@ -64,20 +69,39 @@ class LiveFarm:
 def watcher(endpoint: str, farm_id: str) -> BusWatcher:
     """Every FarmState, TurbineDemand and SetpointCommand of the farm, stamped with the wall
     time of arrival (the latencies compare it with the messages' ``sent_wall_time_s``)."""
-    return BusWatcher(endpoint, farm_id, (FarmState, TurbineDemand, SetpointCommand), clock=time.time,
-                      connect_timeout_ms=5000)
+    return BusWatcher(
+        endpoint,
+        farm_id,
+        (FarmState, TurbineDemand, SetpointCommand),
+        clock=time.time,
+        connect_timeout_ms=5000,
+    )
 
 
 def live_farm_plan(endpoint: str, farm_id: str, api_port: int) -> tuple[LaunchPlan, dict]:
     """What ``up`` would start for this farm (with the API), and the test's own arguments."""
     plan = LaunchPlan(
-        scenario="study-realtime", clock="realtime", connect=endpoint, turbine_ids=TURBINES,
-        farm_id=farm_id, extra_args=("--zenoh-connect-timeout-ms", "5000"), api_port=api_port,
+        scenario="study-realtime",
+        clock="realtime",
+        connect=endpoint,
+        turbine_ids=TURBINES,
+        farm_id=farm_id,
+        extra_args=("--zenoh-connect-timeout-ms", "5000"),
+        api_port=api_port,
         api_token=TOKEN,
         # a release at 10 MW/s: the tests after a stop see the farm back within a second
-        farm_controller_args=("--release-gradient-mw-per-min", "600"))
-    extra = {"tso-api": ("--zenoh-connect-timeout-ms", "5000", "--ack-timeout-s", "3",
-                         "--stream-period-s", "0.2")}
+        farm_controller_args=("--release-gradient-mw-per-min", "600"),
+    )
+    extra = {
+        "tso-api": (
+            "--zenoh-connect-timeout-ms",
+            "5000",
+            "--ack-timeout-s",
+            "3",
+            "--stream-period-s",
+            "0.2",
+        )
+    }
     return plan, extra
 
 
@@ -93,12 +117,16 @@ def live_farm(zenoh_router, tmp_path_factory):
     farm_id = "tsosys" + uuid.uuid4().hex[:10]
     port = free_tcp_port()
     plan, extra = live_farm_plan(zenoh_router.endpoint, farm_id, port)
-    farm = Farm(plan, tmp_path_factory.mktemp("tso-system-logs"), builders=SERVICES, extra_args=extra)
+    farm = Farm(
+        plan, tmp_path_factory.mktemp("tso-system-logs"), builders=SERVICES, extra_args=extra
+    )
     try:
         farm.start_all()
         url = f"http://127.0.0.1:{port}"
-        with httpx.Client(base_url=url, timeout=10.0) as http, \
-                watcher(zenoh_router.endpoint, farm_id) as watch:
+        with (
+            httpx.Client(base_url=url, timeout=10.0) as http,
+            watcher(zenoh_router.endpoint, farm_id) as watch,
+        ):
             deadline = time.monotonic() + 30.0
             while True:
                 response = http.get("/v1/farm")
@@ -129,7 +157,14 @@ def farm(live_farm) -> LiveFarm:
 
 def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
     w = farm.watcher
-    sent_latencies, received_latencies, http_s, to_bus, bus_to_demand, state_sent = [], [], [], [], [], []
+    sent_latencies, received_latencies, http_s, to_bus, bus_to_demand, state_sent = (
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+    )
     phase = random.Random(5)
     for k in range(N_LATENCY_SAMPLES + 1):
         # each step from a farm at its reference: a step that comes while the turbines are still
@@ -153,7 +188,9 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
         # the demands computed in the same step carry the state's tick (applied at that tick)
         got = w.demands_at(state.tick, 3)
         before = w.demands_at(state.tick - 1, 3)
-        change_w = sum(got[t][1].p_dem_w for t in TURBINES) - sum(before[t][1].p_dem_w for t in TURBINES)
+        change_w = sum(got[t][1].p_dem_w for t in TURBINES) - sum(
+            before[t][1].p_dem_w for t in TURBINES
+        )
         step_w = target_mw * 1e6 - reference_before_w
         assert math.copysign(1.0, change_w) == math.copysign(1.0, step_w)
         assert abs(change_w) >= 0.5 * abs(step_w)
@@ -161,21 +198,34 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
             continue  # the first declares the API's publisher: not a steady-state sample
         command = w.command(answer["command_id"])[1]
         to_bus.append(command.sent_wall_time_s - started)
-        bus_to_demand.append(max(got[t][1].sent_wall_time_s for t in TURBINES) - command.sent_wall_time_s)
+        bus_to_demand.append(
+            max(got[t][1].sent_wall_time_s for t in TURBINES) - command.sent_wall_time_s
+        )
         state_sent.append(state.sent_wall_time_s - command.sent_wall_time_s)
         sent_latencies.append(max(got[t][1].sent_wall_time_s for t in TURBINES) - started)
         received_latencies.append(max(got[t][0] for t in TURBINES) - started)
     report = {
-        "http_post_to_demand_published_ms": {"median": statistics.median(sent_latencies) * 1e3,
-                                             "max": max(sent_latencies) * 1e3},
-        "http_post_to_demand_received_ms": {"median": statistics.median(received_latencies) * 1e3,
-                                            "p90": sorted(received_latencies)[int(0.9 * len(received_latencies))] * 1e3,
-                                            "max": max(received_latencies) * 1e3},
-        "http_round_trip_with_confirmation_ms": {"median": statistics.median(http_s) * 1e3,
-                                                 "max": max(http_s) * 1e3},
-        "http_to_command_on_bus_ms": {"median": statistics.median(to_bus) * 1e3, "max": max(to_bus) * 1e3},
-        "command_on_bus_to_demand_published_ms": {"median": statistics.median(bus_to_demand) * 1e3,
-                                                  "max": max(bus_to_demand) * 1e3},
+        "http_post_to_demand_published_ms": {
+            "median": statistics.median(sent_latencies) * 1e3,
+            "max": max(sent_latencies) * 1e3,
+        },
+        "http_post_to_demand_received_ms": {
+            "median": statistics.median(received_latencies) * 1e3,
+            "p90": sorted(received_latencies)[int(0.9 * len(received_latencies))] * 1e3,
+            "max": max(received_latencies) * 1e3,
+        },
+        "http_round_trip_with_confirmation_ms": {
+            "median": statistics.median(http_s) * 1e3,
+            "max": max(http_s) * 1e3,
+        },
+        "http_to_command_on_bus_ms": {
+            "median": statistics.median(to_bus) * 1e3,
+            "max": max(to_bus) * 1e3,
+        },
+        "command_on_bus_to_demand_published_ms": {
+            "median": statistics.median(bus_to_demand) * 1e3,
+            "max": max(bus_to_demand) * 1e3,
+        },
         "command_to_state_ms": sorted(round(x * 1e3) for x in state_sent),
         "control_period_ms": DT_S * 1e3,
         "samples": len(sent_latencies),
@@ -196,8 +246,14 @@ def test_absolute_setpoint_the_farm_power_follows(farm):
     # settled: the farm on the setpoint and the turbines at their shares (the default law puts
     # the total on the setpoint first and moves the shares at the turbines' own ramp rates)
     _, state = farm.watcher.settled_after(
-        time.time(), lambda s: abs(s.total_power_w - 4.5e6) < 0.25e6 and s.reference_w == 4.5e6
-        and all(t.p_gen_w <= t.p_dem_w + 0.2e6 for t in s.turbines), hold_s=1.0)
+        time.time(),
+        lambda s: (
+            abs(s.total_power_w - 4.5e6) < 0.25e6
+            and s.reference_w == 4.5e6
+            and all(t.p_gen_w <= t.p_dem_w + 0.2e6 for t in s.turbines)
+        ),
+        hold_s=1.0,
+    )
     assert state.reference_source == "absolute"
     view = farm.http.get("/v1/farm").json()
     assert view["reference_mw"] == 4.5 and view["winner"] == "absolute"
@@ -235,7 +291,9 @@ def test_gradient_constraint_limits_the_reference_rate(farm):
     # 0.5 MW/s down (down defaults to up): 0.05 MW per tick
     assert first.reference_source == "gradient"
     assert first.reference_w == pytest.approx(8.95e6)
-    assert later.reference_w == pytest.approx(first.reference_w - (later.tick - first.tick) * 0.05e6)
+    assert later.reference_w == pytest.approx(
+        first.reference_w - (later.tick - first.tick) * 0.05e6
+    )
 
 
 def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
@@ -256,8 +314,11 @@ def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
 
 
 def test_points_schedule(farm):
-    body = {"kind": "points", "interpolation": "hold",
-            "points": [{"offset_s": 0.0, "power_mw": 6.5}, {"offset_s": 1.0, "power_mw": 7.5}]}
+    body = {
+        "kind": "points",
+        "interpolation": "hold",
+        "points": [{"offset_s": 0.0, "power_mw": 6.5}, {"offset_s": 1.0, "power_mw": 7.5}],
+    }
     answer = farm.write("POST", "/v1/schedule", body)
     first = farm.watcher.state_applying(answer["command_id"])
     assert (first.reference_w, first.reference_source) == (6.5e6, "schedule")
@@ -266,8 +327,13 @@ def test_points_schedule(farm):
 
 
 def test_regulation_schedule(farm):
-    body = {"kind": "regulation", "base_mw": 7.0, "capacity_mw": 1.5, "signal_period_s": 1.0,
-            "signal": [1.0, -1.0]}
+    body = {
+        "kind": "regulation",
+        "base_mw": 7.0,
+        "capacity_mw": 1.5,
+        "signal_period_s": 1.0,
+        "signal": [1.0, -1.0],
+    }
     answer = farm.write("POST", "/v1/schedule", body)
     first = farm.watcher.state_applying(answer["command_id"])
     assert first.reference_w == 8.5e6
@@ -315,8 +381,12 @@ def test_farm_view_stream_and_metrics_of_the_real_farm(farm):
 
 def test_a_wrong_token_or_bad_input_changes_nothing_on_the_real_farm(farm):
     before = farm.watcher.latest()
-    assert farm.http.post("/v1/setpoints", json={"power_mw": 2.0},
-                          headers={"Authorization": "Bearer nope"}).status_code == 401
+    assert (
+        farm.http.post(
+            "/v1/setpoints", json={"power_mw": 2.0}, headers={"Authorization": "Bearer nope"}
+        ).status_code
+        == 401
+    )
     assert farm.http.post("/v1/setpoints", json={"power_mw": 31.0}, headers=AUTH).status_code == 422
     after = farm.watcher.wait_state(lambda s: s.tick >= before.tick + 5)
     assert (after.reference_w, after.reference_source) == (SCENARIO_MW * 1e6, "scenario")
@@ -324,9 +394,15 @@ def test_a_wrong_token_or_bad_input_changes_nothing_on_the_real_farm(farm):
 
 def test_the_api_refuses_to_start_without_a_router(processes):
     process = processes.python_module(
-        "windfarm_apc_services.tso_api", "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}",
-        "--zenoh-connect-timeout-ms", "300", "--api-port", str(free_tcp_port()),
-        env={"WINDFARM_APC_API_TOKEN": TOKEN})
+        "windfarm_apc_services.tso_api",
+        "--zenoh-connect",
+        f"tcp/127.0.0.1:{free_tcp_port()}",
+        "--zenoh-connect-timeout-ms",
+        "300",
+        "--api-port",
+        str(free_tcp_port()),
+        env={"WINDFARM_APC_API_TOKEN": TOKEN},
+    )
     code = process.wait(30)
     stderr = processes.stderr(process)
     assert code == 1, stderr
@@ -345,12 +421,29 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
     with open(tmp_path / "up.err", "w") as stderr:
         up = subprocess.Popen(
             # the text format: the start-up block a person reads, the stop table
-            [sys.executable, "-m", "windfarm_apc.tools.cli", "up", "--router-listen",
-             f"tcp/127.0.0.1:{free_tcp_port()}", "--api-port", str(port), "--log-level", "WARNING"],
-            env=env, stdout=subprocess.PIPE, stderr=stderr, text=True, cwd=REPO_ROOT)
+            [
+                sys.executable,
+                "-m",
+                "windfarm_apc.tools.cli",
+                "up",
+                "--router-listen",
+                f"tcp/127.0.0.1:{free_tcp_port()}",
+                "--api-port",
+                str(port),
+                "--log-level",
+                "WARNING",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+            cwd=REPO_ROOT,
+        )
     lines: list[str] = []
     try:
-        reader = threading.Thread(target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True)
+        reader = threading.Thread(
+            target=lambda: lines.extend(iter(up.stdout.readline, "")), daemon=True
+        )
         reader.start()
         deadline = time.monotonic() + 30.0
         while not any(line.startswith("  try:") for line in lines):  # up's start-up block
@@ -373,8 +466,12 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
                 assert time.monotonic() < deadline + 30.0 and up.poll() is None, lines
                 time.sleep(0.1)
             # the printed command, pasted into a shell
-            result = subprocess.run(["bash", "-c", curl + " --silent --show-error"],
-                                    capture_output=True, text=True, timeout=30)
+            result = subprocess.run(
+                ["bash", "-c", curl + " --silent --show-error"],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
             assert result.returncode == 0, result.stderr
             answer = json.loads(result.stdout)
             assert answer["command"]["power_w"] == 8e6
@@ -389,6 +486,9 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
             up.wait(5.0)
         up.stdout.close()
     # up's stop table: every service with its exit code
-    codes = {m.group(1): int(m.group(2)) for line in lines
-             if (m := re.match(r"^  (\S+) +(-?\d+)  ", line))}
+    codes = {
+        m.group(1): int(m.group(2))
+        for line in lines
+        if (m := re.match(r"^  (\S+) +(-?\d+)  ", line))
+    }
     assert codes.get("tso-api") == 0 and len(codes) >= 6 and set(codes.values()) == {0}, lines

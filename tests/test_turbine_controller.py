@@ -8,23 +8,24 @@ import math
 import numpy as np
 import pytest
 
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.turbine_controller import DTU10MW_GREEDY_TORQUE_LAW as LAW
 from windfarm_apc.base.turbine_controller import (
-    DTU10MW_GREEDY_TORQUE_LAW as LAW,
     ControllerParams,
     GreedyTorqueLaw,
     PowerTrackingController,
     TurbineMeasurements,
     greedy_generator_torque_n_m,
 )
-from windfarm_apc.base import dtu10mw
 
 RPM = dtu10mw.RPM_TO_RAD_S
 K = dtu10mw.K_GREEDY_N_M_S2
 DT = 0.1
 W405 = 405.0 * RPM
 # The study's law taken literally (no speed-reference margin), without rate limits.
-NO_RATE_LIMITS = dict(max_torque_rate_n_m_s=None, max_pitch_rate_deg_s=None,
-                      speed_reference_margin=0.0)
+NO_RATE_LIMITS = dict(
+    max_torque_rate_n_m_s=None, max_pitch_rate_deg_s=None, speed_reference_margin=0.0
+)
 
 
 def meas(speed_rad_s: float, pitch_deg: float) -> TurbineMeasurements:
@@ -233,7 +234,7 @@ def test_no_windup_while_pinned_at_fine_pitch():
     # over-speed: the filtered error turns positive after a few samples (filter lag), then the
     # pitch must leave fine pitch within two samples (a wound-up integrator would hold it)
     high = low + 6.0
-    for k in range(100):
+    for k in range(100):  # noqa: B007 (k: where the loop stopped)
         cmd, status = ctrl.step(meas(high, 5.0), p_dem, DT)
         if status.speed_error_rad_s > 0.0:
             break
@@ -251,7 +252,7 @@ def test_no_windup_at_max_pitch():
         cmd, status = ctrl.step(meas(ref_gen + 10.0, 30.0), p_dem, DT)
     assert cmd.pitch_deg == 90.0
     assert status.pitch_i_term_deg == 90.0
-    for k in range(100):
+    for k in range(100):  # noqa: B007 (k: where the loop stopped)
         cmd, status = ctrl.step(meas(ref_gen - 10.0, 30.0), p_dem, DT)
         if status.speed_error_rad_s < 0.0:
             break
@@ -304,9 +305,7 @@ def test_saturation_switch_both_ways_in_mode_i():
     assert status.saturated
     assert cmd.generator_torque_n_m == pytest.approx(greedy_torque)  # not 7 MW / 40
     assert status.greedy_power_w == pytest.approx(greedy_power)
-    assert status.pitch_rotor_speed_reference_rad_s == pytest.approx(
-        ctrl.rated_rotor_speed_rad_s
-    )
+    assert status.pitch_rotor_speed_reference_rad_s == pytest.approx(ctrl.rated_rotor_speed_rad_s)
     # demand just under the greedy power but inside the hysteresis band: stays saturated
     cmd, status = ctrl.step(meas(speed, pitch), 0.998 * greedy_power, DT)
     assert status.saturated
@@ -439,8 +438,9 @@ def test_bad_parameters_rejected(field, value):
         ControllerParams(**{field: value})
 
 
-@pytest.mark.parametrize(("field", "value"), [("region_2_start_rpm", 150.0),
-                                              ("region_3_start_fraction", 1.2)])
+@pytest.mark.parametrize(
+    ("field", "value"), [("region_2_start_rpm", 150.0), ("region_3_start_fraction", 1.2)]
+)
 def test_bad_torque_law_constants_rejected(field, value):
     with pytest.raises(ValueError, match=field):
         GreedyTorqueLaw(**{field: value})
@@ -459,7 +459,10 @@ def test_unknown_torque_mode_lists_valid_ones():
 def test_default_params_are_the_study_table():
     p = ControllerParams()
     assert (p.torque_mode, p.fine_pitch_deg, p.switch_pitch_deg, p.max_pitch_deg) == (
-        "II", 0.75, 1.0, 90.0
+        "II",
+        0.75,
+        1.0,
+        90.0,
     )
     assert p.generator_speed_filter_corner_rad_s == pytest.approx(2 * math.pi * 0.1798, rel=1e-3)
     assert dataclasses.replace(p, torque_mode="I").torque_mode == "I"
@@ -476,7 +479,8 @@ def test_speed_reference_margin_raises_the_pitch_loop_reference_only():
     _, s1 = margin.step(meas(speed, 5.0), 4.0e6, DT)
     assert s1.rotor_speed_reference_rad_s == s0.rotor_speed_reference_rad_s
     assert s1.pitch_rotor_speed_reference_rad_s == pytest.approx(
-        1.05 * s0.pitch_rotor_speed_reference_rad_s)
+        1.05 * s0.pitch_rotor_speed_reference_rad_s
+    )
     # a lower pitch-loop error, so the margin pitches less at the same speed
     assert s1.speed_error_rad_s < s0.speed_error_rad_s
 

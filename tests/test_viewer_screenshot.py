@@ -13,8 +13,8 @@ import httpx
 import numpy as np
 import pytest
 
-from windfarm_apc_services.telemetry import viewer
 from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc_services.telemetry import viewer
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -22,12 +22,14 @@ CHROMIUM = "/usr/bin/chromium"
 
 def test_web_mode_serves_the_viewer_page_and_the_grpc_stream(tmp_path) -> None:
     web_port, grpc_port = free_tcp_port(), free_tcp_port()
-    session = viewer.open_viewer("web", web_port=web_port, grpc_port=grpc_port,
-                                 record_path=tmp_path / "also.rrd")
+    session = viewer.open_viewer(
+        "web", web_port=web_port, grpc_port=grpc_port, record_path=tmp_path / "also.rrd"
+    )
     try:
         assert session.mode == "web"
-        assert session.url == (f"http://127.0.0.1:{web_port}/?url="
-                               f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+        assert session.url == (
+            f"http://127.0.0.1:{web_port}/?url=rerun+http://127.0.0.1:{grpc_port}/proxy"
+        )
         page = httpx.get(session.url, timeout=10.0)
         assert page.status_code == 200 and "wasm" in page.text.lower()
         with socket.create_connection(("127.0.0.1", grpc_port), timeout=2.0):
@@ -69,9 +71,23 @@ def test_screenshot_of_the_live_viewer_shows_the_panels(tmp_path) -> None:
     from PIL import Image
 
     out = tmp_path / "viewer.png"
-    subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "viewer_screenshot.py"),
-                    "--source", "feed", "--out", str(out), "--load", "20", "--wait", "20"],
-                   cwd=REPO_ROOT, check=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            str(REPO_ROOT / "scripts" / "viewer_screenshot.py"),
+            "--source",
+            "feed",
+            "--out",
+            str(out),
+            "--load",
+            "20",
+            "--wait",
+            "20",
+        ],
+        cwd=REPO_ROOT,
+        check=True,
+        timeout=300,
+    )
     image = np.asarray(Image.open(out).convert("RGB"), dtype=float)
     assert image.shape[0] >= 800 and image.shape[1] >= 1200
     # not a blank or loading page: many distinct colours, and the map's viridis yellow
@@ -92,24 +108,50 @@ def test_a_viewer_gone_does_not_block_logging_nor_lose_the_recording(tmp_path) -
 
     rows = trace.TraceBuffer()
     for k in range(600):
-        rows.append(trace.turbine_row(k, k * 0.1, "T1", p_dem_w=5e6, p_gen_w=4.9e6 + k,
-                                      saturated=False, mode="tracking", pitch_deg=1.0,
-                                      rotor_speed_rad_s=0.9, rotor_wind_speed_m_s=9.0,
-                                      generator_torque_n_m=6e6, thrust_n=7e5,
-                                      available_power_w=6e6))
-        rows.append(trace.farm_row(k, k * 0.1, reference_w=5e6, total_p_dem_w=5e6,
-                                   total_p_gen_w=4.9e6 + k, total_available_power_w=6e6,
-                                   total_thrust_n=7e5, error_w=1e5 - k, integrator_w=0.0,
-                                   n_saturated=0))
+        rows.append(
+            trace.turbine_row(
+                k,
+                k * 0.1,
+                "T1",
+                p_dem_w=5e6,
+                p_gen_w=4.9e6 + k,
+                saturated=False,
+                mode="tracking",
+                pitch_deg=1.0,
+                rotor_speed_rad_s=0.9,
+                rotor_wind_speed_m_s=9.0,
+                generator_torque_n_m=6e6,
+                thrust_n=7e5,
+                available_power_w=6e6,
+            )
+        )
+        rows.append(
+            trace.farm_row(
+                k,
+                k * 0.1,
+                reference_w=5e6,
+                total_p_dem_w=5e6,
+                total_p_gen_w=4.9e6 + k,
+                total_available_power_w=6e6,
+                total_thrust_n=7e5,
+                error_w=1e5 - k,
+                integrator_w=0.0,
+                n_saturated=0,
+            )
+        )
     path = tmp_path / "kept.rrd"
     rec = rr.RecordingStream(viewer.APPLICATION_ID)
-    rec.set_sinks(rr.GrpcSink(f"rerun+http://127.0.0.1:{free_tcp_port()}/proxy"),
-                  rr.FileSink(str(path)))
+    rec.set_sinks(
+        rr.GrpcSink(f"rerun+http://127.0.0.1:{free_tcp_port()}/proxy"), rr.FileSink(str(path))
+    )
     session = viewer.ViewerSession(rec, "spawn", record_path=path)
     started = time.perf_counter()
     viewer.log_trace(rec, rows.table())
     assert time.perf_counter() - started < 2.0
     session.close()  # the gRPC flush fails after its timeout: logged, not raised
-    n = sum(c.num_rows for c in RrdReader(path).stream().collect().stream()
-            if c.entity_path == "/farm/power_mw" and not c.is_static)
+    n = sum(
+        c.num_rows
+        for c in RrdReader(path).stream().collect().stream()
+        if c.entity_path == "/farm/power_mw" and not c.is_static
+    )
     assert n == 600

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
 from windfarm_apc_services.plant import wake as wk
 from windfarm_apc_services.plant.farm import (
     STUDY_GREEDY_MEAN_THRUST_N,
@@ -16,7 +17,6 @@ from windfarm_apc_services.plant.farm import (
     steady_state_farm,
     study_row_layout,
 )
-from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
 
 D = ROTOR_DIAMETER_M
 FLORIS = wk.wake_params("floris")
@@ -52,7 +52,11 @@ def test_floris_preset_is_floris_4_7_defaults():
     assert (FLORIS.alpha, FLORIS.beta, FLORIS.ka, FLORIS.kb) == (0.58, 0.077, 0.38, 0.004)
     # default_inputs.yaml of FLORIS 4.7, not the CrespoHernandez class defaults (constant 0.9)
     assert (FLORIS.ti_constant, FLORIS.ti_ai, FLORIS.ti_initial, FLORIS.ti_downstream) == (
-        0.5, 0.8, 0.1, -0.32)
+        0.5,
+        0.8,
+        0.1,
+        -0.32,
+    )
 
 
 # --- geometry ---
@@ -92,7 +96,8 @@ def test_far_wake_centre_deficit_is_bastankhah():
         # Gaussian lateral profile
         r = 0.7 * D
         assert wk.gauss_velocity_deficit(dx, r * 0.6, r * 0.8, ct, ti, D) == pytest.approx(
-            expected * math.exp(-r * r / (2 * sigma * sigma)))
+            expected * math.exp(-r * r / (2 * sigma * sigma))
+        )
 
 
 def test_near_wake_width_ramps_continuously_into_the_far_wake():

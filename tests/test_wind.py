@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import integrate, signal
 
+from windfarm_apc.base.dtu10mw import ROTOR_RADIUS_M
 from windfarm_apc_services.plant.wind import (
     kaimal_spectrum,
     rotor_averaging_admittance,
@@ -16,7 +17,6 @@ from windfarm_apc_services.plant.wind import (
     rotor_effective_wind_speed,
     unit_rotor_fluctuation,
 )
-from windfarm_apc.base.dtu10mw import ROTOR_RADIUS_M
 
 U, TI = 9.0, 0.05
 SIGMA = U * TI
@@ -67,7 +67,10 @@ def test_rotor_effective_sigma_matches_the_reference_value():
     sigma_rotor = rotor_effective_sigma(SIGMA, U, ROTOR_RADIUS_M)
     # independent check: adaptive quadrature of the rotor-effective spectrum
     variance, _ = integrate.quad(
-        lambda f: rotor_effective_spectrum(f, SIGMA, U, ROTOR_RADIUS_M), 0, 50, limit=400,
+        lambda f: rotor_effective_spectrum(f, SIGMA, U, ROTOR_RADIUS_M),
+        0,
+        50,
+        limit=400,
         points=[0.001, 0.01, 0.1, 1],
     )
     assert sigma_rotor == pytest.approx(math.sqrt(variance), rel=1e-3)
@@ -120,8 +123,9 @@ def test_point_turbulence_has_the_kaimal_minus_five_thirds_slope():
 def test_unit_fluctuation_scales_to_the_series():
     unit = unit_rotor_fluctuation(U, 600.0, 0.1, seed=4, n_series=2)
     series = rotor_effective_wind_speed(U, TI, 600.0, 0.1, seed=4, n_series=2)
-    np.testing.assert_allclose(series, U + SIGMA * (unit - unit.mean(axis=1, keepdims=True)),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        series, U + SIGMA * (unit - unit.mean(axis=1, keepdims=True)), rtol=0, atol=1e-12
+    )
     assert abs(unit.mean()) < 1e-12
     assert unit.std(axis=1) == pytest.approx(
         rotor_effective_sigma(1.0, U, duration_s=600.0, dt_s=0.1), rel=1e-9

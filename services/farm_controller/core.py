@@ -71,9 +71,7 @@ def _validated_alpha(alpha: Sequence[float], n_turbines: int) -> tuple[float, ..
     except (TypeError, ValueError) as exc:
         raise ValueError(f"alpha must be a sequence of numbers, got {alpha!r}") from exc
     if len(values) != n_turbines:
-        raise ValueError(
-            f"alpha must have n_turbines = {n_turbines} entries, got {len(values)}"
-        )
+        raise ValueError(f"alpha must have n_turbines = {n_turbines} entries, got {len(values)}")
     if not all(math.isfinite(a) for a in values):
         raise ValueError(f"alpha must be finite, got {values}")
     if any(a < 0.0 for a in values):
@@ -96,7 +94,9 @@ class FarmControllerParams:
     integrator_gain_per_s: float | None = None  # None: K_I = 1 / (N dt)
     rated_power_w: float = RATED_POWER_W  # per turbine; demands are clipped to [0, rated]
     law: str = "closed_loop"
-    headroom_fraction: float = DEFAULT_HEADROOM_FRACTION  # closed_loop_aw: kept while others have room
+    headroom_fraction: float = (
+        DEFAULT_HEADROOM_FRACTION  # closed_loop_aw: kept while others have room
+    )
     stall_time_s: float = DEFAULT_STALL_TIME_S  # closed_loop_aw: a ramp that does not move
     lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: |P_dem - P_gen| on the way
     turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
@@ -129,7 +129,9 @@ class FarmControllerParams:
         if not _is_finite_number(self.headroom_fraction) or not 0.0 <= self.headroom_fraction < 1.0:
             raise ValueError(f"headroom_fraction must be in [0, 1), got {self.headroom_fraction!r}")
         if not _is_finite_number(self.lag_tolerance_w) or self.lag_tolerance_w <= 0.0:
-            raise ValueError(f"lag_tolerance_w must be a finite number > 0, got {self.lag_tolerance_w!r}")
+            raise ValueError(
+                f"lag_tolerance_w must be a finite number > 0, got {self.lag_tolerance_w!r}"
+            )
         if not _is_finite_number(self.stall_time_s) or self.stall_time_s <= 0.0:
             raise ValueError(f"stall_time_s must be a finite number > 0, got {self.stall_time_s!r}")
         for name in ("turbine_ramp_up_w_s", "turbine_ramp_down_w_s"):
@@ -200,16 +202,22 @@ class FarmController:
             raise ValueError(f"integrator_w must be a finite number, got {integrator_w!r}")
         self._integrator_w = float(integrator_w)
 
-    def resume(self, p_dem_w: Sequence[float], p_gen_w: Sequence[float],
-               saturated: Sequence[bool], following: Sequence[bool]) -> None:
+    def resume(
+        self,
+        p_dem_w: Sequence[float],
+        p_gen_w: Sequence[float],
+        saturated: Sequence[bool],
+        following: Sequence[bool],
+    ) -> None:
         """``closed_loop_aw`` taking over a running farm (a restarted controller): the demands
         the turbines apply now are taken as this law's last ones, and each ``following``
         turbine's gap between its demand and its power as the correction it needs, so the next
         step asks the same of every turbine. The others start as on their way (no correction).
         The other laws keep no such state (the study's resumes through ``bumpless_alpha``)."""
         n = self._params.n_turbines
-        demand = np.clip(np.asarray(_finite_vector(p_dem_w, n, "p_dem_w")), 0.0,
-                         self._params.rated_power_w)
+        demand = np.clip(
+            np.asarray(_finite_vector(p_dem_w, n, "p_dem_w")), 0.0, self._params.rated_power_w
+        )
         power = np.asarray(_finite_vector(p_gen_w, n, "p_gen_w"))
         sat = np.asarray(_bool_vector(saturated, n))
         follows = np.asarray(_bool_vector(following, n, "following")) & ~sat
@@ -288,12 +296,21 @@ class FarmController:
             correction = tuple(0.0 if s else u for s in sat)
             raw = [a * r + du for a, du in zip(alpha, correction, strict=True)]
         elif p.law == "closed_loop_aw":
-            new = (np.ones(n, dtype=bool) if new_status is None
-                   else np.asarray(_bool_vector(new_status, n, "new_status")))
+            new = (
+                np.ones(n, dtype=bool)
+                if new_status is None
+                else np.asarray(_bool_vector(new_status, n, "new_status"))
+            )
             raw, mode = self._step_anti_windup(
-                r, p_gen, sat, float(dt_s), freeze_integrator,
-                _available_vector(available_w, n, p.rated_power_w), new,
-                _optional_vector(applied_w, n, "applied_w"))
+                r,
+                p_gen,
+                sat,
+                float(dt_s),
+                freeze_integrator,
+                _available_vector(available_w, n, p.rated_power_w),
+                new,
+                _optional_vector(applied_w, n, "applied_w"),
+            )
             correction = tuple(d - a * r for d, a in zip(raw, alpha))
         elif p.law == "open_loop":
             mode = "off"
@@ -317,10 +334,17 @@ class FarmController:
             p_farm_w=p_farm_w,
         )
 
-    def _step_anti_windup(self, r: float, p_gen: tuple[float, ...], sat: tuple[bool, ...],
-                          dt_s: float, freeze: bool, available: np.ndarray,
-                          new_status: np.ndarray,
-                          applied: np.ndarray | None = None) -> tuple[list[float], str]:
+    def _step_anti_windup(
+        self,
+        r: float,
+        p_gen: tuple[float, ...],
+        sat: tuple[bool, ...],
+        dt_s: float,
+        freeze: bool,
+        available: np.ndarray,
+        new_status: np.ndarray,
+        applied: np.ndarray | None = None,
+    ) -> tuple[list[float], str]:
         """``closed_loop_aw`` (module docstring): targets water-filled against what each turbine
         can make, the next tick's fill within each turbine's reach, and the correction C as a
         disturbance observer on the turbines that follow. Returns the demands and the mode."""
@@ -363,8 +387,11 @@ class FarmController:
             # shows its gap
             moved_towards = (power - self._last_power_w) * np.sign(last_demand - self._last_power_w)
             off_demand = np.abs(gap - self._correction_w) > p.lag_tolerance_w
-            on_way = ~saturated & ~self._last_saturated & (
-                self._last_ramping | (off_demand & (moved_towards > 0.0)))
+            on_way = (
+                ~saturated
+                & ~self._last_saturated
+                & (self._last_ramping | (off_demand & (moved_towards > 0.0)))
+            )
             # how far each turbine on its way got towards its demand in the present window (a
             # new window when it starts on its way, or its demand turns to the other side)
             direction = np.sign(last_demand - self._last_power_w)
@@ -375,8 +402,11 @@ class FarmController:
             self._lag_direction = direction
             net_w = (power - self._lag_start_w) * direction
             window_over = self._lag_window_s >= p.stall_time_s - 1e-9
-            stalled = on_way & window_over & (
-                net_w < STALL_RATE_FRACTION * p.turbine_ramp_up_w_s * self._lag_window_s)
+            stalled = (
+                on_way
+                & window_over
+                & (net_w < STALL_RATE_FRACTION * p.turbine_ramp_up_w_s * self._lag_window_s)
+            )
             self._lag_window_s = np.where(window_over, 0.0, self._lag_window_s)  # judge anew
             following = ~saturated & ~self._last_saturated & (~on_way | stalled) & new_status
             g = n * p.k_i_per_s * dt_s
@@ -384,8 +414,10 @@ class FarmController:
             # stay in C while the turbine is on its way; a real bias is read again on arrival
             fade = math.exp(-dt_s / p.stall_time_s)
             self._correction_w = np.where(
-                following, self._correction_w + g * (gap - self._correction_w),
-                np.where(saturated, 0.0, self._correction_w * fade))
+                following,
+                self._correction_w + g * (gap - self._correction_w),
+                np.where(saturated, 0.0, self._correction_w * fade),
+            )
             self._integrator_w = float(np.sum(self._correction_w))
             mode = "integrating"
             # a turbine that follows moves on from what it was asked (its power differs by
@@ -419,8 +451,9 @@ class FarmController:
             down_w[falling] = -moved[falling]
         reach_lo = np.maximum(base - down_w, 0.0)
         reach_hi = np.maximum(np.minimum(base + up_w, cap), reach_lo)
-        expected = water_fill(alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w,
-                              reach_hi)
+        expected = water_fill(
+            alpha, reach_lo, np.clip(target, reach_lo, reach_hi), wanted_w, reach_hi
+        )
         # The demand sent: what the turbine is expected to make, except for a turbine whose
         # reach binds towards its target: it gets the target, so it ramps as fast as it can.
         # A saturated turbine the farm needs all of keeps its share of the fill's level, up to
@@ -428,7 +461,8 @@ class FarmController:
         # it makes what it can, and leaves saturation once that share falls below it.
         ramping = ~saturated & (
             ((target > expected + 1.0) & (expected >= reach_hi - 1.0))
-            | ((target < expected - 1.0) & (expected <= reach_lo + 1.0)))
+            | ((target < expected - 1.0) & (expected <= reach_lo + 1.0))
+        )
         demand = np.where(ramping, target, expected)
         level = _fill_level(alpha, target, cap)
         share_cap = available_cap if needs_headroom else available_cap * (1.0 - p.headroom_fraction)

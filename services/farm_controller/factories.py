@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import reference_series_w
+from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
-from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc_services.farm_controller.supervisor import FarmSupervisor
 
 
@@ -24,15 +24,26 @@ def build_farm_controller(scenario: Scenario) -> FarmController:
     )
 
 
-def build_farm_supervisor(scenario: Scenario, farm_id: str, *, farm: FarmController | None = None,
-                          status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
-                          fallback: FallbackSettings | None = None,
-                          release_gradient_w_per_s: float | None = None) -> FarmSupervisor:
+def build_farm_supervisor(
+    scenario: Scenario,
+    farm_id: str,
+    *,
+    farm: FarmController | None = None,
+    status_max_age_s: float = 1.0,
+    alpha_ramp_s: float = 10.0,
+    fallback: FallbackSettings | None = None,
+    release_gradient_w_per_s: float | None = None,
+) -> FarmSupervisor:
     """The farm controller's core (the law ``farm``, by default the scenario's, inside the live
     set, stale-status and grid-code handling) that the networked node runs too."""
     return FarmSupervisor(
-        farm_id, scenario.turbine_ids, scenario.plant.dt_s,
+        farm_id,
+        scenario.turbine_ids,
+        scenario.plant.dt_s,
         build_farm_controller(scenario) if farm is None else farm,
-        reference_series_w(scenario), status_max_age_s=status_max_age_s,
-        alpha_ramp_s=alpha_ramp_s, fallback=fallback,
-        release_gradient_w_per_s=release_gradient_w_per_s)
+        reference_series_w(scenario),
+        status_max_age_s=status_max_age_s,
+        alpha_ramp_s=alpha_ramp_s,
+        fallback=fallback,
+        release_gradient_w_per_s=release_gradient_w_per_s,
+    )

@@ -46,21 +46,11 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from windfarm_apc_services.farm_controller.supervisor import FarmStep
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import protocol
-from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
-from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
-from windfarm_apc.base.runtime import (
-    FarmNodeSettings,
-    LockstepTimeout,
-    emit,
-    participant_names,
-    wait_for_participants,
-)
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
+from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
 from windfarm_apc.base.protocol import (
     ClockTick,
     FarmState,
@@ -69,7 +59,20 @@ from windfarm_apc.base.protocol import (
     TurbineDemand,
     TurbineStatus,
 )
+from windfarm_apc.base.runtime import (
+    FarmNodeSettings,
+    FarmServiceLoops,
+    LockstepTimeout,
+    LockstepWait,
+    emit,
+    participant_names,
+    run_farm_service,
+    run_service,
+    wait_for_participants,
+)
 from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
+from windfarm_apc_services.farm_controller.supervisor import FarmStep
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
 logger = logging.getLogger("farm_controller")
 
@@ -82,17 +85,23 @@ class FarmControllerNodeSettings(FarmNodeSettings):
     """Farm controller: the farm control law on the turbines' statuses and the reference."""
 
     status_max_age_s: float = Field(
-        1.0, gt=0.0, allow_inf_nan=False,
+        1.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="realtime: a turbine's status older than this is not used; the turbine is "
         "offline until a fresh one arrives",
     )
     alpha_ramp_s: float = Field(
-        10.0, ge=0.0, allow_inf_nan=False,
+        10.0,
+        ge=0.0,
+        allow_inf_nan=False,
         description="realtime: when turbines leave or join the control loop, alpha moves to its "
         "new shares over this long (after a bumpless switch)",
     )
     tso_silence_s: float | None = Field(
-        30.0, gt=0.0, allow_inf_nan=False,
+        30.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="realtime: communication loss after this long without any TSO message "
         "(the API's heartbeat is 1 Hz); None: never",
     )
@@ -102,16 +111,22 @@ class FarmControllerNodeSettings(FarmNodeSettings):
         "tso_default_power_w",
     )
     tso_default_power_w: float | None = Field(
-        None, ge=0.0, allow_inf_nan=False,
+        None,
+        ge=0.0,
+        allow_inf_nan=False,
         description="the default setpoint [W] of tso_fallback default",
     )
     release_gradient_mw_per_min: float | None = Field(
-        None, gt=0.0, allow_inf_nan=False,
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
         description="how fast the reference may rise after a stop is released or the TSO "
         "link comes back [MW/min]; None: a tenth of the installed capacity per minute",
     )
     state_max_age_s: float = Field(
-        3600.0, gt=0.0, allow_inf_nan=False,
+        3600.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="a state file saved longer ago than this is refused at start (reported): "
         "the farm then starts from the scenario, not from a stale reference [s]",
     )
@@ -133,8 +148,14 @@ class FarmControllerNode:
     what it receives goes to the core, what the core decides goes out, and the grid-code
     functions in force go to the state file."""
 
-    def __init__(self, scenario, farm_id: str, bus: Bus, live_turbines,
-                 settings: FarmControllerNodeSettings | None = None) -> None:
+    def __init__(
+        self,
+        scenario,
+        farm_id: str,
+        bus: Bus,
+        live_turbines,
+        settings: FarmControllerNodeSettings | None = None,
+    ) -> None:
         self.scenario = scenario
         self.farm_id = farm_id
         self.bus = bus
@@ -143,17 +164,23 @@ class FarmControllerNode:
         self.dt_s = scenario.plant.dt_s
         fallback = None
         if settings is not None and settings.clock == "realtime":
-            fallback = FallbackSettings(silence_s=settings.tso_silence_s,
-                                        mode=settings.tso_fallback,
-                                        default_power_w=settings.tso_default_power_w)
+            fallback = FallbackSettings(
+                silence_s=settings.tso_silence_s,
+                mode=settings.tso_fallback,
+                default_power_w=settings.tso_default_power_w,
+            )
         self.core = build_farm_supervisor(
-            scenario, farm_id,
+            scenario,
+            farm_id,
             status_max_age_s=settings.status_max_age_s if settings else 1.0,
             alpha_ramp_s=settings.alpha_ramp_s if settings else 10.0,
             fallback=fallback,
             release_gradient_w_per_s=(
                 mw_per_min_to_w_per_s(settings.release_gradient_mw_per_min)
-                if settings and settings.release_gradient_mw_per_min else None))
+                if settings and settings.release_gradient_mw_per_min
+                else None
+            ),
+        )
         self.tso = self.core.tso
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
@@ -173,8 +200,13 @@ class FarmControllerNode:
         """Demands of the step's tick, then its farm state (the agents wait on the demands)."""
         self.persist()  # before the state goes out: what the farm reports is on disk
         self.last_demands = [
-            TurbineDemand(farm_id=self.farm_id, tick=step.tick, time_s=step.tick * self.dt_s,
-                          turbine_id=turbine_id, p_dem_w=float(p))
+            TurbineDemand(
+                farm_id=self.farm_id,
+                tick=step.tick,
+                time_s=step.tick * self.dt_s,
+                turbine_id=turbine_id,
+                p_dem_w=float(p),
+            )
             for turbine_id, p in zip(self.ids, step.demands_w)
         ]
         self.resend_demands()
@@ -189,25 +221,32 @@ class FarmControllerNode:
         if self.state_file is None:
             return
         try:
-            data = read_json_state(self.state_file, STATE_FILE_KIND,
-                                   max_age_s=self.state_max_age_s)
+            data = read_json_state(self.state_file, STATE_FILE_KIND, max_age_s=self.state_max_age_s)
             if data is None:
                 logger.info("no state file %s yet: starting from the scenario", self.state_file)
                 return
             if data.get("farm_id") != self.farm_id:
-                raise StateFileError(f"{self.state_file}: farm {data.get('farm_id')!r}, "
-                                     f"not {self.farm_id!r}")
+                raise StateFileError(
+                    f"{self.state_file}: farm {data.get('farm_id')!r}, not {self.farm_id!r}"
+                )
             self.tso.restore(data.get("tso"))
         except (StateFileError, ValueError, TypeError) as error:
             logger.error("state file ignored: %s", error)
             emit("state_file_ignored", path=str(self.state_file), reason=str(error)[:500])
             return
         self._persisted = data.get("tso")
-        logger.warning("restored the reference in force from %s (last %s W, %s)", self.state_file,
-                       data["tso"].get("reference_w"), data["tso"].get("reference_source"))
-        emit("state_restored", path=str(self.state_file),
-             reference_w=data["tso"].get("reference_w"),
-             reference_source=data["tso"].get("reference_source"))
+        logger.warning(
+            "restored the reference in force from %s (last %s W, %s)",
+            self.state_file,
+            data["tso"].get("reference_w"),
+            data["tso"].get("reference_source"),
+        )
+        emit(
+            "state_restored",
+            path=str(self.state_file),
+            reference_w=data["tso"].get("reference_w"),
+            reference_source=data["tso"].get("reference_source"),
+        )
 
     def persist(self, force: bool = False) -> None:
         """Save the grid-code state if it changed: at once after a command or a change of the
@@ -220,13 +259,18 @@ class FarmControllerNode:
         if snapshot == self._persisted:
             self.tso.functions_changed = False
             return
-        at_once = (force or self.tso.functions_changed or self._persisted is None
-                   or snapshot["reference_source"] != self._persisted.get("reference_source"))
+        at_once = (
+            force
+            or self.tso.functions_changed
+            or self._persisted is None
+            or snapshot["reference_source"] != self._persisted.get("reference_source")
+        )
         if not at_once and now_s - self._persisted_s < PERSIST_INTERVAL_S:
             return
         try:
-            write_json_atomic(self.state_file, STATE_FILE_KIND,
-                              {"farm_id": self.farm_id, "tso": snapshot})
+            write_json_atomic(
+                self.state_file, STATE_FILE_KIND, {"farm_id": self.farm_id, "tso": snapshot}
+            )
         except (OSError, ValueError) as error:  # a full disk must not stop the control loop
             logger.error("cannot save the state file %s: %s", self.state_file, error)
         self._persisted, self._persisted_s = snapshot, now_s
@@ -241,8 +285,9 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     if stop.is_set():
         return {"interrupted": True, "ticks": 0}
     if missing:
-        raise LockstepTimeout("waiting for the turbine agents to be live at start", missing,
-                              2 * timeout_s)
+        raise LockstepTimeout(
+            "waiting for the turbine agents to be live at start", missing, 2 * timeout_s
+        )
     n_ticks = node.scenario.n_ticks
     events = ScriptedEvents(node.scenario, node.farm_id)
     wait = LockstepWait(node.bus, stop, timeout_s, plant_alive)
@@ -251,8 +296,9 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
 
     def take(message) -> None:
         if isinstance(message, TurbineStatus):
-            if (message.turbine_id in node.ids
-                    and events.status_reaches_farm(message.turbine_id, message.tick)):
+            if message.turbine_id in node.ids and events.status_reaches_farm(
+                message.turbine_id, message.tick
+            ):
                 pending.setdefault(message.tick, {}).setdefault(message.turbine_id, message)
         elif isinstance(message, SensorReading):
             readings.setdefault(message.tick, {})[message.turbine_id] = message
@@ -274,18 +320,26 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
         measured = [t for t in node.ids if t not in waited]
 
         def arrived(tick=tick, waited=waited, measured=measured) -> bool:
-            return (len(pending.get(tick, ())) >= len(waited)
-                    and all(t in readings.get(tick, {}) for t in measured))
+            return len(pending.get(tick, ())) >= len(waited) and all(
+                t in readings.get(tick, {}) for t in measured
+            )
 
         def late(tick=tick, waited=waited, measured=measured) -> list[str]:
             got = pending.get(tick, {})
-            return ([f"turbine {t}" for t in waited if t not in got]
-                    + (["plant"] if measured else []))
+            return [f"turbine {t}" for t in waited if t not in got] + (
+                ["plant"] if measured else []
+            )
 
         # a demand lost while declarations propagated is re-sent
-        if not wait.until(arrived, take, what=f"waiting for the statuses of tick {tick}",
-                          missing=late, resend=node.resend_demands, tick=tick,
-                          wait_s=2 * timeout_s if tick == 0 else timeout_s):
+        if not wait.until(
+            arrived,
+            take,
+            what=f"waiting for the statuses of tick {tick}",
+            missing=late,
+            resend=node.resend_demands,
+            tick=tick,
+            wait_s=2 * timeout_s if tick == 0 else timeout_s,
+        ):
             return {"interrupted": True, "ticks": tick}
         for reading in readings.pop(tick, {}).values():
             node.core.take_reading(reading)
@@ -318,17 +372,22 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
             core.take_reading(message)
         elif isinstance(message, (TurbineStatus, ClockTick)):
             take = core.take_status if isinstance(message, TurbineStatus) else core.take_clock
-            for step in take(message if isinstance(message, TurbineStatus) else message.tick,
-                             node.live()):
+            for step in take(
+                message if isinstance(message, TurbineStatus) else message.tick, node.live()
+            ):
                 node.publish(step)
                 steps += 1
     node.persist(force=True)
     counters = core.counters
-    return {"ticks": steps, "missing_statuses": counters.missing_statuses,
-            "tso_messages": dict(node.tso.counts),
-            "frequency_readings_rejected": node.tso.manager.rejected_frequency_readings,
-            "live_set_changes": counters.live_set_changes, "frozen_ticks": counters.frozen_ticks,
-            "ticks_ahead_rejected": counters.ticks_ahead_rejected}
+    return {
+        "ticks": steps,
+        "missing_statuses": counters.missing_statuses,
+        "tso_messages": dict(node.tso.counts),
+        "frequency_readings_rejected": node.tso.manager.rejected_frequency_readings,
+        "live_set_changes": counters.live_set_changes,
+        "frozen_ticks": counters.frozen_ticks,
+        "ticks_ahead_rejected": counters.ticks_ahead_rejected,
+    }
 
 
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
@@ -344,8 +403,10 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         node = FarmControllerNode(scenario, farm_id, bus, live_turbines, settings)
         if settings.clock == "realtime":
             node.restore_state()
-        bus.declare_publishers(*(protocol.TurbineDemand.key(farm_id, t) for t in node.ids),
-                               protocol.FarmState.key(farm_id))
+        bus.declare_publishers(
+            *(protocol.TurbineDemand.key(farm_id, t) for t in node.ids),
+            protocol.FarmState.key(farm_id),
+        )
         return FarmServiceLoops(
             token_key=protocol.alive_farm_controller_key(farm_id),
             lockstep=lambda stop: _lockstep(node, settings, plant_alive, stop),
@@ -357,8 +418,13 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("farm_controller", FarmControllerNodeSettings, run, argv,
-                       prog="python -m windfarm_apc_services.farm_controller")
+    return run_service(
+        "farm_controller",
+        FarmControllerNodeSettings,
+        run,
+        argv,
+        prog="python -m windfarm_apc_services.farm_controller",
+    )
 
 
 if __name__ == "__main__":

@@ -43,8 +43,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from windfarm_apc_services.farm_controller.core import FarmControllerOutput, _validated_alpha
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
+from windfarm_apc_services.farm_controller.core import FarmControllerOutput, _validated_alpha
 
 LAW_NAME = "plant_pi"
 DEFAULT_KP = 0.2  # [-]
@@ -69,7 +69,11 @@ class PlantPIParams:
     freeze_at_limits: bool = True  # the anti-windup; False only to show what it prevents
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_turbines, bool) or not isinstance(self.n_turbines, int) or self.n_turbines < 1:
+        if (
+            isinstance(self.n_turbines, bool)
+            or not isinstance(self.n_turbines, int)
+            or self.n_turbines < 1
+        ):
             raise ValueError(f"n_turbines must be an integer >= 1, got {self.n_turbines!r}")
         for name in ("dt_s", "rated_power_w", "ramp_up_w_s", "ramp_down_w_s"):
             value = getattr(self, name)
@@ -79,8 +83,11 @@ class PlantPIParams:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        alpha = (tuple(1.0 / self.n_turbines for _ in range(self.n_turbines))
-                 if self.alpha is None else _validated_alpha(self.alpha, self.n_turbines))
+        alpha = (
+            tuple(1.0 / self.n_turbines for _ in range(self.n_turbines))
+            if self.alpha is None
+            else _validated_alpha(self.alpha, self.n_turbines)
+        )
         object.__setattr__(self, "alpha", alpha)
 
     @property
@@ -158,7 +165,9 @@ class PlantPIController:
         candidate = self._integrator_w + p.ki_per_s * error_w * dt
         unlimited = p.feed_forward_gain * r_ramp + p.kp * error_w + candidate
         u = min(max(unlimited, 0.0), p.installed_w)
-        pushing_out = (unlimited > p.installed_w and error_w > 0.0) or (unlimited < 0.0 and error_w < 0.0)
+        pushing_out = (unlimited > p.installed_w and error_w > 0.0) or (
+            unlimited < 0.0 and error_w < 0.0
+        )
         if freeze_integrator:
             mode = "frozen"
         elif pushing_out and p.freeze_at_limits:

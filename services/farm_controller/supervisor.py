@@ -44,16 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from windfarm_apc_services.farm_controller.core import (
-    AlphaBlend,
-    FarmController,
-    FarmControllerOutput,
-    bumpless_alpha,
-    target_alpha,
-)
-from windfarm_apc.base.grid_code import FallbackSettings
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.protocol import (
     MAX_TICKS_AHEAD,
     FarmState,
@@ -62,6 +54,14 @@ from windfarm_apc.base.protocol import (
     TurbineSummary,
     tick_too_far_ahead,
 )
+from windfarm_apc_services.farm_controller.core import (
+    AlphaBlend,
+    FarmController,
+    FarmControllerOutput,
+    bumpless_alpha,
+    target_alpha,
+)
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
 logger = logging.getLogger("farm_controller")
 
@@ -108,16 +108,25 @@ class FarmSupervisor:
     """The farm controller's decisions: live set, joining turbines, bumpless alpha, stale or
     missing statuses, frozen integrator, late-tick span, and when a tick is stepped."""
 
-    def __init__(self, farm_id: str, turbine_ids: Sequence[str], dt_s: float,
-                 farm, scenario_reference_w: np.ndarray, *,
-                 status_max_age_s: float = 1.0, alpha_ramp_s: float = 10.0,
-                 fallback: FallbackSettings | None = None,
-                 release_gradient_w_per_s: float | None = None) -> None:
+    def __init__(
+        self,
+        farm_id: str,
+        turbine_ids: Sequence[str],
+        dt_s: float,
+        farm,
+        scenario_reference_w: np.ndarray,
+        *,
+        status_max_age_s: float = 1.0,
+        alpha_ramp_s: float = 10.0,
+        fallback: FallbackSettings | None = None,
+        release_gradient_w_per_s: float | None = None,
+    ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         if not (math.isfinite(status_max_age_s) and status_max_age_s > 0.0):
-            raise ValueError(f"status_max_age_s must be a finite number > 0, got "
-                             f"{status_max_age_s!r}")
+            raise ValueError(
+                f"status_max_age_s must be a finite number > 0, got {status_max_age_s!r}"
+            )
         self.farm_id = farm_id
         self.ids = tuple(turbine_ids)
         self.dt_s = float(dt_s)
@@ -127,8 +136,11 @@ class FarmSupervisor:
         self.shares_alpha = isinstance(farm, FarmController)
         self.reference = np.asarray(scenario_reference_w, dtype=float)
         # the grid-code functions; the scenario's reference is their default setpoint
-        self.tso = TsoLink(len(self.ids) * dtu10mw.RATED_POWER_W, fallback=fallback,
-                           release_gradient_w_per_s=release_gradient_w_per_s)
+        self.tso = TsoLink(
+            len(self.ids) * dtu10mw.RATED_POWER_W,
+            fallback=fallback,
+            release_gradient_w_per_s=release_gradient_w_per_s,
+        )
         self.max_age_ticks = status_max_age_s / self.dt_s
         self.alpha_ramp_s = float(alpha_ramp_s)
         n = len(self.ids)
@@ -202,8 +214,9 @@ class FarmSupervisor:
     def take_clock(self, tick: int, live: Collection[str]) -> list[FarmStep]:
         """The plant's clock says tick ``tick`` started; returns the steps now due (every
         earlier tick still open, complete or not, and the tick just over if nobody reported)."""
-        if tick < self.last_stepped or (self.first_clock_tick is not None
-                                        and tick < self.first_clock_tick):
+        if tick < self.last_stepped or (
+            self.first_clock_tick is not None and tick < self.first_clock_tick
+        ):
             logger.warning("the clock went back to tick %d: the plant restarted", tick)
             self.forget_ticks()
             self.first_clock_tick = self.clock_tick = tick
@@ -224,8 +237,10 @@ class FarmSupervisor:
         if self.last_stepped < 0:  # the first step: the tick just over, nothing older
             for old in [t for t in self.pending if t < tick - 1]:
                 del self.pending[old]
-        steps = [self._step_pending(t, live)
-                 for t in sorted(t for t in self.pending if self.last_stepped < t < tick)]
+        steps = [
+            self._step_pending(t, live)
+            for t in sorted(t for t in self.pending if self.last_stepped < t < tick)
+        ]
         if self.last_stepped < tick - 1:  # a tick nobody reported: the farm still runs
             steps.append(self._step_pending(tick - 1, live))
         return steps
@@ -288,39 +303,56 @@ class FarmSupervisor:
         if not complete:
             self.counters.frozen_ticks += 1
         available_w = math.fsum(available) if all(a is not None for a in available) else None
-        decision = self.tso.step(tick * self.dt_s, dt_s, available_w,
-                                 scenario_reference_w=self.scenario_reference_w(tick))
+        decision = self.tso.step(
+            tick * self.dt_s,
+            dt_s,
+            available_w,
+            scenario_reference_w=self.scenario_reference_w(tick),
+        )
         reference_w = decision.reference_w
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
         reference_controlled_w = max(reference_w - offline_w, 0.0)
-        self._update_live_set(tuple(controlled), statuses, p_w, saturated,
-                              reference_controlled_w)
+        self._update_live_set(tuple(controlled), statuses, p_w, saturated, reference_controlled_w)
         alpha = self.blend.advance(dt_s)
         if self.shares_alpha and alpha != self.farm.alpha:
             self.farm.set_alpha(alpha)
         out = self.farm.step(
             reference_controlled_w,
             [p if c else 0.0 for p, c in zip(p_w, controlled)],
-            saturated, dt_s, freeze_integrator=not complete, available_w=available,
+            saturated,
+            dt_s,
+            freeze_integrator=not complete,
+            available_w=available,
             new_status=[t in got for t in self.ids],
-            applied_w=[s.p_dem_w if s is not None and c else None
-                       for s, c in zip(statuses, controlled)])
-        demands_w = tuple(out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i])
-                          for i in range(n))
+            applied_w=[
+                s.p_dem_w if s is not None and c else None for s, c in zip(statuses, controlled)
+            ],
+        )
+        demands_w = tuple(
+            out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i]) for i in range(n)
+        )
         self.last_demands_w = dict(zip(self.ids, demands_w))
         total_w = math.fsum(p_w)
         summaries = []
         for i, turbine_id in enumerate(self.ids):
             status = statuses[i] or self.latest_status.get(turbine_id)
-            summaries.append(TurbineSummary(
-                turbine_id=turbine_id, p_gen_w=p_w[i], p_dem_w=demands_w[i] if not controlled[i]
-                else (status.p_dem_w if status is not None else demands_w[i]),
-                saturated=bool(controlled[i] and saturated[i]),
-                mode=(status.mode if controlled[i] and status is not None else "offline"),
-                last_seen_s=status.time_s if status is not None else 0.0,
-                online=controlled[i]))
+            summaries.append(
+                TurbineSummary(
+                    turbine_id=turbine_id,
+                    p_gen_w=p_w[i],
+                    p_dem_w=demands_w[i]
+                    if not controlled[i]
+                    else (status.p_dem_w if status is not None else demands_w[i]),
+                    saturated=bool(controlled[i] and saturated[i]),
+                    mode=(status.mode if controlled[i] and status is not None else "offline"),
+                    last_seen_s=status.time_s if status is not None else 0.0,
+                    online=controlled[i],
+                )
+            )
         state = FarmState(
-            farm_id=self.farm_id, tick=tick, time_s=tick * self.dt_s,
+            farm_id=self.farm_id,
+            tick=tick,
+            time_s=tick * self.dt_s,
             **self.tso.farm_state_fields(decision),
             total_power_w=total_w,
             available_power_w=available_w,
@@ -352,14 +384,16 @@ class FarmSupervisor:
         reading = kept[max(older)]
         return reading if self.fresh(reading.tick, tick) else None
 
-    def _update_live_set(self, controlled: tuple[bool, ...], statuses, p_w, saturated,
-                         reference_w: float) -> None:
+    def _update_live_set(
+        self, controlled: tuple[bool, ...], statuses, p_w, saturated, reference_w: float
+    ) -> None:
         """Track who joins; mark joining turbines saturated (in place); switch on a change."""
         changed = controlled != self.controlled
         if changed:
             if self.controlled is not None:
-                self.joining |= {t for i, t in enumerate(self.ids)
-                                 if controlled[i] and not self.controlled[i]}
+                self.joining |= {
+                    t for i, t in enumerate(self.ids) if controlled[i] and not self.controlled[i]
+                }
             self.joining -= {t for i, t in enumerate(self.ids) if not controlled[i]}
             if self.joining >= {t for i, t in enumerate(self.ids) if controlled[i]}:
                 self.joining.clear()  # all back at once (a router restart): nobody to hand to
@@ -368,8 +402,11 @@ class FarmSupervisor:
             if turbine_id not in self.joining:
                 continue
             status = statuses[i]
-            if (not changed and not self.blend.active
-                    and status.p_gen_w >= status.p_dem_w - TRANSITION_SHORTFALL_W):
+            if (
+                not changed
+                and not self.blend.active
+                and status.p_gen_w >= status.p_dem_w - TRANSITION_SHORTFALL_W
+            ):
                 self.joining.discard(turbine_id)
                 joined = True
             else:
@@ -397,22 +434,28 @@ class FarmSupervisor:
         applying = [_applies_a_farm_demand(s) for s in statuses]
         resuming = before is None and any(applying)
         if law == "closed_loop":
-            solved = bumpless_alpha(demands_w, saturated, controlled, reference_w,
-                                    self.farm.integrator_w)
-        elif law == "closed_loop_aw" and (resuming or (before is not None
-                                                       and controlled != before)):
+            solved = bumpless_alpha(
+                demands_w, saturated, controlled, reference_w, self.farm.integrator_w
+            )
+        elif law == "closed_loop_aw" and (
+            resuming or (before is not None and controlled != before)
+        ):
             # the fill shares the reference in proportion to alpha: alpha at the shares of the
             # demands in force keeps them (a rejoining turbine is not asked for nothing)
             shares = [d if c else 0.0 for d, c in zip(demands_w, controlled)]
             if resuming:
-                self.farm.resume(shares, [p if c else 0.0 for p, c in zip(p_w, controlled)],
-                                 saturated, applying)
+                self.farm.resume(
+                    shares, [p if c else 0.0 for p, c in zip(p_w, controlled)], saturated, applying
+                )
             total = math.fsum(shares)
             if total > 0.0:
                 solved = (tuple(x / total for x in shares), self.farm.integrator_w)
         if solved is None:
-            self.blend.start(self.farm.alpha if before is not None else target, target,
-                             self.alpha_ramp_s if before is not None else 0.0)
+            self.blend.start(
+                self.farm.alpha if before is not None else target,
+                target,
+                self.alpha_ramp_s if before is not None else 0.0,
+            )
         else:
             start, integrator_w = solved
             self.farm.reset(integrator_w)  # type: ignore[union-attr]
@@ -420,8 +463,12 @@ class FarmSupervisor:
         offline = [t for t, c in zip(self.ids, controlled) if not c]
         # the first live set of a run is news only when it is not the whole farm
         level = logging.WARNING if before is not None or offline else logging.INFO
-        logger.log(level, "live set: controlling %s%s%s; alpha -> %s over %g s",
-                       ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
-                       f" (offline: {', '.join(offline)})" if offline else "",
-                       f" (joining: {', '.join(sorted(self.joining))})" if self.joining else "",
-                       ", ".join(f"{a:.3f}" for a in target), self.alpha_ramp_s)
+        logger.log(
+            level,
+            "live set: controlling %s%s%s; alpha -> %s over %g s",
+            ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
+            f" (offline: {', '.join(offline)})" if offline else "",
+            f" (joining: {', '.join(sorted(self.joining))})" if self.joining else "",
+            ", ".join(f"{a:.3f}" for a in target),
+            self.alpha_ramp_s,
+        )

@@ -85,39 +85,50 @@ RECENT_COMMAND_IDS = 16  # applied command ids every FarmState echoes (the proto
 # one entry per protocol.SetpointFunction (checked below); the manager clears it by the same
 # name (grid_code.CLEARABLE).
 SETPOINT_CONSTRUCTORS: dict[SetpointFunction, Callable[[SetpointCommand], GridCodeFunction]] = {
-    "absolute": lambda m: AbsoluteConstraint(power_w=m.power_w, ramp_w_per_s=m.ramp_w_per_s,
-                                             start_s=m.start_s, end_s=m.end_s),
+    "absolute": lambda m: AbsoluteConstraint(
+        power_w=m.power_w, ramp_w_per_s=m.ramp_w_per_s, start_s=m.start_s, end_s=m.end_s
+    ),
     "delta": lambda m: DeltaConstraint(delta_w=m.delta_w, start_s=m.start_s, end_s=m.end_s),
-    "gradient": lambda m: GradientConstraint(ramp_up_w_per_s=m.ramp_up_w_per_s,
-                                             ramp_down_w_per_s=m.ramp_down_w_per_s),
+    "gradient": lambda m: GradientConstraint(
+        ramp_up_w_per_s=m.ramp_up_w_per_s, ramp_down_w_per_s=m.ramp_down_w_per_s
+    ),
     "stop": lambda m: StopCommand(ramp_w_per_s=m.ramp_w_per_s),
 }
 # The schedule each protocol.ScheduleKind sets (cleared as grid_code.SOURCE_SCHEDULE).
 SCHEDULE_CONSTRUCTORS: dict[ScheduleKind, Callable[[ScheduleCommand], Schedule]] = {
-    "points": lambda m: PointSchedule(points=m.points, interpolation=m.interpolation,
-                                      start_s=m.start_s),
+    "points": lambda m: PointSchedule(
+        points=m.points, interpolation=m.interpolation, start_s=m.start_s
+    ),
     "regulation": lambda m: RegulationSchedule(
-        base_point_w=m.base_point_w, capacity_w=m.regulation_capacity_w, signal=m.signal,
-        signal_period_s=m.signal_period_s, start_s=m.start_s),
+        base_point_w=m.base_point_w,
+        capacity_w=m.regulation_capacity_w,
+        signal=m.signal,
+        signal_period_s=m.signal_period_s,
+        start_s=m.start_s,
+    ),
 }
 
 
-def _check_covers(table: dict[str, object], names: tuple[str, ...], allowed: tuple[str, ...],
-                  what: str) -> None:
+def _check_covers(
+    table: dict[str, object], names: tuple[str, ...], allowed: tuple[str, ...], what: str
+) -> None:
     """Fail at import when a table misses a name of the protocol (or maps one the grid code
     cannot clear), not at the first command of that kind."""
     missing, unknown = set(names) - set(table), set(table) - set(names)
     if missing or unknown or not set(table) <= set(allowed):
-        raise TypeError(f"{what}: no grid-code function for {sorted(missing)}, "
-                        f"unknown {sorted(unknown)}, not clearable {sorted(set(table) - set(allowed))}")
+        raise TypeError(
+            f"{what}: no grid-code function for {sorted(missing)}, "
+            f"unknown {sorted(unknown)}, not clearable {sorted(set(table) - set(allowed))}"
+        )
 
 
 _check_covers(SETPOINT_CONSTRUCTORS, SETPOINT_FUNCTIONS, CLEARABLE, "setpoint functions")
 _check_covers(SCHEDULE_CONSTRUCTORS, SCHEDULE_KINDS, SCHEDULE_KINDS, "schedule kinds")
 
 
-def function_of(message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand
-                ) -> GridCodeFunction | None:
+def function_of(
+    message: SetpointCommand | ScheduleCommand | FrequencyResponseCommand,
+) -> GridCodeFunction | None:
     """The grid-code function a TSO command sets, or None for a clear.
 
     Raises ValueError (naming the field) for what the core refuses but the message allows.
@@ -155,7 +166,9 @@ class TsoLink:
         release_gradient_w_per_s: float | None = None,
     ) -> None:
         self.manager = ReferenceManager(
-            installed_capacity_w, frequency_response=frequency_response, fallback=fallback,
+            installed_capacity_w,
+            frequency_response=frequency_response,
+            fallback=fallback,
             release_gradient_w_per_s=release_gradient_w_per_s,
         )
         self.applied_command_ids: deque[str] = deque(maxlen=RECENT_COMMAND_IDS)
@@ -223,7 +236,9 @@ class TsoLink:
         if not isinstance(snapshot, dict):
             raise ValueError("snapshot must be a dict")
         ids = snapshot.get("applied_command_ids", [])
-        if not isinstance(ids, list) or not all(isinstance(i, str) and 0 < len(i) <= 64 for i in ids):
+        if not isinstance(ids, list) or not all(
+            isinstance(i, str) and 0 < len(i) <= 64 for i in ids
+        ):
             raise ValueError("snapshot applied_command_ids must be a list of command ids")
         self.manager.restore(snapshot.get("functions"))
         self.applied_command_ids.clear()
@@ -258,5 +273,7 @@ class TsoLink:
             ),
             "frequency_hz": decision.frequency_hz,
             "applied_command_ids": tuple(self.applied_command_ids),
-            "tso_link": ("fallback-" + self.manager.fallback.mode) if decision.in_fallback else "ok",
+            "tso_link": ("fallback-" + self.manager.fallback.mode)
+            if decision.in_fallback
+            else "ok",
         }

@@ -26,13 +26,24 @@ def build_plant(scenario: Scenario) -> FarmPlant:
     )
 
 
-def sensor_reading(farm_id: str, tick: int, time_s: float, turbine_id: str,
-                   sensors: FarmSensors, i: int, online: bool, *,
-                   validate: bool = True) -> SensorReading:
+def sensor_reading(
+    farm_id: str,
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    sensors: FarmSensors,
+    i: int,
+    online: bool,
+    *,
+    validate: bool = True,
+) -> SensorReading:
     """Turbine i's ``SensorReading`` of tick k, as the plant publishes it (``validate=False``:
     values straight from the plant core, in process, where nothing needs checking)."""
     fields = dict(
-        farm_id=farm_id, tick=tick, time_s=time_s, turbine_id=turbine_id,
+        farm_id=farm_id,
+        tick=tick,
+        time_s=time_s,
+        turbine_id=turbine_id,
         rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
         rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
         generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),

@@ -44,16 +44,22 @@ switches all fluctuations off (a mean-flow plant).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Mapping
 
 import numpy as np
 
+from windfarm_apc.base import dtu10mw
 from windfarm_apc_services.plant import wake as wk
 from windfarm_apc_services.plant import wind
-from windfarm_apc_services.plant.rotor import RotorBank, RotorCoefficients, RotorOutputs, RotorParams, RotorState
+from windfarm_apc_services.plant.rotor import (
+    RotorBank,
+    RotorCoefficients,
+    RotorOutputs,
+    RotorParams,
+    RotorState,
+)
 from windfarm_apc_services.plant.wake import WakeParams
-from windfarm_apc.base import dtu10mw
 
 GREEDY_CURVE_KEYS = (
     "wind_speed_m_s",
@@ -313,13 +319,15 @@ class FarmPlant:
         self.x_m, self.y_m = _layout(x_m, y_m)
         self.n_turbines = n = self.x_m.size
         self.wind_speed_m_s = u = _number("wind_speed_m_s", wind_speed_m_s, above=0.0)
-        self.turbulence_intensity = _number("turbulence_intensity", turbulence_intensity,
-                                            minimum=0.0)
+        self.turbulence_intensity = _number(
+            "turbulence_intensity", turbulence_intensity, minimum=0.0
+        )
         self.wind_direction_deg = _number("wind_direction_deg", wind_direction_deg)
         self.dt_s = dt = _number("dt_s", dt_s, above=0.0)
         self.duration_s = _number("duration_s", duration_s, above=0.0)
-        self.wake_advection_factor = _number("wake_advection_factor", wake_advection_factor,
-                                             above=0.0)
+        self.wake_advection_factor = _number(
+            "wake_advection_factor", wake_advection_factor, above=0.0
+        )
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ValueError(f"seed must be an integer, got {seed!r}")
         if not isinstance(rotor_params, RotorParams):
@@ -329,8 +337,9 @@ class FarmPlant:
         self.rotor_params = rotor_params
         d = 2.0 * rotor_params.rotor_radius_m
         self.rotor_diameter_m = d
-        lane_width = (0.5 * d if lane_width_m is None
-                      else _number("lane_width_m", lane_width_m, minimum=0.0))
+        lane_width = (
+            0.5 * d if lane_width_m is None else _number("lane_width_m", lane_width_m, minimum=0.0)
+        )
         self._ti_amb = ti_amb = float(wk.floored_ti(self.turbulence_intensity, self.params))
         self._free_speed = np.full(n, u)
         self._free_ti = np.full(n, ti_amb)
@@ -357,7 +366,8 @@ class FarmPlant:
         )
         # Crespo-Hernandez without the induction factor, masked to its range.
         self._pair_ti_factor = in_range * (
-            self.params.ti_constant * ti_amb**self.params.ti_initial
+            self.params.ti_constant
+            * ti_amb**self.params.ti_initial
             * np.power(dx / d, self.params.ti_downstream)
         )
         self._inv_points = 1.0 / self._grid_dy.size
@@ -384,8 +394,14 @@ class FarmPlant:
         # Rotors in their initial greedy state, wake history as if it had always been so.
         if initial_wind_speed_m_s is None:
             steady = steady_state_farm(
-                self.x_m, self.y_m, u, self.turbulence_intensity, self.params, self.curve,
-                self.wind_direction_deg, d,
+                self.x_m,
+                self.y_m,
+                u,
+                self.turbulence_intensity,
+                self.params,
+                self.curve,
+                self.wind_direction_deg,
+                d,
             )
             initial_speed = steady.rotor_wind_speed_m_s
         else:
@@ -396,8 +412,12 @@ class FarmPlant:
         pitch = np.clip(state.pitch_deg, rotor_params.min_pitch_deg, rotor_params.max_pitch_deg)
         torque = np.clip(state.generator_torque_n_m, 0.0, rotor_params.max_generator_torque_n_m)
         self._rotor = RotorBank(
-            n, params=rotor_params, coefficients=coefficients,
-            rotor_speed_rad_s=state.rotor_speed_rad_s, pitch_deg=pitch, generator_torque_n_m=torque,
+            n,
+            params=rotor_params,
+            coefficients=coefficients,
+            rotor_speed_rad_s=state.rotor_speed_rad_s,
+            pitch_deg=pitch,
+            generator_torque_n_m=torque,
         )
         ct0 = self._rotor.outputs(initial_speed).ct
         self._history_ct[:] = np.tile(ct0, 2 * self._history_len)
@@ -456,15 +476,17 @@ class FarmPlant:
         x = np.asarray(x_m, dtype=float)
         y = np.asarray(y_m, dtype=float)
         x, y = np.broadcast_arrays(x, y)
-        downstream, crosswind = wk.wind_aligned_coordinates(x.reshape(-1), y.reshape(-1),
-                                                            self.wind_direction_deg)
+        downstream, crosswind = wk.wind_aligned_coordinates(
+            x.reshape(-1), y.reshape(-1), self.wind_direction_deg
+        )
         slot = (self.tick % self._history_len) * self.n_turbines
-        ct = np.clip(self._history_ct[slot:slot + self.n_turbines], 1e-4, 0.9999)
-        ti = self._history_ti[slot:slot + self.n_turbines]
+        ct = np.clip(self._history_ct[slot : slot + self.n_turbines], 1e-4, 0.9999)
+        ti = self._history_ti[slot : slot + self.n_turbines]
         dx = downstream[None, :] - self._downstream_m[:, None]
         dy = crosswind[None, :] - self._crosswind_m[:, None]
-        deficit = wk.gauss_velocity_deficit(dx, dy, 0.0, ct[:, None], ti[:, None],
-                                            self.rotor_diameter_m, self.params)
+        deficit = wk.gauss_velocity_deficit(
+            dx, dy, 0.0, ct[:, None], ti[:, None], self.rotor_diameter_m, self.params
+        )
         total = self.wind_speed_m_s * (1.0 - np.sqrt(np.sum(deficit * deficit, axis=0)))
         return total.reshape(x.shape)
 
@@ -488,14 +510,18 @@ class FarmPlant:
         ambient *= self.turbulence_intensity * u
         wake_seed = int(np.random.SeedSequence([seed, 1]).generate_state(1)[0])
         wake_unit = wind.unit_rotor_fluctuation(
-            u, span_s, self.dt_s, wake_seed, rotor_radius_m=rotor_radius_m,
+            u,
+            span_s,
+            self.dt_s,
+            wake_seed,
+            rotor_radius_m=rotor_radius_m,
             n_series=self.n_turbines,
         )
         wake_unit -= wake_unit.mean(axis=1, keepdims=True)
         table = np.concatenate([ambient, wake_unit], axis=0).T  # (samples, columns)
         self._n_samples = table.shape[0]
         max_offset = int(self.taylor_delay_ticks.max())
-        table = np.concatenate([table, table[:max_offset + 1]], axis=0)
+        table = np.concatenate([table, table[: max_offset + 1]], axis=0)
         self._series = np.ascontiguousarray(table).reshape(-1)
         self._series_columns = n_columns = n_lanes + self.n_turbines
         # turbine j reads sample (tick mod n) + max_offset - taylor_j of its columns
@@ -571,10 +597,10 @@ class FarmPlant:
         n = self.n_turbines
         slot = (self.tick % self._history_len) * n
         twin = slot + self._history_len * n
-        self._history_ct[slot:slot + n] = out.ct
-        self._history_ct[twin:twin + n] = out.ct
-        self._history_ti[slot:slot + n] = rotor_ti
-        self._history_ti[twin:twin + n] = rotor_ti
+        self._history_ct[slot : slot + n] = out.ct
+        self._history_ct[twin : twin + n] = out.ct
+        self._history_ti[slot : slot + n] = rotor_ti
+        self._history_ti[twin : twin + n] = rotor_ti
         self._wind = wind
         self._mean_wind = mean_wind
         self._rotor_ti = rotor_ti
@@ -629,16 +655,19 @@ def calibrate_study_wake(
 
     def solve(knobs: np.ndarray) -> SteadyFarm:
         params = replace(base, alpha=float(knobs[0]), ka=float(knobs[1]))
-        return steady_state_farm(x, y, STUDY_WIND_SPEED_M_S, STUDY_TURBULENCE_INTENSITY,
-                                 params, curve)
+        return steady_state_farm(
+            x, y, STUDY_WIND_SPEED_M_S, STUDY_TURBULENCE_INTENSITY, params, curve
+        )
 
     def residual(knobs: np.ndarray) -> np.ndarray:
         steady = solve(knobs)
         u = steady.rotor_wind_speed_m_s
-        return np.array([
-            (steady.total_power_w - STUDY_GREEDY_TOTAL_POWER_W) / 1e6,
-            u[2] / u[1] - ratio_target,
-        ])
+        return np.array(
+            [
+                (steady.total_power_w - STUDY_GREEDY_TOTAL_POWER_W) / 1e6,
+                u[2] / u[1] - ratio_target,
+            ]
+        )
 
     knobs = np.array([base.alpha, base.ka])
     r = residual(knobs)

@@ -29,12 +29,12 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
     TurbineMeasurements,
 )
-from windfarm_apc.base import dtu10mw
 
 if TYPE_CHECKING:
     from windfarm_apc_services.plant.farm import FarmSensors
@@ -72,9 +72,17 @@ class LostAgents:
     steps, on the commands it is about to apply (overwritten in place for the lost turbines).
     """
 
-    def __init__(self, n_turbines: int, policy: str, *, timeout_s: float, hold_s: float,
-                 controller_params: ControllerParams, start_s: float,
-                 greedy_power_w: float = dtu10mw.RATED_POWER_W) -> None:
+    def __init__(
+        self,
+        n_turbines: int,
+        policy: str,
+        *,
+        timeout_s: float,
+        hold_s: float,
+        controller_params: ControllerParams,
+        start_s: float,
+        greedy_power_w: float = dtu10mw.RATED_POWER_W,
+    ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"policy {policy!r}: use one of {POLICIES}")
         if int(n_turbines) != n_turbines or n_turbines < 1:
@@ -97,8 +105,10 @@ class LostAgents:
     def modes(self) -> list[str]:
         """Per turbine: ``"online"``, ``"holding"`` (offline, its last commands) or ``"local"``
         (offline, its local controller applying the policy)."""
-        return ["online" if on else "local" if local is not None else "holding"
-                for on, local in zip(self.online, self.local)]
+        return [
+            "online" if on else "local" if local is not None else "holding"
+            for on, local in zip(self.online, self.local)
+        ]
 
     def pop_events(self) -> list[LostAgentEvent]:
         """What changed since the last call, oldest first."""
@@ -114,14 +124,22 @@ class LostAgents:
             self.local[i] = None
             self._events.append(LostAgentEvent("online", i, float(now_s)))
 
-    def step(self, now_s: float, dt_s: float, agent_alive: Sequence[bool], sensors: FarmSensors,
-             pitch_deg: np.ndarray, torque_n_m: np.ndarray) -> None:
+    def step(
+        self,
+        now_s: float,
+        dt_s: float,
+        agent_alive: Sequence[bool],
+        sensors: FarmSensors,
+        pitch_deg: np.ndarray,
+        torque_n_m: np.ndarray,
+    ) -> None:
         """Mark the lost turbines offline and overwrite their commands (``pitch_deg``,
         ``torque_n_m``, in place) per the policy. ``sensors``: the plant's present readings
         (``generator_speed_rad_s``, ``pitch_deg``, ``generator_torque_n_m`` per turbine)."""
         if len(agent_alive) != self.n_turbines:
-            raise ValueError(f"agent_alive has {len(agent_alive)} entries for "
-                             f"{self.n_turbines} turbines")
+            raise ValueError(
+                f"agent_alive has {len(agent_alive)} entries for {self.n_turbines} turbines"
+            )
         for i in range(self.n_turbines):
             lost_token = not agent_alive[i]
             silent = now_s - self.last_command_s[i] > self.timeout_s
@@ -130,8 +148,12 @@ class LostAgents:
                 self.went_offline[i] += 1
                 self.offline_since_s[i] = float(now_s)
                 self._events.append(LostAgentEvent("offline", i, float(now_s), lost_token))
-            if (not self.online[i] and self.policy != "hold" and self.local[i] is None
-                    and now_s - self.offline_since_s[i] >= self.hold_s):
+            if (
+                not self.online[i]
+                and self.policy != "hold"
+                and self.local[i] is None
+                and now_s - self.offline_since_s[i] >= self.hold_s
+            ):
                 self._events.append(LostAgentEvent("local", i, float(now_s)))
                 self.local[i] = PowerTrackingController(
                     self.controller_params,
@@ -144,7 +166,8 @@ class LostAgents:
                 p_dem_w = self.greedy_power_w if self.policy == "greedy" else 0.0
                 measured = TurbineMeasurements(
                     generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
-                    pitch_deg=float(sensors.pitch_deg[i]))
+                    pitch_deg=float(sensors.pitch_deg[i]),
+                )
                 commands, _ = controller.step(measured, p_dem_w, dt_s)
                 pitch_deg[i] = commands.pitch_deg
                 torque_n_m[i] = commands.generator_torque_n_m

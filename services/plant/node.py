@@ -42,23 +42,15 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc.base import protocol
-from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
+from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
-from windfarm_apc.base.runtime import (
-    FarmNodeSettings,
-    LockstepTimeout,
-    latency_summary_ms,
-    participant_names,
-    wait_for_participants,
-)
+from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.factories import turbine_controller_params
 from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
@@ -67,15 +59,24 @@ from windfarm_apc.base.protocol import (
     TurbineStatus,
     WindField,
 )
+from windfarm_apc.base.runtime import (
+    FarmNodeSettings,
+    FarmServiceLoops,
+    LockstepTimeout,
+    LockstepWait,
+    latency_summary_ms,
+    participant_names,
+    run_farm_service,
+    run_service,
+    wait_for_participants,
+)
+from windfarm_apc_services.plant.factories import build_plant, sensor_reading
 from windfarm_apc_services.plant.lost_agents import (
     AGENT_TIMEOUT_S,
     LOST_AGENT_HOLD_S,
     LOST_AGENT_POLICY,
     LostAgents,
 )
-from windfarm_apc.base import dtu10mw
-from windfarm_apc.base.factories import turbine_controller_params
-from windfarm_apc_services.plant.factories import build_plant, sensor_reading
 from windfarm_apc_services.plant.wind import wind_field_grid
 
 logger = logging.getLogger("plant")
@@ -93,7 +94,9 @@ class PlantSettings(FarmNodeSettings):
         None, gt=0, description="realtime: stop after this many ticks (default: run until stopped)"
     )
     startup_wait_s: float = Field(
-        10.0, ge=0.0, allow_inf_nan=False,
+        10.0,
+        ge=0.0,
+        allow_inf_nan=False,
         description="realtime: wait at most this long for every participant to be live before "
         "the first tick (then start anyway)",
     )
@@ -104,12 +107,16 @@ class PlantSettings(FarmNodeSettings):
         "greedy (rated power asked) or to a stop (zero power asked)",
     )
     agent_timeout_s: float = Field(
-        AGENT_TIMEOUT_S, gt=0.0, allow_inf_nan=False,
+        AGENT_TIMEOUT_S,
+        gt=0.0,
+        allow_inf_nan=False,
         description="realtime and scripted faults: a turbine without a command from its agent for this long is "
         "offline (a lost token makes it offline at once)",
     )
     lost_agent_hold_s: float = Field(
-        LOST_AGENT_HOLD_S, ge=0.0, allow_inf_nan=False,
+        LOST_AGENT_HOLD_S,
+        ge=0.0,
+        allow_inf_nan=False,
         description="realtime and scripted faults: an offline turbine holds its last commands this long before "
         "lost_agent applies",
     )
@@ -132,8 +139,9 @@ class PlantNode:
         self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
         self.latencies_s: list[float] = []  # to each tick's first command (slowest turbine)
         self.newest_latencies_s: list[float] = []  # real time: to the newest command held
-        self._field_axes = wind_field_grid(self.plant.x_m, self.plant.y_m,
-                                                    self.plant.rotor_diameter_m)
+        self._field_axes = wind_field_grid(
+            self.plant.x_m, self.plant.y_m, self.plant.rotor_diameter_m
+        )
         self._field_grid = np.meshgrid(*self._field_axes)
         self._field_sent_s = -np.inf
         self.n_wind_fields = 0
@@ -149,17 +157,25 @@ class PlantNode:
     def readings(self) -> list[SensorReading]:
         time_s = self.tick * self.dt_s
         online = self.online
-        return [sensor_reading(self.farm_id, self.tick, time_s, turbine_id, self.sensors, i,
-                               online[i])
-                for i, turbine_id in enumerate(self.ids)]
+        return [
+            sensor_reading(self.farm_id, self.tick, time_s, turbine_id, self.sensors, i, online[i])
+            for i, turbine_id in enumerate(self.ids)
+        ]
 
     def publish_tick(self, readings: Sequence[SensorReading] | None = None) -> None:
         """Publish this tick's readings (stamping each) and its ClockTick."""
         for i, reading in enumerate(readings or self.readings()):
             sent = self.bus.publish(reading)
             self.sent_s[i] = sent.sent_wall_time_s
-        self.bus.publish(ClockTick(farm_id=self.farm_id, tick=self.tick,
-                                   time_s=self.tick * self.dt_s, dt_s=self.dt_s, clock=self.clock))
+        self.bus.publish(
+            ClockTick(
+                farm_id=self.farm_id,
+                tick=self.tick,
+                time_s=self.tick * self.dt_s,
+                dt_s=self.dt_s,
+                clock=self.clock,
+            )
+        )
 
     def publish_wind_field(self) -> bool:
         """Publish the hub-height wind field if ``WIND_FIELD_INTERVAL_S`` has passed."""
@@ -168,11 +184,20 @@ class PlantNode:
             return False
         self._field_sent_s = now_s
         x_axis, y_axis = self._field_axes
-        self.bus.publish(WindField.from_grid(
-            farm_id=self.farm_id, tick=self.tick, time_s=self.tick * self.dt_s,
-            x_m=x_axis, y_m=y_axis, speed_m_s=self.plant.wind_field(*self._field_grid),
-            wind_direction_deg=self.plant.wind_direction_deg, turbine_ids=self.ids,
-            turbine_x_m=self.plant.x_m, turbine_y_m=self.plant.y_m))
+        self.bus.publish(
+            WindField.from_grid(
+                farm_id=self.farm_id,
+                tick=self.tick,
+                time_s=self.tick * self.dt_s,
+                x_m=x_axis,
+                y_m=y_axis,
+                speed_m_s=self.plant.wind_field(*self._field_grid),
+                wind_direction_deg=self.plant.wind_direction_deg,
+                turbine_ids=self.ids,
+                turbine_x_m=self.plant.x_m,
+                turbine_y_m=self.plant.y_m,
+            )
+        )
         self.n_wind_fields += 1
         return True
 
@@ -189,8 +214,12 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     if stop.is_set():
         return {"interrupted": True}
     if missing:
-        raise LockstepTimeout("waiting for the participants to be live at start", missing, timeout_s)
-    logger.info("lockstep: every participant is live; %d ticks of %g s", scenario.n_ticks, node.dt_s)
+        raise LockstepTimeout(
+            "waiting for the participants to be live at start", missing, timeout_s
+        )
+    logger.info(
+        "lockstep: every participant is live; %d ticks of %g s", scenario.n_ticks, node.dt_s
+    )
     n = len(node.ids)
     # the commands a turbine holds before its agent's first one: its initial operating point
     pitch = node.sensors.pitch_deg.astype(float).copy()
@@ -200,9 +229,13 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     lost = None
     if events.any:
         lost = node.lost_agents = LostAgents(
-            n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
+            n,
+            settings.lost_agent,
+            timeout_s=settings.agent_timeout_s,
             hold_s=settings.lost_agent_hold_s,
-            controller_params=turbine_controller_params(scenario), start_s=0.0)
+            controller_params=turbine_controller_params(scenario),
+            start_s=0.0,
+        )
     wait = LockstepWait(node.bus, stop, timeout_s)
     last_state_tick = -1
     arrived_s: dict[int, float] = {}
@@ -242,12 +275,14 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         node.publish_tick(readings)
         arrived_s.clear()
         # a reading lost while declarations propagated is re-sent
-        if not wait.until(lambda: len(arrived_s) >= len(commanding), take,
-                          what=f"waiting for the actuator commands of tick {tick}",
-                          missing=lambda: [f"turbine {node.ids[i]}" for i in commanding
-                                           if i not in arrived_s],
-                          resend=lambda readings=readings: node.publish_tick(readings),
-                          check=participants_left):
+        if not wait.until(
+            lambda: len(arrived_s) >= len(commanding),
+            take,
+            what=f"waiting for the actuator commands of tick {tick}",
+            missing=lambda: [f"turbine {node.ids[i]}" for i in commanding if i not in arrived_s],
+            resend=lambda readings=readings: node.publish_tick(readings),
+            check=participants_left,
+        ):
             return {"interrupted": True, "ticks": tick}
         if arrived_s:
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in arrived_s))
@@ -255,8 +290,14 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
             time_s = tick * node.dt_s
             for i in commanding:
                 lost.command_arrived(i, True, time_s)
-            lost.step(time_s, node.dt_s, [events.token_alive(t, tick) for t in node.ids],
-                      node.sensors, pitch, torque)
+            lost.step(
+                time_s,
+                node.dt_s,
+                [events.token_alive(t, tick) for t in node.ids],
+                node.sensors,
+                pitch,
+                torque,
+            )
             _log_lost_agent_events(lost, node.ids)
         node.publish_wind_field()
         node.step(pitch, torque)
@@ -272,11 +313,16 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         if not closing <= closed:
             node.publish_tick(readings)
 
-    if not wait.until(lambda: last_state_tick >= last_tick and closing <= closed, take,
-                      what=f"waiting for the end of the run (tick {last_tick})",
-                      missing=lambda: ([] if last_state_tick >= last_tick else ["farm controller"])
-                      + [f"turbine {t}" for t in sorted(closing - closed)],
-                      resend=resend_closing):
+    if not wait.until(
+        lambda: last_state_tick >= last_tick and closing <= closed,
+        take,
+        what=f"waiting for the end of the run (tick {last_tick})",
+        missing=lambda: (
+            ([] if last_state_tick >= last_tick else ["farm controller"])
+            + [f"turbine {t}" for t in sorted(closing - closed)]
+        ),
+        resend=resend_closing,
+    ):
         return {"interrupted": True, "ticks": scenario.n_ticks}
     return {
         "ticks": scenario.n_ticks,
@@ -291,11 +337,17 @@ def _log_lost_agent_events(lost: LostAgents, ids: Sequence[str]) -> None:
         turbine_id = ids[event.turbine]
         if event.kind == "offline":
             why = "token gone" if event.token_lost else f"no command for {lost.timeout_s:g} s"
-            logger.warning("turbine %s: agent lost (%s), offline: holding its commands, "
-                           "then %s after %g s", turbine_id, why, lost.policy, lost.hold_s)
+            logger.warning(
+                "turbine %s: agent lost (%s), offline: holding its commands, then %s after %g s",
+                turbine_id,
+                why,
+                lost.policy,
+                lost.hold_s,
+            )
         elif event.kind == "local":
-            logger.warning("turbine %s: still offline, its local controller goes %s",
-                           turbine_id, lost.policy)
+            logger.warning(
+                "turbine %s: still offline, its local controller goes %s", turbine_id, lost.policy
+            )
         else:
             logger.warning("turbine %s: its agent is back, online again", turbine_id)
 
@@ -315,10 +367,15 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
     rejected_ahead = [0] * n  # commands of a tick too far ahead of the plant's
     misses = [0] * n
     missed_ticks: list[tuple[int, float]] = []  # (tick, plant's lateness [ms]), the first ones
-    lost = LostAgents(n, settings.lost_agent, timeout_s=settings.agent_timeout_s,
-                      hold_s=settings.lost_agent_hold_s,
-                      controller_params=turbine_controller_params(node.scenario),
-                      start_s=time.monotonic(), greedy_power_w=dtu10mw.RATED_POWER_W)
+    lost = LostAgents(
+        n,
+        settings.lost_agent,
+        timeout_s=settings.agent_timeout_s,
+        hold_s=settings.lost_agent_hold_s,
+        controller_params=turbine_controller_params(node.scenario),
+        start_s=time.monotonic(),
+        greedy_power_w=dtu10mw.RATED_POWER_W,
+    )
     node.lost_agents = lost
     alive_keys = [protocol.alive_turbine_key(node.farm_id, t) for t in node.ids]
     overruns = 0
@@ -337,8 +394,9 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         newest_s = [0.0] * n  # the arrival of the newest command of the tick (re-issued ones)
 
         # (defined per tick, used within it: the tick's own lists are bound)
-        def take(message, tick=tick, arrived=arrived, arrived_s=arrived_s,
-                 newest_s=newest_s) -> None:
+        def take(
+            message, tick=tick, arrived=arrived, arrived_s=arrived_s, newest_s=newest_s
+        ) -> None:
             if isinstance(message, ActuatorCommand):
                 i = node.index.get(message.turbine_id)
                 if i is None or message.tick < applied_tick[i]:
@@ -381,9 +439,12 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                 misses[i] += 1
         if not all(arrived) and len(missed_ticks) < MISSED_TICKS_REPORTED:
             missed_ticks.append((tick, round(lateness_s * 1e3, 2)))
-            logger.warning("tick %d: deadline missed by %s (the plant %.1f ms late)", tick,
-                           ", ".join(t for t, a in zip(node.ids, arrived) if not a),
-                           lateness_s * 1e3)
+            logger.warning(
+                "tick %d: deadline missed by %s (the plant %.1f ms late)",
+                tick,
+                ", ".join(t for t, a in zip(node.ids, arrived) if not a),
+                lateness_s * 1e3,
+            )
         if all(arrived):
             node.latencies_s.append(max(arrived_s[i] - node.sent_s[i] for i in range(n)))
             node.newest_latencies_s.append(max(newest_s[i] - node.sent_s[i] for i in range(n)))
@@ -391,8 +452,9 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         if settings.stop_after_ticks is not None and completed >= settings.stop_after_ticks:
             break
         live = alive.alive()
-        lost.step(time.monotonic(), dt_s, [key in live for key in alive_keys], node.sensors,
-                  pitch, torque)
+        lost.step(
+            time.monotonic(), dt_s, [key in live for key in alive_keys], node.sensors, pitch, torque
+        )
         _log_lost_agent_events(lost, node.ids)
         node.step(pitch, torque)
         node.publish_tick()
@@ -402,8 +464,7 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         "ticks": ticks,
         "wall_time_s": wall_s,
         "tick_rate_hz": ticks / wall_s if wall_s > 0 else None,
-        "deadline_misses": {"total": sum(misses),
-                            "per_turbine": dict(zip(node.ids, misses))},
+        "deadline_misses": {"total": sum(misses), "per_turbine": dict(zip(node.ids, misses))},
         "missed_ticks": missed_ticks,
         "start_wall_clock_s": start_wall_clock_s,
         "overruns": overruns,
@@ -419,8 +480,11 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(ActuatorCommand)
         alive = bus.track_liveliness(protocol.alive_key_all(farm_id))
-        bus.declare_publishers(*(protocol.SensorReading.key(farm_id, t) for t in scenario.turbine_ids),
-                               protocol.ClockTick.key(farm_id), protocol.WindField.key(farm_id))
+        bus.declare_publishers(
+            *(protocol.SensorReading.key(farm_id, t) for t in scenario.turbine_ids),
+            protocol.ClockTick.key(farm_id),
+            protocol.WindField.key(farm_id),
+        )
         node = PlantNode(scenario, farm_id, bus, settings.clock)
         return FarmServiceLoops(
             token_key=protocol.alive_plant_key(farm_id),
@@ -428,15 +492,19 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
             realtime=lambda stop: _realtime(node, settings, alive, stop),
             ready={"turbines": node.ids, "dt_s": node.dt_s},
             progress=lambda: {"ticks": node.tick},
-            summary=lambda: {"dt_s": node.dt_s,
-                             "loop_latency_ms": latency_summary_ms(node.latencies_s)},
+            summary=lambda: {
+                "dt_s": node.dt_s,
+                "loop_latency_ms": latency_summary_ms(node.latencies_s),
+            },
         )
 
     return run_farm_service("plant", settings, stop, start)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("plant", PlantSettings, run, argv, prog="python -m windfarm_apc_services.plant")
+    return run_service(
+        "plant", PlantSettings, run, argv, prog="python -m windfarm_apc_services.plant"
+    )
 
 
 if __name__ == "__main__":

@@ -131,9 +131,7 @@ class RotorCoefficients:
 
     def _cp_ct(self, tsr: np.ndarray, pitch: np.ndarray):
         """(cp, ct, tip-speed ratio clamped to the table, out_of_range)."""
-        rows, fx, fy, tsr_clamped, out_of_range = self._cells(
-            tsr, pitch, self._cells_cp_ct, True
-        )
+        rows, fx, fy, tsr_clamped, out_of_range = self._cells(tsr, pitch, self._cells_cp_ct, True)
         fx = fx[:, None]
         fy = fy[:, None]
         c = rows[:, 3::4] * fy
@@ -308,9 +306,7 @@ class RotorBank:
             bank._as_array(pitch_deg, "pitch_deg"), params.min_pitch_deg, params.max_pitch_deg
         )
         aero_torque, _, _, _, _ = bank._aero(omega, pitch, wind)
-        torque = np.clip(
-            aero_torque / params.gearbox_ratio, 0.0, params.max_generator_torque_n_m
-        )
+        torque = np.clip(aero_torque / params.gearbox_ratio, 0.0, params.max_generator_torque_n_m)
         bank.restore(RotorState(omega, pitch, torque))
         return bank
 

@@ -187,18 +187,22 @@ def floored_ti(turbulence_intensity, params: WakeParams = FLORIS_WAKE) -> np.nda
     return np.maximum(np.asarray(turbulence_intensity, dtype=float), params.ti_floor)
 
 
-def near_wake_length_m(ct, turbulence_intensity, rotor_diameter_m: float,
-                       params: WakeParams = FLORIS_WAKE) -> np.ndarray:
+def near_wake_length_m(
+    ct, turbulence_intensity, rotor_diameter_m: float, params: WakeParams = FLORIS_WAKE
+) -> np.ndarray:
     """Distance from the rotor to the onset of the far wake, FLORIS's ``x0 - x_i``."""
     s = np.sqrt(1.0 - np.clip(ct, 1e-4, 0.9999))
     ti = np.asarray(turbulence_intensity, dtype=float)
-    return rotor_diameter_m * (1.0 + s) / (
-        SQRT_2 * (4.0 * params.alpha * ti + 2.0 * params.beta * (1.0 - s))
+    return (
+        rotor_diameter_m
+        * (1.0 + s)
+        / (SQRT_2 * (4.0 * params.alpha * ti + 2.0 * params.beta * (1.0 - s)))
     )
 
 
-def gauss_wake_shape(dx_m, ct, turbulence_intensity, rotor_diameter_m: float,
-                     params: WakeParams = FLORIS_WAKE) -> tuple[np.ndarray, np.ndarray]:
+def gauss_wake_shape(
+    dx_m, ct, turbulence_intensity, rotor_diameter_m: float, params: WakeParams = FLORIS_WAKE
+) -> tuple[np.ndarray, np.ndarray]:
     """(centre-line deficit as a fraction of the free stream, wake width sigma [m]) of a source
     at a downstream distance ``dx_m`` (broadcast). Zero deficit upstream of the source and
     within 0.1 m behind it (FLORIS's guard against a rotor sitting in its own wake)."""
@@ -210,7 +214,10 @@ def gauss_wake_shape(dx_m, ct, turbulence_intensity, rotor_diameter_m: float,
 
 
 def wake_shape_unchecked(
-    dx_m: np.ndarray, ct: np.ndarray, ti: np.ndarray, rotor_diameter_m: float,
+    dx_m: np.ndarray,
+    ct: np.ndarray,
+    ti: np.ndarray,
+    rotor_diameter_m: float,
     params: WakeParams,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``gauss_wake_shape`` for float arrays with Ct already in [1e-4, 0.9999] and no mask:
@@ -218,9 +225,7 @@ def wake_shape_unchecked(
     d = rotor_diameter_m
     s = np.sqrt(1.0 - ct)
     one_minus_s = 1.0 - s
-    x0 = (1.0 + s) * (d / SQRT_2) / (
-        (4.0 * params.alpha) * ti + (2.0 * params.beta) * one_minus_s
-    )
+    x0 = (1.0 + s) * (d / SQRT_2) / ((4.0 * params.alpha) * ti + (2.0 * params.beta) * one_minus_s)
     # FLORIS's D/2 sqrt(uR / (U + u0)) with uR = U Ct / (2 (1 - s)), u0 = U s: as
     # (1 - s)(1 + s) = Ct, the initial far-wake width is D / (2 sqrt(2)) whatever the thrust.
     sigma0 = d / (2.0 * SQRT_2)
@@ -235,8 +240,15 @@ def wake_shape_unchecked(
     return centre, sigma
 
 
-def gauss_velocity_deficit(dx_m, dy_m, dz_m, ct, turbulence_intensity, rotor_diameter_m: float,
-                           params: WakeParams = FLORIS_WAKE) -> np.ndarray:
+def gauss_velocity_deficit(
+    dx_m,
+    dy_m,
+    dz_m,
+    ct,
+    turbulence_intensity,
+    rotor_diameter_m: float,
+    params: WakeParams = FLORIS_WAKE,
+) -> np.ndarray:
     """Wake velocity deficit as a fraction of the free stream (broadcast over all inputs).
 
     ``ct`` and ``turbulence_intensity`` are the source's (its local TI, already floored by the
@@ -247,8 +259,9 @@ def gauss_velocity_deficit(dx_m, dy_m, dz_m, ct, turbulence_intensity, rotor_dia
     return centre * np.exp(-0.5 * r_sq / (sigma * sigma))
 
 
-def crespo_hernandez_ti(dx_m, ct, ambient_ti, rotor_diameter_m: float,
-                        params: WakeParams = FLORIS_WAKE) -> np.ndarray:
+def crespo_hernandez_ti(
+    dx_m, ct, ambient_ti, rotor_diameter_m: float, params: WakeParams = FLORIS_WAKE
+) -> np.ndarray:
     """Crespo-Hernandez wake-added turbulence intensity (no overlap or range masks); 0 at and
     upstream of the source."""
     dx = np.asarray(dx_m, dtype=float)
@@ -263,8 +276,15 @@ def crespo_hernandez_ti(dx_m, ct, ambient_ti, rotor_diameter_m: float,
     return np.where(downstream, ti_add, 0.0)
 
 
-def wake_added_ti(dx_m, dy_m, point_deficit_m_s, ct, ambient_ti, rotor_diameter_m: float,
-                  params: WakeParams = FLORIS_WAKE) -> np.ndarray:
+def wake_added_ti(
+    dx_m,
+    dy_m,
+    point_deficit_m_s,
+    ct,
+    ambient_ti,
+    rotor_diameter_m: float,
+    params: WakeParams = FLORIS_WAKE,
+) -> np.ndarray:
     """Turbulence one source adds at one downstream rotor, FLORIS's sequential-solver rule.
 
     ``dx_m``, ``dy_m`` are the rotor's hub offsets from the source, shape S;

@@ -26,7 +26,7 @@ predicts for a given series.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -68,7 +68,7 @@ def kaimal_spectrum(
     return 4.0 * sigma_m_s**2 * time_scale_s / (1.0 + 6.0 * f * time_scale_s) ** (5.0 / 3.0)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _disk_distance_rule(n_panels: int = 24, n_nodes: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """Nodes d (in rotor radii, 0..2) and weights w with sum w g(d) = mean g(|p - q|) over pairs
     of uniform points p, q of the unit disk.
@@ -147,7 +147,11 @@ def rotor_effective_sigma(
     if duration_s is not None:
         frequency, df = _series_frequencies(_n_samples(duration_s, dt_s), dt_s)
         spectrum = rotor_effective_spectrum(
-            frequency, sigma_m_s, mean_wind_speed_m_s, rotor_radius_m, length_scale_m,
+            frequency,
+            sigma_m_s,
+            mean_wind_speed_m_s,
+            rotor_radius_m,
+            length_scale_m,
             coherence_length_m,
         )
         return float(math.sqrt(np.sum(spectrum) * df))
@@ -251,7 +255,13 @@ def rotor_effective_wind_speed(
     if not (math.isfinite(ti) and 0.0 <= ti < 1.0):
         raise ValueError(f"turbulence_intensity must be in [0, 1), got {ti}")
     fluctuation = unit_rotor_fluctuation(
-        mean, duration_s, dt_s, seed, rotor_radius_m, n_series, length_scale_m,
+        mean,
+        duration_s,
+        dt_s,
+        seed,
+        rotor_radius_m,
+        n_series,
+        length_scale_m,
         coherence_length_m,
     )
     # Remove the rounding residue of the mean so it is the requested one to the last bits.
@@ -262,10 +272,17 @@ def rotor_effective_wind_speed(
 # ---------------------------------------------------------------------------- the map's grid
 
 
-def wind_field_grid(turbine_x_m, turbine_y_m, rotor_diameter_m: float, *,
-                    margin_upstream_d: float = 2.0, margin_downstream_d: float = 6.0,
-                    margin_side_d: float = 2.0, spacing_d: float = 0.25,
-                    max_cells: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+def wind_field_grid(
+    turbine_x_m,
+    turbine_y_m,
+    rotor_diameter_m: float,
+    *,
+    margin_upstream_d: float = 2.0,
+    margin_downstream_d: float = 6.0,
+    margin_side_d: float = 2.0,
+    spacing_d: float = 0.25,
+    max_cells: int = 4096,
+) -> tuple[np.ndarray, np.ndarray]:
     """Axes ``(x_m, y_m)`` of a map grid around the layout (wind from the west, +x downstream):
     margins in rotor diameters, ``spacing_d`` widened as needed to keep ``nx * ny <= max_cells``."""
     x = np.asarray(turbine_x_m, dtype=float).reshape(-1)
@@ -275,7 +292,9 @@ def wind_field_grid(turbine_x_m, turbine_y_m, rotor_diameter_m: float, *,
     if not (math.isfinite(rotor_diameter_m) and rotor_diameter_m > 0.0):
         raise ValueError(f"rotor_diameter_m must be finite and > 0, got {rotor_diameter_m!r}")
     if not (isinstance(max_cells, int) and 4 <= max_cells <= MAX_WIND_FIELD_CELLS):
-        raise ValueError(f"max_cells must be an int in [4, {MAX_WIND_FIELD_CELLS}], got {max_cells!r}")
+        raise ValueError(
+            f"max_cells must be an int in [4, {MAX_WIND_FIELD_CELLS}], got {max_cells!r}"
+        )
     if not (spacing_d > 0.0):
         raise ValueError(f"spacing_d must be > 0, got {spacing_d!r}")
     d = float(rotor_diameter_m)

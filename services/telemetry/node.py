@@ -23,14 +23,13 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc.base.runtime import emit, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.protocol import (
     FarmState,
@@ -40,8 +39,14 @@ from windfarm_apc.base.protocol import (
     alive_plant_key,
     alive_telemetry_key,
 )
-from windfarm_apc_services.telemetry.recording import AssembledTick, ChunkedTraceWriter, TickAssembler, tick_rows
+from windfarm_apc.base.runtime import emit, run_service
 from windfarm_apc.base.settings import ServiceSettings
+from windfarm_apc_services.telemetry.recording import (
+    AssembledTick,
+    ChunkedTraceWriter,
+    TickAssembler,
+    tick_rows,
+)
 
 __all__ = [
     "TelemetrySettings",
@@ -62,38 +67,59 @@ class TelemetrySettings(ServiceSettings):
     """Telemetry: live rerun viewer of the farm and crash-safe trace of the run."""
 
     viewer: Literal["auto", "spawn", "web", "none"] = Field(
-        "auto", description="where the live view goes: spawn the native viewer, serve the web "
-        "viewer, or none; auto = spawn with a display, web without")
+        "auto",
+        description="where the live view goes: spawn the native viewer, serve the web "
+        "viewer, or none; auto = spawn with a display, web without",
+    )
     record: Path | None = Field(None, description="also save the recording to this .rrd file")
     trace: bool = Field(True, description="keep every tick in a Parquet trace in --run-dir")
     run_dir: Path | None = Field(
-        None, description="folder of the trace (trace.parts/ while running, trace.parquet at "
-        "a clean stop); default runs/<farm>-<UTC time>")
+        None,
+        description="folder of the trace (trace.parts/ while running, trace.parquet at "
+        "a clean stop); default runs/<farm>-<UTC time>",
+    )
     web_port: int = Field(9090, ge=1, le=65535, description="web viewer port (viewer web)")
-    grpc_port: int = Field(9876, ge=1, le=65535,
-                           description="rerun gRPC port (viewer web: served here; spawn: the "
-                           "native viewer's)")
-    bind_ip: str = Field("127.0.0.1", description="address the rerun gRPC server binds "
-                         "(0.0.0.0 to reach it from other machines or out of a container)")
-    frame_queue: int = Field(5000, ge=1, description="ticks waiting for the viewer before "
-                             "frames are dropped")
+    grpc_port: int = Field(
+        9876,
+        ge=1,
+        le=65535,
+        description="rerun gRPC port (viewer web: served here; spawn: the native viewer's)",
+    )
+    bind_ip: str = Field(
+        "127.0.0.1",
+        description="address the rerun gRPC server binds "
+        "(0.0.0.0 to reach it from other machines or out of a container)",
+    )
+    frame_queue: int = Field(
+        5000, ge=1, description="ticks waiting for the viewer before frames are dropped"
+    )
     max_batch: int = Field(1000, ge=1, description="most ticks logged to rerun in one batch")
     viewer_batch_s: float = Field(
-        1.0, ge=0.0, allow_inf_nan=False,
+        1.0,
+        ge=0.0,
+        allow_inf_nan=False,
         description="ticks are gathered this long before they go to rerun (fewer, larger "
-        "chunks: a web viewer on a small machine falls behind on one chunk per tick)")
-    flush_interval_s: float = Field(1.0, ge=0.0, allow_inf_nan=False,
-                                    description="trace parts are written at least this often")
+        "chunks: a web viewer on a small machine falls behind on one chunk per tick)",
+    )
+    flush_interval_s: float = Field(
+        1.0, ge=0.0, allow_inf_nan=False, description="trace parts are written at least this often"
+    )
     stop_when_plant_leaves: bool = Field(
-        False, description="stop (cleanly, trace finished) once the plant's liveliness token, "
-        "seen before, is gone: the end of a lockstep run")
+        False,
+        description="stop (cleanly, trace finished) once the plant's liveliness token, "
+        "seen before, is gone: the end of a lockstep run",
+    )
     live_window_s: float = Field(
-        120.0, ge=0.0, allow_inf_nan=False, description="the time series scroll over the last "
-        "this many simulated seconds (0: they show the whole run)")
+        120.0,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="the time series scroll over the last "
+        "this many simulated seconds (0: they show the whole run)",
+    )
 
 
 def default_run_dir(farm_id: str, now: datetime | None = None) -> Path:
-    now = now or datetime.now(timezone.utc)
+    now = now or datetime.now(UTC)
     return Path("runs") / f"{farm_id}-{now.strftime('%Y%m%dT%H%M%SZ')}"
 
 
@@ -104,15 +130,23 @@ def _state_of(tick: AssembledTick, turbine_id: str) -> int:
     from windfarm_apc_services.telemetry import viewer
 
     farm, sensor, status = tick.farm, tick.sensors.get(turbine_id), tick.statuses.get(turbine_id)
-    offline = (status is None or sensor is None or not sensor.online
-               or (farm is not None and farm.live_turbines and turbine_id not in farm.live_turbines))
+    offline = (
+        status is None
+        or sensor is None
+        or not sensor.online
+        or (farm is not None and farm.live_turbines and turbine_id not in farm.live_turbines)
+    )
     if offline:
         return viewer.STATE_OFFLINE
     return viewer.STATE_SATURATED if status.saturated else viewer.STATE_TRACKING
 
 
-def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
-              layout: dict[str, tuple[float, float]] | None) -> None:
+def log_ticks(
+    rec,
+    ticks: Sequence[AssembledTick],
+    turbine_ids: Sequence[str],
+    layout: dict[str, tuple[float, float]] | None,
+) -> None:
     """Log a batch of assembled ticks (farm series, each turbine's series, map points)."""
     from windfarm_apc_services.telemetry import viewer
 
@@ -121,19 +155,27 @@ def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
     walls = [t.farm.sent_wall_time_s for t in with_farm]
     wall = np.array(walls) if walls and all(w > 0.0 for w in walls) else None
     if with_farm:
-        viewer.log_farm(rec, viewer.FarmColumns(
-            tick=np.array([t.tick for t in with_farm]),
-            time_s=np.array([t.time_s for t in with_farm]),
-            reference_w=np.array([t.farm.reference_w for t in with_farm]),
-            total_power_w=np.array([t.farm.total_power_w for t in with_farm]),
-            available_power_w=np.array([
-                math.fsum(s.available_power_w for s in t.sensors.values()) if t.sensors else nan
-                for t in with_farm]),
-            error_w=np.array([t.farm.error_w for t in with_farm]),
-            integrator_w=np.array([t.farm.integrator_w for t in with_farm]),
-            n_saturated=np.array([t.farm.n_saturated for t in with_farm], dtype=float),
-            wall_time_s=wall,
-        ))
+        viewer.log_farm(
+            rec,
+            viewer.FarmColumns(
+                tick=np.array([t.tick for t in with_farm]),
+                time_s=np.array([t.time_s for t in with_farm]),
+                reference_w=np.array([t.farm.reference_w for t in with_farm]),
+                total_power_w=np.array([t.farm.total_power_w for t in with_farm]),
+                available_power_w=np.array(
+                    [
+                        math.fsum(s.available_power_w for s in t.sensors.values())
+                        if t.sensors
+                        else nan
+                        for t in with_farm
+                    ]
+                ),
+                error_w=np.array([t.farm.error_w for t in with_farm]),
+                integrator_w=np.array([t.farm.integrator_w for t in with_farm]),
+                n_saturated=np.array([t.farm.n_saturated for t in with_farm], dtype=float),
+                wall_time_s=wall,
+            ),
+        )
     for turbine_id in turbine_ids:
         heard = [t for t in ticks if turbine_id in t.sensors or turbine_id in t.statuses]
         if not heard:
@@ -149,32 +191,47 @@ def log_ticks(rec, ticks: Sequence[AssembledTick], turbine_ids: Sequence[str],
             sensor = t.sensors.get(turbine_id)
             return nan if sensor is None else float(getattr(sensor, name))
 
-        viewer.log_turbine(rec, viewer.TurbineColumns(
-            turbine_id=turbine_id,
-            tick=np.array([t.tick for t in heard]),
-            time_s=np.array([t.time_s for t in heard]),
-            p_dem_w=np.array([status_value(t, "p_dem_w") for t in heard]),
-            p_gen_w=np.array([sensor_value(t, "generator_power_w") for t in heard]),
-            saturated=np.array([status_value(t, "saturated") for t in heard]),
-            mode=np.array([viewer.mode_code(t.statuses[turbine_id].mode)
-                           if turbine_id in t.statuses else nan for t in heard]),
-            pitch_deg=np.array([sensor_value(t, "pitch_deg") for t in heard]),
-            rotor_speed_rad_s=np.array([sensor_value(t, "rotor_speed_rad_s") for t in heard]),
-            rotor_wind_speed_m_s=np.array([sensor_value(t, "rotor_wind_speed_m_s")
-                                           for t in heard]),
-            thrust_n=np.array([sensor_value(t, "thrust_n") for t in heard]),
-            wall_time_s=turbine_wall,
-        ))
+        viewer.log_turbine(
+            rec,
+            viewer.TurbineColumns(
+                turbine_id=turbine_id,
+                tick=np.array([t.tick for t in heard]),
+                time_s=np.array([t.time_s for t in heard]),
+                p_dem_w=np.array([status_value(t, "p_dem_w") for t in heard]),
+                p_gen_w=np.array([sensor_value(t, "generator_power_w") for t in heard]),
+                saturated=np.array([status_value(t, "saturated") for t in heard]),
+                mode=np.array(
+                    [
+                        viewer.mode_code(t.statuses[turbine_id].mode)
+                        if turbine_id in t.statuses
+                        else nan
+                        for t in heard
+                    ]
+                ),
+                pitch_deg=np.array([sensor_value(t, "pitch_deg") for t in heard]),
+                rotor_speed_rad_s=np.array([sensor_value(t, "rotor_speed_rad_s") for t in heard]),
+                rotor_wind_speed_m_s=np.array(
+                    [sensor_value(t, "rotor_wind_speed_m_s") for t in heard]
+                ),
+                thrust_n=np.array([sensor_value(t, "thrust_n") for t in heard]),
+                wall_time_s=turbine_wall,
+            ),
+        )
     if layout:
         ids = [i for i in turbine_ids if i in layout]
         if ids:
             viewer.log_turbine_map(
                 rec,
-                tick=[t.tick for t in ticks], time_s=[t.time_s for t in ticks],
-                turbine_ids=ids, x_m=[layout[i][0] for i in ids], y_m=[layout[i][1] for i in ids],
+                tick=[t.tick for t in ticks],
+                time_s=[t.time_s for t in ticks],
+                turbine_ids=ids,
+                x_m=[layout[i][0] for i in ids],
+                y_m=[layout[i][1] for i in ids],
                 state=[[_state_of(t, i) for i in ids] for t in ticks],
-                p_gen_w=[[t.sensors[i].generator_power_w if i in t.sensors else nan for i in ids]
-                         for t in ticks],
+                p_gen_w=[
+                    [t.sensors[i].generator_power_w if i in t.sensors else nan for i in ids]
+                    for t in ticks
+                ],
                 wall_time_s=None if wall is None or len(with_farm) != len(ticks) else wall,
             )
 
@@ -183,8 +240,14 @@ def log_field(rec, field: WindField) -> None:
     from windfarm_apc_services.telemetry import viewer
 
     viewer.log_wind_field(
-        rec, tick=field.tick, time_s=field.time_s, x0_m=field.x0_m, y0_m=field.y0_m,
-        dx_m=field.dx_m, dy_m=field.dy_m, speed_m_s=field.speed_m_s(),
+        rec,
+        tick=field.tick,
+        time_s=field.time_s,
+        x0_m=field.x0_m,
+        y0_m=field.y0_m,
+        dx_m=field.dx_m,
+        dy_m=field.dy_m,
+        speed_m_s=field.speed_m_s(),
         wall_time_s=field.sent_wall_time_s or None,
     )
 
@@ -202,11 +265,17 @@ class ViewerWorker:
     becomes known or changes (the node sends styling and the blueprint there).
     """
 
-    def __init__(self, log_batch: Callable[[list[AssembledTick]], None],
-                 log_field: Callable[[WindField], None], *, capacity: int = 5000,
-                 max_batch: int = 1000,
-                 on_layout: Callable[[list[str], dict | None], None] | None = None,
-                 layout_wait_s: float = 2.0, batch_interval_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        log_batch: Callable[[list[AssembledTick]], None],
+        log_field: Callable[[WindField], None],
+        *,
+        capacity: int = 5000,
+        max_batch: int = 1000,
+        on_layout: Callable[[list[str], dict | None], None] | None = None,
+        layout_wait_s: float = 2.0,
+        batch_interval_s: float = 0.1,
+    ) -> None:
         if capacity < 1 or max_batch < 1:
             raise ValueError("capacity and max_batch must be >= 1")
         self._queue: queue.Queue[AssembledTick] = queue.Queue(capacity)
@@ -263,10 +332,15 @@ class ViewerWorker:
                 break
 
     def counts(self) -> dict[str, int]:
-        return {"ticks_offered": self.n_offered, "ticks_logged": self.n_logged,
-                "ticks_dropped": self.n_dropped, "batches": self.n_batches,
-                "fields_logged": self.n_fields_logged, "fields_replaced": self.n_fields_replaced,
-                "errors": self.n_errors}
+        return {
+            "ticks_offered": self.n_offered,
+            "ticks_logged": self.n_logged,
+            "ticks_dropped": self.n_dropped,
+            "batches": self.n_batches,
+            "fields_logged": self.n_fields_logged,
+            "fields_replaced": self.n_fields_replaced,
+            "errors": self.n_errors,
+        }
 
     # -- consumer side (viewer thread)
     def _take_field(self) -> WindField | None:
@@ -280,8 +354,10 @@ class ViewerWorker:
             ids.update(tick.turbine_ids())
         if field is not None:
             ids.update(field.turbine_ids)
-            layout = {i: (x, y) for i, x, y in zip(field.turbine_ids, field.turbine_x_m,
-                                                   field.turbine_y_m)}
+            layout = {
+                i: (x, y)
+                for i, x, y in zip(field.turbine_ids, field.turbine_x_m, field.turbine_y_m)
+            }
             if layout != self.layout:
                 self.layout = layout
         self.turbine_ids = sorted(ids)
@@ -344,12 +420,18 @@ def _open_viewer(settings: TelemetrySettings):
     recording_id = f"{settings.farm_id}-{uuid.uuid4().hex[:8]}"
     try:
         return viewer.open_viewer(
-            settings.viewer, record_path=settings.record, recording_id=recording_id,
-            web_port=settings.web_port, grpc_port=settings.grpc_port, bind_ip=settings.bind_ip,
-            spawn_port=settings.grpc_port)
+            settings.viewer,
+            record_path=settings.record,
+            recording_id=recording_id,
+            web_port=settings.web_port,
+            grpc_port=settings.grpc_port,
+            bind_ip=settings.bind_ip,
+            spawn_port=settings.grpc_port,
+        )
     except Exception as error:  # rerun raises RuntimeError/OSError/its own errors
-        logger.error("the %s viewer did not start (%s); going on without it", settings.viewer,
-                     error)
+        logger.error(
+            "the %s viewer did not start (%s); going on without it", settings.viewer, error
+        )
         if settings.record is None:
             return None
         return viewer.open_viewer("none", record_path=settings.record, recording_id=recording_id)
@@ -375,17 +457,25 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
                 known = [i for i in ids if i in layout]
                 from windfarm_apc.base import dtu10mw
 
-                bounds = viewer.map_bounds([layout[i][0] for i in known],
-                                           [layout[i][1] for i in known],
-                                           dtu10mw.ROTOR_DIAMETER_M)
-            rec.send_blueprint(viewer.blueprint(ids, bounds, live=True,
-                                                live_window_s=settings.live_window_s or None))
+                bounds = viewer.map_bounds(
+                    [layout[i][0] for i in known],
+                    [layout[i][1] for i in known],
+                    dtu10mw.ROTOR_DIAMETER_M,
+                )
+            rec.send_blueprint(
+                viewer.blueprint(
+                    ids, bounds, live=True, live_window_s=settings.live_window_s or None
+                )
+            )
 
         worker = ViewerWorker(
             lambda batch: log_ticks(rec, batch, worker.turbine_ids, worker.layout),
             lambda field: log_field(rec, field),
-            capacity=settings.frame_queue, max_batch=settings.max_batch, on_layout=on_layout,
-            batch_interval_s=settings.viewer_batch_s)
+            capacity=settings.frame_queue,
+            max_batch=settings.max_batch,
+            on_layout=on_layout,
+            batch_interval_s=settings.viewer_batch_s,
+        )
 
     writer = None
     run_dir = None
@@ -411,6 +501,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
                 bus.subscribe(cls)
             plant_seen = threading.Event()
             if settings.stop_when_plant_leaves:
+
                 def on_plant(key: str, alive: bool) -> None:
                     if alive:
                         plant_seen.set()
@@ -424,11 +515,15 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
                 bus.track_liveliness(alive_plant_key(farm_id), on_change=on_plant)
             # after the subscriptions: whoever sees the token (``up``) knows nothing is missed
             bus.declare_token(alive_telemetry_key(farm_id))
-            emit("ready", farm_id=farm_id, viewer=session.mode if session else "none",
-                  url=session.url if session else None,
-                  grpc_uri=session.grpc_uri if session else None,
-                  record=str(settings.record) if settings.record else None,
-                  run_dir=str(run_dir) if run_dir else None)
+            emit(
+                "ready",
+                farm_id=farm_id,
+                viewer=session.mode if session else "none",
+                url=session.url if session else None,
+                grpc_uri=session.grpc_uri if session else None,
+                record=str(settings.record) if settings.record else None,
+                run_dir=str(run_dir) if run_dir else None,
+            )
             if session is not None and session.url:
                 logger.info("live view: open %s", session.url)
             while not stop.is_set():
@@ -455,13 +550,19 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
         if session is not None:
             session.close()
     elapsed_s = time.monotonic() - started_s
-    emit("stopped", ticks=n_ticks, late_messages=assembler.n_late,
-          trace=str(writer.trace_path) if writer else None,
-          viewer=worker.counts() if worker else None, bus=bus_counts,
-          ticks_per_s=n_ticks / elapsed_s if elapsed_s > 0 else None)
+    emit(
+        "stopped",
+        ticks=n_ticks,
+        late_messages=assembler.n_late,
+        trace=str(writer.trace_path) if writer else None,
+        viewer=worker.counts() if worker else None,
+        bus=bus_counts,
+        ticks_per_s=n_ticks / elapsed_s if elapsed_s > 0 else None,
+    )
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("telemetry", TelemetrySettings, run, argv,
-                       prog="python -m windfarm_apc_services.telemetry")
+    return run_service(
+        "telemetry", TelemetrySettings, run, argv, prog="python -m windfarm_apc_services.telemetry"
+    )

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from windfarm_apc.base import trace
@@ -65,10 +64,19 @@ class ChunkedTraceWriter:
     folder clears the trace of an earlier run there (parts and ``trace.parquet``).
     """
 
-    def __init__(self, out_dir: str | Path, *, flush_interval_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic, fsync: bool = True) -> None:
-        if not (isinstance(flush_interval_s, int | float) and math.isfinite(flush_interval_s)
-                and flush_interval_s >= 0.0):
+    def __init__(
+        self,
+        out_dir: str | Path,
+        *,
+        flush_interval_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        fsync: bool = True,
+    ) -> None:
+        if not (
+            isinstance(flush_interval_s, int | float)
+            and math.isfinite(flush_interval_s)
+            and flush_interval_s >= 0.0
+        ):
             raise ValueError(f"flush_interval_s must be finite and >= 0, got {flush_interval_s!r}")
         self.out_dir = Path(out_dir)
         self.parts_dir = self.out_dir / PARTS_DIR
@@ -177,8 +185,10 @@ def read_run_trace(path: str | Path) -> pa.Table:
             return trace.sort_trace(_read_parts(parts))
         if (path / TRACE_FILE).is_file():
             return trace.sort_trace(trace.read_trace(path / TRACE_FILE))
-    raise ValueError(f"{str(path)!r}: no trace there (a .parquet file, a run folder holding "
-                     f"{TRACE_FILE} or {PARTS_DIR}/, or a {PARTS_DIR}/ folder)")
+    raise ValueError(
+        f"{str(path)!r}: no trace there (a .parquet file, a run folder holding "
+        f"{TRACE_FILE} or {PARTS_DIR}/, or a {PARTS_DIR}/ folder)"
+    )
 
 
 def trace_gaps(table: pa.Table, turbine_ids: Sequence[str] | None = None) -> dict:
@@ -189,8 +199,14 @@ def trace_gaps(table: pa.Table, turbine_ids: Sequence[str] | None = None) -> dic
     ids = table["turbine_id"].to_pylist()
     expected = list(turbine_ids) if turbine_ids is not None else trace.turbine_ids(table)
     if ticks.size == 0:
-        return {"first_tick": None, "last_tick": None, "n_ticks": 0, "missing_ticks": [],
-                "missing_turbine_rows": [], "duplicate_rows": []}
+        return {
+            "first_tick": None,
+            "last_tick": None,
+            "n_ticks": 0,
+            "missing_ticks": [],
+            "missing_turbine_rows": [],
+            "duplicate_rows": [],
+        }
     first, last = int(ticks.min()), int(ticks.max())
     seen: dict[tuple[int, str], int] = {}
     for tick, turbine_id in zip(ticks.tolist(), ids):
@@ -199,9 +215,14 @@ def trace_gaps(table: pa.Table, turbine_ids: Sequence[str] | None = None) -> dic
     missing_ticks = [t for t in range(first, last + 1) if t not in farm_ticks]
     missing_rows = [(t, i) for t in range(first, last + 1) for i in expected if (t, i) not in seen]
     duplicates = sorted(k for k, n in seen.items() if n > 1)
-    return {"first_tick": first, "last_tick": last, "n_ticks": len(farm_ticks),
-            "missing_ticks": missing_ticks, "missing_turbine_rows": missing_rows,
-            "duplicate_rows": duplicates}
+    return {
+        "first_tick": first,
+        "last_tick": last,
+        "n_ticks": len(farm_ticks),
+        "missing_ticks": missing_ticks,
+        "missing_turbine_rows": missing_rows,
+        "duplicate_rows": duplicates,
+    }
 
 
 # ---------------------------------------------------------------------------- from messages
@@ -236,33 +257,40 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
     for turbine_id in tick.turbine_ids():
         sensor = tick.sensors.get(turbine_id)
         status = tick.after.get(turbine_id)
-        rows.append(trace.turbine_row(
-            tick.tick, tick.time_s, turbine_id,
-            p_dem_w=status.p_dem_w if status else None,
-            p_gen_w=sensor.generator_power_w if sensor else None,
-            saturated=status.saturated if status else None,
-            mode=status.mode if status else None,
-            pitch_deg=sensor.pitch_deg if sensor else None,
-            rotor_speed_rad_s=sensor.rotor_speed_rad_s if sensor else None,
-            rotor_wind_speed_m_s=sensor.rotor_wind_speed_m_s if sensor else None,
-            generator_torque_n_m=sensor.generator_torque_n_m if sensor else None,
-            thrust_n=sensor.thrust_n if sensor else None,
-            available_power_w=sensor.available_power_w if sensor else None,
-        ))
+        rows.append(
+            trace.turbine_row(
+                tick.tick,
+                tick.time_s,
+                turbine_id,
+                p_dem_w=status.p_dem_w if status else None,
+                p_gen_w=sensor.generator_power_w if sensor else None,
+                saturated=status.saturated if status else None,
+                mode=status.mode if status else None,
+                pitch_deg=sensor.pitch_deg if sensor else None,
+                rotor_speed_rad_s=sensor.rotor_speed_rad_s if sensor else None,
+                rotor_wind_speed_m_s=sensor.rotor_wind_speed_m_s if sensor else None,
+                generator_torque_n_m=sensor.generator_torque_n_m if sensor else None,
+                thrust_n=sensor.thrust_n if sensor else None,
+                available_power_w=sensor.available_power_w if sensor else None,
+            )
+        )
     farm = tick.farm
     if farm is not None:
         sensors = [tick.sensors[i] for i in sorted(tick.sensors)]
-        rows.append(trace.farm_row(
-            tick.tick, tick.time_s,
-            reference_w=farm.reference_w,
-            total_p_dem_w=math.fsum(s.p_dem_w for s in tick.after.values()),
-            total_p_gen_w=farm.total_power_w,
-            total_available_power_w=math.fsum(s.available_power_w for s in sensors),
-            total_thrust_n=math.fsum(s.thrust_n for s in sensors),
-            error_w=farm.error_w,
-            integrator_w=farm.integrator_w,
-            n_saturated=farm.n_saturated,
-        ))
+        rows.append(
+            trace.farm_row(
+                tick.tick,
+                tick.time_s,
+                reference_w=farm.reference_w,
+                total_p_dem_w=math.fsum(s.p_dem_w for s in tick.after.values()),
+                total_p_gen_w=farm.total_power_w,
+                total_available_power_w=math.fsum(s.available_power_w for s in sensors),
+                total_thrust_n=math.fsum(s.thrust_n for s in sensors),
+                error_w=farm.error_w,
+                integrator_w=farm.integrator_w,
+                n_saturated=farm.n_saturated,
+            )
+        )
     return rows
 
 
@@ -316,8 +344,9 @@ class TickAssembler:
         if entry.farm is None:
             return False
         live = set(entry.farm.live_turbines) or {t.turbine_id for t in entry.farm.turbines}
-        return (live <= set(entry.sensors) and live <= set(entry.statuses)
-                and live <= set(entry.after))
+        return (
+            live <= set(entry.sensors) and live <= set(entry.statuses) and live <= set(entry.after)
+        )
 
     def _complete(self) -> list[AssembledTick]:
         done = []

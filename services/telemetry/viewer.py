@@ -199,12 +199,15 @@ def log_farm(rec: rr.RecordingStream, farm: FarmColumns) -> None:
     if len(farm.tick) == 0:
         return
     indexes = _indexes(farm.tick, farm.time_s, farm.wall_time_s)
-    power = np.column_stack([_f(farm.reference_w), _f(farm.total_power_w),
-                             _f(farm.available_power_w)]) / 1e6
+    power = (
+        np.column_stack([_f(farm.reference_w), _f(farm.total_power_w), _f(farm.available_power_w)])
+        / 1e6
+    )
     rec.send_columns(FARM_POWER, indexes, rr.Scalars.columns(scalars=power))
     rec.send_columns(FARM_ERROR, indexes, rr.Scalars.columns(scalars=_f(farm.error_w) / 1e6))
-    rec.send_columns(FARM_INTEGRATOR, indexes,
-                     rr.Scalars.columns(scalars=_f(farm.integrator_w) / 1e6))
+    rec.send_columns(
+        FARM_INTEGRATOR, indexes, rr.Scalars.columns(scalars=_f(farm.integrator_w) / 1e6)
+    )
     rec.send_columns(FARM_SATURATED, indexes, rr.Scalars.columns(scalars=_f(farm.n_saturated)))
 
 
@@ -223,12 +226,25 @@ def log_turbine(rec: rr.RecordingStream, turbine: TurbineColumns) -> None:
         "thrust_kn": _f(turbine.thrust_n) / 1e3,
     }
     for quantity, column in values.items():
-        rec.send_columns(turbine_entity(turbine.turbine_id, quantity), indexes,
-                         rr.Scalars.columns(scalars=column))
+        rec.send_columns(
+            turbine_entity(turbine.turbine_id, quantity),
+            indexes,
+            rr.Scalars.columns(scalars=column),
+        )
 
 
-def log_turbine_map(rec: rr.RecordingStream, *, tick, time_s, turbine_ids: Sequence[str],
-                    x_m, y_m, state, p_gen_w, wall_time_s=None) -> None:
+def log_turbine_map(
+    rec: rr.RecordingStream,
+    *,
+    tick,
+    time_s,
+    turbine_ids: Sequence[str],
+    x_m,
+    y_m,
+    state,
+    p_gen_w,
+    wall_time_s=None,
+) -> None:
     """The map's turbine points for a batch of ticks: ``state`` and ``p_gen_w`` have shape
     (n_ticks, n_turbines); ``state`` holds STATE_TRACKING / STATE_SATURATED / STATE_OFFLINE."""
     tick = np.atleast_1d(np.asarray(tick, dtype=np.int64))
@@ -246,9 +262,13 @@ def log_turbine_map(rec: rr.RecordingStream, *, tick, time_s, turbine_ids: Seque
         for tid, s, p in zip(turbine_ids, row_state, row_p)
     ]
     columns = rr.Points2D.columns(positions=positions, colors=colors, labels=labels)
-    rec.send_columns(MAP_TURBINES, _indexes(tick, np.atleast_1d(time_s),
-                                            None if wall_time_s is None else np.atleast_1d(wall_time_s)),
-                     columns.partition([n] * n_ticks))
+    rec.send_columns(
+        MAP_TURBINES,
+        _indexes(
+            tick, np.atleast_1d(time_s), None if wall_time_s is None else np.atleast_1d(wall_time_s)
+        ),
+        columns.partition([n] * n_ticks),
+    )
 
 
 def speed_colors(speed_m_s: np.ndarray, vmin_m_s: float, vmax_m_s: float) -> np.ndarray:
@@ -261,9 +281,19 @@ def speed_colors(speed_m_s: np.ndarray, vmin_m_s: float, vmax_m_s: float) -> np.
     return np.rint(rgb).astype(np.uint8)
 
 
-def log_wind_field(rec: rr.RecordingStream, *, tick: int, time_s: float, x0_m: float,
-                   y0_m: float, dx_m: float, dy_m: float, speed_m_s: np.ndarray,
-                   free_stream_m_s: float | None = None, wall_time_s: float | None = None) -> None:
+def log_wind_field(
+    rec: rr.RecordingStream,
+    *,
+    tick: int,
+    time_s: float,
+    x0_m: float,
+    y0_m: float,
+    dx_m: float,
+    dy_m: float,
+    speed_m_s: np.ndarray,
+    free_stream_m_s: float | None = None,
+    wall_time_s: float | None = None,
+) -> None:
     """The hub-height wind speed (ny, nx) on the grid ``x0 + i dx``, ``y0 + j dy`` as a
     coloured image placed in metres under the turbine points (north up)."""
     speed = np.asarray(speed_m_s, dtype=float)
@@ -278,9 +308,13 @@ def log_wind_field(rec: rr.RecordingStream, *, tick: int, time_s: float, x0_m: f
     rec.set_time(TIMELINE_SIM, duration=float(time_s))
     if wall_time_s is not None:
         rec.set_time(TIMELINE_WALL, timestamp=float(wall_time_s))
-    rec.log(MAP_WIND, rr.Image(rgb, draw_order=-10.0),
-            rr.Transform3D(translation=[x0_m - dx_m / 2.0, -y_top - dy_m / 2.0, 0.0],
-                           scale=[dx_m, dy_m, 1.0]))
+    rec.log(
+        MAP_WIND,
+        rr.Image(rgb, draw_order=-10.0),
+        rr.Transform3D(
+            translation=[x0_m - dx_m / 2.0, -y_top - dy_m / 2.0, 0.0], scale=[dx_m, dy_m, 1.0]
+        ),
+    )
 
 
 # ---------------------------------------------------------------------------- styling, layout
@@ -288,21 +322,36 @@ def log_wind_field(rec: rr.RecordingStream, *, tick: int, time_s: float, x0_m: f
 
 def log_styling(rec: rr.RecordingStream, turbine_ids: Sequence[str]) -> None:
     """Series names and colours, logged once as static."""
-    rec.log(FARM_POWER, rr.SeriesLines(names=["reference", "total power", "available power"],
-                                       colors=[(0, 0, 0), (31, 119, 180), (160, 160, 160)],
-                                       widths=[1.5, 1.5, 1.0]), static=True)
+    rec.log(
+        FARM_POWER,
+        rr.SeriesLines(
+            names=["reference", "total power", "available power"],
+            colors=[(0, 0, 0), (31, 119, 180), (160, 160, 160)],
+            widths=[1.5, 1.5, 1.0],
+        ),
+        static=True,
+    )
     rec.log(FARM_ERROR, rr.SeriesLines(names="tracking error", colors=(214, 39, 40)), static=True)
-    rec.log(FARM_INTEGRATOR, rr.SeriesLines(names="integrator", colors=(148, 103, 189)),
-            static=True)
-    rec.log(FARM_SATURATED, rr.SeriesLines(names="saturated turbines", colors=(255, 127, 14)),
-            static=True)
+    rec.log(
+        FARM_INTEGRATOR, rr.SeriesLines(names="integrator", colors=(148, 103, 189)), static=True
+    )
+    rec.log(
+        FARM_SATURATED,
+        rr.SeriesLines(names="saturated turbines", colors=(255, 127, 14)),
+        static=True,
+    )
     for turbine_id in turbine_ids:
         for quantity, (_, names, colors) in TURBINE_QUANTITIES.items():
-            rec.log(turbine_entity(turbine_id, quantity),
-                    rr.SeriesLines(names=[f"{turbine_id} {n}" for n in names], colors=colors),
-                    static=True)
-    rec.log(MAP_TURBINES, rr.Points2D.from_fields(radii=rr.Radius.ui_points(8.0),
-                                                  show_labels=True), static=True)
+            rec.log(
+                turbine_entity(turbine_id, quantity),
+                rr.SeriesLines(names=[f"{turbine_id} {n}" for n in names], colors=colors),
+                static=True,
+            )
+    rec.log(
+        MAP_TURBINES,
+        rr.Points2D.from_fields(radii=rr.Radius.ui_points(8.0), show_labels=True),
+        static=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -315,16 +364,26 @@ class MapBounds:
     y_max: float
 
 
-def map_bounds(x_m, y_m, rotor_diameter_m: float, margin_d: float = 2.0,
-               downstream_d: float = 6.0) -> MapBounds:
+def map_bounds(
+    x_m, y_m, rotor_diameter_m: float, margin_d: float = 2.0, downstream_d: float = 6.0
+) -> MapBounds:
     x, y = _f(x_m), _f(y_m)
     d = float(rotor_diameter_m)
-    return MapBounds(float(x.min() - margin_d * d), float(x.max() + downstream_d * d),
-                     float(-y.max() - 1.25 * margin_d * d), float(-y.min() + 1.25 * margin_d * d))
+    return MapBounds(
+        float(x.min() - margin_d * d),
+        float(x.max() + downstream_d * d),
+        float(-y.max() - 1.25 * margin_d * d),
+        float(-y.min() + 1.25 * margin_d * d),
+    )
 
 
-def blueprint(turbine_ids: Sequence[str], bounds: MapBounds | None = None, *,
-              live: bool = False, live_window_s: float | None = None) -> rrb.Blueprint:
+def blueprint(
+    turbine_ids: Sequence[str],
+    bounds: MapBounds | None = None,
+    *,
+    live: bool = False,
+    live_window_s: float | None = None,
+) -> rrb.Blueprint:
     """What a person wants to see first: farm power vs reference and the map on top, the farm
     controller's terms below, then one tabbed panel per turbine. ``live``: the time cursor
     follows the newest data; ``live_window_s`` scrolls the time series over the last seconds
@@ -340,18 +399,27 @@ def blueprint(turbine_ids: Sequence[str], bounds: MapBounds | None = None, *,
         axis_x = rrb.TimeAxis(view_range=window)
 
     def series(name: str, origin: str, **kwargs) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=time_ranges,
-                                  axis_x=axis_x, **kwargs)
+        return rrb.TimeSeriesView(
+            name=name, origin=origin, time_ranges=time_ranges, axis_x=axis_x, **kwargs
+        )
 
     visual_bounds = None
     if bounds is not None:
-        visual_bounds = rrb.VisualBounds2D(x_range=[bounds.x_min, bounds.x_max],
-                                           y_range=[bounds.y_min, bounds.y_max])
+        visual_bounds = rrb.VisualBounds2D(
+            x_range=[bounds.x_min, bounds.x_max], y_range=[bounds.y_min, bounds.y_max]
+        )
     farm_row = rrb.Horizontal(
-        series("Farm power vs reference [MW]", FARM_POWER,
-               plot_legend=rrb.PlotLegend(corner="LeftBottom")),
-        rrb.Spatial2DView(name="Farm map: turbines and hub-height wind speed", origin=MAP,
-                          visual_bounds=visual_bounds, background=(30, 30, 30)),
+        series(
+            "Farm power vs reference [MW]",
+            FARM_POWER,
+            plot_legend=rrb.PlotLegend(corner="LeftBottom"),
+        ),
+        rrb.Spatial2DView(
+            name="Farm map: turbines and hub-height wind speed",
+            origin=MAP,
+            visual_bounds=visual_bounds,
+            background=(30, 30, 30),
+        ),
         column_shares=[3, 2],
     )
     controller_row = rrb.Horizontal(
@@ -361,22 +429,31 @@ def blueprint(turbine_ids: Sequence[str], bounds: MapBounds | None = None, *,
     )
     turbine_tabs = [
         rrb.Tabs(
-            *[series(f"{tid} {title}", turbine_entity(tid, quantity))
-              for quantity, (title, _, _) in TURBINE_QUANTITIES.items()],
+            *[
+                series(f"{tid} {title}", turbine_entity(tid, quantity))
+                for quantity, (title, _, _) in TURBINE_QUANTITIES.items()
+            ],
             name=tid,
         )
         for tid in turbine_ids
     ]
-    parts = [rrb.Vertical(farm_row, controller_row, rrb.Horizontal(*turbine_tabs),
-                          row_shares=[4, 2, 3])] if turbine_tabs else [
-        rrb.Vertical(farm_row, controller_row, row_shares=[3, 2])]
+    parts = (
+        [
+            rrb.Vertical(
+                farm_row, controller_row, rrb.Horizontal(*turbine_tabs), row_shares=[4, 2, 3]
+            )
+        ]
+        if turbine_tabs
+        else [rrb.Vertical(farm_row, controller_row, row_shares=[3, 2])]
+    )
     return rrb.Blueprint(
         *parts,
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         # live: follow the newest data instead of replaying from the start
-        rrb.TimePanel(state="collapsed", timeline=TIMELINE_SIM,
-                      play_state="following" if live else None),
+        rrb.TimePanel(
+            state="collapsed", timeline=TIMELINE_SIM, play_state="following" if live else None
+        ),
     )
 
 
@@ -390,10 +467,14 @@ def farm_columns_from_trace(table) -> FarmColumns:
         return trace.farm_series(table, name).astype(float)
 
     return FarmColumns(
-        tick=trace.farm_series(table, "tick").astype(np.int64), time_s=col("time_s"),
-        reference_w=col("reference_w"), total_power_w=col("p_gen_w"),
-        available_power_w=col("available_power_w"), error_w=col("error_w"),
-        integrator_w=col("integrator_w"), n_saturated=col("n_saturated"),
+        tick=trace.farm_series(table, "tick").astype(np.int64),
+        time_s=col("time_s"),
+        reference_w=col("reference_w"),
+        total_power_w=col("p_gen_w"),
+        available_power_w=col("available_power_w"),
+        error_w=col("error_w"),
+        integrator_w=col("integrator_w"),
+        n_saturated=col("n_saturated"),
     )
 
 
@@ -402,22 +483,35 @@ def turbine_columns_from_trace(table, turbine_id: str) -> TurbineColumns:
 
     def col(name):
         values = trace.turbine_series(table, turbine_id, name)
-        return np.array([math.nan if v is None else float(v) for v in values]) \
-            if values.dtype == object else values.astype(float)
+        return (
+            np.array([math.nan if v is None else float(v) for v in values])
+            if values.dtype == object
+            else values.astype(float)
+        )
 
     modes = trace.turbine_series(table, turbine_id, "mode")
     return TurbineColumns(
-        turbine_id=turbine_id, tick=trace.turbine_series(table, turbine_id, "tick").astype(np.int64),
-        time_s=col("time_s"), p_dem_w=col("p_dem_w"), p_gen_w=col("p_gen_w"),
-        saturated=col("saturated"), mode=np.array([mode_code(m) for m in modes]),
-        pitch_deg=col("pitch_deg"), rotor_speed_rad_s=col("rotor_speed_rad_s"),
-        rotor_wind_speed_m_s=col("rotor_wind_speed_m_s"), thrust_n=col("thrust_n"),
+        turbine_id=turbine_id,
+        tick=trace.turbine_series(table, turbine_id, "tick").astype(np.int64),
+        time_s=col("time_s"),
+        p_dem_w=col("p_dem_w"),
+        p_gen_w=col("p_gen_w"),
+        saturated=col("saturated"),
+        mode=np.array([mode_code(m) for m in modes]),
+        pitch_deg=col("pitch_deg"),
+        rotor_speed_rad_s=col("rotor_speed_rad_s"),
+        rotor_wind_speed_m_s=col("rotor_wind_speed_m_s"),
+        thrust_n=col("thrust_n"),
     )
 
 
-def log_trace(rec: rr.RecordingStream, table, *,
-              layout: Mapping[str, tuple[float, float]] | None = None,
-              rotor_diameter_m: float | None = None) -> list[str]:
+def log_trace(
+    rec: rr.RecordingStream,
+    table,
+    *,
+    layout: Mapping[str, tuple[float, float]] | None = None,
+    rotor_diameter_m: float | None = None,
+) -> list[str]:
     """A whole trace (``windfarm_apc.base.trace`` schema): styling, blueprint, every series and,
     with the turbines' ``layout`` ({id: (x_m, y_m)}), the map's points. Returns the ids."""
     from windfarm_apc.base import dtu10mw, trace
@@ -435,12 +529,20 @@ def log_trace(rec: rr.RecordingStream, table, *,
     for columns in turbines:
         log_turbine(rec, columns)
     if layout and all(len(c.tick) == len(farm.tick) for c in turbines):
-        state = np.column_stack([np.where(c.saturated > 0.5, STATE_SATURATED, STATE_TRACKING)
-                                 for c in turbines])
+        state = np.column_stack(
+            [np.where(c.saturated > 0.5, STATE_SATURATED, STATE_TRACKING) for c in turbines]
+        )
         p_gen = np.column_stack([c.p_gen_w for c in turbines])
-        log_turbine_map(rec, tick=farm.tick, time_s=farm.time_s, turbine_ids=ids,
-                        x_m=[layout[i][0] for i in ids], y_m=[layout[i][1] for i in ids],
-                        state=state, p_gen_w=p_gen)
+        log_turbine_map(
+            rec,
+            tick=farm.tick,
+            time_s=farm.time_s,
+            turbine_ids=ids,
+            x_m=[layout[i][0] for i in ids],
+            y_m=[layout[i][1] for i in ids],
+            state=state,
+            p_gen_w=p_gen,
+        )
     return ids
 
 
@@ -503,10 +605,17 @@ def _check_port_free(host: str, port: int) -> None:
             raise OSError(f"rerun gRPC port {host}:{port} is taken ({error})") from None
 
 
-def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
-                recording_id: str | None = None, web_port: int = 9090, grpc_port: int = 9876,
-                bind_ip: str = "127.0.0.1", server_memory_limit: str = "1GiB",
-                spawn_port: int = 9876) -> ViewerSession | None:
+def open_viewer(
+    mode: str = "auto",
+    *,
+    record_path: str | Path | None = None,
+    recording_id: str | None = None,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    bind_ip: str = "127.0.0.1",
+    server_memory_limit: str = "1GiB",
+    spawn_port: int = 9876,
+) -> ViewerSession | None:
     """A recording stream sent where ``mode`` says, and also saved to ``record_path``.
 
     - ``spawn``: start the native viewer (``rerun``) and stream to it;
@@ -533,8 +642,13 @@ def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
         sinks.append(server)
         grpc_uri = server.uri
     elif mode == "spawn":
-        rr.spawn(port=spawn_port, connect=False, hide_welcome_screen=True, recording=rec,
-                 executable_path=rerun_executable())
+        rr.spawn(
+            port=spawn_port,
+            connect=False,
+            hide_welcome_screen=True,
+            recording=rec,
+            executable_path=rerun_executable(),
+        )
         grpc_uri = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
         sinks.append(rr.GrpcSink(grpc_uri))
     if record_path is not None:
@@ -545,5 +659,4 @@ def open_viewer(mode: str = "auto", *, record_path: str | Path | None = None,
     if mode == "web":
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_uri)
         url = f"http://127.0.0.1:{web_port}/?url={grpc_uri}"
-    return ViewerSession(rec, mode, url=url, grpc_uri=grpc_uri,
-                         record_path=record_path)
+    return ViewerSession(rec, mode, url=url, grpc_uri=grpc_uri, record_path=record_path)

@@ -33,6 +33,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
+
 from windfarm_apc_services.tso_api.errors import validation_error
 from windfarm_apc_services.tso_api.link import FarmLink
 from windfarm_apc_services.tso_api.metrics import ApiMetrics, RequestCounter
@@ -60,15 +61,20 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Open the Zenoh session (the farm link) for the app's lifetime, close it after."""
     settings = _resolve_settings(app)
     farm_id = resolved_farm_id(settings)
-    link = FarmLink(settings.zenoh_config(), farm_id, heartbeat_period_s=settings.heartbeat_period_s)
+    link = FarmLink(
+        settings.zenoh_config(), farm_id, heartbeat_period_s=settings.heartbeat_period_s
+    )
     await asyncio.to_thread(link.open)
     app.state.farm_link = link
     app.state.shutdown = asyncio.Event()
     app.state.metrics.follow(link, installed_capacity_w(settings))
     if settings.api_token is None:
         logger.warning("no API token set (WINDFARM_APC_API_TOKEN): every write will be refused")
-    logger.info("TSO API for farm %s, installed capacity %.1f MW", farm_id,
-                installed_capacity_w(settings) / MW)
+    logger.info(
+        "TSO API for farm %s, installed capacity %.1f MW",
+        farm_id,
+        installed_capacity_w(settings) / MW,
+    )
     try:
         yield
     finally:

@@ -14,7 +14,14 @@ __all__ = ["invalid", "validation_error"]
 def invalid(field: str, message: str, value: Any) -> RequestValidationError:
     """A 422 naming ``field`` (a dotted body path), like pydantic's own."""
     return RequestValidationError(
-        [{"type": "value_error", "loc": ("body", *field.split(".")), "msg": message, "input": value}]
+        [
+            {
+                "type": "value_error",
+                "loc": ("body", *field.split(".")),
+                "msg": message,
+                "input": value,
+            }
+        ]
     )
 
 
@@ -38,5 +45,6 @@ async def validation_error(request: Request, error: RequestValidationError) -> J
             field = _field_name(loc)
         details.append({"field": field, "loc": list(loc), "msg": msg, "type": kind})
     message = "; ".join(f"{d['field']}: {d['msg']}" for d in details)
-    return JSONResponse({"message": message, "detail": details},
-                        status_code=status.HTTP_422_UNPROCESSABLE_CONTENT)
+    return JSONResponse(
+        {"message": message, "detail": details}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT
+    )

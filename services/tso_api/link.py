@@ -107,7 +107,10 @@ class FarmLink:
         deadline = time.monotonic() + timeout_s
         with self._changed:
             while True:
-                if self._snapshot is not None and command_id in self._snapshot.state.applied_command_ids:
+                if (
+                    self._snapshot is not None
+                    and command_id in self._snapshot.state.applied_command_ids
+                ):
                     return self._snapshot.state
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
@@ -139,8 +142,11 @@ class FarmLink:
                 now_s = time.monotonic()
                 if now_s >= next_heartbeat_s:
                     tick, time_s = self.farm_clock()
-                    self.publish(TsoHeartbeat(farm_id=self.farm_id, tick=tick, time_s=time_s,
-                                              source=SOURCE_NAME))
+                    self.publish(
+                        TsoHeartbeat(
+                            farm_id=self.farm_id, tick=tick, time_s=time_s, source=SOURCE_NAME
+                        )
+                    )
                     next_heartbeat_s = now_s + self.heartbeat_period_s
             except Exception:  # keep following the farm; a failed heartbeat is retried
                 logger.exception("farm link: pump iteration failed")

@@ -18,6 +18,7 @@ from prometheus_client import (
 )
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
+
 from windfarm_apc_services.tso_api.link import FarmLink
 
 __all__ = ["CONTENT_TYPE", "PREFIX", "ApiMetrics", "RequestCounter"]
@@ -32,12 +33,22 @@ class ApiMetrics:
 
     def __init__(self) -> None:
         counters = CollectorRegistry()
-        self.requests = Counter(f"{PREFIX}api_requests_total", "HTTP requests by method, route and status.",
-                                ("method", "route", "status"), registry=counters)
-        self.auth_failures = Counter(f"{PREFIX}api_auth_failures_total",
-                                     "Writes refused for a missing or wrong token.", registry=counters)
-        self.validation_failures = Counter(f"{PREFIX}api_validation_failures_total",
-                                           "Requests refused as invalid (422).", registry=counters)
+        self.requests = Counter(
+            f"{PREFIX}api_requests_total",
+            "HTTP requests by method, route and status.",
+            ("method", "route", "status"),
+            registry=counters,
+        )
+        self.auth_failures = Counter(
+            f"{PREFIX}api_auth_failures_total",
+            "Writes refused for a missing or wrong token.",
+            registry=counters,
+        )
+        self.validation_failures = Counter(
+            f"{PREFIX}api_validation_failures_total",
+            "Requests refused as invalid (422).",
+            registry=counters,
+        )
         self._farm = _FarmCollector()
         self.registry = CollectorRegistry()
         self.registry.register(_WithoutCreated(counters))
@@ -86,15 +97,24 @@ class _FarmCollector(Collector):
         if link is None or capacity_w is None:
             return
 
-        def counter(name: str, help_text: str, labels: tuple[str, ...] = (),
-                    samples: list[tuple[tuple[str, ...], float]] | None = None) -> CounterMetricFamily:
+        def counter(
+            name: str,
+            help_text: str,
+            labels: tuple[str, ...] = (),
+            samples: list[tuple[tuple[str, ...], float]] | None = None,
+        ) -> CounterMetricFamily:
             family = CounterMetricFamily(f"{PREFIX}{name}", help_text, labels=labels)
             for values, value in samples or []:
                 family.add_metric(values, value)
             return family
 
-        def gauge(name: str, help_text: str, value: float | None = None, labels: tuple[str, ...] = (),
-                  samples: list[tuple[tuple[str, ...], float]] | None = None) -> GaugeMetricFamily:
+        def gauge(
+            name: str,
+            help_text: str,
+            value: float | None = None,
+            labels: tuple[str, ...] = (),
+            samples: list[tuple[tuple[str, ...], float]] | None = None,
+        ) -> GaugeMetricFamily:
             if value is not None:
                 return GaugeMetricFamily(f"{PREFIX}{name}", help_text, value=value)
             family = GaugeMetricFamily(f"{PREFIX}{name}", help_text, labels=labels)
@@ -102,32 +122,63 @@ class _FarmCollector(Collector):
                 family.add_metric(values, sample)
             return family
 
-        yield counter("api_commands_published_total", "Messages published to the farm, by type.",
-                      ("type",), [((t,), n) for t, n in sorted(link.published.items())])
-        yield counter("api_farm_states_received_total", "FarmState messages received.",
-                      samples=[((), link.n_states)])
-        yield counter("api_bus_payloads_total", "Payloads received on the bus, by outcome.",
-                      ("outcome",), [((k,), v) for k, v in link.decoder_counts().items()])
+        yield counter(
+            "api_commands_published_total",
+            "Messages published to the farm, by type.",
+            ("type",),
+            [((t,), n) for t, n in sorted(link.published.items())],
+        )
+        yield counter(
+            "api_farm_states_received_total",
+            "FarmState messages received.",
+            samples=[((), link.n_states)],
+        )
+        yield counter(
+            "api_bus_payloads_total",
+            "Payloads received on the bus, by outcome.",
+            ("outcome",),
+            [((k,), v) for k, v in link.decoder_counts().items()],
+        )
         yield gauge("farm_installed_capacity_watts", "Installed capacity.", capacity_w)
         snapshot = link.snapshot()
         if snapshot is None:
             return
         state = snapshot.state
-        yield gauge("farm_state_age_seconds", "Wall time since the latest farm state.", snapshot.age_s())
+        yield gauge(
+            "farm_state_age_seconds", "Wall time since the latest farm state.", snapshot.age_s()
+        )
         yield gauge("farm_time_seconds", "Farm time of the latest farm state.", state.time_s)
-        yield gauge("farm_reference_watts", "Farm reference in force, by winning source.",
-                    labels=("source",), samples=[((state.reference_source,), state.reference_w)])
+        yield gauge(
+            "farm_reference_watts",
+            "Farm reference in force, by winning source.",
+            labels=("source",),
+            samples=[((state.reference_source,), state.reference_w)],
+        )
         yield gauge("farm_power_watts", "Total generated power.", state.total_power_w)
         if state.available_power_w is not None:
-            yield gauge("farm_available_power_watts", "Available power (estimate).", state.available_power_w)
-        yield gauge("farm_source_limit_watts", "Limit set by each active source.", labels=("source",),
-                    samples=[((s.source,), s.limit_w) for s in state.active_sources])
+            yield gauge(
+                "farm_available_power_watts", "Available power (estimate).", state.available_power_w
+            )
+        yield gauge(
+            "farm_source_limit_watts",
+            "Limit set by each active source.",
+            labels=("source",),
+            samples=[((s.source,), s.limit_w) for s in state.active_sources],
+        )
         yield gauge("farm_saturated_turbines", "Saturated turbines.", state.n_saturated)
         yield gauge("farm_live_turbines", "Live turbines.", len(state.live_turbines))
-        yield gauge("turbine_power_watts", "Generated power per turbine.", labels=("turbine",),
-                    samples=[((t.turbine_id,), t.p_gen_w) for t in state.turbines])
-        yield gauge("turbine_demand_watts", "Demanded power per turbine.", labels=("turbine",),
-                    samples=[((t.turbine_id,), t.p_dem_w) for t in state.turbines])
+        yield gauge(
+            "turbine_power_watts",
+            "Generated power per turbine.",
+            labels=("turbine",),
+            samples=[((t.turbine_id,), t.p_gen_w) for t in state.turbines],
+        )
+        yield gauge(
+            "turbine_demand_watts",
+            "Demanded power per turbine.",
+            labels=("turbine",),
+            samples=[((t.turbine_id,), t.p_dem_w) for t in state.turbines],
+        )
         if state.frequency_hz is not None:
             yield gauge("grid_frequency_hertz", "Grid frequency in force.", state.frequency_hz)
 

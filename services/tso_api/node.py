@@ -15,15 +15,15 @@ from collections.abc import Sequence
 
 import uvicorn
 import zenoh
+
+from windfarm_apc.base.runtime import emit
+from windfarm_apc.base.settings import settings_from_args
 from windfarm_apc_services.tso_api.app import create_app
 from windfarm_apc_services.tso_api.settings import (
     TsoApiSettings,
     get_settings,
     resolved_farm_id,
 )
-
-from windfarm_apc.base.runtime import emit
-from windfarm_apc.base.settings import settings_from_args
 
 __all__ = ["main", "serve"]
 
@@ -85,7 +85,9 @@ def serve(settings: TsoApiSettings) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    settings = settings_from_args(TsoApiSettings, argv, prog="python -m windfarm_apc_services.tso_api")
+    settings = settings_from_args(
+        TsoApiSettings, argv, prog="python -m windfarm_apc_services.tso_api"
+    )
     settings.configure_logging("tso-api")
     zenoh.try_init_log_from_env()
     return serve(settings)

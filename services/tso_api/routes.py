@@ -28,6 +28,18 @@ from fastapi import (
     status,
 )
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+
+from windfarm_apc.base import protocol
+from windfarm_apc.base.protocol import (
+    MAX_PAYLOAD_BYTES,
+    CommandAction,
+    FrequencyMeasurement,
+    FrequencyResponseCommand,
+    Message,
+    ScheduleCommand,
+    SetpointCommand,
+    SetpointFunction,
+)
 from windfarm_apc_services.tso_api.errors import invalid
 from windfarm_apc_services.tso_api.link import SOURCE_NAME, FarmLink, FarmSnapshot
 from windfarm_apc_services.tso_api.metrics import CONTENT_TYPE, ApiMetrics
@@ -56,20 +68,16 @@ from windfarm_apc_services.tso_api.schemas import (
 from windfarm_apc_services.tso_api.security import WRITE_DEPENDENCIES
 from windfarm_apc_services.tso_api.settings import MW, SettingsDep, installed_capacity_w
 
-from windfarm_apc.base import protocol
-from windfarm_apc.base.protocol import (
-    MAX_PAYLOAD_BYTES,
-    CommandAction,
-    FrequencyMeasurement,
-    FrequencyResponseCommand,
-    Message,
-    ScheduleCommand,
-    SetpointCommand,
-    SetpointFunction,
-)
-
-__all__ = ["ROUTERS", "CommandSender", "farm", "frequency", "get_farm_link", "schedule", "service",
-           "setpoints"]
+__all__ = [
+    "ROUTERS",
+    "CommandSender",
+    "farm",
+    "frequency",
+    "get_farm_link",
+    "schedule",
+    "service",
+    "setpoints",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -104,7 +112,9 @@ class CommandSender:
     def check_at_most_capacity(self, field: str, value_mw: float) -> None:
         capacity_w = self.capacity_w
         if value_mw * MW > capacity_w * (1.0 + 1e-12):
-            raise invalid(field, f"must be at most the installed capacity, {capacity_w / MW:g} MW", value_mw)
+            raise invalid(
+                field, f"must be at most the installed capacity, {capacity_w / MW:g} MW", value_mw
+            )
 
     def check_end_not_past(self, end_s: float | None) -> None:
         if end_s is None or self.link.snapshot() is None:
@@ -120,35 +130,53 @@ class CommandSender:
         link, settings = self.link, self.settings
         tick, time_s = link.farm_clock()
         command_id = uuid.uuid4().hex[:16]
-        common = {"farm_id": link.farm_id, "tick": tick, "time_s": time_s, "command_id": command_id,
-                  "source": SOURCE_NAME}
+        common = {
+            "farm_id": link.farm_id,
+            "tick": tick,
+            "time_s": time_s,
+            "command_id": command_id,
+            "source": SOURCE_NAME,
+        }
         try:
             message = build(common)
         except ValueError as error:  # the message's own rules (pydantic ValidationError is one)
             raise invalid("<body>", str(error), None) from None
         encoded = protocol.encode(message)
         if len(encoded) > MAX_PAYLOAD_BYTES:
-            raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE,
-                                detail=f"the command is {len(encoded)} bytes on the bus, more than "
-                                f"{MAX_PAYLOAD_BYTES}: send fewer points")
+            raise HTTPException(
+                status.HTTP_413_CONTENT_TOO_LARGE,
+                detail=f"the command is {len(encoded)} bytes on the bus, more than "
+                f"{MAX_PAYLOAD_BYTES}: send fewer points",
+            )
         link.publish(message)
         logger.info("published %s %s", type(message).__name__, command_id)
-        confirmed = (link.wait_for_command(command_id, settings.ack_timeout_s)
-                     if settings.ack_timeout_s > 0 else None)
+        confirmed = (
+            link.wait_for_command(command_id, settings.ack_timeout_s)
+            if settings.ack_timeout_s > 0
+            else None
+        )
         if confirmed is None:
             self.response.status_code = status.HTTP_202_ACCEPTED
             snapshot = link.snapshot()
             latest = snapshot.state if snapshot is not None else None
         else:
             latest = confirmed
-        fields = message.model_dump(exclude={"farm_id", "tick", "time_s", "sent_wall_time_s", "source"})
-        return CommandResponse(command_id=command_id, applied=confirmed is not None,
-                               command={k: v for k, v in fields.items() if v is not None and v != ()},
-                               in_force=in_force(latest))
+        fields = message.model_dump(
+            exclude={"farm_id", "tick", "time_s", "sent_wall_time_s", "source"}
+        )
+        return CommandResponse(
+            command_id=command_id,
+            applied=confirmed is not None,
+            command={k: v for k, v in fields.items() if v is not None and v != ()},
+            in_force=in_force(latest),
+        )
 
-    def setpoint(self, function: SetpointFunction, action: CommandAction = "set",
-                 **fields: Any) -> CommandResponse:
-        return self(lambda common: SetpointCommand(**common, function=function, action=action, **fields))
+    def setpoint(
+        self, function: SetpointFunction, action: CommandAction = "set", **fields: Any
+    ) -> CommandResponse:
+        return self(
+            lambda common: SetpointCommand(**common, function=function, action=action, **fields)
+        )
 
     def clear(self, function: SetpointFunction | Literal["schedule"]) -> CommandResponse:
         """Take a setpoint function, or the schedule, out of force."""
@@ -170,8 +198,13 @@ service = APIRouter(tags=["service"])
 ROUTERS = (setpoints, schedule, frequency, farm, service)
 
 WRITE_RESPONSES: dict[int | str, dict[str, Any]] = {
-    202: {"description": "sent; the farm did not confirm it within ack_timeout_s", "model": CommandResponse},
-    400: {"description": "the body cannot be read (not UTF-8) or a bad Content-Length: nothing changed"},
+    202: {
+        "description": "sent; the farm did not confirm it within ack_timeout_s",
+        "model": CommandResponse,
+    },
+    400: {
+        "description": "the body cannot be read (not UTF-8) or a bad Content-Length: nothing changed"
+    },
     401: {"description": "missing or wrong bearer token: nothing changed"},
     413: {"description": "request body too large: nothing changed"},
     422: {"description": "invalid input, the message names the field: nothing changed"},
@@ -179,10 +212,17 @@ WRITE_RESPONSES: dict[int | str, dict[str, Any]] = {
 WRITE = {"response_model": CommandResponse, "responses": WRITE_RESPONSES}
 
 
-def clear_route(router: APIRouter, path: str, function: SetpointFunction | Literal["schedule"], *,
-                name: str, summary: str) -> None:
+def clear_route(
+    router: APIRouter,
+    path: str,
+    function: SetpointFunction | Literal["schedule"],
+    *,
+    name: str,
+    summary: str,
+) -> None:
     """``DELETE path`` on ``router``: takes ``function`` out of force (``name``: the
     operation's name in the OpenAPI document)."""
+
     def clear(send: SendDep) -> CommandResponse:
         return send.clear(function)
 
@@ -191,25 +231,39 @@ def clear_route(router: APIRouter, path: str, function: SetpointFunction | Liter
 
 @setpoints.post("", summary="Absolute production constraint", **WRITE)
 def post_setpoint(
-    body: Annotated[AbsoluteSetpointRequest, Body(openapi_examples=ABSOLUTE_EXAMPLES)], send: SendDep,
+    body: Annotated[AbsoluteSetpointRequest, Body(openapi_examples=ABSOLUTE_EXAMPLES)],
+    send: SendDep,
 ) -> CommandResponse:
     send.check_at_most_capacity("power_mw", body.power_mw)
     send.check_end_not_past(body.end_s)
-    return send.setpoint("absolute", power_w=body.power_mw * MW, ramp_w_per_s=_per_s(body.ramp_mw_per_min),
-                         start_s=body.start_s, end_s=body.end_s)
+    return send.setpoint(
+        "absolute",
+        power_w=body.power_mw * MW,
+        ramp_w_per_s=_per_s(body.ramp_mw_per_min),
+        start_s=body.start_s,
+        end_s=body.end_s,
+    )
 
 
-clear_route(setpoints, "", "absolute", name="delete_setpoint",
-            summary="Clear the absolute production constraint")
+clear_route(
+    setpoints,
+    "",
+    "absolute",
+    name="delete_setpoint",
+    summary="Clear the absolute production constraint",
+)
 
 
 @setpoints.post("/delta", summary="Delta (reserve) constraint", **WRITE)
 def post_delta(
-    body: Annotated[DeltaRequest, Body(openapi_examples=DELTA_EXAMPLES)], send: SendDep,
+    body: Annotated[DeltaRequest, Body(openapi_examples=DELTA_EXAMPLES)],
+    send: SendDep,
 ) -> CommandResponse:
     send.check_at_most_capacity("delta_mw", body.delta_mw)
     send.check_end_not_past(body.end_s)
-    return send.setpoint("delta", delta_w=body.delta_mw * MW, start_s=body.start_s, end_s=body.end_s)
+    return send.setpoint(
+        "delta", delta_w=body.delta_mw * MW, start_s=body.start_s, end_s=body.end_s
+    )
 
 
 clear_route(setpoints, "/delta", "delta", name="delete_delta", summary="Clear the delta constraint")
@@ -217,14 +271,23 @@ clear_route(setpoints, "/delta", "delta", name="delete_delta", summary="Clear th
 
 @setpoints.post("/gradient", summary="Power gradient constraint", **WRITE)
 def post_gradient(
-    body: Annotated[GradientRequest, Body(openapi_examples=GRADIENT_EXAMPLES)], send: SendDep,
+    body: Annotated[GradientRequest, Body(openapi_examples=GRADIENT_EXAMPLES)],
+    send: SendDep,
 ) -> CommandResponse:
-    return send.setpoint("gradient", ramp_up_w_per_s=_per_s(body.ramp_up_mw_per_min),
-                         ramp_down_w_per_s=_per_s(body.ramp_down_mw_per_min))
+    return send.setpoint(
+        "gradient",
+        ramp_up_w_per_s=_per_s(body.ramp_up_mw_per_min),
+        ramp_down_w_per_s=_per_s(body.ramp_down_mw_per_min),
+    )
 
 
-clear_route(setpoints, "/gradient", "gradient", name="delete_gradient",
-            summary="Clear the power gradient constraint")
+clear_route(
+    setpoints,
+    "/gradient",
+    "gradient",
+    name="delete_gradient",
+    summary="Clear the power gradient constraint",
+)
 
 
 @setpoints.post("/stop", summary="Stop: ramp the farm to zero", **WRITE)
@@ -232,7 +295,9 @@ def post_stop(
     send: SendDep,
     body: Annotated[StopRequest | None, Body(openapi_examples=STOP_EXAMPLES)] = None,
 ) -> CommandResponse:
-    return send.setpoint("stop", ramp_w_per_s=_per_s(None if body is None else body.ramp_mw_per_min))
+    return send.setpoint(
+        "stop", ramp_w_per_s=_per_s(None if body is None else body.ramp_mw_per_min)
+    )
 
 
 clear_route(setpoints, "/stop", "stop", name="delete_stop", summary="Release the stop")
@@ -240,36 +305,64 @@ clear_route(setpoints, "/stop", "stop", name="delete_stop", summary="Release the
 
 @schedule.post("", summary="Reference schedule: points or a regulation signal", **WRITE)
 def post_schedule(
-    body: Annotated[ScheduleRequest, Body(openapi_examples=SCHEDULE_EXAMPLES)], send: SendDep,
+    body: Annotated[ScheduleRequest, Body(openapi_examples=SCHEDULE_EXAMPLES)],
+    send: SendDep,
 ) -> CommandResponse:
     if isinstance(body, PointsScheduleRequest):
         for i, point in enumerate(body.points):
             send.check_at_most_capacity(f"points.{i}.power_mw", point.power_mw)
-        return send(lambda common: ScheduleCommand(
-            **common, kind="points", start_s=body.start_s, interpolation=body.interpolation,
-            points=tuple((p.offset_s, p.power_mw * MW) for p in body.points)))
+        return send(
+            lambda common: ScheduleCommand(
+                **common,
+                kind="points",
+                start_s=body.start_s,
+                interpolation=body.interpolation,
+                points=tuple((p.offset_s, p.power_mw * MW) for p in body.points),
+            )
+        )
     capacity_w = send.capacity_w
     if (body.base_mw + body.capacity_mw) * MW > capacity_w * (1.0 + 1e-12):
-        raise invalid("base_mw", f"base_mw + capacity_mw must be at most the installed "
-                      f"capacity, {capacity_w / MW:g} MW", body.base_mw)
-    return send(lambda common: ScheduleCommand(
-        **common, kind="regulation", start_s=body.start_s, base_point_w=body.base_mw * MW,
-        regulation_capacity_w=body.capacity_mw * MW, signal=tuple(body.signal),
-        signal_period_s=body.signal_period_s))
+        raise invalid(
+            "base_mw",
+            f"base_mw + capacity_mw must be at most the installed capacity, {capacity_w / MW:g} MW",
+            body.base_mw,
+        )
+    return send(
+        lambda common: ScheduleCommand(
+            **common,
+            kind="regulation",
+            start_s=body.start_s,
+            base_point_w=body.base_mw * MW,
+            regulation_capacity_w=body.capacity_mw * MW,
+            signal=tuple(body.signal),
+            signal_period_s=body.signal_period_s,
+        )
+    )
 
 
 clear_route(schedule, "", "schedule", name="delete_schedule", summary="End the schedule in force")
 
 
-@frequency.post("", response_model=FrequencyAccepted, responses=WRITE_RESPONSES,
-                summary="A measured grid frequency (also accepted from a meter on the bus)")
+@frequency.post(
+    "",
+    response_model=FrequencyAccepted,
+    responses=WRITE_RESPONSES,
+    summary="A measured grid frequency (also accepted from a meter on the bus)",
+)
 def post_frequency(
     body: Annotated[FrequencyRequest, Body(openapi_examples=FREQUENCY_EXAMPLES)],
     link: FarmLinkDep,
 ) -> FrequencyAccepted:
     tick, time_s = link.farm_clock()
-    link.publish(FrequencyMeasurement(farm_id=link.farm_id, tick=tick, time_s=time_s,
-                                      frequency_hz=body.frequency_hz, source=SOURCE_NAME))
+    link.publish(
+        FrequencyMeasurement(
+            farm_id=link.farm_id,
+            tick=tick,
+            time_s=time_s,
+            frequency_hz=body.frequency_hz,
+            source=SOURCE_NAME,
+        )
+    )
     return FrequencyAccepted(frequency_hz=body.frequency_hz, sent=True)
 
 
@@ -287,8 +380,10 @@ def put_frequency_response(
 def _require_snapshot(link: FarmLink) -> FarmSnapshot:
     snapshot = link.snapshot()
     if snapshot is None:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
-                            detail="no farm state received yet: is the farm controller running?")
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            detail="no farm state received yet: is the farm controller running?",
+        )
     return snapshot
 
 
@@ -297,13 +392,22 @@ def get_farm(settings: SettingsDep, link: FarmLinkDep) -> FarmView:
     return farm_view(_require_snapshot(link), installed_capacity_w(settings))
 
 
-@farm.get("/stream", summary="The farm's state as server-sent events (event 'farm')",
-          response_class=StreamingResponse,
-          responses={200: {"content": {"text/event-stream": {}},
-                           "description": "one `event: farm` with the JSON of GET /v1/farm "
-                           "every stream_period_s (at least 1 Hz)"}})
+@farm.get(
+    "/stream",
+    summary="The farm's state as server-sent events (event 'farm')",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"text/event-stream": {}},
+            "description": "one `event: farm` with the JSON of GET /v1/farm "
+            "every stream_period_s (at least 1 Hz)",
+        }
+    },
+)
 async def stream_farm(
-    request: Request, settings: SettingsDep, link: FarmLinkDep,
+    request: Request,
+    settings: SettingsDep,
+    link: FarmLinkDep,
     limit: Annotated[int | None, Query(ge=1, description="stop after this many events")] = None,
 ) -> StreamingResponse:
     capacity_w = installed_capacity_w(settings)
@@ -328,8 +432,11 @@ async def stream_farm(
             except TimeoutError:
                 pass
 
-    return StreamingResponse(events(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        events(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
 @service.get("/healthz", summary="Liveness, and whether the farm state is fresh")
@@ -342,8 +449,13 @@ def healthz(settings: SettingsDep, link: FarmLinkDep) -> JSONResponse:
         farm_status = "live" if age <= settings.farm_state_stale_s else "stale"
     ok = link.is_open
     return JSONResponse(
-        {"status": "ok" if ok else "down", "zenoh": "open" if ok else "closed",
-         "farm_id": link.farm_id, "farm": farm_status, "farm_state_age_s": age},
+        {
+            "status": "ok" if ok else "down",
+            "zenoh": "open" if ok else "closed",
+            "farm_id": link.farm_id,
+            "farm": farm_status,
+            "farm_state_age_s": age,
+        },
         status_code=200 if ok else 503,
     )
 

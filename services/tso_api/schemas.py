@@ -6,11 +6,11 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
-from windfarm_apc_services.tso_api.link import FarmSnapshot
-from windfarm_apc_services.tso_api.settings import MW
 
 from windfarm_apc.base.grid_code import FrequencyResponseSettings
 from windfarm_apc.base.protocol import MAX_SCHEDULE_POINTS, FarmState
+from windfarm_apc_services.tso_api.link import FarmSnapshot
+from windfarm_apc_services.tso_api.settings import MW
 
 __all__ = [
     "ABSOLUTE_EXAMPLES",
@@ -62,9 +62,12 @@ def _end_after_start(end_s: float | None, info: ValidationInfo) -> float | None:
 class AbsoluteSetpointRequest(_Body):
     """Absolute production constraint: the farm makes at most ``power_mw``."""
 
-    power_mw: NonNegative = Field(description="farm power limit [MW], at most the installed capacity")
+    power_mw: NonNegative = Field(
+        description="farm power limit [MW], at most the installed capacity"
+    )
     ramp_mw_per_min: Positive | None = Field(
-        None, description="move to the new limit at this rate [MW/min] (default: at once)")
+        None, description="move to the new limit at this rate [MW/min] (default: at once)"
+    )
     start_s: NonNegative | None = Field(None, description="farm time it starts [s] (default: now)")
     end_s: NonNegative | None = Field(None, description="farm time it ends [s] (default: never)")
 
@@ -86,14 +89,16 @@ class GradientRequest(_Body):
 
     ramp_up_mw_per_min: Positive = Field(description="largest rise [MW/min]")
     ramp_down_mw_per_min: Positive | None = Field(
-        None, description="largest fall [MW/min] (default: the rise)")
+        None, description="largest fall [MW/min] (default: the rise)"
+    )
 
 
 class StopRequest(_Body):
     """Stop: ramp the farm to zero."""
 
     ramp_mw_per_min: Positive | None = Field(
-        None, description="rate [MW/min] (default: the gradient constraint's fall, else at once)")
+        None, description="rate [MW/min] (default: the gradient constraint's fall, else at once)"
+    )
 
 
 class SchedulePoint(_Body):
@@ -105,12 +110,17 @@ class PointsScheduleRequest(_Body):
     """A reference as points ``(offset_s, power_mw)`` after ``start_s``."""
 
     kind: Literal["points"]
-    start_s: NonNegative | None = Field(None, description="farm time of offset 0 [s] (default: now)")
+    start_s: NonNegative | None = Field(
+        None, description="farm time of offset 0 [s] (default: now)"
+    )
     interpolation: Literal["linear", "hold"] = Field(
-        "linear", description="linear between points, or hold each until the next")
+        "linear", description="linear between points, or hold each until the next"
+    )
     points: list[SchedulePoint] = Field(
-        min_length=1, max_length=MAX_SCHEDULE_POINTS,
-        description="strictly increasing offsets; the last value holds after the last point")
+        min_length=1,
+        max_length=MAX_SCHEDULE_POINTS,
+        description="strictly increasing offsets; the last value holds after the last point",
+    )
 
     @field_validator("points")
     @classmethod
@@ -128,13 +138,17 @@ class RegulationScheduleRequest(_Body):
     """A normalised regulation signal: ``r = base_mw + capacity_mw * s(t)``."""
 
     kind: Literal["regulation"]
-    start_s: NonNegative | None = Field(None, description="farm time of the first sample [s] (default: now)")
+    start_s: NonNegative | None = Field(
+        None, description="farm time of the first sample [s] (default: now)"
+    )
     base_mw: NonNegative = Field(description="base point P_base [MW]")
     capacity_mw: Positive = Field(description="regulation capacity R [MW], at most base_mw")
     signal: list[Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
-        min_length=1, max_length=MAX_SCHEDULE_POINTS,
+        min_length=1,
+        max_length=MAX_SCHEDULE_POINTS,
         description="normalised signal s in [-1, 1], one value per signal_period_s (held); "
-        "after the last one the base point holds")
+        "after the last one the base point holds",
+    )
     signal_period_s: Positive = Field(2.0, description="sample period of the signal [s]")
 
     @field_validator("capacity_mw")
@@ -142,12 +156,16 @@ class RegulationScheduleRequest(_Body):
     def _not_below_zero(cls, capacity_mw: float, info: ValidationInfo) -> float:
         base_mw = info.data.get("base_mw")
         if base_mw is not None and capacity_mw > base_mw:
-            raise ValueError(f"capacity_mw must be at most base_mw ({base_mw:g} MW): "
-                             "s = -1 would ask for negative power")
+            raise ValueError(
+                f"capacity_mw must be at most base_mw ({base_mw:g} MW): "
+                "s = -1 would ask for negative power"
+            )
         return capacity_mw
 
 
-ScheduleRequest = Annotated[PointsScheduleRequest | RegulationScheduleRequest, Field(discriminator="kind")]
+ScheduleRequest = Annotated[
+    PointsScheduleRequest | RegulationScheduleRequest, Field(discriminator="kind")
+]
 
 
 class FrequencyRequest(_Body):
@@ -164,7 +182,10 @@ class FrequencyResponseRequest(FrequencyResponseSettings):
 
 
 def _examples(**examples: dict) -> dict[str, dict]:
-    return {name: {"summary": name.replace("_", " "), "value": value} for name, value in examples.items()}
+    return {
+        name: {"summary": name.replace("_", " "), "value": value}
+        for name, value in examples.items()
+    }
 
 
 ABSOLUTE_EXAMPLES = _examples(
@@ -172,19 +193,36 @@ ABSOLUTE_EXAMPLES = _examples(
     ramped_window={"power_mw": 6.0, "ramp_mw_per_min": 3.0, "start_s": 600.0, "end_s": 1800.0},
 )
 DELTA_EXAMPLES = _examples(reserve={"delta_mw": 1.5})
-GRADIENT_EXAMPLES = _examples(symmetric={"ramp_up_mw_per_min": 2.0},
-                              asymmetric={"ramp_up_mw_per_min": 2.0, "ramp_down_mw_per_min": 6.0})
+GRADIENT_EXAMPLES = _examples(
+    symmetric={"ramp_up_mw_per_min": 2.0},
+    asymmetric={"ramp_up_mw_per_min": 2.0, "ramp_down_mw_per_min": 6.0},
+)
 STOP_EXAMPLES = _examples(at_gradient={}, ramped={"ramp_mw_per_min": 10.0})
 SCHEDULE_EXAMPLES = _examples(
-    points={"kind": "points", "interpolation": "linear",
-            "points": [{"offset_s": 0.0, "power_mw": 6.0}, {"offset_s": 300.0, "power_mw": 9.0}]},
-    regulation={"kind": "regulation", "base_mw": 7.0, "capacity_mw": 2.0, "signal_period_s": 2.0,
-                "signal": [0.0, 0.12, 0.25, 0.31, -0.2, -0.65]},
+    points={
+        "kind": "points",
+        "interpolation": "linear",
+        "points": [{"offset_s": 0.0, "power_mw": 6.0}, {"offset_s": 300.0, "power_mw": 9.0}],
+    },
+    regulation={
+        "kind": "regulation",
+        "base_mw": 7.0,
+        "capacity_mw": 2.0,
+        "signal_period_s": 2.0,
+        "signal": [0.0, 0.12, 0.25, 0.31, -0.2, -0.65],
+    },
 )
-FREQUENCY_EXAMPLES = _examples(over_frequency={"frequency_hz": 50.35}, nominal={"frequency_hz": 50.0})
+FREQUENCY_EXAMPLES = _examples(
+    over_frequency={"frequency_hz": 50.35}, nominal={"frequency_hz": 50.0}
+)
 FREQUENCY_RESPONSE_EXAMPLES = _examples(
     lfsm_only={"lfsm_o_enabled": True, "lfsm_u_enabled": True, "fsm_enabled": False},
-    with_fsm={"fsm_enabled": True, "fsm_droop": 0.05, "fsm_deadband_hz": 0.01, "lfsm_o_droop": 0.05},
+    with_fsm={
+        "fsm_enabled": True,
+        "fsm_droop": 0.05,
+        "fsm_deadband_hz": 0.01,
+        "lfsm_o_droop": 0.05,
+    },
 )
 
 
@@ -238,7 +276,8 @@ class CommandResponse(BaseModel):
     applied: bool = Field(description="the farm state confirmed the command")
     command: dict[str, Any] = Field(description="what was sent to the farm controller")
     in_force: InForce | None = Field(
-        description="the reference in force after it was applied (or the latest, if unconfirmed)")
+        description="the reference in force after it was applied (or the latest, if unconfirmed)"
+    )
 
 
 def _sources(state: FarmState) -> list[SourceView]:
@@ -264,8 +303,14 @@ def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
         live_turbine_ids=list(state.live_turbines),
         installed_capacity_mw=capacity_w / MW,
         turbines=[
-            TurbineView(id=t.turbine_id, p_gen_mw=t.p_gen_w / MW, p_dem_mw=t.p_dem_w / MW,
-                        saturated=t.saturated, mode=t.mode, last_seen_s=t.last_seen_s)
+            TurbineView(
+                id=t.turbine_id,
+                p_gen_mw=t.p_gen_w / MW,
+                p_dem_mw=t.p_dem_w / MW,
+                saturated=t.saturated,
+                mode=t.mode,
+                last_seen_s=t.last_seen_s,
+            )
             for t in state.turbines
         ],
     )
@@ -274,8 +319,12 @@ def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
 def in_force(state: FarmState | None) -> InForce | None:
     if state is None:
         return None
-    return InForce(time_s=state.time_s, reference_mw=state.reference_w / MW,
-                   reference_source=state.reference_source, active_sources=_sources(state))
+    return InForce(
+        time_s=state.time_s,
+        reference_mw=state.reference_w / MW,
+        reference_source=state.reference_source,
+        active_sources=_sources(state),
+    )
 
 
 class FrequencyAccepted(BaseModel):

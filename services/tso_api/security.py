@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
 from windfarm_apc_services.tso_api.settings import SettingsDep
 
 __all__ = ["WRITE_DEPENDENCIES", "require_token"]
@@ -30,8 +31,9 @@ def require_token(
         if not expected
         else "missing or wrong bearer token"
     )
-    raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail=detail,
-                        headers={"WWW-Authenticate": "Bearer"})
+    raise HTTPException(
+        status.HTTP_401_UNAUTHORIZED, detail=detail, headers={"WWW-Authenticate": "Bearer"}
+    )
 
 
 # the dependencies of every router that writes

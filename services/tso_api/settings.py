@@ -38,15 +38,19 @@ class TsoApiSettings(ServiceSettings):
         None, description="scenario name or path: gives the farm id and the installed capacity"
     )
     installed_capacity_mw: float | None = Field(
-        None, gt=0.0, allow_inf_nan=False,
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
         description="installed capacity [MW] (default: the scenario's N x 10 MW, else 30 MW)",
     )
     api_host: str = Field("127.0.0.1", description="address the HTTP server listens on")
     api_port: int = Field(8000, ge=1, le=65535, description="TCP port of the HTTP server")
     api_token: SecretStr | None = Field(
-        None, description="bearer token writes must carry (prefer the environment variable; "
+        None,
+        description="bearer token writes must carry (prefer the environment variable; "
         "without one every write is refused)",
     )
+
     @field_validator("api_token")
     @classmethod
     def _long_enough(cls, token: SecretStr | None) -> SecretStr | None:
@@ -59,18 +63,26 @@ class TsoApiSettings(ServiceSettings):
         128 * 1024, ge=1024, le=1024 * 1024, description="largest request body accepted"
     )
     ack_timeout_s: float = Field(
-        1.0, ge=0.0, le=30.0, allow_inf_nan=False,
+        1.0,
+        ge=0.0,
+        le=30.0,
+        allow_inf_nan=False,
         description="how long a write waits for the farm state that confirms it",
     )
     stream_period_s: float = Field(
         0.5, gt=0.0, le=1.0, allow_inf_nan=False, description="period of /v1/farm/stream events"
     )
     heartbeat_period_s: float = Field(
-        1.0, gt=0.0, le=60.0, allow_inf_nan=False,
+        1.0,
+        gt=0.0,
+        le=60.0,
+        allow_inf_nan=False,
         description="period of the TsoHeartbeat sent to the farm controller",
     )
     farm_state_stale_s: float = Field(
-        5.0, gt=0.0, allow_inf_nan=False,
+        5.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="a farm state older than this is reported stale by /healthz",
     )
     access_log: bool = Field(True, description="log every request (never its headers)")
@@ -110,7 +122,11 @@ def installed_capacity_w(settings: TsoApiSettings) -> float:
     """N x rated power: the setting, else the scenario's turbines, else the study's three."""
     if settings.installed_capacity_mw is not None:
         return settings.installed_capacity_mw * MW
-    n = _scenario_facts(settings.scenario)[1] if settings.scenario is not None else DEFAULT_N_TURBINES
+    n = (
+        _scenario_facts(settings.scenario)[1]
+        if settings.scenario is not None
+        else DEFAULT_N_TURBINES
+    )
     return n * dtu10mw.RATED_POWER_W
 
 

@@ -63,8 +63,16 @@ class DemandInForce:
     ``forget_tick`` when the plant restarted, ``reset`` when the link was down.
     """
 
-    def __init__(self, *, hold_s: float, fallback: str, cap_w: float, start_w: float,
-                 start_s: float, rated_w: float = dtu10mw.RATED_POWER_W) -> None:
+    def __init__(
+        self,
+        *,
+        hold_s: float,
+        fallback: str,
+        cap_w: float,
+        start_w: float,
+        start_s: float,
+        rated_w: float = dtu10mw.RATED_POWER_W,
+    ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback {fallback!r}: use one of {FALLBACKS}")
         self.hold_s = _finite("hold_s", hold_s, minimum=0.0, strict=True)
@@ -91,8 +99,7 @@ class DemandInForce:
         events, self._events = self._events, []
         return events
 
-    def take(self, tick: int, p_dem_w: float, now_s: float,
-             clock_tick: int | None = None) -> bool:
+    def take(self, tick: int, p_dem_w: float, now_s: float, clock_tick: int | None = None) -> bool:
         """Use the demand of ``tick`` from now on; False (ignored) for one older than the
         demand in force (counted in ``late``) or further ahead of ``clock_tick`` (the agent's
         last reading) than ``protocol.MAX_TICKS_AHEAD`` (counted in ``ahead``)."""

@@ -44,23 +44,13 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-
 from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from windfarm_apc.base.turbine_controller import PowerTrackingController, TurbineMeasurements
-from windfarm_apc_services.turbine_agent.demand import DemandInForce
 from windfarm_apc.base import dtu10mw, protocol
-from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.runtime import FarmServiceLoops, LockstepWait, run_farm_service, run_service
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
-from windfarm_apc.base.runtime import (
-    FarmNodeSettings,
-)
-from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
-from windfarm_apc.base.scenario import load_scenario
-from windfarm_apc.base.settings import TurbineId
+from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import (
     build_turbine_controller,
     initial_demands_w,
@@ -68,6 +58,18 @@ from windfarm_apc.base.factories import (
     reference_series_w,
     status_demand_and_mode,
 )
+from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base.runtime import (
+    FarmNodeSettings,
+    FarmServiceLoops,
+    LockstepWait,
+    run_farm_service,
+    run_service,
+)
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.settings import TurbineId
+from windfarm_apc.base.turbine_controller import PowerTrackingController, TurbineMeasurements
+from windfarm_apc_services.turbine_agent.demand import DemandInForce
 
 logger = logging.getLogger("turbine_agent")
 
@@ -77,7 +79,9 @@ class TurbineAgentSettings(FarmNodeSettings):
 
     turbine_id: TurbineId = Field(..., description="id of the turbine this agent controls")
     demand_hold_s: float = Field(
-        5.0, gt=0.0, allow_inf_nan=False,
+        5.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="realtime: hold the last demand this long without a new one, then apply "
         "demand_fallback",
     )
@@ -87,11 +91,15 @@ class TurbineAgentSettings(FarmNodeSettings):
         "cap it at demand_cap_w, or go greedy (rated power asked)",
     )
     demand_cap_w: float = Field(
-        0.5 * dtu10mw.RATED_POWER_W, ge=0.0, allow_inf_nan=False,
+        0.5 * dtu10mw.RATED_POWER_W,
+        ge=0.0,
+        allow_inf_nan=False,
         description="realtime: the safe cap of demand_fallback cap [W]",
     )
     rejoin_gap_s: float = Field(
-        1.0, gt=0.0, allow_inf_nan=False,
+        1.0,
+        gt=0.0,
+        allow_inf_nan=False,
         description="realtime: a gap this long between readings (a cut link) restarts the "
         "controller bumplessly from the next reading",
     )
@@ -103,7 +111,9 @@ class TurbineAgentSettings(FarmNodeSettings):
         if name is not None:
             ids = load_scenario(name).turbine_ids
             if value not in ids:
-                raise ValueError(f"{value!r} is not a turbine of scenario {name!r} ({', '.join(ids)})")
+                raise ValueError(
+                    f"{value!r} is not a turbine of scenario {name!r} ({', '.join(ids)})"
+                )
         return value
 
 
@@ -141,8 +151,11 @@ class TurbineAgent:
         if self.controller is None and reading.tick > 0:
             # joining a running farm: start from the turbine as it is, torque included
             self.controller = joining_turbine_controller(
-                self.scenario, reading.generator_speed_rad_s, reading.pitch_deg,
-                reading.generator_torque_n_m)
+                self.scenario,
+                reading.generator_speed_rad_s,
+                reading.pitch_deg,
+                reading.generator_torque_n_m,
+            )
         elif self.controller is None:  # bumpless start at the plant's operating point
             self.controller = build_turbine_controller(
                 self.scenario, reading.generator_speed_rad_s, reading.pitch_deg
@@ -150,11 +163,16 @@ class TurbineAgent:
         return self.controller
 
     def _common(self, reading: SensorReading) -> dict:
-        return {"farm_id": self.farm_id, "tick": reading.tick, "time_s": reading.time_s,
-                "turbine_id": self.turbine_id}
+        return {
+            "farm_id": self.farm_id,
+            "tick": reading.tick,
+            "time_s": reading.time_s,
+            "turbine_id": self.turbine_id,
+        }
 
-    def status(self, reading: SensorReading, p_dem_in_force_w: float,
-               demand_source: str | None = None) -> TurbineStatus:
+    def status(
+        self, reading: SensorReading, p_dem_in_force_w: float, demand_source: str | None = None
+    ) -> TurbineStatus:
         """The status of the reading's tick, before the tick's step: the measured power, the
         saturation latch, the demand and mode of the last step (before any step: the demand in
         force), so the farm controller steps on the statuses of the tick it computes for."""
@@ -163,7 +181,8 @@ class TurbineAgent:
         if self._last_step is not None:
             last, demand_source = self._last_step
         p_dem_w, mode, speed_reference_rad_s = status_demand_and_mode(
-            controller, last, p_dem_in_force_w)
+            controller, last, p_dem_in_force_w
+        )
         return TurbineStatus(
             **self._common(reading),
             p_gen_w=reading.generator_power_w,
@@ -179,8 +198,9 @@ class TurbineAgent:
             demand_source=demand_source,
         )
 
-    def step(self, reading: SensorReading, p_dem_w: float,
-             demand_source: str | None = None) -> ActuatorCommand:
+    def step(
+        self, reading: SensorReading, p_dem_w: float, demand_source: str | None = None
+    ) -> ActuatorCommand:
         """The first step of the reading's tick (its state kept for ``restep``)."""
         controller = self._ensure_controller(reading)
         self._before_step = (reading, controller.snapshot())
@@ -197,8 +217,9 @@ class TurbineAgent:
         self.controller.restore(state)
         return self._step(reading, p_dem_w, demand_source)
 
-    def _step(self, reading: SensorReading, p_dem_w: float,
-              demand_source: str | None) -> ActuatorCommand:
+    def _step(
+        self, reading: SensorReading, p_dem_w: float, demand_source: str | None
+    ) -> ActuatorCommand:
         measured = TurbineMeasurements(
             generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
         )
@@ -235,8 +256,15 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     def wait_for(tick: int, inbox: dict, who: str, wait_s: float):
         for old in [k for k in inbox if k < tick]:  # copies of ticks already done
             del inbox[old]
-        if not wait.until(lambda: tick in inbox, take, what=f"waiting for the inputs of tick {tick}",
-                          missing=lambda: [who], resend=resend, tick=tick, wait_s=wait_s):
+        if not wait.until(
+            lambda: tick in inbox,
+            take,
+            what=f"waiting for the inputs of tick {tick}",
+            missing=lambda: [who],
+            resend=resend,
+            tick=tick,
+            wait_s=wait_s,
+        ):
             return None
         return inbox.pop(tick)
 
@@ -267,12 +295,18 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     return {"ticks": n_ticks}
 
 
-def demand_in_force(settings: TurbineAgentSettings, agent: TurbineAgent,
-                    start_s: float) -> DemandInForce:
+def demand_in_force(
+    settings: TurbineAgentSettings, agent: TurbineAgent, start_s: float
+) -> DemandInForce:
     """The agent's demand in force as its settings ask, started at ``start_s``."""
-    return DemandInForce(hold_s=settings.demand_hold_s, fallback=settings.demand_fallback,
-                         cap_w=settings.demand_cap_w, start_w=agent.initial_demand_w(),
-                         start_s=start_s, rated_w=dtu10mw.RATED_POWER_W)
+    return DemandInForce(
+        hold_s=settings.demand_hold_s,
+        fallback=settings.demand_fallback,
+        cap_w=settings.demand_cap_w,
+        start_w=agent.initial_demand_w(),
+        start_s=start_s,
+        rated_w=dtu10mw.RATED_POWER_W,
+    )
 
 
 def _log_demand_events(demand: DemandInForce) -> None:
@@ -280,8 +314,9 @@ def _log_demand_events(demand: DemandInForce) -> None:
         if event.kind == "fallback":
             logger.warning("no demand for %.3g s: fallback %s", demand.hold_s, demand.fallback)
         else:
-            logger.warning("demand %.0f W from the farm controller again: fallback over",
-                           event.p_dem_w)
+            logger.warning(
+                "demand %.0f W from the farm controller again: fallback over", event.p_dem_w
+            )
 
 
 def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, stop) -> dict:
@@ -310,11 +345,11 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
                 reading = message
         if reading is None or (last_tick is not None and reading.tick == last_tick):
             # no new tick (a copy of the reading at most): the demand of the tick stepped?
-            if (new_demand and not answered and last_tick is not None
-                    and demand.tick == last_tick):
+            if new_demand and not answered and last_tick is not None and demand.tick == last_tick:
                 stepped = agent.stepped_reading
-                p_dem_w, source = demand.for_reading(stepped.tick, stepped.generator_power_w,
-                                                     time.monotonic())
+                p_dem_w, source = demand.for_reading(
+                    stepped.tick, stepped.generator_power_w, time.monotonic()
+                )
                 _log_demand_events(demand)
                 bus.publish(agent.restep(p_dem_w, source))
                 answered = True
@@ -324,20 +359,28 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         if not answered:
             stale += 1  # the tick just over ran on a held or fallback demand
         if last_tick is not None and reading.tick < last_tick:
-            logger.warning("tick went back from %d to %d: the plant restarted", last_tick, reading.tick)
+            logger.warning(
+                "tick went back from %d to %d: the plant restarted", last_tick, reading.tick
+            )
             agent.reset()
             demand.forget_tick()
             restarts += 1
         elif last_reading_s is not None and now_s - last_reading_s > settings.rejoin_gap_s:
-            logger.warning("no reading for %.2f s (ticks %d -> %d): rejoining from the present "
-                           "operating point", now_s - last_reading_s, last_tick, reading.tick)
+            logger.warning(
+                "no reading for %.2f s (ticks %d -> %d): rejoining from the present "
+                "operating point",
+                now_s - last_reading_s,
+                last_tick,
+                reading.tick,
+            )
             agent.reset()
             if demand.tick < reading.tick - 1:  # no demand since the gap: hold the present power
                 demand.reset(now_s)
             rejoins += 1
         last_reading_s = now_s
-        p_dem_w, source = demand.for_reading(reading.tick, reading.generator_power_w,
-                                             time.monotonic())
+        p_dem_w, source = demand.for_reading(
+            reading.tick, reading.generator_power_w, time.monotonic()
+        )
         _log_demand_events(demand)
         bus.publish(agent.status(reading, p_dem_w, source))  # the farm controller's input first
         bus.publish(agent.step(reading, p_dem_w, source))
@@ -346,10 +389,17 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         steps += 1
     if not answered:
         stale += 1
-    return {"ticks": steps, "stale_demands": stale, "resteps": resteps,
-            "skipped_readings": skipped, "plant_restarts": restarts, "rejoins": rejoins,
-            "demand_fallbacks": demand.fallbacks, "late_demands": demand.late,
-            "demands_ahead_rejected": demand.ahead}
+    return {
+        "ticks": steps,
+        "stale_demands": stale,
+        "resteps": resteps,
+        "skipped_readings": skipped,
+        "plant_restarts": restarts,
+        "rejoins": rejoins,
+        "demand_fallbacks": demand.fallbacks,
+        "late_demands": demand.late,
+        "demands_ahead_rejected": demand.ahead,
+    }
 
 
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
@@ -360,8 +410,10 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
         bus.subscribe(SensorReading, protocol.SensorReading.key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
-        bus.declare_publishers(protocol.ActuatorCommand.key(farm_id, turbine_id),
-                               protocol.TurbineStatus.key(farm_id, turbine_id))
+        bus.declare_publishers(
+            protocol.ActuatorCommand.key(farm_id, turbine_id),
+            protocol.TurbineStatus.key(farm_id, turbine_id),
+        )
         return FarmServiceLoops(
             token_key=protocol.alive_turbine_key(farm_id, turbine_id),  # after the subscribers
             lockstep=lambda stop: _lockstep(agent, bus, settings, plant_alive, stop),
@@ -373,8 +425,13 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_service("turbine_agent", TurbineAgentSettings, run, argv,
-                       prog="python -m windfarm_apc_services.turbine_agent")
+    return run_service(
+        "turbine_agent",
+        TurbineAgentSettings,
+        run,
+        argv,
+        prog="python -m windfarm_apc_services.turbine_agent",
+    )
 
 
 if __name__ == "__main__":

@@ -51,17 +51,26 @@ class Farm:
     (``{"turbine-*": ("--demand-hold-s", "2")}``); ``router`` (a :func:`router_spec`) is
     started first and stopped last."""
 
-    def __init__(self, plan: LaunchPlan, log_dir: str | Path, *,
-                 builders: Sequence[SpecBuilder] = FARM_SERVICES,
-                 extra_args: Mapping[str, Sequence[str]] | None = None,
-                 router: ChildSpec | None = None) -> None:
+    def __init__(
+        self,
+        plan: LaunchPlan,
+        log_dir: str | Path,
+        *,
+        builders: Sequence[SpecBuilder] = FARM_SERVICES,
+        extra_args: Mapping[str, Sequence[str]] | None = None,
+        router: ChildSpec | None = None,
+    ) -> None:
         self.plan = plan
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.specs: dict[str, ChildSpec] = {}
         for spec in farm_specs(plan, builders):
-            extra = [arg for pattern, args in (extra_args or {}).items()
-                     if fnmatch.fnmatchcase(spec.name, pattern) for arg in args]
+            extra = [
+                arg
+                for pattern, args in (extra_args or {}).items()
+                if fnmatch.fnmatchcase(spec.name, pattern)
+                for arg in args
+            ]
             self.specs[spec.name] = dataclasses.replace(spec, args=(*spec.args, *extra))
         self.router_spec = router
         self.router: Child | None = None
@@ -100,8 +109,9 @@ class Farm:
         wait_for_endpoint(self.endpoint, timeout_s)
         return self.router
 
-    def start(self, name: str, *extra: str, wait_ready: bool = True,
-              timeout_s: float = READY_TIMEOUT_S) -> Child:
+    def start(
+        self, name: str, *extra: str, wait_ready: bool = True, timeout_s: float = READY_TIMEOUT_S
+    ) -> Child:
         """Start the child ``name`` (again), with ``extra`` arguments this time only."""
         spec = self.specs[name]
         if extra:
@@ -162,5 +172,7 @@ class Farm:
 
     def logs(self) -> dict[str, str]:
         """Every file the children wrote, by its path in the log folder."""
-        return {str(p.relative_to(self.log_dir)): p.read_text(errors="replace")
-                for p in self.log_files()}
+        return {
+            str(p.relative_to(self.log_dir)): p.read_text(errors="replace")
+            for p in self.log_files()
+        }

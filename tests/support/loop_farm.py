@@ -7,11 +7,10 @@ from __future__ import annotations
 import threading
 from typing import Self
 
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
-
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import FarmState, TurbineSummary
 from windfarm_apc.base.zenoh_config import zenoh_config
+from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
 MW = 1e6
 # TSO messages that carry no function of the operator (not counted by ``commands``)
@@ -24,10 +23,18 @@ class LoopFarm:
     ``reference_w`` and ``source`` are the reference in force and its source after the last
     step; ``reset()`` forgets every TSO function."""
 
-    def __init__(self, endpoint: str, farm_id: str, *, capacity_w: float = 30 * MW,
-                 available_w: float = 24 * MW, scenario_reference_w: float = 10 * MW,
-                 dt_s: float = 0.05, turbines: tuple[str, ...] = ("T1", "T2", "T3"),
-                 turbine_max_w: float = 8 * MW) -> None:
+    def __init__(
+        self,
+        endpoint: str,
+        farm_id: str,
+        *,
+        capacity_w: float = 30 * MW,
+        available_w: float = 24 * MW,
+        scenario_reference_w: float = 10 * MW,
+        dt_s: float = 0.05,
+        turbines: tuple[str, ...] = ("T1", "T2", "T3"),
+        turbine_max_w: float = 8 * MW,
+    ) -> None:
         self.farm_id = farm_id
         self.capacity_w = capacity_w
         self.available_w = available_w
@@ -79,20 +86,40 @@ class LoopFarm:
                 for message in self.bus.receive_all():
                     self.link.handle(message)
                 time_s = self.tick * self.dt_s
-                decision = self.link.step(time_s, self.dt_s, self.available_w,
-                                          scenario_reference_w=self.scenario_reference_w)
+                decision = self.link.step(
+                    time_s,
+                    self.dt_s,
+                    self.available_w,
+                    scenario_reference_w=self.scenario_reference_w,
+                )
                 fields = self.link.farm_state_fields(decision)
                 self.reference_w, self.source = decision.reference_w, fields["reference_source"]
             p_dem = decision.reference_w / n
             p_gen = min(p_dem, self.turbine_max_w)
-            self.bus.publish(FarmState(
-                farm_id=self.farm_id, tick=self.tick, time_s=time_s, total_power_w=p_gen * n,
-                available_power_w=self.available_w, error_w=decision.reference_w - p_gen * n,
-                integrator_w=0.0, n_saturated=int(p_gen < p_dem) * n, live_turbines=self.turbines,
-                turbines=tuple(
-                    TurbineSummary(turbine_id=t, p_gen_w=p_gen, p_dem_w=p_dem, saturated=p_gen < p_dem,
-                                   mode="derated", last_seen_s=time_s)
-                    for t in self.turbines),
-                **fields))
+            self.bus.publish(
+                FarmState(
+                    farm_id=self.farm_id,
+                    tick=self.tick,
+                    time_s=time_s,
+                    total_power_w=p_gen * n,
+                    available_power_w=self.available_w,
+                    error_w=decision.reference_w - p_gen * n,
+                    integrator_w=0.0,
+                    n_saturated=int(p_gen < p_dem) * n,
+                    live_turbines=self.turbines,
+                    turbines=tuple(
+                        TurbineSummary(
+                            turbine_id=t,
+                            p_gen_w=p_gen,
+                            p_dem_w=p_dem,
+                            saturated=p_gen < p_dem,
+                            mode="derated",
+                            last_seen_s=time_s,
+                        )
+                        for t in self.turbines
+                    ),
+                    **fields,
+                )
+            )
             self.tick += 1
             self._stop.wait(self.dt_s)

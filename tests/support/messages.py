@@ -5,7 +5,9 @@ from __future__ import annotations
 from windfarm_apc.base import protocol
 
 
-def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int = 3) -> list[protocol.Message]:
+def example_messages(
+    farm_id: str = "farm1", turbine_id: str = "T1", tick: int = 3
+) -> list[protocol.Message]:
     """One message of every type with plausible DTU 10 MW values."""
     common = {"farm_id": farm_id, "tick": tick, "time_s": tick * 0.1}
     return [
@@ -22,7 +24,9 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
             available_power_w=7.7e6,
             online=True,
         ),
-        protocol.ActuatorCommand(**common, turbine_id=turbine_id, pitch_deg=2.5, generator_torque_n_m=7.9e6),
+        protocol.ActuatorCommand(
+            **common, turbine_id=turbine_id, pitch_deg=2.5, generator_torque_n_m=7.9e6
+        ),
         protocol.TurbineStatus(
             **common,
             turbine_id=turbine_id,
@@ -49,11 +53,19 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
             live_turbines=(turbine_id, "T2"),
             turbines=(
                 protocol.TurbineSummary(
-                    turbine_id=turbine_id, p_gen_w=6.4e6, p_dem_w=6.5e6, saturated=True, mode="full",
+                    turbine_id=turbine_id,
+                    p_gen_w=6.4e6,
+                    p_dem_w=6.5e6,
+                    saturated=True,
+                    mode="full",
                     last_seen_s=0.2,
                 ),
                 protocol.TurbineSummary(
-                    turbine_id="T2", p_gen_w=6.1e6, p_dem_w=6.2e6, saturated=False, mode="derated",
+                    turbine_id="T2",
+                    p_gen_w=6.1e6,
+                    p_dem_w=6.2e6,
+                    saturated=False,
+                    mode="derated",
                     last_seen_s=0.2,
                 ),
             ),
@@ -75,11 +87,25 @@ def example_messages(farm_id: str = "farm1", turbine_id: str = "T1", tick: int =
             turbine_x_m=(0.0, 891.5),
             turbine_y_m=(0.0, 0.0),
         ),
-        protocol.SetpointCommand(**common, command_id="c0ffee01", function="absolute", power_w=1.2e7,
-                        ramp_w_per_s=1e5, start_s=10.0, end_s=610.0),
-        protocol.ScheduleCommand(**common, command_id="c0ffee02", kind="regulation", start_s=20.0,
-                        base_point_w=7e6, regulation_capacity_w=2e6,
-                        signal=(0.0, 0.25, -0.5, 1.0), signal_period_s=2.0),
+        protocol.SetpointCommand(
+            **common,
+            command_id="c0ffee01",
+            function="absolute",
+            power_w=1.2e7,
+            ramp_w_per_s=1e5,
+            start_s=10.0,
+            end_s=610.0,
+        ),
+        protocol.ScheduleCommand(
+            **common,
+            command_id="c0ffee02",
+            kind="regulation",
+            start_s=20.0,
+            base_point_w=7e6,
+            regulation_capacity_w=2e6,
+            signal=(0.0, 0.25, -0.5, 1.0),
+            signal_period_s=2.0,
+        ),
         protocol.FrequencyResponseCommand(**common, command_id="c0ffee03", fsm_enabled=True),
         protocol.FrequencyMeasurement(**common, frequency_hz=50.25, source="meter"),
         protocol.TsoHeartbeat(**common, source="tso-api"),

@@ -157,23 +157,32 @@ class Processes:
         self.readers: dict[int, _Lines] = {}
         self.paths: dict[int, tuple[Path, Path]] = {}
 
-    def spawn(self, args: Sequence[str], *, env: dict[str, str] | None = None,
-              name: str | None = None) -> subprocess.Popen:
+    def spawn(
+        self, args: Sequence[str], *, env: dict[str, str] | None = None, name: str | None = None
+    ) -> subprocess.Popen:
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         base = self.log_dir / f"{len(self.started):02d}-{_safe_name(name or Path(args[-1]).name)}"
         out_path, err_path = base.with_suffix(".out"), base.with_suffix(".err")
         out_path.touch()
         # the child keeps its own copy of the descriptor: ours is closed at once
         with open(err_path, "ab") as err:
-            process = subprocess.Popen(list(args), cwd=REPO_ROOT, env=full_env, text=True,
-                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
+            process = subprocess.Popen(
+                list(args),
+                cwd=REPO_ROOT,
+                env=full_env,
+                text=True,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=err,
+            )
         self.started.append(process)
         self.paths[process.pid] = (out_path, err_path)
         self.readers[process.pid] = LineReader(process.stdout, copy_to=out_path)
         return process
 
-    def python_module(self, module: str, *args: str, env: dict[str, str] | None = None,
-                      name: str | None = None) -> subprocess.Popen:
+    def python_module(
+        self, module: str, *args: str, env: dict[str, str] | None = None, name: str | None = None
+    ) -> subprocess.Popen:
         return self.spawn([PYTHON, "-m", module, *args], env=env, name=name or module)
 
     def reader(self, process: subprocess.Popen) -> _Lines:
@@ -191,8 +200,11 @@ class Processes:
 
     def logs(self) -> dict[str, str]:
         """Every file a child of this tracker wrote, by file name."""
-        return {path.name: path.read_text(errors="replace")
-                for pair in self.paths.values() for path in pair}
+        return {
+            path.name: path.read_text(errors="replace")
+            for pair in self.paths.values()
+            for path in pair
+        }
 
     def stop_all(self) -> list[int]:
         codes = [stop_process(p) for p in reversed(self.started)]

@@ -31,12 +31,20 @@ class BusWatcher:
     ``clock()`` (``time.monotonic`` unless told, ``time.time`` to compare with the messages'
     ``sent_wall_time_s``). Read the lists under ``lock`` (the waits' predicates already are)."""
 
-    def __init__(self, endpoint: str, farm_id: str,
-                 messages: Iterable[type] = (FarmState, TurbineDemand, TurbineStatus, SensorReading),
-                 *, clock: Callable[[], float] = time.monotonic, connect_timeout_ms: int = 10_000,
-                 **config) -> None:
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=connect_timeout_ms,
-                                    **config), farm_id)
+    def __init__(
+        self,
+        endpoint: str,
+        farm_id: str,
+        messages: Iterable[type] = (FarmState, TurbineDemand, TurbineStatus, SensorReading),
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        connect_timeout_ms: int = 10_000,
+        **config,
+    ) -> None:
+        self.bus = Bus(
+            zenoh_config("client", [endpoint], connect_timeout_ms=connect_timeout_ms, **config),
+            farm_id,
+        )
         self.classes = tuple(messages)
         self.clock = clock
         self.received: dict[type, list[tuple[float, object]]] = {cls: [] for cls in self.classes}
@@ -86,13 +94,16 @@ class BusWatcher:
         self.received[type(message)].append((arrival_s, message))
         if isinstance(message, TurbineDemand):
             self.demands_by_tick.setdefault(message.tick, {}).setdefault(
-                message.turbine_id, (arrival_s, message))
+                message.turbine_id, (arrival_s, message)
+            )
         elif isinstance(message, SensorReading):
             self.readings_by_tick.setdefault(message.tick, {})[message.turbine_id] = message
 
     # ------------------------------------------------------------------ waits
 
-    def wait(self, predicate: Callable[[], object], timeout_s: float = 10.0, what: str = "condition"):
+    def wait(
+        self, predicate: Callable[[], object], timeout_s: float = 10.0, what: str = "condition"
+    ):
         """The first value ``predicate()`` returns that is not None (called under the lock)."""
         deadline = time.monotonic() + timeout_s
         with self.lock:
@@ -103,50 +114,81 @@ class BusWatcher:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     last = self.states[-1][1] if self.states else None
-                    raise AssertionError(f"{what}: not seen within {timeout_s} s; last state {last}")
+                    raise AssertionError(
+                        f"{what}: not seen within {timeout_s} s; last state {last}"
+                    )
                 self.lock.wait(min(remaining, WAKE_S))
 
     def since(self, cls: type, t0: float) -> list[tuple[float, object]]:
         """The ``(arrival_s, message)`` of ``cls`` that came at or after ``t0`` (under the lock)."""
         items = self._list(cls)
-        return items[bisect.bisect_left(items, t0, key=lambda item: item[0]):]
+        return items[bisect.bisect_left(items, t0, key=lambda item: item[0]) :]
 
     def latest(self, timeout_s: float = 10.0) -> FarmState:
         return self.wait(lambda: self.states[-1][1] if self.states else None, timeout_s, "a state")
 
-    def state_after(self, t0: float, predicate: Callable[[FarmState], bool], timeout_s: float = 10.0,
-                    what: str = "state") -> tuple[float, FarmState]:
+    def state_after(
+        self,
+        t0: float,
+        predicate: Callable[[FarmState], bool],
+        timeout_s: float = 10.0,
+        what: str = "state",
+    ) -> tuple[float, FarmState]:
         """``(arrival_s, state)`` of the first state that came at or after ``t0`` and matches."""
-        return self.wait(lambda: next(((t, s) for t, s in self.since(FarmState, t0) if predicate(s)),
-                                      None), timeout_s, what)
+        return self.wait(
+            lambda: next(((t, s) for t, s in self.since(FarmState, t0) if predicate(s)), None),
+            timeout_s,
+            what,
+        )
 
-    def wait_state(self, predicate: Callable[[FarmState], bool], timeout_s: float = 10.0,
-                   what: str = "state") -> FarmState:
+    def wait_state(
+        self, predicate: Callable[[FarmState], bool], timeout_s: float = 10.0, what: str = "state"
+    ) -> FarmState:
         """The first state that arrives from now on and matches."""
         with self.lock:
             start = len(self.states)
-        return self.wait(lambda: next((s for _, s in self.states[start:] if predicate(s)), None),
-                         timeout_s, what)
+        return self.wait(
+            lambda: next((s for _, s in self.states[start:] if predicate(s)), None), timeout_s, what
+        )
 
     def state_applying(self, command_id: str, timeout_s: float = 10.0) -> FarmState:
         """The first state that lists ``command_id`` among its applied commands."""
-        return self.wait(lambda: next((s for _, s in self.states if command_id in s.applied_command_ids),
-                                      None), timeout_s, f"a state applying {command_id}")
+        return self.wait(
+            lambda: next((s for _, s in self.states if command_id in s.applied_command_ids), None),
+            timeout_s,
+            f"a state applying {command_id}",
+        )
 
     def command(self, command_id: str, timeout_s: float = 10.0) -> tuple[float, SetpointCommand]:
         """``(arrival_s, command)`` of the setpoint command ``command_id`` seen on the bus."""
-        return self.wait(lambda: next(((t, c) for t, c in self.commands if c.command_id == command_id),
-                                      None), timeout_s, f"command {command_id}")
+        return self.wait(
+            lambda: next(((t, c) for t, c in self.commands if c.command_id == command_id), None),
+            timeout_s,
+            f"command {command_id}",
+        )
 
-    def demands_at(self, tick: int, n_turbines: int, timeout_s: float = 10.0
-                   ) -> dict[str, tuple[float, TurbineDemand]]:
+    def demands_at(
+        self, tick: int, n_turbines: int, timeout_s: float = 10.0
+    ) -> dict[str, tuple[float, TurbineDemand]]:
         """The first demand of each of ``n_turbines`` turbines for ``tick``."""
-        return self.wait(lambda: self.demands_by_tick.get(tick)
-                         if len(self.demands_by_tick.get(tick, {})) >= n_turbines else None,
-                         timeout_s, f"the demands of tick {tick}")
+        return self.wait(
+            lambda: (
+                self.demands_by_tick.get(tick)
+                if len(self.demands_by_tick.get(tick, {})) >= n_turbines
+                else None
+            ),
+            timeout_s,
+            f"the demands of tick {tick}",
+        )
 
-    def settled_after(self, t0: float, predicate: Callable[[FarmState], bool], hold_s: float,
-                      timeout_s: float = 30.0, what: str = "settled") -> tuple[float, FarmState]:
+    def settled_after(
+        self,
+        t0: float,
+        predicate: Callable[[FarmState], bool],
+        hold_s: float,
+        timeout_s: float = 30.0,
+        what: str = "settled",
+    ) -> tuple[float, FarmState]:
         """``(arrival_s, state)`` of the first state after ``t0`` from which ``predicate`` held
         for ``hold_s`` of farm time."""
 

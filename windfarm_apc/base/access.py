@@ -62,8 +62,17 @@ IDENTIFY_BY = ("cert_common_names", "usernames")
 PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
     "plant": ((SensorReading, ClockTick, WindField), "plant"),
     "farm-controller": ((TurbineDemand, FarmState), "farm_controller"),
-    "tso-api": ((ReferenceCommand, SetpointCommand, ScheduleCommand, FrequencyResponseCommand,
-                 TsoHeartbeat, FrequencyMeasurement), None),
+    "tso-api": (
+        (
+            ReferenceCommand,
+            SetpointCommand,
+            ScheduleCommand,
+            FrequencyResponseCommand,
+            TsoHeartbeat,
+            FrequencyMeasurement,
+        ),
+        None,
+    ),
     "grid-meter": ((FrequencyMeasurement,), None),  # a frequency meter on the bus
     "telemetry": ((), "telemetry"),
 }
@@ -72,8 +81,14 @@ TURBINE_PUBLISHES: tuple[type[Message], ...] = (ActuatorCommand, TurbineStatus)
 ROLES = (*PUBLISHES, "turbine")
 
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
-_DELIVER = ["put", "delete", "declare_subscriber", "liveliness_token",
-            "declare_liveliness_subscriber", "reply"]
+_DELIVER = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "reply",
+]
 _SAMPLE_FARM = "farm"  # a valid id the builders accept, replaced by the farm pattern
 
 
@@ -107,8 +122,11 @@ def _token_key(token: str, farm: str, turbine_id: str | None = None) -> str:
         "farm_controller": protocol.alive_farm_controller_key,
         "telemetry": protocol.alive_telemetry_key,
     }
-    key = (protocol.alive_turbine_key(_SAMPLE_FARM, turbine_id) if token == "turbine"
-           else builders[token](_SAMPLE_FARM))
+    key = (
+        protocol.alive_turbine_key(_SAMPLE_FARM, turbine_id)
+        if token == "turbine"
+        else builders[token](_SAMPLE_FARM)
+    )
     return _in_farm(key, farm)
 
 
@@ -131,17 +149,31 @@ def access_control(
         raise ValueError("turbine_ids must name at least one turbine")
     if len(set(turbine_ids)) != len(turbine_ids):
         raise ValueError(f"turbine_ids must be unique, got {turbine_ids}")
-    published = {cls for classes, _ in PUBLISHES.values() for cls in classes} | set(TURBINE_PUBLISHES)
+    published = {cls for classes, _ in PUBLISHES.values() for cls in classes} | set(
+        TURBINE_PUBLISHES
+    )
     orphans = [cls.__name__ for cls in protocol.MESSAGE_TYPES if cls not in published]
     if orphans:
-        raise ValueError(f"no service may publish {', '.join(orphans)}: give it a publisher "
-                         "in windfarm_apc.base.access.PUBLISHES")
+        raise ValueError(
+            f"no service may publish {', '.join(orphans)}: give it a publisher "
+            "in windfarm_apc.base.access.PUBLISHES"
+        )
     everything = f"{protocol.KEY_ROOT}/{farm_id}/**"
     rules: list[dict[str, Any]] = [
-        {"id": "read", "permission": "allow", "flows": ["ingress"], "messages": _READ,
-         "key_exprs": [everything]},
-        {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": _DELIVER,
-         "key_exprs": [everything]},
+        {
+            "id": "read",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": _READ,
+            "key_exprs": [everything],
+        },
+        {
+            "id": "deliver",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": _DELIVER,
+            "key_exprs": [everything],
+        },
     ]
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -149,25 +181,49 @@ def access_control(
     def add(identity: str, keys: list[str], token: str | None) -> None:
         names = ["read", "deliver"]
         if keys:
-            rules.append({"id": f"publish {identity}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put"], "key_exprs": keys})
+            rules.append(
+                {
+                    "id": f"publish {identity}",
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["put"],
+                    "key_exprs": keys,
+                }
+            )
             names.append(f"publish {identity}")
         if token is not None:
-            rules.append({"id": f"token {identity}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["liveliness_token"], "key_exprs": [token]})
+            rules.append(
+                {
+                    "id": f"token {identity}",
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["liveliness_token"],
+                    "key_exprs": [token],
+                }
+            )
             names.append(f"token {identity}")
         subjects.append({"id": identity, identify_by: [identity]})
         policies.append({"id": identity, "rules": names, "subjects": [identity]})
 
     for identity, (classes, token) in PUBLISHES.items():
-        add(identity, [_message_key(cls, farm_id) for cls in classes],
-            None if token is None else _token_key(token, farm_id))
+        add(
+            identity,
+            [_message_key(cls, farm_id) for cls in classes],
+            None if token is None else _token_key(token, farm_id),
+        )
     for turbine_id in turbine_ids:
-        add(turbine_identity(turbine_id),
+        add(
+            turbine_identity(turbine_id),
             [_message_key(cls, farm_id, turbine_id) for cls in TURBINE_PUBLISHES],
-            _token_key("turbine", farm_id, turbine_id))
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}
+            _token_key("turbine", farm_id, turbine_id),
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 def render(section: dict[str, Any], indent: str = "  ") -> str:

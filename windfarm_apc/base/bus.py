@@ -56,12 +56,12 @@ from typing import Any, Literal, TypeVar
 import zenoh
 
 from windfarm_apc.base import protocol
-from windfarm_apc.base.zenoh_config import open_session
 from windfarm_apc.base.protocol import (
     Decoder,
     Message,
     validate_id,
 )
+from windfarm_apc.base.zenoh_config import open_session
 
 __all__ = ["DEFAULT_POLL_S", "Bus", "LivenessTracker"]
 
@@ -244,7 +244,9 @@ class Bus:
     def publish(self, message: Message, *, stamp: bool = True) -> Message:
         """Publish ``message`` on its key; returns it as sent (with ``sent_wall_time_s`` set)."""
         if message.farm_id != self.farm_id:
-            raise ValueError(f"message is for farm {message.farm_id!r}, this bus is {self.farm_id!r}")
+            raise ValueError(
+                f"message is for farm {message.farm_id!r}, this bus is {self.farm_id!r}"
+            )
         if stamp:
             message = message.model_copy(update={"sent_wall_time_s": time.time()})
         self.publisher(protocol.key_of(message)).put(protocol.encode(message))
@@ -358,7 +360,9 @@ class Bus:
             time.sleep(min(remaining, DEFAULT_POLL_S))
         return self._pending.pop(0) if self._pending else None
 
-    def _item(self, cls: type[Message], sample: zenoh.Sample) -> tuple[type[Message], str, bytes | None, str]:
+    def _item(
+        self, cls: type[Message], sample: zenoh.Sample
+    ) -> tuple[type[Message], str, bytes | None, str]:
         """What a subscription hands the service thread for one sample (decoded by ``_decode``)."""
         key = str(sample.key_expr)
         if sample.kind != zenoh.SampleKind.PUT:

@@ -78,7 +78,9 @@ def service_identities(turbine_ids: Sequence[str]) -> tuple[str, ...]:
 def _openssl() -> str:
     found = shutil.which("openssl")
     if found is None:
-        raise RuntimeError("the openssl command is needed to make certificates (apt-get install openssl)")
+        raise RuntimeError(
+            "the openssl command is needed to make certificates (apt-get install openssl)"
+        )
     return found
 
 
@@ -133,10 +135,29 @@ def make_certs(
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     ca_pem, ca_key = out / "ca.pem", out / "ca.key"
-    _run(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-          "-keyout", str(ca_key), "-out", str(ca_pem), "-days", str(days), "-subj", f"/CN={ca_name}",
-          "-addext", "basicConstraints=critical,CA:TRUE",
-          "-addext", "keyUsage=critical,keyCertSign,cRLSign"])
+    _run(
+        [
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:P-256",
+            "-nodes",
+            "-keyout",
+            str(ca_key),
+            "-out",
+            str(ca_pem),
+            "-days",
+            str(days),
+            "-subj",
+            f"/CN={ca_name}",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+        ]
+    )
     extensions = (
         "basicConstraints=critical,CA:FALSE\n"
         "keyUsage=critical,digitalSignature,keyEncipherment\n"
@@ -148,11 +169,43 @@ def make_certs(
         ext_file.write_text(extensions)
         for name in all_names:
             key, csr, pem = out / f"{name}.key", Path(work) / f"{name}.csr", out / f"{name}.pem"
-            _run(["req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
-                  "-keyout", str(key), "-out", str(csr), "-subj", f"/CN={name}"])
-            _run(["x509", "-req", "-in", str(csr), "-CA", str(ca_pem), "-CAkey", str(ca_key),
-                  "-CAcreateserial", "-CAserial", str(Path(work) / "ca.srl"), "-out", str(pem),
-                  "-days", str(days), "-extfile", str(ext_file)])
+            _run(
+                [
+                    "req",
+                    "-newkey",
+                    "ec",
+                    "-pkeyopt",
+                    "ec_paramgen_curve:P-256",
+                    "-nodes",
+                    "-keyout",
+                    str(key),
+                    "-out",
+                    str(csr),
+                    "-subj",
+                    f"/CN={name}",
+                ]
+            )
+            _run(
+                [
+                    "x509",
+                    "-req",
+                    "-in",
+                    str(csr),
+                    "-CA",
+                    str(ca_pem),
+                    "-CAkey",
+                    str(ca_key),
+                    "-CAcreateserial",
+                    "-CAserial",
+                    str(Path(work) / "ca.srl"),
+                    "-out",
+                    str(pem),
+                    "-days",
+                    str(days),
+                    "-extfile",
+                    str(ext_file),
+                ]
+            )
     for key in [ca_key, *(out / f"{name}.key" for name in all_names)]:
         os.chmod(key, 0o600)
     return CertificateSet(out, all_names)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -110,7 +110,7 @@ def parse_rotor_performance_text(text: str, source: str = "<text>") -> RotorPerf
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def rotor_performance_tables() -> RotorPerformanceTables:
     path = data_dir() / "Cp_Ct_Cq.DTU10MW.txt"
     return parse_rotor_performance_text(path.read_text(), str(path))
@@ -123,7 +123,7 @@ def _read_csv_columns(path: Path, n_columns: int) -> np.ndarray:
     return data
 
 
-@lru_cache(maxsize=None)
+@cache
 def rotor_speed_reference_table(variant: str = "constt") -> tuple[np.ndarray, np.ndarray]:
     """The authors' demanded power [W] -> rotor-speed reference [rad/s] table.
 
@@ -139,7 +139,7 @@ def rotor_speed_reference_table(variant: str = "constt") -> tuple[np.ndarray, np
     return power_w[keep], speed[keep]
 
 
-@lru_cache(maxsize=None)
+@cache
 def pitch_gain_schedule() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The 27-point pitch PI schedule as (pitch_deg, Kp_s, Ki) on the **rotor-speed** error.
 
@@ -153,7 +153,7 @@ def pitch_gain_schedule() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pitch_deg, kp, ki
 
 
-@lru_cache(maxsize=None)
+@cache
 def greedy_power_curve() -> dict[str, np.ndarray]:
     """The greedy steady states of our turbine under its own controller, 4-25 m/s.
 
@@ -165,6 +165,14 @@ def greedy_power_curve() -> dict[str, np.ndarray]:
     import json
 
     points = json.loads((data_dir().parent / "greedy_power_curve.json").read_text())
-    keys = ("wind_speed_m_s", "power_w", "ct", "pitch_deg", "rotor_speed_rad_s",
-            "tip_speed_ratio", "generator_torque_n_m", "thrust_n")
+    keys = (
+        "wind_speed_m_s",
+        "power_w",
+        "ct",
+        "pitch_deg",
+        "rotor_speed_rad_s",
+        "tip_speed_ratio",
+        "generator_torque_n_m",
+        "thrust_n",
+    )
     return {key: np.array([p[key] for p in points], dtype=float) for key in keys}

@@ -46,7 +46,8 @@ class ScriptedEvents:
             start = _tick_at(event.at_s, dt_s)
             if isinstance(event, SetpointEvent):
                 self._commands.setdefault(start, []).append(
-                    event.command(self.farm_id, start, dt_s, f"scenario-{k}"))
+                    event.command(self.farm_id, start, dt_s, f"scenario-{k}")
+                )
                 continue
             end = math.inf if event.until_s is None else _tick_at(event.until_s, dt_s)
             if isinstance(event, AgentLostEvent):
@@ -72,16 +73,18 @@ class ScriptedEvents:
     def agent_back(self, turbine_id: str, tick: int) -> bool:
         """Whether a lost agent of this turbine comes back at ``tick``: a fresh agent, or one
         whose link is back (it restarts from the turbine as it is, as after a long gap)."""
-        return (not self.agent_lost(turbine_id, tick)
-                and any(t == turbine_id and b == tick for t, _, b, _ in self._lost))
+        return not self.agent_lost(turbine_id, tick) and any(
+            t == turbine_id and b == tick for t, _, b, _ in self._lost
+        )
 
     def publishes_status(self, turbine_id: str, tick: int) -> bool:
         """Whether the agent publishes a status of ``tick``: while it runs, and at the tick it is
         lost (it dies after its status, before its step: the status describes the controller
         as the tick before left it, which the trace records; the farm controller does not use
         it)."""
-        return (not self.agent_lost(turbine_id, tick)
-                or (tick > 0 and not self.agent_lost(turbine_id, tick - 1)))
+        return not self.agent_lost(turbine_id, tick) or (
+            tick > 0 and not self.agent_lost(turbine_id, tick - 1)
+        )
 
     def status_frozen(self, turbine_id: str, tick: int) -> bool:
         return any(t == turbine_id and a <= tick < b for t, a, b in self._frozen)

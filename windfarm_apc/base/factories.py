@@ -28,8 +28,9 @@ def turbine_controller_params(scenario: Scenario) -> ControllerParams:
     )
 
 
-def build_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
-                             pitch_deg: float) -> PowerTrackingController:
+def build_turbine_controller(
+    scenario: Scenario, generator_speed_rad_s: float, pitch_deg: float
+) -> PowerTrackingController:
     """A controller started bumplessly at the plant's initial operating point."""
     return PowerTrackingController(
         turbine_controller_params(scenario),
@@ -38,9 +39,9 @@ def build_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
     )
 
 
-def joining_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
-                               pitch_deg: float,
-                               generator_torque_n_m: float) -> PowerTrackingController:
+def joining_turbine_controller(
+    scenario: Scenario, generator_speed_rad_s: float, pitch_deg: float, generator_torque_n_m: float
+) -> PowerTrackingController:
     """The controller of an agent joining a running farm (``TurbineAgent`` on its first reading
     after tick 0, a scripted agent back in process): from the turbine as it is, torque
     included."""
@@ -52,15 +53,18 @@ def joining_turbine_controller(scenario: Scenario, generator_speed_rad_s: float,
     )
 
 
-def status_demand_and_mode(controller: PowerTrackingController,
-                           last_step: ControllerStatus | None,
-                           in_force_w: float) -> tuple[float, str, float]:
+def status_demand_and_mode(
+    controller: PowerTrackingController, last_step: ControllerStatus | None, in_force_w: float
+) -> tuple[float, str, float]:
     """What a turbine's status says of its controller before the tick's step: the demand, mode
     and rotor speed reference of its last step, or, before any step, the demand in force
     (clipped to the turbine's range) with the mode and speed reference it gives."""
     if last_step is not None:
-        return (float(last_step.p_dem_w), last_step.mode,
-                float(last_step.rotor_speed_reference_rad_s))
+        return (
+            float(last_step.p_dem_w),
+            last_step.mode,
+            float(last_step.rotor_speed_reference_rad_s),
+        )
     p_dem_w = min(max(float(in_force_w), 0.0), controller.params.rated_power_w)
     mode = "saturated" if controller.saturated else "tracking"
     return p_dem_w, mode, controller.rotor_speed_reference_rad_s(p_dem_w)

@@ -80,8 +80,17 @@ SOURCE_LFSM_U = "lfsm_u"
 SOURCE_FSM = "fsm"
 SOURCE_RELEASE = "release"
 SOURCES = (
-    SOURCE_CAPACITY, SOURCE_SCENARIO, SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA,
-    SOURCE_FALLBACK, SOURCE_STOP, SOURCE_GRADIENT, SOURCE_LFSM_O, SOURCE_LFSM_U, SOURCE_FSM,
+    SOURCE_CAPACITY,
+    SOURCE_SCENARIO,
+    SOURCE_ABSOLUTE,
+    SOURCE_SCHEDULE,
+    SOURCE_DELTA,
+    SOURCE_FALLBACK,
+    SOURCE_STOP,
+    SOURCE_GRADIENT,
+    SOURCE_LFSM_O,
+    SOURCE_LFSM_U,
+    SOURCE_FSM,
     SOURCE_RELEASE,
 )
 # The release gradient's default: 10 % of the installed capacity per minute.
@@ -90,7 +99,11 @@ DEFAULT_RELEASE_FRACTION_PER_MIN = 0.10
 CLEARABLE = (SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA, SOURCE_GRADIENT, SOURCE_STOP)
 # Ties between equal limits go to the first in this order (the most specific).
 _LIMIT_PRIORITY = (
-    SOURCE_FALLBACK, SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA, SOURCE_SCENARIO,
+    SOURCE_FALLBACK,
+    SOURCE_ABSOLUTE,
+    SOURCE_SCHEDULE,
+    SOURCE_DELTA,
+    SOURCE_SCENARIO,
     SOURCE_CAPACITY,
 )
 INTERPOLATIONS = ("linear", "hold")
@@ -191,7 +204,9 @@ class PointSchedule:
         try:
             pairs = [tuple(p) for p in self.points]
         except TypeError:
-            raise ValueError(f"points must be (offset_s, power_w) pairs, got {self.points!r}") from None
+            raise ValueError(
+                f"points must be (offset_s, power_w) pairs, got {self.points!r}"
+            ) from None
         if not pairs:
             raise ValueError("points must hold at least one (offset_s, power_w) pair")
         checked = []
@@ -199,8 +214,10 @@ class PointSchedule:
             if len(pair) != 2:
                 raise ValueError(f"points[{i}] must be an (offset_s, power_w) pair, got {pair!r}")
             checked.append(
-                (_non_negative(pair[0], f"points[{i}].offset_s"),
-                 _non_negative(pair[1], f"points[{i}].power_w"))
+                (
+                    _non_negative(pair[0], f"points[{i}].offset_s"),
+                    _non_negative(pair[1], f"points[{i}].power_w"),
+                )
             )
         for i in range(1, len(checked)):
             if checked[i][0] <= checked[i - 1][0]:
@@ -325,23 +342,31 @@ class FrequencyResponseFields(BaseModel):
     nominal_frequency_hz: float = Field(50.0, gt=0.0, description="nominal grid frequency f_n [Hz]")
     lfsm_o_enabled: bool = Field(True, description="LFSM-O (over-frequency) on")
     lfsm_o_threshold_hz: float = Field(
-        50.2, gt=0.0, description="LFSM-O acts above this frequency f_o [Hz], above f_n")
+        50.2, gt=0.0, description="LFSM-O acts above this frequency f_o [Hz], above f_n"
+    )
     lfsm_o_droop: float = Field(
-        0.05, gt=0.0, le=1.0, description="LFSM-O droop, a fraction (0.05 = 5 %)")
+        0.05, gt=0.0, le=1.0, description="LFSM-O droop, a fraction (0.05 = 5 %)"
+    )
     lfsm_o_basis: LfsmOBasis = Field(
-        "reference", description="LFSM-O reduces relative to the pre-disturbance reference or "
-        "to the installed capacity")
+        "reference",
+        description="LFSM-O reduces relative to the pre-disturbance reference or "
+        "to the installed capacity",
+    )
     lfsm_u_enabled: bool = Field(True, description="LFSM-U (under-frequency) on")
     lfsm_u_threshold_hz: float = Field(
-        49.8, gt=0.0, description="LFSM-U acts below this frequency f_u [Hz], below f_n")
+        49.8, gt=0.0, description="LFSM-U acts below this frequency f_u [Hz], below f_n"
+    )
     lfsm_u_droop: float = Field(
-        0.05, gt=0.0, le=1.0, description="LFSM-U droop, a fraction (0.05 = 5 %)")
+        0.05, gt=0.0, le=1.0, description="LFSM-U droop, a fraction (0.05 = 5 %)"
+    )
     fsm_enabled: bool = Field(False, description="FSM (both directions, outside the deadband) on")
     fsm_droop: float = Field(0.05, gt=0.0, le=1.0, description="FSM droop, a fraction (0.05 = 5 %)")
     fsm_deadband_hz: float = Field(
-        0.01, ge=0.0, description="FSM deadband around f_n [Hz], inside the LFSM thresholds")
+        0.01, ge=0.0, description="FSM deadband around f_n [Hz], inside the LFSM thresholds"
+    )
     measurement_timeout_s: float = Field(
-        10.0, gt=0.0, description="a frequency measurement older than this is ignored [s]")
+        10.0, gt=0.0, description="a frequency measurement older than this is ignored [s]"
+    )
 
 
 class FrequencyResponseSettings(FrequencyResponseFields):
@@ -353,14 +378,19 @@ class FrequencyResponseSettings(FrequencyResponseFields):
 
     @model_validator(mode="after")
     def _consistent(self) -> FrequencyResponseSettings:
-        f_n, f_o, f_u = self.nominal_frequency_hz, self.lfsm_o_threshold_hz, self.lfsm_u_threshold_hz
+        f_n, f_o, f_u = (
+            self.nominal_frequency_hz,
+            self.lfsm_o_threshold_hz,
+            self.lfsm_u_threshold_hz,
+        )
         if not f_o > f_n:
             raise ValueError(f"lfsm_o_threshold_hz must be above nominal_frequency_hz, got {f_o!r}")
         if not f_u < f_n:
             raise ValueError(f"lfsm_u_threshold_hz must be below nominal_frequency_hz, got {f_u!r}")
         if self.fsm_deadband_hz >= min(f_o - f_n, f_n - f_u):
             raise ValueError(
-                f"fsm_deadband_hz must be inside the LFSM thresholds, got {self.fsm_deadband_hz!r}")
+                f"fsm_deadband_hz must be inside the LFSM thresholds, got {self.fsm_deadband_hz!r}"
+            )
         return self
 
 
@@ -376,14 +406,23 @@ class FallbackSettings:
         _set(self, "silence_s", _optional(_positive, self.silence_s, "silence_s"))
         if self.mode not in FALLBACK_MODES:
             raise ValueError(f"mode must be one of {', '.join(FALLBACK_MODES)}; got {self.mode!r}")
-        _set(self, "default_power_w", _optional(_non_negative, self.default_power_w, "default_power_w"))
+        _set(
+            self,
+            "default_power_w",
+            _optional(_non_negative, self.default_power_w, "default_power_w"),
+        )
         if self.mode == "default" and self.silence_s is not None and self.default_power_w is None:
             raise ValueError("default_power_w is required with mode 'default'")
 
 
 GridCodeFunction = (
-    AbsoluteConstraint | PointSchedule | RegulationSchedule | DeltaConstraint
-    | GradientConstraint | StopCommand | FrequencyResponseSettings
+    AbsoluteConstraint
+    | PointSchedule
+    | RegulationSchedule
+    | DeltaConstraint
+    | GradientConstraint
+    | StopCommand
+    | FrequencyResponseSettings
 )
 
 
@@ -437,7 +476,8 @@ class ReferenceManager:
         self.release_gradient_w_per_s = (
             self.installed_capacity_w * DEFAULT_RELEASE_FRACTION_PER_MIN / 60.0
             if release_gradient_w_per_s is None
-            else _positive(release_gradient_w_per_s, "release_gradient_w_per_s"))
+            else _positive(release_gradient_w_per_s, "release_gradient_w_per_s")
+        )
         self._releasing = False  # after a stop or a fallback: rising at the release gradient
         self._was_in_fallback = False
         self.frequency_response = frequency_response or FrequencyResponseSettings()
@@ -504,7 +544,9 @@ class ReferenceManager:
             self.frequency_response = function
             self._lfsm_o_basis_w = None
         else:
-            raise ValueError(f"function must be a grid-code function, got {type(function).__name__}")
+            raise ValueError(
+                f"function must be a grid-code function, got {type(function).__name__}"
+            )
 
     def clear(self, function: str) -> None:
         """Take a function out of force: one of ``CLEARABLE`` ('stop' releases the stop)."""
@@ -555,10 +597,13 @@ class ReferenceManager:
         kept running resumes every window and schedule where it was. Frequency measurements
         and the time of the last TSO contact are not kept: they are facts of the moment.
         """
+
         def function(value) -> dict | None:
             if value is None:
                 return None
-            fields = value.model_dump() if isinstance(value, BaseModel) else dataclasses.asdict(value)
+            fields = (
+                value.model_dump() if isinstance(value, BaseModel) else dataclasses.asdict(value)
+            )
             return {"type": type(value).__name__, **fields}
 
         return {
@@ -570,7 +615,9 @@ class ReferenceManager:
             "frequency_response": function(self.frequency_response),
             "absolute_value_w": self._absolute_value_w,
             "reference_in_force_w": self._gradient_state_w,
-            "waiting": {kind: [function(f) for _, f in queue] for kind, queue in self.waiting.items()},
+            "waiting": {
+                kind: [function(f) for _, f in queue] for kind, queue in self.waiting.items()
+            },
             "releasing": self._releasing,
         }
 
@@ -579,15 +626,27 @@ class ReferenceManager:
         for anything that is not a valid snapshot; nothing changes then)."""
         if not isinstance(snapshot, dict):
             raise ValueError("snapshot must be a dict")
-        types = {cls.__name__: cls for cls in (AbsoluteConstraint, PointSchedule,
-                                                RegulationSchedule, DeltaConstraint,
-                                                GradientConstraint, StopCommand,
-                                                FrequencyResponseSettings)}
-        allowed = {
-            "absolute": ("AbsoluteConstraint",), "schedule": ("PointSchedule", "RegulationSchedule"),
-            "delta": ("DeltaConstraint",), "gradient": ("GradientConstraint",),
-            "stop": ("StopCommand",), "frequency_response": ("FrequencyResponseSettings",),
+        types = {
+            cls.__name__: cls
+            for cls in (
+                AbsoluteConstraint,
+                PointSchedule,
+                RegulationSchedule,
+                DeltaConstraint,
+                GradientConstraint,
+                StopCommand,
+                FrequencyResponseSettings,
+            )
         }
+        allowed = {
+            "absolute": ("AbsoluteConstraint",),
+            "schedule": ("PointSchedule", "RegulationSchedule"),
+            "delta": ("DeltaConstraint",),
+            "gradient": ("GradientConstraint",),
+            "stop": ("StopCommand",),
+            "frequency_response": ("FrequencyResponseSettings",),
+        }
+
         def parse(name: str, entry, type_names):
             if not isinstance(entry, dict) or entry.get("type") not in type_names:
                 raise ValueError(f"snapshot {name} must be one of {type_names}, got {entry!r:.80}")
@@ -612,15 +671,21 @@ class ReferenceManager:
         waiting: dict[str, list] = {kind: [] for kind in TIMED_FUNCTIONS}
         for kind, entries in waiting_entry.items():
             if not isinstance(entries, list) or len(entries) > MAX_WAITING_PER_KIND:
-                raise ValueError(f"snapshot waiting {kind} must be a list of at most "
-                                 f"{MAX_WAITING_PER_KIND} functions")
+                raise ValueError(
+                    f"snapshot waiting {kind} must be a list of at most "
+                    f"{MAX_WAITING_PER_KIND} functions"
+                )
             functions = [parse(f"waiting {kind}", e, allowed[kind]) for e in entries]
             if any(f.start_s is None for f in functions):
                 raise ValueError(f"snapshot waiting {kind}: every waiting function has a start_s")
             # in the order they were saved, after the ones in force (which started before)
             waiting[kind] = sorted(enumerate(functions, start=1), key=lambda e: e[1].start_s)
-        absolute_value = _optional(_non_negative, snapshot.get("absolute_value_w"), "absolute_value_w")
-        in_force = _optional(_non_negative, snapshot.get("reference_in_force_w"), "reference_in_force_w")
+        absolute_value = _optional(
+            _non_negative, snapshot.get("absolute_value_w"), "absolute_value_w"
+        )
+        in_force = _optional(
+            _non_negative, snapshot.get("reference_in_force_w"), "reference_in_force_w"
+        )
         for name, value in restored.items():
             if name == "frequency_response":
                 self.frequency_response = value or FrequencyResponseSettings()
@@ -679,7 +744,9 @@ class ReferenceManager:
         schedule_w = self._schedule_value_w(time_s)
         fallback_default = in_fallback and self.fallback.mode == "default"
         if fallback_default:
-            active.append(SourceLimit(SOURCE_FALLBACK, min(self.fallback.default_power_w, capacity)))
+            active.append(
+                SourceLimit(SOURCE_FALLBACK, min(self.fallback.default_power_w, capacity))
+            )
         else:
             if tso_absolute:
                 active.append(SourceLimit(SOURCE_ABSOLUTE, self._absolute_step_w(previous_w, dt_s)))
@@ -781,9 +848,17 @@ class ReferenceManager:
                     self._absolute_value_w = None
 
     def _expire(self, time_s: float) -> None:
-        if self.absolute is not None and self.absolute.end_s is not None and time_s >= self.absolute.end_s - _EPS_S:
+        if (
+            self.absolute is not None
+            and self.absolute.end_s is not None
+            and time_s >= self.absolute.end_s - _EPS_S
+        ):
             self.absolute, self._absolute_value_w = None, None  # the waiting ones stay
-        if self.delta is not None and self.delta.end_s is not None and time_s >= self.delta.end_s - _EPS_S:
+        if (
+            self.delta is not None
+            and self.delta.end_s is not None
+            and time_s >= self.delta.end_s - _EPS_S
+        ):
             self.delta = None
 
     def _in_fallback(self, time_s: float) -> bool:
@@ -816,8 +891,14 @@ class ReferenceManager:
             return None
         return self._frequency_hz
 
-    def _frequency_response(self, f: float, reference_w: float, winner: str,
-                            available: float | None, active: list[SourceLimit]):
+    def _frequency_response(
+        self,
+        f: float,
+        reference_w: float,
+        winner: str,
+        available: float | None,
+        active: list[SourceLimit],
+    ):
         fr = self.frequency_response
         f_n = fr.nominal_frequency_hz
         capacity = self.installed_capacity_w
@@ -836,7 +917,9 @@ class ReferenceManager:
         adjustment_w = 0.0
         fsm_w = 0.0
         if fr.fsm_enabled:
-            deviation = min(max(f - f_n, fr.lfsm_u_threshold_hz - f_n), fr.lfsm_o_threshold_hz - f_n)
+            deviation = min(
+                max(f - f_n, fr.lfsm_u_threshold_hz - f_n), fr.lfsm_o_threshold_hz - f_n
+            )
             beyond = max(abs(deviation) - fr.fsm_deadband_hz, 0.0)
             fsm_w = -math.copysign(beyond, deviation) * capacity / f_n / fr.fsm_droop
         lfsm_u_w = 0.0
@@ -846,8 +929,9 @@ class ReferenceManager:
         if adjustment_w != 0.0:
             adjusted = reference_w + adjustment_w
             if adjustment_w > 0.0:  # only from the reserve, which must be known
-                adjusted = min(adjusted, reference_w if available is None
-                               else max(reference_w, available))
+                adjusted = min(
+                    adjusted, reference_w if available is None else max(reference_w, available)
+                )
             adjusted = min(max(adjusted, 0.0), capacity)
             adjustment_w = adjusted - reference_w
             if fsm_w != 0.0:
@@ -863,4 +947,3 @@ class ReferenceManager:
 def mw_per_min_to_w_per_s(rate_mw_per_min: float) -> float:
     """A ramp rate as grid codes write it (MW/min) in W/s."""
     return float(rate_mw_per_min) * 1e6 / 60.0
-

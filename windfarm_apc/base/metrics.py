@@ -29,21 +29,37 @@ def summarise(table: pa.Table, scenario=None, warmup_s: float | None = None) -> 
         t_time = trace.turbine_series(table, turbine_id, "time_s")
         t_keep = t_time >= warmup_s
         turbines[turbine_id] = {
-            "mean_power_mw": float(np.mean(trace.turbine_series(table, turbine_id, "p_gen_w")[t_keep]) / 1e6),
-            "mean_demand_mw": float(np.mean(trace.turbine_series(table, turbine_id, "p_dem_w")[t_keep]) / 1e6),
-            "mean_thrust_n": float(np.mean(trace.turbine_series(table, turbine_id, "thrust_n")[t_keep])),
-            "saturated_fraction": float(np.mean(trace.turbine_series(table, turbine_id, "saturated")[t_keep].astype(float))),
-            "mean_rotor_wind_speed_m_s": float(np.mean(trace.turbine_series(table, turbine_id, "rotor_wind_speed_m_s")[t_keep])),
-            "mean_available_power_mw": float(np.mean(trace.turbine_series(table, turbine_id, "available_power_w")[t_keep]) / 1e6),
+            "mean_power_mw": float(
+                np.mean(trace.turbine_series(table, turbine_id, "p_gen_w")[t_keep]) / 1e6
+            ),
+            "mean_demand_mw": float(
+                np.mean(trace.turbine_series(table, turbine_id, "p_dem_w")[t_keep]) / 1e6
+            ),
+            "mean_thrust_n": float(
+                np.mean(trace.turbine_series(table, turbine_id, "thrust_n")[t_keep])
+            ),
+            "saturated_fraction": float(
+                np.mean(trace.turbine_series(table, turbine_id, "saturated")[t_keep].astype(float))
+            ),
+            "mean_rotor_wind_speed_m_s": float(
+                np.mean(trace.turbine_series(table, turbine_id, "rotor_wind_speed_m_s")[t_keep])
+            ),
+            "mean_available_power_mw": float(
+                np.mean(trace.turbine_series(table, turbine_id, "available_power_w")[t_keep]) / 1e6
+            ),
         }
     summary = {
         "n_ticks": int(time_s.size),
-        "duration_s": float(time_s[-1] - time_s[0] + (time_s[1] - time_s[0] if time_s.size > 1 else 0.0)),
+        "duration_s": float(
+            time_s[-1] - time_s[0] + (time_s[1] - time_s[0] if time_s.size > 1 else 0.0)
+        ),
         "warmup_s": float(warmup_s),
         "mean_power_mw": float(np.mean(power_w) / 1e6),
         "mean_reference_mw": float(np.mean(reference) / 1e6),
         "rms_error_mw": float(np.sqrt(np.mean(error_w**2)) / 1e6),
-        "mean_available_power_mw": float(np.mean(trace.farm_series(table, "available_power_w")[keep]) / 1e6),
+        "mean_available_power_mw": float(
+            np.mean(trace.farm_series(table, "available_power_w")[keep]) / 1e6
+        ),
         "turbines": turbines,
     }
     if scenario is not None:

@@ -37,8 +37,12 @@ def write_json_atomic(path: str | Path, kind: str, data: dict[str, Any]) -> Path
     path = Path(path)
     if not kind:
         raise ValueError("kind must be a non-empty string")
-    document = {"kind": kind, "version": STATE_FORMAT_VERSION,
-                "saved_wall_time_s": time.time(), "data": data}
+    document = {
+        "kind": kind,
+        "version": STATE_FORMAT_VERSION,
+        "saved_wall_time_s": time.time(),
+        "data": data,
+    }
     text = json.dumps(document, allow_nan=False, separators=(",", ":"))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -67,8 +71,9 @@ def write_json_atomic(path: str | Path, kind: str, data: dict[str, Any]) -> Path
     return path
 
 
-def read_json_state(path: str | Path, kind: str, *, max_age_s: float | None = None,
-                    now_s: float | None = None) -> dict[str, Any] | None:
+def read_json_state(
+    path: str | Path, kind: str, *, max_age_s: float | None = None, now_s: float | None = None
+) -> dict[str, Any] | None:
     """The ``data`` of a state file written by :func:`write_json_atomic` with this ``kind``;
     None if there is no file; :class:`StateFileError` (with the reason) if it is unusable, or
     saved more than ``max_age_s`` before ``now_s`` (wall-clock seconds, default now): a
@@ -91,20 +96,26 @@ def read_json_state(path: str | Path, kind: str, *, max_age_s: float | None = No
     if document.get("kind") != kind:
         raise StateFileError(f"{path}: kind {document.get('kind')!r}, expected {kind!r}")
     if document.get("version") != STATE_FORMAT_VERSION:
-        raise StateFileError(f"{path}: version {document.get('version')!r}, expected "
-                             f"{STATE_FORMAT_VERSION}")
+        raise StateFileError(
+            f"{path}: version {document.get('version')!r}, expected {STATE_FORMAT_VERSION}"
+        )
     data = document.get("data")
     if not isinstance(data, dict):
         raise StateFileError(f"{path}: its data is not a JSON object")
     if max_age_s is not None:
         saved_s = document.get("saved_wall_time_s")
-        if not isinstance(saved_s, (int, float)) or isinstance(saved_s, bool) \
-                or not math.isfinite(saved_s):
+        if (
+            not isinstance(saved_s, (int, float))
+            or isinstance(saved_s, bool)
+            or not math.isfinite(saved_s)
+        ):
             raise StateFileError(f"{path}: no valid saved_wall_time_s ({saved_s!r:.40})")
         age_s = (time.time() if now_s is None else now_s) - saved_s
         if age_s > max_age_s:
-            raise StateFileError(f"{path}: saved {age_s:.0f} s ago, more than the "
-                                 f"{max_age_s:.0f} s a state may be old")
+            raise StateFileError(
+                f"{path}: saved {age_s:.0f} s ago, more than the "
+                f"{max_age_s:.0f} s a state may be old"
+            )
         if age_s < -60.0:
             raise StateFileError(f"{path}: saved {-age_s:.0f} s in the future (a clock error?)")
     return data

@@ -332,8 +332,13 @@ def score_trace(
         if not np.all(np.isfinite(values[keep])):
             raise ValueError(f"column {name!r} has missing or non-finite values on farm rows")
     return pjm_score_from_series(
-        time_s[keep], signal[keep], response[keep], sample_period_s=sample_period_s,
-        method=method, regulation_capacity=capacity_w, base_point=base_point_w,
+        time_s[keep],
+        signal[keep],
+        response[keep],
+        sample_period_s=sample_period_s,
+        method=method,
+        regulation_capacity=capacity_w,
+        base_point=base_point_w,
     )
 
 
@@ -372,8 +377,16 @@ def pjm_summary(table, scenario, warmup_s: float | None = None) -> dict | None:
         return None
     base_point_w, capacity_w = regulation
     try:
-        score = score_trace(table, base_point_w=base_point_w, capacity_w=capacity_w,
-                            warmup_s=scenario.warmup_s if warmup_s is None else warmup_s)
+        score = score_trace(
+            table,
+            base_point_w=base_point_w,
+            capacity_w=capacity_w,
+            warmup_s=scenario.warmup_s if warmup_s is None else warmup_s,
+        )
     except ValueError as error:
-        return {"error": str(error), "base_point_mw": base_point_w / MW, "capacity_mw": capacity_w / MW}
+        return {
+            "error": str(error),
+            "base_point_mw": base_point_w / MW,
+            "capacity_mw": capacity_w / MW,
+        }
     return score_dict(score, base_point_w, capacity_w)

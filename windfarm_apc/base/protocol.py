@@ -123,6 +123,7 @@ def tick_too_far_ahead(message_tick: int, clock_tick: int | None) -> bool:
     receiver that has not heard the clock yet judges nothing)."""
     return clock_tick is not None and message_tick > clock_tick + MAX_TICKS_AHEAD
 
+
 # Placeholders of KEY_LAYOUT; the farm chunk is implicit (KEY_ROOT/<farm>/<layout>).
 _TURBINE_PLACEHOLDER = "{turbine_id}"
 
@@ -326,6 +327,7 @@ class ClockTick(Message):
 # ``tick`` and ``time_s`` of a TSO message are the farm tick and time its sender last saw
 # (0 before it saw any); ``command_id`` is unique per command.
 
+
 class TsoCommand(Message):
     """What every TSO command carries besides the farm's tick: its id, which the farm state
     echoes once applied (``FarmState.applied_command_ids``), and who sent it."""
@@ -350,8 +352,15 @@ _SETPOINT_FIELDS: dict[SetpointFunction, tuple[tuple[str, ...], tuple[str, ...]]
     "stop": ((), ("ramp_w_per_s",)),
 }
 assert set(_SETPOINT_FIELDS) == set(SETPOINT_FUNCTIONS), "a setpoint function without its fields"
-_SETPOINT_OPTIONAL = ("power_w", "delta_w", "ramp_w_per_s", "ramp_up_w_per_s", "ramp_down_w_per_s",
-                      "start_s", "end_s")
+_SETPOINT_OPTIONAL = (
+    "power_w",
+    "delta_w",
+    "ramp_w_per_s",
+    "ramp_up_w_per_s",
+    "ramp_down_w_per_s",
+    "start_s",
+    "end_s",
+)
 
 
 class SetpointCommand(TsoCommand):
@@ -429,9 +438,14 @@ class ScheduleCommand(TsoCommand):
             offsets = [t for t, _ in self.points]
             if any(b <= a for a, b in zip(offsets, offsets[1:])):
                 raise ValueError("points: offsets must be strictly increasing")
-            if self.signal or self.base_point_w is not None or self.regulation_capacity_w is not None:
-                raise ValueError("a points schedule carries no signal, base_point_w or "
-                                 "regulation_capacity_w")
+            if (
+                self.signal
+                or self.base_point_w is not None
+                or self.regulation_capacity_w is not None
+            ):
+                raise ValueError(
+                    "a points schedule carries no signal, base_point_w or regulation_capacity_w"
+                )
         elif self.kind == "regulation":
             if not self.signal:
                 raise ValueError("signal must hold at least one value")
@@ -498,7 +512,9 @@ class WindField(Message):
     dy_m: Annotated[float, Field(gt=0.0)]
     nx: Annotated[int, Field(ge=1)]
     ny: Annotated[int, Field(ge=1)]
-    speed_m_s_f32: Annotated[str, StringConstraints(max_length=4 * MAX_WIND_FIELD_CELLS * 4 // 3 + 4)]
+    speed_m_s_f32: Annotated[
+        str, StringConstraints(max_length=4 * MAX_WIND_FIELD_CELLS * 4 // 3 + 4)
+    ]
     wind_direction_deg: float
     turbine_ids: tuple[Id, ...]
     turbine_x_m: tuple[float, ...]
@@ -515,30 +531,49 @@ class WindField(Message):
         except ValueError:
             raise ValueError("speed_m_s_f32 is not valid base64") from None
         if len(raw) != 4 * self.nx * self.ny:
-            raise ValueError(f"speed_m_s_f32 holds {len(raw)} bytes, nx * ny float32 are "
-                             f"{4 * self.nx * self.ny}")
+            raise ValueError(
+                f"speed_m_s_f32 holds {len(raw)} bytes, nx * ny float32 are {4 * self.nx * self.ny}"
+            )
         speed = np.frombuffer(raw, dtype="<f4")
         if not np.all(np.isfinite(speed)) or np.any(speed < 0.0):
             raise ValueError("speed_m_s_f32: every speed must be finite and >= 0")
         return self
 
     @classmethod
-    def from_grid(cls, *, farm_id: str, tick: int, time_s: float, x_m, y_m, speed_m_s,
-                  wind_direction_deg: float, turbine_ids, turbine_x_m, turbine_y_m) -> WindField:
+    def from_grid(
+        cls,
+        *,
+        farm_id: str,
+        tick: int,
+        time_s: float,
+        x_m,
+        y_m,
+        speed_m_s,
+        wind_direction_deg: float,
+        turbine_ids,
+        turbine_x_m,
+        turbine_y_m,
+    ) -> WindField:
         """A message from the grid's axes ``x_m`` (nx,) and ``y_m`` (ny,), evenly spaced, and
         the speeds ``speed_m_s`` (ny, nx), e.g. ``plant.wind_field(*np.meshgrid(x_m, y_m))``."""
         x = np.asarray(x_m, dtype=float).reshape(-1)
         y = np.asarray(y_m, dtype=float).reshape(-1)
         speed = np.asarray(speed_m_s, dtype=float)
         if speed.shape != (y.size, x.size):
-            raise ValueError(f"speed_m_s must have shape (len(y_m), len(x_m)) = "
-                             f"{(y.size, x.size)}, got {speed.shape}")
+            raise ValueError(
+                f"speed_m_s must have shape (len(y_m), len(x_m)) = "
+                f"{(y.size, x.size)}, got {speed.shape}"
+            )
         return cls(
-            farm_id=farm_id, tick=tick, time_s=time_s,
-            x0_m=float(x[0]), y0_m=float(y[0]),
+            farm_id=farm_id,
+            tick=tick,
+            time_s=time_s,
+            x0_m=float(x[0]),
+            y0_m=float(y[0]),
             dx_m=float(x[1] - x[0]) if x.size > 1 else 1.0,
             dy_m=float(y[1] - y[0]) if y.size > 1 else 1.0,
-            nx=int(x.size), ny=int(y.size),
+            nx=int(x.size),
+            ny=int(y.size),
             speed_m_s_f32=base64.b64encode(speed.astype("<f4").tobytes()).decode("ascii"),
             wind_direction_deg=float(wind_direction_deg),
             turbine_ids=tuple(turbine_ids),
@@ -826,7 +861,9 @@ def _is_json_error(error: ValidationError) -> bool:
 
 def _short_errors(error: ValidationError, limit: int = 3) -> str:
     items = error.errors(include_url=False, include_input=False)
-    parts = [f"{'.'.join(str(p) for p in item['loc']) or '<root>'}: {item['msg']}" for item in items]
+    parts = [
+        f"{'.'.join(str(p) for p in item['loc']) or '<root>'}: {item['msg']}" for item in items
+    ]
     extra = f"; +{len(parts) - limit} more" if len(parts) > limit else ""
     return "; ".join(parts[:limit]) + extra
 
@@ -834,5 +871,3 @@ def _short_errors(error: ValidationError, limit: int = 3) -> str:
 def message_types_by_name() -> dict[str, type[Message]]:
     """``{"SensorReading": SensorReading, ...}`` for tools that name a message type."""
     return {cls.__name__: cls for cls in MESSAGE_TYPES}
-
-

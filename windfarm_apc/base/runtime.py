@@ -92,12 +92,16 @@ class FarmNodeSettings(ServiceSettings):
         "service of a farm must load the same one",
     )
     duration: float | None = Field(
-        None, gt=0.0, allow_inf_nan=False,
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
         description="override the scenario's duration [s] (lockstep: the run's length)",
     )
     seed: int | None = Field(None, ge=0, description="override the scenario's turbulence seed")
     dt_s: float | None = Field(
-        None, gt=0.0, allow_inf_nan=False,
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
         description="override the scenario's time step [s] (give every service the same)",
     )
     clock: Literal["lockstep", "realtime"] = Field(
@@ -106,7 +110,9 @@ class FarmNodeSettings(ServiceSettings):
         "realtime: the plant steps every dt of wall time",
     )
     lockstep_timeout_s: float = Field(
-        DEFAULT_LOCKSTEP_TIMEOUT_S, gt=0.0, allow_inf_nan=False,
+        DEFAULT_LOCKSTEP_TIMEOUT_S,
+        gt=0.0,
+        allow_inf_nan=False,
         description="lockstep: fail, naming who did not answer, after waiting this long",
     )
 
@@ -125,7 +131,9 @@ class FarmNodeSettings(ServiceSettings):
                 f"{'.'.join(str(p) for p in item['loc']) or 'scenario'}: {item['msg']}"
                 for item in error.errors(include_url=False)
             )
-            raise ValueError(f"duration / seed / dt_s do not fit the scenario: {problems}") from None
+            raise ValueError(
+                f"duration / seed / dt_s do not fit the scenario: {problems}"
+            ) from None
         return self
 
 
@@ -162,8 +170,9 @@ class LockstepTimeout(RuntimeError):
         )
 
 
-def participant_names(farm_id: str, turbine_ids: Iterable[str], *, farm_controller: bool = True,
-                      plant: bool = False) -> dict[str, str]:
+def participant_names(
+    farm_id: str, turbine_ids: Iterable[str], *, farm_controller: bool = True, plant: bool = False
+) -> dict[str, str]:
     """Liveliness key -> the name a timeout message uses ("turbine T2", "farm controller")."""
     names = {protocol.alive_turbine_key(farm_id, t): f"turbine {t}" for t in turbine_ids}
     if farm_controller:
@@ -173,8 +182,9 @@ def participant_names(farm_id: str, turbine_ids: Iterable[str], *, farm_controll
     return names
 
 
-def wait_for_participants(tracker, names: Mapping[str, str], timeout_s: float,
-                          stop: threading.Event) -> list[str]:
+def wait_for_participants(
+    tracker, names: Mapping[str, str], timeout_s: float, stop: threading.Event
+) -> list[str]:
     """Wait until every key of ``names`` is alive; the names of those still missing."""
     tracker.wait_until(lambda alive: set(names) <= alive, timeout_s, stop)
     alive = tracker.alive()
@@ -195,10 +205,18 @@ class LockstepWait:
         self.plant_alive = plant_alive
         self._plant_seen = False
 
-    def until(self, done: Callable[[], bool], take: Callable[[Any], None], *, what: str,
-              missing: Callable[[], list[str]], resend: Callable[[], None] = lambda: None,
-              tick: int | None = None, wait_s: float | None = None,
-              check: Callable[[], None] | None = None) -> bool:
+    def until(
+        self,
+        done: Callable[[], bool],
+        take: Callable[[Any], None],
+        *,
+        what: str,
+        missing: Callable[[], list[str]],
+        resend: Callable[[], None] = lambda: None,
+        tick: int | None = None,
+        wait_s: float | None = None,
+        check: Callable[[], None] | None = None,
+    ) -> bool:
         """Wait until ``done()``: each message received goes to ``take``; ``check`` (if given)
         may raise after each; ``resend`` runs every ``RESEND_INTERVAL_S``. False if the
         service was asked to stop; LockstepTimeout (``what``, ``missing()``) after ``wait_s``
@@ -299,8 +317,12 @@ class FarmServiceLoops:
     summary: Callable[[], dict] = dict
 
 
-def run_farm_service(role: str, settings: FarmNodeSettings, stop: threading.Event,
-                     start: Callable[[Bus, Scenario, str], FarmServiceLoops]) -> int:
+def run_farm_service(
+    role: str,
+    settings: FarmNodeSettings,
+    stop: threading.Event,
+    start: Callable[[Bus, Scenario, str], FarmServiceLoops],
+) -> int:
     """The life of a farm service (plant, turbine agent, farm controller), the same for each:
     its scenario and bus; ``start(bus, scenario, farm_id)`` subscribes, builds the node and
     declares the publishers; then the liveliness token, the heap frozen, the ``ready`` event,
@@ -312,21 +334,40 @@ def run_farm_service(role: str, settings: FarmNodeSettings, stop: threading.Even
         loops = start(bus, scenario, farm_id)
         bus.declare_token(loops.token_key)
         freeze_heap()  # start-up done: no full collection stalls the loop
-        emit("ready", role=role, farm_id=farm_id, clock=settings.clock, pid=os.getpid(),
-             **loops.identity, **loops.ready)
+        emit(
+            "ready",
+            role=role,
+            farm_id=farm_id,
+            clock=settings.clock,
+            pid=os.getpid(),
+            **loops.identity,
+            **loops.ready,
+        )
         loop = loops.lockstep if settings.clock == "lockstep" else loops.realtime
         code = 0
         try:
             stats = loop(stop)
         except LockstepTimeout as error:
             logger.error("%s", error)
-            emit("failed", reason=str(error), missing=error.missing, **loops.identity,
-                 **loops.progress())
+            emit(
+                "failed",
+                reason=str(error),
+                missing=error.missing,
+                **loops.identity,
+                **loops.progress(),
+            )
             stats, code = loops.progress(), 1
-        stats.update(clock=settings.clock, **loops.summary(), decoder=bus.decoder.counts(),
-                     queue_overflows=bus.n_queue_overflows)
-    logger.info("%s finished: %s", role.replace("_", " "),
-                {k: v for k, v in stats.items() if k != "decoder"})
+        stats.update(
+            clock=settings.clock,
+            **loops.summary(),
+            decoder=bus.decoder.counts(),
+            queue_overflows=bus.n_queue_overflows,
+        )
+    logger.info(
+        "%s finished: %s",
+        role.replace("_", " "),
+        {k: v for k, v in stats.items() if k != "decoder"},
+    )
     emit("finished", **loops.identity, **stats)
     return code
 
@@ -362,8 +403,12 @@ def _log_slow_collection(phase: str, info: dict) -> None:
         return
     took_s = time.perf_counter() - _collection_started_s
     if took_s > SLOW_COLLECTION_S:
-        logger.warning("garbage collection of generation %d took %.1f ms (%d collected)",
-                       info.get("generation", -1), took_s * 1e3, info.get("collected", 0))
+        logger.warning(
+            "garbage collection of generation %d took %.1f ms (%d collected)",
+            info.get("generation", -1),
+            took_s * 1e3,
+            info.get("collected", 0),
+        )
 
 
 # ---------------------------------------------------------------------------- shutdown

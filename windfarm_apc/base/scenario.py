@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 import yaml
@@ -46,7 +46,9 @@ class PlantSettings(_Strict):
     wake_preset: Literal["floris", "study"] = "study"
     # Wake advection speed as a fraction of the free-stream speed (FLORIDyn's c_adv).
     wake_advection_factor: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
-    max_pitch_rate_deg_s: Annotated[float, Field(gt=0.0, le=20.0)] = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S
+    max_pitch_rate_deg_s: Annotated[float, Field(gt=0.0, le=20.0)] = (
+        dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S
+    )
 
 
 class TurbineControllerSettings(_Strict):
@@ -97,7 +99,7 @@ class RegulationReference(_Strict):
 
 
 Reference = Annotated[
-    Union[ConstantReference, StepsReference, RegulationReference], Field(discriminator="kind")
+    ConstantReference | StepsReference | RegulationReference, Field(discriminator="kind")
 ]
 
 
@@ -160,20 +162,28 @@ class SetpointEvent(_TimedEvent):
 
     def command(self, farm_id: str, tick: int, dt_s: float, command_id: str) -> SetpointCommand:
         """The ``SetpointCommand`` this event sends at ``tick``."""
+
         def w(value_mw):
             return None if value_mw is None else value_mw * 1e6
 
         return SetpointCommand(
-            farm_id=farm_id, tick=tick, time_s=tick * dt_s, command_id=command_id,
-            source="scenario", function=self.function, action=self.action,
-            power_w=w(self.power_mw), delta_w=w(self.delta_mw),
-            ramp_w_per_s=w(self.ramp_mw_per_s), ramp_up_w_per_s=w(self.ramp_up_mw_per_s),
-            ramp_down_w_per_s=w(self.ramp_down_mw_per_s))
+            farm_id=farm_id,
+            tick=tick,
+            time_s=tick * dt_s,
+            command_id=command_id,
+            source="scenario",
+            function=self.function,
+            action=self.action,
+            power_w=w(self.power_mw),
+            delta_w=w(self.delta_mw),
+            ramp_w_per_s=w(self.ramp_mw_per_s),
+            ramp_up_w_per_s=w(self.ramp_up_mw_per_s),
+            ramp_down_w_per_s=w(self.ramp_down_mw_per_s),
+        )
 
 
 ScenarioEvent = Annotated[
-    Union[AgentLostEvent, LinkCutEvent, StatusFrozenEvent, SetpointEvent],
-    Field(discriminator="kind")
+    AgentLostEvent | LinkCutEvent | StatusFrozenEvent | SetpointEvent, Field(discriminator="kind")
 ]
 
 
@@ -220,14 +230,17 @@ class Scenario(_Strict):
         for k, event in enumerate(self.events):
             where = f"events.{k} ({event.kind})"
             if event.at_s >= self.duration_s:
-                raise ValueError(f"{where}: at_s {event.at_s} is not before the end of the run "
-                                 f"({self.duration_s} s)")
+                raise ValueError(
+                    f"{where}: at_s {event.at_s} is not before the end of the run "
+                    f"({self.duration_s} s)"
+                )
             if isinstance(event, (AgentLostEvent, LinkCutEvent, StatusFrozenEvent)):
                 if event.turbine not in ids:
                     raise ValueError(f"{where}: no turbine {event.turbine!r} (turbines: {ids})")
                 if event.until_s is not None and event.until_s <= event.at_s:
-                    raise ValueError(f"{where}: until_s ({event.until_s}) must be after at_s "
-                                     f"({event.at_s})")
+                    raise ValueError(
+                        f"{where}: until_s ({event.until_s}) must be after at_s ({event.at_s})"
+                    )
         return self
 
     @property
@@ -248,7 +261,9 @@ class Scenario(_Strict):
             return tuple(self.farm_controller.alpha)
         return tuple([1.0 / self.n_turbines] * self.n_turbines)
 
-    def with_overrides(self, *, duration_s: float | None = None, seed: int | None = None) -> "Scenario":
+    def with_overrides(
+        self, *, duration_s: float | None = None, seed: int | None = None
+    ) -> Scenario:
         """A copy with command-line overrides applied and validated again."""
         data = self.model_dump()
         if duration_s is not None:
@@ -259,8 +274,9 @@ class Scenario(_Strict):
         return Scenario.model_validate(data)
 
 
-def reference_w(reference: ConstantReference | StepsReference | RegulationReference,
-                time_s: np.ndarray) -> np.ndarray:
+def reference_w(
+    reference: ConstantReference | StepsReference | RegulationReference, time_s: np.ndarray
+) -> np.ndarray:
     """The farm reference [W] at the given simulated times."""
     time_s = np.asarray(time_s, dtype=float)
     if isinstance(reference, ConstantReference):

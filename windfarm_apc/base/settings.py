@@ -50,11 +50,24 @@ MIN_API_TOKEN_CHARS = 24
 def check_api_token(token: str) -> str:
     """``token`` if it is long enough, else ValueError saying why (never the token itself)."""
     if len(token) < MIN_API_TOKEN_CHARS:
-        raise ValueError(f"the API token has {len(token)} characters; at least "
-                         f"{MIN_API_TOKEN_CHARS} are needed")
+        raise ValueError(
+            f"the API token has {len(token)} characters; at least {MIN_API_TOKEN_CHARS} are needed"
+        )
     return token
+
+
 # Link protocols a Zenoh endpoint may name (<protocol>/<address>[?metadata][#config]).
-ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+ZENOH_PROTOCOLS = (
+    "tcp",
+    "udp",
+    "tls",
+    "quic",
+    "ws",
+    "unixsock-stream",
+    "unixpipe",
+    "serial",
+    "vsock",
+)
 
 S = TypeVar("S", bound="ServiceSettings")
 
@@ -97,7 +110,9 @@ def _upper(value: Any) -> Any:
     return value.upper() if isinstance(value, str) else value
 
 
-Endpoints = Annotated[list[str], NoDecode, BeforeValidator(_split_endpoints), AfterValidator(_check_endpoints)]
+Endpoints = Annotated[
+    list[str], NoDecode, BeforeValidator(_split_endpoints), AfterValidator(_check_endpoints)
+]
 
 
 class ServiceSettings(BaseSettings):
@@ -141,9 +156,9 @@ class ServiceSettings(BaseSettings):
         "up to 4 times as long; Zenoh's connect/retry); None: Zenoh's default (1000)",
     )
     dt_s: float = Field(0.1, gt=0.0, allow_inf_nan=False, description="control time step")
-    log_level: Annotated[
-        Literal["DEBUG", "INFO", "WARNING", "ERROR"], BeforeValidator(_upper)
-    ] = Field("INFO", description="log level")
+    log_level: Annotated[Literal["DEBUG", "INFO", "WARNING", "ERROR"], BeforeValidator(_upper)] = (
+        Field("INFO", description="log level")
+    )
 
     def zenoh_config(self, **overrides: Any):
         """The Zenoh config of this service (see ``windfarm_apc.base.zenoh_config.zenoh_config``).
@@ -242,7 +257,11 @@ def build_parser(
     )
     for name, field in cls.model_fields.items():
         annotation = field.annotation
-        default = "required" if field.is_required() else f"default: {field.get_default(call_default_factory=True)!r}"
+        default = (
+            "required"
+            if field.is_required()
+            else f"default: {field.get_default(call_default_factory=True)!r}"
+        )
         help_text = f"{field.description or name} ({default}; env {_env_name(cls, name)})"
         kwargs: dict[str, Any] = {"dest": name, "default": argparse.SUPPRESS, "help": help_text}
         if _is_bool(annotation):
@@ -252,7 +271,11 @@ def build_parser(
             kwargs["metavar"] = name.split("_")[-1].upper()
         else:
             choices = _choices(annotation)
-            kwargs["metavar"] = "{" + ",".join(str(c) for c in choices) + "}" if choices else name.split("_")[-1].upper()
+            kwargs["metavar"] = (
+                "{" + ",".join(str(c) for c in choices) + "}"
+                if choices
+                else name.split("_")[-1].upper()
+            )
         parser.add_argument(_flag(name), **kwargs)
     return parser
 
@@ -264,9 +287,13 @@ def _format_errors(cls: type[ServiceSettings], error: ValidationError) -> str:
         where = f"{_flag(name)} / {_env_name(cls, name)}" if name in cls.model_fields else name
         field = cls.model_fields.get(name)
         secret = field is not None and "SecretStr" in str(field.annotation)
-        given = ("" if item.get("type") == "missing"
-                 else " (the value is not shown: it is a secret)" if secret
-                 else f" (got {item['input']!r})")
+        given = (
+            ""
+            if item.get("type") == "missing"
+            else " (the value is not shown: it is a secret)"
+            if secret
+            else f" (got {item['input']!r})"
+        )
         lines.append(f"{name} ({where}): {item['msg']}{given}")
     return "invalid settings: " + "; ".join(lines)
 
@@ -288,7 +315,9 @@ def settings_from_args(
     values: dict[str, Any] = {}
     for name, value in vars(args).items():
         if isinstance(value, list):  # repeated flags, each possibly comma-separated
-            value = [part.strip() for item in value for part in str(item).split(",") if part.strip()]
+            value = [
+                part.strip() for item in value for part in str(item).split(",") if part.strip()
+            ]
         values[name] = value
     try:
         return cls(**values)

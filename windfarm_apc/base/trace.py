@@ -42,21 +42,75 @@ TRACE_SCHEMA = pa.schema(
 COLUMNS = TRACE_SCHEMA.names
 
 
-def turbine_row(tick: int, time_s: float, turbine_id: str, *, p_dem_w: float, p_gen_w: float,
-                saturated: bool, mode: str, pitch_deg: float, rotor_speed_rad_s: float,
-                rotor_wind_speed_m_s: float, generator_torque_n_m: float, thrust_n: float,
-                available_power_w: float) -> tuple:
-    return (tick, time_s, turbine_id, p_dem_w, p_gen_w, saturated, mode, pitch_deg,
-            rotor_speed_rad_s, rotor_wind_speed_m_s, generator_torque_n_m, thrust_n,
-            available_power_w, None, None, None, None)
+def turbine_row(
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    *,
+    p_dem_w: float,
+    p_gen_w: float,
+    saturated: bool,
+    mode: str,
+    pitch_deg: float,
+    rotor_speed_rad_s: float,
+    rotor_wind_speed_m_s: float,
+    generator_torque_n_m: float,
+    thrust_n: float,
+    available_power_w: float,
+) -> tuple:
+    return (
+        tick,
+        time_s,
+        turbine_id,
+        p_dem_w,
+        p_gen_w,
+        saturated,
+        mode,
+        pitch_deg,
+        rotor_speed_rad_s,
+        rotor_wind_speed_m_s,
+        generator_torque_n_m,
+        thrust_n,
+        available_power_w,
+        None,
+        None,
+        None,
+        None,
+    )
 
 
-def farm_row(tick: int, time_s: float, *, reference_w: float, total_p_dem_w: float,
-             total_p_gen_w: float, total_available_power_w: float, total_thrust_n: float,
-             error_w: float, integrator_w: float, n_saturated: int) -> tuple:
-    return (tick, time_s, FARM_ROW_ID, total_p_dem_w, total_p_gen_w, None, None, None, None,
-            None, None, total_thrust_n, total_available_power_w, reference_w, error_w,
-            integrator_w, n_saturated)
+def farm_row(
+    tick: int,
+    time_s: float,
+    *,
+    reference_w: float,
+    total_p_dem_w: float,
+    total_p_gen_w: float,
+    total_available_power_w: float,
+    total_thrust_n: float,
+    error_w: float,
+    integrator_w: float,
+    n_saturated: int,
+) -> tuple:
+    return (
+        tick,
+        time_s,
+        FARM_ROW_ID,
+        total_p_dem_w,
+        total_p_gen_w,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        total_thrust_n,
+        total_available_power_w,
+        reference_w,
+        error_w,
+        integrator_w,
+        n_saturated,
+    )
 
 
 class TraceBuffer:
@@ -83,8 +137,9 @@ def sort_trace(table: pa.Table) -> pa.Table:
     """Canonical order: by tick, farm row first, then turbines by id."""
     is_turbine = pc.not_equal(table["turbine_id"], FARM_ROW_ID)
     table = table.append_column("_is_turbine", is_turbine)
-    table = table.sort_by([("tick", "ascending"), ("_is_turbine", "ascending"),
-                           ("turbine_id", "ascending")])
+    table = table.sort_by(
+        [("tick", "ascending"), ("_is_turbine", "ascending"), ("turbine_id", "ascending")]
+    )
     return table.drop_columns(["_is_turbine"])
 
 

@@ -220,8 +220,11 @@ class ControllerParams:
             "generator_speed_filter_corner_rad_s",
         ):
             _require_positive(name, getattr(self, name))
-        for name in ("max_torque_rate_n_m_s", "max_pitch_rate_deg_s",
-                     "pitch_schedule_filter_corner_rad_s"):
+        for name in (
+            "max_torque_rate_n_m_s",
+            "max_pitch_rate_deg_s",
+            "pitch_schedule_filter_corner_rad_s",
+        ):
             if getattr(self, name) is not None:
                 _require_positive(name, getattr(self, name))
         eta = _require_finite("generator_efficiency", self.generator_efficiency)
@@ -247,7 +250,8 @@ class ControllerParams:
         if not math.isclose(self.torque_law.rated_mechanical_power_w, mechanical_w, rel_tol=1e-12):
             raise ValueError(
                 "torque_law.rated_mechanical_power_w must be rated_power_w / generator_efficiency "
-                f"= {mechanical_w:.6g} W, got {self.torque_law.rated_mechanical_power_w:.6g} W")
+                f"= {mechanical_w:.6g} W, got {self.torque_law.rated_mechanical_power_w:.6g} W"
+            )
 
 
 @dataclass(frozen=True)
@@ -389,8 +393,9 @@ class PowerTrackingController:
     ) -> None:
         """Start bumplessly from an operating point (e.g. the greedy steady state)."""
         speed = measurements.generator_speed_rad_s
-        pitch = min(max(measurements.pitch_deg, self.params.fine_pitch_deg),
-                    self.params.max_pitch_deg)
+        pitch = min(
+            max(measurements.pitch_deg, self.params.fine_pitch_deg), self.params.max_pitch_deg
+        )
         if generator_torque_n_m is None:
             generator_torque_n_m, _ = self.torque_law.torque_n_m(speed)
         self._speed_filtered_rad_s = speed
@@ -404,14 +409,27 @@ class PowerTrackingController:
     def snapshot(self) -> tuple:
         """The controller's state, for ``restore``: a step can be redone with another demand
         (the real-time agent re-steps a tick when the farm's demand of that tick arrives)."""
-        return (self._initialised, self.saturated, self._speed_filtered_rad_s,
-                self._pitch_filtered_deg, self._i_term_deg, self._last_pitch_deg,
-                self._last_torque_n_m)
+        return (
+            self._initialised,
+            self.saturated,
+            self._speed_filtered_rad_s,
+            self._pitch_filtered_deg,
+            self._i_term_deg,
+            self._last_pitch_deg,
+            self._last_torque_n_m,
+        )
 
     def restore(self, state: tuple) -> None:
         """Put back a state taken by ``snapshot``."""
-        (self._initialised, self.saturated, self._speed_filtered_rad_s, self._pitch_filtered_deg,
-         self._i_term_deg, self._last_pitch_deg, self._last_torque_n_m) = state
+        (
+            self._initialised,
+            self.saturated,
+            self._speed_filtered_rad_s,
+            self._pitch_filtered_deg,
+            self._i_term_deg,
+            self._last_pitch_deg,
+            self._last_torque_n_m,
+        ) = state
 
     # --- the control step ---
 
@@ -472,13 +490,16 @@ class PowerTrackingController:
         torque = min(max(torque, 0.0), p.torque_law.max_generator_torque_n_m)
         if p.max_torque_rate_n_m_s is not None:
             step_n_m = p.max_torque_rate_n_m_s * dt_s
-            torque = min(max(torque, self._last_torque_n_m - step_n_m),
-                         self._last_torque_n_m + step_n_m)
+            torque = min(
+                max(torque, self._last_torque_n_m - step_n_m), self._last_torque_n_m + step_n_m
+            )
 
         # pitch PI on the filtered rotor-speed error
-        pi_ref = (self.rated_rotor_speed_rad_s if self.saturated
-                  else min(rotor_ref * (1.0 + p.speed_reference_margin),
-                           self.rated_rotor_speed_rad_s))
+        pi_ref = (
+            self.rated_rotor_speed_rad_s
+            if self.saturated
+            else min(rotor_ref * (1.0 + p.speed_reference_margin), self.rated_rotor_speed_rad_s)
+        )
         error = self._speed_filtered_rad_s / p.gearbox_ratio - pi_ref
         kp, ki = self.pitch_gains(self._pitch_filtered_deg)
         p_term = math.degrees(kp * error)
@@ -489,8 +510,9 @@ class PowerTrackingController:
         pitch = min(max(p_term + self._i_term_deg, p.fine_pitch_deg), p.max_pitch_deg)
         if p.max_pitch_rate_deg_s is not None:
             step_deg = p.max_pitch_rate_deg_s * dt_s
-            pitch = min(max(pitch, self._last_pitch_deg - step_deg),
-                        self._last_pitch_deg + step_deg)
+            pitch = min(
+                max(pitch, self._last_pitch_deg - step_deg), self._last_pitch_deg + step_deg
+            )
 
         self._last_torque_n_m = torque
         self._last_pitch_deg = pitch

@@ -65,7 +65,9 @@ def zenoh_config(
         try:
             config = zenoh.Config.from_file(str(path))
         except zenoh.ZError as error:
-            raise ValueError(f"config_file {str(path)!r} is not a valid Zenoh config: {error}") from None
+            raise ValueError(
+                f"config_file {str(path)!r} is not a valid Zenoh config: {error}"
+            ) from None
     else:
         config = zenoh.Config()
     if mode is not None:
@@ -87,9 +89,15 @@ def zenoh_config(
     if reconnect_ms is not None:
         if not (isinstance(reconnect_ms, int) and reconnect_ms >= 10):
             raise ValueError(f"reconnect_ms must be an int >= 10, got {reconnect_ms!r}")
-        _insert(config, "connect/retry", {"period_init_ms": reconnect_ms,
-                                          "period_max_ms": 4 * reconnect_ms,
-                                          "period_increase_factor": 2.0})
+        _insert(
+            config,
+            "connect/retry",
+            {
+                "period_init_ms": reconnect_ms,
+                "period_max_ms": 4 * reconnect_ms,
+                "period_increase_factor": 2.0,
+            },
+        )
     if multicast_scouting is not None:
         _insert(config, "scouting/multicast/enabled", bool(multicast_scouting))
     for key, value in (extra_json5 or {}).items():

@@ -92,7 +92,11 @@ def run_ping(settings: PingSettings, stop: threading.Event) -> int:
             if stop.is_set():
                 return 1
             sent_s = time.perf_counter()
-            bus.publish(TurbineDemand(farm_id=farm_id, tick=tick, time_s=0.0, turbine_id=turbine_id, p_dem_w=1e6))
+            bus.publish(
+                TurbineDemand(
+                    farm_id=farm_id, tick=tick, time_s=0.0, turbine_id=turbine_id, p_dem_w=1e6
+                )
+            )
             deadline = sent_s + settings.timeout_s
             while True:
                 reply = bus.receive(timeout_s=max(0.0, deadline - time.perf_counter()))
@@ -150,11 +154,17 @@ def router_main(argv: Sequence[str], prog: str = "windfarm-apc router") -> int:
         prog=prog,
         description="Run a Zenoh router in this Python process until SIGINT/SIGTERM.",
     )
-    parser.add_argument("--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument(
+        "--listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)"
+    )
     parser.add_argument("--config-file", help="Zenoh JSON5 config file for the router")
-    parser.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS,
-                        help="link lease the router announces (transport/link/tx/lease): its "
-                        f"clients notice it is gone after this long (default {DEFAULT_LEASE_MS})")
+    parser.add_argument(
+        "--lease-ms",
+        type=int,
+        default=DEFAULT_LEASE_MS,
+        help="link lease the router announces (transport/link/tx/lease): its "
+        f"clients notice it is gone after this long (default {DEFAULT_LEASE_MS})",
+    )
     args = parser.parse_args(argv)
     listen = args.listen or ([] if args.config_file else ["tcp/127.0.0.1:7447"])
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(levelname)s %(message)s")
@@ -183,7 +193,9 @@ def main(argv: Sequence[str], prog: str = "windfarm-apc bus") -> int:
     usage = f"usage: {prog} {{demo,ping,alive}} [--help]"
     if not args or args[0] in ("-h", "--help"):
         print(usage)
-        print("  demo    echo service: answers demands with statuses (shutdown and hostile-payload tests)")
+        print(
+            "  demo    echo service: answers demands with statuses (shutdown and hostile-payload tests)"
+        )
         print("  ping    measure the round-trip latency to a demo service through the router")
         print("  alive   health check: is a service's liveliness token seen")
         return 0 if args else 2

@@ -108,8 +108,15 @@ class FarmStatus:
 class FarmWatch:
     """A pull-mode subscriber of the farm's state (and, in real time, of its loop)."""
 
-    def __init__(self, endpoint: str, farm_id: str, turbine_ids: Sequence[str], *,
-                 dt_s: float, realtime: bool) -> None:
+    def __init__(
+        self,
+        endpoint: str,
+        farm_id: str,
+        turbine_ids: Sequence[str],
+        *,
+        dt_s: float,
+        realtime: bool,
+    ) -> None:
         self.endpoint = endpoint
         self.farm_id = farm_id
         self.turbine_ids = list(turbine_ids)
@@ -155,17 +162,22 @@ class FarmWatch:
             elif isinstance(message, SensorReading):
                 self.latency.add_reading(message.tick, message.sent_wall_time_s)
             elif isinstance(message, ActuatorCommand):
-                self.latency.add_command(message.tick, message.turbine_id,
-                                         message.sent_wall_time_s)
+                self.latency.add_command(message.tick, message.turbine_id, message.sent_wall_time_s)
 
     def status(self, deadline_misses: int | None, misses_capped: bool = False) -> FarmStatus:
         state = self.state
         latency = self.latency.summary_ms() if self.realtime else None
         if state is None:
-            return FarmStatus(deadline_misses=deadline_misses, misses_capped=misses_capped,
-                              latency_ms=latency)
+            return FarmStatus(
+                deadline_misses=deadline_misses, misses_capped=misses_capped, latency_ms=latency
+            )
         return FarmStatus(
-            time_s=state.time_s, reference_mw=state.reference_w / 1e6,
-            power_mw=state.total_power_w / 1e6, n_saturated=state.n_saturated,
+            time_s=state.time_s,
+            reference_mw=state.reference_w / 1e6,
+            power_mw=state.total_power_w / 1e6,
+            n_saturated=state.n_saturated,
             n_turbines=len(state.turbines) or len(self.turbine_ids),
-            deadline_misses=deadline_misses, misses_capped=misses_capped, latency_ms=latency)
+            deadline_misses=deadline_misses,
+            misses_capped=misses_capped,
+            latency_ms=latency,
+        )

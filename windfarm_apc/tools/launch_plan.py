@@ -67,9 +67,16 @@ class LaunchPlan:
     farm_controller_args: tuple[str, ...] = ()
 
     def common_args(self) -> list[str]:
-        args = ["--scenario", self.scenario, "--clock", self.clock,
-                "--zenoh-connect", self.connect,
-                "--lockstep-timeout-s", repr(float(self.lockstep_timeout_s))]
+        args = [
+            "--scenario",
+            self.scenario,
+            "--clock",
+            self.clock,
+            "--zenoh-connect",
+            self.connect,
+            "--lockstep-timeout-s",
+            repr(float(self.lockstep_timeout_s)),
+        ]
         if self.farm_id is not None:
             args += ["--farm-id", self.farm_id]
         if self.log_level is not None:
@@ -83,23 +90,39 @@ def plant_specs(plan: LaunchPlan) -> list[ChildSpec]:
 
 def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
     return [
-        ChildSpec(f"turbine-{t}", "windfarm_apc_services.turbine_agent",
-                  tuple(plan.common_args() + ["--turbine-id", t]))
+        ChildSpec(
+            f"turbine-{t}",
+            "windfarm_apc_services.turbine_agent",
+            tuple(plan.common_args() + ["--turbine-id", t]),
+        )
         for t in plan.turbine_ids
     ]
 
 
 def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
-    return [ChildSpec("farm-controller", "windfarm_apc_services.farm_controller",
-                      tuple(plan.common_args() + list(plan.farm_controller_args)))]
+    return [
+        ChildSpec(
+            "farm-controller",
+            "windfarm_apc_services.farm_controller",
+            tuple(plan.common_args() + list(plan.farm_controller_args)),
+        )
+    ]
 
 
 def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
     """The TSO API, in real time (a lockstep run ends; the API would not)."""
     if plan.api_port is None or plan.clock != "realtime":
         return []
-    args = ["--scenario", plan.scenario, "--zenoh-connect", plan.connect,
-            "--api-host", plan.api_host, "--api-port", str(plan.api_port)]
+    args = [
+        "--scenario",
+        plan.scenario,
+        "--zenoh-connect",
+        plan.connect,
+        "--api-host",
+        plan.api_host,
+        "--api-port",
+        str(plan.api_port),
+    ]
     if plan.farm_id is not None:
         args += ["--farm-id", plan.farm_id]
     if plan.log_level is not None:
@@ -118,7 +141,11 @@ def telemetry_specs(plan: LaunchPlan) -> list[ChildSpec]:
         args += ["--log-level", plan.log_level]
     if plan.clock == "lockstep":
         args += ["--stop-when-plant-leaves"]  # the run ends: finish the trace and exit
-    return [ChildSpec("telemetry", "windfarm_apc_services.telemetry", tuple(args + list(plan.telemetry_args)))]
+    return [
+        ChildSpec(
+            "telemetry", "windfarm_apc_services.telemetry", tuple(args + list(plan.telemetry_args))
+        )
+    ]
 
 
 SpecBuilder = Callable[[LaunchPlan], list[ChildSpec]]
@@ -128,7 +155,9 @@ FARM_SERVICES: list[SpecBuilder] = [plant_specs, turbine_agent_specs, farm_contr
 SERVICES: list[SpecBuilder] = [*FARM_SERVICES, tso_api_specs, telemetry_specs]
 
 
-def farm_specs(plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES) -> list[ChildSpec]:
+def farm_specs(
+    plan: LaunchPlan, builders: Sequence[SpecBuilder] = FARM_SERVICES
+) -> list[ChildSpec]:
     return [spec for build in builders for spec in build(plan)]
 
 
@@ -150,9 +179,11 @@ def row_scenario(scenario: Scenario, n_turbines: int) -> Scenario:
     towards_rad = math.radians(270.0 - scenario.inflow.wind_direction_deg)
     spacing_m = ROW_SPACING_D * dtu10mw.ROTOR_DIAMETER_M
     data["turbines"] = [
-        {"id": f"T{i + 1}",
-         "x_m": round(first.x_m + i * spacing_m * math.cos(towards_rad), 6),
-         "y_m": round(first.y_m + i * spacing_m * math.sin(towards_rad), 6)}
+        {
+            "id": f"T{i + 1}",
+            "x_m": round(first.x_m + i * spacing_m * math.cos(towards_rad), 6),
+            "y_m": round(first.y_m + i * spacing_m * math.sin(towards_rad), 6),
+        }
         for i in range(n_turbines)
     ]
     alpha = data["farm_controller"].get("alpha")
@@ -240,8 +271,9 @@ def prepare_up(
     if log_format not in LOG_FORMATS:
         raise ValueError(f"log_format must be one of {LOG_FORMATS}, got {log_format!r}")
     if restart and clock == "lockstep":
-        raise ValueError("--restart works in real time only: a restarted service cannot rejoin "
-                         "a lockstep run")
+        raise ValueError(
+            "--restart works in real time only: a restarted service cannot rejoin a lockstep run"
+        )
     loaded = load_scenario(scenario)  # fail early, naming the file
     workdir = None
     scenario_arg = scenario
@@ -283,9 +315,18 @@ def prepare_up(
 
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "scenario.yaml").write_text(
-            scenario_yaml(apply_overrides(loaded, duration_s=duration_s, dt_s=dt_s)))
-        telemetry_args = ("--viewer", viewer_mode, "--run-dir", str(run_dir),
-                          "--web-port", str(web_port), "--grpc-port", str(grpc_port))
+            scenario_yaml(apply_overrides(loaded, duration_s=duration_s, dt_s=dt_s))
+        )
+        telemetry_args = (
+            "--viewer",
+            viewer_mode,
+            "--run-dir",
+            str(run_dir),
+            "--web-port",
+            str(web_port),
+            "--grpc-port",
+            str(grpc_port),
+        )
         if record is not None:
             record = Path(record).resolve()
             telemetry_args += ("--record", str(record))
@@ -307,15 +348,35 @@ def prepare_up(
     elif not telemetry:
         run_dir = None
     plan = LaunchPlan(
-        scenario=scenario_arg, clock=clock, connect=endpoint, turbine_ids=tuple(loaded.turbine_ids),
-        lockstep_timeout_s=lockstep_timeout_s, log_level=log_level, extra_args=tuple(extra),
-        api_host=api_host, api_port=api_port, api_token=api_token,
-        telemetry_args=telemetry_args, farm_controller_args=farm_controller_args,
+        scenario=scenario_arg,
+        clock=clock,
+        connect=endpoint,
+        turbine_ids=tuple(loaded.turbine_ids),
+        lockstep_timeout_s=lockstep_timeout_s,
+        log_level=log_level,
+        extra_args=tuple(extra),
+        api_host=api_host,
+        api_port=api_port,
+        api_token=api_token,
+        telemetry_args=telemetry_args,
+        farm_controller_args=farm_controller_args,
     )
     return UpSetup(
-        plan=plan, scenario=loaded, scenario_arg=scenario_arg, connect=connect,
-        router_listen=router_listen, lease_ms=lease_ms, dt_s=dt_s or loaded.plant.dt_s,
-        restart=restart, token_generated=token_generated, viewer=viewer_mode,
+        plan=plan,
+        scenario=loaded,
+        scenario_arg=scenario_arg,
+        connect=connect,
+        router_listen=router_listen,
+        lease_ms=lease_ms,
+        dt_s=dt_s or loaded.plant.dt_s,
+        restart=restart,
+        token_generated=token_generated,
+        viewer=viewer_mode,
         run_dir=Path(run_dir) if run_dir is not None else None,
-        record=Path(record) if record is not None else None, web_port=web_port,
-        grpc_port=grpc_port, log_format=log_format, log_dir=log_dir, workdir=workdir)
+        record=Path(record) if record is not None else None,
+        web_port=web_port,
+        grpc_port=grpc_port,
+        log_format=log_format,
+        log_dir=log_dir,
+        workdir=workdir,
+    )

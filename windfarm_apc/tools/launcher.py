@@ -87,8 +87,12 @@ def run_up(
             say_to = files.enter_context(open(setup.log_dir / "up.log", "a"))
         else:
             say_to = out
-        supervisor = Supervisor(farm_specs(setup.plan, SERVICES), restart=setup.restart,
-                                out=say_to, log_dir=setup.log_dir)
+        supervisor = Supervisor(
+            farm_specs(setup.plan, SERVICES),
+            restart=setup.restart,
+            out=say_to,
+            log_dir=setup.log_dir,
+        )
         if setup.log_format == "text":
             from windfarm_apc.tools.terminal import Terminal
 
@@ -110,8 +114,9 @@ def run_up(
                     runner.stop_event.wait(poll_s)
                 stop_reason = runner.stop_reason
                 if terminal is not None and stop_reason is not None:
-                    terminal.print(f"up: {stop_reason}: stopping {len(supervisor.running())} "
-                                   "services")
+                    terminal.print(
+                        f"up: {stop_reason}: stopping {len(supervisor.running())} services"
+                    )
         except ConnectionError as error:
             print(f"up: error: {error}", file=sys.stderr, flush=True)
             return 1
@@ -133,14 +138,18 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
     if setup.connect is None:
         router = stack.enter_context(run_router(setup.router_listen, lease_ms=setup.lease_ms))
         wait_for_endpoint(setup.router_listen, 10.0)
-        say(f"zenoh router embedded in this process (pid {os.getpid()}), "
-            f"listening on {setup.router_listen}, link lease {setup.lease_ms} ms")
+        say(
+            f"zenoh router embedded in this process (pid {os.getpid()}), "
+            f"listening on {setup.router_listen}, link lease {setup.lease_ms} ms"
+        )
     else:
         say(f"every service connects to the zenoh router at {setup.connect}")
     loaded = setup.scenario
-    say(f"scenario {loaded.name} ({setup.scenario_arg}): {loaded.n_turbines} turbines "
+    say(
+        f"scenario {loaded.name} ({setup.scenario_arg}): {loaded.n_turbines} turbines "
         f"{', '.join(loaded.turbine_ids)}, farm {loaded.farm_id}, clock {setup.plan.clock}, "
-        f"dt {setup.dt_s:g} s")
+        f"dt {setup.dt_s:g} s"
+    )
     stack.callback(supervisor.stop)  # before the router closes
     start_telemetry_first(supervisor, setup.plan.connect, loaded.farm_id, router)
     supervisor.start_all()
@@ -156,8 +165,13 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
 def _farm_watch(setup: UpSetup):
     from windfarm_apc.tools.farm_watch import FarmWatch
 
-    return FarmWatch(setup.plan.connect, setup.scenario.farm_id, setup.scenario.turbine_ids,
-                     dt_s=setup.dt_s, realtime=setup.plan.clock == "realtime")
+    return FarmWatch(
+        setup.plan.connect,
+        setup.scenario.farm_id,
+        setup.scenario.turbine_ids,
+        dt_s=setup.dt_s,
+        realtime=setup.plan.clock == "realtime",
+    )
 
 
 def _verdict(supervisor: Supervisor, stop_reason: str | None, terminal) -> int:
@@ -179,11 +193,15 @@ def _verdict(supervisor: Supervisor, stop_reason: str | None, terminal) -> int:
 def _say_telemetry(say, setup: UpSetup) -> None:
     """Where the trace goes and how to open the live view."""
     run_dir, record = setup.run_dir, setup.record
-    say(f"every tick is kept in {run_dir}/trace.parts/ (trace.parquet at a clean stop; "
-        f"`windfarm-apc report {run_dir} --out DIR` draws it)")
+    say(
+        f"every tick is kept in {run_dir}/trace.parts/ (trace.parquet at a clean stop; "
+        f"`windfarm-apc report {run_dir} --out DIR` draws it)"
+    )
     if setup.viewer == "web":
-        say(f"live view: open http://127.0.0.1:{setup.web_port}/?url=rerun+http://127.0.0.1:"
-            f"{setup.grpc_port}/proxy in a browser")
+        say(
+            f"live view: open http://127.0.0.1:{setup.web_port}/?url=rerun+http://127.0.0.1:"
+            f"{setup.grpc_port}/proxy in a browser"
+        )
     elif setup.viewer == "spawn":
         say("live view: the native rerun viewer opens on this display")
     else:

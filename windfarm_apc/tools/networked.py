@@ -20,10 +20,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.scenario import Scenario
 from windfarm_apc.base.runtime import DEFAULT_LOCKSTEP_TIMEOUT_S, scenario_yaml
+from windfarm_apc.base.scenario import Scenario
 
 __all__ = ["NetworkedRunError", "read_json_events", "run_networked"]
 
@@ -83,12 +82,12 @@ def run_networked(
     goes (``trace_dir/trace.parts/``, flushed every second by ``recording.BusTraceRecorder``), so
     a crash loses at most the last second; a finished run leaves ``trace_dir/trace.parquet``.
     """
-    from windfarm_apc.tools import launcher
     from windfarm_apc.base import trace
-    from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
     from windfarm_apc.base.bus import Bus
     from windfarm_apc.base.metrics import summarise
     from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineStatus
+    from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
+    from windfarm_apc.tools import launcher
     from windfarm_apc.tools.simulator import SimulationResult
 
     ids = scenario.turbine_ids
@@ -113,8 +112,11 @@ def run_networked(
     specs = launcher.farm_specs(plan)
     # readings and statuses up to the closing tick (fewer of a scripted lost agent), farm states
     events = ScriptedEvents(scenario)
-    silent = sum(not events.publishes_status(t, k) for t in ids for k in range(n_ticks + 1)
-                 ) if events.any else 0
+    silent = (
+        sum(not events.publishes_status(t, k) for t in ids for k in range(n_ticks + 1))
+        if events.any
+        else 0
+    )
     expected = (n_ticks + 1) * 2 * n - silent + n_ticks
     children: list[launcher.Child] = []
     drain = None
@@ -129,7 +131,10 @@ def run_networked(
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)
                 if trace_dir is not None:
-                    from windfarm_apc_services.telemetry.recording import BusTraceRecorder, ChunkedTraceWriter
+                    from windfarm_apc_services.telemetry.recording import (
+                        BusTraceRecorder,
+                        ChunkedTraceWriter,
+                    )
 
                     drain = BusTraceRecorder(recorder, ChunkedTraceWriter(trace_dir))
                 wall_start = time.perf_counter()
@@ -171,10 +176,14 @@ def run_networked(
         elif isinstance(message, FarmState):
             states.setdefault(message.tick, message)
     missing = [
-        tick for tick in range(n_ticks)
+        tick
+        for tick in range(n_ticks)
         if tick not in states
-        or any((tick, t) not in sensors
-               or ((tick + 1, t) not in statuses and not events.agent_lost(t, tick)) for t in ids)
+        or any(
+            (tick, t) not in sensors
+            or ((tick + 1, t) not in statuses and not events.agent_lost(t, tick))
+            for t in ids
+        )
     ]
     if missing:
         raise NetworkedRunError(
@@ -196,30 +205,37 @@ def run_networked(
                 status = statuses[(tick + 1, turbine_id)]
                 p_dem_w, saturated, mode = status.p_dem_w, status.saturated, status.mode
             applied_w.append(p_dem_w)
-            rows.append(trace.turbine_row(
-                tick, time_s, turbine_id,
-                p_dem_w=p_dem_w,
-                p_gen_w=reading.generator_power_w,
-                saturated=saturated,
-                mode=mode,
-                pitch_deg=reading.pitch_deg,
-                rotor_speed_rad_s=reading.rotor_speed_rad_s,
-                rotor_wind_speed_m_s=reading.rotor_wind_speed_m_s,
-                generator_torque_n_m=reading.generator_torque_n_m,
-                thrust_n=reading.thrust_n,
-                available_power_w=reading.available_power_w,
-            ))
-        rows.append(trace.farm_row(
-            tick, time_s,
-            reference_w=state.reference_w,
-            total_p_dem_w=math.fsum(applied_w),
-            total_p_gen_w=state.total_power_w,
-            total_available_power_w=math.fsum(r.available_power_w for r in tick_sensors),
-            total_thrust_n=math.fsum(r.thrust_n for r in tick_sensors),
-            error_w=state.error_w,
-            integrator_w=state.integrator_w,
-            n_saturated=state.n_saturated,
-        ))
+            rows.append(
+                trace.turbine_row(
+                    tick,
+                    time_s,
+                    turbine_id,
+                    p_dem_w=p_dem_w,
+                    p_gen_w=reading.generator_power_w,
+                    saturated=saturated,
+                    mode=mode,
+                    pitch_deg=reading.pitch_deg,
+                    rotor_speed_rad_s=reading.rotor_speed_rad_s,
+                    rotor_wind_speed_m_s=reading.rotor_wind_speed_m_s,
+                    generator_torque_n_m=reading.generator_torque_n_m,
+                    thrust_n=reading.thrust_n,
+                    available_power_w=reading.available_power_w,
+                )
+            )
+        rows.append(
+            trace.farm_row(
+                tick,
+                time_s,
+                reference_w=state.reference_w,
+                total_p_dem_w=math.fsum(applied_w),
+                total_p_gen_w=state.total_power_w,
+                total_available_power_w=math.fsum(r.available_power_w for r in tick_sensors),
+                total_thrust_n=math.fsum(r.thrust_n for r in tick_sensors),
+                error_w=state.error_w,
+                integrator_w=state.integrator_w,
+                n_saturated=state.n_saturated,
+            )
+        )
     table = rows.table()
     if drain is not None:
         drain.writer.finish(table)

@@ -11,8 +11,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 def shade_true(ax, time_s, mask, label="saturated", color="tab:red", alpha=0.15):
     """Shade the spans of ``time_s`` where ``mask`` is true."""
-    ax.fill_between(time_s, 0, 1, where=mask, transform=ax.get_xaxis_transform(),
-                    color=color, alpha=alpha, step="post", label=label, linewidth=0)
+    ax.fill_between(
+        time_s,
+        0,
+        1,
+        where=mask,
+        transform=ax.get_xaxis_transform(),
+        color=color,
+        alpha=alpha,
+        step="post",
+        label=label,
+        linewidth=0,
+    )
 
 
 __all__ = ["plt", "shade_true"]

@@ -77,8 +77,15 @@ class Child:
     _files: list = field(default_factory=list, repr=False)
 
     @classmethod
-    def start(cls, spec: ChildSpec, *, log_dir: Path | None = None, python: str = sys.executable,
-              own_session: bool = True, append: bool = False) -> Child:
+    def start(
+        cls,
+        spec: ChildSpec,
+        *,
+        log_dir: Path | None = None,
+        python: str = sys.executable,
+        own_session: bool = True,
+        append: bool = False,
+    ) -> Child:
         """Start ``spec``. With ``log_dir`` its stdout/stderr go to ``<name>.out``/``.err``
         there (``append``: after what an earlier run of the same name wrote); without, the
         child shares this process's stdout and stderr."""
@@ -147,8 +154,12 @@ def stop_all(children: Sequence[Child], grace_s: float = STOP_GRACE_S) -> dict[s
     codes = {}
     for child in children:
         if child.process.poll() is None:
-            logger.warning("%s (pid %d) did not stop within %g s: killing it",
-                           child.spec.name, child.pid, grace_s)
+            logger.warning(
+                "%s (pid %d) did not stop within %g s: killing it",
+                child.spec.name,
+                child.pid,
+                grace_s,
+            )
             child.process.kill()
             child.process.wait(grace_s)
         child.close_files()

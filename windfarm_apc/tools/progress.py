@@ -29,9 +29,16 @@ def is_terminal(stream) -> bool:
 class LiveLine:
     """One status line on ``stream``: in place on a terminal, a line now and then elsewhere."""
 
-    def __init__(self, stream=None, *, tty: bool | None = None, tty_interval_s: float = 1.0,
-                 log_interval_s: float = 10.0, clock: Callable[[], float] = time.monotonic,
-                 first_at_once: bool = True) -> None:
+    def __init__(
+        self,
+        stream=None,
+        *,
+        tty: bool | None = None,
+        tty_interval_s: float = 1.0,
+        log_interval_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+        first_at_once: bool = True,
+    ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = is_terminal(self.stream) if tty is None else bool(tty)
         self.interval_s = tty_interval_s if self.tty else log_interval_s
@@ -82,8 +89,15 @@ class Progress:
     as a context manager, or call ``close`` at the end, so a terminal's last line is erased.
     """
 
-    def __init__(self, command: str, *, stream=None, tty: bool | None = None,
-                 clock: Callable[[], float] = time.monotonic, **intervals: float) -> None:
+    def __init__(
+        self,
+        command: str,
+        *,
+        stream=None,
+        tty: bool | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        **intervals: float,
+    ) -> None:
         self.command = command
         stream = stream if stream is not None else sys.stderr
         tty = is_terminal(stream) if tty is None else bool(tty)

@@ -104,8 +104,12 @@ def detect_regulation(time_s: np.ndarray, reference_w: np.ndarray, scenario=None
     if scenario is not None:
         ref = scenario.reference
         if getattr(ref, "kind", None) == "regulation":
-            return {"base_point_w": ref.base_point_mw * 1e6, "capacity_w": ref.capacity_mw * 1e6,
-                    "source": "scenario", "signal_day": ref.signal_day}
+            return {
+                "base_point_w": ref.base_point_mw * 1e6,
+                "capacity_w": ref.capacity_mw * 1e6,
+                "source": "scenario",
+                "signal_day": ref.signal_day,
+            }
         return None
     t = np.asarray(time_s, dtype=float)
     r = np.asarray(reference_w, dtype=float)
@@ -115,11 +119,17 @@ def detect_regulation(time_s: np.ndarray, reference_w: np.ndarray, scenario=None
     sampled = r[np.searchsorted(t, grid + 1e-9, side="right") - 1]
     moving = np.mean(np.abs(np.diff(sampled)) > 1e-9 * max(1.0, float(np.max(np.abs(r)))))
     lo, hi = float(np.min(r)), float(np.max(r))
-    if (moving < REGULATION_MOVING_SHARE or np.unique(sampled).size < 20
-            or hi - lo < REGULATION_MIN_SPAN * max(abs(hi), abs(lo))):
+    if (
+        moving < REGULATION_MOVING_SHARE
+        or np.unique(sampled).size < 20
+        or hi - lo < REGULATION_MIN_SPAN * max(abs(hi), abs(lo))
+    ):
         return None
-    return {"base_point_w": (hi + lo) / 2.0, "capacity_w": (hi - lo) / 2.0,
-            "source": "estimated from the reference's range"}
+    return {
+        "base_point_w": (hi + lo) / 2.0,
+        "capacity_w": (hi - lo) / 2.0,
+        "source": "estimated from the reference's range",
+    }
 
 
 def pjm_metrics(table: pa.Table, regulation: dict, warmup_s: float = 0.0) -> dict:
@@ -132,36 +142,49 @@ def pjm_metrics(table: pa.Table, regulation: dict, warmup_s: float = 0.0) -> dic
     if t.size < 2 or t[-1] - t[0] + (t[1] - t[0]) < PJM_MIN_DURATION_S:
         return {"skipped": f"needs at least {PJM_MIN_DURATION_S:.0f} s after the warm-up"}
     score = pjm_score_from_series(
-        t, trace.farm_series(table, "reference_w")[keep], trace.farm_series(table, "p_gen_w")[keep],
-        sample_period_s=PJM_SAMPLE_PERIOD_S, method="mean",
-        regulation_capacity=regulation["capacity_w"], base_point=regulation["base_point_w"])
+        t,
+        trace.farm_series(table, "reference_w")[keep],
+        trace.farm_series(table, "p_gen_w")[keep],
+        sample_period_s=PJM_SAMPLE_PERIOD_S,
+        method="mean",
+        regulation_capacity=regulation["capacity_w"],
+        base_point=regulation["base_point_w"],
+    )
     return {
-        "accuracy": score.accuracy, "delay": score.delay, "precision": score.precision,
-        "composite": score.composite, "n_windows": score.n_windows,
-        "qualifies": score.composite >= 0.75, "best_shift_s": list(score.best_shift_s),
+        "accuracy": score.accuracy,
+        "delay": score.delay,
+        "precision": score.precision,
+        "composite": score.composite,
+        "n_windows": score.n_windows,
+        "qualifies": score.composite >= 0.75,
+        "best_shift_s": list(score.best_shift_s),
     }
 
 
-def report_metrics(table: pa.Table, *, warmup_s: float = 0.0, regulation: dict | None = None,
-                   pjm: str = "auto") -> dict:
+def report_metrics(
+    table: pa.Table, *, warmup_s: float = 0.0, regulation: dict | None = None, pjm: str = "auto"
+) -> dict:
     """Everything ``metrics.json`` holds (see the module docstring)."""
     if pjm not in PJM_MODES:
         raise ValueError(f"pjm must be one of {PJM_MODES}, got {pjm!r}")
     metrics = summarise(table, warmup_s=warmup_s)
     gaps = trace_gaps(table)
     metrics["trace_check"] = {
-        "first_tick": gaps["first_tick"], "last_tick": gaps["last_tick"],
+        "first_tick": gaps["first_tick"],
+        "last_tick": gaps["last_tick"],
         "n_missing_ticks": len(gaps["missing_ticks"]),
         "n_missing_turbine_rows": len(gaps["missing_turbine_rows"]),
         "n_duplicate_rows": len(gaps["duplicate_rows"]),
-        "complete": not (gaps["missing_ticks"] or gaps["missing_turbine_rows"]
-                         or gaps["duplicate_rows"]),
+        "complete": not (
+            gaps["missing_ticks"] or gaps["missing_turbine_rows"] or gaps["duplicate_rows"]
+        ),
     }
     metrics["regulation"] = regulation
     metrics["pjm"] = None
     if pjm == "on" and regulation is None:
-        raise ValueError("pjm 'on' needs a regulation reference: give --scenario, or "
-                         "--base-mw and --capacity-mw")
+        raise ValueError(
+            "pjm 'on' needs a regulation reference: give --scenario, or --base-mw and --capacity-mw"
+        )
     if regulation is not None and pjm != "off":
         metrics["pjm"] = pjm_metrics(table, regulation, warmup_s)
     return metrics
@@ -187,16 +210,26 @@ def _spans(time_s: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
 def _shade(ax, time_s, mask, *, color="tab:red", alpha=0.15, label=None) -> None:
     spans = _spans(time_s, mask)
     if spans:
-        ax.broken_barh(spans, (0.0, 1.0), transform=ax.get_xaxis_transform(), color=color,
-                       alpha=alpha, lw=0, label=label)
+        ax.broken_barh(
+            spans,
+            (0.0, 1.0),
+            transform=ax.get_xaxis_transform(),
+            color=color,
+            alpha=alpha,
+            lw=0,
+            label=label,
+        )
 
 
 def _saturated_matrix(table: pa.Table, ids: list[str], n_ticks: int) -> np.ndarray:
     rows = []
     for turbine_id in ids:
         sat = trace.turbine_series(table, turbine_id, "saturated")
-        sat = np.array([bool(v) if v is not None else False for v in sat]) \
-            if sat.dtype == object else sat.astype(bool)
+        sat = (
+            np.array([bool(v) if v is not None else False for v in sat])
+            if sat.dtype == object
+            else sat.astype(bool)
+        )
         rows.append(sat if sat.size == n_ticks else np.resize(sat, n_ticks))
     return np.array(rows)
 
@@ -208,12 +241,21 @@ def plot_farm_power(table: pa.Table, path: Path, title: str = "") -> None:
     n_sat = trace.farm_series(table, "n_saturated").astype(float)
     n_turbines = len(trace.turbine_ids(table))
     fig, ax = plt.subplots(figsize=(11, 4.5))
-    ax.plot(time_s, trace.farm_series(table, "available_power_w") / 1e6, color="0.6", lw=0.8,
-            label="available")
-    ax.plot(time_s, trace.farm_series(table, "p_gen_w") / 1e6, color="tab:blue", lw=1.0,
-            label="farm power")
-    ax.plot(time_s, trace.farm_series(table, "reference_w") / 1e6, "k--", lw=1.0,
-            label="reference")
+    ax.plot(
+        time_s,
+        trace.farm_series(table, "available_power_w") / 1e6,
+        color="0.6",
+        lw=0.8,
+        label="available",
+    )
+    ax.plot(
+        time_s,
+        trace.farm_series(table, "p_gen_w") / 1e6,
+        color="tab:blue",
+        lw=1.0,
+        label="farm power",
+    )
+    ax.plot(time_s, trace.farm_series(table, "reference_w") / 1e6, "k--", lw=1.0, label="reference")
     _shade(ax, time_s, n_sat > 0, label="some turbines saturated", alpha=0.12)
     if n_turbines:
         _shade(ax, time_s, n_sat >= n_turbines, label="all saturated", alpha=0.25)
@@ -231,15 +273,26 @@ def plot_turbine_power(table: pa.Table, path: Path) -> None:
     from windfarm_apc.tools.plotting import plt
 
     ids = trace.turbine_ids(table)
-    fig, axes = plt.subplots(len(ids), 1, figsize=(11, 2.2 * len(ids) + 0.8), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(ids), 1, figsize=(11, 2.2 * len(ids) + 0.8), sharex=True, squeeze=False
+    )
     for ax, turbine_id in zip(axes[:, 0], ids):
         t = trace.turbine_series(table, turbine_id, "time_s")
         sat = _saturated_matrix(table, [turbine_id], t.size)[0]
-        ax.plot(t, trace.turbine_series(table, turbine_id, "p_dem_w").astype(float) / 1e6,
-                color="0.45", lw=0.8, label="P_dem")
-        ax.plot(t, trace.turbine_series(table, turbine_id, "p_gen_w").astype(float) / 1e6,
-                color="tab:blue", lw=1.0, label="P_gen")
+        ax.plot(
+            t,
+            trace.turbine_series(table, turbine_id, "p_dem_w").astype(float) / 1e6,
+            color="0.45",
+            lw=0.8,
+            label="P_dem",
+        )
+        ax.plot(
+            t,
+            trace.turbine_series(table, turbine_id, "p_gen_w").astype(float) / 1e6,
+            color="tab:blue",
+            lw=1.0,
+            label="P_gen",
+        )
         _shade(ax, t, sat, label="saturated")
         ax.set_ylabel(f"{turbine_id} [MW]")
         ax.grid(alpha=0.3)
@@ -260,8 +313,9 @@ def plot_saturation(table: pa.Table, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(11, 0.7 * len(ids) + 1.4))
     for row in range(len(ids)):
         ax.broken_barh(_spans(time_s, sat[row]), (row + 0.1, 0.8), color=f"C{row}", lw=0)
-    ax.set_yticks(np.arange(len(ids)) + 0.5, [f"{i} ({100 * s.mean():.0f} %)"
-                                              for i, s in zip(ids, sat)])
+    ax.set_yticks(
+        np.arange(len(ids)) + 0.5, [f"{i} ({100 * s.mean():.0f} %)" for i, s in zip(ids, sat)]
+    )
     ax.set_ylim(0, len(ids))
     ax.set_xlim(time_s[0], time_s[-1] if time_s.size > 1 else time_s[0] + 1.0)
     ax.set_xlabel("time [s]")
@@ -285,9 +339,17 @@ def write_rrd(table: pa.Table, path: Path, scenario=None) -> None:
         session.close()
 
 
-def write_report(trace_path: str | Path, out_dir: str | Path, *, scenario: str | None = None,
-                 warmup_s: float | None = None, pjm: str = "auto", base_mw: float | None = None,
-                 capacity_mw: float | None = None, rrd: bool = True) -> dict:
+def write_report(
+    trace_path: str | Path,
+    out_dir: str | Path,
+    *,
+    scenario: str | None = None,
+    warmup_s: float | None = None,
+    pjm: str = "auto",
+    base_mw: float | None = None,
+    capacity_mw: float | None = None,
+    rrd: bool = True,
+) -> dict:
     """Write the report of the trace at ``trace_path`` (a ``.parquet`` file or a run folder,
     finished or not) into ``out_dir``; returns the metrics."""
     trace_path, out_dir = Path(trace_path), Path(out_dir)
@@ -302,13 +364,17 @@ def write_report(trace_path: str | Path, out_dir: str | Path, *, scenario: str |
     if warmup_s is None:
         warmup_s = _default_warmup_s(trace_path, known, trace.farm_series(table, "time_s"))
     if base_mw is not None:
-        regulation = {"base_point_w": base_mw * 1e6, "capacity_w": capacity_mw * 1e6,
-                      "source": "given"}
+        regulation = {
+            "base_point_w": base_mw * 1e6,
+            "capacity_w": capacity_mw * 1e6,
+            "source": "given",
+        }
     elif pjm == "off":
         regulation = None
     else:
-        regulation = detect_regulation(trace.farm_series(table, "time_s"),
-                                       trace.farm_series(table, "reference_w"), known)
+        regulation = detect_regulation(
+            trace.farm_series(table, "time_s"), trace.farm_series(table, "reference_w"), known
+        )
     metrics = report_metrics(table, warmup_s=warmup_s, regulation=regulation, pjm=pjm)
     metrics = {"trace": str(trace_path), "scenario": known.name if known else None, **metrics}
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,8 @@ __all__ = ["LogLine", "ServiceOutput", "classify_log_line"]
 
 # runtime's format: "%(asctime)s <service> %(levelname)s %(message)s"
 _SERVICE_LOG = re.compile(
-    r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} \S+ (DEBUG|INFO|WARNING|ERROR|CRITICAL) (.*)$")
+    r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} \S+ (DEBUG|INFO|WARNING|ERROR|CRITICAL) (.*)$"
+)
 # uvicorn's own format (the TSO API's server): "WARNING:  message"
 _UVICORN_LOG = re.compile(r"^(DEBUG|INFO|WARNING|ERROR|CRITICAL):\s+(.*)$")
 SHOWN_LEVELS = ("WARNING", "ERROR", "CRITICAL")

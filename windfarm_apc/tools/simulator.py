@@ -25,20 +25,6 @@ import math
 import time
 from dataclasses import dataclass
 
-
-from windfarm_apc_services.plant.farm import FarmSensors
-from windfarm_apc_services.plant.lost_agents import (
-    AGENT_TIMEOUT_S,
-    LOST_AGENT_HOLD_S,
-    LOST_AGENT_POLICY,
-    LostAgents,
-)
-from windfarm_apc.base.turbine_controller import (
-    ControllerStatus,
-    PowerTrackingController,
-    TurbineCommands,
-    TurbineMeasurements,
-)
 from windfarm_apc.base import trace
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import (
@@ -48,10 +34,23 @@ from windfarm_apc.base.factories import (
     status_demand_and_mode,
     turbine_controller_params,
 )
-from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
-from windfarm_apc_services.plant.factories import build_plant, sensor_reading
 from windfarm_apc.base.metrics import summarise
 from windfarm_apc.base.scenario import Scenario
+from windfarm_apc.base.turbine_controller import (
+    ControllerStatus,
+    PowerTrackingController,
+    TurbineCommands,
+    TurbineMeasurements,
+)
+from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
+from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+from windfarm_apc_services.plant.farm import FarmSensors
+from windfarm_apc_services.plant.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
 
 
 def measurements(sensors: FarmSensors, i: int) -> TurbineMeasurements:
@@ -61,22 +60,47 @@ def measurements(sensors: FarmSensors, i: int) -> TurbineMeasurements:
     )
 
 
-def turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
-                      status: ControllerStatus) -> tuple:
-    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(status.p_dem_w),
-                        bool(status.saturated), status.mode)
+def turbine_trace_row(
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    sensors: FarmSensors,
+    i: int,
+    status: ControllerStatus,
+) -> tuple:
+    return _turbine_row(
+        tick,
+        time_s,
+        turbine_id,
+        sensors,
+        i,
+        float(status.p_dem_w),
+        bool(status.saturated),
+        status.mode,
+    )
 
 
-def offline_turbine_trace_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors,
-                              i: int, p_dem_w: float) -> tuple:
+def offline_turbine_trace_row(
+    tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int, p_dem_w: float
+) -> tuple:
     """The row of a turbine without an agent: mode ``offline``, the demand the farm sent it."""
     return _turbine_row(tick, time_s, turbine_id, sensors, i, float(p_dem_w), False, "offline")
 
 
-def _turbine_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
-                 p_dem_w: float, saturated: bool, mode: str) -> tuple:
+def _turbine_row(
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    sensors: FarmSensors,
+    i: int,
+    p_dem_w: float,
+    saturated: bool,
+    mode: str,
+) -> tuple:
     return trace.turbine_row(
-        tick, time_s, turbine_id,
+        tick,
+        time_s,
+        turbine_id,
         p_dem_w=p_dem_w,
         p_gen_w=float(sensors.generator_power_w[i]),
         saturated=saturated,
@@ -93,12 +117,13 @@ def _turbine_row(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors
 @dataclass
 class SimulationResult:
     scenario: Scenario
-    trace: "trace.pa.Table"
+    trace: trace.pa.Table
     summary: dict
 
 
-def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
-                   progress=None) -> SimulationResult:
+def run_in_process(
+    scenario: Scenario, *, recorder=None, farm_controller=None, progress=None
+) -> SimulationResult:
     """Run the scenario in this process; returns the trace and its summary.
 
     ``farm_controller``: a farm law other than the scenario's (an object with
@@ -119,8 +144,9 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
     plant = build_plant(scenario)
     sensors = plant.sensors()
     controllers = [
-        build_turbine_controller(scenario, float(sensors.generator_speed_rad_s[i]),
-                                 float(sensors.pitch_deg[i]))
+        build_turbine_controller(
+            scenario, float(sensors.generator_speed_rad_s[i]), float(sensors.pitch_deg[i])
+        )
         for i in range(scenario.n_turbines)
     ]
     farm = build_farm_supervisor(scenario, scenario.farm_id, farm=farm_controller)
@@ -128,10 +154,14 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
     # the plant's handling of lost agents, on farm time (scripted faults only)
     lost_agents = None
     if events.any:
-        lost_agents = LostAgents(scenario.n_turbines, LOST_AGENT_POLICY,
-                                 timeout_s=AGENT_TIMEOUT_S, hold_s=LOST_AGENT_HOLD_S,
-                                 controller_params=turbine_controller_params(scenario),
-                                 start_s=0.0)
+        lost_agents = LostAgents(
+            scenario.n_turbines,
+            LOST_AGENT_POLICY,
+            timeout_s=AGENT_TIMEOUT_S,
+            hold_s=LOST_AGENT_HOLD_S,
+            controller_params=turbine_controller_params(scenario),
+            start_s=0.0,
+        )
     # before a turbine's first step its status carries the demand in force (tick 0's share)
     last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
     in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
@@ -148,21 +178,37 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
         for i, turbine_id in enumerate(ids):
             if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
                 controllers[i] = joining_turbine_controller(
-                    scenario, sensors.generator_speed_rad_s[i], sensors.pitch_deg[i],
-                    sensors.generator_torque_n_m[i])
+                    scenario,
+                    sensors.generator_speed_rad_s[i],
+                    sensors.pitch_deg[i],
+                    sensors.generator_torque_n_m[i],
+                )
                 last_steps[i] = None
                 in_force_w[i] = float(sensors.generator_power_w[i])
         for command in events.commands(tick):
             farm.tso.handle(command)
         if lost_agents is not None:  # the plant's readings: the farm's measure of offline ones
             for i in range(scenario.n_turbines):
-                farm.take_reading(sensor_reading(scenario.farm_id, tick, time_s, ids[i],
-                                                 sensors, i, lost_agents.online[i],
-                                                 validate=False))
+                farm.take_reading(
+                    sensor_reading(
+                        scenario.farm_id,
+                        tick,
+                        time_s,
+                        ids[i],
+                        sensors,
+                        i,
+                        lost_agents.online[i],
+                        validate=False,
+                    )
+                )
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
-        got = {ids[i]: turbine_status(tick, time_s, ids[i], sensors, i, controllers[i],
-                                      last_steps[i], in_force_w[i])
-               for i in range(scenario.n_turbines) if events.status_reaches_farm(ids[i], tick)}
+        got = {
+            ids[i]: turbine_status(
+                tick, time_s, ids[i], sensors, i, controllers[i], last_steps[i], in_force_w[i]
+            )
+            for i in range(scenario.n_turbines)
+            if events.status_reaches_farm(ids[i], tick)
+        }
         step = farm.step(tick, got, live)
         # turbine phase: each controller applies its demand of tick k to the readings of tick k
         for i, controller in enumerate(controllers):
@@ -176,18 +222,17 @@ def run_in_process(scenario: Scenario, *, recorder=None, farm_controller=None,
             if lost_agents is not None:
                 lost_agents.command_arrived(i, True, time_s)
         if lost_agents is not None:
-            lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd,
-                             torque_cmd)
+            lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd, torque_cmd)
         applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
         for i, turbine_id in enumerate(ids):
             if running[i]:
-                rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i,
-                                              last_steps[i]))
+                rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i, last_steps[i]))
                 applied_w.append(float(last_steps[i].p_dem_w))
             else:
                 applied_w.append(step.state.turbines[i].p_dem_w)
-                rows.append(offline_turbine_trace_row(tick, time_s, turbine_id, sensors, i,
-                                                      applied_w[-1]))
+                rows.append(
+                    offline_turbine_trace_row(tick, time_s, turbine_id, sensors, i, applied_w[-1])
+                )
         rows.append(farm_trace_row(tick, time_s, sensors, step.state, applied_w))
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
@@ -222,15 +267,24 @@ class InProcessStatus:
     available_power_w: float
 
 
-def turbine_status(tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int,
-                   controller: PowerTrackingController, last_step: ControllerStatus | None,
-                   in_force_w: float) -> InProcessStatus:
+def turbine_status(
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    sensors: FarmSensors,
+    i: int,
+    controller: PowerTrackingController,
+    last_step: ControllerStatus | None,
+    in_force_w: float,
+) -> InProcessStatus:
     """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
     measured power, the saturation latch, and the demand and mode of its last step (before any
     step: the demand in force)."""
     p_dem_w, mode, _ = status_demand_and_mode(controller, last_step, in_force_w)
     return InProcessStatus(
-        tick=tick, time_s=time_s, turbine_id=turbine_id,
+        tick=tick,
+        time_s=time_s,
+        turbine_id=turbine_id,
         p_gen_w=float(sensors.generator_power_w[i]),
         saturated=bool(controller.saturated),
         mode=mode,
@@ -239,12 +293,14 @@ def turbine_status(tick: int, time_s: float, turbine_id: str, sensors: FarmSenso
     )
 
 
-def farm_trace_row(tick: int, time_s: float, sensors: FarmSensors, state,
-                   p_dem_w: list[float]) -> tuple:
+def farm_trace_row(
+    tick: int, time_s: float, sensors: FarmSensors, state, p_dem_w: list[float]
+) -> tuple:
     """The farm row of tick k: the reference and the totals the farm controller acted on
     (``state``: the ``FarmState`` of tick k; ``p_dem_w``: the demands the turbines applied)."""
     return trace.farm_row(
-        tick, time_s,
+        tick,
+        time_s,
         reference_w=state.reference_w,
         total_p_dem_w=math.fsum(p_dem_w),
         total_p_gen_w=state.total_power_w,

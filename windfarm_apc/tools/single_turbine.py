@@ -11,14 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from windfarm_apc_services.plant.rotor import RotorBank, RotorParams
-from windfarm_apc_services.plant.wind import rotor_effective_wind_speed
+from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
     TurbineMeasurements,
 )
-from windfarm_apc.base import dtu10mw
+from windfarm_apc_services.plant.rotor import RotorBank, RotorParams
+from windfarm_apc_services.plant.wind import rotor_effective_wind_speed
 
 DT_S = 0.1
 
@@ -30,15 +30,24 @@ class ClosedLoopTurbine:
     rotor then steps with those commands, so ``P_gen[k+1]`` answers ``P_dem[k]``.
     """
 
-    def __init__(self, wind_speed_m_s: float, controller_params: ControllerParams,
-                 rotor_params: RotorParams, dt_s: float = DT_S,
-                 tip_speed_ratio: float = 8.0, pitch_deg: float = dtu10mw.FINE_PITCH_DEG):
+    def __init__(
+        self,
+        wind_speed_m_s: float,
+        controller_params: ControllerParams,
+        rotor_params: RotorParams,
+        dt_s: float = DT_S,
+        tip_speed_ratio: float = 8.0,
+        pitch_deg: float = dtu10mw.FINE_PITCH_DEG,
+    ):
         self.dt_s = dt_s
-        rated_rotor_speed = dtu10mw.RATED_GENERATOR_SPEED_RPM * dtu10mw.RPM_TO_RAD_S / dtu10mw.GEARBOX_RATIO
+        rated_rotor_speed = (
+            dtu10mw.RATED_GENERATOR_SPEED_RPM * dtu10mw.RPM_TO_RAD_S / dtu10mw.GEARBOX_RATIO
+        )
         # Start near the operating point: the greedy tip-speed ratio, capped at rated speed.
         tsr = min(tip_speed_ratio, rated_rotor_speed * rotor_params.rotor_radius_m / wind_speed_m_s)
-        self.rotor = RotorBank.in_equilibrium(1, wind_speed_m_s, tip_speed_ratio=tsr,
-                                              pitch_deg=pitch_deg, params=rotor_params)
+        self.rotor = RotorBank.in_equilibrium(
+            1, wind_speed_m_s, tip_speed_ratio=tsr, pitch_deg=pitch_deg, params=rotor_params
+        )
         out = self.rotor.outputs(wind_speed_m_s)
         self.outputs = out
         self.controller = PowerTrackingController(
@@ -51,16 +60,25 @@ class ClosedLoopTurbine:
     def step(self, wind_speed_m_s: float, p_dem_w: float):
         out = self.outputs
         commands, status = self.controller.step(
-            TurbineMeasurements(generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
-                                pitch_deg=float(out.pitch_deg[0])),
-            p_dem_w, self.dt_s)
-        self.outputs = self.rotor.step(wind_speed_m_s, commands.pitch_deg,
-                                       commands.generator_torque_n_m, self.dt_s)
+            TurbineMeasurements(
+                generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
+                pitch_deg=float(out.pitch_deg[0]),
+            ),
+            p_dem_w,
+            self.dt_s,
+        )
+        self.outputs = self.rotor.step(
+            wind_speed_m_s, commands.pitch_deg, commands.generator_torque_n_m, self.dt_s
+        )
         return self.outputs, status
 
 
-def greedy_steady_state(wind_speed_m_s: float, rotor_params: RotorParams = RotorParams(),
-                        max_time_s: float = 900.0, settle_tolerance: float = 1e-5) -> dict:
+def greedy_steady_state(
+    wind_speed_m_s: float,
+    rotor_params: RotorParams = RotorParams(),
+    max_time_s: float = 900.0,
+    settle_tolerance: float = 1e-5,
+) -> dict:
     """Run the greedy turbine (P_dem = rated) at a constant wind until it settles.
 
     Settled means the rotor speed and pitch change by less than ``settle_tolerance``
@@ -73,18 +91,27 @@ def greedy_steady_state(wind_speed_m_s: float, rotor_params: RotorParams = Rotor
     out_of_table = False
     for k in range(int(round(max_time_s / DT_S))):
         out, status = turbine.step(wind_speed_m_s, dtu10mw.RATED_POWER_W)
-        history.append((float(out.rotor_speed_rad_s[0]), float(out.pitch_deg[0]),
-                        float(out.generator_power_w[0]), float(out.ct[0]),
-                        float(out.tip_speed_ratio[0]), float(out.generator_torque_n_m[0]),
-                        float(out.thrust_n[0])))
+        history.append(
+            (
+                float(out.rotor_speed_rad_s[0]),
+                float(out.pitch_deg[0]),
+                float(out.generator_power_w[0]),
+                float(out.ct[0]),
+                float(out.tip_speed_ratio[0]),
+                float(out.generator_torque_n_m[0]),
+                float(out.thrust_n[0]),
+            )
+        )
         out_of_table = bool(out.out_of_table[0])
         if k >= 2 * window and k % 50 == 0:
             now, before = np.array(history[-1]), np.array(history[-1 - window])
-            if (abs(now[0] - before[0]) <= settle_tolerance * max(abs(now[0]), 1e-3)
-                    and abs(now[1] - before[1]) <= settle_tolerance * 10 + 1e-6):
+            if (
+                abs(now[0] - before[0]) <= settle_tolerance * max(abs(now[0]), 1e-3)
+                and abs(now[1] - before[1]) <= settle_tolerance * 10 + 1e-6
+            ):
                 settled = True
                 break
-    last = np.array(history[-int(round(10.0 / DT_S)):])
+    last = np.array(history[-int(round(10.0 / DT_S)) :])
     mean = last.mean(axis=0)
     return {
         "wind_speed_m_s": float(wind_speed_m_s),
@@ -103,7 +130,9 @@ def greedy_steady_state(wind_speed_m_s: float, rotor_params: RotorParams = Rotor
     }
 
 
-def greedy_power_curve(wind_speeds_m_s=None, rotor_params: RotorParams = RotorParams()) -> list[dict]:
+def greedy_power_curve(
+    wind_speeds_m_s=None, rotor_params: RotorParams = RotorParams()
+) -> list[dict]:
     if wind_speeds_m_s is None:
         wind_speeds_m_s = np.arange(4.0, 25.0 + 1e-9, 0.5)
     return [greedy_steady_state(float(u), rotor_params) for u in wind_speeds_m_s]
@@ -114,8 +143,15 @@ def greedy_power_curve(wind_speeds_m_s=None, rotor_params: RotorParams = RotorPa
 # (start time s, demand MW) at 9 m/s, where the greedy turbine makes about 5.2 MW: steps down
 # and up inside what the wind allows, one up to 6.5 MW (beyond it: the turbine saturates),
 # and back down from saturation.
-STEP_SEQUENCE_MW = ((0.0, 4.0), (100.0, 2.5), (200.0, 4.0), (300.0, 3.0), (400.0, 6.5),
-                    (500.0, 3.5), (600.0, 4.5))
+STEP_SEQUENCE_MW = (
+    (0.0, 4.0),
+    (100.0, 2.5),
+    (200.0, 4.0),
+    (300.0, 3.0),
+    (400.0, 6.5),
+    (500.0, 3.5),
+    (600.0, 4.5),
+)
 STEP_TEST_DURATION_S = 700.0
 # A turbine "follows as a pure delay" while |P_gen[k] - P_dem[k-1]| stays within 0.5 % of rated
 # power (the setpoint accuracy grid codes ask of a plant: docs/grid-code.md, "Setpoint accuracy").
@@ -140,8 +176,13 @@ def step_demand_w(time_s: np.ndarray) -> np.ndarray:
     return values[np.searchsorted(starts, time_s, side="right") - 1]
 
 
-def _run(wind_m_s: np.ndarray, demand_w: np.ndarray, controller_params: ControllerParams,
-         rotor_params: RotorParams, start_demand_w: float) -> dict:
+def _run(
+    wind_m_s: np.ndarray,
+    demand_w: np.ndarray,
+    controller_params: ControllerParams,
+    rotor_params: RotorParams,
+    start_demand_w: float,
+) -> dict:
     """Closed loop over the given wind and demand series, starting settled at start_demand_w."""
     turbine = ClosedLoopTurbine(float(wind_m_s[0]), controller_params, rotor_params)
     for _ in range(int(round(120.0 / DT_S))):  # settle on the first demand before recording
@@ -163,9 +204,14 @@ def follows_as_delay(p_dem_w: np.ndarray, p_gen_w: np.ndarray) -> bool:
     return bool(np.all(np.abs(p_gen_w[1:] - p_dem_w[:-1]) <= DELAY_TOLERANCE_W))
 
 
-def fastest_followed_ramp_kw_s(direction: int, controller_params: ControllerParams,
-                               rotor_params: RotorParams, wind_speed_m_s: float = 9.0,
-                               turbulence_intensity: float = 0.0, seed: int = 1) -> float:
+def fastest_followed_ramp_kw_s(
+    direction: int,
+    controller_params: ControllerParams,
+    rotor_params: RotorParams,
+    wind_speed_m_s: float = 9.0,
+    turbulence_intensity: float = 0.0,
+    seed: int = 1,
+) -> float:
     """Bisect the steepest demand ramp (3.0 <-> 4.5 MW) the turbine follows as a pure delay,
     in the same inflow as the step test (mean speed, turbulence intensity, seed)."""
     low_w, high_w = 3.0e6, 4.5e6
@@ -177,8 +223,9 @@ def fastest_followed_ramp_kw_s(direction: int, controller_params: ControllerPara
         n = int(round((ramp_s + 30.0) / DT_S))
         t = np.arange(n) * DT_S
         demand = start_w + np.sign(end_w - start_w) * np.minimum(t * rate_w_s, span_w)
-        wind = rotor_effective_wind_speed(wind_speed_m_s, turbulence_intensity, n * DT_S,
-                                          DT_S, seed)[0]
+        wind = rotor_effective_wind_speed(
+            wind_speed_m_s, turbulence_intensity, n * DT_S, DT_S, seed
+        )[0]
         rec = _run(wind, demand, controller_params, rotor_params, start_w)
         return follows_as_delay(demand, rec["p_gen_w"])
 
@@ -193,18 +240,26 @@ def fastest_followed_ramp_kw_s(direction: int, controller_params: ControllerPara
     return direction * lo / 1e3
 
 
-def step_test(torque_mode: str, turbulence_intensity: float, seed: int = 1,
-              max_pitch_rate_deg_s: float = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S,
-              wind_speed_m_s: float = 9.0, speed_reference_margin: float = 0.05) -> StepTestResult:
-    controller_params = ControllerParams(torque_mode=torque_mode,
-                                         max_pitch_rate_deg_s=max_pitch_rate_deg_s,
-                                         speed_reference_margin=speed_reference_margin)
+def step_test(
+    torque_mode: str,
+    turbulence_intensity: float,
+    seed: int = 1,
+    max_pitch_rate_deg_s: float = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S,
+    wind_speed_m_s: float = 9.0,
+    speed_reference_margin: float = 0.05,
+) -> StepTestResult:
+    controller_params = ControllerParams(
+        torque_mode=torque_mode,
+        max_pitch_rate_deg_s=max_pitch_rate_deg_s,
+        speed_reference_margin=speed_reference_margin,
+    )
     rotor_params = RotorParams(max_pitch_rate_deg_s=max_pitch_rate_deg_s)
     n = int(round(STEP_TEST_DURATION_S / DT_S))
     time_s = np.arange(n) * DT_S
     demand = step_demand_w(time_s)
-    wind = rotor_effective_wind_speed(wind_speed_m_s, turbulence_intensity,
-                                      STEP_TEST_DURATION_S + 200.0, DT_S, seed)[0]
+    wind = rotor_effective_wind_speed(
+        wind_speed_m_s, turbulence_intensity, STEP_TEST_DURATION_S + 200.0, DT_S, seed
+    )[0]
     rec = _run(wind[:n], demand, controller_params, rotor_params, float(demand[0]))
     free = ~rec["saturated"][1:]
     residual = rec["p_gen_w"][1:] - demand[:-1]
@@ -214,10 +269,12 @@ def step_test(torque_mode: str, turbulence_intensity: float, seed: int = 1,
         "wind_speed_m_s": wind_speed_m_s,
         "max_pitch_rate_deg_s": max_pitch_rate_deg_s,
         "speed_reference_margin": speed_reference_margin,
-        "rate_up_kw_s": fastest_followed_ramp_kw_s(+1, controller_params, rotor_params,
-                                                   wind_speed_m_s, turbulence_intensity, seed),
-        "rate_down_kw_s": fastest_followed_ramp_kw_s(-1, controller_params, rotor_params,
-                                                     wind_speed_m_s, turbulence_intensity, seed),
+        "rate_up_kw_s": fastest_followed_ramp_kw_s(
+            +1, controller_params, rotor_params, wind_speed_m_s, turbulence_intensity, seed
+        ),
+        "rate_down_kw_s": fastest_followed_ramp_kw_s(
+            -1, controller_params, rotor_params, wind_speed_m_s, turbulence_intensity, seed
+        ),
         "delay_fit_rms_w": float(np.sqrt(np.mean(residual[free] ** 2))) if free.any() else None,
         "saturated_fraction": float(np.mean(rec["saturated"])),
         "delay_tolerance_w": DELAY_TOLERANCE_W,
@@ -225,6 +282,12 @@ def step_test(torque_mode: str, turbulence_intensity: float, seed: int = 1,
         "study_rate_down_kw_s": STUDY_RATES_KW_S[torque_mode][1],
         "demand_steps_mw": [list(p) for p in STEP_SEQUENCE_MW],
     }
-    return StepTestResult(time_s=time_s, p_dem_w=demand, p_gen_w=rec["p_gen_w"],
-                          generator_speed_rad_s=rec["generator_speed_rad_s"],
-                          pitch_deg=rec["pitch_deg"], saturated=rec["saturated"], summary=summary)
+    return StepTestResult(
+        time_s=time_s,
+        p_dem_w=demand,
+        p_gen_w=rec["p_gen_w"],
+        generator_speed_rad_s=rec["generator_speed_rad_s"],
+        pitch_deg=rec["pitch_deg"],
+        saturated=rec["saturated"],
+        summary=summary,
+    )

@@ -30,9 +30,16 @@ class Supervisor:
     child appends); without, the children share this process's stdout and stderr.
     """
 
-    def __init__(self, specs: Sequence[ChildSpec], *, restart: bool = False,
-                 python: str = sys.executable, out=None, log_dir: Path | None = None,
-                 notify: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        specs: Sequence[ChildSpec],
+        *,
+        restart: bool = False,
+        python: str = sys.executable,
+        out=None,
+        log_dir: Path | None = None,
+        notify: Callable[[str], None] | None = None,
+    ) -> None:
         self.specs = list(specs)
         self.restart = restart
         self.python = python
@@ -93,8 +100,9 @@ class Supervisor:
                 del self.children[spec.name]
                 self.exit_codes[spec.name] = code
                 uptime_s = now - child.started_s
-                text = (f"{spec.name} (pid {child.pid}) exited with code {code} "
-                        f"after {uptime_s:.1f} s")
+                text = (
+                    f"{spec.name} (pid {child.pid}) exited with code {code} after {uptime_s:.1f} s"
+                )
                 if code != 0 or self.restart:
                     self.warn(text)
                 else:
@@ -107,7 +115,11 @@ class Supervisor:
                     self.restarts[spec.name] = n + 1
                     self._restart_at[spec.name] = now + delay_s
                     self.warn(f"restarting {spec.name} in {delay_s:g} s")
-            elif spec.name in self._restart_at and not stopping and now >= self._restart_at[spec.name]:
+            elif (
+                spec.name in self._restart_at
+                and not stopping
+                and now >= self._restart_at[spec.name]
+            ):
                 del self._restart_at[spec.name]
                 self._start(spec)
 
@@ -118,7 +130,9 @@ class Supervisor:
         children = list(self.children.values())
         self._restart_at.clear()
         if children:
-            self.say(f"stopping {len(children)} children (SIGTERM, then SIGKILL after {grace_s:g} s)")
+            self.say(
+                f"stopping {len(children)} children (SIGTERM, then SIGKILL after {grace_s:g} s)"
+            )
         codes = stop_all(children, grace_s)
         for name, code in codes.items():
             self.exit_codes[name] = code
@@ -146,5 +160,7 @@ def start_telemetry_first(supervisor: Supervisor, endpoint: str, farm_id: str, r
             session = stack.enter_context(Bus(config, farm_id)).session
         tracker = stack.enter_context(LivenessTracker(session, key))
         if not tracker.wait_until(bool, TELEMETRY_START_TIMEOUT_S):
-            supervisor.warn(f"telemetry not listening after {TELEMETRY_START_TIMEOUT_S:g} s: the "
-                            "farm starts anyway (its first ticks may be missing from the trace)")
+            supervisor.warn(
+                f"telemetry not listening after {TELEMETRY_START_TIMEOUT_S:g} s: the "
+                "farm starts anyway (its first ticks may be missing from the trace)"
+            )

@@ -44,8 +44,10 @@ def viewer_text(setup: UpSetup) -> str:
     if setup.viewer is None:
         return "no viewer (--no-telemetry)"
     if setup.viewer == "web":
-        return (f"http://127.0.0.1:{setup.web_port}/?url=rerun+http://127.0.0.1:"
-                f"{setup.grpc_port}/proxy (open it in a browser)")
+        return (
+            f"http://127.0.0.1:{setup.web_port}/?url=rerun+http://127.0.0.1:"
+            f"{setup.grpc_port}/proxy (open it in a browser)"
+        )
     if setup.viewer == "spawn":
         return "the native rerun viewer, on this display"
     return "no viewer (--viewer none)"
@@ -58,8 +60,10 @@ def curl_example(setup: UpSetup) -> str:
         auth = shlex.quote(f"Authorization: Bearer {plan.api_token}")
     else:
         auth = '"Authorization: Bearer $WINDFARM_APC_API_TOKEN"'
-    return (f"curl -X POST http://{plan.api_host}:{plan.api_port}/v1/setpoints -H {auth} "
-            "-H 'Content-Type: application/json' -d '{\"power_mw\": 8}'")
+    return (
+        f"curl -X POST http://{plan.api_host}:{plan.api_port}/v1/setpoints -H {auth} "
+        "-H 'Content-Type: application/json' -d '{\"power_mw\": 8}'"
+    )
 
 
 def api_lines(setup: UpSetup) -> list[str]:
@@ -70,18 +74,28 @@ def api_lines(setup: UpSetup) -> list[str]:
         token = f"{plan.api_token} (generated; set WINDFARM_APC_API_TOKEN to choose one)"
     else:
         token = "the one in WINDFARM_APC_API_TOKEN"
-    return [_row("TSO API", f"{url} (docs {url}/docs, state {url}/v1/farm)"),
-            _row("API token", token), _row("try", curl_example(setup))]
+    return [
+        _row("TSO API", f"{url} (docs {url}/docs, state {url}/v1/farm)"),
+        _row("API token", token),
+        _row("try", curl_example(setup)),
+    ]
 
 
 def startup_lines(setup: UpSetup, pids: Mapping[str, int], router_pid: int | None) -> list[str]:
     """What runs where, in the order an operator reads it."""
     s = setup.scenario
-    lines = [f"up: {s.name}: {s.n_turbines} turbines ({', '.join(s.turbine_ids)}), farm "
-             f"{s.farm_id}, clock {setup.plan.clock}, dt {setup.dt_s:g} s"]
+    lines = [
+        f"up: {s.name}: {s.n_turbines} turbines ({', '.join(s.turbine_ids)}), farm "
+        f"{s.farm_id}, clock {setup.plan.clock}, dt {setup.dt_s:g} s"
+    ]
     if setup.connect is None:
-        lines.append(_row("zenoh router", f"{setup.router_listen}, embedded (pid {router_pid}), "
-                          f"link lease {setup.lease_ms} ms"))
+        lines.append(
+            _row(
+                "zenoh router",
+                f"{setup.router_listen}, embedded (pid {router_pid}), "
+                f"link lease {setup.lease_ms} ms",
+            )
+        )
     else:
         lines.append(_row("zenoh router", f"{setup.connect} (--connect)"))
     for name, pid in pids.items():
@@ -95,11 +109,17 @@ def startup_lines(setup: UpSetup, pids: Mapping[str, int], router_pid: int | Non
     if setup.record is not None:
         lines.append(_row("recording", f"{setup.record} (open it with `rerun {setup.record}`)"))
     if setup.run_dir is not None:
-        kept = ("every tick in trace.parts/, trace.parquet at a clean stop; "
-                if setup.viewer is not None else "")
+        kept = (
+            "every tick in trace.parts/, trace.parquet at a clean stop; "
+            if setup.viewer is not None
+            else ""
+        )
         lines.append(_row("run folder", f"{setup.run_dir} ({kept}logs in logs/)"))
-    lines.append("Ctrl-C stops everything." if setup.plan.clock == "realtime"
-                 else "The run ends with its scenario; Ctrl-C stops it before.")
+    lines.append(
+        "Ctrl-C stops everything."
+        if setup.plan.clock == "realtime"
+        else "The run ends with its scenario; Ctrl-C stops it before."
+    )
     return lines
 
 
@@ -111,8 +131,10 @@ def status_text(status: FarmStatus, *, lockstep: bool = False) -> str:
     if status.time_s is None:
         head = "waiting for the farm's first state"
     else:
-        head = (f"t {status.time_s:7.1f} s | ref {status.reference_mw:6.2f} MW | power "
-                f"{status.power_mw:6.2f} MW | saturated {status.n_saturated}/{status.n_turbines}")
+        head = (
+            f"t {status.time_s:7.1f} s | ref {status.reference_mw:6.2f} MW | power "
+            f"{status.power_mw:6.2f} MW | saturated {status.n_saturated}/{status.n_turbines}"
+        )
     if status.deadline_misses is None:
         misses = "?"  # the plant logs its misses as warnings: --log-level ERROR hides them
     else:
@@ -150,11 +172,16 @@ def key_numbers(events: Mapping[str, dict]) -> str:
         latency = summary.get("loop_latency_ms") or {}
         if latency.get("p50") is not None:
             parts.append(f"loop latency p50 {latency['p50']:.1f} / p99 {latency['p99']:.1f} ms")
-        for key, label in (("overruns", "overruns"), ("missing_statuses", "missing statuses"),
-                           ("live_set_changes", "live-set changes"),
-                           ("frozen_ticks", "frozen ticks"), ("demand_fallbacks", "fallbacks"),
-                           ("late_demands", "late demands"), ("late_messages", "late messages"),
-                           ("queue_overflows", "queue overflows")):
+        for key, label in (
+            ("overruns", "overruns"),
+            ("missing_statuses", "missing statuses"),
+            ("live_set_changes", "live-set changes"),
+            ("frozen_ticks", "frozen ticks"),
+            ("demand_fallbacks", "fallbacks"),
+            ("late_demands", "late demands"),
+            ("late_messages", "late messages"),
+            ("queue_overflows", "queue overflows"),
+        ):
             value = summary.get(key)
             if isinstance(value, dict):  # per turbine
                 value = sum(v for v in value.values() if isinstance(v, int))
@@ -176,8 +203,10 @@ def stop_table(rows: Sequence[tuple[str, int | None, int, str]], log_dir: Path |
         again = f" (restarted {restarts}x)" if restarts else ""
         lines.append(f"  {name:<{width}}  {shown:>4}  {numbers}{again}")
     if log_dir is not None:
-        lines.append(f"full logs: {log_dir}/ (<service>.out: events, <service>.err: log, "
-                     "up.log: the launcher's)")
+        lines.append(
+            f"full logs: {log_dir}/ (<service>.out: events, <service>.err: log, "
+            "up.log: the launcher's)"
+        )
     return lines
 
 
@@ -191,8 +220,16 @@ class Terminal:
     warnings and errors, each after erasing the status line so the two never mix.
     """
 
-    def __init__(self, setup: UpSetup, supervisor: Supervisor, *, out=None, err=None,
-                 status_interval_s: float = 10.0, clock=None) -> None:
+    def __init__(
+        self,
+        setup: UpSetup,
+        supervisor: Supervisor,
+        *,
+        out=None,
+        err=None,
+        status_interval_s: float = 10.0,
+        clock=None,
+    ) -> None:
         import time
 
         self.setup = setup
@@ -200,8 +237,12 @@ class Terminal:
         self.out = out if out is not None else sys.stdout
         self.err = err if err is not None else sys.stderr
         self.clock = clock or time.monotonic
-        self.line = LiveLine(self.out, tty_interval_s=STATUS_PERIOD_S,
-                             log_interval_s=status_interval_s, clock=self.clock)
+        self.line = LiveLine(
+            self.out,
+            tty_interval_s=STATUS_PERIOD_S,
+            log_interval_s=status_interval_s,
+            clock=self.clock,
+        )
         self.watch: FarmWatch | None = None  # set once the bus is open
         self.outputs: dict[str, ServiceOutput] = {}
         self.deadline_misses = 0
@@ -254,8 +295,10 @@ class Terminal:
         if self.watch is None:
             return
         self.watch.poll()
-        status = self.watch.status(self.deadline_misses if self._misses_known else None,
-                                   self.missed_ticks >= self._misses_reported)
+        status = self.watch.status(
+            self.deadline_misses if self._misses_known else None,
+            self.missed_ticks >= self._misses_reported,
+        )
         if status.time_s is None and not self.line.tty:
             return  # a log gets its first line with the farm's first numbers
         self.line.show(status_text(status, lockstep=self.setup.plan.clock == "lockstep"))
@@ -270,8 +313,13 @@ class Terminal:
         rows = []
         for spec in supervisor.specs:
             output = self.outputs.get(spec.name)
-            rows.append((spec.name, supervisor.exit_codes.get(spec.name),
-                         supervisor.restarts.get(spec.name, 0),
-                         key_numbers(output.events) if output is not None else "-"))
+            rows.append(
+                (
+                    spec.name,
+                    supervisor.exit_codes.get(spec.name),
+                    supervisor.restarts.get(spec.name, 0),
+                    key_numbers(output.events) if output is not None else "-",
+                )
+            )
         for text in stop_table(rows, self.setup.log_dir):
             self.print(text)

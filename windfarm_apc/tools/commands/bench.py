@@ -18,7 +18,8 @@ def register(subparsers) -> None:
         help="benchmarks (control: the farm's laws beside peer laws)",
         description="Benchmarks of the farm; each writes its results to the folder given.",
     )
-    bench_subparsers = parser.add_subparsers(dest="bench_command", metavar="BENCHMARK",
-                                             required=True)
+    bench_subparsers = parser.add_subparsers(
+        dest="bench_command", metavar="BENCHMARK", required=True
+    )
     for name in BENCH_MODULES:
         importlib.import_module(f"windfarm_apc.tools.commands.{name}").register(bench_subparsers)

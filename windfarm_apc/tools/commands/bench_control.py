@@ -45,10 +45,10 @@ LAW_DESCRIPTIONS = {
     "closed_loop_aw": "the farm's default law: water-filled feed-forward + anti-windup integrator (core.py)",
     "open_loop": "P_dem_i = alpha_i r (the study's case 0)",
     "plant_pi": "IEC 61400-27-1-style plant PI: ramp-limited reference, PI on the farm power, "
-                "integrator frozen at the output limits, alpha dispatch (services/farm_controller/plant_pi.py; "
-                "K_P 0.2, K_I 0.3/s, ramp 0.5 MW/s)",
+    "integrator frozen at the output limits, alpha dispatch (services/farm_controller/plant_pi.py; "
+    "K_P 0.2, K_I 0.3/s, ramp 0.5 MW/s)",
     "hycon": "NREL hycon 0.8 WindFarmPowerTrackingController through its own code "
-             "(windfarm_apc/tools/peers/hycon_adapter.py; proportional gain 1, no ramp limit, equal split)",
+    "(windfarm_apc/tools/peers/hycon_adapter.py; proportional gain 1, no ramp limit, equal split)",
 }
 SCENARIOS = ("setpoint-steps", "setpoint-steps-equal", "startup", "pjm-rega", "paper-case3-ti5-9mw")
 SCENARIO_NOTES = {
@@ -67,30 +67,37 @@ DEL_FREQUENCY_HZ = 1.0
 
 DEFINITIONS = {
     "steady_rms_mw": f"RMS of P_farm - r over the samples after the warm-up and at least "
-                     f"{SETTLE_WINDOW_S:g} s after the last change of a step or constant reference "
-                     "(t = 0 counts as a change); for a regulation reference, all samples after the warm-up",
+    f"{SETTLE_WINDOW_S:g} s after the last change of a step or constant reference "
+    "(t = 0 counts as a change); for a regulation reference, all samples after the warm-up",
     "above_limit_after15s_mw": f"max(0, P_farm - r) over the samples after the warm-up and at least "
-                               f"{LIMIT_GRACE_S:g} s after the last change (step and constant references only)",
+    f"{LIMIT_GRACE_S:g} s after the last change (step and constant references only)",
     "above_limit_overall_mw": "max(0, P_farm - r) over all samples after the warm-up (on a "
-                              "down-step this includes the step itself, where P is still at the old reference)",
+    "down-step this includes the step itself, where P is still at the old reference)",
     "settling": f"per step (a change of a step reference at t > 0): time after the step until "
-                f"|P_farm - r| <= {SETTLE_BAND_W / MW:g} MW and stays so for {SETTLE_HOLD_S:g} s "
-                "before the next step; a step that does not is counted in n_unsettled",
+    f"|P_farm - r| <= {SETTLE_BAND_W / MW:g} MW and stays so for {SETTLE_HOLD_S:g} s "
+    "before the next step; a step that does not is counted in n_unsettled",
     "startup_settling_s": "the same from t = 0 for a constant reference with no warm-up (startup)",
     "startup_overshoot_mw": f"startup: max(P_farm - r) after P_farm first comes within "
-                            f"{SETTLE_BAND_W / MW:g} MW of r (the plant's initial greedy power excluded)",
+    f"{SETTLE_BAND_W / MW:g} MW of r (the plant's initial greedy power excluded)",
     "pjm_composite": "PJM composite performance score (windfarm_apc.base.pjm.pjm_summary), regulation scenario",
     "del_thrust_kn": f"damage-equivalent load of each turbine's thrust after the warm-up: rainflow "
-                     f"(rainflow.count_cycles), m = {WOEHLER_M:g}, equivalent at {DEL_FREQUENCY_HZ:g} Hz "
-                     "over the counted duration, DEL = (sum n_i S_i^m / N_eq)^(1/m)",
+    f"(rainflow.count_cycles), m = {WOEHLER_M:g}, equivalent at {DEL_FREQUENCY_HZ:g} Hz "
+    "over the counted duration, DEL = (sum n_i S_i^m / N_eq)^(1/m)",
     "median / worst": "over the seeds; worst = highest, except pjm_composite (lowest)",
 }
 # metric -> True if higher is worse
 WORSE_HIGH = {
-    "steady_rms_mw": True, "above_limit_after15s_mw": True, "above_limit_overall_mw": True,
-    "settling_median_s": True, "settling_worst_s": True, "n_unsettled": True,
-    "startup_settling_s": True, "startup_overshoot_mw": True, "pjm_composite": False,
-    "del_thrust_mean_kn": True, "del_thrust_max_kn": True,
+    "steady_rms_mw": True,
+    "above_limit_after15s_mw": True,
+    "above_limit_overall_mw": True,
+    "settling_median_s": True,
+    "settling_worst_s": True,
+    "n_unsettled": True,
+    "startup_settling_s": True,
+    "startup_overshoot_mw": True,
+    "pjm_composite": False,
+    "del_thrust_mean_kn": True,
+    "del_thrust_max_kn": True,
 }
 COLUMN_LABELS = {
     "steady_rms_mw": "steady RMS [MW]",
@@ -109,8 +116,10 @@ COLUMN_LABELS = {
 
 # ---------------------------------------------------------------------------- metrics
 
-def damage_equivalent_load(series, duration_s: float, m: float = WOEHLER_M,
-                           frequency_hz: float = DEL_FREQUENCY_HZ) -> float:
+
+def damage_equivalent_load(
+    series, duration_s: float, m: float = WOEHLER_M, frequency_hz: float = DEL_FREQUENCY_HZ
+) -> float:
     """DEL = (sum_i n_i S_i^m / N_eq)^(1/m), cycles rainflow-counted (``rainflow.count_cycles``:
     ranges S_i with counts n_i, half cycles as 0.5), N_eq = frequency_hz * duration_s."""
     import rainflow
@@ -118,12 +127,20 @@ def damage_equivalent_load(series, duration_s: float, m: float = WOEHLER_M,
     if not (math.isfinite(duration_s) and duration_s > 0.0):
         raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
     n_eq = frequency_hz * duration_s
-    damage = math.fsum(count * rng ** m for rng, count in rainflow.count_cycles(np.asarray(series, dtype=float)))
+    damage = math.fsum(
+        count * rng**m for rng, count in rainflow.count_cycles(np.asarray(series, dtype=float))
+    )
     return (damage / n_eq) ** (1.0 / m)
 
 
-def settle_time(t: np.ndarray, err: np.ndarray, t0: float, t_end: float,
-                band: float = SETTLE_BAND_W, hold_s: float = SETTLE_HOLD_S) -> float | None:
+def settle_time(
+    t: np.ndarray,
+    err: np.ndarray,
+    t0: float,
+    t_end: float,
+    band: float = SETTLE_BAND_W,
+    hold_s: float = SETTLE_HOLD_S,
+) -> float | None:
     """Seconds after ``t0`` until ``|err| <= band`` holds for ``hold_s`` within [t0, t_end);
     None if it never does."""
     idx = np.nonzero((t >= t0 - 1e-9) & (t < t_end - 1e-9))[0]
@@ -196,8 +213,13 @@ def run_metrics(table, scenario) -> dict:
         for c, c_next in zip(bounds[:-1], bounds[1:]):
             if c <= 0.0 or c < scenario.warmup_s:
                 continue
-            steps.append({"time_s": c, "to_mw": float(np.interp(c, t, r) / MW),
-                          "settling_s": settle_time(t, err, c, c_next)})
+            steps.append(
+                {
+                    "time_s": c,
+                    "to_mw": float(np.interp(c, t, r) / MW),
+                    "settling_s": settle_time(t, err, c, c_next),
+                }
+            )
     out["steps"] = steps
     settled = [s["settling_s"] for s in steps if s["settling_s"] is not None]
     out["n_steps"] = len(steps)
@@ -208,7 +230,7 @@ def run_metrics(table, scenario) -> dict:
     if scenario.reference.kind == "constant" and scenario.warmup_s == 0.0:
         out["startup_settling_s"] = settle_time(t, err, 0.0, end)
         near = np.nonzero(np.abs(err) <= SETTLE_BAND_W)[0]
-        out["startup_overshoot_mw"] = (float(np.max(err[near[0]:]) / MW) if near.size else None)
+        out["startup_overshoot_mw"] = float(np.max(err[near[0] :]) / MW) if near.size else None
     else:
         out["startup_settling_s"] = None
         out["startup_overshoot_mw"] = None
@@ -230,6 +252,7 @@ def run_metrics(table, scenario) -> dict:
 
 
 # ---------------------------------------------------------------------------- runs
+
 
 def bench_scenario(key: str, seed: int, ti: float, quick: bool = False):
     """The benchmark's scenario ``key`` with this seed and turbulence intensity."""
@@ -263,15 +286,24 @@ def make_controller(law: str, scenario):
     if law in CORE_LAWS:
         from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 
-        return FarmController(FarmControllerParams(
-            n_turbines=n, dt_s=dt, alpha=scenario.alpha,
-            integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
-            rated_power_w=dtu10mw.RATED_POWER_W, law=law))
+        return FarmController(
+            FarmControllerParams(
+                n_turbines=n,
+                dt_s=dt,
+                alpha=scenario.alpha,
+                integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
+                rated_power_w=dtu10mw.RATED_POWER_W,
+                law=law,
+            )
+        )
     if law == "plant_pi":
         from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
 
-        return PlantPIController(PlantPIParams(n_turbines=n, dt_s=dt, alpha=scenario.alpha,
-                                               rated_power_w=dtu10mw.RATED_POWER_W))
+        return PlantPIController(
+            PlantPIParams(
+                n_turbines=n, dt_s=dt, alpha=scenario.alpha, rated_power_w=dtu10mw.RATED_POWER_W
+            )
+        )
     if law == "hycon":
         from windfarm_apc.tools.peers.hycon_adapter import HyconPowerTracking
 
@@ -320,6 +352,7 @@ def aggregate(per_seed: dict) -> tuple[dict, dict]:
 
 # ---------------------------------------------------------------------------- outputs
 
+
 def _fmt(value, name: str) -> str:
     if value is None:
         return "-"
@@ -333,18 +366,30 @@ def _fmt(value, name: str) -> str:
 
 
 def markdown(report: dict) -> str:
-    lines = ["# Control benchmark", "",
-             f"Command: `{report['command']}`", "",
-             f"Seeds {report['seeds']}, turbulence intensity {report['turbulence_intensity'] * 100:g} %"
-             f"{', quick smoke run (short scenarios)' if report['quick'] else ''}. "
-             "Each cell: median / worst over the seeds (worst = highest; for the PJM score, lowest).",
-             ""]
+    lines = [
+        "# Control benchmark",
+        "",
+        f"Command: `{report['command']}`",
+        "",
+        f"Seeds {report['seeds']}, turbulence intensity {report['turbulence_intensity'] * 100:g} %"
+        f"{', quick smoke run (short scenarios)' if report['quick'] else ''}. "
+        "Each cell: median / worst over the seeds (worst = highest; for the PJM score, lowest).",
+        "",
+    ]
     for key, law_results in report["results"].items():
-        columns = [c for c in WORSE_HIGH
-                   if any((lr.get("median") or {}).get(c) is not None for lr in law_results.values())]
-        lines += [f"## {key}", "", f"{report['scenarios'][key]}", "",
-                  "| law | " + " | ".join(COLUMN_LABELS[c] for c in columns) + " |",
-                  "|---|" + "---|" * len(columns)]
+        columns = [
+            c
+            for c in WORSE_HIGH
+            if any((lr.get("median") or {}).get(c) is not None for lr in law_results.values())
+        ]
+        lines += [
+            f"## {key}",
+            "",
+            f"{report['scenarios'][key]}",
+            "",
+            "| law | " + " | ".join(COLUMN_LABELS[c] for c in columns) + " |",
+            "|---|" + "---|" * len(columns),
+        ]
         for law, lr in law_results.items():
             if "error" in lr:
                 lines.append(f"| {law} | {lr['error']} |")
@@ -352,9 +397,13 @@ def markdown(report: dict) -> str:
             cells = [f"{_fmt(lr['median'][c], c)} / {_fmt(lr['worst'][c], c)}" for c in columns]
             lines.append(f"| {law} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## Where a peer beats closed_loop_aw", "",
-              "By the median over seeds, better by more than 5 % and more than 0.01 MW, 0.5 s, "
-              "1 kN or 0.005 (PJM score):", ""]
+    lines += [
+        "## Where a peer beats closed_loop_aw",
+        "",
+        "By the median over seeds, better by more than 5 % and more than 0.01 MW, 0.5 s, "
+        "1 kN or 0.005 (PJM score):",
+        "",
+    ]
     lines += report["peer_wins"] or ["none"]
     lines += ["", "## Laws", ""] + [f"- `{k}`: {v}" for k, v in report["laws"].items()]
     lines += ["", "## Definitions", ""] + [f"- {k}: {v}" for k, v in report["definitions"].items()]
@@ -388,8 +437,10 @@ def peer_wins(results: dict) -> list[str]:
                     continue
                 better = b < a if high_is_worse else b > a
                 if better and abs(b - a) > max(0.05 * abs(a), _win_tol(name)):
-                    lines.append(f"- {key}: `{law}` {COLUMN_LABELS[name]} {_fmt(b, name)} "
-                                 f"vs closed_loop_aw {_fmt(a, name)}")
+                    lines.append(
+                        f"- {key}: `{law}` {COLUMN_LABELS[name]} {_fmt(b, name)} "
+                        f"vs closed_loop_aw {_fmt(a, name)}"
+                    )
     return lines
 
 
@@ -397,8 +448,9 @@ def plot_steps(series: dict, path: Path, title: str) -> None:
     from windfarm_apc.tools.plotting import plt
 
     laws = [law for law in LAWS if law in series]
-    fig, axes = plt.subplots(len(laws), 1, figsize=(11, 2.3 * len(laws) + 0.8), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(laws), 1, figsize=(11, 2.3 * len(laws) + 0.8), sharex=True, squeeze=False
+    )
     for ax, law in zip(axes[:, 0], laws):
         s = series[law]
         ax.plot(s["time_s"], s["reference_mw"], color="black", lw=1.1, label="reference")
@@ -416,6 +468,7 @@ def plot_steps(series: dict, path: Path, title: str) -> None:
 
 
 # ---------------------------------------------------------------------------- command
+
 
 def parse_seeds(text: str) -> list[int]:
     seeds: list[int] = []
@@ -440,18 +493,42 @@ def register(subparsers) -> None:
         "(in process); write DIR/control.json, DIR/control.md and DIR/control_steps.png.",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--seeds", type=parse_seeds, default=[1, 2, 3, 4, 5], metavar="LIST",
-                        help="seeds, e.g. 1-5 or 1,3 (default: 1-5)")
-    parser.add_argument("--ti", type=float, default=5.0, metavar="PCT",
-                        help="turbulence intensity [%%] (default: 5)")
-    parser.add_argument("--laws", default=",".join(LAWS), metavar="LIST",
-                        help=f"laws to run (default: {','.join(LAWS)})")
-    parser.add_argument("--scenarios", default=",".join(SCENARIOS), metavar="LIST",
-                        help=f"scenarios to run (default: {','.join(SCENARIOS)})")
-    parser.add_argument("--workers", type=int, default=2, choices=(1, 2),
-                        help="worker processes (at most 2; default 2)")
-    parser.add_argument("--quick", action="store_true",
-                        help="a short smoke run: shortened scenarios (tests use it)")
+    parser.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=[1, 2, 3, 4, 5],
+        metavar="LIST",
+        help="seeds, e.g. 1-5 or 1,3 (default: 1-5)",
+    )
+    parser.add_argument(
+        "--ti",
+        type=float,
+        default=5.0,
+        metavar="PCT",
+        help="turbulence intensity [%%] (default: 5)",
+    )
+    parser.add_argument(
+        "--laws",
+        default=",".join(LAWS),
+        metavar="LIST",
+        help=f"laws to run (default: {','.join(LAWS)})",
+    )
+    parser.add_argument(
+        "--scenarios",
+        default=",".join(SCENARIOS),
+        metavar="LIST",
+        help=f"scenarios to run (default: {','.join(SCENARIOS)})",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        choices=(1, 2),
+        help="worker processes (at most 2; default 2)",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="a short smoke run: shortened scenarios (tests use it)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -469,13 +546,20 @@ def run(args: argparse.Namespace) -> int:
     ti = args.ti / 100.0
     seeds = list(args.seeds)
     plot_key = "setpoint-steps" if "setpoint-steps" in keys else keys[0]
-    tasks = [(key, law, seed, ti, args.quick, key == plot_key and seed == seeds[0])
-             for key in keys for law in laws for seed in seeds]
+    tasks = [
+        (key, law, seed, ti, args.quick, key == plot_key and seed == seeds[0])
+        for key in keys
+        for law in laws
+        for seed in seeds
+    ]
     cost = {key: bench_scenario(key, seeds[0], ti, args.quick).duration_s for key in keys}
     tasks.sort(key=lambda task: -cost[task[0]])  # longest first: the two workers end together
     command = "windfarm-apc bench control " + " ".join(shlex.quote(a) for a in _args_to_argv(args))
-    print(f"bench control: {len(tasks)} runs ({len(keys)} scenarios x {len(laws)} laws x "
-          f"{len(seeds)} seeds), {args.workers} worker(s)", flush=True)
+    print(
+        f"bench control: {len(tasks)} runs ({len(keys)} scenarios x {len(laws)} laws x "
+        f"{len(seeds)} seeds), {args.workers} worker(s)",
+        flush=True,
+    )
     started = time.perf_counter()
     results: list[dict] = []
     if args.workers == 1:
@@ -492,13 +576,19 @@ def run(args: argparse.Namespace) -> int:
         for done, res in enumerate(iterator, 1):
             results.append(res)
             m = res.get("metrics")
-            detail = res.get("error") if m is None else (
-                f"steady rms {_fmt(m['steady_rms_mw'], 'steady_rms_mw')} MW, max P-r "
-                f"{_fmt(m['above_limit_overall_mw'], 'above_limit_overall_mw')} MW, settling "
-                f"median {_fmt(m['settling_median_s'], 'settling_median_s')} s, thrust DEL "
-                f"{m['del_thrust_mean_kn']:.0f} kN ({m['wall_s']:.1f} s)")
-            progress.print(f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed "
-                           f"{res['seed']}: {detail}")
+            detail = (
+                res.get("error")
+                if m is None
+                else (
+                    f"steady rms {_fmt(m['steady_rms_mw'], 'steady_rms_mw')} MW, max P-r "
+                    f"{_fmt(m['above_limit_overall_mw'], 'above_limit_overall_mw')} MW, settling "
+                    f"median {_fmt(m['settling_median_s'], 'settling_median_s')} s, thrust DEL "
+                    f"{m['del_thrust_mean_kn']:.0f} kN ({m['wall_s']:.1f} s)"
+                )
+            )
+            progress.print(
+                f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed {res['seed']}: {detail}"
+            )
             progress.step(f"{done}/{len(tasks)} runs done")
     finally:
         progress.close()
@@ -511,8 +601,10 @@ def run(args: argparse.Namespace) -> int:
     for key in keys:
         report_results[key] = {}
         for law in laws:
-            runs = sorted((r for r in results if r["scenario"] == key and r["law"] == law),
-                          key=lambda r: r["seed"])
+            runs = sorted(
+                (r for r in results if r["scenario"] == key and r["law"] == law),
+                key=lambda r: r["seed"],
+            )
             errors = [r["error"] for r in runs if "error" in r]
             if errors:
                 report_results[key][law] = {"error": errors[0]}
@@ -527,8 +619,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         from windfarm_apc.tools.peers.hycon_adapter import hycon_version
 
-        hycon = {"version": hycon_version(), "called": "hycon.controllers.wind_farm_power_tracking_controller."
-                 "WindFarmPowerTrackingController.compute_controls, kW in and out"}
+        hycon = {
+            "version": hycon_version(),
+            "called": "hycon.controllers.wind_farm_power_tracking_controller."
+            "WindFarmPowerTrackingController.compute_controls, kW in and out",
+        }
     except Exception as error:  # noqa: BLE001 - reported, not raised
         hycon = {"error": repr(error)}
     report = {
@@ -548,16 +643,30 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "control.json").write_text(json.dumps(report, indent=1))
     (out / "control.md").write_text(markdown(report))
-    plot_steps(series, out / "control_steps.png",
-               f"{plot_key}, seed {seeds[0]}, TI {args.ti:g} %: farm power vs reference")
-    print(f"bench control: wrote {out / 'control.json'}, {out / 'control.md'}, "
-          f"{out / 'control_steps.png'} in {report['wall_time_s']:.0f} s", flush=True)
+    plot_steps(
+        series,
+        out / "control_steps.png",
+        f"{plot_key}, seed {seeds[0]}, TI {args.ti:g} %: farm power vs reference",
+    )
+    print(
+        f"bench control: wrote {out / 'control.json'}, {out / 'control.md'}, "
+        f"{out / 'control_steps.png'} in {report['wall_time_s']:.0f} s",
+        flush=True,
+    )
     return 0
 
 
 def _args_to_argv(args: argparse.Namespace) -> list[str]:
-    argv = ["--out", str(args.out), "--seeds", ",".join(str(s) for s in args.seeds),
-            "--ti", f"{args.ti:g}", "--workers", str(args.workers)]
+    argv = [
+        "--out",
+        str(args.out),
+        "--seeds",
+        ",".join(str(s) for s in args.seeds),
+        "--ti",
+        f"{args.ti:g}",
+        "--workers",
+        str(args.workers),
+    ]
     if args.laws != ",".join(LAWS):
         argv += ["--laws", args.laws]
     if args.scenarios != ",".join(SCENARIOS):

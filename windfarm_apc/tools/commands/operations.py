@@ -30,10 +30,15 @@ HEALTHCHECK_HELP = "HTTP health check for containers: exit 0 when URL answers 2x
 def _access(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="windfarm-apc access",
-        description="Print the Zenoh router's access_control section for the farm (JSON).")
+        description="Print the Zenoh router's access_control section for the farm (JSON).",
+    )
     parser.add_argument("--turbines", nargs="+", default=["T1", "T2", "T3"], metavar="ID")
-    parser.add_argument("--identify-by", choices=IDENTIFY_BY, default="cert_common_names",
-                        help="certificate common names (mutual TLS) or usrpwd user names")
+    parser.add_argument(
+        "--identify-by",
+        choices=IDENTIFY_BY,
+        default="cert_common_names",
+        help="certificate common names (mutual TLS) or usrpwd user names",
+    )
     parser.add_argument("--farm-id", default="*", help="the farm the rules cover (default: any)")
     args = parser.parse_args(argv)
     try:
@@ -52,16 +57,30 @@ def _certs(argv: Sequence[str]) -> int:
         "service (CN = the identity the Zenoh access control knows it by).",
     )
     parser.add_argument("--out", required=True, help="folder for the .pem and .key files")
-    parser.add_argument("--turbines", nargs="+", default=["T1", "T2", "T3"], metavar="ID",
-                        help="turbine ids (one agent certificate each; default: T1 T2 T3)")
-    parser.add_argument("--host", action="append", default=[], metavar="HOST",
-                        help="another name or address clients use for the router (repeatable; "
-                        "127.0.0.1 and localhost are always included), e.g. router")
+    parser.add_argument(
+        "--turbines",
+        nargs="+",
+        default=["T1", "T2", "T3"],
+        metavar="ID",
+        help="turbine ids (one agent certificate each; default: T1 T2 T3)",
+    )
+    parser.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="another name or address clients use for the router (repeatable; "
+        "127.0.0.1 and localhost are always included), e.g. router",
+    )
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days")
     args = parser.parse_args(argv)
     try:
-        made = make_certs(args.out, service_identities(args.turbines),
-                          hosts=(*DEFAULT_HOSTS, *args.host), days=args.days)
+        made = make_certs(
+            args.out,
+            service_identities(args.turbines),
+            hosts=(*DEFAULT_HOSTS, *args.host),
+            days=args.days,
+        )
     except (ValueError, RuntimeError) as error:
         print(f"certs: error: {error}", file=sys.stderr)
         return 1
@@ -72,8 +91,7 @@ def _certs(argv: Sequence[str]) -> int:
 
 
 def _healthcheck(argv: Sequence[str]) -> int:
-    parser = argparse.ArgumentParser(prog="windfarm-apc healthcheck",
-                                     description=HEALTHCHECK_HELP)
+    parser = argparse.ArgumentParser(prog="windfarm-apc healthcheck", description=HEALTHCHECK_HELP)
     parser.add_argument("url", help="http://host:port/path to fetch")
     parser.add_argument("--timeout-s", type=float, default=3.0, help="give up after this long")
     args = parser.parse_args(argv)
@@ -92,10 +110,14 @@ def _healthcheck(argv: Sequence[str]) -> int:
 
 
 TOOLS = {
-    "router": ("run a Zenoh router in this process until SIGINT/SIGTERM",
-               lambda argv: bus_tools.router_main(argv, prog="windfarm-apc router")),
-    "bus": ("bus tools: demo (echo service), ping (round trip to it), alive (a liveliness check)",
-            lambda argv: bus_tools.main(argv, prog="windfarm-apc bus")),
+    "router": (
+        "run a Zenoh router in this process until SIGINT/SIGTERM",
+        lambda argv: bus_tools.router_main(argv, prog="windfarm-apc router"),
+    ),
+    "bus": (
+        "bus tools: demo (echo service), ping (round trip to it), alive (a liveliness check)",
+        lambda argv: bus_tools.main(argv, prog="windfarm-apc bus"),
+    ),
     "access": ("print the Zenoh router's access_control section for the farm (JSON)", _access),
     "certs": ("make a CA, the router's and every farm service's certificate", _certs),
     "healthcheck": (HEALTHCHECK_HELP, _healthcheck),

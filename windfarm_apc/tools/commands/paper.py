@@ -8,16 +8,41 @@ from pathlib import Path
 
 # The study's Table 3 (constant 10 MW reference; docs/physics.md, "The reference study in brief").
 STUDY_TABLE3 = {
-    0: {"alpha": "33.3 / 33.3 / 33.3", "mean_power_mw": 8.654, "change_pct": None,
-        "rms_error_mw": 1.48, "mean_thrust_1e5_n": (4.75, 7.44, 5.74)},
-    1: {"alpha": "33.3 / 33.3 / 33.3", "mean_power_mw": 9.955, "change_pct": 15.04,
-        "rms_error_mw": 0.16, "mean_thrust_1e5_n": (8.50, 6.50, 6.07)},
-    2: {"alpha": "50.0 / 33.3 / 16.7", "mean_power_mw": 9.937, "change_pct": 14.82,
-        "rms_error_mw": 0.14, "mean_thrust_1e5_n": (10.33, 5.62, 5.19)},
-    3: {"alpha": "16.7 / 33.3 / 50.0", "mean_power_mw": 9.980, "change_pct": 15.32,
-        "rms_error_mw": 0.11, "mean_thrust_1e5_n": (8.14, 6.83, 5.99)},
-    4: {"alpha": "n/a (greedy)", "mean_power_mw": 9.834, "change_pct": 13.64,
-        "rms_error_mw": None, "mean_thrust_1e5_n": (11.70, 5.01, 5.73)},
+    0: {
+        "alpha": "33.3 / 33.3 / 33.3",
+        "mean_power_mw": 8.654,
+        "change_pct": None,
+        "rms_error_mw": 1.48,
+        "mean_thrust_1e5_n": (4.75, 7.44, 5.74),
+    },
+    1: {
+        "alpha": "33.3 / 33.3 / 33.3",
+        "mean_power_mw": 9.955,
+        "change_pct": 15.04,
+        "rms_error_mw": 0.16,
+        "mean_thrust_1e5_n": (8.50, 6.50, 6.07),
+    },
+    2: {
+        "alpha": "50.0 / 33.3 / 16.7",
+        "mean_power_mw": 9.937,
+        "change_pct": 14.82,
+        "rms_error_mw": 0.14,
+        "mean_thrust_1e5_n": (10.33, 5.62, 5.19),
+    },
+    3: {
+        "alpha": "16.7 / 33.3 / 50.0",
+        "mean_power_mw": 9.980,
+        "change_pct": 15.32,
+        "rms_error_mw": 0.11,
+        "mean_thrust_1e5_n": (8.14, 6.83, 5.99),
+    },
+    4: {
+        "alpha": "n/a (greedy)",
+        "mean_power_mw": 9.834,
+        "change_pct": 13.64,
+        "rms_error_mw": None,
+        "mean_thrust_1e5_n": (11.70, 5.01, 5.73),
+    },
 }
 CASES = (0, 1, 2, 3, 4)
 TURBULENCE_PCT = (5, 0)
@@ -31,16 +56,27 @@ def register(subparsers) -> None:
         "write DIR/table3.json, DIR/table3.md, DIR/total_power.png and DIR/saturation.png.",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="override every scenario's duration [s] (for a quick look)")
-    parser.add_argument("--reference-mw", type=float, default=None, metavar="MW",
-                        help="replace the study's constant 10 MW reference (e.g. 9 MW, within "
-                        "what our plant can make)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="override every scenario's duration [s] (for a quick look)",
+    )
+    parser.add_argument(
+        "--reference-mw",
+        type=float,
+        default=None,
+        metavar="MW",
+        help="replace the study's constant 10 MW reference (e.g. 9 MW, within "
+        "what our plant can make)",
+    )
     parser.set_defaults(func=run)
 
 
-def paper_scenario(case: int, ti_pct: int, duration_s: float | None = None,
-                   reference_mw: float | None = None):
+def paper_scenario(
+    case: int, ti_pct: int, duration_s: float | None = None, reference_mw: float | None = None
+):
     """Scenario ``paper-case<case>-ti<ti>``, optionally shorter or with another reference."""
     from windfarm_apc.base.scenario import load_scenario, parse_scenario
 
@@ -91,7 +127,9 @@ def table3_markdown(entries: list[dict], reference_mw: float = 10.0) -> str:
         alpha = " / ".join(f"{100 * a:.1f}" for a in e["alpha"]) if e["alpha"] else "greedy"
         change = f"{e['change_pct']:+.2f} %" if e["case"] else "-"
         study_change = f"{s['change_pct']:+.2f} %" if s["change_pct"] is not None else "-"
-        study_rms = f"{s['rms_error_mw']:.2f}" if s["rms_error_mw"] is not None else "(9.85, a typo)"
+        study_rms = (
+            f"{s['rms_error_mw']:.2f}" if s["rms_error_mw"] is not None else "(9.85, a typo)"
+        )
         thrust = " / ".join(f"{t / 1e5:.2f}" for t in e["mean_thrust_n"])
         study_thrust = " / ".join(f"{t:.2f}" for t in s["mean_thrust_1e5_n"])
         sat = " / ".join(f"{100 * f:.0f}" for f in e["saturated_fraction"])
@@ -118,14 +156,17 @@ def run(args: argparse.Namespace) -> int:
             progress.step(f"case {n}/{len(runs)} (case {case}, TI {ti_pct} %)")
             result = run_in_process(scenario, progress=progress.simulated)
             results[(case, ti_pct)] = result
-            progress.print(f"case {case} TI {ti_pct} %: {result.summary['mean_power_mw']:.3f} MW, "
-                           f"RMS {result.summary['rms_error_mw']:.3f} MW")
+            progress.print(
+                f"case {case} TI {ti_pct} %: {result.summary['mean_power_mw']:.3f} MW, "
+                f"RMS {result.summary['rms_error_mw']:.3f} MW"
+            )
 
     entries = []
     for ti_pct in TURBULENCE_PCT:
         baseline = results[(0, ti_pct)].summary["mean_power_mw"]
-        entries.extend(table3_entry(c, ti_pct, results[(c, ti_pct)].summary, baseline)
-                       for c in CASES)
+        entries.extend(
+            table3_entry(c, ti_pct, results[(c, ti_pct)].summary, baseline) for c in CASES
+        )
     (args.out / "table3.json").write_text(json.dumps(entries, indent=1))
     reference_mw = args.reference_mw if args.reference_mw is not None else 10.0
     (args.out / "table3.md").write_text(table3_markdown(entries, reference_mw))
@@ -135,11 +176,20 @@ def run(args: argparse.Namespace) -> int:
     for ax, ti_pct in zip(axes, TURBULENCE_PCT):
         for case in CASES:
             table = results[(case, ti_pct)].trace
-            ax.plot(trace.farm_series(table, "time_s"), trace.farm_series(table, "p_gen_w") / 1e6,
-                    lw=0.9, label=f"case {case}")
+            ax.plot(
+                trace.farm_series(table, "time_s"),
+                trace.farm_series(table, "p_gen_w") / 1e6,
+                lw=0.9,
+                label=f"case {case}",
+            )
         table = results[(1, ti_pct)].trace
-        ax.plot(trace.farm_series(table, "time_s"), trace.farm_series(table, "reference_w") / 1e6,
-                "k--", lw=1, label="reference")
+        ax.plot(
+            trace.farm_series(table, "time_s"),
+            trace.farm_series(table, "reference_w") / 1e6,
+            "k--",
+            lw=1,
+            label="reference",
+        )
         ax.set_ylabel("farm power [MW]")
         ax.set_title(f"TI {ti_pct} %")
         ax.grid(alpha=0.3)
@@ -156,8 +206,16 @@ def run(args: argparse.Namespace) -> int:
         for row, turbine_id in enumerate(trace.turbine_ids(table)):
             t = trace.turbine_series(table, turbine_id, "time_s")
             sat = trace.turbine_series(table, turbine_id, "saturated").astype(bool)
-            ax.fill_between(t, row + 0.1, row + 0.9, where=sat, step="post", lw=0,
-                            color=f"C{row}", label=turbine_id)
+            ax.fill_between(
+                t,
+                row + 0.1,
+                row + 0.9,
+                where=sat,
+                step="post",
+                lw=0,
+                color=f"C{row}",
+                label=turbine_id,
+            )
         ax.set_yticks([0.5, 1.5, 2.5], trace.turbine_ids(table))
         ax.set_title(f"case {case}: saturated turbines (TI {TURBULENCE_PCT[0]} %)")
         ax.grid(alpha=0.3, axis="x")

@@ -15,8 +15,9 @@ def register(subparsers) -> None:
         "i.e. greedy) at constant wind speeds from 4 to 25 m/s in 0.5 m/s steps until it "
         "settles, and write DIR/power_curve.json and DIR/power_curve.png.",
     )
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder (created if missing)")
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="output folder (created if missing)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -46,7 +47,9 @@ def run(args: argparse.Namespace) -> int:
     fig.savefig(args.out / "power_curve.png", dpi=110)
     plt.close(fig)
     at9 = next(p for p in curve if p["wind_speed_m_s"] == 9.0)
-    print(f"wrote {args.out / 'power_curve.json'} ({len(curve)} points); at 9 m/s: "
-          f"{at9['power_w'] / 1e6:.3f} MW, TSR {at9['tip_speed_ratio']:.2f}, "
-          f"pitch {at9['pitch_deg']:.2f} deg, Ct {at9['ct']:.3f}")
+    print(
+        f"wrote {args.out / 'power_curve.json'} ({len(curve)} points); at 9 m/s: "
+        f"{at9['power_w'] / 1e6:.3f} MW, TSR {at9['tip_speed_ratio']:.2f}, "
+        f"pitch {at9['pitch_deg']:.2f} deg, Ct {at9['ct']:.3f}"
+    )
     return 0

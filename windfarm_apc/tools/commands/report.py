@@ -26,20 +26,35 @@ def register(subparsers) -> None:
     )
     parser.add_argument("trace", type=Path, metavar="TRACE")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--scenario", metavar="SCENARIO",
-                        help="the run's scenario (name or YAML path): warm-up, layout for the "
-                        "map, regulation base and capacity; default: from DIR/summary.json "
-                        "beside the trace, if any")
-    parser.add_argument("--warmup", type=_finite, metavar="S",
-                        help="seconds left out of the statistics (default: the scenario's, "
-                        "else 0)")
-    parser.add_argument("--pjm", choices=("auto", "on", "off"), default="auto",
-                        help="PJM score: auto = when the reference is a regulation signal "
-                        "(from the scenario, or detected); on = required; off = never")
-    parser.add_argument("--base-mw", type=_finite, metavar="MW",
-                        help="regulation base point (with --capacity-mw; overrides detection)")
-    parser.add_argument("--capacity-mw", type=_finite, metavar="MW",
-                        help="regulation capacity R (with --base-mw)")
+    parser.add_argument(
+        "--scenario",
+        metavar="SCENARIO",
+        help="the run's scenario (name or YAML path): warm-up, layout for the "
+        "map, regulation base and capacity; default: from DIR/summary.json "
+        "beside the trace, if any",
+    )
+    parser.add_argument(
+        "--warmup",
+        type=_finite,
+        metavar="S",
+        help="seconds left out of the statistics (default: the scenario's, else 0)",
+    )
+    parser.add_argument(
+        "--pjm",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="PJM score: auto = when the reference is a regulation signal "
+        "(from the scenario, or detected); on = required; off = never",
+    )
+    parser.add_argument(
+        "--base-mw",
+        type=_finite,
+        metavar="MW",
+        help="regulation base point (with --capacity-mw; overrides detection)",
+    )
+    parser.add_argument(
+        "--capacity-mw", type=_finite, metavar="MW", help="regulation capacity R (with --base-mw)"
+    )
     parser.add_argument("--no-rrd", action="store_true", help="skip the .rrd recording")
     parser.set_defaults(func=run)
 
@@ -47,18 +62,29 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from windfarm_apc.tools.report import write_report
 
-    metrics = write_report(args.trace, args.out, scenario=args.scenario, warmup_s=args.warmup,
-                           pjm=args.pjm, base_mw=args.base_mw, capacity_mw=args.capacity_mw,
-                           rrd=not args.no_rrd)
+    metrics = write_report(
+        args.trace,
+        args.out,
+        scenario=args.scenario,
+        warmup_s=args.warmup,
+        pjm=args.pjm,
+        base_mw=args.base_mw,
+        capacity_mw=args.capacity_mw,
+        rrd=not args.no_rrd,
+    )
     check = metrics["trace_check"]
-    line = (f"{metrics['n_ticks']} ticks: mean power {metrics['mean_power_mw']:.3f} MW "
-            f"(reference {metrics['mean_reference_mw']:.3f}), RMS error "
-            f"{metrics['rms_error_mw']:.3f} MW")
+    line = (
+        f"{metrics['n_ticks']} ticks: mean power {metrics['mean_power_mw']:.3f} MW "
+        f"(reference {metrics['mean_reference_mw']:.3f}), RMS error "
+        f"{metrics['rms_error_mw']:.3f} MW"
+    )
     pjm = metrics.get("pjm")
     if pjm and "composite" in pjm:
         line += f", PJM composite {pjm['composite']:.3f}"
     if not check["complete"]:
-        line += (f"; trace incomplete: {check['n_missing_ticks']} ticks, "
-                 f"{check['n_missing_turbine_rows']} turbine rows missing")
+        line += (
+            f"; trace incomplete: {check['n_missing_ticks']} ticks, "
+            f"{check['n_missing_turbine_rows']} turbine rows missing"
+        )
     print(f"{line}; wrote {args.out}")
     return 0

@@ -31,24 +31,26 @@ def register(subparsers) -> None:
         "--duration and --seed override the file.",
     )
     parser.add_argument("scenario", metavar="SCENARIO")
-    parser.add_argument("--duration", type=positive_float, metavar="S",
-                        help="simulated duration [s]")
+    parser.add_argument(
+        "--duration", type=positive_float, metavar="S", help="simulated duration [s]"
+    )
     parser.add_argument("--seed", type=non_negative_int, metavar="N", help="turbulence seed")
-    parser.add_argument("--networked", action="store_true",
-                        help="run the real services as separate processes over a Zenoh router "
-                        "on loopback, in lockstep")
+    parser.add_argument(
+        "--networked",
+        action="store_true",
+        help="run the real services as separate processes over a Zenoh router "
+        "on loopback, in lockstep",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
     from windfarm_apc.base.scenario import load_scenario
-
     from windfarm_apc.tools.progress import Progress
+    from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
 
-    scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration,
-                                                           seed=args.seed)
+    scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration, seed=args.seed)
     # on stderr, for a long scenario: simulated time / duration (in process), or the wall time
     with Progress("simulate") as progress:
         if args.networked:
@@ -65,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
             recorder.finish()  # DIR/trace.parquet from the parts, which it removes
     (args.out / "summary.json").write_text(json.dumps(result.summary, indent=1))
     s = result.summary
-    print(f"{scenario.name}: mean power {s['mean_power_mw']:.3f} MW (reference "
-          f"{s['mean_reference_mw']:.3f}), RMS error {s['rms_error_mw']:.3f} MW, "
-          f"real-time factor {s['run']['real_time_factor']:.0f}; wrote {args.out}")
+    print(
+        f"{scenario.name}: mean power {s['mean_power_mw']:.3f} MW (reference "
+        f"{s['mean_reference_mw']:.3f}), RMS error {s['rms_error_mw']:.3f} MW, "
+        f"real-time factor {s['run']['real_time_factor']:.0f}; wrote {args.out}"
+    )
     return 0

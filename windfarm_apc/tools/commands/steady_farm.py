@@ -44,8 +44,7 @@ def parse_layout_csv(text: str, source: str = "<layout>") -> tuple[np.ndarray, n
         fields = [field.strip() for field in next(csv.reader(io.StringIO(line)))]
         if len(fields) != len(header):
             raise ValueError(
-                f"{source}: line {line_number}: {len(fields)} fields, the header has "
-                f"{len(header)}"
+                f"{source}: line {line_number}: {len(fields)} fields, the header has {len(header)}"
             )
         values = []
         for name, column in columns.items():
@@ -90,19 +89,44 @@ def register(subparsers) -> None:
         "wake model (FLORIS-like gauss deficits, sorted-sequential solver) and write "
         "DIR/steady.json: per turbine its position, rotor-effective wind speed, power and Ct.",
     )
-    parser.add_argument("--layout", type=Path, required=True, metavar="FILE",
-                        help="CSV with a header naming the columns x_m and y_m [m]")
-    parser.add_argument("--wind-speed", type=float, default=9.0, metavar="U",
-                        help="free-stream hub-height wind speed [m/s] (default 9)")
-    parser.add_argument("--ti", type=float, default=0.05, metavar="TI",
-                        help="ambient turbulence intensity as a fraction (default 0.05)")
-    parser.add_argument("--wind-direction", type=float, default=270.0, metavar="DEG",
-                        help="where the wind comes from, deg clockwise from north (default "
-                        "270: from the west, blowing towards +x)")
-    parser.add_argument("--preset", default="study", choices=sorted(WAKE_PRESETS),
-                        help="wake model parameters (default study)")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder (created if missing)")
+    parser.add_argument(
+        "--layout",
+        type=Path,
+        required=True,
+        metavar="FILE",
+        help="CSV with a header naming the columns x_m and y_m [m]",
+    )
+    parser.add_argument(
+        "--wind-speed",
+        type=float,
+        default=9.0,
+        metavar="U",
+        help="free-stream hub-height wind speed [m/s] (default 9)",
+    )
+    parser.add_argument(
+        "--ti",
+        type=float,
+        default=0.05,
+        metavar="TI",
+        help="ambient turbulence intensity as a fraction (default 0.05)",
+    )
+    parser.add_argument(
+        "--wind-direction",
+        type=float,
+        default=270.0,
+        metavar="DEG",
+        help="where the wind comes from, deg clockwise from north (default "
+        "270: from the west, blowing towards +x)",
+    )
+    parser.add_argument(
+        "--preset",
+        default="study",
+        choices=sorted(WAKE_PRESETS),
+        help="wake model parameters (default study)",
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="output folder (created if missing)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -116,8 +140,9 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.wind_direction):
         raise ValueError(f"--wind-direction must be finite, got {args.wind_direction}")
     x, y = read_layout_csv(args.layout)
-    steady = steady_state_farm(x, y, args.wind_speed, args.ti, args.preset,
-                               wind_direction_deg=args.wind_direction)
+    steady = steady_state_farm(
+        x, y, args.wind_speed, args.ti, args.preset, wind_direction_deg=args.wind_direction
+    )
     result = {
         "method": "steady_state_farm: sorted-sequential steady wake solver (greedy operation)",
         "layout": str(args.layout),
@@ -141,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "steady.json"
     path.write_text(json.dumps(result, indent=1))
-    print(f"wrote {path}: {steady.x_m.size} turbines, {steady.total_power_w / 1e6:.3f} MW "
-          f"(preset {args.preset}, {args.wind_speed:g} m/s, TI {args.ti:g})")
+    print(
+        f"wrote {path}: {steady.x_m.size} turbines, {steady.total_power_w / 1e6:.3f} MW "
+        f"(preset {args.preset}, {args.wind_speed:g} m/s, TI {args.ti:g})"
+    )
     return 0

@@ -22,16 +22,29 @@ def register(subparsers) -> None:
         "one turbine under the power-tracking controller, and measure the fastest demand ramps "
         "it follows as a pure one-sample delay. Writes DIR/step_test.json and DIR/step_test.png.",
     )
-    parser.add_argument("--mode", choices=["I", "II"], required=True,
-                        help="torque mode: I = P_dem/omega, II = min(greedy, P_dem/omega)")
+    parser.add_argument(
+        "--mode",
+        choices=["I", "II"],
+        required=True,
+        help="torque mode: I = P_dem/omega, II = min(greedy, P_dem/omega)",
+    )
     parser.add_argument("--ti", type=_ti, required=True, help="turbulence intensity: 0 or 0.05")
     parser.add_argument("--seed", type=int, default=1, help="turbulence seed (default 1)")
-    parser.add_argument("--pitch-rate", type=float, default=10.0, metavar="DEG_S",
-                        help="maximum pitch rate [deg/s]: 10 (study's table, default) or 2.5 "
-                        "(the authors' code)")
-    parser.add_argument("--speed-margin", type=float, default=0.05, metavar="FRACTION",
-                        help="pitch loop regulates this fraction above the table's speed "
-                        "reference (default 0.05; 0 = the study's law taken literally)")
+    parser.add_argument(
+        "--pitch-rate",
+        type=float,
+        default=10.0,
+        metavar="DEG_S",
+        help="maximum pitch rate [deg/s]: 10 (study's table, default) or 2.5 (the authors' code)",
+    )
+    parser.add_argument(
+        "--speed-margin",
+        type=float,
+        default=0.05,
+        metavar="FRACTION",
+        help="pitch loop regulates this fraction above the table's speed "
+        "reference (default 0.05; 0 = the study's law taken literally)",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.set_defaults(func=run)
 
@@ -42,8 +55,13 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.pitch_rate <= 20.0:
         raise ValueError(f"--pitch-rate must be in (0, 20] deg/s, got {args.pitch_rate}")
-    result = step_test(args.mode, args.ti, seed=args.seed, max_pitch_rate_deg_s=args.pitch_rate,
-                       speed_reference_margin=args.speed_margin)
+    result = step_test(
+        args.mode,
+        args.ti,
+        seed=args.seed,
+        max_pitch_rate_deg_s=args.pitch_rate,
+        speed_reference_margin=args.speed_margin,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "step_test.json").write_text(json.dumps(result.summary, indent=1))
 
@@ -71,6 +89,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'rate up [kW/s]':18}{s['rate_up_kw_s']:>10.0f}{s['study_rate_up_kw_s']:>10.0f}")
     print(f"{'rate down [kW/s]':18}{s['rate_down_kw_s']:>10.0f}{s['study_rate_down_kw_s']:>10.0f}")
     rms = s["delay_fit_rms_w"]
-    print(f"delay-fit RMS {rms / 1e3:.1f} kW, saturated {s['saturated_fraction']:.1%} of the time"
-          if rms is not None else "always saturated")
+    print(
+        f"delay-fit RMS {rms / 1e3:.1f} kW, saturated {s['saturated_fraction']:.1%} of the time"
+        if rms is not None
+        else "always saturated"
+    )
     return 0

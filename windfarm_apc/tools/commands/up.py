@@ -32,69 +32,151 @@ def register(subparsers) -> None:
         "until stopped); --lockstep runs the scenario as fast as the messages allow and exits "
         "when it ends.",
     )
-    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="S",
-                        help=f"scenario name or YAML path (default: {DEFAULT_SCENARIO}, the "
-                        "study's 3-turbine farm tracking 9 MW)")
-    parser.add_argument("--turbines", type=positive_int, metavar="N",
-                        help="replace the scenario's turbines by a row of N (T1..TN) at 5 rotor "
-                        "diameters downwind of each other from its first turbine; alpha "
-                        "becomes uniform unless the scenario has N values")
+    parser.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        metavar="S",
+        help=f"scenario name or YAML path (default: {DEFAULT_SCENARIO}, the "
+        "study's 3-turbine farm tracking 9 MW)",
+    )
+    parser.add_argument(
+        "--turbines",
+        type=positive_int,
+        metavar="N",
+        help="replace the scenario's turbines by a row of N (T1..TN) at 5 rotor "
+        "diameters downwind of each other from its first turbine; alpha "
+        "becomes uniform unless the scenario has N values",
+    )
     clock = parser.add_mutually_exclusive_group()
-    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
-                       help="the plant steps every dt of wall time (default)")
-    clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep",
-                       help="the plant is the clock: run the scenario as fast as possible")
+    clock.add_argument(
+        "--realtime",
+        dest="clock",
+        action="store_const",
+        const="realtime",
+        help="the plant steps every dt of wall time (default)",
+    )
+    clock.add_argument(
+        "--lockstep",
+        dest="clock",
+        action="store_const",
+        const="lockstep",
+        help="the plant is the clock: run the scenario as fast as possible",
+    )
     parser.set_defaults(clock="realtime")
-    parser.add_argument("--connect", metavar="ENDPOINT",
-                        help="use the Zenoh router at ENDPOINT (e.g. tcp/10.0.0.5:7447) instead "
-                        "of embedding one")
-    parser.add_argument("--router-listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                        help="where the embedded router listens (default: tcp/127.0.0.1:7447)")
-    parser.add_argument("--restart", action="store_true",
-                        help="restart a service that exits (real time only), with a back-off")
-    parser.add_argument("--duration", type=positive_float, metavar="S",
-                        help="override the scenario's duration [s] (lockstep: the run's length; "
-                        "real time: the period of the turbulence)")
-    parser.add_argument("--dt", type=positive_float, metavar="S", dest="dt_s",
-                        help="override the scenario's time step [s]")
-    parser.add_argument("--lockstep-timeout", type=positive_float, metavar="S",
-                        default=DEFAULT_LOCKSTEP_TIMEOUT_S,
-                        help="lockstep: a service waiting this long names who did not answer "
-                        f"and fails (default: {DEFAULT_LOCKSTEP_TIMEOUT_S:g})")
-    parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-                        help="log level of every service")
-    parser.add_argument("--api-host", default="127.0.0.1", metavar="HOST",
-                        help="where the TSO API listens (default: 127.0.0.1)")
-    parser.add_argument("--api-port", type=positive_int, default=8000, metavar="PORT",
-                        help="TCP port of the TSO API (default: 8000); writes need the bearer "
-                        "token in WINDFARM_APC_API_TOKEN, generated and printed if not set")
-    parser.add_argument("--no-api", action="store_true",
-                        help="do not start the TSO API (lockstep runs never do)")
-    parser.add_argument("--viewer", choices=["auto", "spawn", "web", "none"], default="auto",
-                        help="the live rerun view: spawn the native viewer, serve the web viewer "
-                        "(prints its URL), or none; auto (default) = spawn where there is a "
-                        "display, web where there is none")
-    parser.add_argument("--record", metavar="FILE.rrd",
-                        help="also save the live view to this rerun recording")
-    parser.add_argument("--run-dir", metavar="DIR",
-                        help="where the telemetry keeps every tick (default: "
-                        "runs/<farm>-<UTC time>)")
-    parser.add_argument("--web-port", type=positive_int, default=9090, metavar="PORT",
-                        help="web viewer port (default: 9090)")
-    parser.add_argument("--grpc-port", type=positive_int, default=9876, metavar="PORT",
-                        help="rerun gRPC port the viewer reads from (default: 9876)")
-    parser.add_argument("--no-telemetry", action="store_true",
-                        help="do not start the telemetry service (no live view, no trace)")
-    parser.add_argument("--log-format", choices=["text", "json"], default="text",
-                        help="text (default): a start-up block, a status line a second and a "
-                        "table at the stop, the services' events and logs in files in the run "
-                        "folder (logs/), their warnings and errors on stderr; json: every "
-                        "service's JSON event lines and logs on this stdout/stderr, with up's "
-                        "own 'up: ...' lines, for machines")
-    parser.add_argument("--status-interval", type=positive_float, default=10.0, metavar="S",
-                        help="text format, stdout not a terminal (a pipe, CI): one status line "
-                        "every S seconds (default: 10; on a terminal the line is rewritten "
-                        "every second)")
+    parser.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        help="use the Zenoh router at ENDPOINT (e.g. tcp/10.0.0.5:7447) instead of embedding one",
+    )
+    parser.add_argument(
+        "--router-listen",
+        default="tcp/127.0.0.1:7447",
+        metavar="ENDPOINT",
+        help="where the embedded router listens (default: tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--restart",
+        action="store_true",
+        help="restart a service that exits (real time only), with a back-off",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="override the scenario's duration [s] (lockstep: the run's length; "
+        "real time: the period of the turbulence)",
+    )
+    parser.add_argument(
+        "--dt",
+        type=positive_float,
+        metavar="S",
+        dest="dt_s",
+        help="override the scenario's time step [s]",
+    )
+    parser.add_argument(
+        "--lockstep-timeout",
+        type=positive_float,
+        metavar="S",
+        default=DEFAULT_LOCKSTEP_TIMEOUT_S,
+        help="lockstep: a service waiting this long names who did not answer "
+        f"and fails (default: {DEFAULT_LOCKSTEP_TIMEOUT_S:g})",
+    )
+    parser.add_argument(
+        "--log-level",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="log level of every service",
+    )
+    parser.add_argument(
+        "--api-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="where the TSO API listens (default: 127.0.0.1)",
+    )
+    parser.add_argument(
+        "--api-port",
+        type=positive_int,
+        default=8000,
+        metavar="PORT",
+        help="TCP port of the TSO API (default: 8000); writes need the bearer "
+        "token in WINDFARM_APC_API_TOKEN, generated and printed if not set",
+    )
+    parser.add_argument(
+        "--no-api", action="store_true", help="do not start the TSO API (lockstep runs never do)"
+    )
+    parser.add_argument(
+        "--viewer",
+        choices=["auto", "spawn", "web", "none"],
+        default="auto",
+        help="the live rerun view: spawn the native viewer, serve the web viewer "
+        "(prints its URL), or none; auto (default) = spawn where there is a "
+        "display, web where there is none",
+    )
+    parser.add_argument(
+        "--record", metavar="FILE.rrd", help="also save the live view to this rerun recording"
+    )
+    parser.add_argument(
+        "--run-dir",
+        metavar="DIR",
+        help="where the telemetry keeps every tick (default: runs/<farm>-<UTC time>)",
+    )
+    parser.add_argument(
+        "--web-port",
+        type=positive_int,
+        default=9090,
+        metavar="PORT",
+        help="web viewer port (default: 9090)",
+    )
+    parser.add_argument(
+        "--grpc-port",
+        type=positive_int,
+        default=9876,
+        metavar="PORT",
+        help="rerun gRPC port the viewer reads from (default: 9876)",
+    )
+    parser.add_argument(
+        "--no-telemetry",
+        action="store_true",
+        help="do not start the telemetry service (no live view, no trace)",
+    )
+    parser.add_argument(
+        "--log-format",
+        choices=["text", "json"],
+        default="text",
+        help="text (default): a start-up block, a status line a second and a "
+        "table at the stop, the services' events and logs in files in the run "
+        "folder (logs/), their warnings and errors on stderr; json: every "
+        "service's JSON event lines and logs on this stdout/stderr, with up's "
+        "own 'up: ...' lines, for machines",
+    )
+    parser.add_argument(
+        "--status-interval",
+        type=positive_float,
+        default=10.0,
+        metavar="S",
+        help="text format, stdout not a terminal (a pipe, CI): one status line "
+        "every S seconds (default: 10; on a terminal the line is rewritten "
+        "every second)",
+    )
     parser.set_defaults(func=run)
 
 

@@ -27,8 +27,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from windfarm_apc_services.farm_controller.core import FarmControllerOutput
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
+from windfarm_apc_services.farm_controller.core import FarmControllerOutput
 
 LAW_NAME = "hycon_power_tracking"
 CNAME = "wind_farm"
@@ -70,43 +70,71 @@ def make_interface(n_turbines: int, dt_s: float):
     return _interface_class()(n_turbines, dt_s)
 
 
-def make_hycon_controller(n_turbines: int, dt_s: float, *, proportional_gain: float = 1.0,
-                          ramp_rate_limit_kw_s: float | None = None):
+def make_hycon_controller(
+    n_turbines: int,
+    dt_s: float,
+    *,
+    proportional_gain: float = 1.0,
+    ramp_rate_limit_kw_s: float | None = None,
+):
     """hycon's own ``WindFarmPowerTrackingController`` on a bench interface."""
-    from hycon.controllers.wind_farm_power_tracking_controller import WindFarmPowerTrackingController
+    from hycon.controllers.wind_farm_power_tracking_controller import (
+        WindFarmPowerTrackingController,
+    )
 
     parameters = {"proportional_gain": float(proportional_gain)}
     if ramp_rate_limit_kw_s is not None:
         parameters["ramp_rate_limit"] = float(ramp_rate_limit_kw_s)
-    return WindFarmPowerTrackingController(make_interface(n_turbines, dt_s), CNAME,
-                                           controller_parameters=parameters)
+    return WindFarmPowerTrackingController(
+        make_interface(n_turbines, dt_s), CNAME, controller_parameters=parameters
+    )
 
 
 def measurements_dict(reference_w: float, p_gen_w: Sequence[float]) -> dict:
     """hycon's measurements for one tick, in kW."""
-    return {CNAME: {"turbine_powers": [float(p) / KW for p in p_gen_w],
-                    "power_reference": float(reference_w) / KW}}
+    return {
+        CNAME: {
+            "turbine_powers": [float(p) / KW for p in p_gen_w],
+            "power_reference": float(reference_w) / KW,
+        }
+    }
 
 
 class HyconPowerTracking:
     """hycon's ``WindFarmPowerTrackingController`` with :class:`FarmController.step`'s
     interface: each tick builds hycon's measurements dict and calls its ``compute_controls``."""
 
-    def __init__(self, n_turbines: int, dt_s: float, *, proportional_gain: float = 1.0,
-                 ramp_rate_limit_kw_s: float | None = None,
-                 rated_power_w: float = RATED_POWER_W) -> None:
+    def __init__(
+        self,
+        n_turbines: int,
+        dt_s: float,
+        *,
+        proportional_gain: float = 1.0,
+        ramp_rate_limit_kw_s: float | None = None,
+        rated_power_w: float = RATED_POWER_W,
+    ) -> None:
         self.n_turbines = int(n_turbines)
         self.rated_power_w = float(rated_power_w)
-        self.controller = make_hycon_controller(self.n_turbines, dt_s,
-                                                proportional_gain=proportional_gain,
-                                                ramp_rate_limit_kw_s=ramp_rate_limit_kw_s)
+        self.controller = make_hycon_controller(
+            self.n_turbines,
+            dt_s,
+            proportional_gain=proportional_gain,
+            ramp_rate_limit_kw_s=ramp_rate_limit_kw_s,
+        )
         self.last_hycon_setpoints_kw: list[float] | None = None
 
-    def step(self, reference_w: float, p_gen_w: Sequence[float], saturated: Sequence[bool],
-             dt_s: float | None = None, *, freeze_integrator: bool = False,
-             available_w: Sequence[float | None] | None = None,
-             new_status: Sequence[bool] | None = None,
-             applied_w: Sequence[float | None] | None = None) -> FarmControllerOutput:
+    def step(
+        self,
+        reference_w: float,
+        p_gen_w: Sequence[float],
+        saturated: Sequence[bool],
+        dt_s: float | None = None,
+        *,
+        freeze_integrator: bool = False,
+        available_w: Sequence[float | None] | None = None,
+        new_status: Sequence[bool] | None = None,
+        applied_w: Sequence[float | None] | None = None,
+    ) -> FarmControllerOutput:
         """One tick through hycon; ``saturated``, ``available_w``, ``new_status``,
         ``applied_w`` and ``freeze_integrator`` are not used (hycon's law has no integrator
         and no saturation input)."""
