@@ -58,6 +58,22 @@ BAD_AUTH = [
 # The event stream never ends without ?limit: tested in test_tso_api, not fuzzed.
 SCHEMA = schemathesis.openapi.from_dict(create_app().openapi()).exclude(path="/v1/farm/stream")
 WRITE_SCHEMA = SCHEMA.include(method=sorted(WRITES))
+
+
+def _well_formed_writes() -> list[tuple[str, str, dict | None]]:
+    """Every write of the API with the body of its first OpenAPI example (None: no body)."""
+    writes = []
+    for path, operations in create_app().openapi()["paths"].items():
+        for method, operation in operations.items():
+            if method.upper() in WRITES:
+                content = operation.get("requestBody", {}).get("content", {})
+                examples = content.get("application/json", {}).get("examples") or {}
+                body = next(iter(examples.values()))["value"] if examples else None
+                writes.append((method.upper(), path, body))
+    return writes
+
+
+WELL_FORMED_WRITES = _well_formed_writes()
 # A body over the size limit is refused with 413 before it is parsed: a rejection too.
 _rejection = SCHEMA.config.checks.negative_data_rejection
 _rejection.expected_statuses = [*_rejection.expected_statuses, "413"]
@@ -71,7 +87,8 @@ FUZZ = settings(
 )
 
 
-# status codes met, per test and operation (the last test checks the fuzzing was not vacuous)
+# status codes met, per fuzz test and operation: the ``seen`` fixture checks, once the module's
+# tests are done, that each fuzz test that ran was not vacuous (whatever order they ran in)
 SEEN: dict[str, Counter[tuple[str, int]]] = {"no token": Counter(), "token": Counter()}
 
 
@@ -207,6 +224,7 @@ def api(zenoh_router) -> Iterator[Api]:
                 assert time.monotonic() < deadline, "the API never saw the farm state"
                 time.sleep(0.05)
             yield api
+            _check_not_vacuous(api)
             api.http.close()
         finally:
             codes = tracker.stop_all()
@@ -225,16 +243,24 @@ def test_without_the_token_no_write_gets_through(api, case, auth) -> None:
     assert api.farm.commands() == before_applied
 
 
-def test_without_the_token_the_reference_in_force_never_changed(api) -> None:
-    """Runs after the fuzzing above: nothing of it reached the farm."""
+def test_without_the_token_nothing_reaches_the_farm(api) -> None:
+    """A well-formed write of every kind without the token: refused, nothing published, nothing
+    applied by the farm (the fuzz test above checks the same for each of its examples)."""
+    before = (api.published(), api.farm.commands())
+    while True:  # what an earlier test sent may still be on its way to the farm
+        time.sleep(6 * DT_S)
+        now = (api.published(), api.farm.commands())
+        if now == before:
+            break
+        before = now
+    for method, path, body in WELL_FORMED_WRITES:
+        for auth in BAD_AUTH:
+            if any(value != value.strip() for value in auth.values()):
+                continue  # httpx refuses to send it (the fuzz test sends it raw)
+            response = api.http.request(method, path, json=body, headers=auth)
+            assert response.status_code == 401, (method, path, auth, response.text)
     time.sleep(3 * DT_S)
-    assert api.farm.commands() == 0
-    assert (api.farm.source, api.farm.reference_w) == ("scenario", SCENARIO_REFERENCE_W)
-    view = api.http.get("/v1/farm").json()
-    assert (view["reference_source"], view["reference_mw"]) == (
-        "scenario",
-        SCENARIO_REFERENCE_W / MW,
-    )
+    assert (api.published(), api.farm.commands()) == before
 
 
 @FUZZ
@@ -257,25 +283,28 @@ def test_with_the_token_no_5xx_and_only_accepted_writes_publish(api, case) -> No
     case.validate_response(response, excluded_checks=[positive_data_acceptance])
 
 
-def test_the_fuzzing_was_not_vacuous(api) -> None:
-    """Both runs covered every write, the authorised one got writes accepted (and applied by
-    the farm) and writes refused, and the other was refused for the token."""
+def _check_not_vacuous(api: Api) -> None:
+    """Each fuzz run that ran covered every write; the authorised one got writes accepted (and
+    applied by the farm) and writes refused, and the other was refused for the token."""
     for name, seen in SEEN.items():
+        if not seen:
+            continue  # not selected in this session
         operations = {op for op, _ in seen}
         assert {f"{m} {p}" for m, p in (op.split(" ") for op in operations)} >= {
             "POST /v1/setpoints",
             "POST /v1/schedule",
             "PUT /v1/frequency/response",
         }, name
-    accepted = sum(
-        n for (op, code), n in SEEN["token"].items() if code in (200, 202) and op[0] in "PD"
-    )
-    refused = sum(n for (_, code), n in SEEN["token"].items() if code in (400, 413, 422))
-    assert accepted >= 20 and refused >= 20, SEEN["token"]
-    assert sum(n for (_, code), n in SEEN["no token"].items() if code == 401) >= 50, SEEN[
-        "no token"
-    ]
-    assert api.farm.commands() >= 10  # what was accepted did reach the farm
+    if SEEN["token"]:
+        accepted = sum(
+            n for (op, code), n in SEEN["token"].items() if code in (200, 202) and op[0] in "PD"
+        )
+        refused = sum(n for (_, code), n in SEEN["token"].items() if code in (400, 413, 422))
+        assert accepted >= 20 and refused >= 20, SEEN["token"]
+        assert api.farm.commands() >= 10  # what was accepted did reach the farm
+    if SEEN["no token"]:
+        refused = sum(n for (_, code), n in SEEN["no token"].items() if code == 401)
+        assert refused >= 50, SEEN["no token"]
     print("\nfuzzing statuses:", {k: dict(v) for k, v in SEEN.items()})
 
 
