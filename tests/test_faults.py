@@ -660,6 +660,7 @@ def _max_abs_error_w(states) -> float:
 def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm) -> None:
     w = farm.watcher
     w.whole_and_settled()
+    share_w = next(x for x in w.latest().turbines if x.turbine_id == "T2").p_gen_w
     t_kill = farm.kill(AGENT["T2"])
     t_detect, state = w.state_after(
         t_kill, lambda s: "T2" in s.offline_turbines, 10.0, "T2 offline"
@@ -688,7 +689,9 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     t2 = next(x for x in w.latest().turbines if x.turbine_id == "T2")
     assert not t2.online and t2.p_gen_w < 0.05 * MW  # stopped by the plant's local controller
     loss = w.states_between(t_kill, t_back)
-    assert _max_abs_error_w(loss) < 1.0 * MW  # never its whole share (1.5 MW)
+    # never its whole share: the plant stops T2 faster than the others can ramp up (their up
+    # rate), so the gap peaks at a part of it that depends on the wind then (0.8-1.2 MW of 1.5)
+    assert _max_abs_error_w(loss) < 0.9 * share_w, (_max_abs_error_w(loss), share_w)
     figure(
         "agent SIGKILL (plant --lost-agent stop after 5 s)",
         detection_s=detection_s,
