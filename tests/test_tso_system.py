@@ -353,12 +353,15 @@ def test_lfsm_o_on_a_posted_frequency(farm):
 
 
 def test_fsm_after_enabling_it(farm):
+    # a 6 MW limit first: the upward response needs headroom (it never asks for more than the
+    # farm's available power, which at the scenario's 9 MW is about all the farm makes)
+    assert farm.write("POST", "/v1/setpoints", {"power_mw": 6.0})["applied"] is True
     answer = farm.write("PUT", "/v1/frequency/response", {"fsm_enabled": True, "fsm_droop": 0.1})
     assert answer["applied"] is True
     farm.write("POST", "/v1/frequency", {"frequency_hz": 49.91})
     # +30 MW * (0.09 - 0.01) / 50 / 0.1 = +0.48 MW
     state = farm.watcher.wait_state(lambda s: s.reference_source == "fsm")
-    assert state.reference_w == pytest.approx(9.48e6)
+    assert state.reference_w == pytest.approx(6.48e6)
 
 
 # ---------------------------------------------------------------------------- reading, refusing
