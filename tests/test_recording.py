@@ -98,19 +98,19 @@ def test_writer_flushes_whole_ticks_every_interval_and_combines_on_finish(tmp_pa
     assert trace_gaps(read_run_trace(path))["missing_ticks"] == []
 
 
-def test_reader_ignores_an_interrupted_part_and_a_new_writer_clears_the_old_run(tmp_path) -> None:
+def test_reader_ignores_an_interrupted_part_and_a_new_writer_keeps_the_old_run(tmp_path) -> None:
     writer = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
     for tick in range(3):
         writer.add_tick(tick_rows(tick))
-    (tmp_path / recording.PARTS_DIR / "part-000004.parquet.tmp").write_bytes(b"half a file")
+    (tmp_path / recording.PARTS_DIR / "part-0001-000004.parquet.tmp").write_bytes(b"half a file")
     table = read_run_trace(tmp_path / recording.PARTS_DIR)
     assert sorted(set(table["tick"].to_pylist())) == [0, 1, 2]
     writer.finish()
     again = ChunkedTraceWriter(tmp_path)
-    assert not (tmp_path / "trace.parquet").exists()  # a new run replaces the old trace
+    assert again.earlier_rows == 12  # the first run's trace is kept, not replaced
     again.add_tick(tick_rows(7))
     again.finish()
-    assert read_run_trace(tmp_path)["tick"].to_pylist() == [7] * 4
+    assert read_run_trace(tmp_path)["tick"].to_pylist() == [0] * 4 + [1] * 4 + [2] * 4 + [7] * 4
     with pytest.raises(ValueError, match="no trace"):
         read_run_trace(tmp_path / "nothing-here")
     with pytest.raises(ValueError, match="flush_interval_s"):
@@ -124,6 +124,60 @@ def test_writer_as_context_keeps_parts_after_an_error(tmp_path) -> None:
             raise RuntimeError("crash")
     assert not (tmp_path / "trace.parquet").exists()
     assert read_run_trace(tmp_path)["tick"].to_pylist() == [0] * 4
+
+
+def test_each_start_writes_its_own_parts_and_the_reader_reads_every_start(tmp_path) -> None:
+    """Three starts on one folder: a crashed one (parts left), a clean one, a running one.
+    Nothing of an earlier start is deleted or overwritten; the reader reads them all."""
+    parts = tmp_path / recording.PARTS_DIR
+    first = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
+    for tick in range(3):
+        first.add_tick(tick_rows(tick))
+    first_parts = {p.name: p.read_bytes() for p in parts.glob("part-*.parquet")}
+    assert sorted(first_parts) == [f"part-0001-00000{k}.parquet" for k in (1, 2, 3)]
+    # killed: no finish; the next start keeps its parts, byte for byte, and adds its own
+    second = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
+    assert second.start == 2 and second.earlier_rows == 12
+    second.add_tick(tick_rows(3))
+    assert {p.name: p.read_bytes() for p in parts.glob("part-0001-*")} == first_parts
+    assert [p.name for p in parts.glob("part-0002-*")] == ["part-0002-000001.parquet"]
+    assert read_run_trace(tmp_path)["tick"].to_pylist() == [t for t in range(4) for _ in range(4)]
+    second.finish()  # a clean end combines every start's rows
+    assert not parts.exists()
+    assert read_run_trace(tmp_path)["tick"].to_pylist() == [t for t in range(4) for _ in range(4)]
+    # the next start moves the finished trace into its parts folder before it writes
+    third = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
+    assert third.earlier_rows == 16 and not (tmp_path / "trace.parquet").exists()
+    third.add_tick(tick_rows(4))
+    table = read_run_trace(tmp_path)
+    assert table["tick"].to_pylist() == [t for t in range(5) for _ in range(4)]
+    expected = trace.TraceBuffer()
+    for tick in range(5):
+        expected.extend(tick_rows(tick))
+    assert table.equals(trace.sort_trace(expected.table()))
+    # a recorder's own table at finish (simulate, run_networked) goes after the earlier rows
+    own = trace.TraceBuffer()
+    own.extend(tick_rows(4))
+    third.finish(own.table())
+    assert read_run_trace(tmp_path).equals(trace.sort_trace(expected.table()))
+
+
+def test_a_start_after_a_finish_cut_short_does_not_count_its_rows_twice(tmp_path) -> None:
+    """Killed between writing trace.parquet and removing the parts: the parts are already in
+    the trace, which the next start keeps once."""
+    writer = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
+    for tick in range(2):
+        writer.add_tick(tick_rows(tick))
+    parts = {p.name: p.read_bytes() for p in (tmp_path / recording.PARTS_DIR).iterdir()}
+    writer.finish()
+    (tmp_path / recording.PARTS_DIR).mkdir()
+    for name, data in parts.items():  # as if the parts folder had not been removed yet
+        (tmp_path / recording.PARTS_DIR / name).write_bytes(data)
+    again = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0)
+    assert again.earlier_rows == 8
+    again.add_tick(tick_rows(2))
+    again.finish()
+    assert read_run_trace(tmp_path)["tick"].to_pylist() == [t for t in range(3) for _ in range(4)]
 
 
 def test_gaps_name_missing_ticks_and_turbine_rows() -> None:

@@ -457,6 +457,85 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
     assert n_blueprints == 1
 
 
+def _record_with_telemetry(processes, router_endpoint, client_config, farm_id, run_dir, feed):
+    """Start a real telemetry process on ``run_dir``, publish ``feed`` (a list of messages) to
+    it, wait until its trace parts hold the last tick fed, stop it (SIGTERM): its events."""
+    from windfarm_apc.base.bus import Bus
+
+    telemetry = processes.python_module(
+        "windfarm_apc_services.telemetry",
+        "--farm-id",
+        farm_id,
+        "--zenoh-connect",
+        router_endpoint,
+        "--viewer",
+        "none",
+        "--run-dir",
+        str(run_dir),
+        "--flush-interval-s",
+        "0.2",
+    )
+    ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
+    last_tick = max(m.tick for m in feed if isinstance(m, protocol.FarmState))
+    with Bus(client_config(), farm_id) as bus:
+        for turbine_id in ("T1", "T2", "T3"):
+            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
+        _wait_matching(bus, protocol.FarmState.key(farm_id))
+        for message in feed:
+            bus.publish(message)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            parts = run_dir / recording.PARTS_DIR
+            if any(parts.glob("part-*.parquet")):
+                on_disk = recording.read_run_trace(parts)["tick"].to_pylist()
+                if on_disk and on_disk[-1] == last_tick:
+                    break
+            time.sleep(0.05)
+        else:
+            pytest.fail(f"the telemetry's trace parts never held tick {last_tick}")
+    telemetry.terminate()
+    assert telemetry.wait(15.0) == 0
+    stopped = processes.reader(telemetry).wait_for_event("stopped", timeout_s=5.0)
+    return ready, stopped
+
+
+def test_a_restarted_telemetry_keeps_the_trace_of_its_earlier_start(
+    processes, router_endpoint, client_config, farm_id, short_run, tmp_path, no_leftover_children
+) -> None:
+    """Stop the telemetry, start it again on the same run folder while the farm goes on: the
+    first start's rows are all still there, and the second's follow them."""
+    import pyarrow.compute as pc
+
+    _, table = short_run
+    run_dir = tmp_path / "run"
+    ticks = messages_by_tick(table, farm_id)
+    half = len(ticks) // 2
+    # the first start hears ticks 0..half-1 and the statuses of tick half (which close tick
+    # half-1); the second hears the rest
+    statuses = [m for m in ticks[half] if isinstance(m, protocol.TurbineStatus)]
+    first_feed = [m for messages in ticks[:half] for m in messages] + statuses
+    second_feed = [m for messages in ticks[half:] for m in messages]
+
+    _, stopped = _record_with_telemetry(
+        processes, router_endpoint, client_config, farm_id, run_dir, first_feed
+    )
+    assert stopped["ticks"] == half
+    assert recording.read_run_trace(run_dir).equals(
+        trace.sort_trace(table.filter(pc.less(table["tick"], half)))
+    )
+    ready, stopped = _record_with_telemetry(
+        processes, router_endpoint, client_config, farm_id, run_dir, second_feed
+    )
+    assert stopped["ticks"] == len(ticks) - half
+    # both starts' rows, in order: the whole run, value for value
+    kept = recording.read_run_trace(run_dir)
+    assert kept["tick"].to_pylist()[: half * 4] == [t for t in range(half) for _ in range(4)]
+    assert kept.equals(trace.sort_trace(table))
+    assert recording.trace_gaps(kept, ["T1", "T2", "T3"])["duplicate_rows"] == []
+    assert ready["earlier_rows_kept"] == half * 4  # and it said so when it started
+
+
 def test_rrd_values_match_the_trace(tmp_path, short_run) -> None:
     """What the viewer shows is the trace's numbers (power in MW, saturation as 0/1)."""
     from rerun.chunk import RrdReader

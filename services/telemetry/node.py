@@ -10,7 +10,8 @@ Threads:
   (one call per entity per batch), plus the latest wind field (a newer field replaces one not
   yet logged).
 
-Stdout gets one JSON line ``{"event": "ready", ...}`` (with the viewer URL in web mode) when
+Stdout gets one JSON line ``{"event": "ready", ...}`` (with the viewer URL in web mode, and
+the rows of earlier starts kept in the run folder: a restart never deletes them) when
 it listens and ``{"event": "stopped", ...}`` with its counts when it is done.
 """
 
@@ -76,7 +77,8 @@ class TelemetrySettings(ServiceSettings):
     run_dir: Path | None = Field(
         None,
         description="folder of the trace (trace.parts/ while running, trace.parquet at "
-        "a clean stop); default runs/<farm>-<UTC time>",
+        "a clean stop; a restart on the same folder keeps the earlier trace and adds to it); "
+        "default runs/<farm>-<UTC time>",
     )
     web_port: int = Field(9090, ge=1, le=65535, description="web viewer port (viewer web)")
     grpc_port: int = Field(
@@ -87,8 +89,8 @@ class TelemetrySettings(ServiceSettings):
     )
     bind_ip: str = Field(
         "127.0.0.1",
-        description="address the rerun gRPC server binds "
-        "(0.0.0.0 to reach it from other machines or out of a container)",
+        description="address the rerun gRPC server and the web viewer's page bind "
+        "(0.0.0.0 to reach them from other machines or out of a container)",
     )
     frame_queue: int = Field(
         5000, ge=1, description="ticks waiting for the viewer before frames are dropped"
@@ -523,6 +525,9 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
                 grpc_uri=session.grpc_uri if session else None,
                 record=str(settings.record) if settings.record else None,
                 run_dir=str(run_dir) if run_dir else None,
+                # a restart on the same run folder keeps what the earlier starts recorded
+                trace_start=writer.start if writer else None,
+                earlier_rows_kept=writer.earlier_rows if writer else None,
             )
             if session is not None and session.url:
                 logger.info("live view: open %s", session.url)

@@ -3,11 +3,16 @@ last flush interval (one second of wall time by default).
 
 Layout of a run folder ``<out>/``:
 
-- while the run goes: ``<out>/trace.parts/part-000001.parquet``, ``part-000002.parquet``, ...
-  Each part holds whole ticks (the writer flushes between ticks only) and appears atomically
-  (written to ``*.tmp``, fsynced, then renamed), so a part on disk is always complete;
+- while the run goes: ``<out>/trace.parts/part-0001-000001.parquet``,
+  ``part-0001-000002.parquet``, ... (``part-<start>-<part>``). Each part holds whole ticks (the
+  writer flushes between ticks only) and appears atomically (written to ``*.tmp``, fsynced,
+  then renamed), so a part on disk is always complete;
 - at a clean end: the parts are combined into ``<out>/trace.parquet`` (the schema of
   ``windfarm_apc.base.trace``, canonical order) and the parts folder is removed.
+- a writer started again on the same folder (a restarted telemetry) deletes and overwrites
+  nothing: it takes the next start number for its own parts, after moving an earlier
+  ``trace.parquet`` into the parts folder (as ``part-<start>-000000.parquet``); its clean end
+  combines every start's rows.
 
 :func:`read_run_trace` reads either (a run folder, a ``trace.parts`` folder or a ``.parquet``
 file), so a report can be made of a crashed run too.
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import threading
 import time
@@ -49,6 +55,30 @@ __all__ = [
 PARTS_DIR = "trace.parts"
 TRACE_FILE = "trace.parquet"
 _PART_GLOB = "part-*.parquet"
+_PART_NAME = re.compile(r"part-(?:(\d+)-)?(\d+)\.parquet")  # part-<start>-<n>, or part-<n>
+
+
+def _part_key(path: Path) -> tuple[int, int, str]:
+    """Order of the parts: by start, then by part number (``part-<n>``: start 0)."""
+    match = _PART_NAME.fullmatch(path.name)
+    if match is None:
+        return (-1, -1, path.name)
+    return (int(match.group(1) or 0), int(match.group(2)), path.name)
+
+
+def _part_paths(parts_dir: Path) -> list[Path]:
+    """The parts in a folder, in the order they were written (*.tmp is not matched)."""
+    return sorted(parts_dir.glob(_PART_GLOB), key=_part_key)
+
+
+def _n_rows(paths: Sequence[Path]) -> int:
+    n = 0
+    for path in paths:
+        try:
+            n += pq.ParquetFile(path).metadata.num_rows
+        except (OSError, pa.ArrowException):  # unreadable: the reader will say so
+            pass
+    return n
 
 
 # ---------------------------------------------------------------------------- writing
@@ -61,7 +91,9 @@ class ChunkedTraceWriter:
 
     Give it one tick's rows at a time (:meth:`add_tick`): a flush happens only between ticks,
     so every part holds whole ticks. ``clock`` is injectable for tests. Starting a writer on a
-    folder clears the trace of an earlier run there (parts and ``trace.parquet``).
+    folder that holds an earlier start's trace (parts or ``trace.parquet``) keeps it: its own
+    parts are numbered after the earlier ones (``start``; ``earlier_rows`` counts the rows
+    kept) and :meth:`finish` combines them all.
     """
 
     def __init__(
@@ -85,10 +117,19 @@ class ChunkedTraceWriter:
         self._clock = clock
         self._fsync = fsync
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        if self.parts_dir.exists():
-            shutil.rmtree(self.parts_dir)
-        self.trace_path.unlink(missing_ok=True)
-        self.parts_dir.mkdir()
+        self.parts_dir.mkdir(exist_ok=True)
+        earlier = _part_paths(self.parts_dir)
+        if self.trace_path.is_file():
+            if earlier:  # a finish cut short before it removed the parts: they are in the trace
+                shutil.rmtree(self.parts_dir)
+                self.parts_dir.mkdir()
+                earlier = []
+            kept = self.parts_dir / f"part-{1:04d}-{0:06d}.parquet"
+            os.replace(self.trace_path, kept)
+            earlier = [kept]
+        self._earlier_parts = earlier
+        self.earlier_rows = _n_rows(earlier)
+        self.start = 1 + max((max(_part_key(p)[0], 0) for p in earlier), default=0)
         self._pending = trace.TraceBuffer()
         self._last_flush_s = clock()
         self.n_parts = 0
@@ -121,7 +162,7 @@ class ChunkedTraceWriter:
         table = self._pending.table()
         self._pending = trace.TraceBuffer()
         self.n_parts += 1
-        path = self.parts_dir / f"part-{self.n_parts:06d}.parquet"
+        path = self.parts_dir / f"part-{self.start:04d}-{self.n_parts:06d}.parquet"
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as f:
             pq.write_table(table, f)
@@ -135,12 +176,17 @@ class ChunkedTraceWriter:
         """Flush, combine the parts into ``trace.parquet`` (canonical order), remove the parts.
 
         ``table``: write this trace instead of the parts' rows (a recorder that also builds
-        the authoritative trace in memory, e.g. ``run_networked``)."""
+        the authoritative trace in memory, e.g. ``run_networked``); the rows of earlier starts
+        are kept with it."""
         if self.finished:
             return self.trace_path
         self.flush()
         if table is None:
-            table = _read_parts(self.parts_dir)
+            table = _read_parts(_part_paths(self.parts_dir))
+        elif self._earlier_parts:
+            table = pa.concat_tables(
+                [_read_parts(self._earlier_parts), table.cast(trace.TRACE_SCHEMA)]
+            )
         tmp = self.trace_path.with_name(self.trace_path.name + ".tmp")
         trace.write_trace(table, tmp)
         os.replace(tmp, self.trace_path)
@@ -162,8 +208,7 @@ class ChunkedTraceWriter:
 # ---------------------------------------------------------------------------- reading
 
 
-def _read_parts(parts_dir: Path) -> pa.Table:
-    paths = sorted(parts_dir.glob(_PART_GLOB))  # *.tmp (an interrupted write) is not matched
+def _read_parts(paths: Sequence[Path]) -> pa.Table:
     if not paths:
         return trace.TraceBuffer().table()
     tables = [pq.read_table(p).cast(trace.TRACE_SCHEMA) for p in paths]
@@ -173,16 +218,17 @@ def _read_parts(parts_dir: Path) -> pa.Table:
 def read_run_trace(path: str | Path) -> pa.Table:
     """The trace at ``path``: a ``.parquet`` file, a ``trace.parts`` folder, or a run folder
     (its parts if a run left them, i.e. it is running or crashed, else its ``trace.parquet``).
-    Canonical order (by tick, farm row first, turbines by id)."""
+    The parts of every start are read. Canonical order (by tick, farm row first, turbines by
+    id; rows of one tick from several starts in the order of the starts)."""
     path = Path(path)
     if path.is_file():
         return trace.sort_trace(trace.read_trace(path))
     if path.is_dir():
         if path.name == PARTS_DIR or any(path.glob(_PART_GLOB)):
-            return trace.sort_trace(_read_parts(path))
+            return trace.sort_trace(_read_parts(_part_paths(path)))
         parts = path / PARTS_DIR
         if parts.is_dir() and any(parts.glob(_PART_GLOB)):
-            return trace.sort_trace(_read_parts(parts))
+            return trace.sort_trace(_read_parts(_part_paths(parts)))
         if (path / TRACE_FILE).is_file():
             return trace.sort_trace(trace.read_trace(path / TRACE_FILE))
     raise ValueError(
