@@ -689,15 +689,11 @@ def test_up_listens_on_loopback_only_and_never_prints_a_given_token(up_listeners
     assert up_listeners["token"] not in output + logs
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rerun 0.41's serve_web_viewer binds 0.0.0.0 and takes no "
-    "address: the web viewer's page (static files; the data is on the loopback "
-    "gRPC port) is reachable from the network",
-)
 def test_the_web_viewer_page_listens_on_loopback_only(up_listeners) -> None:
+    """The web viewer's page (static files served by the rerun CLI the telemetry starts, with
+    ``--bind``) listens on the telemetry's bind address, loopback by default, like its data."""
     found = {port: ip for sockets in up_listeners["listeners"].values() for ip, port in sockets}
-    assert _loopback(found[up_listeners["ports"]["web"]])
+    assert _loopback(found[up_listeners["ports"]["web"]]), found
 
 
 # ---------------------------------------------------------------------------- deployment and certificates

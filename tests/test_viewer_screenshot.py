@@ -41,6 +41,38 @@ def test_web_mode_serves_the_viewer_page_and_the_grpc_stream(tmp_path) -> None:
     assert viewer.open_viewer("none") is None  # nothing to log to
 
 
+def test_the_page_server_binds_the_given_address_and_stops_with_the_session() -> None:
+    import psutil
+
+    web_port = free_tcp_port()
+    session = viewer.open_viewer("web", web_port=web_port, grpc_port=free_tcp_port())
+    try:
+        server = psutil.Process(session.page_server.pid)
+        listening = {
+            (c.laddr.ip, c.laddr.port)
+            for c in server.net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN
+        }
+        assert listening == {("127.0.0.1", web_port)}  # the page only, on loopback
+    finally:
+        session.close()
+    assert session.page_server.poll() is not None  # no page server left behind
+    with socket.socket() as again:
+        again.bind(("127.0.0.1", web_port))  # the port is free again
+
+
+def test_a_taken_web_port_is_an_error_and_leaves_no_grpc_server() -> None:
+    grpc_port = free_tcp_port()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(OSError, match=f"web viewer port 127.0.0.1:{port} is taken"):
+            viewer.open_viewer("web", web_port=port, grpc_port=grpc_port)
+    with socket.socket() as again:
+        again.bind(("127.0.0.1", grpc_port))  # the session's gRPC server went with it
+
+
 def test_a_taken_grpc_port_is_an_error_not_a_silent_viewer() -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import subprocess
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -72,6 +73,7 @@ __all__ = [
     "log_wind_field",
     "map_bounds",
     "open_viewer",
+    "serve_web_viewer_page",
     "speed_colors",
     "turbine_columns_from_trace",
     "turbine_entity",
@@ -570,16 +572,20 @@ class ViewerSession:
     url: str | None = None
     grpc_uri: str | None = None
     record_path: Path | None = None
+    page_server: subprocess.Popen | None = None  # web mode: the rerun CLI serving the page
 
     def close(self) -> None:
-        """Flush everything logged, then drop the sinks (a file sink writes its footer).
-        A viewer that is gone is logged, not raised: what was logged to a file is kept."""
+        """Flush everything logged, then drop the sinks (a file sink writes its footer) and
+        stop the web viewer's page server. A viewer that is gone is logged, not raised: what
+        was logged to a file is kept."""
         try:
             self.recording.flush(timeout_sec=2.0)
         except Exception as error:  # rerun raises RuntimeError for an unreachable viewer
             logging.getLogger(__name__).warning("rerun flush at close failed: %s", error)
         finally:
             self.recording.disconnect()
+            if self.page_server is not None:
+                _stop(self.page_server)
 
 
 def rerun_executable() -> str | None:
@@ -594,7 +600,7 @@ def rerun_executable() -> str | None:
     return str(beside) if beside.is_file() else None
 
 
-def _check_port_free(host: str, port: int) -> None:
+def _check_port_free(host: str, port: int, what: str = "rerun gRPC port") -> None:
     import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -602,7 +608,103 @@ def _check_port_free(host: str, port: int) -> None:
         try:
             sock.bind((host, port))
         except OSError as error:
-            raise OSError(f"rerun gRPC port {host}:{port} is taken ({error})") from None
+            raise OSError(f"{what} {host}:{port} is taken ({error})") from None
+
+
+# ---------------------------------------------------------------------------- the web page
+
+PAGE_SERVER_START_S = 10.0  # the rerun CLI gets this long to listen on the web port
+PAGE_SERVER_STOP_S = 3.0  # after SIGTERM, before SIGKILL
+
+
+def rerun_cli_binary() -> str | None:
+    """The rerun CLI binary of the ``rerun-sdk`` wheel (``rerun_cli/rerun``), else
+    :func:`rerun_executable`. The wheel's ``rerun`` script runs the binary as its own child;
+    started directly, the process we stop is the one that listens."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        name = "rerun.exe" if sys.platform == "win32" else "rerun"
+        binary = Path(spec.origin).parent / name
+        if binary.is_file():
+            return str(binary)
+    return rerun_executable()
+
+
+def _local_host(bind_ip: str) -> str:
+    """Where this machine reaches a server bound to ``bind_ip`` (any address: loopback)."""
+    return "127.0.0.1" if bind_ip in ("0.0.0.0", "", "::") else bind_ip  # noqa: S104
+
+
+def _parent_death_signal():
+    """A preexec function asking Linux to SIGTERM the child when the thread that starts it
+    ends (a telemetry service killed outright leaves no page server behind), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+    import signal
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not after fork
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig, sigterm = 1, int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(pr_set_pdeathsig, sigterm)
+
+    return preexec
+
+
+def _stop(process: subprocess.Popen, grace_s: float = PAGE_SERVER_STOP_S) -> None:
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(grace_s)
+
+
+def serve_web_viewer_page(
+    bind_ip: str, web_port: int, grpc_uri: str, *, start_s: float = PAGE_SERVER_START_S
+) -> subprocess.Popen:
+    """Serve rerun's web viewer (its HTML, JS and Wasm; the data comes from ``grpc_uri``) on
+    ``bind_ip:web_port`` and return the server process once it listens.
+
+    ``rr.serve_web_viewer`` of rerun 0.41 binds 0.0.0.0 and takes no address; the rerun CLI
+    takes one (``rerun --serve-web --bind IP --web-viewer-port PORT URL``: given a URL, it
+    hosts the page only, no gRPC server). Stop the process with ``terminate()``
+    (:meth:`ViewerSession.close` does)."""
+    import socket
+    import time
+
+    _check_port_free(bind_ip, web_port, "web viewer port")
+    binary = rerun_cli_binary()
+    if binary is None:
+        raise OSError("the rerun CLI (rerun_cli/rerun of rerun-sdk) is not installed")
+    argv = [binary, "--serve-web", "--bind", bind_ip, "--web-viewer-port", str(web_port)]
+    process = subprocess.Popen(
+        [*argv, grpc_uri],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,  # stdout may carry the service's JSON events; logs: stderr
+        preexec_fn=_parent_death_signal(),
+    )
+    deadline = time.monotonic() + start_s
+    while True:
+        code = process.poll()
+        if code is not None:
+            raise OSError(f"the web viewer's page server exited with code {code}")
+        try:
+            with socket.create_connection((_local_host(bind_ip), web_port), timeout=0.5):
+                return process
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            _stop(process)
+            raise OSError(f"the web viewer's page server did not listen within {start_s} s")
+        time.sleep(0.05)
 
 
 def open_viewer(
@@ -619,8 +721,8 @@ def open_viewer(
     """A recording stream sent where ``mode`` says, and also saved to ``record_path``.
 
     - ``spawn``: start the native viewer (``rerun``) and stream to it;
-    - ``web``: host a gRPC server (``bind_ip:grpc_port``) and rerun's web viewer on
-      ``web_port``; ``url`` is the page to open;
+    - ``web``: host a gRPC server (``bind_ip:grpc_port``) and rerun's web viewer page on
+      ``bind_ip:web_port`` (:func:`serve_web_viewer_page`); ``url`` is the page to open;
     - ``none``: no viewer (the recording still goes to ``record_path`` if given);
     - ``auto``: ``spawn`` with a display, ``web`` without.
 
@@ -638,6 +740,7 @@ def open_viewer(
     url = grpc_uri = None
     if mode == "web":
         _check_port_free(bind_ip, grpc_port)  # rerun would only log a taken port
+        _check_port_free(bind_ip, web_port, "web viewer port")  # before the gRPC server starts
         server = rr.GrpcServerSink(bind_ip, grpc_port, server_memory_limit=server_memory_limit)
         sinks.append(server)
         grpc_uri = server.uri
@@ -656,7 +759,14 @@ def open_viewer(
         record_path.parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(record_path)))
     rec.set_sinks(*sinks)
+    page_server = None
     if mode == "web":
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_uri)
-        url = f"http://127.0.0.1:{web_port}/?url={grpc_uri}"
-    return ViewerSession(rec, mode, url=url, grpc_uri=grpc_uri, record_path=record_path)
+        try:
+            page_server = serve_web_viewer_page(bind_ip, web_port, grpc_uri)
+        except BaseException:
+            rec.disconnect()  # drop the sinks of the session that did not open
+            raise
+        url = f"http://{_local_host(bind_ip)}:{web_port}/?url={grpc_uri}"
+    return ViewerSession(
+        rec, mode, url=url, grpc_uri=grpc_uri, record_path=record_path, page_server=page_server
+    )
