@@ -37,3 +37,54 @@ def test_a_floor_above_the_vulnerable_releases_is_declared(package: str, floor: 
 @pytest.mark.parametrize(("package", "floor"), sorted(FLOORS.items()))
 def test_the_installed_release_meets_the_floor(package: str, floor: str) -> None:
     assert Version(metadata.version(package)) >= Version(floor)
+
+
+# ---------------------------------------------------------------------------- the lock file
+
+LOCK = REPO_ROOT / "requirements-test.lock"
+
+
+def _locked() -> dict[str, tuple[str, int]]:
+    """name -> (pinned version, number of hashes) of every package in the lock file."""
+    locked: dict[str, tuple[str, int]] = {}
+    name = None
+    for line in LOCK.read_text().splitlines():
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        if text.startswith("--hash="):
+            if name is not None:
+                version, hashes = locked[name]
+                locked[name] = (version, hashes + 1)
+            continue
+        requirement = Requirement(text.rstrip("\\").strip())
+        (spec,) = requirement.specifier
+        assert spec.operator == "==", f"the lock pins {requirement} loosely"
+        name = requirement.name.lower().replace("_", "-")
+        locked[name] = (spec.version, 0)
+    return locked
+
+
+def _direct_requirements() -> list[Requirement]:
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
+    return [
+        Requirement(r)
+        for r in (*project["dependencies"], *project["optional-dependencies"]["test"])
+    ]
+
+
+def test_the_lock_pins_every_dependency_with_its_hashes() -> None:
+    """make test installs from requirements-test.lock (--require-hashes) and then the project
+    without its dependencies: a dependency of pyproject.toml missing from the lock would be
+    missing on a fresh machine (`make lock` regenerates it)."""
+    locked = _locked()
+    assert all(hashes > 0 for _, hashes in locked.values()), "a package without a hash"
+    for requirement in _direct_requirements():
+        name = requirement.name.lower().replace("_", "-")
+        assert name in locked, f"{requirement} is not in {LOCK.name}: run `make lock`"
+        assert requirement.specifier.contains(locked[name][0], prereleases=True), (
+            f"{LOCK.name} pins {name}=={locked[name][0]}, outside {requirement}: run `make lock`"
+        )
+    makefile = (REPO_ROOT / "Makefile").read_text()
+    assert "--require-hashes -r requirements-test.lock" in makefile
+    assert "--no-deps -e ." in makefile
