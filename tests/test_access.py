@@ -676,9 +676,9 @@ def _loopback(ip: str) -> bool:
 def test_up_listens_on_loopback_only_and_never_prints_a_given_token(up_listeners) -> None:
     ports = up_listeners["ports"]
     found = {port: ip for sockets in up_listeners["listeners"].values() for ip, port in sockets}
-    for name in ("router", "api", "grpc"):
+    for name in ("router", "api", "grpc", "web"):
         assert ports[name] in found, (name, found)
-    exposed = {port: ip for port, ip in found.items() if not _loopback(ip) and port != ports["web"]}
+    exposed = {port: ip for port, ip in found.items() if not _loopback(ip)}
     assert exposed == {}, f"listening beyond loopback: {exposed}"
     assert up_listeners["code"] == 0
     output = up_listeners["output"]
