@@ -38,6 +38,10 @@ Design choices (zenoh-python 1.10.2):
   callback waiting for the GIL holds every other sample and timer: the fault tests saw a
   controller hang at exit after a router restart, and handing the transmit runtime over too
   deadlocks a lockstep run. Not worth it.
+- Congestion control per message class (``Message.CONGESTION``): the control loop's messages
+  BLOCK (never dropped), what is only watched (``FarmState``, ``WindField``) DROPs, so that a
+  frozen subscriber of it cannot hold the publisher's link, and the loop, at the router
+  (``tests/test_congestion.py``). ``Bus(..., congestion_control=...)`` sets one for every key.
 - Publishers are not ``express``: Zenoh may put messages published back to back (a plant's
   readings of every turbine, a controller's demands) in one batch, one write and one wake-up
   for the router instead of several. A message is held back only while its link is busy
@@ -71,6 +75,9 @@ DEFAULT_POLL_S = 0.05  # how often a waiting loop looks at its stop event
 DEFAULT_QUEUE_CAPACITY = 100_000  # received samples waiting for the service thread
 # Callbacks run on Zenoh's receive thread rather than one Python thread per sample (see above).
 _CALLBACK_INDIRECT = False
+
+# A message class's CONGESTION (protocol.Message) as Zenoh's congestion control.
+_CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 
 M = TypeVar("M", bound=Message)
 Mode = Literal["client", "peer", "router"]
@@ -181,7 +188,7 @@ class Bus:
         *,
         decoder: Decoder | None = None,
         queue_capacity: int = DEFAULT_QUEUE_CAPACITY,
-        congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        congestion_control: zenoh.CongestionControl | None = None,
         express: bool = False,
         pull: bool = False,
     ) -> None:
@@ -254,15 +261,24 @@ class Bus:
         return message
 
     def publisher(self, key: str) -> zenoh.Publisher:
-        """The declared publisher of ``key`` (declared on first use, undeclared on close)."""
+        """The declared publisher of ``key`` (declared on first use, undeclared on close), with
+        the congestion control of the message class the key belongs to (``congestion_of``)."""
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
-                key, congestion_control=self._congestion_control, express=self._express
+                key, congestion_control=self.congestion_of(key), express=self._express
             )
             self._publishers[key] = publisher
             self._declared.append(publisher)
         return publisher
+
+    def congestion_of(self, key: str) -> zenoh.CongestionControl:
+        """The congestion control a publisher of ``key`` gets: the bus's own if it was given
+        one, else its message class's ``CONGESTION`` (BLOCK for a key of no message class)."""
+        if self._congestion_control is not None:
+            return self._congestion_control
+        cls = next((c for c in protocol.MESSAGE_TYPES if protocol.parse_key(c, key)), None)
+        return _CONGESTION[cls.CONGESTION if cls is not None else "block"]
 
     def declare_publishers(self, *keys: str) -> None:
         """Declare the publishers of ``keys`` now rather than on first use, so that the first

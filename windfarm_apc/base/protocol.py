@@ -169,6 +169,15 @@ class Message(_Strict):
 
     # Key layout under windfarm/<farm>/, set by each concrete message class.
     KEY_LAYOUT: ClassVar[str] = ""
+    # Zenoh congestion control of the class's publishers (``Bus.publisher``). "block": a
+    # message of the control loop (readings, commands, statuses, demands, the clock, the TSO's
+    # commands) is never dropped; a full link makes its publisher wait. "drop": what only
+    # viewers, recorders and the TSO API watch (FarmState, WindField) is dropped by the router
+    # or the sender when a link stays full, so a stalled subscriber of it (a frozen viewer)
+    # cannot hold the publisher's link, and the loop behind it, at the router
+    # (tests/test_congestion.py). The lockstep plant's wait for the last farm state does not
+    # rely on one message: the farm controller re-sends it until the plant leaves.
+    CONGESTION: ClassVar[Literal["block", "drop"]] = "block"
 
     farm_id: Id
     tick: NonNegativeInt
@@ -287,6 +296,7 @@ class FarmState(Message):
     """
 
     KEY_LAYOUT: ClassVar[str] = "farm/state"
+    CONGESTION: ClassVar[Literal["block", "drop"]] = "drop"  # watched, not in the loop
 
     reference_w: NonNegativeFloat
     reference_source: ShortText
@@ -505,6 +515,7 @@ class WindField(Message):
     """
 
     KEY_LAYOUT: ClassVar[str] = "plant/wind_field"
+    CONGESTION: ClassVar[Literal["block", "drop"]] = "drop"  # for maps only
 
     x0_m: float
     y0_m: float
