@@ -356,6 +356,8 @@ def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored
     first = farm2.run(1)[0]
     assert first.reference_w == pytest.approx(ramp_w - 1e4)  # the ramp goes on from there
     assert first.reference_source == "gradient"
+    node.close_state()  # the state is written on a thread: let both nodes finish first
+    restarted.close_state()
 
     state_file.write_text('{"kind": "farm_controller", "version": 1, "data": {"farm_id": ')
     with pytest.raises(persistence.StateFileError, match="not a JSON"):
@@ -398,6 +400,7 @@ def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) 
     resumed = IdealFarm(recent, bus2)
     resumed.tick = farm.tick  # the plant kept running
     assert resumed.run(1)[0].reference_w == 2e6
+    recent.close_state()  # its writes (on a thread) are done before the file is aged again
     aged(7200.0)  # two hours: refused, reported, the scenario's reference instead
     stale, bus3, _ = make_node(state_file=state_file, state_max_age_s=600.0)
     stale.restore_state()

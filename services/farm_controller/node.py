@@ -30,7 +30,11 @@ described); the node adds:
   force, ``default`` applies ``--tso-default-power-w``; ``tso_link`` says which.
 - **The last valid reference** (the grid-code functions in force) is kept in ``--state-file``
   (atomic JSON, written when a command changes it and at most once a second while a ramp
-  moves it) and put back at start; a corrupt file is reported and ignored.
+  moves it) and put back at start; a corrupt file is reported and ignored. The file is written
+  on a thread of its own (``persistence.StateFileWriter``: the newest state wins, one write at
+  a time), so a slow or full disk never holds up a tick; a failed write (a full disk, a
+  read-only folder) is tried again every second, logged as an error at most once a minute and
+  counted in the finished stats (``state_write_failures``); the control goes on.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from windfarm_apc.base.persistence import StateFileError, read_json_state, write_json_atomic
+from windfarm_apc.base.persistence import StateFileError, StateFileWriter, read_json_state
 from windfarm_apc.base.protocol import (
     ClockTick,
     FarmState,
@@ -79,6 +83,12 @@ logger = logging.getLogger("farm_controller")
 
 STATE_FILE_KIND = "farm_controller"
 PERSIST_INTERVAL_S = 1.0  # a moving reference (a ramp) is saved at most this often
+STATE_ERROR_LOG_INTERVAL_S = 60.0  # a state file that keeps failing is logged this often
+STATE_CLOSE_TIMEOUT_S = 5.0  # at the end the last state write is waited for this long
+# A tick whose TSO command changed the functions in force waits this long at most for the
+# state to be on disk (a healthy disk takes about a millisecond), so what the farm reports is
+# on disk; a slower disk no longer holds up the tick. A ramp's progress is never waited for.
+STATE_WAIT_S = 0.05
 
 
 class FarmControllerNodeSettings(FarmNodeSettings):
@@ -188,6 +198,20 @@ class FarmControllerNode:
         self.state_max_age_s = settings.state_max_age_s if settings is not None else 3600.0
         self._persisted: dict | None = None
         self._persisted_s = -math.inf
+        self.clock = time.monotonic  # when to save and to report (injectable for tests)
+        self.state_writer = (
+            StateFileWriter(
+                self.state_file,
+                STATE_FILE_KIND,
+                retry_s=PERSIST_INTERVAL_S,
+                on_done=self._state_written,
+            )
+            if self.state_file is not None
+            else None
+        )
+        self._state_failures_unreported = 0
+        self._state_error_logged_s = -math.inf
+        self._state_failing = False
 
     def take_reference(self, command: ReferenceCommand) -> None:
         logger.info("reference %.6g W from %s", command.reference_w, command.source)
@@ -198,7 +222,7 @@ class FarmControllerNode:
 
     def publish(self, step: FarmStep) -> None:
         """Demands of the step's tick, then its farm state (the agents wait on the demands)."""
-        self.persist()  # before the state goes out: what the farm reports is on disk
+        self.persist()  # before the state goes out: what it reports is on disk (a healthy disk)
         self.last_demands = [
             TurbineDemand(
                 farm_id=self.farm_id,
@@ -251,13 +275,17 @@ class FarmControllerNode:
     def persist(self, force: bool = False) -> None:
         """Save the grid-code state if it changed: at once after a command or a change of the
         source in force, else at most once every ``PERSIST_INTERVAL_S`` (a ramp moving the
-        reference); ``force``: now, if it changed at all."""
-        if self.state_file is None:
+        reference); ``force``: now, if it changed at all, and wait for the write (the end
+        of a run). The write itself goes to the state writer's thread: a tick waits for it
+        ``STATE_WAIT_S`` at most, and only after a command."""
+        if self.state_writer is None:
             return
-        now_s = time.monotonic()
+        now_s = self.clock()
         snapshot = self.tso.snapshot()
         if snapshot == self._persisted:
             self.tso.functions_changed = False
+            if force:
+                self.state_writer.flush(STATE_CLOSE_TIMEOUT_S)
             return
         at_once = (
             force
@@ -267,14 +295,70 @@ class FarmControllerNode:
         )
         if not at_once and now_s - self._persisted_s < PERSIST_INTERVAL_S:
             return
-        try:
-            write_json_atomic(
-                self.state_file, STATE_FILE_KIND, {"farm_id": self.farm_id, "tso": snapshot}
-            )
-        except (OSError, ValueError) as error:  # a full disk must not stop the control loop
-            logger.error("cannot save the state file %s: %s", self.state_file, error)
-        self._persisted, self._persisted_s = snapshot, now_s
+        self.state_writer.submit({"farm_id": self.farm_id, "tso": snapshot})
+        self._persisted, self._persisted_s = snapshot, now_s  # handed over; failures: retried
         self.tso.functions_changed = False
+        if force or at_once:
+            self.state_writer.flush(STATE_CLOSE_TIMEOUT_S if force else STATE_WAIT_S)
+
+    def _state_written(self, error: Exception | None) -> None:
+        """The state writer's report of one write (on its thread). A failure is logged at most
+        once every ``STATE_ERROR_LOG_INTERVAL_S``, with the failures since the last report."""
+        if error is None:
+            if self._state_failing:
+                logger.warning(
+                    "the state file %s is written again (after %d failed writes)",
+                    self.state_file,
+                    self._state_failures_unreported,
+                )
+                emit("state_file_written_again", path=str(self.state_file))
+            else:
+                logger.debug("state file %s saved", self.state_file)
+            self._state_failing = False
+            self._state_failures_unreported = 0
+            return
+        self._state_failing = True
+        self._state_failures_unreported += 1
+        now_s = self.clock()
+        if now_s - self._state_error_logged_s < STATE_ERROR_LOG_INTERVAL_S:
+            return
+        logger.error(
+            "cannot save the state file %s: %s (%d writes failed since the last report; the "
+            "control goes on, the write is tried again every %.0f s)",
+            self.state_file,
+            error,
+            self._state_failures_unreported,
+            PERSIST_INTERVAL_S,
+        )
+        emit(
+            "state_write_failed",
+            path=str(self.state_file),
+            reason=str(error)[:500],
+            failures=self._state_failures_unreported,
+        )
+        self._state_error_logged_s = now_s
+        self._state_failures_unreported = 0
+
+    def close_state(self) -> None:
+        """Wait (a while) for the last state write and end the writer's thread."""
+        if self.state_writer is not None and not self.state_writer.close(STATE_CLOSE_TIMEOUT_S):
+            logger.error(
+                "the state file %s was still being written after %.0f s",
+                self.state_file,
+                STATE_CLOSE_TIMEOUT_S,
+            )
+
+    def state_counts(self) -> dict[str, int | str | None]:
+        """The state file's writes for the finished stats."""
+        writer = self.state_writer
+        if writer is None:
+            return {}
+        return {
+            "state_writes": writer.n_written,
+            "state_write_failures": writer.n_failed,
+            "state_writes_superseded": writer.n_superseded,
+            "state_last_error": writer.last_error,
+        }
 
 
 def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
@@ -390,6 +474,20 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
     }
 
 
+def _with_state_file(node: FarmControllerNode, loop):
+    """The loop, then the end of the state writer (its last write waited for) and its counts
+    in the loop's stats."""
+
+    def run_loop(stop) -> dict:
+        try:
+            stats = loop(stop)
+        finally:
+            node.close_state()
+        return {**stats, **node.state_counts()}
+
+    return run_loop
+
+
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(TurbineStatus)
@@ -409,8 +507,10 @@ def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
         )
         return FarmServiceLoops(
             token_key=protocol.alive_farm_controller_key(farm_id),
-            lockstep=lambda stop: _lockstep(node, settings, plant_alive, stop),
-            realtime=lambda stop: _realtime(node, stop),
+            lockstep=_with_state_file(
+                node, lambda stop: _lockstep(node, settings, plant_alive, stop)
+            ),
+            realtime=_with_state_file(node, lambda stop: _realtime(node, stop)),
             ready={"turbines": node.ids},
         )
 
