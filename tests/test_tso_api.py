@@ -120,6 +120,7 @@ def make_settings(endpoint: str, farm_id: str, **changes) -> TsoApiSettings:
         heartbeat_period_s=0.2,
         max_body_bytes=MAX_BODY_BYTES,
         stream_period_s=0.1,
+        allowed_hosts=["testserver"],  # TestClient's Host header
     )
     values.update(changes)
     return TsoApiSettings(**values)

@@ -11,7 +11,8 @@ Routes (one router per resource; writes need ``Authorization: Bearer <token>``):
 - ``POST /v1/frequency`` a measured grid frequency; ``PUT /v1/frequency/response`` the
   LFSM-O / LFSM-U / FSM settings;
 - ``GET /v1/farm`` the farm's state, ``GET /v1/farm/stream`` the same as server-sent events;
-- ``GET /healthz``, ``GET /metrics`` (Prometheus text format), ``/docs`` (OpenAPI).
+- ``GET /healthz``, ``GET /metrics`` (Prometheus text format), ``/docs`` (OpenAPI, Swagger UI
+  served from the package: no CDN).
 
 Times are farm time: the ``time_s`` that ``GET /v1/farm`` reports (seconds since the plant
 started). The API talks to the farm only over Zenoh (``link.FarmLink``): it publishes the
@@ -22,6 +23,12 @@ state confirms the command (within ``ack_timeout_s``), else 202 (sent, not yet c
 Every bad input is a 422 whose ``message`` names the field, and nothing is published; a
 missing or wrong token is a 401 and nothing is published; a body larger than
 ``max_body_bytes`` is a 413.
+
+On a plant network: at most ``max_concurrent_requests`` requests in flight (the next is a 503
+with Retry-After), at most ``max_stream_clients`` event streams (503), a Host header outside
+``allowed_hosts`` is a 400, and with ``api_read_token`` set every GET but ``/healthz`` needs it
+or the write token (401). The node's server cuts a request not read in full within
+``request_read_timeout_s`` and an idle connection after ``keep_alive_timeout_s``.
 """
 
 from __future__ import annotations
@@ -37,11 +44,18 @@ from fastapi.exceptions import RequestValidationError
 from windfarm_apc_services.tso_api.errors import validation_error
 from windfarm_apc_services.tso_api.link import FarmLink
 from windfarm_apc_services.tso_api.metrics import ApiMetrics, RequestCounter
-from windfarm_apc_services.tso_api.middleware import BodySizeLimit
-from windfarm_apc_services.tso_api.routes import ROUTERS
+from windfarm_apc_services.tso_api.middleware import (
+    BodySizeLimit,
+    ConcurrencyLimit,
+    HostCheck,
+    ReadTokenCheck,
+)
+from windfarm_apc_services.tso_api.routes import ROUTERS, StreamClients
+from windfarm_apc_services.tso_api.security import read_allowed
 from windfarm_apc_services.tso_api.settings import (
     MW,
     TsoApiSettings,
+    allowed_hosts,
     get_settings,
     installed_capacity_w,
     resolved_farm_id,
@@ -92,12 +106,25 @@ def create_app() -> FastAPI:
         "reserve, ramp limits, stop and frequency response.",
         description=__doc__,
         lifespan=lifespan,
+        docs_url=None,  # routes.docs serves /docs with its assets from the package
+        redoc_url=None,  # ReDoc loads its script from a CDN: not served
     )
     app.state.metrics = ApiMetrics()
+    app.state.stream_clients = StreamClients()
     app.add_exception_handler(RequestValidationError, validation_error)
     for router in ROUTERS:
         app.include_router(router)
+    # the last added is the outermost: counted, Host checked, bounded, read token, body size
     app.add_middleware(BodySizeLimit, max_bytes=lambda: _resolve_settings(app).max_body_bytes)
+    app.add_middleware(
+        ReadTokenCheck,
+        read_allowed=lambda authorization: read_allowed(_resolve_settings(app), authorization),
+        on_refused=app.state.metrics.count_auth_failure,
+    )
+    app.add_middleware(
+        ConcurrencyLimit, max_requests=lambda: _resolve_settings(app).max_concurrent_requests
+    )
+    app.add_middleware(HostCheck, allowed_hosts=lambda: allowed_hosts(_resolve_settings(app)))
     app.add_middleware(RequestCounter, metrics=app.state.metrics)
     return app
 

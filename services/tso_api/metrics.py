@@ -21,10 +21,15 @@ from prometheus_client.registry import Collector
 
 from windfarm_apc_services.tso_api.link import FarmLink
 
-__all__ = ["CONTENT_TYPE", "PREFIX", "ApiMetrics", "RequestCounter"]
+__all__ = ["CONTENT_TYPE", "KNOWN_METHODS", "OTHER", "PREFIX", "ApiMetrics", "RequestCounter"]
 
 PREFIX = "windfarm_apc_"
 CONTENT_TYPE = CONTENT_TYPE_PLAIN_0_0_4  # the text format generate_latest writes
+# The request counter's labels come from a fixed set, whatever a client sends: a method outside
+# this set, and a path no route matched, are counted as OTHER (one series each, not one per
+# value a client made up).
+KNOWN_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "DELETE", "OPTIONS", "PATCH"})
+OTHER = "other"
 
 
 class ApiMetrics:
@@ -41,7 +46,7 @@ class ApiMetrics:
         )
         self.auth_failures = Counter(
             f"{PREFIX}api_auth_failures_total",
-            "Writes refused for a missing or wrong token.",
+            "Requests refused for a missing or wrong token (writes; reads with a read token).",
             registry=counters,
         )
         self.validation_failures = Counter(
@@ -184,7 +189,8 @@ class _FarmCollector(Collector):
 
 
 class RequestCounter:
-    """ASGI middleware: counts every HTTP request by method, route template and status."""
+    """ASGI middleware: counts every HTTP request by method, route template and status (a
+    method not in :data:`KNOWN_METHODS`, or a request no route matched: :data:`OTHER`)."""
 
     def __init__(self, app: Callable[..., Awaitable[None]], metrics: ApiMetrics) -> None:
         self.app = app
@@ -205,5 +211,8 @@ class RequestCounter:
         try:
             await self.app(scope, receive, tracking_send)
         finally:
-            route = getattr(scope.get("route"), "path", "unmatched")
-            self.metrics.count_request(scope.get("method", ""), route, status_code)
+            route = getattr(scope.get("route"), "path", None) or OTHER
+            method = scope.get("method", "")
+            self.metrics.count_request(
+                method if method in KNOWN_METHODS else OTHER, route, status_code
+            )

@@ -1,11 +1,21 @@
-"""ASGI middleware of the TSO API: the request body size limit (413)."""
+"""ASGI middleware of the TSO API: the request body size limit (413), the bound on requests in
+flight (503), the Host header check (400) and the read token of the GETs (401).
+
+Each takes what it needs from the settings through a callable, read when a request comes (the
+settings are a dependency the node and the tests replace after the app is made)."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 
-__all__ = ["BodySizeLimit"]
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+__all__ = ["BodySizeLimit", "ConcurrencyLimit", "HostCheck", "ReadTokenCheck"]
+
+RETRY_AFTER_S = 1  # what a 503 for too many requests tells the client to wait
+# the GETs anyone may make even with a read token set: liveness probes carry no token
+OPEN_READS = frozenset({"/healthz"})
 
 
 class BodySizeLimit:
@@ -60,16 +70,111 @@ class BodySizeLimit:
         await self.app(scope, replay, send)
 
 
-async def _plain_error(send: Callable, status_code: int, detail: str) -> None:
+class ConcurrencyLimit:
+    """ASGI middleware: at most ``max_requests()`` HTTP requests in flight (from the head read
+    to the response's end, an event stream included); the next is answered 503 with
+    Retry-After at once, without reaching the app."""
+
+    def __init__(
+        self, app: Callable[..., Awaitable[None]], max_requests: Callable[[], int]
+    ) -> None:
+        self.app = app
+        self.max_requests = max_requests
+        self.in_flight = 0  # the event loop's thread only: no lock
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.max_requests()
+        if self.in_flight >= limit:
+            await _plain_error(
+                send,
+                503,
+                f"more than {limit} requests in flight: retry in {RETRY_AFTER_S} s",
+                retry_after_s=RETRY_AFTER_S,
+            )
+            return
+        self.in_flight += 1
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.in_flight -= 1
+
+
+class HostCheck:
+    """ASGI middleware: a request whose Host header is not in ``allowed_hosts()`` is a 400
+    (starlette's TrustedHostMiddleware, made at the first request from the settings then)."""
+
+    def __init__(
+        self, app: Callable[..., Awaitable[None]], allowed_hosts: Callable[[], Sequence[str]]
+    ) -> None:
+        self.app = app
+        self.allowed_hosts = allowed_hosts
+        self._check: TrustedHostMiddleware | None = None
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if self._check is None:
+            self._check = TrustedHostMiddleware(
+                self.app, allowed_hosts=list(self.allowed_hosts()), www_redirect=False
+            )
+        await self._check(scope, receive, send)
+
+
+class ReadTokenCheck:
+    """ASGI middleware: when ``read_allowed`` says no, a GET (or HEAD) other than
+    :data:`OPEN_READS` is a 401 and ``on_refused`` is called (the auth-failure counter).
+
+    ``read_allowed(authorization)`` gets the Authorization header (None: none) and says
+    whether it opens the reads; the writes keep their own check (``security.require_token``).
+    """
+
+    def __init__(
+        self,
+        app: Callable[..., Awaitable[None]],
+        read_allowed: Callable[[str | None], bool],
+        on_refused: Callable[[], None],
+    ) -> None:
+        self.app = app
+        self.read_allowed = read_allowed
+        self.on_refused = on_refused
+
+    async def __call__(self, scope: dict, receive: Callable, send: Callable) -> None:
+        if (
+            scope["type"] == "http"
+            and scope.get("method") in ("GET", "HEAD")
+            and scope.get("path") not in OPEN_READS
+        ):
+            header = dict(scope.get("headers") or []).get(b"authorization")
+            authorization = header.decode("latin-1") if header is not None else None
+            if not self.read_allowed(authorization):
+                self.on_refused()
+                await _plain_error(
+                    send,
+                    401,
+                    "reads need the read token (WINDFARM_APC_API_READ_TOKEN) or the write "
+                    "token as a bearer token",
+                    extra_headers=[(b"www-authenticate", b"Bearer")],
+                )
+                return
+        await self.app(scope, receive, send)
+
+
+async def _plain_error(
+    send: Callable,
+    status_code: int,
+    detail: str,
+    *,
+    retry_after_s: int | None = None,
+    extra_headers: Sequence[tuple[bytes, bytes]] = (),
+) -> None:
     body = json.dumps({"detail": detail}).encode()
-    await send(
-        {
-            "type": "http.response.start",
-            "status": status_code,
-            "headers": [
-                (b"content-type", b"application/json"),
-                (b"content-length", str(len(body)).encode()),
-            ],
-        }
-    )
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        *extra_headers,
+    ]
+    if retry_after_s is not None:
+        headers.append((b"retry-after", str(retry_after_s).encode()))
+    await send({"type": "http.response.start", "status": status_code, "headers": headers})
     await send({"type": "http.response.body", "body": body})

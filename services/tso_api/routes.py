@@ -1,6 +1,6 @@
 """The TSO API's routers, one per resource: ``setpoints``, ``schedule``, ``frequency`` (writes:
-the bearer token, ``security.WRITE_DEPENDENCIES``), ``farm`` (reads) and ``service`` (health,
-metrics).
+the bearer token, ``security.WRITE_DEPENDENCIES``), ``farm`` (reads), ``service`` (health,
+metrics) and ``docs`` (Swagger UI, its assets served from ``swagger_ui/`` beside this module).
 
 Every write that commands the farm has the same shape, :class:`CommandSender`: the command
 built with the farm's tick and a fresh id, published through the farm link, the farm state
@@ -15,6 +15,7 @@ import asyncio
 import logging
 import uuid
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import (
@@ -27,7 +28,14 @@ from fastapi import (
     Response,
     status,
 )
-from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import (
+    FileResponse,
+    HTMLResponse,
+    JSONResponse,
+    PlainTextResponse,
+    StreamingResponse,
+)
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.protocol import (
@@ -71,6 +79,8 @@ from windfarm_apc_services.tso_api.settings import MW, SettingsDep, installed_ca
 __all__ = [
     "ROUTERS",
     "CommandSender",
+    "StreamClients",
+    "docs",
     "farm",
     "frequency",
     "get_farm_link",
@@ -195,7 +205,8 @@ schedule = APIRouter(prefix="/v1/schedule", tags=["schedule"], dependencies=WRIT
 frequency = APIRouter(prefix="/v1/frequency", tags=["frequency"], dependencies=WRITE_DEPENDENCIES)
 farm = APIRouter(prefix="/v1/farm", tags=["farm"])
 service = APIRouter(tags=["service"])
-ROUTERS = (setpoints, schedule, frequency, farm, service)
+docs = APIRouter(include_in_schema=False)
+ROUTERS = (setpoints, schedule, frequency, farm, service, docs)
 
 WRITE_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {
@@ -392,6 +403,31 @@ def get_farm(settings: SettingsDep, link: FarmLinkDep) -> FarmView:
     return farm_view(_require_snapshot(link), installed_capacity_w(settings))
 
 
+class StreamClients:
+    """How many clients ``/v1/farm/stream`` serves now (``app.state.stream_clients``; used on
+    the event loop's thread only, so no lock)."""
+
+    def __init__(self) -> None:
+        self.active = 0
+
+    def release(self) -> None:
+        self.active -= 1
+
+
+class _CountedStream(StreamingResponse):
+    """An event stream that gives its client's place back when it ends, however it ends."""
+
+    def __init__(self, content: AsyncIterator[str], clients: StreamClients, **kwargs: Any) -> None:
+        super().__init__(content, **kwargs)
+        self._clients = clients
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self._clients.release()
+
+
 @farm.get(
     "/stream",
     summary="The farm's state as server-sent events (event 'farm')",
@@ -401,7 +437,8 @@ def get_farm(settings: SettingsDep, link: FarmLinkDep) -> FarmView:
             "content": {"text/event-stream": {}},
             "description": "one `event: farm` with the JSON of GET /v1/farm "
             "every stream_period_s (at least 1 Hz)",
-        }
+        },
+        503: {"description": "max_stream_clients streams are open already: retry later"},
     },
 )
 async def stream_farm(
@@ -413,6 +450,14 @@ async def stream_farm(
     capacity_w = installed_capacity_w(settings)
     period_s = settings.stream_period_s
     shutdown: asyncio.Event = request.app.state.shutdown
+    clients: StreamClients = request.app.state.stream_clients
+    if clients.active >= settings.max_stream_clients:
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            detail=f"{settings.max_stream_clients} event streams are open already (the most "
+            "served at once): retry later",
+            headers={"Retry-After": "1"},
+        )
 
     async def events() -> AsyncIterator[str]:
         sent = 0
@@ -432,8 +477,10 @@ async def stream_farm(
             except TimeoutError:
                 pass
 
-    return StreamingResponse(
+    clients.active += 1  # given back by _CountedStream when the stream ends
+    return _CountedStream(
         events(),
+        clients,
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
@@ -464,3 +511,40 @@ def healthz(settings: SettingsDep, link: FarmLinkDep) -> JSONResponse:
 def metrics(request: Request) -> Response:
     registry: ApiMetrics = request.app.state.metrics
     return Response(registry.exposition(), media_type=CONTENT_TYPE)
+
+
+# ---------------------------------------------------------------------------- docs
+
+DOCS_ASSETS = "/swagger-ui"
+# the Swagger UI files the page loads, vendored with their licence (swagger_ui/README.md): the
+# page works on a network without a way out (FastAPI's default loads them from a CDN)
+SWAGGER_UI_DIR = Path(__file__).with_name("swagger_ui")
+_SWAGGER_FILES = {
+    "swagger-ui-bundle.js": "text/javascript",
+    "swagger-ui.css": "text/css",
+    "favicon-32x32.png": "image/png",
+}
+
+
+@docs.get("/docs")
+def swagger_ui(request: Request) -> HTMLResponse:
+    return get_swagger_ui_html(
+        openapi_url=request.app.openapi_url,
+        title=f"{request.app.title} - Swagger UI",
+        swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+        swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+        swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png",
+        oauth2_redirect_url=None,
+    )
+
+
+@docs.get(DOCS_ASSETS + "/{name}")
+def swagger_asset(name: str) -> FileResponse:
+    media_type = _SWAGGER_FILES.get(name)
+    if media_type is None:  # only the files named above: no path from the request is opened
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail="no such asset")
+    return FileResponse(
+        SWAGGER_UI_DIR / name,
+        media_type=media_type,
+        headers={"Cache-Control": "public, max-age=86400"},
+    )

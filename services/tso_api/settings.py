@@ -4,10 +4,11 @@ from them: the farm id and the installed capacity."""
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends
-from pydantic import Field, SecretStr, field_validator
+from pydantic import BeforeValidator, Field, SecretStr, field_validator
+from pydantic_settings import NoDecode
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.settings import FarmId, ServiceSettings, check_api_token
@@ -18,6 +19,7 @@ __all__ = [
     "MW",
     "SettingsDep",
     "TsoApiSettings",
+    "allowed_hosts",
     "get_settings",
     "installed_capacity_w",
     "resolved_farm_id",
@@ -26,6 +28,18 @@ __all__ = [
 MW = 1e6
 DEFAULT_N_TURBINES = 3  # the study's farm, when neither a scenario nor a capacity is given
 DEFAULT_FARM_ID = "farm1"
+# Host headers always accepted besides --api-host: the API as reached from its own machine.
+LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
+
+
+def _split_hosts(value: Any) -> Any:
+    """A list, or a comma-separated string (handy in an environment variable)."""
+    if isinstance(value, str):
+        return [part.strip() for part in value.split(",") if part.strip()]
+    return value
+
+
+Hosts = Annotated[list[str], NoDecode, BeforeValidator(_split_hosts)]
 
 
 class TsoApiSettings(ServiceSettings):
@@ -51,7 +65,13 @@ class TsoApiSettings(ServiceSettings):
         "without one every write is refused)",
     )
 
-    @field_validator("api_token")
+    api_read_token: SecretStr | None = Field(
+        None,
+        description="bearer token every GET but /healthz must carry (or the write token); "
+        "unset: reads are open (prefer the environment variable)",
+    )
+
+    @field_validator("api_token", "api_read_token")
     @classmethod
     def _long_enough(cls, token: SecretStr | None) -> SecretStr | None:
         if token is None or token.get_secret_value() == "":
@@ -86,6 +106,36 @@ class TsoApiSettings(ServiceSettings):
         description="a farm state older than this is reported stale by /healthz",
     )
     access_log: bool = Field(True, description="log every request (never its headers)")
+    max_concurrent_requests: int = Field(
+        32,
+        ge=1,
+        le=10_000,
+        description="requests in flight at most; the next is answered 503 with Retry-After",
+    )
+    max_stream_clients: int = Field(
+        8, ge=1, le=1000, description="clients of /v1/farm/stream at most; the next gets 503"
+    )
+    request_read_timeout_s: float = Field(
+        5.0,
+        gt=0.0,
+        le=300.0,
+        allow_inf_nan=False,
+        description="a request (head and body) must arrive in full within this long of the "
+        "server waiting for it, else the connection is closed (408 if part of it came)",
+    )
+    keep_alive_timeout_s: float = Field(
+        5.0,
+        gt=0.0,
+        le=300.0,
+        allow_inf_nan=False,
+        description="an idle keep-alive connection is closed after this long",
+    )
+    allowed_hosts: Hosts = Field(
+        default_factory=list,
+        description="Host headers accepted (repeat the flag, or comma-separate; '*' any, "
+        "'*.example.org' a domain); default: --api-host, localhost, 127.0.0.1, ::1; "
+        "another Host is a 400",
+    )
 
     @field_validator("scenario")
     @classmethod
@@ -108,6 +158,13 @@ def _scenario_facts(name: str) -> tuple[str, int]:
 
     scenario = load_scenario(name)
     return scenario.farm_id, scenario.n_turbines
+
+
+def allowed_hosts(settings: TsoApiSettings) -> list[str]:
+    """The Host headers the API answers: the setting, else ``api_host`` and the local names."""
+    if settings.allowed_hosts:
+        return list(settings.allowed_hosts)
+    return list(dict.fromkeys([settings.api_host, *LOCAL_HOSTS]))
 
 
 def resolved_farm_id(settings: TsoApiSettings) -> str:
