@@ -117,6 +117,19 @@ def test_reader_ignores_an_interrupted_part_and_a_new_writer_keeps_the_old_run(t
         ChunkedTraceWriter(tmp_path / "x", flush_interval_s=-1.0)
 
 
+def test_a_fresh_writer_replaces_the_folders_run(tmp_path) -> None:
+    """simulate --out DIR twice into one folder: the second run's trace only."""
+    for ticks in (range(3), range(5, 7)):
+        writer = ChunkedTraceWriter(tmp_path, flush_interval_s=0.0, fresh=True)
+        assert writer.earlier_rows == 0
+        for tick in ticks:
+            writer.add_tick(tick_rows(tick))
+        if ticks.start == 5:
+            break  # the second run killed before its finish: parts only
+        writer.finish()
+    assert sorted(set(read_run_trace(tmp_path)["tick"].to_pylist())) == [5, 6]
+
+
 def test_writer_as_context_keeps_parts_after_an_error(tmp_path) -> None:
     with pytest.raises(RuntimeError):
         with ChunkedTraceWriter(tmp_path, flush_interval_s=10.0) as writer:

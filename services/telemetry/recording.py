@@ -93,7 +93,9 @@ class ChunkedTraceWriter:
     so every part holds whole ticks. ``clock`` is injectable for tests. Starting a writer on a
     folder that holds an earlier start's trace (parts or ``trace.parquet``) keeps it: its own
     parts are numbered after the earlier ones (``start``; ``earlier_rows`` counts the rows
-    kept) and :meth:`finish` combines them all.
+    kept) and :meth:`finish` combines them all — a restarted telemetry continues its run.
+    ``fresh=True`` starts a new run instead, replacing what the folder held (``simulate
+    --out DIR`` run twice into one folder).
     """
 
     def __init__(
@@ -103,6 +105,7 @@ class ChunkedTraceWriter:
         flush_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         fsync: bool = True,
+        fresh: bool = False,
     ) -> None:
         if not (
             isinstance(flush_interval_s, int | float)
@@ -117,6 +120,9 @@ class ChunkedTraceWriter:
         self._clock = clock
         self._fsync = fsync
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        if fresh:
+            shutil.rmtree(self.parts_dir, ignore_errors=True)
+            self.trace_path.unlink(missing_ok=True)
         self.parts_dir.mkdir(exist_ok=True)
         earlier = _part_paths(self.parts_dir)
         if self.trace_path.is_file():

@@ -136,7 +136,7 @@ def run_networked(
                         ChunkedTraceWriter,
                     )
 
-                    drain = BusTraceRecorder(recorder, ChunkedTraceWriter(trace_dir))
+                    drain = BusTraceRecorder(recorder, ChunkedTraceWriter(trace_dir, fresh=True))
                 wall_start = time.perf_counter()
                 for spec in specs:
                     children.append(launcher.Child.start(spec, log_dir=work, python=python))

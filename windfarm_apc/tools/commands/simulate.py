@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             from windfarm_apc.tools.simulator import run_in_process
 
             progress.step(scenario.name)
-            recorder = ChunkedTraceWriter(args.out)
+            recorder = ChunkedTraceWriter(args.out, fresh=True)  # a new run replaces the old
             result = run_in_process(scenario, recorder=recorder, progress=progress.simulated)
             recorder.finish()  # DIR/trace.parquet from the parts, which it removes
     (args.out / "summary.json").write_text(json.dumps(result.summary, indent=1))
