@@ -258,6 +258,10 @@ def main() -> int:
         api_token=token,
     )
     specs = launcher.farm_specs(plan, launcher.SERVICES)
+    # the API's defaults (8 stream clients, 32 requests in flight) are below this load: raise
+    # them for the run (the children take them from the environment)
+    os.environ["WINDFARM_APC_MAX_STREAM_CLIENTS"] = str(args.readers + 8)
+    os.environ["WINDFARM_APC_MAX_CONCURRENT_REQUESTS"] = str(args.readers + 64)
     results: dict = {
         "machine": {
             "python": platform.python_version(),
