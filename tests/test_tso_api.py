@@ -1,23 +1,20 @@
-"""The TSO API with FastAPI's TestClient: a real Zenoh session to the test router, and a small
-farm loop on the other side (the real TsoLink / ReferenceManager, fake turbines) that applies
-what the API publishes and answers with FarmState, as the farm controller service does."""
+"""The TSO API with FastAPI's TestClient: a real Zenoh session to the test router, and the loop
+farm on the other side (``tests.support.LoopFarm``: the real TsoLink / ReferenceManager, fake
+turbines) that applies what the API publishes and answers with FarmState, as the farm
+controller service does."""
 
 from __future__ import annotations
 
 import json
 import logging
 import os
-import threading
 import time
 import uuid
 
 import pytest
 from fastapi.testclient import TestClient
 
-from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import FarmState, TurbineSummary
-from windfarm_apc.base.zenoh_config import zenoh_config
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from tests.support import LoopFarm
 from windfarm_apc_services.tso_api.app import create_app
 from windfarm_apc_services.tso_api.settings import TsoApiSettings, get_settings
 
@@ -30,84 +27,6 @@ AVAILABLE_W = 24 * MW
 TURBINES = ("T1", "T2", "T3")
 DT_S = 0.05
 MAX_BODY_BYTES = 4096
-
-
-class LoopFarm:
-    """A farm controller loop without plant: TSO messages -> TsoLink -> FarmState at 20 Hz.
-
-    Each turbine gets a third of the reference and makes it (up to 8 MW)."""
-
-    def __init__(self, endpoint: str, farm_id: str) -> None:
-        self.farm_id = farm_id
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
-        self.link = TsoLink(CAPACITY_MW * MW)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.tick = 0
-        self._reset = threading.Event()
-        self._reset_done = threading.Event()
-
-    def __enter__(self) -> LoopFarm:
-        self.bus.open()
-        self.link.subscribe(self.bus)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(5.0)
-        self.bus.close()
-
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            for message in self.bus.receive_all():
-                self.link.handle(message)
-            if self._reset.is_set():
-                self.link = TsoLink(CAPACITY_MW * MW)
-                self._reset.clear()
-                self._reset_done.set()
-            time_s = self.tick * DT_S
-            decision = self.link.step(
-                time_s, DT_S, AVAILABLE_W, scenario_reference_w=SCENARIO_REFERENCE_W
-            )
-            p_dem = decision.reference_w / len(TURBINES)
-            p_gen = min(p_dem, 8 * MW)
-            self.bus.publish(
-                FarmState(
-                    farm_id=self.farm_id,
-                    tick=self.tick,
-                    time_s=time_s,
-                    total_power_w=p_gen * len(TURBINES),
-                    available_power_w=AVAILABLE_W,
-                    error_w=decision.reference_w - p_gen * len(TURBINES),
-                    integrator_w=0.0,
-                    n_saturated=int(p_gen < p_dem) * len(TURBINES),
-                    live_turbines=TURBINES,
-                    turbines=tuple(
-                        TurbineSummary(
-                            turbine_id=t,
-                            p_gen_w=p_gen,
-                            p_dem_w=p_dem,
-                            saturated=p_gen < p_dem,
-                            mode="derated",
-                            last_seen_s=time_s,
-                        )
-                        for t in TURBINES
-                    ),
-                    **self.link.farm_state_fields(decision),
-                )
-            )
-            self.tick += 1
-            self.stop.wait(DT_S)
-
-    def reset(self) -> None:
-        """Forget every TSO function (a fresh TsoLink), from the loop's own thread."""
-        self._reset_done.clear()
-        self._reset.set()
-        assert self._reset_done.wait(5.0)
-
-    def commands_handled(self) -> int:
-        return sum(n for name, n in self.link.counts.items() if name not in ("TsoHeartbeat",))
 
 
 def make_settings(endpoint: str, farm_id: str, **changes) -> TsoApiSettings:
@@ -401,7 +320,7 @@ def test_frequency_response_settings_through_the_api(client):
     ids=["none", "wrong", "basic-scheme", "longer", "no-scheme"],
 )
 def test_writes_without_the_right_token_are_401_and_change_nothing(client, farm, headers, caplog):
-    before_published, before_handled = published(client), farm.commands_handled()
+    before_published, before_handled = published(client), farm.commands(left_out=("TsoHeartbeat",))
     before = farm_reference(client)
     caplog.set_level(logging.DEBUG)
     for method, path, body in [
@@ -420,7 +339,7 @@ def test_writes_without_the_right_token_are_401_and_change_nothing(client, farm,
     assert client.post("/v1/setpoints", json={"power_mw": -1}, headers=headers).status_code == 401
     time.sleep(0.2)
     assert published(client) == before_published
-    assert farm.commands_handled() == before_handled
+    assert farm.commands(left_out=("TsoHeartbeat",)) == before_handled
     assert farm_reference(client) == before
     assert TOKEN not in caplog.text
 
@@ -617,7 +536,7 @@ BAD_INPUTS = [
 def test_bad_input_is_422_naming_the_field_and_changes_nothing(
     client, farm, case, method, path, raw, field
 ):
-    before_published, before_handled = published(client), farm.commands_handled()
+    before_published, before_handled = published(client), farm.commands(left_out=("TsoHeartbeat",))
     before = farm_reference(client)
     response = getattr(client, method)(
         path, content=raw, headers={**AUTH, "Content-Type": "application/json"}
@@ -627,7 +546,7 @@ def test_bad_input_is_422_naming_the_field_and_changes_nothing(
     assert field in message, message
     time.sleep(0.1)  # two farm ticks: a command published by mistake would be applied
     assert published(client) == before_published
-    assert farm.commands_handled() == before_handled
+    assert farm.commands(left_out=("TsoHeartbeat",)) == before_handled
     assert farm_reference(client) == before == (pytest.approx(10.0), "scenario")
 
 
