@@ -22,10 +22,7 @@ MW = 1e6
 TOKEN = "test-token-" + uuid.uuid4().hex
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CAPACITY_MW = 30.0
-SCENARIO_REFERENCE_W = 10 * MW
-AVAILABLE_W = 24 * MW
 TURBINES = ("T1", "T2", "T3")
-DT_S = 0.05
 MAX_BODY_BYTES = 4096
 
 
