@@ -231,9 +231,29 @@ def api(zenoh_router) -> Iterator[Api]:
     assert codes == [0], codes
 
 
+def _quiet(api: Api) -> tuple[int, int]:
+    """Wait until what an earlier test sent has reached the farm (the API's published count and
+    the farm's handled count stand still); both counts then."""
+    before = (api.published(), api.farm.commands())
+    while True:
+        time.sleep(6 * DT_S)
+        now = (api.published(), api.farm.commands())
+        if now == before:
+            return now
+        before = now
+
+
+@pytest.fixture
+def quiet_farm(api) -> Api:
+    """The API with nothing of an earlier test still on its way to the farm."""
+    _quiet(api)
+    return api
+
+
 @FUZZ
 @given(case=_cases(WRITE_SCHEMA), auth=st.sampled_from(BAD_AUTH))
-def test_without_the_token_no_write_gets_through(api, case, auth) -> None:
+def test_without_the_token_no_write_gets_through(quiet_farm, case, auth) -> None:
+    api = quiet_farm
     before_published, before_applied = api.published(), api.farm.commands()
     response = case.call(base_url=api.url, headers=auth, timeout=10)
     SEEN["no token"][(f"{case.method.upper()} {case.path}", response.status_code)] += 1
@@ -246,13 +266,7 @@ def test_without_the_token_no_write_gets_through(api, case, auth) -> None:
 def test_without_the_token_nothing_reaches_the_farm(api) -> None:
     """A well-formed write of every kind without the token: refused, nothing published, nothing
     applied by the farm (the fuzz test above checks the same for each of its examples)."""
-    before = (api.published(), api.farm.commands())
-    while True:  # what an earlier test sent may still be on its way to the farm
-        time.sleep(6 * DT_S)
-        now = (api.published(), api.farm.commands())
-        if now == before:
-            break
-        before = now
+    before = _quiet(api)
     for method, path, body in WELL_FORMED_WRITES:
         for auth in BAD_AUTH:
             if any(value != value.strip() for value in auth.values()):
