@@ -1,11 +1,12 @@
 """Only those allowed can command the farm: Zenoh access control and TLS, the API token, and
 listeners on loopback.
 
-A router started from ``deploy/zenoh/router-secure.json5`` (mutual TLS, access control) with
+A router configured as ``up`` and ``deploy/zenoh/router-secure.json5`` configure it (mutual TLS,
+access control: ``zenoh_config.farm_router_json5``, the deployed files checked against it) with
 certificates made here by ``windfarm-apc certs`` (a CA, the router, one per service identity,
-and a ``visitor`` the CA signed but the access control does not know); services connect with
-``deploy/zenoh/client-secure.json5``. Only the certificate paths and the endpoints are
-changed for the test (written to JSON files in a temporary folder).
+and a ``visitor`` the CA signed but the access control does not know); services connect as
+``deploy/zenoh/client-secure.json5`` does (``farm_client_json5``), from JSON files in a
+temporary folder.
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ from windfarm_apc.base import access, protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.certs import CertificateSet, make_certs
 from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineDemand, TurbineStatus
-from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.base.zenoh_config import (
+    config_json,
+    farm_client_json5,
+    farm_router_json5,
+    free_tcp_port,
+    tls_json5,
+    zenoh_config,
+)
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -48,28 +56,26 @@ def _deploy_config(name: str) -> dict:
 
 
 def router_config(pki: CertificateSet, endpoint: str) -> dict:
-    data = _deploy_config("router-secure.json5")
-    data["listen"]["endpoints"] = [endpoint]
-    data["transport"]["link"]["tls"].update(
-        root_ca_certificate=str(pki.ca_certificate),
-        listen_certificate=str(pki.certificate("router")),
-        listen_private_key=str(pki.key("router")),
+    config = zenoh_config(
+        "router",
+        listen=[endpoint],
+        lease_ms=1500,
+        extra_json5=farm_router_json5(pki, TURBINES),
     )
-    return data
+    return json.loads(config_json(config))
 
 
 def client_config(
     pki: CertificateSet, identity: str, endpoint: str, timeout_ms: int = 5000
 ) -> dict:
-    data = _deploy_config("client-secure.json5")
-    data["connect"]["endpoints"] = [endpoint]
-    data["connect"]["timeout_ms"] = timeout_ms
-    data["transport"]["link"]["tls"].update(
-        root_ca_certificate=str(pki.ca_certificate),
-        connect_certificate=str(pki.certificate(identity)),
-        connect_private_key=str(pki.key(identity)),
+    config = zenoh_config(
+        "client",
+        [endpoint],
+        connect_timeout_ms=timeout_ms,
+        lease_ms=1500,
+        extra_json5=farm_client_json5(pki, identity),
     )
-    return data
+    return json.loads(config_json(config))
 
 
 def open_session(config: dict) -> zenoh.Session:
@@ -147,12 +153,22 @@ def test_the_deployed_router_holds_the_generated_access_control() -> None:
     )
     assert deployed == _normalised(access.access_control(TURBINES))
     assert deployed["enabled"] is True and deployed["default_permission"] == "deny"
-    # TLS only, with client certificates, on both ends
-    for name, role in (("router-secure.json5", "listen"), ("client-secure.json5", "connect")):
+    # TLS only, with client certificates, on both ends: the settings up uses, container paths
+    mounted = "/etc/windfarm-apc/certs"
+    for name, serve, pair in (
+        ("router-secure.json5", True, "router"),
+        ("client-secure.json5", False, "service"),
+    ):
+        expected = zenoh.Config()
+        for key, value in tls_json5(
+            f"{mounted}/ca.pem", f"{mounted}/{pair}.pem", f"{mounted}/{pair}.key", serve=serve
+        ).items():
+            expected.insert_json5(key, json.dumps(value))
+        expected_link = json.loads(expected.get_json("transport/link"))
         link = _deploy_config(name)["transport"]["link"]
-        assert link["protocols"] == ["tls"], name
+        assert link["protocols"] == expected_link["protocols"] == ["tls"], name
+        assert link["tls"] == expected_link["tls"], name
         assert link["tls"]["enable_mtls"] is True, name
-        assert link["tls"][f"{role}_certificate"] and link["tls"][f"{role}_private_key"], name
 
 
 def test_every_message_type_needs_a_publisher(monkeypatch) -> None:
@@ -766,7 +782,7 @@ def test_make_certs_names_each_certificate_and_refuses_bad_names(pki, tmp_path) 
         check=True,
     ).stdout
     assert "CN = turbine-T1" in text or "CN=turbine-T1" in text
-    assert "IP Address:127.0.0.1" in text and "DNS:localhost" in text
+    assert "IP Address" not in text  # a client certificate names no address
     assert oct(pki.key("turbine-T1").stat().st_mode & 0o777) == "0o600"
     with pytest.raises(ValueError, match="every name"):
         make_certs(tmp_path, ["turbine/T1"])

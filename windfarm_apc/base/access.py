@@ -12,6 +12,9 @@ mutual TLS (``identify_by="cert_common_names"``, the deployment's choice), or it
   the TSO commands, the plant the sensors, clock and wind field;
 - declare only its own liveliness token.
 
+``monitor`` publishes nothing: the identity of a client that only watches (``up``'s status
+line, a dashboard; ``windfarm-apc certs --out DIR --name monitor`` makes it a certificate).
+
 A session with no known identity can do nothing. The key expressions come from the message
 classes' ``KEY_LAYOUT`` and the liveliness key builders of ``windfarm_apc.base.protocol``, so no key
 is typed twice; a message type nobody may publish fails ``access_control`` (a new message must
@@ -75,6 +78,8 @@ PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
     ),
     "grid-meter": ((FrequencyMeasurement,), None),  # a frequency meter on the bus
     "telemetry": ((), "telemetry"),
+    # reads only: ``up``'s status line, a dashboard, ``bus alive`` from outside the services
+    "monitor": ((), None),
 }
 # A turbine agent (identity ``turbine-<id>``) publishes these for its own turbine only.
 TURBINE_PUBLISHES: tuple[type[Message], ...] = (ActuatorCommand, TurbineStatus)

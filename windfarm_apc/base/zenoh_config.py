@@ -2,7 +2,9 @@
 
 The one place a ``zenoh.Config`` is built: services (through
 ``windfarm_apc.base.settings.ServiceSettings.zenoh_config``), the in-process router and the
-tests all take their config from :func:`zenoh_config`.
+tests all take their config from :func:`zenoh_config`. The secured farm's links (mutual TLS,
+the router's access control) are :func:`tls_json5`, :func:`farm_router_json5` and
+:func:`farm_client_json5`: what ``up``, the tests and ``deploy/zenoh/*-secure.json5`` hold.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from typing import Any, Literal
 
 import zenoh
 
+from windfarm_apc.base.certs import CertificateSet
+
 Mode = Literal["client", "peer", "router"]
+TLS = "transport/link/tls"
 
 
 def _insert(config: zenoh.Config, key: str, value: Any) -> None:
@@ -105,6 +110,50 @@ def zenoh_config(
     return config
 
 
+def tls_json5(
+    root_ca: str | Path, certificate: str | Path, private_key: str | Path, *, serve: bool
+) -> dict[str, Any]:
+    """One end of a mutual-TLS link, as config paths (``zenoh_config(extra_json5=...)``).
+
+    TLS only (``transport/link/protocols``: a plain ``tcp/`` link is refused), the peer must
+    present a certificate signed by ``root_ca``; ``serve``: the router's end (its
+    ``listen_*`` certificate), else a client's (``connect_*``).
+    """
+    end = "listen" if serve else "connect"
+    return {
+        "transport/link/protocols": ["tls"],
+        f"{TLS}/root_ca_certificate": str(root_ca),
+        f"{TLS}/{end}_certificate": str(certificate),
+        f"{TLS}/{end}_private_key": str(private_key),
+        f"{TLS}/enable_mtls": True,
+    }
+
+
+def farm_router_json5(
+    pki: CertificateSet, turbine_ids: Sequence[str], *, router_name: str = "router"
+) -> dict[str, Any]:
+    """The secured farm's router: mutual TLS with ``pki``'s router certificate and the access
+    control of a farm with ``turbine_ids`` (``windfarm_apc.base.access``)."""
+    from windfarm_apc.base.access import access_control
+
+    return {
+        **tls_json5(
+            pki.ca_certificate, pki.certificate(router_name), pki.key(router_name), serve=True
+        ),
+        "access_control": access_control(turbine_ids),
+    }
+
+
+def farm_client_json5(pki: CertificateSet, identity: str) -> dict[str, Any]:
+    """A client of the secured farm's router with the certificate of ``identity``."""
+    return tls_json5(pki.ca_certificate, pki.certificate(identity), pki.key(identity), serve=False)
+
+
+def config_json(config: zenoh.Config) -> str:
+    """``config`` as JSON (valid JSON5): a file a service reads with ``--zenoh-config-file``."""
+    return str(config)
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port nobody listens on right now (the OS picks it; tiny race until it is used)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -113,12 +162,15 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 def parse_tcp_endpoint(endpoint: str) -> tuple[str, int]:
-    """``"tcp/127.0.0.1:7447"`` -> ``("127.0.0.1", 7447)``; ValueError for anything else."""
+    """``"tcp/127.0.0.1:7447"`` (or ``tls/...``, TLS over TCP) -> ``("127.0.0.1", 7447)``;
+    ValueError for anything else."""
     protocol_name, _, address = str(endpoint).partition("/")
     address = address.split("?", 1)[0].split("#", 1)[0]
     host, _, port = address.rpartition(":")
-    if protocol_name != "tcp" or not host or not port.isdigit():
-        raise ValueError(f"endpoint must look like 'tcp/<host>:<port>', got {endpoint!r}")
+    if protocol_name not in ("tcp", "tls") or not host or not port.isdigit():
+        raise ValueError(
+            f"endpoint must look like 'tcp/<host>:<port>' or 'tls/<host>:<port>', got {endpoint!r}"
+        )
     return host.strip("[]"), int(port)
 
 
