@@ -181,14 +181,11 @@ class Api:
         self.http = httpx.Client(base_url=url, timeout=10.0)
 
     def published(self) -> int:
-        """Commands the API published to the farm (its /metrics; heartbeats left out)."""
+        """Messages the API published to the farm (its /metrics): each comes from a write
+        (the API sends no heartbeat of its own)."""
         text = self.http.get("/metrics").text
         pattern = r'^windfarm_apc_api_commands_published_total\{type="(\w+)"\} ([0-9.e+]+)$'
-        return sum(
-            int(float(n))
-            for kind, n in re.findall(pattern, text, re.MULTILINE)
-            if kind != "TsoHeartbeat"
-        )
+        return sum(int(float(n)) for _, n in re.findall(pattern, text, re.MULTILINE))
 
 
 @pytest.fixture(scope="module")

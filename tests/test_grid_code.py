@@ -374,6 +374,21 @@ def test_communication_loss_in_last_mode_keeps_the_last_valid_setpoint():
     assert (d.reference_w, d.winner, d.in_fallback) == (12 * MW, "absolute", True)
 
 
+def test_supervision_from_the_first_heartbeat_counts_no_silence_before_it():
+    m = manager(fallback=FallbackSettings(silence_s=5.0, mode="last", supervision="heartbeat"))
+    m.apply(AbsoluteConstraint(power_w=12 * MW))
+    assert not m.supervised
+    m.note_contact()  # a command is contact, but not a heartbeat: still unsupervised
+    for k in range(100):  # 10 s of silence before any heartbeat: no fallback
+        assert not m.step(0.1 * k, 0.1).in_fallback
+    m.note_contact(heartbeat=True)
+    assert m.supervised and not m.step(10.0, 0.1).in_fallback
+    assert not m.step(14.9, 0.1).in_fallback
+    assert m.step(15.0, 0.1).in_fallback  # 5 s after the heartbeat
+    with pytest.raises(ValueError, match="supervision must be one of start, heartbeat"):
+        FallbackSettings(silence_s=5.0, supervision="never")
+
+
 # ---------------------------------------------------------------------------- validation
 
 

@@ -33,7 +33,6 @@ def make_settings(endpoint: str, farm_id: str, **changes) -> TsoApiSettings:
         installed_capacity_mw=CAPACITY_MW,
         api_token=TOKEN,
         ack_timeout_s=2.0,
-        heartbeat_period_s=0.2,
         max_body_bytes=MAX_BODY_BYTES,
         stream_period_s=0.1,
         allowed_hosts=["testserver"],  # TestClient's Host header
@@ -71,9 +70,7 @@ def client(farm_and_client):
 
 
 def published(client) -> dict[str, int]:
-    counts = dict(client.app.state.farm_link.published)
-    counts.pop("TsoHeartbeat", None)
-    return counts
+    return dict(client.app.state.farm_link.published)
 
 
 def farm_reference(client) -> tuple[float, str]:
@@ -317,7 +314,7 @@ def test_frequency_response_settings_through_the_api(client):
     ids=["none", "wrong", "basic-scheme", "longer", "no-scheme"],
 )
 def test_writes_without_the_right_token_are_401_and_change_nothing(client, farm, headers, caplog):
-    before_published, before_handled = published(client), farm.commands(left_out=("TsoHeartbeat",))
+    before_published, before_handled = published(client), farm.commands(left_out=())
     before = farm_reference(client)
     caplog.set_level(logging.DEBUG)
     for method, path, body in [
@@ -336,7 +333,7 @@ def test_writes_without_the_right_token_are_401_and_change_nothing(client, farm,
     assert client.post("/v1/setpoints", json={"power_mw": -1}, headers=headers).status_code == 401
     time.sleep(0.2)
     assert published(client) == before_published
-    assert farm.commands(left_out=("TsoHeartbeat",)) == before_handled
+    assert farm.commands(left_out=()) == before_handled
     assert farm_reference(client) == before
     assert TOKEN not in caplog.text
 
@@ -533,7 +530,7 @@ BAD_INPUTS = [
 def test_bad_input_is_422_naming_the_field_and_changes_nothing(
     client, farm, case, method, path, raw, field
 ):
-    before_published, before_handled = published(client), farm.commands(left_out=("TsoHeartbeat",))
+    before_published, before_handled = published(client), farm.commands(left_out=())
     before = farm_reference(client)
     response = getattr(client, method)(
         path, content=raw, headers={**AUTH, "Content-Type": "application/json"}
@@ -543,7 +540,7 @@ def test_bad_input_is_422_naming_the_field_and_changes_nothing(
     assert field in message, message
     time.sleep(0.1)  # two farm ticks: a command published by mistake would be applied
     assert published(client) == before_published
-    assert farm.commands(left_out=("TsoHeartbeat",)) == before_handled
+    assert farm.commands(left_out=()) == before_handled
     assert farm_reference(client) == before == (pytest.approx(10.0), "scenario")
 
 

@@ -26,8 +26,10 @@ Faults (realtime), each reported in ``FarmState``: the live set, joining turbine
 missing statuses and the frozen integrator are the core's (``supervisor``, where they are
 described); the node adds:
 
-- **The TSO silent** for ``--tso-silence-s``: ``--tso-fallback last`` keeps the reference in
-  force, ``default`` applies ``--tso-default-power-w``; ``tso_link`` says which.
+- **The TSO silent** for ``--tso-silence-s`` (no heartbeat, no command; counted from the TSO's
+  first heartbeat, or from the start with ``--tso-supervision start``): ``--tso-fallback last``
+  keeps the reference in force, ``default`` applies ``--tso-default-power-w``; ``tso_link``
+  says which.
 - **The last valid reference** (the grid-code functions in force) is kept in ``--state-file``
   (atomic JSON, written when a command changes it and at most once a second while a ramp
   moves it) and put back at start; a corrupt file is reported and ignored. The file is written
@@ -112,8 +114,14 @@ class FarmControllerNodeSettings(FarmNodeSettings):
         30.0,
         gt=0.0,
         allow_inf_nan=False,
-        description="realtime: communication loss after this long without any TSO message "
-        "(the API's heartbeat is 1 Hz); None: never",
+        description="realtime: communication loss after this long without a heartbeat or "
+        "command of the TSO; None: never",
+    )
+    tso_supervision: Literal["heartbeat", "start"] = Field(
+        "heartbeat",
+        description="realtime: when the TSO's silence starts to count: from its first "
+        "heartbeat (POST /v1/heartbeat; a TSO that never sends one is not supervised) or "
+        "from the start (a TSO that never makes contact is a lost link too)",
     )
     tso_fallback: Literal["last", "default"] = Field(
         "last",
@@ -178,6 +186,7 @@ class FarmControllerNode:
                 silence_s=settings.tso_silence_s,
                 mode=settings.tso_fallback,
                 default_power_w=settings.tso_default_power_w,
+                supervision=settings.tso_supervision,
             )
         self.core = build_farm_supervisor(
             scenario,

@@ -154,6 +154,14 @@ def cleared_function(message: SetpointCommand | ScheduleCommand) -> str:
     return message.function if isinstance(message, SetpointCommand) else SOURCE_SCHEDULE
 
 
+def _link_state(manager: ReferenceManager, decision: ReferenceDecision) -> str:
+    """``FarmState.tso_link``: the fallback in force, ``ok`` (supervised, in contact) or
+    ``unsupervised`` (no silence set, or the TSO never sent a heartbeat)."""
+    if decision.in_fallback:
+        return "fallback-" + manager.fallback.mode
+    return "ok" if manager.supervised else "unsupervised"
+
+
 class TsoLink:
     """A :class:`ReferenceManager` fed by bus messages, with the ids of the commands applied."""
 
@@ -197,7 +205,7 @@ class TsoLink:
         if isinstance(message, FrequencyMeasurement):
             manager.measure_frequency(message.frequency_hz)
             return True
-        manager.note_contact()
+        manager.note_contact(heartbeat=isinstance(message, TsoHeartbeat))
         if isinstance(message, TsoHeartbeat):
             return True
         if isinstance(message, ReferenceCommand):  # a plain farm reference: an absolute constraint
@@ -273,7 +281,5 @@ class TsoLink:
             ),
             "frequency_hz": decision.frequency_hz,
             "applied_command_ids": tuple(self.applied_command_ids),
-            "tso_link": ("fallback-" + self.manager.fallback.mode)
-            if decision.in_fallback
-            else "ok",
+            "tso_link": _link_state(self.manager, decision),
         }

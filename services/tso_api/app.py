@@ -75,9 +75,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Open the Zenoh session (the farm link) for the app's lifetime, close it after."""
     settings = _resolve_settings(app)
     farm_id = resolved_farm_id(settings)
-    link = FarmLink(
-        settings.zenoh_config(), farm_id, heartbeat_period_s=settings.heartbeat_period_s
-    )
+    link = FarmLink(settings.zenoh_config(), farm_id)
     await asyncio.to_thread(link.open)
     app.state.farm_link = link
     app.state.shutdown = asyncio.Event()

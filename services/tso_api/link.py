@@ -1,9 +1,10 @@
 """The TSO API's only link to the farm: a Zenoh session that publishes TSO commands and keeps
 the latest ``FarmState``.
 
-One background thread drains the bus (pull-style ``Bus.receive``) and publishes the
-``TsoHeartbeat`` every ``heartbeat_period_s``; request threads publish commands under a lock
-and may wait for the farm state that confirms one (``wait_for_command``).
+One background thread drains the bus (pull-style ``Bus.receive``); request threads publish
+commands (and the TSO's heartbeats) under a lock and may wait for the farm state that confirms
+one (``wait_for_command``). The API sends no heartbeat of its own: the farm controller measures
+the silence of the TSO, not whether this process is alive.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import zenoh
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import FarmState, Message, TsoHeartbeat
+from windfarm_apc.base.protocol import FarmState, Message
 
 __all__ = ["FarmLink", "FarmSnapshot", "SOURCE_NAME"]
 
@@ -47,13 +48,9 @@ class FarmLink:
         config: zenoh.Config,
         farm_id: str,
         *,
-        heartbeat_period_s: float = 1.0,
         poll_s: float = 0.02,
     ) -> None:
-        if not heartbeat_period_s > 0.0:
-            raise ValueError(f"heartbeat_period_s must be > 0, got {heartbeat_period_s!r}")
         self.farm_id = protocol.validate_id(farm_id, "farm_id")
-        self.heartbeat_period_s = float(heartbeat_period_s)
         self._poll_s = poll_s
         self._bus = Bus(config, self.farm_id)
         self._publish_lock = threading.Lock()
@@ -130,7 +127,6 @@ class FarmLink:
 
     # -- the pump thread
     def _pump(self) -> None:
-        next_heartbeat_s = time.monotonic()
         while not self._stop.is_set():
             try:
                 message = self._bus.receive(timeout_s=self._poll_s)
@@ -139,15 +135,6 @@ class FarmLink:
                         self._snapshot = FarmSnapshot(message, time.monotonic())
                         self.n_states += 1
                         self._changed.notify_all()
-                now_s = time.monotonic()
-                if now_s >= next_heartbeat_s:
-                    tick, time_s = self.farm_clock()
-                    self.publish(
-                        TsoHeartbeat(
-                            farm_id=self.farm_id, tick=tick, time_s=time_s, source=SOURCE_NAME
-                        )
-                    )
-                    next_heartbeat_s = now_s + self.heartbeat_period_s
-            except Exception:  # keep following the farm; a failed heartbeat is retried
+            except Exception:  # keep following the farm
                 logger.exception("farm link: pump iteration failed")
                 self._stop.wait(0.5)

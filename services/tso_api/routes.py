@@ -1,5 +1,6 @@
 """The TSO API's routers, one per resource: ``setpoints``, ``schedule``, ``frequency`` (writes:
-the bearer token, ``security.WRITE_DEPENDENCIES``), ``farm`` (reads), ``service`` (health,
+the bearer token, ``security.WRITE_DEPENDENCIES``), ``heartbeat`` (the TSO keeps its link alive;
+a write too), ``farm`` (reads), ``service`` (health,
 metrics) and ``docs`` (Swagger UI, its assets served from ``swagger_ui/`` beside this module).
 
 Every write that commands the farm has the same shape, :class:`CommandSender`: the command
@@ -47,6 +48,7 @@ from windfarm_apc.base.protocol import (
     ScheduleCommand,
     SetpointCommand,
     SetpointFunction,
+    TsoHeartbeat,
 )
 from windfarm_apc_services.tso_api.errors import invalid
 from windfarm_apc_services.tso_api.link import SOURCE_NAME, FarmLink, FarmSnapshot
@@ -67,6 +69,7 @@ from windfarm_apc_services.tso_api.schemas import (
     FrequencyRequest,
     FrequencyResponseRequest,
     GradientRequest,
+    HeartbeatAccepted,
     PointsScheduleRequest,
     ScheduleRequest,
     StopRequest,
@@ -84,6 +87,7 @@ __all__ = [
     "farm",
     "frequency",
     "get_farm_link",
+    "heartbeat",
     "schedule",
     "service",
     "setpoints",
@@ -203,10 +207,11 @@ SendDep = Annotated[CommandSender, Depends()]
 setpoints = APIRouter(prefix="/v1/setpoints", tags=["setpoints"], dependencies=WRITE_DEPENDENCIES)
 schedule = APIRouter(prefix="/v1/schedule", tags=["schedule"], dependencies=WRITE_DEPENDENCIES)
 frequency = APIRouter(prefix="/v1/frequency", tags=["frequency"], dependencies=WRITE_DEPENDENCIES)
+heartbeat = APIRouter(prefix="/v1/heartbeat", tags=["link"], dependencies=WRITE_DEPENDENCIES)
 farm = APIRouter(prefix="/v1/farm", tags=["farm"])
 service = APIRouter(tags=["service"])
 docs = APIRouter(include_in_schema=False)
-ROUTERS = (setpoints, schedule, frequency, farm, service, docs)
+ROUTERS = (setpoints, schedule, frequency, heartbeat, farm, service, docs)
 
 WRITE_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {
@@ -383,6 +388,27 @@ def put_frequency_response(
     send: SendDep,
 ) -> CommandResponse:
     return send(lambda common: FrequencyResponseCommand(**common, **body.model_dump()))
+
+
+# ---------------------------------------------------------------------------- the TSO link
+
+
+@heartbeat.post(
+    "",
+    response_model=HeartbeatAccepted,
+    responses=WRITE_RESPONSES,
+    summary="The TSO's heartbeat: keeps the link alive (the farm falls back after a silence)",
+)
+def post_heartbeat(link: FarmLinkDep) -> HeartbeatAccepted:
+    """Relayed at once to the farm controller, which measures the TSO's silence on these (and
+    on the commands); a farm controller set to supervise from the first heartbeat starts
+    counting at this one. Send one every few seconds, well inside the farm's silence."""
+    tick, time_s = link.farm_clock()
+    link.publish(TsoHeartbeat(farm_id=link.farm_id, tick=tick, time_s=time_s, source=SOURCE_NAME))
+    snapshot = link.snapshot()
+    return HeartbeatAccepted(
+        sent=True, tso_link=None if snapshot is None else snapshot.state.tso_link
+    )
 
 
 # ---------------------------------------------------------------------------- reads

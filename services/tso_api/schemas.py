@@ -262,6 +262,11 @@ class FarmView(BaseModel):
     live_turbine_ids: list[str]
     installed_capacity_mw: float
     turbines: list[TurbineView]
+    tso_link: str | None = Field(
+        None,
+        description="the TSO link as the farm controller sees it: ok (heartbeats arrive), "
+        "unsupervised (no heartbeat yet, or no silence set), fallback-default or fallback-last",
+    )
 
 
 class InForce(BaseModel):
@@ -313,6 +318,7 @@ def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
             )
             for t in state.turbines
         ],
+        tso_link=state.tso_link,
     )
 
 
@@ -324,6 +330,13 @@ def in_force(state: FarmState | None) -> InForce | None:
         reference_mw=state.reference_w / MW,
         reference_source=state.reference_source,
         active_sources=_sources(state),
+    )
+
+
+class HeartbeatAccepted(BaseModel):
+    sent: bool = Field(description="relayed to the farm controller")
+    tso_link: str | None = Field(
+        description="the TSO link in the latest farm state (before this heartbeat arrived)"
     )
 
 

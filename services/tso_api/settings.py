@@ -92,13 +92,6 @@ class TsoApiSettings(ServiceSettings):
     stream_period_s: float = Field(
         0.5, gt=0.0, le=1.0, allow_inf_nan=False, description="period of /v1/farm/stream events"
     )
-    heartbeat_period_s: float = Field(
-        1.0,
-        gt=0.0,
-        le=60.0,
-        allow_inf_nan=False,
-        description="period of the TsoHeartbeat sent to the farm controller",
-    )
     farm_state_stale_s: float = Field(
         5.0,
         gt=0.0,

@@ -8,6 +8,7 @@ import threading
 from typing import Self
 
 from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.protocol import FarmState, TurbineSummary
 from windfarm_apc.base.zenoh_config import zenoh_config
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
@@ -34,6 +35,7 @@ class LoopFarm:
         dt_s: float = 0.05,
         turbines: tuple[str, ...] = ("T1", "T2", "T3"),
         turbine_max_w: float = 8 * MW,
+        fallback: FallbackSettings | None = None,
     ) -> None:
         self.farm_id = farm_id
         self.capacity_w = capacity_w
@@ -43,7 +45,8 @@ class LoopFarm:
         self.turbines = turbines
         self.turbine_max_w = turbine_max_w
         self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
-        self.link = TsoLink(capacity_w)
+        self.fallback = fallback  # the communication-loss fallback (None: none)
+        self.link = TsoLink(capacity_w, fallback=fallback)
         self.lock = threading.Lock()
         self.tick = 0
         self.reference_w = scenario_reference_w
@@ -80,7 +83,7 @@ class LoopFarm:
         while not self._stop.is_set():
             with self.lock:
                 if self._reset.is_set():
-                    self.link = TsoLink(self.capacity_w)
+                    self.link = TsoLink(self.capacity_w, fallback=self.fallback)
                     self._reset.clear()
                     self._reset_done.set()
                 for message in self.bus.receive_all():

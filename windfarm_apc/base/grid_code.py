@@ -110,6 +110,7 @@ INTERPOLATIONS = ("linear", "hold")
 LfsmOBasis = Literal["reference", "rated"]
 LFSM_O_BASES: tuple[str, ...] = get_args(LfsmOBasis)
 FALLBACK_MODES = ("default", "last")
+SUPERVISION_MODES = ("start", "heartbeat")
 _EPS_S = 1e-9
 # Functions with a window: one dated later than now waits beside the one in force.
 TIMED_FUNCTIONS = (SOURCE_ABSOLUTE, SOURCE_SCHEDULE, SOURCE_DELTA)
@@ -396,16 +397,27 @@ class FrequencyResponseSettings(FrequencyResponseFields):
 
 @dataclass(frozen=True)
 class FallbackSettings:
-    """What to do after ``silence_s`` without a TSO message (None: never fall back)."""
+    """What to do after ``silence_s`` without a TSO message (None: never fall back).
+
+    ``supervision``: when the silence starts to count: ``"start"`` (from the first step: a
+    TSO that never makes contact is a lost link too) or ``"heartbeat"`` (from the TSO's first
+    heartbeat: a TSO that keeps its link alive is supervised, one that never sends a heartbeat
+    is not)."""
 
     silence_s: float | None = None
     mode: Literal["default", "last"] = "last"
     default_power_w: float | None = None
+    supervision: Literal["start", "heartbeat"] = "start"
 
     def __post_init__(self) -> None:
         _set(self, "silence_s", _optional(_positive, self.silence_s, "silence_s"))
         if self.mode not in FALLBACK_MODES:
             raise ValueError(f"mode must be one of {', '.join(FALLBACK_MODES)}; got {self.mode!r}")
+        if self.supervision not in SUPERVISION_MODES:
+            raise ValueError(
+                f"supervision must be one of {', '.join(SUPERVISION_MODES)}; "
+                f"got {self.supervision!r}"
+            )
         _set(
             self,
             "default_power_w",
@@ -497,6 +509,7 @@ class ReferenceManager:
         self._frequency_time_s: float | None = None
         self._lfsm_o_basis_w: float | None = None  # frozen pre-disturbance reference
         self._last_contact_s: float | None = None
+        self._heartbeat_seen = False  # the TSO keeps its link alive (supervision "heartbeat")
         self._time_s: float | None = None  # time of the last step
         self._pending_contact = False
         self._pending_frequency: float | None = None
@@ -582,8 +595,11 @@ class ReferenceManager:
         self._frequency_hz = f
         self._frequency_time_s = time_s
 
-    def note_contact(self, time_s: float | None = None) -> None:
-        """A message from the TSO arrived (for the communication-loss fallback)."""
+    def note_contact(self, time_s: float | None = None, *, heartbeat: bool = False) -> None:
+        """A message from the TSO arrived (for the communication-loss fallback); ``heartbeat``:
+        it was the TSO's heartbeat (it starts the supervision ``"heartbeat"``)."""
+        if heartbeat:
+            self._heartbeat_seen = True
         if time_s is None:
             self._pending_contact = True
         else:
@@ -861,9 +877,15 @@ class ReferenceManager:
         ):
             self.delta = None
 
+    @property
+    def supervised(self) -> bool:
+        """Whether the TSO's silence counts now (a silence set, and its supervision started)."""
+        return self.fallback.silence_s is not None and (
+            self.fallback.supervision == "start" or self._heartbeat_seen
+        )
+
     def _in_fallback(self, time_s: float) -> bool:
-        silence_s = self.fallback.silence_s
-        return silence_s is not None and time_s - self._last_contact_s >= silence_s - _EPS_S
+        return self.supervised and time_s - self._last_contact_s >= self.fallback.silence_s - _EPS_S
 
     def _schedule_value_w(self, time_s: float) -> float | None:
         if self.schedule is None:

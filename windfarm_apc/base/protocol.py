@@ -10,7 +10,7 @@ The networked farm is a set of processes talking over Zenoh:
     TSO API          --SetpointCommand-->  farm controller (tso/setpoint)
     TSO API          --ScheduleCommand-->  farm controller (tso/schedule)
     TSO API          --FrequencyResponseCommand--> farm controller (tso/frequency_response)
-    TSO API          --TsoHeartbeat-->     farm controller (tso/heartbeat, 1 Hz)
+    TSO API          --TsoHeartbeat-->     farm controller (tso/heartbeat, the TSO's)
     TSO API, meter   --FrequencyMeasurement--> farm controller (grid/frequency)
     farm controller  --FarmState-->        everyone        (farm/state)
     plant            --ClockTick-->        everyone        (clock)
@@ -310,10 +310,10 @@ class FarmState(Message):
     active_sources: tuple[ActiveSource, ...] = ()
     frequency_hz: PositiveFloat | None = None
     applied_command_ids: Annotated[tuple[CommandId, ...], Field(max_length=16)] = ()
-    # Faults (a lost TSO link, agent or reading). tso_link: "ok", or the communication-loss
-    # fallback in force
-    # ("fallback-default": the configured default setpoint; "fallback-last": the last valid
-    # reference kept). offline_turbines: the turbines out of the control loop (their share of
+    # Faults (a lost TSO link, agent or reading). tso_link: "ok" (the TSO's heartbeats
+    # arrive), "unsupervised" (no silence set, or no heartbeat yet), or the communication-loss
+    # fallback in force ("fallback-default": the configured default setpoint;
+    # "fallback-last": the last valid reference kept). offline_turbines: the turbines out of the control loop (their share of
     # alpha redistributed over the others). measurement_complete False: some turbine's power is
     # unknown (no fresh status, no plant reading), so the integrator is frozen.
     tso_link: ShortText | None = None
@@ -491,7 +491,8 @@ class FrequencyMeasurement(Message):
 
 
 class TsoHeartbeat(Message):
-    """The API's sign of life (1 Hz), for the farm controller's communication-loss fallback."""
+    """The TSO's sign of life (its ``POST /v1/heartbeat``, relayed by the API), on which the
+    farm controller measures the TSO link's silence (the communication-loss fallback)."""
 
     KEY_LAYOUT: ClassVar[str] = "tso/heartbeat"
 
