@@ -223,7 +223,7 @@ def shoot_up(args) -> int:
                 "--scenario",
                 args.scenario,
                 "--router-listen",
-                f"tcp/127.0.0.1:{free_tcp_port()}",
+                f"tls/127.0.0.1:{free_tcp_port()}",
                 "--no-api",
                 "--log-level",
                 "WARNING",

@@ -606,10 +606,59 @@ def test_the_farm_runs_over_tls_with_access_control_and_the_token_stays_out_of_l
 # ---------------------------------------------------------------------------- loopback only
 
 
+FORGED_W = 1.234e6  # a demand nobody in the farm sends
+
+
+def _forge_demands(run_dir: Path, router_port: int, farm_id: str, duration_s: float) -> dict:
+    """While ``up`` runs: a plain-TCP client on the router's port publishes demands for T1 of
+    the ticks just ahead of T1's, every 20 ms; a watcher with ``up``'s read-only ``monitor``
+    certificate (its config file in the run folder) keeps T1's statuses."""
+    statuses: list[TurbineStatus] = []
+    watcher = zenoh.open(zenoh.Config.from_file(str(run_dir / "zenoh" / "monitor.json5")))
+    subscriber = watcher.declare_subscriber(
+        protocol.TurbineStatus.key(farm_id, "T1"),
+        lambda s: statuses.append(protocol.decode(TurbineStatus, s.payload.to_bytes())),
+    )
+    try:
+        deadline = time.monotonic() + 10.0
+        while not statuses:
+            assert time.monotonic() < deadline, "the watcher never saw T1's status"
+            time.sleep(0.05)
+        plain = zenoh_config("client", [f"tcp/127.0.0.1:{router_port}"], connect_timeout_ms=1000)
+        try:
+            forger = zenoh.open(plain)
+        except zenoh.ZError:
+            forger = None
+        sent = 0
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            if forger is not None:
+                for ahead in (1, 2):
+                    tick = statuses[-1].tick + ahead
+                    demand = TurbineDemand(
+                        farm_id=farm_id,
+                        tick=tick,
+                        time_s=tick * 0.1,
+                        turbine_id="T1",
+                        p_dem_w=FORGED_W,
+                    )
+                    forger.put(protocol.TurbineDemand.key(farm_id, "T1"), protocol.encode(demand))
+                    sent += 1
+            time.sleep(0.02)
+        time.sleep(SETTLE_S)
+        if forger is not None:
+            forger.close()
+    finally:
+        subscriber.undeclare()
+        watcher.close()
+    return {"plain_connected": forger is not None, "sent": sent, "statuses": statuses}
+
+
 @pytest.fixture(scope="module")
 def up_listeners(tmp_path_factory) -> Iterator[dict]:
-    """``windfarm-apc up`` with its defaults (free ports, the token from the environment): every
-    listening socket of it and its children, and what it printed."""
+    """``windfarm-apc up`` with its defaults (free ports, the token from the environment, TLS):
+    every listening socket of it and its children, what it printed, and what a plain-TCP
+    client's demands for T1 did while it ran."""
     ports = {
         "router": free_tcp_port(),
         "api": free_tcp_port(),
@@ -629,7 +678,7 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
             "windfarm_apc.tools.cli",
             "up",
             "--router-listen",
-            f"tcp/127.0.0.1:{ports['router']}",
+            f"tls/127.0.0.1:{ports['router']}",
             "--api-port",
             str(ports["api"]),
             "--web-port",
@@ -672,6 +721,7 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
             ]
             if listening:
                 listeners[child.pid] = listening
+        attack = _forge_demands(run_dir, ports["router"], "farm1", duration_s=2.0)
     finally:
         code = stop_process(process, grace_s=15.0)
         log.close()
@@ -682,7 +732,25 @@ def up_listeners(tmp_path_factory) -> Iterator[dict]:
         "code": code,
         "output": log_path.read_text(),
         "run_dir": run_dir,
+        "attack": attack,
     }
+
+
+def test_up_by_default_refuses_a_plain_tcp_client_and_its_demands(up_listeners) -> None:
+    """``up``'s router serves mutual TLS only: a plain-TCP client cannot open a session on its
+    port, and T1's agent never steps on the demand it would send."""
+    attack = up_listeners["attack"]
+    assert attack["plain_connected"] is False
+    statuses = attack["statuses"]
+    assert len(statuses) >= 20  # 2 s of a real-time farm, watched over TLS: not vacuous
+    assert FORGED_W not in {s.p_dem_w for s in statuses}
+    # said so at start-up, and the run folder holds the client configs but no CA key
+    output = up_listeners["output"]
+    links = [line for line in output.splitlines() if line.startswith("  zenoh links:")]
+    assert links and "mutual TLS and access control" in links[0], output
+    run_files = {path.name for path in up_listeners["run_dir"].rglob("*")}
+    assert {"plant.json5", "turbine-T1.json5", "monitor.json5"} <= run_files
+    assert not {name for name in run_files if name.endswith((".key", ".pem"))}
 
 
 def _loopback(ip: str) -> bool:

@@ -17,7 +17,7 @@ import pytest
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.base.zenoh_config import free_tcp_port
-from windfarm_apc.tools import launcher
+from windfarm_apc.tools import launch_plan, launcher
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
@@ -32,6 +32,7 @@ def _start_up(processes, *args: str) -> subprocess.Popen:
     return processes.python_module(
         "windfarm_apc.tools.cli",
         "up",
+        "--insecure",  # the links of before; the default, TLS, in tests/test_access.py
         "--router-listen",
         endpoint,
         "--log-level",
@@ -76,6 +77,8 @@ def test_up_starts_the_farm_restarts_a_dead_child_and_ctrl_c_stops_everything(pr
     pids = _started(lines)
     assert set(pids) == {"plant", "turbine-T1", "turbine-T2", "turbine-T3", "farm-controller"}
     assert any("listening on tcp/127.0.0.1:" in line for line in lines)
+    assert any(line.startswith("up: zenoh links: insecure: plain TCP") for line in lines)
+    assert not any("--zenoh-config-file" in line for line in lines)  # no TLS client config
     children = {p.pid for p in psutil.Process(up.pid).children()}
     assert {pid for [pid] in pids.values()} == children
 
@@ -178,3 +181,86 @@ def test_services_are_one_entry_each_and_share_the_plan() -> None:
         lambda p: [launcher.ChildSpec("tso-api", "windfarm_apc_services.tso_api")],
     ]
     assert [s.name for s in launcher.farm_specs(plan, extra)][-1] == "tso-api"
+
+
+# ---------------------------------------------------------------------------- the links: TLS
+
+
+def _setup(**options):
+    return launcher.prepare_up(viewer="none", log_format="json", telemetry=False, **options)
+
+
+def _certificates(folder) -> dict[str, bytes]:
+    return {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
+
+
+def test_up_makes_the_certificates_once_and_reuses_them(tmp_path, monkeypatch) -> None:
+    from windfarm_apc.base.access import identities
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    folder = tmp_path / "state" / "windfarm-apc" / "certs"
+    assert launch_plan.default_certs_dir() == folder
+    first = _setup()
+    try:
+        assert "(made 10)" in first.security and str(folder) in first.security
+        assert first.plan.connect == first.router_listen == "tls/127.0.0.1:7447"
+        made = _certificates(folder)
+        assert oct(folder.stat().st_mode & 0o777) == "0o700"
+        assert all(oct((folder / n).stat().st_mode & 0o777) == "0o600" for n in made if ".key" in n)
+        # each child its own client config, naming its own pair and the CA, never the CA's key
+        files = dict(first.plan.zenoh_config_files)
+        assert set(files) == set(identities(first.scenario.turbine_ids))
+        for spec in launcher.farm_specs(first.plan):
+            argv = spec.argv("python")
+            path = argv[argv.index("--zenoh-config-file") + 1]
+            assert path == files[spec.name]
+            tls = json.loads(open(path).read())["transport"]["link"]["tls"]
+            assert tls["connect_certificate"] == str(folder / f"{spec.name}.pem")
+            assert tls["connect_private_key"] == str(folder / f"{spec.name}.key")
+            assert tls["root_ca_certificate"] == str(folder / "ca.pem")
+            assert "ca.key" not in open(path).read()
+        assert first.router_json5["access_control"]["default_permission"] == "deny"
+    finally:
+        first.cleanup()
+    second = _setup()
+    try:
+        assert "(reused)" in second.security
+        assert _certificates(folder) == made  # nothing made again
+    finally:
+        second.cleanup()
+    bigger = _setup(n_turbines=4)  # a fourth agent: its certificate only
+    try:
+        assert "(made 1)" in bigger.security
+        assert _certificates(folder)["ca.pem"] == made["ca.pem"]
+        assert "turbine-T4.pem" in _certificates(folder)
+    finally:
+        bigger.cleanup()
+
+
+def test_up_refuses_a_bad_certs_folder_or_endpoint_naming_it(tmp_path) -> None:
+    (tmp_path / "a-file").write_text("")
+    (tmp_path / "empty").mkdir()
+    for folder, why in (
+        (tmp_path / "nowhere", "does not exist"),
+        (tmp_path / "a-file", "is not a directory"),
+        (tmp_path / "empty", "lacks ca.pem, router.pem, router.key, plant.pem"),
+    ):
+        result = subprocess.run(
+            [PYTHON, "-m", "windfarm_apc.tools.cli", "up", "--certs", str(folder)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert result.returncode == 2, result.stderr
+        assert f"windfarm-apc up: error: certificate folder '{folder}' {why}" in result.stderr
+    for options, message in (
+        ({"router_listen": "tcp/127.0.0.1:7447"}, "TLS .* unless --insecure"),
+        ({"insecure": True, "router_listen": "tls/127.0.0.1:7447"}, "plain TCP"),
+        ({"connect": "tls/127.0.0.1:7447"}, "without --certs DIR"),
+        ({"insecure": True, "certs": tmp_path}, "exclude each other"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            _setup(**options)
+    plain = _setup(connect="tcp/127.0.0.1:7447")  # another router, plain as before
+    assert plain.security.startswith("insecure: plain TCP to the router at tcp/127.0.0.1:7447")
+    assert plain.plan.zenoh_config_files == () and plain.router_json5 is None

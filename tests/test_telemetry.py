@@ -592,7 +592,7 @@ def test_up_in_lockstep_keeps_every_tick_and_records_the_live_view(processes, tm
         "--log-format",
         "json",  # the stream parsed below
         "--router-listen",
-        f"tcp/127.0.0.1:{free_tcp_port()}",
+        f"tls/127.0.0.1:{free_tcp_port()}",
         "--log-level",
         "WARNING",
         "--no-api",
@@ -703,7 +703,7 @@ def test_up_in_real_time_keeps_the_ticks_of_a_telemetry_killed_mid_run(processes
         "--log-format",
         "json",  # the stream parsed below
         "--router-listen",
-        f"tcp/127.0.0.1:{free_tcp_port()}",
+        f"tls/127.0.0.1:{free_tcp_port()}",
         "--log-level",
         "WARNING",
         "--no-api",

@@ -430,7 +430,7 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
                 "windfarm_apc.tools.cli",
                 "up",
                 "--router-listen",
-                f"tcp/127.0.0.1:{free_tcp_port()}",
+                f"tls/127.0.0.1:{free_tcp_port()}",
                 "--api-port",
                 str(port),
                 "--log-level",

@@ -116,8 +116,11 @@ class FarmWatch:
         *,
         dt_s: float,
         realtime: bool,
+        extra_json5: dict | None = None,
     ) -> None:
+        """``extra_json5``: the session's TLS (``zenoh_config``) on a secured farm."""
         self.endpoint = endpoint
+        self.extra_json5 = extra_json5
         self.farm_id = farm_id
         self.turbine_ids = list(turbine_ids)
         self.realtime = realtime
@@ -132,7 +135,12 @@ class FarmWatch:
         from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading
         from windfarm_apc.base.zenoh_config import zenoh_config
 
-        config = zenoh_config("client", connect=[self.endpoint], connect_timeout_ms=10_000)
+        config = zenoh_config(
+            "client",
+            connect=[self.endpoint],
+            connect_timeout_ms=10_000,
+            extra_json5=self.extra_json5,
+        )
         self._bus = Bus(config, self.farm_id, queue_capacity=self.capacity, pull=True).open()
         try:
             self._bus.subscribe(FarmState)

@@ -11,6 +11,15 @@ The TSO API (real time only) gets the bearer token through its environment; ``up
 when ``WINDFARM_APC_API_TOKEN`` is not set. The farm controller keeps the last valid reference in
 ``farm-controller-state.json`` in the run folder (``WINDFARM_APC_STATE_FILE`` chooses another
 file), so a farm controller restarted by ``--restart`` keeps it.
+
+The Zenoh links are closed by default: the embedded router serves mutual TLS with the access
+control of the farm's turbines (``zenoh_config.farm_router_json5``), and every child connects
+with its own client certificate, named in a config file of its own in ``<run folder>/zenoh/``
+(``<identity>.json5``: paths of ``ca.pem`` and its own pair, never the CA's key). The
+certificates are made on first use in :func:`default_certs_dir` and reused after
+(``certs.ensure_certs``), or taken as they are from ``--certs DIR`` (``certs.check_certs``).
+``--insecure``: plain TCP, no access control, as before. ``--connect`` to another router
+connects over TLS with ``--certs DIR``, else over plain TCP (that router's choice).
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ __all__ = [
     "UpSetup",
     "farm_specs",
     "lease_ms_from_env",
+    "default_certs_dir",
     "prepare_up",
     "row_scenario",
 ]
@@ -65,15 +75,22 @@ class LaunchPlan:
     telemetry_args: tuple[str, ...] | None = None
     # appended to the farm controller's command (e.g. --state-file)
     farm_controller_args: tuple[str, ...] = ()
+    # (identity, Zenoh config file) of each child with its own TLS client config; empty: none
+    zenoh_config_files: tuple[tuple[str, str], ...] = ()
 
-    def common_args(self) -> list[str]:
+    def zenoh_args(self, identity: str) -> list[str]:
+        """How the child ``identity`` joins the router: the endpoint and its own config file."""
+        files = dict(self.zenoh_config_files)
+        args = ["--zenoh-connect", self.connect]
+        return args + (["--zenoh-config-file", files[identity]] if identity in files else [])
+
+    def common_args(self, identity: str | None = None) -> list[str]:
         args = [
             "--scenario",
             self.scenario,
             "--clock",
             self.clock,
-            "--zenoh-connect",
-            self.connect,
+            *(self.zenoh_args(identity) if identity else ["--zenoh-connect", self.connect]),
             "--lockstep-timeout-s",
             repr(float(self.lockstep_timeout_s)),
         ]
@@ -85,7 +102,7 @@ class LaunchPlan:
 
 
 def plant_specs(plan: LaunchPlan) -> list[ChildSpec]:
-    return [ChildSpec("plant", "windfarm_apc_services.plant", tuple(plan.common_args()))]
+    return [ChildSpec("plant", "windfarm_apc_services.plant", tuple(plan.common_args("plant")))]
 
 
 def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
@@ -93,7 +110,7 @@ def turbine_agent_specs(plan: LaunchPlan) -> list[ChildSpec]:
         ChildSpec(
             f"turbine-{t}",
             "windfarm_apc_services.turbine_agent",
-            tuple(plan.common_args() + ["--turbine-id", t]),
+            tuple(plan.common_args(f"turbine-{t}") + ["--turbine-id", t]),
         )
         for t in plan.turbine_ids
     ]
@@ -104,7 +121,7 @@ def farm_controller_specs(plan: LaunchPlan) -> list[ChildSpec]:
         ChildSpec(
             "farm-controller",
             "windfarm_apc_services.farm_controller",
-            tuple(plan.common_args() + list(plan.farm_controller_args)),
+            tuple(plan.common_args("farm-controller") + list(plan.farm_controller_args)),
         )
     ]
 
@@ -116,8 +133,7 @@ def tso_api_specs(plan: LaunchPlan) -> list[ChildSpec]:
     args = [
         "--scenario",
         plan.scenario,
-        "--zenoh-connect",
-        plan.connect,
+        *plan.zenoh_args("tso-api"),
         "--api-host",
         plan.api_host,
         "--api-port",
@@ -136,7 +152,7 @@ def telemetry_specs(plan: LaunchPlan) -> list[ChildSpec]:
     if plan.telemetry_args is None:
         return []
     farm_id = plan.farm_id or load_scenario(plan.scenario).farm_id
-    args = ["--farm-id", farm_id, "--zenoh-connect", plan.connect]
+    args = ["--farm-id", farm_id, *plan.zenoh_args("telemetry")]
     if plan.log_level is not None:
         args += ["--log-level", plan.log_level]
     if plan.clock == "lockstep":
@@ -214,6 +230,90 @@ def lease_ms_from_env() -> int:
     return value
 
 
+def default_certs_dir() -> Path:
+    """Where ``up`` keeps the farm's certificates: ``$XDG_STATE_HOME/windfarm-apc/certs``, else
+    ``~/.local/state/windfarm-apc/certs`` (mode 0700, keys 0600)."""
+    state = os.environ.get("XDG_STATE_HOME", "").strip()
+    base = Path(state) if state else Path.home() / ".local" / "state"
+    return base / "windfarm-apc" / "certs"
+
+
+def _endpoints(
+    insecure: bool, certs: str | Path | None, connect: str | None, router_listen: str | None
+) -> tuple[bool, str]:
+    """Whether the links are TLS, and where the embedded router listens; a ValueError names
+    the argument that does not fit the mode."""
+    if insecure and certs is not None:
+        raise ValueError("--insecure and --certs exclude each other")
+    secure = not insecure and (connect is None or certs is not None)
+    scheme = "tls" if secure else "tcp"
+    listen = router_listen or f"{scheme}/127.0.0.1:7447"
+    for flag, endpoint in (("--connect", connect), ("--router-listen", listen)):
+        if endpoint is None or (flag == "--router-listen" and connect is not None):
+            continue
+        if secure and not endpoint.startswith("tls/"):
+            raise ValueError(
+                f"{flag} {endpoint}: the farm's links are TLS (tls/HOST:PORT) unless --insecure"
+            )
+        if not secure and endpoint.startswith("tls/"):
+            why = "--insecure" if insecure else "without --certs DIR"
+            raise ValueError(f"{flag} {endpoint}: {why} the links are plain TCP (tcp/HOST:PORT)")
+    return secure, listen
+
+
+def _secure_links(
+    setup: UpSetup, certs: str | Path | None, config_dir: Path, lease_ms: int
+) -> None:
+    """The certificates (made or reused, or checked), every child's client config file, the
+    embedded router's TLS and access control: filled into ``setup``."""
+    from dataclasses import replace
+
+    from windfarm_apc.base.access import identities
+    from windfarm_apc.base.certs import check_certs, ensure_certs
+    from windfarm_apc.base.settings import DEFAULT_RECONNECT_MS
+    from windfarm_apc.base.zenoh_config import (
+        config_json,
+        farm_client_json5,
+        farm_router_json5,
+        zenoh_config,
+    )
+
+    plan = setup.plan
+    names = identities(plan.turbine_ids)
+    if certs is not None:
+        pki = check_certs(certs, names, router_name=None if setup.connect else "router")
+        where = f"certificates from {pki.directory} (--certs)"
+    else:
+        try:
+            pki = ensure_certs(default_certs_dir(), names)
+        except (RuntimeError, OSError) as error:
+            raise ValueError(f"cannot make the farm's certificates: {error}") from None
+        what = f"made {len(pki.made)}" if pki.made else "reused"
+        where = f"certificates in {pki.directory} ({what})"
+    config_dir.mkdir(parents=True, exist_ok=True)
+    files = []
+    for identity in names:
+        config = zenoh_config(
+            "client",
+            [plan.connect],
+            connect_timeout_ms=10_000,
+            lease_ms=lease_ms,
+            reconnect_ms=DEFAULT_RECONNECT_MS,
+            extra_json5=farm_client_json5(pki, identity),
+        )
+        path = config_dir / f"{identity}.json5"
+        path.write_text(config_json(config))
+        files.append((identity, str(path)))
+    setup.plan = replace(plan, zenoh_config_files=tuple(files))
+    setup.monitor_json5 = farm_client_json5(pki, "monitor")
+    if setup.connect is None:
+        setup.router_json5 = farm_router_json5(pki, plan.turbine_ids)
+    setup.security = (
+        f"mutual TLS and access control, one certificate per service; {where}; "
+        f"client configs in {config_dir}"
+    )
+
+
 @dataclass
 class UpSetup:
     """Everything ``up`` decided before starting a process."""
@@ -235,6 +335,11 @@ class UpSetup:
     log_format: str
     log_dir: Path | None  # text format: every service's stdout and stderr, as files
     workdir: tempfile.TemporaryDirectory | None = None  # removed at the end of up
+    # the Zenoh links: what the terminal says of them, the embedded router's TLS and access
+    # control, and the launcher's own sessions' TLS (identity monitor); None: plain TCP
+    security: str = "insecure: plain TCP, no access control"
+    router_json5: dict | None = None
+    monitor_json5: dict | None = None
 
     def cleanup(self) -> None:
         if self.workdir is not None:
@@ -248,7 +353,9 @@ def prepare_up(
     n_turbines: int | None = None,
     clock: str = "realtime",
     connect: str | None = None,
-    router_listen: str = "tcp/127.0.0.1:7447",
+    router_listen: str | None = None,
+    insecure: bool = False,
+    certs: str | Path | None = None,
     restart: bool = False,
     duration_s: float | None = None,
     dt_s: float | None = None,
@@ -274,6 +381,7 @@ def prepare_up(
         raise ValueError(
             "--restart works in real time only: a restarted service cannot rejoin a lockstep run"
         )
+    secure, router_listen = _endpoints(insecure, certs, connect, router_listen)
     loaded = load_scenario(scenario)  # fail early, naming the file
     workdir = None
     scenario_arg = scenario
@@ -361,7 +469,7 @@ def prepare_up(
         telemetry_args=telemetry_args,
         farm_controller_args=farm_controller_args,
     )
-    return UpSetup(
+    setup = UpSetup(
         plan=plan,
         scenario=loaded,
         scenario_arg=scenario_arg,
@@ -380,3 +488,23 @@ def prepare_up(
         log_dir=log_dir,
         workdir=workdir,
     )
+    if not secure:
+        setup.security = (
+            f"insecure: plain TCP to the router at {connect}, no client certificates "
+            "(--certs DIR connects with TLS)"
+            if connect is not None
+            else "insecure: plain TCP, no access control: any process on this machine can "
+            "publish on the farm's bus (--insecure)"
+        )
+        return setup
+    if run_dir is not None:
+        config_dir = Path(run_dir) / "zenoh"
+    else:
+        setup.workdir = setup.workdir or tempfile.TemporaryDirectory(prefix="windfarm-up-")
+        config_dir = Path(setup.workdir.name) / "zenoh"
+    try:
+        _secure_links(setup, certs, config_dir, lease_ms)
+    except Exception:
+        setup.cleanup()
+        raise
+    return setup

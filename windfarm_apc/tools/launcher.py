@@ -136,7 +136,9 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
     say = supervisor.say
     router = None
     if setup.connect is None:
-        router = stack.enter_context(run_router(setup.router_listen, lease_ms=setup.lease_ms))
+        router = stack.enter_context(
+            run_router(setup.router_listen, lease_ms=setup.lease_ms, extra_json5=setup.router_json5)
+        )
         wait_for_endpoint(setup.router_listen, 10.0)
         say(
             f"zenoh router embedded in this process (pid {os.getpid()}), "
@@ -144,6 +146,7 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
         )
     else:
         say(f"every service connects to the zenoh router at {setup.connect}")
+    say(f"zenoh links: {setup.security}")
     loaded = setup.scenario
     say(
         f"scenario {loaded.name} ({setup.scenario_arg}): {loaded.n_turbines} turbines "
@@ -151,7 +154,9 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
         f"dt {setup.dt_s:g} s"
     )
     stack.callback(supervisor.stop)  # before the router closes
-    start_telemetry_first(supervisor, setup.plan.connect, loaded.farm_id, router)
+    start_telemetry_first(
+        supervisor, setup.plan.connect, loaded.farm_id, router, extra_json5=setup.monitor_json5
+    )
     supervisor.start_all()
     if tso_api_specs(setup.plan):
         _say_api(say, setup)
@@ -171,6 +176,7 @@ def _farm_watch(setup: UpSetup):
         setup.scenario.turbine_ids,
         dt_s=setup.dt_s,
         realtime=setup.plan.clock == "realtime",
+        extra_json5=setup.monitor_json5,
     )
 
 

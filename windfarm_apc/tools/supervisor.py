@@ -141,9 +141,12 @@ class Supervisor:
         return codes
 
 
-def start_telemetry_first(supervisor: Supervisor, endpoint: str, farm_id: str, router) -> None:
+def start_telemetry_first(
+    supervisor: Supervisor, endpoint: str, farm_id: str, router, *, extra_json5=None
+) -> None:
     """Start the telemetry and wait for its liveliness token (declared once it listens)
-    before the farm starts, so its trace holds the run from tick 0."""
+    before the farm starts, so its trace holds the run from tick 0. ``extra_json5``: the
+    client session's TLS (``zenoh_config``), when there is no ``router`` session to use."""
     if not any(s.name == "telemetry" for s in supervisor.specs):
         return
     from windfarm_apc.base import protocol
@@ -156,7 +159,9 @@ def start_telemetry_first(supervisor: Supervisor, endpoint: str, farm_id: str, r
         if router is not None:
             session = router
         else:
-            config = zenoh_config("client", connect=[endpoint], connect_timeout_ms=10_000)
+            config = zenoh_config(
+                "client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra_json5
+            )
             session = stack.enter_context(Bus(config, farm_id)).session
         tracker = stack.enter_context(LivenessTracker(session, key))
         if not tracker.wait_until(bool, TELEMETRY_START_TIMEOUT_S):

@@ -98,6 +98,7 @@ def startup_lines(setup: UpSetup, pids: Mapping[str, int], router_pid: int | Non
         )
     else:
         lines.append(_row("zenoh router", f"{setup.connect} (--connect)"))
+    lines.append(_row("zenoh links", setup.security))
     for name, pid in pids.items():
         lines.append(_row(name, f"pid {pid}"))
     if "tso-api" in pids:

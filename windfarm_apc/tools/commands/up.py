@@ -30,7 +30,11 @@ def register(subparsers) -> None:
         "(--restart brings it back), stops everything on Ctrl-C or SIGTERM and prints each "
         "service's exit code and key numbers. Real time by default (runs "
         "until stopped); --lockstep runs the scenario as fast as the messages allow and exits "
-        "when it ends.",
+        "when it ends. The Zenoh links are closed by default: the embedded router serves mutual "
+        "TLS with the farm's access control (each service may publish only its own messages), "
+        "each service connects with its own client certificate (made on first use in "
+        "$XDG_STATE_HOME/windfarm-apc/certs, ~/.local/state/windfarm-apc/certs without it, and "
+        "reused; or --certs DIR); --insecure runs plain TCP as before.",
     )
     parser.add_argument(
         "--scenario",
@@ -66,13 +70,29 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--connect",
         metavar="ENDPOINT",
-        help="use the Zenoh router at ENDPOINT (e.g. tcp/10.0.0.5:7447) instead of embedding one",
+        help="use the Zenoh router at ENDPOINT instead of embedding one: with --certs DIR over "
+        "mutual TLS (tls/10.0.0.5:7447, DIR holding that router's CA as ca.pem and each "
+        "service's certificate), else plain TCP (tcp/10.0.0.5:7447)",
     )
     parser.add_argument(
         "--router-listen",
-        default="tcp/127.0.0.1:7447",
         metavar="ENDPOINT",
-        help="where the embedded router listens (default: tcp/127.0.0.1:7447)",
+        help="where the embedded router listens (default: tls/127.0.0.1:7447; "
+        "tcp/127.0.0.1:7447 with --insecure)",
+    )
+    links = parser.add_mutually_exclusive_group()
+    links.add_argument(
+        "--certs",
+        metavar="DIR",
+        help="take the CA (ca.pem), the router's and every service's certificate and key "
+        "(<identity>.pem/.key, made by `windfarm-apc certs`) from DIR, as they are, instead "
+        "of the per-user folder up manages",
+    )
+    links.add_argument(
+        "--insecure",
+        action="store_true",
+        help="plain TCP and no access control: any process on this machine can publish a "
+        "turbine demand (the links of before; said so at start-up)",
     )
     parser.add_argument(
         "--restart",
@@ -189,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
         clock=args.clock,
         connect=args.connect,
         router_listen=args.router_listen,
+        insecure=args.insecure,
+        certs=args.certs,
         restart=args.restart,
         duration_s=args.duration,
         dt_s=args.dt_s,
