@@ -163,9 +163,12 @@ def test_every_service_has_a_health_check_and_waits_for_the_router() -> None:
 
 
 def test_mounted_files_exist_and_the_config_file_is_mounted() -> None:
+    certs = DEPLOY / "certs"  # made by `windfarm-apc certs`, not in git
     for name, service in _services().items():
         for volume in _bind_mounts(service):
             host, _container = _host_path(volume)
+            if host.parent == certs:
+                continue  # tests/test_access.py checks them against what the command makes
             assert host.is_file(), f"{name} mounts {host}, which does not exist"
     for name, service in _farm_services().items():
         mounted = {container for _host, container in (_host_path(v) for v in service["volumes"])}
