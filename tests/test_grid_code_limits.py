@@ -305,3 +305,27 @@ def test_one_waiting_function_too_many_is_refused_and_nothing_changes():
     assert len(link.manager.waiting["absolute"]) == MAX_WAITING_PER_KIND
     assert link.counts["refused"] == 40 - MAX_WAITING_PER_KIND
     assert link.step(60.0, 0.1).reference_w == 1 * MW
+
+
+def test_a_limit_below_a_ramping_stop_holds_at_once():
+    """Found by tests/test_grid_code_properties.py: a stop ramping down from 29.9 MW kept the
+    reference at 29.7 MW while a schedule asked for 13.2 MW (the stop replaced the limits)."""
+    from windfarm_apc.base.grid_code import GradientConstraint, StopCommand
+
+    m = ReferenceManager(CAPACITY_W)
+    m.step(0.0, 0.1, scenario_reference_w=10 * MW)
+    m.apply(StopCommand(ramp_w_per_s=1 * MW))  # 0.1 MW a tick
+    assert m.step(0.1, 0.1, scenario_reference_w=10 * MW).reference_w == pytest.approx(9.9 * MW)
+    m.apply(AbsoluteConstraint(power_w=2 * MW))
+    d = m.step(0.2, 0.1, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.winner) == (2 * MW, "absolute")  # a stop only takes the farm down
+    d = m.step(0.3, 0.1, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.winner) == (pytest.approx(1.9 * MW), "stop")
+    # with a gradient constraint the lower limit is followed at its down rate
+    g = ReferenceManager(CAPACITY_W)
+    g.apply(GradientConstraint(ramp_up_w_per_s=1 * MW, ramp_down_w_per_s=5 * MW))
+    g.step(0.0, 0.1, scenario_reference_w=10 * MW)
+    g.apply(StopCommand(ramp_w_per_s=1 * MW))
+    g.apply(AbsoluteConstraint(power_w=2 * MW))
+    d = g.step(0.1, 0.1, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.winner) == (pytest.approx(9.5 * MW), "gradient")

@@ -45,8 +45,9 @@ Functions (Energinet TR 3.2.5 names), all powers in W, all rates in W/s, times i
 Arbitration: the *limits* (installed capacity, the scenario's reference, absolute, schedule,
 delta, communication-loss fallback, LFSM-O) are combined by the lowest wins; the scenario's
 reference is the default setpoint, in force only while the TSO sets neither an absolute
-constraint nor a schedule. Stage order: lowest limit (LFSM-O excepted) -> stop -> gradient ->
-LFSM-O -> FSM and LFSM-U -> clip to [0, installed]. The decision reports every active source
+constraint nor a schedule. Stage order: lowest limit (LFSM-O excepted) -> gradient -> stop
+(never above the limits and the gradient: a stop only takes the farm down) -> LFSM-O -> FSM and
+LFSM-U -> clip to [0, installed]. The decision reports every active source
 with the value it asks for and the *winner*: the source whose stage set the final value.
 
 Communication-loss fallback (hook, off by default): after ``silence_s`` without any TSO
@@ -779,16 +780,8 @@ class ReferenceManager:
         lowest = min(active, key=lambda s: (s.limit_w, _LIMIT_PRIORITY.index(s.source)))
         reference_w, winner = lowest.limit_w, lowest.source
 
-        # 2. stop and 3. gradient act on the reference in force (previous tick's, after them)
-        if self.stop is not None:
-            rate = self.stop.ramp_w_per_s
-            if rate is None and self.gradient is not None:
-                rate = self.gradient.ramp_down_w_per_s
-            start_w = reference_w if previous_w is None else previous_w
-            reference_w = 0.0 if rate is None else max(start_w - rate * dt_s, 0.0)
-            winner = SOURCE_STOP
-            active.append(SourceLimit(SOURCE_STOP, reference_w))
-        elif self.gradient is not None and previous_w is not None:
+        # 2. gradient and 3. stop act on the reference in force (previous tick's, after them)
+        if self.gradient is not None and previous_w is not None:
             change = reference_w - previous_w
             limited = previous_w + min(
                 max(change, -self.gradient.ramp_down_w_per_s * dt_s),
@@ -797,6 +790,15 @@ class ReferenceManager:
             active.append(SourceLimit(SOURCE_GRADIENT, limited))
             if limited != reference_w:
                 reference_w, winner = limited, SOURCE_GRADIENT
+        if self.stop is not None:  # only ever lower: a limit below the stop's ramp holds
+            rate = self.stop.ramp_w_per_s
+            if rate is None and self.gradient is not None:
+                rate = self.gradient.ramp_down_w_per_s
+            start_w = reference_w if previous_w is None else previous_w
+            stop_w = 0.0 if rate is None else max(start_w - rate * dt_s, 0.0)
+            active.append(SourceLimit(SOURCE_STOP, stop_w))
+            if stop_w <= reference_w:
+                reference_w, winner = stop_w, SOURCE_STOP
         if self._releasing and self.stop is None:
             rate = self.release_gradient_w_per_s
             if self.gradient is not None:
