@@ -181,3 +181,22 @@ def test_check_certs_names_what_is_wrong_with_a_folder(pki, tmp_path, monkeypatc
     monkeypatch.setattr(builtins, "open", refusing_open)
     with pytest.raises(ValueError, match=r"cannot read .*plant\.key.*Permission denied"):
         check_certs(pki.directory, names)
+
+
+def test_the_certs_command_keeps_a_folder_and_adds_a_client(tmp_path, capsys) -> None:
+    from windfarm_apc.tools.cli import main
+
+    folder = tmp_path / "certs"
+    assert main(["certs", "--out", str(folder), "--turbines", "T1", "--days", "2"]) == 0
+    first = capsys.readouterr().out
+    assert "turbine-T1: " in first and "(made)" in first and "(kept)" not in first
+    prints = {p.name: _fingerprint(p) for p in folder.glob("*.pem")}
+    # a dashboard's read-only client, signed by the same CA; nothing else is touched
+    assert main(["certs", "--out", str(folder), "--turbines", "T1", "--name", "monitor"]) == 0
+    again = capsys.readouterr().out
+    assert "monitor: " in again and again.count("(made)") == 0  # monitor is a farm identity
+    assert main(["certs", "--out", str(folder), "--turbines", "T1", "--name", "dashboard"]) == 0
+    added = capsys.readouterr().out
+    assert added.count("(made)") == 1 and "dashboard: " in added
+    assert {p.name: _fingerprint(p) for p in folder.glob("*.pem") if p.name in prints} == prints
+    assert "TLS Web Client Authentication" in _text(folder / "dashboard.pem")

@@ -21,7 +21,13 @@ import urllib.request
 from collections.abc import Sequence
 
 from windfarm_apc.base.access import IDENTIFY_BY, access_control, render
-from windfarm_apc.base.certs import DEFAULT_DAYS, DEFAULT_HOSTS, make_certs, service_identities
+from windfarm_apc.base.certs import (
+    DEFAULT_DAYS,
+    DEFAULT_HOSTS,
+    ensure_certs,
+    make_certs,
+    service_identities,
+)
 from windfarm_apc.tools import bus_tools
 
 HEALTHCHECK_HELP = "HTTP health check for containers: exit 0 when URL answers 2xx, 1 otherwise."
@@ -53,8 +59,10 @@ def _access(argv: Sequence[str]) -> int:
 def _certs(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="windfarm-apc certs",
-        description="Make a CA, the router's certificate and one client certificate per farm "
-        "service (CN = the identity the Zenoh access control knows it by).",
+        description="Make a CA, the router's server certificate and one client certificate "
+        "per farm service (CN = the identity the Zenoh access control knows it by). A folder "
+        "that holds a valid CA keeps it: only missing or expiring certificates are made, so "
+        "`--name monitor` adds a read-only client (a dashboard) to a farm's folder.",
     )
     parser.add_argument("--out", required=True, help="folder for the .pem and .key files")
     parser.add_argument(
@@ -72,12 +80,24 @@ def _certs(argv: Sequence[str]) -> int:
         help="another name or address clients use for the router (repeatable; "
         "127.0.0.1 and localhost are always included), e.g. router",
     )
+    parser.add_argument(
+        "--name",
+        action="append",
+        default=[],
+        metavar="IDENTITY",
+        help="another client certificate (repeatable): an identity of the access control, "
+        "e.g. monitor (reads only) for a dashboard",
+    )
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days")
+    parser.add_argument(
+        "--new-ca", action="store_true", help="make a new CA and every certificate again"
+    )
     args = parser.parse_args(argv)
+    make = make_certs if args.new_ca else ensure_certs
     try:
-        made = make_certs(
+        made = make(
             args.out,
-            service_identities(args.turbines),
+            list(dict.fromkeys([*service_identities(args.turbines), *args.name])),
             hosts=(*DEFAULT_HOSTS, *args.host),
             days=args.days,
         )
@@ -86,7 +106,8 @@ def _certs(argv: Sequence[str]) -> int:
         return 1
     print(f"CA {made.ca_certificate} (keep {made.ca_key} off the farm's machines)")
     for name in made.names:
-        print(f"{name}: {made.certificate(name)} {made.key(name)}")
+        state = "made" if name in made.made else "kept"
+        print(f"{name}: {made.certificate(name)} {made.key(name)} ({state})")
     return 0
 
 
