@@ -329,3 +329,36 @@ def test_a_limit_below_a_ramping_stop_holds_at_once():
     g.apply(AbsoluteConstraint(power_w=2 * MW))
     d = g.step(0.1, 0.1, scenario_reference_w=10 * MW)
     assert (d.reference_w, d.winner) == (pytest.approx(9.5 * MW), "gradient")
+
+
+def test_a_fallback_in_force_is_kept_across_a_restart():
+    """Found by tests/test_grid_code_properties.py: in the fallback at a restart, the restored
+    farm controller left it at once (its silence counted from its start), without the release
+    gradient: the default 2 MW jumped back to the operator's 8 MW in one tick."""
+    import json
+
+    from windfarm_apc.base.grid_code import FallbackSettings
+    from windfarm_apc.base.protocol import SetpointCommand
+    from windfarm_apc_services.farm_controller.tso_link import TsoLink
+
+    def link() -> TsoLink:
+        fallback = FallbackSettings(silence_s=5.0, mode="default", default_power_w=2 * MW)
+        return TsoLink(CAPACITY_W, fallback=fallback)
+
+    old = link()
+    old.handle(
+        SetpointCommand(
+            farm_id="f", tick=0, time_s=0.0, command_id="c1", function="absolute", power_w=8 * MW
+        )
+    )
+    for k in range(60):  # 6 s without the operator: the default 2 MW
+        d = old.step(0.1 * k, 0.1)
+    assert (d.reference_w, d.in_fallback) == (2 * MW, True)
+    new = link()
+    new.restore(json.loads(json.dumps(old.snapshot())))
+    for k in range(60, 70):  # still silent: both stay in the fallback
+        assert new.step(0.1 * k, 0.1) == old.step(0.1 * k, 0.1)
+    assert (new.last_decision.reference_w, new.last_decision.in_fallback) == (2 * MW, True)
+    new.manager.note_contact()  # the operator is back: rising at the release gradient
+    d = new.step(7.0, 0.1)
+    assert (d.reference_w, d.winner, d.in_fallback) == (pytest.approx(2.005 * MW), "release", False)

@@ -612,7 +612,8 @@ class ReferenceManager:
 
         Start times are farm times (already resolved), so a restarted controller of a farm that
         kept running resumes every window and schedule where it was. Frequency measurements
-        and the time of the last TSO contact are not kept: they are facts of the moment.
+        and the time of the last TSO contact are not kept: they are facts of the moment; a
+        communication-loss fallback in force is (it holds until the TSO is heard again).
         """
 
         def function(value) -> dict | None:
@@ -636,6 +637,7 @@ class ReferenceManager:
                 kind: [function(f) for _, f in queue] for kind, queue in self.waiting.items()
             },
             "releasing": self._releasing,
+            "in_fallback": self._was_in_fallback,
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -711,8 +713,14 @@ class ReferenceManager:
         releasing = snapshot.get("releasing", False)
         if not isinstance(releasing, bool):
             raise ValueError(f"snapshot releasing must be a bool, got {releasing!r:.40}")
+        in_fallback = snapshot.get("in_fallback", False)
+        if not isinstance(in_fallback, bool):
+            raise ValueError(f"snapshot in_fallback must be a bool, got {in_fallback!r:.40}")
         self.waiting = waiting
         self._releasing = releasing
+        self._was_in_fallback = in_fallback
+        if in_fallback:  # silent since before the restart: until the TSO is heard again
+            self._last_contact_s = -math.inf
         self._n_applied = sum(len(queue) for queue in waiting.values())
         self._in_force_key = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
         self._absolute_value_w = absolute_value if self.absolute is not None else None
