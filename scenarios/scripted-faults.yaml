@@ -2,7 +2,8 @@
 # `windfarm-apc simulate` reproduces in process what the real-time farm does, and a lockstep run
 # through Zenoh gives the same trace (tests/test_scripted_faults.py):
 # - T2's agent is gone from 20 s to 35 s (killed, then a fresh agent joins the running farm); the
-#   plant holds its last commands meanwhile (its lost-agent handling);
+#   plant holds its last commands for 5 s, then its local controller keeps the power it made
+#   (its lost-agent handling);
 # - T1's statuses stop reaching the farm controller from 45 s to 48 s (older than the farm
 #   controller's 1 s status age after 46 s: T1 offline, measured by the plant, until it is heard
 #   again);

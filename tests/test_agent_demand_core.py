@@ -17,6 +17,7 @@ T0 = 1000.0  # the agent's start on some monotonic clock
 HOLD_S = 2.0
 CAP_W = 1.5e6
 START_W = 2.5e6  # the feed-forward share at tick 0
+LIMIT_W = 2.4e6  # the turbine's share of the farm's reference, sent with a demand
 
 
 def demand_in_force(fallback: str = "last", **overrides) -> DemandInForce:
@@ -60,13 +61,13 @@ def test_the_silence_counts_from_the_start() -> None:
     [
         ("last", 2.0e6, "fallback-last"),
         ("cap", CAP_W, "fallback-cap"),
-        ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy"),
+        ("greedy", LIMIT_W, "fallback-greedy"),  # what the wind gives, up to the limit
     ],
 )
 def test_the_last_demand_is_held_then_the_fallback(fallback, after_w, source) -> None:
     demand = demand_in_force(fallback)
     assert demand.for_reading(10, 1.3e6, T0) == (1.3e6, "initial")
-    assert demand.take(11, 2e6, T0 + 0.5)
+    assert demand.take(11, 2e6, T0 + 0.5, limit_w=LIMIT_W)
     assert demand.for_reading(11, 1.3e6, T0 + 0.55) == (2e6, "farm")
     assert demand.for_reading(12, 1.3e6, T0 + 0.65) == (2e6, "hold")  # an older tick's demand
     assert demand.for_reading(30, 1.9e6, T0 + 0.5 + HOLD_S) == (2e6, "hold")  # the hold's end
@@ -79,6 +80,21 @@ def test_the_last_demand_is_held_then_the_fallback(fallback, after_w, source) ->
     assert demand.pop_events() == []
 
 
+@pytest.mark.parametrize("fallback", ["last", "cap", "greedy"])
+def test_no_fallback_exceeds_the_last_limit_in_force(fallback) -> None:
+    demand = demand_in_force(fallback, cap_w=dtu10mw.RATED_POWER_W)
+    # before any demand the initial one is the limit: greedy does not go to rated power
+    assert demand.for_reading(10, 1.3e6, T0 + HOLD_S + 1.0)[0] == 1.3e6
+    demand.take(11, 6e6, T0 + 3.5, limit_w=2.2e6)  # a demand above the turbine's share
+    demand.take(12, 5e6, T0 + 3.6)  # a demand without a limit: the last one stays
+    p_dem_w, source = demand.for_reading(13, 2e6, T0 + 3.6 + HOLD_S + 0.1)
+    assert (p_dem_w, source) == (2.2e6, "fallback-" + fallback)
+    demand.take(14, 1e6, T0 + 10.0, limit_w=0.5e6)
+    assert demand.for_reading(15, 1e6, T0 + 10.0 + HOLD_S + 0.1)[0] == 0.5e6
+    demand.reset(T0 + 20.0)  # the link was down: the limit is forgotten with the demand
+    assert demand.limit_w is None
+
+
 def test_cap_never_raises_a_demand_below_the_cap() -> None:
     demand = demand_in_force("cap")
     demand.take(3, 1e6, T0)
@@ -87,7 +103,7 @@ def test_cap_never_raises_a_demand_below_the_cap() -> None:
 
 def test_a_demand_ends_the_fallback_and_the_next_silence_is_a_new_one() -> None:
     demand = demand_in_force("greedy")
-    demand.take(1, 2e6, T0)
+    demand.take(1, 2e6, T0, limit_w=3e6)
     assert demand.for_reading(40, 2e6, T0 + 3.0)[1] == "fallback-greedy"
     demand.pop_events()
     assert demand.take(41, 1.8e6, T0 + 3.05)

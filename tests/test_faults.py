@@ -448,7 +448,7 @@ T0_S = 1000.0  # a start on some monotonic clock: the cores take the time, they 
     [
         ("last", 2.0e6, "fallback-last"),
         ("cap", 1.5e6, "fallback-cap"),
-        ("greedy", dtu10mw.RATED_POWER_W, "fallback-greedy"),
+        ("greedy", 2.4e6, "fallback-greedy"),  # up to the limit sent with the demand
     ],
 )
 def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
@@ -472,7 +472,7 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
     now_s = T0_S
     first = reading(10, "T2", 1.3e6)
     assert for_reading(first, now_s) == (1.3e6, "initial")  # joining: its present power
-    assert demand.take(11, 2e6, now_s)
+    assert demand.take(11, 2e6, now_s, limit_w=2.4e6)
     assert for_reading(reading(11, "T2", 1.3e6), now_s) == (2e6, "farm")
     now_s += 1.9
     assert for_reading(reading(30, "T2", 1.9e6), now_s) == (2e6, "hold")
@@ -491,7 +491,7 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
     )
 
 
-@pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
+@pytest.mark.parametrize("policy", ["hold", "stop"])
 def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -> None:
     import numpy as np
 
@@ -533,13 +533,12 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -
         lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)
         node.step(pitch, torque)
     p_after = float(node.sensors.generator_power_w[1])
-    if policy == "hold":
-        assert (pitch[1], torque[1]) == held
-    elif policy == "stop":
-        assert p_after < 0.2 * p_before
+    assert lost.modes[1] == "local"  # closed loop again after the hold time, either way
+    if policy == "hold":  # asks for the power it made when lost, and makes no more
+        assert lost.power_when_lost_w[1] == pytest.approx(p_before)
+        assert p_after <= p_before + 0.005 * dtu10mw.RATED_POWER_W
     else:
-        available_w = float(node.sensors.available_power_w[1])  # greedy: what the wind gives
-        assert p_after == pytest.approx(available_w, rel=0.15)
+        assert p_after < 0.2 * p_before
     lost.command_arrived(1, True, now_s)  # the agent is back
     assert node.online == [True] * 3 and lost.went_offline == [0, 1, 0]
 
@@ -766,8 +765,13 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     last_state = w.latest()
     t_kill = farm.kill(FC)
     with w.lock:
-        last_demands = {d.turbine_id: d.p_dem_w for _, d in w.demands}
-    # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand
+        last = {d.turbine_id: d for _, d in w.demands}
+    last_demands = {t: d.p_dem_w for t, d in last.items()}
+    # every demand carries the turbine's limit, and the limits add up to the reference
+    assert all(d.limit_w is not None for d in last.values())
+    assert sum(d.limit_w for d in last.values()) == pytest.approx(REFERENCE_W, abs=1e3)
+    # the agents hold the last demand, then (after 2 s) the fallback "last": the same demand,
+    # never above the turbine's last limit
     t_fallback, held = w.wait(
         lambda: next(
             ((t, s) for t, s in w.statuses if t >= t_kill and s.demand_source == "fallback-last"),
@@ -777,13 +781,18 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
         "fallback",
     )
     assert DEMAND_HOLD_S - 0.3 < t_fallback - t_kill < DEMAND_HOLD_S + 1.0
-    assert held.p_dem_w == pytest.approx(last_demands[held.turbine_id])
+    limited = last[held.turbine_id]
+    assert held.p_dem_w == pytest.approx(min(limited.p_dem_w, limited.limit_w))
     time.sleep(1.0)
     with w.lock:
         readings = w.readings_by_tick
         ticks = sorted(k for k in readings if len(readings[k]) == 3)[-20:]
         powers = [sum(r.generator_power_w for r in readings[k].values()) for k in ticks]
-    assert max(abs(p - REFERENCE_W) for p in powers) < TRACKING_BOUND_W  # still delivering
+    # within the limit, and still delivering: a saturated turbine is held to its limit (about
+    # what it made when the controller went), so a gust no longer lifts it to make up a lull
+    # elsewhere
+    assert max(powers) < REFERENCE_W + TRACKING_BOUND_W, powers
+    assert min(powers) > REFERENCE_W - 2 * TRACKING_BOUND_W, powers
 
     t_start = time.monotonic()
     farm.start(FC)

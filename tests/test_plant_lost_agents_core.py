@@ -1,7 +1,7 @@
 """Unit tests of the plant's lost-agent core (``windfarm_apc_services.plant.lost_agents``), time passed in.
 
 Detection (a token gone vs an agent silent), the hold before the policy, the way back online,
-and the ``greedy`` / ``stop`` policies driving a real ``PowerTrackingController`` against the
+and the ``hold`` / ``stop`` policies driving a real ``PowerTrackingController`` against the
 real plant model (the study farm of ``study-realtime``).
 """
 
@@ -156,7 +156,7 @@ def test_the_turbine_comes_back_online_on_its_agents_first_command_with_a_live_t
 
 
 def test_bad_arguments_name_the_field(scenario) -> None:
-    with pytest.raises(ValueError, match="hold, greedy, stop|'hold', 'greedy', 'stop'"):
+    with pytest.raises(ValueError, match="'hold', 'stop'"):
         lost_agents(scenario, "coast")
     with pytest.raises(ValueError, match="timeout_s"):
         lost_agents(scenario, timeout_s=0.0)
@@ -172,7 +172,7 @@ def test_bad_arguments_name_the_field(scenario) -> None:
 # ---------------------------------------------------------------------------- policies
 
 
-@pytest.mark.parametrize("policy", ["hold", "stop", "greedy"])
+@pytest.mark.parametrize("policy", ["hold", "stop"])
 def test_an_offline_turbine_holds_its_commands_for_the_hold_time_then_its_policy(
     scenario, policy
 ) -> None:
@@ -189,14 +189,11 @@ def test_an_offline_turbine_holds_its_commands_for_the_hold_time_then_its_policy
     events = farm.lost.pop_events()
     assert events == [LostAgentEvent("offline", 0, pytest.approx(lost_s), token_lost=True)]
     farm.tick(alive=T1_GONE, commanding=(False, True, True))  # the hold time is over
-    if policy == "hold":
-        assert farm.lost.modes[0] == "holding" and farm.lost.pop_events() == []
-        assert (float(farm.pitch[0]), float(farm.torque[0])) == held
-    else:
-        assert farm.lost.modes[0] == "local"
-        (event,) = farm.lost.pop_events()
-        assert (event.kind, event.turbine) == ("local", 0)
-        assert event.time_s - lost_s == pytest.approx(5.1)
+    # whatever the policy, never open loop beyond the hold time: the local controller's turn
+    assert farm.lost.modes[0] == "local"
+    (event,) = farm.lost.pop_events()
+    assert (event.kind, event.turbine) == ("local", 0)
+    assert event.time_s - lost_s == pytest.approx(5.1)
     # the other turbines are never touched
     assert farm.lost.online[1:] == [True, True] and farm.lost.went_offline == [1, 0, 0]
 
@@ -224,16 +221,19 @@ def test_stop_derates_to_zero_power_at_the_turbines_rate_limits(scenario) -> Non
     assert farm.lost.online[0] is False
 
 
-def test_greedy_makes_what_the_wind_gives(scenario) -> None:
-    farm = Farm(scenario, lost_agents(scenario, "greedy", hold_s=1.0), p_dem_w=2e6)
+def test_hold_keeps_the_power_made_when_lost_never_more(scenario) -> None:
+    """A derated turbine whose agent is lost stays derated (the farm's limit held when it was
+    lost), in closed loop: not at the greedy power the wind would give."""
+    farm = Farm(scenario, lost_agents(scenario, "hold", hold_s=1.0), p_dem_w=2e6)
     farm.run(40.0)  # T1 (upstream) derated to 2 MW
     available_w = float(farm.sensors.available_power_w[0])
     assert available_w > 4e6
-    assert float(farm.sensors.generator_power_w[0]) == pytest.approx(2e6, rel=0.05)
+    p_lost_w = float(farm.sensors.generator_power_w[0])
+    assert p_lost_w == pytest.approx(2e6, rel=0.05)
     trace = farm.run(60.0, alive=T1_GONE, commanding=(False, True, True))
-    power = np.array([w for _, _, w in trace[-100:]])  # the last 10 s
-    available_w = float(farm.sensors.available_power_w[0])
-    assert np.mean(power) == pytest.approx(available_w, rel=0.1)
-    assert farm.lost.local[0].saturated  # it asks for more than the wind gives
-    # asked for rated power, a turbine never makes more than rated
-    assert np.max(power) <= dtu10mw.RATED_POWER_W * 1.01
+    assert farm.lost.modes[0] == "local"
+    assert farm.lost.power_when_lost_w[0] == pytest.approx(p_lost_w, rel=0.01)
+    power = np.array([w for _, _, w in trace])
+    assert np.mean(power[-100:]) == pytest.approx(p_lost_w, rel=0.03)  # the last 10 s
+    # never more than it made when lost (a tracking ripple of the turbine's tolerance aside)
+    assert np.max(power) <= p_lost_w + 0.005 * dtu10mw.RATED_POWER_W

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from conftest import assert_same_trace
 
+from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.scenario import load_scenario, parse_scenario
 from windfarm_apc.base.trace import sort_trace
 from windfarm_apc.tools.networked import run_networked
 from windfarm_apc.tools.simulator import run_in_process
+from windfarm_apc_services.plant.lost_agents import LOST_AGENT_HOLD_S
 
 
 def _turbine(table, turbine_id: str) -> dict[str, np.ndarray]:
@@ -30,9 +32,15 @@ def test_scripted_faults_in_process_lose_an_agent_freeze_a_status_and_take_a_set
     lost = (time_s >= 20.0) & (time_s < 35.0)
     assert set(t2["mode"][lost]) == {"offline"}
     assert "offline" not in set(t2["mode"][~lost])
-    # the plant holds T2's last commands: its torque is the one it had when its agent went
-    before = t2["generator_torque_n_m"][np.searchsorted(time_s, 20.0) + 1]
-    assert np.all(np.abs(t2["generator_torque_n_m"][lost][1:] - before) < 1e-6)
+    # the plant holds T2's last commands for the hold time (its torque the one it had when its
+    # agent went), then T2's local controller keeps the power it made then, never more
+    first = np.searchsorted(time_s, 20.0) + 1
+    before = t2["generator_torque_n_m"][first]
+    holding = lost & (time_s < 20.0 + LOST_AGENT_HOLD_S)
+    assert np.all(np.abs(t2["generator_torque_n_m"][holding][1:] - before) < 1e-6)
+    local = lost & (time_s >= 20.0 + LOST_AGENT_HOLD_S + 0.2)
+    assert np.any(np.abs(t2["generator_torque_n_m"][local] - before) > 1.0)  # closed loop
+    assert t2["p_gen_w"][local].max() <= t2["p_gen_w"][first] + 0.005 * dtu10mw.RATED_POWER_W
     # the others carry the farm meanwhile: within 0.3 MW of 9 MW by 10 s after the loss
     error_mw = np.abs(farm["p_gen_w"] - farm["reference_w"]) / 1e6
     assert error_mw[(time_s >= 30.0) & (time_s < 35.0)].max() < 0.3

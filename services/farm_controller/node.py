@@ -239,8 +239,9 @@ class FarmControllerNode:
                 time_s=step.tick * self.dt_s,
                 turbine_id=turbine_id,
                 p_dem_w=float(p),
+                limit_w=float(limit),
             )
-            for turbine_id, p in zip(self.ids, step.demands_w)
+            for turbine_id, p, limit in zip(self.ids, step.demands_w, step.limits_w, strict=True)
         ]
         self.resend_demands()
         self.last_state = self.bus.publish(step.state)

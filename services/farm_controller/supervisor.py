@@ -81,13 +81,39 @@ def _applies_a_farm_demand(status) -> bool:
 
 @dataclass(frozen=True)
 class FarmStep:
-    """What one step decided: each turbine's demand (in turbine order), the farm state to
-    publish, and the law's output (its terms, for the trace)."""
+    """What one step decided: each turbine's demand and limit (in turbine order), the farm
+    state to publish, and the law's output (its terms, for the trace).
+
+    A turbine's *limit* is the most it may make if the farm controller falls silent (its
+    agent's fallback never exceeds it): its present power plus its share (alpha) of the farm's
+    headroom ``r - sum(P)``, so the limits add up to the reference (:func:`turbine_limits_w`)."""
 
     tick: int
     demands_w: tuple[float, ...]
     state: FarmState
     law: FarmControllerOutput
+    limits_w: tuple[float, ...] = ()
+
+
+def turbine_limits_w(
+    reference_w: float,
+    p_w: Sequence[float],
+    controlled: Sequence[bool],
+    alpha: Sequence[float],
+    rated_w: float,
+) -> tuple[float, ...]:
+    """Each turbine's limit: the controlled ones their power plus their share of the headroom
+    (alpha over the controlled turbines; equal shares if alpha gives them none), the others
+    their power. The limits add up to ``reference_w`` unless a clip to [0, rated] bites."""
+    weights = [max(a, 0.0) if c else 0.0 for a, c in zip(alpha, controlled)]
+    if math.fsum(weights) <= 0.0:
+        weights = [1.0 if c else 0.0 for c in controlled]
+    total = math.fsum(weights)
+    headroom_w = reference_w - math.fsum(p_w)
+    return tuple(
+        min(max(p + (headroom_w * w / total if total > 0.0 else 0.0), 0.0), rated_w)
+        for p, w in zip(p_w, weights)
+    )
 
 
 # A tick stepped after a gap integrates over at most this many ticks: a stall of the farm
@@ -366,7 +392,8 @@ class FarmSupervisor:
             integrator_mode=out.integrator_mode,
             alpha=tuple(max(a, 0.0) for a in alpha),
         )
-        return FarmStep(tick=tick, demands_w=demands_w, state=state, law=out)
+        limits_w = turbine_limits_w(reference_w, p_w, controlled, alpha, dtu10mw.RATED_POWER_W)
+        return FarmStep(tick=tick, demands_w=demands_w, state=state, law=out, limits_w=limits_w)
 
     def _note_status(self, status: TurbineStatus) -> None:
         """Keep the newest status of each turbine (a late, older one never replaces it)."""

@@ -6,11 +6,12 @@ control) and, when it is not, overwrites its commands:
 - **Lost**: a turbine whose agent's liveliness token is gone (at once), or from which no command
   arrived for ``timeout_s`` (the start counts as a command), goes *offline*: its readings say
   ``online: false`` and it holds its last commands (as a turbine whose controller link froze).
-- **The policy**: after ``hold_s`` offline the turbine applies ``policy``: ``hold`` (keep
-  holding), ``greedy`` or ``stop``: its own local ``PowerTrackingController`` takes over, started
-  bumplessly from the present operating point (speed, pitch, torque), asking for
-  ``greedy_power_w`` (rated power: what the wind gives) or for zero (a controlled derate to zero
-  power at the turbine's rate limits). The hold time rides out a router restart.
+  The hold time rides out a router restart; open-loop commands are never kept longer.
+- **The policy**: after ``hold_s`` offline the turbine's own local ``PowerTrackingController``
+  takes over, started bumplessly from the present operating point (speed, pitch, torque), and
+  goes to its safe derated state: ``hold`` asks for the power the turbine made when it went
+  offline (never more: the farm's limit held then, and a wind rising meanwhile does not lift
+  it), ``stop`` for zero (a controlled derate to zero power at the turbine's rate limits).
 - **Back**: the agent's first command while its token is alive makes the turbine online again
   (the local controller is dropped; the agent's commands apply).
 
@@ -29,7 +30,6 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
@@ -39,7 +39,7 @@ from windfarm_apc.base.turbine_controller import (
 if TYPE_CHECKING:
     from windfarm_apc_services.plant.farm import FarmSensors
 
-POLICIES = ("hold", "greedy", "stop")
+POLICIES = ("hold", "stop")
 # The defaults (the plant's --lost-agent, --agent-timeout-s, --lost-agent-hold-s)
 LOST_AGENT_POLICY = "hold"
 AGENT_TIMEOUT_S = 1.0
@@ -81,7 +81,6 @@ class LostAgents:
         hold_s: float,
         controller_params: ControllerParams,
         start_s: float,
-        greedy_power_w: float = dtu10mw.RATED_POWER_W,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"policy {policy!r}: use one of {POLICIES}")
@@ -91,20 +90,20 @@ class LostAgents:
         self.policy = policy
         self.timeout_s = _non_negative("timeout_s", timeout_s, strict=True)
         self.hold_s = _non_negative("hold_s", hold_s, strict=False)
-        self.greedy_power_w = _non_negative("greedy_power_w", greedy_power_w, strict=True)
         self.controller_params = controller_params
         n = self.n_turbines
         self.online = [True] * n
         self.went_offline = [0] * n  # how often each went offline
         self.last_command_s = [float(start_s)] * n  # the start counts as a command
         self.offline_since_s = [0.0] * n
+        self.power_when_lost_w = [0.0] * n  # what each made when it last went offline
         self.local: list[PowerTrackingController | None] = [None] * n
         self._events: list[LostAgentEvent] = []
 
     @property
     def modes(self) -> list[str]:
         """Per turbine: ``"online"``, ``"holding"`` (offline, its last commands) or ``"local"``
-        (offline, its local controller applying the policy)."""
+        (offline, its local controller in the policy's derated state)."""
         return [
             "online" if on else "local" if local is not None else "holding"
             for on, local in zip(self.online, self.local)
@@ -147,10 +146,10 @@ class LostAgents:
                 self.online[i] = False
                 self.went_offline[i] += 1
                 self.offline_since_s[i] = float(now_s)
+                self.power_when_lost_w[i] = max(float(sensors.generator_power_w[i]), 0.0)
                 self._events.append(LostAgentEvent("offline", i, float(now_s), lost_token))
             if (
                 not self.online[i]
-                and self.policy != "hold"
                 and self.local[i] is None
                 and now_s - self.offline_since_s[i] >= self.hold_s
             ):
@@ -163,7 +162,7 @@ class LostAgents:
                 )
             controller = self.local[i]
             if not self.online[i] and controller is not None:
-                p_dem_w = self.greedy_power_w if self.policy == "greedy" else 0.0
+                p_dem_w = self.power_when_lost_w[i] if self.policy == "hold" else 0.0
                 measured = TurbineMeasurements(
                     generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
                     pitch_deg=float(sensors.pitch_deg[i]),

@@ -26,7 +26,8 @@ turbine's ``ActuatorCommand`` k; a tick's latency is its slowest turbine's.
 **A lost turbine agent** (realtime; ``windfarm_apc_services.plant.lost_agents.LostAgents``): a turbine whose
 agent's liveliness token is gone, or that sent no command for ``--agent-timeout-s``, is offline
 (its readings say ``online: false``) and holds its last commands; after ``--lost-agent-hold-s``
-it applies ``--lost-agent`` (``hold``, ``greedy`` or ``stop``: its local controller takes over).
+its local controller takes over and applies ``--lost-agent``: ``hold`` the power it made when
+its agent was lost (never more), or ``stop``.
 Its agent's first command with the token alive makes it online again.
 
 On exit it prints one JSON line ``{"event": "finished", ...}`` with the tick count, wall time,
@@ -47,7 +48,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from windfarm_apc.base import dtu10mw, protocol
+from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import turbine_controller_params
@@ -100,11 +101,12 @@ class PlantSettings(FarmNodeSettings):
         description="realtime: wait at most this long for every participant to be live before "
         "the first tick (then start anyway)",
     )
-    lost_agent: Literal["hold", "greedy", "stop"] = Field(
+    lost_agent: Literal["hold", "stop"] = Field(
         LOST_AGENT_POLICY,
-        description="realtime and scripted faults: what a turbine does while its agent is lost (token gone or no "
-        "command for agent_timeout_s): hold its last commands, or run its local controller "
-        "greedy (rated power asked) or to a stop (zero power asked)",
+        description="realtime and scripted faults: what a turbine does once its agent is lost "
+        "(token gone or no command for agent_timeout_s) for lost_agent_hold_s: its local "
+        "controller holds the power it made when the agent was lost (never more), or derates "
+        "it to a stop (zero power asked)",
     )
     agent_timeout_s: float = Field(
         AGENT_TIMEOUT_S,
@@ -117,8 +119,8 @@ class PlantSettings(FarmNodeSettings):
         LOST_AGENT_HOLD_S,
         ge=0.0,
         allow_inf_nan=False,
-        description="realtime and scripted faults: an offline turbine holds its last commands this long before "
-        "lost_agent applies",
+        description="realtime and scripted faults: an offline turbine keeps its last commands "
+        "(open loop) this long before its local controller applies lost_agent",
     )
 
 
@@ -374,7 +376,6 @@ def _realtime(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
         hold_s=settings.lost_agent_hold_s,
         controller_params=turbine_controller_params(node.scenario),
         start_s=time.monotonic(),
-        greedy_power_w=dtu10mw.RATED_POWER_W,
     )
     node.lost_agents = lost
     alive_keys = [protocol.alive_turbine_key(node.farm_id, t) for t in node.ids]

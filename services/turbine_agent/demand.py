@@ -15,7 +15,10 @@ where it came from (``TurbineStatus.demand_source``):
   applies: ``last`` (keep the last valid demand, ``"fallback-last"``), ``cap`` (at most
   ``cap_w``, ``"fallback-cap"``) or ``greedy`` (``rated_w``: the turbine makes what the wind
   gives, ``"fallback-greedy"``). Each entry into the fallback is counted (``fallbacks``). A
-  demand arriving ends it.
+  demand arriving ends it. No fallback exceeds the **last limit** received with a demand
+  (``TurbineDemand.limit_w``: the turbine's share of the farm's reference, so the farm stays
+  within the operator's limit while its controller is gone); before any limit, the initial
+  demand is the limit, and a demand without one leaves the last in force.
 
 Time is passed in (``now_s``: any monotonic clock, in seconds); the core reads no clock and
 logs nothing: entering and leaving the fallback are returned as ``DemandEvent``s
@@ -81,6 +84,7 @@ class DemandInForce:
         self.rated_w = _finite("rated_w", rated_w, minimum=0.0, strict=True)
         self.start_w = _finite("start_w", start_w, minimum=0.0, strict=False)
         self.p_dem_w: float | None = None  # the last valid demand received
+        self.limit_w: float | None = None  # the last limit received (None: none yet)
         self.tick = -1  # its tick
         self.received_s = float(start_s)  # the silence counts from the start
         self.initial_w: float | None = None  # before any demand: set on the first reading
@@ -99,10 +103,18 @@ class DemandInForce:
         events, self._events = self._events, []
         return events
 
-    def take(self, tick: int, p_dem_w: float, now_s: float, clock_tick: int | None = None) -> bool:
-        """Use the demand of ``tick`` from now on; False (ignored) for one older than the
-        demand in force (counted in ``late``) or further ahead of ``clock_tick`` (the agent's
-        last reading) than ``protocol.MAX_TICKS_AHEAD`` (counted in ``ahead``)."""
+    def take(
+        self,
+        tick: int,
+        p_dem_w: float,
+        now_s: float,
+        clock_tick: int | None = None,
+        limit_w: float | None = None,
+    ) -> bool:
+        """Use the demand of ``tick`` (and its ``limit_w``, if any) from now on; False
+        (ignored) for one older than the demand in force (counted in ``late``) or further
+        ahead of ``clock_tick`` (the agent's last reading) than ``protocol.MAX_TICKS_AHEAD``
+        (counted in ``ahead``)."""
         if tick_too_far_ahead(tick, clock_tick):
             self.ahead += 1
             return False
@@ -112,6 +124,8 @@ class DemandInForce:
         if self._in_fallback:
             self._events.append(DemandEvent("fallback-over", now_s, float(p_dem_w)))
         self.p_dem_w, self.tick = float(p_dem_w), int(tick)
+        if limit_w is not None:
+            self.limit_w = float(limit_w)
         self.received_s = float(now_s)
         self._in_fallback = False
         return True
@@ -123,7 +137,7 @@ class DemandInForce:
     def reset(self, now_s: float) -> None:
         """Forget the demand (the link was down): the next reading sets a bumpless one, and
         the farm controller gets the hold time again to send a fresh one."""
-        self.p_dem_w, self.tick, self.initial_w = None, -1, None
+        self.p_dem_w, self.tick, self.initial_w, self.limit_w = None, -1, None, None
         self.received_s = float(now_s)
         self._in_fallback = False
 
@@ -142,8 +156,9 @@ class DemandInForce:
             self._in_fallback = True
             self.fallbacks += 1
             self._events.append(DemandEvent("fallback", now_s, p_dem_w))
+        limit_w = p_dem_w if self.limit_w is None else self.limit_w
         if self.fallback == "cap":
-            return min(p_dem_w, self.cap_w), "fallback-cap"
+            return min(p_dem_w, self.cap_w, limit_w), "fallback-cap"
         if self.fallback == "greedy":
-            return self.rated_w, "fallback-greedy"
-        return p_dem_w, "fallback-last"
+            return min(self.rated_w, limit_w), "fallback-greedy"
+        return min(p_dem_w, limit_w), "fallback-last"

@@ -29,7 +29,8 @@ Faults (realtime):
 - **The demand in force** (``windfarm_apc_services.turbine_agent.demand.DemandInForce``): before the first
   demand a bumpless one (the feed-forward share at tick 0, otherwise the turbine's present
   power); the farm controller's, held for ``--demand-hold-s`` when it falls silent, then
-  ``--demand-fallback`` (``last``, ``cap`` at ``--demand-cap-w``, or ``greedy``) until a demand
+  ``--demand-fallback`` (``last``, ``cap`` at ``--demand-cap-w``, or ``greedy``; never above the
+  last limit received, the turbine's share of the farm's reference) until a demand
   arrives; late demands ignored. ``TurbineStatus.demand_source`` says which the last step used.
 - **Joining**: the controller of an agent joining a running farm (restarted, or back from a
   partition) starts from the reading (speed, pitch and torque). A gap of more than
@@ -88,7 +89,8 @@ class TurbineAgentSettings(FarmNodeSettings):
     demand_fallback: Literal["last", "cap", "greedy"] = Field(
         "last",
         description="realtime: after demand_hold_s without a demand: keep the last valid one, "
-        "cap it at demand_cap_w, or go greedy (rated power asked)",
+        "cap it at demand_cap_w, or go greedy (what the wind gives); never above the last "
+        "limit the farm controller sent with a demand",
     )
     demand_cap_w: float = Field(
         0.5 * dtu10mw.RATED_POWER_W,
@@ -336,7 +338,9 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         new_demand = False
         for message in [first, *bus.receive_all()]:
             if isinstance(message, TurbineDemand):
-                taken = demand.take(message.tick, message.p_dem_w, time.monotonic(), last_tick)
+                taken = demand.take(
+                    message.tick, message.p_dem_w, time.monotonic(), last_tick, message.limit_w
+                )
                 _log_demand_events(demand)
                 new_demand = taken or new_demand
             elif isinstance(message, SensorReading):

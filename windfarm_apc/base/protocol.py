@@ -244,12 +244,16 @@ class TurbineStatus(Message):
 
 
 class TurbineDemand(Message):
-    """The power demanded of one turbine (farm -> agent)."""
+    """The power demanded of one turbine (farm -> agent), and its limit: the most the turbine
+    may make should the farm controller fall silent (its share of the farm's reference; the
+    agent's fallback never exceeds the last one received; None: the demand carries none, the
+    last one stays in force)."""
 
     KEY_LAYOUT: ClassVar[str] = "turbine/{turbine_id}/demand"
 
     turbine_id: Id
     p_dem_w: NonNegativeFloat
+    limit_w: NonNegativeFloat | None = None
 
 
 class ReferenceCommand(Message):
