@@ -362,3 +362,40 @@ def test_a_fallback_in_force_is_kept_across_a_restart():
     new.manager.note_contact()  # the operator is back: rising at the release gradient
     d = new.step(7.0, 0.1)
     assert (d.reference_w, d.winner, d.in_fallback) == (pytest.approx(2.005 * MW), "release", False)
+
+
+def test_after_a_restart_a_setpoint_dated_in_the_past_acts_at_once():
+    """Found by tests/test_grid_code_properties.py: 32 setpoints waiting, a restart, then an
+    absolute 0 MW dated 0.075 s earlier was refused (the restored core took farm time 0 for
+    "now" and counted it as one waiting too many); and of two setpoints sent together after a
+    restart the later one, dated in the past, lost to the earlier one."""
+    import json
+
+    from windfarm_apc.base.protocol import SetpointCommand
+    from windfarm_apc_services.farm_controller.tso_link import TsoLink
+
+    def absolute(n: int, power_w: float, **fields) -> SetpointCommand:
+        common = {"farm_id": "f", "tick": 0, "time_s": 0.0, "command_id": f"c{n}"}
+        return SetpointCommand(**common, function="absolute", power_w=power_w, **fields)
+
+    def restarted(link: TsoLink) -> TsoLink:
+        fresh = TsoLink(CAPACITY_W)
+        fresh.restore(json.loads(json.dumps(link.snapshot())))
+        return fresh
+
+    old = TsoLink(CAPACITY_W)
+    old.step(10.0, 0.1)
+    for k in range(32):
+        old.handle(absolute(k, 1 * MW, start_s=60.0 * (k + 1)))
+    new = restarted(old)
+    for link in (old, new):
+        link.handle(absolute(99, 0.0, start_s=9.95))
+        assert link.counts["refused"] == 0
+        assert link.step(10.1, 0.1).reference_w == 0.0
+    old = TsoLink(CAPACITY_W)
+    old.step(10.0, 0.1)
+    new = restarted(old)
+    for link in (old, new):
+        link.handle(absolute(1, 5 * MW))
+        link.handle(absolute(2, 3 * MW, start_s=9.95))  # the later one wins
+        assert link.step(10.1, 0.1).reference_w == 3 * MW

@@ -611,7 +611,8 @@ class ReferenceManager:
         """The functions in force and the ramp states, as plain JSON-able data.
 
         Start times are farm times (already resolved), so a restarted controller of a farm that
-        kept running resumes every window and schedule where it was. Frequency measurements
+        kept running resumes every window and schedule where it was (and knows the time of its
+        last step: a function dated before it acts at once). Frequency measurements
         and the time of the last TSO contact are not kept: they are facts of the moment; a
         communication-loss fallback in force is (it holds until the TSO is heard again).
         """
@@ -638,6 +639,7 @@ class ReferenceManager:
             },
             "releasing": self._releasing,
             "in_fallback": self._was_in_fallback,
+            "time_s": self._time_s,
         }
 
     def restore(self, snapshot: dict) -> None:
@@ -705,22 +707,25 @@ class ReferenceManager:
         in_force = _optional(
             _non_negative, snapshot.get("reference_in_force_w"), "reference_in_force_w"
         )
-        for name, value in restored.items():
-            if name == "frequency_response":
-                self.frequency_response = value or FrequencyResponseSettings()
-            else:
-                setattr(self, name, value)
         releasing = snapshot.get("releasing", False)
         if not isinstance(releasing, bool):
             raise ValueError(f"snapshot releasing must be a bool, got {releasing!r:.40}")
         in_fallback = snapshot.get("in_fallback", False)
         if not isinstance(in_fallback, bool):
             raise ValueError(f"snapshot in_fallback must be a bool, got {in_fallback!r:.40}")
+        time_s = _optional(_non_negative, snapshot.get("time_s"), "time_s")
+        for name, value in restored.items():
+            if name == "frequency_response":
+                self.frequency_response = value or FrequencyResponseSettings()
+            else:
+                setattr(self, name, value)
         self.waiting = waiting
         self._releasing = releasing
         self._was_in_fallback = in_fallback
         if in_fallback:  # silent since before the restart: until the TSO is heard again
             self._last_contact_s = -math.inf
+        # the farm time of the last step: what is dated before it acts at once
+        self._time_s = time_s
         self._n_applied = sum(len(queue) for queue in waiting.values())
         self._in_force_key = dict.fromkeys(TIMED_FUNCTIONS, (-math.inf, 0))
         self._absolute_value_w = absolute_value if self.absolute is not None else None
