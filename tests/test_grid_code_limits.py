@@ -331,21 +331,27 @@ def test_a_limit_below_a_ramping_stop_holds_at_once():
     assert (d.reference_w, d.winner) == (pytest.approx(9.5 * MW), "gradient")
 
 
-def test_a_fallback_in_force_is_kept_across_a_restart():
+@pytest.mark.parametrize("supervision", ["start", "heartbeat"])
+def test_a_fallback_in_force_is_kept_across_a_restart(supervision):
     """Found by tests/test_grid_code_properties.py: in the fallback at a restart, the restored
     farm controller left it at once (its silence counted from its start), without the release
-    gradient: the default 2 MW jumped back to the operator's 8 MW in one tick."""
+    gradient: the default 2 MW jumped back to the operator's 8 MW in one tick. Supervised from
+    the TSO's first heartbeat, it left it too (unsupervised until the next heartbeat), rising
+    while the TSO was still silent."""
     import json
 
     from windfarm_apc.base.grid_code import FallbackSettings
-    from windfarm_apc.base.protocol import SetpointCommand
+    from windfarm_apc.base.protocol import SetpointCommand, TsoHeartbeat
     from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
     def link() -> TsoLink:
-        fallback = FallbackSettings(silence_s=5.0, mode="default", default_power_w=2 * MW)
+        fallback = FallbackSettings(
+            silence_s=5.0, mode="default", default_power_w=2 * MW, supervision=supervision
+        )
         return TsoLink(CAPACITY_W, fallback=fallback)
 
     old = link()
+    old.handle(TsoHeartbeat(farm_id="f", tick=0, time_s=0.0, source="tso"))
     old.handle(
         SetpointCommand(
             farm_id="f", tick=0, time_s=0.0, command_id="c1", function="absolute", power_w=8 * MW

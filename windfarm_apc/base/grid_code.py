@@ -723,7 +723,7 @@ class ReferenceManager:
         self._releasing = releasing
         self._was_in_fallback = in_fallback
         if in_fallback:  # silent since before the restart: until the TSO is heard again
-            self._last_contact_s = -math.inf
+            self._last_contact_s, self._heartbeat_seen = -math.inf, True
         # the farm time of the last step: what is dated before it acts at once
         self._time_s = time_s
         self._n_applied = sum(len(queue) for queue in waiting.values())
