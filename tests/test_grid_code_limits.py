@@ -405,3 +405,28 @@ def test_after_a_restart_a_setpoint_dated_in_the_past_acts_at_once():
         link.handle(absolute(1, 5 * MW))
         link.handle(absolute(2, 3 * MW, start_s=9.95))  # the later one wins
         assert link.step(10.1, 0.1).reference_w == 3 * MW
+
+
+def test_a_release_under_a_stricter_gradient_goes_on_when_the_gradient_is_cleared():
+    """Found with the model of tests/test_grid_code_properties.py: a stop released under a
+    gradient constraint stricter than the release gradient ended the release at once (the
+    gradient, not the release, held the reference); clearing the gradient then let the
+    reference jump from 3 kW to the scenario's 10 MW in one tick."""
+    from windfarm_apc.base.grid_code import GradientConstraint, StopCommand
+
+    m = ReferenceManager(CAPACITY_W)  # release gradient: 50 kW/s
+    m.step(0.0, 0.1, scenario_reference_w=10 * MW)
+    m.apply(StopCommand())
+    assert m.step(0.1, 0.1, scenario_reference_w=10 * MW).reference_w == 0.0
+    m.apply(GradientConstraint(ramp_up_w_per_s=1e4))  # 10 kW/s: stricter
+    m.clear("stop")
+    for k in range(2, 5):
+        d = m.step(0.1 * k, 0.1, scenario_reference_w=10 * MW)
+        assert d.reference_w == pytest.approx(1e3 * (k - 1))
+    m.clear("gradient")
+    d = m.step(0.5, 0.1, scenario_reference_w=10 * MW)
+    assert (d.reference_w, d.winner) == (pytest.approx(3e3 + 5e3), "release")
+    levels = [m.step(0.5 + 0.1 * k, 0.1, scenario_reference_w=10 * MW) for k in range(1, 2100)]
+    assert levels[-1].reference_w == 10 * MW and levels[-1].winner == "scenario"  # released
+    m.apply(AbsoluteConstraint(power_w=20 * MW))  # the release is over: at once
+    assert m.step(300.0, 0.1, scenario_reference_w=10 * MW).reference_w == 20 * MW

@@ -5,8 +5,9 @@ once per tick with that tick's time and ``dt_s``; it returns the farm reference 
 study's farm controller (``core.FarmController``) then tracks, with every source that set a
 limit and the one that won.
 
-Functions (Energinet TR 3.2.5 names), all powers in W, all rates in W/s, times in farm time
-(the simulated ``time_s`` of the farm's ticks):
+Functions (Energinet TR 3.2.5 names), all powers in W, all rates in W/s, times in grid time
+(the farm controller's clock: UTC seconds since the Unix epoch in real time, the scenario's
+time in a simulation; ``FarmState.grid_time_s``):
 
 * absolute production constraint: the farm makes at most ``power_w``; with ``ramp_w_per_s``
   the constraint moves from the reference in force when it starts to ``power_w`` at that rate;
@@ -610,7 +611,7 @@ class ReferenceManager:
     def snapshot(self) -> dict:
         """The functions in force and the ramp states, as plain JSON-able data.
 
-        Start times are farm times (already resolved), so a restarted controller of a farm that
+        Start times are grid times (already resolved), so a restarted controller of a farm that
         kept running resumes every window and schedule where it was (and knows the time of its
         last step: a function dated before it acts at once). Frequency measurements
         and the time of the last TSO contact are not kept: they are facts of the moment; a
@@ -820,7 +821,7 @@ class ReferenceManager:
             if reference_w > ceiling:
                 reference_w, winner = ceiling, SOURCE_RELEASE
                 active.append(SourceLimit(SOURCE_RELEASE, ceiling))
-            else:
+            elif reference_w >= lowest.limit_w:  # not while a stricter gradient holds it
                 self._releasing = False  # back at the limits in force
         self._gradient_state_w = reference_w
 
