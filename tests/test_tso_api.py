@@ -10,6 +10,7 @@ import logging
 import os
 import time
 import uuid
+from datetime import datetime, timedelta, timezone
 
 import pytest
 from fastapi.testclient import TestClient
@@ -194,6 +195,26 @@ def test_setpoint_is_applied_and_the_response_says_what_is_in_force(client, farm
     assert client.post("/v1/setpoints", json={"power_mw": 12.5}, headers=AUTH).json()["in_force"][
         "reference_mw"
     ] == pytest.approx(12.5)
+
+
+def test_a_window_in_utc_applies_from_its_start_to_its_end(client):
+    """start_time / end_time are UTC date-times (here with a +01:00 offset): the farm's grid
+    clock (GET /v1/farm grid_time) is UTC, so the window acts at those wall-clock times."""
+    view = client.get("/v1/farm").json()
+    grid_now = datetime.fromisoformat(view["grid_time"])
+    assert abs(grid_now.timestamp() - time.time()) < 2.0  # the farm's clock is the wall's
+    plus_one = timezone(timedelta(hours=1))
+    start = datetime.now(plus_one) + timedelta(seconds=1.5)
+    end = start + timedelta(seconds=2.0)
+    body = {"power_mw": 5.0, "start_time": start.isoformat(), "end_time": end.isoformat()}
+    response = client.post("/v1/setpoints", headers=AUTH, json=body)
+    assert response.status_code == 200, response.text
+    assert response.json()["command"]["start_s"] == pytest.approx(start.timestamp())
+    assert farm_reference(client)[1] == "scenario"  # waiting for its start
+    wait_for_reference(client, lambda v: v["reference_source"] == "absolute")
+    assert time.time() >= start.timestamp() - 0.2
+    wait_for_reference(client, lambda v: v["reference_source"] == "scenario")
+    assert time.time() >= end.timestamp() - 0.2
 
 
 def test_setpoint_with_ramp_moves_at_the_rate(client):
@@ -391,17 +412,45 @@ BAD_INPUTS = [
         "end-before-start",
         "post",
         "/v1/setpoints",
-        '{"power_mw": 5, "start_s": 100, "end_s": 50}',
-        "end_s",
+        '{"power_mw": 5, "start_time": "2031-01-01T00:01:40Z", "end_time": "2031-01-01T00:00:50Z"}',
+        "end_time",
     ),
     (
         "end-equals-start",
         "post",
         "/v1/setpoints/delta",
-        '{"delta_mw": 1, "start_s": 100, "end_s": 100}',
-        "end_s",
+        '{"delta_mw": 1, "start_time": "2031-01-01T01:00:00+01:00", "end_time": "2031-01-01T00:00:00Z"}',
+        "end_time",
     ),
-    ("end-in-the-past", "post", "/v1/setpoints", '{"power_mw": 5, "end_s": 0.001}', "end_s"),
+    (
+        "end-in-the-past",
+        "post",
+        "/v1/setpoints",
+        '{"power_mw": 5, "end_time": "2020-01-01T00:00:00Z"}',
+        "end_time",
+    ),
+    (
+        "time-without-offset",
+        "post",
+        "/v1/setpoints",
+        '{"power_mw": 5, "start_time": "2031-01-01T00:00:00"}',
+        "start_time",
+    ),
+    (
+        "time-not-a-date",
+        "post",
+        "/v1/setpoints/delta",
+        '{"delta_mw": 1, "end_time": "tomorrow"}',
+        "end_time",
+    ),
+    (
+        "time-before-the-epoch",
+        "post",
+        "/v1/schedule",
+        '{"kind": "points", "start_time": "1969-12-31T23:00:00Z", '
+        '"points": [{"offset_s": 0, "power_mw": 5}]}',
+        "start_time",
+    ),
     (
         "zero-ramp",
         "post",

@@ -465,10 +465,11 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
         elif isinstance(message, SensorReading):
             core.take_reading(message)
         elif isinstance(message, (TurbineStatus, ClockTick)):
-            take = core.take_status if isinstance(message, TurbineStatus) else core.take_clock
-            for step in take(
-                message if isinstance(message, TurbineStatus) else message.tick, node.live()
-            ):
+            if isinstance(message, TurbineStatus):
+                due = core.take_status(message, node.live())
+            else:  # grid time is UTC in real time: the wall clock anchors it
+                due = core.take_clock(message.tick, node.live(), now_utc_s=time.time())
+            for step in due:
                 node.publish(step)
                 steps += 1
     node.persist(force=True)

@@ -30,6 +30,12 @@ they got and the turbines whose agents are alive, and publish or record what it 
   means the plant restarted: older statuses and readings mean nothing any more. A status or a
   clock tick further ahead of the plant's clock than ``protocol.MAX_TICKS_AHEAD`` is rejected
   and counted: farm time advances only with the plant's clock, tick by tick.
+- **Grid time** (the clock of the TSO's functions: their start and end times, schedules,
+  ramps): ``grid_origin_s + tick * dt``. In real time the node passes the wall clock (UTC
+  seconds since the Unix epoch) with the plant's first clock tick, and again when the plant
+  restarts, so grid time is UTC and runs on across a plant restart (farm time starts again at
+  tick 0; a schedule set on the old timeline keeps applying). Lockstep and the simulator keep
+  ``grid_origin_s`` 0: grid time is the scenario's time.
 
 Lockstep and the in-process simulator call :meth:`FarmSupervisor.step` once per tick with every
 status of that tick; real time calls ``take_status`` / ``take_clock`` as messages arrive.
@@ -184,8 +190,21 @@ class FarmSupervisor:
         self.first_clock_tick: int | None = None
         self.clock_tick: int | None = None  # the plant's latest clock tick
         self._clock_candidate: int | None = None  # a tick far ahead, waiting for a second
+        self.grid_origin_s = 0.0  # grid time of tick 0 (UTC in real time; see the module)
 
     # -- inputs
+
+    def grid_time_s(self, tick: int) -> float:
+        """Grid time of ``tick`` [s]: UTC in real time, the scenario's time otherwise."""
+        return self.grid_origin_s + tick * self.dt_s
+
+    def _anchor_grid_time(self, tick: int, now_utc_s: float | None) -> None:
+        """Tick ``tick`` of a plant run began at ``now_utc_s`` (None: keep grid time as is)."""
+        if now_utc_s is None:
+            return
+        if not (math.isfinite(now_utc_s) and now_utc_s >= 0.0):
+            raise ValueError(f"now_utc_s must be a finite number >= 0, got {now_utc_s!r}")
+        self.grid_origin_s = max(float(now_utc_s) - tick * self.dt_s, 0.0)
 
     def scenario_reference_w(self, tick: int) -> float:
         """The scenario's reference at ``tick``; beyond its duration the series repeats."""
@@ -237,8 +256,11 @@ class FarmSupervisor:
         steps.append(self._step_pending(status.tick, live))
         return steps
 
-    def take_clock(self, tick: int, live: Collection[str]) -> list[FarmStep]:
-        """The plant's clock says tick ``tick`` started; returns the steps now due (every
+    def take_clock(
+        self, tick: int, live: Collection[str], now_utc_s: float | None = None
+    ) -> list[FarmStep]:
+        """The plant's clock says tick ``tick`` started (``now_utc_s``: the wall clock now, for
+        grid time; None: grid time stays the scenario's); returns the steps now due (every
         earlier tick still open, complete or not, and the tick just over if nobody reported)."""
         if tick < self.last_stepped or (
             self.first_clock_tick is not None and tick < self.first_clock_tick
@@ -246,6 +268,7 @@ class FarmSupervisor:
             logger.warning("the clock went back to tick %d: the plant restarted", tick)
             self.forget_ticks()
             self.first_clock_tick = self.clock_tick = tick
+            self._anchor_grid_time(tick, now_utc_s)
             return []
         if tick_too_far_ahead(tick, self.clock_tick):
             # The plant steps tick by tick: one tick far ahead is no clock of this farm. Ticks
@@ -259,6 +282,7 @@ class FarmSupervisor:
         self.clock_tick = tick
         if self.first_clock_tick is None:
             self.first_clock_tick = tick  # listen one tick before the first step
+            self._anchor_grid_time(tick, now_utc_s)
             return []
         if self.last_stepped < 0:  # the first step: the tick just over, nothing older
             for old in [t for t in self.pending if t < tick - 1]:
@@ -330,7 +354,7 @@ class FarmSupervisor:
             self.counters.frozen_ticks += 1
         available_w = math.fsum(available) if all(a is not None for a in available) else None
         decision = self.tso.step(
-            tick * self.dt_s,
+            self.grid_time_s(tick),
             dt_s,
             available_w,
             scenario_reference_w=self.scenario_reference_w(tick),
@@ -379,6 +403,7 @@ class FarmSupervisor:
             farm_id=self.farm_id,
             tick=tick,
             time_s=tick * self.dt_s,
+            grid_time_s=self.grid_time_s(tick),
             **self.tso.farm_state_fields(decision),
             total_power_w=total_w,
             available_power_w=available_w,

@@ -3,7 +3,7 @@
 Routes (one router per resource; writes need ``Authorization: Bearer <token>``):
 
 - ``POST /v1/setpoints`` absolute production constraint (``power_mw``, optional
-  ``ramp_mw_per_min``, ``start_s``, ``end_s``); ``DELETE /v1/setpoints`` clears it;
+  ``ramp_mw_per_min``, ``start_time``, ``end_time``); ``DELETE /v1/setpoints`` clears it;
   ``POST|DELETE /v1/setpoints/delta`` (reserve), ``/v1/setpoints/gradient`` (ramp limiter),
   ``/v1/setpoints/stop`` (POST stops, DELETE releases);
 - ``POST /v1/schedule`` points ``(offset_s, power_mw)`` or a regulation signal
@@ -14,8 +14,8 @@ Routes (one router per resource; writes need ``Authorization: Bearer <token>``):
 - ``GET /healthz``, ``GET /metrics`` (Prometheus text format), ``/docs`` (OpenAPI, Swagger UI
   served from the package: no CDN).
 
-Times are farm time: the ``time_s`` that ``GET /v1/farm`` reports (seconds since the plant
-started). The API talks to the farm only over Zenoh (``link.FarmLink``): it publishes the
+Times are UTC date-times (RFC 3339 with an offset): the farm controller's grid time, which
+``GET /v1/farm`` reports as ``grid_time``; it runs on across a restart of the plant. The API talks to the farm only over Zenoh (``link.FarmLink``): it publishes the
 commands and follows the ``FarmState``; the farm controller applies them through its
 ``grid_code.ReferenceManager``. A write answers 200 with what is in force once the farm
 state confirms the command (within ``ack_timeout_s``), else 202 (sent, not yet confirmed).

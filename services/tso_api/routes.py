@@ -6,7 +6,7 @@ metrics) and ``docs`` (Swagger UI, its assets served from ``swagger_ui/`` beside
 Every write that commands the farm has the same shape, :class:`CommandSender`: the command
 built with the farm's tick and a fresh id, published through the farm link, the farm state
 that confirms it awaited, 200 (applied) or 202 (sent, not confirmed) with what is in force.
-The handlers only check their body against the farm (installed capacity, farm time) and say
+The handlers only check their body against the farm (installed capacity, its clock) and say
 which command it makes.
 """
 
@@ -16,6 +16,7 @@ import asyncio
 import logging
 import uuid
 from collections.abc import AsyncIterator, Callable
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -74,6 +75,7 @@ from windfarm_apc_services.tso_api.schemas import (
     ScheduleRequest,
     StopRequest,
     farm_view,
+    grid_seconds,
     in_force,
 )
 from windfarm_apc_services.tso_api.security import WRITE_DEPENDENCIES
@@ -130,12 +132,14 @@ class CommandSender:
                 field, f"must be at most the installed capacity, {capacity_w / MW:g} MW", value_mw
             )
 
-    def check_end_not_past(self, end_s: float | None) -> None:
-        if end_s is None or self.link.snapshot() is None:
+    def check_end_not_past(self, end: datetime | None) -> None:
+        snapshot = self.link.snapshot()
+        if end is None or snapshot is None or snapshot.state.grid_time_s is None:
             return
-        _, now_s = self.link.farm_clock()
-        if end_s <= now_s:
-            raise invalid("end_s", f"is in the past: the farm time is {now_s:.1f} s", end_s)
+        now_s = snapshot.state.grid_time_s
+        if grid_seconds(end) <= now_s:
+            now = datetime.fromtimestamp(now_s, UTC).isoformat()
+            raise invalid("end_time", f"is in the past: the farm's clock is {now}", end.isoformat())
 
     # -- sending
     def __call__(self, build: Callable[[dict[str, Any]], Message]) -> CommandResponse:
@@ -251,13 +255,13 @@ def post_setpoint(
     send: SendDep,
 ) -> CommandResponse:
     send.check_at_most_capacity("power_mw", body.power_mw)
-    send.check_end_not_past(body.end_s)
+    send.check_end_not_past(body.end_time)
     return send.setpoint(
         "absolute",
         power_w=body.power_mw * MW,
         ramp_w_per_s=_per_s(body.ramp_mw_per_min),
-        start_s=body.start_s,
-        end_s=body.end_s,
+        start_s=grid_seconds(body.start_time),
+        end_s=grid_seconds(body.end_time),
     )
 
 
@@ -276,9 +280,12 @@ def post_delta(
     send: SendDep,
 ) -> CommandResponse:
     send.check_at_most_capacity("delta_mw", body.delta_mw)
-    send.check_end_not_past(body.end_s)
+    send.check_end_not_past(body.end_time)
     return send.setpoint(
-        "delta", delta_w=body.delta_mw * MW, start_s=body.start_s, end_s=body.end_s
+        "delta",
+        delta_w=body.delta_mw * MW,
+        start_s=grid_seconds(body.start_time),
+        end_s=grid_seconds(body.end_time),
     )
 
 
@@ -331,7 +338,7 @@ def post_schedule(
             lambda common: ScheduleCommand(
                 **common,
                 kind="points",
-                start_s=body.start_s,
+                start_s=grid_seconds(body.start_time),
                 interpolation=body.interpolation,
                 points=tuple((p.offset_s, p.power_mw * MW) for p in body.points),
             )
@@ -347,7 +354,7 @@ def post_schedule(
         lambda common: ScheduleCommand(
             **common,
             kind="regulation",
-            start_s=body.start_s,
+            start_s=grid_seconds(body.start_time),
             base_point_w=body.base_mw * MW,
             regulation_capacity_w=body.capacity_mw * MW,
             signal=tuple(body.signal),

@@ -1,11 +1,13 @@
-"""The TSO API's request bodies (MW, MW/min, s of farm time; strict: no coercion, no NaN, no
-unknown field) with their OpenAPI examples, and the views it answers with."""
+"""The TSO API's request bodies (MW, MW/min; times are UTC: RFC 3339 date-times with an offset,
+``2026-12-18T12:00:00Z``; strict otherwise: no coercion, no NaN, no unknown field) with their
+OpenAPI examples, and the views it answers with."""
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from windfarm_apc.base.grid_code import FrequencyResponseSettings
 from windfarm_apc.base.protocol import MAX_SCHEDULE_POINTS, FarmState
@@ -28,6 +30,7 @@ __all__ = [
     "FrequencyRequest",
     "FrequencyResponseRequest",
     "GradientRequest",
+    "HeartbeatAccepted",
     "InForce",
     "PointsScheduleRequest",
     "RegulationScheduleRequest",
@@ -37,6 +40,7 @@ __all__ = [
     "StopRequest",
     "TurbineView",
     "farm_view",
+    "grid_seconds",
     "in_force",
 ]
 
@@ -52,11 +56,32 @@ NonNegative = Annotated[float, Field(ge=0.0)]
 Positive = Annotated[float, Field(gt=0.0)]
 
 
-def _end_after_start(end_s: float | None, info: ValidationInfo) -> float | None:
-    start_s = info.data.get("start_s")
-    if end_s is not None and start_s is not None and end_s <= start_s:
-        raise ValueError(f"end_s must be after start_s ({start_s:g} s)")
-    return end_s
+EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+# The grid operator's clock: a UTC date-time, RFC 3339 with an offset (a JSON string; an
+# offset other than Z is converted). Not strict: JSON has no date-time type of its own.
+UtcTime = Annotated[AwareDatetime, Field(strict=False)]
+
+
+def grid_seconds(when: datetime | None) -> float | None:
+    """A request's date-time as the farm's grid time: UTC seconds since the Unix epoch."""
+    return None if when is None else (when - EPOCH).total_seconds()
+
+
+def _after_epoch(when: datetime | None, info: ValidationInfo) -> datetime | None:
+    if when is not None and when <= EPOCH:
+        raise ValueError(f"{info.field_name} must be after 1970-01-01T00:00:00Z")
+    return when
+
+
+def _end_after_start(end: datetime | None, info: ValidationInfo) -> datetime | None:
+    start = info.data.get("start_time")
+    if end is not None and start is not None and end <= start:
+        raise ValueError(f"end_time must be after start_time ({start.isoformat()})")
+    return end
+
+
+_START = "UTC date-time it starts, e.g. 2026-12-18T12:00:00Z (default: now)"
+_END = "UTC date-time it ends (default: never)"
 
 
 class AbsoluteSetpointRequest(_Body):
@@ -68,20 +93,22 @@ class AbsoluteSetpointRequest(_Body):
     ramp_mw_per_min: Positive | None = Field(
         None, description="move to the new limit at this rate [MW/min] (default: at once)"
     )
-    start_s: NonNegative | None = Field(None, description="farm time it starts [s] (default: now)")
-    end_s: NonNegative | None = Field(None, description="farm time it ends [s] (default: never)")
+    start_time: UtcTime | None = Field(None, description=_START)
+    end_time: UtcTime | None = Field(None, description=_END)
 
-    _end = field_validator("end_s")(_end_after_start)
+    _epoch = field_validator("start_time", "end_time")(_after_epoch)
+    _end = field_validator("end_time")(_end_after_start)
 
 
 class DeltaRequest(_Body):
     """Delta (reserve) constraint: ``r = P_available - delta_mw``."""
 
     delta_mw: NonNegative = Field(description="reserve kept below the available power [MW]")
-    start_s: NonNegative | None = Field(None, description="farm time it starts [s] (default: now)")
-    end_s: NonNegative | None = Field(None, description="farm time it ends [s] (default: never)")
+    start_time: UtcTime | None = Field(None, description=_START)
+    end_time: UtcTime | None = Field(None, description=_END)
 
-    _end = field_validator("end_s")(_end_after_start)
+    _epoch = field_validator("start_time", "end_time")(_after_epoch)
+    _end = field_validator("end_time")(_end_after_start)
 
 
 class GradientRequest(_Body):
@@ -107,12 +134,11 @@ class SchedulePoint(_Body):
 
 
 class PointsScheduleRequest(_Body):
-    """A reference as points ``(offset_s, power_mw)`` after ``start_s``."""
+    """A reference as points ``(offset_s, power_mw)`` after ``start_time``."""
 
     kind: Literal["points"]
-    start_s: NonNegative | None = Field(
-        None, description="farm time of offset 0 [s] (default: now)"
-    )
+    start_time: UtcTime | None = Field(None, description="UTC date-time of offset 0 (default: now)")
+    _epoch = field_validator("start_time")(_after_epoch)
     interpolation: Literal["linear", "hold"] = Field(
         "linear", description="linear between points, or hold each until the next"
     )
@@ -138,9 +164,10 @@ class RegulationScheduleRequest(_Body):
     """A normalised regulation signal: ``r = base_mw + capacity_mw * s(t)``."""
 
     kind: Literal["regulation"]
-    start_s: NonNegative | None = Field(
-        None, description="farm time of the first sample [s] (default: now)"
+    start_time: UtcTime | None = Field(
+        None, description="UTC date-time of the first sample (default: now)"
     )
+    _epoch = field_validator("start_time")(_after_epoch)
     base_mw: NonNegative = Field(description="base point P_base [MW]")
     capacity_mw: Positive = Field(description="regulation capacity R [MW], at most base_mw")
     signal: list[Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
@@ -190,7 +217,12 @@ def _examples(**examples: dict) -> dict[str, dict]:
 
 ABSOLUTE_EXAMPLES = _examples(
     limit_now={"power_mw": 8.0},
-    ramped_window={"power_mw": 6.0, "ramp_mw_per_min": 3.0, "start_s": 600.0, "end_s": 1800.0},
+    ramped_window={
+        "power_mw": 6.0,
+        "ramp_mw_per_min": 3.0,
+        "start_time": "2030-01-01T06:00:00Z",
+        "end_time": "2030-01-01T06:30:00Z",
+    },
 )
 DELTA_EXAMPLES = _examples(reserve={"delta_mw": 1.5})
 GRADIENT_EXAMPLES = _examples(
@@ -248,7 +280,12 @@ class FarmView(BaseModel):
 
     farm_id: str
     tick: int
-    time_s: float = Field(description="farm time [s]: the clock start_s and end_s refer to")
+    time_s: float = Field(description="farm time [s]: seconds since the plant (re)started")
+    grid_time: AwareDatetime | None = Field(
+        None,
+        description="the farm controller's clock of the TSO's start and end times (UTC) at "
+        "this state's tick",
+    )
     age_s: float = Field(description="wall time since this state arrived [s]")
     reference_mw: float
     reference_source: str = Field(description="the source that set the reference (the winner)")
@@ -295,6 +332,9 @@ def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
         farm_id=state.farm_id,
         tick=state.tick,
         time_s=state.time_s,
+        grid_time=None
+        if state.grid_time_s is None
+        else datetime.fromtimestamp(state.grid_time_s, UTC),
         age_s=snapshot.age_s(),
         reference_mw=state.reference_w / MW,
         reference_source=state.reference_source,

@@ -1,10 +1,12 @@
 """A loop farm: the farm controller's side of the TSO link without plant or turbines, for the
 TSO API's tests. TSO messages -> ``TsoLink`` -> a ``FarmState`` every ``dt_s``; each turbine
-gets an equal share of the reference and makes it, up to ``turbine_max_w``."""
+gets an equal share of the reference and makes it, up to ``turbine_max_w``. Its grid time is
+UTC, as a real-time farm controller's (the wall clock at each step: its ticks are not paced)."""
 
 from __future__ import annotations
 
 import threading
+import time
 from typing import Self
 
 from windfarm_apc.base.bus import Bus
@@ -89,8 +91,9 @@ class LoopFarm:
                 for message in self.bus.receive_all():
                     self.link.handle(message)
                 time_s = self.tick * self.dt_s
+                grid_time_s = time.time()
                 decision = self.link.step(
-                    time_s,
+                    grid_time_s,
                     self.dt_s,
                     self.available_w,
                     scenario_reference_w=self.scenario_reference_w,
@@ -104,6 +107,7 @@ class LoopFarm:
                     farm_id=self.farm_id,
                     tick=self.tick,
                     time_s=time_s,
+                    grid_time_s=grid_time_s,
                     total_power_w=p_gen * n,
                     available_power_w=self.available_w,
                     error_w=decision.reference_w - p_gen * n,

@@ -321,6 +321,10 @@ class FarmState(Message):
     # alpha redistributed over the others). measurement_complete False: some turbine's power is
     # unknown (no fresh status, no plant reading), so the integrator is frozen.
     tso_link: ShortText | None = None
+    # The clock of the TSO's functions (their start_s and end_s, schedules) at this tick: UTC
+    # seconds since the Unix epoch in real time, the scenario's time in a simulation; it runs on
+    # across a plant restart, where time_s starts again (None: a farm controller without it).
+    grid_time_s: NonNegativeFloat | None = None
     offline_turbines: tuple[Id, ...] = ()
     measurement_complete: bool = True
     integrator_mode: ShortText | None = None
@@ -337,7 +341,8 @@ class ClockTick(Message):
 
 
 # ---------------------------------------------------------------------------- TSO commands
-# Units: W, W/s, s of farm time (the ``time_s`` of the farm's ticks, see FarmState). The
+# Units: W, W/s; ``start_s`` and ``end_s`` in s of grid time (``FarmState.grid_time_s``: UTC
+# seconds since the Unix epoch in real time, the scenario's time in a simulation). The
 # ``tick`` and ``time_s`` of a TSO message are the farm tick and time its sender last saw
 # (0 before it saw any); ``command_id`` is unique per command.
 
