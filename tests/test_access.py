@@ -207,6 +207,13 @@ PUBLICATIONS = [
     ("plant", "turbine/T3/demand", False),
     ("telemetry", "turbine/T1/demand", False),
     ("telemetry", "reference", False),
+    # frequency readings come only from an authorised meter identity (and the API's own)
+    ("grid-meter", "grid/frequency", True),
+    ("grid-meter", "tso/setpoint", False),
+    ("turbine-T1", "grid/frequency", False),
+    ("farm-controller", "grid/frequency", False),
+    ("telemetry", "grid/frequency", False),
+    ("visitor", "grid/frequency", False),
     ("visitor", "turbine/T1/demand", False),  # signed by the CA, unknown to the access control
     ("visitor", "reference", False),
 ]
