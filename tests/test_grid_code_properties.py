@@ -1,8 +1,8 @@
 """The operator's limit as a property of the real grid-code core, driven through the farm
 controller's ``TsoLink`` with real bus messages (``windfarm_apc.base.protocol``).
 
-Hypothesis draws sequences of ticks. Each tick advances farm time (one tick of 0.05, 0.1, 0.2
-or 0.5 s, or many at once after a stall, passed on as the supervisor does, at most two ticks'
+Hypothesis draws sequences of ticks. Each tick advances grid time (from 0, as in a simulation,
+or from a UTC origin, as in real time; one tick of 0.05, 0.1, 0.2 or 0.5 s, or many at once after a stall, passed on as the supervisor does, at most two ticks'
 ``dt_s``, or as one long step), may restart the farm controller (snapshot, JSON round trip, a
 fresh ``TsoLink`` restored from it, as ``services/farm_controller/node.py`` does with its state
 file), hands the link that tick's messages (absolute setpoints with windows, future starts and
@@ -536,6 +536,8 @@ _config = st.fixed_dictionaries(
         "frequency": st.one_of(st.just({}), _frequency_fields),
         "release_w_per_s": st.one_of(st.none(), st.floats(1e3, 2 * MW)),
         "scenario_w": st.one_of(st.none(), st.floats(0.0, 35 * MW)),
+        # grid time: the scenario's (from 0), or UTC in real time (docs/grid-code.md)
+        "origin_s": st.sampled_from([0.0, 1_798_761_600.0]),
     }
 )
 
@@ -555,8 +557,12 @@ MALFORMED = (
 class Messages:
     """Builds a drawn message with the protocol's validated constructors, at farm time ``t``."""
 
-    def __init__(self) -> None:
+    def __init__(self, origin_s: float) -> None:
         self.n = 0
+        self.origin_s = origin_s  # grid time of unit 0
+
+    def at_s(self, units: int) -> float:
+        return self.origin_s + half_unit_s(units)
 
     def common(self, tick: int, t_s: float, command: bool = True) -> dict:
         self.n += 1
@@ -566,15 +572,15 @@ class Messages:
         return fields
 
     def build(self, spec: tuple, tick: int, t_units: int) -> list:
-        t_s = t_units * UNIT_S
+        t_s = self.origin_s + t_units * UNIT_S
         c = self.common(tick, t_s)
         kind = spec[0]
 
         def window(start, duration):
-            start_s = None if start is None else half_unit_s(t_units + start)
+            start_s = None if start is None else self.at_s(t_units + start)
             end_s = None
             if duration is not None:
-                end_s = half_unit_s(
+                end_s = self.at_s(
                     (t_units if start is None else max(t_units + start, 0)) + duration
                 )
                 if start_s is not None and end_s <= start_s:
@@ -612,7 +618,7 @@ class Messages:
             offsets = sorted({o for o, _ in points})
             powers = dict(points)
             points = tuple((o * UNIT_S, powers[o]) for o in offsets)
-            start_s = None if start is None else half_unit_s(t_units + start)
+            start_s = None if start is None else self.at_s(t_units + start)
             return [
                 ScheduleCommand(
                     **c, kind="points", points=points, interpolation=interpolation, start_s=start_s
@@ -620,7 +626,7 @@ class Messages:
             ]
         if kind == "regulation":
             _, base, fraction, signal, period, start = spec
-            start_s = None if start is None else half_unit_s(t_units + start)
+            start_s = None if start is None else self.at_s(t_units + start)
             return [
                 ScheduleCommand(
                     **c,
@@ -646,7 +652,7 @@ class Messages:
                     **self.common(tick, t_s),
                     function="absolute",
                     power_w=(1 + k % 7) * MW,
-                    start_s=half_unit_s(t_units + 1200 * (k + 1)),
+                    start_s=self.at_s(t_units + 1200 * (k + 1)),
                 )
                 for k in range(spec[1])
             ]
@@ -690,7 +696,8 @@ def hand(link: TsoLink, model: Model, message) -> None:
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(config=_config, ticks=st.lists(_tick, min_size=1, max_size=50))
 def test_the_reference_keeps_the_operators_limit_and_gradients_through_restarts(config, ticks):
-    link, messages = make_link(config), Messages()
+    origin_s = config["origin_s"]
+    link, messages = make_link(config), Messages(origin_s)
     model = Model(
         config["fallback"],
         FrequencyResponseSettings(**config["frequency"]).model_dump(exclude={"lfsm_o_basis"}),
@@ -707,7 +714,7 @@ def test_the_reference_keeps_the_operators_limit_and_gradients_through_restarts(
             t_units += span * dt_units
             steps = span if tick["long_step"] else min(span, 2)  # the supervisor: two at most
             dt_s = steps * dt_units * UNIT_S
-        t_s = t_units * UNIT_S
+        t_s = origin_s + t_units * UNIT_S
         twin = twin_model = None
         if tick["restart"] and k > 0:
             twin, twin_model = link, copy.deepcopy(model)
