@@ -16,6 +16,7 @@ from windfarm_apc.base.turbine_controller import (
     PowerTrackingController,
     TurbineMeasurements,
 )
+from windfarm_apc.base.wake import wake_params
 from windfarm_apc.tools import cli
 from windfarm_apc.tools.commands import steady_farm
 from windfarm_apc_services.plant.farm import (
@@ -25,7 +26,6 @@ from windfarm_apc_services.plant.farm import (
     steady_state_farm,
     study_row_layout,
 )
-from windfarm_apc_services.plant.wake import wake_params
 
 D = ROTOR_DIAMETER_M
 ROW_X, ROW_Y = study_row_layout()
@@ -254,7 +254,7 @@ def test_zero_turbulence_has_no_ambient_fluctuation():
 
 
 def test_wind_field_agrees_with_the_rotors_inflow():
-    from windfarm_apc_services.plant import wake as wk
+    from windfarm_apc.base import wake as wk
 
     plant = mean_plant()
     dy, dz = wk.rotor_grid_offsets_m(D)

@@ -1,4 +1,4 @@
-"""Unit tests of the steady wake model (services/plant/wake.py) against its equations."""
+"""Unit tests of the steady wake model (windfarm_apc/base/wake.py) against its equations."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from windfarm_apc.base import wake as wk
 from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
-from windfarm_apc_services.plant import wake as wk
 from windfarm_apc_services.plant.farm import (
     STUDY_GREEDY_MEAN_THRUST_N,
     STUDY_GREEDY_TOTAL_POWER_W,

@@ -50,7 +50,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
-from windfarm_apc_services.plant import wake as wk
+from windfarm_apc.base import wake as wk
+from windfarm_apc.base.wake import WakeParams
 from windfarm_apc_services.plant import wind
 from windfarm_apc_services.plant.rotor import (
     RotorBank,
@@ -59,7 +60,6 @@ from windfarm_apc_services.plant.rotor import (
     RotorParams,
     RotorState,
 )
-from windfarm_apc_services.plant.wake import WakeParams
 
 GREEDY_CURVE_KEYS = (
     "wind_speed_m_s",

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from windfarm_apc_services.plant.wake import WAKE_PRESETS
+from windfarm_apc.base.wake import WAKE_PRESETS
 
 
 def parse_layout_csv(text: str, source: str = "<layout>") -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,7 @@
-"""Steady wake model of the farm plant: FLORIS v4 "gauss" deficits, "sosfs" superposition and
-Crespo-Hernandez wake-added turbulence, as pure vectorised numpy functions.
+"""Steady wake model of the farm (the plant's, and the farm controller's estimates): FLORIS v4
+"gauss" deficits, "sosfs" superposition and Crespo-Hernandez wake-added turbulence, as pure
+vectorised numpy functions. In the base so that any service can use it; the plant's wake
+dynamics (advection of the wake states) are in ``services/plant/farm.py``.
 
 The equations are those of FLORIS 4.7 (``floris/core/wake_velocity/gauss.py``,
 ``wake_turbulence/crespo_hernandez.py``, ``wake_combination/sosfs.py`` and the
@@ -111,7 +113,8 @@ class WakeParams:
 #: FLORIS 4.7 ``FlorisModel("defaults")`` (GCH configuration, gauss / sosfs / crespo_hernandez).
 FLORIS_WAKE = WakeParams()
 
-#: Calibrated to the study's LES in greedy operation (``farm.calibrate_study_wake``).
+#: Calibrated to the study's LES in greedy operation (``calibrate_study_wake`` in
+#: ``services/plant/farm.py``).
 #:
 #: Knobs: ``alpha`` (how fast ambient turbulence shortens the near wake) and ``ka`` (how fast
 #: the far wake widens with turbulence); everything else is FLORIS's. Targets, the study's
