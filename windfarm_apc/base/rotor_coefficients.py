@@ -58,6 +58,8 @@ class RotorCoefficients:
         self._cells_cp_ct = np.ascontiguousarray(
             np.concatenate([self._cells_cp, _cell_coefficients(ct)], axis=1)
         )
+        self._cells_cp_rows: list | None = None  # cp cells as lists, made on first scalar use
+        self._scalar_grid: tuple = ()
 
     @property
     def tip_speed_ratio_range(self) -> tuple[float, float]:
@@ -80,6 +82,45 @@ class RotorCoefficients:
         shape = tsr.shape
         cp, ct, _, out = self._cp_ct(tsr.reshape(-1), pitch.reshape(-1))
         return cp.reshape(shape), ct.reshape(shape), out.reshape(shape)
+
+    def cp_and_slope(self, tip_speed_ratio: float, pitch_deg: float):
+        """(cp, dcp/dlambda, tip-speed ratio clamped to the table, out_of_range) of one point.
+
+        Plain Python floats, for one turbine's per-sample arithmetic (an estimator's model and
+        its Jacobian): the same cell coefficients and the same operations as the plant's
+        vectorised lookup, so ``cp`` equals it bit for bit. The slope is the bilinear cell's
+        ``dcp/dlambda`` at this pitch, 0 where the tip-speed ratio was clamped (the clamped
+        value does not move with it).
+        """
+        if self._cells_cp_rows is None:
+            self._cells_cp_rows = self._cells_cp.tolist()
+            self._scalar_grid = (
+                float(self._scale[0, 0]),
+                float(self._scale[1, 0]),
+                float(self._offset[0, 0]),
+                float(self._offset[1, 0]),
+                float(self._upper[0, 0]),
+                float(self._upper[1, 0]),
+            )
+        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_grid
+        x = tip_speed_ratio * scale_x - offset_x
+        y = pitch_deg * scale_y - offset_y
+        out_x = x < 0.0 or x > upper_x
+        out_of_range = out_x or y < 0.0 or y > upper_y
+        x = min(max(x, 0.0), upper_x)
+        y = min(max(y, 0.0), upper_y)
+        i = int(x)
+        j = int(y)
+        fx = x - i
+        fy = y - j
+        a, b, c, d = self._cells_cp_rows[i * self._n_pitch + j]
+        cp = d * fy
+        cp += b
+        cp *= fx
+        cp += a
+        cp += c * fy
+        slope = 0.0 if out_x else (b + d * fy) * scale_x
+        return cp, slope, x * self._dtsr + self._tsr0, out_of_range
 
     # The two hot-path variants below take 1-D float arrays and avoid every avoidable numpy
     # call (a 3-turbine plant step is dominated by per-call overhead, not by arithmetic).
