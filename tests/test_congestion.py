@@ -36,7 +36,7 @@ import zenoh
 from tests.support import PYTHON, BusWatcher, Farm, router_spec
 from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import FarmState, WindField
+from windfarm_apc.base.protocol import FarmState, PlantTruth, WindField
 from windfarm_apc.base.runtime import scenario_yaml
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.zenoh_config import free_tcp_port
@@ -119,7 +119,7 @@ print(json.dumps({"event": "finished", "published": n, "rate_hz": n / elapsed_s}
 
 
 def test_only_what_is_watched_is_published_drop(client_config) -> None:
-    drop = {FarmState, WindField}
+    drop = {FarmState, WindField, PlantTruth}  # watched, never controlled on
     assert {cls for cls in protocol.MESSAGE_TYPES if cls.CONGESTION == "drop"} == drop
     with Bus(client_config(), "farm1") as bus:
         for cls in protocol.MESSAGE_TYPES:

@@ -40,11 +40,10 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     assert latency["count"] == scenario.n_ticks
     assert 0.0 < latency["p50"] <= latency["p99"] <= latency["max"]
     assert run["deadline_misses"] == {"total": 0, "per_turbine": dict.fromkeys(TURBINES, 0)}
-    # readings and statuses of every tick and of the closing tick, a farm state per tick
-    n = scenario.n_turbines
-    assert (
-        run["recorder"]["decoder"]["accepted"] == (scenario.n_ticks + 1) * 2 * n + scenario.n_ticks
-    )
+    # readings, statuses and the plant's truth of every tick and of the closing tick, a farm
+    # state per tick
+    n, n_ticks = scenario.n_turbines, scenario.n_ticks
+    assert run["recorder"]["decoder"]["accepted"] == (n_ticks + 1) * (2 * n + 1) + n_ticks
 
 
 def _farm(

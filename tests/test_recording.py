@@ -324,7 +324,8 @@ def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> 
     for messages in ticks[50:]:
         bus.feed(messages)
     messages = drain.stop()
-    assert len(messages) == len(ticks) * 7 + 3 and drain.error is None  # + closing statuses
+    # a tick: 3 readings, the plant's truth, 3 statuses, the farm state; + the closing statuses
+    assert len(messages) == len(ticks) * 8 + 3 and drain.error is None
     drain.writer.finish()
     assert read_run_trace(tmp_path).equals(trace.sort_trace(table))
 

@@ -22,6 +22,7 @@ from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     MAX_WIND_FIELD_CELLS,
     FarmState,
+    PlantTruth,
     SensorReading,
     TurbineStatus,
     TurbineSummary,
@@ -160,7 +161,7 @@ def closing_statuses(last_rows: list[dict], farm_id: str, dt_s: float = 0.1) -> 
 def messages_of_tick(
     table_rows: list[dict], farm_id: str, before_rows: list[dict] | None = None
 ) -> list:
-    """The SensorReadings, TurbineStatuses and FarmState of a tick whose trace rows are
+    """The SensorReadings, PlantTruth, TurbineStatuses and FarmState of a tick whose trace rows are
     ``table_rows``; the statuses carry ``before_rows``' controller columns (the tick before;
     None: tick 0, any values) and the previous tick's rows come from the next tick's statuses."""
     farm_row = next(r for r in table_rows if r["turbine_id"] == trace.FARM_ROW_ID)
@@ -183,6 +184,14 @@ def messages_of_tick(
                 online=True,
             )
         )
+    messages.append(
+        PlantTruth(
+            **common,
+            turbine_ids=tuple(r["turbine_id"] for r in turbines),
+            rotor_wind_speed_m_s=tuple(r["rotor_wind_speed_m_s"] for r in turbines),
+            available_power_w=tuple(r["available_power_w"] for r in turbines),
+        )
+    )
     messages.extend(
         status_messages(common["tick"], common["time_s"], before_rows or table_rows, farm_id)
     )
@@ -394,6 +403,7 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
         _wait_matching(bus, protocol.FarmState.key(farm_id))
         _wait_matching(bus, protocol.WindField.key(farm_id))
+        _wait_matching(bus, protocol.PlantTruth.key(farm_id))
         started = time.perf_counter()
         for k, messages in enumerate(ticks):
             if k % 50 == 0:

@@ -1,9 +1,11 @@
-"""Where a scenario becomes the plant's core, and the sensor reading the plant publishes (one
-home for both the plant service and the in-process simulator)."""
+"""Where a scenario becomes the plant's core, and the sensor reading and ground truth the plant
+publishes (one home for both the plant service and the in-process simulator)."""
 
 from __future__ import annotations
 
-from windfarm_apc.base.protocol import SensorReading
+from collections.abc import Sequence
+
+from windfarm_apc.base.protocol import PlantTruth, SensorReading
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.plant.farm import FarmPlant, FarmSensors
 from windfarm_apc_services.plant.rotor import RotorParams
@@ -57,3 +59,18 @@ def sensor_reading(
     if validate:
         return SensorReading(**fields)
     return SensorReading.model_construct(sent_wall_time_s=0.0, **fields)
+
+
+def plant_truth(
+    farm_id: str, tick: int, time_s: float, turbine_ids: Sequence[str], sensors: FarmSensors
+) -> PlantTruth:
+    """The plant's ground truth of tick k (every turbine's rotor-effective wind and available
+    power), for the records: what no turbine measures."""
+    return PlantTruth(
+        farm_id=farm_id,
+        tick=tick,
+        time_s=time_s,
+        turbine_ids=tuple(turbine_ids),
+        rotor_wind_speed_m_s=tuple(float(v) for v in sensors.rotor_wind_speed_m_s),
+        available_power_w=tuple(float(v) for v in sensors.available_power_w),
+    )

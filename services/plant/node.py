@@ -71,7 +71,7 @@ from windfarm_apc.base.runtime import (
     run_service,
     wait_for_participants,
 )
-from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+from windfarm_apc_services.plant.factories import build_plant, plant_truth, sensor_reading
 from windfarm_apc_services.plant.lost_agents import (
     AGENT_TIMEOUT_S,
     LOST_AGENT_HOLD_S,
@@ -165,10 +165,14 @@ class PlantNode:
         ]
 
     def publish_tick(self, readings: Sequence[SensorReading] | None = None) -> None:
-        """Publish this tick's readings (stamping each) and its ClockTick."""
+        """Publish this tick's readings (stamping each), its ground truth (for the records)
+        and its ClockTick."""
         for i, reading in enumerate(readings or self.readings()):
             sent = self.bus.publish(reading)
             self.sent_s[i] = sent.sent_wall_time_s
+        self.bus.publish(
+            plant_truth(self.farm_id, self.tick, self.tick * self.dt_s, self.ids, self.sensors)
+        )
         self.bus.publish(
             ClockTick(
                 farm_id=self.farm_id,
@@ -485,6 +489,7 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
             *(protocol.SensorReading.key(farm_id, t) for t in scenario.turbine_ids),
             protocol.ClockTick.key(farm_id),
             protocol.WindField.key(farm_id),
+            protocol.PlantTruth.key(farm_id),
         )
         node = PlantNode(scenario, farm_id, bus, settings.clock)
         return FarmServiceLoops(

@@ -34,6 +34,7 @@ from pydantic import Field
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.protocol import (
     FarmState,
+    PlantTruth,
     SensorReading,
     TurbineStatus,
     WindField,
@@ -164,11 +165,9 @@ def log_ticks(
                 time_s=np.array([t.time_s for t in with_farm]),
                 reference_w=np.array([t.farm.reference_w for t in with_farm]),
                 total_power_w=np.array([t.farm.total_power_w for t in with_farm]),
-                available_power_w=np.array(
+                available_power_w=np.array(  # the plant's truth (the farm state has the estimate)
                     [
-                        math.fsum(s.available_power_w for s in t.sensors.values())
-                        if t.sensors
-                        else nan
+                        math.fsum(t.truth.available_power_w) if t.truth is not None else nan
                         for t in with_farm
                     ]
                 ),
@@ -193,6 +192,11 @@ def log_ticks(
             sensor = t.sensors.get(turbine_id)
             return nan if sensor is None else float(getattr(sensor, name))
 
+        def true_wind_m_s(t, turbine_id=turbine_id):
+            if t.truth is None:
+                return nan
+            return t.truth.by_turbine().get(turbine_id, (nan, nan))[0]
+
         viewer.log_turbine(
             rec,
             viewer.TurbineColumns(
@@ -212,9 +216,7 @@ def log_ticks(
                 ),
                 pitch_deg=np.array([sensor_value(t, "pitch_deg") for t in heard]),
                 rotor_speed_rad_s=np.array([sensor_value(t, "rotor_speed_rad_s") for t in heard]),
-                rotor_wind_speed_m_s=np.array(
-                    [sensor_value(t, "rotor_wind_speed_m_s") for t in heard]
-                ),
+                rotor_wind_speed_m_s=np.array([true_wind_m_s(t) for t in heard]),
                 thrust_n=np.array([sensor_value(t, "thrust_n") for t in heard]),
                 wall_time_s=turbine_wall,
             ),
@@ -499,7 +501,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
     started_s = time.monotonic()
     try:
         with Bus(settings.zenoh_config(), farm_id) as bus:
-            for cls in (SensorReading, TurbineStatus, FarmState, WindField):
+            for cls in (SensorReading, TurbineStatus, FarmState, WindField, PlantTruth):
                 bus.subscribe(cls)
             plant_seen = threading.Event()
             if settings.stop_when_plant_leaves:

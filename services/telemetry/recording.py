@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from windfarm_apc.base import trace
-from windfarm_apc.base.protocol import FarmState, Message, SensorReading, TurbineStatus
+from windfarm_apc.base.protocol import FarmState, Message, PlantTruth, SensorReading, TurbineStatus
 
 __all__ = [
     "PARTS_DIR",
@@ -292,6 +292,7 @@ class AssembledTick:
     time_s: float
     farm: FarmState | None = None
     sensors: dict[str, SensorReading] = field(default_factory=dict)
+    truth: PlantTruth | None = None
     statuses: dict[str, TurbineStatus] = field(default_factory=dict)
     after: dict[str, TurbineStatus] = field(default_factory=dict)
 
@@ -306,9 +307,11 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
     statuses of tick k+1 (``after``). A turbine whose sensors or status is missing gets None in
     the columns that would come from it; no FarmState, no farm row."""
     rows = []
+    truth = tick.truth.by_turbine() if tick.truth is not None else {}
     for turbine_id in tick.turbine_ids():
         sensor = tick.sensors.get(turbine_id)
         status = tick.after.get(turbine_id)
+        wind_m_s, available_w = truth.get(turbine_id, (None, None))
         rows.append(
             trace.turbine_row(
                 tick.tick,
@@ -320,10 +323,10 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
                 mode=status.mode if status else None,
                 pitch_deg=sensor.pitch_deg if sensor else None,
                 rotor_speed_rad_s=sensor.rotor_speed_rad_s if sensor else None,
-                rotor_wind_speed_m_s=sensor.rotor_wind_speed_m_s if sensor else None,
+                rotor_wind_speed_m_s=wind_m_s,
                 generator_torque_n_m=sensor.generator_torque_n_m if sensor else None,
                 thrust_n=sensor.thrust_n if sensor else None,
-                available_power_w=sensor.available_power_w if sensor else None,
+                available_power_w=available_w,
             )
         )
     farm = tick.farm
@@ -336,7 +339,9 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
                 reference_w=farm.reference_w,
                 total_p_dem_w=math.fsum(s.p_dem_w for s in tick.after.values()),
                 total_p_gen_w=farm.total_power_w,
-                total_available_power_w=math.fsum(s.available_power_w for s in sensors),
+                total_available_power_w=math.fsum(tick.truth.available_power_w)
+                if tick.truth is not None
+                else None,
                 total_thrust_n=math.fsum(s.thrust_n for s in sensors),
                 error_w=farm.error_w,
                 integrator_w=farm.integrator_w,
@@ -350,8 +355,8 @@ class TickAssembler:
     """Gathers messages into ticks; pure (no I/O, no clock).
 
     ``add(message)`` returns the ticks it completed, oldest first. Tick k is complete when its
-    FarmState is in and every turbine the farm lists as live has sent its sensors and status
-    for k and its status for k+1 (which carries its controller as tick k left it), or, so that a lost message never stalls the record, when a FarmState two or more
+    FarmState and the plant's truth are in and every turbine the farm lists as live has sent its
+    sensors and status for k and its status for k+1 (which carries its controller as tick k left it), or, so that a lost message never stalls the record, when a FarmState two or more
     ticks newer arrives (the farm controller publishes after the statuses, so those are all in
     by then). ``flush()`` hands out whatever is left (at the end of a run). Messages of a tick
     already handed out are counted in ``n_late`` and dropped.
@@ -385,6 +390,8 @@ class TickAssembler:
             entry.sensors[message.turbine_id] = message
         elif isinstance(message, TurbineStatus):
             entry.statuses[message.turbine_id] = message
+        elif isinstance(message, PlantTruth):
+            entry.truth = message
         elif isinstance(message, FarmState):
             entry.farm = message
             self._newest_farm_tick = max(self._newest_farm_tick, tick)
@@ -397,7 +404,10 @@ class TickAssembler:
             return False
         live = set(entry.farm.live_turbines) or {t.turbine_id for t in entry.farm.turbines}
         return (
-            live <= set(entry.sensors) and live <= set(entry.statuses) and live <= set(entry.after)
+            entry.truth is not None
+            and live <= set(entry.sensors)
+            and live <= set(entry.statuses)
+            and live <= set(entry.after)
         )
 
     def _complete(self) -> list[AssembledTick]:

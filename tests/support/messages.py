@@ -87,6 +87,12 @@ def example_messages(
             turbine_x_m=(0.0, 891.5),
             turbine_y_m=(0.0, 0.0),
         ),
+        protocol.PlantTruth(
+            **common,
+            turbine_ids=(turbine_id, "T2"),
+            rotor_wind_speed_m_s=(9.123456789, 7.5),
+            available_power_w=(7.7e6, 3.9e6),
+        ),
         protocol.SetpointCommand(
             **common,
             command_id="c0ffee01",

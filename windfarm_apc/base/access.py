@@ -39,6 +39,7 @@ from windfarm_apc.base.protocol import (
     FrequencyMeasurement,
     FrequencyResponseCommand,
     Message,
+    PlantTruth,
     ReferenceCommand,
     ScheduleCommand,
     SensorReading,
@@ -63,7 +64,7 @@ IDENTIFY_BY = ("cert_common_names", "usernames")
 # Services other than the turbine agents, by identity: the messages each publishes and its
 # liveliness token (None: it declares none).
 PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
-    "plant": ((SensorReading, ClockTick, WindField), "plant"),
+    "plant": ((SensorReading, ClockTick, WindField, PlantTruth), "plant"),
     "farm-controller": ((TurbineDemand, FarmState), "farm_controller"),
     "tso-api": (
         (

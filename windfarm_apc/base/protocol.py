@@ -15,6 +15,7 @@ The networked farm is a set of processes talking over Zenoh:
     farm controller  --FarmState-->        everyone        (farm/state)
     plant            --ClockTick-->        everyone        (clock)
     plant            --WindField-->        viewers         (plant/wind_field, about 1 Hz)
+    plant            --PlantTruth-->       recorders       (plant/truth: no controller reads it)
 
 Every key sits under ``windfarm/<farm>/``; 1.x key expressions have no leading slash and
 wildcards appear only on the subscribing side (``*_key_all`` builders). Each message class
@@ -84,6 +85,7 @@ __all__ = [
     "TurbineDemand",
     "TurbineStatus",
     "TurbineSummary",
+    "PlantTruth",
     "WindField",
     "alive_farm_controller_key",
     "alive_key_all",
@@ -338,6 +340,35 @@ class ClockTick(Message):
 
     dt_s: Annotated[float, Field(gt=0.0)]
     clock: Literal["lockstep", "realtime"]
+
+
+class PlantTruth(Message):
+    """What the plant knows and no turbine measures, for the records and scoring only (plant ->
+    recorder, telemetry): each turbine's rotor-effective wind speed and available power (its
+    greedy steady power at that wind), tick k, in ``turbine_ids`` order. No controller reads
+    it: the agents estimate both from what a turbine measures."""
+
+    KEY_LAYOUT: ClassVar[str] = "plant/truth"
+    CONGESTION: ClassVar[Literal["block", "drop"]] = "drop"  # records, not control
+
+    turbine_ids: tuple[Id, ...]
+    rotor_wind_speed_m_s: tuple[NonNegativeFloat, ...]
+    available_power_w: tuple[NonNegativeFloat, ...]
+
+    @model_validator(mode="after")
+    def _one_value_per_turbine(self) -> PlantTruth:
+        n = len(self.turbine_ids)
+        for name in ("rotor_wind_speed_m_s", "available_power_w"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} must have one value per turbine ({n})")
+        return self
+
+    def by_turbine(self) -> dict[str, tuple[float, float]]:
+        """``turbine_id -> (rotor_wind_speed_m_s, available_power_w)``."""
+        return {
+            t: (u, p)
+            for t, u, p in zip(self.turbine_ids, self.rotor_wind_speed_m_s, self.available_power_w)
+        }
 
 
 # ---------------------------------------------------------------------------- TSO commands
@@ -623,6 +654,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     FarmState,
     ClockTick,
     WindField,
+    PlantTruth,
     SetpointCommand,
     ScheduleCommand,
     FrequencyResponseCommand,

@@ -85,7 +85,7 @@ def run_networked(
     from windfarm_apc.base import trace
     from windfarm_apc.base.bus import Bus
     from windfarm_apc.base.metrics import summarise
-    from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineStatus
+    from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
     from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
     from windfarm_apc.tools import launcher
     from windfarm_apc.tools.simulator import SimulationResult
@@ -117,7 +117,8 @@ def run_networked(
         if events.any
         else 0
     )
-    expected = (n_ticks + 1) * 2 * n - silent + n_ticks
+    # ... and the plant's truth of every tick, the closing one too
+    expected = (n_ticks + 1) * 2 * n - silent + n_ticks + (n_ticks + 1)
     children: list[launcher.Child] = []
     drain = None
     try:
@@ -130,6 +131,7 @@ def run_networked(
                 recorder.subscribe(SensorReading)
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)
+                recorder.subscribe(PlantTruth)
                 if trace_dir is not None:
                     from windfarm_apc_services.telemetry.recording import (
                         BusTraceRecorder,
@@ -168,8 +170,11 @@ def run_networked(
     sensors: dict[tuple[int, str], Any] = {}
     statuses: dict[tuple[int, str], Any] = {}
     states: dict[int, Any] = {}
+    truths: dict[int, dict[str, tuple[float, float]]] = {}
     for message in messages:
-        if isinstance(message, SensorReading):
+        if isinstance(message, PlantTruth):
+            truths.setdefault(message.tick, message.by_turbine())
+        elif isinstance(message, SensorReading):
             sensors.setdefault((message.tick, message.turbine_id), message)
         elif isinstance(message, TurbineStatus):
             statuses.setdefault((message.tick, message.turbine_id), message)
@@ -179,6 +184,7 @@ def run_networked(
         tick
         for tick in range(n_ticks)
         if tick not in states
+        or tick not in truths
         or any(
             (tick, t) not in sensors
             or ((tick + 1, t) not in statuses and not events.agent_lost(t, tick))
@@ -196,6 +202,7 @@ def run_networked(
     for tick in range(n_ticks):
         time_s = tick * dt_s
         tick_sensors = [sensors[(tick, t)] for t in ids]
+        truth = truths[tick]
         state = states[tick]
         applied_w = []  # the demand each controller used (the farm's, for a lost agent)
         for i, (turbine_id, reading) in enumerate(zip(ids, tick_sensors)):
@@ -216,10 +223,10 @@ def run_networked(
                     mode=mode,
                     pitch_deg=reading.pitch_deg,
                     rotor_speed_rad_s=reading.rotor_speed_rad_s,
-                    rotor_wind_speed_m_s=reading.rotor_wind_speed_m_s,
+                    rotor_wind_speed_m_s=truth[turbine_id][0],
                     generator_torque_n_m=reading.generator_torque_n_m,
                     thrust_n=reading.thrust_n,
-                    available_power_w=reading.available_power_w,
+                    available_power_w=truth[turbine_id][1],
                 )
             )
         rows.append(
@@ -229,7 +236,7 @@ def run_networked(
                 reference_w=state.reference_w,
                 total_p_dem_w=math.fsum(applied_w),
                 total_p_gen_w=state.total_power_w,
-                total_available_power_w=math.fsum(r.available_power_w for r in tick_sensors),
+                total_available_power_w=math.fsum(truth[t][1] for t in ids),
                 total_thrust_n=math.fsum(r.thrust_n for r in tick_sensors),
                 error_w=state.error_w,
                 integrator_w=state.integrator_w,
