@@ -392,6 +392,7 @@ class FarmPlant:
             self._build_series(int(seed), n_samples, rotor_params.rotor_radius_m)
 
         # Rotors in their initial greedy state, wake history as if it had always been so.
+        self._greedy_steady: SteadyFarm | None = None
         if initial_wind_speed_m_s is None:
             steady = steady_state_farm(
                 self.x_m,
@@ -404,6 +405,7 @@ class FarmPlant:
                 d,
             )
             initial_speed = steady.rotor_wind_speed_m_s
+            self._greedy_steady = steady
         else:
             initial_speed = np.broadcast_to(np.asarray(initial_wind_speed_m_s, dtype=float), (n,))
             if not np.all(np.isfinite(initial_speed)) or np.any(initial_speed <= 0.0):
@@ -465,6 +467,26 @@ class FarmPlant:
     def mean_rotor_wind_speed_m_s(self) -> np.ndarray:
         """Each rotor's waked mean inflow this tick, without the turbulent fluctuations."""
         return self._mean_wind.copy()
+
+    def greedy_steady_state(self) -> SteadyFarm:
+        """The farm's true available power in waked conditions: its settled state with every
+        turbine greedy in the plant's own free stream, direction, ambient turbulence and wakes
+        (``steady_state_farm``; ``.total_power_w`` is the farm's). Ground truth to score the
+        farm controller's estimate (``windfarm_apc.base.farm_available_power``) and for the
+        trace: the mean flow, without the turbulent fluctuations; whatever the turbines do
+        now, so computed once."""
+        if self._greedy_steady is None:
+            self._greedy_steady = steady_state_farm(
+                self.x_m,
+                self.y_m,
+                self.wind_speed_m_s,
+                self.turbulence_intensity,
+                self.params,
+                self.curve,
+                self.wind_direction_deg,
+                self.rotor_diameter_m,
+            )
+        return self._greedy_steady
 
     def wind_field(self, x_m, y_m) -> np.ndarray:
         """Hub-height mean wind speed [m/s] at points (any matching shapes).
