@@ -78,7 +78,9 @@ def run_greedy(plant: FarmPlant, n_ticks: int):
 def test_single_turbine_sees_the_free_stream_and_makes_the_greedy_power():
     curve = default_greedy_curve()
     steady = steady_state_farm([0.0], [0.0], 9.0, 0.05, "floris")
-    assert steady.rotor_wind_speed_m_s[0] == 9.0
+    # the free stream (the cube root of a mean of cubes: exact to the last bits only with some
+    # numpy builds' cbrt)
+    assert steady.rotor_wind_speed_m_s[0] == pytest.approx(9.0, rel=1e-14)
     assert steady.power_w[0] == pytest.approx(
         float(np.interp(9.0, curve.wind_speed_m_s, curve.power_w))
     )
@@ -103,13 +105,13 @@ def test_steady_state_is_independent_of_the_wind_direction_frame():
     np.testing.assert_allclose(
         reversed_row.rotor_wind_speed_m_s[::-1], along_x.rotor_wind_speed_m_s, rtol=1e-9
     )
-    assert along_x.rotor_wind_speed_m_s[0] == 9.0
+    assert along_x.rotor_wind_speed_m_s[0] == pytest.approx(9.0, rel=1e-14)
     assert along_x.rotor_wind_speed_m_s[1] < 7.0
 
 
 def test_side_by_side_turbines_do_not_wake_each_other():
     steady = steady_state_farm([0.0, 0.0], [0.0, 3 * D], 9.0, 0.05, "floris")
-    np.testing.assert_array_equal(steady.rotor_wind_speed_m_s, [9.0, 9.0])
+    np.testing.assert_allclose(steady.rotor_wind_speed_m_s, [9.0, 9.0], rtol=1e-14)
 
 
 def test_layout_checks():
