@@ -32,6 +32,19 @@ against windup; docs/farm-control.md has the equations and why):
   what turbine i was asked and what it made (``c_i += g (gap_i - c_i)``, ``g = N K_I dt``)
   while it follows, held while it is on its way or its status is old: no reference kick, no
   windup, bounded by the installed capacity; it starts at 0 from the measured state.
+
+The shares alpha (every law): ``alpha_mode="fixed"`` keeps the scenario's alpha (the study's).
+``alpha_mode="available"`` makes them follow each turbine's available power A_i:
+
+    a_i*[k] = (1 - sum_{j unknown} alpha_j) A_i[k] / sum_{j known} A_j[k]   (A_i known)
+            = alpha_i                                                 (A_i None: its fixed share)
+    a_i[k]  = a_i[k-1] + (1 - exp(-dt / tau)) (a_i*[k] - a_i[k-1]),     tau = alpha_time_constant_s
+
+over the turbines whose fixed alpha (the supervisor's, renormalised over the controlled ones)
+is positive; the shares sum to 1 because both terms do. The lag makes them bumpless: they start
+from the alpha in force (``reset_shares``) and move at most ``dt/tau`` of the way per tick.
+``saturation_gain`` (``closed_loop`` only): ``K_I N / (N - n_sat)`` while 0 < n_sat < N, so the
+correction on the unsaturated turbines removes the error in one tick again.
 """
 
 from __future__ import annotations
@@ -63,6 +76,10 @@ STALL_RATE_FRACTION = 0.01
 DEFAULT_TURBINE_RAMP_UP_W_S = 140e3
 DEFAULT_TURBINE_RAMP_DOWN_W_S = 650e3
 ALPHA_SUM_TOLERANCE = 1e-6
+ALPHA_MODES = ("fixed", "available")
+#: ``alpha_mode="available"``: the time constant of the shares' lag towards the available-power
+#: proportions (docs/farm-control.md, "Shares that follow the available power").
+DEFAULT_ALPHA_TIME_CONSTANT_S = 10.0
 
 
 def _validated_alpha(alpha: Sequence[float], n_turbines: int) -> tuple[float, ...]:
@@ -101,6 +118,9 @@ class FarmControllerParams:
     lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: |P_dem - P_gen| on the way
     turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
     turbine_ramp_down_w_s: float = DEFAULT_TURBINE_RAMP_DOWN_W_S  # closed_loop_aw
+    alpha_mode: str = "fixed"  # "available": the shares follow each turbine's available power
+    alpha_time_constant_s: float = DEFAULT_ALPHA_TIME_CONSTANT_S  # alpha_mode "available"
+    saturation_gain: bool = False  # closed_loop: K_I N / (N - n_sat)
 
     def __post_init__(self) -> None:
         if isinstance(self.n_turbines, bool) or not isinstance(self.n_turbines, int | np.integer):
@@ -140,6 +160,22 @@ class FarmControllerParams:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if self.law not in LAWS:
             raise ValueError(f"law must be one of {', '.join(LAWS)}; got {self.law!r}")
+        if self.alpha_mode not in ALPHA_MODES:
+            raise ValueError(
+                f"alpha_mode must be one of {', '.join(ALPHA_MODES)}; got {self.alpha_mode!r}"
+            )
+        if not _is_finite_number(self.alpha_time_constant_s) or self.alpha_time_constant_s <= 0.0:
+            raise ValueError(
+                "alpha_time_constant_s must be a finite number > 0, "
+                f"got {self.alpha_time_constant_s!r}"
+            )
+        if not isinstance(self.saturation_gain, bool):
+            raise ValueError(f"saturation_gain must be a boolean, got {self.saturation_gain!r}")
+        if self.saturation_gain and self.law != "closed_loop":
+            raise ValueError(
+                "saturation_gain applies to law closed_loop only (closed_loop_aw's fill hands "
+                f"the correction to the unsaturated turbines already); got law {self.law!r}"
+            )
 
     @property
     def k_i_per_s(self) -> float:
@@ -162,6 +198,7 @@ class FarmControllerOutput:
     integrator_mode: str  # "integrating" | "held" (all saturated) | "reset" (none) | "off"
     reference_w: float
     p_farm_w: float  # sum P_gen[k]
+    alpha: tuple[float, ...] = ()  # the shares used this tick (the fixed alpha unless adaptive)
 
 
 class FarmController:
@@ -182,6 +219,7 @@ class FarmController:
         self._lag_window_s = np.zeros(params.n_turbines)  # how long each has lagged so far
         self._lag_start_w = np.zeros(params.n_turbines)  # its power when that window began
         self._lag_direction = np.zeros(params.n_turbines)  # the side its demand was on
+        self._shares = np.asarray(params.alpha, dtype=float)  # alpha_mode "available": a_i
 
     @property
     def params(self) -> FarmControllerParams:
@@ -190,6 +228,19 @@ class FarmController:
     @property
     def alpha(self) -> tuple[float, ...]:
         return self._params.alpha  # type: ignore[return-value]
+
+    @property
+    def shares(self) -> tuple[float, ...]:
+        """The shares in force: the fixed alpha, or with ``alpha_mode="available"`` the
+        lagged available-power shares of the last step."""
+        if self._params.alpha_mode == "fixed":
+            return self.alpha
+        return tuple(float(a) for a in self._shares)
+
+    def reset_shares(self, shares: Sequence[float]) -> None:
+        """``alpha_mode="available"``: the shares start again from ``shares`` (the alpha in
+        force when the live set changes, so the demands in force stay as they are)."""
+        self._shares = np.asarray(_validated_alpha(shares, self._params.n_turbines), dtype=float)
 
     @property
     def integrator_w(self) -> float:
@@ -280,6 +331,8 @@ class FarmController:
         n_saturated = sum(sat)
         alpha = p.alpha
         assert alpha is not None
+        if p.alpha_mode == "available":
+            alpha = self._advance_shares(available_w, float(dt_s))
 
         if p.law == "closed_loop":
             if freeze_integrator:
@@ -290,7 +343,10 @@ class FarmController:
             elif n_saturated == n:
                 mode = "held"  # anti-windup: no turbine could take more anyway
             else:
-                self._integrator_w += p.k_i_per_s * error_w * float(dt_s)
+                gain = p.k_i_per_s
+                if p.saturation_gain:  # the correction acts on N - n_sat turbines only
+                    gain *= n / (n - n_saturated)
+                self._integrator_w += gain * error_w * float(dt_s)
                 mode = "integrating"
             u = self._integrator_w
             correction = tuple(0.0 if s else u for s in sat)
@@ -302,6 +358,7 @@ class FarmController:
                 else np.asarray(_bool_vector(new_status, n, "new_status"))
             )
             raw, mode = self._step_anti_windup(
+                alpha,
                 r,
                 p_gen,
                 sat,
@@ -332,10 +389,22 @@ class FarmController:
             integrator_mode=mode,
             reference_w=r,
             p_farm_w=p_farm_w,
+            alpha=tuple(float(a) for a in alpha),
         )
+
+    def _advance_shares(self, available_w, dt_s: float) -> tuple[float, ...]:
+        """``alpha_mode="available"``: move the shares towards the available-power proportions
+        (module docstring) and return them."""
+        p = self._params
+        target = available_shares(p.alpha, available_w)
+        step = 1.0 - math.exp(-dt_s / p.alpha_time_constant_s)
+        shares = np.maximum(self._shares + step * (target - self._shares), 0.0)
+        self._shares = shares / float(np.sum(shares))
+        return tuple(float(a) for a in self._shares)
 
     def _step_anti_windup(
         self,
+        alpha_in_force: Sequence[float],
         r: float,
         p_gen: tuple[float, ...],
         sat: tuple[bool, ...],
@@ -352,7 +421,7 @@ class FarmController:
         n = p.n_turbines
         power = np.asarray(p_gen, dtype=float)
         saturated = np.asarray(sat, dtype=bool)
-        alpha = np.asarray(p.alpha, dtype=float)
+        alpha = np.asarray(alpha_in_force, dtype=float)
         rated = p.rated_power_w
         # What each turbine is expected to make next tick for a demand d: min(d, cap). A
         # saturated turbine makes its present power; another one up to its available power,
@@ -475,6 +544,39 @@ class FarmController:
         self._last_demand_w = demand
         self._last_power_w = power
         return demand.tolist(), mode
+
+
+def available_shares(fixed_alpha: Sequence[float], available_w) -> np.ndarray:
+    """The shares alpha tends to with ``alpha_mode="available"``: over the turbines with a
+    positive fixed share, those whose available power is unknown (None) keep their fixed share
+    and the others share the rest in proportion to their available power (in proportion to
+    their fixed shares if all of theirs is 0). Sums to 1 when ``fixed_alpha`` does."""
+    fixed = np.asarray(fixed_alpha, dtype=float)
+    n = fixed.size
+    if available_w is None:
+        return fixed.copy()
+    items = list(available_w)
+    if len(items) != n:
+        raise ValueError(f"available_w must have n_turbines = {n} entries, got {len(items)}")
+    known = np.zeros(n, dtype=bool)
+    avail = np.zeros(n)
+    for i, v in enumerate(items):
+        if v is None:
+            continue
+        if not (_is_finite_number(v) and v >= 0.0):
+            raise ValueError(f"available_w entries must be None or finite numbers >= 0, got {v!r}")
+        known[i] = True
+        avail[i] = float(v)
+    known &= fixed > 0.0
+    out = np.where(known, 0.0, fixed)
+    rest = float(np.sum(fixed)) - float(np.sum(out))
+    weights = np.where(known, avail, 0.0)
+    if float(np.sum(weights)) <= 0.0:
+        weights = np.where(known, fixed, 0.0)
+    total = float(np.sum(weights))
+    if total > 0.0:
+        out = out + rest * weights / total
+    return out
 
 
 def _fill_level(alpha: np.ndarray, contribution: np.ndarray, cap: np.ndarray) -> float:

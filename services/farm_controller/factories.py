@@ -20,6 +20,9 @@ def build_farm_controller(scenario: Scenario) -> FarmController:
             integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
             rated_power_w=dtu10mw.RATED_POWER_W,
             law=scenario.farm_controller.law,
+            alpha_mode=scenario.farm_controller.alpha_mode,
+            alpha_time_constant_s=scenario.farm_controller.alpha_time_constant_s,
+            saturation_gain=scenario.farm_controller.saturation_gain,
         )
     )
 

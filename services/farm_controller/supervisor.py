@@ -166,6 +166,8 @@ class FarmSupervisor:
         # set changes) or a peer's with the same ``step`` (it distributes by itself)
         self.farm = farm
         self.shares_alpha = isinstance(farm, FarmController)
+        # alpha_mode "available": the law's shares lag towards the available power by themselves
+        self.adaptive_shares = self.shares_alpha and farm.params.alpha_mode == "available"
         self.reference = np.asarray(scenario_reference_w, dtype=float)
         # the grid-code functions; the scenario's reference is their default setpoint
         self.tso = TsoLink(
@@ -378,6 +380,7 @@ class FarmSupervisor:
                 s.p_dem_w if s is not None and c else None for s, c in zip(statuses, controlled)
             ],
         )
+        alpha = getattr(out, "alpha", None) or alpha  # the shares the law used
         demands_w = tuple(
             out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i]) for i in range(n)
         )
@@ -503,15 +506,19 @@ class FarmSupervisor:
             if total > 0.0:
                 solved = (tuple(x / total for x in shares), self.farm.integrator_w)
         if solved is None:
-            self.blend.start(
-                self.farm.alpha if before is not None else target,
-                target,
-                self.alpha_ramp_s if before is not None else 0.0,
-            )
+            start = self.farm.alpha if before is not None else target
+            ramp_s = self.alpha_ramp_s if before is not None else 0.0
         else:
             start, integrator_w = solved
             self.farm.reset(integrator_w)  # type: ignore[union-attr]
-            self.blend.start(start, target, self.alpha_ramp_s)
+            ramp_s = self.alpha_ramp_s
+        if self.adaptive_shares:
+            # the fixed alpha goes to its target at once; the shares start at the alpha in
+            # force and their own lag (core.py, alpha_time_constant_s) is the ramp
+            if solved is not None or before is None:
+                self.farm.reset_shares(start)
+            start, ramp_s = target, 0.0
+        self.blend.start(start, target, ramp_s)
         offline = [t for t, c in zip(self.ids, controlled) if not c]
         # the first live set of a run is news only when it is not the whole farm
         level = logging.WARNING if before is not None or offline else logging.INFO

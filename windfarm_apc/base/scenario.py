@@ -64,6 +64,22 @@ class FarmControllerSettings(_Strict):
     alpha: tuple[Annotated[float, Field(ge=0.0)], ...] | None = None
     # None means the study's K_I = 1 / (N dt).
     integrator_gain_per_s: Annotated[float, Field(gt=0.0)] | None = None
+    # The shares: fixed (alpha, the study's) or following each turbine's available power
+    # (alpha then only for a turbine with no estimate), lagged by alpha_time_constant_s
+    # (docs/farm-control.md, "Shares that follow the available power").
+    alpha_mode: Literal["fixed", "available"] = "fixed"
+    alpha_time_constant_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 10.0
+    # closed_loop only: the integrator gain K_I N / (N - n_sat) (the study leaves it out)
+    saturation_gain: bool = False
+
+    @model_validator(mode="after")
+    def _gain_for_its_law(self) -> FarmControllerSettings:
+        if self.saturation_gain and self.law != "closed_loop":
+            raise ValueError(
+                "farm_controller.saturation_gain: applies to law closed_loop only, "
+                f"the law is {self.law}"
+            )
+        return self
 
 
 class ConstantReference(_Strict):
