@@ -529,10 +529,23 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--quick", action="store_true", help="a short smoke run: shortened scenarios (tests use it)"
     )
+    parser.add_argument(
+        "--shares",
+        action="store_true",
+        help="instead: fixed alpha beside shares that follow the available power "
+        "(bench_control_shares.py; DIR/shares.json, DIR/shares.md)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "shares", False):
+        from windfarm_apc.tools.commands import bench_control_shares
+
+        command = "windfarm-apc bench control " + " ".join(
+            shlex.quote(a) for a in _args_to_argv(args)
+        )
+        return bench_control_shares.run(args, command, run_metrics)
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
     keys = [x.strip() for x in args.scenarios.split(",") if x.strip()]
     for law in laws:
@@ -673,4 +686,6 @@ def _args_to_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--scenarios", args.scenarios]
     if args.quick:
         argv.append("--quick")
+    if getattr(args, "shares", False):
+        argv.append("--shares")
     return argv
