@@ -2,11 +2,14 @@
 # 5 D, 9 m/s, TI 5 %, with the alpha of the study's best closed loop (Table 3, case 3: favouring
 # the downstream turbine) under the farm law without windup (closed_loop_aw), tracking a constant
 # 9 MW, a little below what the waked farm can make in greedy operation (9.83 MW in the study),
-# so it is not power-limited.
+# so it is not power-limited. The shares follow each turbine's available power (alpha_mode:
+# available; alpha is then the share of a turbine with no estimate): with the fixed case-3 alpha
+# T3 is asked for 4.5 MW where it makes about 2.6 and two turbines sit saturated
+# (benchmarks/results/control-shares/shares.md).
 # In real time the services run until stopped: the duration here is the period of the
 # (periodic) turbulence series and of the reference; in lockstep it is the run's length.
 name: study-realtime
-description: "Study farm, closed_loop_aw (the operator law) with case 3 alpha, constant 9 MW; the default of `windfarm-apc up`"
+description: "Study farm, closed_loop_aw (the operator law), shares following the available power (case 3 alpha as fallback), constant 9 MW; the default of `windfarm-apc up`"
 farm_id: farm1
 turbines:
   - {id: T1, x_m: 0.0, y_m: 0.0}
@@ -26,6 +29,8 @@ turbine_controller:
 farm_controller:
   law: closed_loop_aw
   alpha: [0.166666666667, 0.333333333333, 0.5]
+  alpha_mode: available
+  alpha_time_constant_s: 10.0
 reference:
   kind: constant
   power_mw: 9.0
