@@ -391,14 +391,12 @@ def _reading(farm_id: str, tick: int) -> SensorReading:
         tick=tick,
         time_s=tick * 0.1,
         turbine_id="T2",
-        rotor_wind_speed_m_s=6.6,
         rotor_speed_rad_s=0.65,
         generator_speed_rad_s=32.5,
         pitch_deg=0.5,
         generator_torque_n_m=6.3e4,
         generator_power_w=2.0e6,
         thrust_n=5.0e5,
-        available_power_w=2.1e6,
         online=True,
     )
 

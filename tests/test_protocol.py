@@ -187,32 +187,26 @@ non_negative = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
 
 @settings(max_examples=300, deadline=None)
 @given(
-    wind=non_negative,
     rotor=finite,
     pitch=finite,
     torque=finite,
     power=finite,
-    available=non_negative,
     tick=st.integers(min_value=0, max_value=2**53),
     time_s=non_negative,
 )
-def test_floats_round_trip_bit_for_bit(
-    wind, rotor, pitch, torque, power, available, tick, time_s
-) -> None:
+def test_floats_round_trip_bit_for_bit(rotor, pitch, torque, power, tick, time_s) -> None:
     reading = SensorReading(
         farm_id=FARM,
         tick=tick,
         time_s=time_s,
         sent_wall_time_s=1.7e9 + time_s % 1.0,
         turbine_id="T1",
-        rotor_wind_speed_m_s=wind,
         rotor_speed_rad_s=rotor,
         generator_speed_rad_s=-rotor,
         pitch_deg=pitch,
         generator_torque_n_m=torque,
         generator_power_w=power,
         thrust_n=power / 3.0,
-        available_power_w=available,
         online=bool(tick % 2),
     )
     back = protocol.decode(SensorReading, protocol.encode(reading))

@@ -163,14 +163,12 @@ def _reading(farm_id: str, tick: int, turbine_id: str = "T2") -> SensorReading:
         tick=tick,
         time_s=tick * 0.1,
         turbine_id=turbine_id,
-        rotor_wind_speed_m_s=6.0,
         rotor_speed_rad_s=0.6,
         generator_speed_rad_s=30.0,
         pitch_deg=0.8,
         generator_torque_n_m=6.9e4,
         generator_power_w=2.07e6,
         thrust_n=4.5e5,
-        available_power_w=1.5e6,
         online=True,
     )
 

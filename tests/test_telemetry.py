@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+import zenoh
 from pydantic import ValidationError
 
 from tests.support.messages import example_messages
@@ -130,9 +131,17 @@ def test_wind_field_refuses_bad_payloads() -> None:
 # ---------------------------------------------------------------------------- messages of a run
 
 
-def status_messages(tick: int, time_s: float, controller_rows: list[dict], farm_id: str) -> list:
+def status_messages(
+    tick: int,
+    time_s: float,
+    controller_rows: list[dict],
+    farm_id: str,
+    own_rows: list[dict] | None = None,
+) -> list:
     """The TurbineStatuses of ``tick``: the agents send them before their step, so they carry
-    each controller as the tick before left it (``controller_rows``: that tick's trace rows)."""
+    each controller as the tick before left it (``controller_rows``: that tick's trace rows),
+    and their estimates of this tick (``own_rows``: its rows; None: none)."""
+    own = {r["turbine_id"]: r for r in own_rows or ()}
     return [
         TurbineStatus(
             farm_id=farm_id,
@@ -146,6 +155,8 @@ def status_messages(tick: int, time_s: float, controller_rows: list[dict], farm_
             pitch_deg=r["pitch_deg"],
             rotor_speed_rad_s=r["rotor_speed_rad_s"],
             rotor_speed_reference_rad_s=r["rotor_speed_rad_s"],
+            available_power_w=own.get(r["turbine_id"], {}).get("available_power_est_w"),
+            rotor_wind_speed_m_s=own.get(r["turbine_id"], {}).get("rotor_wind_speed_est_m_s"),
         )
         for r in controller_rows
         if r["turbine_id"] != trace.FARM_ROW_ID
@@ -173,14 +184,12 @@ def messages_of_tick(
             SensorReading(
                 **common,
                 turbine_id=r["turbine_id"],
-                rotor_wind_speed_m_s=r["rotor_wind_speed_m_s"],
                 rotor_speed_rad_s=r["rotor_speed_rad_s"],
                 generator_speed_rad_s=r["rotor_speed_rad_s"] * dtu10mw.GEARBOX_RATIO,
                 pitch_deg=r["pitch_deg"],
                 generator_torque_n_m=r["generator_torque_n_m"],
                 generator_power_w=r["p_gen_w"],
                 thrust_n=r["thrust_n"],
-                available_power_w=r["available_power_w"],
                 online=True,
             )
         )
@@ -190,10 +199,13 @@ def messages_of_tick(
             turbine_ids=tuple(r["turbine_id"] for r in turbines),
             rotor_wind_speed_m_s=tuple(r["rotor_wind_speed_m_s"] for r in turbines),
             available_power_w=tuple(r["available_power_w"] for r in turbines),
+            greedy_farm_power_w=farm_row["greedy_farm_power_w"],
         )
     )
     messages.extend(
-        status_messages(common["tick"], common["time_s"], before_rows or table_rows, farm_id)
+        status_messages(
+            common["tick"], common["time_s"], before_rows or table_rows, farm_id, table_rows
+        )
     )
     messages.append(
         FarmState(
@@ -201,7 +213,7 @@ def messages_of_tick(
             reference_w=farm_row["reference_w"],
             reference_source="scenario",
             total_power_w=farm_row["p_gen_w"],
-            available_power_w=farm_row["available_power_w"],
+            available_power_w=farm_row["available_power_est_w"],
             error_w=farm_row["error_w"],
             integrator_w=farm_row["integrator_w"],
             n_saturated=farm_row["n_saturated"],
@@ -397,7 +409,9 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
 
     ticks = messages_by_tick(table, farm_id)
     ids = scenario.turbine_ids
-    with Bus(client_config(), farm_id) as bus:
+    # the whole run in a burst: BLOCK, so that the plant's DROP messages (its truth, the farm
+    # state) are not dropped by a busy machine's full queue; the recording is what is tested
+    with Bus(client_config(), farm_id, congestion_control=zenoh.CongestionControl.BLOCK) as bus:
         for turbine_id in ids:
             _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import reference_series_w
+from windfarm_apc.base.farm_available_power import FarmAvailablePowerEstimator
 from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
@@ -49,4 +50,17 @@ def build_farm_supervisor(
         alpha_ramp_s=alpha_ramp_s,
         fallback=fallback,
         release_gradient_w_per_s=release_gradient_w_per_s,
+        farm_available=farm_available_estimator(scenario),
+    )
+
+
+def farm_available_estimator(scenario: Scenario) -> FarmAvailablePowerEstimator:
+    """The farm's greedy-power estimator on the site's layout, its wind direction and ambient
+    turbulence (what a farm controller knows from its met mast) and the scenario's wake model."""
+    return FarmAvailablePowerEstimator(
+        [t.x_m for t in scenario.turbines],
+        [t.y_m for t in scenario.turbines],
+        wind_direction_deg=scenario.inflow.wind_direction_deg,
+        turbulence_intensity=scenario.inflow.turbulence_intensity,
+        wake=scenario.plant.wake_preset,
     )

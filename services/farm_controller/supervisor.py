@@ -51,6 +51,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.farm_available_power import (
+    FarmAvailablePowerEstimator,
+    operating_point_thrust_coefficient,
+)
 from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.protocol import (
     MAX_TICKS_AHEAD,
@@ -122,6 +126,9 @@ def turbine_limits_w(
     )
 
 
+# The farm's available power in its wakes is solved again this often (farm_available_power).
+FARM_AVAILABLE_PERIOD_S = 1.0
+
 # A tick stepped after a gap integrates over at most this many ticks: a stall of the farm
 # controller is no reason for a larger integrator step than the loop was designed for.
 MAX_SPAN_TICKS = 2
@@ -152,6 +159,7 @@ class FarmSupervisor:
         alpha_ramp_s: float = 10.0,
         fallback: FallbackSettings | None = None,
         release_gradient_w_per_s: float | None = None,
+        farm_available: FarmAvailablePowerEstimator | None = None,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
@@ -193,6 +201,10 @@ class FarmSupervisor:
         self.clock_tick: int | None = None  # the plant's latest clock tick
         self._clock_candidate: int | None = None  # a tick far ahead, waiting for a second
         self.grid_origin_s = 0.0  # grid time of tick 0 (UTC in real time; see the module)
+        # the farm's greedy power in its wakes (None: the sum of the turbines' estimates)
+        self.farm_available = farm_available
+        self.farm_available_every_ticks = max(round(FARM_AVAILABLE_PERIOD_S / self.dt_s), 1)
+        self._farm_available: tuple[int, float | None] = (-(10**9), None)  # (tick, W)
 
     # -- inputs
 
@@ -207,6 +219,39 @@ class FarmSupervisor:
         if not (math.isfinite(now_utc_s) and now_utc_s >= 0.0):
             raise ValueError(f"now_utc_s must be a finite number >= 0, got {now_utc_s!r}")
         self.grid_origin_s = max(float(now_utc_s) - tick * self.dt_s, 0.0)
+
+    def _available_power_w(
+        self, tick: int, statuses: list[TurbineStatus | None], available: list[float | None]
+    ) -> float | None:
+        """The farm's available power: what it would make if every turbine ran greedy now.
+        With the wake estimator, its steady solve on each turbine's estimated wind and present
+        thrust (the agents' statuses; a turbine without a fresh one, its last), once every
+        ``FARM_AVAILABLE_PERIOD_S`` (the wakes change over minutes); without it, or without an
+        estimate of every turbine, the sum of the turbines' own estimates (None if one is
+        missing)."""
+        if self.farm_available is not None:
+            if tick - self._farm_available[0] < self.farm_available_every_ticks and (
+                tick >= self._farm_available[0]
+            ):
+                if self._farm_available[1] is not None:
+                    return self._farm_available[1]
+            else:
+                known = [s or self.latest_status.get(t) for s, t in zip(statuses, self.ids)]
+                value = None
+                if all(k is not None and k.rotor_wind_speed_m_s is not None for k in known):
+                    winds = [k.rotor_wind_speed_m_s for k in known]
+                    ct = operating_point_thrust_coefficient(
+                        [max(k.rotor_speed_rad_s, 0.0) for k in known],
+                        [k.pitch_deg for k in known],
+                        winds,
+                    )
+                    # a pitched-out rotor's tabulated Ct is negative: it casts no wake
+                    ct = np.maximum(ct, 0.0)
+                    value = float(self.farm_available.estimate(winds, ct).power_w)
+                self._farm_available = (tick, value)
+                if value is not None:
+                    return value
+        return math.fsum(available) if all(a is not None for a in available) else None
 
     def scenario_reference_w(self, tick: int) -> float:
         """The scenario's reference at ``tick``; beyond its duration the series repeats."""
@@ -338,10 +383,11 @@ class FarmSupervisor:
             controlled.append(False)
             saturated.append(True)  # out of the loop: no correction
             reading = self._reading_near(turbine_id, tick)
-            if reading is not None:
+            if reading is not None:  # measured by the plant; its agent's last estimate, if any
                 p_w.append(reading.generator_power_w)
                 known.append(True)
-                available.append(reading.available_power_w)
+                last = self.latest_status.get(turbine_id)
+                available.append(last.available_power_w if last is not None else None)
             elif status is not None:  # token just lost, status still fresh
                 p_w.append(status.p_gen_w)
                 known.append(True)
@@ -354,7 +400,7 @@ class FarmSupervisor:
         complete = all(known)
         if not complete:
             self.counters.frozen_ticks += 1
-        available_w = math.fsum(available) if all(a is not None for a in available) else None
+        available_w = self._available_power_w(tick, statuses, available)
         decision = self.tso.step(
             self.grid_time_s(tick),
             dt_s,

@@ -46,14 +46,12 @@ def sensor_reading(
         tick=tick,
         time_s=time_s,
         turbine_id=turbine_id,
-        rotor_wind_speed_m_s=float(sensors.rotor_wind_speed_m_s[i]),
         rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
         generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
         pitch_deg=float(sensors.pitch_deg[i]),
         generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
         generator_power_w=float(sensors.generator_power_w[i]),
         thrust_n=float(sensors.thrust_n[i]),
-        available_power_w=float(sensors.available_power_w[i]),
         online=online,
     )
     if validate:
@@ -62,10 +60,11 @@ def sensor_reading(
 
 
 def plant_truth(
-    farm_id: str, tick: int, time_s: float, turbine_ids: Sequence[str], sensors: FarmSensors
+    farm_id: str, tick: int, time_s: float, turbine_ids: Sequence[str], plant: FarmPlant
 ) -> PlantTruth:
     """The plant's ground truth of tick k (every turbine's rotor-effective wind and available
-    power), for the records: what no turbine measures."""
+    power, the farm's greedy power), for the records: what no turbine measures."""
+    sensors = plant.sensors()
     return PlantTruth(
         farm_id=farm_id,
         tick=tick,
@@ -73,4 +72,5 @@ def plant_truth(
         turbine_ids=tuple(turbine_ids),
         rotor_wind_speed_m_s=tuple(float(v) for v in sensors.rotor_wind_speed_m_s),
         available_power_w=tuple(float(v) for v in sensors.available_power_w),
+        greedy_farm_power_w=float(plant.greedy_steady_state().total_power_w),
     )

@@ -171,7 +171,7 @@ class PlantNode:
             sent = self.bus.publish(reading)
             self.sent_s[i] = sent.sent_wall_time_s
         self.bus.publish(
-            plant_truth(self.farm_id, self.tick, self.tick * self.dt_s, self.ids, self.sensors)
+            plant_truth(self.farm_id, self.tick, self.tick * self.dt_s, self.ids, self.plant)
         )
         self.bus.publish(
             ClockTick(

@@ -311,6 +311,7 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
     for turbine_id in tick.turbine_ids():
         sensor = tick.sensors.get(turbine_id)
         status = tick.after.get(turbine_id)
+        own = tick.statuses.get(turbine_id)  # its status of tick k: the agent's estimates
         wind_m_s, available_w = truth.get(turbine_id, (None, None))
         rows.append(
             trace.turbine_row(
@@ -327,6 +328,8 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
                 generator_torque_n_m=sensor.generator_torque_n_m if sensor else None,
                 thrust_n=sensor.thrust_n if sensor else None,
                 available_power_w=available_w,
+                rotor_wind_speed_est_m_s=own.rotor_wind_speed_m_s if own else None,
+                available_power_est_w=own.available_power_w if own else None,
             )
         )
     farm = tick.farm
@@ -346,6 +349,10 @@ def tick_rows(tick: AssembledTick) -> list[tuple]:
                 error_w=farm.error_w,
                 integrator_w=farm.integrator_w,
                 n_saturated=farm.n_saturated,
+                available_power_est_w=farm.available_power_w,
+                greedy_farm_power_w=tick.truth.greedy_farm_power_w
+                if tick.truth is not None
+                else None,
             )
         )
     return rows

@@ -53,6 +53,7 @@ from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import (
+    TurbineEstimation,
     build_turbine_controller,
     initial_demands_w,
     joining_turbine_controller,
@@ -136,9 +137,12 @@ class TurbineAgent:
         self.controller = None
         self._last_step = None  # (ControllerStatus, demand source) of the last step
         self._before_step = None  # (reading, controller snapshot) of this tick's first step
-        # Once now: the first build loads and caches the controller's tables (~12 ms), which
-        # the first tick of a real-time run has no time for.
+        # the turbine's own estimate of its wind and available power (no plant's truth)
+        self.estimation = TurbineEstimation(self.dt_s)
+        # Once now: the first build loads and caches the controller's and the estimator's
+        # tables (~12 ms), which the first tick of a real-time run has no time for.
         build_turbine_controller(scenario, 1.0, 0.0)
+        TurbineEstimation(self.dt_s).update(0, 300.0, 0.0, 1e5)
 
     def initial_demand_w(self) -> float:
         reference = reference_series_w(self.scenario)
@@ -148,6 +152,7 @@ class TurbineAgent:
         self.controller = None
         self._last_step = None
         self._before_step = None
+        self.estimation.reset()
 
     def _ensure_controller(self, reading: SensorReading) -> PowerTrackingController:
         if self.controller is None and reading.tick > 0:
@@ -185,15 +190,20 @@ class TurbineAgent:
         p_dem_w, mode, speed_reference_rad_s = status_demand_and_mode(
             controller, last, p_dem_in_force_w
         )
+        wind_m_s, available_w = self.estimation.update(
+            reading.tick,
+            reading.generator_speed_rad_s,
+            reading.pitch_deg,
+            reading.generator_torque_n_m,
+        )
         return TurbineStatus(
             **self._common(reading),
             p_gen_w=reading.generator_power_w,
             saturated=bool(controller.saturated),
             mode=mode,
             p_dem_w=p_dem_w,
-            # the plant's available-power signal (from the rotor-effective wind speed), standing
-            # in for a turbine's own estimate: the farm's delta constraint needs it
-            available_power_w=reading.available_power_w,
+            available_power_w=available_w,
+            rotor_wind_speed_m_s=wind_m_s,
             pitch_deg=reading.pitch_deg,
             rotor_speed_rad_s=reading.rotor_speed_rad_s,
             rotor_speed_reference_rad_s=speed_reference_rad_s,

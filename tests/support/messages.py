@@ -14,14 +14,12 @@ def example_messages(
         protocol.SensorReading(
             **common,
             turbine_id=turbine_id,
-            rotor_wind_speed_m_s=9.123456789,
             rotor_speed_rad_s=0.8901,
             generator_speed_rad_s=0.8901,
             pitch_deg=-0.25,
             generator_torque_n_m=8.1e6,
             generator_power_w=6.5e6 + 0.1,
             thrust_n=1.2e6,
-            available_power_w=7.7e6,
             online=True,
         ),
         protocol.ActuatorCommand(

@@ -1,5 +1,6 @@
 """Where a scenario becomes the turbine's cores: the turbine controller (the agent's, and the
-plant's local controller of a lost agent), the demands of tick 0 and the reference series.
+plant's local controller of a lost agent), the agent's wind estimator, the demands of tick 0
+and the reference series.
 
 The services and the in-process simulator call these same factories, so a lockstep run through
 Zenoh runs exactly the arithmetic of ``windfarm_apc.tools.simulator.run_in_process``. The plant's
@@ -18,6 +19,7 @@ from windfarm_apc.base.turbine_controller import (
     ControllerStatus,
     PowerTrackingController,
 )
+from windfarm_apc.base.wind_estimator import WindSpeedEstimator
 
 
 def turbine_controller_params(scenario: Scenario) -> ControllerParams:
@@ -51,6 +53,49 @@ def joining_turbine_controller(
         initial_pitch_deg=float(pitch_deg),
         initial_generator_torque_n_m=max(float(generator_torque_n_m), 0.0),
     )
+
+
+class TurbineEstimation:
+    """What a turbine agent knows of its wind: the rotor-effective wind speed and available
+    power estimated from its own readings (``wind_estimator.WindSpeedEstimator``), stepped once
+    per reading tick with ``dt`` from the ticks (so every clock, and the simulator, steps it
+    alike). Built on the first reading (the estimator's steady start); a tick that goes back
+    (the plant restarted) or ``reset`` (the agent rejoins) starts it again."""
+
+    def __init__(self, dt_s: float) -> None:
+        self.dt_s = float(dt_s)
+        self.estimator: WindSpeedEstimator | None = None
+        self.tick = -1  # the reading tick of the latest estimate
+        self.latest: tuple[float, float] = (0.0, 0.0)
+
+    def reset(self) -> None:
+        self.estimator, self.tick = None, -1
+
+    def update(
+        self, tick: int, generator_speed_rad_s: float, pitch_deg: float, generator_torque_n_m: float
+    ) -> tuple[float, float]:
+        """(rotor-effective wind speed [m/s], available power [W]) after the reading of
+        ``tick``; the same reading again gives the same estimate (no second step)."""
+        if self.estimator is not None and tick == self.tick:
+            return self.latest
+        if self.estimator is None or tick < self.tick:
+            estimator = self.estimator = WindSpeedEstimator(
+                initial_generator_speed_rad_s=generator_speed_rad_s,
+                initial_pitch_deg=pitch_deg,
+                initial_generator_torque_n_m=generator_torque_n_m,
+            )
+            wind_m_s = estimator.rotor_wind_speed_m_s
+            self.latest = (wind_m_s, estimator.available_power(wind_m_s))
+        else:
+            estimate = self.estimator.step(
+                generator_speed_rad_s,
+                pitch_deg,
+                generator_torque_n_m,
+                (tick - self.tick) * self.dt_s,
+            )
+            self.latest = (estimate.rotor_wind_speed_m_s, estimate.available_power_w)
+        self.tick = tick
+        return self.latest
 
 
 def status_demand_and_mode(

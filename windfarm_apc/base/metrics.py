@@ -61,6 +61,7 @@ def summarise(table: pa.Table, scenario=None, warmup_s: float | None = None) -> 
             np.mean(trace.farm_series(table, "available_power_w")[keep]) / 1e6
         ),
         "turbines": turbines,
+        "estimation": estimation_errors(table, warmup_s),
     }
     if scenario is not None:
         summary = {
@@ -78,3 +79,49 @@ def summarise(table: pa.Table, scenario=None, warmup_s: float | None = None) -> 
         if pjm is not None:
             summary["pjm"] = pjm
     return summary
+
+
+def _error_stats(estimate: np.ndarray, truth: np.ndarray) -> dict | None:
+    """RMS and mean (bias) of ``estimate - truth`` over the samples that have both."""
+    both = np.isfinite(estimate) & np.isfinite(truth)
+    if not both.any():
+        return None
+    error = estimate[both] - truth[both]
+    return {
+        "rms": float(np.sqrt(np.mean(error**2))),
+        "bias": float(np.mean(error)),
+        "samples": int(both.sum()),
+    }
+
+
+def estimation_errors(table: pa.Table, warmup_s: float = 0.0) -> dict:
+    """How far the controllers' estimates are from the plant's truth after the warm-up: each
+    turbine's rotor-effective wind speed [m/s] and available power (as a fraction of the true
+    available power: RMS and bias of ``(estimate - truth) / truth``), and the farm's greedy
+    power (the farm controller's estimate against the steady greedy solve of the plant, as a
+    fraction of the latter). None where the trace has no estimate."""
+    turbines = {}
+    for turbine_id in trace.turbine_ids(table):
+        keep = trace.turbine_series(table, turbine_id, "time_s") >= warmup_s
+
+        def column(name: str, turbine_id: str = turbine_id, keep: np.ndarray = keep):
+            return trace.turbine_series(table, turbine_id, name).astype(float)[keep]
+
+        true_w = column("available_power_w")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            relative = np.where(true_w > 0.0, column("available_power_est_w") / true_w, np.nan)
+        turbines[turbine_id] = {
+            "rotor_wind_speed_m_s": _error_stats(
+                column("rotor_wind_speed_est_m_s"), column("rotor_wind_speed_m_s")
+            ),
+            "available_power_fraction": _error_stats(relative, np.ones_like(relative)),
+        }
+    keep = trace.farm_series(table, "time_s") >= warmup_s
+    greedy_w = trace.farm_series(table, "greedy_farm_power_w").astype(float)[keep]
+    estimate_w = trace.farm_series(table, "available_power_est_w").astype(float)[keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        farm = np.where(greedy_w > 0.0, estimate_w / greedy_w, np.nan)
+    return {
+        "turbines": turbines,
+        "farm_greedy_power_fraction": _error_stats(farm, np.ones_like(farm)),
+    }

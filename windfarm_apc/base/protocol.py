@@ -198,19 +198,18 @@ class Message(_Strict):
 
 
 class SensorReading(Message):
-    """What the plant measures on one turbine at tick k (plant -> agent)."""
+    """What a turbine measures at tick k (plant -> agent): no wind speed at the rotor and no
+    available power (the agent estimates both; the plant's truth is ``PlantTruth``)."""
 
     KEY_LAYOUT: ClassVar[str] = "plant/turbine/{turbine_id}/sensors"
 
     turbine_id: Id
-    rotor_wind_speed_m_s: NonNegativeFloat
     rotor_speed_rad_s: float
     generator_speed_rad_s: float
     pitch_deg: float
     generator_torque_n_m: float
     generator_power_w: float
     thrust_n: float
-    available_power_w: NonNegativeFloat
     online: bool
 
 
@@ -234,7 +233,10 @@ class TurbineStatus(Message):
     saturated: bool
     mode: ShortText
     p_dem_w: NonNegativeFloat  # the demand the turbine controller used this tick
-    available_power_w: NonNegativeFloat | None = None  # the agent's estimate, if it has one
+    # the agent's estimates from its readings (wind_estimator): the rotor-effective wind speed
+    # and the power the turbine would make greedy at it (None: no estimate)
+    available_power_w: NonNegativeFloat | None = None
+    rotor_wind_speed_m_s: NonNegativeFloat | None = None
     pitch_deg: float
     rotor_speed_rad_s: float
     rotor_speed_reference_rad_s: float
@@ -345,7 +347,8 @@ class ClockTick(Message):
 class PlantTruth(Message):
     """What the plant knows and no turbine measures, for the records and scoring only (plant ->
     recorder, telemetry): each turbine's rotor-effective wind speed and available power (its
-    greedy steady power at that wind), tick k, in ``turbine_ids`` order. No controller reads
+    greedy steady power at that wind), tick k, in ``turbine_ids`` order, and the farm's greedy
+    power. No controller reads
     it: the agents estimate both from what a turbine measures."""
 
     KEY_LAYOUT: ClassVar[str] = "plant/truth"
@@ -354,6 +357,9 @@ class PlantTruth(Message):
     turbine_ids: tuple[Id, ...]
     rotor_wind_speed_m_s: tuple[NonNegativeFloat, ...]
     available_power_w: tuple[NonNegativeFloat, ...]
+    # the farm's greedy power in its waked inflow (a steady solve, every turbine greedy: what it
+    # could make at once), to score the farm controller's estimate; None: not computed
+    greedy_farm_power_w: NonNegativeFloat | None = None
 
     @model_validator(mode="after")
     def _one_value_per_turbine(self) -> PlantTruth:

@@ -37,6 +37,15 @@ TRACE_SCHEMA = pa.schema(
         ("error_w", pa.float64()),
         ("integrator_w", pa.float64()),
         ("n_saturated", pa.int64()),
+        # what the controllers estimate, beside the truth above (rotor_wind_speed_m_s,
+        # available_power_w: the plant's): on turbine rows the agent's estimates, on farm rows
+        # the farm controller's estimate of the farm's greedy power
+        ("rotor_wind_speed_est_m_s", pa.float64()),
+        ("available_power_est_w", pa.float64()),
+        # farm rows: the true greedy farm power (a steady solve of the plant's inflow with every
+        # turbine greedy: what the farm could make at once; available_power_w is the sum of each
+        # turbine's greedy power at its present, waked, inflow)
+        ("greedy_farm_power_w", pa.float64()),
     ]
 )
 COLUMNS = TRACE_SCHEMA.names
@@ -57,6 +66,8 @@ def turbine_row(
     generator_torque_n_m: float,
     thrust_n: float,
     available_power_w: float,
+    rotor_wind_speed_est_m_s: float | None = None,
+    available_power_est_w: float | None = None,
 ) -> tuple:
     return (
         tick,
@@ -76,6 +87,9 @@ def turbine_row(
         None,
         None,
         None,
+        rotor_wind_speed_est_m_s,
+        available_power_est_w,
+        None,
     )
 
 
@@ -91,6 +105,8 @@ def farm_row(
     error_w: float,
     integrator_w: float,
     n_saturated: int,
+    available_power_est_w: float | None = None,
+    greedy_farm_power_w: float | None = None,
 ) -> tuple:
     return (
         tick,
@@ -110,6 +126,9 @@ def farm_row(
         error_w,
         integrator_w,
         n_saturated,
+        None,
+        available_power_est_w,
+        greedy_farm_power_w,
     )
 
 

@@ -170,10 +170,10 @@ def run_networked(
     sensors: dict[tuple[int, str], Any] = {}
     statuses: dict[tuple[int, str], Any] = {}
     states: dict[int, Any] = {}
-    truths: dict[int, dict[str, tuple[float, float]]] = {}
+    truths: dict[int, Any] = {}
     for message in messages:
         if isinstance(message, PlantTruth):
-            truths.setdefault(message.tick, message.by_turbine())
+            truths.setdefault(message.tick, message)
         elif isinstance(message, SensorReading):
             sensors.setdefault((message.tick, message.turbine_id), message)
         elif isinstance(message, TurbineStatus):
@@ -202,7 +202,8 @@ def run_networked(
     for tick in range(n_ticks):
         time_s = tick * dt_s
         tick_sensors = [sensors[(tick, t)] for t in ids]
-        truth = truths[tick]
+        truth = truths[tick].by_turbine()
+        greedy_farm_power_w = truths[tick].greedy_farm_power_w
         state = states[tick]
         applied_w = []  # the demand each controller used (the farm's, for a lost agent)
         for i, (turbine_id, reading) in enumerate(zip(ids, tick_sensors)):
@@ -212,6 +213,7 @@ def run_networked(
                 status = statuses[(tick + 1, turbine_id)]
                 p_dem_w, saturated, mode = status.p_dem_w, status.saturated, status.mode
             applied_w.append(p_dem_w)
+            own = statuses.get((tick, turbine_id))  # its status of tick k: its estimates
             rows.append(
                 trace.turbine_row(
                     tick,
@@ -227,6 +229,8 @@ def run_networked(
                     generator_torque_n_m=reading.generator_torque_n_m,
                     thrust_n=reading.thrust_n,
                     available_power_w=truth[turbine_id][1],
+                    rotor_wind_speed_est_m_s=own.rotor_wind_speed_m_s if own else None,
+                    available_power_est_w=own.available_power_w if own else None,
                 )
             )
         rows.append(
@@ -241,6 +245,8 @@ def run_networked(
                 error_w=state.error_w,
                 integrator_w=state.integrator_w,
                 n_saturated=state.n_saturated,
+                available_power_est_w=state.available_power_w,
+                greedy_farm_power_w=greedy_farm_power_w,
             )
         )
     table = rows.table()

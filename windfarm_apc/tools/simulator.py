@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from windfarm_apc.base import trace
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import (
+    TurbineEstimation,
     build_turbine_controller,
     initial_demands_w,
     joining_turbine_controller,
@@ -67,7 +68,10 @@ def turbine_trace_row(
     sensors: FarmSensors,
     i: int,
     status: ControllerStatus,
+    estimate: tuple[float, float] | None,
 ) -> tuple:
+    """``estimate``: the (wind, available power) its agent's status of tick k carried (None:
+    no status of tick k)."""
     return _turbine_row(
         tick,
         time_s,
@@ -77,14 +81,23 @@ def turbine_trace_row(
         float(status.p_dem_w),
         bool(status.saturated),
         status.mode,
+        estimate,
     )
 
 
 def offline_turbine_trace_row(
-    tick: int, time_s: float, turbine_id: str, sensors: FarmSensors, i: int, p_dem_w: float
+    tick: int,
+    time_s: float,
+    turbine_id: str,
+    sensors: FarmSensors,
+    i: int,
+    p_dem_w: float,
+    estimate: tuple[float, float] | None,
 ) -> tuple:
     """The row of a turbine without an agent: mode ``offline``, the demand the farm sent it."""
-    return _turbine_row(tick, time_s, turbine_id, sensors, i, float(p_dem_w), False, "offline")
+    return _turbine_row(
+        tick, time_s, turbine_id, sensors, i, float(p_dem_w), False, "offline", estimate
+    )
 
 
 def _turbine_row(
@@ -96,7 +109,9 @@ def _turbine_row(
     p_dem_w: float,
     saturated: bool,
     mode: str,
+    estimate: tuple[float, float] | None,
 ) -> tuple:
+    wind_est_m_s, available_est_w = estimate if estimate is not None else (None, None)
     return trace.turbine_row(
         tick,
         time_s,
@@ -111,6 +126,8 @@ def _turbine_row(
         generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
         thrust_n=float(sensors.thrust_n[i]),
         available_power_w=float(sensors.available_power_w[i]),
+        rotor_wind_speed_est_m_s=wind_est_m_s,
+        available_power_est_w=available_est_w,
     )
 
 
@@ -162,6 +179,9 @@ def run_in_process(
             controller_params=turbine_controller_params(scenario),
             start_s=0.0,
         )
+    # each agent's estimate of its wind and available power, from its readings
+    estimations = [TurbineEstimation(dt_s) for _ in ids]
+    greedy_farm_power_w = float(plant.greedy_steady_state().total_power_w)  # the truth
     # before a turbine's first step its status carries the demand in force (tick 0's share)
     last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
     in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
@@ -185,6 +205,18 @@ def run_in_process(
                 )
                 last_steps[i] = None
                 in_force_w[i] = float(sensors.generator_power_w[i])
+                estimations[i].reset()
+        # every agent estimates on every reading it gets (a lost one too: in lockstep its
+        # process runs on; back, it starts again)
+        estimates = [
+            estimations[i].update(
+                tick,
+                float(sensors.generator_speed_rad_s[i]),
+                float(sensors.pitch_deg[i]),
+                float(sensors.generator_torque_n_m[i]),
+            )
+            for i in range(scenario.n_turbines)
+        ]
         for command in events.commands(tick):
             farm.tso.handle(command)
         if lost_agents is not None:  # the plant's readings: the farm's measure of offline ones
@@ -204,7 +236,15 @@ def run_in_process(
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
         got = {
             ids[i]: turbine_status(
-                tick, time_s, ids[i], sensors, i, controllers[i], last_steps[i], in_force_w[i]
+                tick,
+                time_s,
+                ids[i],
+                sensors,
+                i,
+                controllers[i],
+                last_steps[i],
+                in_force_w[i],
+                estimates[i],
             )
             for i in range(scenario.n_turbines)
             if events.status_reaches_farm(ids[i], tick)
@@ -225,15 +265,23 @@ def run_in_process(
             lost_agents.step(time_s, dt_s, [t in live for t in ids], sensors, pitch_cmd, torque_cmd)
         applied_w = []  # the demand each turbine's controller used (the farm's, if offline)
         for i, turbine_id in enumerate(ids):
+            # the estimate the trace records: the one its status of tick k carried, if it sent one
+            recorded = estimates[i] if events.publishes_status(turbine_id, tick) else None
             if running[i]:
-                rows.append(turbine_trace_row(tick, time_s, turbine_id, sensors, i, last_steps[i]))
+                rows.append(
+                    turbine_trace_row(tick, time_s, turbine_id, sensors, i, last_steps[i], recorded)
+                )
                 applied_w.append(float(last_steps[i].p_dem_w))
             else:
                 applied_w.append(step.state.turbines[i].p_dem_w)
                 rows.append(
-                    offline_turbine_trace_row(tick, time_s, turbine_id, sensors, i, applied_w[-1])
+                    offline_turbine_trace_row(
+                        tick, time_s, turbine_id, sensors, i, applied_w[-1], recorded
+                    )
                 )
-        rows.append(farm_trace_row(tick, time_s, sensors, step.state, applied_w))
+        rows.append(
+            farm_trace_row(tick, time_s, sensors, step.state, applied_w, greedy_farm_power_w)
+        )
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
         sensors = plant.step(pitch_cmd, torque_cmd)
@@ -264,7 +312,10 @@ class InProcessStatus:
     saturated: bool
     mode: str
     p_dem_w: float
-    available_power_w: float
+    available_power_w: float  # the agent's estimates (TurbineEstimation)
+    rotor_wind_speed_m_s: float
+    pitch_deg: float
+    rotor_speed_rad_s: float
 
 
 def turbine_status(
@@ -276,10 +327,11 @@ def turbine_status(
     controller: PowerTrackingController,
     last_step: ControllerStatus | None,
     in_force_w: float,
+    estimate: tuple[float, float],
 ) -> InProcessStatus:
     """Turbine i's status of tick k, as its agent publishes it before the tick's step: the
-    measured power, the saturation latch, and the demand and mode of its last step (before any
-    step: the demand in force)."""
+    measured power, the saturation latch, the demand and mode of its last step (before any
+    step: the demand in force), and its ``estimate`` (wind, available power) of tick k."""
     p_dem_w, mode, _ = status_demand_and_mode(controller, last_step, in_force_w)
     return InProcessStatus(
         tick=tick,
@@ -289,15 +341,24 @@ def turbine_status(
         saturated=bool(controller.saturated),
         mode=mode,
         p_dem_w=p_dem_w,
-        available_power_w=float(sensors.available_power_w[i]),
+        available_power_w=estimate[1],
+        rotor_wind_speed_m_s=estimate[0],
+        pitch_deg=float(sensors.pitch_deg[i]),
+        rotor_speed_rad_s=float(sensors.rotor_speed_rad_s[i]),
     )
 
 
 def farm_trace_row(
-    tick: int, time_s: float, sensors: FarmSensors, state, p_dem_w: list[float]
+    tick: int,
+    time_s: float,
+    sensors: FarmSensors,
+    state,
+    p_dem_w: list[float],
+    greedy_farm_power_w: float | None,
 ) -> tuple:
     """The farm row of tick k: the reference and the totals the farm controller acted on
-    (``state``: the ``FarmState`` of tick k; ``p_dem_w``: the demands the turbines applied)."""
+    (``state``: the ``FarmState`` of tick k, its available power the farm controller's
+    estimate; ``p_dem_w``: the demands the turbines applied), the plant's truths beside."""
     return trace.farm_row(
         tick,
         time_s,
@@ -309,4 +370,6 @@ def farm_trace_row(
         error_w=state.error_w,
         integrator_w=state.integrator_w,
         n_saturated=state.n_saturated,
+        available_power_est_w=state.available_power_w,
+        greedy_farm_power_w=greedy_farm_power_w,
     )
