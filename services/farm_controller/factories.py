@@ -3,6 +3,8 @@ farm controller service and the in-process simulator alike."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import reference_series_w
 from windfarm_apc.base.farm_available_power import FarmAvailablePowerEstimator
@@ -37,9 +39,12 @@ def build_farm_supervisor(
     alpha_ramp_s: float = 10.0,
     fallback: FallbackSettings | None = None,
     release_gradient_w_per_s: float | None = None,
+    farm_available_w: Callable[[int], float | None] | None = None,
 ) -> FarmSupervisor:
     """The farm controller's core (the law ``farm``, by default the scenario's, inside the live
-    set, stale-status and grid-code handling) that the networked node runs too."""
+    set, stale-status and grid-code handling) that the networked node runs too.
+    ``farm_available_w``: the farm's available power given from outside (tick -> W) instead of
+    its estimate; the in-process simulator's oracle run only."""
     return FarmSupervisor(
         farm_id,
         scenario.turbine_ids,
@@ -51,6 +56,7 @@ def build_farm_supervisor(
         fallback=fallback,
         release_gradient_w_per_s=release_gradient_w_per_s,
         farm_available=farm_available_estimator(scenario),
+        farm_available_w=farm_available_w,
     )
 
 

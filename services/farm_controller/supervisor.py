@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,6 +160,7 @@ class FarmSupervisor:
         fallback: FallbackSettings | None = None,
         release_gradient_w_per_s: float | None = None,
         farm_available: FarmAvailablePowerEstimator | None = None,
+        farm_available_w: Callable[[int], float | None] | None = None,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
@@ -205,6 +206,9 @@ class FarmSupervisor:
         self.farm_available = farm_available
         self.farm_available_every_ticks = max(round(FARM_AVAILABLE_PERIOD_S / self.dt_s), 1)
         self._farm_available: tuple[int, float | None] = (-(10**9), None)  # (tick, W)
+        # the farm's available power given from outside, tick -> W (None: estimate it as
+        # above). Only the in-process simulator's oracle run passes one; no node does
+        self.farm_available_w = farm_available_w
 
     # -- inputs
 
@@ -228,7 +232,9 @@ class FarmSupervisor:
         thrust (the agents' statuses; a turbine without a fresh one, its last), once every
         ``FARM_AVAILABLE_PERIOD_S`` (the wakes change over minutes); without it, or without an
         estimate of every turbine, the sum of the turbines' own estimates (None if one is
-        missing)."""
+        missing). A ``farm_available_w`` given replaces all of this."""
+        if self.farm_available_w is not None:
+            return self.farm_available_w(tick)
         if self.farm_available is not None:
             if tick - self._farm_available[0] < self.farm_available_every_ticks and (
                 tick >= self._farm_available[0]

@@ -131,6 +131,10 @@ def _turbine_row(
     )
 
 
+# where the controllers' wind and available power come from (``run_in_process``)
+AVAILABLE_POWER_SOURCES = ("estimated", "oracle")
+
+
 @dataclass
 class SimulationResult:
     scenario: Scenario
@@ -139,7 +143,12 @@ class SimulationResult:
 
 
 def run_in_process(
-    scenario: Scenario, *, recorder=None, farm_controller=None, progress=None
+    scenario: Scenario,
+    *,
+    recorder=None,
+    farm_controller=None,
+    progress=None,
+    available_power: str = "estimated",
 ) -> SimulationResult:
     """Run the scenario in this process; returns the trace and its summary.
 
@@ -153,7 +162,20 @@ def run_in_process(
     ``progress(time_s, duration_s)`` (e.g. ``windfarm_apc.tools.progress.Progress.simulated``)
     is called after each tick with the simulated time done so far; the caller decides what to
     show and how often.
+
+    ``available_power``: ``"estimated"`` (the farm as it runs, networked too: each agent's
+    estimate, the farm controller's wake solve on them) or ``"oracle"``, a reference run for
+    what estimating costs (``bench estimation-cost``): each status carries the plant's true
+    rotor wind and available power, and the farm controller gets the plant's steady greedy
+    farm power. Only here: no networked service can run an oracle. The trace's estimate
+    columns record what the statuses carried (so the truth, in an oracle run).
     """
+    if available_power not in AVAILABLE_POWER_SOURCES:
+        raise ValueError(
+            f"available_power must be one of {', '.join(AVAILABLE_POWER_SOURCES)}, "
+            f"got {available_power!r}"
+        )
+    oracle = available_power == "oracle"
     dt_s = scenario.plant.dt_s
     ids = scenario.turbine_ids
     wall_start = time.perf_counter()
@@ -166,7 +188,13 @@ def run_in_process(
         )
         for i in range(scenario.n_turbines)
     ]
-    farm = build_farm_supervisor(scenario, scenario.farm_id, farm=farm_controller)
+    greedy_farm_power_w = float(plant.greedy_steady_state().total_power_w)  # the truth
+    farm = build_farm_supervisor(
+        scenario,
+        scenario.farm_id,
+        farm=farm_controller,
+        farm_available_w=(lambda tick: greedy_farm_power_w) if oracle else None,
+    )
     events = ScriptedEvents(scenario)
     # the plant's handling of lost agents, on farm time (scripted faults only)
     lost_agents = None
@@ -181,7 +209,6 @@ def run_in_process(
         )
     # each agent's estimate of its wind and available power, from its readings
     estimations = [TurbineEstimation(dt_s) for _ in ids]
-    greedy_farm_power_w = float(plant.greedy_steady_state().total_power_w)  # the truth
     # before a turbine's first step its status carries the demand in force (tick 0's share)
     last_steps: list[ControllerStatus | None] = [None] * scenario.n_turbines
     in_force_w = initial_demands_w(scenario, farm.scenario_reference_w(0))
@@ -207,16 +234,22 @@ def run_in_process(
                 in_force_w[i] = float(sensors.generator_power_w[i])
                 estimations[i].reset()
         # every agent estimates on every reading it gets (a lost one too: in lockstep its
-        # process runs on; back, it starts again)
-        estimates = [
-            estimations[i].update(
-                tick,
-                float(sensors.generator_speed_rad_s[i]),
-                float(sensors.pitch_deg[i]),
-                float(sensors.generator_torque_n_m[i]),
-            )
-            for i in range(scenario.n_turbines)
-        ]
+        # process runs on; back, it starts again); the oracle run knows instead
+        if oracle:
+            estimates = [
+                (float(sensors.rotor_wind_speed_m_s[i]), float(sensors.available_power_w[i]))
+                for i in range(scenario.n_turbines)
+            ]
+        else:
+            estimates = [
+                estimations[i].update(
+                    tick,
+                    float(sensors.generator_speed_rad_s[i]),
+                    float(sensors.pitch_deg[i]),
+                    float(sensors.generator_torque_n_m[i]),
+                )
+                for i in range(scenario.n_turbines)
+            ]
         for command in events.commands(tick):
             farm.tso.handle(command)
         if lost_agents is not None:  # the plant's readings: the farm's measure of offline ones
@@ -293,6 +326,7 @@ def run_in_process(
     summary = summarise(table, scenario)
     summary["run"] = {
         "mode": "in-process",
+        "available_power": available_power,
         "wall_time_s": wall_s,
         "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
     }
