@@ -140,11 +140,25 @@ LABELS = {
     "reserve_within_band": "reserve within 0.3 MW of ordered",
     "reserve_vs_greedy_mean_mw": "reserve mean [MW] (greedy farm power - P)",
 }
+# which way is worse: +1 higher, -1 lower; "reserve": farther from the reserve ordered
+WORSE = {
+    "mean_power_mw": -1,
+    "pjm_composite": -1,
+    "pjm_accuracy": -1,
+    "pjm_delay": -1,
+    "pjm_precision": -1,
+    "reserve_within_band": -1,
+    "reserve_mean_mw": "reserve",
+    "reserve_vs_greedy_mean_mw": "reserve",
+}
 DEFINITIONS = {
     "within 10 %": f"|estimated - oracle| <= max({RELATIVE_TOLERANCE:g} |oracle|, floor); floors "
     + ", ".join(f"{k!r} {v:g}" for k, v in FLOORS.items())
     + " (the figure's unit; first match by name)",
     "ratio": "estimated / oracle (None when the oracle's figure is 0)",
+    "estimated is": "better or worse than the oracle's (a higher figure is worse, except mean "
+    "power, the PJM scores and the share within band; a reserve mean is worse farther from "
+    "the reserve ordered); 'same' within the floor",
     "reserve_vs_greedy_mean_mw": "delta case: mean of (the plant's steady greedy farm power - "
     "P_farm) after the warm-up: the reserve on the definition the farm controller's delta is "
     "on (the greedy farm in its wakes), where reserve_mean_mw is on the sum of the turbines' "
@@ -162,6 +176,20 @@ def floor_of(name: str) -> float:
     return 0.0
 
 
+def direction(name: str, estimated: float, oracle: float) -> str:
+    """Whether the estimated run's figure is better or worse than the oracle's."""
+    from windfarm_apc.tools.commands.bench_control_shares import DELTA_MW
+
+    way = WORSE.get(name, +1)
+    if way == "reserve":
+        a, b = abs(estimated - DELTA_MW), abs(oracle - DELTA_MW)
+    else:
+        a, b = way * estimated, way * oracle
+    if abs(a - b) <= floor_of(name):
+        return "same"
+    return "worse" if a > b else "better"
+
+
 def compare(estimated, oracle, name: str) -> dict:
     """One figure side by side: ratio estimated/oracle and within 10 % (or the floor)."""
     if estimated is None or oracle is None:
@@ -173,6 +201,7 @@ def compare(estimated, oracle, name: str) -> dict:
         "ratio": estimated / oracle if oracle != 0 else None,
         "tolerance": tolerance,
         "within": bool(abs(estimated - oracle) <= tolerance + 1e-12),
+        "estimated_is": direction(name, estimated, oracle),
     }
 
 
@@ -261,8 +290,8 @@ def markdown(report: dict) -> str:
         )
         + ".",
         "",
-        "| case | figure | estimated | oracle | ratio | floor | within 10 % |",
-        "|---|---|---|---|---|---|---|",
+        "| case | figure | estimated | oracle | ratio | floor | within 10 % | estimated is |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for case, figures in report["results"].items():
         for name, c in figures.items():
@@ -270,7 +299,8 @@ def markdown(report: dict) -> str:
             within = {True: "yes", False: "**no**", None: "-"}[c["within"]]
             lines.append(
                 f"| {case} | {LABELS[name]} | {_fmt(c['estimated'], name)} | "
-                f"{_fmt(c['oracle'], name)} | {ratio} | {floor_of(name):g} | {within} |"
+                f"{_fmt(c['oracle'], name)} | {ratio} | {floor_of(name):g} | {within} | "
+                f"{c.get('estimated_is', '-')} |"
             )
     lines += [
         "",
