@@ -83,6 +83,25 @@ def test_speed_margin_gives_mode_ii_the_studys_ramp_rates():
     assert up > 3 * ramp(+1, "II", 0.0)
 
 
+def test_step_test_mode_i_ramps_up_at_the_studys_rate(tmp_path, monkeypatch):
+    # the study's mode I (forced tracking, no latch) follows +545 kW/s; with the latch in mode I
+    # it was +135 (README, "Step test"). The rate from the command's JSON; the 700 s step sequence
+    # shortened to its first 100 s, and the down-rate's bisection (the torque rate limit's, not
+    # the latch's) skipped: the up-rate is what the latch changed.
+    monkeypatch.setattr(single_turbine, "STEP_TEST_DURATION_S", 100.0)
+    real = single_turbine.fastest_followed_ramp_kw_s
+
+    def up_only(direction, *args, **kwargs):
+        return real(direction, *args, **kwargs) if direction > 0 else -1.0
+
+    monkeypatch.setattr(single_turbine, "fastest_followed_ramp_kw_s", up_only)
+    assert main(["step-test", "--mode", "I", "--ti", "0", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "step_test.json").read_text())
+    assert summary["rate_up_kw_s"] == pytest.approx(545.0, rel=0.15)
+    assert summary["study_rate_up_kw_s"] == 545.0
+    assert not summary["saturation_latch_in_mode_i"]
+
+
 def test_step_test_command_rejects_a_ti_the_study_did_not_run(capsys):
     with pytest.raises(SystemExit):
         main(["step-test", "--mode", "II", "--ti", "0.1", "--out", "/tmp/unused"])

@@ -296,11 +296,31 @@ def test_saturation_entry_needs_switch_pitch_and_under_speed():
         assert status.mode == ("saturated" if expect else "tracking")
 
 
-def test_saturation_switch_both_ways_in_mode_i():
+def test_mode_i_is_forced_tracking_without_the_latch():
+    # the study's mode I: at the switch angle and under-speed it still asks P_dem / omega
+    speed, pitch = 40.0, 0.75
+    ctrl = controller(speed, pitch, torque_mode="I")
+    for _ in range(3):
+        cmd, status = ctrl.step(meas(speed, pitch), 7e6, DT)
+        assert not status.saturated and status.mode == "tracking"
+        assert cmd.generator_torque_n_m == pytest.approx(7e6 / speed)
+    # the pitch loop regulates to the demand's reference (with the headroom), not rated speed
+    assert status.pitch_rotor_speed_reference_rad_s == pytest.approx(
+        min(
+            ctrl.rotor_speed_reference_rad_s(7e6) * (1.0 + ctrl.params.speed_reference_margin),
+            ctrl.rated_rotor_speed_rad_s,
+        )
+    )
+    # mode II at the same point latches
+    _, status = controller(speed, pitch).step(meas(speed, pitch), 7e6, DT)
+    assert status.saturated
+
+
+def test_saturation_switch_both_ways_in_mode_i_with_the_latch():
     speed, pitch = 40.0, 0.75
     greedy_torque = K * speed**2
     greedy_power = greedy_torque * speed
-    ctrl = controller(speed, pitch, torque_mode="I")
+    ctrl = controller(speed, pitch, torque_mode="I", saturation_latch_in_mode_i=True)
     cmd, status = ctrl.step(meas(speed, pitch), 7e6, DT)
     assert status.saturated
     assert cmd.generator_torque_n_m == pytest.approx(greedy_torque)  # not 7 MW / 40
@@ -346,10 +366,11 @@ def test_hysteresis_stops_chattering_under_speed_noise():
 
 
 def test_greedy_operation_is_classic_greedy_controller():
-    """Case 4: P_dem = rated power -> greedy torque, fine pitch below rated."""
-    for mode in ("I", "II"):
+    """Case 4: P_dem = rated power -> greedy torque, fine pitch below rated (the latch: mode
+    II's, or mode I's when asked for; mode I alone is forced tracking)."""
+    for mode, latch in (("II", False), ("I", True)):
         ctrl = PowerTrackingController(
-            ControllerParams(torque_mode=mode),
+            ControllerParams(torque_mode=mode, saturation_latch_in_mode_i=latch),
             initial_generator_speed_rad_s=40.4,
             initial_pitch_deg=0.75,
         )

@@ -9,9 +9,11 @@ No clock, no I/O: simulation and the real-time agent share this code path.
   greedy law below.
 - Pitch: gain-scheduled PI on the filtered rotor-speed error, the reference read from the
   authors' demanded-power -> rotor-speed table (not the rated speed).
-- Saturation: when the pitch is at the switch angle and the speed is below its reference, the
-  turbine cannot make ``P_dem``; it then runs the classic greedy controller (greedy torque,
-  pitch regulating to the rated speed, i.e. fine pitch below rated) and reports ``saturated``.
+- Saturation (mode II, the study's switch to greedy control): when the pitch is at the switch
+  angle and the speed is below its reference, the turbine cannot make ``P_dem``; it then runs
+  the classic greedy controller (greedy torque, pitch regulating to the rated speed, i.e. fine
+  pitch below rated) and reports ``saturated``. Mode I is the study's forced tracking: no latch,
+  never ``saturated`` (``saturation_latch_in_mode_i=True`` puts the latch back in mode I).
 
 Equations, numbers and their reconciliation with the authors' code (WF_APC ``SSC.m``):
 docs/physics.md, "Torque law" to "Saturation latch" and "DTU 10 MW parameters". Constants
@@ -173,6 +175,10 @@ class ControllerParams:
     ``torque_speed_signal``: which generator speed the torque law (and the saturation test)
     uses; "measured" by default, see ``PowerTrackingController``.
     ``saturation_exit_margin``: leave saturation only when ``P_dem <= (1 - margin) P_greedy``.
+    ``saturation_latch_in_mode_i``: the saturation latch is part of mode II (the study's switch
+    to greedy control); mode I is forced tracking without it. ``True`` runs the latch in mode I
+    too (this code's mode I before issue 15: a fast up-ramp then trips the latch while the rotor
+    is still slow, +135 instead of about +550 kW/s, README "Step test").
     ``pitch_schedule_filter_corner_rad_s``: low-pass on the measured pitch used to schedule the
     gains (SSC.m: 0.4 rad/s); ``None`` schedules on the measured pitch.
     """
@@ -194,6 +200,7 @@ class ControllerParams:
     speed_reference_table: str = "constt"
     torque_speed_signal: str = "measured"
     saturation_exit_margin: float = 0.005
+    saturation_latch_in_mode_i: bool = False
     # Fraction by which the pitch loop regulates above the table's speed reference (0 = the
     # study's law taken literally). At 0 a derated turbine sits exactly on the greedy torque
     # curve, so any speed dip clips its power (in 5 % turbulence it never follows a demand ramp
@@ -241,6 +248,11 @@ class ControllerParams:
         speed_margin = _require_finite("speed_reference_margin", self.speed_reference_margin)
         if not 0.0 <= speed_margin < 0.2:
             raise ValueError(f"speed_reference_margin must be in [0, 0.2), got {speed_margin!r}")
+        if not isinstance(self.saturation_latch_in_mode_i, bool):
+            raise ValueError(
+                "saturation_latch_in_mode_i must be a bool, got "
+                f"{self.saturation_latch_in_mode_i!r}"
+            )
         margin = _require_finite("saturation_exit_margin", self.saturation_exit_margin)
         if not 0.0 <= margin < 0.5:
             raise ValueError(f"saturation_exit_margin must be in [0, 0.5), got {margin!r}")
@@ -306,8 +318,10 @@ class PowerTrackingController:
       P_greedy(omega)``. The margin (0.5 % of the greedy power by default, about 0.17 % of speed
       in region 2) stops speed noise from toggling the mode every sample; it costs at most that
       fraction of over-production while still saturated. While saturated the torque is the greedy
-      law (in both torque modes) and the PI regulates to the rated rotor speed, so below rated
-      the pitch stays at fine pitch (SSC.m does the same).
+      law and the PI regulates to the rated rotor speed, so below rated the pitch stays at fine
+      pitch (SSC.m does the same). The latch runs in mode II only (the study introduces the
+      switch to greedy control with mode II); mode I tracks ``P_dem`` whatever the wind, as the
+      study's forced-tracking mode, unless ``saturation_latch_in_mode_i``.
     - **Anti-windup.** The integral term is kept in degrees and clamped to
       ``[fine_pitch, max_pitch]``: pinned at fine pitch with a negative error it sits at fine
       pitch, so a positive error lifts the pitch off fine pitch on the very next sample (and
@@ -471,8 +485,11 @@ class PowerTrackingController:
             torque_tracking = p.torque_law.max_generator_torque_n_m if p_dem_w > 0.0 else 0.0
         torque_tracking = min(torque_tracking, p.torque_law.max_generator_torque_n_m)
 
-        # saturation latch (see the class docstring for the hysteresis)
-        if self.saturated:
+        # saturation latch (see the class docstring for the hysteresis); mode II's only, unless
+        # saturation_latch_in_mode_i
+        if p.torque_mode == "I" and not p.saturation_latch_in_mode_i:
+            self.saturated = False
+        elif self.saturated:
             if p_dem_w <= (1.0 - p.saturation_exit_margin) * greedy_power:
                 self.saturated = False
         elif (

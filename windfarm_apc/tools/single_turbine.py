@@ -247,11 +247,13 @@ def step_test(
     max_pitch_rate_deg_s: float = dtu10mw.MAX_PITCH_RATE_TABLE_DEG_S,
     wind_speed_m_s: float = 9.0,
     speed_reference_margin: float = 0.05,
+    saturation_latch_in_mode_i: bool = False,
 ) -> StepTestResult:
     controller_params = ControllerParams(
         torque_mode=torque_mode,
         max_pitch_rate_deg_s=max_pitch_rate_deg_s,
         speed_reference_margin=speed_reference_margin,
+        saturation_latch_in_mode_i=saturation_latch_in_mode_i,
     )
     rotor_params = RotorParams(max_pitch_rate_deg_s=max_pitch_rate_deg_s)
     n = int(round(STEP_TEST_DURATION_S / DT_S))
@@ -263,6 +265,15 @@ def step_test(
     rec = _run(wind[:n], demand, controller_params, rotor_params, float(demand[0]))
     free = ~rec["saturated"][1:]
     residual = rec["p_gen_w"][1:] - demand[:-1]
+    # Mode I is forced tracking: asked for more than the wind gives (the 6.5 MW step) it draws
+    # the rotor down until it stalls (the study's reason for mode II). Stalled = the generator
+    # speed below the greedy law's region 1.5 (no torque, no power).
+    stalled = rec["generator_speed_rad_s"] < controller_params.torque_law.region_1_5_start_rad_s
+    stall_index = int(np.argmax(stalled)) if stalled.any() else None
+    before_stall = free.copy()
+    if stall_index is not None:
+        before_stall[max(stall_index - 1, 0) :] = False
+        before_stall &= time_s[1:] < STEP_SEQUENCE_MW[4][0]  # up to the step beyond the wind
     summary = {
         "mode": torque_mode,
         "ti": turbulence_intensity,
@@ -275,7 +286,13 @@ def step_test(
         "rate_down_kw_s": fastest_followed_ramp_kw_s(
             -1, controller_params, rotor_params, wind_speed_m_s, turbulence_intensity, seed
         ),
+        "saturation_latch_in_mode_i": saturation_latch_in_mode_i,
         "delay_fit_rms_w": float(np.sqrt(np.mean(residual[free] ** 2))) if free.any() else None,
+        "stalled_at_s": float(time_s[stall_index]) if stall_index is not None else None,
+        # over the unsaturated samples before the step beyond the wind, if the rotor stalled
+        "delay_fit_rms_before_stall_w": (
+            float(np.sqrt(np.mean(residual[before_stall] ** 2))) if before_stall.any() else None
+        ),
         "saturated_fraction": float(np.mean(rec["saturated"])),
         "delay_tolerance_w": DELAY_TOLERANCE_W,
         "study_rate_up_kw_s": STUDY_RATES_KW_S[torque_mode][0],

@@ -45,6 +45,12 @@ def register(subparsers) -> None:
         help="pitch loop regulates this fraction above the table's speed "
         "reference (default 0.05; 0 = the study's law taken literally)",
     )
+    parser.add_argument(
+        "--mode-i-latch",
+        action="store_true",
+        help="run the saturation latch in mode I too (mode I before issue 15; the study's "
+        "mode I is forced tracking, the latch is mode II's)",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.set_defaults(func=run)
 
@@ -61,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_pitch_rate_deg_s=args.pitch_rate,
         speed_reference_margin=args.speed_margin,
+        saturation_latch_in_mode_i=args.mode_i_latch,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "step_test.json").write_text(json.dumps(result.summary, indent=1))
@@ -94,4 +101,9 @@ def run(args: argparse.Namespace) -> int:
         if rms is not None
         else "always saturated"
     )
+    if s["stalled_at_s"] is not None:
+        print(
+            f"stalled at {s['stalled_at_s']:.1f} s (forced tracking beyond the wind); delay-fit "
+            f"RMS before it {s['delay_fit_rms_before_stall_w'] / 1e3:.1f} kW"
+        )
     return 0
