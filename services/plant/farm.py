@@ -44,7 +44,7 @@ switches all fluctuations off (a mean-flow plant).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -204,6 +204,7 @@ def steady_state_farm(
     greedy_curve: GreedyCurve | Mapping[str, object] | None = None,
     wind_direction_deg: float = 270.0,
     rotor_diameter_m: float = dtu10mw.ROTOR_DIAMETER_M,
+    operating_points: Mapping[int, Callable[[float], tuple[float, float]]] | None = None,
 ) -> SteadyFarm:
     """Each turbine's settled rotor-effective wind speed, power and Ct in greedy operation.
 
@@ -211,6 +212,10 @@ def steady_state_farm(
     downstream; a turbine's inflow is final once every turbine upstream of it has been visited,
     its Ct then follows from the greedy curve at its rotor-effective wind speed, and its wake
     is added to every turbine downstream. Exact in one pass (no iteration needed).
+
+    ``operating_points`` (optional) maps a turbine's index in the layout to a function of its
+    rotor-effective wind speed returning its settled ``(power_w, ct)``, e.g. a derated turbine
+    (``windfarm-apc derate-scan``); the other turbines run greedy.
     """
     params = wk.as_wake_params(wake)
     curve = as_greedy_curve(greedy_curve)
@@ -227,9 +232,18 @@ def steady_state_farm(
     rotor_ti = np.full(n, ti_amb)
     rotor_speed = np.empty(n)
     ct = np.empty(n)
+    points = dict(operating_points or {})
+    if any(not (isinstance(i, int) and 0 <= i < n) for i in points):
+        raise ValueError(
+            f"operating_points: turbine indices must be in [0, {n}), got {sorted(points)}"
+        )
+    power = np.empty(n)
     for i in np.argsort(downstream, kind="stable"):
         rotor_speed[i] = wk.rotor_effective_wind_speed(u_inf - np.sqrt(wake_sq[i]))
-        ct[i] = curve.ct_at(rotor_speed[i])
+        if i in points:
+            power[i], ct[i] = points[i](float(rotor_speed[i]))
+        else:
+            power[i], ct[i] = curve.power_at(rotor_speed[i]), curve.ct_at(rotor_speed[i])
         dx = downstream - downstream[i]
         dy = crosswind - crosswind[i]
         deficit_m_s = u_inf * wk.gauss_velocity_deficit(
@@ -242,7 +256,7 @@ def steady_state_farm(
         x_m=x,
         y_m=y,
         rotor_wind_speed_m_s=rotor_speed,
-        power_w=curve.power_at(rotor_speed),
+        power_w=power,
         ct=ct,
         turbulence_intensity=rotor_ti,
     )

@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "steady_farm",
     "simulate",
     "paper",
+    "derate_scan",
     "score",
     "report",
     "up",
