@@ -73,9 +73,12 @@ SETTLED_FOR_S = 3.0  # "back within the bound": and staying there this long (far
 
 
 def faults_scenario(reference_w: float = REFERENCE_W, law: str | None = None) -> Scenario:
-    """The study farm (case 3 alpha, 9 m/s, TI 5 %) at a reference it can make."""
+    """The study farm (case 3 alpha, 9 m/s, TI 5 %) at a reference it can make, with the
+    study's fixed shares (``up``'s default follows the available power): a share that moves is
+    then the fault's doing, not the wind's, and each test starts from the nominal shares."""
     data = load_scenario("study-realtime").model_dump(mode="json")
     data["name"] = "faults"
+    data["farm_controller"]["alpha_mode"] = "fixed"
     if law is not None:
         data["farm_controller"]["law"] = law
     data["reference"] = {"kind": "constant", "power_mw": reference_w / MW}
@@ -211,14 +214,12 @@ def reading(tick: int, turbine_id: str, p_w: float) -> SensorReading:
         tick=tick,
         time_s=tick * 0.1,
         turbine_id=turbine_id,
-        rotor_wind_speed_m_s=8.0,
         rotor_speed_rad_s=0.8,
         generator_speed_rad_s=40.0,
         pitch_deg=2.0,
         generator_torque_n_m=5e4,
         generator_power_w=p_w,
         thrust_n=5e5,
-        available_power_w=3e6,
         online=False,
     )
 
