@@ -9,7 +9,8 @@ import pytest
 
 from windfarm_apc.base import trace
 from windfarm_apc.tools.cli import main
-from windfarm_apc.tools.commands.paper import paper_scenario
+from windfarm_apc.tools.commands import paper
+from windfarm_apc.tools.commands.paper import STUDY_HEADROOM_RATIO, paper_scenario
 from windfarm_apc.tools.simulator import run_in_process
 
 # The scenarios' own 1200 s (wakes need ~100 s to cross 5 D at 9 m/s; statistics after 300 s):
@@ -56,33 +57,53 @@ def test_greedy_case_makes_about_what_the_les_made(at_10_mw):
     assert all(t["saturated_fraction"] == 1.0 for t in at_10_mw[4]["turbines"].values())
 
 
+@pytest.fixture(scope="module")
+def at_headroom(at_10_mw):
+    # the study's operating point: 10 MW against its greedy 9.834 MW, the same ratio to ours
+    reference_mw = STUDY_HEADROOM_RATIO * at_10_mw[4]["mean_power_mw"]  # 9.94 MW at TI 5 %
+    return {case: run(case, 5, reference_mw) for case in (2, 3)}
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="not reproduced on our plant: in the Gaussian wake model "
-    "derating the upstream turbine loses more power than the downstream ones gain, "
-    "so case 3 ends as saturated as the others (README, 'Table 3')",
+    reason="not reproduced on our plant, measured at the study's headroom (9.94 MW, TI 5 %): "
+    "turbine-time saturated (mean over T1-T3 of the fraction of ticks after the warm-up with "
+    "the controller's flag) case 3 75 % against case 2 63 %; case 3's 50 % share keeps T3 "
+    "saturated all the time, and derating T1 frees no wind for it (windfarm-apc derate-scan: "
+    "the farm loses power at every T1 derating; README, 'Table 3')",
 )
-def test_alpha_favouring_downstream_turbines_saturates_less_than_favouring_upstream(at_10_mw):
+def test_alpha_favouring_downstream_turbines_saturates_less_than_favouring_upstream(at_headroom):
     def saturated(case):
-        return np.mean([t["saturated_fraction"] for t in at_10_mw[case]["turbines"].values()])
+        return np.mean([t["saturated_fraction"] for t in at_headroom[case]["turbines"].values()])
 
     assert saturated(3) < saturated(2)
 
 
-def test_paper_command_writes_table_and_figures(tmp_path):
+def test_paper_command_writes_table_and_figures(tmp_path, monkeypatch):
+    # the three tables (10 MW, 9 MW, the study's headroom), shortened: TI 5 % only, 400 s
+    monkeypatch.setattr(paper, "TURBULENCE_PCT", (5,))
     assert main(["paper", "--out", str(tmp_path), "--duration", "400"]) == 0
-    entries = json.loads((tmp_path / "table3.json").read_text())
-    assert sorted((e["case"], e["ti"]) for e in entries) == sorted(
-        (c, ti) for c in range(5) for ti in (0.0, 0.05)
+    tables = json.loads((tmp_path / "table3.json").read_text())["tables"]
+    assert [t["name"] for t in tables] == ["10mw", "9mw", "headroom"]
+    assert tables[0]["reference_mw"] == {"ti5": 10.0} and tables[1]["reference_mw"] == {"ti5": 9.0}
+    greedy_mw = tables[0]["entries"][4]["mean_power_mw"]
+    assert tables[2]["reference_mw"]["ti5"] == pytest.approx(
+        STUDY_HEADROOM_RATIO * greedy_mw, abs=1e-3
     )
+    for t in tables:
+        assert set(t["saturation_case3_vs_case2"]) == {"ti5"}
+        assert sorted(e["case"] for e in t["entries"]) == list(range(5))
+    entries = [e for t in tables for e in t["entries"]]
     for e in entries:
+        assert e["reference_mw"] > 0.0
         assert len(e["mean_thrust_n"]) == 3 and len(e["saturated_fraction"]) == 3
         assert np.isfinite(e["mean_power_mw"]) and e["rms_error_mw"] >= 0.0
         if e["case"] == 0:
             assert e["change_pct"] == 0.0
     text = (tmp_path / "table3.md").read_text()
     assert "8.654" in text and "9.980" in text  # the study's numbers beside ours
-    for name in ("total_power.png", "saturation.png"):
+    assert "headroom" in (tmp_path / "table3_headroom.md").read_text()
+    for name in ("total_power.png", "saturation.png", "saturation_headroom.png"):
         assert (tmp_path / name).stat().st_size > 10_000
 
 

@@ -332,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
     (args.out / "table3.md").write_text("\n".join(parts))
 
     # Figure 8 of the study: farm power against the reference, per case.
-    fig, axes = plt.subplots(len(TURBULENCE_PCT), 1, figsize=(11, 7), sharex=True)
+    fig, axes = plt.subplots(len(TURBULENCE_PCT), 1, figsize=(11, 7), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     for ax, ti_pct in zip(axes, TURBULENCE_PCT):
         for case in CASES:
             table = results[(first, case, ti_pct)][1]
