@@ -18,7 +18,7 @@ def test_derated_operating_point_makes_the_demand_with_less_thrust():
 
 
 def test_steady_scan_at_the_reviews_points():
-    # the review of issue 15 (steady): 8.74 / 9.29 / 9.76 MW; greedy is what `study` is fitted to
+    # a review's steady figures: 8.74 / 9.29 / 9.76 MW; greedy is what `study` is fitted to
     assert steady_point(None)["total_power_mw"] == pytest.approx(9.834, abs=1e-3)
     for demand_mw, expect_mw in ((3.0, 8.737), (4.0, 9.294), (4.9, 9.762)):
         assert steady_point(demand_mw * 1e6)["total_power_mw"] == pytest.approx(expect_mw, abs=2e-3)

@@ -128,6 +128,12 @@ def turbine_limits_w(
 
 # The farm's available power in its wakes is solved again this often (farm_available_power).
 FARM_AVAILABLE_PERIOD_S = 1.0
+# ... and passed through a first-order lag of this time constant: the steady solve assumes
+# settled wakes, but a thrust change reaches the next turbine only after dx/U (about 100 s per
+# 5 D at 9 m/s). Unsmoothed, the delta function closes a loop through it (its reference follows
+# the estimate, the thrusts follow the reference, the estimate follows the thrusts): the farm
+# held 1.5 MW of a 1 MW reserve (benchmarks/results/estimation-cost/reading.md).
+FARM_AVAILABLE_TIME_CONSTANT_S = 60.0
 
 # A tick stepped after a gap integrates over at most this many ticks: a stall of the farm
 # controller is no reason for a larger integrator step than the loop was designed for.
@@ -206,6 +212,9 @@ class FarmSupervisor:
         self.farm_available = farm_available
         self.farm_available_every_ticks = max(round(FARM_AVAILABLE_PERIOD_S / self.dt_s), 1)
         self._farm_available: tuple[int, float | None] = (-(10**9), None)  # (tick, W)
+        self._farm_available_lag = min(
+            FARM_AVAILABLE_PERIOD_S / FARM_AVAILABLE_TIME_CONSTANT_S, 1.0
+        )
         # the farm's available power given from outside, tick -> W (None: estimate it as
         # above). Only the in-process simulator's oracle run passes one; no node does
         self.farm_available_w = farm_available_w
@@ -230,7 +239,8 @@ class FarmSupervisor:
         """The farm's available power: what it would make if every turbine ran greedy now.
         With the wake estimator, its steady solve on each turbine's estimated wind and present
         thrust (the agents' statuses; a turbine without a fresh one, its last), once every
-        ``FARM_AVAILABLE_PERIOD_S`` (the wakes change over minutes); without it, or without an
+        ``FARM_AVAILABLE_PERIOD_S`` (the wakes change over minutes), smoothed over
+        ``FARM_AVAILABLE_TIME_CONSTANT_S``; without it, or without an
         estimate of every turbine, the sum of the turbines' own estimates (None if one is
         missing). A ``farm_available_w`` given replaces all of this."""
         if self.farm_available_w is not None:
@@ -254,6 +264,9 @@ class FarmSupervisor:
                     # a pitched-out rotor's tabulated Ct is negative: it casts no wake
                     ct = np.maximum(ct, 0.0)
                     value = float(self.farm_available.estimate(winds, ct).power_w)
+                    before = self._farm_available[1]
+                    if before is not None:
+                        value = before + (value - before) * self._farm_available_lag
                 self._farm_available = (tick, value)
                 if value is not None:
                     return value

@@ -177,7 +177,7 @@ class ControllerParams:
     ``saturation_exit_margin``: leave saturation only when ``P_dem <= (1 - margin) P_greedy``.
     ``saturation_latch_in_mode_i``: the saturation latch is part of mode II (the study's switch
     to greedy control); mode I is forced tracking without it. ``True`` runs the latch in mode I
-    too (this code's mode I before issue 15: a fast up-ramp then trips the latch while the rotor
+    too (this code's earlier mode I: a fast up-ramp then trips the latch while the rotor
     is still slow, +135 instead of about +550 kW/s, README "Step test").
     ``pitch_schedule_filter_corner_rad_s``: low-pass on the measured pitch used to schedule the
     gains (SSC.m: 0.4 rad/s); ``None`` schedules on the measured pitch.

@@ -31,7 +31,7 @@ from windfarm_apc_services.plant.farm import (
 )
 from windfarm_apc_services.plant.rotor import RotorParams
 
-#: The review's points (issue 15) and the README's former figure: T1 at 3 / 4 / 4.9 MW.
+#: A review's points and the README's former figure: T1 at 3 / 4 / 4.9 MW.
 NAMED_DEMANDS_MW = (3.0, 4.0, 4.9)
 #: The finer sweep, fractions of T1's greedy power at 9 m/s.
 SWEEP_FRACTIONS = tuple(np.round(np.arange(0.30, 1.0001, 0.05), 2))

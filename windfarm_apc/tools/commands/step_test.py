@@ -48,7 +48,7 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--mode-i-latch",
         action="store_true",
-        help="run the saturation latch in mode I too (mode I before issue 15; the study's "
+        help="run the saturation latch in mode I too (this code's earlier mode I; the study's "
         "mode I is forced tracking, the latch is mode II's)",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
