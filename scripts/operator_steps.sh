@@ -10,7 +10,7 @@ rm -rf "$OUT"; mkdir -p "$OUT"
 export WINDFARM_APC_API_TOKEN=${WINDFARM_APC_API_TOKEN:-operator-steps-token-0123456789abcdef}
 PORT=${API_PORT:-8765}
 .venv/bin/windfarm-apc up --log-format json --viewer none --run-dir "$OUT/run" --api-port "$PORT" \
-    --router-listen tcp/127.0.0.1:7499 > "$OUT/up.log" 2>&1 &
+    --router-listen tls/127.0.0.1:7499 > "$OUT/up.log" 2>&1 &
 UP=$!
 trap 'kill -INT $UP 2>/dev/null || true' EXIT
 post() {
