@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import re
 import socket
-import threading
 import time
 import uuid
 from collections import Counter
@@ -31,16 +30,12 @@ from hypothesis import strategies as st
 from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
-from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import FarmState, TurbineSummary
-from windfarm_apc.base.zenoh_config import free_tcp_port, zenoh_config
-from windfarm_apc_services.farm_controller.tso_link import TsoLink
+from tests.support import LoopFarm
+from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc_services.tso_api.app import create_app
 
 MW = 1e6
 CAPACITY_MW = 30.0
-SCENARIO_REFERENCE_W = 10 * MW
-TURBINES = ("T1", "T2", "T3")
 DT_S = 0.05
 MAX_BODY_BYTES = 4096
 TOKEN = "fuzz-" + uuid.uuid4().hex
@@ -99,83 +94,6 @@ def _cases(schema) -> st.SearchStrategy:
     )
 
 
-class LoopFarm:
-    """The farm controller's side without plant: TSO messages -> TsoLink -> FarmState at 20 Hz."""
-
-    def __init__(self, endpoint: str, farm_id: str) -> None:
-        self.farm_id = farm_id
-        self.bus = Bus(zenoh_config("client", [endpoint], connect_timeout_ms=5000), farm_id)
-        self.link = TsoLink(CAPACITY_MW * MW)
-        self.lock = threading.Lock()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.reference_w = SCENARIO_REFERENCE_W
-        self.source = "scenario"
-
-    def __enter__(self) -> LoopFarm:
-        self.bus.open()
-        self.link.subscribe(self.bus)
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop.set()
-        self.thread.join(5.0)
-        self.bus.close()
-
-    def commands(self) -> int:
-        """TSO messages applied (heartbeats and frequency measurements left out)."""
-        with self.lock:
-            return sum(
-                n
-                for name, n in self.link.counts.items()
-                if name not in ("TsoHeartbeat", "FrequencyMeasurement")
-            )
-
-    def _run(self) -> None:
-        tick = 0
-        grid_origin_s = time.time()  # grid time is UTC, as a real-time farm controller's
-        while not self.stop.is_set():
-            with self.lock:
-                for message in self.bus.receive_all():
-                    self.link.handle(message)
-                time_s = tick * DT_S
-                decision = self.link.step(
-                    grid_origin_s + time_s, DT_S, 24 * MW, scenario_reference_w=SCENARIO_REFERENCE_W
-                )
-                fields = self.link.farm_state_fields(decision)
-                self.reference_w, self.source = decision.reference_w, fields["reference_source"]
-            p_w = decision.reference_w / len(TURBINES)
-            self.bus.publish(
-                FarmState(
-                    farm_id=self.farm_id,
-                    tick=tick,
-                    time_s=time_s,
-                    grid_time_s=grid_origin_s + time_s,
-                    total_power_w=3 * p_w,
-                    available_power_w=24 * MW,
-                    error_w=0.0,
-                    integrator_w=0.0,
-                    n_saturated=0,
-                    live_turbines=TURBINES,
-                    turbines=tuple(
-                        TurbineSummary(
-                            turbine_id=t,
-                            p_gen_w=p_w,
-                            p_dem_w=p_w,
-                            saturated=False,
-                            mode="derated",
-                            last_seen_s=time_s,
-                        )
-                        for t in TURBINES
-                    ),
-                    **fields,
-                )
-            )
-            tick += 1
-            self.stop.wait(DT_S)
-
-
 class Api:
     def __init__(self, url: str, farm: LoopFarm) -> None:
         self.url = url
@@ -195,7 +113,7 @@ def api(zenoh_router) -> Iterator[Api]:
     farm_id = "fuzz" + uuid.uuid4().hex[:10]
     port = free_tcp_port()
     tracker = Processes()
-    with LoopFarm(zenoh_router.endpoint, farm_id) as farm:
+    with LoopFarm(zenoh_router.endpoint, farm_id, capacity_w=CAPACITY_MW * MW, dt_s=DT_S) as farm:
         try:
             process = tracker.python_module(
                 "windfarm_apc_services.tso_api",
