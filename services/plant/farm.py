@@ -51,6 +51,7 @@ import numpy as np
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base import wake as wk
+from windfarm_apc.base.farm_available_power import GreedyTable
 from windfarm_apc.base.wake import WakeParams
 from windfarm_apc_services.plant import wind
 from windfarm_apc_services.plant.rotor import (
@@ -73,17 +74,15 @@ GREEDY_CURVE_KEYS = (
 
 # --- the greedy steady-state curve ---
 @dataclass(frozen=True)
-class GreedyCurve:
-    """The turbine's steady state in greedy operation under its own controller, vs wind speed.
+class GreedyCurve(GreedyTable):
+    """The turbine's steady state in greedy operation under its own controller, vs wind speed:
+    the greedy power and Ct (``GreedyTable``'s interpolation) and the operating point.
 
     Interpolated linearly. Below the first tabulated speed the power falls with the cube of the
     wind speed (constant Cp) and everything else is held; above the last one everything is held
     (the plant does not model a cut-out).
     """
 
-    wind_speed_m_s: np.ndarray
-    power_w: np.ndarray
-    ct: np.ndarray
     pitch_deg: np.ndarray
     rotor_speed_rad_s: np.ndarray
     generator_torque_n_m: np.ndarray
@@ -106,18 +105,6 @@ class GreedyCurve:
             if array.size != n:
                 raise ValueError(f"greedy curve: {key!r} has {array.size} points, expected {n}")
         return cls(**values)
-
-    def power_at(self, wind_speed_m_s) -> np.ndarray:
-        u = np.asarray(wind_speed_m_s, dtype=float)
-        u0 = self.wind_speed_m_s[0]
-        power = np.interp(u, self.wind_speed_m_s, self.power_w)
-        if np.any(u < u0):  # rare: keep the common path to one call
-            below = self.power_w[0] * np.power(np.clip(u, 0.0, u0) / u0, 3)
-            power = np.where(u < u0, below, power)
-        return power
-
-    def ct_at(self, wind_speed_m_s) -> np.ndarray:
-        return np.interp(wind_speed_m_s, self.wind_speed_m_s, self.ct)
 
     def operating_point(self, wind_speed_m_s) -> RotorState:
         """Rotor speed, pitch and generator torque of the greedy steady state."""

@@ -58,9 +58,10 @@ _MIN_WIND_SPEED_FOR_TSR_M_S = 1.0e-6
 # --- the greedy curve ---
 @dataclass(frozen=True)
 class GreedyTable:
-    """Greedy power and Ct vs wind speed, interpolated as the plant's ``GreedyCurve``: linear;
-    below the first point the power falls with the cube of the wind speed and Ct is held,
-    above the last one both are held."""
+    """Greedy power and Ct vs wind speed, interpolated linearly; below the first point the
+    power falls with the cube of the wind speed (constant Cp) and Ct is held, above the last
+    one both are held. The one home of this interpolation: the plant's ``GreedyCurve`` is one,
+    with the greedy operating point beside."""
 
     wind_speed_m_s: np.ndarray
     power_w: np.ndarray
@@ -98,8 +99,10 @@ class GreedyTable:
         u = np.asarray(wind_speed_m_s, dtype=float)
         u0 = self.wind_speed_m_s[0]
         power = np.interp(u, self.wind_speed_m_s, self.power_w)
-        below = self.power_w[0] * np.power(np.clip(u, 0.0, u0) / u0, 3)
-        return np.where(u < u0, below, power)
+        if np.any(u < u0):  # rare: keep the common path (the plant's every tick) to one call
+            below = self.power_w[0] * np.power(np.clip(u, 0.0, u0) / u0, 3)
+            power = np.where(u < u0, below, power)
+        return power
 
     def ct_at(self, wind_speed_m_s) -> np.ndarray:
         return np.interp(wind_speed_m_s, self.wind_speed_m_s, self.ct)
