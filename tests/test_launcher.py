@@ -9,7 +9,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import psutil
 import pytest
@@ -46,16 +45,7 @@ def _start_up(processes, *args: str) -> subprocess.Popen:
 
 
 def _wait_for_lines(processes, process, predicate, timeout_s: float = 20.0) -> list[str]:
-    reader = processes.reader(process)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        lines = list(reader.lines)
-        if predicate(lines):
-            return lines
-        if process.poll() is not None:
-            break
-        time.sleep(0.05)
-    raise AssertionError(f"launcher output never matched; got {reader.lines}")
+    return processes.wait_for_lines(process, predicate, timeout_s)
 
 
 def _started(lines: list[str]) -> dict[str, list[int]]:

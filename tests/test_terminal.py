@@ -49,15 +49,7 @@ def _up(processes, run_dir, *args: str):
 
 
 def _wait(processes, process, predicate, timeout_s: float = 30.0) -> list[str]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        lines = list(processes.reader(process).lines)
-        if predicate(lines):
-            return lines
-        if process.poll() is not None:
-            break
-        time.sleep(0.05)
-    raise AssertionError(f"up's output never matched; got {processes.reader(process).lines}")
+    return processes.wait_for_lines(process, predicate, timeout_s)
 
 
 def _table(lines: list[str]) -> dict[str, tuple[str, str]]:

@@ -188,6 +188,26 @@ class Processes:
     def reader(self, process: subprocess.Popen) -> _Lines:
         return self.readers[process.pid]
 
+    def wait_for_lines(
+        self, process: subprocess.Popen, predicate, timeout_s: float = 30.0
+    ) -> list[str]:
+        """The child's stdout lines once ``predicate(lines)`` holds; AssertionError if it never
+        does within ``timeout_s`` or the child exits first (its output read to the end: the
+        reader thread may lag behind the exit)."""
+        reader = self.reader(process)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            exited = process.poll() is not None
+            if exited:
+                reader.join()
+            lines = list(reader.lines)
+            if predicate(lines):
+                return lines
+            if exited:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"the child's output never matched; got {reader.lines}")
+
     def stdout(self, process: subprocess.Popen) -> str:
         """What the child wrote to stdout so far (all of it once it exited)."""
         if process.poll() is not None:
