@@ -14,6 +14,10 @@ from windfarm_apc.tools.cli import main
 from windfarm_apc.tools.commands.bench_control_shares import shares_scenario
 from windfarm_apc.tools.commands.bench_estimation_cost import compare
 from windfarm_apc.tools.simulator import run_in_process
+from windfarm_apc_services.farm_controller.supervisor import (
+    FARM_AVAILABLE_PERIOD_S,
+    FARM_AVAILABLE_TIME_CONSTANT_S,
+)
 
 
 def _delta_scenario():
@@ -37,11 +41,21 @@ def test_oracle_and_estimated_runs_both_run_and_differ_slightly() -> None:
         np.testing.assert_array_equal(
             trace.turbine_series(oracle.trace, tid, "rotor_wind_speed_est_m_s"), wind
         )
-    np.testing.assert_array_equal(
-        trace.farm_series(oracle.trace, "available_power_est_w"),
-        trace.farm_series(oracle.trace, "greedy_farm_power_w"),
+    # ... and its farm controller the plant's greedy farm power of the tick, sampled and lagged
+    # as the farm controller's own estimate is (the oracle knows, it does not filter better)
+    truth = np.asarray(trace.farm_series(oracle.trace, "greedy_farm_power_w"), dtype=float)
+    every = round(FARM_AVAILABLE_PERIOD_S / scenario.plant.dt_s)
+    lag = FARM_AVAILABLE_PERIOD_S / FARM_AVAILABLE_TIME_CONSTANT_S
+    expected = np.empty_like(truth)
+    value = truth[0]
+    for tick in range(truth.size):
+        if tick % every == 0 and tick > 0:
+            value += (truth[tick] - value) * lag
+        expected[tick] = value
+    np.testing.assert_allclose(
+        trace.farm_series(oracle.trace, "available_power_est_w"), expected, rtol=1e-12
     )
-    assert oracle.summary["estimation"]["farm_greedy_power_fraction"]["rms"] == 0.0
+    assert np.ptp(truth) > 0.0  # the truth moves with the turbulence of the tick
     assert estimated.summary["estimation"]["farm_greedy_power_fraction"]["rms"] > 0.0
     # different runs, the same farm: the power differs, but not by much
     p_est = trace.farm_series(estimated.trace, "p_gen_w")

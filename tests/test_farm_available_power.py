@@ -31,7 +31,7 @@ from windfarm_apc.base.farm_available_power import (
 )
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.tools.simulator import measurements
-from windfarm_apc_services.plant.factories import build_plant
+from windfarm_apc_services.plant.factories import build_plant, greedy_farm_power_now_w
 from windfarm_apc_services.plant.farm import (
     FarmPlant,
     default_greedy_curve,
@@ -143,6 +143,33 @@ def test_the_plants_ground_truth_is_its_greedy_steady_state():
         truth.power_w, steady_state_farm(ROW_X, ROW_Y, 9.0, 0.05, "study").power_w
     )
     assert plant.greedy_steady_state() is truth  # computed once
+
+
+def test_the_greedy_farm_power_of_a_tick_is_the_steady_state_in_the_turbulence_of_the_tick():
+    # a mean-flow plant: the steady greedy solve at every tick, whatever the turbines do
+    calm = FarmPlant(
+        ROW_X, ROW_Y, wind_speed_m_s=9.0, turbulence_intensity=0.05, fluctuations=False
+    )
+    assert greedy_farm_power_now_w(calm) == pytest.approx(
+        calm.greedy_steady_state().total_power_w, rel=1e-12
+    )
+    scenario = load_scenario("study-realtime").with_overrides(duration_s=60.0)
+    # a turbulent one: the gusts and lulls of the tick move it (by several percent over the
+    # minutes a realisation stays above or below the nominal wind), around the steady solve
+    plant = build_plant(scenario)
+    steady_w = plant.greedy_steady_state().total_power_w
+    sensors = plant.sensors()
+    pitch, torque = sensors.pitch_deg.copy(), sensors.generator_torque_n_m.copy()
+    powers = []
+    for _ in range(300):
+        plant.step(pitch, torque)
+        powers.append(greedy_farm_power_now_w(plant))
+    assert np.ptp(powers) > 0.02 * steady_w
+    assert np.mean(powers) == pytest.approx(steady_w, rel=0.1)
+    # each turbine at its rotor wind of the greedy steady state plus its fluctuation of now
+    fluctuation = plant.sensors().rotor_wind_speed_m_s - plant.mean_rotor_wind_speed_m_s
+    winds = plant.greedy_steady_state().rotor_wind_speed_m_s + fluctuation
+    assert powers[-1] == pytest.approx(float(np.sum(GreedyTable.from_curve().power_at(winds))))
 
 
 def test_greedy_table_interpolates_as_the_plants_greedy_curve():

@@ -242,10 +242,8 @@ class FarmSupervisor:
         ``FARM_AVAILABLE_PERIOD_S`` (the wakes change over minutes), smoothed over
         ``FARM_AVAILABLE_TIME_CONSTANT_S``; without it, or without an
         estimate of every turbine, the sum of the turbines' own estimates (None if one is
-        missing). A ``farm_available_w`` given replaces all of this."""
-        if self.farm_available_w is not None:
-            return self.farm_available_w(tick)
-        if self.farm_available is not None:
+        missing). A ``farm_available_w`` given replaces the solve, not its period or lag."""
+        if self.farm_available is not None or self.farm_available_w is not None:
             if tick - self._farm_available[0] < self.farm_available_every_ticks and (
                 tick >= self._farm_available[0]
             ):
@@ -254,7 +252,9 @@ class FarmSupervisor:
             else:
                 known = [s or self.latest_status.get(t) for s, t in zip(statuses, self.ids)]
                 value = None
-                if all(k is not None and k.rotor_wind_speed_m_s is not None for k in known):
+                if self.farm_available_w is not None:
+                    value = self.farm_available_w(tick)
+                elif all(k is not None and k.rotor_wind_speed_m_s is not None for k in known):
                     winds = [k.rotor_wind_speed_m_s for k in known]
                     ct = operating_point_thrust_coefficient(
                         [max(k.rotor_speed_rad_s, 0.0) for k in known],
@@ -264,9 +264,9 @@ class FarmSupervisor:
                     # a pitched-out rotor's tabulated Ct is negative: it casts no wake
                     ct = np.maximum(ct, 0.0)
                     value = float(self.farm_available.estimate(winds, ct).power_w)
-                    before = self._farm_available[1]
-                    if before is not None:
-                        value = before + (value - before) * self._farm_available_lag
+                before = self._farm_available[1]
+                if value is not None and before is not None:
+                    value = before + (value - before) * self._farm_available_lag
                 self._farm_available = (tick, value)
                 if value is not None:
                     return value

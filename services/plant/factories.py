@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from windfarm_apc.base.protocol import PlantTruth, SensorReading
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.plant.farm import FarmPlant, FarmSensors
@@ -26,6 +28,21 @@ def build_plant(scenario: Scenario) -> FarmPlant:
         seed=scenario.seed,
         wake_advection_factor=scenario.plant.wake_advection_factor,
     )
+
+
+def greedy_farm_power_now_w(plant: FarmPlant) -> float:
+    """The farm's true greedy power at this tick: each turbine at its rotor wind in the farm's
+    settled greedy wakes (``FarmPlant.greedy_steady_state``, the mean flow) plus the turbulent
+    fluctuation it sees now (its rotor wind minus its waked mean inflow), on the greedy curve.
+
+    What the farm could make if every turbine ran greedy in today's gusts and lulls: a
+    turbulence realisation a few percent above or below the nominal wind for minutes moves it by
+    several percent, where the mean-flow solve alone would not move at all (and would score an
+    estimator that follows the real wind as biased)."""
+    steady = plant.greedy_steady_state()
+    fluctuation = plant.sensors().rotor_wind_speed_m_s - plant.mean_rotor_wind_speed_m_s
+    wind = np.maximum(steady.rotor_wind_speed_m_s + fluctuation, 0.0)
+    return float(np.sum(plant.curve.power_at(wind)))
 
 
 def sensor_reading(
@@ -63,7 +80,7 @@ def plant_truth(
     farm_id: str, tick: int, time_s: float, turbine_ids: Sequence[str], plant: FarmPlant
 ) -> PlantTruth:
     """The plant's ground truth of tick k (every turbine's rotor-effective wind and available
-    power, the farm's greedy power), for the records: what no turbine measures."""
+    power, the farm's greedy power now: ``greedy_farm_power_now_w``), for the records: what no turbine measures."""
     sensors = plant.sensors()
     return PlantTruth(
         farm_id=farm_id,
@@ -72,5 +89,5 @@ def plant_truth(
         turbine_ids=tuple(turbine_ids),
         rotor_wind_speed_m_s=tuple(float(v) for v in sensors.rotor_wind_speed_m_s),
         available_power_w=tuple(float(v) for v in sensors.available_power_w),
-        greedy_farm_power_w=float(plant.greedy_steady_state().total_power_w),
+        greedy_farm_power_w=greedy_farm_power_now_w(plant),
     )

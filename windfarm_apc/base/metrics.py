@@ -98,8 +98,8 @@ def estimation_errors(table: pa.Table, warmup_s: float = 0.0) -> dict:
     """How far the controllers' estimates are from the plant's truth after the warm-up: each
     turbine's rotor-effective wind speed [m/s] and available power (as a fraction of the true
     available power: RMS and bias of ``(estimate - truth) / truth``), and the farm's greedy
-    power (the farm controller's estimate against the steady greedy solve of the plant, as a
-    fraction of the latter). None where the trace has no estimate."""
+    power (the farm controller's estimate against the plant's greedy farm power of the tick, as
+    a fraction of the latter). None where the trace has no estimate."""
     turbines = {}
     for turbine_id in trace.turbine_ids(table):
         keep = trace.turbine_series(table, turbine_id, "time_s") >= warmup_s

@@ -357,8 +357,9 @@ class PlantTruth(Message):
     turbine_ids: tuple[Id, ...]
     rotor_wind_speed_m_s: tuple[NonNegativeFloat, ...]
     available_power_w: tuple[NonNegativeFloat, ...]
-    # the farm's greedy power in its waked inflow (a steady solve, every turbine greedy: what it
-    # could make at once), to score the farm controller's estimate; None: not computed
+    # the farm's greedy power of the tick (every turbine greedy in the settled greedy wakes and
+    # the turbulence it sees now: what it could make at once), to score the farm controller's
+    # estimate; None: not computed
     greedy_farm_power_w: NonNegativeFloat | None = None
 
     @model_validator(mode="after")

@@ -42,9 +42,10 @@ TRACE_SCHEMA = pa.schema(
         # the farm controller's estimate of the farm's greedy power
         ("rotor_wind_speed_est_m_s", pa.float64()),
         ("available_power_est_w", pa.float64()),
-        # farm rows: the true greedy farm power (a steady solve of the plant's inflow with every
-        # turbine greedy: what the farm could make at once; available_power_w is the sum of each
-        # turbine's greedy power at its present, waked, inflow)
+        # farm rows: the true greedy farm power of the tick (every turbine greedy in the farm's
+        # settled greedy wakes and the turbulence it sees now: what the farm could make at once;
+        # available_power_w is the sum of each turbine's greedy power at its present, waked,
+        # inflow)
         ("greedy_farm_power_w", pa.float64()),
     ]
 )

@@ -44,7 +44,11 @@ from windfarm_apc.base.turbine_controller import (
     TurbineMeasurements,
 )
 from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
-from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+from windfarm_apc_services.plant.factories import (
+    build_plant,
+    greedy_farm_power_now_w,
+    sensor_reading,
+)
 from windfarm_apc_services.plant.farm import FarmSensors
 from windfarm_apc_services.plant.lost_agents import (
     AGENT_TIMEOUT_S,
@@ -166,8 +170,9 @@ def run_in_process(
     ``available_power``: ``"estimated"`` (the farm as it runs, networked too: each agent's
     estimate, the farm controller's wake solve on them) or ``"oracle"``, a reference run for
     what estimating costs (``bench estimation-cost``): each status carries the plant's true
-    rotor wind and available power, and the farm controller gets the plant's steady greedy
-    farm power. Only here: no networked service can run an oracle. The trace's estimate
+    rotor wind and available power, and the farm controller gets the plant's greedy farm power
+    of the tick (``greedy_farm_power_now_w``) in place of its wake solve, sampled and lagged as
+    that would be. Only here: no networked service can run an oracle. The trace's estimate
     columns record what the statuses carried (so the truth, in an oracle run).
     """
     if available_power not in AVAILABLE_POWER_SOURCES:
@@ -188,12 +193,12 @@ def run_in_process(
         )
         for i in range(scenario.n_turbines)
     ]
-    greedy_farm_power_w = float(plant.greedy_steady_state().total_power_w)  # the truth
     farm = build_farm_supervisor(
         scenario,
         scenario.farm_id,
         farm=farm_controller,
-        farm_available_w=(lambda tick: greedy_farm_power_w) if oracle else None,
+        # the truth of the tick the farm steps (the plant is at that tick while it does)
+        farm_available_w=(lambda tick: greedy_farm_power_now_w(plant)) if oracle else None,
     )
     events = ScriptedEvents(scenario)
     # the plant's handling of lost agents, on farm time (scripted faults only)
@@ -313,7 +318,9 @@ def run_in_process(
                     )
                 )
         rows.append(
-            farm_trace_row(tick, time_s, sensors, step.state, applied_w, greedy_farm_power_w)
+            farm_trace_row(
+                tick, time_s, sensors, step.state, applied_w, greedy_farm_power_now_w(plant)
+            )
         )
         if recorder is not None:
             recorder.add_tick(rows.rows[first_row:])
