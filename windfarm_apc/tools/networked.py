@@ -24,7 +24,13 @@ from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.runtime import DEFAULT_LOCKSTEP_TIMEOUT_S, scenario_yaml
 from windfarm_apc.base.scenario import Scenario
 
-__all__ = ["NetworkedRunError", "read_json_events", "run_networked"]
+__all__ = [
+    "NetworkedRunError",
+    "expected_messages",
+    "read_json_events",
+    "run_networked",
+    "trace_from_messages",
+]
 
 # ---------------------------------------------------------------------------- run_networked
 
@@ -82,7 +88,6 @@ def run_networked(
     goes (``trace_dir/trace.parts/``, flushed every second by ``recording.BusTraceRecorder``), so
     a crash loses at most the last second; a finished run leaves ``trace_dir/trace.parquet``.
     """
-    from windfarm_apc.base import trace
     from windfarm_apc.base.bus import Bus
     from windfarm_apc.base.metrics import summarise
     from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
@@ -91,8 +96,6 @@ def run_networked(
     from windfarm_apc.tools.simulator import SimulationResult
 
     ids = scenario.turbine_ids
-    n = scenario.n_turbines
-    n_ticks = scenario.n_ticks
     farm_id = scenario.farm_id
     own_log_dir = log_dir is None
     work = Path(tempfile.mkdtemp(prefix="windfarm-networked-")) if own_log_dir else Path(log_dir)
@@ -110,15 +113,7 @@ def run_networked(
         extra_args=tuple(extra_args),
     )
     specs = launcher.farm_specs(plan)
-    # readings and statuses up to the closing tick (fewer of a scripted lost agent), farm states
-    events = ScriptedEvents(scenario)
-    silent = (
-        sum(not events.publishes_status(t, k) for t in ids for k in range(n_ticks + 1))
-        if events.any
-        else 0
-    )
-    # ... and the plant's truth of every tick, the closing one too
-    expected = (n_ticks + 1) * 2 * n - silent + n_ticks + (n_ticks + 1)
+    expected = expected_messages(scenario)
     children: list[launcher.Child] = []
     drain = None
     try:
@@ -167,6 +162,51 @@ def run_networked(
     if own_log_dir:
         shutil.rmtree(work, ignore_errors=True)
 
+    table = trace_from_messages(
+        scenario, messages, note=f"decoder {rejected}, queue overflows {overflows}"
+    )
+    if drain is not None:
+        drain.writer.finish(table)
+    summary = summarise(table, scenario)
+    loop_wall_s = plant_stats.get("loop_wall_time_s")
+    summary["run"] = {
+        "mode": "networked-lockstep",
+        "wall_time_s": wall_s,
+        "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
+        "loop_wall_time_s": loop_wall_s,
+        "loop_real_time_factor": (scenario.duration_s / loop_wall_s) if loop_wall_s else None,
+        "loop_latency_ms": plant_stats.get("loop_latency_ms"),
+        "deadline_misses": plant_stats.get("deadline_misses"),
+        "processes": {c.spec.name: c.pid for c in children},
+        "recorder": {"decoder": rejected, "queue_overflows": overflows},
+    }
+    return SimulationResult(scenario=scenario, trace=table, summary=summary)
+
+
+def expected_messages(scenario: Scenario) -> int:
+    """How many messages a recorder of a lockstep run of ``scenario`` gets: the readings and
+    statuses up to the closing tick (fewer of a scripted lost agent), a farm state per tick and
+    the plant's truth of every tick, the closing one too."""
+    ids, n, n_ticks = scenario.turbine_ids, scenario.n_turbines, scenario.n_ticks
+    events = ScriptedEvents(scenario)
+    silent = (
+        sum(not events.publishes_status(t, k) for t in ids for k in range(n_ticks + 1))
+        if events.any
+        else 0
+    )
+    return (n_ticks + 1) * 2 * n - silent + n_ticks + (n_ticks + 1)
+
+
+def trace_from_messages(scenario: Scenario, messages: Sequence[Any], *, note: str = ""):
+    """The trace of a lockstep run of ``scenario`` from what a recorder received (sensors,
+    statuses, farm states, the plant's truth; duplicates keep the first), built with
+    ``trace.turbine_row`` / ``trace.farm_row`` as the simulator builds it from the cores'
+    values. :class:`NetworkedRunError` if a tick lacks a message (``note`` is appended)."""
+    from windfarm_apc.base import trace
+    from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
+
+    ids, n_ticks = scenario.turbine_ids, scenario.n_ticks
+    events = ScriptedEvents(scenario)
     sensors: dict[tuple[int, str], Any] = {}
     statuses: dict[tuple[int, str], Any] = {}
     states: dict[int, Any] = {}
@@ -193,8 +233,7 @@ def run_networked(
     ]
     if missing:
         raise NetworkedRunError(
-            f"the recorder missed messages of {len(missing)} ticks (first {missing[:5]}); "
-            f"decoder {rejected}, queue overflows {overflows}"
+            f"the recorder missed messages of {len(missing)} ticks (first {missing[:5]}); {note}"
         )
 
     dt_s = scenario.plant.dt_s
@@ -249,23 +288,7 @@ def run_networked(
                 greedy_farm_power_w=greedy_farm_power_w,
             )
         )
-    table = rows.table()
-    if drain is not None:
-        drain.writer.finish(table)
-    summary = summarise(table, scenario)
-    loop_wall_s = plant_stats.get("loop_wall_time_s")
-    summary["run"] = {
-        "mode": "networked-lockstep",
-        "wall_time_s": wall_s,
-        "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
-        "loop_wall_time_s": loop_wall_s,
-        "loop_real_time_factor": (scenario.duration_s / loop_wall_s) if loop_wall_s else None,
-        "loop_latency_ms": plant_stats.get("loop_latency_ms"),
-        "deadline_misses": plant_stats.get("deadline_misses"),
-        "processes": {c.spec.name: c.pid for c in children},
-        "recorder": {"decoder": rejected, "queue_overflows": overflows},
-    }
-    return SimulationResult(scenario=scenario, trace=table, summary=summary)
+    return rows.table()
 
 
 def _wait_for_children(children, lockstep_timeout_s: float) -> list:
