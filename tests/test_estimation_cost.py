@@ -87,7 +87,7 @@ def test_within_ten_percent_has_an_absolute_floor_near_zero() -> None:
     # outside 10 %, but which way: a lower maximum above the limit is better
     assert compare(0.087, 0.107, "above_limit_after15s_mw")["estimated_is"] == "better"
     assert compare(0.9, 0.999, "pjm_composite")["estimated_is"] == "worse"
-    assert compare(1.5, 1.0, "reserve_vs_greedy_mean_mw")["estimated_is"] == "worse"
+    assert compare(1.5, 1.0, "reserve_turbine_sum_mean_mw")["estimated_is"] == "worse"
     assert compare(1, 0, "n_unsettled")["within"] is False  # a count: the same, or not
     assert compare(None, 1.0, "pjm_composite")["within"] is None
 

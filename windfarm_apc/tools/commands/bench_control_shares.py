@@ -12,8 +12,9 @@ available), in process (``windfarm_apc.tools.simulator.run_in_process``) on the 
 * ``steps``: 9 MW, then every 60 s 6 -> 8 -> 4 -> 7.5 -> 5 -> 9.3 MW: settling, power above
   the new setpoint once 15 s have passed;
 * ``delta``: the TSO's delta function, ``DELTA_MW`` in reserve (the scenario's absolute
-  setpoint far above it): the reserve held, true available power minus power from the trace,
-  against the one ordered.
+  setpoint far above it): the reserve held, the farm's true greedy power of the tick minus its
+  power (from the trace), against the one ordered; and the same against the sum of the
+  turbines' available power in the wakes they cast now (derated, shallower: more).
 
 Writes DIR/shares.json and DIR/shares.md.
 """
@@ -58,8 +59,13 @@ DEFINITIONS = {
     "warm-up [turbine-hours per hour of run, i.e. how many turbines are saturated on average]",
     "settling_median_s / settling_worst_s": "bench control's: until |P_farm - r| <= 0.3 MW for 10 s",
     "above_limit_after15s_mw": "max(0, P_farm - r) at least 15 s after each change",
-    "reserve_error_rms_mw": f"delta case: RMS of (sum of true available power - P_farm) - "
-    f"{DELTA_MW:g} MW after the warm-up",
+    "reserve_error_rms_mw": f"delta case: RMS of (the farm's true greedy power of the tick - "
+    f"P_farm) - {DELTA_MW:g} MW after the warm-up (the tick's turbulence included)",
+    "reserve_mean_mw": "delta case: mean of (the farm's true greedy power of the tick - P_farm) "
+    "after the warm-up: the reserve on the definition the delta function is on",
+    "reserve_turbine_sum_mean_mw": "delta case: mean of (the sum of the turbines' true "
+    "available power at their present, waked, inflow - P_farm): more than the farm could "
+    "make greedy, whose wakes would be deeper",
     "reserve_within_band": f"delta case: fraction of the samples after the warm-up with the "
     f"reserve held within {RESERVE_BAND_MW:g} MW of the one ordered",
 }
@@ -146,10 +152,12 @@ def shares_metrics(table, scenario, run_metrics) -> dict:
     out["saturated_turbine_h"] = saturated_h * scenario.plant.dt_s / 3600.0 / hours
     if any(getattr(e, "function", None) == "delta" for e in scenario.events):
         p = np.asarray(trace.farm_series(table, "p_gen_w"), dtype=float)
-        available = np.asarray(trace.farm_series(table, "available_power_w"), dtype=float)
-        reserve = (available - p)[warm] / MW
+        greedy = np.asarray(trace.farm_series(table, "greedy_farm_power_w"), dtype=float)
+        turbine_sum = np.asarray(trace.farm_series(table, "available_power_w"), dtype=float)
+        reserve = (greedy - p)[warm] / MW
         error = reserve - DELTA_MW
         out["reserve_mean_mw"] = float(np.mean(reserve))
+        out["reserve_turbine_sum_mean_mw"] = float(np.mean((turbine_sum - p)[warm]) / MW)
         out["reserve_error_rms_mw"] = float(np.sqrt(np.mean(error**2)))
         out["reserve_within_band"] = float(np.mean(np.abs(error) <= RESERVE_BAND_MW))
         out["steady_rms_mw"] = None  # the reference follows the available power: not a target

@@ -14,8 +14,7 @@ PJM figure) and bench control --shares' study-farm cases with up's default law
 (``closed_loop_aw``, shares following the available power, case-3 alpha): near the limit, steps
 and the delta (reserve) function, where the available power is the reference itself.
 
-Each figure is bench control's (``run_metrics``) or --shares' (``shares_metrics``), plus the
-reserve against the greedy farm's power (the quantity the delta function is defined on).
+Each figure is bench control's (``run_metrics``) or --shares' (``shares_metrics``).
 A figure is *within 10 %* when ``|estimated - oracle| <= max(0.10 |oracle|, floor)``, the floor
 in the figure's unit (``FLOORS``: what bench control counts as no difference), so that a figure
 near zero (an RMS of a few kW, a settling of a few tenths of a second) is not failed on noise.
@@ -105,7 +104,7 @@ CASES = {
             "reserve_error_rms_mw",
             "reserve_mean_mw",
             "reserve_within_band",
-            "reserve_vs_greedy_mean_mw",
+            "reserve_turbine_sum_mean_mw",
             "saturated_turbine_h",
         ),
     ),
@@ -135,10 +134,10 @@ LABELS = {
     "pjm_accuracy": "PJM accuracy",
     "pjm_delay": "PJM delay",
     "pjm_precision": "PJM precision",
-    "reserve_error_rms_mw": "reserve error RMS [MW] (true available - P vs ordered)",
-    "reserve_mean_mw": "reserve mean [MW] (true available - P)",
+    "reserve_error_rms_mw": "reserve error RMS [MW] (greedy farm power of the tick - P vs ordered)",
+    "reserve_mean_mw": "reserve mean [MW] (greedy farm power of the tick - P)",
     "reserve_within_band": "reserve within 0.3 MW of ordered",
-    "reserve_vs_greedy_mean_mw": "reserve mean [MW] (greedy farm power - P)",
+    "reserve_turbine_sum_mean_mw": "reserve mean [MW] (sum of turbines' available - P)",
 }
 # which way is worse: +1 higher, -1 lower; "reserve": farther from the reserve ordered
 WORSE = {
@@ -149,7 +148,7 @@ WORSE = {
     "pjm_precision": -1,
     "reserve_within_band": -1,
     "reserve_mean_mw": "reserve",
-    "reserve_vs_greedy_mean_mw": "reserve",
+    "reserve_turbine_sum_mean_mw": "reserve",
 }
 DEFINITIONS = {
     "within 10 %": f"|estimated - oracle| <= max({RELATIVE_TOLERANCE:g} |oracle|, floor); floors "
@@ -159,10 +158,6 @@ DEFINITIONS = {
     "estimated is": "better or worse than the oracle's (a higher figure is worse, except mean "
     "power, the PJM scores and the share within band; a reserve mean is worse farther from "
     "the reserve ordered); 'same' within the floor",
-    "reserve_vs_greedy_mean_mw": "delta case: mean of (the plant's steady greedy farm power - "
-    "P_farm) after the warm-up: the reserve on the definition the farm controller's delta is "
-    "on (the greedy farm in its wakes), where reserve_mean_mw is on the sum of the turbines' "
-    "available power in the wakes they cast now (derated, less deep)",
     "estimation": "the estimated run's summary estimation block: RMS and bias of the farm "
     "controller's greedy-power estimate and of each turbine's available-power estimate, as "
     "fractions of the truth",
@@ -216,21 +211,13 @@ def case_scenario(case: str, seed: int, ti: float, quick: bool):
 
 
 def case_metrics(table, scenario, summary: dict) -> dict:
-    """bench control's and --shares' figures of one run, the PJM parts flattened, and the
-    reserve against the greedy farm's power."""
-    from windfarm_apc.base import trace
+    """bench control's and --shares' figures of one run, the PJM parts flattened."""
     from windfarm_apc.tools.commands.bench_control import run_metrics
     from windfarm_apc.tools.commands.bench_control_shares import shares_metrics
 
     out = shares_metrics(table, scenario, run_metrics)
     for part in ("composite", "accuracy", "delay", "precision"):
         out[f"pjm_{part}"] = (out.get("pjm") or {}).get(part)
-    if "reserve_mean_mw" in out:
-        t = np.asarray(trace.farm_series(table, "time_s"), dtype=float)
-        warm = t >= scenario.warmup_s - 1e-9
-        p = np.asarray(trace.farm_series(table, "p_gen_w"), dtype=float)
-        greedy = np.asarray(trace.farm_series(table, "greedy_farm_power_w"), dtype=float)
-        out["reserve_vs_greedy_mean_mw"] = float(np.mean((greedy - p)[warm]) / MW)
     estimation = summary.get("estimation") or {}
     out["estimation"] = {
         "farm_greedy_power_fraction": estimation.get("farm_greedy_power_fraction"),
