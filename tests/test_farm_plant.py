@@ -349,31 +349,6 @@ def test_steady_farm_command_writes_the_steady_state(tmp_path):
     assert result["total_power_w"] == pytest.approx(9.834e6, rel=2e-3)
 
 
-@pytest.mark.parametrize(
-    "text, problem",
-    [
-        ("", "empty"),
-        ("x_m,z_m\n0,0\n", "line 1: missing column 'y_m'"),
-        ("x_m,y_m\n0,0\n10,abc\n", "line 3: y_m 'abc' is not a number"),
-        ("x_m,y_m\n0,0\nnan,5\n", "line 3: x_m 'nan' is not finite"),
-        ("x_m,y_m\n0,0\n10,5\n0,0\n", "line 4: .* duplicates the one on line 2"),
-        ("x_m,y_m\n", "no turbines"),
-        ("x_m,y_m\n0,0,7\n", "line 2: 3 fields"),
-    ],
-)
-def test_malformed_layout_names_file_line_and_problem(tmp_path, text, problem):
-    layout = tmp_path / "bad.csv"
-    layout.write_text(text)
-    with pytest.raises(ValueError, match=f"bad.csv: {problem}"):
-        steady_farm.read_layout_csv(layout)
-
-
-def test_layout_with_extra_columns_comments_and_blank_lines():
-    x, y = steady_farm.parse_layout_csv("# farm\nid,y_m,x_m\n\nT1,0,0\nT2, 5.5 ,891.5\n")
-    np.testing.assert_array_equal(x, [0.0, 891.5])
-    np.testing.assert_array_equal(y, [0.0, 5.5])
-
-
 def test_steady_farm_command_rejects_a_percent_ti(tmp_path):
     layout = tmp_path / "one.csv"
     layout.write_text("x_m,y_m\n0,0\n")

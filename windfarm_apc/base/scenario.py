@@ -1,10 +1,11 @@
 """Scenario files: one validated description of a farm experiment.
 
-A scenario holds the layout, the inflow, the plant and controller settings, the farm reference
-signal, the duration, the warm-up time excluded from the statistics, and the seed. Files are
-YAML under ``scenarios/`` at the top of the project; ``load_scenario`` takes a name from there
-or a path. Every field is checked by pydantic, and an unknown or wrong field is an error that
-names it.
+A scenario holds the layout (an explicit ``turbines:`` list, or ``layout:`` naming a CSV file or
+a named layout, ``windfarm_apc.base.layouts``), the inflow, the plant and controller settings,
+the farm reference signal, the duration, the warm-up time excluded from the statistics, and
+the seed. Files are YAML under ``scenarios/`` at the top of the project; ``load_scenario`` takes
+a name from there or a path. Every field is checked by pydantic, and an unknown or wrong field
+is an error that names it.
 """
 
 from __future__ import annotations
@@ -15,14 +16,21 @@ from typing import Annotated, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.layouts import LAYOUT_KINDS, TURBINE_ID_PATTERN, layout_from_spec
 from windfarm_apc.base.protocol import SetpointCommand
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
-
-TURBINE_ID_PATTERN = r"^[A-Za-z0-9_-]+$"
 
 
 class _Strict(BaseModel):
@@ -33,6 +41,38 @@ class TurbineSite(_Strict):
     id: Annotated[str, Field(pattern=TURBINE_ID_PATTERN, max_length=32)]
     x_m: float
     y_m: float
+
+
+class LayoutSettings(_Strict):
+    """``layout:`` in a scenario, instead of a ``turbines:`` list: ``spec`` (``grid:RxC``,
+    ``staggered:RxC``, ``row:N``) at ``spacing_d`` rotor diameters (default: the layout's, 7 for
+    a grid, 5 for a row), or ``file`` (a CSV layout, relative to the scenario's YAML)."""
+
+    spec: Annotated[str, Field(min_length=1)] | None = None
+    file: Annotated[str, Field(min_length=1)] | None = None
+    spacing_d: Annotated[float, Field(gt=0.0, le=100.0)] | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> LayoutSettings:
+        if (self.spec is None) == (self.file is None):
+            raise ValueError("give one of spec (grid:RxC, staggered:RxC, row:N) or file (a CSV)")
+        if self.file is not None and self.spacing_d is not None:
+            raise ValueError("spacing_d applies to a spec, not to a file (its positions hold)")
+        if self.spec is not None and self.spec.split(":")[0].strip().lower() not in LAYOUT_KINDS:
+            raise ValueError(
+                f"spec {self.spec!r}: not a named layout (row:N, grid:RxC, staggered:RxC); "
+                "a CSV layout is given as file: PATH"
+            )
+        return self
+
+    def sites(self, wind_direction_deg: float, base_dir: str | Path | None) -> list[dict]:
+        """The turbines (``[{id, x_m, y_m}]``) of this layout; a row runs along the inflow."""
+        if self.file is not None:
+            return layout_from_spec(self.file, base_dir=base_dir).sites()
+        layout = layout_from_spec(
+            self.spec, spacing_d=self.spacing_d, wind_direction_deg=wind_direction_deg
+        )
+        return layout.sites()
 
 
 class Inflow(_Strict):
@@ -219,6 +259,43 @@ class Scenario(_Strict):
     # scripted faults and TSO commands (``windfarm_apc.base.events``), in process and in lockstep
     events: tuple[ScenarioEvent, ...] = ()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _layout_to_turbines(cls, data, info: ValidationInfo):
+        """``layout:`` becomes the ``turbines:`` list it stands for (exactly one of the two);
+        a layout file is relative to ``base_dir`` in the validation context (the YAML's
+        folder, ``load_scenario``), else to the working directory."""
+        if not isinstance(data, dict):
+            return data
+        if "layout" in data and "turbines" in data:
+            raise ValueError("turbines and layout: give one of the two, not both")
+        if "layout" not in data:
+            if "turbines" not in data:
+                raise ValueError(
+                    "turbines: missing; give the turbines as turbines: [{id, x_m, y_m}, ...] "
+                    "or as layout: {spec: grid:3x4} or layout: {file: layout.csv}"
+                )
+            return data
+        data = dict(data)
+        try:
+            layout = LayoutSettings.model_validate(data.pop("layout"))
+        except ValidationError as error:
+            problems = []
+            for item in error.errors():
+                where = ".".join(["layout", *(str(p) for p in item["loc"])])
+                problems.append(f"{where}: {item['msg'].removeprefix('Value error, ')}")
+            raise ValueError("; ".join(problems)) from None
+        inflow = data.get("inflow")
+        direction = inflow.get("wind_direction_deg", 270.0) if isinstance(inflow, dict) else 270.0
+        if not isinstance(direction, (int, float)) or isinstance(direction, bool):
+            direction = 270.0  # not a number: the inflow's own check says so
+        base_dir = (info.context or {}).get("base_dir")
+        try:
+            data["turbines"] = layout.sites(float(direction), base_dir)
+        except ValueError as error:
+            raise ValueError(f"layout: {error}") from None
+        return data
+
     @model_validator(mode="after")
     def _consistent(self):
         if not self.turbines:
@@ -317,14 +394,23 @@ def reference_w(
 def _format_validation_error(error: ValidationError, source: str) -> str:
     problems = []
     for item in error.errors():
-        where = ".".join(str(p) for p in item["loc"]) or "(top level)"
-        problems.append(f"{where}: {item['msg']}")
+        where = ".".join(str(p) for p in item["loc"])
+        message = item["msg"]
+        if not where and message.startswith("Value error, "):  # a check of the whole scenario:
+            problems.append(message.removeprefix("Value error, "))  # it names the field itself
+            continue
+        problems.append(f"{where or '(top level)'}: {message}")
     return f"{source}: " + "; ".join(problems)
 
 
-def parse_scenario(data: object, source: str = "<scenario>") -> Scenario:
+def parse_scenario(
+    data: object, source: str = "<scenario>", base_dir: str | Path | None = None
+) -> Scenario:
+    """A scenario from its parsed YAML; a ``layout: {file: ...}`` is relative to ``base_dir``
+    (default: the working directory)."""
+    context = {"base_dir": str(base_dir)} if base_dir is not None else None
     try:
-        return Scenario.model_validate(data)
+        return Scenario.model_validate(data, context=context)
     except ValidationError as error:
         raise ValueError(_format_validation_error(error, source)) from None
 
@@ -346,4 +432,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
         raise ValueError(f"{path}: not valid YAML: {error}") from None
-    return parse_scenario(data, str(path))
+    return parse_scenario(data, str(path), base_dir=path.resolve().parent)

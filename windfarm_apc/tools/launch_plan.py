@@ -5,7 +5,8 @@ The services are listed once, in ``SERVICES``: each entry is a function of the
 service (TSO API, telemetry) joins by appending one function to ``SERVICES``; ``run_networked``
 uses ``FARM_SERVICES`` only (the loop that makes the trace). :func:`prepare_up` turns the
 arguments of ``up`` into an :class:`UpSetup`: the plan, the scenario as the services get it
-(``row_scenario`` for ``--turbines``), the API token and the run folder.
+(``row_scenario`` for ``--turbines``, ``layout_scenario`` for ``--layout``), the API token and
+the run folder.
 
 The TSO API (real time only) gets the bearer token through its environment; ``up`` generates one
 when ``WINDFARM_APC_API_TOKEN`` is not set. The farm controller keeps the last valid reference in
@@ -24,15 +25,15 @@ connects over TLS with ``--certs DIR``, else over plain TCP (that router's choic
 
 from __future__ import annotations
 
-import math
 import os
+import re
 import secrets
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from windfarm_apc.base import dtu10mw
+from windfarm_apc.base import layouts
 from windfarm_apc.base.runtime import DEFAULT_LOCKSTEP_TIMEOUT_S, DEFAULT_SCENARIO, scenario_yaml
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.settings import check_api_token
@@ -47,11 +48,12 @@ __all__ = [
     "farm_specs",
     "lease_ms_from_env",
     "default_certs_dir",
+    "layout_scenario",
     "prepare_up",
     "row_scenario",
 ]
 
-ROW_SPACING_D = 5.0  # --turbines N: a row at the study's spacing
+ROW_SPACING_D = layouts.ROW_SPACING_D  # --turbines N: a row at the study's spacing
 LOG_FORMATS = ("text", "json")  # up's terminal: for people, or today's JSON stream for machines
 LOGS_DIR = "logs"  # in the run folder: <service>.out (JSON events), <service>.err (its log)
 
@@ -180,33 +182,61 @@ def farm_specs(
 # ---------------------------------------------------------------------------- scenarios
 
 
-def row_scenario(scenario: Scenario, n_turbines: int) -> Scenario:
+def layout_scenario(
+    scenario: Scenario, layout: str | layouts.LayoutSpec, spacing_d: float | None = None
+) -> Scenario:
+    """``scenario`` with its turbines replaced by ``layout`` (``grid:RxC``, ``staggered:RxC``,
+    ``row:N`` or a CSV file; ``windfarm_apc.base.layouts``), ``spacing_d`` rotor diameters apart
+    for a named one (default: its own, 7 for a grid, 5 for a row).
+
+    A named layout starts at the scenario's first turbine (T1 there); a row runs downwind of it,
+    along the scenario's inflow; a grid is fixed on the map (rows along +x). The inflow, the
+    reference and the rest are kept; the nominal distribution ``alpha`` too if it has one value
+    per turbine, else it becomes uniform. The name says the layout (``<name>-grid10x10``).
+    """
+    spec = layout if isinstance(layout, layouts.LayoutSpec) else layouts.parse_layout_spec(layout)
+    first = scenario.turbines[0]
+    placed = layouts.layout_from_spec(
+        spec,
+        spacing_d=spacing_d,
+        wind_direction_deg=scenario.inflow.wind_direction_deg,
+        origin_m=(first.x_m, first.y_m),
+    )
+    label = spec.path.stem if spec.path is not None else spec.text
+    return _with_layout(scenario, placed, f"{scenario.name}-{label}")
+
+
+def row_scenario(scenario: Scenario, n_turbines: int, spacing_d: float = ROW_SPACING_D) -> Scenario:
     """``scenario`` with its turbines replaced by a row of ``n_turbines`` (T1..TN).
 
     The row starts at the first turbine of the scenario and runs downwind, 5 rotor diameters
-    apart (the study's spacing), so every turbine is waked by the one before it. The nominal
-    distribution ``alpha`` is kept if it has N entries, else it becomes uniform.
+    apart (the study's spacing) unless ``spacing_d`` says otherwise, so every turbine is waked
+    by the one before it. The nominal distribution ``alpha`` is kept if it has N entries, else
+    it becomes uniform.
     """
     if not isinstance(n_turbines, int) or isinstance(n_turbines, bool) or n_turbines < 1:
         raise ValueError(f"n_turbines must be an int >= 1, got {n_turbines!r}")
-    data = scenario.model_dump()
     first = scenario.turbines[0]
-    # Meteorological direction: wind from 270 deg blows towards +x.
-    towards_rad = math.radians(270.0 - scenario.inflow.wind_direction_deg)
-    spacing_m = ROW_SPACING_D * dtu10mw.ROTOR_DIAMETER_M
-    data["turbines"] = [
-        {
-            "id": f"T{i + 1}",
-            "x_m": round(first.x_m + i * spacing_m * math.cos(towards_rad), 6),
-            "y_m": round(first.y_m + i * spacing_m * math.sin(towards_rad), 6),
-        }
-        for i in range(n_turbines)
-    ]
-    alpha = data["farm_controller"].get("alpha")
-    if alpha is not None and len(alpha) != n_turbines:
-        data["farm_controller"]["alpha"] = None
+    row = layouts.row_layout(
+        n_turbines,
+        spacing_d=spacing_d,
+        wind_direction_deg=scenario.inflow.wind_direction_deg,
+        origin_m=(first.x_m, first.y_m),
+    )
+    name = scenario.name
     if n_turbines != scenario.n_turbines:
-        data["name"] = f"{scenario.name}-row{n_turbines}"[:64]
+        name = f"{scenario.name}-row{n_turbines}"
+    return _with_layout(scenario, row, name)
+
+
+def _with_layout(scenario: Scenario, layout: layouts.Layout, name: str) -> Scenario:
+    data = scenario.model_dump()
+    data["turbines"] = layout.sites()
+    alpha = data["farm_controller"].get("alpha")
+    if alpha is not None and len(alpha) != layout.n_turbines:
+        data["farm_controller"]["alpha"] = None
+    # the name is a file name too (the services' scenario file): no ':' or '/'
+    data["name"] = re.sub(r"[^A-Za-z0-9_.-]+", "", name)[:64] or scenario.name
     return Scenario.model_validate(data)
 
 
@@ -351,6 +381,8 @@ def prepare_up(
     *,
     scenario: str = DEFAULT_SCENARIO,
     n_turbines: int | None = None,
+    layout: str | None = None,
+    spacing_d: float | None = None,
     clock: str = "realtime",
     connect: str | None = None,
     router_listen: str | None = None,
@@ -382,11 +414,19 @@ def prepare_up(
             "--restart works in real time only: a restarted service cannot rejoin a lockstep run"
         )
     secure, router_listen = _endpoints(insecure, certs, connect, router_listen)
+    if n_turbines is not None and layout is not None:
+        raise ValueError("--turbines and --layout exclude each other (--layout row:N is a row)")
     loaded = load_scenario(scenario)  # fail early, naming the file
     workdir = None
     scenario_arg = scenario
-    if n_turbines is not None:
-        loaded = row_scenario(loaded, n_turbines)
+    if spacing_d is not None and n_turbines is None and layout is None:
+        raise ValueError("--spacing-d applies to --layout or --turbines, neither is given")
+    if n_turbines is not None or layout is not None:
+        if layout is not None:
+            loaded = layout_scenario(loaded, layout, spacing_d)
+        else:
+            spacing = ROW_SPACING_D if spacing_d is None else spacing_d
+            loaded = row_scenario(loaded, n_turbines, spacing)
         workdir = tempfile.TemporaryDirectory(prefix="windfarm-up-")
         path = Path(workdir.name) / f"{loaded.name}.yaml"
         path.write_text(scenario_yaml(loaded))

@@ -14,6 +14,31 @@ def positive_float(text: str) -> float:
     return value
 
 
+def layout_spec(text: str):
+    """``--layout``: a ``LayoutSpec`` (``windfarm_apc.base.layouts``); a CSV file is read here,
+    so a bad one is an error of the flag."""
+    from windfarm_apc.base.layouts import parse_layout_spec, read_layout_csv
+
+    try:
+        spec = parse_layout_spec(text)
+        if spec.path is not None:
+            read_layout_csv(spec.path)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return spec
+
+
+LAYOUT_HELP = (
+    "replace the scenario's turbines by a layout: grid:RxC (R rows of C turbines, the rows west "
+    "to east along +x, stacked south to north), staggered:RxC (every second row shifted by half "
+    "a spacing), row:N (N turbines downwind of each other along the inflow) or a CSV file "
+    "(header x_m,y_m [m], optional id); ids T1..TN row after row, alpha uniform unless it fits"
+)
+SPACING_HELP = (
+    "spacing of a named layout in rotor diameters (default: 7 for grid and staggered, 5 for a row)"
+)
+
+
 def non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -35,6 +60,10 @@ def register(subparsers) -> None:
         "--duration", type=positive_float, metavar="S", help="simulated duration [s]"
     )
     parser.add_argument("--seed", type=non_negative_int, metavar="N", help="turbulence seed")
+    parser.add_argument("--layout", type=layout_spec, metavar="SPEC", help=LAYOUT_HELP)
+    parser.add_argument(
+        "--spacing-d", type=positive_float, metavar="D", dest="spacing_d", help=SPACING_HELP
+    )
     parser.add_argument(
         "--networked",
         action="store_true",
@@ -50,7 +79,15 @@ def run(args: argparse.Namespace) -> int:
     from windfarm_apc.tools.progress import Progress
     from windfarm_apc_services.telemetry.recording import ChunkedTraceWriter
 
-    scenario = load_scenario(args.scenario).with_overrides(duration_s=args.duration, seed=args.seed)
+    scenario = load_scenario(args.scenario)
+    spacing_d = getattr(args, "spacing_d", None)
+    if getattr(args, "layout", None) is not None:  # the layout up --layout would run
+        from windfarm_apc.tools.launch_plan import layout_scenario
+
+        scenario = layout_scenario(scenario, args.layout, spacing_d)
+    elif spacing_d is not None:
+        raise ValueError("--spacing-d applies to --layout, which is not given")
+    scenario = scenario.with_overrides(duration_s=args.duration, seed=args.seed)
     # on stderr, for a long scenario: simulated time / duration (in process), or the wall time
     with Progress("simulate") as progress:
         if args.networked:

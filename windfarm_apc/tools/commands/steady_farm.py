@@ -1,7 +1,8 @@
 """``windfarm-apc steady-farm``: the settled wake field of a farm in greedy operation.
 
-Reads a layout (CSV with a header naming the columns ``x_m`` and ``y_m``; other columns are
-ignored, blank lines and lines starting with ``#`` skipped), solves the steady state with
+Reads a layout (``windfarm_apc.base.layouts``: a CSV file with a header naming the columns
+``x_m`` and ``y_m``, other columns ignored, blank lines and lines starting with ``#`` skipped;
+or a named layout, ``grid:RxC``, ``staggered:RxC``, ``row:N``), solves the steady state with
 ``windfarm_apc_services.plant.farm.steady_state_farm`` (the sorted-sequential FLORIS-like solver, not a
 dynamic run) and writes ``DIR/steady.json``.
 """
@@ -9,76 +10,13 @@ dynamic run) and writes ``DIR/steady.json``.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import math
 from pathlib import Path
 
-import numpy as np
-
+from windfarm_apc.base.layouts import LayoutSpec, layout_from_spec
 from windfarm_apc.base.wake import WAKE_PRESETS
-
-
-def parse_layout_csv(text: str, source: str = "<layout>") -> tuple[np.ndarray, np.ndarray]:
-    """(x_m, y_m) from CSV text; ValueError naming ``source``, the line and the problem."""
-    rows = []
-    for line_number, line in enumerate(text.splitlines(), start=1):
-        if line.strip() and not line.lstrip().startswith("#"):
-            rows.append((line_number, line))
-    if not rows:
-        raise ValueError(f"{source}: empty layout (no header 'x_m,y_m', no turbines)")
-    header_line, header_text = rows[0]
-    header = [name.strip() for name in next(csv.reader(io.StringIO(header_text)))]
-    for name in ("x_m", "y_m"):
-        if name not in header:
-            raise ValueError(
-                f"{source}: line {header_line}: missing column {name!r} in the header "
-                f"(found {', '.join(repr(h) for h in header)})"
-            )
-    if len(set(header)) != len(header):
-        raise ValueError(f"{source}: line {header_line}: a column name appears twice")
-    columns = {name: header.index(name) for name in ("x_m", "y_m")}
-    x, y, seen = [], [], {}
-    for line_number, line in rows[1:]:
-        fields = [field.strip() for field in next(csv.reader(io.StringIO(line)))]
-        if len(fields) != len(header):
-            raise ValueError(
-                f"{source}: line {line_number}: {len(fields)} fields, the header has {len(header)}"
-            )
-        values = []
-        for name, column in columns.items():
-            try:
-                value = float(fields[column])
-            except ValueError:
-                raise ValueError(
-                    f"{source}: line {line_number}: {name} {fields[column]!r} is not a number"
-                ) from None
-            if not math.isfinite(value):
-                raise ValueError(
-                    f"{source}: line {line_number}: {name} {fields[column]!r} is not finite"
-                )
-            values.append(value)
-        position = (values[0], values[1])
-        if position in seen:
-            raise ValueError(
-                f"{source}: line {line_number}: turbine at ({position[0]:g}, {position[1]:g}) m "
-                f"duplicates the one on line {seen[position]}"
-            )
-        seen[position] = line_number
-        x.append(values[0])
-        y.append(values[1])
-    if not x:
-        raise ValueError(f"{source}: no turbines after the header")
-    return np.array(x), np.array(y)
-
-
-def read_layout_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        text = Path(path).read_text()
-    except OSError as error:
-        raise ValueError(f"{path}: cannot read the layout: {error.strerror}") from None
-    return parse_layout_csv(text, str(path))
+from windfarm_apc.tools.commands.simulate import SPACING_HELP, layout_spec, positive_float
 
 
 def register(subparsers) -> None:
@@ -91,10 +29,14 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--layout",
-        type=Path,
+        type=layout_spec,
         required=True,
-        metavar="FILE",
-        help="CSV with a header naming the columns x_m and y_m [m]",
+        metavar="SPEC",
+        help="CSV with a header naming the columns x_m and y_m [m], or a named layout: "
+        "grid:RxC, staggered:RxC, row:N (along the wind)",
+    )
+    parser.add_argument(
+        "--spacing-d", type=positive_float, metavar="D", dest="spacing_d", help=SPACING_HELP
     )
     parser.add_argument(
         "--wind-speed",
@@ -139,13 +81,17 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--ti is a fraction in [0, 1) (0.05 for 5 %), got {args.ti}")
     if not math.isfinite(args.wind_direction):
         raise ValueError(f"--wind-direction must be finite, got {args.wind_direction}")
-    x, y = read_layout_csv(args.layout)
+    spec = args.layout if isinstance(args.layout, LayoutSpec) else str(args.layout)
+    layout = layout_from_spec(
+        spec, spacing_d=getattr(args, "spacing_d", None), wind_direction_deg=args.wind_direction
+    )
+    x, y = layout.positions()
     steady = steady_state_farm(
         x, y, args.wind_speed, args.ti, args.preset, wind_direction_deg=args.wind_direction
     )
     result = {
         "method": "steady_state_farm: sorted-sequential steady wake solver (greedy operation)",
-        "layout": str(args.layout),
+        "layout": spec.text if isinstance(spec, LayoutSpec) else spec,
         "wake_preset": args.preset,
         "wind_speed_m_s": args.wind_speed,
         "turbulence_intensity": args.ti,
@@ -153,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         "total_power_w": steady.total_power_w,
         "turbines": [
             {
+                "id": layout.ids[i],
                 "x_m": float(steady.x_m[i]),
                 "y_m": float(steady.y_m[i]),
                 "rotor_wind_speed_m_s": float(steady.rotor_wind_speed_m_s[i]),

@@ -5,13 +5,29 @@ from __future__ import annotations
 
 import argparse
 
-from windfarm_apc.tools.commands.simulate import positive_float
+from windfarm_apc.tools.commands.simulate import (
+    LAYOUT_HELP,
+    SPACING_HELP,
+    layout_spec,
+    positive_float,
+)
 
 
 def positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def turbine_count(text: str) -> int:
+    from windfarm_apc.base.layouts import MAX_TURBINES
+
+    value = positive_int(text)
+    if value > MAX_TURBINES:
+        raise argparse.ArgumentTypeError(
+            f"{value} turbines, more than the {MAX_TURBINES} a farm may have here"
+        )
     return value
 
 
@@ -43,13 +59,23 @@ def register(subparsers) -> None:
         help=f"scenario name or YAML path (default: {DEFAULT_SCENARIO}, the "
         "study's 3-turbine farm tracking 9 MW)",
     )
-    parser.add_argument(
+    farm = parser.add_mutually_exclusive_group()
+    farm.add_argument(
         "--turbines",
-        type=positive_int,
+        type=turbine_count,
         metavar="N",
         help="replace the scenario's turbines by a row of N (T1..TN) at 5 rotor "
         "diameters downwind of each other from its first turbine; alpha "
-        "becomes uniform unless the scenario has N values",
+        "becomes uniform unless the scenario has N values (the same as --layout row:N)",
+    )
+    farm.add_argument(
+        "--layout",
+        type=layout_spec,
+        metavar="SPEC",
+        help=LAYOUT_HELP + "; a named layout starts at the scenario's first turbine",
+    )
+    parser.add_argument(
+        "--spacing-d", type=positive_float, metavar="D", dest="spacing_d", help=SPACING_HELP
     )
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument(
@@ -206,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
     return run_up(
         scenario=args.scenario,
         n_turbines=args.turbines,
+        layout=args.layout,
+        spacing_d=args.spacing_d,
         clock=args.clock,
         connect=args.connect,
         router_listen=args.router_listen,
