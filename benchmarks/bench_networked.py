@@ -28,10 +28,8 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -43,6 +41,13 @@ sys.path.insert(0, str(ROOT))
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.farm_bench import (  # noqa: E402
+    CpuSampler,
+    StallProbes,
+    attribute_misses,
+    finished_events,
+    load,
+)
 from windfarm_apc.tools.networked import run_networked  # noqa: E402
 from windfarm_apc.tools.simulator import run_in_process  # noqa: E402
 
@@ -53,72 +58,6 @@ TARGETS = {
     "loop_latency_p99_ms_max": 5.0,
     "agent_rss_mb_max": 120.0,
 }
-
-
-def finished_events(path: Path) -> list[dict]:
-    """The ``{"event": "finished", ...}`` lines a service printed."""
-    events = []
-    for line in path.read_text(errors="replace").splitlines():
-        if line.startswith('{"event": "finished"'):
-            events.append(json.loads(line))
-    return events
-
-
-def load() -> list[float]:
-    return [round(x, 2) for x in os.getloadavg()]
-
-
-SERVICE_MODULES = {
-    "windfarm_apc_services.plant": "plant",
-    "windfarm_apc_services.turbine_agent": "agent",
-    "windfarm_apc_services.farm_controller": "farm_controller",
-}
-
-
-class CpuSampler:
-    """CPU time of this process (router + recorder) and of every farm service over a window of
-    the lockstep loop (from ``start_s`` after the run starts, for ``window_s``), as CPU seconds
-    per wall second; one thread, psutil."""
-
-    def __init__(self, start_s: float = 2.0, window_s: float = 3.0) -> None:
-        self.start_s, self.window_s = start_s, window_s
-        self.result: dict[str, float] = {}
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    @staticmethod
-    def _services() -> dict[int, tuple[str, psutil.Process]]:
-        found = {}
-        for process in psutil.process_iter(["cmdline"]):
-            command = " ".join(process.info["cmdline"] or [])
-            for module, name in SERVICE_MODULES.items():
-                if f"-m {module}" in command:
-                    found[process.pid] = (name, process)
-        return found
-
-    def _run(self) -> None:
-        time.sleep(self.start_s)
-        me = psutil.Process()
-        services = self._services()
-        try:
-            before = {pid: sum(p.cpu_times()[:2]) for pid, (_, p) in services.items()}
-            me_before, wall_before = sum(me.cpu_times()[:2]), time.perf_counter()
-            time.sleep(self.window_s)
-            after = {pid: sum(p.cpu_times()[:2]) for pid, (_, p) in services.items()}
-            me_after, wall = sum(me.cpu_times()[:2]), time.perf_counter() - wall_before
-        except psutil.Error:  # the run ended inside the window: no figure
-            return
-        shares: dict[str, list[float]] = {}
-        for pid, (name, _) in services.items():
-            shares.setdefault(name, []).append((after[pid] - before[pid]) / wall)
-        self.result = {name: round(statistics.mean(v), 3) for name, v in shares.items()}
-        self.result["router_and_recorder"] = round((me_after - me_before) / wall, 3)
-        total_s = sum(after.values()) - sum(before.values()) + me_after - me_before
-        self.result["total"] = round(total_s / wall, 3)
-
-    def join(self) -> dict[str, float]:
-        self._thread.join()
-        return self.result
 
 
 def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
@@ -195,51 +134,25 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
     keep_logs = os.environ.get("BENCH_KEEP_LOGS")  # a folder to keep the services' logs in
     with tempfile.TemporaryDirectory(prefix="bench-networked-") as tmp, run_router(endpoint):
         work = keep_logs or tmp
-        # each probe's stalls to a file (read after it stopped): a pipe read only at the end
-        # could fill up on a stalling machine and block the probe
-        probe_paths = [
-            Path(work) / f"stall-probe-{cpu}.out" for cpu in sorted(os.sched_getaffinity(0))
-        ]
-        probes = []
-        for cpu, path in zip(sorted(os.sched_getaffinity(0)), probe_paths):
-            with open(path, "w") as out:
-                probes.append(
-                    subprocess.Popen(
-                        [
-                            sys.executable,
-                            str(ROOT / "benchmarks" / "stall_probe.py"),
-                            "--cpu",
-                            str(cpu),
-                            "--duration",
-                            str(duration_s + 60.0),
-                        ],
-                        stdout=out,
-                        text=True,
-                    )
-                )
-        children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
-        try:
-            watched = {c.spec.name: psutil.Process(c.pid) for c in children}
-            plant = children[0]
-            deadline = time.monotonic() + duration_s + 120.0
-            while plant.poll() is None and time.monotonic() < deadline:
-                for name, process in watched.items():
-                    try:
-                        rss_mb.setdefault(name, []).append(process.memory_info().rss / 1e6)
-                        times = process.cpu_times()
-                        cpu_s[name] = times.user + times.system
-                    except psutil.Error:
-                        pass
-                time.sleep(1.0)
-        finally:
-            codes = launcher.stop_all(children)
-            for probe in probes:
-                probe.terminate()
-        for probe in probes:
-            probe.wait()
-        stalls = [
-            json.loads(line) for path in probe_paths for line in path.read_text().splitlines()
-        ]
+        probes = StallProbes(Path(work), duration_s + 60.0)
+        with probes:
+            children = [launcher.Child.start(spec, log_dir=Path(work)) for spec in specs]
+            try:
+                watched = {c.spec.name: psutil.Process(c.pid) for c in children}
+                plant = children[0]
+                deadline = time.monotonic() + duration_s + 120.0
+                while plant.poll() is None and time.monotonic() < deadline:
+                    for name, process in watched.items():
+                        try:
+                            rss_mb.setdefault(name, []).append(process.memory_info().rss / 1e6)
+                            times = process.cpu_times()
+                            cpu_s[name] = times.user + times.system
+                        except psutil.Error:
+                            pass
+                    time.sleep(1.0)
+            finally:
+                codes = launcher.stop_all(children)
+        stalls = probes.stalls()
         events = {c.spec.name: finished_events(c.stdout_path) for c in children}
     stats = events["plant"][-1] if events["plant"] else {}
     attributed = attribute_misses(stats, stalls, dt_s)
@@ -292,26 +205,6 @@ def bench_realtime(scenario_name: str, dt_s: float, duration_s: float) -> dict:
         flush=True,
     )
     return result
-
-
-# A missed tick is put down to the machine when a stall of the machine (stall_probe.py) ended
-# between ``STALL_WINDOW_S`` before the tick's readings went out and the tick's deadline: the
-# plant catches up on its fixed schedule, so a 70 ms stall at dt 0.02 s costs about 4 ticks.
-STALL_WINDOW_S = 0.2
-
-
-def attribute_misses(plant_stats: dict, stalls: list[dict], dt_s: float) -> dict:
-    """The plant's missed ticks split into those a machine stall explains and the others."""
-    start_s = plant_stats.get("start_wall_clock_s")
-    explained, unexplained = [], []
-    for tick, _lateness_ms in plant_stats.get("missed_ticks") or []:
-        if start_s is None:
-            unexplained.append(tick)
-            continue
-        due_s = start_s + (tick + 1) * dt_s
-        hit = any(due_s - dt_s - STALL_WINDOW_S <= s["end_wall_s"] <= due_s + 0.05 for s in stalls)
-        (explained if hit else unexplained).append(tick)
-    return {"explained": explained, "unexplained": unexplained}
 
 
 def verdict(results: dict) -> dict:

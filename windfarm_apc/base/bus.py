@@ -91,6 +91,11 @@ class LivenessTracker:
 
     Subscribes with history, so tokens declared before it are reported too; a PUT sample adds
     a key, a DELETE (token undeclared, or its session lost after the lease) removes it.
+
+    ``alive()`` and ``turbine_ids()`` hand out one frozen set per change of the set, not a new
+    one per call: a service asks on every message (the plant per command, the farm controller
+    per status), and a copy of N keys per message made a tick cost O(N^2) (at 100 turbines
+    the farm controller spent 29 % of its CPU here).
     """
 
     def __init__(
@@ -103,6 +108,8 @@ class LivenessTracker:
         self.key_expr = str(key_expr)
         self._on_change = on_change
         self._alive: set[str] = set()
+        self._frozen: frozenset[str] | None = None  # the set as of the last change
+        self._ids: tuple[frozenset[str], frozenset[str]] | None = None  # (alive, their ids)
         self._changed = threading.Condition()
         self.n_events = 0
         self._subscriber = session.liveliness().declare_subscriber(
@@ -119,6 +126,7 @@ class LivenessTracker:
                 self._alive.add(key)
             else:
                 self._alive.discard(key)
+            self._frozen = None
             self.n_events += 1
             self._changed.notify_all()
         if self._on_change is not None:
@@ -130,12 +138,18 @@ class LivenessTracker:
     def alive(self) -> frozenset[str]:
         """The keys of the tokens alive now."""
         with self._changed:
-            return frozenset(self._alive)
+            return self._frozen_now()
 
     def turbine_ids(self) -> frozenset[str]:
         """The turbine ids of the alive tokens that name a turbine."""
-        ids = (protocol.turbine_id_from_key(key) for key in self.alive())
-        return frozenset(i for i in ids if i is not None)
+        alive = self.alive()
+        cached = self._ids
+        if cached is not None and cached[0] is alive:
+            return cached[1]
+        ids = (protocol.turbine_id_from_key(key) for key in alive)
+        found = frozenset(i for i in ids if i is not None)
+        self._ids = (alive, found)
+        return found
 
     def wait_until(
         self,
@@ -146,12 +160,18 @@ class LivenessTracker:
         """Wait until ``predicate(alive keys)`` holds; False on timeout or when ``stop`` is set."""
         deadline = time.monotonic() + timeout_s
         with self._changed:
-            while not predicate(frozenset(self._alive)):
+            while not predicate(self._frozen_now()):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or (stop is not None and stop.is_set()):
                     return False
                 self._changed.wait(min(remaining, DEFAULT_POLL_S))
             return True
+
+    def _frozen_now(self) -> frozenset[str]:
+        # the lock held
+        if self._frozen is None:
+            self._frozen = frozenset(self._alive)
+        return self._frozen
 
     def undeclare(self) -> None:
         if self._subscriber is not None:
