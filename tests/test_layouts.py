@@ -359,6 +359,23 @@ def test_simulate_runs_a_grid_in_process(tmp_path, capsys) -> None:
 
 
 @pytest.mark.usefixtures("no_leftover_children")
+def test_a_grid_through_the_services_gives_the_in_process_trace() -> None:
+    from conftest import assert_same_trace
+
+    from windfarm_apc.tools.networked import run_networked
+    from windfarm_apc.tools.simulator import run_in_process
+
+    study = load_scenario("study-realtime")
+    scenario = layout_scenario(
+        study.model_copy(
+            update={"inflow": study.inflow.model_copy(update={"wind_direction_deg": 200.0})}
+        ),
+        "staggered:2x2",
+    ).with_overrides(duration_s=2.0)
+    assert_same_trace(run_in_process(scenario), run_networked(scenario), scenario)
+
+
+@pytest.mark.usefixtures("no_leftover_children")
 def test_up_runs_a_grid_through_the_launcher_in_lockstep(processes, tmp_path) -> None:
     run_dir = tmp_path / "run"
     up = processes.python_module(
