@@ -8,7 +8,7 @@ T2's link (``ip link set ... down`` inside its namespace: no FIN, no RST, the pa
 checks that the farm drops T2 within the lease and keeps tracking, restores the link and checks
 that T2 rejoins by itself; then the same for the farm controller's link (the agents hold their
 demands, then the fallback; the controller resumes without a jump). Namespaces are removed
-whatever happens.
+whatever happens (the namespace plumbing is shared: ``tests/support/netns.py``).
 
 It needs root and the ``ip`` command (CI runs as root); elsewhere it is skipped with the reason.
 Run with ``-s`` to see the measured figures (``FAULT FIGURE`` lines).
@@ -18,165 +18,34 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-PYTHON = sys.executable
+from tests.support import netns
+from tests.support.netns import Hosts, NamespaceChild
+
 MW = 1e6
 LEASE_MS = 1500
 STATUS_MAX_AGE_S = 1.0
 DEMAND_HOLD_S = 2.0
 TRACKING_BOUND_W = 0.15 * MW  # 0.5 % of the installed 30 MW, as in test_faults
 PORT = 7447  # inside the router's namespace: nothing else listens there
-SUBNET = "10.231"
+ROLES = ("router", "fc", "agent")
+LINKS = (("router", "fc"), ("router", "agent"))  # fc and agent each linked to router
 
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10, check=check)
+def _endpoint(hosts: Hosts, role: str) -> str:
+    """Where a process of ``role`` finds the router: across its link, or on loopback."""
+    address = "127.0.0.1" if role == "router" else hosts.address("router", role)
+    return f"tcp/{address}:{PORT}"
 
 
-def _namespaces_unavailable() -> str | None:
-    """Why this machine cannot run the test, or None."""
-    if not sys.platform.startswith("linux"):
-        return "network namespaces need Linux"
-    if os.geteuid() != 0:
-        return "network namespaces need root (CI runs as root)"
-    if shutil.which("ip") is None:
-        return "the 'ip' command (iproute2) is not installed"
-    probe = f"wfprobe{os.getpid()}"
-    try:
-        result = _ip("netns", "add", probe, check=False)
-        if result.returncode != 0:
-            return f"'ip netns add' failed: {result.stderr.strip()}"
-    finally:
-        _ip("netns", "del", probe, check=False)
-    return None
-
-
-class Hosts:
-    """Namespaces ``router``, ``fc`` and ``agent``; ``fc`` and ``agent`` each linked to ``router``."""
-
-    def __init__(self) -> None:
-        tag = str(os.getpid() % 100000)
-        self.ns = {role: f"wf{role}{tag}" for role in ("router", "fc", "agent")}
-        # (router-side interface, host-side interface, router address, host address)
-        self.links = {
-            "fc": (f"wfr{tag}f", f"wff{tag}", f"{SUBNET}.1.1", f"{SUBNET}.1.2"),
-            "agent": (f"wfr{tag}a", f"wfa{tag}", f"{SUBNET}.2.1", f"{SUBNET}.2.2"),
-        }
-        self.created: list[str] = []
-
-    def create(self) -> None:
-        for name in self.ns.values():
-            _ip("netns", "add", name)
-            self.created.append(name)
-            self.run(name, "ip", "link", "set", "lo", "up")
-        router = self.ns["router"]
-        for role, (router_if, host_if, router_addr, host_addr) in self.links.items():
-            host = self.ns[role]
-            # the pair is made inside the router's namespace, one end moved to the host's
-            self.run(
-                router, "ip", "link", "add", router_if, "type", "veth", "peer", "name", host_if
-            )
-            self.run(router, "ip", "link", "set", host_if, "netns", host)
-            self.run(router, "ip", "addr", "add", f"{router_addr}/24", "dev", router_if)
-            self.run(router, "ip", "link", "set", router_if, "up")
-            self.run(host, "ip", "addr", "add", f"{host_addr}/24", "dev", host_if)
-            self.run(host, "ip", "link", "set", host_if, "up")
-
-    def run(self, ns: str, *command: str) -> None:
-        result = subprocess.run(
-            ["ip", "netns", "exec", ns, *command], capture_output=True, text=True, timeout=10
-        )
-        if result.returncode != 0:
-            raise RuntimeError(f"in {ns}: {' '.join(command)}: {result.stderr.strip()}")
-
-    def set_link(self, role: str, up: bool) -> None:
-        """Cut (down) or restore (up) a host's link, from inside that host."""
-        self.run(self.ns[role], "ip", "link", "set", self.links[role][1], "up" if up else "down")
-
-    def endpoint(self, role: str) -> str:
-        return (
-            f"tcp/{self.links[role][2]}:{PORT}" if role in self.links else f"tcp/127.0.0.1:{PORT}"
-        )
-
-    def remove(self) -> list[str]:
-        problems = []
-        for name in reversed(self.created):  # deleting a namespace deletes its veth ends
-            result = _ip("netns", "del", name, check=False)
-            if result.returncode != 0:
-                problems.append(f"{name}: {result.stderr.strip()}")
-        self.created.clear()
-        return problems
-
-
-class Child:
-    """A process in a namespace; its stdout JSON lines are collected with arrival times."""
-
-    def __init__(self, ns: str, args: list[str]) -> None:
-        self.process = subprocess.Popen(
-            ["ip", "netns", "exec", ns, PYTHON, *args],
-            cwd=REPO_ROOT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        self.events: list[tuple[float, dict]] = []
-        self._changed = threading.Condition()
-        self._thread = threading.Thread(target=self._pump, daemon=True)
-        self._thread.start()
-
-    def _pump(self) -> None:
-        for line in iter(self.process.stdout.readline, ""):
-            if line.startswith("{"):
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError:
-                    continue
-                with self._changed:
-                    self.events.append((time.monotonic(), record))
-                    self._changed.notify_all()
-
-    def wait_for(self, predicate, timeout_s: float, what: str, after_s: float = 0.0):
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while True:
-                for t, record in self.events:
-                    if t >= after_s and predicate(record):
-                        return t, record
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    last = self.events[-1][1] if self.events else None
-                    raise AssertionError(f"{what}: not seen within {timeout_s} s; last {last}")
-                self._changed.wait(min(remaining, 0.2))
-
-    def between(self, t0: float, t1: float) -> list[dict]:
-        with self._changed:
-            return [r for t, r in self.events if t0 <= t <= t1]
-
-    def stop(self) -> int | None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5.0)
-        self.process.stdout.close()
-        return self.process.returncode
-
-
-def _settled_after(watcher: Child, t0: float, timeout_s: float, hold_s: float = 3.0) -> float:
+def _settled_after(
+    watcher: NamespaceChild, t0: float, timeout_s: float, hold_s: float = 3.0
+) -> float:
     """The arrival time of the first state after ``t0`` from which |error| stayed within the
     bound for ``hold_s`` of farm time."""
 
@@ -203,16 +72,8 @@ def _settled_after(watcher: Child, t0: float, timeout_s: float, hold_s: float = 
 
 @pytest.fixture
 def hosts():
-    reason = _namespaces_unavailable()
-    if reason is not None:
-        pytest.skip(f"network partition test skipped: {reason}")
-    made = Hosts()
-    try:
-        made.create()
+    with netns.hosts(ROLES, LINKS, "network partition test") as made:
         yield made
-    finally:
-        problems = made.remove()
-        assert not problems, f"namespaces left behind: {problems}"
 
 
 def _scenario_file(tmp_path: Path) -> Path:
@@ -241,14 +102,14 @@ def figure(name: str, **values: float) -> None:
 def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_path) -> None:
     scenario = _scenario_file(tmp_path)
     farm_id = f"partition{os.getpid()}"
-    children: list[Child] = []
+    children: list[NamespaceChild] = []
 
-    def start(role: str, *args: str) -> Child:
-        child = Child(hosts.ns[role], list(args))
+    def start(role: str, *args: str) -> NamespaceChild:
+        child = NamespaceChild(hosts.ns[role], list(args))
         children.append(child)
         return child
 
-    def service(role: str, module: str, *extra: str) -> Child:
+    def service(role: str, module: str, *extra: str) -> NamespaceChild:
         return start(
             role,
             "-m",
@@ -260,7 +121,7 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
             "--farm-id",
             farm_id,
             "--zenoh-connect",
-            hosts.endpoint(role),
+            _endpoint(hosts, role),
             "--zenoh-connect-timeout-ms",
             "10000",
             "--lease-ms",
@@ -282,7 +143,9 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
             str(LEASE_MS),
         )
         router.wait_for(lambda r: r.get("event") == "ready", 15.0, "the router")
-        watcher = start("router", __file__, "watch", hosts.endpoint("router"), farm_id)
+        watcher = start(  # as a module: ``tests.support`` is found from the repository root
+            "router", "-m", "tests.test_partition", "watch", _endpoint(hosts, "router"), farm_id
+        )
         plant = service("router", "windfarm_apc_services.plant")
         agents = {
             t: service(

@@ -4,7 +4,9 @@ The one place a ``zenoh.Config`` is built: services (through
 ``windfarm_apc.base.settings.ServiceSettings.zenoh_config``), the in-process router and the
 tests all take their config from :func:`zenoh_config`. The secured farm's links (mutual TLS,
 the router's access control) are :func:`tls_json5`, :func:`farm_router_json5` and
-:func:`farm_client_json5`: what ``up``, the tests and ``deploy/zenoh/*-secure.json5`` hold.
+:func:`farm_client_json5`: what ``up``, the tests and ``deploy/zenoh/*-secure.json5`` hold. A farm
+spread over several sites meshes one router per site (:class:`MeshPeer`,
+``deploy/multisite/``, docs/deployment.md).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import json
 import socket
 import time
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -129,19 +132,93 @@ def tls_json5(
     }
 
 
+@dataclass(frozen=True)
+class MeshPeer:
+    """Another site's router, meshed with this one (both ``"mode": "router"``).
+
+    ``name``: the common name of its server certificate; when it dials, it presents the client
+    certificate ``link_identity(name)``, so either direction of the link identifies it.
+    ``identities``: the services at its site, the only ones whose messages and liveliness
+    tokens this router accepts from it. ``endpoint``: this router dials it there (TLS); None:
+    it dials this router (one side dials, the other listens).
+    """
+
+    name: str
+    identities: tuple[str, ...]
+    endpoint: str | None = None
+
+
+def link_identity(router_name: str) -> str:
+    """The client certificate a router presents when it dials another site's router."""
+    return f"{router_name}-link"
+
+
+def mesh_access_control(section: Mapping[str, Any], peers: Sequence[MeshPeer]) -> dict[str, Any]:
+    """``section`` (``access.access_control``) with a subject and policy per peer router.
+
+    A peer router may read and be delivered everything of the farm, as any service, and publish
+    (and declare the tokens of) what the services at its site may publish: the rules
+    ``publish <identity>`` / ``token <identity>`` of the section. Each router checks its own
+    clients' certificates; a peer's router cannot forward another site's messages either.
+    """
+    section = json.loads(json.dumps(section))  # a copy
+    rule_ids = {rule["id"] for rule in section["rules"]}
+    subjects = {subject["id"] for subject in section["subjects"]}
+    for peer in peers:
+        if peer.name in subjects:
+            raise ValueError(f"peer router {peer.name!r} has the name of another subject")
+        unknown = [i for i in peer.identities if i not in subjects]
+        if unknown or not peer.identities:
+            raise ValueError(
+                f"peer router {peer.name!r}: its site's identities must be services of the "
+                f"farm ({', '.join(sorted(subjects))}), got {list(peer.identities)}"
+            )
+        own = [
+            rule
+            for identity in peer.identities
+            for rule in (f"publish {identity}", f"token {identity}")
+            if rule in rule_ids
+        ]
+        section["subjects"].append(
+            {"id": peer.name, "cert_common_names": [peer.name, link_identity(peer.name)]}
+        )
+        section["policies"].append(
+            {"id": peer.name, "rules": ["read", "deliver", *own], "subjects": [peer.name]}
+        )
+        subjects.add(peer.name)
+    return section
+
+
 def farm_router_json5(
-    pki: CertificateSet, turbine_ids: Sequence[str], *, router_name: str = "router"
+    pki: CertificateSet,
+    turbine_ids: Sequence[str],
+    *,
+    router_name: str = "router",
+    peers: Sequence[MeshPeer] = (),
 ) -> dict[str, Any]:
     """The secured farm's router: mutual TLS with ``pki``'s router certificate and the access
-    control of a farm with ``turbine_ids`` (``windfarm_apc.base.access``)."""
+    control of a farm with ``turbine_ids`` (``windfarm_apc.base.access``).
+
+    ``peers``: the other sites' routers it is meshed with (:class:`MeshPeer`). It dials those
+    with an endpoint, presenting ``pki``'s ``link_identity(router_name)`` client certificate,
+    and checks their server certificate against the CA and the address dialed, as a client
+    does; a peer that dials it is checked as a client is (the CA, then its common name).
+    """
     from windfarm_apc.base.access import access_control
 
-    return {
+    config = {
         **tls_json5(
             pki.ca_certificate, pki.certificate(router_name), pki.key(router_name), serve=True
         ),
-        "access_control": access_control(turbine_ids),
+        "access_control": mesh_access_control(access_control(turbine_ids), peers),
     }
+    dials = [str(peer.endpoint) for peer in peers if peer.endpoint is not None]
+    if dials:
+        link = link_identity(router_name)
+        config[f"{TLS}/connect_certificate"] = str(pki.certificate(link))
+        config[f"{TLS}/connect_private_key"] = str(pki.key(link))
+        config["connect/endpoints"] = dials
+    return config
 
 
 def farm_client_json5(pki: CertificateSet, identity: str) -> dict[str, Any]:

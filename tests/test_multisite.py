@@ -1,0 +1,340 @@
+"""A farm spread over several sites: one Zenoh router per site, the routers meshed, over mutual
+TLS with each router's access control, and the lockstep run through it the in-process trace.
+
+Three "hosts" on this machine (Linux network namespaces and veth pairs, ``tests/support/netns``):
+
+    site A  router A, the plant, the farm controller, a recorder   10.231.1.1
+      |  (veth: the link between the sites; router B dials router A)
+    site B  router B, agents T1 and T2                             10.231.1.2, 10.231.2.1
+      |  (veth)
+    host C  agent T3, a client of router B across its own link     10.231.2.2
+
+Every link is TLS with client certificates (``windfarm-apc certs`` profiles): router A's and
+router B's server certificates name the address their clients dial; router B dials router A
+presenting the client certificate ``router-b-link``. Each router's access control accepts the
+other router (``zenoh_config.MeshPeer``) with the rights of the services at the other site only.
+The recorder (identity ``monitor``, reads only) builds the trace from the bus with the code of
+``run_networked`` (``networked.trace_from_messages``); it must equal ``run_in_process``'s value
+for value. Needs root and ``ip`` (CI runs as root); elsewhere it is skipped with the reason. The
+loopback test of the mesh's access control needs neither.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from tests.support import netns
+from tests.support.messages import example_messages
+from tests.support.netns import NamespaceChild
+from windfarm_apc.base import access
+from windfarm_apc.base.bus import Bus
+from windfarm_apc.base.certs import CertificateSet, ensure_certs, make_certs
+from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
+from windfarm_apc.base.runtime import ServiceRunner, scenario_yaml
+from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.zenoh_config import (
+    MeshPeer,
+    config_json,
+    farm_client_json5,
+    farm_router_json5,
+    free_tcp_port,
+    link_identity,
+    mesh_access_control,
+    run_router,
+    tls_json5,
+    wait_for_endpoint,
+    zenoh_config,
+)
+from windfarm_apc.tools import launcher
+from windfarm_apc.tools.networked import NetworkedRunError, expected_messages, trace_from_messages
+from windfarm_apc.tools.simulator import SimulationResult, run_in_process
+
+pytestmark = pytest.mark.usefixtures("no_leftover_children")
+
+TURBINES = ("T1", "T2", "T3")
+PORT = 7447  # inside the namespaces: nothing else listens there
+ROLES = ("sitea", "siteb", "hostc")
+LINKS = (("sitea", "siteb"), ("siteb", "hostc"))
+SITE_A = ("plant", "farm-controller", "monitor")  # the services at site A, by identity
+SITE_B = tuple(access.turbine_identity(t) for t in TURBINES)  # the agents, on B and C
+
+
+def _host(identity: str) -> str:
+    """Where the service ``identity`` runs."""
+    return "sitea" if identity in SITE_A else "hostc" if identity == "turbine-T3" else "siteb"
+
+
+def _certificates(directory: Path, router_a: str, router_b: str) -> tuple[CertificateSet, ...]:
+    """One CA; router A's and router B's server certificates (the addresses their clients
+    dial), router B's link certificate and one client certificate per service."""
+    names = [*access.identities(TURBINES), link_identity("router-b")]
+    pki_a = make_certs(directory, names, router_name="router-a", hosts=[router_a], days=2)
+    pki_b = ensure_certs(directory, names, router_name="router-b", hosts=[router_b], days=2)
+    assert pki_b.made == ("router-b",)  # the same CA signs both sites
+    return pki_a, pki_b
+
+
+def _mesh_json5(pki_a, pki_b, endpoint_a: str) -> tuple[dict, dict]:
+    """Router A's and router B's TLS, access control and mesh (B dials A at ``endpoint_a``)."""
+    router_a = farm_router_json5(
+        pki_a, TURBINES, router_name="router-a", peers=[MeshPeer("router-b", SITE_B)]
+    )
+    router_b = farm_router_json5(
+        pki_b,
+        TURBINES,
+        router_name="router-b",
+        peers=[MeshPeer("router-a", SITE_A, endpoint=endpoint_a)],
+    )
+    return router_a, router_b
+
+
+def _client_file(directory: Path, pki: CertificateSet, identity: str, endpoint: str) -> Path:
+    config = zenoh_config(
+        "client",
+        [endpoint],
+        connect_timeout_ms=10_000,
+        extra_json5=farm_client_json5(pki, identity),
+    )
+    path = directory / f"{identity}.json5"
+    path.write_text(config_json(config))
+    return path
+
+
+# ---------------------------------------------------------------------------- loopback
+
+
+def _delivered(sender, receiver, message, what: str) -> bool:
+    """Whether ``message`` sent by ``sender`` reaches ``receiver`` (a subscriber of its type)
+    within a few seconds of repeating it (the mesh may still be settling)."""
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        sender.publish(message)
+        got = receiver.receive(timeout_s=0.1)
+        if got is not None:
+            assert got.tick == message.tick, what
+            return True
+    return False
+
+
+def test_a_peer_router_forwards_only_what_its_site_may_publish(tmp_path) -> None:
+    """Router A accepts from router B only the messages of site B's services: a router that
+    dials with B's link certificate but checks nothing (no access control of its own) gets
+    its clients' turbine statuses through, not a forged plant reading."""
+    endpoint_a = f"tls/127.0.0.1:{free_tcp_port()}"
+    endpoint_b = f"tls/127.0.0.1:{free_tcp_port()}"
+    pki_a, pki_b = _certificates(tmp_path / "pki", "127.0.0.1", "127.0.0.1")
+    router_a, _ = _mesh_json5(pki_a, pki_b, endpoint_a)
+    careless_b = {  # router B's certificates, no access control
+        **tls_json5(
+            pki_b.ca_certificate, pki_b.certificate("router-b"), pki_b.key("router-b"), serve=True
+        ),
+        "transport/link/tls/connect_certificate": str(pki_b.certificate("router-b-link")),
+        "transport/link/tls/connect_private_key": str(pki_b.key("router-b-link")),
+        "connect/endpoints": [endpoint_a],
+    }
+    messages = {type(m): m for m in example_messages("farm1", "T1")}
+    reading, status = messages[SensorReading], messages[TurbineStatus]
+
+    def client(identity: str, endpoint: str):
+        return zenoh_config(
+            "client",
+            [endpoint],
+            connect_timeout_ms=5000,
+            extra_json5=farm_client_json5(pki_a, identity),
+        )
+
+    with (
+        run_router(endpoint_a, extra_json5=router_a),
+        run_router(endpoint_b, extra_json5=careless_b),
+    ):
+        wait_for_endpoint(endpoint_a)
+        wait_for_endpoint(endpoint_b)
+        with (
+            Bus(client("monitor", endpoint_a), "farm1") as site_a,
+            Bus(client("turbine-T1", endpoint_b), "farm1") as site_b,
+        ):
+            site_a.subscribe(SensorReading)
+            site_a.subscribe(TurbineStatus)
+            assert _delivered(site_b, site_a, status, "T1's status")  # the control: meshed
+            assert not _delivered(site_b, site_a, reading, "a plant reading from site B")
+
+
+def test_a_mesh_peer_must_name_services_of_the_farm(tmp_path) -> None:
+    section = access.access_control(TURBINES)
+    with pytest.raises(ValueError, match="turbine-T9"):
+        mesh_access_control(section, [MeshPeer("router-b", ("turbine-T9",))])
+    with pytest.raises(ValueError, match="'plant'"):
+        mesh_access_control(section, [MeshPeer("plant", ("turbine-T1",))])
+    meshed = mesh_access_control(section, [MeshPeer("router-b", SITE_B)])
+    assert meshed["subjects"][-1] == {
+        "id": "router-b",
+        "cert_common_names": ["router-b", "router-b-link"],
+    }
+    assert meshed["policies"][-1]["rules"] == [
+        "read",
+        "deliver",
+        *(f"{kind} {identity}" for identity in SITE_B for kind in ("publish", "token")),
+    ]
+    assert section == access.access_control(TURBINES)  # not changed in place
+
+
+# ---------------------------------------------------------------------------- three hosts
+
+
+@pytest.fixture
+def sites():
+    with netns.hosts(ROLES, LINKS, "multi-site namespace test") as made:
+        yield made
+
+
+def test_lockstep_across_two_meshed_routers_gives_the_in_process_trace(sites, tmp_path) -> None:
+    from conftest import assert_same_trace
+
+    scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=10.0, seed=3)
+    scenario_path = tmp_path / "scenario.yaml"
+    scenario_path.write_text(scenario_yaml(scenario))
+    address_a = sites.address("sitea", "siteb")  # router A, as router B and site A dial it
+    address_b = sites.address("siteb", "hostc")  # router B, as host C and site B dial it
+    endpoint_a, endpoint_b = f"tls/{address_a}:{PORT}", f"tls/{address_b}:{PORT}"
+    pki_a, pki_b = _certificates(tmp_path / "pki", address_a, address_b)
+    configs = tmp_path / "zenoh"
+    configs.mkdir()
+    for name, extra in zip(("router-a", "router-b"), _mesh_json5(pki_a, pki_b, endpoint_a)):
+        config = zenoh_config("router", listen=[f"tls/0.0.0.0:{PORT}"], extra_json5=extra)
+        (configs / f"{name}.json5").write_text(config_json(config))
+    site_endpoint = {"sitea": endpoint_a, "siteb": endpoint_b, "hostc": endpoint_b}
+    files = {
+        identity: str(_client_file(configs, pki_a, identity, site_endpoint[_host(identity)]))
+        for identity in (*SITE_A, *SITE_B)
+    }
+    plans = {
+        site: launcher.LaunchPlan(
+            scenario=str(scenario_path),
+            clock="lockstep",
+            connect=endpoint,
+            turbine_ids=TURBINES,
+            farm_id=scenario.farm_id,
+            extra_args=("--zenoh-connect-timeout-ms", "10000"),
+            zenoh_config_files=tuple(files.items()),
+        )
+        for site, endpoint in site_endpoint.items()
+    }
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    children: dict[str, NamespaceChild] = {}
+
+    def start(name: str, role: str, *args: str) -> NamespaceChild:
+        children[name] = NamespaceChild(sites.ns[role], list(args), stderr=logs / f"{name}.err")
+        return children[name]
+
+    def logs_of(*names: str) -> str:
+        return "\n".join(
+            f"--- {n}: " + "".join((logs / f"{n}.err").read_text().splitlines(True)[-8:])
+            for n in names
+        )
+
+    trace_path = tmp_path / "trace.parquet"
+    try:
+        for name, role in (("router-a", "sitea"), ("router-b", "siteb")):
+            router = start(
+                name,
+                role,
+                "-m",
+                "windfarm_apc.tools.cli",
+                "router",
+                "--config-file",
+                str(configs / f"{name}.json5"),
+            )
+            router.wait_for(lambda r: r.get("event") == "ready", 20.0, name)
+        recorder = start(
+            "recorder",
+            "sitea",
+            "-m",
+            "tests.test_multisite",  # a module: ``tests.support`` found from the repository
+            "record",
+            files["monitor"],
+            str(scenario_path),
+            str(trace_path),
+        )
+        recorder.wait_for(lambda r: r.get("event") == "ready", 20.0, "the recorder")
+        specs = {}
+        for spec in launcher.farm_specs(plans["siteb"]):  # one spec per service, its site's plan
+            site = _host(spec.name)
+            specs[spec.name] = next(
+                s for s in launcher.farm_specs(plans[site]) if s.name == spec.name
+            )
+        assert set(specs) == {"plant", "farm-controller", *SITE_B}
+        for name, spec in specs.items():
+            assert spec.env == ()
+            start(name, _host(name), "-m", spec.module, *spec.args)
+        timeout_s = 60.0 + 10.0 * scenario.duration_s
+        deadline = time.monotonic() + timeout_s
+        while any(children[n].process.poll() is None for n in specs):
+            failed = [n for n in specs if children[n].process.poll() not in (None, 0)]
+            assert not failed and time.monotonic() < deadline, (
+                f"the lockstep run failed ({failed or 'timed out'}):\n{logs_of(*specs)}"
+            )
+            time.sleep(0.1)
+        codes = {n: children[n].process.returncode for n in specs}
+        assert set(codes.values()) == {0}, f"{codes}\n{logs_of(*specs)}"
+        _, finished = recorder.wait_for(
+            lambda r: r.get("event") in ("finished", "failed"), 30.0, "the recorder's trace"
+        )
+        assert finished["event"] == "finished", f"{finished}\n{logs_of('recorder')}"
+    finally:
+        codes = {name: child.stop() for name, child in reversed(children.items())}
+    assert codes["router-a"] == codes["router-b"] == 0, codes
+
+    local = run_in_process(scenario)
+    remote = SimulationResult(scenario=scenario, trace=pq.read_table(trace_path), summary={})
+    assert_same_trace(local, remote, scenario)
+    # Everything crossed: the agents' statuses (site B and host C) reached the farm controller
+    # at site A, the plant's readings reached host C through both routers.
+    assert finished["messages"] >= finished["expected"]
+
+
+# ---------------------------------------------------------------------------- the recorder
+
+
+def _record(config_file: str, scenario_path: str, out: str) -> int:
+    """Record a lockstep run of the scenario from the bus (run inside site A) and write its
+    trace; JSON lines ``ready``, then ``finished`` or ``failed``."""
+
+    def say(event: str, **fields) -> None:
+        print(json.dumps({"event": event, **fields}), flush=True)
+
+    scenario = load_scenario(scenario_path)
+    expected = expected_messages(scenario)
+    config = zenoh_config(None, config_file=config_file)
+    messages: list = []
+    with (
+        ServiceRunner("record") as runner,
+        Bus(config, scenario.farm_id, queue_capacity=expected + 1000, pull=True) as bus,
+    ):
+        for cls in (SensorReading, TurbineStatus, FarmState, PlantTruth):
+            bus.subscribe(cls)
+        say("ready")
+        while len(messages) < expected and not runner.stop_event.is_set():
+            messages.extend(bus.receive_all())
+            time.sleep(0.05)
+    try:
+        table = trace_from_messages(scenario, messages, note=f"{len(messages)} of {expected}")
+    except NetworkedRunError as error:
+        say("failed", reason=str(error), messages=len(messages), expected=expected)
+        return 1
+    pq.write_table(table, out)
+    say("finished", messages=len(messages), expected=expected, rows=table.num_rows)
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "record":
+        sys.exit(_record(*sys.argv[2:]))
+    print(f"usage: {sys.argv[0]} record CLIENT_CONFIG SCENARIO OUT", file=sys.stderr)
+    sys.exit(2)
