@@ -298,8 +298,8 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "estimation",
         help="the turbines' wind-speed and available-power estimator against the plant's truth",
-        description="Run the study farm greedy and derated (30 %%, 60 %%) at 9 m/s TI 5 %% and "
-        "8 m/s TI 10 %%, each turbine with its WindSpeedEstimator; write DIR/estimation.json, "
+        description="Run the study farm greedy and derated (30 %, 60 %) at 9 m/s TI 5 % and "
+        "8 m/s TI 10 %, each turbine with its WindSpeedEstimator; write DIR/estimation.json, "
         "DIR/estimation.md and DIR/estimation.png.",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")

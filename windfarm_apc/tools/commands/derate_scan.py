@@ -13,7 +13,7 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "derate-scan",
         help="farm power with T1 derated and T2, T3 greedy (steady and dynamic)",
-        description="Derate the study farm's first turbine to 3 / 4 / 4.9 MW and 30-100 %% of "
+        description="Derate the study farm's first turbine to 3 / 4 / 4.9 MW and 30-100 % of "
         "its greedy power, the others greedy, and compare the farm's total power with greedy "
         "operation: the steady wake solve and the time mean of a simulated run. Writes "
         "DIR/derate_scan.json and DIR/derate_scan.md.",

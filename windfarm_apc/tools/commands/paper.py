@@ -59,7 +59,7 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "paper",
         help="reproduce the study's Table 3 and figures 8-9 on our plant",
-        description="Run scenarios paper-case0..4 at TI 5 %% and 0 %% (wake preset 'study') and "
+        description="Run scenarios paper-case0..4 at TI 5 % and 0 % (wake preset 'study') and "
         "write DIR/table3.json, DIR/table3.md, DIR/total_power.png and DIR/saturation.png.",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
