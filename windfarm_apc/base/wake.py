@@ -48,6 +48,14 @@ import numpy as np
 
 SQRT_2 = math.sqrt(2.0)
 
+#: The published exponents on the axial induction in the Crespo-Hernandez added-turbulence form
+#: ``c a^ai TI^init (x/D)^down``: FLORIS's 0.8 (``default_inputs.yaml`` and the
+#: ``CrespoHernandez`` class) and Crespo & Hernandez 1996's own 0.8325 (with c 0.73, init
+#: 0.0325). ``WakeParams.ti_ai`` must lie in this range: it is the model's dependence of the
+#: added turbulence on the source's induction, and other correlations (Quarton & Ainslie's
+#: ``Ct^0.7``) are of another form, not a value of this exponent.
+TI_AI_RANGE = (0.8, 0.8325)
+
 
 @dataclass(frozen=True)
 class WakeParams:
@@ -55,7 +63,8 @@ class WakeParams:
 
     Velocity deficit (FLORIS ``GaussVelocityDeficit``): ``alpha``, ``beta`` (near-wake length),
     ``ka``, ``kb`` (far-wake expansion rate ``k = ka TI + kb``). Wake-added turbulence (FLORIS
-    ``CrespoHernandez`` with the values of ``default_inputs.yaml``): ``ti_constant``, ``ti_ai``,
+    ``CrespoHernandez`` with the values of ``default_inputs.yaml``): ``ti_constant``, ``ti_ai``
+    (the exponent on the source's axial induction, bounded to ``TI_AI_RANGE``),
     ``ti_initial``, ``ti_downstream``; it acts up to ``added_ti_max_distance_d`` rotor diameters
     downstream and ``added_ti_max_lateral_d`` diameters aside; ``overlap_threshold_m_s`` is the
     deficit above which a rotor point counts as inside a wake. ``ti_floor`` is the lowest
@@ -98,6 +107,13 @@ class WakeParams:
         for name in ("ka", "kb", "ti_constant", "ti_ai", "ti_initial", "overlap_threshold_m_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        low, high = TI_AI_RANGE
+        if not low <= self.ti_ai <= high:
+            raise ValueError(
+                f"ti_ai must be in [{low}, {high}], the published Crespo-Hernandez exponents on "
+                f"the axial induction (FLORIS {low}, Crespo & Hernandez 1996 {high}), "
+                f"got {self.ti_ai}"
+            )
         if self.ti_downstream > 0.0:
             raise ValueError(
                 f"ti_downstream must be <= 0 (added turbulence decays), got {self.ti_downstream}"
@@ -125,7 +141,10 @@ FLORIS_WAKE = WakeParams()
 #: shipped greedy power curve; ``tests/test_wake.py`` re-runs it and checks these numbers.
 #: Result: alpha 1.2372, ka 0.5875 (near-wake onset at 3.2 D instead of 5.3 D for Ct 0.777,
 #: TI 5 %); rotors at 9.00 / 6.59 / 7.05 m/s, 5.244 + 2.065 + 2.524 = 9.834 MW (FLORIS's
-#: defaults: 9.00 / 5.56 / 5.81 m/s, 7.88 MW).
+#: defaults: 9.00 / 5.56 / 5.81 m/s, 7.88 MW). Checked against more of Table 3 (the downstream
+#: thrust ratios of cases 1-4, with ``ti_ai`` as a third knob: ``windfarm-apc calibrate-wakes``,
+#: docs/physics.md "Wake presets"): kept, as the extended fit gives up 4.3 % of the greedy total
+#: for 0.7 % of RMS residual and leaves ``ti_ai`` at its bound.
 STUDY_WAKE = replace(FLORIS_WAKE, alpha=1.2372, ka=0.5875)
 
 WAKE_PRESETS: dict[str, WakeParams] = {"floris": FLORIS_WAKE, "study": STUDY_WAKE}

@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "simulate",
     "paper",
     "derate_scan",
+    "calibrate_wakes",
     "score",
     "report",
     "up",
