@@ -22,12 +22,18 @@ loopback test of the mesh's access control needs neither.
 from __future__ import annotations
 
 import json
+import os
+import re
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+import yaml
+import zenoh
 
 from tests.support import netns
 from tests.support.messages import example_messages
@@ -56,6 +62,8 @@ from windfarm_apc.tools.networked import NetworkedRunError, expected_messages, t
 from windfarm_apc.tools.simulator import SimulationResult, run_in_process
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 TURBINES = ("T1", "T2", "T3")
 PORT = 7447  # inside the namespaces: nothing else listens there
@@ -297,6 +305,175 @@ def test_lockstep_across_two_meshed_routers_gives_the_in_process_trace(sites, tm
     # Everything crossed: the agents' statuses (site B and host C) reached the farm controller
     # at site A, the plant's readings reached host C through both routers.
     assert finished["messages"] >= finished["expected"]
+
+
+# ---------------------------------------------------------------------------- deploy/multisite
+
+MULTISITE = REPO_ROOT / "deploy" / "multisite"
+SITE_FILES = ("site-a.yml", "site-b.yml", "turbine-host.yml")
+SITE_ENV = {"SITE_A_ADDRESS": "192.0.2.10", "SITE_B_ADDRESS": "192.0.2.20", "TURBINE_ID": "T3"}
+MOUNTED = "/etc/windfarm-apc/certs"
+SERVICE_FILES = ("ca.pem", "service.pem", "service.key")  # what a service gets, nothing else
+# the sites of deploy/multisite: A the control site, B the turbines' (the turbine hosts dial B)
+DEPLOYED_PEERS = {
+    "router-a": [MeshPeer("router-b", SITE_B)],
+    "router-b": [MeshPeer("router-a", tuple(access.PUBLISHES), endpoint="tls/router-a:7447")],
+}
+
+
+def _site(name: str, env: dict[str, str] | None = None) -> dict:
+    """A site's compose services, variables substituted as compose does (no Docker needed)."""
+    text = (MULTISITE / name).read_text(encoding="utf-8")
+    for key, value in {**SITE_ENV, **(env or {})}.items():
+        text = text.replace(f"${{{key}}}", value)
+        text = re.sub(r"\$\{" + key + r":\?[^}]*\}", value, text)
+    return yaml.safe_load(text)["services"]
+
+
+def _mounts(service: dict) -> dict[str, Path]:
+    return {
+        v.split(":")[1]: (MULTISITE / v.split(":")[0]).resolve()
+        for v in service.get("volumes", [])
+        if v.startswith(".")
+    }
+
+
+def test_the_site_compose_files_validate() -> None:
+    binary = shutil.which("docker-compose")
+    if binary is None:
+        pytest.skip(
+            "docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)"
+        )
+    for name in SITE_FILES:
+        result = subprocess.run(
+            [binary, "-f", str(MULTISITE / name), "config"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, **SITE_ENV, "WINDFARM_APC_API_TOKEN": "x" * 32},
+        )
+        assert result.returncode == 0, f"{name}: {result.stderr}"
+        for service_name, service in yaml.safe_load(result.stdout)["services"].items():
+            assert service.get("healthcheck", {}).get("test"), f"{name}: {service_name}"
+    # a site that does not say where the other site is fails, naming the variable
+    result = subprocess.run(
+        [binary, "-f", str(MULTISITE / "site-b.yml"), "config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={k: v for k, v in os.environ.items() if k != "SITE_A_ADDRESS"},
+    )
+    assert result.returncode != 0 and "SITE_A_ADDRESS" in result.stderr
+
+
+def test_the_sites_together_run_the_single_host_farm() -> None:
+    """Every service of deploy/docker-compose.yml runs on one of the sites, with the same
+    command, image and health check; each site has its own router, the official image pinned
+    as there; services are clients of their own site's router with their own certificate."""
+    single = yaml.safe_load((REPO_ROOT / "deploy" / "docker-compose.yml").read_text())["services"]
+    sites = {name: _site(name) for name in SITE_FILES}
+    spread = {}
+    for name, services in sites.items():
+        for service_name, service in services.items():
+            key = "turbine-t3" if service_name == "turbine" else service_name
+            if key == "router":
+                assert service["image"] == single["router"]["image"], name
+                continue
+            assert key not in spread, f"{key} on two sites"
+            spread[key] = service
+            assert service["environment"] == single[key]["environment"], key
+            assert _mounts(service)["/etc/windfarm-apc/zenoh/client.json5"] == (
+                REPO_ROOT / "deploy" / "zenoh" / "client-secure.json5"
+            )
+    assert set(spread) == set(single) - {"router"}
+    for key, service in spread.items():
+        assert service["command"] == single[key]["command"], key
+        assert service["healthcheck"]["test"] == single[key]["healthcheck"]["test"], key
+        own = {c: p.name for c, p in _mounts(service).items() if p.parent.name == "certs"}
+        same = {
+            v.split(":")[1]: Path(v.split(":")[0]).name
+            for v in single[key]["volumes"]
+            if v.startswith("./certs/")
+        }
+        assert own == same and set(own) == {f"{MOUNTED}/{f}" for f in SERVICE_FILES}, key
+    for site, router in (("site-a.yml", "router-a"), ("site-b.yml", "router-b")):
+        mounts = _mounts(sites[site]["router"])
+        assert mounts["/etc/zenoh/router.json5"] == MULTISITE / "zenoh" / f"{router}.json5"
+        for container, host in mounts.items():
+            if host.parent.name != "certs":
+                assert host.is_file(), f"{site} mounts {host}, which does not exist"
+            else:  # mounted under their own names: the paths the router's config holds
+                assert container == f"{MOUNTED}/{host.name}", site
+
+
+def _deployed_names() -> tuple[str, ...]:
+    return (*access.identities(TURBINES), link_identity("router-b"))
+
+
+@pytest.mark.parametrize("router", sorted(DEPLOYED_PEERS))
+def test_the_site_routers_hold_the_generated_mesh(router: str) -> None:
+    """TLS, access control and mesh of deploy/multisite/zenoh/<router>.json5 are what
+    ``farm_router_json5`` makes for that site (container paths)."""
+    deployed = zenoh.Config.from_file(str(MULTISITE / "zenoh" / f"{router}.json5"))
+    pki = CertificateSet(Path(MOUNTED), (router, *_deployed_names()))
+    expected = zenoh.Config()
+    made = farm_router_json5(pki, TURBINES, router_name=router, peers=DEPLOYED_PEERS[router])
+    for key, value in made.items():
+        expected.insert_json5(key, json.dumps(value))
+        assert json.loads(deployed.get_json(key)) == json.loads(expected.get_json(key)), key
+    assert json.loads(deployed.get_json("mode")) == "router"
+    assert json.loads(deployed.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(deployed.get_json("listen/endpoints")) == ["tls/[::]:7447"]
+    if router == "router-a":  # router B dials; router A only listens
+        assert json.loads(deployed.get_json("connect/endpoints")) == []
+
+
+def test_the_deployed_site_routers_mesh_over_tls(tmp_path) -> None:
+    """The two deployed router configs, run here on loopback (certificate paths and endpoints
+    changed, nothing else): site B's agent's status reaches site A, the plant's reading site B."""
+    pki = make_certs(tmp_path / "pki", _deployed_names(), router_name="router-a", days=2)
+    ensure_certs(tmp_path / "pki", _deployed_names(), router_name="router-b", days=2)
+    endpoint_a = f"tls/127.0.0.1:{free_tcp_port()}"
+    endpoint_b = f"tls/127.0.0.1:{free_tcp_port()}"
+    configs = []
+    for router, listen, dial in (
+        ("router-a", endpoint_a, []),
+        ("router-b", endpoint_b, [endpoint_a]),
+    ):
+        text = (MULTISITE / "zenoh" / f"{router}.json5").read_text()
+        path = tmp_path / f"{router}.json5"
+        path.write_text(text.replace(MOUNTED, str(pki.directory)))
+        configs.append(
+            (
+                listen,
+                path,
+                {"connect/endpoints": dial, "listen/endpoints": [listen]},
+            )
+        )
+    messages = {type(m): m for m in example_messages("farm1", "T1")}
+    with (
+        run_router(None, config_file=configs[0][1], extra_json5=configs[0][2]),
+        run_router(None, config_file=configs[1][1], extra_json5=configs[1][2]),
+    ):
+        wait_for_endpoint(endpoint_a)
+        wait_for_endpoint(endpoint_b)
+        plant_config = zenoh_config(
+            "client",
+            [endpoint_a],
+            connect_timeout_ms=5000,
+            extra_json5=farm_client_json5(pki, "plant"),
+        )
+        agent_config = zenoh_config(
+            "client",
+            [endpoint_b],
+            connect_timeout_ms=5000,
+            extra_json5=farm_client_json5(pki, "turbine-T1"),
+        )
+        with Bus(plant_config, "farm1") as plant, Bus(agent_config, "farm1") as agent:
+            plant.subscribe(TurbineStatus)
+            agent.subscribe(SensorReading)
+            assert _delivered(agent, plant, messages[TurbineStatus], "T1's status at site A")
+            assert _delivered(plant, agent, messages[SensorReading], "the reading at site B")
 
 
 # ---------------------------------------------------------------------------- the recorder

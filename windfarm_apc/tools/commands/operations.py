@@ -28,6 +28,7 @@ from windfarm_apc.base.certs import (
     make_certs,
     service_identities,
 )
+from windfarm_apc.base.zenoh_config import MeshPeer, mesh_access_control
 from windfarm_apc.tools import bus_tools
 
 HEALTHCHECK_HELP = "HTTP health check for containers: exit 0 when URL answers 2xx, 1 otherwise."
@@ -46,9 +47,24 @@ def _access(argv: Sequence[str]) -> int:
         help="certificate common names (mutual TLS) or usrpwd user names",
     )
     parser.add_argument("--farm-id", default="*", help="the farm the rules cover (default: any)")
+    parser.add_argument(
+        "--peer",
+        action="append",
+        default=[],
+        metavar="ROUTER=IDENTITY,...",
+        help="another site's router meshed with this one and the services at its site, e.g. "
+        "router-b=turbine-T1,turbine-T2 (repeatable; docs/deployment.md)",
+    )
     args = parser.parse_args(argv)
     try:
         section = access_control(args.turbines, identify_by=args.identify_by, farm_id=args.farm_id)
+        peers = []
+        for peer in args.peer:
+            name, _, hosted = peer.partition("=")
+            if not name or not hosted:
+                raise ValueError(f"--peer must look like ROUTER=IDENTITY,..., got {peer!r}")
+            peers.append(MeshPeer(name, tuple(i for i in hosted.split(",") if i)))
+        section = mesh_access_control(section, peers) if peers else section
     except ValueError as error:
         print(f"access: error: {error}", file=sys.stderr)
         return 2
@@ -88,6 +104,13 @@ def _certs(argv: Sequence[str]) -> int:
         help="another client certificate (repeatable): an identity of the access control, "
         "e.g. monitor (reads only) for a dashboard",
     )
+    parser.add_argument(
+        "--router-name",
+        default="router",
+        metavar="NAME",
+        help="the router's certificate (its CN; default router): one per site when routers "
+        "are meshed, e.g. router-a (docs/deployment.md)",
+    )
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity in days")
     parser.add_argument(
         "--new-ca", action="store_true", help="make a new CA and every certificate again"
@@ -98,6 +121,7 @@ def _certs(argv: Sequence[str]) -> int:
         made = make(
             args.out,
             list(dict.fromkeys([*service_identities(args.turbines), *args.name])),
+            router_name=args.router_name,
             hosts=(*DEFAULT_HOSTS, *args.host),
             days=args.days,
         )
