@@ -203,6 +203,7 @@ class FarmSupervisor:
         self.counters = _Counters(missing_statuses=dict.fromkeys(self.ids, 0))
         # real-time stepping: statuses by tick not yet stepped, the last tick stepped
         self.pending: dict[int, dict[str, TurbineStatus]] = {}
+        self._blocker: tuple[int, str] | None = None  # (tick, a turbine its step waits for)
         self.last_stepped = -1
         self.first_clock_tick: int | None = None
         self.clock_tick: int | None = None  # the plant's latest clock tick
@@ -300,6 +301,26 @@ class FarmSupervisor:
         """The turbines whose status of ``tick`` is waited for: alive, and heard from lately."""
         return {t for t, s in self.latest_status.items() if t in live and self.fresh(s.tick, tick)}
 
+    def _all_expected_in(
+        self, tick: int, live: Collection[str], got: dict[str, TurbineStatus]
+    ) -> bool:
+        """``expected(tick, live) <= set(got)``, asked on every status: the turbine found
+        missing last time is looked at first, and the others only once it is in, so a tick of
+        N statuses costs about O(N) instead of the O(N^2) of building the expected set per
+        status (at 100 turbines 2.5 ms a tick, the farm controller's largest part)."""
+        blocker = self._blocker
+        if blocker is not None and blocker[0] == tick and blocker[1] not in got:
+            latest = self.latest_status.get(blocker[1])
+            if latest is not None and blocker[1] in live and self.fresh(latest.tick, tick):
+                return False
+        # newest first: the plant sends the readings, so the agents their statuses, in id order
+        for turbine_id in reversed(self.latest_status):
+            latest = self.latest_status[turbine_id]
+            if turbine_id not in got and turbine_id in live and self.fresh(latest.tick, tick):
+                self._blocker = (tick, turbine_id)
+                return False
+        return True
+
     # -- real time: when a tick is stepped
 
     def take_status(self, status: TurbineStatus, live: Collection[str]) -> list[FarmStep]:
@@ -316,7 +337,7 @@ class FarmSupervisor:
             return []
         got = self.pending.setdefault(status.tick, {})
         got.setdefault(status.turbine_id, status)
-        if self.last_stepped < 0 or not self.expected(status.tick, live) <= set(got):
+        if self.last_stepped < 0 or not self._all_expected_in(status.tick, live, got):
             return []
         steps = [self._step_pending(t, live) for t in sorted(self.pending) if t < status.tick]
         steps.append(self._step_pending(status.tick, live))
