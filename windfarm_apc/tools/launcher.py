@@ -44,7 +44,7 @@ from windfarm_apc.tools.launch_plan import (
     turbine_agent_specs,
 )
 from windfarm_apc.tools.processes import REPO_ROOT, STOP_GRACE_S, Child, ChildSpec, stop_all
-from windfarm_apc.tools.supervisor import Supervisor, start_telemetry_first
+from windfarm_apc.tools.supervisor import Supervisor, start_farm, start_telemetry_first
 
 __all__ = [
     "FARM_SERVICES",
@@ -102,7 +102,7 @@ def run_up(
         try:
             with contextlib.ExitStack() as stack:
                 runner = stack.enter_context(ServiceRunner("up"))
-                _start(stack, setup, supervisor, terminal)
+                _start(stack, setup, supervisor, terminal, runner.stop_event)
                 if terminal is not None:
                     terminal.watch = stack.enter_context(_farm_watch(setup))
                 while not runner.stop_event.is_set():
@@ -128,9 +128,12 @@ def run_up(
         return _verdict(supervisor, stop_reason, terminal)
 
 
-def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, terminal):
-    """The router (unless ``--connect``), the telemetry first, then every other service; what
-    runs where said on ``supervisor.say`` (and on the terminal)."""
+def _start(
+    stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, terminal, stop=None
+):
+    """The router (unless ``--connect``), the telemetry first, then every other service (a
+    large farm staggered: ``supervisor.start_farm``); what runs where said on
+    ``supervisor.say`` (and on the terminal). ``stop`` set ends a staggered start early."""
     from windfarm_apc.base.zenoh_config import run_router, wait_for_endpoint
 
     say = supervisor.say
@@ -157,7 +160,14 @@ def _start(stack: contextlib.ExitStack, setup: UpSetup, supervisor: Supervisor, 
     start_telemetry_first(
         supervisor, setup.plan.connect, loaded.farm_id, router, extra_json5=setup.monitor_json5
     )
-    supervisor.start_all()
+    start_farm(
+        supervisor,
+        setup.plan.connect,
+        loaded.farm_id,
+        router,
+        extra_json5=setup.monitor_json5,
+        stop=stop,
+    )
     if tso_api_specs(setup.plan):
         _say_api(say, setup)
     if setup.viewer is not None:
