@@ -428,6 +428,44 @@ def test_the_site_routers_hold_the_generated_mesh(router: str) -> None:
         assert json.loads(deployed.get_json("connect/endpoints")) == []
 
 
+def test_the_commands_make_the_sites_certificates_and_access_control(tmp_path, capsys) -> None:
+    """``windfarm-apc access --peer`` prints the deployed routers' sections; ``certs
+    --router-name`` makes one server certificate per site with the same CA; bad input fails
+    naming the problem."""
+    from windfarm_apc.tools.cli import main
+
+    for router, command in (
+        ("router-a", ["--peer", "router-b=" + ",".join(SITE_B)]),
+        ("router-b", ["--peer", "router-a=" + ",".join(access.PUBLISHES)]),
+    ):
+        assert main(["access", "--turbines", *TURBINES, *command]) == 0
+        deployed = zenoh.Config.from_file(str(MULTISITE / "zenoh" / f"{router}.json5"))
+        printed = zenoh.Config()
+        printed.insert_json5("access_control", capsys.readouterr().out)
+        assert printed.get_json("access_control") == deployed.get_json("access_control"), router
+    assert main(["access", "--peer", "router-b"]) == 2
+    assert "ROUTER=IDENTITY" in capsys.readouterr().err
+    assert main(["access", "--peer", "router-b=turbine-T9"]) == 2
+    assert "turbine-T9" in capsys.readouterr().err
+    folder = tmp_path / "certs"
+    first = ["certs", "--out", str(folder), "--router-name", "router-a", "--host", "router-a"]
+    assert main([*first, "--name", link_identity("router-b")]) == 0
+    ca = (folder / "ca.pem").read_bytes()
+    assert main(["certs", "--out", str(folder), "--router-name", "router-b"]) == 0
+    assert "router-b: " in capsys.readouterr().out and (folder / "ca.pem").read_bytes() == ca
+    names = ("router-a", "router-b", link_identity("router-b"), *access.identities(TURBINES))
+    assert {p.stem for p in folder.glob("*.pem")} == {"ca", *names}
+    text = subprocess.run(
+        ["openssl", "x509", "-in", str(folder / "router-a.pem"), "-noout", "-text"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "DNS:router-a" in text and "TLS Web Server Authentication" in text
+    assert main(["certs", "--out", str(folder), "--router-name", "router a"]) == 1
+    assert "router_name" in capsys.readouterr().err
+
+
 def test_the_deployed_site_routers_mesh_over_tls(tmp_path) -> None:
     """The two deployed router configs, run here on loopback (certificate paths and endpoints
     changed, nothing else): site B's agent's status reaches site A, the plant's reading site B."""
