@@ -188,7 +188,11 @@ class NamespaceChild:
                 exited = self.process.poll() is not None and not self._thread.is_alive()
                 if remaining <= 0 or exited:
                     last = self.events[-1][1] if self.events else None
-                    state = f"it exited with {self.process.poll()}" if exited else f"{timeout_s} s"
+                    state = (
+                        f"it exited with {self.process.poll()}"
+                        if exited
+                        else f"within {timeout_s} s"
+                    )
                     raise AssertionError(f"{what}: not seen ({state}); last {last}")
                 self._changed.wait(min(remaining, 0.2))
 
