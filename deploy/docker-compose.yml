@@ -15,8 +15,8 @@
 #   docker-compose -f deploy/docker-compose.yml -f deploy/docker-compose.insecure.yml up
 # Every service reads its settings from WINDFARM_APC_* variables (see `--help` of each) and
 # its Zenoh session from the file WINDFARM_APC_ZENOH_CONFIG_FILE names (a client of `router`).
-# Several machines: run a router per site (the router's config lists the other sites'
-# routers) and point each machine's client config at its site's router.
+# Several machines: deploy/multisite/ (one router per site, the routers meshed over TLS;
+# docs/deployment.md).
 #
 # Compose Specification format, no `version:` key (Debian bookworm's docker-compose 1.29 reads
 # it; `depends_on` with `condition: service_healthy` needs it or format 2.x).
