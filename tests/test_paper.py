@@ -90,6 +90,10 @@ def test_paper_command_writes_table_and_figures(tmp_path, monkeypatch):
     assert tables[2]["reference_mw"]["ti5"] == pytest.approx(
         STUDY_HEADROOM_RATIO * greedy_mw, abs=1e-3
     )
+    # beside Table 3, the study wake preset's residuals on it (as calibrate-wakes writes them)
+    calibration = json.loads((tmp_path / "wake_calibration.json").read_text())
+    assert calibration["command"] == f"windfarm-apc paper --out {tmp_path}"
+    assert "study_preset" in calibration["evaluations"]
     for t in tables:
         assert set(t["saturation_case3_vs_case2"]) == {"ti5"}
         assert sorted(e["case"] for e in t["entries"]) == list(range(5))

@@ -221,17 +221,24 @@ def markdown(result: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_calibration(out: Path, workers: int, command: str) -> tuple[dict, str]:
+    """Run the calibration and write OUT/wake_calibration.json and .md (``paper`` writes them
+    beside Table 3 too); returns the result and its markdown."""
+    started = time.perf_counter()
+    result = calibrate(workers)
+    result["command"] = command
+    result["wall_s"] = time.perf_counter() - started
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "wake_calibration.json").write_text(json.dumps(result, indent=1))
+    text = markdown(result, command)
+    (out / "wake_calibration.md").write_text(text)
+    return result, text
+
+
 def run(args: argparse.Namespace) -> int:
     argv = ["calibrate-wakes", "--out", str(args.out)]
     command = "windfarm-apc " + " ".join(shlex.quote(a) for a in argv)
-    started = time.perf_counter()
-    result = calibrate(args.workers)
-    result["command"] = command
-    result["wall_s"] = time.perf_counter() - started
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "wake_calibration.json").write_text(json.dumps(result, indent=1))
-    text = markdown(result, command)
-    (args.out / "wake_calibration.md").write_text(text)
+    result, text = write_calibration(args.out, args.workers, command)
     print(text)
     print(f"wrote {args.out / 'wake_calibration.json'} ({result['wall_s']:.0f} s)")
     return 0

@@ -60,7 +60,9 @@ def register(subparsers) -> None:
         "paper",
         help="reproduce the study's Table 3 and figures 8-9 on our plant",
         description="Run scenarios paper-case0..4 at TI 5 % and 0 % (wake preset 'study') and "
-        "write DIR/table3.json, DIR/table3.md, DIR/total_power.png and DIR/saturation.png.",
+        "write DIR/table3.json, DIR/table3.md, DIR/total_power.png and DIR/saturation.png, "
+        "and the study wake preset's residuals on Table 3 (DIR/wake_calibration.json and .md, "
+        "as windfarm-apc calibrate-wakes).",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.add_argument(
@@ -87,6 +89,11 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--workers", type=int, default=2, choices=(1, 2), help="worker processes (default 2)"
+    )
+    parser.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="skip the wake preset's residuals on Table 3 (about a minute)",
     )
     parser.set_defaults(func=run)
 
@@ -330,6 +337,11 @@ def run(args: argparse.Namespace) -> int:
         (args.out / f"table3_{table['name']}.md").write_text(text)
         parts.append(text)
     (args.out / "table3.md").write_text("\n".join(parts))
+    # the study wake preset's residuals on Table 3 (windfarm-apc calibrate-wakes)
+    if not getattr(args, "no_calibration", False):
+        from windfarm_apc.tools.commands.calibrate_wakes import write_calibration
+
+        write_calibration(args.out, workers, f"windfarm-apc paper --out {args.out}")
 
     # Figure 8 of the study: farm power against the reference, per case.
     fig, axes = plt.subplots(len(TURBULENCE_PCT), 1, figsize=(11, 7), sharex=True, squeeze=False)
