@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test bench clean lock
+.PHONY: setup run test bench docs-figures clean lock
 
 # The environment comes from the lock file (every package pinned, each download checked against
 # its hashes), then the project itself without resolving again; `make lock` regenerates the lock
@@ -37,6 +37,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
+
+# Re-measure the README's turbine and farm figures (power curve, step tests, derate scan; about
+# 10 min) and check the README against them; `scripts/docs_figures.py --check` only checks.
+docs-figures: $(STAMP)
+	$(BIN)/python scripts/docs_figures.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,234 @@
+"""The numbers the README's turbine and farm sections quote, regenerated from the commands that
+measure them and checked against the README, so that none can go stale unseen.
+
+    make docs-figures                         # run the commands (about 10 min), then check
+    .venv/bin/python scripts/docs_figures.py --check    # only check the stored results
+
+The commands write into ``benchmarks/results/`` (``RESULTS``): the power curve and the step-test
+rows under ``docs-figures/``, the derate scan in ``derate-scan/``. ``--check`` reads those and
+looks for every figure, formatted as the README writes it, in the README (whitespace folded, so
+a line break inside a sentence does not matter); it prints the figures it misses with the text
+it expected and exits 1. ``tests/test_docs_figures.py`` runs the check on the stored results:
+regenerate after a change of behaviour, then mend the README where the check points.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+RESULTS = REPO_ROOT / "benchmarks" / "results"
+README = REPO_ROOT / "README.md"
+MW = 1e6
+
+# The step-test rows of the README's table: (row label, step-test flags); each row runs ours,
+# and with --speed-margin 0 the study's law taken literally (not for the latch row).
+STEP_ROWS = (
+    ("II, 0 %", "II-ti0", ("--mode", "II", "--ti", "0")),
+    ("II, 5 %", "II-ti5", ("--mode", "II", "--ti", "0.05")),
+    ("I, 0 %", "I-ti0", ("--mode", "I", "--ti", "0")),
+    ("I, 5 %", "I-ti5", ("--mode", "I", "--ti", "0.05")),
+    ("I with the latch (`--mode-i-latch`), 0 %", "I-latch-ti0", ("--mode", "I", "--ti", "0")),
+)
+LITERAL = "-literal"
+# The derate scan's rows the README's table shows, by T1's demand [MW] or share of its greedy
+# power (the scan's own table has every row).
+DERATE_ROWS_FRACTION = (0.30, 0.95, 1.0)
+DERATE_ROWS_MW = (3.0, 4.0, 4.9)
+
+
+# --------------------------------------------------------------------------- regenerate
+
+
+def commands() -> Iterator[tuple[str, list[str]]]:
+    """(what, argv) of every command whose output the check reads."""
+    cli = [sys.executable, "-m", "windfarm_apc.tools.cli"]
+    figures = RESULTS / "docs-figures"
+    yield "power curve", [*cli, "power-curve", "--out", str(figures / "power-curve")]
+    for _, name, flags in STEP_ROWS:
+        extra = ("--mode-i-latch",) if "latch" in name else ()
+        out = figures / "step-test" / name
+        yield f"step test {name}", [*cli, "step-test", *flags, *extra, "--out", str(out)]
+        if not extra:
+            literal = figures / "step-test" / f"{name}{LITERAL}"
+            yield (
+                f"step test {name} literal",
+                [*cli, "step-test", *flags, "--speed-margin", "0", "--out", str(literal)],
+            )
+    yield "derate scan", [*cli, "derate-scan", "--out", str(RESULTS / "derate-scan")]
+
+
+def regenerate() -> None:
+    for what, argv in commands():
+        print(f"docs-figures: {what}: {' '.join(argv[2:])}", flush=True)
+        subprocess.run(argv, cwd=REPO_ROOT, check=True, stdout=subprocess.DEVNULL)
+
+
+# --------------------------------------------------------------------------- the figures
+
+
+def _load(path: Path):
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: run `make docs-figures`")
+    return json.loads(path.read_text())
+
+
+def power_curve_figures(results: Path) -> list[str]:
+    points = _load(results / "docs-figures" / "power-curve" / "power_curve.json")
+    at = {round(p["wind_speed_m_s"], 3): p for p in points}
+    p9 = at[9.0]
+    rated = min(p["wind_speed_m_s"] for p in points if p["power_w"] >= 0.9995 * 10 * MW)
+    return [
+        f"{at[4.0]['power_w'] / MW:.2f} MW at 4 m/s",
+        f"{p9['power_w'] / MW:.3f} MW at 9 m/s with tip-speed ratio {p9['tip_speed_ratio']:.2f}, "
+        f"pitch {p9['pitch_deg']:.2f} deg, Ct {p9['ct']:.3f}",
+        f"{at[11.0]['power_w'] / MW:.2f} MW at 11 m/s",
+        f"10 MW from {rated:g} m/s up",
+        f"{at[12.0]['pitch_deg']:.1f} deg at 12 m/s, {at[20.0]['pitch_deg']:.1f} deg at 20 m/s",
+    ]
+
+
+def _step(results: Path, name: str) -> dict:
+    return _load(results / "docs-figures" / "step-test" / name / "step_test.json")
+
+
+def _signed(value: float, digits: int) -> str:
+    """``+1.2`` / ``-1.2`` as the README writes figures with a direction; a zero without sign."""
+    text = f"{value:+.{digits}f}"
+    return text[1:] if float(text) == 0.0 else text
+
+
+def _rates(row: dict) -> str:
+    return f"{_signed(row['rate_up_kw_s'], 0)} / {_signed(row['rate_down_kw_s'], 0)}"
+
+
+def step_test_table(results: Path) -> list[str]:
+    """The README's step-test table, row by row."""
+    lines = [
+        "| mode, TI | ours: up / down (kW/s) | literal law (`--speed-margin 0`) | study (LES) | "
+        "delay-fit RMS (kW) |",
+        "|---|---|---|---|---|",
+    ]
+    for label, name, _ in STEP_ROWS:
+        ours = _step(results, name)
+        literal = "" if "latch" in name else _rates(_step(results, f"{name}{LITERAL}"))
+        study = (
+            f"{_signed(ours['study_rate_up_kw_s'], 0)} / {_signed(ours['study_rate_down_kw_s'], 0)}"
+        )
+        if ours["stalled_at_s"] is None:
+            rms = f"{ours['delay_fit_rms_w'] / 1e3:.0f}"
+        else:
+            rms = (
+                f"{ours['delay_fit_rms_before_stall_w'] / 1e3:.0f} until it stalls "
+                f"({ours['stalled_at_s']:.0f} s)"
+            )
+        lines.append(f"| {label} | {_rates(ours)} | {literal} | {study} | {rms} |")
+    return lines
+
+
+def derate_figures(results: Path) -> list[str]:
+    scan = _load(results / "derate-scan" / "derate_scan.json")
+    greedy = scan["greedy"]["steady"]
+    winds = " / ".join(f"{u:.2f}" for u in greedy["rotor_wind_speed_m_s"])
+    powers = " + ".join(f"{p:.3f}" for p in greedy["power_mw"])
+    figures = [f"{winds} m/s making {powers} = {greedy['total_power_mw']:.3f} MW"]
+    rows = scan["rows"]
+
+    def row_at(*, fraction: float | None = None, mw: float | None = None) -> dict:
+        if fraction is not None:
+            return min(rows, key=lambda r: abs(r["t1_fraction_of_greedy"] - fraction))
+        return min(rows, key=lambda r: abs(r["t1_demand_mw"] - mw))
+
+    def loss(row: dict, kind: str) -> float:
+        return row[kind]["total_power_mw"] - scan["greedy"][kind]["total_power_mw"]
+
+    table = [
+        f"| T1 demand MW | farm MW steady (vs greedy {greedy['total_power_mw']:.3f}) | "
+        f"farm MW dynamic (vs greedy {scan['greedy']['dynamic']['total_power_mw']:.3f}) |",
+        "|---|---|---|",
+    ]
+    picked = [row_at(fraction=DERATE_ROWS_FRACTION[0])]
+    picked += [row_at(mw=mw) for mw in DERATE_ROWS_MW]
+    picked += [row_at(fraction=f) for f in DERATE_ROWS_FRACTION[1:]]
+    for row in picked:
+        share = row["t1_fraction_of_greedy"]
+        named = any(abs(row["t1_demand_mw"] - mw) < 1e-9 for mw in DERATE_ROWS_MW)
+        label = f"{row['t1_demand_mw']:.3f}" + ("" if named else f" ({share * 100:.0f} %)")
+        cells = [
+            f"{row[kind]['total_power_mw']:.3f} ({_signed(loss(row, kind), 3)})"
+            for kind in ("steady", "dynamic")
+        ]
+        table.append(f"| {label} | {cells[0]} | {cells[1]} |")
+    figures.extend(table)
+    losses = {
+        kind: [_signed(loss(r, kind), 2) for r in picked[:5]] for kind in ("steady", "dynamic")
+    }
+    steady, dynamic = losses["steady"], losses["dynamic"]
+    figures.append(
+        f"{steady[0]} MW steady at 30 %, {' / '.join(steady[1:4])} MW at 3 / 4 / 4.9 MW, "
+        f"{steady[4]} MW at 95 % (dynamic: {dynamic[0]}, {' / '.join(dynamic[1:4])}, "
+        f"{dynamic[4]} MW)"
+    )
+    at3 = row_at(mw=3.0)
+    u2, u3 = greedy["rotor_wind_speed_m_s"][1:]
+    d2, d3 = at3["steady"]["rotor_wind_speed_m_s"][1:]
+    figures.append(
+        f"T1 at 3 MW raises U2 from {u2:.2f} to {d2:.2f} m/s ({_signed((d2 / u2 - 1) * 100, 0)} %) "
+        f"but lowers U3 from {u3:.2f} to {d3:.2f} m/s ({_signed((d3 / u3 - 1) * 100, 1)} %)"
+    )
+    return figures
+
+
+FIGURES: tuple[tuple[str, Callable[[Path], list[str]]], ...] = (
+    ("power curve", power_curve_figures),
+    ("step-test table", step_test_table),
+    ("derate scan", derate_figures),
+)
+
+
+# --------------------------------------------------------------------------- check
+
+
+def _fold(text: str) -> str:
+    """Whitespace folded to single spaces and markdown bold dropped: the README may wrap a
+    sentence or embolden a figure."""
+    return re.sub(r"\s+", " ", text.replace("**", "")).strip()
+
+
+def missing_figures(readme_text: str, results: Path = RESULTS) -> list[tuple[str, str]]:
+    """(group, expected text) of every figure the README does not show as the results say."""
+    folded = _fold(readme_text)
+    missing = []
+    for group, figures in FIGURES:
+        for text in figures(results):
+            if _fold(text) not in folded:
+                missing.append((group, text))
+    return missing
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--check", action="store_true", help="only check the README against the stored results"
+    )
+    args = parser.parse_args(argv)
+    if not args.check:
+        regenerate()
+    missing = missing_figures(README.read_text())
+    for group, text in missing:
+        print(f"README is missing ({group}): {text}")
+    if missing:
+        print(f"docs-figures: {len(missing)} figure(s) differ from {RESULTS}; mend the README")
+        return 1
+    print("docs-figures: every checked README figure matches the results")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
