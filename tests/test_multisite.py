@@ -201,26 +201,49 @@ def sites():
         yield made
 
 
+def _endpoint(sites: netns.Hosts, host: str) -> str:
+    """The router a process on ``host`` dials: its site's, across the host's link to it."""
+    if host == "sitea":
+        return f"tls/{sites.address('sitea', 'siteb')}:{PORT}"
+    return f"tls/{sites.address('siteb', 'hostc')}:{PORT}"
+
+
+def _site_files(sites: netns.Hosts, directory: Path) -> dict[str, str]:
+    """Certificates (router A's and B's name the addresses dialed), both routers' configs in
+    ``directory/zenoh`` and a client config per identity for its site's router (returned)."""
+    endpoint_a = _endpoint(sites, "sitea")
+    pki_a, pki_b = _certificates(
+        directory / "pki", sites.address("sitea", "siteb"), sites.address("siteb", "hostc")
+    )
+    configs = directory / "zenoh"
+    configs.mkdir()
+    for name, extra in zip(("router-a", "router-b"), _mesh_json5(pki_a, pki_b, endpoint_a)):
+        config = zenoh_config("router", listen=[f"tls/0.0.0.0:{PORT}"], extra_json5=extra)
+        (configs / f"{name}.json5").write_text(config_json(config))
+    return {
+        identity: str(_client_file(configs, pki_a, identity, _endpoint(sites, _host(identity))))
+        for identity in (*SITE_A, *SITE_B)
+    }
+
+
+def _start_routers(start, directory: Path) -> None:
+    """Router A at site A, router B at site B (``windfarm-apc router``), each ready."""
+    for name, role in (("router-a", "sitea"), ("router-b", "siteb")):
+        config = directory / "zenoh" / f"{name}.json5"
+        router = start(
+            name, role, "-m", "windfarm_apc.tools.cli", "router", "--config-file", str(config)
+        )
+        router.wait_for(lambda r: r.get("event") == "ready", 20.0, name)
+
+
 def test_lockstep_across_two_meshed_routers_gives_the_in_process_trace(sites, tmp_path) -> None:
     from conftest import assert_same_trace
 
     scenario = load_scenario("paper-case3-ti5").with_overrides(duration_s=10.0, seed=3)
     scenario_path = tmp_path / "scenario.yaml"
     scenario_path.write_text(scenario_yaml(scenario))
-    address_a = sites.address("sitea", "siteb")  # router A, as router B and site A dial it
-    address_b = sites.address("siteb", "hostc")  # router B, as host C and site B dial it
-    endpoint_a, endpoint_b = f"tls/{address_a}:{PORT}", f"tls/{address_b}:{PORT}"
-    pki_a, pki_b = _certificates(tmp_path / "pki", address_a, address_b)
-    configs = tmp_path / "zenoh"
-    configs.mkdir()
-    for name, extra in zip(("router-a", "router-b"), _mesh_json5(pki_a, pki_b, endpoint_a)):
-        config = zenoh_config("router", listen=[f"tls/0.0.0.0:{PORT}"], extra_json5=extra)
-        (configs / f"{name}.json5").write_text(config_json(config))
-    site_endpoint = {"sitea": endpoint_a, "siteb": endpoint_b, "hostc": endpoint_b}
-    files = {
-        identity: str(_client_file(configs, pki_a, identity, site_endpoint[_host(identity)]))
-        for identity in (*SITE_A, *SITE_B)
-    }
+    files = _site_files(sites, tmp_path)
+    site_endpoint = {host: _endpoint(sites, host) for host in ROLES}
     plans = {
         site: launcher.LaunchPlan(
             scenario=str(scenario_path),
@@ -249,17 +272,7 @@ def test_lockstep_across_two_meshed_routers_gives_the_in_process_trace(sites, tm
 
     trace_path = tmp_path / "trace.parquet"
     try:
-        for name, role in (("router-a", "sitea"), ("router-b", "siteb")):
-            router = start(
-                name,
-                role,
-                "-m",
-                "windfarm_apc.tools.cli",
-                "router",
-                "--config-file",
-                str(configs / f"{name}.json5"),
-            )
-            router.wait_for(lambda r: r.get("event") == "ready", 20.0, name)
+        _start_routers(start, tmp_path)
         recorder = start(
             "recorder",
             "sitea",
@@ -514,6 +527,46 @@ def test_the_deployed_site_routers_mesh_over_tls(tmp_path) -> None:
             assert _delivered(plant, agent, messages[SensorReading], "the reading at site B")
 
 
+def test_a_cut_link_between_the_sites_drops_its_tokens_until_it_is_back(sites, tmp_path) -> None:
+    """The link between the sites cut (veth down at site B: no FIN, no RST): site A sees host
+    C's agent token go within the routers' lease, and come back once the link is restored
+    (router B dials again by itself)."""
+    files = _site_files(sites, tmp_path)
+    farm_id = "mesh"
+    children: list[NamespaceChild] = []
+
+    def start(name: str, role: str, *args: str) -> NamespaceChild:
+        children.append(NamespaceChild(sites.ns[role], list(args)))
+        return children[-1]
+
+    def live(t3: bool):
+        return lambda r: "alive" in r and (access.turbine_identity("T3") in r["alive"]) == t3
+
+    try:
+        _start_routers(start, tmp_path)
+        module = ("-m", "tests.test_multisite")
+        watcher = start("watcher", "sitea", *module, "tokens", files["monitor"], farm_id)
+        watcher.wait_for(lambda r: r.get("event") == "ready", 20.0, "the watcher")
+        start("T3", "hostc", *module, "hold", files["turbine-T3"], farm_id, "T3")
+        t_seen, _ = watcher.wait_for(live(True), 20.0, "T3's token at site A")
+        t_cut = time.monotonic()
+        sites.set_link("siteb", up=False, towards="sitea")
+        t_gone, _ = watcher.wait_for(live(False), 15.0, "T3's token gone", after_s=t_cut)
+        t_heal = time.monotonic()
+        sites.set_link("siteb", up=True, towards="sitea")
+        t_back, _ = watcher.wait_for(live(True), 30.0, "T3's token back", after_s=t_heal)
+        print(
+            "MESH FIGURE "
+            + json.dumps(
+                {"token_gone_s": round(t_gone - t_cut, 3), "back_s": round(t_back - t_heal, 3)}
+            )
+        )
+        assert t_seen < t_cut < t_gone < t_heal < t_back
+    finally:
+        codes = [child.stop() for child in reversed(children)]
+    assert codes == [0] * len(codes), codes
+
+
 # ---------------------------------------------------------------------------- the recorder
 
 
@@ -548,8 +601,45 @@ def _record(config_file: str, scenario_path: str, out: str) -> int:
     return 0
 
 
+def _tokens(config_file: str, farm_id: str) -> int:
+    """Print the farm's live identities at each change (``{"alive": [...]}``), until SIGTERM."""
+    from windfarm_apc.base import protocol
+
+    def say(**fields) -> None:
+        print(json.dumps(fields), flush=True)
+
+    config = zenoh_config(None, config_file=config_file)
+    with ServiceRunner("tokens") as runner, Bus(config, farm_id) as bus:
+        tracker = bus.track_liveliness(protocol.alive_key_all(farm_id))
+        say(event="ready")
+        seen = None
+        while not runner.stop_event.wait(0.05):
+            alive = sorted(access.turbine_identity(t) for t in tracker.turbine_ids())
+            if alive != seen:
+                seen = alive
+                say(alive=alive)
+    return 0
+
+
+def _hold(config_file: str, farm_id: str, turbine_id: str) -> int:
+    """Hold turbine ``turbine_id``'s liveliness token until SIGTERM."""
+    from windfarm_apc.base import protocol
+
+    config = zenoh_config(None, config_file=config_file)
+    with ServiceRunner("hold") as runner, Bus(config, farm_id) as bus:
+        bus.declare_token(protocol.alive_turbine_key(farm_id, turbine_id))
+        print(json.dumps({"event": "ready"}), flush=True)
+        runner.stop_event.wait()
+    return 0
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 5 and sys.argv[1] == "record":
-        sys.exit(_record(*sys.argv[2:]))
-    print(f"usage: {sys.argv[0]} record CLIENT_CONFIG SCENARIO OUT", file=sys.stderr)
+    modes = {"record": (_record, 3), "tokens": (_tokens, 2), "hold": (_hold, 3)}
+    if len(sys.argv) >= 2 and sys.argv[1] in modes and len(sys.argv) == 2 + modes[sys.argv[1]][1]:
+        sys.exit(modes[sys.argv[1]][0](*sys.argv[2:]))
+    print(
+        f"usage: {sys.argv[0]} record CLIENT_CONFIG SCENARIO OUT | tokens CLIENT_CONFIG FARM_ID"
+        " | hold CLIENT_CONFIG FARM_ID TURBINE_ID",
+        file=sys.stderr,
+    )
     sys.exit(2)
