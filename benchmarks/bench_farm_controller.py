@@ -12,8 +12,9 @@ as the JSON payloads the bus hands over):
 - ``demands``: the N ``TurbineDemand`` built, stamped (``model_copy``) and encoded, and the
   ``FarmState`` stamped and encoded, as ``Bus.publish`` does before Zenoh's ``put``.
 
-What Zenoh itself costs per message is ``benchmarks/bench_bus.py``'s. Medians over the ticks
-after a warm-up; writes benchmarks/results/farm_controller.json.
+Each part is this thread's CPU time (``time.thread_time``: a loaded machine's
+preemption does not count). What Zenoh itself costs per message is ``benchmarks/bench_bus.py``'s. Medians and means over the
+ticks after a warm-up (the mean with the farm's available-power solve, once a second); writes benchmarks/results/farm_controller.json.
 
     .venv/bin/python benchmarks/bench_farm_controller.py [--sizes 10,30,100] [--ticks 300]
 """
@@ -98,17 +99,17 @@ def bench_size(n: int, ticks: int) -> dict:
     steps = 0
     for tick in range(ticks + WARMUP_TICKS):
         statuses_raw, readings_raw = inputs[tick]
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         statuses = [decoder.decode(TurbineStatus, k, b) for k, b in statuses_raw]
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         readings = [decoder.decode(SensorReading, k, b) for k, b in readings_raw]
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         due = core.take_clock(tick, live, now_utc_s=tick * dt_s)  # the plant's clock tick
         for reading in readings:
             core.take_reading(reading)
         for status in statuses:
             due += core.take_status(status, live)
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         for step in due:
             steps += 1
             for turbine_id, p, limit in zip(
@@ -126,7 +127,7 @@ def bench_size(n: int, ticks: int) -> dict:
                 protocol.key_of(stamped), protocol.encode(stamped)
             state = step.state.model_copy(update={"sent_wall_time_s": time.time()})
             protocol.key_of(state), protocol.encode(state)
-        t4 = time.perf_counter()
+        t4 = time.thread_time()
         if tick >= WARMUP_TICKS:
             for name, value in (
                 ("decode_statuses", t1 - t0),
@@ -143,6 +144,8 @@ def bench_size(n: int, ticks: int) -> dict:
         "ticks": ticks,
         "median_ms": {k: round(statistics.median(v), 3) for k, v in parts.items()},
         "p90_ms": {k: round(sorted(v)[int(0.9 * len(v))], 3) for k, v in parts.items()},
+        # the mean counts the farm's available-power solve of one tick in ten (once a second)
+        "mean_ms": {k: round(statistics.mean(v), 3) for k, v in parts.items()},
         "total_us_per_turbine": round(1e3 * statistics.median(parts["total"]) / n, 1),
     }
 

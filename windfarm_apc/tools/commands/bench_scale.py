@@ -41,7 +41,7 @@ MW = 1e6
 SETTLE_S = 5.0  # after every service is ready, before the measurement window
 RSS_PERIOD_S = 2.0
 WARMUP_S = 10.0  # farm time left out of the tracking RMS
-STARTUP_TIMEOUT_S = 240.0
+STARTUP_TIMEOUT_S = 420.0  # a loaded machine starts a hundred agents slowly
 STOP_TIMEOUT_S = 90.0
 KINDS = ("plant", "agent", "farm_controller", "telemetry", "up")
 
