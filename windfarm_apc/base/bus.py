@@ -230,6 +230,7 @@ class Bus:
         self._channels: list[tuple[type[Message], zenoh.Subscriber]] = []  # pull mode, oldest first
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keys: dict[tuple[type, str | None], str] = {}  # (class, turbine) -> its key
         self._declared: list[Any] = []  # subscribers, tokens, trackers, publishers; newest last
         self.n_queue_overflows = 0  # samples dropped because the service thread fell behind
         self.n_published = 0
@@ -276,7 +277,14 @@ class Bus:
             )
         if stamp:
             message = message.model_copy(update={"sent_wall_time_s": time.time()})
-        self.publisher(protocol.key_of(message)).put(protocol.encode(message))
+        # a message's key depends on its class and turbine only (the farm is the bus's): built
+        # once each, not per message (3 us of id checks each time; a farm controller of 100
+        # turbines publishes 101 messages a tick)
+        which = (type(message), getattr(message, "turbine_id", None))
+        key = self._keys.get(which)
+        if key is None:
+            key = self._keys[which] = protocol.key_of(message)
+        self.publisher(key).put(protocol.encode(message))
         self.n_published += 1
         return message
 
