@@ -38,8 +38,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
-# Re-measure the README's turbine and farm figures (power curve, step tests, derate scan; about
-# 10 min) and check the README against them; `scripts/docs_figures.py --check` only checks.
+# Re-measure the README's turbine and farm figures (power curve, step tests, derate scan, Table 3;
+# about 20 min) and check the README against them; `scripts/docs_figures.py --check` only checks.
 docs-figures: $(STAMP)
 	$(BIN)/python scripts/docs_figures.py
 

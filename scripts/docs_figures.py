@@ -1,11 +1,12 @@
 """The numbers the README's turbine and farm sections quote, regenerated from the commands that
 measure them and checked against the README, so that none can go stale unseen.
 
-    make docs-figures                         # run the commands (about 10 min), then check
+    make docs-figures                         # run the commands (about 20 min), then check
     .venv/bin/python scripts/docs_figures.py --check    # only check the stored results
 
 The commands write into ``benchmarks/results/`` (``RESULTS``): the power curve and the step-test
-rows under ``docs-figures/``, the derate scan in ``derate-scan/``. ``--check`` reads those and
+rows under ``docs-figures/``, the derate scan in ``derate-scan/``, Table 3 (``paper``) in
+``paper/``. ``--check`` reads those and
 looks for every figure, formatted as the README writes it, in the README (whitespace folded, so
 a line break inside a sentence does not matter); it prints the figures it misses with the text
 it expected and exits 1. ``tests/test_docs_figures.py`` runs the check on the stored results:
@@ -62,6 +63,7 @@ def commands() -> Iterator[tuple[str, list[str]]]:
                 [*cli, "step-test", *flags, "--speed-margin", "0", "--out", str(literal)],
             )
     yield "derate scan", [*cli, "derate-scan", "--out", str(RESULTS / "derate-scan")]
+    yield "Table 3", [*cli, "paper", "--out", str(RESULTS / "paper")]
 
 
 def regenerate() -> None:
@@ -185,10 +187,81 @@ def derate_figures(results: Path) -> list[str]:
     return figures
 
 
+def _table3(results: Path) -> dict[str, dict[tuple[int, float], dict]]:
+    """paper's tables by name, each {(case, TI): entry}."""
+    data = _load(results / "paper" / "table3.json")
+    return {
+        t["name"]: {(e["case"], round(e["ti"], 3)): e for e in t["entries"]} for t in data["tables"]
+    }
+
+
+def table3_figures(results: Path) -> list[str]:
+    from windfarm_apc.tools.commands.paper import STUDY_TABLE3
+
+    tables = _table3(results)
+    ti5 = 0.05
+
+    def thrusts(values) -> str:
+        return " ".join(f"{v:.2f}" for v in values)
+
+    # the literal 10 MW table, TI 5 %
+    figures = []
+    names = {0: "0 open loop", 4: "4 greedy"}
+    for case in range(5):
+        e, s = tables["10mw"][(case, ti5)], STUDY_TABLE3[case]
+        alpha = " / ".join(f"{100 * a:.0f}" for a in e["alpha"]) if case < 4 else "-"
+        rms = "-" if case == 4 else f"{e['rms_error_mw']:.2f} / {s['rms_error_mw']:.2f}"
+        sat = " / ".join(f"{100 * f:.0f}" for f in e["saturated_fraction"])
+        figures.append(
+            f"| {names.get(case, case)} | {alpha} | {e['mean_power_mw']:.3f} / "
+            f"{s['mean_power_mw']:.3f} | {rms} | {thrusts(t / 1e5 for t in e['mean_thrust_n'])} "
+            f"/ {thrusts(s['mean_thrust_1e5_n'])} | {sat} |"
+        )
+    # 9 MW: the closed loop's RMS, cases 1-3, against open loop
+    nine = [tables["9mw"][(case, ti5)]["rms_error_mw"] for case in range(4)]
+    figures.append(
+        f"tracks to {' / '.join(f'{v:.2g}' for v in nine[1:])} MW RMS (cases 1 / 2 / 3) against "
+        f"{nine[0]:.2g} MW open loop"
+    )
+    # the study's headroom
+    head = tables["headroom"]
+    refs = {ti: head[(0, ti)]["reference_mw"] for ti in (ti5, 0.0)}
+    figures.append(f"{refs[ti5]:.3f} MW at TI 5 % ({refs[0.0]:.3f} MW at TI 0 %)")
+    power = [
+        f"{head[(c, ti5)]['mean_power_mw']:.3f} / {STUDY_TABLE3[c]['mean_power_mw']:.3f}"
+        for c in range(5)
+    ]
+    figures.append(
+        f"mean power {power[0]} (case 0), {', '.join(power[1:4])} (cases 1-3), {power[4]} (greedy)"
+    )
+    ours = " / ".join(f"{head[(c, ti5)]['change_pct']:+.1f}" for c in (1, 2, 3))
+    study = " / ".join(f"{STUDY_TABLE3[c]['change_pct']:+.1f}" for c in (1, 2, 3))
+    figures.append(f"change over open loop {ours} % against {study} %")
+    rms = [
+        f"{head[(c, ti5)]['rms_error_mw']:.2f} / {STUDY_TABLE3[c]['rms_error_mw']:.2f}"
+        for c in range(4)
+    ]
+    figures.append(f"RMS error {rms[0]} (case 0) and {', '.join(rms[1:])} (cases 1-3)")
+    figures.append(
+        "thrusts (1e5 N) "
+        + ", ".join(
+            f"case {c} {thrusts(t / 1e5 for t in head[(c, ti5)]['mean_thrust_n'])} / "
+            f"{thrusts(STUDY_TABLE3[c]['mean_thrust_1e5_n'])}"
+            for c in (1, 2, 3)
+        )
+    )
+    calm = [head[(c, 0.0)] for c in (1, 2, 3)]
+    calm_power = " / ".join(f"{e['mean_power_mw']:.2f}" for e in calm)
+    calm_rms = " / ".join(f"{e['rms_error_mw']:.2f}" for e in calm)
+    figures.append(f"cases 1-3 make {calm_power} MW, RMS {calm_rms} MW")
+    return figures
+
+
 FIGURES: tuple[tuple[str, Callable[[Path], list[str]]], ...] = (
     ("power curve", power_curve_figures),
     ("step-test table", step_test_table),
     ("derate scan", derate_figures),
+    ("Table 3", table3_figures),
 )
 
 
