@@ -34,7 +34,7 @@ def test_every_checked_readme_figure_is_the_stored_results() -> None:
 def test_a_changed_result_is_caught_naming_the_figure(tmp_path) -> None:
     figures = _docs_figures()
     results = tmp_path / "results"
-    for part in ("docs-figures", "derate-scan"):
+    for part in ("docs-figures", "derate-scan", "paper"):
         shutil.copytree(figures.RESULTS / part, results / part)
     path = results / "docs-figures" / "step-test" / "I-ti0" / "step_test.json"
     row = json.loads(path.read_text())
