@@ -1,6 +1,8 @@
 """Screenshot of the live viewer on the study's farm, taken with the project's own tools.
 
     .venv/bin/python scripts/viewer_screenshot.py --out docs/img/viewer.png
+    .venv/bin/python scripts/viewer_screenshot.py --scenario study-realtime \
+        --layout grid:10x10 --out docs/img/viewer_grid10x10.png
 
 What it does, all on loopback:
 
@@ -13,6 +15,11 @@ What it does, all on loopback:
   publishing the real messages (SensorReading, TurbineStatus, FarmState each tick, the plant's
   WindField about once a second) at ``--speed`` times real time: more simulated time in the
   picture for the same wait;
+- ``--layout SPEC`` (``grid:10x10``, ``staggered:RxC``, ``row:N``, a CSV file; ``--spacing-d D``
+  for a named one) replaces the scenario's turbines: passed to ``up`` as it is, applied with
+  ``windfarm_apc.tools.launch_plan.layout_scenario`` for ``feed``; ``--reference-mw MW`` holds
+  the farm reference constant at MW instead of the scenario's (the study's 9 MW on 100
+  turbines runs each at 90 kW: no wake and no saturated turbine to see);
 
 then headless Chromium (Debian's ``chromium`` driven by the ``playwright`` package, software
 WebGL) opens the URL, waits for the viewer to load and draw, and saves the screenshot.
@@ -206,12 +213,37 @@ def take_screenshot(
         browser.close()
 
 
+def with_reference_mw(scenario, reference_mw: float | None):
+    """``scenario`` with its reference held constant at ``reference_mw`` (None: as it is)."""
+    if reference_mw is None:
+        return scenario
+    from windfarm_apc.base.scenario import Scenario
+
+    data = scenario.model_dump(mode="json")
+    data["reference"] = {"kind": "constant", "power_mw": float(reference_mw)}
+    return Scenario.model_validate(data)
+
+
 def shoot_up(args) -> int:
     """The real farm: ``windfarm-apc up --viewer web`` in real time, then the browser."""
     import tempfile
 
     web_port, grpc_port = free_tcp_port(), free_tcp_port()
+    layout = []
+    if args.layout is not None:
+        layout = ["--layout", args.layout]
+        if args.spacing_d is not None:
+            layout += ["--spacing-d", str(args.spacing_d)]
     with tempfile.TemporaryDirectory(prefix="viewer-shot-") as run_dir:
+        scenario = args.scenario
+        if args.reference_mw is not None:
+            from windfarm_apc.base.runtime import scenario_yaml
+            from windfarm_apc.base.scenario import load_scenario
+
+            loaded = with_reference_mw(load_scenario(args.scenario), args.reference_mw)
+            scenario = str(Path(run_dir) / f"{loaded.name}.yaml")
+            Path(scenario).write_text(scenario_yaml(loaded))
+        started = time.monotonic()
         up = subprocess.Popen(
             [
                 sys.executable,
@@ -221,7 +253,8 @@ def shoot_up(args) -> int:
                 "--log-format",
                 "json",
                 "--scenario",
-                args.scenario,
+                scenario,
+                *layout,
                 "--router-listen",
                 f"tls/127.0.0.1:{free_tcp_port()}",
                 "--no-api",
@@ -248,6 +281,7 @@ def shoot_up(args) -> int:
                 if line.startswith("up: live view: open "):
                     url = line.removeprefix("up: live view: open ").split()[0]
                 if line.startswith("up: running"):
+                    print(f"up running after {time.monotonic() - started:.1f} s", flush=True)
                     break
             if url is None:
                 raise SystemExit("up did not print the viewer's URL")
@@ -267,6 +301,26 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "img" / "viewer.png")
     parser.add_argument("--source", choices=("up", "feed"), default="up")
     parser.add_argument("--scenario", default="paper-case1-ti5")
+    parser.add_argument(
+        "--layout",
+        default=None,
+        metavar="SPEC",
+        help="replace the scenario's turbines: grid:RxC, staggered:RxC, row:N or a CSV file",
+    )
+    parser.add_argument(
+        "--spacing-d",
+        type=float,
+        default=None,
+        metavar="D",
+        help="spacing of a named layout in rotor diameters (default: the layout's own)",
+    )
+    parser.add_argument(
+        "--reference-mw",
+        type=float,
+        default=None,
+        metavar="MW",
+        help="hold the farm reference constant at MW instead of the scenario's",
+    )
     parser.add_argument("--speed", type=float, default=10.0, help="x real time")
     parser.add_argument(
         "--load",
@@ -291,6 +345,8 @@ def main(argv=None) -> int:
     parser.add_argument("--height", type=int, default=1000)
     parser.add_argument("--chromium", default="/usr/bin/chromium")
     args = parser.parse_args(argv)
+    if args.spacing_d is not None and args.layout is None:
+        parser.error("--spacing-d needs --layout")
 
     if args.source == "up":
         return shoot_up(args)
@@ -298,6 +354,11 @@ def main(argv=None) -> int:
     from windfarm_apc.base.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.layout is not None:
+        from windfarm_apc.tools.launch_plan import layout_scenario
+
+        scenario = layout_scenario(scenario, args.layout, args.spacing_d)
+    scenario = with_reference_mw(scenario, args.reference_mw)
     farm_id = scenario.farm_id
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     web_port, grpc_port = free_tcp_port(), free_tcp_port()

@@ -111,6 +111,10 @@ STATE_TRACKING, STATE_SATURATED, STATE_OFFLINE = 0, 1, 2
 STATE_NAMES = ("tracking", "saturated", "offline")
 STATE_COLORS = np.array([(44, 160, 44), (214, 39, 40), (150, 150, 150)], dtype=np.uint8)
 
+# up to this many turbines, each gets its own panels and its label on the map; a larger farm
+# gets one panel per quantity over all its turbines and a map with no labels (see blueprint())
+MAX_TURBINE_PANELS = 12
+
 _RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 # viridis at five stops, enough for a wind-speed map
 _VIRIDIS = np.array(
@@ -323,7 +327,11 @@ def log_wind_field(
 
 
 def log_styling(rec: rr.RecordingStream, turbine_ids: Sequence[str]) -> None:
-    """Series names and colours, logged once as static."""
+    """Series names and colours, logged once as static. More than ``MAX_TURBINE_PANELS``
+    turbines at once get no per-turbine styling: 7 static entities a turbine (700 at N = 100)
+    arriving before the blueprint keep rerun's web viewer busy with its automatic layout for
+    minutes; their names and colours come from the blueprint's defaults instead, and the map
+    hides their labels (they would cover each other)."""
     rec.log(
         FARM_POWER,
         rr.SeriesLines(
@@ -342,18 +350,22 @@ def log_styling(rec: rr.RecordingStream, turbine_ids: Sequence[str]) -> None:
         rr.SeriesLines(names="saturated turbines", colors=(255, 127, 14)),
         static=True,
     )
-    for turbine_id in turbine_ids:
+    for turbine_id in turbine_ids if len(turbine_ids) <= MAX_TURBINE_PANELS else ():
         for quantity, (_, names, colors) in TURBINE_QUANTITIES.items():
             rec.log(
                 turbine_entity(turbine_id, quantity),
                 rr.SeriesLines(names=[f"{turbine_id} {n}" for n in names], colors=colors),
                 static=True,
             )
-    rec.log(
-        MAP_TURBINES,
-        rr.Points2D.from_fields(radii=rr.Radius.ui_points(8.0), show_labels=True),
-        static=True,
-    )
+    if turbine_ids:  # a large farm's labels would cover each other
+        rec.log(
+            MAP_TURBINES,
+            rr.Points2D.from_fields(
+                radii=rr.Radius.ui_points(8.0),
+                show_labels=len(turbine_ids) <= MAX_TURBINE_PANELS,
+            ),
+            static=True,
+        )
 
 
 @dataclass(frozen=True)
@@ -389,7 +401,16 @@ def blueprint(
     """What a person wants to see first: farm power vs reference and the map on top, the farm
     controller's terms below, then one tabbed panel per turbine. ``live``: the time cursor
     follows the newest data; ``live_window_s`` scrolls the time series over the last seconds
-    of simulated time."""
+    of simulated time.
+
+    A farm of more than ``MAX_TURBINE_PANELS`` turbines (a ``grid:10x10``) gets, instead of
+    seven panels per turbine (700 views at N = 100: side by side a few pixels wide each, and
+    more than rerun's web viewer keeps up with), one tabbed panel per quantity showing every
+    turbine (P_gen of all 100 in one plot; no legend, a line's entity names its turbine; a
+    single turbine's panel can be added from the blueprint panel, its data is all logged).
+    The map gets half the width (its labels are hidden by :func:`log_styling`).
+    """
+    large = len(turbine_ids) > MAX_TURBINE_PANELS
     time_ranges = None
     axis_x = rrb.TimeAxis(link="LinkToGlobal")  # every plot zooms and pans together
     if live_window_s is not None:
@@ -422,27 +443,45 @@ def blueprint(
             visual_bounds=visual_bounds,
             background=(30, 30, 30),
         ),
-        column_shares=[3, 2],
+        column_shares=[1, 1] if large else [3, 2],
     )
     controller_row = rrb.Horizontal(
         series("Tracking error [MW]", FARM_ERROR),
         series("Integrator [MW]", FARM_INTEGRATOR),
         series("Saturated turbines", FARM_SATURATED),
     )
-    turbine_tabs = [
-        rrb.Tabs(
-            *[
-                series(f"{tid} {title}", turbine_entity(tid, quantity))
-                for quantity, (title, _, _) in TURBINE_QUANTITIES.items()
-            ],
-            name=tid,
-        )
-        for tid in turbine_ids
-    ]
+    if large:
+        turbine_tabs = [
+            rrb.Tabs(
+                *[
+                    series(
+                        f"all {len(turbine_ids)} turbines: {title}",
+                        "turbines",
+                        contents=[f"/{turbine_entity(tid, quantity)}" for tid in turbine_ids],
+                        plot_legend=rrb.PlotLegend(visible=False),
+                        defaults=[rr.SeriesLines.from_fields(names=names, colors=colors)],
+                    )
+                    for quantity, (title, names, colors) in TURBINE_QUANTITIES.items()
+                ],
+                name="Turbines",
+            )
+        ]
+    else:
+        turbine_tabs = [
+            rrb.Tabs(
+                *[
+                    series(f"{tid} {title}", turbine_entity(tid, quantity))
+                    for quantity, (title, _, _) in TURBINE_QUANTITIES.items()
+                ],
+                name=tid,
+            )
+            for tid in turbine_ids
+        ]
+    turbine_row = rrb.Horizontal(*turbine_tabs)
     parts = (
         [
             rrb.Vertical(
-                farm_row, controller_row, rrb.Horizontal(*turbine_tabs), row_shares=[4, 2, 3]
+                farm_row, controller_row, turbine_row, row_shares=[6, 2, 3] if large else [4, 2, 3]
             )
         ]
         if turbine_tabs
