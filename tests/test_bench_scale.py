@@ -38,7 +38,8 @@ def test_bench_scale_writes_its_report(tmp_path, no_leftover_children) -> None:
         assert r["tracking"]["rms_error_mw"] >= 0.0
         assert r["uptime_before"] and r["load_before"]
     md = (out / "scale.md").read_text()
-    assert "| 2 |" in md and "| 3 |" in md
+    assert "| 2 (row:2) |" in md and "| 3 (row:3) |" in md
+    assert [r["layout"] for r in report["sizes"]] == ["row:2", "row:3"]
     assert (out / "scale.png").stat().st_size > 10_000
 
 
@@ -47,3 +48,18 @@ def test_bench_scale_rejects_bad_sizes(tmp_path, capsys) -> None:
         with pytest.raises(SystemExit):
             main(["bench", "scale", "--out", str(tmp_path), "--sizes", sizes])
         assert "--sizes must be" in capsys.readouterr().err
+
+
+def test_each_size_runs_the_squarest_grid_or_a_row() -> None:
+    from windfarm_apc.tools.commands.bench_scale import layout_for
+
+    assert [layout_for(n) for n in (3, 10, 30, 100, 7)] == [
+        "row:3",
+        "grid:2x5",
+        "grid:5x6",
+        "grid:10x10",
+        "row:7",
+    ]
+    assert layout_for(100, "row") == "row:100"
+    with pytest.raises(ValueError, match="grid, row"):
+        layout_for(4, "hex")

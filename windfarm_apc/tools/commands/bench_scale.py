@@ -1,8 +1,9 @@
 """``windfarm-apc bench scale``: the networked farm in real time at N turbines, for N in a list.
 
-For each N: ``windfarm-apc up --turbines N --viewer none --no-api`` (a row at 5 D, each turbine
-agent its own process, the embedded router on a free port, mutual TLS with access control
-unless ``--insecure``) runs for ``--wall-s`` seconds of wall time once every service is ready,
+For each N: ``windfarm-apc up --layout SPEC --viewer none --no-api`` (``--layout-kind grid``,
+the default: the squarest ``grid:RxC`` of N turbines at 7 D, a row at 5 D when N has no such
+grid; ``row``: a row of N at 5 D as ``--turbines N``; each turbine agent its own process, the
+embedded router on a free port, mutual TLS with access control unless ``--insecure``) runs for ``--wall-s`` seconds of wall time once every service is ready,
 and is stopped with SIGINT as an operator would. Measured:
 
 - start-up: seconds from the launch of ``up`` to each service's ``ready`` event, the last of
@@ -96,10 +97,32 @@ def _ready_times(log_dir: Path, seen: dict[str, float], t0: float) -> None:
             seen[name] = time.monotonic() - t0
 
 
+LAYOUT_KINDS = ("grid", "row")
+
+
+def layout_for(n: int, kind: str = "grid") -> str:
+    """The layout spec ``up`` runs at size ``n``: the squarest grid ``grid:RxC`` (R <= C,
+    R x C = n) unless ``kind`` is ``row`` or n has no grid of two rows or more (``row:n``).
+    A grid is what a real farm looks like; a row of 100 is 88 km long, and the plant keeps the
+    wake and turbulence history of its whole length."""
+    if kind not in LAYOUT_KINDS:
+        raise ValueError(f"layout kind must be one of {', '.join(LAYOUT_KINDS)}, got {kind!r}")
+    rows = max((r for r in range(2, int(n**0.5) + 1) if n % r == 0), default=1)
+    if kind == "row" or rows == 1:
+        return f"row:{n}"
+    return f"grid:{rows}x{n // rows}"
+
+
 def run_size(
-    n: int, wall_s: float, out: Path, *, dt_s: float | None = None, insecure: bool = False
+    n: int,
+    wall_s: float,
+    out: Path,
+    *,
+    dt_s: float | None = None,
+    insecure: bool = False,
+    layout_kind: str = "grid",
 ) -> dict:
-    """One size: ``up --turbines n`` for ``wall_s`` of measurement; its figures."""
+    """One size: ``up --layout layout_for(n)`` for ``wall_s`` of measurement; its figures."""
     import psutil
 
     from windfarm_apc.tools.farm_bench import (
@@ -124,8 +147,8 @@ def run_size(
         "-m",
         "windfarm_apc.tools.cli",
         "up",
-        "--turbines",
-        str(n),
+        "--layout",
+        layout_for(n, layout_kind),
         "--viewer",
         "none",
         "--no-api",
@@ -144,7 +167,12 @@ def run_size(
     ready: dict[str, float] = {}
     rss: dict[int, float] = {}
     kinds: dict[int, str] = {}
-    result: dict = {"n": n, "argv": argv[2:], "uptime_before": uptime_before}
+    result: dict = {
+        "n": n,
+        "layout": layout_for(n, layout_kind),
+        "argv": argv[2:],
+        "uptime_before": uptime_before,
+    }
     probes = StallProbes(run_dir / "stalls", STARTUP_TIMEOUT_S + wall_s + STOP_TIMEOUT_S)
     with probes, open(run_dir / "up.stdout", "w") as up_out:
         t0 = time.monotonic()
@@ -161,7 +189,7 @@ def run_size(
             while not needed <= set(ready):
                 if up.poll() is not None:
                     raise RuntimeError(
-                        f"bench scale: up --turbines {n} exited ({up.returncode}) during "
+                        f"bench scale: up --layout {layout_for(n, layout_kind)} exited ({up.returncode}) during "
                         f"start-up; see {run_dir / 'up.stdout'}"
                     )
                 if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
@@ -329,7 +357,7 @@ def markdown(report: dict) -> str:
         "",
         f"Machine: {report['machine']['cpus']} CPUs, {report['machine']['uptime_at_start']}",
         "",
-        "| N | ready [s] | misses | miss % | unexplained missed ticks | latency p50 / p99 [ms] "
+        "| N (layout) | ready [s] | misses | miss % | unexplained missed ticks | latency p50 / p99 [ms] "
         "| CPU ms/tick: plant | agent (each) | farm ctrl | telemetry | up (router) | total "
         "| RSS MB: agent | plant | farm ctrl | msgs/tick | RMS [MW] | load |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -348,7 +376,7 @@ def markdown(report: dict) -> str:
             return _fmt((rss.get(kind) or {}).get("max"), ".0f")
 
         lines.append(
-            f"| {r['n']} | {_fmt(r['startup']['all_ready_s'], '.1f')} "
+            f"| {r['n']} ({r.get('layout', '-')}) | {_fmt(r['startup']['all_ready_s'], '.1f')} "
             f"| {_fmt(r['deadline_misses'], 'd')} "
             f"| {_fmt(None if fraction is None else 100 * fraction, '.3f')} "
             f"| {r['missed_ticks_not_explained']} "
@@ -432,7 +460,7 @@ def plot(report: dict, path: Path) -> None:
     ax.legend(fontsize=8, loc="upper left")
     ax.grid(True, which="both", alpha=0.3)
     fig.suptitle(
-        f"windfarm-apc up --turbines N, real time, dt {sizes[0]['dt_s']:g} s, "
+        "windfarm-apc up --layout (grid or row of N), real time, dt {sizes[0]['dt_s']:g} s, "
         f"{report['wall_s']:g} s per size",
         fontsize=11,
     )
@@ -469,8 +497,8 @@ def register(subparsers) -> None:
         "scale",
         help="the networked farm in real time at N = 3, 10, 30, 100 turbines: deadline misses, "
         "latency, CPU and memory by process kind, start-up, tracking",
-        description="For each N in --sizes run `windfarm-apc up --turbines N --viewer none "
-        "--no-api` in real time for --wall-s seconds once every service is ready; write "
+        description="For each N in --sizes run `windfarm-apc up --layout SPEC --viewer none "
+        "--no-api` (a grid of N, or a row) in real time for --wall-s seconds once every service is ready; write "
         "DIR/scale.json, DIR/scale.md and DIR/scale.png (cost against N).",
     )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
@@ -488,6 +516,12 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--insecure", action="store_true", help="plain TCP, no access control (default: TLS)"
     )
+    parser.add_argument(
+        "--layout-kind",
+        choices=LAYOUT_KINDS,
+        default="grid",
+        help="grid: the squarest grid of N at 7 D (a row when N has none); row: N in a row at 5 D",
+    )
     parser.set_defaults(func=run)
 
 
@@ -498,6 +532,7 @@ def run(args: argparse.Namespace) -> int:
         f"--wall-s {args.wall_s:g}"
         + (f" --dt {args.dt:g}" if args.dt else "")
         + (" --insecure" if args.insecure else "")
+        + (f" --layout-kind {args.layout_kind}" if args.layout_kind != "grid" else "")
     )
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -519,7 +554,9 @@ def run(args: argparse.Namespace) -> int:
     }
     for n in args.sizes:
         t = time.perf_counter()
-        result = run_size(n, args.wall_s, out, dt_s=args.dt, insecure=args.insecure)
+        result = run_size(
+            n, args.wall_s, out, dt_s=args.dt, insecure=args.insecure, layout_kind=args.layout_kind
+        )
         report["sizes"].append(result)
         latency = result.get("loop_latency_ms") or {}
         print(
