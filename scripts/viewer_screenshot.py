@@ -9,7 +9,10 @@ What it does, all on loopback:
 - ``--source up`` (default): ``windfarm-apc up --viewer web`` runs the study's farm (scenario
   ``paper-case1-ti5`` by default: 3 x DTU 10 MW at 5 D, 9 m/s, 10 MW reference) in real time,
   every service its own process, the telemetry serving rerun's web viewer; the script reads
-  the viewer's URL from up's output;
+  the viewer's URL from up's output; with ``--pause`` the farm's processes (all but the
+  telemetry) are stopped with SIGSTOP once the page has had ``--wait``, so that on a small
+  machine running 100 agents the software-rendered page gets the CPU to draw for ``--settle``,
+  then resumed and stopped;
 - ``--source feed``: a Zenoh router here, the telemetry service as its own process, and the
   farm stepped here with the project's cores (the factories of ``windfarm_apc.tools.simulator``),
   publishing the real messages (SensorReading, TurbineStatus, FarmState each tick, the plant's
@@ -32,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -191,10 +195,11 @@ def take_screenshot(
     load_s: float = 0.0,
     after_load=None,
     before_shot=None,
+    settle_s: float = 8.0,
 ) -> None:
     """Open ``url``, give it ``load_s`` to load, call ``after_load`` (e.g. start the feed),
     wait ``wait_s``, call ``before_shot`` (e.g. stop the feed so the page settles: software
-    rendering on a small machine is slow), then shoot."""
+    rendering on a small machine is slow), give the page ``settle_s``, then shoot."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
@@ -207,7 +212,7 @@ def take_screenshot(
         page.wait_for_timeout(wait_s * 1000.0)
         if before_shot is not None:
             before_shot()
-            page.wait_for_timeout(8000.0)
+            page.wait_for_timeout(settle_s * 1000.0)
         out.parent.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(out), timeout=180_000.0)
         browser.close()
@@ -222,6 +227,16 @@ def with_reference_mw(scenario, reference_mw: float | None):
     data = scenario.model_dump(mode="json")
     data["reference"] = {"kind": "constant", "power_mw": float(reference_mw)}
     return Scenario.model_validate(data)
+
+
+def pause(pids: list[int], sig: signal.Signals) -> None:
+    """SIGSTOP (or SIGCONT) the farm's processes: a many-turbine farm on a small machine leaves
+    the software-rendered page no CPU to draw with; stopped, it shows what it has."""
+    for pid in pids:
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass
 
 
 def shoot_up(args) -> int:
@@ -274,10 +289,14 @@ def shoot_up(args) -> int:
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
+        farm_pids = []  # every service but the telemetry, which serves the page its data
         try:
             url = None
             for line in up.stdout:
                 print(line.rstrip(), flush=True)
+                started_line = re.match(r"up: started (\S+)\s+pid (\d+)", line)
+                if started_line and started_line.group(1) != "telemetry":
+                    farm_pids.append(int(started_line.group(2)))
                 if line.startswith("up: live view: open "):
                     url = line.removeprefix("up: live view: open ").split()[0]
                 if line.startswith("up: running"):
@@ -287,9 +306,18 @@ def shoot_up(args) -> int:
                 raise SystemExit("up did not print the viewer's URL")
             threading.Thread(target=lambda: [None for _ in up.stdout], daemon=True).start()
             take_screenshot(
-                url, args.out, args.wait, args.width, args.height, args.chromium, load_s=args.load
+                url,
+                args.out,
+                args.wait,
+                args.width,
+                args.height,
+                args.chromium,
+                load_s=args.load,
+                before_shot=(lambda: pause(farm_pids, signal.SIGSTOP)) if args.pause else None,
+                settle_s=args.settle,
             )
         finally:
+            pause(farm_pids, signal.SIGCONT)
             up.send_signal(signal.SIGINT)
             up.wait(30.0)
     print(f"wrote {args.out}")
@@ -340,6 +368,18 @@ def main(argv=None) -> int:
         default=3.0,
         help="the telemetry's batching (software rendering ingests few "
         "chunks per frame: large batches keep the page up to date)",
+    )
+    parser.add_argument(
+        "--pause",
+        action="store_true",
+        help="--source up: stop the farm's processes (SIGSTOP, all but the telemetry) once the "
+        "page has had --wait, so the page can draw before the shot; resumed and stopped after",
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        help="seconds the page gets after the farm stops (feed) or pauses (--pause)",
     )
     parser.add_argument("--width", type=int, default=1600)
     parser.add_argument("--height", type=int, default=1000)
@@ -409,6 +449,7 @@ def main(argv=None) -> int:
                     load_s=args.load,
                     after_load=feeder.start,
                     before_shot=stop.set,
+                    settle_s=args.settle,
                 )
                 feeder.join(10.0)
         finally:
