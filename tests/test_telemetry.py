@@ -501,7 +501,9 @@ def _record_with_telemetry(processes, router_endpoint, client_config, farm_id, r
     )
     ready = processes.reader(telemetry).wait_for_event("ready", timeout_s=20.0)
     last_tick = max(m.tick for m in feed if isinstance(m, protocol.FarmState))
-    with Bus(client_config(), farm_id) as bus:
+    # the feed is a whole run published as fast as it goes: with the farm state's DROP (a farm
+    # sends one a tick) Zenoh may drop one of a burst, and its farm row is missing (1 run in 6)
+    with Bus(client_config(), farm_id, congestion_control=zenoh.CongestionControl.BLOCK) as bus:
         for turbine_id in ("T1", "T2", "T3"):
             _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
