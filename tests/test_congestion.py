@@ -139,6 +139,11 @@ def congestion_scenario() -> Scenario:
     data = load_scenario("study-realtime").model_dump(mode="json")
     data["name"] = "congestion"
     data["reference"] = {"kind": "constant", "power_mw": REFERENCE_W / MW}
+    # the fixed case-3 shares, each within its turbine's reach (above): with shares following
+    # the available power T1's share climbs from 0.5 to about 1.5 MW over the first 20 s, more
+    # slowly than the law expects of a rotor pitched to 15 deg, and the farm runs up to 0.19 MW
+    # short for a few seconds (docs/farm-control.md) whether or not anything is frozen
+    data["farm_controller"]["alpha_mode"] = "fixed"
     return Scenario.model_validate(data)
 
 
