@@ -219,6 +219,20 @@ def farm_ready(alive: Callable[[], Collection[str]], farm_id: str) -> Callable[[
     return ready
 
 
+def _watch_session(stack: contextlib.ExitStack, router, endpoint: str, farm_id: str, extra_json5):
+    """The session to watch the farm's liveliness tokens on: ``router``'s own, or a client
+    session to ``endpoint`` (``extra_json5``: its TLS) closed with ``stack``."""
+    if router is not None:
+        return router
+    from windfarm_apc.base.bus import Bus
+    from windfarm_apc.base.zenoh_config import zenoh_config
+
+    config = zenoh_config(
+        "client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra_json5
+    )
+    return stack.enter_context(Bus(config, farm_id)).session
+
+
 def start_farm(
     supervisor: Supervisor,
     endpoint: str,
@@ -231,21 +245,14 @@ def start_farm(
     """``supervisor.start_all`` staggered on the farm's liveliness tokens, seen on ``router``'s
     session or, without one, a client session to ``endpoint`` (``extra_json5``: its TLS)."""
     from windfarm_apc.base import protocol
-    from windfarm_apc.base.bus import Bus, LivenessTracker
-    from windfarm_apc.base.zenoh_config import zenoh_config
+    from windfarm_apc.base.bus import LivenessTracker
 
     pending = [s for s in supervisor.specs if s.name not in supervisor.children]
     if len(pending) <= max(STAGGER_ABOVE, max_starting_default()):
         supervisor.start_all()
         return
     with contextlib.ExitStack() as stack:
-        if router is not None:
-            session = router
-        else:
-            config = zenoh_config(
-                "client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra_json5
-            )
-            session = stack.enter_context(Bus(config, farm_id)).session
+        session = _watch_session(stack, router, endpoint, farm_id, extra_json5)
         tracker = stack.enter_context(LivenessTracker(session, protocol.alive_key_all(farm_id)))
         t0 = time.monotonic()
         supervisor.start_all(farm_ready(tracker.alive, farm_id), stop=stop)
@@ -264,19 +271,12 @@ def start_telemetry_first(
     if not any(s.name == "telemetry" for s in supervisor.specs):
         return
     from windfarm_apc.base import protocol
-    from windfarm_apc.base.bus import Bus, LivenessTracker
-    from windfarm_apc.base.zenoh_config import zenoh_config
+    from windfarm_apc.base.bus import LivenessTracker
 
     supervisor.start("telemetry")
     key = protocol.alive_telemetry_key(farm_id)
     with contextlib.ExitStack() as stack:
-        if router is not None:
-            session = router
-        else:
-            config = zenoh_config(
-                "client", connect=[endpoint], connect_timeout_ms=10_000, extra_json5=extra_json5
-            )
-            session = stack.enter_context(Bus(config, farm_id)).session
+        session = _watch_session(stack, router, endpoint, farm_id, extra_json5)
         tracker = stack.enter_context(LivenessTracker(session, key))
         if not tracker.wait_until(bool, TELEMETRY_START_TIMEOUT_S):
             supervisor.warn(

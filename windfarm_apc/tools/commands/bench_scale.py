@@ -80,12 +80,6 @@ def uptime() -> str:
         return ""
 
 
-def _free_port() -> int:
-    from windfarm_apc.base.zenoh_config import free_tcp_port
-
-    return free_tcp_port()
-
-
 def _ready_times(log_dir: Path, seen: dict[str, float], t0: float) -> None:
     from windfarm_apc.tools.farm_bench import events
 
@@ -125,6 +119,7 @@ def run_size(
     """One size: ``up --layout layout_for(n)`` for ``wall_s`` of measurement; its figures."""
     import psutil
 
+    from windfarm_apc.base.zenoh_config import free_tcp_port
     from windfarm_apc.tools.farm_bench import (
         StallProbes,
         attribute_misses,
@@ -155,7 +150,7 @@ def run_size(
         "--run-dir",
         str(run_dir),
         "--router-listen",
-        f"{scheme}/127.0.0.1:{_free_port()}",
+        f"{scheme}/127.0.0.1:{free_tcp_port()}",
         "--status-interval",
         "3600",
     ]
