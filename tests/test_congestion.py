@@ -134,6 +134,15 @@ def test_only_what_is_watched_is_published_drop(client_config) -> None:
     assert forced.congestion_of(FarmState.key("farm1")) == zenoh.CongestionControl.BLOCK
 
 
+def test_a_lockstep_farm_service_drops_nothing() -> None:
+    """A lockstep run is a record: its farm state and plant truth are not dropped either (a
+    dropped truth under load wrote a tick unlike the in-process one)."""
+    from windfarm_apc.base.runtime import farm_service_congestion
+
+    assert farm_service_congestion("lockstep") == zenoh.CongestionControl.BLOCK
+    assert farm_service_congestion("realtime") is None
+
+
 def congestion_scenario() -> Scenario:
     """The study farm (9 m/s, TI 5 %) at a constant reference it can make."""
     data = load_scenario("study-realtime").model_dump(mode="json")

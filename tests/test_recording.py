@@ -354,10 +354,14 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     try:
         parts_dir = out / recording.PARTS_DIR
         deadline = time.monotonic() + 60.0
-        while len(list(parts_dir.glob("part-*.parquet"))) < 2:
+        # Two parts are not enough: the first seconds may flush a tick a part while the agents
+        # join. Wait until the parts on disk hold more than five ticks.
+        while len(list(parts_dir.glob("part-*.parquet"))) < 2 or (
+            read_run_trace(out)["tick"].to_numpy().max() <= 5
+        ):
             assert process.poll() is None, "simulate --networked ended early"
-            assert time.monotonic() < deadline, "no trace parts after 60 s"
-            time.sleep(0.05)
+            assert time.monotonic() < deadline, "not six ticks in the trace parts after 60 s"
+            time.sleep(0.1)
         process.send_signal(signal.SIGKILL)
         process.wait(10.0)
     finally:

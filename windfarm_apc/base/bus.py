@@ -41,7 +41,9 @@ Design choices (zenoh-python 1.10.2):
 - Congestion control per message class (``Message.CONGESTION``): the control loop's messages
   BLOCK (never dropped), what is only watched (``FarmState``, ``WindField``) DROPs, so that a
   frozen subscriber of it cannot hold the publisher's link, and the loop, at the router
-  (``tests/test_congestion.py``). ``Bus(..., congestion_control=...)`` sets one for every key.
+  (``tests/test_congestion.py``). ``Bus(..., congestion_control=...)`` sets one for every key:
+  the farm services in lockstep BLOCK everything (``runtime.run_farm_service``), their run being
+  a record that must be complete.
 - Publishers are not ``express``: Zenoh may put messages published back to back (a plant's
   readings of every turbine, a controller's demands) in one batch, one write and one wake-up
   for the router instead of several. A message is held back only while its link is busy

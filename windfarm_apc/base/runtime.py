@@ -317,6 +317,14 @@ class FarmServiceLoops:
     summary: Callable[[], dict] = dict
 
 
+def farm_service_congestion(clock: str) -> zenoh.CongestionControl | None:
+    """The congestion control a farm service's bus forces on every key, or None for each
+    message class's own. In lockstep nothing is dropped: the run is a record that must equal
+    the in-process one, and there is no deadline to protect from a slow subscriber of what is
+    only watched."""
+    return zenoh.CongestionControl.BLOCK if clock == "lockstep" else None
+
+
 def run_farm_service(
     role: str,
     settings: FarmNodeSettings,
@@ -330,7 +338,9 @@ def run_farm_service(
     the run with exit code 1 and a ``failed`` event naming who did not answer."""
     scenario = node_scenario(settings)
     farm_id = node_farm_id(settings, scenario)
-    with Bus(settings.zenoh_config(), farm_id) as bus:
+    with Bus(
+        settings.zenoh_config(), farm_id, congestion_control=farm_service_congestion(settings.clock)
+    ) as bus:
         loops = start(bus, scenario, farm_id)
         bus.declare_token(loops.token_key)
         freeze_heap()  # start-up done: no full collection stalls the loop
