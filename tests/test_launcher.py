@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -106,6 +107,36 @@ def test_up_in_lockstep_runs_the_scenario_to_its_end_and_exits_0(processes) -> N
     assert len(finished) == 4 and all(f["ticks"] == 50 for f in finished)  # 5 s of 0.1 s
     plant = [f for f in finished if "loop_latency_ms" in f]
     assert len(plant) == 1 and plant[0]["loop_latency_ms"]["count"] == 50
+
+
+def test_a_large_lockstep_farm_ends_with_every_agent_answering_the_closing_readings(
+    processes, tmp_path
+) -> None:
+    """Thirty agents, started a few at a time: the plant leaves only once every agent has
+    answered its closing readings. (It once counted the last tick's own statuses as closing
+    ones and left early: 2 runs in 3 ended with an agent's "the plant left before tick 20".)"""
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    up = processes.python_module(
+        "windfarm_apc.tools.cli",
+        "up",  # over TLS, up's default: its slower links made the early leave likelier
+        "--router-listen",
+        endpoint,
+        "--no-api",
+        "--no-telemetry",
+        "--log-format",
+        "json",
+        "--lockstep",
+        "--duration",
+        "2",
+        "--layout",
+        "grid:5x6",
+        env={**os.environ, "XDG_STATE_HOME": str(tmp_path)},
+    )
+    assert up.wait(180.0) == 0
+    lines = _wait_for_lines(processes, up, lambda ls: ls and ls[-1] == "")  # EOF
+    assert not any("the plant left" in line for line in lines)
+    finished = [json.loads(line) for line in lines if line.startswith('{"event": "finished"')]
+    assert len(finished) == 32 and all(f["ticks"] == 20 for f in finished)
 
 
 def test_up_refuses_restart_in_lockstep_and_a_bad_scenario() -> None:

@@ -258,7 +258,10 @@ def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.E
                 torque[i] = message.generator_torque_n_m
         elif isinstance(message, FarmState):
             last_state_tick = max(last_state_tick, message.tick)
-        elif isinstance(message, TurbineStatus) and message.tick == node.tick:
+        elif isinstance(message, TurbineStatus) and message.tick == scenario.n_ticks:
+            # only a closing status: the last tick's own ones arrive while its commands are
+            # awaited, and counting them let the plant leave before its closing readings
+            # reached every agent
             closed.add(message.turbine_id)
 
     def participants_left() -> None:
