@@ -13,6 +13,7 @@ from windfarm_apc.tools.commands.bench_control import (
     LAWS,
     WORSE_HIGH,
     damage_equivalent_load,
+    rate_limited_settling_s,
     settle_time,
 )
 from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
@@ -64,6 +65,12 @@ def test_quick_run_writes_the_three_files(tmp_path):
             assert all(v > 0 for v in seed["del_thrust_kn"].values())
     steps = report["results"]["setpoint-steps"]["closed_loop_aw"]["per_seed"]["1"]
     assert steps["n_steps"] == 2 and steps["settling_median_s"] is not None
+    # the quick sequence is 9 -> 6 -> 8 MW: one down-step, judged against the rate limits
+    down = [step for step in steps["steps"] if step["down"]]
+    assert len(down) == 1 and down[0]["rate_limited_s"] > 1.0
+    assert steps["down_step_beyond_rate_worst_s"] == pytest.approx(
+        down[0]["settling_s"] - down[0]["rate_limited_s"]
+    )
     assert (
         report["results"]["startup"]["closed_loop_aw"]["median"]["startup_settling_s"] is not None
     )
@@ -193,3 +200,11 @@ def test_settle_time():
     err[(t > 14.0) & (t < 14.5)] = 0.5e6  # a brief excursion restarts the 10 s hold
     assert settle_time(t, err, 10.0, 60.0) == pytest.approx(4.5, abs=0.11)
     assert settle_time(t, err, 10.0, 20.0) is None  # not 10 s in band before the next step
+
+
+def test_the_rate_limits_allow_a_down_step_faster_than_an_up_step():
+    # 9 -> 6 MW, three turbines: (3 - 0.3) MW at 3 x 650 kW/s
+    assert rate_limited_settling_s(9e6, 6e6, 3) == pytest.approx(2.7e6 / 1.95e6)
+    # 4 -> 7.5 MW: (3.5 - 0.3) MW at 3 x 140 kW/s
+    assert rate_limited_settling_s(4e6, 7.5e6, 3) == pytest.approx(3.2e6 / 0.42e6)
+    assert rate_limited_settling_s(6e6, 6.2e6, 3) == 0.0  # already in the band

@@ -37,6 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+# the turbines' ramp rates the step test measures, as closed_loop_aw's reach uses them
+from windfarm_apc_services.farm_controller.core import (
+    DEFAULT_TURBINE_RAMP_DOWN_W_S as TURBINE_RAMP_DOWN_W_S,
+)
+from windfarm_apc_services.farm_controller.core import (
+    DEFAULT_TURBINE_RAMP_UP_W_S as TURBINE_RAMP_UP_W_S,
+)
+
 MW = 1e6
 LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "plant_pi", "hycon")
 CORE_LAWS = ("closed_loop", "closed_loop_aw", "open_loop")
@@ -76,6 +84,10 @@ DEFINITIONS = {
     "settling": f"per step (a change of a step reference at t > 0): time after the step until "
     f"|P_farm - r| <= {SETTLE_BAND_W / MW:g} MW and stays so for {SETTLE_HOLD_S:g} s "
     "before the next step; a step that does not is counted in n_unsettled",
+    "down_step_beyond_rate_worst_s": "per down-step, its settling less the shortest the turbines' "
+    "rate limits allow (every turbine at the step test's down rate, "
+    f"{TURBINE_RAMP_DOWN_W_S / 1e3:g} kW/s, from the farm power before the step to within "
+    f"{SETTLE_BAND_W / MW:g} MW of the new reference); the worst down-step of the run",
     "startup_settling_s": "the same from t = 0 for a constant reference with no warm-up (startup)",
     "startup_overshoot_mw": f"startup: max(P_farm - r) after P_farm first comes within "
     f"{SETTLE_BAND_W / MW:g} MW of r (the plant's initial greedy power excluded)",
@@ -93,6 +105,7 @@ WORSE_HIGH = {
     "settling_median_s": True,
     "settling_worst_s": True,
     "n_unsettled": True,
+    "down_step_beyond_rate_worst_s": True,
     "startup_settling_s": True,
     "startup_overshoot_mw": True,
     "pjm_composite": False,
@@ -106,6 +119,7 @@ COLUMN_LABELS = {
     "settling_median_s": "settling median [s]",
     "settling_worst_s": "settling worst [s]",
     "n_unsettled": "steps never settled",
+    "down_step_beyond_rate_worst_s": "down-steps: settling beyond the rate limits, worst [s]",
     "startup_settling_s": "start-up settling [s]",
     "startup_overshoot_mw": "start-up overshoot [MW]",
     "pjm_composite": "PJM composite",
@@ -158,6 +172,14 @@ def settle_time(
         else:
             start = None
     return None
+
+
+def rate_limited_settling_s(p_before_w: float, to_w: float, n_turbines: int) -> float:
+    """The shortest settling the turbines' rate limits allow after a step to ``to_w`` from a
+    farm making ``p_before_w``: every turbine ramping at the step test's rate from there to the
+    near edge of the settling band."""
+    rate_w_s = TURBINE_RAMP_DOWN_W_S if to_w < p_before_w else TURBINE_RAMP_UP_W_S
+    return max(abs(to_w - p_before_w) - SETTLE_BAND_W, 0.0) / (n_turbines * rate_w_s)
 
 
 def change_times(scenario) -> list[float] | None:
@@ -220,7 +242,21 @@ def run_metrics(table, scenario) -> dict:
                     "settling_s": settle_time(t, err, c, c_next),
                 }
             )
+    for step in steps:
+        before = np.nonzero(t < step["time_s"] - 1e-9)[0]
+        p_before_w = float(p[before[-1]]) if before.size else float(p[0])
+        step["down"] = step["to_mw"] * MW < p_before_w
+        step["rate_limited_s"] = rate_limited_settling_s(
+            p_before_w, step["to_mw"] * MW, scenario.n_turbines
+        )
+        step["beyond_rate_s"] = (
+            None if step["settling_s"] is None else step["settling_s"] - step["rate_limited_s"]
+        )
     out["steps"] = steps
+    beyond_down = [
+        s["beyond_rate_s"] for s in steps if s["down"] and s["beyond_rate_s"] is not None
+    ]
+    out["down_step_beyond_rate_worst_s"] = float(max(beyond_down)) if beyond_down else None
     settled = [s["settling_s"] for s in steps if s["settling_s"] is not None]
     out["n_steps"] = len(steps)
     out["n_unsettled"] = len(steps) - len(settled) if steps else None
