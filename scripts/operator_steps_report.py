@@ -4,7 +4,8 @@
 DIR/operator_steps.png (farm power against the reference in force). Settling as in
 ``windfarm-apc bench control`` (``bench_control.settle_time``: inside the +-0.3 MW band, 1 % of
 the installed 30 MW, and staying there for 10 s); "after 15 s" statistics leave out the first
-15 s of each segment.
+15 s of each segment; a down-step's settling is also given beyond the shortest the turbines'
+rate limits allow (``bench_control.rate_limited_settling_s``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from windfarm_apc.base import trace
-from windfarm_apc.tools.commands.bench_control import SETTLE_BAND_W, SETTLE_HOLD_S, settle_time
+from windfarm_apc.tools.commands.bench_control import (
+    SETTLE_BAND_W,
+    SETTLE_HOLD_S,
+    rate_limited_settling_s,
+    settle_time,
+)
 from windfarm_apc_services.telemetry.recording import read_run_trace
 
 
@@ -37,11 +43,17 @@ def main() -> None:
         after = e[int(15.0 / dt) :] if b - a > int(15.0 / dt) else e[-1:]
         end_s = float(t[b]) if b < t.size else float(t[-1]) + dt
         settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s)
+        n_turbines = len(trace.turbine_ids(table))
+        down = a > 0 and r[a] < p[a - 1]  # the rate-limit target is the down-steps'
+        rate_s = rate_limited_settling_s(p[a - 1] * 1e6, r[a] * 1e6, n_turbines) if down else None
+        beyond = None if settled is None or rate_s is None else settled - rate_s
         segments.append(
             {
                 "time_s": float(t[a]),
                 "reference_mw": float(r[a]),
                 "settling_s": settled,
+                "rate_limited_s": rate_s,
+                "beyond_rate_s": beyond,
                 "min_mw": float(p[a:b].min()),
                 "max_mw": float(p[a:b].max()),
                 "max_above_after_15_s_mw": float(after.max()),
@@ -49,6 +61,8 @@ def main() -> None:
             }
         )
         shown = "never" if settled is None else f"{settled:5.1f} s"
+        if beyond is not None:
+            shown += f" ({beyond:+.1f} s beyond the rate limits)"
         print(
             f"t {t[a]:6.1f} s  r {r[a]:4.1f} MW  settled in {shown}"
             f"  above r after 15 s {after.max():+.3f} MW  RMS {segments[-1]['rms_after_15_s_mw']:.3f}"
