@@ -5,9 +5,10 @@ near-limit case: constant 9.3 MW, 95 % of the greedy farm, TI 5 %, case-3 alpha,
 run by the study's ``closed_loop``, by ``closed_loop_aw`` and by ``closed_loop_aw`` without its
 5 % headroom, on the same seeds. Measured after the warm-up: RMS and mean of P - r, the share
 of the time the farm is more than ``SHORT_MW`` short, and in those moments, per turbine, its
-estimated available power against the plant's truth and its demand against its estimate (does
-the law ask a turbine for less than it could make?), and the rotors' slowest speed (does a law
-borrow the rotors' kinetic energy?). Writes benchmarks/results/near_limit.json.
+estimated available power against the plant's truth, its demand against its estimate (does
+the law ask a turbine for less than it could make?) and its power against the truth (does it
+make more than its steady available power, from its rotor's stored energy?), and the rotors'
+slowest speed. Writes benchmarks/results/near_limit.json.
 
     .venv/bin/python benchmarks/bench_near_limit.py [--seeds 1,2,3]
 """
@@ -69,7 +70,7 @@ def run(variant: str, seed: int) -> dict:
             return np.asarray(trace.turbine_series(table, tid, column), dtype=float)[warm]
 
         estimate, truth = series("available_power_est_w"), series("available_power_w")
-        demand = series("p_dem_w")
+        demand, generated = series("p_dem_w"), series("p_gen_w")
         when_short = short.any()
         turbines[tid] = {
             "estimate_minus_truth_when_short_mw": (
@@ -77,6 +78,9 @@ def run(variant: str, seed: int) -> dict:
             ),
             "demand_minus_estimate_when_short_mw": (
                 float(np.mean((demand - estimate)[short]) / MW) if when_short else None
+            ),
+            "generated_minus_truth_when_short_mw": (
+                float(np.mean((generated - truth)[short]) / MW) if when_short else None
             ),
             "saturated_when_short": float(np.mean(series("saturated")[short]))
             if when_short

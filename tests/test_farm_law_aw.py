@@ -137,7 +137,11 @@ def test_all_saturated_the_integrator_holds_and_the_demands_stay_within_rated():
     power, integrator, demands = run(controller, plant, 9 * MW, 300)
     assert np.max(np.abs(integrator)) <= 30 * MW
     assert integrator[-1] == pytest.approx(integrator[-2])  # nothing to integrate
-    assert np.all(demands <= 2 * MW + 1.0)  # never asks for more than is available
+    # short of the reference with every turbine at its available power: each is asked its
+    # alpha share, as the study's law asks, every tick alike (no flapping in and out of
+    # saturation), and no more than rated
+    assert np.all(demands <= RATED)
+    assert np.all(demands[2:] == pytest.approx(3 * MW))
     assert power[-1] == pytest.approx(6 * MW)
 
 
@@ -221,6 +225,7 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
         if k in changes:
             i, value = changes[k]
             plant.available[i] = value
+        can_make = np.where(plant.saturated, plant.power, np.minimum(plant.available, RATED))
         out = controller.step(
             float(ref[k]),
             plant.power.tolist(),
@@ -231,8 +236,13 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
         demand = np.asarray(out.p_dem_w)
         assert abs(out.integrator_w) <= 3 * RATED
         assert np.all(demand >= 0.0) and np.all(demand <= RATED)
-        # never asks a turbine for more than it can make
-        assert np.all(demand <= np.maximum(plant.available, plant.power) + 1.0)
+        wanted = ref[k] + out.integrator_w if ref[k] > 0.0 else 0.0
+        if wanted <= can_make.sum() + 1.0:
+            # while the farm can make what it wants, no turbine is asked for more than it can
+            assert np.all(demand <= np.maximum(plant.available, plant.power) + 1.0)
+        else:
+            # short even so: the farm is asked for at least all its turbines can make
+            assert demand.sum() >= can_make.sum() - 1.0
         farm.append(plant.power.sum())
         plant.step(demand)
     # the operator's limit: once the turbines had the time their down rate needs to shed what

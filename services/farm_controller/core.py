@@ -24,7 +24,9 @@ against windup; docs/farm-control.md has the equations and why):
   ``lambda`` such that ``sum T_i = r + C`` (a water-fill): a turbine that cannot take its share
   (saturated: its measured power; otherwise its available power, less a headroom while others
   have room) passes the rest to the others in the same tick, so a setpoint change is carried
-  by the feed-forward, not by an integrator.
+  by the feed-forward, not by an integrator. When even the caps fall short (a lull near the
+  farm's limit) every turbine is asked past its estimate, the saturated ones their
+  ``alpha_i (r + C)`` as in the study's law: their saturation flags say what they can make.
 - **A transition within reach.** What each turbine makes next tick is the same fill within
   one tick of the ramps it can follow; the others make up for a turbine still on its way,
   which is sent its target so that it ramps as fast as it can.
@@ -500,6 +502,15 @@ class FarmController:
         self._integrator_w = min(max(self._integrator_w, -installed_w), installed_w)
         # a zero reference (a stop) asks for nothing: no correction is owed below zero
         wanted_w = r + self._integrator_w if r > 0.0 else 0.0
+        # Short even with every turbine at its available power: ask those not saturated past
+        # their estimate, and keep the saturated ones asked past it, as the study's law does.
+        # A turbine derated until then makes more than its steady available power for a while
+        # as it saturates (its rotor's stored energy); its own saturation flag, not the
+        # estimate, then says what it can make.
+        farm_short = wanted_w > float(np.sum(cap)) + 1.0
+        if farm_short:
+            cap = np.where(saturated, cap, rated)
+            soft_cap = cap
         # where the farm settles: the reference shared by alpha up to what each can make,
         # keeping the headroom unless the farm needs it
         target = water_fill(alpha, np.zeros(n), soft_cap, wanted_w)
@@ -537,6 +548,8 @@ class FarmController:
         share_cap = available_cap if needs_headroom else available_cap * (1.0 - p.headroom_fraction)
         # One the farm needs less of than it makes is sent its target.
         keep_share = np.maximum(target, np.minimum(alpha * level, share_cap))
+        if farm_short:  # its alpha share of what the farm wants, as the study's alpha_i r
+            keep_share = np.maximum(target, np.minimum(alpha * wanted_w, rated))
         demand = np.where(saturated, np.where(target < cap - 1.0, target, keep_share), demand)
         demand = np.clip(demand, 0.0, rated)
         self._last_saturated = saturated
