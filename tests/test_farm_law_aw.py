@@ -44,6 +44,17 @@ class IdealPlant:
         self.power = np.minimum(moved, self.available)
 
 
+class LatchingPlant(IdealPlant):
+    """As the turbine controller flags it: a saturated turbine leaves saturation only once it
+    is asked for less than its available power by the exit margin (0.5 %)."""
+
+    def step(self, demand_w) -> None:
+        was = self.saturated.copy()
+        super().step(demand_w)
+        d = np.asarray(demand_w, dtype=float)
+        self.saturated |= was & (d > 0.995 * self.available)
+
+
 def law(name: str, n: int = 3, alpha=None) -> FarmController:
     return FarmController(FarmControllerParams(n_turbines=n, dt_s=DT, alpha=alpha, law=name))
 
@@ -143,6 +154,23 @@ def test_all_saturated_the_integrator_holds_and_the_demands_stay_within_rated():
     assert np.all(demands <= RATED)
     assert np.all(demands[2:] == pytest.approx(3 * MW))
     assert power[-1] == pytest.approx(6 * MW)
+
+
+def test_a_down_step_sheds_at_every_turbines_rate_the_saturated_ones_too():
+    """Case-3-like shares: T2 and T3 asked for more than they make (saturated), T1 not. A step
+    down beyond what T1 can shed in a tick brings every turbine down at its down rate, so the
+    farm is in the band about when three turbines' rate allows, not one's."""
+    plant = LatchingPlant([6 * MW, 2.5 * MW, 2.2 * MW], [4.3 * MW, 2.5 * MW, 2.2 * MW])
+    plant.saturated[1:] = True  # as the farm runs them: asked their share, more than they make
+    controller = law("closed_loop_aw", alpha=(1 / 6, 1 / 3, 1 / 2))
+    ref = step_reference(9 * MW, 6 * MW, 100, 300)
+    power, _, _ = run(controller, plant, ref, ref.size)
+    assert abs(power[99] - 9 * MW) < 0.05 * MW  # settled at 9 MW, T2 and T3 saturated
+    inside = np.abs(power[100:] - 6 * MW) <= 0.3 * MW
+    first = int(np.argmax(inside))
+    assert inside[first:].all()
+    three_turbines_s = (3 * MW - 0.3 * MW) / (3 * 650e3)  # 1.4 s; T1 alone: 4.2 s
+    assert first * DT <= three_turbines_s + 0.5
 
 
 def test_none_saturated_a_constant_bias_is_removed_in_one_tick():

@@ -551,6 +551,12 @@ class FarmController:
         if farm_short:  # its alpha share of what the farm wants, as the study's alpha_i r
             keep_share = np.maximum(target, np.minimum(alpha * wanted_w, rated))
         demand = np.where(saturated, np.where(target < cap - 1.0, target, keep_share), demand)
+        # Even every turbine at its down-reach makes more than the farm wants (a step down
+        # beyond what the turbines with room can shed alone): every turbine sheds at its down
+        # rate, the saturated ones too, so that the farm comes down at all its turbines' rate;
+        # the fill takes them back to their shares once the farm is there.
+        if not farm_short and float(np.sum(reach_lo)) > wanted_w + 1.0:
+            demand = np.where(ramping, demand, np.minimum(demand, reach_lo))
         demand = np.clip(demand, 0.0, rated)
         self._last_saturated = saturated
         self._last_ramping = ramping
