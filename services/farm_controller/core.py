@@ -29,7 +29,8 @@ against windup; docs/farm-control.md has the equations and why):
   ``alpha_i (r + C)`` as in the study's law: their saturation flags say what they can make.
 - **A transition within reach.** What each turbine makes next tick is the same fill within
   one tick of the ramps it can follow; the others make up for a turbine still on its way,
-  which is sent its target so that it ramps as fast as it can.
+  which is sent its target so that it ramps as fast as it can. A step down that even every
+  turbine at its down-reach overshoots brings them all down, the saturated ones too.
 - **A disturbance observer for C.** ``C = sum c_i``; each ``c_i`` tends to the gap between
   what turbine i was asked and what it made (``c_i += g (gap_i - c_i)``, ``g = N K_I dt``)
   while it follows, held while it is on its way or its status is old: no reference kick, no
