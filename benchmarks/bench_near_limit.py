@@ -35,29 +35,20 @@ VARIANTS = {  # name -> (shares bench variant, headroom fraction of closed_loop_
 
 
 def run(variant: str, seed: int) -> dict:
-    from windfarm_apc.base import dtu10mw, trace
+    import dataclasses
+
+    from windfarm_apc.base import trace
     from windfarm_apc.tools.commands.bench_control_shares import shares_scenario
     from windfarm_apc.tools.simulator import run_in_process
-    from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
+    from windfarm_apc_services.farm_controller.core import FarmController
+    from windfarm_apc_services.farm_controller.factories import build_farm_controller
 
     shares_variant, headroom = VARIANTS[variant]
     scenario = shares_scenario("near-limit", "case3", shares_variant, seed, 0.05, False)
     controller = None
-    if headroom is not None:
-        fc = scenario.farm_controller
-        controller = FarmController(
-            FarmControllerParams(
-                n_turbines=scenario.n_turbines,
-                dt_s=scenario.plant.dt_s,
-                alpha=scenario.alpha,
-                integrator_gain_per_s=fc.integrator_gain_per_s,
-                rated_power_w=dtu10mw.RATED_POWER_W,
-                law=fc.law,
-                alpha_mode=fc.alpha_mode,
-                alpha_time_constant_s=fc.alpha_time_constant_s,
-                headroom_fraction=headroom,
-            )
-        )
+    if headroom is not None:  # the scenario's own controller, but for the headroom
+        params = build_farm_controller(scenario).params
+        controller = FarmController(dataclasses.replace(params, headroom_fraction=headroom))
     table = run_in_process(scenario, farm_controller=controller).trace
     t = trace.farm_series(table, "time_s")
     warm = t >= scenario.warmup_s - 1e-9

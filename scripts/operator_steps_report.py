@@ -37,13 +37,13 @@ def main() -> None:
     r = trace.farm_series(table, "reference_w") / 1e6
     edges = [0] + [i for i in range(1, r.size) if abs(r[i] - r[i - 1]) > 1e-9] + [r.size]
     dt = float(t[1] - t[0])
+    n_turbines = len(trace.turbine_ids(table))
     segments = []
     for a, b in zip(edges, edges[1:]):
         e = p[a:b] - r[a]
         after = e[int(15.0 / dt) :] if b - a > int(15.0 / dt) else e[-1:]
         end_s = float(t[b]) if b < t.size else float(t[-1]) + dt
         settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s)
-        n_turbines = len(trace.turbine_ids(table))
         down = a > 0 and r[a] < p[a - 1]  # the rate-limit target is the down-steps'
         rate_s = rate_limited_settling_s(p[a - 1] * 1e6, r[a] * 1e6, n_turbines) if down else None
         beyond = None if settled is None or rate_s is None else settled - rate_s
