@@ -10,6 +10,7 @@ import pytest
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc_services.turbine_agent import node as agent_node
 from windfarm_apc_services.turbine_agent.demand import DemandEvent, DemandInForce
 from windfarm_apc_services.turbine_agent.node import TurbineAgent
 
@@ -44,6 +45,29 @@ def test_the_feed_forward_share_of_the_agent_at_tick_0() -> None:
     scenario = load_scenario("study-realtime")
     agent = TurbineAgent(scenario, scenario.farm_id, "T2")
     assert agent.initial_demand_w() == pytest.approx(9e6 / 3)  # alpha 1/3 of 9 MW
+
+
+@pytest.mark.parametrize("scenario_name", ["study-realtime", "pjm-rega"])
+def test_the_initial_demand_is_computed_once_whatever_the_run(
+    scenario_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The lockstep loop asks it every tick: building the reference series each time (for
+    # pjm-rega, parsing the regulation signal's CSV) made a tick's cost grow with the run.
+    scenario = load_scenario(scenario_name)
+    calls = []
+    real = agent_node.reference_series_w
+
+    def counted(scenario):
+        calls.append(1)
+        return real(scenario)
+
+    monkeypatch.setattr(agent_node, "reference_series_w", counted)
+    agent = TurbineAgent(scenario, scenario.farm_id, "T1")
+    first = agent.initial_demand_w()
+    assert all(agent.initial_demand_w() == first for _ in range(1000))
+    assert len(calls) == 1
+    reference = real(scenario)
+    assert first == pytest.approx(float(agent_node.initial_demands_w(scenario, reference[0])[0]))
 
 
 def test_the_silence_counts_from_the_start() -> None:

@@ -137,6 +137,7 @@ class TurbineAgent:
         self.controller = None
         self._last_step = None  # (ControllerStatus, demand source) of the last step
         self._before_step = None  # (reading, controller snapshot) of this tick's first step
+        self._initial_demand_w: float | None = None
         # the turbine's own estimate of its wind and available power (no plant's truth)
         self.estimation = TurbineEstimation(self.dt_s)
         # Once now: the first build loads and caches the controller's and the estimator's
@@ -145,8 +146,17 @@ class TurbineAgent:
         TurbineEstimation(self.dt_s).update(0, 300.0, 0.0, 1e5)
 
     def initial_demand_w(self) -> float:
-        reference = reference_series_w(self.scenario)
-        return initial_demands_w(self.scenario, float(reference[0]))[self.index]
+        """This turbine's demand before the farm controller's first, computed once.
+
+        It comes from the run's whole reference series (for a regulation scenario, the PJM
+        signal parsed from its CSV): the lockstep loop asks it every tick, so it is cached.
+        """
+        if self._initial_demand_w is None:
+            reference = reference_series_w(self.scenario)
+            self._initial_demand_w = float(
+                initial_demands_w(self.scenario, float(reference[0]))[self.index]
+            )
+        return self._initial_demand_w
 
     def reset(self) -> None:
         self.controller = None
