@@ -73,18 +73,117 @@ class ClosedLoopTurbine:
         return self.outputs, status
 
 
+class RoscoClosedLoopTurbine:
+    """One rotor under NREL ROSCO (``windfarm_apc.base.rosco``), the same sample order and
+    ``step(wind, P_dem)`` as ``ClosedLoopTurbine``. The rating R comes from the turbine's own
+    available-power estimate (``WindSpeedEstimator``, as the agent's); ``close`` shuts ROSCO
+    down (its final call)."""
+
+    def __init__(
+        self,
+        wind_speed_m_s: float,
+        rotor_params: RotorParams,
+        dt_s: float = DT_S,
+        tip_speed_ratio: float = 8.0,
+        pitch_deg: float = dtu10mw.FINE_PITCH_DEG,
+    ):
+        from windfarm_apc.base.rosco import RoscoController
+        from windfarm_apc.base.wind_estimator import WindSpeedEstimator
+
+        self.dt_s = dt_s
+        rated_rotor_speed = (
+            dtu10mw.RATED_GENERATOR_SPEED_RPM * dtu10mw.RPM_TO_RAD_S / dtu10mw.GEARBOX_RATIO
+        )
+        tsr = min(tip_speed_ratio, rated_rotor_speed * rotor_params.rotor_radius_m / wind_speed_m_s)
+        self.rotor = RotorBank.in_equilibrium(
+            1, wind_speed_m_s, tip_speed_ratio=tsr, pitch_deg=pitch_deg, params=rotor_params
+        )
+        out = self.rotor.outputs(wind_speed_m_s)
+        self.outputs = out
+        first = TurbineMeasurements(
+            generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
+            pitch_deg=float(out.pitch_deg[0]),
+        )
+        torque = float(out.generator_torque_n_m[0])
+        self.estimator = WindSpeedEstimator(
+            initial_generator_speed_rad_s=first.generator_speed_rad_s,
+            initial_pitch_deg=first.pitch_deg,
+            initial_generator_torque_n_m=torque,
+        )
+        self.controller = RoscoController(
+            dt_s=dt_s,
+            initial=first,
+            initial_generator_torque_n_m=torque,
+            initial_wind_speed_m_s=self.estimator.rotor_wind_speed_m_s,
+        )
+
+    def step(self, wind_speed_m_s: float, p_dem_w: float):
+        out = self.outputs
+        measurements = TurbineMeasurements(
+            generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
+            pitch_deg=float(out.pitch_deg[0]),
+        )
+        torque = float(out.generator_torque_n_m[0])
+        estimate = self.estimator.step(
+            measurements.generator_speed_rad_s, measurements.pitch_deg, torque, self.dt_s
+        )
+        commands, status = self.controller.step(
+            measurements,
+            p_dem_w,
+            self.dt_s,
+            generator_torque_n_m=torque,
+            p_available_w=estimate.available_power_w,
+            wind_speed_m_s=estimate.rotor_wind_speed_m_s,
+        )
+        if status.fallback:
+            raise RuntimeError(f"ROSCO failed: {status.message}")
+        self.outputs = self.rotor.step(
+            wind_speed_m_s, commands.pitch_deg, commands.generator_torque_n_m, self.dt_s
+        )
+        return self.outputs, status
+
+    def close(self) -> None:
+        self.controller.close()
+
+
+TURBINE_CONTROLLERS = ("study", "rosco")
+
+
+def make_turbine(
+    turbine_controller: str,
+    wind_speed_m_s: float,
+    controller_params: ControllerParams,
+    rotor_params: RotorParams,
+):
+    """A closed-loop turbine under the study's controller or ROSCO."""
+    if turbine_controller == "study":
+        return ClosedLoopTurbine(wind_speed_m_s, controller_params, rotor_params)
+    if turbine_controller == "rosco":
+        return RoscoClosedLoopTurbine(wind_speed_m_s, rotor_params)
+    raise ValueError(
+        f"turbine_controller must be one of {TURBINE_CONTROLLERS}, got {turbine_controller!r}"
+    )
+
+
+def _close(turbine) -> None:
+    close = getattr(turbine, "close", None)
+    if close is not None:
+        close()
+
+
 def greedy_steady_state(
     wind_speed_m_s: float,
     rotor_params: RotorParams = RotorParams(),
     max_time_s: float = 900.0,
     settle_tolerance: float = 1e-5,
+    turbine_controller: str = "study",
 ) -> dict:
     """Run the greedy turbine (P_dem = rated) at a constant wind until it settles.
 
     Settled means the rotor speed and pitch change by less than ``settle_tolerance``
     (relative) over 20 s; the values are then averaged over the last 10 s.
     """
-    turbine = ClosedLoopTurbine(wind_speed_m_s, ControllerParams(), rotor_params)
+    turbine = make_turbine(turbine_controller, wind_speed_m_s, ControllerParams(), rotor_params)
     window = int(round(20.0 / DT_S))
     history = []
     settled = False
@@ -111,6 +210,7 @@ def greedy_steady_state(
             ):
                 settled = True
                 break
+    _close(turbine)
     last = np.array(history[-int(round(10.0 / DT_S)) :])
     mean = last.mean(axis=0)
     return {
@@ -131,11 +231,14 @@ def greedy_steady_state(
 
 
 def greedy_power_curve(
-    wind_speeds_m_s=None, rotor_params: RotorParams = RotorParams()
+    wind_speeds_m_s=None, rotor_params: RotorParams = RotorParams(), turbine_controller="study"
 ) -> list[dict]:
     if wind_speeds_m_s is None:
         wind_speeds_m_s = np.arange(4.0, 25.0 + 1e-9, 0.5)
-    return [greedy_steady_state(float(u), rotor_params) for u in wind_speeds_m_s]
+    return [
+        greedy_steady_state(float(u), rotor_params, turbine_controller=turbine_controller)
+        for u in wind_speeds_m_s
+    ]
 
 
 # --- the study's section 3.2 demand-step test ---
@@ -182,9 +285,10 @@ def _run(
     controller_params: ControllerParams,
     rotor_params: RotorParams,
     start_demand_w: float,
+    turbine_controller: str = "study",
 ) -> dict:
     """Closed loop over the given wind and demand series, starting settled at start_demand_w."""
-    turbine = ClosedLoopTurbine(float(wind_m_s[0]), controller_params, rotor_params)
+    turbine = make_turbine(turbine_controller, float(wind_m_s[0]), controller_params, rotor_params)
     for _ in range(int(round(120.0 / DT_S))):  # settle on the first demand before recording
         turbine.step(float(wind_m_s[0]), start_demand_w)
     n = demand_w.size
@@ -197,6 +301,7 @@ def _run(
         record["pitch_deg"][k] = out.pitch_deg[0]
         _, status = turbine.step(float(wind_m_s[k]), float(demand_w[k]))
         record["saturated"][k] = status.saturated
+    _close(turbine)
     return record
 
 
@@ -211,6 +316,7 @@ def fastest_followed_ramp_kw_s(
     wind_speed_m_s: float = 9.0,
     turbulence_intensity: float = 0.0,
     seed: int = 1,
+    turbine_controller: str = "study",
 ) -> float:
     """Bisect the steepest demand ramp (3.0 <-> 4.5 MW) the turbine follows as a pure delay,
     in the same inflow as the step test (mean speed, turbulence intensity, seed)."""
@@ -226,7 +332,7 @@ def fastest_followed_ramp_kw_s(
         wind = rotor_effective_wind_speed(
             wind_speed_m_s, turbulence_intensity, n * DT_S, DT_S, seed
         )[0]
-        rec = _run(wind, demand, controller_params, rotor_params, start_w)
+        rec = _run(wind, demand, controller_params, rotor_params, start_w, turbine_controller)
         return follows_as_delay(demand, rec["p_gen_w"])
 
     lo, hi = 1.0e3, 5.0e6  # W/s
@@ -248,6 +354,7 @@ def step_test(
     wind_speed_m_s: float = 9.0,
     speed_reference_margin: float = 0.05,
     saturation_latch_in_mode_i: bool = False,
+    turbine_controller: str = "study",
 ) -> StepTestResult:
     controller_params = ControllerParams(
         torque_mode=torque_mode,
@@ -262,7 +369,9 @@ def step_test(
     wind = rotor_effective_wind_speed(
         wind_speed_m_s, turbulence_intensity, STEP_TEST_DURATION_S + 200.0, DT_S, seed
     )[0]
-    rec = _run(wind[:n], demand, controller_params, rotor_params, float(demand[0]))
+    rec = _run(
+        wind[:n], demand, controller_params, rotor_params, float(demand[0]), turbine_controller
+    )
     free = ~rec["saturated"][1:]
     residual = rec["p_gen_w"][1:] - demand[:-1]
     # Mode I is forced tracking: asked for more than the wind gives (the 6.5 MW step) it draws
@@ -275,16 +384,29 @@ def step_test(
         before_stall[max(stall_index - 1, 0) :] = False
         before_stall &= time_s[1:] < STEP_SEQUENCE_MW[4][0]  # up to the step beyond the wind
     summary = {
+        "turbine_controller": turbine_controller,
         "mode": torque_mode,
         "ti": turbulence_intensity,
         "wind_speed_m_s": wind_speed_m_s,
         "max_pitch_rate_deg_s": max_pitch_rate_deg_s,
         "speed_reference_margin": speed_reference_margin,
         "rate_up_kw_s": fastest_followed_ramp_kw_s(
-            +1, controller_params, rotor_params, wind_speed_m_s, turbulence_intensity, seed
+            +1,
+            controller_params,
+            rotor_params,
+            wind_speed_m_s,
+            turbulence_intensity,
+            seed,
+            turbine_controller,
         ),
         "rate_down_kw_s": fastest_followed_ramp_kw_s(
-            -1, controller_params, rotor_params, wind_speed_m_s, turbulence_intensity, seed
+            -1,
+            controller_params,
+            rotor_params,
+            wind_speed_m_s,
+            turbulence_intensity,
+            seed,
+            turbine_controller,
         ),
         "saturation_latch_in_mode_i": saturation_latch_in_mode_i,
         "delay_fit_rms_w": float(np.sqrt(np.mean(residual[free] ** 2))) if free.any() else None,

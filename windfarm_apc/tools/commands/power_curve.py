@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -18,6 +20,13 @@ def register(subparsers) -> None:
     parser.add_argument(
         "--out", type=Path, required=True, metavar="DIR", help="output folder (created if missing)"
     )
+    parser.add_argument(
+        "--turbine-controller",
+        choices=["study", "rosco"],
+        default="study",
+        help="the study's controller (default) or NREL ROSCO (the rosco extra); with rosco "
+        "the curve is compared with the shipped one (DIR/power_curve_vs_study.json)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -26,8 +35,14 @@ def run(args: argparse.Namespace) -> int:
     from windfarm_apc.tools.single_turbine import greedy_power_curve
 
     args.out.mkdir(parents=True, exist_ok=True)
-    curve = greedy_power_curve()
+    curve = (
+        greedy_power_curve(turbine_controller="rosco")
+        if args.turbine_controller == "rosco"
+        else greedy_power_curve()
+    )
     (args.out / "power_curve.json").write_text(json.dumps(curve, indent=1))
+    if args.turbine_controller == "rosco":
+        _compare_with_study(curve, args.out)
 
     speeds = [p["wind_speed_m_s"] for p in curve]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
@@ -42,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("wind speed [m/s]")
-    fig.suptitle("DTU 10 MW, greedy operation under its own controller (closed loop)")
+    who = "NREL ROSCO" if args.turbine_controller == "rosco" else "its own controller"
+    fig.suptitle(f"DTU 10 MW, greedy operation under {who} (closed loop)")
     fig.tight_layout()
     fig.savefig(args.out / "power_curve.png", dpi=110)
     plt.close(fig)
@@ -53,3 +69,31 @@ def run(args: argparse.Namespace) -> int:
         f"pitch {at9['pitch_deg']:.2f} deg, Ct {at9['ct']:.3f}"
     )
     return 0
+
+
+def _compare_with_study(curve: list[dict], out: Path) -> None:
+    """ROSCO's greedy power against the shipped curve (the study's controller), 5-11 m/s."""
+    from windfarm_apc.base import dtu10mw
+
+    ours = dtu10mw.greedy_power_curve()
+    rows = []
+    for point in curve:
+        u = point["wind_speed_m_s"]
+        if 5.0 <= u <= 11.0:
+            study = float(np.interp(u, ours["wind_speed_m_s"], ours["power_w"]))
+            rows.append(
+                {
+                    "wind_speed_m_s": u,
+                    "rosco_power_w": point["power_w"],
+                    "study_power_w": study,
+                    "relative_difference": point["power_w"] / study - 1.0,
+                }
+            )
+    worst = max(rows, key=lambda r: abs(r["relative_difference"]))
+    (out / "power_curve_vs_study.json").write_text(
+        json.dumps({"points": rows, "worst": worst}, indent=1)
+    )
+    print(
+        f"ROSCO vs the study's controller, 5-11 m/s: worst {worst['relative_difference']:+.2%} "
+        f"at {worst['wind_speed_m_s']} m/s"
+    )

@@ -51,6 +51,13 @@ def register(subparsers) -> None:
         help="run the saturation latch in mode I too (this code's earlier mode I; the study's "
         "mode I is forced tracking, the latch is mode II's)",
     )
+    parser.add_argument(
+        "--turbine-controller",
+        choices=["study", "rosco"],
+        default="study",
+        help="the study's power-tracking controller (default) or NREL ROSCO (the rosco extra; "
+        "--mode then only picks the study's figures to print beside it)",
+    )
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.set_defaults(func=run)
 
@@ -68,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         max_pitch_rate_deg_s=args.pitch_rate,
         speed_reference_margin=args.speed_margin,
         saturation_latch_in_mode_i=args.mode_i_latch,
+        turbine_controller=args.turbine_controller,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "step_test.json").write_text(json.dumps(result.summary, indent=1))
@@ -86,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         shade_true(ax, t, result.saturated)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right")
-    fig.suptitle(f"Demand steps at 9 m/s, mode {args.mode}, TI {args.ti:.0%}")
+    who = "ROSCO" if args.turbine_controller == "rosco" else f"mode {args.mode}"
+    fig.suptitle(f"Demand steps at 9 m/s, {who}, TI {args.ti:.0%}")
     fig.tight_layout()
     fig.savefig(args.out / "step_test.png", dpi=110)
     plt.close(fig)

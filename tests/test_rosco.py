@@ -1,0 +1,146 @@
+"""NREL ROSCO in the loop: the wheel's libdiscon.so really loads and steps our rotor, and the
+P_dem -> R mapping holds its bounds (windfarm_apc/base/rosco.py, docs/rosco.md)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rosco import (
+    RoscoController,
+    RoscoError,
+    rating_from_demand,
+    rosco_data_dir,
+    set_discon_value,
+)
+from windfarm_apc.base.turbine_controller import TurbineMeasurements
+
+RATED = dtu10mw.RATED_POWER_W
+powers = st.floats(min_value=-2 * RATED, max_value=3 * RATED, allow_nan=False)
+
+
+@given(p_dem=powers, p_av=powers)
+def test_rating_within_bounds(p_dem, p_av):
+    r = rating_from_demand(p_dem, p_av)
+    assert 0.0 <= r.r_pitch <= 1.0 and 0.0 <= r.r_torque <= 1.0
+    assert 0.0 <= r.p_dem_w <= RATED
+    # one channel at a time: the other is at its greedy value
+    assert r.r_pitch == 1.0 or r.r_torque == 1.0
+
+
+@given(a=powers, b=powers, p_av=powers)
+def test_rating_monotone_in_demand(a, b, p_av):
+    low, high = sorted((a, b))
+    r_low, r_high = rating_from_demand(low, p_av), rating_from_demand(high, p_av)
+    assert r_low.r_pitch <= r_high.r_pitch and r_low.r_torque <= r_high.r_torque
+    assert r_low.saturated <= r_high.saturated
+
+
+def test_rating_values_and_saturation():
+    below = rating_from_demand(4.0e6, 5.0e6)
+    assert below.r_pitch == pytest.approx(0.8) and below.r_torque == 1.0 and not below.saturated
+    assert rating_from_demand(6.0e6, 5.0e6).saturated  # more than the wind gives
+    assert rating_from_demand(6.0e6, 5.0e6).r_pitch == 1.0
+    above = rating_from_demand(4.0e6, 12.0e6)  # estimate above rated: through the torque
+    assert above.r_torque == pytest.approx(0.4) and above.r_pitch == 1.0
+    assert rating_from_demand(0.0, 5.0e6).r_pitch == 0.0
+    with pytest.raises(ValueError, match="p_available_w"):
+        rating_from_demand(1.0e6, math.nan)
+
+
+def test_set_discon_value_names_a_missing_line():
+    text = (rosco_data_dir() / "DISCON.IN").read_text()
+    assert "0.500000" in set_discon_value(text, "PRC_R_Pitch", 0.5)
+    with pytest.raises(ValueError, match="NO_SUCH"):
+        set_discon_value(text, "NO_SUCH", 1.0)
+
+
+# --- the library itself (the rosco extra; make test installs it) ---
+
+rosco = pytest.importorskip("rosco", reason="the rosco extra is not installed")
+
+from windfarm_apc.tools.single_turbine import RoscoClosedLoopTurbine  # noqa: E402
+from windfarm_apc_services.plant.rotor import RotorParams  # noqa: E402
+
+
+def _settle(turbine, wind, demand, seconds):
+    powers, statuses = [], []
+    for _ in range(int(round(seconds / turbine.dt_s))):
+        out, status = turbine.step(wind, demand)
+        powers.append(float(out.generator_power_w[0]))
+        statuses.append(status)
+    return np.array(powers), statuses
+
+
+def test_rosco_greedy_at_9_m_s_matches_our_curve():
+    turbine = RoscoClosedLoopTurbine(9.0, RotorParams())
+    try:
+        powers, statuses = _settle(turbine, 9.0, RATED, 60.0)
+    finally:
+        turbine.close()
+    ours = float(
+        np.interp(9.0, *(dtu10mw.greedy_power_curve()[k] for k in ("wind_speed_m_s", "power_w")))
+    )
+    assert powers[-100:].mean() == pytest.approx(ours, rel=0.01)
+    assert statuses[-1].saturated and not statuses[-1].fallback
+
+
+def test_rosco_derates_to_the_demand_and_back():
+    """4 MW asked at 9 m/s (5.2 MW available): ROSCO's R_Pitch raises the fine pitch and the
+    turbine makes the demand; back to rated demand it returns to greedy."""
+    turbine = RoscoClosedLoopTurbine(9.0, RotorParams())
+    try:
+        _settle(turbine, 9.0, RATED, 20.0)
+        powers, statuses = _settle(turbine, 9.0, 4.0e6, 150.0)
+        assert powers[-200:].mean() == pytest.approx(4.0e6, rel=0.01)
+        assert not statuses[-1].saturated and 0.6 < statuses[-1].r_pitch < 0.9
+        assert turbine.controller.restarts >= 1
+        assert not turbine.controller.library.checkpoint_files()  # restart files removed
+        greedy, _ = _settle(turbine, 9.0, RATED, 120.0)
+        assert greedy[-100:].mean() > 5.1e6
+        work_dir = turbine.controller.library.work_dir
+    finally:
+        turbine.close()
+    assert not work_dir.exists()
+    with pytest.raises(RoscoError, match="shut down"):
+        turbine.controller.library.call(
+            1,
+            0.0,
+            generator_speed_rad_s=40.0,
+            rotor_speed_rad_s=0.8,
+            pitch_rad=0.0,
+            generator_torque_n_m=1.0e5,
+            wind_speed_m_s=9.0,
+        )
+
+
+def test_two_instances_in_one_process_keep_their_own_state():
+    a = RoscoClosedLoopTurbine(9.0, RotorParams())
+    b = RoscoClosedLoopTurbine(9.0, RotorParams())
+    try:
+        for _ in range(1500):
+            out_a, _ = a.step(9.0, RATED)
+            out_b, _ = b.step(9.0, 3.0e6)
+    finally:
+        a.close()
+        b.close()
+    assert float(out_a.generator_power_w[0]) > 5.1e6
+    assert float(out_b.generator_power_w[0]) == pytest.approx(3.0e6, rel=0.02)
+
+
+def test_rosco_rejecting_its_input_is_a_clear_error():
+    text = set_discon_value((rosco_data_dir() / "DISCON.IN").read_text(), "PRC_Mode", 7)
+    text = text.replace("7.000000", "7", 1)
+    with pytest.raises(RoscoError, match="PRC_Mode must be 0, 1, or 2"):
+        RoscoController(
+            dt_s=0.1,
+            initial=TurbineMeasurements(generator_speed_rad_s=40.0, pitch_deg=0.75),
+            initial_generator_torque_n_m=1.0e5,
+            initial_wind_speed_m_s=9.0,
+            discon_text=text,
+        )

@@ -1,0 +1,436 @@
+"""NREL ROSCO as a turbine's controller: the compiled ``libdiscon.so`` of the ``rosco`` wheel,
+called every sample through its DISCON (avrSWAP) interface, the one OpenFAST uses.
+
+No part of ROSCO is re-implemented here: ``DisconLibrary`` is a thin ctypes call of the
+library's ``DISCON`` entry point (the call ``rosco.toolbox.control_interface`` makes, with its
+avrSWAP indices), and ``RoscoController`` maps the farm's demand to ROSCO's power rating
+(docs/rosco.md for the equations and their limits).
+
+**One library instance per turbine.** ROSCO keeps its state in the Fortran module's SAVE
+variables: one loaded copy of the library is one controller. ``DisconLibrary`` therefore
+copies the ``.so`` into its own working directory and loads that copy, so several turbines in
+one process (the in-process simulator) each have their own state; an agent process has one.
+
+**How R reaches ROSCO.** ROSCO 2.10 takes the rating three ways (``PRC_Comm``): constants
+read from DISCON.IN, open-loop tables read from a file, or ZeroMQ. The wheel's library is built
+without ROSCO's ZeroMQ client (its ``UpdateZeroMQ`` returns "The ZeroMQ client has not been
+properly installed"), and the open-loop tables are fixed when the file is read. What is left
+is ROSCO's own checkpoint and restart (the ``iStatus`` -8 / -9 calls OpenFAST makes for its
+checkpoints), whose restart reads DISCON.IN again: when the rating changes, the sample is
+called with ``iStatus = -8`` (ROSCO writes its state), DISCON.IN is rewritten with the new
+``PRC_R_Pitch`` / ``PRC_R_Torque``, and the same sample is called again with ``iStatus = -9``
+(ROSCO reads its state and the file back, then computes the sample with the new rating). Its
+one side effect: ROSCO's checkpoint is taken after its input filters have run, so the restart
+runs them a second time on the same sample (a first-order filter with coefficient ``a`` acts
+as ``1 - (1 - a)^2`` on that sample). The rating is quantised (``RATING_STEP``) so that a
+demand that does not change does not restart ROSCO.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.turbine_controller import TurbineCommands, TurbineMeasurements
+
+AVR_SIZE = 3000  # ROSCO reads up to avrSWAP(1018) with the extended interface
+CHAR_BUFFER = 500
+MESSAGE_SIZE = 1000
+RATING_STEP = 1e-3  # R is sent in steps of 0.1 % (of the available or rated power)
+# At exactly PRC_R_Pitch = 1 ROSCO skips reading its R -> pitch table (ReadSetParameters.f90)
+# while still interpolating it: the greedy rating is written as this.
+R_PITCH_GREEDY = 0.9999
+STATUS_FIRST, STATUS_RUN, STATUS_LAST, STATUS_CHECKPOINT, STATUS_RESTART = 0, 1, -1, -8, -9
+
+
+class RoscoError(RuntimeError):
+    """ROSCO refused a call (``aviFAIL < 0``) or the library is missing or unusable."""
+
+
+def rosco_data_dir() -> Path:
+    """The DTU 10 MW's ROSCO files (DISCON.IN, Cp surface, tuning.yaml)."""
+    return dtu10mw.data_dir() / "rosco"
+
+
+def library_path() -> Path:
+    """``libdiscon.so`` of the installed ``rosco`` wheel; RoscoError without the extra."""
+    try:
+        import rosco
+    except ImportError as exc:  # the optional extra
+        raise RoscoError(
+            "turbine_controller kind 'rosco' needs the rosco extra: pip install -e '.[rosco]'"
+        ) from exc
+    path = Path(str(getattr(rosco, "discon_lib_path", "") or ""))
+    if not path.is_file():
+        raise RoscoError(f"the rosco package has no libdiscon library ({path})")
+    return path
+
+
+_RUNTIME_LOADED: list = []
+
+
+def _load_runtime(library: Path) -> None:
+    """Load the wheel's Fortran runtime (``rosco.libs``) once, by absolute path: the library's
+    RPATH finds it only beside the installed copy, and the per-instance copies live elsewhere.
+    The runtime holds no controller state; the controller's own state is in each copy."""
+    if _RUNTIME_LOADED:
+        return
+    libs = library.parent.parent.parent / "rosco.libs"
+    names = sorted(libs.glob("*.so*")) if libs.is_dir() else []
+    # quadmath and mvec before gfortran, which needs them
+    for path in sorted(names, key=lambda p: "gfortran" in p.name):
+        _RUNTIME_LOADED.append(ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL))
+    _RUNTIME_LOADED.append(True)
+
+
+def set_discon_value(text: str, name: str, value: float) -> str:
+    """DISCON.IN text with ``name``'s value replaced (ROSCO's layout: value, then ``! name``)."""
+    pattern = re.compile(rf"^(\s*)(\S+)(\s+!\s*{re.escape(name)}\b)", re.MULTILINE)
+    new, n = pattern.subn(lambda m: f"{m.group(1)}{value:.6f}{m.group(3)}", text, count=1)
+    if n != 1:
+        raise ValueError(f"DISCON.IN has no line for {name}")
+    return new
+
+
+@dataclass(frozen=True)
+class DisconOutputs:
+    pitch_rad: float  # demanded collective pitch (avrSWAP(42))
+    generator_torque_n_m: float  # demanded generator torque (avrSWAP(47))
+    message: str  # ROSCO's avcMSG ('' when it has nothing to say)
+    fail: int  # aviFAIL: 0 ok, 1 a warning, < 0 an error
+
+
+class DisconLibrary:
+    """One loaded copy of ``libdiscon.so`` in its own working directory.
+
+    ``call`` is one DISCON call: it fills the avrSWAP array with the sample's measurements
+    (indices as ``rosco.toolbox.control_interface.ControllerInterface.call_controller``), calls
+    the library and returns its demands. ``close`` makes the final call (``iStatus = -1``),
+    unloads the copy and removes the directory.
+    """
+
+    def __init__(self, discon_text: str, *, dt_s: float, work_dir: Path | None = None):
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        source = library_path()
+        self._own_dir = work_dir is None
+        self.work_dir = Path(tempfile.mkdtemp(prefix="rosco_")) if work_dir is None else work_dir
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        perf = rosco_data_dir() / "Cp_Ct_Cq.DTU10MW.txt"
+        shutil.copy(perf, self.work_dir / perf.name)
+        self._source = source
+        self.discon_path = self.work_dir / "DISCON.IN"
+        self.discon_path.write_text(discon_text)
+        self.dt_s = float(dt_s)
+        _load_runtime(source)
+        self.loads = 0
+        self._lib = self._load()
+        self._avr = np.zeros(AVR_SIZE, dtype=np.float32)
+        self._fail = ctypes.c_int32(0)
+        self._infile = str(self.discon_path).encode()
+        self._outname = str(self.work_dir / "rosco.RO").encode()
+        self._msg = ctypes.create_string_buffer(MESSAGE_SIZE)
+        self.calls = 0
+        self.closed = False
+
+    def _load(self):
+        """A fresh copy of the library (its own Fortran state): a new file name each time, as
+        the dynamic loader hands back the loaded copy for a name it already has open."""
+        self.loads += 1
+        copy = self.work_dir / f"libdiscon_{self.loads}.so"
+        shutil.copy(self._source, copy)
+        lib = ctypes.CDLL(str(copy), mode=ctypes.RTLD_LOCAL)
+        copy.unlink()  # the mapping stays; nothing is left behind if the process dies
+        lib.DISCON.argtypes = [
+            ctypes.POINTER(ctypes.c_float),
+            ctypes.POINTER(ctypes.c_int32),
+            ctypes.c_char_p,
+            ctypes.c_char_p,
+            ctypes.c_char_p,
+        ]
+        lib.DISCON.restype = None
+        return lib
+
+    @staticmethod
+    def _unload(lib) -> None:
+        handle = lib._handle
+        libc = ctypes.CDLL(None)
+        libc.dlclose.argtypes = [ctypes.c_void_p]
+        libc.dlclose(handle)
+
+    def reload(self) -> None:
+        """Replace the loaded copy by a fresh one, for ROSCO's restart (``iStatus = -9``): a
+        restart allocates ROSCO's state anew, which a copy that already ran refuses (a Fortran
+        runtime error that ends the process), so the restart goes to a new copy."""
+        old = self._lib
+        self._lib = self._load()
+        self._unload(old)
+
+    def call(
+        self,
+        status: int,
+        time_s: float,
+        *,
+        generator_speed_rad_s: float,
+        rotor_speed_rad_s: float,
+        pitch_rad: float,
+        generator_torque_n_m: float,
+        wind_speed_m_s: float,
+        generator_efficiency: float = dtu10mw.GENERATOR_EFFICIENCY,
+    ) -> DisconOutputs:
+        if self.closed:
+            raise RoscoError("ROSCO instance already shut down")
+        a = self._avr
+        a[0] = status
+        a[1] = time_s
+        a[2] = self.dt_s
+        a[3] = a[32] = a[33] = pitch_rad
+        a[13] = generator_speed_rad_s * generator_torque_n_m  # mechanical power at the generator
+        a[14] = generator_speed_rad_s * generator_torque_n_m * generator_efficiency
+        a[19] = generator_speed_rad_s
+        a[20] = rotor_speed_rad_s
+        a[22] = generator_torque_n_m
+        a[23] = 0.0  # nacelle vane: no yaw misalignment
+        a[26] = wind_speed_m_s
+        a[27] = 0.0  # collective pitch
+        a[36] = 0.0  # nacelle heading
+        a[48] = CHAR_BUFFER
+        a[49] = len(self._infile)
+        a[50] = len(self._outname)
+        a[51] = CHAR_BUFFER
+        a[60] = 3  # blades
+        self._fail.value = 0
+        self._lib.DISCON(
+            a.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
+            ctypes.byref(self._fail),
+            self._infile,
+            self._outname,
+            self._msg,
+        )
+        self.calls += 1
+        message = self._msg.value.decode(errors="replace").strip()
+        return DisconOutputs(
+            pitch_rad=float(a[41]),
+            generator_torque_n_m=float(a[46]),
+            message=message,
+            fail=int(self._fail.value),
+        )
+
+    def checkpoint_files(self) -> list[Path]:
+        return sorted(self.work_dir.glob("*.RO.chkp"))
+
+    def close(self, time_s: float = 0.0) -> None:
+        """The final call (``iStatus = -1``), then unload the copy and remove the directory."""
+        if self.closed:
+            return
+        try:
+            if self.calls:
+                self._avr[0] = STATUS_LAST
+                self._avr[1] = time_s
+                self._fail.value = 0
+                self._lib.DISCON(
+                    self._avr.ctypes.data_as(ctypes.POINTER(ctypes.c_float)),
+                    ctypes.byref(self._fail),
+                    self._infile,
+                    self._outname,
+                    self._msg,
+                )
+        finally:
+            self.closed = True
+            self._unload(self._lib)
+            del self._lib
+            if self._own_dir:
+                shutil.rmtree(self.work_dir, ignore_errors=True)
+
+
+# --- from the farm's demand to ROSCO's rating ---
+
+
+@dataclass(frozen=True)
+class RoscoRating:
+    """ROSCO's power ratings for a demand (docs/rosco.md, "From P_dem to R")."""
+
+    r_pitch: float  # PRC_R_Pitch: fraction of the available power (below rated), [0, 1]
+    r_torque: float  # PRC_R_Torque: fraction of the rated torque (above rated), [0, 1]
+    saturated: bool  # the demand is at or above what the wind gives: ROSCO runs greedy
+    p_dem_w: float  # the demand used, clipped to [0, rated]
+
+
+def rating_from_demand(
+    p_dem_w: float,
+    p_available_w: float,
+    rated_power_w: float = dtu10mw.RATED_POWER_W,
+    step: float = RATING_STEP,
+) -> RoscoRating:
+    """``P_dem`` -> ROSCO's ratings, with the turbine's own available-power estimate.
+
+    Below rated (``P_av < P_rated``) the rating acts through the fine pitch:
+    ``R_pitch = P_dem / P_av`` and ``R_torque = 1``; at and above rated through the rated
+    torque: ``R_torque = P_dem / P_rated`` and ``R_pitch = 1``. Both are clipped to [0, 1] and
+    rounded down to ``step``; ``saturated`` when ``P_dem >= P_av`` (R would exceed 1).
+    Raises ValueError for a demand or estimate that is not a finite number.
+    """
+    for name, value in (("p_dem_w", p_dem_w), ("p_available_w", p_available_w)):
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if not rated_power_w > 0.0:
+        raise ValueError(f"rated_power_w must be > 0, got {rated_power_w!r}")
+    p_dem = min(max(float(p_dem_w), 0.0), rated_power_w)
+    p_av = min(max(float(p_available_w), 0.0), rated_power_w)
+    saturated = p_dem >= p_av
+    if p_av >= rated_power_w:
+        r_pitch, r_torque = 1.0, p_dem / rated_power_w
+    else:
+        r_pitch, r_torque = (1.0 if saturated else p_dem / p_av), 1.0
+
+    def quantise(r: float) -> float:
+        return min(max(math.floor(r / step + 1e-9) * step, 0.0), 1.0)
+
+    return RoscoRating(
+        r_pitch=quantise(r_pitch), r_torque=quantise(r_torque), saturated=saturated, p_dem_w=p_dem
+    )
+
+
+@dataclass(frozen=True)
+class RoscoStatus:
+    saturated: bool
+    mode: str  # "tracking" | "saturated" | "fallback"
+    r_pitch: float
+    r_torque: float
+    restarted: bool  # this sample re-read DISCON.IN (the rating changed)
+    available_power_w: float  # the estimate R was computed from
+    p_dem_w: float
+    message: str  # ROSCO's message of the sample, '' if none
+    fallback: bool  # ROSCO failed; the commands hold the last good ones
+
+
+class RoscoController:
+    """A turbine controller running ROSCO; ``step`` once per sample with an explicit ``dt_s``.
+
+    The same sample order as the study's controller (``PowerTrackingController``): the
+    measurements of sample k in, the commands for the rotor's step out. The caller gives the
+    available-power estimate (the turbine's own: ``WindSpeedEstimator``) and the wind it
+    estimated (ROSCO's avrSWAP(27), the hub wind it initialises its own estimator from).
+
+    A failure of the library (``aviFAIL < 0``) does not raise from ``step``: the controller
+    keeps the last good commands, sets ``fallback`` and the message in its status (the agent
+    logs it and falls back), and ``failed`` stays set; ``RoscoError`` is raised only when the
+    library cannot start.
+    """
+
+    def __init__(
+        self,
+        *,
+        dt_s: float,
+        initial: TurbineMeasurements,
+        initial_generator_torque_n_m: float,
+        initial_wind_speed_m_s: float,
+        discon_text: str | None = None,
+        work_dir: Path | None = None,
+        gearbox_ratio: float = dtu10mw.GEARBOX_RATIO,
+        rated_power_w: float = dtu10mw.RATED_POWER_W,
+    ) -> None:
+        self.base_text = (
+            discon_text if discon_text is not None else (rosco_data_dir() / "DISCON.IN").read_text()
+        )
+        self.gearbox_ratio = gearbox_ratio
+        self.rated_power_w = rated_power_w
+        self.dt_s = float(dt_s)
+        self.rating = RoscoRating(1.0, 1.0, True, rated_power_w)
+        self.library = DisconLibrary(self._text(self.rating), dt_s=dt_s, work_dir=work_dir)
+        self.time_s = 0.0
+        self.failed = False
+        self.restarts = 0
+        self._last = TurbineCommands(
+            pitch_deg=initial.pitch_deg, generator_torque_n_m=initial_generator_torque_n_m
+        )
+        out = self._call(
+            STATUS_FIRST, initial, initial_generator_torque_n_m, initial_wind_speed_m_s
+        )
+        if out.fail < 0:
+            message = out.message
+            self.close()
+            raise RoscoError(f"ROSCO did not start: {message}")
+
+    def _text(self, rating: RoscoRating) -> str:
+        text = set_discon_value(self.base_text, "PRC_R_Pitch", min(rating.r_pitch, R_PITCH_GREEDY))
+        return set_discon_value(text, "PRC_R_Torque", rating.r_torque)
+
+    def _call(self, status, m: TurbineMeasurements, torque, wind) -> DisconOutputs:
+        return self.library.call(
+            status,
+            self.time_s,
+            generator_speed_rad_s=m.generator_speed_rad_s,
+            rotor_speed_rad_s=m.generator_speed_rad_s / self.gearbox_ratio,
+            pitch_rad=math.radians(m.pitch_deg),
+            generator_torque_n_m=torque,
+            wind_speed_m_s=wind,
+        )
+
+    def step(
+        self,
+        measurements: TurbineMeasurements,
+        p_dem_w: float,
+        dt_s: float,
+        *,
+        generator_torque_n_m: float,
+        p_available_w: float,
+        wind_speed_m_s: float,
+    ) -> tuple[TurbineCommands, RoscoStatus]:
+        if not math.isclose(dt_s, self.dt_s, rel_tol=1e-9):
+            raise ValueError(f"ROSCO was set up for dt_s = {self.dt_s}, got {dt_s!r}")
+        rating = rating_from_demand(p_dem_w, p_available_w, self.rated_power_w)
+        self.time_s += dt_s
+        if self.failed:
+            return self._last, self._status(rating, p_available_w, False, "", True)
+        changed = (rating.r_pitch, rating.r_torque) != (self.rating.r_pitch, self.rating.r_torque)
+        if changed:
+            out = self._call(STATUS_CHECKPOINT, measurements, generator_torque_n_m, wind_speed_m_s)
+            if out.fail >= 0:
+                self.library.discon_path.write_text(self._text(rating))
+                self.library.reload()
+                out = self._call(STATUS_RESTART, measurements, generator_torque_n_m, wind_speed_m_s)
+                for path in self.library.checkpoint_files():
+                    path.unlink()
+                self.rating = rating
+                self.restarts += 1
+        else:
+            out = self._call(STATUS_RUN, measurements, generator_torque_n_m, wind_speed_m_s)
+        if out.fail < 0:
+            self.failed = True
+            return self._last, self._status(rating, p_available_w, changed, out.message, True)
+        self._last = TurbineCommands(
+            pitch_deg=math.degrees(out.pitch_rad), generator_torque_n_m=out.generator_torque_n_m
+        )
+        return self._last, self._status(rating, p_available_w, changed, out.message, False)
+
+    def _status(self, rating, p_av, restarted, message, fallback) -> RoscoStatus:
+        return RoscoStatus(
+            saturated=rating.saturated,
+            mode="fallback" if fallback else ("saturated" if rating.saturated else "tracking"),
+            r_pitch=rating.r_pitch,
+            r_torque=rating.r_torque,
+            restarted=restarted,
+            available_power_w=float(p_av),
+            p_dem_w=rating.p_dem_w,
+            message=message,
+            fallback=fallback,
+        )
+
+    def close(self) -> None:
+        """ROSCO's final call, the library unloaded, its directory removed."""
+        self.library.close(self.time_s)
+
+    def __enter__(self) -> RoscoController:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
