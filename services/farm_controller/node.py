@@ -32,7 +32,10 @@ described); the node adds:
   says which.
 - **The last valid reference** (the grid-code functions in force) is kept in ``--state-file``
   (atomic JSON, written when a command changes it and at most once a second while a ramp
-  moves it) and put back at start; a corrupt file is reported and ignored. The file is written
+  moves it, with an HMAC of ``--state-key-file``) and put back at start, fail-safe: a stale
+  file keeps its limits and rises from them at the release gradient; a file it cannot trust
+  (edited, unreadable, foreign) is refused, reported, and the farm starts curtailed (from
+  zero at the release gradient). The file is written
   on a thread of its own (``persistence.StateFileWriter``: the newest state wins, one write at
   a time), so a slow or full disk never holds up a tick; a failed write (a full disk, a
   read-only folder) is tried again every second, logged as an error at most once a minute and
@@ -56,10 +59,19 @@ from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from windfarm_apc.base.persistence import StateFileError, StateFileWriter, read_json_state
+from windfarm_apc.base.pcc import PccMeter
+from windfarm_apc.base.persistence import (
+    StateFileError,
+    StateFileStale,
+    StateFileTampered,
+    StateFileWriter,
+    load_or_create_key,
+    read_json_state,
+)
 from windfarm_apc.base.protocol import (
     ClockTick,
     FarmState,
+    PccMeasurement,
     ReferenceCommand,
     SensorReading,
     TurbineDemand,
@@ -145,13 +157,19 @@ class FarmControllerNodeSettings(FarmNodeSettings):
         3600.0,
         gt=0.0,
         allow_inf_nan=False,
-        description="a state file saved longer ago than this is refused at start (reported): "
-        "the farm then starts from the scenario, not from a stale reference [s]",
+        description="a state file saved longer ago than this is stale (reported): its limits "
+        "are kept, and the reference rises from it only at the release gradient [s]",
     )
     state_file: Path | None = Field(
         None,
         description="realtime: keep the grid-code functions in force (the last valid reference) "
         "in this JSON file and restore them at start",
+    )
+    state_key_file: Path | None = Field(
+        None,
+        description="the HMAC key of the state file (made if missing, mode 0600; keep it "
+        "beside the certificates); a state file it does not authenticate is refused and the "
+        "farm starts curtailed; None: <state_file>.key",
     )
 
     @model_validator(mode="after")
@@ -201,6 +219,8 @@ class FarmControllerNode:
             ),
         )
         self.tso = self.core.tso
+        # a status the bus refuses (outside the protocol's bounds) is reported as implausible
+        bus.decoder.on_reject = self._rejected
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
         self.state_file = settings.state_file if settings is not None else None
@@ -214,6 +234,7 @@ class FarmControllerNode:
                 STATE_FILE_KIND,
                 retry_s=PERSIST_INTERVAL_S,
                 on_done=self._state_written,
+                key=self._state_key(settings),
             )
             if self.state_file is not None
             else None
@@ -221,6 +242,12 @@ class FarmControllerNode:
         self._state_failures_unreported = 0
         self._state_error_logged_s = -math.inf
         self._state_failing = False
+
+    def _rejected(self, reason: str, key: str, detail: str) -> None:
+        fields = protocol.parse_key(TurbineStatus, key)
+        if fields is not None and fields.turbine_id is not None:
+            tick = max(self.core.clock_tick or 0, self.core.last_stepped, 0)
+            self.core.note_refused_status(fields.turbine_id, tick, f"{reason}: {detail}")
 
     def take_reference(self, command: ReferenceCommand) -> None:
         logger.info("reference %.6g W from %s", command.reference_w, command.source)
@@ -250,12 +277,30 @@ class FarmControllerNode:
         for demand in self.last_demands:
             self.bus.publish(demand)
 
+    def _state_key(self, settings) -> bytes:
+        """The state file's HMAC key (``persistence.load_or_create_key``; a bad key file stops
+        the start with the reason)."""
+        path = getattr(settings, "state_key_file", None) or Path(f"{self.state_file}.key")
+        return load_or_create_key(path)
+
     def restore_state(self) -> None:
-        """Put the last valid reference back from the state file (a bad file: reported, ignored)."""
+        """Put the last valid reference back from the state file, fail-safe: a stale file keeps
+        its limits and rises from them only at the release gradient; a file that cannot be
+        trusted (edited, foreign, unreadable) is refused, reported, and the farm starts
+        curtailed (from zero at the release gradient)."""
         if self.state_file is None:
             return
+        stale = None
         try:
-            data = read_json_state(self.state_file, STATE_FILE_KIND, max_age_s=self.state_max_age_s)
+            try:
+                data = read_json_state(
+                    self.state_file,
+                    STATE_FILE_KIND,
+                    max_age_s=self.state_max_age_s,
+                    key=self.state_writer.key,
+                )
+            except StateFileStale as error:
+                data, stale = error.data, error
             if data is None:
                 logger.info("no state file %s yet: starting from the scenario", self.state_file)
                 return
@@ -263,11 +308,28 @@ class FarmControllerNode:
                 raise StateFileError(
                     f"{self.state_file}: farm {data.get('farm_id')!r}, not {self.farm_id!r}"
                 )
-            self.tso.restore(data.get("tso"))
+            self.tso.restore(data.get("tso"), stale=stale is not None)
         except (StateFileError, ValueError, TypeError) as error:
-            logger.error("state file ignored: %s", error)
-            emit("state_file_ignored", path=str(self.state_file), reason=str(error)[:500])
+            self.tso.start_curtailed()
+            logger.error(
+                "state file refused, not trusted: %s; the farm starts curtailed and rises at "
+                "the release gradient",
+                error,
+            )
+            emit(
+                "state_file_refused",
+                path=str(self.state_file),
+                reason=str(error)[:500],
+                tampered=isinstance(error, StateFileTampered),
+            )
             return
+        if stale is not None:
+            logger.warning(
+                "state file stale: %s; its limits are kept, the reference rises from them only "
+                "at the release gradient",
+                stale,
+            )
+            emit("state_file_stale", path=str(self.state_file), reason=str(stale)[:500])
         self._persisted = data.get("tso")
         logger.warning(
             "restored the reference in force from %s (last %s W, %s)",
@@ -387,9 +449,14 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     wait = LockstepWait(node.bus, stop, timeout_s, plant_alive)
     pending: dict[int, dict[str, TurbineStatus]] = {}
     readings: dict[int, dict[str, SensorReading]] = {}
+    # the PCC meter's reading published with tick k's sensors (none before its latency)
+    metered: dict[int, PccMeasurement] = {}
+    first_metered_tick = PccMeter(node.dt_s).latency_ticks
 
     def take(message) -> None:
-        if isinstance(message, TurbineStatus):
+        if isinstance(message, PccMeasurement):
+            metered.setdefault(message.tick, message)
+        elif isinstance(message, TurbineStatus):
             if message.turbine_id in node.ids and events.status_reaches_farm(
                 message.turbine_id, message.tick
             ):
@@ -402,26 +469,30 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     def take_tso(message) -> None:
         if isinstance(message, ReferenceCommand):
             node.take_reference(message)
-        elif not isinstance(message, (TurbineStatus, SensorReading)):
+        elif not isinstance(message, (TurbineStatus, SensorReading, PccMeasurement)):
             node.tso.handle(message)  # the TSO's commands, heartbeats, frequency
 
     for tick in range(n_ticks):
-        for done in [k for k in (*pending, *readings) if k < tick]:  # copies of ticks done
+        for done in [k for k in (*pending, *readings, *metered) if k < tick]:  # ticks done
             pending.pop(done, None)
             readings.pop(done, None)
+            metered.pop(done, None)
         # a scripted fault: the statuses that reach the farm, the plant's readings in their stead
         waited = [t for t in node.ids if events.status_reaches_farm(t, tick)]
         measured = [t for t in node.ids if t not in waited]
 
         def arrived(tick=tick, waited=waited, measured=measured) -> bool:
-            return len(pending.get(tick, ())) >= len(waited) and all(
-                t in readings.get(tick, {}) for t in measured
+            return (
+                len(pending.get(tick, ())) >= len(waited)
+                and all(t in readings.get(tick, {}) for t in measured)
+                and (tick < first_metered_tick or tick in metered)
             )
 
         def late(tick=tick, waited=waited, measured=measured) -> list[str]:
             got = pending.get(tick, {})
+            unmetered = tick >= first_metered_tick and tick not in metered
             return [f"turbine {t}" for t in waited if t not in got] + (
-                ["plant"] if measured else []
+                ["plant"] if measured or unmetered else []
             )
 
         # a demand lost while declarations propagated is re-sent
@@ -437,6 +508,9 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
             return {"interrupted": True, "ticks": tick}
         for reading in readings.pop(tick, {}).values():
             node.core.take_reading(reading)
+        if tick in metered:
+            meter = metered.pop(tick)
+            node.core.take_pcc(meter.measured_tick, meter.export_power_w)
         for command in events.commands(tick):
             node.tso.handle(command)
         node.publish(node.core.step(tick, pending.pop(tick, {}), events.live(node.ids, tick)))
@@ -460,6 +534,8 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
         if isinstance(message, ReferenceCommand):
             node.take_reference(message)
             node.persist()
+        elif isinstance(message, PccMeasurement):
+            core.take_pcc(message.measured_tick, message.export_power_w)
         elif node.tso.handle(message):  # the TSO's commands, heartbeats, frequency
             node.persist()
         elif isinstance(message, SensorReading):
@@ -482,6 +558,8 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
         "live_set_changes": counters.live_set_changes,
         "frozen_ticks": counters.frozen_ticks,
         "ticks_ahead_rejected": counters.ticks_ahead_rejected,
+        "statuses_refused": core.plausibility.refused,
+        "pcc_alarms": core.pcc.alarms,
     }
 
 
@@ -502,6 +580,7 @@ def _with_state_file(node: FarmControllerNode, loop):
 def run(settings: FarmControllerNodeSettings, stop: threading.Event) -> int:
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
         bus.subscribe(TurbineStatus)
+        bus.subscribe(PccMeasurement, protocol.PccMeasurement.key(farm_id))
         TsoLink.subscribe(bus)  # ReferenceCommand and every TSO message
         if settings.clock == "realtime":
             bus.subscribe(ClockTick, protocol.ClockTick.key(farm_id))

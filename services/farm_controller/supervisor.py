@@ -71,6 +71,11 @@ from windfarm_apc_services.farm_controller.core import (
     bumpless_alpha,
     target_alpha,
 )
+from windfarm_apc_services.farm_controller.trust import (
+    PccCheck,
+    StatusPlausibility,
+    cap_demand_rise,
+)
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
 logger = logging.getLogger("farm_controller")
@@ -219,6 +224,9 @@ class FarmSupervisor:
         # the farm's available power given from outside, tick -> W (None: estimate it as
         # above). Only the in-process simulator's oracle run passes one; no node does
         self.farm_available_w = farm_available_w
+        # trust no single report: each status judged, the claims checked against the PCC meter
+        self.plausibility = StatusPlausibility(self.dt_s)
+        self.pcc = PccCheck()
 
     # -- inputs
 
@@ -286,9 +294,18 @@ class FarmSupervisor:
         if len(kept) > 2 * self.max_age_ticks + 4:
             del kept[min(kept)]
 
+    def take_pcc(self, measured_tick: int, export_power_w: float) -> None:
+        """The PCC meter's export of ``measured_tick`` [W] (``protocol.PccMeasurement``)."""
+        if tick_too_far_ahead(measured_tick, self.clock_tick):
+            self.counters.ticks_ahead_rejected += 1
+            return
+        self.pcc.take(measured_tick, export_power_w)
+
     def forget_ticks(self) -> None:
         """The plant restarted (ticks went back): older statuses and readings mean nothing."""
         self.latest_status.clear()
+        self.plausibility.forget()
+        self.pcc.forget()
         for kept in self.readings.values():
             kept.clear()
         self.pending.clear()
@@ -331,6 +348,8 @@ class FarmSupervisor:
             return []  # no clock heard yet: nothing to judge its tick by (the first step waits)
         if tick_too_far_ahead(status.tick, self.clock_tick):
             self.counters.ticks_ahead_rejected += 1
+            return []
+        if self._refuse(status):
             return []
         self._note_status(status)
         if status.tick <= self.last_stepped:
@@ -398,6 +417,7 @@ class FarmSupervisor:
         """Step tick k on the statuses of k received (``got``), the latest fresh ones of the
         others and the plant's readings of the offline ones. A tick after a gap integrates
         over the ticks it spans."""
+        got = {t: s for t, s in got.items() if not self._refuse(s)}
         for status in got.values():
             self._note_status(status)
         span = tick - self.last_stepped if self.last_stepped >= 0 else 1
@@ -449,7 +469,9 @@ class FarmSupervisor:
         )
         reference_w = decision.reference_w
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
-        reference_controlled_w = max(reference_w - offline_w, 0.0)
+        # the meter's word over the claims: what it shows beyond them is no turbine's to add
+        pcc = self.pcc.view(tick, math.fsum(p_w))
+        reference_controlled_w = max(reference_w - offline_w - pcc.correction_w, 0.0)
         self._update_live_set(tuple(controlled), statuses, p_w, saturated, reference_controlled_w)
         alpha = self.blend.advance(dt_s)
         if self.shares_alpha and alpha != self.farm.alpha:
@@ -467,9 +489,13 @@ class FarmSupervisor:
             ],
         )
         alpha = getattr(out, "alpha", None) or alpha  # the shares the law used
-        demands_w = tuple(
-            out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i]) for i in range(n)
-        )
+        demands = [out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i]) for i in range(n)]
+        if pcc.power_w is not None and pcc.power_w >= reference_w:
+            # the meter reads at or above the limit in force: no step pushes the farm higher
+            demands = cap_demand_rise(
+                demands, [self.last_demands_w.get(t) for t in self.ids], list(controlled)
+            )
+        demands_w = tuple(demands)
         self.last_demands_w = dict(zip(self.ids, demands_w))
         total_w = math.fsum(p_w)
         summaries = []
@@ -505,9 +531,34 @@ class FarmSupervisor:
             measurement_complete=complete,
             integrator_mode=out.integrator_mode,
             alpha=tuple(max(a, 0.0) for a in alpha),
+            pcc_power_w=pcc.power_w,
+            pcc_discrepancy_w=pcc.discrepancy_w,
+            pcc_alarm=pcc.alarm,
+            implausible_turbines=self.plausibility.implausible(tick),
+            refused_statuses=self.plausibility.refused,
         )
         limits_w = turbine_limits_w(reference_w, p_w, controlled, alpha, dtu10mw.RATED_POWER_W)
         return FarmStep(tick=tick, demands_w=demands_w, state=state, law=out, limits_w=limits_w)
+
+    def _refuse(self, status: TurbineStatus) -> bool:
+        """Whether ``status`` is implausible (refused, counted, and said)."""
+        problem = self.plausibility.judge(status)
+        if problem is None:
+            return False
+        if self.plausibility.refused & (self.plausibility.refused - 1) == 0:  # 1, 2, 4, 8, ...
+            logger.warning(
+                "refused an implausible status of %s (tick %d): %s [%d refused so far]",
+                status.turbine_id,
+                status.tick,
+                problem,
+                self.plausibility.refused,
+            )
+        return True
+
+    def note_refused_status(self, turbine_id: str, tick: int, problem: str) -> None:
+        """A status of ``turbine_id`` the bus refused as invalid (out of the protocol's bounds)."""
+        if turbine_id in self.readings:
+            self.plausibility.note_refused(turbine_id, tick, problem)
 
     def _note_status(self, status: TurbineStatus) -> None:
         """Keep the newest status of each turbine (a late, older one never replaces it)."""

@@ -52,10 +52,12 @@ from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.factories import turbine_controller_params
+from windfarm_apc.base.pcc import PccMeter, PccReading
 from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
     FarmState,
+    PccMeasurement,
     SensorReading,
     TurbineStatus,
     WindField,
@@ -138,6 +140,9 @@ class PlantNode:
         self.plant = build_plant(scenario)
         self.sensors = self.plant.sensors()
         self.tick = 0
+        # the grid meter at the point of common coupling: the farm's export, its latency late
+        self.pcc_meter = PccMeter(self.dt_s)
+        self.pcc_reading = self._meter()
         self.sent_s: list[float] = [0.0] * len(self.ids)  # wall stamps of this tick's readings
         self.latencies_s: list[float] = []  # to each tick's first command (slowest turbine)
         self.newest_latencies_s: list[float] = []  # real time: to the newest command held
@@ -164,12 +169,26 @@ class PlantNode:
             for i, turbine_id in enumerate(self.ids)
         ]
 
+    def _meter(self) -> PccReading | None:
+        return self.pcc_meter.measure(self.tick, self.sensors.generator_power_w)
+
     def publish_tick(self, readings: Sequence[SensorReading] | None = None) -> None:
-        """Publish this tick's readings (stamping each), its ground truth (for the records)
-        and its ClockTick."""
+        """Publish this tick's readings (stamping each), its PCC meter reading, its ground
+        truth (for the records) and its ClockTick."""
         for i, reading in enumerate(readings or self.readings()):
             sent = self.bus.publish(reading)
             self.sent_s[i] = sent.sent_wall_time_s
+        if self.pcc_reading is not None:
+            self.bus.publish(
+                PccMeasurement(
+                    farm_id=self.farm_id,
+                    tick=self.tick,
+                    time_s=self.tick * self.dt_s,
+                    measured_tick=self.pcc_reading.measured_tick,
+                    export_power_w=self.pcc_reading.export_power_w,
+                    source="plant-pcc-meter",
+                )
+            )
         self.bus.publish(
             plant_truth(self.farm_id, self.tick, self.tick * self.dt_s, self.ids, self.plant)
         )
@@ -210,6 +229,7 @@ class PlantNode:
     def step(self, pitch_deg: np.ndarray, torque_n_m: np.ndarray) -> None:
         self.sensors = self.plant.step(pitch_deg, torque_n_m)
         self.tick += 1
+        self.pcc_reading = self._meter()
 
 
 def _lockstep(node: PlantNode, settings: PlantSettings, alive, stop: threading.Event) -> dict:
@@ -491,6 +511,7 @@ def run(settings: PlantSettings, stop: threading.Event) -> int:
         bus.declare_publishers(
             *(protocol.SensorReading.key(farm_id, t) for t in scenario.turbine_ids),
             protocol.ClockTick.key(farm_id),
+            protocol.PccMeasurement.key(farm_id),
             protocol.WindField.key(farm_id),
             protocol.PlantTruth.key(farm_id),
         )

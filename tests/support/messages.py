@@ -112,5 +112,8 @@ def example_messages(
         ),
         protocol.FrequencyResponseCommand(**common, command_id="c0ffee03", fsm_enabled=True),
         protocol.FrequencyMeasurement(**common, frequency_hz=50.25, source="meter"),
+        protocol.PccMeasurement(
+            **common, measured_tick=max(common["tick"] - 2, 0), export_power_w=8.9e6, source="pcc"
+        ),
         protocol.TsoHeartbeat(**common, source="tso-api"),
     ]

@@ -39,6 +39,7 @@ from windfarm_apc.base.protocol import (
     FrequencyMeasurement,
     FrequencyResponseCommand,
     Message,
+    PccMeasurement,
     PlantTruth,
     ReferenceCommand,
     ScheduleCommand,
@@ -64,7 +65,9 @@ IDENTIFY_BY = ("cert_common_names", "usernames")
 # Services other than the turbine agents, by identity: the messages each publishes and its
 # liveliness token (None: it declares none).
 PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
-    "plant": ((SensorReading, ClockTick, WindField, PlantTruth), "plant"),
+    # the plant also stands in for the grid meter at the point of common coupling: the PCC
+    # measurement comes from the physical side, never from a turbine's agent
+    "plant": ((SensorReading, ClockTick, WindField, PlantTruth, PccMeasurement), "plant"),
     "farm-controller": ((TurbineDemand, FarmState), "farm_controller"),
     "tso-api": (
         (
@@ -77,7 +80,7 @@ PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
         ),
         None,
     ),
-    "grid-meter": ((FrequencyMeasurement,), None),  # a frequency meter on the bus
+    "grid-meter": ((FrequencyMeasurement, PccMeasurement), None),  # a meter on the bus
     "telemetry": ((), "telemetry"),
     # reads only: ``up``'s status line, a dashboard, ``bus alive`` from outside the services
     "monitor": ((), None),

@@ -52,6 +52,7 @@ from pydantic import (
     model_validator,
 )
 
+from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.grid_code import FrequencyResponseFields
 
 __all__ = [
@@ -73,6 +74,7 @@ __all__ = [
     "CommandAction",
     "FrequencyMeasurement",
     "FrequencyResponseCommand",
+    "PccMeasurement",
     "ScheduleCommand",
     "SetpointCommand",
     "TsoHeartbeat",
@@ -223,23 +225,32 @@ class ActuatorCommand(Message):
     generator_torque_n_m: float
 
 
+# The powers a turbine's status may claim [W]: a turbine motors a little at low speed, and
+# makes at most its rating and a small margin (the plant caps the generator at rated power). A
+# status outside is no turbine's: refused at the bus, counted, and the farm sees it as silent.
+MOTORING_POWER_MAX_W = 0.05 * dtu10mw.RATED_POWER_W
+STATUS_POWER_MAX_W = 1.1 * dtu10mw.RATED_POWER_W
+StatusPower = Annotated[float, Field(ge=-MOTORING_POWER_MAX_W, le=STATUS_POWER_MAX_W)]
+StatusDemand = Annotated[float, Field(ge=0.0, le=STATUS_POWER_MAX_W)]
+
+
 class TurbineStatus(Message):
     """What the farm controller needs from one turbine (agent -> farm)."""
 
     KEY_LAYOUT: ClassVar[str] = "turbine/{turbine_id}/status"
 
     turbine_id: Id
-    p_gen_w: float
+    p_gen_w: StatusPower
     saturated: bool
     mode: ShortText
-    p_dem_w: NonNegativeFloat  # the demand the turbine controller used this tick
+    p_dem_w: StatusDemand  # the demand the turbine controller used this tick
     # the agent's estimates from its readings (wind_estimator): the rotor-effective wind speed
     # and the power the turbine would make greedy at it (None: no estimate)
-    available_power_w: NonNegativeFloat | None = None
-    rotor_wind_speed_m_s: NonNegativeFloat | None = None
-    pitch_deg: float
-    rotor_speed_rad_s: float
-    rotor_speed_reference_rad_s: float
+    available_power_w: StatusDemand | None = None
+    rotor_wind_speed_m_s: Annotated[float, Field(ge=0.0, le=100.0)] | None = None
+    pitch_deg: Annotated[float, Field(ge=-30.0, le=100.0)]
+    rotor_speed_rad_s: Annotated[float, Field(ge=-10.0, le=10.0)]
+    rotor_speed_reference_rad_s: Annotated[float, Field(ge=-10.0, le=10.0)]
     # where p_dem_w came from: "farm" (a demand of the farm controller, fresh), "initial" (none
     # received yet: the feed-forward share at tick 0, else the turbine's present power), "hold"
     # (the last demand, older than a tick), "fallback-last" / "fallback-cap" / "fallback-greedy"
@@ -333,6 +344,16 @@ class FarmState(Message):
     measurement_complete: bool = True
     integrator_mode: ShortText | None = None
     alpha: tuple[NonNegativeFloat, ...] = ()
+    # Trust (services/farm_controller/trust.py): the farm's export at the point of common
+    # coupling as last metered (None: no meter heard), the metered power less the turbines'
+    # claims for the same tick, and whether they disagree beyond the tolerance (an alarm: the
+    # farm then steers on the meter); the turbines whose statuses were refused lately as
+    # implausible, and how many statuses were refused in all.
+    pcc_power_w: float | None = None
+    pcc_discrepancy_w: float | None = None
+    pcc_alarm: bool = False
+    implausible_turbines: tuple[Id, ...] = ()
+    refused_statuses: NonNegativeInt = 0
 
 
 class ClockTick(Message):
@@ -528,6 +549,19 @@ class FrequencyResponseCommand(FrequencyResponseFields, TsoCommand):
     KEY_LAYOUT: ClassVar[str] = "tso/frequency_response"
 
 
+class PccMeasurement(Message):
+    """The farm's export power metered at the point of common coupling (grid meter -> farm
+    controller): the physical side's word on what the farm makes, not the turbines' claims.
+    ``tick`` is when it was published, ``measured_tick`` the tick it measured (earlier by the
+    meter's latency)."""
+
+    KEY_LAYOUT: ClassVar[str] = "grid/pcc"
+
+    measured_tick: NonNegativeInt
+    export_power_w: Annotated[float, Field(ge=-1e9, le=1e10)]
+    source: ShortText
+
+
 class FrequencyMeasurement(Message):
     """A measured grid frequency (plant meter or API -> farm controller)."""
 
@@ -666,6 +700,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ScheduleCommand,
     FrequencyResponseCommand,
     FrequencyMeasurement,
+    PccMeasurement,
     TsoHeartbeat,
 )
 
@@ -849,6 +884,9 @@ class Decoder:
         self.rejected: Counter[str] = Counter()
         self._last_log_s: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
+        # told of every rejection (reason, key, detail), e.g. so that the farm controller
+        # reports a turbine whose statuses are refused; None: nobody
+        self.on_reject: Callable[[str, str, str], None] | None = None
 
     @property
     def n_rejected(self) -> int:
@@ -894,6 +932,8 @@ class Decoder:
         if reason not in REJECT_REASONS:
             raise ValueError(f"reason must be one of {REJECT_REASONS}, got {reason!r}")
         self.rejected[reason] += 1
+        if self.on_reject is not None:
+            self.on_reject(reason, key, detail)
         now_s = self._clock()
         last_s = self._last_log_s.get(reason)
         if last_s is not None and now_s - last_s < self.log_interval_s:

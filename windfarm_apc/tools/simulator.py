@@ -36,6 +36,7 @@ from windfarm_apc.base.factories import (
     turbine_controller_params,
 )
 from windfarm_apc.base.metrics import summarise
+from windfarm_apc.base.pcc import PccMeter
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc.base.turbine_controller import (
     ControllerStatus,
@@ -153,6 +154,7 @@ def run_in_process(
     farm_controller=None,
     progress=None,
     available_power: str = "estimated",
+    tamper_statuses=None,
 ) -> SimulationResult:
     """Run the scenario in this process; returns the trace and its summary.
 
@@ -174,6 +176,10 @@ def run_in_process(
     of the tick (``greedy_farm_power_now_w``) in place of its wake solve, sampled and lagged as
     that would be. Only here: no networked service can run an oracle. The trace's estimate
     columns record what the statuses carried (so the truth, in an oracle run).
+
+    ``tamper_statuses(tick, statuses) -> statuses`` (None: none) stands between the agents and
+    the farm controller, as a faulty or hostile agent would: what it returns is what the farm
+    controller gets (the trust tests: a turbine that lies, falls silent or replays).
     """
     if available_power not in AVAILABLE_POWER_SOURCES:
         raise ValueError(
@@ -193,10 +199,12 @@ def run_in_process(
         )
         for i in range(scenario.n_turbines)
     ]
+    pcc_meter = PccMeter(dt_s)  # the grid meter at the point of common coupling
     farm = build_farm_supervisor(
         scenario,
         scenario.farm_id,
         farm=farm_controller,
+        on_law_error="raise",  # in process, a failing law is an error that names it
         # the truth of the tick the farm steps (the plant is at that tick while it does)
         farm_available_w=(lambda tick: greedy_farm_power_now_w(plant)) if oracle else None,
     )
@@ -271,6 +279,9 @@ def run_in_process(
                         validate=False,
                     )
                 )
+        metered = pcc_meter.measure(tick, sensors.generator_power_w)
+        if metered is not None:
+            farm.take_pcc(metered.measured_tick, metered.export_power_w)
         # farm phase: the statuses of tick k (measured power, saturation as latched) -> P_dem[k]
         got = {
             ids[i]: turbine_status(
@@ -287,6 +298,8 @@ def run_in_process(
             for i in range(scenario.n_turbines)
             if events.status_reaches_farm(ids[i], tick)
         }
+        if tamper_statuses is not None:
+            got = tamper_statuses(tick, got)
         step = farm.step(tick, got, live)
         # turbine phase: each controller applies its demand of tick k to the readings of tick k
         for i, controller in enumerate(controllers):

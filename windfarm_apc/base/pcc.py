@@ -1,0 +1,48 @@
+"""The grid meter at the point of common coupling (PCC): the farm's export, metered late.
+
+A real plant controller closes its loop on the meter at the PCC, not on the sum of what the
+turbines say they make. ``PccMeter`` is that meter as a pure core: it is given the farm's
+physical export each tick (the plant's generator powers, summed) and hands out the value of
+``latency_s`` before, as a meter and its link deliver it. The plant service publishes what it
+returns (``protocol.PccMeasurement``); the in-process simulator passes it to the farm
+controller directly, so both run the same meter. The farm controller's use of it is in
+``windfarm_apc_services.farm_controller.trust``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+from typing import NamedTuple
+
+# The meter's latency: its sampling and the link to the farm controller [s]. Two ticks of the
+# farm's 0.1 s: a power quality meter reports at 5-10 Hz (docs/grid-code.md).
+PCC_LATENCY_S = 0.2
+
+
+class PccReading(NamedTuple):
+    """What the meter says at a tick: the export [W] it measured at ``measured_tick``."""
+
+    measured_tick: int
+    export_power_w: float
+
+
+class PccMeter:
+    """The farm's export as the PCC meter reports it, ``latency_s`` after it happened."""
+
+    def __init__(self, dt_s: float, latency_s: float = PCC_LATENCY_S) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        if not (math.isfinite(latency_s) and latency_s >= 0.0):
+            raise ValueError(f"latency_s must be a finite number >= 0, got {latency_s!r}")
+        self.latency_ticks = round(latency_s / dt_s)
+        self._measured: deque[PccReading] = deque(maxlen=self.latency_ticks + 1)
+
+    def measure(self, tick: int, generator_power_w: Iterable[float]) -> PccReading | None:
+        """The turbines make ``generator_power_w`` at ``tick`` (the farm exports their sum);
+        returns what the meter reports now (None until its first measurement came through)."""
+        export_w = math.fsum(float(p) for p in generator_power_w)
+        self._measured.append(PccReading(int(tick), export_w))
+        oldest = self._measured[0]
+        return oldest if tick - oldest.measured_tick >= self.latency_ticks else None
