@@ -292,13 +292,16 @@ def _run(
     for _ in range(int(round(120.0 / DT_S))):  # settle on the first demand before recording
         turbine.step(float(wind_m_s[0]), start_demand_w)
     n = demand_w.size
-    record = {name: np.empty(n) for name in ("p_gen_w", "generator_speed_rad_s", "pitch_deg")}
+    names = ("p_gen_w", "generator_speed_rad_s", "pitch_deg", "thrust_n", "shaft_torque_n_m")
+    record = {name: np.empty(n) for name in names}
     record["saturated"] = np.zeros(n, dtype=bool)
     for k in range(n):
         out = turbine.outputs
         record["p_gen_w"][k] = out.generator_power_w[0]
         record["generator_speed_rad_s"][k] = out.generator_speed_rad_s[0]
         record["pitch_deg"][k] = out.pitch_deg[0]
+        record["thrust_n"][k] = out.thrust_n[0]
+        record["shaft_torque_n_m"][k] = out.aero_torque_n_m[0]  # low-speed shaft
         _, status = turbine.step(float(wind_m_s[k]), float(demand_w[k]))
         record["saturated"][k] = status.saturated
     _close(turbine)

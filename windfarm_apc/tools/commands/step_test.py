@@ -79,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "step_test.json").write_text(json.dumps(result.summary, indent=1))
+    if args.turbine_controller == "rosco":
+        from windfarm_apc.tools.commands.rosco_comparison import compare
+
+        comparison = compare(args.ti, args.seed)
+        (args.out / "step_comparison.json").write_text(json.dumps(comparison, indent=1))
+        _print_comparison(comparison)
 
     t = result.time_s
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
@@ -116,3 +122,23 @@ def run(args: argparse.Namespace) -> int:
             f"RMS before it {s['delay_fit_rms_before_stall_w'] / 1e3:.1f} kW"
         )
     return 0
+
+
+def _cell(value) -> str:
+    return f"{value:>10.1f}" if value is not None else f"{'-':>10}"
+
+
+def _print_comparison(comparison: dict) -> None:
+    study, rosco = comparison["study"], comparison["rosco"]
+    print(f"step sequence at 9 m/s, TI {comparison['ti']:.0%}: {'study':>10}{'ROSCO':>10}")
+    for key in (
+        "settling_median_s",
+        "settling_worst_s",
+        "overshoot_worst_kw",
+        "pitch_travel_deg",
+        "del_thrust_m4_kn",
+        "del_thrust_m10_kn",
+        "del_shaft_torque_m4_knm",
+        "del_shaft_torque_m10_knm",
+    ):
+        print(f"{key:32}{_cell(study[key])}{_cell(rosco[key])}")
