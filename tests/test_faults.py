@@ -335,7 +335,7 @@ def test_a_restarted_farm_controller_starts_from_the_demands_the_agents_use() ->
         assert demands[t] == pytest.approx(expected, abs=1e3), t
 
 
-def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored(tmp_path) -> None:
+def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_refused(tmp_path) -> None:
     state_file = tmp_path / "fc.json"
     node, bus, _ = make_node(state_file=state_file)
     farm = IdealFarm(node, bus)
@@ -364,8 +364,10 @@ def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored
     with pytest.raises(persistence.StateFileError, match="not a JSON"):
         persistence.read_json_state(state_file, "farm_controller")
     fresh, bus3, _ = make_node(state_file=state_file)
-    fresh.restore_state()  # reported, not raised
-    assert IdealFarm(fresh, bus3).run(1)[0].reference_w == REFERENCE_W
+    fresh.restore_state()  # reported, not raised; not trusted: from zero at the release rate
+    first = IdealFarm(fresh, bus3).run(1)[0]
+    assert (first.reference_w, first.reference_source) == (pytest.approx(5e3), "release")
+    fresh.close_state()
     persistence.write_json_atomic(
         state_file,
         "farm_controller",
@@ -373,14 +375,17 @@ def test_the_reference_in_force_survives_a_restart_and_a_corrupt_file_is_ignored
             "farm_id": "farm1",
             "tso": {"functions": {"absolute": {"type": "AbsoluteConstraint", "power_w": -5}}},
         },
+        key=fresh.state_writer.key,  # a genuine file, its content invalid
     )
     other, bus4, _ = make_node(state_file=state_file)
-    other.restore_state()  # a negative power: refused by the function itself, ignored
-    assert IdealFarm(other, bus4).run(1)[0].reference_w == REFERENCE_W
+    other.restore_state()  # a negative power: refused by the function itself, not trusted
+    assert IdealFarm(other, bus4).run(1)[0].reference_w == pytest.approx(5e3)
+    other.close_state()
 
 
-def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) -> None:
-    """A farm controller restarted hours later must not put back a curtailment of then."""
+def test_a_state_older_than_its_maximum_age_keeps_its_limits_loudly(tmp_path, capsys) -> None:
+    """A farm controller restarted hours later cannot prove the curtailment of then ended: it
+    keeps it, and says so (tests/test_state_restore.py: a stop too)."""
     state_file = tmp_path / "fc.json"
     node, bus, _ = make_node(state_file=state_file, state_max_age_s=600.0)
     farm = IdealFarm(node, bus)
@@ -390,10 +395,15 @@ def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) 
     farm.run(2)
     node.persist(force=True)
 
-    def aged(seconds: float) -> None:
+    def aged(seconds: float) -> None:  # saved that long ago, with the key: genuine, only old
         document = json.loads(state_file.read_text())
-        document["saved_wall_time_s"] = time.time() - seconds
-        state_file.write_text(json.dumps(document))
+        persistence.write_json_atomic(
+            state_file,
+            document["kind"],
+            document["data"],
+            key=node.state_writer.key,
+            now_s=time.time() - seconds,
+        )
 
     aged(300.0)  # five minutes: still the operator's last word
     recent, bus2, _ = make_node(state_file=state_file, state_max_age_s=600.0)
@@ -402,17 +412,18 @@ def test_a_state_older_than_its_maximum_age_is_refused_loudly(tmp_path, capsys) 
     resumed.tick = farm.tick  # the plant kept running
     assert resumed.run(1)[0].reference_w == 2e6
     recent.close_state()  # its writes (on a thread) are done before the file is aged again
-    aged(7200.0)  # two hours: refused, reported, the scenario's reference instead
+    aged(7200.0)  # two hours: stale, reported; its 2 MW limit kept, not the scenario's
     stale, bus3, _ = make_node(state_file=state_file, state_max_age_s=600.0)
     stale.restore_state()
     resumed = IdealFarm(stale, bus3)
     resumed.tick = farm.tick
-    assert resumed.run(1)[0].reference_w == REFERENCE_W
+    assert resumed.run(1)[0].reference_w == 2e6
+    stale.close_state()
     events = [
         json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")
     ]
-    ignored = [e for e in events if e.get("event") == "state_file_ignored"]
-    assert ignored and "more than the 600 s" in ignored[-1]["reason"]
+    reported = [e for e in events if e.get("event") == "state_file_stale"]
+    assert reported and "more than the 600 s" in reported[-1]["reason"]
 
 
 def test_tso_link_snapshot_round_trip() -> None:
@@ -951,15 +962,17 @@ def test_tso_silent_then_the_fallback_and_a_restart_keeps_the_last_reference(far
                 restart_reference_mw=first.reference_w / MW,
             )
 
-            # a corrupt state file: reported, ignored; the controller runs on the scenario's
+            # a corrupt state file: refused, reported; the controller starts curtailed (from
+            # zero, rising at the release gradient: 50 kW/s of the 30 MW farm)
             farm.kill(FC)
             farm.state_file.write_bytes(b"\x00{not json")
             t_start = time.monotonic()
             process = farm.start(FC, *options)
-            ignored = farm.reader(FC).wait_for_event("state_file_ignored", 5.0)
-            assert "not a JSON" in ignored["reason"]
+            refused = farm.reader(FC).wait_for_event("state_file_refused", 5.0)
+            assert "not a JSON" in refused["reason"]
             _, first = w.state_after(t_start, lambda s: True, 20.0, "a controller despite the file")
-            assert first.reference_w == REFERENCE_W and process.poll() is None
+            assert first.reference_w <= 0.1e6 and process.poll() is None
+            assert first.reference_source == "release"
         finally:
             done.set()
             thread.join(5.0)

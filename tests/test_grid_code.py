@@ -59,8 +59,9 @@ def test_absolute_constraint_replaces_the_scenario_reference_even_above_it():
     m.apply(AbsoluteConstraint(power_w=6 * MW))
     assert m.step(0.1, 0.1, scenario_reference_w=10 * MW).reference_w == 6 * MW
     m.clear("absolute")
-    d = m.step(0.2, 0.1, scenario_reference_w=10 * MW)
-    assert (d.reference_w, d.winner) == (10 * MW, "scenario")
+    d = m.step(0.2, 0.1, scenario_reference_w=10 * MW)  # back at the release gradient
+    assert (d.reference_w, d.winner) == (pytest.approx(6 * MW + 5e3), "release")
+    assert d.lowest_limit_w == 10 * MW and "scenario" in limits(d)
 
 
 def test_absolute_constraint_ramps_from_the_reference_in_force_at_its_rate():
@@ -83,8 +84,9 @@ def test_absolute_constraint_acts_between_its_start_and_end_times():
     m = manager()
     m.apply(AbsoluteConstraint(power_w=4 * MW, start_s=5.0, end_s=10.0))
     ref = {t: m.step(t, 1.0, scenario_reference_w=10 * MW).reference_w for t in range(0, 13)}
-    assert [ref[t] / MW for t in range(0, 13)] == [10] * 5 + [4] * 5 + [10] * 3
-    assert m.absolute is None  # expired
+    assert [ref[t] / MW for t in range(0, 10)] == [10] * 5 + [4] * 5
+    assert m.absolute is None  # expired: back at the release gradient, 50 kW/s
+    assert [ref[t] / MW for t in range(10, 13)] == pytest.approx([4.05, 4.1, 4.15])
 
 
 def test_a_constraint_without_start_starts_at_the_tick_that_sees_it():
@@ -93,10 +95,12 @@ def test_a_constraint_without_start_starts_at_the_tick_that_sees_it():
     m.apply(AbsoluteConstraint(power_w=5 * MW, end_s=3.5))
     assert m.step(3.1, 0.1).reference_w == 5 * MW
     assert m.absolute.start_s == 3.1
-    assert m.step(3.5, 0.1).reference_w == CAPACITY_W
-    # an end already in the past when it arrives: never acts
+    d = m.step(3.5, 0.1)  # its end: back towards the capacity at the release gradient
+    assert (d.reference_w, d.winner, d.lowest_limit_w) == (5.005 * MW, "release", CAPACITY_W)
+    # an end already in the past when it arrives: never acts (the release goes on)
     m.apply(AbsoluteConstraint(power_w=5 * MW, end_s=2.0))
-    assert m.step(3.6, 0.1).reference_w == CAPACITY_W
+    assert m.step(3.6, 0.1).reference_w == pytest.approx(5.01 * MW)
+    assert m.absolute is None
 
 
 # ---------------------------------------------------------------------------- schedules

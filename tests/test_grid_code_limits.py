@@ -47,8 +47,11 @@ def test_several_future_setpoints_take_over_in_turn_and_survive_a_snapshot():
         assert manager.step(10.0, 0.1).reference_w == 8 * MW
         assert manager.step(50.0, 0.1).reference_w == 6 * MW
         assert manager.step(100.0, 0.1).reference_w == 4 * MW
-        # the 4 MW window ends: nothing of the replaced ones comes back
-        assert manager.step(200.0, 0.1).reference_w == CAPACITY_W
+        # the 4 MW window ends: nothing of the replaced ones comes back; the return to the
+        # capacity ramps at the release gradient
+        d = manager.step(200.0, 0.1)
+        assert (d.winner, d.lowest_limit_w) == ("release", CAPACITY_W)
+        assert manager.step(800.0, 600.0).reference_w == CAPACITY_W  # 26 MW at 50 kW/s
 
 
 def test_a_future_reserve_waits_too_and_clearing_takes_out_the_waiting_ones():

@@ -201,14 +201,14 @@ def test_a_slow_state_write_does_not_delay_the_tick(tmp_path, monkeypatch) -> No
     in_flight, most_in_flight, written = [0], [0], []
     lock = threading.Lock()
 
-    def slow_write(path, kind, data):
+    def slow_write(path, kind, data, **options):
         with lock:
             in_flight[0] += 1
             most_in_flight[0] = max(most_in_flight[0], in_flight[0])
         try:
             time.sleep(0.5)
             written.append(data["tso"]["reference_w"])
-            return real_write(path, kind, data)
+            return real_write(path, kind, data, **options)
         finally:
             with lock:
                 in_flight[0] -= 1

@@ -313,6 +313,21 @@ def test_stop_ramps_the_demands_to_zero_and_release_restores(farm):
     assert max(b - a for a, b in zip(rise, rise[1:])) <= 1e6 + 1.0
 
 
+def test_deleting_a_limit_returns_at_the_release_gradient_not_at_once(farm):
+    """DELETE /v1/setpoints of a 6 MW limit: the reference goes back to the scenario's 9 MW at
+    the release gradient (here 10 MW/s, 1 MW a tick), as after a stop; before, it jumped."""
+    farm.write("POST", "/v1/setpoints", {"power_mw": 6.0})
+    held = farm.watcher.wait_state(lambda s: s.reference_w == 6e6, timeout_s=5.0)
+    answer = farm.write("DELETE", "/v1/setpoints")
+    assert answer["in_force"]["reference_source"] == "release"
+    assert 6.0 < answer["in_force"]["reference_mw"] <= 7.0 + 1e-9
+    back = farm.watcher.wait_state(lambda s: s.reference_w == SCENARIO_MW * 1e6)
+    with farm.watcher.lock:
+        rise = [s.reference_w for _, s in farm.watcher.states if held.tick <= s.tick <= back.tick]
+    assert max(b - a for a, b in zip(rise, rise[1:])) <= 1e6 + 1.0
+    assert back.reference_source == "scenario"  # the release over
+
+
 def test_points_schedule(farm):
     body = {
         "kind": "points",

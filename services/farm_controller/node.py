@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import logging
 import math
+import secrets
 import sys
 import threading
 import time
@@ -61,6 +62,7 @@ from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
 from windfarm_apc.base.pcc import PccMeter
 from windfarm_apc.base.persistence import (
+    STATE_KEY_BYTES,
     StateFileError,
     StateFileStale,
     StateFileTampered,
@@ -278,10 +280,17 @@ class FarmControllerNode:
             self.bus.publish(demand)
 
     def _state_key(self, settings) -> bytes:
-        """The state file's HMAC key (``persistence.load_or_create_key``; a bad key file stops
-        the start with the reason)."""
+        """The state file's HMAC key (``persistence.load_or_create_key``; a key file that is
+        not a private key stops the start with the reason). One that cannot be made (its
+        folder unwritable, like the state file's then) is reported and replaced by one for
+        this run only: the control goes on, and its state is refused after a restart."""
         path = getattr(settings, "state_key_file", None) or Path(f"{self.state_file}.key")
-        return load_or_create_key(path)
+        try:
+            return load_or_create_key(path)
+        except OSError as error:
+            logger.error("cannot make the state key %s: %s", path, error)
+            emit("state_key_unavailable", path=str(path), reason=str(error)[:500])
+            return secrets.token_bytes(STATE_KEY_BYTES)
 
     def restore_state(self) -> None:
         """Put the last valid reference back from the state file, fail-safe: a stale file keeps

@@ -239,8 +239,11 @@ class TsoLink:
             "applied_command_ids": list(self.applied_command_ids),
         }
 
-    def restore(self, snapshot: dict[str, Any]) -> None:
-        """Put a :meth:`snapshot` back (ValueError for an invalid one; nothing changes then)."""
+    def restore(self, snapshot: dict[str, Any], *, stale: bool = False) -> None:
+        """Put a :meth:`snapshot` back (ValueError for an invalid one; nothing changes then).
+        ``stale``: the snapshot is too old to be the operator's last word: its limits are kept
+        and the reference rises from it only at the release rate
+        (``ReferenceManager.hold_stale``)."""
         if not isinstance(snapshot, dict):
             raise ValueError("snapshot must be a dict")
         ids = snapshot.get("applied_command_ids", [])
@@ -249,8 +252,15 @@ class TsoLink:
         ):
             raise ValueError("snapshot applied_command_ids must be a list of command ids")
         self.manager.restore(snapshot.get("functions"))
+        if stale:
+            self.manager.hold_stale()
         self.applied_command_ids.clear()
         self.applied_command_ids.extend(ids[-RECENT_COMMAND_IDS:])
+
+    def start_curtailed(self) -> None:
+        """No state to trust (``ReferenceManager.start_curtailed``): from zero at the release
+        rate."""
+        self.manager.start_curtailed()
 
     def step(
         self,

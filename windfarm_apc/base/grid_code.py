@@ -23,10 +23,15 @@ time in a simulation; ``FarmState.grid_time_s``):
   ``ramp_down_w_per_s`` down (it does not slow the frequency functions, which grid codes want
   fully active within seconds);
 * stop: ramp to zero at the stop's own rate, else the gradient constraint's down rate, else at
-  once; releasing it returns to the other limits at the release gradient (source ``release``:
-  ``release_gradient_w_per_s``, default 10 % of the installed capacity per minute, or the
-  gradient constraint's up rate if that is stricter). A return from the communication-loss
-  fallback rises the same way; going down is never slowed by it;
+  once;
+* release: whenever a curtailment ends (a stop released; an absolute constraint, schedule or
+  reserve cleared or at the end of its window; the return from the communication-loss
+  fallback) the reference returns to the other limits at the release gradient (source
+  ``release``): ``release_gradient_w_per_s`` (default 10 % of the installed capacity per
+  minute), or the up rate of the operator's power gradient constraint if that is stricter
+  (a gradient in force also rules the release; a faster one does not hurry it). It ends
+  when the reference reaches the lowest limit in force; going down is never slowed by it, and a
+  new command of the TSO that asks for more during a release rises at it too;
 * a function dated in the future (``start_s`` ahead) waits beside the one in force and takes
   over at its start;
 * frequency response on the last measured grid frequency ``f`` (ignored once older than
@@ -492,7 +497,7 @@ class ReferenceManager:
             if release_gradient_w_per_s is None
             else _positive(release_gradient_w_per_s, "release_gradient_w_per_s")
         )
-        self._releasing = False  # after a stop or a fallback: rising at the release gradient
+        self._releasing = False  # after a curtailment ended: rising at the release rate
         self._was_in_fallback = False
         self.frequency_response = frequency_response or FrequencyResponseSettings()
         if not isinstance(self.frequency_response, FrequencyResponseSettings):
@@ -567,13 +572,42 @@ class ReferenceManager:
         """Take a function out of force: one of ``CLEARABLE`` ('stop' releases the stop)."""
         if function not in CLEARABLE:
             raise ValueError(f"function must be one of {', '.join(CLEARABLE)}; got {function!r}")
-        if function == SOURCE_STOP and self.stop is not None:
-            self._releasing = True
+        if function != SOURCE_GRADIENT and getattr(self, function) is not None:
+            self._releasing = True  # a curtailment ends: the return ramps (a gradient is none)
         setattr(self, function, None)
         if function in self.waiting:
             self.waiting[function] = []  # the ones waiting go too
         if function == SOURCE_ABSOLUTE:
             self._absolute_value_w = None
+
+    def release_rate_w_per_s(self) -> float:
+        """How fast the reference returns after a curtailment ends: the release gradient, or
+        the up rate of the operator's power gradient constraint where that is stricter."""
+        if self.gradient is not None:
+            return min(self.release_gradient_w_per_s, self.gradient.ramp_up_w_per_s)
+        return self.release_gradient_w_per_s
+
+    def start_curtailed(self) -> None:
+        """Start from zero and rise at the release rate: what a restart does when it cannot
+        know the curtailments in force (a state file refused: edited, foreign, unreadable). A
+        stop it could not see is then the worst case it holds; the functions set since act as
+        ever, and the frequency response on top of it."""
+        self._gradient_state_w = 0.0
+        self._releasing = True
+
+    def hold_stale(self) -> None:
+        """After :meth:`restore` of a state too old to be the operator's last word, yet no proof
+        that its curtailments ended: every limit it holds stays (until the operator clears it
+        or its window ends), and the reference rises from the one in force then (zero if none)
+        only at the release rate."""
+        if self._gradient_state_w is None:
+            self._gradient_state_w = 0.0
+        self._releasing = True
+
+    @property
+    def releasing(self) -> bool:
+        """Whether a release is under way (the reference rises at the release rate)."""
+        return self._releasing
 
     def measure_frequency(self, frequency_hz: float, time_s: float | None = None) -> None:
         """A grid frequency measurement (taken at ``time_s``, default: the next step's time).
@@ -813,11 +847,9 @@ class ReferenceManager:
             active.append(SourceLimit(SOURCE_STOP, stop_w))
             if stop_w <= reference_w:
                 reference_w, winner = stop_w, SOURCE_STOP
-        if self._releasing and self.stop is None:
-            rate = self.release_gradient_w_per_s
-            if self.gradient is not None:
-                rate = min(rate, self.gradient.ramp_up_w_per_s)
-            ceiling = (previous_w if previous_w is not None else 0.0) + rate * dt_s
+        if self._releasing and self.stop is None:  # from zero if no reference was in force
+            previous = previous_w if previous_w is not None else 0.0
+            ceiling = previous + self.release_rate_w_per_s() * dt_s
             if reference_w > ceiling:
                 reference_w, winner = ceiling, SOURCE_RELEASE
                 active.append(SourceLimit(SOURCE_RELEASE, ceiling))
@@ -886,12 +918,14 @@ class ReferenceManager:
             and time_s >= self.absolute.end_s - _EPS_S
         ):
             self.absolute, self._absolute_value_w = None, None  # the waiting ones stay
+            self._releasing = True  # the end of its window: the return ramps
         if (
             self.delta is not None
             and self.delta.end_s is not None
             and time_s >= self.delta.end_s - _EPS_S
         ):
             self.delta = None
+            self._releasing = True
 
     @property
     def supervised(self) -> bool:

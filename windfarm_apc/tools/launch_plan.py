@@ -334,7 +334,10 @@ def _secure_links(
         path = config_dir / f"{identity}.json5"
         path.write_text(config_json(config))
         files.append((identity, str(path)))
-    setup.plan = replace(plan, zenoh_config_files=tuple(files))
+    extra = plan.farm_controller_args
+    if "--state-file" in extra:  # its HMAC key beside the certificates, not the state file
+        extra += ("--state-key-file", str(Path(pki.directory) / "farm-controller-state.key"))
+    setup.plan = replace(plan, zenoh_config_files=tuple(files), farm_controller_args=extra)
     setup.monitor_json5 = farm_client_json5(pki, "monitor")
     if setup.connect is None:
         setup.router_json5 = farm_router_json5(pki, plan.turbine_ids)
