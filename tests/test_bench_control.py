@@ -16,7 +16,8 @@ from windfarm_apc.tools.commands.bench_control import (
     rate_limited_settling_s,
     settle_time,
 )
-from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
+from windfarm_apc_services.farm_controller.laws import FarmTick
+from windfarm_apc_services.farm_controller.laws.plant_pi import PlantPIController, PlantPIParams
 
 MW = 1e6
 
@@ -97,7 +98,7 @@ def _saturated_farm_run(freeze: bool) -> PlantPIController:
         )
     )  # installed 15 MW
     for _ in range(600):
-        out = pi.step(9e6, [2e6, 2e6, 2e6], [True] * 3, 0.1)
+        out = pi.step(FarmTick.of(9e6, [2e6, 2e6, 2e6], [True] * 3, 0.1))
     assert out.p_dem_w == (5e6, 5e6, 5e6)  # the output sits at its limit
     return pi
 
@@ -110,9 +111,9 @@ def test_plant_pi_integrator_freezes_at_its_limits():
     # with it, I stops where the output reached the 15 MW limit: 15 - 9 (feed-forward) - 0.2 x 3
     assert frozen.integrator_w <= 15e6 - 9e6 - 0.2 * 3e6 + 0.3 * 3e6 * 0.1 + 1.0
     # so once the farm can follow again the output leaves the limit at once (no unwinding)
-    out = frozen.step(9e6, [3e6, 3e6, 3e6], [False] * 3, 0.1)
+    out = frozen.step(FarmTick.of(9e6, [3e6, 3e6, 3e6], [False] * 3, 0.1))
     assert sum(out.p_dem_w) < 15e6 - 1e3
-    out = windup.step(9e6, [3e6, 3e6, 3e6], [False] * 3, 0.1)
+    out = windup.step(FarmTick.of(9e6, [3e6, 3e6, 3e6], [False] * 3, 0.1))
     assert sum(out.p_dem_w) == pytest.approx(15e6)  # still pinned by the wound-up integrator
 
 
@@ -120,15 +121,15 @@ def test_plant_pi_holds_at_the_lower_limit_and_ramps_the_reference():
     pi = PlantPIController(
         PlantPIParams(n_turbines=2, dt_s=0.1, ramp_up_w_s=1e6, ramp_down_w_s=1e6)
     )
-    first = pi.step(8e6, [2e6, 2e6], [False, False], 0.1)
+    first = pi.step(FarmTick.of(8e6, [2e6, 2e6], [False, False], 0.1))
     assert pi.ramped_reference_w == pytest.approx(4e6 + 1e5)  # from the measured 4 MW, +1 MW/s
     assert first.integrator_mode == "integrating"
     for _ in range(50):
-        out = pi.step(0.0, [5e6, 5e6], [False, False], 0.1)
+        out = pi.step(FarmTick.of(0.0, [5e6, 5e6], [False, False], 0.1))
     assert out.p_dem_w == (0.0, 0.0) and out.integrator_mode == "held"
     held = pi.integrator_w
     for _ in range(100):  # 10 s more at the lower limit: the integrator does not move
-        pi.step(0.0, [5e6, 5e6], [False, False], 0.1)
+        pi.step(FarmTick.of(0.0, [5e6, 5e6], [False, False], 0.1))
     assert pi.integrator_w == held
 
 
@@ -138,7 +139,7 @@ def test_hycon_adapter_returns_hycons_own_setpoints():
         WindFarmPowerTrackingController,
     )
 
-    from windfarm_apc.tools.peers.hycon_adapter import (
+    from windfarm_apc_services.farm_controller.laws.hycon import (
         CNAME,
         HyconPowerTracking,
         make_interface,
@@ -158,7 +159,7 @@ def test_hycon_adapter_returns_hycons_own_setpoints():
         (7.5e6, [2.2e6, 2.0e6, 2.1e6]),
     ]
     for reference_w, powers in ticks:
-        out = adapter.step(reference_w, powers, [False] * 3, 0.1)
+        out = adapter.step(FarmTick.of(reference_w, powers, [False] * 3, 0.1))
         expected_kw = direct.compute_controls(
             {
                 CNAME: {
@@ -172,7 +173,7 @@ def test_hycon_adapter_returns_hycons_own_setpoints():
     assert measurements_dict(9e6, [1e6])[CNAME] == {"turbine_powers": [1e3], "power_reference": 9e3}
     # hycon's law by hand on the first tick: P_i + (K / N) e, in kW
     first = HyconPowerTracking(3, 0.1, proportional_gain=0.7)
-    out = first.step(9e6, [3.1e6, 2.4e6, 2.9e6], [False] * 3, 0.1)
+    out = first.step(FarmTick.of(9e6, [3.1e6, 2.4e6, 2.9e6], [False] * 3, 0.1))
     e_kw = 9000.0 - 8400.0
     assert out.p_dem_w == pytest.approx(
         [(p + 0.7 / 3 * e_kw) * 1e3 for p in (3100.0, 2400.0, 2900.0)]

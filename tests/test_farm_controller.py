@@ -14,6 +14,7 @@ MW = 1e6
 
 
 def controller(n=3, dt_s=0.1, **kwargs) -> FarmController:
+    kwargs.setdefault("law", "closed_loop")  # the study's law unless a test names another
     return FarmController(FarmControllerParams(n_turbines=n, dt_s=dt_s, **kwargs))
 
 
@@ -25,7 +26,7 @@ def test_defaults_uniform_alpha_k_i_and_rated_power():
     assert p.alpha == pytest.approx((1 / 3, 1 / 3, 1 / 3))
     assert p.k_i_per_s == pytest.approx(1.0 / (3 * 0.1))
     assert p.rated_power_w == RATED_POWER_W == 10e6
-    assert p.law == "closed_loop"
+    assert p.law == "closed_loop_aw"  # windfarm_apc.base.farm_laws.DEFAULT_LAW, as a scenario's
     custom = FarmControllerParams(n_turbines=2, dt_s=0.5, integrator_gain_per_s=0.25)
     assert custom.k_i_per_s == 0.25
 

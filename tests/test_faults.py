@@ -106,7 +106,9 @@ def test_bumpless_alpha_keeps_every_demand_in_force() -> None:
     assert alpha[1] * 6e6 == pytest.approx(demands[1])  # saturated: alpha r
     assert alpha[2] * 6e6 == pytest.approx(demands[2])
     # the law itself, one step with no error, gives the same demands
-    farm = FarmController(FarmControllerParams(n_turbines=3, dt_s=0.1, alpha=alpha))
+    farm = FarmController(
+        FarmControllerParams(n_turbines=3, dt_s=0.1, alpha=alpha, law="closed_loop")
+    )
     farm.reset(u)
     out = farm.step(6e6, [6e6 - 5.07e6, 2.07e6, 3.0e6], [False, True, True])
     assert out.p_dem_w == pytest.approx(tuple(demands))
@@ -142,7 +144,7 @@ def test_target_alpha_and_the_blend_from_start_to_target() -> None:
 
 
 def test_a_frozen_integrator_keeps_u_and_still_corrects() -> None:
-    farm = FarmController(FarmControllerParams(n_turbines=3, dt_s=0.1))
+    farm = FarmController(FarmControllerParams(n_turbines=3, dt_s=0.1, law="closed_loop"))
     farm.reset(3e5)
     out = farm.step(9e6, [2e6, 2e6, 2e6], [False, True, True], freeze_integrator=True)
     assert out.integrator_mode == "frozen" and out.integrator_w == 3e5

@@ -4,6 +4,7 @@ farm controller service and the in-process simulator alike."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import reference_series_w
@@ -14,7 +15,12 @@ from windfarm_apc_services.farm_controller.core import FarmController, FarmContr
 from windfarm_apc_services.farm_controller.supervisor import FarmSupervisor
 
 
-def build_farm_controller(scenario: Scenario) -> FarmController:
+def build_farm_controller(
+    scenario: Scenario, *, on_law_error: Literal["raise", "fallback"] = "fallback"
+) -> FarmController:
+    """The scenario's farm law, hosted. ``on_law_error``: ``"fallback"`` (a running farm: a law
+    that fails is replaced by a safe one, and the log says so) or ``"raise"`` (the in-process
+    simulator: the run stops with an error naming the law)."""
     return FarmController(
         FarmControllerParams(
             n_turbines=scenario.n_turbines,
@@ -26,7 +32,8 @@ def build_farm_controller(scenario: Scenario) -> FarmController:
             alpha_mode=scenario.farm_controller.alpha_mode,
             alpha_time_constant_s=scenario.farm_controller.alpha_time_constant_s,
             saturation_gain=scenario.farm_controller.saturation_gain,
-        )
+        ),
+        on_law_error=on_law_error,
     )
 
 
@@ -40,16 +47,18 @@ def build_farm_supervisor(
     fallback: FallbackSettings | None = None,
     release_gradient_w_per_s: float | None = None,
     farm_available_w: Callable[[int], float | None] | None = None,
+    on_law_error: Literal["raise", "fallback"] = "fallback",
 ) -> FarmSupervisor:
     """The farm controller's core (the law ``farm``, by default the scenario's, inside the live
     set, stale-status and grid-code handling) that the networked node runs too.
     ``farm_available_w``: the farm's available power given from outside (tick -> W) instead of
-    its estimate; the in-process simulator's oracle run only."""
+    its estimate; the in-process simulator's oracle run only. ``on_law_error``: as
+    :func:`build_farm_controller`'s."""
     return FarmSupervisor(
         farm_id,
         scenario.turbine_ids,
         scenario.plant.dt_s,
-        build_farm_controller(scenario) if farm is None else farm,
+        build_farm_controller(scenario, on_law_error=on_law_error) if farm is None else farm,
         reference_series_w(scenario),
         status_max_age_s=status_max_age_s,
         alpha_ramp_s=alpha_ramp_s,

@@ -27,6 +27,7 @@ from pydantic import (
 )
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.farm_laws import DEFAULT_LAW, check_law_name
 from windfarm_apc.base.layouts import LAYOUT_KINDS, TURBINE_ID_PATTERN, layout_from_spec
 from windfarm_apc.base.protocol import SetpointCommand
 
@@ -98,8 +99,10 @@ class TurbineControllerSettings(_Strict):
 
 
 class FarmControllerSettings(_Strict):
-    # closed_loop_aw: the operator's law (no windup); closed_loop: the study's, taken literally
-    law: Literal["closed_loop", "closed_loop_aw", "open_loop", "greedy"] = "closed_loop_aw"
+    # the farm law, by a name of windfarm_apc.base.farm_laws: built-in (closed_loop_aw, the
+    # operator's law with no windup, by default; closed_loop, the study's, taken literally; ...),
+    # an installed entry point of the group windfarm_apc.farm_laws, or module:Class
+    law: str = DEFAULT_LAW
     # Nominal power distribution; None means uniform.
     alpha: tuple[Annotated[float, Field(ge=0.0)], ...] | None = None
     # None means the study's K_I = 1 / (N dt).
@@ -111,6 +114,11 @@ class FarmControllerSettings(_Strict):
     alpha_time_constant_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 10.0
     # closed_loop only: the integrator gain K_I N / (N - n_sat) (the study leaves it out)
     saturation_gain: bool = False
+
+    @field_validator("law")
+    @classmethod
+    def _known_law(cls, law: str) -> str:
+        return check_law_name(law)
 
     @model_validator(mode="after")
     def _gain_for_its_law(self) -> FarmControllerSettings:
@@ -355,10 +363,13 @@ class Scenario(_Strict):
         return tuple([1.0 / self.n_turbines] * self.n_turbines)
 
     def with_overrides(
-        self, *, duration_s: float | None = None, seed: int | None = None
+        self, *, duration_s: float | None = None, seed: int | None = None, law: str | None = None
     ) -> Scenario:
-        """A copy with command-line overrides applied and validated again."""
+        """A copy with command-line overrides applied and validated again (``law``: the farm
+        law's name, as ``farm_controller.law``)."""
         data = self.model_dump()
+        if law is not None:
+            data["farm_controller"]["law"] = law
         if duration_s is not None:
             data["duration_s"] = duration_s
             data["warmup_s"] = min(self.warmup_s, duration_s / 2.0)

@@ -6,9 +6,15 @@ and seeds (turbulence series), at the same turbulence intensity:
 * ``closed_loop``: the study's literal law (Gonzalez Silva et al., TORQUE 2022);
 * ``closed_loop_aw``: the farm's default law (water-filled feed-forward, anti-windup);
 * ``open_loop``: ``P_dem_i = alpha_i r`` (the study's case 0);
-* ``plant_pi``: an IEC 61400-27-1-style plant PI (``services/farm_controller/plant_pi.py``);
+* ``plant_pi``: an IEC 61400-27-1-style plant PI (``services/farm_controller/laws/plant_pi.py``);
 * ``hycon``: NREL hycon 0.8's ``WindFarmPowerTrackingController`` through its own code
-  (``windfarm_apc/tools/peers/hycon_adapter.py``).
+  (``services/farm_controller/laws/hycon.py``);
+* any other law by its name (``--laws closed_loop_aw,my_p_law``): an installed entry point of
+  the group ``windfarm_apc.farm_laws`` or ``module:Class`` (docs/writing-a-farm-law.md).
+
+Every law, built-in or not, is built the same way (``windfarm_apc_services.farm_controller.core
+.FarmController`` with ``law=NAME``; the names and the default list are
+``windfarm_apc.base.farm_laws``'s).
 
 Scenarios: ``setpoint-steps`` (case-3 alpha) and ``setpoint-steps-equal`` (equal alpha), steps
 9 -> 6 -> 8 -> 4 -> 7.5 -> 5 -> 9 MW every 150 s; ``startup`` (constant 9 MW from tick 0);
@@ -37,26 +43,27 @@ from pathlib import Path
 
 import numpy as np
 
+from windfarm_apc.base.farm_laws import BENCH_LAWS, check_law_name
+
 # the turbines' ramp rates the step test measures, as closed_loop_aw's reach uses them
-from windfarm_apc_services.farm_controller.core import (
+from windfarm_apc_services.farm_controller.laws.params import (
     DEFAULT_TURBINE_RAMP_DOWN_W_S as TURBINE_RAMP_DOWN_W_S,
 )
-from windfarm_apc_services.farm_controller.core import (
+from windfarm_apc_services.farm_controller.laws.params import (
     DEFAULT_TURBINE_RAMP_UP_W_S as TURBINE_RAMP_UP_W_S,
 )
 
 MW = 1e6
-LAWS = ("closed_loop", "closed_loop_aw", "open_loop", "plant_pi", "hycon")
-CORE_LAWS = ("closed_loop", "closed_loop_aw", "open_loop")
+LAWS = BENCH_LAWS
 LAW_DESCRIPTIONS = {
-    "closed_loop": "the study's literal law, P_dem_i = alpha_i r + du (services/farm_controller/core.py)",
-    "closed_loop_aw": "the farm's default law: water-filled feed-forward + anti-windup integrator (core.py)",
+    "closed_loop": "the study's literal law, P_dem_i = alpha_i r + du (services/farm_controller/laws/closed_loop.py)",
+    "closed_loop_aw": "the farm's default law: water-filled feed-forward + anti-windup integrator (laws/closed_loop_aw.py)",
     "open_loop": "P_dem_i = alpha_i r (the study's case 0)",
     "plant_pi": "IEC 61400-27-1-style plant PI: ramp-limited reference, PI on the farm power, "
-    "integrator frozen at the output limits, alpha dispatch (services/farm_controller/plant_pi.py; "
+    "integrator frozen at the output limits, alpha dispatch (services/farm_controller/laws/plant_pi.py; "
     "K_P 0.2, K_I 0.3/s, ramp 0.5 MW/s)",
     "hycon": "NREL hycon 0.8 WindFarmPowerTrackingController through its own code "
-    "(windfarm_apc/tools/peers/hycon_adapter.py; proportional gain 1, no ramp limit, equal split)",
+    "(services/farm_controller/laws/hycon.py; proportional gain 1, no ramp limit, equal split)",
 }
 SCENARIOS = ("setpoint-steps", "setpoint-steps-equal", "startup", "pjm-rega", "paper-case3-ti5-9mw")
 SCENARIO_NOTES = {
@@ -315,36 +322,34 @@ def bench_scenario(key: str, seed: int, ti: float, quick: bool = False):
 
 
 def make_controller(law: str, scenario):
-    """A fresh controller of ``law`` for ``scenario`` (``FarmController.step``'s interface)."""
+    """A fresh controller of ``law`` (a name of ``windfarm_apc.base.farm_laws``: built-in,
+    entry point or ``module:Class``) for ``scenario``; a law that fails is an error naming it."""
     from windfarm_apc.base import dtu10mw
+    from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 
-    n, dt = scenario.n_turbines, scenario.plant.dt_s
-    if law in CORE_LAWS:
-        from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
+    return FarmController(
+        FarmControllerParams(
+            n_turbines=scenario.n_turbines,
+            dt_s=scenario.plant.dt_s,
+            alpha=scenario.alpha,
+            integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
+            rated_power_w=dtu10mw.RATED_POWER_W,
+            law=law,
+        ),
+        on_law_error="raise",
+    )
 
-        return FarmController(
-            FarmControllerParams(
-                n_turbines=n,
-                dt_s=dt,
-                alpha=scenario.alpha,
-                integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
-                rated_power_w=dtu10mw.RATED_POWER_W,
-                law=law,
-            )
-        )
-    if law == "plant_pi":
-        from windfarm_apc_services.farm_controller.plant_pi import PlantPIController, PlantPIParams
 
-        return PlantPIController(
-            PlantPIParams(
-                n_turbines=n, dt_s=dt, alpha=scenario.alpha, rated_power_w=dtu10mw.RATED_POWER_W
-            )
-        )
-    if law == "hycon":
-        from windfarm_apc.tools.peers.hycon_adapter import HyconPowerTracking
+def law_description(law: str) -> str:
+    """What control.md says of ``law``: the built-in's description, or where a plug-in is."""
+    if law in LAW_DESCRIPTIONS:
+        return LAW_DESCRIPTIONS[law]
+    from windfarm_apc.base.farm_laws import installed_laws
 
-        return HyconPowerTracking(n, dt, rated_power_w=dtu10mw.RATED_POWER_W)
-    raise ValueError(f"unknown law {law!r}; one of {', '.join(LAWS)}")
+    plugins = installed_laws()
+    if law in plugins:
+        return f"a plug-in law: entry point {plugins[law].value} (group windfarm_apc.farm_laws)"
+    return f"a plug-in law: {law}"
 
 
 def run_one(task: tuple) -> dict:
@@ -356,10 +361,12 @@ def run_one(task: tuple) -> dict:
     started = time.perf_counter()
     scenario = bench_scenario(key, seed, ti, quick)
     result = {"scenario": key, "law": law, "seed": seed}
+    from windfarm_apc_services.farm_controller.laws import FarmLawError
+
     try:
         controller = make_controller(law, scenario)
-    except ImportError as error:  # hycon not installed: say so, run the rest
-        result["error"] = f"{law} could not be built: {error!r}"
+    except FarmLawError as error:  # e.g. hycon not installed: say so, run the rest
+        result["error"] = f"{law} could not be built: {error}"
         return result
     run = run_in_process(scenario, farm_controller=controller)
     result["metrics"] = run_metrics(run.trace, scenario)
@@ -483,7 +490,7 @@ def peer_wins(results: dict) -> list[str]:
 def plot_steps(series: dict, path: Path, title: str) -> None:
     from windfarm_apc.tools.plotting import plt
 
-    laws = [law for law in LAWS if law in series]
+    laws = [law for law in LAWS if law in series] + [law for law in series if law not in LAWS]
     fig, axes = plt.subplots(
         len(laws), 1, figsize=(11, 2.3 * len(laws) + 0.8), sharex=True, squeeze=False
     )
@@ -547,7 +554,16 @@ def register(subparsers) -> None:
         "--laws",
         default=",".join(LAWS),
         metavar="LIST",
-        help=f"laws to run (default: {','.join(LAWS)})",
+        help=f"laws to run (default: {','.join(LAWS)}); a plug-in by its entry point's name "
+        "(group windfarm_apc.farm_laws) or as module:Class",
+    )
+    parser.add_argument(
+        "--law",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="one more law to run beside --laws (repeatable): a plug-in's entry point name or "
+        "module:Class (docs/writing-a-farm-law.md)",
     )
     parser.add_argument(
         "--scenarios",
@@ -583,10 +599,10 @@ def run(args: argparse.Namespace) -> int:
         )
         return bench_control_shares.run(args, command, run_metrics)
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
+    laws += [x for x in getattr(args, "law", []) if x not in laws]
     keys = [x.strip() for x in args.scenarios.split(",") if x.strip()]
     for law in laws:
-        if law not in LAWS:
-            raise ValueError(f"unknown law {law!r}; one of {', '.join(LAWS)}")
+        check_law_name(law)
     for key in keys:
         if key not in SCENARIOS:
             raise ValueError(f"unknown scenario {key!r}; one of {', '.join(SCENARIOS)}")
@@ -666,7 +682,7 @@ def run(args: argparse.Namespace) -> int:
                     series[law] = r["series"]
 
     try:
-        from windfarm_apc.tools.peers.hycon_adapter import hycon_version
+        from windfarm_apc_services.farm_controller.laws.hycon import hycon_version
 
         hycon = {
             "version": hycon_version(),
@@ -677,7 +693,7 @@ def run(args: argparse.Namespace) -> int:
         hycon = {"error": repr(error)}
     report = {
         "command": command,
-        "laws": {law: LAW_DESCRIPTIONS[law] for law in laws},
+        "laws": {law: law_description(law) for law in laws},
         "seeds": seeds,
         "turbulence_intensity": ti,
         "quick": bool(args.quick),
@@ -718,6 +734,8 @@ def _args_to_argv(args: argparse.Namespace) -> list[str]:
     ]
     if args.laws != ",".join(LAWS):
         argv += ["--laws", args.laws]
+    for law in getattr(args, "law", []):
+        argv += ["--law", law]
     if args.scenarios != ",".join(SCENARIOS):
         argv += ["--scenarios", args.scenarios]
     if args.quick:

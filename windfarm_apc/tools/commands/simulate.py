@@ -53,13 +53,20 @@ def register(subparsers) -> None:
         description="Run SCENARIO (a name from scenarios/ or a YAML path) and write "
         "DIR/summary.json and DIR/trace.parquet. While it runs, the trace is kept in "
         "DIR/trace.parts/ (flushed every second), so a crash loses at most the last second. "
-        "--duration and --seed override the file.",
+        "--duration, --seed and --law override the file.",
     )
     parser.add_argument("scenario", metavar="SCENARIO")
     parser.add_argument(
         "--duration", type=positive_float, metavar="S", help="simulated duration [s]"
     )
     parser.add_argument("--seed", type=non_negative_int, metavar="N", help="turbulence seed")
+    parser.add_argument(
+        "--law",
+        metavar="NAME",
+        help="the farm law instead of the scenario's: built-in (closed_loop_aw, closed_loop, ...), "
+        "an installed entry point of the group windfarm_apc.farm_laws, or module:Class "
+        "(docs/writing-a-farm-law.md)",
+    )
     parser.add_argument("--layout", type=layout_spec, metavar="SPEC", help=LAYOUT_HELP)
     parser.add_argument(
         "--spacing-d", type=positive_float, metavar="D", dest="spacing_d", help=SPACING_HELP
@@ -87,7 +94,9 @@ def run(args: argparse.Namespace) -> int:
         scenario = layout_scenario(scenario, args.layout, spacing_d)
     elif spacing_d is not None:
         raise ValueError("--spacing-d applies to --layout, which is not given")
-    scenario = scenario.with_overrides(duration_s=args.duration, seed=args.seed)
+    scenario = scenario.with_overrides(
+        duration_s=args.duration, seed=args.seed, law=getattr(args, "law", None)
+    )
     # on stderr, for a long scenario: simulated time / duration (in process), or the wall time
     with Progress("simulate") as progress:
         if args.networked:

@@ -1,5 +1,5 @@
-"""NREL hycon's ``WindFarmPowerTrackingController`` behind this project's farm-controller
-interface (``windfarm_apc_services.farm_controller.core.FarmController.step``).
+"""NREL hycon's ``WindFarmPowerTrackingController`` as a farm law (``laws/protocol.py``; the
+law ``hycon``).
 
 hycon (NREL's hybrid power plant controller, PyPI package ``hycon``, here 0.8) runs its
 controllers against an *interface* object: a controller reads ``interface.plant_parameters``
@@ -24,11 +24,11 @@ hycon's own values in ``last_hycon_setpoints_kw``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
-from windfarm_apc_services.farm_controller.core import FarmControllerOutput
+from windfarm_apc_services.farm_controller.laws.params import FarmControllerParams
+from windfarm_apc_services.farm_controller.laws.protocol import FarmTick, LawStep
 
 LAW_NAME = "hycon_power_tracking"
 CNAME = "wind_farm"
@@ -76,8 +76,10 @@ def make_hycon_controller(
     *,
     proportional_gain: float = 1.0,
     ramp_rate_limit_kw_s: float | None = None,
+    interface=None,
 ):
-    """hycon's own ``WindFarmPowerTrackingController`` on a bench interface."""
+    """hycon's own ``WindFarmPowerTrackingController`` on a bench interface (``interface``:
+    one of :func:`make_interface`'s, to set its ``dt`` later; a new one if None)."""
     from hycon.controllers.wind_farm_power_tracking_controller import (
         WindFarmPowerTrackingController,
     )
@@ -85,9 +87,9 @@ def make_hycon_controller(
     parameters = {"proportional_gain": float(proportional_gain)}
     if ramp_rate_limit_kw_s is not None:
         parameters["ramp_rate_limit"] = float(ramp_rate_limit_kw_s)
-    return WindFarmPowerTrackingController(
-        make_interface(n_turbines, dt_s), CNAME, controller_parameters=parameters
-    )
+    if interface is None:
+        interface = make_interface(n_turbines, dt_s)
+    return WindFarmPowerTrackingController(interface, CNAME, controller_parameters=parameters)
 
 
 def measurements_dict(reference_w: float, p_gen_w: Sequence[float]) -> dict:
@@ -101,8 +103,8 @@ def measurements_dict(reference_w: float, p_gen_w: Sequence[float]) -> dict:
 
 
 class HyconPowerTracking:
-    """hycon's ``WindFarmPowerTrackingController`` with :class:`FarmController.step`'s
-    interface: each tick builds hycon's measurements dict and calls its ``compute_controls``."""
+    """hycon's ``WindFarmPowerTrackingController`` as a farm law: each tick builds hycon's
+    measurements dict and calls its ``compute_controls``."""
 
     def __init__(
         self,
@@ -115,47 +117,42 @@ class HyconPowerTracking:
     ) -> None:
         self.n_turbines = int(n_turbines)
         self.rated_power_w = float(rated_power_w)
+        self._interface = make_interface(self.n_turbines, dt_s)  # hycon reads dt from it
         self.controller = make_hycon_controller(
             self.n_turbines,
             dt_s,
             proportional_gain=proportional_gain,
             ramp_rate_limit_kw_s=ramp_rate_limit_kw_s,
+            interface=self._interface,
         )
         self.last_hycon_setpoints_kw: list[float] | None = None
 
-    def step(
-        self,
-        reference_w: float,
-        p_gen_w: Sequence[float],
-        saturated: Sequence[bool],
-        dt_s: float | None = None,
-        *,
-        freeze_integrator: bool = False,
-        available_w: Sequence[float | None] | None = None,
-        new_status: Sequence[bool] | None = None,
-        applied_w: Sequence[float | None] | None = None,
-    ) -> FarmControllerOutput:
-        """One tick through hycon; ``saturated``, ``available_w``, ``new_status``,
-        ``applied_w`` and ``freeze_integrator`` are not used (hycon's law has no integrator
-        and no saturation input)."""
-        if dt_s is not None and float(dt_s) != self.controller.dt:
-            self.controller._s.dt = float(dt_s)  # hycon reads dt from its interface
-        powers = [float(p) for p in p_gen_w]
-        if len(powers) != self.n_turbines or not all(math.isfinite(p) for p in powers):
-            raise ValueError(f"p_gen_w must be {self.n_turbines} finite numbers, got {p_gen_w!r}")
-        controls = self.controller.compute_controls(measurements_dict(reference_w, powers))
+    def step(self, tick: FarmTick) -> LawStep:
+        """One tick through hycon; only the reference and the powers are used (hycon's law has
+        no integrator and no saturation input); it splits the error evenly (alpha 1/N)."""
+        if float(tick.dt_s) != self._interface.dt:
+            self._interface.dt = float(tick.dt_s)
+        powers = [float(p) for p in tick.p_gen_w]
+        if len(powers) != self.n_turbines:
+            raise ValueError(f"p_gen_w must be {self.n_turbines} numbers, got {len(powers)}")
+        controls = self.controller.compute_controls(measurements_dict(tick.reference_w, powers))
         setpoints_kw = [float(x) for x in controls[CNAME]["power_setpoint"]]
         self.last_hycon_setpoints_kw = setpoints_kw
         p_dem = tuple(min(max(x * KW, 0.0), self.rated_power_w) for x in setpoints_kw)
-        p_farm = math.fsum(powers)
-        return FarmControllerOutput(
-            p_dem_w=p_dem,
-            error_w=float(reference_w) - p_farm,
-            integrator_w=0.0,
-            n_saturated=sum(bool(s) for s in saturated),
-            correction_w=tuple(d - p for d, p in zip(p_dem, powers)),
-            law=LAW_NAME,
-            integrator_mode="off",
-            reference_w=float(reference_w),
-            p_farm_w=p_farm,
+        return LawStep(
+            p_dem,
+            "off",
+            0.0,
+            tuple(d - p for d, p in zip(p_dem, powers)),
+            (1.0 / self.n_turbines,) * self.n_turbines,
         )
+
+
+class Hycon(HyconPowerTracking):
+    """The law ``hycon``: hycon's law with its defaults (proportional gain 1, no ramp limit),
+    built from the farm controller's settings."""
+
+    name = "hycon"
+
+    def __init__(self, params: FarmControllerParams) -> None:
+        super().__init__(params.n_turbines, params.dt_s, rated_power_w=params.rated_power_w)

@@ -1,8 +1,8 @@
 """A wind power plant (WPP) controller in the style of IEC 61400-27-1: a plant-level PI.
 
-Pure core: no I/O, no clock; ``dt_s`` is passed in. It has :class:`FarmController.step`'s
-interface and output (``windfarm_apc_services.farm_controller.core``), so the simulator and the control
-benchmark (``windfarm-apc bench control``) can run it in place of the farm's own law.
+Pure core: no I/O, no clock; ``dt_s`` is passed in. A farm law (``laws/protocol.py``): the
+law ``plant_pi`` is :class:`PlantPI`, built from the farm controller's settings with the default
+gains; :class:`PlantPIController` takes its own (:class:`PlantPIParams`).
 
 Structure. IEC 61400-27-1 (electrical simulation models of wind power generation) gives a
 generic WPP control model whose active power part is: the plant's power reference passes a
@@ -40,11 +40,12 @@ filter is off (T_f = 0: the simulator's measurement is noise-free).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
-from windfarm_apc_services.farm_controller.core import FarmControllerOutput, _validated_alpha
+from windfarm_apc_services.farm_controller.laws.checks import validated_alpha
+from windfarm_apc_services.farm_controller.laws.params import FarmControllerParams
+from windfarm_apc_services.farm_controller.laws.protocol import FarmTick, LawStep
 
 LAW_NAME = "plant_pi"
 DEFAULT_KP = 0.2  # [-]
@@ -86,7 +87,7 @@ class PlantPIParams:
         alpha = (
             tuple(1.0 / self.n_turbines for _ in range(self.n_turbines))
             if self.alpha is None
-            else _validated_alpha(self.alpha, self.n_turbines)
+            else validated_alpha(self.alpha, self.n_turbines)
         )
         object.__setattr__(self, "alpha", alpha)
 
@@ -117,37 +118,18 @@ class PlantPIController:
     def ramped_reference_w(self) -> float | None:
         return self._ramped_w
 
-    def step(
-        self,
-        reference_w: float,
-        p_gen_w: Sequence[float],
-        saturated: Sequence[bool],
-        dt_s: float | None = None,
-        *,
-        freeze_integrator: bool = False,
-        available_w: Sequence[float | None] | None = None,
-        new_status: Sequence[bool] | None = None,
-        applied_w: Sequence[float | None] | None = None,
-    ) -> FarmControllerOutput:
+    def step(self, tick: FarmTick) -> LawStep:
         """One tick: the plant reference and the turbines' powers of tick k -> P_dem[k].
 
-        ``saturated``, ``available_w``, ``new_status`` and ``applied_w`` are not used (a plant
-        controller sees the power at the point of connection only); ``freeze_integrator`` holds
-        I this tick (an incomplete measurement), as the farm's own law does.
+        The saturation flags, available powers, applied demands and freshness are not used (a
+        plant controller sees the power at the point of connection only); an incomplete
+        measurement holds I this tick (mode ``frozen``), as the farm's own law does. It
+        dispatches by the tick's alpha.
         """
         p = self._p
-        n = p.n_turbines
-        dt = p.dt_s if dt_s is None else float(dt_s)
-        if not math.isfinite(dt) or dt <= 0.0:
-            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-        r = float(reference_w)
-        if not math.isfinite(r) or r < 0.0:
-            raise ValueError(f"reference_w must be a finite number >= 0, got {reference_w!r}")
-        powers = [float(x) for x in p_gen_w]
-        if len(powers) != n or not all(math.isfinite(x) for x in powers):
-            raise ValueError(f"p_gen_w must be {n} finite numbers, got {p_gen_w!r}")
-        sat = [bool(s) for s in saturated]
-        p_pcc = math.fsum(powers)
+        dt = float(tick.dt_s)
+        r = float(tick.reference_w)
+        p_pcc = math.fsum(float(x) for x in tick.p_gen_w)
 
         # ramp-rate limiter on the reference; it starts from the measured power (bumpless)
         if self._ramped_w is None:
@@ -168,7 +150,7 @@ class PlantPIController:
         pushing_out = (unlimited > p.installed_w and error_w > 0.0) or (
             unlimited < 0.0 and error_w < 0.0
         )
-        if freeze_integrator:
+        if not tick.measurement_complete:
             mode = "frozen"
         elif pushing_out and p.freeze_at_limits:
             mode = "held"  # output at its limit: the integrator is frozen (anti-windup)
@@ -176,16 +158,24 @@ class PlantPIController:
             self._integrator_w = candidate
             mode = "integrating"
 
-        p_dem = tuple(min(max(a * u, 0.0), p.rated_power_w) for a in p.alpha)
-        correction = tuple(d - a * r for d, a in zip(p_dem, p.alpha))
-        return FarmControllerOutput(
-            p_dem_w=p_dem,
-            error_w=r - p_pcc,
-            integrator_w=self._integrator_w,
-            n_saturated=sum(sat),
-            correction_w=correction,
-            law=LAW_NAME,
-            integrator_mode=mode,
-            reference_w=r,
-            p_farm_w=p_pcc,
+        alpha = [float(a) for a in tick.alpha]
+        p_dem = tuple(min(max(a * u, 0.0), p.rated_power_w) for a in alpha)
+        correction = tuple(d - a * r for d, a in zip(p_dem, alpha))
+        return LawStep(p_dem, mode, self._integrator_w, correction)
+
+
+class PlantPI(PlantPIController):
+    """The law ``plant_pi``: :class:`PlantPIController` with the default gains, built from the
+    farm controller's settings."""
+
+    name = LAW_NAME
+
+    def __init__(self, params: FarmControllerParams) -> None:
+        super().__init__(
+            PlantPIParams(
+                n_turbines=params.n_turbines,
+                dt_s=params.dt_s,
+                alpha=params.alpha,
+                rated_power_w=params.rated_power_w,
+            )
         )
