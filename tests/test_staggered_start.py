@@ -1,4 +1,4 @@
-"""A large farm starts staggered (``tools.supervisor.Supervisor.start_all(ready=...)``): at most
+"""A large farm starts staggered (``tools.process_supervision.Supervisor.start_all(ready=...)``): at most
 ``max_starting`` children are starting (started, not ready) at once, the plant comes after every
 other child is ready, and a small farm starts at once as before. Real child processes that say
 they are ready by writing a file (``tests/support/ready_child.py``)."""
@@ -9,8 +9,8 @@ import io
 import time
 from pathlib import Path
 
+from windfarm_apc.tools.process_supervision import Supervisor, farm_ready
 from windfarm_apc.tools.processes import ChildSpec
-from windfarm_apc.tools.supervisor import Supervisor, farm_ready
 
 
 def _specs(folder: Path, names: list[str], delay_s: float) -> list[ChildSpec]:

@@ -3,7 +3,7 @@
 An embedded Zenoh router (or ``--connect`` to an existing one), then one child process per
 service, each ``python -m windfarm_apc_services.<name> ...``. The parts live in their modules:
 ``launch_plan`` (what runs, with which arguments: ``LaunchPlan``, ``SERVICES``, ``row_scenario``,
-``prepare_up``), ``processes`` (``ChildSpec``, ``Child``, ``stop_all``), ``supervisor`` (starts,
+``prepare_up``), ``processes`` (``ChildSpec``, ``Child``, ``stop_all``), ``process_supervision`` (starts,
 reports, restarts with ``--restart``, stops: SIGTERM to all, wait up to ``STOP_GRACE_S``, SIGKILL
 whoever is left), ``terminal`` (what an operator sees) and ``farm_watch`` (the status line's
 numbers, from the bus). This module runs them: :func:`run_up`.
@@ -43,8 +43,8 @@ from windfarm_apc.tools.launch_plan import (
     tso_api_specs,
     turbine_agent_specs,
 )
+from windfarm_apc.tools.process_supervision import Supervisor, start_farm, start_telemetry_first
 from windfarm_apc.tools.processes import REPO_ROOT, STOP_GRACE_S, Child, ChildSpec, stop_all
-from windfarm_apc.tools.supervisor import Supervisor, start_farm, start_telemetry_first
 
 __all__ = [
     "FARM_SERVICES",

@@ -22,10 +22,10 @@ from pathlib import Path
 
 from windfarm_apc.tools.farm_watch import FarmStatus, FarmWatch, deadline_misses_in
 from windfarm_apc.tools.launch_plan import UpSetup
+from windfarm_apc.tools.process_supervision import Supervisor
 from windfarm_apc.tools.processes import log_paths
 from windfarm_apc.tools.progress import LiveLine
 from windfarm_apc.tools.service_output import ServiceOutput
-from windfarm_apc.tools.supervisor import Supervisor
 
 __all__ = ["Terminal", "key_numbers", "startup_lines", "status_text", "stop_table"]
 

@@ -1,6 +1,7 @@
-"""The supervisor of ``up``: starts the children, reports the ones that exit (with their code)
-and, with ``restart``, starts them again after a back-off. ``stop`` stops every child: SIGTERM to
-all, wait up to ``STOP_GRACE_S``, SIGKILL whoever is left.
+"""The process supervision of ``up`` (the farm controller's decisions about turbines are
+``services/farm_controller/supervisor.py``): starts the children, reports the ones that exit
+(with their code) and, with ``restart``, starts them again after a back-off. ``stop`` stops every
+child: SIGTERM to all, wait up to ``STOP_GRACE_S``, SIGKILL whoever is left.
 
 Its reports are ``up: ...`` lines on ``out`` (the JSON stream's, or ``up.log`` in the run folder);
 ``notify`` (the terminal) gets the ones an operator must see at once: an exit while running, a
