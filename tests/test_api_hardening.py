@@ -1,8 +1,10 @@
 """The TSO API on a plant network: the real server (``python -m windfarm_apc_services.tso_api``,
 uvicorn) over real sockets, checked against clients that misbehave.
 
-- at most ``max_concurrent_requests`` requests in flight; the next is a 503 with Retry-After at
-  once, and the slots come back when the requests end;
+- at most ``max_concurrent_requests`` requests in flight in each pool (writes, reads, probes);
+  the next of a full pool is a 503 with Retry-After at once, and the slots come back when the
+  requests end; a request without the write token is a 401 before it takes a slot or its body
+  is read, so a crowd of slow clients without it cannot keep the TSO's stop out;
 - at most ``max_stream_clients`` clients of ``/v1/farm/stream``; the next is a 503;
 - a client that opens a connection and sends nothing, or trickles its body, is cut within
   ``request_read_timeout_s``; an idle keep-alive connection within ``keep_alive_timeout_s``;
@@ -129,14 +131,16 @@ def _wait_closed(sock: socket.socket, timeout_s: float) -> tuple[float, bytes]:
     return time.monotonic() - start, received
 
 
-def _slow_request(server: Server) -> socket.socket:
-    """A write whose body never comes in full: it stays in flight until the read timeout."""
+def _slow_request(server: Server, token: str | None = TOKEN) -> socket.socket:
+    """A write whose body never comes in full: it stays in flight until the read timeout
+    (``token`` None: it carries none)."""
     sock = _connect(server)
+    authorization = f"Authorization: Bearer {token}\r\n" if token is not None else ""
     sock.sendall(
         (
             "POST /v1/setpoints HTTP/1.1\r\n"
             f"Host: 127.0.0.1:{server.port}\r\n"
-            f"Authorization: Bearer {TOKEN}\r\n"
+            f"{authorization}"
             "Content-Type: application/json\r\n"
             "Content-Length: 100\r\n\r\n{"
         ).encode()
@@ -154,6 +158,10 @@ def _wait_for_status(client: httpx.Client, path: str, code: int, timeout_s: floa
 # ---------------------------------------------------------------------------- concurrency
 
 
+def _stop(client: httpx.Client) -> httpx.Response:
+    return client.post("/v1/setpoints/stop", headers={"Authorization": f"Bearer {TOKEN}"}, json={})
+
+
 def test_requests_beyond_the_concurrency_limit_get_503_at_once(limited_api):
     with limited_api.client() as client:
         _wait_for_status(client, "/healthz", 200, 10.0)
@@ -161,17 +169,50 @@ def test_requests_beyond_the_concurrency_limit_get_503_at_once(limited_api):
         try:
             time.sleep(0.3)  # every slow request is in flight
             start = time.monotonic()
-            response = client.get("/healthz")
+            response = _stop(client)
             assert response.status_code == 503, response.text
             assert time.monotonic() - start < 1.0
             assert int(response.headers["Retry-After"]) >= 1
+            # the writes' pool is full, not the others'
+            assert client.get("/healthz").status_code == 200
         finally:
             for sock in slow:
                 sock.close()
         # the slots are freed when the requests end
-        _wait_for_status(client, "/healthz", 200, 5.0)
+        _wait_for(lambda: _stop(client).status_code != 503, 5.0)
         metrics = client.get("/metrics").text
         assert 'status="503"' in metrics
+
+
+def _wait_for(condition, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "not within the time"
+        time.sleep(0.1)
+
+
+def test_slow_clients_without_the_token_cannot_keep_the_tsos_stop_out(default_api):
+    # Before: the slot was taken before the token was checked, while the body was read; 32
+    # slow-body POSTs without a token made the TSO's heartbeat and /healthz answer 503.
+    crowd = [_slow_request(default_api, token=None) for _ in range(64)]
+    try:
+        time.sleep(0.5)  # every one of them sent its head
+        with default_api.client() as client:
+            start = time.monotonic()
+            response = _stop(client)
+            elapsed_s = time.monotonic() - start
+            assert response.status_code < 300, response.text
+            assert elapsed_s < 1.0, elapsed_s
+            assert client.post("/v1/setpoints/stop").status_code == 401  # no token
+            client.request(
+                "DELETE", "/v1/setpoints/stop", headers={"Authorization": f"Bearer {TOKEN}"}
+            )
+        for sock in crowd[:8]:  # each was answered 401 at once, its body never waited for
+            sock.settimeout(2.0)
+            assert sock.recv(64).startswith(b"HTTP/1.1 401"), "not refused at once"
+    finally:
+        for sock in crowd:
+            sock.close()
 
 
 def test_a_trickled_body_is_cut_within_the_read_timeout(limited_api):

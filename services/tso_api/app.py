@@ -48,10 +48,10 @@ from windfarm_apc_services.tso_api.middleware import (
     BodySizeLimit,
     ConcurrencyLimit,
     HostCheck,
-    ReadTokenCheck,
+    TokenCheck,
 )
 from windfarm_apc_services.tso_api.routes import ROUTERS, StreamClients
-from windfarm_apc_services.tso_api.security import read_allowed
+from windfarm_apc_services.tso_api.security import read_allowed, write_refusal
 from windfarm_apc_services.tso_api.settings import (
     MW,
     TsoApiSettings,
@@ -112,15 +112,18 @@ def create_app() -> FastAPI:
     app.add_exception_handler(RequestValidationError, validation_error)
     for router in ROUTERS:
         app.include_router(router)
-    # the last added is the outermost: counted, Host checked, bounded, read token, body size
+    # the last added is the outermost: counted, Host checked, tokens (before a slot is taken
+    # or a body read), bounded per pool, body size
     app.add_middleware(BodySizeLimit, max_bytes=lambda: _resolve_settings(app).max_body_bytes)
     app.add_middleware(
-        ReadTokenCheck,
-        read_allowed=lambda authorization: read_allowed(_resolve_settings(app), authorization),
-        on_refused=app.state.metrics.count_auth_failure,
+        ConcurrencyLimit, max_requests=lambda: _resolve_settings(app).max_concurrent_requests
     )
     app.add_middleware(
-        ConcurrencyLimit, max_requests=lambda: _resolve_settings(app).max_concurrent_requests
+        TokenCheck,
+        read_allowed=lambda authorization: read_allowed(_resolve_settings(app), authorization),
+        write_allowed=lambda authorization: write_refusal(_resolve_settings(app), authorization),
+        on_refused=app.state.metrics.count_auth_failure,
+        routes=lambda: [route for router in ROUTERS for route in router.routes],
     )
     app.add_middleware(HostCheck, allowed_hosts=lambda: allowed_hosts(_resolve_settings(app)))
     app.add_middleware(RequestCounter, metrics=app.state.metrics)
