@@ -2,26 +2,19 @@
 # access control (any container or process that reaches the router's port can publish a
 # turbine demand). For a closed test bench only:
 #
-#   docker-compose -f deploy/docker-compose.yml -f deploy/docker-compose.insecure.yml up --build
+#   docker-compose -f deploy/docker-compose.yml -f deploy/docker-compose.insecure.yml up -d
 #
 # The router reads deploy/zenoh/router.json5 and every service deploy/zenoh/client.json5 (at
-# the same container paths as the secured files). Compose merges volumes by container path
-# and cannot drop one, so the certificate mounts are masked with /dev/null: no certificate is
-# needed nor mounted.
+# the same container paths as the secured files: compose merges volumes by container path).
+# The certificate volumes stay mounted and unused.
 
 x-plain-client: &plain-client
   - ./zenoh/client.json5:/etc/windfarm-apc/zenoh/client.json5:ro
-  - /dev/null:/etc/windfarm-apc/certs/ca.pem:ro
-  - /dev/null:/etc/windfarm-apc/certs/service.pem:ro
-  - /dev/null:/etc/windfarm-apc/certs/service.key:ro
 
 services:
   router:
     volumes:
-      - ./zenoh/router.json5:/etc/zenoh/router.json5:ro
-      - /dev/null:/etc/windfarm-apc/certs/ca.pem:ro
-      - /dev/null:/etc/windfarm-apc/certs/router.pem:ro
-      - /dev/null:/etc/windfarm-apc/certs/router.key:ro
+      - ./zenoh/router.json5:/etc/windfarm-apc/zenoh/router.json5:ro
 
   plant:
     volumes: *plain-client

@@ -1,8 +1,9 @@
 """The deployment files: docker-compose.yml validates, every container command is a real entry
 point of the project (its --help runs), the Zenoh config files are valid, the Dockerfile is sane.
 
-This machine has no Docker engine: `docker-compose config` (Debian's docker-compose, installed
-by scripts/ensure_docker_compose.sh) parses and checks the compose file without one.
+These need no Docker engine: `docker-compose config` (Debian's docker-compose, installed by
+scripts/ensure_docker_compose.sh) parses and checks the compose file without one. The farm
+itself, up in containers: tests/test_compose_system.py.
 """
 
 from __future__ import annotations
@@ -30,8 +31,14 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = REPO_ROOT / "deploy"
 COMPOSE_FILE = DEPLOY / "docker-compose.yml"
 PYTHON = sys.executable
-ROUTER_IMAGE = "eclipse/zenoh"
+ROUTER_COMMAND = ["python", "-m", "windfarm_apc.tools.cli", "router"]
 CONFIG_ENV = "WINDFARM_APC_ZENOH_CONFIG_FILE"
+
+
+COMPOSE_MISSING = (
+    "docker-compose is not on PATH, so deploy/docker-compose.yml was not validated: "
+    "`make setup` installs it when run as root (Debian's docker-compose package)"
+)
 
 
 def _compose_binary() -> str | None:
@@ -44,10 +51,12 @@ def _services() -> dict[str, dict]:
 
 
 def _farm_services() -> dict[str, dict]:
+    """The farm's own services (not the router, nor the one-shot that makes the certificates)."""
     return {
         name: s
         for name, s in _services().items()
-        if not s.get("image", "").startswith(ROUTER_IMAGE)
+        if s["command"][:2] == ["python", "-m"]
+        and s["command"][2].startswith("windfarm_apc_services.")
     }
 
 
@@ -111,26 +120,45 @@ def test_ensure_docker_compose_script_is_valid_bash() -> None:
 def test_docker_compose_config_validates_the_file() -> None:
     binary = _compose_binary()
     if binary is None:
-        pytest.skip(
-            "docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)"
-        )
+        pytest.skip(COMPOSE_MISSING)
+    env = {**os.environ, "WINDFARM_APC_API_TOKEN": "a-token"}
     result = subprocess.run(
-        [binary, "-f", str(COMPOSE_FILE), "config"], capture_output=True, text=True, timeout=60
+        [binary, "-f", str(COMPOSE_FILE), "config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
     )
     assert result.returncode == 0, result.stderr
     resolved = yaml.safe_load(result.stdout)["services"]
     assert set(resolved) == set(_services())
     for name, service in resolved.items():
         assert service.get("healthcheck", {}).get("test"), f"{name} has no health check"
-
-
-def test_router_is_the_official_image_pinned_to_the_python_package() -> None:
-    routers = {n: s for n, s in _services().items() if s.get("image", "").startswith(ROUTER_IMAGE)}
-    assert list(routers) == ["router"]
-    assert (
-        routers["router"]["image"]
-        == f"{ROUTER_IMAGE}:{importlib.metadata.version('eclipse-zenoh')}"
+    # without a token the farm does not start, and compose says which variable is missing
+    env.pop("WINDFARM_APC_API_TOKEN")
+    result = subprocess.run(
+        [binary, "-f", str(COMPOSE_FILE), "config"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        cwd=REPO_ROOT,
     )
+    assert result.returncode != 0 and "set WINDFARM_APC_API_TOKEN" in result.stderr
+
+
+def test_router_is_the_projects_own_on_the_secure_config() -> None:
+    """No image registry is needed: the router is `windfarm-apc router` (eclipse-zenoh, the
+    version the lock pins) from the project's image, as every other service."""
+    services = _services()
+    routers = [n for n, s in services.items() if s["command"][:4] == ROUTER_COMMAND]
+    assert routers == ["router"]
+    router = services["router"]
+    assert router["image"] == services["plant"]["image"]
+    config = router["command"][router["command"].index("--config-file") + 1]
+    mounts = {c: h for h, c in (_host_path(v) for v in _bind_mounts(router))}
+    assert mounts[config] == DEPLOY / "zenoh" / "router-secure.json5"
+    assert importlib.metadata.version("eclipse-zenoh") == "1.10.2"
 
 
 def test_the_study_farm_is_deployed() -> None:
@@ -160,15 +188,16 @@ def test_every_service_has_a_health_check_and_waits_for_the_router() -> None:
         assert service.get("healthcheck", {}).get("test"), f"{name} has no health check"
     for name, service in _farm_services().items():
         assert service["depends_on"]["router"]["condition"] == "service_healthy", name
+    assert (
+        _services()["router"]["depends_on"]["certs"]["condition"]
+        == "service_completed_successfully"
+    )
 
 
 def test_mounted_files_exist_and_the_config_file_is_mounted() -> None:
-    certs = DEPLOY / "certs"  # made by `windfarm-apc certs`, not in git
     for name, service in _services().items():
         for volume in _bind_mounts(service):
             host, _container = _host_path(volume)
-            if host.parent == certs:
-                continue  # tests/test_access.py checks them against what the command makes
             assert host.is_file(), f"{name} mounts {host}, which does not exist"
     for name, service in _farm_services().items():
         mounted = {container for _host, container in (_host_path(v) for v in service["volumes"])}
@@ -217,10 +246,9 @@ FARM_SERVICES = sorted(_farm_services().items())
 @pytest.mark.parametrize("name,service", FARM_SERVICES, ids=[n for n, _ in FARM_SERVICES])
 def test_service_command_is_a_real_entry_point(name: str, service: dict) -> None:
     module, args = _python_module_of(service["command"])
-    if not _module_is_runnable(module):
-        pytest.skip(
-            f"{module} has no runnable entry point yet (python -m {module}): written in a later phase"
-        )
+    assert _module_is_runnable(module), (
+        f"{name} runs python -m {module}: no such module, or a package without __main__"
+    )
     result = _run_help(module, args, _help_env(service))
     assert result.returncode == 0, (
         f"python -m {module} {' '.join(args)} --help failed:\n{result.stderr}"
@@ -233,10 +261,14 @@ def test_service_command_is_a_real_entry_point(name: str, service: dict) -> None
 )
 def test_health_check_command_is_a_real_entry_point(name: str, service: dict) -> None:
     test = service["healthcheck"]["test"]
-    if test[0] == "CMD-SHELL":
-        assert name == "router"  # the router image has a shell but no Python
-        return
     assert test[0] == "CMD"
+    if test[1:3] == ["python", "-c"]:
+        assert name == "router"  # a TCP connect to its port: it runs no HTTP
+        compile(test[3], "<healthcheck>", "exec")
+        return
+    if test[1] == "test":
+        assert name == "certs"  # the one-shot: its CA is there
+        return
     module, args = _python_module_of(test[1:])
     result = _run_help(module, args, _help_env(service))
     assert result.returncode == 0, result.stderr
@@ -254,14 +286,19 @@ def test_health_check_command_is_a_real_entry_point(name: str, service: dict) ->
 def test_dockerfile_installs_the_project_as_a_non_root_user() -> None:
     lines = [line.strip() for line in (DEPLOY / "Dockerfile").read_text().splitlines()]
     instructions = [line for line in lines if line and not line.startswith("#")]
-    assert instructions[0] == "FROM python:3.11-slim"
+    # the base is a build argument, python:3.11-slim unless `make images` names its own
+    assert instructions[:2] == ["ARG BASE_IMAGE=python:3.11-slim", "FROM ${BASE_IMAGE}"]
     copies = [line.split()[1:-1] for line in instructions if line.startswith("COPY ")]
     for sources in copies:
         for source in sources:
             assert (REPO_ROOT / source).exists(), (
                 f"Dockerfile copies {source}, which does not exist"
             )
-    assert any(line.startswith("RUN pip install .") for line in instructions)
+    text = " ".join(instructions)
+    assert "pip install --require-hashes -r /tmp/requirements.lock" in text
+    assert any(
+        line.startswith("RUN pip install --no-deps --no-build-isolation .") for line in instructions
+    )
     users = [line.split()[1] for line in instructions if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0")
     cmd = json.loads(next(line for line in instructions if line.startswith("CMD "))[4:])

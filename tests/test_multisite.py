@@ -381,8 +381,9 @@ def test_the_site_compose_files_validate() -> None:
 
 def test_the_sites_together_run_the_single_host_farm() -> None:
     """Every service of deploy/docker-compose.yml runs on one of the sites, with the same
-    command, image and health check; each site has its own router, the official image pinned
-    as there; services are clients of their own site's router with their own certificate."""
+    command, image and health check; each site has its own router, of the same image as there;
+    services are clients of their own site's router with their own certificate (copied to
+    each host: no `certs` one-shot across machines)."""
     single = yaml.safe_load((REPO_ROOT / "deploy" / "docker-compose.yml").read_text())["services"]
     sites = {name: _site(name) for name in SITE_FILES}
     spread = {}
@@ -398,17 +399,14 @@ def test_the_sites_together_run_the_single_host_farm() -> None:
             assert _mounts(service)["/etc/windfarm-apc/zenoh/client.json5"] == (
                 REPO_ROOT / "deploy" / "zenoh" / "client-secure.json5"
             )
-    assert set(spread) == set(single) - {"router"}
+    assert set(spread) == set(single) - {"router", "certs"}
     for key, service in spread.items():
         assert service["command"] == single[key]["command"], key
         assert service["healthcheck"]["test"] == single[key]["healthcheck"]["test"], key
         own = {c: p.name for c, p in _mounts(service).items() if p.parent.name == "certs"}
-        same = {
-            v.split(":")[1]: Path(v.split(":")[0]).name
-            for v in single[key]["volumes"]
-            if v.startswith("./certs/")
-        }
-        assert own == same and set(own) == {f"{MOUNTED}/{f}" for f in SERVICE_FILES}, key
+        assert set(own) == {f"{MOUNTED}/{f}" for f in SERVICE_FILES}, key
+        identity = key.replace("turbine-t", "turbine-T")  # the compose name: lower case
+        assert sorted(own.values()) == sorted([f"{identity}.pem", f"{identity}.key", "ca.pem"])
     for site, router in (("site-a.yml", "router-a"), ("site-b.yml", "router-b")):
         mounts = _mounts(sites[site]["router"])
         assert mounts["/etc/zenoh/router.json5"] == MULTISITE / "zenoh" / f"{router}.json5"

@@ -37,10 +37,11 @@ x-farm-service: &farm-service
 
 services:
   router:
-    image: eclipse/zenoh:1.10.2
+    # the project's own Zenoh router (`windfarm-apc router`), as in deploy/docker-compose.yml
+    image: windfarm-apc:0.1.0
     init: true
     restart: unless-stopped
-    command: ["-c", "/etc/zenoh/router.json5"]
+    command: ["python", "-m", "windfarm_apc.tools.cli", "router", "--config-file", "/etc/zenoh/router.json5"]
     volumes:
       - ./zenoh/router-a.json5:/etc/zenoh/router.json5:ro
       - ./certs/ca.pem:/etc/windfarm-apc/certs/ca.pem:ro
@@ -49,7 +50,7 @@ services:
     ports:
       - "${ROUTER_A_PUBLISH:-0.0.0.0}:7447:7447/tcp"  # site B's router dials it
     healthcheck:
-      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447 || exit 1"]
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 3).close()"]
       interval: 5s
       timeout: 3s
       retries: 5
@@ -58,6 +59,12 @@ services:
   plant:
     <<: *farm-service
     command: ["python", "-m", "windfarm_apc_services.plant"]
+    environment:
+      WINDFARM_APC_FARM_ID: farm1
+      WINDFARM_APC_ZENOH_CONFIG_FILE: /etc/windfarm-apc/zenoh/client.json5
+      WINDFARM_APC_LOG_LEVEL: INFO
+      # what a turbine whose agent is lost does: hold its power, or stop (--lost-agent)
+      WINDFARM_APC_LOST_AGENT: ${APC_LOST_AGENT:-hold}
     volumes:
       - ../zenoh/client-secure.json5:/etc/windfarm-apc/zenoh/client.json5:ro
       - ./certs/ca.pem:/etc/windfarm-apc/certs/ca.pem:ro
@@ -95,7 +102,7 @@ services:
       WINDFARM_APC_FARM_ID: farm1
       WINDFARM_APC_ZENOH_CONFIG_FILE: /etc/windfarm-apc/zenoh/client.json5
       WINDFARM_APC_LOG_LEVEL: INFO
-      WINDFARM_APC_API_TOKEN: ${WINDFARM_APC_API_TOKEN}
+      WINDFARM_APC_API_TOKEN: ${WINDFARM_APC_API_TOKEN:?set WINDFARM_APC_API_TOKEN (openssl rand -hex 32) in the environment or the .env file}
     ports:
       - "127.0.0.1:8000:8000/tcp"
     volumes:

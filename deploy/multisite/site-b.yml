@@ -30,10 +30,11 @@ x-farm-service: &farm-service
 
 services:
   router:
-    image: eclipse/zenoh:1.10.2
+    # the project's own Zenoh router (`windfarm-apc router`), as in deploy/docker-compose.yml
+    image: windfarm-apc:0.1.0
     init: true
     restart: unless-stopped
-    command: ["-c", "/etc/zenoh/router.json5"]
+    command: ["python", "-m", "windfarm_apc.tools.cli", "router", "--config-file", "/etc/zenoh/router.json5"]
     extra_hosts:
       - "router-a:${SITE_A_ADDRESS:?set SITE_A_ADDRESS to the address of site A's router}"
     volumes:
@@ -46,7 +47,7 @@ services:
     ports:
       - "${ROUTER_B_PUBLISH:-0.0.0.0}:7447:7447/tcp"  # the turbine hosts' agents dial it
     healthcheck:
-      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447 || exit 1"]
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 3).close()"]
       interval: 5s
       timeout: 3s
       retries: 5
