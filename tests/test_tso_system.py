@@ -450,6 +450,8 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
                 str(port),
                 "--log-level",
                 "WARNING",
+                "--run-dir",
+                str(tmp_path / "run"),
             ],
             env=env,
             stdout=subprocess.PIPE,
@@ -510,3 +512,13 @@ def test_up_starts_the_api_prints_a_generated_token_and_a_curl_that_works(tmp_pa
         if (m := re.match(r"^  (\S+) +(-?\d+)  ", line))
     }
     assert codes.get("tso-api") == 0 and len(codes) >= 6 and set(codes.values()) == {0}, lines
+    # no token in any log; the run folder and its files are this user's only
+    run = tmp_path / "run"
+    assert (run / "logs" / "up.log").stat().st_size > 0
+    for path in run.rglob("*"):
+        mode = path.stat().st_mode & 0o777
+        assert mode & 0o077 == 0, f"{path} is mode {mode:o}"
+        if path.is_file() and path.name != "api-token" and path.suffix in (".log", ".json", ""):
+            assert token not in path.read_text(errors="replace"), f"the API token is in {path}"
+    assert (run / "api-token").read_text().strip() == token
+    assert (run.stat().st_mode & 0o777) == 0o700

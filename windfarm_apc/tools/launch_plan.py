@@ -465,6 +465,7 @@ def prepare_up(
         from windfarm_apc.base.runtime import apply_overrides
 
         run_dir.mkdir(parents=True, exist_ok=True)
+        run_dir.chmod(0o700)  # logs, trace, state and token: this user's only
         (run_dir / "scenario.yaml").write_text(
             scenario_yaml(apply_overrides(loaded, duration_s=duration_s, dt_s=dt_s))
         )
@@ -496,6 +497,8 @@ def prepare_up(
         run_dir = Path(run_dir or default_run_dir(loaded.farm_id)).resolve()
         log_dir = run_dir / LOGS_DIR
         log_dir.mkdir(parents=True, exist_ok=True)
+        run_dir.chmod(0o700)
+        log_dir.chmod(0o700)
     elif not telemetry:
         run_dir = None
     plan = LaunchPlan(

@@ -77,9 +77,19 @@ def run_up(
 ) -> int:
     """The ``up`` command: returns the exit code (0 after a clean stop or a finished lockstep run;
     1 if a child failed and was not brought back). ``options``: those of ``prepare_up``."""
+    # A run folder holds the logs, the trace, the state file and the generated token: readable
+    # by this user only, its children's files too (they inherit the mask)
+    previous_umask = os.umask(0o077)
+    try:
+        setup = prepare_up(**options)
+        return _run_up(setup, status_interval_s=status_interval_s, poll_s=poll_s, out=out)
+    finally:
+        os.umask(previous_umask)
+
+
+def _run_up(setup, *, status_interval_s: float, poll_s: float, out) -> int:
     from windfarm_apc.base.runtime import ServiceRunner
 
-    setup = prepare_up(**options)
     out = out if out is not None else sys.stdout
     terminal = None
     with contextlib.ExitStack() as files:
@@ -233,8 +243,25 @@ def _say_api(say, setup: UpSetup) -> None:
     plan = setup.plan
     url = f"http://{plan.api_host}:{plan.api_port}"
     say(f"TSO API on {url} (docs {url}/docs, state {url}/v1/farm)")
+    # no token in a log: a generated one goes to a file of the run readable by this user only
+    # (and to the terminal, text format), never into up.log or the JSON stream
+    token_file = None
     if setup.token_generated:
-        say(f"API token (generated; set WINDFARM_APC_API_TOKEN to choose one): {plan.api_token}")
+        token_file = _write_token_file(setup)
+        where = f"in {token_file}" if token_file is not None else "on the terminal only"
+        say(f"API token: generated ({where}; set WINDFARM_APC_API_TOKEN to choose one)")
     else:
         say("API token: the one in WINDFARM_APC_API_TOKEN")
-    say(f"try: {curl_example(setup)}")
+    say(f"try: {curl_example(setup, token_file=token_file, in_log=True)}")
+
+
+def _write_token_file(setup: UpSetup):
+    """The generated API token in ``<run>/api-token`` (mode 0600); None without a run folder."""
+    if setup.run_dir is None:
+        return None
+    path = setup.run_dir / "api-token"
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w") as file:
+        file.write(setup.plan.api_token + "\n")
+    os.chmod(path, 0o600)
+    return path

@@ -53,11 +53,14 @@ def viewer_text(setup: UpSetup) -> str:
     return "no viewer (--viewer none)"
 
 
-def curl_example(setup: UpSetup) -> str:
-    """A curl that posts a set-point to the TSO API, ready to paste into a shell."""
+def curl_example(setup: UpSetup, *, token_file=None, in_log: bool = False) -> str:
+    """A curl that posts a set-point to the TSO API, ready to paste into a shell. ``in_log``:
+    for a log, which never holds the token (it reads ``token_file``, or the environment)."""
     plan = setup.plan
-    if setup.token_generated:
+    if setup.token_generated and not in_log:
         auth = shlex.quote(f"Authorization: Bearer {plan.api_token}")
+    elif setup.token_generated and token_file is not None:
+        auth = f'"Authorization: Bearer $(cat {shlex.quote(str(token_file))})"'
     else:
         auth = '"Authorization: Bearer $WINDFARM_APC_API_TOKEN"'
     return (
