@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test bench docs-figures clean lock
+.PHONY: setup run test bench docs-figures clean lock images
 
 # The environment comes from the lock file (every package pinned, each download checked against
 # its hashes), then the project itself without resolving again; `make lock` regenerates the lock
@@ -21,8 +21,13 @@ lock: $(STAMP)
 	$(BIN)/python -m pip install --quiet uv
 	$(BIN)/uv pip compile pyproject.toml --extra test --generate-hashes --python-version 3.11 \
 		--python-platform x86_64-unknown-linux-gnu -o requirements-test.lock -q
+	$(BIN)/uv pip compile pyproject.toml deploy/build-system.in -c requirements-test.lock \
+		--generate-hashes --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
+		-o deploy/requirements.lock -q
 
+# (as root, also what the containers need: docker.io, docker-compose, debootstrap)
 setup: $(STAMP)
+	bash deploy/ensure-engine.sh || true
 
 run: $(STAMP)
 	$(BIN)/windfarm-apc up $(ARGS)
@@ -30,10 +35,16 @@ run: $(STAMP)
 # pytest exits 5 when it collects no test: that is a failure here, not a pass.
 test: $(STAMP)
 	bash scripts/ensure_docker_compose.sh || true
+	bash deploy/ensure-engine.sh || true
 	$(BIN)/lint-imports
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -ra --durations=20 $(PYTEST_ARGS)
+
+# The containers' images (deploy/build-images.sh): a Debian base made with debootstrap, then
+# deploy/Dockerfile on it from deploy/requirements.lock; a second run reuses both.
+images:
+	bash deploy/build-images.sh
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
