@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -244,3 +245,37 @@ def test_no_single_turbines_statuses_keep_the_farm_above_its_limit(turbine_id, s
     power_mw = _farm_power_mw(result)
     assert np.all(np.isfinite(power_mw))
     assert _longest_above_s(power_mw) <= LONGEST_ABOVE_S
+
+
+# ---------------------------------------------------------------------------- sizes on the bus
+
+
+def test_an_oversized_message_is_refused_before_it_reaches_a_service(client_config, farm_id):
+    # Before: Zenoh's default 1 GiB bound; T1's 16 MiB status reached the farm controller,
+    # whose memory grew by 10 MB before its decoder refused it.
+    import threading
+
+    import zenoh
+
+    from windfarm_apc.base.zenoh_config import MAX_MESSAGE_BYTES, open_session
+
+    key = protocol.TurbineStatus.key(farm_id, "T1")
+    received: list[int] = []
+    arrived = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        received.append(len(sample.payload))
+        arrived.set()
+
+    big = b"x" * (16 * 1024 * 1024)
+    # the sender takes as much as it likes: the bound is the receivers'
+    sender_config = client_config(extra_json5={"transport/link/rx/max_message_size": 1 << 30})
+    with open_session(client_config()) as service, open_session(sender_config) as sender:
+        subscriber = service.declare_subscriber(key, on_sample)
+        time.sleep(0.5)  # the subscription reaches the router
+        sender.put(key, big)
+        sender.put(key, b"y" * (MAX_MESSAGE_BYTES // 2))  # a legitimate size still arrives
+        assert arrived.wait(10.0)
+        time.sleep(1.0)
+        subscriber.undeclare()
+    assert received == [MAX_MESSAGE_BYTES // 2]

@@ -35,6 +35,16 @@ def _insert(config: zenoh.Config, key: str, value: Any) -> None:
         raise ValueError(f"zenoh config {key} = {value!r} rejected: {error}") from None
 
 
+# The largest message a session or router takes [bytes] (``transport/link/rx/max_message_size``,
+# Zenoh's default 1 GiB): the project's messages are checked against protocol.MAX_PAYLOAD_BYTES
+# (64 KiB) when decoded, but only after Zenoh reassembled them; this bound refuses a larger one
+# while it is reassembled, at the router and at every session. Four times the payload bound:
+# the largest legitimate message (a FarmState of 200 turbines, 31 KB) keeps its margin.
+MAX_MESSAGE_BYTES = 4 * 64 * 1024
+_ZENOH_DEFAULT_MAX_MESSAGE_BYTES = 1 << 30
+MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
+
+
 def zenoh_config(
     mode: Mode | None = "client",
     connect: Sequence[str] | None = None,
@@ -65,6 +75,9 @@ def zenoh_config(
     ``reconnect_ms``: a client that loses its router keeps its session and every declaration
     and retries (``connect/retry``) from every ``reconnect_ms``, doubling up to four times that;
     on reconnection its subscribers and tokens are declared again by Zenoh itself.
+
+    Every config takes messages of at most :data:`MAX_MESSAGE_BYTES` (where the file or
+    ``extra_json5`` sets no other bound).
     """
     if config_file is not None:
         path = Path(config_file)
@@ -108,6 +121,8 @@ def zenoh_config(
         )
     if multicast_scouting is not None:
         _insert(config, "scouting/multicast/enabled", bool(multicast_scouting))
+    if json.loads(config.get_json(MAX_MESSAGE_KEY)) == _ZENOH_DEFAULT_MAX_MESSAGE_BYTES:
+        _insert(config, MAX_MESSAGE_KEY, MAX_MESSAGE_BYTES)
     for key, value in (extra_json5 or {}).items():
         _insert(config, key, value)
     return config
