@@ -36,7 +36,8 @@ from windfarm_apc.tools.launch_plan import row_scenario  # noqa: E402
 from windfarm_apc.tools.simulator import run_in_process  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "law_scale.json"
-MW = 1e6
+from windfarm_apc.base.quantities import MW  # noqa: E402
+
 P_MW_PER_TURBINE = 2.0
 STEP_MW_PER_TURBINE = 1.4
 STEADY_FROM_S = 60.0  # the steady window: [STEADY_FROM_S, STEP_S)

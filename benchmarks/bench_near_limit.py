@@ -25,7 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-MW = 1e6
+from windfarm_apc.base.quantities import MW  # noqa: E402
+
 SHORT_MW = 0.05
 VARIANTS = {  # name -> (shares bench variant, headroom fraction of closed_loop_aw or None)
     "closed_loop available (study's law)": ("closed_loop available", None),

@@ -49,7 +49,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from windfarm_apc.base import dtu10mw
+from windfarm_apc.base import dtu10mw, quantities
 from windfarm_apc.base import wake as wk
 from windfarm_apc.base.farm_available_power import GreedyTable
 from windfarm_apc.base.wake import WakeParams
@@ -152,19 +152,6 @@ def _layout(x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
-def _number(name: str, value, minimum: float | None = None, above: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    if above is not None and value <= above:
-        raise ValueError(f"{name} must be > {above}, got {value}")
-    return value
-
-
 # --- steady state ---
 @dataclass(frozen=True)
 class SteadyFarm:
@@ -207,11 +194,11 @@ def steady_state_farm(
     params = wk.as_wake_params(wake)
     curve = as_greedy_curve(greedy_curve)
     x, y = _layout(x_m, y_m)
-    u_inf = _number("wind_speed_m_s", wind_speed_m_s, above=0.0)
-    ti = _number("turbulence_intensity", turbulence_intensity, minimum=0.0)
+    u_inf = quantities.number("wind_speed_m_s", wind_speed_m_s, above=0.0)
+    ti = quantities.number("turbulence_intensity", turbulence_intensity, minimum=0.0)
     ti_amb = float(wk.floored_ti(ti, params))
-    _number("wind_direction_deg", wind_direction_deg)
-    d = _number("rotor_diameter_m", rotor_diameter_m, above=0.0)
+    quantities.number("wind_direction_deg", wind_direction_deg)
+    d = quantities.number("rotor_diameter_m", rotor_diameter_m, above=0.0)
     downstream, crosswind = wk.wind_aligned_coordinates(x, y, wind_direction_deg)
     grid_dy, grid_dz = wk.rotor_grid_offsets_m(d, params)
     n = x.size
@@ -319,14 +306,14 @@ class FarmPlant:
         self.curve = as_greedy_curve(greedy_curve)
         self.x_m, self.y_m = _layout(x_m, y_m)
         self.n_turbines = n = self.x_m.size
-        self.wind_speed_m_s = u = _number("wind_speed_m_s", wind_speed_m_s, above=0.0)
-        self.turbulence_intensity = _number(
+        self.wind_speed_m_s = u = quantities.number("wind_speed_m_s", wind_speed_m_s, above=0.0)
+        self.turbulence_intensity = quantities.number(
             "turbulence_intensity", turbulence_intensity, minimum=0.0
         )
-        self.wind_direction_deg = _number("wind_direction_deg", wind_direction_deg)
-        self.dt_s = dt = _number("dt_s", dt_s, above=0.0)
-        self.duration_s = _number("duration_s", duration_s, above=0.0)
-        self.wake_advection_factor = _number(
+        self.wind_direction_deg = quantities.number("wind_direction_deg", wind_direction_deg)
+        self.dt_s = dt = quantities.number("dt_s", dt_s, above=0.0)
+        self.duration_s = quantities.number("duration_s", duration_s, above=0.0)
+        self.wake_advection_factor = quantities.number(
             "wake_advection_factor", wake_advection_factor, above=0.0
         )
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -339,7 +326,9 @@ class FarmPlant:
         d = 2.0 * rotor_params.rotor_radius_m
         self.rotor_diameter_m = d
         lane_width = (
-            0.5 * d if lane_width_m is None else _number("lane_width_m", lane_width_m, minimum=0.0)
+            0.5 * d
+            if lane_width_m is None
+            else quantities.number("lane_width_m", lane_width_m, minimum=0.0)
         )
         self._ti_amb = ti_amb = float(wk.floored_ti(self.turbulence_intensity, self.params))
         self._free_speed = np.full(n, u)

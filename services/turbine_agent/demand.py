@@ -27,11 +27,10 @@ logs nothing: entering and leaving the fallback are returned as ``DemandEvent``s
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
-from windfarm_apc.base import dtu10mw
+from windfarm_apc.base import dtu10mw, quantities
 from windfarm_apc.base.protocol import tick_too_far_ahead
 
 FALLBACKS = ("last", "cap", "greedy")
@@ -49,14 +48,6 @@ class DemandEvent:
     kind: Literal["fallback", "fallback-over"]
     time_s: float
     p_dem_w: float
-
-
-def _finite(name: str, value: float, *, minimum: float, strict: bool) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < minimum or (strict and value == minimum):
-        bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
-        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
-    return value
 
 
 class DemandInForce:
@@ -78,11 +69,11 @@ class DemandInForce:
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"fallback {fallback!r}: use one of {FALLBACKS}")
-        self.hold_s = _finite("hold_s", hold_s, minimum=0.0, strict=True)
+        self.hold_s = quantities.number("hold_s", hold_s, above=0.0)
         self.fallback = fallback
-        self.cap_w = _finite("cap_w", cap_w, minimum=0.0, strict=False)
-        self.rated_w = _finite("rated_w", rated_w, minimum=0.0, strict=True)
-        self.start_w = _finite("start_w", start_w, minimum=0.0, strict=False)
+        self.cap_w = quantities.number("cap_w", cap_w, minimum=0.0)
+        self.rated_w = quantities.number("rated_w", rated_w, above=0.0)
+        self.start_w = quantities.number("start_w", start_w, minimum=0.0)
         self.p_dem_w: float | None = None  # the last valid demand received
         self.limit_w: float | None = None  # the last limit received (None: none yet)
         self.tick = -1  # its tick

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from windfarm_apc.base import dtu10mw
+from windfarm_apc.base import dtu10mw, quantities
 
 __all__ = [
     "GRID_SPACING_D",
@@ -225,9 +225,9 @@ def row_layout(
     +x; 0, from the north, along -y)."""
     n = _turbine_count("n_turbines", n_turbines)
     spacing_m = _spacing_m(spacing_d, rotor_diameter_m)
-    direction = _finite("wind_direction_deg", wind_direction_deg)
+    direction = quantities.finite("wind_direction_deg", wind_direction_deg)
     towards_rad = math.radians(270.0 - direction)  # wind from 270 deg blows towards +x
-    x0, y0 = (_finite("origin_m", v) for v in origin_m)
+    x0, y0 = (quantities.finite("origin_m", v) for v in origin_m)
     step_x, step_y = spacing_m * math.cos(towards_rad), spacing_m * math.sin(towards_rad)
     return Layout(
         ids=tuple(f"T{i + 1}" for i in range(n)),
@@ -260,7 +260,7 @@ def grid_layout(
             "have here"
         )
     s = _spacing_m(spacing_d, rotor_diameter_m)
-    x0, y0 = (_finite("origin_m", v) for v in origin_m)
+    x0, y0 = (quantities.finite("origin_m", v) for v in origin_m)
     ids, x, y = [], [], []
     for r in range(n_rows):
         shift = 0.5 * s if staggered and r % 2 == 1 else 0.0
@@ -400,19 +400,7 @@ def _turbine_count(name: str, value) -> int:
 
 
 def _spacing_m(spacing_d, rotor_diameter_m: float) -> float:
-    spacing_d = _finite("spacing_d", spacing_d)
+    spacing_d = quantities.finite("spacing_d", spacing_d)
     if spacing_d <= 0.0:
         raise ValueError(f"spacing_d must be > 0 rotor diameters, got {spacing_d:g}")
-    return spacing_d * _finite("rotor_diameter_m", rotor_diameter_m)
-
-
-def _finite(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return number
+    return spacing_d * quantities.finite("rotor_diameter_m", rotor_diameter_m)

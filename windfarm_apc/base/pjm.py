@@ -39,8 +39,7 @@ from importlib import resources
 import numpy as np
 
 from windfarm_apc.base import trace as trace_module
-
-MW = 1e6
+from windfarm_apc.base.quantities import MW
 
 SCORE_PERIOD_S = 10.0
 WINDOW_SAMPLES = 30  # 5 minutes of 10 s values

@@ -43,23 +43,11 @@ import bisect
 import math
 from dataclasses import dataclass, fields
 
-from windfarm_apc.base import dtu10mw
+from windfarm_apc.base import dtu10mw, quantities
 from windfarm_apc.base.rotor_coefficients import RotorCoefficients
 
 # Steady-state inversion at start: the wind speeds scanned for the first root [m/s].
 _INVERSION_GRID_M_S = tuple(0.5 + 0.25 * i for i in range(200))  # 0.5 .. 50.25 m/s
-
-
-def _finite(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -92,7 +80,7 @@ class EstimatorParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = _finite(f.name, getattr(self, f.name))
+            value = quantities.finite(f.name, getattr(self, f.name))
             if value <= 0.0:
                 raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if not self.min_wind_speed_m_s < self.max_wind_speed_m_s:
@@ -213,16 +201,16 @@ class WindSpeedEstimator:
     ) -> None:
         """Start again from a reading (see the class docstring for the initial wind)."""
         p = self.params
-        speed = _finite("generator_speed_rad_s", generator_speed_rad_s)
-        pitch = _finite("pitch_deg", pitch_deg)
+        speed = quantities.finite("generator_speed_rad_s", generator_speed_rad_s)
+        pitch = quantities.finite("pitch_deg", pitch_deg)
         torque = (
             None
             if generator_torque_n_m is None
-            else _finite("generator_torque_n_m", generator_torque_n_m)
+            else quantities.finite("generator_torque_n_m", generator_torque_n_m)
         )
         omega = max(speed / p.gearbox_ratio, 0.0)
         if wind_speed_m_s is not None:
-            wind = _finite("wind_speed_m_s", wind_speed_m_s)
+            wind = quantities.finite("wind_speed_m_s", wind_speed_m_s)
             if wind <= 0.0:
                 raise ValueError(f"wind_speed_m_s must be > 0, got {wind!r}")
         else:
@@ -307,10 +295,10 @@ class WindSpeedEstimator:
         """One sample: predict over ``dt_s`` from the previous sample, correct with this one's
         measured speed. Raises ValueError naming an argument that is not finite (or a
         ``dt_s`` not > 0); the state is then unchanged."""
-        speed = _finite("generator_speed_rad_s", generator_speed_rad_s)
-        pitch1 = _finite("pitch_deg", pitch_deg)
-        torque1 = _finite("generator_torque_n_m", generator_torque_n_m)
-        dt = _finite("dt_s", dt_s)
+        speed = quantities.finite("generator_speed_rad_s", generator_speed_rad_s)
+        pitch1 = quantities.finite("pitch_deg", pitch_deg)
+        torque1 = quantities.finite("generator_torque_n_m", generator_torque_n_m)
+        dt = quantities.finite("dt_s", dt_s)
         if dt <= 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt!r}")
         p = self.params

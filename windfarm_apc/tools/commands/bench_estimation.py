@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-MW = 1e6
+from windfarm_apc.base.quantities import MW
+
 DT_S = 0.1
 SKIP_S = 10.0  # the estimator's start (it converges within about 2 s) is left out
 INFLOWS = ((9.0, 0.05), (8.0, 0.10))

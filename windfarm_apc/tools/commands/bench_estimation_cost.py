@@ -32,7 +32,6 @@ from pathlib import Path
 
 import numpy as np
 
-MW = 1e6
 MODES = ("estimated", "oracle")
 RELATIVE_TOLERANCE = 0.10
 SHARES_VARIANT = "closed_loop_aw available"  # up's default law (bench control --shares' name)

@@ -38,7 +38,8 @@ import sys
 import time
 from pathlib import Path
 
-MW = 1e6
+from windfarm_apc.base.quantities import positive_arg
+
 SETTLE_S = 5.0  # after every service is ready, before the measurement window
 RSS_PERIOD_S = 2.0
 WARMUP_S = 10.0  # farm time left out of the tracking RMS
@@ -477,16 +478,6 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "scale",
@@ -502,12 +493,12 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--wall-s",
-        type=_positive,
+        type=positive_arg,
         default=60.0,
         metavar="S",
         help="seconds of measurement per size, after start-up (60)",
     )
-    parser.add_argument("--dt", type=_positive, default=None, metavar="S", help="time step")
+    parser.add_argument("--dt", type=positive_arg, default=None, metavar="S", help="time step")
     parser.add_argument(
         "--insecure", action="store_true", help="plain TCP, no access control (default: TLS)"
     )

@@ -5,12 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
-def _finite(text: str) -> float:
-    value = float(text)
-    if value != value or value in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-    return value
+from windfarm_apc.base.quantities import finite_arg
 
 
 def register(subparsers) -> None:
@@ -35,7 +30,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--warmup",
-        type=_finite,
+        type=finite_arg,
         metavar="S",
         help="seconds left out of the statistics (default: the scenario's, else 0)",
     )
@@ -48,12 +43,15 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--base-mw",
-        type=_finite,
+        type=finite_arg,
         metavar="MW",
         help="regulation base point (with --capacity-mw; overrides detection)",
     )
     parser.add_argument(
-        "--capacity-mw", type=_finite, metavar="MW", help="regulation capacity R (with --base-mw)"
+        "--capacity-mw",
+        type=finite_arg,
+        metavar="MW",
+        help="regulation capacity R (with --base-mw)",
     )
     parser.add_argument("--no-rrd", action="store_true", help="skip the .rrd recording")
     parser.set_defaults(func=run)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -28,27 +27,7 @@ from windfarm_apc.base.pjm import (
     score_dict,
     score_trace,
 )
-
-
-def _finite(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _finite(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = _finite(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
+from windfarm_apc.base.quantities import non_negative_arg, positive_arg
 
 
 def register(subparsers) -> None:
@@ -72,9 +51,11 @@ def register(subparsers) -> None:
         metavar="COLUMN",
         help="the response (default: p_gen_w, the farm's total)",
     )
-    parser.add_argument("--base-mw", type=_non_negative, metavar="B", help="base point P_base [MW]")
     parser.add_argument(
-        "--capacity-mw", type=_positive, metavar="R", help="regulation capacity R [MW]"
+        "--base-mw", type=non_negative_arg, metavar="B", help="base point P_base [MW]"
+    )
+    parser.add_argument(
+        "--capacity-mw", type=positive_arg, metavar="R", help="regulation capacity R [MW]"
     )
     parser.add_argument(
         "--scenario",
@@ -83,7 +64,7 @@ def register(subparsers) -> None:
     )
     parser.add_argument(
         "--warmup",
-        type=_non_negative,
+        type=non_negative_arg,
         metavar="S",
         help="skip the trace before this time [s] (default: the scenario's, else 0)",
     )
