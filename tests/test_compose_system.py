@@ -118,10 +118,26 @@ def docker(tmp_path_factory) -> Iterator[str]:
                 engine.wait(timeout=10)
 
 
+def _remove_earlier_test_projects(docker: str) -> None:
+    """What a test run killed before its ``down -v`` left (its containers restart with the
+    engine: restart unless-stopped): every container and volume of an ``apc-test-*`` project."""
+    listed = _run(
+        [docker, "ps", "-a", "--format", '{{.ID}} {{.Label "com.docker.compose.project"}}'], 30
+    )
+    stale = [line.split()[0] for line in listed.stdout.splitlines() if " apc-test-" in line]
+    if stale:
+        _run([docker, "rm", "-f", "-v", *stale], 120)
+    volumes = _run([docker, "volume", "ls", "--format", "{{.Name}}"], 30).stdout.split()
+    stale = [v for v in volumes if v.startswith("apc-test-")]
+    if stale:
+        _run([docker, "volume", "rm", "-f", *stale], 120)
+
+
 @pytest.fixture(scope="module")
 def images(docker: str) -> dict[str, float]:
     """`make images` twice: the first builds (or reuses what an earlier run built), the second
     must reuse everything."""
+    _remove_earlier_test_projects(docker)
     times = {}
     for run in ("first", "second"):
         start = time.monotonic()
