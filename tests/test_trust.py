@@ -273,8 +273,10 @@ def test_an_oversized_message_is_refused_before_it_reaches_a_service(client_conf
     with open_session(client_config()) as service, open_session(sender_config) as sender:
         subscriber = service.declare_subscriber(key, on_sample)
         time.sleep(0.5)  # the subscription reaches the router
-        sender.put(key, big)
-        sender.put(key, b"y" * (MAX_MESSAGE_BYTES // 2))  # a legitimate size still arrives
+        # BLOCK: a sender that insists (with DROP a large message may be dropped on the way)
+        block = zenoh.CongestionControl.BLOCK
+        sender.put(key, big, congestion_control=block)
+        sender.put(key, b"y" * (MAX_MESSAGE_BYTES // 2), congestion_control=block)  # arrives
         assert arrived.wait(10.0)
         time.sleep(1.0)
         subscriber.undeclare()
