@@ -2,9 +2,11 @@
 
 Most tests run the law against a small ideal plant: each turbine makes its demand one tick later
 (the one-sample loop), within its available power and within its own ramp rates, and reports
-itself saturated when its demand is above what it can make. Each anti-windup case is also run
-with the study's literal law (``closed_loop``), which winds up there: that shows each test can
-fail.
+itself saturated when its demand is above what it can make. Where the study's literal law
+(``closed_loop``) fails an anti-windup case, the test runs it too and asserts that it fails
+(the reference above capacity: it overshoots on the way back; the rate-limited up-step: its
+integrator winds up), which shows the test can fail. The other cases check ``closed_loop_aw``
+alone.
 """
 
 from __future__ import annotations
@@ -120,6 +122,7 @@ def test_clip_reference_above_capacity_the_integrator_stays_bounded_and_recovers
         worst[name] = (np.max(np.abs(integrator)), np.max(power[at + 20 :] - 7 * MW))
     assert worst["closed_loop_aw"][0] <= 30 * MW  # never more than the installed capacity
     assert worst["closed_loop_aw"][1] < 0.05 * MW
+    assert worst["closed_loop"][1] > 0.2 * MW  # the study's law overshoots on the same plant
 
 
 def test_rate_limited_turbines_an_up_step_winds_nothing_up():
