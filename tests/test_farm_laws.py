@@ -199,3 +199,19 @@ def test_a_bad_plugin_never_stops_the_farm_nor_lifts_the_operators_limit(
             assert "BadPlugin" in bad.farm.fallback_reason
         else:
             assert step.law.law == f"{HERE}:BadPlugin"
+
+
+def test_up_gives_the_services_the_law_it_is_told() -> None:
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools import launch_plan
+
+    options = {"insecure": True, "viewer": "none", "telemetry": False, "log_format": "json"}
+    setup = launch_plan.prepare_up(law=f"{HERE}:HalfLaw", **options)
+    try:
+        assert setup.scenario.farm_controller.law == f"{HERE}:HalfLaw"
+        # every service reads the edited copy of the scenario
+        assert load_scenario(setup.plan.scenario).farm_controller.law == f"{HERE}:HalfLaw"
+    finally:
+        setup.cleanup()
+    with pytest.raises(ValueError, match=r"unknown farm law 'closed-loop-aw'"):
+        launch_plan.prepare_up(law="closed-loop-aw", **options)

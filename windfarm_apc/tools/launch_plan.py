@@ -394,6 +394,7 @@ def prepare_up(
     restart: bool = False,
     duration_s: float | None = None,
     dt_s: float | None = None,
+    law: str | None = None,
     lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
     log_level: str | None = None,
     api_host: str = "127.0.0.1",
@@ -431,6 +432,12 @@ def prepare_up(
             spacing = ROW_SPACING_D if spacing_d is None else spacing_d
             loaded = row_scenario(loaded, n_turbines, spacing)
         workdir = tempfile.TemporaryDirectory(prefix="windfarm-up-")
+        path = Path(workdir.name) / f"{loaded.name}.yaml"
+        path.write_text(scenario_yaml(loaded))
+        scenario_arg = str(path)
+    if law is not None:  # another farm law than the scenario's: the services read it from a copy
+        loaded = loaded.with_overrides(law=law)  # an unknown name fails here, listing the valid
+        workdir = workdir or tempfile.TemporaryDirectory(prefix="windfarm-up-")
         path = Path(workdir.name) / f"{loaded.name}.yaml"
         path.write_text(scenario_yaml(loaded))
         scenario_arg = str(path)

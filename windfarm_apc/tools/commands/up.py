@@ -126,6 +126,12 @@ def register(subparsers) -> None:
         help="restart a service that exits (real time only), with a back-off",
     )
     parser.add_argument(
+        "--law",
+        metavar="NAME",
+        help="the farm law instead of the scenario's: built-in, an installed entry point of the "
+        "group windfarm_apc.farm_laws, or module:Class (docs/writing-a-farm-law.md)",
+    )
+    parser.add_argument(
         "--duration",
         type=positive_float,
         metavar="S",
@@ -242,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
         restart=args.restart,
         duration_s=args.duration,
         dt_s=args.dt_s,
+        law=args.law,
         lockstep_timeout_s=args.lockstep_timeout,
         log_level=args.log_level,
         api_host=args.api_host,
