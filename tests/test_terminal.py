@@ -92,7 +92,10 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
     last = status[-1]
     assert float(last.group(2)) == pytest.approx(9.0)
     assert 0.0 < float(last.group(3)) < 15.0 and last.group(5) == "3"
-    assert last.group(6) == "0" or last.group(6).isdigit()
+    # a count read from the plant's warnings (a loaded machine may miss a few): checked against
+    # the plant's own total below
+    assert last.group(6).isdigit()
+    shown_misses = int(last.group(6))
     assert any(m.group(7).startswith("loop p50 ") for m in status)
     assert float(status[-1].group(1)) > float(status[0].group(1))  # farm time goes on
 
@@ -130,6 +133,11 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
         if line.startswith('{"event": "finished"')
     ]
     assert len(finished) == 1 and finished[0]["ticks"] > 0
+    # the status line counted the plant's misses, no more than it had by its end; the table
+    # says its total
+    total_misses = finished[0]["deadline_misses"]["total"]
+    assert shown_misses <= total_misses
+    assert f"deadline misses {total_misses}, " in table["plant"][1]
     assert "up: started plant" in (logs / "up.log").read_text()
     assert (logs / "turbine-T1.err").exists()
 
