@@ -281,3 +281,25 @@ def test_an_oversized_message_is_refused_before_it_reaches_a_service(client_conf
         time.sleep(1.0)
         subscriber.undeclare()
     assert received == [MAX_MESSAGE_BYTES // 2]
+
+
+# ---------------------------------------------------------------------------- the telemetry's clock
+
+
+def test_the_telemetry_refuses_statuses_far_ahead_of_the_plant() -> None:
+    # Before: 20,000 far-ahead statuses left 40,002 open ticks and slowed every message 700x.
+    from tests.support.messages import example_messages
+    from windfarm_apc_services.telemetry.recording import TickAssembler
+
+    def one(cls, tick):
+        return next(m for m in example_messages("farm1", "T1", tick) if isinstance(m, cls))
+
+    assembler = TickAssembler()
+    assembler.add(one(protocol.SensorReading, 10))
+    for tick in range(1000, 21000):
+        assembler.add(one(protocol.TurbineStatus, tick))
+    assert assembler.n_ahead == 20000
+    assert len(assembler._open) <= 2
+    # within the bound a status is kept as before
+    assembler.add(one(protocol.TurbineStatus, 10 + protocol.MAX_TICKS_AHEAD))
+    assert assembler.n_ahead == 20000

@@ -561,6 +561,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
         "stopped",
         ticks=n_ticks,
         late_messages=assembler.n_late,
+        ahead_messages=assembler.n_ahead,
         trace=str(writer.trace_path) if writer else None,
         viewer=worker.counts() if worker else None,
         bus=bus_counts,

@@ -38,7 +38,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from windfarm_apc.base import trace
-from windfarm_apc.base.protocol import FarmState, Message, PlantTruth, SensorReading, TurbineStatus
+from windfarm_apc.base.protocol import (
+    FarmState,
+    Message,
+    PlantTruth,
+    SensorReading,
+    TurbineStatus,
+    tick_too_far_ahead,
+)
 
 __all__ = [
     "PARTS_DIR",
@@ -366,7 +373,10 @@ class TickAssembler:
     sensors and status for k and its status for k+1 (which carries its controller as tick k left it), or, so that a lost message never stalls the record, when a FarmState two or more
     ticks newer arrives (the farm controller publishes after the statuses, so those are all in
     by then). ``flush()`` hands out whatever is left (at the end of a run). Messages of a tick
-    already handed out are counted in ``n_late`` and dropped.
+    already handed out are counted in ``n_late`` and dropped. The plant's messages (sensors,
+    truth: only the plant may publish them) are the clock: a status or farm state further ahead
+    of it than ``protocol.MAX_TICKS_AHEAD`` is no message of this farm's present, counted in
+    ``n_ahead`` and dropped, so a flood of far-ahead ticks cannot pile up open ticks.
     """
 
     def __init__(self, *, lag_ticks: int = 2) -> None:
@@ -377,10 +387,17 @@ class TickAssembler:
         self._done_up_to = -1  # every tick <= this was handed out
         self._newest_farm_tick = -1
         self.n_late = 0
+        self.n_ahead = 0
         self.n_completed = 0
+        self._plant_tick: int | None = None  # the newest tick of the plant's messages
 
     def add(self, message: Message) -> list[AssembledTick]:
         tick = message.tick
+        if isinstance(message, SensorReading | PlantTruth):
+            self._plant_tick = max(tick, self._plant_tick if self._plant_tick is not None else tick)
+        elif tick_too_far_ahead(tick, self._plant_tick):
+            self.n_ahead += 1
+            return []
         if isinstance(message, TurbineStatus) and tick - 1 > self._done_up_to:
             before = self._open.get(tick - 1)
             if before is None:  # its own messages not heard yet: their time comes with them
