@@ -123,6 +123,9 @@ class FarmController:
         self._params = params
         self._on_law_error = on_law_error
         self._law = _build_law(params)
+        if params.law not in BUILTIN_LAWS:  # say which code runs under a plug-in's name
+            cls = type(self._law)
+            logger.info("farm law %s: %s.%s", params.law, cls.__module__, cls.__qualname__)
         self._integrator_w = 0.0  # a law's that keeps none of its own
         self._shares = np.asarray(params.alpha, dtype=float)  # alpha_mode "available": a_i
         #: why the law in force is the fallback (None while the configured law runs)

@@ -1,24 +1,15 @@
-"""``closed_loop_aw``: the farm's default law for operation (the study's structure, made safe
-against windup; docs/farm-control.md has the equations and why). Each tick is four steps, one
+"""``closed_loop_aw``: the farm's default law for operation, the study's structure made safe
+against windup (docs/farm-control.md has the equations and why). Each tick is four steps, one
 method each:
 
-- **observer** (:meth:`ClosedLoopAW.observe`). ``C = sum c_i``; each ``c_i`` tends to the gap
-  between what turbine i was asked and what it made (``c_i += g (gap_i - c_i)``,
-  ``g = N K_I dt``) while it follows, held while it is on its way or its status is old: no
-  reference kick, no windup, bounded by the installed capacity; it starts at 0 from the
-  measured state.
-- **targets** (:meth:`ClosedLoopAW.targets`). ``T_i = clip(alpha_i lambda, 0, cap_i)`` with one
-  ``lambda`` such that ``sum T_i = r + C`` (a water-fill): a turbine that cannot take its share
-  (saturated: its measured power; otherwise its available power, less a headroom while others
-  have room) passes the rest to the others in the same tick, so a setpoint change is carried
-  by the feed-forward, not by an integrator. When even the caps fall short (a lull near the
-  farm's limit) every turbine is asked past its estimate, the saturated ones their
-  ``alpha_i (r + C)`` as in the study's law: their saturation flags say what they can make.
-- **reach** (:meth:`ClosedLoopAW.reach`, :meth:`ClosedLoopAW.demands`). What each turbine makes
-  next tick is the same fill within one tick of the ramps it can follow; the others make up
-  for a turbine still on its way, which is sent its target so that it ramps as fast as it can.
-- **shedding** (:meth:`ClosedLoopAW.shed`). A step down that even every turbine at its
-  down-reach overshoots brings them all down, the saturated ones too.
+- :meth:`ClosedLoopAW.observe`, the disturbance observer: ``C = sum c_i``, each ``c_i`` tending
+  to the gap between what turbine i was asked and what it made while it follows;
+- :meth:`ClosedLoopAW.targets`: ``r + C`` water-filled by alpha against what each turbine can
+  make, so a setpoint change is carried by the feed-forward, not by an integrator;
+- :meth:`ClosedLoopAW.reach` and :meth:`ClosedLoopAW.demands`: the same fill within one tick of
+  the ramps each turbine follows; one still on its way is sent its target;
+- :meth:`ClosedLoopAW.shed`: a step down that even every turbine at its down-reach overshoots
+  brings them all down, the saturated ones too.
 """
 
 from __future__ import annotations
