@@ -111,12 +111,14 @@ def _run_help(module: str, args: list[str], env: dict[str, str]) -> subprocess.C
 # ---------------------------------------------------------------------------- compose
 
 
+@pytest.mark.system  # a process, socket or Zenoh session (tests/lanes.py)
 def test_ensure_docker_compose_script_is_valid_bash() -> None:
     script = REPO_ROOT / "scripts" / "ensure_docker_compose.sh"
     assert os.access(script, os.X_OK)
     subprocess.run(["bash", "-n", str(script)], check=True, timeout=10)
 
 
+@pytest.mark.system  # a process, socket or Zenoh session (tests/lanes.py)
 def test_docker_compose_config_validates_the_file() -> None:
     binary = _compose_binary()
     if binary is None:
@@ -215,6 +217,7 @@ def test_zenoh_config_files_are_valid(config_file: Path) -> None:
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
 
 
+@pytest.mark.system  # a process, socket or Zenoh session (tests/lanes.py)
 def test_router_and_client_configs_work_together() -> None:
     """The deploy router config runs as a router (on a free port here) and a client built
     from the deploy client config (endpoint overridden) talks through it."""
@@ -243,6 +246,7 @@ def test_router_and_client_configs_work_together() -> None:
 FARM_SERVICES = sorted(_farm_services().items())
 
 
+@pytest.mark.system  # runs the command's --help (tests/lanes.py)
 @pytest.mark.parametrize("name,service", FARM_SERVICES, ids=[n for n, _ in FARM_SERVICES])
 def test_service_command_is_a_real_entry_point(name: str, service: dict) -> None:
     module, args = _python_module_of(service["command"])
@@ -256,6 +260,7 @@ def test_service_command_is_a_real_entry_point(name: str, service: dict) -> None
     assert "usage" in result.stdout.lower()
 
 
+@pytest.mark.system  # runs the command's --help (tests/lanes.py)
 @pytest.mark.parametrize(
     "name,service", sorted(_services().items()), ids=[n for n in sorted(_services())]
 )
@@ -283,6 +288,7 @@ def test_health_check_command_is_a_real_entry_point(name: str, service: dict) ->
 # ---------------------------------------------------------------------------- Dockerfile
 
 
+@pytest.mark.system  # a process, socket or Zenoh session (tests/lanes.py)
 def test_dockerfile_installs_the_project_as_a_non_root_user() -> None:
     lines = [line.strip() for line in (DEPLOY / "Dockerfile").read_text().splitlines()]
     instructions = [line for line in lines if line and not line.startswith("#")]
@@ -306,6 +312,7 @@ def test_dockerfile_installs_the_project_as_a_non_root_user() -> None:
     assert _run_help(module, [a for a in args if a != "--help"], dict(os.environ)).returncode == 0
 
 
+@pytest.mark.system  # a process, socket or Zenoh session (tests/lanes.py)
 def test_http_healthcheck_passes_on_2xx_and_fails_on_a_closed_port() -> None:
     import http.server
     import threading
