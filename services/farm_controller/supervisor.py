@@ -227,6 +227,7 @@ class FarmSupervisor:
         # trust no single report: each status judged, the claims checked against the PCC meter
         self.plausibility = StatusPlausibility(self.dt_s)
         self.pcc = PccCheck()
+        self._pcc_alarm = False
 
     # -- inputs
 
@@ -471,6 +472,17 @@ class FarmSupervisor:
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
         # the meter's word over the claims: what it shows beyond them is no turbine's to add
         pcc = self.pcc.view(tick, math.fsum(p_w))
+        if pcc.alarm != self._pcc_alarm:
+            self._pcc_alarm = pcc.alarm
+            if pcc.alarm:
+                logger.warning(
+                    "PCC alarm: the meter reads %.3f MW, %+.3f MW from the turbines' claims: "
+                    "steering on the meter",
+                    pcc.power_w / 1e6,
+                    pcc.discrepancy_w / 1e6,
+                )
+            else:
+                logger.warning("PCC alarm cleared: the meter and the turbines' claims agree")
         reference_controlled_w = max(reference_w - offline_w - pcc.correction_w, 0.0)
         self._update_live_set(tuple(controlled), statuses, p_w, saturated, reference_controlled_w)
         alpha = self.blend.advance(dt_s)

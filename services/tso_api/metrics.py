@@ -186,6 +186,31 @@ class _FarmCollector(Collector):
         )
         if state.frequency_hz is not None:
             yield gauge("grid_frequency_hertz", "Grid frequency in force.", state.frequency_hz)
+        if state.pcc_power_w is not None:
+            yield gauge(
+                "pcc_power_watts",
+                "Export metered at the point of common coupling.",
+                state.pcc_power_w,
+            )
+        yield gauge(
+            "pcc_alarm",
+            "1 while the PCC meter and the turbines' claims disagree.",
+            float(state.pcc_alarm),
+        )
+        yield gauge(
+            "refused_statuses",
+            "Turbine statuses refused as implausible.",
+            float(state.refused_statuses),
+        )
+        yield gauge(
+            "turbine_implausible",
+            "1 for a turbine whose statuses were refused lately as implausible.",
+            labels=("turbine",),
+            samples=[
+                ((t.turbine_id,), float(t.turbine_id in state.implausible_turbines))
+                for t in state.turbines
+            ],
+        )
 
 
 class RequestCounter:

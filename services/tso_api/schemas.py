@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from windfarm_apc.base.grid_code import FrequencyResponseSettings
+from windfarm_apc.base.grid_code import PLAUSIBLE_FREQUENCY_HZ, FrequencyResponseSettings
 from windfarm_apc.base.protocol import MAX_SCHEDULE_POINTS, FarmState
 from windfarm_apc_services.tso_api.link import FarmSnapshot
 from windfarm_apc_services.tso_api.settings import MW
@@ -36,6 +36,7 @@ __all__ = [
     "RegulationScheduleRequest",
     "SchedulePoint",
     "ScheduleRequest",
+    "PendingView",
     "SourceView",
     "StopRequest",
     "TurbineView",
@@ -198,7 +199,16 @@ ScheduleRequest = Annotated[
 class FrequencyRequest(_Body):
     """A measured grid frequency."""
 
-    frequency_hz: float = Field(gt=40.0, lt=70.0, description="grid frequency [Hz]")
+    # the farm controller's plausibility band (grid_code.PLAUSIBLE_FREQUENCY_HZ): what it would
+    # refuse is a 422 here, not a "sent"; the rate rule is checked by the route
+    # (grid_code.check_frequency_reading)
+    frequency_hz: float = Field(
+        ge=PLAUSIBLE_FREQUENCY_HZ[0],
+        le=PLAUSIBLE_FREQUENCY_HZ[1],
+        description="grid frequency [Hz]: a grid's (a reading outside "
+        f"{PLAUSIBLE_FREQUENCY_HZ[0]:g}-{PLAUSIBLE_FREQUENCY_HZ[1]:g} Hz, or moving faster "
+        "than a grid can from the last one posted, is a faulty meter: 422)",
+    )
 
 
 class FrequencyResponseRequest(FrequencyResponseSettings):
@@ -275,6 +285,16 @@ class TurbineView(BaseModel):
     last_seen_s: float
 
 
+class PendingView(BaseModel):
+    function: Literal["absolute", "schedule", "delta"]
+    start_time: AwareDatetime | None = Field(description="its start (UTC; None in a simulation)")
+    start_s: float = Field(description="its start in grid time [s]")
+    end_time: AwareDatetime | None = None
+    power_mw: float | None = Field(
+        None, description="an absolute constraint's power, a reserve's delta (a schedule: None)"
+    )
+
+
 class FarmView(BaseModel):
     """The farm as its controller last reported it."""
 
@@ -304,6 +324,50 @@ class FarmView(BaseModel):
         description="the TSO link as the farm controller sees it: ok (heartbeats arrive), "
         "unsupervised (no heartbeat yet, or no silence set), fallback-default or fallback-last",
     )
+    pending: list[PendingView] = Field(
+        default_factory=list,
+        description="functions dated in the future, waiting beside the one in force, in start "
+        "order (each takes over at its start)",
+    )
+    pcc_power_mw: float | None = Field(
+        None,
+        description="the farm's export at the point of common coupling as the grid meter last "
+        "reported it (None: no meter heard)",
+    )
+    pcc_discrepancy_mw: float | None = Field(
+        None, description="the metered export less the turbines' own claims for the same tick"
+    )
+    pcc_alarm: bool = Field(
+        False,
+        description="the meter and the turbines' claims disagree beyond the tolerance: the farm "
+        "steers on the meter",
+    )
+    implausible_turbines: list[str] = Field(
+        default_factory=list,
+        description="turbines whose statuses were refused lately as implausible (out of a "
+        "turbine's range, or changing faster than a turbine can)",
+    )
+    refused_statuses: int = Field(0, description="statuses refused as implausible in all")
+
+
+def _grid_datetime(state: FarmState, grid_s: float | None) -> datetime | None:
+    """A grid time as UTC, where grid time is UTC (a farm with a wall clock)."""
+    return (
+        None if grid_s is None or state.grid_time_s is None else datetime.fromtimestamp(grid_s, UTC)
+    )
+
+
+def _pending(state: FarmState) -> list[PendingView]:
+    return [
+        PendingView(
+            function=p.function,
+            start_time=_grid_datetime(state, p.start_s),
+            start_s=p.start_s,
+            end_time=_grid_datetime(state, p.end_s),
+            power_mw=None if p.power_w is None else p.power_w / MW,
+        )
+        for p in state.pending_functions
+    ]
 
 
 class InForce(BaseModel):
@@ -359,6 +423,14 @@ def farm_view(snapshot: FarmSnapshot, capacity_w: float) -> FarmView:
             for t in state.turbines
         ],
         tso_link=state.tso_link,
+        pending=_pending(state),
+        pcc_power_mw=None if state.pcc_power_w is None else state.pcc_power_w / MW,
+        pcc_discrepancy_mw=None
+        if state.pcc_discrepancy_w is None
+        else state.pcc_discrepancy_w / MW,
+        pcc_alarm=state.pcc_alarm,
+        implausible_turbines=list(state.implausible_turbines),
+        refused_statuses=state.refused_statuses,
     )
 
 
