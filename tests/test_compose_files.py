@@ -50,6 +50,14 @@ def _port(port: str | dict) -> dict[str, str]:
     return {"host_ip": host_ip, "published": published, "target": target}
 
 
+def _volume_spec(volume: str | dict) -> str:
+    """A volume as docker-compose 1.29 prints it (``SOURCE:TARGET:MODE``, the source made
+    absolute) or as the v2 plugin does (a mapping)."""
+    if isinstance(volume, dict):
+        return f"{volume.get('source', '')}:{volume['target']}"
+    return volume
+
+
 def _pins(path: Path) -> dict[str, str]:
     return {name.lower(): version for name, version in PIN.findall(path.read_text())}
 
@@ -173,3 +181,20 @@ def test_make_images_says_what_is_missing_without_an_engine(tmp_path: Path) -> N
     )
     assert result.returncode == 1
     assert "no docker command (apt-get install docker.io)" in result.stderr
+
+
+@pytest.mark.system  # runs docker-compose config (tests/lanes.py)
+def test_the_insecure_override_swaps_every_zenoh_config_for_the_plain_one() -> None:
+    services = _resolved(BASE, DEPLOY / "docker-compose.insecure.yml")["services"]
+    for name, service in services.items():
+        if name == "certs":
+            continue
+        mounted = {
+            v.split(":")[1]: Path(v.split(":")[0]).name
+            for v in map(_volume_spec, service["volumes"])
+            if v.startswith("/")
+        }
+        config = "/etc/windfarm-apc/zenoh/" + (
+            "router.json5" if name == "router" else "client.json5"
+        )
+        assert mounted[config] == ("router.json5" if name == "router" else "client.json5"), name
