@@ -94,8 +94,13 @@ def docker(tmp_path_factory) -> Iterator[str]:
     _remove_stale_pid_file()
     log = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
     with log.open("wb") as out:
+        # no default bridge and no NAT rules: the test's containers and builds use the host's
+        # network, on loopback only, and nothing else is given an address
         engine = subprocess.Popen(
-            [dockerd], stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+            [dockerd, "--bridge=none", "--iptables=false"],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
     try:
         deadline = time.monotonic() + ENGINE_START_S
