@@ -1,10 +1,11 @@
-# The two commands a newcomer needs: `make run` (the farm) and `make test` (the suite).
+# The two commands a newcomer needs: `make run` (the farm) and `make test` (the suite);
+# `make test-fast` runs the unit lane alone.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test bench docs-figures clean lock images
+.PHONY: setup run test test-fast bench docs-figures clean lock images
 
 # The environment comes from the lock file (every package pinned, each download checked against
 # its hashes), then the project itself without resolving again; `make lock` regenerates the lock
@@ -40,6 +41,11 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -ra --durations=20 $(PYTEST_ARGS)
+
+# The unit lane (tests/lanes.py: no process, no socket, no Zenoh session; the slow ones left
+# out), about a minute and a half on two cores; `make test` runs it with the system lane.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "unit and not slow" -q -ra --durations=10 $(PYTEST_ARGS)
 
 # The containers' images (deploy/build-images.sh): a Debian base made with debootstrap, then
 # deploy/Dockerfile on it from deploy/requirements.lock; a second run reuses both.

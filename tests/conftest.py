@@ -23,6 +23,7 @@ if str(REPO_ROOT) not in sys.path:  # ``tests.support`` whatever the directory p
 
 # the children's output goes to files (tests/support/processes.py); imported here for the tests
 # that take them from conftest
+from tests import lanes  # noqa: E402
 from tests.support.farm import Farm  # noqa: E402
 from tests.support.processes import (  # noqa: E402
     PYTHON,
@@ -43,6 +44,23 @@ __all__ = [
     "Processes",
     "stop_process",
 ]
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line("markers", "unit: no process, no socket, no Zenoh (tests/lanes.py)")
+    config.addinivalue_line("markers", "system: real processes, Zenoh, HTTP (tests/lanes.py)")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Every test gets its lane's marker (tests/lanes.py): ``-m unit`` is ``make test-fast``."""
+    lanes.mark(items)
+
+
+@pytest.fixture(autouse=True)
+def _unit_lane_guard(request, monkeypatch) -> None:
+    """A unit test that starts a process, uses a socket or opens a Zenoh session fails."""
+    if request.node.get_closest_marker(lanes.UNIT) is not None:
+        lanes.guard_unit_test(request.node, monkeypatch)
 
 
 @pytest.fixture(scope="session", autouse=True)
