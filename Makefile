@@ -1,5 +1,5 @@
 # The two commands a newcomer needs: `make run` (the farm) and `make test` (the suite);
-# `make test-fast` runs the unit lane alone.
+# `make setup` is what changes the machine, `make test-fast` the unit lane alone.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -26,17 +26,20 @@ lock: $(STAMP)
 		--generate-hashes --python-version 3.11 --python-platform x86_64-unknown-linux-gnu \
 		-o deploy/requirements.lock -q
 
-# (as root, also what the containers need: docker.io, docker-compose, debootstrap)
+# Everything that changes the machine is done here and nowhere else: the environment above and,
+# when run as root, the Debian packages the deployment tests use (scripts/ensure_docker_compose.sh:
+# docker-compose; deploy/ensure-engine.sh: what the containers need, docker.io, docker-compose,
+# debootstrap). Without root it says what is missing, and the tests that need it are skipped,
+# saying so. `make test` runs it first, so a fresh machine passes.
 setup: $(STAMP)
+	bash scripts/ensure_docker_compose.sh || true
 	bash deploy/ensure-engine.sh || true
 
 run: $(STAMP)
 	$(BIN)/windfarm-apc up $(ARGS)
 
 # pytest exits 5 when it collects no test: that is a failure here, not a pass.
-test: $(STAMP)
-	bash scripts/ensure_docker_compose.sh || true
-	bash deploy/ensure-engine.sh || true
+test: setup
 	$(BIN)/lint-imports
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .

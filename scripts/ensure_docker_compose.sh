@@ -2,7 +2,9 @@
 # Make sure a `docker-compose` binary is on PATH, so the deployment test can validate
 # deploy/docker-compose.yml (`docker-compose config` parses and checks the file; it needs
 # no Docker engine). Installs Debian's `docker-compose` package (v1.29 on bookworm) when
-# missing and we are root; otherwise says why it cannot and exits 1.
+# missing and we are root; otherwise says why it cannot and exits 1 (the test then skips,
+# saying docker-compose is missing). Run by `make setup` (and so by `make test`), the one
+# place that changes the machine.
 set -euo pipefail
 
 if command -v docker-compose >/dev/null 2>&1; then

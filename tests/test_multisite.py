@@ -355,7 +355,8 @@ def test_the_site_compose_files_validate() -> None:
     binary = shutil.which("docker-compose")
     if binary is None:
         pytest.skip(
-            "docker-compose is not installed (run scripts/ensure_docker_compose.sh as root)"
+            "docker-compose is not on PATH, so the compose files were not checked: "
+            "`make setup` installs it when run as root (Debian's docker-compose package)"
         )
     for name in SITE_FILES:
         result = subprocess.run(
