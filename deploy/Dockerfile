@@ -49,3 +49,6 @@ ENV WINDFARM_APC_ZENOH_CONFIG_FILE=/etc/windfarm-apc/zenoh/client.json5
 
 # The compose file gives each container its command; this default just lists the tools.
 CMD ["python", "-m", "windfarm_apc.tools.cli", "--help"]
+
+# (make images removes the earlier builds this label names once a new one is tagged)
+LABEL org.opencontainers.image.title=windfarm-apc

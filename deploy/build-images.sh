@@ -96,6 +96,8 @@ build_project() {
     log "building $IMAGE on $BASE_IMAGE"
     context | docker build --network host --build-arg "BASE_IMAGE=$BASE_IMAGE" "${cert_arg[@]}" \
         -f deploy/Dockerfile -t "$IMAGE" - >&2
+    # the builds this one replaced (untagged now; their layers but the newest are shared)
+    docker image prune -f --filter "label=org.opencontainers.image.title=windfarm-apc" >/dev/null
     log "built $IMAGE in $((SECONDS - start)) s"
 }
 
