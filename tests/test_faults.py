@@ -37,6 +37,7 @@ from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
 from windfarm_apc.base.protocol import (
     ActuatorCommand,
     ClockTick,
+    Decoder,
     FarmState,
     SensorReading,
     SetpointCommand,
@@ -161,6 +162,7 @@ class FakeBus:
 
     def __init__(self) -> None:
         self.published: list = []
+        self.decoder = Decoder("farm1")  # the node reports what it refuses through it
 
     def publish(self, message):
         self.published.append(message)

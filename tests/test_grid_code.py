@@ -292,9 +292,10 @@ def test_lfsm_o_is_not_slowed_by_the_gradient_constraint():
 
 def test_lfsm_u_raises_relative_to_installed_capacity_from_the_reserve_only():
     m = manager()
+    m.measure_frequency(49.7, source="meter-2")  # two meters agree (one alone: a dwell, a cap)
     # without a known available power there is no reserve to take it from: nothing
     d = m.step(0.0, 0.1, frequency_hz=49.7, scenario_reference_w=10 * MW)
-    assert (d.reference_w, d.frequency_adjustment_w) == (10 * MW, 0.0)
+    assert (d.reference_w, d.frequency_adjustment_w, d.frequency_sources) == (10 * MW, 0.0, 2)
     # 30 MW * (49.8 - 49.7) / 50 / 0.05 = 1.2 MW
     d = m.step(
         0.05, 0.05, frequency_hz=49.7, available_power_w=20 * MW, scenario_reference_w=10 * MW
@@ -318,6 +319,7 @@ def test_fsm_droop_and_deadband_both_directions():
         49.95: +0.48,  # +30 MW * (0.05 - 0.01) / 50 / 0.05
     }
     for k, (f, change_mw) in enumerate(cases.items()):
+        m.measure_frequency(f, source="meter-2")  # two meters agree
         d = m.step(
             0.1 * k, 0.1, frequency_hz=f, scenario_reference_w=ref, available_power_w=25 * MW
         )  # the upward response needs a known reserve
@@ -325,6 +327,7 @@ def test_fsm_droop_and_deadband_both_directions():
         assert d.winner == ("scenario" if change_mw == 0.0 else "fsm")
     # beyond 50.2 Hz: FSM stays at its 50.2 Hz value (-2.28 MW), LFSM-O adds its own part:
     # min(20, 20 * (1 - 0.2 / 50 / 0.05)) - 30 * 0.19 / 50 / 0.05 = 18.4 - 2.28 = 16.12 MW
+    m.measure_frequency(50.4, source="meter-2")
     d = m.step(1.0, 0.1, frequency_hz=50.4, scenario_reference_w=ref)
     assert d.reference_w == pytest.approx(16.12 * MW)
     assert limits(d)["lfsm_o"] == pytest.approx(18.4 * MW)

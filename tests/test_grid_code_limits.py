@@ -83,8 +83,9 @@ def test_a_frequency_jumping_faster_than_any_grid_is_rejected():
     m.step(0.0, 0.1, frequency_hz=50.0, available_power_w=10 * MW)
     d = m.step(0.1, 0.1, frequency_hz=48.0, available_power_w=10 * MW)  # 20 Hz/s
     assert d.reference_w == 5 * MW and m.rejected_frequency_readings == 1
-    # a real under-frequency event (well below 1 Hz/s here) is followed
+    # a real under-frequency event (well below 1 Hz/s here) is followed (two meters agree)
     for k in range(2, 12):
+        m.measure_frequency(50.0 - 0.05 * (k - 1), source="meter-2")
         d = m.step(0.1 * k, 0.1, frequency_hz=50.0 - 0.05 * (k - 1), available_power_w=10 * MW)
     assert d.frequency_hz == pytest.approx(49.5) and d.reference_w > 5 * MW
     assert m.rejected_frequency_readings == 1
@@ -93,8 +94,10 @@ def test_a_frequency_jumping_faster_than_any_grid_is_rejected():
 def test_lfsm_u_never_raises_the_reference_without_a_known_available_power():
     m = ReferenceManager(CAPACITY_W)
     m.apply(AbsoluteConstraint(power_w=5 * MW))
+    m.measure_frequency(49.0, source="meter-2")  # two meters agree
     d = m.step(0.0, 0.1, frequency_hz=49.0)  # a plausible under-frequency, no available power
     assert d.reference_w == 5 * MW
+    m.measure_frequency(49.0, source="meter-2")
     d = m.step(0.1, 0.1, frequency_hz=49.0, available_power_w=6 * MW)
     assert 5 * MW < d.reference_w <= 6 * MW  # from the reserve, up to what the farm can make
 

@@ -49,8 +49,12 @@ def test_a_window_on_the_operators_clock_survives_a_plant_restart() -> None:
         step = supervisor.step(tick, _statuses(tick), LIVE)
         offset_s = round(step.state.grid_time_s - T0_UTC_S, 3)
         assert step.state.time_s == pytest.approx(tick * DT_S)  # farm time started again
-        expected_w = 3 * MW if offset_s < 40.0 - 1e-6 else 4.5 * MW
-        assert step.state.reference_w == expected_w, offset_s
+        if offset_s < 40.0 - 1e-6:
+            assert step.state.reference_w == 3 * MW, offset_s
+        else:  # the window's end: back towards 4.5 MW at the release gradient, 5 kW a tick
+            ticks_after = round((offset_s - 40.0) / DT_S) + 1
+            assert step.state.reference_source == "release", offset_s
+            assert step.state.reference_w == pytest.approx(3 * MW + 5e3 * ticks_after), offset_s
     # and the window ended on the operator's clock, not 40 s into the new run
     assert step.state.grid_time_s == pytest.approx(T0_UTC_S + 52.0)
 

@@ -24,7 +24,7 @@ import pytest
 
 from windfarm_apc.base import persistence
 from windfarm_apc.base.grid_code import AbsoluteConstraint
-from windfarm_apc.base.protocol import FarmState, TurbineDemand, TurbineStatus
+from windfarm_apc.base.protocol import Decoder, FarmState, TurbineDemand, TurbineStatus
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc_services.farm_controller import node as fc_node
 from windfarm_apc_services.farm_controller.node import (
@@ -41,6 +41,7 @@ class FakeBus:
 
     def __init__(self) -> None:
         self.published: list = []
+        self.decoder = Decoder("farm1")  # the node reports what it refuses through it
 
     def publish(self, message):
         self.published.append(message)

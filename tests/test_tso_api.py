@@ -10,7 +10,7 @@ import logging
 import os
 import time
 import uuid
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta, timezone
 
 import pytest
 from fastapi.testclient import TestClient
@@ -213,7 +213,8 @@ def test_a_window_in_utc_applies_from_its_start_to_its_end(client):
     assert farm_reference(client)[1] == "scenario"  # waiting for its start
     wait_for_reference(client, lambda v: v["reference_source"] == "absolute")
     assert time.time() >= start.timestamp() - 0.2
-    wait_for_reference(client, lambda v: v["reference_source"] == "scenario")
+    # its end: back towards the scenario's reference at the release gradient
+    wait_for_reference(client, lambda v: v["reference_source"] == "release")
     assert time.time() >= end.timestamp() - 0.2
 
 
@@ -555,6 +556,10 @@ BAD_INPUTS = [
     ),
     ("frequency-nan", "post", "/v1/frequency", '{"frequency_hz": NaN}', "frequency_hz"),
     ("frequency-zero", "post", "/v1/frequency", '{"frequency_hz": 0}', "frequency_hz"),
+    # what the farm controller refuses as a faulty meter (grid_code.PLAUSIBLE_FREQUENCY_HZ);
+    # before, the API answered 200 "sent" for 40-70 Hz
+    ("frequency-below-47", "post", "/v1/frequency", '{"frequency_hz": 46.9}', "frequency_hz"),
+    ("frequency-above-52", "post", "/v1/frequency", '{"frequency_hz": 52.1}', "frequency_hz"),
     (
         "frequency-unknown-field",
         "post",
@@ -591,6 +596,33 @@ def test_bad_input_is_422_naming_the_field_and_changes_nothing(
     assert published(client) == before_published
     assert farm.commands(left_out=()) == before_handled
     assert farm_reference(client) == before == (pytest.approx(10.0), "scenario")
+
+
+def test_a_frequency_faster_than_any_grid_is_422_and_pending_functions_are_shown(client, farm):
+    """The API refuses what the farm controller would (the same rule,
+    grid_code.check_frequency_reading) and GET /v1/farm shows the functions waiting for their
+    start. Before: 200 "sent" for a jump the farm controller drops, and no pending list."""
+    assert client.post("/v1/frequency", json={"frequency_hz": 50.0}, headers=AUTH).is_success
+    before = published(client)
+    response = client.post("/v1/frequency", json={"frequency_hz": 47.2}, headers=AUTH)
+    assert response.status_code == 422, response.text  # 2.8 Hz within 0.1 s
+    assert "frequency_hz" in response.json()["message"]
+    assert "faster than any grid" in response.json()["message"]
+    assert published(client) == before
+    start = datetime.now(UTC) + timedelta(hours=1)
+    end = start + timedelta(minutes=30)
+    body = {"power_mw": 3.0, "start_time": start.isoformat(), "end_time": end.isoformat()}
+    assert client.post("/v1/setpoints", headers=AUTH, json=body).status_code == 200
+    view = wait_for_reference(client, lambda v: v.get("pending"))
+    assert view["reference_source"] == "scenario"  # it waits
+    [pending] = view["pending"]
+    assert (pending["function"], pending["power_mw"]) == ("absolute", 3.0)
+    assert datetime.fromisoformat(pending["start_time"]).timestamp() == pytest.approx(
+        start.timestamp(), abs=1e-3
+    )
+    assert datetime.fromisoformat(pending["end_time"]).timestamp() == pytest.approx(
+        end.timestamp(), abs=1e-3
+    )
 
 
 def test_a_body_over_the_size_limit_is_413_and_changes_nothing(client, farm):

@@ -50,6 +50,7 @@ from windfarm_apc.base.protocol import (
     FrequencyMeasurement,
     FrequencyResponseCommand,
     Message,
+    PendingFunction,
     ReferenceCommand,
     ScheduleCommand,
     ScheduleKind,
@@ -203,7 +204,7 @@ class TsoLink:
         self.counts[name] += 1
         manager = self.manager
         if isinstance(message, FrequencyMeasurement):
-            manager.measure_frequency(message.frequency_hz)
+            manager.measure_frequency(message.frequency_hz, source=message.source)
             return True
         manager.note_contact(heartbeat=isinstance(message, TsoHeartbeat))
         if isinstance(message, TsoHeartbeat):
@@ -292,4 +293,22 @@ class TsoLink:
             "frequency_hz": decision.frequency_hz,
             "applied_command_ids": tuple(self.applied_command_ids),
             "tso_link": _link_state(self.manager, decision),
+            "pending_functions": self.pending_functions(),
         }
+
+    def pending_functions(self) -> tuple[PendingFunction, ...]:
+        """The functions waiting for their start (``ReferenceManager.waiting``), in start
+        order: what ``GET /v1/farm`` shows as pending."""
+        pending = []
+        for kind, queue in self.manager.waiting.items():
+            for _, function in queue:
+                power_w = getattr(function, "power_w", getattr(function, "delta_w", None))
+                pending.append(
+                    PendingFunction(
+                        function=kind,
+                        start_s=function.start_s,
+                        end_s=getattr(function, "end_s", None),
+                        power_w=power_w,
+                    )
+                )
+        return tuple(sorted(pending, key=lambda p: (p.start_s, p.function)))

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
+import time
 import uuid
 from collections.abc import AsyncIterator, Callable
 from datetime import UTC, datetime
@@ -40,6 +42,7 @@ from fastapi.responses import (
 )
 
 from windfarm_apc.base import protocol
+from windfarm_apc.base.grid_code import check_frequency_reading
 from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     CommandAction,
@@ -366,6 +369,9 @@ def post_schedule(
 clear_route(schedule, "", "schedule", name="delete_schedule", summary="End the schedule in force")
 
 
+_FREQUENCY_LOCK = threading.Lock()  # posted readings judged one after the other
+
+
 @frequency.post(
     "",
     response_model=FrequencyAccepted,
@@ -375,7 +381,19 @@ clear_route(schedule, "", "schedule", name="delete_schedule", summary="End the s
 def post_frequency(
     body: Annotated[FrequencyRequest, Body(openapi_examples=FREQUENCY_EXAMPLES)],
     link: FarmLinkDep,
+    request: Request,
 ) -> FrequencyAccepted:
+    """What the farm controller would refuse is a 422 here: outside the plausible band (the
+    body's bounds) or moving faster than a grid can from the last reading posted (the farm
+    controller's rule for this source, ``grid_code.check_frequency_reading``)."""
+    with _FREQUENCY_LOCK:
+        now_s = time.monotonic()
+        last = getattr(request.app.state, "last_posted_frequency", None)
+        try:
+            check_frequency_reading(body.frequency_hz, last, now_s)
+        except ValueError as error:
+            raise invalid("frequency_hz", str(error), body.frequency_hz) from None
+        request.app.state.last_posted_frequency = (body.frequency_hz, now_s)
     tick, time_s = link.farm_clock()
     link.publish(
         FrequencyMeasurement(

@@ -128,6 +128,50 @@ MAX_WAITING_PER_KIND = 32  # a schedule of setpoints, not an unbounded queue
 PLAUSIBLE_FREQUENCY_HZ = (47.0, 52.0)
 MAX_FREQUENCY_RATE_HZ_S = 5.0
 FREQUENCY_READING_PERIOD_S = 0.1  # a grid meter's reporting period (10 Hz)
+# One meter does not decide (docs/grid-code.md, "Frequency response"): the frequency in force is
+# what every fresh source agrees on (the reading closest to nominal; none off nominal if they
+# straddle it). On one source alone, the upward response (LFSM-U, FSM's raise) waits for
+# SINGLE_SOURCE_DWELL_S of a continuous under-frequency and is capped at
+# SINGLE_SOURCE_RAISE_FRACTION of the installed capacity; the downward response (LFSM-O, FSM's
+# reduction) never exceeds the operator's limit and acts at once.
+DEFAULT_FREQUENCY_SOURCE = "meter"
+MAX_FREQUENCY_SOURCES = 8  # sources kept by name; a new one beyond replaces the oldest
+SINGLE_SOURCE_DWELL_S = 2.0
+SINGLE_SOURCE_RAISE_FRACTION = 0.05
+
+
+def check_plausible_frequency(frequency_hz: float) -> float:
+    """``frequency_hz`` if a grid could have it (``PLAUSIBLE_FREQUENCY_HZ``), else ValueError
+    naming the band: the rule the farm controller applies to every reading and the TSO API to
+    every posted one."""
+    f = _finite(frequency_hz, "frequency_hz")
+    low, high = PLAUSIBLE_FREQUENCY_HZ
+    if not low <= f <= high:
+        raise ValueError(
+            f"frequency_hz must be within the plausible {low:g}-{high:g} Hz (a reading outside "
+            f"is a faulty meter, not the grid), got {f!r}"
+        )
+    return f
+
+
+def check_frequency_reading(
+    frequency_hz: float, last: tuple[float, float] | None, time_s: float
+) -> float:
+    """``frequency_hz`` at ``time_s`` if plausible after ``last`` (the same source's last
+    plausible ``(frequency_hz, time_s)``, None: none), else ValueError with the reason: outside
+    ``PLAUSIBLE_FREQUENCY_HZ``, or moving faster than ``MAX_FREQUENCY_RATE_HZ_S`` (readings
+    closer together judged over ``FREQUENCY_READING_PERIOD_S``). The farm controller's rule
+    for every reading, and the TSO API's for every posted one."""
+    f = check_plausible_frequency(frequency_hz)
+    if last is not None:
+        elapsed_s = max(time_s - last[1], FREQUENCY_READING_PERIOD_S)
+        rate = abs(f - last[0]) / elapsed_s
+        if rate > MAX_FREQUENCY_RATE_HZ_S:
+            raise ValueError(
+                f"frequency_hz {f!r} moves {rate:.3g} Hz/s from the last reading "
+                f"({last[0]!r}), faster than any grid ({MAX_FREQUENCY_RATE_HZ_S:g} Hz/s)"
+            )
+    return f
 
 
 def _timed_kind(function: object) -> str | None:
@@ -468,6 +512,7 @@ class ReferenceDecision:
     frequency_adjustment_w: float  # FSM + LFSM-U (additive part), after clipping
     in_fallback: bool
     waiting: tuple[str, ...] = ()  # functions set but unable to act (delta without P_available)
+    frequency_sources: int = 0  # frequency sources with a fresh reading (the agreement)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -512,14 +557,15 @@ class ReferenceManager:
         self.stop: StopCommand | None = None
         self._absolute_value_w: float | None = None  # the ramping absolute constraint
         self._gradient_state_w: float | None = None  # reference after the gradient stage
-        self._frequency_hz: float | None = None
-        self._frequency_time_s: float | None = None
+        # the last plausible reading of each frequency source: (f, time), by source name
+        self._readings: dict[str, tuple[float, float]] = {}
+        self._single_raise_since_s: float | None = None  # one source asking up, since
         self._lfsm_o_basis_w: float | None = None  # frozen pre-disturbance reference
         self._last_contact_s: float | None = None
         self._heartbeat_seen = False  # the TSO keeps its link alive (supervision "heartbeat")
         self._time_s: float | None = None  # time of the last step
         self._pending_contact = False
-        self._pending_frequency: float | None = None
+        self._pending_frequency: dict[str, float] = {}  # by source, timed by the next step
         # functions dated later than the last step, by kind, in start order, each with its place
         # in the order of application, which settles equal starts (the later one wins); the
         # place of the one in force of each kind
@@ -609,27 +655,31 @@ class ReferenceManager:
         """Whether a release is under way (the reference rises at the release rate)."""
         return self._releasing
 
-    def measure_frequency(self, frequency_hz: float, time_s: float | None = None) -> None:
-        """A grid frequency measurement (taken at ``time_s``, default: the next step's time).
-        One outside ``PLAUSIBLE_FREQUENCY_HZ``, or moving faster than
-        ``MAX_FREQUENCY_RATE_HZ_S`` from the last plausible one, is rejected (counted in
-        ``rejected_frequency_readings``); the last plausible one stays in force."""
+    def measure_frequency(
+        self,
+        frequency_hz: float,
+        time_s: float | None = None,
+        source: str = DEFAULT_FREQUENCY_SOURCE,
+    ) -> None:
+        """A grid frequency measurement of ``source`` (a meter's name; taken at ``time_s``,
+        default: the next step's time). One outside ``PLAUSIBLE_FREQUENCY_HZ``, or moving
+        faster than ``MAX_FREQUENCY_RATE_HZ_S`` from the source's last plausible one, is
+        rejected (counted in ``rejected_frequency_readings``); that one stays in force."""
         f = _positive(frequency_hz, "frequency_hz")
+        if not isinstance(source, str) or not 0 < len(source) <= 64:
+            raise ValueError(f"source must be a name of 1-64 characters, got {source!r:.80}")
         if time_s is None:
-            self._pending_frequency = f
+            self._pending_frequency[source] = f
             return
         time_s = _non_negative(time_s, "time_s")
-        low, high = PLAUSIBLE_FREQUENCY_HZ
-        too_fast = False
-        if self._frequency_hz is not None and self._frequency_time_s is not None:
-            # readings closer together are judged over the meter's reporting period
-            elapsed_s = max(time_s - self._frequency_time_s, FREQUENCY_READING_PERIOD_S)
-            too_fast = abs(f - self._frequency_hz) / elapsed_s > MAX_FREQUENCY_RATE_HZ_S
-        if not low <= f <= high or too_fast:
+        try:
+            check_frequency_reading(f, self._readings.get(source), time_s)
+        except ValueError:
             self.rejected_frequency_readings += 1
             return
-        self._frequency_hz = f
-        self._frequency_time_s = time_s
+        self._readings[source] = (f, time_s)
+        if len(self._readings) > MAX_FREQUENCY_SOURCES:  # the one heard of longest ago goes
+            del self._readings[min(self._readings, key=lambda name: self._readings[name][1])]
 
     def note_contact(self, time_s: float | None = None, *, heartbeat: bool = False) -> None:
         """A message from the TSO arrived (for the communication-loss fallback); ``heartbeat``:
@@ -782,11 +832,12 @@ class ReferenceManager:
         dt_s = _positive(dt_s, "dt_s")
         available = _optional(_non_negative, available_power_w, "available_power_w")
         scenario_w = _optional(_non_negative, scenario_reference_w, "scenario_reference_w")
+        pending, self._pending_frequency = self._pending_frequency, {}
+        for source, f in pending.items():
+            if frequency_hz is None or source != DEFAULT_FREQUENCY_SOURCE:
+                self.measure_frequency(f, time_s, source)
         if frequency_hz is not None:
             self.measure_frequency(frequency_hz, time_s)
-        elif self._pending_frequency is not None:
-            self.measure_frequency(self._pending_frequency, time_s)
-        self._pending_frequency = None
         if self._pending_contact or self._last_contact_s is None:
             self._last_contact_s = time_s
             self._pending_contact = False
@@ -858,14 +909,16 @@ class ReferenceManager:
         self._gradient_state_w = reference_w
 
         # 4. frequency response
-        frequency = self._frequency_in_force(time_s)
+        frequency, n_sources = self._frequency_in_force(time_s)
         adjustment_w = 0.0
         if self.stop is None and frequency is not None:
             reference_w, winner, adjustment_w = self._frequency_response(
-                frequency, reference_w, winner, available, active
+                frequency, reference_w, winner, available, active, time_s, n_sources
             )
-        elif frequency is None or frequency <= self.frequency_response.lfsm_o_threshold_hz:
-            self._lfsm_o_basis_w = None
+        else:
+            self._single_raise_since_s = None
+            if frequency is None or frequency <= self.frequency_response.lfsm_o_threshold_hz:
+                self._lfsm_o_basis_w = None
 
         reference_w = min(max(reference_w, 0.0), capacity)
         return ReferenceDecision(
@@ -877,6 +930,7 @@ class ReferenceManager:
             frequency_adjustment_w=adjustment_w,
             in_fallback=in_fallback,
             waiting=tuple(waiting),
+            frequency_sources=n_sources,
         )
 
     # -- internals
@@ -956,12 +1010,17 @@ class ReferenceManager:
             self._absolute_value_w = value + min(max(target - value, -step), step)
         return self._absolute_value_w
 
-    def _frequency_in_force(self, time_s: float) -> float | None:
-        if self._frequency_hz is None:
-            return None
-        if time_s - self._frequency_time_s > self.frequency_response.measurement_timeout_s + _EPS_S:
-            return None
-        return self._frequency_hz
+    def _frequency_in_force(self, time_s: float) -> tuple[float | None, int]:
+        """The frequency every fresh source agrees on, and how many sources are fresh: of
+        their readings the one closest to nominal (nominal itself when they straddle it)."""
+        timeout_s = self.frequency_response.measurement_timeout_s + _EPS_S
+        fresh = [f for f, at_s in self._readings.values() if time_s - at_s <= timeout_s]
+        if not fresh:
+            return None, 0
+        f_n = self.frequency_response.nominal_frequency_hz
+        if min(fresh) < f_n < max(fresh):
+            return f_n, len(fresh)
+        return min(fresh, key=lambda f: abs(f - f_n)), len(fresh)
 
     def _frequency_response(
         self,
@@ -970,6 +1029,8 @@ class ReferenceManager:
         winner: str,
         available: float | None,
         active: list[SourceLimit],
+        time_s: float,
+        n_sources: int,
     ):
         fr = self.frequency_response
         f_n = fr.nominal_frequency_hz
@@ -998,6 +1059,18 @@ class ReferenceManager:
         if fr.lfsm_u_enabled and f < fr.lfsm_u_threshold_hz:
             lfsm_u_w = capacity * (fr.lfsm_u_threshold_hz - f) / f_n / fr.lfsm_u_droop
         adjustment_w = fsm_w + lfsm_u_w
+        if adjustment_w > 0.0 and n_sources < 2:  # one source alone: a dwell, then a cap
+            if self._single_raise_since_s is None:
+                self._single_raise_since_s = time_s
+            if time_s - self._single_raise_since_s < SINGLE_SOURCE_DWELL_S - _EPS_S:
+                cap_w = 0.0
+            else:
+                cap_w = SINGLE_SOURCE_RAISE_FRACTION * capacity
+            if adjustment_w > cap_w:
+                scale = cap_w / adjustment_w
+                fsm_w, lfsm_u_w, adjustment_w = fsm_w * scale, lfsm_u_w * scale, cap_w
+        else:
+            self._single_raise_since_s = None
         if adjustment_w != 0.0:
             adjusted = reference_w + adjustment_w
             if adjustment_w > 0.0:  # only from the reserve, which must be known

@@ -305,6 +305,21 @@ class ActiveSource(_Strict):
     limit_w: NonNegativeFloat
 
 
+class PendingFunction(_Strict):
+    """A grid-code function dated in the future, waiting beside the one in force (see
+    FarmState): its kind, its start (and end) in grid time, what it asks for (an absolute
+    constraint's power, a reserve's delta; None for a schedule)."""
+
+    function: Literal["absolute", "schedule", "delta"]
+    start_s: NonNegativeFloat
+    end_s: NonNegativeFloat | None = None
+    power_w: NonNegativeFloat | None = None
+
+
+# At most this many functions wait (grid_code.MAX_WAITING_PER_KIND of each of the 3 kinds).
+MAX_PENDING_FUNCTIONS = 96
+
+
 class FarmState(Message):
     """The farm controller's view after tick k (farm -> everyone).
 
@@ -354,6 +369,10 @@ class FarmState(Message):
     pcc_alarm: bool = False
     implausible_turbines: tuple[Id, ...] = ()
     refused_statuses: NonNegativeInt = 0
+    # The TSO's functions dated in the future, in start order (they take over at their start).
+    pending_functions: Annotated[
+        tuple[PendingFunction, ...], Field(max_length=MAX_PENDING_FUNCTIONS)
+    ] = ()
 
 
 class ClockTick(Message):
