@@ -9,10 +9,13 @@ import os
 import re
 import shutil
 import subprocess
+import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = REPO_ROOT / "deploy"
@@ -157,6 +160,18 @@ def test_the_image_lock_pins_what_the_test_lock_pins_with_hashes() -> None:
     for block in blocks:
         if PIN.match(block.strip()):
             assert "--hash=sha256:" in block, block.splitlines()[0]
+
+
+def test_the_image_lock_holds_every_runtime_dependency_within_its_bounds() -> None:
+    """A dependency added to pyproject.toml without `make lock` would be missing from the
+    image: its lock must hold every runtime requirement, at a version it allows."""
+    image = {canonicalize_name(n): v for n, v in _pins(DEPLOY / "requirements.lock").items()}
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
+    for line in project["dependencies"]:
+        requirement = Requirement(line)
+        name = canonicalize_name(requirement.name)
+        assert name in image, f"{name} is not in deploy/requirements.lock: run make lock"
+        assert requirement.specifier.contains(image[name]), (name, image[name], line)
 
 
 @pytest.mark.system  # runs docker-compose config / bash (tests/lanes.py)
