@@ -625,6 +625,32 @@ def test_a_frequency_faster_than_any_grid_is_422_and_pending_functions_are_shown
     )
 
 
+def test_one_waiting_setpoint_too_many_is_422_not_sent(client, farm):
+    """The farm controller keeps at most grid_code.MAX_WAITING_PER_KIND functions of a kind
+    waiting; the API refuses one more (422 naming start_time) instead of sending what the farm
+    would drop (before: 200 or 202, and the farm counted it refused)."""
+    from windfarm_apc.base.grid_code import MAX_WAITING_PER_KIND
+
+    first = datetime.now(UTC) + timedelta(hours=1)
+    for k in range(MAX_WAITING_PER_KIND):
+        start = (first + timedelta(minutes=k)).isoformat()
+        body = {"power_mw": 1.0 + k % 5, "start_time": start}
+        assert client.post("/v1/setpoints", headers=AUTH, json=body).is_success
+    wait_for_reference(client, lambda v: len(v["pending"]) == MAX_WAITING_PER_KIND)
+    before = published(client)
+    later = (first + timedelta(hours=2)).isoformat()
+    response = client.post(
+        "/v1/setpoints", headers=AUTH, json={"power_mw": 2.0, "start_time": later}
+    )
+    assert response.status_code == 422, response.text
+    assert "start_time" in response.json()["message"]
+    assert f"at most {MAX_WAITING_PER_KIND}" in response.json()["message"]
+    assert published(client) == before
+    # one with the start of a waiting one replaces it: still accepted
+    same = {"power_mw": 2.0, "start_time": first.isoformat()}
+    assert client.post("/v1/setpoints", headers=AUTH, json=same).is_success
+
+
 def test_a_body_over_the_size_limit_is_413_and_changes_nothing(client, farm):
     before_published = published(client)
     points = [{"offset_s": float(i), "power_mw": 5.0} for i in range(200)]

@@ -42,7 +42,7 @@ from fastapi.responses import (
 )
 
 from windfarm_apc.base import protocol
-from windfarm_apc.base.grid_code import check_frequency_reading
+from windfarm_apc.base.grid_code import check_frequency_reading, check_room_to_wait
 from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     CommandAction,
@@ -143,6 +143,19 @@ class CommandSender:
         if grid_seconds(end) <= now_s:
             now = datetime.fromtimestamp(now_s, UTC).isoformat()
             raise invalid("end_time", f"is in the past: the farm's clock is {now}", end.isoformat())
+
+    def check_room_to_wait(self, kind: str, start: datetime | None) -> None:
+        """A function dated ahead that the farm controller would refuse as one waiting too
+        many (``grid_code.check_room_to_wait``, on the pending functions of its last state)."""
+        snapshot = self.link.snapshot()
+        if start is None or snapshot is None or snapshot.state.grid_time_s is None:
+            return
+        state = snapshot.state
+        starts = [p.start_s for p in state.pending_functions if p.function == kind]
+        try:
+            check_room_to_wait(kind, grid_seconds(start), state.grid_time_s, starts)
+        except ValueError as error:
+            raise invalid("start_time", str(error), start.isoformat()) from None
 
     # -- sending
     def __call__(self, build: Callable[[dict[str, Any]], Message]) -> CommandResponse:
@@ -259,6 +272,7 @@ def post_setpoint(
 ) -> CommandResponse:
     send.check_at_most_capacity("power_mw", body.power_mw)
     send.check_end_not_past(body.end_time)
+    send.check_room_to_wait("absolute", body.start_time)
     return send.setpoint(
         "absolute",
         power_w=body.power_mw * MW,
@@ -284,6 +298,7 @@ def post_delta(
 ) -> CommandResponse:
     send.check_at_most_capacity("delta_mw", body.delta_mw)
     send.check_end_not_past(body.end_time)
+    send.check_room_to_wait("delta", body.start_time)
     return send.setpoint(
         "delta",
         delta_w=body.delta_mw * MW,
@@ -334,6 +349,7 @@ def post_schedule(
     body: Annotated[ScheduleRequest, Body(openapi_examples=SCHEDULE_EXAMPLES)],
     send: SendDep,
 ) -> CommandResponse:
+    send.check_room_to_wait("schedule", body.start_time)
     if isinstance(body, PointsScheduleRequest):
         for i, point in enumerate(body.points):
             send.check_at_most_capacity(f"points.{i}.power_mw", point.power_mw)

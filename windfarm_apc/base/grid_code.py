@@ -174,6 +174,20 @@ def check_frequency_reading(
     return f
 
 
+def check_room_to_wait(
+    kind: str, start_s: float | None, now_s: float, waiting_starts: list[float]
+) -> None:
+    """ValueError if a function of ``kind`` dated ``start_s`` would wait (a start after
+    ``now_s``) beside ``MAX_WAITING_PER_KIND`` others already waiting (``waiting_starts``; one
+    with the same start is replaced, not added): the farm controller's rule, and the TSO
+    API's before it sends the command."""
+    if start_s is None or start_s <= now_s + _EPS_S:
+        return
+    others = {s for s in waiting_starts if abs(s - start_s) > _EPS_S}
+    if len(others) >= MAX_WAITING_PER_KIND:
+        raise ValueError(f"at most {MAX_WAITING_PER_KIND} {kind} functions may wait")
+
+
 def _timed_kind(function: object) -> str | None:
     """The kind of a function with a window (``TIMED_FUNCTIONS``), else None."""
     if isinstance(function, AbsoluteConstraint):
@@ -586,9 +600,8 @@ class ReferenceManager:
         if kind is not None:
             self._n_applied += 1
         if kind is not None and start_s is not None and start_s > now_s + _EPS_S:
+            check_room_to_wait(kind, start_s, now_s, [f.start_s for _, f in self.waiting[kind]])
             queue = [(n, f) for n, f in self.waiting[kind] if abs(f.start_s - start_s) > _EPS_S]
-            if len(queue) >= MAX_WAITING_PER_KIND:
-                raise ValueError(f"at most {MAX_WAITING_PER_KIND} {kind} functions may wait")
             queue.append((self._n_applied, function))
             queue.sort(key=lambda entry: entry[1].start_s)
             self.waiting[kind] = queue
