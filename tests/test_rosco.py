@@ -144,3 +144,68 @@ def test_rosco_rejecting_its_input_is_a_clear_error():
             initial_wind_speed_m_s=9.0,
             discon_text=text,
         )
+
+
+def test_restore_redoes_the_step_from_rosco_checkpoint():
+    """snapshot, step, restore, step again: the redo restarts a fresh copy from ROSCO's own
+    checkpoint of the step; two redos of the same step give the same commands."""
+    turbine = RoscoClosedLoopTurbine(9.0, RotorParams())
+    try:
+        _settle(turbine, 9.0, RATED, 10.0)
+        out = turbine.outputs
+        measured = TurbineMeasurements(
+            generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
+            pitch_deg=float(out.pitch_deg[0]),
+        )
+        kwargs = {
+            "generator_torque_n_m": float(out.generator_torque_n_m[0]),
+            "p_available_w": 5.24e6,
+            "wind_speed_m_s": 9.0,
+        }
+        controller = turbine.controller
+        state = controller.snapshot()
+        first, _ = controller.step(measured, RATED, 0.1, **kwargs)
+        assert controller.library.checkpoint_files()
+        controller.restore(state)
+        derated, status = controller.step(measured, 3.0e6, 0.1, **kwargs)
+        assert status.restarted and status.r_pitch == pytest.approx(3.0 / 5.24, abs=2e-3)
+        controller.restore(state)
+        again, _ = controller.step(measured, 3.0e6, 0.1, **kwargs)
+        assert again == derated
+        # the fine pitch raised at once, as fast as the pitch rate allows (10 deg/s)
+        assert derated.pitch_deg > first.pitch_deg + 0.9
+    finally:
+        turbine.close()
+
+
+def test_in_process_farm_runs_on_rosco():
+    """The study's farm with turbine_controller kind rosco, 60 s in process: every turbine's
+    ROSCO steps, the farm follows its reference, no instance is left behind."""
+    import tempfile
+    from pathlib import Path
+
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc.tools.simulator import run_in_process
+
+    scenario = load_scenario("setpoint-steps")
+    scenario = type(scenario).model_validate(
+        {
+            **scenario.model_dump(),
+            "turbine_controller": {"kind": "rosco"},
+            "duration_s": 60.0,
+        }
+    )
+    before = set(Path(tempfile.gettempdir()).glob("rosco_*"))
+    result = run_in_process(scenario)
+    assert set(Path(tempfile.gettempdir()).glob("rosco_*")) == before
+    table = result.trace.to_pydict()
+    farm = [
+        (t, ref, err)
+        for t, ref, err in zip(table["time_s"], table["reference_w"], table["error_w"])
+        if ref is not None
+    ]
+    late = [abs(err) for t, _, err in farm if t >= 40.0]
+    # 9 MW asked, ~9.8 MW available: ROSCO settles slower than the study's controller
+    assert late and max(late) < 0.05 * 9.0e6 and sum(late) / len(late) < 0.02 * 9.0e6
+    for turbine in ("T1", "T2", "T3"):
+        assert result.summary["turbines"][turbine]["mean_power_mw"] > 1.0

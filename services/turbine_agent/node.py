@@ -99,6 +99,11 @@ class TurbineAgentSettings(FarmNodeSettings):
         allow_inf_nan=False,
         description="realtime: the safe cap of demand_fallback cap [W]",
     )
+    turbine_controller: Literal["scenario", "study", "rosco"] = Field(
+        "scenario",
+        description="the turbine's controller: the scenario's turbine_controller.kind, the "
+        "study's power-tracking controller, or NREL ROSCO (the rosco extra; docs/rosco.md)",
+    )
     rejoin_gap_s: float = Field(
         1.0,
         gt=0.0,
@@ -135,14 +140,24 @@ class TurbineAgent:
         self.index = scenario.turbine_ids.index(turbine_id)
         self.dt_s = scenario.plant.dt_s
         self.controller = None
+        # what the agent falls back to if ROSCO fails: the study's controller
+        self._study_scenario = scenario.model_copy(
+            update={
+                "turbine_controller": scenario.turbine_controller.model_copy(
+                    update={"kind": "study"}
+                )
+            }
+        )
         self._last_step = None  # (ControllerStatus, demand source) of the last step
         self._before_step = None  # (reading, controller snapshot) of this tick's first step
         self._initial_demand_w: float | None = None
         # the turbine's own estimate of its wind and available power (no plant's truth)
         self.estimation = TurbineEstimation(self.dt_s)
         # Once now: the first build loads and caches the controller's and the estimator's
-        # tables (~12 ms), which the first tick of a real-time run has no time for.
-        build_turbine_controller(scenario, 1.0, 0.0)
+        # tables (~12 ms), which the first tick of a real-time run has no time for (ROSCO
+        # reads its files per instance: nothing to cache).
+        if scenario.turbine_controller.kind == "study":
+            build_turbine_controller(scenario, 1.0, 0.0)
         TurbineEstimation(self.dt_s).update(0, 300.0, 0.0, 1e5)
 
     def initial_demand_w(self) -> float:
@@ -158,8 +173,15 @@ class TurbineAgent:
             )
         return self._initial_demand_w
 
-    def reset(self) -> None:
+    def close(self) -> None:
+        """Shut the controller down (ROSCO: its final call, its library unloaded)."""
+        close = getattr(self.controller, "close", None)
+        if close is not None:
+            close()
         self.controller = None
+
+    def reset(self) -> None:
+        self.close()
         self._last_step = None
         self._before_step = None
         self.estimation.reset()
@@ -245,7 +267,38 @@ class TurbineAgent:
         measured = TurbineMeasurements(
             generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
         )
-        commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
+        if isinstance(self.controller, PowerTrackingController):
+            commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
+        else:  # ROSCO: the torque, and the rating from this reading's own estimate
+            wind_m_s, available_w = self.estimation.update(
+                reading.tick,
+                reading.generator_speed_rad_s,
+                reading.pitch_deg,
+                reading.generator_torque_n_m,
+            )
+            commands, status = self.controller.step(
+                measured,
+                p_dem_w,
+                self.dt_s,
+                generator_torque_n_m=reading.generator_torque_n_m,
+                p_available_w=available_w,
+                wind_speed_m_s=wind_m_s,
+            )
+            if status.fallback:  # the agent's fallback: the study's controller, bumplessly
+                logger.error(
+                    "ROSCO failed at tick %d (%s): the study's controller takes over",
+                    reading.tick,
+                    status.message or "no message",
+                )
+                self.close()
+                self.controller = joining_turbine_controller(
+                    self._study_scenario,
+                    reading.generator_speed_rad_s,
+                    reading.pitch_deg,
+                    reading.generator_torque_n_m,
+                )
+                self._before_step = (reading, self.controller.snapshot())
+                commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
         self._last_step = (status, demand_source)
         return ActuatorCommand(
             **self._common(reading),
@@ -426,10 +479,30 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
     }
 
 
+def _closing(agent: TurbineAgent, loop):
+    """The loop, then the agent's controller shut down however the loop ends."""
+
+    def run_loop(stop):
+        try:
+            return loop(stop)
+        finally:
+            agent.close()
+
+    return run_loop
+
+
 def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
     turbine_id = settings.turbine_id
 
     def start(bus: Bus, scenario, farm_id: str) -> FarmServiceLoops:
+        if settings.turbine_controller != "scenario":
+            scenario = scenario.model_copy(
+                update={
+                    "turbine_controller": scenario.turbine_controller.model_copy(
+                        update={"kind": settings.turbine_controller}
+                    )
+                }
+            )
         agent = TurbineAgent(scenario, farm_id, turbine_id)
         bus.subscribe(SensorReading, protocol.SensorReading.key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, turbine_id))
@@ -440,8 +513,10 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
         )
         return FarmServiceLoops(
             token_key=protocol.alive_turbine_key(farm_id, turbine_id),  # after the subscribers
-            lockstep=lambda stop: _lockstep(agent, bus, settings, plant_alive, stop),
-            realtime=lambda stop: _realtime(agent, bus, settings, stop),
+            lockstep=_closing(
+                agent, lambda stop: _lockstep(agent, bus, settings, plant_alive, stop)
+            ),
+            realtime=_closing(agent, lambda stop: _realtime(agent, bus, settings, stop)),
             identity={"turbine_id": turbine_id},
         )
 

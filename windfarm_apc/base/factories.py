@@ -30,10 +30,41 @@ def turbine_controller_params(scenario: Scenario) -> ControllerParams:
     )
 
 
+def _rosco_controller(
+    scenario: Scenario,
+    generator_speed_rad_s: float,
+    pitch_deg: float,
+    generator_torque_n_m: float | None,
+):
+    """NREL ROSCO (``windfarm_apc.base.rosco``), started at an operating point: the torque,
+    if not measured, the greedy law's at that speed; the wind, the estimator's steady start."""
+    from windfarm_apc.base.rosco import RoscoController
+    from windfarm_apc.base.turbine_controller import TurbineMeasurements
+
+    speed, pitch = float(generator_speed_rad_s), float(pitch_deg)
+    if generator_torque_n_m is None:
+        generator_torque_n_m, _ = turbine_controller_params(scenario).torque_law.torque_n_m(speed)
+    torque = max(float(generator_torque_n_m), 0.0)
+    wind = WindSpeedEstimator(
+        initial_generator_speed_rad_s=speed,
+        initial_pitch_deg=pitch,
+        initial_generator_torque_n_m=torque,
+    ).rotor_wind_speed_m_s
+    return RoscoController(
+        dt_s=scenario.plant.dt_s,
+        initial=TurbineMeasurements(generator_speed_rad_s=speed, pitch_deg=pitch),
+        initial_generator_torque_n_m=torque,
+        initial_wind_speed_m_s=wind,
+    )
+
+
 def build_turbine_controller(
     scenario: Scenario, generator_speed_rad_s: float, pitch_deg: float
 ) -> PowerTrackingController:
-    """A controller started bumplessly at the plant's initial operating point."""
+    """A controller started bumplessly at the plant's initial operating point (the scenario's
+    ``turbine_controller.kind``: the study's, or ROSCO, which the caller must ``close``)."""
+    if scenario.turbine_controller.kind == "rosco":
+        return _rosco_controller(scenario, generator_speed_rad_s, pitch_deg, None)
     return PowerTrackingController(
         turbine_controller_params(scenario),
         initial_generator_speed_rad_s=generator_speed_rad_s,
@@ -47,6 +78,10 @@ def joining_turbine_controller(
     """The controller of an agent joining a running farm (``TurbineAgent`` on its first reading
     after tick 0, a scripted agent back in process): from the turbine as it is, torque
     included."""
+    if scenario.turbine_controller.kind == "rosco":
+        return _rosco_controller(
+            scenario, generator_speed_rad_s, pitch_deg, max(float(generator_torque_n_m), 0.0)
+        )
     return PowerTrackingController(
         turbine_controller_params(scenario),
         initial_generator_speed_rad_s=float(generator_speed_rad_s),

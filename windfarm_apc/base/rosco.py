@@ -45,6 +45,10 @@ AVR_SIZE = 3000  # ROSCO reads up to avrSWAP(1018) with the extended interface
 CHAR_BUFFER = 500
 MESSAGE_SIZE = 1000
 RATING_STEP = 1e-3  # R is sent in steps of 0.1 % (of the available or rated power)
+# A new R reaches ROSCO at most this often: each change is a restart of the library, which
+# re-parses DISCON.IN (~0.15 s of CPU measured here, under load); between changes the rating
+# in force is held (docs/rosco.md, "How R reaches the library")
+RATING_PERIOD_S = 1.0
 # At exactly PRC_R_Pitch = 1 ROSCO skips reading its R -> pitch table (ReadSetParameters.f90)
 # while still interpolating it: the greedy rating is written as this.
 R_PITCH_GREEDY = 0.9999
@@ -299,6 +303,16 @@ def rating_from_demand(
     )
 
 
+TSR_OPERATIONAL = 8.0  # tuning.yaml's TSR_operational (DISCON.IN VS_TSRopt)
+
+
+@dataclass(frozen=True)
+class RoscoParams:
+    """What callers of a turbine controller read of its parameters."""
+
+    rated_power_w: float
+
+
 @dataclass(frozen=True)
 class RoscoStatus:
     saturated: bool
@@ -310,6 +324,9 @@ class RoscoStatus:
     p_dem_w: float
     message: str  # ROSCO's message of the sample, '' if none
     fallback: bool  # ROSCO failed; the commands hold the last good ones
+    # the speed ROSCO's torque loop tracks below rated, TSR_opt V / R capped at rated, at our
+    # wind estimate (ROSCO's own estimate stays inside the library)
+    rotor_speed_reference_rad_s: float
 
 
 class RoscoController:
@@ -337,7 +354,12 @@ class RoscoController:
         work_dir: Path | None = None,
         gearbox_ratio: float = dtu10mw.GEARBOX_RATIO,
         rated_power_w: float = dtu10mw.RATED_POWER_W,
+        rating_period_s: float = RATING_PERIOD_S,
     ) -> None:
+        if not (math.isfinite(rating_period_s) and rating_period_s >= 0.0):
+            raise ValueError(f"rating_period_s must be >= 0, got {rating_period_s!r}")
+        self.rating_period_s = float(rating_period_s)
+        self._rating_since_s = -math.inf
         self.base_text = (
             discon_text if discon_text is not None else (rosco_data_dir() / "DISCON.IN").read_text()
         )
@@ -346,9 +368,14 @@ class RoscoController:
         self.dt_s = float(dt_s)
         self.rating = RoscoRating(1.0, 1.0, True, rated_power_w)
         self.library = DisconLibrary(self._text(self.rating), dt_s=dt_s, work_dir=work_dir)
+        self.params = RoscoParams(rated_power_w=rated_power_w)
         self.time_s = 0.0
         self.failed = False
+        self.saturated = False
         self.restarts = 0
+        self._wind_m_s = float(initial_wind_speed_m_s)
+        self._checkpoint_next = False
+        self._restore_pending = False
         self._last = TurbineCommands(
             pitch_deg=initial.pitch_deg, generator_torque_n_m=initial_generator_torque_n_m
         )
@@ -359,6 +386,40 @@ class RoscoController:
             message = out.message
             self.close()
             raise RoscoError(f"ROSCO did not start: {message}")
+
+    def rotor_speed_reference_rad_s(self, p_dem_w: float = 0.0) -> float:
+        """TSR_opt V / R, capped at the rated rotor speed, at the latest wind estimate."""
+        del p_dem_w  # ROSCO's speed set-point does not depend on the demand below rated
+        rated = dtu10mw.RATED_GENERATOR_SPEED_RPM * dtu10mw.RPM_TO_RAD_S / self.gearbox_ratio
+        return min(TSR_OPERATIONAL * self._wind_m_s / dtu10mw.ROTOR_RADIUS_M, rated)
+
+    def snapshot(self) -> tuple:
+        """The state before the next step, for ``restore``: ROSCO writes its checkpoint in
+        that step (``iStatus = -8``) and ``restore`` restarts a fresh copy from it."""
+        self._checkpoint_next = True
+        return (
+            self.time_s,
+            self.rating,
+            self._last,
+            self.failed,
+            self.saturated,
+            self._wind_m_s,
+            self._rating_since_s,
+        )
+
+    def restore(self, state: tuple) -> None:
+        """Back to a ``snapshot``: the next step redoes the snapshot's step from ROSCO's
+        checkpoint of it (a restart, as for a change of rating)."""
+        (
+            self.time_s,
+            self.rating,
+            self._last,
+            self.failed,
+            self.saturated,
+            self._wind_m_s,
+            self._rating_since_s,
+        ) = state
+        self._restore_pending = True
 
     def _text(self, rating: RoscoRating) -> str:
         text = set_discon_value(self.base_text, "PRC_R_Pitch", min(rating.r_pitch, R_PITCH_GREEDY))
@@ -387,35 +448,60 @@ class RoscoController:
     ) -> tuple[TurbineCommands, RoscoStatus]:
         if not math.isclose(dt_s, self.dt_s, rel_tol=1e-9):
             raise ValueError(f"ROSCO was set up for dt_s = {self.dt_s}, got {dt_s!r}")
-        rating = rating_from_demand(p_dem_w, p_available_w, self.rated_power_w)
+        asked = rating_from_demand(p_dem_w, p_available_w, self.rated_power_w)
+        self._wind_m_s = float(wind_speed_m_s)
         self.time_s += dt_s
+        self.saturated = asked.saturated
         if self.failed:
-            return self._last, self._status(rating, p_available_w, False, "", True)
-        changed = (rating.r_pitch, rating.r_torque) != (self.rating.r_pitch, self.rating.r_torque)
-        if changed:
-            out = self._call(STATUS_CHECKPOINT, measurements, generator_torque_n_m, wind_speed_m_s)
-            if out.fail >= 0:
-                self.library.discon_path.write_text(self._text(rating))
-                self.library.reload()
-                out = self._call(STATUS_RESTART, measurements, generator_torque_n_m, wind_speed_m_s)
-                for path in self.library.checkpoint_files():
-                    path.unlink()
-                self.rating = rating
-                self.restarts += 1
-        else:
-            out = self._call(STATUS_RUN, measurements, generator_torque_n_m, wind_speed_m_s)
+            return self._last, self._status(asked, p_available_w, False, "", True)
+        due = self.time_s - self._rating_since_s >= self.rating_period_s - 1e-9
+        changed = due and (asked.r_pitch, asked.r_torque) != (
+            self.rating.r_pitch,
+            self.rating.r_torque,
+        )
+        rating = asked if changed else self.rating
+        args = (measurements, generator_torque_n_m, wind_speed_m_s)
+        keep = self._checkpoint_next  # a snapshot before this step: keep its checkpoint
+        self._checkpoint_next = False
+        out = None
+        if self._restore_pending:  # redo the snapshot's step from ROSCO's checkpoint of it
+            self._restore_pending = False
+            if not self.library.checkpoint_files():
+                raise RoscoError("restore: ROSCO wrote no checkpoint for the snapshot's step")
+            changed, keep = True, True
+        elif changed or keep:
+            for path in self.library.checkpoint_files():  # an older step's: no longer needed
+                path.unlink()
+            out = self._call(STATUS_CHECKPOINT, *args)
+        if changed and (out is None or out.fail >= 0):
+            self.library.discon_path.write_text(self._text(rating))
+            self.library.reload()
+            out = self._call(STATUS_RESTART, *args)
+            if rating is asked:
+                self._rating_since_s = self.time_s
+            self.rating = rating
+            self.restarts += 1
+        elif out is None:
+            out = self._call(STATUS_RUN, *args)
+        if not keep:
+            for path in self.library.checkpoint_files():
+                path.unlink()
         if out.fail < 0:
             self.failed = True
-            return self._last, self._status(rating, p_available_w, changed, out.message, True)
+            return self._last, self._status(
+                rating, p_available_w, changed, out.message, True, asked
+            )
         self._last = TurbineCommands(
             pitch_deg=math.degrees(out.pitch_rad), generator_torque_n_m=out.generator_torque_n_m
         )
-        return self._last, self._status(rating, p_available_w, changed, out.message, False)
+        return self._last, self._status(rating, p_available_w, changed, out.message, False, asked)
 
-    def _status(self, rating, p_av, restarted, message, fallback) -> RoscoStatus:
+    def _status(self, rating, p_av, restarted, message, fallback, asked=None) -> RoscoStatus:
+        """``rating``: the one in force; ``asked``: this sample's demand's (the saturation)."""
+        saturated = (asked or rating).saturated
         return RoscoStatus(
-            saturated=rating.saturated,
-            mode="fallback" if fallback else ("saturated" if rating.saturated else "tracking"),
+            saturated=saturated,
+            mode="fallback" if fallback else ("saturated" if saturated else "tracking"),
             r_pitch=rating.r_pitch,
             r_torque=rating.r_torque,
             restarted=restarted,
@@ -423,6 +509,7 @@ class RoscoController:
             p_dem_w=rating.p_dem_w,
             message=message,
             fallback=fallback,
+            rotor_speed_reference_rad_s=self.rotor_speed_reference_rad_s(rating.p_dem_w),
         )
 
     def close(self) -> None:

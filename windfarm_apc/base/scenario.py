@@ -93,6 +93,10 @@ class PlantSettings(_Strict):
 
 
 class TurbineControllerSettings(_Strict):
+    # study: the study's power-tracking controller (windfarm_apc.base.turbine_controller);
+    # rosco: NREL ROSCO's libdiscon.so, the rosco extra (windfarm_apc.base.rosco, docs/rosco.md);
+    # torque_mode and speed_reference_margin are the study's controller's only
+    kind: Literal["study", "rosco"] = "study"
     torque_mode: Literal["I", "II"] = "II"
     # see windfarm_apc.base.turbine_controller.ControllerParams.speed_reference_margin
     speed_reference_margin: Annotated[float, Field(ge=0.0, lt=0.2)] = 0.05
@@ -363,11 +367,19 @@ class Scenario(_Strict):
         return tuple([1.0 / self.n_turbines] * self.n_turbines)
 
     def with_overrides(
-        self, *, duration_s: float | None = None, seed: int | None = None, law: str | None = None
+        self,
+        *,
+        duration_s: float | None = None,
+        seed: int | None = None,
+        law: str | None = None,
+        turbine_controller: str | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and validated again (``law``: the farm
-        law's name, as ``farm_controller.law``)."""
+        law's name, as ``farm_controller.law``; ``turbine_controller``: the turbines'
+        controller, as ``turbine_controller.kind``)."""
         data = self.model_dump()
+        if turbine_controller is not None:
+            data["turbine_controller"]["kind"] = turbine_controller
         if law is not None:
             data["farm_controller"]["law"] = law
         if duration_s is not None:

@@ -237,6 +237,7 @@ def run_in_process(
         running = [not events.agent_lost(t, tick) for t in ids]  # heard and hearing
         for i, turbine_id in enumerate(ids):
             if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
+                _close_controller(controllers[i])
                 controllers[i] = joining_turbine_controller(
                     scenario,
                     sensors.generator_speed_rad_s[i],
@@ -306,7 +307,23 @@ def run_in_process(
             if not running[i]:
                 continue
             commands: TurbineCommands
-            commands, status = controller.step(measurements(sensors, i), step.demands_w[i], dt_s)
+            if isinstance(controller, PowerTrackingController):
+                commands, status = controller.step(
+                    measurements(sensors, i), step.demands_w[i], dt_s
+                )
+            else:  # ROSCO (windfarm_apc.base.rosco): the torque and the agent's own estimate
+                commands, status = controller.step(
+                    measurements(sensors, i),
+                    step.demands_w[i],
+                    dt_s,
+                    generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+                    p_available_w=estimates[i][1],
+                    wind_speed_m_s=estimates[i][0],
+                )
+                if status.fallback:
+                    raise RuntimeError(
+                        f"ROSCO failed for {ids[i]} at tick {tick}: {status.message}"
+                    )
             pitch_cmd[i] = commands.pitch_deg
             torque_cmd[i] = commands.generator_torque_n_m
             last_steps[i] = status
@@ -341,6 +358,8 @@ def run_in_process(
         if progress is not None:
             progress((tick + 1) * dt_s, scenario.duration_s)
 
+    for controller in controllers:
+        _close_controller(controller)
     wall_s = time.perf_counter() - wall_start
     table = rows.table()
     summary = summarise(table, scenario)
@@ -351,6 +370,13 @@ def run_in_process(
         "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
     }
     return SimulationResult(scenario=scenario, trace=table, summary=summary)
+
+
+def _close_controller(controller) -> None:
+    """ROSCO's final call and its library unloaded (the study's controller has nothing to)."""
+    close = getattr(controller, "close", None)
+    if close is not None:
+        close()
 
 
 @dataclass(frozen=True, slots=True)
