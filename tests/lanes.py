@@ -49,6 +49,7 @@ UNIT_MODULES = frozenset(
         "test_grid_code.py",
         "test_grid_code_limits.py",
         "test_grid_code_properties.py",
+        "test_grid_code_frequency_sources.py",
         "test_grid_code_release.py",
         "test_grid_time.py",
         "test_lanes.py",
