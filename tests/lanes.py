@@ -65,7 +65,6 @@ UNIT_MODULES = frozenset(
         "test_score.py",
         "test_settings.py",
         "test_single_turbine.py",
-        "test_state_restore.py",
         "test_tick_limits.py",
         "test_truth_isolation.py",
         "test_turbine_controller.py",
@@ -115,6 +114,7 @@ MIXED_MODULES = frozenset(
         "test_recording.py",
         "test_scripted_faults.py",
         "test_staggered_start.py",
+        "test_state_restore.py",
         "test_telemetry.py",
         "test_trust.py",
     }

@@ -145,6 +145,7 @@ def test_the_state_key_is_made_private_and_a_key_open_to_others_is_refused(tmp_p
         persistence.load_or_create_key(key_file)
 
 
+@pytest.mark.system  # it makes the farm's certificates (openssl)
 def test_up_keeps_the_state_key_beside_the_certificates(tmp_path, monkeypatch):
     from windfarm_apc.tools.launch_plan import prepare_up
 
