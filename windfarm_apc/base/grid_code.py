@@ -34,8 +34,11 @@ time in a simulation; ``FarmState.grid_time_s``):
   new command of the TSO that asks for more during a release rises at it too;
 * a function dated in the future (``start_s`` ahead) waits beside the one in force and takes
   over at its start;
-* frequency response on the last measured grid frequency ``f`` (ignored once older than
-  ``measurement_timeout_s``), nominal ``f_n`` = 50 Hz:
+* frequency response on the grid frequency ``f`` every source with a fresh reading (newer
+  than ``measurement_timeout_s``) agrees on: the reading closest to nominal, ``f_n`` itself
+  when they straddle it (one meter does not decide; on one source alone the upward response
+  waits ``SINGLE_SOURCE_DWELL_S`` and is capped at ``SINGLE_SOURCE_RAISE_FRACTION`` of the
+  installed capacity), nominal ``f_n`` = 50 Hz:
 
   - LFSM-O above ``f_o`` = 50.2 Hz: a limit ``P_ref (1 - (f - f_o) / f_n / droop)`` with
     ``P_ref`` the pre-disturbance reference, frozen when ``f`` first exceeds ``f_o``
