@@ -149,22 +149,110 @@ SYSTEM_TESTS: dict[str, frozenset[str]] = {
     ),
 }
 
-# unit tests that take more than a few seconds of CPU (measured one by one): not in ``make
-# test-fast``
+# unit tests that take 2 s of CPU or more (all their parameters together, measured one by
+# one with a timing plugin on this machine): not in ``make test-fast``
 SLOW_TESTS: dict[str, frozenset[str]] = {
-    "test_derate_scan.py": frozenset({"test_derate_scan_command_writes_json_and_table"}),
+    "test_bench_estimation.py": frozenset(
+        {
+            "test_bench_estimation_writes_its_report",
+        }
+    ),
+    "test_derate_scan.py": frozenset(
+        {
+            "test_derate_scan_command_writes_json_and_table",
+            "test_steady_scan_at_the_reviews_points",
+        }
+    ),
+    "test_estimation_cost.py": frozenset(
+        {
+            "test_oracle_and_estimated_runs_both_run_and_differ_slightly",
+        }
+    ),
+    "test_farm_available_power.py": frozenset(
+        {
+            "test_greedy_farm_from_a_floris_derated_farm_matches_floris_greedy",
+            "test_mean_flow_plant_derated_t1",
+            "test_turbulent_study_plant_derated_t1",
+        }
+    ),
     "test_farm_law_aw.py": frozenset(
         {
-            "test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp_tick",
             "test_integrator_bounded_and_demands_within_what_the_law_allows",
+            "test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp_tick",
+        }
+    ),
+    "test_farm_plant.py": frozenset(
+        {
+            "test_settled_greedy_operation_matches_the_steady_solver",
+        }
+    ),
+    "test_farm_shares.py": frozenset(
+        {
+            "test_a_change_in_the_available_power_moves_the_demands_gradually",
+            "test_near_its_limit_the_farm_tracks_with_available_shares_not_with_fixed_ones",
+        }
+    ),
+    "test_grid_code_limits.py": frozenset(
+        {
+            "test_the_reference_never_exceeds_the_lowest_limit_in_force",
+        }
+    ),
+    "test_grid_code_properties.py": frozenset(
+        {
+            "test_the_reference_keeps_the_operators_limit_and_gradients_through_restarts",
+        }
+    ),
+    "test_grid_code_release.py": frozenset(
+        {
+            "test_no_release_lifts_the_reference_faster_than_the_release_rate",
+        }
+    ),
+    "test_recording.py": frozenset(
+        {
+            "test_in_process_run_with_a_recorder_writes_the_trace_it_returns",
+        }
+    ),
+    "test_rotor.py": frozenset(
+        {
+            "test_dt_0_1_agrees_with_a_much_finer_reference",
+        }
+    ),
+    "test_scripted_faults.py": frozenset(
+        {
+            "test_the_default_law_rejoins_a_lost_agent_without_a_swing",
+        }
+    ),
+    "test_single_turbine.py": frozenset(
+        {
+            "test_mode_ii_tracks_demand_as_a_one_sample_delay_between_steps",
+            "test_ramp_rates_with_the_studys_literal_law_mode_i_faster_up_than_mode_ii",
+            "test_speed_margin_gives_mode_ii_the_studys_ramp_rates",
+            "test_step_test_mode_i_ramps_up_at_the_studys_rate",
         }
     ),
     "test_trust.py": frozenset(
         {
-            "test_one_lying_turbine_does_not_lift_the_farm_above_its_limit",
             "test_no_single_turbines_statuses_keep_the_farm_above_its_limit",
+            "test_one_lying_turbine_does_not_lift_the_farm_above_its_limit",
+            "test_the_telemetry_refuses_statuses_far_ahead_of_the_plant",
         }
     ),
+    "test_wake_calibration.py": frozenset(
+        {
+            "test_calibrate_wakes_command_writes_json_with_residuals",
+        }
+    ),
+    "test_wind_estimator.py": frozenset(
+        {
+            "test_tracks_turbulent_wind_greedy_and_derated",
+        }
+    ),
+}
+
+# a module's own fixtures that cost more than a few seconds (a whole farm run, computed once
+# for the module): every test that asks for one is slow
+SLOW_FIXTURES: dict[str, frozenset[str]] = {
+    "test_paper.py": frozenset({"at_10_mw", "at_9_mw", "at_headroom"}),
 }
 
 
@@ -210,7 +298,9 @@ def mark(items) -> None:
         else:
             lane = lane_of(module, name, item.fixturenames, item.get_closest_marker(SYSTEM))
         item.add_marker(lane)
-        if name in SLOW_TESTS.get(module, ()):
+        if name in SLOW_TESTS.get(module, ()) or SLOW_FIXTURES.get(module, frozenset()) & set(
+            item.fixturenames
+        ):
             item.add_marker(SLOW)
 
 

@@ -17,12 +17,12 @@ from tests import lanes
 TESTS = Path(__file__).resolve().parent
 
 
-def _test_functions(module: str) -> set[str]:
+def _functions(module: str) -> set[str]:
     tree = ast.parse((TESTS / module).read_text())
     return {
         node.name
         for node in ast.walk(tree)
-        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name.startswith("test")
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
     }
 
 
@@ -33,12 +33,14 @@ def test_every_test_module_is_in_exactly_one_lane() -> None:
     assert sorted(set(declared) - on_disk) == [], "declared in tests/lanes.py, not on disk"
 
 
-@pytest.mark.parametrize("table", ["SYSTEM_TESTS", "SLOW_TESTS"])
-def test_the_tests_named_by_name_exist_in_their_modules(table: str) -> None:
+@pytest.mark.parametrize(
+    "table", ["SYSTEM_TESTS", "SLOW_TESTS", "SLOW_FIXTURES", "MODULE_SYSTEM_FIXTURES"]
+)
+def test_the_tests_and_fixtures_named_exist_in_their_modules(table: str) -> None:
     for module, names in getattr(lanes, table).items():
         assert module in lanes.declared_modules(), f"{table}: {module} is in no lane"
-        missing = sorted(names - _test_functions(module))
-        assert not missing, f"{table}[{module!r}] names tests that do not exist: {missing}"
+        missing = sorted(names - _functions(module))
+        assert not missing, f"{table}[{module!r}] names what does not exist: {missing}"
     for module in (*lanes.SYSTEM_TESTS, *lanes.MODULE_SYSTEM_FIXTURES):
         assert module in lanes.MIXED_MODULES, f"{module} is named by test or fixture: not mixed"
 
