@@ -151,7 +151,7 @@ def test_the_deployed_router_holds_the_generated_access_control() -> None:
     deployed = json.loads(
         zenoh.Config.from_file(str(DEPLOY / "router-secure.json5")).get_json("access_control")
     )
-    assert deployed == _normalised(access.access_control(TURBINES))
+    assert deployed == _normalised(access.access_control(TURBINES, farm_id="farm1"))
     assert deployed["enabled"] is True and deployed["default_permission"] == "deny"
     # TLS only, with client certificates, on both ends: the settings up uses, container paths
     mounted = "/etc/windfarm-apc/certs"
@@ -287,6 +287,71 @@ def test_each_identity_publishes_only_its_own_keys_and_tokens(secure_router) -> 
             entity.undeclare()
         for session in sessions.values():
             session.close()
+
+
+def test_a_turbine_hears_only_its_own_keys_and_the_farms_tokens(secure_router) -> None:
+    # Before: every identity read every key of the farm; T1 received T2's demands.
+    farm_id = "acl" + uuid.uuid4().hex[:8]
+    prefix = f"{protocol.KEY_ROOT}/{farm_id}"
+    heard: dict[str, list[str]] = {"turbine-T1": [], "telemetry": []}
+    tokens: list[str] = []
+    sessions = {who: secure_router.session(who) for who in (*heard, "farm-controller", "plant")}
+    declared = []
+    try:
+        for who, keys in heard.items():
+            declared.append(
+                sessions[who].declare_subscriber(
+                    f"{prefix}/**", lambda s, keys=keys: keys.append(str(s.key_expr))
+                )
+            )
+        # what an agent declares (its own keys), and what it may not (another turbine's)
+        for key in ("turbine/T1/demand", "plant/turbine/T1/sensors", "turbine/T2/demand"):
+            declared.append(
+                sessions["turbine-T1"].declare_subscriber(
+                    f"{prefix}/{key}", lambda s: heard["turbine-T1"].append(str(s.key_expr))
+                )
+            )
+        declared.append(
+            sessions["turbine-T1"]
+            .liveliness()
+            .declare_subscriber(f"{prefix}/alive/**", lambda s: tokens.append(str(s.key_expr)))
+        )
+        time.sleep(SETTLE_S)
+        declared.append(sessions["plant"].liveliness().declare_token(f"{prefix}/alive/plant"))
+        for who, key in (
+            ("farm-controller", "turbine/T1/demand"),
+            ("farm-controller", "turbine/T2/demand"),
+            ("farm-controller", "farm/state"),
+            ("plant", "plant/turbine/T1/sensors"),
+            ("plant", "plant/turbine/T2/sensors"),
+            ("plant", "clock"),
+        ):
+            sessions[who].put(f"{prefix}/{key}", b"{}")
+        time.sleep(2 * SETTLE_S)
+    finally:
+        for entity in reversed(declared):
+            entity.undeclare()
+        for session in sessions.values():
+            session.close()
+    # its own keys only (on each subscription that matches them), nothing of T2 or the farm
+    own = {f"{prefix}/turbine/T1/demand", f"{prefix}/plant/turbine/T1/sensors"}
+    assert set(heard["turbine-T1"]) == own
+    assert len(set(heard["telemetry"])) == 6  # the control: a recorder hears them all
+    assert tokens == [f"{prefix}/alive/plant"]
+
+
+def test_up_names_its_farm_in_the_access_rules() -> None:
+    # Before: the rules said farm_id "*", so on a router shared by farms T1 could publish its
+    # keys in any of them.
+    from windfarm_apc.tools.launch_plan import prepare_up
+
+    setup = prepare_up(viewer="none", log_format="json", telemetry=False)
+    try:
+        section = setup.router_json5["access_control"]
+    finally:
+        setup.cleanup()
+    keys = [key for rule in section["rules"] for key in rule["key_exprs"]]
+    assert keys and all(key.startswith(f"{protocol.KEY_ROOT}/farm1/") for key in keys), keys
 
 
 def test_a_client_without_a_certificate_of_the_farm_cannot_connect(secure_router, tmp_path) -> None:
@@ -800,7 +865,11 @@ def _compose(*files: str) -> dict:
             "`make setup` installs it when run as root (Debian's docker-compose package)"
         )
     args = [arg for name in files for arg in ("-f", str(REPO_ROOT / "deploy" / name))]
-    result = subprocess.run([binary, *args, "config"], capture_output=True, text=True, timeout=60)
+    # the compose file asks the API token of the environment (or an env file): any will do
+    env = {**os.environ, "WINDFARM_APC_API_TOKEN": "compose-config-" + "0" * 32}
+    result = subprocess.run(
+        [binary, *args, "config"], capture_output=True, text=True, timeout=60, env=env
+    )
     assert result.returncode == 0, result.stderr
     return yaml.safe_load(result.stdout)["services"]
 

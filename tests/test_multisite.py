@@ -521,7 +521,8 @@ def test_the_deployed_site_routers_mesh_over_tls(tmp_path) -> None:
         )
         with Bus(plant_config, "farm1") as plant, Bus(agent_config, "farm1") as agent:
             plant.subscribe(TurbineStatus)
-            agent.subscribe(SensorReading)
+            # as T1's agent does: its own sensors' key (a turbine reads only its own keys)
+            agent.subscribe(SensorReading, SensorReading.key("farm1", "T1"))
             assert _delivered(agent, plant, messages[TurbineStatus], "T1's status at site A")
             assert _delivered(plant, agent, messages[SensorReading], "the reading at site B")
 

@@ -5,8 +5,10 @@ The router enforces it (zenoh 1.10 ACL, ``default_permission: "deny"``): every s
 mutual TLS (``identify_by="cert_common_names"``, the deployment's choice), or its
 ``transport/auth/usrpwd`` user name (``identify_by="usernames"``) — and may
 
-- subscribe to everything of the farm (keys, liveliness) and have it delivered: reading is not
-  what the issue restricts, and the plant, recorders and viewers read widely;
+- subscribe to what it needs and have it delivered: a turbine agent only its own turbine's
+  keys (its sensors, its demand) and the farm's liveliness tokens (``TURBINE_READS``: T1 never
+  hears T2's demands); every other service the whole farm (the plant, the farm controller,
+  recorders and viewers read widely);
 - publish only its own messages (``PUBLISHES``): a turbine agent its own actuator commands and
   status, the farm controller the demands and the farm state, the TSO API the reference and
   the TSO commands, the plant the sensors, clock and wind field;
@@ -87,6 +89,8 @@ PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
 }
 # A turbine agent (identity ``turbine-<id>``) publishes these for its own turbine only.
 TURBINE_PUBLISHES: tuple[type[Message], ...] = (ActuatorCommand, TurbineStatus)
+# ... and reads these of its own turbine only (and the farm's liveliness tokens).
+TURBINE_READS: tuple[type[Message], ...] = (SensorReading, TurbineDemand)
 ROLES = (*PUBLISHES, "turbine")
 
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
@@ -187,8 +191,38 @@ def access_control(
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
 
-    def add(identity: str, keys: list[str], token: str | None) -> None:
+    def add(
+        identity: str, keys: list[str], token: str | None, reads: list[str] | None = None
+    ) -> None:
         names = ["read", "deliver"]
+        if reads is not None:  # it reads only these keys (and the liveliness tokens)
+            names = [f"read {identity}", f"deliver {identity}"]
+            for rule_id, flow, messages in (
+                (names[0], "ingress", _READ),
+                (names[1], "egress", _DELIVER),
+            ):
+                rules.append(
+                    {
+                        "id": rule_id,
+                        "permission": "allow",
+                        "flows": [flow],
+                        "messages": messages,
+                        "key_exprs": reads,
+                    }
+                )
+        if reads is not None:
+            # told of every subscriber (a client puts only where one listens): a key
+            # expression, no data
+            rules.append(
+                {
+                    "id": f"subscribers {identity}",
+                    "permission": "allow",
+                    "flows": ["egress"],
+                    "messages": ["declare_subscriber", "declare_liveliness_subscriber"],
+                    "key_exprs": [everything],
+                }
+            )
+            names.append(f"subscribers {identity}")
         if keys:
             rules.append(
                 {
@@ -220,11 +254,13 @@ def access_control(
             [_message_key(cls, farm_id) for cls in classes],
             None if token is None else _token_key(token, farm_id),
         )
+    alive = f"{protocol.KEY_ROOT}/{farm_id}/alive/**"
     for turbine_id in turbine_ids:
         add(
             turbine_identity(turbine_id),
             [_message_key(cls, farm_id, turbine_id) for cls in TURBINE_PUBLISHES],
             _token_key("turbine", farm_id, turbine_id),
+            reads=[*(_message_key(cls, farm_id, turbine_id) for cls in TURBINE_READS), alive],
         )
     return {
         "enabled": True,

@@ -210,10 +210,12 @@ def farm_router_json5(
     *,
     router_name: str = "router",
     peers: Sequence[MeshPeer] = (),
+    farm_id: str = "*",
 ) -> dict[str, Any]:
     """The secured farm's router: mutual TLS with ``pki``'s router certificate and the access
     control of a farm with ``turbine_ids`` (``windfarm_apc.base.access``).
 
+    ``farm_id``: the farm the rules cover (``*``: any farm id; ``up`` names its own).
     ``peers``: the other sites' routers it is meshed with (:class:`MeshPeer`). It dials those
     with an endpoint, presenting ``pki``'s ``link_identity(router_name)`` client certificate,
     and checks their server certificate against the CA and the address dialed, as a client
@@ -225,7 +227,7 @@ def farm_router_json5(
         **tls_json5(
             pki.ca_certificate, pki.certificate(router_name), pki.key(router_name), serve=True
         ),
-        "access_control": mesh_access_control(access_control(turbine_ids), peers),
+        "access_control": mesh_access_control(access_control(turbine_ids, farm_id=farm_id), peers),
     }
     dials = [str(peer.endpoint) for peer in peers if peer.endpoint is not None]
     if dials:

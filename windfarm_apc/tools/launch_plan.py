@@ -340,7 +340,10 @@ def _secure_links(
     setup.plan = replace(plan, zenoh_config_files=tuple(files), farm_controller_args=extra)
     setup.monitor_json5 = farm_client_json5(pki, "monitor")
     if setup.connect is None:
-        setup.router_json5 = farm_router_json5(pki, plan.turbine_ids)
+        # the rules name this farm: on a router shared by farms, no identity acts in another
+        setup.router_json5 = farm_router_json5(
+            pki, plan.turbine_ids, farm_id=plan.farm_id or setup.scenario.farm_id
+        )
     setup.security = (
         f"mutual TLS and access control, one certificate per service; {where}; "
         f"client configs in {config_dir}"
