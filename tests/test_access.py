@@ -853,78 +853,8 @@ def test_the_web_viewer_page_listens_on_loopback_only(up_listeners) -> None:
 # ---------------------------------------------------------------------------- deployment and certificates
 
 
-def _compose(*files: str) -> dict:
-    import shutil
-
-    import yaml
-
-    binary = shutil.which("docker-compose")
-    if binary is None:
-        pytest.skip(
-            "docker-compose is not on PATH, so the compose files were not checked: "
-            "`make setup` installs it when run as root (Debian's docker-compose package)"
-        )
-    args = [arg for name in files for arg in ("-f", str(REPO_ROOT / "deploy" / name))]
-    # the compose file asks the API token of the environment (or an env file): any will do
-    env = {**os.environ, "WINDFARM_APC_API_TOKEN": "compose-config-" + "0" * 32}
-    result = subprocess.run(
-        [binary, *args, "config"], capture_output=True, text=True, timeout=60, env=env
-    )
-    assert result.returncode == 0, result.stderr
-    return yaml.safe_load(result.stdout)["services"]
-
-
-def _mounts(service: dict) -> dict[str, Path]:
-    """Container path -> host file of the service's bind mounts."""
-    return {
-        volume.split(":")[1]: Path(volume.split(":")[0])
-        for volume in service.get("volumes", [])
-        if volume.split(":")[0].startswith("/")
-    }
-
-
-CONFIG_IN_CONTAINER = "/etc/windfarm-apc/zenoh/client.json5"
-
-
-def test_the_compose_farm_is_secured_and_every_service_has_its_own_certificate(pki) -> None:
-    services = _compose("docker-compose.yml")
-    made = {path.name for path in pki.directory.iterdir()}  # what windfarm-apc certs writes
-    identities = set(access.identities(TURBINES))
-    assert services["router"]["ports"] == ["127.0.0.1:7447:7447/tcp"]  # loopback only
-    for name, service in services.items():
-        mounts = _mounts(service)
-        assert mounts["/etc/windfarm-apc/certs/ca.pem"].name == "ca.pem", name
-        # the CA's key never enters a container
-        assert "ca.key" not in {path.name for path in mounts.values()}, name
-        if name == "router":
-            assert mounts["/etc/zenoh/router.json5"].name == "router-secure.json5"
-            assert {
-                mounts[f"/etc/windfarm-apc/certs/router.{e}"].name for e in ("pem", "key")
-            } <= made
-            continue
-        assert service["environment"]["WINDFARM_APC_ZENOH_CONFIG_FILE"] == CONFIG_IN_CONTAINER
-        assert mounts[CONFIG_IN_CONTAINER].name == "client-secure.json5", name
-        certificate = mounts["/etc/windfarm-apc/certs/service.pem"]
-        key = mounts["/etc/windfarm-apc/certs/service.key"]
-        assert certificate.stem == key.stem and certificate.stem in identities, name
-        assert {certificate.name, key.name} <= made, name
-        assert {p.parent.name for p in mounts.values() if p.suffix in (".pem", ".key")} == {"certs"}
-    # each service gets the identity of what it runs (the agent of T2 is turbine-T2)
-    agent = _mounts(services["turbine-t2"])
-    assert agent["/etc/windfarm-apc/certs/service.pem"].name == "turbine-T2.pem"
-    assert "T2" in services["turbine-t2"]["command"]
-
-
-def test_the_insecure_compose_override_mounts_the_plain_configs_and_no_certificate() -> None:
-    services = _compose("docker-compose.yml", "docker-compose.insecure.yml")
-    for name, service in services.items():
-        mounts = _mounts(service)
-        certificates = {c: p for c, p in mounts.items() if c.startswith("/etc/windfarm-apc/certs")}
-        assert certificates and set(certificates.values()) == {Path("/dev/null")}, name
-        if name == "router":
-            assert mounts["/etc/zenoh/router.json5"].name == "router.json5"
-        else:
-            assert mounts[CONFIG_IN_CONTAINER].name == "client.json5", name
+# The compose files' security (loopback ports, one certificate pair per container, the
+# insecure override) is checked in tests/test_compose_files.py, which reads them as they are.
 
 
 def test_make_certs_names_each_certificate_and_refuses_bad_names(pki, tmp_path) -> None:
