@@ -131,6 +131,43 @@ def test_ensure_certs_reuses_a_folder_and_makes_only_what_is_missing(tmp_path) -
     assert oct((folder / "plant.key").stat().st_mode & 0o777) == "0o600"
 
 
+def _sign_for_both_roles(folder: Path, name: str) -> None:
+    """``<name>.pem`` signed by the folder's CA for server and client use alike, as a folder
+    made before the two profiles were split holds."""
+    key, csr, ext = (folder / f"{name}.key"), folder / f"{name}.csr", folder / "both.ext"
+    ext.write_text("extendedKeyUsage=serverAuth,clientAuth\n")
+    subprocess.run(["openssl", "genrsa", "-out", str(key), "2048"], check=True, capture_output=True)
+    subprocess.run(
+        ["openssl", "req", "-new", "-key", str(key), "-subj", f"/CN={name}", "-out", str(csr)],
+        check=True,
+        capture_output=True,
+    )
+    subprocess.run(
+        ["openssl", "x509", "-req", "-in", str(csr), "-CA", str(folder / "ca.pem")]
+        + ["-CAkey", str(folder / "ca.key"), "-CAcreateserial", "-days", "30"]
+        + ["-extfile", str(ext), "-out", str(folder / f"{name}.pem")],
+        check=True,
+        capture_output=True,
+    )
+    csr.unlink()
+    ext.unlink()
+
+
+def test_a_reused_folder_with_a_certificate_for_both_roles_is_made_again(tmp_path) -> None:
+    # Before: only the CA chain was checked, so a turbine's certificate good for serving too
+    # was kept, and a client would accept that turbine's key as the router's.
+    folder = tmp_path / "certs"
+    ensure_certs(folder, access.identities(TURBINES))
+    _sign_for_both_roles(folder, "turbine-T1")
+    with pytest.raises(
+        ValueError, match=r"turbine-T1\.pem: key usage .*Server.*windfarm-apc certs"
+    ):
+        check_certs(folder, access.identities(TURBINES))
+    assert ensure_certs(folder, access.identities(TURBINES)).made == ("turbine-T1",)
+    assert "TLS Web Server Authentication" not in _text(folder / "turbine-T1.pem")
+    check_certs(folder, access.identities(TURBINES))  # sound again
+
+
 def test_ensure_certs_renews_what_expires(tmp_path) -> None:
     folder = tmp_path / "certs"
     ensure_certs(folder, ["plant"], days=1)

@@ -278,6 +278,34 @@ def _not_valid(directory: Path, names: Sequence[str], min_valid_s: int) -> dict[
     return bad
 
 
+# What each certificate may be used for (extendedKeyUsage, as openssl prints it): the router's
+# serves TLS and nothing else, every other one is a client's. A folder made before the two
+# profiles were split holds certificates good for both: a turbine's key would then pass as the
+# router's.
+_SERVER_USAGE = "TLS Web Server Authentication"
+_CLIENT_USAGE = "TLS Web Client Authentication"
+
+
+def _wrong_usage(directory: Path, names: Sequence[str], router_name: str | None) -> dict[str, str]:
+    """Which of ``<name>.pem`` have another key usage than their role's, with what they have."""
+    bad: dict[str, str] = {}
+    for name in names:
+        result = subprocess.run(
+            [_openssl(), "x509", "-noout", "-ext", "extendedKeyUsage"]
+            + ["-in", str(directory / f"{name}.pem")],
+            capture_output=True,
+            text=True,
+        )
+        lines = result.stdout.splitlines()[1:] if result.returncode == 0 else []
+        usages = {u.strip() for line in lines for u in line.split(",") if u.strip()}
+        wanted = _SERVER_USAGE if name == router_name else _CLIENT_USAGE
+        if usages != {wanted}:
+            bad[name] = (
+                f"key usage {', '.join(sorted(usages)) or 'unrestricted'}, not only {wanted}"
+            )
+    return bad
+
+
 def ensure_certs(
     directory: str | Path,
     names: Sequence[str],
@@ -290,8 +318,9 @@ def ensure_certs(
     """The certificates of ``make_certs`` in ``directory``, made only where needed.
 
     A CA that is there (``ca.pem`` and ``ca.key``) and valid for ``min_valid_s`` more is kept,
-    and so is every certificate it signed that is valid as long; a missing, expiring or foreign
-    one is made again (new key). Without a usable CA, everything is made anew.
+    and so is every certificate it signed that is valid as long and made for its role (the
+    router's a server's only, the others a client's only); a missing, expiring, foreign or
+    wrongly used one is made again (new key). Without a usable CA, everything is made anew.
     ``made`` names what was made (empty: all reused).
     """
     all_names = _checked_names(names, router_name, days, hosts)
@@ -307,6 +336,7 @@ def ensure_certs(
         n for n in all_names if (out / f"{n}.pem").is_file() and (out / f"{n}.key").is_file()
     ]
     stale = set(_not_valid(out, present, min_valid_s))
+    stale |= set(_wrong_usage(out, [n for n in present if n not in stale], router_name))
     missing = tuple(n for n in all_names if n not in present or n in stale)
     _make_leaves(out, missing, lambda n: hosts if n == router_name else None, days)
     return CertificateSet(out, all_names, made=missing)
@@ -317,7 +347,8 @@ def check_certs(
 ) -> CertificateSet:
     """A folder of certificates made elsewhere, checked before anything uses it: ValueError
     naming the problem (not a folder, missing or unreadable files, a certificate that does not
-    verify against ``ca.pem`` or expires within a day). ``router_name`` None: no router's
+    verify against ``ca.pem`` or expires within a day, or one made for another role than its
+    own: the router's must serve TLS only, the others be clients only). ``router_name`` None: no router's
     certificate needed (a client of another router)."""
     out = Path(directory)
     if not out.exists():
@@ -346,5 +377,12 @@ def check_certs(
         raise ValueError(
             f"certificates in {str(out)!r} not valid for the next day against ca.pem: "
             + "; ".join(f"{name}.pem: {why}" for name, why in bad.items())
+        )
+    misused = _wrong_usage(out, all_names, router_name)
+    if misused:
+        raise ValueError(
+            f"certificates in {str(out)!r} made for another role: "
+            + "; ".join(f"{name}.pem: {why}" for name, why in misused.items())
+            + f" (make them again with `windfarm-apc certs --out {out} --turbines ...`)"
         )
     return CertificateSet(out, all_names)
