@@ -212,3 +212,26 @@ def test_closed_loop_with_all_capped_holds_and_tracks_availability():
     errors, c = run_ideal_plant("closed_loop", caps, 9 * MW, n_steps=6)
     assert c.integrator_w == 0.0  # held from the start: never integrated
     assert errors[-1] == pytest.approx(3 * MW)
+
+
+def test_a_live_set_line_says_what_changed_and_stays_short_at_a_hundred_turbines() -> None:
+    # Before: each change logged every live turbine's id as a warning (at N = 100, 120 lines
+    # of ~600 characters in two minutes of `up`).
+    import logging
+
+    from windfarm_apc_services.farm_controller.supervisor import _live_set_news
+
+    ids = [f"T{i}" for i in range(1, 101)]
+    everyone = (True,) * 100
+    assert _live_set_news(ids, None, everyone, ()) == (
+        logging.INFO,
+        "live set: 100 of 100 turbines controlled",
+    )
+    one_lost = tuple(t != "T7" for t in ids)
+    level, line = _live_set_news(ids, everyone, one_lost, ())
+    assert level == logging.WARNING and line == "live set: 99 of 100 turbines controlled; lost T7"
+    level, line = _live_set_news(ids, one_lost, everyone, {"T7"})
+    assert level == logging.INFO and line.endswith("back T7; joining T7")
+    half = tuple(i % 2 == 0 for i in range(100))
+    level, line = _live_set_news(ids, everyone, half, ())
+    assert level == logging.WARNING and "(+42 more)" in line and len(line) < 120

@@ -668,15 +668,43 @@ class FarmSupervisor:
                 self.farm.reset_shares(start)
             start, ramp_s = target, 0.0
         self.blend.start(start, target, ramp_s)
-        offline = [t for t, c in zip(self.ids, controlled) if not c]
-        # the first live set of a run is news only when it is not the whole farm
-        level = logging.WARNING if before is not None or offline else logging.INFO
-        logger.log(
-            level,
-            "live set: controlling %s%s%s; alpha -> %s over %g s",
-            ", ".join(t for t, c in zip(self.ids, controlled) if c) or "none",
-            f" (offline: {', '.join(offline)})" if offline else "",
-            f" (joining: {', '.join(sorted(self.joining))})" if self.joining else "",
-            ", ".join(f"{a:.3f}" for a in target),
-            self.alpha_ramp_s,
-        )
+        logger.log(*_live_set_news(self.ids, before, controlled, self.joining))
+
+
+# A live-set line names at most this many turbines in each list, then counts the rest: at 100
+# turbines a line listing every live id made the terminal unreadable.
+LIVE_SET_IDS_SHOWN = 8
+
+
+def _ids(ids: Sequence[str]) -> str:
+    shown = ", ".join(ids[:LIVE_SET_IDS_SHOWN])
+    more = len(ids) - LIVE_SET_IDS_SHOWN
+    return f"{shown} (+{more} more)" if more > 0 else shown
+
+
+def _live_set_news(
+    ids: Sequence[str],
+    before: tuple[bool, ...] | None,
+    controlled: tuple[bool, ...],
+    joining: Collection[str],
+) -> tuple[int, str]:
+    """The log level and line of a live-set change: what changed (lost, back, joining) and the
+    count controlled. Lost turbines are a warning; the first live set of a run and turbines
+    coming back are news only (info), unless the run starts short of the whole farm."""
+    n = len(ids)
+    in_loop = sum(controlled)
+    if before is None:
+        offline = [t for t, c in zip(ids, controlled) if not c]
+        level = logging.WARNING if offline else logging.INFO
+        line = f"live set: {in_loop} of {n} turbines controlled"
+        return level, line + (f"; offline: {_ids(offline)}" if offline else "")
+    lost = [t for t, c, b in zip(ids, controlled, before) if b and not c]
+    back = [t for t, c, b in zip(ids, controlled, before) if c and not b]
+    parts = [f"live set: {in_loop} of {n} turbines controlled"]
+    if lost:
+        parts.append(f"lost {_ids(lost)}")
+    if back:
+        parts.append(f"back {_ids(back)}")
+    if joining:
+        parts.append(f"joining {_ids(sorted(joining))}")
+    return (logging.WARNING if lost else logging.INFO), "; ".join(parts)
