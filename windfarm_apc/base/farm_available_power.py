@@ -26,7 +26,10 @@ in every ``TurbineStatus``, and its estimated wind through the tip-speed ratio):
 thrust of a derated rotor.
 
 Cost: O(N^2) in turbines (N sources each evaluated at N rotors of P grid points), three solves
-per call; see ``docs/physics.md``, "Available power of a waked farm".
+per call; the turbines side by side across the wind (a layer: none more than 0.1 m downstream
+of another, so none wakes another) are solved at once, so a 10 x 10 grid costs 10 steps, not
+100 (``benchmarks/bench_farm_available_power.py``); see ``docs/physics.md``, "Available power
+of a waked farm".
 """
 
 from __future__ import annotations
@@ -209,6 +212,14 @@ class FarmAvailablePowerEstimator:
         self._order = order
         down, cross = downstream[order], crosswind[order]
         self._dx = dx = down[None, :] - down[:, None]  # rows: source; columns: rotor
+        # layers [a, b) of the sorted turbines none of which is more than 0.1 m downstream of
+        # the layer's first: they wake none of each other (the guard below)
+        self._layers: list[tuple[int, int]] = []
+        start = 0
+        for k in range(1, down.size + 1):
+            if k == down.size or down[k] - down[start] > 0.1:
+                self._layers.append((start, k))
+                start = k
         dy = cross[None, :] - cross[:, None]
         self._behind = (dx > 0.1).astype(float)  # FLORIS's guard: no deficit within 0.1 m
         self._dx_pos = np.maximum(dx, 0.0)
@@ -293,6 +304,18 @@ class FarmAvailablePowerEstimator:
         return free * fraction, ct
 
     # --- internals ---
+    def _source_terms(
+        self, ct: float, ti: float, sigma0: float
+    ) -> tuple[float, float, float, float, float]:
+        """One source's wake constants: (x0, near-wake sigma less sigma0, far-wake spread, the
+        centre's thrust term, the added turbulence's induction term), Ct clipped as FLORIS."""
+        p, d = self.params, self.rotor_diameter_m
+        c = min(max(ct, 1e-4), 0.9999)
+        s = math.sqrt(1.0 - c)
+        x0 = (1.0 + s) * (d / math.sqrt(2.0)) / (4.0 * p.alpha * ti + 2.0 * p.beta * (1.0 - s))
+        near_sigma = 0.501 * d * math.sqrt(0.5 * c) - sigma0
+        return x0, near_sigma, p.ka * ti + p.kb, c * d * d / 8.0, (0.5 * (1.0 - s)) ** p.ti_ai
+
     def _solve(self, free: np.ndarray, ct: np.ndarray | None):
         """Sorted-sequential steady solve: (waked fraction, Ct used, overlap counts), in the
         layout's order.
@@ -313,39 +336,54 @@ class FarmAvailablePowerEstimator:
         overlap_counts = np.zeros((n, n), dtype=np.intp)
         ti_amb_sq = self._ti_amb * self._ti_amb
         sigma0 = d / (2.0 * math.sqrt(2.0))
-        for k in range(n):
-            speed = 1.0 - np.sqrt(wake_sq[k])
-            fraction[k] = float(np.dot(speed * speed, speed) / n_points) ** (1.0 / 3.0)
-            if ct_s is None:
-                c = float(
-                    np.interp(free_s[k] * fraction[k], self.curve.wind_speed_m_s, self.curve.ct)
-                )
-            else:
-                c = float(ct_s[k])
-            ct_used[k] = c
-            if k == n - 1:
+        # Turbines within 0.1 m of each other downstream wake none of each other (FLORIS's
+        # guard), so each such layer's wakes are computed at once; the layer's sources still
+        # add their deficits one after the other, in order, so the sums are the same to the bit.
+        layers = self._layers
+        for a, b in layers:
+            for k in range(a, b):
+                speed = 1.0 - np.sqrt(wake_sq[k])
+                fraction[k] = float(np.dot(speed * speed, speed) / n_points) ** (1.0 / 3.0)
+                if ct_s is None:
+                    ct_used[k] = float(
+                        np.interp(free_s[k] * fraction[k], self.curve.wind_speed_m_s, self.curve.ct)
+                    )
+                else:
+                    ct_used[k] = float(ct_s[k])
+            if b == n:
                 break
-            c = min(max(c, 1e-4), 0.9999)  # FLORIS's clip of Ct
-            ti = float(rotor_ti[k])
-            s = math.sqrt(1.0 - c)
-            x0 = (1.0 + s) * (d / math.sqrt(2.0)) / (4.0 * p.alpha * ti + 2.0 * p.beta * (1.0 - s))
-            near_sigma = 0.501 * d * math.sqrt(0.5 * c) - sigma0
-            rest = slice(k + 1, n)
-            dx = self._dx[k, rest]
+            # per source, as Python floats: the same operations as one source at a time; a
+            # layer of one is indexed as a single source (the arrays one dimension less), a
+            # larger one with a column per source
+            single = b - a == 1
+            src = a if single else slice(a, b)
+            terms = [
+                self._source_terms(float(ct_used[k]), float(rotor_ti[k]), sigma0)
+                for k in range(a, b)
+            ]
+            if single:
+                x0, near_sigma, spread, thrust, induction_term = terms[0]
+            else:
+                x0, near_sigma, spread, thrust, induction_term = np.array(terms).T[:, :, None]
+            rest = slice(b, n)
+            dx = self._dx[src, rest]
             sigma = (1.0 - np.minimum(dx / x0, 1.0)) * near_sigma + sigma0
-            sigma += (p.ka * ti + p.kb) * np.maximum(dx - x0, 0.0)
+            sigma += spread * np.maximum(dx - x0, 0.0)
             inv_sigma_sq = 1.0 / (sigma * sigma)
-            centre = 1.0 - np.sqrt(np.maximum(1.0 - (c * d * d / 8.0) * inv_sigma_sq, 0.0))
-            centre *= self._behind[k, rest]
-            deficit = np.exp(self._neg_half_r_sq[k, rest] * inv_sigma_sq[:, None])
-            deficit *= centre[:, None]  # fraction of the free stream, (rotors, points)
-            wake_sq[rest] += deficit * deficit
+            centre = 1.0 - np.sqrt(np.maximum(1.0 - thrust * inv_sigma_sq, 0.0))
+            centre *= self._behind[src, rest]
+            deficit = np.exp(self._neg_half_r_sq[src, rest] * inv_sigma_sq[..., None])
+            deficit *= centre[..., None]  # fraction of the free stream, ([sources,] rotors, points)
             # Crespo-Hernandez: the overlap of the wake in m/s of the rotor's free stream
-            count = np.count_nonzero(deficit * free_s[rest, None] > p.overlap_threshold_m_s, axis=1)
-            overlap_counts[k, rest] = count
-            induction = 0.5 * (1.0 - s)
-            added = count * (induction**p.ti_ai) * self._ti_factor[k, rest]
-            np.maximum(rotor_ti[rest], np.sqrt(added * added + ti_amb_sq), out=rotor_ti[rest])
+            count = np.count_nonzero(
+                deficit * free_s[rest, None] > p.overlap_threshold_m_s, axis=-1
+            )
+            overlap_counts[src, rest] = count
+            added = count * induction_term * self._ti_factor[src, rest]
+            added_ti = np.sqrt(added * added + ti_amb_sq)
+            for one, ti_one in [(deficit, added_ti)] if single else zip(deficit, added_ti):
+                wake_sq[rest] += one * one
+                np.maximum(rotor_ti[rest], ti_one, out=rotor_ti[rest])
         back = np.empty(n, dtype=np.intp)
         back[order] = np.arange(n)
         return fraction[back], ct_used[back], overlap_counts
