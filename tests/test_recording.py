@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
 import pyarrow.parquet as pq
 import pytest
 
@@ -330,6 +331,13 @@ def test_bus_trace_recorder_keeps_ticks_on_disk_while_the_run_goes(tmp_path) -> 
     assert read_run_trace(tmp_path).equals(trace.sort_trace(table))
 
 
+def _running(process: psutil.Process) -> bool:
+    try:
+        return process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
     """SIGKILL a real ``windfarm-apc simulate --networked``: its recorder's parts are complete."""
     out = tmp_path / "net"
@@ -362,8 +370,12 @@ def test_networked_simulate_killed_mid_way_keeps_its_ticks(tmp_path) -> None:
             assert process.poll() is None, "simulate --networked ended early"
             assert time.monotonic() < deadline, "not six ticks in the trace parts after 60 s"
             time.sleep(0.1)
+        services = psutil.Process(process.pid).children(recursive=True)
         process.send_signal(signal.SIGKILL)
         process.wait(10.0)
+        # its services are told by their parent-death signal and stop: none is left running
+        _, alive = psutil.wait_procs(services, timeout=20.0)
+        assert not [p for p in alive if _running(p)], f"left running after the kill: {alive}"
     finally:
         if process.poll() is None:
             process.kill()

@@ -122,11 +122,18 @@ def run_networked(
             with Bus(config, farm_id, queue_capacity=expected + 1000, pull=True) as recorder:
                 # Subscribed before any service starts: the recorder misses nothing. Zenoh's
                 # ring channels hold the samples (no Python on the router's thread); decoding
-                # waits for the end of the run, or the trace drain below.
+                # waits for the end of the run, or the trace drain below. In the order the loop
+                # publishes them (the plant's truth and readings, the statuses, the farm state):
+                # a pull bus drains the newest subscription first, so a farm state it takes
+                # never leaves behind what came before it. PlantTruth subscribed last was drained
+                # first: a truth that came while the farm states drained waited for the next
+                # drain, the farm state two ticks on made its tick overdue, and the trace parts
+                # held that tick without its truth (test_recording's killed networked run, 1 run
+                # in 6 on a loaded machine: complete ticks, values not the in-process run's).
+                recorder.subscribe(PlantTruth)
                 recorder.subscribe(SensorReading)
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)
-                recorder.subscribe(PlantTruth)
                 if trace_dir is not None:
                     from windfarm_apc_services.telemetry.recording import (
                         BusTraceRecorder,
