@@ -53,7 +53,6 @@ UNIT_MODULES = frozenset(
         "test_grid_code_release.py",
         "test_grid_time.py",
         "test_lanes.py",
-        "test_paper.py",
         "test_pjm.py",
         "test_plant_lost_agents_core.py",
         "test_protocol.py",
@@ -111,6 +110,7 @@ MIXED_MODULES = frozenset(
         "test_bench_scale.py",
         "test_faults.py",
         "test_layouts.py",
+        "test_paper.py",
         "test_recording.py",
         "test_scripted_faults.py",
         "test_staggered_start.py",
@@ -141,6 +141,7 @@ MODULE_SYSTEM_FIXTURES: dict[str, frozenset[str]] = {
 # tests of a mixed module that start a process or a session themselves (no fixture says so)
 SYSTEM_TESTS: dict[str, frozenset[str]] = {
     "test_bench_control.py": frozenset({"test_quick_run_writes_the_three_files"}),
+    "test_paper.py": frozenset({"test_paper_command_writes_table_and_figures"}),
     "test_recording.py": frozenset(
         {
             "test_simulate_killed_mid_way_keeps_every_tick_up_to_its_last_flush",
@@ -152,6 +153,7 @@ SYSTEM_TESTS: dict[str, frozenset[str]] = {
 # unit tests that take 2 s of CPU or more (all their parameters together, measured one by
 # one with a timing plugin on this machine): not in ``make test-fast``
 SLOW_TESTS: dict[str, frozenset[str]] = {
+    "test_rosco.py": frozenset({"test_in_process_farm_runs_on_rosco"}),
     "test_bench_estimation.py": frozenset(
         {
             "test_bench_estimation_writes_its_report",
