@@ -46,7 +46,8 @@ test: setup
 	$(BIN)/python -m pytest -ra --durations=20 $(PYTEST_ARGS)
 
 # The unit lane (tests/lanes.py: no process, no socket, no Zenoh session; the slow ones left
-# out), about a minute and a half on two cores; `make test` runs it with the system lane.
+# out): about 760 tests, 62 s of CPU in one process, so about a minute on an idle machine;
+# `make test` runs it with the system lane.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "unit and not slow" -q -ra --durations=10 $(PYTEST_ARGS)
 

@@ -127,9 +127,11 @@ def run_networked(
                 # a pull bus drains the newest subscription first, so a farm state it takes
                 # never leaves behind what came before it. PlantTruth subscribed last was drained
                 # first: a truth that came while the farm states drained waited for the next
-                # drain, the farm state two ticks on made its tick overdue, and the trace parts
-                # held that tick without its truth (test_recording's killed networked run, 1 run
-                # in 6 on a loaded machine: complete ticks, values not the in-process run's).
+                # drain, the farm state two ticks on could make its tick overdue, and the trace
+                # parts held that tick without its truth. (The parts still rely on the router
+                # delivering a status before the farm state two ticks on: Zenoh keeps the order
+                # of one publisher, not across publishers; on a loaded machine test_recording's
+                # killed networked run still sees it about 1 run in 8.)
                 recorder.subscribe(PlantTruth)
                 recorder.subscribe(SensorReading)
                 recorder.subscribe(TurbineStatus)
