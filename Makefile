@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test test-fast bench docs-figures clean lock images
+.PHONY: setup run test test-fast results-check bench docs-figures clean lock images
 
 # The environment comes from the lock file (every package pinned, each download checked against
 # its hashes), then the project itself without resolving again; `make lock` regenerates the lock
@@ -55,6 +55,12 @@ test-fast: $(STAMP)
 # deploy/Dockerfile on it from deploy/requirements.lock; a second run reuses both.
 images:
 	bash deploy/build-images.sh
+
+# Every stored result made before a change of the code or scenarios it measures, named with the
+# inputs that changed (scripts/results_check.py: a comment or the layout does not count); exits
+# 1 if there is one. Not part of `make test` yet: most stored results are stale today.
+results-check: $(STAMP)
+	$(BIN)/python scripts/results_check.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -93,6 +93,7 @@ SYSTEM_MODULES = frozenset(
         "test_multisite.py",
         "test_networked.py",
         "test_partition.py",
+        "test_results_check.py",
         "test_services.py",
         "test_terminal.py",
         "test_tso_api.py",
