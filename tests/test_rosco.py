@@ -209,3 +209,40 @@ def test_in_process_farm_runs_on_rosco():
     assert late and max(late) < 0.05 * 9.0e6 and sum(late) / len(late) < 0.02 * 9.0e6
     for turbine in ("T1", "T2", "T3"):
         assert result.summary["turbines"][turbine]["mean_power_mw"] > 1.0
+
+
+def test_agent_runs_rosco_resteps_and_shuts_it_down():
+    """The turbine agent's core with turbine_controller kind rosco: it steps ROSCO on its
+    readings, re-steps a tick with another demand (ROSCO's checkpoint), and ``close`` makes
+    ROSCO's final call and removes its directory."""
+    from windfarm_apc.base.rosco import RoscoController
+    from windfarm_apc.base.scenario import load_scenario
+    from windfarm_apc_services.plant.factories import build_plant, sensor_reading
+    from windfarm_apc_services.turbine_agent.node import TurbineAgent
+
+    scenario = load_scenario("paper-case3-ti5").with_overrides(
+        duration_s=30.0, turbine_controller="rosco"
+    )
+    plant = build_plant(scenario)
+    sensors = plant.sensors()
+    agent = TurbineAgent(scenario, scenario.farm_id, "T1")
+    dt = scenario.plant.dt_s
+    try:
+        for tick in range(200):
+            reading = sensor_reading(scenario.farm_id, tick, tick * dt, "T1", sensors, 0, True)
+            agent.status(reading, 3.0e6)
+            command = agent.step(reading, 3.0e6)
+            if tick == 100:
+                again = agent.restep(2.0e6)
+                assert again.pitch_deg >= command.pitch_deg
+                command = agent.restep(3.0e6)
+            pitch = sensors.pitch_deg.astype(float).copy()
+            torque = sensors.generator_torque_n_m.astype(float).copy()
+            pitch[0], torque[0] = command.pitch_deg, command.generator_torque_n_m
+            sensors = plant.step(pitch, torque)
+        assert isinstance(agent.controller, RoscoController)
+        assert float(sensors.generator_power_w[0]) == pytest.approx(3.0e6, rel=0.05)
+        work_dir = agent.controller.library.work_dir
+    finally:
+        agent.close()
+    assert agent.controller is None and not work_dir.exists()
