@@ -178,11 +178,10 @@ def test_restore_redoes_the_step_from_rosco_checkpoint():
         turbine.close()
 
 
-def test_in_process_farm_runs_on_rosco():
+def test_in_process_farm_runs_on_rosco(tmp_path, monkeypatch):
     """The study's farm with turbine_controller kind rosco, 60 s in process: every turbine's
     ROSCO steps, the farm follows its reference, no instance is left behind."""
     import tempfile
-    from pathlib import Path
 
     from windfarm_apc.base.scenario import load_scenario
     from windfarm_apc.tools.simulator import run_in_process
@@ -195,9 +194,9 @@ def test_in_process_farm_runs_on_rosco():
             "duration_s": 60.0,
         }
     )
-    before = set(Path(tempfile.gettempdir()).glob("rosco_*"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the instances live
     result = run_in_process(scenario)
-    assert set(Path(tempfile.gettempdir()).glob("rosco_*")) == before
+    assert not list(tmp_path.glob("rosco_*"))
     table = result.trace.to_pydict()
     farm = [
         (t, ref, err)
