@@ -23,13 +23,13 @@ alive" from the liveliness tokens, reads ``online`` for its readings, and logs t
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from windfarm_apc.base import quantities
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
@@ -58,13 +58,6 @@ class LostAgentEvent:
     token_lost: bool = False
 
 
-def _non_negative(name: str, value: float, *, strict: bool) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < 0.0 or (strict and value == 0.0):
-        raise ValueError(f"{name} must be finite and {'> 0' if strict else '>= 0'}, got {value!r}")
-    return value
-
-
 class LostAgents:
     """Which turbines have lost their agent, and what they do meanwhile (``policy``).
 
@@ -88,8 +81,8 @@ class LostAgents:
             raise ValueError(f"n_turbines must be a positive integer, got {n_turbines!r}")
         self.n_turbines = int(n_turbines)
         self.policy = policy
-        self.timeout_s = _non_negative("timeout_s", timeout_s, strict=True)
-        self.hold_s = _non_negative("hold_s", hold_s, strict=False)
+        self.timeout_s = quantities.number("timeout_s", timeout_s, above=0.0)
+        self.hold_s = quantities.number("hold_s", hold_s, minimum=0.0)
         self.controller_params = controller_params
         n = self.n_turbines
         self.online = [True] * n
