@@ -166,11 +166,16 @@ def _supervisor(law: str) -> FarmSupervisor:
 @given(
     fail_at=st.integers(0, 30),
     how=st.sampled_from(["raise", "nan", "length", "mode", "not_a_step"]),
-    powers=st.lists(st.tuples(*(st.floats(0.0, RATED) for _ in IDS)), min_size=5, max_size=40),
+    start=st.tuples(*(st.floats(0.0, RATED) for _ in IDS)),
+    # each turbine's power moves as a turbine's can (the farm controller refuses a status that
+    # jumps faster: services/farm_controller/trust.py), up or down by up to 0.5 MW a tick
+    steps=st.lists(
+        st.tuples(*(st.floats(-0.5 * MW, 0.5 * MW) for _ in IDS)), min_size=4, max_size=39
+    ),
     limit_w=st.floats(0.0, 30 * MW),
 )
 def test_a_bad_plugin_never_stops_the_farm_nor_lifts_the_operators_limit(
-    fail_at, how, powers, limit_w
+    fail_at, how, start, steps, limit_w
 ) -> None:
     """A plug-in that fails at any tick, in any way: the farm controller keeps stepping, every
     demand is a number in [0, rated], and the reference (the operator's limit in it) and each
@@ -184,6 +189,9 @@ def test_a_bad_plugin_never_stops_the_farm_nor_lifts_the_operators_limit(
     )
     for supervisor in (bad, good):
         assert supervisor.tso.handle(limit)
+    powers = [start]
+    for step_w in steps:
+        powers.append(tuple(min(max(p + dp, 0.0), RATED) for p, dp in zip(powers[-1], step_w)))
     demands = {t: 0.0 for t in IDS}
     for k, row in enumerate(powers):
         got = {t: _status(k, t, p, demands[t]) for t, p in zip(IDS, row)}

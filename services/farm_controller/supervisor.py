@@ -75,6 +75,7 @@ from windfarm_apc_services.farm_controller.trust import (
     PccCheck,
     StatusPlausibility,
     cap_demand_rise,
+    cap_demand_sum,
 )
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
@@ -458,7 +459,11 @@ class FarmSupervisor:
                 p_w.append(last.p_gen_w if last is not None else 0.0)
                 known.append(False)
                 available.append(None)
-        complete = all(known)
+        # the meter's word over the claims: what it shows beyond them is no turbine's to add
+        pcc = self.pcc.view(tick, math.fsum(p_w))
+        # while the farm steers on the meter, the meter completes the measurement: a turbine
+        # unknown now (say, one whose statuses are refused) is in the meter's export
+        complete = all(known) or pcc.alarm
         if not complete:
             self.counters.frozen_ticks += 1
         available_w = self._available_power_w(tick, statuses, available)
@@ -470,8 +475,6 @@ class FarmSupervisor:
         )
         reference_w = decision.reference_w
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
-        # the meter's word over the claims: what it shows beyond them is no turbine's to add
-        pcc = self.pcc.view(tick, math.fsum(p_w))
         if pcc.alarm != self._pcc_alarm:
             self._pcc_alarm = pcc.alarm
             if pcc.alarm:
@@ -502,11 +505,16 @@ class FarmSupervisor:
         )
         alpha = getattr(out, "alpha", None) or alpha  # the shares the law used
         demands = [out.p_dem_w[i] if controlled[i] else clip_demand_w(p_w[i]) for i in range(n)]
-        if pcc.power_w is not None and pcc.power_w >= reference_w:
-            # the meter reads at or above the limit in force: no step pushes the farm higher
-            demands = cap_demand_rise(
-                demands, [self.last_demands_w.get(t) for t in self.ids], list(controlled)
-            )
+        if pcc.alarm:
+            # the meter disagrees with the claims: the turbines in the loop are asked for no
+            # more than the limit in force between them, and while the meter reads at or above
+            # it no step pushes the farm higher (while they agree, the law's error is the
+            # meter's and neither applies)
+            demands = cap_demand_sum(demands, list(controlled), reference_w - offline_w)
+            if pcc.power_w >= reference_w:
+                demands = cap_demand_rise(
+                    demands, [self.last_demands_w.get(t) for t in self.ids], list(controlled)
+                )
         demands_w = tuple(demands)
         self.last_demands_w = dict(zip(self.ids, demands_w))
         total_w = math.fsum(p_w)

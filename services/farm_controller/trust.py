@@ -11,8 +11,9 @@ Pure cores, no bus, no clock; ``supervisor.FarmSupervisor`` calls them each tick
 - ``PccCheck``: the sum of the turbines' claims for a tick against the meter's export for the
   same tick. Beyond ``PCC_TOLERANCE_W`` it alarms and the farm steers on the meter: the law's
   reference for the turbines it controls is lowered by the excess the meter shows (a turbine
-  that says it makes less than it does no longer lifts the farm), and while the meter reads at
-  or above the limit in force no step raises the sum of the demands.
+  that says it makes less than it does no longer lifts the farm), the controlled turbines are
+  asked for no more than the limit between them, and while the meter reads at or above the
+  limit in force no step raises the sum of the demands.
 
 docs/farm-control.md ("Trust") says why these numbers.
 """
@@ -202,3 +203,14 @@ def cap_demand_rise(
         if demands_w[i] > previous_w[i]:
             out[i] = previous_w[i] + scale * (demands_w[i] - previous_w[i])
     return out
+
+
+def cap_demand_sum(demands_w: list[float], controlled: list[bool], budget_w: float) -> list[float]:
+    """The demands, the controlled ones scaled down together so that their sum is at most
+    ``budget_w`` (the limit in force less the offline turbines' power)."""
+    total = math.fsum(d for d, c in zip(demands_w, controlled) if c)
+    budget_w = max(budget_w, 0.0)
+    if total <= budget_w or total <= 0.0:
+        return demands_w
+    scale = budget_w / total
+    return [d * scale if c else d for d, c in zip(demands_w, controlled)]
