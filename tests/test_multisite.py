@@ -429,7 +429,9 @@ def test_the_site_routers_hold_the_generated_mesh(router: str) -> None:
     deployed = zenoh.Config.from_file(str(MULTISITE / "zenoh" / f"{router}.json5"))
     pki = CertificateSet(Path(MOUNTED), (router, *_deployed_names()))
     expected = zenoh.Config()
-    made = farm_router_json5(pki, TURBINES, router_name=router, peers=DEPLOYED_PEERS[router])
+    made = farm_router_json5(
+        pki, TURBINES, router_name=router, peers=DEPLOYED_PEERS[router], farm_id="farm1"
+    )
     for key, value in made.items():
         expected.insert_json5(key, json.dumps(value))
         assert json.loads(deployed.get_json(key)) == json.loads(expected.get_json(key)), key
@@ -450,7 +452,7 @@ def test_the_commands_make_the_sites_certificates_and_access_control(tmp_path, c
         ("router-a", ["--peer", "router-b=" + ",".join(SITE_B)]),
         ("router-b", ["--peer", "router-a=" + ",".join(access.PUBLISHES)]),
     ):
-        assert main(["access", "--turbines", *TURBINES, *command]) == 0
+        assert main(["access", "--turbines", *TURBINES, "--farm-id", "farm1", *command]) == 0
         deployed = zenoh.Config.from_file(str(MULTISITE / "zenoh" / f"{router}.json5"))
         printed = zenoh.Config()
         printed.insert_json5("access_control", capsys.readouterr().out)
