@@ -16,12 +16,12 @@ import uuid
 
 import httpx
 import pytest
-from conftest import stop_process
 
 from tests.support.messages import example_messages
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.zenoh_config import free_tcp_port
+from windfarm_apc.tools.launch_plan import FARM_SERVICES, LaunchPlan, tso_api_specs
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
@@ -44,37 +44,21 @@ def _wait(http: httpx.Client, condition, timeout_s: float, what: str) -> dict:
 
 
 def test_a_lying_turbine_is_refused_reported_and_the_limit_holds(
-    processes, router_endpoint, client_config, farm_id
+    make_farm, router_endpoint, client_config, farm_id
 ) -> None:
-    common = ["--zenoh-connect", router_endpoint, "--farm-id", farm_id]
-    farm = [*common, "--clock", "realtime"]
     port = free_tcp_port()
-    started = {"plant": processes.python_module("windfarm_apc_services.plant", *farm, name="plant")}
-    for turbine_id in TURBINES:
-        started[f"agent-{turbine_id}"] = processes.python_module(
-            "windfarm_apc_services.turbine_agent",
-            *farm,
-            "--turbine-id",
-            turbine_id,
-            name=f"agent-{turbine_id}",
-        )
-    started["farm_controller"] = processes.python_module(
-        "windfarm_apc_services.farm_controller", *farm, name="farm_controller"
+    plan = LaunchPlan(  # what ``up`` starts, with the API and without the telemetry
+        scenario="study-realtime",
+        clock="realtime",
+        connect=router_endpoint,
+        turbine_ids=TURBINES,
+        farm_id=farm_id,
+        extra_args=("--zenoh-connect-timeout-ms", "5000"),
+        api_port=port,
+        api_token=TOKEN,
     )
-    started["tso_api"] = processes.python_module(
-        "windfarm_apc_services.tso_api",
-        *common,
-        "--scenario",
-        "study-realtime",
-        "--api-port",
-        str(port),
-        "--ack-timeout-s",
-        "3",
-        env={"WINDFARM_APC_API_TOKEN": TOKEN},
-        name="tso_api",
-    )
-    for process in started.values():
-        processes.reader(process).wait_for_event("ready", 30.0)
+    farm = make_farm(plan, builders=[*FARM_SERVICES, tso_api_specs])
+    farm.start_all()
 
     honest = next(
         m for m in example_messages(farm_id, "T1") if isinstance(m, protocol.TurbineStatus)
@@ -116,7 +100,7 @@ def test_a_lying_turbine_is_refused_reported_and_the_limit_holds(
     assert abs(view["power_mw"] - LIMIT_MW) < 0.3 and view["power_mw"] > 0, view
     assert 'windfarm_apc_turbine_implausible{turbine="T1"} 1.0' in metrics
 
-    codes = {name: stop_process(process) for name, process in started.items()}
-    assert all(code == 0 for code in codes.values()), codes
-    log = processes.stderr(started["farm_controller"])
+    codes = farm.stop()
+    assert codes == dict.fromkeys(codes, 0), codes
+    log = farm.stderr("farm-controller")
     assert "dropped payload on" in log and "p_gen_w" in log
