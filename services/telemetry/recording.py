@@ -470,12 +470,22 @@ class BusTraceRecorder:
     assembles ticks and writes them to ``writer`` (flushed every interval), and keeps every
     message it took for the caller. ``stop()`` ends the thread and returns those messages; the
     caller finishes the writer (``writer.finish(table)``). Nobody else may receive from the
-    bus while it runs."""
+    bus while it runs.
 
-    def __init__(self, bus, writer: ChunkedTraceWriter, *, poll_s: float = 0.05) -> None:
+    It records a lockstep run, where no message is lost (every one BLOCK) but messages of
+    different publishers may come in another order than they were sent (Zenoh keeps the order
+    of one publisher only, and a drain reads its subscriptions one after the other): a tick is
+    written once complete, and taken as overdue only ``lag_ticks`` farm states later (5 s of
+    farm time), so that a status overtaken by two farm states is still in its tick. (With the
+    real-time telemetry's 2 ticks, a killed run's trace differed from the in-process one in 1 run
+    in 26.)"""
+
+    def __init__(
+        self, bus, writer: ChunkedTraceWriter, *, poll_s: float = 0.05, lag_ticks: int = 50
+    ) -> None:
         self.bus = bus
         self.writer = writer
-        self.assembler = TickAssembler()
+        self.assembler = TickAssembler(lag_ticks=lag_ticks)
         self.messages: list[Message] = []
         self._poll_s = poll_s
         self._stop = threading.Event()
