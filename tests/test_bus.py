@@ -294,7 +294,9 @@ def test_hostile_payloads_are_dropped_and_counted_while_the_loop_runs(
         (t1, demand(farm_id="other"), "wrong_farm"),
         (t2, demand(turbine_id="T1"), "wrong_turbine"),
         (t1, b" " * (protocol.MAX_PAYLOAD_BYTES + 1), "too_large"),
-        (t1, b"x" * 1_000_000, "too_large"),
+        # under Zenoh's bound (zenoh_config.MAX_MESSAGE_BYTES: a larger one never arrives,
+        # tests/test_trust.py), over the decoder's: refused before it is copied
+        (t1, b"x" * 200_000, "too_large"),
     ]
     with Bus(client_config(), farm_id) as attacker, Bus(client_config(), farm_id) as service:
         service.subscribe(TurbineDemand)  # every turbine's demand key of this farm
