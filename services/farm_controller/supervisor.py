@@ -22,6 +22,9 @@ they got and the turbines whose agents are alive, and publish or record what it 
   is slow, and the integrator hands its shortfall to the others.
 - **An incomplete measurement** (a turbine with neither a fresh status nor a fresh plant
   reading): the integrator is frozen (``measurement_complete: false``).
+- **Trust no single report** (``trust``): an implausible status is refused and the turbine
+  counts as silent; the claims of each tick are checked against the PCC meter's export, and
+  while they disagree the farm steers on the meter (docs/farm-control.md, "Trust").
 - **When a tick is stepped** (real time, ``take_status`` / ``take_clock``): as soon as every
   status of tick k expected is in (the turbines alive with a recent status), or, if one is
   missing, when the plant's clock tick of a later tick arrives; the miss is counted per
