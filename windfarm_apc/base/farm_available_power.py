@@ -44,6 +44,7 @@ import numpy as np
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base import wake as wk
+from windfarm_apc.base.quantities import number
 from windfarm_apc.base.rotor_coefficients import RotorCoefficients
 from windfarm_apc.base.wake import WakeParams
 
@@ -126,7 +127,7 @@ def operating_point_thrust_coefficient(
     omega = _array("rotor_speed_rad_s", rotor_speed_rad_s, minimum=0.0)
     pitch = _array("pitch_deg", pitch_deg, size=omega.size)
     wind = _array("wind_speed_m_s", wind_speed_m_s, size=omega.size, minimum=0.0)
-    radius = _number("rotor_radius_m", rotor_radius_m, above=0.0)
+    radius = number("rotor_radius_m", rotor_radius_m, above=0.0)
     if coefficients is None:
         coefficients = _default_coefficients()
     tsr = omega * radius / np.maximum(wind, _MIN_WIND_SPEED_FOR_TSR_M_S)
@@ -197,13 +198,13 @@ class FarmAvailablePowerEstimator:
             raise ValueError("x_m, y_m: two turbines at the same position")
         self.x_m, self.y_m = x, y
         self.n_turbines = x.size
-        self.wind_direction_deg = _number("wind_direction_deg", wind_direction_deg)
-        self.turbulence_intensity = _number(
+        self.wind_direction_deg = number("wind_direction_deg", wind_direction_deg)
+        self.turbulence_intensity = number(
             "turbulence_intensity", turbulence_intensity, minimum=0.0
         )
         if self.turbulence_intensity >= 1.0:
             raise ValueError(f"turbulence_intensity must be < 1, got {self.turbulence_intensity}")
-        self.rotor_diameter_m = d = _number("rotor_diameter_m", rotor_diameter_m, above=0.0)
+        self.rotor_diameter_m = d = number("rotor_diameter_m", rotor_diameter_m, above=0.0)
         self._ti_amb = float(wk.floored_ti(self.turbulence_intensity, params))
         downstream, crosswind = wk.wind_aligned_coordinates(x, y, self.wind_direction_deg)
         # Everything per pair is kept in upstream-to-downstream order, so that the rotors a
@@ -430,16 +431,3 @@ def _array(name: str, value, size: int | None = None, minimum: float | None = No
     if minimum is not None and np.any(array < minimum):
         raise ValueError(f"{name} must be >= {minimum}, got {array.min()}")
     return array
-
-
-def _number(name: str, value, minimum: float | None = None, above: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    if above is not None and value <= above:
-        raise ValueError(f"{name} must be > {above}, got {value}")
-    return value
