@@ -60,7 +60,7 @@ from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from windfarm_apc.base.pcc import PccMeter
+from windfarm_apc.base.pcc import latency_ticks
 from windfarm_apc.base.persistence import (
     STATE_KEY_BYTES,
     StateFileError,
@@ -460,7 +460,7 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     readings: dict[int, dict[str, SensorReading]] = {}
     # the PCC meter's reading published with tick k's sensors (none before its latency)
     metered: dict[int, PccMeasurement] = {}
-    first_metered_tick = PccMeter(node.dt_s).latency_ticks
+    first_metered_tick = latency_ticks(node.dt_s)
 
     def take(message) -> None:
         if isinstance(message, PccMeasurement):

@@ -231,7 +231,6 @@ class FarmSupervisor:
         # trust no single report: each status judged, the claims checked against the PCC meter
         self.plausibility = StatusPlausibility(self.dt_s)
         self.pcc = PccCheck()
-        self._pcc_alarm = False
 
     # -- inputs
 
@@ -411,7 +410,7 @@ class FarmSupervisor:
         for turbine_id in self.expected(tick, live):
             if turbine_id not in got:
                 self.counters.missing_statuses[turbine_id] += 1
-        step = self.step(tick, got, live)
+        step = self._step(tick, got, live)  # judged as they came (take_status)
         for old in [t for t in self.pending if t <= tick]:
             del self.pending[old]
         return step
@@ -421,8 +420,10 @@ class FarmSupervisor:
     def step(self, tick: int, got: dict[str, TurbineStatus], live: Collection[str]) -> FarmStep:
         """Step tick k on the statuses of k received (``got``), the latest fresh ones of the
         others and the plant's readings of the offline ones. A tick after a gap integrates
-        over the ticks it spans."""
-        got = {t: s for t, s in got.items() if not self._refuse(s)}
+        over the ticks it spans. An implausible status of ``got`` is refused (``trust``)."""
+        return self._step(tick, {t: s for t, s in got.items() if not self._refuse(s)}, live)
+
+    def _step(self, tick: int, got: dict[str, TurbineStatus], live: Collection[str]) -> FarmStep:
         for status in got.values():
             self._note_status(status)
         span = tick - self.last_stepped if self.last_stepped >= 0 else 1
@@ -463,6 +464,7 @@ class FarmSupervisor:
                 known.append(False)
                 available.append(None)
         # the meter's word over the claims: what it shows beyond them is no turbine's to add
+        was_alarmed = self.pcc.alarm
         pcc = self.pcc.view(tick, math.fsum(p_w))
         # while the farm steers on the meter, the meter completes the measurement: a turbine
         # unknown now (say, one whose statuses are refused) is in the meter's export
@@ -478,8 +480,7 @@ class FarmSupervisor:
         )
         reference_w = decision.reference_w
         offline_w = math.fsum(p for p, c in zip(p_w, controlled) if not c)
-        if pcc.alarm != self._pcc_alarm:
-            self._pcc_alarm = pcc.alarm
+        if pcc.alarm != was_alarmed:
             if pcc.alarm:
                 logger.warning(
                     "PCC alarm: the meter reads %.3f MW, %+.3f MW from the turbines' claims: "

@@ -100,13 +100,12 @@ class StatusPlausibility:
             if last is None or status.tick >= last[0]:
                 self._accepted[status.turbine_id] = (status.tick, float(status.p_gen_w))
             return None
-        self.refused += 1
-        self._refused_at[status.turbine_id] = status.tick
-        self.last_problem[status.turbine_id] = problem
+        self.note_refused(status.turbine_id, status.tick, problem)
         return problem
 
     def note_refused(self, turbine_id: str, tick: int, problem: str) -> None:
-        """A status refused before it came here (the bus: out of the protocol's bounds)."""
+        """Count one refused status: judged here, or refused before it came here (the bus: out
+        of the protocol's bounds)."""
         self.refused += 1
         self._refused_at[turbine_id] = tick
         self.last_problem[turbine_id] = problem
@@ -146,6 +145,11 @@ class PccCheck:
         self._latest: tuple[int, float] | None = None  # (measured tick, export W)
         self._alarm = False
         self.alarms = 0  # how many times the alarm was raised
+
+    @property
+    def alarm(self) -> bool:
+        """Whether the claims and the meter disagreed at the last view."""
+        return self._alarm
 
     def take(self, measured_tick: int, export_power_w: float) -> None:
         """A meter reading arrived (a late, older one never replaces a newer)."""

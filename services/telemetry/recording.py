@@ -394,7 +394,7 @@ class TickAssembler:
     def add(self, message: Message) -> list[AssembledTick]:
         tick = message.tick
         if isinstance(message, SensorReading | PlantTruth):
-            self._plant_tick = max(tick, self._plant_tick if self._plant_tick is not None else tick)
+            self._plant_tick = tick if self._plant_tick is None else max(tick, self._plant_tick)
         elif tick_too_far_ahead(tick, self._plant_tick):
             self.n_ahead += 1
             return []

@@ -21,6 +21,15 @@ from typing import NamedTuple
 PCC_LATENCY_S = 0.2
 
 
+def latency_ticks(dt_s: float, latency_s: float = PCC_LATENCY_S) -> int:
+    """The meter's latency in ticks of ``dt_s``: no reading comes before that tick."""
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+    if not (math.isfinite(latency_s) and latency_s >= 0.0):
+        raise ValueError(f"latency_s must be a finite number >= 0, got {latency_s!r}")
+    return round(latency_s / dt_s)
+
+
 class PccReading(NamedTuple):
     """What the meter says at a tick: the export [W] it measured at ``measured_tick``."""
 
@@ -32,11 +41,7 @@ class PccMeter:
     """The farm's export as the PCC meter reports it, ``latency_s`` after it happened."""
 
     def __init__(self, dt_s: float, latency_s: float = PCC_LATENCY_S) -> None:
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
-        if not (math.isfinite(latency_s) and latency_s >= 0.0):
-            raise ValueError(f"latency_s must be a finite number >= 0, got {latency_s!r}")
-        self.latency_ticks = round(latency_s / dt_s)
+        self.latency_ticks = latency_ticks(dt_s, latency_s)
         self._measured: deque[PccReading] = deque(maxlen=self.latency_ticks + 1)
 
     def measure(self, tick: int, generator_power_w: Iterable[float]) -> PccReading | None:
