@@ -10,6 +10,7 @@ limit for longer than the meter's latency plus 2 s.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 
@@ -18,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.support.messages import example_messages
 from windfarm_apc.base import access, dtu10mw, protocol
 from windfarm_apc.base.pcc import PCC_LATENCY_S, PccMeter
 from windfarm_apc.base.scenario import load_scenario
@@ -46,6 +48,11 @@ class _Status:
     p_gen_w: float
     p_dem_w: float = 3e6
     available_power_w: float | None = 3.5e6
+
+
+def _example(cls, tick: int):
+    """The example message of ``cls`` (tests/support/messages.py) of T1 at ``tick``."""
+    return next(m for m in example_messages("farm1", "T1", tick) if isinstance(m, cls))
 
 
 # ---------------------------------------------------------------------------- the cores
@@ -114,23 +121,10 @@ def test_the_protocol_bounds_a_status_and_only_the_plant_or_meter_publish_the_pc
     decoder = protocol.Decoder("farm1")
     refused = []
     decoder.on_reject = lambda reason, key, detail: refused.append((reason, key))
-    good = protocol.TurbineStatus(
-        farm_id="farm1",
-        tick=3,
-        time_s=0.3,
-        turbine_id="T1",
-        p_gen_w=3e6,
-        saturated=False,
-        mode="track",
-        p_dem_w=3e6,
-        pitch_deg=0.5,
-        rotor_speed_rad_s=0.9,
-        rotor_speed_reference_rad_s=0.9,
-    )
+    good = _example(protocol.TurbineStatus, 3)
     key = protocol.TurbineStatus.key("farm1", "T1")
     assert decoder.decode(protocol.TurbineStatus, key, protocol.encode(good)) is not None
-    lie = good.model_dump_json().replace('"p_gen_w":3000000.0', '"p_gen_w":-1e12')
-    assert '"p_gen_w":-1e12' in lie
+    lie = json.dumps({**json.loads(protocol.encode(good)), "p_gen_w": -1e12})
     assert decoder.decode(protocol.TurbineStatus, key, lie) is None
     assert refused == [("invalid", key)]
     publishers = [
@@ -290,18 +284,14 @@ def test_an_oversized_message_is_refused_before_it_reaches_a_service(client_conf
 
 def test_the_telemetry_refuses_statuses_far_ahead_of_the_plant() -> None:
     # Before: 20,000 far-ahead statuses left 40,002 open ticks and slowed every message 700x.
-    from tests.support.messages import example_messages
     from windfarm_apc_services.telemetry.recording import TickAssembler
 
-    def one(cls, tick):
-        return next(m for m in example_messages("farm1", "T1", tick) if isinstance(m, cls))
-
     assembler = TickAssembler()
-    assembler.add(one(protocol.SensorReading, 10))
+    assembler.add(_example(protocol.SensorReading, 10))
     for tick in range(1000, 21000):
-        assembler.add(one(protocol.TurbineStatus, tick))
+        assembler.add(_example(protocol.TurbineStatus, tick))
     assert assembler.n_ahead == 20000
     assert len(assembler._open) <= 2
     # within the bound a status is kept as before
-    assembler.add(one(protocol.TurbineStatus, 10 + protocol.MAX_TICKS_AHEAD))
+    assembler.add(_example(protocol.TurbineStatus, 10 + protocol.MAX_TICKS_AHEAD))
     assert assembler.n_ahead == 20000
