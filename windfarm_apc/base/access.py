@@ -210,7 +210,6 @@ def access_control(
                         "key_exprs": reads,
                     }
                 )
-        if reads is not None:
             # told of every subscriber (a client puts only where one listens): a key
             # expression, no data
             rules.append(
