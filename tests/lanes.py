@@ -68,6 +68,7 @@ UNIT_MODULES = frozenset(
         "test_truth_isolation.py",
         "test_turbine_controller.py",
         "test_turbine_limits.py",
+        "test_turbine_io.py",
         "test_wake.py",
         "test_wake_calibration.py",
         "test_wind.py",

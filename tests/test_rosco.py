@@ -64,8 +64,8 @@ def test_set_discon_value_names_a_missing_line():
 
 rosco = pytest.importorskip("rosco", reason="the rosco extra is not installed")
 
+from windfarm_apc.base.rotor import RotorParams  # noqa: E402
 from windfarm_apc.tools.single_turbine import RoscoClosedLoopTurbine  # noqa: E402
-from windfarm_apc_services.plant.rotor import RotorParams  # noqa: E402
 
 
 def _settle(turbine, wind, demand, seconds):

@@ -1,4 +1,4 @@
-"""Unit tests of the rotor / drivetrain / actuator core (services/plant/rotor.py)."""
+"""Unit tests of the rotor / drivetrain / actuator core (windfarm_apc/base/rotor.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from scipy.interpolate import RegularGridInterpolator
 
 from windfarm_apc.base import dtu10mw
-from windfarm_apc_services.plant.rotor import (
+from windfarm_apc.base.rotor import (
     RotorBank,
     RotorCoefficients,
     RotorOutputs,

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.turbine_controller import ControllerParams
 from windfarm_apc.tools import single_turbine
 from windfarm_apc.tools.cli import main
-from windfarm_apc_services.plant.rotor import RotorParams
 
 
 def test_greedy_steady_state_at_9_m_s_is_the_studys_operating_point():

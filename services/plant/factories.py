@@ -8,9 +8,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from windfarm_apc.base.protocol import PlantTruth, SensorReading
+from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.plant.farm import FarmPlant, FarmSensors
-from windfarm_apc_services.plant.rotor import RotorParams
 
 
 def build_plant(scenario: Scenario) -> FarmPlant:
@@ -24,6 +24,7 @@ def build_plant(scenario: Scenario) -> FarmPlant:
         wake=scenario.plant.wake_preset,
         rotor_params=rotor,
         dt_s=scenario.plant.dt_s,
+        flow_dt_s=scenario.plant.flow_dt_s,
         duration_s=scenario.duration_s,
         seed=scenario.seed,
         wake_advection_factor=scenario.plant.wake_advection_factor,

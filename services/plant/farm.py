@@ -52,15 +52,15 @@ import numpy as np
 from windfarm_apc.base import dtu10mw, quantities
 from windfarm_apc.base import wake as wk
 from windfarm_apc.base.farm_available_power import GreedyTable
-from windfarm_apc.base.wake import WakeParams
-from windfarm_apc_services.plant import wind
-from windfarm_apc_services.plant.rotor import (
+from windfarm_apc.base.rotor import (
     RotorBank,
     RotorCoefficients,
     RotorOutputs,
     RotorParams,
     RotorState,
 )
+from windfarm_apc.base.wake import WakeParams
+from windfarm_apc_services.plant.flow import FarmFlow
 
 GREEDY_CURVE_KEYS = (
     "wind_speed_m_s",
@@ -259,23 +259,17 @@ class FarmSensors:
     out_of_table: np.ndarray
 
 
-def _lanes(crosswind_m: np.ndarray, lane_width_m: float) -> np.ndarray:
-    """Lane index per turbine: sorted crosswind positions split where the gap exceeds the
-    width."""
-    order = np.argsort(crosswind_m, kind="stable")
-    new_lane = np.concatenate(([0], np.diff(crosswind_m[order]) > lane_width_m))
-    lanes = np.empty(crosswind_m.size, dtype=np.intp)
-    lanes[order] = np.cumsum(new_lane)
-    return lanes
-
-
 class FarmPlant:
-    """N rotors in a farm, coupled by advected wakes; see the module docstring.
+    """N rotors in a farm, coupled by advected wakes: the farm's flow (``flow.FarmFlow``, at
+    ``flow_dt_s``) and the rotors (``RotorBank``, at ``dt_s``) in one object, with the
+    multi-rate coupling the networked turbines and flow run (the module docstring, and
+    ``windfarm_apc_services.plant.flow``).
 
     Parameters: the layout ``x_m``, ``y_m`` [m] (any positions), the free-stream
     ``wind_speed_m_s``, ``wind_direction_deg`` (meteorological, 270 = from the west, blowing
     towards +x), the ambient ``turbulence_intensity``, ``wake`` (``WakeParams`` or a preset
-    name), ``rotor_params``, ``dt_s``, ``duration_s`` and ``seed`` of the turbulence series,
+    name), ``rotor_params``, ``dt_s``, ``flow_dt_s`` (default ``dt_s``: wakes every tick),
+    ``lookahead_steps`` (``FarmFlow``'s), ``duration_s`` and ``seed`` of the turbulence series,
     ``wake_advection_factor`` (c_adv), ``greedy_curve`` (default: the shipped one), and the
     initial state: each turbine starts in its greedy steady state at ``initial_wind_speed_m_s``
     (default: the settled waked inflow of ``steady_state_farm``) with its wake history filled
@@ -293,6 +287,8 @@ class FarmPlant:
         wake: WakeParams | str = "study",
         rotor_params: RotorParams = RotorParams(),
         dt_s: float = 0.1,
+        flow_dt_s: float | None = None,
+        lookahead_steps: int | None = None,
         duration_s: float = 600.0,
         seed: int = 0,
         wake_advection_factor: float = 1.0,
@@ -312,12 +308,6 @@ class FarmPlant:
         )
         self.wind_direction_deg = quantities.number("wind_direction_deg", wind_direction_deg)
         self.dt_s = dt = quantities.number("dt_s", dt_s, above=0.0)
-        self.duration_s = quantities.number("duration_s", duration_s, above=0.0)
-        self.wake_advection_factor = quantities.number(
-            "wake_advection_factor", wake_advection_factor, above=0.0
-        )
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"seed must be an integer, got {seed!r}")
         if not isinstance(rotor_params, RotorParams):
             raise ValueError(
                 f"rotor_params must be a RotorParams, got {type(rotor_params).__name__}"
@@ -325,61 +315,9 @@ class FarmPlant:
         self.rotor_params = rotor_params
         d = 2.0 * rotor_params.rotor_radius_m
         self.rotor_diameter_m = d
-        lane_width = (
-            0.5 * d
-            if lane_width_m is None
-            else quantities.number("lane_width_m", lane_width_m, minimum=0.0)
-        )
-        self._ti_amb = ti_amb = float(wk.floored_ti(self.turbulence_intensity, self.params))
-        self._free_speed = np.full(n, u)
-        self._free_ti = np.full(n, ti_amb)
-
-        # Geometry in the wind-aligned frame.
-        downstream, crosswind = wk.wind_aligned_coordinates(
-            self.x_m, self.y_m, self.wind_direction_deg
-        )
-        self._downstream_m = downstream
-        self._crosswind_m = crosswind
-        self._grid_dy, self._grid_dz = wk.rotor_grid_offsets_m(d, self.params)
-
-        # Source -> target pairs (target at least 0.1 m downstream), grouped by target.
-        tgt, src = np.nonzero(downstream[:, None] - downstream[None, :] > 0.1)
-        self._pair_src = src
-        self._pair_tgt = tgt
-        dx = downstream[tgt] - downstream[src]
-        dy = crosswind[tgt] - crosswind[src]
-        self._pair_dx_m = dx
-        self._pair_dy_m = dy
-        self._pair_r_sq = (dy[:, None] + self._grid_dy) ** 2 + self._grid_dz**2  # (pairs, points)
-        in_range = (dx <= self.params.added_ti_max_distance_d * d) & (
-            np.abs(dy) < self.params.added_ti_max_lateral_d * d
-        )
-        # Crespo-Hernandez without the induction factor, masked to its range.
-        self._pair_ti_factor = in_range * (
-            self.params.ti_constant
-            * ti_amb**self.params.ti_initial
-            * np.power(dx / d, self.params.ti_downstream)
-        )
-        self._inv_points = 1.0 / self._grid_dy.size
-        self._waked, starts = np.unique(tgt, return_index=True)
-        self._starts = starts
-        delays = np.maximum(np.rint(dx / (self.wake_advection_factor * u * dt)), 1).astype(np.intp)
-        self.wake_delay_ticks = delays
-        # Ring buffer of the emitted wake states, stored twice over (rows t and t + L) so that
-        # reading "d ticks ago" is one add: row (tick mod L) + L - d, never negative.
-        self._history_len = int(delays.max()) + 1 if delays.size else 1
-        self._history_ct = np.empty(2 * self._history_len * n)
-        self._history_ti = np.empty(2 * self._history_len * n)
-        self._pair_read = src - delays * n
-
-        # Turbulence series.
-        taylor = np.rint((downstream - downstream.min()) / (u * dt)).astype(np.intp)
-        self.taylor_delay_ticks = taylor
-        n_samples = int(math.ceil(self.duration_s / dt)) + int(taylor.max()) + 1
-        self.lanes = _lanes(crosswind, lane_width)
-        self._series = None
-        if bool(fluctuations):
-            self._build_series(int(seed), n_samples, rotor_params.rotor_radius_m)
+        flow_dt = dt if flow_dt_s is None else flow_dt_s
+        if lookahead_steps is None:  # wakes every tick: the plant as it always stepped
+            lookahead_steps = 0 if flow_dt == dt else 1
 
         # Rotors in their initial greedy state, wake history as if it had always been so.
         self._greedy_steady: SteadyFarm | None = None
@@ -400,29 +338,42 @@ class FarmPlant:
             initial_speed = np.broadcast_to(np.asarray(initial_wind_speed_m_s, dtype=float), (n,))
             if not np.all(np.isfinite(initial_speed)) or np.any(initial_speed <= 0.0):
                 raise ValueError("initial_wind_speed_m_s must be finite and > 0")
-        state = self.curve.operating_point(initial_speed)
-        pitch = np.clip(state.pitch_deg, rotor_params.min_pitch_deg, rotor_params.max_pitch_deg)
-        torque = np.clip(state.generator_torque_n_m, 0.0, rotor_params.max_generator_torque_n_m)
+        self.initial_wind_speed_m_s = np.array(initial_speed, dtype=float)
+        state = greedy_initial_state(self.curve, initial_speed, rotor_params)
         self._rotor = RotorBank(
             n,
             params=rotor_params,
             coefficients=coefficients,
             rotor_speed_rad_s=state.rotor_speed_rad_s,
-            pitch_deg=pitch,
-            generator_torque_n_m=torque,
+            pitch_deg=state.pitch_deg,
+            generator_torque_n_m=state.generator_torque_n_m,
         )
-        ct0 = self._rotor.outputs(initial_speed).ct
-        self._history_ct[:] = np.tile(ct0, 2 * self._history_len)
-        rotor_ti = np.full(n, ti_amb)
-        for _ in range(n):  # a rotor's TI depends on its upstream wakes' widths: settle it
-            self._history_ti[:] = np.tile(rotor_ti, 2 * self._history_len)
-            _, new_ti = self._mean_inflow(0)
-            if np.array_equal(new_ti, rotor_ti):
-                break
-            rotor_ti = new_ti
-        self._history_ti[:] = np.tile(rotor_ti, 2 * self._history_len)
+        self.flow = FarmFlow(
+            self.x_m,
+            self.y_m,
+            initial_ct=self._rotor.outputs(initial_speed).ct,
+            wind_speed_m_s=u,
+            turbulence_intensity=self.turbulence_intensity,
+            wind_direction_deg=self.wind_direction_deg,
+            wake=self.params,
+            rotor_diameter_m=d,
+            dt_s=dt,
+            flow_dt_s=flow_dt,
+            duration_s=duration_s,
+            seed=seed,
+            wake_advection_factor=wake_advection_factor,
+            lane_width_m=lane_width_m,
+            fluctuations=fluctuations,
+            lookahead_steps=lookahead_steps,
+        )
+        self.flow_dt_s = self.flow.flow_dt_s
+        self.duration_s = self.flow.duration_s
+        self.wake_advection_factor = self.flow.wake_advection_factor
+        self.wake_delay_ticks = self.flow.wake_delay_ticks
+        self.taylor_delay_ticks = self.flow.taylor_delay_ticks
+        self.lanes = self.flow.lanes
         self.tick = 0
-        wind, mean_wind, rotor_ti = self._inflow(0)
+        wind, mean_wind, rotor_ti = self.flow.inflow_at(0)
         self._record(self._rotor.outputs(wind), wind, mean_wind, rotor_ti)
 
     # --- public ---
@@ -434,11 +385,12 @@ class FarmPlant:
         """Advance one ``dt_s`` with the commands held; returns the readings of the new tick.
 
         The rotors integrate over the step with the wind speed of the tick the step ends at
-        (known beforehand: wakes arrive at least one tick late and the turbulence series is
-        precomputed), so that the readings are all of one instant.
+        (the flow computed it ahead: ``FarmFlow``), so that the readings are all of one
+        instant. At a flow step's boundary the rotors' wake states go to the flow, which
+        computes the coming flow step's winds.
         """
         tick = self.tick + 1
-        wind, mean_wind, rotor_ti = self._inflow(tick)
+        wind, mean_wind, rotor_ti = self.flow.inflow_at(tick)
         out = self._rotor.step(wind, pitch_command_deg, generator_torque_command_n_m, self.dt_s)
         self.tick = tick
         self._record(out, wind, mean_wind, rotor_ti)
@@ -485,134 +437,15 @@ class FarmPlant:
         delayed one each rotor sees: a picture of the wakes as they would settle, for maps.
         No turbulent fluctuations.
         """
-        x = np.asarray(x_m, dtype=float)
-        y = np.asarray(y_m, dtype=float)
-        x, y = np.broadcast_arrays(x, y)
-        downstream, crosswind = wk.wind_aligned_coordinates(
-            x.reshape(-1), y.reshape(-1), self.wind_direction_deg
-        )
-        slot = (self.tick % self._history_len) * self.n_turbines
-        ct = np.clip(self._history_ct[slot : slot + self.n_turbines], 1e-4, 0.9999)
-        ti = self._history_ti[slot : slot + self.n_turbines]
-        dx = downstream[None, :] - self._downstream_m[:, None]
-        dy = crosswind[None, :] - self._crosswind_m[:, None]
-        deficit = wk.gauss_velocity_deficit(
-            dx, dy, 0.0, ct[:, None], ti[:, None], self.rotor_diameter_m, self.params
-        )
-        total = self.wind_speed_m_s * (1.0 - np.sqrt(np.sum(deficit * deficit, axis=0)))
-        return total.reshape(x.shape)
+        return self.flow.wind_field(x_m, y_m, self.tick)
 
     # --- internals ---
-    def _build_series(self, seed: int, n_samples: int, rotor_radius_m: float) -> None:
-        """Unit rotor-effective fluctuations (point sigma 1 m/s): one per lane for the ambient
-        turbulence (scaled to TI U here), one per turbine for the wake-added part, from
-        separate seed streams.
-
-        Stored sample-major in one table, columns ``[lanes..., turbines...]``, padded at the
-        end with a wrapped copy of its start (the series are periodic), so that one ``take``
-        with precomputed indices fetches every turbine's two samples of a tick.
-        """
-        u = self.wind_speed_m_s
-        span_s = (n_samples - 1) * self.dt_s  # wind.* returns round(span / dt) + 1 samples
-        n_lanes = int(self.lanes.max()) + 1
-        ambient = wind.unit_rotor_fluctuation(
-            u, span_s, self.dt_s, seed, rotor_radius_m=rotor_radius_m, n_series=n_lanes
-        )
-        ambient -= ambient.mean(axis=1, keepdims=True)
-        ambient *= self.turbulence_intensity * u
-        wake_seed = int(np.random.SeedSequence([seed, 1]).generate_state(1)[0])
-        wake_unit = wind.unit_rotor_fluctuation(
-            u,
-            span_s,
-            self.dt_s,
-            wake_seed,
-            rotor_radius_m=rotor_radius_m,
-            n_series=self.n_turbines,
-        )
-        wake_unit -= wake_unit.mean(axis=1, keepdims=True)
-        table = np.concatenate([ambient, wake_unit], axis=0).T  # (samples, columns)
-        self._n_samples = table.shape[0]
-        max_offset = int(self.taylor_delay_ticks.max())
-        table = np.concatenate([table, table[: max_offset + 1]], axis=0)
-        self._series = np.ascontiguousarray(table).reshape(-1)
-        self._series_columns = n_columns = n_lanes + self.n_turbines
-        # turbine j reads sample (tick mod n) + max_offset - taylor_j of its columns
-        offset = (max_offset - self.taylor_delay_ticks) * n_columns
-        self._series_read = np.concatenate(
-            [offset + self.lanes, offset + n_lanes + np.arange(self.n_turbines)]
-        )
-
-    def _mean_inflow(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        """(waked mean rotor-effective wind speed, rotor TI) of every turbine at ``tick`` from
-        the delayed wake states in the history (the hot path: few, fused numpy calls)."""
-        n = self.n_turbines
-        u = self.wind_speed_m_s
-        speed = self._free_speed.copy()
-        rotor_ti = self._free_ti.copy()
-        if self._pair_src.size == 0:
-            return speed, rotor_ti
-        p = self.params
-        rows = self._pair_read + ((tick % self._history_len) + self._history_len) * n
-        ct = self._history_ct.take(rows)
-        np.minimum(ct, 0.9999, out=ct)  # FLORIS's clip of Ct (the tables reach above 1)
-        np.maximum(ct, 1e-4, out=ct)
-        ti = self._history_ti.take(rows)
-        centre, sigma = wk.wake_shape_unchecked(self._pair_dx_m, ct, ti, self.rotor_diameter_m, p)
-        sigma *= sigma
-        deficit = self._pair_r_sq * (-0.5 / sigma)[:, None]
-        np.exp(deficit, out=deficit)
-        deficit *= (u * centre)[:, None]  # m/s, (pairs, points)
-        overlap = (deficit > p.overlap_threshold_m_s).sum(axis=1) * self._inv_points
-        deficit *= deficit
-        point_speed = np.sqrt(np.add.reduceat(deficit, self._starts, axis=0))
-        np.subtract(u, point_speed, out=point_speed)
-        cubed = point_speed * point_speed
-        cubed *= point_speed
-        speed[self._waked] = np.cbrt(cubed.sum(axis=1) * self._inv_points)
-        # Crespo-Hernandez with the induction a = (1 - sqrt(1 - Ct)) / 2; max rule per rotor
-        induction = np.sqrt(1.0 - ct)
-        np.subtract(1.0, induction, out=induction)
-        induction *= 0.5
-        added = np.power(induction, p.ti_ai, out=induction)
-        added *= overlap
-        added *= self._pair_ti_factor
-        added *= added
-        added += self._ti_amb * self._ti_amb
-        np.sqrt(added, out=added)
-        rotor_ti[self._waked] = np.maximum.reduceat(added, self._starts)
-        np.maximum(rotor_ti, self._ti_amb, out=rotor_ti)
-        return speed, rotor_ti
-
-    def _inflow(self, tick: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rotor-effective wind speed, its mean part, rotor TI) at ``tick``."""
-        mean_wind, rotor_ti = self._mean_inflow(tick)
-        if self._series is None:
-            return mean_wind, mean_wind, rotor_ti
-        n = self.n_turbines
-        samples = self._series.take(
-            self._series_read + (tick % self._n_samples) * self._series_columns
-        )
-        # wake-added part: sqrt(TI_rotor^2 - TI_amb^2) of the free-stream speed
-        added = rotor_ti * rotor_ti
-        added -= self._ti_amb * self._ti_amb
-        np.maximum(added, 0.0, out=added)
-        np.sqrt(added, out=added)
-        added *= self.wind_speed_m_s
-        speed = samples[n:] * added
-        speed += samples[:n]
-        speed += mean_wind
-        np.maximum(speed, 0.0, out=speed)
-        return speed, mean_wind, rotor_ti
-
     def _record(self, out: RotorOutputs, wind, mean_wind, rotor_ti) -> None:
-        """Emit this tick's wake state into the history and build its readings."""
-        n = self.n_turbines
-        slot = (self.tick % self._history_len) * n
-        twin = slot + self._history_len * n
-        self._history_ct[slot : slot + n] = out.ct
-        self._history_ct[twin : twin + n] = out.ct
-        self._history_ti[slot : slot + n] = rotor_ti
-        self._history_ti[twin : twin + n] = rotor_ti
+        """Give this tick's wake state to the flow (advancing it at a boundary) and build
+        the tick's readings."""
+        self.flow.take_wake_state(slice(None), self.tick, out.ct[None, :])
+        if self.tick > 0 and self.tick % self.flow.ticks_per_step == 0:
+            self.flow.advance()
         self._wind = wind
         self._mean_wind = mean_wind
         self._rotor_ti = rotor_ti
@@ -630,6 +463,19 @@ class FarmPlant:
             available_power_w=self.curve.power_at(wind),
             out_of_table=out.out_of_table,
         )
+
+
+def greedy_initial_state(curve: GreedyCurve, wind_speed_m_s, params: RotorParams) -> RotorState:
+    """The greedy operating point at ``wind_speed_m_s``, inside the rotor's limits: a turbine's
+    state at the start of a run (the plant's, and an agent's own turbine's)."""
+    state = curve.operating_point(wind_speed_m_s)
+    return RotorState(
+        rotor_speed_rad_s=state.rotor_speed_rad_s,
+        pitch_deg=np.clip(state.pitch_deg, params.min_pitch_deg, params.max_pitch_deg),
+        generator_torque_n_m=np.clip(
+            state.generator_torque_n_m, 0.0, params.max_generator_torque_n_m
+        ),
+    )
 
 
 # --- calibration of the "study" wake preset ---

@@ -1,5 +1,5 @@
 """Cp and Ct of a rotor, bilinear in (tip-speed ratio, pitch): the one lookup the plant's
-rotors (``windfarm_apc_services.plant.rotor``) and the turbines' own estimators share
+rotors (``windfarm_apc.base.rotor``) and the turbines' own estimators share
 (docs/physics.md, "Rotor performance tables"). Pure numpy, no I/O beyond loading the shipped
 table through ``dtu10mw``.
 """

@@ -84,6 +84,10 @@ class Inflow(_Strict):
 
 class PlantSettings(_Strict):
     dt_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    # The farm's flow (ambient turbulence, wakes) is solved at this rate, a whole multiple of
+    # dt_s (FAST.Farm's DT_Low; services/plant/flow.py): the turbines exchange wake states and
+    # rotor winds with it once per flow step.
+    flow_dt_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
     wake_preset: Literal["floris", "study"] = "study"
     # Wake advection speed as a fraction of the free-stream speed (FLORIDyn's c_adv).
     wake_advection_factor: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
@@ -332,6 +336,12 @@ class Scenario(_Strict):
             )
         if self.duration_s < self.plant.dt_s:
             raise ValueError("duration_s: shorter than one time step")
+        ratio = self.plant.flow_dt_s / self.plant.dt_s
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+            raise ValueError(
+                f"plant.flow_dt_s ({self.plant.flow_dt_s:g} s) must be a whole multiple of "
+                f"plant.dt_s ({self.plant.dt_s:g} s)"
+            )
         for k, event in enumerate(self.events):
             where = f"events.{k} ({event.kind})"
             if event.at_s >= self.duration_s:

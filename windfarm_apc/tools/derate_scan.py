@@ -20,6 +20,7 @@ import multiprocessing
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.turbine_controller import ControllerParams
 from windfarm_apc.tools.single_turbine import DT_S, ClosedLoopTurbine
 from windfarm_apc_services.plant.farm import (
@@ -29,7 +30,6 @@ from windfarm_apc_services.plant.farm import (
     steady_state_farm,
     study_row_layout,
 )
-from windfarm_apc_services.plant.rotor import RotorParams
 
 #: A review's points and the README's former figure: T1 at 3 / 4 / 4.9 MW.
 NAMED_DEMANDS_MW = (3.0, 4.0, 4.9)

@@ -1,6 +1,6 @@
 """Single-turbine experiments: the closed-loop power curve and the study's demand-step test.
 
-Both run the real cores (``windfarm_apc_services.plant.rotor`` under ``windfarm_apc.base.turbine_controller``)
+Both run the real cores (``windfarm_apc.base.rotor`` under ``windfarm_apc.base.turbine_controller``)
 in closed loop; nothing here solves the rotor tables directly.
 """
 
@@ -12,12 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rotor import RotorBank, RotorParams
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
     PowerTrackingController,
     TurbineMeasurements,
 )
-from windfarm_apc_services.plant.rotor import RotorBank, RotorParams
 from windfarm_apc_services.plant.wind import rotor_effective_wind_speed
 
 DT_S = 0.1

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.turbine_controller import ControllerParams
 from windfarm_apc.tools.commands.bench_control import damage_equivalent_load, settle_time
 from windfarm_apc.tools.single_turbine import (
@@ -20,7 +21,6 @@ from windfarm_apc.tools.single_turbine import (
     _run,
     step_demand_w,
 )
-from windfarm_apc_services.plant.rotor import RotorParams
 from windfarm_apc_services.plant.wind import rotor_effective_wind_speed
 
 SETTLE_BAND_W = 0.01 * dtu10mw.RATED_POWER_W  # 100 kW
