@@ -512,8 +512,8 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -
     import numpy as np
 
     from windfarm_apc.base.factories import turbine_controller_params
+    from windfarm_apc.base.lost_agents import LostAgents
     from windfarm_apc_services.plant import node as plant_node
-    from windfarm_apc_services.plant.lost_agents import LostAgents
 
     scenario = faults_scenario()
     node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")

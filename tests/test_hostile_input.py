@@ -30,12 +30,13 @@ from tests.support.messages import example_messages
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import (
-    ActuatorCommand,
     ClockTick,
     FarmState,
     Message,
+    RotorWind,
     SensorReading,
     TurbineDemand,
+    TurbineSamples,
     TurbineStatus,
     WindField,
 )
@@ -51,8 +52,9 @@ COMMON_FIELDS = {"farm_id", "tick", "time_s", "sent_wall_time_s"}
 
 # The keys under attack: (message class, turbine id or None) -> the services subscribed to it.
 TARGETS: dict[tuple[type[Message], str | None], tuple[str, ...]] = {
-    (ActuatorCommand, "T1"): ("plant",),
-    (SensorReading, "T2"): ("agent-T2", "farm_controller", "telemetry"),  # FC: offline turbines
+    (TurbineSamples, "T1"): ("plant", "telemetry"),
+    (RotorWind, "T2"): ("agent-T2",),
+    (SensorReading, "T2"): ("farm_controller",),  # FC (realtime): offline turbines
     (TurbineDemand, "T3"): ("agent-T3",),
     (TurbineStatus, "T1"): ("farm_controller", "telemetry"),
     **{(cls, None): ("farm_controller",) for cls in TSO_MESSAGE_TYPES},  # reference, TSO, frequency

@@ -10,7 +10,7 @@ import pytest
 from conftest import assert_same_trace
 
 from windfarm_apc.base import runtime
-from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.trace import sort_trace
 from windfarm_apc.tools import networked
 from windfarm_apc.tools.launcher import LaunchPlan
@@ -36,14 +36,27 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     run = remote.summary["run"]
     assert run["mode"] == "networked-lockstep"
     assert run["wall_time_s"] > 0 and run["real_time_factor"] > 1.0
-    latency = run["loop_latency_ms"]
-    assert latency["count"] == scenario.n_ticks
-    assert 0.0 < latency["p50"] <= latency["p99"] <= latency["max"]
-    assert run["deadline_misses"] == {"total": 0, "per_turbine": dict.fromkeys(TURBINES, 0)}
-    # readings, statuses and the plant's truth of every tick and of the closing tick, a farm
+    # per agent per tick its status (the closing tick's too), once per flow step its samples
+    # (and the closing ones); the plant's truth of every tick and of the closing tick, a farm
     # state per tick
     n, n_ticks = scenario.n_turbines, scenario.n_ticks
-    assert run["recorder"]["decoder"]["accepted"] == (n_ticks + 1) * (2 * n + 1) + n_ticks
+    k_flow = round(scenario.plant.flow_dt_s / scenario.plant.dt_s)
+    assert run["flow_steps"] == math.ceil(n_ticks / k_flow) - 2  # two computed at the start
+    batches = len({*range(k_flow, n_ticks + 1, k_flow), n_ticks})
+    assert run["recorder"]["decoder"]["accepted"] == (
+        (n_ticks + 1) * (n + 1) + n * batches + n_ticks
+    )
+
+
+def test_lockstep_of_a_3_by_3_grid_through_zenoh_is_the_in_process_trace() -> None:
+    """Nine agents, each with its turbine, and the flow between them: value for value."""
+    base = load_scenario("paper-case3-ti5").model_dump(mode="json")
+    base.pop("turbines")
+    base.update(layout={"spec": "grid:3x3"}, duration_s=12.0, warmup_s=2.0, seed=5)
+    base["farm_controller"].pop("alpha", None)
+    scenario = Scenario.model_validate(base)
+    assert scenario.n_turbines == 9
+    assert_same_trace(run_in_process(scenario), run_networked(scenario), scenario)
 
 
 def _farm(
@@ -140,15 +153,15 @@ def test_realtime_runs_at_wall_speed_and_counts_deadline_misses(
     # Wall speed: 40 ticks of 50 ms take 2 s (loose bounds: the machine is shared).
     assert finished["wall_time_s"] == pytest.approx(ticks * dt_s, rel=0.15)
     assert finished["tick_rate_hz"] == pytest.approx(1.0 / dt_s, rel=0.15)
-    misses = finished["deadline_misses"]
-    assert set(misses["per_turbine"]) == set(TURBINES)
-    assert misses["total"] == sum(misses["per_turbine"].values())
-    assert 0 <= misses["total"] <= 3 * ticks
-    latency = finished["loop_latency_ms"]
-    assert latency["count"] + misses["total"] >= ticks  # a tick has a latency unless missed
-    assert latency["count"] > ticks // 2
-    assert latency["p50"] < dt_s * 1e3  # the loop closes well within a tick
     assert finished["overruns"] >= 0
+    assert finished["flow_steps"] >= 1
+    # each agent steps its own turbine on the farm's schedule and counts its own misses
+    farm.stop()
+    for t in TURBINES:
+        agent = farm.reader(f"turbine-{t}").wait_for_event("finished", 1.0)
+        assert agent["ticks"] >= ticks // 2
+        assert 0 <= agent["deadline_misses"] <= agent["ticks"]
+        assert agent["deadline_misses"] < agent["ticks"] // 2  # the loop closes within a tick
 
 
 def test_latency_summary_uses_nearest_rank_in_ms() -> None:

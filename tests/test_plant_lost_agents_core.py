@@ -1,4 +1,4 @@
-"""Unit tests of the plant's lost-agent core (``windfarm_apc_services.plant.lost_agents``), time passed in.
+"""Unit tests of the plant's lost-agent core (``windfarm_apc.base.lost_agents``), time passed in.
 
 Detection (a token gone vs an agent silent), the hold before the policy, the way back online,
 and the ``hold`` / ``stop`` policies driving a real ``PowerTrackingController`` against the
@@ -12,11 +12,11 @@ import pytest
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.factories import build_turbine_controller, turbine_controller_params
+from windfarm_apc.base.lost_agents import LostAgentEvent, LostAgents
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.base.turbine_controller import PowerTrackingController
 from windfarm_apc.tools.simulator import measurements
 from windfarm_apc_services.plant.factories import build_plant
-from windfarm_apc_services.plant.lost_agents import LostAgentEvent, LostAgents
 
 START_S = 500.0  # any monotonic clock
 TIMEOUT_S = 1.0

@@ -19,10 +19,10 @@ from tests.support.messages import example_messages
 from windfarm_apc.base import protocol
 from windfarm_apc.base.protocol import (
     MESSAGE_TYPES,
-    ActuatorCommand,
     ClockTick,
     Decoder,
     ReferenceCommand,
+    RotorWind,
     SensorReading,
     TurbineDemand,
 )
@@ -41,8 +41,8 @@ def test_every_message_type_has_a_sample() -> None:
 def test_key_layout() -> None:
     assert protocol.SensorReading.key(FARM, "T1") == "windfarm/farm1/plant/turbine/T1/sensors"
     assert protocol.SensorReading.key_all(FARM) == "windfarm/farm1/plant/turbine/*/sensors"
-    assert protocol.ActuatorCommand.key(FARM, "T2") == "windfarm/farm1/plant/turbine/T2/actuators"
-    assert protocol.ActuatorCommand.key_all(FARM) == "windfarm/farm1/plant/turbine/*/actuators"
+    assert protocol.RotorWind.key(FARM, "T2") == "windfarm/farm1/plant/turbine/T2/rotor_wind"
+    assert protocol.TurbineSamples.key(FARM, "T2") == "windfarm/farm1/telemetry/turbine/T2/samples"
     assert protocol.TurbineStatus.key(FARM, "T3") == "windfarm/farm1/turbine/T3/status"
     assert protocol.TurbineStatus.key_all(FARM) == "windfarm/farm1/turbine/*/status"
     assert protocol.TurbineDemand.key(FARM, "T3") == "windfarm/farm1/turbine/T3/demand"
@@ -149,13 +149,8 @@ def test_models_are_strict_and_frozen() -> None:
         with pytest.raises(ValidationError, match="finite"):
             TurbineDemand(farm_id=FARM, tick=1, time_s=0.1, turbine_id="T1", p_dem_w=bad)
         with pytest.raises(ValidationError, match="finite"):
-            ActuatorCommand(
-                farm_id=FARM,
-                tick=1,
-                time_s=0.1,
-                turbine_id="T1",
-                pitch_deg=bad,
-                generator_torque_n_m=0.0,
+            RotorWind(
+                farm_id=FARM, tick=1, time_s=0.1, turbine_id="T1", rotor_wind_speed_m_s=(bad,)
             )
     with pytest.raises(ValidationError, match="greater than or equal"):
         TurbineDemand(farm_id=FARM, tick=-1, time_s=0.1, turbine_id="T1", p_dem_w=1.0)

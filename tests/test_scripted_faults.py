@@ -10,11 +10,11 @@ from conftest import assert_same_trace
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.lost_agents import LOST_AGENT_HOLD_S
 from windfarm_apc.base.scenario import load_scenario, parse_scenario
 from windfarm_apc.base.trace import sort_trace
 from windfarm_apc.tools.networked import run_networked
 from windfarm_apc.tools.simulator import run_in_process
-from windfarm_apc_services.plant.lost_agents import LOST_AGENT_HOLD_S
 
 
 def _turbine(table, turbine_id: str) -> dict[str, np.ndarray]:

@@ -15,12 +15,11 @@ applied. The live turbines come from a liveliness subscription with history.
 - **lockstep**: waits until every agent is live, then per tick waits for every status of tick k
   (a missing one is named, exit 1), steps and publishes the demands of tick k. Exits 0 after
   the last tick once the plant has left. A scenario's scripted faults (``windfarm_apc.base.events``)
-  take a turbine's status out (lost agent, frozen status: the plant's reading of it is waited
-  for instead) or its token (the live set), and its TSO commands arrive at their tick.
+  take a turbine's status out (lost agent, frozen status: the farm's measurement of it, sent
+  by its agent's process where its turbine runs, is waited for instead) or its token (the live set), and its TSO commands arrive at their tick.
 - **realtime**: steps tick k when ``supervisor.FarmSupervisor`` says it is due (every status of
   k expected is in, or the plant's ``ClockTick`` of a later tick arrived). Its demands carry
-  tick k: the agents re-step tick k on them if they arrive before reading k+1, else use them as
-  the demand in force. Beyond the scenario's duration the reference series repeats.
+  tick k: an agent applies the newest it holds at tick k+1's time (its deadline). Beyond the scenario's duration the reference series repeats.
 
 Faults (realtime), each reported in ``FarmState``: the live set, joining turbines, stale or
 missing statuses and the frozen integrator are the core's (``supervisor``, where they are
@@ -59,8 +58,9 @@ from pydantic import Field, model_validator
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.factories import ticks_per_flow_step
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
-from windfarm_apc.base.pcc import latency_ticks
+from windfarm_apc.base.pcc import farm_meter
 from windfarm_apc.base.persistence import (
     STATE_KEY_BYTES,
     StateFileError,
@@ -460,7 +460,7 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     readings: dict[int, dict[str, SensorReading]] = {}
     # the PCC meter's reading published with tick k's sensors (none before its latency)
     metered: dict[int, PccMeasurement] = {}
-    first_metered_tick = latency_ticks(node.dt_s)
+    pcc_meter = farm_meter(node.dt_s, ticks_per_flow_step(node.scenario))  # when it reports
 
     def take(message) -> None:
         if isinstance(message, PccMeasurement):
@@ -488,18 +488,21 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
             metered.pop(done, None)
         # a scripted fault: the statuses that reach the farm, the plant's readings in their stead
         waited = [t for t in node.ids if events.status_reaches_farm(t, tick)]
-        measured = [t for t in node.ids if t not in waited]
+        # the farm's measurement of a turbine whose status cannot reach it (or whose token is
+        # gone): its agent's process sends it (windfarm_apc_services.turbine_agent)
+        live_now = events.live(node.ids, tick)
+        measured = [t for t in node.ids if t not in waited or t not in live_now]
 
         def arrived(tick=tick, waited=waited, measured=measured) -> bool:
             return (
                 len(pending.get(tick, ())) >= len(waited)
                 and all(t in readings.get(tick, {}) for t in measured)
-                and (tick < first_metered_tick or tick in metered)
+                and (not pcc_meter.due(tick) or tick in metered)
             )
 
         def late(tick=tick, waited=waited, measured=measured) -> list[str]:
             got = pending.get(tick, {})
-            unmetered = tick >= first_metered_tick and tick not in metered
+            unmetered = pcc_meter.due(tick) and tick not in metered
             return [f"turbine {t}" for t in waited if t not in got] + (
                 ["plant"] if measured or unmetered else []
             )

@@ -7,14 +7,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from windfarm_apc.base.factories import turbine_rotor_params
 from windfarm_apc.base.protocol import PlantTruth, SensorReading
-from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc_services.plant.farm import FarmPlant, FarmSensors
 
 
 def build_plant(scenario: Scenario) -> FarmPlant:
-    rotor = RotorParams(max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s)
+    rotor = turbine_rotor_params(scenario)
     return FarmPlant(
         x_m=[t.x_m for t in scenario.turbines],
         y_m=[t.y_m for t in scenario.turbines],
@@ -91,4 +91,30 @@ def plant_truth(
         rotor_wind_speed_m_s=tuple(float(v) for v in sensors.rotor_wind_speed_m_s),
         available_power_w=tuple(float(v) for v in sensors.available_power_w),
         greedy_farm_power_w=greedy_farm_power_now_w(plant),
+    )
+
+
+def plant_truth_of(
+    farm_id: str,
+    tick: int,
+    time_s: float,
+    turbine_ids: Sequence[str],
+    plant: FarmPlant,
+    rotor_wind_speed_m_s: np.ndarray,
+    mean_rotor_wind_speed_m_s: np.ndarray,
+) -> PlantTruth:
+    """The plant's truth of tick k from the flow's winds of that tick (the flow service: it
+    computes them a flow step ahead), as ``plant_truth`` gives it from the plant's readings."""
+    steady = plant.greedy_steady_state()
+    wind = np.maximum(
+        steady.rotor_wind_speed_m_s + (rotor_wind_speed_m_s - mean_rotor_wind_speed_m_s), 0.0
+    )
+    return PlantTruth(
+        farm_id=farm_id,
+        tick=tick,
+        time_s=time_s,
+        turbine_ids=tuple(turbine_ids),
+        rotor_wind_speed_m_s=tuple(float(v) for v in rotor_wind_speed_m_s),
+        available_power_w=tuple(float(v) for v in plant.curve.power_at(rotor_wind_speed_m_s)),
+        greedy_farm_power_w=float(np.sum(plant.curve.power_at(wind))),
     )

@@ -35,7 +35,7 @@ from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.protocol import (
     FarmState,
     PlantTruth,
-    SensorReading,
+    TurbineSamples,
     TurbineStatus,
     WindField,
     alive_plant_key,
@@ -501,7 +501,7 @@ def run(settings: TelemetrySettings, stop: threading.Event) -> int:
     started_s = time.monotonic()
     try:
         with Bus(settings.zenoh_config(), farm_id) as bus:
-            for cls in (SensorReading, TurbineStatus, FarmState, WindField, PlantTruth):
+            for cls in (TurbineSamples, TurbineStatus, FarmState, WindField, PlantTruth):
                 bus.subscribe(cls)
             plant_seen = threading.Event()
             if settings.stop_when_plant_leaves:

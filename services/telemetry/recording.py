@@ -18,7 +18,7 @@ Layout of a run folder ``<out>/``:
 file), so a report can be made of a crashed run too.
 
 :class:`TickAssembler` is the pure core of every recorder that listens to the bus (the
-telemetry service): it gathers the SensorReading and TurbineStatus of each turbine and the
+telemetry service): it gathers the readings (each turbine's TurbineSamples) and TurbineStatus of each turbine and the
 FarmState of a tick, and turns them into the same trace rows the in-process simulator writes.
 """
 
@@ -43,6 +43,7 @@ from windfarm_apc.base.protocol import (
     Message,
     PlantTruth,
     SensorReading,
+    TurbineSamples,
     TurbineStatus,
     tick_too_far_ahead,
 )
@@ -392,6 +393,11 @@ class TickAssembler:
         self._plant_tick: int | None = None  # the newest tick of the plant's messages
 
     def add(self, message: Message) -> list[AssembledTick]:
+        if isinstance(message, TurbineSamples):  # a flow step of one turbine's readings
+            done: list[AssembledTick] = []
+            for reading in message.readings():
+                done.extend(self.add(reading))
+            return done
         tick = message.tick
         if isinstance(message, SensorReading | PlantTruth):
             self._plant_tick = tick if self._plant_tick is None else max(tick, self._plant_tick)

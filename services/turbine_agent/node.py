@@ -45,8 +45,9 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from typing import Literal
+from typing import Literal, NamedTuple
 
+import numpy as np
 from pydantic import Field, ValidationInfo, field_validator
 
 from windfarm_apc.base import dtu10mw, protocol
@@ -59,8 +60,24 @@ from windfarm_apc.base.factories import (
     joining_turbine_controller,
     reference_series_w,
     status_demand_and_mode,
+    ticks_per_flow_step,
+    turbine_controller_params,
+    turbine_rotor_params,
 )
-from windfarm_apc.base.protocol import ActuatorCommand, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
+from windfarm_apc.base.protocol import (
+    RotorWind,
+    SensorReading,
+    TurbineDemand,
+    TurbineSamples,
+    TurbineStatus,
+)
+from windfarm_apc.base.rotor import RotorState
 from windfarm_apc.base.runtime import (
     FarmNodeSettings,
     FarmServiceLoops,
@@ -70,10 +87,20 @@ from windfarm_apc.base.runtime import (
 )
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.base.settings import TurbineId
-from windfarm_apc.base.turbine_controller import PowerTrackingController, TurbineMeasurements
+from windfarm_apc.base.turbine_controller import (
+    PowerTrackingController,
+    TurbineCommands,
+    TurbineMeasurements,
+)
+from windfarm_apc.base.turbine_io import SimulatedTurbine, TurbineReadout
 from windfarm_apc_services.turbine_agent.demand import DemandInForce
 
 logger = logging.getLogger("turbine_agent")
+
+MISSED_TICKS_REPORTED = 100  # real time: the first ticks with a deadline miss, in the log
+
+# What the controller reads: its turbine's readout (or, the same fields, a SensorReading)
+Reading = TurbineReadout | SensorReading
 
 
 class TurbineAgentSettings(FarmNodeSettings):
@@ -104,6 +131,26 @@ class TurbineAgentSettings(FarmNodeSettings):
         description="the turbine's controller: the scenario's turbine_controller.kind, the "
         "study's power-tracking controller, or NREL ROSCO (the rosco extra; docs/rosco.md)",
     )
+    lost_agent: Literal["hold", "stop"] = Field(
+        LOST_AGENT_POLICY,
+        description="scripted faults (lockstep): what the turbine's safety layer does once "
+        "its agent is lost (token gone, or no command for agent_timeout_s) for "
+        "lost_agent_hold_s: hold the power it made when the agent was lost, or stop",
+    )
+    agent_timeout_s: float = Field(
+        AGENT_TIMEOUT_S,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="scripted faults: the turbine without a command from its agent this long "
+        "is offline",
+    )
+    lost_agent_hold_s: float = Field(
+        LOST_AGENT_HOLD_S,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="scripted faults: an offline turbine keeps its last commands this long "
+        "before its safety layer applies lost_agent",
+    )
     rejoin_gap_s: float = Field(
         1.0,
         gt=0.0,
@@ -130,7 +177,7 @@ class TurbineAgent:
 
     Per tick: ``status(reading)`` first (what the farm controller steps on: the reading's power
     and the controller as its last step left it), then ``step(reading, demand)`` (the actuator
-    commands); ``restep(demand)`` redoes the tick's step from the state before it.
+    commands for its turbine).
     """
 
     def __init__(self, scenario, farm_id: str, turbine_id: str) -> None:
@@ -149,7 +196,6 @@ class TurbineAgent:
             }
         )
         self._last_step = None  # (ControllerStatus, demand source) of the last step
-        self._before_step = None  # (reading, controller snapshot) of this tick's first step
         self._initial_demand_w: float | None = None
         # the turbine's own estimate of its wind and available power (no plant's truth)
         self.estimation = TurbineEstimation(self.dt_s)
@@ -183,10 +229,9 @@ class TurbineAgent:
     def reset(self) -> None:
         self.close()
         self._last_step = None
-        self._before_step = None
         self.estimation.reset()
 
-    def _ensure_controller(self, reading: SensorReading) -> PowerTrackingController:
+    def _ensure_controller(self, reading: Reading) -> PowerTrackingController:
         if self.controller is None and reading.tick > 0:
             # joining a running farm: start from the turbine as it is, torque included
             self.controller = joining_turbine_controller(
@@ -201,7 +246,7 @@ class TurbineAgent:
             )
         return self.controller
 
-    def _common(self, reading: SensorReading) -> dict:
+    def _common(self, reading: Reading) -> dict:
         return {
             "farm_id": self.farm_id,
             "tick": reading.tick,
@@ -210,7 +255,7 @@ class TurbineAgent:
         }
 
     def status(
-        self, reading: SensorReading, p_dem_in_force_w: float, demand_source: str | None = None
+        self, reading: Reading, p_dem_in_force_w: float, demand_source: str | None = None
     ) -> TurbineStatus:
         """The status of the reading's tick, before the tick's step: the measured power, the
         saturation latch, the demand and mode of the last step (before any step: the demand in
@@ -243,27 +288,13 @@ class TurbineAgent:
         )
 
     def step(
-        self, reading: SensorReading, p_dem_w: float, demand_source: str | None = None
-    ) -> ActuatorCommand:
-        """The first step of the reading's tick (its state kept for ``restep``)."""
-        controller = self._ensure_controller(reading)
-        self._before_step = (reading, controller.snapshot())
+        self, reading: Reading, p_dem_w: float, demand_source: str | None = None
+    ) -> TurbineCommands:
+        """The controller's step of the reading's tick on ``p_dem_w``: the turbine's commands."""
+        self._ensure_controller(reading)
         return self._step(reading, p_dem_w, demand_source)
 
-    @property
-    def stepped_reading(self) -> SensorReading | None:
-        """The reading of the last tick stepped."""
-        return self._before_step[0] if self._before_step is not None else None
-
-    def restep(self, p_dem_w: float, demand_source: str | None = None) -> ActuatorCommand:
-        """Redo the last tick's step with another demand, from the state before it."""
-        reading, state = self._before_step
-        self.controller.restore(state)
-        return self._step(reading, p_dem_w, demand_source)
-
-    def _step(
-        self, reading: SensorReading, p_dem_w: float, demand_source: str | None
-    ) -> ActuatorCommand:
+    def _step(self, reading: Reading, p_dem_w: float, demand_source: str | None) -> TurbineCommands:
         measured = TurbineMeasurements(
             generator_speed_rad_s=reading.generator_speed_rad_s, pitch_deg=reading.pitch_deg
         )
@@ -297,30 +328,126 @@ class TurbineAgent:
                     reading.pitch_deg,
                     reading.generator_torque_n_m,
                 )
-                self._before_step = (reading, self.controller.snapshot())
                 commands, status = self.controller.step(measured, p_dem_w, self.dt_s)
         self._last_step = (status, demand_source)
-        return ActuatorCommand(
-            **self._common(reading),
+        return TurbineCommands(
             pitch_deg=float(commands.pitch_deg),
             generator_torque_n_m=float(commands.generator_torque_n_m),
         )
 
 
+class AgentTurbine:
+    """The agent's turbine: its ``SimulatedTurbine`` (built from the flow's start message), the
+    flow's winds it is fed, and its samples for the flow and the records."""
+
+    def __init__(self, agent: TurbineAgent) -> None:
+        self.agent = agent
+        self.params = turbine_rotor_params(agent.scenario)
+        self.turbine: SimulatedTurbine | None = None
+        self.started_tick: int | None = None
+        self.start_wall_clock_s: float | None = None
+        self.restarts = 0  # start messages after the first (the flow restarted, or rejoined)
+
+    def take(self, message: RotorWind) -> bool:
+        """The flow's wind (a start message builds the turbine anew); True if it (re)started."""
+        if message.is_start:
+            if self.turbine is not None and message.tick == self.started_tick:
+                return False  # a copy of the start in force
+            if self.turbine is not None:
+                self.restarts += 1
+            self.turbine = SimulatedTurbine(
+                RotorState(
+                    message.rotor_speed_rad_s, message.pitch_deg, message.generator_torque_n_m
+                ),
+                message.rotor_wind_speed_m_s[0],
+                dt_s=self.agent.dt_s,
+                tick=message.tick,
+                params=self.params,
+            )
+            self.turbine.take_rotor_wind(message.tick + 1, message.rotor_wind_speed_m_s[1:])
+            self.started_tick = message.tick
+            self.start_wall_clock_s = message.start_wall_clock_s
+            return True
+        if self.turbine is not None:
+            self.turbine.take_rotor_wind(message.tick, message.rotor_wind_speed_m_s)
+        return False
+
+    def samples(self, online: bool = True) -> TurbineSamples:
+        """Its ticks since the last samples (wake state, readings, truth), for the flow."""
+        record = self.turbine.pop_samples()
+        agent = self.agent
+        return TurbineSamples(
+            farm_id=agent.farm_id,
+            tick=record.first_tick,
+            time_s=record.first_tick * agent.dt_s,
+            turbine_id=agent.turbine_id,
+            ct=record.ct,
+            rotor_wind_speed_m_s=record.rotor_wind_speed_m_s,
+            thrust_n=record.thrust_n,
+            generator_power_w=record.generator_power_w,
+            rotor_speed_rad_s=record.rotor_speed_rad_s,
+            pitch_deg=record.pitch_deg,
+            generator_torque_n_m=record.generator_torque_n_m,
+            dt_s=agent.dt_s,
+            online=online,
+        )
+
+    def sensor_reading(self, online: bool) -> SensorReading:
+        """The farm's measurement of this turbine now (sent while its status cannot reach the
+        farm controller: its agent lost, its link cut)."""
+        r = self.turbine.readout()
+        wind, thrust, _ = self.turbine.truth
+        return SensorReading(
+            farm_id=self.agent.farm_id,
+            tick=r.tick,
+            time_s=r.time_s,
+            turbine_id=self.agent.turbine_id,
+            rotor_speed_rad_s=r.rotor_speed_rad_s,
+            generator_speed_rad_s=r.generator_speed_rad_s,
+            pitch_deg=r.pitch_deg,
+            generator_torque_n_m=r.generator_torque_n_m,
+            generator_power_w=r.generator_power_w,
+            thrust_n=thrust,
+            online=online,
+        )
+
+
+class _Readings(NamedTuple):
+    """One turbine's readout as ``LostAgents.step`` reads a bank's (a sequence per field)."""
+
+    generator_speed_rad_s: tuple[float]
+    pitch_deg: tuple[float]
+    generator_torque_n_m: tuple[float]
+    generator_power_w: tuple[float]
+
+    @classmethod
+    def of(cls, r: TurbineReadout) -> _Readings:
+        return cls(
+            (r.generator_speed_rad_s,),
+            (r.pitch_deg,),
+            (r.generator_torque_n_m,),
+            (r.generator_power_w,),
+        )
+
+
 def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dict:
-    """Per tick k: reading k -> status k -> demand k -> commands k. After the last tick the
-    plant's closing reading (tick n_ticks) is answered with a closing status: the controller as
-    the run left it, which the recorder needs for the last tick's row."""
-    n_ticks = agent.scenario.n_ticks
-    events = ScriptedEvents(agent.scenario, agent.farm_id)
+    """Per tick k: its turbine's readout k -> status k -> demand k -> commands k -> its
+    turbine steps into k+1 on the flow's wind. At each flow step's boundary (and at the end)
+    its samples go out before its status. After the last tick the closing status: the
+    controller as the run left it, which the recorder needs for the last tick's row."""
+    scenario = agent.scenario
+    n_ticks = scenario.n_ticks
+    dt_s = agent.dt_s
+    k_flow = ticks_per_flow_step(scenario)
+    events = ScriptedEvents(scenario, agent.farm_id)
     wait = LockstepWait(bus, stop, settings.lockstep_timeout_s, plant_alive)
-    readings: dict[int, SensorReading] = {}
+    hw = AgentTurbine(agent)
     demands: dict[int, TurbineDemand] = {}
     last: list = []  # the outputs someone may still be waiting for, re-sent while we wait
 
     def take(message) -> None:
-        if isinstance(message, SensorReading):
-            readings.setdefault(message.tick, message)
+        if isinstance(message, RotorWind):
+            hw.take(message)
         elif isinstance(message, TurbineDemand):
             demands.setdefault(message.tick, message)
 
@@ -328,45 +455,91 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
         for message in last:
             bus.publish(message)
 
-    def wait_for(tick: int, inbox: dict, who: str, wait_s: float):
-        for old in [k for k in inbox if k < tick]:  # copies of ticks already done
-            del inbox[old]
-        if not wait.until(
-            lambda: tick in inbox,
-            take,
-            what=f"waiting for the inputs of tick {tick}",
-            missing=lambda: [who],
-            resend=resend,
-            tick=tick,
-            wait_s=wait_s,
-        ):
-            return None
-        return inbox.pop(tick)
-
+    # The flow's start (every participant live): the turbine's state and its first winds.
+    if not wait.until(
+        lambda: hw.turbine is not None,
+        take,
+        what="waiting for the flow's start",
+        missing=lambda: ["plant"],
+        wait_s=2 * settings.lockstep_timeout_s,
+    ):
+        return {"interrupted": True, "ticks": 0}
+    turbine = hw.turbine
+    # scripted faults: the turbine's safety layer when its agent is lost, on farm time
+    lost = None
+    if events.any:
+        lost = LostAgents(
+            1,
+            settings.lost_agent,
+            timeout_s=settings.agent_timeout_s,
+            hold_s=settings.lost_agent_hold_s,
+            controller_params=turbine_controller_params(scenario),
+            start_s=0.0,
+        )
+    first = turbine.readout()
+    pitch = np.array([first.pitch_deg])  # the commands it holds before its agent's first
+    torque = np.array([first.generator_torque_n_m])
+    turbine_id = agent.turbine_id
     for tick in range(n_ticks + 1):
-        # Tick 0 also covers the plant's and the farm controller's waits for everyone at start.
-        wait_s = 2 * settings.lockstep_timeout_s if tick == 0 else settings.lockstep_timeout_s
-        reading = wait_for(tick, readings, "plant", wait_s)
-        if reading is None:
-            return {"interrupted": True, "ticks": tick}
-        if events.agent_lost(agent.turbine_id, tick):  # a scripted fault: this agent is gone
-            last = []
-            if events.publishes_status(agent.turbine_id, tick):  # its last words, for the record
+        reading = turbine.readout()
+        online = lost is None or lost.online[0]
+        last = []
+        if tick == n_ticks or (tick > 0 and tick % k_flow == 0):
+            last.append(bus.publish(hw.samples(online)))
+        if not events.status_reaches_farm(turbine_id, tick) or not events.token_alive(
+            turbine_id, tick
+        ):  # the farm's measurement of a turbine whose status does not reach it
+            last.append(bus.publish(hw.sensor_reading(online)))
+        running = not events.agent_lost(turbine_id, tick)
+        if not running:  # a scripted fault: this agent is gone, its turbine runs on
+            if events.publishes_status(turbine_id, tick):  # its last words, for the record
                 bus.publish(agent.status(reading, agent.initial_demand_w(), "initial"))
-            continue
-        in_force_w = agent.initial_demand_w()
-        if events.agent_back(agent.turbine_id, tick):  # a fresh agent joins the running farm
-            agent.reset()
-            in_force_w = reading.generator_power_w
-        last = [bus.publish(agent.status(reading, in_force_w, "initial"))]
+        else:
+            in_force_w = agent.initial_demand_w()
+            if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
+                agent.reset()
+                in_force_w = reading.generator_power_w
+            last.append(bus.publish(agent.status(reading, in_force_w, "initial")))
         if tick == n_ticks:
             break  # the closing status: nothing left to step
-        demand = wait_for(tick, demands, "farm controller", wait_s)
-        if demand is None:
+        if running:
+            for old in [k for k in demands if k < tick]:  # copies of ticks already done
+                del demands[old]
+            if not wait.until(
+                lambda tick=tick: tick in demands,
+                take,
+                what=f"waiting for the inputs of tick {tick}",
+                missing=lambda: ["farm controller"],
+                resend=resend,
+                tick=tick,
+            ):
+                return {"interrupted": True, "ticks": tick}
+            commands = agent.step(reading, demands.pop(tick).p_dem_w, "farm")
+            pitch[0], torque[0] = commands.pitch_deg, commands.generator_torque_n_m
+            if lost is not None:
+                lost.command_arrived(0, True, tick * dt_s)
+        if lost is not None:
+            lost.step(
+                tick * dt_s,
+                dt_s,
+                [events.token_alive(turbine_id, tick)],
+                _Readings.of(reading),
+                pitch,
+                torque,
+            )
+        turbine.apply(TurbineCommands(float(pitch[0]), float(torque[0])))
+        if not turbine.has_rotor_wind(tick + 1) and not wait.until(
+            lambda tick=tick: turbine.has_rotor_wind(tick + 1),
+            take,
+            what=f"waiting for the rotor wind of tick {tick + 1}",
+            missing=lambda: ["plant"],
+            resend=resend,
+            tick=tick,
+        ):
             return {"interrupted": True, "ticks": tick}
-        last = [bus.publish(agent.step(reading, demand.p_dem_w, "farm"))]
+        turbine.step(dt_s)
     # Done: stay until the plant has what it needs and leaves (re-sending if it still waits).
-    wait.linger(lambda message: None, resend)
+    wait.linger(take, resend)
     return {"ticks": n_ticks}
 
 
@@ -395,84 +568,108 @@ def _log_demand_events(demand: DemandInForce) -> None:
 
 
 def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, stop) -> dict:
-    """On reading k: status k at once, then commands k with the demand in force (a turbine is
-    never without commands); the farm's demand of tick k, arriving before reading k+1, re-steps
-    tick k from the state before its first step and re-issues commands k."""
+    """The agent steps its turbine on the wall clock: tick k at the farm's
+    ``start_wall_clock_s + k dt`` (absolute, no drift). At tick k+1's time it steps the
+    controller on readout k with the newest demand it holds (the farm controller's demand of
+    tick k, if in: else a deadline miss, and the demand in force), steps its turbine into
+    k+1 on the flow's wind and publishes status k+1 (and, at a flow step's boundary, its
+    samples). One wake-up per tick."""
+    scenario = agent.scenario
+    dt_s = agent.dt_s
+    k_flow = ticks_per_flow_step(scenario)
+    hw = AgentTurbine(agent)
     demand = demand_in_force(settings, agent, time.monotonic())
-    last_tick = None
-    last_reading_s = None
-    answered = True  # the last tick stepped has had its own demand from the farm
-    stale = skipped = restarts = rejoins = steps = resteps = 0
+    misses = steps = late_winds = overruns = skipped = restarts = 0
+    max_lateness_s = 0.0
+
+    def take(message) -> bool:
+        """True if the turbine (re)started."""
+        if isinstance(message, TurbineDemand):
+            tick = hw.turbine.tick if hw.turbine is not None else None
+            demand.take(message.tick, message.p_dem_w, time.monotonic(), tick, message.limit_w)
+            _log_demand_events(demand)
+        elif isinstance(message, RotorWind):
+            return hw.take(message)
+        return False
+
+    def drain() -> bool:
+        started = False
+        for message in bus.receive_all():
+            started = take(message) or started
+        return started
+
+    # the flow's start message: the turbine's state, its first winds and the farm's schedule
+    while not stop.is_set() and hw.turbine is None:
+        message = bus.receive(timeout_s=DEFAULT_POLL_S)
+        if message is not None:
+            take(message)
+    if stop.is_set():
+        return {"ticks": 0}
+
+    def begin() -> tuple[float, int]:
+        """(monotonic time of tick 0, the tick the turbine starts at) of the start in force."""
+        wall_s = hw.start_wall_clock_s if hw.start_wall_clock_s is not None else time.time()
+        return time.monotonic() - (time.time() - wall_s), hw.turbine.tick
+
+    t0_s, _ = begin()
     while not stop.is_set():
-        first = bus.receive(timeout_s=DEFAULT_POLL_S)
-        if first is None:
-            continue
-        reading = None
-        new_demand = False
-        for message in [first, *bus.receive_all()]:
-            if isinstance(message, TurbineDemand):
-                taken = demand.take(
-                    message.tick, message.p_dem_w, time.monotonic(), last_tick, message.limit_w
-                )
-                _log_demand_events(demand)
-                new_demand = taken or new_demand
-            elif isinstance(message, SensorReading):
-                if reading is not None:
-                    skipped += 1
-                reading = message
-        if reading is None or (last_tick is not None and reading.tick == last_tick):
-            # no new tick (a copy of the reading at most): the demand of the tick stepped?
-            if new_demand and not answered and last_tick is not None and demand.tick == last_tick:
-                stepped = agent.stepped_reading
-                p_dem_w, source = demand.for_reading(
-                    stepped.tick, stepped.generator_power_w, time.monotonic()
-                )
-                _log_demand_events(demand)
-                bus.publish(agent.restep(p_dem_w, source))
-                answered = True
-                resteps += 1
-            continue
-        now_s = time.monotonic()
-        if not answered:
-            stale += 1  # the tick just over ran on a held or fallback demand
-        if last_tick is not None and reading.tick < last_tick:
-            logger.warning(
-                "tick went back from %d to %d: the plant restarted", last_tick, reading.tick
-            )
+        turbine = hw.turbine
+        reading = turbine.readout()
+        tick = reading.tick
+        p_dem_w, source = demand.for_reading(tick, reading.generator_power_w, time.monotonic())
+        bus.publish(agent.status(reading, p_dem_w, source))
+        if tick > 0 and tick % k_flow == 0:
+            bus.publish(hw.samples())
+        due_s = t0_s + (tick + 1) * dt_s
+        remaining_s = due_s - time.monotonic()
+        if remaining_s > 0.0:
+            stop.wait(remaining_s)
+            if stop.is_set():
+                break
+        if drain():  # the flow restarted or this turbine rejoined: a fresh start
+            logger.warning("the flow started this turbine again at tick %d", hw.turbine.tick)
             agent.reset()
             demand.forget_tick()
+            t0_s, _ = begin()
             restarts += 1
-        elif last_reading_s is not None and now_s - last_reading_s > settings.rejoin_gap_s:
-            logger.warning(
-                "no reading for %.2f s (ticks %d -> %d): rejoining from the present "
-                "operating point",
-                now_s - last_reading_s,
-                last_tick,
-                reading.tick,
-            )
-            agent.reset()
-            if demand.tick < reading.tick - 1:  # no demand since the gap: hold the present power
-                demand.reset(now_s)
-            rejoins += 1
-        last_reading_s = now_s
-        p_dem_w, source = demand.for_reading(
-            reading.tick, reading.generator_power_w, time.monotonic()
-        )
+            continue
+        lateness_s = time.monotonic() - due_s
+        max_lateness_s = max(max_lateness_s, lateness_s)
+        p_dem_w, source = demand.for_reading(tick, reading.generator_power_w, time.monotonic())
         _log_demand_events(demand)
-        bus.publish(agent.status(reading, p_dem_w, source))  # the farm controller's input first
-        bus.publish(agent.step(reading, p_dem_w, source))
-        answered = source == "farm"  # a demand of this very tick already in (e.g. re-sent)
-        last_tick = reading.tick
+        if source != "farm":
+            misses += 1  # the farm controller's demand of tick k was not in by its deadline
+            if misses <= MISSED_TICKS_REPORTED:
+                logger.warning(
+                    "tick %d: deadline missed by %s (its demand not in, the agent %.1f ms late)",
+                    tick,
+                    agent.turbine_id,
+                    lateness_s * 1e3,
+                )
+        commands = agent.step(reading, p_dem_w, source)
+        turbine.apply(commands)
+        if not turbine.has_rotor_wind(tick + 1):
+            late_winds += 1
+            turbine.hold_rotor_wind(tick + 1)
+        turbine.step(dt_s)
         steps += 1
-    if not answered:
-        stale += 1
+        if lateness_s > dt_s:  # stalled: the turbine catches up on its held commands
+            overruns += 1
+            while time.monotonic() - (t0_s + (turbine.tick + 1) * dt_s) > dt_s:
+                if not turbine.has_rotor_wind(turbine.tick + 1):
+                    turbine.hold_rotor_wind(turbine.tick + 1)
+                turbine.step(dt_s)
+                skipped += 1
+                if turbine.tick % k_flow == 0:
+                    bus.publish(hw.samples())
     return {
         "ticks": steps,
-        "stale_demands": stale,
-        "resteps": resteps,
-        "skipped_readings": skipped,
-        "plant_restarts": restarts,
-        "rejoins": rejoins,
+        "deadline_misses": misses,
+        "late_rotor_winds": late_winds,
+        "overruns": overruns,
+        "ticks_caught_up": skipped,
+        "max_lateness_ms": max_lateness_s * 1e3,
+        "restarts": restarts,
         "demand_fallbacks": demand.fallbacks,
         "late_demands": demand.late,
         "demands_ahead_rejected": demand.ahead,
@@ -504,12 +701,13 @@ def run(settings: TurbineAgentSettings, stop: threading.Event) -> int:
                 }
             )
         agent = TurbineAgent(scenario, farm_id, turbine_id)
-        bus.subscribe(SensorReading, protocol.SensorReading.key(farm_id, turbine_id))
+        bus.subscribe(RotorWind, protocol.RotorWind.key(farm_id, turbine_id))
         bus.subscribe(TurbineDemand, protocol.TurbineDemand.key(farm_id, turbine_id))
         plant_alive = bus.track_liveliness(protocol.alive_plant_key(farm_id))
         bus.declare_publishers(
-            protocol.ActuatorCommand.key(farm_id, turbine_id),
             protocol.TurbineStatus.key(farm_id, turbine_id),
+            protocol.TurbineSamples.key(farm_id, turbine_id),
+            protocol.SensorReading.key(farm_id, turbine_id),
         )
         return FarmServiceLoops(
             token_key=protocol.alive_turbine_key(farm_id, turbine_id),  # after the subscribers

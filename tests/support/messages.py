@@ -22,9 +22,6 @@ def example_messages(
             thrust_n=1.2e6,
             online=True,
         ),
-        protocol.ActuatorCommand(
-            **common, turbine_id=turbine_id, pitch_deg=2.5, generator_torque_n_m=7.9e6
-        ),
         protocol.TurbineStatus(
             **common,
             turbine_id=turbine_id,
@@ -90,6 +87,27 @@ def example_messages(
             turbine_ids=(turbine_id, "T2"),
             rotor_wind_speed_m_s=(9.123456789, 7.5),
             available_power_w=(7.7e6, 3.9e6),
+        ),
+        protocol.RotorWind(
+            **common,
+            turbine_id=turbine_id,
+            rotor_wind_speed_m_s=(9.1, 9.05, 8.97),
+            rotor_speed_rad_s=0.89,
+            pitch_deg=0.0,
+            generator_torque_n_m=1.5e5,
+            start_wall_clock_s=1.7e9,
+        ),
+        protocol.TurbineSamples(
+            **common,
+            turbine_id=turbine_id,
+            ct=(0.79, 0.78),
+            rotor_wind_speed_m_s=(9.1, 9.05),
+            thrust_n=(1.1e6, 1.09e6),
+            generator_power_w=(6.4e6, 6.41e6),
+            rotor_speed_rad_s=(0.89, 0.891),
+            pitch_deg=(0.0, 0.01),
+            generator_torque_n_m=(1.5e5, 1.51e5),
+            dt_s=0.1,
         ),
         protocol.SetpointCommand(
             **common,

@@ -11,12 +11,12 @@ from typing import Self
 
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import (
-    ActuatorCommand,
     ClockTick,
     FarmState,
     SensorReading,
     SetpointCommand,
     TurbineDemand,
+    TurbineSamples,
     TurbineStatus,
 )
 from windfarm_apc.base.zenoh_config import zenoh_config
@@ -27,7 +27,7 @@ WAKE_S = 0.2  # a wait looks again at least this often, whatever arrived
 class BusWatcher:
     """Records what the farm publishes: ``received[cls]`` is a list of ``(arrival_s, message)``
     in arrival order; ``states``, ``statuses``, ``demands``, ``readings``, ``commands``,
-    ``ticks`` and ``actuator_commands`` name the lists of the usual classes. Arrival times are
+    ``ticks`` and ``samples`` name the lists of the usual classes. Arrival times are
     ``clock()`` (``time.monotonic`` unless told, ``time.time`` to compare with the messages'
     ``sent_wall_time_s``). Read the lists under ``lock`` (the waits' predicates already are)."""
 
@@ -64,7 +64,7 @@ class BusWatcher:
     readings = property(lambda self: self._list(SensorReading))
     commands = property(lambda self: self._list(SetpointCommand))
     ticks = property(lambda self: self._list(ClockTick))
-    actuator_commands = property(lambda self: self._list(ActuatorCommand))
+    samples = property(lambda self: self._list(TurbineSamples))
 
     def __enter__(self) -> Self:
         self.bus.open()

@@ -6,12 +6,13 @@ mutual TLS (``identify_by="cert_common_names"``, the deployment's choice), or it
 ``transport/auth/usrpwd`` user name (``identify_by="usernames"``) — and may
 
 - subscribe to what it needs and have it delivered: a turbine agent only its own turbine's
-  keys (its sensors, its demand) and the farm's liveliness tokens (``TURBINE_READS``: T1 never
-  hears T2's demands); every other service the whole farm (the plant, the farm controller,
-  recorders and viewers read widely);
-- publish only its own messages (``PUBLISHES``): a turbine agent its own actuator commands and
-  status, the farm controller the demands and the farm state, the TSO API the reference and
-  the TSO commands, the plant the sensors, clock and wind field;
+  keys (its rotor wind, its demand) and the farm's liveliness tokens (``TURBINE_READS``: T1
+  never hears T2's demands); the farm controller what it steers on (``FARM_CONTROLLER_READS``:
+  never the turbines' samples or the plant's truth, which only the flow and the records
+  read); every other service the whole farm (the plant, recorders and viewers read widely);
+- publish only its own messages (``PUBLISHES``): a turbine agent its own status and samples,
+  the farm controller the demands and the farm state, the TSO API the reference and the TSO
+  commands, the plant (the farm's flow) the rotor winds, clock, truth and wind field;
 - declare only its own liveliness token.
 
 ``monitor`` publishes nothing: the identity of a client that only watches (``up``'s status
@@ -35,7 +36,6 @@ from typing import Any, Literal
 
 from windfarm_apc.base import protocol
 from windfarm_apc.base.protocol import (
-    ActuatorCommand,
     ClockTick,
     FarmState,
     FrequencyMeasurement,
@@ -44,11 +44,13 @@ from windfarm_apc.base.protocol import (
     PccMeasurement,
     PlantTruth,
     ReferenceCommand,
+    RotorWind,
     ScheduleCommand,
     SensorReading,
     SetpointCommand,
     TsoHeartbeat,
     TurbineDemand,
+    TurbineSamples,
     TurbineStatus,
     WindField,
 )
@@ -69,7 +71,11 @@ IDENTIFY_BY = ("cert_common_names", "usernames")
 PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
     # the plant also stands in for the grid meter at the point of common coupling: the PCC
     # measurement comes from the physical side, never from a turbine's agent
-    "plant": ((SensorReading, ClockTick, WindField, PlantTruth, PccMeasurement), "plant"),
+    # (the farm's flow: it also measures a turbine whose agent is gone, SensorReading)
+    "plant": (
+        (SensorReading, ClockTick, WindField, PlantTruth, PccMeasurement, RotorWind),
+        "plant",
+    ),
     "farm-controller": ((TurbineDemand, FarmState), "farm_controller"),
     "tso-api": (
         (
@@ -88,9 +94,26 @@ PUBLISHES: dict[str, tuple[tuple[type[Message], ...], str | None]] = {
     "monitor": ((), None),
 }
 # A turbine agent (identity ``turbine-<id>``) publishes these for its own turbine only.
-TURBINE_PUBLISHES: tuple[type[Message], ...] = (ActuatorCommand, TurbineStatus)
+# Its turbine's physics run in its process: its samples go to the flow and the records, its
+# SensorReading only while its agent is lost (the farm's measurement of an offline turbine).
+TURBINE_PUBLISHES: tuple[type[Message], ...] = (TurbineStatus, TurbineSamples, SensorReading)
 # ... and reads these of its own turbine only (and the farm's liveliness tokens).
-TURBINE_READS: tuple[type[Message], ...] = (SensorReading, TurbineDemand)
+TURBINE_READS: tuple[type[Message], ...] = (RotorWind, TurbineDemand)
+# The farm controller reads what it steers on, never the turbines' samples or the plant's
+# truth (the records' keys): its statuses, the meter, the clock, the TSO's messages, and the
+# measurement of an offline turbine.
+FARM_CONTROLLER_READS: tuple[type[Message], ...] = (
+    TurbineStatus,
+    SensorReading,
+    PccMeasurement,
+    ClockTick,
+    ReferenceCommand,
+    SetpointCommand,
+    ScheduleCommand,
+    FrequencyResponseCommand,
+    TsoHeartbeat,
+    FrequencyMeasurement,
+)
 ROLES = (*PUBLISHES, "turbine")
 
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
@@ -247,13 +270,17 @@ def access_control(
         subjects.append({"id": identity, identify_by: [identity]})
         policies.append({"id": identity, "rules": names, "subjects": [identity]})
 
+    alive = f"{protocol.KEY_ROOT}/{farm_id}/alive/**"
     for identity, (classes, token) in PUBLISHES.items():
+        reads = None
+        if identity == "farm-controller":
+            reads = [*(_message_key(cls, farm_id) for cls in FARM_CONTROLLER_READS), alive]
         add(
             identity,
             [_message_key(cls, farm_id) for cls in classes],
             None if token is None else _token_key(token, farm_id),
+            reads=reads,
         )
-    alive = f"{protocol.KEY_ROOT}/{farm_id}/alive/**"
     for turbine_id in turbine_ids:
         add(
             turbine_identity(turbine_id),

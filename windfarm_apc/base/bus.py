@@ -7,11 +7,11 @@ The shape of a service node (``windfarm-apc bus demo`` in ``windfarm_apc.tools.b
     def run(settings, stop):                       # stop: threading.Event set by SIGINT/SIGTERM
         with Bus(settings.zenoh_config(), settings.farm_id) as bus:
             bus.declare_token(alive_plant_key(settings.farm_id))
-            bus.subscribe(ActuatorCommand)                   # every turbine's commands
+            bus.subscribe(TurbineSamples)                    # every turbine's samples
             while not stop.is_set():
                 message = bus.receive(timeout_s=0.05)        # decoded and validated, or None
                 ...
-                bus.publish(SensorReading(...))              # key from the message itself
+                bus.publish(RotorWind(...))                  # key from the message itself
 
     sys.exit(run_service("plant", PlantSettings, run))
 

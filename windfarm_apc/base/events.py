@@ -9,7 +9,7 @@ set (and takes the plant's reading of it) or stops receiving its statuses, and t
 commands reach the farm controller at their tick. An event at ``at_s`` takes effect at the
 first tick at or after it; ``until_s`` ends it the same way. A lost agent dies after its status
 of its first lost tick, before its step. The plant's lost-agent handling runs on farm time with
-the plant's default settings in process (``windfarm_apc_services.plant.lost_agents``), and with its
+the plant's default settings in process (``windfarm_apc.base.lost_agents``), and with its
 ``--lost-agent`` settings in lockstep (the same unless changed).
 """
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.scenario import Scenario, reference_w
 from windfarm_apc.base.turbine_controller import (
     ControllerParams,
@@ -160,3 +161,15 @@ def initial_demands_w(scenario: Scenario, reference0_w: float) -> list[float]:
 def reference_series_w(scenario: Scenario) -> np.ndarray:
     """The farm reference at every tick 0 .. n_ticks - 1."""
     return reference_w(scenario.reference, np.arange(scenario.n_ticks) * scenario.plant.dt_s)
+
+
+def turbine_rotor_params(scenario: Scenario) -> RotorParams:
+    """A turbine's rotor, drivetrain and actuators as the scenario sets them (the plant's bank
+    and each agent's own simulated turbine)."""
+    return RotorParams(max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s)
+
+
+def ticks_per_flow_step(scenario: Scenario) -> int:
+    """The turbines' ticks in one step of the farm's flow (``plant.flow_dt_s / plant.dt_s``,
+    a whole number: the scenario checks it)."""
+    return int(round(scenario.plant.flow_dt_s / scenario.plant.dt_s))

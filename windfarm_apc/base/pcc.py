@@ -38,16 +38,46 @@ class PccReading(NamedTuple):
 
 
 class PccMeter:
-    """The farm's export as the PCC meter reports it, ``latency_s`` after it happened."""
+    """The farm's export as the PCC meter reports it, ``latency_s`` after it happened.
 
-    def __init__(self, dt_s: float, latency_s: float = PCC_LATENCY_S) -> None:
+    ``every_ticks``: the meter samples the export at every ``every_ticks``-th tick (ticks 0,
+    K, 2K, ...) and reports each sample ``latency_s`` later. The farm's flow meters once per
+    flow step (``every_ticks`` its ticks per flow step): it learns the turbines' powers from
+    their samples of the flow step (``protocol.TurbineSamples``), so a reading every tick is
+    not what the networked farm has. ``measure`` returns a reading only at the ticks one is
+    reported (None otherwise): the farm controller keeps the latest."""
+
+    def __init__(self, dt_s: float, latency_s: float = PCC_LATENCY_S, every_ticks: int = 1) -> None:
+        if isinstance(every_ticks, bool) or not isinstance(every_ticks, int) or every_ticks < 1:
+            raise ValueError(f"every_ticks must be a whole number >= 1, got {every_ticks!r}")
         self.latency_ticks = latency_ticks(dt_s, latency_s)
-        self._measured: deque[PccReading] = deque(maxlen=self.latency_ticks + 1)
+        self.every_ticks = every_ticks
+        self._measured: deque[PccReading] = deque(maxlen=self.latency_ticks // every_ticks + 2)
+
+    def sampled(self, tick: int) -> bool:
+        """Whether the meter samples the export at ``tick``."""
+        return tick % self.every_ticks == 0
+
+    def due(self, tick: int) -> bool:
+        """Whether a reading is reported at ``tick``."""
+        return tick >= self.latency_ticks and self.sampled(tick - self.latency_ticks)
 
     def measure(self, tick: int, generator_power_w: Iterable[float]) -> PccReading | None:
-        """The turbines make ``generator_power_w`` at ``tick`` (the farm exports their sum);
-        returns what the meter reports now (None until its first measurement came through)."""
-        export_w = math.fsum(float(p) for p in generator_power_w)
-        self._measured.append(PccReading(int(tick), export_w))
-        oldest = self._measured[0]
-        return oldest if tick - oldest.measured_tick >= self.latency_ticks else None
+        """The turbines make ``generator_power_w`` at ``tick`` (the farm exports their sum;
+        read only at a sampled tick); returns what the meter reports now (None at a tick it
+        reports nothing)."""
+        if self.sampled(tick):
+            export_w = math.fsum(float(p) for p in generator_power_w)
+            self._measured.append(PccReading(int(tick), export_w))
+        if not self.due(tick):
+            return None
+        wanted = tick - self.latency_ticks
+        return next((r for r in self._measured if r.measured_tick == wanted), None)
+
+
+def farm_meter(dt_s: float, ticks_per_flow_step: int) -> PccMeter:
+    """The PCC meter of the simulated farm: the farm's flow learns the turbines' powers from
+    their samples, once per flow step, so it meters the export at each flow step's boundary
+    and reports it at once (it has it when it computes the flow step). The in-process
+    simulator, the flow service and the lockstep farm controller all use this one."""
+    return PccMeter(dt_s, latency_s=0.0, every_ticks=ticks_per_flow_step)

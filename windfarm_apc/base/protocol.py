@@ -2,8 +2,7 @@
 
 The networked farm is a set of processes talking over Zenoh:
 
-    plant            --SensorReading-->    turbine agent   (plant/turbine/<id>/sensors)
-    turbine agent    --ActuatorCommand-->  plant           (plant/turbine/<id>/actuators)
+    turbine agent    --SensorReading-->    farm controller (plant/turbine/<id>/sensors, offline)
     turbine agent    --TurbineStatus-->    farm controller (turbine/<id>/status)
     farm controller  --TurbineDemand-->    turbine agent   (turbine/<id>/demand)
     TSO API          --ReferenceCommand--> farm controller (reference)
@@ -16,6 +15,15 @@ The networked farm is a set of processes talking over Zenoh:
     plant            --ClockTick-->        everyone        (clock)
     plant            --WindField-->        viewers         (plant/wind_field, about 1 Hz)
     plant            --PlantTruth-->       recorders       (plant/truth: no controller reads it)
+    plant (the flow) --RotorWind-->        turbine agent   (plant/turbine/<id>/rotor_wind)
+    turbine agent    --TurbineSamples-->   plant, recorders (telemetry/turbine/<id>/samples)
+
+The plant is the farm's flow (``windfarm_apc_services.plant.flow``): once per flow step it
+sends each turbine its rotor-effective wind for a coming flow step (``RotorWind``), and each
+agent, whose process hosts its turbine's physics (``windfarm_apc.base.turbine_io``), sends its
+wake state and readings of the flow step back (``TurbineSamples``). Per tick an agent sends
+its status and receives its demand; a ``SensorReading`` goes out only for a turbine whose
+agent is lost (the farm's measurement of an offline turbine).
 
 Every key sits under ``windfarm/<farm>/``; 1.x key expressions have no leading slash and
 wildcards appear only on the subscribing side (``*_key_all`` builders). Each message class
@@ -69,7 +77,6 @@ __all__ = [
     "SetpointFunction",
     "TsoCommand",
     "ActiveSource",
-    "ActuatorCommand",
     "ClockTick",
     "CommandAction",
     "FrequencyMeasurement",
@@ -88,6 +95,8 @@ __all__ = [
     "TurbineStatus",
     "TurbineSummary",
     "PlantTruth",
+    "RotorWind",
+    "TurbineSamples",
     "WindField",
     "alive_farm_controller_key",
     "alive_key_all",
@@ -213,16 +222,6 @@ class SensorReading(Message):
     generator_power_w: float
     thrust_n: float
     online: bool
-
-
-class ActuatorCommand(Message):
-    """The agent's set-points for one turbine, answering the sensors of the same tick."""
-
-    KEY_LAYOUT: ClassVar[str] = "plant/turbine/{turbine_id}/actuators"
-
-    turbine_id: Id
-    pitch_deg: float
-    generator_torque_n_m: float
 
 
 # The powers a turbine's status may claim [W]: a turbine motors a little at low speed, and
@@ -568,6 +567,113 @@ class FrequencyResponseCommand(FrequencyResponseFields, TsoCommand):
     KEY_LAYOUT: ClassVar[str] = "tso/frequency_response"
 
 
+# A flow step's samples in one message: at most this many ticks (scenario.py keeps
+# flow_dt_s / dt_s at most MAX_TICKS_PER_FLOW_STEP; a start message holds two flow steps and
+# the tick it starts at).
+MAX_TICKS_PER_FLOW_STEP = 100
+MAX_FLOW_SAMPLES = 2 * MAX_TICKS_PER_FLOW_STEP + 1
+FlowSamples = Annotated[
+    tuple[Annotated[float, Field(ge=-1e9, le=1e10)], ...],
+    Field(min_length=1, max_length=MAX_FLOW_SAMPLES),
+]
+
+
+class RotorWind(Message):
+    """The farm's flow's rotor-effective wind for one turbine (plant -> its agent): the
+    samples of ticks ``tick, tick + 1, ...`` it steps into, a flow step at a time.
+
+    A start message (``rotor_speed_rad_s`` set) also gives the turbine's state at ``tick``:
+    where its simulated turbine starts (the run's start, or a turbine joining a running farm);
+    in real time ``start_wall_clock_s`` is the Unix time tick 0 is due at, the farm's one
+    schedule (tick k at ``start_wall_clock_s + k dt_s``)."""
+
+    KEY_LAYOUT: ClassVar[str] = "plant/turbine/{turbine_id}/rotor_wind"
+
+    turbine_id: Id
+    rotor_wind_speed_m_s: Annotated[
+        tuple[NonNegativeFloat, ...], Field(min_length=1, max_length=MAX_FLOW_SAMPLES)
+    ]
+    rotor_speed_rad_s: NonNegativeFloat | None = None
+    pitch_deg: Annotated[float, Field(ge=-90.0, le=90.0)] | None = None
+    generator_torque_n_m: NonNegativeFloat | None = None
+    start_wall_clock_s: NonNegativeFloat | None = None
+
+    @property
+    def is_start(self) -> bool:
+        return self.rotor_speed_rad_s is not None
+
+    @model_validator(mode="after")
+    def _a_whole_state(self) -> RotorWind:
+        given = [
+            v is not None
+            for v in (self.rotor_speed_rad_s, self.pitch_deg, self.generator_torque_n_m)
+        ]
+        if any(given) and not all(given):
+            raise ValueError(
+                "a start message gives rotor_speed_rad_s, pitch_deg and generator_torque_n_m"
+            )
+        return self
+
+
+class TurbineSamples(Message):
+    """A turbine's ticks ``tick, tick + 1, ...`` of a flow step (agent -> the flow, recorders,
+    viewers; the farm controller may not read it): its wake state (``ct``) for the flow, its
+    readings and the truth no controller reads (its rotor wind, its thrust) for the records.
+    ``online``: its agent controlled it over these ticks."""
+
+    KEY_LAYOUT: ClassVar[str] = "telemetry/turbine/{turbine_id}/samples"
+
+    turbine_id: Id
+    ct: FlowSamples
+    rotor_wind_speed_m_s: FlowSamples
+    thrust_n: FlowSamples
+    generator_power_w: FlowSamples
+    rotor_speed_rad_s: FlowSamples
+    pitch_deg: FlowSamples
+    generator_torque_n_m: FlowSamples
+    dt_s: PositiveFloat
+    online: bool = True
+
+    @model_validator(mode="after")
+    def _one_value_per_tick(self) -> TurbineSamples:
+        n = len(self.ct)
+        for name in (
+            "rotor_wind_speed_m_s",
+            "thrust_n",
+            "generator_power_w",
+            "rotor_speed_rad_s",
+            "pitch_deg",
+            "generator_torque_n_m",
+        ):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} must have one value per tick ({n})")
+        return self
+
+    @property
+    def last_tick(self) -> int:
+        return self.tick + len(self.ct) - 1
+
+    def readings(self) -> list[SensorReading]:
+        """The samples as the turbine's readings of each tick (for the records)."""
+        return [
+            SensorReading.model_construct(
+                farm_id=self.farm_id,
+                tick=self.tick + k,
+                time_s=(self.tick + k) * self.dt_s,
+                sent_wall_time_s=self.sent_wall_time_s,
+                turbine_id=self.turbine_id,
+                rotor_speed_rad_s=self.rotor_speed_rad_s[k],
+                generator_speed_rad_s=self.rotor_speed_rad_s[k] * dtu10mw.GEARBOX_RATIO,
+                pitch_deg=self.pitch_deg[k],
+                generator_torque_n_m=self.generator_torque_n_m[k],
+                generator_power_w=self.generator_power_w[k],
+                thrust_n=self.thrust_n[k],
+                online=self.online,
+            )
+            for k in range(len(self.ct))
+        ]
+
+
 class PccMeasurement(Message):
     """The farm's export power metered at the point of common coupling (grid meter -> farm
     controller): the physical side's word on what the farm makes, not the turbines' claims.
@@ -707,7 +813,6 @@ class WindField(Message):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SensorReading,
-    ActuatorCommand,
     TurbineStatus,
     TurbineDemand,
     ReferenceCommand,
@@ -715,6 +820,8 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ClockTick,
     WindField,
     PlantTruth,
+    RotorWind,
+    TurbineSamples,
     SetpointCommand,
     ScheduleCommand,
     FrequencyResponseCommand,

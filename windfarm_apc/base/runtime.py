@@ -2,24 +2,29 @@
 resolves from them, and the helpers of its loop (lockstep waits, the JSON event line, latency
 summaries).
 
-The lockstep protocol (the plant is the clock; the simulator's tick contract):
+The lockstep protocol (the farm controller's tick and the flow's step are the barriers; the
+simulator's tick contract, docs/architecture.md):
 
-- plant: waits until every agent and the farm controller is live (liveliness tokens), then for
-  each tick k publishes every turbine's ``SensorReading`` k and a ``ClockTick`` k, waits for every
-  agent's ``ActuatorCommand`` k and steps. After the last tick it publishes the closing readings
-  (tick n_ticks), waits for every agent's closing status and the farm controller's ``FarmState``
-  of the last tick, then exits 0.
-- turbine agent: for each tick k waits for its ``SensorReading`` k, publishes ``TurbineStatus`` k
-  (the reading's power, its controller's saturation latch as step k-1 left it), waits for its
-  ``TurbineDemand`` k, steps its controller and publishes ``ActuatorCommand`` k. It answers the
-  closing reading with a closing status only.
+- plant (the farm's flow): waits until every agent and the farm controller is live (liveliness
+  tokens), then sends each turbine its start (``RotorWind`` with its state at tick 0 and its
+  first two flow steps of wind). At each flow step's boundary B it waits for every agent's
+  ``TurbineSamples`` up to B, publishes the PCC meter's reading of B, and the winds of the flow
+  step after next (``RotorWind``, one per turbine) and the plant's truth of its ticks. After the
+  last boundary it waits for every agent's closing status and the farm controller's
+  ``FarmState`` of the last tick, then exits 0.
+- turbine agent: its process hosts its turbine. For each tick k: at a flow step's boundary it
+  publishes its ``TurbineSamples``; it publishes ``TurbineStatus`` k (its turbine's power, its
+  controller's saturation latch as step k-1 left it), waits for its ``TurbineDemand`` k, steps
+  its controller, applies the commands and steps its turbine into k+1 on the flow's wind. The
+  last tick's readout is answered with a closing status only.
 - farm controller: waits until every agent is live, then for each tick k waits for every
-  ``TurbineStatus`` k, steps and publishes the demands of tick k and ``FarmState`` k.
+  ``TurbineStatus`` k (and the meter's reading when one is due), steps and publishes the demands
+  of tick k and ``FarmState`` k.
 
-So within tick k: readings k -> statuses k -> demands k -> commands k -> the plant steps, the
-study's one-sample loop of ``simulator.run_in_process``. A status describes the controller as
-its last step left it, so the trace's controller columns of tick k (demand used, saturated,
-mode) come from the statuses of tick k+1; the closing statuses give the last tick's.
+So within tick k: status k -> demand k -> commands k -> each turbine steps, the study's
+one-sample loop of ``simulator.run_in_process``. A status describes the controller as its last
+step left it, so the trace's controller columns of tick k (demand used, saturated, mode) come
+from the statuses of tick k+1; the closing statuses give the last tick's.
 
 Whoever waits longer than ``lockstep_timeout_s`` for a participant names it (turbine ids, "farm
 controller", "plant") and exits 1. A waiting participant re-publishes its last outputs every

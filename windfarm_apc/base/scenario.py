@@ -29,7 +29,7 @@ from pydantic import (
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.farm_laws import DEFAULT_LAW, check_law_name
 from windfarm_apc.base.layouts import LAYOUT_KINDS, TURBINE_ID_PATTERN, layout_from_spec
-from windfarm_apc.base.protocol import SetpointCommand
+from windfarm_apc.base.protocol import MAX_TICKS_PER_FLOW_STEP, SetpointCommand
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -341,6 +341,12 @@ class Scenario(_Strict):
             raise ValueError(
                 f"plant.flow_dt_s ({self.plant.flow_dt_s:g} s) must be a whole multiple of "
                 f"plant.dt_s ({self.plant.dt_s:g} s)"
+            )
+        if round(ratio) > MAX_TICKS_PER_FLOW_STEP:
+            raise ValueError(
+                f"plant.flow_dt_s ({self.plant.flow_dt_s:g} s) is {round(ratio)} ticks of "
+                f"plant.dt_s: at most {MAX_TICKS_PER_FLOW_STEP} (a flow step's samples go in "
+                "one message)"
             )
         for k, event in enumerate(self.events):
             where = f"events.{k} ({event.kind})"

@@ -32,6 +32,7 @@ class TurbineReadout:
     """A turbine's own measurements at one tick (what its controller may read)."""
 
     tick: int
+    time_s: float
     rotor_speed_rad_s: float
     generator_speed_rad_s: float
     pitch_deg: float
@@ -50,7 +51,7 @@ class TurbineIO(Protocol):
 
 
 @dataclass(frozen=True)
-class TurbineSamples:
+class TurbineRecord:
     """A simulated turbine's ticks ``first_tick ..`` for the farm's flow and the records:
     its wake state (``ct``) and the truth no controller reads (rotor wind, thrust) beside its
     readings. Tuples of one value per tick."""
@@ -158,10 +159,15 @@ class SimulatedTurbine:
     def has_rotor_wind(self, tick: int) -> bool:
         return tick in self._winds
 
-    def pop_samples(self) -> TurbineSamples:
+    def hold_rotor_wind(self, tick: int) -> None:
+        """No wind of ``tick`` came from the flow (real time: late or lost): step into it with
+        the present tick's wind."""
+        self._winds.setdefault(tick, self._truth[0])
+
+    def pop_samples(self) -> TurbineRecord:
         """The ticks recorded since the last call (the first call: from the start)."""
         columns = list(zip(*self._samples)) if self._samples else [()] * 7
-        samples = TurbineSamples(self._samples_first_tick, *(tuple(c) for c in columns))
+        samples = TurbineRecord(self._samples_first_tick, *(tuple(c) for c in columns))
         self._samples_first_tick = self.tick + 1
         self._samples = []
         return samples
@@ -175,6 +181,7 @@ class SimulatedTurbine:
     def _record(self, out, wind: float) -> None:
         self._readout = TurbineReadout(
             tick=self.tick,
+            time_s=self.tick * self.dt_s,
             rotor_speed_rad_s=float(out.rotor_speed_rad_s[0]),
             generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
             pitch_deg=float(out.pitch_deg[0]),

@@ -7,15 +7,15 @@ second. A ring keeps the newest samples only, so a lagging reader loses old ones
 the farm. It reads:
 
 - the farm controller's ``FarmState``: farm time, reference, farm power, saturated turbines;
-- in real time only, the plant's ``SensorReading`` and the agents' ``ActuatorCommand``: the loop
-  latency of tick k is the time from the plant sending tick k's readings to the last turbine
-  sending its command of tick k (both stamped by ``Bus.publish``, ``sent_wall_time_s``; the
-  plant measures to the command's arrival, one loopback hop later). A lockstep run leaves these
-  two alone (its plant waits for the commands; thousands of messages a second would cost the
-  router), and its latency is in the plant's ``finished`` summary.
+- in real time only, the agents' ``TurbineStatus`` and the farm controller's
+  ``TurbineDemand``: the loop latency of tick k is the time from the first agent sending its
+  status of tick k to the farm controller sending the last demand of tick k (both stamped by
+  ``Bus.publish``, ``sent_wall_time_s``). A lockstep run leaves these two alone (thousands of
+  messages a second would cost the router).
 
-Deadline misses are not on the bus: the plant logs each tick it missed (a warning; the first
-``MISSED_TICKS_REPORTED``), which ``up`` reads from its log (:func:`deadline_misses_in`).
+Deadline misses are not on the bus: each agent logs a tick whose demand missed its deadline (a
+warning; its first ``MISSED_TICKS_REPORTED``), which ``up`` reads from its log
+(:func:`deadline_misses_in`).
 """
 
 from __future__ import annotations
@@ -30,12 +30,12 @@ __all__ = ["FarmStatus", "FarmWatch", "LoopLatencyWindow", "deadline_misses_in"]
 
 LATENCY_WINDOW_S = 5.0  # the status line's p50/p99 are over the ticks of the last 5 s
 RING_SPAN_S = 3.0  # each ring holds about this long of real-time ticks (drained every second)
-_MISSED = re.compile(r"^tick \d+: deadline missed by (.+) \(the plant ")
+_MISSED = re.compile(r"^tick \d+: deadline missed by (.+?) \(")
 
 
 def deadline_misses_in(message: str) -> int:
-    """The turbines named by one of the plant's deadline-miss warnings (0 for another line);
-    their sum is the plant's ``deadline_misses.total``."""
+    """The turbines named by one of the agents' deadline-miss warnings (0 for another line);
+    their sum is the agents' deadline misses."""
     match = _MISSED.match(message)
     return len(match.group(1).split(", ")) if match else 0
 
@@ -132,7 +132,7 @@ class FarmWatch:
 
     def __enter__(self) -> FarmWatch:
         from windfarm_apc.base.bus import Bus
-        from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading
+        from windfarm_apc.base.protocol import FarmState, TurbineDemand, TurbineStatus
         from windfarm_apc.base.zenoh_config import zenoh_config
 
         config = zenoh_config(
@@ -145,8 +145,8 @@ class FarmWatch:
         try:
             self._bus.subscribe(FarmState)
             if self.realtime:
-                self._bus.subscribe(SensorReading)
-                self._bus.subscribe(ActuatorCommand)
+                self._bus.subscribe(TurbineStatus)
+                self._bus.subscribe(TurbineDemand)
         except Exception:
             self._bus.close()
             raise
@@ -159,7 +159,7 @@ class FarmWatch:
 
     def poll(self) -> None:
         """Take what arrived since the last poll."""
-        from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading
+        from windfarm_apc.base.protocol import FarmState, TurbineDemand, TurbineStatus
 
         if self._bus is None:
             return
@@ -167,9 +167,9 @@ class FarmWatch:
             if isinstance(message, FarmState):
                 if self.state is None or message.tick >= self.state.tick:
                     self.state = message
-            elif isinstance(message, SensorReading):
+            elif isinstance(message, TurbineStatus):
                 self.latency.add_reading(message.tick, message.sent_wall_time_s)
-            elif isinstance(message, ActuatorCommand):
+            elif isinstance(message, TurbineDemand):
                 self.latency.add_command(message.tick, message.turbine_id, message.sent_wall_time_s)
 
     def status(self, deadline_misses: int | None, misses_capped: bool = False) -> FarmStatus:

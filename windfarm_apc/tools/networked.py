@@ -1,8 +1,8 @@
 """``run_networked``: a scenario through the real services as separate processes over a Zenoh
 router on loopback, recording the same trace as the in-process simulator.
 
-The services (``python -m windfarm_apc_services.plant``, ``...turbine_agent``,
-``...farm_controller``) each load the same scenario and build their cores with the same factories
+The services (``python -m windfarm_apc_services.plant``, the farm's flow; ``...turbine_agent``,
+each hosting its turbine; ``...farm_controller``) each load the same scenario and build their cores with the same factories
 as ``windfarm_apc.tools.simulator``, so a lockstep run through Zenoh computes exactly what
 ``run_in_process`` computes; the lockstep protocol they follow is described in
 ``windfarm_apc.base.runtime``.
@@ -80,8 +80,8 @@ def run_networked(
     session here subscribes to the sensors, statuses and farm states before any child starts and
     builds the trace with ``trace.turbine_row`` / ``trace.farm_row`` from the message values, as
     ``simulator.turbine_trace_row`` / ``farm_trace_row`` do from the cores' values. Returns a
-    ``simulator.SimulationResult``; ``summary["run"]`` adds the wall time, the real-time factor,
-    the plant's loop latency and its deadline misses. Raises :class:`NetworkedRunError` naming the
+    ``simulator.SimulationResult``; ``summary["run"]`` adds the wall time, the real-time factor
+    and the flow's steps. Raises :class:`NetworkedRunError` naming the
     failing service (e.g. the turbine that did not answer) if the run fails; every child is
     stopped (terminate, wait, kill) whatever happens. ``log_dir`` keeps the children's output
     (default: a temporary folder, removed). ``trace_dir``: keep the trace on disk while the run
@@ -90,7 +90,7 @@ def run_networked(
     """
     from windfarm_apc.base.bus import Bus
     from windfarm_apc.base.metrics import summarise
-    from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
+    from windfarm_apc.base.protocol import FarmState, PlantTruth, TurbineSamples, TurbineStatus
     from windfarm_apc.base.zenoh_config import free_tcp_port, run_router, zenoh_config
     from windfarm_apc.tools import launcher
     from windfarm_apc.tools.simulator import SimulationResult
@@ -123,7 +123,8 @@ def run_networked(
                 # Subscribed before any service starts: the recorder misses nothing. Zenoh's
                 # ring channels hold the samples (no Python on the router's thread); decoding
                 # waits for the end of the run, or the trace drain below. In the order the loop
-                # publishes them (the plant's truth and readings, the statuses, the farm state):
+                # publishes them (the plant's truth, the turbines' samples, the statuses, the
+                # farm state):
                 # a pull bus drains the newest subscription first, so a farm state it takes
                 # never leaves behind what came before it. PlantTruth subscribed last was drained
                 # first: a truth that came while the farm states drained waited for the next
@@ -133,7 +134,7 @@ def run_networked(
                 # of one publisher, not across publishers; on a loaded machine test_recording's
                 # killed networked run still sees it about 1 run in 8.)
                 recorder.subscribe(PlantTruth)
-                recorder.subscribe(SensorReading)
+                recorder.subscribe(TurbineSamples)
                 recorder.subscribe(TurbineStatus)
                 recorder.subscribe(FarmState)
                 if trace_dir is not None:
@@ -184,8 +185,7 @@ def run_networked(
         "real_time_factor": scenario.duration_s / wall_s if wall_s > 0 else None,
         "loop_wall_time_s": loop_wall_s,
         "loop_real_time_factor": (scenario.duration_s / loop_wall_s) if loop_wall_s else None,
-        "loop_latency_ms": plant_stats.get("loop_latency_ms"),
-        "deadline_misses": plant_stats.get("deadline_misses"),
+        "flow_steps": plant_stats.get("flow_steps"),
         "processes": {c.spec.name: c.pid for c in children},
         "recorder": {"decoder": rejected, "queue_overflows": overflows},
     }
@@ -193,9 +193,12 @@ def run_networked(
 
 
 def expected_messages(scenario: Scenario) -> int:
-    """How many messages a recorder of a lockstep run of ``scenario`` gets: the readings and
-    statuses up to the closing tick (fewer of a scripted lost agent), a farm state per tick and
-    the plant's truth of every tick, the closing one too."""
+    """How many messages a recorder of a lockstep run of ``scenario`` gets: each turbine's
+    samples (one per flow step, and the closing ones), the statuses up to the closing tick
+    (fewer of a scripted lost agent), a farm state per tick and the plant's truth of every
+    tick, the closing one too."""
+    from windfarm_apc.base.factories import ticks_per_flow_step
+
     ids, n, n_ticks = scenario.turbine_ids, scenario.n_turbines, scenario.n_ticks
     events = ScriptedEvents(scenario)
     silent = (
@@ -203,16 +206,24 @@ def expected_messages(scenario: Scenario) -> int:
         if events.any
         else 0
     )
-    return (n_ticks + 1) * 2 * n - silent + n_ticks + (n_ticks + 1)
+    k_flow = ticks_per_flow_step(scenario)
+    batches = len({*range(k_flow, n_ticks + 1, k_flow), n_ticks})
+    return (n_ticks + 1) * n - silent + n * batches + n_ticks + (n_ticks + 1)
 
 
 def trace_from_messages(scenario: Scenario, messages: Sequence[Any], *, note: str = ""):
-    """The trace of a lockstep run of ``scenario`` from what a recorder received (sensors,
-    statuses, farm states, the plant's truth; duplicates keep the first), built with
+    """The trace of a lockstep run of ``scenario`` from what a recorder received (the turbines'
+    samples, statuses, farm states, the plant's truth; duplicates keep the first), built with
     ``trace.turbine_row`` / ``trace.farm_row`` as the simulator builds it from the cores'
     values. :class:`NetworkedRunError` if a tick lacks a message (``note`` is appended)."""
     from windfarm_apc.base import trace
-    from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
+    from windfarm_apc.base.protocol import (
+        FarmState,
+        PlantTruth,
+        SensorReading,
+        TurbineSamples,
+        TurbineStatus,
+    )
 
     ids, n_ticks = scenario.turbine_ids, scenario.n_ticks
     events = ScriptedEvents(scenario)
@@ -223,6 +234,9 @@ def trace_from_messages(scenario: Scenario, messages: Sequence[Any], *, note: st
     for message in messages:
         if isinstance(message, PlantTruth):
             truths.setdefault(message.tick, message)
+        elif isinstance(message, TurbineSamples):
+            for reading in message.readings():
+                sensors.setdefault((reading.tick, reading.turbine_id), reading)
         elif isinstance(message, SensorReading):
             sensors.setdefault((message.tick, message.turbine_id), message)
         elif isinstance(message, TurbineStatus):

@@ -35,8 +35,14 @@ from windfarm_apc.base.factories import (
     status_demand_and_mode,
     turbine_controller_params,
 )
+from windfarm_apc.base.lost_agents import (
+    AGENT_TIMEOUT_S,
+    LOST_AGENT_HOLD_S,
+    LOST_AGENT_POLICY,
+    LostAgents,
+)
 from windfarm_apc.base.metrics import summarise
-from windfarm_apc.base.pcc import PccMeter
+from windfarm_apc.base.pcc import farm_meter
 from windfarm_apc.base.scenario import Scenario
 from windfarm_apc.base.turbine_controller import (
     ControllerStatus,
@@ -51,12 +57,6 @@ from windfarm_apc_services.plant.factories import (
     sensor_reading,
 )
 from windfarm_apc_services.plant.farm import FarmSensors
-from windfarm_apc_services.plant.lost_agents import (
-    AGENT_TIMEOUT_S,
-    LOST_AGENT_HOLD_S,
-    LOST_AGENT_POLICY,
-    LostAgents,
-)
 
 
 def measurements(sensors: FarmSensors, i: int) -> TurbineMeasurements:
@@ -199,7 +199,9 @@ def run_in_process(
         )
         for i in range(scenario.n_turbines)
     ]
-    pcc_meter = PccMeter(dt_s)  # the grid meter at the point of common coupling
+    # the grid meter at the point of common coupling, sampled once per flow step as the
+    # farm's flow can (it learns the turbines' powers from their samples of the flow step)
+    pcc_meter = farm_meter(dt_s, plant.flow.ticks_per_step)
     farm = build_farm_supervisor(
         scenario,
         scenario.farm_id,

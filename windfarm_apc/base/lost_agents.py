@@ -1,5 +1,9 @@
 """Turbines that have lost their agent, and what they do meanwhile (pure core).
 
+A turbine's own safety layer: it runs beside each simulated turbine (the agent's process in
+the networked farm, ``windfarm_apc.base.turbine_io``; the in-process simulator for all of
+them), below the agent's controller.
+
 ``LostAgents`` keeps, for each turbine of the plant, whether it is *online* (its agent in
 control) and, when it is not, overwrites its commands:
 
@@ -25,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -35,9 +39,6 @@ from windfarm_apc.base.turbine_controller import (
     PowerTrackingController,
     TurbineMeasurements,
 )
-
-if TYPE_CHECKING:
-    from windfarm_apc_services.plant.farm import FarmSensors
 
 POLICIES = ("hold", "stop")
 # The defaults (the plant's --lost-agent, --agent-timeout-s, --lost-agent-hold-s)
@@ -121,13 +122,14 @@ class LostAgents:
         now_s: float,
         dt_s: float,
         agent_alive: Sequence[bool],
-        sensors: FarmSensors,
+        sensors: Any,
         pitch_deg: np.ndarray,
         torque_n_m: np.ndarray,
     ) -> None:
         """Mark the lost turbines offline and overwrite their commands (``pitch_deg``,
         ``torque_n_m``, in place) per the policy. ``sensors``: the plant's present readings
-        (``generator_speed_rad_s``, ``pitch_deg``, ``generator_torque_n_m`` per turbine)."""
+        (``generator_speed_rad_s``, ``pitch_deg``, ``generator_torque_n_m``,
+        ``generator_power_w``: a sequence per field, one value per turbine)."""
         if len(agent_alive) != self.n_turbines:
             raise ValueError(
                 f"agent_alive has {len(agent_alive)} entries for {self.n_turbines} turbines"
