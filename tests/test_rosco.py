@@ -4,6 +4,7 @@ P_dem -> R mapping holds its bounds (windfarm_apc/base/rosco.py, docs/rosco.md).
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -99,8 +100,11 @@ def test_rosco_derates_to_the_demand_and_back():
         powers, statuses = _settle(turbine, 9.0, 4.0e6, 150.0)
         assert powers[-200:].mean() == pytest.approx(4.0e6, rel=0.01)
         assert not statuses[-1].saturated and 0.6 < statuses[-1].r_pitch < 0.9
-        assert turbine.controller.restarts >= 1
-        assert not turbine.controller.library.checkpoint_files()  # restart files removed
+        assert turbine.controller.rating_changes >= 1
+        # the rating ROSCO acted on at its last call is the one asked for
+        r_torque, r_pitch = turbine.controller.library.rating_in_use()
+        assert (r_torque, r_pitch) == (statuses[-1].r_torque, statuses[-1].r_pitch)
+        assert not list(turbine.controller.library.work_dir.glob("*.chkp"))  # no checkpoint
         greedy, _ = _settle(turbine, 9.0, RATED, 120.0)
         assert greedy[-100:].mean() > 5.1e6
         work_dir = turbine.controller.library.work_dir
@@ -146,9 +150,10 @@ def test_rosco_rejecting_its_input_is_a_clear_error():
         )
 
 
-def test_restore_redoes_the_step_from_rosco_checkpoint():
-    """snapshot, step, restore, step again: the redo restarts a fresh copy from ROSCO's own
-    checkpoint of the step; two redos of the same step give the same commands."""
+def test_restore_redoes_the_step_from_rosco_own_state():
+    """snapshot, step, restore, step again: the redo starts from ROSCO's state before the step
+    (its LocalVar and objInst, copied in memory); two redos of the same step give the same
+    commands, and a redo of the first step's own demand gives the first step's commands."""
     turbine = RoscoClosedLoopTurbine(9.0, RotorParams())
     try:
         _settle(turbine, 9.0, RATED, 10.0)
@@ -165,17 +170,92 @@ def test_restore_redoes_the_step_from_rosco_checkpoint():
         controller = turbine.controller
         state = controller.snapshot()
         first, _ = controller.step(measured, RATED, 0.1, **kwargs)
-        assert controller.library.checkpoint_files()
+        after_first = controller.library.state()
         controller.restore(state)
         derated, status = controller.step(measured, 3.0e6, 0.1, **kwargs)
-        assert status.restarted and status.r_pitch == pytest.approx(3.0 / 5.24, abs=2e-3)
+        assert status.rating_changed and status.r_pitch == pytest.approx(3.0 / 5.24, abs=1e-9)
+        assert controller.library.rating_in_use()[1] == pytest.approx(3.0 / 5.24, abs=1e-12)
         controller.restore(state)
         again, _ = controller.step(measured, 3.0e6, 0.1, **kwargs)
         assert again == derated
+        controller.restore(state)
+        same, _ = controller.step(measured, RATED, 0.1, **kwargs)
+        assert same == first and controller.library.state() == after_first
         # the fine pitch raised at once, as fast as the pitch rate allows (10 deg/s)
         assert derated.pitch_deg > first.pitch_deg + 0.9
     finally:
         turbine.close()
+
+
+def _open_loop_rating_discon(tmp_path, schedule, dt_s):
+    """DISCON.IN whose ratings come from ROSCO's own open-loop input (``PRC_Comm = 1``,
+    ``OL_Mode = 1``), a table keyed by time: each rating in ``schedule`` ``(t_s, r_torque,
+    r_pitch)`` holds from its sample on (the breakpoints fall between samples)."""
+    rows = []
+    for i, (t_s, r_torque, r_pitch) in enumerate(schedule):
+        if i:
+            rows.append((t_s - 0.6 * dt_s, *schedule[i - 1][1:]))
+        rows.append((t_s - 0.4 * dt_s if i else -1.0, r_torque, r_pitch))
+    rows.append((1.0e6, *schedule[-1][1:]))
+    table = tmp_path / "ratings.dat"
+    table.write_text(
+        "! time R_Torque R_Pitch\n" + "".join(f"{t!r} {a!r} {b!r}\n" for t, a, b in rows)
+    )
+    text = (rosco_data_dir() / "DISCON.IN").read_text()
+    text = re.sub(r'^"unused"(\s+! OL_Filename)', f'"{table}"\\1', text, flags=re.MULTILINE)
+    for name, value in (
+        ("OL_Mode", 1),
+        ("PRC_Comm", 1),
+        ("Ind_Breakpoint", 1),
+        ("Ind_R_Torque", 2),
+        ("Ind_R_Pitch", 3),
+    ):
+        text = re.sub(rf"^\S+(\s+! {name}\b)", f"{value}\\1", text, count=1, flags=re.MULTILINE)
+    return text
+
+
+def test_a_rating_written_in_memory_is_rosco_own_open_loop_rating(tmp_path):
+    """The rating written into ROSCO's CntrPar before a call (``DisconLibrary.set_rating``)
+    gives, value for value, the commands ROSCO gives when it reads the same ratings from its
+    own open-loop input table: two instances on the same measurements, 40 s of a closed loop
+    at 9 m/s through four ratings."""
+    from windfarm_apc.base.rosco import DisconLibrary
+    from windfarm_apc_services.plant.rotor import RotorBank
+
+    dt = 0.1
+    schedule = [(0.0, 1.0, 0.9999), (8.0, 1.0, 0.55), (20.0, 0.7, 0.8), (30.0, 1.0, 0.25)]
+    base = (rosco_data_dir() / "DISCON.IN").read_text()
+    ours = DisconLibrary(set_discon_value(base, "PRC_R_Pitch", 0.9999), dt_s=dt)
+    table = DisconLibrary(_open_loop_rating_discon(tmp_path, schedule, dt), dt_s=dt)
+    rotor = RotorBank.in_equilibrium(1, 9.0, tip_speed_ratio=8.0, pitch_deg=0.0)
+    differ, pitches = [], []
+    out = rotor.outputs(9.0)
+    try:
+        for k in range(400):
+            t = k * dt
+            sample = {
+                "generator_speed_rad_s": float(out.generator_speed_rad_s[0]),
+                "rotor_speed_rad_s": float(out.generator_speed_rad_s[0]) / dtu10mw.GEARBOX_RATIO,
+                "pitch_rad": math.radians(float(out.pitch_deg[0])),
+                "generator_torque_n_m": float(out.generator_torque_n_m[0]),
+                "wind_speed_m_s": 9.0,
+            }
+            _, r_torque, r_pitch = [row for row in schedule if row[0] <= t + 1e-9][-1]
+            ours.set_rating(r_torque=r_torque, r_pitch=r_pitch)
+            a = ours.call(0 if k == 0 else 1, t, **sample)
+            b = table.call(0 if k == 0 else 1, t, **sample)
+            assert a.fail >= 0 and b.fail >= 0, (a.message, b.message)
+            assert ours.rating_in_use() == table.rating_in_use() == (r_torque, r_pitch)
+            if (a.pitch_rad, a.generator_torque_n_m) != (b.pitch_rad, b.generator_torque_n_m):
+                differ.append(k)
+            pitches.append(a.pitch_rad)
+            out = rotor.step(9.0, math.degrees(a.pitch_rad), a.generator_torque_n_m, dt)
+    finally:
+        ours.close()
+        table.close()
+    assert differ == []
+    # the ratings acted: the fine pitch rose for R = 0.55 and rose further for R = 0.25
+    assert pitches[190] > pitches[70] + math.radians(3.0) and pitches[-1] > pitches[190]
 
 
 def test_in_process_farm_runs_on_rosco(tmp_path, monkeypatch):
@@ -212,7 +292,7 @@ def test_in_process_farm_runs_on_rosco(tmp_path, monkeypatch):
 
 def test_agent_runs_rosco_resteps_and_shuts_it_down():
     """The turbine agent's core with turbine_controller kind rosco: it steps ROSCO on its
-    readings, re-steps a tick with another demand (ROSCO's checkpoint), and ``close`` makes
+    readings, re-steps a tick with another demand (ROSCO's state copied back), and ``close`` makes
     ROSCO's final call and removes its directory."""
     from windfarm_apc.base.rosco import RoscoController
     from windfarm_apc.base.scenario import load_scenario

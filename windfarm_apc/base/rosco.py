@@ -13,25 +13,29 @@ one process (the in-process simulator) each have their own state; an agent proce
 
 **How R reaches ROSCO.** ROSCO 2.10 takes the rating three ways (``PRC_Comm``): constants
 read from DISCON.IN, open-loop tables read from a file, or ZeroMQ. The wheel's library is built
-without ROSCO's ZeroMQ client (its ``UpdateZeroMQ`` returns "The ZeroMQ client has not been
-properly installed"), and the open-loop tables are fixed when the file is read. What is left
-is ROSCO's own checkpoint and restart (the ``iStatus`` -8 / -9 calls OpenFAST makes for its
-checkpoints), whose restart reads DISCON.IN again: when the rating changes, the sample is
-called with ``iStatus = -8`` (ROSCO writes its state), DISCON.IN is rewritten with the new
-``PRC_R_Pitch`` / ``PRC_R_Torque``, and the same sample is called again with ``iStatus = -9``
-(ROSCO reads its state and the file back, then computes the sample with the new rating). Its
-one side effect: ROSCO's checkpoint is taken after its input filters have run, so the restart
-runs them a second time on the same sample (a first-order filter with coefficient ``a`` acts
-as ``1 - (1 - a)^2`` on that sample). The rating is quantised (``RATING_STEP``) so that a
-demand that does not change does not restart ROSCO.
+without ROSCO's ZeroMQ client (``PRC_Comm = 2`` needs ``ZMQ_Mode = 1``, whose ``UpdateZeroMQ``
+returns "The ZeroMQ client has not been properly installed"), and the file is read once. With
+``PRC_Comm = 0`` ROSCO copies its constants ``CntrPar%PRC_R_Torque`` / ``CntrPar%PRC_R_Pitch``
+into ``LocalVar%PRC_R_*`` at every call (``PowerControlSetpoints``, ControllerBlocks.f90) and
+acts on those copies: a new rating is written into the two constants, in the loaded copy's
+memory, before the call, as ROSCO's ZeroMQ client writes ``LocalVar%ZMQ_R_*`` for
+``PRC_Comm = 2``. Where they are is found once per process (``RoscoLayout``): the library's
+symbol table names ROSCO's state (``cntrpar``, ``localvar``, ``objinst``: the SAVE variables
+of ``DISCON``), and a probe instance started with two marked ratings finds the two fields,
+then checks that a rating written there is the one ROSCO acts on at its next call. The same
+symbols give the controller's state for a re-stepped tick: ``LocalVar`` and ``objInst``, what
+ROSCO's own checkpoint (``iStatus = -8``, ``WriteRestartFile``) writes, copied in memory.
+docs/rosco.md, "How R reaches the library", has the costs measured against ROSCO's restart.
 """
 
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import re
 import shutil
+import struct
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,15 +48,14 @@ from windfarm_apc.base.turbine_controller import TurbineCommands, TurbineMeasure
 AVR_SIZE = 3000  # ROSCO reads up to avrSWAP(1018) with the extended interface
 CHAR_BUFFER = 500
 MESSAGE_SIZE = 1000
-RATING_STEP = 1e-3  # R is sent in steps of 0.1 % (of the available or rated power)
-# A new R reaches ROSCO at most this often: each change is a restart of the library, which
-# re-parses DISCON.IN (~0.15 s of CPU measured here, under load); between changes the rating
-# in force is held (docs/rosco.md, "How R reaches the library")
-RATING_PERIOD_S = 1.0
+# R is not rounded: a new rating costs one store in ROSCO's memory (docs/rosco.md, "How R
+# reaches the library"); a step > 0 rounds it down, a period > 0 holds it between changes
+RATING_STEP = 0.0
+RATING_PERIOD_S = 0.0
 # At exactly PRC_R_Pitch = 1 ROSCO skips reading its R -> pitch table (ReadSetParameters.f90)
 # while still interpolating it: the greedy rating is written as this.
 R_PITCH_GREEDY = 0.9999
-STATUS_FIRST, STATUS_RUN, STATUS_LAST, STATUS_CHECKPOINT, STATUS_RESTART = 0, 1, -1, -8, -9
+STATUS_FIRST, STATUS_RUN, STATUS_LAST = 0, 1, -1
 
 
 class RoscoError(RuntimeError):
@@ -104,6 +107,129 @@ def set_discon_value(text: str, name: str, value: float) -> str:
     return new
 
 
+# --- where ROSCO keeps its state in a loaded copy ---
+
+# two marked ratings the probe instance starts with; exact in DISCON.IN's six decimals
+_PROBE_R_TORQUE, _PROBE_R_PITCH = 0.515151, 0.727272
+_CHECK_R_TORQUE, _CHECK_R_PITCH = 0.8125, 0.3125  # written, then read back as ROSCO's
+
+
+def elf_symbols(path: Path) -> dict[str, tuple[int, int]]:
+    """``name -> (address, size)`` of an ELF64 little-endian shared library's symbol table
+    (``.symtab``, which the wheel's ``libdiscon.so`` keeps; ``.dynsym`` has only ``DISCON``)."""
+    data = path.read_bytes()
+    if data[:4] != b"\x7fELF" or data[4] != 2 or data[5] != 1:
+        raise RoscoError(f"{path} is not a 64-bit little-endian ELF library")
+    (shoff,) = struct.unpack_from("<Q", data, 0x28)
+    shentsize, shnum = struct.unpack_from("<HH", data, 0x3A)
+    sections = [
+        struct.unpack_from("<IIQQQQIIQQ", data, shoff + i * shentsize) for i in range(shnum)
+    ]
+    symbols: dict[str, tuple[int, int]] = {}
+    for _name, kind, _f, _a, offset, size, link, _i, _al, entsize in sections:
+        if kind != 2:  # SHT_SYMTAB
+            continue
+        strings = sections[link][4]
+        for at in range(offset, offset + size, entsize or 24):
+            name_at, _info, _other, _shndx, value, length = struct.unpack_from("<IBBHQQ", data, at)
+            start = strings + name_at
+            name = data[start : data.index(b"\0", start)].decode(errors="replace")
+            symbols[name] = (value, length)
+    return symbols
+
+
+@dataclass(frozen=True)
+class RoscoLayout:
+    """Where a copy of the library keeps ROSCO's state, as offsets from its load address.
+
+    ``cntrpar`` / ``localvar`` / ``objinst``: the SAVE variables ``CntrPar``, ``LocalVar`` and
+    ``objInst`` of ROSCO's ``DISCON`` (address, size); ``*_r_torque`` / ``*_r_pitch``: the
+    offsets of ``PRC_R_Torque`` and ``PRC_R_Pitch`` (REAL(8)) in ``CntrPar`` and ``LocalVar``.
+    """
+
+    discon: int
+    cntrpar: tuple[int, int]
+    localvar: tuple[int, int]
+    objinst: tuple[int, int]
+    cntrpar_r_torque: int = -1
+    cntrpar_r_pitch: int = -1
+    localvar_r_torque: int = -1
+    localvar_r_pitch: int = -1
+
+
+_LAYOUTS: dict[Path, RoscoLayout] = {}
+
+
+def _static_variable(symbols: dict, name: str, path: Path) -> tuple[int, int]:
+    found = [v for k, v in symbols.items() if re.fullmatch(rf"{name}\.\d+", k)]
+    if len(found) != 1 or found[0][1] <= 0:
+        raise RoscoError(
+            f"{path.name}: no single SAVE variable '{name}' in its symbol table (found "
+            f"{len(found)}); this build of ROSCO cannot take a rating at run time"
+        )
+    return found[0]
+
+
+def _unique_offset(buffer: bytes, value: float, what: str) -> int:
+    pattern = struct.pack("<d", value)
+    first = buffer.find(pattern)
+    if first < 0 or buffer.find(pattern, first + 1) >= 0:
+        raise RoscoError(f"the probe found {what} = {value} not exactly once in ROSCO's state")
+    return first
+
+
+def rosco_layout(path: Path | None = None) -> RoscoLayout:
+    """The layout of ``path`` (the wheel's library by default), probed once per process:
+    a probe instance starts with the marked ratings, the two fields are where those values
+    are, and a rating written there must be ROSCO's own on the next call. RoscoError if not."""
+    source = library_path() if path is None else path
+    if source in _LAYOUTS:
+        return _LAYOUTS[source]
+    symbols = elf_symbols(source)
+    if "DISCON" not in symbols:
+        raise RoscoError(f"{source.name} has no DISCON entry point")
+    bare = RoscoLayout(
+        discon=symbols["DISCON"][0],
+        cntrpar=_static_variable(symbols, "cntrpar", source),
+        localvar=_static_variable(symbols, "localvar", source),
+        objinst=_static_variable(symbols, "objinst", source),
+    )
+    text = (rosco_data_dir() / "DISCON.IN").read_text()
+    text = set_discon_value(text, "PRC_R_Torque", _PROBE_R_TORQUE)
+    text = set_discon_value(text, "PRC_R_Pitch", _PROBE_R_PITCH)
+    probe = DisconLibrary(text, dt_s=0.1, layout=bare)
+    try:
+        sample = {
+            "generator_speed_rad_s": 40.0,
+            "rotor_speed_rad_s": 40.0 / dtu10mw.GEARBOX_RATIO,
+            "pitch_rad": 0.0,
+            "generator_torque_n_m": 1.0e5,
+            "wind_speed_m_s": 9.0,
+        }
+        out = probe.call(STATUS_FIRST, 0.0, **sample)
+        if out.fail < 0:
+            raise RoscoError(f"the layout probe did not start: {out.message}")
+        cntrpar, localvar = probe.read(bare.cntrpar), probe.read(bare.localvar)
+        layout = dataclasses.replace(
+            bare,
+            cntrpar_r_torque=_unique_offset(cntrpar, _PROBE_R_TORQUE, "CntrPar%PRC_R_Torque"),
+            cntrpar_r_pitch=_unique_offset(cntrpar, _PROBE_R_PITCH, "CntrPar%PRC_R_Pitch"),
+            localvar_r_torque=_unique_offset(localvar, _PROBE_R_TORQUE, "LocalVar%PRC_R_Torque"),
+            localvar_r_pitch=_unique_offset(localvar, _PROBE_R_PITCH, "LocalVar%PRC_R_Pitch"),
+        )
+        probe.layout = layout
+        probe.set_rating(r_torque=_CHECK_R_TORQUE, r_pitch=_CHECK_R_PITCH)
+        probe.call(STATUS_RUN, 0.1, **sample)
+        if probe.rating_in_use() != (_CHECK_R_TORQUE, _CHECK_R_PITCH):
+            raise RoscoError(
+                f"a rating written into CntrPar is not the one ROSCO used ({probe.rating_in_use()})"
+            )
+    finally:
+        probe.close()
+    _LAYOUTS[source] = layout
+    return layout
+
+
 @dataclass(frozen=True)
 class DisconOutputs:
     pitch_rad: float  # demanded collective pitch (avrSWAP(42))
@@ -118,10 +244,19 @@ class DisconLibrary:
     ``call`` is one DISCON call: it fills the avrSWAP array with the sample's measurements
     (indices as ``rosco.toolbox.control_interface.ControllerInterface.call_controller``), calls
     the library and returns its demands. ``close`` makes the final call (``iStatus = -1``),
-    unloads the copy and removes the directory.
+    unloads the copy and removes the directory. ``set_rating`` writes ROSCO's two rating
+    constants for the next call; ``state`` / ``set_state`` copy ROSCO's ``LocalVar`` and
+    ``objInst`` out and back (``RoscoLayout``).
     """
 
-    def __init__(self, discon_text: str, *, dt_s: float, work_dir: Path | None = None):
+    def __init__(
+        self,
+        discon_text: str,
+        *,
+        dt_s: float,
+        work_dir: Path | None = None,
+        layout: RoscoLayout | None = None,
+    ):
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         source = library_path()
@@ -135,8 +270,10 @@ class DisconLibrary:
         self.discon_path.write_text(discon_text)
         self.dt_s = float(dt_s)
         _load_runtime(source)
+        self.layout = rosco_layout(source) if layout is None else layout
         self.loads = 0
         self._lib = self._load()
+        self._base = ctypes.cast(self._lib.DISCON, ctypes.c_void_p).value - self.layout.discon
         self._avr = np.zeros(AVR_SIZE, dtype=np.float32)
         self._fail = ctypes.c_int32(0)
         self._infile = str(self.discon_path).encode()
@@ -146,8 +283,8 @@ class DisconLibrary:
         self.closed = False
 
     def _load(self):
-        """A fresh copy of the library (its own Fortran state): a new file name each time, as
-        the dynamic loader hands back the loaded copy for a name it already has open."""
+        """A copy of the library of its own (its own Fortran state), under a name the dynamic
+        loader has not opened (it hands back the loaded copy for a name it already has)."""
         self.loads += 1
         copy = self.work_dir / f"libdiscon_{self.loads}.so"
         shutil.copy(self._source, copy)
@@ -170,13 +307,55 @@ class DisconLibrary:
         libc.dlclose.argtypes = [ctypes.c_void_p]
         libc.dlclose(handle)
 
-    def reload(self) -> None:
-        """Replace the loaded copy by a fresh one, for ROSCO's restart (``iStatus = -9``): a
-        restart allocates ROSCO's state anew, which a copy that already ran refuses (a Fortran
-        runtime error that ends the process), so the restart goes to a new copy."""
-        old = self._lib
-        self._lib = self._load()
-        self._unload(old)
+    def read(self, variable: tuple[int, int]) -> bytes:
+        """A copy of one of ROSCO's SAVE variables (``RoscoLayout``: address, size)."""
+        self._require_open()
+        address, size = variable
+        return ctypes.string_at(self._base + address, size)
+
+    def _double(self, variable: tuple[int, int], offset: int) -> ctypes.c_double:
+        if not 0 <= offset <= variable[1] - 8:
+            raise RoscoError("the rating's place in ROSCO's state is not known")
+        return ctypes.c_double.from_address(self._base + variable[0] + offset)
+
+    def set_rating(self, *, r_torque: float, r_pitch: float) -> None:
+        """ROSCO's ``CntrPar%PRC_R_Torque`` and ``PRC_R_Pitch`` for the next call (``PRC_Comm =
+        0``: ROSCO copies them into ``LocalVar%PRC_R_*`` at every call and acts on those)."""
+        self._require_open()
+        for name, value in (("r_torque", r_torque), ("r_pitch", r_pitch)):
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+        lay = self.layout
+        self._double(lay.cntrpar, lay.cntrpar_r_torque).value = float(r_torque)
+        self._double(lay.cntrpar, lay.cntrpar_r_pitch).value = float(r_pitch)
+
+    def rating_in_use(self) -> tuple[float, float]:
+        """``(LocalVar%PRC_R_Torque, LocalVar%PRC_R_Pitch)``: the rating ROSCO acted on at its
+        last call."""
+        self._require_open()
+        lay = self.layout
+        return (
+            self._double(lay.localvar, lay.localvar_r_torque).value,
+            self._double(lay.localvar, lay.localvar_r_pitch).value,
+        )
+
+    def state(self) -> bytes:
+        """ROSCO's state between two calls: ``LocalVar`` and ``objInst``, the variables its own
+        checkpoint (``iStatus = -8``) writes; ``CntrPar`` and ``PerfData`` are the files'."""
+        return self.read(self.layout.localvar) + self.read(self.layout.objinst)
+
+    def set_state(self, state: bytes) -> None:
+        """Back to a ``state()`` of this copy (what ROSCO's restart, ``iStatus = -9``, reads)."""
+        self._require_open()
+        (local_at, local_size), (obj_at, obj_size) = self.layout.localvar, self.layout.objinst
+        if not isinstance(state, bytes) or len(state) != local_size + obj_size:
+            raise ValueError("not a state of this library's ROSCO")
+        ctypes.memmove(self._base + local_at, state, local_size)
+        ctypes.memmove(self._base + obj_at, state[local_size:], obj_size)
+
+    def _require_open(self) -> None:
+        if self.closed:
+            raise RoscoError("ROSCO instance already shut down")
 
     def call(
         self,
@@ -190,8 +369,7 @@ class DisconLibrary:
         wind_speed_m_s: float,
         generator_efficiency: float = dtu10mw.GENERATOR_EFFICIENCY,
     ) -> DisconOutputs:
-        if self.closed:
-            raise RoscoError("ROSCO instance already shut down")
+        self._require_open()
         a = self._avr
         a[0] = status
         a[1] = time_s
@@ -227,9 +405,6 @@ class DisconLibrary:
             message=message,
             fail=int(self._fail.value),
         )
-
-    def checkpoint_files(self) -> list[Path]:
-        return sorted(self.work_dir.glob("*.RO.chkp"))
 
     def close(self, time_s: float = 0.0) -> None:
         """The final call (``iStatus = -1``), then unload the copy and remove the directory."""
@@ -279,7 +454,8 @@ def rating_from_demand(
     Below rated (``P_av < P_rated``) the rating acts through the fine pitch:
     ``R_pitch = P_dem / P_av`` and ``R_torque = 1``; at and above rated through the rated
     torque: ``R_torque = P_dem / P_rated`` and ``R_pitch = 1``. Both are clipped to [0, 1] and
-    rounded down to ``step``; ``saturated`` when ``P_dem >= P_av`` (R would exceed 1).
+    rounded down to ``step`` if it is > 0; ``saturated`` when ``P_dem >= P_av`` (R would
+    exceed 1).
     Raises ValueError for a demand or estimate that is not a finite number.
     """
     for name, value in (("p_dem_w", p_dem_w), ("p_available_w", p_available_w)):
@@ -296,7 +472,8 @@ def rating_from_demand(
         r_pitch, r_torque = (1.0 if saturated else p_dem / p_av), 1.0
 
     def quantise(r: float) -> float:
-        return min(max(math.floor(r / step + 1e-9) * step, 0.0), 1.0)
+        r = math.floor(r / step + 1e-9) * step if step > 0.0 else r
+        return min(max(r, 0.0), 1.0)
 
     return RoscoRating(
         r_pitch=quantise(r_pitch), r_torque=quantise(r_torque), saturated=saturated, p_dem_w=p_dem
@@ -319,7 +496,7 @@ class RoscoStatus:
     mode: str  # "tracking" | "saturated" | "fallback"
     r_pitch: float
     r_torque: float
-    restarted: bool  # this sample re-read DISCON.IN (the rating changed)
+    rating_changed: bool  # this sample carries a new rating
     available_power_w: float  # the estimate R was computed from
     p_dem_w: float
     message: str  # ROSCO's message of the sample, '' if none
@@ -336,6 +513,11 @@ class RoscoController:
     measurements of sample k in, the commands for the rotor's step out. The caller gives the
     available-power estimate (the turbine's own: ``WindSpeedEstimator``) and the wind it
     estimated (ROSCO's avrSWAP(27), the hub wind it initialises its own estimator from).
+
+    A new rating reaches ROSCO at the sample it is asked for (``DisconLibrary.set_rating``);
+    ``rating_step`` > 0 rounds it down and ``rating_period_s`` > 0 holds it between changes
+    (both 0 by default). ``snapshot`` / ``restore`` copy ROSCO's state out and back, for a tick
+    the caller steps again with a late demand.
 
     A failure of the library (``aviFAIL < 0``) does not raise from ``step``: the controller
     keeps the last good commands, sets ``fallback`` and the message in its status (the agent
@@ -355,10 +537,14 @@ class RoscoController:
         gearbox_ratio: float = dtu10mw.GEARBOX_RATIO,
         rated_power_w: float = dtu10mw.RATED_POWER_W,
         rating_period_s: float = RATING_PERIOD_S,
+        rating_step: float = RATING_STEP,
     ) -> None:
         if not (math.isfinite(rating_period_s) and rating_period_s >= 0.0):
             raise ValueError(f"rating_period_s must be >= 0, got {rating_period_s!r}")
+        if not (math.isfinite(rating_step) and 0.0 <= rating_step < 1.0):
+            raise ValueError(f"rating_step must be in [0, 1), got {rating_step!r}")
         self.rating_period_s = float(rating_period_s)
+        self.rating_step = float(rating_step)
         self._rating_since_s = -math.inf
         self.base_text = (
             discon_text if discon_text is not None else (rosco_data_dir() / "DISCON.IN").read_text()
@@ -372,10 +558,8 @@ class RoscoController:
         self.time_s = 0.0
         self.failed = False
         self.saturated = False
-        self.restarts = 0
+        self.rating_changes = 0
         self._wind_m_s = float(initial_wind_speed_m_s)
-        self._checkpoint_next = False
-        self._restore_pending = False
         self._last = TurbineCommands(
             pitch_deg=initial.pitch_deg, generator_torque_n_m=initial_generator_torque_n_m
         )
@@ -394,9 +578,8 @@ class RoscoController:
         return min(TSR_OPERATIONAL * self._wind_m_s / dtu10mw.ROTOR_RADIUS_M, rated)
 
     def snapshot(self) -> tuple:
-        """The state before the next step, for ``restore``: ROSCO writes its checkpoint in
-        that step (``iStatus = -8``) and ``restore`` restarts a fresh copy from it."""
-        self._checkpoint_next = True
+        """The state before the next step, for ``restore``: ours and ROSCO's (its ``LocalVar``
+        and ``objInst``, what its own checkpoint writes)."""
         return (
             self.time_s,
             self.rating,
@@ -405,11 +588,11 @@ class RoscoController:
             self.saturated,
             self._wind_m_s,
             self._rating_since_s,
+            None if self.library.closed else self.library.state(),
         )
 
     def restore(self, state: tuple) -> None:
-        """Back to a ``snapshot``: the next step redoes the snapshot's step from ROSCO's
-        checkpoint of it (a restart, as for a change of rating)."""
+        """Back to a ``snapshot``: the next step redoes the snapshot's step."""
         (
             self.time_s,
             self.rating,
@@ -418,12 +601,20 @@ class RoscoController:
             self.saturated,
             self._wind_m_s,
             self._rating_since_s,
+            rosco_state,
         ) = state
-        self._restore_pending = True
+        if rosco_state is not None:
+            self.library.set_state(rosco_state)
+            self._set_rating(self.rating)
 
     def _text(self, rating: RoscoRating) -> str:
         text = set_discon_value(self.base_text, "PRC_R_Pitch", min(rating.r_pitch, R_PITCH_GREEDY))
         return set_discon_value(text, "PRC_R_Torque", rating.r_torque)
+
+    def _set_rating(self, rating: RoscoRating) -> None:
+        self.library.set_rating(
+            r_torque=rating.r_torque, r_pitch=min(rating.r_pitch, R_PITCH_GREEDY)
+        )
 
     def _call(self, status, m: TurbineMeasurements, torque, wind) -> DisconOutputs:
         return self.library.call(
@@ -448,7 +639,9 @@ class RoscoController:
     ) -> tuple[TurbineCommands, RoscoStatus]:
         if not math.isclose(dt_s, self.dt_s, rel_tol=1e-9):
             raise ValueError(f"ROSCO was set up for dt_s = {self.dt_s}, got {dt_s!r}")
-        asked = rating_from_demand(p_dem_w, p_available_w, self.rated_power_w)
+        asked = rating_from_demand(
+            p_dem_w, p_available_w, self.rated_power_w, step=self.rating_step
+        )
         self._wind_m_s = float(wind_speed_m_s)
         self.time_s += dt_s
         self.saturated = asked.saturated
@@ -459,33 +652,15 @@ class RoscoController:
             self.rating.r_pitch,
             self.rating.r_torque,
         )
-        rating = asked if changed else self.rating
-        args = (measurements, generator_torque_n_m, wind_speed_m_s)
-        keep = self._checkpoint_next  # a snapshot before this step: keep its checkpoint
-        self._checkpoint_next = False
-        out = None
-        if self._restore_pending:  # redo the snapshot's step from ROSCO's checkpoint of it
-            self._restore_pending = False
-            if not self.library.checkpoint_files():
-                raise RoscoError("restore: ROSCO wrote no checkpoint for the snapshot's step")
-            changed, keep = True, True
-        elif changed or keep:
-            for path in self.library.checkpoint_files():  # an older step's: no longer needed
-                path.unlink()
-            out = self._call(STATUS_CHECKPOINT, *args)
-        if changed and (out is None or out.fail >= 0):
-            self.library.discon_path.write_text(self._text(rating))
-            self.library.reload()
-            out = self._call(STATUS_RESTART, *args)
-            if rating is asked:
-                self._rating_since_s = self.time_s
-            self.rating = rating
-            self.restarts += 1
-        elif out is None:
-            out = self._call(STATUS_RUN, *args)
-        if not keep:
-            for path in self.library.checkpoint_files():
-                path.unlink()
+        if changed:
+            self._set_rating(asked)
+            self.rating = asked
+            self._rating_since_s = self.time_s
+            self.rating_changes += 1
+        elif due:  # the demand behind an unchanged rating: the status says what is asked
+            self.rating = asked
+        rating = self.rating
+        out = self._call(STATUS_RUN, measurements, generator_torque_n_m, wind_speed_m_s)
         if out.fail < 0:
             self.failed = True
             return self._last, self._status(
@@ -496,7 +671,7 @@ class RoscoController:
         )
         return self._last, self._status(rating, p_available_w, changed, out.message, False, asked)
 
-    def _status(self, rating, p_av, restarted, message, fallback, asked=None) -> RoscoStatus:
+    def _status(self, rating, p_av, changed, message, fallback, asked=None) -> RoscoStatus:
         """``rating``: the one in force; ``asked``: this sample's demand's (the saturation)."""
         saturated = (asked or rating).saturated
         return RoscoStatus(
@@ -504,7 +679,7 @@ class RoscoController:
             mode="fallback" if fallback else ("saturated" if saturated else "tracking"),
             r_pitch=rating.r_pitch,
             r_torque=rating.r_torque,
-            restarted=restarted,
+            rating_changed=changed,
             available_power_w=float(p_av),
             p_dem_w=rating.p_dem_w,
             message=message,
