@@ -5,7 +5,8 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test test-fast results-check bench docs-figures clean lock images
+.PHONY: setup run test test-fast results-check results bench docs-results docs-figures clean lock \
+	images
 
 # The environment comes from the lock file (every package pinned, each download checked against
 # its hashes), then the project itself without resolving again; `make lock` regenerates the lock
@@ -57,13 +58,25 @@ images:
 	bash deploy/build-images.sh
 
 # Every stored result made before a change of the code or scenarios it measures, named with the
-# inputs that changed (scripts/results_check.py: a comment or the layout does not count); exits
-# 1 if there is one. Not part of `make test` yet: most stored results are stale today.
+# inputs that changed (scripts/results_check.py: a comment, a docstring or the layout does not
+# count), and every README figure outside the blocks generated from stored results; exits 1 if
+# there is one. Not part of `make test` yet: most stored results are stale today.
 results-check: $(STAMP)
 	$(BIN)/python scripts/results_check.py
 
+# Re-run the stale results' commands (each result's provenance.json names the command that made
+# it; one made before those existed, the command windfarm_apc/tools/bench/registry.py declares).
+results: $(STAMP)
+	$(BIN)/python scripts/results_check.py --run
+
+# Every benchmark whose result the README shows (hours: the real-time ones run in real time);
+# `make bench ARGS=--quick` runs a short form of each into a scratch folder (CI's smoke check).
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python scripts/results_check.py --run --all $(ARGS)
+
+# The README's and docs/results/*.md's figures, written from the stored results.
+docs-results: $(STAMP)
+	$(BIN)/python scripts/docs_results.py
 
 # Re-measure the README's turbine and farm figures (power curve, step tests, derate scan, Table 3;
 # about 20 min) and check the README against them; `scripts/docs_figures.py --check` only checks.

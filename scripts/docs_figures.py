@@ -23,10 +23,11 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from windfarm_apc.base.quantities import MW
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 RESULTS = REPO_ROOT / "benchmarks" / "results"
 README = REPO_ROOT / "README.md"
-MW = 1e6
 
 # The step-test rows of the README's table: (row label, step-test flags); each row runs ours,
 # and with --speed-margin 0 the study's law taken literally (not for the latch row).

@@ -31,10 +31,10 @@ from schemathesis import GenerationMode
 from schemathesis.checks import positive_data_acceptance
 
 from tests.support import LoopFarm
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc_services.tso_api.app import create_app
 
-MW = 1e6
 CAPACITY_MW = 30.0
 DT_S = 0.05
 MAX_BODY_BYTES = 4096

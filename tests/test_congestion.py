@@ -37,6 +37,7 @@ from tests.support import PYTHON, BusWatcher, Farm, router_spec
 from windfarm_apc.base import dtu10mw, protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.protocol import FarmState, PlantTruth, WindField
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.runtime import scenario_yaml
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.zenoh_config import free_tcp_port
@@ -46,7 +47,6 @@ from windfarm_apc_services.plant.node import MISSED_TICKS_REPORTED
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
 
-MW = 1e6
 TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
 # Every turbine's share (0.5 / 1 / 1.5 MW) stays within its reach through the frozen window; at
 # 4.5 MW one turbine saturated at 9-10 s of farm time (an error of 0.47 MW, no congestion in it).

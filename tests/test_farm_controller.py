@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from windfarm_apc.base.dtu10mw import RATED_POWER_W
+from windfarm_apc.base.quantities import MW
 from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
-
-MW = 1e6
 
 
 def controller(n=3, dt_s=0.1, **kwargs) -> FarmController:

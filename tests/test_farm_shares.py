@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from windfarm_apc.base.protocol import SensorReading, TurbineStatus
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.scenario import load_scenario, parse_scenario
 from windfarm_apc_services.farm_controller.core import (
     FarmController,
@@ -24,7 +25,6 @@ from windfarm_apc_services.farm_controller.core import (
 )
 from windfarm_apc_services.farm_controller.supervisor import FarmSupervisor
 
-MW = 1e6
 DT = 0.1
 CASE3 = (1 / 6, 1 / 3, 1 / 2)
 

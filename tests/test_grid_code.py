@@ -19,8 +19,8 @@ from windfarm_apc.base.grid_code import (
     StopCommand,
     mw_per_min_to_w_per_s,
 )
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 CAPACITY_W = 30 * MW  # 3 x DTU 10 MW
 
 

@@ -17,8 +17,8 @@ from windfarm_apc.base.grid_code import (
     ReferenceManager,
     check_plausible_frequency,
 )
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 CAPACITY_W = 30 * MW
 DT_S = 0.1
 

@@ -11,8 +11,8 @@ from windfarm_apc.base.grid_code import (
     DeltaConstraint,
     ReferenceManager,
 )
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 CAPACITY_W = 30 * MW
 
 

@@ -91,9 +91,9 @@ from windfarm_apc.base.protocol import (
     SetpointCommand,
     TsoHeartbeat,
 )
+from windfarm_apc.base.quantities import MW
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
-MW = 1e6
 CAPACITY_W = 30 * MW
 UNIT_S = 0.05  # farm time counts in units of 0.05 s; windows start and end between units
 TOL_W = 1e-3

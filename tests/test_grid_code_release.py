@@ -18,8 +18,8 @@ from windfarm_apc.base.grid_code import (
     ReferenceManager,
     StopCommand,
 )
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 CAPACITY_W = 30 * MW
 SCENARIO_W = 9 * MW
 DT_S = 0.1

@@ -8,8 +8,8 @@ import pytest
 
 from tests.test_farm_law_aw import _status, _supervisor
 from windfarm_apc.base.protocol import SetpointCommand
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 T0_UTC_S = 1_797_000_000.0  # 2026-12-11 (any UTC time)
 DT_S = 0.1
 LIVE = frozenset({"T1", "T2", "T3"})

@@ -26,8 +26,8 @@ import pytest
 
 from tests.support import netns
 from tests.support.netns import Hosts, NamespaceChild
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 LEASE_MS = 1500
 STATUS_MAX_AGE_S = 1.0
 DEMAND_HOLD_S = 2.0

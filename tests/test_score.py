@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from windfarm_apc.base import pjm, trace
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.tools.commands import score
 
-MW = 1e6
 DT_S = 0.1
 BASE_W, CAPACITY_W = 7 * MW, 2 * MW
 WARMUP_S = 300.0

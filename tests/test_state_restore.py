@@ -17,8 +17,8 @@ import pytest
 from tests.test_faults import REFERENCE_W, IdealFarm, make_node
 from windfarm_apc.base import persistence
 from windfarm_apc.base.grid_code import AbsoluteConstraint, StopCommand
+from windfarm_apc.base.quantities import MW
 
-MW = 1e6
 RELEASE_STEP_W = 30 * MW * 0.10 / 60.0 * 0.1  # 10 % of 30 MW a minute, a tick of 0.1 s
 
 

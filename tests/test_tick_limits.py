@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 
 from windfarm_apc.base.protocol import MAX_TICKS_AHEAD, TurbineStatus
+from windfarm_apc.base.quantities import MW
 from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 from windfarm_apc_services.farm_controller.supervisor import MAX_SPAN_TICKS, FarmSupervisor
 from windfarm_apc_services.turbine_agent.demand import DemandInForce
 
-MW = 1e6
 IDS = ("T1", "T2", "T3")
 DT = 0.1
 

@@ -19,7 +19,6 @@ from tests.support import LoopFarm
 from windfarm_apc_services.tso_api.app import create_app
 from windfarm_apc_services.tso_api.settings import TsoApiSettings, get_settings
 
-MW = 1e6
 TOKEN = "test-token-" + uuid.uuid4().hex
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CAPACITY_MW = 30.0

@@ -13,10 +13,10 @@ from fastapi.testclient import TestClient
 
 from tests.support import LoopFarm
 from windfarm_apc.base.grid_code import FallbackSettings
+from windfarm_apc.base.quantities import MW
 from windfarm_apc_services.tso_api.app import create_app
 from windfarm_apc_services.tso_api.settings import TsoApiSettings, get_settings
 
-MW = 1e6
 TOKEN = "link-token-" + uuid.uuid4().hex
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SILENCE_S = 1.0  # farm time; the loop farm's clock runs a little slower than the wall

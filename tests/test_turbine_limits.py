@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from tests.test_farm_law_aw import _status, _supervisor
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.quantities import MW
 from windfarm_apc_services.farm_controller.supervisor import turbine_limits_w
 
-MW = 1e6
 RATED_W = dtu10mw.RATED_POWER_W
 
 powers = st.lists(st.floats(0.0, RATED_W), min_size=1, max_size=8)

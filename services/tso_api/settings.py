@@ -11,6 +11,7 @@ from pydantic import BeforeValidator, Field, SecretStr, field_validator
 from pydantic_settings import NoDecode
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.settings import FarmId, ServiceSettings, check_api_token
 
 __all__ = [
@@ -25,7 +26,6 @@ __all__ = [
     "resolved_farm_id",
 ]
 
-MW = 1e6
 DEFAULT_N_TURBINES = 3  # the study's farm, when neither a scenario nor a capacity is given
 DEFAULT_FARM_ID = "farm1"
 # Host headers always accepted besides --api-host: the API as reached from its own machine.

@@ -12,10 +12,10 @@ from typing import Self
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.grid_code import FallbackSettings
 from windfarm_apc.base.protocol import FarmState, TurbineSummary
+from windfarm_apc.base.quantities import MW
 from windfarm_apc.base.zenoh_config import zenoh_config
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
-MW = 1e6
 # TSO messages that carry no function of the operator (not counted by ``commands``)
 NOT_COMMANDS = ("TsoHeartbeat", "FrequencyMeasurement")
 

@@ -34,7 +34,7 @@ Design choices (zenoh-python 1.10.2):
   recorder waiting for the GIL never holds the farm's messages.
 - Zenoh keeps its default runtime. Running its link reader on the application thread
   (``ZENOH_RUNTIME="(rx: (handover: app), app: (worker_threads: 1))"``) cut the CPU of a round
-  trip by 20 % (``benchmarks/bench_bus.py`` measures both), but with one thread a Python
+  trip by 20 % (``windfarm_apc/tools/bench/bus.py`` measures both), but with one thread a Python
   callback waiting for the GIL holds every other sample and timer: the fault tests saw a
   controller hang at exit after a router restart, and handing the transmit runtime over too
   deadlocks a lockstep run. Not worth it.

@@ -28,7 +28,7 @@ thrust of a derated rotor.
 Cost: O(N^2) in turbines (N sources each evaluated at N rotors of P grid points), three solves
 per call; the turbines side by side across the wind (a layer: none more than 0.1 m downstream
 of another, so none wakes another) are solved at once, so a 10 x 10 grid costs 10 steps, not
-100 (``benchmarks/bench_farm_available_power.py``); see ``docs/physics.md``, "Available power
+100 (``windfarm_apc/tools/bench/farm_available_power.py``); see ``docs/physics.md``, "Available power
 of a waked farm".
 """
 

@@ -70,11 +70,12 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass
 from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from windfarm_apc.base.quantities import number
 
 # Source names, as reported in decisions and in the farm state.
 SOURCE_CAPACITY = "capacity"
@@ -206,12 +207,7 @@ def _timed_kind(function: object) -> str | None:
 
 
 def _finite(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
+    return number(name, value)
 
 
 def _non_negative(value: object, name: str) -> float:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
+from windfarm_apc.base.quantities import finite
 
 TORQUE_MODES = ("I", "II")
 TORQUE_SPEED_SIGNALS = ("measured", "filtered")
@@ -38,15 +39,8 @@ SPEED_REFERENCE_TABLES = ("constt", "constp")
 _MIN_SPEED_FOR_TRACKING_RAD_S = 1e-6
 
 
-def _require_finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
 def _require_positive(name: str, value: float) -> float:
-    value = _require_finite(name, value)
+    value = finite(name, value)
     if value <= 0.0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return value
@@ -99,7 +93,7 @@ class GreedyTorqueLaw:
                 f"{self.region_1_5_start_rpm}, {self.region_2_start_rpm}, "
                 f"{self.region_2_5_start_rpm}"
             )
-        fraction = _require_finite("region_3_start_fraction", self.region_3_start_fraction)
+        fraction = finite("region_3_start_fraction", self.region_3_start_fraction)
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"region_3_start_fraction must be in (0, 1], got {fraction!r}")
 
@@ -234,18 +228,18 @@ class ControllerParams:
         ):
             if getattr(self, name) is not None:
                 _require_positive(name, getattr(self, name))
-        eta = _require_finite("generator_efficiency", self.generator_efficiency)
+        eta = finite("generator_efficiency", self.generator_efficiency)
         if not 0.0 < eta <= 1.0:
             raise ValueError(f"generator_efficiency must be in (0, 1], got {eta!r}")
-        fine = _require_finite("fine_pitch_deg", self.fine_pitch_deg)
-        switch = _require_finite("switch_pitch_deg", self.switch_pitch_deg)
-        top = _require_finite("max_pitch_deg", self.max_pitch_deg)
+        fine = finite("fine_pitch_deg", self.fine_pitch_deg)
+        switch = finite("switch_pitch_deg", self.switch_pitch_deg)
+        top = finite("max_pitch_deg", self.max_pitch_deg)
         if not fine <= switch < top:
             raise ValueError(
                 "fine_pitch_deg <= switch_pitch_deg < max_pitch_deg must hold, got "
                 f"{fine}, {switch}, {top}"
             )
-        speed_margin = _require_finite("speed_reference_margin", self.speed_reference_margin)
+        speed_margin = finite("speed_reference_margin", self.speed_reference_margin)
         if not 0.0 <= speed_margin < 0.2:
             raise ValueError(f"speed_reference_margin must be in [0, 0.2), got {speed_margin!r}")
         if not isinstance(self.saturation_latch_in_mode_i, bool):
@@ -253,7 +247,7 @@ class ControllerParams:
                 "saturation_latch_in_mode_i must be a bool, got "
                 f"{self.saturation_latch_in_mode_i!r}"
             )
-        margin = _require_finite("saturation_exit_margin", self.saturation_exit_margin)
+        margin = finite("saturation_exit_margin", self.saturation_exit_margin)
         if not 0.0 <= margin < 0.5:
             raise ValueError(f"saturation_exit_margin must be in [0, 0.5), got {margin!r}")
         if not isinstance(self.torque_law, GreedyTorqueLaw):
@@ -272,8 +266,8 @@ class TurbineMeasurements:
     pitch_deg: float  # measured collective pitch
 
     def __post_init__(self) -> None:
-        _require_finite("generator_speed_rad_s", self.generator_speed_rad_s)
-        _require_finite("pitch_deg", self.pitch_deg)
+        finite("generator_speed_rad_s", self.generator_speed_rad_s)
+        finite("pitch_deg", self.pitch_deg)
 
 
 @dataclass(frozen=True)
@@ -416,7 +410,7 @@ class PowerTrackingController:
         self._pitch_filtered_deg = measurements.pitch_deg
         self._i_term_deg = pitch
         self._last_pitch_deg = pitch
-        self._last_torque_n_m = _require_finite("generator_torque_n_m", generator_torque_n_m)
+        self._last_torque_n_m = finite("generator_torque_n_m", generator_torque_n_m)
         self.saturated = bool(saturated)
         self._initialised = True
 
@@ -452,7 +446,7 @@ class PowerTrackingController:
     ) -> tuple[TurbineCommands, ControllerStatus]:
         p = self.params
         dt_s = _require_positive("dt_s", dt_s)
-        p_dem_w = _require_finite("p_dem_w", p_dem_w)
+        p_dem_w = finite("p_dem_w", p_dem_w)
         p_dem_w = min(max(p_dem_w, 0.0), p.rated_power_w)
         if not self._initialised:
             self.reset(measurements)

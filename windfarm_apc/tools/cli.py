@@ -2,7 +2,9 @@
 
 Each subcommand lives in its own module under ``windfarm_apc/tools/commands`` and exposes
 ``register(subparsers)``, which adds its parser and sets ``func`` to a callable taking the
-parsed arguments and returning the exit code.
+parsed arguments and returning the exit code. A command with ``--out`` that wrote a stored
+result (under ``benchmarks/results/``) leaves its provenance beside it
+(``windfarm_apc/tools/bench/provenance.py``).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from pathlib import Path
 
 # Module names under windfarm_apc.tools.commands, in the order --help lists them.
 COMMAND_MODULES = [
@@ -48,10 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
     except ValueError as error:  # bad input found after parsing: name it, no traceback
         print(f"windfarm-apc {args.command}: error: {error}", file=sys.stderr)
         return 2
+    out = getattr(args, "out", None)
+    if code == 0 and out is not None:  # a stored result remembers what made it
+        from windfarm_apc.tools.bench import provenance
+
+        provenance.record(Path(out), ["windfarm-apc", *argv])
+    return code
 
 
 if __name__ == "__main__":

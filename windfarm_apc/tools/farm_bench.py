@@ -3,7 +3,7 @@ resident memory (psutil), their JSON events, the machine's stall probes and whic
 misses a stall of the machine explains.
 
 Used by ``windfarm-apc bench scale`` (``commands/bench_scale.py``) and
-``benchmarks/bench_networked.py``.
+``windfarm_apc/tools/bench/networked.py``.
 """
 
 from __future__ import annotations

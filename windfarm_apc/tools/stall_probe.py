@@ -2,7 +2,7 @@
 reports each wake-up that came more than ``--threshold-ms`` late, as JSON lines
 ``{"cpu": N, "end_wall_s": T, "gap_ms": G}`` on stdout (the stall ended at wall time T).
 
-``benchmarks/bench_networked.py`` and ``windfarm-apc bench scale`` run one per CPU beside the
+``windfarm_apc/tools/bench/networked.py`` and ``windfarm-apc bench scale`` run one per CPU beside the
 real-time farm (``windfarm_apc.tools.farm_bench.StallProbes``), to tell the deadline misses the
 machine caused (every CPU stopped at once) from those the farm caused. Stand-alone:
 ``python -m windfarm_apc.tools.stall_probe --cpu 0 --duration 300``.

@@ -1,7 +1,7 @@
 """Benchmark: plant step cost (3 and 100 turbines) and the in-process simulator's speed.
 
 Writes benchmarks/results/plant.json. Medians over repeats; these machines are noisy, so read
-ratios and medians, not single numbers. Run: ``.venv/bin/python benchmarks/bench_plant.py``.
+ratios and medians, not single numbers. Run: ``.venv/bin/python -m windfarm_apc.tools.bench.plant``.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.scenario import load_scenario
+from windfarm_apc.tools.bench import provenance
 from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc_services.plant.farm import FarmPlant
 
@@ -82,6 +83,7 @@ def main() -> int:
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=1))
+    provenance.record(RESULTS, provenance.bench_command("plant", None))
     print(json.dumps(results, indent=1))
     return 0
 

@@ -5,7 +5,7 @@ a time as before the layers (the same bits: tests/test_farm_available_power.py).
 This thread's CPU time (``time.thread_time``) per call, median of ``--calls``; writes
 benchmarks/results/farm_available_power.json.
 
-    .venv/bin/python benchmarks/bench_farm_available_power.py [--sizes 9,36,100] [--calls 31]
+    .venv/bin/python -m windfarm_apc.tools.bench.farm_available_power [--sizes 9,36,100] [--calls 31]
 """
 
 from __future__ import annotations
@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from windfarm_apc.base import dtu10mw  # noqa: E402
 from windfarm_apc.base.farm_available_power import FarmAvailablePowerEstimator  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 
 SPACING_D = 5.0
 
@@ -75,7 +76,7 @@ def main(argv=None) -> int:
         rows.append(row)
         print(json.dumps(row))
     result = {
-        "command": "benchmarks/bench_farm_available_power.py " + " ".join(argv or sys.argv[1:]),
+        "command": " ".join(provenance.bench_command("farm_available_power", argv)),
         "machine": {
             "python": platform.python_version(),
             "cpus": len(os.sched_getaffinity(0)),
@@ -83,6 +84,7 @@ def main(argv=None) -> int:
         "sizes": rows,
     }
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    provenance.record(Path(args.out), provenance.bench_command("farm_available_power", argv))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Summarise benchmarks/results/one-sample-loop/run.sh: medians of each side and their ratio.
 
-.venv/bin/python benchmarks/one_sample_loop_summary.py benchmarks/results/one-sample-loop
+.venv/bin/python -m windfarm_apc.tools.bench.one_sample_loop_summary benchmarks/results/one-sample-loop
 """
 
 from __future__ import annotations

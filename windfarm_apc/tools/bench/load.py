@@ -16,8 +16,8 @@ setpoint is the one in force: every accepted post published once (none lost), th
 reference following the commands in the order the API published them (none reordered), and
 the final reference equal to the last command's.
 
-    .venv/bin/python benchmarks/bench_load.py                 # 60 s of load, about 1.5 min
-    .venv/bin/python benchmarks/bench_load.py --quick         # 15 s of load
+    .venv/bin/python -m windfarm_apc.tools.bench.load                 # 60 s of load, about 1.5 min
+    .venv/bin/python -m windfarm_apc.tools.bench.load --quick         # 15 s of load
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from pathlib import Path
 import httpx
 import psutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher  # noqa: E402
@@ -45,6 +45,7 @@ from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, Se
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "load.json"
@@ -269,7 +270,7 @@ def main() -> int:
             "machine": platform.machine(),
             "load_at_start": load(),
         },
-        "command": " ".join(sys.argv),
+        "command": " ".join(provenance.bench_command("load", None)),
         "settings": {
             "scenario": SCENARIO,
             "dt_s": args.dt,
@@ -399,6 +400,7 @@ def main() -> int:
             {k: results[k] for k in ("control_loop", "api", "setpoints", "checks")}, indent=1
         )
     )
+    provenance.record(args.out, provenance.bench_command("load", None))
     print(f"wrote {args.out}")
     return 0
 

@@ -7,8 +7,8 @@ times, collects the figures they print (``FAULT FIGURE`` lines), writes
 benchmarks/results/faults.json (median and worst of each figure, the load average) and prints
 the README table.
 
-    .venv/bin/python benchmarks/bench_faults.py            # 3 repeats, about 6 minutes
-    .venv/bin/python benchmarks/bench_faults.py --quick    # 1 repeat
+    .venv/bin/python -m windfarm_apc.tools.bench.faults            # 3 repeats, about 6 minutes
+    .venv/bin/python -m windfarm_apc.tools.bench.faults --quick    # 1 repeat
 """
 
 from __future__ import annotations
@@ -23,7 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from windfarm_apc.tools.bench import provenance
+
+ROOT = Path(__file__).resolve().parents[3]
 RESULTS = ROOT / "benchmarks" / "results" / "faults.json"
 SYSTEM_TESTS = [
     "tests/test_faults.py::test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly",
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=1) + "\n")
+    provenance.record(RESULTS, provenance.bench_command("faults", argv))
     print(f"wrote {RESULTS.relative_to(ROOT)}")
     print("\n| fault | figure | median | worst |\n|---|---|---|---|")
     for fault, values in results["faults"].items():

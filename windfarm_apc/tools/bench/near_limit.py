@@ -10,7 +10,7 @@ the law ask a turbine for less than it could make?) and its power against the tr
 make more than its steady available power, from its rotor's stored energy?), and the rotors'
 slowest speed. Writes benchmarks/results/near_limit.json.
 
-    .venv/bin/python benchmarks/bench_near_limit.py [--seeds 1,2,3]
+    .venv/bin/python -m windfarm_apc.tools.bench.near_limit [--seeds 1,2,3]
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from windfarm_apc.base.quantities import MW  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 
 SHORT_MW = 0.05
 VARIANTS = {  # name -> (shares bench variant, headroom fraction of closed_loop_aw or None)
@@ -100,7 +101,7 @@ def main() -> None:
         print(f"{variant}: RMS {', '.join(f'{v:.3f}' for v in rms)} MW (seeds {seeds})")
     report = {
         "what": __doc__.splitlines()[0],
-        "command": f".venv/bin/python benchmarks/bench_near_limit.py --seeds {args.seeds}",
+        "command": " ".join(provenance.bench_command("near_limit", None)),
         "reference_mw": 9.3,
         "short_mw": SHORT_MW,
         "seeds": seeds,
@@ -108,6 +109,7 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
+    provenance.record(args.out, provenance.bench_command("near_limit", None))
     print(f"wrote {args.out}")
 
 

@@ -12,7 +12,7 @@ step, and after each step the time until the farm's power stays within ``BAND`` 
 reference, the largest overshoot, and the turbines saturated on average; the wall time of the
 run (the simulator's cost at N). Writes benchmarks/results/law_scale.json.
 
-    .venv/bin/python benchmarks/bench_law_scale.py [--sizes 3,30,100]
+    .venv/bin/python -m windfarm_apc.tools.bench.law_scale [--sizes 3,30,100]
 """
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from windfarm_apc.base import trace  # noqa: E402
 from windfarm_apc.base.scenario import Scenario, load_scenario  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 from windfarm_apc.tools.farm_bench import load  # noqa: E402
 from windfarm_apc.tools.launch_plan import row_scenario  # noqa: E402
 from windfarm_apc.tools.simulator import run_in_process  # noqa: E402
@@ -128,7 +129,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     results = {
-        "command": " ".join(["benchmarks/bench_law_scale.py", *sys.argv[1:]]),
+        "command": " ".join(provenance.bench_command("law_scale", None)),
         "machine": {"cpus": os.cpu_count(), "load_at_start": load()},
         "reference": f"{P_MW_PER_TURBINE} MW per turbine, {STEP_MW_PER_TURBINE} MW per turbine "
         f"from {STEP_S:g} s to {BACK_S:g} s, then back; steady window {STEADY_FROM_S:g}-"
@@ -142,6 +143,7 @@ def main() -> int:
             print(json.dumps(r), flush=True)
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(results, indent=1))
+    provenance.record(args.out, provenance.bench_command("law_scale", None))
     print(f"wrote {args.out}")
     return 0
 

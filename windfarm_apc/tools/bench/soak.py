@@ -17,8 +17,8 @@ true at the end):
   the watcher, queue overflows and decoder rejections of every service, the farm controller's
   missing statuses, the agents' skipped readings.
 
-    .venv/bin/python benchmarks/bench_soak.py                    # 30 minutes
-    .venv/bin/python benchmarks/bench_soak.py --duration 180     # 3 minutes
+    .venv/bin/python -m windfarm_apc.tools.bench.soak                    # 30 minutes
+    .venv/bin/python -m windfarm_apc.tools.bench.soak --duration 180     # 3 minutes
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import httpx
 import numpy as np
 import psutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher, Farm, router_spec  # noqa: E402
@@ -46,6 +46,7 @@ from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, Tu
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
@@ -169,7 +170,7 @@ def main() -> int:
             "machine": platform.machine(),
             "load_at_start": load(),
         },
-        "command": " ".join(sys.argv),
+        "command": " ".join(provenance.bench_command("soak", None)),
         "settings": {
             "scenario": SCENARIO,
             "dt_s": args.dt,
@@ -377,6 +378,7 @@ def main() -> int:
             {k: results[k] for k in ("memory", "control_loop", "dropped", "checks")}, indent=1
         )
     )
+    provenance.record(args.out, provenance.bench_command("soak", None))
     print(f"wrote {args.out}")
     return 0
 

@@ -16,9 +16,9 @@ to one of them or not. ``BENCH_KEEP_LOGS=DIR`` keeps the real-time services' log
 Medians over repeats: these machines are shared and noisy, so read medians and ratios, and
 look at the load average recorded with the results.
 
-    .venv/bin/python benchmarks/bench_networked.py --quick                   # about 4 minutes
-    .venv/bin/python benchmarks/bench_networked.py --realtime-duration 60    # short real time
-    .venv/bin/python benchmarks/bench_networked.py                           # 2 x 10 min real time
+    .venv/bin/python -m windfarm_apc.tools.bench.networked --quick                   # about 4 minutes
+    .venv/bin/python -m windfarm_apc.tools.bench.networked --realtime-duration 60    # short real time
+    .venv/bin/python -m windfarm_apc.tools.bench.networked                           # 2 x 10 min real time
 """
 
 from __future__ import annotations
@@ -35,12 +35,13 @@ from pathlib import Path
 
 import psutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 from windfarm_apc.tools.farm_bench import (  # noqa: E402
     CpuSampler,
     StallProbes,
@@ -286,7 +287,7 @@ def main() -> int:
             "load_at_start": load(),
         },
         "targets": TARGETS,
-        "command": " ".join(sys.argv),
+        "command": " ".join(provenance.bench_command("networked", None)),
     }
     if not args.skip_lockstep:
         results["lockstep"] = bench_lockstep(args.lockstep_scenario, lockstep_s, repeats)
@@ -299,6 +300,7 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
     print(json.dumps(results["checks"], indent=1))
+    provenance.record(args.out, provenance.bench_command("networked", None))
     print(f"wrote {args.out}")
     return 0
 

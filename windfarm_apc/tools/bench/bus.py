@@ -6,7 +6,7 @@ Three real processes per run: a router (``windfarm-apc router``), the demo echo
 service and the ping tool (``windfarm-apc bus demo|ping``). Reports the ping's round
 trip (p50, p99) and the CPU the echo service and the router spend per round trip (their CPU time
 over the ping's run / round trips), medians over alternating repeats. Writes
-benchmarks/results/bus.json. Run: ``.venv/bin/python benchmarks/bench_bus.py [--count N]``.
+benchmarks/results/bus.json. Run: ``.venv/bin/python -m windfarm_apc.tools.bench.bus [--count N]``.
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ from pathlib import Path
 
 import psutil
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import Processes  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, wait_for_endpoint  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "bus.json"
 RUNTIMES = {
@@ -109,7 +110,7 @@ def main() -> int:
             "cpus": os.cpu_count(),
             "load_at_end": [round(x, 2) for x in os.getloadavg()],
         },
-        "command": " ".join(sys.argv),
+        "command": " ".join(provenance.bench_command("bus", None)),
         "runtimes": RUNTIMES,
         "count": args.count,
         "median": medians,
@@ -119,6 +120,7 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
     print(json.dumps(results["ratio_rx_on_app_thread_to_default"], indent=1))
+    provenance.record(args.out, provenance.bench_command("bus", None))
     print(f"wrote {args.out}")
     return 0
 

@@ -13,10 +13,10 @@ as the JSON payloads the bus hands over):
   ``FarmState`` stamped and encoded, as ``Bus.publish`` does before Zenoh's ``put``.
 
 Each part is this thread's CPU time (``time.thread_time``: a loaded machine's
-preemption does not count). What Zenoh itself costs per message is ``benchmarks/bench_bus.py``'s. Medians and means over the
+preemption does not count). What Zenoh itself costs per message is ``-m windfarm_apc.tools.bench.bus``'s. Medians and means over the
 ticks after a warm-up (the mean with the farm's available-power solve, once a second); writes benchmarks/results/farm_controller.json.
 
-    .venv/bin/python benchmarks/bench_farm_controller.py [--sizes 10,30,100] [--ticks 300]
+    .venv/bin/python -m windfarm_apc.tools.bench.farm_controller [--sizes 10,30,100] [--ticks 300]
 """
 
 from __future__ import annotations
@@ -30,12 +30,13 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from windfarm_apc.base import protocol  # noqa: E402
 from windfarm_apc.base.protocol import SensorReading, TurbineDemand, TurbineStatus  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
+from windfarm_apc.tools.bench import provenance  # noqa: E402
 from windfarm_apc.tools.farm_bench import load  # noqa: E402
 from windfarm_apc.tools.launch_plan import row_scenario  # noqa: E402
 from windfarm_apc_services.farm_controller.factories import build_farm_supervisor  # noqa: E402
@@ -163,7 +164,7 @@ def main() -> int:
             "cpus": os.cpu_count(),
             "load_at_start": load(),
         },
-        "command": " ".join(["benchmarks/bench_farm_controller.py", *sys.argv[1:]]),
+        "command": " ".join(provenance.bench_command("farm_controller", None)),
         "sizes": [],
     }
     for n in sizes:
@@ -173,6 +174,7 @@ def main() -> int:
     results["machine"]["load_at_end"] = load()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
+    provenance.record(args.out, provenance.bench_command("farm_controller", None))
     print(f"wrote {args.out}")
     return 0
 
