@@ -2,10 +2,12 @@
 # Drive `windfarm-apc up` as an operator would: start the default farm in real time, post the
 # setpoints 6 -> 8 -> 4 -> 7.5 MW over the TSO API (45 s apart, the first after 75 s), stop with
 # Ctrl-C, then score each step from the run folder (scripts/operator_steps_report.py).
-# Usage: scripts/operator_steps.sh [OUT_DIR]   (about 5 minutes; loopback only)
+# Usage: scripts/operator_steps.sh [OUT_DIR [REPORT_DIR]]   (about 5 minutes; loopback only)
+# The run goes to OUT_DIR/run, the report (operator_steps.json, .png) to REPORT_DIR (OUT_DIR).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-out/operator-steps}
+REPORT=${2:-$OUT}
 rm -rf "$OUT"; mkdir -p "$OUT"
 export WINDFARM_APC_API_TOKEN=${WINDFARM_APC_API_TOKEN:-operator-steps-token-0123456789abcdef}
 PORT=${API_PORT:-8765}
@@ -21,4 +23,4 @@ post() {
 sleep 75; post 6; sleep 45; post 8; sleep 45; post 4; sleep 40; post 7.5; sleep 45
 kill -INT $UP; wait $UP || true
 trap - EXIT
-.venv/bin/python scripts/operator_steps_report.py "$OUT/run" --out "$OUT"
+.venv/bin/python scripts/operator_steps_report.py "$OUT/run" --out "$REPORT"

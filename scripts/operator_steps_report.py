@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from windfarm_apc.base import trace
+from windfarm_apc.tools.bench import provenance
 from windfarm_apc.tools.commands.bench_control import (
     SETTLE_BAND_W,
     SETTLE_HOLD_S,
@@ -89,6 +90,8 @@ def main() -> None:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out / "operator_steps.png", dpi=90)
+    run_parent = str(Path(args.run_dir).parent)
+    provenance.record(out, ["bash", "scripts/operator_steps.sh", run_parent, str(out)])
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ at the last commit that wrote it (``git log -1 -- <result>``).
 
 The README's figures are generated from the stored results (``scripts/docs_results.py``) into
 blocks between ``<!-- results: NAME -->`` and ``<!-- /results -->``; a figure with a unit outside
-such a block (and outside code) has no stored result behind it and is named.
+such a block (and outside code) has no stored result behind it and is named (a failure). The
+topic pages' (``docs/*.md``) figures, typed when measured, are counted per page (``--docs``
+lists them); they are not a failure yet.
 
     python scripts/results_check.py            # make results-check: name them, exit 1 if any
     python scripts/results_check.py --json
@@ -48,13 +50,26 @@ def untraced_figures(text: str) -> list[str]:
     """The figures with a unit outside the generated blocks and code of a markdown text."""
     bare = CODE.sub("", BLOCK.sub("", text))
     bare = re.sub(r"`[^`\n]*`", "", bare)  # inline code: flags, paths, commands
+    bare = bare.replace("DTU 10 MW", "DTU")  # the turbine's name, not a figure
     return [match.group(0) for match in FIGURE.finditer(bare)]
 
 
 def figures_report(root: Path = REPO_ROOT) -> list[dict]:
+    """The README's figures with no stored result behind them (a failure)."""
     readme = root / README
     found = untraced_figures(readme.read_text()) if readme.is_file() else []
     return [{"document": README, "figures": found}] if found else []
+
+
+def docs_report(root: Path = REPO_ROOT) -> list[dict]:
+    """The topic pages' (docs/*.md) figures not generated from a stored result: the measured
+    detail moved there from the README, typed when it was measured. Named, not yet a failure."""
+    found = []
+    for page in sorted((root / "docs").glob("*.md")):
+        figures = untraced_figures(page.read_text())
+        if figures:
+            found.append({"document": page.relative_to(root).as_posix(), "figures": figures})
+    return found
 
 
 def _show(entry: dict) -> str:
@@ -102,6 +117,9 @@ def main(argv: list[str] | None = None, root: Path = REPO_ROOT) -> int:
     parser.add_argument("--all", action="store_true", help="with --run: every one the README shows")
     parser.add_argument("--quick", action="store_true", help="with --run --all: the short forms")
     parser.add_argument(
+        "--docs", action="store_true", help="also list docs/*.md figures typed by hand"
+    )
+    parser.add_argument(
         "--root", type=Path, default=root, help="the tree to check (default: this checkout)"
     )
     args = parser.parse_args(argv)
@@ -113,10 +131,16 @@ def main(argv: list[str] | None = None, root: Path = REPO_ROOT) -> int:
         return run([r for r in chosen if RESULTS[r].shown], args.quick)
     report = [provenance.check(result, args.root) for result in chosen]
     figures = [] if args.results else figures_report(args.root)
+    typed = [] if args.results else docs_report(args.root)
     if args.run:
         return run([e["result"] for e in report if e["state"] != "fresh"], quick=False)
     if args.json:
-        print(json.dumps({"results": report, "untraced_figures": figures}, indent=1))
+        print(
+            json.dumps(
+                {"results": report, "untraced_figures": figures, "typed_doc_figures": typed},
+                indent=1,
+            )
+        )
     else:
         for entry in report:
             print(_show(entry))
@@ -126,6 +150,14 @@ def main(argv: list[str] | None = None, root: Path = REPO_ROOT) -> int:
                 f"generated blocks: {', '.join(entry['figures'][:12])}"
                 + (" ..." if len(entry["figures"]) > 12 else "")
             )
+        for entry in typed:
+            if args.docs:
+                print(f"typed {entry['document']}: {', '.join(entry['figures'])}")
+            else:
+                print(
+                    f"typed {entry['document']}: {len(entry['figures'])} figures typed by hand, "
+                    "not from a stored result (--docs lists them)"
+                )
     stale = any(entry["state"] != "fresh" for entry in report)
     return 1 if stale or figures else 0
 

@@ -1,6 +1,11 @@
-"""The README's turbine and farm figures are the stored results' (``scripts/docs_figures.py``):
-a behaviour change re-measured with ``make docs-figures`` and not carried into the README fails
-here, naming each figure and the text the results give."""
+"""The measured figures of the docs are the stored results'.
+
+- docs/turbine.md's and docs/farm.md's turbine and farm figures (``scripts/docs_figures.py``): a
+  behaviour change re-measured with ``make docs-figures`` and not carried into the pages fails
+  here, naming each figure and the text the results give.
+- The README's headline blocks and ``docs/results/*.md`` are what ``scripts/docs_results.py``
+  writes from the stored results (``make docs-results``), and the README has no figure outside
+  those blocks (``scripts/results_check.py``)."""
 
 from __future__ import annotations
 
@@ -14,37 +19,61 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def _docs_figures():
-    spec = importlib.util.spec_from_file_location(
-        "docs_figures", REPO_ROOT / "scripts" / "docs_figures.py"
-    )
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "scripts" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-def test_every_checked_readme_figure_is_the_stored_results() -> None:
-    figures = _docs_figures()
-    missing = figures.missing_figures((REPO_ROOT / "README.md").read_text())
-    assert not missing, "README differs from benchmarks/results (make docs-figures):\n" + "\n".join(
+def test_every_checked_figure_of_the_pages_is_the_stored_results() -> None:
+    figures = _script("docs_figures")
+    missing = figures.missing_figures(figures.pages_text())
+    assert not missing, "docs differ from benchmarks/results (make docs-figures):\n" + "\n".join(
         f"  {group}: {text}" for group, text in missing
     )
 
 
 def test_a_changed_result_is_caught_naming_the_figure(tmp_path) -> None:
-    figures = _docs_figures()
+    figures = _script("docs_figures")
     results = tmp_path / "results"
     for part in ("docs-figures", "derate-scan", "paper"):
         shutil.copytree(figures.RESULTS / part, results / part)
     path = results / "docs-figures" / "step-test" / "I-ti0" / "step_test.json"
     row = json.loads(path.read_text())
-    row["rate_up_kw_s"] += 50.0  # a controller change re-measured, the README not mended
+    row["rate_up_kw_s"] += 50.0  # a controller change re-measured, the page not mended
     path.write_text(json.dumps(row))
-    missing = figures.missing_figures((REPO_ROOT / "README.md").read_text(), results)
+    missing = figures.missing_figures(figures.pages_text(), results)
     assert [group for group, _ in missing] == ["step-test table"]
     assert f"{row['rate_up_kw_s']:+.0f} / " in missing[0][1]
 
 
 def test_a_missing_result_says_how_to_make_it(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="make docs-figures"):
-        _docs_figures().missing_figures("", tmp_path)
+        _script("docs_figures").missing_figures("", tmp_path)
+
+
+def test_the_readme_blocks_and_docs_results_are_what_the_stored_results_give() -> None:
+    found = _script("docs_results").differences()
+    assert not found, "regenerate with make docs-results: " + ", ".join(found)
+
+
+def test_a_changed_stored_result_is_caught_naming_the_readme_block(tmp_path) -> None:
+    docs_results = _script("docs_results")
+    results = tmp_path / "benchmarks" / "results"
+    shutil.copytree(docs_results.RESULTS_DIR, results)
+    path = results / "control" / "control.json"
+    data = json.loads(path.read_text())
+    data["results"]["setpoint-steps"]["closed_loop_aw"]["median"]["steady_rms_mw"] += 0.01
+    path.write_text(json.dumps(data))
+    found = docs_results.differences(results)
+    assert [what for what in found if what.startswith("README")] == ["README.md block 'control'"]
+    assert "| 0.047 |" in docs_results.readme_text((REPO_ROOT / "README.md").read_text(), results)
+
+
+def test_the_readme_is_a_door_every_figure_in_it_from_a_stored_result() -> None:
+    readme = (REPO_ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) < 250
+    assert _script("results_check").untraced_figures(readme) == []
+    blocks = _script("docs_results").blocks_in(readme)
+    assert {"control", "pjm", "scale", "estimation", "table3", "rosco"} <= set(blocks)

@@ -52,7 +52,7 @@ def _bench(name: str, *argv: str) -> tuple[str, ...]:
     return ("python", "-m", f"windfarm_apc.tools.bench.{name}", *argv)
 
 
-# The step-test rows the README's table quotes (scripts/docs_figures.py reads them): folder
+# The step-test rows docs/turbine.md's table quotes (scripts/docs_figures.py checks them): folder
 # name, flags; each but the latch row also runs with --speed-margin 0 (the study's law taken
 # literally) into ``<name>-literal``.
 STEP_TESTS = (
@@ -221,9 +221,9 @@ RESULTS: dict[str, Result] = {
         shown=True,
     ),
     f"{R}/operator-steps": Result(
-        SERVICES,
+        ("windfarm_apc.tools.commands.bench_control", *SERVICES),
         SCENARIOS,
-        (("bash", "scripts/operator_steps.sh", f"{R}/operator-steps"),),
+        (("bash", "scripts/operator_steps.sh", "out/operator-steps", f"{R}/operator-steps"),),
         shown=True,
     ),
     f"{R}/law_scale.json": Result(
