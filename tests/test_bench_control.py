@@ -64,6 +64,9 @@ def test_quick_run_writes_the_three_files(tmp_path):
             seed = result["per_seed"]["1"]
             assert set(seed["del_thrust_kn"]) == {"T1", "T2", "T3"}
             assert all(v > 0 for v in seed["del_thrust_kn"].values())
+            assert set(seed["del_torque_knm"]) == {"T1", "T2", "T3"}
+            assert all(v > 0 for v in seed["del_torque_knm"].values())
+            assert seed["del_torque_max_knm"] == max(seed["del_torque_knm"].values())
     steps = report["results"]["setpoint-steps"]["closed_loop_aw"]["per_seed"]["1"]
     assert steps["n_steps"] == 2 and steps["settling_median_s"] is not None
     # the quick sequence is 9 -> 6 -> 8 MW: one down-step, judged against the rate limits
@@ -191,6 +194,19 @@ def test_damage_equivalent_load_by_hand():
     assert damage_equivalent_load([0.0, 3.0, 1.0, 3.0, 0.0], 5.0, m=1.0) == pytest.approx(1.0)
     with pytest.raises(ValueError):
         damage_equivalent_load([0.0, 1.0], 0.0)
+
+
+def test_the_torque_del_counts_the_generator_torque_with_exponent_10():
+    """The shaft's DEL: the same rainflow on the generator torque, Woehler exponent 10, so one
+    large cycle outweighs many small ones far more than in the thrust's (m = 4)."""
+    pytest.importorskip("rainflow")
+    from windfarm_apc.tools.commands.bench_control import WOEHLER_M_TORQUE
+
+    assert WOEHLER_M_TORQUE == 10.0
+    # one cycle of range 2 and two half cycles of range 3: (2^10 + 3^10) / N_eq
+    n_eq = 2.0**10 + 3.0**10
+    series = [0.0, 3.0, 1.0, 3.0, 0.0]
+    assert damage_equivalent_load(series, n_eq, m=WOEHLER_M_TORQUE) == pytest.approx(1.0)
 
 
 def test_settle_time():

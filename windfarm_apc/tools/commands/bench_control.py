@@ -25,8 +25,8 @@ Metrics of one run (``run_metrics``; ``DEFINITIONS`` below is written into contr
 steady RMS error, the worst power above the reference (the limit in force) after the first
 15 s following each change and over the whole run, settling times per step, start-up settling
 and overshoot, the PJM composite score, and a fatigue proxy, the 1 Hz damage-equivalent load of
-each turbine's thrust (rainflow, Woehler exponent 4). Each is reported per seed and as the
-median and the worst over the seeds.
+each turbine's thrust (rainflow, Woehler exponent 4) and of its generator (shaft) torque (Woehler
+exponent 10). Each is reported per seed and as the median and the worst over the seeds.
 
 Writes DIR/control.json, DIR/control.md and DIR/control_steps.png.
 """
@@ -77,7 +77,8 @@ SETTLE_WINDOW_S = 30.0  # steady RMS: samples this long after a change are left 
 LIMIT_GRACE_S = 15.0  # power above the limit: counted from this long after each change
 SETTLE_BAND_W = 0.3 * MW
 SETTLE_HOLD_S = 10.0
-WOEHLER_M = 4.0
+WOEHLER_M = 4.0  # thrust (tower, steel)
+WOEHLER_M_TORQUE = 10.0  # generator torque (drivetrain, gears and shaft)
 DEL_FREQUENCY_HZ = 1.0
 
 DEFINITIONS = {
@@ -102,6 +103,8 @@ DEFINITIONS = {
     "del_thrust_kn": f"damage-equivalent load of each turbine's thrust after the warm-up: rainflow "
     f"(rainflow.count_cycles), m = {WOEHLER_M:g}, equivalent at {DEL_FREQUENCY_HZ:g} Hz "
     "over the counted duration, DEL = (sum n_i S_i^m / N_eq)^(1/m)",
+    "del_torque_knm": f"the same for each turbine's generator torque (the shaft), m = "
+    f"{WOEHLER_M_TORQUE:g}, in kN m",
     "median / worst": "over the seeds; worst = highest, except pjm_composite (lowest)",
 }
 # metric -> True if higher is worse
@@ -118,6 +121,8 @@ WORSE_HIGH = {
     "pjm_composite": False,
     "del_thrust_mean_kn": True,
     "del_thrust_max_kn": True,
+    "del_torque_mean_knm": True,
+    "del_torque_max_knm": True,
 }
 COLUMN_LABELS = {
     "steady_rms_mw": "steady RMS [MW]",
@@ -132,6 +137,8 @@ COLUMN_LABELS = {
     "pjm_composite": "PJM composite",
     "del_thrust_mean_kn": "thrust DEL mean [kN]",
     "del_thrust_max_kn": "thrust DEL max [kN]",
+    "del_torque_mean_knm": "torque DEL mean [kN m]",
+    "del_torque_max_knm": "torque DEL max [kN m]",
 }
 
 
@@ -283,14 +290,22 @@ def run_metrics(table, scenario) -> dict:
     out["pjm_composite"] = None if pjm is None else pjm.get("composite")
 
     duration_s = float(np.count_nonzero(warm)) * scenario.plant.dt_s
-    dels = {}
+    dels, torque_dels = {}, {}
     for tid in scenario.turbine_ids:
         tt = np.asarray(trace.turbine_series(table, tid, "time_s"), dtype=float)
+        counted = tt >= scenario.warmup_s - 1e-9
         thrust = np.asarray(trace.turbine_series(table, tid, "thrust_n"), dtype=float)
-        dels[tid] = damage_equivalent_load(thrust[tt >= scenario.warmup_s - 1e-9], duration_s) / 1e3
+        torque = np.asarray(trace.turbine_series(table, tid, "generator_torque_n_m"), dtype=float)
+        dels[tid] = damage_equivalent_load(thrust[counted], duration_s) / 1e3
+        torque_dels[tid] = (
+            damage_equivalent_load(torque[counted], duration_s, m=WOEHLER_M_TORQUE) / 1e3
+        )
     out["del_thrust_kn"] = dels
     out["del_thrust_mean_kn"] = float(np.mean(list(dels.values())))
     out["del_thrust_max_kn"] = float(np.max(list(dels.values())))
+    out["del_torque_knm"] = torque_dels
+    out["del_torque_mean_knm"] = float(np.mean(list(torque_dels.values())))
+    out["del_torque_max_knm"] = float(np.max(list(torque_dels.values())))
     return out
 
 
@@ -352,15 +367,27 @@ def law_description(law: str) -> str:
     return f"a plug-in law: {law}"
 
 
+TURBINE_CONTROLLERS = ("study", "rosco")  # the turbines' controller: the bench's second axis
+TURBINE_CONTROLLER_NOTES = {
+    "study": "the study's power-tracking turbine controller (windfarm_apc/base/turbine_controller.py)",
+    "rosco": "NREL ROSCO 2.10's compiled controller, R from the demand (windfarm_apc/base/rosco.py, "
+    "docs/rosco.md)",
+}
+
+
 def run_one(task: tuple) -> dict:
-    """Worker: one (scenario, law, seed) run -> its metrics (and the farm series if asked)."""
+    """Worker: one (scenario, law, seed, turbine controller) run -> its metrics (and the farm
+    series if asked)."""
     from windfarm_apc.base import trace
     from windfarm_apc.tools.simulator import run_in_process
 
-    key, law, seed, ti, quick, keep_series = task
+    key, law, seed, ti, quick, keep_series, *rest = task
+    turbine_controller = rest[0] if rest else "study"
     started = time.perf_counter()
-    scenario = bench_scenario(key, seed, ti, quick)
-    result = {"scenario": key, "law": law, "seed": seed}
+    scenario = bench_scenario(key, seed, ti, quick).with_overrides(
+        turbine_controller=turbine_controller
+    )
+    result = {"scenario": key, "law": law, "seed": seed, "turbine_controller": turbine_controller}
     from windfarm_apc_services.farm_controller.laws import FarmLawError
 
     try:
@@ -368,7 +395,13 @@ def run_one(task: tuple) -> dict:
     except FarmLawError as error:  # e.g. hycon not installed: say so, run the rest
         result["error"] = f"{law} could not be built: {error}"
         return result
-    run = run_in_process(scenario, farm_controller=controller)
+    try:
+        run = run_in_process(scenario, farm_controller=controller)
+    except RuntimeError as error:  # e.g. ROSCO without the rosco extra: say so, run the rest
+        if turbine_controller == "study":
+            raise
+        result["error"] = f"{turbine_controller} turbines could not run: {error}"
+        return result
     result["metrics"] = run_metrics(run.trace, scenario)
     result["metrics"]["wall_s"] = time.perf_counter() - started
     if keep_series:
@@ -403,7 +436,7 @@ def _fmt(value, name: str) -> str:
         return f"{value:g}"
     if name in ("pjm_composite",):
         return f"{value:.3f}"
-    if name.endswith("_s") or name.endswith("_kn"):
+    if name.endswith("_s") or name.endswith("_kn") or name.endswith("_knm"):
         return f"{value:.1f}"
     return f"{value:.3f}"
 
@@ -419,7 +452,13 @@ def markdown(report: dict) -> str:
         "Each cell: median / worst over the seeds (worst = highest; for the PJM score, lowest).",
         "",
     ]
-    for key, law_results in report["results"].items():
+    by_controller = report.get("results_by_turbine_controller") or {"study": report["results"]}
+    for key in report["results"]:
+        law_results = {
+            (law if tc == "study" else f"{law} on {tc}"): lr
+            for tc, results in by_controller.items()
+            for law, lr in results.get(key, {}).items()
+        }
         columns = [
             c
             for c in WORSE_HIGH
@@ -444,18 +483,29 @@ def markdown(report: dict) -> str:
         "## Where a peer beats closed_loop_aw",
         "",
         "By the median over seeds, better by more than 5 % and more than 0.01 MW, 0.5 s, "
-        "1 kN or 0.005 (PJM score):",
+        "1 kN (m) or 0.005 (PJM score):",
         "",
     ]
     lines += report["peer_wins"] or ["none"]
     lines += ["", "## Laws", ""] + [f"- `{k}`: {v}" for k, v in report["laws"].items()]
+    if report.get("turbine_controllers"):  # a row "LAW on rosco": that law on ROSCO turbines
+        lines += ["", "## Turbine controllers", ""] + [
+            f"- `{k}`: {v}" for k, v in report["turbine_controllers"].items()
+        ]
     lines += ["", "## Definitions", ""] + [f"- {k}: {v}" for k, v in report["definitions"].items()]
     return "\n".join(lines) + "\n"
 
 
 # a peer "beats" closed_loop_aw on a metric when its median is better by more than 5 % and
 # by more than this much in the metric's unit
-WIN_ABS_TOL = {"_mw": 0.01, "_s": 0.5, "_kn": 1.0, "pjm_composite": 0.005, "n_unsettled": 0.5}
+WIN_ABS_TOL = {
+    "_mw": 0.01,
+    "_s": 0.5,
+    "_kn": 1.0,
+    "_knm": 1.0,
+    "pjm_composite": 0.005,
+    "n_unsettled": 0.5,
+}
 
 
 def _win_tol(name: str) -> float:
@@ -566,6 +616,13 @@ def register(subparsers) -> None:
         "module:Class (docs/writing-a-farm-law.md)",
     )
     parser.add_argument(
+        "--turbine-controllers",
+        default=",".join(TURBINE_CONTROLLERS),
+        metavar="LIST",
+        help="the turbines' controllers, every law on each (default: study,rosco; rosco needs "
+        "the rosco extra): the study's power tracking, NREL ROSCO (docs/rosco.md)",
+    )
+    parser.add_argument(
         "--scenarios",
         default=",".join(SCENARIOS),
         metavar="LIST",
@@ -601,6 +658,14 @@ def run(args: argparse.Namespace) -> int:
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
     laws += [x for x in getattr(args, "law", []) if x not in laws]
     keys = [x.strip() for x in args.scenarios.split(",") if x.strip()]
+    controllers = [x.strip() for x in args.turbine_controllers.split(",") if x.strip()]
+    for tc in controllers:
+        if tc not in TURBINE_CONTROLLERS:
+            raise ValueError(
+                f"unknown turbine controller {tc!r}; one of {', '.join(TURBINE_CONTROLLERS)}"
+            )
+    if not controllers:
+        raise ValueError("--turbine-controllers names none")
     for law in laws:
         check_law_name(law)
     for key in keys:
@@ -612,7 +677,8 @@ def run(args: argparse.Namespace) -> int:
     seeds = list(args.seeds)
     plot_key = "setpoint-steps" if "setpoint-steps" in keys else keys[0]
     tasks = [
-        (key, law, seed, ti, args.quick, key == plot_key and seed == seeds[0])
+        (key, law, seed, ti, args.quick, key == plot_key and seed == seeds[0], tc)
+        for tc in controllers
         for key in keys
         for law in laws
         for seed in seeds
@@ -622,7 +688,7 @@ def run(args: argparse.Namespace) -> int:
     command = "windfarm-apc bench control " + " ".join(shlex.quote(a) for a in _args_to_argv(args))
     print(
         f"bench control: {len(tasks)} runs ({len(keys)} scenarios x {len(laws)} laws x "
-        f"{len(seeds)} seeds), {args.workers} worker(s)",
+        f"{len(seeds)} seeds x {len(controllers)} turbine controllers), {args.workers} worker(s)",
         flush=True,
     )
     started = time.perf_counter()
@@ -652,7 +718,8 @@ def run(args: argparse.Namespace) -> int:
                 )
             )
             progress.print(
-                f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed {res['seed']}: {detail}"
+                f"[{done}/{len(tasks)}] {res['scenario']} {res['law']} seed {res['seed']} "
+                f"{res['turbine_controller']} turbines: {detail}"
             )
             progress.step(f"{done}/{len(tasks)} runs done")
     finally:
@@ -661,25 +728,35 @@ def run(args: argparse.Namespace) -> int:
             pool.close()
             pool.join()
 
-    report_results: dict = {}
+    by_controller: dict = {}
     series: dict = {}
-    for key in keys:
-        report_results[key] = {}
-        for law in laws:
-            runs = sorted(
-                (r for r in results if r["scenario"] == key and r["law"] == law),
-                key=lambda r: r["seed"],
-            )
-            errors = [r["error"] for r in runs if "error" in r]
-            if errors:
-                report_results[key][law] = {"error": errors[0]}
-                continue
-            per_seed = {str(r["seed"]): r["metrics"] for r in runs}
-            median, worst = aggregate(per_seed)
-            report_results[key][law] = {"median": median, "worst": worst, "per_seed": per_seed}
-            for r in runs:
-                if "series" in r:
-                    series[law] = r["series"]
+    for tc in controllers:
+        report_results = by_controller[tc] = {}
+        for key in keys:
+            report_results[key] = {}
+            for law in laws:
+                runs = sorted(
+                    (
+                        r
+                        for r in results
+                        if r["scenario"] == key
+                        and r["law"] == law
+                        and r["turbine_controller"] == tc
+                    ),
+                    key=lambda r: r["seed"],
+                )
+                errors = [r["error"] for r in runs if "error" in r]
+                if errors:
+                    report_results[key][law] = {"error": errors[0]}
+                    continue
+                per_seed = {str(r["seed"]): r["metrics"] for r in runs}
+                median, worst = aggregate(per_seed)
+                report_results[key][law] = {"median": median, "worst": worst, "per_seed": per_seed}
+                for r in runs:
+                    if "series" in r:
+                        series[law if tc == "study" else f"{law} on {tc}"] = r["series"]
+    # "results": the first turbine controller's (the study's by default), as before the axis
+    report_results = by_controller[controllers[0]]
 
     try:
         from windfarm_apc_services.farm_controller.laws.hycon import hycon_version
@@ -701,6 +778,8 @@ def run(args: argparse.Namespace) -> int:
         "definitions": DEFINITIONS,
         "hycon": hycon,
         "results": report_results,
+        "turbine_controllers": {tc: TURBINE_CONTROLLER_NOTES[tc] for tc in controllers},
+        "results_by_turbine_controller": by_controller,
         "wall_time_s": time.perf_counter() - started,
     }
     report["peer_wins"] = peer_wins(report_results)
@@ -738,6 +817,10 @@ def _args_to_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--law", law]
     if args.scenarios != ",".join(SCENARIOS):
         argv += ["--scenarios", args.scenarios]
+    if getattr(args, "turbine_controllers", ",".join(TURBINE_CONTROLLERS)) != ",".join(
+        TURBINE_CONTROLLERS
+    ):
+        argv += ["--turbine-controllers", args.turbine_controllers]
     if args.quick:
         argv.append("--quick")
     if getattr(args, "shares", False):
