@@ -46,6 +46,13 @@ def _f(value, digits: int) -> str:
 
 # --------------------------------------------------------------------------- README blocks
 
+
+def _made_by(result: str, results: Path) -> str:
+    """The command that made a stored result (its provenance, else the declared one)."""
+    commands = provenance.commands(f"benchmarks/results/{result}", results.parent.parent)
+    return "; ".join(f"`{' '.join(c)}`" for c in commands)
+
+
 LAW_LABELS = {
     "closed_loop": "`closed_loop` (the study's, literal)",
     "closed_loop_aw": "**`closed_loop_aw` (the default)**",
@@ -231,6 +238,16 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
 }
 
 
+# the stored result whose command heads a block (pjm is the control run; rosco has none declared)
+BLOCK_RESULTS = {
+    "control": "control",
+    "scale": "scale",
+    "estimation": "estimation",
+    "table3": "paper",
+    "operator-steps": "operator-steps",
+}
+
+
 def readme_text(text: str, results: Path = RESULTS_DIR) -> str:
     """``text`` with every results block rewritten from ``results``."""
 
@@ -238,7 +255,10 @@ def readme_text(text: str, results: Path = RESULTS_DIR) -> str:
         name = match.group(2)
         if name not in BLOCKS:
             raise ValueError(f"README block {name!r} is not one of {', '.join(BLOCKS)}")
-        return f"{match.group(1)}{BLOCKS[name](results)}\n{match.group(4)}"
+        made_by = (
+            f"Made by {_made_by(BLOCK_RESULTS[name], results)}\n\n" if name in BLOCK_RESULTS else ""
+        )
+        return f"{match.group(1)}{made_by}{BLOCKS[name](results)}\n{match.group(4)}"
 
     return BLOCK.sub(fill, text)
 
