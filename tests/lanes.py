@@ -83,6 +83,7 @@ SYSTEM_MODULES = frozenset(
         "test_api_hardening.py",
         "test_bus.py",
         "test_rosco_lockstep.py",
+        "test_rosco_realtime.py",
         "test_certs.py",
         "test_compose_files.py",
         "test_compose_system.py",

@@ -155,9 +155,13 @@ class TurbineAgent:
         self.estimation = TurbineEstimation(self.dt_s)
         # Once now: the first build loads and caches the controller's and the estimator's
         # tables (~12 ms), which the first tick of a real-time run has no time for (ROSCO
-        # reads its files per instance: nothing to cache).
+        # reads its files per instance; what is once a process is where it takes its rating).
         if scenario.turbine_controller.kind == "study":
             build_turbine_controller(scenario, 1.0, 0.0)
+        else:
+            from windfarm_apc.base.rosco import rosco_layout
+
+            rosco_layout()
         TurbineEstimation(self.dt_s).update(0, 300.0, 0.0, 1e5)
 
     def initial_demand_w(self) -> float:

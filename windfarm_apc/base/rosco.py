@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import logging
 import math
 import re
 import shutil
@@ -44,6 +45,8 @@ import numpy as np
 
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.turbine_controller import TurbineCommands, TurbineMeasurements
+
+logger = logging.getLogger(__name__)
 
 AVR_SIZE = 3000  # ROSCO reads up to avrSWAP(1018) with the extended interface
 CHAR_BUFFER = 500
@@ -198,6 +201,7 @@ def rosco_layout(path: Path | None = None) -> RoscoLayout:
     text = set_discon_value(text, "PRC_R_Torque", _PROBE_R_TORQUE)
     text = set_discon_value(text, "PRC_R_Pitch", _PROBE_R_PITCH)
     probe = DisconLibrary(text, dt_s=0.1, layout=bare)
+    probe.close_log_level = logging.DEBUG
     try:
         sample = {
             "generator_speed_rad_s": 40.0,
@@ -281,6 +285,7 @@ class DisconLibrary:
         self._msg = ctypes.create_string_buffer(MESSAGE_SIZE)
         self.calls = 0
         self.closed = False
+        self.close_log_level = logging.INFO  # the layout probe's: DEBUG
 
     def _load(self):
         """A copy of the library of its own (its own Fortran state), under a name the dynamic
@@ -421,6 +426,12 @@ class DisconLibrary:
                     self._infile,
                     self._outname,
                     self._msg,
+                )
+                logger.log(
+                    self.close_log_level,
+                    "ROSCO shut down: its final call (iStatus = -1) at t = %.1f s after %d calls",
+                    time_s,
+                    self.calls,
                 )
         finally:
             self.closed = True

@@ -398,6 +398,7 @@ def prepare_up(
     duration_s: float | None = None,
     dt_s: float | None = None,
     law: str | None = None,
+    turbine_controller: str | None = None,
     lockstep_timeout_s: float = DEFAULT_LOCKSTEP_TIMEOUT_S,
     log_level: str | None = None,
     api_host: str = "127.0.0.1",
@@ -438,8 +439,9 @@ def prepare_up(
         path = Path(workdir.name) / f"{loaded.name}.yaml"
         path.write_text(scenario_yaml(loaded))
         scenario_arg = str(path)
-    if law is not None:  # another farm law than the scenario's: the services read it from a copy
-        loaded = loaded.with_overrides(law=law)  # an unknown name fails here, listing the valid
+    if law is not None or turbine_controller is not None:  # the services read it from a copy
+        # another farm law or turbine controller than the scenario's; an unknown name fails here
+        loaded = loaded.with_overrides(law=law, turbine_controller=turbine_controller)
         workdir = workdir or tempfile.TemporaryDirectory(prefix="windfarm-up-")
         path = Path(workdir.name) / f"{loaded.name}.yaml"
         path.write_text(scenario_yaml(loaded))

@@ -132,6 +132,12 @@ def register(subparsers) -> None:
         "group windfarm_apc.farm_laws, or module:Class (docs/writing-a-farm-law.md)",
     )
     parser.add_argument(
+        "--turbine-controller",
+        choices=("study", "rosco"),
+        help="every turbine's controller instead of the scenario's: the study's power tracking "
+        "or NREL ROSCO (the rosco extra; docs/rosco.md)",
+    )
+    parser.add_argument(
         "--duration",
         type=positive_float,
         metavar="S",
@@ -249,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         dt_s=args.dt_s,
         law=args.law,
+        turbine_controller=args.turbine_controller,
         lockstep_timeout_s=args.lockstep_timeout,
         log_level=args.log_level,
         api_host=args.api_host,
