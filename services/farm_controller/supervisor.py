@@ -130,7 +130,8 @@ def turbine_limits_w(
     total = math.fsum(weights)
     headroom_w = reference_w - math.fsum(p_w)
     return tuple(
-        min(max(p + (headroom_w * w / total if total > 0.0 else 0.0), 0.0), rated_w)
+        # the share first: headroom * w underflows for a subnormal weight, w / total does not
+        min(max(p + (headroom_w * (w / total) if total > 0.0 else 0.0), 0.0), rated_w)
         for p, w in zip(p_w, weights)
     )
 
