@@ -206,22 +206,17 @@ def _timed_kind(function: object) -> str | None:
 # ---------------------------------------------------------------------------- validation
 
 
+# (value, name) as ``_optional`` calls them; the checks are base/quantities.py's
 def _finite(value: object, name: str) -> float:
     return number(name, value)
 
 
 def _non_negative(value: object, name: str) -> float:
-    value = _finite(value, name)
-    if value < 0.0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-    return value
+    return number(name, value, minimum=0.0)
 
 
 def _positive(value: object, name: str) -> float:
-    value = _finite(value, name)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return value
+    return number(name, value, above=0.0)
 
 
 def _optional(check, value: object, name: str) -> float | None:
