@@ -325,3 +325,15 @@ def test_agent_runs_rosco_resteps_and_shuts_it_down():
     finally:
         agent.close()
     assert agent.controller is None and not work_dir.exists()
+
+
+def test_bench_estimation_reads_roscos_own_wind_estimate(tmp_path):
+    """bench estimation's ROSCO turbines: ROSCO's WE_Vw from its debug output, one value a
+    step, near the plant's true rotor wind once both estimators have settled."""
+    from windfarm_apc.tools.commands.bench_estimation import rosco_case_metrics, run_case
+
+    series = run_case(9.0, 0.05, 0.6, 30.0, turbine_controller="rosco", rosco_dir=tmp_path)
+    assert series["wind_rosco"].shape == series["wind"].shape == (300, 3)
+    assert list(tmp_path.glob("T*/rosco.RO.dbg"))
+    for row in rosco_case_metrics(series):
+        assert 0.0 < row["rosco_wind_rms_m_s"] < 0.5 and row["wind_rms_m_s"] < 0.1

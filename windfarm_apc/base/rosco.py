@@ -102,9 +102,13 @@ def _load_runtime(library: Path) -> None:
 
 
 def set_discon_value(text: str, name: str, value: float) -> str:
-    """DISCON.IN text with ``name``'s value replaced (ROSCO's layout: value, then ``! name``)."""
+    """DISCON.IN text with ``name``'s value replaced (ROSCO's layout: value, then ``! name``);
+    an ``int`` is written as an integer (ROSCO's flags), a float with six decimals."""
     pattern = re.compile(rf"^(\s*)(\S+)(\s+!\s*{re.escape(name)}\b)", re.MULTILINE)
-    new, n = pattern.subn(lambda m: f"{m.group(1)}{value:.6f}{m.group(3)}", text, count=1)
+    written = (
+        str(value) if isinstance(value, int) and not isinstance(value, bool) else f"{value:.6f}"
+    )
+    new, n = pattern.subn(lambda m: f"{m.group(1)}{written}{m.group(3)}", text, count=1)
     if n != 1:
         raise ValueError(f"DISCON.IN has no line for {name}")
     return new

@@ -16,6 +16,13 @@ off, the study's LES inertia in the estimator. Metrics over the samples after th
 ``SKIP_S`` seconds: RMS error and bias (estimate - truth) of the wind speed [m/s] and of the
 available power [MW and % of the mean truth]. Also the estimator's cost per step.
 
+Beside ours, ROSCO's own estimate (``LocalVar%WE_Vw`` of its extended Kalman filter, written
+to its debug output ``<root>.RO.dbg`` with ``LoggingLevel = 1``): the same inflows and
+operations with every turbine on NREL ROSCO (``windfarm_apc/base/rosco.py``), its rating from
+our estimate as the agent's, and both estimates against the plant's truth on the same runs.
+ROSCO's estimator takes its own last torque command, so it runs only where ROSCO drives the
+turbine; without the ``rosco`` extra that section says so.
+
 Writes DIR/estimation.json, DIR/estimation.md and DIR/estimation.png.
 """
 
@@ -51,6 +58,9 @@ DEFINITIONS = {
     "available power; the truth is the plant's: the greedy power curve at the true wind",
     "available_bias_pct": "mean of (estimated - true available power), % of the mean truth",
     "step_us_median": "median cost of one WindSpeedEstimator.step (Python, one turbine)",
+    "rosco_wind_rms_m_s": "ROSCO turbines: RMS of (ROSCO's WE_Vw - the true rotor-effective "
+    "wind of the sample ROSCO was called with), after the same first seconds",
+    "rosco_wind_bias_m_s": "the mean of the same difference",
 }
 
 
@@ -76,8 +86,13 @@ def run_case(
     speed_noise_rad_s: float = 0.0,
     air_density_factor: float = 1.0,
     inertia_kg_m2: float | None = None,
+    turbine_controller: str = "study",
+    rosco_dir: Path | None = None,
 ) -> dict:
-    """One farm run; returns per-turbine series of truth and estimate."""
+    """One farm run; returns per-turbine series of truth and estimate. ``turbine_controller
+    = "rosco"``: every turbine on ROSCO (its instances and debug outputs in ``rosco_dir``),
+    and the series gain ROSCO's own estimate (``wind_rosco``) and the truth it is compared
+    with (``wind_at_call``: the wind of the sample ROSCO was called with)."""
     from windfarm_apc.base import dtu10mw
     from windfarm_apc.base.factories import build_turbine_controller
     from windfarm_apc.base.wind_estimator import EstimatorParams, WindSpeedEstimator
@@ -94,10 +109,6 @@ def run_case(
         air_density_kg_m3=dtu10mw.AIR_DENSITY_KG_M3 * air_density_factor,
         inertia_kg_m2=inertia_kg_m2 or dtu10mw.DRIVETRAIN_INERTIA_KG_M2,
     )
-    controllers = [
-        build_turbine_controller(scenario, sensors.generator_speed_rad_s[i], sensors.pitch_deg[i])
-        for i in range(n)
-    ]
     estimators = [
         WindSpeedEstimator(
             params,
@@ -107,6 +118,25 @@ def run_case(
         )
         for i in range(n)
     ]
+    rosco = turbine_controller == "rosco"
+    if rosco:
+        controllers = [
+            _rosco_with_debug_output(
+                scenario,
+                sensors,
+                i,
+                estimators[i].rotor_wind_speed_m_s,
+                Path(rosco_dir) / f"T{i + 1}",
+            )
+            for i in range(n)
+        ]
+    else:
+        controllers = [
+            build_turbine_controller(
+                scenario, sensors.generator_speed_rad_s[i], sensors.pitch_deg[i]
+            )
+            for i in range(n)
+        ]
     mean_available = plant.curve.power_at(plant.mean_rotor_wind_speed_m_s)
     p_dem_w = [
         dtu10mw.RATED_POWER_W if derate is None else derate * float(mean_available[i])
@@ -114,33 +144,98 @@ def run_case(
     ]
     rng = np.random.default_rng(seed)
     n_ticks = round(duration_s / DT_S)
-    keys = ("wind", "wind_hat", "available", "available_hat", "power", "pitch")
+    keys = ("wind", "wind_hat", "available", "available_hat", "power", "pitch", "wind_at_call")
     series = {key: np.empty((n_ticks, n)) for key in keys}
     pitch = np.empty(n)
     torque = np.empty(n)
-    for k in range(n_ticks):
-        for i, controller in enumerate(controllers):
-            commands, _ = controller.step(measurements(sensors, i), p_dem_w[i], DT_S)
-            pitch[i] = commands.pitch_deg
-            torque[i] = commands.generator_torque_n_m
-        sensors = plant.step(pitch, torque)
-        for i, estimator in enumerate(estimators):
-            speed = float(sensors.generator_speed_rad_s[i])
-            if speed_noise_rad_s:
-                speed += dtu10mw.GEARBOX_RATIO * speed_noise_rad_s * rng.standard_normal()
-            estimate = estimator.step(
-                speed, float(sensors.pitch_deg[i]), float(sensors.generator_torque_n_m[i]), DT_S
-            )
-            series["wind_hat"][k, i] = estimate.rotor_wind_speed_m_s
-            series["available_hat"][k, i] = estimate.available_power_w
-        series["wind"][k] = sensors.rotor_wind_speed_m_s
-        series["available"][k] = sensors.available_power_w
-        series["power"][k] = sensors.generator_power_w
-        series["pitch"][k] = sensors.pitch_deg
+    # the estimate the ROSCO turbines' ratings come from (the agent's: of the same reading)
+    latest = [
+        (e.rotor_wind_speed_m_s, e.available_power(e.rotor_wind_speed_m_s)) for e in estimators
+    ]
+    try:
+        for k in range(n_ticks):
+            for i, controller in enumerate(controllers):
+                if rosco:
+                    commands, _ = controller.step(
+                        measurements(sensors, i),
+                        p_dem_w[i],
+                        DT_S,
+                        generator_torque_n_m=float(sensors.generator_torque_n_m[i]),
+                        p_available_w=latest[i][1],
+                        wind_speed_m_s=latest[i][0],
+                    )
+                else:
+                    commands, _ = controller.step(measurements(sensors, i), p_dem_w[i], DT_S)
+                pitch[i] = commands.pitch_deg
+                torque[i] = commands.generator_torque_n_m
+            series["wind_at_call"][k] = sensors.rotor_wind_speed_m_s
+            sensors = plant.step(pitch, torque)
+            _estimate(series, k, sensors, estimators, latest, speed_noise_rad_s, rng)
+            series["wind"][k] = sensors.rotor_wind_speed_m_s
+            series["available"][k] = sensors.available_power_w
+            series["power"][k] = sensors.generator_power_w
+            series["pitch"][k] = sensors.pitch_deg
+    finally:
+        for controller in controllers:
+            getattr(controller, "close", lambda: None)()  # ROSCO: its final call
+    if rosco:
+        series["wind_rosco"] = np.column_stack(
+            [rosco_wind_estimate(Path(rosco_dir) / f"T{i + 1}", n_ticks) for i in range(n)]
+        )
     series["time_s"] = (np.arange(n_ticks) + 1) * DT_S
     series["turbine_ids"] = scenario.turbine_ids
     series["p_dem_w"] = p_dem_w
     return series
+
+
+def _estimate(series, k, sensors, estimators, latest, speed_noise_rad_s, rng) -> None:
+    """Every turbine's estimator on the new readings (sample k's estimates)."""
+    from windfarm_apc.base import dtu10mw
+
+    for i, estimator in enumerate(estimators):
+        speed = float(sensors.generator_speed_rad_s[i])
+        if speed_noise_rad_s:
+            speed += dtu10mw.GEARBOX_RATIO * speed_noise_rad_s * rng.standard_normal()
+        estimate = estimator.step(
+            speed, float(sensors.pitch_deg[i]), float(sensors.generator_torque_n_m[i]), DT_S
+        )
+        series["wind_hat"][k, i] = estimate.rotor_wind_speed_m_s
+        series["available_hat"][k, i] = estimate.available_power_w
+        latest[i] = (estimate.rotor_wind_speed_m_s, estimate.available_power_w)
+
+
+def _rosco_with_debug_output(scenario, sensors, i: int, wind_m_s: float, work_dir: Path):
+    """Turbine i's ROSCO, started from its reading and the estimator's first wind (as an agent
+    joining starts it), writing its debug output (``LoggingLevel = 1``:
+    ``<work_dir>/rosco.RO.dbg``, one row a call, WE_Vw among them)."""
+    from windfarm_apc.base.rosco import RoscoController, rosco_data_dir, set_discon_value
+    from windfarm_apc.base.turbine_controller import TurbineMeasurements
+
+    work_dir.mkdir(parents=True, exist_ok=True)
+    text = set_discon_value((rosco_data_dir() / "DISCON.IN").read_text(), "LoggingLevel", 1)
+    return RoscoController(
+        dt_s=scenario.plant.dt_s,
+        initial=TurbineMeasurements(
+            generator_speed_rad_s=float(sensors.generator_speed_rad_s[i]),
+            pitch_deg=float(sensors.pitch_deg[i]),
+        ),
+        initial_generator_torque_n_m=max(float(sensors.generator_torque_n_m[i]), 0.0),
+        initial_wind_speed_m_s=wind_m_s,
+        discon_text=text,
+        work_dir=work_dir,
+    )
+
+
+def rosco_wind_estimate(work_dir: Path, n_calls: int) -> np.ndarray:
+    """ROSCO's WE_Vw of each call after its first, from its debug output ``rosco.RO.dbg``."""
+    lines = (Path(work_dir) / "rosco.RO.dbg").read_text().splitlines()
+    header = next(i for i, line in enumerate(lines) if "WE_Vw" in line.split())
+    column = lines[header].split().index("WE_Vw")
+    rows = [line.split() for line in lines[header + 2 :] if line.strip()]
+    values = np.array([float(row[column]) for row in rows])
+    if len(values) != n_calls + 1:  # the first call's row, then one per step
+        raise ValueError(f"ROSCO's debug output has {len(values)} rows for {n_calls + 1} calls")
+    return values[1:]
 
 
 def case_metrics(series: dict) -> list[dict]:
@@ -173,6 +268,60 @@ def case_metrics(series: dict) -> list[dict]:
             }
         )
     return rows
+
+
+def rosco_case_metrics(series: dict) -> list[dict]:
+    """ROSCO turbines: our estimate's metrics (``case_metrics``) and ROSCO's own beside them."""
+    rows = case_metrics(series)
+    keep = series["time_s"] > SKIP_S
+    for i, row in enumerate(rows):
+        error = series["wind_rosco"][keep, i] - series["wind_at_call"][keep, i]
+        row["rosco_wind_rms_m_s"] = float(np.sqrt(np.mean(error**2)))
+        row["rosco_wind_bias_m_s"] = float(error.mean())
+        row["rosco_wind_max_abs_error_m_s"] = float(np.abs(error).max())
+    return rows
+
+
+def rosco_cases(duration_s: float, seed: int) -> dict:
+    """Every inflow and operation with the turbines on ROSCO: ours and ROSCO's estimate."""
+    import tempfile
+
+    try:
+        from windfarm_apc.base.rosco import library_path
+
+        library_path()
+    except RuntimeError as error:  # the rosco extra is not installed
+        return {"error": str(error)}
+    cases = []
+    for wind, ti in INFLOWS:
+        for label, derate in OPERATIONS:
+            t0 = time.perf_counter()
+            with tempfile.TemporaryDirectory(prefix="bench-estimation-rosco-") as folder:
+                series = run_case(
+                    wind,
+                    ti,
+                    derate,
+                    duration_s,
+                    seed,
+                    turbine_controller="rosco",
+                    rosco_dir=Path(folder),
+                )
+            name = f"{wind:g} m/s TI {100 * ti:g} %, {label}, ROSCO turbines"
+            cases.append({"case": name, "turbines": rosco_case_metrics(series)})
+            rows = cases[-1]["turbines"]
+            print(
+                f"bench estimation: {name}: worst wind RMS ours "
+                f"{max(m['wind_rms_m_s'] for m in rows):.3f}, ROSCO's "
+                f"{max(m['rosco_wind_rms_m_s'] for m in rows):.3f} m/s "
+                f"({time.perf_counter() - t0:.1f} s)",
+                flush=True,
+            )
+    return {
+        "turbine_controller": "NREL ROSCO 2.10 (windfarm_apc/base/rosco.py), R from our estimate",
+        "rosco_estimate": "LocalVar%WE_Vw (WE_Mode = 2, extended Kalman filter), from ROSCO's "
+        "debug output (LoggingLevel = 1, rosco.RO.dbg, 6 significant digits)",
+        "cases": cases,
+    }
 
 
 def step_cost_us(repeats: int = 15, number: int = 2000) -> dict:
@@ -256,6 +405,27 @@ def markdown(report: dict) -> str:
     for case in report["robustness"]:
         for m in case["turbines"]:
             lines.append(_row(case["case"], m))
+    rosco = report.get("rosco") or {}
+    lines += ["", "## ROSCO's own estimate beside ours (every turbine on ROSCO)", ""]
+    if "error" in rosco:
+        lines.append(f"Not run: {rosco['error']}")
+    elif rosco:
+        lines += [
+            f"ROSCO's estimate: {rosco['rosco_estimate']}; compared with the true wind of the "
+            "sample ROSCO was called with. Ours: as above, on the same runs.",
+            "",
+            "| case | turbine | mean wind [m/s] | P_dem [MW] | P [MW] | ours: wind RMS [m/s] "
+            "| ours: wind bias [m/s] | ROSCO: wind RMS [m/s] | ROSCO: wind bias [m/s] |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for case in rosco["cases"]:
+            for m in case["turbines"]:
+                lines.append(
+                    f"| {case['case']} | {m['turbine']} | {m['mean_wind_m_s']:.2f} | "
+                    f"{m['p_dem_mw']:.2f} | {m['mean_power_mw']:.2f} | {m['wind_rms_m_s']:.3f} | "
+                    f"{m['wind_bias_m_s']:+.4f} | {m['rosco_wind_rms_m_s']:.3f} | "
+                    f"{m['rosco_wind_bias_m_s']:+.4f} |"
+                )
     lines += ["", "## Definitions", ""]
     lines += [f"- `{k}`: {v}" for k, v in report["definitions"].items()]
     return "\n".join(lines) + "\n"
@@ -351,6 +521,7 @@ def run(args: argparse.Namespace) -> int:
         "step_cost": step_cost_us(),
         "cases": cases,
         "robustness": robustness,
+        "rosco": rosco_cases(args.duration, args.seed),
     }
     report["wall_time_s"] = time.perf_counter() - started
     out: Path = args.out
