@@ -70,11 +70,12 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass
 from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from windfarm_apc.base.quantities import number
 
 # Source names, as reported in decisions and in the farm state.
 SOURCE_CAPACITY = "capacity"
@@ -205,27 +206,17 @@ def _timed_kind(function: object) -> str | None:
 # ---------------------------------------------------------------------------- validation
 
 
+# (value, name) as ``_optional`` calls them; the checks are base/quantities.py's
 def _finite(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
+    return number(name, value)
 
 
 def _non_negative(value: object, name: str) -> float:
-    value = _finite(value, name)
-    if value < 0.0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-    return value
+    return number(name, value, minimum=0.0)
 
 
 def _positive(value: object, name: str) -> float:
-    value = _finite(value, name)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return value
+    return number(name, value, above=0.0)
 
 
 def _optional(check, value: object, name: str) -> float | None:
