@@ -10,6 +10,7 @@ import pytest
 from conftest import assert_same_trace
 
 from windfarm_apc.base import runtime
+from windfarm_apc.base.factories import ticks_per_flow_step, ticks_per_meter_sample
 from windfarm_apc.base.scenario import Scenario, load_scenario
 from windfarm_apc.base.trace import sort_trace
 from windfarm_apc.tools import networked
@@ -36,13 +37,14 @@ def test_lockstep_through_zenoh_gives_the_in_process_trace_value_for_value() -> 
     run = remote.summary["run"]
     assert run["mode"] == "networked-lockstep"
     assert run["wall_time_s"] > 0 and run["real_time_factor"] > 1.0
-    # per agent per tick its status (the closing tick's too), once per flow step its samples
-    # (and the closing ones); the plant's truth of every tick and of the closing tick, a farm
-    # state per tick
+    # per agent per tick its status (the closing tick's too), once per meter period its
+    # samples (and the closing ones); the plant's truth of every tick and of the closing tick,
+    # a farm state per tick
     n, n_ticks = scenario.n_turbines, scenario.n_ticks
-    k_flow = round(scenario.plant.flow_dt_s / scenario.plant.dt_s)
+    k_flow = ticks_per_flow_step(scenario)
     assert run["flow_steps"] == math.ceil(n_ticks / k_flow) - 2  # two computed at the start
-    batches = len({*range(k_flow, n_ticks + 1, k_flow), n_ticks})
+    every = ticks_per_meter_sample(scenario)
+    batches = len({*range(every, n_ticks + 1, every), n_ticks})
     assert run["recorder"]["decoder"]["accepted"] == (
         (n_ticks + 1) * (n + 1) + n * batches + n_ticks
     )

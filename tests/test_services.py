@@ -17,7 +17,13 @@ import pytest
 from tests.support import Farm
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
-from windfarm_apc.base.protocol import ActuatorCommand, FarmState, SensorReading, TurbineDemand
+from windfarm_apc.base.protocol import (
+    ClockTick,
+    FarmState,
+    RotorWind,
+    TurbineDemand,
+    TurbineStatus,
+)
 from windfarm_apc.tools.launcher import LaunchPlan
 
 pytestmark = pytest.mark.usefixtures("no_leftover_children")
@@ -80,9 +86,10 @@ def test_every_service_exits_0_within_5_s_of_a_signal_while_running(
     with Bus(client_config(), farm_id) as watcher:
         watcher.subscribe(FarmState)
         farm = start_farm(make_farm, router_endpoint, farm_id, clock, *extra)
-        # The farm is running: states of several ticks come out of the whole loop.
+        # The farm is running: states of more than a flow step (the plant hears the turbines'
+        # samples once per flow step) come out of the whole loop.
         first = receive_until(watcher, lambda m: isinstance(m, FarmState))
-        receive_until(watcher, lambda m: isinstance(m, FarmState) and m.tick >= first.tick + 5)
+        receive_until(watcher, lambda m: isinstance(m, FarmState) and m.tick >= first.tick + 25)
     signalled_s = time.monotonic()
     for child in farm.children.values():
         child.process.send_signal(signum)
@@ -157,19 +164,27 @@ def test_a_wrong_flag_or_env_value_fails_at_start_with_code_2_naming_the_field()
 # ---------------------------------------------------------------------------- hostile payloads
 
 
-def _reading(farm_id: str, tick: int, turbine_id: str = "T2") -> SensorReading:
-    return SensorReading(
+def _winds(
+    farm_id: str, tick: int, n: int, turbine_id: str = "T2", start_wall_clock_s=None
+) -> RotorWind:
+    """The flow's winds of ``n`` ticks from ``tick`` (a start message with a wall clock)."""
+    start = (
+        {}
+        if start_wall_clock_s is None
+        else dict(
+            rotor_speed_rad_s=0.6,
+            pitch_deg=0.8,
+            generator_torque_n_m=6.9e4,
+            start_wall_clock_s=start_wall_clock_s,
+        )
+    )
+    return RotorWind(
         farm_id=farm_id,
         tick=tick,
         time_s=tick * 0.1,
         turbine_id=turbine_id,
-        rotor_speed_rad_s=0.6,
-        generator_speed_rad_s=30.0,
-        pitch_deg=0.8,
-        generator_torque_n_m=6.9e4,
-        generator_power_w=2.07e6,
-        thrust_n=4.5e5,
-        online=True,
+        rotor_wind_speed_m_s=(7.0,) * n,
+        **start,
     )
 
 
@@ -183,52 +198,54 @@ def test_an_agent_drops_and_counts_invalid_payloads_and_keeps_running(
         "T2",
     )
     processes.reader(agent).wait_for_event("ready", 15.0)
-    key = protocol.SensorReading.key(farm_id, "T2")
+    key = protocol.RotorWind.key(farm_id, "T2")
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(ActuatorCommand, protocol.ActuatorCommand.key(farm_id, "T2"))
+        tester.subscribe(TurbineStatus, protocol.TurbineStatus.key(farm_id, "T2"))
         publisher = tester.publisher(key)
         deadline = time.monotonic() + 5.0
         while not publisher.matching_status.matching:  # the agent's subscriber has propagated
             assert time.monotonic() < deadline
             time.sleep(0.01)
-        tester.publish(_reading(farm_id, 1))
-        first = receive_until(tester, lambda m: m.tick == 1)
-        assert first.turbine_id == "T2" and first.generator_torque_n_m > 0.0
-        good = protocol.encode(_reading(farm_id, 2))
+        # the flow's start: the turbine at tick 0, 20 ticks of wind, tick 0 now
+        tester.publish(_winds(farm_id, 0, 21, start_wall_clock_s=time.time()))
+        first = receive_until(tester, lambda m: m.tick >= 1)
+        assert first.turbine_id == "T2" and first.p_gen_w > 0.0
+        good = protocol.encode(_winds(farm_id, 21, 10))
         hostile = [
             b"\x00\xff not json",  # not_json
-            good.replace(b'"tick":2', b'"tick":-2'),  # invalid: tick < 0
-            good.replace(b'"pitch_deg":0.8', b'"pitch_deg":NaN'),  # NaN: not_json or invalid
-            protocol.encode(_reading(farm_id, 2, turbine_id="T1")),  # wrong_turbine
+            good.replace(b'"tick":21', b'"tick":-2'),  # invalid: tick < 0
+            good.replace(b"7.0,", b"NaN,", 1),  # NaN: not_json or invalid
+            protocol.encode(_winds(farm_id, 21, 10, turbine_id="T1")),  # wrong_turbine
             b"{" + b" " * (protocol.MAX_PAYLOAD_BYTES + 10) + b"}",  # too_large
         ]
         for payload in hostile:
             tester.put_raw(key, payload)
-        tester.publish(_reading(farm_id, 3))
-        later = receive_until(tester, lambda m: m.tick == 3)  # still serving
-        assert later.turbine_id == "T2"
+        tester.publish(_winds(farm_id, 21, 10))
         # The demand key is subscribed too: a bad demand is dropped the same way.
         tester.put_raw(protocol.TurbineDemand.key(farm_id, "T2"), b'{"p_dem_w": -1}')
+        later = receive_until(tester, lambda m: m.tick >= 25)  # still stepping its turbine
         tester.publish(
-            TurbineDemand(farm_id=farm_id, tick=4, time_s=0.4, turbine_id="T2", p_dem_w=2e6)
+            TurbineDemand(
+                farm_id=farm_id, tick=later.tick, time_s=later.time_s, turbine_id="T2", p_dem_w=2e6
+            )
         )
-        tester.publish(_reading(farm_id, 4))
-        receive_until(tester, lambda m: m.tick == 4)
+        receive_until(tester, lambda m: m.tick >= later.tick + 2)
     agent.send_signal(signal.SIGINT)
     assert agent.wait(5.0) == 0
     finished = processes.reader(agent).wait_for_event("finished", 2.0)
     decoder = finished["decoder"]
-    assert decoder["accepted"] == 4  # readings 1, 3, 4 and the demand
+    assert decoder["accepted"] == 3  # the start, the later winds and the demand
     assert decoder["not_json"] + decoder["invalid"] == 4
     assert decoder["not_json"] >= 1 and decoder["invalid"] >= 2
     assert decoder["wrong_turbine"] == 1
     assert decoder["too_large"] == 1
-    assert finished["ticks"] == 3
-    assert finished["stale_demands"] == 2  # readings 1 and 3 used the feed-forward demand
+    assert finished["ticks"] >= 27
+    # every tick but the one the demand came for stepped on the demand in force
+    assert finished["deadline_misses"] == finished["ticks"] - 1
     assert "dropped payload on " + key in processes.stderr(agent)
 
 
-def test_the_plant_keeps_stepping_through_hostile_commands(
+def test_the_plant_keeps_stepping_through_hostile_samples(
     processes, router_endpoint, client_config, farm_id
 ) -> None:
     plant = processes.python_module(
@@ -237,25 +254,20 @@ def test_the_plant_keeps_stepping_through_hostile_commands(
     )
     processes.reader(plant).wait_for_event("ready", 15.0)
     with Bus(client_config(), farm_id) as tester:
-        tester.subscribe(SensorReading, protocol.SensorReading.key(farm_id, "T1"))
+        tester.subscribe(ClockTick, protocol.ClockTick.key(farm_id))
         receive_until(tester, lambda m: True)
-        key = protocol.ActuatorCommand.key(farm_id, "T1")
+        key = protocol.TurbineSamples.key(farm_id, "T1")
         for payload in (b"garbage", json.dumps({"farm_id": farm_id, "tick": 1}).encode()):
             tester.put_raw(key, payload)
         before = receive_until(tester, lambda m: True).tick
-        after = receive_until(tester, lambda m: m.tick >= before + 5).tick
-    assert after >= before + 5
+        after = receive_until(tester, lambda m: m.tick >= before + 75).tick
+    assert after >= before + 75
     plant.send_signal(signal.SIGTERM)
     assert plant.wait(5.0) == 0
     finished = processes.reader(plant).wait_for_event("finished", 2.0)
     assert finished["decoder"]["not_json"] == 1
     assert finished["decoder"]["invalid"] == 1
-    # Nobody answered: every tick is a deadline miss of every turbine, and none is waited for.
-    misses = finished["deadline_misses"]["per_turbine"]
-    assert set(misses) == set(TURBINES)
-    assert all(count == finished["ticks"] for count in misses.values())
-    # ... and the summary lists them, tick by tick, up to its cap
-    from windfarm_apc_services.plant.node import MISSED_TICKS_REPORTED
-
-    listed = [tick for tick, _lateness_ms in finished["missed_ticks"]]
-    assert listed == list(range(min(finished["ticks"], MISSED_TICKS_REPORTED)))
+    # Nobody sent samples: each flow step went on with every turbine's wake state held
+    steps = finished["flow_steps"]
+    assert steps >= 2
+    assert finished["late_samples"] == dict.fromkeys(TURBINES, steps)

@@ -58,7 +58,7 @@ from pydantic import Field, model_validator
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import DEFAULT_POLL_S, Bus
 from windfarm_apc.base.events import ScriptedEvents
-from windfarm_apc.base.factories import ticks_per_flow_step
+from windfarm_apc.base.factories import ticks_per_meter_sample
 from windfarm_apc.base.grid_code import FallbackSettings, mw_per_min_to_w_per_s
 from windfarm_apc.base.pcc import farm_meter
 from windfarm_apc.base.persistence import (
@@ -460,7 +460,7 @@ def _lockstep(node: FarmControllerNode, settings, plant_alive, stop) -> dict:
     readings: dict[int, dict[str, SensorReading]] = {}
     # the PCC meter's reading published with tick k's sensors (none before its latency)
     metered: dict[int, PccMeasurement] = {}
-    pcc_meter = farm_meter(node.dt_s, ticks_per_flow_step(node.scenario))  # when it reports
+    pcc_meter = farm_meter(node.dt_s, ticks_per_meter_sample(node.scenario))  # when it reports
 
     def take(message) -> None:
         if isinstance(message, PccMeasurement):

@@ -45,6 +45,7 @@ from pydantic import Field
 from windfarm_apc.base import protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.events import ScriptedEvents
+from windfarm_apc.base.factories import ticks_per_meter_sample
 from windfarm_apc.base.pcc import farm_meter
 from windfarm_apc.base.protocol import (
     ClockTick,
@@ -117,10 +118,28 @@ class FlowNode:
         n = len(self.ids)
         # each turbine's generator power of the ticks the flow has heard (for the meter)
         self.powers: dict[int, np.ndarray] = {0: self.plant.sensors().generator_power_w.copy()}
-        self.meter = farm_meter(self.dt_s, self.k_flow)
+        self.every = ticks_per_meter_sample(scenario)  # the turbines' samples and the meter
+        self.meter = farm_meter(self.dt_s, self.every)
         self.tripped = [False] * n  # real time: its agent's process is gone
+        self.silent = [False] * n  # real time: its samples stopped (its process stalled)
+        s0 = self.plant.sensors()
+        # per turbine: its newest reading heard (rotor speed, pitch, torque, power, thrust)
+        self.last_heard = [
+            (
+                float(s0.rotor_speed_rad_s[i]),
+                float(s0.pitch_deg[i]),
+                float(s0.generator_torque_n_m[i]),
+                float(s0.generator_power_w[i]),
+                float(s0.thrust_n[i]),
+            )
+            for i in range(n)
+        ]
         self.trips = [0] * n
-        self.late_samples = [0] * n  # real time: wake states held at a flow step's deadline
+        # real time: the tick its turbine last (re)started at; samples of ticks before it are
+        # of the turbine as it was before it tripped (a resumed agent catching up): not taken
+        self.joined_at = [0] * n
+        self.late_samples = [0] * n  # real time: flow steps with a wake state held
+        self.held = [False] * n  # real time: its wake state held in the flow step under way
         self.last_winds: list[RotorWind] = []  # the last flow step sent (re-sent in lockstep)
         self._field_axes = wind_field_grid(
             self.plant.x_m, self.plant.y_m, self.plant.rotor_diameter_m
@@ -150,8 +169,10 @@ class FlowNode:
         )
 
     def join_message(self, i: int, tick: int, start_wall_clock_s: float) -> RotorWind:
-        """Turbine i joining the running farm at ``tick`` (its agent restarted): in its greedy
-        state at its mean wind of that tick, and its winds from then on."""
+        """Turbine i joining the running farm at ``tick`` (its agent restarted): its rotor
+        spinning at its greedy speed and pitch at its mean wind of that tick with no generator
+        torque (it comes back on line at no power: the farm controller raises it from there),
+        and its winds from then on."""
         winds, mean = [], None
         last = max(self.flow._windows)
         end = self.flow.window(last).first_tick + self.k_flow
@@ -168,7 +189,7 @@ class FlowNode:
             rotor_wind_speed_m_s=tuple(winds),
             rotor_speed_rad_s=float(state.rotor_speed_rad_s[0]),
             pitch_deg=float(state.pitch_deg[0]),
-            generator_torque_n_m=float(state.generator_torque_n_m[0]),
+            generator_torque_n_m=0.0,
             start_wall_clock_s=start_wall_clock_s,
         )
 
@@ -195,7 +216,7 @@ class FlowNode:
 
     def take_samples(self, message: TurbineSamples) -> None:
         i = self.index.get(message.turbine_id)
-        if i is None:
+        if i is None or self.tripped[i] or message.tick < self.joined_at[i]:
             return
         try:
             self.flow.take_wake_state(i, message.tick, message.ct)
@@ -204,6 +225,16 @@ class FlowNode:
             return
         for k, power_w in enumerate(message.generator_power_w):
             self.power_row(message.tick + k)[i] = power_w
+        self.last_heard[i] = (
+            message.rotor_speed_rad_s[-1],
+            message.pitch_deg[-1],
+            message.generator_torque_n_m[-1],
+            message.generator_power_w[-1],
+            message.thrust_n[-1],
+        )
+        if self.silent[i]:
+            self.silent[i] = False
+            logger.warning("turbine %s: its samples again", message.turbine_id)
 
     def power_row(self, tick: int) -> np.ndarray:
         row = self.powers.get(tick)
@@ -224,6 +255,7 @@ class FlowNode:
             return
         if ct is None:
             ct = float(self.flow._history_ct[(newest % self.flow._history_len) * len(self.ids) + i])
+            self.held[i] = True
         self.flow.take_wake_state(i, newest + 1, [ct] * (up_to_tick - newest))
         power = 0.0 if self.tripped[i] else None
         for t in range(newest + 1, up_to_tick + 1):
@@ -244,13 +276,13 @@ class FlowNode:
             source="plant-pcc-meter",
         )
 
-    def advance(self, last_tick: int | None = None) -> FlowWindow:
-        """The next flow step: its winds to every turbine, its truths (up to ``last_tick``),
-        the meter's reading of the boundary."""
-        boundary = self.flow.known_tick + self.k_flow
-        meter = self.meter_reading(boundary)
+    def publish_meter(self, tick: int) -> None:
+        meter = self.meter_reading(tick)
         if meter is not None:
             self.bus.publish(meter)
+
+    def advance(self, last_tick: int | None = None) -> FlowWindow:
+        """The next flow step: its winds to every turbine, its truths (up to ``last_tick``)."""
         window = self.flow.advance()
         self.n_flow_steps += 1
         self.last_winds = self.window_messages(window)
@@ -265,18 +297,29 @@ class FlowNode:
         return window
 
     def offline_reading(self, i: int, tick: int) -> SensorReading:
-        """The farm's measurement of tripped turbine i: online false, no power."""
+        """The farm's measurement of turbine i while its agent is gone (tripped: no power)
+        or silent (its newest reading heard)."""
+        if self.tripped[i]:
+            speed, pitch, torque, power, thrust = (
+                0.0,
+                float(self.plant.rotor_params.max_pitch_deg),
+                0.0,
+                0.0,
+                0.0,
+            )
+        else:
+            speed, pitch, torque, power, thrust = self.last_heard[i]
         return SensorReading(
             farm_id=self.farm_id,
             tick=tick,
             time_s=tick * self.dt_s,
             turbine_id=self.ids[i],
-            rotor_speed_rad_s=0.0,
-            generator_speed_rad_s=0.0,
-            pitch_deg=float(self.plant.rotor_params.max_pitch_deg),
-            generator_torque_n_m=0.0,
-            generator_power_w=0.0,
-            thrust_n=0.0,
+            rotor_speed_rad_s=speed,
+            generator_speed_rad_s=speed * self.plant.rotor_params.gearbox_ratio,
+            pitch_deg=pitch,
+            generator_torque_n_m=torque,
+            generator_power_w=power,
+            thrust_n=thrust,
             online=False,
         )
 
@@ -362,15 +405,14 @@ def _lockstep(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
             node.bus.publish(message)
 
     loop_start_s = time.perf_counter()
-    meter = node.meter_reading(0)
-    if meter is not None:
-        node.bus.publish(meter)
+    node.publish_meter(0)
     for message in starts:
         node.bus.publish(message)
     last_computed = max(node.flow._windows) * k_flow + k_flow
     for truth in node.truths(0, min(last_computed, n_ticks)):
         node.bus.publish(truth)
-    boundary = k_flow
+    every = node.every
+    boundary = every  # a meter sample's tick (every flow step's boundary is one)
     subscribed = False
     while boundary <= n_ticks:
         node.tick = boundary
@@ -384,7 +426,7 @@ def _lockstep(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
         if not wait.until(
             lambda boundary=boundary: node.flow.ready(boundary),
             take,
-            what=f"waiting for the wake states up to tick {boundary}",
+            what=f"waiting for the samples up to tick {boundary}",
             missing=lambda boundary=boundary: [
                 f"turbine {t}" for i, t in enumerate(node.ids) if node.flow._reported[i] < boundary
             ],
@@ -392,15 +434,13 @@ def _lockstep(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
             check=participants_left,
         ):
             return {"interrupted": True, "ticks": boundary}
-        window_first = node.flow.window(max(node.flow._windows)).first_tick + k_flow
-        if window_first <= n_ticks:
-            node.advance(last_tick=n_ticks)
-        else:
-            meter = node.meter_reading(boundary)
-            if meter is not None:
-                node.bus.publish(meter)
-        node.publish_wind_field()
-        boundary += k_flow
+        node.publish_meter(boundary)
+        if boundary % k_flow == 0:
+            window_first = node.flow.window(max(node.flow._windows)).first_tick + k_flow
+            if window_first <= n_ticks:
+                node.advance(last_tick=n_ticks)
+            node.publish_wind_field()
+        boundary += every
     if not subscribed:
         node.bus.subscribe(FarmState, protocol.FarmState.key(node.farm_id))
         node.bus.subscribe(TurbineStatus, protocol.TurbineStatus.key_all(node.farm_id))
@@ -451,6 +491,9 @@ def _realtime(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
     was_alive = [key in alive.alive() for key in alive_keys]
     overruns = 0
     max_lateness_s = 0.0
+    every = node.every
+    node.publish_meter(0)
+    next_meter = every
     tick = 0
     while not stop.is_set():
         due_s = t0_s + tick * dt_s
@@ -480,18 +523,40 @@ def _realtime(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
                 # an agent (re)joins the running farm: its turbine starts again next tick
                 node.hold_wake_state(i, tick, 0.0 if node.tripped[i] else None)
                 node.tripped[i] = False
+                node.joined_at[i] = tick + 1
                 node.bus.publish(node.join_message(i, tick + 1, start_wall_clock_s))
                 logger.warning("turbine %s: its agent is back, the turbine starts", node.ids[i])
             was_alive[i] = up
             if node.tripped[i]:
                 node.hold_wake_state(i, tick, 0.0)
                 node.bus.publish(node.offline_reading(i, tick))
+        while next_meter < tick:  # a meter sample: once every turbine's is in, or a period on
+            if not node.flow.ready(next_meter):
+                if tick < next_meter + every:
+                    break
+                for i in range(n):
+                    if node.flow._reported[i] < next_meter:
+                        if not node.tripped[i] and not node.silent[i]:
+                            node.silent[i] = True
+                            logger.warning(
+                                "turbine %s: no samples for tick %d: measured as last heard",
+                                node.ids[i],
+                                next_meter,
+                            )
+                        node.hold_wake_state(i, next_meter, 0.0 if node.tripped[i] else None)
+            node.publish_meter(next_meter)
+            next_meter += every
+        for i in range(n):
+            if node.silent[i] and not node.tripped[i]:
+                node.bus.publish(node.offline_reading(i, tick))
         boundary = node.flow.known_tick + k_flow
         if tick >= boundary + k_flow // 2:  # the flow step's deadline for the wake states
             for i in range(n):
                 if node.flow._reported[i] < boundary:
-                    node.late_samples[i] += not node.tripped[i]
                     node.hold_wake_state(i, boundary, 0.0 if node.tripped[i] else None)
+                # held at a meter sample or now: this flow step went on without its samples
+                node.late_samples[i] += node.held[i] and not node.tripped[i]
+                node.held[i] = False
             node.advance()
             node.publish_wind_field()
         tick += 1

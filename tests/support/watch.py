@@ -98,6 +98,9 @@ class BusWatcher:
             )
         elif isinstance(message, SensorReading):
             self.readings_by_tick.setdefault(message.tick, {})[message.turbine_id] = message
+        elif isinstance(message, TurbineSamples):  # a turbine's readings of a flow step
+            for reading in message.readings():
+                self.readings_by_tick.setdefault(reading.tick, {})[reading.turbine_id] = reading
 
     # ------------------------------------------------------------------ waits
 

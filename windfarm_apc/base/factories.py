@@ -169,6 +169,12 @@ def turbine_rotor_params(scenario: Scenario) -> RotorParams:
     return RotorParams(max_pitch_rate_deg_s=scenario.plant.max_pitch_rate_deg_s)
 
 
+def ticks_per_meter_sample(scenario: Scenario) -> int:
+    """The turbines' ticks between two samples of the PCC meter (``plant.pcc_meter_dt_s /
+    plant.dt_s``): each turbine sends the flow its samples this often."""
+    return int(round(scenario.plant.pcc_meter_dt_s / scenario.plant.dt_s))
+
+
 def ticks_per_flow_step(scenario: Scenario) -> int:
     """The turbines' ticks in one step of the farm's flow (``plant.flow_dt_s / plant.dt_s``,
     a whole number: the scenario checks it)."""

@@ -75,9 +75,10 @@ class PccMeter:
         return next((r for r in self._measured if r.measured_tick == wanted), None)
 
 
-def farm_meter(dt_s: float, ticks_per_flow_step: int) -> PccMeter:
+def farm_meter(dt_s: float, ticks_per_sample: int) -> PccMeter:
     """The PCC meter of the simulated farm: the farm's flow learns the turbines' powers from
-    their samples, once per flow step, so it meters the export at each flow step's boundary
-    and reports it at once (it has it when it computes the flow step). The in-process
-    simulator, the flow service and the lockstep farm controller all use this one."""
-    return PccMeter(dt_s, latency_s=0.0, every_ticks=ticks_per_flow_step)
+    their samples (``protocol.TurbineSamples``, every ``ticks_per_sample``: the scenario's
+    ``plant.pcc_meter_dt_s``), so it meters the export at each of those ticks and reports it
+    as soon as every turbine's is in. The in-process simulator, the flow service and the
+    lockstep farm controller all use this one."""
+    return PccMeter(dt_s, latency_s=0.0, every_ticks=ticks_per_sample)

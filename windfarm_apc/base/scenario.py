@@ -88,6 +88,10 @@ class PlantSettings(_Strict):
     # dt_s (FAST.Farm's DT_Low; services/plant/flow.py): the turbines exchange wake states and
     # rotor winds with it once per flow step.
     flow_dt_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    # The PCC meter samples the farm's export this often (a whole multiple of dt_s that
+    # divides flow_dt_s): each turbine sends its samples to the flow at this period, so the
+    # meter needs no message of its own. 0.2 s: the meter the trust checks are measured on.
+    pcc_meter_dt_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.2
     wake_preset: Literal["floris", "study"] = "study"
     # Wake advection speed as a fraction of the free-stream speed (FLORIDyn's c_adv).
     wake_advection_factor: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
@@ -341,6 +345,17 @@ class Scenario(_Strict):
             raise ValueError(
                 f"plant.flow_dt_s ({self.plant.flow_dt_s:g} s) must be a whole multiple of "
                 f"plant.dt_s ({self.plant.dt_s:g} s)"
+            )
+        meter = self.plant.pcc_meter_dt_s / self.plant.dt_s
+        if round(meter) < 1 or abs(meter - round(meter)) > 1e-9 * max(1.0, meter):
+            raise ValueError(
+                f"plant.pcc_meter_dt_s ({self.plant.pcc_meter_dt_s:g} s) must be a whole "
+                f"multiple of plant.dt_s ({self.plant.dt_s:g} s)"
+            )
+        if round(ratio) % round(meter):
+            raise ValueError(
+                f"plant.pcc_meter_dt_s ({self.plant.pcc_meter_dt_s:g} s) must divide "
+                f"plant.flow_dt_s ({self.plant.flow_dt_s:g} s) into whole meter periods"
             )
         if round(ratio) > MAX_TICKS_PER_FLOW_STEP:
             raise ValueError(

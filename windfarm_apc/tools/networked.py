@@ -194,10 +194,10 @@ def run_networked(
 
 def expected_messages(scenario: Scenario) -> int:
     """How many messages a recorder of a lockstep run of ``scenario`` gets: each turbine's
-    samples (one per flow step, and the closing ones), the statuses up to the closing tick
+    samples (one per meter period, and the closing ones), the statuses up to the closing tick
     (fewer of a scripted lost agent), a farm state per tick and the plant's truth of every
     tick, the closing one too."""
-    from windfarm_apc.base.factories import ticks_per_flow_step
+    from windfarm_apc.base.factories import ticks_per_meter_sample
 
     ids, n, n_ticks = scenario.turbine_ids, scenario.n_turbines, scenario.n_ticks
     events = ScriptedEvents(scenario)
@@ -206,8 +206,8 @@ def expected_messages(scenario: Scenario) -> int:
         if events.any
         else 0
     )
-    k_flow = ticks_per_flow_step(scenario)
-    batches = len({*range(k_flow, n_ticks + 1, k_flow), n_ticks})
+    every = ticks_per_meter_sample(scenario)
+    batches = len({*range(every, n_ticks + 1, every), n_ticks})
     return (n_ticks + 1) * n - silent + n * batches + n_ticks + (n_ticks + 1)
 
 

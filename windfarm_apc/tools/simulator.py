@@ -33,6 +33,7 @@ from windfarm_apc.base.factories import (
     initial_demands_w,
     joining_turbine_controller,
     status_demand_and_mode,
+    ticks_per_meter_sample,
     turbine_controller_params,
 )
 from windfarm_apc.base.lost_agents import (
@@ -199,9 +200,9 @@ def run_in_process(
         )
         for i in range(scenario.n_turbines)
     ]
-    # the grid meter at the point of common coupling, sampled once per flow step as the
-    # farm's flow can (it learns the turbines' powers from their samples of the flow step)
-    pcc_meter = farm_meter(dt_s, plant.flow.ticks_per_step)
+    # the grid meter at the point of common coupling, sampled as the farm's flow can (it
+    # learns the turbines' powers from their samples, every plant.pcc_meter_dt_s)
+    pcc_meter = farm_meter(dt_s, ticks_per_meter_sample(scenario))
     farm = build_farm_supervisor(
         scenario,
         scenario.farm_id,
