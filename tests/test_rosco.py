@@ -220,7 +220,7 @@ def test_a_rating_written_in_memory_is_rosco_own_open_loop_rating(tmp_path):
     own open-loop input table: two instances on the same measurements, 40 s of a closed loop
     at 9 m/s through four ratings."""
     from windfarm_apc.base.rosco import DisconLibrary
-    from windfarm_apc_services.plant.rotor import RotorBank
+    from windfarm_apc.base.rotor import RotorBank
 
     dt = 0.1
     schedule = [(0.0, 1.0, 0.9999), (8.0, 1.0, 0.55), (20.0, 0.7, 0.8), (30.0, 1.0, 0.25)]
@@ -290,10 +290,10 @@ def test_in_process_farm_runs_on_rosco(tmp_path, monkeypatch):
         assert result.summary["turbines"][turbine]["mean_power_mw"] > 1.0
 
 
-def test_agent_runs_rosco_resteps_and_shuts_it_down():
+def test_agent_runs_rosco_and_shuts_it_down():
     """The turbine agent's core with turbine_controller kind rosco: it steps ROSCO on its
-    readings, re-steps a tick with another demand (ROSCO's state copied back), and ``close`` makes
-    ROSCO's final call and removes its directory."""
+    readings once a tick (its turbine applies the commands), and ``close`` makes ROSCO's final
+    call and removes its directory."""
     from windfarm_apc.base.rosco import RoscoController
     from windfarm_apc.base.scenario import load_scenario
     from windfarm_apc_services.plant.factories import build_plant, sensor_reading
@@ -311,10 +311,6 @@ def test_agent_runs_rosco_resteps_and_shuts_it_down():
             reading = sensor_reading(scenario.farm_id, tick, tick * dt, "T1", sensors, 0, True)
             agent.status(reading, 3.0e6)
             command = agent.step(reading, 3.0e6)
-            if tick == 100:
-                again = agent.restep(2.0e6)
-                assert again.pitch_deg >= command.pitch_deg
-                command = agent.restep(3.0e6)
             pitch = sensors.pitch_deg.astype(float).copy()
             torque = sensors.generator_torque_n_m.astype(float).copy()
             pitch[0], torque[0] = command.pitch_deg, command.generator_torque_n_m

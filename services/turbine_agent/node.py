@@ -1,28 +1,33 @@
-"""The turbine agent service: one turbine's power-tracking controller over Zenoh.
+"""The turbine agent service: one turbine's power-tracking controller, and the turbine itself.
 
 ``python -m windfarm_apc_services.turbine_agent --turbine-id T1 --scenario NAME --clock lockstep|realtime``.
-Tick k, the study's one-sample loop (``windfarm_apc.tools.simulator``): on its turbine's
-``SensorReading`` k the agent publishes its ``TurbineStatus`` k (to the farm controller: the
-reading's generator power and available power, the controller's saturation latch as its step
-of tick k-1 left it, and that step's demand and mode); the farm controller answers with the
-``TurbineDemand`` of tick k, and the agent steps ``PowerTrackingController`` on reading k and
-that demand and publishes the ``ActuatorCommand`` k (to the plant). The controller is built, as
-in ``run_in_process``, from the first reading it gets (at start the plant's initial sensors), so
-it starts bumplessly at the plant's operating point.
+The agent's process hosts its turbine (``windfarm_apc.base.turbine_io.SimulatedTurbine``: the
+rotor, drivetrain and actuators, docs/architecture.md); its controller reads the turbine's
+readout and applies its commands through that interface only. Tick k, the study's one-sample
+loop (``windfarm_apc.tools.simulator``): the agent publishes its ``TurbineStatus`` k (to the
+farm controller: the turbine's generator power, the controller's estimate of its wind and
+available power, its saturation latch as its step of tick k-1 left it, and that step's demand
+and mode); the farm controller answers with the ``TurbineDemand`` of tick k, and the agent
+steps ``PowerTrackingController`` on readout k and that demand, applies the commands and steps
+its turbine into tick k+1 on the rotor wind the farm's flow sent (``RotorWind``, a flow step
+at a time). At each flow step's boundary it sends the flow its ``TurbineSamples`` (its wake
+state, readings and truth of the flow step). The turbine starts where the flow's start message
+puts it, and the controller bumplessly from its first readout.
 
-- **lockstep**: tick k waits for reading k, publishes status k, waits for demand k, then steps
-  and publishes commands k; a missing input names the plant or the farm controller and the
-  agent exits 1. The plant's closing reading (tick n_ticks, after the last step) is answered
-  with a closing status (the controller as the run left it, for the recorder's last row); then
-  the agent waits for the plant to leave and exits 0.
-- **realtime**: a turbine is never without commands: on reading k the agent publishes status k,
-  steps at once with the demand in force (the last one received, usually tick k-1's) and
-  publishes commands k. When the demand of tick k arrives before reading k+1, it re-steps tick
-  k from the controller state it had before that tick's first step (``snapshot`` / ``restore``)
-  and re-issues commands k; the plant applies the newest it holds at its deadline. A tick that
-  never got its own demand is counted as stale. Readings queued behind a newer one are skipped
-  (counted). A reading whose tick is before the last one means the plant restarted: the
-  controller is rebuilt from it.
+- **lockstep**: tick k publishes status k, waits for demand k, steps; a missing input names the
+  plant or the farm controller and the agent exits 1. The last tick's readout (tick n_ticks)
+  is answered with a closing status (the controller as the run left it, for the recorder's
+  last row); then the agent waits for the plant to leave and exits 0. Scripted faults: a lost
+  agent's turbine runs on under its safety layer (``windfarm_apc.base.lost_agents``: its
+  commands held, then ``--lost-agent`` after ``--lost-agent-hold-s``), and while its status does
+  not reach the farm controller the agent sends the farm's measurement of it (``SensorReading``).
+- **realtime**: the agent steps its turbine on the wall clock, on the farm's schedule (tick k at
+  the flow's ``start_wall_clock_s + k dt``, absolute, no drift). At tick k+1's time it steps
+  the controller on readout k with the newest demand it holds: the farm controller's of tick k
+  if it arrived by then, else a deadline miss (counted, logged for the first
+  ``MISSED_TICKS_REPORTED``) and the demand in force. A missing wind sample (the flow late) is
+  held from the tick before (counted); a stalled process catches up on its held commands
+  (counted). A new start message (the flow restarted) restarts the turbine and the controller.
 
 Faults (realtime):
 
@@ -32,10 +37,9 @@ Faults (realtime):
   ``--demand-fallback`` (``last``, ``cap`` at ``--demand-cap-w``, or ``greedy``; never above the
   last limit received, the turbine's share of the farm's reference) until a demand
   arrives; late demands ignored. ``TurbineStatus.demand_source`` says which the last step used.
-- **Joining**: the controller of an agent joining a running farm (restarted, or back from a
-  partition) starts from the reading (speed, pitch and torque). A gap of more than
-  ``--rejoin-gap-s`` in the readings (the link was down) restarts it the same way, and, if no
-  demand came since the gap, resets the demand in force (a bumpless one again).
+- **Joining**: an agent joining a running farm (restarted) gets a start message from the flow
+  (its turbine in its greedy state at its present mean wind) and its controller starts from its
+  first readout.
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ from windfarm_apc.base.factories import (
     reference_series_w,
     status_demand_and_mode,
     ticks_per_flow_step,
+    ticks_per_meter_sample,
     turbine_controller_params,
     turbine_rotor_params,
 )
@@ -71,6 +76,7 @@ from windfarm_apc.base.lost_agents import (
     LostAgents,
 )
 from windfarm_apc.base.protocol import (
+    MAX_TICKS_AHEAD,
     RotorWind,
     SensorReading,
     TurbineDemand,
@@ -82,6 +88,7 @@ from windfarm_apc.base.runtime import (
     FarmNodeSettings,
     FarmServiceLoops,
     LockstepWait,
+    latency_summary_ms,
     run_farm_service,
     run_service,
 )
@@ -150,13 +157,6 @@ class TurbineAgentSettings(FarmNodeSettings):
         allow_inf_nan=False,
         description="scripted faults: an offline turbine keeps its last commands this long "
         "before its safety layer applies lost_agent",
-    )
-    rejoin_gap_s: float = Field(
-        1.0,
-        gt=0.0,
-        allow_inf_nan=False,
-        description="realtime: a gap this long between readings (a cut link) restarts the "
-        "controller bumplessly from the next reading",
     )
 
     @field_validator("turbine_id")
@@ -351,9 +351,16 @@ class AgentTurbine:
         self.started_tick: int | None = None
         self.start_wall_clock_s: float | None = None
         self.restarts = 0  # start messages after the first (the flow restarted, or rejoined)
+        self.refused_ahead = 0
+        self.max_ahead = 2 * ticks_per_flow_step(agent.scenario) + MAX_TICKS_AHEAD + 1
 
     def take(self, message: RotorWind) -> bool:
-        """The flow's wind (a start message builds the turbine anew); True if it (re)started."""
+        """The flow's wind (a start message builds the turbine anew); True if it (re)started.
+        A message of a tick further ahead of the turbine than the flow ever sends (two flow
+        steps and the bus's bound) is refused and counted: it would latch the turbine."""
+        if self.turbine is not None and message.tick > self.turbine.tick + self.max_ahead:
+            self.refused_ahead += 1
+            return False
         if message.is_start:
             if self.turbine is not None and message.tick == self.started_tick:
                 return False  # a copy of the start in force
@@ -442,7 +449,7 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     scenario = agent.scenario
     n_ticks = scenario.n_ticks
     dt_s = agent.dt_s
-    k_flow = ticks_per_flow_step(scenario)
+    every = ticks_per_meter_sample(scenario)  # its samples to the flow (and the meter)
     events = ScriptedEvents(scenario, agent.farm_id)
     wait = LockstepWait(bus, stop, settings.lockstep_timeout_s, plant_alive)
     hw = AgentTurbine(agent)
@@ -488,7 +495,7 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
         reading = turbine.readout()
         online = lost is None or lost.online[0]
         last = []
-        if tick == n_ticks or (tick > 0 and tick % k_flow == 0):
+        if tick == n_ticks or (tick > 0 and tick % every == 0):
             last.append(bus.publish(hw.samples(online)))
         if not events.status_reaches_farm(turbine_id, tick) or not events.token_alive(
             turbine_id, tick
@@ -580,11 +587,14 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
     samples). One wake-up per tick."""
     scenario = agent.scenario
     dt_s = agent.dt_s
-    k_flow = ticks_per_flow_step(scenario)
+    every = ticks_per_meter_sample(scenario)  # its samples to the flow (and the meter)
     hw = AgentTurbine(agent)
     demand = demand_in_force(settings, agent, time.monotonic())
-    misses = steps = late_winds = overruns = skipped = restarts = 0
+    misses = steps = late_winds = overruns = skipped = restarts = published = 0
     max_lateness_s = 0.0
+    missed_ticks: list[tuple[int, float]] = []  # (tick, the agent's lateness [ms]), the first
+    status_sent_s: dict[int, float] = {}  # tick -> its status's send stamp
+    latencies_s: list[float] = []  # status k sent -> the farm controller's demand k sent
 
     def take(message) -> bool:
         """True if the turbine (re)started."""
@@ -592,6 +602,9 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
             tick = hw.turbine.tick if hw.turbine is not None else None
             demand.take(message.tick, message.p_dem_w, time.monotonic(), tick, message.limit_w)
             _log_demand_events(demand)
+            sent_s = status_sent_s.pop(message.tick, None)
+            if sent_s is not None:
+                latencies_s.append(message.sent_wall_time_s - sent_s)
         elif isinstance(message, RotorWind):
             return hw.take(message)
         return False
@@ -616,14 +629,20 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         return time.monotonic() - (time.time() - wall_s), hw.turbine.tick
 
     t0_s, _ = begin()
+    samples_sent_at = -1  # the tick its last samples ended at
     while not stop.is_set():
         turbine = hw.turbine
         reading = turbine.readout()
         tick = reading.tick
         p_dem_w, source = demand.for_reading(tick, reading.generator_power_w, time.monotonic())
-        bus.publish(agent.status(reading, p_dem_w, source))
-        if tick > 0 and tick % k_flow == 0:
+        status_sent_s[tick] = bus.publish(agent.status(reading, p_dem_w, source)).sent_wall_time_s
+        published += 1
+        for old in [k for k in status_sent_s if k < tick - 50]:
+            del status_sent_s[old]
+        if tick > 0 and tick % every == 0 and tick != samples_sent_at:
             bus.publish(hw.samples())
+            published += 1
+            samples_sent_at = tick
         due_s = t0_s + (tick + 1) * dt_s
         remaining_s = due_s - time.monotonic()
         if remaining_s > 0.0:
@@ -635,6 +654,7 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
             agent.reset()
             demand.forget_tick()
             t0_s, _ = begin()
+            samples_sent_at = -1
             restarts += 1
             continue
         lateness_s = time.monotonic() - due_s
@@ -644,6 +664,7 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         if source != "farm":
             misses += 1  # the farm controller's demand of tick k was not in by its deadline
             if misses <= MISSED_TICKS_REPORTED:
+                missed_ticks.append((tick, round(lateness_s * 1e3, 2)))
                 logger.warning(
                     "tick %d: deadline missed by %s (its demand not in, the agent %.1f ms late)",
                     tick,
@@ -664,11 +685,16 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
                     turbine.hold_rotor_wind(turbine.tick + 1)
                 turbine.step(dt_s)
                 skipped += 1
-                if turbine.tick % k_flow == 0:
+                if turbine.tick % every == 0:
                     bus.publish(hw.samples())
+                    published += 1
+                    samples_sent_at = turbine.tick  # not again at the loop's next readout
     return {
         "ticks": steps,
         "deadline_misses": misses,
+        "missed_ticks": missed_ticks,
+        "loop_latency_ms": latency_summary_ms(latencies_s),
+        "messages_published": published,
         "late_rotor_winds": late_winds,
         "overruns": overruns,
         "ticks_caught_up": skipped,
@@ -677,6 +703,7 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         "demand_fallbacks": demand.fallbacks,
         "late_demands": demand.late,
         "demands_ahead_rejected": demand.ahead,
+        "rotor_winds_ahead_rejected": hw.refused_ahead,
     }
 
 
