@@ -53,6 +53,8 @@ def test_a_status_or_a_clock_tick_far_ahead_does_not_move_farm_time():
     core = _supervisor()
     live = frozenset(IDS)
     core.take_clock(10, live)
+    for t in IDS:  # the first step waits for the whole farm's statuses (or a status age)
+        assert core.take_status(_status(10, t), live) == []
     core.take_clock(11, live)  # the first step: tick 10
     assert core.last_stepped == 10
     forged = _status(10**6, "T1")
@@ -80,3 +82,30 @@ def test_a_tick_after_a_stall_integrates_over_at_most_the_span_limit():
     error_w = 6 * MW - 3 * 1.5 * MW
     k_i = 1.0 / (3 * DT)
     assert step.law.integrator_w - u_before == np.float64(k_i * error_w * MAX_SPAN_TICKS * DT)
+
+
+def test_the_first_step_waits_for_every_live_turbines_status_at_most_a_status_age():
+    """Each agent sends its status on its own turbine's schedule: a (re)started farm
+    controller's first clock can come before some of them, and its first step would take
+    those turbines as making nothing."""
+    core = _supervisor()
+    live = frozenset(IDS)
+    core.take_clock(10, live)
+    for t in IDS[:2]:
+        core.take_status(_status(10, t), live)
+    assert core.take_clock(11, live) == []  # T3's status of tick 10 is not in
+    for t in IDS:
+        core.take_status(_status(11, t), live)
+    steps = core.take_clock(12, live)
+    assert [s.tick for s in steps] == [11]
+    # a live turbine that never reports holds the first step back a status age, no longer
+    core = _supervisor()
+    core.take_clock(0, live)
+    tick, steps = 0, []
+    while not steps:
+        tick += 1
+        for t in IDS[:2]:
+            core.take_status(_status(tick - 1, t), live)
+        steps = core.take_clock(tick, live)
+        assert tick <= core.max_age_ticks + 2
+    assert tick > core.max_age_ticks

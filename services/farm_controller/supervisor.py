@@ -398,6 +398,14 @@ class FarmSupervisor:
         if self.last_stepped < 0:  # the first step: the tick just over, nothing older
             for old in [t for t in self.pending if t < tick - 1]:
                 del self.pending[old]
+            # and from the whole farm: each agent sends its status on its own turbine's
+            # schedule, so the first clock may come before some of them (a restarted farm
+            # controller would start as if those turbines made nothing); a status age at most
+            got = self.pending.get(tick - 1, {})
+            if tick - self.first_clock_tick <= self.max_age_ticks and any(
+                t not in got for t in live if t in self.readings
+            ):
+                return []
         steps = [
             self._step_pending(t, live)
             for t in sorted(t for t in self.pending if self.last_stepped < t < tick)
