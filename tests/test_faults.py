@@ -35,14 +35,15 @@ from windfarm_apc.base import dtu10mw, persistence
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.grid_code import AbsoluteConstraint, GradientConstraint
 from windfarm_apc.base.protocol import (
-    ActuatorCommand,
     ClockTick,
     Decoder,
     FarmState,
+    RotorWind,
     SensorReading,
     SetpointCommand,
     TsoHeartbeat,
     TurbineDemand,
+    TurbineSamples,
     TurbineStatus,
 )
 from windfarm_apc.base.runtime import scenario_yaml
@@ -508,15 +509,17 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
 
 
 @pytest.mark.parametrize("policy", ["hold", "stop"])
-def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -> None:
+def test_a_turbine_that_lost_its_agent_goes_offline_and_applies_its_policy(policy) -> None:
+    """The turbine's safety layer (``LostAgents``, beside each simulated turbine): offline at
+    once when its agent's token goes, its commands held, then its policy."""
     import numpy as np
 
     from windfarm_apc.base.factories import turbine_controller_params
     from windfarm_apc.base.lost_agents import LostAgents
-    from windfarm_apc_services.plant import node as plant_node
+    from windfarm_apc_services.plant.factories import build_plant
 
     scenario = faults_scenario()
-    node = plant_node.PlantNode(scenario, "farm1", FakeBus(), "realtime")
+    plant = build_plant(scenario)
     now_s = T0_S
     lost = LostAgents(
         3,
@@ -526,29 +529,29 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -
         controller_params=turbine_controller_params(scenario),
         start_s=now_s,
     )
-    node.lost_agents = lost  # the node's readings say which turbines are online
     alive, gone = [True] * 3, [True, False, True]
-    pitch = np.array(node.sensors.pitch_deg, dtype=float)
-    torque = np.array(node.sensors.generator_torque_n_m, dtype=float)
-    lost.step(now_s, node.dt_s, alive, node.sensors, pitch, torque)
-    assert node.online == [True] * 3
-    lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)  # the token is gone:
-    assert node.online == [True, False, True]  # offline at once, commands held
-    assert [r.online for r in node.readings()] == [True, False, True]
+    sensors = plant.sensors()
+    dt_s = scenario.plant.dt_s
+    pitch = np.array(sensors.pitch_deg, dtype=float)
+    torque = np.array(sensors.generator_torque_n_m, dtype=float)
+    lost.step(now_s, dt_s, alive, sensors, pitch, torque)
+    assert lost.online == [True] * 3
+    lost.step(now_s, dt_s, gone, sensors, pitch, torque)  # the token is gone:
+    assert lost.online == [True, False, True]  # offline at once, commands held
     held = (pitch[1], torque[1])
-    p_before = float(node.sensors.generator_power_w[1])
+    p_before = float(sensors.generator_power_w[1])
     for _ in range(40):  # 4 s: still within the hold time
         now_s += 0.1
         lost.command_arrived(0, True, now_s), lost.command_arrived(2, True, now_s)
-        lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)
-        node.step(pitch, torque)
+        lost.step(now_s, dt_s, gone, sensors, pitch, torque)
+        sensors = plant.step(pitch, torque)
     assert (pitch[1], torque[1]) == held
     for _ in range(150):  # then the policy
         now_s += 0.1
         lost.command_arrived(0, True, now_s), lost.command_arrived(2, True, now_s)
-        lost.step(now_s, node.dt_s, gone, node.sensors, pitch, torque)
-        node.step(pitch, torque)
-    p_after = float(node.sensors.generator_power_w[1])
+        lost.step(now_s, dt_s, gone, sensors, pitch, torque)
+        sensors = plant.step(pitch, torque)
+    p_after = float(sensors.generator_power_w[1])
     assert lost.modes[1] == "local"  # closed loop again after the hold time, either way
     if policy == "hold":  # asks for the power it made when lost, and makes no more
         assert lost.power_when_lost_w[1] == pytest.approx(p_before)
@@ -556,7 +559,7 @@ def test_the_plant_reports_a_lost_agent_offline_and_applies_its_policy(policy) -
     else:
         assert p_after < 0.2 * p_before
     lost.command_arrived(1, True, now_s)  # the agent is back
-    assert node.online == [True] * 3 and lost.went_offline == [0, 1, 0]
+    assert lost.online == [True] * 3 and lost.went_offline == [0, 1, 0]
 
 
 # ============================================================================ the real farm
@@ -570,7 +573,7 @@ class Watcher(BusWatcher):
         super().__init__(
             endpoint,
             farm_id,
-            (FarmState, SensorReading, TurbineStatus, TurbineDemand),
+            (FarmState, SensorReading, TurbineSamples, TurbineStatus, TurbineDemand),
             lease_ms=LEASE_MS,
             reconnect_ms=250,
         )
@@ -649,10 +652,7 @@ class RealFarm(Farm):
             plan,
             workdir / "logs",
             router=router_spec(endpoint, LEASE_MS),
-            extra_args={
-                "plant": ("--lost-agent", "stop"),
-                "turbine-*": ("--demand-hold-s", str(DEMAND_HOLD_S)),
-            },
+            extra_args={"turbine-*": ("--demand-hold-s", str(DEMAND_HOLD_S))},
         )
 
 
@@ -692,10 +692,12 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     assert detection_s < LEASE_MS / 1000 + 1.0, detection_s  # SIGKILL closes the link at once
     assert t_plant - t_kill < 2.5
     assert "T2" not in state.live_turbines
-    # the plant holds T2's commands 5 s, then stops it (--lost-agent stop): the others make it up
+    # its agent's process was its turbine: the turbine trips (no power at once, its wake
+    # decays as it travels); the others make its share up
     t_gone, _ = w.state_after(
-        t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0, "T2 stopped by the plant"
+        t_kill, lambda s: s.turbines[1].p_gen_w < 0.05 * MW, 30.0, "T2 tripped"
     )
+    assert t_gone - t_kill < 2.5
     t_back = w.settled(t_gone, 60.0, what="the farm back within its bound")
     recovery_s = t_back - t_kill
     settled_state = w.wait(
@@ -705,13 +707,13 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
     )
     assert settled_state.alpha == pytest.approx((0.25, 0.0, 0.75), abs=1e-3)
     t2 = next(x for x in w.latest().turbines if x.turbine_id == "T2")
-    assert not t2.online and t2.p_gen_w < 0.05 * MW  # stopped by the plant's local controller
+    assert not t2.online and t2.p_gen_w < 0.05 * MW  # tripped, as the flow measures it
     loss = w.states_between(t_kill, t_back)
-    # never its whole share: the plant stops T2 faster than the others can ramp up (their up
-    # rate), so the gap peaks at a part of it that depends on the wind then (0.8-1.2 MW of 1.5)
-    assert _max_abs_error_w(loss) < 0.9 * share_w, (_max_abs_error_w(loss), share_w)
+    # at most its whole share, at once, while the others ramp up (their up rate); never more
+    assert _max_abs_error_w(loss) < share_w + TRACKING_BOUND_W, (_max_abs_error_w(loss), share_w)
+    assert all(s.total_power_w <= s.reference_w + TRACKING_BOUND_W for s in loss)
     figure(
-        "agent SIGKILL (plant --lost-agent stop after 5 s)",
+        "agent SIGKILL (its turbine trips)",
         detection_s=detection_s,
         plant_offline_s=t_plant - t_kill,
         turbine_stopped_s=t_gone - t_kill,
@@ -749,6 +751,7 @@ def test_agent_killed_is_dropped_its_share_moves_and_it_rejoins_bumplessly(farm)
 def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> None:
     w = farm.watcher
     w.whole_and_settled()
+    share_w = next(x for x in w.latest().turbines if x.turbine_id == "T3").p_gen_w
     t_stop = farm.signal(AGENT["T3"], signal.SIGSTOP)  # frozen: no status, no keep-alive
     try:
         t_detect, state = w.state_after(
@@ -757,8 +760,16 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
         t_token, _ = w.state_after(
             t_stop, lambda s: "T3" not in s.live_turbines, 10.0, "T3's token dropped"
         )
-        t3 = next(x for x in state.turbines if x.turbine_id == "T3")
-        assert not t3.online and state.measurement_complete  # its power: the plant's reading
+        # its power: the flow's reading of it (its samples stopped: as last heard; its token
+        # gone: tripped)
+        _, measured = w.state_after(
+            t_stop,
+            lambda s: "T3" in s.offline_turbines and s.measurement_complete,
+            10.0,
+            "T3 offline and measured",
+        )
+        t3 = next(x for x in measured.turbines if x.turbine_id == "T3")
+        assert not t3.online
         time.sleep(1.0)
     finally:
         t_cont = farm.signal(AGENT["T3"], signal.SIGCONT)
@@ -766,7 +777,19 @@ def test_agent_frozen_its_stale_status_is_dropped_and_it_comes_back(farm) -> Non
     assert t_token - t_stop < LEASE_MS / 1000 + 1.5
     t_join, _ = w.state_after(t_cont, lambda s: s.offline_turbines == (), 20.0, "T3 back")
     t_done = w.settled(t_join, 40.0)
-    assert _max_abs_error_w(w.states_between(t_stop, t_done)) < 2 * TRACKING_BOUND_W
+    # its process is its turbine: frozen, its token gone, the turbine trips (as a killed one)
+    # and starts again on SIGCONT: at most its share is missing while the others ramp up
+    during = w.states_between(t_stop, t_done)
+    assert _max_abs_error_w(during) < share_w + TRACKING_BOUND_W, (
+        _max_abs_error_w(during),
+        share_w,
+    )
+    # the export at the PCC (the meter) stays within the operator's limit; the claims do not
+    # quite: resumed, the agent claims its power of before the freeze until the flow's start
+    # message (its turbine tripped) reaches it, and the PCC check alarms on that
+    over = [(s.tick, s.pcc_power_w - s.reference_w) for s in during if s.pcc_power_w is not None]
+    assert len(over) > 0.9 * len(during)
+    assert max(x for _, x in over) <= TRACKING_BOUND_W, max(over, key=lambda x: x[1])
     figure(
         "agent frozen (SIGSTOP, stale status)",
         offline_s=t_detect - t_stop,
@@ -782,7 +805,6 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     t_kill = farm.kill(FC)
     with w.lock:
         last = {d.turbine_id: d for _, d in w.demands}
-    last_demands = {t: d.p_dem_w for t, d in last.items()}
     # every demand carries the turbine's limit, and the limits add up to the reference
     assert all(d.limit_w is not None for d in last.values())
     assert sum(d.limit_w for d in last.values()) == pytest.approx(REFERENCE_W, abs=1e3)
@@ -810,10 +832,21 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
     assert max(powers) < REFERENCE_W + TRACKING_BOUND_W, powers
     assert min(powers) > REFERENCE_W - 2 * TRACKING_BOUND_W, powers
 
+    # what each agent applies just before the restart: its fallback, min(p_dem, limit)
+    with w.lock:
+        applied = {
+            s.turbine_id: s.p_dem_w for _, s in w.statuses if s.demand_source == "fallback-last"
+        }
+    assert set(applied) == set(TURBINES), applied
     t_start = time.monotonic()
     farm.start(FC)
     t_first, first = w.state_after(t_start, lambda s: True, 30.0, "the new controller's state")
-    assert abs(first.total_power_w - last_state.total_power_w) < TRACKING_BOUND_W
+    assert abs(first.total_power_w - last_state.total_power_w) < TRACKING_BOUND_W, (
+        first.live_turbines,
+        first.offline_turbines,
+        first.measurement_complete,
+        [(x.turbine_id, x.online, x.p_gen_w) for x in first.turbines],
+    )
 
     def first_new_demands():
         found: dict[str, float] = {}
@@ -823,8 +856,8 @@ def test_farm_controller_killed_agents_hold_and_it_resumes_without_a_jump(farm) 
         return found if len(found) == 3 else None
 
     new_demands = w.wait(first_new_demands, 5.0, "new demands")
-    for t in TURBINES:  # resumed from the demands in force, not from the feed-forward
-        assert new_demands[t] == pytest.approx(last_demands[t], abs=0.1 * MW), t
+    for t in TURBINES:  # resumed from the demands the agents apply, not from the feed-forward
+        assert new_demands[t] == pytest.approx(applied[t], abs=0.1 * MW), (t, new_demands, applied)
     t_done = w.settled(t_first, 30.0)
     assert _max_abs_error_w(w.states_between(t_first, t_done + 2.0)) < TRACKING_BOUND_W
     figure(
@@ -846,7 +879,14 @@ def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
     with Bus(config, farm.farm_id) as intruder:
         common = {"farm_id": farm.farm_id, "tick": far, "time_s": far * 0.1}
         forged = [
-            ActuatorCommand(**common, turbine_id="T1", pitch_deg=90.0, generator_torque_n_m=0.0),
+            RotorWind(  # a start for T1 feathered, with no torque, a billion ticks on
+                **common,
+                turbine_id="T1",
+                rotor_wind_speed_m_s=(0.0,) * 21,
+                rotor_speed_rad_s=0.0,
+                pitch_deg=90.0,
+                generator_torque_n_m=0.0,
+            ),
             TurbineDemand(**common, turbine_id="T2", p_dem_w=0.0),
             next(
                 m
