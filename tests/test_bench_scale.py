@@ -32,9 +32,12 @@ def test_bench_scale_writes_its_report(tmp_path, no_leftover_children) -> None:
         assert r["cpu_ms_per_tick"]["agent"]["processes"] == n
         assert r["cpu_ms_per_tick_total"] > 0.0
         assert r["rss_mb"]["agent"]["max"] > 10.0
-        # each tick: a reading and a demand per agent, the statuses (and readings) at the farm
-        # controller, the commands at the plant
-        assert r["messages_received_per_tick"] >= 4 * n
+        # each tick: a demand per agent, the statuses at the farm controller; once per flow
+        # step the winds at each agent and the samples at the plant
+        assert r["messages_received_per_tick"] >= 2 * n
+        # per agent per tick: status out, demand in, its samples out once per meter period
+        # and its winds in once per flow step (the default scenario's: 2 + 1/2 + 1/10)
+        assert 1.5 <= r["messages_per_agent_per_tick"] <= 2.7
         assert r["tracking"]["rms_error_mw"] >= 0.0
         assert r["uptime_before"] and r["load_before"]
     md = (out / "scale.md").read_text()

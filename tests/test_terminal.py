@@ -92,7 +92,7 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
     last = status[-1]
     assert float(last.group(2)) == pytest.approx(9.0)
     assert 0.0 < float(last.group(3)) < 15.0 and last.group(5) == "3"
-    # a count read from the plant's warnings (a loaded machine may miss a few): checked against
+    # a count read from the agents' warnings (a loaded machine may miss a few): checked against
     # the plant's own total below
     assert last.group(6).isdigit()
     shown_misses = int(last.group(6))
@@ -120,7 +120,10 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
     assert set(table) == set(pids)
     assert table["turbine-T2"][0] == "-9"
     assert all(code == "0" for name, (code, _) in table.items() if name != "turbine-T2")
-    assert re.match(r"\d+ ticks, deadline misses \d+, loop latency p50 ", table["plant"][1])
+    # each agent steps its own turbine and counts its own misses (the plant, its ticks)
+    for name in ("turbine-T1", "turbine-T3"):
+        assert re.match(r"\d+ ticks, deadline misses \d+, loop latency p50 ", table[name][1])
+    assert re.match(r"\d+ ticks", table["plant"][1])
     assert re.match(r"\d+ ticks kept", table["telemetry"][1])
     assert f"full logs: {run_dir / 'logs'}/ " in "\n".join(lines)
     assert lines[-2] == "up: stopped (SIGINT); nothing left running"
@@ -133,11 +136,21 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
         if line.startswith('{"event": "finished"')
     ]
     assert len(finished) == 1 and finished[0]["ticks"] > 0
-    # the status line counted the plant's misses, no more than it had by its end; the table
-    # says its total
-    total_misses = finished[0]["deadline_misses"]["total"]
-    assert shown_misses <= total_misses
-    assert f"deadline misses {total_misses}, " in table["plant"][1]
+    # the status line counted the agents' miss warnings, no more than they logged; the table
+    # says each agent's total
+    logged = sum(
+        farm_watch.deadline_misses_in(line.split(" WARNING ", 1)[-1])
+        for t in ("T1", "T2", "T3")
+        for line in (logs / f"turbine-{t}.err").read_text().splitlines()
+    )
+    assert shown_misses <= logged
+    for t in ("T1", "T3"):
+        agent = [
+            json.loads(line)
+            for line in (logs / f"turbine-{t}.out").read_text().splitlines()
+            if line.startswith('{"event": "finished"')
+        ]
+        assert f"deadline misses {agent[0]['deadline_misses']}, " in table[f"turbine-{t}"][1]
     assert "up: started plant" in (logs / "up.log").read_text()
     assert (logs / "turbine-T1.err").exists()
 

@@ -170,7 +170,9 @@ def key_numbers(events: Mapping[str, dict]) -> str:
         elif "ticks" in summary:
             kept = " kept" if "late_messages" in summary else ""
             parts.append(f"{_count(summary['ticks'])} ticks{kept}")
-        misses = (summary.get("deadline_misses") or {}).get("total")
+        misses = summary.get("deadline_misses")  # an agent's count, or a total per turbine
+        if isinstance(misses, dict):
+            misses = misses.get("total")
         if misses is not None:
             parts.append(f"deadline misses {misses}")
         latency = summary.get("loop_latency_ms") or {}
@@ -282,7 +284,7 @@ class Terminal:
             if output is None:
                 output = self.outputs[name] = ServiceOutput(name, *log_paths(log_dir, name))
             for line in output.poll():
-                if name == "plant":
+                if name == "plant" or name.startswith("turbine-"):  # each agent counts its own
                     misses = deadline_misses_in(line.text)
                     if misses:
                         self.deadline_misses += misses

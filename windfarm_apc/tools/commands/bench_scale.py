@@ -8,16 +8,19 @@ and is stopped with SIGINT as an operator would. Measured:
 
 - start-up: seconds from the launch of ``up`` to each service's ``ready`` event, the last of
   them (every agent, the plant and the farm controller ready) and the plant's first tick;
-- the plant's figures at the stop: deadline misses (turbine commands not in by their tick's
-  deadline, of ticks x N), loop latency p50 / p99 (the readings' publish to the last command
-  of the tick), each missed tick put down to a stall of the machine (stall probes on every CPU)
-  or not;
+- the agents' figures at the stop (each steps its own turbine on the farm's schedule): deadline
+  misses (a tick whose demand was not at the agent by its deadline, of ticks x N), loop latency
+  p50 / p99 (an agent's status k sent to the farm controller's demand k sent), each missed tick
+  put down to a stall of the machine (stall probes on every CPU) or not;
 - CPU per tick by process kind (plant, agent, farm controller, telemetry, and ``up`` itself:
   the embedded router, the launcher and its status watch), from psutil's CPU times over the
   measurement window (``--wall-s`` after a settling of ``SETTLE_S``), per process and summed
   over the processes of a kind;
 - resident memory by process kind (psutil, sampled every ``RSS_PERIOD_S``; the largest);
-- messages received per tick by the services (the decoders' counts at the stop, over the ticks);
+- messages received per tick by the services (the decoders' counts at the stop, over the ticks)
+  and messages per agent per tick (what each agent received and sent, over its ticks; the
+  design's target is at most 2.2: status out, demand in, and once per flow step its samples
+  out and its winds in);
 - tracking: RMS of reference - farm power from the run's trace after ``WARMUP_S``.
 
 Writes DIR/scale.json, DIR/scale.md and DIR/scale.png (cost against N), and keeps each run's
@@ -52,6 +55,7 @@ TARGETS = {
     "deadline_miss_fraction_max": 0.001,
     "loop_latency_p99_ms_max": 50.0,
     "agent_rss_mb_max": 80.0,
+    "messages_per_agent_per_tick_max": 2.2,
     "startup_all_ready_s_max": 60.0,
     "farm_controller_cpu_ms_per_tick_max": 5.0,
 }
@@ -59,10 +63,12 @@ TARGETS = {
 DEFINITIONS = {
     "startup_all_ready_s": "launch of up to the last ready event of the plant, the farm "
     "controller and every agent",
-    "deadline_miss_fraction": "turbine commands not at the plant by their tick's deadline / "
-    "(ticks x N), over the whole run",
-    "loop_latency_ms": "the plant's readings publish to the last command of the tick (p50, p99 "
-    "nearest rank over the ticks every command made)",
+    "deadline_miss_fraction": "ticks an agent stepped without the farm controller's demand of "
+    "the tick (not in by its deadline) / (ticks x N), over the whole run",
+    "loop_latency_ms": "an agent's status k sent to the farm controller's demand k sent (p50: "
+    "the median of the agents' medians; p99, max: the largest of theirs)",
+    "messages_per_agent_per_tick": "messages an agent received (decoded) and sent over its "
+    "run / its ticks; the median over the agents (max: the largest)",
     "cpu_ms_per_tick": "CPU (user + system) over the window / ticks in it; 'per_process' the "
     "mean over the processes of a kind, 'total' their sum; 'up' is the embedded router, the "
     "launcher and its status watch",
@@ -238,14 +244,36 @@ def run_size(
     for pid, mb in rss.items():
         rss_by_kind.setdefault(kinds[pid], []).append(mb)
     stalls = probes.stalls()
-    attributed = attribute_misses(plant, stalls, dt)
     ticks = plant.get("ticks") or 0
-    misses = (plant.get("deadline_misses") or {}).get("total")
+    # each agent steps its own turbine and counts its own misses (services/turbine_agent)
+    agents = [
+        event
+        for path in sorted(log_dir.glob("turbine-*.out"))
+        for event in finished_events(path)[-1:]
+    ]
+    misses = sum(a.get("deadline_misses") or 0 for a in agents) if agents else None
+    missed = sorted({tuple(m) for a in agents for m in a.get("missed_ticks") or []})
+    attributed = attribute_misses(
+        {"start_wall_clock_s": plant.get("start_wall_clock_s"), "missed_ticks": missed},
+        stalls,
+        dt,
+    )
+    latencies = [
+        a["loop_latency_ms"] for a in agents if (a.get("loop_latency_ms") or {}).get("count")
+    ]
     received = 0
     for path in log_dir.glob("*.out"):
         if path.stem in ("plant", "farm-controller") or path.stem.startswith("turbine-"):
             for event in finished_events(path)[-1:]:
                 received += (event.get("decoder") or {}).get("accepted", 0)
+    # per agent per tick: what it received (its demands, the flow's winds) and what it sent
+    # (its statuses and samples)
+    agent_messages = [
+        ((a.get("decoder") or {}).get("accepted", 0) + (a.get("messages_published") or 0))
+        / a["ticks"]
+        for a in agents
+        if a.get("ticks")
+    ]
     result.update(
         {
             "dt_s": dt,
@@ -266,14 +294,29 @@ def run_size(
             "deadline_miss_fraction": (misses / (ticks * n))
             if ticks and misses is not None
             else None,
-            "missed_ticks_reported": len(plant.get("missed_ticks") or []),
+            "missed_ticks_reported": len(missed),
             "missed_ticks_during_machine_stalls": len(attributed["explained"]),
             "missed_ticks_not_explained": len(attributed["unexplained"]),
             "machine_stalls": len(stalls),
             "machine_stall_max_ms": max((s["gap_ms"] for s in stalls), default=0.0),
             "overruns": plant.get("overruns"),
             "max_lateness_ms": plant.get("max_lateness_ms"),
-            "loop_latency_ms": plant.get("loop_latency_ms"),
+            # status k sent -> the farm controller's demand k sent, per agent: the median of
+            # the agents' medians, the largest of their p99 and max
+            "loop_latency_ms": {
+                "p50": round(statistics.median(x["p50"] for x in latencies), 2),
+                "p99": round(max(x["p99"] for x in latencies), 2),
+                "max": round(max(x["max"] for x in latencies), 2),
+                "count": sum(x["count"] for x in latencies),
+            }
+            if latencies
+            else None,
+            "messages_per_agent_per_tick": round(statistics.median(agent_messages), 3)
+            if agent_messages
+            else None,
+            "messages_per_agent_per_tick_max": round(max(agent_messages), 3)
+            if agent_messages
+            else None,
             "cpu_ms_per_tick": {
                 kind: {
                     "per_process": round(statistics.mean(values), 3),
@@ -340,6 +383,8 @@ def checks(sizes: list[dict]) -> dict:
         and run["startup"]["all_ready_s"] <= TARGETS["startup_all_ready_s_max"],
         "farm_controller_cpu_le_5_ms_per_tick": farm_cpu is not None
         and farm_cpu <= TARGETS["farm_controller_cpu_ms_per_tick_max"],
+        "messages_per_agent_per_tick_le_2.2": run.get("messages_per_agent_per_tick") is not None
+        and run["messages_per_agent_per_tick"] <= TARGETS["messages_per_agent_per_tick_max"],
     }
 
 
@@ -355,8 +400,8 @@ def markdown(report: dict) -> str:
         "",
         "| N (layout) | ready [s] | misses | miss % | unexplained missed ticks | latency p50 / p99 [ms] "
         "| CPU ms/tick: plant | agent (each) | farm ctrl | telemetry | up (router) | total "
-        "| RSS MB: agent | plant | farm ctrl | msgs/tick | RMS [MW] | load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| RSS MB: agent | plant | farm ctrl | msgs/tick | msgs/agent/tick | RMS [MW] | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["sizes"]:
         cpu = r["cpu_ms_per_tick"]
@@ -381,6 +426,7 @@ def markdown(report: dict) -> str:
             f"| {c('up')} | {r['cpu_ms_per_tick_total']:.1f} "
             f"| {m('agent')} | {m('plant')} | {m('farm_controller')} "
             f"| {_fmt(r['messages_received_per_tick'], '.0f')} "
+            f"| {_fmt(r.get('messages_per_agent_per_tick'), '.2f')} "
             f"| {_fmt(tracking.get('rms_error_mw'), '.3f')} "
             f"| {' '.join(str(x) for x in r['load_before'])} |"
         )
