@@ -1,5 +1,5 @@
-"""The numbers the README's turbine and farm sections quote, regenerated from the commands that
-measure them and checked against the README, so that none can go stale unseen.
+"""The numbers docs/turbine.md and docs/farm.md quote, regenerated from the commands that
+measure them and checked against those pages, so that none can go stale unseen.
 
     make docs-figures                         # run the commands (about 20 min), then check
     .venv/bin/python scripts/docs_figures.py --check    # only check the stored results
@@ -7,10 +7,10 @@ measure them and checked against the README, so that none can go stale unseen.
 The commands write into ``benchmarks/results/`` (``RESULTS``): the power curve and the step-test
 rows under ``docs-figures/``, the derate scan in ``derate-scan/``, Table 3 (``paper``) in
 ``paper/``. ``--check`` reads those and
-looks for every figure, formatted as the README writes it, in the README (whitespace folded, so
+looks for every figure, formatted as the pages write it, in the pages (whitespace folded, so
 a line break inside a sentence does not matter); it prints the figures it misses with the text
 it expected and exits 1. ``tests/test_docs_figures.py`` runs the check on the stored results:
-regenerate after a change of behaviour, then mend the README where the check points.
+regenerate after a change of behaviour, then mend the pages where the check points.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from windfarm_apc.base.quantities import MW
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 RESULTS = REPO_ROOT / "benchmarks" / "results"
-README = REPO_ROOT / "README.md"
+PAGES = (REPO_ROOT / "docs" / "turbine.md", REPO_ROOT / "docs" / "farm.md")
 
-# The step-test rows of the README's table: (row label, step-test flags); each row runs ours,
+# The step-test rows of docs/turbine.md's table: (row label, step-test flags); each row runs ours,
 # and with --speed-margin 0 the study's law taken literally (not for the latch row).
 STEP_ROWS = (
     ("II, 0 %", "II-ti0", ("--mode", "II", "--ti", "0")),
@@ -39,7 +39,7 @@ STEP_ROWS = (
     ("I with the latch (`--mode-i-latch`), 0 %", "I-latch-ti0", ("--mode", "I", "--ti", "0")),
 )
 LITERAL = "-literal"
-# The derate scan's rows the README's table shows, by T1's demand [MW] or share of its greedy
+# The derate scan's rows docs/farm.md's table shows, by T1's demand [MW] or share of its greedy
 # power (the scan's own table has every row).
 DERATE_ROWS_FRACTION = (0.30, 0.95, 1.0)
 DERATE_ROWS_MW = (3.0, 4.0, 4.9)
@@ -51,7 +51,8 @@ DERATE_ROWS_MW = (3.0, 4.0, 4.9)
 def commands() -> Iterator[tuple[str, list[str]]]:
     """(what, argv) of every command whose output the check reads."""
     cli = [sys.executable, "-m", "windfarm_apc.tools.cli"]
-    figures = RESULTS / "docs-figures"
+    results = RESULTS.relative_to(REPO_ROOT)  # the commands run from the top: relative paths
+    figures = results / "docs-figures"
     yield "power curve", [*cli, "power-curve", "--out", str(figures / "power-curve")]
     for _, name, flags in STEP_ROWS:
         extra = ("--mode-i-latch",) if "latch" in name else ()
@@ -63,8 +64,8 @@ def commands() -> Iterator[tuple[str, list[str]]]:
                 f"step test {name} literal",
                 [*cli, "step-test", *flags, "--speed-margin", "0", "--out", str(literal)],
             )
-    yield "derate scan", [*cli, "derate-scan", "--out", str(RESULTS / "derate-scan")]
-    yield "Table 3", [*cli, "paper", "--out", str(RESULTS / "paper")]
+    yield "derate scan", [*cli, "derate-scan", "--out", str(results / "derate-scan")]
+    yield "Table 3", [*cli, "paper", "--out", str(results / "paper")]
 
 
 def regenerate() -> None:
@@ -102,7 +103,7 @@ def _step(results: Path, name: str) -> dict:
 
 
 def _signed(value: float, digits: int) -> str:
-    """``+1.2`` / ``-1.2`` as the README writes figures with a direction; a zero without sign."""
+    """``+1.2`` / ``-1.2`` as the pages write figures with a direction; a zero without sign."""
     text = f"{value:+.{digits}f}"
     return text[1:] if float(text) == 0.0 else text
 
@@ -112,7 +113,7 @@ def _rates(row: dict) -> str:
 
 
 def step_test_table(results: Path) -> list[str]:
-    """The README's step-test table, row by row."""
+    """docs/turbine.md's step-test table, row by row."""
     lines = [
         "| mode, TI | ours: up / down (kW/s) | literal law (`--speed-margin 0`) | study (LES) | "
         "delay-fit RMS (kW) |",
@@ -270,14 +271,18 @@ FIGURES: tuple[tuple[str, Callable[[Path], list[str]]], ...] = (
 
 
 def _fold(text: str) -> str:
-    """Whitespace folded to single spaces and markdown bold dropped: the README may wrap a
+    """Whitespace folded to single spaces and markdown bold dropped: a page may wrap a
     sentence or embolden a figure."""
     return re.sub(r"\s+", " ", text.replace("**", "")).strip()
 
 
-def missing_figures(readme_text: str, results: Path = RESULTS) -> list[tuple[str, str]]:
-    """(group, expected text) of every figure the README does not show as the results say."""
-    folded = _fold(readme_text)
+def pages_text() -> str:
+    return "\n\n".join(page.read_text() for page in PAGES)
+
+
+def missing_figures(pages: str, results: Path = RESULTS) -> list[tuple[str, str]]:
+    """(group, expected text) of every figure the pages do not show as the results say."""
+    folded = _fold(pages)
     missing = []
     for group, figures in FIGURES:
         for text in figures(results):
@@ -289,18 +294,18 @@ def missing_figures(readme_text: str, results: Path = RESULTS) -> list[tuple[str
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--check", action="store_true", help="only check the README against the stored results"
+        "--check", action="store_true", help="only check the pages against the stored results"
     )
     args = parser.parse_args(argv)
     if not args.check:
         regenerate()
-    missing = missing_figures(README.read_text())
+    missing = missing_figures(pages_text())
     for group, text in missing:
-        print(f"README is missing ({group}): {text}")
+        print(f"docs/turbine.md + docs/farm.md miss ({group}): {text}")
     if missing:
-        print(f"docs-figures: {len(missing)} figure(s) differ from {RESULTS}; mend the README")
+        print(f"docs-figures: {len(missing)} figure(s) differ from {RESULTS}; mend the pages")
         return 1
-    print("docs-figures: every checked README figure matches the results")
+    print("docs-figures: every checked figure of docs/turbine.md and docs/farm.md matches")
     return 0
 
 

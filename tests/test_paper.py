@@ -70,7 +70,7 @@ def at_headroom(at_10_mw):
     "turbine-time saturated (mean over T1-T3 of the fraction of ticks after the warm-up with "
     "the controller's flag) case 3 75 % against case 2 63 %; case 3's 50 % share keeps T3 "
     "saturated all the time, and derating T1 frees no wind for it (windfarm-apc derate-scan: "
-    "the farm loses power at every T1 derating; README, 'Table 3')",
+    "the farm loses power at every T1 derating; docs/farm.md, 'Table 3 on our plant')",
 )
 def test_alpha_favouring_downstream_turbines_saturates_less_than_favouring_upstream(at_headroom):
     def saturated(case):

@@ -85,7 +85,7 @@ def test_speed_margin_gives_mode_ii_the_studys_ramp_rates():
 
 def test_step_test_mode_i_ramps_up_at_the_studys_rate(tmp_path, monkeypatch):
     # the study's mode I (forced tracking, no latch) follows +545 kW/s; with the latch in mode I
-    # it was +135 (README, "Step test"). The rate from the command's JSON; the 700 s step sequence
+    # it was +135 (docs/turbine.md, "Step test"). The rate from the command's JSON; the 700 s step sequence
     # shortened to its first 100 s, and the down-rate's bisection (the torque rate limit's, not
     # the latch's) skipped: the up-rate is what the latch changed.
     monkeypatch.setattr(single_turbine, "STEP_TEST_DURATION_S", 100.0)

@@ -172,7 +172,7 @@ class ControllerParams:
     ``saturation_latch_in_mode_i``: the saturation latch is part of mode II (the study's switch
     to greedy control); mode I is forced tracking without it. ``True`` runs the latch in mode I
     too (this code's earlier mode I: a fast up-ramp then trips the latch while the rotor
-    is still slow, +135 instead of about +550 kW/s, README "Step test").
+    is still slow, +135 instead of about +550 kW/s, docs/turbine.md, "Step test").
     ``pitch_schedule_filter_corner_rad_s``: low-pass on the measured pitch used to schedule the
     gains (SSC.m: 0.4 rad/s); ``None`` schedules on the measured pitch.
     """
@@ -199,7 +199,7 @@ class ControllerParams:
     # study's law taken literally). At 0 a derated turbine sits exactly on the greedy torque
     # curve, so any speed dip clips its power (in 5 % turbulence it never follows a demand ramp
     # within 0.5 % of rated); 5 % of headroom keeps it inside the tracking region and gives the
-    # study's measured ramp rates (README, "Turbine").
+    # study's measured ramp rates (docs/turbine.md, "Turbine").
     speed_reference_margin: float = 0.05
 
     def __post_init__(self) -> None:

@@ -9,7 +9,7 @@ Every case runs twice in process with the same seed (``run_in_process(available_
   controller gets the plant's steady greedy farm power.
 
 The cases (``CASES``) are bench control's scenarios with ``closed_loop_aw`` (fixed alpha, as
-bench control stores them; the PJM test with the study's ``closed_loop`` too, the README's
+bench control stores them; the PJM test with the study's ``closed_loop`` too, docs/operating.md's
 PJM figure) and bench control --shares' study-farm cases with up's default law
 (``closed_loop_aw``, shares following the available power, case-3 alpha): near the limit, steps
 and the delta (reserve) function, where the available power is the reference itself.
