@@ -4,6 +4,7 @@
 # Ctrl-C, then score each step from the run folder (scripts/operator_steps_report.py).
 # Usage: scripts/operator_steps.sh [OUT_DIR [REPORT_DIR]]   (about 5 minutes; loopback only)
 # The run goes to OUT_DIR/run, the report (operator_steps.json, .png) to REPORT_DIR (OUT_DIR).
+# UP_ARGS: more flags for up, e.g. UP_ARGS="--turbine-controller rosco" (turbines on NREL ROSCO).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-out/operator-steps}
@@ -12,7 +13,7 @@ rm -rf "$OUT"; mkdir -p "$OUT"
 export WINDFARM_APC_API_TOKEN=${WINDFARM_APC_API_TOKEN:-operator-steps-token-0123456789abcdef}
 PORT=${API_PORT:-8765}
 .venv/bin/windfarm-apc up --log-format json --viewer none --run-dir "$OUT/run" --api-port "$PORT" \
-    --router-listen tls/127.0.0.1:7499 > "$OUT/up.log" 2>&1 &
+    --router-listen tls/127.0.0.1:7499 ${UP_ARGS:-} > "$OUT/up.log" 2>&1 &
 UP=$!
 trap 'kill -INT $UP 2>/dev/null || true' EXIT
 post() {

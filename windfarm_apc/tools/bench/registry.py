@@ -220,6 +220,40 @@ RESULTS: dict[str, Result] = {
         ROSCO_DATA,
         shown=True,
     ),
+    f"{R}/control-rosco": Result(  # every law on study and on ROSCO turbines (docs/rosco.md)
+        ("windfarm_apc.tools.commands.bench_control", "windfarm_apc.base.rosco", *SIM),
+        (*SCENARIOS, *ROSCO_DATA),
+        (_cli("bench", "control", "--out", f"{R}/control-rosco", "--seeds", "1"),),
+        (
+            _cli(
+                "bench",
+                "control",
+                "--out",
+                "{out}/control-rosco",
+                "--quick",
+                "--seeds",
+                "1",
+                "--scenarios",
+                "setpoint-steps",
+                "--laws",
+                "closed_loop_aw",
+            ),
+        ),
+    ),
+    f"{R}/operator-steps-rosco": Result(  # scripts/operator_steps.sh with ROSCO turbines
+        ("windfarm_apc.tools.commands.bench_control", "windfarm_apc.base.rosco", *SERVICES),
+        (*SCENARIOS, *ROSCO_DATA),
+        (
+            (
+                "env",
+                "UP_ARGS=--turbine-controller rosco",
+                "bash",
+                "scripts/operator_steps.sh",
+                "out/operator-steps-rosco",
+                f"{R}/operator-steps-rosco",
+            ),
+        ),
+    ),
     f"{R}/operator-steps": Result(
         ("windfarm_apc.tools.commands.bench_control", *SERVICES),
         SCENARIOS,
