@@ -101,6 +101,11 @@ def test_a_law_reporting_a_mode_it_does_not_name_fails() -> None:
         farm(f"{HERE}:WrongModeLaw").step(6 * MW, [2 * MW] * 3, [False] * 3)
 
 
+def test_a_law_reporting_its_integrator_as_text_fails() -> None:
+    with pytest.raises(FarmLawError, match=r"TextIntegratorLaw.*integrator_w '0.0'"):
+        farm(f"{HERE}:TextIntegratorLaw").step(6 * MW, [2 * MW] * 3, [False] * 3)
+
+
 @pytest.mark.parametrize(
     ("name", "message"),
     [

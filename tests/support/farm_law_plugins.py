@@ -22,6 +22,13 @@ class WrongModeLaw(HalfLaw):
         return LawStep((tick.alpha * tick.reference_w).tolist(), "winding")  # type: ignore[arg-type]
 
 
+class TextIntegratorLaw(HalfLaw):
+    """Reports its integrator as text: a number in a string is no number."""
+
+    def step(self, tick: FarmTick) -> LawStep:
+        return LawStep((tick.alpha * tick.reference_w).tolist(), "off", "0.0")  # type: ignore[arg-type]
+
+
 class NaNLaw(HalfLaw):
     def step(self, tick: FarmTick) -> LawStep:
         return LawStep([float("nan")] * self.n, "off")

@@ -187,7 +187,7 @@ def check_step(out: object, n_turbines: int, name: str) -> LawStep:
             f"farm law {name!r} reported integrator_mode {out.integrator_mode!r}; "
             f"one of {', '.join(INTEGRATOR_MODES)}"
         )
-    if isinstance(out.integrator_w, bool) or not _finite(out.integrator_w):
+    if not checks.is_finite_number(out.integrator_w):
         raise FarmLawError(f"farm law {name!r} returned integrator_w {out.integrator_w!r}")
     for field in ("correction_w", "alpha"):
         value = getattr(out, field)
@@ -208,10 +208,3 @@ def _is_vector(value: object) -> bool:
     except (TypeError, ValueError):
         return False
     return arr.ndim == 1
-
-
-def _finite(value: object) -> bool:
-    try:
-        return math.isfinite(float(value))  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return False

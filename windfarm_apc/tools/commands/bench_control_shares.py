@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-MW = 1e6
+from windfarm_apc.base.quantities import MW
+
 CASES = {
     "case1": (1 / 3, 1 / 3, 1 / 3),
     "case2": (0.5, 1 / 3, 1 / 6),
