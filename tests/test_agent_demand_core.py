@@ -31,7 +31,9 @@ def demand_in_force(fallback: str = "last", **overrides) -> DemandInForce:
 
 def test_before_any_demand_a_bumpless_one() -> None:
     demand = demand_in_force()
-    assert demand.for_reading(0, 9e6, T0) == (START_W, "initial")  # a farm starting
+    # a farm starting: the turbine stays where it is until the farm's first demand (sent its
+    # feed-forward share at once, a turbine making 9 MW would pitch for a tick or two)
+    assert demand.for_reading(0, 9e6, T0) == (9e6, "initial")
     joining = demand_in_force()
     assert joining.for_reading(40, 1.3e6, T0) == (1.3e6, "initial")  # its present power
     # fixed on the first reading: the turbine's power moving does not move it
@@ -102,6 +104,17 @@ def test_the_last_demand_is_held_then_the_fallback(fallback, after_w, source) ->
     assert demand.fallbacks == 1 and demand.in_fallback  # entered once
     assert demand.pop_events() == [DemandEvent("fallback", late_s, 2e6)]
     assert demand.pop_events() == []
+
+
+@pytest.mark.parametrize("fallback", ["last", "cap", "greedy"])
+def test_a_farm_start_holds_the_turbine_and_its_share_is_the_limit(fallback) -> None:
+    demand = demand_in_force(fallback, cap_w=dtu10mw.RATED_POWER_W)
+    assert demand.for_reading(0, 5.2e6, T0) == (5.2e6, "initial")
+    assert demand.for_reading(1, 5.1e6, T0 + 0.1) == (5.2e6, "initial")
+    # no farm controller after all: the fallback keeps to the feed-forward share at tick 0
+    assert demand.for_reading(30, 5.1e6, T0 + HOLD_S + 0.1) == (START_W, "fallback-" + fallback)
+    demand.reset(T0 + 10.0)  # the link was down: a mid-run start, no farm-start limit
+    assert demand.for_reading(200, 4e6, T0 + 10.0 + HOLD_S + 0.1)[0] == 4e6
 
 
 @pytest.mark.parametrize("fallback", ["last", "cap", "greedy"])

@@ -500,11 +500,10 @@ def test_an_agent_holds_the_last_demand_then_applies_its_fallback(
     # a late demand (older than the one in force) never replaces it
     assert not demand.take(20, 0.1e6, now_s)
     assert demand.p_dem_w == 1.8e6 and demand.late == 1
-    # a farm starting: the feed-forward share at tick 0
-    assert agent_node.demand_in_force(settings, agent, T0_S).for_reading(0, 2.07e6, T0_S) == (
-        pytest.approx(1.5e6),
-        "initial",
-    )
+    # a farm starting: its present power until the first demand, its share at tick 0 the limit
+    starting = agent_node.demand_in_force(settings, agent, T0_S)
+    assert starting.for_reading(0, 2.07e6, T0_S) == (2.07e6, "initial")
+    assert starting.start_limit_w == pytest.approx(1.5e6)
 
 
 @pytest.mark.parametrize("policy", ["hold", "stop"])

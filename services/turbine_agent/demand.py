@@ -3,10 +3,12 @@
 ``DemandInForce`` decides, for each reading, the ``P_dem`` the agent's controller steps on and
 where it came from (``TurbineStatus.demand_source``):
 
-- **Before the first demand** (``"initial"``): at tick 0 the feed-forward share (a farm
-  starting: ``start_w``), otherwise the turbine's present power (an agent joining a running
-  farm: restarted, or back from a partition), so it joins without a jump. The value is fixed on
-  the first reading and kept until a demand arrives or ``reset``.
+- **Before the first demand** (``"initial"``): the turbine's present power, fixed on the first
+  reading and kept until a demand arrives or ``reset``, so it starts or joins without a jump (a
+  farm starting, or an agent joining a running farm: restarted, or back from a partition). At a
+  farm's start (tick 0) the feed-forward share ``start_w`` is the limit until the farm
+  controller sends one: its first demand comes a tick or two later in real time, and sending a
+  turbine making 5 MW to its 1.5 MW share for that long only kicks its pitch and thrust.
 - **A demand of the reading's tick** (``"farm"``), or the last one received for an earlier tick
   (``"hold"``). A demand older (by tick) than the one in force is *late*: ignored and counted
   (``late``); late data never replaces newer.
@@ -17,8 +19,9 @@ where it came from (``TurbineStatus.demand_source``):
   gives, ``"fallback-greedy"``). Each entry into the fallback is counted (``fallbacks``). A
   demand arriving ends it. No fallback exceeds the **last limit** received with a demand
   (``TurbineDemand.limit_w``: the turbine's share of the farm's reference, so the farm stays
-  within the operator's limit while its controller is gone); before any limit, the initial
-  demand is the limit, and a demand without one leaves the last in force.
+  within the operator's limit while its controller is gone); before any limit, the farm start's
+  ``start_w`` (else the initial demand) is the limit, and a demand without one leaves the last
+  in force.
 
 Time is passed in (``now_s``: any monotonic clock, in seconds); the core reads no clock and
 logs nothing: entering and leaving the fallback are returned as ``DemandEvent``s
@@ -79,6 +82,7 @@ class DemandInForce:
         self.tick = -1  # its tick
         self.received_s = float(start_s)  # the silence counts from the start
         self.initial_w: float | None = None  # before any demand: set on the first reading
+        self.start_limit_w: float | None = None  # a farm starting: start_w, until a limit
         self.fallbacks = 0
         self.late = 0  # demands older than the one in force, ignored
         self.ahead = 0  # demands of a tick too far ahead of the agent's readings, ignored
@@ -129,6 +133,7 @@ class DemandInForce:
         """Forget the demand (the link was down): the next reading sets a bumpless one, and
         the farm controller gets the hold time again to send a fresh one."""
         self.p_dem_w, self.tick, self.initial_w, self.limit_w = None, -1, None, None
+        self.start_limit_w = None
         self.received_s = float(now_s)
         self._in_fallback = False
 
@@ -136,7 +141,9 @@ class DemandInForce:
         """(P_dem, source) for the reading of ``tick`` whose generator power is ``p_gen_w``."""
         if self.p_dem_w is None:
             if self.initial_w is None:
-                self.initial_w = self.start_w if tick == 0 else max(float(p_gen_w), 0.0)
+                self.initial_w = max(float(p_gen_w), 0.0)
+                if tick == 0:
+                    self.start_limit_w = self.start_w
             p_dem_w, source = self.initial_w, SOURCE_INITIAL
         else:
             p_dem_w = self.p_dem_w
@@ -147,7 +154,9 @@ class DemandInForce:
             self._in_fallback = True
             self.fallbacks += 1
             self._events.append(DemandEvent("fallback", now_s, p_dem_w))
-        limit_w = p_dem_w if self.limit_w is None else self.limit_w
+        limit_w = self.limit_w
+        if limit_w is None:
+            limit_w = p_dem_w if self.start_limit_w is None else self.start_limit_w
         if self.fallback == "cap":
             return min(p_dem_w, self.cap_w, limit_w), "fallback-cap"
         if self.fallback == "greedy":
