@@ -23,10 +23,14 @@ from windfarm_apc_services.farm_controller.core import (
     FarmControllerParams,
     water_fill,
 )
+from windfarm_apc_services.farm_controller.laws.params import DEFAULT_DEMAND_RAMP_DOWN_W_S
 
 MW = 1e6
 RATED = 10 * MW
 DT = 0.1
+# the law's own limit on a demand's fall (laws/params.py): a farm above its reference sheds at
+# the slower of that and the turbines' own down rate
+DEMAND_RAMP_W_S = DEFAULT_DEMAND_RAMP_DOWN_W_S
 
 
 class IdealPlant:
@@ -57,8 +61,10 @@ class LatchingPlant(IdealPlant):
         self.saturated |= was & (d > 0.995 * self.available)
 
 
-def law(name: str, n: int = 3, alpha=None) -> FarmController:
-    return FarmController(FarmControllerParams(n_turbines=n, dt_s=DT, alpha=alpha, law=name))
+def law(name: str, n: int = 3, alpha=None, **settings) -> FarmController:
+    return FarmController(
+        FarmControllerParams(n_turbines=n, dt_s=DT, alpha=alpha, law=name, **settings)
+    )
 
 
 def run(controller: FarmController, plant: IdealPlant, reference_w, n_ticks: int):
@@ -119,7 +125,10 @@ def test_clip_reference_above_capacity_the_integrator_stays_bounded_and_recovers
         plant = IdealPlant([4 * MW, 3 * MW, 3 * MW], [4 * MW, 3 * MW, 3 * MW])
         power, integrator, demands = run(law(name), plant, ref, n_ticks)
         assert np.all(demands <= RATED) and np.all(demands >= 0.0)
-        worst[name] = (np.max(np.abs(integrator)), np.max(power[at + 20 :] - 7 * MW))
+        shed = 20  # ticks: the study's law has no demand ramp
+        if name == "closed_loop_aw":  # from 10 to 7 MW at three demand ramps
+            shed = int(math.ceil(3 * MW / (3 * DEMAND_RAMP_W_S * DT))) + 2
+        worst[name] = (np.max(np.abs(integrator)), np.max(power[at + shed :] - 7 * MW))
     assert worst["closed_loop_aw"][0] <= 30 * MW  # never more than the installed capacity
     assert worst["closed_loop_aw"][1] < 0.05 * MW
     assert worst["closed_loop"][1] > 0.2 * MW  # the study's law overshoots on the same plant
@@ -172,7 +181,8 @@ def test_a_down_step_sheds_at_every_turbines_rate_the_saturated_ones_too():
     inside = np.abs(power[100:] - 6 * MW) <= 0.3 * MW
     first = int(np.argmax(inside))
     assert inside[first:].all()
-    three_turbines_s = (3 * MW - 0.3 * MW) / (3 * 650e3)  # 1.4 s; T1 alone: 4.2 s
+    # every turbine at the slower of its 650 kW/s and the demand ramp: 2.0 s; T1 alone: 6 s
+    three_turbines_s = (3 * MW - 0.3 * MW) / (3 * min(650e3, DEMAND_RAMP_W_S))
     assert first * DT <= three_turbines_s + 0.5
 
 
@@ -192,11 +202,38 @@ def test_none_saturated_a_constant_bias_is_removed_in_one_tick():
 
 def test_a_setpoint_step_moves_the_feed_forward_not_the_integrator():
     plant = IdealPlant([6 * MW] * 3, [3 * MW] * 3, up_w_s=1e9, down_w_s=1e9)
-    controller = law("closed_loop_aw")
+    controller = law("closed_loop_aw", demand_ramp_down_w_s=None)
     ref = step_reference(9 * MW, 6 * MW, 50, 100)
     power, integrator, _ = run(controller, plant, ref, 100)
     assert np.max(np.abs(integrator)) < 1e3
     assert power[51] == pytest.approx(6 * MW)  # one tick after the step: on the new setpoint
+
+
+def test_no_demand_falls_faster_than_the_demand_ramp():
+    """The same step with the default demand ramp (450 kW/s): each turbine comes down at that
+    rate, not at once, the farm at three times it, and still without the integrator."""
+    plant = IdealPlant([6 * MW] * 3, [3 * MW] * 3, up_w_s=1e9, down_w_s=1e9)
+    controller = law("closed_loop_aw")
+    rate_w_s = controller.params.demand_ramp_down_w_s
+    ref = step_reference(9 * MW, 6 * MW, 50, 150)
+    power, integrator, _ = run(controller, plant, ref, 150)
+    assert np.max(np.abs(integrator)) < 1e3
+    falls = -np.diff(power[49:])
+    assert np.max(falls) <= 3 * rate_w_s * DT + 1.0
+    ticks = int(np.ceil(3 * MW / (3 * rate_w_s * DT)))
+    assert power[50 + ticks + 1] == pytest.approx(6 * MW)
+
+
+def test_a_farm_starting_from_greedy_comes_down_at_the_demand_ramp():
+    """The first step (nothing sent yet) of a farm making 9.8 MW asked for 9 MW: no turbine is
+    sent more than one tick of the demand ramp below what it makes (the start-up kicks a
+    real-time start showed before: T1 from 5.2 to 4.6 MW in one tick)."""
+    controller = law("closed_loop_aw", alpha=(1 / 6, 1 / 3, 1 / 2), alpha_mode="available")
+    power = [5.24 * MW, 2.06 * MW, 2.52 * MW]
+    available = [5.24 * MW, 2.07 * MW, 2.53 * MW]
+    out = controller.step(9 * MW, power, [False] * 3, DT, available_w=available)
+    step_w = controller.params.demand_ramp_down_w_s * DT
+    assert np.all(np.asarray(out.p_dem_w) >= np.asarray(power) - step_w - 1.0)
 
 
 def test_rejoin_a_turbine_back_from_saturation_takes_its_share_without_a_jump():
@@ -281,7 +318,8 @@ def test_integrator_bounded_and_demands_within_what_the_law_allows(
     for j in range(len(references)):
         start = j * hold_ticks
         excess = max(farm[start] - ref[start], 0.0)
-        shed = int(math.ceil(excess / (down_w_s * DT))) + 2  # as if one turbine held it all
+        # as if one turbine held it all, at the slower of its rate and the law's demand ramp
+        shed = int(math.ceil(excess / (min(down_w_s, DEMAND_RAMP_W_S) * DT))) + 2
         window = farm[start + shed : start + hold_ticks]
         if window.size:
             assert np.max(window - ref[start]) <= margin
@@ -303,7 +341,8 @@ def test_once_reachable_the_farm_never_exceeds_the_reference_by_more_than_a_ramp
     margin = 3 * (up_w_s - 140e3) * DT + 1e3
     for j in range(len(references)):
         start = j * hold
-        shed_ticks = int(math.ceil(max(power[start] - ref[start], 0.0) / (3 * 650e3 * DT))) + 2
+        excess = max(power[start] - ref[start], 0.0)
+        shed_ticks = int(math.ceil(excess / (3 * min(650e3, DEMAND_RAMP_W_S) * DT))) + 2
         window = slice(start + shed_ticks, start + hold)
         assert np.max(power[window] - ref[start]) <= margin
 

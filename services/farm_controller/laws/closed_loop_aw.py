@@ -10,6 +10,10 @@ method each:
   the ramps each turbine follows; one still on its way is sent its target;
 - :meth:`ClosedLoopAW.shed`: a step down that even every turbine at its down-reach overshoots
   brings them all down, the saturated ones too.
+
+No demand falls faster than ``demand_ramp_down_w_s`` (below its last value or the turbine's
+power, whichever is lower): a turbine sent a whole down-step at once pitches at its limit and its
+thrust swings negative (docs/farm-control.md, "Fatigue"). The fill's down-reach is that rate.
 """
 
 from __future__ import annotations
@@ -111,6 +115,8 @@ class ClosedLoopAW:
             alpha, saturated, cap, available_cap, wanted_w
         )
         reach_lo, reach_hi = self.reach(power, base, on_way, cap, tick.dt_s)
+        if not farm_short and self._last_demand_w is not None:
+            target = self.redistribute(target, base, saturated, tick.dt_s)
         demand, ramping = self.demands(
             alpha,
             saturated,
@@ -125,6 +131,8 @@ class ClosedLoopAW:
         )
         if not farm_short:
             demand = self.shed(demand, ramping, reach_lo, wanted_w)
+        if r > 0.0 and p.demand_ramp_down_w_s is not None:  # a stop is not slowed down
+            demand = np.maximum(demand, self.demand_floor(power, tick.dt_s))
         demand = np.clip(demand, 0.0, rated)
         self._last_saturated = saturated
         self._last_ramping = ramping
@@ -133,6 +141,46 @@ class ClosedLoopAW:
         raw = demand.tolist()
         correction = tuple(d - a * r for d, a in zip(raw, tick.alpha))
         return LawStep(raw, mode, self._integrator_w, correction)
+
+    def redistribute(
+        self, target: np.ndarray, base: np.ndarray, saturated: np.ndarray, dt_s: float
+    ) -> np.ndarray:
+        """The targets as this tick moves towards them: the farm's change at once, power moved
+        between turbines at ``redistribution_rate_w_s`` at most.
+
+        The change each turbine's target asks of it, ``delta_i = T_i - base_i``, is split in
+        two. The part that changes the farm's total: the turbines whose change has the sign of
+        the total change take it in proportion to their own change (a setpoint step, a turbine
+        that lost its wind made up for by the others: as fast as before). What is left adds up
+        to zero (power moved from one turbine to another while the total is right, e.g. as a
+        turbine's available power or share changes): it is scaled so that no turbine's part
+        exceeds ``redistribution_rate_w_s dt`` this tick. A saturated turbine, whose target is
+        what it makes, is left as the fill has it."""
+        rate_w_s = self._params.redistribution_rate_w_s
+        if rate_w_s is None:
+            return target
+        free = ~saturated
+        delta = np.where(free, target - base, 0.0)
+        total = float(np.sum(delta))
+        along = free & (np.sign(delta) == np.sign(total)) & (delta != 0.0)
+        fast = np.zeros_like(delta)
+        along_sum = float(np.sum(delta[along]))
+        if total != 0.0 and along_sum != 0.0:
+            fast[along] = delta[along] * (total / along_sum)
+        moved = delta - fast  # sums to zero
+        largest = float(np.max(np.abs(moved))) if moved.size else 0.0
+        step_w = rate_w_s * float(dt_s)
+        scale = 1.0 if largest <= step_w else step_w / largest
+        return np.where(free, base + fast + scale * moved, target)
+
+    def demand_floor(self, power: np.ndarray, dt_s: float) -> np.ndarray:
+        """The lowest demand each turbine may be sent this tick: ``demand_ramp_down_w_s dt``
+        below the lower of its last demand and its power (a saturated turbine asked more than it
+        makes comes down from what it makes; at the first step, below its power: a farm
+        starting from greedy comes down at that rate, not in one tick)."""
+        assert self._params.demand_ramp_down_w_s is not None
+        start = power if self._last_demand_w is None else np.minimum(self._last_demand_w, power)
+        return start - self._params.demand_ramp_down_w_s * float(dt_s)
 
     def observe(
         self, tick: FarmTick, power: np.ndarray, saturated: np.ndarray
@@ -247,7 +295,10 @@ class ClosedLoopAW:
         p = self._params
         n = p.n_turbines
         up_w = np.full(n, p.turbine_ramp_up_w_s * dt_s)
-        down_w = np.full(n, p.turbine_ramp_down_w_s * dt_s)
+        down_rate_w_s = p.turbine_ramp_down_w_s
+        if p.demand_ramp_down_w_s is not None:
+            down_rate_w_s = min(down_rate_w_s, p.demand_ramp_down_w_s)
+        down_w = np.full(n, down_rate_w_s * dt_s)
         if self._last_power_w is not None:
             moved = power - self._last_power_w
             rising = on_way & (moved > 0.0)

@@ -26,6 +26,16 @@ DEFAULT_LAG_TOLERANCE_W = 1e-4 * RATED_POWER_W
 #: +138..147 / -657 kW/s in mode II), what the fill expects of a turbine on its way.
 DEFAULT_TURBINE_RAMP_UP_W_S = 140e3
 DEFAULT_TURBINE_RAMP_DOWN_W_S = 650e3
+#: ``closed_loop_aw``: the fastest a demand sent to one turbine falls [W/s] (from the lower of its
+#: last demand and its power). Sent the whole of a down-step at once, a DTU 10 MW sheds at its
+#: 650 kW/s by pitching at its 10 deg/s limit, the pitch overshoots and the thrust swings
+#: negative (-200 kN on setpoint-steps, seed 1): the largest thrust cycle of the run.
+#: docs/farm-control.md, "Fatigue", has the measurements and the trade-off this value is read from.
+DEFAULT_DEMAND_RAMP_DOWN_W_S: float | None = 450e3
+#: ``closed_loop_aw``: the fastest power is moved from one turbine to another while the farm's
+#: total is right [W/s per turbine] (None: at once, as the fill has it). docs/farm-control.md,
+#: "Fatigue".
+DEFAULT_REDISTRIBUTION_RATE_W_S: float | None = 20e3
 ALPHA_MODES = ("fixed", "available")
 #: ``alpha_mode="available"``: the time constant of the shares' lag towards the available-power
 #: proportions (docs/farm-control.md, "Shares that follow the available power").
@@ -50,6 +60,10 @@ class FarmControllerParams:
     lag_tolerance_w: float = DEFAULT_LAG_TOLERANCE_W  # closed_loop_aw: |P_dem - P_gen| on the way
     turbine_ramp_up_w_s: float = DEFAULT_TURBINE_RAMP_UP_W_S  # closed_loop_aw
     turbine_ramp_down_w_s: float = DEFAULT_TURBINE_RAMP_DOWN_W_S  # closed_loop_aw
+    # closed_loop_aw: the fastest a demand falls [W/s]; None: as the fill has it
+    demand_ramp_down_w_s: float | None = DEFAULT_DEMAND_RAMP_DOWN_W_S
+    # closed_loop_aw: power moved between turbines while the total is right [W/s]; None: at once
+    redistribution_rate_w_s: float | None = DEFAULT_REDISTRIBUTION_RATE_W_S
     alpha_mode: str = "fixed"  # "available": the shares follow each turbine's available power
     alpha_time_constant_s: float = DEFAULT_ALPHA_TIME_CONSTANT_S  # alpha_mode "available"
     saturation_gain: bool = False  # closed_loop: K_I N / (N - n_sat)
@@ -90,6 +104,10 @@ class FarmControllerParams:
             value = getattr(self, name)
             if not is_finite_number(value) or value <= 0.0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("demand_ramp_down_w_s", "redistribution_rate_w_s"):
+            value = getattr(self, name)
+            if value is not None and (not is_finite_number(value) or value <= 0.0):
+                raise ValueError(f"{name} must be None or a finite number > 0, got {value!r}")
         check_law_name(self.law)
         if self.alpha_mode not in ALPHA_MODES:
             raise ValueError(

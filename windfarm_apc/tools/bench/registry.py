@@ -100,6 +100,8 @@ RESULTS: dict[str, Result] = {
                 "5",
                 "--workers",
                 "2",
+                "--turbine-controllers",
+                "study",
             ),
         ),
         (
@@ -118,6 +120,54 @@ RESULTS: dict[str, Result] = {
             ),
         ),
         shown=True,
+    ),
+    f"{R}/control-heldout": Result(  # the same laws on seeds no law was tuned on
+        ("windfarm_apc.tools.commands.bench_control", *SIM),
+        SCENARIOS,
+        (
+            _cli(
+                "bench",
+                "control",
+                "--out",
+                f"{R}/control-heldout",
+                "--seeds",
+                "21,22,23,24,25,26,27,28,29,30",
+                "--ti",
+                "5",
+                "--workers",
+                "2",
+                "--turbine-controllers",
+                "study",
+            ),
+        ),
+    ),
+    f"{R}/fatigue": Result(  # where the thrust DEL comes from; the law's trade-off figure
+        ("windfarm_apc.tools.bench.fatigue", "windfarm_apc.tools.commands.bench_control", *SIM),
+        SCENARIOS,
+        (
+            _bench(
+                "fatigue",
+                "--out",
+                f"{R}/fatigue",
+                "--seeds",
+                "1-5",
+                "--scenarios",
+                "setpoint-steps,setpoint-steps-equal",
+                "--tradeoff",
+            ),
+        ),
+        (
+            _bench(
+                "fatigue",
+                "--out",
+                "{out}/fatigue",
+                "--seeds",
+                "1",
+                "--scenarios",
+                "setpoint-steps",
+                "--quick",
+            ),
+        ),
     ),
     f"{R}/control-shares": Result(
         ("windfarm_apc.tools.commands.bench_control_shares", *SIM),
