@@ -199,3 +199,32 @@ def test_bad_arguments_name_the_field() -> None:
         demand_in_force(hold_s=0.0)
     with pytest.raises(ValueError, match="cap_w"):
         demand_in_force(cap_w=float("nan"))
+
+
+@pytest.mark.parametrize("scenario_name", ["study-realtime", "pjm-rega"])
+def test_a_lockstep_tick_never_builds_the_runs_reference_again(scenario_name, monkeypatch) -> None:
+    """The lockstep loop asks ``initial_demand_w`` every tick: it is the run's reference series
+    (for pjm-rega, the PJM signal parsed from its CSV) once, so a tick's cost does not grow with
+    the run's length or its reference kind (built per tick, pjm-rega's 2,700 s ran at 1.2x real
+    time, the agents at 59 % CPU each)."""
+    import time
+
+    scenario = load_scenario(scenario_name)
+    built = []
+
+    def counted(s):
+        built.append(s.name)
+        return reference_series_w(s)
+
+    reference_series_w = agent_node.reference_series_w
+    monkeypatch.setattr(agent_node, "reference_series_w", counted)
+    agent = TurbineAgent(scenario, scenario.farm_id, "T1")
+    started_s = time.perf_counter()
+    first_w = agent.initial_demand_w()
+    first_s = time.perf_counter() - started_s
+    started_s = time.perf_counter()
+    for _ in range(1000):  # a thousand lockstep ticks
+        assert agent.initial_demand_w() == first_w
+    ticks_s = time.perf_counter() - started_s
+    assert len(built) == 1
+    assert ticks_s < first_s  # a thousand ticks cost less than the one build
