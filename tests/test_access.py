@@ -30,7 +30,7 @@ from conftest import PYTHON, REPO_ROOT, Processes, stop_process
 from windfarm_apc.base import access, protocol
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.certs import CertificateSet, make_certs
-from windfarm_apc.base.protocol import FarmState, SensorReading, TurbineDemand, TurbineStatus
+from windfarm_apc.base.protocol import FarmState, RotorWind, TurbineDemand, TurbineStatus
 from windfarm_apc.base.zenoh_config import (
     config_json,
     farm_client_json5,
@@ -184,14 +184,18 @@ def test_every_message_type_needs_a_publisher(monkeypatch) -> None:
 # (publisher identity, key under windfarm/<farm>/, delivered?)
 PUBLICATIONS = [
     ("turbine-T1", "turbine/T1/status", True),
-    ("turbine-T1", "plant/turbine/T1/actuators", True),
+    ("turbine-T1", "telemetry/turbine/T1/samples", True),
     ("turbine-T1", "turbine/T2/status", False),
-    ("turbine-T1", "plant/turbine/T2/actuators", False),
+    ("turbine-T1", "telemetry/turbine/T2/samples", False),
+    ("turbine-T1", "plant/turbine/T1/rotor_wind", False),
     ("turbine-T1", "turbine/T1/demand", False),
     ("turbine-T1", "turbine/T2/demand", False),
     ("turbine-T1", "reference", False),
     ("turbine-T1", "farm/state", False),
-    ("turbine-T1", "plant/turbine/T1/sensors", False),
+    # the farm's measurement of its turbine while the agent is lost (its turbine is in its
+    # process): its own turbine's only
+    ("turbine-T1", "plant/turbine/T1/sensors", True),
+    ("turbine-T1", "plant/turbine/T2/sensors", False),
     ("farm-controller", "turbine/T2/demand", True),
     ("farm-controller", "farm/state", True),
     ("farm-controller", "reference", False),
@@ -202,8 +206,9 @@ PUBLICATIONS = [
     ("tso-api", "grid/frequency", True),
     ("tso-api", "turbine/T1/demand", False),
     ("plant", "plant/turbine/T3/sensors", True),
+    ("plant", "plant/turbine/T3/rotor_wind", True),
     ("plant", "clock", True),
-    ("plant", "plant/turbine/T3/actuators", False),
+    ("plant", "telemetry/turbine/T3/samples", False),
     ("plant", "turbine/T3/demand", False),
     ("telemetry", "turbine/T1/demand", False),
     ("telemetry", "reference", False),
@@ -305,7 +310,7 @@ def test_a_turbine_hears_only_its_own_keys_and_the_farms_tokens(secure_router) -
                 )
             )
         # what an agent declares (its own keys), and what it may not (another turbine's)
-        for key in ("turbine/T1/demand", "plant/turbine/T1/sensors", "turbine/T2/demand"):
+        for key in ("turbine/T1/demand", "plant/turbine/T1/rotor_wind", "turbine/T2/demand"):
             declared.append(
                 sessions["turbine-T1"].declare_subscriber(
                     f"{prefix}/{key}", lambda s: heard["turbine-T1"].append(str(s.key_expr))
@@ -322,8 +327,8 @@ def test_a_turbine_hears_only_its_own_keys_and_the_farms_tokens(secure_router) -
             ("farm-controller", "turbine/T1/demand"),
             ("farm-controller", "turbine/T2/demand"),
             ("farm-controller", "farm/state"),
-            ("plant", "plant/turbine/T1/sensors"),
-            ("plant", "plant/turbine/T2/sensors"),
+            ("plant", "plant/turbine/T1/rotor_wind"),
+            ("plant", "plant/turbine/T2/rotor_wind"),
             ("plant", "clock"),
         ):
             sessions[who].put(f"{prefix}/{key}", b"{}")
@@ -334,7 +339,7 @@ def test_a_turbine_hears_only_its_own_keys_and_the_farms_tokens(secure_router) -
         for session in sessions.values():
             session.close()
     # its own keys only (on each subscription that matches them), nothing of T2 or the farm
-    own = {f"{prefix}/turbine/T1/demand", f"{prefix}/plant/turbine/T1/sensors"}
+    own = {f"{prefix}/turbine/T1/demand", f"{prefix}/plant/turbine/T1/rotor_wind"}
     assert set(heard["turbine-T1"]) == own
     assert len(set(heard["telemetry"])) == 6  # the control: a recorder hears them all
     assert tokens == [f"{prefix}/alive/plant"]
@@ -450,19 +455,25 @@ def test_usrpwd_user_names_identify_services_over_tcp(tmp_path) -> None:
 # ---------------------------------------------------------------------------- a real agent
 
 
-def _reading(farm_id: str, tick: int) -> SensorReading:
-    return SensorReading(
+def _winds(farm_id: str, tick: int, n: int, start_wall_clock_s=None) -> RotorWind:
+    """The flow's winds of T2 for ``n`` ticks from ``tick`` (with a wall clock: its start)."""
+    start = (
+        {}
+        if start_wall_clock_s is None
+        else dict(
+            rotor_speed_rad_s=0.65,
+            pitch_deg=0.5,
+            generator_torque_n_m=6.3e4,
+            start_wall_clock_s=start_wall_clock_s,
+        )
+    )
+    return RotorWind(
         farm_id=farm_id,
         tick=tick,
         time_s=tick * 0.1,
         turbine_id="T2",
-        rotor_speed_rad_s=0.65,
-        generator_speed_rad_s=32.5,
-        pitch_deg=0.5,
-        generator_torque_n_m=6.3e4,
-        generator_power_w=2.0e6,
-        thrust_n=5.0e5,
-        online=True,
+        rotor_wind_speed_m_s=(7.5,) * n,
+        **start,
     )
 
 
@@ -493,21 +504,27 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
             protocol.TurbineStatus.key(farm_id, "T2"),
             lambda s: statuses.append(protocol.decode(TurbineStatus, s.payload.to_bytes())),
         )
-        sensors = sessions["plant"].declare_publisher(protocol.SensorReading.key(farm_id, "T2"))
+        winds = sessions["plant"].declare_publisher(protocol.RotorWind.key(farm_id, "T2"))
         deadline = time.monotonic() + 5.0
-        while not sensors.matching_status.matching:  # the agent's subscriber has propagated
+        while not winds.matching_status.matching:  # the agent's subscriber has propagated
             assert time.monotonic() < deadline, "the agent never subscribed"
             time.sleep(0.01)
 
-        # the plant's part: a reading every 0.1 s, as the real plant does
-        sent = {"readings": 0}
-        stop_readings = threading.Event()
+        # the flow's part: the turbine's start, then its winds a flow step (1 s) at a time
+        sent = {"winds": 0}
+        stop_winds = threading.Event()
+        start_wall_clock_s = time.time() + 0.2
 
         def plant_loop() -> None:
-            while not stop_readings.is_set():
-                sent["readings"] += 1
-                sensors.put(protocol.encode(_reading(farm_id, sent["readings"])))
-                stop_readings.wait(0.1)
+            winds.put(protocol.encode(_winds(farm_id, 0, 21, start_wall_clock_s)))
+            sent["winds"] += 1
+            while not stop_winds.wait(1.0):
+                tick = max(0, int((time.time() - start_wall_clock_s) / 0.1))
+                winds.put(protocol.encode(_winds(farm_id, tick + 1, 20)))
+                sent["winds"] += 1
+
+        def newest_tick() -> int:
+            return max((s.tick for s in list(statuses)), default=0)
 
         def demand_used_after(since_tick: int) -> float:
             """The demand of the agent's first status after ``since_tick``."""
@@ -536,7 +553,7 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
                     )
                 )
             time.sleep(SETTLE_S)
-            forged_tick = sent["readings"]
+            forged_tick = newest_tick()
             assert demand_used_after(forged_tick) == before_w != 1.234e6
             assert 1.234e6 not in {s.p_dem_w for s in list(statuses)}
             allowed = sessions["farm-controller"].declare_publisher(key)
@@ -550,20 +567,20 @@ def test_an_unauthorised_demand_never_reaches_a_real_agent(secure_router, proces
                 )
             )
             time.sleep(SETTLE_S)
-            assert demand_used_after(sent["readings"]) == 2.5e6
+            assert demand_used_after(newest_tick()) == 2.5e6
         finally:
-            stop_readings.set()
+            stop_winds.set()
             thread.join(2.0)
-        time.sleep(SETTLE_S)  # the last reading's status
-        for entity in [*publishers, sensors, status_sub]:
+        time.sleep(SETTLE_S)
+        for entity in [*publishers, winds, status_sub]:
             entity.undeclare()
     finally:
         for session in sessions.values():
             session.close()
     assert stop_process(agent) == 0
     finished = processes.reader(agent).wait_for_event("finished", 2.0)
-    # the readings and the one demand of the farm controller; nothing else reached it
-    assert finished["decoder"]["accepted"] == sent["readings"] + 1
+    # the flow's winds and the one demand of the farm controller; nothing else reached it
+    assert finished["decoder"]["accepted"] == sent["winds"] + 1
     assert sum(v for k, v in finished["decoder"].items() if k != "accepted") == 0
 
 
