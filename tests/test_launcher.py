@@ -105,8 +105,9 @@ def test_up_in_lockstep_runs_the_scenario_to_its_end_and_exits_0(processes) -> N
     assert any("every service finished (exit 0)" in line for line in lines)
     finished = [json.loads(line) for line in lines if line.startswith('{"event": "finished"')]
     assert len(finished) == 4 and all(f["ticks"] == 50 for f in finished)  # 5 s of 0.1 s
-    plant = [f for f in finished if "loop_latency_ms" in f]
-    assert len(plant) == 1 and plant[0]["loop_latency_ms"]["count"] == 50
+    # each agent measures its part of the loop: its status sent to its demand sent
+    agents = [f for f in finished if "loop_latency_ms" in f]
+    assert len(agents) == 2 and all(a["loop_latency_ms"]["count"] == 50 for a in agents)
 
 
 def test_a_large_lockstep_farm_ends_with_every_agent_answering_the_closing_readings(

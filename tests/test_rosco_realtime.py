@@ -68,17 +68,20 @@ def test_up_on_rosco_keeps_real_time_and_shuts_rosco_down(
     lines = processes.wait_for_lines(
         up, lambda ls: any("nothing left running" in line for line in ls), timeout_s=10.0
     )
-    finished = [
+    # each agent steps its own turbine and counts its own misses
+    agents = [
         json.loads(line)
         for line in lines
         if line.startswith('{"event": "finished"') and '"deadline_misses"' in line
     ]
-    assert len(finished) == 1, "the plant's finished line"
-    plant = finished[0]
-    assert plant["ticks"] >= 0.8 * RUN_S / 0.1
-    late = [tick for tick, _ in plant["missed_ticks"] if tick > 0]
-    assert late == [], plant["missed_ticks"]
-    assert plant["deadline_misses"]["total"] <= 3  # at most the first tick, per turbine
+    assert len(agents) == 3, "the agents' finished lines"
+    for agent in agents:
+        assert agent["ticks"] >= 0.8 * RUN_S / 0.1
+        # at most the first ticks: the farm controller listens to a tick of the clock before
+        # its first step, which waits for the whole farm's statuses
+        late = [tick for tick, _ in agent["missed_ticks"] if tick > 1]
+        assert late == [], agent["missed_ticks"]
+        assert agent["deadline_misses"] <= 2
     assert sum("stopped with code 0" in line for line in lines) == 5
     logs = processes.paths[up.pid][1].read_text(errors="replace")  # the services' logs
     shut_down = [line for line in logs.splitlines() if "ROSCO shut down: its final call" in line]

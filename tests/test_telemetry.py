@@ -18,13 +18,13 @@ import zenoh
 from pydantic import ValidationError
 
 from tests.support.messages import example_messages
-from windfarm_apc.base import dtu10mw, protocol, trace
+from windfarm_apc.base import protocol, trace
 from windfarm_apc.base.protocol import (
     MAX_PAYLOAD_BYTES,
     MAX_WIND_FIELD_CELLS,
     FarmState,
     PlantTruth,
-    SensorReading,
+    TurbineSamples,
     TurbineStatus,
     TurbineSummary,
     WindField,
@@ -172,25 +172,26 @@ def closing_statuses(last_rows: list[dict], farm_id: str, dt_s: float = 0.1) -> 
 def messages_of_tick(
     table_rows: list[dict], farm_id: str, before_rows: list[dict] | None = None
 ) -> list:
-    """The SensorReadings, PlantTruth, TurbineStatuses and FarmState of a tick whose trace rows are
+    """The TurbineSamples, PlantTruth, TurbineStatuses and FarmState of a tick whose trace rows are
     ``table_rows``; the statuses carry ``before_rows``' controller columns (the tick before;
     None: tick 0, any values) and the previous tick's rows come from the next tick's statuses."""
     farm_row = next(r for r in table_rows if r["turbine_id"] == trace.FARM_ROW_ID)
     turbines = [r for r in table_rows if r["turbine_id"] != trace.FARM_ROW_ID]
     common = dict(farm_id=farm_id, tick=farm_row["tick"], time_s=farm_row["time_s"])
     messages = []
-    for r in turbines:
+    for r in turbines:  # each turbine's samples (its agent sends a period's in one message)
         messages.append(
-            SensorReading(
+            TurbineSamples(
                 **common,
                 turbine_id=r["turbine_id"],
-                rotor_speed_rad_s=r["rotor_speed_rad_s"],
-                generator_speed_rad_s=r["rotor_speed_rad_s"] * dtu10mw.GEARBOX_RATIO,
-                pitch_deg=r["pitch_deg"],
-                generator_torque_n_m=r["generator_torque_n_m"],
-                generator_power_w=r["p_gen_w"],
-                thrust_n=r["thrust_n"],
-                online=True,
+                ct=(0.75,),  # the flow's wake state: not in the trace
+                rotor_wind_speed_m_s=(r["rotor_wind_speed_m_s"],),
+                thrust_n=(r["thrust_n"],),
+                generator_power_w=(r["p_gen_w"],),
+                rotor_speed_rad_s=(r["rotor_speed_rad_s"],),
+                pitch_deg=(r["pitch_deg"],),
+                generator_torque_n_m=(r["generator_torque_n_m"],),
+                dt_s=0.1,
             )
         )
     messages.append(
@@ -413,7 +414,7 @@ def test_telemetry_service_records_a_run_fed_by_real_zenoh_messages(
     # state) are not dropped by a busy machine's full queue; the recording is what is tested
     with Bus(client_config(), farm_id, congestion_control=zenoh.CongestionControl.BLOCK) as bus:
         for turbine_id in ids:
-            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineSamples.key(farm_id, turbine_id))
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
         _wait_matching(bus, protocol.FarmState.key(farm_id))
         _wait_matching(bus, protocol.WindField.key(farm_id))
@@ -505,7 +506,7 @@ def _record_with_telemetry(processes, router_endpoint, client_config, farm_id, r
     # sends one a tick) Zenoh may drop one of a burst, and its farm row is missing (1 run in 6)
     with Bus(client_config(), farm_id, congestion_control=zenoh.CongestionControl.BLOCK) as bus:
         for turbine_id in ("T1", "T2", "T3"):
-            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineSamples.key(farm_id, turbine_id))
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
         _wait_matching(bus, protocol.FarmState.key(farm_id))
         for message in feed:
@@ -702,7 +703,7 @@ def test_a_viewer_that_cannot_start_leaves_the_trace_alone(
     with Bus(client_config(), farm_id) as bus:
         _wait_matching(bus, protocol.FarmState.key(farm_id))
         for turbine_id in ("T1", "T2", "T3"):
-            _wait_matching(bus, protocol.SensorReading.key(farm_id, turbine_id))
+            _wait_matching(bus, protocol.TurbineSamples.key(farm_id, turbine_id))
             _wait_matching(bus, protocol.TurbineStatus.key(farm_id, turbine_id))
         for messages in ticks:
             for message in messages:

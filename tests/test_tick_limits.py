@@ -109,3 +109,19 @@ def test_the_first_step_waits_for_every_live_turbines_status_at_most_a_status_ag
         steps = core.take_clock(tick, live)
         assert tick <= core.max_age_ticks + 2
     assert tick > core.max_age_ticks
+
+
+def test_statuses_before_the_first_clock_count_for_the_first_step():
+    """Each agent starts on the flow's start message: its status of tick 0 may come before
+    the plant's first clock; it is kept (the last few per turbine) and judged at that clock."""
+    core = _supervisor()
+    live = frozenset(IDS)
+    for t in IDS:
+        assert core.take_status(_status(0, t), live) == []
+    assert core.take_status(_status(10**6, "T1"), live) == []  # forged: refused at the clock
+    core.take_clock(0, live)
+    assert core.counters.ticks_ahead_rejected == 1
+    for t in IDS:
+        core.take_status(_status(1, t), live)
+    steps = core.take_clock(1, live)
+    assert [s.tick for s in steps] == [0]

@@ -216,6 +216,9 @@ class FarmSupervisor:
         self._blocker: tuple[int, str] | None = None  # (tick, a turbine its step waits for)
         self.last_stepped = -1
         self.first_clock_tick: int | None = None
+        # statuses that came before the first clock (each agent runs on its own turbine's
+        # schedule, so tick 0's may come first): the last few per turbine, judged at that clock
+        self._before_clock: dict[str, list[TurbineStatus]] = {}
         self.clock_tick: int | None = None  # the plant's latest clock tick
         self._clock_candidate: int | None = None  # a tick far ahead, waiting for a second
         self.grid_origin_s = 0.0  # grid time of tick 0 (UTC in real time; see the module)
@@ -309,6 +312,7 @@ class FarmSupervisor:
     def forget_ticks(self) -> None:
         """The plant restarted (ticks went back): older statuses and readings mean nothing."""
         self.latest_status.clear()
+        self._before_clock.clear()
         self.plausibility.forget()
         self.pcc.forget()
         for kept in self.readings.values():
@@ -349,8 +353,11 @@ class FarmSupervisor:
         """A status arrived; returns the steps it completes (none, or older open ticks first)."""
         if status.turbine_id not in self.readings:
             return []
-        if self.first_clock_tick is None:
-            return []  # no clock heard yet: nothing to judge its tick by (the first step waits)
+        if self.first_clock_tick is None:  # no clock heard yet: nothing to judge its tick by
+            kept = self._before_clock.setdefault(status.turbine_id, [])
+            kept.append(status)
+            del kept[:-4]
+            return []
         if tick_too_far_ahead(status.tick, self.clock_tick):
             self.counters.ticks_ahead_rejected += 1
             return []
@@ -394,6 +401,10 @@ class FarmSupervisor:
         if self.first_clock_tick is None:
             self.first_clock_tick = tick  # listen one tick before the first step
             self._anchor_grid_time(tick, now_utc_s)
+            early = [s for kept in self._before_clock.values() for s in kept]
+            self._before_clock.clear()
+            for status in early:  # judged now as any other (too far ahead: refused)
+                self.take_status(status, live)
             return []
         if self.last_stepped < 0:  # the first step: the tick just over, nothing older
             for old in [t for t in self.pending if t < tick - 1]:

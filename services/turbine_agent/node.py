@@ -443,7 +443,7 @@ class _Readings(NamedTuple):
 
 def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dict:
     """Per tick k: its turbine's readout k -> status k -> demand k -> commands k -> its
-    turbine steps into k+1 on the flow's wind. At each flow step's boundary (and at the end)
+    turbine steps into k+1 on the flow's wind. At each meter period's tick (and at the end)
     its samples go out before its status. After the last tick the closing status: the
     controller as the run left it, which the recorder needs for the last tick's row."""
     scenario = agent.scenario
@@ -454,6 +454,7 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
     wait = LockstepWait(bus, stop, settings.lockstep_timeout_s, plant_alive)
     hw = AgentTurbine(agent)
     demands: dict[int, TurbineDemand] = {}
+    latencies_s: list[float] = []  # status k sent -> the farm controller's demand k sent
     last: list = []  # the outputs someone may still be waiting for, re-sent while we wait
 
     def take(message) -> None:
@@ -510,7 +511,8 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
             if events.agent_back(turbine_id, tick):  # a fresh agent joins the running farm
                 agent.reset()
                 in_force_w = reading.generator_power_w
-            last.append(bus.publish(agent.status(reading, in_force_w, "initial")))
+            status = bus.publish(agent.status(reading, in_force_w, "initial"))
+            last.append(status)
         if tick == n_ticks:
             break  # the closing status: nothing left to step
         if running:
@@ -525,7 +527,9 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
                 tick=tick,
             ):
                 return {"interrupted": True, "ticks": tick}
-            commands = agent.step(reading, demands.pop(tick).p_dem_w, "farm")
+            demand = demands.pop(tick)
+            latencies_s.append(demand.sent_wall_time_s - status.sent_wall_time_s)
+            commands = agent.step(reading, demand.p_dem_w, "farm")
             pitch[0], torque[0] = commands.pitch_deg, commands.generator_torque_n_m
             if lost is not None:
                 lost.command_arrived(0, True, tick * dt_s)
@@ -551,7 +555,8 @@ def _lockstep(agent: TurbineAgent, bus: Bus, settings, plant_alive, stop) -> dic
         turbine.step(dt_s)
     # Done: stay until the plant has what it needs and leaves (re-sending if it still waits).
     wait.linger(take, resend)
-    return {"ticks": n_ticks}
+    # its status k sent -> the farm controller's demand k sent (the farm's part of the loop)
+    return {"ticks": n_ticks, "loop_latency_ms": latency_summary_ms(latencies_s)}
 
 
 def demand_in_force(
