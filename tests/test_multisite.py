@@ -41,7 +41,13 @@ from tests.support.netns import NamespaceChild
 from windfarm_apc.base import access
 from windfarm_apc.base.bus import Bus
 from windfarm_apc.base.certs import CertificateSet, ensure_certs, make_certs
-from windfarm_apc.base.protocol import FarmState, PlantTruth, SensorReading, TurbineStatus
+from windfarm_apc.base.protocol import (
+    FarmState,
+    PlantTruth,
+    RotorWind,
+    TurbineSamples,
+    TurbineStatus,
+)
 from windfarm_apc.base.runtime import ServiceRunner, scenario_yaml
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.base.zenoh_config import (
@@ -133,7 +139,7 @@ def _delivered(sender, receiver, message, what: str) -> bool:
 def test_a_peer_router_forwards_only_what_its_site_may_publish(tmp_path) -> None:
     """Router A accepts from router B only the messages of site B's services: a router that
     dials with B's link certificate but checks nothing (no access control of its own) gets
-    its clients' turbine statuses through, not a forged plant reading."""
+    its clients' turbine statuses through, not a forged rotor wind (the flow's, site A's)."""
     endpoint_a = f"tls/127.0.0.1:{free_tcp_port()}"
     endpoint_b = f"tls/127.0.0.1:{free_tcp_port()}"
     pki_a, pki_b = _certificates(tmp_path / "pki", "127.0.0.1", "127.0.0.1")
@@ -147,7 +153,7 @@ def test_a_peer_router_forwards_only_what_its_site_may_publish(tmp_path) -> None
         "connect/endpoints": [endpoint_a],
     }
     messages = {type(m): m for m in example_messages("farm1", "T1")}
-    reading, status = messages[SensorReading], messages[TurbineStatus]
+    wind, status = messages[RotorWind], messages[TurbineStatus]
 
     def client(identity: str, endpoint: str):
         return zenoh_config(
@@ -167,10 +173,10 @@ def test_a_peer_router_forwards_only_what_its_site_may_publish(tmp_path) -> None
             Bus(client("monitor", endpoint_a), "farm1") as site_a,
             Bus(client("turbine-T1", endpoint_b), "farm1") as site_b,
         ):
-            site_a.subscribe(SensorReading)
+            site_a.subscribe(RotorWind)
             site_a.subscribe(TurbineStatus)
             assert _delivered(site_b, site_a, status, "T1's status")  # the control: meshed
-            assert not _delivered(site_b, site_a, reading, "a plant reading from site B")
+            assert not _delivered(site_b, site_a, wind, "the flow's wind from site B")
 
 
 def test_a_mesh_peer_must_name_services_of_the_farm(tmp_path) -> None:
@@ -523,10 +529,10 @@ def test_the_deployed_site_routers_mesh_over_tls(tmp_path) -> None:
         )
         with Bus(plant_config, "farm1") as plant, Bus(agent_config, "farm1") as agent:
             plant.subscribe(TurbineStatus)
-            # as T1's agent does: its own sensors' key (a turbine reads only its own keys)
-            agent.subscribe(SensorReading, SensorReading.key("farm1", "T1"))
+            # as T1's agent does: its own rotor wind's key (a turbine reads only its own keys)
+            agent.subscribe(RotorWind, RotorWind.key("farm1", "T1"))
             assert _delivered(agent, plant, messages[TurbineStatus], "T1's status at site A")
-            assert _delivered(plant, agent, messages[SensorReading], "the reading at site B")
+            assert _delivered(plant, agent, messages[RotorWind], "the flow's wind at site B")
 
 
 def test_a_cut_link_between_the_sites_drops_its_tokens_until_it_is_back(sites, tmp_path) -> None:
@@ -587,7 +593,7 @@ def _record(config_file: str, scenario_path: str, out: str) -> int:
         ServiceRunner("record") as runner,
         Bus(config, scenario.farm_id, queue_capacity=expected + 1000, pull=True) as bus,
     ):
-        for cls in (SensorReading, TurbineStatus, FarmState, PlantTruth):
+        for cls in (TurbineSamples, TurbineStatus, FarmState, PlantTruth):
             bus.subscribe(cls)
         say("ready")
         while len(messages) < expected and not runner.stop_event.is_set():

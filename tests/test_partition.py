@@ -169,6 +169,7 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
         _settled_after(watcher, 0.0, 60.0)
 
         # -- T2 cut off: no FIN, no RST; the statuses stop, then the lease expires
+        share_w = states(watcher.between(0.0, 1e18))[-1]["p_gen_w"]["T2"]
         t_cut = time.monotonic()
         hosts.set_link("agent", up=False)
         t_off, _ = watcher.wait_for(
@@ -179,16 +180,31 @@ def test_a_cut_link_drops_the_agent_and_the_controller_and_both_heal(hosts, tmp_
         )
         assert t_off - t_cut < STATUS_MAX_AGE_S + 1.0  # its status too old: out of the loop
         assert t_token - t_cut < LEASE_MS / 1000 + 1.5  # the router's lease on T2's link
-        time.sleep(3.0)  # the plant holds T2's commands: the farm keeps its reference
+        time.sleep(3.0)
+        # the flow loses T2's token as when its agent is killed (its turbine, simulated in the
+        # agent's process, is cut off from the flow's wind): T2 trips, at most its share is
+        # missing while the others ramp up, and the export stays within the operator's limit
         during = states(watcher.between(t_cut, time.monotonic()))
-        assert max(abs(r["error_w"]) for r in during) < TRACKING_BOUND_W
-        assert all(r["complete"] for r in during)  # T2 measured by the plant meanwhile
+        assert max(abs(r["error_w"]) for r in during) < share_w + TRACKING_BOUND_W
+        assert all(
+            r["pcc_w"] <= r["reference_w"] + TRACKING_BOUND_W
+            for r in during
+            if r["pcc_w"] is not None
+        )
+        assert all(r["complete"] for r in during)  # T2 measured by the flow meanwhile
         t_heal = time.monotonic()
         hosts.set_link("agent", up=True)
         t_back, _ = watcher.wait_for(lambda r: r.get("offline") == [], 20.0, "T2 back", t_heal)
         t_settled = _settled_after(watcher, t_back, 30.0)
         rejoin = states(watcher.between(t_heal, t_settled))
-        assert max(abs(r["error_w"]) for r in rejoin) < 2 * TRACKING_BOUND_W
+        # the flow starts the tripped turbine again (no generator torque): the farm controller
+        # raises it from there, the export within the operator's limit
+        assert max(abs(r["error_w"]) for r in rejoin) < share_w + TRACKING_BOUND_W
+        assert all(
+            r["pcc_w"] <= r["reference_w"] + TRACKING_BOUND_W
+            for r in rejoin
+            if r["pcc_w"] is not None
+        )
         assert agents["T2"].process.poll() is None  # nobody restarted it
         figure(
             "agent link cut (veth down)",
@@ -279,6 +295,8 @@ def _watch(endpoint: str, farm_id: str) -> int:
                         "live": list(state.live_turbines),
                         "offline": list(state.offline_turbines),
                         "complete": state.measurement_complete,
+                        "pcc_w": state.pcc_power_w,
+                        "p_gen_w": {x.turbine_id: x.p_gen_w for x in state.turbines},
                     }
                 ),
                 flush=True,
