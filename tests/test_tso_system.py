@@ -26,6 +26,7 @@ from tests.support import BusWatcher, Farm
 from windfarm_apc.base.protocol import FarmState, SetpointCommand, TurbineDemand
 from windfarm_apc.base.zenoh_config import free_tcp_port
 from windfarm_apc.tools.launcher import SERVICES, LaunchPlan
+from windfarm_apc_services.farm_controller.laws.params import DEFAULT_DEMAND_RAMP_DOWN_W_S
 
 TURBINES = ("T1", "T2", "T3")  # scenarios/study-realtime.yaml
 ALPHA = (1 / 6, 1 / 3, 1 / 2)
@@ -193,7 +194,12 @@ def test_a_posted_setpoint_reaches_the_turbine_demands_within_one_period(farm):
         )
         step_w = target_mw * 1e6 - reference_before_w
         assert math.copysign(1.0, change_w) == math.copysign(1.0, step_w)
-        assert abs(change_w) >= 0.5 * abs(step_w)
+        # half the step, or down at least the tick's demand ramp of every turbine (the law
+        # lets no demand fall faster: docs/farm-control.md, "Fatigue")
+        moved_w = 0.5 * abs(step_w)
+        if step_w < 0.0:
+            moved_w = min(moved_w, len(TURBINES) * DEFAULT_DEMAND_RAMP_DOWN_W_S * DT_S)
+        assert abs(change_w) >= moved_w - 1.0
         if k == 0:
             continue  # the first declares the API's publisher: not a steady-state sample
         command = w.command(answer["command_id"])[1]

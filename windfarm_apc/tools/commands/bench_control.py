@@ -290,12 +290,14 @@ def run_metrics(table, scenario) -> dict:
     out["pjm_composite"] = None if pjm is None else pjm.get("composite")
 
     duration_s = float(np.count_nonzero(warm)) * scenario.plant.dt_s
-    dels, torque_dels = {}, {}
+    dels, torque_dels, mean_power = {}, {}, {}
     for tid in scenario.turbine_ids:
         tt = np.asarray(trace.turbine_series(table, tid, "time_s"), dtype=float)
         counted = tt >= scenario.warmup_s - 1e-9
         thrust = np.asarray(trace.turbine_series(table, tid, "thrust_n"), dtype=float)
         torque = np.asarray(trace.turbine_series(table, tid, "generator_torque_n_m"), dtype=float)
+        power = np.asarray(trace.turbine_series(table, tid, "p_gen_w"), dtype=float)
+        mean_power[tid] = float(np.mean(power[counted]) / MW)
         dels[tid] = damage_equivalent_load(thrust[counted], duration_s) / 1e3
         torque_dels[tid] = (
             damage_equivalent_load(torque[counted], duration_s, m=WOEHLER_M_TORQUE) / 1e3
@@ -306,6 +308,7 @@ def run_metrics(table, scenario) -> dict:
     out["del_torque_knm"] = torque_dels
     out["del_torque_mean_knm"] = float(np.mean(list(torque_dels.values())))
     out["del_torque_max_knm"] = float(np.max(list(torque_dels.values())))
+    out["mean_power_by_turbine_mw"] = mean_power  # how the law split the farm's power
     return out
 
 
@@ -515,6 +518,52 @@ def _win_tol(name: str) -> float:
     return 0.0
 
 
+#: a peer's split of the farm's power differs from closed_loop_aw's where a turbine's mean power
+#: differs by more than this [MW]: its loads are then those of other operating points
+SPLIT_DIFFERS_MW = 0.5
+
+
+#: why a peer may keep a lower figure, measured where the benchmark can (the split), else
+#: where it was measured (docs/farm-control.md, "Fatigue": the law's trade-off figure)
+def rms_reason() -> str:
+    from windfarm_apc_services.farm_controller.laws.params import (
+        DEFAULT_REDISTRIBUTION_RATE_W_S as rate_w_s,
+    )
+
+    if rate_w_s is None:
+        return ""
+    return (
+        f" (closed_loop_aw limits the power moved between turbines to {rate_w_s / 1e3:g} kW/s "
+        "per turbine while the farm's total is right, for thrust DEL: docs/farm-control.md, "
+        '"Fatigue", has the trade-off)'
+    )
+
+
+def mean_split_mw(lr: dict) -> dict[str, float] | None:
+    """Median over the seeds of each turbine's mean power (None for older results)."""
+    splits = [m.get("mean_power_by_turbine_mw") for m in lr.get("per_seed", {}).values()]
+    splits = [x for x in splits if x]
+    if not splits:
+        return None
+    return {tid: float(np.median([x[tid] for x in splits])) for tid in splits[0]}
+
+
+def win_reason(name: str, law: str, ours_lr: dict, theirs_lr: dict) -> str:
+    """The measured reason a peer's lower figure is left, or ''."""
+    if name.startswith("del_"):
+        ours, theirs = mean_split_mw(ours_lr), mean_split_mw(theirs_lr)
+        if ours and theirs and max(abs(ours[t] - theirs[t]) for t in ours) > SPLIT_DIFFERS_MW:
+            split = "/".join(f"{theirs[t]:.2f}" for t in theirs)
+            by_alpha = "/".join(f"{ours[t]:.2f}" for t in ours)
+            return (
+                f" (another split: `{law}` runs {'/'.join(theirs)} at {split} MW, "
+                f"closed_loop_aw keeps the shares alpha: {by_alpha} MW)"
+            )
+    if name == "steady_rms_mw":
+        return rms_reason()
+    return ""
+
+
 def peer_wins(results: dict) -> list[str]:
     lines = []
     for key, law_results in results.items():
@@ -533,6 +582,7 @@ def peer_wins(results: dict) -> list[str]:
                     lines.append(
                         f"- {key}: `{law}` {COLUMN_LABELS[name]} {_fmt(b, name)} "
                         f"vs closed_loop_aw {_fmt(a, name)}"
+                        + win_reason(name, law, law_results["closed_loop_aw"], lr)
                     )
     return lines
 
