@@ -144,6 +144,8 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
         for line in (logs / f"turbine-{t}.err").read_text().splitlines()
     )
     assert shown_misses <= logged
+    # counted on the status line, not printed: one line per agent's miss fills the terminal
+    assert "deadline missed" not in processes.stderr(up)
     for t in ("T1", "T3"):
         agent = [
             json.loads(line)

@@ -289,6 +289,10 @@ class Terminal:
                     if misses:
                         self.deadline_misses += misses
                         self.missed_ticks += 1
+                        if name != "plant":
+                            # the status line counts them: at N = 100 the agents' lines
+                            # (each turbine's own) would fill the terminal; each is in its log
+                            continue
                 self.notify(f"{line.level} {line.text}", name)
 
     def poll(self) -> None:
