@@ -121,7 +121,7 @@ RESULTS: dict[str, Result] = {
         ),
         shown=True,
     ),
-    f"{R}/control-heldout": Result(  # the same laws on seeds no law was tuned on
+    f"{R}/control-heldout": Result(  # the default law and hycon on seeds neither was tuned on
         ("windfarm_apc.tools.commands.bench_control", *SIM),
         SCENARIOS,
         (
@@ -136,6 +136,8 @@ RESULTS: dict[str, Result] = {
                 "5",
                 "--workers",
                 "2",
+                "--laws",
+                "closed_loop_aw,hycon",
                 "--turbine-controllers",
                 "study",
             ),
