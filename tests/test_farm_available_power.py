@@ -31,13 +31,9 @@ from windfarm_apc.base.farm_available_power import (
 )
 from windfarm_apc.base.scenario import load_scenario
 from windfarm_apc.tools.simulator import measurements
+from windfarm_apc.tools.wake_calibration import study_row_layout
 from windfarm_apc_services.plant.factories import build_plant, greedy_farm_power_now_w
-from windfarm_apc_services.plant.farm import (
-    FarmPlant,
-    default_greedy_curve,
-    steady_state_farm,
-    study_row_layout,
-)
+from windfarm_apc_services.plant.farm import FarmPlant, default_greedy_curve, steady_state_farm
 
 D = ROTOR_DIAMETER_M
 ROW_X, ROW_Y = study_row_layout()

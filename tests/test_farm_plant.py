@@ -19,12 +19,12 @@ from windfarm_apc.base.turbine_controller import (
 from windfarm_apc.base.wake import wake_params
 from windfarm_apc.tools import cli
 from windfarm_apc.tools.commands import steady_farm
+from windfarm_apc.tools.wake_calibration import study_row_layout
 from windfarm_apc_services.plant.farm import (
     FarmPlant,
     GreedyCurve,
     default_greedy_curve,
     steady_state_farm,
-    study_row_layout,
 )
 
 D = ROTOR_DIAMETER_M

@@ -10,13 +10,13 @@ import pytest
 
 from windfarm_apc.base import wake as wk
 from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
-from windfarm_apc_services.plant.farm import (
+from windfarm_apc.tools.wake_calibration import (
     STUDY_GREEDY_MEAN_THRUST_N,
     STUDY_GREEDY_TOTAL_POWER_W,
     calibrate_study_wake,
-    steady_state_farm,
     study_row_layout,
 )
+from windfarm_apc_services.plant.farm import steady_state_farm
 
 D = ROTOR_DIAMETER_M
 FLORIS = wk.wake_params("floris")

@@ -14,16 +14,15 @@ import pytest
 from windfarm_apc.base import wake as wk
 from windfarm_apc.base.dtu10mw import ROTOR_DIAMETER_M
 from windfarm_apc.tools.cli import main
-from windfarm_apc_services.plant.farm import (
+from windfarm_apc.tools.wake_calibration import (
     STUDY_WAKE_KNOBS,
-    FarmPlant,
     fit_study_wake_table3,
     rotor_difference,
-    steady_state_farm,
     study_row_layout,
     study_wake_table3,
     study_wake_targets,
 )
+from windfarm_apc_services.plant.farm import FarmPlant, steady_state_farm
 
 D = ROTOR_DIAMETER_M
 #: T1's settled (power, Ct) at the thrust ratios of cases 1-3 (what the command finds with the

@@ -130,7 +130,7 @@ class WakeParams:
 FLORIS_WAKE = WakeParams()
 
 #: Calibrated to the study's LES in greedy operation (``calibrate_study_wake`` in
-#: ``services/plant/farm.py``).
+#: ``windfarm_apc/tools/wake_calibration.py``).
 #:
 #: Knobs: ``alpha`` (how fast ambient turbulence shortens the near wake) and ``ka`` (how fast
 #: the far wake widens with turbulence); everything else is FLORIS's. Targets, the study's

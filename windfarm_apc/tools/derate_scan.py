@@ -23,13 +23,12 @@ from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.turbine_controller import ControllerParams
 from windfarm_apc.tools.single_turbine import DT_S, ClosedLoopTurbine
-from windfarm_apc_services.plant.farm import (
+from windfarm_apc.tools.wake_calibration import (
     STUDY_TURBULENCE_INTENSITY,
     STUDY_WIND_SPEED_M_S,
-    default_greedy_curve,
-    steady_state_farm,
     study_row_layout,
 )
+from windfarm_apc_services.plant.farm import default_greedy_curve, steady_state_farm
 
 #: A review's points and the README's former figure: T1 at 3 / 4 / 4.9 MW.
 NAMED_DEMANDS_MW = (3.0, 4.0, 4.9)

@@ -42,7 +42,8 @@ def t1_point_at_ct(target_ct: float) -> tuple[float, float, float]:
     """(demand_w, power_w, ct) of T1 settled by the controller at 9 m/s with ``target_ct``:
     secant iterations on the demand (Ct rises with it)."""
     from windfarm_apc.tools.derate_scan import derated_operating_point
-    from windfarm_apc_services.plant.farm import STUDY_WIND_SPEED_M_S, default_greedy_curve
+    from windfarm_apc.tools.wake_calibration import STUDY_WIND_SPEED_M_S
+    from windfarm_apc_services.plant.farm import default_greedy_curve
 
     curve = default_greedy_curve()
     u = STUDY_WIND_SPEED_M_S
@@ -66,9 +67,10 @@ def t1_point_at_ct(target_ct: float) -> tuple[float, float, float]:
 
 def calibrate(workers: int = 2) -> dict:
     from windfarm_apc.base import wake as wk
-    from windfarm_apc_services.plant import farm
+    from windfarm_apc.tools import wake_calibration as farm
+    from windfarm_apc_services.plant.farm import default_greedy_curve
 
-    curve = farm.default_greedy_curve()
+    curve = default_greedy_curve()
     greedy_ct = float(curve.ct_at(farm.STUDY_WIND_SPEED_M_S))
     ratios = farm.study_t1_thrust_ratios()
     cases = sorted(ratios)
