@@ -135,3 +135,30 @@ def test_wakes_every_tick_are_the_plant_as_it_stepped_before():
         t = b.step(pitch, torque)
         np.testing.assert_array_equal(s.rotor_wind_speed_m_s, t.rotor_wind_speed_m_s)
         np.testing.assert_array_equal(s.generator_power_w, t.generator_power_w)
+
+
+@pytest.mark.parametrize(
+    "along_m, across_d",
+    [(10.0, 1.0), (10.0, 0.6), (15.0, 0.5)],
+    ids=["10m-1D", "10m-0.6D", "15m-0.5D"],
+)
+def test_turbines_side_by_side_read_the_newest_wake_state_a_little_late(along_m, across_d):
+    """A wake shorter than the look-ahead (two turbines nearly side by side along the wind)
+    reads the newest wake state the flow holds, up to two flow steps late: against the plant
+    stepping the wakes every tick, 120 s of the same random commands differ a little (measured:
+    at most 0.19-0.23 m/s of rotor wind and 3-10 kW of power, docs/architecture.md)."""
+    x, y = [0.0, along_m], [0.0, across_d * D]
+    settings = dict(wind_speed_m_s=9.0, turbulence_intensity=0.06, seed=2, wind_direction_deg=270.0)
+    a = FarmPlant(x, y, **settings)
+    b = FarmPlant(x, y, **settings, flow_dt_s=1.0)
+    assert b.flow.short_pairs == 1
+    rng = np.random.default_rng(3)
+    s = a.sensors()
+    wind, power = [], []
+    for _ in range(1200):
+        pitch, torque = _commands(rng, s, 2)
+        s = a.step(pitch, torque)
+        t = b.step(pitch, torque)
+        wind.append(np.abs(s.rotor_wind_speed_m_s - t.rotor_wind_speed_m_s).max())
+        power.append(np.abs(s.generator_power_w - t.generator_power_w).max())
+    assert 0.0 < max(wind) < 0.3 and max(power) < 15e3
