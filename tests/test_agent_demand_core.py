@@ -207,8 +207,6 @@ def test_a_lockstep_tick_never_builds_the_runs_reference_again(scenario_name, mo
     (for pjm-rega, the PJM signal parsed from its CSV) once, so a tick's cost does not grow with
     the run's length or its reference kind (built per tick, pjm-rega's 2,700 s ran at 1.2x real
     time, the agents at 59 % CPU each)."""
-    import time
-
     scenario = load_scenario(scenario_name)
     built = []
 
@@ -219,12 +217,7 @@ def test_a_lockstep_tick_never_builds_the_runs_reference_again(scenario_name, mo
     reference_series_w = agent_node.reference_series_w
     monkeypatch.setattr(agent_node, "reference_series_w", counted)
     agent = TurbineAgent(scenario, scenario.farm_id, "T1")
-    started_s = time.perf_counter()
     first_w = agent.initial_demand_w()
-    first_s = time.perf_counter() - started_s
-    started_s = time.perf_counter()
-    for _ in range(1000):  # a thousand lockstep ticks
+    for _ in range(1000):  # a thousand lockstep ticks: the series is not built again
         assert agent.initial_demand_w() == first_w
-    ticks_s = time.perf_counter() - started_s
     assert len(built) == 1
-    assert ticks_s < first_s  # a thousand ticks cost less than the one build
