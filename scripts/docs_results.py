@@ -212,6 +212,48 @@ def rosco_block(results: Path) -> str:
     return "\n".join(lines)
 
 
+def rosco_farm_block(results: Path) -> str:
+    """The default law and hycon on the study's turbines and on ROSCO's: the setpoint steps and
+    PJM (every law: docs/results/control-rosco.md)."""
+    data = _load(results, "control-rosco/control.json")
+    by = data["results_by_turbine_controller"]
+    controllers = [c for c in ("study", "rosco") if c in by]
+    names = {"study": "study's", "rosco": "ROSCO"}
+    lines = [
+        "| law | turbines' controller | steady RMS (MW) | settling (s), median / worst | "
+        "thrust DEL (kN) | PJM composite |",
+        "|---|---|---|---|---|---|",
+    ]
+    for law in [law for law in ("closed_loop_aw", "hycon") if law in data["laws"]]:
+        for c in controllers:
+            m = by[c]["setpoint-steps"][law]["median"]
+            pjm = by[c]["pjm-rega"][law]["median"]
+            lines.append(
+                f"| {LAW_LABELS.get(law, law)} | {names[c]} | {_f(m['steady_rms_mw'], 3)} | "
+                f"{_f(m['settling_median_s'], 1)} / {_f(m['settling_worst_s'], 1)} | "
+                f"{_f(m['del_thrust_mean_kn'], 0)} | {_f(pjm['pjm_composite'], 3)} |"
+            )
+    seeds = ", ".join(str(s) for s in data["seeds"])
+    lines.append("")
+    lines.append(
+        f"Case-3 setpoint steps and PJM RegA, TI {data['turbulence_intensity'] * 100:.0f} %, "
+        f"seeds {seeds} (`benchmarks/results/control-rosco`; every law, scenario and column: "
+        "[docs/results/control-rosco.md](docs/results/control-rosco.md))."
+    )
+    steps = results / "operator-steps-rosco" / "operator_steps.json"
+    if steps.is_file():
+        operator = json.loads(steps.read_text())
+        start, *rest = operator["segments"]
+        settle = " / ".join(f"{s['settling_s']:.1f}" for s in rest)
+        lines.append("")
+        lines.append(
+            f"The operator's steps over the API on ROSCO turbines (`up --turbine-controller "
+            f"rosco`, real time): settled within +-{operator['band_mw']:g} MW in {settle} s "
+            "(`benchmarks/results/operator-steps-rosco`)."
+        )
+    return "\n".join(lines)
+
+
 def operator_steps_block(results: Path) -> str:
     data = _load(results, "operator-steps/operator_steps.json")
     start, *steps = data["segments"]
@@ -234,6 +276,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "estimation": estimation_block,
     "table3": table3_block,
     "rosco": rosco_block,
+    "rosco-farm": rosco_farm_block,
     "operator-steps": operator_steps_block,
 }
 
@@ -244,6 +287,7 @@ BLOCK_RESULTS = {
     "scale": "scale",
     "estimation": "estimation",
     "table3": "paper",
+    "rosco-farm": "control-rosco",
     "operator-steps": "operator-steps",
 }
 
@@ -283,7 +327,12 @@ PAGES: dict[str, tuple[tuple[str, ...], str]] = {
         "one turbine: the greedy power curve and the step tests",
     ),
     "rosco": (("rosco",), "NREL ROSCO beside the study's turbine controller"),
+    "control-rosco": (("control-rosco",), "every farm law on the study's and on ROSCO turbines"),
     "operator-steps": (("operator-steps",), "setpoint steps through `up`, as an operator"),
+    "operator-steps-rosco": (
+        ("operator-steps-rosco",),
+        "setpoint steps through `up` on ROSCO turbines",
+    ),
     "networked": (
         ("networked.json", "bus.json", "load.json", "soak.json", "faults.json"),
         "the networked farm: lockstep speed, real time, the bus, load, soak and faults",

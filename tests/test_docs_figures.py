@@ -64,11 +64,13 @@ def test_a_changed_stored_result_is_caught_naming_the_readme_block(tmp_path) -> 
     shutil.copytree(docs_results.RESULTS_DIR, results)
     path = results / "control" / "control.json"
     data = json.loads(path.read_text())
-    data["results"]["setpoint-steps"]["closed_loop_aw"]["median"]["steady_rms_mw"] += 0.01
+    median = data["results"]["setpoint-steps"]["closed_loop_aw"]["median"]
+    median["steady_rms_mw"] += 0.01
     path.write_text(json.dumps(data))
     found = docs_results.differences(results)
     assert [what for what in found if what.startswith("README")] == ["README.md block 'control'"]
-    assert "| 0.047 |" in docs_results.readme_text((REPO_ROOT / "README.md").read_text(), results)
+    changed = f"| {median['steady_rms_mw']:.3f} |"
+    assert changed in docs_results.readme_text((REPO_ROOT / "README.md").read_text(), results)
 
 
 def test_the_readme_is_a_door_every_figure_in_it_from_a_stored_result() -> None:
