@@ -121,7 +121,9 @@ RESULTS: dict[str, Result] = {
         ),
         shown=True,
     ),
-    f"{R}/control-heldout": Result(  # the default law and hycon on seeds neither was tuned on
+    # the default law and hycon on seeds neither was tuned on: the step and start-up scenarios
+    # (pjm-rega and the 9 MW case, 80 % of the CPU, are left to a longer run)
+    f"{R}/control-heldout": Result(
         ("windfarm_apc.tools.commands.bench_control", *SIM),
         SCENARIOS,
         (
@@ -138,6 +140,8 @@ RESULTS: dict[str, Result] = {
                 "2",
                 "--laws",
                 "closed_loop_aw,hycon",
+                "--scenarios",
+                "setpoint-steps,setpoint-steps-equal,startup",
                 "--turbine-controllers",
                 "study",
             ),
