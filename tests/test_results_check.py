@@ -124,3 +124,13 @@ def test_a_readme_figure_outside_the_generated_blocks_is_named(results_check):
         "```\nmake run  # 3 s\n```\nflag `--dt 0.1 s`\n"
     )
     assert results_check.untraced_figures(text) == ["9.1 MW"]
+
+
+def test_every_declared_benchmark_module_imports():
+    # a benchmark is run only when its result is remade: a message it names that the services
+    # no longer send would otherwise surface hours later, in make results
+    from windfarm_apc.tools.bench.registry import RESULTS
+
+    for name, result in RESULTS.items():
+        for module in result.modules:
+            assert importlib.import_module(module) is not None, f"{name}: {module}"

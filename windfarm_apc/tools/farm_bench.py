@@ -182,6 +182,20 @@ class StallProbes:
         return found
 
 
+def agents_deadline_misses(finished: dict[str, dict]) -> dict:
+    """The agents' own deadline misses (each agent counts the ticks it stepped without the farm
+    controller's demand of the tick) from their ``finished`` events, by service name
+    (``turbine-<id>``): the total and each agent's; ``None`` for an agent that reported none."""
+    per_agent = {
+        name: event.get("deadline_misses")
+        for name, event in finished.items()
+        if name.startswith("turbine-")
+    }
+    counts = [m for m in per_agent.values() if m is not None]
+    total = sum(counts) if counts and len(counts) == len(per_agent) else None
+    return {"total": total, "per_agent": per_agent}
+
+
 def attribute_misses(plant_stats: dict, stalls: list[dict], dt_s: float) -> dict:
     """The plant's missed ticks split into those a machine stall explains and the others."""
     start_s = plant_stats.get("start_wall_clock_s")

@@ -8,9 +8,10 @@ controller and the TSO API, every service its own process, all on 127.0.0.1), fo
   request, sent in order with strictly increasing ``power_mw``);
 - ``--readers`` concurrent readers of ``/v1/farm/stream`` (default 50).
 
-Reported (``benchmarks/results/load.json``): the control loop's deadline misses (the plant's
-``finished`` event, for the whole run, and a watcher's count per phase: a turbine's command of
-tick k seen after the plant's clock tick k+1), the posts' latency (p50/p99/max) and status
+Reported (``benchmarks/results/load.json``): the control loop's deadline misses (the agents'
+``finished`` events, for the whole run, and a watcher's count per phase: the farm controller's
+demand of tick k to a turbine seen after the plant's clock tick k+1, the agent's deadline), the
+posts' latency (p50/p99/max) and status
 codes, the stream readers' event counts and largest gaps, and whether the last accepted
 setpoint is the one in force: every accepted post published once (none lost), the farm state's
 reference following the commands in the order the API published them (none reordered), and
@@ -41,11 +42,12 @@ ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher  # noqa: E402
-from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, SetpointCommand  # noqa: E402
+from windfarm_apc.base.protocol import ClockTick, FarmState, SetpointCommand, TurbineDemand  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port, run_router  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
 from windfarm_apc.tools.bench import provenance  # noqa: E402
+from windfarm_apc.tools.farm_bench import agents_deadline_misses  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "load.json"
@@ -67,12 +69,10 @@ def nearest_rank(values: list[float], q: float) -> float | None:
 
 
 class Watcher(BusWatcher):
-    """Every clock tick, actuator command, setpoint command and farm state, stamped on arrival."""
+    """Every clock tick, turbine demand, setpoint command and farm state, stamped on arrival."""
 
     def __init__(self, endpoint: str, farm_id: str) -> None:
-        super().__init__(
-            endpoint, farm_id, (ClockTick, ActuatorCommand, SetpointCommand, FarmState)
-        )
+        super().__init__(endpoint, farm_id, (ClockTick, TurbineDemand, SetpointCommand, FarmState))
 
     @property
     def setpoints(self) -> list[SetpointCommand]:
@@ -81,14 +81,15 @@ class Watcher(BusWatcher):
 
     def misses(self, start_s: float, end_s: float, turbines: tuple[str, ...]) -> dict:
         """Ticks k whose clock tick k+1 was seen in [start_s, end_s), and the turbines whose
-        command of tick k came after it (or never)."""
+        demand of tick k came after it (or never): the agent steps on the demand it holds at
+        tick k+1."""
         clock_s: dict[int, float] = {}
         commands_s: dict[int, dict[str, float]] = {}
         with self.lock:
             for arrival_s, tick in self.ticks:
                 clock_s.setdefault(tick.tick, arrival_s)
-            for arrival_s, command in self.actuator_commands:
-                commands_s.setdefault(command.tick, {}).setdefault(command.turbine_id, arrival_s)
+            for arrival_s, demand in self.demands:
+                commands_s.setdefault(demand.tick, {}).setdefault(demand.turbine_id, arrival_s)
         ticks = misses = 0
         for tick, next_s in sorted((k - 1, s) for k, s in clock_s.items()):
             if not (start_s <= next_s < end_s) or tick not in clock_s:
@@ -336,6 +337,7 @@ def main() -> int:
     }
     plant = finished.get("plant", {})
     controller = finished.get("farm-controller", {})
+    agents_misses = agents_deadline_misses(finished)
     checks["applied_by_the_farm_controller"] = (controller.get("tso_messages") or {}).get(
         "SetpointCommand"
     )
@@ -348,7 +350,7 @@ def main() -> int:
             "exit_codes": codes,
             "control_loop": {
                 "plant_ticks": plant.get("ticks"),
-                "plant_deadline_misses_whole_run": plant.get("deadline_misses"),
+                "agents_deadline_misses_whole_run": agents_misses,
                 "plant_overruns": plant.get("overruns"),
                 "plant_max_lateness_ms": plant.get("max_lateness_ms"),
                 "plant_loop_latency_ms": plant.get("loop_latency_ms"),
@@ -386,7 +388,7 @@ def main() -> int:
     results["machine"]["load_at_end"] = load()
     results["checks"] = {
         "no_deadline_miss_during_load": misses_load["turbine_misses"] == 0,
-        "no_deadline_miss_whole_run": (plant.get("deadline_misses") or {}).get("total") == 0,
+        "no_deadline_miss_whole_run": agents_misses["total"] == 0,
         "no_post_failed": statuses.keys() <= {"200", "202"},
         "none_lost": checks["lost"] == 0 and checks["published_once_each"],
         "none_reordered": checks["farm_state_went_back"] == 0,

@@ -12,10 +12,10 @@ true at the end):
 
 - memory per process: first and last RSS and the growth, as the least-squares slope over the
   samples after the warm-up (``max(60 s, 10 %)``) in MB/h and %/h of the RSS at its start;
-- deadline misses (the plant's ``finished`` event, whole run) and the watcher's count;
-- dropped control messages: ticks whose actuator commands, demands or farm state never reached
+- deadline misses (the agents' ``finished`` events, whole run) and the watcher's count;
+- dropped control messages: ticks whose statuses, demands or farm state never reached
   the watcher, queue overflows and decoder rejections of every service, the farm controller's
-  missing statuses, the agents' skipped readings.
+  missing statuses, the ticks each agent caught up after a stall.
 
     .venv/bin/python -m windfarm_apc.tools.bench.soak                    # 30 minutes
     .venv/bin/python -m windfarm_apc.tools.bench.soak --duration 180     # 3 minutes
@@ -42,11 +42,12 @@ ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import BusWatcher, Farm, router_spec  # noqa: E402
-from windfarm_apc.base.protocol import ActuatorCommand, ClockTick, FarmState, TurbineDemand  # noqa: E402
+from windfarm_apc.base.protocol import ClockTick, FarmState, TurbineDemand, TurbineStatus  # noqa: E402
 from windfarm_apc.base.scenario import load_scenario  # noqa: E402
 from windfarm_apc.base.zenoh_config import free_tcp_port  # noqa: E402
 from windfarm_apc.tools import launcher  # noqa: E402
 from windfarm_apc.tools.bench import provenance  # noqa: E402
+from windfarm_apc.tools.farm_bench import agents_deadline_misses  # noqa: E402
 from windfarm_apc.tools.networked import read_json_events  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
@@ -61,27 +62,27 @@ def load() -> list[float]:
 class TickWatcher(BusWatcher):
     """Per tick: which control messages of the loop reached this session, and when.
 
-    A tick k is complete when the clock tick k, every turbine's actuator command k, every
-    turbine's demand k+1 and the farm state k arrived; a command k seen after clock tick k+1
-    is a (watched) deadline miss. Only these per-tick marks are kept, not the messages: the
+    A tick k is complete when the clock tick k, every turbine's status k, every turbine's
+    demand k and the farm state k arrived; a demand k seen after clock tick k+1 (the agent's
+    deadline: it steps on the demand it holds then) is a (watched) deadline miss. Only these per-tick marks are kept, not the messages: the
     soak runs for half an hour.
     """
 
     def __init__(self, endpoint: str, farm_id: str, turbines: tuple[str, ...]) -> None:
-        super().__init__(endpoint, farm_id, (ClockTick, ActuatorCommand, TurbineDemand, FarmState))
+        super().__init__(endpoint, farm_id, (ClockTick, TurbineStatus, TurbineDemand, FarmState))
         self.turbines = turbines
         self.clock_s: dict[int, float] = {}
-        self.commands_s: dict[int, dict[str, float]] = {}
-        self.demand_turbines: dict[int, set[str]] = {}
+        self.status_turbines: dict[int, set[str]] = {}
+        self.demands_s: dict[int, dict[str, float]] = {}
         self.state_ticks: set[int] = set()
 
     def on_message(self, arrival_s: float, message) -> None:
         if isinstance(message, ClockTick):
             self.clock_s.setdefault(message.tick, arrival_s)
-        elif isinstance(message, ActuatorCommand):
-            self.commands_s.setdefault(message.tick, {}).setdefault(message.turbine_id, arrival_s)
+        elif isinstance(message, TurbineStatus):
+            self.status_turbines.setdefault(message.tick, set()).add(message.turbine_id)
         elif isinstance(message, TurbineDemand):
-            self.demand_turbines.setdefault(message.tick, set()).add(message.turbine_id)
+            self.demands_s.setdefault(message.tick, {}).setdefault(message.turbine_id, arrival_s)
         elif isinstance(message, FarmState):
             self.state_ticks.add(message.tick)
 
@@ -91,22 +92,22 @@ class TickWatcher(BusWatcher):
         with self.lock:
             ticks = [k for k in range(first_tick, last_tick + 1) if k + 1 in self.clock_s]
             no_clock = sum(1 for k in range(first_tick, last_tick + 1) if k not in self.clock_s)
-            missing_commands = sum(n - len(self.commands_s.get(k, {})) for k in ticks)
-            missing_demands = sum(n - len(self.demand_turbines.get(k + 1, set())) for k in ticks)
+            missing_statuses = sum(n - len(self.status_turbines.get(k, set())) for k in ticks)
+            missing_demands = sum(n - len(self.demands_s.get(k, {})) for k in ticks)
             missing_states = sum(1 for k in ticks if k not in self.state_ticks)
             late = sum(
                 1
                 for k in ticks
                 for t in self.turbines
-                if self.commands_s.get(k, {}).get(t, math.inf) > self.clock_s[k + 1]
+                if self.demands_s.get(k, {}).get(t, math.inf) > self.clock_s[k + 1]
             )
         return {
             "ticks": len(ticks),
             "clock_ticks_missing": no_clock,
-            "actuator_commands_missing": missing_commands,
+            "statuses_missing": missing_statuses,
             "demands_missing": missing_demands,
             "farm_states_missing": missing_states,
-            "commands_after_the_next_tick": late,
+            "demands_after_the_next_tick": late,
         }
 
 
@@ -297,6 +298,7 @@ def main() -> int:
     }
     plant = finished.get("plant", {})
     controller = finished.get("farm-controller", {})
+    agents_misses = agents_deadline_misses(finished)
 
     def decoder_rejects(event: dict) -> int | None:
         counts = event.get("decoder") or event.get("bus")
@@ -326,7 +328,7 @@ def main() -> int:
             },
             "control_loop": {
                 "plant_ticks": plant.get("ticks"),
-                "plant_deadline_misses": plant.get("deadline_misses"),
+                "agents_deadline_misses": agents_misses,
                 "plant_overruns": plant.get("overruns"),
                 "plant_max_lateness_ms": plant.get("max_lateness_ms"),
                 "plant_loop_latency_ms": plant.get("loop_latency_ms"),
@@ -339,8 +341,8 @@ def main() -> int:
                 },
                 "decoder_rejects": {n: decoder_rejects(e) for n, e in finished.items()},
                 "farm_controller_missing_statuses": controller.get("missing_statuses"),
-                "agent_skipped_readings": {
-                    n: e.get("skipped_readings")
+                "agent_ticks_caught_up": {
+                    n: e.get("ticks_caught_up")
                     for n, e in finished.items()
                     if n.startswith("turbine-")
                 },
@@ -357,9 +359,9 @@ def main() -> int:
     memory = results["memory"]
     results["checks"] = {
         "every_service_exited_0": all(code == 0 for code in results["exit_codes"].values()),
-        "no_deadline_miss": (plant.get("deadline_misses") or {}).get("total") == 0,
+        "no_deadline_miss": agents_misses["total"] == 0,
         "no_dropped_control_message": (
-            bus["actuator_commands_missing"]
+            bus["statuses_missing"]
             == bus["demands_missing"]
             == bus["farm_states_missing"]
             == bus["clock_ticks_missing"]
