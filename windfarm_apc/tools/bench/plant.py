@@ -11,7 +11,6 @@ import json
 import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from windfarm_apc.tools.bench import provenance
 from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc_services.plant.farm import FarmPlant
 
-RESULTS = Path(__file__).parent / "results" / "plant.json"
+RESULTS = provenance.RESULTS_DIR / "plant.json"
 D = dtu10mw.ROTOR_DIAMETER_M
 
 
