@@ -240,32 +240,40 @@ def rosco_farm_block(results: Path) -> str:
         f"seeds {seeds} (`benchmarks/results/control-rosco`; every law, scenario and column: "
         "[docs/results/control-rosco.md](docs/results/control-rosco.md))."
     )
-    steps = results / "operator-steps-rosco" / "operator_steps.json"
-    if steps.is_file():
-        operator = json.loads(steps.read_text())
-        start, *rest = operator["segments"]
-        settle = " / ".join(f"{s['settling_s']:.1f}" for s in rest)
-        lines.append("")
-        lines.append(
-            f"The operator's steps over the API on ROSCO turbines (`up --turbine-controller "
-            f"rosco`, real time): settled within +-{operator['band_mw']:g} MW in {settle} s "
-            "(`benchmarks/results/operator-steps-rosco`)."
-        )
+    operator = _operator_steps(results, "operator-steps-rosco")
+    lines.append("")
+    lines.append(
+        f"The operator's steps over the API on ROSCO turbines (`up --turbine-controller rosco`, "
+        f"real time): settled within +-{operator['band_mw']:g} MW in {operator['settling']} s; at "
+        f"most {operator['worst_above_mw']:.3f} MW above the setpoint once 15 s have passed "
+        "(`benchmarks/results/operator-steps-rosco`)."
+    )
     return "\n".join(lines)
 
 
-def operator_steps_block(results: Path) -> str:
-    data = _load(results, "operator-steps/operator_steps.json")
+def _operator_steps(results: Path, name: str) -> dict:
+    """A scripts/operator_steps.sh report: its band, the start-up and the steps' settling times
+    ("2.0 / 3.0 s"), the largest excess over the setpoint once 15 s have passed."""
+    data = _load(results, f"{name}/operator_steps.json")
     start, *steps = data["segments"]
-    settle = " / ".join(f"{s['settling_s']:.1f}" for s in steps)
-    refs = ", ".join(f"{s['reference_mw']:g}" for s in steps)
-    worst_above = max(s["max_above_after_15_s_mw"] for s in data["segments"])
+    return {
+        "band_mw": data["band_mw"],
+        "hold_s": data["hold_s"],
+        "start_settling_s": start["settling_s"],
+        "references": ", ".join(f"{s['reference_mw']:g}" for s in steps),
+        "settling": " / ".join(f"{s['settling_s']:.1f}" for s in steps),
+        "worst_above_mw": max(s["max_above_after_15_s_mw"] for s in data["segments"]),
+    }
+
+
+def operator_steps_block(results: Path) -> str:
+    o = _operator_steps(results, "operator-steps")
     return (
-        f"Setpoints of {refs} MW posted over the API to the default farm in real time: each "
-        f"settles within +-{data['band_mw']:g} MW (held {data['hold_s']:.0f} s) in {settle} s; "
-        f"the start-up from greedy is in the band after {start['settling_s']:.1f} s; at most "
-        f"{worst_above:.3f} MW above the setpoint once 15 s have passed "
-        f"(`benchmarks/results/operator-steps`)."
+        f"Setpoints of {o['references']} MW posted over the API to the default farm in real "
+        f"time: each settles within +-{o['band_mw']:g} MW (held {o['hold_s']:.0f} s) in "
+        f"{o['settling']} s; the start-up from greedy is in the band after "
+        f"{o['start_settling_s']:.1f} s; at most {o['worst_above_mw']:.3f} MW above the setpoint "
+        f"once 15 s have passed (`benchmarks/results/operator-steps`)."
     )
 
 
