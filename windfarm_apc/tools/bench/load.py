@@ -84,18 +84,18 @@ class Watcher(BusWatcher):
         demand of tick k came after it (or never): the agent steps on the demand it holds at
         tick k+1."""
         clock_s: dict[int, float] = {}
-        commands_s: dict[int, dict[str, float]] = {}
+        demands_s: dict[int, dict[str, float]] = {}
         with self.lock:
             for arrival_s, tick in self.ticks:
                 clock_s.setdefault(tick.tick, arrival_s)
             for arrival_s, demand in self.demands:
-                commands_s.setdefault(demand.tick, {}).setdefault(demand.turbine_id, arrival_s)
+                demands_s.setdefault(demand.tick, {}).setdefault(demand.turbine_id, arrival_s)
         ticks = misses = 0
         for tick, next_s in sorted((k - 1, s) for k, s in clock_s.items()):
             if not (start_s <= next_s < end_s) or tick not in clock_s:
                 continue
             ticks += 1
-            got = commands_s.get(tick, {})
+            got = demands_s.get(tick, {})
             misses += sum(1 for t in turbines if got.get(t, math.inf) > next_s)
         return {"ticks": ticks, "turbine_misses": misses}
 
