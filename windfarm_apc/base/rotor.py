@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -91,6 +92,11 @@ class RotorParams:
                 f"min_pitch_deg ({self.min_pitch_deg}) must be < max_pitch_deg "
                 f"({self.max_pitch_deg})"
             )
+        # Plain floats from here on: the bank's scalar arithmetic and ScalarRotor's are then
+        # the same IEEE operations whatever number type came in (a numpy float32 would not be).
+        for f in fields(self):
+            value = getattr(self, f.name)
+            object.__setattr__(self, f.name, int(value) if f.name == "substeps" else float(value))
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,23 @@ class RotorOutputs:
     ct: np.ndarray
     tip_speed_ratio: np.ndarray
     out_of_table: np.ndarray
+
+
+class RotorSample(NamedTuple):
+    """One rotor's ``RotorOutputs`` at one instant, plain floats (``ScalarRotor``)."""
+
+    rotor_speed_rad_s: float
+    generator_speed_rad_s: float
+    pitch_deg: float
+    generator_torque_n_m: float
+    generator_power_w: float
+    aero_torque_n_m: float
+    aero_power_w: float
+    thrust_n: float
+    cp: float
+    ct: float
+    tip_speed_ratio: float
+    out_of_table: bool
 
 
 @dataclass(frozen=True)
@@ -366,6 +389,230 @@ class RotorBank:
             tip_speed_ratio=tsr,
             out_of_table=out,
         )
+
+
+class ScalarRotor:
+    """One rotor of a ``RotorBank`` in plain Python floats, for one turbine's own process.
+
+    On one turbine numpy's per-call overhead is nearly all of ``RotorBank.step``'s cost (some
+    forty calls on 1-element arrays). This is the same physics with the same operations in the
+    same order, so its results equal ``RotorBank(1)`` and each lane of ``RotorBank(n)`` bit for
+    bit (IEEE arithmetic is numpy's and Python's alike; the clamps keep numpy's choice on a
+    tie, the bound) and a turbine stepped here is the in-process plant's value for value. Any
+    change to ``RotorBank.step`` or ``_outputs`` must be made here too
+    (tests/test_rotor_scalar.py holds the two together).
+    """
+
+    __slots__ = (
+        "params",
+        "coefficients",
+        "_omega",
+        "_pitch",
+        "_torque",
+        "_cp_ct",
+        "_cp",
+        "_radius",
+        "_gear",
+        "_efficiency",
+        "_inv_inertia",
+        "_half_rho_area",
+        "_half_rho_area_radius",
+        "_min_pitch",
+        "_max_pitch",
+        "_max_torque",
+        "_pitch_rate",
+        "_torque_rate",
+        "_substeps",
+    )
+
+    def __init__(
+        self,
+        params: RotorParams = RotorParams(),
+        coefficients: RotorCoefficients | None = None,
+        rotor_speed_rad_s: float = 0.0,
+        pitch_deg: float | None = None,
+        generator_torque_n_m: float = 0.0,
+    ) -> None:
+        if not isinstance(params, RotorParams):
+            raise ValueError(f"params must be a RotorParams, got {type(params).__name__}")
+        self.params = params
+        self.coefficients = coefficients if coefficients is not None else _default_coefficients()
+        self.coefficients._scalar_tables()  # the scalar lookups' lists, made once here
+        self._cp_ct = self.coefficients.cp_ct
+        self._cp = self.coefficients._cp_scalar
+        p = params
+        # The constants of RotorBank's hot path, computed by the same expressions.
+        self._half_rho_area = 0.5 * p.air_density_kg_m3 * math.pi * p.rotor_radius_m**2
+        self._half_rho_area_radius = self._half_rho_area * p.rotor_radius_m
+        self._inv_inertia = 1.0 / p.inertia_kg_m2
+        self._radius = p.rotor_radius_m
+        self._gear = p.gearbox_ratio
+        self._efficiency = p.generator_efficiency
+        self._min_pitch = p.min_pitch_deg
+        self._max_pitch = p.max_pitch_deg
+        self._max_torque = p.max_generator_torque_n_m
+        self._pitch_rate = p.max_pitch_rate_deg_s
+        self._torque_rate = p.max_torque_rate_n_m_s
+        self._substeps = p.substeps
+        self.restore(
+            RotorState(
+                rotor_speed_rad_s=rotor_speed_rad_s,
+                pitch_deg=p.min_pitch_deg if pitch_deg is None else pitch_deg,
+                generator_torque_n_m=generator_torque_n_m,
+            )
+        )
+
+    # --- state ---
+    @property
+    def rotor_speed_rad_s(self) -> float:
+        return self._omega
+
+    @property
+    def pitch_deg(self) -> float:
+        return self._pitch
+
+    @property
+    def generator_torque_n_m(self) -> float:
+        return self._torque
+
+    @property
+    def state(self) -> RotorState:
+        return RotorState(self._omega, self._pitch, self._torque)
+
+    def restore(self, state: RotorState) -> None:
+        """Set the state (floats); raises ValueError on values out of limits."""
+        p = self.params
+        omega = _finite_float(state.rotor_speed_rad_s, "rotor_speed_rad_s")
+        pitch = _finite_float(state.pitch_deg, "pitch_deg")
+        torque = _finite_float(state.generator_torque_n_m, "generator_torque_n_m")
+        if omega < 0.0:
+            raise ValueError("rotor_speed_rad_s must be >= 0")
+        if pitch < p.min_pitch_deg or pitch > p.max_pitch_deg:
+            raise ValueError(
+                f"pitch_deg must be within [{p.min_pitch_deg}, {p.max_pitch_deg}] (params)"
+            )
+        if torque < 0.0 or torque > p.max_generator_torque_n_m:
+            raise ValueError(
+                f"generator_torque_n_m must be within [0, {p.max_generator_torque_n_m}] (params)"
+            )
+        self._omega = omega
+        self._pitch = pitch
+        self._torque = torque
+
+    # --- physics ---
+    def outputs(self, wind_speed_m_s: float) -> RotorSample:
+        """Outputs for the current state at this wind speed, without stepping."""
+        wind = _finite_float(wind_speed_m_s, "wind_speed_m_s")
+        if wind < 0.0:
+            raise ValueError("wind_speed_m_s must be >= 0")
+        return self._outputs(wind)
+
+    def step(
+        self,
+        wind_speed_m_s: float,
+        pitch_command_deg: float,
+        generator_torque_command_n_m: float,
+        dt_s: float,
+    ) -> RotorSample:
+        """``RotorBank.step`` of one rotor: the same arguments, as floats."""
+        if not (isinstance(dt_s, (int, float, np.number)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
+        wind = _finite_float(wind_speed_m_s, "wind_speed_m_s")
+        if wind < 0.0:
+            raise ValueError("wind_speed_m_s must be >= 0")
+        pitch_target = _finite_float(pitch_command_deg, "pitch_command_deg")
+        torque_target = _finite_float(generator_torque_command_n_m, "generator_torque_command_n_m")
+        # Position limits: np.minimum(np.maximum(command, low), high), the bound on a tie.
+        low = self._min_pitch
+        high = self._max_pitch
+        pitch_target = pitch_target if pitch_target > low else low
+        pitch_target = pitch_target if pitch_target < high else high
+        high = self._max_torque
+        torque_target = torque_target if torque_target > 0.0 else 0.0
+        torque_target = torque_target if torque_target < high else high
+        pitch0 = self._pitch
+        torque0 = self._torque
+        pitch_delta = pitch_target - pitch0
+        torque_delta = torque_target - torque0
+        gear = self._gear
+        inv_j = self._inv_inertia
+        # Wind-dependent factors, constant over the step.
+        inv_wind = 1.0 / (
+            wind if wind > _MIN_WIND_SPEED_FOR_TSR_M_S else _MIN_WIND_SPEED_FOR_TSR_M_S
+        )
+        inv_wind *= self._radius  # omega * this = tip-speed ratio
+        torque_scale = wind * wind
+        torque_scale *= self._half_rho_area_radius  # T_aero = this * cp / tsr
+
+        n = self._substeps
+        h = dt_s / n
+        omega = self._omega
+        pitch_a = pitch0
+        torque_a = torque0
+        lookup_cp = self._cp
+        pitch_rate = self._pitch_rate
+        torque_rate = self._torque_rate
+        for s in range(1, n + 1):
+            t_b = s * h
+            pitch_step = pitch_rate * t_b
+            torque_step = torque_rate * t_b
+            pitch_b = pitch_delta if pitch_delta > -pitch_step else -pitch_step
+            pitch_b = pitch_b if pitch_b < pitch_step else pitch_step
+            pitch_b += pitch0
+            torque_b = torque_delta if torque_delta > -torque_step else -torque_step
+            torque_b = torque_b if torque_b < torque_step else torque_step
+            torque_b += torque0
+            cp, tsr_c = lookup_cp(omega * inv_wind, pitch_a)
+            k1 = (torque_scale * cp / tsr_c - gear * torque_a) * inv_j
+            omega_pred = omega + h * k1
+            omega_pred = omega_pred if omega_pred > 0.0 else 0.0
+            cp, tsr_c = lookup_cp(omega_pred * inv_wind, pitch_b)
+            k2 = (torque_scale * cp / tsr_c - gear * torque_b) * inv_j
+            k1 += k2
+            k1 *= 0.5 * h
+            omega += k1
+            omega = omega if omega > 0.0 else 0.0
+            pitch_a = pitch_b
+            torque_a = torque_b
+
+        self._omega = omega
+        self._pitch = pitch_a
+        self._torque = torque_a
+        return self._outputs(wind)
+
+    def _outputs(self, wind: float) -> RotorSample:
+        omega = self._omega
+        torque = self._torque
+        floor = _MIN_WIND_SPEED_FOR_TSR_M_S
+        tsr = omega * self._radius / (wind if wind > floor else floor)
+        cp, ct, tsr_clamped, out = self._cp_ct(tsr, self._pitch)
+        aero_torque = self._half_rho_area_radius * wind * wind * cp / tsr_clamped
+        generator_speed = self._gear * omega
+        return RotorSample(
+            omega,
+            generator_speed,
+            self._pitch,
+            torque,
+            torque * generator_speed * self._efficiency,
+            aero_torque,
+            aero_torque * omega,
+            self._half_rho_area * wind * wind * ct,
+            cp,
+            ct,
+            tsr,
+            out,
+        )
+
+
+def _finite_float(value, name: str) -> float:
+    """``value`` as a finite Python float, or a ValueError naming it."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numeric, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite")
+    return number
 
 
 _DEFAULT_COEFFICIENTS: RotorCoefficients | None = None

@@ -58,7 +58,9 @@ class RotorCoefficients:
         self._cells_cp_ct = np.ascontiguousarray(
             np.concatenate([self._cells_cp, _cell_coefficients(ct)], axis=1)
         )
-        self._cells_cp_rows: list | None = None  # cp cells as lists, made on first scalar use
+        # The cells as lists and the grid as floats for the scalar twins, made on first use.
+        self._cells_cp_rows: list | None = None
+        self._cells_cp_ct_rows: list = []
         self._scalar_grid: tuple = ()
 
     @property
@@ -92,17 +94,7 @@ class RotorCoefficients:
         ``dcp/dlambda`` at this pitch, 0 where the tip-speed ratio was clamped (the clamped
         value does not move with it).
         """
-        if self._cells_cp_rows is None:
-            self._cells_cp_rows = self._cells_cp.tolist()
-            self._scalar_grid = (
-                float(self._scale[0, 0]),
-                float(self._scale[1, 0]),
-                float(self._offset[0, 0]),
-                float(self._offset[1, 0]),
-                float(self._upper[0, 0]),
-                float(self._upper[1, 0]),
-            )
-        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_grid
+        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_tables()
         x = tip_speed_ratio * scale_x - offset_x
         y = pitch_deg * scale_y - offset_y
         out_x = x < 0.0 or x > upper_x
@@ -121,6 +113,76 @@ class RotorCoefficients:
         cp += c * fy
         slope = 0.0 if out_x else (b + d * fy) * scale_x
         return cp, slope, x * self._dtsr + self._tsr0, out_of_range
+
+    def cp_ct(self, tip_speed_ratio: float, pitch_deg: float) -> tuple[float, float, float, bool]:
+        """(cp, ct, tip-speed ratio clamped to the table, out_of_range) of one point.
+
+        Plain Python floats, the scalar twin of the vectorised ``_cp_ct`` (one turbine's own
+        rotor, ``rotor.ScalarRotor``): the same cell coefficients and the same operations in
+        the same order, so all four equal it bit for bit. The clamps keep numpy's choice on a
+        tie (the bound), so even the sign of a zero is the same.
+        """
+        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_tables()
+        x = tip_speed_ratio * scale_x - offset_x
+        y = pitch_deg * scale_y - offset_y
+        out_of_range = x < 0.0 or x > upper_x or y < 0.0 or y > upper_y
+        x = x if x > 0.0 else 0.0
+        x = x if x < upper_x else upper_x
+        y = y if y > 0.0 else 0.0
+        y = y if y < upper_y else upper_y
+        i = int(x)
+        j = int(y)
+        fx = x - i
+        fy = y - j
+        a, b, c, d, a_ct, b_ct, c_ct, d_ct = self._cells_cp_ct_rows[i * self._n_pitch + j]
+        cp = d * fy
+        cp += b
+        cp *= fx
+        cp += a
+        cp += c * fy
+        ct = d_ct * fy
+        ct += b_ct
+        ct *= fx
+        ct += a_ct
+        ct += c_ct * fy
+        return cp, ct, x * self._dtsr + self._tsr0, out_of_range
+
+    def _cp_scalar(self, tip_speed_ratio: float, pitch_deg: float) -> tuple[float, float]:
+        """(cp, tip-speed ratio clamped to the table) of one point: the scalar twin of ``_cp``
+        (no range flag), bit for bit."""
+        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_grid
+        x = tip_speed_ratio * scale_x - offset_x
+        y = pitch_deg * scale_y - offset_y
+        x = x if x > 0.0 else 0.0
+        x = x if x < upper_x else upper_x
+        y = y if y > 0.0 else 0.0
+        y = y if y < upper_y else upper_y
+        i = int(x)
+        j = int(y)
+        fx = x - i
+        fy = y - j
+        a, b, c, d = self._cells_cp_rows[i * self._n_pitch + j]
+        cp = d * fy
+        cp += b
+        cp *= fx
+        cp += a
+        cp += c * fy
+        return cp, x * self._dtsr + self._tsr0
+
+    def _scalar_tables(self) -> tuple:
+        """The grid's constants as floats and the cells as lists, made on first scalar use."""
+        if self._cells_cp_rows is None:
+            self._cells_cp_ct_rows = self._cells_cp_ct.tolist()
+            self._cells_cp_rows = self._cells_cp.tolist()
+            self._scalar_grid = (
+                float(self._scale[0, 0]),
+                float(self._scale[1, 0]),
+                float(self._offset[0, 0]),
+                float(self._offset[1, 0]),
+                float(self._upper[0, 0]),
+                float(self._upper[1, 0]),
+            )
+        return self._scalar_grid
 
     # The two hot-path variants below take 1-D float arrays and avoid every avoidable numpy
     # call (a 3-turbine plant step is dominated by per-call overhead, not by arithmetic).

@@ -21,9 +21,13 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
-from windfarm_apc.base.rotor import RotorBank, RotorCoefficients, RotorParams, RotorState
+from windfarm_apc.base.rotor import (
+    RotorCoefficients,
+    RotorParams,
+    RotorSample,
+    RotorState,
+    ScalarRotor,
+)
 from windfarm_apc.base.turbine_controller import TurbineCommands
 
 
@@ -81,7 +85,8 @@ class SimulatedTurbine:
     that tick. Stepping into tick k+1 needs the flow's wind of tick k+1 (``take_rotor_wind``);
     the commands applied are held over the step (first-order-free actuators ramp toward them
     at their rate limits, ``RotorBank.step``). ``dt_s`` is the turbine's own rate: ``step``
-    refuses another.
+    refuses another. The physics is ``ScalarRotor``: the bank's step in plain floats, equal to
+    the in-process plant's ``RotorBank`` bit for bit at a fraction of its cost on one turbine.
     """
 
     def __init__(
@@ -97,8 +102,7 @@ class SimulatedTurbine:
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         self.dt_s = float(dt_s)
-        self._bank = RotorBank(
-            1,
+        self._rotor = ScalarRotor(
             params=params,
             coefficients=coefficients,
             rotor_speed_rad_s=state.rotor_speed_rad_s,
@@ -111,13 +115,10 @@ class SimulatedTurbine:
         wind = float(rotor_wind_speed_m_s)
         if not (math.isfinite(wind) and wind >= 0.0):
             raise ValueError(f"rotor_wind_speed_m_s must be finite and >= 0, got {wind!r}")
-        self._commands = (
-            np.array([float(state.pitch_deg)]),
-            np.array([float(state.generator_torque_n_m)]),
-        )
+        self._commands = (self._rotor.pitch_deg, self._rotor.generator_torque_n_m)
         self._samples: list[tuple] = []
         self._samples_first_tick = self.tick
-        self._record(self._bank.outputs(np.array([wind])), wind)
+        self._record(self._rotor.outputs(wind), wind)
 
     # --- TurbineIO ---
     def readout(self) -> TurbineReadout:
@@ -129,7 +130,7 @@ class SimulatedTurbine:
         torque = float(commands.generator_torque_n_m)
         if not (math.isfinite(pitch) and math.isfinite(torque)):
             raise ValueError(f"commands must be finite, got {commands!r}")
-        self._commands = np.array([pitch]), np.array([torque])
+        self._commands = pitch, torque
 
     def step(self, dt_s: float) -> TurbineReadout:
         if not math.isclose(dt_s, self.dt_s, rel_tol=1e-12):
@@ -139,7 +140,7 @@ class SimulatedTurbine:
         if wind is None:
             raise MissingRotorWind(f"no rotor wind from the flow for tick {tick}")
         pitch, torque = self._commands
-        out = self._bank.step(np.array([wind]), pitch, torque, self.dt_s)
+        out = self._rotor.step(wind, pitch, torque, self.dt_s)
         self.tick = tick
         self._record(out, wind)
         return self._readout
@@ -178,17 +179,17 @@ class SimulatedTurbine:
         return self._truth
 
     # --- internals ---
-    def _record(self, out, wind: float) -> None:
+    def _record(self, out: RotorSample, wind: float) -> None:
         self._readout = TurbineReadout(
             tick=self.tick,
             time_s=self.tick * self.dt_s,
-            rotor_speed_rad_s=float(out.rotor_speed_rad_s[0]),
-            generator_speed_rad_s=float(out.generator_speed_rad_s[0]),
-            pitch_deg=float(out.pitch_deg[0]),
-            generator_torque_n_m=float(out.generator_torque_n_m[0]),
-            generator_power_w=float(out.generator_power_w[0]),
+            rotor_speed_rad_s=out.rotor_speed_rad_s,
+            generator_speed_rad_s=out.generator_speed_rad_s,
+            pitch_deg=out.pitch_deg,
+            generator_torque_n_m=out.generator_torque_n_m,
+            generator_power_w=out.generator_power_w,
         )
-        self._truth = (wind, float(out.thrust_n[0]), float(out.ct[0]))
+        self._truth = (wind, out.thrust_n, out.ct)
         r = self._readout
         self._samples.append(
             (
