@@ -42,6 +42,7 @@ UNIT_MODULES = frozenset(
         "test_farm_available_power.py",
         "test_farm_controller.py",
         "test_farm_law_aw.py",
+        "test_farm_loop_report.py",
         "test_farm_laws.py",
         "test_farm_plant.py",
         "test_farm_shares.py",

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.usefixtures("no_leftover_children")
 PYTHON = sys.executable
 STATUS = re.compile(
     r"^t +(\d+\.\d) s \| ref +(\d+\.\d\d) MW \| power +(-?\d+\.\d\d) MW \| saturated (\d+)/(\d+) "
-    r"\| deadline misses (\d+\+?|\?) \| (loop p50 \d+\.\d / p99 \d+\.\d ms|loop -|loop: lockstep)$"
+    r"\| deadline misses (\d+|-) \| (loop p50 \d+\.\d / p99 \d+\.\d ms|loop -|loop: lockstep)$"
 )
 TABLE_ROW = re.compile(r"^  (\S+) +(-?\d+|-)  (.*)$")
 BLOCK_PID = re.compile(r"^  (\S+): +pid (\d+)$")
@@ -92,8 +92,8 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
     last = status[-1]
     assert float(last.group(2)) == pytest.approx(9.0)
     assert 0.0 < float(last.group(3)) < 15.0 and last.group(5) == "3"
-    # a count read from the agents' warnings (a loaded machine may miss a few): checked against
-    # the plant's own total below
+    # the farm state's sum of the agents' counts (a loaded machine may miss a few): checked
+    # against what the agents logged below; its latency too is the farm state's
     assert last.group(6).isdigit()
     shown_misses = int(last.group(6))
     assert any(m.group(7).startswith("loop p50 ") for m in status)
@@ -136,8 +136,8 @@ def test_up_prints_a_block_a_status_line_a_crash_and_a_table(processes, tmp_path
         if line.startswith('{"event": "finished"')
     ]
     assert len(finished) == 1 and finished[0]["ticks"] > 0
-    # the status line counted the agents' miss warnings, no more than they logged; the table
-    # says each agent's total
+    # the status line showed the agents' counts, no more than they logged by then (each logs
+    # its first 100, more than a few seconds' ticks); the table says each agent's total
     logged = sum(
         farm_watch.deadline_misses_in(line.split(" WARNING ", 1)[-1])
         for t in ("T1", "T2", "T3")
@@ -275,17 +275,11 @@ def test_status_text_names_every_number() -> None:
         "loop p50 1.2 / p99 7.5 ms"
     )
     waiting = terminal.status_text(farm_watch.FarmStatus(deadline_misses=None))
-    assert waiting == "waiting for the farm's first state | deadline misses ? | loop -"
-    capped = farm_watch.FarmStatus(
-        time_s=1.0,
-        reference_mw=1.0,
-        power_mw=1.0,
-        n_saturated=0,
-        n_turbines=2,
-        deadline_misses=100,
-        misses_capped=True,
+    assert waiting == "waiting for the farm's first state | deadline misses - | loop -"
+    lockstep = farm_watch.FarmStatus(
+        time_s=1.0, reference_mw=1.0, power_mw=1.0, n_saturated=0, n_turbines=2
     )
-    assert "deadline misses 100+ | loop: lockstep" in terminal.status_text(capped, lockstep=True)
+    assert "deadline misses - | loop: lockstep" in terminal.status_text(lockstep, lockstep=True)
 
 
 def test_stop_table_gives_codes_key_numbers_and_the_logs() -> None:
@@ -346,19 +340,69 @@ def test_service_output_shows_warnings_errors_and_crashes_once_each(tmp_path) ->
     assert service_output.classify_log_line("WARNING:  uvicorn says") == ("WARNING", "uvicorn says")
 
 
-def test_loop_latency_is_sensors_sent_to_the_last_command_over_a_window() -> None:
-    window = farm_watch.LoopLatencyWindow(["T1", "T2"], window_s=1.0)
+def _farm_state(tick: int, misses: int | None, p50_ms: float | None, max_ms: float | None):
+    from windfarm_apc.base.protocol import FarmState, TurbineSummary
+
+    return FarmState(
+        farm_id="f1",
+        tick=tick,
+        time_s=0.1 * tick,
+        reference_w=9e6,
+        reference_source="scenario",
+        total_power_w=8.9e6,
+        error_w=0.1e6,
+        integrator_w=0.0,
+        n_saturated=1,
+        live_turbines=("T1", "T2"),
+        turbines=tuple(
+            TurbineSummary(
+                turbine_id=t,
+                p_gen_w=4.45e6,
+                p_dem_w=4.5e6,
+                saturated=t == "T2",
+                mode="track",
+                last_seen_s=0.1 * tick,
+            )
+            for t in ("T1", "T2")
+        ),
+        deadline_misses=misses,
+        loop_latency_p50_ms=p50_ms,
+        loop_latency_max_ms=max_ms,
+    )
+
+
+def test_farm_watch_reads_misses_and_latency_from_the_farm_state_alone() -> None:
+    watch = farm_watch.FarmWatch("tcp/127.0.0.1:1", "f1", ["T1", "T2"], dt_s=0.1, realtime=True)
+    assert watch.status() == farm_watch.FarmStatus()  # nothing heard yet
+    for tick in range(100):  # 10 s of ticks: the window keeps the last 5 s (ticks 50..99)
+        slow = {10: 100.0, 97: 40.0}.get(tick, 0.0)  # a slow turbine: before, in the window
+        watch.take(_farm_state(tick, 0, 2.0 if tick % 4 else 3.0, 5.0 + slow))
+    status = watch.status()
+    assert status.deadline_misses == 0  # the agents reported no miss: 0, not unknown
+    assert (status.time_s, status.n_saturated, status.n_turbines) == (pytest.approx(9.9), 1, 2)
+    assert status.latency_ms == (pytest.approx(2.0), pytest.approx(45.0))
+    assert terminal.status_text(status).endswith("deadline misses 0 | loop p50 2.0 / p99 45.0 ms")
+    watch.take(_farm_state(100, 7, 3.0, 4.0))
+    watch.take(_farm_state(98, 5, 3.0, 4.0))  # an older state: the newest one's count stays
+    assert watch.status().deadline_misses == 7
+    # a lockstep farm reports no deadlines: its status line shows none
+    lockstep = farm_watch.FarmWatch("tcp/127.0.0.1:1", "f1", ["T1"], dt_s=0.1, realtime=False)
+    lockstep.take(_farm_state(3, None, None, None))
+    assert lockstep.status().deadline_misses is None and lockstep.status().latency_ms is None
+    with pytest.raises(ValueError, match="dt_s"):
+        farm_watch.FarmWatch("tcp/127.0.0.1:1", "f1", ["T1"], dt_s=0.0, realtime=True)
+
+
+def test_loop_latency_window_starts_again_when_farm_time_goes_back() -> None:
+    window = farm_watch.LoopLatencyWindow(window_s=1.0)
     assert window.summary_ms() is None
-    for tick in range(20):  # 0.1 s ticks; T2 answers 2 ms after T1, T1 1 ms after the readings
-        sent_s = 100.0 + 0.1 * tick
-        window.add_reading(tick, sent_s)
-        window.add_command(tick, "T1", sent_s + 0.001)
-        window.add_command(tick, "T2", sent_s + 0.003 + (0.010 if tick == 19 else 0.0))
-        window.add_command(tick, "T2", sent_s + 0.050)  # a re-issued command: the first counts
-    window.add_reading(20, 102.0)  # T2 never answers tick 20: no latency for it
-    window.add_command(20, "T1", 102.001)
-    p50, p99 = window.summary_ms()
-    assert p50 == pytest.approx(3.0) and p99 == pytest.approx(13.0)
+    for tick in range(20):
+        window.add(0.1 * tick, 3.0, 8.0 if tick < 9 else 6.0)
+    assert window.summary_ms() == (3.0, 6.0)  # the ticks of the last second only
+    window.add(0.0, 1.0, 2.0)  # the plant started again
+    assert window.summary_ms() == (1.0, 2.0)
+    window.add(0.1, -0.5, -0.2)  # clocks of two machines a hair apart: no negative latency
+    assert window.summary_ms() == (0.0, 2.0)
 
 
 def test_live_line_in_place_on_a_terminal_and_every_10_s_elsewhere() -> None:

@@ -20,6 +20,8 @@ applied. The live turbines come from a liveliness subscription with history.
 - **realtime**: steps tick k when ``supervisor.FarmSupervisor`` says it is due (every status of
   k expected is in, or the plant's ``ClockTick`` of a later tick arrived). Its demands carry
   tick k: an agent applies the newest it holds at tick k+1's time (its deadline). Beyond the scenario's duration the reference series repeats.
+  Its ``FarmState`` k also says the agents' deadline misses (from their statuses) and the
+  loop latency of tick k (``loop_report``), so a watcher needs that one message a tick.
 
 Faults (realtime), each reported in ``FarmState``: the live set, joining turbines, stale or
 missing statuses and the frozen integrator are the core's (``supervisor``, where they are
@@ -91,6 +93,7 @@ from windfarm_apc.base.runtime import (
     wait_for_participants,
 )
 from windfarm_apc_services.farm_controller.factories import build_farm_supervisor
+from windfarm_apc_services.farm_controller.loop_report import LoopReport
 from windfarm_apc_services.farm_controller.supervisor import FarmStep
 from windfarm_apc_services.farm_controller.tso_link import TsoLink
 
@@ -225,6 +228,12 @@ class FarmControllerNode:
         bus.decoder.on_reject = self._rejected
         self.last_demands: list[TurbineDemand] = []
         self.last_state: FarmState | None = None
+        # real time: the agents' misses and the loop's latency, in each farm state (watchers
+        # read that one message, not every status and demand); lockstep has no deadlines
+        self.loop_report = (
+            LoopReport() if settings is not None and settings.clock == "realtime" else None
+        )
+        self._id_set = frozenset(self.ids)
         self.state_file = settings.state_file if settings is not None else None
         self.state_max_age_s = settings.state_max_age_s if settings is not None else 3600.0
         self._persisted: dict | None = None
@@ -258,8 +267,16 @@ class FarmControllerNode:
     def live(self) -> frozenset[str]:
         return frozenset(self.live_turbines.turbine_ids())
 
+    def take_status(self, status: TurbineStatus) -> None:
+        """A status of real time, for the loop's report (the core steps on it separately)."""
+        if self.loop_report is not None and status.turbine_id in self._id_set:
+            self.loop_report.status(
+                status.turbine_id, status.tick, status.sent_wall_time_s, status.deadline_misses
+            )
+
     def publish(self, step: FarmStep) -> None:
-        """Demands of the step's tick, then its farm state (the agents wait on the demands)."""
+        """Demands of the step's tick, then its farm state (the agents wait on the demands); in
+        real time the state says the agents' misses and the latency of this tick's loop."""
         self.persist()  # before the state goes out: what it reports is on disk (a healthy disk)
         self.last_demands = [
             TurbineDemand(
@@ -272,12 +289,18 @@ class FarmControllerNode:
             )
             for turbine_id, p, limit in zip(self.ids, step.demands_w, step.limits_w, strict=True)
         ]
-        self.resend_demands()
-        self.last_state = self.bus.publish(step.state)
+        sent = self.resend_demands()
+        state = step.state
+        if self.loop_report is not None:
+            report = self.loop_report.answered(
+                step.tick, {d.turbine_id: d.sent_wall_time_s for d in sent}
+            )
+            state = state.model_copy(update=report.as_update())
+        self.last_state = self.bus.publish(state)
 
-    def resend_demands(self) -> None:
-        for demand in self.last_demands:
-            self.bus.publish(demand)
+    def resend_demands(self) -> list[TurbineDemand]:
+        """Publish the last demands again; returns them as sent (stamped)."""
+        return [self.bus.publish(demand) for demand in self.last_demands]
 
     def _state_key(self, settings) -> bytes:
         """The state file's HMAC key (``persistence.load_or_create_key``; a key file that is
@@ -554,6 +577,7 @@ def _realtime(node: FarmControllerNode, stop) -> dict:
             core.take_reading(message)
         elif isinstance(message, (TurbineStatus, ClockTick)):
             if isinstance(message, TurbineStatus):
+                node.take_status(message)
                 due = core.take_status(message, node.live())
             else:  # grid time is UTC in real time: the wall clock anchors it
                 due = core.take_clock(message.tick, node.live(), now_utc_s=time.time())

@@ -24,10 +24,11 @@ puts it, and the controller bumplessly from its first readout.
 - **realtime**: the agent steps its turbine on the wall clock, on the farm's schedule (tick k at
   the flow's ``start_wall_clock_s + k dt``, absolute, no drift). At tick k+1's time it steps
   the controller on readout k with the newest demand it holds: the farm controller's of tick k
-  if it arrived by then, else a deadline miss (counted, logged for the first
-  ``MISSED_TICKS_REPORTED``) and the demand in force. A missing wind sample (the flow late) is
-  held from the tick before (counted); a stalled process catches up on its held commands
-  (counted). A new start message (the flow restarted) restarts the turbine and the controller.
+  if it arrived by then, else a deadline miss (counted, the count in each status, logged for
+  the first ``MISSED_TICKS_REPORTED``) and the demand in force. A missing wind sample (the
+  flow late) is held from the tick before (counted); a stalled process catches up on its held
+  commands (counted). A new start message (the flow restarted) restarts the turbine and the
+  controller.
 
 Faults (realtime):
 
@@ -259,11 +260,16 @@ class TurbineAgent:
         }
 
     def status(
-        self, reading: Reading, p_dem_in_force_w: float, demand_source: str | None = None
+        self,
+        reading: Reading,
+        p_dem_in_force_w: float,
+        demand_source: str | None = None,
+        deadline_misses: int | None = None,
     ) -> TurbineStatus:
         """The status of the reading's tick, before the tick's step: the measured power, the
         saturation latch, the demand and mode of the last step (before any step: the demand in
-        force), so the farm controller steps on the statuses of the tick it computes for."""
+        force), so the farm controller steps on the statuses of the tick it computes for.
+        ``deadline_misses``: real time, the agent's count so far (the farm state sums them)."""
         controller = self._ensure_controller(reading)
         last = None
         if self._last_step is not None:
@@ -289,6 +295,7 @@ class TurbineAgent:
             rotor_speed_rad_s=reading.rotor_speed_rad_s,
             rotor_speed_reference_rad_s=speed_reference_rad_s,
             demand_source=demand_source,
+            deadline_misses=deadline_misses,
         )
 
     def step(
@@ -640,7 +647,8 @@ def _realtime(agent: TurbineAgent, bus: Bus, settings: TurbineAgentSettings, sto
         reading = turbine.readout()
         tick = reading.tick
         p_dem_w, source = demand.for_reading(tick, reading.generator_power_w, time.monotonic())
-        status_sent_s[tick] = bus.publish(agent.status(reading, p_dem_w, source)).sent_wall_time_s
+        status = agent.status(reading, p_dem_w, source, deadline_misses=misses)
+        status_sent_s[tick] = bus.publish(status).sent_wall_time_s
         published += 1
         for old in [k for k in status_sent_s if k < tick - 50]:
             del status_sent_s[old]

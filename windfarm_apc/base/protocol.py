@@ -255,6 +255,9 @@ class TurbineStatus(Message):
     # (the last demand, older than a tick), "fallback-last" / "fallback-cap" / "fallback-greedy"
     # (the farm controller silent for longer than the agent's hold time)
     demand_source: ShortText | None = None
+    # real time: the ticks this agent stepped without the farm controller's demand in by its
+    # deadline, since it started (cumulative; None: lockstep, where no tick has a deadline)
+    deadline_misses: NonNegativeInt | None = None
 
 
 class TurbineDemand(Message):
@@ -372,6 +375,14 @@ class FarmState(Message):
     pending_functions: Annotated[
         tuple[PendingFunction, ...], Field(max_length=MAX_PENDING_FUNCTIONS)
     ] = ()
+    # The real-time loop, for watchers (None in lockstep, where no tick has a deadline; wall
+    # clock metadata, like sent_wall_time_s, outside the trace): the deadline misses the agents
+    # reported (the sum of each turbine's latest count), and this tick's loop latency, each
+    # turbine's status of the tick sent -> its demand of the tick sent [ms], the median and the
+    # largest over the turbines whose status was in (None: none was).
+    deadline_misses: NonNegativeInt | None = None
+    loop_latency_p50_ms: float | None = None
+    loop_latency_max_ms: float | None = None
 
 
 class ClockTick(Message):

@@ -4,8 +4,9 @@ Three parts, each a pure function of what ``up`` knows plus the :class:`Terminal
 
 1. the start-up block (:func:`startup_lines`): what runs where (router, each service and its
    pid, the TSO API and its token with a curl to paste, the viewer), and the run folder;
-2. one status line a second (:func:`status_text`, numbers from ``farm_watch.FarmWatch`` and the
-   plant's log), in place on a terminal, else a line every ``status_interval_s`` (10 s);
+2. one status line a second (:func:`status_text`, numbers from the farm state, read by
+   ``farm_watch.FarmWatch``), in place on a terminal, else a line every ``status_interval_s``
+   (10 s);
 3. at the stop, a table (:func:`stop_table`): per service its exit code and key numbers, from
    the ``finished``/``stopped`` events it emitted, and where the full logs are.
 
@@ -139,10 +140,8 @@ def status_text(status: FarmStatus, *, lockstep: bool = False) -> str:
             f"t {status.time_s:7.1f} s | ref {status.reference_mw:6.2f} MW | power "
             f"{status.power_mw:6.2f} MW | saturated {status.n_saturated}/{status.n_turbines}"
         )
-    if status.deadline_misses is None:
-        misses = "?"  # the plant logs its misses as warnings: --log-level ERROR hides them
-    else:
-        misses = f"{status.deadline_misses}{'+' if status.misses_capped else ''}"
+    # None: no farm state yet, or lockstep (the plant waits for everyone: no deadlines)
+    misses = "-" if status.deadline_misses is None else str(status.deadline_misses)
     if lockstep:
         loop = "loop: lockstep"
     elif status.latency_ms is None:
@@ -251,14 +250,7 @@ class Terminal:
         )
         self.watch: FarmWatch | None = None  # set once the bus is open
         self.outputs: dict[str, ServiceOutput] = {}
-        self.deadline_misses = 0
-        self.missed_ticks = 0
         self._read_at: float | None = None
-        from windfarm_apc_services.plant.node import MISSED_TICKS_REPORTED
-
-        self._misses_reported = MISSED_TICKS_REPORTED
-        # the plant's deadline misses are warnings: a higher log level hides them
-        self._misses_known = setup.plan.log_level not in ("ERROR", "CRITICAL")
 
     def print(self, text: str = "") -> None:
         self.line.clear()
@@ -284,15 +276,10 @@ class Terminal:
             if output is None:
                 output = self.outputs[name] = ServiceOutput(name, *log_paths(log_dir, name))
             for line in output.poll():
-                if name == "plant" or name.startswith("turbine-"):  # each agent counts its own
-                    misses = deadline_misses_in(line.text)
-                    if misses:
-                        self.deadline_misses += misses
-                        self.missed_ticks += 1
-                        if name != "plant":
-                            # the status line counts them: at N = 100 the agents' lines
-                            # (each turbine's own) would fill the terminal; each is in its log
-                            continue
+                if name.startswith("turbine-") and deadline_misses_in(line.text):
+                    # the status line counts them (the farm state's sum of the agents' counts):
+                    # at N = 100 the agents' lines would fill the terminal; each is in its log
+                    continue
                 self.notify(f"{line.level} {line.text}", name)
 
     def poll(self) -> None:
@@ -305,10 +292,7 @@ class Terminal:
         if self.watch is None:
             return
         self.watch.poll()
-        status = self.watch.status(
-            self.deadline_misses if self._misses_known else None,
-            self.missed_ticks >= self._misses_reported,
-        )
+        status = self.watch.status()
         if status.time_s is None and not self.line.tty:
             return  # a log gets its first line with the farm's first numbers
         self.line.show(status_text(status, lockstep=self.setup.plan.clock == "lockstep"))
