@@ -62,6 +62,7 @@ UNIT_MODULES = frozenset(
         "test_report.py",
         "test_rosco.py",
         "test_rotor.py",
+        "test_rotor_scalar.py",
         "test_score.py",
         "test_settings.py",
         "test_single_turbine.py",
@@ -221,6 +222,11 @@ SLOW_TESTS: dict[str, frozenset[str]] = {
     "test_rotor.py": frozenset(
         {
             "test_dt_0_1_agrees_with_a_much_finer_reference",
+        }
+    ),
+    "test_rotor_scalar.py": frozenset(
+        {
+            "test_the_scalar_step_is_each_lane_of_the_bank_bit_for_bit",
         }
     ),
     "test_scripted_faults.py": frozenset(
