@@ -395,3 +395,37 @@ def test_a_layer_of_side_by_side_turbines_solved_at_once_gives_the_same_bits(
             b = one_by_one.estimate(wind, ct, free_stream=free_stream)
             for field in ("turbine_power_w", "greedy_ct", "free_stream_m_s", "waked_fraction"):
                 assert np.array_equal(getattr(a, field), getattr(b, field)), field
+
+
+@pytest.mark.parametrize("layout", ["row", "grid", "staggered", "scattered"])
+def test_the_present_thrust_solve_without_the_walk_gives_the_sequential_bits(
+    layout: str, monkeypatch
+) -> None:
+    # With the thrusts given, the solve finds the rotor TIs as a fixed point and evaluates
+    # every wake at once (3 x faster at a row of 100); the sequential walk source by source
+    # gives the same bits, and so does the hand-over to it when the fixed point is cut short.
+    from windfarm_apc.base import farm_available_power as fap
+
+    d = dtu10mw.ROTOR_DIAMETER_M
+    rng = np.random.default_rng(11)
+    gx, gy = np.meshgrid(np.arange(6) * 5 * d, np.arange(6) * 4 * d)
+    x, y = {
+        "row": (np.arange(40) * 5 * d, np.zeros(40)),
+        "grid": (gx.ravel(), gy.ravel()),
+        "staggered": STAGGERED,
+        "scattered": (rng.uniform(0, 40 * d, 40), rng.uniform(0, 8 * d, 40)),
+    }[layout]
+    for wind_direction_deg, ti in ((270.0, 0.05), (255.0, 0.08)):
+        estimator = FarmAvailablePowerEstimator(
+            x, y, wind_direction_deg=wind_direction_deg, turbulence_intensity=ti
+        )
+        for _ in range(3):
+            wind = rng.uniform(4.0, 13.0, estimator.n_turbines)
+            ct = rng.uniform(0.0, 0.95, estimator.n_turbines)
+            sequential = estimator._solve(wind, ct)
+            for iterations in (fap._MAX_TI_ITERATIONS, 1):
+                monkeypatch.setattr(fap, "_MAX_TI_ITERATIONS", iterations)
+                estimator._last_rotor_ti = None  # from no guess: the fixed point's whole walk
+                fast = estimator._solve_given_thrusts(wind, ct)
+                for a, b in zip(sequential, fast, strict=True):
+                    assert np.array_equal(a, b)

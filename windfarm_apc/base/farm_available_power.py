@@ -25,11 +25,14 @@ in every ``TurbineStatus``, and its estimated wind through the tip-speed ratio):
 (tip-speed ratio, pitch) points with different Ct, so power and wind alone do not fix the
 thrust of a derated rotor.
 
-Cost: O(N^2) in turbines (N sources each evaluated at N rotors of P grid points), three solves
-per call; the turbines side by side across the wind (a layer: none more than 0.1 m downstream
-of another, so none wakes another) are solved at once, so a 10 x 10 grid costs 10 steps, not
-100 (``windfarm_apc/tools/bench/farm_available_power.py``); see ``docs/physics.md``, "Available power
-of a waked farm".
+Cost: O(N^2) in turbines (N sources each evaluated at N rotors of P grid points), up to four
+solves per call; the turbines side by side across the wind (a layer: none more than 0.1 m
+downstream of another, so none wakes another) are solved at once, so a 10 x 10 grid costs 10
+steps, not 100 (``windfarm_apc/tools/bench/farm_available_power.py``). The solves at the present
+thrusts (step 1) need no walk from source to source at all: the rotor turbulence is a fixed
+point found on the few pairs within the added turbulence's range, then every wake is evaluated
+at once, the same to the bit (``_solve_given_thrusts``); only the greedy solve (step 3) walks.
+See ``docs/physics.md``, "Available power of a waked farm".
 """
 
 from __future__ import annotations
@@ -244,6 +247,8 @@ class FarmAvailablePowerEstimator:
             )
             / self._n_points
         )  # over the points: times the count of points inside the wake
+        self._pair_geometry: _PairGeometry | None = None
+        self._last_rotor_ti: np.ndarray | None = None  # the last solve's, a guess for the next
 
     # --- public ---
     def estimate(
@@ -286,7 +291,7 @@ class FarmAvailablePowerEstimator:
         guess = wind.copy()
         overlap = None
         for _ in range(_MAX_INFERENCE_PASSES):
-            fraction, _, new_overlap = self._solve(guess, ct=ct)
+            fraction, _, new_overlap = self._solve_given_thrusts(guess, ct)
             if free_stream == "uniform":
                 speed = float(np.dot(fraction, wind) / np.dot(fraction, fraction))
                 guess = np.full(self.n_turbines, speed)
@@ -317,6 +322,93 @@ class FarmAvailablePowerEstimator:
         near_sigma = 0.501 * d * math.sqrt(0.5 * c) - sigma0
         return x0, near_sigma, p.ka * ti + p.kb, c * d * d / 8.0, (0.5 * (1.0 - s)) ** p.ti_ai
 
+    def _pairs(self) -> _PairGeometry:
+        """The source-rotor pairs of the present layers (built once per layering)."""
+        layers = tuple(self._layers)
+        if self._pair_geometry is None or self._pair_geometry.layers != layers:
+            self._pair_geometry = _PairGeometry.build(self, layers)
+        return self._pair_geometry
+
+    def _solve_given_thrusts(self, free: np.ndarray, ct: np.ndarray):
+        """``_solve(free, ct)`` at the present thrusts, the same to the bit, without its walk
+        from source to source.
+
+        With the thrusts given, a source's wake depends on the rest only through its rotor
+        turbulence (the largest added TI of the sources upstream within range, a function of
+        their integer overlap counts), so the rotor TIs are a fixed point ``ti = T(ti)`` of a
+        map that is triangular in the upstream order: its one fixed point is the sequential
+        solve's. It is found by iterating ``T`` on the pairs within the added turbulence's
+        range (a few at each rotor), starting from the last solve's (two or three iterations:
+        an overlap count rarely changes); then every wake of every pair is evaluated at once.
+        An iteration that has not settled after ``_MAX_TI_ITERATIONS`` hands over to the
+        sequential solve."""
+        pairs = self._pairs()
+        n, order = self.n_turbines, self._order
+        free_s = free[order]
+        ct_s = ct[order]
+        terms = _ThrustTerms(self, ct_s)
+        thr = self.params.overlap_threshold_m_s
+        ti_amb_sq = self._ti_amb * self._ti_amb
+        guess = self._last_rotor_ti
+        ti = guess.copy() if guess is not None and guess.size == n else pairs.base_ti.copy()
+        s_idx, r_idx = pairs.ti_sources, pairs.ti_rotors
+        free_ti = free_s[r_idx, None]
+        for _ in range(_MAX_TI_ITERATIONS):
+            x0, spread = terms.of_turbulence(ti)
+            deficit = _wake_deficit(
+                pairs.ti_dx,
+                pairs.ti_neg_half_r_sq,
+                pairs.ti_behind,
+                x0[s_idx],
+                terms.near_sigma[s_idx],
+                spread[s_idx],
+                terms.thrust[s_idx],
+                terms.sigma0,
+            )
+            count = (deficit * free_ti > thr).sum(axis=-1)
+            added = count * terms.induction[s_idx] * pairs.ti_factor
+            added_ti = np.sqrt(added * added + ti_amb_sq)
+            new_ti = pairs.base_ti.copy()
+            np.maximum.at(new_ti, r_idx, added_ti)
+            if np.array_equal(new_ti, ti):
+                break
+            ti = new_ti
+        else:
+            return self._solve(free, ct=ct)
+        self._last_rotor_ti = ti
+        # every pair at once, source after source (each one's rotors from its layer's end)
+        x0, spread = terms.of_turbulence(ti)
+        sources = pairs.sources
+        deficit = _wake_deficit(
+            pairs.dx,
+            pairs.neg_half_r_sq,
+            pairs.behind,
+            x0[sources],
+            terms.near_sigma[sources],
+            spread[sources],
+            terms.thrust[sources],
+            terms.sigma0,
+        )
+        overlap_counts = np.zeros((n, n), dtype=np.intp)
+        overlap_counts[sources, pairs.rotors] = (deficit * free_s[pairs.rotors, None] > thr).sum(
+            axis=-1
+        )
+        # summed source after source, as the sequential solve adds them (numpy's reduce may
+        # sum in another order: other bits)
+        squared = deficit * deficit
+        wake_sq = np.zeros((n, self._n_points))
+        for first_rotor, start, stop in pairs.blocks:
+            wake_sq[first_rotor:] += squared[start:stop]
+        speed = 1.0 - np.sqrt(wake_sq)
+        squared = speed * speed
+        n_points = self._n_points
+        fraction = np.array(
+            [float(np.dot(squared[k], speed[k]) / n_points) ** (1.0 / 3.0) for k in range(n)]
+        )
+        back = np.empty(n, dtype=np.intp)
+        back[order] = np.arange(n)
+        return fraction[back], ct_s.astype(float)[back], overlap_counts
+
     def _solve(self, free: np.ndarray, ct: np.ndarray | None):
         """Sorted-sequential steady solve: (waked fraction, Ct used, overlap counts), in the
         layout's order.
@@ -330,25 +422,28 @@ class FarmAvailablePowerEstimator:
         order = self._order
         free_s = free[order]
         ct_s = None if ct is None else ct[order]
+        pairs = self._pairs()
         wake_sq = np.zeros((n, n_points))  # summed squared deficit fractions, sorted rotors
-        rotor_ti = np.full(n, self._ti_amb)
+        # a waked rotor out of every source's added-TI range still takes the max with
+        # sqrt(0 + TI_amb^2): given at the start, so the added TI is worked out within range only
+        rotor_ti = pairs.base_ti.copy()
         fraction = np.empty(n)
         ct_used = np.empty(n)
         overlap_counts = np.zeros((n, n), dtype=np.intp)
         ti_amb_sq = self._ti_amb * self._ti_amb
         sigma0 = d / (2.0 * math.sqrt(2.0))
+        threshold = p.overlap_threshold_m_s
+        curve_speed, curve_ct = self.curve.wind_speed_m_s, self.curve.ct
         # Turbines within 0.1 m of each other downstream wake none of each other (FLORIS's
         # guard), so each such layer's wakes are computed at once; the layer's sources still
         # add their deficits one after the other, in order, so the sums are the same to the bit.
-        layers = self._layers
-        for a, b in layers:
+        for layer in pairs.sequential:
+            a, b = layer.sources
             for k in range(a, b):
                 speed = 1.0 - np.sqrt(wake_sq[k])
                 fraction[k] = float(np.dot(speed * speed, speed) / n_points) ** (1.0 / 3.0)
                 if ct_s is None:
-                    ct_used[k] = float(
-                        np.interp(free_s[k] * fraction[k], self.curve.wind_speed_m_s, self.curve.ct)
-                    )
+                    ct_used[k] = float(np.interp(free_s[k] * fraction[k], curve_speed, curve_ct))
                 else:
                     ct_used[k] = float(ct_s[k])
             if b == n:
@@ -356,38 +451,175 @@ class FarmAvailablePowerEstimator:
             # per source, as Python floats: the same operations as one source at a time; a
             # layer of one is indexed as a single source (the arrays one dimension less), a
             # larger one with a column per source
-            single = b - a == 1
-            src = a if single else slice(a, b)
             terms = [
                 self._source_terms(float(ct_used[k]), float(rotor_ti[k]), sigma0)
                 for k in range(a, b)
             ]
-            if single:
+            if layer.single:
                 x0, near_sigma, spread, thrust, induction_term = terms[0]
             else:
                 x0, near_sigma, spread, thrust, induction_term = np.array(terms).T[:, :, None]
-            rest = slice(b, n)
-            dx = self._dx[src, rest]
-            sigma = (1.0 - np.minimum(dx / x0, 1.0)) * near_sigma + sigma0
-            sigma += spread * np.maximum(dx - x0, 0.0)
-            inv_sigma_sq = 1.0 / (sigma * sigma)
-            centre = 1.0 - np.sqrt(np.maximum(1.0 - thrust * inv_sigma_sq, 0.0))
-            centre *= self._behind[src, rest]
-            deficit = np.exp(self._neg_half_r_sq[src, rest] * inv_sigma_sq[..., None])
-            deficit *= centre[..., None]  # fraction of the free stream, ([sources,] rotors, points)
-            # Crespo-Hernandez: the overlap of the wake in m/s of the rotor's free stream
-            count = np.count_nonzero(
-                deficit * free_s[rest, None] > p.overlap_threshold_m_s, axis=-1
-            )
-            overlap_counts[src, rest] = count
-            added = count * induction_term * self._ti_factor[src, rest]
+            deficit = _wake_deficit(
+                layer.dx, layer.neg_half_r_sq, layer.behind, x0, near_sigma, spread, thrust, sigma0
+            )  # fraction of the free stream, ([sources,] rotors, points)
+            # Crespo-Hernandez: the overlap of the wake in m/s of the rotor's free stream, at
+            # every rotor with the thrusts given (the counts are compared between passes),
+            # within the added TI's range only in the greedy solve (beyond it they add none)
+            ti_rotors = layer.ti_rotors
+            if ct_s is None:
+                overlap = deficit[..., : ti_rotors.stop - b, :] * free_s[ti_rotors, None]
+                count = (overlap > threshold).sum(axis=-1)
+            else:
+                count = (deficit * free_s[b:, None] > threshold).sum(axis=-1)
+                overlap_counts[a if layer.single else slice(a, b), b:] = count
+                count = count[..., : ti_rotors.stop - b]
+            added = count * induction_term * layer.ti_factor
             added_ti = np.sqrt(added * added + ti_amb_sq)
-            for one, ti_one in [(deficit, added_ti)] if single else zip(deficit, added_ti):
-                wake_sq[rest] += one * one
-                np.maximum(rotor_ti[rest], ti_one, out=rotor_ti[rest])
+            for one, ti_one in [(deficit, added_ti)] if layer.single else zip(deficit, added_ti):
+                wake_sq[b:] += one * one
+                np.maximum(rotor_ti[ti_rotors], ti_one, out=rotor_ti[ti_rotors])
         back = np.empty(n, dtype=np.intp)
         back[order] = np.arange(n)
         return fraction[back], ct_used[back], overlap_counts
+
+
+# Iterations of the rotor-TI fixed point before the sequential solve takes over (it settles in
+# two or three: an iteration changes a rotor's TI only where an overlap count changes).
+_MAX_TI_ITERATIONS = 8
+
+
+def _wake_deficit(dx, neg_half_r_sq, behind, x0, near_sigma, spread, thrust, sigma0):
+    """Deficit fractions (pairs..., points) of sources with the far-wake constants given, at
+    rotors ``dx`` downstream: the operations of ``_solve``, in its order, so the same bits."""
+    sigma = (1.0 - np.minimum(dx / x0, 1.0)) * near_sigma + sigma0
+    sigma += spread * np.maximum(dx - x0, 0.0)
+    inv_sigma_sq = 1.0 / (sigma * sigma)
+    centre = 1.0 - np.sqrt(np.maximum(1.0 - thrust * inv_sigma_sq, 0.0))
+    centre *= behind
+    deficit = np.exp(neg_half_r_sq * inv_sigma_sq[..., None])
+    deficit *= centre[..., None]
+    return deficit
+
+
+class _ThrustTerms:
+    """``FarmAvailablePowerEstimator._source_terms`` of every source (sorted) at given thrusts,
+    as arrays: the parts that depend on Ct once, the two that depend on the rotor TI per call
+    of ``of_turbulence``; the same operations as the scalar ones, so the same bits."""
+
+    def __init__(self, estimator: FarmAvailablePowerEstimator, ct_sorted: np.ndarray) -> None:
+        p, d = estimator.params, estimator.rotor_diameter_m
+        self.params, self.d = p, d
+        self.sigma0 = sigma0 = d / (2.0 * math.sqrt(2.0))
+        c = np.minimum(np.maximum(ct_sorted, 1e-4), 0.9999)
+        self.s = s = np.sqrt(1.0 - c)
+        self.near_sigma = 0.501 * d * np.sqrt(0.5 * c) - sigma0
+        self.thrust = c * d * d / 8.0
+        # Python's power, as the scalar terms (numpy's may round differently)
+        self.induction = np.array([float(x) ** p.ti_ai for x in 0.5 * (1.0 - s)])
+        self._x0_numerator = (1.0 + s) * (d / math.sqrt(2.0))
+        self._x0_thrust = 2.0 * p.beta * (1.0 - s)
+
+    def of_turbulence(self, ti: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, far-wake spread) of every source at rotor TIs ``ti``."""
+        p = self.params
+        x0 = self._x0_numerator / (4.0 * p.alpha * ti + self._x0_thrust)
+        return x0, p.ka * ti + p.kb
+
+
+@dataclass(frozen=True)
+class _PairGeometry:
+    """Which source wakes which rotor in the sorted-sequential solve of one layering, as arrays:
+    every pair (a source in an earlier layer than the rotor) in a square with no wake elsewhere,
+    and the pairs within the added turbulence's range as a list."""
+
+    layers: tuple[tuple[int, int], ...]
+    # every pair, source after source, each source's rotors those after its layer, in order
+    sources: np.ndarray
+    rotors: np.ndarray
+    dx: np.ndarray
+    behind: np.ndarray  # FLORIS's guard
+    neg_half_r_sq: np.ndarray  # (pairs, points)
+    blocks: tuple[tuple[int, int, int], ...]  # (first rotor, first pair, end) of each source
+    base_ti: np.ndarray  # a rotor's TI before any added: ambient, or sqrt(0 + TI^2) if waked
+    ti_sources: np.ndarray
+    ti_rotors: np.ndarray
+    ti_dx: np.ndarray
+    ti_behind: np.ndarray
+    ti_neg_half_r_sq: np.ndarray
+    ti_factor: np.ndarray
+    sequential: tuple[_LayerGeometry, ...]
+
+    @classmethod
+    def build(cls, e: FarmAvailablePowerEstimator, layers) -> _PairGeometry:
+        n = e.n_turbines
+        layer_of = np.empty(n, dtype=np.intp)
+        for index, (a, b) in enumerate(layers):
+            layer_of[a:b] = index
+        pair = layer_of[:, None] < layer_of[None, :]
+        # the last layer casts no wake in the sequential solve
+        pair &= (layer_of < len(layers) - 1)[:, None]
+        ti_amb = e._ti_amb
+        waked = pair.any(axis=0)
+        # a pair out of the added TI's range still takes the max with sqrt(0 + TI_amb^2)
+        base_ti = np.where(waked, max(ti_amb, float(np.sqrt(0.0 * 0.0 + ti_amb * ti_amb))), ti_amb)
+        sources, rotors = np.nonzero(pair)  # row-major: source after source
+        starts = np.searchsorted(sources, np.arange(n))
+        ends = np.searchsorted(sources, np.arange(n), side="right")
+        blocks = tuple(
+            (int(rotors[start]), int(start), int(end))
+            for start, end in zip(starts, ends)
+            if end > start
+        )
+        ti_pair = pair & (e._ti_factor != 0.0)
+        s_idx, r_idx = np.nonzero(ti_pair)
+        return cls(
+            layers=tuple(layers),
+            sources=sources,
+            rotors=rotors,
+            dx=e._dx[sources, rotors],
+            behind=e._behind[sources, rotors],
+            neg_half_r_sq=e._neg_half_r_sq[sources, rotors],
+            blocks=blocks,
+            base_ti=base_ti,
+            ti_sources=s_idx,
+            ti_rotors=r_idx,
+            ti_dx=e._dx[s_idx, r_idx],
+            ti_behind=e._behind[s_idx, r_idx],
+            ti_neg_half_r_sq=e._neg_half_r_sq[s_idx, r_idx],
+            ti_factor=e._ti_factor[s_idx, r_idx],
+            sequential=tuple(_LayerGeometry.build(e, a, b) for a, b in layers),
+        )
+
+
+@dataclass(frozen=True)
+class _LayerGeometry:
+    """One layer's sources ``[a, b)`` of the sequential solve and what their wakes need: the
+    pairs with every rotor downstream (``b:``), and the rotors within the added TI's range
+    (``ti_rotors``, from ``b``; beyond them no source of the layer adds any)."""
+
+    sources: tuple[int, int]
+    single: bool
+    dx: np.ndarray
+    behind: np.ndarray
+    neg_half_r_sq: np.ndarray
+    ti_rotors: slice
+    ti_factor: np.ndarray
+
+    @classmethod
+    def build(cls, e: FarmAvailablePowerEstimator, a: int, b: int) -> _LayerGeometry:
+        single = b - a == 1
+        src = a if single else slice(a, b)
+        in_range = np.nonzero(np.atleast_2d(e._ti_factor[src, b:] != 0.0).any(axis=0))[0]
+        stop = b + (int(in_range[-1]) + 1 if in_range.size else 0)
+        return cls(
+            sources=(a, b),
+            single=single,
+            dx=e._dx[src, b:],
+            behind=e._behind[src, b:],
+            neg_half_r_sq=e._neg_half_r_sq[src, b:],
+            ti_rotors=slice(b, stop),
+            ti_factor=e._ti_factor[src, b:stop],
+        )
 
 
 def estimate_farm_available_power(
