@@ -48,6 +48,18 @@ PCC_TOLERANCE_W = 0.02 * dtu10mw.RATED_POWER_W
 
 def status_problem(p_gen_w: float, p_dem_w: float, available_power_w: float | None) -> str | None:
     """Why a status's numbers are no turbine's (None: they could be)."""
+    # the common case first (every status of every tick): floats within range, none NaN
+    if (
+        type(p_gen_w) is float
+        and type(p_dem_w) is float
+        and -MOTORING_POWER_MAX_W <= p_gen_w <= STATUS_POWER_MAX_W
+        and 0.0 <= p_dem_w <= STATUS_POWER_MAX_W
+        and (
+            available_power_w is None
+            or (type(available_power_w) is float and 0.0 <= available_power_w <= STATUS_POWER_MAX_W)
+        )
+    ):
+        return None
     for name, value in (
         ("p_gen_w", p_gen_w),
         ("p_dem_w", p_dem_w),

@@ -12,6 +12,8 @@ ALPHA_SUM_TOLERANCE = 1e-6
 
 
 def is_finite_number(x: object) -> bool:
+    if type(x) is float:  # the common case, asked per turbine per tick
+        return math.isfinite(x)
     if isinstance(x, bool) or not isinstance(x, int | float | np.integer | np.floating):
         return False
     return math.isfinite(float(x))
