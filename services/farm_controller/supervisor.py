@@ -545,11 +545,8 @@ class FarmSupervisor:
         summaries = []
         for i, turbine_id in enumerate(self.ids):
             status = statuses[i] or self.latest_status.get(turbine_id)
-            # built without validating again (4 us each, a fifth of a tick's step at 100
-            # turbines): every value is a validated message's (a status, a reading, the
-            # scenario's ids) or a demand clipped to [0, rated]
             summaries.append(
-                TurbineSummary.model_construct(
+                TurbineSummary(
                     turbine_id=turbine_id,
                     p_gen_w=p_w[i],
                     p_dem_w=demands_w[i]

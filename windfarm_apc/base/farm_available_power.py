@@ -491,12 +491,26 @@ _MAX_TI_ITERATIONS = 8
 def _wake_deficit(dx, neg_half_r_sq, behind, x0, near_sigma, spread, thrust, sigma0):
     """Deficit fractions (pairs..., points) of sources with the far-wake constants given, at
     rotors ``dx`` downstream: the operations of ``_solve``, in its order, so the same bits."""
-    sigma = (1.0 - np.minimum(dx / x0, 1.0)) * near_sigma + sigma0
-    sigma += spread * np.maximum(dx - x0, 0.0)
-    inv_sigma_sq = 1.0 / (sigma * sigma)
-    centre = 1.0 - np.sqrt(np.maximum(1.0 - thrust * inv_sigma_sq, 0.0))
+    # in place where it can be (the same operations: a third less time on small arrays)
+    sigma = dx / x0  # sigma = (1 - min(dx / x0, 1)) near_sigma + sigma0 + spread max(dx - x0, 0)
+    np.minimum(sigma, 1.0, out=sigma)
+    np.subtract(1.0, sigma, out=sigma)
+    sigma *= near_sigma
+    sigma += sigma0
+    far = dx - x0
+    np.maximum(far, 0.0, out=far)
+    far *= spread
+    sigma += far
+    inv_sigma_sq = np.multiply(sigma, sigma, out=sigma)
+    np.divide(1.0, inv_sigma_sq, out=inv_sigma_sq)
+    centre = thrust * inv_sigma_sq  # centre = 1 - sqrt(max(1 - thrust / sigma^2, 0)), behind
+    np.subtract(1.0, centre, out=centre)
+    np.maximum(centre, 0.0, out=centre)
+    np.sqrt(centre, out=centre)
+    np.subtract(1.0, centre, out=centre)
     centre *= behind
-    deficit = np.exp(neg_half_r_sq * inv_sigma_sq[..., None])
+    deficit = neg_half_r_sq * inv_sigma_sq[..., None]
+    np.exp(deficit, out=deficit)
     deficit *= centre[..., None]
     return deficit
 
