@@ -6,9 +6,12 @@ One degree of freedom per turbine (docs/physics.md, "Rotor and drivetrain")::
     lambda = omega R / V,                 F_thrust = 0.5 rho pi R^2 V^2 Ct(lambda, beta)
     P_gen = tau_gen * omega_gen * eta,    omega_gen = G omega
 
-Everything is vectorised over the turbines (arrays of shape ``(N,)``). The pitch and the
-generator torque are first-order-free actuators: they move toward their commands at their rate
-limits and stay inside their position limits. No clocks, no I/O: ``step`` takes ``dt_s``.
+``RotorBank`` is vectorised over the turbines (arrays of shape ``(N,)``): the in-process
+plant's. ``ScalarRotor`` is one of its rotors in plain floats, bit for bit the same (a turbine
+agent's own turbine, where numpy's per-call overhead on 1-element arrays would be most of the
+cost). The pitch and the generator torque are first-order-free actuators: they move toward
+their commands at their rate limits and stay inside their position limits. No clocks, no I/O:
+``step`` takes ``dt_s``.
 
 The aerodynamic torque is evaluated as ``0.5 rho pi R^3 V^2 Cp(lambda_c, beta) / lambda_c``
 with ``lambda_c`` the tip-speed ratio clamped to the table. Inside the table this is exactly the
