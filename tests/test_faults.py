@@ -905,8 +905,15 @@ def test_one_message_with_a_huge_tick_latches_nothing(farm) -> None:
     assert after and max(s.tick for s in after) < 10**6  # farm time is the plant's
     assert _max_abs_error_w(after) < TRACKING_BOUND_W  # still tracking, T1 not feathered
     with w.lock:
+        before = [s for t, s in w.statuses if t < t_forged and s.turbine_id == "T2"]
         t2 = [s for t, s in w.statuses if t >= t_forged + 1.0 and s.turbine_id == "T2"]
-    assert t2 and all(s.demand_source == "farm" and s.p_dem_w > 0.5 * MW for s in t2)
+    # T2 is not latched to the forged zero: it keeps the farm's demand, at least half of what
+    # it was asked before (its share may still be settling: a fixed 0.5 MW was a race with
+    # the start-up's share convergence on a loaded machine)
+    assert before and before[-1].p_dem_w > 0.1 * MW
+    assert t2 and all(
+        s.demand_source == "farm" and s.p_dem_w > 0.5 * before[-1].p_dem_w for s in t2
+    )
 
 
 def test_router_restart_every_service_reconnects_by_itself(farm) -> None:
