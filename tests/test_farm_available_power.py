@@ -429,3 +429,9 @@ def test_the_present_thrust_solve_without_the_walk_gives_the_sequential_bits(
                 fast = estimator._solve_given_thrusts(wind, ct)
                 for a, b in zip(sequential, fast, strict=True):
                     assert np.array_equal(a, b)
+            # the same thrusts in another free stream (the wakes kept from the call before)
+            for scale in (1.0, 1.02, 0.01, 1.5):  # 0.01: no overlap counted, other TIs
+                sequential = estimator._solve(wind * scale, ct)
+                fast = estimator._solve_given_thrusts(wind * scale, ct)
+                for a, b in zip(sequential, fast, strict=True):
+                    assert np.array_equal(a, b)

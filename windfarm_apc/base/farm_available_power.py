@@ -249,6 +249,7 @@ class FarmAvailablePowerEstimator:
         )  # over the points: times the count of points inside the wake
         self._pair_geometry: _PairGeometry | None = None
         self._last_rotor_ti: np.ndarray | None = None  # the last solve's, a guess for the next
+        self._last_wakes: tuple | None = None  # (pairs, Ct, TI, deficits, fractions) of the last
 
     # --- public ---
     def estimate(
@@ -376,7 +377,29 @@ class FarmAvailablePowerEstimator:
         else:
             return self._solve(free, ct=ct)
         self._last_rotor_ti = ti
-        # every pair at once, source after source (each one's rotors from its layer's end)
+        # the wakes depend on the thrusts and the rotor TIs only (the free stream enters the
+        # overlap counts alone): the inference's last pass, which only confirms the counts,
+        # finds them as the pass before left them
+        last = self._last_wakes
+        if last is not None and last[0] is pairs and _same(last[1], ct_s) and _same(last[2], ti):
+            deficit, fraction_sorted = last[3], last[4]
+        else:
+            deficit, fraction_sorted = self._wakes_of_pairs(pairs, terms, ti)
+            self._last_wakes = (pairs, ct_s, ti, deficit, fraction_sorted)
+        overlap_counts = np.zeros((n, n), dtype=np.intp)
+        overlap_counts[pairs.sources, pairs.rotors] = (
+            deficit * free_s[pairs.rotors, None] > thr
+        ).sum(axis=-1)
+        back = np.empty(n, dtype=np.intp)
+        back[order] = np.arange(n)
+        return fraction_sorted[back], ct_s.astype(float)[back], overlap_counts
+
+    def _wakes_of_pairs(
+        self, pairs: _PairGeometry, terms: _ThrustTerms, ti: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(deficit of every pair, waked fraction of every rotor), sorted, at rotor TIs ``ti``:
+        every pair at once, source after source (each one's rotors from its layer's end)."""
+        n, n_points = self.n_turbines, self._n_points
         x0, spread = terms.of_turbulence(ti)
         sources = pairs.sources
         deficit = _wake_deficit(
@@ -389,25 +412,18 @@ class FarmAvailablePowerEstimator:
             terms.thrust[sources],
             terms.sigma0,
         )
-        overlap_counts = np.zeros((n, n), dtype=np.intp)
-        overlap_counts[sources, pairs.rotors] = (deficit * free_s[pairs.rotors, None] > thr).sum(
-            axis=-1
-        )
         # summed source after source, as the sequential solve adds them (numpy's reduce may
         # sum in another order: other bits)
         squared = deficit * deficit
-        wake_sq = np.zeros((n, self._n_points))
+        wake_sq = np.zeros((n, n_points))
         for first_rotor, start, stop in pairs.blocks:
             wake_sq[first_rotor:] += squared[start:stop]
         speed = 1.0 - np.sqrt(wake_sq)
         squared = speed * speed
-        n_points = self._n_points
         fraction = np.array(
             [float(np.dot(squared[k], speed[k]) / n_points) ** (1.0 / 3.0) for k in range(n)]
         )
-        back = np.empty(n, dtype=np.intp)
-        back[order] = np.arange(n)
-        return fraction[back], ct_s.astype(float)[back], overlap_counts
+        return deficit, fraction
 
     def _solve(self, free: np.ndarray, ct: np.ndarray | None):
         """Sorted-sequential steady solve: (waked fraction, Ct used, overlap counts), in the
@@ -481,6 +497,11 @@ class FarmAvailablePowerEstimator:
         back = np.empty(n, dtype=np.intp)
         back[order] = np.arange(n)
         return fraction[back], ct_used[back], overlap_counts
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """The same numbers to the bit (no NaN here)."""
+    return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
 # Iterations of the rotor-TI fixed point before the sequential solve takes over (it settles in

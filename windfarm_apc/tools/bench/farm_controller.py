@@ -63,9 +63,12 @@ TICK_INCLUDES = (
 
 
 def status_payloads(scenario, tick: int) -> list[tuple[str, bytes]]:
-    """The statuses of one tick as (key, JSON bytes), as the bus delivers them."""
+    """The statuses of one tick as (key, JSON bytes), as the bus delivers them: power, wind
+    and operating point moving from tick to tick and turbine to turbine, as in a turbulent
+    farm (a solve of the farm's available power meets new thrusts each time)."""
     statuses = []
     for i, t in enumerate(scenario.turbine_ids):
+        wobble = ((tick + 3 * i) % 11) / 10.0  # 0 .. 1
         status = TurbineStatus(
             farm_id=FARM,
             tick=tick,
@@ -76,9 +79,9 @@ def status_payloads(scenario, tick: int) -> list[tuple[str, bytes]]:
             mode="II",
             p_dem_w=3.0e6,
             available_power_w=5.0e6,
-            rotor_wind_speed_m_s=8.5,
-            pitch_deg=0.5,
-            rotor_speed_rad_s=0.9,
+            rotor_wind_speed_m_s=8.5 + 0.2 * wobble,
+            pitch_deg=0.5 + 0.1 * wobble,
+            rotor_speed_rad_s=0.9 + 0.01 * wobble,
             rotor_speed_reference_rad_s=0.95,
             demand_source="farm",
             sent_wall_time_s=time.time(),
