@@ -6,6 +6,8 @@ table through ``dtu10mw``.
 
 from __future__ import annotations
 
+from array import array
+
 import numpy as np
 
 from windfarm_apc.base import dtu10mw
@@ -59,8 +61,8 @@ class RotorCoefficients:
             np.concatenate([self._cells_cp, _cell_coefficients(ct)], axis=1)
         )
         # The cells as lists and the grid as floats for the scalar twins, made on first use.
-        self._cells_cp_rows: list | None = None
-        self._cells_cp_ct_rows: list = []
+        self._cells_cp_rows: array | None = None  # flat (a, b, c, d) per cell
+        self._cells_cp_ct_rows: array = array("d")  # flat (cp's a..d, ct's a..d) per cell
         self._scalar_grid: tuple = ()
 
     @property
@@ -105,7 +107,8 @@ class RotorCoefficients:
         j = int(y)
         fx = x - i
         fy = y - j
-        a, b, c, d = self._cells_cp_rows[i * self._n_pitch + j]
+        k = (i * self._n_pitch + j) * 4
+        a, b, c, d = self._cells_cp_rows[k : k + 4]
         cp = d * fy
         cp += b
         cp *= fx
@@ -134,7 +137,8 @@ class RotorCoefficients:
         j = int(y)
         fx = x - i
         fy = y - j
-        a, b, c, d, a_ct, b_ct, c_ct, d_ct = self._cells_cp_ct_rows[i * self._n_pitch + j]
+        k = (i * self._n_pitch + j) * 8
+        a, b, c, d, a_ct, b_ct, c_ct, d_ct = self._cells_cp_ct_rows[k : k + 8]
         cp = d * fy
         cp += b
         cp *= fx
@@ -161,7 +165,8 @@ class RotorCoefficients:
         j = int(y)
         fx = x - i
         fy = y - j
-        a, b, c, d = self._cells_cp_rows[i * self._n_pitch + j]
+        k = (i * self._n_pitch + j) * 4
+        a, b, c, d = self._cells_cp_rows[k : k + 4]
         cp = d * fy
         cp += b
         cp *= fx
@@ -170,10 +175,12 @@ class RotorCoefficients:
         return cp, x * self._dtsr + self._tsr0
 
     def _scalar_tables(self) -> tuple:
-        """The grid's constants as floats and the cells as lists, made on first scalar use."""
+        """The grid's constants as floats and the cells as flat arrays of doubles (8 bytes a
+        value: a list of Python floats costs 32, about 2 MB more in each agent), made on
+        first scalar use."""
         if self._cells_cp_rows is None:
-            self._cells_cp_ct_rows = self._cells_cp_ct.tolist()
-            self._cells_cp_rows = self._cells_cp.tolist()
+            self._cells_cp_ct_rows = array("d", self._cells_cp_ct.ravel())
+            self._cells_cp_rows = array("d", self._cells_cp.ravel())
             self._scalar_grid = (
                 float(self._scale[0, 0]),
                 float(self._scale[1, 0]),
