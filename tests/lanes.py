@@ -66,6 +66,7 @@ UNIT_MODULES = frozenset(
         "test_score.py",
         "test_settings.py",
         "test_single_turbine.py",
+        "test_table_interpolation.py",
         "test_tick_limits.py",
         "test_truth_isolation.py",
         "test_turbine_controller.py",
@@ -75,6 +76,7 @@ UNIT_MODULES = frozenset(
         "test_wake_calibration.py",
         "test_wind.py",
         "test_wind_estimator.py",
+        "test_wind_estimator_status.py",
     }
 )
 
@@ -99,6 +101,7 @@ SYSTEM_MODULES = frozenset(
         "test_partition.py",
         "test_results_check.py",
         "test_services.py",
+        "test_stall_probe.py",
         "test_terminal.py",
         "test_tso_api.py",
         "test_tso_link_supervision.py",

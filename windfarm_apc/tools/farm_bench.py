@@ -171,6 +171,16 @@ class StallProbes:
         for probe in self._probes:
             probe.wait()
 
+    @property
+    def realtime_priority(self) -> bool | None:
+        """Whether every probe runs at real-time priority (None: not started)."""
+        if not self._probes:
+            return None
+        try:
+            return all(os.sched_getscheduler(probe.pid) == os.SCHED_FIFO for probe in self._probes)
+        except OSError:  # a probe already gone
+            return None
+
     def stalls(self) -> list[dict]:
         found = []
         for path in self.paths:

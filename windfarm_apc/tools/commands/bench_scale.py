@@ -223,6 +223,8 @@ def run_size(
                 except psutil.Error:
                     pass
             window_s = time.perf_counter() - wall0
+            # without it the probes starve on a full machine and "explain" the farm's misses
+            result["stall_probes_realtime_priority"] = probes.realtime_priority
         finally:
             if up.poll() is None:
                 up.send_signal(signal.SIGINT)
