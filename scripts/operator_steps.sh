@@ -5,6 +5,8 @@
 # Usage: scripts/operator_steps.sh [OUT_DIR [REPORT_DIR]]   (about 5 minutes; loopback only)
 # The run goes to OUT_DIR/run, the report (operator_steps.json, .png) to REPORT_DIR (OUT_DIR).
 # UP_ARGS: more flags for up, e.g. UP_ARGS="--turbine-controller rosco" (turbines on NREL ROSCO).
+# SETPOINTS_MW (default "6 8 4 7.5"), FIRST_S (75): another farm's steps and start-up, e.g.
+# UP_ARGS="--layout grid:10x10" SETPOINTS_MW="200 260 130 240" FIRST_S=120 BAND_SHARE=0.01.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-out/operator-steps}
@@ -21,7 +23,11 @@ post() {
         -H "Authorization: Bearer $WINDFARM_APC_API_TOKEN" -H 'Content-Type: application/json' \
         -d "{\"power_mw\": $1}"; echo
 }
-sleep 75; post 6; sleep 45; post 8; sleep 45; post 4; sleep 40; post 7.5; sleep 45
+read -r -a STEPS <<< "${SETPOINTS_MW:-6 8 4 7.5}"
+[ "${#STEPS[@]}" -eq 4 ] || { echo "SETPOINTS_MW: four setpoints [MW], got '${SETPOINTS_MW}'" >&2; exit 2; }
+sleep "${FIRST_S:-75}"; post "${STEPS[0]}"; sleep 45; post "${STEPS[1]}"; sleep 45
+post "${STEPS[2]}"; sleep 40; post "${STEPS[3]}"; sleep 45
 kill -INT $UP; wait $UP || true
 trap - EXIT
-.venv/bin/python scripts/operator_steps_report.py "$OUT/run" --out "$REPORT"
+.venv/bin/python scripts/operator_steps_report.py "$OUT/run" --out "$REPORT" \
+    ${BAND_SHARE:+--band-share "$BAND_SHARE"}

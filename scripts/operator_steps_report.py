@@ -31,7 +31,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
     parser.add_argument("--out", required=True)
+    parser.add_argument(
+        "--band-share",
+        type=float,
+        default=None,
+        help="the settling band as a share of the installed power (default: the fixed "
+        "+-0.3 MW of bench control, 1 %% of the study's 30 MW; 0.01 scales it to any farm)",
+    )
     args = parser.parse_args()
+    if args.band_share is not None and not 0.0 < args.band_share < 1.0:
+        parser.error(f"--band-share must be in (0, 1), got {args.band_share}")
     table = read_run_trace(args.run_dir)
     t = trace.farm_series(table, "time_s")
     p = trace.farm_series(table, "p_gen_w") / 1e6
@@ -39,12 +48,15 @@ def main() -> None:
     edges = [0] + [i for i in range(1, r.size) if abs(r[i] - r[i - 1]) > 1e-9] + [r.size]
     dt = float(t[1] - t[0])
     n_turbines = len(trace.turbine_ids(table))
+    band_w = SETTLE_BAND_W  # the DTU 10 MW's 10 MW a turbine below
+    if args.band_share is not None:
+        band_w = args.band_share * n_turbines * 10e6
     segments = []
     for a, b in zip(edges, edges[1:]):
         e = p[a:b] - r[a]
         after = e[int(15.0 / dt) :] if b - a > int(15.0 / dt) else e[-1:]
         end_s = float(t[b]) if b < t.size else float(t[-1]) + dt
-        settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s)
+        settled = settle_time(t, (p - r) * 1e6, float(t[a]), end_s, band=band_w)
         down = a > 0 and r[a] < p[a - 1]  # the rate-limit target is the down-steps'
         rate_s = rate_limited_settling_s(p[a - 1] * 1e6, r[a] * 1e6, n_turbines) if down else None
         beyond = None if settled is None or rate_s is None else settled - rate_s
@@ -72,7 +84,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "operator_steps.json").write_text(
         json.dumps(
-            {"band_mw": SETTLE_BAND_W / 1e6, "hold_s": SETTLE_HOLD_S, "segments": segments},
+            {
+                "band_mw": band_w / 1e6,
+                "hold_s": SETTLE_HOLD_S,
+                "n_turbines": n_turbines,
+                "segments": segments,
+            },
             indent=2,
         )
     )
