@@ -64,7 +64,6 @@ from windfarm_apc.base.protocol import (
     FarmState,
     SensorReading,
     TurbineStatus,
-    TurbineSummary,
     tick_too_far_ahead,
 )
 from windfarm_apc_services.farm_controller.core import (
@@ -542,11 +541,13 @@ class FarmSupervisor:
         demands_w = tuple(demands)
         self.last_demands_w = dict(zip(self.ids, demands_w))
         total_w = math.fsum(p_w)
+        # each turbine's summary as its fields: the FarmState validates them all at once
+        # (pydantic-core, a third faster at 100 turbines than a TurbineSummary each)
         summaries = []
         for i, turbine_id in enumerate(self.ids):
             status = statuses[i] or self.latest_status.get(turbine_id)
             summaries.append(
-                TurbineSummary(
+                dict(
                     turbine_id=turbine_id,
                     p_gen_w=p_w[i],
                     p_dem_w=demands_w[i]

@@ -88,7 +88,9 @@ def bool_vector(values: Sequence[bool], n: int, name: str = "saturated") -> tupl
         raise ValueError(f"{name} must have n_turbines = {n} entries, got {len(items)}")
     out = []
     for v in items:
-        if isinstance(v, bool | np.bool_):
+        if v is True or v is False:  # the common case, per turbine per tick
+            out.append(v)
+        elif isinstance(v, bool | np.bool_):
             out.append(bool(v))
         elif isinstance(v, int | np.integer) and v in (0, 1):
             out.append(bool(v))
