@@ -123,13 +123,13 @@ class TurbineEstimation:
             wind_m_s = estimator.rotor_wind_speed_m_s
             self.latest = (wind_m_s, estimator.available_power(wind_m_s))
         else:
-            estimate = self.estimator.step(
+            # the wind and the available power alone (the status carries no other term)
+            self.latest = self.estimator.step_wind(
                 generator_speed_rad_s,
                 pitch_deg,
                 generator_torque_n_m,
                 (tick - self.tick) * self.dt_s,
             )
-            self.latest = (estimate.rotor_wind_speed_m_s, estimate.available_power_w)
         self.tick = tick
         return self.latest
 

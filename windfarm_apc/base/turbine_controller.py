@@ -22,8 +22,11 @@ live in ``windfarm_apc.base.dtu10mw``.
 
 from __future__ import annotations
 
+import bisect
 import math
+from array import array
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
@@ -44,6 +47,73 @@ def _require_positive(name: str, value: float) -> float:
     if value <= 0.0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return value
+
+
+# --------------------------------------------------------------------------------------------
+# Tables on plain floats
+# --------------------------------------------------------------------------------------------
+
+
+class TableInterpolation:
+    """``np.interp`` of one table at one point, on plain Python floats, equal to it bit for bit.
+
+    A turbine's controller reads its tables once a sample at one point; numpy's call overhead on
+    a scalar is most of that lookup's cost (more when the agent wakes with cold caches). This is
+    numpy's own algorithm (``arr_interp``), the same operations in the same order: ``j`` with
+    ``xp[j] <= x < xp[j+1]``, ``fp[j]`` where ``x`` is a knot, else
+    ``slope * (x - xp[j]) + fp[j]`` with ``slope = (fp[j+1] - fp[j]) / (xp[j+1] - xp[j])``;
+    ``fp[0]`` below the table, ``fp[-1]`` at its last point and above, NaN for NaN (a
+    one-point table: its value everywhere). The table is kept as ``array('d')``, 8 bytes a
+    value (a list of floats would cost 32: the speed reference has 25 727 points).
+    """
+
+    __slots__ = ("_xp", "_fp", "_last")
+
+    def __init__(self, xp, fp) -> None:
+        xp = array("d", np.asarray(xp, dtype=float).reshape(-1).tolist())
+        fp = array("d", np.asarray(fp, dtype=float).reshape(-1).tolist())
+        if not xp or len(fp) != len(xp):
+            raise ValueError(
+                f"a table needs x and values of one length >= 1, got {len(xp)}, {len(fp)}"
+            )
+        if not all(math.isfinite(v) for v in xp) or any(b <= a for a, b in zip(xp, xp[1:])):
+            raise ValueError("the table's x must be finite and strictly increasing")
+        if not all(math.isfinite(v) for v in fp):
+            raise ValueError("the table's values must be finite")
+        self._xp = xp
+        self._fp = fp
+        self._last = len(xp) - 1
+
+    def __call__(self, x: float) -> float:
+        """The table at ``x`` (a float)."""
+        xp = self._xp
+        fp = self._fp
+        if x != x:  # NaN: NaN, but a one-point table's one value (numpy's special case)
+            return fp[0] if self._last == 0 else x
+        if x < xp[0]:
+            return fp[0]
+        j = bisect.bisect_right(xp, x) - 1  # xp[j] <= x < xp[j+1], or j the last point
+        if j == self._last:
+            return fp[j]
+        x_j = xp[j]
+        if x_j == x:
+            return fp[j]
+        # finite tables and x inside them: the slope and the value are finite (numpy's NaN
+        # fall-backs never apply)
+        f_j = fp[j]
+        return (fp[j + 1] - f_j) / (xp[j + 1] - x_j) * (x - x_j) + f_j
+
+
+@cache
+def _speed_reference_interpolation(variant: str) -> TableInterpolation:
+    # once a process: the 25 727-point table as floats is shared by every controller
+    return TableInterpolation(*dtu10mw.rotor_speed_reference_table(variant))
+
+
+@cache
+def _pitch_gain_interpolations() -> tuple[TableInterpolation, TableInterpolation]:
+    pitch_deg, kp_s, ki = dtu10mw.pitch_gain_schedule()
+    return TableInterpolation(pitch_deg, kp_s), TableInterpolation(pitch_deg, ki)
 
 
 # --------------------------------------------------------------------------------------------
@@ -343,6 +413,8 @@ class PowerTrackingController:
         self._table_power_w = power_w
         self._table_rotor_speed_rad_s = speed_rad_s
         self._gs_pitch_deg, self._gs_kp_s, self._gs_ki = dtu10mw.pitch_gain_schedule()
+        self._speed_reference = _speed_reference_interpolation(self.params.speed_reference_table)
+        self._kp_s, self._ki = _pitch_gain_interpolations()
         self.rated_rotor_speed_rad_s = (
             self.torque_law.rated_generator_speed_rad_s / self.params.gearbox_ratio
         )
@@ -353,6 +425,10 @@ class PowerTrackingController:
         self._i_term_deg = 0.0
         self._last_pitch_deg = 0.0
         self._last_torque_n_m = 0.0
+        # the filters' factors exp(-corner dt) of the last dt (one dt a run: computed once)
+        self._filters_dt_s: float | None = None
+        self._speed_filter_factor = 0.0
+        self._pitch_filter_factor: float | None = None
         if initial_generator_speed_rad_s is not None or initial_pitch_deg is not None:
             self.reset(
                 TurbineMeasurements(
@@ -378,14 +454,14 @@ class PowerTrackingController:
     # --- tables ---
 
     def rotor_speed_reference_rad_s(self, p_dem_w: float) -> float:
-        """Rotor-speed reference for a demanded power (np.interp, clamped at the table ends)."""
-        return float(np.interp(p_dem_w, self._table_power_w, self._table_rotor_speed_rad_s))
+        """Rotor-speed reference for a demanded power (np.interp's value, clamped at the table
+        ends; ``TableInterpolation``)."""
+        return self._speed_reference(float(p_dem_w))
 
     def pitch_gains(self, pitch_deg: float) -> tuple[float, float]:
         """(Kp [s], Ki) on the rotor-speed error, interpolated, flat outside the schedule."""
-        kp = float(np.interp(pitch_deg, self._gs_pitch_deg, self._gs_kp_s))
-        ki = float(np.interp(pitch_deg, self._gs_pitch_deg, self._gs_ki))
-        return kp, ki
+        pitch_deg = float(pitch_deg)
+        return self._kp_s(pitch_deg), self._ki(pitch_deg)
 
     def greedy_power_w(self, generator_speed_rad_s: float) -> float:
         torque, _ = self.torque_law.torque_n_m(generator_speed_rad_s)
@@ -452,14 +528,22 @@ class PowerTrackingController:
             self.reset(measurements)
 
         # filters: y[k] = a y[k-1] + (1 - a) x[k]
-        a = math.exp(-p.generator_speed_filter_corner_rad_s * dt_s)
+        if dt_s != self._filters_dt_s:
+            self._speed_filter_factor = math.exp(-p.generator_speed_filter_corner_rad_s * dt_s)
+            self._pitch_filter_factor = (
+                None
+                if p.pitch_schedule_filter_corner_rad_s is None
+                else math.exp(-p.pitch_schedule_filter_corner_rad_s * dt_s)
+            )
+            self._filters_dt_s = dt_s
+        a = self._speed_filter_factor
         self._speed_filtered_rad_s = (
             a * self._speed_filtered_rad_s + (1.0 - a) * measurements.generator_speed_rad_s
         )
-        if p.pitch_schedule_filter_corner_rad_s is None:
+        b = self._pitch_filter_factor
+        if b is None:
             self._pitch_filtered_deg = measurements.pitch_deg
         else:
-            b = math.exp(-p.pitch_schedule_filter_corner_rad_s * dt_s)
             self._pitch_filtered_deg = (
                 b * self._pitch_filtered_deg + (1.0 - b) * measurements.pitch_deg
             )

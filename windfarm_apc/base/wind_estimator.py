@@ -295,6 +295,47 @@ class WindSpeedEstimator:
         """One sample: predict over ``dt_s`` from the previous sample, correct with this one's
         measured speed. Raises ValueError naming an argument that is not finite (or a
         ``dt_s`` not > 0); the state is then unchanged."""
+        omega, wind, innovation = self._advance(
+            generator_speed_rad_s, pitch_deg, generator_torque_n_m, dt_s
+        )
+        p = self.params
+        tsr = omega * p.rotor_radius_m / wind
+        cp, _, tsr_c, out = self.coefficients.cp_and_slope(tsr, self._pitch)
+        aero_torque = self._torque_constant * wind * wind * cp / tsr_c
+        return WindEstimate(
+            rotor_wind_speed_m_s=wind,
+            available_power_w=self.available_power(wind),
+            wind_speed_std_m_s=math.sqrt(self._p[2]),
+            rotor_speed_rad_s=omega,
+            innovation_rad_s=innovation,
+            aero_torque_n_m=aero_torque,
+            aero_power_w=aero_torque * omega,
+            tip_speed_ratio=tsr,
+            cp=cp,
+            out_of_table=out,
+        )
+
+    def step_wind(
+        self,
+        generator_speed_rad_s: float,
+        pitch_deg: float,
+        generator_torque_n_m: float,
+        dt_s: float,
+    ) -> tuple[float, float]:
+        """``step``'s (rotor_wind_speed_m_s, available_power_w) alone, the same values and the
+        same state after it: what a turbine's status carries, once a tick, without the
+        estimate's other terms (one table lookup and the ``WindEstimate`` fewer)."""
+        _, wind, _ = self._advance(generator_speed_rad_s, pitch_deg, generator_torque_n_m, dt_s)
+        return wind, self.available_power(wind)
+
+    def _advance(
+        self,
+        generator_speed_rad_s: float,
+        pitch_deg: float,
+        generator_torque_n_m: float,
+        dt_s: float,
+    ) -> tuple[float, float, float]:
+        """The filter's predict and correct over one sample; (rotor speed, wind, innovation)."""
         speed = quantities.finite("generator_speed_rad_s", generator_speed_rad_s)
         pitch1 = quantities.finite("pitch_deg", pitch_deg)
         torque1 = quantities.finite("generator_torque_n_m", generator_torque_n_m)
@@ -337,22 +378,7 @@ class WindSpeedEstimator:
         self._omega, self._wind = omega, wind
         self._pitch, self._torque = pitch1, torque1
         self._p = (p11, p12, max(p22, 0.0))
-
-        tsr = omega * p.rotor_radius_m / wind
-        cp, _, tsr_c, out = self.coefficients.cp_and_slope(tsr, pitch1)
-        aero_torque = self._torque_constant * wind * wind * cp / tsr_c
-        return WindEstimate(
-            rotor_wind_speed_m_s=wind,
-            available_power_w=self.available_power(wind),
-            wind_speed_std_m_s=math.sqrt(self._p[2]),
-            rotor_speed_rad_s=omega,
-            innovation_rad_s=innovation,
-            aero_torque_n_m=aero_torque,
-            aero_power_w=aero_torque * omega,
-            tip_speed_ratio=tsr,
-            cp=cp,
-            out_of_table=out,
-        )
+        return omega, wind, innovation
 
 
 def greedy_wind_speed_m_s(rotor_speed_rad_s: float, pitch_deg: float) -> float:
