@@ -70,6 +70,31 @@ def test_a_status_or_a_clock_tick_far_ahead_does_not_move_farm_time():
     assert [s.tick for s in core.take_clock(41, live)] == [40]
 
 
+def test_a_late_plant_clock_is_no_restart_and_a_clock_back_to_0_is(caplog):
+    """In real time the farm steps on the agents' statuses: a plant whose loop ran late sends
+    its clock a few ticks behind the ticks stepped. Taken as a restart, every tick was
+    forgotten (1.5 s of misses for 100 agents at N = 100); it steps nothing and forgets
+    nothing. A clock back to 0 from tick 100 is a restart."""
+    core = _supervisor()
+    live = frozenset(IDS)
+    core.take_clock(10, live)
+    for t in IDS:
+        core.take_status(_status(10, t), live)
+    assert [s.tick for s in core.take_clock(11, live)] == [10]
+    with caplog.at_level("WARNING", logger="farm_controller"):
+        for tick in range(11, 101):
+            steps = [s for t in IDS for s in core.take_status(_status(tick, t), live)]
+            assert [s.tick for s in steps] == [tick]
+            if tick >= 13:  # the plant's clock (11 last) 2 ticks behind the ticks stepped
+                assert core.take_clock(tick - 2, live) == []
+            assert core.last_stepped == tick and core.latest_status["T1"].tick == tick
+    assert "restarted" not in caplog.text
+    with caplog.at_level("WARNING", logger="farm_controller"):
+        assert core.take_clock(0, live) == []
+    assert "the clock went back to tick 0: the plant restarted" in caplog.text
+    assert core.last_stepped == -1 and core.latest_status == {}
+
+
 def test_a_tick_after_a_stall_integrates_over_at_most_the_span_limit():
     core = _supervisor()
     live = frozenset(IDS)

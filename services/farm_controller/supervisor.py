@@ -30,7 +30,9 @@ they got and the turbines whose agents are alive, and publish or record what it 
   missing, when the plant's clock tick of a later tick arrives; the miss is counted per
   turbine. A skipped tick integrates over the ticks it spans, at most ``MAX_SPAN_TICKS``. The
   first step waits one clock tick, so that it sees every running agent. A clock that goes back
-  means the plant restarted: older statuses and readings mean nothing any more. A status or a
+  (against the plant's last clock tick, or further behind the ticks stepped than a status may
+  be old) means the plant restarted: older statuses and readings mean nothing any more; a
+  plant clock a few ticks late against the agents' statuses is none. A status or a
   clock tick further ahead of the plant's clock than ``protocol.MAX_TICKS_AHEAD`` is rejected
   and counted: farm time advances only with the plant's clock, tick by tick.
 - **Grid time** (the clock of the TSO's functions: their start and end times, schedules,
@@ -379,9 +381,9 @@ class FarmSupervisor:
         """The plant's clock says tick ``tick`` started (``now_utc_s``: the wall clock now, for
         grid time; None: grid time stays the scenario's); returns the steps now due (every
         earlier tick still open, complete or not, and the tick just over if nobody reported)."""
-        if tick < self.last_stepped or (
-            self.first_clock_tick is not None and tick < self.first_clock_tick
-        ):
+        if now_utc_s is not None and not (math.isfinite(now_utc_s) and now_utc_s >= 0.0):
+            raise ValueError(f"now_utc_s must be a finite number >= 0, got {now_utc_s!r}")
+        if self._plant_restarted(tick):
             logger.warning("the clock went back to tick %d: the plant restarted", tick)
             self.forget_ticks()
             self.first_clock_tick = self.clock_tick = tick
@@ -423,6 +425,18 @@ class FarmSupervisor:
         if self.last_stepped < tick - 1:  # a tick nobody reported: the farm still runs
             steps.append(self._step_pending(tick - 1, live))
         return steps
+
+    def _plant_restarted(self, tick: int) -> bool:
+        """Whether a clock tick ``tick`` says the plant restarted: it goes back against the
+        plant's own last clock tick or its first one, or further behind the ticks stepped
+        than a status may be old. A plant clock a few ticks behind the ticks stepped is no
+        restart: in real time the farm steps on the agents' statuses, and a plant whose loop
+        ran late (a loaded machine) sends its clock late; that tick steps nothing."""
+        if self.clock_tick is not None and tick < self.clock_tick:
+            return True
+        if self.first_clock_tick is not None and tick < self.first_clock_tick:
+            return True
+        return tick < self.last_stepped - self.max_age_ticks
 
     def _step_pending(self, tick: int, live: Collection[str]) -> FarmStep:
         got = self.pending.get(tick, {})
