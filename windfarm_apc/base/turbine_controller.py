@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import bisect
 import math
-from array import array
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -63,26 +62,28 @@ class TableInterpolation:
     ``xp[j] <= x < xp[j+1]``, ``fp[j]`` where ``x`` is a knot, else
     ``slope * (x - xp[j]) + fp[j]`` with ``slope = (fp[j+1] - fp[j]) / (xp[j+1] - xp[j])``;
     ``fp[0]`` below the table, ``fp[-1]`` at its last point and above, NaN for NaN (a
-    one-point table: its value everywhere). The table is kept as ``array('d')``, 8 bytes a
-    value (a list of floats would cost 32: the speed reference has 25 727 points).
+    one-point table: its value everywhere). The table is read through a ``memoryview`` of its
+    arrays, no copy (a list of floats would cost 32 bytes a value: the speed reference has
+    25 727 points).
     """
 
     __slots__ = ("_xp", "_fp", "_last")
 
     def __init__(self, xp, fp) -> None:
-        xp = array("d", np.asarray(xp, dtype=float).reshape(-1).tolist())
-        fp = array("d", np.asarray(fp, dtype=float).reshape(-1).tolist())
-        if not xp or len(fp) != len(xp):
+        xp = np.ascontiguousarray(xp, dtype=float).reshape(-1)
+        fp = np.ascontiguousarray(fp, dtype=float).reshape(-1)
+        if xp.size == 0 or fp.size != xp.size:
             raise ValueError(
-                f"a table needs x and values of one length >= 1, got {len(xp)}, {len(fp)}"
+                f"a table needs x and values of one length >= 1, got {xp.size}, {fp.size}"
             )
-        if not all(math.isfinite(v) for v in xp) or any(b <= a for a, b in zip(xp, xp[1:])):
+        if not np.all(np.isfinite(xp)) or np.any(np.diff(xp) <= 0.0):
             raise ValueError("the table's x must be finite and strictly increasing")
-        if not all(math.isfinite(v) for v in fp):
+        if not np.all(np.isfinite(fp)):
             raise ValueError("the table's values must be finite")
-        self._xp = xp
-        self._fp = fp
-        self._last = len(xp) - 1
+        # read as Python floats through a view of the arrays' own doubles: no copy
+        self._xp = memoryview(xp).toreadonly()
+        self._fp = memoryview(fp).toreadonly()
+        self._last = xp.size - 1
 
     def __call__(self, x: float) -> float:
         """The table at ``x`` (a float)."""
@@ -106,7 +107,7 @@ class TableInterpolation:
 
 @cache
 def _speed_reference_interpolation(variant: str) -> TableInterpolation:
-    # once a process: the 25 727-point table as floats is shared by every controller
+    # once a process, shared by every controller (the 25 727-point table is viewed, not copied)
     return TableInterpolation(*dtu10mw.rotor_speed_reference_table(variant))
 
 
