@@ -247,7 +247,8 @@ class FarmAvailablePowerEstimator:
             )
             / self._n_points
         )  # over the points: times the count of points inside the wake
-        self._pair_geometry: _PairGeometry | None = None
+        # built now, not in the first estimate (a farm controller's real-time tick)
+        self._pair_geometry: _PairGeometry | None = _PairGeometry.build(self, tuple(self._layers))
         self._last_rotor_ti: np.ndarray | None = None  # the last solve's, a guess for the next
         self._last_wakes: tuple | None = None  # (pairs, Ct, TI, deficits, fractions) of the last
 
