@@ -108,7 +108,9 @@ def bench_size(n: int, ticks: int) -> dict:
         return protocol.encode(stamped)
 
     steps = 0
+    take_with_solve, take_without = [], []  # the tick's take, with the farm's solve or not
     for tick in range(ticks + WARMUP_TICKS):
+        solved_at = core._farm_available[0]  # the tick of the last available-power solve
         t0 = time.thread_time()
         statuses = [decoder.decode(TurbineStatus, k, b) for k, b in inputs[tick]]
         t1 = time.thread_time()
@@ -141,6 +143,8 @@ def bench_size(n: int, ticks: int) -> dict:
                 ("total", t3 - t0),
             ):
                 parts[name].append(value * 1e3)
+            solved = core._farm_available[0] != solved_at
+            (take_with_solve if solved else take_without).append((t2 - t1) * 1e3)
     if steps < ticks:  # the first tick only listens
         raise RuntimeError(f"only {steps} of {ticks + WARMUP_TICKS} ticks were stepped")
     return {
@@ -152,6 +156,12 @@ def bench_size(n: int, ticks: int) -> dict:
         "mean_ms": {k: round(statistics.mean(v), 3) for k, v in parts.items()},
         "max_ms": {k: round(max(v), 3) for k, v in parts.items()},
         "total_us_per_turbine": round(1e3 * statistics.median(parts["total"]) / n, 1),
+        # the take of a tick with the farm's available-power solve (once a second) and without
+        "take_median_ms": {
+            "with_solve": round(statistics.median(take_with_solve), 3) if take_with_solve else None,
+            "without": round(statistics.median(take_without), 3),
+            "ticks_with_solve": len(take_with_solve),
+        },
     }
 
 
