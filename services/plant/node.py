@@ -466,8 +466,16 @@ def _lockstep(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
     }
 
 
-# real time: the farm's tick 0 is this long after the start messages go out
+# real time: the farm's tick 0 is this long after the start messages go out, and longer for a
+# bigger farm: every agent decodes its start and builds its turbine in that time, every one on
+# the same two CPUs (at N = 100 a fixed 0.5 s left all of them late for their first ticks)
 START_MARGIN_S = 0.5
+START_MARGIN_PER_TURBINE_S = 0.01
+
+
+def start_margin_s(n_turbines: int) -> float:
+    """Wall time [s] between the flow's start messages and the farm's tick 0."""
+    return START_MARGIN_S + START_MARGIN_PER_TURBINE_S * n_turbines
 
 
 def _realtime(node: FlowNode, settings: PlantSettings, alive, stop: threading.Event) -> dict:
@@ -481,8 +489,9 @@ def _realtime(node: FlowNode, settings: PlantSettings, alive, stop: threading.Ev
     k_flow = node.k_flow
     dt_s = node.dt_s
     alive_keys = [protocol.alive_turbine_key(node.farm_id, t) for t in node.ids]
-    start_wall_clock_s = time.time() + START_MARGIN_S
-    t0_s = time.monotonic() + START_MARGIN_S
+    margin_s = start_margin_s(n)
+    start_wall_clock_s = time.time() + margin_s
+    t0_s = time.monotonic() + margin_s
     for i in range(n):
         node.bus.publish(node.start_message(i, start_wall_clock_s))
     last_computed = max(node.flow._windows) * k_flow + k_flow
