@@ -225,6 +225,10 @@ class FarmSupervisor:
         self.grid_origin_s = 0.0  # grid time of tick 0 (UTC in real time; see the module)
         # the farm's greedy power in its wakes (None: the sum of the turbines' estimates)
         self.farm_available = farm_available
+        if farm_available is not None:
+            # the rotor's Ct tables are built on their first lookup (7 ms): at the start, not
+            # in the first real-time step (a first step of 17 ms at 100 turbines, 10 after)
+            operating_point_thrust_coefficient([0.0], [0.0], [1.0])
         self.farm_available_every_ticks = max(round(FARM_AVAILABLE_PERIOD_S / self.dt_s), 1)
         self._farm_available: tuple[int, float | None] = (-(10**9), None)  # (tick, W)
         self._farm_available_lag = min(
