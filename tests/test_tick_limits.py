@@ -53,10 +53,11 @@ def test_a_status_or_a_clock_tick_far_ahead_does_not_move_farm_time():
     core = _supervisor()
     live = frozenset(IDS)
     core.take_clock(10, live)
-    for t in IDS:  # the first step waits for the whole farm's statuses (or a status age)
+    for t in IDS[:-1]:  # the first step waits for the whole farm's statuses (or a status age)
         assert core.take_status(_status(10, t), live) == []
-    core.take_clock(11, live)  # the first step: tick 10
-    assert core.last_stepped == 10
+    # the last one completes it: the first step, tick 10, before the next clock
+    assert [s.tick for s in core.take_status(_status(10, IDS[-1]), live)] == [10]
+    assert core.take_clock(11, live) == [] and core.last_stepped == 10
     forged = _status(10**6, "T1")
     assert core.take_status(forged, live) == []
     assert core.take_clock(10**6, live) == []  # one tick far ahead: no clock of this farm
@@ -78,9 +79,8 @@ def test_a_late_plant_clock_is_no_restart_and_a_clock_back_to_0_is(caplog):
     core = _supervisor()
     live = frozenset(IDS)
     core.take_clock(10, live)
-    for t in IDS:
-        core.take_status(_status(10, t), live)
-    assert [s.tick for s in core.take_clock(11, live)] == [10]
+    steps = [s for t in IDS for s in core.take_status(_status(10, t), live)]
+    assert [s.tick for s in steps] == [10] and core.take_clock(11, live) == []
     with caplog.at_level("WARNING", logger="farm_controller"):
         for tick in range(11, 101):
             steps = [s for t in IDS for s in core.take_status(_status(tick, t), live)]
@@ -119,10 +119,9 @@ def test_the_first_step_waits_for_every_live_turbines_status_at_most_a_status_ag
     for t in IDS[:2]:
         core.take_status(_status(10, t), live)
     assert core.take_clock(11, live) == []  # T3's status of tick 10 is not in
-    for t in IDS:
-        core.take_status(_status(11, t), live)
-    steps = core.take_clock(12, live)
-    assert [s.tick for s in steps] == [11]
+    steps = [s for t in IDS for s in core.take_status(_status(11, t), live)]
+    assert [s.tick for s in steps] == [11]  # the whole farm's of tick 11: stepped at once
+    assert core.take_clock(12, live) == []
     # a live turbine that never reports holds the first step back a status age, no longer
     core = _supervisor()
     core.take_clock(0, live)
@@ -144,9 +143,8 @@ def test_statuses_before_the_first_clock_count_for_the_first_step():
     for t in IDS:
         assert core.take_status(_status(0, t), live) == []
     assert core.take_status(_status(10**6, "T1"), live) == []  # forged: refused at the clock
-    core.take_clock(0, live)
-    assert core.counters.ticks_ahead_rejected == 1
-    for t in IDS:
-        core.take_status(_status(1, t), live)
-    steps = core.take_clock(1, live)
+    steps = core.take_clock(0, live)  # the kept statuses complete tick 0 at once
     assert [s.tick for s in steps] == [0]
+    assert core.counters.ticks_ahead_rejected == 1
+    steps = [s for t in IDS for s in core.take_status(_status(1, t), live)]
+    assert [s.tick for s in steps] == [1] and core.take_clock(1, live) == []

@@ -373,7 +373,17 @@ class FarmSupervisor:
             return []
         got = self.pending.setdefault(status.tick, {})
         got.setdefault(status.turbine_id, status)
-        if self.last_stepped < 0 or not self._all_expected_in(status.tick, live, got):
+        if self.last_stepped < 0:
+            # the first step, as soon as every live turbine's status of a tick is in (its clock
+            # heard): waiting for the next clock as well made every agent miss that tick
+            if status.tick < self.first_clock_tick or any(
+                t not in got for t in live if t in self.readings
+            ):
+                return []
+            for old in [t for t in self.pending if t < status.tick]:
+                del self.pending[old]
+            return [self._step_pending(status.tick, live)]
+        if not self._all_expected_in(status.tick, live, got):
             return []
         steps = [self._step_pending(t, live) for t in sorted(self.pending) if t < status.tick]
         steps.append(self._step_pending(status.tick, live))
@@ -408,9 +418,10 @@ class FarmSupervisor:
             self._anchor_grid_time(tick, now_utc_s)
             early = [s for kept in self._before_clock.values() for s in kept]
             self._before_clock.clear()
+            steps: list[FarmStep] = []
             for status in early:  # judged now as any other (too far ahead: refused)
-                self.take_status(status, live)
-            return []
+                steps += self.take_status(status, live)
+            return steps  # the whole farm's first statuses kept: its first step at once
         if self.last_stepped < 0:  # the first step: the tick just over, nothing older
             for old in [t for t in self.pending if t < tick - 1]:
                 del self.pending[old]
