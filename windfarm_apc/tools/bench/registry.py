@@ -233,7 +233,14 @@ RESULTS: dict[str, Result] = {
         SCENARIOS,
         (
             _cli(
-                "bench", "scale", "--out", f"{R}/scale", "--sizes", "3,10,30,100", "--wall-s", "60"
+                "bench",
+                "scale",
+                "--out",
+                f"{R}/scale",
+                "--sizes",
+                "3,10,30,100,200",
+                "--wall-s",
+                "60",
             ),
         ),
         (_cli("bench", "scale", "--out", "{out}/scale", "--sizes", "3", "--wall-s", "10"),),
