@@ -82,13 +82,18 @@ def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
                 "real_time_factor": remote["real_time_factor"],  # process start to end
                 "loop_real_time_factor": remote["loop_real_time_factor"],  # tick 0 to the last
                 "wall_time_s": remote["wall_time_s"],
-                "loop_latency_ms": remote["loop_latency_ms"],
             }
         )
+        # the CPU floor: the tick's CPU over the machine's CPUs, as if no process ever waited
+        # on another; how near the tick loop comes to it
+        cpu_tick_ms = runs[-1]["cpu_ms_per_tick"]["total"]
+        floor = scenario.plant.dt_s * 1e3 / (cpu_tick_ms / (os.cpu_count() or 1))
+        runs[-1]["cpu_floor_real_time_factor"] = round(floor, 2)
+        runs[-1]["share_of_cpu_floor"] = round(remote["loop_real_time_factor"] / floor, 3)
         print(
             f"lockstep {duration_s:g} s: x{remote['real_time_factor']:.1f} overall, "
             f"x{remote['loop_real_time_factor']:.1f} loop, in process "
-            f"x{local['real_time_factor']:.0f}, latency {remote['loop_latency_ms']}",
+            f"x{local['real_time_factor']:.0f}, CPU floor x{floor:.1f}",
             flush=True,
         )
 
@@ -103,8 +108,9 @@ def bench_lockstep(scenario_name: str, duration_s: float, repeats: int) -> dict:
         "median_real_time_factor": median("real_time_factor"),
         "median_loop_real_time_factor": median("loop_real_time_factor"),
         "median_in_process_real_time_factor": median("in_process_real_time_factor"),
-        "median_loop_latency_p50_ms": statistics.median(r["loop_latency_ms"]["p50"] for r in runs),
-        "median_loop_latency_p99_ms": statistics.median(r["loop_latency_ms"]["p99"] for r in runs),
+        # (the loop latency is the agents' own, in real time: lockstep has no deadline)
+        "median_cpu_floor_real_time_factor": median("cpu_floor_real_time_factor"),
+        "median_share_of_cpu_floor": median("share_of_cpu_floor"),
         "median_cpu_ms_per_tick": {
             name: statistics.median(r["cpu_ms_per_tick"].get(name, float("nan")) for r in runs)
             for name in runs[0]["cpu_ms_per_tick"]
