@@ -64,7 +64,7 @@ DEFINITIONS = {
     "startup_all_ready_s": "launch of up to the last ready event of the plant, the farm "
     "controller and every agent",
     "deadline_miss_fraction": "ticks an agent stepped without the farm controller's demand of "
-    "the tick (not in by its deadline) / (ticks x N), over the whole run",
+    "the tick (not in by its deadline) / the ticks the agents stepped, over the whole run",
     "loop_latency_ms": "an agent's status k sent to the farm controller's demand k sent (p50: "
     "the median of the agents' medians; p99, max: the largest of theirs)",
     "messages_per_agent_per_tick": "messages an agent received (decoded) and sent over its "
@@ -254,6 +254,7 @@ def run_size(
         for event in finished_events(path)[-1:]
     ]
     misses = sum(a.get("deadline_misses") or 0 for a in agents) if agents else None
+    agent_ticks = sum(a.get("ticks") or 0 for a in agents)
     missed = sorted({tuple(m) for a in agents for m in a.get("missed_ticks") or []})
     attributed = attribute_misses(
         {"start_wall_clock_s": plant.get("start_wall_clock_s"), "missed_ticks": missed},
@@ -293,8 +294,9 @@ def run_size(
             "window_s": round(window_s, 2),
             "ticks": ticks,
             "deadline_misses": misses,
-            "deadline_miss_fraction": (misses / (ticks * n))
-            if ticks and misses is not None
+            # over the ticks the agents stepped: a plant that overruns steps fewer than they do
+            "deadline_miss_fraction": (misses / agent_ticks)
+            if agent_ticks and misses is not None
             else None,
             "missed_ticks_reported": len(missed),
             "missed_ticks_during_machine_stalls": len(attributed["explained"]),
