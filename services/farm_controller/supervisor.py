@@ -29,7 +29,8 @@ they got and the turbines whose agents are alive, and publish or record what it 
   status of tick k expected is in (the turbines alive with a recent status), or, if one is
   missing, when the plant's clock tick of a later tick arrives; the miss is counted per
   turbine. A skipped tick integrates over the ticks it spans, at most ``MAX_SPAN_TICKS``. The
-  first step waits one clock tick, so that it sees every running agent. A clock that goes back
+  first step waits for the plant's clock and every live agent's status of a tick (a status age
+  at most), so that it sees every running agent. A clock that goes back
   (against the plant's last clock tick, or further behind the ticks stepped than a status may
   be old) means the plant restarted: older statuses and readings mean nothing any more; a
   plant clock a few ticks late against the agents' statuses is none. A status or a
