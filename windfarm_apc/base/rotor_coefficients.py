@@ -125,19 +125,8 @@ class RotorCoefficients:
         the same order, so all four equal it bit for bit. The clamps keep numpy's choice on a
         tie (the bound), so even the sign of a zero is the same.
         """
-        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_tables()
-        x = tip_speed_ratio * scale_x - offset_x
-        y = pitch_deg * scale_y - offset_y
-        out_of_range = x < 0.0 or x > upper_x or y < 0.0 or y > upper_y
-        x = x if x > 0.0 else 0.0
-        x = x if x < upper_x else upper_x
-        y = y if y > 0.0 else 0.0
-        y = y if y < upper_y else upper_y
-        i = int(x)
-        j = int(y)
-        fx = x - i
-        fy = y - j
-        k = (i * self._n_pitch + j) * 8
+        cell, fx, fy, tsr_clamped, out_of_range = self._scalar_cell(tip_speed_ratio, pitch_deg)
+        k = cell * 8
         a, b, c, d, a_ct, b_ct, c_ct, d_ct = self._cells_cp_ct_rows[k : k + 8]
         cp = d * fy
         cp += b
@@ -149,30 +138,36 @@ class RotorCoefficients:
         ct *= fx
         ct += a_ct
         ct += c_ct * fy
-        return cp, ct, x * self._dtsr + self._tsr0, out_of_range
+        return cp, ct, tsr_clamped, out_of_range
 
     def _cp_scalar(self, tip_speed_ratio: float, pitch_deg: float) -> tuple[float, float]:
         """(cp, tip-speed ratio clamped to the table) of one point: the scalar twin of ``_cp``
         (no range flag), bit for bit."""
-        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_grid
-        x = tip_speed_ratio * scale_x - offset_x
-        y = pitch_deg * scale_y - offset_y
-        x = x if x > 0.0 else 0.0
-        x = x if x < upper_x else upper_x
-        y = y if y > 0.0 else 0.0
-        y = y if y < upper_y else upper_y
-        i = int(x)
-        j = int(y)
-        fx = x - i
-        fy = y - j
-        k = (i * self._n_pitch + j) * 4
+        cell, fx, fy, tsr_clamped, _ = self._scalar_cell(tip_speed_ratio, pitch_deg)
+        k = cell * 4
         a, b, c, d = self._cells_cp_rows[k : k + 4]
         cp = d * fy
         cp += b
         cp *= fx
         cp += a
         cp += c * fy
-        return cp, x * self._dtsr + self._tsr0
+        return cp, tsr_clamped
+
+    def _scalar_cell(self, tip_speed_ratio: float, pitch_deg: float):
+        """(cell index, fraction along the tip-speed ratio, along the pitch, tip-speed ratio
+        clamped to the table, out_of_range) of one point: the grid step of ``_cells`` in
+        floats, its clamps keeping numpy's choice on a tie (the bound, so the sign of a zero)."""
+        scale_x, scale_y, offset_x, offset_y, upper_x, upper_y = self._scalar_tables()
+        x = tip_speed_ratio * scale_x - offset_x
+        y = pitch_deg * scale_y - offset_y
+        out_of_range = x < 0.0 or x > upper_x or y < 0.0 or y > upper_y
+        x = x if x > 0.0 else 0.0
+        x = x if x < upper_x else upper_x
+        y = y if y > 0.0 else 0.0
+        y = y if y < upper_y else upper_y
+        i = int(x)
+        j = int(y)
+        return i * self._n_pitch + j, x - i, y - j, x * self._dtsr + self._tsr0, out_of_range
 
     def _scalar_tables(self) -> tuple:
         """The grid's constants as floats and the cells as flat arrays of doubles (8 bytes a
