@@ -241,16 +241,9 @@ class RotorBank:
         omega = self._as_array(state.rotor_speed_rad_s, "rotor_speed_rad_s")
         pitch = self._as_array(state.pitch_deg, "pitch_deg")
         torque = self._as_array(state.generator_torque_n_m, "generator_torque_n_m")
-        if np.any(omega < 0.0):
-            raise ValueError("rotor_speed_rad_s must be >= 0")
-        if np.any((pitch < p.min_pitch_deg) | (pitch > p.max_pitch_deg)):
-            raise ValueError(
-                f"pitch_deg must be within [{p.min_pitch_deg}, {p.max_pitch_deg}] (params)"
-            )
-        if np.any((torque < 0.0) | (torque > p.max_generator_torque_n_m)):
-            raise ValueError(
-                f"generator_torque_n_m must be within [0, {p.max_generator_torque_n_m}] (params)"
-            )
+        _check_state_limits(
+            p, omega.min(), (pitch.min(), pitch.max()), (torque.min(), torque.max())
+        )
         self._omega = omega.copy()
         self._pitch = pitch.copy()
         self._torque = torque.copy()
@@ -440,7 +433,7 @@ class ScalarRotor:
             raise ValueError(f"params must be a RotorParams, got {type(params).__name__}")
         self.params = params
         self.coefficients = coefficients if coefficients is not None else _default_coefficients()
-        self.coefficients._scalar_tables()  # the scalar lookups' lists, made once here
+        self.coefficients._scalar_tables()  # the scalar lookups' tables, made once here
         self._cp_ct = self.coefficients.cp_ct
         self._cp = self.coefficients._cp_scalar
         p = params
@@ -488,16 +481,7 @@ class ScalarRotor:
         omega = _finite_float(state.rotor_speed_rad_s, "rotor_speed_rad_s")
         pitch = _finite_float(state.pitch_deg, "pitch_deg")
         torque = _finite_float(state.generator_torque_n_m, "generator_torque_n_m")
-        if omega < 0.0:
-            raise ValueError("rotor_speed_rad_s must be >= 0")
-        if pitch < p.min_pitch_deg or pitch > p.max_pitch_deg:
-            raise ValueError(
-                f"pitch_deg must be within [{p.min_pitch_deg}, {p.max_pitch_deg}] (params)"
-            )
-        if torque < 0.0 or torque > p.max_generator_torque_n_m:
-            raise ValueError(
-                f"generator_torque_n_m must be within [0, {p.max_generator_torque_n_m}] (params)"
-            )
+        _check_state_limits(p, omega, (pitch, pitch), (torque, torque))
         self._omega = omega
         self._pitch = pitch
         self._torque = torque
@@ -604,6 +588,26 @@ class ScalarRotor:
             ct,
             tsr,
             out,
+        )
+
+
+def _check_state_limits(
+    p: RotorParams,
+    lowest_rotor_speed_rad_s: float,
+    pitch_range_deg: tuple[float, float],
+    torque_range_n_m: tuple[float, float],
+) -> None:
+    """A state within the rotor's limits (a bank's lowest and highest values, or one rotor's),
+    or a ValueError naming the quantity: the one check of ``RotorBank`` and ``ScalarRotor``."""
+    if lowest_rotor_speed_rad_s < 0.0:
+        raise ValueError("rotor_speed_rad_s must be >= 0")
+    if pitch_range_deg[0] < p.min_pitch_deg or pitch_range_deg[1] > p.max_pitch_deg:
+        raise ValueError(
+            f"pitch_deg must be within [{p.min_pitch_deg}, {p.max_pitch_deg}] (params)"
+        )
+    if torque_range_n_m[0] < 0.0 or torque_range_n_m[1] > p.max_generator_torque_n_m:
+        raise ValueError(
+            f"generator_torque_n_m must be within [0, {p.max_generator_torque_n_m}] (params)"
         )
 
 
