@@ -55,7 +55,9 @@ def _made_by(result: str, results: Path) -> str:
 
 LAW_LABELS = {
     "closed_loop": "`closed_loop` (the study's, literal)",
-    "closed_loop_aw": "**`closed_loop_aw` (the default)**",
+    "closed_loop_aw": "**`closed_loop_aw` (the default)**, fixed shares",
+    "closed_loop_aw@available": "**`closed_loop_aw`**, shares following the available power "
+    "(`up`'s default)",
     "open_loop": "`open_loop` (case 0)",
     "plant_pi": "`plant_pi` (IEC-style plant PI)",
     "hycon": "`hycon` (NREL hycon 0.8)",

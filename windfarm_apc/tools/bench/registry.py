@@ -121,8 +121,7 @@ RESULTS: dict[str, Result] = {
         ),
         shown=True,
     ),
-    # the default law and hycon on seeds neither was tuned on: the step and start-up scenarios
-    # (pjm-rega and the 9 MW case, 80 % of the CPU, are left to a longer run)
+    # the default law (fixed and available-power shares) and hycon on seeds none was tuned on
     f"{R}/control-heldout": Result(
         ("windfarm_apc.tools.commands.bench_control", *SIM),
         SCENARIOS,
@@ -139,9 +138,7 @@ RESULTS: dict[str, Result] = {
                 "--workers",
                 "2",
                 "--laws",
-                "closed_loop_aw,hycon",
-                "--scenarios",
-                "setpoint-steps,setpoint-steps-equal,startup",
+                "closed_loop_aw,closed_loop_aw@available,hycon",
                 "--turbine-controllers",
                 "study",
             ),

@@ -12,6 +12,11 @@ and seeds (turbulence series), at the same turbulence intensity:
 * any other law by its name (``--laws closed_loop_aw,my_p_law``): an installed entry point of
   the group ``windfarm_apc.farm_laws`` or ``module:Class`` (docs/writing-a-farm-law.md).
 
+A law named ``LAW@available`` runs with shares that follow each turbine's available power
+(``farm_controller.alpha_mode: available``, the default of ``windfarm-apc up``) instead of the
+scenario's fixed alpha; ``closed_loop_aw@available`` is in the default list: the default law as
+an operator runs it.
+
 Every law, built-in or not, is built the same way (``windfarm_apc_services.farm_controller.core
 .FarmController`` with ``law=NAME``; the names and the default list are
 ``windfarm_apc.base.farm_laws``'s).
@@ -54,7 +59,12 @@ from windfarm_apc_services.farm_controller.laws.params import (
 )
 
 MW = 1e6
-LAWS = BENCH_LAWS
+#: ``LAW@MODE``: the law with ``alpha_mode`` MODE instead of the scenario's
+ALPHA_MODE_SEPARATOR = "@"
+AVAILABLE = "closed_loop_aw@available"  # the default law as `up` runs it
+LAWS = (*BENCH_LAWS[:2], AVAILABLE, *BENCH_LAWS[2:])
+#: the rows that are the farm's default law, each judged against the peers
+OURS = ("closed_loop_aw", AVAILABLE)
 LAW_DESCRIPTIONS = {
     "closed_loop": "the study's literal law, P_dem_i = alpha_i r + du (services/farm_controller/laws/closed_loop.py)",
     "closed_loop_aw": "the farm's default law: water-filled feed-forward + anti-windup integrator (laws/closed_loop_aw.py)",
@@ -64,6 +74,8 @@ LAW_DESCRIPTIONS = {
     "K_P 0.2, K_I 0.3/s, ramp 0.5 MW/s)",
     "hycon": "NREL hycon 0.8 WindFarmPowerTrackingController through its own code "
     "(services/farm_controller/laws/hycon.py; proportional gain 1, no ramp limit, equal split)",
+    AVAILABLE: "the default law with shares that follow each turbine's available power "
+    "(alpha_mode: available, the default of `windfarm-apc up`; the scenario's alpha only its start)",
 }
 SCENARIOS = ("setpoint-steps", "setpoint-steps-equal", "startup", "pjm-rega", "paper-case3-ti5-9mw")
 SCENARIO_NOTES = {
@@ -339,12 +351,31 @@ def bench_scenario(key: str, seed: int, ti: float, quick: bool = False):
     return Scenario.model_validate(data)
 
 
+def split_law(law: str) -> tuple[str, str | None]:
+    """``LAW@MODE`` -> (LAW, MODE); a plain name -> (name, None: the scenario's alpha_mode).
+    An unknown mode or a law name that cannot be one is an error naming it."""
+    name, separator, mode = law.partition(ALPHA_MODE_SEPARATOR)
+    check_law_name(name)
+    if not separator:
+        return name, None
+    from windfarm_apc_services.farm_controller.laws.params import ALPHA_MODES
+
+    if mode not in ALPHA_MODES:
+        raise ValueError(
+            f"law {law!r}: the shares' mode after {ALPHA_MODE_SEPARATOR!r} must be one of "
+            f"{', '.join(ALPHA_MODES)}; got {mode!r}"
+        )
+    return name, mode
+
+
 def make_controller(law: str, scenario):
     """A fresh controller of ``law`` (a name of ``windfarm_apc.base.farm_laws``: built-in,
-    entry point or ``module:Class``) for ``scenario``; a law that fails is an error naming it."""
+    entry point or ``module:Class``, ``@MODE`` for another alpha_mode) for ``scenario``; a law
+    that fails is an error naming it."""
     from windfarm_apc.base import dtu10mw
     from windfarm_apc_services.farm_controller.core import FarmController, FarmControllerParams
 
+    name, mode = split_law(law)
     return FarmController(
         FarmControllerParams(
             n_turbines=scenario.n_turbines,
@@ -352,7 +383,8 @@ def make_controller(law: str, scenario):
             alpha=scenario.alpha,
             integrator_gain_per_s=scenario.farm_controller.integrator_gain_per_s,
             rated_power_w=dtu10mw.RATED_POWER_W,
-            law=law,
+            law=name,
+            alpha_mode=mode or scenario.farm_controller.alpha_mode,
         ),
         on_law_error="raise",
     )
@@ -485,6 +517,8 @@ def markdown(report: dict) -> str:
     lines += [
         "## Where a peer beats closed_loop_aw",
         "",
+        f"The default law with the scenario's fixed shares (`closed_loop_aw`) and as `up` runs "
+        f"it (`{AVAILABLE}`). "
         "By the median over seeds, better by more than 5 % and more than 0.01 MW, 0.5 s, "
         "1 kN (m) or 0.005 (PJM score):",
         "",
@@ -548,42 +582,52 @@ def mean_split_mw(lr: dict) -> dict[str, float] | None:
     return {tid: float(np.median([x[tid] for x in splits])) for tid in splits[0]}
 
 
-def win_reason(name: str, law: str, ours_lr: dict, theirs_lr: dict) -> str:
-    """The measured reason a peer's lower figure is left, or ''."""
+def win_reason(name: str, law: str, ours: str, law_results: dict) -> str:
+    """The measured reason a peer's lower figure than the row ``ours`` is left, or ''."""
+    ours_lr, theirs_lr = law_results[ours], law_results[law]
     if name.startswith("del_"):
-        ours, theirs = mean_split_mw(ours_lr), mean_split_mw(theirs_lr)
-        if ours and theirs and max(abs(ours[t] - theirs[t]) for t in ours) > SPLIT_DIFFERS_MW:
+        mine, theirs = mean_split_mw(ours_lr), mean_split_mw(theirs_lr)
+        if mine and theirs and max(abs(mine[t] - theirs[t]) for t in mine) > SPLIT_DIFFERS_MW:
             split = "/".join(f"{theirs[t]:.2f}" for t in theirs)
-            by_alpha = "/".join(f"{ours[t]:.2f}" for t in ours)
-            return (
+            by_shares = "/".join(f"{mine[t]:.2f}" for t in mine)
+            kept = "keeps the shares alpha" if ours == "closed_loop_aw" else "shares by"
+            reason = (
                 f" (another split: `{law}` runs {'/'.join(theirs)} at {split} MW, "
-                f"closed_loop_aw keeps the shares alpha: {by_alpha} MW)"
+                f"{ours} {kept}: {by_shares} MW"
             )
+            free = (law_results.get(AVAILABLE) or {}).get("median") or {}
+            if ours != AVAILABLE and free.get(name) is not None:
+                reason += (
+                    f"; with the shares following the available power, {AVAILABLE}: "
+                    f"{_fmt(free[name], name)}"
+                )
+            return reason + ")"
     if name == "steady_rms_mw":
         return rms_reason()
     return ""
 
 
 def peer_wins(results: dict) -> list[str]:
+    """Each figure where a peer (a law not in ``OURS``) beats a row of the default law."""
     lines = []
     for key, law_results in results.items():
-        ours = law_results.get("closed_loop_aw", {}).get("median")
-        if not ours:
-            continue
-        for law, lr in law_results.items():
-            if law == "closed_loop_aw" or "median" not in lr:
+        for row in OURS:
+            ours = law_results.get(row, {}).get("median")
+            if not ours:
                 continue
-            for name, high_is_worse in WORSE_HIGH.items():
-                a, b = ours.get(name), lr["median"].get(name)
-                if a is None or b is None:
+            for law, lr in law_results.items():
+                if law in OURS or "median" not in lr:
                     continue
-                better = b < a if high_is_worse else b > a
-                if better and abs(b - a) > max(0.05 * abs(a), _win_tol(name)):
-                    lines.append(
-                        f"- {key}: `{law}` {COLUMN_LABELS[name]} {_fmt(b, name)} "
-                        f"vs closed_loop_aw {_fmt(a, name)}"
-                        + win_reason(name, law, law_results["closed_loop_aw"], lr)
-                    )
+                for name, high_is_worse in WORSE_HIGH.items():
+                    a, b = ours.get(name), lr["median"].get(name)
+                    if a is None or b is None:
+                        continue
+                    better = b < a if high_is_worse else b > a
+                    if better and abs(b - a) > max(0.05 * abs(a), _win_tol(name)):
+                        lines.append(
+                            f"- {key}: `{law}` {COLUMN_LABELS[name]} {_fmt(b, name)} "
+                            f"vs {row} {_fmt(a, name)}" + win_reason(name, law, row, law_results)
+                        )
     return lines
 
 
@@ -717,7 +761,7 @@ def run(args: argparse.Namespace) -> int:
     if not controllers:
         raise ValueError("--turbine-controllers names none")
     for law in laws:
-        check_law_name(law)
+        split_law(law)
     for key in keys:
         if key not in SCENARIOS:
             raise ValueError(f"unknown scenario {key!r}; one of {', '.join(SCENARIOS)}")
