@@ -3,8 +3,9 @@
 The control benchmark's scenarios (``bench control``'s, in process, TI 5 %) run by variants of
 ``closed_loop_aw`` (its two fatigue knobs: ``demand_ramp_down_w_s``, how fast a demand sent to
 a turbine may fall, and ``redistribution_rate_w_s``, how fast power is moved between turbines
-while the farm's total is right; "before" is the law with neither) beside hycon, the study's
-law and open loop, on the same seeds. Per run and turbine, after the warm-up:
+while the farm's total is right; "before" is the law with neither), the law with shares that
+follow the available power (``closed_loop_aw@available``, ``up``'s default) beside hycon, the
+study's law and open loop, on the same seeds. Per run and turbine, after the warm-up:
 
 - the thrust DEL (``bench control``'s), the lowest thrust and the largest rainflow range;
 - the thrust's and the demand's standard deviation in frequency bands (the spectrum, coarse);
@@ -81,12 +82,16 @@ def aw(**knobs: float) -> Variant:
 
 
 BEFORE = aw(demand_ramp_down_w_s=NEVER_W_S, redistribution_rate_w_s=NEVER_W_S)
-PEERS = (Variant("hycon"), Variant("closed_loop"), Variant("open_loop"))
+#: the default law with shares that follow the available power (up's default; bench control's
+#: ``closed_loop_aw@available``): the split left to the wind, as hycon leaves it to the start
+AVAILABLE = Variant("closed_loop_aw@available")
+PEERS = (AVAILABLE, Variant("hycon"), Variant("closed_loop"), Variant("open_loop"))
 DIAGNOSIS_VARIANTS = (
     BEFORE,
     aw(redistribution_rate_w_s=NEVER_W_S),  # the demand ramp alone
     aw(demand_ramp_down_w_s=NEVER_W_S),  # the redistribution limit alone
     aw(),
+    AVAILABLE,
     Variant("hycon"),
     Variant("open_loop"),
 )
@@ -411,6 +416,7 @@ def plot_tradeoff(summary: dict, key: str, path: Path, seeds: list[int]) -> None
                 )
         for name, marker in (
             ("closed_loop_aw (default)", "*"),
+            (AVAILABLE.name, "P"),
             ("closed_loop_aw down off, moved off", "s"),
             ("hycon", "D"),
             ("closed_loop", "^"),
