@@ -2,10 +2,10 @@
 
 ``python scripts/operator_steps_report.py RUN_DIR --out DIR`` writes DIR/operator_steps.json and
 DIR/operator_steps.png (farm power against the reference in force). Settling as in
-``windfarm-apc bench control`` (``bench_control.settle_time``: inside the +-0.3 MW band, 1 % of
+``windfarm-apc bench control`` (``bench/control.py``'s ``settle_time``: inside the +-0.3 MW band, 1 % of
 the installed 30 MW, and staying there for 10 s); "after 15 s" statistics leave out the first
 15 s of each segment; a down-step's settling is also given beyond the shortest the turbines'
-rate limits allow (``bench_control.rate_limited_settling_s``).
+rate limits allow (``rate_limited_settling_s``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from windfarm_apc.base import trace
 from windfarm_apc.tools.bench import provenance
-from windfarm_apc.tools.commands.bench_control import (
+from windfarm_apc.tools.bench.control import (
     SETTLE_BAND_W,
     SETTLE_HOLD_S,
     rate_limited_settling_s,

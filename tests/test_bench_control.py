@@ -8,14 +8,14 @@ import math
 
 import pytest
 
-from windfarm_apc.tools.cli import main
-from windfarm_apc.tools.commands.bench_control import (
+from windfarm_apc.tools.bench.control import (
     LAWS,
     WORSE_HIGH,
     damage_equivalent_load,
     rate_limited_settling_s,
     settle_time,
 )
+from windfarm_apc.tools.cli import main
 from windfarm_apc_services.farm_controller.laws import FarmTick
 from windfarm_apc_services.farm_controller.laws.plant_pi import PlantPIController, PlantPIParams
 
@@ -200,7 +200,7 @@ def test_the_torque_del_counts_the_generator_torque_with_exponent_10():
     """The shaft's DEL: the same rainflow on the generator torque, Woehler exponent 10, so one
     large cycle outweighs many small ones far more than in the thrust's (m = 4)."""
     pytest.importorskip("rainflow")
-    from windfarm_apc.tools.commands.bench_control import WOEHLER_M_TORQUE
+    from windfarm_apc.tools.bench.control import WOEHLER_M_TORQUE
 
     assert WOEHLER_M_TORQUE == 10.0
     # one cycle of range 2 and two half cycles of range 3: (2^10 + 3^10) / N_eq

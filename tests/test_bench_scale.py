@@ -54,7 +54,7 @@ def test_bench_scale_rejects_bad_sizes(tmp_path, capsys) -> None:
 
 
 def test_each_size_runs_the_squarest_grid_or_a_row() -> None:
-    from windfarm_apc.tools.commands.bench_scale import layout_for
+    from windfarm_apc.tools.bench.scale import layout_for
 
     assert [layout_for(n) for n in (3, 10, 30, 100, 7)] == [
         "row:3",

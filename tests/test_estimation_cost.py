@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from windfarm_apc.base import trace
+from windfarm_apc.tools.bench.control_shares import shares_scenario
+from windfarm_apc.tools.bench.estimation_cost import compare
 from windfarm_apc.tools.cli import main
-from windfarm_apc.tools.commands.bench_control_shares import shares_scenario
-from windfarm_apc.tools.commands.bench_estimation_cost import compare
 from windfarm_apc.tools.simulator import run_in_process
 from windfarm_apc_services.farm_controller.supervisor import (
     FARM_AVAILABLE_PERIOD_S,

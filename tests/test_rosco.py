@@ -326,7 +326,7 @@ def test_agent_runs_rosco_and_shuts_it_down():
 def test_bench_estimation_reads_roscos_own_wind_estimate(tmp_path):
     """bench estimation's ROSCO turbines: ROSCO's WE_Vw from its debug output, one value a
     step, near the plant's true rotor wind once both estimators have settled."""
-    from windfarm_apc.tools.commands.bench_estimation import rosco_case_metrics, run_case
+    from windfarm_apc.tools.bench.estimation import rosco_case_metrics, run_case
 
     series = run_case(9.0, 0.05, 0.6, 30.0, turbine_controller="rosco", rosco_dir=tmp_path)
     assert series["wind_rosco"].shape == series["wind"].shape == (300, 3)

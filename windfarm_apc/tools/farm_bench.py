@@ -2,7 +2,7 @@
 resident memory (psutil), their JSON events, the machine's stall probes and which deadline
 misses a stall of the machine explains.
 
-Used by ``windfarm-apc bench scale`` (``commands/bench_scale.py``) and
+Used by ``windfarm-apc bench scale`` (``bench/scale.py``) and
 ``windfarm_apc/tools/bench/networked.py``.
 """
 

@@ -131,7 +131,7 @@ def parse_variant(text: str) -> Variant:
 
 def make_controller(variant: Variant, scenario):
     """``bench control``'s controller of the variant's law, its knobs replaced."""
-    from windfarm_apc.tools.commands.bench_control import make_controller as bench_controller
+    from windfarm_apc.tools.bench.control import make_controller as bench_controller
     from windfarm_apc_services.farm_controller.core import FarmController
 
     controller = bench_controller(variant.law, scenario)
@@ -169,7 +169,7 @@ def diagnose(table, scenario) -> dict:
     import rainflow
 
     from windfarm_apc.base import trace
-    from windfarm_apc.tools.commands.bench_control import change_times
+    from windfarm_apc.tools.bench.control import change_times
 
     dt_s = scenario.plant.dt_s
     t = np.asarray(trace.farm_series(table, "time_s"), dtype=float)
@@ -212,7 +212,7 @@ def diagnose(table, scenario) -> dict:
 
 
 def run_one(task: tuple) -> dict:
-    from windfarm_apc.tools.commands.bench_control import bench_scenario, run_metrics
+    from windfarm_apc.tools.bench.control import bench_scenario, run_metrics
     from windfarm_apc.tools.simulator import run_in_process
 
     variant, key, seed, quick, want_diagnosis = task
@@ -453,7 +453,7 @@ def plot_tradeoff(summary: dict, key: str, path: Path, seeds: list[int]) -> None
 
 
 def parse_seeds(text: str) -> list[int]:
-    from windfarm_apc.tools.commands.bench_control import parse_seeds as bench_seeds
+    from windfarm_apc.tools.bench.control import parse_seeds as bench_seeds
 
     return bench_seeds(text)
 
@@ -484,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, choices=(1, 2))
     parser.add_argument("--quick", action="store_true", help="short scenarios (a smoke run)")
     args = parser.parse_args(argv)
-    from windfarm_apc.tools.commands.bench_control import SCENARIOS
+    from windfarm_apc.tools.bench.control import SCENARIOS
 
     keys = [k.strip() for k in args.scenarios.split(",") if k.strip()]
     for key in keys:

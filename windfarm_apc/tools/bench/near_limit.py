@@ -40,7 +40,7 @@ def run(variant: str, seed: int) -> dict:
     import dataclasses
 
     from windfarm_apc.base import trace
-    from windfarm_apc.tools.commands.bench_control_shares import shares_scenario
+    from windfarm_apc.tools.bench.control_shares import shares_scenario
     from windfarm_apc.tools.simulator import run_in_process
     from windfarm_apc_services.farm_controller.core import FarmController
     from windfarm_apc_services.farm_controller.factories import build_farm_controller

@@ -86,7 +86,7 @@ def _step_tests() -> tuple[tuple[str, ...], ...]:
 R = RESULTS_DIR
 RESULTS: dict[str, Result] = {
     f"{R}/control": Result(
-        ("windfarm_apc.tools.commands.bench_control", *SIM),
+        ("windfarm_apc.tools.bench.control", *SIM),
         SCENARIOS,
         (
             _cli(
@@ -123,7 +123,7 @@ RESULTS: dict[str, Result] = {
     ),
     # the default law (fixed and available-power shares) and hycon on seeds none was tuned on
     f"{R}/control-heldout": Result(
-        ("windfarm_apc.tools.commands.bench_control", *SIM),
+        ("windfarm_apc.tools.bench.control", *SIM),
         SCENARIOS,
         (
             _cli(
@@ -145,7 +145,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/fatigue": Result(  # where the thrust DEL comes from; the law's trade-off figure
-        ("windfarm_apc.tools.bench.fatigue", "windfarm_apc.tools.commands.bench_control", *SIM),
+        ("windfarm_apc.tools.bench.fatigue", "windfarm_apc.tools.bench.control", *SIM),
         SCENARIOS,
         (
             _bench(
@@ -173,7 +173,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/control-shares": Result(
-        ("windfarm_apc.tools.commands.bench_control_shares", *SIM),
+        ("windfarm_apc.tools.bench.control_shares", *SIM),
         SCENARIOS,
         (
             _cli(
@@ -192,7 +192,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/estimation": Result(
-        ("windfarm_apc.tools.commands.bench_estimation", *SIM),
+        ("windfarm_apc.tools.bench.estimation", *SIM),
         (),
         (
             _cli(
@@ -210,7 +210,7 @@ RESULTS: dict[str, Result] = {
         shown=True,
     ),
     f"{R}/estimation-cost": Result(
-        ("windfarm_apc.tools.commands.bench_estimation_cost", *SIM),
+        ("windfarm_apc.tools.bench.estimation_cost", *SIM),
         SCENARIOS,
         (
             _cli(
@@ -226,7 +226,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/scale": Result(
-        ("windfarm_apc.tools.commands.bench_scale", *SERVICES),
+        ("windfarm_apc.tools.bench.scale", *SERVICES),
         SCENARIOS,
         (
             _cli(
@@ -281,7 +281,7 @@ RESULTS: dict[str, Result] = {
         shown=True,
     ),
     f"{R}/control-rosco": Result(  # every law on study and on ROSCO turbines (docs/rosco.md)
-        ("windfarm_apc.tools.commands.bench_control", "windfarm_apc.base.rosco", *SIM),
+        ("windfarm_apc.tools.bench.control", "windfarm_apc.base.rosco", *SIM),
         (*SCENARIOS, *ROSCO_DATA),
         (_cli("bench", "control", "--out", f"{R}/control-rosco", "--seeds", "1"),),
         (
@@ -301,7 +301,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/operator-steps-rosco": Result(  # scripts/operator_steps.sh with ROSCO turbines
-        ("windfarm_apc.tools.commands.bench_control", "windfarm_apc.base.rosco", *SERVICES),
+        ("windfarm_apc.tools.bench.control", "windfarm_apc.base.rosco", *SERVICES),
         (*SCENARIOS, *ROSCO_DATA),
         (
             (
@@ -315,7 +315,7 @@ RESULTS: dict[str, Result] = {
         ),
     ),
     f"{R}/operator-steps": Result(
-        ("windfarm_apc.tools.commands.bench_control", *SERVICES),
+        ("windfarm_apc.tools.bench.control", *SERVICES),
         SCENARIOS,
         (("bash", "scripts/operator_steps.sh", "out/operator-steps", f"{R}/operator-steps"),),
         shown=True,

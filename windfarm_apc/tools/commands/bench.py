@@ -1,18 +1,16 @@
-"""``windfarm-apc bench``: benchmarks, one sub-subcommand each.
+"""``windfarm-apc bench``: benchmarks, one sub-subcommand each, a thin wrapper.
 
-Each benchmark lives in its own module under ``windfarm_apc/tools/commands`` (``bench_<name>.py``)
-and exposes ``register(subparsers)`` like a top-level command; the first is ``control``
-(``bench_control``: the farm's control laws beside peer laws), then ``estimation``
-(``bench_estimation``: the turbines' wind-speed estimator against the plant's truth), then
-``estimation-cost`` (``bench_estimation_cost``: the control figures, estimated vs an oracle), then
-``scale`` (``bench_scale``: the networked farm in real time at N turbines).
+Each benchmark lives in its own module under ``windfarm_apc/tools/bench`` and exposes
+``register(subparsers)`` like a top-level command: ``control`` (``bench/control.py``: the farm's
+control laws beside peer laws), ``estimation`` (``bench/estimation.py``: the turbines' wind-speed
+estimator against the plant's truth), ``estimation-cost`` (``bench/estimation_cost.py``: the
+control figures, estimated vs an oracle) and ``scale`` (``bench/scale.py``: the networked farm in
+real time at N turbines).
 """
 
 from __future__ import annotations
 
-import importlib
-
-BENCH_MODULES = ["bench_control", "bench_estimation", "bench_estimation_cost", "bench_scale"]
+from windfarm_apc.tools.bench import CLI_BENCHMARKS, benchmark
 
 
 def register(subparsers) -> None:
@@ -25,5 +23,5 @@ def register(subparsers) -> None:
     bench_subparsers = parser.add_subparsers(
         dest="bench_command", metavar="BENCHMARK", required=True
     )
-    for name in BENCH_MODULES:
-        importlib.import_module(f"windfarm_apc.tools.commands.{name}").register(bench_subparsers)
+    for name in CLI_BENCHMARKS:
+        benchmark(name).register(bench_subparsers)

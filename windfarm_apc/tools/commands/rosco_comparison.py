@@ -3,7 +3,7 @@
 One turbine at 9 m/s (``single_turbine.STEP_SEQUENCE_MW``), the same inflow and seed for
 both controllers; per controller: each step's settling time and overshoot, the pitch travel,
 and the damage-equivalent loads of the rotor thrust and the low-speed shaft torque (rainflow,
-Woehler exponents 4 and 10, equivalent at 1 Hz: ``bench_control.damage_equivalent_load``).
+Woehler exponents 4 and 10, equivalent at 1 Hz: ``bench/control.py``'s ``damage_equivalent_load``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from windfarm_apc.base import dtu10mw
 from windfarm_apc.base.rotor import RotorParams
 from windfarm_apc.base.turbine_controller import ControllerParams
-from windfarm_apc.tools.commands.bench_control import damage_equivalent_load, settle_time
+from windfarm_apc.tools.bench.control import damage_equivalent_load, settle_time
 from windfarm_apc.tools.single_turbine import (
     DT_S,
     STEP_SEQUENCE_MW,

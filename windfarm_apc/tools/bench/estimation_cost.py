@@ -172,7 +172,7 @@ def floor_of(name: str) -> float:
 
 def direction(name: str, estimated: float, oracle: float) -> str:
     """Whether the estimated run's figure is better or worse than the oracle's."""
-    from windfarm_apc.tools.commands.bench_control_shares import DELTA_MW
+    from windfarm_apc.tools.bench.control_shares import DELTA_MW
 
     way = WORSE.get(name, +1)
     if way == "reserve":
@@ -200,8 +200,8 @@ def compare(estimated, oracle, name: str) -> dict:
 
 
 def case_scenario(case: str, seed: int, ti: float, quick: bool):
-    from windfarm_apc.tools.commands.bench_control import bench_scenario
-    from windfarm_apc.tools.commands.bench_control_shares import shares_scenario
+    from windfarm_apc.tools.bench.control import bench_scenario
+    from windfarm_apc.tools.bench.control_shares import shares_scenario
 
     source, key, _, _ = CASES[case]
     if source == "control":
@@ -211,8 +211,8 @@ def case_scenario(case: str, seed: int, ti: float, quick: bool):
 
 def case_metrics(table, scenario, summary: dict) -> dict:
     """bench control's and --shares' figures of one run, the PJM parts flattened."""
-    from windfarm_apc.tools.commands.bench_control import run_metrics
-    from windfarm_apc.tools.commands.bench_control_shares import shares_metrics
+    from windfarm_apc.tools.bench.control import run_metrics
+    from windfarm_apc.tools.bench.control_shares import shares_metrics
 
     out = shares_metrics(table, scenario, run_metrics)
     for part in ("composite", "accuracy", "delay", "precision"):
@@ -230,7 +230,7 @@ def case_metrics(table, scenario, summary: dict) -> dict:
 
 def run_one(task: tuple) -> dict:
     """Worker: one (case, mode, seed) run -> its figures."""
-    from windfarm_apc.tools.commands.bench_control import make_controller
+    from windfarm_apc.tools.bench.control import make_controller
     from windfarm_apc.tools.simulator import run_in_process
 
     case, mode, seed, ti, quick = task
@@ -315,7 +315,7 @@ def markdown(report: dict) -> str:
 
 
 def register(subparsers) -> None:
-    from windfarm_apc.tools.commands.bench_control import parse_seeds
+    from windfarm_apc.tools.bench.control import parse_seeds
 
     parser = subparsers.add_parser(
         "estimation-cost",
@@ -345,7 +345,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from windfarm_apc.tools.commands.bench_control_shares import SCENARIO_NOTES as SHARES_NOTES
+    from windfarm_apc.tools.bench.control_shares import SCENARIO_NOTES as SHARES_NOTES
 
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     for case in cases:
@@ -419,7 +419,7 @@ def run(args) -> int:
     for case in cases:
         source, key, law, _ = CASES[case]
         if source == "control":
-            from windfarm_apc.tools.commands.bench_control import SCENARIO_NOTES
+            from windfarm_apc.tools.bench.control import SCENARIO_NOTES
 
             notes[case] = f"bench control's {key} ({SCENARIO_NOTES[key]}), law {law}, fixed alpha"
         else:

@@ -736,19 +736,19 @@ def register(subparsers) -> None:
         "--shares",
         action="store_true",
         help="instead: fixed alpha beside shares that follow the available power "
-        "(bench_control_shares.py; DIR/shares.json, DIR/shares.md)",
+        "(bench/control_shares.py; DIR/shares.json, DIR/shares.md)",
     )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "shares", False):
-        from windfarm_apc.tools.commands import bench_control_shares
+        from windfarm_apc.tools.bench import control_shares
 
         command = "windfarm-apc bench control " + " ".join(
             shlex.quote(a) for a in _args_to_argv(args)
         )
-        return bench_control_shares.run(args, command, run_metrics)
+        return control_shares.run(args, command, run_metrics)
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
     laws += [x for x in getattr(args, "law", []) if x not in laws]
     keys = [x.strip() for x in args.scenarios.split(",") if x.strip()]

@@ -137,7 +137,7 @@ def shares_scenario(key: str, case: str, variant: str, seed: int, ti: float, qui
 
 
 def shares_metrics(table, scenario, run_metrics) -> dict:
-    """bench control's metrics (``run_metrics``, passed in: bench_control imports this module)
+    """bench control's metrics (``run_metrics``, passed in: bench/control.py imports this module)
     plus turbine-hours saturated and the reserve held."""
     from windfarm_apc.base import trace
 
