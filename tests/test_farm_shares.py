@@ -68,9 +68,24 @@ def test_the_shares_sum_to_1_over_the_controlled_turbines(controlled, ticks):
         assert out.p_dem_w == pytest.approx([a * 5 * MW for a in out.alpha])
 
 
+def test_a_controller_starting_from_rest_starts_its_shares_at_the_available_power():
+    """No demand is in force to keep at the first step: starting the shares at the fixed alpha
+    would move power off the upstream turbine and back over tau (a start-up cycle of its
+    thrust), so they start where they tend."""
+    farm = shares_law(tau_s=10.0)
+    available = [5.2 * MW, 2.1 * MW, 2.6 * MW]
+    out = farm.step(9 * MW, [0.0] * 3, [False] * 3, DT, available_w=available)
+    assert np.array(out.alpha) == pytest.approx(np.array(available) / sum(available), abs=1e-12)
+    # with no estimate yet, the fixed alpha is where they start (and then lag from)
+    farm = shares_law(tau_s=10.0)
+    out = farm.step(9 * MW, [0.0] * 3, [False] * 3, DT, available_w=[None] * 3)
+    assert out.alpha == pytest.approx(CASE3, abs=1e-12)
+
+
 def test_the_shares_converge_to_the_available_power_proportions_with_the_stated_lag():
     tau_s = 10.0
     farm = shares_law(tau_s=tau_s)
+    farm.reset_shares(CASE3)  # a live-set change: the shares start at the alpha in force
     available = [5.2 * MW, 2.1 * MW, 2.6 * MW]
     proportions = np.array(available) / sum(available)
     start = np.array(CASE3)

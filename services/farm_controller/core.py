@@ -17,7 +17,10 @@ The shares alpha (every law): ``alpha_mode="fixed"`` keeps the scenario's alpha 
 
 over the turbines whose fixed alpha (the supervisor's, renormalised over the controlled ones)
 is positive; the shares sum to 1 because both terms do. The lag makes them bumpless: they start
-from the alpha in force (``reset_shares``) and move at most ``dt/tau`` of the way per tick.
+from the alpha in force (``reset_shares``: a live-set change, a controller taking over demands in
+force) and move at most ``dt/tau`` of the way per tick. A controller starting from rest has no
+demand in force to keep: its first step starts them at a_i* (from the fixed alpha they would move
+power off the upstream turbine and back over tau, a thrust cycle for nothing).
 
 A law that raises, or returns what no turbine can be sent (a NaN, the wrong length, a mode
 that is not an :data:`~.laws.protocol.IntegratorMode`), is a :class:`FarmLawError` naming it
@@ -128,6 +131,7 @@ class FarmController:
             logger.info("farm law %s: %s.%s", params.law, cls.__module__, cls.__qualname__)
         self._integrator_w = 0.0  # a law's that keeps none of its own
         self._shares = np.asarray(params.alpha, dtype=float)  # alpha_mode "available": a_i
+        self._shares_started = False  # reset_shares, or the first step, starts them
         #: why the law in force is the fallback (None while the configured law runs)
         self.fallback_reason: str | None = None
 
@@ -158,6 +162,7 @@ class FarmController:
         self._shares = np.asarray(
             checks.validated_alpha(shares, self._params.n_turbines), dtype=float
         )
+        self._shares_started = True
 
     @property
     def integrator_w(self) -> float:
@@ -290,6 +295,12 @@ class FarmController:
         (module docstring) and return them."""
         p = self._params
         target = available_shares(p.alpha, available_w)
+        if not self._shares_started:
+            # the first step, no demand in force to keep: the shares start where they tend
+            # (a fixed alpha's start would move power between turbines and back over tau)
+            self._shares_started = True
+            self._shares = target / float(np.sum(target))
+            return tuple(float(a) for a in self._shares)
         step = 1.0 - math.exp(-dt_s / p.alpha_time_constant_s)
         shares = np.maximum(self._shares + step * (target - self._shares), 0.0)
         self._shares = shares / float(np.sum(shares))

@@ -727,7 +727,7 @@ class FarmSupervisor:
         if self.adaptive_shares:
             # the fixed alpha goes to its target at once; the shares start at the alpha in
             # force and their own lag (core.py, alpha_time_constant_s) is the ramp
-            if solved is not None or before is None:
+            if solved is not None:
                 self.farm.reset_shares(start)
             start, ramp_s = target, 0.0
         self.blend.start(start, target, ramp_s)
