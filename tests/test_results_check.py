@@ -13,6 +13,7 @@ import pytest
 from conftest import REPO_ROOT
 
 from windfarm_apc.tools.bench import provenance
+from windfarm_apc.tools.bench.registry import RESULTS
 
 LAW = "services/farm_controller/laws/closed_loop_aw.py"  # the default law's module
 CONTROL = "benchmarks/results/control"
@@ -104,10 +105,11 @@ def test_a_result_outside_the_declared_ones_gets_no_sidecar(tmp_path):
     assert provenance.declared_result(REPO_ROOT / CONTROL / "control.json") == CONTROL
 
 
-def test_the_stale_ones_are_rerun_with_their_recorded_command(copied_tree):
-    assert provenance.commands(CONTROL, copied_tree) == [
-        ["windfarm-apc", "bench", "control", "--out", CONTROL]
-    ]
+def test_the_stale_ones_are_rerun_with_their_declared_command(copied_tree):
+    # the registry's command, not the one the sidecar recorded: a changed declaration is run
+    declared = [list(c) for c in RESULTS[CONTROL].commands]
+    assert declared and declared != [["windfarm-apc", "bench", "control", "--out", CONTROL]]
+    assert provenance.commands(CONTROL, copied_tree) == declared
     runnable = provenance.runnable(["windfarm-apc", "paper"])
     assert runnable[1:] == ["-m", "windfarm_apc.tools.cli", "paper"]
 

@@ -257,9 +257,10 @@ def _at(commit: str, path: str, root: Path) -> bytes | None:
 
 
 def commands(result: str, root: Path = REPO_ROOT) -> list[list[str]]:
-    """The commands that remake a result: those its sidecars recorded, else the declared ones."""
-    found = [json.loads(side.read_text())["command"] for side in sidecars(result, root)]
-    return found or [list(c) for c in RESULTS[result].commands]
+    """The commands that remake a result: the declared ones (the registry is where a change of
+    the command is made), else those its sidecars recorded."""
+    declared = [list(c) for c in RESULTS[result].commands]
+    return declared or [json.loads(side.read_text())["command"] for side in sidecars(result, root)]
 
 
 def bench_command(name: str, argv: Sequence[str] | None = None) -> list[str]:
