@@ -49,7 +49,7 @@ def _f(value, digits: int) -> str:
 
 def _made_by(result: str, results: Path) -> str:
     """The command that made a stored result (its provenance, else the declared one)."""
-    commands = provenance.commands(f"benchmarks/results/{result}", results.parent.parent)
+    commands = provenance.made_by(f"benchmarks/results/{result}", results.parent.parent)
     return "; ".join(f"`{' '.join(c)}`" for c in commands)
 
 
@@ -69,8 +69,8 @@ def control_block(results: Path) -> str:
     steps, pjm = data["results"]["setpoint-steps"], data["results"]["pjm-rega"]
     lines = [
         "| law | steady RMS (MW) | settling (s), median / worst step | thrust DEL (kN) | "
-        "PJM composite, median / worst seed |",
-        "|---|---|---|---|---|",
+        "torque DEL (kN m) | PJM composite, median / worst seed |",
+        "|---|---|---|---|---|---|",
     ]
     for law in data["laws"]:
         m = steps[law]["median"]
@@ -78,7 +78,8 @@ def control_block(results: Path) -> str:
         lines.append(
             f"| {LAW_LABELS.get(law, law)} | {_f(m['steady_rms_mw'], 3)} | "
             f"{_f(m['settling_median_s'], 1)} / {_f(m['settling_worst_s'], 1)} | "
-            f"{_f(m['del_thrust_mean_kn'], 0)} | {_f(score['median']['pjm_composite'], 3)} / "
+            f"{_f(m['del_thrust_mean_kn'], 0)} | {_f(m.get('del_torque_mean_knm'), 0)} | "
+            f"{_f(score['median']['pjm_composite'], 3)} / "
             f"{_f(score['worst']['pjm_composite'], 3)} |"
         )
     seeds = ", ".join(str(s) for s in data["seeds"])
@@ -89,6 +90,23 @@ def control_block(results: Path) -> str:
         f"(`benchmarks/results/control`; every scenario and column: "
         f"[docs/results/control.md](docs/results/control.md))."
     )
+    rows = [
+        law
+        for law in ("closed_loop_aw@available", "closed_loop_aw", "hycon")
+        if law in data["laws"]
+    ]
+    if len(rows) > 1:
+        per = []
+        for key, by_law in data["results"].items():
+            figures = " / ".join(_f(by_law[law]["median"]["del_thrust_mean_kn"], 0) for law in rows)
+            per.append(f"{key} {figures}")
+        lines.append(
+            "Thrust DEL, mean over the turbines (kN), "
+            + " / ".join(f"`{law}`" for law in rows)
+            + ": "
+            + "; ".join(per)
+            + "."
+        )
     return "\n".join(lines)
 
 
@@ -400,7 +418,7 @@ def _commands(result: str, results: Path) -> list[str]:
     name = f"benchmarks/results/{result}"
     if name not in RESULTS:
         return []
-    return [" ".join(c) for c in provenance.commands(name, results.parent.parent)]
+    return [" ".join(c) for c in provenance.made_by(name, results.parent.parent)]
 
 
 def page(name: str, results: Path = RESULTS_DIR) -> str:

@@ -256,6 +256,13 @@ def _at(commit: str, path: str, root: Path) -> bytes | None:
     return done.stdout if done.returncode == 0 else None
 
 
+def made_by(result: str, root: Path = REPO_ROOT) -> list[list[str]]:
+    """The commands that made a result as stored: those its sidecars recorded, else the
+    declared ones."""
+    found = [json.loads(side.read_text())["command"] for side in sidecars(result, root)]
+    return found or [list(c) for c in RESULTS[result].commands]
+
+
 def commands(result: str, root: Path = REPO_ROOT) -> list[list[str]]:
     """The commands that remake a result: the declared ones (the registry is where a change of
     the command is made), else those its sidecars recorded."""
@@ -285,6 +292,7 @@ __all__ = [
     "bench_command",
     "check",
     "commands",
+    "made_by",
     "fingerprint",
     "inputs",
     "record",
