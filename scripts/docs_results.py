@@ -202,8 +202,8 @@ def pjm_block(results: Path) -> str:
 
 
 def rosco_block(results: Path) -> str:
-    ti0 = _load(results, "rosco/step_comparison_ti0.json")
-    ti5 = _load(results, "rosco/step_comparison_ti5.json")
+    ti0 = _load(results, "rosco/step-ti0/step_comparison.json")
+    ti5 = _load(results, "rosco/step-ti5/step_comparison.json")
     rows = (
         ("settling, median / worst (s)", "settling_median_s", "settling_worst_s", 1),
         ("pitch travel (deg)", "pitch_travel_deg", None, 1),
@@ -309,7 +309,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
 }
 
 
-# the stored result whose command heads a block (pjm is the control run; rosco has none declared)
+# the stored result whose command heads a block (pjm is the control run; rosco names its own)
 BLOCK_RESULTS = {
     "control": "control",
     "scale": "scale",

@@ -278,6 +278,23 @@ RESULTS: dict[str, Result] = {
             *TURBINE,
         ),
         ROSCO_DATA,
+        (
+            _cli("power-curve", "--turbine-controller", "rosco", "--out", f"{R}/rosco/power-curve"),
+            *(
+                _cli(
+                    "step-test",
+                    "--mode",
+                    "II",
+                    "--ti",
+                    ti,
+                    "--turbine-controller",
+                    "rosco",
+                    "--out",
+                    f"{R}/rosco/{folder}",
+                )
+                for ti, folder in (("0", "step-ti0"), ("0.05", "step-ti5"))
+            ),
+        ),
         shown=True,
     ),
     f"{R}/control-rosco": Result(  # every law on study and on ROSCO turbines (docs/rosco.md)
