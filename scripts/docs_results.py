@@ -344,6 +344,10 @@ def blocks_in(text: str) -> dict[str, str]:
 # page name -> (the declared results it shows, or a stored result not declared, what it is)
 PAGES: dict[str, tuple[tuple[str, ...], str]] = {
     "control": (("control",), "every farm law on the same plant, scenarios and seeds"),
+    "control-heldout": (
+        ("control-heldout",),
+        "the default law and hycon on seeds 21-30, which no setting was read from",
+    ),
     "control-shares": (("control-shares",), "the laws with fixed and available-power shares"),
     "estimation": (("estimation",), "the turbines' wind and available-power estimator"),
     "estimation-cost": (("estimation-cost",), "control on estimates against an oracle"),
@@ -449,7 +453,77 @@ def page(name: str, results: Path = RESULTS_DIR) -> str:
                 out += [f"| `{key}` | {value} |" for key, value in rows[:150]]
                 if len(rows) > 150:
                     out.append(f"| ... {len(rows) - 150} more in the JSON | |")
+    if name in PAGE_EXTRAS:
+        out += PAGE_EXTRAS[name](results)
     return "\n".join(out).rstrip() + "\n"
+
+
+# the figures the held-out page sets beside the tuned seeds' (bench control's names)
+HELDOUT_FIGURES = (
+    "steady_rms_mw",
+    "above_limit_after15s_mw",
+    "settling_worst_s",
+    "down_step_beyond_rate_worst_s",
+    "startup_settling_s",
+    "pjm_composite",
+    "del_thrust_mean_kn",
+    "del_thrust_max_kn",
+    "del_torque_mean_knm",
+    "del_torque_max_knm",
+)
+
+
+def heldout_section(results: Path) -> list[str]:
+    """The held-out seeds' figures beside the tuned seeds' (``control``), each law and scenario
+    both ran: the median over each set of seeds, the tuned seeds' range, and whether the
+    held-out median lies further from the tuned one than that range is wide."""
+    tuned = _load(results, "control/control.json")
+    held = _load(results, "control-heldout/control.json")
+    out = [
+        "",
+        "## Held-out seeds beside the tuned ones",
+        "",
+        f"Seeds {', '.join(map(str, held['seeds']))} (never tuned on) against seeds "
+        f"{', '.join(map(str, tuned['seeds']))} (`benchmarks/results/control`, where the "
+        "defaults were read): the median over each set, the tuned seeds' lowest and highest, "
+        "and **moved** where the two medians differ by more than that spread.",
+    ]
+    moved_total = 0
+    for key, by_law in held["results"].items():
+        rows = []
+        for law, lr in by_law.items():
+            base = tuned["results"].get(key, {}).get(law)
+            if "median" not in lr or not base or "median" not in base:
+                continue
+            for name in HELDOUT_FIGURES:
+                h, t = lr["median"].get(name), base["median"].get(name)
+                if h is None or t is None:
+                    continue
+                per_seed = [m[name] for m in base["per_seed"].values() if m.get(name) is not None]
+                spread = max(per_seed) - min(per_seed)
+                moved = abs(h - t) > spread
+                moved_total += moved
+                digits = 3 if name.endswith("_mw") or name == "pjm_composite" else 1
+                rows.append(
+                    f"| {law} | {name} | {h:.{digits}f} | {t:.{digits}f} "
+                    f"({min(per_seed):.{digits}f}-{max(per_seed):.{digits}f}) | "
+                    f"{'**moved**' if moved else ''} |"
+                )
+        if rows:
+            out += [
+                "",
+                f"### {key}",
+                "",
+                "| law | figure | held-out median | tuned median (range) | |",
+                "|---|---|---|---|---|",
+                *rows,
+            ]
+    out += ["", f"Figures that moved by more than the tuned seeds' spread: {moved_total}."]
+    return out
+
+
+# pages with a section of their own after the stored reports
+PAGE_EXTRAS: dict[str, Callable[[Path], list[str]]] = {"control-heldout": heldout_section}
 
 
 def pages(results: Path = RESULTS_DIR) -> dict[str, str]:
