@@ -225,3 +225,28 @@ def test_the_rate_limits_allow_a_down_step_faster_than_an_up_step():
     # 4 -> 7.5 MW: (3.5 - 0.3) MW at 3 x 140 kW/s
     assert rate_limited_settling_s(4e6, 7.5e6, 3) == pytest.approx(3.2e6 / 0.42e6)
     assert rate_limited_settling_s(6e6, 6.2e6, 3) == 0.0  # already in the band
+
+
+def test_a_law_at_available_runs_on_available_power_shares(capsys, tmp_path):
+    from windfarm_apc.tools.bench.control import bench_scenario, make_controller, split_law
+
+    assert split_law("closed_loop_aw@available") == ("closed_loop_aw", "available")
+    assert split_law("hycon") == ("hycon", None)
+    scenario = bench_scenario("setpoint-steps", 1, 0.05, quick=True)
+    assert make_controller("closed_loop_aw@available", scenario).params.alpha_mode == "available"
+    assert make_controller("closed_loop_aw", scenario).params.alpha_mode == "fixed"
+    # a mode that is none: an error naming it, before any run
+    code = main(
+        [
+            "bench",
+            "control",
+            "--quick",
+            "--laws",
+            "closed_loop_aw@sometimes",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 2
+    assert "'closed_loop_aw@sometimes'" in capsys.readouterr().err
+    assert not (tmp_path / "control.json").exists()
