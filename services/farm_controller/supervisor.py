@@ -725,8 +725,9 @@ class FarmSupervisor:
             self.farm.reset(integrator_w)  # type: ignore[union-attr]
             ramp_s = self.alpha_ramp_s
         if self.adaptive_shares:
-            # the fixed alpha goes to its target at once; the shares start at the alpha in
-            # force and their own lag (core.py, alpha_time_constant_s) is the ramp
+            # the fixed alpha goes to its target at once; the shares start at the demands in
+            # force where there are some (else the core's first step starts them at the
+            # available power) and their own lag (core.py, alpha_time_constant_s) is the ramp
             if solved is not None:
                 self.farm.reset_shares(start)
             start, ramp_s = target, 0.0
