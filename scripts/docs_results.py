@@ -25,6 +25,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
 from windfarm_apc.tools.bench import provenance  # noqa: E402
+from windfarm_apc.tools.bench.control import AVAILABLE  # noqa: E402
+from windfarm_apc.tools.bench.control import _fmt as shown  # noqa: E402 (the bench's digits)
 from windfarm_apc.tools.bench.registry import RESULTS  # noqa: E402
 
 RESULTS_DIR = REPO_ROOT / "benchmarks" / "results"
@@ -56,8 +58,7 @@ def _made_by(result: str, results: Path) -> str:
 LAW_LABELS = {
     "closed_loop": "`closed_loop` (the study's, literal)",
     "closed_loop_aw": "**`closed_loop_aw` (the default)**, fixed shares",
-    "closed_loop_aw@available": "**`closed_loop_aw`**, shares following the available power "
-    "(`up`'s default)",
+    AVAILABLE: "**`closed_loop_aw`**, shares following the available power (`up`'s default)",
     "open_loop": "`open_loop` (case 0)",
     "plant_pi": "`plant_pi` (IEC-style plant PI)",
     "hycon": "`hycon` (NREL hycon 0.8)",
@@ -90,11 +91,7 @@ def control_block(results: Path) -> str:
         f"(`benchmarks/results/control`; every scenario and column: "
         f"[docs/results/control.md](docs/results/control.md))."
     )
-    rows = [
-        law
-        for law in ("closed_loop_aw@available", "closed_loop_aw", "hycon")
-        if law in data["laws"]
-    ]
+    rows = [law for law in (AVAILABLE, "closed_loop_aw", "hycon") if law in data["laws"]]
     if len(rows) > 1:
         per = []
         for key, by_law in data["results"].items():
@@ -503,10 +500,9 @@ def heldout_section(results: Path) -> list[str]:
                 spread = max(per_seed) - min(per_seed)
                 moved = abs(h - t) > spread
                 moved_total += moved
-                digits = 3 if name.endswith("_mw") or name == "pjm_composite" else 1
                 rows.append(
-                    f"| {law} | {name} | {h:.{digits}f} | {t:.{digits}f} "
-                    f"({min(per_seed):.{digits}f}-{max(per_seed):.{digits}f}) | "
+                    f"| {law} | {name} | {shown(h, name)} | {shown(t, name)} "
+                    f"({shown(min(per_seed), name)}-{shown(max(per_seed), name)}) | "
                     f"{'**moved**' if moved else ''} |"
                 )
         if rows:
