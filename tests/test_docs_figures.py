@@ -79,3 +79,29 @@ def test_the_readme_is_a_door_every_figure_in_it_from_a_stored_result() -> None:
     assert _script("results_check").untraced_figures(readme) == []
     blocks = _script("docs_results").blocks_in(readme)
     assert {"control", "pjm", "scale", "estimation", "table3", "rosco"} <= set(blocks)
+
+
+def test_the_held_out_page_marks_a_figure_moved_beyond_the_tuned_seeds_spread(tmp_path) -> None:
+    docs_results = _script("docs_results")
+
+    def control(seeds, rms_by_seed):
+        per_seed = {str(s): {"steady_rms_mw": v} for s, v in zip(seeds, rms_by_seed)}
+        median = sorted(rms_by_seed)[len(rms_by_seed) // 2]
+        law = {"median": {"steady_rms_mw": median}, "per_seed": per_seed}
+        return {"seeds": seeds, "results": {"startup": {"hycon": law}}}
+
+    for name, data in (
+        ("control", control([1, 2, 3], [0.010, 0.012, 0.014])),  # spread 0.004
+        ("control-heldout", control([21, 22, 23], [0.011, 0.020, 0.030])),  # median 0.020
+    ):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "control.json").write_text(json.dumps(data))
+    text = "\n".join(docs_results.heldout_section(tmp_path))
+    assert "| hycon | steady_rms_mw | 0.020 | 0.012 (0.010-0.014) | **moved** |" in text
+    assert "moved by more than the tuned seeds' spread: 1." in text
+    # within the spread: not marked
+    held = control([21, 22, 23], [0.011, 0.013, 0.030])
+    (tmp_path / "control-heldout" / "control.json").write_text(json.dumps(held))
+    text = "\n".join(docs_results.heldout_section(tmp_path))
+    assert "| hycon | steady_rms_mw | 0.013 | 0.012 (0.010-0.014) |  |" in text
+    assert "spread: 0." in text
